@@ -1,0 +1,210 @@
+"""C code generation, compilation and a content-hash cache for CasADi functions.
+
+``compile_functions`` runs the stages symbolic → C → compile → load. The cache key hashes the
+serialized CasADi functions, the compiler (path and ``--version``), the flags and the versions of
+casadi and gps-casadi; the hash names both the cache folder and the library, so a rebuilt library
+never collides with one already loaded. A build goes to a temporary folder that is renamed into
+place only when it is complete, so a killed build leaves nothing half-made. Without a C compiler
+the caller gets a warning and CasADi's virtual machine.
+
+``write_standalone`` writes the discretizer of one interval as plain C (sources, header,
+Makefile and an example ``demo`` program) that builds with only a C compiler and libm.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+
+from . import __version__
+from .errors import CompileError
+
+DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
+
+
+def cache_root() -> Path:
+    """``$GPS_CASADI_CACHE``, else ``$XDG_CACHE_HOME/gps-casadi``, else ``~/.cache/gps-casadi``."""
+    env = os.environ.get("GPS_CASADI_CACHE")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "gps-casadi"
+
+
+def find_compiler() -> str | None:
+    """The C compiler: ``$CC`` if set, else the first of cc, gcc, clang on PATH."""
+    env = os.environ.get("CC")
+    if env:
+        return shutil.which(env)
+    for cand in ("cc", "gcc", "clang"):
+        path = shutil.which(cand)
+        if path:
+            return path
+    return None
+
+
+def compiler_identity(cc: str) -> str:
+    """Which compiler, cheaply: its resolved path, size and modification time.
+
+    An upgrade of the compiler changes the binary and so the cache key; no subprocess is
+    started, which keeps a warm load in milliseconds.
+    """
+    real = os.path.realpath(cc)
+    st = os.stat(real)
+    return f"{real}:{st.st_size}:{int(st.st_mtime)}"
+
+
+@dataclass
+class BuildResult:
+    functions: dict[str, ca.Function]
+    kind: str                # "compiled" or "vm"
+    cache_dir: Path | None
+    library: Path | None
+    hit: bool
+    seconds: float
+    key: str
+
+
+def content_hash(functions: dict[str, ca.Function], cc_id: str, flags: tuple[str, ...]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(functions):
+        h.update(name.encode())
+        h.update(functions[name].serialize().encode())
+    h.update(cc_id.encode())
+    h.update(" ".join(flags).encode())
+    h.update(f"casadi={ca.__version__} gps_casadi={__version__}".encode())
+    return h.hexdigest()
+
+
+def _generate(functions: dict[str, ca.Function], folder: Path, cname: str) -> Path:
+    gen = ca.CodeGenerator(f"{cname}.c", {"with_header": False, "casadi_real": "double"})
+    for fn in functions.values():
+        gen.add(fn)
+    gen.generate(str(folder) + os.sep)
+    return folder / f"{cname}.c"
+
+
+def _compile(cc: str, source: Path, library: Path, flags: tuple[str, ...]) -> None:
+    cmd = [cc, *flags, str(source), "-o", str(library), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    if proc.returncode != 0:
+        raise CompileError(f"compiling {source.name} failed (exit {proc.returncode}):\n  {' '.join(cmd)}\n"
+                           f"{proc.stderr.strip()[:4000]}")
+
+
+def _load(library: Path, names: list[str]) -> dict[str, ca.Function]:
+    return {n: ca.external(n, str(library)) for n in names}
+
+
+def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
+                      flags: tuple[str, ...] = DEFAULT_FLAGS, cache: Path | None = None,
+                      allow_vm: bool = True) -> BuildResult:
+    """Compile ``functions`` into one shared library (cached) and load them with casadi.external."""
+    t0 = time.perf_counter()
+    cc = find_compiler()
+    if cc is None:
+        if not allow_vm:
+            raise CompileError("no C compiler found (set $CC or install cc/gcc/clang)")
+        warnings.warn("gps-casadi: no C compiler found (set $CC or install gcc); using CasADi's virtual "
+                      "machine, which is about 10x slower", RuntimeWarning, stacklevel=2)
+        return BuildResult(dict(functions), "vm", None, None, False, time.perf_counter() - t0, "")
+    key = content_hash(functions, compiler_identity(cc), flags)
+    short = key[:16]
+    root = cache or cache_root()
+    folder = root / f"{stem}-{short}"
+    library = folder / f"lib{stem}_{short}.so"
+    names = list(functions)
+    if library.is_file():
+        return BuildResult(_load(library, names), "compiled", folder, library, True, time.perf_counter() - t0, key)
+    root.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{stem}-{short}-", dir=root))
+    try:
+        source = _generate(functions, tmp, f"{stem}_{short}")
+        _compile(cc, source, tmp / library.name, flags)
+        meta = {"key": key, "functions": names, "compiler": cc, "flags": list(flags),
+                "casadi": ca.__version__, "gps_casadi": __version__}
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
+        try:
+            os.rename(tmp, folder)  # atomic: the folder appears complete or not at all
+        except OSError:
+            if not library.is_file():  # lost a race to nothing: a real error
+                raise
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return BuildResult(_load(library, names), "compiled", folder, library, False, time.perf_counter() - t0, key)
+
+
+# ---------------------------------------------------------------------------------------------
+# Standalone C
+# ---------------------------------------------------------------------------------------------
+
+_DEMO = r"""/* demo: read one line of NX + NU numbers (x then u) on stdin and print, one number per
+ * token, x_next, then A = dF/dx (row-major), then B = dF/du (row-major), for one RK4-ZOH
+ * interval starting at t = 0. Needs only a C compiler and libm. */
+#include <stdio.h>
+#include <stdlib.h>
+#include "{name}.h"
+
+#define NX {nx}
+#define NU {nu}
+
+int main(void) {{
+  double in[NX + NU];
+  for (int i = 0; i < NX + NU; ++i) {{
+    if (scanf("%lf", &in[i]) != 1) {{
+      fprintf(stderr, "demo: expected %d numbers (x then u) on stdin, got %d\n", NX + NU, i);
+      return 2;
+    }}
+  }}
+  double t0 = 0.0, xn[NX], A[NX * NX], B[NX * NU];
+  const double *arg[3] = {{&t0, in, in + NX}};
+  double *res[3] = {{xn, A, B}};
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  {fn}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  casadi_int *iw = malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
+  double *w = malloc(sizeof(double) * (sz_w > 0 ? sz_w : 1));
+  const double **argv = malloc(sizeof(double *) * (sz_arg > 3 ? sz_arg : 3));
+  double **resv = malloc(sizeof(double *) * (sz_res > 3 ? sz_res : 3));
+  for (int i = 0; i < 3; ++i) {{ argv[i] = arg[i]; resv[i] = res[i]; }}
+  if ({fn}(argv, resv, iw, w, 0) != 0) {{ fprintf(stderr, "demo: evaluation failed\n"); return 1; }}
+  for (int i = 0; i < NX; ++i) printf("%.17g\n", xn[i]);
+  /* CasADi stores dense matrices column-major; print row-major. */
+  for (int i = 0; i < NX; ++i) for (int j = 0; j < NX; ++j) printf("%.17g\n", A[i + j * NX]);
+  for (int i = 0; i < NX; ++i) for (int j = 0; j < NU; ++j) printf("%.17g\n", B[i + j * NX]);
+  free(iw); free(w); free(argv); free(resv);
+  return 0;
+}}
+"""
+
+_MAKEFILE = """# Builds the standalone discretizer and its demo with only a C compiler and libm.
+CC ?= cc
+CFLAGS ?= -O2
+demo: demo.c {name}.c {name}.h
+\t$(CC) $(CFLAGS) -o demo demo.c {name}.c -lm
+lib{name}.a: {name}.c {name}.h
+\t$(CC) $(CFLAGS) -c {name}.c -o {name}.o && ar rcs $@ {name}.o
+clean:
+\trm -f demo *.o *.a
+.PHONY: clean
+"""
+
+
+def write_standalone(fn: ca.Function, nx: int, nu: int, out: Path, name: str = "gps_discretizer") -> list[Path]:
+    """Write ``fn(t0, x, u) -> (x_next, A, B)`` (dense outputs) as standalone C in ``out``."""
+    out.mkdir(parents=True, exist_ok=True)
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"})
+    gen.add(fn)
+    gen.generate(str(out) + os.sep)
+    (out / "demo.c").write_text(_DEMO.format(name=name, nx=nx, nu=nu, fn=fn.name()))
+    (out / "Makefile").write_text(_MAKEFILE.format(name=name))
+    return [out / f"{name}.c", out / f"{name}.h", out / "demo.c", out / "Makefile"]

@@ -1,0 +1,268 @@
+"""RK4 zero-order-hold discretization of the model and its exact Jacobians (DESIGN.md §6).
+
+For one interval [t_k, t_k + Δt], Δt = t_f / (K - 1), with u held constant (ZOH),
+``F(t_k, x, u)`` is M classical RK4 substeps of h = Δt / M on ``xdot = f(t, x, u)``. Linearized
+at the reference (x̄_k, ū_k):
+
+    x_{k+1} ≈ A_k x_k + B_k u_k + z_k,   A_k = ∂F/∂x,  B_k = ∂F/∂u,  z_k = F − A_k x̄_k − B_k ū_k.
+
+One interval is built symbolically and *mapped* over the K - 1 intervals, so the generated C is
+one small kernel in a loop (short cold builds) instead of K - 1 unrolled copies. A_k and B_k are
+returned as the nonzeros of their structural sparsity pattern (about half of A_k is identically
+zero for the rocket); :meth:`Discretization.dense_A` scatters them when a dense matrix is needed.
+Non-convex constraints ``s(x, u) <= 0`` are linearized the same way at every node (paper eq. 10):
+``C_k = ∂s/∂x``, ``D_k = ∂s/∂u``, ``r_k = s − C_k x̄_k − D_k ū_k``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from .model import Model
+
+
+def rk4_step(f: ca.Function, t: ca.SX, x: ca.SX, u: ca.SX, dt: float, substeps: int) -> ca.SX:
+    """M classical RK4 substeps of h = dt / M with u held constant."""
+    h = dt / substeps
+    for i in range(substeps):
+        ti = t + i * h
+        k1 = f(ti, x, u)
+        k2 = f(ti + h / 2, x + h / 2 * k1, u)
+        k3 = f(ti + h / 2, x + h / 2 * k2, u)
+        k4 = f(ti + h, x + h * k3, u)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return x
+
+
+def nonzeros(M: ca.SX) -> ca.SX:
+    """The structural nonzeros of ``M`` stacked in CSC order (a column)."""
+    return ca.vertcat(*M.nonzeros()) if M.nnz() else ca.SX(0, 1)
+
+
+@dataclass(frozen=True)
+class Pattern:
+    """A structural sparsity pattern in CasADi's column-major (CSC) nonzero order."""
+
+    shape: tuple[int, int]
+    rows: np.ndarray
+    cols: np.ndarray
+
+    @classmethod
+    def of(cls, sp: ca.Sparsity) -> Pattern:
+        r, c = sp.get_triplet()
+        return cls((sp.size1(), sp.size2()), np.asarray(r, dtype=np.int64), np.asarray(c, dtype=np.int64))
+
+    @property
+    def nnz(self) -> int:
+        return int(self.rows.size)
+
+    def dense(self, nz: np.ndarray) -> np.ndarray:
+        """(..., nnz) nonzeros -> (..., rows, cols) dense matrices."""
+        out = np.zeros(nz.shape[:-1] + self.shape)
+        out[..., self.rows, self.cols] = nz
+        return out
+
+
+@dataclass
+class SymbolicDiscretizer:
+    """The CasADi functions of the discretizer, before compilation."""
+
+    functions: dict[str, ca.Function]
+    A_pattern: Pattern
+    B_pattern: Pattern
+    C_pattern: Pattern
+    D_pattern: Pattern
+    nonconvex_rows: int
+    K: int
+    dt: float
+
+
+def _substep(model: Model, h: float) -> ca.Function:
+    """One RK4 substep and its Jacobians, as SX with common subexpressions eliminated."""
+    x, u, t = model.x, model.u, model.t
+    xs = rk4_step(model.f_function(), t, x, u, h, 1)
+    return ca.Function("substep", [t, x, u], [xs, ca.jacobian(xs, x), ca.jacobian(xs, u)],
+                       ["t", "x", "u"], ["x_next", "A", "B"], {"cse": True})
+
+
+def _interval(model: Model, dt: float, substeps: int) -> tuple[ca.Function, Pattern, Pattern]:
+    """F over one interval with A = ∂F/∂x, B = ∂F/∂u by the chain rule through the substeps.
+
+    A = J_M ... J_1 and B = Σ_i J_M ... J_{i+1} G_i, where (J_i, G_i) are the substep Jacobians.
+    Chaining small SX kernels in MX keeps the generated C compact (sub-second builds); the
+    sparse products keep only structural nonzeros.
+    """
+    h = dt / substeps
+    sub = _substep(model, h)
+    t = ca.MX.sym("t0")
+    x0 = ca.MX.sym("x", model.nx)
+    u = ca.MX.sym("u", model.nu)
+    x, A, B = x0, None, None
+    for i in range(substeps):
+        x, J, G = sub(t + i * h, x, u)
+        A, B = (J, G) if A is None else (ca.mtimes(J, A), ca.mtimes(J, B) + G)
+    z = x - ca.mtimes(A, x0) - ca.mtimes(B, u)
+    fn = ca.Function("interval", [t, x0, u], [x, A.nz[:], B.nz[:], z],
+                     ["t0", "x", "u"], ["x_next", "A_nz", "B_nz", "z"])
+    return fn, Pattern.of(A.sparsity()), Pattern.of(B.sparsity())
+
+
+def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial"
+                   ) -> SymbolicDiscretizer:
+    """All discretizer functions (the VM path; codegen compiles exactly these).
+
+    - ``trajectory(X, U) -> (Xn, A_nz, B_nz, Z, S, C_nz, D_nz, R)``: the interval map over the
+      K - 1 intervals and the non-convex linearization at the K nodes, in one call;
+    - ``step(X, U) -> Xn`` and ``step1(t0, x, u) -> x_next``: F without Jacobians (rollouts).
+
+    ``parallel`` is CasADi's map parallelization for the interval map ("serial" or "openmp").
+    """
+    dt = t_f / (K - 1)
+    x, u, t = model.x, model.u, model.t
+    interval, Ap, Bp = _interval(model, dt, substeps)
+    step1 = ca.Function("step1", [t, x, u], [rk4_step(model.f_function(), t, x, u, dt, substeps)],
+                        ["t0", "x", "u"], ["x_next"], {"cse": True})
+    nc = [c for c in model.constraints if c.kind == "nonconvex"]
+    s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX(0, 1)
+    C, D = ca.jacobian(s, x), ca.jacobian(s, u)
+    r = s - ca.mtimes(C, x) - ca.mtimes(D, u)
+    lin1 = ca.Function("lin1", [x, u], [s, nonzeros(C), nonzeros(D), r],
+                       ["x", "u"], ["s", "C_nz", "D_nz", "r"], {"cse": True})
+
+    X = ca.MX.sym("X", model.nx, K)
+    U = ca.MX.sym("U", model.nu, K)
+    T0 = ca.DM(np.arange(K - 1)[None, :] * dt)
+    dmap = interval.map("interval_map", parallel, K - 1, [], [])
+    lmap = lin1.map("lin_map", "serial", K, [], [])
+    outs = list(dmap(T0, X[:, :K - 1], U[:, :K - 1])) + list(lmap(X, U))
+    trajectory = ca.Function("trajectory", [X, U], outs, ["X", "U"],
+                             ["Xn", "A_nz", "B_nz", "Z", "S", "C_nz", "D_nz", "R"])
+    smap = step1.map("step_map", "serial", K - 1, [], [])
+    step = ca.Function("step", [X, U], [smap(T0, X[:, :K - 1], U[:, :K - 1])], ["X", "U"], ["Xn"])
+    funcs = {"trajectory": trajectory, "step": step, "step1": step1}
+    return SymbolicDiscretizer(funcs, Ap, Bp, Pattern.of(C.sparsity()), Pattern.of(D.sparsity()),
+                               int(s.shape[0]), K, dt)
+
+
+@dataclass
+class Discretization:
+    """The linearized discrete model along one reference trajectory (K nodes)."""
+
+    x_next: np.ndarray  # (K-1, nx)  F(x̄_k, ū_k)
+    A_nz: np.ndarray    # (K-1, nnzA)
+    B_nz: np.ndarray    # (K-1, nnzB)
+    z: np.ndarray       # (K-1, nx)
+    A_pattern: Pattern
+    B_pattern: Pattern
+    s: np.ndarray       # (K, ns)   non-convex constraint values at the reference
+    C_nz: np.ndarray    # (K, nnzC)
+    D_nz: np.ndarray    # (K, nnzD)
+    r: np.ndarray       # (K, ns)
+    C_pattern: Pattern
+    D_pattern: Pattern
+
+    @property
+    def A(self) -> np.ndarray:
+        return self.A_pattern.dense(self.A_nz)
+
+    @property
+    def B(self) -> np.ndarray:
+        return self.B_pattern.dense(self.B_nz)
+
+    @property
+    def C(self) -> np.ndarray:
+        return self.C_pattern.dense(self.C_nz)
+
+    @property
+    def D(self) -> np.ndarray:
+        return self.D_pattern.dense(self.D_nz)
+
+    def defects(self, X: np.ndarray) -> np.ndarray:
+        """x_{k+1} − F(x_k, u_k) of the reference itself: (K-1, nx)."""
+        return X[1:] - self.x_next
+
+
+class BufferedFunction:
+    """Zero-copy evaluation of a CasADi Function on numpy arrays (``Function.buffer``).
+
+    A CasADi (rows × cols) matrix is column-major, which is exactly a C-ordered numpy array of
+    shape (cols, rows): a trajectory X of shape (K, nx) *is* the nx × K matrix CasADi wants, and
+    outputs come back as (K-1, nx) etc. without transposes. Inputs are copied into bound arrays;
+    outputs are returned as fresh copies.
+    """
+
+    def __init__(self, fn: ca.Function):
+        self.fn = fn
+        self.args = [np.zeros((fn.size2_in(i), fn.size1_in(i))) for i in range(fn.n_in())]
+        self.res = [np.zeros((fn.size2_out(i), fn.size1_out(i))) for i in range(fn.n_out())]
+        for i in range(fn.n_out()):
+            if fn.nnz_out(i) != fn.numel_out(i):
+                raise ValueError(f"{fn.name()}: output {i} must be dense for buffered evaluation")
+        self.buf, self.trigger = fn.buffer()
+        for i, a in enumerate(self.args):
+            self.buf.set_arg(i, memoryview(a))
+        for i, r in enumerate(self.res):
+            self.buf.set_res(i, memoryview(r))
+
+    def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
+        for a, x in zip(self.args, inputs):
+            np.copyto(a, np.reshape(x, a.shape))
+        self.trigger()
+        return [r.copy() for r in self.res]
+
+
+class Discretizer:
+    """Evaluates the (compiled or VM) discretizer functions on numpy trajectories."""
+
+    def __init__(self, sym: SymbolicDiscretizer, functions: dict[str, ca.Function], kind: str):
+        self.sym = sym
+        self.functions = functions
+        self.kind = kind  # "compiled" or "vm"
+        self.K = sym.K
+        self.dt = sym.dt
+        self._trajectory = BufferedFunction(functions["trajectory"])
+        self._step = BufferedFunction(functions["step"])
+        self._step1 = BufferedFunction(functions["step1"])
+
+    def __getstate__(self) -> dict:
+        raise TypeError("Discretizer holds loaded C libraries; pass the Problem and call load_discretizer()")
+
+    def discretize(self, X: np.ndarray, U: np.ndarray) -> Discretization:
+        """Linearize along the reference (X: (K, nx), U: (K, nu))."""
+        Xn, A, B, Z, S, C, D, R = self._trajectory(X, U)
+        s = self.sym
+        return Discretization(Xn, A, B, Z, s.A_pattern, s.B_pattern, S, C, D, R, s.C_pattern, s.D_pattern)
+
+    def step_all(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """F(x_k, u_k) for k = 0..K-2 (no Jacobians): (K-1, nx)."""
+        return self._step(X, U)[0]
+
+    def step(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """One interval from node k: F(t_k, x, u)."""
+        return self._step1(np.array([k * self.dt]), x, u)[0].ravel()
+
+
+def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: bool = True,
+                     cache=None) -> tuple[Discretizer, "object"]:
+    """Build the symbolic discretizer and, with ``compiled``, compile and load it (cached).
+
+    Returns the :class:`Discretizer` and the :class:`~gps_casadi.codegen.BuildResult`.
+    """
+    from .codegen import BuildResult, compile_functions
+
+    sym = build_symbolic(model, t_f, K, substeps)
+    if not compiled:
+        return Discretizer(sym, sym.functions, "vm"), BuildResult(sym.functions, "vm", None, None, False, 0.0, "")
+    res = compile_functions(sym.functions, cache=cache)
+    return Discretizer(sym, res.functions, res.kind), res
+
+
+def standalone_function(model: Model, t_f: float, K: int, substeps: int) -> ca.Function:
+    """``gps_discretize(t0, x, u) -> (x_next, A, B)`` with dense A, B, for standalone C."""
+    dt = t_f / (K - 1)
+    xn = rk4_step(model.f_function(), model.t, model.x, model.u, dt, substeps)
+    A = ca.densify(ca.jacobian(xn, model.x))
+    B = ca.densify(ca.jacobian(xn, model.u))
+    return ca.Function("gps_discretize", [model.t, model.x, model.u], [xn, A, B], ["t0", "x", "u"], ["x_next", "A", "B"])

@@ -1,0 +1,515 @@
+"""Vehicle models: a YAML spec (optionally with a Python module) turned into CasADi SX.
+
+A :class:`Model` holds the continuous dynamics ``xdot = f(t, x, u)``, the constraints typed by
+cone (``linear``, ``soc``, ``nonconvex``) with their affine data extracted once, and the
+normalized violation vector c_k used by evaluation. Parameter values are baked in as constants.
+
+The declared kind of every constraint is *verified*: an expression is affine in (x, u) exactly
+when its Jacobian does not depend on x or u. A wrong declaration is refused with an error that
+names the constraint and the variable it depends on nonlinearly.
+"""
+from __future__ import annotations
+
+import importlib.util
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from .errors import SpecError, SpecIssue
+from .expr import ExprError, parse_expression
+from .yamlio import Located, load_yaml
+
+KINDS = ("linear", "soc", "nonconvex")
+WHERE_WORDS = ("all", "all_but_last", "all_but_first", "first", "last")
+MODEL_KEYS = ("name", "description", "parameters", "states", "inputs", "dynamics", "constraints",
+              "violations", "python")
+GROUP_KEYS = ("size", "names", "unit", "quaternion")
+PARAM_KEYS = ("value", "unit")
+CONSTRAINT_KEYS = {"linear": ("kind", "expr", "where"), "soc": ("kind", "norm", "bound", "where"),
+                   "nonconvex": ("kind", "expr", "where")}
+VIOLATION_KEYS = ("expr", "where")
+
+
+@dataclass(frozen=True)
+class Group:
+    """A named block of the state or input vector (``r`` = ``[rx, ry, rz]``)."""
+
+    name: str
+    start: int
+    names: tuple[str, ...]
+    unit: str = "-"
+    quaternion: bool = False
+
+    @property
+    def size(self) -> int:
+        return len(self.names)
+
+    @property
+    def slice(self) -> slice:
+        return slice(self.start, self.start + self.size)
+
+
+Where = str | tuple[int, ...]
+
+
+@dataclass
+class Constraint:
+    """One constraint with its affine data (``linear``/``soc``) or its SX function (``nonconvex``).
+
+    - linear:    G_x x + G_u u + g_0 <= 0                     (rows = len(g_0))
+    - soc:       || A_x x + A_u u + a_0 ||_2 <= b_x x + b_u u + b_0
+    - nonconvex: s(x, u) <= 0, linearized at the reference (paper eq. 10)
+    """
+
+    name: str
+    kind: str
+    where: Where
+    expr: Any  # SX: g (linear, nonconvex) or the stacked [b; a] (soc)
+    G_x: np.ndarray | None = None
+    G_u: np.ndarray | None = None
+    g_0: np.ndarray | None = None
+
+    @property
+    def rows(self) -> int:
+        return int(self.expr.shape[0])
+
+
+@dataclass
+class Violation:
+    name: str
+    where: Where
+    expr: Any
+
+
+@dataclass
+class Model:
+    """A vehicle model, symbolic (CasADi SX) with numeric parameters baked in."""
+
+    name: str
+    file: str
+    params: dict[str, np.ndarray]
+    param_units: dict[str, str]
+    states: tuple[Group, ...]
+    inputs: tuple[Group, ...]
+    t: Any
+    x: Any
+    u: Any
+    f: Any
+    constraints: list[Constraint]
+    violations: list[Violation]
+    source_text: str = ""
+    extra_hash: str = ""
+    _cache: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def nx(self) -> int:
+        return int(self.x.shape[0])
+
+    @property
+    def nu(self) -> int:
+        return int(self.u.shape[0])
+
+    @property
+    def state_names(self) -> list[str]:
+        return [n for g in self.states for n in g.names]
+
+    @property
+    def input_names(self) -> list[str]:
+        return [n for g in self.inputs for n in g.names]
+
+    def group(self, name: str) -> Group:
+        for g in self.states + self.inputs:
+            if g.name == name:
+                return g
+        raise KeyError(name)
+
+    def state_index(self, name: str) -> int:
+        return self.state_names.index(name)
+
+    @property
+    def quaternion_slice(self) -> slice | None:
+        for g in self.states:
+            if g.quaternion:
+                return g.slice
+        return None
+
+    def f_function(self) -> ca.Function:
+        """xdot = f(t, x, u) as a CasADi Function."""
+        if "f" not in self._cache:
+            self._cache["f"] = ca.Function("f", [self.t, self.x, self.u], [self.f], ["t", "x", "u"], ["xdot"])
+        return self._cache["f"]
+
+    def violation_function(self) -> ca.Function:
+        """c(x, u): the stacked normalized violations (one entry per violation name)."""
+        if "c" not in self._cache:
+            expr = ca.vertcat(*[v.expr for v in self.violations]) if self.violations else ca.SX(0, 1)
+            self._cache["c"] = ca.Function("c", [self.x, self.u], [expr], ["x", "u"], ["c"])
+        return self._cache["c"]
+
+    def constraint_function(self, name: str) -> ca.Function:
+        c = next(c for c in self.constraints if c.name == name)
+        return ca.Function(name, [self.x, self.u], [c.expr], ["x", "u"], [name])
+
+
+# ---------------------------------------------------------------------------------------------
+# Building a model from a spec
+# ---------------------------------------------------------------------------------------------
+
+
+def resolve_where(where: Where, K: int) -> list[int]:
+    """Node indices (0..K-1) where a constraint applies."""
+    if isinstance(where, tuple):
+        return sorted(set(int(k) % K for k in where))
+    return {
+        "all": list(range(K)),
+        "all_but_last": list(range(K - 1)),
+        "all_but_first": list(range(1, K)),
+        "first": [0],
+        "last": [K - 1],
+    }[where]
+
+
+def _to_radians(unit: str) -> float:
+    """Angles are declared in degrees for readability and stored in radians."""
+    return math.pi / 180.0 if unit.strip().startswith("deg") else 1.0
+
+
+class _Checker:
+    """Collects spec issues so that one pass reports all of them."""
+
+    def __init__(self, loc: Located):
+        self.loc = loc
+        self.issues: list[SpecIssue] = []
+
+    def add(self, path: tuple, message: str) -> None:
+        self.issues.append(self.loc.issue(path, message))
+
+    def mapping(self, data: Any, path: tuple, allowed: tuple[str, ...] | None = None,
+                required: tuple[str, ...] = ()) -> dict:
+        if not isinstance(data, dict):
+            self.add(path, f"expected a mapping, got {_typename(data)}")
+            return {}
+        for k in required:
+            if k not in data:
+                self.add(path, f"missing required key {k!r}")
+        if allowed is not None:
+            for k in data:
+                if k not in allowed:
+                    self.add(path + (k,), f"unknown key {k!r}; allowed keys: {', '.join(allowed)}")
+        return data
+
+    def expression(self, src: Any, symbols: Mapping[str, Any], path: tuple) -> Any | None:
+        try:
+            return parse_expression(src, symbols)
+        except ExprError as exc:
+            self.add(path, str(exc))
+            return None
+
+
+def _typename(x: Any) -> str:
+    return {dict: "a mapping", list: "a list", str: "a string", type(None): "nothing"}.get(
+        type(x), type(x).__name__)
+
+
+def _parse_groups(ck: _Checker, data: Any, key: str, start_syms: list) -> list[Group]:
+    groups: list[Group] = []
+    section = ck.mapping(data, (key,))
+    if not section:
+        if isinstance(data, dict):
+            ck.add((key,), "must declare at least one entry")
+        return groups
+    start = 0
+    seen: set[str] = set()
+    for gname, gspec in section.items():
+        path = (key, gname)
+        if gspec is None:
+            gspec = {}
+        g = ck.mapping(gspec, path, GROUP_KEYS)
+        size = g.get("size", 1)
+        if not isinstance(size, int) or isinstance(size, bool) or size < 1:
+            ck.add(path + ("size",), f"must be an integer >= 1, got {size!r}")
+            continue
+        names = g.get("names", [gname] if size == 1 else [f"{gname}{i}" for i in range(size)])
+        if not isinstance(names, list) or not all(isinstance(n, str) and n.isidentifier() for n in names):
+            ck.add(path + ("names",), f"must be a list of identifiers, got {names!r}")
+            continue
+        if len(names) != size:
+            ck.add(path + ("names",), f"must have length size = {size}, got {len(names)}")
+            continue
+        for n in [gname, *names] if size > 1 else [gname]:
+            if n in seen:
+                ck.add(path, f"name {n!r} is used twice")
+            seen.add(n)
+        quat = bool(g.get("quaternion", False))
+        if quat and size != 4:
+            ck.add(path + ("quaternion",), f"a quaternion group must have size 4, got {size}")
+        groups.append(Group(gname, start, tuple(names), str(g.get("unit", "-")), quat))
+        start_syms.extend(ca.SX.sym(n) for n in names)
+        start += size
+    return groups
+
+
+def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], override_loc: Located | None
+                  ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+    params: dict[str, np.ndarray] = {}
+    units: dict[str, str] = {}
+    section = ck.mapping(data if data is not None else {}, ("parameters",))
+    for name, spec in section.items():
+        path = ("parameters", name)
+        if not name.isidentifier():
+            ck.add(path, f"parameter names must be identifiers, got {name!r}")
+            continue
+        if not isinstance(spec, dict):
+            spec = {"value": spec}
+        ck.mapping(spec, path, PARAM_KEYS, ("value",))
+        if "value" not in spec:
+            continue
+        value = _numeric(spec["value"])
+        if value is None:
+            ck.add(path + ("value",), f"must be a number or a list of numbers, got {spec['value']!r}")
+            continue
+        unit = str(spec.get("unit", "-"))
+        params[name] = value * _to_radians(unit)
+        units[name] = unit
+    for name, value in overrides.items():
+        if name not in params:
+            msg = f"unknown parameter {name!r}; the model defines: {', '.join(params)}"
+            if override_loc is not None:
+                ck.issues.append(override_loc.issue(("parameters", name), msg))
+            else:
+                ck.add(("parameters",), msg)
+            continue
+        v = _numeric(value)
+        if v is None or v.shape != params[name].shape:
+            got = "not numeric" if v is None else f"shape {v.shape}"
+            msg = f"override must have shape {params[name].shape}, got {got}"
+            if override_loc is not None:
+                ck.issues.append(override_loc.issue(("parameters", name), msg))
+            continue
+        params[name] = v * _to_radians(units[name])
+    return params, units
+
+
+def _numeric(value: Any) -> np.ndarray | None:
+    if isinstance(value, bool):
+        return None
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return None
+    if arr.ndim > 1 or not np.all(np.isfinite(arr)):
+        return None
+    return arr
+
+
+def _dependence(expr: Any, syms: list) -> list[str]:
+    """Names of the scalar symbols in ``syms`` that ``expr`` depends on."""
+    return [s.name() for s in syms if ca.depends_on(expr, s)]
+
+
+def _nonaffine_in(expr: Any, syms: list) -> list[str]:
+    """Variables in which ``expr`` is not affine (its Jacobian depends on them)."""
+    z = ca.vertcat(*syms)
+    jac = ca.jacobian(expr, z)
+    return _dependence(jac, syms)
+
+
+def _affine_data(expr: Any, x: Any, u: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For affine ``expr`` = G_x x + G_u u + g_0, the constant (G_x, G_u, g_0)."""
+    f = ca.Function("aff", [x, u], [ca.jacobian(expr, x), ca.jacobian(expr, u), expr])
+    Gx, Gu, g0 = f(np.zeros(x.shape[0]), np.zeros(u.shape[0]))
+    return np.array(Gx), np.array(Gu), np.array(g0).ravel()
+
+
+def _parse_where(ck: _Checker, value: Any, path: tuple) -> Where:
+    if value is None:
+        return "all"
+    if isinstance(value, str) and value in WHERE_WORDS:
+        return value
+    if isinstance(value, list) and value and all(isinstance(k, int) and not isinstance(k, bool) for k in value):
+        return tuple(value)
+    ck.add(path, f"must be one of {', '.join(WHERE_WORDS)} or a list of node indices, got {value!r}")
+    return "all"
+
+
+def _python_part(ck: _Checker, file: Path, rel: Any) -> Any:
+    """Load the vehicle's Python module (``python: file.py`` in the model YAML)."""
+    if not isinstance(rel, str):
+        ck.add(("python",), f"must be a path to a .py file, got {rel!r}")
+        return None
+    path = (file.parent / rel).resolve()
+    if not path.is_file():
+        ck.add(("python",), f"module file not found: {path}")
+        return None
+    spec = importlib.util.spec_from_file_location(f"gps_casadi_model_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    assert spec.loader is not None
+    spec.loader.exec_module(module)
+    return module
+
+
+def load_model(path: str | Path, overrides: Mapping[str, Any] | None = None,
+               override_loc: Located | None = None) -> Model:
+    """Read, validate and build a model spec. All issues are reported at once as a SpecError."""
+    path = Path(path)
+    data, loc = load_yaml(path)
+    return build_model(data, loc, path, overrides or {}, override_loc)
+
+
+def build_model(data: Any, loc: Located, path: Path, overrides: Mapping[str, Any],
+                override_loc: Located | None = None) -> Model:
+    ck = _Checker(loc)
+    spec = ck.mapping(data, (), MODEL_KEYS, ("name", "states", "inputs"))
+    if not isinstance(data, dict):
+        raise SpecError(ck.issues)
+    module = _python_part(ck, path, spec["python"]) if "python" in spec else None
+    if "dynamics" not in spec and not hasattr(module, "dynamics"):
+        ck.add((), "missing required key 'dynamics' (or a python module defining dynamics())")
+    params, units = _parse_params(ck, spec.get("parameters"), overrides, override_loc)
+    xs: list = []
+    us: list = []
+    states = _parse_groups(ck, spec.get("states"), "states", xs)
+    inputs = _parse_groups(ck, spec.get("inputs"), "inputs", us)
+    if ck.issues and (not xs or not us):
+        raise SpecError(ck.issues)
+    x, u, t = ca.vertcat(*xs), ca.vertcat(*us), ca.SX.sym("t")
+    symbols: dict[str, Any] = {k: ca.DM(v) if v.ndim else float(v) for k, v in params.items()}
+    for g in states:
+        symbols[g.name] = x[g.slice]
+        symbols.update({n: x[g.start + i] for i, n in enumerate(g.names)})
+    for g in inputs:
+        symbols[g.name] = u[g.slice]
+        symbols.update({n: u[g.start + i] for i, n in enumerate(g.names)})
+    clash = set(params) & (set(symbols) - set(params))
+    for name in sorted(clash):
+        ck.add(("parameters", name), f"parameter name {name!r} is also a state or input name")
+    dyn_symbols = {**symbols, "t": t}
+
+    # Dynamics: one expression per state group, in state order.
+    parts: list = []
+    if module is not None and hasattr(module, "dynamics"):
+        out = module.dynamics(t, {g.name: x[g.slice] for g in states}, {g.name: u[g.slice] for g in inputs},
+                              {k: symbols[k] for k in params})
+        dyn_src: dict[str, Any] = dict(out)
+        dyn_loc_key: tuple = ("python",)
+    else:
+        dyn_src = ck.mapping(spec.get("dynamics"), ("dynamics",), tuple(g.name for g in states))
+        dyn_loc_key = ("dynamics",)
+    for g in states:
+        p = dyn_loc_key + (g.name,)
+        if g.name not in dyn_src:
+            ck.add(dyn_loc_key, f"missing the derivative of state group {g.name!r}")
+            continue
+        e = dyn_src[g.name]
+        e = e if isinstance(e, (ca.SX, ca.MX)) else ck.expression(e, dyn_symbols, p)
+        if e is None:
+            continue
+        e = ca.SX(e)
+        if e.shape != (g.size, 1):
+            ck.add(p, f"dynamics.{g.name} must have length {g.size}, got shape {e.shape[0]}x{e.shape[1]}")
+            continue
+        parts.append(e)
+    f = ca.vertcat(*parts) if len(parts) == len(states) else None
+
+    constraints = _parse_constraints(ck, spec.get("constraints"), symbols, x, u, xs + us, module)
+    violations = _parse_violations(ck, spec.get("violations"), symbols)
+    if ck.issues:
+        raise SpecError(ck.issues)
+    name = spec["name"]
+    text = Path(path).read_text() if Path(path).is_file() else ""
+    extra = Path(module.__file__).read_text() if module is not None else ""
+    return Model(str(name), str(path), params, units, tuple(states), tuple(inputs), t, x, u, f,
+                 constraints, violations, source_text=text, extra_hash=extra)
+
+
+def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, syms: list,
+                       module: Any) -> list[Constraint]:
+    out: list[Constraint] = []
+    section = dict(ck.mapping(data if data is not None else {}, ("constraints",)))
+    if module is not None and hasattr(module, "constraints"):
+        section.update(module.constraints(symbols))
+    for name, c in section.items():
+        path = ("constraints", name)
+        if not isinstance(c, dict):
+            ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
+            continue
+        kind = c.get("kind")
+        if kind not in KINDS:
+            ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
+            continue
+        ck.mapping(c, path, CONSTRAINT_KEYS[kind], tuple(k for k in CONSTRAINT_KEYS[kind] if k != "where"))
+        where = _parse_where(ck, c.get("where"), path + ("where",))
+
+        def expr_of(key: str) -> Any:
+            if key not in c:
+                return None
+            v = c[key]
+            return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))
+
+        if kind in ("linear", "nonconvex"):
+            e = expr_of("expr")
+            if e is None:
+                continue
+            if e.shape[1] != 1:
+                ck.add(path + ("expr",), f"must be a scalar or a column vector, got shape {e.shape}")
+                continue
+            if kind == "linear":
+                bad = _nonaffine_in(e, syms)
+                if bad:
+                    ck.add(path + ("expr",), f"constraint {name!r} is declared linear but is not affine "
+                           f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
+                    continue
+                Gx, Gu, g0 = _affine_data(e, x, u)
+                out.append(Constraint(name, kind, where, e, Gx, Gu, g0))
+            else:
+                if not _dependence(e, syms):
+                    ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
+                    continue
+                out.append(Constraint(name, kind, where, e))
+        else:
+            a, b = expr_of("norm"), expr_of("bound")
+            if a is None or b is None:
+                continue
+            if b.shape != (1, 1):
+                ck.add(path + ("bound",), f"must be a scalar, got shape {b.shape[0]}x{b.shape[1]}")
+                continue
+            if a.shape[1] != 1:
+                ck.add(path + ("norm",), f"must be a column vector, got shape {a.shape[0]}x{a.shape[1]}")
+                continue
+            ok = True
+            for key, e in (("norm", a), ("bound", b)):
+                bad = _nonaffine_in(e, syms)
+                if bad:
+                    ck.add(path + (key,), f"constraint {name!r} is declared soc but its {key} is not affine "
+                           f"in (x, u): it depends nonlinearly on {', '.join(bad)}")
+                    ok = False
+            if not ok:
+                continue
+            e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
+            Gx, Gu, g0 = _affine_data(e, x, u)
+            out.append(Constraint(name, kind, where, e, Gx, Gu, g0))
+    return out
+
+
+def _parse_violations(ck: _Checker, data: Any, symbols: dict) -> list[Violation]:
+    out: list[Violation] = []
+    for name, v in ck.mapping(data if data is not None else {}, ("violations",)).items():
+        path = ("violations", name)
+        if isinstance(v, str):
+            v = {"expr": v}
+        v = ck.mapping(v, path, VIOLATION_KEYS, ("expr",))
+        if "expr" not in v:
+            continue
+        e = ck.expression(v["expr"], symbols, path + ("expr",))
+        if e is None:
+            continue
+        if e.shape != (1, 1):
+            ck.add(path + ("expr",), f"a violation must be a scalar, got shape {e.shape[0]}x{e.shape[1]}")
+            continue
+        out.append(Violation(name, _parse_where(ck, v.get("where"), path + ("where",)), e))
+    return out

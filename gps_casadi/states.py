@@ -1,0 +1,133 @@
+"""Initial-state sets: grids, seeded uniform samples, and the CSV format of DESIGN.md §4.
+
+A CSV has a header row of model state names (any order, all states present); for a model with a
+quaternion group, the columns ``roll_deg, pitch_deg, yaw_deg`` may replace the four quaternion
+columns (converted with the convention of :mod:`gps_casadi.attitude`).
+"""
+from __future__ import annotations
+
+import csv
+import itertools
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+
+from .attitude import euler_to_quat, quat_to_euler
+from .errors import InputError
+from .model import Model
+
+EULER = ("roll_deg", "pitch_deg", "yaw_deg")
+
+
+def _rows_to_states(model: Model, rows: list[Mapping[str, float]]) -> np.ndarray:
+    """Turn column dicts (state names and/or roll/pitch/yaw in degrees) into (n, nx) states."""
+    names = model.state_names
+    qs = model.quaternion_slice
+    out = np.zeros((len(rows), model.nx))
+    for i, row in enumerate(rows):
+        for j, n in enumerate(names):
+            out[i, j] = float(row.get(n, 0.0))
+        if qs is not None and any(e in row for e in EULER):
+            ang = np.deg2rad([float(row.get(e, 0.0)) for e in EULER])
+            out[i, qs] = euler_to_quat(*ang)
+    return out
+
+
+def grid_states(model: Model, base: Mapping[str, float], axes: Mapping[str, list[float]]) -> np.ndarray:
+    """The Cartesian product of ``axes`` on top of ``base`` (first axis varies slowest)."""
+    keys = list(axes)
+    rows = [{**base, **dict(zip(keys, combo))} for combo in itertools.product(*(axes[k] for k in keys))]
+    return _rows_to_states(model, rows)
+
+
+def uniform_states(model: Model, base: Mapping[str, float], box: Mapping[str, list[float]],
+                   count: int, seed: int) -> np.ndarray:
+    """``count`` states drawn uniformly in ``box`` with ``numpy.random.default_rng(seed)``."""
+    rng = np.random.default_rng(seed)
+    keys = list(box)
+    lo = np.array([box[k][0] for k in keys], dtype=float)
+    hi = np.array([box[k][1] for k in keys], dtype=float)
+    draws = rng.uniform(lo, hi, size=(count, len(keys)))
+    rows = [{**base, **dict(zip(keys, d))} for d in draws]
+    return _rows_to_states(model, rows)
+
+
+def read_states_csv(path: str | Path, model: Model) -> np.ndarray:
+    """Read a state-set CSV; errors name the file, line and column."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise InputError(f"{path}: cannot read file: {exc.strerror}") from None
+    reader = csv.reader(text.splitlines())
+    try:
+        header = [h.strip() for h in next(reader)]
+    except StopIteration:
+        raise InputError(f"{path}:1: empty file; expected a header row of state names") from None
+    names = model.state_names
+    qs = model.quaternion_slice
+    qnames = set(names[qs]) if qs is not None else set()
+    allowed = set(names) | (set(EULER) if qs is not None else set())
+    unknown = [h for h in header if h not in allowed]
+    if unknown:
+        raise InputError(f"{path}:1: unknown column(s) {', '.join(unknown)}; expected the state names "
+                         f"{', '.join(names)}" + (" (roll_deg, pitch_deg, yaw_deg may replace the quaternion)" if qs else ""))
+    if len(set(header)) != len(header):
+        raise InputError(f"{path}:1: duplicate column names in header {header}")
+    has_euler = any(h in EULER for h in header)
+    if has_euler and qnames & set(header):
+        raise InputError(f"{path}:1: give either the quaternion columns or roll/pitch/yaw, not both")
+    need = set(names) - (qnames if has_euler else set())
+    missing = [n for n in names if n in need and n not in header]
+    if missing:
+        raise InputError(f"{path}:1: missing column(s) {', '.join(missing)}")
+    rows = []
+    for lineno, rec in enumerate(reader, start=2):
+        if not rec or all(not c.strip() for c in rec):
+            continue
+        if len(rec) != len(header):
+            raise InputError(f"{path}:{lineno}: expected {len(header)} values, got {len(rec)}")
+        try:
+            vals = [float(c) for c in rec]
+        except ValueError:
+            bad = next(c for c in rec if not _is_float(c))
+            raise InputError(f"{path}:{lineno}: not a number: {bad!r}") from None
+        if not np.all(np.isfinite(vals)):
+            raise InputError(f"{path}:{lineno}: non-finite value in {rec}")
+        rows.append(dict(zip(header, vals)))
+    if not rows:
+        raise InputError(f"{path}: no states after the header")
+    X = _rows_to_states(model, rows)
+    if qs is not None:
+        nrm = np.linalg.norm(X[:, qs], axis=1)
+        bad = np.flatnonzero(np.abs(nrm - 1) > 1e-6)
+        if bad.size:
+            raise InputError(f"{path}:{bad[0] + 2}: quaternion norm must be 1, got {nrm[bad[0]]:.6g}")
+    return X
+
+
+def _is_float(s: str) -> bool:
+    try:
+        float(s)
+    except ValueError:
+        return False
+    return True
+
+
+def write_states_csv(path: str | Path, model: Model, X: np.ndarray, euler: bool = False) -> None:
+    """Write states as CSV (quaternion columns, or roll/pitch/yaw in degrees with ``euler``)."""
+    names = model.state_names
+    qs = model.quaternion_slice
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        if euler and qs is not None:
+            keep = [i for i in range(model.nx) if not (qs.start <= i < qs.stop)]
+            w.writerow([names[i] for i in keep] + list(EULER))
+            ang = np.rad2deg(quat_to_euler(X[:, qs]))
+            for x, a in zip(X, ang):
+                w.writerow([repr(float(x[i])) for i in keep] + [repr(float(v)) for v in a])
+        else:
+            w.writerow(names)
+            for x in X:
+                w.writerow([repr(float(v)) for v in x])
