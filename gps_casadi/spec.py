@@ -119,11 +119,12 @@ def anything(x: Any) -> Any:
 REQUIRED = object()
 
 PTR_OPTIMAL_SCHEMA = {
-    "rel_cost_tol": (positive, 1e-7),
-    "patience": (integer(1), 3),
+    "rel_cost_tol": (positive, 1e-6),
+    "patience": (integer(1), 5),
     "w_tr_factor": (fraction, 0.5),
-    "w_tr_min": (positive, 1e-2),
-    "max_iterations": (integer(1), 400),
+    "w_tr_min": (positive, 1e-3),
+    "defect_tol": (positive, 1e-4),
+    "max_iterations": (integer(1), 300),
 }
 PTR_SCHEMA = {
     "w_nu": (positive, 1e4),
@@ -133,7 +134,7 @@ PTR_SCHEMA = {
     "max_iterations": (integer(1), 50),
     "stop": (choice("paper", "optimal"), "paper"),
     "optimal": (PTR_OPTIMAL_SCHEMA, {}),
-    "hover_thrust": (positive, 1.0),
+    "guess_input": (anything, None),
     "nu_scale": (positive, 1.0),
 }
 GPS_SCHEMA = {

@@ -36,12 +36,13 @@ ptr:
   max_iterations: 50           # the paper's limit
   stop: paper                  # paper | optimal
   optimal:                     # used when stop = optimal (after the paper rule holds)
-    rel_cost_tol: 1.0e-7       # stop once |J_i - J_{i-1}| <= rel_cost_tol |J_i| ...
-    patience: 3                # ... for this many consecutive iterations
+    rel_cost_tol: 1.0e-6       # stop once |J_i - J_{i-1}| <= rel_cost_tol |J_i| ...
+    patience: 5                # ... for this many consecutive iterations
     w_tr_factor: 0.5           # continuation: w_tr <- max(w_tr_min, w_tr * factor) per iteration
-    w_tr_min: 1.0e-2
-    max_iterations: 400
-  hover_thrust: 1.0            # straight-line guess: thrust = hover_thrust * m(0) |g| along body z
+    w_tr_min: 1.0e-3           # 1e-4 oscillates (defects ~1e-2); 1e-2 creeps 5x slower
+    defect_tol: 1.0e-4         # an iterate with a larger nonlinear defect tightens w_tr again
+    max_iterations: 300
+  guess_input: "[0, 0, m * norm_2(g_I)]"   # input guess at each node: hover-like thrust (0 thrust is infeasible)
 
 initial_states:
   # Training: the paper's 3^6 grid; unlisted states take the base values.

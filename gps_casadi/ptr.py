@@ -1,0 +1,160 @@
+"""The penalized trust-region (PTR) method (paper section 2.B; Szmuk et al.).
+
+Each iteration: discretize at the reference → write the subproblem's values → solve → record →
+stop test → the solution becomes the new reference. The paper's stop (eq. 14) is
+
+    Σ_k ‖ν_k‖₁ ≤ ε_ν   and   Σ_k ‖x_k − x̄_k‖² + ‖u_k − ū_k‖² ≤ ε_tr.
+
+With ``stop = "optimal"`` PTR goes on after the paper's rule holds, with a continuation on the
+trust-region weight (w_tr ← max(w_tr_min, factor · w_tr) every iteration, tightened again by
+1/factor² whenever the nonlinear defect of an iterate exceeds ``defect_tol``), until the cost
+stops improving: |J_i − J_{i−1}| ≤ rel_cost_tol · |J_i| for ``patience`` consecutive iterations
+with the virtual control below ε_ν. At the paper's rule the cost still creeps; this reaches the
+optimum the paper's rule stops short of.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from .discretize import Discretizer
+from .errors import SubproblemError
+from .socp import Penalty, Subproblem
+
+
+@dataclass
+class PTRSettings:
+    w_nu: float = 1e4
+    w_tr: float = 1.0
+    eps_nu: float = 1e-6
+    eps_tr: float = 1e-3
+    max_iterations: int = 50
+    stop: str = "paper"                  # "paper" | "optimal"
+    rel_cost_tol: float = 1e-6
+    patience: int = 5
+    w_tr_factor: float = 0.5
+    w_tr_min: float = 1e-3
+    defect_tol: float = 1e-4
+    optimal_max_iterations: int = 300
+
+    @classmethod
+    def from_problem(cls, ptr: dict, **overrides: object) -> PTRSettings:
+        opt = ptr.get("optimal", {})
+        s = cls(w_nu=ptr["w_nu"], w_tr=ptr["w_tr"], eps_nu=ptr["eps_nu"], eps_tr=ptr["eps_tr"],
+                max_iterations=ptr["max_iterations"], stop=ptr["stop"],
+                rel_cost_tol=opt.get("rel_cost_tol", 1e-6), patience=opt.get("patience", 5),
+                w_tr_factor=opt.get("w_tr_factor", 0.5), w_tr_min=opt.get("w_tr_min", 1e-3),
+                defect_tol=opt.get("defect_tol", 1e-4), optimal_max_iterations=opt.get("max_iterations", 300))
+        for k, v in overrides.items():
+            if v is not None:
+                setattr(s, k, v)
+        return s
+
+
+@dataclass
+class IterationRecord:
+    """One PTR iteration (the console table and log.jsonl are generated from these fields)."""
+
+    iteration: int
+    cost: float            # J of the new iterate (for the rocket −m(t_f))
+    J_vc: float            # w_ν Σ‖ν‖₁
+    J_tr: float            # w_tr Σ ‖Δx‖² + ‖Δu‖²
+    vc: float              # Σ‖ν‖₁
+    dtr: float             # Σ ‖Δx‖² + ‖Δu‖²
+    max_defect: float      # max |x_{k+1} − F(x_k, u_k)| of the new iterate (nonlinear dynamics)
+    w_tr: float
+    status: str
+    ipm_iterations: int
+    t_discretize: float
+    t_write: float
+    t_solve: float
+    t_clarabel: float
+
+
+@dataclass
+class PTRResult:
+    X: np.ndarray
+    U: np.ndarray
+    converged: bool
+    iterations: int              # iterations to the stop of the chosen mode
+    paper_iterations: int        # iterations at which the paper's rule first held (-1: never)
+    status: str                  # "converged", "max_iterations", or the failing Clarabel status
+    records: list[IterationRecord] = field(default_factory=list)
+    X_paper: np.ndarray | None = None   # the iterate where the paper's rule first held
+    U_paper: np.ndarray | None = None
+    failed_iteration: int = -1
+
+    def log(self) -> list[dict]:
+        return [asdict(r) for r in self.records]
+
+
+GOOD_STATUS = ("Solved", "AlmostSolved")
+
+
+def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np.ndarray, U: np.ndarray,
+              settings: PTRSettings, on_iteration: Callable[[IterationRecord], None] | None = None,
+              on_failure: Callable[[Subproblem, int], None] | None = None) -> PTRResult:
+    """PTR from the reference (X, U) for the initial state x0."""
+    X, U = np.array(X, dtype=float), np.array(U, dtype=float)
+    w_tr = settings.w_tr
+    records: list[IterationRecord] = []
+    paper_it, X_paper, U_paper = -1, None, None
+    streak, last_cost = 0, None
+    limit = settings.max_iterations if settings.stop == "paper" else settings.optimal_max_iterations
+    status = "max_iterations"
+    for it in range(1, limit + 1):
+        t0 = time.perf_counter()
+        d = disc.discretize(X, U)
+        t1 = time.perf_counter()
+        sub.write(x0, d, Penalty.trust_region(w_tr, X, U), w_nu=settings.w_nu)
+        t2 = time.perf_counter()
+        sol = sub.solve()
+        t3 = time.perf_counter()
+        if sol.status not in GOOD_STATUS or not (np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))):
+            if on_failure is not None:
+                on_failure(sub, it)
+            return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it)
+        dtr = float(np.sum((sol.X - X) ** 2) + np.sum((sol.U - U) ** 2))
+        vc = float(np.abs(sol.nu).sum())
+        cost = problem.cost(sol.X, sol.U)
+        defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U)).max())
+        rec = IterationRecord(it, cost, settings.w_nu * vc, w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
+                              sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time)
+        records.append(rec)
+        if on_iteration is not None:
+            on_iteration(rec)
+        X, U = sol.X, sol.U
+        paper_ok = vc <= settings.eps_nu and dtr <= settings.eps_tr
+        if paper_ok and paper_it < 0:
+            paper_it, X_paper, U_paper = it, X.copy(), U.copy()
+            if settings.stop == "paper":
+                return PTRResult(X, U, True, it, it, "converged", records, X_paper, U_paper)
+        if settings.stop == "optimal":
+            if paper_it < 0 and it >= settings.max_iterations:
+                # the paper's rule did not hold within its own limit: a failure in either mode
+                return PTRResult(X, U, False, it, -1, "max_iterations", records)
+            if paper_it > 0:
+                improving = last_cost is None or abs(cost - last_cost) > settings.rel_cost_tol * abs(cost)
+                streak = 0 if improving or vc > settings.eps_nu else streak + 1
+                if streak >= settings.patience:
+                    return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
+                if defect > settings.defect_tol:
+                    # the step outran the linearization: tighten the trust region again
+                    w_tr = min(settings.w_tr, w_tr / settings.w_tr_factor**2)
+                    streak = 0
+                else:
+                    w_tr = max(settings.w_tr_min, w_tr * settings.w_tr_factor)
+        last_cost = cost
+    return PTRResult(X, U, False, limit, paper_it, status, records, X_paper, U_paper)
+
+
+def check_reference(X: np.ndarray, U: np.ndarray, K: int, nx: int, nu: int) -> None:
+    """Shapes and finiteness of an initial guess, before the solver sees it."""
+    if X.shape != (K, nx) or U.shape != (K, nu):
+        raise SubproblemError(f"initial guess must have X of shape ({K}, {nx}) and U of shape ({K}, {nu}), "
+                              f"got {X.shape} and {U.shape}")
+    if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
+        raise SubproblemError("initial guess contains non-finite values")
