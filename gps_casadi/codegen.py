@@ -119,7 +119,7 @@ def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
         return BuildResult(dict(functions), "vm", None, None, False, time.perf_counter() - t0, "")
     key = content_hash(functions, compiler_identity(cc), flags)
     short = key[:16]
-    root = cache or cache_root()
+    root = Path(cache) if cache is not None else cache_root()
     folder = root / f"{stem}-{short}"
     library = folder / f"lib{stem}_{short}.so"
     names = list(functions)

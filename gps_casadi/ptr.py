@@ -158,3 +158,78 @@ def check_reference(X: np.ndarray, U: np.ndarray, K: int, nx: int, nu: int) -> N
                               f"got {X.shape} and {U.shape}")
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise SubproblemError("initial guess contains non-finite values")
+
+
+# ---------------------------------------------------------------------------------------------
+# Batches: many initial states through the executor
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class BatchResult:
+    X: np.ndarray               # (n, K, nx)
+    U: np.ndarray               # (n, K, nu)
+    converged: np.ndarray       # (n,) bool
+    iterations: np.ndarray      # (n,) int
+    paper_iterations: np.ndarray
+    status: np.ndarray          # (n,) str
+    cost: np.ndarray            # (n,)
+    X_paper: np.ndarray         # iterate at the paper's rule (NaN where it never held)
+    U_paper: np.ndarray
+    records: list[list[dict]]
+    seconds: float
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"converged": self.converged, "iterations": self.iterations, "status": self.status,
+                "paper_iterations": self.paper_iterations, "cost": self.cost,
+                "X_paper": self.X_paper, "U_paper": self.U_paper}
+
+
+def _ptr_task(item: dict) -> dict:
+    """Worker side of :func:`solve_batch` (module level so that it pickles)."""
+    from .errors import GpsCasadiError
+    from .executor import context
+
+    ctx = context(item["problem_file"], item["overrides"])
+    settings = PTRSettings(**item["settings"])
+    failure_dir = item.get("failure_dir")
+
+    def on_failure(sub: Subproblem, it: int) -> None:
+        if failure_dir:
+            from pathlib import Path
+
+            Path(failure_dir).mkdir(parents=True, exist_ok=True)
+            sub.save(Path(failure_dir) / f"subproblem_{item['index']:05d}_it{it:03d}.json")
+
+    try:
+        check_reference(item["X"], item["U"], ctx.problem.K, ctx.problem.model.nx, ctx.problem.model.nu)
+        r = solve_ptr(ctx.problem, ctx.disc, ctx.sub, item["x0"], item["X"], item["U"], settings, on_failure=on_failure)
+    except GpsCasadiError as exc:
+        return {"index": item["index"], "X": item["X"], "U": item["U"], "converged": False, "iterations": 0,
+                "paper_iterations": -1, "status": f"error: {exc}", "records": [], "X_paper": None, "U_paper": None}
+    return {"index": item["index"], "X": r.X, "U": r.U, "converged": r.converged, "iterations": r.iterations,
+            "paper_iterations": r.paper_iterations, "status": r.status, "records": r.log(),
+            "X_paper": r.X_paper, "U_paper": r.U_paper}
+
+
+def solve_batch(problem, states: np.ndarray, guesses: list[tuple[np.ndarray, np.ndarray]], settings: PTRSettings,
+                executor, overrides: tuple = (), failure_dir: str | None = None,
+                progress: Callable[[int], None] | None = None) -> BatchResult:
+    """PTR from every initial state (rows of ``states``) with the given initial guesses."""
+    t0 = time.perf_counter()
+    items = [{"problem_file": str(problem.file), "overrides": overrides, "index": i, "x0": np.asarray(x0, float),
+              "X": g[0], "U": g[1], "settings": asdict(settings), "failure_dir": failure_dir}
+             for i, (x0, g) in enumerate(zip(states, guesses))]
+    res = executor.map(_ptr_task, items, progress)
+    n, K, nx, nu = len(res), problem.K, problem.model.nx, problem.model.nu
+    nan = np.full((K, nx), np.nan), np.full((K, nu), np.nan)
+    X = np.stack([r["X"] for r in res]) if n else np.zeros((0, K, nx))
+    U = np.stack([r["U"] for r in res]) if n else np.zeros((0, K, nu))
+    Xp = np.stack([r["X_paper"] if r["X_paper"] is not None else nan[0] for r in res]) if n else X.copy()
+    Up = np.stack([r["U_paper"] if r["U_paper"] is not None else nan[1] for r in res]) if n else U.copy()
+    cost = np.array([problem.cost(x, u) for x, u in zip(X, U)])
+    return BatchResult(X, U, np.array([r["converged"] for r in res], dtype=bool),
+                       np.array([r["iterations"] for r in res], dtype=int),
+                       np.array([r["paper_iterations"] for r in res], dtype=int),
+                       np.array([r["status"] for r in res]), cost, Xp, Up,
+                       [r["records"] for r in res], time.perf_counter() - t0)

@@ -151,6 +151,8 @@ GPS_SCHEMA = {
     "max_iterations": (integer(1), 8),
     "min_iterations": (integer(1), 1),
     "mode": (choice("paper", "optimal"), "paper"),
+    "optimal_steps": (integer(0), 3),
+    "optimal_w_tr": (positive, 1e-2),
     "seed": (integer(0), 0),
 }
 TOP_SCHEMA = {

@@ -1,0 +1,139 @@
+"""One executor interface for independent problems: a local process pool, or a Dask cluster.
+
+``make_executor(workers, scheduler)`` returns an object with ``map(fn, items, progress)`` that
+preserves order; ``fn`` must be a module-level function. Nothing else in the code knows which
+executor runs the work. Each worker process builds its problem context (spec, compiled
+discretizer from the cache, subproblem structure) once, in :func:`context`.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from typing import Any
+
+_CONTEXTS: dict[tuple, Any] = {}
+
+
+@dataclass
+class Context:
+    problem: Any
+    disc: Any
+    sub: Any
+
+
+def context(problem_file: str, overrides: tuple = ()) -> Context:
+    """The per-process problem context, built once per (file, overrides)."""
+    key = (problem_file, overrides)
+    if key not in _CONTEXTS:
+        from .discretize import load_discretizer
+        from .socp import Subproblem
+        from .spec import load_problem
+
+        problem = load_problem(problem_file)
+        for path, value in overrides:
+            d = problem.settings
+            for p in path[:-1]:
+                d = d[p]
+            d[path[-1]] = value
+        disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+        _CONTEXTS[key] = Context(problem, disc, Subproblem(problem, disc.sym))
+    return _CONTEXTS[key]
+
+
+def _init_worker() -> None:
+    # One thread per worker: the pool already uses every core.
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:  # pragma: no cover
+        pass
+
+
+class SerialExecutor:
+    """Runs everything in this process (workers = 1): simplest to debug and profile."""
+
+    workers = 1
+
+    def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
+        out = []
+        for it in items:
+            out.append(fn(it))
+            if progress:
+                progress(1)
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+class LocalExecutor:
+    """A process pool over all cores (spawned processes: safe with torch and loaded C libraries)."""
+
+    def __init__(self, workers: int = 0):
+        self.workers = workers or os.cpu_count() or 1
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+
+    def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
+        futures = [self.pool.submit(_run_chunk, fn, list(chunk)) for chunk in _chunks(items, self.workers)]
+        out: list = []
+        for f in futures:
+            res = f.result()
+            out.extend(res)
+            if progress:
+                progress(len(res))
+        return out
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+class DaskExecutor:
+    """A Dask distributed cluster at ``address`` (``tcp://host:port``), or a given Client."""
+
+    def __init__(self, address: str | None = None, client: Any = None):
+        try:
+            from distributed import Client
+        except ImportError as exc:  # pragma: no cover
+            from .errors import InputError
+
+            raise InputError("the Dask executor needs the optional extra: pip install 'gps-casadi[dask]'") from exc
+        self.client = client or Client(address)
+        self.workers = max(1, sum(self.client.nthreads().values()))
+
+    def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
+        chunks = [list(c) for c in _chunks(items, self.workers)]
+        futures = self.client.map(_run_chunk, [fn] * len(chunks), chunks, pure=False)
+        out: list = []
+        for f in futures:
+            res = f.result()
+            out.extend(res)
+            if progress:
+                progress(len(res))
+        return out
+
+    def close(self) -> None:
+        pass
+
+
+def _run_chunk(fn: Callable, chunk: list) -> list:
+    return [fn(it) for it in chunk]
+
+
+def _chunks(items: Sequence, workers: int) -> Iterable[Sequence]:
+    """Small chunks (about 8 per worker) balance load while amortizing the inter-process call."""
+    n = len(items)
+    size = max(1, min(16, n // (8 * max(1, workers)) or 1))
+    for i in range(0, n, size):
+        yield items[i:i + size]
+
+
+def make_executor(workers: int = 0, scheduler: str | None = None) -> SerialExecutor | LocalExecutor | DaskExecutor:
+    if scheduler:
+        return DaskExecutor(scheduler)
+    n = workers or os.cpu_count() or 1
+    return SerialExecutor() if n == 1 else LocalExecutor(n)

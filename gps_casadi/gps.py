@@ -1,0 +1,284 @@
+"""Guided policy search via SCP (the paper's Algorithm 1).
+
+    initialize θ (Xavier)
+    while not converged:
+        reference (x̄, ū): straight-line at the first iteration, then the last update
+        linearize and discretize; trajectory update: one policy-penalized SCP step per trajectory
+            (paper eq. 15 with J_trp = w_trp ‖u_k − π_θ(x̄_k)‖², eq. 16; ū instead of π at first)
+        samples: S LQR-perturbed trajectories per trajectory through the linearized model (eq. 17)
+        policy update: fit π_θ to the samples (eq. 18)
+        validation: roll π_θ out through the nonlinear dynamics; stop when |ΔJ_val| < ε_J
+
+Trajectory updates, LQR and sampling run per trajectory in the executor's workers; every random
+draw is seeded by (seed, iteration, trajectory), so results do not depend on the executor or on
+an interruption. After every iteration a checkpoint is written atomically; ``resume`` continues
+from the last one and ends where an uninterrupted run would.
+
+Modes: ``paper`` (as above) and ``optimal``: after the policy-penalized step every trajectory
+takes ``optimal_steps`` plain PTR steps with a small trust-region weight, so the references, and
+the policy trained around them, approach the optimum rather than the plateau where the paper's
+PTR rule stops (DESIGN.md §7).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .evaluate import rollout_metrics
+from .initial import make_initializer
+from .lqr import linear_samples, lqr_gains, perturb_initial
+from .policy import Policy, fit, rollout, save_policy
+from .ptr import GOOD_STATUS, PTRSettings, solve_batch
+from .socp import Penalty
+from .spec import EULER_COLUMNS, Problem
+
+
+@dataclass
+class IterationLog:
+    iteration: int
+    n_trajectories: int
+    n_failed: int
+    n_samples: int
+    train_loss: float
+    val_cost: float
+    dJ: float
+    sigma_scale: float
+    t_update: float
+    t_train: float
+    t_validate: float
+    val_metrics: dict = field(default_factory=dict)
+
+
+def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """σ per state (state units) and σ of roll/pitch/yaw (radians) from ``gps.sigma``."""
+    model = problem.model
+    sig = problem.gps["sigma"]
+    s = np.zeros(model.nx)
+    for name, v in sig.items():
+        if name in model.state_names:
+            s[model.state_index(name)] = float(v)
+    e = np.deg2rad([float(sig.get(n, 0.0)) for n in EULER_COLUMNS])
+    return s, e
+
+
+def lqr_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cfg = problem.gps["lqr"]
+    q = np.full(problem.model.nx, cfg["Q"])
+    for s in cfg["skip_states"]:
+        q[problem.model.state_index(s)] = 0.0
+    Q = np.diag(q)
+    return Q, np.eye(problem.model.nu) * cfg["R"], Q * cfg["Q_f_factor"]
+
+
+def _update_task(item: dict) -> dict:
+    """One trajectory: a policy-penalized SCP step, then LQR gains and S perturbed samples."""
+    from .executor import context
+
+    ctx = context(item["problem_file"], item["overrides"])
+    p, disc, sub = ctx.problem, ctx.disc, ctx.sub
+    X, U, x0 = item["X"], item["U"], item["x0"]
+    d = disc.discretize(X, U)
+    sub.write(x0, d, Penalty.policy(item["w_trp"], X, item["U_target"]), w_nu=item["w_nu"])
+    sol = sub.solve()
+    if sol.status not in GOOD_STATUS:
+        return {"index": item["index"], "ok": False, "status": sol.status, "X": X, "U": U,
+                "Xs": np.zeros((0, p.K, p.model.nx)), "Us": np.zeros((0, p.K, p.model.nu))}
+    Xh, Uh, nuh = sol.X, sol.U, sol.nu
+    Q, R, Qf = item["lqr"]
+    gains = lqr_gains(d.A, d.B, Q, R, Qf)
+    rng = np.random.default_rng([item["seed"], item["iteration"], item["index"]])
+    X0s = perturb_initial(x0, item["sigma"], item["sigma_euler"], p.model.quaternion_slice, item["S"], rng)
+    Xs, Us = linear_samples(Xh, Uh, nuh, d.A, d.B, d.z, gains, X0s)
+    Xs = np.concatenate([Xh[None], Xs])  # the updated trajectory itself is a sample too
+    Us = np.concatenate([Uh[None], Us])
+    for _ in range(item["optimal_steps"]):
+        d2 = disc.discretize(Xh, Uh)
+        sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh), w_nu=item["w_nu"])
+        s2 = sub.solve()
+        if s2.status not in GOOD_STATUS:
+            break
+        Xh, Uh = s2.X, s2.U
+    return {"index": item["index"], "ok": True, "status": sol.status, "X": Xh, "U": Uh, "Xs": Xs, "Us": Us,
+            "vc": float(np.abs(nuh).sum())}
+
+
+def _atomic_torch_save(obj: object, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}-")
+    os.close(fd)
+    try:
+        torch.save(obj, tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _atomic_npz(path: Path, **arrays: np.ndarray) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **arrays)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+@dataclass
+class GPSState:
+    iteration: int                 # completed iterations
+    X: np.ndarray                  # references (N, K, nx)
+    U: np.ndarray
+    logs: list[dict]
+    val_costs: list[float]
+    stopped: bool = False
+
+
+class GPSRun:
+    """A GPS run in a run directory (DESIGN.md §4): datasets, checkpoints, policy, logs."""
+
+    def __init__(self, problem: Problem, run_dir: Path, executor, overrides: tuple = (),
+                 say: Callable[[str], None] = print, progress=None):
+        self.p = problem
+        self.dir = Path(run_dir)
+        self.ex = executor
+        self.overrides = overrides
+        self.say = say
+        self.progress = progress  # factory: progress(description, total) -> advance(n)
+        g = problem.gps
+        self.g = g
+        model = problem.model
+        torch.manual_seed(g["seed"])
+        self.policy = Policy(model.nx, model.nu, g["network"]["hidden"], g["network"]["activation"])
+        self.opt = torch.optim.Adam(self.policy.parameters(), lr=g["train"]["lr"])
+        (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        from .discretize import load_discretizer
+
+        self.disc, _ = load_discretizer(model, problem.t_f, problem.K, problem.substeps)
+
+    # -- data sets ---------------------------------------------------------------------------
+    def datasets(self) -> dict[str, np.ndarray]:
+        """Training states on which straight-line PTR converges (the paper: 707 of 729)."""
+        path = self.dir / "datasets.npz"
+        if path.is_file():
+            with np.load(path) as f:
+                return {k: f[k] for k in f.files}
+        p = self.p
+        train = p.sets["train"].states
+        init = make_initializer(p, "straight-line")
+        settings = PTRSettings.from_problem(p.ptr, stop="paper")
+        adv = self.progress("straight-line PTR on the training grid", len(train)) if self.progress else None
+        res = solve_batch(p, train, [init.guess(x) for x in train], settings, self.ex, self.overrides, progress=adv)
+        keep = res.converged
+        self.say(f"training grid: straight-line PTR converged on {keep.sum()} of {keep.size} states "
+                 f"({(~keep).sum()} removed; the paper removed 22 of 729) in {res.seconds:.1f} s")
+        data = {"train_all": train, "train_converged": keep, "train": train[keep],
+                "train_ptr_X": res.X[keep], "train_ptr_U": res.U[keep], "train_ptr_iterations": res.iterations,
+                "validation": p.sets["validation"].states, "test": p.sets["test"].states}
+        _atomic_npz(path, **data)
+        return data
+
+    # -- checkpoints -------------------------------------------------------------------------
+    def _ckpt_path(self, it: int) -> Path:
+        return self.dir / "checkpoints" / f"iter_{it:03d}.pt"
+
+    def save_checkpoint(self, st: GPSState) -> None:
+        obj = {"iteration": st.iteration, "X": torch.as_tensor(st.X), "U": torch.as_tensor(st.U),
+               "logs": json.dumps(st.logs), "val_costs": list(st.val_costs), "stopped": st.stopped,
+               "policy": self.policy.state_dict(), "optimizer": self.opt.state_dict()}
+        _atomic_torch_save(obj, self._ckpt_path(st.iteration))
+
+    def load_latest(self) -> GPSState | None:
+        ck = sorted((self.dir / "checkpoints").glob("iter_*.pt"))
+        if not ck:
+            return None
+        obj = torch.load(ck[-1], weights_only=True)
+        self.policy.load_state_dict(obj["policy"])
+        self.opt.load_state_dict(obj["optimizer"])
+        return GPSState(int(obj["iteration"]), obj["X"].numpy(), obj["U"].numpy(), json.loads(obj["logs"]),
+                        list(obj["val_costs"]), bool(obj["stopped"]))
+
+    # -- the loop ----------------------------------------------------------------------------
+    def run(self, resume: bool = False, stop_after: int | None = None,
+            on_iteration: Callable[[IterationLog], None] | None = None) -> GPSState:
+        p, g = self.p, self.g
+        data = self.datasets()
+        X0 = data["train"]
+        st = self.load_latest() if resume else None
+        if st is None:
+            init = make_initializer(p, "straight-line")
+            guesses = [init.guess(x) for x in X0]
+            st = GPSState(0, np.stack([a for a, _ in guesses]), np.stack([b for _, b in guesses]), [], [])
+        sig, sig_e = sigma_vectors(p)
+        lqr = lqr_weights(p)
+        optimal = g["mode"] == "optimal"
+        while not st.stopped and st.iteration < g["max_iterations"]:
+            it = st.iteration  # 0-based index of the iteration being run
+            scale = g["sigma_decay"] ** it
+            t0 = time.perf_counter()
+            U_target = st.U if it == 0 else np.stack([self.policy(x) for x in st.X])
+            items = [{"problem_file": str(p.file), "overrides": self.overrides, "index": i, "x0": X0[i],
+                      "X": st.X[i], "U": st.U[i], "U_target": U_target[i], "w_trp": g["w_trp"],
+                      "w_nu": p.ptr["w_nu"], "lqr": lqr, "sigma": sig * scale, "sigma_euler": sig_e * scale,
+                      "S": g["samples"], "seed": g["seed"], "iteration": it,
+                      "optimal_steps": g.get("optimal_steps", 3) if optimal else 0,
+                      "optimal_w_tr": g.get("optimal_w_tr", 1e-2)} for i in range(len(X0))]
+            adv = self.progress(f"GPS {it + 1}: trajectory update + samples", len(items)) if self.progress else None
+            res = self.ex.map(_update_task, items, adv)
+            t_update = time.perf_counter() - t0
+            st.X = np.stack([r["X"] for r in res])
+            st.U = np.stack([r["U"] for r in res])
+            Xs = np.concatenate([r["Xs"] for r in res])
+            Us = np.concatenate([r["Us"] for r in res])
+            n_failed = sum(not r["ok"] for r in res)
+            _atomic_npz(self.dir / "checkpoints" / f"samples_{it:03d}.npz", X=Xs, U=Us)
+            # -- policy update
+            t1 = time.perf_counter()
+            xs, us = self._training_data(it)
+            if it == 0:
+                self.policy.set_normalization(xs, us)
+            tr = g["train"]
+            fr = fit(self.policy, self.opt, xs, us, tr["steps"], tr["batch"], tr["lr"], tr["lr_final"],
+                     seed=g["seed"] * 1000 + it)
+            t_train = time.perf_counter() - t1
+            # -- validation: rollouts through the nonlinear dynamics
+            t2 = time.perf_counter()
+            Xv, Uv = rollout(self.policy, p, self.disc, data["validation"])
+            vm = rollout_metrics(p, Xv, Uv)
+            t_val = time.perf_counter() - t2
+            J = vm["cost"]
+            dJ = float("nan") if not st.val_costs else J - st.val_costs[-1]
+            st.val_costs.append(J)
+            log = IterationLog(it + 1, len(X0), n_failed, xs.shape[0], fr.loss_last, J, dJ, scale,
+                               t_update, t_train, t_val, vm)
+            st.logs.append(asdict(log))
+            st.iteration = it + 1
+            if st.iteration >= g["min_iterations"] and abs(dJ) < g["eps_J"]:
+                st.stopped = True
+            self.save_checkpoint(st)
+            with open(self.dir / "log.jsonl", "a") as fh:
+                fh.write(json.dumps(asdict(log)) + "\n")
+            if on_iteration:
+                on_iteration(log)
+            if stop_after is not None and st.iteration >= stop_after:
+                break
+        save_policy(self.policy, self.dir / "policy.pt", {"problem": str(p.file), "iterations": st.iteration})
+        return st
+
+    def _training_data(self, it: int) -> tuple[np.ndarray, np.ndarray]:
+        """(x, u) pairs of the samples: this iteration's (``latest``) or all so far (``all``)."""
+        its = [it] if self.g["train"]["samples_from"] == "latest" else list(range(it + 1))
+        xs, us = [], []
+        for j in its:
+            with np.load(self.dir / "checkpoints" / f"samples_{j:03d}.npz") as f:
+                xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
+                us.append(f["U"].reshape(-1, f["U"].shape[-1]))
+        return np.concatenate(xs), np.concatenate(us)

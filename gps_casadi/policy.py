@@ -1,0 +1,174 @@
+"""The neural-network policy π_θ(x) and its supervised fit (paper eq. 18).
+
+An MLP (hidden layers of 50 with ReLU, Xavier-initialized, as in the paper) between fixed input
+and output normalizations. The fit minimizes the mean squared error of normalized inputs,
+Σ ‖u − π_θ(x)‖² over the samples, with Adam and a learning rate decaying geometrically from
+``lr`` to ``lr_final``; it is deterministic under a seed. ``policy.pt`` holds plain tensors and
+dicts only, so it loads with ``torch.load(..., weights_only=True)``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .errors import InputError
+
+
+class Policy(nn.Module):
+    """u = σ_u · MLP((x − μ_x) / σ_x) + μ_u."""
+
+    def __init__(self, nx: int, nu: int, hidden: list[int], activation: str = "relu"):
+        super().__init__()
+        self.nx, self.nu, self.hidden, self.activation = nx, nu, list(hidden), activation
+        act = {"relu": nn.ReLU, "tanh": nn.Tanh}[activation]
+        layers: list[nn.Module] = []
+        width = nx
+        for h in hidden:
+            layers += [nn.Linear(width, h), act()]
+            width = h
+        layers.append(nn.Linear(width, nu))
+        self.net = nn.Sequential(*layers)
+        for m in self.net:
+            if isinstance(m, nn.Linear):
+                nn.init.xavier_uniform_(m.weight)
+                nn.init.zeros_(m.bias)
+        self.register_buffer("x_mean", torch.zeros(nx, dtype=torch.float64))
+        self.register_buffer("x_std", torch.ones(nx, dtype=torch.float64))
+        self.register_buffer("u_mean", torch.zeros(nu, dtype=torch.float64))
+        self.register_buffer("u_std", torch.ones(nu, dtype=torch.float64))
+        self.double()
+
+    def set_normalization(self, x: np.ndarray, u: np.ndarray) -> None:
+        """Mean and std of the training data; constant components get std 1 (no blow-up)."""
+        for name, arr in (("x", x), ("u", u)):
+            mean, std = arr.mean(axis=0), arr.std(axis=0)
+            std = np.where(std < 1e-8, 1.0, std)
+            getattr(self, f"{name}_mean").copy_(torch.as_tensor(mean))
+            getattr(self, f"{name}_std").copy_(torch.as_tensor(std))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net((x - self.x_mean) / self.x_std) * self.u_std + self.u_mean
+
+    def normalized(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net((x - self.x_mean) / self.x_std)
+
+    def __call__(self, x):  # numpy in, numpy out; tensors pass through
+        if isinstance(x, np.ndarray):
+            with torch.no_grad():
+                return super().__call__(torch.as_tensor(x, dtype=torch.float64)).numpy()
+        return super().__call__(x)
+
+    def to_file(self) -> dict:
+        return {"format": "gps-casadi policy v1", "nx": self.nx, "nu": self.nu, "hidden": self.hidden,
+                "activation": self.activation, "state_dict": self.state_dict()}
+
+    @classmethod
+    def from_file(cls, data: dict) -> Policy:
+        pol = cls(int(data["nx"]), int(data["nu"]), list(data["hidden"]), str(data["activation"]))
+        pol.load_state_dict(data["state_dict"])
+        return pol
+
+
+def save_policy(policy: Policy, path: str | Path, extra: dict | None = None) -> None:
+    import os
+    import tempfile
+
+    path = Path(path)
+    data = policy.to_file()
+    if extra:
+        data.update(extra)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".policy-", suffix=".pt")
+    os.close(fd)
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+
+
+def load_policy(path: str | Path) -> tuple[Policy, dict]:
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: no policy file (a run directory holds policy.pt after `gps-casadi run`)")
+    data = torch.load(path, weights_only=True)
+    return Policy.from_file(data), data
+
+
+@dataclass
+class FitResult:
+    loss_first: float
+    loss_last: float
+    steps: int
+    seconds: float
+
+
+def fit(policy: Policy, optimizer: torch.optim.Optimizer, x: np.ndarray, u: np.ndarray, steps: int, batch: int,
+        lr: float, lr_final: float, seed: int) -> FitResult:
+    """Adam on the normalized MSE; the learning rate decays geometrically lr → lr_final."""
+    import time
+
+    t0 = time.perf_counter()
+    gen = torch.Generator().manual_seed(seed)
+    X = torch.as_tensor(x, dtype=torch.float64)
+    Y = (torch.as_tensor(u, dtype=torch.float64) - policy.u_mean) / policy.u_std
+    n = X.shape[0]
+    decay = (lr_final / lr) ** (1.0 / max(steps - 1, 1))
+    losses = []
+    for step in range(steps):
+        for g in optimizer.param_groups:
+            g["lr"] = lr * decay**step
+        idx = torch.randint(0, n, (min(batch, n),), generator=gen)
+        loss = torch.mean((policy.normalized(X[idx]) - Y[idx]) ** 2)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        if step < 50 or step >= steps - 200:
+            losses.append(loss.item())
+    first = float(np.mean(losses[: min(50, len(losses))]))
+    last = float(np.mean(losses[-min(200, len(losses)):]))
+    return FitResult(first, last, steps, time.perf_counter() - t0)
+
+
+def rollout(policy: Policy, problem, disc, X0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-loop rollouts through the nonlinear RK4 map: u_k = π(x_k), x_{k+1} = F(x_k, u_k).
+
+    The last node's input is π(x_{K-1}) too (it is part of the trajectory, not applied).
+    """
+    n, K, nx, nu = len(X0), problem.K, problem.model.nx, problem.model.nu
+    X = np.zeros((n, K, nx))
+    U = np.zeros((n, K, nu))
+    X[:, 0] = X0
+    for k in range(K):
+        U[:, k] = policy(X[:, k])
+        if k < K - 1:
+            for i in range(n):
+                X[i, k + 1] = disc.step(k, X[i, k], U[i, k])
+    return X, U
+
+
+class PolicyInitializer:
+    """Initial guesses from a trained policy: rollouts through the nonlinear dynamics."""
+
+    def __init__(self, problem, policy: Policy, name: str):
+        from .discretize import load_discretizer
+
+        self.problem = problem
+        self.policy = policy
+        self.name = name
+        self.disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+
+    @classmethod
+    def from_run(cls, problem, run_dir: str | Path) -> PolicyInitializer:
+        run = Path(run_dir)
+        if not run.is_dir():
+            raise InputError(f"--init {run_dir}: not straight-line, slerp, or a run directory")
+        policy, _ = load_policy(run / "policy.pt")
+        if policy.nx != problem.model.nx or policy.nu != problem.model.nu:
+            raise InputError(f"{run}/policy.pt: policy maps {policy.nx} -> {policy.nu}, the model has "
+                             f"nx = {problem.model.nx}, nu = {problem.model.nu}")
+        return cls(problem, policy, f"policy({run.name})")
+
+    def guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        X, U = rollout(self.policy, self.problem, self.disc, np.asarray(x0)[None, :])
+        return X[0], U[0]

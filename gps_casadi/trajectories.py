@@ -1,0 +1,53 @@
+"""The trajectory ``.npz`` format of DESIGN.md §4.
+
+``X`` (n, K, nx), ``U`` (n, K, nu), ``t`` (K,), ``state_names``, ``input_names``; solver outputs
+add ``converged`` (n,), ``iterations`` (n,), ``status`` (n,) and whatever else is passed.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InputError
+
+
+def save_trajectories(path: str | Path, problem, X: np.ndarray, U: np.ndarray, **extra: np.ndarray) -> Path:
+    """Write atomically (temporary file, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    data = {"X": X, "U": U, "t": problem.times, "state_names": np.array(problem.model.state_names),
+            "input_names": np.array(problem.model.input_names)}
+    data.update({k: np.asarray(v) for k, v in extra.items()})
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **data)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def load_trajectories(path: str | Path, problem=None) -> dict[str, np.ndarray]:
+    """Read a trajectory file; with ``problem``, check names and shapes against it."""
+    path = Path(path)
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            data = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not a readable .npz trajectory file ({exc})") from None
+    for key in ("X", "U", "t", "state_names", "input_names"):
+        if key not in data:
+            raise InputError(f"{path}: missing array {key!r}; a trajectory file holds X, U, t, state_names, input_names")
+    if problem is not None:
+        names = list(problem.model.state_names)
+        if list(data["state_names"]) != names:
+            raise InputError(f"{path}: state_names {list(data['state_names'])} do not match the model's {names}")
+        K = problem.K
+        if data["X"].ndim != 3 or data["X"].shape[1:] != (K, len(names)):
+            raise InputError(f"{path}: X must have shape (n, {K}, {len(names)}), got {data['X'].shape}")
+    return data
