@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -11,8 +12,6 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from .errors import InputError
-
-import sys
 
 out = Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else 160)
 
@@ -82,8 +81,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     log = out_path.with_suffix(".jsonl")
     with open(log, "w") as fh:
         for i, recs in enumerate(res.records):
-            for r in recs:
-                fh.write(json.dumps({"trajectory": i, **r}) + "\n")
+            fh.writelines(json.dumps({"trajectory": i, **r}) + "\n" for r in recs)
     if args.json:
         ok = res.converged
         out.print_json(json.dumps({"converged": int(ok.sum()), "n": int(ok.size),

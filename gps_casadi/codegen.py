@@ -95,10 +95,21 @@ def _generate(functions: dict[str, ca.Function], folder: Path, cname: str) -> Pa
 
 def _compile(cc: str, source: Path, library: Path, flags: tuple[str, ...]) -> None:
     cmd = [cc, *flags, str(source), "-o", str(library), "-lm"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
     if proc.returncode != 0:
         raise CompileError(f"compiling {source.name} failed (exit {proc.returncode}):\n  {' '.join(cmd)}\n"
                            f"{proc.stderr.strip()[:4000]}")
+
+
+def _remove_stale_builds(root: Path, stem: str, age_s: float = 3600.0) -> None:
+    """Temporary folders of builds killed more than an hour ago (a live build is younger)."""
+    now = time.time()
+    for d in root.glob(f".{stem}-*"):
+        try:
+            if d.is_dir() and now - d.stat().st_mtime > age_s:
+                shutil.rmtree(d, ignore_errors=True)
+        except OSError:
+            pass
 
 
 def _load(library: Path, names: list[str]) -> dict[str, ca.Function]:
@@ -126,6 +137,7 @@ def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
     if library.is_file():
         return BuildResult(_load(library, names), "compiled", folder, library, True, time.perf_counter() - t0, key)
     root.mkdir(parents=True, exist_ok=True)
+    _remove_stale_builds(root, stem)
     tmp = Path(tempfile.mkdtemp(prefix=f".{stem}-{short}-", dir=root))
     try:
         source = _generate(functions, tmp, f"{stem}_{short}")

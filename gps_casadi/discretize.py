@@ -245,7 +245,7 @@ class Discretizer:
 
 
 def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: bool = True,
-                     cache=None) -> tuple[Discretizer, "object"]:
+                     cache=None) -> tuple[Discretizer, object]:
     """Build the symbolic discretizer and, with ``compiled``, compile and load it (cached).
 
     Returns the :class:`Discretizer` and the :class:`~gps_casadi.codegen.BuildResult`.
@@ -260,9 +260,15 @@ def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: 
 
 
 def standalone_function(model: Model, t_f: float, K: int, substeps: int) -> ca.Function:
-    """``gps_discretize(t0, x, u) -> (x_next, A, B)`` with dense A, B, for standalone C."""
-    dt = t_f / (K - 1)
-    xn = rk4_step(model.f_function(), model.t, model.x, model.u, dt, substeps)
-    A = ca.densify(ca.jacobian(xn, model.x))
-    B = ca.densify(ca.jacobian(xn, model.u))
-    return ca.Function("gps_discretize", [model.t, model.x, model.u], [xn, A, B], ["t0", "x", "u"], ["x_next", "A", "B"])
+    """``gps_discretize(t0, x, u) -> (x_next, A, B)`` with dense A, B, for standalone C.
+
+    The same chained-substep kernel as the cached library, so the C stays small and quick to build.
+    """
+    interval, Ap, Bp = _interval(model, t_f / (K - 1), substeps)
+    t = ca.MX.sym("t0")
+    x = ca.MX.sym("x", model.nx)
+    u = ca.MX.sym("u", model.nu)
+    xn, A_nz, B_nz, _ = interval(t, x, u)
+    A = ca.densify(ca.MX(ca.Sparsity.triplet(model.nx, model.nx, Ap.rows.tolist(), Ap.cols.tolist()), A_nz))
+    B = ca.densify(ca.MX(ca.Sparsity.triplet(model.nx, model.nu, Bp.rows.tolist(), Bp.cols.tolist()), B_nz))
+    return ca.Function("gps_discretize", [t, x, u], [xn, A, B], ["t0", "x", "u"], ["x_next", "A", "B"])

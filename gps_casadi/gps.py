@@ -86,7 +86,7 @@ def _update_task(item: dict) -> dict:
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
     X, U, x0 = item["X"], item["U"], item["x0"]
     d = disc.discretize(X, U)
-    sub.write(x0, d, Penalty.policy(item["w_trp"], X, item["U_target"]), w_nu=item["w_nu"])
+    sub.write(x0, d, Penalty.policy(item["w_trp"], X, item["U_target"]), w_nu=item["w_nu"], fresh=True)
     sol = sub.solve()
     if sol.status not in GOOD_STATUS:
         return {"index": item["index"], "ok": False, "status": sol.status, "X": X, "U": U,

@@ -6,8 +6,9 @@
 - ``policy``: roll a trained policy out through the nonlinear dynamics (see gps_casadi.policy).
 
 The input guess is ``ptr.guess_input`` evaluated at every node of the state guess (for the
-rocket a hover-like thrust m |g| along body z): a zero thrust guess makes the linearized T_min
-row ``0 >= T_min`` and every subproblem infeasible, whatever the virtual control does.
+rocket a hover-like thrust m |g| along body z): at a zero thrust the linearization of the T_min
+constraint (∇‖T‖) does not exist, and a tiny thrust makes its linearized row nearly ``0 >= T_min``,
+infeasible whatever the virtual control does.
 """
 from __future__ import annotations
 

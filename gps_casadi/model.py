@@ -164,7 +164,7 @@ class Model:
 def resolve_where(where: Where, K: int) -> list[int]:
     """Node indices (0..K-1) where a constraint applies."""
     if isinstance(where, tuple):
-        return sorted(set(int(k) % K for k in where))
+        return sorted({int(k) % K for k in where})
     return {
         "all": list(range(K)),
         "all_but_last": list(range(K - 1)),
@@ -245,7 +245,10 @@ def _parse_groups(ck: _Checker, data: Any, key: str, start_syms: list) -> list[G
             if n in seen:
                 ck.add(path, f"name {n!r} is used twice")
             seen.add(n)
-        quat = bool(g.get("quaternion", False))
+        quat = g.get("quaternion", False)
+        if not isinstance(quat, bool):
+            ck.add(path + ("quaternion",), f"must be true or false, got {quat!r}")
+            quat = False
         if quat and size != 4:
             ck.add(path + ("quaternion",), f"a quaternion group must have size 4, got {size}")
         groups.append(Group(gname, start, tuple(names), str(g.get("unit", "-")), quat))
@@ -287,9 +290,11 @@ def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], overrid
         v = _numeric(value)
         if v is None or v.shape != params[name].shape:
             got = "not numeric" if v is None else f"shape {v.shape}"
-            msg = f"override must have shape {params[name].shape}, got {got}"
+            msg = f"override of {name!r} must have shape {params[name].shape}, got {got} ({value!r})"
             if override_loc is not None:
                 ck.issues.append(override_loc.issue(("parameters", name), msg))
+            else:
+                ck.add(("parameters", name), msg)
             continue
         params[name] = v * _to_radians(units[name])
     return params, units
@@ -411,7 +416,7 @@ def build_model(data: Any, loc: Located, path: Path, overrides: Mapping[str, Any
             continue
         e = ca.SX(e)
         if e.shape != (g.size, 1):
-            ck.add(p, f"dynamics.{g.name} must have length {g.size}, got shape {e.shape[0]}x{e.shape[1]}")
+            ck.add(p, f"must have length {g.size} (the size of state group {g.name!r}), got shape {e.shape[0]}x{e.shape[1]}")
             continue
         parts.append(e)
     f = ca.vertcat(*parts) if len(parts) == len(states) else None
@@ -445,7 +450,7 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
         ck.mapping(c, path, CONSTRAINT_KEYS[kind], tuple(k for k in CONSTRAINT_KEYS[kind] if k != "where"))
         where = _parse_where(ck, c.get("where"), path + ("where",))
 
-        def expr_of(key: str) -> Any:
+        def expr_of(key: str, c: dict = c, path: tuple = path) -> Any:
             if key not in c:
                 return None
             v = c[key]

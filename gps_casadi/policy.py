@@ -109,6 +109,9 @@ def fit(policy: Policy, optimizer: torch.optim.Optimizer, x: np.ndarray, u: np.n
     import time
 
     t0 = time.perf_counter()
+    # A 50-wide MLP gains nothing from intra-op threads, and on a loaded machine OpenMP's spinning
+    # threads make every step 10-50x slower; one thread is also bitwise reproducible.
+    torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(seed)
     X = torch.as_tensor(x, dtype=torch.float64)
     Y = (torch.as_tensor(u, dtype=torch.float64) - policy.u_mean) / policy.u_std

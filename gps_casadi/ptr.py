@@ -109,7 +109,7 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
         t0 = time.perf_counter()
         d = disc.discretize(X, U)
         t1 = time.perf_counter()
-        sub.write(x0, d, Penalty.trust_region(w_tr, X, U), w_nu=settings.w_nu)
+        sub.write(x0, d, Penalty.trust_region(w_tr, X, U), w_nu=settings.w_nu, fresh=(it == 1))
         t2 = time.perf_counter()
         sol = sub.solve()
         t3 = time.perf_counter()

@@ -371,8 +371,15 @@ class Subproblem:
         self._penalty_const = 0.0
         self.last_x0: np.ndarray | None = None
 
-    def write(self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None) -> None:
-        """Write one iteration's values (paper eqs. 9–16) into A.data, b, q and P.data."""
+    def write(self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None,
+              fresh: bool = False) -> None:
+        """Write one iteration's values (paper eqs. 9–16) into A.data, b, q and P.data.
+
+        ``fresh`` builds a new Clarabel solver instead of updating in place. Clarabel's ``update``
+        keeps the equilibration scaling computed at the first solve, so the first write of every
+        new trajectory is fresh: a trajectory's iterates then depend on its own history only, not
+        on what the same worker solved before (the local pool and Dask give identical results).
+        """
         st = self.st
         if w_nu is not None:
             self.w_nu = float(w_nu)
@@ -382,8 +389,12 @@ class Subproblem:
                           ("u target", penalty.u_target)):
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(np.atleast_1d(arr)))[0].tolist()
-                raise SubproblemError(f"non-finite value in {name} at index {bad}: the reference trajectory "
-                                      "left the region where the model is defined (check for mass <= 0 or NaN guesses)")
+                hint = ("the linearization of a non-convex constraint is undefined at the reference, e.g. "
+                        "norm_2(T) at a zero thrust: start from a guess with nonzero input"
+                        if name in ("C_k", "D_k", "r_k") else
+                        "the reference left the region where the model is defined (mass <= 0? NaN guess?)")
+                raise SubproblemError(f"non-finite value in {name} at index {bad}: {hint}")
+        self._check_dropped(x0)  # before anything is overwritten
         n_var_src = st.n_src
         a = (K - 1) * st.nnz_A_src
         b_ = a + (K - 1) * st.nnz_B_src
@@ -407,7 +418,6 @@ class Subproblem:
         b[st.nc_rows[has]] = -disc.r[has]
         b -= self.A_fixed @ self.x_fixed
         self.b = b
-        self._check_dropped(x0)
 
         # penalties: ½ zᵀ P z + qᵀ z  with  P = 2w on the diagonal, q = −2 w target
         free = st.x_index >= 0
@@ -419,10 +429,14 @@ class Subproblem:
         q[st.nu_pos.ravel()] += self.w_nu * st.nu_scale
         q[st.nu_neg.ravel()] += self.w_nu * st.nu_scale
         self.q = q
+        fixed = st.fixed_mask
+        # constant of the penalty: the free part from expanding the square, and the fixed entries'
+        # deviation from their targets (not variables, but part of the penalty's value)
         self._penalty_const = float(penalty.w_x * np.sum(penalty.x_target[free] ** 2)
+                                    + penalty.w_x * np.sum((xf[fixed] - penalty.x_target[fixed]) ** 2)
                                     + penalty.w_u * np.sum(penalty.u_target ** 2))
         self.last_x0 = np.array(x0, dtype=float)
-        if self.solver is None:
+        if self.solver is None or fresh:
             self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, st.cones, self.settings)
         else:
             self.solver.update(P=self.P.data, q=self.q, A=self.A.data, b=self.b)

@@ -17,7 +17,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .errors import SpecError, SpecIssue
+from .errors import InputError, SpecError, SpecIssue
 from .expr import ExprError, parse_expression
 from .model import Model, build_model
 from .yamlio import Located, load_yaml
@@ -158,7 +158,7 @@ GPS_SCHEMA = {
 TOP_SCHEMA = {
     "model": (optional_string, REQUIRED),
     "parameters": (anything, {}),
-    "horizon": ({"t_f": (positive, REQUIRED), "K": (integer(2), REQUIRED), "substeps": (integer(1), 5)}, REQUIRED),
+    "horizon": ({"t_f": (positive, REQUIRED), "K": (integer(2), REQUIRED), "substeps": (integer(1), 7)}, REQUIRED),
     "boundary": (anything, {}),
     "cost": (anything, REQUIRED),
     "ptr": (PTR_SCHEMA, {}),
@@ -284,18 +284,19 @@ def load_problem(path: str | Path) -> Problem:
         model = build_model(mdata, mloc, model_path, overrides, loc)
     except SpecError as exc:
         raise SpecError(issues + exc.issues) from None
-    if issues:
-        raise SpecError(issues)
+    # go on validating the rest of the file, so that one pass reports every issue
 
     final_fixed = _final_conditions(data.get("boundary"), model, loc, issues)
     cost_terminal, cost_running = _cost(data.get("cost"), model, loc, issues)
     problem = Problem(str(path), model, settings, final_fixed, cost_terminal, cost_running, raw=data)
-    if "horizon" in settings:
+    horizon = settings.get("horizon", {})
+    if isinstance(horizon.get("K"), int) and isinstance(horizon.get("t_f"), float):
         problem.sets = _state_sets(data.get("initial_states"), problem, loc, issues, path.parent)
-        for c in model.constraints + model.violations:  # type: ignore[operator]
-            if isinstance(c.where, tuple) and any(not -problem.K <= k < problem.K for k in c.where):
-                issues.append(SpecIssue(model.file, None, f"{c.name}.where",
-                                        f"node indices must lie in [0, K-1] = [0, {problem.K - 1}], got {list(c.where)}"))
+        for section, items in (("constraints", model.constraints), ("violations", model.violations)):
+            for c in items:
+                if isinstance(c.where, tuple) and any(not -problem.K <= k < problem.K for k in c.where):
+                    issues.append(mloc.issue((section, c.name, "where"), f"node indices must lie in [0, K-1] = "
+                                             f"[0, {problem.K - 1}] for K = {problem.K} ({path.name}), got {list(c.where)}"))
     _check_gps(settings, model, loc, issues)
     if issues:
         raise SpecError(issues)
@@ -421,7 +422,7 @@ def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssu
         if "csv" in spec:
             try:
                 sets[name] = StateSet(name, read_states_csv(base_dir / str(spec["csv"]), model))
-            except Exception as exc:  # InputError carries file:line already
+            except InputError as exc:  # carries the CSV's file:line already
                 issues.append(loc.issue(p + ("csv",), str(exc)))
             continue
         base = spec.get("base", {})

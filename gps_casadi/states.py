@@ -83,6 +83,7 @@ def read_states_csv(path: str | Path, model: Model) -> np.ndarray:
     if missing:
         raise InputError(f"{path}:1: missing column(s) {', '.join(missing)}")
     rows = []
+    linenos = []
     for lineno, rec in enumerate(reader, start=2):
         if not rec or all(not c.strip() for c in rec):
             continue
@@ -96,6 +97,7 @@ def read_states_csv(path: str | Path, model: Model) -> np.ndarray:
         if not np.all(np.isfinite(vals)):
             raise InputError(f"{path}:{lineno}: non-finite value in {rec}")
         rows.append(dict(zip(header, vals)))
+        linenos.append(lineno)
     if not rows:
         raise InputError(f"{path}: no states after the header")
     X = _rows_to_states(model, rows)
@@ -103,7 +105,7 @@ def read_states_csv(path: str | Path, model: Model) -> np.ndarray:
         nrm = np.linalg.norm(X[:, qs], axis=1)
         bad = np.flatnonzero(np.abs(nrm - 1) > 1e-6)
         if bad.size:
-            raise InputError(f"{path}:{bad[0] + 2}: quaternion norm must be 1, got {nrm[bad[0]]:.6g}")
+            raise InputError(f"{path}:{linenos[bad[0]]}: quaternion norm must be 1, got {nrm[bad[0]]:.6g}")
     return X
 
 

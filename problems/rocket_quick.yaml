@@ -7,7 +7,8 @@ parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0
 horizon:
   t_f: 5.0                     # [U_T] fixed final time
   K: 31                        # nodes t_k = k t_f / (K - 1)
-  substeps: 5                  # RK4 substeps per interval (5 is ~4e-11 from solve_ivp)
+  substeps: 7                  # RK4 substeps per interval: 7 keeps one interval within 1e-9 of
+                               # solve_ivp at flight-like states with 10 deg gimbal (5 reaches 2.7e-9)
 
 boundary:
   # Initial states come from the sets below (m(0) = m_wet is part of every set's base).

@@ -1,0 +1,65 @@
+"""Shared fixtures: a per-session compile cache, the repository root, the bundled problems and
+one compiled discretizer of the quick problem (built once per session)."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="session", autouse=True)
+def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A fresh GPS_CASADI_CACHE for the whole session (never the user's cache)."""
+    path = tmp_path_factory.mktemp("gps_casadi_cache")
+    old = os.environ.get("GPS_CASADI_CACHE")
+    os.environ["GPS_CASADI_CACHE"] = str(path)
+    yield path
+    if old is None:
+        os.environ.pop("GPS_CASADI_CACHE", None)
+    else:
+        os.environ["GPS_CASADI_CACHE"] = old
+
+
+@pytest.fixture(scope="session")
+def repo() -> Path:
+    return REPO
+
+
+@pytest.fixture(scope="session")
+def quick_problem_path(repo: Path) -> Path:
+    return repo / "problems" / "rocket_quick.yaml"
+
+
+@pytest.fixture(scope="session")
+def quick_problem(quick_problem_path: Path):
+    from gps_casadi.spec import load_problem
+
+    return load_problem(quick_problem_path)
+
+
+@pytest.fixture(scope="session")
+def rocket_problem(repo: Path):
+    from gps_casadi.spec import load_problem
+
+    return load_problem(repo / "problems" / "rocket.yaml")
+
+
+@pytest.fixture(scope="session")
+def compiled_disc(quick_problem, cache_dir):
+    """(Discretizer, BuildResult) of the quick problem, compiled into the session cache."""
+    from gps_casadi.discretize import load_discretizer
+
+    p = quick_problem
+    return load_discretizer(p.model, p.t_f, p.K, p.substeps)
+
+
+@pytest.fixture(scope="session")
+def vm_disc(quick_problem):
+    """(Discretizer, BuildResult) of the quick problem on CasADi's virtual machine."""
+    from gps_casadi.discretize import load_discretizer
+
+    p = quick_problem
+    return load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False)

@@ -1,0 +1,157 @@
+"""GPS room: LQR, samples, policy fit, resume and executors, on small sizes."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gps_casadi.discretize import load_discretizer
+from gps_casadi.executor import DaskExecutor, SerialExecutor
+from gps_casadi.gps import GPSRun
+from gps_casadi.initial import make_initializer
+from gps_casadi.lqr import linear_samples, lqr_gains, perturb_initial
+from gps_casadi.policy import Policy, fit, load_policy
+from gps_casadi.ptr import PTRSettings, solve_ptr
+from gps_casadi.socp import Subproblem
+from gps_casadi.spec import load_problem
+
+REPO = Path(__file__).resolve().parents[1]
+QUICK = REPO / "problems" / "rocket_quick.yaml"
+
+
+@pytest.fixture(scope="module")
+def solved():
+    """A converged PTR trajectory of the quick problem and its linearization."""
+    p = load_problem(QUICK)
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    sub = Subproblem(p, disc.sym)
+    x0 = p.sets["train"].states[0]
+    X, U = make_initializer(p, "straight-line").guess(x0)
+    r = solve_ptr(p, disc, sub, x0, X, U, PTRSettings.from_problem(p.ptr))
+    assert r.converged
+    d = disc.discretize(r.X, r.U)
+    return p, disc, r, d
+
+
+def test_lqr_gains_stabilize_the_linearized_model(solved):
+    p, _disc, _r, d = solved
+    A, B = d.A, d.B
+    Q = np.eye(p.model.nx)
+    Q[0, 0] = 0.0
+    gains = lqr_gains(A, B, Q, np.eye(p.model.nu), 10 * Q)
+    rng = np.random.default_rng(0)
+    e0 = rng.standard_normal((20, p.model.nx)) * 0.05
+    e0[:, 0] = 0.0
+    open_loop, closed = e0.copy(), e0.copy()
+    for k in range(p.K - 1):
+        open_loop = open_loop @ A[k].T
+        closed = closed @ (A[k] + B[k] @ gains[k]).T
+    # Closed-loop deviations of position, velocity and rates shrink; open-loop ones grow ~15x.
+    # (The quaternion's radial direction is an uncontrollable, marginally stable mode of
+    # q' = ½Ω(ω)q, so it is left out of the measure.)
+    idx = np.r_[1:7, 11:14]
+
+    def size(e: np.ndarray) -> float:
+        return float(np.linalg.norm(e[:, idx], axis=1).mean())
+
+    assert size(closed) < 0.8 * size(e0)
+    assert size(closed) < 0.1 * size(open_loop)
+
+
+def test_samples_at_zero_sigma_reproduce_the_reference(solved):
+    p, disc, r, d = solved
+    # one policy-penalized step gives (x̂, û, ν̂) that satisfy the linear model exactly
+    sub = Subproblem(p, disc.sym)
+    from gps_casadi.socp import Penalty
+
+    Xb, Ub = r.X, r.U
+    sub.write(Xb[0], d, Penalty.policy(10.0, Xb, Ub + 0.01))
+    sol = sub.solve()
+    gains = lqr_gains(d.A, d.B, np.eye(p.model.nx), np.eye(p.model.nu), 10 * np.eye(p.model.nx))
+    X0 = perturb_initial(Xb[0], np.zeros(p.model.nx), np.zeros(3), p.model.quaternion_slice, 4,
+                         np.random.default_rng(1))
+    Xs, Us = linear_samples(sol.X, sol.U, sol.nu, d.A, d.B, d.z, gains, X0)
+    np.testing.assert_allclose(Xs, np.broadcast_to(sol.X, Xs.shape), atol=1e-7)
+    np.testing.assert_allclose(Us, np.broadcast_to(sol.U, Us.shape), atol=1e-7)
+
+
+def test_attitude_noise_goes_on_euler_angles_and_stays_unit(solved):
+    p = solved[0]
+    x0 = p.sets["train"].states[0]
+    sig = np.zeros(p.model.nx)
+    X0 = perturb_initial(x0, sig, np.deg2rad([3.0, 3.0, 3.0]), p.model.quaternion_slice, 200, np.random.default_rng(2))
+    q = X0[:, p.model.quaternion_slice]
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
+    from gps_casadi.attitude import quat_to_euler
+
+    d = np.rad2deg(quat_to_euler(q) - quat_to_euler(x0[p.model.quaternion_slice]))
+    assert 2.0 < d.std(axis=0).mean() < 4.0  # ~3 degrees per axis
+    np.testing.assert_array_equal(X0[:, :7], np.broadcast_to(x0[:7], (200, 7)))
+
+
+def test_policy_fits_a_known_linear_map():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    W = rng.standard_normal((3, 5))
+    x = rng.standard_normal((4000, 5))
+    u = x @ W.T + np.array([1.0, -2.0, 0.5])
+    pol = Policy(5, 3, [50, 50, 50])
+    pol.set_normalization(x, u)
+    opt = torch.optim.Adam(pol.parameters(), lr=1e-3)
+    res = fit(pol, opt, x, u, steps=3000, batch=512, lr=3e-3, lr_final=1e-4, seed=0)
+    xt = rng.standard_normal((500, 5))
+    ut = xt @ W.T + np.array([1.0, -2.0, 0.5])
+    rel = np.sqrt(np.mean((pol(xt) - ut) ** 2, axis=0)) / ut.std(axis=0)
+    # a ReLU MLP approximates the plane piecewise: RMS error below 3% of the output's spread
+    assert res.loss_last < 2e-3 * res.loss_first
+    assert np.all(rel < 0.03), rel
+
+
+def test_fit_is_deterministic_under_a_seed():
+    rng = np.random.default_rng(0)
+    x, u = rng.standard_normal((1000, 4)), rng.standard_normal((1000, 2))
+    outs = []
+    for _ in range(2):
+        torch.manual_seed(3)
+        pol = Policy(4, 2, [16, 16])
+        pol.set_normalization(x, u)
+        fit(pol, torch.optim.Adam(pol.parameters()), x, u, 200, 64, 1e-3, 1e-4, seed=5)
+        outs.append(pol(x[:10]))
+    np.testing.assert_array_equal(outs[0], outs[1])
+
+
+def _policy_params(run_dir: Path) -> list[np.ndarray]:
+    pol, _data = load_policy(run_dir / "policy.pt")
+    return [v.numpy() for v in pol.state_dict().values()]
+
+
+def test_resume_after_interruption_gives_the_identical_policy(tmp_path):
+    p = load_problem(QUICK)
+    ex = SerialExecutor()
+    full = GPSRun(p, tmp_path / "full", ex, say=lambda s: None).run()
+    # "killed" after one iteration, then resumed by a new process-like object
+    GPSRun(p, tmp_path / "cut", ex, say=lambda s: None).run(stop_after=1)
+    assert len(list((tmp_path / "cut" / "checkpoints").glob("iter_*.pt"))) == 1
+    resumed = GPSRun(p, tmp_path / "cut", ex, say=lambda s: None).run(resume=True)
+    assert resumed.iteration == full.iteration
+    np.testing.assert_array_equal(resumed.X, full.X)
+    for a, b in zip(_policy_params(tmp_path / "full"), _policy_params(tmp_path / "cut")):
+        np.testing.assert_array_equal(a, b)
+    # policy.pt loads with weights_only=True and carries the architecture
+    data = torch.load(tmp_path / "full" / "policy.pt", weights_only=True)
+    assert data["hidden"] == [50, 50, 50] and data["nx"] == 14 and data["nu"] == 3
+
+
+def test_dask_and_local_executors_give_the_same_references(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    p = load_problem(QUICK)
+    p.settings["gps"]["max_iterations"] = 1
+    p.settings["gps"]["train"]["steps"] = 50
+    local = GPSRun(p, tmp_path / "local", SerialExecutor(), say=lambda s: None).run()
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
+            distributed.Client(cl) as client:
+        dask_state = GPSRun(p, tmp_path / "dask", DaskExecutor(client=client), say=lambda s: None).run()
+    np.testing.assert_array_equal(local.X, dask_state.X)
+    np.testing.assert_array_equal(local.U, dask_state.U)

@@ -1,0 +1,397 @@
+"""The convex subproblem (gps_casadi.socp): in-place updates, fixed sparsity, an independent
+cvxpy formulation of the same math, non-finite data, save/replay and dropped boundary rows.
+
+Fixtures ``quick_problem`` and ``compiled_disc`` come from tests/conftest.py (session scope, with
+a private GPS_CASADI_CACHE).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import clarabel
+import numpy as np
+import pytest
+
+from gps_casadi.errors import SubproblemError
+from gps_casadi.initial import make_initializer
+from gps_casadi.model import resolve_where
+from gps_casadi.socp import Penalty, Subproblem, clarabel_settings, load_saved
+
+# Tight but attainable tolerances for the oracle comparison (1e-11 makes Clarabel report
+# "AlmostSolved"/"optimal_inaccurate"); both solvers get the same ones.
+ORACLE_TOL = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def socp_disc(compiled_disc):
+    return compiled_disc[0]
+
+
+@pytest.fixture(scope="module")
+def socp_x0(quick_problem):
+    return quick_problem.sets["train"].states[0].copy()
+
+
+@pytest.fixture(scope="module")
+def socp_guess(quick_problem, socp_x0):
+    X, U = make_initializer(quick_problem, "straight-line").guess(socp_x0)
+    return X, U
+
+
+def _ptr_references(problem, disc, x0, X, U, n, settings=None):
+    """n PTR-like iterations with one Subproblem: [(X_ref, U_ref, Discretization, Penalty), ...]."""
+    sub = Subproblem(problem, disc.sym, settings=settings)
+    w_tr = float(problem.ptr["w_tr"])
+    out = []
+    for _ in range(n):
+        D = disc.discretize(X, U)
+        pen = Penalty.trust_region(w_tr, X, U)
+        out.append((X, U, D, pen))
+        sub.write(x0, D, pen)
+        sol = sub.solve()
+        assert sol.status == "Solved"
+        X, U = sol.X, sol.U
+    return out
+
+
+def _assert_same_data(a: Subproblem, b: Subproblem) -> None:
+    for name in ("P", "A"):
+        Ma, Mb = getattr(a, name), getattr(b, name)
+        assert Ma.shape == Mb.shape, name
+        np.testing.assert_array_equal(Ma.indptr, Mb.indptr, err_msg=f"{name}.indptr")
+        np.testing.assert_array_equal(Ma.indices, Mb.indices, err_msg=f"{name}.indices")
+        np.testing.assert_array_equal(Ma.data, Mb.data, err_msg=f"{name}.data")
+    np.testing.assert_array_equal(a.q, b.q, err_msg="q")
+    np.testing.assert_array_equal(a.b, b.b, err_msg="b")
+
+
+def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
+    """The subproblem written directly from the model and the Discretization (not from our A, b).
+
+    minimize   J(X, U) + w_ν Σ|ν| + w_x ‖X − X_t‖² + w_u ‖U − U_t‖²
+    subject to X_0 = x0, X_{K-1}[fixed] = final values,
+               X_{k+1} = A_k X_k + B_k U_k + z_k + ν_k,
+               linear / soc constraints at their nodes, C_k X_k + D_k U_k + r_k <= 0.
+    """
+    cp = pytest.importorskip("cvxpy")
+    m = problem.model
+    K, nx, nu = problem.K, m.nx, m.nu
+    X = cp.Variable((K, nx))
+    U = cp.Variable((K, nu))
+    V = cp.Variable((K - 1, nx))
+    cx, cu = problem.cost_running
+    obj = problem.cost_terminal @ X[K - 1] + cp.sum(X @ cx) + cp.sum(U @ cu)
+    obj = obj + w_nu * cp.sum(cp.abs(V))
+    obj = obj + pen.w_x * cp.sum_squares(X - pen.x_target) + pen.w_u * cp.sum_squares(U - pen.u_target)
+    cons = [X[0] == x0]
+    cons += [X[K - 1, j] == v for j, v in problem.final_fixed.items()]
+    A, B, z = D.A, D.B, D.z
+    for k in range(K - 1):
+        cons.append(X[k + 1] == A[k] @ X[k] + B[k] @ U[k] + z[k] + V[k])
+    C, Dm, r = D.C, D.D, D.r
+    r0 = 0
+    for c in m.constraints:
+        for k in resolve_where(c.where, K):
+            if c.kind == "linear":
+                cons.append(c.G_x @ X[k] + c.G_u @ U[k] + c.g_0 <= 0)
+            elif c.kind == "soc":
+                e = c.G_x @ X[k] + c.G_u @ U[k] + c.g_0       # [b; a]: ||a|| <= b
+                cons.append(cp.norm(e[1:], 2) <= e[0])
+            else:
+                sl = slice(r0, r0 + c.rows)
+                cons.append(C[k, sl] @ X[k] + Dm[k, sl] @ U[k] + r[k, sl] <= 0)
+        if c.kind == "nonconvex":
+            r0 += c.rows
+    prob = cp.Problem(cp.Minimize(obj), cons)
+    prob.solve(solver=cp.CLARABEL, **solver_opts)
+    return prob, X.value, U.value, V.value
+
+
+# ---------------------------------------------------------------------------------------------
+# in-place update == rebuild; fixed pattern
+# ---------------------------------------------------------------------------------------------
+
+
+def test_update_equals_rebuild(quick_problem, socp_disc, socp_x0, socp_guess):
+    """Three PTR-like iterations: the updated Subproblem holds exactly the data of a fresh one.
+
+    Equilibration is disabled here so that the solutions are comparable bit for bit: Clarabel's
+    in-place ``update`` re-applies the equilibration computed at the *first* write (see
+    test_update_with_equilibration_within_tolerance).
+    """
+    p = quick_problem
+    settings = lambda: clarabel_settings(equilibrate_enable=False)
+    sub = Subproblem(p, socp_disc.sym, settings=settings())
+    X, U = socp_guess
+    w_tr = float(p.ptr["w_tr"])
+    for it in range(3):
+        D = socp_disc.discretize(X, U)
+        pen = Penalty.trust_region(w_tr, X, U)
+        sub.write(socp_x0, D, pen)
+        sol = sub.solve()
+        fresh = Subproblem(p, socp_disc.sym, settings=settings())
+        fresh.write(socp_x0, D, pen)
+        ref = fresh.solve()
+        _assert_same_data(sub, fresh)
+        assert sol.status == ref.status == "Solved", it
+        np.testing.assert_allclose(sol.X, ref.X, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(sol.U, ref.U, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(sol.nu, ref.nu, rtol=0, atol=1e-8)
+        assert sol.objective == pytest.approx(ref.objective, rel=1e-10, abs=1e-10)
+        X, U = sol.X, sol.U
+
+
+def test_update_with_equilibration_within_tolerance(quick_problem, socp_disc, socp_x0, socp_guess):
+    """With the default settings (equilibration on) the data are still identical, and the
+    solutions agree to solver tolerance only (~sqrt(gap tolerance) in X, U for w_tr = 1)."""
+    p = quick_problem
+    sub = Subproblem(p, socp_disc.sym)
+    X, U = socp_guess
+    for it in range(3):
+        D = socp_disc.discretize(X, U)
+        pen = Penalty.trust_region(float(p.ptr["w_tr"]), X, U)
+        sub.write(socp_x0, D, pen)
+        sol = sub.solve()
+        fresh = Subproblem(p, socp_disc.sym)
+        fresh.write(socp_x0, D, pen)
+        ref = fresh.solve()
+        _assert_same_data(sub, fresh)
+        assert sol.status == ref.status
+        if it == 0:  # same data, same equilibration: identical
+            np.testing.assert_array_equal(sol.X, ref.X)
+            np.testing.assert_array_equal(sol.U, ref.U)
+        np.testing.assert_allclose(sol.X, ref.X, rtol=0, atol=1e-3)
+        np.testing.assert_allclose(sol.U, ref.U, rtol=0, atol=1e-3)
+        X, U = sol.X, sol.U
+
+
+def test_sparsity_pattern_never_changes(quick_problem, socp_disc, socp_x0, socp_guess):
+    p = quick_problem
+    sub = Subproblem(p, socp_disc.sym)
+    st = sub.st
+    A_indptr, A_indices = st.A.indptr.copy(), st.A.indices.copy()
+    P_indptr, P_indices = st.P.indptr.copy(), st.P.indices.copy()
+    nnz_A, nnz_P = st.A.nnz, st.P.nnz
+    # P is the diagonal over the free x entries and all u entries
+    assert nnz_P == int((st.x_index >= 0).sum()) + st.K * st.nu
+
+    def check():
+        assert sub.A.nnz == nnz_A and sub.P.nnz == nnz_P
+        np.testing.assert_array_equal(sub.A.indptr, A_indptr)
+        np.testing.assert_array_equal(sub.A.indices, A_indices)
+        np.testing.assert_array_equal(sub.P.indptr, P_indptr)
+        np.testing.assert_array_equal(sub.P.indices, P_indices)
+        assert sub.A.data.size == nnz_A and sub.P.data.size == nnz_P
+
+    X, U = socp_guess
+    for _ in range(3):
+        D = socp_disc.discretize(X, U)
+        sub.write(socp_x0, D, Penalty.trust_region(1.0, X, U))
+        check()
+        sol = sub.solve()
+        X, U = sol.X, sol.U
+    # structural entries of A_k that are exactly zero at this reference stay as explicit zeros
+    assert np.count_nonzero(sub.A.data == 0) > 0
+
+    # data with many exact zeros: A_k, B_k, C_k, D_k zeroed -> pattern and nnz unchanged
+    D = socp_disc.discretize(X, U)
+    Dz = dataclasses.replace(D, A_nz=np.where(np.arange(D.A_nz.shape[1]) % 2 == 0, 0.0, D.A_nz),
+                             B_nz=np.zeros_like(D.B_nz), C_nz=np.zeros_like(D.C_nz), D_nz=np.zeros_like(D.D_nz))
+    n_zero_before = np.count_nonzero(sub.A.data == 0)
+    sub.write(socp_x0, Dz, Penalty.trust_region(1.0, X, U))
+    check()
+    assert np.count_nonzero(sub.A.data == 0) > n_zero_before
+    sub.solve()  # Clarabel accepts the in-place update (any status)
+
+    # GPS penalty: the state weight is zero, its P entries stay as explicit zeros
+    sub.write(socp_x0, D, Penalty.policy(10.0, X, U))
+    check()
+    assert np.all(sub.P.data[st.P_x_pos] == 0.0) and np.all(sub.P.data[st.P_u_pos] == 20.0)
+    assert sub.solve().status == "Solved"
+
+
+# ---------------------------------------------------------------------------------------------
+# independent cvxpy oracle
+# ---------------------------------------------------------------------------------------------
+
+
+def _compare_with_oracle(problem, disc, x0, X_ref, U_ref, pen, label):
+    sub = Subproblem(problem, disc.sym, settings=clarabel_settings(**ORACLE_TOL))
+    D = disc.discretize(X_ref, U_ref)
+    w_nu = float(problem.ptr["w_nu"])
+    sub.write(x0, D, pen, w_nu=w_nu)
+    sol = sub.solve()
+    assert sol.status == "Solved", label
+    prob, Xo, Uo, Vo = cvxpy_oracle(problem, x0, D, pen, w_nu, **ORACLE_TOL)
+    assert prob.status == "optimal", (label, prob.status)
+    assert sol.objective == pytest.approx(prob.value, rel=1e-6), label
+    assert np.abs(sol.X - Xo).max() <= 1e-4, label
+    assert np.abs(sol.U - Uo).max() <= 1e-4, label
+    assert np.abs(sol.nu - Vo).max() <= 1e-4, label
+    # the objective is J + w_ν Σ|ν| + penalty at our own solution, too
+    J = problem.cost(sol.X, sol.U) + w_nu * np.abs(sol.nu).sum() + pen.value(sol.X, sol.U)
+    assert sol.objective == pytest.approx(J, rel=1e-6, abs=1e-6), label
+    return sol
+
+
+def test_oracle_straight_line_reference(quick_problem, socp_disc, socp_x0, socp_guess):
+    X, U = socp_guess
+    pen = Penalty.trust_region(float(quick_problem.ptr["w_tr"]), X, U)
+    sol = _compare_with_oracle(quick_problem, socp_disc, socp_x0, X, U, pen, "straight-line")
+    # the straight-line reference is dynamically infeasible: the virtual control is active
+    assert np.abs(sol.nu).sum() > 1e-3
+
+
+def test_oracle_after_two_ptr_iterations(quick_problem, socp_disc, socp_x0, socp_guess):
+    refs = _ptr_references(quick_problem, socp_disc, socp_x0, *socp_guess, n=3)
+    X, U = refs[2][0], refs[2][1]   # the reference after 2 iterations
+    pen = Penalty.trust_region(float(quick_problem.ptr["w_tr"]), X, U)
+    _compare_with_oracle(quick_problem, socp_disc, socp_x0, X, U, pen, "after 2 iterations")
+
+
+def test_oracle_gps_policy_penalty(quick_problem, socp_disc, socp_x0, socp_guess):
+    refs = _ptr_references(quick_problem, socp_disc, socp_x0, *socp_guess, n=3)
+    X, U = refs[2][0], refs[2][1]
+    rng = np.random.default_rng(0)
+    U_target = U + 0.05 * rng.standard_normal(U.shape)
+    pen = Penalty.policy(10.0, X, U_target)
+    assert pen.w_x == 0.0
+    _compare_with_oracle(quick_problem, socp_disc, socp_x0, X, U, pen, "gps policy")
+
+
+def test_oracle_reference_off_the_boundary_values(quick_problem, socp_disc, socp_x0):
+    """A reference built for another initial state: X_ref[0] != x0. The solutions agree; the
+    reported objective must still be J + w_ν Σ|ν| + w_tr (‖X − X̄‖² + ‖U − Ū‖²)."""
+    x_other = quick_problem.sets["train"].states[5]
+    X, U = make_initializer(quick_problem, "straight-line").guess(x_other)
+    assert np.abs(X[0] - socp_x0).max() > 0.1
+    pen = Penalty.trust_region(1.0, X, U)
+    _compare_with_oracle(quick_problem, socp_disc, socp_x0, X, U, pen, "reference off x0")
+
+
+# ---------------------------------------------------------------------------------------------
+# errors, save / replay
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("field", ["z", "A_nz", "B_nz", "D_nz", "r"])  # C_nz is empty for the rocket
+def test_non_finite_discretization_is_caught(quick_problem, socp_disc, socp_x0, socp_guess, field):
+    X, U = socp_guess
+    D = socp_disc.discretize(X, U)
+    bad = getattr(D, field).copy()
+    bad[3, min(1, bad.shape[1] - 1)] = np.nan if field != "r" else np.inf
+    Dbad = dataclasses.replace(D, **{field: bad})
+    sub = Subproblem(quick_problem, socp_disc.sym)
+    with pytest.raises(SubproblemError, match="non-finite"):
+        sub.write(socp_x0, Dbad, Penalty.trust_region(1.0, X, U))
+    assert sub.solver is None  # nothing reached Clarabel
+    with pytest.raises(SubproblemError):
+        sub.solve()
+
+
+def test_non_finite_x0_and_targets_are_caught(quick_problem, socp_disc, socp_x0, socp_guess):
+    X, U = socp_guess
+    D = socp_disc.discretize(X, U)
+    sub = Subproblem(quick_problem, socp_disc.sym)
+    x_bad = socp_x0.copy()
+    x_bad[2] = np.nan
+    with pytest.raises(SubproblemError, match="x_0"):
+        sub.write(x_bad, D, Penalty.trust_region(1.0, X, U))
+    U_bad = U.copy()
+    U_bad[4, 2] = np.nan
+    with pytest.raises(SubproblemError, match="u target"):
+        sub.write(socp_x0, D, Penalty.policy(10.0, X, U_bad))
+
+
+def test_zero_thrust_reference_is_caught(quick_problem, socp_disc, socp_x0, socp_guess):
+    """∂‖T‖/∂T is undefined at T = 0: the linearized thrust_min row is NaN and refused."""
+    X, U = socp_guess
+    D = socp_disc.discretize(X, np.zeros_like(U))
+    with pytest.raises(SubproblemError, match="non-finite"):
+        Subproblem(quick_problem, socp_disc.sym).write(socp_x0, D, Penalty.trust_region(1.0, X, U))
+
+
+def _replay(path):
+    P, q, A, b, cones, saved = load_saved(path)
+    s = clarabel.DefaultSettings()
+    for k, v in saved.items():
+        setattr(s, k, v)
+    s.verbose = False
+    return P, q, A, b, cones, clarabel.DefaultSolver(P, q, A, b, cones, s).solve()
+
+
+def test_save_and_replay(quick_problem, socp_disc, socp_x0, socp_guess, tmp_path):
+    p = quick_problem
+    X, U = socp_guess
+    sub = Subproblem(p, socp_disc.sym)
+    D = socp_disc.discretize(X, U)
+    sub.write(socp_x0, D, Penalty.trust_region(1.0, X, U))
+    sol = sub.solve()
+    path = sub.save(tmp_path / "sub.json")
+    data = json.loads(path.read_text())
+    assert {"P", "q", "A", "b", "cones", "settings"} <= set(data)
+    assert data["settings"]["presolve_enable"] is False
+    assert data["settings"]["input_sparse_dropzeros"] is False
+
+    P, q, A, b, cones, res = _replay(path)
+    # exact round trip of the data, explicit zeros included
+    for M, N in ((P, sub.P), (A, sub.A)):
+        assert M.shape == N.shape and M.nnz == N.nnz
+        np.testing.assert_array_equal(M.indptr, N.indptr)
+        np.testing.assert_array_equal(M.indices, N.indices)
+        np.testing.assert_array_equal(M.data, N.data)
+    np.testing.assert_array_equal(q, sub.q)
+    np.testing.assert_array_equal(b, sub.b)
+    assert [type(c).__name__ for c in cones] == [type(c).__name__ for c in sub.st.cones]
+    assert [c.dim for c in cones] == [c.dim for c in sub.st.cones]
+    assert str(res.status) == sol.status == "Solved"
+    z = np.asarray(res.x)
+    st = sub.st
+    np.testing.assert_allclose(z[st.u_index], sol.U, rtol=0, atol=1e-8)
+    free = st.x_index >= 0
+    np.testing.assert_allclose(z[st.x_index[free]], sol.X[free], rtol=0, atol=1e-8)
+    assert float(res.obj_val) + sub._penalty_const == pytest.approx(sol.objective, rel=1e-10)
+
+    # after in-place updates the saved file replays the *current* data: same as a fresh build
+    X2, U2 = sol.X, sol.U
+    D2 = socp_disc.discretize(X2, U2)
+    sub.write(socp_x0, D2, Penalty.trust_region(1.0, X2, U2))
+    sol2 = sub.solve()
+    path2 = sub.save(tmp_path / "sub2.json")
+    fresh = Subproblem(p, socp_disc.sym)
+    fresh.write(socp_x0, D2, Penalty.trust_region(1.0, X2, U2))
+    ref = fresh.solve()
+    *_, res2 = _replay(path2)
+    z2 = np.asarray(res2.x)
+    np.testing.assert_allclose(z2[st.u_index], ref.U, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(z2[st.u_index], sol2.U, rtol=0, atol=1e-3)
+
+
+@pytest.mark.parametrize("name, change", [
+    ("mass_min", {0: 0.9}),                  # m0 below m_dry
+    ("omega_max", {11: 2.0}),                # wx above omega_max = 60 deg/U_T
+    ("tilt", {7: np.cos(np.deg2rad(50.0)), 8: np.sin(np.deg2rad(50.0)), 9: 0.0, 10: 0.0}),  # 100° roll
+    ("glide_slope", {3: -0.5}),              # below the ground at node 0
+])
+def test_dropped_constraint_violated_by_x0(quick_problem, socp_disc, socp_x0, name, change):
+    """Constraints at node 0 have no free variable (x0 is fixed) and are checked on write."""
+    p = quick_problem
+    sub = Subproblem(p, socp_disc.sym)
+    assert (name, 0) in sub.st.dropped
+    x0 = socp_x0.copy()
+    for j, v in change.items():
+        x0[j] = v
+    X, U = make_initializer(p, "straight-line").guess(x0)
+    D = socp_disc.discretize(X, U)
+    with pytest.raises(SubproblemError, match=name) as exc:
+        sub.write(x0, D, Penalty.trust_region(1.0, X, U))
+    assert "initial" in str(exc.value)
+    # the nominal x0 is fine
+    X, U = make_initializer(p, "straight-line").guess(socp_x0)
+    sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
