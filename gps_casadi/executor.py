@@ -76,6 +76,10 @@ class LocalExecutor:
 
     def __init__(self, workers: int = 0):
         self.workers = workers or os.cpu_count() or 1
+        # Children inherit the environment before any library starts its thread pools: one
+        # thread each (BLAS, OpenMP), since the pool already occupies every core.
+        for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+            os.environ.setdefault(var, "1")
         self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:

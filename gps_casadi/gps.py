@@ -246,7 +246,8 @@ class GPSRun:
             if it == 0:
                 self.policy.set_normalization(xs, us)
             tr = g["train"]
-            fr = fit(self.policy, self.opt, xs, us, tr["steps"], tr["batch"], tr["lr"], tr["lr_final"],
+            steps = tr["steps"] if isinstance(tr["steps"], int) else tr["steps"][min(it, len(tr["steps"]) - 1)]
+            fr = fit(self.policy, self.opt, xs, us, steps, tr["batch"], tr["lr"], tr["lr_final"],
                      seed=g["seed"] * 1000 + it)
             t_train = time.perf_counter() - t1
             # -- validation: rollouts through the nonlinear dynamics

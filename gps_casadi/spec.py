@@ -100,6 +100,13 @@ def int_list(x: Any) -> list[int]:
     return [integer(1)(v) for v in x]
 
 
+def steps_schedule(x: Any) -> int | list[int]:
+    """An integer, or a list of integers per GPS iteration (the last one repeats)."""
+    if isinstance(x, list):
+        return int_list(x)
+    return integer(1)(x)
+
+
 def string_list(x: Any) -> list[str]:
     if not isinstance(x, list) or not all(isinstance(v, str) for v in x):
         raise _Bad(f"must be a list of names, got {x!r}")
@@ -146,7 +153,7 @@ GPS_SCHEMA = {
              "skip_states": (string_list, [])}, {}),
     "network": ({"hidden": (int_list, [50, 50, 50]), "activation": (choice("relu", "tanh"), "relu")}, {}),
     "train": ({"batch": (integer(1), 512), "lr": (positive, 1e-3), "lr_final": (positive, 1e-4),
-               "steps": (integer(1), 40000), "samples_from": (choice("latest", "all"), "latest")}, {}),
+               "steps": (steps_schedule, 40000), "samples_from": (choice("latest", "all"), "latest")}, {}),
     "eps_J": (positive, 1e-4),
     "max_iterations": (integer(1), 8),
     "min_iterations": (integer(1), 1),
