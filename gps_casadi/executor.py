@@ -37,7 +37,9 @@ def context(problem_file: str, overrides: tuple = ()) -> Context:
             d = problem.settings
             for p in path[:-1]:
                 d = d[p]
-            d[path[-1]] = value
+            # mappings travel as sorted item tuples (hashable for the cache key)
+            d[path[-1]] = dict(value) if isinstance(value, tuple) and all(
+                isinstance(v, tuple) and len(v) == 2 for v in value) and value else value
         disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
         _CONTEXTS[key] = Context(problem, disc, Subproblem(problem, disc.sym))
     return _CONTEXTS[key]

@@ -15,9 +15,10 @@ an interruption. After every iteration a checkpoint is written atomically; ``res
 from the last one and ends where an uninterrupted run would.
 
 Modes: ``paper`` (as above) and ``optimal``: after the policy-penalized step every trajectory
-takes ``optimal_steps`` plain PTR steps with a small trust-region weight, so the references, and
-the policy trained around them, approach the optimum rather than the plateau where the paper's
-PTR rule stops (DESIGN.md §7).
+takes ``optimal_steps`` plain PTR steps with the trust-region weight ``optimal_w_tr``, and its
+samples are drawn around that final iterate, so the references, and the policy trained around
+them, approach the optimum rather than the plateau where the paper's PTR rule stops
+(DESIGN.md §7).
 """
 from __future__ import annotations
 
@@ -92,6 +93,18 @@ def _update_task(item: dict) -> dict:
         return {"index": item["index"], "ok": False, "status": sol.status, "X": X, "U": U,
                 "Xs": np.zeros((0, p.K, p.model.nx)), "Us": np.zeros((0, p.K, p.model.nu))}
     Xh, Uh, nuh = sol.X, sol.U, sol.nu
+    for _ in range(item["optimal_steps"]):
+        # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
+        d2 = disc.discretize(Xh, Uh)
+        sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh), w_nu=item["w_nu"])
+        s2 = sub.solve()
+        if s2.status not in GOOD_STATUS:
+            break
+        Xh, Uh = s2.X, s2.U
+    if item["optimal_steps"]:
+        # samples around the final iterate, on the model linearized there (ν = its own defect)
+        d = disc.discretize(Xh, Uh)
+        nuh = Xh[1:] - d.x_next
     Q, R, Qf = item["lqr"]
     gains = lqr_gains(d.A, d.B, Q, R, Qf)
     rng = np.random.default_rng([item["seed"], item["iteration"], item["index"]])
@@ -99,13 +112,6 @@ def _update_task(item: dict) -> dict:
     Xs, Us = linear_samples(Xh, Uh, nuh, d.A, d.B, d.z, gains, X0s)
     Xs = np.concatenate([Xh[None], Xs])  # the updated trajectory itself is a sample too
     Us = np.concatenate([Uh[None], Us])
-    for _ in range(item["optimal_steps"]):
-        d2 = disc.discretize(Xh, Uh)
-        sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh), w_nu=item["w_nu"])
-        s2 = sub.solve()
-        if s2.status not in GOOD_STATUS:
-            break
-        Xh, Uh = s2.X, s2.U
     return {"index": item["index"], "ok": True, "status": sol.status, "X": Xh, "U": Uh, "Xs": Xs, "Us": Us,
             "vc": float(np.abs(nuh).sum())}
 
@@ -229,8 +235,8 @@ class GPSRun:
                       "X": st.X[i], "U": st.U[i], "U_target": U_target[i], "w_trp": g["w_trp"],
                       "w_nu": p.ptr["w_nu"], "lqr": lqr, "sigma": sig * scale, "sigma_euler": sig_e * scale,
                       "S": g["samples"], "seed": g["seed"], "iteration": it,
-                      "optimal_steps": g.get("optimal_steps", 3) if optimal else 0,
-                      "optimal_w_tr": g.get("optimal_w_tr", 1e-2)} for i in range(len(X0))]
+                      "optimal_steps": g["optimal_steps"] if optimal else 0,
+                      "optimal_w_tr": g["optimal_w_tr"]} for i in range(len(X0))]
             adv = self.progress(f"GPS {it + 1}: trajectory update + samples", len(items)) if self.progress else None
             res = self.ex.map(_update_task, items, adv)
             t_update = time.perf_counter() - t0

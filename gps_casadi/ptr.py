@@ -70,8 +70,8 @@ class IterationRecord:
     ipm_iterations: int
     t_discretize: float
     t_write: float
-    t_solve: float
-    t_clarabel: float
+    t_solve: float         # wall time of Subproblem.solve
+    t_clarabel: float      # Clarabel's own timer: includes its one-time setup when the solver was built
 
 
 @dataclass

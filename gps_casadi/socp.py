@@ -356,7 +356,7 @@ class Subproblem:
                  structure: SubproblemStructure | None = None):
         self.problem = problem
         self.st = structure or build_structure(problem, sym)
-        self.settings = settings or clarabel_settings()
+        self.settings = settings or clarabel_settings(**problem.ptr.get("clarabel", {}))
         st = self.st
         self.w_nu = float(problem.ptr["w_nu"])
         self.A = st.A.copy()
@@ -436,6 +436,7 @@ class Subproblem:
                                     + penalty.w_x * np.sum((xf[fixed] - penalty.x_target[fixed]) ** 2)
                                     + penalty.w_u * np.sum(penalty.u_target ** 2))
         self.last_x0 = np.array(x0, dtype=float)
+        self.last_disc = disc
         if self.solver is None or fresh:
             self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, st.cones, self.settings)
         else:
@@ -477,7 +478,15 @@ class Subproblem:
         fin = ~np.isnan(st.final_values)
         X[K - 1, fin] = st.final_values[fin]
         U = z[st.u_index]
-        nu = st.nu_scale * (z[st.nu_pos] - z[st.nu_neg])
+        # The virtual control actually used: the dynamics residual ν_k = x_{k+1} − A_k x_k − B_k u_k − z_k.
+        # It equals s_ν (ν⁺ − ν⁻) up to the zero cone's feasibility tolerance, which with a scaled ν
+        # (s_ν < 1) is ~1e-9 per row: small, but not negligible next to ε_ν = 1e-6 summed over 420 rows.
+        d = self.last_disc
+        Ap, Bp = d.A_pattern, d.B_pattern
+        AX = np.zeros((K - 1, nx))
+        np.add.at(AX, (slice(None), Ap.rows), d.A_nz * X[:-1, Ap.cols])
+        np.add.at(AX, (slice(None), Bp.rows), d.B_nz * U[:-1, Bp.cols])
+        nu = X[1:] - AX - d.z
         status = str(sol.status)
         return Solution(X, U, nu, status, int(sol.iterations), float(sol.solve_time),
                         float(sol.obj_val) + self._penalty_const)

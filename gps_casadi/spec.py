@@ -119,6 +119,22 @@ def optional_string(x: Any) -> str | None:
     return x
 
 
+CLARABEL_KEYS = ("max_iter", "tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio", "equilibrate_enable",
+                 "equilibrate_max_iter", "static_regularization_enable", "static_regularization_constant",
+                 "iterative_refinement_enable", "iterative_refinement_reltol", "iterative_refinement_abstol",
+                 "iterative_refinement_max_iter", "direct_solve_method", "max_step_fraction")
+
+
+def clarabel_overrides(x: Any) -> dict:
+    """Clarabel settings by name (presolve and zero-dropping stay off: see socp.clarabel_settings)."""
+    if not isinstance(x, dict):
+        raise _Bad(f"must be a mapping of Clarabel settings, got {x!r}")
+    bad = [k for k in x if k not in CLARABEL_KEYS]
+    if bad:
+        raise _Bad(f"unknown Clarabel setting(s) {', '.join(bad)}; allowed: {', '.join(CLARABEL_KEYS)}")
+    return dict(x)
+
+
 def anything(x: Any) -> Any:
     return x
 
@@ -143,6 +159,7 @@ PTR_SCHEMA = {
     "optimal": (PTR_OPTIMAL_SCHEMA, {}),
     "guess_input": (anything, None),
     "nu_scale": (positive, 1.0),
+    "clarabel": (clarabel_overrides, {}),
 }
 GPS_SCHEMA = {
     "w_trp": (positive, 10.0),
@@ -158,8 +175,8 @@ GPS_SCHEMA = {
     "max_iterations": (integer(1), 8),
     "min_iterations": (integer(1), 1),
     "mode": (choice("paper", "optimal"), "paper"),
-    "optimal_steps": (integer(0), 3),
-    "optimal_w_tr": (positive, 1e-2),
+    "optimal_steps": (integer(0), 10),
+    "optimal_w_tr": (positive, 1e-3),
     "seed": (integer(0), 0),
 }
 TOP_SCHEMA = {

@@ -43,6 +43,12 @@ ptr:
     w_tr_min: 1.0e-3           # 1e-4 oscillates (defects ~1e-2); 1e-2 creeps 5x slower
     defect_tol: 1.0e-4         # an iterate with a larger nonlinear defect tightens w_tr again
     max_iterations: 300
+  # Scaling and solver settings, measured on the 100 test states (tools/bench_ptr.py --tune and
+  # the grid run): nu = nu_scale (nu+ - nu-) brings the 1-norm's cost coefficient from 1e4 to 1e2
+  # and Clarabel from ~22 to ~14 interior-point iterations; iterative refinement off with a small
+  # static regularization halves each iteration. Same PTR iterations, final masses within 1.2e-5.
+  nu_scale: 0.01
+  clarabel: {iterative_refinement_enable: false, static_regularization_constant: 1.0e-10}
   guess_input: "[0, 0, m * norm_2(g_I)]"   # input guess at each node: hover-like thrust (0 thrust is infeasible)
 
 initial_states:
@@ -86,10 +92,17 @@ gps:
   sigma_decay: 0.7
   lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = I, Q_f = 10 Q
   network: {hidden: [50, 50, 50], activation: relu}
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: 40000, samples_from: latest}
+  # Adam steps per GPS iteration (warm-started; the last entry repeats): early iterations train
+  # around poor trajectories whose samples are discarded (samples_from: latest, which measured
+  # |dr_f| ~0.005 against ~0.019 when all iterations' samples are kept, DESIGN.md 7), so they
+  # need no precise fit; the full 40k steps go where the references have settled.
+  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000, 20000, 30000, 40000],
+          samples_from: latest}
   eps_J: 1.0e-4
   max_iterations: 8
-  min_iterations: 3
+  # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall 2-3x per
+  # iteration (measured: iteration 6 of 8 here), so it is only checked from iteration 7 on.
+  min_iterations: 7
   mode: paper                  # paper | optimal
   seed: 0
 

@@ -44,6 +44,12 @@ ptr:
     w_tr_min: 1.0e-3           # 1e-4 oscillates (defects ~1e-2); 1e-2 creeps 5x slower
     defect_tol: 1.0e-4         # an iterate with a larger nonlinear defect tightens w_tr again
     max_iterations: 300
+  # Scaling and solver settings, measured on the 100 test states (tools/bench_ptr.py --tune and
+  # the grid run): nu = nu_scale (nu+ - nu-) brings the 1-norm's cost coefficient from 1e4 to 1e2
+  # and Clarabel from ~22 to ~14 interior-point iterations; iterative refinement off with a small
+  # static regularization halves each iteration. Same PTR iterations, final masses within 1.2e-5.
+  nu_scale: 0.01
+  clarabel: {iterative_refinement_enable: false, static_regularization_constant: 1.0e-10}
   guess_input: "[0, 0, m * norm_2(g_I)]"   # input guess at each node: hover-like thrust (0 thrust is infeasible)
 
 initial_states:
