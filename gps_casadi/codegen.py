@@ -20,6 +20,7 @@ import subprocess
 import tempfile
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -118,8 +119,14 @@ def _load(library: Path, names: list[str]) -> dict[str, ca.Function]:
 
 def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
                       flags: tuple[str, ...] = DEFAULT_FLAGS, cache: Path | None = None,
-                      allow_vm: bool = True) -> BuildResult:
-    """Compile ``functions`` into one shared library (cached) and load them with casadi.external."""
+                      allow_vm: bool = True, key_tag: str = "",
+                      build: Callable[[], dict[str, ca.Function]] | None = None) -> BuildResult:
+    """Compile ``functions`` into one shared library (cached) and load them with casadi.external.
+
+    With ``build``, the cache key is computed from ``functions`` (plus ``key_tag``) and the
+    functions actually compiled on a miss, or returned for the VM, are ``build()``'s: the same
+    names and values, made more expensively.
+    """
     t0 = time.perf_counter()
     cc = find_compiler()
     if cc is None:
@@ -127,8 +134,9 @@ def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
             raise CompileError("no C compiler found (set $CC or install cc/gcc/clang)")
         warnings.warn("gps-casadi: no C compiler found (set $CC or install gcc); using CasADi's virtual "
                       "machine, which is about 10x slower", RuntimeWarning, stacklevel=2)
-        return BuildResult(dict(functions), "vm", None, None, False, time.perf_counter() - t0, "")
-    key = content_hash(functions, compiler_identity(cc), flags)
+        return BuildResult(dict(build() if build else functions), "vm", None, None, False,
+                           time.perf_counter() - t0, "")
+    key = content_hash(functions, compiler_identity(cc) + key_tag, flags)
     short = key[:16]
     root = Path(cache) if cache is not None else cache_root()
     folder = root / f"{stem}-{short}"
@@ -140,7 +148,7 @@ def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
     _remove_stale_builds(root, stem)
     tmp = Path(tempfile.mkdtemp(prefix=f".{stem}-{short}-", dir=root))
     try:
-        source = _generate(functions, tmp, f"{stem}_{short}")
+        source = _generate(build() if build else functions, tmp, f"{stem}_{short}")
         _compile(cc, source, tmp / library.name, flags)
         meta = {"key": key, "functions": names, "compiler": cc, "flags": list(flags),
                 "casadi": ca.__version__, "gps_casadi": __version__}

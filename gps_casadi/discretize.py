@@ -79,15 +79,15 @@ class SymbolicDiscretizer:
     dt: float
 
 
-def _substep(model: Model, h: float) -> ca.Function:
+def _substep(model: Model, h: float, cse: bool = True) -> ca.Function:
     """One RK4 substep and its Jacobians, as SX with common subexpressions eliminated."""
     x, u, t = model.x, model.u, model.t
     xs = rk4_step(model.f_function(), t, x, u, h, 1)
     return ca.Function("substep", [t, x, u], [xs, ca.jacobian(xs, x), ca.jacobian(xs, u)],
-                       ["t", "x", "u"], ["x_next", "A", "B"], {"cse": True})
+                       ["t", "x", "u"], ["x_next", "A", "B"], {"cse": cse})
 
 
-def _interval(model: Model, dt: float, substeps: int) -> tuple[ca.Function, Pattern, Pattern]:
+def _interval(model: Model, dt: float, substeps: int, cse: bool = True) -> tuple[ca.Function, Pattern, Pattern]:
     """F over one interval with A = ∂F/∂x, B = ∂F/∂u by the chain rule through the substeps.
 
     A = J_M ... J_1 and B = Σ_i J_M ... J_{i+1} G_i, where (J_i, G_i) are the substep Jacobians.
@@ -95,7 +95,7 @@ def _interval(model: Model, dt: float, substeps: int) -> tuple[ca.Function, Patt
     sparse products keep only structural nonzeros.
     """
     h = dt / substeps
-    sub = _substep(model, h)
+    sub = _substep(model, h, cse)
     t = ca.MX.sym("t0")
     x0 = ca.MX.sym("x", model.nx)
     u = ca.MX.sym("u", model.nu)
@@ -109,8 +109,8 @@ def _interval(model: Model, dt: float, substeps: int) -> tuple[ca.Function, Patt
     return fn, Pattern.of(A.sparsity()), Pattern.of(B.sparsity())
 
 
-def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial"
-                   ) -> SymbolicDiscretizer:
+def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial",
+                   cse: bool = True) -> SymbolicDiscretizer:
     """All discretizer functions (the VM path; codegen compiles exactly these).
 
     - ``trajectory(X, U) -> (Xn, A_nz, B_nz, Z, S, C_nz, D_nz, R)``: the interval map over the
@@ -118,18 +118,20 @@ def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: st
     - ``step(X, U) -> Xn`` and ``step1(t0, x, u) -> x_next``: F without Jacobians (rollouts).
 
     ``parallel`` is CasADi's map parallelization for the interval map ("serial" or "openmp").
+    ``cse`` eliminates common subexpressions (a faster VM; ~30 ms to build). The cache key is
+    computed from the functions without it, so a warm load skips that work.
     """
     dt = t_f / (K - 1)
     x, u, t = model.x, model.u, model.t
-    interval, Ap, Bp = _interval(model, dt, substeps)
+    interval, Ap, Bp = _interval(model, dt, substeps, cse)
     step1 = ca.Function("step1", [t, x, u], [rk4_step(model.f_function(), t, x, u, dt, substeps)],
-                        ["t0", "x", "u"], ["x_next"], {"cse": True})
+                        ["t0", "x", "u"], ["x_next"], {"cse": cse})
     nc = [c for c in model.constraints if c.kind == "nonconvex"]
     s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX(0, 1)
     C, D = ca.jacobian(s, x), ca.jacobian(s, u)
     r = s - ca.mtimes(C, x) - ca.mtimes(D, u)
     lin1 = ca.Function("lin1", [x, u], [s, nonzeros(C), nonzeros(D), r],
-                       ["x", "u"], ["s", "C_nz", "D_nz", "r"], {"cse": True})
+                       ["x", "u"], ["s", "C_nz", "D_nz", "r"], {"cse": cse})
 
     X = ca.MX.sym("X", model.nx, K)
     U = ca.MX.sym("U", model.nu, K)
@@ -252,11 +254,15 @@ def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: 
     """
     from .codegen import BuildResult, compile_functions
 
-    sym = build_symbolic(model, t_f, K, substeps)
     if not compiled:
+        sym = build_symbolic(model, t_f, K, substeps)
         return Discretizer(sym, sym.functions, "vm"), BuildResult(sym.functions, "vm", None, None, False, 0.0, "")
-    res = compile_functions(sym.functions, cache=cache)
-    return Discretizer(sym, res.functions, res.kind), res
+    # The key comes from the plain functions (cheap to build); the CSE'd ones, identical in
+    # value, are built and compiled only on a cache miss.
+    plain = build_symbolic(model, t_f, K, substeps, cse=False)
+    res = compile_functions(plain.functions, cache=cache, key_tag="cse=1",
+                            build=lambda: build_symbolic(model, t_f, K, substeps).functions)
+    return Discretizer(plain, res.functions, res.kind), res
 
 
 def standalone_function(model: Model, t_f: float, K: int, substeps: int) -> ca.Function:

@@ -277,8 +277,9 @@ def test_second_load_is_a_cache_hit(compiled_disc, quick_problem, trajectories, 
 
 def _key(model, t_f: float, K: int, substeps: int) -> str:
     cc = codegen.find_compiler()
-    return codegen.content_hash(build_symbolic(model, t_f, K, substeps).functions,
-                                codegen.compiler_identity(cc), codegen.DEFAULT_FLAGS)
+    # load_discretizer keys on the plain (no CSE) functions, tagged, and compiles the CSE'd ones
+    return codegen.content_hash(build_symbolic(model, t_f, K, substeps, cse=False).functions,
+                                codegen.compiler_identity(cc) + "cse=1", codegen.DEFAULT_FLAGS)
 
 
 def test_cache_key_follows_the_content(compiled_disc, quick_problem) -> None:
