@@ -104,6 +104,8 @@ gps:
   # iteration (measured: iteration 6 of 8 here), so it is only checked from iteration 7 on.
   min_iterations: 7
   mode: paper                  # paper | optimal
+  optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
+  optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
   seed: 0
 
 evaluation:

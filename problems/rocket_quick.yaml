@@ -93,6 +93,8 @@ gps:
   max_iterations: 3
   min_iterations: 2
   mode: paper                  # paper | optimal
+  optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
+  optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
   seed: 0
 
 evaluation:
