@@ -53,12 +53,76 @@ def summary_table(title: str, res, seconds: float) -> Table:
     return t
 
 
+ITERATION_COLUMNS = (("iteration", "it", "{:d}"), ("cost", "cost", "{:.6f}"), ("J_vc", "J_vc", "{:.2e}"),
+                     ("J_tr", "J_tr", "{:.2e}"), ("max_defect", "defect", "{:.1e}"), ("w_tr", "w_tr", "{:.3g}"),
+                     ("status", "status", "{}"), ("ipm_iterations", "IPM", "{:d}"),
+                     ("t_discretize", "disc [ms]", "{:.2f}"), ("t_write", "write [ms]", "{:.2f}"),
+                     ("t_solve", "solve [ms]", "{:.2f}"))
+
+
+def iteration_table(title: str) -> Table:
+    """The per-iteration PTR table; its columns are IterationRecord fields (as in the JSON log)."""
+    t = Table(title=title)
+    for _, head, _ in ITERATION_COLUMNS:
+        t.add_column(head, justify="right")
+    return t
+
+
+def add_iteration_row(t: Table, rec) -> None:
+    vals = []
+    for field, _, fmt in ITERATION_COLUMNS:
+        v = getattr(rec, field)
+        vals.append(fmt.format(v * 1e3 if field.startswith("t_") else v))
+    t.add_row(*vals)
+
+
+def _solve_one_live(problem, x0, guess, settings, out_path: Path, quiet: bool):
+    """A single state: solve in this process and show the iterations as a live table."""
+    from rich.live import Live
+
+    from .discretize import load_discretizer
+    from .ptr import BatchResult, check_reference, solve_ptr
+    from .socp import Subproblem
+
+    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    sub = Subproblem(problem, disc.sym)
+    check_reference(guess[0], guess[1], problem.K, problem.model.nx, problem.model.nu)
+    table = iteration_table(f"PTR ({settings.stop} stop)")
+    failures = out_path.with_suffix("").as_posix() + "_failures"
+
+    def on_failure(s, it: int) -> None:
+        Path(failures).mkdir(parents=True, exist_ok=True)
+        s.save(Path(failures) / f"subproblem_00000_it{it:03d}.json")
+
+    import time
+
+    t0 = time.perf_counter()
+    with Live(table, console=out, refresh_per_second=8, transient=False) if not quiet else _nullcontext():
+        r = solve_ptr(problem, disc, sub, x0, guess[0], guess[1], settings,
+                      on_iteration=lambda rec: add_iteration_row(table, rec), on_failure=on_failure)
+    if not quiet:
+        out.print()
+    nan = lambda a: np.full_like(a, np.nan)
+    return BatchResult(r.X[None], r.U[None], np.array([r.converged]), np.array([r.iterations]),
+                       np.array([r.paper_iterations]), np.array([r.status]), np.array([problem.cost(r.X, r.U)]),
+                       (r.X_paper if r.X_paper is not None else nan(r.X))[None],
+                       (r.U_paper if r.U_paper is not None else nan(r.U))[None], [r.log()],
+                       time.perf_counter() - t0)
+
+
+class _nullcontext:
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     from .executor import make_executor
     from .initial import make_initializer
     from .ptr import PTRSettings, solve_batch
     from .spec import load_problem
-    from .trajectories import save_trajectories
 
     problem = load_problem(args.problem)
     X0 = _states(problem, args.states, args.set, args.limit)
@@ -69,6 +133,10 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     ex = make_executor(args.workers if args.workers is not None else problem.settings["execution"]["workers"],
                        args.scheduler or problem.settings["execution"]["scheduler"])
     out_path = Path(args.out)
+    if len(X0) == 1 and not args.scheduler:
+        ex.close()
+        res = _solve_one_live(problem, X0[0], guesses[0], settings, out_path, args.quiet)
+        return _finish_solve(args, problem, init, settings, X0, res, out_path)
     try:
         with progress_bar(args.quiet) as bar:
             task = bar.add_task(f"PTR ({settings.stop} stop, {init.name})", total=len(X0))
@@ -77,6 +145,12 @@ def _cmd_solve(args: argparse.Namespace) -> int:
                               progress=lambda n: bar.advance(task, n))
     finally:
         ex.close()
+    return _finish_solve(args, problem, init, settings, X0, res, out_path)
+
+
+def _finish_solve(args, problem, init, settings, X0, res, out_path: Path) -> int:
+    from .trajectories import save_trajectories
+
     save_trajectories(out_path, problem, res.X, res.U, **res.arrays())
     log = out_path.with_suffix(".jsonl")
     with open(log, "w") as fh:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from pathlib import Path
 
 import clarabel
 import numpy as np
@@ -395,3 +396,22 @@ def test_dropped_constraint_violated_by_x0(quick_problem, socp_disc, socp_x0, na
     # the nominal x0 is fine
     X, U = make_initializer(p, "straight-line").guess(socp_x0)
     sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
+
+
+def test_replay_tool_solves_a_saved_subproblem(quick_problem, socp_disc, socp_x0, tmp_path):
+    """tools/replay_subproblem.py rebuilds and solves what Subproblem.save wrote."""
+    import subprocess
+    import sys
+
+    sub = Subproblem(quick_problem, socp_disc.sym)
+    X, U = make_initializer(quick_problem, "straight-line").guess(socp_x0)
+    sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
+    ref = sub.solve()
+    path = sub.save(tmp_path / "sp.json")
+    tool = Path(__file__).resolve().parents[1] / "tools" / "replay_subproblem.py"
+    proc = subprocess.run([sys.executable, str(tool), str(path), "--quiet"], capture_output=True, text=True,
+                          timeout=120, check=False)
+    assert proc.returncode == 0, proc.stderr
+    assert "status Solved" in proc.stdout
+    obj = float(proc.stdout.split("objective ")[1].split(",")[0])
+    assert abs(obj + sub._penalty_const - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))

@@ -1,0 +1,93 @@
+"""A second vehicle, declared through a Python module instead of YAML expressions, end to end."""
+from __future__ import annotations
+
+import textwrap
+from pathlib import Path
+
+import numpy as np
+
+from gps_casadi.discretize import load_discretizer
+from gps_casadi.initial import make_initializer
+from gps_casadi.model import load_model
+from gps_casadi.ptr import PTRSettings, solve_ptr
+from gps_casadi.socp import Subproblem
+from gps_casadi.spec import load_problem
+
+MODULE = '''
+import casadi as ca
+
+def dynamics(t, x, u, p):
+    """A planar point mass with linear drag: p' = v, v' = a - c v."""
+    return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}
+
+def constraints(symbols):
+    a = symbols["a"]
+    return {
+        "accel_max": {"kind": "soc", "norm": a, "bound": symbols["a_max"]},
+        "accel_min": {"kind": "nonconvex", "expr": symbols["a_min"] - ca.norm_2(a)},
+    }
+'''
+
+MODEL = """
+name: pointmass
+parameters:
+  drag: {value: 0.1, unit: 1/s}
+  a_max: {value: 2.0, unit: m/s^2}
+  a_min: {value: 0.2, unit: m/s^2}
+states:
+  p: {size: 2, names: [px, py], unit: m}
+  v: {size: 2, names: [vx, vy], unit: m/s}
+inputs:
+  a: {size: 2, names: [ax, ay], unit: m/s^2}
+python: pointmass.py
+violations:
+  accel_max: "pos(norm_2(a) - a_max) / a_max"
+"""
+
+PROBLEM = """
+model: pointmass.yaml
+horizon: {t_f: 4.0, K: 21, substeps: 3}
+boundary:
+  final: {px: 0.0, py: 0.0, vx: 0.0, vy: 0.0}
+cost:
+  running: "0.1 * (vx + vy)"   # any affine cost; bounded by the acceleration cone
+ptr:
+  guess_input: "[0.5, 0.5]"
+initial_states:
+  train:
+    base: {px: 0.0, py: 0.0, vx: 0.0, vy: 0.0}
+    grid: {px: [1.0, 2.0], py: [-1.0]}
+"""
+
+
+def _write(tmp_path: Path) -> Path:
+    (tmp_path / "pointmass.py").write_text(textwrap.dedent(MODULE))
+    (tmp_path / "pointmass.yaml").write_text(MODEL)
+    (tmp_path / "problem.yaml").write_text(PROBLEM)
+    return tmp_path / "problem.yaml"
+
+
+def test_python_module_model_builds_typed_constraints(tmp_path):
+    _write(tmp_path)
+    m = load_model(tmp_path / "pointmass.yaml")
+    assert m.state_names == ["px", "py", "vx", "vy"] and m.input_names == ["ax", "ay"]
+    kinds = {c.name: c.kind for c in m.constraints}
+    assert kinds == {"accel_max": "soc", "accel_min": "nonconvex"}
+    xdot = np.asarray(m.f_function()(0.0, [1, 2, 3, 4], [0.5, -0.5])).ravel()
+    np.testing.assert_allclose(xdot, [3, 4, 0.5 - 0.3, -0.5 - 0.4])
+
+
+def test_python_module_model_solves_with_ptr(tmp_path):
+    p = load_problem(_write(tmp_path))
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    sub = Subproblem(p, disc.sym)
+    x0 = p.sets["train"].states[1]
+    X, U = make_initializer(p, "straight-line").guess(x0)
+    r = solve_ptr(p, disc, sub, x0, X, U, PTRSettings.from_problem(p.ptr))
+    assert r.converged
+    np.testing.assert_allclose(r.X[0], x0)
+    np.testing.assert_allclose(r.X[-1], 0.0, atol=1e-8)
+    norms = np.linalg.norm(r.U, axis=1)
+    assert np.all(norms <= 2.0 + 1e-6) and np.all(norms >= 0.2 - 1e-6)
+    # the nonlinear dynamics hold: our RK4 map reproduces the solution's nodes
+    np.testing.assert_allclose(disc.step_all(r.X, r.U), r.X[1:], atol=1e-7)
