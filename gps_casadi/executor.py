@@ -86,13 +86,7 @@ class LocalExecutor:
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         futures = [self.pool.submit(_run_chunk, fn, list(chunk)) for chunk in _chunks(items, self.workers)]
-        out: list = []
-        for f in futures:
-            res = f.result()
-            out.extend(res)
-            if progress:
-                progress(len(res))
-        return out
+        return _collect(futures, progress)
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
@@ -114,16 +108,21 @@ class DaskExecutor:
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         chunks = [list(c) for c in _chunks(items, self.workers)]
         futures = self.client.map(_run_chunk, [fn] * len(chunks), chunks, pure=False)
-        out: list = []
-        for f in futures:
-            res = f.result()
-            out.extend(res)
-            if progress:
-                progress(len(res))
-        return out
+        return _collect(futures, progress)
 
     def close(self) -> None:
         pass
+
+
+def _collect(futures: Sequence, progress: Callable[[int], None] | None) -> list:
+    """Results of chunk futures in submission order, reporting progress as chunks finish in order."""
+    out: list = []
+    for f in futures:
+        res = f.result()
+        out.extend(res)
+        if progress:
+            progress(len(res))
+    return out
 
 
 def _run_chunk(fn: Callable, chunk: list) -> list:

@@ -23,8 +23,6 @@ them, approach the optimum rather than the plateau where the paper's PTR rule st
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -33,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .atomic import atomic_npz, atomic_write
 from .evaluate import rollout_metrics
 from .initial import make_initializer
 from .lqr import linear_samples, lqr_gains, perturb_initial
@@ -116,28 +115,6 @@ def _update_task(item: dict) -> dict:
             "vc": float(np.abs(nuh).sum())}
 
 
-def _atomic_torch_save(obj: object, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}-")
-    os.close(fd)
-    try:
-        torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
-def _atomic_npz(path: Path, **arrays: np.ndarray) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 @dataclass
 class GPSState:
     iteration: int                 # completed iterations
@@ -189,7 +166,7 @@ class GPSRun:
         data = {"train_all": train, "train_converged": keep, "train": train[keep],
                 "train_ptr_X": res.X[keep], "train_ptr_U": res.U[keep], "train_ptr_iterations": res.iterations,
                 "validation": p.sets["validation"].states, "test": p.sets["test"].states}
-        _atomic_npz(path, **data)
+        atomic_npz(path, **data)
         return data
 
     # -- checkpoints -------------------------------------------------------------------------
@@ -200,7 +177,7 @@ class GPSRun:
         obj = {"iteration": st.iteration, "X": torch.as_tensor(st.X), "U": torch.as_tensor(st.U),
                "logs": json.dumps(st.logs), "val_costs": list(st.val_costs), "stopped": st.stopped,
                "policy": self.policy.state_dict(), "optimizer": self.opt.state_dict()}
-        _atomic_torch_save(obj, self._ckpt_path(st.iteration))
+        atomic_write(self._ckpt_path(st.iteration), lambda tmp: torch.save(obj, tmp), suffix=".pt")
 
     def load_latest(self) -> GPSState | None:
         ck = sorted((self.dir / "checkpoints").glob("iter_*.pt"))
@@ -245,7 +222,7 @@ class GPSRun:
             Xs = np.concatenate([r["Xs"] for r in res])
             Us = np.concatenate([r["Us"] for r in res])
             n_failed = sum(not r["ok"] for r in res)
-            _atomic_npz(self.dir / "checkpoints" / f"samples_{it:03d}.npz", X=Xs, U=Us)
+            atomic_npz(self.dir / "checkpoints" / f"samples_{it:03d}.npz", X=Xs, U=Us)
             # -- policy update
             t1 = time.perf_counter()
             xs, us = self._training_data(it)

@@ -74,17 +74,13 @@ class Policy(nn.Module):
 
 
 def save_policy(policy: Policy, path: str | Path, extra: dict | None = None) -> None:
-    import os
-    import tempfile
+    """``policy.pt``: plain tensors and dicts only (loads with ``weights_only=True``), atomically."""
+    from .atomic import atomic_write
 
-    path = Path(path)
     data = policy.to_file()
     if extra:
         data.update(extra)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".policy-", suffix=".pt")
-    os.close(fd)
-    torch.save(data, tmp)
-    os.replace(tmp, path)
+    atomic_write(path, lambda tmp: torch.save(data, tmp), suffix=".pt")
 
 
 def load_policy(path: str | Path) -> tuple[Policy, dict]:

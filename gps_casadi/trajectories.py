@@ -5,31 +5,20 @@ add ``converged`` (n,), ``iterations`` (n,), ``status`` (n,) and whatever else i
 """
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_npz
 from .errors import InputError
 
 
 def save_trajectories(path: str | Path, problem, X: np.ndarray, U: np.ndarray, **extra: np.ndarray) -> Path:
     """Write atomically (temporary file, then rename)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     data = {"X": X, "U": U, "t": problem.times, "state_names": np.array(problem.model.state_names),
             "input_names": np.array(problem.model.input_names)}
     data.update({k: np.asarray(v) for k, v in extra.items()})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=".npz")
-    os.close(fd)
-    try:
-        np.savez(tmp, **data)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return atomic_npz(path, **data)
 
 
 def load_trajectories(path: str | Path, problem=None) -> dict[str, np.ndarray]:

@@ -1,0 +1,30 @@
+"""Atomic file writes: write to a temporary name in the same folder, then rename into place,
+so a killed process leaves either the old file or the new one, never half of one."""
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+
+def atomic_write(path: str | Path, write: Callable[[str], None], suffix: str = "") -> Path:
+    """Call ``write(tmp_name)``, then rename the temporary file to ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}-", suffix=suffix)
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+    return path
+
+
+def atomic_npz(path: str | Path, **arrays: np.ndarray) -> Path:
+    """``numpy.savez`` written atomically (the temporary name keeps the .npz suffix)."""
+    return atomic_write(path, lambda tmp: np.savez(tmp, **arrays), suffix=".npz")
