@@ -42,9 +42,9 @@ def input_guess_function(problem: Problem) -> ca.Function:
     except ExprError as exc:
         raise SpecError(_issue(problem, str(exc))) from None
     if e.shape != (model.nu, 1):
-        raise SpecError(_issue(problem, f"ptr.guess_input must have length nu = {model.nu}, got {e.shape[0]}"))
+        raise SpecError(_issue(problem, f"must have length nu = {model.nu}, got {e.shape[0]}"))
     if ca.depends_on(e, model.u):
-        raise SpecError(_issue(problem, "ptr.guess_input may depend on the state only"))
+        raise SpecError(_issue(problem, "may depend on the state only (it is evaluated at the state guess)"))
     return ca.Function("u_guess", [model.x], [e])
 
 

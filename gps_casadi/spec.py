@@ -322,6 +322,13 @@ def load_problem(path: str | Path) -> Problem:
                     issues.append(mloc.issue((section, c.name, "where"), f"node indices must lie in [0, K-1] = "
                                              f"[0, {problem.K - 1}] for K = {problem.K} ({path.name}), got {list(c.where)}"))
     _check_gps(settings, model, loc, issues)
+    if settings.get("ptr", {}).get("guess_input") is not None:
+        from .initial import input_guess_function  # (initial imports this module)
+
+        try:
+            input_guess_function(problem)
+        except SpecError as exc:
+            issues.extend(exc.issues)
     if issues:
         raise SpecError(issues)
     return problem

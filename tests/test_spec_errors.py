@@ -425,3 +425,24 @@ def test_cli_subprocess_bad_spec(tmp_path: Path) -> None:
     assert "Traceback" not in proc.stderr
     assert "error:" in proc.stderr
     assert f"bad.yaml:{line_of(s.problem_text, 'K: 1.5')}: horizon.K: must be an integer >= 2, got 1.5" in proc.stderr
+
+
+def test_guess_input_is_validated_at_load(tmp_path):
+    """ptr.guess_input is checked with the rest of the file: length nu and state-only."""
+    from gps_casadi.errors import SpecError
+    from gps_casadi.spec import load_problem
+
+    model = Path(__file__).resolve().parents[1] / "models" / "rocket6dof.yaml"
+    for expr, fragment in (("[0, 0]", "must have length nu = 3, got 2"),
+                           ("[0, 0, Tz]", "may depend on the state only"),
+                           ("[0, 0, foo(m)]", "unknown function 'foo'")):
+        f = tmp_path / "p.yaml"
+        f.write_text(f"model: {model}\nhorizon: {{t_f: 5, K: 31}}\ncost: {{terminal: -m}}\n"
+                     f"ptr: {{guess_input: \"{expr}\"}}\n")
+        try:
+            load_problem(f)
+        except SpecError as exc:
+            msg = str(exc)
+        else:
+            raise AssertionError("no SpecError")
+        assert f"{f}:4: ptr.guess_input:" in msg and fragment in msg, msg
