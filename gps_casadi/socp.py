@@ -293,9 +293,8 @@ def build_structure(problem: Problem, sym: SymbolicDiscretizer) -> SubproblemStr
     P = sp.csc_matrix((np.zeros(diag.size), (diag, diag)), shape=(n_var, n_var))
     P.sort_indices()
     pos = np.full(n_var, -1, dtype=np.int64)
-    pos[diag] = np.arange(diag.size)  # diagonal CSC: data order = column order
-    order = np.argsort(diag)
-    pos[diag[order]] = np.arange(diag.size)
+    # a diagonal CSC stores its entries in column order: the k-th smallest column is data[k]
+    pos[np.sort(diag)] = np.arange(diag.size)
     P_x_pos = pos[x_index[x_index >= 0]]  # in row-major (k, j) order of the free entries
     P_u_pos = pos[us]
 
@@ -494,7 +493,7 @@ class Subproblem:
     def save(self, path: str | Path) -> Path:
         """Dump the current subproblem (P, q, A, b, cones, settings) as JSON for replay."""
         path = Path(path)
-        cones = [{"type": type(c).__name__, "dim": int(getattr(c, "dim", 0) or _cone_dim(c))} for c in self.st.cones]
+        cones = [{"type": type(c).__name__, "dim": int(c.dim)} for c in self.st.cones]
         data = {
             "format": "gps-casadi subproblem v1 (Clarabel native form: min ½zᵀPz+qᵀz, Az+s=b, s∈K)",
             "P": _csc_json(self.P), "q": self.q.tolist(), "A": _csc_json(self.A), "b": self.b.tolist(),
@@ -506,12 +505,6 @@ class Subproblem:
         }
         path.write_text(json.dumps(data))
         return path
-
-
-def _cone_dim(c: object) -> int:
-    text = repr(c)
-    digits = "".join(ch if ch.isdigit() else " " for ch in text).split()
-    return int(digits[-1]) if digits else 0
 
 
 def _csc_json(M: sp.csc_matrix) -> dict:
