@@ -35,7 +35,7 @@ from .atomic import atomic_npz, atomic_write
 from .evaluate import rollout_metrics
 from .initial import make_initializer
 from .lqr import linear_samples, lqr_gains, perturb_initial
-from .policy import Policy, fit, rollout, save_policy
+from .policy import Policy, fit, make_optimizer, rollout, save_policy
 from .ptr import GOOD_STATUS, PTRSettings, solve_batch
 from .socp import Penalty
 from .spec import EULER_COLUMNS, Problem
@@ -141,7 +141,7 @@ class GPSRun:
         model = problem.model
         torch.manual_seed(g["seed"])
         self.policy = Policy(model.nx, model.nu, g["network"]["hidden"], g["network"]["activation"])
-        self.opt = torch.optim.Adam(self.policy.parameters(), lr=g["train"]["lr"])
+        self.opt = make_optimizer(self.policy, g["train"]["lr"])
         (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
         from .discretize import load_discretizer
 

@@ -92,12 +92,12 @@ gps:
   sigma_decay: 0.7
   lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = I, Q_f = 10 Q
   network: {hidden: [50, 50, 50], activation: relu}
-  # Adam steps per GPS iteration (warm-started; the last entry repeats): early iterations train
-  # around poor trajectories whose samples are discarded (samples_from: latest, which measured
-  # |dr_f| ~0.005 against ~0.019 when all iterations' samples are kept, DESIGN.md 7), so they
-  # need no precise fit; the full 40k steps go where the references have settled.
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000, 20000, 30000, 40000],
-          samples_from: latest}
+  # Adam steps per GPS iteration (warm-started; a list gives one entry per iteration, the last
+  # repeating). Measured here: a short schedule [10k, 15k, 20k, 30k, 40k] saved 1.5 min but left
+  # the validation errors at iteration 6 at 0.0082 against 0.0065 with 40k throughout.
+  # samples_from: latest (this iteration's samples) measured |dr_f| ~0.005 against ~0.019 when
+  # all iterations' samples are kept (DESIGN.md 7): early samples sit around poor trajectories.
+  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: 40000, samples_from: latest}
   eps_J: 1.0e-4
   max_iterations: 8
   # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall 2-3x per
