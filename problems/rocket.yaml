@@ -93,11 +93,14 @@ gps:
   lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = I, Q_f = 10 Q
   network: {hidden: [50, 50, 50], activation: relu}
   # Adam steps per GPS iteration (warm-started; a list gives one entry per iteration, the last
-  # repeating). Measured here: a short schedule [10k, 15k, 20k, 30k, 40k] saved 1.5 min but left
-  # the validation errors at iteration 6 at 0.0082 against 0.0065 with 40k throughout.
+  # repeating). Early iterations train around poor trajectories whose samples are then dropped,
+  # so they get fewer steps. Measured at full size: this schedule ended (8 iterations, 8.0 min)
+  # at validation max c 0.0065, |dr_f| 0.0063; 40k steps throughout stopped at iteration 7
+  # (8.2 min) at 0.0088, 0.0066 -- run-to-run spread is of that order.
   # samples_from: latest (this iteration's samples) measured |dr_f| ~0.005 against ~0.019 when
   # all iterations' samples are kept (DESIGN.md 7): early samples sit around poor trajectories.
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: 40000, samples_from: latest}
+  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000, 20000, 30000, 40000],
+          samples_from: latest}
   eps_J: 1.0e-4
   max_iterations: 8
   # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall 2-3x per

@@ -155,3 +155,19 @@ def test_dask_and_local_executors_give_the_same_references(tmp_path):
         dask_state = GPSRun(p, tmp_path / "dask", DaskExecutor(client=client), say=lambda s: None).run()
     np.testing.assert_array_equal(local.X, dask_state.X)
     np.testing.assert_array_equal(local.U, dask_state.U)
+
+
+def test_optimal_mode_references_approach_the_optimum(tmp_path):
+    """gps.mode = optimal: after two GPS iterations the references are dynamically feasible and
+    carry more final mass than PTR reaches from straight-line with the paper's stop."""
+    p = load_problem(QUICK)
+    p.settings["gps"].update(mode="optimal", max_iterations=2, min_iterations=2)
+    p.settings["gps"]["train"]["steps"] = 200
+    run = GPSRun(p, tmp_path / "opt", SerialExecutor(), say=lambda s: None)
+    st = run.run()
+    paper_mass = run.datasets()["train_ptr_X"][:, -1, 0]
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    for X, U in zip(st.X, st.U):
+        np.testing.assert_allclose(disc.step_all(X, U), X[1:], atol=1e-4)
+    gain = st.X[:, -1, 0] - paper_mass
+    assert gain.mean() > 2e-3, gain
