@@ -481,10 +481,7 @@ class Subproblem:
         # It equals s_ν (ν⁺ − ν⁻) up to the zero cone's feasibility tolerance, which with a scaled ν
         # (s_ν < 1) is ~1e-9 per row: small, but not negligible next to ε_ν = 1e-6 summed over 420 rows.
         d = self.last_disc
-        Ap, Bp = d.A_pattern, d.B_pattern
-        AX = np.zeros((K - 1, nx))
-        np.add.at(AX, (slice(None), Ap.rows), d.A_nz * X[:-1, Ap.cols])
-        np.add.at(AX, (slice(None), Bp.rows), d.B_nz * U[:-1, Bp.cols])
+        AX = np.einsum("kij,kj->ki", d.A, X[:-1]) + np.einsum("kij,kj->ki", d.B, U[:-1])
         nu = X[1:] - AX - d.z
         status = str(sol.status)
         return Solution(X, U, nu, status, int(sol.iterations), float(sol.solve_time),
