@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
@@ -97,7 +98,7 @@ def _solve_one_live(problem, x0, guess, settings, out_path: Path, quiet: bool):
     import time
 
     t0 = time.perf_counter()
-    with Live(table, console=out, refresh_per_second=8, transient=False) if not quiet else _nullcontext():
+    with Live(table, console=out, refresh_per_second=8, transient=False) if not quiet else nullcontext():
         r = solve_ptr(problem, disc, sub, x0, guess[0], guess[1], settings,
                       on_iteration=lambda rec: add_iteration_row(table, rec), on_failure=on_failure)
     if not quiet:
@@ -108,14 +109,6 @@ def _solve_one_live(problem, x0, guess, settings, out_path: Path, quiet: bool):
                        (r.X_paper if r.X_paper is not None else nan(r.X))[None],
                        (r.U_paper if r.U_paper is not None else nan(r.U))[None], [r.log()],
                        time.perf_counter() - t0)
-
-
-class _nullcontext:
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        return False
 
 
 def _cmd_solve(args: argparse.Namespace) -> int:

@@ -46,8 +46,8 @@ def context(problem_file: str, overrides: tuple = ()) -> Context:
 
 
 def _init_worker() -> None:
-    # One thread per worker: the pool already uses every core.
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    # One torch thread per worker (BLAS/OpenMP get theirs from the environment LocalExecutor sets
+    # before spawning): the pool already uses every core.
     try:
         import torch
 

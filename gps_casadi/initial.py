@@ -20,7 +20,7 @@ import numpy as np
 from .attitude import slerp
 from .errors import SpecError
 from .expr import ExprError, parse_expression
-from .spec import Problem, _model_symbols
+from .spec import Problem
 
 
 class Initializer(Protocol):
@@ -38,7 +38,7 @@ def input_guess_function(problem: Problem) -> ca.Function:
     if src is None:
         return ca.Function("u_guess", [model.x], [ca.DM.zeros(model.nu)])
     try:
-        e = parse_expression(src, _model_symbols(model))
+        e = parse_expression(src, model.symbols())
     except ExprError as exc:
         raise SpecError(_issue(problem, str(exc))) from None
     if e.shape != (model.nu, 1):

@@ -138,6 +138,10 @@ class Model:
                 return g.slice
         return None
 
+    def symbols(self) -> dict[str, Any]:
+        """The expression symbol table of this model (for problem-level expressions)."""
+        return symbol_table(self.params, self.states, self.inputs, self.x, self.u)
+
     def f_function(self) -> ca.Function:
         """xdot = f(t, x, u) as a CasADi Function."""
         if "f" not in self._cache:
@@ -331,6 +335,17 @@ def _affine_data(expr: Any, x: Any, u: Any) -> tuple[np.ndarray, np.ndarray, np.
     return np.array(Gx), np.array(Gu), np.array(g0).ravel()
 
 
+def symbol_table(params: Mapping[str, np.ndarray], states: tuple[Group, ...] | list[Group],
+                 inputs: tuple[Group, ...] | list[Group], x: Any, u: Any) -> dict[str, Any]:
+    """Names an expression may use: parameters (as constants), groups (vectors), components."""
+    symbols: dict[str, Any] = {k: ca.DM(v) if v.ndim else float(v) for k, v in params.items()}
+    for groups, vec in ((states, x), (inputs, u)):
+        for g in groups:
+            symbols[g.name] = vec[g.slice]
+            symbols.update({n: vec[g.start + i] for i, n in enumerate(g.names)})
+    return symbols
+
+
 def _parse_where(ck: _Checker, value: Any, path: tuple) -> Where:
     if value is None:
         return "all"
@@ -383,13 +398,7 @@ def build_model(data: Any, loc: Located, path: Path, overrides: Mapping[str, Any
     if ck.issues and (not xs or not us):
         raise SpecError(ck.issues)
     x, u, t = ca.vertcat(*xs), ca.vertcat(*us), ca.SX.sym("t")
-    symbols: dict[str, Any] = {k: ca.DM(v) if v.ndim else float(v) for k, v in params.items()}
-    for g in states:
-        symbols[g.name] = x[g.slice]
-        symbols.update({n: x[g.start + i] for i, n in enumerate(g.names)})
-    for g in inputs:
-        symbols[g.name] = u[g.slice]
-        symbols.update({n: u[g.start + i] for i, n in enumerate(g.names)})
+    symbols = symbol_table(params, states, inputs, x, u)
     clash = set(params) & (set(symbols) - set(params))
     for name in sorted(clash):
         ck.add(("parameters", name), f"parameter name {name!r} is also a state or input name")

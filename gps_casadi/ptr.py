@@ -104,7 +104,6 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
     paper_it, X_paper, U_paper = -1, None, None
     streak, last_cost = 0, None
     limit = settings.max_iterations if settings.stop == "paper" else settings.optimal_max_iterations
-    status = "max_iterations"
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
         d = disc.discretize(X, U)
@@ -148,7 +147,7 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
                 else:
                     w_tr = max(settings.w_tr_min, w_tr * settings.w_tr_factor)
         last_cost = cost
-    return PTRResult(X, U, False, limit, paper_it, status, records, X_paper, U_paper)
+    return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper)
 
 
 def check_reference(X: np.ndarray, U: np.ndarray, K: int, nx: int, nu: int) -> None:

@@ -385,7 +385,7 @@ def _cost(data: Any, model: Model, loc: Located, issues: list[SpecIssue]
             issues.append(loc.issue(("cost", key), f"unknown key {key!r}; allowed keys: terminal, running"))
     if not set(data) & {"terminal", "running"}:
         issues.append(loc.issue(("cost",), "needs 'terminal' and/or 'running'"))
-    symbols = _model_symbols(model)
+    symbols = model.symbols()
     z = ca.vertcat(model.x, model.u)
     for key in ("terminal", "running"):
         if key not in data:
@@ -412,17 +412,6 @@ def _cost(data: Any, model: Model, loc: Located, issues: list[SpecIssue]
         else:
             cx, cu = g[:model.nx], g[model.nx:]
     return cf, (cx, cu)
-
-
-def _model_symbols(model: Model) -> dict[str, Any]:
-    symbols: dict[str, Any] = {k: ca.DM(v) if v.ndim else float(v) for k, v in model.params.items()}
-    for g in model.states:
-        symbols[g.name] = model.x[g.slice]
-        symbols.update({n: model.x[g.start + i] for i, n in enumerate(g.names)})
-    for g in model.inputs:
-        symbols[g.name] = model.u[g.slice]
-        symbols.update({n: model.u[g.start + i] for i, n in enumerate(g.names)})
-    return symbols
 
 
 def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssue], base_dir: Path
