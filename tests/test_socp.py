@@ -148,6 +148,23 @@ def test_update_equals_rebuild(quick_problem, socp_disc, socp_x0, socp_guess):
         X, U = sol.X, sol.U
 
 
+def test_update_through_memoryviews_equals_numpy_update(quick_problem, socp_disc, socp_x0, socp_guess):
+    """Subproblem.write hands Clarabel memoryviews (faster in this binding); the solver must see
+    exactly what a numpy update gives it: bitwise-identical solutions."""
+    p = quick_problem
+    X, U = socp_guess
+    sub = Subproblem(p, socp_disc.sym)
+    sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
+    first = sub.solve()
+    z_first = np.array(sub.solver.solve().x)
+    sub.write(socp_x0, socp_disc.discretize(first.X, first.U), Penalty.trust_region(1.0, first.X, first.U))
+    via_views = np.array(sub.solver.solve().x)
+    sub.solver.update(P=sub.P.data, q=sub.q, A=sub.A.data, b=sub.b)  # the same values as arrays
+    via_numpy = np.array(sub.solver.solve().x)
+    np.testing.assert_array_equal(via_views, via_numpy)
+    assert np.abs(via_views - z_first).max() > 1e-6  # the second write did change the problem
+
+
 def test_update_with_equilibration_within_tolerance(quick_problem, socp_disc, socp_x0, socp_guess):
     """With the default settings (equilibration on) the data are still identical, and the
     solutions agree to solver tolerance only (~sqrt(gap tolerance) in X, U for w_tr = 1)."""
@@ -396,6 +413,9 @@ def test_dropped_constraint_violated_by_x0(quick_problem, socp_disc, socp_x0, na
     # the nominal x0 is fine
     X, U = make_initializer(p, "straight-line").guess(socp_x0)
     sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
+    # the check is skipped only while x_0 stays the same: a new, bad x_0 is caught again
+    with pytest.raises(SubproblemError, match=name):
+        sub.write(x0, D, Penalty.trust_region(1.0, X, U))
 
 
 def test_replay_tool_solves_a_saved_subproblem(quick_problem, socp_disc, socp_x0, tmp_path):
