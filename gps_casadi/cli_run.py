@@ -68,9 +68,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     metrics: dict = {"gps_iterations": state.iteration, "stopped_by_eps_J": state.stopped,
                      "train_states": len(data["train"]), "train_grid": len(data["train_all"]),
                      "iterations": state.logs, "seconds_gps": t_gps}
-    for name in ("validation", "test"):
-        Xr, Ur = policy_rollout_ivp(problem, run.policy, data[name])
-        metrics[f"{name}_ivp"] = rollout_metrics(problem, Xr, Ur)
+    # the deployed policy (network + input projection), and the network alone for comparison
+    variants = [("_ivp", run.projection)] + ([("_ivp_network", None)] if run.projection is not None else [])
+    for suffix, proj in variants:
+        for name in ("validation", "test"):
+            Xr, Ur = policy_rollout_ivp(problem, run.policy, data[name], proj)
+            metrics[name + suffix] = rollout_metrics(problem, Xr, Ur)
     metrics["seconds_evaluation"] = time.perf_counter() - t0
     phases = {"trajectory_update+samples": sum(lg["t_update"] for lg in state.logs),
               "training": sum(lg["t_train"] for lg in state.logs),
@@ -82,8 +85,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     keys = list(metrics["validation_ivp"])
     for k in keys:
         t.add_column(k, justify="right")
-    for name in ("validation", "test"):
-        t.add_row(name, *[f"{metrics[f'{name}_ivp'][k]:.4f}" for k in keys])
+    for key in [k for k in metrics if k.endswith(("_ivp", "_ivp_network"))]:
+        label = key.replace("_ivp_network", " (network alone, no input projection)").replace("_ivp", "")
+        t.add_row(label, *[f"{metrics[key][k]:.4f}" for k in keys])
     if not args.quiet:
         out.print(t)
         out.print(f"GPS: {state.iteration} iterations in {t_gps:.1f} s (" +
@@ -93,7 +97,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_rollout(args: argparse.Namespace) -> int:
     from .evaluate import policy_rollout_ivp, rollout_metrics
-    from .policy import load_policy
+    from .policy import deployed_projection, load_policy
     from .spec import load_problem
     from .states import read_states_csv
     from .trajectories import save_trajectories
@@ -106,7 +110,7 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     problem = load_problem(cfg["problem"])
     policy, _ = load_policy(run / "policy.pt")
     X0 = read_states_csv(args.states, problem.model)
-    X, U = policy_rollout_ivp(problem, policy, X0)
+    X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
     save_trajectories(args.out, problem, X, U)
     m = rollout_metrics(problem, X, U)
     out.print_json(json.dumps(m)) if args.json else out.print(

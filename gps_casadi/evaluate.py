@@ -42,16 +42,20 @@ def node_defects(problem, X: np.ndarray, U: np.ndarray, rtol: float = 1e-12, ato
     return out
 
 
-def policy_rollout_ivp(problem, policy, X0: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10
+def policy_rollout_ivp(problem, policy, X0: np.ndarray, projection=None, rtol: float = 1e-10, atol: float = 1e-10
                        ) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-loop rollout u_k = π(x(t_k)) held over [t_k, t_{k+1}), integrated with DOP853."""
+    """Closed-loop rollout u_k = π(x(t_k)) held over [t_k, t_{k+1}), integrated with DOP853.
+
+    π is the network, followed by ``projection`` (an InputProjection) when one is given."""
+    from .policy import control
+
     n, K = len(X0), problem.K
     X = np.zeros((n, K, problem.model.nx))
     U = np.zeros((n, K, problem.model.nu))
     X[:, 0] = X0
     t = problem.times
     for k in range(K):
-        U[:, k] = policy(X[:, k])
+        U[:, k] = control(policy, projection, k, X[:, k])
         if k == K - 1:
             break
         for i in range(n):

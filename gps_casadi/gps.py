@@ -35,7 +35,7 @@ from .atomic import atomic_npz, atomic_write
 from .evaluate import rollout_metrics
 from .initial import make_initializer
 from .lqr import linear_samples, lqr_gains, perturb_initial
-from .policy import Policy, fit, make_optimizer, rollout, save_policy
+from .policy import Policy, deployed_projection, fit, make_optimizer, rollout, save_policy
 from .ptr import GOOD_STATUS, PTRSettings, solve_batch
 from .socp import Penalty
 from .spec import EULER_COLUMNS, Problem
@@ -146,6 +146,7 @@ class GPSRun:
         from .discretize import load_discretizer
 
         self.disc, _ = load_discretizer(model, problem.t_f, problem.K, problem.substeps)
+        self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
 
     # -- data sets ---------------------------------------------------------------------------
     def datasets(self) -> dict[str, np.ndarray]:
@@ -235,7 +236,7 @@ class GPSRun:
             t_train = time.perf_counter() - t1
             # -- validation: rollouts through the nonlinear dynamics
             t2 = time.perf_counter()
-            Xv, Uv = rollout(self.policy, p, self.disc, data["validation"])
+            Xv, Uv = rollout(self.policy, p, self.disc, data["validation"], self.projection)
             vm = rollout_metrics(p, Xv, Uv)
             t_val = time.perf_counter() - t2
             J = vm["cost"]

@@ -16,6 +16,7 @@ import torch
 from torch import nn
 
 from .errors import InputError
+from .projection import InputProjection
 
 
 class Policy(nn.Module):
@@ -137,9 +138,22 @@ def fit(policy: Policy, optimizer: torch.optim.Optimizer, x: np.ndarray, u: np.n
     return FitResult(first, last, steps, time.perf_counter() - t0)
 
 
-def rollout(policy: Policy, problem, disc, X0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def deployed_projection(problem) -> InputProjection | None:
+    """The projection the deployed policy applies (``gps.network.project_inputs``), or None."""
+    return InputProjection(problem.model, problem.K) if problem.gps["network"]["project_inputs"] else None
+
+
+def control(policy: Policy, projection: InputProjection | None, k: int, X: np.ndarray) -> np.ndarray:
+    """u_k = Proj_𝒰k(π_θ(x_k)) for every row of X (the raw π_θ without a projection)."""
+    U = policy(X)
+    return U if projection is None else projection(k, U)
+
+
+def rollout(policy: Policy, problem, disc, X0: np.ndarray, projection: InputProjection | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop rollouts through the nonlinear RK4 map: u_k = π(x_k), x_{k+1} = F(x_k, u_k).
 
+    π is the network followed by ``projection`` when one is given (see gps_casadi.projection).
     The last node's input is π(x_{K-1}) too (it is part of the trajectory, not applied).
     """
     n, K, nx, nu = len(X0), problem.K, problem.model.nx, problem.model.nu
@@ -147,7 +161,7 @@ def rollout(policy: Policy, problem, disc, X0: np.ndarray) -> tuple[np.ndarray, 
     U = np.zeros((n, K, nu))
     X[:, 0] = X0
     for k in range(K):
-        U[:, k] = policy(X[:, k])
+        U[:, k] = control(policy, projection, k, X[:, k])
         if k < K - 1:
             for i in range(n):
                 X[i, k + 1] = disc.step(k, X[i, k], U[i, k])
@@ -164,6 +178,7 @@ class PolicyInitializer:
         self.policy = policy
         self.name = name
         self.disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+        self.projection = deployed_projection(problem)
 
     @classmethod
     def from_run(cls, problem, run_dir: str | Path) -> PolicyInitializer:
@@ -177,5 +192,5 @@ class PolicyInitializer:
         return cls(problem, policy, f"policy({run.name})")
 
     def guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        X, U = rollout(self.policy, self.problem, self.disc, np.asarray(x0)[None, :])
+        X, U = rollout(self.policy, self.problem, self.disc, np.asarray(x0)[None, :], self.projection)
         return X[0], U[0]

@@ -79,6 +79,12 @@ def integer(lo: int) -> Checker:
     return check
 
 
+def boolean(x: Any) -> bool:
+    if not isinstance(x, bool):
+        raise _Bad(f"must be true or false, got {x!r}")
+    return x
+
+
 def choice(*options: str) -> Checker:
     def check(x: Any) -> str:
         if x not in options:
@@ -168,7 +174,8 @@ GPS_SCHEMA = {
     "sigma_decay": (fraction, 0.7),
     "lqr": ({"Q": (positive, 1.0), "R": (positive, 1.0), "Q_f_factor": (positive, 10.0),
              "skip_states": (string_list, [])}, {}),
-    "network": ({"hidden": (int_list, [50, 50, 50]), "activation": (choice("relu", "tanh"), "relu")}, {}),
+    "network": ({"hidden": (int_list, [50, 50, 50]), "activation": (choice("relu", "tanh"), "relu"),
+                 "project_inputs": (boolean, True)}, {}),
     "train": ({"batch": (integer(1), 512), "lr": (positive, 1e-3), "lr_final": (positive, 1e-4),
                "steps": (steps_schedule, 40000), "samples_from": (choice("latest", "all"), "latest")}, {}),
     "eps_J": (positive, 1e-4),

@@ -91,7 +91,10 @@ gps:
   sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05, roll_deg: 3.0, pitch_deg: 3.0, yaw_deg: 3.0}
   sigma_decay: 0.7
   lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = I, Q_f = 10 Q
-  network: {hidden: [50, 50, 50], activation: relu}
+  # The paper's network. project_inputs: the deployed policy projects the network's output onto the
+  # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
+  # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
+  network: {hidden: [50, 50, 50], activation: relu, project_inputs: true}
   # Adam steps per GPS iteration (warm-started; a list gives one entry per iteration, the last
   # repeating). Early iterations train around poor trajectories whose samples are then dropped,
   # so they get fewer steps. Measured at full size: this schedule ended (8 iterations, 8.0 min)

@@ -213,6 +213,8 @@ CASES = [
      ["gps.sigma.rr", "unknown state column 'rr'"]),
     ("skip_unknown_state", "problem", [("skip_states: [m]", "skip_states: [mass]")], [], "skip_states: [mass]",
      ["gps.lqr.skip_states", "unknown state 'mass'"]),
+    ("project_inputs_not_bool", "problem", [("project_inputs: true}", "project_inputs: yes please}")],
+     [], "project_inputs: yes", ["gps.network.project_inputs", "must be true or false, got 'yes please'"]),
 ]
 
 
