@@ -74,6 +74,7 @@ TARGETS = {
     "a_total_ms": ("<=", 8.0, "ms"),
     "b_over_a": (">=", 3.0, "x"),
     "c_over_a": (">=", 50.0, "x"),
+    "d_over_a": (">=", 50.0, "x"),
     "clarabel_fraction": (">=", 0.90, ""),
 }
 # objective agreement expected between the formulations (sanity): Clarabel's default tolerances
@@ -258,7 +259,8 @@ class Ours:
         """Clarabel's in-place update alone, repeated with the values just written (idempotent)."""
         s = self.sub
         t0 = time.perf_counter()
-        s.solver.update(P=s.P.data, q=s.q, A=s.A.data, b=s.b)
+        mv = memoryview  # as Subproblem.write passes them
+        s.solver.update(P=mv(s.P.data), q=mv(s.q), A=mv(s.A.data), b=mv(s.b))
         return time.perf_counter() - t0
 
 
@@ -373,6 +375,101 @@ def run_rebuilt(problem: Problem, ns: int, r: Record) -> dict:
             "X": v["X"].value, "U": v["U"].value, "ipm": prob.solver_stats.num_iters}
 
 
+def trajectory_scaling(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Diagonal scaling x = S ŝ + s of a reference: per component its range over the nodes (1 where
+    constant) and its minimum, as the authors' ``TrajectoryScaling`` scales from the trajectory."""
+    lo, hi = X.min(axis=0), X.max(axis=0)
+    rng = np.where(hi - lo > 1e-8, hi - lo, 1.0)
+    return np.diag(rng), lo
+
+
+def formulate_authors(problem: Problem, ns: int, data: dict, w_tr: float, w_nu: float) -> tuple[cp.Problem, dict]:
+    """(d): the same subproblem built the way the paper authors' PTR code (``PTR.cvxopt``) builds it.
+
+    Scaled variables x_k = S_x x̂_k + s_x, u_k = S_u û_k + s_u from the reference; per node a
+    constraint list, a dynamics equality with ν_k, and the objective as per-node terms (the cost,
+    w_ν‖ν_k‖₁, and w_tr (quad_form(x_k − x̄_k, I) + quad_form(u_k − ū_k, I))) summed at the end.
+    The trust region is on the unscaled deviations (the authors' is on the scaled ones) so that the
+    mathematics is identical to (a)-(c) and the answers can be compared.
+    """
+    model = problem.model
+    K, nx, nu = problem.K, model.nx, model.nu
+    Sx, sx = trajectory_scaling(data["X_ref"])
+    Su, su = trajectory_scaling(data["U_ref"])
+    xs = cp.Variable((K, nx))
+    us = cp.Variable((K, nu))
+    vc = cp.Variable((K - 1, nx))
+    x = [Sx @ xs[k] + sx for k in range(K)]
+    u = [Su @ us[k] + su for k in range(K)]
+    cons = [x[0] == data["x0"]]
+    if problem.final_fixed:
+        idx = sorted(problem.final_fixed)
+        cons.append(x[K - 1][idx] == np.array([problem.final_fixed[j] for j in idx]))
+    r0 = 0
+    for c in model.constraints:
+        nodes = resolve_where(c.where, K)
+        if c.kind == "linear":
+            cons += [c.G_x @ x[k] + c.G_u @ u[k] + c.g_0 <= 0 for k in nodes]
+        elif c.kind == "soc":
+            for k in nodes:
+                e = c.G_x @ x[k] + c.G_u @ u[k] + c.g_0
+                cons.append(cp.SOC(e[0], e[1:]))
+        else:
+            sl = slice(r0, r0 + c.rows)
+            cons += [data["C"][k][sl] @ x[k] + data["D"][k][sl] @ u[k] + data["r"][k][sl] <= 0 for k in nodes]
+            r0 += c.rows
+    for k in range(K - 1):
+        cons.append(x[k + 1] == data["A"][k] @ x[k] + data["B"][k] @ u[k] + data["z"][k] + vc[k])
+    cx, cu = problem.cost_running
+    objective, objective_vc, objective_tr = [], [], []
+    for k in range(K):
+        term = cx @ x[k] + cu @ u[k]
+        if k == K - 1:
+            term = term + problem.cost_terminal @ x[k]
+        objective.append(term)
+        if k < K - 1:
+            objective_vc.append(w_nu * cp.norm(vc[k], 1))
+        objective_tr.append(w_tr * (cp.quad_form(x[k] - data["X_ref"][k], np.eye(nx))
+                                    + cp.quad_form(u[k] - data["U_ref"][k], np.eye(nu))))
+    J = cp.sum(objective) + cp.sum(objective_vc) + cp.sum(objective_tr)
+    X = cp.vstack([cp.reshape(xk, (1, nx), order="C") for xk in x])
+    U = cp.vstack([cp.reshape(uk, (1, nu), order="C") for uk in u])
+    return cp.Problem(cp.Minimize(J), cons), {"X": X, "U": U}
+
+
+def _variational_discretizer(problem: Problem):
+    """The solve_ivp discretizer of tools/bench_discretize.py (variational equations, RK45)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_discretize", Path(__file__).with_name("bench_discretize.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    fvar = mod.variational_function(problem.model)
+    dt = problem.t_f / (problem.K - 1)
+    nx, nu = problem.model.nx, problem.model.nu
+    return lambda X, U: mod.variational_discretize(fvar, nx, nu, dt, X, U)[:3]
+
+
+def run_authors(problem: Problem, ns: int, r: Record, discretize_scipy) -> dict:
+    """(d): the authors' iteration: solve_ivp discretization, then (d)'s formulation rebuilt and solved.
+
+    A_k, B_k, x_{k+1} come from the variational equations integrated by solve_ivp (their approach);
+    the non-convex linearization is taken from the record (cheap numpy in any implementation).
+    """
+    t0 = time.perf_counter()
+    x_next, A, B = discretize_scipy(r.X_ref, r.U_ref)
+    z = x_next - np.einsum("kij,kj->ki", A, r.X_ref[:-1]) - np.einsum("kij,kj->ki", B, r.U_ref[:-1])
+    t1 = time.perf_counter()
+    data = {**record_arrays(r), "A": A, "B": B, "z": z}
+    prob, v = formulate_authors(problem, ns, data, r.w_tr, r.w_nu)
+    t2 = time.perf_counter()
+    prob.solve(solver=cp.CLARABEL)
+    t3 = time.perf_counter()
+    return {"t": t3 - t0, "t_disc": t1 - t0, "t_build": t2 - t1, "t_solve": t3 - t2, "status": prob.status,
+            "X": v["X"].value, "U": v["U"].value, "ipm": prob.solver_stats.num_iters,
+            "disc_diff": float(max(np.abs(A - r.disc.A).max(), np.abs(B - r.disc.B).max(), np.abs(z - r.disc.z).max()))}
+
+
 # ---------------------------------------------------------------------------------------------
 # 2. The main benchmark
 # ---------------------------------------------------------------------------------------------
@@ -417,9 +514,13 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
             gc.enable()
 
     c_rows: dict[int, dict] = {}
+    d_rows: dict[int, dict] = {}
+    discretize_scipy = _variational_discretizer(problem)
     for i, r in enumerate(records[:n_rebuilt]):
         gc.collect()
         c_rows[i] = run_rebuilt(problem, ns, r)
+        gc.collect()
+        d_rows[i] = run_authors(problem, ns, r, discretize_scipy)
 
     # agreement (first round's solutions; all rounds solve identical data)
     per_sub = []
@@ -438,6 +539,9 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
             c = c_rows[i]
             row.update({"status_c": c["status"], "rel_c": rel(true_objective(problem, r, c["X"], c["U"]), Ja),
                         "dsol_c": float(max(np.max(np.abs(c["X"] - sol.X)), np.max(np.abs(c["U"] - sol.U))))})
+            d_ = d_rows[i]
+            row.update({"status_d": d_["status"], "disc_diff_d": d_["disc_diff"],
+                        "dsol_d": float(max(np.max(np.abs(d_["X"] - sol.X)), np.max(np.abs(d_["U"] - sol.U))))})
         per_sub.append(row)
 
     flat_a = [x for rows in a_rows for x in rows]
@@ -479,6 +583,13 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
             "build_ms": 1e3 * med(x["t_build"] for x in c_rows.values()),
             "solve_ms": 1e3 * med(x["t_solve"] for x in c_rows.values()),
         },
+        "d": {
+            "n": len(d_rows),
+            "ms": 1e3 * med(x["t"] for x in d_rows.values()),
+            "disc_ms": 1e3 * med(x["t_disc"] for x in d_rows.values()),
+            "build_ms": 1e3 * med(x["t_build"] for x in d_rows.values()),
+            "solve_ms": 1e3 * med(x["t_solve"] for x in d_rows.values()),
+        },
         "size": size_of(ours.sub),
         "per_subproblem": per_sub,
     }
@@ -486,6 +597,9 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
     res["b_over_a"] = res["b"]["ms"] / res["a"]["total_ms"]
     res["b_over_a_write_solve"] = res["b"]["ms"] / a_ws
     res["c_over_a"] = res["c"]["ms"] / res["a"]["total_ms"]
+    res["d_over_a"] = res["d"]["ms"] / res["a"]["total_ms"]
+    res["max_dsol_d"] = max((x["dsol_d"] for x in per_sub if "dsol_d" in x), default=float("nan"))
+    res["max_disc_diff_d"] = max((x["disc_diff_d"] for x in per_sub if "disc_diff_d" in x), default=float("nan"))
     res["max_rel_b"] = max(x["rel_b"] for x in per_sub)
     res["max_rel_c"] = max((x["rel_c"] for x in per_sub if "rel_c" in x), default=float("nan"))
     return res
@@ -718,10 +832,21 @@ def render_main(problem: Problem, res: dict, runs: list[dict]) -> Table:
     t.add_row(f"(c) cvxpy rebuilt every iteration ({c['n']} subproblems)", ms(c["ms"]), "", "")
     t.add_row("      build Variables/constraints/Problem", ms(c["build_ms"]), "", "")
     t.add_row("      prob.solve() (canonicalization + Clarabel)", ms(c["solve_ms"]), "", "")
+    d = res["d"]
+    t.add_row(f"(d) the authors' iteration ({d['n']} subproblems): solve_ivp discretization + their "
+              "formulation rebuilt + solve", ms(d["ms"]), "", "")
+    t.add_row("      discretize: variational equations by solve_ivp (RK45)", ms(d["disc_ms"]), "", "")
+    t.add_row("      build: scaled variables, per-node constraints and objective terms", ms(d["build_ms"]), "", "")
+    t.add_row("      prob.solve() (canonicalization + Clarabel)", ms(d["solve_ms"]), "", "")
     t.add_section()
     t.add_row("(b)/(a)", f"{res['b_over_a']:.2f}x", *verdict("b_over_a", res["b_over_a"]))
     t.add_row("      (b)/(a write + solve), the same work", f"{res['b_over_a_write_solve']:.2f}x", "", "")
-    t.add_row("(c)/(a)", f"{res['c_over_a']:.0f}x", *verdict("c_over_a", res["c_over_a"]))
+    t.add_row("(c)/(a): lean rebuild (vectorized objective, no scaling, no discretization)",
+              f"{res['c_over_a']:.0f}x", *verdict("c_over_a", res["c_over_a"]))
+    t.add_row("(d)/(a): the authors' iteration, each side with its own discretizer",
+              f"{res['d_over_a']:.0f}x", *verdict("d_over_a", res["d_over_a"]))
+    t.add_row("      (d) vs (a): max |Δ(X, U)| / max |Δ discretization| (RK45 vs our RK4)",
+              f"{res['max_dsol_d']:.1e} / {res['max_disc_diff_d']:.1e}", "", "")
     t.add_row("max relative objective difference (b) vs (a) / (c) vs (a)",
               f"{res['max_rel_b']:.1e} / {res['max_rel_c']:.1e}", f"<= {AGREE_REL:g} (sanity)",
               "[green]ok[/]" if max(res["max_rel_b"], res["max_rel_c"]) <= AGREE_REL else "[red]DIFF[/]")
