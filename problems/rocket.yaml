@@ -89,26 +89,27 @@ gps:
   samples: 20                  # S, LQR-perturbed samples per trajectory and iteration
   # sigma of the initial-state noise (per state; roll/pitch/yaw in degrees), shrunk every iteration
   sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05, roll_deg: 3.0, pitch_deg: 3.0, yaw_deg: 3.0}
-  sigma_decay: 0.7
+  sigma_decay: 0.8             # slower than 0.7: with 16 iterations sigma still ends at 3.5% of its start
   lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = I, Q_f = 10 Q
   # The paper's network. project_inputs: the deployed policy projects the network's output onto the
   # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
   # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
   network: {hidden: [50, 50, 50], activation: relu, project_inputs: true}
   # Adam steps per GPS iteration (warm-started; a list gives one entry per iteration, the last
-  # repeating). Early iterations train around poor trajectories whose samples are then dropped,
-  # so they get fewer steps. Measured at full size: this schedule ended (8 iterations, 8.0 min)
-  # at validation max c 0.0065, |dr_f| 0.0063; 40k steps throughout stopped at iteration 7
-  # (8.2 min) at 0.0088, 0.0066 -- run-to-run spread is of that order.
+  # repeating). What lowers the boundary errors is GPS iterations (references and policy adapting
+  # to each other), not longer fits: refitting one iteration's samples with 120k steps, lr down to
+  # 1e-5, node weights, other sigmas, S = 40, stronger LQR, time as an input, or on-policy LQR
+  # labels all left validation |dr_f| at 0.0064-0.0076, while more iterations of fewer steps went
+  # 0.0070 (8 iterations of 10k..40k) -> 0.0062 (12 of 20k) -> 0.0059 (16 of 15k, this schedule).
   # samples_from: latest (this iteration's samples) measured |dr_f| ~0.005 against ~0.019 when
   # all iterations' samples are kept (DESIGN.md 7): early samples sit around poor trajectories.
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000, 20000, 30000, 40000],
-          samples_from: latest}
+  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000], samples_from: latest}
   eps_J: 1.0e-4
-  max_iterations: 8
-  # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall 2-3x per
-  # iteration (measured: iteration 6 of 8 here), so it is only checked from iteration 7 on.
-  min_iterations: 7
+  max_iterations: 16
+  # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall (measured:
+  # |dJ| < 1e-4 from iteration 4 on, |dr_f| falling until iteration 16), so the run takes its
+  # whole budget of 16 iterations; eps_J is checked from then on.
+  min_iterations: 16
   mode: paper                  # paper | optimal
   optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
   optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
