@@ -208,6 +208,8 @@ class GPSRun:
             it = st.iteration  # 0-based index of the iteration being run
             scale = g["sigma_decay"] ** it
             t0 = time.perf_counter()
+            # J_trp's target is the network itself, π_θ(x̄_k) (paper eq. 15): the subproblem enforces
+            # the input constraints, so the deployed policy's projection is not needed here
             U_target = st.U if it == 0 else np.stack([self.policy(x) for x in st.X])
             items = [{"problem_file": str(p.file), "overrides": self.overrides, "index": i, "x0": X0[i],
                       "X": st.X[i], "U": st.U[i], "U_target": U_target[i], "w_trp": g["w_trp"],
