@@ -9,8 +9,10 @@ With ``stop = "optimal"`` PTR goes on after the paper's rule holds, with a conti
 trust-region weight (w_tr ← max(w_tr_min, factor · w_tr) every iteration, tightened again by
 1/factor² whenever the nonlinear defect of an iterate exceeds ``defect_tol``), until the cost
 stops improving: |J_i − J_{i−1}| ≤ rel_cost_tol · |J_i| for ``patience`` consecutive iterations
-with the virtual control below ε_ν. At the paper's rule the cost still creeps; this reaches the
-optimum the paper's rule stops short of.
+with the virtual control below ε_ν. A subproblem that Clarabel cannot finish during the
+continuation is retried from the same reference with the tighter w_tr (``continuation_retries``
+times at most). At the paper's rule the cost still creeps; this reaches the optimum the paper's
+rule stops short of.
 """
 from __future__ import annotations
 
@@ -35,10 +37,11 @@ class PTRSettings:
     stop: str = "paper"                  # "paper" | "optimal"
     rel_cost_tol: float = 1e-6
     patience: int = 5
-    w_tr_factor: float = 0.5
+    w_tr_factor: float = 0.25
     w_tr_min: float = 1e-3
     defect_tol: float = 1e-4
     optimal_max_iterations: int = 300
+    continuation_retries: int = 3
 
     @classmethod
     def from_problem(cls, ptr: dict, **overrides: object) -> PTRSettings:
@@ -46,8 +49,9 @@ class PTRSettings:
         s = cls(w_nu=ptr["w_nu"], w_tr=ptr["w_tr"], eps_nu=ptr["eps_nu"], eps_tr=ptr["eps_tr"],
                 max_iterations=ptr["max_iterations"], stop=ptr["stop"],
                 rel_cost_tol=opt.get("rel_cost_tol", 1e-6), patience=opt.get("patience", 5),
-                w_tr_factor=opt.get("w_tr_factor", 0.5), w_tr_min=opt.get("w_tr_min", 1e-3),
-                defect_tol=opt.get("defect_tol", 1e-4), optimal_max_iterations=opt.get("max_iterations", 300))
+                w_tr_factor=opt.get("w_tr_factor", 0.25), w_tr_min=opt.get("w_tr_min", 1e-3),
+                defect_tol=opt.get("defect_tol", 1e-4), optimal_max_iterations=opt.get("max_iterations", 300),
+                continuation_retries=opt.get("retries", 3))
         for k, v in overrides.items():
             if v is not None:
                 setattr(s, k, v)
@@ -102,7 +106,7 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
     w_tr = settings.w_tr
     records: list[IterationRecord] = []
     paper_it, X_paper, U_paper = -1, None, None
-    streak, last_cost = 0, None
+    streak, last_cost, retries = 0, None, 0
     limit = settings.max_iterations if settings.stop == "paper" else settings.optimal_max_iterations
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
@@ -113,6 +117,14 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
         sol = sub.solve()
         t3 = time.perf_counter()
         if sol.status not in GOOD_STATUS or not (np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))):
+            if paper_it > 0 and retries < settings.continuation_retries and w_tr < settings.w_tr:
+                # In the continuation the reference is already a converged PTR iterate; a subproblem
+                # that Clarabel cannot finish at a small w_tr (InsufficientProgress, seen on ~1 % of
+                # the test states) is retried from the same reference with a tighter trust region.
+                retries += 1
+                w_tr = min(settings.w_tr, w_tr / settings.w_tr_factor**2)
+                streak = 0
+                continue
             if on_failure is not None:
                 on_failure(sub, it)
             return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it)

@@ -150,9 +150,10 @@ REQUIRED = object()
 PTR_OPTIMAL_SCHEMA = {
     "rel_cost_tol": (positive, 1e-6),
     "patience": (integer(1), 5),
-    "w_tr_factor": (fraction, 0.5),
+    "w_tr_factor": (fraction, 0.25),
     "w_tr_min": (positive, 1e-3),
     "defect_tol": (positive, 1e-4),
+    "retries": (integer(0), 3),
     "max_iterations": (integer(1), 300),
 }
 PTR_SCHEMA = {

@@ -39,9 +39,12 @@ ptr:
   optimal:                     # used when stop = optimal (after the paper rule holds)
     rel_cost_tol: 1.0e-6       # stop once |J_i - J_{i-1}| <= rel_cost_tol |J_i| ...
     patience: 5                # ... for this many consecutive iterations
-    w_tr_factor: 0.5           # continuation: w_tr <- max(w_tr_min, w_tr * factor) per iteration
+    w_tr_factor: 0.25          # continuation: w_tr <- max(w_tr_min, w_tr * factor) per iteration; on the
+                               # 100 test states 0.25 reached the same final masses as 0.5 (mean equal to
+                               # 1e-6) in 3 fewer iterations from straight-line, 4 fewer from the policy
     w_tr_min: 1.0e-3           # 1e-4 oscillates (defects ~1e-2); 1e-2 creeps 5x slower
     defect_tol: 1.0e-4         # an iterate with a larger nonlinear defect tightens w_tr again
+    retries: 3                 # a subproblem Clarabel cannot finish in the continuation is retried tighter
     max_iterations: 300
   # Scaling and solver settings, measured on the 100 test states (tools/bench_ptr.py --tune and
   # the grid run): nu = nu_scale (nu+ - nu-) brings the 1-norm's cost coefficient from 1e4 to 1e2

@@ -265,6 +265,42 @@ def test_failing_solve_is_recorded(quick_problem, ptr_disc, monkeypatch):
     assert r.paper_iterations == -1 and r.X_paper is None
 
 
+@pytest.mark.parametrize("fail_calls, retried", [({8}, True), ({8, 9, 10, 11}, False)])
+def test_continuation_failure_is_retried_tighter(quick_problem, ptr_disc, ptr_optimal_result, monkeypatch,
+                                                 fail_calls, retried):
+    """In the optimal mode's continuation (the paper rule already held) a subproblem Clarabel cannot
+    finish is retried from the same reference with a tighter trust region, up to ``retries`` times."""
+    p = quick_problem
+    assert ptr_optimal_result.paper_iterations < 8  # call 8 is inside the continuation
+    x0 = p.sets["train"].states[0]
+    X, U = make_initializer(p, "straight-line").guess(x0)
+    original = Subproblem.solve
+    calls = {"n": 0}
+
+    def solve(self):
+        calls["n"] += 1
+        sol = original(self)
+        return dataclasses.replace(sol, status="InsufficientProgress") if calls["n"] in fail_calls else sol
+
+    monkeypatch.setattr(Subproblem, "solve", solve)
+    settings = PTRSettings.from_problem(p.ptr, stop="optimal")
+    failures: list = []
+    r = solve_ptr(p, ptr_disc, Subproblem(p, ptr_disc.sym), x0, X, U, settings,
+                  on_failure=lambda s, it: failures.append(it))
+    if retried:
+        assert r.converged and r.status == "converged" and failures == []
+        assert r.iterations == len(r.records) + 1      # the failed solve counts as an iteration
+        w_before, w_after = r.records[6].w_tr, r.records[7].w_tr
+        assert w_after == pytest.approx(min(settings.w_tr, w_before * settings.w_tr_factor / settings.w_tr_factor**2))
+        im = p.model.state_index("m")
+        assert r.X[-1, im] == pytest.approx(ptr_optimal_result.X[-1, im], abs=1e-4)
+    else:  # failing on: retried until w_tr is back at its start or the retries are used, then a failure
+        assert not r.converged and r.status == "InsufficientProgress"
+        assert failures == [r.failed_iteration] and r.failed_iteration in fail_calls
+        assert r.failed_iteration - 8 <= settings.continuation_retries
+        assert np.all(np.isfinite(r.X))  # the last good iterate is kept
+
+
 def test_non_finite_solution_is_recorded(quick_problem, ptr_disc, monkeypatch):
     p = quick_problem
     x0 = p.sets["train"].states[0]
