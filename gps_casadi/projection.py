@@ -24,6 +24,7 @@ import clarabel
 import numpy as np
 
 from .model import Model, resolve_where
+from .socp import clarabel_settings
 
 FEASIBLE_TOL = 1e-9  # residual below which an input is left as it is
 
@@ -53,10 +54,8 @@ class InputProjection:
                 self.rows.append(_Rows(c.name, c.kind, nodes, fn=fn))
             elif not np.any(c.G_x):
                 self.rows.append(_Rows(c.name, c.kind, nodes, np.asarray(c.G_u, float), np.asarray(c.g_0, float)))
-        self.settings = clarabel.DefaultSettings()
-        self.settings.verbose = False
-        self.settings.presolve_enable = False
-        self.settings.tol_gap_abs = self.settings.tol_gap_rel = self.settings.tol_feas = 1e-10
+        # tighter than the subproblem's: the answer is an input applied as it is
+        self.settings = clarabel_settings(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
         self.n_projected = 0
 
     @property
