@@ -93,7 +93,11 @@ gps:
   # sigma of the initial-state noise (per state; roll/pitch/yaw in degrees), shrunk every iteration
   sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05, roll_deg: 3.0, pitch_deg: 3.0, yaw_deg: 3.0}
   sigma_decay: 0.8             # slower than 0.7: with 16 iterations sigma still ends at 3.5% of its start
-  lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = I, Q_f = 10 Q
+  # LQR of the samples: Q = I except mass, R = 0.1 I, Q_f = 10 Q. The cheaper input makes the samples'
+  # feedback stronger; measured at full size (16 iterations), validation |dr_f| 0.0059 with R = I,
+  # 0.0051 with R = 0.1 (test 0.0131 -> 0.0093), at |dv_f| 0.0053 -> 0.0063. R = 0.03 and 0.01 were
+  # worse at iteration 14 (0.0071, 0.0057), Q_f = 100 Q too (0.0074 at 16).
+  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 10.0, skip_states: [m]}
   # The paper's network. project_inputs: the deployed policy projects the network's output onto the
   # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
   # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
