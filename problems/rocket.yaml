@@ -92,7 +92,7 @@ gps:
   samples: 20                  # S, LQR-perturbed samples per trajectory and iteration
   # sigma of the initial-state noise (per state; roll/pitch/yaw in degrees), shrunk every iteration
   sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05, roll_deg: 3.0, pitch_deg: 3.0, yaw_deg: 3.0}
-  sigma_decay: 0.8             # slower than 0.7: with 16 iterations sigma still ends at 3.5% of its start
+  sigma_decay: 0.8             # slower than 0.7: after 18 iterations sigma is still 2.3% of its start
   # LQR of the samples: Q = I except mass, R = 0.1 I, Q_f = 10 Q. The cheaper input makes the samples'
   # feedback stronger; measured at full size (16 iterations), validation |dr_f| 0.0059 with R = I,
   # 0.0051 with R = 0.1 (test 0.0131 -> 0.0093), at |dv_f| 0.0053 -> 0.0063. R = 0.03 and 0.01 were
@@ -107,16 +107,17 @@ gps:
   # to each other), not longer fits: refitting one iteration's samples with 120k steps, lr down to
   # 1e-5, node weights, other sigmas, S = 40, stronger LQR, time as an input, or on-policy LQR
   # labels all left validation |dr_f| at 0.0064-0.0076, while more iterations of fewer steps went
-  # 0.0070 (8 iterations of 10k..40k) -> 0.0062 (12 of 20k) -> 0.0059 (16 of 15k, this schedule).
+  # 0.0070 (8 iterations of 10k..40k) -> 0.0062 (12 of 20k) -> 0.0059 (16 of 15k); with R = 0.1
+  # below, 0.0051 at 16 and 0.0049 at 18 iterations (8.9 min), on a plateau from iteration 13.
   # samples_from: latest (this iteration's samples) measured |dr_f| ~0.005 against ~0.019 when
   # all iterations' samples are kept (DESIGN.md 7): early samples sit around poor trajectories.
   train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000], samples_from: latest}
   eps_J: 1.0e-4
-  max_iterations: 16
+  max_iterations: 18
   # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall (measured:
-  # |dJ| < 1e-4 from iteration 4 on, |dr_f| falling until iteration 16), so the run takes its
-  # whole budget of 16 iterations; eps_J is checked from then on.
-  min_iterations: 16
+  # |dJ| < 1e-4 from iteration 5 on, |dr_f| falling until iteration 18), so the run takes its
+  # whole budget of 18 iterations; eps_J is checked from then on.
+  min_iterations: 18
   mode: paper                  # paper | optimal
   optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
   optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)

@@ -42,9 +42,9 @@ def test_straight_line_ptr_on_the_full_grid(w_tr):
 def test_full_gps_run_reproduces_the_paper(tmp_path):
     """GPS at N = 729, S = 20; rollouts checked by solve_ivp; PTR from the policy in ~2 iterations.
 
-    Measured with the committed problem (README): validation max c 0.0002 with the input
-    projection (0.0036 for the network alone), |dr_f| 0.0051. The paper's 0.0031 is required; its
-    |dr_f| 0.0050 is not reached yet, so the bound here guards the measured value instead."""
+    Measured with the committed problem (README): validation max c 0.0001 with the input
+    projection (0.0031 for the network alone), |dr_f| 0.0049. The paper's 0.0031 is required; the
+    |dr_f| bound leaves room for the iteration-to-iteration spread of the plateau (0.0049-0.0055)."""
     run = tmp_path / "run"
     assert main(["--quiet", "run", str(ROCKET), "--out", str(run)]) == 0
     m = json.loads((run / "metrics.json").read_text())
