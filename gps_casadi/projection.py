@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import casadi as ca
 import clarabel
 import numpy as np
+import scipy.sparse as sp
 
 from .model import Model, resolve_where
 from .socp import clarabel_settings
@@ -111,8 +112,6 @@ class InputProjection:
 
     def _solve(self, k: int, v: np.ndarray, lin_at: np.ndarray | None) -> np.ndarray:
         """The projection of v onto the convex rows (and the non-convex ones linearized at lin_at)."""
-        import scipy.sparse as sp
-
         nu = self.nu
         A_lin, b_lin, socs = [], [], []
         for r in self.rows:

@@ -269,6 +269,28 @@ class Ours:
 # ---------------------------------------------------------------------------------------------
 
 
+def node_constraints(problem: Problem, ns: int, data: dict, X, U) -> list:
+    """The model's constraints at their nodes on X[k], U[k] (rows of Variables or expressions per
+    node): linear and SOC as declared, the non-convex rows linearized by data C, D, r."""
+    K = problem.K
+    cons: list = []
+    r0 = 0
+    for c in problem.model.constraints:
+        nodes = resolve_where(c.where, K)
+        if c.kind == "linear":
+            cons += [c.G_x @ X[k] + c.G_u @ U[k] + c.g_0 <= 0 for k in nodes]
+        elif c.kind == "soc":
+            for k in nodes:
+                e = c.G_x @ X[k] + c.G_u @ U[k] + c.g_0  # [b; a]: ||a|| <= b
+                cons.append(cp.SOC(e[0], e[1:]))
+        else:
+            sl = slice(r0, r0 + c.rows)
+            cons += [data["C"][k][sl] @ X[k] + data["D"][k][sl] @ U[k] + data["r"][k][sl] <= 0 for k in nodes]
+            r0 += c.rows
+    assert r0 == ns
+    return cons
+
+
 def formulate(problem: Problem, ns: int, data: dict, w_tr: float, w_nu: float) -> tuple[cp.Problem, dict]:
     """The subproblem in cvxpy, node by node; ``data`` holds cp.Parameters (b) or arrays (c).
 
@@ -285,20 +307,7 @@ def formulate(problem: Problem, ns: int, data: dict, w_tr: float, w_nu: float) -
         cons.append(X[K - 1, idx] == np.array([problem.final_fixed[j] for j in idx]))
     for k in range(K - 1):
         cons.append(X[k + 1] == data["A"][k] @ X[k] + data["B"][k] @ U[k] + data["z"][k] + V[k])
-    r0 = 0
-    for c in model.constraints:
-        nodes = resolve_where(c.where, K)
-        if c.kind == "linear":
-            cons += [c.G_x @ X[k] + c.G_u @ U[k] + c.g_0 <= 0 for k in nodes]
-        elif c.kind == "soc":
-            for k in nodes:
-                e = c.G_x @ X[k] + c.G_u @ U[k] + c.g_0  # [b; a]: ||a|| <= b
-                cons.append(cp.SOC(e[0], e[1:]))
-        else:
-            sl = slice(r0, r0 + c.rows)
-            cons += [data["C"][k][sl] @ X[k] + data["D"][k][sl] @ U[k] + data["r"][k][sl] <= 0 for k in nodes]
-            r0 += c.rows
-    assert r0 == ns
+    cons += node_constraints(problem, ns, data, X, U)
     cx, cu = problem.cost_running
     J = problem.cost_terminal @ X[K - 1]
     if np.any(cx):
@@ -405,19 +414,7 @@ def formulate_authors(problem: Problem, ns: int, data: dict, w_tr: float, w_nu: 
     if problem.final_fixed:
         idx = sorted(problem.final_fixed)
         cons.append(x[K - 1][idx] == np.array([problem.final_fixed[j] for j in idx]))
-    r0 = 0
-    for c in model.constraints:
-        nodes = resolve_where(c.where, K)
-        if c.kind == "linear":
-            cons += [c.G_x @ x[k] + c.G_u @ u[k] + c.g_0 <= 0 for k in nodes]
-        elif c.kind == "soc":
-            for k in nodes:
-                e = c.G_x @ x[k] + c.G_u @ u[k] + c.g_0
-                cons.append(cp.SOC(e[0], e[1:]))
-        else:
-            sl = slice(r0, r0 + c.rows)
-            cons += [data["C"][k][sl] @ x[k] + data["D"][k][sl] @ u[k] + data["r"][k][sl] <= 0 for k in nodes]
-            r0 += c.rows
+    cons += node_constraints(problem, ns, data, x, u)
     for k in range(K - 1):
         cons.append(x[k + 1] == data["A"][k] @ x[k] + data["B"][k] @ u[k] + data["z"][k] + vc[k])
     cx, cu = problem.cost_running
