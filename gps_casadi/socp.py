@@ -368,7 +368,30 @@ class Subproblem:
         self.solver: clarabel.DefaultSolver | None = None
         self.x_fixed = np.zeros(st.fixed_flat_index.size)
         self._penalty_const = 0.0
+        self._P_updated = False  # has update() sent P since the solver was built?
         self.last_x0: np.ndarray | None = None
+        # index arrays and scratch reused by every write / unpack
+        self._scratch_source = self.source.copy()
+        self._xf = np.zeros((st.K, st.nx))
+        fin = ~np.isnan(st.final_values)
+        self._xf[st.K - 1, fin] = st.final_values[fin]
+        self._x_free = np.flatnonzero(st.x_index.ravel() >= 0)     # flat (k, j) of the free x
+        self._x_free_var = st.x_index.ravel()[self._x_free]        # their variable indices
+        self._nc_has = st.nc_rows >= 0
+        self._nc_rows = st.nc_rows[self._nc_has]
+        self._fixed_rows = st.A_fixed.indices.astype(np.int64)
+        self._fixed_cols = np.repeat(np.arange(st.A_fixed.shape[1]), np.diff(st.A_fixed.indptr))
+        self._nu_q = np.zeros(st.n_var)
+        self._nu_q[st.nu_pos.ravel()] = st.nu_scale
+        self._nu_q[st.nu_neg.ravel()] = st.nu_scale
+        self._q_base = st.q_const.copy()
+        # ν = x_{k+1} − A_k x_k − B_k u_k − z_k from the nonzeros: products, then a 0/1 row sum
+        Ap, Bp = sym.A_pattern, sym.B_pattern
+        self._A_cols, self._B_cols = Ap.cols, Bp.cols
+        self._A_rowsum = np.zeros((Ap.nnz, st.nx))
+        self._A_rowsum[np.arange(Ap.nnz), Ap.rows] = 1.0
+        self._B_rowsum = np.zeros((Bp.nnz, st.nx))
+        self._B_rowsum[np.arange(Bp.nnz), Bp.rows] = 1.0
 
     def write(self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None,
               fresh: bool = False) -> None:
@@ -378,74 +401,102 @@ class Subproblem:
         keeps the equilibration scaling computed at the first solve, so the first write of every
         new trajectory is fresh: a trajectory's iterates then depend on its own history only, not
         on what the same worker solved before (the local pool and Dask give identical results).
+
+        Everything is assembled into scratch arrays and checked for finiteness before anything is
+        committed, so a rejected write leaves the previous subproblem (and the solver) intact.
         """
         st = self.st
-        if w_nu is not None:
-            self.w_nu = float(w_nu)
-        K, nx = st.K, st.nx
+        w_nu = self.w_nu if w_nu is None else float(w_nu)
+        K = st.K
+        if self.last_x0 is None or not np.array_equal(x0, self.last_x0):
+            self._check_dropped(x0)  # x_0 is fixed within a PTR run: checked once per trajectory
+        n_var_src = st.n_src
+        a = (K - 1) * st.nnz_A_src
+        b_ = a + (K - 1) * st.nnz_B_src
+        c = b_ + K * st.nnz_C_src
+        src = self._scratch_source
+        src[:a] = disc.A_nz.ravel()
+        src[:a] *= -1.0
+        src[a:b_] = disc.B_nz.ravel()
+        src[a:b_] *= -1.0
+        src[b_:c] = disc.C_nz.ravel()
+        src[c:n_var_src] = disc.D_nz.ravel()
+
+        # fixed boundary values x_0 and the fixed final components move to b: b −= A_fixed x_fixed.
+        # bincount over A_fixed's nonzeros in CSC order adds in the order of scipy's CSC matvec
+        # (bitwise the same b) without its ~70 µs of call overhead.
+        xf = self._xf
+        xf[0] = x0
+        x_fixed = xf.ravel()[st.fixed_flat_index]
+        fixed_data = src[st.gather_fixed]
+        b = st.b_const.copy()
+        b[st.dyn_rows.ravel()] = disc.z.ravel()
+        b[self._nc_rows] = -disc.r[self._nc_has]
+        b -= np.bincount(self._fixed_rows, weights=fixed_data * x_fixed[self._fixed_cols], minlength=b.size)
+
+        # penalties: ½ zᵀ P z + qᵀ z  with  P = 2w on the diagonal, q = −2 w target
+        free = self._x_free
+        P_data = self.P.data.copy()
+        P_data[st.P_x_pos] = 2.0 * penalty.w_x
+        P_data[st.P_u_pos] = 2.0 * penalty.w_u
+        q = self._q_base + w_nu * self._nu_q
+        q[self._x_free_var] += -2.0 * penalty.w_x * penalty.x_target.ravel()[free]
+        q[st.u_index.ravel()] += -2.0 * penalty.w_u * penalty.u_target.ravel()
+        # constant of the penalty: the free part from expanding the square, and the fixed entries'
+        # deviation from their targets (not variables, but part of the penalty's value)
+        xt = penalty.x_target.ravel()
+        fixed = st.fixed_flat_index
+        const = float(penalty.w_x * np.sum(xt[free] ** 2)
+                      + penalty.w_x * np.sum((xf.ravel()[fixed] - xt[fixed]) ** 2)
+                      + penalty.w_u * np.sum(penalty.u_target ** 2))
+        # One finiteness test for everything Clarabel would see (a sum is non-finite iff an entry
+        # is, or it overflowed); the per-input diagnosis runs only when it fails.
+        if not np.isfinite(np.sum(src[:n_var_src]) + np.sum(b) + np.sum(q) + const + np.sum(x0)):
+            self._raise_non_finite(x0, disc, penalty)
+
+        # commit
+        self.w_nu = w_nu
+        self.source[:n_var_src] = src[:n_var_src]
+        np.take(self.source, st.gather, out=self.A.data)
+        self.A_fixed.data[:] = fixed_data
+        self.x_fixed[:] = x_fixed
+        self.b, self.q = b, q
+        P_changed = not np.array_equal(P_data, self.P.data)
+        self.P.data[:] = P_data
+        self._penalty_const = const
+        self.last_x0 = np.array(x0, dtype=float)
+        self.last_disc = disc
+        if self.solver is None or fresh:
+            self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, st.cones, self.settings)
+            self._P_updated = False
+        else:
+            # memoryviews, not the arrays: this Clarabel binding reads a numpy array element by
+            # element as numpy scalars (0.47 ms for the four vectors here), a memoryview as plain
+            # floats (0.19 ms); the values written are identical (tests/test_socp.py).
+            # P changes only with the penalty weights, so after its first update it is sent only
+            # then. (The first is always sent: the constructor's multi-pass equilibration and
+            # update's one-shot scaling round differently, ~6e-9 in the solution, and sending it
+            # keeps every iterate bitwise what it was; repeating an identical P changes nothing.)
+            mv = memoryview
+            update = {"q": mv(q), "A": mv(self.A.data), "b": mv(b)}
+            if P_changed or not self._P_updated:
+                update["P"] = mv(self.P.data)
+                self._P_updated = True
+            self.solver.update(**update)
+
+    def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:
+        """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""
         for name, arr in (("A_k", disc.A_nz), ("B_k", disc.B_nz), ("z_k", disc.z), ("C_k", disc.C_nz),
                           ("D_k", disc.D_nz), ("r_k", disc.r), ("x_0", x0), ("x target", penalty.x_target),
-                          ("u target", penalty.u_target)):
-            # a sum is non-finite iff some entry is (inf - inf = nan): no temporary mask per array
-            if not np.isfinite(np.sum(arr)) and not np.all(np.isfinite(arr)):  # (the sum may overflow)
+                          ("u target", penalty.u_target), ("penalty weights", np.array([penalty.w_x, penalty.w_u]))):
+            if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(np.atleast_1d(arr)))[0].tolist()
                 hint = ("the linearization of a non-convex constraint is undefined at the reference, e.g. "
                         "norm_2(T) at a zero thrust: start from a guess with nonzero input"
                         if name in ("C_k", "D_k", "r_k") else
                         "the reference left the region where the model is defined (mass <= 0? NaN guess?)")
                 raise SubproblemError(f"non-finite value in {name} at index {bad}: {hint}")
-        if self.last_x0 is None or not np.array_equal(x0, self.last_x0):
-            self._check_dropped(x0)  # before anything is overwritten; x_0 is fixed within a PTR run
-        n_var_src = st.n_src
-        a = (K - 1) * st.nnz_A_src
-        b_ = a + (K - 1) * st.nnz_B_src
-        c = b_ + K * st.nnz_C_src
-        src = self.source
-        src[:a] = -disc.A_nz.ravel()
-        src[a:b_] = -disc.B_nz.ravel()
-        src[b_:c] = disc.C_nz.ravel()
-        src[c:n_var_src] = disc.D_nz.ravel()
-        self.A.data[:] = src[st.gather]
-        self.A_fixed.data[:] = src[st.gather_fixed]
-
-        # fixed boundary values: x_0 and the fixed final components
-        xf = np.zeros((K, nx))
-        xf[0] = x0
-        xf[K - 1] = np.where(np.isnan(st.final_values), 0.0, st.final_values)
-        self.x_fixed[:] = xf.ravel()[st.fixed_flat_index]
-        b = st.b_const.copy()
-        b[st.dyn_rows.ravel()] = disc.z.ravel()
-        has = st.nc_rows >= 0
-        b[st.nc_rows[has]] = -disc.r[has]
-        b -= self.A_fixed @ self.x_fixed
-        self.b = b
-
-        # penalties: ½ zᵀ P z + qᵀ z  with  P = 2w on the diagonal, q = −2 w target
-        free = st.x_index >= 0
-        self.P.data[st.P_x_pos] = 2.0 * penalty.w_x
-        self.P.data[st.P_u_pos] = 2.0 * penalty.w_u
-        q = st.q_const.copy()
-        q[st.x_index[free]] += -2.0 * penalty.w_x * penalty.x_target[free]
-        q[st.u_index.ravel()] += -2.0 * penalty.w_u * penalty.u_target.ravel()
-        q[st.nu_pos.ravel()] += self.w_nu * st.nu_scale
-        q[st.nu_neg.ravel()] += self.w_nu * st.nu_scale
-        self.q = q
-        fixed = st.fixed_mask
-        # constant of the penalty: the free part from expanding the square, and the fixed entries'
-        # deviation from their targets (not variables, but part of the penalty's value)
-        self._penalty_const = float(penalty.w_x * np.sum(penalty.x_target[free] ** 2)
-                                    + penalty.w_x * np.sum((xf[fixed] - penalty.x_target[fixed]) ** 2)
-                                    + penalty.w_u * np.sum(penalty.u_target ** 2))
-        self.last_x0 = np.array(x0, dtype=float)
-        self.last_disc = disc
-        if self.solver is None or fresh:
-            self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, st.cones, self.settings)
-        else:
-            # memoryviews, not the arrays: this Clarabel binding reads a numpy array element by
-            # element as numpy scalars (0.47 ms for the four vectors here), a memoryview as plain
-            # floats (0.19 ms); the values written are identical (tests/test_socp.py).
-            mv = memoryview
-            self.solver.update(P=mv(self.P.data), q=mv(self.q), A=mv(self.A.data), b=mv(self.b))
+        raise SubproblemError("the subproblem data overflow to inf (|values| near 1e308); check the scaling")
 
     def _check_dropped(self, x0: np.ndarray) -> None:
         """Constraints whose every variable is fixed are not rows; check the fixed values instead."""
@@ -474,23 +525,18 @@ class Subproblem:
 
     def _unpack(self, sol: object) -> Solution:
         st = self.st
-        z = np.asarray(sol.x)
-        K, nx = st.K, st.nx
-        X = np.zeros((K, nx))
-        free = st.x_index >= 0
-        X[free] = z[st.x_index[free]]
-        X[0] = self.last_x0
-        fin = ~np.isnan(st.final_values)
-        X[K - 1, fin] = st.final_values[fin]
+        z = np.fromiter(sol.x, dtype=float, count=st.n_var)
+        X = self._xf.copy()  # the fixed entries: the final values ...
+        X[0] = self.last_x0  # ... and x_0
+        X.ravel()[self._x_free] = z[self._x_free_var]
         U = z[st.u_index]
         # The virtual control actually used: the dynamics residual ν_k = x_{k+1} − A_k x_k − B_k u_k − z_k.
         # It equals s_ν (ν⁺ − ν⁻) up to the zero cone's feasibility tolerance, which with a scaled ν
         # (s_ν < 1) is ~1e-9 per row: small, but not negligible next to ε_ν = 1e-6 summed over 420 rows.
         d = self.last_disc
-        AX = np.einsum("kij,kj->ki", d.A, X[:-1]) + np.einsum("kij,kj->ki", d.B, U[:-1])
+        AX = (d.A_nz * X[:-1, self._A_cols]) @ self._A_rowsum + (d.B_nz * U[:-1, self._B_cols]) @ self._B_rowsum
         nu = X[1:] - AX - d.z
-        status = str(sol.status)
-        return Solution(X, U, nu, status, int(sol.iterations), float(sol.solve_time),
+        return Solution(X, U, nu, str(sol.status), int(sol.iterations), float(sol.solve_time),
                         float(sol.obj_val) + self._penalty_const)
 
     def save(self, path: str | Path) -> Path:

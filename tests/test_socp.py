@@ -149,8 +149,9 @@ def test_update_equals_rebuild(quick_problem, socp_disc, socp_x0, socp_guess):
 
 
 def test_update_through_memoryviews_equals_numpy_update(quick_problem, socp_disc, socp_x0, socp_guess):
-    """Subproblem.write hands Clarabel memoryviews (faster in this binding); the solver must see
-    exactly what a numpy update gives it: bitwise-identical solutions."""
+    """Subproblem.write hands Clarabel memoryviews (faster in this binding) and leaves an
+    unchanged P out; the solver must see exactly what a full numpy update gives it: bitwise-identical
+    solutions."""
     p = quick_problem
     X, U = socp_guess
     sub = Subproblem(p, socp_disc.sym)
@@ -159,10 +160,30 @@ def test_update_through_memoryviews_equals_numpy_update(quick_problem, socp_disc
     z_first = np.array(sub.solver.solve().x)
     sub.write(socp_x0, socp_disc.discretize(first.X, first.U), Penalty.trust_region(1.0, first.X, first.U))
     via_views = np.array(sub.solver.solve().x)
-    sub.solver.update(P=sub.P.data, q=sub.q, A=sub.A.data, b=sub.b)  # the same values as arrays
+    sub.solver.update(P=sub.P.data, q=sub.q, A=sub.A.data, b=sub.b)  # the same values as numpy arrays
     via_numpy = np.array(sub.solver.solve().x)
     np.testing.assert_array_equal(via_views, via_numpy)
     assert np.abs(via_views - z_first).max() > 1e-6  # the second write did change the problem
+
+
+def test_changed_penalty_weight_reaches_the_solver(quick_problem, socp_disc, socp_x0, socp_guess):
+    """P is sent only when it changes: a new w_tr in place must solve like a freshly built solver."""
+    X, U = socp_guess
+    D = socp_disc.discretize(X, U)
+    settings = lambda: clarabel_settings(equilibrate_enable=False)  # comparable bit for bit
+    sub = Subproblem(quick_problem, socp_disc.sym, settings=settings())
+    sub.write(socp_x0, D, Penalty.trust_region(1.0, X, U))
+    sub.solve()
+    sub.write(socp_x0, D, Penalty.trust_region(1.0, X, U))  # unchanged P: not sent again
+    sub.solve()
+    sub.write(socp_x0, D, Penalty.trust_region(10.0, X, U))
+    in_place = sub.solve()
+    fresh = Subproblem(quick_problem, socp_disc.sym, settings=settings())
+    fresh.write(socp_x0, D, Penalty.trust_region(10.0, X, U))
+    ref = fresh.solve()
+    _assert_same_data(sub, fresh)
+    np.testing.assert_allclose(in_place.X, ref.X, rtol=0, atol=1e-8)
+    assert in_place.objective == pytest.approx(ref.objective, rel=1e-10)
 
 
 def test_update_with_equilibration_within_tolerance(quick_problem, socp_disc, socp_x0, socp_guess):
@@ -325,6 +346,26 @@ def test_non_finite_x0_and_targets_are_caught(quick_problem, socp_disc, socp_x0,
     U_bad[4, 2] = np.nan
     with pytest.raises(SubproblemError, match="u target"):
         sub.write(socp_x0, D, Penalty.policy(10.0, X, U_bad))
+
+
+def test_rejected_write_keeps_the_previous_subproblem(quick_problem, socp_disc, socp_x0, socp_guess):
+    """A write refused for non-finite data commits nothing: the data, the solver and its answer
+    are those of the last good write (nothing already computed is lost)."""
+    X, U = socp_guess
+    D = socp_disc.discretize(X, U)
+    sub = Subproblem(quick_problem, socp_disc.sym)
+    sub.write(socp_x0, D, Penalty.trust_region(1.0, X, U))
+    good = sub.solve()
+    before = (sub.A.data.copy(), sub.b.copy(), sub.q.copy(), sub.P.data.copy(), sub.x_fixed.copy())
+    bad = D.z.copy()
+    bad[2, 5] = np.inf
+    with pytest.raises(SubproblemError, match="z_k"):
+        sub.write(socp_x0, dataclasses.replace(D, z=bad), Penalty.trust_region(5.0, X, U))
+    for old, new in zip(before, (sub.A.data, sub.b, sub.q, sub.P.data, sub.x_fixed)):
+        np.testing.assert_array_equal(old, new)
+    again = sub.solve()
+    np.testing.assert_array_equal(again.X, good.X)
+    assert again.objective == good.objective
 
 
 def test_zero_thrust_reference_is_caught(quick_problem, socp_disc, socp_x0, socp_guess):
