@@ -385,6 +385,8 @@ class Subproblem:
         self._nu_q[st.nu_pos.ravel()] = st.nu_scale
         self._nu_q[st.nu_neg.ravel()] = st.nu_scale
         self._q_base = st.q_const.copy()
+        self._q_w_nu, self._q_nu = None, self._q_base  # q's constant part for the last w_ν
+        self._P_weights: tuple[float, float] | None = None  # (w_x, w_u) written into P.data
         # ν = x_{k+1} − A_k x_k − B_k u_k − z_k from the nonzeros: products, then a 0/1 row sum
         Ap, Bp = sym.A_pattern, sym.B_pattern
         self._A_cols, self._B_cols = Ap.cols, Bp.cols
@@ -408,26 +410,28 @@ class Subproblem:
         st = self.st
         w_nu = self.w_nu if w_nu is None else float(w_nu)
         K = st.K
-        if self.last_x0 is None or not np.array_equal(x0, self.last_x0):
+        new_x0 = self.last_x0 is None or not np.array_equal(x0, self.last_x0)
+        if new_x0:
             self._check_dropped(x0)  # x_0 is fixed within a PTR run: checked once per trajectory
         n_var_src = st.n_src
         a = (K - 1) * st.nnz_A_src
         b_ = a + (K - 1) * st.nnz_B_src
         c = b_ + K * st.nnz_C_src
         src = self._scratch_source
-        src[:a] = disc.A_nz.ravel()
-        src[:a] *= -1.0
-        src[a:b_] = disc.B_nz.ravel()
-        src[a:b_] *= -1.0
+        np.negative(disc.A_nz.ravel(), out=src[:a])
+        np.negative(disc.B_nz.ravel(), out=src[a:b_])
         src[b_:c] = disc.C_nz.ravel()
         src[c:n_var_src] = disc.D_nz.ravel()
 
         # fixed boundary values x_0 and the fixed final components move to b: b −= A_fixed x_fixed.
         # bincount over A_fixed's nonzeros in CSC order adds in the order of scipy's CSC matvec
         # (bitwise the same b) without its ~70 µs of call overhead.
-        xf = self._xf
-        xf[0] = x0
-        x_fixed = xf.ravel()[st.fixed_flat_index]
+        if new_x0:
+            xf = self._xf.copy()
+            xf[0] = x0
+            x_fixed = xf.ravel()[st.fixed_flat_index]
+        else:
+            x_fixed = self.x_fixed
         fixed_data = src[st.gather_fixed]
         b = st.b_const.copy()
         b[st.dyn_rows.ravel()] = disc.z.ravel()
@@ -436,10 +440,10 @@ class Subproblem:
 
         # penalties: ½ zᵀ P z + qᵀ z  with  P = 2w on the diagonal, q = −2 w target
         free = self._x_free
-        P_data = self.P.data.copy()
-        P_data[st.P_x_pos] = 2.0 * penalty.w_x
-        P_data[st.P_u_pos] = 2.0 * penalty.w_u
-        q = self._q_base + w_nu * self._nu_q
+        P_changed = (penalty.w_x, penalty.w_u) != self._P_weights
+        if w_nu != self._q_w_nu:
+            self._q_nu, self._q_w_nu = self._q_base + w_nu * self._nu_q, w_nu
+        q = self._q_nu.copy()
         q[self._x_free_var] += -2.0 * penalty.w_x * penalty.x_target.ravel()[free]
         q[st.u_index.ravel()] += -2.0 * penalty.w_u * penalty.u_target.ravel()
         # constant of the penalty: the free part from expanding the square, and the fixed entries'
@@ -447,24 +451,29 @@ class Subproblem:
         xt = penalty.x_target.ravel()
         fixed = st.fixed_flat_index
         const = float(penalty.w_x * np.sum(xt[free] ** 2)
-                      + penalty.w_x * np.sum((xf.ravel()[fixed] - xt[fixed]) ** 2)
+                      + penalty.w_x * np.sum((x_fixed - xt[fixed]) ** 2)
                       + penalty.w_u * np.sum(penalty.u_target ** 2))
         # One finiteness test for everything Clarabel would see (a sum is non-finite iff an entry
         # is, or it overflowed); the per-input diagnosis runs only when it fails.
-        if not np.isfinite(np.sum(src[:n_var_src]) + np.sum(b) + np.sum(q) + const + np.sum(x0)):
+        if not np.isfinite(np.sum(src[:n_var_src]) + np.sum(b) + np.sum(q) + const + np.sum(x0)
+                           + penalty.w_x + penalty.w_u):
             self._raise_non_finite(x0, disc, penalty)
 
         # commit
         self.w_nu = w_nu
-        self.source[:n_var_src] = src[:n_var_src]
-        np.take(self.source, st.gather, out=self.A.data)
+        np.take(src, st.gather, out=self.A.data)
+        self.source, self._scratch_source = src, self.source  # both hold the constants at the end
         self.A_fixed.data[:] = fixed_data
-        self.x_fixed[:] = x_fixed
         self.b, self.q = b, q
-        P_changed = not np.array_equal(P_data, self.P.data)
-        self.P.data[:] = P_data
+        if new_x0:
+            self._xf = xf
+            self.x_fixed[:] = x_fixed
+            self.last_x0 = np.array(x0, dtype=float)
+        if P_changed:
+            self.P.data[st.P_x_pos] = 2.0 * penalty.w_x
+            self.P.data[st.P_u_pos] = 2.0 * penalty.w_u
+            self._P_weights = (penalty.w_x, penalty.w_u)
         self._penalty_const = const
-        self.last_x0 = np.array(x0, dtype=float)
         self.last_disc = disc
         if self.solver is None or fresh:
             self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, st.cones, self.settings)
