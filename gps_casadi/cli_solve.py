@@ -39,18 +39,21 @@ def summary_table(title: str, res, seconds: float) -> Table:
     """Converged count, iterations mean/median/std (converged only), final mass, time per iteration."""
     t = Table(title=title)
     for c in ("converged", "iter mean", "iter median", "iter std", "paper-rule iter mean", "cost mean",
-              "time / iteration", "wall"):
+              "time / iteration", "in Clarabel", "wall"):
         t.add_column(c, justify="right")
     ok = res.converged
     its = res.iterations[ok]
     pit = res.paper_iterations[res.paper_iterations > 0]
     n_it = sum(len(r) for r in res.records)
-    per_it = sum(r["t_discretize"] + r["t_write"] + r["t_solve"] for rs in res.records for r in rs) / max(n_it, 1)
+    total = sum(r["t_discretize"] + r["t_write"] + r["t_solve"] for rs in res.records for r in rs)
+    per_it = total / max(n_it, 1)
+    in_clarabel = sum(r.get("t_in_clarabel", float("nan")) for rs in res.records for r in rs) / total if total else float("nan")
     t.add_row(f"{ok.sum()}/{ok.size}", f"{its.mean():.2f}" if its.size else "-",
               f"{np.median(its):.1f}" if its.size else "-", f"{its.std():.2f}" if its.size else "-",
               f"{pit.mean():.2f}" if pit.size else "-",
               f"{res.cost[ok].mean():.6f}" if ok.any() else "-",
-              f"{per_it * 1e3:.1f} ms", f"{seconds:.1f} s")
+              f"{per_it * 1e3:.1f} ms", f"{in_clarabel:.0%}" if np.isfinite(in_clarabel) else "-",
+              f"{seconds:.1f} s")
     return t
 
 

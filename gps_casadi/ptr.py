@@ -76,6 +76,7 @@ class IterationRecord:
     t_write: float
     t_solve: float         # wall time of Subproblem.solve
     t_clarabel: float      # Clarabel's own timer: includes its one-time setup when the solver was built
+    t_in_clarabel: float   # wall time inside Clarabel's calls (build or update, solve); the rest is ours
 
 
 @dataclass
@@ -133,7 +134,7 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
         cost = problem.cost(sol.X, sol.U)
         defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U)).max())
         rec = IterationRecord(it, cost, settings.w_nu * vc, w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
-                              sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time)
+                              sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel)
         records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)

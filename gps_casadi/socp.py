@@ -30,6 +30,7 @@ as ``Penalty(w_x, w_u, x_target, u_target)``.
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -346,6 +347,7 @@ class Solution:
     ipm_iterations: int
     solve_time: float         # Clarabel's own time [s]
     objective: float          # ½zᵀPz + qᵀz + constant of the penalty
+    t_in_clarabel: float = float("nan")  # wall time inside Clarabel's calls: build/update + solve [s]
 
 
 class Subproblem:
@@ -369,6 +371,8 @@ class Subproblem:
         self.x_fixed = np.zeros(st.fixed_flat_index.size)
         self._penalty_const = 0.0
         self._P_updated = False  # has update() sent P since the solver was built?
+        # wall times of the last calls into Clarabel (constructor or update; solve)
+        self.t_clarabel_write = self.t_clarabel_solve = float("nan")
         self.last_x0: np.ndarray | None = None
         # index arrays and scratch reused by every write / unpack
         self._scratch_source = self.source.copy()
@@ -475,6 +479,7 @@ class Subproblem:
             self._P_weights = (penalty.w_x, penalty.w_u)
         self._penalty_const = const
         self.last_disc = disc
+        t0 = time.perf_counter()
         if self.solver is None or fresh:
             self.solver = clarabel.DefaultSolver(self.P, self.q, self.A, self.b, st.cones, self.settings)
             self._P_updated = False
@@ -492,6 +497,7 @@ class Subproblem:
                 update["P"] = mv(self.P.data)
                 self._P_updated = True
             self.solver.update(**update)
+        self.t_clarabel_write = time.perf_counter() - t0  # the constructor or update call
 
     def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:
         """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""
@@ -529,7 +535,9 @@ class Subproblem:
     def solve(self) -> Solution:
         if self.solver is None:
             raise SubproblemError("write() must be called before solve()")
+        t0 = time.perf_counter()
         sol = self.solver.solve()
+        self.t_clarabel_solve = time.perf_counter() - t0
         return self._unpack(sol)
 
     def _unpack(self, sol: object) -> Solution:
@@ -546,7 +554,7 @@ class Subproblem:
         AX = (d.A_nz * X[:-1, self._A_cols]) @ self._A_rowsum + (d.B_nz * U[:-1, self._B_cols]) @ self._B_rowsum
         nu = X[1:] - AX - d.z
         return Solution(X, U, nu, str(sol.status), int(sol.iterations), float(sol.solve_time),
-                        float(sol.obj_val) + self._penalty_const)
+                        float(sol.obj_val) + self._penalty_const, self.t_clarabel_write + self.t_clarabel_solve)
 
     def save(self, path: str | Path) -> Path:
         """Dump the current subproblem (P, q, A, b, cones, settings) as JSON for replay."""

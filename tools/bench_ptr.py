@@ -251,8 +251,13 @@ class Ours:
         if fresh:  # Clarabel's solve_time includes the setup of the solver it was built with
             self.setup_s = clarabel_setup_seconds(sub.solver)
             self.setups.append(self.setup_s)
+        # Clarabel's own timers: solve_time repeats the setup of the solver's construction at every
+        # later solve; at a fresh iteration that setup did happen (inside write's constructor call).
+        own = sol.solve_time - (0.0 if fresh else self.setup_s)
         return {"t_disc": t1 - t0, "t_write": t2 - t1, "t_solve": t3 - t2, "t_clarabel": sol.solve_time,
-                "t_clarabel_corr": sol.solve_time - self.setup_s, "fresh": fresh,
+                "t_clarabel_corr": sol.solve_time - self.setup_s, "t_clarabel_own": own,
+                "t_in_clarabel": sol.t_in_clarabel, "t_update": sub.t_clarabel_write,
+                "t_solve_call": sub.t_clarabel_solve, "fresh": fresh,
                 "ipm": sol.ipm_iterations, "status": sol.status, "sol": sol, "d": d}
 
     def update_time(self) -> float:
@@ -552,6 +557,10 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
             "write_inplace_ms": 1e3 * med(x["t_write"] for x in flat_a if not x["fresh"]),
             "write_fresh_ms": 1e3 * med(x["t_write"] for x in flat_a if x["fresh"]),
             "update_ms": 1e3 * med(upd),
+            "update_inline_ms": 1e3 * med(x["t_update"] for x in flat_a if not x["fresh"]),
+            "solve_call_ms": 1e3 * med(x["t_solve_call"] for x in flat_a),
+            "in_clarabel_ms": 1e3 * med(x["t_in_clarabel"] for x in flat_a),
+            "ours_ms": 1e3 * med(t - x["t_in_clarabel"] for x, t in zip(flat_a, tot)),
             "solve_ms": 1e3 * med(x["t_solve"] for x in flat_a),
             "clarabel_ms": 1e3 * med(x["t_clarabel"] for x in flat_a),
             "clarabel_corr_ms": 1e3 * med(x["t_clarabel_corr"] for x in flat_a),
@@ -561,6 +570,9 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
             "frac_clarabel": med(x["t_clarabel"] / t for x, t in zip(flat_a, tot)),
             "frac_clarabel_corr": med(x["t_clarabel_corr"] / t for x, t in zip(flat_a, tot)),
             "frac_clarabel_corr_update": med((x["t_clarabel_corr"] + u) / t for x, t, u in zip(flat_a, tot, upd)),
+            # the two fractions reported against the target, each a median of per-iteration ratios
+            "frac_in_clarabel": med(x["t_in_clarabel"] / t for x, t in zip(flat_a, tot)),
+            "frac_clarabel_own": med(x["t_clarabel_own"] / t for x, t in zip(flat_a, tot)),
             "ipm_median": med(x["ipm"] for x in flat_a),
             "ipm_max": max(x["ipm"] for x in flat_a),
         },
@@ -805,18 +817,22 @@ def render_main(problem: Problem, res: dict, runs: list[dict]) -> Table:
     t.add_row("(a) ours: write (incl. Clarabel update)", ms(a["write_ms"]), "", "")
     t.add_row("      in place (iterations >= 2) / fresh solver (iteration 1)",
               f"{a['write_inplace_ms']:.2f} / {a['write_fresh_ms']:.2f} ms", "", "")
-    t.add_row("      Clarabel update (P, q, A, b) alone, re-timed", ms(a["update_ms"]), "", "")
+    t.add_row("      Clarabel update call (P, q, A, b) in place, timed inline / re-timed alone",
+              f"{a['update_inline_ms']:.2f} / {a['update_ms']:.2f} ms", "", "")
     t.add_row("(a) ours: solve (Subproblem.solve wall)", ms(a["solve_ms"]), "", "")
+    t.add_row("      Clarabel solve() call, timed inline", ms(a["solve_call_ms"]), "", "")
     t.add_row("      Clarabel solve_time as reported", ms(a["clarabel_ms"]), "", "")
     t.add_row(f"      Clarabel solve_time − one-time setup (median {a['setup_ms']:.2f} ms)", ms(a["clarabel_corr_ms"]), "", "")
     t.add_row("(a) ours: total per iteration", ms(a["total_ms"]), *verdict("a_total_ms", a["total_ms"]))
     t.add_row("      (mean)", ms(a["total_mean_ms"]), "", "")
-    t.add_row("fraction of (a) in Clarabel: solve_time / total (brief's definition)", f"{a['frac_clarabel']:.1%}",
-              *verdict("clarabel_fraction", a["frac_clarabel"]))
-    t.add_row("      corrected: (solve_time − setup) / total", f"{a['frac_clarabel_corr']:.1%}",
-              *verdict("clarabel_fraction", a["frac_clarabel_corr"]))
-    t.add_row("      corrected + update: (solve_time − setup + update) / total", f"{a['frac_clarabel_corr_update']:.1%}",
-              *verdict("clarabel_fraction", a["frac_clarabel_corr_update"]))
+    t.add_row("      inside Clarabel's calls (constructor or update, solve) / the rest (ours)",
+              f"{a['in_clarabel_ms']:.2f} / {a['ours_ms']:.2f} ms", "", "")
+    t.add_row("fraction of (a) inside Clarabel's calls: (build or update + solve()) / total",
+              f"{a['frac_in_clarabel']:.1%}", *verdict("clarabel_fraction", a["frac_in_clarabel"]))
+    t.add_row("      by Clarabel's own timers: solve_time (− setup when it was not built this iteration) / total",
+              f"{a['frac_clarabel_own']:.1%}", *verdict("clarabel_fraction", a["frac_clarabel_own"]))
+    t.add_row("      for reference: raw solve_time / total (repeats the setup), (solve_time − setup) / total",
+              f"{a['frac_clarabel']:.1%}, {a['frac_clarabel_corr']:.1%}", "", "")
     t.add_row("Clarabel IPM iterations (a): median / max", f"{a['ipm_median']:g} / {a['ipm_max']}", "", "")
     t.add_section()
     t.add_row("(b) cvxpy Parameters (DPP), CLARABEL: set values + solve", ms(b["ms"]), "", "")
