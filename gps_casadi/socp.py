@@ -382,6 +382,8 @@ class Subproblem:
         self._x_free = np.flatnonzero(st.x_index.ravel() >= 0)     # flat (k, j) of the free x
         self._x_free_var = st.x_index.ravel()[self._x_free]        # their variable indices
         self._nc_has = st.nc_rows >= 0
+        self._u_var = st.u_index.ravel()
+        self._x0_bytes = b""
         self._nc_rows = st.nc_rows[self._nc_has]
         self._fixed_rows = st.A_fixed.indices.astype(np.int64)
         self._fixed_cols = np.repeat(np.arange(st.A_fixed.shape[1]), np.diff(st.A_fixed.indptr))
@@ -414,7 +416,10 @@ class Subproblem:
         st = self.st
         w_nu = self.w_nu if w_nu is None else float(w_nu)
         K = st.K
-        new_x0 = self.last_x0 is None or not np.array_equal(x0, self.last_x0)
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (st.nx,):
+            raise SubproblemError(f"x_0 must have shape ({st.nx},) (the model's states), got {x0.shape}")
+        new_x0 = self.last_x0 is None or x0.tobytes() != self._x0_bytes  # (a bytes compare: ~20x array_equal)
         if new_x0:
             self._check_dropped(x0)  # x_0 is fixed within a PTR run: checked once per trajectory
         n_var_src = st.n_src
@@ -449,14 +454,12 @@ class Subproblem:
             self._q_nu, self._q_w_nu = self._q_base + w_nu * self._nu_q, w_nu
         q = self._q_nu.copy()
         q[self._x_free_var] += -2.0 * penalty.w_x * penalty.x_target.ravel()[free]
-        q[st.u_index.ravel()] += -2.0 * penalty.w_u * penalty.u_target.ravel()
+        q[self._u_var] += -2.0 * penalty.w_u * penalty.u_target.ravel()
         # constant of the penalty: the free part from expanding the square, and the fixed entries'
         # deviation from their targets (not variables, but part of the penalty's value)
-        xt = penalty.x_target.ravel()
-        fixed = st.fixed_flat_index
-        const = float(penalty.w_x * np.sum(xt[free] ** 2)
-                      + penalty.w_x * np.sum((x_fixed - xt[fixed]) ** 2)
-                      + penalty.w_u * np.sum(penalty.u_target ** 2))
+        xt, ut = penalty.x_target.ravel(), penalty.u_target.ravel()
+        xt_free, dfix = xt[free], x_fixed - xt[st.fixed_flat_index]
+        const = float(penalty.w_x * (xt_free @ xt_free + dfix @ dfix) + penalty.w_u * (ut @ ut))
         # One finiteness test for everything Clarabel would see (a sum is non-finite iff an entry
         # is, or it overflowed); the per-input diagnosis runs only when it fails.
         if not np.isfinite(np.sum(src[:n_var_src]) + np.sum(b) + np.sum(q) + const + np.sum(x0)
@@ -472,7 +475,8 @@ class Subproblem:
         if new_x0:
             self._xf = xf
             self.x_fixed[:] = x_fixed
-            self.last_x0 = np.array(x0, dtype=float)
+            self.last_x0 = x0.copy()
+            self._x0_bytes = x0.tobytes()
         if P_changed:
             self.P.data[st.P_x_pos] = 2.0 * penalty.w_x
             self.P.data[st.P_u_pos] = 2.0 * penalty.w_u
@@ -543,8 +547,7 @@ class Subproblem:
     def _unpack(self, sol: object) -> Solution:
         st = self.st
         z = np.fromiter(sol.x, dtype=float, count=st.n_var)
-        X = self._xf.copy()  # the fixed entries: the final values ...
-        X[0] = self.last_x0  # ... and x_0
+        X = self._xf.copy()  # the fixed entries: x_0 and the fixed final values
         X.ravel()[self._x_free] = z[self._x_free_var]
         U = z[st.u_index]
         # The virtual control actually used: the dynamics residual ν_k = x_{k+1} − A_k x_k − B_k u_k − z_k.

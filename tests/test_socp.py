@@ -476,3 +476,11 @@ def test_replay_tool_solves_a_saved_subproblem(quick_problem, socp_disc, socp_x0
     assert "status Solved" in proc.stdout
     obj = float(proc.stdout.split("objective ")[1].split(",")[0])
     assert abs(obj + sub._penalty_const - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))
+
+
+def test_wrong_x0_dimension_is_named(quick_problem, socp_disc, socp_x0, socp_guess):
+    X, U = socp_guess
+    sub = Subproblem(quick_problem, socp_disc.sym)
+    with pytest.raises(SubproblemError, match=r"x_0 must have shape \(14,\).*got \(13,\)"):
+        sub.write(socp_x0[:-1], socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
+    assert sub.solver is None
