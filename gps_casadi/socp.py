@@ -393,13 +393,14 @@ class Subproblem:
         self._q_base = st.q_const.copy()
         self._q_w_nu, self._q_nu = None, self._q_base  # q's constant part for the last w_ν
         self._P_weights: tuple[float, float] | None = None  # (w_x, w_u) written into P.data
-        # ν = x_{k+1} − A_k x_k − B_k u_k − z_k from the nonzeros: products, then a 0/1 row sum
+        # ν = x_{k+1} − A_k x_k − B_k u_k − z_k from the nonzeros: flat gathers of x_k[col], u_k[col],
+        # products, and one bincount into (k, row) (no BLAS call: it is slow on caches Clarabel just
+        # evicted, ~130 µs against ~40)
         Ap, Bp = sym.A_pattern, sym.B_pattern
-        self._A_cols, self._B_cols = Ap.cols, Bp.cols
-        self._A_rowsum = np.zeros((Ap.nnz, st.nx))
-        self._A_rowsum[np.arange(Ap.nnz), Ap.rows] = 1.0
-        self._B_rowsum = np.zeros((Bp.nnz, st.nx))
-        self._B_rowsum[np.arange(Bp.nnz), Bp.rows] = 1.0
+        k = np.arange(st.K - 1)[:, None]
+        self._A_take = (k * st.nx + Ap.cols[None, :]).ravel()   # into X.ravel()
+        self._B_take = (k * st.nu + Bp.cols[None, :]).ravel()   # into U.ravel()
+        self._AB_rows = np.concatenate([(k * st.nx + Ap.rows[None, :]).ravel(), (k * st.nx + Bp.rows[None, :]).ravel()])
 
     def write(self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None,
               fresh: bool = False) -> None:
@@ -541,12 +542,13 @@ class Subproblem:
             raise SubproblemError("write() must be called before solve()")
         t0 = time.perf_counter()
         sol = self.solver.solve()
+        x = sol.x  # this binding's getter builds a Python list: part of getting Clarabel's answer
         self.t_clarabel_solve = time.perf_counter() - t0
-        return self._unpack(sol)
+        return self._unpack(sol, x)
 
-    def _unpack(self, sol: object) -> Solution:
+    def _unpack(self, sol: object, x: list[float]) -> Solution:
         st = self.st
-        z = np.fromiter(sol.x, dtype=float, count=st.n_var)
+        z = np.fromiter(x, dtype=float, count=st.n_var)
         X = self._xf.copy()  # the fixed entries: x_0 and the fixed final values
         X.ravel()[self._x_free] = z[self._x_free_var]
         U = z[st.u_index]
@@ -554,7 +556,8 @@ class Subproblem:
         # It equals s_ν (ν⁺ − ν⁻) up to the zero cone's feasibility tolerance, which with a scaled ν
         # (s_ν < 1) is ~1e-9 per row: small, but not negligible next to ε_ν = 1e-6 summed over 420 rows.
         d = self.last_disc
-        AX = (d.A_nz * X[:-1, self._A_cols]) @ self._A_rowsum + (d.B_nz * U[:-1, self._B_cols]) @ self._B_rowsum
+        w = np.concatenate([d.A_nz.ravel() * X.ravel()[self._A_take], d.B_nz.ravel() * U.ravel()[self._B_take]])
+        AX = np.bincount(self._AB_rows, weights=w, minlength=(st.K - 1) * st.nx).reshape(st.K - 1, st.nx)
         nu = X[1:] - AX - d.z
         return Solution(X, U, nu, str(sol.status), int(sol.iterations), float(sol.solve_time),
                         float(sol.obj_val) + self._penalty_const, self.t_clarabel_write + self.t_clarabel_solve)
