@@ -123,7 +123,7 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
                 # that Clarabel cannot finish at a small w_tr (InsufficientProgress, seen on ~1 % of
                 # the test states) is retried from the same reference with a tighter trust region.
                 retries += 1
-                w_tr = min(settings.w_tr, w_tr / settings.w_tr_factor**2)
+                w_tr = _tightened(w_tr, settings)
                 streak = 0
                 continue
             if on_failure is not None:
@@ -155,12 +155,17 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
                     return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
                 if defect > settings.defect_tol:
                     # the step outran the linearization: tighten the trust region again
-                    w_tr = min(settings.w_tr, w_tr / settings.w_tr_factor**2)
+                    w_tr = _tightened(w_tr, settings)
                     streak = 0
                 else:
                     w_tr = max(settings.w_tr_min, w_tr * settings.w_tr_factor)
         last_cost = cost
     return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper)
+
+
+def _tightened(w_tr: float, settings: PTRSettings) -> float:
+    """The continuation's trust region tightened again: w_tr / factor², at most the start's w_tr."""
+    return min(settings.w_tr, w_tr / settings.w_tr_factor**2)
 
 
 def check_reference(X: np.ndarray, U: np.ndarray, K: int, nx: int, nu: int) -> None:

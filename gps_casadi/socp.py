@@ -361,11 +361,11 @@ class Subproblem:
         st = self.st
         self.w_nu = float(problem.ptr["w_nu"])
         self.A = st.A.copy()
-        self.A_fixed = st.A_fixed.copy()
         self.P = st.P.copy()
         self.q = st.q_const.copy()
         self.b = st.b_const.copy()
-        # per-iteration values first, then the constants (see build_structure)
+        # per-iteration values first, then the constants (see build_structure); a working buffer
+        # only: the subproblem itself is A.data, gathered from it at the commit
         self.source = np.concatenate([np.zeros(st.n_src), st.const_values])
         self.solver: clarabel.DefaultSolver | None = None
         self.x_fixed = np.zeros(st.fixed_flat_index.size)
@@ -373,9 +373,7 @@ class Subproblem:
         self._P_updated = False  # has update() sent P since the solver was built?
         # wall times of the last calls into Clarabel (constructor or update; solve)
         self.t_clarabel_write = self.t_clarabel_solve = float("nan")
-        self.last_x0: np.ndarray | None = None
         # index arrays and scratch reused by every write / unpack
-        self._scratch_source = self.source.copy()
         self._xf = np.zeros((st.K, st.nx))
         fin = ~np.isnan(st.final_values)
         self._xf[st.K - 1, fin] = st.final_values[fin]
@@ -383,7 +381,7 @@ class Subproblem:
         self._x_free_var = st.x_index.ravel()[self._x_free]        # their variable indices
         self._nc_has = st.nc_rows >= 0
         self._u_var = st.u_index.ravel()
-        self._x0_bytes = b""
+        self._x0_bytes = b""  # x_0 of the last committed write (b"": none yet)
         self._nc_rows = st.nc_rows[self._nc_has]
         self._fixed_rows = st.A_fixed.indices.astype(np.int64)
         self._fixed_cols = np.repeat(np.arange(st.A_fixed.shape[1]), np.diff(st.A_fixed.indptr))
@@ -420,14 +418,14 @@ class Subproblem:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (st.nx,):
             raise SubproblemError(f"x_0 must have shape ({st.nx},) (the model's states), got {x0.shape}")
-        new_x0 = self.last_x0 is None or x0.tobytes() != self._x0_bytes  # (a bytes compare: ~20x array_equal)
+        new_x0 = x0.tobytes() != self._x0_bytes  # (a bytes compare: ~20x array_equal)
         if new_x0:
             self._check_dropped(x0)  # x_0 is fixed within a PTR run: checked once per trajectory
         n_var_src = st.n_src
         a = (K - 1) * st.nnz_A_src
         b_ = a + (K - 1) * st.nnz_B_src
         c = b_ + K * st.nnz_C_src
-        src = self._scratch_source
+        src = self.source
         np.negative(disc.A_nz.ravel(), out=src[:a])
         np.negative(disc.B_nz.ravel(), out=src[a:b_])
         src[b_:c] = disc.C_nz.ravel()
@@ -470,13 +468,10 @@ class Subproblem:
         # commit
         self.w_nu = w_nu
         np.take(src, st.gather, out=self.A.data)
-        self.source, self._scratch_source = src, self.source  # both hold the constants at the end
-        self.A_fixed.data[:] = fixed_data
         self.b, self.q = b, q
         if new_x0:
             self._xf = xf
             self.x_fixed[:] = x_fixed
-            self.last_x0 = x0.copy()
             self._x0_bytes = x0.tobytes()
         if P_changed:
             self.P.data[st.P_x_pos] = 2.0 * penalty.w_x

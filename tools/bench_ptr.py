@@ -260,14 +260,6 @@ class Ours:
                 "t_solve_call": sub.t_clarabel_solve, "fresh": fresh,
                 "ipm": sol.ipm_iterations, "status": sol.status, "sol": sol, "d": d}
 
-    def update_time(self) -> float:
-        """Clarabel's in-place update alone, repeated with the values just written (idempotent)."""
-        s = self.sub
-        t0 = time.perf_counter()
-        mv = memoryview  # as Subproblem.write passes them
-        s.solver.update(P=mv(s.P.data), q=mv(s.q), A=mv(s.A.data), b=mv(s.b))
-        return time.perf_counter() - t0
-
 
 # ---------------------------------------------------------------------------------------------
 # (b), (c) cvxpy
@@ -501,14 +493,12 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
 
     a_rows: list[list[dict]] = [[] for _ in records]
     b_rows: list[list[dict]] = [[] for _ in records]
-    upd: list[float] = []
     for _ in range(rounds):
         gc.collect()
         gc.disable()
         try:
             for i, r in enumerate(records):  # interleaved: drifts of the machine hit both alike
                 a = ours.run(r)
-                upd.append(ours.update_time())
                 b = par[(r.w_tr, r.w_nu)].run(r)
                 a_rows[i].append(a)
                 b_rows[i].append(b)
@@ -562,7 +552,6 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
             "write_ms": 1e3 * med(x["t_write"] for x in flat_a),
             "write_inplace_ms": 1e3 * med(x["t_write"] for x in flat_a if not x["fresh"]),
             "write_fresh_ms": 1e3 * med(x["t_write"] for x in flat_a if x["fresh"]),
-            "update_ms": 1e3 * med(upd),
             "update_inline_ms": 1e3 * med(x["t_update"] for x in flat_a if not x["fresh"]),
             "solve_call_ms": 1e3 * med(x["t_solve_call"] for x in flat_a),
             "in_clarabel_ms": 1e3 * med(x["t_in_clarabel"] for x in flat_a),
@@ -575,7 +564,6 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
             "total_mean_ms": 1e3 * float(np.mean(tot)),
             "frac_clarabel": med(x["t_clarabel"] / t for x, t in zip(flat_a, tot)),
             "frac_clarabel_corr": med(x["t_clarabel_corr"] / t for x, t in zip(flat_a, tot)),
-            "frac_clarabel_corr_update": med((x["t_clarabel_corr"] + u) / t for x, t, u in zip(flat_a, tot, upd)),
             # the two fractions reported against the target, each a median of per-iteration ratios
             "frac_in_clarabel": med(x["t_in_clarabel"] / t for x, t in zip(flat_a, tot)),
             "frac_clarabel_own": med(x["t_clarabel_own"] / t for x, t in zip(flat_a, tot)),
@@ -825,8 +813,8 @@ def render_main(problem: Problem, res: dict, runs: list[dict]) -> Table:
     t.add_row("(a) ours: write (incl. Clarabel update)", ms(a["write_ms"]), "", "")
     t.add_row("      in place (iterations >= 2) / fresh solver (iteration 1)",
               f"{a['write_inplace_ms']:.2f} / {a['write_fresh_ms']:.2f} ms", "", "")
-    t.add_row("      Clarabel update call (P, q, A, b) in place, timed inline / re-timed alone",
-              f"{a['update_inline_ms']:.2f} / {a['update_ms']:.2f} ms", "", "")
+    t.add_row("      Clarabel update call (q, A, b; P when it changes) in place, timed inline",
+              ms(a["update_inline_ms"]), "", "")
     t.add_row("(a) ours: solve (Subproblem.solve wall)", ms(a["solve_ms"]), "", "")
     t.add_row("      Clarabel solve() call, timed inline", ms(a["solve_call_ms"]), "", "")
     t.add_row("      Clarabel solve_time as reported", ms(a["clarabel_ms"]), "", "")
