@@ -35,14 +35,14 @@ def quick_problem_path(repo: Path) -> Path:
 
 @pytest.fixture(scope="session")
 def quick_problem(quick_problem_path: Path):
-    from gps_casadi.spec import load_problem
+    from gps_casadi.spec.problem import load_problem
 
     return load_problem(quick_problem_path)
 
 
 @pytest.fixture(scope="session")
 def rocket_problem(repo: Path):
-    from gps_casadi.spec import load_problem
+    from gps_casadi.spec.problem import load_problem
 
     return load_problem(repo / "problems" / "rocket.yaml")
 
@@ -50,7 +50,7 @@ def rocket_problem(repo: Path):
 @pytest.fixture(scope="session")
 def compiled_disc(quick_problem, cache_dir):
     """(Discretizer, BuildResult) of the quick problem, compiled into the session cache."""
-    from gps_casadi.discretize import load_discretizer
+    from gps_casadi.dynamics.discretize import load_discretizer
 
     p = quick_problem
     return load_discretizer(p.model, p.t_f, p.K, p.substeps)
@@ -59,7 +59,7 @@ def compiled_disc(quick_problem, cache_dir):
 @pytest.fixture(scope="session")
 def vm_disc(quick_problem):
     """(Discretizer, BuildResult) of the quick problem on CasADi's virtual machine."""
-    from gps_casadi.discretize import load_discretizer
+    from gps_casadi.dynamics.discretize import load_discretizer
 
     p = quick_problem
     return load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False)

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from gps_casadi import attitude, expr
+from gps_casadi.spec import expr
+from gps_casadi.util import attitude
 from gps_casadi.errors import InputError
-from gps_casadi.states import read_states_csv, write_states_csv
+from gps_casadi.spec.states import read_states_csv, write_states_csv
 
 RNG_SEED = 12345
 
@@ -366,7 +367,7 @@ def test_csv_quaternion_norm_line_after_blank_lines(tmp_path: Path, quick_proble
 def test_problem_csv_set(tmp_path: Path, repo: Path) -> None:
     """A problem can name a CSV set; a bad CSV becomes a SpecError citing the problem line."""
     from gps_casadi.errors import SpecError
-    from gps_casadi.spec import load_problem
+    from gps_casadi.spec.problem import load_problem
 
     text = (repo / "problems" / "rocket_quick.yaml").read_text()
     text = text.replace("model: ../models/rocket6dof.yaml", f"model: {repo / 'models' / 'rocket6dof.yaml'}")

@@ -7,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gps_casadi.cli import main
-from gps_casadi.spec import load_problem
-from gps_casadi.states import write_states_csv
-from gps_casadi.trajectories import load_trajectories
+from gps_casadi.cli.main import main
+from gps_casadi.spec.problem import load_problem
+from gps_casadi.spec.states import write_states_csv
+from gps_casadi.formats.trajectories import load_trajectories
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"

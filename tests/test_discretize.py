@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from gps_casadi import codegen
-from gps_casadi.attitude import euler_to_quat
-from gps_casadi.cli import main as cli_main
-from gps_casadi.discretize import build_symbolic, load_discretizer
-from gps_casadi.model import load_model
+from gps_casadi.dynamics import codegen
+from gps_casadi.util.attitude import euler_to_quat
+from gps_casadi.cli.main import main as cli_main
+from gps_casadi.dynamics.discretize import build_symbolic, load_discretizer
+from gps_casadi.spec.model import load_model
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL_PATH = REPO / "models" / "rocket6dof.yaml"
@@ -354,9 +354,9 @@ def test_hard_killed_build_is_not_a_cache_entry(tmp_path: Path, quick_problem_pa
     root = tmp_path / "cache"
     script = textwrap.dedent(f"""
         import os, signal
-        import gps_casadi.codegen as cg
-        from gps_casadi.discretize import load_discretizer
-        from gps_casadi.spec import load_problem
+        import gps_casadi.dynamics.codegen as cg
+        from gps_casadi.dynamics.discretize import load_discretizer
+        from gps_casadi.spec.problem import load_problem
         def die(cc, source, library, flags):
             library.write_bytes(b"half")
             os.kill(os.getpid(), signal.SIGKILL)
@@ -371,7 +371,7 @@ def test_hard_killed_build_is_not_a_cache_entry(tmp_path: Path, quick_problem_pa
     assert not list(root.glob("gpsdisc-*"))
     # (the temporary `.gpsdisc-*` folder of the killed build does remain: nothing removes stale
     # temporaries; it is never loaded, which is what matters here)
-    from gps_casadi.spec import load_problem
+    from gps_casadi.spec.problem import load_problem
 
     p = load_problem(quick_problem_path)
     _, res = load_discretizer(p.model, p.t_f, p.K, p.substeps, cache=root)

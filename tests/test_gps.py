@@ -1,21 +1,24 @@
 """GPS room: LQR, samples, policy fit, resume and executors, on small sizes."""
 from __future__ import annotations
 
+from dataclasses import replace
+
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from gps_casadi.discretize import load_discretizer
-from gps_casadi.executor import DaskExecutor, SerialExecutor
-from gps_casadi.gps import GPSRun
-from gps_casadi.initial import make_initializer
-from gps_casadi.lqr import linear_samples, lqr_gains, perturb_initial
-from gps_casadi.policy import Policy, fit, load_policy
-from gps_casadi.ptr import PTRSettings, solve_ptr
-from gps_casadi.socp import Subproblem
-from gps_casadi.spec import load_problem
+from gps_casadi.dynamics.discretize import load_discretizer
+from gps_casadi.util.parallel import DaskExecutor, SerialExecutor
+from gps_casadi.learning.gps import GPSRun
+from gps_casadi.scp.initial import interpolation
+from gps_casadi.learning.lqr import linear_samples, lqr_gains, perturb_initial
+from gps_casadi.learning.network import Policy, fit, load_policy
+from gps_casadi.scp.ptr import solve_ptr
+from gps_casadi.spec.settings import PTRSettings
+from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.spec.problem import load_problem
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
@@ -28,8 +31,8 @@ def solved():
     disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
     sub = Subproblem(p, disc.sym)
     x0 = p.sets["train"].states[0]
-    X, U = make_initializer(p, "straight-line").guess(x0)
-    r = solve_ptr(p, disc, sub, x0, X, U, PTRSettings.from_problem(p.ptr))
+    X, U = interpolation(p, "straight-line").guess(x0)
+    r = solve_ptr(p, disc, sub, x0, X, U, p.ptr)
     assert r.converged
     d = disc.discretize(r.X, r.U)
     return p, disc, r, d
@@ -64,7 +67,7 @@ def test_samples_at_zero_sigma_reproduce_the_reference(solved):
     p, disc, r, d = solved
     # one policy-penalized step gives (x̂, û, ν̂) that satisfy the linear model exactly
     sub = Subproblem(p, disc.sym)
-    from gps_casadi.socp import Penalty
+    from gps_casadi.scp.subproblem import Penalty
 
     Xb, Ub = r.X, r.U
     sub.write(Xb[0], d, Penalty.policy(10.0, Xb, Ub + 0.01))
@@ -72,7 +75,7 @@ def test_samples_at_zero_sigma_reproduce_the_reference(solved):
     gains = lqr_gains(d.A, d.B, np.eye(p.model.nx), np.eye(p.model.nu), 10 * np.eye(p.model.nx))
     X0 = perturb_initial(Xb[0], np.zeros(p.model.nx), np.zeros(3), p.model.quaternion_slice, 4,
                          np.random.default_rng(1))
-    Xs, Us = linear_samples(sol.X, sol.U, sol.nu, d.A, d.B, d.z, gains, X0)
+    Xs, Us = linear_samples(sol.X, sol.U, sol.vc, d.A, d.B, d.z, gains, X0)
     np.testing.assert_allclose(Xs, np.broadcast_to(sol.X, Xs.shape), atol=1e-7)
     np.testing.assert_allclose(Us, np.broadcast_to(sol.U, Us.shape), atol=1e-7)
 
@@ -84,7 +87,7 @@ def test_attitude_noise_goes_on_euler_angles_and_stays_unit(solved):
     X0 = perturb_initial(x0, sig, np.deg2rad([3.0, 3.0, 3.0]), p.model.quaternion_slice, 200, np.random.default_rng(2))
     q = X0[:, p.model.quaternion_slice]
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-12)
-    from gps_casadi.attitude import quat_to_euler
+    from gps_casadi.util.attitude import quat_to_euler
 
     d = np.rad2deg(quat_to_euler(q) - quat_to_euler(x0[p.model.quaternion_slice]))
     assert 2.0 < d.std(axis=0).mean() < 4.0  # ~3 degrees per axis
@@ -147,8 +150,7 @@ def test_resume_after_interruption_gives_the_identical_policy(tmp_path):
 def test_dask_and_local_executors_give_the_same_references(tmp_path):
     distributed = pytest.importorskip("distributed")
     p = load_problem(QUICK)
-    p.settings["gps"]["max_iterations"] = 1
-    p.settings["gps"]["train"]["steps"] = 50
+    p = p.with_settings(gps=replace(p.gps, max_iterations=1, train=replace(p.gps.train, steps=50)))
     local = GPSRun(p, tmp_path / "local", SerialExecutor(), say=lambda s: None).run()
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
             distributed.Client(cl) as client:
@@ -161,8 +163,8 @@ def test_optimal_mode_references_approach_the_optimum(tmp_path):
     """gps.mode = optimal: after two GPS iterations the references are dynamically feasible and
     carry more final mass than PTR reaches from straight-line with the paper's stop."""
     p = load_problem(QUICK)
-    p.settings["gps"].update(mode="optimal", max_iterations=2, min_iterations=2)
-    p.settings["gps"]["train"]["steps"] = 200
+    p = p.with_settings(gps=replace(p.gps, mode="optimal", max_iterations=2, min_iterations=2,
+                                    train=replace(p.gps.train, steps=200)))
     run = GPSRun(p, tmp_path / "opt", SerialExecutor(), say=lambda s: None)
     st = run.run()
     paper_mass = run.datasets()["train_ptr_X"][:, -1, 0]

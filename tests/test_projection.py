@@ -1,12 +1,13 @@
-"""The deployed policy's input projection (gps_casadi.projection): onto the model's input-only
+"""The deployed policy's input projection (gps_casadi.learning.projection): onto the model's input-only
 constraints, the nearest point, feasible inputs untouched, rollouts free of input violations."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from gps_casadi.policy import Policy, rollout
-from gps_casadi.projection import InputProjection
+from gps_casadi.learning.deploy import rollout
+from gps_casadi.learning.network import Policy
+from gps_casadi.learning.projection import InputProjection
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""The PTR loop (gps_casadi.ptr) and the initial guesses (gps_casadi.initial): convergence on the
+"""The PTR loop (gps_casadi.scp.ptr) and the initial guesses (gps_casadi.scp.initial): convergence on the
 quick training states, 'optimal' vs paper stop, an independent physics check of a converged
 trajectory with scipy's DOP853, and failures that are recorded rather than raised.
 
@@ -11,10 +11,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from gps_casadi.initial import make_initializer
-from gps_casadi.model import resolve_where
-from gps_casadi.ptr import GOOD_STATUS, PTRResult, PTRSettings, solve_ptr
-from gps_casadi.socp import Subproblem
+from gps_casadi.scp.initial import interpolation
+from gps_casadi.spec.model import resolve_where
+from gps_casadi.scp.ptr import PTRResult, solve_ptr
+from gps_casadi.scp.solver import GOOD_STATUS
+from gps_casadi.spec.settings import PTRSettings
+from gps_casadi.scp.subproblem import Subproblem
 
 
 @pytest.fixture(scope="module")
@@ -26,9 +28,9 @@ def ptr_disc(compiled_disc):
 def ptr_paper_results(quick_problem, ptr_disc):
     """PTR with the paper's stop from the straight-line guess, for the 8 quick training states."""
     p = quick_problem
-    settings = PTRSettings.from_problem(p.ptr)
+    settings = p.ptr
     assert settings.stop == "paper"
-    init = make_initializer(p, "straight-line")
+    init = interpolation(p, "straight-line")
     sub = Subproblem(p, ptr_disc.sym)
     out = []
     for x0 in p.sets["train"].states:
@@ -60,7 +62,7 @@ def _check_converged(r: PTRResult, settings: PTRSettings, x0: np.ndarray, proble
 
 def test_paper_rule_converges_on_quick_training_states(quick_problem, ptr_paper_results):
     p = quick_problem
-    settings = PTRSettings.from_problem(p.ptr)
+    settings = p.ptr
     assert len(ptr_paper_results) == 8
     m_dry = float(p.model.params["m_dry"])
     for x0, r in ptr_paper_results:
@@ -75,19 +77,19 @@ def ptr_optimal_result(quick_problem, ptr_disc, ptr_paper_results):
     """PTR with stop = optimal from the straight-line guess, for the first training state."""
     p = quick_problem
     x0 = ptr_paper_results[0][0]
-    X, U = make_initializer(p, "straight-line").guess(x0)
+    X, U = interpolation(p, "straight-line").guess(x0)
     return solve_ptr(p, ptr_disc, Subproblem(p, ptr_disc.sym), x0, X, U,
-                     PTRSettings.from_problem(p.ptr, stop="optimal"))
+                     p.ptr.with_overrides(stop="optimal"))
 
 
 def test_optimal_mode_reaches_at_least_the_paper_mass(quick_problem, ptr_paper_results, ptr_optimal_result,
                                                       record_property):
     p = quick_problem
     x0, paper = ptr_paper_results[0]
-    settings = PTRSettings.from_problem(p.ptr, stop="optimal")
+    settings = p.ptr.with_overrides(stop="optimal")
     r = ptr_optimal_result
     assert r.converged and r.status == "converged", r.status
-    assert r.paper_iterations > 0 and r.iterations >= r.paper_iterations + settings.patience - 1
+    assert r.paper_iterations > 0 and r.iterations >= r.paper_iterations + settings.optimal.patience - 1
     assert len(r.records) == r.iterations
     assert all(rec.status in GOOD_STATUS for rec in r.records)
     assert r.records[-1].vc <= settings.eps_nu
@@ -199,7 +201,7 @@ def _check_guess(problem, x0, X, U):
 @pytest.mark.parametrize("name", ["straight-line", "slerp"])
 def test_initial_guess_shape_and_boundary_values(quick_problem, name):
     p = quick_problem
-    init = make_initializer(p, name)
+    init = interpolation(p, name)
     assert init.name == name
     for x0 in p.sets["train"].states[[0, 5]]:
         X, U = init.guess(x0)
@@ -209,8 +211,8 @@ def test_initial_guess_shape_and_boundary_values(quick_problem, name):
 def test_slerp_differs_from_straight_line_in_attitude_only(quick_problem):
     p = quick_problem
     x0 = p.sets["train"].states[0]
-    Xs, _Us = make_initializer(p, "straight-line").guess(x0)
-    Xq, _Uq = make_initializer(p, "slerp").guess(x0)
+    Xs, _Us = interpolation(p, "straight-line").guess(x0)
+    Xq, _Uq = interpolation(p, "slerp").guess(x0)
     qs = p.model.quaternion_slice
     other = np.ones(p.model.nx, dtype=bool)
     other[qs] = False
@@ -222,8 +224,8 @@ def test_slerp_differs_from_straight_line_in_attitude_only(quick_problem):
 
 def test_slerp_initializer_converges(quick_problem, ptr_disc):
     p = quick_problem
-    settings = PTRSettings.from_problem(p.ptr)
-    init = make_initializer(p, "slerp")
+    settings = p.ptr
+    init = interpolation(p, "slerp")
     sub = Subproblem(p, ptr_disc.sym)
     for x0 in p.sets["train"].states[[0, 3, 6]]:
         X, U = init.guess(x0)
@@ -239,7 +241,7 @@ def test_slerp_initializer_converges(quick_problem, ptr_disc):
 def test_failing_solve_is_recorded(quick_problem, ptr_disc, monkeypatch):
     p = quick_problem
     x0 = p.sets["train"].states[0]
-    X, U = make_initializer(p, "straight-line").guess(x0)
+    X, U = interpolation(p, "straight-line").guess(x0)
     sub = Subproblem(p, ptr_disc.sym)
     original = Subproblem.solve
     calls = {"n": 0}
@@ -251,7 +253,7 @@ def test_failing_solve_is_recorded(quick_problem, ptr_disc, monkeypatch):
 
     monkeypatch.setattr(Subproblem, "solve", solve)
     failures, iterations = [], []
-    r = solve_ptr(p, ptr_disc, sub, x0, X, U, PTRSettings.from_problem(p.ptr),
+    r = solve_ptr(p, ptr_disc, sub, x0, X, U, p.ptr,
                   on_iteration=iterations.append, on_failure=lambda s, it: failures.append((s, it)))
     assert calls["n"] == 2
     assert r.converged is False
@@ -273,7 +275,7 @@ def test_continuation_failure_is_retried_tighter(quick_problem, ptr_disc, ptr_op
     p = quick_problem
     assert ptr_optimal_result.paper_iterations < 8  # call 8 is inside the continuation
     x0 = p.sets["train"].states[0]
-    X, U = make_initializer(p, "straight-line").guess(x0)
+    X, U = interpolation(p, "straight-line").guess(x0)
     original = Subproblem.solve
     calls = {"n": 0}
 
@@ -283,7 +285,7 @@ def test_continuation_failure_is_retried_tighter(quick_problem, ptr_disc, ptr_op
         return dataclasses.replace(sol, status="InsufficientProgress") if calls["n"] in fail_calls else sol
 
     monkeypatch.setattr(Subproblem, "solve", solve)
-    settings = PTRSettings.from_problem(p.ptr, stop="optimal")
+    settings = p.ptr.with_overrides(stop="optimal")
     failures: list = []
     r = solve_ptr(p, ptr_disc, Subproblem(p, ptr_disc.sym), x0, X, U, settings,
                   on_failure=lambda s, it: failures.append(it))
@@ -291,20 +293,20 @@ def test_continuation_failure_is_retried_tighter(quick_problem, ptr_disc, ptr_op
         assert r.converged and r.status == "converged" and failures == []
         assert r.iterations == len(r.records) + 1      # the failed solve counts as an iteration
         w_before, w_after = r.records[6].w_tr, r.records[7].w_tr
-        assert w_after == pytest.approx(min(settings.w_tr, w_before * settings.w_tr_factor / settings.w_tr_factor**2))
+        assert w_after == pytest.approx(min(settings.w_tr, w_before * settings.optimal.w_tr_factor / settings.optimal.w_tr_factor**2))
         im = p.model.state_index("m")
         assert r.X[-1, im] == pytest.approx(ptr_optimal_result.X[-1, im], abs=1e-4)
     else:  # failing on: retried until w_tr is back at its start or the retries are used, then a failure
         assert not r.converged and r.status == "InsufficientProgress"
         assert failures == [r.failed_iteration] and r.failed_iteration in fail_calls
-        assert r.failed_iteration - 8 <= settings.continuation_retries
+        assert r.failed_iteration - 8 <= settings.optimal.retries
         assert np.all(np.isfinite(r.X))  # the last good iterate is kept
 
 
 def test_non_finite_solution_is_recorded(quick_problem, ptr_disc, monkeypatch):
     p = quick_problem
     x0 = p.sets["train"].states[0]
-    X, U = make_initializer(p, "straight-line").guess(x0)
+    X, U = interpolation(p, "straight-line").guess(x0)
     sub = Subproblem(p, ptr_disc.sym)
     original = Subproblem.solve
 
@@ -315,7 +317,7 @@ def test_non_finite_solution_is_recorded(quick_problem, ptr_disc, monkeypatch):
         return dataclasses.replace(sol, X=Xb)
 
     monkeypatch.setattr(Subproblem, "solve", solve)
-    r = solve_ptr(p, ptr_disc, sub, x0, X, U, PTRSettings.from_problem(p.ptr))
+    r = solve_ptr(p, ptr_disc, sub, x0, X, U, p.ptr)
     assert not r.converged and r.failed_iteration == 1 and r.records == []
     np.testing.assert_array_equal(r.X, X)
 
@@ -323,8 +325,8 @@ def test_non_finite_solution_is_recorded(quick_problem, ptr_disc, monkeypatch):
 def test_max_iterations_is_not_converged(quick_problem, ptr_disc):
     p = quick_problem
     x0 = p.sets["train"].states[0]
-    X, U = make_initializer(p, "straight-line").guess(x0)
+    X, U = interpolation(p, "straight-line").guess(x0)
     sub = Subproblem(p, ptr_disc.sym)
-    r = solve_ptr(p, ptr_disc, sub, x0, X, U, PTRSettings.from_problem(p.ptr, max_iterations=2))
+    r = solve_ptr(p, ptr_disc, sub, x0, X, U, p.ptr.with_overrides(max_iterations=2))
     assert not r.converged and r.status == "max_iterations"
     assert len(r.records) == 2 and r.failed_iteration == -1

@@ -6,12 +6,13 @@ from pathlib import Path
 
 import numpy as np
 
-from gps_casadi.discretize import load_discretizer
-from gps_casadi.initial import make_initializer
-from gps_casadi.model import load_model
-from gps_casadi.ptr import PTRSettings, solve_ptr
-from gps_casadi.socp import Subproblem
-from gps_casadi.spec import load_problem
+from gps_casadi.dynamics.discretize import load_discretizer
+from gps_casadi.scp.initial import interpolation
+from gps_casadi.spec.model import load_model
+from gps_casadi.scp.ptr import solve_ptr
+from gps_casadi.spec.settings import PTRSettings
+from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.spec.problem import load_problem
 
 MODULE = '''
 import casadi as ca
@@ -82,8 +83,8 @@ def test_python_module_model_solves_with_ptr(tmp_path):
     disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
     sub = Subproblem(p, disc.sym)
     x0 = p.sets["train"].states[1]
-    X, U = make_initializer(p, "straight-line").guess(x0)
-    r = solve_ptr(p, disc, sub, x0, X, U, PTRSettings.from_problem(p.ptr))
+    X, U = interpolation(p, "straight-line").guess(x0)
+    r = solve_ptr(p, disc, sub, x0, X, U, p.ptr)
     assert r.converged
     np.testing.assert_allclose(r.X[0], x0)
     np.testing.assert_allclose(r.X[-1], 0.0, atol=1e-8)

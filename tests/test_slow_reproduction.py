@@ -10,12 +10,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gps_casadi.cli import main
-from gps_casadi.executor import make_executor
-from gps_casadi.initial import make_initializer
-from gps_casadi.ptr import PTRSettings, solve_batch
-from gps_casadi.spec import load_problem
-from gps_casadi.trajectories import load_trajectories
+from gps_casadi.cli.main import main
+from gps_casadi.util.parallel import make_executor
+from gps_casadi.scp.initial import interpolation
+from gps_casadi.scp.batch import solve_batch
+from gps_casadi.spec.settings import PTRSettings
+from gps_casadi.spec.problem import load_problem
+from gps_casadi.formats.trajectories import load_trajectories
 
 REPO = Path(__file__).resolve().parents[1]
 ROCKET = REPO / "problems" / "rocket.yaml"
@@ -28,10 +29,10 @@ def test_straight_line_ptr_on_the_full_grid(w_tr):
     """The paper converged on 707 of 729; we require at least that many, in <= 6 iterations on average."""
     p = load_problem(ROCKET)
     X0 = p.sets["train"].states
-    init = make_initializer(p, "straight-line")
+    init = interpolation(p, "straight-line")
     ex = make_executor(0)
     try:
-        r = solve_batch(p, X0, [init.guess(x) for x in X0], PTRSettings.from_problem(p.ptr, w_tr=w_tr), ex)
+        r = solve_batch(p, X0, [init.guess(x) for x in X0], p.ptr.with_overrides(w_tr=w_tr), ex)
     finally:
         ex.close()
     assert r.converged.sum() >= 707

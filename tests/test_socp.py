@@ -1,4 +1,4 @@
-"""The convex subproblem (gps_casadi.socp): in-place updates, fixed sparsity, an independent
+"""The convex subproblem (gps_casadi.scp.subproblem): in-place updates, fixed sparsity, an independent
 cvxpy formulation of the same math, non-finite data, save/replay and dropped boundary rows.
 
 Fixtures ``quick_problem`` and ``compiled_disc`` come from tests/conftest.py (session scope, with
@@ -15,9 +15,10 @@ import numpy as np
 import pytest
 
 from gps_casadi.errors import SubproblemError
-from gps_casadi.initial import make_initializer
-from gps_casadi.model import resolve_where
-from gps_casadi.socp import Penalty, Subproblem, clarabel_settings, load_saved
+from gps_casadi.scp.initial import interpolation
+from gps_casadi.spec.model import resolve_where
+from gps_casadi.scp.solver import clarabel_settings
+from gps_casadi.scp.subproblem import Penalty, Subproblem, load_saved
 
 # Tight but attainable tolerances for the oracle comparison (1e-11 makes Clarabel report
 # "AlmostSolved"/"optimal_inaccurate"); both solvers get the same ones.
@@ -41,14 +42,14 @@ def socp_x0(quick_problem):
 
 @pytest.fixture(scope="module")
 def socp_guess(quick_problem, socp_x0):
-    X, U = make_initializer(quick_problem, "straight-line").guess(socp_x0)
+    X, U = interpolation(quick_problem, "straight-line").guess(socp_x0)
     return X, U
 
 
 def _ptr_references(problem, disc, x0, X, U, n, settings=None):
     """n PTR-like iterations with one Subproblem: [(X_ref, U_ref, Discretization, Penalty), ...]."""
     sub = Subproblem(problem, disc.sym, settings=settings)
-    w_tr = float(problem.ptr["w_tr"])
+    w_tr = float(problem.ptr.w_tr)
     out = []
     for _ in range(n):
         D = disc.discretize(X, U)
@@ -130,7 +131,7 @@ def test_update_equals_rebuild(quick_problem, socp_disc, socp_x0, socp_guess):
     settings = lambda: clarabel_settings(equilibrate_enable=False)
     sub = Subproblem(p, socp_disc.sym, settings=settings())
     X, U = socp_guess
-    w_tr = float(p.ptr["w_tr"])
+    w_tr = float(p.ptr.w_tr)
     for it in range(3):
         D = socp_disc.discretize(X, U)
         pen = Penalty.trust_region(w_tr, X, U)
@@ -143,7 +144,7 @@ def test_update_equals_rebuild(quick_problem, socp_disc, socp_x0, socp_guess):
         assert sol.status == ref.status == "Solved", it
         np.testing.assert_allclose(sol.X, ref.X, rtol=0, atol=1e-8)
         np.testing.assert_allclose(sol.U, ref.U, rtol=0, atol=1e-8)
-        np.testing.assert_allclose(sol.nu, ref.nu, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(sol.vc, ref.vc, rtol=0, atol=1e-8)
         assert sol.objective == pytest.approx(ref.objective, rel=1e-10, abs=1e-10)
         X, U = sol.X, sol.U
 
@@ -157,11 +158,11 @@ def test_update_through_memoryviews_equals_numpy_update(quick_problem, socp_disc
     sub = Subproblem(p, socp_disc.sym)
     sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
     first = sub.solve()
-    z_first = np.array(sub.solver.solve().x)
+    z_first = np.array(sub.clarabel.solver.solve().x)
     sub.write(socp_x0, socp_disc.discretize(first.X, first.U), Penalty.trust_region(1.0, first.X, first.U))
-    via_views = np.array(sub.solver.solve().x)
-    sub.solver.update(P=sub.P.data, q=sub.q, A=sub.A.data, b=sub.b)  # the same values as numpy arrays
-    via_numpy = np.array(sub.solver.solve().x)
+    via_views = np.array(sub.clarabel.solver.solve().x)
+    sub.clarabel.solver.update(P=sub.P.data, q=sub.q, A=sub.A.data, b=sub.b)  # the same values as numpy arrays
+    via_numpy = np.array(sub.clarabel.solver.solve().x)
     np.testing.assert_array_equal(via_views, via_numpy)
     assert np.abs(via_views - z_first).max() > 1e-6  # the second write did change the problem
 
@@ -194,7 +195,7 @@ def test_update_with_equilibration_within_tolerance(quick_problem, socp_disc, so
     X, U = socp_guess
     for it in range(3):
         D = socp_disc.discretize(X, U)
-        pen = Penalty.trust_region(float(p.ptr["w_tr"]), X, U)
+        pen = Penalty.trust_region(float(p.ptr.w_tr), X, U)
         sub.write(socp_x0, D, pen)
         sol = sub.solve()
         fresh = Subproblem(p, socp_disc.sym)
@@ -213,12 +214,12 @@ def test_update_with_equilibration_within_tolerance(quick_problem, socp_disc, so
 def test_sparsity_pattern_never_changes(quick_problem, socp_disc, socp_x0, socp_guess):
     p = quick_problem
     sub = Subproblem(p, socp_disc.sym)
-    st = sub.st
-    A_indptr, A_indices = st.A.indptr.copy(), st.A.indices.copy()
-    P_indptr, P_indices = st.P.indptr.copy(), st.P.indices.copy()
-    nnz_A, nnz_P = st.A.nnz, st.P.nnz
+    lay = sub.lay
+    A_indptr, A_indices = lay.A.indptr.copy(), lay.A.indices.copy()
+    P_indptr, P_indices = lay.penalty.P.indptr.copy(), lay.penalty.P.indices.copy()
+    nnz_A, nnz_P = lay.A.nnz, lay.penalty.P.nnz
     # P is the diagonal over the free x entries and all u entries
-    assert nnz_P == int((st.x_index >= 0).sum()) + st.K * st.nu
+    assert nnz_P == int((lay.var.x_index >= 0).sum()) + lay.var.K * lay.var.nu
 
     def check():
         assert sub.A.nnz == nnz_A and sub.P.nnz == nnz_P
@@ -251,7 +252,7 @@ def test_sparsity_pattern_never_changes(quick_problem, socp_disc, socp_x0, socp_
     # GPS penalty: the state weight is zero, its P entries stay as explicit zeros
     sub.write(socp_x0, D, Penalty.policy(10.0, X, U))
     check()
-    assert np.all(sub.P.data[st.P_x_pos] == 0.0) and np.all(sub.P.data[st.P_u_pos] == 20.0)
+    assert np.all(sub.P.data[lay.penalty.x_pos] == 0.0) and np.all(sub.P.data[lay.penalty.u_pos] == 20.0)
     assert sub.solve().status == "Solved"
 
 
@@ -263,7 +264,7 @@ def test_sparsity_pattern_never_changes(quick_problem, socp_disc, socp_x0, socp_
 def _compare_with_oracle(problem, disc, x0, X_ref, U_ref, pen, label):
     sub = Subproblem(problem, disc.sym, settings=clarabel_settings(**ORACLE_TOL))
     D = disc.discretize(X_ref, U_ref)
-    w_nu = float(problem.ptr["w_nu"])
+    w_nu = float(problem.ptr.w_nu)
     sub.write(x0, D, pen, w_nu=w_nu)
     sol = sub.solve()
     assert sol.status == "Solved", label
@@ -272,25 +273,25 @@ def _compare_with_oracle(problem, disc, x0, X_ref, U_ref, pen, label):
     assert sol.objective == pytest.approx(prob.value, rel=1e-6), label
     assert np.abs(sol.X - Xo).max() <= 1e-4, label
     assert np.abs(sol.U - Uo).max() <= 1e-4, label
-    assert np.abs(sol.nu - Vo).max() <= 1e-4, label
+    assert np.abs(sol.vc - Vo).max() <= 1e-4, label
     # the objective is J + w_ν Σ|ν| + penalty at our own solution, too
-    J = problem.cost(sol.X, sol.U) + w_nu * np.abs(sol.nu).sum() + pen.value(sol.X, sol.U)
+    J = problem.cost(sol.X, sol.U) + w_nu * np.abs(sol.vc).sum() + pen.value(sol.X, sol.U)
     assert sol.objective == pytest.approx(J, rel=1e-6, abs=1e-6), label
     return sol
 
 
 def test_oracle_straight_line_reference(quick_problem, socp_disc, socp_x0, socp_guess):
     X, U = socp_guess
-    pen = Penalty.trust_region(float(quick_problem.ptr["w_tr"]), X, U)
+    pen = Penalty.trust_region(float(quick_problem.ptr.w_tr), X, U)
     sol = _compare_with_oracle(quick_problem, socp_disc, socp_x0, X, U, pen, "straight-line")
     # the straight-line reference is dynamically infeasible: the virtual control is active
-    assert np.abs(sol.nu).sum() > 1e-3
+    assert np.abs(sol.vc).sum() > 1e-3
 
 
 def test_oracle_after_two_ptr_iterations(quick_problem, socp_disc, socp_x0, socp_guess):
     refs = _ptr_references(quick_problem, socp_disc, socp_x0, *socp_guess, n=3)
     X, U = refs[2][0], refs[2][1]   # the reference after 2 iterations
-    pen = Penalty.trust_region(float(quick_problem.ptr["w_tr"]), X, U)
+    pen = Penalty.trust_region(float(quick_problem.ptr.w_tr), X, U)
     _compare_with_oracle(quick_problem, socp_disc, socp_x0, X, U, pen, "after 2 iterations")
 
 
@@ -308,7 +309,7 @@ def test_oracle_reference_off_the_boundary_values(quick_problem, socp_disc, socp
     """A reference built for another initial state: X_ref[0] != x0. The solutions agree; the
     reported objective must still be J + w_ν Σ|ν| + w_tr (‖X − X̄‖² + ‖U − Ū‖²)."""
     x_other = quick_problem.sets["train"].states[5]
-    X, U = make_initializer(quick_problem, "straight-line").guess(x_other)
+    X, U = interpolation(quick_problem, "straight-line").guess(x_other)
     assert np.abs(X[0] - socp_x0).max() > 0.1
     pen = Penalty.trust_region(1.0, X, U)
     _compare_with_oracle(quick_problem, socp_disc, socp_x0, X, U, pen, "reference off x0")
@@ -329,7 +330,7 @@ def test_non_finite_discretization_is_caught(quick_problem, socp_disc, socp_x0, 
     sub = Subproblem(quick_problem, socp_disc.sym)
     with pytest.raises(SubproblemError, match="non-finite"):
         sub.write(socp_x0, Dbad, Penalty.trust_region(1.0, X, U))
-    assert sub.solver is None  # nothing reached Clarabel
+    assert sub.clarabel.solver is None  # nothing reached Clarabel
     with pytest.raises(SubproblemError):
         sub.solve()
 
@@ -407,14 +408,14 @@ def test_save_and_replay(quick_problem, socp_disc, socp_x0, socp_guess, tmp_path
         np.testing.assert_array_equal(M.data, N.data)
     np.testing.assert_array_equal(q, sub.q)
     np.testing.assert_array_equal(b, sub.b)
-    assert [type(c).__name__ for c in cones] == [type(c).__name__ for c in sub.st.cones]
-    assert [c.dim for c in cones] == [c.dim for c in sub.st.cones]
+    assert [type(c).__name__ for c in cones] == [type(c).__name__ for c in sub.lay.cones]
+    assert [c.dim for c in cones] == [c.dim for c in sub.lay.cones]
     assert str(res.status) == sol.status == "Solved"
     z = np.asarray(res.x)
-    st = sub.st
-    np.testing.assert_allclose(z[st.u_index], sol.U, rtol=0, atol=1e-8)
-    free = st.x_index >= 0
-    np.testing.assert_allclose(z[st.x_index[free]], sol.X[free], rtol=0, atol=1e-8)
+    var = sub.lay.var
+    np.testing.assert_allclose(z[var.u_index], sol.U, rtol=0, atol=1e-8)
+    free = var.x_index >= 0
+    np.testing.assert_allclose(z[var.x_index[free]], sol.X[free], rtol=0, atol=1e-8)
     assert float(res.obj_val) + sub._penalty_const == pytest.approx(sol.objective, rel=1e-10)
 
     # after in-place updates the saved file replays the *current* data: same as a fresh build
@@ -428,8 +429,8 @@ def test_save_and_replay(quick_problem, socp_disc, socp_x0, socp_guess, tmp_path
     ref = fresh.solve()
     *_, res2 = _replay(path2)
     z2 = np.asarray(res2.x)
-    np.testing.assert_allclose(z2[st.u_index], ref.U, rtol=0, atol=1e-8)
-    np.testing.assert_allclose(z2[st.u_index], sol2.U, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(z2[var.u_index], ref.U, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(z2[var.u_index], sol2.U, rtol=0, atol=1e-3)
 
 
 @pytest.mark.parametrize("name, change", [
@@ -442,17 +443,17 @@ def test_dropped_constraint_violated_by_x0(quick_problem, socp_disc, socp_x0, na
     """Constraints at node 0 have no free variable (x0 is fixed) and are checked on write."""
     p = quick_problem
     sub = Subproblem(p, socp_disc.sym)
-    assert (name, 0) in sub.st.dropped
+    assert (name, 0) in sub.lay.dropped
     x0 = socp_x0.copy()
     for j, v in change.items():
         x0[j] = v
-    X, U = make_initializer(p, "straight-line").guess(x0)
+    X, U = interpolation(p, "straight-line").guess(x0)
     D = socp_disc.discretize(X, U)
     with pytest.raises(SubproblemError, match=name) as exc:
         sub.write(x0, D, Penalty.trust_region(1.0, X, U))
     assert "initial" in str(exc.value)
     # the nominal x0 is fine
-    X, U = make_initializer(p, "straight-line").guess(socp_x0)
+    X, U = interpolation(p, "straight-line").guess(socp_x0)
     sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
     # the check is skipped only while x_0 stays the same: a new, bad x_0 is caught again
     with pytest.raises(SubproblemError, match=name):
@@ -465,7 +466,7 @@ def test_replay_tool_solves_a_saved_subproblem(quick_problem, socp_disc, socp_x0
     import sys
 
     sub = Subproblem(quick_problem, socp_disc.sym)
-    X, U = make_initializer(quick_problem, "straight-line").guess(socp_x0)
+    X, U = interpolation(quick_problem, "straight-line").guess(socp_x0)
     sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
     ref = sub.solve()
     path = sub.save(tmp_path / "sp.json")
@@ -483,4 +484,4 @@ def test_wrong_x0_dimension_is_named(quick_problem, socp_disc, socp_x0, socp_gue
     sub = Subproblem(quick_problem, socp_disc.sym)
     with pytest.raises(SubproblemError, match=r"x_0 must have shape \(14,\).*got \(13,\)"):
         sub.write(socp_x0[:-1], socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
-    assert sub.solver is None
+    assert sub.clarabel.solver is None

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gps_casadi.cli import main as cli_main
+from gps_casadi.cli.main import main as cli_main
 from gps_casadi.errors import SpecError
-from gps_casadi.model import load_model
-from gps_casadi.spec import load_problem
+from gps_casadi.spec.model import load_model
+from gps_casadi.spec.problem import load_problem
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL_TEXT = (REPO / "models" / "rocket6dof.yaml").read_text()
@@ -432,7 +432,7 @@ def test_cli_subprocess_bad_spec(tmp_path: Path) -> None:
 def test_guess_input_is_validated_at_load(tmp_path):
     """ptr.guess_input is checked with the rest of the file: length nu and state-only."""
     from gps_casadi.errors import SpecError
-    from gps_casadi.spec import load_problem
+    from gps_casadi.spec.problem import load_problem
 
     model = Path(__file__).resolve().parents[1] / "models" / "rocket6dof.yaml"
     for expr, fragment in (("[0, 0]", "must have length nu = 3, got 2"),

@@ -35,10 +35,10 @@ from rich.console import Console
 from rich.table import Table
 from scipy.integrate import solve_ivp
 
-from gps_casadi import codegen
-from gps_casadi.discretize import BufferedFunction, Discretizer, build_symbolic, load_discretizer
-from gps_casadi.model import Model
-from gps_casadi.spec import Problem, load_problem
+from gps_casadi.dynamics import codegen
+from gps_casadi.dynamics.discretize import BufferedFunction, Discretizer, build_symbolic, load_discretizer
+from gps_casadi.spec.model import Model
+from gps_casadi.spec.problem import Problem, load_problem
 
 REPO = Path(__file__).resolve().parents[1]
 

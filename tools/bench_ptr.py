@@ -60,12 +60,14 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from gps_casadi.discretize import Discretization, Discretizer, load_discretizer
-from gps_casadi.initial import Interpolation
-from gps_casadi.model import resolve_where
-from gps_casadi.ptr import PTRSettings, solve_ptr
-from gps_casadi.socp import Penalty, Subproblem, clarabel_settings
-from gps_casadi.spec import Problem, load_problem
+from gps_casadi.dynamics.discretize import Discretization, Discretizer, load_discretizer
+from gps_casadi.scp.initial import Interpolation
+from gps_casadi.spec.model import resolve_where
+from gps_casadi.scp.ptr import solve_ptr
+from gps_casadi.spec.settings import PTRSettings
+from gps_casadi.scp.solver import clarabel_settings
+from gps_casadi.scp.subproblem import Penalty, Subproblem
+from gps_casadi.spec.problem import Problem, load_problem
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -145,7 +147,7 @@ def state_indices(problem: Problem, n: int) -> list[int]:
 
 
 def collect(problem: Problem, disc: Discretizer, indices: list[int]) -> tuple[list[Record], list[dict]]:
-    settings = PTRSettings.from_problem(problem.ptr)
+    settings = problem.ptr
     init = Interpolation(problem)
     rec = _RecordingSubproblem(Subproblem(problem, disc.sym))
     records: list[Record] = []
@@ -681,7 +683,7 @@ def _ptr_end_to_end(problem, disc, indices, settings, nu_scale) -> list[dict]:
         sub = Subproblem(problem, disc.sym, settings=settings)
     finally:
         problem.ptr["nu_scale"] = old
-    ps = PTRSettings.from_problem(problem.ptr)
+    ps = problem.ptr
     init = Interpolation(problem)
     out = []
     for i in indices:

@@ -54,8 +54,8 @@ def environment() -> dict[str, str]:
 
 def golden_states() -> Path:
     """Write (once) the CSV of the ten fixed states and return its path."""
-    from gps_casadi.spec import load_problem
-    from gps_casadi.states import write_states_csv
+    from gps_casadi.spec.problem import load_problem
+    from gps_casadi.spec.states import write_states_csv
 
     path = GOLDEN / "states.csv"
     if not path.is_file():
@@ -68,7 +68,7 @@ def golden_states() -> Path:
 
 def solve_all(out_dir: Path) -> dict[str, dict[str, np.ndarray]]:
     """PTR from straight-line on the golden states, per stop rule, via ``gps-casadi solve``."""
-    from gps_casadi.cli import main
+    from gps_casadi.cli.main import main
 
     states = golden_states()
     res = {}

@@ -18,10 +18,11 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from gps_casadi.executor import make_executor
-from gps_casadi.initial import make_initializer
-from gps_casadi.ptr import PTRSettings, solve_batch
-from gps_casadi.spec import load_problem
+from gps_casadi.util.parallel import make_executor
+from gps_casadi.cli.solve import make_initializer
+from gps_casadi.scp.batch import solve_batch
+from gps_casadi.spec.settings import PTRSettings
+from gps_casadi.spec.problem import load_problem
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,7 +49,7 @@ def main() -> None:
     report: dict = {"problem": str(args.problem), "n": len(X0), "runs": []}
     try:
         for w in args.w_tr:
-            s = PTRSettings.from_problem(p.ptr, w_nu=args.w_nu, w_tr=w, stop="paper")
+            s = p.ptr.with_overrides(w_nu=args.w_nu, w_tr=w, stop="paper")
             t0 = time.perf_counter()
             r = solve_batch(p, X0, guesses, s, ex)
             wall = time.perf_counter() - t0
@@ -67,7 +68,7 @@ def main() -> None:
         con.print(table)
         if args.optimal:
             n = min(args.optimal, len(X0))
-            s = PTRSettings.from_problem(p.ptr, w_nu=args.w_nu, stop="optimal")
+            s = p.ptr.with_overrides(w_nu=args.w_nu, stop="optimal")
             t0 = time.perf_counter()
             r = solve_batch(p, X0[:n], guesses[:n], s, ex)
             wall = time.perf_counter() - t0

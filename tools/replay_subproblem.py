@@ -11,7 +11,8 @@ import argparse
 
 import numpy as np
 
-from gps_casadi.socp import clarabel_settings, load_saved
+from gps_casadi.scp.solver import clarabel_settings
+from gps_casadi.scp.subproblem import load_saved
 
 
 def main() -> None:

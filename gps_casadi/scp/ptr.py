@@ -10,7 +10,7 @@ trust-region weight (w_tr ← max(w_tr_min, factor · w_tr) every iteration, tig
 1/factor² whenever the nonlinear defect of an iterate exceeds ``defect_tol``), until the cost
 stops improving: |J_i − J_{i−1}| ≤ rel_cost_tol · |J_i| for ``patience`` consecutive iterations
 with the virtual control below ε_ν. A subproblem that Clarabel cannot finish during the
-continuation is retried from the same reference with the tighter w_tr (``continuation_retries``
+continuation is retried from the same reference with the tighter w_tr (``retries``
 times at most). At the paper's rule the cost still creeps; this reaches the optimum the paper's
 rule stops short of.
 """
@@ -22,40 +22,12 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .discretize import Discretizer
-from .errors import SubproblemError
-from .socp import Penalty, Subproblem
-
-
-@dataclass
-class PTRSettings:
-    w_nu: float = 1e4
-    w_tr: float = 1.0
-    eps_nu: float = 1e-6
-    eps_tr: float = 1e-3
-    max_iterations: int = 50
-    stop: str = "paper"                  # "paper" | "optimal"
-    rel_cost_tol: float = 1e-6
-    patience: int = 5
-    w_tr_factor: float = 0.25
-    w_tr_min: float = 1e-3
-    defect_tol: float = 1e-4
-    optimal_max_iterations: int = 300
-    continuation_retries: int = 3
-
-    @classmethod
-    def from_problem(cls, ptr: dict, **overrides: object) -> PTRSettings:
-        opt = ptr.get("optimal", {})
-        s = cls(w_nu=ptr["w_nu"], w_tr=ptr["w_tr"], eps_nu=ptr["eps_nu"], eps_tr=ptr["eps_tr"],
-                max_iterations=ptr["max_iterations"], stop=ptr["stop"],
-                rel_cost_tol=opt.get("rel_cost_tol", 1e-6), patience=opt.get("patience", 5),
-                w_tr_factor=opt.get("w_tr_factor", 0.25), w_tr_min=opt.get("w_tr_min", 1e-3),
-                defect_tol=opt.get("defect_tol", 1e-4), optimal_max_iterations=opt.get("max_iterations", 300),
-                continuation_retries=opt.get("retries", 3))
-        for k, v in overrides.items():
-            if v is not None:
-                setattr(s, k, v)
-        return s
+from ..dynamics.discretize import Discretizer
+from ..errors import SubproblemError
+from ..spec.problem import Problem
+from ..spec.settings import PTRSettings
+from .solver import GOOD_STATUS
+from .subproblem import Penalty, Subproblem
 
 
 @dataclass
@@ -96,10 +68,7 @@ class PTRResult:
         return [asdict(r) for r in self.records]
 
 
-GOOD_STATUS = ("Solved", "AlmostSolved")
-
-
-def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np.ndarray, U: np.ndarray,
+def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np.ndarray, U: np.ndarray,
               settings: PTRSettings, on_iteration: Callable[[IterationRecord], None] | None = None,
               on_failure: Callable[[Subproblem, int], None] | None = None) -> PTRResult:
     """PTR from the reference (X, U) for the initial state x0."""
@@ -108,7 +77,8 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
     records: list[IterationRecord] = []
     paper_it, X_paper, U_paper = -1, None, None
     streak, last_cost, retries = 0, None, 0
-    limit = settings.max_iterations if settings.stop == "paper" else settings.optimal_max_iterations
+    opt = settings.optimal
+    limit = settings.limit
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
         d = disc.discretize(X, U)
@@ -118,7 +88,7 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
         sol = sub.solve()
         t3 = time.perf_counter()
         if sol.status not in GOOD_STATUS or not (np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))):
-            if paper_it > 0 and retries < settings.continuation_retries and w_tr < settings.w_tr:
+            if paper_it > 0 and retries < opt.retries and w_tr < settings.w_tr:
                 # In the continuation the reference is already a converged PTR iterate; a subproblem
                 # that Clarabel cannot finish at a small w_tr (InsufficientProgress, seen on ~1 % of
                 # the test states) is retried from the same reference with a tighter trust region.
@@ -130,7 +100,7 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
                 on_failure(sub, it)
             return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it)
         dtr = float(np.sum((sol.X - X) ** 2) + np.sum((sol.U - U) ** 2))
-        vc = float(np.abs(sol.nu).sum())
+        vc = float(np.abs(sol.vc).sum())
         cost = problem.cost(sol.X, sol.U)
         defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U)).max())
         rec = IterationRecord(it, cost, settings.w_nu * vc, w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
@@ -149,23 +119,23 @@ def solve_ptr(problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np
                 # the paper's rule did not hold within its own limit: a failure in either mode
                 return PTRResult(X, U, False, it, -1, "max_iterations", records)
             if paper_it > 0:
-                improving = last_cost is None or abs(cost - last_cost) > settings.rel_cost_tol * abs(cost)
+                improving = last_cost is None or abs(cost - last_cost) > opt.rel_cost_tol * abs(cost)
                 streak = 0 if improving or vc > settings.eps_nu else streak + 1
-                if streak >= settings.patience:
+                if streak >= opt.patience:
                     return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
-                if defect > settings.defect_tol:
+                if defect > opt.defect_tol:
                     # the step outran the linearization: tighten the trust region again
                     w_tr = _tightened(w_tr, settings)
                     streak = 0
                 else:
-                    w_tr = max(settings.w_tr_min, w_tr * settings.w_tr_factor)
+                    w_tr = max(opt.w_tr_min, w_tr * opt.w_tr_factor)
         last_cost = cost
     return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper)
 
 
 def _tightened(w_tr: float, settings: PTRSettings) -> float:
     """The continuation's trust region tightened again: w_tr / factor², at most the start's w_tr."""
-    return min(settings.w_tr, w_tr / settings.w_tr_factor**2)
+    return min(settings.w_tr, w_tr / settings.optimal.w_tr_factor**2)
 
 
 def check_reference(X: np.ndarray, U: np.ndarray, K: int, nx: int, nu: int) -> None:
@@ -175,78 +145,3 @@ def check_reference(X: np.ndarray, U: np.ndarray, K: int, nx: int, nu: int) -> N
                               f"got {X.shape} and {U.shape}")
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise SubproblemError("initial guess contains non-finite values")
-
-
-# ---------------------------------------------------------------------------------------------
-# Batches: many initial states through the executor
-# ---------------------------------------------------------------------------------------------
-
-
-@dataclass
-class BatchResult:
-    X: np.ndarray               # (n, K, nx)
-    U: np.ndarray               # (n, K, nu)
-    converged: np.ndarray       # (n,) bool
-    iterations: np.ndarray      # (n,) int
-    paper_iterations: np.ndarray
-    status: np.ndarray          # (n,) str
-    cost: np.ndarray            # (n,)
-    X_paper: np.ndarray         # iterate at the paper's rule (NaN where it never held)
-    U_paper: np.ndarray
-    records: list[list[dict]]
-    seconds: float
-
-    def arrays(self) -> dict[str, np.ndarray]:
-        return {"converged": self.converged, "iterations": self.iterations, "status": self.status,
-                "paper_iterations": self.paper_iterations, "cost": self.cost,
-                "X_paper": self.X_paper, "U_paper": self.U_paper}
-
-
-def _ptr_task(item: dict) -> dict:
-    """Worker side of :func:`solve_batch` (module level so that it pickles)."""
-    from .errors import GpsCasadiError
-    from .executor import context
-
-    ctx = context(item["problem_file"], item["overrides"])
-    settings = PTRSettings(**item["settings"])
-    failure_dir = item.get("failure_dir")
-
-    def on_failure(sub: Subproblem, it: int) -> None:
-        if failure_dir:
-            from pathlib import Path
-
-            Path(failure_dir).mkdir(parents=True, exist_ok=True)
-            sub.save(Path(failure_dir) / f"subproblem_{item['index']:05d}_it{it:03d}.json")
-
-    try:
-        check_reference(item["X"], item["U"], ctx.problem.K, ctx.problem.model.nx, ctx.problem.model.nu)
-        r = solve_ptr(ctx.problem, ctx.disc, ctx.sub, item["x0"], item["X"], item["U"], settings, on_failure=on_failure)
-    except GpsCasadiError as exc:
-        return {"index": item["index"], "X": item["X"], "U": item["U"], "converged": False, "iterations": 0,
-                "paper_iterations": -1, "status": f"error: {exc}", "records": [], "X_paper": None, "U_paper": None}
-    return {"index": item["index"], "X": r.X, "U": r.U, "converged": r.converged, "iterations": r.iterations,
-            "paper_iterations": r.paper_iterations, "status": r.status, "records": r.log(),
-            "X_paper": r.X_paper, "U_paper": r.U_paper}
-
-
-def solve_batch(problem, states: np.ndarray, guesses: list[tuple[np.ndarray, np.ndarray]], settings: PTRSettings,
-                executor, overrides: tuple = (), failure_dir: str | None = None,
-                progress: Callable[[int], None] | None = None) -> BatchResult:
-    """PTR from every initial state (rows of ``states``) with the given initial guesses."""
-    t0 = time.perf_counter()
-    items = [{"problem_file": str(problem.file), "overrides": overrides, "index": i, "x0": np.asarray(x0, float),
-              "X": g[0], "U": g[1], "settings": asdict(settings), "failure_dir": failure_dir}
-             for i, (x0, g) in enumerate(zip(states, guesses))]
-    res = executor.map(_ptr_task, items, progress)
-    n, K, nx, nu = len(res), problem.K, problem.model.nx, problem.model.nu
-    nan = np.full((K, nx), np.nan), np.full((K, nu), np.nan)
-    X = np.stack([r["X"] for r in res]) if n else np.zeros((0, K, nx))
-    U = np.stack([r["U"] for r in res]) if n else np.zeros((0, K, nu))
-    Xp = np.stack([r["X_paper"] if r["X_paper"] is not None else nan[0] for r in res]) if n else X.copy()
-    Up = np.stack([r["U_paper"] if r["U_paper"] is not None else nan[1] for r in res]) if n else U.copy()
-    cost = np.array([problem.cost(x, u) for x, u in zip(X, U)])
-    return BatchResult(X, U, np.array([r["converged"] for r in res], dtype=bool),
-                       np.array([r["iterations"] for r in res], dtype=int),
-                       np.array([r["paper_iterations"] for r in res], dtype=int),
-                       np.array([r["status"] for r in res]), cost, Xp, Up,
-                       [r["records"] for r in res], time.perf_counter() - t0)

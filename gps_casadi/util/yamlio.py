@@ -12,7 +12,7 @@ from typing import Any
 
 import yaml
 
-from .errors import SpecError, SpecIssue
+from ..errors import SpecError, SpecIssue
 
 KeyPath = tuple[Any, ...]
 

@@ -1,4 +1,4 @@
-"""The trajectory ``.npz`` format of DESIGN.md §4.
+"""The trajectory ``.npz`` format (docs/formats.md).
 
 ``X`` (n, K, nx), ``U`` (n, K, nu), ``t`` (K,), ``state_names``, ``input_names``; solver outputs
 add ``converged`` (n,), ``iterations`` (n,), ``status`` (n,) and whatever else is passed.
@@ -9,11 +9,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_npz
-from .errors import InputError
+from ..errors import InputError
+from ..spec.problem import Problem
+from ..util.atomic import atomic_npz
 
 
-def save_trajectories(path: str | Path, problem, X: np.ndarray, U: np.ndarray, **extra: np.ndarray) -> Path:
+def save_trajectories(path: str | Path, problem: Problem, X: np.ndarray, U: np.ndarray, **extra: np.ndarray) -> Path:
     """Write atomically (temporary file, then rename)."""
     data = {"X": X, "U": U, "t": problem.times, "state_names": np.array(problem.model.state_names),
             "input_names": np.array(problem.model.input_names)}
@@ -21,7 +22,7 @@ def save_trajectories(path: str | Path, problem, X: np.ndarray, U: np.ndarray, *
     return atomic_npz(path, **data)
 
 
-def load_trajectories(path: str | Path, problem=None) -> dict[str, np.ndarray]:
+def load_trajectories(path: str | Path, problem: Problem | None = None) -> dict[str, np.ndarray]:
     """Read a trajectory file; with ``problem``, check names and shapes against it."""
     path = Path(path)
     try:

@@ -1,4 +1,4 @@
-"""``gps-casadi run`` (the GPS pipeline) and ``gps-casadi rollout``."""
+"""``gps-casadi run``: the GPS pipeline (data sets, Algorithm 1, the independent evaluation)."""
 from __future__ import annotations
 
 import argparse
@@ -6,11 +6,14 @@ import json
 import time
 from pathlib import Path
 
-import yaml
 from rich.table import Table
 
-from .cli_solve import out, progress_bar
-from .errors import InputError
+from ..errors import InputError
+from ..formats.rundir import check_same_problem, write_run_spec
+from ..spec.problem import load_problem
+from ..util.atomic import atomic_text
+from ..util.parallel import make_executor
+from .console import out, progress_bar
 
 
 def _run_table() -> Table:
@@ -21,22 +24,24 @@ def _run_table() -> Table:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from .evaluate import policy_rollout_ivp, rollout_metrics
-    from .executor import make_executor
-    from .gps import GPSRun
-    from .spec import load_problem
+    # torch lives in the learning layer: imported only by the verbs that learn
+    from ..dynamics.metrics import rollout_metrics
+    from ..learning.deploy import policy_rollout_ivp
+    from ..learning.gps import GPSRun
 
     problem = load_problem(args.problem)
     run_dir = Path(args.out) if args.out else Path("runs") / Path(args.problem).stem
-    if run_dir.exists() and any(run_dir.glob("checkpoints/iter_*.pt")) and not args.resume:
+    has_checkpoints = run_dir.exists() and any(run_dir.glob("checkpoints/iter_*.pt"))
+    if has_checkpoints and not args.resume:
         raise InputError(f"{run_dir}: holds checkpoints of an earlier run; pass --resume to continue it "
                          "or --out for a new directory")
+    if args.resume and (run_dir / "manifest.json").is_file():
+        check_same_problem(run_dir, problem)
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.yaml").write_text(yaml.safe_dump({"problem": str(Path(args.problem).resolve()),
-                                                         "model": problem.model.file,
-                                                         "settings": problem.settings}, sort_keys=False))
-    ex = make_executor(args.workers if args.workers is not None else problem.settings["execution"]["workers"],
-                       args.scheduler or problem.settings["execution"]["scheduler"])
+    write_run_spec(run_dir, problem)
+    execution = problem.settings.execution
+    ex = make_executor(args.workers if args.workers is not None else execution.workers,
+                       args.scheduler or execution.scheduler)
     t_start = time.perf_counter()
     table = _run_table()
     try:
@@ -79,7 +84,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
               "training": sum(lg["t_train"] for lg in state.logs),
               "validation": sum(lg["t_validate"] for lg in state.logs)}
     metrics["seconds_phases"] = phases
-    (run_dir / "metrics.json").write_text(json.dumps(metrics, indent=2))
+    atomic_text(run_dir / "metrics.json", json.dumps(metrics, indent=2))
     t = Table(title=f"policy rollouts (solve_ivp DOP853), run {run_dir}")
     t.add_column("set")
     keys = list(metrics["validation_ivp"])
@@ -95,29 +100,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_rollout(args: argparse.Namespace) -> int:
-    from .evaluate import policy_rollout_ivp, rollout_metrics
-    from .policy import deployed_projection, load_policy
-    from .spec import load_problem
-    from .states import read_states_csv
-    from .trajectories import save_trajectories
-
-    run = Path(args.run_dir)
-    cfg_path = run / "config.yaml"
-    if not cfg_path.is_file():
-        raise InputError(f"{run}: not a run directory (no config.yaml); create one with `gps-casadi run`")
-    cfg = yaml.safe_load(cfg_path.read_text())
-    problem = load_problem(cfg["problem"])
-    policy, _ = load_policy(run / "policy.pt")
-    X0 = read_states_csv(args.states, problem.model)
-    X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
-    save_trajectories(args.out, problem, X, U)
-    m = rollout_metrics(problem, X, U)
-    out.print_json(json.dumps(m)) if args.json else out.print(
-        ", ".join(f"{k} {v:.5f}" for k, v in m.items()) + f"; wrote {args.out}", markup=False)
-    return 0
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     r = sub.add_parser("run", help="the whole pipeline: data sets, GPS training, evaluation")
     r.add_argument("problem", type=Path)
@@ -127,9 +109,3 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--scheduler", help="Dask scheduler address (tcp://host:port)")
     r.add_argument("--stop-after", type=int, dest="stop_after", help=argparse.SUPPRESS)
     r.set_defaults(fn=_cmd_run)
-    ro = sub.add_parser("rollout", help="roll a trained policy out through the nonlinear dynamics")
-    ro.add_argument("run_dir", type=Path)
-    ro.add_argument("--states", type=Path, required=True)
-    ro.add_argument("--out", type=Path, required=True)
-    ro.add_argument("--json", action="store_true")
-    ro.set_defaults(fn=_cmd_rollout)

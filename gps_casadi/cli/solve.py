@@ -1,30 +1,29 @@
-"""CLI verbs that solve and learn: ``solve`` (PTR), ``run`` (GPS), ``rollout``."""
+"""``gps-casadi solve``: PTR from an initial guess for many initial states."""
 from __future__ import annotations
 
 import argparse
 import json
-import sys
+import time
 from contextlib import nullcontext
 from pathlib import Path
 
 import numpy as np
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-from rich.table import Table
+from rich.live import Live
 
-from .errors import InputError
+from ..dynamics.discretize import load_discretizer
+from ..errors import InputError
+from ..formats.trajectories import save_trajectories
+from ..scp.batch import BatchResult, solve_batch
+from ..scp.initial import INTERPOLATIONS, Initializer, interpolation
+from ..scp.ptr import check_reference, solve_ptr
+from ..scp.subproblem import Subproblem
+from ..spec.problem import Problem, load_problem
+from ..spec.settings import PTRSettings
+from ..spec.states import read_states_csv
+from ..util.parallel import make_executor
+from .console import add_iteration_row, iteration_table, out, progress_bar, summary_table
 
-out = Console(highlight=False, soft_wrap=True, width=None if sys.stdout.isatty() else 160)
-
-
-def progress_bar(quiet: bool) -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=Console(stderr=True), disable=quiet, transient=False)
-
-
-def _states(problem, csv: Path | None, which: str, limit: int | None) -> np.ndarray:
-    from .states import read_states_csv
-
+def _states(problem: Problem, csv: Path | None, which: str, limit: int | None) -> np.ndarray:
     if csv is not None:
         X0 = read_states_csv(csv, problem.model)
     else:
@@ -35,61 +34,11 @@ def _states(problem, csv: Path | None, which: str, limit: int | None) -> np.ndar
     return X0[:limit] if limit else X0
 
 
-def summary_table(title: str, res, seconds: float) -> Table:
-    """Converged count, iterations mean/median/std (converged only), final mass, time per iteration."""
-    t = Table(title=title)
-    for c in ("converged", "iter mean", "iter median", "iter std", "paper-rule iter mean", "cost mean",
-              "time / iteration", "in Clarabel", "wall"):
-        t.add_column(c, justify="right")
-    ok = res.converged
-    its = res.iterations[ok]
-    pit = res.paper_iterations[res.paper_iterations > 0]
-    n_it = sum(len(r) for r in res.records)
-    total = sum(r["t_discretize"] + r["t_write"] + r["t_solve"] for rs in res.records for r in rs)
-    per_it = total / max(n_it, 1)
-    in_clarabel = sum(r.get("t_in_clarabel", float("nan")) for rs in res.records for r in rs) / total if total else float("nan")
-    t.add_row(f"{ok.sum()}/{ok.size}", f"{its.mean():.2f}" if its.size else "-",
-              f"{np.median(its):.1f}" if its.size else "-", f"{its.std():.2f}" if its.size else "-",
-              f"{pit.mean():.2f}" if pit.size else "-",
-              f"{res.cost[ok].mean():.6f}" if ok.any() else "-",
-              f"{per_it * 1e3:.1f} ms", f"{in_clarabel:.0%}" if np.isfinite(in_clarabel) else "-",
-              f"{seconds:.1f} s")
-    return t
-
-
-ITERATION_COLUMNS = (("iteration", "it", "{:d}"), ("cost", "cost", "{:.6f}"), ("J_vc", "J_vc", "{:.2e}"),
-                     ("J_tr", "J_tr", "{:.2e}"), ("max_defect", "defect", "{:.1e}"), ("w_tr", "w_tr", "{:.3g}"),
-                     ("status", "status", "{}"), ("ipm_iterations", "IPM", "{:d}"),
-                     ("t_discretize", "disc [ms]", "{:.2f}"), ("t_write", "write [ms]", "{:.2f}"),
-                     ("t_solve", "solve [ms]", "{:.2f}"))
-
-
-def iteration_table(title: str) -> Table:
-    """The per-iteration PTR table; its columns are IterationRecord fields (as in the JSON log)."""
-    t = Table(title=title)
-    for _, head, _ in ITERATION_COLUMNS:
-        t.add_column(head, justify="right")
-    return t
-
-
-def add_iteration_row(t: Table, rec) -> None:
-    vals = []
-    for field, _, fmt in ITERATION_COLUMNS:
-        v = getattr(rec, field)
-        vals.append(fmt.format(v * 1e3 if field.startswith("t_") else v))
-    t.add_row(*vals)
-
-
-def _solve_one_live(problem, x0, guess, settings, out_path: Path, quiet: bool):
+def _solve_one_live(problem: Problem, x0: np.ndarray, guess: tuple[np.ndarray, np.ndarray],
+                    settings: PTRSettings, out_path: Path, quiet: bool) -> BatchResult:
     """A single state: solve in this process and show the iterations as a live table."""
-    from rich.live import Live
-
-    from .discretize import load_discretizer
-    from .ptr import BatchResult, check_reference, solve_ptr
-    from .socp import Subproblem
-
     disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
-    sub = Subproblem(problem, disc.sym)
+    sub = Subproblem(problem, disc.sym, settings)
     check_reference(guess[0], guess[1], problem.K, problem.model.nx, problem.model.nu)
     table = iteration_table(f"PTR ({settings.stop} stop)")
     failures = out_path.with_suffix("").as_posix() + "_failures"
@@ -97,8 +46,6 @@ def _solve_one_live(problem, x0, guess, settings, out_path: Path, quiet: bool):
     def on_failure(s, it: int) -> None:
         Path(failures).mkdir(parents=True, exist_ok=True)
         s.save(Path(failures) / f"subproblem_00000_it{it:03d}.json")
-
-    import time
 
     t0 = time.perf_counter()
     with Live(table, console=out, refresh_per_second=8, transient=False) if not quiet else nullcontext():
@@ -114,20 +61,26 @@ def _solve_one_live(problem, x0, guess, settings, out_path: Path, quiet: bool):
                        time.perf_counter() - t0)
 
 
-def _cmd_solve(args: argparse.Namespace) -> int:
-    from .executor import make_executor
-    from .initial import make_initializer
-    from .ptr import PTRSettings, solve_batch
-    from .spec import load_problem
+def make_initializer(problem: Problem, name: str) -> Initializer:
+    """``straight-line``, ``slerp``, or a run directory holding a trained policy."""
+    if name in INTERPOLATIONS:
+        return interpolation(problem, name)
+    # The learning layer (and torch) only when a policy starts PTR: `build` and a straight-line
+    # `solve` never import torch.
+    from ..learning.deploy import PolicyInitializer
 
+    return PolicyInitializer.from_run(problem, name)
+
+
+def _cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     X0 = _states(problem, args.states, args.set, args.limit)
-    settings = PTRSettings.from_problem(problem.ptr, w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop)
+    settings = problem.ptr.with_overrides(w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop)
     init = make_initializer(problem, args.init)
     guesses = [init.guess(x0) for x0 in X0]
-    overrides = tuple((("ptr", k), v) for k, v in (("w_nu", args.w_nu), ("w_tr", args.w_tr)) if v is not None)
-    ex = make_executor(args.workers if args.workers is not None else problem.settings["execution"]["workers"],
-                       args.scheduler or problem.settings["execution"]["scheduler"])
+    execution = problem.settings.execution
+    ex = make_executor(args.workers if args.workers is not None else execution.workers,
+                       args.scheduler or execution.scheduler)
     out_path = Path(args.out)
     if len(X0) == 1 and not args.scheduler:
         ex.close()
@@ -136,7 +89,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     try:
         with progress_bar(args.quiet) as bar:
             task = bar.add_task(f"PTR ({settings.stop} stop, {init.name})", total=len(X0))
-            res = solve_batch(problem, X0, guesses, settings, ex, overrides,
+            res = solve_batch(problem, X0, guesses, settings, ex,
                               failure_dir=str(out_path.with_suffix("")) + "_failures",
                               progress=lambda n: bar.advance(task, n))
     finally:
@@ -144,9 +97,8 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     return _finish_solve(args, problem, init, settings, X0, res, out_path)
 
 
-def _finish_solve(args, problem, init, settings, X0, res, out_path: Path) -> int:
-    from .trajectories import save_trajectories
-
+def _finish_solve(args: argparse.Namespace, problem: Problem, init: Initializer, settings: PTRSettings,
+                  X0: np.ndarray, res: BatchResult, out_path: Path) -> int:
     save_trajectories(out_path, problem, res.X, res.U, **res.arrays())
     log = out_path.with_suffix(".jsonl")
     with open(log, "w") as fh:
@@ -183,8 +135,3 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--scheduler", help="Dask scheduler address")
     s.add_argument("--out", type=Path, required=True, help="output .npz")
     s.set_defaults(fn=_cmd_solve)
-    try:
-        from . import cli_run
-    except ImportError:  # the GPS room is optional until it lands
-        return
-    cli_run.register(sub)

@@ -1,8 +1,8 @@
-"""Initial-state sets: grids, seeded uniform samples, and the CSV format of DESIGN.md §4.
+"""Initial-state sets: grids, seeded uniform samples, and the state-set CSV of docs/formats.md.
 
 A CSV has a header row of model state names (any order, all states present); for a model with a
 quaternion group, the columns ``roll_deg, pitch_deg, yaw_deg`` may replace the four quaternion
-columns (converted with the convention of :mod:`gps_casadi.attitude`).
+columns (converted with the convention of :mod:`gps_casadi.util.attitude`).
 """
 from __future__ import annotations
 
@@ -13,8 +13,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .attitude import euler_to_quat, quat_to_euler
-from .errors import InputError
+from ..errors import InputError
+from ..util.attitude import euler_to_quat, quat_to_euler
+from ..util.files import read_text
 from .model import Model
 
 EULER = ("roll_deg", "pitch_deg", "yaw_deg")
@@ -55,11 +56,11 @@ def uniform_states(model: Model, base: Mapping[str, float], box: Mapping[str, li
 
 def read_states_csv(path: str | Path, model: Model) -> np.ndarray:
     """Read a state-set CSV; errors name the file, line and column."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise InputError(f"{path}: cannot read file: {exc.strerror}") from None
+    return parse_states_csv(read_text(path), str(path), model)
+
+
+def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
+    """States from the text of a state-set CSV named ``path`` in errors."""
     reader = csv.reader(text.splitlines())
     try:
         header = [h.strip() for h in next(reader)]

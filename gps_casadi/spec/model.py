@@ -10,8 +10,8 @@ names the constraint and the variable it depends on nonlinearly.
 """
 from __future__ import annotations
 
-import importlib.util
 import math
+import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,9 +20,10 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from .errors import SpecError, SpecIssue
+from ..errors import SpecError, SpecIssue
+from ..util.yamlio import Located, load_yaml_text
 from .expr import ExprError, parse_expression
-from .yamlio import Located, load_yaml
+from .sources import SourceFile, Sources
 
 KINDS = ("linear", "soc", "nonconvex")
 WHERE_WORDS = ("all", "all_but_last", "all_but_first", "first", "last")
@@ -357,37 +358,43 @@ def _parse_where(ck: _Checker, value: Any, path: tuple) -> Where:
     return "all"
 
 
-def _python_part(ck: _Checker, file: Path, rel: Any) -> Any:
-    """Load the vehicle's Python module (``python: file.py`` in the model YAML)."""
+def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any) -> tuple[Any, SourceFile | None]:
+    """The vehicle's Python module (``python: file.py`` in the model YAML), run from its text.
+
+    The module is executed from the source held in ``sources`` (not imported by path), so a
+    worker or a run directory runs exactly the code the problem was loaded with.
+    """
     if not isinstance(rel, str):
         ck.add(("python",), f"must be a path to a .py file, got {rel!r}")
-        return None
-    path = (file.parent / rel).resolve()
-    if not path.is_file():
-        ck.add(("python",), f"module file not found: {path}")
-        return None
-    spec = importlib.util.spec_from_file_location(f"gps_casadi_model_{path.stem}", path)
-    module = importlib.util.module_from_spec(spec)
-    assert spec.loader is not None
-    spec.loader.exec_module(module)
-    return module
+        return None, None
+    key = Sources.join(model_key, rel)
+    if not sources.exists(key):
+        ck.add(("python",), f"module file not found: {sources.display_name(key)}")
+        return None, None
+    src = sources.read(key)
+    module = types.ModuleType(f"gps_casadi_model_{Path(key).stem}")
+    module.__file__ = src.name
+    exec(compile(src.text, src.name, "exec"), module.__dict__)  # noqa: S102 - the user's own model code
+    return module, src
 
 
 def load_model(path: str | Path, overrides: Mapping[str, Any] | None = None,
                override_loc: Located | None = None) -> Model:
     """Read, validate and build a model spec. All issues are reported at once as a SpecError."""
     path = Path(path)
-    data, loc = load_yaml(path)
-    return build_model(data, loc, path, overrides or {}, override_loc)
+    return build_model(Sources.from_disk(path), path.name, overrides or {}, override_loc)
 
 
-def build_model(data: Any, loc: Located, path: Path, overrides: Mapping[str, Any],
+def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
                 override_loc: Located | None = None) -> Model:
+    """The model in file ``key`` of ``sources`` (parameter ``overrides`` from the problem)."""
+    source = sources.read(key)
+    data, loc = load_yaml_text(source.text, source.name)
     ck = _Checker(loc)
     spec = ck.mapping(data, (), MODEL_KEYS, ("name", "states", "inputs"))
     if not isinstance(data, dict):
         raise SpecError(ck.issues)
-    module = _python_part(ck, path, spec["python"]) if "python" in spec else None
+    module, module_src = _python_part(ck, sources, key, spec["python"]) if "python" in spec else (None, None)
     if "dynamics" not in spec and not hasattr(module, "dynamics"):
         ck.add((), "missing required key 'dynamics' (or a python module defining dynamics())")
     params, units = _parse_params(ck, spec.get("parameters"), overrides, override_loc)
@@ -435,10 +442,9 @@ def build_model(data: Any, loc: Located, path: Path, overrides: Mapping[str, Any
     if ck.issues:
         raise SpecError(ck.issues)
     name = spec["name"]
-    text = Path(path).read_text() if Path(path).is_file() else ""
-    extra = Path(module.__file__).read_text() if module is not None else ""
-    return Model(str(name), str(path), params, units, tuple(states), tuple(inputs), t, x, u, f,
-                 constraints, violations, source_text=text, extra_hash=extra)
+    return Model(str(name), source.name, params, units, tuple(states), tuple(inputs), t, x, u, f,
+                 constraints, violations, source_text=source.text,
+                 extra_hash=module_src.text if module_src is not None else "")
 
 
 def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, syms: list,

@@ -1,4 +1,4 @@
-"""RK4 zero-order-hold discretization of the model and its exact Jacobians (DESIGN.md §6).
+"""RK4 zero-order-hold discretization of the model and its exact Jacobians.
 
 For one interval [t_k, t_k + Δt], Δt = t_f / (K - 1), with u held constant (ZOH),
 ``F(t_k, x, u)`` is M classical RK4 substeps of h = Δt / M on ``xdot = f(t, x, u)``. Linearized
@@ -20,7 +20,8 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from .model import Model
+from ..spec.model import Model
+from .codegen import BuildResult, compile_functions
 
 
 def rk4_step(f: ca.Function, t: ca.SX, x: ca.SX, u: ca.SX, dt: float, substeps: int) -> ca.SX:
@@ -272,13 +273,11 @@ class Discretizer:
 
 
 def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: bool = True,
-                     cache=None) -> tuple[Discretizer, object]:
+                     cache=None) -> tuple[Discretizer, BuildResult]:
     """Build the symbolic discretizer and, with ``compiled``, compile and load it (cached).
 
-    Returns the :class:`Discretizer` and the :class:`~gps_casadi.codegen.BuildResult`.
+    Returns the :class:`Discretizer` and the :class:`~gps_casadi.dynamics.codegen.BuildResult`.
     """
-    from .codegen import BuildResult, compile_functions
-
     if not compiled:
         sym = build_symbolic(model, t_f, K, substeps)
         return Discretizer(sym, sym.functions, "vm"), BuildResult(sym.functions, "vm", None, None, False, 0.0, "")

@@ -18,7 +18,7 @@ Modes: ``paper`` (as above) and ``optimal``: after the policy-penalized step eve
 takes ``optimal_steps`` plain PTR steps with the trust-region weight ``optimal_w_tr``, and its
 samples are drawn around that final iterate, so the references, and the policy trained around
 them, approach the optimum rather than the plateau where the paper's PTR rule stops
-(DESIGN.md §7).
+(docs/decisions).
 """
 from __future__ import annotations
 
@@ -31,14 +31,17 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .atomic import atomic_npz, atomic_write
-from .evaluate import rollout_metrics
-from .initial import make_initializer
+from ..dynamics.discretize import load_discretizer
+from ..dynamics.metrics import rollout_metrics
+from ..scp.batch import ProblemRef, solve_batch, worker_context
+from ..scp.initial import interpolation
+from ..scp.solver import GOOD_STATUS
+from ..scp.subproblem import Penalty
+from ..spec.problem import EULER_COLUMNS, Problem
+from ..util.atomic import atomic_npz, atomic_write
+from .deploy import deployed_projection, rollout
 from .lqr import linear_samples, lqr_gains, perturb_initial
-from .policy import Policy, deployed_projection, fit, make_optimizer, rollout, save_policy
-from .ptr import GOOD_STATUS, PTRSettings, solve_batch
-from .socp import Penalty
-from .spec import EULER_COLUMNS, Problem
+from .network import Policy, fit, make_optimizer, save_policy
 
 
 @dataclass
@@ -60,7 +63,7 @@ class IterationLog:
 def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     """σ per state (state units) and σ of roll/pitch/yaw (radians) from ``gps.sigma``."""
     model = problem.model
-    sig = problem.gps["sigma"]
+    sig = problem.gps.sigma_map
     s = np.zeros(model.nx)
     for name, v in sig.items():
         if name in model.state_names:
@@ -70,19 +73,17 @@ def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
 
 
 def lqr_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    cfg = problem.gps["lqr"]
-    q = np.full(problem.model.nx, cfg["Q"])
-    for s in cfg["skip_states"]:
+    cfg = problem.gps.lqr
+    q = np.full(problem.model.nx, cfg.Q)
+    for s in cfg.skip_states:
         q[problem.model.state_index(s)] = 0.0
     Q = np.diag(q)
-    return Q, np.eye(problem.model.nu) * cfg["R"], Q * cfg["Q_f_factor"]
+    return Q, np.eye(problem.model.nu) * cfg.R, Q * cfg.Q_f_factor
 
 
 def _update_task(item: dict) -> dict:
     """One trajectory: a policy-penalized SCP step, then LQR gains and S perturbed samples."""
-    from .executor import context
-
-    ctx = context(item["problem_file"], item["overrides"])
+    ctx = worker_context(item["problem"], item["ptr"])
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
     X, U, x0 = item["X"], item["U"], item["x0"]
     d = disc.discretize(X, U)
@@ -91,7 +92,7 @@ def _update_task(item: dict) -> dict:
     if sol.status not in GOOD_STATUS:
         return {"index": item["index"], "ok": False, "status": sol.status, "X": X, "U": U,
                 "Xs": np.zeros((0, p.K, p.model.nx)), "Us": np.zeros((0, p.K, p.model.nu))}
-    Xh, Uh, nuh = sol.X, sol.U, sol.nu
+    Xh, Uh, vch = sol.X, sol.U, sol.vc
     for _ in range(item["optimal_steps"]):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
         d2 = disc.discretize(Xh, Uh)
@@ -103,16 +104,16 @@ def _update_task(item: dict) -> dict:
     if item["optimal_steps"]:
         # samples around the final iterate, on the model linearized there (ν = its own defect)
         d = disc.discretize(Xh, Uh)
-        nuh = Xh[1:] - d.x_next
+        vch = Xh[1:] - d.x_next
     Q, R, Qf = item["lqr"]
     gains = lqr_gains(d.A, d.B, Q, R, Qf)
     rng = np.random.default_rng([item["seed"], item["iteration"], item["index"]])
     X0s = perturb_initial(x0, item["sigma"], item["sigma_euler"], p.model.quaternion_slice, item["S"], rng)
-    Xs, Us = linear_samples(Xh, Uh, nuh, d.A, d.B, d.z, gains, X0s)
+    Xs, Us = linear_samples(Xh, Uh, vch, d.A, d.B, d.z, gains, X0s)
     Xs = np.concatenate([Xh[None], Xs])  # the updated trajectory itself is a sample too
     Us = np.concatenate([Uh[None], Us])
     return {"index": item["index"], "ok": True, "status": sol.status, "X": Xh, "U": Uh, "Xs": Xs, "Us": Us,
-            "vc": float(np.abs(nuh).sum())}
+            "vc": float(np.abs(vch).sum())}
 
 
 @dataclass
@@ -126,25 +127,22 @@ class GPSState:
 
 
 class GPSRun:
-    """A GPS run in a run directory (DESIGN.md §4): datasets, checkpoints, policy, logs."""
+    """A GPS run in a run directory (docs/formats.md): datasets, checkpoints, policy, logs."""
 
-    def __init__(self, problem: Problem, run_dir: Path, executor, overrides: tuple = (),
+    def __init__(self, problem: Problem, run_dir: Path, executor,
                  say: Callable[[str], None] = print, progress=None):
         self.p = problem
         self.dir = Path(run_dir)
         self.ex = executor
-        self.overrides = overrides
         self.say = say
         self.progress = progress  # factory: progress(description, total) -> advance(n)
         g = problem.gps
         self.g = g
         model = problem.model
-        torch.manual_seed(g["seed"])
-        self.policy = Policy(model.nx, model.nu, g["network"]["hidden"], g["network"]["activation"])
-        self.opt = make_optimizer(self.policy, g["train"]["lr"])
+        torch.manual_seed(g.seed)
+        self.policy = Policy(model.nx, model.nu, list(g.network.hidden), g.network.activation)
+        self.opt = make_optimizer(self.policy, g.train.lr)
         (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        from .discretize import load_discretizer
-
         self.disc, _ = load_discretizer(model, problem.t_f, problem.K, problem.substeps)
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
 
@@ -157,10 +155,10 @@ class GPSRun:
                 return {k: f[k] for k in f.files}
         p = self.p
         train = p.sets["train"].states
-        init = make_initializer(p, "straight-line")
-        settings = PTRSettings.from_problem(p.ptr, stop="paper")
+        init = interpolation(p, "straight-line")
+        settings = p.ptr.with_overrides(stop="paper")
         adv = self.progress("straight-line PTR on the training grid", len(train)) if self.progress else None
-        res = solve_batch(p, train, [init.guess(x) for x in train], settings, self.ex, self.overrides, progress=adv)
+        res = solve_batch(p, train, [init.guess(x) for x in train], settings, self.ex, progress=adv)
         keep = res.converged
         self.say(f"training grid: straight-line PTR converged on {keep.sum()} of {keep.size} states "
                  f"({(~keep).sum()} removed; the paper removed 22 of 729) in {res.seconds:.1f} s")
@@ -198,25 +196,26 @@ class GPSRun:
         X0 = data["train"]
         st = self.load_latest() if resume else None
         if st is None:
-            init = make_initializer(p, "straight-line")
+            init = interpolation(p, "straight-line")
             guesses = [init.guess(x) for x in X0]
             st = GPSState(0, np.stack([a for a, _ in guesses]), np.stack([b for _, b in guesses]), [], [])
         sig, sig_e = sigma_vectors(p)
         lqr = lqr_weights(p)
-        optimal = g["mode"] == "optimal"
-        while not st.stopped and st.iteration < g["max_iterations"]:
+        optimal = g.mode == "optimal"
+        ref = ProblemRef.of(p)
+        while not st.stopped and st.iteration < g.max_iterations:
             it = st.iteration  # 0-based index of the iteration being run
-            scale = g["sigma_decay"] ** it
+            scale = g.sigma_decay ** it
             t0 = time.perf_counter()
             # J_trp's target is the network itself, π_θ(x̄_k) (paper eq. 15): the subproblem enforces
             # the input constraints, so the deployed policy's projection is not needed here
             U_target = st.U if it == 0 else np.stack([self.policy(x) for x in st.X])
-            items = [{"problem_file": str(p.file), "overrides": self.overrides, "index": i, "x0": X0[i],
-                      "X": st.X[i], "U": st.U[i], "U_target": U_target[i], "w_trp": g["w_trp"],
-                      "w_nu": p.ptr["w_nu"], "lqr": lqr, "sigma": sig * scale, "sigma_euler": sig_e * scale,
-                      "S": g["samples"], "seed": g["seed"], "iteration": it,
-                      "optimal_steps": g["optimal_steps"] if optimal else 0,
-                      "optimal_w_tr": g["optimal_w_tr"]} for i in range(len(X0))]
+            items = [{"problem": ref, "ptr": p.ptr, "index": i, "x0": X0[i],
+                      "X": st.X[i], "U": st.U[i], "U_target": U_target[i], "w_trp": g.w_trp,
+                      "w_nu": p.ptr.w_nu, "lqr": lqr, "sigma": sig * scale, "sigma_euler": sig_e * scale,
+                      "S": g.samples, "seed": g.seed, "iteration": it,
+                      "optimal_steps": g.optimal_steps if optimal else 0,
+                      "optimal_w_tr": g.optimal_w_tr} for i in range(len(X0))]
             adv = self.progress(f"GPS {it + 1}: trajectory update + samples", len(items)) if self.progress else None
             res = self.ex.map(_update_task, items, adv)
             t_update = time.perf_counter() - t0
@@ -231,10 +230,9 @@ class GPSRun:
             xs, us = self._training_data(it)
             if it == 0:
                 self.policy.set_normalization(xs, us)
-            tr = g["train"]
-            steps = tr["steps"] if isinstance(tr["steps"], int) else tr["steps"][min(it, len(tr["steps"]) - 1)]
-            fr = fit(self.policy, self.opt, xs, us, steps, tr["batch"], tr["lr"], tr["lr_final"],
-                     seed=g["seed"] * 1000 + it)
+            tr = g.train
+            fr = fit(self.policy, self.opt, xs, us, tr.steps_at(it), tr.batch, tr.lr, tr.lr_final,
+                     seed=g.seed * 1000 + it)
             t_train = time.perf_counter() - t1
             # -- validation: rollouts through the nonlinear dynamics
             t2 = time.perf_counter()
@@ -248,7 +246,7 @@ class GPSRun:
                                t_update, t_train, t_val, vm)
             st.logs.append(asdict(log))
             st.iteration = it + 1
-            if st.iteration >= g["min_iterations"] and abs(dJ) < g["eps_J"]:
+            if st.iteration >= g.min_iterations and abs(dJ) < g.eps_J:
                 st.stopped = True
             self.save_checkpoint(st)
             with open(self.dir / "log.jsonl", "a") as fh:
@@ -262,7 +260,7 @@ class GPSRun:
 
     def _training_data(self, it: int) -> tuple[np.ndarray, np.ndarray]:
         """(x, u) pairs of the samples: this iteration's (``latest``) or all so far (``all``)."""
-        its = [it] if self.g["train"]["samples_from"] == "latest" else list(range(it + 1))
+        its = [it] if self.g.train.samples_from == "latest" else list(range(it + 1))
         xs, us = [], []
         for j in its:
             with np.load(self.dir / "checkpoints" / f"samples_{j:03d}.npz") as f:

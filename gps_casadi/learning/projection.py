@@ -1,7 +1,7 @@
 """Projection of a policy's output onto the model's input constraints.
 
 A network trained by regression leaves the feasible input set between its training points (for
-the rocket: the thrust leaves the gimbal cone by a fraction of a degree, DESIGN.md §7). The
+the rocket: the thrust leaves the gimbal cone by a fraction of a degree). The
 deployed policy is therefore Proj_𝒰k ∘ π_θ: at node k its raw output v is replaced by
 
     u = argmin ½‖u − v‖²   s.t.   G_u u + g_0 ≤ 0              (linear, input-only)
@@ -24,8 +24,8 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from .model import Model, resolve_where
-from .socp import clarabel_settings
+from ..scp.solver import GOOD_STATUS, clarabel_settings
+from ..spec.model import Model, resolve_where
 
 FEASIBLE_TOL = 1e-9  # residual below which an input is left as it is
 
@@ -136,6 +136,6 @@ class InputProjection:
         cones = ([clarabel.NonnegativeConeT(n_lin)] if n_lin else []) + \
             [clarabel.SecondOrderConeT(a.shape[0]) for a, _ in socs]
         sol = clarabel.DefaultSolver(sp.identity(nu, format="csc"), -v, A, b, cones, self.settings).solve()
-        if str(sol.status) not in ("Solved", "AlmostSolved"):
+        if str(sol.status) not in GOOD_STATUS:
             return np.array(v if lin_at is None else lin_at, float)  # empty set: keep the best we have
         return np.asarray(sol.x, float)

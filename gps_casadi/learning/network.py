@@ -8,6 +8,7 @@ dicts only, so it loads with ``torch.load(..., weights_only=True)``.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -15,8 +16,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .errors import InputError
-from .projection import InputProjection
+from ..errors import InputError
+from ..util.atomic import atomic_write
 
 
 class Policy(nn.Module):
@@ -76,8 +77,6 @@ class Policy(nn.Module):
 
 def save_policy(policy: Policy, path: str | Path, extra: dict | None = None) -> None:
     """``policy.pt``: plain tensors and dicts only (loads with ``weights_only=True``), atomically."""
-    from .atomic import atomic_write
-
     data = policy.to_file()
     if extra:
         data.update(extra)
@@ -111,8 +110,6 @@ class FitResult:
 def fit(policy: Policy, optimizer: torch.optim.Optimizer, x: np.ndarray, u: np.ndarray, steps: int, batch: int,
         lr: float, lr_final: float, seed: int) -> FitResult:
     """Adam on the normalized MSE; the learning rate decays geometrically lr → lr_final."""
-    import time
-
     t0 = time.perf_counter()
     # A 50-wide MLP gains nothing from intra-op threads, and on a loaded machine OpenMP's spinning
     # threads make every step 10-50x slower; one thread is also bitwise reproducible.
@@ -136,61 +133,3 @@ def fit(policy: Policy, optimizer: torch.optim.Optimizer, x: np.ndarray, u: np.n
     first = float(np.mean(losses[: min(50, len(losses))]))
     last = float(np.mean(losses[-min(200, len(losses)):]))
     return FitResult(first, last, steps, time.perf_counter() - t0)
-
-
-def deployed_projection(problem) -> InputProjection | None:
-    """The projection the deployed policy applies (``gps.network.project_inputs``), or None."""
-    return InputProjection(problem.model, problem.K) if problem.gps["network"]["project_inputs"] else None
-
-
-def control(policy: Policy, projection: InputProjection | None, k: int, X: np.ndarray) -> np.ndarray:
-    """u_k = Proj_𝒰k(π_θ(x_k)) for every row of X (the raw π_θ without a projection)."""
-    U = policy(X)
-    return U if projection is None else projection(k, U)
-
-
-def rollout(policy: Policy, problem, disc, X0: np.ndarray, projection: InputProjection | None = None
-            ) -> tuple[np.ndarray, np.ndarray]:
-    """Closed-loop rollouts through the nonlinear RK4 map: u_k = π(x_k), x_{k+1} = F(x_k, u_k).
-
-    π is the network followed by ``projection`` when one is given (see gps_casadi.projection).
-    The last node's input is π(x_{K-1}) too (it is part of the trajectory, not applied).
-    """
-    n, K, nx, nu = len(X0), problem.K, problem.model.nx, problem.model.nu
-    X = np.zeros((n, K, nx))
-    U = np.zeros((n, K, nu))
-    X[:, 0] = X0
-    for k in range(K):
-        U[:, k] = control(policy, projection, k, X[:, k])
-        if k < K - 1:
-            for i in range(n):
-                X[i, k + 1] = disc.step(k, X[i, k], U[i, k])
-    return X, U
-
-
-class PolicyInitializer:
-    """Initial guesses from a trained policy: rollouts through the nonlinear dynamics."""
-
-    def __init__(self, problem, policy: Policy, name: str):
-        from .discretize import load_discretizer
-
-        self.problem = problem
-        self.policy = policy
-        self.name = name
-        self.disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
-        self.projection = deployed_projection(problem)
-
-    @classmethod
-    def from_run(cls, problem, run_dir: str | Path) -> PolicyInitializer:
-        run = Path(run_dir)
-        if not run.is_dir():
-            raise InputError(f"--init {run_dir}: not straight-line, slerp, or a run directory")
-        policy, _ = load_policy(run / "policy.pt")
-        if policy.nx != problem.model.nx or policy.nu != problem.model.nu:
-            raise InputError(f"{run}/policy.pt: policy maps {policy.nx} -> {policy.nu}, the model has "
-                             f"nx = {problem.model.nx}, nu = {problem.model.nu}")
-        return cls(problem, policy, f"policy({run.name})")
-
-    def guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        X, U = rollout(self.policy, self.problem, self.disc, np.asarray(x0)[None, :], self.projection)
-        return X[0], U[0]

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .attitude import euler_to_quat, quat_to_euler
+from ..util.attitude import euler_to_quat, quat_to_euler
 
 
 def lqr_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Q_f: np.ndarray) -> np.ndarray:

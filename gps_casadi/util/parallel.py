@@ -1,9 +1,11 @@
-"""One executor interface for independent problems: a local process pool, or a Dask cluster.
+"""One parallel map for independent problems: in this process, a local process pool, or Dask.
 
 ``make_executor(workers, scheduler)`` returns an object with ``map(fn, items, progress)`` that
-preserves order; ``fn`` must be a module-level function. Nothing else in the code knows which
-executor runs the work. Each worker process builds its problem context (spec, compiled
-discretizer from the cache, subproblem structure) once, in :func:`context`.
+preserves order; ``fn`` must be a module-level function and every item picklable. Nothing else
+in the code knows which executor runs the work. Items carry *contents*, never paths into the
+caller's file system, so a worker on another machine, in another directory, computes the same
+bits as the local pool (per-process caches, such as the SCP layer's problem contexts, are keyed
+by content).
 """
 from __future__ import annotations
 
@@ -11,50 +13,7 @@ import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
 from typing import Any
-
-_CONTEXTS: dict[tuple, Any] = {}
-
-
-@dataclass
-class Context:
-    problem: Any
-    disc: Any
-    sub: Any
-
-
-def context(problem_file: str, overrides: tuple = ()) -> Context:
-    """The per-process problem context, built once per (file, overrides)."""
-    key = (problem_file, overrides)
-    if key not in _CONTEXTS:
-        from .discretize import load_discretizer
-        from .socp import Subproblem
-        from .spec import load_problem
-
-        problem = load_problem(problem_file)
-        for path, value in overrides:
-            d = problem.settings
-            for p in path[:-1]:
-                d = d[p]
-            # mappings travel as sorted item tuples (hashable for the cache key)
-            d[path[-1]] = dict(value) if isinstance(value, tuple) and all(
-                isinstance(v, tuple) and len(v) == 2 for v in value) and value else value
-        disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
-        _CONTEXTS[key] = Context(problem, disc, Subproblem(problem, disc.sym))
-    return _CONTEXTS[key]
-
-
-def _init_worker() -> None:
-    # One torch thread per worker (BLAS/OpenMP get theirs from the environment LocalExecutor sets
-    # before spawning): the pool already uses every core.
-    try:
-        import torch
-
-        torch.set_num_threads(1)
-    except ImportError:  # pragma: no cover
-        pass
-
 
 class SerialExecutor:
     """Runs everything in this process (workers = 1): simplest to debug and profile."""
@@ -82,7 +41,7 @@ class LocalExecutor:
         # thread each (BLAS, OpenMP), since the pool already occupies every core.
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, "1")
-        self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker)
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         futures = [self.pool.submit(_run_chunk, fn, list(chunk)) for chunk in _chunks(items, self.workers)]
@@ -99,7 +58,7 @@ class DaskExecutor:
         try:
             from distributed import Client
         except ImportError as exc:  # pragma: no cover
-            from .errors import InputError
+            from ..errors import InputError
 
             raise InputError("the Dask executor needs the optional extra: pip install 'gps-casadi[dask]'") from exc
         self.client = client or Client(address)

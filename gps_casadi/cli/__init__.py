@@ -1,0 +1,1 @@
+"""The ``gps-casadi`` command line: one parser registering every verb (:mod:`.main`)."""

@@ -1,0 +1,41 @@
+"""Independent verification of trajectories by ``solve_ivp``.
+
+Policy rollouts and solver outputs are judged on the *nonlinear continuous* dynamics integrated by
+an adaptive integrator at tight tolerance (DOP853), not on the RK4 map used inside the solver.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+
+def ivp_rhs(problem, u: np.ndarray):
+    """The continuous dynamics f(t, x, u) with the input u held, as solve_ivp wants it."""
+    f = problem.model.f_function()
+
+    def rhs(t: float, x: np.ndarray) -> np.ndarray:
+        return np.asarray(f(t, x, u)).ravel()
+
+    return rhs
+
+
+def ivp_step(problem, k: int, x: np.ndarray, u: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10) -> np.ndarray:
+    """x(t_{k+1}) from x(t_k) = x under the input u held over [t_k, t_{k+1}), by DOP853."""
+    t = problem.times
+    sol = solve_ivp(ivp_rhs(problem, u), (t[k], t[k + 1]), x, method="DOP853", rtol=rtol, atol=atol)
+    return sol.y[:, -1]
+
+
+def propagate_zoh(problem, x0: np.ndarray, U: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10) -> np.ndarray:
+    """x(t_k) under ZOH inputs U[k] on [t_k, t_{k+1}), integrated with DOP853 from x0: (K, nx)."""
+    X = np.zeros((problem.K, problem.model.nx))
+    X[0] = x0
+    for k in range(problem.K - 1):
+        X[k + 1] = ivp_step(problem, k, X[k], U[k], rtol, atol)
+    return X
+
+
+def node_defects(problem, X: np.ndarray, U: np.ndarray, rtol: float = 1e-12, atol: float = 1e-12) -> np.ndarray:
+    """max |x_{k+1} − φ(t_{k+1}; t_k, x_k, u_k)| per interval, φ by DOP853 (multiple shooting check)."""
+    return np.array([np.abs(ivp_step(problem, k, X[k], U[k], rtol, atol) - X[k + 1]).max()
+                     for k in range(problem.K - 1)])

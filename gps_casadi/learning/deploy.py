@@ -1,0 +1,93 @@
+"""The deployed policy and its rollouts: π = Proj_𝒰k ∘ π_θ, through the RK4 map or solve_ivp.
+
+- :func:`rollout`: u_k = π(x_k), x_{k+1} = F(x_k, u_k) through the compiled RK4 map (what PTR
+  starts from: :class:`PolicyInitializer`);
+- :func:`policy_rollout_ivp`: the same closed loop with u_k held over [t_k, t_{k+1}) and the
+  continuous dynamics integrated by DOP853 (the independent evaluation).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..dynamics.discretize import Discretizer, load_discretizer
+from ..dynamics.verify import ivp_step
+from ..errors import InputError
+from ..spec.problem import Problem
+from .network import Policy, load_policy
+from .projection import InputProjection
+
+
+def deployed_projection(problem: Problem) -> InputProjection | None:
+    """The projection the deployed policy applies (``gps.network.project_inputs``), or None."""
+    return InputProjection(problem.model, problem.K) if problem.gps.network.project_inputs else None
+
+
+def control(policy: Policy, projection: InputProjection | None, k: int, X: np.ndarray) -> np.ndarray:
+    """u_k = Proj_𝒰k(π_θ(x_k)) for every row of X (the raw π_θ without a projection)."""
+    U = policy(X)
+    return U if projection is None else projection(k, U)
+
+
+def rollout(policy: Policy, problem: Problem, disc: Discretizer, X0: np.ndarray, projection: InputProjection | None = None
+            ) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-loop rollouts through the nonlinear RK4 map: u_k = π(x_k), x_{k+1} = F(x_k, u_k).
+
+    π is the network followed by ``projection`` when one is given (see gps_casadi.learning.projection).
+    The last node's input is π(x_{K-1}) too (it is part of the trajectory, not applied).
+    """
+    n, K, nx, nu = len(X0), problem.K, problem.model.nx, problem.model.nu
+    X = np.zeros((n, K, nx))
+    U = np.zeros((n, K, nu))
+    X[:, 0] = X0
+    for k in range(K):
+        U[:, k] = control(policy, projection, k, X[:, k])
+        if k < K - 1:
+            for i in range(n):
+                X[i, k + 1] = disc.step(k, X[i, k], U[i, k])
+    return X, U
+
+
+class PolicyInitializer:
+    """Initial guesses from a trained policy: rollouts through the nonlinear dynamics."""
+
+    def __init__(self, problem: Problem, policy: Policy, name: str):
+        self.problem = problem
+        self.policy = policy
+        self.name = name
+        self.disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+        self.projection = deployed_projection(problem)
+
+    @classmethod
+    def from_run(cls, problem, run_dir: str | Path) -> PolicyInitializer:
+        run = Path(run_dir)
+        if not run.is_dir():
+            raise InputError(f"--init {run_dir}: not straight-line, slerp, or a run directory")
+        policy, _ = load_policy(run / "policy.pt")
+        if policy.nx != problem.model.nx or policy.nu != problem.model.nu:
+            raise InputError(f"{run}/policy.pt: policy maps {policy.nx} -> {policy.nu}, the model has "
+                             f"nx = {problem.model.nx}, nu = {problem.model.nu}")
+        return cls(problem, policy, f"policy({run.name})")
+
+    def guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        X, U = rollout(self.policy, self.problem, self.disc, np.asarray(x0)[None, :], self.projection)
+        return X[0], U[0]
+
+
+def policy_rollout_ivp(problem: Problem, policy: Policy, X0: np.ndarray, projection: InputProjection | None = None,
+                       rtol: float = 1e-10, atol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+    """Closed-loop rollout u_k = π(x(t_k)) held over [t_k, t_{k+1}), integrated with DOP853.
+
+    π is the network, followed by ``projection`` (an InputProjection) when one is given."""
+    n, K = len(X0), problem.K
+    X = np.zeros((n, K, problem.model.nx))
+    U = np.zeros((n, K, problem.model.nu))
+    X[:, 0] = X0
+    for k in range(K):
+        U[:, k] = control(policy, projection, k, X[:, k])
+        if k == K - 1:
+            break
+        for i in range(n):
+            X[i, k + 1] = ivp_step(problem, k, X[i, k], U[i, k], rtol, atol)
+    return X, U

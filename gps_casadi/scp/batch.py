@@ -1,0 +1,131 @@
+"""Many initial states through the parallel map: PTR batches and the per-process problem context.
+
+A work item carries the *contents* of the problem's files (:class:`ProblemRef`), its settings
+objects and its arrays — never a path. Each process builds its context (the problem, the compiled
+discretizer from the cache, the subproblem layout) once per (problem contents, subproblem
+settings), in :func:`worker_context`, so a Dask worker on another machine, started in another
+directory, computes the same bits as the local pool.
+"""
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..dynamics.discretize import Discretizer, load_discretizer
+from ..errors import GpsCasadiError
+from ..spec.problem import Problem, load_problem
+from ..spec.settings import PTRSettings
+from ..spec.sources import Sources
+from .ptr import check_reference, solve_ptr
+from .subproblem import Subproblem
+
+
+@dataclass(frozen=True)
+class ProblemRef:
+    """What a worker needs to rebuild a problem: the contents of its files and their digest."""
+
+    digest: str
+    sources: Sources
+
+    @classmethod
+    def of(cls, problem: Problem) -> ProblemRef:
+        ref = cls(problem.sources.digest(), problem.sources)
+        _PROBLEMS.setdefault(ref.digest, problem)  # this process has it already: no second load
+        return ref
+
+
+@dataclass
+class WorkerContext:
+    problem: Problem
+    disc: Discretizer
+    sub: Subproblem
+
+
+_PROBLEMS: dict[str, Problem] = {}
+_CONTEXTS: dict[tuple, WorkerContext] = {}
+
+
+def worker_context(ref: ProblemRef, ptr: PTRSettings | None = None) -> WorkerContext:
+    """This process's context for the problem ``ref`` with the subproblem settings of ``ptr``
+    (default: the problem's own), built once."""
+    problem = _PROBLEMS.get(ref.digest)
+    if problem is None:
+        problem = _PROBLEMS[ref.digest] = load_problem(ref.sources)
+    ptr = ptr if ptr is not None else problem.ptr
+    key = (ref.digest, ptr.nu_scale, ptr.clarabel)  # what the layout and Clarabel's settings depend on
+    if key not in _CONTEXTS:
+        disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+        _CONTEXTS[key] = WorkerContext(problem, disc, Subproblem(problem, disc.sym, ptr))
+    return _CONTEXTS[key]
+
+
+@dataclass
+class BatchResult:
+    X: np.ndarray               # (n, K, nx)
+    U: np.ndarray               # (n, K, nu)
+    converged: np.ndarray       # (n,) bool
+    iterations: np.ndarray      # (n,) int
+    paper_iterations: np.ndarray
+    status: np.ndarray          # (n,) str
+    cost: np.ndarray            # (n,)
+    X_paper: np.ndarray         # iterate at the paper's rule (NaN where it never held)
+    U_paper: np.ndarray
+    records: list[list[dict]]
+    seconds: float
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {"converged": self.converged, "iterations": self.iterations, "status": self.status,
+                "paper_iterations": self.paper_iterations, "cost": self.cost,
+                "X_paper": self.X_paper, "U_paper": self.U_paper}
+
+
+def _ptr_task(item: dict) -> dict:
+    """Worker side of :func:`solve_batch` (module level so that it pickles)."""
+    ctx = worker_context(item["problem"], item["settings"])
+    failure_dir = item.get("failure_dir")
+
+    def on_failure(sub: Subproblem, it: int) -> None:
+        if failure_dir:
+            Path(failure_dir).mkdir(parents=True, exist_ok=True)
+            sub.save(Path(failure_dir) / f"subproblem_{item['index']:05d}_it{it:03d}.json")
+
+    try:
+        check_reference(item["X"], item["U"], ctx.problem.K, ctx.problem.model.nx, ctx.problem.model.nu)
+        r = solve_ptr(ctx.problem, ctx.disc, ctx.sub, item["x0"], item["X"], item["U"], item["settings"],
+                      on_failure=on_failure)
+    except GpsCasadiError as exc:
+        return {"index": item["index"], "X": item["X"], "U": item["U"], "converged": False, "iterations": 0,
+                "paper_iterations": -1, "status": f"error: {exc}", "records": [], "X_paper": None, "U_paper": None}
+    return {"index": item["index"], "X": r.X, "U": r.U, "converged": r.converged, "iterations": r.iterations,
+            "paper_iterations": r.paper_iterations, "status": r.status, "records": r.log(),
+            "X_paper": r.X_paper, "U_paper": r.U_paper}
+
+
+def solve_batch(problem: Problem, states: np.ndarray, guesses: list[tuple[np.ndarray, np.ndarray]],
+                settings: PTRSettings, executor: Any, failure_dir: str | None = None,
+                progress: Callable[[int], None] | None = None) -> BatchResult:
+    """PTR from every initial state (rows of ``states``) with the given initial guesses."""
+    t0 = time.perf_counter()
+    ref = ProblemRef.of(problem)
+    items = [{"problem": ref, "index": i, "x0": np.asarray(x0, float), "X": g[0], "U": g[1],
+              "settings": settings, "failure_dir": failure_dir}
+             for i, (x0, g) in enumerate(zip(states, guesses))]
+    res = executor.map(_ptr_task, items, progress)
+    n, K, nx, nu = len(res), problem.K, problem.model.nx, problem.model.nu
+    nan = np.full((K, nx), np.nan), np.full((K, nu), np.nan)
+    X = np.stack([r["X"] for r in res]) if n else np.zeros((0, K, nx))
+    U = np.stack([r["U"] for r in res]) if n else np.zeros((0, K, nu))
+    Xp = np.stack([r["X_paper"] if r["X_paper"] is not None else nan[0] for r in res]) if n else X.copy()
+    Up = np.stack([r["U_paper"] if r["U_paper"] is not None else nan[1] for r in res]) if n else U.copy()
+    cost = np.array([problem.cost(x, u) for x, u in zip(X, U)])
+    return BatchResult(X, U, np.array([r["converged"] for r in res], dtype=bool),
+                       np.array([r["iterations"] for r in res], dtype=int),
+                       np.array([r["paper_iterations"] for r in res], dtype=int),
+                       np.array([r["status"] for r in res]), cost, Xp, Up,
+                       [r["records"] for r in res], time.perf_counter() - t0)
+

@@ -1,0 +1,377 @@
+"""The subproblem's layout: variables, constraint rows, cones and the penalty pattern, built once.
+
+The convex subproblem (paper eqs. 8–13, 15–16) in Clarabel's native form
+
+    minimize    ½ zᵀ P z + qᵀ z
+    subject to  A z + s = b,   s ∈ K = {0}^{n_eq} × R_+^{n_ineq} × SOC × ... × SOC
+
+Variables z = [x (free entries), u (all nodes), vc⁺, vc⁻]. Fixed boundary values (x_0 and the
+fixed components of x_{K-1}) are substituted: they are not variables, and their columns move to b
+as b = b_base − A_fixed x_fixed. The virtual control is vc = s_vc (vc⁺ − vc⁻) with vc± ≥ 0, so
+that w_ν ‖vc‖₁ = w_ν s_vc Σ (vc⁺ + vc⁻) at the optimum.
+
+:func:`build_layout` assembles the rows as a sequence of named steps, in Clarabel's cone order:
+
+1. :func:`add_dynamics` (zero cone):     x_{k+1} − A_k x_k − B_k u_k − vc_k = z_k       (eq. 9)
+2. :func:`add_linear` (nonnegative):     G_x x_k + G_u u_k + s = −g_0
+3. :func:`add_nonconvex` (nonnegative):  C_k x_k + D_k u_k + s = −r_k                    (eq. 11)
+4. :func:`add_vc_bounds` (nonnegative):  −vc± + s = 0
+5. :func:`add_soc` (one SOC per node):   −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0]
+
+Every entry of A has a *source*: an index into the per-iteration value vector (the nonzeros of
+A_k, B_k, C_k, D_k, in that order) or, after it, into the constants. An iteration's A.data is then
+one gather, ``A.data = source[gather]`` (:class:`~gps_casadi.scp.subproblem.Subproblem`). Each
+constraint's rows are recorded by name and node (:attr:`SubproblemLayout.blocks`), so a failing
+subproblem can say which rows are which.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from ..dynamics.discretize import SymbolicDiscretizer
+from ..errors import SubproblemError
+from ..spec.model import Constraint, resolve_where
+from ..spec.problem import Problem
+
+Entry = tuple[int, int]  # (column, source): column >= 0 a variable, < 0 a fixed x entry −(col) − 1
+
+
+@dataclass(frozen=True)
+class VariableLayout:
+    """Where every x_k[j], u_k[j] and vc±_k[j] lives in z (−1 where x_k[j] is a fixed value)."""
+
+    K: int
+    nx: int
+    nu: int
+    n_var: int
+    x_index: np.ndarray        # (K, nx) variable index of x_k[j], or -1 where fixed
+    u_index: np.ndarray        # (K, nu)
+    vc_pos: np.ndarray         # (K-1, nx) index of vc⁺
+    vc_neg: np.ndarray         # (K-1, nx) index of vc⁻
+    fixed_mask: np.ndarray     # (K, nx) True where x_k[j] is a boundary value
+    final_values: np.ndarray   # (nx,) fixed final values (NaN where free)
+    fixed_flat_index: np.ndarray  # flat (K*nx) positions of the fixed entries = columns of A_fixed
+    fixed_col: np.ndarray      # (K*nx,) column of A_fixed of a fixed entry, or -1
+
+    def xcol(self, k: int, j: int) -> int:
+        """The column of x_k[j]: a variable index, or −(column of A_fixed) − 1 for a fixed value."""
+        return int(self.x_index[k, j]) if self.x_index[k, j] >= 0 else -int(self.fixed_col[k * self.nx + j]) - 1
+
+
+def variable_layout(problem: Problem) -> VariableLayout:
+    """Free x entries in (k, j) order, then every u, then vc⁺ and vc⁻ of every interval."""
+    K, nx, nu = problem.K, problem.model.nx, problem.model.nu
+    fixed = np.zeros((K, nx), dtype=bool)
+    fixed[0, :] = True
+    final_values = np.full(nx, np.nan)
+    for j, v in problem.final_fixed.items():
+        fixed[K - 1, j] = True
+        final_values[j] = v
+    x_index = np.full((K, nx), -1, dtype=np.int64)
+    free = ~fixed.ravel()
+    x_index.ravel()[free] = np.arange(int(free.sum()))
+    n = int(free.sum())
+    u_index = np.arange(n, n + K * nu).reshape(K, nu)
+    n += K * nu
+    vc_pos = np.arange(n, n + (K - 1) * nx).reshape(K - 1, nx)
+    n += (K - 1) * nx
+    vc_neg = np.arange(n, n + (K - 1) * nx).reshape(K - 1, nx)
+    n += (K - 1) * nx
+    fixed_flat = np.flatnonzero(fixed.ravel())
+    fixed_col = np.full(K * nx, -1, dtype=np.int64)
+    fixed_col[fixed_flat] = np.arange(fixed_flat.size)
+    return VariableLayout(K, nx, nu, n, x_index, u_index, vc_pos, vc_neg, fixed, final_values, fixed_flat, fixed_col)
+
+
+@dataclass(frozen=True)
+class SourceOffsets:
+    """Offsets of the per-iteration values in the source vector: A_k, B_k, C_k, D_k nonzeros."""
+
+    A: int
+    B: int
+    C: int
+    D: int
+    n: int          # size of the per-iteration part
+    nnz_A: int
+    nnz_B: int
+    nnz_C: int
+    nnz_D: int
+
+    @classmethod
+    def of(cls, sym: SymbolicDiscretizer, K: int) -> SourceOffsets:
+        a, b, c, d = sym.A_pattern.nnz, sym.B_pattern.nnz, sym.C_pattern.nnz, sym.D_pattern.nnz
+        off_B = (K - 1) * a
+        off_C = off_B + (K - 1) * b
+        off_D = off_C + K * c
+        return cls(0, off_B, off_C, off_D, off_D + K * d, a, b, c, d)
+
+
+@dataclass(frozen=True)
+class RowBlock:
+    """The rows one constraint contributes at one node (for diagnosis of a failing subproblem)."""
+
+    name: str       # "dynamics", a constraint name, or "virtual control >= 0"
+    node: int       # k (for dynamics the interval k → k+1)
+    cone: str       # "zero" | "nonneg" | "soc"
+    first_row: int
+    n_rows: int
+
+
+@dataclass
+class _Assembler:
+    """COO entries of A with their sources, b's constant part, and the cones, row by row."""
+
+    var: VariableLayout
+    rows: list[int] = field(default_factory=list)
+    cols: list[int] = field(default_factory=list)
+    srcs: list[int] = field(default_factory=list)   # >= 0: per-iteration value; < 0: constant
+    b: list[float] = field(default_factory=list)
+    consts: list[float] = field(default_factory=list)
+    cones: list = field(default_factory=list)
+    blocks: list[RowBlock] = field(default_factory=list)
+    dropped: list[tuple[str, int]] = field(default_factory=list)
+
+    @property
+    def n_rows(self) -> int:
+        return len(self.b)
+
+    def const(self, v: float) -> int:
+        """The source of a constant coefficient (numbered −1, −2, ... until resolved)."""
+        self.consts.append(float(v))
+        return -len(self.consts)
+
+    def add_row(self, entries: list[Entry], b: float) -> int:
+        row = self.n_rows
+        for c, s in entries:
+            self.rows.append(row)
+            self.cols.append(c)
+            self.srcs.append(s)
+        self.b.append(b)
+        return row
+
+    def block(self, name: str, node: int, cone: str, first_row: int) -> None:
+        self.blocks.append(RowBlock(name, node, cone, first_row, self.n_rows - first_row))
+
+
+def _has_free(entries: list[Entry]) -> bool:
+    return any(c >= 0 for c, _ in entries)
+
+
+def _affine_entries(asm: _Assembler, c: Constraint, k: int, r: int, sign: float) -> list[Entry]:
+    """sign · (G_x[r] x_k + G_u[r] u_k) as entries with constant sources (structural nonzeros only)."""
+    var = asm.var
+    ents = [(var.xcol(k, j), asm.const(sign * c.G_x[r, j])) for j in range(var.nx) if c.G_x[r, j] != 0]
+    ents += [(int(var.u_index[k, j]), asm.const(sign * c.G_u[r, j])) for j in range(var.nu) if c.G_u[r, j] != 0]
+    return ents
+
+
+def add_dynamics(asm: _Assembler, sym: SymbolicDiscretizer, off: SourceOffsets, vc_scale: float) -> np.ndarray:
+    """Zero cone, one row per (k, i): x_{k+1}[i] − A_k[i,:] x_k − B_k[i,:] u_k − vc_k[i] = z_k[i]
+    (paper eq. 9; −A_k and −B_k are written per iteration, z_k into b). Returns the rows (K-1, nx)."""
+    var = asm.var
+    Ap, Bp = sym.A_pattern, sym.B_pattern
+    dyn_rows = np.zeros((var.K - 1, var.nx), dtype=np.int64)
+    for k in range(var.K - 1):
+        first = asm.n_rows
+        for i in range(var.nx):
+            ents = [(var.xcol(k + 1, i), asm.const(1.0))]
+            ents += [(var.xcol(k, int(Ap.cols[p])), off.A + k * off.nnz_A + int(p)) for p in np.flatnonzero(Ap.rows == i)]
+            ents += [(int(var.u_index[k, Bp.cols[p]]), off.B + k * off.nnz_B + int(p)) for p in np.flatnonzero(Bp.rows == i)]
+            ents.append((int(var.vc_pos[k, i]), asm.const(-vc_scale)))
+            ents.append((int(var.vc_neg[k, i]), asm.const(vc_scale)))
+            dyn_rows[k, i] = asm.add_row(ents, 0.0)
+        asm.block("dynamics", k, "zero", first)
+    asm.cones.append(clarabel.ZeroConeT(asm.n_rows))
+    return dyn_rows
+
+
+def add_linear(asm: _Assembler, constraints: list[Constraint]) -> None:
+    """Nonnegative: G_x x_k + G_u u_k + s = −g_0 at each node where the constraint applies.
+    A node whose every variable is fixed has no row; it is checked on the fixed values instead."""
+    for c in constraints:
+        for k in resolve_where(c.where, asm.var.K):
+            first = asm.n_rows
+            for r in range(c.rows):
+                ents = _affine_entries(asm, c, k, r, 1.0)
+                if not _has_free(ents):
+                    asm.dropped.append((c.name, k))
+                    continue
+                asm.add_row(ents, -c.g_0[r])
+            if asm.n_rows > first:
+                asm.block(c.name, k, "nonneg", first)
+
+
+def add_nonconvex(asm: _Assembler, constraints: list[Constraint], sym: SymbolicDiscretizer,
+                  off: SourceOffsets) -> np.ndarray:
+    """Nonnegative: C_k x_k + D_k u_k + s = −r_k, the non-convex s(x, u) ≤ 0 linearized at the
+    reference (paper eq. 11; C_k, D_k and r_k written per iteration). Returns the row of each
+    (node, non-convex row), −1 where absent."""
+    var = asm.var
+    Cp, Dp = sym.C_pattern, sym.D_pattern
+    nc_rows = np.full((var.K, sym.nonconvex_rows), -1, dtype=np.int64)
+    r0 = 0
+    for c in constraints:
+        for k in resolve_where(c.where, var.K):
+            first = asm.n_rows
+            for r in range(c.rows):
+                ri = r0 + r
+                ents = [(var.xcol(k, int(Cp.cols[p])), off.C + k * off.nnz_C + int(p)) for p in np.flatnonzero(Cp.rows == ri)]
+                ents += [(int(var.u_index[k, Dp.cols[p]]), off.D + k * off.nnz_D + int(p)) for p in np.flatnonzero(Dp.rows == ri)]
+                if not _has_free(ents):
+                    asm.dropped.append((c.name, k))
+                    continue
+                nc_rows[k, ri] = asm.add_row(ents, 0.0)
+            if asm.n_rows > first:
+                asm.block(c.name, k, "nonneg", first)
+        r0 += c.rows
+    return nc_rows
+
+
+def add_vc_bounds(asm: _Assembler) -> None:
+    """Nonnegative: −vc± + s = 0, i.e. vc⁺ ≥ 0 and vc⁻ ≥ 0."""
+    first = asm.n_rows
+    for idx in np.concatenate([asm.var.vc_pos.ravel(), asm.var.vc_neg.ravel()]):
+        asm.add_row([(int(idx), asm.const(-1.0))], 0.0)
+    asm.block("virtual control >= 0", -1, "nonneg", first)
+
+
+def add_soc(asm: _Assembler, constraints: list[Constraint]) -> dict[str, int]:
+    """One second-order cone per node: −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0], s ∈ SOC,
+    i.e. ‖a(x, u)‖ ≤ b(x, u). Returns the count of cones and of their rows."""
+    counts = {"soc": 0, "soc_rows": 0}
+    for c in constraints:
+        for k in resolve_where(c.where, asm.var.K):
+            block = [_affine_entries(asm, c, k, r, -1.0) for r in range(c.rows)]
+            if not any(_has_free(e) for e in block):
+                asm.dropped.append((c.name, k))
+                continue
+            first = asm.n_rows
+            for r, ents in enumerate(block):
+                asm.add_row(ents, c.g_0[r])
+            asm.cones.append(clarabel.SecondOrderConeT(c.rows))
+            asm.block(c.name, k, "soc", first)
+            counts["soc"] += 1
+            counts["soc_rows"] += c.rows
+    return counts
+
+
+@dataclass(frozen=True)
+class PenaltyPattern:
+    """P: diagonal over the free x and all u (explicit zeros kept, so that the PTR trust region
+    and the GPS policy penalty share one pattern); positions of those entries in P.data."""
+
+    P: sp.csc_matrix
+    x_pos: np.ndarray   # positions in P.data of the free x entries, in row-major (k, j) order
+    u_pos: np.ndarray
+
+
+def penalty_pattern(var: VariableLayout) -> PenaltyPattern:
+    xs = np.sort(var.x_index[var.x_index >= 0])
+    us = var.u_index.ravel()
+    diag = np.concatenate([xs, us])
+    P = sp.csc_matrix((np.zeros(diag.size), (diag, diag)), shape=(var.n_var, var.n_var))
+    P.sort_indices()
+    pos = np.full(var.n_var, -1, dtype=np.int64)
+    # a diagonal CSC stores its entries in column order: the k-th smallest column is data[k]
+    pos[np.sort(diag)] = np.arange(diag.size)
+    return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us])
+
+
+def cost_vector(problem: Problem, var: VariableLayout) -> np.ndarray:
+    """q of the original cost J = c_f' x_{K-1} + Σ_k c_x' x_k + c_u' u_k over the variables."""
+    q = np.zeros(var.n_var)
+    cx, cu = problem.cost_running
+    for k in range(var.K):
+        for j in range(var.nx):
+            cj = cx[j] + (problem.cost_terminal[j] if k == var.K - 1 else 0.0)
+            if cj != 0 and var.x_index[k, j] >= 0:
+                q[var.x_index[k, j]] += cj
+        for j in range(var.nu):
+            q[var.u_index[k, j]] += cu[j]
+    return q
+
+
+@dataclass(frozen=True)
+class SubproblemLayout:
+    """Everything about the SOCP that does not change between iterations or trajectories."""
+
+    var: VariableLayout
+    off: SourceOffsets
+    vc_scale: float
+    A: sp.csc_matrix           # over the free variables (values gathered per iteration)
+    A_fixed: sp.csc_matrix     # over the fixed x entries (their columns move to b)
+    gather: np.ndarray         # A.data = source[gather]
+    gather_fixed: np.ndarray   # A_fixed.data = source[gather_fixed]
+    const_values: np.ndarray   # the constants, stored after the per-iteration values
+    b_const: np.ndarray
+    dyn_rows: np.ndarray       # (K-1, nx) row of each dynamics constraint
+    nc_rows: np.ndarray        # (K, ns) row of each non-convex constraint, -1 where absent
+    dropped: list[tuple[str, int]]  # constraints at nodes with no free variable (checked on write)
+    cones: list
+    cone_summary: dict[str, int]
+    blocks: list[RowBlock]
+    penalty: PenaltyPattern
+    q_cost: np.ndarray         # q of the original cost
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.A.shape[0])
+
+    def rows_of(self, row: int) -> RowBlock | None:
+        """The named block a row belongs to."""
+        for b in self.blocks:
+            if b.first_row <= row < b.first_row + b.n_rows:
+                return b
+        return None
+
+
+def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1.0) -> SubproblemLayout:
+    """Variables, CSC patterns, cones and gather indices (once per problem)."""
+    model = problem.model
+    var = variable_layout(problem)
+    off = SourceOffsets.of(sym, var.K)
+    asm = _Assembler(var)
+    dyn_rows = add_dynamics(asm, sym, off, vc_scale)
+    n_zero = asm.n_rows
+    add_linear(asm, [c for c in model.constraints if c.kind == "linear"])
+    nc_rows = add_nonconvex(asm, [c for c in model.constraints if c.kind == "nonconvex"], sym, off)
+    add_vc_bounds(asm)
+    n_nonneg = asm.n_rows - n_zero
+    asm.cones.append(clarabel.NonnegativeConeT(n_nonneg))
+    soc = add_soc(asm, [c for c in model.constraints if c.kind == "soc"])
+    summary = {"zero": n_zero, "nonneg": n_nonneg, **soc}
+
+    # resolve sources: the constants live after the per-iteration values
+    src = np.array(asm.srcs, dtype=np.int64)
+    is_const = src < 0
+    src[is_const] = off.n + (-src[is_const] - 1)
+    rows = np.array(asm.rows, dtype=np.int64)
+    cols = np.array(asm.cols, dtype=np.int64)
+    free = cols >= 0
+    shape = (asm.n_rows, var.n_var)
+    A, gather = _csc_with_gather(rows[free], cols[free], src[free], shape)
+    A_fixed, gather_fixed = _csc_with_gather(rows[~free], -cols[~free] - 1, src[~free],
+                                             (asm.n_rows, var.fixed_flat_index.size))
+    return SubproblemLayout(var, off, vc_scale, A, A_fixed, gather, gather_fixed, np.array(asm.consts),
+                            np.array(asm.b), dyn_rows, nc_rows, asm.dropped, asm.cones, summary, asm.blocks,
+                            penalty_pattern(var), cost_vector(problem, var))
+
+
+def _csc_with_gather(rows: np.ndarray, cols: np.ndarray, src: np.ndarray, shape: tuple[int, int]
+                     ) -> tuple[sp.csc_matrix, np.ndarray]:
+    """A CSC pattern from COO entries and the source index of every CSC nonzero."""
+    order = np.lexsort((rows, cols))  # column-major, rows ascending: CSC order
+    rows, cols, src = rows[order], cols[order], src[order]
+    if rows.size > 1:
+        dup = (np.diff(rows) == 0) & (np.diff(cols) == 0)
+        if dup.any():
+            raise SubproblemError("internal: duplicate entries in the constraint matrix")
+    indptr = np.zeros(shape[1] + 1, dtype=np.int64)
+    np.add.at(indptr, cols + 1, 1)
+    indptr = np.cumsum(indptr)
+    M = sp.csc_matrix((np.zeros(rows.size), rows.astype(np.int64), indptr), shape=shape)
+    return M, src

@@ -1,0 +1,362 @@
+"""The convex subproblem's values per iteration, and Clarabel kept updated in place.
+
+The layout (variables, rows, cones, gather indices) is fixed once by
+:func:`gps_casadi.scp.layout.build_layout`. :meth:`Subproblem.write` scatters the discretizer's
+A_k, B_k, z_k, the linearized non-convex rows and the penalty targets into ``A.data``, ``b`` and
+``q`` and hands them to :class:`ClarabelUpdates`, which calls Clarabel's in-place ``update``; the
+sparsity pattern and the symbolic factorization are never rebuilt.
+
+One builder serves both penalties (quadratic, so they go into P):
+- PTR trust region:  w_tr (‖x − x̄‖² + ‖u − ū‖²)            (paper eq. 13)
+- GPS policy region: w_trp ‖u_k − π_θ(x̄_k)‖²               (paper eq. 16)
+as ``Penalty(w_x, w_u, x_target, u_target)``.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import clarabel
+import numpy as np
+import scipy.sparse as sp
+
+from ..dynamics.discretize import Discretization, SymbolicDiscretizer
+from ..errors import SubproblemError
+from ..spec.problem import Problem
+from ..spec.settings import PTRSettings
+from .layout import SubproblemLayout, build_layout
+from .solver import clarabel_settings
+
+
+@dataclass
+class Penalty:
+    """w_x Σ_k ‖x_k − x_target,k‖² + w_u Σ_k ‖u_k − u_target,k‖² (targets: (K, nx), (K, nu))."""
+
+    w_x: float
+    w_u: float
+    x_target: np.ndarray
+    u_target: np.ndarray
+
+    @classmethod
+    def trust_region(cls, w_tr: float, X_ref: np.ndarray, U_ref: np.ndarray) -> Penalty:
+        """PTR: w_tr (‖x − x̄‖² + ‖u − ū‖²)."""
+        return cls(w_tr, w_tr, X_ref, U_ref)
+
+    @classmethod
+    def policy(cls, w_trp: float, X_ref: np.ndarray, U_policy: np.ndarray) -> Penalty:
+        """GPS: w_trp ‖u_k − π_θ(x̄_k)‖² (no state term)."""
+        return cls(0.0, w_trp, X_ref, U_policy)
+
+    def value(self, X: np.ndarray, U: np.ndarray) -> float:
+        return float(self.w_x * np.sum((X - self.x_target) ** 2) + self.w_u * np.sum((U - self.u_target) ** 2))
+
+
+@dataclass
+class Solution:
+    X: np.ndarray
+    U: np.ndarray
+    vc: np.ndarray            # (K-1, nx) virtual control
+    status: str
+    ipm_iterations: int
+    solve_time: float         # Clarabel's own time [s]
+    objective: float          # ½zᵀPz + qᵀz + constant of the penalty
+    t_in_clarabel: float = float("nan")  # wall time inside Clarabel's calls: build/update + solve [s]
+
+
+class ClarabelUpdates:
+    """A Clarabel solver kept in step with (P, q, A, b) by in-place updates, and timed.
+
+    Memoryviews, not the arrays, go to ``update``: this Clarabel binding reads a numpy array
+    element by element as numpy scalars (0.47 ms for the four vectors here), a memoryview as
+    plain floats (0.19 ms); the values written are identical (tests/test_socp.py). P changes only
+    with the penalty weights, so after its first update it is sent only then. (The first is
+    always sent: the constructor's multi-pass equilibration and update's one-shot scaling round
+    differently, ~6e-9 in the solution, and sending it keeps every iterate bitwise what it was;
+    repeating an identical P changes nothing.)
+    """
+
+    def __init__(self, cones: list, settings: clarabel.DefaultSettings):
+        self.cones = cones
+        self.settings = settings
+        self.solver: clarabel.DefaultSolver | None = None
+        self._P_sent = False          # has update() sent P since the solver was built?
+        self.t_write = self.t_solve = float("nan")  # wall time of the last calls into Clarabel
+
+    def send(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray, P_changed: bool,
+             fresh: bool) -> None:
+        """Build a solver (first time, or ``fresh``) or update the one there is."""
+        t0 = time.perf_counter()
+        if self.solver is None or fresh:
+            self.solver = clarabel.DefaultSolver(P, q, A, b, self.cones, self.settings)
+            self._P_sent = False
+        else:
+            mv = memoryview
+            update = {"q": mv(q), "A": mv(A.data), "b": mv(b)}
+            if P_changed or not self._P_sent:
+                update["P"] = mv(P.data)
+                self._P_sent = True
+            self.solver.update(**update)
+        self.t_write = time.perf_counter() - t0
+
+    def solve(self) -> tuple[object, list[float]]:
+        """Clarabel's solution and its x (this binding's getter builds a Python list: part of
+        getting Clarabel's answer, so it is timed with the solve)."""
+        if self.solver is None:
+            raise SubproblemError("write() must be called before solve()")
+        t0 = time.perf_counter()
+        sol = self.solver.solve()
+        x = sol.x
+        self.t_solve = time.perf_counter() - t0
+        return sol, x
+
+    @property
+    def t_in_clarabel(self) -> float:
+        return self.t_write + self.t_solve
+
+
+class Subproblem:
+    """The subproblem of one problem: its values per iteration, over a fixed layout."""
+
+    def __init__(self, problem: Problem, sym: SymbolicDiscretizer, ptr: PTRSettings | None = None,
+                 settings: clarabel.DefaultSettings | None = None, layout: SubproblemLayout | None = None):
+        ptr = ptr if ptr is not None else problem.ptr
+        self.problem = problem
+        self.sym = sym
+        self.lay = layout or build_layout(problem, sym, ptr.nu_scale)
+        lay, var = self.lay, self.lay.var
+        self.settings = settings or clarabel_settings(**dict(ptr.clarabel))
+        self.clarabel = ClarabelUpdates(lay.cones, self.settings)
+        self.w_nu = float(ptr.w_nu)
+        self.A = lay.A.copy()
+        self.P = lay.penalty.P.copy()
+        self.q = lay.q_cost.copy()
+        self.b = lay.b_const.copy()
+        # per-iteration values first, then the constants (see build_layout); a working buffer
+        # only: the subproblem itself is A.data, gathered from it at the commit
+        self.source = np.concatenate([np.zeros(lay.off.n), lay.const_values])
+        self.x_fixed = np.zeros(var.fixed_flat_index.size)
+        self._penalty_const = 0.0
+        # index arrays and scratch reused by every write / unpack
+        self._xf = np.zeros((var.K, var.nx))
+        fin = ~np.isnan(var.final_values)
+        self._xf[var.K - 1, fin] = var.final_values[fin]
+        self._x_free = np.flatnonzero(var.x_index.ravel() >= 0)     # flat (k, j) of the free x
+        self._x_free_var = var.x_index.ravel()[self._x_free]        # their variable indices
+        self._nc_has = lay.nc_rows >= 0
+        self._u_var = var.u_index.ravel()
+        self._x0_bytes = b""  # x_0 of the last committed write (b"": none yet)
+        self._nc_rows = lay.nc_rows[self._nc_has]
+        self._fixed_rows = lay.A_fixed.indices.astype(np.int64)
+        self._fixed_cols = np.repeat(np.arange(lay.A_fixed.shape[1]), np.diff(lay.A_fixed.indptr))
+        self._vc_q = np.zeros(var.n_var)
+        self._vc_q[var.vc_pos.ravel()] = lay.vc_scale
+        self._vc_q[var.vc_neg.ravel()] = lay.vc_scale
+        self._q_w_nu, self._q_vc = None, self.q  # q's constant part for the last w_ν
+        self._P_weights: tuple[float, float] | None = None  # (w_x, w_u) written into P.data
+        self.last_disc: Discretization | None = None
+        self._vc_gathers(sym)
+
+    def _vc_gathers(self, sym: SymbolicDiscretizer) -> None:
+        """Index arrays of :meth:`virtual_control`: flat gathers of x_k[col], u_k[col] and the
+        (k, row) each product adds to (no BLAS call: it is slow on caches Clarabel just evicted,
+        ~130 µs against ~40)."""
+        var = self.lay.var
+        Ap, Bp = sym.A_pattern, sym.B_pattern
+        k = np.arange(var.K - 1)[:, None]
+        self._A_take = (k * var.nx + Ap.cols[None, :]).ravel()   # into X.ravel()
+        self._B_take = (k * var.nu + Bp.cols[None, :]).ravel()   # into U.ravel()
+        self._AB_rows = np.concatenate([(k * var.nx + Ap.rows[None, :]).ravel(), (k * var.nx + Bp.rows[None, :]).ravel()])
+
+    def virtual_control(self, X: np.ndarray, U: np.ndarray, disc: Discretization | None = None) -> np.ndarray:
+        """vc_k = x_{k+1} − A_k x_k − B_k u_k − z_k (K-1, nx), on the linearization ``disc``
+        (default: the last written one), from the nonzeros by one bincount."""
+        d = disc if disc is not None else self.last_disc
+        if d is None:
+            raise SubproblemError("virtual_control needs a discretization: write() one first")
+        var = self.lay.var
+        w = np.concatenate([d.A_nz.ravel() * X.ravel()[self._A_take], d.B_nz.ravel() * U.ravel()[self._B_take]])
+        AX = np.bincount(self._AB_rows, weights=w, minlength=(var.K - 1) * var.nx).reshape(var.K - 1, var.nx)
+        return X[1:] - AX - d.z
+
+    def write(self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None,
+              fresh: bool = False) -> None:
+        """Write one iteration's values (paper eqs. 9–16) into A.data, b, q and P.data.
+
+        ``fresh`` builds a new Clarabel solver instead of updating in place. Clarabel's ``update``
+        keeps the equilibration scaling computed at the first solve, so the first write of every
+        new trajectory is fresh: a trajectory's iterates then depend on its own history only, not
+        on what the same worker solved before (the local pool and Dask give identical results).
+
+        Everything is assembled into scratch arrays and checked for finiteness before anything is
+        committed, so a rejected write leaves the previous subproblem (and the solver) intact.
+        """
+        lay, var = self.lay, self.lay.var
+        w_nu = self.w_nu if w_nu is None else float(w_nu)
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (var.nx,):
+            raise SubproblemError(f"x_0 must have shape ({var.nx},) (the model's states), got {x0.shape}")
+        new_x0 = x0.tobytes() != self._x0_bytes  # (a bytes compare: ~20x array_equal)
+        if new_x0:
+            self._check_dropped(x0)  # x_0 is fixed within a PTR run: checked once per trajectory
+        src = self._write_sources(disc)
+        xf, x_fixed = self._fixed_values(x0, new_x0)
+        b = self._b(disc, src, x_fixed)
+        q, const = self._q(penalty, w_nu, x_fixed)
+        # One finiteness test for everything Clarabel would see (a sum is non-finite iff an entry
+        # is, or it overflowed); the per-input diagnosis runs only when it fails.
+        if not np.isfinite(np.sum(src[:lay.off.n]) + np.sum(b) + np.sum(q) + const + np.sum(x0)
+                           + penalty.w_x + penalty.w_u):
+            self._raise_non_finite(x0, disc, penalty)
+
+        # commit
+        self.w_nu = w_nu
+        np.take(src, lay.gather, out=self.A.data)
+        self.b, self.q = b, q
+        if new_x0:
+            self._xf = xf
+            self.x_fixed[:] = x_fixed
+            self._x0_bytes = x0.tobytes()
+        P_changed = (penalty.w_x, penalty.w_u) != self._P_weights
+        if P_changed:
+            self.P.data[lay.penalty.x_pos] = 2.0 * penalty.w_x
+            self.P.data[lay.penalty.u_pos] = 2.0 * penalty.w_u
+            self._P_weights = (penalty.w_x, penalty.w_u)
+        self._penalty_const = const
+        self.last_disc = disc
+        self.clarabel.send(self.P, self.q, self.A, self.b, P_changed, fresh)
+
+    def _write_sources(self, disc: Discretization) -> np.ndarray:
+        """The per-iteration values in source order: −A_k, −B_k, C_k, D_k nonzeros (eqs. 9, 11)."""
+        off = self.lay.off
+        src = self.source
+        np.negative(disc.A_nz.ravel(), out=src[off.A:off.B])
+        np.negative(disc.B_nz.ravel(), out=src[off.B:off.C])
+        src[off.C:off.D] = disc.C_nz.ravel()
+        src[off.D:off.n] = disc.D_nz.ravel()
+        return src
+
+    def _fixed_values(self, x0: np.ndarray, new_x0: bool) -> tuple[np.ndarray, np.ndarray]:
+        """The fixed x entries (x_0 and the fixed final values) in A_fixed's column order."""
+        if not new_x0:
+            return self._xf, self.x_fixed
+        xf = self._xf.copy()
+        xf[0] = x0
+        return xf, xf.ravel()[self.lay.var.fixed_flat_index]
+
+    def _b(self, disc: Discretization, src: np.ndarray, x_fixed: np.ndarray) -> np.ndarray:
+        """b: z_k on the dynamics rows, −r_k on the non-convex rows, minus A_fixed x_fixed.
+
+        The fixed values' columns move to b: b −= A_fixed x_fixed. A bincount over A_fixed's
+        nonzeros in CSC order adds in the order of scipy's CSC matvec (bitwise the same b)
+        without its ~70 µs of call overhead."""
+        lay = self.lay
+        b = lay.b_const.copy()
+        b[lay.dyn_rows.ravel()] = disc.z.ravel()
+        b[self._nc_rows] = -disc.r[self._nc_has]
+        fixed_data = src[lay.gather_fixed]
+        b -= np.bincount(self._fixed_rows, weights=fixed_data * x_fixed[self._fixed_cols], minlength=b.size)
+        return b
+
+    def _q(self, penalty: Penalty, w_nu: float, x_fixed: np.ndarray) -> tuple[np.ndarray, float]:
+        """q = q_J + w_ν s_vc 1_vc − 2 w target, and the penalty's constant.
+
+        ½ zᵀ P z + qᵀ z with P = 2w on the diagonal and q = −2 w target; the constant is the
+        free part from expanding the square plus the fixed entries' deviation from their targets
+        (not variables, but part of the penalty's value)."""
+        if w_nu != self._q_w_nu:
+            self._q_vc, self._q_w_nu = self.lay.q_cost + w_nu * self._vc_q, w_nu
+        q = self._q_vc.copy()
+        free = self._x_free
+        q[self._x_free_var] += -2.0 * penalty.w_x * penalty.x_target.ravel()[free]
+        q[self._u_var] += -2.0 * penalty.w_u * penalty.u_target.ravel()
+        xt, ut = penalty.x_target.ravel(), penalty.u_target.ravel()
+        xt_free, dfix = xt[free], x_fixed - xt[self.lay.var.fixed_flat_index]
+        const = float(penalty.w_x * (xt_free @ xt_free + dfix @ dfix) + penalty.w_u * (ut @ ut))
+        return q, const
+
+    def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:
+        """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""
+        for name, arr in (("A_k", disc.A_nz), ("B_k", disc.B_nz), ("z_k", disc.z), ("C_k", disc.C_nz),
+                          ("D_k", disc.D_nz), ("r_k", disc.r), ("x_0", x0), ("x target", penalty.x_target),
+                          ("u target", penalty.u_target), ("penalty weights", np.array([penalty.w_x, penalty.w_u]))):
+            if not np.all(np.isfinite(arr)):
+                bad = np.argwhere(~np.isfinite(np.atleast_1d(arr)))[0].tolist()
+                hint = ("the linearization of a non-convex constraint is undefined at the reference, e.g. "
+                        "norm_2(T) at a zero thrust: start from a guess with nonzero input"
+                        if name in ("C_k", "D_k", "r_k") else
+                        "the reference left the region where the model is defined (mass <= 0? NaN guess?)")
+                raise SubproblemError(f"non-finite value in {name} at index {bad}: {hint}")
+        raise SubproblemError("the subproblem data overflow to inf (|values| near 1e308); check the scaling")
+
+    def _check_dropped(self, x0: np.ndarray) -> None:
+        """Constraints whose every variable is fixed are not rows; check the fixed values instead."""
+        if not self.lay.dropped:
+            return
+        model = self.problem.model
+        var = self.lay.var
+        u0 = np.zeros(model.nu)
+        for name, k in self.lay.dropped:
+            c = next(c for c in model.constraints if c.name == name)
+            if c.kind == "nonconvex" or k not in (0, var.K - 1):
+                continue
+            x = x0 if k == 0 else np.where(np.isnan(var.final_values), 0.0, var.final_values)
+            val = c.G_x @ x + c.G_u @ u0 + c.g_0
+            bad = (val[0] < -1e-9 or np.linalg.norm(val[1:]) > val[0] + 1e-9) if c.kind == "soc" else np.any(val > 1e-9)
+            if bad:
+                where = "initial" if k == 0 else "final"
+                raise SubproblemError(f"constraint {name!r} is violated by the fixed {where} state at node {k} "
+                                      f"(value {np.round(val, 6).tolist()}); no trajectory can satisfy it")
+
+    def solve(self) -> Solution:
+        sol, x = self.clarabel.solve()
+        return self._unpack(sol, x)
+
+    def _unpack(self, sol: object, x: list[float]) -> Solution:
+        var = self.lay.var
+        z = np.fromiter(x, dtype=float, count=var.n_var)
+        X = self._xf.copy()  # the fixed entries: x_0 and the fixed final values
+        X.ravel()[self._x_free] = z[self._x_free_var]
+        U = z[var.u_index]
+        # The virtual control actually used: the dynamics residual. It equals s_vc (vc⁺ − vc⁻) up
+        # to the zero cone's feasibility tolerance, which with a scaled vc (s_vc < 1) is ~1e-9 per
+        # row: small, but not negligible next to ε_ν = 1e-6 summed over 420 rows.
+        vc = self.virtual_control(X, U)
+        return Solution(X, U, vc, str(sol.status), int(sol.iterations), float(sol.solve_time),
+                        float(sol.obj_val) + self._penalty_const, self.clarabel.t_in_clarabel)
+
+    def save(self, path: str | Path) -> Path:
+        """Dump the current subproblem (P, q, A, b, cones, settings) as JSON for replay."""
+        path = Path(path)
+        cones = [{"type": type(c).__name__, "dim": int(c.dim)} for c in self.lay.cones]
+        data = {
+            "format": "gps-casadi subproblem v1 (Clarabel native form: min ½zᵀPz+qᵀz, Az+s=b, s∈K)",
+            "P": _csc_json(self.P), "q": self.q.tolist(), "A": _csc_json(self.A), "b": self.b.tolist(),
+            "cones": cones,
+            "rows": [{"name": b.name, "node": b.node, "cone": b.cone, "first_row": b.first_row, "n_rows": b.n_rows}
+                     for b in self.lay.blocks],
+            "settings": {k: getattr(self.settings, k) for k in ("presolve_enable", "input_sparse_dropzeros",
+                                                                 "tol_gap_abs", "tol_gap_rel", "tol_feas",
+                                                                 "max_iter", "static_regularization_constant",
+                                                                 "iterative_refinement_enable", "equilibrate_enable")},
+        }
+        path.write_text(json.dumps(data))
+        return path
+
+
+def _csc_json(M: sp.csc_matrix) -> dict:
+    return {"shape": list(M.shape), "indptr": M.indptr.tolist(), "indices": M.indices.tolist(), "data": M.data.tolist()}
+
+
+def load_saved(path: str | Path) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, list, dict]:
+    """Read a subproblem written by :meth:`Subproblem.save` (for ``tools/replay_subproblem.py``)."""
+    d = json.loads(Path(path).read_text())
+
+    def csc(m: dict) -> sp.csc_matrix:
+        return sp.csc_matrix((np.array(m["data"]), np.array(m["indices"]), np.array(m["indptr"])), shape=tuple(m["shape"]))
+
+    make = {"ZeroConeT": clarabel.ZeroConeT, "NonnegativeConeT": clarabel.NonnegativeConeT,
+            "SecondOrderConeT": clarabel.SecondOrderConeT}
+    cones = [make[c["type"]](c["dim"]) for c in d["cones"]]
+    return csc(d["P"]), np.array(d["q"]), csc(d["A"]), np.array(d["b"]), cones, d["settings"]

@@ -1,0 +1,361 @@
+"""Problem specs: one validation pass over a problem YAML, errors that cite ``file:line``.
+
+A problem names a model and sets the horizon, boundary conditions, cost, PTR / GPS / evaluation
+settings, the initial-state sets and execution settings. ``load_problem(path)`` returns a
+:class:`Problem` with the built :class:`~gps_casadi.spec.model.Model`; every issue in the file is
+reported at once (``problems/rocket.yaml:14: horizon.K: must be an integer in [2, 2000], got 1.5``),
+and unknown keys are refused with the list of allowed ones. The settings sections are the typed
+records of :mod:`gps_casadi.spec.settings`, whose fields are the schema.
+
+A problem remembers the contents of every file it was read from (:attr:`Problem.sources`):
+:func:`load_problem` accepts those contents as well as a path, which is how workers and run
+directories rebuild exactly the same problem.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from ..errors import InputError, SpecError, SpecIssue
+from ..util.yamlio import Located, load_yaml_text
+from .expr import ExprError, parse_expression
+from .model import Model, build_model
+from .settings import SETTINGS_SECTIONS, Bad, Settings, integer, nonneg, number, optional_string, parse_section
+from .sources import Sources
+from .states import EULER, grid_states, parse_states_csv, uniform_states
+
+EULER_COLUMNS = EULER
+TOP_KEYS = ("model", "parameters", "horizon", "boundary", "cost", "ptr", "initial_states", "gps",
+            "evaluation", "execution")
+REQUIRED_KEYS = ("model", "horizon", "cost")
+
+
+@dataclass
+class StateSet:
+    """A set of initial states: a grid, seeded uniform samples, or a CSV file."""
+
+    name: str
+    states: np.ndarray  # (n, nx)
+
+
+@dataclass
+class Problem:
+    file: str                              # the problem file's name in messages
+    model: Model
+    settings: Settings
+    final_fixed: dict[int, float]          # state index -> fixed final value
+    cost_terminal: np.ndarray              # c_f with J_f = c_f' x_{K-1} + const
+    cost_running: tuple[np.ndarray, np.ndarray]  # (c_x, c_u), J_run = sum_k c_x' x_k + c_u' u_k
+    input_guess: ca.Function               # u_guess(x) of ptr.guess_input (zero without one)
+    sources: Sources                       # the contents of every file read
+    sets: dict[str, StateSet] = field(default_factory=dict)
+    raw: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def K(self) -> int:
+        return self.settings.horizon.K
+
+    @property
+    def t_f(self) -> float:
+        return self.settings.horizon.t_f
+
+    @property
+    def substeps(self) -> int:
+        return self.settings.horizon.substeps
+
+    @property
+    def ptr(self):  # -> PTRSettings
+        return self.settings.ptr
+
+    @property
+    def gps(self):  # -> GPSSettings
+        return self.settings.gps
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.linspace(0.0, self.t_f, self.K)
+
+    def with_settings(self, **sections: Any) -> Problem:
+        """A copy with settings sections replaced (``ptr=``, ``gps=``, ``evaluation=``,
+        ``execution=``). The horizon is part of what the problem's files declare and cannot be
+        replaced: workers rebuild the problem from those files."""
+        if "horizon" in sections:
+            raise ValueError("the horizon is declared by the problem file; edit the file instead")
+        return dataclasses.replace(self, settings=dataclasses.replace(self.settings, **sections))
+
+    def final_state_target(self) -> np.ndarray:
+        """x_f with NaN where the final state is free."""
+        xf = np.full(self.model.nx, np.nan)
+        for i, v in self.final_fixed.items():
+            xf[i] = v
+        return xf
+
+    def cost(self, X: np.ndarray, U: np.ndarray) -> float:
+        """J = c_f' x_{K-1} + sum_k (c_x' x_k + c_u' u_k) for one trajectory (constant terms dropped)."""
+        cx, cu = self.cost_running
+        return float(self.cost_terminal @ X[-1] + (X @ cx).sum() + (U @ cu).sum())
+
+
+def load_problem(source: str | Path | Sources) -> Problem:
+    """Read and validate a problem (a path, or the contents of its files) and its model; all
+    issues at once."""
+    sources = source if isinstance(source, Sources) else Sources.from_disk(source)
+    root = sources.read(sources.root)
+    data, loc = load_yaml_text(root.text, root.name)
+    issues: list[SpecIssue] = []
+    if not isinstance(data, dict):
+        raise SpecError(loc.issue((), f"a problem file must be a mapping, got {type(data).__name__}"))
+    for key in data:
+        if key not in TOP_KEYS:
+            issues.append(loc.issue((key,), f"unknown key {key!r}; allowed keys: {', '.join(TOP_KEYS)}"))
+    for key in REQUIRED_KEYS:
+        if key not in data:
+            issues.append(loc.issue((), f"missing required key {key!r}"))
+    sections = {name: parse_section(cls, data.get(name), (name,), loc, issues)
+                for name, cls in SETTINGS_SECTIONS.items() if name in data or name != "horizon"}
+    try:
+        model_ref = optional_string(data.get("model"))
+    except Bad as exc:
+        issues.append(loc.issue(("model",), str(exc)))
+        model_ref = None
+    if not model_ref:
+        raise SpecError(issues or [loc.issue(("model",), "missing the model file")])
+    model_key = Sources.join(sources.root, model_ref)
+    if not sources.exists(model_key):
+        issues.append(loc.issue(("model",), f"model file not found: {sources.display_name(model_key)}"))
+        raise SpecError(issues)
+    overrides = data.get("parameters") or {}
+    if not isinstance(overrides, dict):
+        issues.append(loc.issue(("parameters",), f"expected a mapping, got {type(overrides).__name__}"))
+        overrides = {}
+    try:
+        model = build_model(sources, model_key, overrides, loc)
+    except SpecError as exc:
+        raise SpecError(issues + exc.issues) from None
+    # go on validating the rest of the file, so that one pass reports every issue
+
+    final_fixed = _final_conditions(data.get("boundary"), model, loc, issues)
+    cost_terminal, cost_running = _cost(data.get("cost"), model, loc, issues)
+    ptr = sections.get("ptr")
+    input_guess = _input_guess(ptr.guess_input if ptr is not None else None, model, loc, issues)
+    horizon = sections.get("horizon")
+    if any(v is None for v in sections.values()) or horizon is None:
+        _check_gps_names(data.get("gps"), model, loc, issues)
+        raise SpecError(issues or [loc.issue(("horizon",), "missing required key 'horizon'")])
+    settings = Settings(**sections)
+    problem = Problem(root.name, model, settings, final_fixed, cost_terminal, cost_running, input_guess,
+                      sources, raw=data)
+    problem.sets = _state_sets(data.get("initial_states"), problem, loc, issues, sources)
+    for section_name, items in (("constraints", model.constraints), ("violations", model.violations)):
+        for c in items:
+            if isinstance(c.where, tuple) and any(not -problem.K <= k < problem.K for k in c.where):
+                mloc = load_yaml_text(model.source_text, model.file)[1]
+                issues.append(mloc.issue((section_name, c.name, "where"), f"node indices must lie in [0, K-1] = "
+                                         f"[0, {problem.K - 1}] for K = {problem.K} ({Path(root.name).name}), "
+                                         f"got {list(c.where)}"))
+    _check_gps_names(data.get("gps"), model, loc, issues)
+    if issues:
+        raise SpecError(issues)
+    problem.sources = sources.frozen()
+    return problem
+
+
+def _input_guess(src: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> ca.Function:
+    """u_guess(x) from ``ptr.guess_input`` (an expression in the state; zero when not given)."""
+    zero = ca.Function("u_guess", [model.x], [ca.DM.zeros(model.nu)])
+    if src is None:
+        return zero
+    path = ("ptr", "guess_input")
+    try:
+        e = parse_expression(src, model.symbols())
+    except ExprError as exc:
+        issues.append(loc.issue(path, str(exc)))
+        return zero
+    if e.shape != (model.nu, 1):
+        issues.append(loc.issue(path, f"must have length nu = {model.nu}, got {e.shape[0]}"))
+        return zero
+    if ca.depends_on(e, model.u):
+        issues.append(loc.issue(path, "may depend on the state only (it is evaluated at the state guess)"))
+        return zero
+    return ca.Function("u_guess", [model.x], [e])
+
+
+def _final_conditions(data: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> dict[int, float]:
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        issues.append(loc.issue(("boundary",), f"expected a mapping, got {type(data).__name__}"))
+        return {}
+    for key in data:
+        if key != "final":
+            issues.append(loc.issue(("boundary", key), f"unknown key {key!r}; allowed keys: final "
+                                    "(initial states come from initial_states)"))
+    final = data.get("final") or {}
+    if not isinstance(final, dict):
+        issues.append(loc.issue(("boundary", "final"), f"expected a mapping of state names, got {final!r}"))
+        return {}
+    out: dict[int, float] = {}
+    names = model.state_names
+    for key, value in final.items():
+        p = ("boundary", "final", key)
+        if key in names:
+            try:
+                out[names.index(key)] = number(value)
+            except Bad as exc:
+                issues.append(loc.issue(p, str(exc)))
+            continue
+        group = next((g for g in model.states if g.name == key), None)
+        if group is None:
+            issues.append(loc.issue(p, f"unknown state {key!r}; states: {', '.join(names)}"))
+            continue
+        if not isinstance(value, list) or len(value) != group.size:
+            issues.append(loc.issue(p, f"{key} must be a list of length {group.size}, got {value!r}"))
+            continue
+        for i, v in enumerate(value):
+            try:
+                out[group.start + i] = number(v)
+            except Bad as exc:
+                issues.append(loc.issue(p, str(exc)))
+    return out
+
+
+def _cost(data: Any, model: Model, loc: Located, issues: list[SpecIssue]
+          ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+    cf = np.zeros(model.nx)
+    cx, cu = np.zeros(model.nx), np.zeros(model.nu)
+    if not isinstance(data, dict):
+        issues.append(loc.issue(("cost",), f"expected a mapping with 'terminal' and/or 'running', got {data!r}"))
+        return cf, (cx, cu)
+    for key in data:
+        if key not in ("terminal", "running"):
+            issues.append(loc.issue(("cost", key), f"unknown key {key!r}; allowed keys: terminal, running"))
+    if not set(data) & {"terminal", "running"}:
+        issues.append(loc.issue(("cost",), "needs 'terminal' and/or 'running'"))
+    symbols = model.symbols()
+    z = ca.vertcat(model.x, model.u)
+    for key in ("terminal", "running"):
+        if key not in data:
+            continue
+        try:
+            e = parse_expression(data[key], symbols)
+        except ExprError as exc:
+            issues.append(loc.issue(("cost", key), str(exc)))
+            continue
+        if e.shape != (1, 1):
+            issues.append(loc.issue(("cost", key), f"must be a scalar, got shape {e.shape[0]}x{e.shape[1]}"))
+            continue
+        jac = ca.jacobian(e, z)
+        bad = [s.name() for s in ca.symvar(z) if ca.depends_on(jac, s)]
+        if bad:
+            issues.append(loc.issue(("cost", key), "the cost must be affine in (x, u) for the convex subproblem; "
+                                    f"it depends nonlinearly on {', '.join(bad)}"))
+            continue
+        g = np.array(ca.Function("g", [model.x, model.u], [jac])(np.zeros(model.nx), np.zeros(model.nu))).ravel()
+        if key == "terminal":
+            if np.any(g[model.nx:] != 0):
+                issues.append(loc.issue(("cost", key), "a terminal cost may depend on the state only"))
+            cf = g[:model.nx]
+        else:
+            cx, cu = g[:model.nx], g[model.nx:]
+    return cf, (cx, cu)
+
+
+def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssue], sources: Sources
+                ) -> dict[str, StateSet]:
+    sets: dict[str, StateSet] = {}
+    if data is None:
+        return sets
+    if not isinstance(data, dict):
+        issues.append(loc.issue(("initial_states",), f"expected a mapping of named sets, got {data!r}"))
+        return sets
+    model = problem.model
+    allowed_cols = set(model.state_names) | (set(EULER_COLUMNS) if model.quaternion_slice else set())
+    for name, spec in data.items():
+        p = ("initial_states", name)
+        if not isinstance(spec, dict):
+            issues.append(loc.issue(p, f"expected a mapping with base and grid/uniform/csv, got {spec!r}"))
+            continue
+        allowed = ("base", "grid", "uniform", "count", "seed", "csv")
+        bad_keys = [k for k in spec if k not in allowed]
+        for k in bad_keys:
+            issues.append(loc.issue(p + (k,), f"unknown key {k!r}; allowed keys: {', '.join(allowed)}"))
+        kinds = [k for k in ("grid", "uniform", "csv") if k in spec]
+        if len(kinds) != 1:
+            issues.append(loc.issue(p, f"needs exactly one of grid, uniform, csv; got {kinds or 'none'}"))
+            continue
+        if "csv" in spec:
+            try:
+                key = Sources.join(sources.root, str(spec["csv"]))
+                csv_file = sources.read(key)
+                sets[name] = StateSet(name, parse_states_csv(csv_file.text, csv_file.name, model))
+            except InputError as exc:  # carries the CSV's file:line already
+                issues.append(loc.issue(p + ("csv",), str(exc)))
+            except SpecError as exc:   # the file could not be read
+                issues.append(loc.issue(p + ("csv",), "; ".join(str(i) for i in exc.issues)))
+            continue
+        base = spec.get("base", {})
+        n_before = len(issues)
+        if not isinstance(base, dict):
+            issues.append(loc.issue(p + ("base",), f"expected a mapping of state values, got {base!r}"))
+            continue
+        for col, v in base.items():
+            if col not in allowed_cols:
+                issues.append(loc.issue(p + ("base", col), f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}"))
+            elif isinstance(v, bool) or not isinstance(v, (int, float)):
+                issues.append(loc.issue(p + ("base", col), f"must be a number, got {v!r}"))
+        kind = kinds[0]
+        axes = spec[kind]
+        if not isinstance(axes, dict) or not axes:
+            issues.append(loc.issue(p + (kind,), f"expected a mapping of state column -> values, got {axes!r}"))
+            continue
+        for col, vals in axes.items():
+            pc = p + (kind, col)
+            if col not in allowed_cols:
+                issues.append(loc.issue(pc, f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}"))
+            elif not isinstance(vals, list) or not vals or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+                issues.append(loc.issue(pc, f"must be a non-empty list of numbers, got {vals!r}"))
+            elif kind == "uniform" and (len(vals) != 2 or vals[0] > vals[1]):
+                issues.append(loc.issue(pc, f"must be [low, high] with low <= high, got {vals!r}"))
+        if kind == "uniform":
+            for k, lo in (("count", 1), ("seed", 0)):
+                try:
+                    if k not in spec and k == "count":
+                        raise Bad("missing")
+                    integer(lo)(spec.get(k, 0))
+                except Bad as exc:
+                    issues.append(loc.issue(p + (k,), str(exc) if k in spec else f"missing required key {k!r}"))
+        if len(issues) > n_before:
+            continue
+        if kind == "grid":
+            sets[name] = StateSet(name, grid_states(model, base, axes))
+        else:
+            sets[name] = StateSet(name, uniform_states(model, base, axes, int(spec["count"]), int(spec.get("seed", 0))))
+    return sets
+
+
+def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> None:
+    """The GPS settings that name states: σ columns (and their values) and LQR skip_states."""
+    if not isinstance(gps, dict):
+        return
+    cols = set(model.state_names) | set(EULER_COLUMNS)
+    sigma = gps.get("sigma", {})
+    if isinstance(sigma, dict):
+        for k, v in sigma.items():
+            if k not in cols:
+                issues.append(loc.issue(("gps", "sigma", k), f"unknown state column {k!r}; allowed: {', '.join(sorted(cols))}"))
+            else:
+                try:
+                    nonneg(v)
+                except Bad as exc:
+                    issues.append(loc.issue(("gps", "sigma", k), str(exc)))
+    lqr = gps.get("lqr", {})
+    skip = lqr.get("skip_states", []) if isinstance(lqr, dict) else []
+    for s in skip if isinstance(skip, list) else []:
+        if s not in model.state_names:
+            issues.append(loc.issue(("gps", "lqr", "skip_states"), f"unknown state {s!r}; states: {', '.join(model.state_names)}"))

@@ -1,0 +1,388 @@
+"""Typed, frozen settings with one source of defaults; the problem file's schema is derived here.
+
+Every settings section of a problem file is a frozen dataclass below. A field's default is *the*
+default (nowhere else in the code repeats it) and its ``check`` metadata is the validator that
+turns a YAML value into the field's value or says, in one line, what was expected and what came.
+:func:`parse_section` walks a dataclass and a YAML mapping together, reporting every issue with
+its ``file:line`` and the allowed keys; nested dataclasses are nested mappings.
+
+Settings are replaced, never mutated: ``dataclasses.replace(settings.ptr, w_tr=0.1)`` or
+:meth:`PTRSettings.with_overrides`, which ignores ``None`` (a CLI flag that was not given).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from ..errors import SpecIssue
+from ..util.yamlio import Located
+
+
+class Bad(Exception):
+    """A value that does not fit its field (the message says what was expected and what came)."""
+
+
+Checker = Callable[[Any], Any]
+
+
+# ---------------------------------------------------------------------------------------------
+# Checkers: value in, cleaned value out, or Bad("must be ..., got ...")
+# ---------------------------------------------------------------------------------------------
+
+
+def _num(x: Any) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise Bad(f"must be a number, got {x!r}")
+    if not math.isfinite(x):
+        raise Bad(f"must be finite, got {x!r}")
+    return float(x)
+
+
+def number(x: Any) -> float:
+    return _num(x)
+
+
+def positive(x: Any) -> float:
+    v = _num(x)
+    if v <= 0:
+        raise Bad(f"must be a number > 0, got {x!r}")
+    return v
+
+
+def nonneg(x: Any) -> float:
+    v = _num(x)
+    if v < 0:
+        raise Bad(f"must be a number >= 0, got {x!r}")
+    return v
+
+
+def fraction(x: Any) -> float:
+    v = _num(x)
+    if not 0 < v <= 1:
+        raise Bad(f"must be a number in (0, 1], got {x!r}")
+    return v
+
+
+def integer(lo: int, hi: int | None = None) -> Checker:
+    def check(x: Any) -> int:
+        if isinstance(x, bool) or not isinstance(x, int) or x < lo:
+            raise Bad(f"must be an integer >= {lo}, got {x!r}")
+        if hi is not None and x > hi:
+            raise Bad(f"must be an integer <= {hi}, got {x!r}")
+        return int(x)
+
+    return check
+
+
+def boolean(x: Any) -> bool:
+    if not isinstance(x, bool):
+        raise Bad(f"must be true or false, got {x!r}")
+    return x
+
+
+def choice(*options: str) -> Checker:
+    def check(x: Any) -> str:
+        if x not in options:
+            raise Bad(f"must be one of {', '.join(options)}, got {x!r}")
+        return str(x)
+
+    return check
+
+
+def positive_list(x: Any) -> tuple[float, ...]:
+    if not isinstance(x, list) or not x:
+        raise Bad(f"must be a non-empty list of numbers > 0, got {x!r}")
+    return tuple(positive(v) for v in x)
+
+
+def int_list(hi: int | None = None) -> Checker:
+    def check(x: Any) -> tuple[int, ...]:
+        if not isinstance(x, list) or not x:
+            raise Bad(f"must be a non-empty list of integers >= 1, got {x!r}")
+        return tuple(integer(1, hi)(v) for v in x)
+
+    return check
+
+
+def steps_schedule(x: Any) -> int | tuple[int, ...]:
+    """An integer, or a list of integers per GPS iteration (the last one repeats)."""
+    if isinstance(x, list):
+        return int_list()(x)
+    return integer(1)(x)
+
+
+def string_list(x: Any) -> tuple[str, ...]:
+    if not isinstance(x, list) or not all(isinstance(v, str) for v in x):
+        raise Bad(f"must be a list of names, got {x!r}")
+    return tuple(x)
+
+
+def optional_string(x: Any) -> str | None:
+    if x is not None and not isinstance(x, str):
+        raise Bad(f"must be a string or null, got {x!r}")
+    return x
+
+
+def number_map(x: Any) -> tuple[tuple[str, float], ...]:
+    """A mapping of names to numbers >= 0 (validated against the model later), kept sorted."""
+    if not isinstance(x, dict):
+        raise Bad(f"expected a mapping of state column -> std, got {x!r}")
+    return tuple(sorted((str(k), v) for k, v in x.items()))
+
+
+def expression_source(x: Any) -> str | list | None:
+    """An expression in the expression language (parsed against the model later)."""
+    if x is not None and not isinstance(x, (str, list, int, float)):
+        raise Bad(f"must be an expression (a string or a list), got {x!r}")
+    return x
+
+
+CLARABEL_TYPES: dict[str, Checker] = {
+    "max_iter": integer(1), "tol_gap_abs": positive, "tol_gap_rel": positive, "tol_feas": positive,
+    "tol_ktratio": positive, "equilibrate_enable": boolean, "equilibrate_max_iter": integer(0),
+    "static_regularization_enable": boolean, "static_regularization_constant": positive,
+    "iterative_refinement_enable": boolean, "iterative_refinement_reltol": positive,
+    "iterative_refinement_abstol": positive, "iterative_refinement_max_iter": integer(0),
+    "direct_solve_method": choice("qdldl", "faer"), "max_step_fraction": fraction,
+}
+
+
+def clarabel_overrides(x: Any) -> tuple[tuple[str, Any], ...]:
+    """Clarabel settings by name, each of its type (presolve and zero-dropping stay off: see
+    :func:`gps_casadi.scp.solver.clarabel_settings`)."""
+    if not isinstance(x, dict):
+        raise Bad(f"must be a mapping of Clarabel settings, got {x!r}")
+    bad = [k for k in x if k not in CLARABEL_TYPES]
+    if bad:
+        raise Bad(f"unknown Clarabel setting(s) {', '.join(map(str, bad))}; allowed: {', '.join(CLARABEL_TYPES)}")
+    out = []
+    for k, v in x.items():
+        try:
+            out.append((k, CLARABEL_TYPES[k](v)))
+        except Bad as exc:
+            raise Bad(f"{k} {exc}") from None
+    return tuple(sorted(out))
+
+
+def setting(default: Any, check: Checker, doc: str) -> Any:
+    """A settings field: its one default, its checker, and what it means (units in brackets)."""
+    return field(default=default, metadata={"check": check, "doc": doc})
+
+
+def required(check: Checker, doc: str) -> Any:
+    return field(metadata={"check": check, "doc": doc})
+
+
+def section(cls: type, doc: str) -> Any:
+    """A nested section (a mapping in the file) defaulting to its own defaults."""
+    return field(default_factory=cls, metadata={"doc": doc})
+
+
+# ---------------------------------------------------------------------------------------------
+# The settings
+# ---------------------------------------------------------------------------------------------
+
+MAX_K = 2000          # nodes: beyond this the subproblem would not fit a reasonable memory budget
+MAX_SUBSTEPS = 100    # RK4 substeps per interval: the unrolled C grows with it
+MAX_WIDTH = 4096      # hidden units per layer
+
+
+@dataclass(frozen=True)
+class Horizon:
+    t_f: float = required(positive, "[time unit] final time t_f (fixed)")
+    K: int = required(integer(2, MAX_K), "nodes t_k = k t_f / (K - 1)")
+    substeps: int = setting(7, integer(1, MAX_SUBSTEPS), "RK4 substeps per interval")
+
+
+@dataclass(frozen=True)
+class OptimalStop:
+    rel_cost_tol: float = setting(1e-6, positive, "stop once |J_i − J_{i−1}| ≤ rel_cost_tol |J_i| ...")
+    patience: int = setting(5, integer(1), "... for this many consecutive iterations")
+    w_tr_factor: float = setting(0.25, fraction, "continuation: w_tr ← max(w_tr_min, factor · w_tr) per iteration")
+    w_tr_min: float = setting(1e-3, positive, "floor of the continuation")
+    defect_tol: float = setting(1e-4, positive, "an iterate with a larger nonlinear defect tightens w_tr again")
+    retries: int = setting(3, integer(0), "retries of a subproblem Clarabel cannot finish in the continuation")
+    max_iterations: int = setting(300, integer(1), "iteration limit of the optimal stop")
+
+
+@dataclass(frozen=True)
+class PTRSettings:
+    """PTR (paper section 2.B): weights, the stop rule (eq. 14) and the subproblem's scaling."""
+
+    w_nu: float = setting(1e4, positive, "virtual-control weight w_ν")
+    w_tr: float = setting(1.0, positive, "trust-region weight w_tr")
+    eps_nu: float = setting(1e-6, positive, "stop: Σ‖ν_k‖₁ ≤ ε_ν")
+    eps_tr: float = setting(1e-3, positive, "stop: Σ‖Δx_k‖² + ‖Δu_k‖² ≤ ε_tr")
+    max_iterations: int = setting(50, integer(1), "iteration limit of the paper's rule")
+    stop: str = setting("paper", choice("paper", "optimal"), "paper | optimal (continue to the optimum)")
+    optimal: OptimalStop = section(OptimalStop, "the optimal stop (after the paper's rule holds)")
+    guess_input: str | list | None = setting(None, expression_source,
+                                             "input guess u(x) at every node of an interpolated state guess")
+    nu_scale: float = setting(1.0, positive, "ν = nu_scale (ν⁺ − ν⁻): scaling of the virtual control")
+    clarabel: tuple[tuple[str, Any], ...] = setting((), clarabel_overrides, "Clarabel settings by name")
+
+    def with_overrides(self, **overrides: Any) -> PTRSettings:
+        """A copy with the given fields replaced; ``None`` values (flags not given) are ignored."""
+        return dataclasses.replace(self, **{k: v for k, v in overrides.items() if v is not None})
+
+    @property
+    def limit(self) -> int:
+        """The iteration limit of the chosen stop."""
+        return self.max_iterations if self.stop == "paper" else self.optimal.max_iterations
+
+
+@dataclass(frozen=True)
+class LQRSettings:
+    Q: float = setting(1.0, positive, "Q = Q·I (state weight of the LTV-LQR)")
+    R: float = setting(1.0, positive, "R = R·I (input weight)")
+    Q_f_factor: float = setting(10.0, positive, "Q_f = Q_f_factor · Q")
+    skip_states: tuple[str, ...] = setting((), string_list, "states with zero weight (e.g. the mass)")
+
+
+@dataclass(frozen=True)
+class NetworkSettings:
+    hidden: tuple[int, ...] = setting((50, 50, 50), int_list(MAX_WIDTH), "hidden layer widths")
+    activation: str = setting("relu", choice("relu", "tanh"), "activation")
+    project_inputs: bool = setting(True, boolean, "deployed policy projects onto the input-only constraints")
+
+
+@dataclass(frozen=True)
+class TrainSettings:
+    batch: int = setting(512, integer(1), "Adam batch size")
+    lr: float = setting(1e-3, positive, "initial learning rate")
+    lr_final: float = setting(1e-4, positive, "final learning rate (geometric decay)")
+    steps: int | tuple[int, ...] = setting(40000, steps_schedule, "Adam steps per GPS iteration (or a list)")
+    samples_from: str = setting("latest", choice("latest", "all"), "train on this iteration's samples or all")
+
+    def steps_at(self, iteration: int) -> int:
+        """Adam steps of GPS iteration ``iteration`` (0-based; a schedule's last entry repeats)."""
+        if isinstance(self.steps, int):
+            return self.steps
+        return self.steps[min(iteration, len(self.steps) - 1)]
+
+
+@dataclass(frozen=True)
+class GPSSettings:
+    """Guided policy search (the paper's Algorithm 1)."""
+
+    w_trp: float = setting(10.0, positive, "policy trust-region weight w_trp (paper eq. 16)")
+    samples: int = setting(20, integer(0), "S: LQR-perturbed samples per trajectory and iteration")
+    sigma: tuple[tuple[str, float], ...] = setting((), number_map,
+                                                   "σ of the initial-state noise per state column")
+    sigma_decay: float = setting(0.7, fraction, "σ ← σ · decay every iteration")
+    lqr: LQRSettings = section(LQRSettings, "the LTV-LQR of the samples")
+    network: NetworkSettings = section(NetworkSettings, "the policy network")
+    train: TrainSettings = section(TrainSettings, "the supervised fit (paper eq. 18)")
+    eps_J: float = setting(1e-4, positive, "stop when |ΔJ_val| < ε_J")
+    max_iterations: int = setting(8, integer(1), "GPS iteration limit")
+    min_iterations: int = setting(1, integer(1), "no ε_J stop before this many iterations")
+    mode: str = setting("paper", choice("paper", "optimal"), "paper | optimal references")
+    optimal_steps: int = setting(10, integer(0), "optimal mode: PTR steps after the penalized step ...")
+    optimal_w_tr: float = setting(1e-3, positive, "... with this trust-region weight")
+    seed: int = setting(0, integer(0), "seed of every random draw")
+
+    @property
+    def sigma_map(self) -> dict[str, float]:
+        return dict(self.sigma)
+
+
+@dataclass(frozen=True)
+class EvaluationSettings:
+    w_nu: tuple[float, ...] = setting((1e3, 1e4, 1e5), positive_list, "Table 3 sweep: w_ν values")
+    w_tr: tuple[float, ...] = setting((1e-2, 1e-1, 1.0, 1e1, 1e2, 1e3), positive_list, "Table 3 sweep: w_tr values")
+
+
+@dataclass(frozen=True)
+class ExecutionSettings:
+    workers: int = setting(0, integer(0), "processes (0 = all cores, 1 = in this process)")
+    scheduler: str | None = setting(None, optional_string, "a Dask scheduler address, tcp://host:port")
+
+
+@dataclass(frozen=True)
+class Settings:
+    """The settings sections of a problem file (model, parameters, boundary, cost and initial
+    states are declarations, parsed by :mod:`gps_casadi.spec.problem`)."""
+
+    horizon: Horizon
+    ptr: PTRSettings = field(default_factory=PTRSettings)
+    gps: GPSSettings = field(default_factory=GPSSettings)
+    evaluation: EvaluationSettings = field(default_factory=EvaluationSettings)
+    execution: ExecutionSettings = field(default_factory=ExecutionSettings)
+
+
+SETTINGS_SECTIONS: dict[str, type] = {"horizon": Horizon, "ptr": PTRSettings, "gps": GPSSettings,
+                                      "evaluation": EvaluationSettings, "execution": ExecutionSettings}
+
+
+def parse_section(cls: type, data: Any, path: tuple, loc: Located, issues: list[SpecIssue]) -> Any:
+    """An instance of the settings dataclass ``cls`` from ``data`` (a YAML mapping or None).
+
+    Unknown keys, missing required keys and bad values are appended to ``issues``; the result
+    is None when any issue was found inside this section.
+    """
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        issues.append(loc.issue(path, f"expected a mapping, got {type(data).__name__}"))
+        return None
+    n_before = len(issues)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in fields:
+            issues.append(loc.issue(path + (key,), f"unknown key {key!r}; allowed keys: {', '.join(fields)}"))
+    values: dict[str, Any] = {}
+    for name, f in fields.items():
+        sub = SECTION_TYPES.get((cls.__name__, name))
+        if sub is not None:
+            values[name] = parse_section(sub, data.get(name), path + (name,), loc, issues)
+            continue
+        if name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                issues.append(loc.issue(path, f"missing required key {name!r}"))
+            continue
+        try:
+            values[name] = f.metadata["check"](data[name])
+        except Bad as exc:
+            issues.append(loc.issue(path + (name,), str(exc)))
+    if len(issues) > n_before:
+        return None
+    return cls(**values)
+
+
+# Nested sections by (owner class, field): explicit, since annotations are strings here.
+SECTION_TYPES: dict[tuple[str, str], type] = {
+    ("PTRSettings", "optimal"): OptimalStop,
+    ("GPSSettings", "lqr"): LQRSettings,
+    ("GPSSettings", "network"): NetworkSettings,
+    ("GPSSettings", "train"): TrainSettings,
+}
+
+
+def field_docs(cls: type, prefix: str = "") -> list[tuple[str, Any, str]]:
+    """(dotted key, default, meaning) of every field, nested sections expanded (for the docs)."""
+    out: list[tuple[str, Any, str]] = []
+    for f in dataclasses.fields(cls):
+        sub = SECTION_TYPES.get((cls.__name__, f.name))
+        key = prefix + f.name
+        if sub is not None:
+            out += field_docs(sub, key + ".")
+        else:
+            default = "required" if f.default is dataclasses.MISSING else f.default
+            out.append((key, default, f.metadata.get("doc", "")))
+    return out
+
+
+def as_plain(obj: Any) -> Any:
+    """Settings as plain YAML/JSON data (tuples of pairs back to mappings), for config.yaml."""
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: as_plain(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple):
+        if obj and all(isinstance(v, tuple) and len(v) == 2 and isinstance(v[0], str) for v in obj):
+            return {k: as_plain(v) for k, v in obj}
+        return [as_plain(v) for v in obj]
+    if isinstance(obj, Mapping):
+        return {k: as_plain(v) for k, v in obj.items()}
+    return obj
