@@ -61,6 +61,7 @@ class DaskExecutor:
             from ..errors import InputError
 
             raise InputError("the Dask executor needs the optional extra: pip install 'gps-casadi[dask]'") from exc
+        self._own_client = client is None  # a client we opened is ours to close
         self.client = client or Client(address)
         self.workers = max(1, sum(self.client.nthreads().values()))
 
@@ -70,7 +71,8 @@ class DaskExecutor:
         return _collect(futures, progress)
 
     def close(self) -> None:
-        pass
+        if self._own_client:
+            self.client.close()
 
 
 def _collect(futures: Sequence, progress: Callable[[int], None] | None) -> list:

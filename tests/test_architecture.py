@@ -1,0 +1,128 @@
+"""The package's architecture: layers whose imports follow the data flow, no import cycle, torch
+only in the learning layer, and never imported by ``build`` or a straight-line ``solve``.
+
+Layers, lowest first (docs/design.md): the package root (errors, version) and ``util`` →
+``spec`` → ``formats`` → ``dynamics`` → ``scp`` → ``learning`` → ``evaluation`` / ``export`` →
+``cli``. A module may import its own layer and the ones below it, function-local imports
+included (they hide an edge, they do not remove it).
+"""
+from __future__ import annotations
+
+import ast
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PKG = REPO / "gps_casadi"
+LAYERS = {"": 0, "util": 0, "spec": 1, "formats": 2, "dynamics": 3, "scp": 4, "learning": 5,
+          "evaluation": 6, "export": 6, "cli": 7}
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for path in PKG.rglob("*.py"):
+        rel = path.relative_to(REPO).with_suffix("")
+        name = ".".join(rel.parts)
+        out[name.removesuffix(".__init__")] = path
+    return out
+
+
+def _imports(name: str, path: Path) -> list[tuple[str, int]]:
+    """Absolute names of the package's modules imported by ``name`` (with line numbers)."""
+    is_pkg = path.name == "__init__.py"
+    base = name.split(".") if is_pkg else name.split(".")[:-1]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                stem = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+            else:
+                stem = node.module or ""
+            for alias in node.names:
+                found.append((f"{stem}.{alias.name}", node.lineno))
+                found.append((stem, node.lineno))
+        elif isinstance(node, ast.Import):
+            found += [(a.name, node.lineno) for a in node.names]
+    return [(m, line) for m, line in found if m == "gps_casadi" or m.startswith("gps_casadi.")]
+
+
+def _layer(module: str) -> int:
+    parts = module.split(".")
+    sub = parts[1] if len(parts) > 2 or (len(parts) == 2 and parts[1] in LAYERS) else ""
+    return LAYERS[sub]
+
+
+def test_every_subpackage_has_a_layer():
+    subs = {p.name for p in PKG.iterdir() if p.is_dir() and (p / "__init__.py").is_file()}
+    assert subs <= set(LAYERS), f"subpackages without a layer: {subs - set(LAYERS)}"
+
+
+def test_imports_follow_the_layers():
+    mods = _modules()
+    bad = []
+    for name, path in mods.items():
+        for target, line in _imports(name, path):
+            while target not in mods and "." in target:
+                target = target.rsplit(".", 1)[0]
+            if target in mods and _layer(target) > _layer(name):
+                bad.append(f"{path.relative_to(REPO)}:{line}: {name} imports {target}")
+    assert not bad, "imports against the layer order:\n" + "\n".join(bad)
+
+
+def test_no_import_cycle():
+    mods = _modules()
+    edges: dict[str, set[str]] = {m: set() for m in mods}
+    for name, path in mods.items():
+        for target, _ in _imports(name, path):
+            while target not in mods and "." in target:
+                target = target.rsplit(".", 1)[0]
+            if target in mods and target != name and not mods[target].name == "__init__.py":
+                edges[name].add(target)
+    # depth-first search for a back edge
+    state: dict[str, int] = {}
+    cycle: list[str] = []
+
+    def visit(v: str, stack: list[str]) -> bool:
+        state[v] = 1
+        for w in sorted(edges[v]):
+            if state.get(w) == 1:
+                cycle.extend(stack[stack.index(w):] + [v, w] if w in stack else [v, w])
+                return True
+            if w not in state and visit(w, stack + [v]):
+                return True
+        state[v] = 2
+        return False
+
+    for m in sorted(mods):
+        if m not in state and visit(m, []):
+            break
+    assert not cycle, " -> ".join(cycle)
+
+
+def test_torch_only_in_the_learning_layer():
+    users = []
+    for path in PKG.rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
+                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
+            if any(n == "torch" or n.startswith("torch.") for n in names):
+                users.append(path.relative_to(PKG).parts[0])
+    assert set(users) == {"learning"}, users
+
+
+def test_build_and_straight_line_solve_never_import_torch(tmp_path, cache_dir):
+    """In a fresh interpreter: `build` and a straight-line `solve`, then torch is not loaded."""
+    code = (
+        "import sys\n"
+        "from gps_casadi.cli.main import main\n"
+        f"assert main(['--quiet', 'build', {str(REPO / 'problems' / 'rocket_quick.yaml')!r}]) == 0\n"
+        f"assert main(['--quiet', 'solve', {str(REPO / 'problems' / 'rocket_quick.yaml')!r}, '--limit', '1', "
+        f"'--workers', '1', '--out', {str(tmp_path / 'one.npz')!r}]) == 0\n"
+        "print('torch' in sys.modules)\n"
+    )
+    env = {**os.environ, "GPS_CASADI_CACHE": str(cache_dir)}
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "False"
