@@ -31,7 +31,7 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-from rich.console import Console
+from results import recording_console, write_record
 from rich.table import Table
 from scipy.integrate import solve_ivp
 
@@ -331,10 +331,9 @@ def main() -> None:
         cold = cold_breakdown(problem, root / "b")
         warm = warm_breakdown(problem, Path(build["library"]))
         ev = bench_evaluation(problem, X, U, root / "a", args.repeats, args.scipy_repeats)
-    console = Console()
-    if not console.is_terminal:  # piped or captured: do not wrap the table at 80 columns
-        console = Console(width=120)
+    console = recording_console(120)
     console.print(render(problem, ev, build, cold, warm, args))
+    write_record(console, "discretizer-benchmark")
     if args.json:
         results = {"problem": str(args.problem), "K": problem.K, "substeps": problem.substeps,
                    "rtol": RTOL, "atol": ATOL, "evaluation": ev, "build": build, "cold_breakdown": cold,

@@ -3,7 +3,7 @@
 
 The subproblems are *recorded*, then every formulation solves exactly the same ones:
 
-1. PTR (``gps_casadi.ptr.solve_ptr`` with ``PTRSettings.from_problem``) runs from the
+1. PTR (``gps_casadi.scp.ptr.solve_ptr`` with the problem's ``PTRSettings``) runs from the
    straight-line guess for a few training states; a thin wrapper around the ``Subproblem``
    records every iteration's reference (X̄, Ū), x_0, weights and ``Discretization``.
 2. On the recorded subproblems, timed side by side (interleaved per subproblem, several rounds):
@@ -42,7 +42,6 @@ from __future__ import annotations
 
 import argparse
 import gc
-import inspect
 import json
 import os
 import re
@@ -57,16 +56,15 @@ from pathlib import Path
 import clarabel
 import cvxpy as cp
 import numpy as np
-from rich.console import Console
+from results import recording_console, write_record
 from rich.table import Table
 
 from gps_casadi.dynamics.discretize import Discretization, Discretizer, load_discretizer
 from gps_casadi.scp.initial import Interpolation
-from gps_casadi.spec.model import resolve_where
 from gps_casadi.scp.ptr import solve_ptr
-from gps_casadi.spec.settings import PTRSettings
 from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Penalty, Subproblem
+from gps_casadi.spec.model import resolve_where
 from gps_casadi.spec.problem import Problem, load_problem
 
 REPO = Path(__file__).resolve().parents[1]
@@ -211,7 +209,6 @@ def clarabel_setup_seconds(solver: clarabel.DefaultSolver) -> float:
 
 # Subproblem.write(..., fresh=True) builds a new Clarabel solver (solve_ptr does it at the first
 # iteration of every trajectory, so that the equilibration comes from that trajectory's guess).
-HAS_FRESH = "fresh" in inspect.signature(Subproblem.write).parameters
 
 
 class Ours:
@@ -224,25 +221,18 @@ class Ours:
     def __init__(self, problem: Problem, disc: Discretizer, records: list[Record],
                  settings: clarabel.DefaultSettings | None = None, nu_scale: float | None = None):
         self.problem, self.disc = problem, disc
-        old = problem.ptr.get("nu_scale", 1.0)
-        if nu_scale is not None:
-            problem.ptr["nu_scale"] = nu_scale
-        try:
-            self.sub = Subproblem(problem, disc.sym, settings=settings)
-        finally:
-            problem.ptr["nu_scale"] = old
+        ptr = problem.ptr.with_overrides(nu_scale=nu_scale)  # a variant, never a change of the problem
+        self.sub = Subproblem(problem, disc.sym, ptr, settings=settings)
         r = records[0]  # first construction (untimed)
         self.sub.write(r.x0, r.disc, Penalty.trust_region(r.w_tr, r.X_ref, r.U_ref), w_nu=r.w_nu)
-        self.setup_s = clarabel_setup_seconds(self.sub.solver)
+        self.setup_s = clarabel_setup_seconds(self.sub.clarabel.solver)
         self.setups: list[float] = [self.setup_s]
 
     def run(self, r: Record, fresh: bool | None = None) -> dict:
         """One iteration, timed in its parts. ``fresh`` None: as solve_ptr (fresh at iteration 1)."""
         sub = self.sub
         fresh = (r.iteration == 1) if fresh is None else fresh
-        kw = {"fresh": fresh} if HAS_FRESH else {}
-        if fresh and not HAS_FRESH:
-            sub.solver = None  # older Subproblem: the next write constructs
+        kw = {"fresh": fresh}
         t0 = time.perf_counter()
         d = self.disc.discretize(r.X_ref, r.U_ref)
         t1 = time.perf_counter()
@@ -251,15 +241,15 @@ class Ours:
         sol = sub.solve()
         t3 = time.perf_counter()
         if fresh:  # Clarabel's solve_time includes the setup of the solver it was built with
-            self.setup_s = clarabel_setup_seconds(sub.solver)
+            self.setup_s = clarabel_setup_seconds(sub.clarabel.solver)
             self.setups.append(self.setup_s)
         # Clarabel's own timers: solve_time repeats the setup of the solver's construction at every
         # later solve; at a fresh iteration that setup did happen (inside write's constructor call).
         own = sol.solve_time - (0.0 if fresh else self.setup_s)
         return {"t_disc": t1 - t0, "t_write": t2 - t1, "t_solve": t3 - t2, "t_clarabel": sol.solve_time,
                 "t_clarabel_corr": sol.solve_time - self.setup_s, "t_clarabel_own": own,
-                "t_in_clarabel": sol.t_in_clarabel, "t_update": sub.t_clarabel_write,
-                "t_solve_call": sub.t_clarabel_solve, "fresh": fresh,
+                "t_in_clarabel": sol.t_in_clarabel, "t_update": sub.clarabel.t_write,
+                "t_solve_call": sub.clarabel.t_solve, "fresh": fresh,
                 "ipm": sol.ipm_iterations, "status": sol.status, "sol": sol, "d": d}
 
 
@@ -613,9 +603,9 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
 
 
 def size_of(sub: Subproblem) -> dict:
-    st = sub.st
-    return {"variables": st.n_var, "rows": st.n_rows, "nnz_A": int(st.A.nnz), "nnz_P": int(st.P.nnz),
-            **st.cone_summary}
+    lay = sub.lay
+    return {"variables": lay.var.n_var, "rows": lay.n_rows, "nnz_A": int(lay.A.nnz),
+            "nnz_P": int(lay.penalty.P.nnz), **lay.cone_summary}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -676,14 +666,8 @@ def tight(t: float) -> dict:
 
 def _ptr_end_to_end(problem, disc, indices, settings, nu_scale) -> list[dict]:
     """Full PTR from straight-line with these settings: iterations, status, final trajectory."""
-    old = problem.ptr.get("nu_scale", 1.0)
-    if nu_scale is not None:
-        problem.ptr["nu_scale"] = nu_scale
-    try:
-        sub = Subproblem(problem, disc.sym, settings=settings)
-    finally:
-        problem.ptr["nu_scale"] = old
     ps = problem.ptr
+    sub = Subproblem(problem, disc.sym, ps.with_overrides(nu_scale=nu_scale), settings=settings)
     init = Interpolation(problem)
     out = []
     for i in indices:
@@ -722,7 +706,7 @@ def tune(problem: Problem, disc: Discretizer, records: list[Record], indices: li
             a = o.run(r)
             if ref_runs[i] is None and (a["status"] == "Solved" or t == TIGHT_TOLS[-1]):
                 ref_runs[i] = {**a, "tol": t}
-    ref_sols = [(a["sol"].X, a["sol"].U, a["sol"].nu) for a in ref_runs]
+    ref_sols = [(a["sol"].X, a["sol"].U, a["sol"].vc) for a in ref_runs]
     ref_objs = [true_objective(problem, r, a["sol"].X, a["sol"].U) for r, a in zip(records, ref_runs)]
     for rd in range(rounds):
         gc.collect()
@@ -738,9 +722,9 @@ def tune(problem: Problem, disc: Discretizer, records: list[Record], indices: li
                         s = a["sol"]
                         v["ipm"].append(a["ipm"])
                         v["status"].append(a["status"])
-                        v["sols"].append((s.X, s.U, s.nu))
+                        v["sols"].append((s.X, s.U, s.vc))
                         v["objs"].append(true_objective(problem, r, s.X, s.U))
-                        v["dyn"].append(float(np.max(np.abs(dynamics_nu(r, s.X, s.U) - s.nu))))
+                        v["dyn"].append(float(np.max(np.abs(dynamics_nu(r, s.X, s.U) - s.vc))))
         finally:
             gc.enable()
 
@@ -936,9 +920,7 @@ def render_tune(tn: dict, n: int, rounds: int) -> tuple[Table, dict | None]:
 def main() -> None:
     args = parse_args()
     problem = load_problem(args.problem)
-    console = Console()
-    if not console.is_terminal:
-        console = Console(width=200)
+    console = recording_console(200)
     disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
     indices = state_indices(problem, args.states)
     t0 = time.perf_counter()
@@ -972,6 +954,7 @@ def main() -> None:
             console.print(msg)
         out["tune"] = tn
         out["tune_best"] = best["name"] if best else None
+    write_record(console, "ptr-iteration-benchmark")
     if args.json:
         args.json.write_text(json.dumps(out, indent=2, default=_json_default))
 

@@ -15,14 +15,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from rich.console import Console
+from results import recording_console, write_record
 from rich.table import Table
 
-from gps_casadi.util.parallel import make_executor
 from gps_casadi.cli.solve import make_initializer
 from gps_casadi.scp.batch import solve_batch
-from gps_casadi.spec.settings import PTRSettings
 from gps_casadi.spec.problem import load_problem
+from gps_casadi.util.parallel import make_executor
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -42,7 +41,7 @@ def main() -> None:
     init = make_initializer(p, "straight-line")
     guesses = [init.guess(x) for x in X0]
     ex = make_executor(args.workers)
-    con = Console(width=140)
+    con = recording_console(140)
     table = Table(title=f"PTR from straight-line on {args.set} ({len(X0)} states), w_nu = {args.w_nu:g}, paper stop")
     for c in ("w_tr", "converged", "iter mean", "iter median", "iter std", "final mass mean", "ms / iteration", "wall [s]"):
         table.add_column(c, justify="right")
@@ -90,6 +89,7 @@ def main() -> None:
                                  "gap_max": float(gap.max()), "optimal_iter_mean": float(r.iterations[ok].mean())}
     finally:
         ex.close()
+    write_record(con, f"ptr-grid-{args.set}")
     if args.json:
         args.json.write_text(json.dumps(report, indent=2))
 
