@@ -2,7 +2,7 @@
 
     console = recording_console()          # a rich Console that keeps what it prints
     ...
-    write_record(console, "ptr-iteration-benchmark")   # docs/results/<today>-<name>.md
+    write_record(console, "ptr-iteration-benchmark")   # docs/results/<today>/<name>.md
 
 A record holds the exact command line, the git commit (and whether the tree was dirty), the
 library versions, compiler, CPU and core count, and the tool's output as printed. Figures in
@@ -61,7 +61,7 @@ def environment() -> dict[str, str]:
 
 
 def write_record(console: Console, name: str, note: str = "") -> Path:
-    """Write ``docs/results/<YYYY-MM-DD>-<name>.md`` from what ``console`` printed."""
+    """Write ``docs/results/<YYYY-MM-DD>/<name>.md`` from what ``console`` printed."""
     today = _dt.date.today().isoformat()
     commit = _git("rev-parse", "--short", "HEAD") or "unknown"
     dirty = " (with uncommitted changes)" if _git("status", "--porcelain", "--untracked-files=no") else ""
@@ -71,8 +71,8 @@ def write_record(console: Console, name: str, note: str = "") -> Path:
     if note:
         lines += ["", note]
     lines += ["", "```", console.export_text(clear=False).rstrip(), "```", ""]
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    path = RESULTS / f"{today}-{name}.md"
+    path = RESULTS / today / f"{name}.md"
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
     console.print(f"wrote {path.relative_to(REPO)}")
     return path
