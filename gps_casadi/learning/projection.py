@@ -17,7 +17,7 @@ non-convex one, again with the non-convex ones linearized at that point.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import clarabel
@@ -32,12 +32,27 @@ FEASIBLE_TOL = 1e-9  # residual below which an input is left as it is
 
 @dataclass
 class _Rows:
+    """One input-only constraint: affine data (linear, soc) or s(u) and its Jacobian (nonconvex)."""
+
     name: str
     kind: str
     nodes: frozenset[int]
-    G_u: np.ndarray | None = None
-    g_0: np.ndarray | None = None
+    G_u: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    g_0: np.ndarray = field(default_factory=lambda: np.zeros(0))
     fn: ca.Function | None = None  # nonconvex: u -> (s(u), ∂s/∂u)
+
+    def s_and_jacobian(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(s(u), ∂s/∂u) of a non-convex row at u (columns of U for several points)."""
+        if self.fn is None:
+            raise TypeError(f"constraint {self.name!r} is {self.kind}, not nonconvex")
+        s, J = self.fn(U)
+        return np.asarray(s, float), np.asarray(J, float)
+
+    def s_rows(self, V: np.ndarray) -> np.ndarray:
+        """s(v) for every row v of V, (n_s, n): one mapped call."""
+        if self.fn is None:
+            raise TypeError(f"constraint {self.name!r} is {self.kind}, not nonconvex")
+        return np.asarray(self.fn.map(len(V))(V.T)[0]).reshape(-1, len(V))
 
 
 class InputProjection:
@@ -76,7 +91,7 @@ class InputProjection:
                 E = V @ r.G_u.T + r.g_0
                 worst = np.maximum(worst, np.linalg.norm(E[:, 1:], axis=1) - E[:, 0])
             else:
-                S = np.asarray(r.fn.map(len(V))(V.T)[0]).reshape(-1, len(V))
+                S = r.s_rows(V)
                 worst = np.maximum(worst, np.max(S, axis=0))
         return worst
 
@@ -107,7 +122,7 @@ class InputProjection:
         return u
 
     def _nonconvex_residual(self, k: int, u: np.ndarray) -> float:
-        vals = [float(np.max(np.asarray(r.fn(u)[0]))) for r in self.rows if r.kind == "nonconvex" and k in r.nodes]
+        vals = [float(np.max(r.s_and_jacobian(u)[0])) for r in self.rows if r.kind == "nonconvex" and k in r.nodes]
         return max(vals, default=-np.inf)
 
     def _solve(self, k: int, v: np.ndarray, lin_at: np.ndarray | None) -> np.ndarray:
@@ -123,7 +138,7 @@ class InputProjection:
             elif r.kind == "soc":           # s = g_0 + G_u u ∈ SOC
                 socs.append((-r.G_u, r.g_0))
             elif lin_at is not None:        # s(ū) + J (u − ū) ≤ 0  ⇒  s = J ū − s(ū) − J u ≥ 0
-                s_v, J = (np.asarray(a, float) for a in r.fn(lin_at))
+                s_v, J = r.s_and_jacobian(lin_at)
                 J = J.reshape(-1, nu)
                 if np.all(np.isfinite(J)):  # undefined at ū (e.g. ‖T‖ at T = 0): convex rows only
                     A_lin.append(J)

@@ -133,7 +133,7 @@ def number_map(x: Any) -> tuple[tuple[str, float], ...]:
     return tuple(sorted((str(k), v) for k, v in x.items()))
 
 
-def expression_source(x: Any) -> str | list | None:
+def expression_source(x: Any) -> str | list | int | float | None:
     """An expression in the expression language (parsed against the model later)."""
     if x is not None and not isinstance(x, (str, list, int, float)):
         raise Bad(f"must be an expression (a string or a list), got {x!r}")
@@ -219,7 +219,7 @@ class PTRSettings:
     max_iterations: int = setting(50, integer(1), "iteration limit of the paper's rule")
     stop: str = setting("paper", choice("paper", "optimal"), "paper | optimal (continue to the optimum)")
     optimal: OptimalStop = section(OptimalStop, "the optimal stop (after the paper's rule holds)")
-    guess_input: str | list | None = setting(None, expression_source,
+    guess_input: str | list | int | float | None = setting(None, expression_source,
                                              "input guess u(x) at every node of an interpolated state guess")
     nu_scale: float = setting(1.0, positive, "ν = nu_scale (ν⁺ − ν⁻): scaling of the virtual control")
     clarabel: tuple[tuple[str, Any], ...] = setting((), clarabel_overrides, "Clarabel settings by name")

@@ -27,9 +27,15 @@ def atomic_write(path: str | Path, write: Callable[[str], None], suffix: str = "
 
 def atomic_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     """``numpy.savez`` written atomically (the temporary name keeps the .npz suffix)."""
-    return atomic_write(path, lambda tmp: np.savez(tmp, **arrays), suffix=".npz")
+    def write(tmp: str) -> None:
+        np.savez(tmp, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as bool
+
+    return atomic_write(path, write, suffix=".npz")
 
 
 def atomic_text(path: str | Path, text: str) -> Path:
     """A text file written atomically (UTF-8)."""
-    return atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
+    def write(tmp: str) -> None:
+        Path(tmp).write_text(text, encoding="utf-8")
+
+    return atomic_write(path, write)
