@@ -1,6 +1,7 @@
 """End to end through the CLI on the quick problem: solve, run, rollout, solve --init RUN_DIR."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import shutil
@@ -18,6 +19,13 @@ from gps_casadi.formats.trajectories import load_trajectories
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
+
+
+def golden_tool():
+    spec = importlib.util.spec_from_file_location("golden_tool", REPO / "tools" / "golden.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def test_solve_writes_the_npz_format(tmp_path, capsys):
@@ -45,22 +53,40 @@ def test_solve_reads_a_csv_with_euler_columns(tmp_path):
     np.testing.assert_allclose(d["X"][:, 0], p.sets["test"].states[:2], atol=1e-12)
 
 
+TINY = REPO / "tests" / "data" / "rocket_tiny.yaml"
+
+
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    """A GPS run of a copy of the quick problem (2 short iterations) in its own tree:
+    """A GPS run of ``tests/data/rocket_tiny.yaml`` (2 short iterations) in its own tree:
     ``tree/problems/tiny.yaml`` naming ``../models/rocket6dof.yaml``, as in the repository."""
     tree = tmp_path_factory.mktemp("tree")
     (tree / "problems").mkdir()
     (tree / "models").mkdir()
     shutil.copy(REPO / "models" / "rocket6dof.yaml", tree / "models" / "rocket6dof.yaml")
-    data = yaml.safe_load(QUICK.read_text())
-    data["gps"].update(max_iterations=2, min_iterations=2)
-    data["gps"]["train"]["steps"] = 300
     problem = tree / "problems" / "tiny.yaml"
-    problem.write_text(yaml.safe_dump(data, sort_keys=False))
+    problem.write_text(TINY.read_text().replace("model: ../../models/", "model: ../models/"))
     run = tree / "run"
     assert main(["--quiet", "run", str(problem), "--out", str(run), "--workers", "1"]) == 0
     return problem, run
+
+
+def test_tiny_gps_policy_is_golden(tiny_run):
+    """The trained weights equal tests/golden/tiny_gps_policy.npz (made by `python tools/golden.py`):
+    bitwise in the recorded environment, else to 1e-6 (600 Adam steps amplify last-bit
+    differences of another BLAS or CPU)."""
+    _, run = tiny_run
+    state = torch.load(run / "policy.pt", weights_only=True)["state_dict"]
+    recorded = json.loads((REPO / "tests" / "golden" / "gps_environment.json").read_text())
+    same_env = golden_tool().gps_environment() == recorded
+    with np.load(REPO / "tests" / "golden" / "tiny_gps_policy.npz") as ref:
+        assert set(ref.files) == set(state)
+        for k in ref.files:
+            got = state[k].numpy()
+            if same_env:
+                assert np.array_equal(got, ref[k]), k
+            else:
+                np.testing.assert_allclose(got, ref[k], rtol=0, atol=1e-6, err_msg=k)
 
 
 def test_run_rollout_and_policy_init(tiny_run, tmp_path):

@@ -1,6 +1,7 @@
 """Regenerate the golden PTR iterates of ``tests/test_golden.py`` (on purpose only).
 
     python tools/golden.py            # writes tests/golden/quick_iterates.npz and environment.json
+    python tools/golden.py --gps      # also tests/golden/tiny_gps_policy.npz and gps_environment.json
 
 Ten fixed initial states of ``problems/rocket_quick.yaml`` (its 8 training corners and the first
 2 test states, written to ``tests/golden/states.csv``) are solved by PTR from straight-line, with
@@ -8,6 +9,9 @@ the paper's stop and with the optimal stop, through the CLI (``gps-casadi solve`
 The result files record (X, U, iterations, paper-rule iterations, status, cost) and the
 environment they were made in: library versions, compiler, CPU. The test compares at 1e-12, and
 bitwise when its environment equals the recorded one.
+
+With ``--gps`` it also trains ``tests/data/rocket_tiny.yaml`` (2 GPS iterations of 300 Adam
+steps, one worker) and records the policy's weights, compared by ``tests/test_cli_pipeline.py``.
 
 Going through the CLI keeps the golden run independent of the package's internal layout: the
 same command produced the iterates before and after a restructuring.
@@ -52,6 +56,27 @@ def environment() -> dict[str, str]:
             "system": platform.system()}
 
 
+def gps_environment() -> dict[str, str]:
+    """The environment of the GPS golden file: the PTR one and torch's version."""
+    import torch
+
+    return {**environment(), "torch": torch.__version__}
+
+
+def train_tiny(out_dir: Path) -> dict[str, np.ndarray]:
+    """The policy weights of a `run` of tests/data/rocket_tiny.yaml."""
+    import torch
+
+    from gps_casadi.cli.main import main
+
+    run = out_dir / "tiny_run"
+    if main(["--quiet", "run", str(REPO / "tests" / "data" / "rocket_tiny.yaml"), "--out", str(run),
+             "--workers", "1"]) != 0:
+        raise SystemExit("gps-casadi run tests/data/rocket_tiny.yaml failed")
+    state = torch.load(run / "policy.pt", weights_only=True)["state_dict"]
+    return {k: v.numpy() for k, v in state.items()}
+
+
 def golden_states() -> Path:
     """Write (once) the CSV of the ten fixed states and return its path."""
     from gps_casadi.spec.problem import load_problem
@@ -85,9 +110,14 @@ def solve_all(out_dir: Path) -> dict[str, dict[str, np.ndarray]]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.parse_args(argv)
+    ap.add_argument("--gps", action="store_true", help="also regenerate the tiny GPS policy")
+    args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         res = solve_all(Path(tmp))
+        if args.gps:
+            np.savez_compressed(GOLDEN / "tiny_gps_policy.npz", **train_tiny(Path(tmp)))
+            (GOLDEN / "gps_environment.json").write_text(json.dumps(gps_environment(), indent=2) + "\n")
+            print(f"wrote {GOLDEN / 'tiny_gps_policy.npz'} and gps_environment.json")
     arrays = {f"{stop}_{k}": v for stop, r in res.items() for k, v in r.items()}
     np.savez_compressed(GOLDEN / "quick_iterates.npz", **arrays)
     (GOLDEN / "environment.json").write_text(json.dumps(environment(), indent=2) + "\n")
