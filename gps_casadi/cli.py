@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import cli_solve
 
     cli_solve.register(sub)
+    from . import cli_export
+
+    cli_export.register(sub)
     return p
 
 

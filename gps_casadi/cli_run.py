@@ -110,7 +110,12 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     problem = load_problem(cfg["problem"])
     policy, _ = load_policy(run / "policy.pt")
     X0 = read_states_csv(args.states, problem.model)
-    X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
+    if args.integrator == "rk4":  # the compiled RK4 map that `solve --init RUN_DIR` starts from
+        from .policy import PolicyInitializer, rollout
+        init = PolicyInitializer.from_run(problem, run)
+        X, U = rollout(init.policy, problem, init.disc, X0, init.projection)
+    else:
+        X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
     save_trajectories(args.out, problem, X, U)
     m = rollout_metrics(problem, X, U)
     out.print_json(json.dumps(m)) if args.json else out.print(
@@ -132,4 +137,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     ro.add_argument("--states", type=Path, required=True)
     ro.add_argument("--out", type=Path, required=True)
     ro.add_argument("--json", action="store_true")
+    ro.add_argument("--integrator", choices=("dop853", "rk4"), default="dop853",
+                    help="dop853: solve_ivp (default); rk4: the compiled RK4 map of `solve --init`")
     ro.set_defaults(fn=_cmd_rollout)

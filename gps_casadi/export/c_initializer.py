@@ -1,0 +1,298 @@
+"""``gps-casadi export-c``: a trained run's initial-guess generator as standalone C99.
+
+The export writes, into one directory,
+
+- ``PREFIX.h``/``PREFIX.c``: the network (weights and normalization as ``static const double``
+  printed with ``%.17g``, so every value is the exact double), the deployed input projection
+  (see :mod:`.projection_tables`), the rollout ``PREFIX_initial_guess`` and thin wrappers of the
+  discretizer entry points;
+- ``PREFIX_casadi.h``/``PREFIX_casadi.c``: CasADi's C for the RK4-ZOH step (the ``step1`` of
+  gps_casadi/discretize.py that ``PolicyInitializer`` rolls out through), the interval with its
+  Jacobians (``standalone_function``, what ``codegen`` writes) and the non-convex input rows;
+- ``example.c``, ``Makefile``, ``CMakeLists.txt``.
+
+CasADi's generated functions take caller-provided work arrays and keep no state; the export
+checks that the generated file has no mutable file-scope variable and no heap call, and marks
+the parameters it leaves unused so that ``-Wall -Wextra -Werror -pedantic`` holds.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import yaml
+
+from .. import __version__
+from ..discretize import rk4_step, standalone_function
+from ..errors import CompileError, InputError
+from ..policy import Policy, load_policy
+from .projection_tables import ProjectionTables, projection_tables
+
+_IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+
+
+@dataclass
+class ExportResult:
+    files: list[Path]
+    projection: ProjectionTables
+    prefix: str
+
+
+# ---------------------------------------------------------------------------------------------
+# the run directory
+# ---------------------------------------------------------------------------------------------
+
+def sha256_file(path: str | Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def load_run(run_dir: str | Path):
+    """(problem, policy, config) of a run directory; refuses a policy of other dimensions."""
+    from ..spec import load_problem
+
+    run = Path(run_dir)
+    cfg_path = run / "config.yaml"
+    if not cfg_path.is_file():
+        raise InputError(f"{run}: not a run directory (no config.yaml); create one with `gps-casadi run`")
+    cfg = yaml.safe_load(cfg_path.read_text())
+    problem = load_problem(cfg["problem"])
+    policy, _ = load_policy(run / "policy.pt")
+    m = problem.model
+    if policy.nx != m.nx or policy.nu != m.nu:
+        raise InputError(f"{run}/policy.pt: the policy maps {policy.nx} states to {policy.nu} inputs, but the problem "
+                         f"{cfg['problem']} has nx = {m.nx}, nu = {m.nu}; export-c needs the run's own problem")
+    return problem, policy, cfg
+
+
+def _hash_lines(run: Path, cfg: dict) -> dict[str, str]:
+    """sha256 of policy.pt, the problem file and the model file named in config.yaml (and a python module)."""
+    out = {"policy": sha256_file(run / "policy.pt"), "problem": sha256_file(cfg["problem"]),
+           "model": sha256_file(cfg["model"]), "extra": ""}
+    spec = yaml.safe_load(Path(cfg["model"]).read_text())
+    if isinstance(spec, dict) and "python" in spec:
+        module = Path(cfg["model"]).parent / str(spec["python"])
+        out["extra"] = f" *   python module  {module}\n *                  sha256 {sha256_file(module)}\n"
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# C text helpers
+# ---------------------------------------------------------------------------------------------
+
+def c_double(x: float) -> str:
+    """The exact double as a C literal (%.17g round-trips every finite double)."""
+    if not np.isfinite(x):
+        raise CompileError(f"export-c: non-finite constant {x!r} in the exported data")
+    s = format(float(x), ".17g")
+    return s if any(c in s for c in ".eEn") else s + ".0"
+
+
+def c_array(ctype: str, name: str, values, shape: tuple[int, ...]) -> str:
+    """``static const ctype name[d0][d1] = {...};`` (a size-0 dimension becomes 1, zero-filled)."""
+    arr = np.asarray(values, dtype=float if ctype == "double" else np.int64).reshape(shape)
+    dims = tuple(max(d, 1) for d in shape)
+    full = np.zeros(dims, dtype=arr.dtype)
+    full[tuple(slice(0, d) for d in shape)] = arr
+    fmt = c_double if ctype == "double" else (lambda v: str(int(v)))
+
+    def rec(a: np.ndarray) -> str:
+        if a.ndim == 1:
+            return "{" + ", ".join(fmt(v) for v in a) + "}"
+        return "{" + ",\n  ".join(rec(b) for b in a) + "}"
+
+    return f"static const {ctype} {name}{''.join(f'[{d}]' for d in dims)} = {rec(full)};\n"
+
+
+def _template(name: str) -> str:
+    return resources.files("gps_casadi.export").joinpath("templates", name).read_text()
+
+
+def _fill(text: str, prefix: str, **values: str) -> str:
+    text = text.replace("@PU@", prefix.upper()).replace("@P@", prefix)
+    for k, v in values.items():
+        text = text.replace(f"@{k}@", v)
+    left = re.findall(r"@[A-Z_]+@", text)
+    if left:
+        raise CompileError(f"export-c: unfilled template fields {sorted(set(left))}")
+    return text
+
+
+# ---------------------------------------------------------------------------------------------
+# the parts
+# ---------------------------------------------------------------------------------------------
+
+_FUNC_DEF = re.compile(r"^(?:CASADI_SYMBOL_EXPORT\s+)?(?:static\s+)?[A-Za-z_][\w\s\*]*?\b(\w+)\(([^)]*)\)\s*\{\s*$")
+
+
+def _mark_unused_parameters(source: str) -> str:
+    """Add ``(void)p;`` for every parameter of every function definition (CasADi leaves some unused)."""
+    out = []
+    for line in source.splitlines():
+        out.append(line)
+        m = _FUNC_DEF.match(line)
+        if m and m.group(2).strip() not in ("", "void"):
+            names = [re.findall(r"\w+", p)[-1] for p in m.group(2).split(",")]
+            out.append("  " + " ".join(f"(void){n};" for n in names))
+    return "\n".join(out) + "\n"
+
+
+def check_stateless(source: str, name: str) -> None:
+    """Refuse generated C with a mutable file-scope variable or a heap call."""
+    for i, line in enumerate(source.splitlines(), 1):
+        if re.search(r"\b(malloc|calloc|realloc|free)\s*\(", line):
+            raise CompileError(f"{name}:{i}: heap call in CasADi's generated code: {line.strip()}")
+        if re.match(r"^(static\s+)?(?!const\b)(?!static\b)[A-Za-z_][\w\s\*]*\b\w+(\[[^\]]*\])*\s*(=[^=].*)?;\s*$", line) \
+                and "(" not in line and not line.startswith(("typedef", "extern", "#", "struct")):
+            raise CompileError(f"{name}:{i}: mutable file-scope variable in CasADi's generated code: {line.strip()}")
+
+
+def _casadi_functions(problem, prefix: str, tables: ProjectionTables) -> list[ca.Function]:
+    """The step (as PolicyInitializer's), the interval with A, B (as codegen's), the non-convex rows."""
+    m = problem.model
+    dt = problem.t_f / (problem.K - 1)
+    step = ca.Function(f"{prefix}_step_cs", [m.t, m.x, m.u], [rk4_step(m.f_function(), m.t, m.x, m.u, dt, problem.substeps)],
+                       ["t0", "x", "u"], ["x_next"], {"cse": True})
+    disc = standalone_function(m, problem.t_f, problem.K, problem.substeps)
+    t, x, u = (ca.MX.sym(n, disc.size1_in(i)) for i, n in enumerate(("t0", "x", "u")))
+    disc = ca.Function(f"{prefix}_discretize_cs", [t, x, u], disc.call([t, x, u]), ["t0", "x", "u"], ["x_next", "A", "B"])
+    fns = [step, disc]
+    if tables.nonconvex is not None and tables.mode != 0:
+        nc = tables.nonconvex
+        us = ca.SX.sym("u", nc.size1_in(0))
+        fns.append(ca.Function(f"{prefix}_nonconvex_cs", [us], nc.call([us]), ["u"], ["s", "J"], {"cse": True}))
+    return fns
+
+
+def _write_casadi(fns: list[ca.Function], out: Path, prefix: str) -> tuple[Path, Path]:
+    name = f"{prefix}_casadi"
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double",
+                                         "casadi_int": "long long int"})
+    for f in fns:
+        gen.add(f)
+    gen.generate(str(out) + os.sep)
+    src = out / f"{name}.c"
+    text = _mark_unused_parameters(src.read_text())
+    check_stateless(text, src.name)
+    src.write_text(text)
+    return src, out / f"{name}.h"
+
+
+def _work_defines(fns: list[ca.Function], prefix: str) -> str:
+    tags = {"step_cs": "STEP", "discretize_cs": "DISC", "nonconvex_cs": "NC"}
+    lines = []
+    for f in fns:
+        tag = tags[f.name()[len(prefix) + 1:]]
+        for what, val in (("ARG", f.sz_arg()), ("RES", f.sz_res()), ("IW", f.sz_iw()), ("W", f.sz_w())):
+            lines.append(f"#define {prefix}_{tag}_SZ_{what} {int(val)}")
+    return "\n".join(lines)
+
+
+def _network_parts(policy: Policy, prefix: str) -> tuple[str, str, int]:
+    """(data, layer calls, width) of u = σ_u · MLP((x − μ_x) / σ_x) + μ_u."""
+    sd = {k: v.detach().double().numpy() for k, v in policy.state_dict().items()}
+    data = [c_array("double", f"{prefix}_{n}", sd[n], sd[n].shape) for n in ("x_mean", "x_std", "u_mean", "u_std")]
+    linears = [mod for mod in policy.net if isinstance(mod, torch_linear())]
+    act = {"relu": 1, "tanh": 2}[policy.activation]
+    calls, bufs = [], ("a", "b")
+    width = max([policy.nx, policy.nu] + list(policy.hidden))
+    for i, lin in enumerate(linears):
+        W = lin.weight.detach().double().numpy()
+        b = lin.bias.detach().double().numpy()
+        data.append(c_array("double", f"{prefix}_W{i}", W, W.shape))
+        data.append(c_array("double", f"{prefix}_b{i}", b, b.shape))
+        src, dst = bufs[i % 2], bufs[(i + 1) % 2]
+        a = act if i < len(linears) - 1 else 0
+        calls.append(f"  {prefix}_layer({W.shape[0]}, {W.shape[1]}, &{prefix}_W{i}[0][0], {prefix}_b{i}, {src}, {dst}, {a});")
+    if len(linears) % 2 == 1:  # the output is in b: the template reads a
+        calls.append(f"  for (j = 0; j < {policy.nu}; ++j) a[j] = b[j];")
+    return "".join(data), "\n".join(calls), width
+
+
+def torch_linear():
+    from torch import nn
+
+    return nn.Linear
+
+
+def _projection_data(t: ProjectionTables, prefix: str, nu: int, K: int) -> str:
+    P = prefix
+    n_con = len(t.names)
+    if t.mode == 0:  # no table is read: emitting them would leave unused statics
+        return "".join(f"#define {P}_{n} 0\n" for n in ("N_CON", "N_LIN", "N_SOC", "SOC_ROWS", "N_NC", "NC_ROWS"))
+    defs = [f"#define {P}_N_CON {n_con}", f"#define {P}_N_LIN {len(t.lin_g)}", f"#define {P}_N_SOC {len(t.soc_dim)}",
+            f"#define {P}_SOC_ROWS {len(t.soc_g)}", f"#define {P}_N_NC {len(t.nc_con)}",
+            f"#define {P}_NC_ROWS {sum(t.nc_count)}"]
+    parts = ["\n".join(defs) + "\n", f"/* input-only constraints, as in gps_casadi/projection.py: {', '.join(t.names) or 'none'} */\n",
+             c_array("unsigned char", f"{P}_con_nodes", t.nodes, (n_con, K)),
+             c_array("double", f"{P}_lin_G", t.lin_G, (len(t.lin_g), nu)),
+             c_array("double", f"{P}_lin_g", t.lin_g, (len(t.lin_g),)),
+             c_array("int", f"{P}_lin_con", t.lin_con, (len(t.lin_con),)),
+             c_array("int", f"{P}_soc_dim", t.soc_dim, (len(t.soc_dim),)),
+             c_array("int", f"{P}_soc_off", t.soc_off, (len(t.soc_off),)),
+             c_array("int", f"{P}_soc_con", t.soc_con, (len(t.soc_con),)),
+             c_array("double", f"{P}_soc_G", t.soc_G, (len(t.soc_g), nu)),
+             c_array("double", f"{P}_soc_g", t.soc_g, (len(t.soc_g),)),
+             c_array("int", f"{P}_nc_con", t.nc_con, (len(t.nc_con),)),
+             c_array("int", f"{P}_nc_first", t.nc_first, (len(t.nc_first),)),
+             c_array("int", f"{P}_nc_count", t.nc_count, (len(t.nc_count),))]
+    if t.mode == 1:
+        parts += ["/* closed form: role 1 ball (radius), 2 cone (unit axis, tan of the half-angle), 3 shell (R_min) */\n",
+                  c_array("int", f"{P}_cf_role", [r.role for r in t.roles], (n_con,)),
+                  c_array("double", f"{P}_cf_radius", [r.radius for r in t.roles], (n_con,)),
+                  c_array("double", f"{P}_cf_axis", [r.axis if r.axis is not None else np.zeros(nu) for r in t.roles], (n_con, nu)),
+                  c_array("double", f"{P}_cf_tan", [r.tan for r in t.roles], (n_con,))]
+    return "".join(parts)
+
+
+def _names_block(names: list[str], groups) -> str:
+    lines = []
+    for g in groups:
+        for j, n in enumerate(g.names):
+            lines.append(f" *   {g.start + j:3d}  {n:<10s} [{g.unit}]")
+    return "\n".join(lines) + "\n"
+
+
+def export_c(run_dir: str | Path, out: str | Path, prefix: str = "gps_init", force_general: bool = False) -> ExportResult:
+    """Write the standalone C of a run's initializer into ``out`` (see the module docstring)."""
+    if not _IDENT.match(prefix):
+        raise InputError(f"--name {prefix!r}: must be a C identifier ([A-Za-z_][A-Za-z0-9_]*)")
+    run = Path(run_dir)
+    problem, policy, cfg = load_run(run)
+    m, K = problem.model, problem.K
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    tables = projection_tables(m, K, bool(problem.gps["network"]["project_inputs"]), force_general)
+    fns = _casadi_functions(problem, prefix, tables)
+    csrc, chdr = _write_casadi(fns, out, prefix)
+    net_data, layers, width = _network_parts(policy, prefix)
+    proj_data = _projection_data(tables, prefix, m.nu, K)
+    stack_kb = (8 * (max(f.sz_w() for f in fns) + 4 * K * (m.nx + m.nu)) +
+                8 * (len(tables.lin_g) + len(tables.soc_g) + sum(tables.nc_count) + 1) ** 2 * 3) // 1024 + 1
+    body = _fill(_template("initializer.c"), prefix, STACK_KB=str(stack_kb), WORK_DEFINES=_work_defines(fns, prefix) + f"\n#define {prefix}_WIDTH {width}",
+                 DATA=net_data + proj_data, LAYERS=layers, PROJECTION=_fill(_template("projection.c"), prefix))
+    hashes = _hash_lines(run, cfg)
+    dt = problem.t_f / (K - 1)
+    header = _fill(_template("header.h"), prefix, VERSION=__version__, CASADI=ca.__version__, RUN=str(run.resolve()),
+                   H_POLICY=hashes["policy"], PROBLEM=str(cfg["problem"]), H_PROBLEM=hashes["problem"],
+                   MODEL=str(cfg["model"]), H_MODEL=hashes["model"], H_EXTRA=hashes["extra"], MODEL_NAME=m.name,
+                   T_F=f"{problem.t_f:g}", K=str(K), SUBSTEPS=str(problem.substeps), NX=str(m.nx), NU=str(m.nu),
+                   STATES=_names_block(m.state_names, m.states), INPUTS=_names_block(m.input_names, m.inputs),
+                   PROJ_DOC=tables.description, T_F_EXACT=c_double(problem.t_f), DT_EXACT=c_double(dt),
+                   PROJ_CODE=str(tables.mode))
+    files = {f"{prefix}.h": header, f"{prefix}.c": body,
+             "example.c": _fill(_template("example.c"), prefix),
+             "Makefile": _fill(_template("Makefile"), prefix),
+             "CMakeLists.txt": _fill(_template("CMakeLists.txt"), prefix)}
+    for name, text in files.items():
+        (out / name).write_text(text)
+    return ExportResult([out / n for n in files] + [csrc, chdr], tables, prefix)
