@@ -1,0 +1,356 @@
+"""``gps-casadi export-c``: the exported C builds strictly and reproduces the Python initializer.
+
+The Python reference rollout (``rollout --integrator rk4``, PolicyInitializer) projects with
+Clarabel at tolerance 1e-10, which on the thrust ball leaves errors up to ~1e-5 in u (measured
+in docs/export-c.md); the C projection is exact. The 1e-9 comparisons therefore use the same
+Python rollout (``gps_casadi.policy.rollout``, compiled RK4 map, torch network) with the exact
+projection of the test (``_exact_rocket_projection``, numpy), and the Clarabel-projected one is
+checked against the C to its own accuracy.
+"""
+from __future__ import annotations
+
+import ctypes
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from gps_casadi.cli import main
+from gps_casadi.discretize import load_discretizer
+from gps_casadi.export import export_c
+from gps_casadi.policy import Policy, PolicyInitializer, rollout, save_policy
+from gps_casadi.projection import FEASIBLE_TOL, InputProjection
+from gps_casadi.ptr import PTRSettings, solve_ptr
+from gps_casadi.socp import Subproblem
+from gps_casadi.spec import load_problem
+from gps_casadi.states import write_states_csv
+from gps_casadi.trajectories import load_trajectories
+
+REPO = Path(__file__).resolve().parents[1]
+STRICT = ["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
+DP = ctypes.POINTER(ctypes.c_double)
+
+pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C compiler")
+
+
+# ---------------------------------------------------------------------------------------------
+# fixtures: a short run of the quick problem, its export, compiled
+# ---------------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory) -> Path:
+    """One GPS iteration of rocket_quick (1500 fit steps, 2 test states): ~10 s."""
+    d = tmp_path_factory.mktemp("export_run")
+    spec = yaml.safe_load((REPO / "problems" / "rocket_quick.yaml").read_text())
+    spec["model"] = str(REPO / "models" / "rocket6dof.yaml")
+    spec["gps"].update(max_iterations=1, min_iterations=1)
+    spec["initial_states"]["test"]["count"] = 2
+    (d / "tiny.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
+    assert main(["--quiet", "run", str(d / "tiny.yaml"), "--out", str(d / "run"), "--workers", "1"]) == 0
+    return d / "run"
+
+
+def _build(out: Path, prefix: str) -> tuple[Path, ctypes.CDLL]:
+    """The example with the exact strict command, and a shared library for ctypes."""
+    srcs = [f"{prefix}.c", f"{prefix}_casadi.c"]
+    r = subprocess.run(STRICT + ["-O2", "-o", "example", "example.c"] + srcs + ["-lm"], cwd=out,
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and not r.stderr, r.stderr
+    r = subprocess.run(STRICT + ["-O2", "-fPIC", "-shared", "-o", f"lib{prefix}.so"] + srcs + ["-lm"], cwd=out,
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and not r.stderr, r.stderr
+    return out / "example", ctypes.CDLL(str(out / f"lib{prefix}.so"))
+
+
+@pytest.fixture(scope="module")
+def exported(run_dir, tmp_path_factory):
+    out = tmp_path_factory.mktemp("export_c") / "c"
+    assert main(["export-c", str(run_dir), "--out", str(out), "--name", "rkt"]) == 0
+    exe, lib = _build(out, "rkt")
+    return out, exe, lib
+
+
+@pytest.fixture(scope="module")
+def problem(run_dir):
+    return load_problem(yaml.safe_load((run_dir / "config.yaml").read_text())["problem"])
+
+
+def _c_rollouts(exe: Path, X0: np.ndarray, K: int, nx: int, nu: int = 3) -> tuple[list[int], np.ndarray, np.ndarray]:
+    """Run the example program on the rows of X0: (status codes, X, U) (NaN where it failed)."""
+    text = "\n".join(" ".join(repr(float(v)) for v in x) for x in X0) + "\n"
+    lines = subprocess.run([str(exe)], input=text, capture_output=True, text=True, check=True).stdout.splitlines()
+    codes, Xs, Us, i = [], [], [], 0
+    for _ in X0:
+        codes.append(int(lines[i].split()[1]))
+        i += 1
+        if codes[-1] == 0:
+            rows = np.array([[float(t) for t in lines[i + k].split()] for k in range(K)])
+            i += K
+        else:
+            rows = np.full((K, nx + nu), np.nan)
+        Xs.append(rows[:, :nx])
+        Us.append(rows[:, nx:])
+    return codes, np.array(Xs), np.array(Us)
+
+
+def _exact_rocket_projection(problem):
+    """Exact Proj onto {T_min ≤ ‖T‖ ≤ T_max, ‖T_xy‖ ≤ tan δ T_z} in Python's sequence (numpy)."""
+    p = problem.model.params
+    T_min, T_max, tau = float(p["T_min"]), float(p["T_max"]), float(np.tan(p["delta_max"]))
+    python = InputProjection(problem.model, problem.K)
+
+    def project(v: np.ndarray) -> np.ndarray:
+        t, r = v[2], np.hypot(v[0], v[1])
+        if r <= tau * t:
+            u = v.copy()
+        elif tau * r <= -t:  # polar cone: T_min along the nearest boundary ray (the C's documented rule)
+            ray = np.array([tau * v[0] / r, tau * v[1] / r, 1.0]) if r > 0 else np.array([0.0, 0.0, 1.0])
+            return T_min * ray / np.linalg.norm(ray)
+        else:
+            u = (t + tau * r) / (1 + tau**2) * np.array([tau * v[0] / r, tau * v[1] / r, 1.0])
+        n = np.linalg.norm(u)
+        if n > T_max:
+            u *= T_max / n
+        n = np.linalg.norm(u)
+        if T_min - n > FEASIBLE_TOL and n > 0:
+            u *= T_min / n
+        return u
+
+    def call(k: int, V: np.ndarray) -> np.ndarray:
+        V = np.atleast_2d(V)
+        out = V.copy()
+        for i in np.flatnonzero(python.residual(k, V) > FEASIBLE_TOL):
+            out[i] = project(V[i])
+        return out
+
+    return call
+
+
+def _states(problem, n: int = 20) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    base = np.concatenate([s.states for s in problem.sets.values()])
+    X0 = base[rng.integers(0, len(base), n)].copy()
+    X0[:, 1:7] += rng.normal(0.0, 0.1, (n, 6))
+    return X0
+
+
+# ---------------------------------------------------------------------------------------------
+# tests
+# ---------------------------------------------------------------------------------------------
+
+def test_export_writes_a_documented_strict_c99_package(exported, run_dir, problem):
+    out, _exe, _lib = exported
+    for f in ("rkt.h", "rkt.c", "rkt_casadi.c", "rkt_casadi.h", "example.c", "Makefile", "CMakeLists.txt"):
+        assert (out / f).is_file(), f
+    header = (out / "rkt.h").read_text()
+    import hashlib
+
+    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    for path in (run_dir / "policy.pt", Path(cfg["problem"]), Path(cfg["model"])):
+        assert hashlib.sha256(path.read_bytes()).hexdigest() in header
+    assert "#define rkt_NX 14" in header and "#define rkt_NU 3" in header and f"#define rkt_K {problem.K}" in header
+    assert "qw" in header and "[U_M*U_L/U_T^2]" in header and "#define rkt_PROJECTION 1" in header
+    code = (out / "rkt.c").read_text() + (out / "rkt_casadi.c").read_text()
+    assert "malloc" not in code and "free(" not in code
+    # the weights are the exact doubles
+    policy = Policy.from_file(torch.load(run_dir / "policy.pt", weights_only=True))
+    w = policy.net[0].weight.detach().numpy()
+    assert format(float(w[0, 0]), ".17g") in code and float(format(float(w[0, 0]), ".17g")) == w[0, 0]
+    # the Makefile builds with the same strict flags
+    r = subprocess.run(["make", "-s", "example"], cwd=out, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+
+
+def test_c_rollout_equals_python_rk4_rollout(exported, run_dir, problem, tmp_path):
+    out, exe, lib = exported
+    X0 = _states(problem)
+    codes, Xc, Uc = _c_rollouts(exe, X0, problem.K, problem.model.nx)
+    assert codes == [0] * len(X0)
+    init = PolicyInitializer.from_run(problem, run_dir)
+    # the same Python rollout with the exact projection: 1e-9
+    Xe, Ue = rollout(init.policy, problem, init.disc, X0, _exact_rocket_projection(problem))
+    assert np.abs(Xc - Xe).max() < 1e-9 and np.abs(Uc - Ue).max() < 1e-9
+    # the CLI's rollout (Clarabel projection, tolerance 1e-10) agrees to Clarabel's accuracy
+    csv = tmp_path / "x0.csv"
+    write_states_csv(csv, problem.model, X0)
+    assert main(["rollout", str(run_dir), "--states", str(csv), "--integrator", "rk4", "--out", str(tmp_path / "r.npz")]) == 0
+    r = load_trajectories(tmp_path / "r.npz", problem)
+    Xp, Up = rollout(init.policy, problem, init.disc, X0, init.projection)
+    np.testing.assert_array_equal(r["X"], Xp)          # the CLI's rk4 is PolicyInitializer's map
+    dU = np.abs(Uc - r["U"]).max(axis=(1, 2))
+    assert dU.max() < 1e-2, dU  # Clarabel's ~1e-5 errors, amplified by the closed loop of a 1-iteration policy
+    # node by node, along the CLI's own trajectories: the network agrees to 1e-12, and the C
+    # projection is feasible and never farther from the raw output than Clarabel's point (it is
+    # the exact projection; Clarabel's differs by up to ~1e-5 on the thrust ball)
+    u = np.zeros(3)
+    v = np.zeros(3)
+    for i in range(len(X0)):
+        for k in range(problem.K):
+            x = np.ascontiguousarray(r["X"][i, k])
+            lib.rkt_network(x.ctypes.data_as(DP), v.ctypes.data_as(DP))
+            np.testing.assert_allclose(v, init.policy(x[None])[0], rtol=0, atol=1e-12)
+            lib.rkt_project_input(k, v.ctypes.data_as(DP), u.ctypes.data_as(DP))
+            # (Clarabel's point may be infeasible by its tolerance 1e-10, so it may be that much closer)
+            assert np.linalg.norm(u - v) <= np.linalg.norm(r["U"][i, k] - v) + 1e-9
+            assert init.projection.residual(k, u)[0] <= 1e-12
+
+
+def test_ptr_from_the_c_guess_converges_as_from_the_python_guess(exported, problem, run_dir):
+    _out, exe, _lib = exported
+    X0 = problem.sets["test"].states[:2]
+    _codes, Xc, Uc = _c_rollouts(exe, X0, problem.K, problem.model.nx)
+    init = PolicyInitializer.from_run(problem, run_dir)
+    Xe, Ue = rollout(init.policy, problem, init.disc, X0, _exact_rocket_projection(problem))
+    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    sub = Subproblem(problem, disc.sym)
+    settings = PTRSettings.from_problem(problem.ptr)
+    rng = np.random.default_rng(2)
+    for i, x0 in enumerate(X0):
+        a = solve_ptr(problem, disc, sub, x0, Xc[i], Uc[i], settings)
+        b = solve_ptr(problem, disc, sub, x0, Xe[i], Ue[i], settings)
+        assert a.converged and b.converged and a.iterations == b.iterations
+        # PTR's own floor: the final iterate moved by a 1e-12 perturbation of the guess
+        Xn = Xe[i] + 1e-12 * rng.standard_normal(Xe[i].shape)
+        Xn[0] = x0
+        c = solve_ptr(problem, disc, sub, x0, Xn, Ue[i], settings)
+        floor = max(np.abs(c.X - b.X).max(), np.abs(c.U - b.U).max(), 1e-9)
+        print(f"state {i}: {a.iterations} iterations; C vs Python guess {np.abs(a.X - b.X).max():.1e} (X), "
+              f"{np.abs(a.U - b.U).max():.1e} (U); 1e-12 perturbation {floor:.1e}")
+        assert np.abs(a.X - b.X).max() <= 10 * floor and np.abs(a.U - b.U).max() <= 10 * floor
+
+
+def test_non_finite_x0_is_an_error_code(exported, problem):
+    _out, exe, lib = exported
+    X = np.zeros((problem.K, problem.model.nx))
+    U = np.zeros((problem.K, problem.model.nu))
+    x0 = problem.sets["test"].states[0].copy()
+    assert lib.rkt_initial_guess(x0.ctypes.data_as(DP), X.ctypes.data_as(DP), U.ctypes.data_as(DP)) == 0
+    for bad in (np.nan, np.inf, -np.inf):
+        x = x0.copy()
+        x[3] = bad
+        assert lib.rkt_initial_guess(x.ctypes.data_as(DP), X.ctypes.data_as(DP), U.ctypes.data_as(DP)) == 1
+    codes, _, _ = _c_rollouts(exe, np.array([x0, np.where(np.arange(len(x0)) == 2, np.nan, x0)]), problem.K,
+                              problem.model.nx)
+    assert codes == [0, 1]
+
+
+def test_policy_of_other_dimensions_is_refused(run_dir, tmp_path, capsys):
+    bad = tmp_path / "bad"
+    shutil.copytree(run_dir, bad, ignore=shutil.ignore_patterns("checkpoints"))
+    save_policy(Policy(13, 3, [4]), bad / "policy.pt")
+    assert main(["export-c", str(bad), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "13 states" in err and "nx = 14" in err
+    assert not (tmp_path / "c").exists()
+
+
+# ---------------------------------------------------------------------------------------------
+# other vehicles: a Python-module model, general linear/SOC rows, no input constraint
+# ---------------------------------------------------------------------------------------------
+
+MODULE = '''
+import casadi as ca
+
+def dynamics(t, x, u, p):
+    return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}
+
+def constraints(symbols):
+    a = symbols["a"]
+    return {CONSTRAINTS}
+'''
+ROCKETLIKE = '''{
+        "accel_max": {"kind": "soc", "norm": a, "bound": symbols["a_max"]},
+        "accel_min": {"kind": "nonconvex", "expr": symbols["a_min"] - ca.norm_2(a)},
+    }'''
+GENERAL = '''{
+        "box_x": {"kind": "linear", "expr": a[0] - 1.2},
+        "diag": {"kind": "linear", "expr": -a[0] - a[1] - 1.5},
+        "offset_ball": {"kind": "soc", "norm": a - ca.DM([0.3, -0.2]), "bound": 1.6},
+        "accel_min": {"kind": "nonconvex", "expr": symbols["a_min"] - ca.norm_2(a)},
+    }'''
+MODEL = """
+name: pointmass
+parameters:
+  drag: {value: 0.1, unit: 1/s}
+  a_max: {value: 2.0, unit: m/s^2}
+  a_min: {value: 0.2, unit: m/s^2}
+states:
+  p: {size: 2, names: [px, py], unit: m}
+  v: {size: 2, names: [vx, vy], unit: m/s}
+inputs:
+  a: {size: 2, names: [ax, ay], unit: m/s^2}
+python: pointmass.py
+"""
+PROBLEM = """
+model: pointmass.yaml
+horizon: {t_f: 4.0, K: 21, substeps: 3}
+boundary:
+  final: {px: 0.0, py: 0.0, vx: 0.0, vy: 0.0}
+cost:
+  running: "0.1 * (vx + vy)"
+ptr:
+  guess_input: "[0.5, 0.5]"
+gps:
+  network: {hidden: [16, 16], activation: tanh, project_inputs: true}
+initial_states:
+  train:
+    base: {px: 0.0, py: 0.0, vx: 0.0, vy: 0.0}
+    grid: {px: [1.0, 2.0], py: [-1.0]}
+"""
+
+
+def _pointmass_run(tmp_path: Path, constraints: str) -> Path:
+    """A run directory of the point mass (Python-module model) with an untrained, scaled policy."""
+    (tmp_path / "pointmass.py").write_text(MODULE.replace("{CONSTRAINTS}", constraints))
+    (tmp_path / "pointmass.yaml").write_text(MODEL)
+    (tmp_path / "problem.yaml").write_text(PROBLEM)
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text(yaml.safe_dump({"problem": str(tmp_path / "problem.yaml"),
+                                                     "model": str(tmp_path / "pointmass.yaml")}))
+    torch.manual_seed(0)
+    pol = Policy(4, 2, [16, 16], "tanh")
+    rng = np.random.default_rng(0)
+    pol.set_normalization(rng.normal(0, 1, (50, 4)), rng.normal(0, 1.5, (50, 2)))
+    save_policy(pol, run / "policy.pt")
+    return run
+
+
+@pytest.mark.parametrize("constraints, mode", [(ROCKETLIKE, 1), (GENERAL, 2), ("{}", 0)])
+def test_python_module_models_export_and_match(tmp_path, constraints, mode):
+    run = _pointmass_run(tmp_path, constraints)
+    out = tmp_path / "c"
+    res = export_c(run, out, "pm")
+    assert res.projection.mode == mode
+    assert "python module" in (out / "pm.h").read_text()
+    exe, lib = _build(out, "pm")
+    p = load_problem(tmp_path / "problem.yaml")
+    init = PolicyInitializer.from_run(p, run)
+    rng = np.random.default_rng(1)
+    X0 = rng.normal(0, 1.5, (20, 4))
+    codes, Xc, Uc = _c_rollouts(exe, X0, p.K, 4, 2)
+    assert codes == [0] * 20
+    Xp, Up = rollout(init.policy, p, init.disc, X0, init.projection)
+    # polytopes, balls, shells: both solvers are accurate here (no curved-and-tangent rows)
+    # mode 2 has a curved SOC row, where Clarabel's answer is only ~1e-6 accurate (docs/export-c.md)
+    tol = {0: 1e-12, 1: 1e-7, 2: 1e-3}[mode]
+    print(f"mode {mode}: max |dX| {np.abs(Xc - Xp).max():.1e}, max |dU| {np.abs(Uc - Up).max():.1e}")
+    assert np.abs(Xc - Xp).max() < tol and np.abs(Uc - Up).max() < tol
+    if mode == 2:
+        # the C interior-point QP against Clarabel on raw outputs, node by node
+        proj = init.projection
+        V = rng.normal(0, 2.5, (300, 2))
+        u = np.zeros(2)
+        worst = 0.0
+        for v in V:
+            v = np.ascontiguousarray(v)
+            lib.pm_project_input(3, v.ctypes.data_as(DP), u.ctypes.data_as(DP))
+            up = proj(3, v[None])[0]
+            worst = max(worst, float(np.abs(u - up).max()))
+            assert proj.residual(3, u)[0] <= 1e-9
+        print(f"C interior-point QP vs Clarabel on 300 raw outputs: max |du| {worst:.1e}")
+        assert worst < 1e-5
