@@ -1,0 +1,162 @@
+"""Benchmark of ``export-c``: one ``initial_guess`` call in C against the Python rollout.
+
+    python tools/bench_export_c.py [RUN_DIR] [--states N] [--repeat R] [--out FILE]
+
+Without RUN_DIR a short run of problems/rocket_quick.yaml (one GPS iteration) is trained into a
+temporary directory first. The export is compiled with ``cc -std=c99 -O2 -fPIC -shared`` and
+called through ctypes (the ~1 µs ctypes call overhead is included); the Python side is
+``PolicyInitializer.guess`` (torch network, Clarabel projection, compiled CasADi RK4 step) on the
+same states. Prints both per call and their ratio, the generated code size, and writes
+docs/results/<date>-export-c.md with the environment and the git commit.
+"""
+from __future__ import annotations
+
+import argparse
+import ctypes
+import datetime
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from gps_casadi.cli import main as cli_main  # noqa: E402
+from gps_casadi.export import export_c  # noqa: E402
+from gps_casadi.policy import PolicyInitializer  # noqa: E402
+from gps_casadi.spec import load_problem  # noqa: E402
+
+
+def _train(tmp: Path) -> Path:
+    spec = yaml.safe_load((REPO / "problems" / "rocket_quick.yaml").read_text())
+    spec["model"] = str(REPO / "models" / "rocket6dof.yaml")
+    spec["gps"].update(max_iterations=1, min_iterations=1)
+    spec["initial_states"]["test"]["count"] = 2
+    (tmp / "bench.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
+    assert cli_main(["--quiet", "run", str(tmp / "bench.yaml"), "--out", str(tmp / "run"), "--workers", "1"]) == 0
+    return tmp / "run"
+
+
+def _first_line(cmd: list[str]) -> str:
+    try:
+        return subprocess.run(cmd, capture_output=True, text=True).stdout.splitlines()[0].strip()
+    except (OSError, IndexError):
+        return "unknown"
+
+
+def _cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def bench(run: Path, n_states: int, repeat: int) -> dict:
+    cfg = yaml.safe_load((run / "config.yaml").read_text())
+    problem = load_problem(cfg["problem"])
+    out = Path(tempfile.mkdtemp(prefix="bench_export_c_"))
+    res = export_c(run, out, "bench")
+    subprocess.run(["cc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", "libbench.so", "bench.c", "bench_casadi.c", "-lm"],
+                   cwd=out, check=True)
+    lib = ctypes.CDLL(str(out / "libbench.so"))
+    dp = ctypes.POINTER(ctypes.c_double)
+    K, nx, nu = problem.K, problem.model.nx, problem.model.nu
+    rng = np.random.default_rng(0)
+    base = np.concatenate([s.states for s in problem.sets.values()])
+    X0 = base[rng.integers(0, len(base), n_states)].copy()
+    X = np.zeros((K, nx))
+    U = np.zeros((K, nu))
+    keep = [np.ascontiguousarray(x) for x in X0]  # the buffers must outlive the pointers
+    ptrs = [x.ctypes.data_as(dp) for x in keep]
+    Xp, Up = X.ctypes.data_as(dp), U.ctypes.data_as(dp)
+    c_best = np.inf
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        for p in ptrs:
+            if lib.bench_initial_guess(p, Xp, Up) != 0:
+                raise RuntimeError("initial_guess failed")
+        c_best = min(c_best, (time.perf_counter() - t0) / len(ptrs))
+    init = PolicyInitializer.from_run(problem, run)
+    init.guess(X0[0])  # warm
+    py_best = np.inf
+    for _ in range(max(1, repeat // 10)):
+        t0 = time.perf_counter()
+        for x0 in X0:
+            init.guess(x0)
+        py_best = min(py_best, (time.perf_counter() - t0) / len(X0))
+    files = [out / n for n in ("bench.c", "bench.h", "bench_casadi.c", "bench_casadi.h")]
+    size = {f.name: (f.stat().st_size, len(f.read_text().splitlines())) for f in files}
+    lib_size = (out / "libbench.so").stat().st_size
+    return {"c_us": c_best * 1e6, "py_us": py_best * 1e6, "size": size, "lib_bytes": lib_size,
+            "projection": res.projection.description, "K": K, "nx": nx, "nu": nu, "states": n_states,
+            "repeat": repeat, "run": str(run)}
+
+
+def report(r: dict) -> str:
+    commit = _first_line(["git", "-C", str(REPO), "rev-parse", "HEAD"])
+    dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain"], capture_output=True, text=True).stdout.strip()
+    import casadi
+    import clarabel
+    import torch
+
+    rows = "\n".join(f"| {n} | {b:,} | {lines:,} |" for n, (b, lines) in r["size"].items())
+    total_b = sum(b for b, _ in r["size"].values())
+    total_l = sum(lines for _, lines in r["size"].values())
+    return f"""# export-c benchmark, {datetime.date.today().isoformat()}
+
+`python tools/bench_export_c.py` — one `initial_guess` call (K = {r['K']}, nx = {r['nx']}, nu = {r['nu']}) over
+{r['states']} states, best of {r['repeat']} passes (C) and {max(1, r['repeat'] // 10)} (Python).
+
+| | per call | ratio |
+|---|---:|---:|
+| C (`-O2`, through ctypes) | {r['c_us']:.1f} µs | 1 |
+| Python `PolicyInitializer.guess` | {r['py_us']:.1f} µs | {r['py_us'] / r['c_us']:.0f}x |
+
+Projection in the export: {r['projection']}.
+
+Generated code:
+
+| file | bytes | lines |
+|---|---:|---:|
+{rows}
+| total | {total_b:,} | {total_l:,} |
+
+Shared library (`-O2`): {r['lib_bytes']:,} bytes.
+
+Environment: CPU {_cpu()} ({platform.machine()}, 2 cores shared with other jobs); compiler
+{_first_line(['cc', '--version'])}; Python {platform.python_version()}, numpy {np.__version__},
+torch {torch.__version__}, casadi {casadi.__version__}, clarabel {clarabel.__version__};
+git commit {commit}{' (with uncommitted changes)' if dirty else ''}.
+"""
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", nargs="?", type=Path)
+    ap.add_argument("--states", type=int, default=20)
+    ap.add_argument("--repeat", type=int, default=50)
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / f"{datetime.date.today().isoformat()}-export-c.md")
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        run = args.run_dir or _train(Path(tmp))
+        r = bench(run, args.states, args.repeat)
+    print(f"initial_guess: C {r['c_us']:.1f} us/call, Python {r['py_us']:.1f} us/call, ratio {r['py_us'] / r['c_us']:.0f}x")
+    for n, (b, lines) in r["size"].items():
+        print(f"  {n}: {b} bytes, {lines} lines")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(report(r))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
