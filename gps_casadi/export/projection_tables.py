@@ -67,9 +67,9 @@ class ProjectionTables:
         kinds = ", ".join(self.names)
         if self.mode == 1:
             return (f"closed form over [{kinds}]: u = P_ball(P_cone(v)), scaled to R_min when inside the "
-                    "minimum-norm shell (the exact solution of Python's projection sequence)")
+                    "minimum-norm shell (the exact solution of Python's projection sequence; docs/export-c.md)")
         return (f"interior-point QP (Mehrotra, Nesterov-Todd scaling) over [{kinds}], non-convex rows "
-                "linearized as in gps_casadi.projection.project_one")
+                "linearized as in gps_casadi.projection.project_one (docs/export-c.md)")
 
 
 def _orthonormal_columns(N: np.ndarray) -> bool:
