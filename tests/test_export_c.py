@@ -55,14 +55,13 @@ def run_dir(tmp_path_factory) -> Path:
 
 
 def _build(out: Path, prefix: str) -> tuple[Path, ctypes.CDLL]:
-    """The example with the exact strict command, and a shared library for ctypes."""
-    srcs = [f"{prefix}.c", f"{prefix}_casadi.c"]
-    r = subprocess.run(STRICT + ["-O2", "-o", "example", "example.c"] + srcs + ["-lm"], cwd=out,
-                       capture_output=True, text=True)
-    assert r.returncode == 0 and not r.stderr, r.stderr
-    r = subprocess.run(STRICT + ["-O2", "-fPIC", "-shared", "-o", f"lib{prefix}.so"] + srcs + ["-lm"], cwd=out,
-                       capture_output=True, text=True)
-    assert r.returncode == 0 and not r.stderr, r.stderr
+    """Compile with the exact strict command (once, -fPIC), link the example and a shared library."""
+    for src in (f"{prefix}.c", f"{prefix}_casadi.c", "example.c"):
+        r = subprocess.run(STRICT + ["-O2", "-fPIC", "-c", src], cwd=out, capture_output=True, text=True)
+        assert r.returncode == 0 and not r.stderr, r.stderr
+    objs = [f"{prefix}.o", f"{prefix}_casadi.o"]
+    subprocess.run(["cc", "-o", "example", "example.o"] + objs + ["-lm"], cwd=out, check=True)
+    subprocess.run(["cc", "-shared", "-o", f"lib{prefix}.so"] + objs + ["-lm"], cwd=out, check=True)
     return out / "example", ctypes.CDLL(str(out / f"lib{prefix}.so"))
 
 
@@ -163,6 +162,11 @@ def test_export_writes_a_documented_strict_c99_package(exported, run_dir, proble
     # the Makefile builds with the same strict flags
     r = subprocess.run(["make", "-s", "example"], cwd=out, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
+    if shutil.which("cmake"):
+        for cmd in (["cmake", "-S", ".", "-B", "build"], ["cmake", "--build", "build"]):
+            r = subprocess.run(cmd, cwd=out, capture_output=True, text=True)
+            assert r.returncode == 0, r.stdout + r.stderr
+        assert (out / "build" / "example").is_file()
 
 
 def test_c_rollout_equals_python_rk4_rollout(exported, run_dir, problem, tmp_path):
@@ -221,6 +225,26 @@ def test_ptr_from_the_c_guess_converges_as_from_the_python_guess(exported, probl
         print(f"state {i}: {a.iterations} iterations; C vs Python guess {np.abs(a.X - b.X).max():.1e} (X), "
               f"{np.abs(a.U - b.U).max():.1e} (U); 1e-12 perturbation {floor:.1e}")
         assert np.abs(a.X - b.X).max() <= 10 * floor and np.abs(a.U - b.U).max() <= 10 * floor
+
+
+def test_general_projection_path_equals_the_closed_form_on_the_rocket(exported, run_dir, tmp_path, problem):
+    """The C interior-point QP (+ polish) and the closed form: the same projection to ~1e-12."""
+    _out, _exe, closed = exported
+    res = export_c(run_dir, tmp_path / "gen", "gen", force_general=True)
+    assert res.projection.mode == 2
+    _gexe, general = _build(tmp_path / "gen", "gen")
+    tau = float(np.tan(problem.model.params["delta_max"]))
+    rng = np.random.default_rng(5)
+    u1, u2, worst, n = np.zeros(3), np.zeros(3), 0.0, 0
+    for _ in range(1000):
+        v = rng.normal(0.0, 3.0, 3) + [0.0, 0.0, 2.0]
+        if tau * np.hypot(v[0], v[1]) <= -v[2]:
+            continue  # the polar cone, where the two paths differ by design (docs/export-c.md)
+        closed.rkt_project_input(0, v.ctypes.data_as(DP), u1.ctypes.data_as(DP))
+        general.gen_project_input(0, v.ctypes.data_as(DP), u2.ctypes.data_as(DP))
+        worst = max(worst, float(np.abs(u1 - u2).max()))
+        n += 1
+    assert n > 800 and worst < 1e-10, worst
 
 
 def test_non_finite_x0_is_an_error_code(exported, problem):
@@ -351,6 +375,7 @@ def test_python_module_models_export_and_match(tmp_path, constraints, mode):
             lib.pm_project_input(3, v.ctypes.data_as(DP), u.ctypes.data_as(DP))
             up = proj(3, v[None])[0]
             worst = max(worst, float(np.abs(u - up).max()))
-            assert proj.residual(3, u)[0] <= 1e-9
+            assert proj.residual(3, u)[0] <= 1e-12
+            assert np.linalg.norm(u - v) <= np.linalg.norm(up - v) + 1e-9  # at least as close as Clarabel's
         print(f"C interior-point QP vs Clarabel on 300 raw outputs: max |du| {worst:.1e}")
         assert worst < 1e-5

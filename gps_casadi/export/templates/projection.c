@@ -326,6 +326,111 @@ static void @P@_newton(const @P@_qp *q, double L[@P@_NU][@P@_NU], double M[][@P@
   for (i = 0; i < m; ++i) dsl[i] = -rs[i] - @P@_dot(@P@_NU, q->G[i], du);
 }
 
+/* Solve the n × n system A x = b in place (Gaussian elimination, partial pivoting); 0 if singular. */
+static int @P@_gauss(int n, double A[][2 * @P@_NU], double *b) {
+  int i, j, c, p;
+  for (c = 0; c < n; ++c) {
+    p = c;
+    for (i = c + 1; i < n; ++i) if (fabs(A[i][c]) > fabs(A[p][c])) p = i;
+    if (!(fabs(A[p][c]) > 1e-300)) return 0;
+    if (p != c) {
+      double t;
+      for (j = 0; j < n; ++j) { t = A[c][j]; A[c][j] = A[p][j]; A[p][j] = t; }
+      t = b[c]; b[c] = b[p]; b[p] = t;
+    }
+    for (i = c + 1; i < n; ++i) {
+      double f = A[i][c] / A[c][c];
+      for (j = c; j < n; ++j) A[i][j] -= f * A[c][j];
+      b[i] -= f * b[c];
+    }
+  }
+  for (i = n - 1; i >= 0; --i) {
+    for (j = i + 1; j < n; ++j) b[i] -= A[i][j] * b[j];
+    b[i] /= A[i][i];
+  }
+  return 1;
+}
+
+/* Polish of the interior-point answer: Newton on the KKT system of the rows active there, as
+ * equalities c_j(u) = 0 (a linear row G_i u − h_i; a cone ‖s₁‖ − s₀ with s = h − G u, smooth
+ * away from the apex):  [I + Σ y_j ∇²c_j, ∇cᵀ; ∇c, 0] [Δu; y] = [v − u; −c].
+ * An interior-point method stops at a gap of ~1e-12 with u accurate to ~1e-6 along a curved
+ * active row (Clarabel too); the polish brings it to round-off. It is kept only if the result
+ * is feasible, its multipliers are ≥ 0 and it moved less than 1e-4; otherwise u is unchanged. */
+static void @P@_polish(const @P@_qp *q, const double v[@P@_NU], double u[@P@_NU]) {
+  int act[@P@_QP_M + 1], na = 0, i, j, l, b, o, it;
+  double w[@P@_NU], y[2 * @P@_NU];
+  for (i = 0; i < q->nl; ++i) {
+    double s = q->h[i] - @P@_dot(@P@_NU, q->G[i], u);
+    if (s <= 1e-7 * (1.0 + fabs(q->h[i]))) act[na++] = i;
+  }
+  for (b = 0, o = q->nl; b < q->nsoc; o += q->dim[b++]) {
+    double s0 = q->h[o] - @P@_dot(@P@_NU, q->G[o], u), n1 = 0.0;
+    for (i = 1; i < q->dim[b]; ++i) { double si = q->h[o + i] - @P@_dot(@P@_NU, q->G[o + i], u); n1 += si * si; }
+    n1 = sqrt(n1);
+    if (s0 - n1 > 1e-7 * (1.0 + s0)) continue;
+    if (n1 <= 1e-6 * (1.0 + s0)) return;            /* at the apex: not smooth, keep u */
+    act[na++] = -1 - b;                              /* cone b, first row o */
+  }
+  if (na == 0 || na > @P@_NU) return;
+  for (j = 0; j < @P@_NU; ++j) w[j] = u[j];
+  for (l = 0; l < na; ++l) y[l] = 0.0;
+  for (it = 0; it < 8; ++it) {
+    double K[2 * @P@_NU][2 * @P@_NU], r[2 * @P@_NU], cmax = 0.0;
+    int n = @P@_NU + na;
+    for (i = 0; i < n; ++i) for (j = 0; j < n; ++j) K[i][j] = (i == j && i < @P@_NU) ? 1.0 : 0.0;
+    for (j = 0; j < @P@_NU; ++j) r[j] = v[j] - w[j];
+    for (l = 0; l < na; ++l) {
+      double grad[@P@_NU], c;
+      if (act[l] >= 0) {
+        const double *g = q->G[act[l]];
+        c = @P@_dot(@P@_NU, g, w) - q->h[act[l]];
+        for (j = 0; j < @P@_NU; ++j) grad[j] = g[j];
+      } else {
+        int bb = -1 - act[l], d = q->dim[bb], oo = q->nl, rr, a2;
+        double s1[@P@_QP_M + 1], n1 = 0.0, s0;
+        for (a2 = 0; a2 < bb; ++a2) oo += q->dim[a2];
+        s0 = q->h[oo] - @P@_dot(@P@_NU, q->G[oo], w);
+        for (rr = 1; rr < d; ++rr) { s1[rr] = q->h[oo + rr] - @P@_dot(@P@_NU, q->G[oo + rr], w); n1 += s1[rr] * s1[rr]; }
+        n1 = sqrt(n1);
+        if (!(n1 > 0.0)) return;
+        c = n1 - s0;
+        /* ∇c = G₀ − G₁ᵀ ŝ₁ ;  ∇²c = G₁ᵀ (I − ŝ₁ŝ₁ᵀ) G₁ / ‖s₁‖ */
+        for (j = 0; j < @P@_NU; ++j) {
+          grad[j] = q->G[oo][j];
+          for (rr = 1; rr < d; ++rr) grad[j] -= q->G[oo + rr][j] * s1[rr] / n1;
+        }
+        for (i = 0; i < @P@_NU; ++i) for (j = 0; j < @P@_NU; ++j) {
+          double hij = 0.0, gi = 0.0, gj = 0.0;
+          for (rr = 1; rr < d; ++rr) {
+            hij += q->G[oo + rr][i] * q->G[oo + rr][j];
+            gi += q->G[oo + rr][i] * s1[rr] / n1;
+            gj += q->G[oo + rr][j] * s1[rr] / n1;
+          }
+          K[i][j] += y[l] * (hij - gi * gj) / n1;
+        }
+      }
+      for (j = 0; j < @P@_NU; ++j) { K[@P@_NU + l][j] = grad[j]; K[j][@P@_NU + l] = grad[j]; r[j] -= y[l] * grad[j]; }
+      r[@P@_NU + l] = -c;
+      if (fabs(c) > cmax) cmax = fabs(c);
+    }
+    if (!@P@_gauss(n, K, r)) return;
+    for (j = 0; j < @P@_NU; ++j) w[j] += r[j];
+    for (l = 0; l < na; ++l) y[l] += r[@P@_NU + l];
+    if (@P@_inf_norm(n, r) <= 1e-15 * (1.0 + @P@_inf_norm(@P@_NU, w)) && cmax <= 1e-14) break;
+  }
+  for (l = 0; l < na; ++l) if (!(y[l] >= -1e-9)) return;           /* wrong active set */
+  for (i = 0; i < @P@_NU; ++i) if (!(fabs(w[i] - u[i]) <= 1e-4)) return;
+  for (i = 0; i < q->nl; ++i)                                           /* still feasible */
+    if (@P@_dot(@P@_NU, q->G[i], w) - q->h[i] > 1e-12 * (1.0 + fabs(q->h[i]))) return;
+  for (b = 0, o = q->nl; b < q->nsoc; o += q->dim[b++]) {
+    double s0 = q->h[o] - @P@_dot(@P@_NU, q->G[o], w), n1 = 0.0;
+    for (i = 1; i < q->dim[b]; ++i) { double si = q->h[o + i] - @P@_dot(@P@_NU, q->G[o + i], w); n1 += si * si; }
+    if (sqrt(n1) - s0 > 1e-12 * (1.0 + fabs(s0))) return;
+  }
+  for (j = 0; j < @P@_NU; ++j) u[j] = w[j];
+}
+
 /* min ½‖u − v‖² over q; 1 if solved (u written), 0 otherwise (u untouched). */
 static int @P@_qp_solve(const @P@_qp *q, const double v[@P@_NU], double u_out[@P@_NU]) {
   double u[@P@_NU], s[@P@_QP_M + 1], z[@P@_QP_M + 1], best[@P@_NU], best_merit = HUGE_VAL;
@@ -407,6 +512,7 @@ static int @P@_qp_solve(const @P@_qp *q, const double v[@P@_NU], double u_out[@P
     for (i = 0; i < m; ++i) { s[i] += a * ds[i]; z[i] += a * dz[i]; }
   }
   if (!(best_merit <= 1e-8)) return 0;
+  @P@_polish(q, v, best);
   for (j = 0; j < @P@_NU; ++j) u_out[j] = best[j];
   return 1;
 }
