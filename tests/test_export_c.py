@@ -57,7 +57,7 @@ def run_dir(tmp_path_factory) -> Path:
 def _build(out: Path, prefix: str) -> tuple[Path, ctypes.CDLL]:
     """Compile with the exact strict command (once, -fPIC), link the example and a shared library."""
     for src in (f"{prefix}.c", f"{prefix}_casadi.c", "example.c"):
-        r = subprocess.run(STRICT + ["-O2", "-fPIC", "-c", src], cwd=out, capture_output=True, text=True)
+        r = subprocess.run(STRICT + ["-O2", "-fPIC", "-c", src], cwd=out, capture_output=True, text=True, check=False)
         assert r.returncode == 0 and not r.stderr, r.stderr
     objs = [f"{prefix}.o", f"{prefix}_casadi.o"]
     subprocess.run(["cc", "-o", "example", "example.o"] + objs + ["-lm"], cwd=out, check=True)
@@ -160,17 +160,17 @@ def test_export_writes_a_documented_strict_c99_package(exported, run_dir, proble
     w = policy.net[0].weight.detach().numpy()
     assert format(float(w[0, 0]), ".17g") in code and float(format(float(w[0, 0]), ".17g")) == w[0, 0]
     # the Makefile builds with the same strict flags
-    r = subprocess.run(["make", "-s", "example"], cwd=out, capture_output=True, text=True)
+    r = subprocess.run(["make", "-s", "example"], cwd=out, capture_output=True, text=True, check=False)
     assert r.returncode == 0, r.stderr
     if shutil.which("cmake"):
         for cmd in (["cmake", "-S", ".", "-B", "build"], ["cmake", "--build", "build"]):
-            r = subprocess.run(cmd, cwd=out, capture_output=True, text=True)
+            r = subprocess.run(cmd, cwd=out, capture_output=True, text=True, check=False)
             assert r.returncode == 0, r.stdout + r.stderr
         assert (out / "build" / "example").is_file()
 
 
 def test_c_rollout_equals_python_rk4_rollout(exported, run_dir, problem, tmp_path):
-    out, exe, lib = exported
+    _out, exe, lib = exported
     X0 = _states(problem)
     codes, Xc, Uc = _c_rollouts(exe, X0, problem.K, problem.model.nx)
     assert codes == [0] * len(X0)
@@ -183,7 +183,7 @@ def test_c_rollout_equals_python_rk4_rollout(exported, run_dir, problem, tmp_pat
     write_states_csv(csv, problem.model, X0)
     assert main(["rollout", str(run_dir), "--states", str(csv), "--integrator", "rk4", "--out", str(tmp_path / "r.npz")]) == 0
     r = load_trajectories(tmp_path / "r.npz", problem)
-    Xp, Up = rollout(init.policy, problem, init.disc, X0, init.projection)
+    Xp, _Up = rollout(init.policy, problem, init.disc, X0, init.projection)
     np.testing.assert_array_equal(r["X"], Xp)          # the CLI's rk4 is PolicyInitializer's map
     dU = np.abs(Uc - r["U"]).max(axis=(1, 2))
     assert dU.max() < 1e-2, dU  # Clarabel's ~1e-5 errors, amplified by the closed loop of a 1-iteration policy
@@ -379,3 +379,14 @@ def test_python_module_models_export_and_match(tmp_path, constraints, mode):
             assert np.linalg.norm(u - v) <= np.linalg.norm(up - v) + 1e-9  # at least as close as Clarabel's
         print(f"C interior-point QP vs Clarabel on 300 raw outputs: max |du| {worst:.1e}")
         assert worst < 1e-5
+
+
+def test_stateless_check_rejects_mutable_globals_and_heap_calls():
+    from gps_casadi.errors import CompileError
+    from gps_casadi.export.c_initializer import check_stateless
+
+    for bad in ("static int counter = 0;", "int calls;", "static double w[3];", "  x = malloc(8);"):
+        with pytest.raises(CompileError):
+            check_stateless(bad, "t.c")
+    check_stateless("static const casadi_int casadi_s0[3] = {1, 2, 3};\n"
+                    "casadi_real casadi_sq(casadi_real x) { return x*x;}\n  int i;\n", "t.c")

@@ -27,10 +27,10 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from gps_casadi.cli import main as cli_main  # noqa: E402
-from gps_casadi.export import export_c  # noqa: E402
-from gps_casadi.policy import PolicyInitializer  # noqa: E402
-from gps_casadi.spec import load_problem  # noqa: E402
+from gps_casadi.cli import main as cli_main
+from gps_casadi.export import export_c
+from gps_casadi.policy import PolicyInitializer
+from gps_casadi.spec import load_problem
 
 
 def _train(tmp: Path) -> Path:
@@ -45,7 +45,7 @@ def _train(tmp: Path) -> Path:
 
 def _first_line(cmd: list[str]) -> str:
     try:
-        return subprocess.run(cmd, capture_output=True, text=True).stdout.splitlines()[0].strip()
+        return subprocess.run(cmd, capture_output=True, text=True, check=False).stdout.splitlines()[0].strip()
     except (OSError, IndexError):
         return "unknown"
 
@@ -103,7 +103,7 @@ def bench(run: Path, n_states: int, repeat: int) -> dict:
 
 def report(r: dict) -> str:
     commit = _first_line(["git", "-C", str(REPO), "rev-parse", "HEAD"])
-    dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain"], capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain"], capture_output=True, text=True, check=False).stdout.strip()
     import casadi
     import clarabel
     import torch

@@ -27,6 +27,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 import yaml
+from torch import nn
 
 from .. import __version__
 from ..discretize import rk4_step, standalone_function
@@ -201,7 +202,7 @@ def _network_parts(policy: Policy, prefix: str) -> tuple[str, str, int]:
     """(data, layer calls, width) of u = σ_u · MLP((x − μ_x) / σ_x) + μ_u."""
     sd = {k: v.detach().double().numpy() for k, v in policy.state_dict().items()}
     data = [c_array("double", f"{prefix}_{n}", sd[n], sd[n].shape) for n in ("x_mean", "x_std", "u_mean", "u_std")]
-    linears = [mod for mod in policy.net if isinstance(mod, torch_linear())]
+    linears = [mod for mod in policy.net if isinstance(mod, nn.Linear)]
     act = {"relu": 1, "tanh": 2}[policy.activation]
     calls, bufs = [], ("a", "b")
     width = max([policy.nx, policy.nu] + list(policy.hidden))
@@ -216,12 +217,6 @@ def _network_parts(policy: Policy, prefix: str) -> tuple[str, str, int]:
     if len(linears) % 2 == 1:  # the output is in b: the template reads a
         calls.append(f"  for (j = 0; j < {policy.nu}; ++j) a[j] = b[j];")
     return "".join(data), "\n".join(calls), width
-
-
-def torch_linear():
-    from torch import nn
-
-    return nn.Linear
 
 
 def _projection_data(t: ProjectionTables, prefix: str, nu: int, K: int) -> str:
