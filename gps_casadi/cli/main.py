@@ -13,10 +13,10 @@ import argparse
 import sys
 
 from ..errors import GpsCasadiError
-from . import build, rollout, run, solve
+from . import build, export, rollout, run, solve
 from .console import err, print_error
 
-VERBS = (build, solve, run, rollout)
+VERBS = (build, solve, run, rollout, export)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,14 +14,18 @@ from .console import out
 
 def _cmd_rollout(args: argparse.Namespace) -> int:
     # torch lives in the learning layer: imported only by the verbs that learn
-    from ..learning.deploy import deployed_projection, policy_rollout_ivp
+    from ..learning.deploy import PolicyInitializer, deployed_projection, policy_rollout_ivp, rollout
     from ..learning.network import load_policy
 
     run = Path(args.run_dir)
     problem = load_run_problem(run)  # the run's own copies, never the user's (maybe edited) files
     policy, _ = load_policy(run / "policy.pt")
     X0 = read_states_csv(args.states, problem.model)
-    X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
+    if args.integrator == "rk4":  # the compiled RK4 map that `solve --init RUN_DIR` starts from
+        init = PolicyInitializer(problem, policy, f"policy({run.name})")
+        X, U = rollout(policy, problem, init.disc, X0, init.projection)
+    else:
+        X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
     save_trajectories(args.out, problem, X, U)
     m = rollout_metrics(problem, X, U)
     out.print_json(json.dumps(m)) if args.json else out.print(
@@ -34,4 +38,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     ro.add_argument("run_dir", type=Path)
     ro.add_argument("--states", type=Path, required=True)
     ro.add_argument("--out", type=Path, required=True)
+    ro.add_argument("--integrator", choices=("dop853", "rk4"), default="dop853",
+                    help="dop853: solve_ivp on the continuous dynamics (the evaluation); rk4: the compiled "
+                         "RK4 map that `solve --init RUN_DIR` starts from")
     ro.set_defaults(fn=_cmd_rollout)

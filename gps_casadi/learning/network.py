@@ -64,6 +64,16 @@ class Policy(nn.Module):
                 return super().__call__(torch.as_tensor(x, dtype=torch.float64)).numpy()
         return super().__call__(x)
 
+    def layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """(W, b) of every affine layer, in order (float64 copies): the MLP is
+        h_{i+1} = act(W_i h_i + b_i), no activation after the last."""
+        return [(m.weight.detach().double().numpy().copy(), m.bias.detach().double().numpy().copy())
+                for m in self.net if isinstance(m, nn.Linear)]
+
+    def normalization(self) -> dict[str, np.ndarray]:
+        """x_mean, x_std, u_mean, u_std (float64 copies)."""
+        return {n: getattr(self, n).detach().double().numpy().copy() for n in ("x_mean", "x_std", "u_mean", "u_std")}
+
     def to_file(self) -> dict:
         return {"format": "gps-casadi policy v1", "nx": self.nx, "nu": self.nu, "hidden": self.hidden,
                 "activation": self.activation, "state_dict": self.state_dict()}
