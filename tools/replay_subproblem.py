@@ -1,7 +1,9 @@
 """Replay a subproblem that a failed PTR iteration saved (``*_failures/subproblem_*.json``).
 
 Builds a fresh Clarabel solver from the saved P, q, A, b, cones and settings, solves it
-verbosely, and prints the status, iterations and objective, optionally with other settings:
+verbosely, and prints the status, iterations and objective, optionally with other settings, and
+which constraint rows (by name and node) are infeasible, violated or active in the replay
+(``gps_casadi.scp.subproblem.diagnose``):
 
     python tools/replay_subproblem.py runs/x_failures/subproblem_00012_it003.json [--set tol_feas=1e-7]
 """
@@ -12,7 +14,7 @@ import argparse
 import numpy as np
 
 from gps_casadi.scp.solver import clarabel_settings
-from gps_casadi.scp.subproblem import load_saved
+from gps_casadi.scp.subproblem import diagnose, format_diagnosis, load_saved, load_saved_rows
 
 
 def main() -> None:
@@ -34,6 +36,9 @@ def main() -> None:
     x = np.asarray(sol.x)
     print(f"status {sol.status}, {sol.iterations} iterations, objective {sol.obj_val:.10g}, "
           f"max |x| {np.abs(x).max() if x.size else 0:.3g}, {A.shape[1]} variables, {A.shape[0]} rows")
+    blocks, _ = load_saved_rows(args.file)
+    if blocks:
+        print(format_diagnosis(diagnose(str(sol.status), x, np.asarray(sol.z), np.asarray(sol.s), A, b, blocks)))
 
 
 if __name__ == "__main__":

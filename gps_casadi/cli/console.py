@@ -49,7 +49,7 @@ def summary_table(title: str, res: BatchResult, seconds: float) -> Table:
 
 
 ITERATION_COLUMNS = (("iteration", "it", "{:d}"), ("cost", "cost", "{:.6f}"), ("J_vc", "J_vc", "{:.2e}"),
-                     ("J_tr", "J_tr", "{:.2e}"), ("max_defect", "defect", "{:.1e}"), ("w_tr", "w_tr", "{:.3g}"),
+                     ("J_tr", "J_tr", "{:.2e}"), ("vb", "Σ vb", "{:.1e}"), ("max_defect", "defect", "{:.1e}"), ("w_tr", "w_tr", "{:.3g}"),
                      ("status", "status", "{}"), ("ipm_iterations", "IPM", "{:d}"),
                      ("t_discretize", "disc [ms]", "{:.2f}"), ("t_write", "write [ms]", "{:.2f}"),
                      ("t_solve", "solve [ms]", "{:.2f}"))

@@ -15,12 +15,12 @@ Non-convex constraints ``s(x, u) <= 0`` are linearized the same way at every nod
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from ..spec.model import Model
+from ..spec.model import Constraint, Model
 from .codegen import BuildResult, compile_functions
 
 
@@ -78,6 +78,16 @@ class SymbolicDiscretizer:
     nonconvex_rows: int
     K: int
     dt: float
+    nonconvex: list[Constraint] = field(default_factory=list)  # the rows of s, in order
+
+    def nonconvex_row(self, row: int) -> tuple[str, int]:
+        """(constraint name, row within it) of row ``row`` of the stacked s(x, u)."""
+        r0 = 0
+        for c in self.nonconvex:
+            if row < r0 + c.rows:
+                return c.name, row - r0
+            r0 += c.rows
+        raise IndexError(row)
 
 
 def _substep_jacobians(model: Model, h: float) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -171,7 +181,7 @@ def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: st
     step = ca.Function("step", [X, U], [smap(T0, X[:, :K - 1], U[:, :K - 1])], ["X", "U"], ["Xn"])
     funcs = {"trajectory": trajectory, "step": step, "step1": step1}
     return SymbolicDiscretizer(funcs, Ap, Bp, Pattern.of(C.sparsity()), Pattern.of(D.sparsity()),
-                               int(s.shape[0]), K, dt)
+                               int(s.shape[0]), K, dt, nc)
 
 
 @dataclass

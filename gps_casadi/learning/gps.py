@@ -35,6 +35,7 @@ from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import rollout_metrics
 from ..scp.batch import ProblemRef, solve_batch, worker_context
 from ..scp.initial import interpolation
+from ..scp.linearization import linearize
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..spec.problem import EULER_COLUMNS, Problem
@@ -86,7 +87,7 @@ def _update_task(item: dict) -> dict:
     ctx = worker_context(item["problem"], item["ptr"])
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
     X, U, x0 = item["X"], item["U"], item["x0"]
-    d = disc.discretize(X, U)
+    d, _ = linearize(disc, X, U)
     sub.write(x0, d, Penalty.policy(item["w_trp"], X, item["U_target"]), w_nu=item["w_nu"], fresh=True)
     sol = sub.solve()
     if sol.status not in GOOD_STATUS:
@@ -95,7 +96,7 @@ def _update_task(item: dict) -> dict:
     Xh, Uh, vch = sol.X, sol.U, sol.vc
     for _ in range(item["optimal_steps"]):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
-        d2 = disc.discretize(Xh, Uh)
+        d2, _ = linearize(disc, Xh, Uh)
         sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh), w_nu=item["w_nu"])
         s2 = sub.solve()
         if s2.status not in GOOD_STATUS:

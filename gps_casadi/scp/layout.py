@@ -16,7 +16,13 @@ that w_ν ‖vc‖₁ = w_ν s_vc Σ (vc⁺ + vc⁻) at the optimum.
 2. :func:`add_linear` (nonnegative):     G_x x_k + G_u u_k + s = −g_0
 3. :func:`add_nonconvex` (nonnegative):  C_k x_k + D_k u_k + s = −r_k                    (eq. 11)
 4. :func:`add_vc_bounds` (nonnegative):  −vc± + s = 0
-5. :func:`add_soc` (one SOC per node):   −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0]
+5. :func:`add_buffers` (nonnegative, with ``ptr.buffers``): a virtual buffer vb_k ≥ 0 on every
+   non-convex row of step 3, which becomes C_k x_k + D_k u_k − s_vc vb_k ≤ −r_k
+6. :func:`add_soc` (one SOC per node):   −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0]
+
+The buffers are variables after vc⁻ (so a layout without them is the same as before, entry for
+entry) and cost w_ν s_vc Σ vb, like the virtual control: a linearized non-convex row can then
+always be met, at a price, so no linearization makes a subproblem infeasible.
 
 Every entry of A has a *source*: an index into the per-iteration value vector (the nonzeros of
 A_k, B_k, C_k, D_k, in that order) or, after it, into the constants. An iteration's A.data is then
@@ -26,6 +32,7 @@ subproblem can say which rows are which.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import clarabel
@@ -56,6 +63,15 @@ class VariableLayout:
     final_values: np.ndarray   # (nx,) fixed final values (NaN where free)
     fixed_flat_index: np.ndarray  # flat (K*nx) positions of the fixed entries = columns of A_fixed
     fixed_col: np.ndarray      # (K*nx,) column of A_fixed of a fixed entry, or -1
+    vb_index: np.ndarray | None = None  # (K, ns) index of the virtual buffer of each non-convex
+                                        # row, -1 where absent; None without buffers
+
+    @property
+    def buffer_columns(self) -> np.ndarray:
+        """The variable indices of all virtual buffers (empty without buffers)."""
+        if self.vb_index is None:
+            return np.zeros(0, dtype=np.int64)
+        return self.vb_index[self.vb_index >= 0]
 
     def xcol(self, k: int, j: int) -> int:
         """The column of x_k[j]: a variable index, or −(column of A_fixed) − 1 for a fixed value."""
@@ -239,6 +255,41 @@ def add_vc_bounds(asm: _Assembler) -> None:
     asm.block("virtual control >= 0", -1, "nonneg", first)
 
 
+def add_buffers(asm: _Assembler, nc_rows: np.ndarray, vc_scale: float) -> np.ndarray:
+    """Virtual buffers: a new variable vb ≥ 0 for every non-convex row of :func:`add_nonconvex`,
+    entering it as −s_vc vb, so that the row reads C_k x_k + D_k u_k − s_vc vb_k ≤ −r_k; and the
+    nonnegative rows −vb + s = 0. The buffers get the columns after every existing variable (the
+    assembler's layout is replaced by the extended one). Returns vb_index (K, ns), −1 where the
+    non-convex row is absent."""
+    var = asm.var
+    has = nc_rows >= 0
+    vb_index = np.full(nc_rows.shape, -1, dtype=np.int64)
+    vb_index[has] = var.n_var + np.arange(int(has.sum()))
+    for row, col in zip(nc_rows[has], vb_index[has]):
+        # an entry appended to an existing row: the COO lists are sorted into CSC at the end
+        asm.rows.append(int(row))
+        asm.cols.append(int(col))
+        asm.srcs.append(asm.const(-vc_scale))
+    asm.var = dataclasses.replace(var, n_var=var.n_var + int(has.sum()), vb_index=vb_index)
+    first = asm.n_rows
+    for col in vb_index[has]:
+        asm.add_row([(int(col), asm.const(-1.0))], 0.0)
+    if asm.n_rows > first:
+        asm.block("virtual buffer >= 0", -1, "nonneg", first)
+    return vb_index
+
+
+def buffers_enabled(setting: str, sym: SymbolicDiscretizer) -> bool:
+    """``ptr.buffers`` resolved: ``auto`` is on when a non-convex constraint involves the state.
+
+    A linearized row in the input alone (the rocket's thrust_min, a half-space of thrusts inside
+    the T_max ball) can be met at every node whatever the state does; a row in the state competes
+    with the fixed boundary states and the dynamics, and can make the subproblem infeasible."""
+    if setting == "auto":
+        return sym.C_pattern.nnz > 0
+    return setting == "on"
+
+
 def add_soc(asm: _Assembler, constraints: list[Constraint]) -> dict[str, int]:
     """One second-order cone per node: −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0], s ∈ SOC,
     i.e. ‖a(x, u)‖ ≤ b(x, u). Returns the count of cones and of their rows."""
@@ -329,8 +380,10 @@ class SubproblemLayout:
         return None
 
 
-def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1.0) -> SubproblemLayout:
-    """Variables, CSC patterns, cones and gather indices (once per problem)."""
+def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1.0,
+                 buffers: bool = False) -> SubproblemLayout:
+    """Variables, CSC patterns, cones and gather indices (once per problem); ``buffers`` adds the
+    virtual buffers of :func:`add_buffers`."""
     model = problem.model
     var = variable_layout(problem)
     off = SourceOffsets.of(sym, var.K)
@@ -338,8 +391,11 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
     dyn_rows = add_dynamics(asm, sym, off, vc_scale)
     n_zero = asm.n_rows
     add_linear(asm, [c for c in model.constraints if c.kind == "linear"])
-    nc_rows = add_nonconvex(asm, [c for c in model.constraints if c.kind == "nonconvex"], sym, off)
+    nc_rows = add_nonconvex(asm, sym.nonconvex, sym, off)
     add_vc_bounds(asm)
+    if buffers:
+        add_buffers(asm, nc_rows, vc_scale)
+    var = asm.var
     n_nonneg = asm.n_rows - n_zero
     asm.cones.append(clarabel.NonnegativeConeT(n_nonneg))
     soc = add_soc(asm, [c for c in model.constraints if c.kind == "soc"])

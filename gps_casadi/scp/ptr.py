@@ -3,7 +3,17 @@
 Each iteration: discretize at the reference → write the subproblem's values → solve → record →
 stop test → the solution becomes the new reference. The paper's stop (eq. 14) is
 
-    Σ_k ‖ν_k‖₁ ≤ ε_ν   and   Σ_k ‖x_k − x̄_k‖² + ‖u_k − ū_k‖² ≤ ε_tr.
+    Σ_k ‖ν_k‖₁ ≤ ε_ν   and   Σ_k ‖x_k − x̄_k‖² + ‖u_k − ū_k‖² ≤ ε_tr,
+
+and, when the non-convex rows carry virtual buffers (``ptr.buffers``), also
+
+    Σ_k Σ_i max(0, C_k x_k + D_k u_k + r_k)_i ≤ ε_ν,
+
+the buffers the new iterate actually uses, i.e. by how much it leaves the linearized non-convex
+rows (evaluated from the iterate, like ν from the dynamics residual, rather than read from the
+buffer variables, which may exceed what is needed by the solver's tolerance). Together with
+Σ‖Δ‖² ≤ ε_tr this makes the converged iterate satisfy the non-convex constraints at the nodes
+to first order. Singular linearizations are moved first (:func:`~gps_casadi.scp.linearization.linearize`).
 
 With ``stop = "optimal"`` PTR goes on after the paper's rule holds, with a continuation on the
 trust-region weight (w_tr ← max(w_tr_min, factor · w_tr) every iteration, tightened again by
@@ -27,6 +37,7 @@ from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
 from .solver import GOOD_STATUS
+from .linearization import linearize
 from .subproblem import Penalty, Subproblem
 
 
@@ -49,6 +60,8 @@ class IterationRecord:
     t_solve: float         # wall time of Subproblem.solve
     t_clarabel: float      # Clarabel's own timer: includes its one-time setup when the solver was built
     t_in_clarabel: float   # wall time inside Clarabel's calls (build or update, solve); the rest is ours
+    vb: float = 0.0        # Σ virtual buffers used, Σ pos(C_k x_k + D_k u_k + r_k) (0 without buffers)
+    singular: tuple[str, ...] = ()  # singular non-convex rows re-linearized at a moved reference
 
 
 @dataclass
@@ -81,7 +94,7 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
     limit = settings.limit
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
-        d = disc.discretize(X, U)
+        d, singular = linearize(disc, X, U)
         t1 = time.perf_counter()
         sub.write(x0, d, Penalty.trust_region(w_tr, X, U), w_nu=settings.w_nu, fresh=(it == 1))
         t2 = time.perf_counter()
@@ -101,15 +114,18 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
             return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it)
         dtr = float(np.sum((sol.X - X) ** 2) + np.sum((sol.U - U) ** 2))
         vc = float(np.abs(sol.vc).sum())
+        vb = float(sol.vb.sum()) if sol.vb is not None else 0.0
         cost = problem.cost(sol.X, sol.U)
         defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U)).max())
         rec = IterationRecord(it, cost, settings.w_nu * vc, w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
-                              sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel)
+                              sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel,
+                              vb, tuple(map(str, singular)))
         records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
         X, U = sol.X, sol.U
-        paper_ok = vc <= settings.eps_nu and dtr <= settings.eps_tr
+        feasible = vc <= settings.eps_nu and vb <= settings.eps_nu
+        paper_ok = feasible and dtr <= settings.eps_tr
         if paper_ok and paper_it < 0:
             paper_it, X_paper, U_paper = it, X.copy(), U.copy()
             if settings.stop == "paper":
@@ -120,7 +136,7 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 return PTRResult(X, U, False, it, -1, "max_iterations", records)
             if paper_it > 0:
                 improving = last_cost is None or abs(cost - last_cost) > opt.rel_cost_tol * abs(cost)
-                streak = 0 if improving or vc > settings.eps_nu else streak + 1
+                streak = 0 if improving or not feasible else streak + 1
                 if streak >= opt.patience:
                     return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
                 if defect > opt.defect_tol:

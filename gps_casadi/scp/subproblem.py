@@ -26,7 +26,7 @@ from ..dynamics.discretize import Discretization, SymbolicDiscretizer
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
-from .layout import SubproblemLayout, build_layout
+from .layout import RowBlock, SubproblemLayout, buffers_enabled, build_layout
 from .solver import clarabel_settings
 
 
@@ -63,6 +63,7 @@ class Solution:
     solve_time: float         # Clarabel's own time [s]
     objective: float          # ½zᵀPz + qᵀz + constant of the penalty
     t_in_clarabel: float = float("nan")  # wall time inside Clarabel's calls: build/update + solve [s]
+    vb: np.ndarray | None = None  # (K, ns) virtual buffers used: pos(C_k x_k + D_k u_k + r_k)
 
 
 class ClarabelUpdates:
@@ -124,7 +125,7 @@ class Subproblem:
         ptr = ptr if ptr is not None else problem.ptr
         self.problem = problem
         self.sym = sym
-        self.lay = layout or build_layout(problem, sym, ptr.nu_scale)
+        self.lay = layout or build_layout(problem, sym, ptr.nu_scale, buffers_enabled(ptr.buffers, sym))
         lay, var = self.lay, self.lay.var
         self.settings = settings or clarabel_settings(**dict(ptr.clarabel))
         self.clarabel = ClarabelUpdates(lay.cones, self.settings)
@@ -153,6 +154,8 @@ class Subproblem:
         self._vc_q = np.zeros(var.n_var)
         self._vc_q[var.vc_pos.ravel()] = lay.vc_scale
         self._vc_q[var.vc_neg.ravel()] = lay.vc_scale
+        self._vc_q[var.buffer_columns] = lay.vc_scale  # w_ν s_vc Σ vb, priced like the virtual control
+        self.last_solution: object | None = None  # Clarabel's last answer (diagnosis of a failure)
         self._q_w_nu, self._q_vc = None, self.q  # q's constant part for the last w_ν
         self._P_weights: tuple[float, float] | None = None  # (w_x, w_u) written into P.data
         self.last_disc: Discretization | None = None
@@ -179,6 +182,26 @@ class Subproblem:
         w = np.concatenate([d.A_nz.ravel() * X.ravel()[self._A_take], d.B_nz.ravel() * U.ravel()[self._B_take]])
         AX = np.bincount(self._AB_rows, weights=w, minlength=(var.K - 1) * var.nx).reshape(var.K - 1, var.nx)
         return X[1:] - AX - d.z
+
+    @property
+    def buffered(self) -> bool:
+        """Whether the non-convex rows carry virtual buffers (``ptr.buffers`` resolved)."""
+        return self.lay.var.vb_index is not None
+
+    def linearized_violation(self, X: np.ndarray, U: np.ndarray, disc: Discretization | None = None) -> np.ndarray:
+        """pos(C_k x_k + D_k u_k + r_k) (K, ns): by how much (X, U) leaves the linearized non-convex
+        rows of ``disc`` (default: the last written). With buffers these are the buffers actually
+        used, 0 on rows the layout left out (no free variable)."""
+        d = disc if disc is not None else self.last_disc
+        if d is None:
+            raise SubproblemError("linearized_violation needs a discretization: write() one first")
+        Cp, Dp = self.sym.C_pattern, self.sym.D_pattern
+        K, ns = d.r.shape
+        k = np.arange(K)[:, None] * ns
+        rows = np.concatenate([(k + Cp.rows[None, :]).ravel(), (k + Dp.rows[None, :]).ravel()])
+        w = np.concatenate([(d.C_nz * X[:, Cp.cols]).ravel(), (d.D_nz * U[:, Dp.cols]).ravel()])
+        lin = d.r + np.bincount(rows, weights=w, minlength=K * ns).reshape(K, ns)
+        return np.where(self._nc_has, np.maximum(lin, 0.0), 0.0)
 
     def write(self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None,
               fresh: bool = False) -> None:
@@ -283,12 +306,21 @@ class Subproblem:
                           ("u target", penalty.u_target), ("penalty weights", np.array([penalty.w_x, penalty.w_u]))):
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(np.atleast_1d(arr)))[0].tolist()
-                hint = ("the linearization of a non-convex constraint is undefined at the reference, e.g. "
-                        "norm_2(T) at a zero thrust: start from a guess with nonzero input"
-                        if name in ("C_k", "D_k", "r_k") else
-                        "the reference left the region where the model is defined (mass <= 0? NaN guess?)")
+                if name in ("C_k", "D_k", "r_k"):
+                    hint = (f"the linearization of non-convex constraint {self._nonconvex_at(name, bad)} is "
+                            "undefined at the reference (gps_casadi.scp.linearization.linearize moves such "
+                            "points; this write was given the raw discretization)")
+                else:
+                    hint = "the reference left the region where the model is defined (mass <= 0? NaN guess?)"
                 raise SubproblemError(f"non-finite value in {name} at index {bad}: {hint}")
         raise SubproblemError("the subproblem data overflow to inf (|values| near 1e308); check the scaling")
+
+    def _nonconvex_at(self, name: str, index: list[int]) -> str:
+        """'obstacle' at node 10: the constraint and node of an entry of C_k / D_k nonzeros or r_k."""
+        k, p = index
+        row = p if name == "r_k" else int((self.sym.C_pattern if name == "C_k" else self.sym.D_pattern).rows[p])
+        cname, r = self.sym.nonconvex_row(row)
+        return f"{cname!r}" + (f" (row {r})" if r else "") + f" at node {k}"
 
     def _check_dropped(self, x0: np.ndarray) -> None:
         """Constraints whose every variable is fixed are not rows; check the fixed values instead."""
@@ -323,11 +355,22 @@ class Subproblem:
         # to the zero cone's feasibility tolerance, which with a scaled vc (s_vc < 1) is ~1e-9 per
         # row: small, but not negligible next to ε_ν = 1e-6 summed over 420 rows.
         vc = self.virtual_control(X, U)
+        self.last_solution = sol
+        vb = self.linearized_violation(X, U) if self.buffered else None
         return Solution(X, U, vc, str(sol.status), int(sol.iterations), float(sol.solve_time),
-                        float(sol.obj_val) + self._penalty_const, self.clarabel.t_in_clarabel)
+                        float(sol.obj_val) + self._penalty_const, self.clarabel.t_in_clarabel, vb)
+
+    def diagnosis(self) -> dict:
+        """:func:`diagnose` of the last solve (empty before any)."""
+        sol = self.last_solution
+        if sol is None:
+            return {}
+        return diagnose(str(sol.status), np.asarray(sol.x), np.asarray(sol.z), np.asarray(sol.s),
+                        self.A, self.b, self.lay.blocks)
 
     def save(self, path: str | Path) -> Path:
-        """Dump the current subproblem (P, q, A, b, cones, settings) as JSON for replay."""
+        """Dump the current subproblem (P, q, A, b, cones, settings) as JSON for replay, with the
+        rows by constraint name and node and the diagnosis of its last solve (:func:`diagnose`)."""
         path = Path(path)
         cones = [{"type": type(c).__name__, "dim": int(c.dim)} for c in self.lay.cones]
         data = {
@@ -340,9 +383,72 @@ class Subproblem:
                                                                  "tol_gap_abs", "tol_gap_rel", "tol_feas",
                                                                  "max_iter", "static_regularization_constant",
                                                                  "iterative_refinement_enable", "equilibrate_enable")},
+            "diagnosis": self.diagnosis(),
         }
         path.write_text(json.dumps(data))
         return path
+
+
+def _row_blocks(blocks: list[RowBlock], n_rows: int) -> np.ndarray:
+    """The index of the block of every row (−1 for a row in no block)."""
+    owner = np.full(n_rows, -1, dtype=np.int64)
+    for i, b in enumerate(blocks):
+        owner[b.first_row:b.first_row + b.n_rows] = i
+    return owner
+
+
+def _by_block(weights: np.ndarray, blocks: list[RowBlock], owner: np.ndarray, top: int) -> list[dict]:
+    """The ``top`` blocks of largest max-weight (weights > 0 only), as named rows."""
+    best: dict[int, tuple[float, int]] = {}
+    for row in np.flatnonzero(weights > 0):
+        i = int(owner[row])
+        if i >= 0 and weights[row] > best.get(i, (0.0, -1))[0]:
+            best[i] = (float(weights[row]), int(row))
+    ranked = sorted(best.items(), key=lambda kv: -kv[1][0])[:top]
+    return [{"name": blocks[i].name, "node": blocks[i].node, "cone": blocks[i].cone, "row": row,
+             "weight": w} for i, (w, row) in ranked]
+
+
+def diagnose(status: str, x: np.ndarray, z: np.ndarray, s: np.ndarray, A: sp.csc_matrix, b: np.ndarray,
+             blocks: list[RowBlock], top: int = 12, rel_tol: float = 1e-6) -> dict:
+    """Which constraint rows (by name and node) explain a solve's outcome.
+
+    - ``infeasible`` (status PrimalInfeasible): Clarabel's z is then a Farkas certificate,
+      Aᵀz = 0, bᵀz < 0, z ∈ K*: the rows with z_i ≠ 0 are constraints that cannot hold together.
+      Weight |z_i| / max|z|, rows below ``rel_tol`` left out.
+    - ``active``: rows whose slack s_i is ≤ rel_tol (1 + |b_i|) with the largest multipliers z_i,
+      weight z_i / max z (the constraints that bind, or pushed hardest at a failing last iterate).
+    - ``residual``: the rows the last iterate violates most, |A x + s − b|_i (a solve that stopped
+      early: MaxIterations, InsufficientProgress, NumericalError).
+
+    Each list holds the ``top`` blocks of largest weight, with the weight of their largest row.
+    """
+    owner = _row_blocks(blocks, b.size)
+    out: dict = {"status": status}
+    az = np.abs(z)
+    if status == "PrimalInfeasible" and az.max(initial=0.0) > 0:
+        w = az / az.max()
+        out["infeasible"] = _by_block(np.where(w > rel_tol, w, 0.0), blocks, owner, top)
+    active = (np.abs(s) <= rel_tol * (1 + np.abs(b))) & (z > 0)
+    zmax = z[active].max(initial=0.0)
+    out["active"] = _by_block(np.where(active, z / zmax, 0.0) if zmax > 0 else np.zeros_like(z), blocks, owner, top)
+    if status not in ("Solved", "AlmostSolved"):
+        res = np.abs(A @ x + s - b)
+        out["residual"] = _by_block(np.where(res > rel_tol, res, 0.0), blocks, owner, top)
+    return out
+
+
+def format_diagnosis(diag: dict) -> str:
+    """The diagnosis as text: one line per named row block."""
+    lines = [f"status {diag.get('status', '?')}"]
+    for key, title in (("infeasible", "rows of the infeasibility certificate (|z| / max|z|)"),
+                       ("residual", "rows the last iterate violates most (|Ax + s − b|)"),
+                       ("active", "active rows with the largest multipliers (z / max z)")):
+        if diag.get(key):
+            lines.append(title + ":")
+            lines += [f"  {r['name']:<24} node {r['node']:>4}  {r['cone']:<7} row {r['row']:>6}  {r['weight']:.3g}"
+                      for r in diag[key]]
+    return "\n".join(lines)
 
 
 def _csc_json(M: sp.csc_matrix) -> dict:
@@ -360,3 +466,9 @@ def load_saved(path: str | Path) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matr
             "SecondOrderConeT": clarabel.SecondOrderConeT}
     cones = [make[c["type"]](c["dim"]) for c in d["cones"]]
     return csc(d["P"]), np.array(d["q"]), csc(d["A"]), np.array(d["b"]), cones, d["settings"]
+
+
+def load_saved_rows(path: str | Path) -> tuple[list[RowBlock], dict]:
+    """The named row blocks and the saved diagnosis of a file written by :meth:`Subproblem.save`."""
+    d = json.loads(Path(path).read_text())
+    return [RowBlock(**r) for r in d.get("rows", [])], d.get("diagnosis", {})

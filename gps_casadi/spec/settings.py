@@ -92,6 +92,15 @@ def choice(*options: str) -> Checker:
     return check
 
 
+def on_off_auto(x: Any) -> str:
+    """``auto``, or a switch: true/false (YAML also reads on/off as booleans), kept as on | off | auto."""
+    if isinstance(x, bool):
+        return "on" if x else "off"
+    if x not in ("auto", "on", "off"):
+        raise Bad(f"must be true, false or auto, got {x!r}")
+    return str(x)
+
+
 def positive_list(x: Any) -> tuple[float, ...]:
     if not isinstance(x, list) or not x:
         raise Bad(f"must be a non-empty list of numbers > 0, got {x!r}")
@@ -222,6 +231,9 @@ class PTRSettings:
     guess_input: str | list | None = setting(None, expression_source,
                                              "input guess u(x) at every node of an interpolated state guess")
     nu_scale: float = setting(1.0, positive, "ν = nu_scale (ν⁺ − ν⁻): scaling of the virtual control")
+    buffers: str = setting("auto", on_off_auto,
+                           "virtual buffers on the linearized non-convex rows: true | false | auto (on when a "
+                           "non-convex constraint involves the state; the rocket's thrust_min does not)")
     clarabel: tuple[tuple[str, Any], ...] = setting((), clarabel_overrides, "Clarabel settings by name")
 
     def with_overrides(self, **overrides: Any) -> PTRSettings:
