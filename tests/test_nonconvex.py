@@ -185,3 +185,138 @@ def test_saved_infeasible_subproblem_names_its_rows(tmp_path, repo):
     out = subprocess.run([sys.executable, str(repo / "tools" / "replay_subproblem.py"), str(path), "--quiet"],
                          capture_output=True, text=True, check=True, env={**os.environ, "PYTHONPATH": str(repo)})
     assert "PrimalInfeasible" in out.stdout and "obstacle1" in out.stdout and "obstacle2" in out.stdout
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. continuous-time constraint satisfaction
+# ---------------------------------------------------------------------------------------------
+
+
+def _between_node_incursion(problem, X: np.ndarray, U: np.ndarray) -> float:
+    """max over the horizon of R_i − ‖p(t) − c_i‖ by an independent fine integration: DOP853 at
+    1e-12 from every node with its input held, read off its dense output at 400 points."""
+    from scipy.integrate import solve_ivp
+
+    f = problem.model.f_function()
+    prm = problem.model.params
+    dt = problem.t_f / (problem.K - 1)
+    worst = -np.inf
+    for k in range(problem.K - 1):
+        sol = solve_ivp(lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(), (0.0, dt), X[k], method="DOP853",
+                        rtol=1e-12, atol=1e-12, dense_output=True)
+        P = sol.sol(np.linspace(0.0, dt, 400))[0:2].T
+        for i in (1, 2):
+            worst = max(worst, float(np.max(prm[f"R{i}"] - np.linalg.norm(P - prm[f"c{i}"], axis=1))))
+    return worst
+
+
+def _continuous_model() -> str:
+    text = (DATA / "point2d.yaml").read_text()
+    for i in (1, 2):
+        old = f'expr: "R{i} - norm_2(p - c{i})", where: all}}'
+        assert old in text
+        text = text.replace(old, old[:-1] + ", continuous: true}")
+    return text
+
+
+def test_continuous_constraint_keeps_the_path_out_between_nodes(tmp_path, point):
+    """Node constraints only: the converged path cuts the zones between nodes (~5e-2 here, K = 21);
+    with ``continuous: true`` the incursion measured by solve_ivp is below 1e-4."""
+    p, disc = point
+    x0 = np.zeros(4)
+    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
+    assert r.converged
+    assert _between_node_incursion(p, r.X, r.U) > 1e-2
+
+    pc = _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), _continuous_model())
+    dc, _ = load_discretizer(pc.model, pc.t_f, pc.K, pc.substeps)
+    names = [c.name for c in dc.sym.nonconvex]
+    assert names == ["obstacle1", "obstacle2", "obstacle1 (between nodes)", "obstacle2 (between nodes)"]
+    rc = solve_ptr(pc, dc, Subproblem(pc, dc.sym), x0, *interpolation(pc, "straight-line").guess(x0), pc.ptr)
+    assert rc.converged, (rc.status, rc.iterations)
+    assert _between_node_incursion(pc, rc.X, rc.U) < 1e-4
+    assert rc.records[-1].max_defect < 1e-6
+
+
+def test_continuous_key_is_checked(tmp_path):
+    from gps_casadi.errors import SpecError
+
+    text = (DATA / "point2d.yaml").read_text().replace('where: all}\n  obstacle2', 'where: all, continuous: "yes"}\n  obstacle2')
+    with pytest.raises(SpecError, match=r"obstacle1.continuous: must be true, false or a bound > 0"):
+        _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), text)
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. the adaptive trust region
+# ---------------------------------------------------------------------------------------------
+
+
+def test_ratio_test_rule():
+    from gps_casadi.scp import trust_region
+    from gps_casadi.spec.settings import AdaptiveTrustRegion
+
+    s = AdaptiveTrustRegion()
+    assert trust_region.update(1.0, -0.5, s) == (2.0, False)     # worse: rejected, tighter
+    assert trust_region.update(1.0, 0.1, s) == (2.0, True)       # poor: accepted, tighter
+    assert trust_region.update(1.0, 0.5, s) == (1.0, True)
+    assert trust_region.update(1.0, 0.9, s) == (0.5, True)       # good: looser
+    assert trust_region.update(s.w_tr_min, 1.0, s) == (s.w_tr_min, True)
+    assert trust_region.ratio(10.0, 9.0, 8.0) == pytest.approx(0.5)
+    assert trust_region.ratio(10.0, 10.0, 10.0) == 1.0          # nothing predicted: round-off
+
+
+@pytest.mark.parametrize("stop", ["paper", "optimal"])
+def test_adaptive_trust_region_converges_on_every_test_state(point, stop):
+    """From straight-line, w_tr = 1 (a cost of ~20 on this vehicle): the fixed weight creeps
+    (41–50 iterations, the centre case hits the limit), the adaptive one converges everywhere."""
+    p, disc = point
+    assert p.ptr.trust_region == "adaptive" and p.ptr.w_tr == 1.0
+    ptr = p.ptr.with_overrides(stop=stop)
+    sub = Subproblem(p, disc.sym, ptr)
+    for x0 in [np.zeros(4), *p.sets["test"].states]:
+        r = solve_ptr(p, disc, sub, x0, *interpolation(p, "straight-line").guess(x0), ptr)
+        assert r.converged, (x0, r.status, r.iterations)
+        assert r.paper_iterations <= 15
+        assert _obstacle_margin(p, r.X) > -1e-6
+        assert any(not rec.accepted or rec.w_tr != 1.0 for rec in r.records)   # it did adapt
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. GPS and its tables on any model
+# ---------------------------------------------------------------------------------------------
+
+
+def test_eps_J_stop_watches_violations_and_final_errors():
+    """A zero cost that never changes does not stop GPS while the final errors still move."""
+    from gps_casadi.learning.gps import _settled
+
+    def log(final_p: float, viol: float = 0.0) -> dict:
+        return {"val_metrics": {"cost": 0.0, "max_violation": viol, "final_p": final_p, "final_v": 0.1}}
+
+    assert not _settled([log(0.5)], 1e-4)
+    assert not _settled([log(0.5), log(0.3)], 1e-4)           # cost flat, final error moving
+    assert not _settled([log(0.3, 0.2), log(0.3, 0.1)], 1e-4)  # violation moving
+    assert _settled([log(0.3), log(0.3 + 1e-6)], 1e-4)
+
+
+def test_final_error_names_are_the_models_own(point, quick_problem):
+    import numpy as np
+
+    from gps_casadi.dynamics.metrics import final_error_keys, final_errors
+
+    p, _ = point
+    assert final_error_keys(p) == ["p", "v"]
+    X = np.zeros((2, p.K, p.model.nx))
+    assert list(final_errors(p, X)) == final_error_keys(p)
+    Xr = np.tile(np.array([2.0, 0, 0, 1, 0, 0, -1, 1, 0, 0, 0, 0, 0, 0]), (1, quick_problem.K, 1))
+    assert list(final_errors(quick_problem, Xr)) == final_error_keys(quick_problem) == ["r", "v", "q_euler_deg", "w_deg"]
+
+
+def test_sigma_columns_offer_no_euler_angles_without_a_quaternion(tmp_path):
+    from gps_casadi.errors import SpecError
+
+    text = (DATA / "point2d_problem.yaml").read_text() + "gps:\n  sigma: {roll_deg: 1.0}\n"
+    with pytest.raises(SpecError) as exc:
+        _problem_in(tmp_path, text)
+    msg = str(exc.value)
+    assert "unknown state column 'roll_deg'" in msg and "allowed: px, py, vx, vy" in msg

@@ -16,16 +16,19 @@ from ..util.parallel import make_executor
 from .console import out, progress_bar
 
 
-def _run_table() -> Table:
+def _run_table(final_keys: list[str]) -> Table:
+    """The GPS table: one final-error column per state group with fixed final values, named after
+    the model's own groups (``val |Δr_f|`` on the rocket)."""
     t = Table(title="guided policy search")
-    for c in ("iter", "update [s]", "samples", "train loss", "train [s]", "val cost", "ΔJ", "val max c", "val |Δr_f|"):
+    for c in ("iter", "update [s]", "samples", "train loss", "train [s]", "val cost", "ΔJ", "val max c",
+              *(f"val |Δ{k}_f|" for k in final_keys)):
         t.add_column(c, justify="right")
     return t
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
     # torch lives in the learning layer: imported only by the verbs that learn
-    from ..dynamics.metrics import rollout_metrics
+    from ..dynamics.metrics import final_error_keys, rollout_metrics
     from ..learning.deploy import policy_rollout_ivp
     from ..learning.gps import GPSRun
 
@@ -43,7 +46,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ex = make_executor(args.workers if args.workers is not None else execution.workers,
                        args.scheduler or execution.scheduler)
     t_start = time.perf_counter()
-    table = _run_table()
+    final_keys = final_error_keys(problem)
+    table = _run_table(final_keys)
     try:
         with progress_bar(args.quiet) as bar:
             def progress(desc: str, total: int):
@@ -56,7 +60,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 vm = log.val_metrics
                 table.add_row(str(log.iteration), f"{log.t_update:.1f}", str(log.n_samples), f"{log.train_loss:.2e}",
                               f"{log.t_train:.1f}", f"{log.val_cost:.5f}", f"{log.dJ:+.2e}",
-                              f"{vm.get('max_violation', float('nan')):.4f}", f"{vm.get('final_r', float('nan')):.4f}")
+                              f"{vm.get('max_violation', float('nan')):.4f}",
+                              *(f"{vm.get('final_' + k, float('nan')):.4f}" for k in final_keys))
                 bar.console.print(f"GPS iteration {log.iteration}: update {log.t_update:.1f} s, train {log.t_train:.1f} s "
                                   f"(loss {log.train_loss:.2e}), validation cost {log.val_cost:.5f} (ΔJ {log.dJ:+.2e})",
                                   markup=False)

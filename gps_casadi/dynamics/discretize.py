@@ -145,6 +145,13 @@ def _interval(model: Model, dt: float, substeps: int, cse: bool = True) -> tuple
     return fn, Pattern.of(spA), Pattern.of(spB)
 
 
+def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Constraint]:
+    """The continuous-time rows (:mod:`.continuous`; imported here, where they are needed)."""
+    from .continuous import between_node_constraints as rows
+
+    return rows(model, dt, substeps)
+
+
 def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial",
                    cse: bool = True) -> SymbolicDiscretizer:
     """All discretizer functions (the VM path; codegen compiles exactly these).
@@ -162,7 +169,8 @@ def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: st
     interval, Ap, Bp = _interval(model, dt, substeps, cse)
     step1 = ca.Function("step1", [t, x, u], [rk4_step(model.f_function(), t, x, u, dt, substeps)],
                         ["t0", "x", "u"], ["x_next"], {"cse": cse})
-    nc = [c for c in model.constraints if c.kind == "nonconvex"]
+    # the model's non-convex rows, then the between-node rows of its ``continuous`` constraints
+    nc = [c for c in model.constraints if c.kind == "nonconvex"] + between_node_constraints(model, dt, substeps)
     s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX(0, 1)
     C, D = ca.jacobian(s, x), ca.jacobian(s, u)
     r = s - ca.mtimes(C, x) - ca.mtimes(D, u)

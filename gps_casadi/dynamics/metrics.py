@@ -46,6 +46,18 @@ def final_errors(problem, X: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
+def final_error_keys(problem) -> list[str]:
+    """The keys of :func:`final_errors` for this problem, in order (its groups with fixed final
+    values: ``<group>``, ``<group>_deg`` for rad units, ``<group>_euler_deg`` for a quaternion)."""
+    xf = problem.final_state_target()
+    keys = []
+    for g in problem.model.states:
+        if np.all(np.isnan(xf[g.slice])):
+            continue
+        keys.append(f"{g.name}_euler_deg" if g.quaternion else f"{g.name}_deg" if g.unit.startswith("rad") else g.name)
+    return keys
+
+
 def rollout_metrics(problem, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
     """Means over trajectories of the cost, max violation and final-state errors (paper Table 2)."""
     costs = np.array([problem.cost(x, u) for x, u in zip(X, U)])

@@ -117,6 +117,19 @@ def _update_task(item: dict) -> dict:
             "vc": float(np.abs(vch).sum())}
 
 
+def _settled(logs: list[dict], eps_J: float) -> bool:
+    """The ε_J stop: between the last two iterations the validation cost, the mean max violation
+    and every mean final-state error each changed by less than ε_J (absolute).
+
+    The cost alone is not enough: on a feasibility problem (zero cost) or a flat one it never
+    changes, while the policy still misses the final conditions or violates the constraints."""
+    if len(logs) < 2:
+        return False
+    prev, last = logs[-2]["val_metrics"], logs[-1]["val_metrics"]
+    keys = ["cost", "max_violation"] + sorted(k for k in last if k.startswith("final_"))
+    return all(k in prev and abs(last[k] - prev[k]) < eps_J for k in keys)
+
+
 @dataclass
 class GPSState:
     iteration: int                 # completed iterations
@@ -247,7 +260,7 @@ class GPSRun:
                                t_update, t_train, t_val, vm)
             st.logs.append(asdict(log))
             st.iteration = it + 1
-            if st.iteration >= g.min_iterations and abs(dJ) < g.eps_J:
+            if st.iteration >= g.min_iterations and _settled(st.logs, g.eps_J):
                 st.stopped = True
             self.save_checkpoint(st)
             with open(self.dir / "log.jsonl", "a") as fh:

@@ -32,12 +32,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..dynamics.discretize import Discretizer
+from ..dynamics.discretize import Discretization, Discretizer
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
 from .solver import GOOD_STATUS
-from .linearization import linearize
+from . import trust_region
+from .linearization import Singular, linearize
 from .subproblem import Penalty, Subproblem
 
 
@@ -62,6 +63,8 @@ class IterationRecord:
     t_in_clarabel: float   # wall time inside Clarabel's calls (build or update, solve); the rest is ours
     vb: float = 0.0        # Σ virtual buffers used, Σ pos(C_k x_k + D_k u_k + r_k) (0 without buffers)
     singular: tuple[str, ...] = ()  # singular non-convex rows re-linearized at a moved reference
+    rho: float = float("nan")  # adaptive trust region: actual / predicted decrease of this step
+    accepted: bool = True      # adaptive trust region: False when the ratio test rejected the step
 
 
 @dataclass
@@ -81,10 +84,28 @@ class PTRResult:
         return [asdict(r) for r in self.records]
 
 
+@dataclass(frozen=True)
+class _Step:
+    """A step awaiting the ratio test: its reference, the reference's linearization, φ there and
+    the linearized penalized cost L of the step's solution (gps_casadi.scp.trust_region)."""
+
+    X: np.ndarray
+    U: np.ndarray
+    d: Discretization
+    singular: list[Singular]
+    phi_ref: float
+    model_new: float
+
+
 def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np.ndarray, U: np.ndarray,
               settings: PTRSettings, on_iteration: Callable[[IterationRecord], None] | None = None,
               on_failure: Callable[[Subproblem, int], None] | None = None) -> PTRResult:
-    """PTR from the reference (X, U) for the initial state x0."""
+    """PTR from the reference (X, U) for the initial state x0.
+
+    With ``trust_region: adaptive`` every step is ratio-tested when the next iteration has
+    linearized at its result (which costs nothing extra): a rejected step's reference and
+    linearization are restored and solved again with the larger w_tr; the optimal stop's w_tr
+    continuation is then replaced by the ratio test."""
     X, U = np.array(X, dtype=float), np.array(U, dtype=float)
     w_tr = settings.w_tr
     records: list[IterationRecord] = []
@@ -92,15 +113,31 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
     streak, last_cost, retries = 0, None, 0
     opt = settings.optimal
     limit = settings.limit
+    adaptive = settings.trust_region == "adaptive"
+    step: _Step | None = None
+    rows = sub.lay.nc_rows >= 0
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
         d, singular = linearize(disc, X, U)
+        if adaptive and step is not None:
+            phi_new = trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows)
+            rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
+            w_tr, accepted = trust_region.update(w_tr, rho, settings.adaptive)
+            records[-1].rho, records[-1].accepted = rho, accepted
+            if not accepted:
+                X, U, d, singular = step.X, step.U, step.d, step.singular
         t1 = time.perf_counter()
         sub.write(x0, d, Penalty.trust_region(w_tr, X, U), w_nu=settings.w_nu, fresh=(it == 1))
         t2 = time.perf_counter()
         sol = sub.solve()
         t3 = time.perf_counter()
         if sol.status not in GOOD_STATUS or not (np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))):
+            if adaptive and retries < opt.retries and w_tr < settings.adaptive.w_tr_max:
+                # the same reference again, with a tighter trust region (no ratio test: no step)
+                retries += 1
+                w_tr = min(settings.adaptive.w_tr_max, w_tr * settings.adaptive.grow**2)
+                step = None
+                continue
             if paper_it > 0 and retries < opt.retries and w_tr < settings.w_tr:
                 # In the continuation the reference is already a converged PTR iterate; a subproblem
                 # that Clarabel cannot finish at a small w_tr (InsufficientProgress, seen on ~1 % of
@@ -123,6 +160,9 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
         records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
+        if adaptive:
+            step = _Step(X, U, d, singular, trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows),
+                         cost + settings.w_nu * (vc + vb))
         X, U = sol.X, sol.U
         feasible = vc <= settings.eps_nu and vb <= settings.eps_nu
         paper_ok = feasible and dtr <= settings.eps_tr
@@ -139,7 +179,9 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 streak = 0 if improving or not feasible else streak + 1
                 if streak >= opt.patience:
                     return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
-                if defect > opt.defect_tol:
+                if adaptive:
+                    pass  # the ratio test sets w_tr
+                elif defect > opt.defect_tol:
                     # the step outran the linearization: tighten the trust region again
                     w_tr = _tightened(w_tr, settings)
                     streak = 0

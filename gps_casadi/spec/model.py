@@ -31,8 +31,11 @@ MODEL_KEYS = ("name", "description", "parameters", "states", "inputs", "dynamics
               "violations", "python")
 GROUP_KEYS = ("size", "names", "unit", "quaternion")
 PARAM_KEYS = ("value", "unit")
-CONSTRAINT_KEYS = {"linear": ("kind", "expr", "where"), "soc": ("kind", "norm", "bound", "where"),
-                   "nonconvex": ("kind", "expr", "where")}
+CONSTRAINT_KEYS = {"linear": ("kind", "expr", "where", "continuous"), "soc": ("kind", "norm", "bound", "where"),
+                   "nonconvex": ("kind", "expr", "where", "continuous")}
+# ``continuous: true``: the RMS of the positive part of g over every interval is bounded by this
+# (in the units of g; a number instead of true sets the bound), see gps_casadi.dynamics.continuous
+CONTINUOUS_BOUND = 1e-6
 VIOLATION_KEYS = ("expr", "where")
 
 
@@ -74,6 +77,7 @@ class Constraint:
     G_x: np.ndarray | None = None
     G_u: np.ndarray | None = None
     g_0: np.ndarray | None = None
+    continuous: float = 0.0  # > 0: also hold between the nodes, to this RMS bound (0: at the nodes only)
 
     @property
     def rows(self) -> int:
@@ -462,8 +466,9 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
         if kind not in KINDS:
             ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
             continue
-        ck.mapping(c, path, CONSTRAINT_KEYS[kind], tuple(k for k in CONSTRAINT_KEYS[kind] if k != "where"))
+        ck.mapping(c, path, CONSTRAINT_KEYS[kind], tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "continuous")))
         where = _parse_where(ck, c.get("where"), path + ("where",))
+        continuous = _parse_continuous(ck, c.get("continuous", False), path + ("continuous",))
 
         def expr_of(key: str, c: dict = c, path: tuple = path) -> Any:
             if key not in c:
@@ -485,12 +490,12 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
                            f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
                     continue
                 Gx, Gu, g0 = _affine_data(e, x, u)
-                out.append(Constraint(name, kind, where, e, Gx, Gu, g0))
+                out.append(Constraint(name, kind, where, e, Gx, Gu, g0, continuous))
             else:
                 if not _dependence(e, syms):
                     ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
                     continue
-                out.append(Constraint(name, kind, where, e))
+                out.append(Constraint(name, kind, where, e, continuous=continuous))
         else:
             a, b = expr_of("norm"), expr_of("bound")
             if a is None or b is None:
@@ -514,6 +519,16 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
             Gx, Gu, g0 = _affine_data(e, x, u)
             out.append(Constraint(name, kind, where, e, Gx, Gu, g0))
     return out
+
+
+def _parse_continuous(ck: _Checker, value: Any, path: tuple) -> float:
+    """``continuous``: false (0), true (:data:`CONTINUOUS_BOUND`) or the bound itself (> 0)."""
+    if isinstance(value, bool):
+        return CONTINUOUS_BOUND if value else 0.0
+    if isinstance(value, (int, float)) and math.isfinite(value) and value > 0:
+        return float(value)
+    ck.add(path, f"must be true, false or a bound > 0 on the between-node RMS violation, got {value!r}")
+    return 0.0
 
 
 def _parse_violations(ck: _Checker, data: Any, symbols: dict) -> list[Violation]:

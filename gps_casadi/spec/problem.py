@@ -343,7 +343,8 @@ def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssu
     """The GPS settings that name states: σ columns (and their values) and LQR skip_states."""
     if not isinstance(gps, dict):
         return
-    cols = set(model.state_names) | set(EULER_COLUMNS)
+    # roll/pitch/yaw columns only exist on a model with a quaternion group
+    cols = set(model.state_names) | (set(EULER_COLUMNS) if model.quaternion_slice else set())
     sigma = gps.get("sigma", {})
     if isinstance(sigma, dict):
         for k, v in sigma.items():

@@ -218,6 +218,19 @@ class OptimalStop:
 
 
 @dataclass(frozen=True)
+class AdaptiveTrustRegion:
+    """``trust_region: adaptive``: w_tr from the ratio ρ of actual to predicted decrease of the
+    penalized cost (gps_casadi.scp.trust_region)."""
+
+    reject_below: float = setting(0.0, number, "ρ below this: the step is rejected, w_tr ← grow · w_tr")
+    tighten_below: float = setting(0.25, number, "ρ below this: accepted, w_tr ← grow · w_tr")
+    relax_above: float = setting(0.75, number, "ρ above this: accepted, w_tr ← w_tr / grow")
+    grow: float = setting(2.0, positive, "factor of a change of w_tr (> 1)")
+    w_tr_min: float = setting(1e-3, positive, "floor of w_tr")
+    w_tr_max: float = setting(1e6, positive, "ceiling of w_tr")
+
+
+@dataclass(frozen=True)
 class PTRSettings:
     """PTR (paper section 2.B): weights, the stop rule (eq. 14) and the subproblem's scaling."""
 
@@ -228,6 +241,9 @@ class PTRSettings:
     max_iterations: int = setting(50, integer(1), "iteration limit of the paper's rule")
     stop: str = setting("paper", choice("paper", "optimal"), "paper | optimal (continue to the optimum)")
     optimal: OptimalStop = section(OptimalStop, "the optimal stop (after the paper's rule holds)")
+    trust_region: str = setting("fixed", choice("fixed", "adaptive"),
+                                "fixed (w_tr, and the optimal stop's continuation) | adaptive (ratio test)")
+    adaptive: AdaptiveTrustRegion = section(AdaptiveTrustRegion, "the adaptive trust region's ratio test")
     guess_input: str | list | None = setting(None, expression_source,
                                              "input guess u(x) at every node of an interpolated state guess")
     nu_scale: float = setting(1.0, positive, "ν = nu_scale (ν⁺ − ν⁻): scaling of the virtual control")
@@ -367,6 +383,7 @@ def parse_section(cls: type, data: Any, path: tuple, loc: Located, issues: list[
 # Nested sections by (owner class, field): explicit, since annotations are strings here.
 SECTION_TYPES: dict[tuple[str, str], type] = {
     ("PTRSettings", "optimal"): OptimalStop,
+    ("PTRSettings", "adaptive"): AdaptiveTrustRegion,
     ("GPSSettings", "lqr"): LQRSettings,
     ("GPSSettings", "network"): NetworkSettings,
     ("GPSSettings", "train"): TrainSettings,

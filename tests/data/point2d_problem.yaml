@@ -8,7 +8,8 @@ cost:
   running: s
 ptr:
   w_nu: 1.0e4
-  w_tr: 0.1
+  w_tr: 1.0                  # the first iteration's weight: the ratio test adapts it
+  trust_region: adaptive     # fixed w_tr = 1 creeps to 50 iterations here (0.1 converges in 14)
 initial_states:
   test:
     base: {px: 0.0, py: 0.0, vx: 0.0, vy: 0.0}

@@ -1,0 +1,55 @@
+"""Constraints that hold between the nodes: continuous-time satisfaction (CT-SCvx, Elango et al.).
+
+A constraint g(x, u) ≤ 0 imposed at the nodes only can be cut between them (a path grazing a
+keep-out zone's chord). With ``continuous: true`` (or a bound b > 0) in the model, the violation's
+squared positive part is integrated as an augmented state along the interval, with u held:
+
+    ẋ = f(t, x, u_k),   ẏ = Σ_i pos(g_i(x, u_k))²,   y(t_k) = 0,
+
+by the same RK4 substeps as the dynamics, so Q_k(x_k, u_k) = y(t_{k+1}) is y's growth over
+interval k (y itself is no decision variable: nothing depends on it, so its growth is a function
+of x_k and u_k alone, and bounding it is bounding y_{k+1} − y_k as in CT-SCvx). pos(·)² makes Q
+continuously differentiable, and Q = 0 exactly when g ≤ 0 all along the interval (up to RK4's
+sampling of it). The bound is imposed on the RMS violation over the interval, m_k = Q_k / Δt:
+
+    sqrt(m_k + η²) − sqrt(b² + η²) ≤ 0,   η = b / 10   (⟺ sqrt(m_k) ≤ b),
+
+a non-convex row at nodes 0..K−2, linearized, buffered and compiled with the others. The square
+root keeps the row in the units of g, about linear in the incursion's depth, so its
+linearization makes Newton-like progress (Q itself grows like the depth squared, and a bound on
+it would be met ever more slowly); η keeps the root differentiable at m = 0.
+"""
+from __future__ import annotations
+
+import casadi as ca
+
+from ..spec.model import Constraint, Model
+from .discretize import rk4_step
+
+ETA_FRACTION = 0.1  # η = b / 10: the root's smoothing, well below the bound
+
+
+def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Constraint]:
+    """One non-convex row per constraint with ``continuous`` > 0: the RMS bound above, at the nodes
+    where an interval starts (0..K−2). Named ``<name> (between nodes)``."""
+    cts = [c for c in model.constraints if c.continuous > 0]
+    if not cts:
+        return []
+    if ca.depends_on(model.f, model.t):
+        raise ValueError("continuous: true needs time-invariant dynamics (the interval integral is "
+                         "a function of (x_k, u_k) only); the dynamics depend on t")
+    out = []
+    y = ca.SX.sym("y_ct")
+    for c in cts:
+        g = c.expr if c.kind == "nonconvex" else ca.mtimes(c.G_x, model.x) + ca.mtimes(c.G_u, model.u) + c.g_0
+        ydot = ca.sum1(ca.fmax(g, 0) ** 2)
+        f_aug = ca.Function("f_ct", [model.t, ca.vertcat(model.x, y), model.u],
+                            [ca.vertcat(model.f, ydot)])
+        end = rk4_step(f_aug, model.t, ca.vertcat(model.x, 0), model.u, dt, substeps)
+        m = end[model.nx] / dt
+        b = c.continuous
+        eta = ETA_FRACTION * b
+        row = ca.sqrt(m + eta**2) - ca.sqrt(b**2 + eta**2)
+        row = ca.substitute(row, model.t, 0)  # f does not depend on t (checked above)
+        out.append(Constraint(f"{c.name} (between nodes)", "nonconvex", "all_but_last", row))
+    return out
