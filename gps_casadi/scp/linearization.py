@@ -53,6 +53,8 @@ def singular_rows(d: Discretization, sym: SymbolicDiscretizer) -> list[tuple[int
     """(node k, stacked row i, reason) of every singular linearized non-convex row of ``d``."""
     if sym.nonconvex_rows == 0:
         return []
+    if np.isfinite(d.C_nz.sum() + d.D_nz.sum() + d.r.sum() + d.s.sum()) and not np.any(d.s >= 0.0):
+        return []  # the common case, in ~10 µs: everything finite and no row violated at the reference
     Cp, Dp = sym.C_pattern, sym.D_pattern
     K, ns = d.r.shape
     finite = np.isfinite(d.r) & np.isfinite(d.s)
