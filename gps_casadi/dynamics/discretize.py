@@ -15,12 +15,12 @@ Non-convex constraints ``s(x, u) <= 0`` are linearized the same way at every nod
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
-from ..spec.model import Model
+from ..spec.model import Constraint, Model
 from .codegen import BuildResult, compile_functions
 
 
@@ -78,6 +78,16 @@ class SymbolicDiscretizer:
     nonconvex_rows: int
     K: int
     dt: float
+    nonconvex: list[Constraint] = field(default_factory=list)  # the rows of s, in order
+
+    def nonconvex_row(self, row: int) -> tuple[str, int]:
+        """(constraint name, row within it) of row ``row`` of the stacked s(x, u)."""
+        r0 = 0
+        for c in self.nonconvex:
+            if row < r0 + c.rows:
+                return c.name, row - r0
+            r0 += c.rows
+        raise IndexError(row)
 
 
 def _substep_jacobians(model: Model, h: float) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -135,6 +145,13 @@ def _interval(model: Model, dt: float, substeps: int, cse: bool = True) -> tuple
     return fn, Pattern.of(spA), Pattern.of(spB)
 
 
+def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Constraint]:
+    """The continuous-time rows (:mod:`.continuous`; imported here, where they are needed)."""
+    from .continuous import between_node_constraints as rows
+
+    return rows(model, dt, substeps)
+
+
 def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial",
                    cse: bool = True) -> SymbolicDiscretizer:
     """All discretizer functions (the VM path; codegen compiles exactly these).
@@ -152,7 +169,8 @@ def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: st
     interval, Ap, Bp = _interval(model, dt, substeps, cse)
     step1 = ca.Function("step1", [t, x, u], [rk4_step(model.f_function(), t, x, u, dt, substeps)],
                         ["t0", "x", "u"], ["x_next"], {"cse": cse})
-    nc = [c for c in model.constraints if c.kind == "nonconvex"]
+    # the model's non-convex rows, then the between-node rows of its ``continuous`` constraints
+    nc = [c for c in model.constraints if c.kind == "nonconvex"] + between_node_constraints(model, dt, substeps)
     s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX(0, 1)
     C, D = ca.jacobian(s, x), ca.jacobian(s, u)
     r = s - ca.mtimes(C, x) - ca.mtimes(D, u)
@@ -171,7 +189,7 @@ def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: st
     step = ca.Function("step", [X, U], [smap(T0, X[:, :K - 1], U[:, :K - 1])], ["X", "U"], ["Xn"])
     funcs = {"trajectory": trajectory, "step": step, "step1": step1}
     return SymbolicDiscretizer(funcs, Ap, Bp, Pattern.of(C.sparsity()), Pattern.of(D.sparsity()),
-                               int(s.shape[0]), K, dt)
+                               int(s.shape[0]), K, dt, nc)
 
 
 @dataclass

@@ -35,6 +35,7 @@ from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import rollout_metrics
 from ..scp.batch import ProblemRef, solve_batch, worker_context
 from ..scp.initial import interpolation
+from ..scp.linearization import linearize
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..spec.problem import EULER_COLUMNS, Problem
@@ -86,7 +87,7 @@ def _update_task(item: dict) -> dict:
     ctx = worker_context(item["problem"], item["ptr"])
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
     X, U, x0 = item["X"], item["U"], item["x0"]
-    d = disc.discretize(X, U)
+    d, _ = linearize(disc, X, U)
     sub.write(x0, d, Penalty.policy(item["w_trp"], X, item["U_target"]), w_nu=item["w_nu"], fresh=True)
     sol = sub.solve()
     if sol.status not in GOOD_STATUS:
@@ -95,7 +96,7 @@ def _update_task(item: dict) -> dict:
     Xh, Uh, vch = sol.X, sol.U, sol.vc
     for _ in range(item["optimal_steps"]):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
-        d2 = disc.discretize(Xh, Uh)
+        d2, _ = linearize(disc, Xh, Uh)
         sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh), w_nu=item["w_nu"])
         s2 = sub.solve()
         if s2.status not in GOOD_STATUS:
@@ -114,6 +115,19 @@ def _update_task(item: dict) -> dict:
     Us = np.concatenate([Uh[None], Us])
     return {"index": item["index"], "ok": True, "status": sol.status, "X": Xh, "U": Uh, "Xs": Xs, "Us": Us,
             "vc": float(np.abs(vch).sum())}
+
+
+def _settled(logs: list[dict], eps_J: float) -> bool:
+    """The ε_J stop: between the last two iterations the validation cost, the mean max violation
+    and every mean final-state error each changed by less than ε_J (absolute).
+
+    The cost alone is not enough: on a feasibility problem (zero cost) or a flat one it never
+    changes, while the policy still misses the final conditions or violates the constraints."""
+    if len(logs) < 2:
+        return False
+    prev, last = logs[-2]["val_metrics"], logs[-1]["val_metrics"]
+    keys = ["cost", "max_violation"] + sorted(k for k in last if k.startswith("final_"))
+    return all(k in prev and abs(last[k] - prev[k]) < eps_J for k in keys)
 
 
 @dataclass
@@ -246,7 +260,7 @@ class GPSRun:
                                t_update, t_train, t_val, vm)
             st.logs.append(asdict(log))
             st.iteration = it + 1
-            if st.iteration >= g.min_iterations and abs(dJ) < g.eps_J:
+            if st.iteration >= g.min_iterations and _settled(st.logs, g.eps_J):
                 st.stopped = True
             self.save_checkpoint(st)
             with open(self.dir / "log.jsonl", "a") as fh:

@@ -3,7 +3,17 @@
 Each iteration: discretize at the reference → write the subproblem's values → solve → record →
 stop test → the solution becomes the new reference. The paper's stop (eq. 14) is
 
-    Σ_k ‖ν_k‖₁ ≤ ε_ν   and   Σ_k ‖x_k − x̄_k‖² + ‖u_k − ū_k‖² ≤ ε_tr.
+    Σ_k ‖ν_k‖₁ ≤ ε_ν   and   Σ_k ‖x_k − x̄_k‖² + ‖u_k − ū_k‖² ≤ ε_tr,
+
+and, when the non-convex rows carry virtual buffers (``ptr.buffers``), also
+
+    Σ_k Σ_i max(0, C_k x_k + D_k u_k + r_k)_i ≤ ε_ν,
+
+the buffers the new iterate actually uses, i.e. by how much it leaves the linearized non-convex
+rows (evaluated from the iterate, like ν from the dynamics residual, rather than read from the
+buffer variables, which may exceed what is needed by the solver's tolerance). Together with
+Σ‖Δ‖² ≤ ε_tr this makes the converged iterate satisfy the non-convex constraints at the nodes
+to first order. Singular linearizations are moved first (:func:`~gps_casadi.scp.linearization.linearize`).
 
 With ``stop = "optimal"`` PTR goes on after the paper's rule holds, with a continuation on the
 trust-region weight (w_tr ← max(w_tr_min, factor · w_tr) every iteration, tightened again by
@@ -22,11 +32,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from ..dynamics.discretize import Discretizer
+from ..dynamics.discretize import Discretization, Discretizer
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
 from .solver import GOOD_STATUS
+from . import trust_region
+from .linearization import Singular, linearize
 from .subproblem import Penalty, Subproblem
 
 
@@ -49,6 +61,10 @@ class IterationRecord:
     t_solve: float         # wall time of Subproblem.solve
     t_clarabel: float      # Clarabel's own timer: includes its one-time setup when the solver was built
     t_in_clarabel: float   # wall time inside Clarabel's calls (build or update, solve); the rest is ours
+    vb: float = 0.0        # Σ virtual buffers used, Σ pos(C_k x_k + D_k u_k + r_k) (0 without buffers)
+    singular: tuple[str, ...] = ()  # singular non-convex rows re-linearized at a moved reference
+    rho: float = float("nan")  # adaptive trust region: actual / predicted decrease of this step
+    accepted: bool = True      # adaptive trust region: False when the ratio test rejected the step
 
 
 @dataclass
@@ -68,10 +84,28 @@ class PTRResult:
         return [asdict(r) for r in self.records]
 
 
+@dataclass(frozen=True)
+class _Step:
+    """A step awaiting the ratio test: its reference, the reference's linearization, φ there and
+    the linearized penalized cost L of the step's solution (gps_casadi.scp.trust_region)."""
+
+    X: np.ndarray
+    U: np.ndarray
+    d: Discretization
+    singular: list[Singular]
+    phi_ref: float
+    model_new: float
+
+
 def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np.ndarray, U: np.ndarray,
               settings: PTRSettings, on_iteration: Callable[[IterationRecord], None] | None = None,
               on_failure: Callable[[Subproblem, int], None] | None = None) -> PTRResult:
-    """PTR from the reference (X, U) for the initial state x0."""
+    """PTR from the reference (X, U) for the initial state x0.
+
+    With ``trust_region: adaptive`` every step is ratio-tested when the next iteration has
+    linearized at its result (which costs nothing extra): a rejected step's reference and
+    linearization are restored and solved again with the larger w_tr; the optimal stop's w_tr
+    continuation is then replaced by the ratio test."""
     X, U = np.array(X, dtype=float), np.array(U, dtype=float)
     w_tr = settings.w_tr
     records: list[IterationRecord] = []
@@ -79,15 +113,31 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
     streak, last_cost, retries = 0, None, 0
     opt = settings.optimal
     limit = settings.limit
+    adaptive = settings.trust_region == "adaptive"
+    step: _Step | None = None
+    rows = sub.lay.nc_rows >= 0
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
-        d = disc.discretize(X, U)
+        d, singular = linearize(disc, X, U)
+        if adaptive and step is not None:
+            phi_new = trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows)
+            rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
+            w_tr, accepted = trust_region.update(w_tr, rho, settings.adaptive)
+            records[-1].rho, records[-1].accepted = rho, accepted
+            if not accepted:
+                X, U, d, singular = step.X, step.U, step.d, step.singular
         t1 = time.perf_counter()
         sub.write(x0, d, Penalty.trust_region(w_tr, X, U), w_nu=settings.w_nu, fresh=(it == 1))
         t2 = time.perf_counter()
         sol = sub.solve()
         t3 = time.perf_counter()
         if sol.status not in GOOD_STATUS or not (np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))):
+            if adaptive and retries < opt.retries and w_tr < settings.adaptive.w_tr_max:
+                # the same reference again, with a tighter trust region (no ratio test: no step)
+                retries += 1
+                w_tr = min(settings.adaptive.w_tr_max, w_tr * settings.adaptive.grow**2)
+                step = None
+                continue
             if paper_it > 0 and retries < opt.retries and w_tr < settings.w_tr:
                 # In the continuation the reference is already a converged PTR iterate; a subproblem
                 # that Clarabel cannot finish at a small w_tr (InsufficientProgress, seen on ~1 % of
@@ -101,15 +151,21 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
             return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it)
         dtr = float(np.sum((sol.X - X) ** 2) + np.sum((sol.U - U) ** 2))
         vc = float(np.abs(sol.vc).sum())
+        vb = float(sol.vb.sum()) if sol.vb is not None else 0.0
         cost = problem.cost(sol.X, sol.U)
         defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U)).max())
         rec = IterationRecord(it, cost, settings.w_nu * vc, w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
-                              sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel)
+                              sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel,
+                              vb, tuple(map(str, singular)))
         records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
+        if adaptive:
+            step = _Step(X, U, d, singular, trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows),
+                         cost + settings.w_nu * (vc + vb))
         X, U = sol.X, sol.U
-        paper_ok = vc <= settings.eps_nu and dtr <= settings.eps_tr
+        feasible = vc <= settings.eps_nu and vb <= settings.eps_nu
+        paper_ok = feasible and dtr <= settings.eps_tr
         if paper_ok and paper_it < 0:
             paper_it, X_paper, U_paper = it, X.copy(), U.copy()
             if settings.stop == "paper":
@@ -120,10 +176,12 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 return PTRResult(X, U, False, it, -1, "max_iterations", records)
             if paper_it > 0:
                 improving = last_cost is None or abs(cost - last_cost) > opt.rel_cost_tol * abs(cost)
-                streak = 0 if improving or vc > settings.eps_nu else streak + 1
+                streak = 0 if improving or not feasible else streak + 1
                 if streak >= opt.patience:
                     return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
-                if defect > opt.defect_tol:
+                if adaptive:
+                    pass  # the ratio test sets w_tr
+                elif defect > opt.defect_tol:
                     # the step outran the linearization: tighten the trust region again
                     w_tr = _tightened(w_tr, settings)
                     streak = 0
