@@ -24,7 +24,7 @@ from __future__ import annotations
 import casadi as ca
 
 from ..spec.model import Constraint, Model
-from .discretize import rk4_step
+from .rk4 import rk4_step
 
 ETA_FRACTION = 0.1  # η = b / 10: the root's smoothing, well below the bound
 

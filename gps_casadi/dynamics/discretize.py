@@ -22,19 +22,8 @@ import numpy as np
 
 from ..spec.model import Constraint, Model
 from .codegen import BuildResult, compile_functions
-
-
-def rk4_step(f: ca.Function, t: ca.SX, x: ca.SX, u: ca.SX, dt: float, substeps: int) -> ca.SX:
-    """M classical RK4 substeps of h = dt / M with u held constant."""
-    h = dt / substeps
-    for i in range(substeps):
-        ti = t + i * h
-        k1 = f(ti, x, u)
-        k2 = f(ti + h / 2, x + h / 2 * k1, u)
-        k3 = f(ti + h / 2, x + h / 2 * k2, u)
-        k4 = f(ti + h, x + h * k3, u)
-        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return x
+from .continuous import between_node_constraints
+from .rk4 import rk4_step
 
 
 def nonzeros(M: ca.SX) -> ca.SX:
@@ -143,13 +132,6 @@ def _interval(model: Model, dt: float, substeps: int, cse: bool = True) -> tuple
     fn = ca.Function("interval", [t0, x0, u0], [xk, A_nz, B_nz, z],
                      ["t0", "x", "u"], ["x_next", "A_nz", "B_nz", "z"])
     return fn, Pattern.of(spA), Pattern.of(spB)
-
-
-def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Constraint]:
-    """The continuous-time rows (:mod:`.continuous`; imported here, where they are needed)."""
-    from .continuous import between_node_constraints as rows
-
-    return rows(model, dt, substeps)
 
 
 def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial",
