@@ -1,11 +1,9 @@
 """``gps-casadi export-c``: the exported C builds strictly and reproduces the Python initializer.
 
-The Python reference rollout (``rollout --integrator rk4``, PolicyInitializer) projects with
-Clarabel at tolerance 1e-10, which on the thrust ball leaves errors up to ~1e-5 in u (measured
-in docs/export-c.md); the C projection is exact. The 1e-9 comparisons therefore use the same
-Python rollout (``gps_casadi.policy.rollout``, compiled RK4 map, torch network) with the exact
-projection of the test (``_exact_rocket_projection``, numpy), and the Clarabel-projected one is
-checked against the C to its own accuracy.
+The reference is the CLI's ``rollout RUN_DIR --integrator rk4`` (PolicyInitializer: torch
+network, the deployed InputProjection, compiled RK4 map). On the rocket the projection is the
+closed form of ``gps_casadi.learning.projection_forms``, exact and computed in the C's operations,
+so the C rollout equals it to 1e-9 in X and U (issue 13).
 """
 from __future__ import annotations
 
@@ -25,7 +23,6 @@ from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.export import export_c
 from gps_casadi.learning.deploy import PolicyInitializer, rollout
 from gps_casadi.learning.network import Policy, save_policy
-from gps_casadi.learning.projection import FEASIBLE_TOL, InputProjection
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
 from gps_casadi.formats.rundir import load_run_problem, write_run_spec
@@ -99,39 +96,6 @@ def _c_rollouts(exe: Path, X0: np.ndarray, K: int, nx: int, nu: int = 3) -> tupl
     return codes, np.array(Xs), np.array(Us)
 
 
-def _exact_rocket_projection(problem):
-    """Exact Proj onto {T_min ≤ ‖T‖ ≤ T_max, ‖T_xy‖ ≤ tan δ T_z} in Python's sequence (numpy)."""
-    p = problem.model.params
-    T_min, T_max, tau = float(p["T_min"]), float(p["T_max"]), float(np.tan(p["delta_max"]))
-    python = InputProjection(problem.model, problem.K)
-
-    def project(v: np.ndarray) -> np.ndarray:
-        t, r = v[2], np.hypot(v[0], v[1])
-        if r <= tau * t:
-            u = v.copy()
-        elif tau * r <= -t:  # polar cone: T_min along the nearest boundary ray (the C's documented rule)
-            ray = np.array([tau * v[0] / r, tau * v[1] / r, 1.0]) if r > 0 else np.array([0.0, 0.0, 1.0])
-            return T_min * ray / np.linalg.norm(ray)
-        else:
-            u = (t + tau * r) / (1 + tau**2) * np.array([tau * v[0] / r, tau * v[1] / r, 1.0])
-        n = np.linalg.norm(u)
-        if n > T_max:
-            u *= T_max / n
-        n = np.linalg.norm(u)
-        if T_min - n > FEASIBLE_TOL and n > 0:
-            u *= T_min / n
-        return u
-
-    def call(k: int, V: np.ndarray) -> np.ndarray:
-        V = np.atleast_2d(V)
-        out = V.copy()
-        for i in np.flatnonzero(python.residual(k, V) > FEASIBLE_TOL):
-            out[i] = project(V[i])
-        return out
-
-    return call
-
-
 def _states(problem, n: int = 20) -> np.ndarray:
     rng = np.random.default_rng(0)
     base = np.concatenate([s.states for s in problem.sets.values()])
@@ -180,32 +144,32 @@ def test_c_rollout_equals_python_rk4_rollout(exported, run_dir, problem, tmp_pat
     codes, Xc, Uc = _c_rollouts(exe, X0, problem.K, problem.model.nx)
     assert codes == [0] * len(X0)
     init = PolicyInitializer.from_run(problem, run_dir)
-    # the same Python rollout with the exact projection: 1e-9
-    Xe, Ue = rollout(init.policy, problem, init.disc, X0, _exact_rocket_projection(problem))
-    assert np.abs(Xc - Xe).max() < 1e-9 and np.abs(Uc - Ue).max() < 1e-9
-    # the CLI's rollout (Clarabel projection, tolerance 1e-10) agrees to Clarabel's accuracy
+    assert init.projection.closed_form
+    # the CLI's rollout (deployed projection in closed form): 1e-9
     csv = tmp_path / "x0.csv"
     write_states_csv(csv, problem.model, X0)
     assert main(["rollout", str(run_dir), "--states", str(csv), "--integrator", "rk4", "--out", str(tmp_path / "r.npz")]) == 0
     r = load_trajectories(tmp_path / "r.npz", problem)
+    dX, dU = np.abs(Xc - r["X"]).max(), np.abs(Uc - r["U"]).max()
+    print(f"C vs rollout --integrator rk4 on {len(X0)} states: max |dX| {dX:.1e}, max |dU| {dU:.1e}")
+    assert dX < 1e-9 and dU < 1e-9
     Xp, _Up = rollout(init.policy, problem, init.disc, X0, init.projection)
     np.testing.assert_array_equal(r["X"], Xp)          # the CLI's rk4 is PolicyInitializer's map
-    dU = np.abs(Uc - r["U"]).max(axis=(1, 2))
-    assert dU.max() < 1e-2, dU  # Clarabel's ~1e-5 errors, amplified by the closed loop of a 1-iteration policy
     # node by node, along the CLI's own trajectories: the network agrees to 1e-12, and the C
-    # projection is feasible and never farther from the raw output than Clarabel's point (it is
-    # the exact projection; Clarabel's differs by up to ~1e-5 on the thrust ball)
+    # projection is Python's to round-off (the same operations), feasible to 1e-12
     u = np.zeros(3)
     v = np.zeros(3)
+    worst = 0.0
     for i in range(len(X0)):
         for k in range(problem.K):
             x = np.ascontiguousarray(r["X"][i, k])
             lib.rkt_network(x.ctypes.data_as(DP), v.ctypes.data_as(DP))
             np.testing.assert_allclose(v, init.policy(x[None])[0], rtol=0, atol=1e-12)
             lib.rkt_project_input(k, v.ctypes.data_as(DP), u.ctypes.data_as(DP))
-            # (Clarabel's point may be infeasible by its tolerance 1e-10, so it may be that much closer)
-            assert np.linalg.norm(u - v) <= np.linalg.norm(r["U"][i, k] - v) + 1e-9
+            worst = max(worst, float(np.abs(u - init.projection(k, v[None])[0]).max()))
             assert init.projection.residual(k, u)[0] <= 1e-12
+    print(f"C vs Python projection of the C network's outputs: max |du| {worst:.1e}")
+    assert worst <= 1e-15
 
 
 def test_ptr_from_the_c_guess_converges_as_from_the_python_guess(exported, problem, run_dir):
@@ -213,7 +177,7 @@ def test_ptr_from_the_c_guess_converges_as_from_the_python_guess(exported, probl
     X0 = problem.sets["test"].states[:2]
     _codes, Xc, Uc = _c_rollouts(exe, X0, problem.K, problem.model.nx)
     init = PolicyInitializer.from_run(problem, run_dir)
-    Xe, Ue = rollout(init.policy, problem, init.disc, X0, _exact_rocket_projection(problem))
+    Xe, Ue = rollout(init.policy, problem, init.disc, X0, init.projection)  # the CLI's rk4 rollout
     disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
     sub = Subproblem(problem, disc.sym)
     settings = problem.ptr
@@ -363,13 +327,13 @@ def test_python_module_models_export_and_match(tmp_path, constraints, mode):
     codes, Xc, Uc = _c_rollouts(exe, X0, p.K, 4, 2)
     assert codes == [0] * 20
     Xp, Up = rollout(init.policy, p, init.disc, X0, init.projection)
-    # polytopes, balls, shells: both solvers are accurate here (no curved-and-tangent rows)
-    # mode 2 has a curved SOC row, where Clarabel's answer is only ~1e-6 accurate (docs/export-c.md)
-    tol = {0: 1e-12, 1: 1e-7, 2: 1e-3}[mode]
+    # mode 1: the same closed form in the same operations; mode 2: both interior-point answers
+    # (C, Clarabel) polished on the KKT system of their active rows, so both are round-off accurate
+    tol = {0: 1e-12, 1: 1e-12, 2: 1e-9}[mode]
     print(f"mode {mode}: max |dX| {np.abs(Xc - Xp).max():.1e}, max |dU| {np.abs(Uc - Up).max():.1e}")
     assert np.abs(Xc - Xp).max() < tol and np.abs(Uc - Up).max() < tol
     if mode == 2:
-        # the C interior-point QP against Clarabel on raw outputs, node by node
+        # the C interior-point QP against Clarabel, both polished, on raw outputs, node by node
         proj = init.projection
         V = rng.normal(0, 2.5, (300, 2))
         u = np.zeros(2)
@@ -380,9 +344,9 @@ def test_python_module_models_export_and_match(tmp_path, constraints, mode):
             up = proj(3, v[None])[0]
             worst = max(worst, float(np.abs(u - up).max()))
             assert proj.residual(3, u)[0] <= 1e-12
-            assert np.linalg.norm(u - v) <= np.linalg.norm(up - v) + 1e-9  # at least as close as Clarabel's
-        print(f"C interior-point QP vs Clarabel on 300 raw outputs: max |du| {worst:.1e}")
-        assert worst < 1e-5
+            assert proj.residual(3, up)[0] <= 1e-12
+        print(f"C interior-point QP vs Clarabel (both polished) on 300 raw outputs: max |du| {worst:.1e}")
+        assert worst < 1e-9
 
 
 def test_stateless_check_rejects_mutable_globals_and_heap_calls():

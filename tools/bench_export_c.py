@@ -5,7 +5,7 @@
 Without RUN_DIR a short run of problems/rocket_quick.yaml (one GPS iteration) is trained into a
 temporary directory first. The export is compiled with ``cc -std=c99 -O2 -fPIC -shared`` and
 called through ctypes (the ~1 µs ctypes call overhead is included); the Python side is
-``PolicyInitializer.guess`` (torch network, Clarabel projection, compiled CasADi RK4 step) on the
+``PolicyInitializer.guess`` (torch network, deployed projection, compiled CasADi RK4 step) on the
 same states. Prints both per call and their ratio, the generated code size, and writes
 docs/results/<date>/export-c.md with the environment and the git commit.
 """
