@@ -10,7 +10,6 @@ names the constraint and the variable it depends on nonlinearly.
 """
 from __future__ import annotations
 
-import math
 import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -21,9 +20,10 @@ import casadi as ca
 import numpy as np
 
 from ..errors import SpecError, SpecIssue
-from ..util.yamlio import Located, load_yaml_text
+from ..util.yamlio import Located, dotted, load_yaml_text
 from .expr import ExprError, parse_expression
 from .sources import SourceFile, Sources
+from .units import UnitError, radians_factor
 
 KINDS = ("linear", "soc", "nonconvex")
 WHERE_WORDS = ("all", "all_but_last", "all_but_first", "first", "last")
@@ -179,9 +179,36 @@ def resolve_where(where: Where, K: int) -> list[int]:
     }[where]
 
 
-def _to_radians(unit: str) -> float:
-    """Angles are declared in degrees for readability and stored in radians."""
-    return math.pi / 180.0 if unit.strip().startswith("deg") else 1.0
+def _declarations(spec: Mapping[str, Any]) -> list[tuple[str, tuple]]:
+    """Every name the model declares, with the key path of its declaration: parameters, state
+    and input groups, and the components of groups (a size-1 group's own name once)."""
+    out: list[tuple[str, tuple]] = []
+    for section in ("parameters", "states", "inputs"):
+        entries = spec.get(section)
+        if not isinstance(entries, dict):
+            continue
+        for name, body in entries.items():
+            out.append((str(name), (section, name)))
+            names = body.get("names") if isinstance(body, dict) and section != "parameters" else None
+            if isinstance(names, list):
+                out += [(n, (section, name, "names")) for n in names if isinstance(n, str) and n != name]
+    return out
+
+
+def _check_namespace(ck: _Checker, spec: Mapping[str, Any]) -> None:
+    """One namespace over parameters, states, inputs and their components: an expression names
+    exactly one thing, so a shared name (a thrust component called like a position) is refused
+    with both declarations rather than letting one silently shadow the other."""
+    first: dict[str, tuple] = {}
+    for name, path in _declarations(spec):
+        if name == "t":
+            ck.add(path, "the name 't' is reserved for time in the dynamics")
+        if name in first:
+            a = first[name]
+            ck.add(path, f"name {name!r} is declared twice: {dotted(a)} ({ck.loc.file}:{ck.loc.line(a)}) "
+                         f"and {dotted(path)} ({ck.loc.file}:{ck.loc.line(path)})")
+        else:
+            first[name] = path
 
 
 class _Checker:
@@ -229,7 +256,6 @@ def _parse_groups(ck: _Checker, data: Any, key: str, start_syms: list) -> list[G
             ck.add((key,), "must declare at least one entry")
         return groups
     start = 0
-    seen: set[str] = set()
     for gname, gspec in section.items():
         path = (key, gname)
         if gspec is None:
@@ -246,10 +272,6 @@ def _parse_groups(ck: _Checker, data: Any, key: str, start_syms: list) -> list[G
         if len(names) != size:
             ck.add(path + ("names",), f"must have length size = {size}, got {len(names)}")
             continue
-        for n in [gname, *names] if size > 1 else [gname]:
-            if n in seen:
-                ck.add(path, f"name {n!r} is used twice")
-            seen.add(n)
         quat = g.get("quaternion", False)
         if not isinstance(quat, bool):
             ck.add(path + ("quaternion",), f"must be true or false, got {quat!r}")
@@ -266,6 +288,7 @@ def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], overrid
                   ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     params: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
+    factors: dict[str, float] = {}  # unit -> model units (radians), applied to overrides too
     section = ck.mapping(data if data is not None else {}, ("parameters",))
     for name, spec in section.items():
         path = ("parameters", name)
@@ -282,7 +305,12 @@ def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], overrid
             ck.add(path + ("value",), f"must be a number or a list of numbers, got {spec['value']!r}")
             continue
         unit = str(spec.get("unit", "-"))
-        params[name] = value * _to_radians(unit)
+        try:
+            factors[name] = radians_factor(unit)
+        except UnitError as exc:
+            ck.add(path + ("unit",), str(exc))
+            factors[name] = 1.0  # still declared: no cascade of "unknown name" issues; the spec fails anyway
+        params[name] = value * factors[name]
         units[name] = unit
     for name, value in overrides.items():
         if name not in params:
@@ -301,7 +329,7 @@ def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], overrid
             else:
                 ck.add(("parameters", name), msg)
             continue
-        params[name] = v * _to_radians(units[name])
+        params[name] = v * factors[name]
     return params, units
 
 
@@ -358,12 +386,23 @@ def _parse_where(ck: _Checker, value: Any, path: tuple) -> Where:
     return "all"
 
 
-def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any) -> tuple[Any, SourceFile | None]:
+class CodeRefused(SpecError):
+    """A model declares Python code and the caller did not allow running it."""
+
+
+def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any,
+                 allow_python: bool) -> tuple[Any, SourceFile | None]:
     """The vehicle's Python module (``python: file.py`` in the model YAML), run from its text.
 
     The module is executed from the source held in ``sources`` (not imported by path), so a
-    worker or a run directory runs exactly the code the problem was loaded with.
+    worker or a run directory runs exactly the code the problem was loaded with. Running it is
+    the caller's decision (``allow_python``): a problem the user points at is their own code, a
+    received run directory is data and runs nothing unless trusted explicitly.
     """
+    if not allow_python:
+        raise CodeRefused(ck.loc.issue(("python",), f"the model runs Python code ({rel!r}) and loading it "
+                                       "was not allowed: loading a run directory runs no code from it; "
+                                       "pass --trust-code if you trust its author"))
     if not isinstance(rel, str):
         ck.add(("python",), f"must be a path to a .py file, got {rel!r}")
         return None, None
@@ -374,27 +413,47 @@ def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any) -> tu
     src = sources.read(key)
     module = types.ModuleType(f"gps_casadi_model_{Path(key).stem}")
     module.__file__ = src.name
-    exec(compile(src.text, src.name, "exec"), module.__dict__)  # noqa: S102 - the user's own model code
+    try:
+        exec(compile(src.text, src.name, "exec"), module.__dict__)  # noqa: S102 - allowed by the caller
+    except Exception as exc:  # noqa: BLE001 - a module may fail in any way; name it and where
+        line = getattr(exc, "lineno", None)
+        raise SpecError(SpecIssue(src.name, line, "", f"the model module failed to load: "
+                                  f"{type(exc).__name__}: {exc}")) from None
     return module, src
 
 
+def _call_module(ck: _Checker, name: str, call: Any) -> dict:
+    """The mapping a model module's ``dynamics()``/``constraints()`` returns; any exception it
+    raises, or a result that is not a mapping, is a spec issue naming the function."""
+    try:
+        out = call()
+    except Exception as exc:  # noqa: BLE001 - the user's code may raise anything
+        raise SpecError(ck.loc.issue(("python",), f"{name}() of the model module raised "
+                                     f"{type(exc).__name__}: {exc}")) from None
+    if not isinstance(out, Mapping):
+        raise SpecError(ck.loc.issue(("python",), f"{name}() must return a mapping, got {_typename(out)}"))
+    return dict(out)
+
+
 def load_model(path: str | Path, overrides: Mapping[str, Any] | None = None,
-               override_loc: Located | None = None) -> Model:
+               override_loc: Located | None = None, allow_python: bool = True) -> Model:
     """Read, validate and build a model spec. All issues are reported at once as a SpecError."""
     path = Path(path)
-    return build_model(Sources.from_disk(path), path.name, overrides or {}, override_loc)
+    return build_model(Sources.from_disk(path), path.name, overrides or {}, override_loc, allow_python)
 
 
 def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
-                override_loc: Located | None = None) -> Model:
-    """The model in file ``key`` of ``sources`` (parameter ``overrides`` from the problem)."""
+                override_loc: Located | None = None, allow_python: bool = True) -> Model:
+    """The model in file ``key`` of ``sources`` (parameter ``overrides`` from the problem);
+    its ``python:`` module runs only with ``allow_python``."""
     source = sources.read(key)
     data, loc = load_yaml_text(source.text, source.name)
     ck = _Checker(loc)
     spec = ck.mapping(data, (), MODEL_KEYS, ("name", "states", "inputs"))
     if not isinstance(data, dict):
         raise SpecError(ck.issues)
-    module, module_src = _python_part(ck, sources, key, spec["python"]) if "python" in spec else (None, None)
+    _check_namespace(ck, spec)
+    module, module_src = _python_part(ck, sources, key, spec["python"], allow_python) if "python" in spec else (None, None)
     if "dynamics" not in spec and not hasattr(module, "dynamics"):
         ck.add((), "missing required key 'dynamics' (or a python module defining dynamics())")
     params, units = _parse_params(ck, spec.get("parameters"), overrides, override_loc)
@@ -406,17 +465,17 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
         raise SpecError(ck.issues)
     x, u, t = ca.vertcat(*xs), ca.vertcat(*us), ca.SX.sym("t")
     symbols = symbol_table(params, states, inputs, x, u)
-    clash = set(params) & (set(symbols) - set(params))
-    for name in sorted(clash):
-        ck.add(("parameters", name), f"parameter name {name!r} is also a state or input name")
     dyn_symbols = {**symbols, "t": t}
 
     # Dynamics: one expression per state group, in state order.
     parts: list = []
     if module is not None and hasattr(module, "dynamics"):
-        out = module.dynamics(t, {g.name: x[g.slice] for g in states}, {g.name: u[g.slice] for g in inputs},
-                              {k: symbols[k] for k in params})
-        dyn_src: dict[str, Any] = dict(out)
+        if ck.issues:  # the module would run on a partial model and fail in its own words
+            raise SpecError(ck.issues)
+        out = _call_module(ck, "dynamics", lambda: module.dynamics(
+            t, {g.name: x[g.slice] for g in states}, {g.name: u[g.slice] for g in inputs},
+            {k: symbols[k] for k in params}))
+        dyn_src: dict[str, Any] = out
         dyn_loc_key: tuple = ("python",)
     else:
         dyn_src = ck.mapping(spec.get("dynamics"), ("dynamics",), tuple(g.name for g in states))
@@ -452,7 +511,7 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
     out: list[Constraint] = []
     section = dict(ck.mapping(data if data is not None else {}, ("constraints",)))
     if module is not None and hasattr(module, "constraints"):
-        section.update(module.constraints(symbols))
+        section.update(_call_module(ck, "constraints", lambda: module.constraints(symbols)))
     for name, c in section.items():
         path = ("constraints", name)
         if not isinstance(c, dict):

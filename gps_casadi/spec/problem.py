@@ -14,6 +14,7 @@ directories rebuild exactly the same problem.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ EULER_COLUMNS = EULER
 TOP_KEYS = ("model", "parameters", "horizon", "boundary", "cost", "ptr", "initial_states", "gps",
             "evaluation", "execution")
 REQUIRED_KEYS = ("model", "horizon", "cost")
+MAX_SET_STATES = 100_000  # states per set: beyond this a set is a typo, and (n, nx) would not fit memory
 
 
 @dataclass
@@ -101,9 +103,9 @@ class Problem:
         return float(self.cost_terminal @ X[-1] + (X @ cx).sum() + (U @ cu).sum())
 
 
-def load_problem(source: str | Path | Sources) -> Problem:
+def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Problem:
     """Read and validate a problem (a path, or the contents of its files) and its model; all
-    issues at once."""
+    issues at once. A model's ``python:`` module runs only with ``allow_python``."""
     sources = source if isinstance(source, Sources) else Sources.from_disk(source)
     root = sources.read(sources.root)
     data, loc = load_yaml_text(root.text, root.name)
@@ -134,7 +136,7 @@ def load_problem(source: str | Path | Sources) -> Problem:
         issues.append(loc.issue(("parameters",), f"expected a mapping, got {type(overrides).__name__}"))
         overrides = {}
     try:
-        model = build_model(sources, model_key, overrides, loc)
+        model = build_model(sources, model_key, overrides, loc, allow_python)
     except SpecError as exc:
         raise SpecError(issues + exc.issues) from None
     # go on validating the rest of the file, so that one pass reports every issue
@@ -327,9 +329,12 @@ def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssu
                 try:
                     if k not in spec and k == "count":
                         raise Bad("missing")
-                    integer(lo)(spec.get(k, 0))
+                    integer(lo, MAX_SET_STATES if k == "count" else None)(spec.get(k, 0))
                 except Bad as exc:
                     issues.append(loc.issue(p + (k,), str(exc) if k in spec else f"missing required key {k!r}"))
+        if kind == "grid" and len(issues) == n_before and math.prod(len(v) for v in axes.values()) > MAX_SET_STATES:
+            issues.append(loc.issue(p + (kind,), f"the grid has {math.prod(len(v) for v in axes.values())} states; "
+                                    f"at most {MAX_SET_STATES}"))
         if len(issues) > n_before:
             continue
         if kind == "grid":

@@ -361,6 +361,15 @@ SECTION_TYPES: dict[tuple[str, str], type] = {
 }
 
 
+def checker_of(cls: type, name: str) -> Checker:
+    """The checker of field ``name`` of settings class ``cls``: what the CLI runs a flag's value
+    through, so a flag accepts exactly what the problem file accepts."""
+    for f in dataclasses.fields(cls):
+        if f.name == name and "check" in f.metadata:
+            return f.metadata["check"]
+    raise KeyError(f"{cls.__name__} has no checked field {name!r}")
+
+
 def field_docs(cls: type, prefix: str = "") -> list[tuple[str, Any, str]]:
     """(dotted key, default, meaning) of every field, nested sections expanded (for the docs)."""
     out: list[tuple[str, Any, str]] = []

@@ -19,7 +19,8 @@ import posixpath
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import SpecError, SpecIssue
+from ..errors import InputError, SpecError, SpecIssue
+from ..util.files import read_text
 
 
 @dataclass(frozen=True)
@@ -67,7 +68,12 @@ class Sources:
         return os.path.normpath(str(self.base / key)) if self.base is not None else key
 
     def exists(self, key: str) -> bool:
-        return key in self.files or (self.base is not None and (self.base / key).is_file())
+        if key in self.files:
+            return True
+        try:  # is_file raises ValueError on a NUL byte in the path: such a file does not exist
+            return self.base is not None and (self.base / key).is_file()
+        except (OSError, ValueError):
+            return False
 
     def read(self, key: str) -> SourceFile:
         """The file ``key``; a file that cannot be read or decoded is a SpecError naming it."""
@@ -77,13 +83,11 @@ class Sources:
         if self.base is None:
             raise SpecError(SpecIssue(name, None, "", "not among the files this problem was loaded with"))
         try:
-            text = (self.base / key).read_bytes().decode("utf-8")
-        except OSError as exc:
-            raise SpecError(SpecIssue(name, None, "", f"cannot read file: {exc.strerror or exc}")) from None
-        except UnicodeDecodeError as exc:
-            raise SpecError(SpecIssue(name, None, "", f"not UTF-8 text (byte {exc.start}: "
-                                                      f"{exc.object[exc.start:exc.start + 1]!r})")) from None
-        text = text.removeprefix("\ufeff")  # a byte-order mark is not part of the content
+            text = read_text(self.base / key)  # the one reader: OS and decoding errors, a BOM
+        except InputError as exc:
+            # keep the name the user knows the file by (read_text names the joined path)
+            reason = str(exc).split(": ", 1)[1] if ": " in str(exc) else str(exc)
+            raise SpecError(SpecIssue(name, None, "", reason)) from None
         self.files[key] = SourceFile(name, text)
         return self.files[key]
 

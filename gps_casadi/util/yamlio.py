@@ -13,6 +13,7 @@ from typing import Any
 import yaml
 
 from ..errors import SpecError, SpecIssue
+from .files import read_text
 
 KeyPath = tuple[Any, ...]
 
@@ -80,30 +81,45 @@ def _walk(node: yaml.Node, path: KeyPath, loc: Located, file: str, issues: list[
             _walk(item, path + (i,), loc, file, issues)
 
 
+def refuse_aliases(text: str, file: str) -> None:
+    """Specs are refused with anchors or aliases (``&a`` / ``*a``).
+
+    An alias is a reference: a few hundred bytes of aliases to aliases describe a document of
+    billions of nodes, which the line-number walk (and any consumer) would expand. Specs are
+    short and written by hand, so the cheap and complete rule is none at all; the event stream
+    is scanned before anything is composed, so refusing takes time linear in the text.
+    """
+    for event in yaml.parse(text, Loader=_Loader):
+        anchor = getattr(event, "anchor", None)
+        if isinstance(event, yaml.AliasEvent) or anchor is not None:
+            what = f"alias *{anchor}" if isinstance(event, yaml.AliasEvent) else f"anchor &{anchor}"
+            raise SpecError(SpecIssue(file, event.start_mark.line + 1, "",
+                                      f"YAML anchors and aliases are not allowed in a spec (found {what}); "
+                                      "write the values out"))
+
+
 def load_yaml_text(text: str, file: str) -> tuple[Any, Located]:
     """Parse ``text`` (named ``file`` in errors) into data and line locations."""
     loc = Located(file)
+    issues: list[SpecIssue] = []
     try:
+        refuse_aliases(text, file)
         node = yaml.compose(text, Loader=_Loader)
         data = yaml.load(text, Loader=_Loader)
+        if node is not None:
+            _walk(node, (), loc, file, issues)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = mark.line + 1 if mark is not None else None
         problem = getattr(exc, "problem", None) or str(exc)
         raise SpecError(SpecIssue(file, line, "", f"malformed YAML: {problem}")) from None
-    issues: list[SpecIssue] = []
-    if node is not None:
-        _walk(node, (), loc, file, issues)
+    except RecursionError:  # PyYAML composes recursively: [[[[...]]]] thousands deep
+        raise SpecError(SpecIssue(file, None, "", "malformed YAML: nested too deeply")) from None
     if issues:
         raise SpecError(issues)
     return data, loc
 
 
 def load_yaml(path: str | Path) -> tuple[Any, Located]:
-    """Read and parse a YAML file; a missing file is a ``SpecError`` naming it."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise SpecError(SpecIssue(str(path), None, "", f"cannot read file: {exc.strerror}")) from None
-    return load_yaml_text(text, str(path))
+    """Read and parse a YAML file; an unreadable one is an ``InputError`` naming it."""
+    return load_yaml_text(read_text(path), str(path))
