@@ -9,13 +9,16 @@ from pathlib import Path
 from ..dynamics.discretize import load_discretizer, standalone_function
 from ..dynamics.standalone import write_standalone
 from ..spec.problem import load_problem
+from ..util.files import check_output_dir
 from .console import out
 
 
 def _cmd_build(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     t0 = time.perf_counter()
-    _, res = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    # `build` exists to produce the compiled library: without a compiler it fails (exit 3)
+    # rather than report success on the VM; the other verbs fall back to the VM with a warning
+    _, res = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps, allow_vm=False)
     info = {"problem": str(args.problem), "model": problem.model.name, "kind": res.kind,
             "cache_dir": str(res.cache_dir) if res.cache_dir else None,
             "library": str(res.library) if res.library else None, "hit": res.hit,
@@ -32,6 +35,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
 
 
 def _cmd_codegen(args: argparse.Namespace) -> int:
+    check_output_dir(args.out)
     problem = load_problem(args.problem)
     m = problem.model
     fn = standalone_function(m, problem.t_f, problem.K, problem.substeps)

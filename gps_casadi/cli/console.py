@@ -21,6 +21,13 @@ def print_error(message: str) -> None:
     err.print(Text("error: ", style="bold red") + Text(message), highlight=False, soft_wrap=True)
 
 
+def print_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    """``warnings.showwarning`` for the CLI: ``warning: message`` in one line, no source line
+    (the library's warnings are written for the user, not for a developer)."""
+    text = str(message).removeprefix("gps-casadi: ")
+    err.print(Text("warning: ", style="bold yellow") + Text(text), highlight=False, soft_wrap=True)
+
+
 def progress_bar(quiet: bool) -> Progress:
     return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                     TimeRemainingColumn(), console=Console(stderr=True), disable=quiet, transient=False)

@@ -9,7 +9,9 @@ from ..dynamics.metrics import rollout_metrics
 from ..formats.rundir import load_run_problem
 from ..formats.trajectories import save_trajectories
 from ..spec.states import read_states_csv
+from ..util.files import check_output_file
 from .console import out
+from .output import write_with_fallback
 
 
 def _cmd_rollout(args: argparse.Namespace) -> int:
@@ -18,14 +20,16 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     from ..learning.network import load_policy
 
     run = Path(args.run_dir)
-    problem = load_run_problem(run)  # the run's own copies, never the user's (maybe edited) files
-    policy, _ = load_policy(run / "policy.pt")
+    out_path = check_output_file(args.out)
+    # the run's own copies, never the user's (maybe edited) files; its code only if trusted
+    problem = load_run_problem(run, trust_code=args.trust_code)
+    policy, _ = load_policy(run / "policy.pt", problem.model.nx, problem.model.nu)
     X0 = read_states_csv(args.states, problem.model)
     X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
-    save_trajectories(args.out, problem, X, U)
+    out_path, _ = write_with_fallback(out_path, lambda path: save_trajectories(path, problem, X, U))
     m = rollout_metrics(problem, X, U)
     out.print_json(json.dumps(m)) if args.json else out.print(
-        ", ".join(f"{k} {v:.5f}" for k, v in m.items()) + f"; wrote {args.out}", markup=False)
+        ", ".join(f"{k} {v:.5f}" for k, v in m.items()) + f"; wrote {out_path}", markup=False)
     return 0
 
 

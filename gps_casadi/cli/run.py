@@ -9,11 +9,15 @@ from pathlib import Path
 from rich.table import Table
 
 from ..errors import InputError
-from ..formats.rundir import check_same_problem, write_run_spec
-from ..spec.problem import load_problem
+from ..formats.rundir import MANIFEST, RUN_SETS, check_resumable, write_run_spec
+from ..spec.problem import Problem, load_problem
+from ..util.files import check_output_dir
 from ..util.atomic import atomic_text
 from ..util.parallel import make_executor
+from ..spec.settings import ExecutionSettings
 from .console import out, progress_bar
+from .flags import count_flag, setting_flag
+from .output import write_with_fallback
 
 
 def _run_table() -> Table:
@@ -21,6 +25,23 @@ def _run_table() -> Table:
     for c in ("iter", "update [s]", "samples", "train loss", "train [s]", "val cost", "ΔJ", "val max c", "val |Δr_f|"):
         t.add_column(c, justify="right")
     return t
+
+
+def check_run_start(problem: Problem, run_dir: Path, resume: bool) -> None:
+    """Everything that can refuse a run, checked before anything is written or solved: the sets
+    the pipeline needs, a writable directory, and a directory that is new, or resumed with the
+    problem it was made from."""
+    missing = [name for name in RUN_SETS if name not in problem.sets]
+    if missing:
+        raise InputError(f"{problem.file}: `run` needs the initial-state sets {', '.join(RUN_SETS)}; "
+                         f"missing: {', '.join(missing)} (under initial_states)")
+    check_output_dir(run_dir)
+    has_checkpoints = run_dir.is_dir() and any(run_dir.glob("checkpoints/iter_*.pt"))
+    if has_checkpoints and not resume:
+        raise InputError(f"{run_dir}: holds checkpoints of an earlier run; pass --resume to continue it "
+                         "or --out for a new directory")
+    if resume and (has_checkpoints or (run_dir / MANIFEST).is_file()):
+        check_resumable(run_dir, problem)
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -31,17 +52,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     problem = load_problem(args.problem)
     run_dir = Path(args.out) if args.out else Path("runs") / Path(args.problem).stem
-    has_checkpoints = run_dir.exists() and any(run_dir.glob("checkpoints/iter_*.pt"))
-    if has_checkpoints and not args.resume:
-        raise InputError(f"{run_dir}: holds checkpoints of an earlier run; pass --resume to continue it "
-                         "or --out for a new directory")
-    if args.resume and (run_dir / "manifest.json").is_file():
-        check_same_problem(run_dir, problem)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_run_spec(run_dir, problem)
+    check_run_start(problem, run_dir, args.resume)
     execution = problem.settings.execution
+    # the executor (a scheduler connection) before the directory claims the problem: a refused
+    # start leaves an existing run directory as it was
     ex = make_executor(args.workers if args.workers is not None else execution.workers,
                        args.scheduler or execution.scheduler)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        write_run_spec(run_dir, problem)
+    except BaseException:
+        ex.close()
+        raise
     t_start = time.perf_counter()
     table = _run_table()
     try:
@@ -84,7 +106,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
               "training": sum(lg["t_train"] for lg in state.logs),
               "validation": sum(lg["t_validate"] for lg in state.logs)}
     metrics["seconds_phases"] = phases
-    atomic_text(run_dir / "metrics.json", json.dumps(metrics, indent=2))
+    write_with_fallback(run_dir / "metrics.json",
+                                          lambda path: atomic_text(path, json.dumps(metrics, indent=2)))
     t = Table(title=f"policy rollouts (solve_ivp DOP853), run {run_dir}")
     t.add_column("set")
     keys = list(metrics["validation_ivp"])
@@ -105,7 +128,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("problem", type=Path)
     r.add_argument("--out", type=Path, help="run directory (default runs/<problem name>)")
     r.add_argument("--resume", action="store_true", help="continue from the last checkpoint")
-    r.add_argument("--workers", type=int, help="processes (0 = all cores)")
+    r.add_argument("--workers", type=setting_flag(ExecutionSettings, "workers"), help="processes (0 = all cores)")
     r.add_argument("--scheduler", help="Dask scheduler address (tcp://host:port)")
-    r.add_argument("--stop-after", type=int, dest="stop_after", help=argparse.SUPPRESS)
+    r.add_argument("--stop-after", type=count_flag(1), dest="stop_after", help=argparse.SUPPRESS)
     r.set_defaults(fn=_cmd_run)

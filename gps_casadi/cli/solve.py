@@ -18,9 +18,13 @@ from ..scp.initial import INTERPOLATIONS, Initializer, interpolation
 from ..scp.ptr import check_reference, solve_ptr
 from ..scp.subproblem import Subproblem
 from ..spec.problem import Problem, load_problem
-from ..spec.settings import PTRSettings
+from ..spec.settings import ExecutionSettings, PTRSettings
 from ..spec.states import read_states_csv
+from ..util.atomic import atomic_text
+from ..util.files import check_output_file
 from ..util.parallel import make_executor
+from .flags import count_flag, setting_flag
+from .output import write_with_fallback
 from .console import add_iteration_row, iteration_table, out, progress_bar, summary_table
 
 def _states(problem: Problem, csv: Path | None, which: str, limit: int | None) -> np.ndarray:
@@ -74,6 +78,7 @@ def make_initializer(problem: Problem, name: str) -> Initializer:
 
 def _cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
+    out_path = check_output_file(args.out)  # before the work, not after the whole batch
     X0 = _states(problem, args.states, args.set, args.limit)
     settings = problem.ptr.with_overrides(w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop)
     init = make_initializer(problem, args.init)
@@ -81,7 +86,6 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     execution = problem.settings.execution
     ex = make_executor(args.workers if args.workers is not None else execution.workers,
                        args.scheduler or execution.scheduler)
-    out_path = Path(args.out)
     if len(X0) == 1 and not args.scheduler:
         ex.close()
         res = _solve_one_live(problem, X0[0], guesses[0], settings, out_path, args.quiet)
@@ -99,11 +103,10 @@ def _cmd_solve(args: argparse.Namespace) -> int:
 
 def _finish_solve(args: argparse.Namespace, problem: Problem, init: Initializer, settings: PTRSettings,
                   X0: np.ndarray, res: BatchResult, out_path: Path) -> int:
-    save_trajectories(out_path, problem, res.X, res.U, **res.arrays())
-    log = out_path.with_suffix(".jsonl")
-    with open(log, "w") as fh:
-        for i, recs in enumerate(res.records):
-            fh.writelines(json.dumps({"trajectory": i, **r}) + "\n" for r in recs)
+    out_path, _ = write_with_fallback(out_path, lambda path: save_trajectories(path, problem, res.X, res.U,
+                                                                                **res.arrays()))
+    lines = "".join(json.dumps({"trajectory": i, **r}) + "\n" for i, recs in enumerate(res.records) for r in recs)
+    log, _ = write_with_fallback(out_path.with_suffix(".jsonl"), lambda path: atomic_text(path, lines))
     if args.json:
         ok = res.converged
         out.print_json(json.dumps({"converged": int(ok.sum()), "n": int(ok.size),
@@ -126,12 +129,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("problem", type=Path)
     s.add_argument("--states", type=Path, help="CSV of initial states (default: a set of the problem)")
     s.add_argument("--set", default="train", help="which initial-state set of the problem (default: train)")
-    s.add_argument("--limit", type=int, help="only the first N states")
+    s.add_argument("--limit", type=count_flag(1), help="only the first N states")
     s.add_argument("--init", default="straight-line", help="straight-line | slerp | RUN_DIR (a trained policy)")
-    s.add_argument("--w-nu", type=float, dest="w_nu")
-    s.add_argument("--w-tr", type=float, dest="w_tr")
+    s.add_argument("--w-nu", type=setting_flag(PTRSettings, "w_nu"), dest="w_nu")
+    s.add_argument("--w-tr", type=setting_flag(PTRSettings, "w_tr"), dest="w_tr")
     s.add_argument("--stop", choices=("paper", "optimal"))
-    s.add_argument("--workers", type=int, help="processes (0 = all cores, 1 = in-process)")
+    s.add_argument("--workers", type=setting_flag(ExecutionSettings, "workers"),
+                   help="processes (0 = all cores, 1 = in-process)")
     s.add_argument("--scheduler", help="Dask scheduler address")
     s.add_argument("--out", type=Path, required=True, help="output .npz")
     s.set_defaults(fn=_cmd_solve)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import threading
+import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
@@ -41,7 +43,8 @@ class LocalExecutor:
         # thread each (BLAS, OpenMP), since the pool already occupies every core.
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, "1")
-        self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"))
+        self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
+                                        initializer=die_with_parent, initargs=(os.getpid(),))
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         futures = [self.pool.submit(_run_chunk, fn, list(chunk)) for chunk in _chunks(items, self.workers)]
@@ -49,6 +52,29 @@ class LocalExecutor:
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+PARENT_POLL_S = 0.5  # how soon an orphaned worker notices (each worker holds ~300 MB)
+
+
+def die_with_parent(parent_pid: int) -> None:
+    """Worker initializer: exit as soon as the parent is gone.
+
+    A pool's workers outlive a parent killed by SIGKILL (no shutdown runs), each holding its
+    memory and a core. A daemon thread polls ``os.getppid()``: when the parent dies the worker
+    is re-parented (to init or a subreaper), so its parent pid changes, and it exits at once.
+    (Polling rather than prctl(PR_SET_PDEATHSIG), which fires when the *thread* that spawned
+    the worker ends, and a pool may spawn from a helper thread.)
+    """
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(PARENT_POLL_S)
+        os._exit(1)  # no cleanup: the parent that would read the results is gone
+
+    threading.Thread(target=watch, name="gps-casadi-parent-watch", daemon=True).start()
+
+
+SCHEDULER_TIMEOUT_S = 5.0
 
 
 class DaskExecutor:
@@ -61,7 +87,7 @@ class DaskExecutor:
             from ..errors import InputError
 
             raise InputError("the Dask executor needs the optional extra: pip install 'gps-casadi[dask]'") from exc
-        self.client = client or Client(address)
+        self.client = client or _connect(Client, address)
         self.workers = max(1, sum(self.client.nthreads().values()))
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
@@ -71,6 +97,19 @@ class DaskExecutor:
 
     def close(self) -> None:
         pass
+
+
+def _connect(client_cls: Any, address: str | None) -> Any:
+    """A Client of the scheduler at ``address``, or one line saying it cannot be reached within
+    :data:`SCHEDULER_TIMEOUT_S` (Dask's default waits 30 s, then raises with a traceback)."""
+    from ..errors import InputError
+
+    try:
+        return client_cls(address, timeout=SCHEDULER_TIMEOUT_S)
+    except (OSError, TimeoutError, ValueError) as exc:
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+        raise InputError(f"--scheduler {address}: cannot reach a Dask scheduler within "
+                         f"{SCHEDULER_TIMEOUT_S:g} s ({reason})") from None
 
 
 def _collect(futures: Sequence, progress: Callable[[int], None] | None) -> list:
