@@ -5,10 +5,17 @@ serialized CasADi functions, the compiler (path and ``--version``), the flags an
 casadi and gps-casadi; the hash names both the cache folder and the library, so a rebuilt library
 never collides with one already loaded. A build goes to a temporary folder that is renamed into
 place only when it is complete, so a killed build leaves nothing half-made. Without a C compiler
-the caller gets a warning and CasADi's virtual machine.
+the caller gets a warning and CasADi's virtual machine (or, with ``allow_vm=False``, an error).
+
+An entry is checked before ``dlopen``: ``meta.json`` records the library's size and sha256, and a
+library that does not match (truncated by a full disk, overwritten, any garbage) is never loaded
+(a truncated one would kill the process with SIGBUS); the entry is removed and rebuilt, with a
+warning. A cache directory that cannot be written falls back to a temporary one, with a warning
+naming ``GPS_CASADI_CACHE``.
 """
 from __future__ import annotations
 
+import atexit
 import hashlib
 import json
 import os
@@ -114,6 +121,81 @@ def _load(library: Path, names: list[str]) -> dict[str, ca.Function]:
     return {n: ca.external(n, str(library)) for n in names}
 
 
+def file_digest(path: Path) -> tuple[int, str]:
+    """(size, sha256) of a file."""
+    h = hashlib.sha256()
+    size = 0
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+            size += len(block)
+    return size, h.hexdigest()
+
+
+def entry_problem(folder: Path, library: Path, key: str) -> str | None:
+    """Why the cache entry ``folder`` must not be loaded, or None when it is intact: its
+    meta.json names this key and the library has the recorded size and sha256."""
+    try:
+        meta = json.loads((folder / "meta.json").read_text(encoding="utf-8"))
+        size, digest = file_digest(library)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return f"unreadable entry ({type(exc).__name__}: {exc})"
+    if not isinstance(meta, dict) or meta.get("key") != key:
+        return "meta.json does not describe this entry"
+    if meta.get("library_size") != size:
+        return f"library has {size} bytes, meta.json records {meta.get('library_size')}"
+    if meta.get("library_sha256") != digest:
+        return "library sha256 does not match meta.json"
+    return None
+
+
+def _discard(folder: Path) -> None:
+    """Remove a damaged entry: renamed aside first (atomic), so a concurrent process sees the
+    entry either whole or absent, then deleted."""
+    aside = folder.with_name(f".{folder.name}-damaged-{os.getpid()}")
+    try:
+        os.rename(folder, aside)
+    except OSError:
+        return  # another process already moved it
+    shutil.rmtree(aside, ignore_errors=True)
+
+
+_FALLBACK_ROOT: Path | None = None
+
+
+def writable_root(root: Path) -> Path:
+    """``root`` if a build can be written there, else one temporary folder for this process
+    (warned about once, naming GPS_CASADI_CACHE)."""
+    global _FALLBACK_ROOT
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        probe = tempfile.mkdtemp(prefix=".probe-", dir=root)
+        os.rmdir(probe)
+        return root
+    except OSError as exc:
+        if _FALLBACK_ROOT is None:
+            _FALLBACK_ROOT = Path(tempfile.mkdtemp(prefix="gps-casadi-cache-"))
+            # nobody else can find it again: it goes with the process
+            atexit.register(shutil.rmtree, _FALLBACK_ROOT, ignore_errors=True)
+            warnings.warn(f"gps-casadi: cache {root} is not writable ({exc.strerror or exc}); building in "
+                          f"{_FALLBACK_ROOT} for this process; set GPS_CASADI_CACHE to a writable folder",
+                          RuntimeWarning, stacklevel=3)
+        return _FALLBACK_ROOT
+
+
+def _load_checked(folder: Path, library: Path, names: list[str], key: str) -> dict[str, ca.Function] | None:
+    """The functions of an intact entry; a damaged one is discarded with a warning (None)."""
+    why = entry_problem(folder, library, key)
+    if why is None:
+        try:
+            return _load(library, names)
+        except RuntimeError as exc:  # intact bytes that still do not load (an ABI change)
+            why = f"dlopen failed ({str(exc).strip().splitlines()[0][:200]})"
+    warnings.warn(f"gps-casadi: damaged cache entry {folder}: {why}; rebuilding it", RuntimeWarning, stacklevel=3)
+    _discard(folder)
+    return None
+
+
 def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
                       flags: tuple[str, ...] = DEFAULT_FLAGS, cache: Path | None = None,
                       allow_vm: bool = True, key_tag: str = "",
@@ -139,16 +221,26 @@ def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
     folder = root / f"{stem}-{short}"
     library = folder / f"lib{stem}_{short}.so"
     names = list(functions)
-    if library.is_file():
-        return BuildResult(_load(library, names), "compiled", folder, library, True, time.perf_counter() - t0, key)
-    root.mkdir(parents=True, exist_ok=True)
+    if folder.is_dir():
+        hit = _load_checked(folder, library, names, key)
+        if hit is not None:
+            return BuildResult(hit, "compiled", folder, library, True, time.perf_counter() - t0, key)
+    writable = writable_root(root)
+    if writable != root:
+        folder, library = writable / folder.name, writable / folder.name / library.name
+        hit = _load_checked(folder, library, names, key) if folder.is_dir() else None
+        if hit is not None:
+            return BuildResult(hit, "compiled", folder, library, True, time.perf_counter() - t0, key)
+        root = writable
     _remove_stale_builds(root, stem)
     tmp = Path(tempfile.mkdtemp(prefix=f".{stem}-{short}-", dir=root))
     try:
         source = _generate(build() if build else functions, tmp, f"{stem}_{short}")
         _compile(cc, source, tmp / library.name, flags)
+        size, digest = file_digest(tmp / library.name)
         meta = {"key": key, "functions": names, "compiler": cc, "flags": list(flags),
-                "casadi": ca.__version__, "gps_casadi": __version__}
+                "casadi": ca.__version__, "gps_casadi": __version__,
+                "library_size": size, "library_sha256": digest}
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
         try:
             os.rename(tmp, folder)  # atomic: the folder appears complete or not at all

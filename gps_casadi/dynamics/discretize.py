@@ -273,8 +273,9 @@ class Discretizer:
 
 
 def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: bool = True,
-                     cache=None) -> tuple[Discretizer, BuildResult]:
-    """Build the symbolic discretizer and, with ``compiled``, compile and load it (cached).
+                     cache=None, allow_vm: bool = True) -> tuple[Discretizer, BuildResult]:
+    """Build the symbolic discretizer and, with ``compiled``, compile and load it (cached);
+    without a C compiler, CasADi's VM with a warning, or a CompileError unless ``allow_vm``.
 
     Returns the :class:`Discretizer` and the :class:`~gps_casadi.dynamics.codegen.BuildResult`.
     """
@@ -284,7 +285,7 @@ def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: 
     # The key comes from the plain functions (cheap to build); the CSE'd ones, identical in
     # value, are built and compiled only on a cache miss.
     plain = build_symbolic(model, t_f, K, substeps, cse=False)
-    res = compile_functions(plain.functions, cache=cache, key_tag="cse=1",
+    res = compile_functions(plain.functions, cache=cache, key_tag="cse=1", allow_vm=allow_vm,
                             build=lambda: build_symbolic(model, t_f, K, substeps).functions)
     return Discretizer(plain, res.functions, res.kind), res
 

@@ -64,10 +64,7 @@ class PolicyInitializer:
         run = Path(run_dir)
         if not run.is_dir():
             raise InputError(f"--init {run_dir}: not straight-line, slerp, or a run directory")
-        policy, _ = load_policy(run / "policy.pt")
-        if policy.nx != problem.model.nx or policy.nu != problem.model.nu:
-            raise InputError(f"{run}/policy.pt: policy maps {policy.nx} -> {policy.nu}, the model has "
-                             f"nx = {problem.model.nx}, nu = {problem.model.nu}")
+        policy, _ = load_policy(run / "policy.pt", problem.model.nx, problem.model.nu)
         return cls(problem, policy, f"policy({run.name})")
 
     def guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -38,7 +39,9 @@ from ..scp.initial import interpolation
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..spec.problem import EULER_COLUMNS, Problem
-from ..util.atomic import atomic_npz, atomic_write
+from ..formats.rundir import (MANIFEST, checksum_path, checksum_problem, datasets_definition, record_datasets,
+                               write_checksum)
+from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from .deploy import deployed_projection, rollout
 from .lqr import linear_samples, lqr_gains, perturb_initial
 from .network import Policy, fit, make_optimizer, save_policy
@@ -150,9 +153,10 @@ class GPSRun:
     def datasets(self) -> dict[str, np.ndarray]:
         """Training states on which straight-line PTR converges (the paper: 707 of 729)."""
         path = self.dir / "datasets.npz"
-        if path.is_file():
-            with np.load(path) as f:
-                return {k: f[k] for k in f.files}
+        definition = datasets_definition(self.p)
+        stored = self._stored_datasets(path, definition)
+        if stored is not None:
+            return stored
         p = self.p
         train = p.sets["train"].states
         init = interpolation(p, "straight-line")
@@ -165,7 +169,26 @@ class GPSRun:
         data = {"train_all": train, "train_converged": keep, "train": train[keep],
                 "train_ptr_X": res.X[keep], "train_ptr_U": res.U[keep], "train_ptr_iterations": res.iterations,
                 "validation": p.sets["validation"].states, "test": p.sets["test"].states}
-        atomic_npz(path, **data)
+        atomic_npz(path, **data, definition=np.array(definition))
+        if (self.dir / MANIFEST).is_file():
+            record_datasets(self.dir, path)
+        return data
+
+    def _stored_datasets(self, path: Path, definition: str) -> dict[str, np.ndarray] | None:
+        """datasets.npz when it was computed from this definition; None (recompute) when it is
+        absent, from another definition (a changed training grid, other PTR settings) or unreadable."""
+        if not path.is_file():
+            return None
+        try:
+            with np.load(path) as f:
+                data = {k: f[k] for k in f.files}
+        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+            self.say(f"warning: {path} is unreadable ({type(exc).__name__}); computing the data sets again")
+            return None
+        if str(data.pop("definition", "")) != definition:
+            self.say(f"{path}: made from another definition of the data sets (sets or PTR settings "
+                     "changed); computing them again")
+            return None
         return data
 
     # -- checkpoints -------------------------------------------------------------------------
@@ -173,20 +196,44 @@ class GPSRun:
         return self.dir / "checkpoints" / f"iter_{it:03d}.pt"
 
     def save_checkpoint(self, st: GPSState) -> None:
+        """The checkpoint (atomically), then its sha256 sidecar: a checkpoint with a matching
+        sidecar is intact; one without (killed between the two writes) is complete, since the
+        write was atomic, and is still checked by loading it."""
         obj = {"iteration": st.iteration, "X": torch.as_tensor(st.X), "U": torch.as_tensor(st.U),
                "logs": json.dumps(st.logs), "val_costs": list(st.val_costs), "stopped": st.stopped,
                "policy": self.policy.state_dict(), "optimizer": self.opt.state_dict()}
-        atomic_write(self._ckpt_path(st.iteration), lambda tmp: torch.save(obj, tmp), suffix=".pt")
+        path = self._ckpt_path(st.iteration)
+        atomic_write(path, lambda tmp: torch.save(obj, tmp), suffix=".pt")
+        write_checksum(path)
 
     def load_latest(self) -> GPSState | None:
-        ck = sorted((self.dir / "checkpoints").glob("iter_*.pt"))
-        if not ck:
-            return None
-        obj = torch.load(ck[-1], weights_only=True)
+        """The newest intact checkpoint; damaged newer ones are skipped with a warning (their
+        iterations are computed again, with the same result since every draw is seeded)."""
+        for path in sorted((self.dir / "checkpoints").glob("iter_*.pt"), reverse=True):
+            why = checksum_problem(path)
+            if why is not None and checksum_path(path).is_file():
+                self.say(f"warning: {path} is damaged ({why}); falling back to an earlier checkpoint")
+                continue
+            try:
+                st = self._load_checkpoint(path)
+            except Exception as exc:  # noqa: BLE001 - a damaged pickle fails in many ways
+                self.say(f"warning: {path} cannot be loaded ({type(exc).__name__}); falling back to an earlier checkpoint")
+                continue
+            self._rewrite_log(st)
+            return st
+        return None
+
+    def _load_checkpoint(self, path: Path) -> GPSState:
+        obj = torch.load(path, weights_only=True)
         self.policy.load_state_dict(obj["policy"])
         self.opt.load_state_dict(obj["optimizer"])
         return GPSState(int(obj["iteration"]), obj["X"].numpy(), obj["U"].numpy(), json.loads(obj["logs"]),
                         list(obj["val_costs"]), bool(obj["stopped"]))
+
+    def _rewrite_log(self, st: GPSState) -> None:
+        """log.jsonl as of the checkpoint resumed from: lines of later iterations (killed after
+        the log line, or a damaged checkpoint) would otherwise appear twice."""
+        atomic_text(self.dir / "log.jsonl", "".join(json.dumps(lg) + "\n" for lg in st.logs))
 
     # -- the loop ----------------------------------------------------------------------------
     def run(self, resume: bool = False, stop_after: int | None = None,

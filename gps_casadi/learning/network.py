@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from ..errors import InputError
+from ..spec.settings import MAX_WIDTH
 from ..util.atomic import atomic_write
 
 
@@ -69,10 +70,70 @@ class Policy(nn.Module):
                 "activation": self.activation, "state_dict": self.state_dict()}
 
     @classmethod
-    def from_file(cls, data: dict) -> Policy:
-        pol = cls(int(data["nx"]), int(data["nu"]), list(data["hidden"]), str(data["activation"]))
-        pol.load_state_dict(data["state_dict"])
+    def from_file(cls, data: dict, nx: int | None = None, nu: int | None = None, name: str = "policy") -> Policy:
+        """The policy in ``data`` (a loaded policy.pt). Its architecture is read from the tensors,
+        not from the metadata, and checked (against the model's ``nx``/``nu`` when given, widths
+        bounded) before anything is allocated: a file can only make us build what it holds."""
+        arch = architecture(data, name)
+        want = (nx if nx is not None else arch.nx, nu if nu is not None else arch.nu)
+        if (arch.nx, arch.nu) != want:
+            raise InputError(f"{name}: policy maps {arch.nx} -> {arch.nu}, the model has nx = {want[0]}, nu = {want[1]}")
+        pol = cls(arch.nx, arch.nu, list(arch.hidden), arch.activation)
+        try:
+            pol.load_state_dict(data["state_dict"])
+        except (RuntimeError, KeyError, TypeError) as exc:
+            raise InputError(f"{name}: state_dict does not fit the network ({str(exc).splitlines()[0][:200]})") from None
         return pol
+
+
+MAX_LAYERS = 64
+
+
+@dataclass(frozen=True)
+class Architecture:
+    nx: int
+    nu: int
+    hidden: tuple[int, ...]
+    activation: str
+
+
+def architecture(data: object, name: str = "policy") -> Architecture:
+    """The network a policy.pt holds, from the shapes of its tensors: Linear layers
+    ``net.0, net.2, ...`` chained width to width, widths within MAX_WIDTH, the normalization
+    buffers of the input and output sizes, and metadata (if any) that agrees with them."""
+    if not isinstance(data, dict) or not isinstance(data.get("state_dict"), dict):
+        raise InputError(f"{name}: not a gps-casadi policy file (no state_dict)")
+    sd = data["state_dict"]
+    weights = []
+    for i in range(0, 2 * MAX_LAYERS + 1, 2):
+        w, b = sd.get(f"net.{i}.weight"), sd.get(f"net.{i}.bias")
+        if w is None:
+            break
+        if not (isinstance(w, torch.Tensor) and isinstance(b, torch.Tensor) and w.ndim == 2 and b.shape == (w.shape[0],)):
+            raise InputError(f"{name}: layer net.{i} is not a Linear layer (weight/bias shapes)")
+        weights.append(w)
+    if not weights or len(weights) > MAX_LAYERS:
+        raise InputError(f"{name}: expected 1..{MAX_LAYERS} Linear layers, found {len(weights)}")
+    for a, b in zip(weights, weights[1:]):
+        if b.shape[1] != a.shape[0]:
+            raise InputError(f"{name}: layer widths do not chain ({tuple(a.shape)} then {tuple(b.shape)})")
+    nx, nu = int(weights[0].shape[1]), int(weights[-1].shape[0])
+    hidden = tuple(int(w.shape[0]) for w in weights[:-1])
+    if any(h > MAX_WIDTH for h in hidden) or max(nx, nu) > MAX_WIDTH:
+        raise InputError(f"{name}: widths {[nx, *hidden, nu]} exceed {MAX_WIDTH}")
+    for buf, n in (("x_mean", nx), ("x_std", nx), ("u_mean", nu), ("u_std", nu)):
+        t = sd.get(buf)
+        if not isinstance(t, torch.Tensor) or tuple(t.shape) != (n,):
+            raise InputError(f"{name}: buffer {buf} must have shape ({n},)")
+    activation = data.get("activation", "relu")
+    if activation not in ("relu", "tanh"):
+        raise InputError(f"{name}: activation must be relu or tanh, got {activation!r}")
+    meta_hidden = data.get("hidden", list(hidden))
+    claimed = (data.get("nx", nx), data.get("nu", nu), tuple(meta_hidden) if isinstance(meta_hidden, (list, tuple)) else meta_hidden)
+    if claimed != (nx, nu, hidden):
+        raise InputError(f"{name}: metadata claims nx={claimed[0]}, nu={claimed[1]}, hidden={claimed[2]}, "
+                         f"the tensors hold nx={nx}, nu={nu}, hidden={list(hidden)}")
+    return Architecture(nx, nu, hidden, str(activation))
 
 
 def save_policy(policy: Policy, path: str | Path, extra: dict | None = None) -> None:
@@ -83,12 +144,17 @@ def save_policy(policy: Policy, path: str | Path, extra: dict | None = None) -> 
     atomic_write(path, lambda tmp: torch.save(data, tmp), suffix=".pt")
 
 
-def load_policy(path: str | Path) -> tuple[Policy, dict]:
+def load_policy(path: str | Path, nx: int | None = None, nu: int | None = None) -> tuple[Policy, dict]:
+    """A policy.pt (plain tensors only, ``weights_only``), checked against ``nx``/``nu`` when given."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no policy file (a run directory holds policy.pt after `gps-casadi run`)")
-    data = torch.load(path, weights_only=True)
-    return Policy.from_file(data), data
+    try:
+        data = torch.load(path, weights_only=True)
+    except Exception as exc:  # noqa: BLE001 - torch raises many types for a damaged or foreign file
+        raise InputError(f"{path}: not a readable policy file ({type(exc).__name__}: "
+                         f"{(str(exc).splitlines() or [''])[0][:200]})") from None
+    return Policy.from_file(data, nx, nu, str(path)), data
 
 
 def make_optimizer(policy: Policy, lr: float) -> torch.optim.Optimizer:
