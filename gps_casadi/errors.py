@@ -54,3 +54,9 @@ class InputError(GpsCasadiError):
     """A data file given on the command line (CSV, NPZ, run directory) is malformed."""
 
     exit_code = 2
+
+
+class RunError(GpsCasadiError):
+    """A run cannot go on with what it computed (for example no training state converged)."""
+
+    exit_code = 1

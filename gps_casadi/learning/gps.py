@@ -34,6 +34,7 @@ import torch
 
 from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import rollout_metrics
+from ..errors import RunError
 from ..scp.batch import ProblemRef, solve_batch, worker_context
 from ..scp.initial import interpolation
 from ..scp.solver import GOOD_STATUS
@@ -241,6 +242,9 @@ class GPSRun:
         p, g = self.p, self.g
         data = self.datasets()
         X0 = data["train"]
+        if len(X0) == 0:
+            raise RunError(f"straight-line PTR converged on none of the {len(data['train_all'])} training states: "
+                           "there is nothing to train on (check the training set and the PTR settings)")
         st = self.load_latest() if resume else None
         if st is None:
             init = interpolation(p, "straight-line")

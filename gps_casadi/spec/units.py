@@ -43,8 +43,12 @@ def radians_factor(unit: str) -> float:
     tokens = _tokenize(text, unit)
     factor, pos = _product(tokens, 0, unit)
     if pos != len(tokens):
-        raise UnitError(f"unit {unit!r}: unexpected {tokens[pos][1]!r}; {_allowed()}")
+        raise _fail(unit, f"unexpected {tokens[pos][1]!r}")
     return factor
+
+
+def _fail(unit: str, what: str) -> UnitError:
+    return UnitError(f"unit {unit!r}: {what}; {_allowed()}")
 
 
 def _allowed() -> str:
@@ -58,7 +62,7 @@ def _tokenize(text: str, unit: str) -> list[tuple[str, str]]:
     while pos < len(text):
         m = _TOKEN.match(text, pos)
         if m is None or m.end() == pos:
-            raise UnitError(f"unit {unit!r}: unexpected {text[pos:].strip()[:10]!r}; {_allowed()}")
+            raise _fail(unit, f"unexpected {text[pos:].strip()[:10]!r}")
         kind = m.lastgroup or "op"
         tokens.append((kind, m.group(kind)))
         pos = m.end()
@@ -80,12 +84,12 @@ def _product(tokens: list[tuple[str, str]], pos: int, unit: str) -> tuple[float,
 def _term(tokens: list[tuple[str, str]], pos: int, unit: str) -> tuple[float, int]:
     """name ('^' int)? or '(' unit ')' ('^' int)?"""
     if pos >= len(tokens):
-        raise UnitError(f"unit {unit!r}: ends where a unit name was expected; {_allowed()}")
+        raise _fail(unit, f"ends where a unit name was expected")
     kind, text = tokens[pos]
     if (kind, text) == ("op", "("):
         base, pos = _product(tokens, pos + 1, unit)
         if pos >= len(tokens) or tokens[pos] != ("op", ")"):
-            raise UnitError(f"unit {unit!r}: unbalanced parenthesis")
+            raise _fail(unit, f"unbalanced parenthesis")
         pos += 1
     elif kind == "name":
         base = _name_factor(text, unit)
@@ -94,13 +98,13 @@ def _term(tokens: list[tuple[str, str]], pos: int, unit: str) -> tuple[float, in
         base = 1.0  # 1/U_T
         pos += 1
     else:
-        raise UnitError(f"unit {unit!r}: unexpected {text!r}; {_allowed()}")
+        raise _fail(unit, f"unexpected {text!r}")
     if pos < len(tokens) and tokens[pos] == ("op", "^"):
         if pos + 1 >= len(tokens) or tokens[pos + 1][0] != "num":
-            raise UnitError(f"unit {unit!r}: '^' must be followed by an integer power")
+            raise _fail(unit, f"'^' must be followed by an integer power")
         power = int(tokens[pos + 1][1])
         if abs(power) > MAX_POWER:
-            raise UnitError(f"unit {unit!r}: power {power} out of range [-{MAX_POWER}, {MAX_POWER}]")
+            raise _fail(unit, f"power {power} out of range [-{MAX_POWER}, {MAX_POWER}]")
         return base ** power, pos + 2
     return base, pos
 
@@ -110,4 +114,4 @@ def _name_factor(name: str, unit: str) -> float:
         return ANGLE_FACTORS[name]
     if BASE_UNIT.fullmatch(name) or name in SI_UNITS:
         return 1.0
-    raise UnitError(f"unit {unit!r}: unknown unit {name!r}; {_allowed()}")
+    raise _fail(unit, f"unknown unit {name!r}")
