@@ -234,7 +234,10 @@ def parse_expression(source: Any, symbols: Mapping[str, Any]) -> Any:
     if isinstance(source, bool):
         raise ExprError(f"expected an expression, got the boolean {source}")
     if isinstance(source, (int, float)):
-        return ca.SX(float(source))
+        try:
+            return ca.SX(float(source))
+        except OverflowError:  # an integer beyond the float range (YAML reads 10**400 exactly)
+            raise ExprError(f"number out of range: an integer of {len(str(source))} digits") from None
     if isinstance(source, list):
         return ca.vertcat(*[parse_expression(s, symbols) for s in source])
     if not isinstance(source, str):
@@ -245,5 +248,10 @@ def parse_expression(source: Any, symbols: Mapping[str, Any]) -> Any:
         tree = ast.parse(source.strip(), mode="eval")
     except SyntaxError as exc:
         raise ExprError(f"syntax error at column {exc.offset}: {exc.msg} in expression {source!r}") from None
-    out = _Builder(symbols, source).build(tree)
+    try:
+        out = _Builder(symbols, source).build(tree)
+    except (ArithmeticError, RecursionError) as exc:
+        # constants are folded in Python floats: 1/0, 10**400, exp(1000) fail there, not in CasADi
+        raise ExprError(f"cannot evaluate {source!r}: {_first_line(exc) or type(exc).__name__} "
+                        f"({type(exc).__name__})") from None
     return ca.SX(out) if isinstance(out, float) else out
