@@ -3,8 +3,8 @@ where an uninterrupted run ends; a damaged last checkpoint falls back to the pre
 
 The run is a tiny copy of the quick problem (2 training states, 1 validation and 1 test state,
 2 samples, 30 Adam steps, exactly 3 GPS iterations), run by ``python -m gps_casadi.cli`` in a
-subprocess with one worker. Kill moments are drawn uniformly over the reference run's wall time
-(seeded): 2 in the default suite, 10 more under ``-m slow``.
+subprocess with one worker. Kill moments are drawn (seeded) over the run's stages, each a marker
+file plus a random delay: 2 in the default suite, 10 more under ``-m slow``.
 """
 from __future__ import annotations
 
@@ -83,62 +83,78 @@ def _assert_same(a: Path, b: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def reference(tmp_path_factory) -> tuple[Path, Path, float]:
-    """(problem, uninterrupted run directory, its wall time)."""
+def reference(tmp_path_factory) -> tuple[Path, Path]:
+    """(problem, uninterrupted run directory)."""
     folder = tmp_path_factory.mktemp("tiny")
     problem = folder / "tiny.yaml"
     problem.write_text(tiny_problem_text())
-    t0 = time.perf_counter()
     proc = _run(problem, folder / "ref")
     assert proc.returncode == 0, proc.stderr
-    return problem, folder / "ref", time.perf_counter() - t0
+    return problem, folder / "ref"
 
 
-def kill_moments(n: int, seed: int, wall: float) -> list[float]:
-    """``n`` seconds after the start, uniform over the part of the run after the imports."""
-    return sorted(np.random.default_rng(seed).uniform(0.15 * wall, 0.95 * wall, n).tolist())
+# Moments of a run, by the file that marks them: the run directory claimed, the data sets
+# solved, each checkpoint, the policy written (then the evaluation runs for seconds). A kill
+# point is one of them plus a uniform delay: anchored to progress rather than to the clock, so
+# the points spread over the run's stages whatever the machine's load.
+STAGES = ("manifest.json", "datasets.npz", "checkpoints/iter_001.pt", "checkpoints/iter_002.pt",
+          "checkpoints/iter_003.pt", "policy.pt")
+MAX_DELAY_S = 0.25
 
 
-def _kill_and_resume(problem: Path, out: Path, delay: float) -> str:
-    """Start a run, SIGKILL it after ``delay`` s, resume it; returns what the kill interrupted."""
+def kill_points(n: int, seed: int) -> list[tuple[str, float]]:
+    """``n`` (stage, delay) pairs, each stage drawn uniformly, each delay in [0, MAX_DELAY_S)."""
+    rng = np.random.default_rng(seed)
+    return [(STAGES[int(rng.integers(len(STAGES)))], float(rng.uniform(0.0, MAX_DELAY_S))) for _ in range(n)]
+
+
+def _kill_and_resume(problem: Path, out: Path, stage: str, delay: float) -> str:
+    """Start a run, SIGKILL it ``delay`` s after ``stage`` appears, resume it; returns what the
+    kill interrupted."""
     proc = subprocess.Popen(_cli("run", str(problem), "--out", str(out), "--workers", "1"),
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=_env())
     try:
-        proc.wait(timeout=delay)
-        killed = "finished before the kill"
-    except subprocess.TimeoutExpired:
-        proc.send_signal(signal.SIGKILL)
+        while not (out / stage).exists() and proc.poll() is None:
+            time.sleep(0.005)
+        time.sleep(delay)
+        if proc.poll() is not None:
+            killed = f"finished before the kill ({stage} + {delay:.2f} s)"
+        else:
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            ckpts = len(list((out / "checkpoints").glob("iter_*.pt"))) if out.is_dir() else 0
+            killed = f"killed {delay:.2f} s after {stage} ({ckpts} checkpoints)"
+    finally:
+        proc.kill()
         proc.wait()
-        ckpts = len(list((out / "checkpoints").glob("iter_*.pt"))) if out.is_dir() else 0
-        killed = f"killed after {ckpts} checkpoint(s)"
     resumed = _run(problem, out, "--resume")
     assert resumed.returncode == 0, f"{killed}: {resumed.stderr}"
     return killed
 
 
 def _check_kills(reference, tmp_path: Path, n: int, seed: int) -> list[str]:
-    problem, ref, wall = reference
+    problem, ref = reference
     seen = []
-    for i, delay in enumerate(kill_moments(n, seed, wall)):
+    for i, (stage, delay) in enumerate(kill_points(n, seed)):
         out = tmp_path / f"cut{i}"
-        seen.append(_kill_and_resume(problem, out, delay))
+        seen.append(_kill_and_resume(problem, out, stage, delay))
         _assert_same(ref, out)
     return seen
 
 
 def test_kill_at_random_moments_then_resume_is_bitwise_identical(reference, tmp_path):
     seen = _check_kills(reference, tmp_path, 2, seed=14)
-    assert any(s.startswith("killed") for s in seen), seen
+    assert all(s.startswith("killed") for s in seen), seen
 
 
 @pytest.mark.slow
 def test_kill_at_ten_random_moments_then_resume_is_bitwise_identical(reference, tmp_path):
     seen = _check_kills(reference, tmp_path, 10, seed=1014)
-    assert sum(s.startswith("killed") for s in seen) >= 8, seen
+    assert sum(s.startswith("killed") for s in seen) >= 9, seen
 
 
 def test_a_damaged_last_checkpoint_falls_back_to_the_previous_one(reference, tmp_path):
-    problem, ref, _ = reference
+    problem, ref = reference
     out = tmp_path / "damaged"
     first = _run(problem, out, "--stop-after", "2")
     assert first.returncode == 0, first.stderr
