@@ -21,11 +21,16 @@ def print_error(message: str) -> None:
     err.print(Text("error: ", style="bold red") + Text(message), highlight=False, soft_wrap=True)
 
 
-def print_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
-    """``warnings.showwarning`` for the CLI: ``warning: message`` in one line, no source line
-    (the library's warnings are written for the user, not for a developer)."""
-    text = str(message).removeprefix("gps-casadi: ")
+def warn_line(message: str) -> None:
+    """``warning: message`` in one line on stderr."""
+    text = message.removeprefix("gps-casadi: ")
     err.print(Text("warning: ", style="bold yellow") + Text(text), highlight=False, soft_wrap=True)
+
+
+def print_warning(message, category, filename, lineno, file=None, line=None) -> None:  # noqa: ANN001
+    """``warnings.showwarning`` for the CLI: one line, no source line (the library's warnings are
+    written for the user, not for a developer)."""
+    warn_line(str(message))
 
 
 def progress_bar(quiet: bool) -> Progress:

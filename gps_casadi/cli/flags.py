@@ -37,7 +37,6 @@ def checked(parse: Callable[[str], Any], check: Checker, what: str) -> Callable[
         except Bad as exc:
             raise argparse.ArgumentTypeError(str(exc)) from None
 
-    convert.__name__ = what  # argparse names the type in some messages
     return convert
 
 

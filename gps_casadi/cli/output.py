@@ -7,7 +7,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from ..util.files import fallback_path
-from .console import print_warning
+from .console import warn_line
 
 
 def write_with_fallback(path: Path, write: Callable[[Path], object]) -> tuple[Path, bool]:
@@ -19,6 +19,5 @@ def write_with_fallback(path: Path, write: Callable[[Path], object]) -> tuple[Pa
     except OSError as exc:
         alt = fallback_path(path)
         write(alt)
-        print_warning(f"cannot write {path} ({exc.strerror or exc}); the results were written to {alt} instead",
-                      RuntimeWarning, __file__, 0)
+        warn_line(f"cannot write {path} ({exc.strerror or exc}); the results were written to {alt} instead")
         return alt, False

@@ -142,6 +142,8 @@ def entry_problem(folder: Path, library: Path, key: str) -> str | None:
         return f"unreadable entry ({type(exc).__name__}: {exc})"
     if not isinstance(meta, dict) or meta.get("key") != key:
         return "meta.json does not describe this entry"
+    if "library_sha256" not in meta:
+        return "made before entries recorded their library's size and sha256"
     if meta.get("library_size") != size:
         return f"library has {size} bytes, meta.json records {meta.get('library_size')}"
     if meta.get("library_sha256") != digest:

@@ -33,6 +33,7 @@ from ..util.atomic import atomic_text
 from ..util.files import read_text
 
 MANIFEST = "manifest.json"
+RUN_SETS = ("train", "validation", "test")  # the initial-state sets `run` needs
 FORMAT = "gps-casadi run directory v2"
 
 
@@ -82,8 +83,6 @@ def datasets_definition(problem: Problem) -> str:
         h.update(name.encode() + repr(states.shape).encode() + np.ascontiguousarray(states, dtype=float).tobytes())
     return h.hexdigest()
 
-
-RUN_SETS = ("train", "validation", "test")
 
 
 def identity(problem: Problem) -> dict[str, Any]:
@@ -175,10 +174,11 @@ def check_resumable(run_dir: Path, problem: Problem) -> None:
     changed = [e["name"] for e in manifest.get("sources", [])
                if problem.sources.files.get(e.get("key")) is None
                or problem.sources.files[e["key"]].sha256 != e.get("sha256")]
+    if changed:
+        differs.append("files " + ", ".join(changed))
     raise InputError(f"{run_dir}: was made from {old.get('problem', 'other problem files')}, not {problem.file} "
-                     f"(differs: {'; '.join(differs + ['files ' + ', '.join(changed)] if changed else differs) or 'the settings'}); "
+                     f"(differs: {'; '.join(differs) or 'the settings'}); "
                      "--resume continues a run only with its own problem; use --out for a new run directory")
-
 
 
 def checksum_path(path: Path) -> Path:

@@ -19,8 +19,8 @@ import posixpath
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..errors import InputError, SpecError, SpecIssue
-from ..util.files import read_text
+from ..errors import SpecError, SpecIssue
+from ..util.files import ReadError, read_text
 
 
 @dataclass(frozen=True)
@@ -84,10 +84,8 @@ class Sources:
             raise SpecError(SpecIssue(name, None, "", "not among the files this problem was loaded with"))
         try:
             text = read_text(self.base / key)  # the one reader: OS and decoding errors, a BOM
-        except InputError as exc:
-            # keep the name the user knows the file by (read_text names the joined path)
-            reason = str(exc).split(": ", 1)[1] if ": " in str(exc) else str(exc)
-            raise SpecError(SpecIssue(name, None, "", reason)) from None
+        except ReadError as exc:  # named as the user knows the file, not by the joined path
+            raise SpecError(SpecIssue(name, None, "", exc.reason)) from None
         self.files[key] = SourceFile(name, text)
         return self.files[key]
 

@@ -16,18 +16,26 @@ from pathlib import Path
 from ..errors import InputError
 
 
+class ReadError(InputError):
+    """A file that cannot be read or decoded: ``file: reason`` (``reason`` kept for callers that
+    name the file differently)."""
+
+    def __init__(self, path: str | Path, reason: str):
+        self.reason = reason
+        shown = str(path).replace("\0", "\\0")  # a NUL byte would end the line on a terminal
+        super().__init__(f"{shown}: {reason}")
+
+
 def read_text(path: str | Path) -> str:
     """The UTF-8 text of ``path`` (a leading byte-order mark dropped)."""
     try:
         data = Path(path).read_bytes()
     except (OSError, ValueError) as exc:  # ValueError: a NUL byte in the path
-        reason = getattr(exc, "strerror", None) or str(exc)
-        shown = str(path).replace("\0", "\\0")  # a NUL byte would end the line on a terminal
-        raise InputError(f"{shown}: cannot read file: {reason}") from None
+        raise ReadError(path, f"cannot read file: {getattr(exc, 'strerror', None) or exc}") from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise InputError(f"{path}: not UTF-8 text (byte {exc.start}: {data[exc.start:exc.start + 1]!r})") from None
+        raise ReadError(path, f"not UTF-8 text (byte {exc.start}: {data[exc.start:exc.start + 1]!r})") from None
     return text.removeprefix("\ufeff")
 
 
