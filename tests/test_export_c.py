@@ -316,7 +316,7 @@ def _pointmass_run(tmp_path: Path, constraints: str) -> Path:
 def test_python_module_models_export_and_match(tmp_path, constraints, mode):
     run = _pointmass_run(tmp_path, constraints)
     out = tmp_path / "c"
-    res = export_c(run, out, "pm")
+    res = export_c(run, out, "pm", trust_code=True)  # our own test module
     assert res.projection.mode == mode
     assert "python module" in (out / "pm.h").read_text()
     exe, lib = _build(out, "pm")

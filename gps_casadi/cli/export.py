@@ -11,7 +11,8 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
     # the export reads the policy through the learning layer (torch): imported only by this verb
     from ..export import export_c
 
-    res = export_c(args.run_dir, args.out, args.name, force_general=args.general_projection)
+    res = export_c(args.run_dir, args.out, args.name, force_general=args.general_projection,
+                   trust_code=args.trust_code)
     p = res.prefix
     out.print(f"wrote {len(res.files)} files to {args.out}: " + ", ".join(f.name for f in res.files), markup=False)
     out.print(f"  projection: {res.projection.description}", markup=False)

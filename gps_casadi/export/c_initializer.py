@@ -48,12 +48,13 @@ class ExportResult:
 # the run directory
 # ---------------------------------------------------------------------------------------------
 
-def load_run(run_dir: str | Path) -> tuple[Problem, Policy, dict]:
-    """(problem, policy, manifest) of a run directory, the problem from the run's own copies;
-    refuses a policy of other dimensions."""
+def load_run(run_dir: str | Path, trust_code: bool = False) -> tuple[Problem, Policy, dict]:
+    """(problem, policy, manifest) of a run directory, the problem from the run's own copies (a
+    Python model module in them runs only with ``trust_code``); refuses a policy of other
+    dimensions."""
     run = Path(run_dir)
     manifest = read_manifest(run)
-    problem = load_run_problem(run)
+    problem = load_run_problem(run, trust_code=trust_code)
     policy, _ = load_policy(run / "policy.pt")
     m = problem.model
     if policy.nx != m.nx or policy.nu != m.nu:
@@ -246,12 +247,13 @@ def _names_block(names: list[str], groups) -> str:
     return "\n".join(lines) + "\n"
 
 
-def export_c(run_dir: str | Path, out: str | Path, prefix: str = "gps_init", force_general: bool = False) -> ExportResult:
+def export_c(run_dir: str | Path, out: str | Path, prefix: str = "gps_init", force_general: bool = False,
+             trust_code: bool = False) -> ExportResult:
     """Write the standalone C of a run's initializer into ``out`` (see the module docstring)."""
     if not _IDENT.match(prefix):
         raise InputError(f"--name {prefix!r}: must be a C identifier ([A-Za-z_][A-Za-z0-9_]*)")
     run = Path(run_dir)
-    problem, policy, manifest = load_run(run)
+    problem, policy, manifest = load_run(run, trust_code)
     m, K = problem.model, problem.K
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
