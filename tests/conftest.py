@@ -2,6 +2,7 @@
 one compiled discretizer of the quick problem (built once per session)."""
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
@@ -21,6 +22,19 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         os.environ.pop("GPS_CASADI_CACHE", None)
     else:
         os.environ["GPS_CASADI_CACHE"] = old
+
+
+def load_golden_tool():
+    """tools/golden.py as a module (the golden files' generator and its environment record)."""
+    spec = importlib.util.spec_from_file_location("golden_tool", REPO / "tools" / "golden.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def golden_tool():
+    return load_golden_tool()
 
 
 @pytest.fixture(scope="session")

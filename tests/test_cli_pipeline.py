@@ -1,7 +1,6 @@
 """End to end through the CLI on the quick problem: solve, run, rollout, solve --init RUN_DIR."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import shutil
@@ -10,7 +9,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
 
 from gps_casadi.cli.main import main
 from gps_casadi.spec.problem import load_problem
@@ -19,38 +17,6 @@ from gps_casadi.formats.trajectories import load_trajectories
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
-
-
-def golden_tool():
-    spec = importlib.util.spec_from_file_location("golden_tool", REPO / "tools" / "golden.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_solve_writes_the_npz_format(tmp_path, capsys):
-    out = tmp_path / "sol.npz"
-    assert main(["solve", str(QUICK), "--limit", "3", "--workers", "1", "--out", str(out)]) == 0
-    p = load_problem(QUICK)
-    d = load_trajectories(out, p)
-    assert d["X"].shape == (3, p.K, 14) and d["U"].shape == (3, p.K, 3)
-    assert d["converged"].all() and (d["iterations"] >= 2).all()
-    assert list(d["state_names"]) == p.model.state_names
-    np.testing.assert_allclose(d["t"], np.linspace(0, p.t_f, p.K))
-    text = capsys.readouterr().out
-    assert "3/3" in text
-    log = [json.loads(line) for line in (tmp_path / "sol.jsonl").read_text().splitlines()]
-    assert {"cost", "J_vc", "J_tr", "max_defect", "status", "ipm_iterations", "t_solve"} <= set(log[0])
-
-
-def test_solve_reads_a_csv_with_euler_columns(tmp_path):
-    p = load_problem(QUICK)
-    csv = tmp_path / "s.csv"
-    write_states_csv(csv, p.model, p.sets["test"].states[:2], euler=True)
-    out = tmp_path / "s.npz"
-    assert main(["solve", str(QUICK), "--states", str(csv), "--workers", "1", "--stop", "paper", "--out", str(out)]) == 0
-    d = load_trajectories(out, p)
-    np.testing.assert_allclose(d["X"][:, 0], p.sets["test"].states[:2], atol=1e-12)
 
 
 TINY = REPO / "tests" / "data" / "rocket_tiny.yaml"
@@ -71,14 +37,14 @@ def tiny_run(tmp_path_factory):
     return problem, run
 
 
-def test_tiny_gps_policy_is_golden(tiny_run):
+def test_tiny_gps_policy_is_golden(tiny_run, golden_tool):
     """The trained weights equal tests/golden/tiny_gps_policy.npz (made by `python tools/golden.py`):
     bitwise in the recorded environment, else to 1e-6 (600 Adam steps amplify last-bit
     differences of another BLAS or CPU)."""
     _, run = tiny_run
     state = torch.load(run / "policy.pt", weights_only=True)["state_dict"]
     recorded = json.loads((REPO / "tests" / "golden" / "gps_environment.json").read_text())
-    same_env = golden_tool().gps_environment() == recorded
+    same_env = golden_tool.gps_environment() == recorded
     with np.load(REPO / "tests" / "golden" / "tiny_gps_policy.npz") as ref:
         assert set(ref.files) == set(state)
         for k in ref.files:

@@ -16,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-import yaml
 
 from gps_casadi.cli.main import main
 from gps_casadi.dynamics.discretize import load_discretizer
@@ -43,14 +42,10 @@ pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C co
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
-    """One GPS iteration of rocket_quick (1500 fit steps, 2 test states): ~10 s."""
+    """The tiny problem (tests/data/rocket_tiny.yaml: 2 GPS iterations of 300 steps): ~10 s."""
     d = tmp_path_factory.mktemp("export_run")
-    spec = yaml.safe_load((REPO / "problems" / "rocket_quick.yaml").read_text())
-    spec["model"] = str(REPO / "models" / "rocket6dof.yaml")
-    spec["gps"].update(max_iterations=1, min_iterations=1)
-    spec["initial_states"]["test"]["count"] = 2
-    (d / "tiny.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
-    assert main(["--quiet", "run", str(d / "tiny.yaml"), "--out", str(d / "run"), "--workers", "1"]) == 0
+    tiny = REPO / "tests" / "data" / "rocket_tiny.yaml"
+    assert main(["--quiet", "run", str(tiny), "--out", str(d / "run"), "--workers", "1"]) == 0
     return d / "run"
 
 

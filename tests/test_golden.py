@@ -9,7 +9,6 @@ but anything above that is a change of the algorithm. Regenerate only on purpose
 """
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -20,16 +19,9 @@ REPO = Path(__file__).resolve().parents[1]
 GOLDEN = REPO / "tests" / "golden"
 
 
-def _tool():
-    spec = importlib.util.spec_from_file_location("golden_tool", REPO / "tools" / "golden.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.fixture(scope="module")
-def golden_run(tmp_path_factory):
-    tool = _tool()
+def golden_run(tmp_path_factory, golden_tool):
+    tool = golden_tool
     return tool, tool.solve_all(tmp_path_factory.mktemp("golden"))
 
 

@@ -2,7 +2,7 @@
 
     python tools/bench_export_c.py [RUN_DIR] [--states N] [--repeat R] [--out FILE]
 
-Without RUN_DIR a short run of problems/rocket_quick.yaml (one GPS iteration) is trained into a
+Without RUN_DIR the tiny problem tests/data/rocket_tiny.yaml (2 GPS iterations) is trained into a
 temporary directory first. The export is compiled with ``cc -std=c99 -O2 -fPIC -shared`` and
 called through ctypes (the ~1 µs ctypes call overhead is included); the Python side is
 ``PolicyInitializer.guess`` (torch network, deployed projection, compiled CasADi RK4 step) on the
@@ -22,25 +22,16 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from gps_casadi.cli.main import main as cli_main
 from gps_casadi.export import export_c
 from gps_casadi.learning.deploy import PolicyInitializer
 from gps_casadi.formats.rundir import load_run_problem
+from tiny import tiny_run  # noqa: E402
 
 
-def _train(tmp: Path) -> Path:
-    spec = yaml.safe_load((REPO / "problems" / "rocket_quick.yaml").read_text())
-    spec["model"] = str(REPO / "models" / "rocket6dof.yaml")
-    spec["gps"].update(max_iterations=1, min_iterations=1)
-    spec["initial_states"]["test"]["count"] = 2
-    (tmp / "bench.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
-    assert cli_main(["--quiet", "run", str(tmp / "bench.yaml"), "--out", str(tmp / "run"), "--workers", "1"]) == 0
-    return tmp / "run"
 
 
 def _first_line(cmd: list[str]) -> str:
@@ -146,7 +137,7 @@ def main() -> int:
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / datetime.date.today().isoformat() / "export-c.md")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        run = args.run_dir or _train(Path(tmp))
+        run = args.run_dir or tiny_run(Path(tmp))
         r = bench(run, args.states, args.repeat)
     print(f"initial_guess: C {r['c_us']:.1f} us/call, Python {r['py_us']:.1f} us/call, ratio {r['py_us'] / r['c_us']:.0f}x")
     for n, (b, lines) in r["size"].items():

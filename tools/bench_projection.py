@@ -2,7 +2,7 @@
 
     python tools/bench_projection.py [RUN_DIR] [--repeat R]
 
-Without RUN_DIR a one-iteration run of problems/rocket_quick.yaml is trained into a temporary
+Without RUN_DIR the tiny problem tests/data/rocket_tiny.yaml is trained into a temporary
 directory first. The projection is timed on 300 raw outputs v ~ N(0, 3²) + 2 e_z that violate
 the rocket's input constraints (feasible ones are returned by the residual test alone), one call
 per point, as the rollout makes them; the rollout on the run's test states.
@@ -16,25 +16,16 @@ import time
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from gps_casadi.cli.main import main as cli_main  # noqa: E402
 from gps_casadi.formats.rundir import load_run_problem  # noqa: E402
 from gps_casadi.learning.deploy import PolicyInitializer  # noqa: E402
 from gps_casadi.learning.projection import InputProjection  # noqa: E402
+from tiny import tiny_run  # noqa: E402
 
 
-def _train(tmp: Path) -> Path:
-    spec = yaml.safe_load((REPO / "problems" / "rocket_quick.yaml").read_text())
-    spec["model"] = str(REPO / "models" / "rocket6dof.yaml")
-    spec["gps"].update(max_iterations=1, min_iterations=1)
-    spec["initial_states"]["test"]["count"] = 2
-    (tmp / "bench.yaml").write_text(yaml.safe_dump(spec, sort_keys=False))
-    assert cli_main(["--quiet", "run", str(tmp / "bench.yaml"), "--out", str(tmp / "run"), "--workers", "1"]) == 0
-    return tmp / "run"
 
 
 def _best_of(fn, repeat: int) -> float:
@@ -53,7 +44,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=5)
     a = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        run = Path(a.run_dir) if a.run_dir else _train(Path(tmp))
+        run = Path(a.run_dir) if a.run_dir else tiny_run(Path(tmp))
         problem = load_run_problem(run)
         proj = InputProjection(problem.model, problem.K)
         rng = np.random.default_rng(5)

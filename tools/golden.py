@@ -66,13 +66,9 @@ def gps_environment() -> dict[str, str]:
 def train_tiny(out_dir: Path) -> dict[str, np.ndarray]:
     """The policy weights of a `run` of tests/data/rocket_tiny.yaml."""
     import torch
+    from tiny import tiny_run
 
-    from gps_casadi.cli.main import main
-
-    run = out_dir / "tiny_run"
-    if main(["--quiet", "run", str(REPO / "tests" / "data" / "rocket_tiny.yaml"), "--out", str(run),
-             "--workers", "1"]) != 0:
-        raise SystemExit("gps-casadi run tests/data/rocket_tiny.yaml failed")
+    run = tiny_run(out_dir)
     state = torch.load(run / "policy.pt", weights_only=True)["state_dict"]
     return {k: v.numpy() for k, v in state.items()}
 
