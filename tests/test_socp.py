@@ -73,6 +73,22 @@ def _assert_same_data(a: Subproblem, b: Subproblem) -> None:
     np.testing.assert_array_equal(a.b, b.b, err_msg="b")
 
 
+def cvxpy_cost_term(term, problem, X, U):
+    """A quadratic or norm cost term in cvxpy, from the term's data (not from our P, q or cones)."""
+    cp = pytest.importorskip("cvxpy")
+    K = problem.K
+    nodes = [(K - 1, 1.0)] if term.stage == "terminal" else [(k, problem.dt) for k in range(K - 1)]
+    out = 0.0
+    for k, w in nodes:
+        v = cp.hstack([X[k], U[k], np.array([problem.t_f])])
+        if term.kind == "quadratic":
+            e = 0.5 * cp.quad_form(v, cp.psd_wrap(term.H)) + term.g @ v + term.c
+        else:
+            e = cp.norm(term.L @ v + term.l, {"norm2": 2, "norm1": 1, "norm_inf": "inf"}[term.kind])
+        out = out + w * term.weight * e
+    return out
+
+
 def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
     """The subproblem written directly from the model and the Discretization (not from our A, b).
 
@@ -88,7 +104,9 @@ def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
     U = cp.Variable((K, nu))
     V = cp.Variable((K - 1, nx))
     cx, cu = problem.cost_running
-    obj = problem.cost_terminal @ X[K - 1] + cp.sum(X @ cx) + cp.sum(U @ cu)
+    dt = problem.dt  # running terms: rectangle rule on the ZOH nodes k = 0..K-2 (spec/cost.py)
+    obj = problem.cost_terminal @ X[K - 1] + dt * cp.sum(X[:K - 1] @ cx) + dt * cp.sum(U[:K - 1] @ cu)
+    obj = obj + sum((cvxpy_cost_term(t, problem, X, U) for t in problem.cost_terms), 0.0)
     obj = obj + w_nu * cp.sum(cp.abs(V))
     obj = obj + pen.w_x * cp.sum_squares(X - pen.x_target) + pen.w_u * cp.sum_squares(U - pen.u_target)
     cons = [X[0] == x0]

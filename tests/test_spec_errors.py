@@ -183,7 +183,7 @@ CASES = [
     ("parameter_not_numeric", "model", [], [("m_dry:      {value: 1.0,", "m_dry:      {value: one,")],
      "value: one", ["parameters.m_dry.value", "must be a number or a list of numbers, got 'one'"]),
     ("cost_not_affine", "problem", [("terminal: -m ", "terminal: -m*m")], [], "terminal: -m*m",
-     ["cost.terminal", "must be affine in (x, u)", "depends nonlinearly on m"]),
+     ["cost.terminal", "quadratic but not convex", "along m"]),
     ("cost_unknown_key", "problem", [("terminal: -m ", "terminl: -m ")], [], "terminl:",
      ["cost.terminl", "unknown key 'terminl'; allowed keys: terminal, running"]),
     ("final_unknown_state", "problem", [("    rx: 0.0 ", "    rxx: 0.0")], [], "rxx:",

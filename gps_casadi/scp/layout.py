@@ -16,7 +16,13 @@ that w_ν ‖vc‖₁ = w_ν s_vc Σ (vc⁺ + vc⁻) at the optimum.
 2. :func:`add_linear` (nonnegative):     G_x x_k + G_u u_k + s = −g_0
 3. :func:`add_nonconvex` (nonnegative):  C_k x_k + D_k u_k + s = −r_k                    (eq. 11)
 4. :func:`add_vc_bounds` (nonnegative):  −vc± + s = 0
-5. :func:`add_soc` (one SOC per node):   −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0]
+5. :func:`add_cost_nonneg` (nonnegative): t ± (L v_k + l) ≥ 0, the 1- and ∞-norm cost terms
+6. :func:`add_soc` (one SOC per node):   −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0]
+7. :func:`add_cost_soc` (SOC):           [t; L v_k + l] ∈ SOC, the 2-norm cost terms
+
+The cost (spec/cost.py) is qᵀz for the affine terms and the norms' epigraph variables t (appended
+to z after vc⁻, :func:`cost_variables`), and ½ zᵀ P z for the quadratic terms, whose upper
+triangle shares P's one fixed pattern with the penalty's diagonal (:func:`penalty_pattern`).
 
 Every entry of A has a *source*: an index into the per-iteration value vector (the nonzeros of
 A_k, B_k, C_k, D_k, in that order) or, after it, into the constants. An iteration's A.data is then
@@ -26,6 +32,7 @@ subproblem can say which rows are which.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import clarabel
@@ -34,6 +41,7 @@ import scipy.sparse as sp
 
 from ..dynamics.discretize import SymbolicDiscretizer
 from ..errors import SubproblemError
+from ..spec.cost import CostTerm
 from ..spec.model import Constraint, resolve_where
 from ..spec.problem import Problem
 
@@ -267,12 +275,18 @@ class PenaltyPattern:
     P: sp.csc_matrix
     x_pos: np.ndarray   # positions in P.data of the free x entries, in row-major (k, j) order
     u_pos: np.ndarray
+    base: np.ndarray | None = None  # P.data of the quadratic cost (None: no quadratic cost)
 
 
-def penalty_pattern(var: VariableLayout) -> PenaltyPattern:
+def penalty_pattern(var: VariableLayout, P_cost: sp.csc_matrix | None = None) -> PenaltyPattern:
+    """The penalty's diagonal pattern, merged with the quadratic cost's upper triangle when there
+    is one: one fixed CSC pattern, the cost's values in ``base``, the penalty writing only the
+    diagonal positions (P.data[pos] = base[pos] + 2w)."""
     xs = np.sort(var.x_index[var.x_index >= 0])
     us = var.u_index.ravel()
     diag = np.concatenate([xs, us])
+    if P_cost is not None:
+        return _merged_pattern(var, P_cost, diag, xs, us)
     P = sp.csc_matrix((np.zeros(diag.size), (diag, diag)), shape=(var.n_var, var.n_var))
     P.sort_indices()
     pos = np.full(var.n_var, -1, dtype=np.int64)
@@ -281,18 +295,206 @@ def penalty_pattern(var: VariableLayout) -> PenaltyPattern:
     return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us])
 
 
+def _merged_pattern(var: VariableLayout, P_cost: sp.csc_matrix, diag: np.ndarray, xs: np.ndarray,
+                    us: np.ndarray) -> PenaltyPattern:
+    C = P_cost.tocoo()
+    rows = np.concatenate([diag, C.row])
+    cols = np.concatenate([diag, C.col])
+    vals = np.concatenate([np.zeros(diag.size), C.data])
+    P = sp.csc_matrix((vals, (rows, cols)), shape=(var.n_var, var.n_var))  # sums duplicates, keeps zeros
+    P.sort_indices()
+    col_of = np.repeat(np.arange(var.n_var), np.diff(P.indptr))
+    on_diag = np.flatnonzero(P.indices == col_of)
+    pos = np.full(var.n_var, -1, dtype=np.int64)
+    pos[col_of[on_diag]] = on_diag
+    return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us], base=P.data.copy())
+
+
 def cost_vector(problem: Problem, var: VariableLayout) -> np.ndarray:
-    """q of the original cost J = c_f' x_{K-1} + Σ_k c_x' x_k + c_u' u_k over the variables."""
+    """q of the affine cost J = c_f' x_{K-1} + Σ_{k=0}^{K-2} Δt (c_x' x_k + c_u' u_k) over the
+    variables (the running terms on the nodes where the ZOH input acts; spec/cost.py)."""
     q = np.zeros(var.n_var)
     cx, cu = problem.cost_running
+    dt = problem.dt
     for k in range(var.K):
+        w = dt if k < var.K - 1 else 0.0
         for j in range(var.nx):
-            cj = cx[j] + (problem.cost_terminal[j] if k == var.K - 1 else 0.0)
+            cj = w * cx[j] + (problem.cost_terminal[j] if k == var.K - 1 else 0.0)
             if cj != 0 and var.x_index[k, j] >= 0:
                 q[var.x_index[k, j]] += cj
-        for j in range(var.nu):
-            q[var.u_index[k, j]] += cu[j]
+        if k < var.K - 1:
+            for j in range(var.nu):
+                q[var.u_index[k, j]] += w * cu[j]
     return q
+
+
+# ---------------------------------------------------------------------------------------------
+# Quadratic and norm cost terms (spec/cost.py): quadratics into P, norms into cones
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NormEpigraph:
+    """The epigraph of one norm term at one node: w ‖L v_k + l‖_p ≤ w Σ t, t = ``t_index``.
+
+    norm2: one t with [t; L v + l] ∈ SOC; norm_inf: one t with −t ≤ (L v + l)_i ≤ t;
+    norm1: one t_i per row with −t_i ≤ (L v + l)_i ≤ t_i (then ‖·‖₁ = Σ t_i at the optimum)."""
+
+    term: CostTerm
+    node: int
+    weight: float            # w · (Δt for a running term, 1 for a terminal one)
+    t_index: np.ndarray      # the epigraph variables in z
+
+
+def cost_nodes(problem: Problem, term: CostTerm) -> list[tuple[int, float]]:
+    """(node, quadrature weight) of a term: (K−1, 1) terminal; (k, Δt), k = 0..K−2, running."""
+    if term.stage == "terminal":
+        return [(problem.K - 1, 1.0)]
+    return [(k, problem.dt) for k in range(problem.K - 1)]
+
+
+def _v_columns(var: VariableLayout, k: int) -> list[int | None]:
+    """The columns of v_k = [x_k; u_k; t_f] (t_f: None, it is a constant with a fixed horizon)."""
+    return [var.xcol(k, j) for j in range(var.nx)] + [int(var.u_index[k, j]) for j in range(var.nu)] + [None]
+
+
+def cost_variables(problem: Problem, var: VariableLayout) -> tuple[VariableLayout, list[NormEpigraph]]:
+    """Epigraph variables of the norm terms, appended after every other variable of z."""
+    n = var.n_var
+    epi: list[NormEpigraph] = []
+    for term in problem.cost_terms:
+        if term.kind not in ("norm2", "norm1", "norm_inf"):
+            continue
+        m = term.L.shape[0] if term.kind == "norm1" else 1
+        for k, w in cost_nodes(problem, term):
+            epi.append(NormEpigraph(term, k, w * term.weight, np.arange(n, n + m)))
+            n += m
+    return dataclasses.replace(var, n_var=n), epi
+
+
+def _norm_entries(asm: _Assembler, e: NormEpigraph, r: int, coef: float) -> list[Entry]:
+    """Row r of coef · L v_k as entries of A (structural nonzeros; t_f has no column yet)."""
+    cols = _v_columns(asm.var, e.node)
+    L = e.term.L
+    return [(cols[a], asm.const(coef * L[r, a])) for a in range(len(cols)) if L[r, a] != 0 and cols[a] is not None]
+
+
+def add_cost_nonneg(asm: _Assembler, epi: list[NormEpigraph]) -> None:
+    """Nonnegative, for the 1- and ∞-norm terms: t − σ (L v_k + l)_i ≥ 0 for σ = ±1, i.e.
+    A z + s = b with A = [−1 on t, σ L_i on v], b = −σ l_i (t = t_i per row for norm1, one t for
+    norm_inf)."""
+    for e in epi:
+        if e.term.kind == "norm2":
+            continue
+        first = asm.n_rows
+        for sigma in (1.0, -1.0):
+            for r in range(e.term.L.shape[0]):
+                t = int(e.t_index[r] if e.term.kind == "norm1" else e.t_index[0])
+                asm.add_row([(t, asm.const(-1.0)), *_norm_entries(asm, e, r, sigma)], -sigma * e.term.l[r])
+        asm.block(f"cost {e.term.label}", e.node, "nonneg", first)
+
+
+def add_cost_soc(asm: _Assembler, epi: list[NormEpigraph]) -> int:
+    """One SOC per 2-norm term and node: s = [t; L v_k + l] ∈ SOC, i.e. A = [−1 on t; −L],
+    b = [0; l]. Returns the number of cones."""
+    n = 0
+    for e in epi:
+        if e.term.kind != "norm2":
+            continue
+        first = asm.n_rows
+        asm.add_row([(int(e.t_index[0]), asm.const(-1.0))], 0.0)
+        for r in range(e.term.L.shape[0]):
+            asm.add_row(_norm_entries(asm, e, r, -1.0), e.term.l[r])
+        asm.cones.append(clarabel.SecondOrderConeT(1 + e.term.L.shape[0]))
+        asm.block(f"cost {e.term.label}", e.node, "soc", first)
+        n += 1
+    return n
+
+
+def epigraph_q(var: VariableLayout, epi: list[NormEpigraph]) -> np.ndarray:
+    """q of the norm terms: the (weighted) epigraph variables."""
+    q = np.zeros(var.n_var)
+    for e in epi:
+        q[e.t_index] += e.weight
+    return q
+
+
+@dataclass(frozen=True)
+class QuadraticCost:
+    """The quadratic terms over z: ½ zᵀ P z + qᵀ z, with the fixed x entries moved out.
+
+    For a term w (½ vᵀ H v + gᵀ v) at node k (v = [x_k; u_k; t_f]) the free–free part of H goes to
+    P (upper triangle), the free–fixed part to q through ``q_fixed`` (q += q_fixed x_fixed, with
+    x_fixed the boundary values of A_fixed's columns) and g's free part to q. The fixed–fixed part,
+    g's fixed part and the constants c make :meth:`constant` (so that the reported objective is
+    the cost :meth:`Problem.cost` computes)."""
+
+    P: sp.csc_matrix          # (n_var, n_var) upper-triangular
+    q: np.ndarray             # (n_var,)
+    q_fixed: sp.csr_matrix    # (n_var, n_fixed)
+    H_fixed: sp.csr_matrix    # (n_fixed, n_fixed), full symmetric
+    g_fixed: np.ndarray       # (n_fixed,)
+    c: float
+
+    def constant(self, x_fixed: np.ndarray) -> float:
+        """½ x_fixedᵀ H_fixed x_fixed + g_fixedᵀ x_fixed + c."""
+        return float(0.5 * x_fixed @ (self.H_fixed @ x_fixed) + self.g_fixed @ x_fixed + self.c)
+
+
+def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | None:
+    """The quadratic terms' P, q and q_fixed (None when there is none: the layout stays as it was)."""
+    terms = [t for t in problem.cost_terms if t.kind == "quadratic"]
+    if not terms:
+        return None
+    n_fixed = var.fixed_flat_index.size
+    P, F, HF = _Triplets(), _Triplets(), _Triplets()
+    q, g_fixed, c = np.zeros(var.n_var), np.zeros(n_fixed), 0.0
+    for term in terms:
+        ia, ib = np.nonzero(term.H)
+        for k, w in cost_nodes(problem, term):
+            cols = _v_columns(var, k)
+            ww = w * term.weight
+            c += ww * term.c
+            for a, b in zip(ia, ib):
+                ca_, cb_ = cols[a], cols[b]
+                if ca_ is None or cb_ is None:  # t_f: a constant with a fixed horizon (never in H)
+                    continue
+                h = ww * term.H[a, b]
+                if ca_ >= 0 and cb_ >= 0:
+                    if ca_ <= cb_:  # the upper triangle takes each unordered pair once
+                        P.add(ca_, cb_, h)
+                elif ca_ >= 0:      # ∂/∂v_a of ½ vᵀHv picks H_ab v_b with v_b a boundary value
+                    F.add(ca_, -cb_ - 1, h)
+                elif cb_ < 0:
+                    HF.add(-ca_ - 1, -cb_ - 1, h)
+            for a in np.flatnonzero(term.g):
+                if cols[a] is None:
+                    continue
+                if cols[a] >= 0:
+                    q[cols[a]] += ww * term.g[a]
+                else:
+                    g_fixed[-cols[a] - 1] += ww * term.g[a]
+    return QuadraticCost(P.csc((var.n_var, var.n_var)), q, F.csc((var.n_var, n_fixed)).tocsr(),
+                         HF.csc((n_fixed, n_fixed)).tocsr(), g_fixed, c)
+
+
+@dataclass
+class _Triplets:
+    """COO triplets of a sparse matrix being assembled (duplicates summed at the end)."""
+
+    rows: list[int] = field(default_factory=list)
+    cols: list[int] = field(default_factory=list)
+    vals: list[float] = field(default_factory=list)
+
+    def add(self, r: int, c: int, v: float) -> None:
+        self.rows.append(r)
+        self.cols.append(c)
+        self.vals.append(v)
+
+    def csc(self, shape: tuple[int, int]) -> sp.csc_matrix:
+        M = sp.csc_matrix((self.vals, (self.rows, self.cols)), shape=shape)
+        M.sum_duplicates()
+        return M
 
 
 @dataclass(frozen=True)
@@ -316,6 +518,8 @@ class SubproblemLayout:
     blocks: list[RowBlock]
     penalty: PenaltyPattern
     q_cost: np.ndarray         # q of the original cost
+    quadratic: QuadraticCost | None = None   # the quadratic cost terms (None: none)
+    epigraph: tuple[NormEpigraph, ...] = ()  # the norm terms' epigraph variables
 
     @property
     def n_rows(self) -> int:
@@ -332,7 +536,7 @@ class SubproblemLayout:
 def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1.0) -> SubproblemLayout:
     """Variables, CSC patterns, cones and gather indices (once per problem)."""
     model = problem.model
-    var = variable_layout(problem)
+    var, epi = cost_variables(problem, variable_layout(problem))
     off = SourceOffsets.of(sym, var.K)
     asm = _Assembler(var)
     dyn_rows = add_dynamics(asm, sym, off, vc_scale)
@@ -340,10 +544,20 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
     add_linear(asm, [c for c in model.constraints if c.kind == "linear"])
     nc_rows = add_nonconvex(asm, [c for c in model.constraints if c.kind == "nonconvex"], sym, off)
     add_vc_bounds(asm)
+    add_cost_nonneg(asm, epi)
     n_nonneg = asm.n_rows - n_zero
     asm.cones.append(clarabel.NonnegativeConeT(n_nonneg))
     soc = add_soc(asm, [c for c in model.constraints if c.kind == "soc"])
+    n_cost_soc = add_cost_soc(asm, epi)
     summary = {"zero": n_zero, "nonneg": n_nonneg, **soc}
+    if epi:
+        summary["cost_soc"] = n_cost_soc
+    quad = quadratic_cost(problem, var)
+    q_cost = cost_vector(problem, var)
+    if epi:
+        q_cost = q_cost + epigraph_q(var, epi)
+    if quad is not None:
+        q_cost = q_cost + quad.q
 
     # resolve sources: the constants live after the per-iteration values
     src = np.array(asm.srcs, dtype=np.int64)
@@ -358,7 +572,8 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
                                              (asm.n_rows, var.fixed_flat_index.size))
     return SubproblemLayout(var, off, vc_scale, A, A_fixed, gather, gather_fixed, np.array(asm.consts),
                             np.array(asm.b), dyn_rows, nc_rows, asm.dropped, asm.cones, summary, asm.blocks,
-                            penalty_pattern(var), cost_vector(problem, var))
+                            penalty_pattern(var, quad.P if quad is not None else None), q_cost,
+                            quadratic=quad, epigraph=tuple(epi))
 
 
 def _csc_with_gather(rows: np.ndarray, cols: np.ndarray, src: np.ndarray, shape: tuple[int, int]

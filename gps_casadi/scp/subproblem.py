@@ -220,8 +220,13 @@ class Subproblem:
             self._x0_bytes = x0.tobytes()
         P_changed = (penalty.w_x, penalty.w_u) != self._P_weights
         if P_changed:
-            self.P.data[lay.penalty.x_pos] = 2.0 * penalty.w_x
-            self.P.data[lay.penalty.u_pos] = 2.0 * penalty.w_u
+            base = lay.penalty.base  # the quadratic cost's P shares the pattern (layout.py)
+            if base is None:
+                self.P.data[lay.penalty.x_pos] = 2.0 * penalty.w_x
+                self.P.data[lay.penalty.u_pos] = 2.0 * penalty.w_u
+            else:
+                self.P.data[lay.penalty.x_pos] = base[lay.penalty.x_pos] + 2.0 * penalty.w_x
+                self.P.data[lay.penalty.u_pos] = base[lay.penalty.u_pos] + 2.0 * penalty.w_u
             self._P_weights = (penalty.w_x, penalty.w_u)
         self._penalty_const = const
         self.last_disc = disc
@@ -260,7 +265,8 @@ class Subproblem:
         return b
 
     def _q(self, penalty: Penalty, w_nu: float, x_fixed: np.ndarray) -> tuple[np.ndarray, float]:
-        """q = q_J + w_ν s_vc 1_vc − 2 w target, and the penalty's constant.
+        """q = q_J + w_ν s_vc 1_vc − 2 w target, and the penalty's constant (plus, with a
+        quadratic cost, its terms in the boundary values: q_fixed x_fixed and a constant).
 
         ½ zᵀ P z + qᵀ z with P = 2w on the diagonal and q = −2 w target; the constant is the
         free part from expanding the square plus the fixed entries' deviation from their targets
@@ -268,12 +274,17 @@ class Subproblem:
         if w_nu != self._q_w_nu:
             self._q_vc, self._q_w_nu = self.lay.q_cost + w_nu * self._vc_q, w_nu
         q = self._q_vc.copy()
+        quad = self.lay.quadratic
+        if quad is not None:  # a quadratic cost coupling free and boundary values
+            q += quad.q_fixed @ x_fixed
         free = self._x_free
         q[self._x_free_var] += -2.0 * penalty.w_x * penalty.x_target.ravel()[free]
         q[self._u_var] += -2.0 * penalty.w_u * penalty.u_target.ravel()
         xt, ut = penalty.x_target.ravel(), penalty.u_target.ravel()
         xt_free, dfix = xt[free], x_fixed - xt[self.lay.var.fixed_flat_index]
         const = float(penalty.w_x * (xt_free @ xt_free + dfix @ dfix) + penalty.w_u * (ut @ ut))
+        if quad is not None:
+            const += quad.constant(x_fixed)
         return q, const
 
     def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:

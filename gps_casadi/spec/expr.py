@@ -86,6 +86,11 @@ def _norm_2(v: Any) -> Any:
     return ca.norm_2(v)
 
 
+def _sum_sq(v: Any) -> Any:
+    """‖v‖² = Σ v_i² (a quadratic cost term: sum_sq(u))."""
+    return ca.sumsqr(v)
+
+
 FUNCTIONS: dict[str, tuple[Callable[..., Any], int | tuple[int, int]]] = {
     # name: (implementation, number of arguments or (min, max))
     "sqrt": (ca.sqrt, 1), "exp": (ca.exp, 1), "log": (ca.log, 1), "abs": (ca.fabs, 1),
@@ -94,7 +99,7 @@ FUNCTIONS: dict[str, tuple[Callable[..., Any], int | tuple[int, int]]] = {
     "tanh": (ca.tanh, 1), "fmin": (ca.fmin, 2), "fmax": (ca.fmax, 2), "pos": (_pos, 1),
     "norm_2": (_norm_2, 1), "dot": (ca.dot, 2), "cross": (cross, 2), "skew": (skew, 1),
     "omega": (omega_matrix, 1), "dcm": (dcm, 1), "diag": (_diag, 1), "inv": (ca.inv, 1),
-    "transpose": (ca.transpose, 1), "sum": (_sum, 1), "vertcat": (ca.vertcat, (1, 64)),
+    "transpose": (ca.transpose, 1), "sum": (_sum, 1), "sum_sq": (_sum_sq, 1), "vertcat": (ca.vertcat, (1, 64)),
     "deg2rad": (lambda x: x * (ca.pi / 180), 1), "rad2deg": (lambda x: x * (180 / ca.pi), 1),
 }
 

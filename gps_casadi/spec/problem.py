@@ -23,6 +23,7 @@ import numpy as np
 
 from ..errors import InputError, SpecError, SpecIssue
 from ..util.yamlio import Located, load_yaml_text
+from .cost import CostTerm, parse_cost
 from .expr import ExprError, parse_expression
 from .model import Model, build_model
 from .settings import SETTINGS_SECTIONS, Bad, Settings, integer, nonneg, number, optional_string, parse_section
@@ -49,12 +50,13 @@ class Problem:
     model: Model
     settings: Settings
     final_fixed: dict[int, float]          # state index -> fixed final value
-    cost_terminal: np.ndarray              # c_f with J_f = c_f' x_{K-1} + const
-    cost_running: tuple[np.ndarray, np.ndarray]  # (c_x, c_u), J_run = sum_k c_x' x_k + c_u' u_k
+    cost_terminal: np.ndarray              # c_f: the affine terminal terms c_f' x_{K-1} (+ const)
+    cost_running: tuple[np.ndarray, np.ndarray]  # (c_x, c_u): Σ_{k<K-1} Δt (c_x' x_k + c_u' u_k)
     input_guess: ca.Function               # u_guess(x) of ptr.guess_input (zero without one)
     sources: Sources                       # the contents of every file read
     sets: dict[str, StateSet] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
+    cost_terms: tuple[CostTerm, ...] = ()  # the quadratic and norm terms (spec/cost.py)
 
     @property
     def K(self) -> int:
@@ -95,10 +97,29 @@ class Problem:
             xf[i] = v
         return xf
 
+    @property
+    def dt(self) -> float:
+        """Δt = t_f / (K − 1), the running cost's quadrature weight."""
+        return self.t_f / (self.K - 1)
+
     def cost(self, X: np.ndarray, U: np.ndarray) -> float:
-        """J = c_f' x_{K-1} + sum_k (c_x' x_k + c_u' u_k) for one trajectory (constant terms dropped)."""
+        """J = c_f' x_{K-1} + Σ_{k=0}^{K-2} Δt (c_x' x_k + c_u' u_k) + the quadratic and norm
+        terms (terminal at x_{K-1}; running on k = 0..K-2 with Δt) for one trajectory; constant
+        terms of the affine part dropped (they do not move the optimum)."""
         cx, cu = self.cost_running
-        return float(self.cost_terminal @ X[-1] + (X @ cx).sum() + (U @ cu).sum())
+        dt = self.dt
+        J = float(self.cost_terminal @ X[-1] + dt * (X[:-1] @ cx).sum() + dt * (U[:-1] @ cu).sum())
+        for term in self.cost_terms:
+            J += float(np.sum(self.term_values(term, X, U)))
+        return J
+
+    def term_values(self, term: CostTerm, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """A non-affine term's contributions: [φ(x_{K-1}, t_f)] or Δt ℓ(x_k, u_k), k = 0..K-2."""
+        if term.stage == "terminal":
+            v = np.concatenate([X[-1], U[-1], [self.t_f]])[None, :]
+            return term.value(v)
+        v = np.hstack([X[:-1], U[:-1], np.full((self.K - 1, 1), self.t_f)])
+        return self.dt * term.value(v)
 
 
 def load_problem(source: str | Path | Sources) -> Problem:
@@ -140,7 +161,9 @@ def load_problem(source: str | Path | Sources) -> Problem:
     # go on validating the rest of the file, so that one pass reports every issue
 
     final_fixed = _final_conditions(data.get("boundary"), model, loc, issues)
-    cost_terminal, cost_running = _cost(data.get("cost"), model, loc, issues)
+    horizon = sections.get("horizon")
+    cost_terminal, cost_running, cost_terms = _cost(data.get("cost"), model, horizon.t_f if horizon else 1.0,
+                                                    loc, issues)
     ptr = sections.get("ptr")
     input_guess = _input_guess(ptr.guess_input if ptr is not None else None, model, loc, issues)
     horizon = sections.get("horizon")
@@ -149,7 +172,7 @@ def load_problem(source: str | Path | Sources) -> Problem:
         raise SpecError(issues or [loc.issue(("horizon",), "missing required key 'horizon'")])
     settings = Settings(**sections)
     problem = Problem(root.name, model, settings, final_fixed, cost_terminal, cost_running, input_guess,
-                      sources, raw=data)
+                      sources, raw=data, cost_terms=cost_terms)
     problem.sets = _state_sets(data.get("initial_states"), problem, loc, issues, sources)
     for section_name, items in (("constraints", model.constraints), ("violations", model.violations)):
         for c in items:
@@ -224,45 +247,23 @@ def _final_conditions(data: Any, model: Model, loc: Located, issues: list[SpecIs
     return out
 
 
-def _cost(data: Any, model: Model, loc: Located, issues: list[SpecIssue]
-          ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+def _cost(data: Any, model: Model, t_f: Any, loc: Located, issues: list[SpecIssue]
+          ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], tuple[CostTerm, ...]]:
+    """The verified cost terms (:mod:`gps_casadi.spec.cost`): the affine ones folded into
+    (c_f, (c_x, c_u)) as before, the quadratic and norm terms returned as they are. Constant
+    terms are dropped."""
     cf = np.zeros(model.nx)
     cx, cu = np.zeros(model.nx), np.zeros(model.nu)
-    if not isinstance(data, dict):
-        issues.append(loc.issue(("cost",), f"expected a mapping with 'terminal' and/or 'running', got {data!r}"))
-        return cf, (cx, cu)
-    for key in data:
-        if key not in ("terminal", "running"):
-            issues.append(loc.issue(("cost", key), f"unknown key {key!r}; allowed keys: terminal, running"))
-    if not set(data) & {"terminal", "running"}:
-        issues.append(loc.issue(("cost",), "needs 'terminal' and/or 'running'"))
-    symbols = model.symbols()
-    z = ca.vertcat(model.x, model.u)
-    for key in ("terminal", "running"):
-        if key not in data:
-            continue
-        try:
-            e = parse_expression(data[key], symbols)
-        except ExprError as exc:
-            issues.append(loc.issue(("cost", key), str(exc)))
-            continue
-        if e.shape != (1, 1):
-            issues.append(loc.issue(("cost", key), f"must be a scalar, got shape {e.shape[0]}x{e.shape[1]}"))
-            continue
-        jac = ca.jacobian(e, z)
-        bad = [s.name() for s in ca.symvar(z) if ca.depends_on(jac, s)]
-        if bad:
-            issues.append(loc.issue(("cost", key), "the cost must be affine in (x, u) for the convex subproblem; "
-                                    f"it depends nonlinearly on {', '.join(bad)}"))
-            continue
-        g = np.array(ca.Function("g", [model.x, model.u], [jac])(np.zeros(model.nx), np.zeros(model.nu))).ravel()
-        if key == "terminal":
-            if np.any(g[model.nx:] != 0):
-                issues.append(loc.issue(("cost", key), "a terminal cost may depend on the state only"))
-            cf = g[:model.nx]
+    nx, nu = model.nx, model.nu
+    others: list[CostTerm] = []
+    for term in parse_cost(data, model.symbols(), model.x, model.u, t_f, loc, issues):
+        if term.kind != "affine" or term.g[-1] != 0:  # t_f in a terminal term: handled with the t_f variable
+            others.append(term)
+        elif term.stage == "terminal":
+            cf = cf + term.weight * term.g[:nx]
         else:
-            cx, cu = g[:model.nx], g[model.nx:]
-    return cf, (cx, cu)
+            cx, cu = cx + term.weight * term.g[:nx], cu + term.weight * term.g[nx:nx + nu]
+    return cf, (cx, cu), tuple(others)
 
 
 def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssue], sources: Sources
