@@ -73,15 +73,17 @@ def _assert_same_data(a: Subproblem, b: Subproblem) -> None:
     np.testing.assert_array_equal(a.b, b.b, err_msg="b")
 
 
-def cvxpy_cost_term(term, problem, X, U):
-    """A quadratic or norm cost term in cvxpy, from the term's data (not from our P, q or cones)."""
+def cvxpy_cost_term(term, problem, X, U, T):
+    """A cost term in cvxpy, from the term's data (not from our P, q or cones); T the final time."""
     cp = pytest.importorskip("cvxpy")
     K = problem.K
     nodes = [(K - 1, 1.0)] if term.stage == "terminal" else [(k, problem.dt) for k in range(K - 1)]
     out = 0.0
     for k, w in nodes:
-        v = cp.hstack([X[k], U[k], np.array([problem.t_f])])
-        if term.kind == "quadratic":
+        v = cp.hstack([X[k], U[k], cp.reshape(T, (1,), order="C")])
+        if term.kind == "affine":
+            e = term.g @ v + term.c
+        elif term.kind == "quadratic":
             e = 0.5 * cp.quad_form(v, cp.psd_wrap(term.H)) + term.g @ v + term.c
         else:
             e = cp.norm(term.L @ v + term.l, {"norm2": 2, "norm1": 1, "norm_inf": "inf"}[term.kind])
@@ -103,17 +105,23 @@ def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
     X = cp.Variable((K, nx))
     U = cp.Variable((K, nu))
     V = cp.Variable((K - 1, nx))
+    free = problem.free_t_f
+    T = cp.Variable() if free is not None else problem.t_f  # the free final time (time dilation)
     cx, cu = problem.cost_running
     dt = problem.dt  # running terms: rectangle rule on the ZOH nodes k = 0..K-2 (spec/cost.py)
     obj = problem.cost_terminal @ X[K - 1] + dt * cp.sum(X[:K - 1] @ cx) + dt * cp.sum(U[:K - 1] @ cu)
-    obj = obj + sum((cvxpy_cost_term(t, problem, X, U) for t in problem.cost_terms), 0.0)
+    obj = obj + sum((cvxpy_cost_term(t, problem, X, U, T) for t in problem.cost_terms), 0.0)
     obj = obj + w_nu * cp.sum(cp.abs(V))
     obj = obj + pen.w_x * cp.sum_squares(X - pen.x_target) + pen.w_u * cp.sum_squares(U - pen.u_target)
     cons = [X[0] == x0]
     cons += [X[K - 1, j] == v for j, v in problem.final_fixed.items()]
     A, B, z = D.A, D.B, D.z
+    S = D.S if free is not None else np.zeros((K - 1, nx))
+    if free is not None:
+        cons += [T >= free.min, T <= free.max]
+        obj = obj + pen.w_t * cp.square(T - pen.t_target)
     for k in range(K - 1):
-        cons.append(X[k + 1] == A[k] @ X[k] + B[k] @ U[k] + z[k] + V[k])
+        cons.append(X[k + 1] == A[k] @ X[k] + B[k] @ U[k] + S[k] * T + z[k] + V[k])
     C, Dm, r = D.C, D.D, D.r
     r0 = 0
     for c in m.constraints:

@@ -136,7 +136,7 @@ CASES = [
     ("duplicate_key", "problem", [("  K: 31 ", "  K: 41\n  K: 31 ")], [], "K: 31",
      ["horizon.K", "duplicate key (first defined on line {line:K: 41})"]),
     ("string_for_number", "problem", [("t_f: 5.0", "t_f: five")], [], "t_f: five",
-     ["horizon.t_f", "must be a number, got 'five'"]),
+     ["horizon.t_f", "must be a number > 0 (a fixed final time) or a mapping {min, max, guess} (a free one), got 'five'"]),
     ("bool_for_integer", "problem", [("max_iterations: 50 ", "max_iterations: yes")], [],
      "max_iterations: yes", ["ptr.max_iterations", "must be an integer >= 1, got True"]),
     ("stop_not_in_choices", "problem", [("stop: paper", "stop: sometimes")], [], "stop: sometimes",

@@ -15,7 +15,8 @@ from .console import out
 def _cmd_build(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     t0 = time.perf_counter()
-    _, res = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    _, res = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps,
+                                free_time=problem.free_t_f is not None)
     info = {"problem": str(args.problem), "model": problem.model.name, "kind": res.kind,
             "cache_dir": str(res.cache_dir) if res.cache_dir else None,
             "library": str(res.library) if res.library else None, "hit": res.hit,

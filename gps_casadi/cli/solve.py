@@ -37,7 +37,8 @@ def _states(problem: Problem, csv: Path | None, which: str, limit: int | None) -
 def _solve_one_live(problem: Problem, x0: np.ndarray, guess: tuple[np.ndarray, np.ndarray],
                     settings: PTRSettings, out_path: Path, quiet: bool) -> BatchResult:
     """A single state: solve in this process and show the iterations as a live table."""
-    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps,
+                                free_time=problem.free_t_f is not None)
     sub = Subproblem(problem, disc.sym, settings)
     check_reference(guess[0], guess[1], problem.K, problem.model.nx, problem.model.nu)
     table = iteration_table(f"PTR ({settings.stop} stop)")

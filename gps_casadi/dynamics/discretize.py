@@ -12,9 +12,21 @@ returned as the nonzeros of their structural sparsity pattern (about half of A_k
 zero for the rocket); :meth:`Discretization.dense_A` scatters them when a dense matrix is needed.
 Non-convex constraints ``s(x, u) <= 0`` are linearized the same way at every node (paper eq. 10):
 ``C_k = ∂s/∂x``, ``D_k = ∂s/∂u``, ``r_k = s − C_k x̄_k − D_k ū_k``.
+
+**Free final time** (``free_time=True``), by time dilation t = σ τ with τ ∈ [0, 1] and σ = t_f:
+
+    dx/dτ = σ f(σ τ, x, u),   Δτ = 1 / (K − 1),
+
+so F(τ_k, x, u, σ) and, with S_k = ∂F/∂σ (a column, compiled with A_k and B_k),
+
+    x_{k+1} ≈ A_k x_k + B_k u_k + S_k σ + z_k,   z_k = F − A_k x̄_k − B_k ū_k − S_k σ̄.
+
+It is built as the ZOH map of the augmented state [x; σ] with dσ/dτ = 0: the augmented A's
+last column holds S_k above the 1 of σ⁺ = σ, and nothing else changes.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import casadi as ca
@@ -77,7 +89,12 @@ class SymbolicDiscretizer:
     D_pattern: Pattern
     nonconvex_rows: int
     K: int
-    dt: float
+    dt: float                      # Δt; Δτ = 1/(K − 1) with a free final time
+    S_pattern: Pattern | None = None  # rows of S_k = ∂F/∂σ (free final time only)
+
+    @property
+    def free_time(self) -> bool:
+        return self.S_pattern is not None
 
 
 def _substep_jacobians(model: Model, h: float) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -135,8 +152,30 @@ def _interval(model: Model, dt: float, substeps: int, cse: bool = True) -> tuple
     return fn, Pattern.of(spA), Pattern.of(spB)
 
 
+def dilated_model(model: Model) -> Model:
+    """The model in dilated time: state [x; σ], time τ, dynamics [σ f(σ τ, x, u); 0]."""
+    sigma, tau = ca.SX.sym("t_f"), ca.SX.sym("tau")
+    f = ca.substitute(model.f, model.t, sigma * tau)
+    return dataclasses.replace(model, t=tau, x=ca.vertcat(model.x, sigma), f=ca.vertcat(sigma * f, 0), _cache={})
+
+
+def _split_dilated(Ap: Pattern, Bp: Pattern, nx: int) -> tuple[Pattern, Pattern, Pattern, int]:
+    """The augmented patterns split into A (x columns), S (σ column) and B; checks the structure
+    the slicing of the nonzeros relies on (CSC order: x columns first, σ⁺ = σ last)."""
+    in_x = Ap.cols < nx
+    nnzA = int(in_x.sum())
+    S_rows = Ap.rows[~in_x]
+    if (np.any(Ap.rows[in_x] >= nx) or not np.all(in_x[:nnzA]) or S_rows[-1] != nx
+            or np.any(S_rows[:-1] >= nx) or np.any(Bp.rows >= nx)):
+        raise AssertionError("internal: unexpected structure of the dilated Jacobians")
+    A = Pattern((nx, nx), Ap.rows[:nnzA], Ap.cols[:nnzA])
+    S = Pattern((nx, 1), S_rows[:-1], np.zeros(S_rows.size - 1, dtype=np.int64))
+    B = Pattern((nx, Bp.shape[1]), Bp.rows, Bp.cols)
+    return A, S, B, nnzA
+
+
 def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial",
-                   cse: bool = True) -> SymbolicDiscretizer:
+                   cse: bool = True, free_time: bool = False) -> SymbolicDiscretizer:
     """All discretizer functions (the VM path; codegen compiles exactly these).
 
     - ``trajectory(X, U) -> (Xn, A_nz, B_nz, Z, S, C_nz, D_nz, R)``: the interval map over the
@@ -146,7 +185,12 @@ def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: st
     ``parallel`` is CasADi's map parallelization for the interval map ("serial" or "openmp").
     ``cse`` eliminates common subexpressions (a faster VM; ~30 ms to build). The cache key is
     computed from the functions without it, so a warm load skips that work.
+
+    With ``free_time`` every function takes the final time σ as a last input and ``trajectory``
+    returns S_nz (K-1, nnzS) last (``t_f`` is then unused: the map is in τ).
     """
+    if free_time:
+        return _build_free_time(model, K, substeps, parallel, cse)
     dt = t_f / (K - 1)
     x, u, t = model.x, model.u, model.t
     interval, Ap, Bp = _interval(model, dt, substeps, cse)
@@ -174,6 +218,40 @@ def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: st
                                int(s.shape[0]), K, dt)
 
 
+def _build_free_time(model: Model, K: int, substeps: int, parallel: str, cse: bool) -> SymbolicDiscretizer:
+    """:func:`build_symbolic` in dilated time (see the module docstring)."""
+    nx = model.nx
+    dm = dilated_model(model)
+    dtau = 1.0 / (K - 1)
+    interval, Ap_aug, Bp_aug = _interval(dm, dtau, substeps, cse)
+    Ap, Sp, Bp, nnzA = _split_dilated(Ap_aug, Bp_aug, nx)
+    t0, x, u, sig = ca.MX.sym("t0"), ca.MX.sym("x", nx), ca.MX.sym("u", model.nu), ca.MX.sym("t_f")
+    xn, A_nz, B_nz, z = interval(t0, ca.vertcat(x, sig), u)
+    free_interval = ca.Function("interval", [t0, x, u, sig],
+                                [xn[:nx], A_nz[:nnzA], B_nz, z[:nx], A_nz[nnzA:A_nz.shape[0] - 1]])
+    step1_aug = ca.Function("step1_aug", [dm.t, dm.x, dm.u], [rk4_step(dm.f_function(), dm.t, dm.x, dm.u, dtau, substeps)],
+                            {"cse": cse})
+    step1 = ca.Function("step1", [t0, x, u, sig], [step1_aug(t0, ca.vertcat(x, sig), u)[:nx]],
+                        ["t0", "x", "u", "t_f"], ["x_next"])
+    nc = [c for c in model.constraints if c.kind == "nonconvex"]
+    s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX(0, 1)
+    C, D = ca.jacobian(s, model.x), ca.jacobian(s, model.u)
+    r = s - ca.mtimes(C, model.x) - ca.mtimes(D, model.u)
+    lin1 = ca.Function("lin1", [model.x, model.u], [s, nonzeros(C), nonzeros(D), r], {"cse": cse})
+    X, U, T = ca.MX.sym("X", nx, K), ca.MX.sym("U", model.nu, K), ca.MX.sym("t_f")
+    TAU = ca.DM(np.arange(K - 1)[None, :] * dtau)
+    dmap = free_interval.map("interval_map", parallel, K - 1, [3], [])
+    Xn, A_o, B_o, Z, S_o = dmap(TAU, X[:, :K - 1], U[:, :K - 1], T)
+    outs = [Xn, A_o, B_o, Z] + list(lin1.map("lin_map", "serial", K, [], [])(X, U)) + [S_o]
+    trajectory = ca.Function("trajectory", [X, U, T], outs, ["X", "U", "t_f"],
+                             ["Xn", "A_nz", "B_nz", "Z", "S", "C_nz", "D_nz", "R", "S_nz"])
+    smap = step1.map("step_map", "serial", K - 1, [3], [])
+    step = ca.Function("step", [X, U, T], [smap(TAU, X[:, :K - 1], U[:, :K - 1], T)], ["X", "U", "t_f"], ["Xn"])
+    return SymbolicDiscretizer({"trajectory": trajectory, "step": step, "step1": step1}, Ap, Bp,
+                               Pattern.of(C.sparsity()), Pattern.of(D.sparsity()), int(s.shape[0]), K, dtau,
+                               S_pattern=Sp)
+
+
 @dataclass
 class Discretization:
     """The linearized discrete model along one reference trajectory (K nodes)."""
@@ -190,6 +268,14 @@ class Discretization:
     r: np.ndarray       # (K, ns)
     C_pattern: Pattern
     D_pattern: Pattern
+    S_nz: np.ndarray | None = None   # (K-1, nnzS) ∂F/∂t_f (free final time)
+    t_f: float | None = None         # the reference's final time (free final time)
+    S_pattern: Pattern | None = None
+
+    @property
+    def S(self) -> np.ndarray:
+        """S_k = ∂F/∂t_f as (K-1, nx) (free final time)."""
+        return self.S_pattern.dense(self.S_nz)[..., 0]
 
     @property
     def A(self) -> np.ndarray:
@@ -257,35 +343,51 @@ class Discretizer:
     def __getstate__(self) -> dict:
         raise TypeError("Discretizer holds loaded C libraries; pass the Problem and call load_discretizer()")
 
-    def discretize(self, X: np.ndarray, U: np.ndarray) -> Discretization:
-        """Linearize along the reference (X: (K, nx), U: (K, nu))."""
-        Xn, A, B, Z, S, C, D, R = self._trajectory(X, U)
+    @property
+    def free_time(self) -> bool:
+        return self.sym.free_time
+
+    def _tf(self, t_f: float | None) -> tuple[np.ndarray, ...]:
+        """The extra input of the free-final-time functions (none with a fixed horizon)."""
+        if not self.free_time:
+            return ()
+        if t_f is None:
+            raise ValueError("a free-final-time discretizer needs the final time t_f")
+        return (np.array([float(t_f)]),)
+
+    def discretize(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> Discretization:
+        """Linearize along the reference (X: (K, nx), U: (K, nu); its t_f with a free final time)."""
+        out = self._trajectory(X, U, *self._tf(t_f))
+        Xn, A, B, Z, S, C, D, R = out[:8]
         s = self.sym
-        return Discretization(Xn, A, B, Z, s.A_pattern, s.B_pattern, S, C, D, R, s.C_pattern, s.D_pattern)
+        return Discretization(Xn, A, B, Z, s.A_pattern, s.B_pattern, S, C, D, R, s.C_pattern, s.D_pattern,
+                              S_nz=out[8] if self.free_time else None, t_f=float(t_f) if self.free_time else None,
+                              S_pattern=s.S_pattern)
 
-    def step_all(self, X: np.ndarray, U: np.ndarray) -> np.ndarray:
+    def step_all(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> np.ndarray:
         """F(x_k, u_k) for k = 0..K-2 (no Jacobians): (K-1, nx)."""
-        return self._step(X, U)[0]
+        return self._step(X, U, *self._tf(t_f))[0]
 
-    def step(self, k: int, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """One interval from node k: F(t_k, x, u)."""
-        return self._step1(np.array([k * self.dt]), x, u)[0].ravel()
+    def step(self, k: int, x: np.ndarray, u: np.ndarray, t_f: float | None = None) -> np.ndarray:
+        """One interval from node k: F(t_k, x, u) (τ_k = k Δτ and t_f with a free final time)."""
+        return self._step1(np.array([k * self.dt]), x, u, *self._tf(t_f))[0].ravel()
 
 
 def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: bool = True,
-                     cache=None) -> tuple[Discretizer, BuildResult]:
+                     cache=None, free_time: bool = False) -> tuple[Discretizer, BuildResult]:
     """Build the symbolic discretizer and, with ``compiled``, compile and load it (cached).
 
     Returns the :class:`Discretizer` and the :class:`~gps_casadi.dynamics.codegen.BuildResult`.
+    ``free_time``: the dilated map (module docstring), whose functions take t_f as an input.
     """
     if not compiled:
-        sym = build_symbolic(model, t_f, K, substeps)
+        sym = build_symbolic(model, t_f, K, substeps, free_time=free_time)
         return Discretizer(sym, sym.functions, "vm"), BuildResult(sym.functions, "vm", None, None, False, 0.0, "")
     # The key comes from the plain functions (cheap to build); the CSE'd ones, identical in
     # value, are built and compiled only on a cache miss.
-    plain = build_symbolic(model, t_f, K, substeps, cse=False)
+    plain = build_symbolic(model, t_f, K, substeps, cse=False, free_time=free_time)
     res = compile_functions(plain.functions, cache=cache, key_tag="cse=1",
-                            build=lambda: build_symbolic(model, t_f, K, substeps).functions)
+                            build=lambda: build_symbolic(model, t_f, K, substeps, free_time=free_time).functions)
     return Discretizer(plain, res.functions, res.kind), res
 
 

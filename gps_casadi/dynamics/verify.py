@@ -19,23 +19,28 @@ def ivp_rhs(problem, u: np.ndarray):
     return rhs
 
 
-def ivp_step(problem, k: int, x: np.ndarray, u: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10) -> np.ndarray:
-    """x(t_{k+1}) from x(t_k) = x under the input u held over [t_k, t_{k+1}), by DOP853."""
-    t = problem.times
+def ivp_step(problem, k: int, x: np.ndarray, u: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10,
+             t_f: float | None = None) -> np.ndarray:
+    """x(t_{k+1}) from x(t_k) = x under the input u held over [t_k, t_{k+1}), by DOP853, on the
+    nodes t_k = k t_f / (K − 1) (``t_f``: a free final time's value; default the problem's)."""
+    t = problem.node_times(t_f)
     sol = solve_ivp(ivp_rhs(problem, u), (t[k], t[k + 1]), x, method="DOP853", rtol=rtol, atol=atol)
     return sol.y[:, -1]
 
 
-def propagate_zoh(problem, x0: np.ndarray, U: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10) -> np.ndarray:
+def propagate_zoh(problem, x0: np.ndarray, U: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10,
+                  t_f: float | None = None) -> np.ndarray:
     """x(t_k) under ZOH inputs U[k] on [t_k, t_{k+1}), integrated with DOP853 from x0: (K, nx)."""
     X = np.zeros((problem.K, problem.model.nx))
     X[0] = x0
     for k in range(problem.K - 1):
-        X[k + 1] = ivp_step(problem, k, X[k], U[k], rtol, atol)
+        X[k + 1] = ivp_step(problem, k, X[k], U[k], rtol, atol, t_f)
     return X
 
 
-def node_defects(problem, X: np.ndarray, U: np.ndarray, rtol: float = 1e-12, atol: float = 1e-12) -> np.ndarray:
-    """max |x_{k+1} − φ(t_{k+1}; t_k, x_k, u_k)| per interval, φ by DOP853 (multiple shooting check)."""
-    return np.array([np.abs(ivp_step(problem, k, X[k], U[k], rtol, atol) - X[k + 1]).max()
+def node_defects(problem, X: np.ndarray, U: np.ndarray, rtol: float = 1e-12, atol: float = 1e-12,
+                 t_f: float | None = None) -> np.ndarray:
+    """max |x_{k+1} − φ(t_{k+1}; t_k, x_k, u_k)| per interval, φ by DOP853 (multiple shooting check),
+    in physical time t_k = k t_f / (K − 1) (``t_f``: a free final time's value)."""
+    return np.array([np.abs(ivp_step(problem, k, X[k], U[k], rtol, atol, t_f) - X[k + 1]).max()
                      for k in range(problem.K - 1)])

@@ -56,7 +56,8 @@ class PolicyInitializer:
         self.problem = problem
         self.policy = policy
         self.name = name
-        self.disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+        self.disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps,
+                                free_time=problem.free_t_f is not None)
         self.projection = deployed_projection(problem)
 
     @classmethod

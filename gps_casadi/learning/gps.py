@@ -143,7 +143,8 @@ class GPSRun:
         self.policy = Policy(model.nx, model.nu, list(g.network.hidden), g.network.activation)
         self.opt = make_optimizer(self.policy, g.train.lr)
         (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        self.disc, _ = load_discretizer(model, problem.t_f, problem.K, problem.substeps)
+        self.disc, _ = load_discretizer(model, problem.t_f, problem.K, problem.substeps,
+                                          free_time=problem.free_t_f is not None)
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
 
     # -- data sets ---------------------------------------------------------------------------

@@ -59,7 +59,8 @@ def worker_context(ref: ProblemRef, ptr: PTRSettings | None = None) -> WorkerCon
     ptr = ptr if ptr is not None else problem.ptr
     key = (ref.digest, ptr.nu_scale, ptr.clarabel)  # what the layout and Clarabel's settings depend on
     if key not in _CONTEXTS:
-        disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+        disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps,
+                                free_time=problem.free_t_f is not None)
         _CONTEXTS[key] = WorkerContext(problem, disc, Subproblem(problem, disc.sym, ptr))
     return _CONTEXTS[key]
 

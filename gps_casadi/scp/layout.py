@@ -15,7 +15,8 @@ that w_ν ‖vc‖₁ = w_ν s_vc Σ (vc⁺ + vc⁻) at the optimum.
 1. :func:`add_dynamics` (zero cone):     x_{k+1} − A_k x_k − B_k u_k − vc_k = z_k       (eq. 9)
 2. :func:`add_linear` (nonnegative):     G_x x_k + G_u u_k + s = −g_0
 3. :func:`add_nonconvex` (nonnegative):  C_k x_k + D_k u_k + s = −r_k                    (eq. 11)
-4. :func:`add_vc_bounds` (nonnegative):  −vc± + s = 0
+   :func:`add_time_dilation` (free t_f):  −S_k t_f on those rows (dynamics/discretize.py)
+4. :func:`add_vc_bounds` (nonnegative):  −vc± + s = 0; :func:`add_time_bounds`: t_f_min ≤ t_f ≤ t_f_max
 5. :func:`add_cost_nonneg` (nonnegative): t ± (L v_k + l) ≥ 0, the 1- and ∞-norm cost terms
 6. :func:`add_soc` (one SOC per node):   −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0]
 7. :func:`add_cost_soc` (SOC):           [t; L v_k + l] ∈ SOC, the 2-norm cost terms
@@ -64,6 +65,7 @@ class VariableLayout:
     final_values: np.ndarray   # (nx,) fixed final values (NaN where free)
     fixed_flat_index: np.ndarray  # flat (K*nx) positions of the fixed entries = columns of A_fixed
     fixed_col: np.ndarray      # (K*nx,) column of A_fixed of a fixed entry, or -1
+    t_f_index: int = -1        # the free final time's variable (−1: t_f is fixed)
 
     def xcol(self, k: int, j: int) -> int:
         """The column of x_k[j]: a variable index, or −(column of A_fixed) − 1 for a fixed value."""
@@ -92,7 +94,11 @@ def variable_layout(problem: Problem) -> VariableLayout:
     fixed_flat = np.flatnonzero(fixed.ravel())
     fixed_col = np.full(K * nx, -1, dtype=np.int64)
     fixed_col[fixed_flat] = np.arange(fixed_flat.size)
-    return VariableLayout(K, nx, nu, n, x_index, u_index, vc_pos, vc_neg, fixed, final_values, fixed_flat, fixed_col)
+    t_f_index = -1
+    if problem.free_t_f is not None:  # one more variable: the final time (time dilation)
+        t_f_index, n = n, n + 1
+    return VariableLayout(K, nx, nu, n, x_index, u_index, vc_pos, vc_neg, fixed, final_values, fixed_flat, fixed_col,
+                          t_f_index)
 
 
 @dataclass(frozen=True)
@@ -108,6 +114,8 @@ class SourceOffsets:
     nnz_B: int
     nnz_C: int
     nnz_D: int
+    S: int = 0      # the free final time's S_k = ∂F/∂t_f nonzeros, after D_k's
+    nnz_S: int = 0
 
     @classmethod
     def of(cls, sym: SymbolicDiscretizer, K: int) -> SourceOffsets:
@@ -115,7 +123,9 @@ class SourceOffsets:
         off_B = (K - 1) * a
         off_C = off_B + (K - 1) * b
         off_D = off_C + K * c
-        return cls(0, off_B, off_C, off_D, off_D + K * d, a, b, c, d)
+        off_S = off_D + K * d
+        e = sym.S_pattern.nnz if sym.S_pattern is not None else 0
+        return cls(0, off_B, off_C, off_D, off_S + (K - 1) * e, a, b, c, d, off_S, e)
 
 
 @dataclass(frozen=True)
@@ -239,6 +249,31 @@ def add_nonconvex(asm: _Assembler, constraints: list[Constraint], sym: SymbolicD
     return nc_rows
 
 
+def add_time_dilation(asm: _Assembler, sym: SymbolicDiscretizer, off: SourceOffsets, dyn_rows: np.ndarray) -> None:
+    """Free final time: −S_k[i] t_f on the dynamics rows already built (x_{k+1} − A_k x_k −
+    B_k u_k − S_k t_f − vc_k = z_k; −S_k written per iteration like −A_k, −B_k)."""
+    var = asm.var
+    if var.t_f_index < 0:
+        return
+    Sp = sym.S_pattern
+    for k in range(var.K - 1):
+        for p, i in enumerate(Sp.rows):
+            asm.rows.append(int(dyn_rows[k, i]))
+            asm.cols.append(var.t_f_index)
+            asm.srcs.append(off.S + k * off.nnz_S + p)
+
+
+def add_time_bounds(asm: _Assembler, problem: Problem) -> None:
+    """Nonnegative: t_f_min ≤ t_f ≤ t_f_max (A z + s = b with A = ±1, b = t_f_max, −t_f_min)."""
+    var, free = asm.var, problem.free_t_f
+    if var.t_f_index < 0 or free is None:
+        return
+    first = asm.n_rows
+    asm.add_row([(var.t_f_index, asm.const(1.0))], free.max)
+    asm.add_row([(var.t_f_index, asm.const(-1.0))], -free.min)
+    asm.block("t_f bounds", -1, "nonneg", first)
+
+
 def add_vc_bounds(asm: _Assembler) -> None:
     """Nonnegative: −vc± + s = 0, i.e. vc⁺ ≥ 0 and vc⁻ ≥ 0."""
     first = asm.n_rows
@@ -276,6 +311,7 @@ class PenaltyPattern:
     x_pos: np.ndarray   # positions in P.data of the free x entries, in row-major (k, j) order
     u_pos: np.ndarray
     base: np.ndarray | None = None  # P.data of the quadratic cost (None: no quadratic cost)
+    t_pos: int = -1     # position in P.data of a free final time's diagonal entry
 
 
 def penalty_pattern(var: VariableLayout, P_cost: sp.csc_matrix | None = None) -> PenaltyPattern:
@@ -285,6 +321,9 @@ def penalty_pattern(var: VariableLayout, P_cost: sp.csc_matrix | None = None) ->
     xs = np.sort(var.x_index[var.x_index >= 0])
     us = var.u_index.ravel()
     diag = np.concatenate([xs, us])
+    if var.t_f_index >= 0:  # the final time's trust-region term w (t_f − t̄_f)²
+        diag = np.append(diag, var.t_f_index)
+        P_cost = P_cost if P_cost is not None else sp.csc_matrix((var.n_var, var.n_var))
     if P_cost is not None:
         return _merged_pattern(var, P_cost, diag, xs, us)
     P = sp.csc_matrix((np.zeros(diag.size), (diag, diag)), shape=(var.n_var, var.n_var))
@@ -307,7 +346,8 @@ def _merged_pattern(var: VariableLayout, P_cost: sp.csc_matrix, diag: np.ndarray
     on_diag = np.flatnonzero(P.indices == col_of)
     pos = np.full(var.n_var, -1, dtype=np.int64)
     pos[col_of[on_diag]] = on_diag
-    return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us], base=P.data.copy())
+    t_pos = int(pos[var.t_f_index]) if var.t_f_index >= 0 else -1
+    return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us], base=P.data.copy(), t_pos=t_pos)
 
 
 def cost_vector(problem: Problem, var: VariableLayout) -> np.ndarray:
@@ -354,8 +394,9 @@ def cost_nodes(problem: Problem, term: CostTerm) -> list[tuple[int, float]]:
 
 
 def _v_columns(var: VariableLayout, k: int) -> list[int | None]:
-    """The columns of v_k = [x_k; u_k; t_f] (t_f: None, it is a constant with a fixed horizon)."""
-    return [var.xcol(k, j) for j in range(var.nx)] + [int(var.u_index[k, j]) for j in range(var.nu)] + [None]
+    """The columns of v_k = [x_k; u_k; t_f] (t_f: None when fixed, a constant of the problem)."""
+    t_f = var.t_f_index if var.t_f_index >= 0 else None
+    return [var.xcol(k, j) for j in range(var.nx)] + [int(var.u_index[k, j]) for j in range(var.nu)] + [t_f]
 
 
 def cost_variables(problem: Problem, var: VariableLayout) -> tuple[VariableLayout, list[NormEpigraph]]:
@@ -409,6 +450,19 @@ def add_cost_soc(asm: _Assembler, epi: list[NormEpigraph]) -> int:
         asm.block(f"cost {e.term.label}", e.node, "soc", first)
         n += 1
     return n
+
+
+def affine_terms_q(problem: Problem, var: VariableLayout) -> np.ndarray:
+    """q of the affine terms not folded into (c_f, c_x, c_u): those in the free final time."""
+    q = np.zeros(var.n_var)
+    for term in problem.cost_terms:
+        if term.kind != "affine":
+            continue
+        for k, w in cost_nodes(problem, term):
+            for a, c in enumerate(_v_columns(var, k)):
+                if c is not None and c >= 0 and term.g[a] != 0:
+                    q[c] += w * term.weight * term.g[a]
+    return q
 
 
 def epigraph_q(var: VariableLayout, epi: list[NormEpigraph]) -> np.ndarray:
@@ -540,10 +594,12 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
     off = SourceOffsets.of(sym, var.K)
     asm = _Assembler(var)
     dyn_rows = add_dynamics(asm, sym, off, vc_scale)
+    add_time_dilation(asm, sym, off, dyn_rows)
     n_zero = asm.n_rows
     add_linear(asm, [c for c in model.constraints if c.kind == "linear"])
     nc_rows = add_nonconvex(asm, [c for c in model.constraints if c.kind == "nonconvex"], sym, off)
     add_vc_bounds(asm)
+    add_time_bounds(asm, problem)
     add_cost_nonneg(asm, epi)
     n_nonneg = asm.n_rows - n_zero
     asm.cones.append(clarabel.NonnegativeConeT(n_nonneg))
@@ -556,6 +612,8 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
     q_cost = cost_vector(problem, var)
     if epi:
         q_cost = q_cost + epigraph_q(var, epi)
+    if any(t.kind == "affine" for t in problem.cost_terms):
+        q_cost = q_cost + affine_terms_q(problem, var)
     if quad is not None:
         q_cost = q_cost + quad.q
 

@@ -63,6 +63,8 @@ class PTRResult:
     X_paper: np.ndarray | None = None   # the iterate where the paper's rule first held
     U_paper: np.ndarray | None = None
     failed_iteration: int = -1
+    t_f: float | None = None            # the free final time of (X, U) (None: fixed)
+    t_f_paper: float | None = None
 
     def log(self) -> list[dict]:
         return [asdict(r) for r in self.records]
@@ -70,20 +72,25 @@ class PTRResult:
 
 def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np.ndarray, U: np.ndarray,
               settings: PTRSettings, on_iteration: Callable[[IterationRecord], None] | None = None,
-              on_failure: Callable[[Subproblem, int], None] | None = None) -> PTRResult:
-    """PTR from the reference (X, U) for the initial state x0."""
+              on_failure: Callable[[Subproblem, int], None] | None = None, t_f: float | None = None) -> PTRResult:
+    """PTR from the reference (X, U) for the initial state x0.
+
+    With a free final time the reference also has a t_f (default: the problem's guess), which
+    is linearized with (X, U), has its trust-region term w_tr (t_f − t̄_f)² and counts in Δtr."""
     X, U = np.array(X, dtype=float), np.array(U, dtype=float)
+    free = problem.free_t_f is not None
+    t_f = (float(t_f) if t_f is not None else problem.t_f) if free else None
     w_tr = settings.w_tr
     records: list[IterationRecord] = []
-    paper_it, X_paper, U_paper = -1, None, None
+    paper_it, X_paper, U_paper, t_paper = -1, None, None, None
     streak, last_cost, retries = 0, None, 0
     opt = settings.optimal
     limit = settings.limit
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
-        d = disc.discretize(X, U)
+        d = disc.discretize(X, U, t_f)
         t1 = time.perf_counter()
-        sub.write(x0, d, Penalty.trust_region(w_tr, X, U), w_nu=settings.w_nu, fresh=(it == 1))
+        sub.write(x0, d, Penalty.trust_region(w_tr, X, U, t_f), w_nu=settings.w_nu, fresh=(it == 1))
         t2 = time.perf_counter()
         sol = sub.solve()
         t3 = time.perf_counter()
@@ -98,31 +105,35 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 continue
             if on_failure is not None:
                 on_failure(sub, it)
-            return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it)
+            return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it,
+                             t_f=t_f, t_f_paper=t_paper)
         dtr = float(np.sum((sol.X - X) ** 2) + np.sum((sol.U - U) ** 2))
+        if free:
+            dtr += (sol.t_f - t_f) ** 2
         vc = float(np.abs(sol.vc).sum())
-        cost = problem.cost(sol.X, sol.U)
-        defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U)).max())
+        cost = problem.cost(sol.X, sol.U, sol.t_f)
+        defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U, sol.t_f)).max())
         rec = IterationRecord(it, cost, settings.w_nu * vc, w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
                               sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel)
         records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
-        X, U = sol.X, sol.U
+        X, U, t_f = sol.X, sol.U, sol.t_f
         paper_ok = vc <= settings.eps_nu and dtr <= settings.eps_tr
         if paper_ok and paper_it < 0:
-            paper_it, X_paper, U_paper = it, X.copy(), U.copy()
+            paper_it, X_paper, U_paper, t_paper = it, X.copy(), U.copy(), t_f
             if settings.stop == "paper":
-                return PTRResult(X, U, True, it, it, "converged", records, X_paper, U_paper)
+                return PTRResult(X, U, True, it, it, "converged", records, X_paper, U_paper, t_f=t_f, t_f_paper=t_paper)
         if settings.stop == "optimal":
             if paper_it < 0 and it >= settings.max_iterations:
                 # the paper's rule did not hold within its own limit: a failure in either mode
-                return PTRResult(X, U, False, it, -1, "max_iterations", records)
+                return PTRResult(X, U, False, it, -1, "max_iterations", records, t_f=t_f)
             if paper_it > 0:
                 improving = last_cost is None or abs(cost - last_cost) > opt.rel_cost_tol * abs(cost)
                 streak = 0 if improving or vc > settings.eps_nu else streak + 1
                 if streak >= opt.patience:
-                    return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
+                    return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper,
+                                     t_f=t_f, t_f_paper=t_paper)
                 if defect > opt.defect_tol:
                     # the step outran the linearization: tighten the trust region again
                     w_tr = _tightened(w_tr, settings)
@@ -130,7 +141,8 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 else:
                     w_tr = max(opt.w_tr_min, w_tr * opt.w_tr_factor)
         last_cost = cost
-    return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper)
+    return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper,
+                     t_f=t_f, t_f_paper=t_paper)
 
 
 def _tightened(w_tr: float, settings: PTRSettings) -> float:

@@ -32,25 +32,34 @@ from .solver import clarabel_settings
 
 @dataclass
 class Penalty:
-    """w_x Σ_k ‖x_k − x_target,k‖² + w_u Σ_k ‖u_k − u_target,k‖² (targets: (K, nx), (K, nu))."""
+    """w_x Σ_k ‖x_k − x_target,k‖² + w_u Σ_k ‖u_k − u_target,k‖² + w_t (t_f − t_target)²
+    (targets: (K, nx), (K, nu); the last term only with a free final time)."""
 
     w_x: float
     w_u: float
     x_target: np.ndarray
     u_target: np.ndarray
+    w_t: float = 0.0
+    t_target: float = 0.0
 
     @classmethod
-    def trust_region(cls, w_tr: float, X_ref: np.ndarray, U_ref: np.ndarray) -> Penalty:
-        """PTR: w_tr (‖x − x̄‖² + ‖u − ū‖²)."""
-        return cls(w_tr, w_tr, X_ref, U_ref)
+    def trust_region(cls, w_tr: float, X_ref: np.ndarray, U_ref: np.ndarray, t_f: float | None = None) -> Penalty:
+        """PTR: w_tr (‖x − x̄‖² + ‖u − ū‖² + (t_f − t̄_f)²), the last with a free final time."""
+        if t_f is None:
+            return cls(w_tr, w_tr, X_ref, U_ref)
+        return cls(w_tr, w_tr, X_ref, U_ref, w_tr, float(t_f))
 
     @classmethod
-    def policy(cls, w_trp: float, X_ref: np.ndarray, U_policy: np.ndarray) -> Penalty:
-        """GPS: w_trp ‖u_k − π_θ(x̄_k)‖² (no state term)."""
-        return cls(0.0, w_trp, X_ref, U_policy)
+    def policy(cls, w_trp: float, X_ref: np.ndarray, U_policy: np.ndarray, t_policy: float | None = None) -> Penalty:
+        """GPS: w_trp (‖u_k − π_θ(x̄_k)‖² + (t_f − π_t(x_0))²) (no state term; the time term with
+        a free final time, π_t the policy's time head)."""
+        if t_policy is None:
+            return cls(0.0, w_trp, X_ref, U_policy)
+        return cls(0.0, w_trp, X_ref, U_policy, w_trp, float(t_policy))
 
-    def value(self, X: np.ndarray, U: np.ndarray) -> float:
-        return float(self.w_x * np.sum((X - self.x_target) ** 2) + self.w_u * np.sum((U - self.u_target) ** 2))
+    def value(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> float:
+        v = float(self.w_x * np.sum((X - self.x_target) ** 2) + self.w_u * np.sum((U - self.u_target) ** 2))
+        return v + (self.w_t * (t_f - self.t_target) ** 2 if t_f is not None else 0.0)
 
 
 @dataclass
@@ -63,6 +72,7 @@ class Solution:
     solve_time: float         # Clarabel's own time [s]
     objective: float          # ½zᵀPz + qᵀz + constant of the penalty
     t_in_clarabel: float = float("nan")  # wall time inside Clarabel's calls: build/update + solve [s]
+    t_f: float | None = None  # the free final time (None: fixed)
 
 
 class ClarabelUpdates:
@@ -154,7 +164,7 @@ class Subproblem:
         self._vc_q[var.vc_pos.ravel()] = lay.vc_scale
         self._vc_q[var.vc_neg.ravel()] = lay.vc_scale
         self._q_w_nu, self._q_vc = None, self.q  # q's constant part for the last w_ν
-        self._P_weights: tuple[float, float] | None = None  # (w_x, w_u) written into P.data
+        self._P_weights: tuple[float, ...] | None = None  # (w_x, w_u, w_t) written into P.data
         self.last_disc: Discretization | None = None
         self._vc_gathers(sym)
 
@@ -169,15 +179,18 @@ class Subproblem:
         self._B_take = (k * var.nu + Bp.cols[None, :]).ravel()   # into U.ravel()
         self._AB_rows = np.concatenate([(k * var.nx + Ap.rows[None, :]).ravel(), (k * var.nx + Bp.rows[None, :]).ravel()])
 
-    def virtual_control(self, X: np.ndarray, U: np.ndarray, disc: Discretization | None = None) -> np.ndarray:
-        """vc_k = x_{k+1} − A_k x_k − B_k u_k − z_k (K-1, nx), on the linearization ``disc``
-        (default: the last written one), from the nonzeros by one bincount."""
+    def virtual_control(self, X: np.ndarray, U: np.ndarray, disc: Discretization | None = None,
+                        t_f: float | None = None) -> np.ndarray:
+        """vc_k = x_{k+1} − A_k x_k − B_k u_k (− S_k t_f) − z_k (K-1, nx), on the linearization
+        ``disc`` (default: the last written one), from the nonzeros by one bincount."""
         d = disc if disc is not None else self.last_disc
         if d is None:
             raise SubproblemError("virtual_control needs a discretization: write() one first")
         var = self.lay.var
         w = np.concatenate([d.A_nz.ravel() * X.ravel()[self._A_take], d.B_nz.ravel() * U.ravel()[self._B_take]])
         AX = np.bincount(self._AB_rows, weights=w, minlength=(var.K - 1) * var.nx).reshape(var.K - 1, var.nx)
+        if d.S_nz is not None:  # free final time: + S_k t_f
+            AX[:, self.sym.S_pattern.rows] += d.S_nz * (d.t_f if t_f is None else t_f)
         return X[1:] - AX - d.z
 
     def write(self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None,
@@ -197,6 +210,8 @@ class Subproblem:
         x0 = np.asarray(x0, dtype=float)
         if x0.shape != (var.nx,):
             raise SubproblemError(f"x_0 must have shape ({var.nx},) (the model's states), got {x0.shape}")
+        if (var.t_f_index >= 0) != (disc.S_nz is not None):
+            raise SubproblemError("the discretization and the subproblem disagree on a free final time")
         new_x0 = x0.tobytes() != self._x0_bytes  # (a bytes compare: ~20x array_equal)
         if new_x0:
             self._check_dropped(x0)  # x_0 is fixed within a PTR run: checked once per trajectory
@@ -218,7 +233,8 @@ class Subproblem:
             self._xf = xf
             self.x_fixed[:] = x_fixed
             self._x0_bytes = x0.tobytes()
-        P_changed = (penalty.w_x, penalty.w_u) != self._P_weights
+        weights = (penalty.w_x, penalty.w_u) if var.t_f_index < 0 else (penalty.w_x, penalty.w_u, penalty.w_t)
+        P_changed = weights != self._P_weights
         if P_changed:
             base = lay.penalty.base  # the quadratic cost's P shares the pattern (layout.py)
             if base is None:
@@ -227,7 +243,9 @@ class Subproblem:
             else:
                 self.P.data[lay.penalty.x_pos] = base[lay.penalty.x_pos] + 2.0 * penalty.w_x
                 self.P.data[lay.penalty.u_pos] = base[lay.penalty.u_pos] + 2.0 * penalty.w_u
-            self._P_weights = (penalty.w_x, penalty.w_u)
+                if lay.penalty.t_pos >= 0:
+                    self.P.data[lay.penalty.t_pos] = base[lay.penalty.t_pos] + 2.0 * penalty.w_t
+            self._P_weights = weights
         self._penalty_const = const
         self.last_disc = disc
         self.clarabel.send(self.P, self.q, self.A, self.b, P_changed, fresh)
@@ -239,7 +257,9 @@ class Subproblem:
         np.negative(disc.A_nz.ravel(), out=src[off.A:off.B])
         np.negative(disc.B_nz.ravel(), out=src[off.B:off.C])
         src[off.C:off.D] = disc.C_nz.ravel()
-        src[off.D:off.n] = disc.D_nz.ravel()
+        src[off.D:off.S if off.nnz_S else off.n] = disc.D_nz.ravel()
+        if off.nnz_S:
+            np.negative(disc.S_nz.ravel(), out=src[off.S:off.n])
         return src
 
     def _fixed_values(self, x0: np.ndarray, new_x0: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -285,11 +305,15 @@ class Subproblem:
         const = float(penalty.w_x * (xt_free @ xt_free + dfix @ dfix) + penalty.w_u * (ut @ ut))
         if quad is not None:
             const += quad.constant(x_fixed)
+        if self.lay.var.t_f_index >= 0:  # w_t (t_f − t_target)²
+            q[self.lay.var.t_f_index] += -2.0 * penalty.w_t * penalty.t_target
+            const += penalty.w_t * penalty.t_target ** 2
         return q, const
 
     def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:
         """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""
-        for name, arr in (("A_k", disc.A_nz), ("B_k", disc.B_nz), ("z_k", disc.z), ("C_k", disc.C_nz),
+        for name, arr in (("A_k", disc.A_nz), ("B_k", disc.B_nz), ("S_k", disc.S_nz if disc.S_nz is not None else 0.0),
+                          ("z_k", disc.z), ("C_k", disc.C_nz),
                           ("D_k", disc.D_nz), ("r_k", disc.r), ("x_0", x0), ("x target", penalty.x_target),
                           ("u target", penalty.u_target), ("penalty weights", np.array([penalty.w_x, penalty.w_u]))):
             if not np.all(np.isfinite(arr)):
@@ -333,9 +357,10 @@ class Subproblem:
         # The virtual control actually used: the dynamics residual. It equals s_vc (vc⁺ − vc⁻) up
         # to the zero cone's feasibility tolerance, which with a scaled vc (s_vc < 1) is ~1e-9 per
         # row: small, but not negligible next to ε_ν = 1e-6 summed over 420 rows.
-        vc = self.virtual_control(X, U)
+        t_f = float(z[var.t_f_index]) if var.t_f_index >= 0 else None
+        vc = self.virtual_control(X, U, t_f=t_f)
         return Solution(X, U, vc, str(sol.status), int(sol.iterations), float(sol.solve_time),
-                        float(sol.obj_val) + self._penalty_const, self.clarabel.t_in_clarabel)
+                        float(sol.obj_val) + self._penalty_const, self.clarabel.t_in_clarabel, t_f)
 
     def save(self, path: str | Path) -> Path:
         """Dump the current subproblem (P, q, A, b, cones, settings) as JSON for replay."""

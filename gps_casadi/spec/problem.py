@@ -26,7 +26,7 @@ from ..util.yamlio import Located, load_yaml_text
 from .cost import CostTerm, parse_cost
 from .expr import ExprError, parse_expression
 from .model import Model, build_model
-from .settings import SETTINGS_SECTIONS, Bad, Settings, integer, nonneg, number, optional_string, parse_section
+from .settings import SETTINGS_SECTIONS, Bad, FreeFinalTime, Settings, integer, nonneg, number, optional_string, parse_section
 from .sources import Sources
 from .states import EULER, grid_states, parse_states_csv, uniform_states
 
@@ -63,8 +63,20 @@ class Problem:
         return self.settings.horizon.K
 
     @property
+    def free_t_f(self) -> FreeFinalTime | None:
+        """The bounds and guess of a free final time (None: t_f is fixed)."""
+        t_f = self.settings.horizon.t_f
+        return t_f if isinstance(t_f, FreeFinalTime) else None
+
+    @property
     def t_f(self) -> float:
-        return self.settings.horizon.t_f
+        """The fixed final time, or the guess of a free one (the running cost's Δt uses it)."""
+        t_f = self.settings.horizon.t_f
+        return t_f.guess if isinstance(t_f, FreeFinalTime) else t_f
+
+    def node_times(self, t_f: float | None = None) -> np.ndarray:
+        """t_k = k t_f / (K − 1) for the final time ``t_f`` (default :attr:`t_f`)."""
+        return np.linspace(0.0, self.t_f if t_f is None else float(t_f), self.K)
 
     @property
     def substeps(self) -> int:
@@ -80,7 +92,7 @@ class Problem:
 
     @property
     def times(self) -> np.ndarray:
-        return np.linspace(0.0, self.t_f, self.K)
+        return self.node_times()
 
     def with_settings(self, **sections: Any) -> Problem:
         """A copy with settings sections replaced (``ptr=``, ``gps=``, ``evaluation=``,
@@ -102,23 +114,24 @@ class Problem:
         """Δt = t_f / (K − 1), the running cost's quadrature weight."""
         return self.t_f / (self.K - 1)
 
-    def cost(self, X: np.ndarray, U: np.ndarray) -> float:
-        """J = c_f' x_{K-1} + Σ_{k=0}^{K-2} Δt (c_x' x_k + c_u' u_k) + the quadratic and norm
-        terms (terminal at x_{K-1}; running on k = 0..K-2 with Δt) for one trajectory; constant
-        terms of the affine part dropped (they do not move the optimum)."""
+    def cost(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> float:
+        """J = c_f' x_{K-1} + Σ_{k=0}^{K-2} Δt (c_x' x_k + c_u' u_k) + the other terms (terminal
+        at (x_{K-1}, t_f); running on k = 0..K-2 with Δt) for one trajectory; constant terms of
+        the affine part dropped (they do not move the optimum). ``t_f``: a free final time's value."""
         cx, cu = self.cost_running
         dt = self.dt
         J = float(self.cost_terminal @ X[-1] + dt * (X[:-1] @ cx).sum() + dt * (U[:-1] @ cu).sum())
         for term in self.cost_terms:
-            J += float(np.sum(self.term_values(term, X, U)))
+            J += float(np.sum(self.term_values(term, X, U, t_f)))
         return J
 
-    def term_values(self, term: CostTerm, X: np.ndarray, U: np.ndarray) -> np.ndarray:
-        """A non-affine term's contributions: [φ(x_{K-1}, t_f)] or Δt ℓ(x_k, u_k), k = 0..K-2."""
+    def term_values(self, term: CostTerm, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> np.ndarray:
+        """A term's contributions: [φ(x_{K-1}, t_f)] or Δt ℓ(x_k, u_k), k = 0..K-2."""
+        t_f = self.t_f if t_f is None else float(t_f)
         if term.stage == "terminal":
-            v = np.concatenate([X[-1], U[-1], [self.t_f]])[None, :]
+            v = np.concatenate([X[-1], U[-1], [t_f]])[None, :]
             return term.value(v)
-        v = np.hstack([X[:-1], U[:-1], np.full((self.K - 1, 1), self.t_f)])
+        v = np.hstack([X[:-1], U[:-1], np.full((self.K - 1, 1), t_f)])
         return self.dt * term.value(v)
 
 
@@ -162,8 +175,10 @@ def load_problem(source: str | Path | Sources) -> Problem:
 
     final_fixed = _final_conditions(data.get("boundary"), model, loc, issues)
     horizon = sections.get("horizon")
-    cost_terminal, cost_running, cost_terms = _cost(data.get("cost"), model, horizon.t_f if horizon else 1.0,
-                                                    loc, issues)
+    t_f = horizon.t_f if horizon else 1.0
+    if isinstance(t_f, FreeFinalTime):  # the final time is a decision variable: a symbol in the cost
+        t_f = ca.SX.sym("t_f")
+    cost_terminal, cost_running, cost_terms = _cost(data.get("cost"), model, t_f, loc, issues)
     ptr = sections.get("ptr")
     input_guess = _input_guess(ptr.guess_input if ptr is not None else None, model, loc, issues)
     horizon = sections.get("horizon")

@@ -126,6 +126,34 @@ def optional_string(x: Any) -> str | None:
     return x
 
 
+@dataclass(frozen=True)
+class FreeFinalTime:
+    """A free final time t_f ∈ [min, max], starting PTR from ``guess`` (time dilation t = t_f τ)."""
+
+    min: float
+    max: float
+    guess: float
+
+
+def final_time(x: Any) -> float | FreeFinalTime:
+    """A number (a fixed t_f > 0) or a mapping {min, max, guess} with 0 < min <= guess <= max."""
+    if not isinstance(x, dict):
+        try:
+            return positive(x)
+        except Bad:
+            raise Bad(f"must be a number > 0 (a fixed final time) or a mapping {{min, max, guess}} "
+                      f"(a free one), got {x!r}") from None
+    keys = ("min", "max", "guess")
+    unknown = [k for k in x if k not in keys]
+    missing = [k for k in keys if k not in x]
+    if unknown or missing:
+        raise Bad(f"a free final time is a mapping with exactly the keys min, max, guess; got {sorted(x)}")
+    lo, hi, g = positive(x["min"]), positive(x["max"]), positive(x["guess"])
+    if not lo <= g <= hi:
+        raise Bad(f"needs 0 < min <= guess <= max, got min={lo:g}, guess={g:g}, max={hi:g}")
+    return FreeFinalTime(lo, hi, g)
+
+
 def number_map(x: Any) -> tuple[tuple[str, float], ...]:
     """A mapping of names to numbers >= 0 (validated against the model later), kept sorted."""
     if not isinstance(x, dict):
@@ -192,7 +220,8 @@ MAX_WIDTH = 4096      # hidden units per layer
 
 @dataclass(frozen=True)
 class Horizon:
-    t_f: float = required(positive, "[time unit] final time t_f (fixed)")
+    t_f: float | FreeFinalTime = required(final_time, "[time unit] final time: a number (fixed) or "
+                                          "{min, max, guess} (free, by time dilation)")
     K: int = required(integer(2, MAX_K), "nodes t_k = k t_f / (K - 1)")
     substeps: int = setting(7, integer(1, MAX_SUBSTEPS), "RK4 substeps per interval")
 
