@@ -14,7 +14,7 @@ from .console import out
 
 def _cmd_rollout(args: argparse.Namespace) -> int:
     # torch lives in the learning layer: imported only by the verbs that learn
-    from ..learning.deploy import deployed_projection, policy_rollout_ivp
+    from ..learning.deploy import deployed_projection, final_times, policy_rollout_ivp
     from ..learning.network import load_policy
 
     run = Path(args.run_dir)
@@ -22,8 +22,9 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     policy, _ = load_policy(run / "policy.pt")
     X0 = read_states_csv(args.states, problem.model)
     X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
-    save_trajectories(args.out, problem, X, U)
-    m = rollout_metrics(problem, X, U)
+    T = final_times(policy, problem, X0)
+    save_trajectories(args.out, problem, X, U, **({} if T is None else {"t_f": T}))
+    m = rollout_metrics(problem, X, U, T)
     out.print_json(json.dumps(m)) if args.json else out.print(
         ", ".join(f"{k} {v:.5f}" for k, v in m.items()) + f"; wrote {args.out}", markup=False)
     return 0

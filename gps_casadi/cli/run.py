@@ -26,7 +26,7 @@ def _run_table() -> Table:
 def _cmd_run(args: argparse.Namespace) -> int:
     # torch lives in the learning layer: imported only by the verbs that learn
     from ..dynamics.metrics import rollout_metrics
-    from ..learning.deploy import policy_rollout_ivp
+    from ..learning.deploy import final_times, policy_rollout_ivp
     from ..learning.gps import GPSRun
 
     problem = load_problem(args.problem)
@@ -78,7 +78,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for suffix, proj in variants:
         for name in ("validation", "test"):
             Xr, Ur = policy_rollout_ivp(problem, run.policy, data[name], proj)
-            metrics[name + suffix] = rollout_metrics(problem, Xr, Ur)
+            metrics[name + suffix] = rollout_metrics(problem, Xr, Ur, final_times(run.policy, problem, data[name]))
     metrics["seconds_evaluation"] = time.perf_counter() - t0
     phases = {"trajectory_update+samples": sum(lg["t_update"] for lg in state.logs),
               "training": sum(lg["t_train"] for lg in state.logs),

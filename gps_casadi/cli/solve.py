@@ -35,7 +35,7 @@ def _states(problem: Problem, csv: Path | None, which: str, limit: int | None) -
 
 
 def _solve_one_live(problem: Problem, x0: np.ndarray, guess: tuple[np.ndarray, np.ndarray],
-                    settings: PTRSettings, out_path: Path, quiet: bool) -> BatchResult:
+                    settings: PTRSettings, out_path: Path, quiet: bool, t_f: float | None = None) -> BatchResult:
     """A single state: solve in this process and show the iterations as a live table."""
     disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps,
                                 free_time=problem.free_t_f is not None)
@@ -51,15 +51,15 @@ def _solve_one_live(problem: Problem, x0: np.ndarray, guess: tuple[np.ndarray, n
     t0 = time.perf_counter()
     with Live(table, console=out, refresh_per_second=8, transient=False) if not quiet else nullcontext():
         r = solve_ptr(problem, disc, sub, x0, guess[0], guess[1], settings,
-                      on_iteration=lambda rec: add_iteration_row(table, rec), on_failure=on_failure)
+                      on_iteration=lambda rec: add_iteration_row(table, rec), on_failure=on_failure, t_f=t_f)
     if not quiet:
         out.print()
     nan = lambda a: np.full_like(a, np.nan)
     return BatchResult(r.X[None], r.U[None], np.array([r.converged]), np.array([r.iterations]),
-                       np.array([r.paper_iterations]), np.array([r.status]), np.array([problem.cost(r.X, r.U)]),
+                       np.array([r.paper_iterations]), np.array([r.status]), np.array([problem.cost(r.X, r.U, r.t_f)]),
                        (r.X_paper if r.X_paper is not None else nan(r.X))[None],
                        (r.U_paper if r.U_paper is not None else nan(r.U))[None], [r.log()],
-                       time.perf_counter() - t0)
+                       time.perf_counter() - t0, None if r.t_f is None else np.array([r.t_f]))
 
 
 def make_initializer(problem: Problem, name: str) -> Initializer:
@@ -73,26 +73,37 @@ def make_initializer(problem: Problem, name: str) -> Initializer:
     return PolicyInitializer.from_run(problem, name)
 
 
+def initial_final_times(problem: Problem, init: Initializer, X0: np.ndarray) -> np.ndarray | None:
+    """The final time each PTR run starts from (free final time): the initializer's own when it
+    has one (a policy's time head, a guess file), else the problem's guess."""
+    if problem.free_t_f is None:
+        return None
+    guess_t_f = getattr(init, "guess_t_f", None)
+    return np.array([guess_t_f(x0) if guess_t_f is not None else problem.t_f for x0 in X0], dtype=float)
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     X0 = _states(problem, args.states, args.set, args.limit)
     settings = problem.ptr.with_overrides(w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop)
     init = make_initializer(problem, args.init)
     guesses = [init.guess(x0) for x0 in X0]
+    t_f = initial_final_times(problem, init, X0)
     execution = problem.settings.execution
     ex = make_executor(args.workers if args.workers is not None else execution.workers,
                        args.scheduler or execution.scheduler)
     out_path = Path(args.out)
     if len(X0) == 1 and not args.scheduler:
         ex.close()
-        res = _solve_one_live(problem, X0[0], guesses[0], settings, out_path, args.quiet)
+        res = _solve_one_live(problem, X0[0], guesses[0], settings, out_path, args.quiet,
+                              None if t_f is None else float(t_f[0]))
         return _finish_solve(args, problem, init, settings, X0, res, out_path)
     try:
         with progress_bar(args.quiet) as bar:
             task = bar.add_task(f"PTR ({settings.stop} stop, {init.name})", total=len(X0))
             res = solve_batch(problem, X0, guesses, settings, ex,
                               failure_dir=str(out_path.with_suffix("")) + "_failures",
-                              progress=lambda n: bar.advance(task, n))
+                              progress=lambda n: bar.advance(task, n), t_f=t_f)
     finally:
         ex.close()
     return _finish_solve(args, problem, init, settings, X0, res, out_path)

@@ -46,9 +46,12 @@ def final_errors(problem, X: np.ndarray) -> dict[str, np.ndarray]:
     return out
 
 
-def rollout_metrics(problem, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
-    """Means over trajectories of the cost, max violation and final-state errors (paper Table 2)."""
-    costs = np.array([problem.cost(x, u) for x, u in zip(X, U)])
+def rollout_metrics(problem, X: np.ndarray, U: np.ndarray, T: np.ndarray | None = None) -> dict[str, float]:
+    """Means over trajectories of the cost, max violation and final-state errors (paper Table 2);
+    ``T`` the final times of a free-final-time problem (then also their mean, ``t_f``)."""
+    costs = np.array([problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U))])
     m = {"cost": float(costs.mean()), "max_violation": float(max_violation(problem, X, U).mean())}
+    if T is not None:
+        m["t_f"] = float(np.mean(T))
     m.update({f"final_{k}": float(v.mean()) for k, v in final_errors(problem, X).items()})
     return m

@@ -1,7 +1,8 @@
 """The trajectory ``.npz`` format (docs/formats.md).
 
 ``X`` (n, K, nx), ``U`` (n, K, nu), ``t`` (K,), ``state_names``, ``input_names``; solver outputs
-add ``converged`` (n,), ``iterations`` (n,), ``status`` (n,) and whatever else is passed.
+add ``converged`` (n,), ``iterations`` (n,), ``status`` (n,) and whatever else is passed. With a
+free final time ``t`` is per trajectory, (n, K), t_k = k t_f / (K − 1), and ``t_f`` (n,) is saved.
 """
 from __future__ import annotations
 
@@ -15,8 +16,13 @@ from ..util.atomic import atomic_npz
 
 
 def save_trajectories(path: str | Path, problem: Problem, X: np.ndarray, U: np.ndarray, **extra: np.ndarray) -> Path:
-    """Write atomically (temporary file, then rename)."""
-    data = {"X": X, "U": U, "t": problem.times, "state_names": np.array(problem.model.state_names),
+    """Write atomically (temporary file, then rename). A ``t_f`` (n,) in ``extra`` (free final
+    time) makes ``t`` the (n, K) node times of every trajectory."""
+    t = problem.times
+    if extra.get("t_f") is not None:
+        t = np.stack([problem.node_times(tf) for tf in np.asarray(extra["t_f"], dtype=float)]) \
+            if len(extra["t_f"]) else np.zeros((0, problem.K))
+    data = {"X": X, "U": U, "t": t, "state_names": np.array(problem.model.state_names),
             "input_names": np.array(problem.model.input_names)}
     data.update({k: np.asarray(v) for k, v in extra.items()})
     return atomic_npz(path, **data)

@@ -30,14 +30,28 @@ def control(policy: Policy, projection: InputProjection | None, k: int, X: np.nd
     return U if projection is None else projection(k, U)
 
 
+def final_times(policy: Policy, problem: Problem, X0: np.ndarray) -> np.ndarray | None:
+    """t_f = clip(π_t(x_0), t_f_min, t_f_max) per initial state with a free final time (the
+    policy's time head; the problem's guess before one is fitted); None with a fixed one."""
+    free = problem.free_t_f
+    if free is None:
+        return None
+    X0 = np.atleast_2d(X0)
+    if policy.time_head is None:
+        return np.full(len(X0), problem.t_f)
+    return np.clip(policy.time_head(X0), free.min, free.max)
+
+
 def rollout(policy: Policy, problem: Problem, disc: Discretizer, X0: np.ndarray, projection: InputProjection | None = None
             ) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop rollouts through the nonlinear RK4 map: u_k = π(x_k), x_{k+1} = F(x_k, u_k).
 
     π is the network followed by ``projection`` when one is given (see gps_casadi.learning.projection).
-    The last node's input is π(x_{K-1}) too (it is part of the trajectory, not applied).
+    The last node's input is π(x_{K-1}) too (it is part of the trajectory, not applied). With a
+    free final time each rollout's intervals are t_f / (K − 1) long, t_f = :func:`final_times`.
     """
     n, K, nx, nu = len(X0), problem.K, problem.model.nx, problem.model.nu
+    T = final_times(policy, problem, X0)
     X = np.zeros((n, K, nx))
     U = np.zeros((n, K, nu))
     X[:, 0] = X0
@@ -45,7 +59,7 @@ def rollout(policy: Policy, problem: Problem, disc: Discretizer, X0: np.ndarray,
         U[:, k] = control(policy, projection, k, X[:, k])
         if k < K - 1:
             for i in range(n):
-                X[i, k + 1] = disc.step(k, X[i, k], U[i, k])
+                X[i, k + 1] = disc.step(k, X[i, k], U[i, k], None if T is None else T[i])
     return X, U
 
 
@@ -75,13 +89,19 @@ class PolicyInitializer:
         X, U = rollout(self.policy, self.problem, self.disc, np.asarray(x0)[None, :], self.projection)
         return X[0], U[0]
 
+    def guess_t_f(self, x0: np.ndarray) -> float:
+        """The final time PTR starts from (free final time): the policy's prediction."""
+        return float(final_times(self.policy, self.problem, np.asarray(x0)[None, :])[0])
+
 
 def policy_rollout_ivp(problem: Problem, policy: Policy, X0: np.ndarray, projection: InputProjection | None = None,
                        rtol: float = 1e-10, atol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop rollout u_k = π(x(t_k)) held over [t_k, t_{k+1}), integrated with DOP853.
 
-    π is the network, followed by ``projection`` (an InputProjection) when one is given."""
+    π is the network, followed by ``projection`` (an InputProjection) when one is given; with a
+    free final time on the nodes t_k = k t_f / (K − 1) of t_f = :func:`final_times`."""
     n, K = len(X0), problem.K
+    T = final_times(policy, problem, X0)
     X = np.zeros((n, K, problem.model.nx))
     U = np.zeros((n, K, problem.model.nu))
     X[:, 0] = X0
@@ -90,5 +110,5 @@ def policy_rollout_ivp(problem: Problem, policy: Policy, X0: np.ndarray, project
         if k == K - 1:
             break
         for i in range(n):
-            X[i, k + 1] = ivp_step(problem, k, X[i, k], U[i, k], rtol, atol)
+            X[i, k + 1] = ivp_step(problem, k, X[i, k], U[i, k], rtol, atol, None if T is None else T[i])
     return X, U

@@ -19,6 +19,11 @@ takes ``optimal_steps`` plain PTR steps with the trust-region weight ``optimal_w
 samples are drawn around that final iterate, so the references, and the policy trained around
 them, approach the optimum rather than the plateau where the paper's PTR rule stops
 (docs/decisions).
+
+Free final time: every reference carries its t_f; the trajectory update's J_trp adds
+w_trp (t_f − π_t(x_0))², with π_t the policy's time head (network.TimeHead), refitted after each
+update on the updated (x_0, t_f); samples are drawn with the updated t_f held; rollouts use
+t_f = π_t(x_0) clipped to [t_f_min, t_f_max].
 """
 from __future__ import annotations
 
@@ -39,9 +44,9 @@ from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..spec.problem import EULER_COLUMNS, Problem
 from ..util.atomic import atomic_npz, atomic_write
-from .deploy import deployed_projection, rollout
+from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, perturb_initial
-from .network import Policy, fit, make_optimizer, save_policy
+from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy
 
 
 @dataclass
@@ -85,35 +90,39 @@ def _update_task(item: dict) -> dict:
     """One trajectory: a policy-penalized SCP step, then LQR gains and S perturbed samples."""
     ctx = worker_context(item["problem"], item["ptr"])
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
-    X, U, x0 = item["X"], item["U"], item["x0"]
-    d = disc.discretize(X, U)
-    sub.write(x0, d, Penalty.policy(item["w_trp"], X, item["U_target"]), w_nu=item["w_nu"], fresh=True)
+    X, U, x0, t_f = item["X"], item["U"], item["x0"], item.get("t_f")
+    d = disc.discretize(X, U, t_f)
+    pen = Penalty.policy(item["w_trp"], X, item["U_target"], item.get("t_target"))
+    sub.write(x0, d, pen, w_nu=item["w_nu"], fresh=True)
     sol = sub.solve()
     if sol.status not in GOOD_STATUS:
-        return {"index": item["index"], "ok": False, "status": sol.status, "X": X, "U": U,
+        return {"index": item["index"], "ok": False, "status": sol.status, "X": X, "U": U, "t_f": t_f,
                 "Xs": np.zeros((0, p.K, p.model.nx)), "Us": np.zeros((0, p.K, p.model.nu))}
-    Xh, Uh, vch = sol.X, sol.U, sol.vc
+    Xh, Uh, th, vch = sol.X, sol.U, sol.t_f, sol.vc
     for _ in range(item["optimal_steps"]):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
-        d2 = disc.discretize(Xh, Uh)
-        sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh), w_nu=item["w_nu"])
+        d2 = disc.discretize(Xh, Uh, th)
+        sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh, th), w_nu=item["w_nu"])
         s2 = sub.solve()
         if s2.status not in GOOD_STATUS:
             break
-        Xh, Uh = s2.X, s2.U
-    if item["optimal_steps"]:
-        # samples around the final iterate, on the model linearized there (ν = its own defect)
-        d = disc.discretize(Xh, Uh)
+        Xh, Uh, th = s2.X, s2.U, s2.t_f
+    if item["optimal_steps"] or th is not None:
+        # samples around the final iterate, on the model linearized there (ν = its own defect);
+        # with a free final time at the updated t_f, held fixed for the samples
+        d = disc.discretize(Xh, Uh, th)
         vch = Xh[1:] - d.x_next
+    # x_{k+1} = A_k x_k + B_k u_k + z'_k with t_f held: z'_k = z_k + S_k t_f
+    z = d.z if th is None else d.z + d.S * th
     Q, R, Qf = item["lqr"]
     gains = lqr_gains(d.A, d.B, Q, R, Qf)
     rng = np.random.default_rng([item["seed"], item["iteration"], item["index"]])
     X0s = perturb_initial(x0, item["sigma"], item["sigma_euler"], p.model.quaternion_slice, item["S"], rng)
-    Xs, Us = linear_samples(Xh, Uh, vch, d.A, d.B, d.z, gains, X0s)
+    Xs, Us = linear_samples(Xh, Uh, vch, d.A, d.B, z, gains, X0s)
     Xs = np.concatenate([Xh[None], Xs])  # the updated trajectory itself is a sample too
     Us = np.concatenate([Uh[None], Us])
-    return {"index": item["index"], "ok": True, "status": sol.status, "X": Xh, "U": Uh, "Xs": Xs, "Us": Us,
-            "vc": float(np.abs(vch).sum())}
+    return {"index": item["index"], "ok": True, "status": sol.status, "X": Xh, "U": Uh, "t_f": th,
+            "Xs": Xs, "Us": Us, "vc": float(np.abs(vch).sum())}
 
 
 @dataclass
@@ -124,6 +133,7 @@ class GPSState:
     logs: list[dict]
     val_costs: list[float]
     stopped: bool = False
+    T: np.ndarray | None = None    # (N,) the references' final times (free final time)
 
 
 class GPSRun:
@@ -177,6 +187,9 @@ class GPSRun:
         obj = {"iteration": st.iteration, "X": torch.as_tensor(st.X), "U": torch.as_tensor(st.U),
                "logs": json.dumps(st.logs), "val_costs": list(st.val_costs), "stopped": st.stopped,
                "policy": self.policy.state_dict(), "optimizer": self.opt.state_dict()}
+        if st.T is not None:
+            obj["T"] = torch.as_tensor(st.T)
+            obj["time_head"] = self.policy.time_head.to_file() if self.policy.time_head is not None else {}
         atomic_write(self._ckpt_path(st.iteration), lambda tmp: torch.save(obj, tmp), suffix=".pt")
 
     def load_latest(self) -> GPSState | None:
@@ -186,8 +199,11 @@ class GPSRun:
         obj = torch.load(ck[-1], weights_only=True)
         self.policy.load_state_dict(obj["policy"])
         self.opt.load_state_dict(obj["optimizer"])
+        if obj.get("time_head"):
+            self.policy.time_head = TimeHead.from_file(obj["time_head"])
         return GPSState(int(obj["iteration"]), obj["X"].numpy(), obj["U"].numpy(), json.loads(obj["logs"]),
-                        list(obj["val_costs"]), bool(obj["stopped"]))
+                        list(obj["val_costs"]), bool(obj["stopped"]),
+                        obj["T"].numpy() if "T" in obj else None)
 
     # -- the loop ----------------------------------------------------------------------------
     def run(self, resume: bool = False, stop_after: int | None = None,
@@ -199,7 +215,8 @@ class GPSRun:
         if st is None:
             init = interpolation(p, "straight-line")
             guesses = [init.guess(x) for x in X0]
-            st = GPSState(0, np.stack([a for a, _ in guesses]), np.stack([b for _, b in guesses]), [], [])
+            st = GPSState(0, np.stack([a for a, _ in guesses]), np.stack([b for _, b in guesses]), [], [],
+                          T=np.full(len(X0), p.t_f) if p.free_t_f is not None else None)
         sig, sig_e = sigma_vectors(p)
         lqr = lqr_weights(p)
         optimal = g.mode == "optimal"
@@ -211,7 +228,12 @@ class GPSRun:
             # J_trp's target is the network itself, π_θ(x̄_k) (paper eq. 15): the subproblem enforces
             # the input constraints, so the deployed policy's projection is not needed here
             U_target = st.U if it == 0 else np.stack([self.policy(x) for x in st.X])
+            # free final time: J_trp also pulls t_f toward the time head's π_t(x_0) (the reference's
+            # own t_f at the first iteration, as ū stands in for π there)
+            T_target = None if st.T is None else (st.T if it == 0 else final_times(self.policy, p, X0))
             items = [{"problem": ref, "ptr": p.ptr, "index": i, "x0": X0[i],
+                      "t_f": None if st.T is None else float(st.T[i]),
+                      "t_target": None if T_target is None else float(T_target[i]),
                       "X": st.X[i], "U": st.U[i], "U_target": U_target[i], "w_trp": g.w_trp,
                       "w_nu": p.ptr.w_nu, "lqr": lqr, "sigma": sig * scale, "sigma_euler": sig_e * scale,
                       "S": g.samples, "seed": g.seed, "iteration": it,
@@ -222,6 +244,10 @@ class GPSRun:
             t_update = time.perf_counter() - t0
             st.X = np.stack([r["X"] for r in res])
             st.U = np.stack([r["U"] for r in res])
+            if st.T is not None:
+                st.T = np.array([r["t_f"] for r in res], dtype=float)
+                # the time head: the updated final times against the initial states
+                self.policy.time_head = fit_time_head(X0, st.T)
             Xs = np.concatenate([r["Xs"] for r in res])
             Us = np.concatenate([r["Us"] for r in res])
             n_failed = sum(not r["ok"] for r in res)
@@ -238,7 +264,7 @@ class GPSRun:
             # -- validation: rollouts through the nonlinear dynamics
             t2 = time.perf_counter()
             Xv, Uv = rollout(self.policy, p, self.disc, data["validation"], self.projection)
-            vm = rollout_metrics(p, Xv, Uv)
+            vm = rollout_metrics(p, Xv, Uv, final_times(self.policy, p, data["validation"]))
             t_val = time.perf_counter() - t2
             J = vm["cost"]
             dJ = float("nan") if not st.val_costs else J - st.val_costs[-1]

@@ -20,8 +20,48 @@ from ..errors import InputError
 from ..util.atomic import atomic_write
 
 
+@dataclass(frozen=True)
+class TimeHead:
+    """The final time a free-final-time policy predicts from the initial state:
+
+        t_f = c_0 + Σ_i c_i (x_0,i − μ_i) / σ_i,
+
+    fitted by ridge regression on the (x_0, t_f) of GPS's trajectory updates (:func:`fit_time_head`).
+    The input policy π_θ(x_k) stays a state feedback; the time only sets the node spacing
+    t_k = k t_f / (K − 1) of its rollouts (docs/model-language.md)."""
+
+    mean: np.ndarray
+    std: np.ndarray
+    coef: np.ndarray   # (nx + 1,): c_0, then c
+
+    def __call__(self, x0: np.ndarray) -> np.ndarray:
+        """t_f for every row of x0 ((n, nx) → (n,); (nx,) → ())."""
+        z = (np.asarray(x0, dtype=float) - self.mean) / self.std
+        return self.coef[0] + z @ self.coef[1:]
+
+    def to_file(self) -> dict:
+        return {"mean": self.mean.tolist(), "std": self.std.tolist(), "coef": self.coef.tolist()}
+
+    @classmethod
+    def from_file(cls, d: dict) -> TimeHead:
+        return cls(np.array(d["mean"]), np.array(d["std"]), np.array(d["coef"]))
+
+
+def fit_time_head(X0: np.ndarray, T: np.ndarray, ridge: float = 1e-3) -> TimeHead:
+    """Ridge least squares min ‖F c − T‖² + λ ‖c_{1:}‖², F = [1, (x_0 − μ)/σ] (the intercept is
+    not shrunk; λ keeps it well-posed with fewer trajectories than states)."""
+    X0, T = np.asarray(X0, dtype=float), np.asarray(T, dtype=float)
+    mean, std = X0.mean(axis=0), X0.std(axis=0)
+    std = np.where(std < 1e-8, 1.0, std)
+    F = np.hstack([np.ones((len(X0), 1)), (X0 - mean) / std])
+    reg = ridge * np.eye(F.shape[1])
+    reg[0, 0] = 0.0
+    coef = np.linalg.solve(F.T @ F + reg * len(X0), F.T @ T)
+    return TimeHead(mean, std, coef)
+
+
 class Policy(nn.Module):
-    """u = σ_u · MLP((x − μ_x) / σ_x) + μ_u."""
+    """u = σ_u · MLP((x − μ_x) / σ_x) + μ_u (and, with a free final time, a :class:`TimeHead`)."""
 
     def __init__(self, nx: int, nu: int, hidden: list[int], activation: str = "relu"):
         super().__init__()
@@ -43,6 +83,7 @@ class Policy(nn.Module):
         self.register_buffer("u_mean", torch.zeros(nu, dtype=torch.float64))
         self.register_buffer("u_std", torch.ones(nu, dtype=torch.float64))
         self.double()
+        self.time_head: TimeHead | None = None  # set by GPS with a free final time
 
     def set_normalization(self, x: np.ndarray, u: np.ndarray) -> None:
         """Mean and std of the training data; constant components get std 1 (no blow-up)."""
@@ -65,13 +106,18 @@ class Policy(nn.Module):
         return super().__call__(x)
 
     def to_file(self) -> dict:
-        return {"format": "gps-casadi policy v1", "nx": self.nx, "nu": self.nu, "hidden": self.hidden,
+        data = {"format": "gps-casadi policy v1", "nx": self.nx, "nu": self.nu, "hidden": self.hidden,
                 "activation": self.activation, "state_dict": self.state_dict()}
+        if self.time_head is not None:
+            data["time_head"] = self.time_head.to_file()
+        return data
 
     @classmethod
     def from_file(cls, data: dict) -> Policy:
         pol = cls(int(data["nx"]), int(data["nu"]), list(data["hidden"]), str(data["activation"]))
         pol.load_state_dict(data["state_dict"])
+        if "time_head" in data:
+            pol.time_head = TimeHead.from_file(data["time_head"])
         return pol
 
 
