@@ -47,6 +47,8 @@ cost:
   running: 0.05 * sum_sq(a)     # ... plus a little control effort (quadratic: into P)
 ptr:
   guess_input: "[0.1, 0.1]"
+  w_tr: 0.03                    # a linear cost in t_f creeps with w_tr = 1 (49 iterations; 12 here)
+  stop: optimal
 initial_states:
   train:
     base: {vx: 0.0, vy: 0.0}
@@ -128,3 +130,22 @@ def test_t_f_only_affine_in_the_cost(tmp_path):
     f = _write(tmp_path, PROBLEM.replace("terminal: t_f ", "terminal: t_f * t_f"))
     with pytest.raises(SpecError, match="t_f may enter the cost only affinely"):
         load_problem(f)
+
+
+def test_solve_cli_writes_t_per_trajectory_and_restarts_from_it(tmp_path):
+    from gps_casadi.cli.main import main
+    from gps_casadi.formats.trajectories import load_trajectories
+
+    f = _write(tmp_path)
+    out = tmp_path / "s.npz"
+    assert main(["--quiet", "solve", str(f), "--workers", "1", "--out", str(out)]) == 0
+    p = load_problem(f)
+    d = load_trajectories(out, p)
+    assert d["converged"].all() and d["t"].shape == (1, p.K) and d["t_f"].shape == (1,)
+    np.testing.assert_allclose(d["t"][0], np.linspace(0, d["t_f"][0], p.K))
+    # the solution as a guess (X, U and t_f): PTR starts at the optimum
+    out2 = tmp_path / "s2.npz"
+    assert main(["--quiet", "solve", str(f), "--workers", "1", "--out", str(out2), "--init", str(out)]) == 0
+    d2 = load_trajectories(out2, p)
+    # (the optimal stop waits `patience` = 5 iterations of no improvement)
+    assert d2["iterations"][0] <= 6 < d["iterations"][0] and abs(d2["t_f"][0] - d["t_f"][0]) < 1e-4

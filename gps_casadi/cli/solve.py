@@ -14,7 +14,7 @@ from ..dynamics.discretize import load_discretizer
 from ..errors import InputError
 from ..formats.trajectories import save_trajectories
 from ..scp.batch import BatchResult, solve_batch
-from ..scp.initial import INTERPOLATIONS, Initializer, interpolation
+from ..scp.initial import INTERPOLATIONS, GuessFile, Initializer, interpolation
 from ..scp.ptr import check_reference, solve_ptr
 from ..scp.subproblem import Subproblem
 from ..spec.problem import Problem, load_problem
@@ -62,10 +62,16 @@ def _solve_one_live(problem: Problem, x0: np.ndarray, guess: tuple[np.ndarray, n
                        time.perf_counter() - t0, None if r.t_f is None else np.array([r.t_f]))
 
 
-def make_initializer(problem: Problem, name: str) -> Initializer:
-    """``straight-line``, ``slerp``, or a run directory holding a trained policy."""
+def make_initializer(problem: Problem, name: str, X0: np.ndarray | None = None) -> Initializer:
+    """``straight-line``, ``slerp``, a guess file (``.npz`` trajectory, ``.csv`` waypoints; bound
+    to the states ``X0`` solved), or a run directory holding a trained policy."""
     if name in INTERPOLATIONS:
         return interpolation(problem, name)
+    if Path(name).suffix.lower() in (".npz", ".csv") or Path(name).is_file():
+        init = GuessFile(problem, name)
+        if X0 is not None:
+            init.bind(X0)
+        return init
     # The learning layer (and torch) only when a policy starts PTR: `build` and a straight-line
     # `solve` never import torch.
     from ..learning.deploy import PolicyInitializer
@@ -86,7 +92,7 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     X0 = _states(problem, args.states, args.set, args.limit)
     settings = problem.ptr.with_overrides(w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop)
-    init = make_initializer(problem, args.init)
+    init = make_initializer(problem, args.init, X0)
     guesses = [init.guess(x0) for x0 in X0]
     t_f = initial_final_times(problem, init, X0)
     execution = problem.settings.execution
@@ -139,7 +145,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--states", type=Path, help="CSV of initial states (default: a set of the problem)")
     s.add_argument("--set", default="train", help="which initial-state set of the problem (default: train)")
     s.add_argument("--limit", type=int, help="only the first N states")
-    s.add_argument("--init", default="straight-line", help="straight-line | slerp | RUN_DIR (a trained policy)")
+    s.add_argument("--init", default="straight-line", help="straight-line | slerp | RUN_DIR (a trained policy) | FILE.npz (X, U [, t_f]) | "
+                   "FILE.csv (waypoints: t,<state>,...)")
     s.add_argument("--w-nu", type=float, dest="w_nu")
     s.add_argument("--w-tr", type=float, dest="w_tr")
     s.add_argument("--stop", choices=("paper", "optimal"))
