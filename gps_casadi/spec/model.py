@@ -31,9 +31,11 @@ MODEL_KEYS = ("name", "description", "parameters", "states", "inputs", "dynamics
               "violations", "python")
 GROUP_KEYS = ("size", "names", "unit", "quaternion")
 PARAM_KEYS = ("value", "unit")
-CONSTRAINT_KEYS = {"linear": ("kind", "expr", "where"), "soc": ("kind", "norm", "bound", "where"),
-                   "nonconvex": ("kind", "expr", "where")}
-VIOLATION_KEYS = ("expr", "where")
+CONSTRAINT_KEYS = {"linear": ("kind", "expr", "where", "for_each", "scale"),
+                   "soc": ("kind", "norm", "bound", "where", "for_each", "scale"),
+                   "nonconvex": ("kind", "expr", "where", "for_each", "scale")}
+VIOLATION_KEYS = ("expr", "where", "for_each")
+ROW = "row"  # the symbol of the current table row in a for_each entry
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,7 @@ class Constraint:
     G_x: np.ndarray | None = None
     G_u: np.ndarray | None = None
     g_0: np.ndarray | None = None
+    scale: Any = None  # SX: the normalization of its default violation entry (None: from the data)
 
     @property
     def rows(self) -> int:
@@ -279,7 +282,8 @@ def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], overrid
             continue
         value = _numeric(spec["value"])
         if value is None:
-            ck.add(path + ("value",), f"must be a number or a list of numbers, got {spec['value']!r}")
+            ck.add(path + ("value",), f"must be a number, a list of numbers or a table (a list of equally "
+                   f"long lists of numbers), got {spec['value']!r}")
             continue
         unit = str(spec.get("unit", "-"))
         params[name] = value * _to_radians(unit)
@@ -312,7 +316,8 @@ def _numeric(value: Any) -> np.ndarray | None:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         return None
-    if arr.ndim > 1 or not np.all(np.isfinite(arr)):
+    # a number, a vector, or a table (rows of equal length: obstacles as [[cx, cy, R], ...])
+    if arr.ndim > 2 or (arr.ndim == 2 and 0 in arr.shape) or not np.all(np.isfinite(arr)):
         return None
     return arr
 
@@ -437,8 +442,10 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
         parts.append(e)
     f = ca.vertcat(*parts) if len(parts) == len(states) else None
 
-    constraints = _parse_constraints(ck, spec.get("constraints"), symbols, x, u, xs + us, module)
-    violations = _parse_violations(ck, spec.get("violations"), symbols)
+    constraints = _parse_constraints(ck, spec.get("constraints"), symbols, x, u, xs + us, module, params)
+    violations = _parse_violations(ck, spec.get("violations"), symbols, params)
+    if "violations" not in spec and not ck.issues:  # none declared: one per constraint
+        violations = default_violations(constraints, x, u)
     if ck.issues:
         raise SpecError(ck.issues)
     name = spec["name"]
@@ -447,14 +454,39 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
                  extra_hash=module_src.text if module_src is not None else "")
 
 
+def _expand_for_each(ck: _Checker, section: dict, symbols: dict, params: Mapping[str, np.ndarray],
+                     key: str) -> list[tuple[str, Any, dict, tuple]]:
+    """(name, spec, symbols, path) of every entry; an entry with ``for_each: <table>`` becomes one
+    entry per table row, ``name[i]``, whose expressions see that row as ``row`` (a column)."""
+    out: list[tuple[str, Any, dict, tuple]] = []
+    for name, c in section.items():
+        path = (key, name)
+        table_name = c.get("for_each") if isinstance(c, dict) else None
+        if table_name is None:
+            out.append((name, c, symbols, path))
+            continue
+        table = params.get(table_name) if isinstance(table_name, str) else None
+        if table is None or table.ndim != 2:
+            tables = [k for k, v in params.items() if v.ndim == 2]
+            ck.add(path + ("for_each",), f"must name a table parameter (a list of rows); tables: "
+                   f"{', '.join(tables) or 'none'}; got {table_name!r}")
+            continue
+        if ROW in symbols:
+            ck.add(path + ("for_each",), f"the name {ROW!r} (the current row) is taken by a parameter or state")
+            continue
+        body = {k: v for k, v in c.items() if k != "for_each"}
+        out += [(f"{name}[{i}]", body, {**symbols, ROW: ca.DM(table[i])}, path) for i in range(table.shape[0])]
+    return out
+
+
 def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, syms: list,
-                       module: Any) -> list[Constraint]:
+                       module: Any, params: Mapping[str, np.ndarray] | None = None) -> list[Constraint]:
     out: list[Constraint] = []
     section = dict(ck.mapping(data if data is not None else {}, ("constraints",)))
     if module is not None and hasattr(module, "constraints"):
         section.update(module.constraints(symbols))
-    for name, c in section.items():
-        path = ("constraints", name)
+    all_symbols = symbols
+    for name, c, symbols, path in _expand_for_each(ck, section, all_symbols, params or {}, "constraints"):
         if not isinstance(c, dict):
             ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
             continue
@@ -462,7 +494,8 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
         if kind not in KINDS:
             ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
             continue
-        ck.mapping(c, path, CONSTRAINT_KEYS[kind], tuple(k for k in CONSTRAINT_KEYS[kind] if k != "where"))
+        ck.mapping(c, path, CONSTRAINT_KEYS[kind],
+                   tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale")))
         where = _parse_where(ck, c.get("where"), path + ("where",))
 
         def expr_of(key: str, c: dict = c, path: tuple = path) -> Any:
@@ -485,12 +518,12 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
                            f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
                     continue
                 Gx, Gu, g0 = _affine_data(e, x, u)
-                out.append(Constraint(name, kind, where, e, Gx, Gu, g0))
+                out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
             else:
                 if not _dependence(e, syms):
                     ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
                     continue
-                out.append(Constraint(name, kind, where, e))
+                out.append(Constraint(name, kind, where, e, scale=expr_of("scale")))
         else:
             a, b = expr_of("norm"), expr_of("bound")
             if a is None or b is None:
@@ -512,14 +545,42 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
                 continue
             e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
             Gx, Gu, g0 = _affine_data(e, x, u)
-            out.append(Constraint(name, kind, where, e, Gx, Gu, g0))
+            out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
     return out
 
 
-def _parse_violations(ck: _Checker, data: Any, symbols: dict) -> list[Violation]:
+def default_violations(constraints: list[Constraint], x: Any, u: Any) -> list[Violation]:
+    """The violation entries a model gets when it declares none, one per constraint:
+
+        linear / nonconvex g(x, u) ≤ 0:   c = max_r (g_r)⁺ / s_r
+        soc ‖a(x, u)‖ ≤ b(x, u):           c = (‖a‖ − b)⁺ / s
+
+    normalized as the hand-written ones are (``pos(T_min − norm_2(T)) / T_min``): s is the
+    constraint's ``scale`` when given, else |the constant part| (g_r or b at x = u = 0), else 1."""
     out: list[Violation] = []
-    for name, v in ck.mapping(data if data is not None else {}, ("violations",)).items():
-        path = ("violations", name)
+    zero = lambda e: float(np.abs(np.array(ca.Function("k", [x, u], [e])(np.zeros(x.shape[0]), np.zeros(u.shape[0])))).max())
+    for c in constraints:
+        if c.scale is not None:
+            scales = [ca.fabs(c.scale)] * (1 if c.kind == "soc" else c.rows)
+        else:
+            parts = [c.expr[0]] if c.kind == "soc" else [c.expr[r] for r in range(c.rows)]
+            scales = [(zero(p) if zero(p) > 1e-12 else 1.0) for p in parts]
+        if c.kind == "soc":
+            e = ca.fmax(ca.norm_2(c.expr[1:]) - c.expr[0], 0) / scales[0]
+        else:
+            terms = [ca.fmax(c.expr[r], 0) / scales[r] for r in range(c.rows)]
+            e = terms[0]
+            for t in terms[1:]:
+                e = ca.fmax(e, t)
+        out.append(Violation(c.name, c.where, e))
+    return out
+
+
+def _parse_violations(ck: _Checker, data: Any, symbols: dict, params: Mapping[str, np.ndarray] | None = None
+                      ) -> list[Violation]:
+    out: list[Violation] = []
+    section = ck.mapping(data if data is not None else {}, ("violations",))
+    for name, v, symbols, path in _expand_for_each(ck, section, symbols, params or {}, "violations"):
         if isinstance(v, str):
             v = {"expr": v}
         v = ck.mapping(v, path, VIOLATION_KEYS, ("expr",))

@@ -1,0 +1,44 @@
+# 3-DoF lander, minimum fuel (maximum final mass) with a fixed final time. Quick: small sets and a
+# tiny GPS, for CI (tests/test_vehicles.py) and the README's vehicle table.
+model: ../models/lander3dof.yaml
+
+horizon: {t_f: 5.0, K: 21, substeps: 3}
+
+boundary:
+  final: {rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: 0.0}   # m(t_f) is free
+
+cost:
+  terminal: -m                  # minimum fuel
+
+ptr:
+  w_tr: 1.0
+  eps_tr: 1.0e-3
+  max_iterations: 50
+  stop: paper
+  # hover-like thrust: at T = 0 the linearized ||T|| >= T_min (and the mass rate) is undefined
+  guess_input: "[0, 0, m * norm_2(g_I)]"
+
+initial_states:
+  train:
+    base: {rx: 0.0, ry: 0.0, rz: 6.0, vx: 0.0, vy: 0.0, vz: -1.0, m: 2.0}
+    grid: {rx: [1.5, 3.0], ry: [-1.0, 1.0]}
+  validation:
+    base: {rx: 0.0, ry: 0.0, rz: 6.0, vx: 0.0, vy: 0.0, vz: -1.0, m: 2.0}
+    grid: {rx: [2.0], ry: [-0.5, 0.5]}
+  test:
+    base: {rx: 0.0, ry: 0.0, rz: 6.0, vx: 0.0, vy: 0.0, vz: -1.0, m: 2.0}
+    uniform: {rx: [1.5, 3.0], ry: [-1.0, 1.0], vx: [-0.2, 0.2]}
+    count: 4
+    seed: 7
+
+gps:
+  w_trp: 10.0
+  samples: 4
+  sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05}
+  lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}
+  network: {hidden: [32, 32], activation: relu, project_inputs: true}
+  train: {batch: 256, lr: 1.0e-3, lr_final: 1.0e-4, steps: 400}
+  max_iterations: 2
+  min_iterations: 2
+
+execution: {workers: 1}

@@ -1,0 +1,48 @@
+# Quadrotor from hover to hover past two keep-out cylinders, minimum control effort
+# (a quadratic running cost, integrated over the horizon with Δt). Quick: for CI and the README.
+#
+# The keep-out constraints are non-convex: at a reference through an obstacle's centre the
+# linearization of ||r_xy - c|| is 0/0 (left to issue 11). The initial states below are chosen so
+# that the straight line to the goal (y = 0 at the end) passes near, but never exactly through,
+# a centre: obstacle 2 (centre y = -0.3) is crossed 0.3 m or more off its centre.
+model: ../models/quadrotor.yaml
+
+horizon: {t_f: 4.0, K: 21, substeps: 2}
+
+boundary:
+  final: {rx: 6.0, ry: 0.0, rz: 1.0, vx: 0.0, vy: 0.0, vz: 0.0}
+
+cost:
+  running: sum_sq(a + g_I)      # control effort above hover: ∫ ||a + g||^2 dt (into Clarabel's P)
+
+ptr:
+  w_tr: 0.1
+  eps_tr: 1.0e-3
+  max_iterations: 50
+  stop: paper
+  guess_input: "[0, 0, 9.81]"   # hover: ||a|| >= a_min linearizes well there
+
+initial_states:
+  train:
+    base: {rx: 0.0, ry: 0.0, rz: 1.0, vx: 0.0, vy: 0.0, vz: 0.0}
+    grid: {ry: [-0.4, 0.4], rz: [0.8, 1.4]}
+  validation:
+    base: {rx: 0.0, ry: 0.0, rz: 1.0, vx: 0.0, vy: 0.0, vz: 0.0}
+    grid: {ry: [-0.2, 0.2]}
+  test:
+    base: {rx: 0.0, ry: 0.0, rz: 1.0, vx: 0.0, vy: 0.0, vz: 0.0}
+    uniform: {ry: [-0.4, 0.4], rz: [0.8, 1.4], vx: [0.0, 0.5]}
+    count: 4
+    seed: 11
+
+gps:
+  w_trp: 1.0
+  samples: 4
+  sigma: {rx: 0.05, ry: 0.05, rz: 0.05, vx: 0.05, vy: 0.05, vz: 0.05}
+  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 10.0}
+  network: {hidden: [32, 32], activation: relu, project_inputs: true}
+  train: {batch: 256, lr: 1.0e-3, lr_final: 1.0e-4, steps: 400}
+  max_iterations: 2
+  min_iterations: 2
+
+execution: {workers: 1}

@@ -1,0 +1,48 @@
+# Rover to a parking pose in minimum time: a free final time t_f ∈ [2, 30] s by time dilation,
+# plus a small control-effort term so that the optimum is unique (pure minimum time is
+# bang-bang, where PTR creeps). Quick: for CI and the README.
+model: ../models/rover.yaml
+
+horizon:
+  t_f: {min: 2.0, max: 30.0, guess: 10.0}
+  K: 21
+  substeps: 2
+
+boundary:
+  final: {px: 8.0, py: 0.0, theta: 0.0, v: 0.0}
+
+cost:
+  terminal: t_f                          # minimum time
+  running: 0.05 * sum_sq(u)              # (Δt of the guess: spec/cost.py)
+
+ptr:
+  w_tr: 0.05                             # t_f enters the cost linearly: a loose trust region
+  eps_tr: 1.0e-3
+  max_iterations: 60
+  stop: paper
+  guess_input: "[0.2, 0.0]"
+
+initial_states:
+  train:
+    base: {px: 0.0, py: 0.0, theta: 0.0, v: 0.0}
+    grid: {py: [-2.0, 2.0], theta: [-0.5, 0.5]}
+  validation:
+    base: {px: 0.0, py: 0.0, theta: 0.0, v: 0.0}
+    grid: {py: [-1.0, 1.0]}
+  test:
+    base: {px: 0.0, py: 0.0, theta: 0.0, v: 0.0}
+    uniform: {py: [-2.0, 2.0], theta: [-0.5, 0.5], v: [0.0, 0.5]}
+    count: 4
+    seed: 5
+
+gps:
+  w_trp: 1.0
+  samples: 4
+  sigma: {px: 0.05, py: 0.05, theta: 0.02, v: 0.02}
+  lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0}
+  network: {hidden: [32, 32], activation: relu, project_inputs: true}
+  train: {batch: 256, lr: 1.0e-3, lr_final: 1.0e-4, steps: 400}
+  max_iterations: 2
+  min_iterations: 2
+
+execution: {workers: 1}
