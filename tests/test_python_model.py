@@ -92,3 +92,54 @@ def test_python_module_model_solves_with_ptr(tmp_path):
     assert np.all(norms <= 2.0 + 1e-6) and np.all(norms >= 0.2 - 1e-6)
     # the nonlinear dynamics hold: our RK4 map reproduces the solution's nodes
     np.testing.assert_allclose(disc.step_all(r.X, r.U), r.X[1:], atol=1e-7)
+
+
+# ---------------------------------------------------------------------------------------------
+# mistakes in a module: one message naming the module, the function and the group (exit 2);
+# the line is the function's def, or the line that raised
+# ---------------------------------------------------------------------------------------------
+
+import pytest  # noqa: E402
+
+from gps_casadi.cli.main import main  # noqa: E402
+from gps_casadi.errors import SpecError  # noqa: E402
+
+MISTAKES = {
+    "wrong_return_type": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+                          'return [x["v"], u["a"]]',
+                          ["pointmass.py:4", "dynamics(t, x, u, p)", "must return a dict keyed by state group (p, v), got list"]),
+    "missing_group": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}', 'return {"p": x["v"]}',
+                      ["pointmass.py:4", "dynamics(t, x, u, p)", "no derivative of state group 'v' (it returned p)"]),
+    "wrong_shape": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+                    'return {"p": x["v"], "v": ca.vertcat(u["a"], 0)}',
+                    ["pointmass.py:4", "dynamics(t, x, u, p)['v']", "must have shape 2x1 (state group 'v'), got 3x1"]),
+    "unknown_group": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+                      'return {"p": x["v"], "v": u["a"], "w": 0}',
+                      ["dynamics(t, x, u, p)['w']", "is not a state group; state groups: p, v"]),
+    "exception_inside": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+                         'return {"p": x["v"], "v": u["a"] - p["dragg"] * x["v"]}',
+                         ["pointmass.py:6", "dynamics(t, x, u, p)", "raised KeyError: 'dragg'"]),
+    "constraint_bad_kind": ('"kind": "nonconvex"', '"kind": "concave"',
+                            ["pointmass.py:8", "constraints(symbols)['accel_min'].kind", "must be one of linear, soc, nonconvex"]),
+    "constraints_not_dict": ('    return {\n        "accel_max"', '    return None\n    return {\n        "accel_max"',
+                             ["constraints(symbols)", "must return a dict of constraint name"]),
+    "syntax_error": ("import casadi as ca", "import casadi as ca)",
+                     ["pointmass.py:2", "loading the module failed: SyntaxError"]),
+}
+
+
+@pytest.mark.parametrize("name", list(MISTAKES))
+def test_module_mistakes_are_one_spec_error(tmp_path, capsys, name):
+    old, new, words = MISTAKES[name]
+    problem = _write(tmp_path)
+    module = tmp_path / "pointmass.py"
+    text = module.read_text()
+    assert old in text
+    module.write_text(text.replace(old, new, 1))
+    with pytest.raises(SpecError) as exc:
+        load_problem(problem)
+    msg = str(exc.value)
+    for w in words:
+        assert w in msg, (w, msg)
+    assert "Traceback" not in msg
+    assert main(["build", str(problem)]) == 2

@@ -181,7 +181,7 @@ CASES = [
      [("r: {size: 3, names: [rx, ry, rz]", "r: {size: 3, names: [rx, ry]")], "names: [rx, ry]",
      ["states.r.names", "must have length size = 3, got 2"]),
     ("parameter_not_numeric", "model", [], [("m_dry:      {value: 1.0,", "m_dry:      {value: one,")],
-     "value: one", ["parameters.m_dry.value", "must be a number or a list of numbers, got 'one'"]),
+     "value: one", ["parameters.m_dry.value", "must be a number, a list of numbers or a table (a list of equally long lists of numbers), got 'one'"]),
     ("cost_not_affine", "problem", [("terminal: -m ", "terminal: -m*m")], [], "terminal: -m*m",
      ["cost.terminal", "quadratic but not convex", "along m"]),
     ("cost_unknown_key", "problem", [("terminal: -m ", "terminl: -m ")], [], "terminl:",

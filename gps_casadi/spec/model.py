@@ -161,7 +161,8 @@ class Model:
 
     def constraint_function(self, name: str) -> ca.Function:
         c = next(c for c in self.constraints if c.name == name)
-        return ca.Function(name, [self.x, self.u], [c.expr], ["x", "u"], [name])
+        ident = "".join(ch if ch.isalnum() else "_" for ch in name)  # keep_out[1] -> keep_out_1_
+        return ca.Function(ident, [self.x, self.u], [c.expr], ["x", "u"], [ident])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -379,8 +380,104 @@ def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any) -> tu
     src = sources.read(key)
     module = types.ModuleType(f"gps_casadi_model_{Path(key).stem}")
     module.__file__ = src.name
-    exec(compile(src.text, src.name, "exec"), module.__dict__)  # noqa: S102 - the user's own model code
+    try:
+        exec(compile(src.text, src.name, "exec"), module.__dict__)  # noqa: S102 - the user's own model code
+    except Exception as exc:  # noqa: BLE001 - any error of the user's module becomes one SpecIssue
+        line = exc.lineno if isinstance(exc, SyntaxError) else _module_line(exc, src.name)
+        ck.issues.append(SpecIssue(src.name, line, "", f"loading the module failed: {type(exc).__name__}: {exc}"))
+        return None, src
+    for fn in ("dynamics", "constraints"):
+        if hasattr(module, fn) and not callable(getattr(module, fn)):
+            ck.issues.append(SpecIssue(src.name, None, fn, f"must be a function, got {type(getattr(module, fn)).__name__}"))
+            delattr(module, fn)
     return module, src
+
+
+# The calling convention of a model's Python module (docs/model-language.md):
+#   dynamics(t, x, u, p) -> {state group: derivative}   x, u: {group: SX column}, p: {param: value}
+#   constraints(symbols) -> {name: {kind, expr | norm, bound, where}}   (YAML-shaped, SX values)
+DYNAMICS_SIGNATURE = "dynamics(t, x, u, p)"
+CONSTRAINTS_SIGNATURE = "constraints(symbols)"
+
+
+def _module_line(exc: BaseException, file: str) -> int | None:
+    """The line of the deepest traceback frame inside the module ``file`` (None: not in it)."""
+    line, tb = None, exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename == file:
+            line = tb.tb_lineno
+        tb = tb.tb_next
+    return line
+
+
+def _module_issue(module: Any, fn: str, key: str, message: str, line: int | None = None) -> SpecIssue:
+    """An issue at the module's ``fn`` (its def line unless ``line``): ``pointmass.py:5: dynamics(...)['v']: ...``."""
+    f = getattr(module, fn, None)
+    code = getattr(f, "__code__", None)
+    sig = DYNAMICS_SIGNATURE if fn == "dynamics" else CONSTRAINTS_SIGNATURE
+    return SpecIssue(module.__file__, line if line is not None else (code.co_firstlineno if code else None),
+                     f"{sig}{key}", message)
+
+
+def _module_dynamics(ck: _Checker, module: Any, src: SourceFile, t: Any, states: list[Group],
+                     inputs: list[Group], x: Any, u: Any, params: dict[str, Any]) -> dict[str, Any]:
+    """``dynamics(t, x, u, p)`` of the module, checked: a dict with one (g.size × 1) derivative per
+    state group (SX, numbers, lists or expression strings). Returns the valid entries as SX."""
+    try:
+        out = module.dynamics(t, {g.name: x[g.slice] for g in states}, {g.name: u[g.slice] for g in inputs}, params)
+    except Exception as exc:  # noqa: BLE001 - reported with the module's file:line, exit 2
+        ck.issues.append(_module_issue(module, "dynamics", "", f"raised {type(exc).__name__}: {exc}",
+                                       _module_line(exc, src.name)))
+        return {}
+    names = [g.name for g in states]
+    if not isinstance(out, Mapping):
+        ck.issues.append(_module_issue(module, "dynamics", "", f"must return a dict keyed by state group "
+                                       f"({', '.join(names)}), got {type(out).__name__}"))
+        return {}
+    for k in out:
+        if k not in names:
+            ck.issues.append(_module_issue(module, "dynamics", f"[{k!r}]", f"is not a state group; state groups: {', '.join(names)}"))
+    result: dict[str, Any] = {}
+    for g in states:
+        key = f"[{g.name!r}]"
+        if g.name not in out:
+            ck.issues.append(_module_issue(module, "dynamics", "", f"returned no derivative of state group {g.name!r} "
+                                           f"(it returned {', '.join(map(str, out)) or 'nothing'})"))
+            continue
+        e = out[g.name]
+        try:
+            e = parse_expression(e, {**symbol_table({}, states, inputs, x, u), **params, "t": t}) \
+                if isinstance(e, str) else ca.SX(e)
+        except (ExprError, NotImplementedError, RuntimeError, TypeError, ValueError) as exc:
+            ck.issues.append(_module_issue(module, "dynamics", key, f"must be a CasADi expression, a number or a list "
+                                           f"of them, got {type(e).__name__} ({_first_message(exc)})"))
+            continue
+        if e.shape != (g.size, 1):
+            ck.issues.append(_module_issue(module, "dynamics", key, f"must have shape {g.size}x1 (state group {g.name!r}), "
+                                           f"got {e.shape[0]}x{e.shape[1]}"))
+            continue
+        result[g.name] = e
+    return result
+
+
+def _module_constraints(ck: _Checker, module: Any, symbols: dict) -> dict[str, Any]:
+    """``constraints(symbols)`` of the module: a dict of YAML-shaped constraint mappings."""
+    try:
+        out = module.constraints(symbols)
+    except Exception as exc:  # noqa: BLE001
+        ck.issues.append(_module_issue(module, "constraints", "", f"raised {type(exc).__name__}: {exc}",
+                                       _module_line(exc, module.__file__)))
+        return {}
+    if not isinstance(out, Mapping) or not all(isinstance(k, str) for k in out):
+        ck.issues.append(_module_issue(module, "constraints", "", "must return a dict of constraint name -> "
+                                       f"{{kind, expr | norm + bound, where}}, got {type(out).__name__}"))
+        return {}
+    return dict(out)
+
+
+def _first_message(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[-1] if text else type(exc).__name__
 
 
 def load_model(path: str | Path, overrides: Mapping[str, Any] | None = None,
@@ -400,7 +497,8 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
     if not isinstance(data, dict):
         raise SpecError(ck.issues)
     module, module_src = _python_part(ck, sources, key, spec["python"]) if "python" in spec else (None, None)
-    if "dynamics" not in spec and not hasattr(module, "dynamics"):
+    module_failed = "python" in spec and module is None and module_src is not None  # reported already
+    if "dynamics" not in spec and not hasattr(module, "dynamics") and not module_failed:
         ck.add((), "missing required key 'dynamics' (or a python module defining dynamics())")
     params, units = _parse_params(ck, spec.get("parameters"), overrides, override_loc)
     xs: list = []
@@ -419,15 +517,18 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
     # Dynamics: one expression per state group, in state order.
     parts: list = []
     if module is not None and hasattr(module, "dynamics"):
-        out = module.dynamics(t, {g.name: x[g.slice] for g in states}, {g.name: u[g.slice] for g in inputs},
-                              {k: symbols[k] for k in params})
-        dyn_src: dict[str, Any] = dict(out)
+        dyn_src: dict[str, Any] = _module_dynamics(ck, module, module_src, t, states, inputs, x, u,
+                                                   {k: symbols[k] for k in params})
         dyn_loc_key: tuple = ("python",)
     else:
         dyn_src = ck.mapping(spec.get("dynamics"), ("dynamics",), tuple(g.name for g in states))
         dyn_loc_key = ("dynamics",)
     for g in states:
         p = dyn_loc_key + (g.name,)
+        if module is not None and dyn_loc_key == ("python",):
+            if g.name in dyn_src:  # checked by _module_dynamics, with the module's file:line
+                parts.append(dyn_src[g.name])
+            continue
         if g.name not in dyn_src:
             ck.add(dyn_loc_key, f"missing the derivative of state group {g.name!r}")
             continue
@@ -483,70 +584,83 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
                        module: Any, params: Mapping[str, np.ndarray] | None = None) -> list[Constraint]:
     out: list[Constraint] = []
     section = dict(ck.mapping(data if data is not None else {}, ("constraints",)))
+    from_module: set[str] = set()
     if module is not None and hasattr(module, "constraints"):
-        section.update(module.constraints(symbols))
+        extra = _module_constraints(ck, module, symbols)
+        from_module = set(extra)
+        section.update(extra)
     all_symbols = symbols
     for name, c, symbols, path in _expand_for_each(ck, section, all_symbols, params or {}, "constraints"):
-        if not isinstance(c, dict):
-            ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
-            continue
-        kind = c.get("kind")
-        if kind not in KINDS:
-            ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
-            continue
-        ck.mapping(c, path, CONSTRAINT_KEYS[kind],
-                   tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale")))
-        where = _parse_where(ck, c.get("where"), path + ("where",))
+        n_issues = len(ck.issues)
+        _parse_one_constraint(ck, name, c, symbols, path, x, u, syms, out)
+        if name in from_module:  # say where it came from: the module's constraints()
+            ck.issues[n_issues:] = [_module_issue(module, "constraints", f"['{name}']" + i.key[len(f"constraints.{name}"):],
+                                                  i.message) for i in ck.issues[n_issues:]]
+    return out
 
-        def expr_of(key: str, c: dict = c, path: tuple = path) -> Any:
-            if key not in c:
-                return None
-            v = c[key]
-            return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))
 
-        if kind in ("linear", "nonconvex"):
-            e = expr_of("expr")
-            if e is None:
-                continue
-            if e.shape[1] != 1:
-                ck.add(path + ("expr",), f"must be a scalar or a column vector, got shape {e.shape}")
-                continue
-            if kind == "linear":
-                bad = _nonaffine_in(e, syms)
-                if bad:
-                    ck.add(path + ("expr",), f"constraint {name!r} is declared linear but is not affine "
-                           f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
-                    continue
-                Gx, Gu, g0 = _affine_data(e, x, u)
-                out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
-            else:
-                if not _dependence(e, syms):
-                    ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
-                    continue
-                out.append(Constraint(name, kind, where, e, scale=expr_of("scale")))
-        else:
-            a, b = expr_of("norm"), expr_of("bound")
-            if a is None or b is None:
-                continue
-            if b.shape != (1, 1):
-                ck.add(path + ("bound",), f"must be a scalar, got shape {b.shape[0]}x{b.shape[1]}")
-                continue
-            if a.shape[1] != 1:
-                ck.add(path + ("norm",), f"must be a column vector, got shape {a.shape[0]}x{a.shape[1]}")
-                continue
-            ok = True
-            for key, e in (("norm", a), ("bound", b)):
-                bad = _nonaffine_in(e, syms)
-                if bad:
-                    ck.add(path + (key,), f"constraint {name!r} is declared soc but its {key} is not affine "
-                           f"in (x, u): it depends nonlinearly on {', '.join(bad)}")
-                    ok = False
-            if not ok:
-                continue
-            e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
+def _parse_one_constraint(ck: _Checker, name: str, c: Any, symbols: dict, path: tuple, x: Any, u: Any,
+                          syms: list, out: list[Constraint]) -> None:
+    """One constraint entry (YAML or a module's), appended to ``out`` when valid."""
+    if not isinstance(c, dict):
+        ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
+        return
+    kind = c.get("kind")
+    if kind not in KINDS:
+        ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
+        return
+    ck.mapping(c, path, CONSTRAINT_KEYS[kind],
+               tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale")))
+    where = _parse_where(ck, c.get("where"), path + ("where",))
+
+    def expr_of(key: str, c: dict = c, path: tuple = path) -> Any:
+        if key not in c:
+            return None
+        v = c[key]
+        return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))
+
+    if kind in ("linear", "nonconvex"):
+        e = expr_of("expr")
+        if e is None:
+            return
+        if e.shape[1] != 1:
+            ck.add(path + ("expr",), f"must be a scalar or a column vector, got shape {e.shape}")
+            return
+        if kind == "linear":
+            bad = _nonaffine_in(e, syms)
+            if bad:
+                ck.add(path + ("expr",), f"constraint {name!r} is declared linear but is not affine "
+                       f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
+                return
             Gx, Gu, g0 = _affine_data(e, x, u)
             out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
-    return out
+        else:
+            if not _dependence(e, syms):
+                ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
+                return
+            out.append(Constraint(name, kind, where, e, scale=expr_of("scale")))
+    else:
+        a, b = expr_of("norm"), expr_of("bound")
+        if a is None or b is None:
+            return
+        if b.shape != (1, 1):
+            ck.add(path + ("bound",), f"must be a scalar, got shape {b.shape[0]}x{b.shape[1]}")
+            return
+        if a.shape[1] != 1:
+            ck.add(path + ("norm",), f"must be a column vector, got shape {a.shape[0]}x{a.shape[1]}")
+            return
+        ok = True
+        for key, e in (("norm", a), ("bound", b)):
+            bad = _nonaffine_in(e, syms)
+            if bad:
+                ck.add(path + (key,), f"constraint {name!r} is declared soc but its {key} is not affine "
+                       f"in (x, u): it depends nonlinearly on {', '.join(bad)}")
+                ok = False
+        if not ok:
+            return
+        e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
+        Gx, Gu, g0 = _affine_data(e, x, u)
+        out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
 
 
 def default_violations(constraints: list[Constraint], x: Any, u: Any) -> list[Violation]:
