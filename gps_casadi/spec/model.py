@@ -516,17 +516,18 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
 
     # Dynamics: one expression per state group, in state order.
     parts: list = []
-    if module is not None and hasattr(module, "dynamics"):
-        dyn_src: dict[str, Any] = _module_dynamics(ck, module, module_src, t, states, inputs, x, u,
-                                                   {k: symbols[k] for k in params})
+    from_module = module_failed or (module is not None and hasattr(module, "dynamics"))
+    if from_module:  # checked by _module_dynamics with the module's file:line (nothing if it failed to load)
+        dyn_src: dict[str, Any] = {} if module_failed else _module_dynamics(
+            ck, module, module_src, t, states, inputs, x, u, {k: symbols[k] for k in params})
         dyn_loc_key: tuple = ("python",)
     else:
         dyn_src = ck.mapping(spec.get("dynamics"), ("dynamics",), tuple(g.name for g in states))
         dyn_loc_key = ("dynamics",)
     for g in states:
         p = dyn_loc_key + (g.name,)
-        if module is not None and dyn_loc_key == ("python",):
-            if g.name in dyn_src:  # checked by _module_dynamics, with the module's file:line
+        if from_module:
+            if g.name in dyn_src:
                 parts.append(dyn_src[g.name])
             continue
         if g.name not in dyn_src:
