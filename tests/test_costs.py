@@ -114,6 +114,7 @@ def test_running_quadrature_on_zoh_nodes(tmp_path):
     ("running: [{kind: affine, expr: 'vx * vx'}]", ["cost.running[0]", "declared affine", "vx"]),
     ("running: [{kind: norm3, expr: a}]", ["cost.running[0].kind", "must be one of affine, quadratic"]),
     ("terminal: sum_sq(a)", ["cost.terminal", "state (and t_f) only"]),
+    ("running: [{expr: sum_sq(a), weight: -1}]", ["cost.running[0].weight", "quadratic: its weight must be >= 0"]),
     ("terminal: exp(px)", ["cost.terminal", "Hessian depends on px"]),
 ])
 def test_nonconvex_terms_refused_with_file_line(tmp_path, cost, words):

@@ -149,3 +149,37 @@ def test_solve_cli_writes_t_per_trajectory_and_restarts_from_it(tmp_path):
     d2 = load_trajectories(out2, p)
     # (the optimal stop waits `patience` = 5 iterations of no improvement)
     assert d2["iterations"][0] <= 6 < d["iterations"][0] and abs(d2["t_f"][0] - d["t_f"][0]) < 1e-4
+
+
+def test_policy_rollouts_use_the_time_head(free_problem):
+    """GPS with a free final time: rollouts (RK4 map and solve_ivp) run on the nodes
+    t_k = k π_t(x_0) / (K − 1) of the policy's time head, clipped to [min, max]."""
+    torch = pytest.importorskip("torch")
+    from gps_casadi.dynamics.verify import propagate_zoh
+    from gps_casadi.learning.deploy import final_times, policy_rollout_ivp, rollout
+    from gps_casadi.learning.network import Policy, TimeHead, fit_time_head
+
+    p, disc = free_problem
+    torch.manual_seed(0)
+    policy = Policy(4, 2, [8], "tanh")
+    X0 = np.array([[3.0, -1.5, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0], [30.0, 0.5, 0.2, 0.0]])
+    assert np.all(final_times(policy, p, X0) == p.t_f)   # no head yet: the guess
+    # t_f = 1 + 0.5 px
+    policy.time_head = TimeHead(np.zeros(4), np.ones(4), np.array([1.0, 0.5, 0.0, 0.0, 0.0]))
+    T = final_times(policy, p, X0)
+    np.testing.assert_allclose(T, [2.5, 2.0, 8.0])       # 16 clipped to t_f max = 8
+    X, U = rollout(policy, p, disc, X0)
+    Xi, Ui = policy_rollout_ivp(p, policy, X0)
+    for i in range(len(X0)):
+        np.testing.assert_allclose(U[i], Ui[i], atol=1e-4)
+        # the RK4 map with that t_f agrees with solve_ivp on the same nodes and inputs
+        np.testing.assert_allclose(X[i], propagate_zoh(p, X0[i], U[i], t_f=T[i]), atol=1e-5)
+    # the fit recovers an affine law from enough states (ridge λ small against the data)
+    rng = np.random.default_rng(0)
+    Xf = rng.normal(size=(40, 4))
+    head = fit_time_head(Xf, 1.0 + 0.5 * Xf[:, 0] - 0.2 * Xf[:, 3], ridge=1e-9)
+    np.testing.assert_allclose(head(Xf), 1.0 + 0.5 * Xf[:, 0] - 0.2 * Xf[:, 3], atol=1e-6)
+    # the time head survives policy.pt
+    from gps_casadi.learning.network import Policy as P
+    again = P.from_file(policy.to_file())
+    np.testing.assert_allclose(again.time_head(X0), policy.time_head(X0))

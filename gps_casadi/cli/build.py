@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..dynamics.discretize import load_discretizer, standalone_function
 from ..dynamics.standalone import write_standalone
+from ..errors import InputError
 from ..spec.problem import load_problem
 from .console import out
 
@@ -35,6 +36,10 @@ def _cmd_build(args: argparse.Namespace) -> int:
 def _cmd_codegen(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     m = problem.model
+    if problem.free_t_f is not None:
+        # the standalone kernel has a fixed Δt; the dilated one (with ∂F/∂t_f) is not exported yet
+        raise InputError(f"{problem.file}: codegen writes the fixed-Δt kernel; this problem's final time is free "
+                         "(horizon.t_f {min, max, guess}); give horizon.t_f a number to export it")
     fn = standalone_function(m, problem.t_f, problem.K, problem.substeps)
     files = write_standalone(fn, m.nx, m.nu, Path(args.out))
     out.print(f"wrote {len(files)} files to {args.out}: " + ", ".join(f.name for f in files))

@@ -18,9 +18,15 @@ from .console import out, progress_bar
 
 def _run_table() -> Table:
     t = Table(title="guided policy search")
-    for c in ("iter", "update [s]", "samples", "train loss", "train [s]", "val cost", "ΔJ", "val max c", "val |Δr_f|"):
+    for c in ("iter", "update [s]", "samples", "train loss", "train [s]", "val cost", "ΔJ", "val max c", "val final err"):
         t.add_column(c, justify="right")
     return t
+
+
+def _first_final_error(metrics: dict) -> float:
+    """The first final-state error of the validation metrics (the rocket's |Δr_f|; any model's
+    first group with fixed final values)."""
+    return next((float(v) for k, v in metrics.items() if k.startswith("final_")), float("nan"))
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
@@ -56,7 +62,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 vm = log.val_metrics
                 table.add_row(str(log.iteration), f"{log.t_update:.1f}", str(log.n_samples), f"{log.train_loss:.2e}",
                               f"{log.t_train:.1f}", f"{log.val_cost:.5f}", f"{log.dJ:+.2e}",
-                              f"{vm.get('max_violation', float('nan')):.4f}", f"{vm.get('final_r', float('nan')):.4f}")
+                              f"{vm.get('max_violation', float('nan')):.4f}", f"{_first_final_error(vm):.4f}")
                 bar.console.print(f"GPS iteration {log.iteration}: update {log.t_update:.1f} s, train {log.t_train:.1f} s "
                                   f"(loss {log.train_loss:.2e}), validation cost {log.val_cost:.5f} (ΔJ {log.dJ:+.2e})",
                                   markup=False)

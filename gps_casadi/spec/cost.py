@@ -151,14 +151,17 @@ def parse_cost(data: Any, symbols: dict[str, Any], x: Any, u: Any, t_f: Any,
         for i, item in entries:
             path = ("cost", stage) if i is None else ("cost", stage, i)
             label = ".".join(str(p) for p in path[:2]) + (f"[{i}]" if i is not None else "")
-            term = _parse_term(item, syms, v, x, u, t_f, free_t_f, stage, path, label, loc, issues)
+            term = _parse_term(item, syms, v, (int(x.shape[0]), int(u.shape[0])), free_t_f, stage, path, label,
+                               loc, issues)
             if term is not None:
                 terms.append(term)
     return terms
 
 
-def _parse_term(item: Any, syms: dict, v: Any, x: Any, u: Any, t_f: Any, free_t_f: bool, stage: str,
+def _parse_term(item: Any, syms: dict, v: Any, sizes: tuple[int, int], free_t_f: bool, stage: str,
                 path: tuple, label: str, loc: Located, issues: list[SpecIssue]) -> CostTerm | None:
+    """One term (a string/number, or a mapping {kind, expr, weight}) over v, verified convex and
+    allowed at its stage; ``sizes`` = (nx, nu)."""
     kind, weight, src = None, 1.0, item
     if isinstance(item, dict):
         for k in item:
@@ -188,8 +191,11 @@ def _parse_term(item: Any, syms: dict, v: Any, x: Any, u: Any, t_f: Any, free_t_
         issues.append(loc.issue(path, f"cost term {label} {reason}; the convex subproblem takes affine, "
                                 "convex quadratic and norm-of-affine terms"))
         return None
-    nx, nu = int(x.shape[0]), int(u.shape[0])
-    touched = _touched(term, nx, nu)
+    if term.kind != "affine" and term.weight < 0:  # a negative weight flips a convex term
+        issues.append(loc.issue(path + ("weight",), f"cost term {label} is {term.kind}: its weight must be >= 0 "
+                                f"(a negative one makes it concave), got {term.weight:g}"))
+        return None
+    touched = _touched(term, *sizes)
     if stage == "terminal" and touched["u"]:
         issues.append(loc.issue(path, f"a terminal cost may depend on the state (and t_f) only; {label} depends on the input"))
         return None
