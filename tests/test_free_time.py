@@ -83,6 +83,15 @@ def test_free_final_time_solves_and_passes_solve_ivp(free_problem):
     assert defects.max() <= 1e-5, defects.max()
     # at the fixed guess the time-varying wind would not match: the dilation carries t = t_f τ
     assert node_defects(p, r.X, r.U, t_f=p.t_f).max() > 1e-3
+    # the convex subproblem at the solution against cvxpy's formulation of it: same objective
+    D = disc.discretize(r.X, r.U, r.t_f)
+    pen = Penalty.trust_region(float(p.ptr.w_tr), r.X, r.U, r.t_f)
+    sub = Subproblem(p, disc.sym, settings=clarabel_settings(**ORACLE_TOL))
+    sub.write(x0, D, pen, w_nu=float(p.ptr.w_nu))
+    sol = sub.solve()
+    prob, _, _, _ = cvxpy_oracle(p, x0, D, pen, float(p.ptr.w_nu), **ORACLE_TOL)
+    assert abs(sol.objective - prob.value) <= 1e-6, (sol.objective, prob.value)
+    assert abs(sol.t_f - r.t_f) <= 1e-5 and abs(p.cost(sol.X, sol.U, sol.t_f) - p.cost(r.X, r.U, r.t_f)) <= 1e-6
 
 
 def test_free_final_time_subproblem_matches_cvxpy(free_problem):

@@ -591,78 +591,82 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
         from_module = set(extra)
         section.update(extra)
     all_symbols = symbols
+    marks: list[tuple[int, str]] = []  # (first issue, entry name): to re-attribute a module's entries
     for name, c, symbols, path in _expand_for_each(ck, section, all_symbols, params or {}, "constraints"):
-        n_issues = len(ck.issues)
-        _parse_one_constraint(ck, name, c, symbols, path, x, u, syms, out)
-        if name in from_module:  # say where it came from: the module's constraints()
-            ck.issues[n_issues:] = [_module_issue(module, "constraints", f"['{name}']" + i.key[len(f"constraints.{name}"):],
-                                                  i.message) for i in ck.issues[n_issues:]]
+        marks.append((len(ck.issues), name))
+        if not isinstance(c, dict):
+            ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
+            continue
+        kind = c.get("kind")
+        if kind not in KINDS:
+            ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
+            continue
+        ck.mapping(c, path, CONSTRAINT_KEYS[kind],
+                   tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale")))
+        where = _parse_where(ck, c.get("where"), path + ("where",))
+
+        def expr_of(key: str, c: dict = c, path: tuple = path) -> Any:
+            if key not in c:
+                return None
+            v = c[key]
+            return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))
+
+        if kind in ("linear", "nonconvex"):
+            e = expr_of("expr")
+            if e is None:
+                continue
+            if e.shape[1] != 1:
+                ck.add(path + ("expr",), f"must be a scalar or a column vector, got shape {e.shape}")
+                continue
+            if kind == "linear":
+                bad = _nonaffine_in(e, syms)
+                if bad:
+                    ck.add(path + ("expr",), f"constraint {name!r} is declared linear but is not affine "
+                           f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
+                    continue
+                Gx, Gu, g0 = _affine_data(e, x, u)
+                out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
+            else:
+                if not _dependence(e, syms):
+                    ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
+                    continue
+                out.append(Constraint(name, kind, where, e, scale=expr_of("scale")))
+        else:
+            a, b = expr_of("norm"), expr_of("bound")
+            if a is None or b is None:
+                continue
+            if b.shape != (1, 1):
+                ck.add(path + ("bound",), f"must be a scalar, got shape {b.shape[0]}x{b.shape[1]}")
+                continue
+            if a.shape[1] != 1:
+                ck.add(path + ("norm",), f"must be a column vector, got shape {a.shape[0]}x{a.shape[1]}")
+                continue
+            ok = True
+            for key, e in (("norm", a), ("bound", b)):
+                bad = _nonaffine_in(e, syms)
+                if bad:
+                    ck.add(path + (key,), f"constraint {name!r} is declared soc but its {key} is not affine "
+                           f"in (x, u): it depends nonlinearly on {', '.join(bad)}")
+                    ok = False
+            if not ok:
+                continue
+            e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
+            Gx, Gu, g0 = _affine_data(e, x, u)
+            out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
+    _attribute_to_module(ck, module, marks, from_module)
     return out
 
 
-def _parse_one_constraint(ck: _Checker, name: str, c: Any, symbols: dict, path: tuple, x: Any, u: Any,
-                          syms: list, out: list[Constraint]) -> None:
-    """One constraint entry (YAML or a module's), appended to ``out`` when valid."""
-    if not isinstance(c, dict):
-        ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
+def _attribute_to_module(ck: _Checker, module: Any, marks: list[tuple[int, str]], from_module: set[str]) -> None:
+    """Issues of the constraints a module's constraints() returned, re-stated at the module
+    (``pointmass.py:8: constraints(symbols)['accel_min'].kind: ...``) instead of the YAML."""
+    if not from_module:
         return
-    kind = c.get("kind")
-    if kind not in KINDS:
-        ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
-        return
-    ck.mapping(c, path, CONSTRAINT_KEYS[kind],
-               tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale")))
-    where = _parse_where(ck, c.get("where"), path + ("where",))
-
-    def expr_of(key: str, c: dict = c, path: tuple = path) -> Any:
-        if key not in c:
-            return None
-        v = c[key]
-        return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))
-
-    if kind in ("linear", "nonconvex"):
-        e = expr_of("expr")
-        if e is None:
-            return
-        if e.shape[1] != 1:
-            ck.add(path + ("expr",), f"must be a scalar or a column vector, got shape {e.shape}")
-            return
-        if kind == "linear":
-            bad = _nonaffine_in(e, syms)
-            if bad:
-                ck.add(path + ("expr",), f"constraint {name!r} is declared linear but is not affine "
-                       f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
-                return
-            Gx, Gu, g0 = _affine_data(e, x, u)
-            out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
-        else:
-            if not _dependence(e, syms):
-                ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
-                return
-            out.append(Constraint(name, kind, where, e, scale=expr_of("scale")))
-    else:
-        a, b = expr_of("norm"), expr_of("bound")
-        if a is None or b is None:
-            return
-        if b.shape != (1, 1):
-            ck.add(path + ("bound",), f"must be a scalar, got shape {b.shape[0]}x{b.shape[1]}")
-            return
-        if a.shape[1] != 1:
-            ck.add(path + ("norm",), f"must be a column vector, got shape {a.shape[0]}x{a.shape[1]}")
-            return
-        ok = True
-        for key, e in (("norm", a), ("bound", b)):
-            bad = _nonaffine_in(e, syms)
-            if bad:
-                ck.add(path + (key,), f"constraint {name!r} is declared soc but its {key} is not affine "
-                       f"in (x, u): it depends nonlinearly on {', '.join(bad)}")
-                ok = False
-        if not ok:
-            return
-        e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
-        Gx, Gu, g0 = _affine_data(e, x, u)
-        out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
-
+    ends = [m[0] for m in marks[1:]] + [len(ck.issues)]
+    for (start, name), end in zip(marks, ends):
+        if name in from_module:
+            ck.issues[start:end] = [_module_issue(module, "constraints", f"['{name}']" + i.key[len(f"constraints.{name}"):],
+                                                  i.message) for i in ck.issues[start:end]]
 
 def default_violations(constraints: list[Constraint], x: Any, u: Any) -> list[Violation]:
     """The violation entries a model gets when it declares none, one per constraint:
