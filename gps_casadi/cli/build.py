@@ -8,6 +8,7 @@ from pathlib import Path
 
 from ..dynamics.discretize import load_discretizer, standalone_function
 from ..dynamics.standalone import write_standalone
+from ..errors import InputError
 from ..spec.problem import load_problem
 from ..util.files import check_output_dir
 from .console import out
@@ -18,7 +19,8 @@ def _cmd_build(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     # `build` exists to produce the compiled library: without a compiler it fails (exit 3)
     # rather than report success on the VM; the other verbs fall back to the VM with a warning
-    _, res = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps, allow_vm=False)
+    _, res = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps, allow_vm=False,
+                              free_time=problem.free_t_f is not None)
     info = {"problem": str(args.problem), "model": problem.model.name, "kind": res.kind,
             "cache_dir": str(res.cache_dir) if res.cache_dir else None,
             "library": str(res.library) if res.library else None, "hit": res.hit,
@@ -38,6 +40,10 @@ def _cmd_codegen(args: argparse.Namespace) -> int:
     check_output_dir(args.out)
     problem = load_problem(args.problem)
     m = problem.model
+    if problem.free_t_f is not None:
+        # the standalone kernel has a fixed Δt; the dilated one (with ∂F/∂t_f) is not exported yet
+        raise InputError(f"{problem.file}: codegen writes the fixed-Δt kernel; this problem's final time is free "
+                         "(horizon.t_f {min, max, guess}); give horizon.t_f a number to export it")
     fn = standalone_function(m, problem.t_f, problem.K, problem.substeps)
     files = write_standalone(fn, m.nx, m.nu, Path(args.out))
     out.print(f"wrote {len(files)} files to {args.out}: " + ", ".join(f.name for f in files))

@@ -16,7 +16,7 @@ from .output import write_with_fallback
 
 def _cmd_rollout(args: argparse.Namespace) -> int:
     # torch lives in the learning layer: imported only by the verbs that learn
-    from ..learning.deploy import PolicyInitializer, deployed_projection, policy_rollout_ivp, rollout
+    from ..learning.deploy import PolicyInitializer, deployed_projection, final_times, policy_rollout_ivp, rollout
     from ..learning.network import load_policy
 
     run = Path(args.run_dir)
@@ -25,13 +25,15 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     problem = load_run_problem(run, trust_code=args.trust_code)
     policy, _ = load_policy(run / "policy.pt", problem.model.nx, problem.model.nu)
     X0 = read_states_csv(args.states, problem.model)
+    T = final_times(policy, problem, X0)
     if args.integrator == "rk4":  # the compiled RK4 map that `solve --init RUN_DIR` starts from
         init = PolicyInitializer(problem, policy, f"policy({run.name})")
         X, U = rollout(policy, problem, init.disc, X0, init.projection)
     else:
         X, U = policy_rollout_ivp(problem, policy, X0, deployed_projection(problem))
-    out_path, _ = write_with_fallback(out_path, lambda path: save_trajectories(path, problem, X, U))
-    m = rollout_metrics(problem, X, U)
+    extra = {} if T is None else {"t_f": T}
+    out_path, _ = write_with_fallback(out_path, lambda path: save_trajectories(path, problem, X, U, **extra))
+    m = rollout_metrics(problem, X, U, T)
     out.print_json(json.dumps(m)) if args.json else out.print(
         ", ".join(f"{k} {v:.5f}" for k, v in m.items()) + f"; wrote {out_path}", markup=False)
     return 0

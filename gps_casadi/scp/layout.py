@@ -15,14 +15,22 @@ that w_ν ‖vc‖₁ = w_ν s_vc Σ (vc⁺ + vc⁻) at the optimum.
 1. :func:`add_dynamics` (zero cone):     x_{k+1} − A_k x_k − B_k u_k − vc_k = z_k       (eq. 9)
 2. :func:`add_linear` (nonnegative):     G_x x_k + G_u u_k + s = −g_0
 3. :func:`add_nonconvex` (nonnegative):  C_k x_k + D_k u_k + s = −r_k                    (eq. 11)
+   :func:`add_time_dilation` (free t_f):  −S_k t_f on those rows (dynamics/discretize.py)
 4. :func:`add_vc_bounds` (nonnegative):  −vc± + s = 0
 5. :func:`add_buffers` (nonnegative, with ``ptr.buffers``): a virtual buffer vb_k ≥ 0 on every
-   non-convex row of step 3, which becomes C_k x_k + D_k u_k − s_vc vb_k ≤ −r_k
-6. :func:`add_soc` (one SOC per node):   −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0]
+   non-convex row of step 3, which becomes C_k x_k + D_k u_k − s_vc vb_k ≤ −r_k;
+   :func:`add_time_bounds` (free t_f): t_f_min ≤ t_f ≤ t_f_max
+6. :func:`add_cost_nonneg` (nonnegative): t ± (L v_k + l) ≥ 0, the 1- and ∞-norm cost terms
+7. :func:`add_soc` (one SOC per node):   −[b_x; a_x] x_k − [b_u; a_u] u_k + s = [b_0; a_0]
+8. :func:`add_cost_soc` (SOC):           [t; L v_k + l] ∈ SOC, the 2-norm cost terms
 
-The buffers are variables after vc⁻ (so a layout without them is the same as before, entry for
-entry) and cost w_ν s_vc Σ vb, like the virtual control: a linearized non-convex row can then
-always be met, at a price, so no linearization makes a subproblem infeasible.
+The cost (spec/cost.py) is qᵀz for the affine terms and the norms' epigraph variables t (appended
+to z after vc⁻, :func:`cost_variables`), and ½ zᵀ P z for the quadratic terms, whose upper
+triangle shares P's one fixed pattern with the penalty's diagonal (:func:`penalty_pattern`).
+
+The buffers are variables after all others (so a layout without them is the same as before,
+entry for entry) and cost w_ν s_vc Σ vb, like the virtual control: a linearized non-convex row
+can then always be met, at a price, so no linearization makes a subproblem infeasible.
 
 Every entry of A has a *source*: an index into the per-iteration value vector (the nonzeros of
 A_k, B_k, C_k, D_k, in that order) or, after it, into the constants. An iteration's A.data is then
@@ -41,6 +49,7 @@ import scipy.sparse as sp
 
 from ..dynamics.discretize import SymbolicDiscretizer
 from ..errors import SubproblemError
+from ..spec.cost import CostTerm
 from ..spec.model import Constraint, resolve_where
 from ..spec.problem import Problem
 
@@ -63,6 +72,7 @@ class VariableLayout:
     final_values: np.ndarray   # (nx,) fixed final values (NaN where free)
     fixed_flat_index: np.ndarray  # flat (K*nx) positions of the fixed entries = columns of A_fixed
     fixed_col: np.ndarray      # (K*nx,) column of A_fixed of a fixed entry, or -1
+    t_f_index: int = -1        # the free final time's variable (−1: t_f is fixed)
     vb_index: np.ndarray | None = None  # (K, ns) index of the virtual buffer of each non-convex
                                         # row, -1 where absent; None without buffers
 
@@ -100,7 +110,11 @@ def variable_layout(problem: Problem) -> VariableLayout:
     fixed_flat = np.flatnonzero(fixed.ravel())
     fixed_col = np.full(K * nx, -1, dtype=np.int64)
     fixed_col[fixed_flat] = np.arange(fixed_flat.size)
-    return VariableLayout(K, nx, nu, n, x_index, u_index, vc_pos, vc_neg, fixed, final_values, fixed_flat, fixed_col)
+    t_f_index = -1
+    if problem.free_t_f is not None:  # one more variable: the final time (time dilation)
+        t_f_index, n = n, n + 1
+    return VariableLayout(K, nx, nu, n, x_index, u_index, vc_pos, vc_neg, fixed, final_values, fixed_flat, fixed_col,
+                          t_f_index)
 
 
 @dataclass(frozen=True)
@@ -116,6 +130,8 @@ class SourceOffsets:
     nnz_B: int
     nnz_C: int
     nnz_D: int
+    S: int = 0      # the free final time's S_k = ∂F/∂t_f nonzeros, after D_k's
+    nnz_S: int = 0
 
     @classmethod
     def of(cls, sym: SymbolicDiscretizer, K: int) -> SourceOffsets:
@@ -123,7 +139,9 @@ class SourceOffsets:
         off_B = (K - 1) * a
         off_C = off_B + (K - 1) * b
         off_D = off_C + K * c
-        return cls(0, off_B, off_C, off_D, off_D + K * d, a, b, c, d)
+        off_S = off_D + K * d
+        e = sym.S_pattern.nnz if sym.S_pattern is not None else 0
+        return cls(0, off_B, off_C, off_D, off_S + (K - 1) * e, a, b, c, d, off_S, e)
 
 
 @dataclass(frozen=True)
@@ -247,6 +265,31 @@ def add_nonconvex(asm: _Assembler, constraints: list[Constraint], sym: SymbolicD
     return nc_rows
 
 
+def add_time_dilation(asm: _Assembler, sym: SymbolicDiscretizer, off: SourceOffsets, dyn_rows: np.ndarray) -> None:
+    """Free final time: −S_k[i] t_f on the dynamics rows already built (x_{k+1} − A_k x_k −
+    B_k u_k − S_k t_f − vc_k = z_k; −S_k written per iteration like −A_k, −B_k)."""
+    var = asm.var
+    if var.t_f_index < 0:
+        return
+    Sp = sym.S_pattern
+    for k in range(var.K - 1):
+        for p, i in enumerate(Sp.rows):
+            asm.rows.append(int(dyn_rows[k, i]))
+            asm.cols.append(var.t_f_index)
+            asm.srcs.append(off.S + k * off.nnz_S + p)
+
+
+def add_time_bounds(asm: _Assembler, problem: Problem) -> None:
+    """Nonnegative: t_f_min ≤ t_f ≤ t_f_max (A z + s = b with A = ±1, b = t_f_max, −t_f_min)."""
+    var, free = asm.var, problem.free_t_f
+    if var.t_f_index < 0 or free is None:
+        return
+    first = asm.n_rows
+    asm.add_row([(var.t_f_index, asm.const(1.0))], free.max)
+    asm.add_row([(var.t_f_index, asm.const(-1.0))], -free.min)
+    asm.block("t_f bounds", -1, "nonneg", first)
+
+
 def add_vc_bounds(asm: _Assembler) -> None:
     """Nonnegative: −vc± + s = 0, i.e. vc⁺ ≥ 0 and vc⁻ ≥ 0."""
     first = asm.n_rows
@@ -318,12 +361,22 @@ class PenaltyPattern:
     P: sp.csc_matrix
     x_pos: np.ndarray   # positions in P.data of the free x entries, in row-major (k, j) order
     u_pos: np.ndarray
+    base: np.ndarray | None = None  # P.data of the quadratic cost (None: no quadratic cost)
+    t_pos: int = -1     # position in P.data of a free final time's diagonal entry
 
 
-def penalty_pattern(var: VariableLayout) -> PenaltyPattern:
+def penalty_pattern(var: VariableLayout, P_cost: sp.csc_matrix | None = None) -> PenaltyPattern:
+    """The penalty's diagonal pattern, merged with the quadratic cost's upper triangle when there
+    is one: one fixed CSC pattern, the cost's values in ``base``, the penalty writing only the
+    diagonal positions (P.data[pos] = base[pos] + 2w)."""
     xs = np.sort(var.x_index[var.x_index >= 0])
     us = var.u_index.ravel()
     diag = np.concatenate([xs, us])
+    if var.t_f_index >= 0:  # the final time's trust-region term w (t_f − t̄_f)²
+        diag = np.append(diag, var.t_f_index)
+        P_cost = P_cost if P_cost is not None else sp.csc_matrix((var.n_var, var.n_var))
+    if P_cost is not None:
+        return _merged_pattern(var, P_cost, diag, xs, us)
     P = sp.csc_matrix((np.zeros(diag.size), (diag, diag)), shape=(var.n_var, var.n_var))
     P.sort_indices()
     pos = np.full(var.n_var, -1, dtype=np.int64)
@@ -332,18 +385,221 @@ def penalty_pattern(var: VariableLayout) -> PenaltyPattern:
     return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us])
 
 
+def _merged_pattern(var: VariableLayout, P_cost: sp.csc_matrix, diag: np.ndarray, xs: np.ndarray,
+                    us: np.ndarray) -> PenaltyPattern:
+    C = P_cost.tocoo()
+    rows = np.concatenate([diag, C.row])
+    cols = np.concatenate([diag, C.col])
+    vals = np.concatenate([np.zeros(diag.size), C.data])
+    P = sp.csc_matrix((vals, (rows, cols)), shape=(var.n_var, var.n_var))  # sums duplicates, keeps zeros
+    P.sort_indices()
+    col_of = np.repeat(np.arange(var.n_var), np.diff(P.indptr))
+    on_diag = np.flatnonzero(P.indices == col_of)
+    pos = np.full(var.n_var, -1, dtype=np.int64)
+    pos[col_of[on_diag]] = on_diag
+    t_pos = int(pos[var.t_f_index]) if var.t_f_index >= 0 else -1
+    return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us], base=P.data.copy(), t_pos=t_pos)
+
+
 def cost_vector(problem: Problem, var: VariableLayout) -> np.ndarray:
-    """q of the original cost J = c_f' x_{K-1} + Σ_k c_x' x_k + c_u' u_k over the variables."""
+    """q of the affine cost J = c_f' x_{K-1} + Σ_{k=0}^{K-2} Δt (c_x' x_k + c_u' u_k) over the
+    variables (the running terms on the nodes where the ZOH input acts; spec/cost.py)."""
     q = np.zeros(var.n_var)
     cx, cu = problem.cost_running
+    dt = problem.dt
     for k in range(var.K):
+        w = dt if k < var.K - 1 else 0.0
         for j in range(var.nx):
-            cj = cx[j] + (problem.cost_terminal[j] if k == var.K - 1 else 0.0)
+            cj = w * cx[j] + (problem.cost_terminal[j] if k == var.K - 1 else 0.0)
             if cj != 0 and var.x_index[k, j] >= 0:
                 q[var.x_index[k, j]] += cj
-        for j in range(var.nu):
-            q[var.u_index[k, j]] += cu[j]
+        if k < var.K - 1:
+            for j in range(var.nu):
+                q[var.u_index[k, j]] += w * cu[j]
     return q
+
+
+# ---------------------------------------------------------------------------------------------
+# Quadratic and norm cost terms (spec/cost.py): quadratics into P, norms into cones
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class NormEpigraph:
+    """The epigraph of one norm term at one node: w ‖L v_k + l‖_p ≤ w Σ t, t = ``t_index``.
+
+    norm2: one t with [t; L v + l] ∈ SOC; norm_inf: one t with −t ≤ (L v + l)_i ≤ t;
+    norm1: one t_i per row with −t_i ≤ (L v + l)_i ≤ t_i (then ‖·‖₁ = Σ t_i at the optimum)."""
+
+    term: CostTerm
+    node: int
+    weight: float            # w · (Δt for a running term, 1 for a terminal one)
+    t_index: np.ndarray      # the epigraph variables in z
+
+
+def cost_nodes(problem: Problem, term: CostTerm) -> list[tuple[int, float]]:
+    """(node, quadrature weight) of a term: (K−1, 1) terminal; (k, Δt), k = 0..K−2, running."""
+    if term.stage == "terminal":
+        return [(problem.K - 1, 1.0)]
+    return [(k, problem.dt) for k in range(problem.K - 1)]
+
+
+def _v_columns(var: VariableLayout, k: int) -> list[int | None]:
+    """The columns of v_k = [x_k; u_k; t_f] (t_f: None when fixed, a constant of the problem)."""
+    t_f = var.t_f_index if var.t_f_index >= 0 else None
+    return [var.xcol(k, j) for j in range(var.nx)] + [int(var.u_index[k, j]) for j in range(var.nu)] + [t_f]
+
+
+def cost_variables(problem: Problem, var: VariableLayout) -> tuple[VariableLayout, list[NormEpigraph]]:
+    """Epigraph variables of the norm terms, appended after every other variable of z."""
+    n = var.n_var
+    epi: list[NormEpigraph] = []
+    for term in problem.cost_terms:
+        if term.kind not in ("norm2", "norm1", "norm_inf"):
+            continue
+        m = term.L.shape[0] if term.kind == "norm1" else 1
+        for k, w in cost_nodes(problem, term):
+            epi.append(NormEpigraph(term, k, w * term.weight, np.arange(n, n + m)))
+            n += m
+    return dataclasses.replace(var, n_var=n), epi
+
+
+def _norm_entries(asm: _Assembler, e: NormEpigraph, r: int, coef: float) -> list[Entry]:
+    """Row r of coef · L v_k as entries of A (structural nonzeros; t_f has no column yet)."""
+    cols = _v_columns(asm.var, e.node)
+    L = e.term.L
+    return [(cols[a], asm.const(coef * L[r, a])) for a in range(len(cols)) if L[r, a] != 0 and cols[a] is not None]
+
+
+def add_cost_nonneg(asm: _Assembler, epi: list[NormEpigraph]) -> None:
+    """Nonnegative, for the 1- and ∞-norm terms: t − σ (L v_k + l)_i ≥ 0 for σ = ±1, i.e.
+    A z + s = b with A = [−1 on t, σ L_i on v], b = −σ l_i (t = t_i per row for norm1, one t for
+    norm_inf)."""
+    for e in epi:
+        if e.term.kind == "norm2":
+            continue
+        first = asm.n_rows
+        for sigma in (1.0, -1.0):
+            for r in range(e.term.L.shape[0]):
+                t = int(e.t_index[r] if e.term.kind == "norm1" else e.t_index[0])
+                asm.add_row([(t, asm.const(-1.0)), *_norm_entries(asm, e, r, sigma)], -sigma * e.term.l[r])
+        asm.block(f"cost {e.term.label}", e.node, "nonneg", first)
+
+
+def add_cost_soc(asm: _Assembler, epi: list[NormEpigraph]) -> int:
+    """One SOC per 2-norm term and node: s = [t; L v_k + l] ∈ SOC, i.e. A = [−1 on t; −L],
+    b = [0; l]. Returns the number of cones."""
+    n = 0
+    for e in epi:
+        if e.term.kind != "norm2":
+            continue
+        first = asm.n_rows
+        asm.add_row([(int(e.t_index[0]), asm.const(-1.0))], 0.0)
+        for r in range(e.term.L.shape[0]):
+            asm.add_row(_norm_entries(asm, e, r, -1.0), e.term.l[r])
+        asm.cones.append(clarabel.SecondOrderConeT(1 + e.term.L.shape[0]))
+        asm.block(f"cost {e.term.label}", e.node, "soc", first)
+        n += 1
+    return n
+
+
+def affine_terms_q(problem: Problem, var: VariableLayout) -> np.ndarray:
+    """q of the affine terms not folded into (c_f, c_x, c_u): those in the free final time."""
+    q = np.zeros(var.n_var)
+    for term in problem.cost_terms:
+        if term.kind != "affine":
+            continue
+        for k, w in cost_nodes(problem, term):
+            for a, c in enumerate(_v_columns(var, k)):
+                if c is not None and c >= 0 and term.g[a] != 0:
+                    q[c] += w * term.weight * term.g[a]
+    return q
+
+
+def epigraph_q(var: VariableLayout, epi: list[NormEpigraph]) -> np.ndarray:
+    """q of the norm terms: the (weighted) epigraph variables."""
+    q = np.zeros(var.n_var)
+    for e in epi:
+        q[e.t_index] += e.weight
+    return q
+
+
+@dataclass(frozen=True)
+class QuadraticCost:
+    """The quadratic terms over z: ½ zᵀ P z + qᵀ z, with the fixed x entries moved out.
+
+    For a term w (½ vᵀ H v + gᵀ v) at node k (v = [x_k; u_k; t_f]) the free–free part of H goes to
+    P (upper triangle), the free–fixed part to q through ``q_fixed`` (q += q_fixed x_fixed, with
+    x_fixed the boundary values of A_fixed's columns) and g's free part to q. The fixed–fixed part,
+    g's fixed part and the constants c make :meth:`constant` (so that the reported objective is
+    the cost :meth:`Problem.cost` computes)."""
+
+    P: sp.csc_matrix          # (n_var, n_var) upper-triangular
+    q: np.ndarray             # (n_var,)
+    q_fixed: sp.csr_matrix    # (n_var, n_fixed)
+    H_fixed: sp.csr_matrix    # (n_fixed, n_fixed), full symmetric
+    g_fixed: np.ndarray       # (n_fixed,)
+    c: float
+
+    def constant(self, x_fixed: np.ndarray) -> float:
+        """½ x_fixedᵀ H_fixed x_fixed + g_fixedᵀ x_fixed + c."""
+        return float(0.5 * x_fixed @ (self.H_fixed @ x_fixed) + self.g_fixed @ x_fixed + self.c)
+
+
+def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | None:
+    """The quadratic terms' P, q and q_fixed (None when there is none: the layout stays as it was)."""
+    terms = [t for t in problem.cost_terms if t.kind == "quadratic"]
+    if not terms:
+        return None
+    n_fixed = var.fixed_flat_index.size
+    P, F, HF = _Triplets(), _Triplets(), _Triplets()
+    q, g_fixed, c = np.zeros(var.n_var), np.zeros(n_fixed), 0.0
+    for term in terms:
+        ia, ib = np.nonzero(term.H)
+        for k, w in cost_nodes(problem, term):
+            cols = _v_columns(var, k)
+            ww = w * term.weight
+            c += ww * term.c
+            for a, b in zip(ia, ib):
+                ca_, cb_ = cols[a], cols[b]
+                if ca_ is None or cb_ is None:  # t_f: a constant with a fixed horizon (never in H)
+                    continue
+                h = ww * term.H[a, b]
+                if ca_ >= 0 and cb_ >= 0:
+                    if ca_ <= cb_:  # the upper triangle takes each unordered pair once
+                        P.add(ca_, cb_, h)
+                elif ca_ >= 0:      # ∂/∂v_a of ½ vᵀHv picks H_ab v_b with v_b a boundary value
+                    F.add(ca_, -cb_ - 1, h)
+                elif cb_ < 0:
+                    HF.add(-ca_ - 1, -cb_ - 1, h)
+            for a in np.flatnonzero(term.g):
+                if cols[a] is None:
+                    continue
+                if cols[a] >= 0:
+                    q[cols[a]] += ww * term.g[a]
+                else:
+                    g_fixed[-cols[a] - 1] += ww * term.g[a]
+    return QuadraticCost(P.csc((var.n_var, var.n_var)), q, F.csc((var.n_var, n_fixed)).tocsr(),
+                         HF.csc((n_fixed, n_fixed)).tocsr(), g_fixed, c)
+
+
+@dataclass
+class _Triplets:
+    """COO triplets of a sparse matrix being assembled (duplicates summed at the end)."""
+
+    rows: list[int] = field(default_factory=list)
+    cols: list[int] = field(default_factory=list)
+    vals: list[float] = field(default_factory=list)
+
+    def add(self, r: int, c: int, v: float) -> None:
+        self.rows.append(r)
+        self.cols.append(c)
+        self.vals.append(v)
+
+    def csc(self, shape: tuple[int, int]) -> sp.csc_matrix:
+        M = sp.csc_matrix((self.vals, (self.rows, self.cols)), shape=shape)
+        M.sum_duplicates()
+        return M
 
 
 @dataclass(frozen=True)
@@ -367,6 +623,8 @@ class SubproblemLayout:
     blocks: list[RowBlock]
     penalty: PenaltyPattern
     q_cost: np.ndarray         # q of the original cost
+    quadratic: QuadraticCost | None = None   # the quadratic cost terms (None: none)
+    epigraph: tuple[NormEpigraph, ...] = ()  # the norm terms' epigraph variables
 
     @property
     def n_rows(self) -> int:
@@ -385,10 +643,11 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
     """Variables, CSC patterns, cones and gather indices (once per problem); ``buffers`` adds the
     virtual buffers of :func:`add_buffers`."""
     model = problem.model
-    var = variable_layout(problem)
+    var, epi = cost_variables(problem, variable_layout(problem))
     off = SourceOffsets.of(sym, var.K)
     asm = _Assembler(var)
     dyn_rows = add_dynamics(asm, sym, off, vc_scale)
+    add_time_dilation(asm, sym, off, dyn_rows)
     n_zero = asm.n_rows
     add_linear(asm, [c for c in model.constraints if c.kind == "linear"])
     nc_rows = add_nonconvex(asm, sym.nonconvex, sym, off)
@@ -396,10 +655,23 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
     if buffers:
         add_buffers(asm, nc_rows, vc_scale)
     var = asm.var
+    add_time_bounds(asm, problem)
+    add_cost_nonneg(asm, epi)
     n_nonneg = asm.n_rows - n_zero
     asm.cones.append(clarabel.NonnegativeConeT(n_nonneg))
     soc = add_soc(asm, [c for c in model.constraints if c.kind == "soc"])
+    n_cost_soc = add_cost_soc(asm, epi)
     summary = {"zero": n_zero, "nonneg": n_nonneg, **soc}
+    if epi:
+        summary["cost_soc"] = n_cost_soc
+    quad = quadratic_cost(problem, var)
+    q_cost = cost_vector(problem, var)
+    if epi:
+        q_cost = q_cost + epigraph_q(var, epi)
+    if any(t.kind == "affine" for t in problem.cost_terms):
+        q_cost = q_cost + affine_terms_q(problem, var)
+    if quad is not None:
+        q_cost = q_cost + quad.q
 
     # resolve sources: the constants live after the per-iteration values
     src = np.array(asm.srcs, dtype=np.int64)
@@ -414,7 +686,8 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
                                              (asm.n_rows, var.fixed_flat_index.size))
     return SubproblemLayout(var, off, vc_scale, A, A_fixed, gather, gather_fixed, np.array(asm.consts),
                             np.array(asm.b), dyn_rows, nc_rows, asm.dropped, asm.cones, summary, asm.blocks,
-                            penalty_pattern(var), cost_vector(problem, var))
+                            penalty_pattern(var, quad.P if quad is not None else None), q_cost,
+                            quadratic=quad, epigraph=tuple(epi))
 
 
 def _csc_with_gather(rows: np.ndarray, cols: np.ndarray, src: np.ndarray, shape: tuple[int, int]

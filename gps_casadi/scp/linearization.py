@@ -102,16 +102,18 @@ def _replace_rows(d: Discretization, dm: Discretization, sym: SymbolicDiscretize
         d.s[k, i] = dm.s[k, i]
 
 
-def linearize(disc: Discretizer, X: np.ndarray, U: np.ndarray) -> tuple[Discretization, list[Singular]]:
-    """The discretization at (X, U) with every singular non-convex row re-linearized at a moved
-    reference (module docstring), and the rows that were singular."""
-    d = disc.discretize(X, U)
+def linearize(disc: Discretizer, X: np.ndarray, U: np.ndarray, t_f: float | None = None
+              ) -> tuple[Discretization, list[Singular]]:
+    """The discretization at (X, U) (and t_f, with a free final time) with every singular
+    non-convex row re-linearized at a moved reference (module docstring), and the rows that were
+    singular."""
+    d = disc.discretize(X, U, t_f)
     sym = disc.sym
     bad = singular_rows(d, sym)
     if not bad:
         return d, []
     nodes = sorted({k for k, _, _ in bad})
-    dm = disc.discretize(*moved_reference(X, U, nodes))
+    dm = disc.discretize(*moved_reference(X, U, nodes), t_f)
     _replace_rows(d, dm, sym, [(k, i) for k, i, _ in bad])
     singular = [Singular(*sym.nonconvex_row(i), k, reason) for k, i, reason in bad]
     still = [(k, i, reason) for k, i, reason in singular_rows(d, sym) if (k, i) in {(b[0], b[1]) for b in bad}]

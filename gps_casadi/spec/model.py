@@ -10,6 +10,7 @@ names the constraint and the variable it depends on nonlinearly.
 """
 from __future__ import annotations
 
+import math
 import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -31,12 +32,14 @@ MODEL_KEYS = ("name", "description", "parameters", "states", "inputs", "dynamics
               "violations", "python")
 GROUP_KEYS = ("size", "names", "unit", "quaternion")
 PARAM_KEYS = ("value", "unit")
-CONSTRAINT_KEYS = {"linear": ("kind", "expr", "where", "continuous"), "soc": ("kind", "norm", "bound", "where"),
-                   "nonconvex": ("kind", "expr", "where", "continuous")}
+CONSTRAINT_KEYS = {"linear": ("kind", "expr", "where", "for_each", "scale", "continuous"),
+                   "soc": ("kind", "norm", "bound", "where", "for_each", "scale"),
+                   "nonconvex": ("kind", "expr", "where", "for_each", "scale", "continuous")}
 # ``continuous: true``: the RMS of the positive part of g over every interval is bounded by this
 # (in the units of g; a number instead of true sets the bound), see gps_casadi.dynamics.continuous
 CONTINUOUS_BOUND = 1e-6
-VIOLATION_KEYS = ("expr", "where")
+VIOLATION_KEYS = ("expr", "where", "for_each")
+ROW = "row"  # the symbol of the current table row in a for_each entry
 
 
 @dataclass(frozen=True)
@@ -77,6 +80,7 @@ class Constraint:
     G_x: np.ndarray | None = None
     G_u: np.ndarray | None = None
     g_0: np.ndarray | None = None
+    scale: Any = None  # SX: the normalization of its default violation entry (None: from the data)
     continuous: float = 0.0  # > 0: also hold between the nodes, to this RMS bound (0: at the nodes only)
 
     @property
@@ -162,7 +166,8 @@ class Model:
 
     def constraint_function(self, name: str) -> ca.Function:
         c = next(c for c in self.constraints if c.name == name)
-        return ca.Function(name, [self.x, self.u], [c.expr], ["x", "u"], [name])
+        ident = "".join(ch if ch.isalnum() else "_" for ch in name)  # keep_out[1] -> keep_out_1_
+        return ca.Function(ident, [self.x, self.u], [c.expr], ["x", "u"], [ident])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -205,8 +210,8 @@ def _check_namespace(ck: _Checker, spec: Mapping[str, Any]) -> None:
     with both declarations rather than letting one silently shadow the other."""
     first: dict[str, tuple] = {}
     for name, path in _declarations(spec):
-        if name == "t":
-            ck.add(path, "the name 't' is reserved for time in the dynamics")
+        if name in ("t", ROW):
+            ck.add(path, f"the name {name!r} is reserved ({'time in the dynamics' if name == 't' else 'the current table row of a for_each entry'})")
         if name in first:
             a = first[name]
             ck.add(path, f"name {name!r} is declared twice: {dotted(a)} ({ck.loc.file}:{ck.loc.line(a)}) "
@@ -306,7 +311,8 @@ def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], overrid
             continue
         value = _numeric(spec["value"])
         if value is None:
-            ck.add(path + ("value",), f"must be a number or a list of numbers, got {spec['value']!r}")
+            ck.add(path + ("value",), f"must be a number, a list of numbers or a table (a list of equally "
+                   f"long lists of numbers), got {spec['value']!r}")
             continue
         unit = str(spec.get("unit", "-"))
         try:
@@ -344,7 +350,8 @@ def _numeric(value: Any) -> np.ndarray | None:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         return None
-    if arr.ndim > 1 or not np.all(np.isfinite(arr)):
+    # a number, a vector, or a table (rows of equal length: obstacles as [[cx, cy, R], ...])
+    if arr.ndim > 2 or (arr.ndim == 2 and 0 in arr.shape) or not np.all(np.isfinite(arr)):
         return None
     return arr
 
@@ -418,25 +425,103 @@ def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any,
     module = types.ModuleType(f"gps_casadi_model_{Path(key).stem}")
     module.__file__ = src.name
     try:
-        exec(compile(src.text, src.name, "exec"), module.__dict__)  # noqa: S102 - allowed by the caller
-    except Exception as exc:  # noqa: BLE001 - a module may fail in any way; name it and where
-        line = getattr(exc, "lineno", None)
-        raise SpecError(SpecIssue(src.name, line, "", f"the model module failed to load: "
-                                  f"{type(exc).__name__}: {exc}")) from None
+        exec(compile(src.text, src.name, "exec"), module.__dict__)  # noqa: S102 - the user's own model code
+    except Exception as exc:  # noqa: BLE001 - any error of the user's module becomes one SpecIssue
+        line = exc.lineno if isinstance(exc, SyntaxError) else _module_line(exc, src.name)
+        ck.issues.append(SpecIssue(src.name, line, "", f"loading the module failed: {type(exc).__name__}: {exc}"))
+        return None, src
+    for fn in ("dynamics", "constraints"):
+        if hasattr(module, fn) and not callable(getattr(module, fn)):
+            ck.issues.append(SpecIssue(src.name, None, fn, f"must be a function, got {type(getattr(module, fn)).__name__}"))
+            delattr(module, fn)
     return module, src
 
 
-def _call_module(ck: _Checker, name: str, call: Any) -> dict:
-    """The mapping a model module's ``dynamics()``/``constraints()`` returns; any exception it
-    raises, or a result that is not a mapping, is a spec issue naming the function."""
+# The calling convention of a model's Python module (docs/model-language.md):
+#   dynamics(t, x, u, p) -> {state group: derivative}   x, u: {group: SX column}, p: {param: value}
+#   constraints(symbols) -> {name: {kind, expr | norm, bound, where}}   (YAML-shaped, SX values)
+DYNAMICS_SIGNATURE = "dynamics(t, x, u, p)"
+CONSTRAINTS_SIGNATURE = "constraints(symbols)"
+
+
+def _module_line(exc: BaseException, file: str) -> int | None:
+    """The line of the deepest traceback frame inside the module ``file`` (None: not in it)."""
+    line, tb = None, exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename == file:
+            line = tb.tb_lineno
+        tb = tb.tb_next
+    return line
+
+
+def _module_issue(module: Any, fn: str, key: str, message: str, line: int | None = None) -> SpecIssue:
+    """An issue at the module's ``fn`` (its def line unless ``line``): ``pointmass.py:5: dynamics(...)['v']: ...``."""
+    f = getattr(module, fn, None)
+    code = getattr(f, "__code__", None)
+    sig = DYNAMICS_SIGNATURE if fn == "dynamics" else CONSTRAINTS_SIGNATURE
+    return SpecIssue(module.__file__, line if line is not None else (code.co_firstlineno if code else None),
+                     f"{sig}{key}", message)
+
+
+def _module_dynamics(ck: _Checker, module: Any, src: SourceFile, t: Any, states: list[Group],
+                     inputs: list[Group], x: Any, u: Any, params: dict[str, Any]) -> dict[str, Any]:
+    """``dynamics(t, x, u, p)`` of the module, checked: a dict with one (g.size × 1) derivative per
+    state group (SX, numbers, lists or expression strings). Returns the valid entries as SX."""
     try:
-        out = call()
-    except Exception as exc:  # noqa: BLE001 - the user's code may raise anything
-        raise SpecError(ck.loc.issue(("python",), f"{name}() of the model module raised "
-                                     f"{type(exc).__name__}: {exc}")) from None
+        out = module.dynamics(t, {g.name: x[g.slice] for g in states}, {g.name: u[g.slice] for g in inputs}, params)
+    except Exception as exc:  # noqa: BLE001 - reported with the module's file:line, exit 2
+        ck.issues.append(_module_issue(module, "dynamics", "", f"raised {type(exc).__name__}: {exc}",
+                                       _module_line(exc, src.name)))
+        return {}
+    names = [g.name for g in states]
     if not isinstance(out, Mapping):
-        raise SpecError(ck.loc.issue(("python",), f"{name}() must return a mapping, got {_typename(out)}"))
+        ck.issues.append(_module_issue(module, "dynamics", "", f"must return a dict keyed by state group "
+                                       f"({', '.join(names)}), got {type(out).__name__}"))
+        return {}
+    for k in out:
+        if k not in names:
+            ck.issues.append(_module_issue(module, "dynamics", f"[{k!r}]", f"is not a state group; state groups: {', '.join(names)}"))
+    result: dict[str, Any] = {}
+    for g in states:
+        key = f"[{g.name!r}]"
+        if g.name not in out:
+            ck.issues.append(_module_issue(module, "dynamics", "", f"returned no derivative of state group {g.name!r} "
+                                           f"(it returned {', '.join(map(str, out)) or 'nothing'})"))
+            continue
+        e = out[g.name]
+        try:
+            e = parse_expression(e, {**symbol_table({}, states, inputs, x, u), **params, "t": t}) \
+                if isinstance(e, str) else ca.SX(e)
+        except (ExprError, NotImplementedError, RuntimeError, TypeError, ValueError) as exc:
+            ck.issues.append(_module_issue(module, "dynamics", key, f"must be a CasADi expression, a number or a list "
+                                           f"of them, got {type(e).__name__} ({_first_message(exc)})"))
+            continue
+        if e.shape != (g.size, 1):
+            ck.issues.append(_module_issue(module, "dynamics", key, f"must have shape {g.size}x1 (state group {g.name!r}), "
+                                           f"got {e.shape[0]}x{e.shape[1]}"))
+            continue
+        result[g.name] = e
+    return result
+
+
+def _module_constraints(ck: _Checker, module: Any, symbols: dict) -> dict[str, Any]:
+    """``constraints(symbols)`` of the module: a dict of YAML-shaped constraint mappings."""
+    try:
+        out = module.constraints(symbols)
+    except Exception as exc:  # noqa: BLE001
+        ck.issues.append(_module_issue(module, "constraints", "", f"raised {type(exc).__name__}: {exc}",
+                                       _module_line(exc, module.__file__)))
+        return {}
+    if not isinstance(out, Mapping) or not all(isinstance(k, str) for k in out):
+        ck.issues.append(_module_issue(module, "constraints", "", "must return a dict of constraint name -> "
+                                       f"{{kind, expr | norm + bound, where}}, got {type(out).__name__}"))
+        return {}
     return dict(out)
+
+
+def _first_message(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[-1] if text else type(exc).__name__
 
 
 def load_model(path: str | Path, overrides: Mapping[str, Any] | None = None,
@@ -457,8 +542,10 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
     if not isinstance(data, dict):
         raise SpecError(ck.issues)
     _check_namespace(ck, spec)
-    module, module_src = _python_part(ck, sources, key, spec["python"], allow_python) if "python" in spec else (None, None)
-    if "dynamics" not in spec and not hasattr(module, "dynamics"):
+    module, module_src = (_python_part(ck, sources, key, spec["python"], allow_python) if "python" in spec
+                          else (None, None))
+    module_failed = "python" in spec and module is None and module_src is not None  # reported already
+    if "dynamics" not in spec and not hasattr(module, "dynamics") and not module_failed:
         ck.add((), "missing required key 'dynamics' (or a python module defining dynamics())")
     params, units = _parse_params(ck, spec.get("parameters"), overrides, override_loc)
     xs: list = []
@@ -473,19 +560,20 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
 
     # Dynamics: one expression per state group, in state order.
     parts: list = []
-    if module is not None and hasattr(module, "dynamics"):
-        if ck.issues:  # the module would run on a partial model and fail in its own words
-            raise SpecError(ck.issues)
-        out = _call_module(ck, "dynamics", lambda: module.dynamics(
-            t, {g.name: x[g.slice] for g in states}, {g.name: u[g.slice] for g in inputs},
-            {k: symbols[k] for k in params}))
-        dyn_src: dict[str, Any] = out
+    from_module = module_failed or (module is not None and hasattr(module, "dynamics"))
+    if from_module:  # checked by _module_dynamics with the module's file:line (nothing if it failed to load)
+        dyn_src: dict[str, Any] = {} if module_failed else _module_dynamics(
+            ck, module, module_src, t, states, inputs, x, u, {k: symbols[k] for k in params})
         dyn_loc_key: tuple = ("python",)
     else:
         dyn_src = ck.mapping(spec.get("dynamics"), ("dynamics",), tuple(g.name for g in states))
         dyn_loc_key = ("dynamics",)
     for g in states:
         p = dyn_loc_key + (g.name,)
+        if from_module:
+            if g.name in dyn_src:
+                parts.append(dyn_src[g.name])
+            continue
         if g.name not in dyn_src:
             ck.add(dyn_loc_key, f"missing the derivative of state group {g.name!r}")
             continue
@@ -500,8 +588,10 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
         parts.append(e)
     f = ca.vertcat(*parts) if len(parts) == len(states) else None
 
-    constraints = _parse_constraints(ck, spec.get("constraints"), symbols, x, u, xs + us, module)
-    violations = _parse_violations(ck, spec.get("violations"), symbols)
+    constraints = _parse_constraints(ck, spec.get("constraints"), symbols, x, u, xs + us, module, params)
+    violations = _parse_violations(ck, spec.get("violations"), symbols, params)
+    if "violations" not in spec and not ck.issues:  # none declared: one per constraint
+        violations = default_violations(constraints, x, u)
     if ck.issues:
         raise SpecError(ck.issues)
     name = spec["name"]
@@ -510,14 +600,44 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
                  extra_hash=module_src.text if module_src is not None else "")
 
 
+def _expand_for_each(ck: _Checker, section: dict, symbols: dict, params: Mapping[str, np.ndarray],
+                     key: str) -> list[tuple[str, Any, dict, tuple]]:
+    """(name, spec, symbols, path) of every entry; an entry with ``for_each: <table>`` becomes one
+    entry per table row, ``name[i]``, whose expressions see that row as ``row`` (a column)."""
+    out: list[tuple[str, Any, dict, tuple]] = []
+    for name, c in section.items():
+        path = (key, name)
+        table_name = c.get("for_each") if isinstance(c, dict) else None
+        if table_name is None:
+            out.append((name, c, symbols, path))
+            continue
+        table = params.get(table_name) if isinstance(table_name, str) else None
+        if table is None or table.ndim != 2:
+            tables = [k for k, v in params.items() if v.ndim == 2]
+            ck.add(path + ("for_each",), f"must name a table parameter (a list of rows); tables: "
+                   f"{', '.join(tables) or 'none'}; got {table_name!r}")
+            continue
+        if ROW in symbols:
+            ck.add(path + ("for_each",), f"the name {ROW!r} (the current row) is taken by a parameter or state")
+            continue
+        body = {k: v for k, v in c.items() if k != "for_each"}
+        out += [(f"{name}[{i}]", body, {**symbols, ROW: ca.DM(table[i])}, path) for i in range(table.shape[0])]
+    return out
+
+
 def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, syms: list,
-                       module: Any) -> list[Constraint]:
+                       module: Any, params: Mapping[str, np.ndarray] | None = None) -> list[Constraint]:
     out: list[Constraint] = []
     section = dict(ck.mapping(data if data is not None else {}, ("constraints",)))
+    from_module: set[str] = set()
     if module is not None and hasattr(module, "constraints"):
-        section.update(_call_module(ck, "constraints", lambda: module.constraints(symbols)))
-    for name, c in section.items():
-        path = ("constraints", name)
+        extra = _module_constraints(ck, module, symbols)
+        from_module = set(extra)
+        section.update(extra)
+    all_symbols = symbols
+    marks: list[tuple[int, str]] = []  # (first issue, entry name): to re-attribute a module's entries
+    for name, c, symbols, path in _expand_for_each(ck, section, all_symbols, params or {}, "constraints"):
+        marks.append((len(ck.issues), name))
         if not isinstance(c, dict):
             ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
             continue
@@ -525,7 +645,8 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
         if kind not in KINDS:
             ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
             continue
-        ck.mapping(c, path, CONSTRAINT_KEYS[kind], tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "continuous")))
+        ck.mapping(c, path, CONSTRAINT_KEYS[kind],
+                   tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale", "continuous")))
         where = _parse_where(ck, c.get("where"), path + ("where",))
         continuous = _parse_continuous(ck, c.get("continuous", False), path + ("continuous",))
 
@@ -549,12 +670,12 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
                            f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
                     continue
                 Gx, Gu, g0 = _affine_data(e, x, u)
-                out.append(Constraint(name, kind, where, e, Gx, Gu, g0, continuous))
+                out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale"), continuous=continuous))
             else:
                 if not _dependence(e, syms):
                     ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
                     continue
-                out.append(Constraint(name, kind, where, e, continuous=continuous))
+                out.append(Constraint(name, kind, where, e, scale=expr_of("scale"), continuous=continuous))
         else:
             a, b = expr_of("norm"), expr_of("bound")
             if a is None or b is None:
@@ -576,7 +697,46 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
                 continue
             e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
             Gx, Gu, g0 = _affine_data(e, x, u)
-            out.append(Constraint(name, kind, where, e, Gx, Gu, g0))
+            out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
+    _attribute_to_module(ck, module, marks, from_module)
+    return out
+
+
+def _attribute_to_module(ck: _Checker, module: Any, marks: list[tuple[int, str]], from_module: set[str]) -> None:
+    """Issues of the constraints a module's constraints() returned, re-stated at the module
+    (``pointmass.py:8: constraints(symbols)['accel_min'].kind: ...``) instead of the YAML."""
+    if not from_module:
+        return
+    ends = [m[0] for m in marks[1:]] + [len(ck.issues)]
+    for (start, name), end in zip(marks, ends):
+        if name in from_module:
+            ck.issues[start:end] = [_module_issue(module, "constraints", f"['{name}']" + i.key[len(f"constraints.{name}"):],
+                                                  i.message) for i in ck.issues[start:end]]
+
+def default_violations(constraints: list[Constraint], x: Any, u: Any) -> list[Violation]:
+    """The violation entries a model gets when it declares none, one per constraint:
+
+        linear / nonconvex g(x, u) ≤ 0:   c = max_r (g_r)⁺ / s_r
+        soc ‖a(x, u)‖ ≤ b(x, u):           c = (‖a‖ − b)⁺ / s
+
+    normalized as the hand-written ones are (``pos(T_min − norm_2(T)) / T_min``): s is the
+    constraint's ``scale`` when given, else |the constant part| (g_r or b at x = u = 0), else 1."""
+    out: list[Violation] = []
+    zero = lambda e: float(np.abs(np.array(ca.Function("k", [x, u], [e])(np.zeros(x.shape[0]), np.zeros(u.shape[0])))).max())
+    for c in constraints:
+        if c.scale is not None:
+            scales = [ca.fabs(c.scale)] * (1 if c.kind == "soc" else c.rows)
+        else:
+            parts = [c.expr[0]] if c.kind == "soc" else [c.expr[r] for r in range(c.rows)]
+            scales = [(zero(p) if zero(p) > 1e-12 else 1.0) for p in parts]
+        if c.kind == "soc":
+            e = ca.fmax(ca.norm_2(c.expr[1:]) - c.expr[0], 0) / scales[0]
+        else:
+            terms = [ca.fmax(c.expr[r], 0) / scales[r] for r in range(c.rows)]
+            e = terms[0]
+            for t in terms[1:]:
+                e = ca.fmax(e, t)
+        out.append(Violation(c.name, c.where, e))
     return out
 
 
@@ -590,10 +750,11 @@ def _parse_continuous(ck: _Checker, value: Any, path: tuple) -> float:
     return 0.0
 
 
-def _parse_violations(ck: _Checker, data: Any, symbols: dict) -> list[Violation]:
+def _parse_violations(ck: _Checker, data: Any, symbols: dict, params: Mapping[str, np.ndarray] | None = None
+                      ) -> list[Violation]:
     out: list[Violation] = []
-    for name, v in ck.mapping(data if data is not None else {}, ("violations",)).items():
-        path = ("violations", name)
+    section = ck.mapping(data if data is not None else {}, ("violations",))
+    for name, v, symbols, path in _expand_for_each(ck, section, symbols, params or {}, "violations"):
         if isinstance(v, str):
             v = {"expr": v}
         v = ck.mapping(v, path, VIOLATION_KEYS, ("expr",))
