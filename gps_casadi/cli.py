@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     from . import cli_solve
 
     cli_solve.register(sub)
+    from . import cli_evaluate
+
+    cli_evaluate.register(sub)
     return p
 
 

@@ -156,7 +156,7 @@ class GPSRun:
             with np.load(path) as f:
                 return {k: f[k] for k in f.files}
         p = self.p
-        train = p.sets["train"].states
+        train = p.sets[self.g["train_set"] or "train"].states
         init = make_initializer(p, "straight-line")
         settings = PTRSettings.from_problem(p.ptr, stop="paper")
         adv = self.progress("straight-line PTR on the training grid", len(train)) if self.progress else None

@@ -186,6 +186,9 @@ GPS_SCHEMA = {
     "optimal_steps": (integer(0), 10),
     "optimal_w_tr": (positive, 1e-3),
     "seed": (integer(0), 0),
+    "train_set": (optional_string, "train"),       # the initial-state set GPS (and imitation) train on
+    "baseline": (choice("imitation", "none"), "imitation"),
+    "imitation": ({"samples": (integer(1), 100), "steps": (integer(1), 20000), "check_every": (integer(1), 500)}, {}),
 }
 TOP_SCHEMA = {
     "model": (optional_string, REQUIRED),

@@ -1,0 +1,102 @@
+"""``gps-casadi evaluate RUN_DIR``: the paper's Tables 2 and 3 for a run, beside the published numbers."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+from rich.table import Table
+
+from .cli_solve import out, progress_bar
+
+
+def _f(v, digits: int = 4) -> str:
+    return "–" if v is None or not np.isfinite(v) else f"{v:.{digits}f}"
+
+
+def table2_rich(problem, result: dict) -> list[Table]:
+    from .evaluation import paper
+    from .evaluation.metrics import columns
+
+    tables = []
+    on_paper = paper.applies_to(problem.model.name)
+    for set_name, pols in result.get("table2", {}).items():
+        t = Table(title=f"Table 2, {set_name} ({result['sets'][set_name]} states): means, deployed "
+                        f"[median / p95 / max]")
+        t.add_column("metric")
+        for p in pols:
+            for v in pols[p]:
+                t.add_column(f"{p} ({v})", justify="right")
+        if on_paper:
+            t.add_column("paper GPS", justify="right")
+            t.add_column("paper imitation", justify="right")
+        for c in columns(problem):
+            cells = []
+            for p in pols:
+                for v in pols[p]:
+                    d = pols[p][v][c.key]
+                    cells.append(_f(d["mean"]) + (f" [{_f(d['median'])} / {_f(d['p95'])} / {_f(d['max'])}]"
+                                                  if v == "deployed" else ""))
+            if on_paper:
+                cells += [_f(paper.TABLE2[set_name][k].get(c.key, float("nan")))
+                          if set_name in paper.TABLE2 else "–" for k in ("gps", "imitation")]
+            t.add_row(f"{c.label} [{c.unit}]", *cells)
+        tables.append(t)
+    return tables
+
+
+def table3_rich(problem, result: dict) -> list[Table]:
+    from .evaluation.report import table3_rows
+
+    t3 = result.get("table3")
+    if not t3:
+        return []
+    t = Table(title=f"Table 3: PTR iterations on {result['sets']['test']} test states "
+                    f"(best of {len(t3['weights'])} weight pairs / default {tuple(t3['default'])})")
+    for c in ("initializer", "selection", "success", "mean", "median", "std", "1st subproblem", "paper",
+              "to optimum: iter", "ms", "J gap"):
+        t.add_column(c, justify="right")
+    for r in table3_rows(problem, result):
+        paper_cell = (f"{r['paper_success_rate']:.0%} {r['paper_mean']:.2f} / {r['paper_median']:.0f} / "
+                      f"{r['paper_std']:.2f}" if np.isfinite(r["paper_mean"]) else "–")
+        best = r["selection"] == "best"
+        t.add_row(r["initializer"], r["selection"], f"{r['n_success']}/{r['n']} ({r['success_rate']:.0%})",
+                  _f(r["mean"], 2), _f(r["median"], 1), _f(r["std"], 2), f"{r['confirmed_fraction']:.0%}", paper_cell,
+                  _f(r["optimal_iterations_mean"], 1) if best else "", _f(r["optimal_seconds_mean"] * 1e3, 1) if best else "",
+                  f"{r['gap_mean']:.1e}" if best else "")
+    return [t]
+
+
+def evaluate_with_progress(run_dir: Path, out_dir: Path | None, states: Path | None, tables: tuple[int, ...],
+                           workers: int | None, quiet: bool) -> dict:
+    """evaluate_run under a progress bar (one task per long phase), then the rich tables."""
+    from .evaluation.run import evaluate_run, load_run
+
+    with progress_bar(quiet) as bar:
+        def progress(desc: str, total: int):
+            task = bar.add_task(desc, total=total)
+            return lambda n: bar.advance(task, n)
+
+        result = evaluate_run(run_dir, out_dir, states, tables, workers, progress,
+                              say=lambda s: bar.console.print(s, markup=False))
+    if not quiet:
+        problem, _, _ = load_run(run_dir, states)
+        for t in table2_rich(problem, result) + table3_rich(problem, result):
+            out.print(t)
+    return result
+
+
+def _cmd_evaluate(args: argparse.Namespace) -> int:
+    tables = tuple(int(x) for x in str(args.tables).split(",") if x.strip())
+    evaluate_with_progress(args.run_dir, args.out, args.states, tables, args.workers, args.quiet)
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    e = sub.add_parser("evaluate", help="Tables 2 and 3 of the paper for a run directory, with a report")
+    e.add_argument("run_dir", type=Path)
+    e.add_argument("--states", type=Path, help="CSV of test states (default: the run's test set)")
+    e.add_argument("--tables", default="2,3", help="which tables, e.g. 2 or 2,3 (default 2,3)")
+    e.add_argument("--workers", type=int, help="processes (0 = all cores, 1 = in-process)")
+    e.add_argument("--out", type=Path, help="output directory (default RUN_DIR/evaluation)")
+    e.set_defaults(fn=_cmd_evaluate)

@@ -1,0 +1,175 @@
+"""The imitation-learning baseline of the paper's section 4.
+
+1. Full PTR solutions (straight-line guess, the paper's stop) from the training states — the ones
+   GPS's data set already holds (``datasets.npz``) — and from the validation states.
+2. Around each training solution (x̂, û), ``gps.imitation.samples`` (100 in the paper) LQR-perturbed
+   samples through the model linearized there (paper eq. 17, :mod:`gps_casadi.lqr`), with
+   ν̂_k = x̂_{k+1} − F(x̂_k, û_k) so that zero noise reproduces the solution. The noise follows
+   GPS's schedule: block j of S = ``gps.samples`` samples has σ·decay^j, so 100 samples at S = 20
+   are exactly the noise levels of GPS's first 5 iterations, as the paper's count (20 × 5) implies.
+3. The same network (:class:`gps_casadi.policy.Policy`, same seed, normalization from these
+   samples) fitted by :func:`gps_casadi.policy.fit` on Σ‖u − π_θ(x)‖² over all samples, in
+   chunks of ``check_every`` Adam steps (one "epoch" each) with the learning rate decaying
+   geometrically from lr to lr_final over all ``steps``.
+4. After every chunk the deployed policy (with the input projection) is rolled out through the
+   RK4 map from the validation states and scored by the selection objective
+
+       J_sel = mean_i [ J(X_i, U_i) + P · ( max_k ‖c_k(X_i, U_i)‖_∞ + ‖(x_{i,K−1} − x_f)_fixed‖₂ ) ],
+
+   P = :data:`PENALTY` = 100 (cost differences between policies are ~1e-2, so any violation or
+   landing miss dominates); the final error is over the fixed final components in state units.
+   The chunk with the lowest J_sel is kept. Beside it the log records the paper's own wording,
+   the regression loss (eq. 18) on the validation PTR solutions' (x, u) pairs, and which chunk
+   that would have selected.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..evaluate import max_violation
+from ..gps import lqr_weights, sigma_vectors
+from ..initial import make_initializer
+from ..lqr import linear_samples, lqr_gains, perturb_initial
+from ..policy import Policy, deployed_projection, fit, make_optimizer, save_policy
+from ..ptr import PTRSettings, solve_batch
+from .fastpolicy import NumpyPolicy, fast_rollout
+
+PENALTY = 100.0
+
+
+def _samples_task(item: dict) -> dict:
+    """LQR-perturbed samples around one PTR solution (worker side; module level so that it pickles)."""
+    from ..executor import context
+
+    ctx = context(item["problem_file"], item["overrides"])
+    p, disc = ctx.problem, ctx.disc
+    X, U, x0 = item["X"], item["U"], item["X"][0]
+    d = disc.discretize(X, U)
+    nu_hat = X[1:] - d.x_next                 # the solution's own defect: zero noise reproduces it
+    Q, R, Qf = item["lqr"]
+    gains = lqr_gains(d.A, d.B, Q, R, Qf)
+    rng = np.random.default_rng([item["seed"], 1, item["index"]])
+    X0s = []
+    total, S, decay = item["count"], max(item["block"], 1), item["decay"]
+    for j in range(-(-total // S)):
+        n = min(S, total - j * S)
+        X0s.append(perturb_initial(x0, item["sigma"] * decay**j, item["sigma_euler"] * decay**j,
+                                   p.model.quaternion_slice, n, rng))
+    Xs, Us = linear_samples(X, U, nu_hat, d.A, d.B, d.z, gains, np.concatenate(X0s))
+    return {"X": np.concatenate([X[None], Xs]), "U": np.concatenate([U[None], Us])}
+
+
+def imitation_samples(problem, X: np.ndarray, U: np.ndarray, executor, overrides: tuple = (),
+                      progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(x, u) pairs of the solutions and their samples: (n, nx), (n, nu)."""
+    g = problem.gps
+    sig, sig_e = sigma_vectors(problem)
+    items = [{"problem_file": str(problem.file), "overrides": overrides, "index": i, "X": X[i], "U": U[i],
+              "lqr": lqr_weights(problem), "sigma": sig, "sigma_euler": sig_e, "count": g["imitation"]["samples"],
+              "block": g["samples"], "decay": g["sigma_decay"], "seed": g["seed"]} for i in range(len(X))]
+    res = executor.map(_samples_task, items, progress)
+    xs = np.concatenate([r["X"].reshape(-1, problem.model.nx) for r in res])
+    us = np.concatenate([r["U"].reshape(-1, problem.model.nu) for r in res])
+    return xs, us
+
+
+@dataclass
+class Checkpoint:
+    step: int
+    train_loss: float
+    objective: float          # J_sel (module docstring)
+    cost: float
+    max_violation: float
+    final_error: float
+    val_regression: float     # eq. 18 on the validation PTR solutions (normalized, mean over pairs)
+
+
+def selection_objective(problem, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
+    """J_sel and its parts for rollouts X (n, K, nx), U (n, K, nu)."""
+    xf = problem.final_state_target()
+    fixed = ~np.isnan(xf)
+    cost = np.array([problem.cost(x, u) for x, u in zip(X, U)])
+    viol = max_violation(problem, X, U)
+    err = np.linalg.norm(X[:, -1, fixed] - xf[fixed], axis=1)
+    return {"objective": float(np.mean(cost + PENALTY * (viol + err))), "cost": float(cost.mean()),
+            "max_violation": float(viol.mean()), "final_error": float(err.mean())}
+
+
+def regression_loss(policy: Policy, X: np.ndarray, U: np.ndarray) -> float:
+    """Mean normalized ‖u − π_θ(x)‖² over the (x, u) pairs of trajectories (paper eq. 18, as in fit)."""
+    x = torch.as_tensor(X.reshape(-1, X.shape[-1]))
+    y = (torch.as_tensor(U.reshape(-1, U.shape[-1])) - policy.u_mean) / policy.u_std
+    with torch.no_grad():
+        return float(torch.mean((policy.normalized(x) - y) ** 2))
+
+
+def train_imitation(problem, run_dir: Path, data: dict[str, np.ndarray], executor, overrides: tuple = (),
+                    progress=None, say: Callable[[str], None] = print) -> dict:
+    """Train the baseline; writes ``imitation.pt`` (policy.pt's format) and ``imitation_log.jsonl``.
+
+    ``progress(description, total)`` returns an ``advance(n)`` callable (or is None)."""
+    from ..discretize import load_discretizer
+
+    t0 = time.perf_counter()
+    run_dir = Path(run_dir)
+    g, cfg = problem.gps, problem.gps["imitation"]
+    settings = PTRSettings.from_problem(problem.ptr, stop="paper")
+    Xv0 = data["validation"]
+    init = make_initializer(problem, "straight-line")
+    adv = progress("imitation: PTR on the validation states", len(Xv0)) if progress else None
+    val = solve_batch(problem, Xv0, [init.guess(x) for x in Xv0], settings, executor, overrides, progress=adv)
+    adv = progress("imitation: LQR samples", len(data["train"])) if progress else None
+    xs, us = imitation_samples(problem, data["train_ptr_X"], data["train_ptr_U"], executor, overrides, adv)
+    t_data = time.perf_counter() - t0
+
+    torch.manual_seed(g["seed"])
+    policy = Policy(problem.model.nx, problem.model.nu, g["network"]["hidden"], g["network"]["activation"])
+    policy.set_normalization(xs, us)
+    opt = make_optimizer(policy, g["train"]["lr"])
+    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    projection = deployed_projection(problem)
+    lr, lr_final, steps, every = g["train"]["lr"], g["train"]["lr_final"], cfg["steps"], cfg["check_every"]
+    decay = (lr_final / lr) ** (1.0 / max(steps - 1, 1))
+    log: list[Checkpoint] = []
+    best: tuple[float, int, dict] | None = None
+    adv = progress("imitation: supervised training", steps) if progress else None
+    t1 = time.perf_counter()
+    done = 0
+    while done < steps:
+        n = min(every, steps - done)
+        # one chunk of the global schedule lr·decay^step, step = done .. done+n-1
+        fr = fit(policy, opt, xs, us, n, g["train"]["batch"], lr * decay**done, lr * decay**(done + n - 1),
+                 seed=g["seed"] * 1000 + 500 + done // every)
+        done += n
+        X, U = fast_rollout(NumpyPolicy(policy), problem, disc, Xv0, projection)
+        sel = selection_objective(problem, X, U)
+        log.append(Checkpoint(done, fr.loss_last, sel["objective"], sel["cost"], sel["max_violation"],
+                              sel["final_error"], regression_loss(policy, val.X[val.converged], val.U[val.converged])))
+        if best is None or sel["objective"] < best[0]:
+            best = (sel["objective"], done, copy.deepcopy(policy.state_dict()))
+        if adv:
+            adv(n)
+    t_train = time.perf_counter() - t1
+    assert best is not None
+    policy.load_state_dict(best[2])
+    paper_pick = min(log, key=lambda c: c.val_regression).step
+    save_policy(policy, run_dir / "imitation.pt", {"problem": str(problem.file), "selected_step": best[1],
+                                                    "objective": best[0], "kind": "imitation"})
+    with open(run_dir / "imitation_log.jsonl", "w") as fh:
+        fh.writelines(json.dumps(asdict(c)) + "\n" for c in log)
+    info = {"samples": int(xs.shape[0]), "train_trajectories": int(len(data["train"])),
+            "validation_converged": int(val.converged.sum()), "selected_step": best[1], "objective": best[0],
+            "paper_rule_step": paper_pick, "steps": steps, "check_every": every,
+            "seconds_data": t_data, "seconds_training": t_train}
+    say(f"imitation: {info['samples']} (x, u) pairs from {info['train_trajectories']} PTR solutions; kept the "
+        f"checkpoint at step {best[1]} of {steps} (J_sel {best[0]:.5f}; the validation regression loss would "
+        f"pick step {paper_pick}) in {t_data + t_train:.1f} s")
+    return info

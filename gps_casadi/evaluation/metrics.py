@@ -1,0 +1,89 @@
+"""Table 2 of the paper, per trajectory and as distributions.
+
+For a trajectory (x_k, u_k), k = 0..K−1, of a policy rolled out through ``solve_ivp`` (ZOH inputs):
+
+- ``cost``: J(X, U) of the problem (for the rocket −m(t_f));
+- ``max_violation``: max_k ‖c_k‖_∞ over the model's normalized violation entries, each only at
+  the nodes of its ``where``;
+- ``final_<g>``: ‖x_g(t_f) − x_g,f‖₂ for every state group g with fixed final components (only
+  those components), in the group's unit; a quaternion group is compared as roll/pitch/yaw in
+  degrees (``final_<g>_euler_deg``), a group in rad units is converted to degrees
+  (``final_<g>_deg``). The names and units come from the model, never from a fixed list.
+
+Each metric is summarized over the trajectories of a set by its mean (the paper's number), its
+median, 95th percentile (linear interpolation between order statistics, numpy's default) and max.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..evaluate import final_errors, max_violation
+from ..model import resolve_where
+
+STATISTICS = ("mean", "median", "p95", "max")
+
+
+@dataclass(frozen=True)
+class Column:
+    """One Table 2 row: the metric key, a label and its unit."""
+
+    key: str
+    label: str
+    unit: str
+
+
+def columns(problem) -> list[Column]:
+    """The Table 2 metrics of this problem, in the order of the model's state groups.
+
+    Mirrors :func:`gps_casadi.evaluate.final_errors`: a group appears when at least one of its
+    components has a fixed final value."""
+    cols = [Column("cost", "J (cost)", "-"), Column("max_violation", "max_k ‖c_k‖∞", "-")]
+    xf = problem.final_state_target()
+    for g in problem.model.states:
+        if np.all(np.isnan(xf[g.slice])):
+            continue
+        if g.quaternion:
+            cols.append(Column(f"final_{g.name}_euler_deg", f"‖Δθ_e({g.name})_f‖", "deg"))
+        elif g.unit.startswith("rad"):
+            cols.append(Column(f"final_{g.name}_deg", f"‖Δ{g.name}_f‖", "deg" + g.unit[3:]))
+        else:
+            cols.append(Column(f"final_{g.name}", f"‖Δ{g.name}_f‖", g.unit))
+    return cols
+
+
+def per_trajectory(problem, X: np.ndarray, U: np.ndarray) -> dict[str, np.ndarray]:
+    """Every Table 2 metric for every trajectory: {key: (n,)}; X (n, K, nx), U (n, K, nu)."""
+    out = {"cost": np.array([problem.cost(x, u) for x, u in zip(X, U)]),
+           "max_violation": max_violation(problem, X, U)}
+    out.update({f"final_{k}": v for k, v in final_errors(problem, X).items()})
+    return out
+
+
+def distribution(values: np.ndarray) -> dict[str, float]:
+    """mean, median, 95th percentile and max of a sample (NaN for an empty one)."""
+    v = np.asarray(values, float)
+    if v.size == 0:
+        return {s: float("nan") for s in STATISTICS}
+    return {"mean": float(v.mean()), "median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
+            "max": float(v.max())}
+
+
+def summarize(metrics: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """{key: distribution} of :func:`per_trajectory`'s output."""
+    return {k: distribution(v) for k, v in metrics.items()}
+
+
+def violation_history(problem, X: np.ndarray, U: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """c_k per violation entry and node: names and (n, K, n_violations), NaN where an entry does not apply."""
+    model = problem.model
+    c = model.violation_function().map(problem.K)
+    n, K = len(X), problem.K
+    H = np.full((n, K, len(model.violations)), np.nan)
+    for i in range(n):
+        C = np.asarray(c(X[i].T, U[i].T)).T
+        for j, v in enumerate(model.violations):
+            nodes = resolve_where(v.where, K)
+            H[i, nodes, j] = C[nodes, j]
+    return [v.name for v in model.violations], H

@@ -1,0 +1,278 @@
+"""Files of ``gps-casadi evaluate``: ``table2.csv``, ``table3.csv``, ``report.md`` and PNG figures.
+
+Figures (matplotlib, Agg backend, so no display is needed):
+
+- ``trajectories_3d.png``: the paper's Figure 1 — the position group's 3-D paths from the test
+  starts for GPS, imitation and the optimum (PTR to the optimal stop), two views;
+- ``iterations.png``: PTR iteration histograms per initializer (best pair, default pair);
+- ``violations.png``: every violation entry c_k over time along the test rollouts;
+- ``learning.png``: GPS learning curves by iteration from ``RUN_DIR/log.jsonl``.
+"""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+
+from . import paper
+from .metrics import STATISTICS, columns, violation_history
+
+POLICY_COLORS = {"gps": "tab:blue", "imitation": "tab:orange", "straight-line": "tab:green", "optimum": "black"}
+
+
+def _paper2(problem, set_name: str, policy: str, key: str) -> float:
+    if not paper.applies_to(problem.model.name):
+        return float("nan")
+    return paper.TABLE2.get(set_name, {}).get(policy, {}).get(key, float("nan"))
+
+
+def table2_rows(problem, result: dict) -> list[dict]:
+    """One row per (set, policy, variant, metric): the distribution and the paper's mean."""
+    rows = []
+    for set_name, pols in result.get("table2", {}).items():
+        for pol, variants in pols.items():
+            for var, mets in variants.items():
+                for c in columns(problem):
+                    d = mets[c.key]
+                    rows.append({"set": set_name, "policy": pol, "variant": var, "metric": c.key, "unit": c.unit,
+                                 **{s: d[s] for s in STATISTICS},
+                                 "paper_mean": _paper2(problem, set_name, pol, c.key) if var == "deployed"
+                                 else float("nan")})
+    return rows
+
+
+def table3_rows(problem, result: dict) -> list[dict]:
+    """One row per (initializer, selection): counts, iterations, confirmed fraction, the paper's numbers."""
+    rows = []
+    t3 = result.get("table3")
+    if not t3:
+        return rows
+    for init, r in t3["per_initializer"].items():
+        pp = paper.TABLE3.get(init, {}) if paper.applies_to(problem.model.name) else {}
+        opt = t3["optimality"][init]
+        for sel in ("best", "default"):
+            s = r[sel]
+            rows.append({"initializer": init, "selection": sel, "n": s["n"], "n_success": s["n_success"],
+                         "success_rate": s["success_rate"], "mean": s["mean"], "median": s["median"], "std": s["std"],
+                         "confirmed_fraction": r[f"confirmed_{sel}"],
+                         "optimal_iterations_mean": opt["iterations_mean"], "optimal_seconds_mean": opt["seconds_mean"],
+                         "gap_mean": opt["gap_mean"],
+                         "paper_success_rate": pp.get("success_rate", float("nan")) if sel == "best" else float("nan"),
+                         "paper_mean": pp.get("mean", float("nan")) if sel == "best" else float("nan"),
+                         "paper_median": pp.get("median", float("nan")) if sel == "best" else float("nan"),
+                         "paper_std": pp.get("std", float("nan")) if sel == "best" else float("nan")})
+    return rows
+
+
+def _write_csv(path: Path, rows: list[dict]) -> None:
+    with open(path, "w", newline="") as fh:
+        if not rows:
+            return
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+
+
+def _fmt(v: float, digits: int = 4) -> str:
+    return "–" if v is None or (isinstance(v, float) and not np.isfinite(v)) else f"{v:.{digits}f}"
+
+
+def position_group(problem):
+    """The state group drawn in 3-D: the first non-quaternion group of 3 with fixed final values."""
+    xf = problem.final_state_target()
+    for g in problem.model.states:
+        if g.size == 3 and not g.quaternion and not np.any(np.isnan(xf[g.slice])):
+            return g
+    return None
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def figure_trajectories(path: Path, problem, kept: dict, optimum) -> bool:
+    g = position_group(problem)
+    if g is None or not kept:
+        return False
+    plt = _plt()
+    fig = plt.figure(figsize=(11, 5))
+    paths = [(pol, kept[k][0]) for pol in ("gps", "imitation") for k in [("test", pol)] if k in kept]
+    if optimum:
+        best = min(optimum, key=lambda n: np.nanmean(np.where(optimum[n].converged, optimum[n].cost, np.nan)))
+        res = optimum[best]
+        paths.append(("optimum", np.where(res.converged[:, None, None], res.X, np.nan)))
+    for j, (elev, azim) in enumerate(((25, -60), (5, 0))):
+        ax = fig.add_subplot(1, 2, j + 1, projection="3d")
+        for name, X in paths:
+            for i, x in enumerate(X):
+                ax.plot(*x[:, g.slice].T, color=POLICY_COLORS[name], ls="--" if name == "optimum" else "-",
+                        lw=1.0, label=name if i == 0 else None)
+        xf = problem.final_state_target()[g.slice]
+        ax.scatter(*xf, color="red", marker="x", s=40, label="target")
+        ax.set_xlabel(g.names[0] + f" [{g.unit}]")
+        ax.set_ylabel(g.names[1])
+        ax.set_zlabel(g.names[2])
+        ax.view_init(elev=elev, azim=azim)
+        if j == 0:
+            ax.legend(loc="upper left", fontsize=8)
+    fig.suptitle(f"{g.name} from the test starts: GPS, imitation and the optimum (PTR, optimal stop)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def figure_iterations(path: Path, result: dict) -> bool:
+    t3 = result.get("table3")
+    if not t3:
+        return False
+    plt = _plt()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    per = t3["per_initializer"]
+    top = max([max([i for i in r["best_iterations"] + r["default_iterations"] if i > 0], default=1)
+               for r in per.values()])
+    bins = np.arange(0.5, top + 1.5, 1.0)
+    for ax, key, title in ((axes[0], "best_iterations", "best of the weight grid"),
+                           (axes[1], "default_iterations", "default (w_nu, w_tr)")):
+        for name, r in per.items():
+            its = np.array(r[key])
+            ok = np.array(r["default_converged"]) if key == "default_iterations" else its > 0
+            ax.hist(its[ok], bins=bins, histtype="step", lw=1.6, color=POLICY_COLORS.get(name),
+                    label=f"{name} ({ok.sum()}/{ok.size} converged)")
+        ax.set_title(title)
+        ax.set_xlabel("PTR iterations to the paper's stop")
+        ax.legend(fontsize=8)
+    axes[0].set_ylabel("test states")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def figure_violations(path: Path, problem, kept: dict) -> bool:
+    test = {pol: v for (s, pol), v in kept.items() if s == "test"}
+    if not test or not problem.model.violations:
+        return False
+    plt = _plt()
+    names = [v.name for v in problem.model.violations]
+    ncol = min(4, len(names))
+    nrow = -(-len(names) // ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.5 * nrow), squeeze=False, sharex=True)
+    t = problem.times
+    for pol, (X, U) in test.items():
+        _, H = violation_history(problem, X, U)
+        for j, name in enumerate(names):
+            ax = axes[j // ncol][j % ncol]
+            for i in range(len(X)):
+                ax.plot(t, H[i, :, j], color=POLICY_COLORS.get(pol), lw=0.8, alpha=0.7,
+                        label=pol if i == 0 else None)
+            ax.set_title(name, fontsize=9)
+    for j in range(len(names), nrow * ncol):
+        axes[j // ncol][j % ncol].axis("off")
+    for ax in axes[-1]:
+        ax.set_xlabel("t")
+    axes[0][0].set_ylabel("c_k (normalized)")
+    axes[0][0].legend(fontsize=7)
+    fig.suptitle("violation entries along the test rollouts (solve_ivp, deployed policies)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def figure_learning(path: Path, run_dir: Path) -> bool:
+    log = Path(run_dir) / "log.jsonl"
+    if not log.is_file():
+        return False
+    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    if not rows:
+        return False
+    plt = _plt()
+    it = [r["iteration"] for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
+    axes[0].plot(it, [r["val_cost"] for r in rows], "o-")
+    axes[0].set_title("validation cost J (RK4 rollouts)")
+    keys = [k for k in rows[-1]["val_metrics"] if k.startswith("final_") or k == "max_violation"]
+    for k in keys:
+        axes[1].semilogy(it, [max(r["val_metrics"].get(k, np.nan), 1e-12) for r in rows], "o-", label=k)
+    axes[1].set_title("validation errors (means)")
+    axes[1].legend(fontsize=7)
+    axes[2].semilogy(it, [r["train_loss"] for r in rows], "o-")
+    axes[2].set_title("training loss (normalized MSE, last steps)")
+    for ax in axes:
+        ax.set_xlabel("GPS iteration")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return True
+
+
+def markdown(problem, result: dict, figures: list[str]) -> str:
+    """report.md: both tables beside the paper's numbers, the beyond-the-paper columns, the figures."""
+    lines = [f"# Evaluation of {result['run_dir']}", "",
+             f"Problem `{result['problem']}` (model `{result['model']}`); states: " +
+             ", ".join(f"{k} {v}" for k, v in result["sets"].items()) + ".", ""]
+    cols = columns(problem)
+    for set_name, pols in result.get("table2", {}).items():
+        lines += [f"## Table 2, {set_name} (solve_ivp rollouts, ZOH inputs)", "",
+                  "| metric | unit | " + " | ".join(f"{p} {v} mean" for p in pols for v in pols[p]) +
+                  " | paper GPS | paper imitation |",
+                  "|---|---|" + "---|" * (sum(len(v) for v in pols.values()) + 2)]
+        for c in cols:
+            vals = [_fmt(pols[p][v][c.key]["mean"]) for p in pols for v in pols[p]]
+            lines.append(f"| {c.label} | {c.unit} | " + " | ".join(vals) + " | " +
+                         f"{_fmt(_paper2(problem, set_name, 'gps', c.key))} | "
+                         f"{_fmt(_paper2(problem, set_name, 'imitation', c.key))} |")
+        lines += ["", "Distributions of the deployed policies (median / 95th percentile / max):", "",
+                  "| metric | " + " | ".join(pols) + " |", "|---|" + "---|" * len(pols)]
+        for c in cols:
+            lines.append(f"| {c.label} | " + " | ".join(
+                " / ".join(_fmt(pols[p]["deployed"][c.key][s]) for s in ("median", "p95", "max")) for p in pols) + " |")
+        lines.append("")
+    t3 = result.get("table3")
+    if t3:
+        lines += [f"## Table 3 (PTR on the test states; best of {len(t3['weights'])} (w_nu, w_tr) pairs and the "
+                  f"default pair {tuple(t3['default'])}; success = the paper's stop within 50 iterations)", "",
+                  "| initializer | selection | success | mean | median | std | confirmed at iteration 1 | paper |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in table3_rows(problem, result):
+            pp = (f"{r['paper_success_rate']:.0%}, {r['paper_mean']:.2f} / {r['paper_median']:.0f} / "
+                  f"{r['paper_std']:.2f}" if np.isfinite(r["paper_mean"]) else "–")
+            lines.append(f"| {r['initializer']} | {r['selection']} | {r['n_success']}/{r['n']} | {_fmt(r['mean'], 2)} | "
+                         f"{_fmt(r['median'], 1)} | {_fmt(r['std'], 2)} | {r['confirmed_fraction']:.0%} | {pp} |")
+        lines += ["", "Beyond the paper: PTR to the optimum (optimal stop, default pair) and the cost gap "
+                  "J_paper − J_opt of the paper-rule solution to the best optimum of any initializer:", "",
+                  "| initializer | converged | iterations mean / median | solver time mean / median [ms] | gap mean / max |",
+                  "|---|---|---|---|---|"]
+        for name, o in t3["optimality"].items():
+            lines.append(f"| {name} | {o['n_converged']}/{o['n']} | {_fmt(o['iterations_mean'], 1)} / "
+                         f"{_fmt(o['iterations_median'], 1)} | {_fmt(o['seconds_mean'] * 1e3, 1)} / "
+                         f"{_fmt(o['seconds_median'] * 1e3, 1)} | {o['gap_mean']:.2e} / {o['gap_max']:.2e} |")
+        lines.append("")
+    if figures:
+        lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
+    return "\n".join(lines)
+
+
+def write_all(out_dir: Path, problem, result: dict, kept: dict, optimum, run_dir: Path) -> list[str]:
+    """Every file but metrics.json; returns the figure names."""
+    out_dir = Path(out_dir)
+    _write_csv(out_dir / "table2.csv", table2_rows(problem, result))
+    _write_csv(out_dir / "table3.csv", table3_rows(problem, result))
+    figures = []
+    for name, make in (("trajectories_3d.png", lambda p: figure_trajectories(p, problem, kept, optimum)),
+                       ("iterations.png", lambda p: figure_iterations(p, result)),
+                       ("violations.png", lambda p: figure_violations(p, problem, kept)),
+                       ("learning.png", lambda p: figure_learning(p, run_dir))):
+        if make(out_dir / name):
+            figures.append(name)
+    result["figures"] = figures
+    (out_dir / "report.md").write_text(markdown(problem, result, figures))
+    return figures

@@ -1,0 +1,175 @@
+"""``gps-casadi evaluate``: Tables 2 and 3 (and what lies beyond them) for a run directory.
+
+Reads ``RUN_DIR/config.yaml`` (the problem), ``policy.pt`` (GPS) and, when present,
+``imitation.pt``; the validation and test states are those of the run's data sets
+(``datasets.npz``), or the problem's, and ``--states CSV`` replaces the test states. Writes
+``metrics.json``, ``table2.csv``, ``table3.csv``, ``report.md`` and the figures (see
+:mod:`.report`).
+"""
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ..errors import InputError
+from . import metrics as M
+from . import sweep as S
+
+_POLICIES: dict[tuple, object] = {}
+
+
+def _ivp_task(item: dict) -> dict:
+    """One closed-loop solve_ivp rollout (worker side): the policy file is loaded once per process."""
+    from ..evaluate import policy_rollout_ivp
+    from ..executor import context
+    from ..policy import deployed_projection, load_policy
+
+    ctx = context(item["problem_file"], item["overrides"])
+    key = (item["policy_file"], item["mtime"])
+    if key not in _POLICIES:
+        _POLICIES[key] = load_policy(item["policy_file"])[0]
+    pkey = ("projection", item["problem_file"])
+    if item["project"] and pkey not in _POLICIES:
+        _POLICIES[pkey] = deployed_projection(ctx.problem)
+    proj = _POLICIES[pkey] if item["project"] else None
+    X, U = policy_rollout_ivp(ctx.problem, _POLICIES[key], item["x0"][None, :], proj)
+    return {"X": X[0], "U": U[0]}
+
+
+def ivp_rollouts(problem, policy_file: Path, X0: np.ndarray, project: bool, executor,
+                 progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """solve_ivp rollouts of a stored policy from every row of X0, one task per state."""
+    mtime = Path(policy_file).stat().st_mtime_ns
+    items = [{"problem_file": str(problem.file), "overrides": (), "policy_file": str(policy_file), "mtime": mtime,
+              "project": project, "x0": np.asarray(x0, float)} for x0 in X0]
+    res = executor.map(_ivp_task, items, progress)
+    return np.stack([r["X"] for r in res]), np.stack([r["U"] for r in res])
+
+
+def load_run(run_dir: Path, states_csv: Path | None = None):
+    """(problem, {set name: states}, {policy name: file}) of a run directory."""
+    from ..spec import load_problem
+    from ..states import read_states_csv
+
+    run_dir = Path(run_dir)
+    cfg_path = run_dir / "config.yaml"
+    if not cfg_path.is_file():
+        raise InputError(f"{run_dir}: not a run directory (no config.yaml); create one with `gps-casadi run`")
+    problem = load_problem(yaml.safe_load(cfg_path.read_text())["problem"])
+    sets: dict[str, np.ndarray] = {}
+    ds = run_dir / "datasets.npz"
+    if ds.is_file():
+        with np.load(ds) as f:
+            sets = {k: f[k] for k in ("validation", "test") if k in f.files}
+    for k in ("validation", "test"):
+        if k not in sets and k in problem.sets:
+            sets[k] = problem.sets[k].states
+    if states_csv is not None:
+        sets["test"] = read_states_csv(states_csv, problem.model)
+    policies = {name: run_dir / f for name, f in (("gps", "policy.pt"), ("imitation", "imitation.pt"))
+                if (run_dir / f).is_file()}
+    if "gps" not in policies:
+        raise InputError(f"{run_dir}: no policy.pt (a run directory holds it after `gps-casadi run`)")
+    return problem, sets, policies
+
+
+def table2_metrics(problem, sets: dict[str, np.ndarray], policies: dict[str, Path], executor, progress=None
+                   ) -> tuple[dict, dict]:
+    """{set: {policy: {variant: {metric: distribution}}}} and the test rollouts kept for the figures.
+
+    Variants: ``deployed`` (network + input projection, when the problem projects) and
+    ``network`` (the raw network)."""
+    from ..policy import deployed_projection
+
+    project = deployed_projection(problem) is not None
+    variants = [("deployed", True), ("network", False)] if project else [("deployed", False)]
+    out: dict = {}
+    kept: dict = {}
+    for set_name, X0 in sets.items():
+        for pol, f in policies.items():
+            for var, proj in variants:
+                adv = progress(f"Table 2: {pol} ({var}) rollouts, {set_name}", len(X0)) if progress else None
+                X, U = ivp_rollouts(problem, f, X0, proj, executor, adv)
+                out.setdefault(set_name, {}).setdefault(pol, {})[var] = M.summarize(M.per_trajectory(problem, X, U))
+                if var == "deployed":
+                    kept[(set_name, pol)] = (X, U)
+    return out, kept
+
+
+def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor, progress=None) -> tuple[dict, dict]:
+    """The sweep, the default pair, the optimal stop and the gaps; plus the optimal-stop results."""
+    from ..initial import make_initializer
+    from ..policy import load_policy
+    from .fastpolicy import FastPolicyInitializer
+
+    guesses: dict[str, S.Guesses] = {}
+    for name, f in policies.items():
+        guesses[name] = FastPolicyInitializer(problem, load_policy(f)[0], name).guesses(X0)
+    line = make_initializer(problem, "straight-line")
+    guesses["straight-line"] = [line.guess(x) for x in X0]
+    weights = S.weight_grid(problem)
+    default = (float(problem.ptr["w_nu"]), float(problem.ptr["w_tr"]))
+    sweeps, defaults = {}, {}
+    for name, g in guesses.items():
+        adv = progress(f"Table 3: PTR from {name}, {len(weights)} weight pairs", len(X0) * len(weights)) \
+            if progress else None
+        sweeps[name] = S.run_sweep(problem, X0, g, weights, executor, adv)
+        if sweeps[name].column(*default) is None:
+            defaults[name] = S.run_sweep(problem, X0, g, [default], executor)
+    table = S.table3(sweeps, default, defaults)
+    optimal, results = S.optimal_runs(problem, X0, guesses, executor, progress)
+    extra = {"weights": weights, "default": list(default), "optimal": optimal,
+             "optimality": S.optimality_gaps(table, optimal),
+             "sweep_iterations": {n: sw.iterations.tolist() for n, sw in sweeps.items()},
+             "sweep_converged": {n: sw.converged.tolist() for n, sw in sweeps.items()}}
+    return {"per_initializer": table, **extra}, results
+
+
+def evaluate_run(run_dir: Path, out_dir: Path | None = None, states_csv: Path | None = None,
+                 tables: tuple[int, ...] = (2, 3), workers: int | None = None, progress=None,
+                 say: Callable[[str], None] = print) -> dict:
+    """Compute the tables, write the files, return metrics.json's content."""
+    from ..executor import make_executor
+    from . import report
+
+    run_dir = Path(run_dir)
+    problem, sets, policies = load_run(run_dir, states_csv)
+    out_dir = Path(out_dir) if out_dir else run_dir / "evaluation"
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ex = make_executor(workers if workers is not None else problem.settings["execution"]["workers"],
+                       problem.settings["execution"]["scheduler"])
+    result: dict = {"run_dir": str(run_dir), "problem": str(problem.file), "model": problem.model.name,
+                    "sets": {k: int(len(v)) for k, v in sets.items()}, "policies": sorted(policies),
+                    "columns": [c.__dict__ for c in M.columns(problem)], "seconds": {}}
+    kept: dict = {}
+    optimum = None
+    try:
+        if 2 in tables:
+            t0 = time.perf_counter()
+            result["table2"], kept = table2_metrics(problem, sets, policies, ex, progress)
+            result["seconds"]["table2"] = time.perf_counter() - t0
+        if 3 in tables and "test" in sets:
+            t0 = time.perf_counter()
+            result["table3"], optimum = table3_metrics(problem, sets["test"], policies, ex, progress)
+            result["seconds"]["table3"] = time.perf_counter() - t0
+    finally:
+        ex.close()
+    t0 = time.perf_counter()
+    report.write_all(out_dir, problem, result, kept, optimum, run_dir)
+    result["seconds"]["report"] = time.perf_counter() - t0
+    (out_dir / "metrics.json").write_text(json.dumps(result, indent=2, default=_json_default))
+    say(f"evaluation: wrote {out_dir} ({', '.join(f'{k} {v:.1f} s' for k, v in result['seconds'].items())})")
+    return result
+
+
+def _json_default(o):
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(type(o).__name__)

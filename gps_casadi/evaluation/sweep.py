@@ -1,0 +1,158 @@
+"""Table 3 of the paper: PTR iterations from each initializer over a grid of (w_ν, w_tr).
+
+For every initial state and every pair (w_ν, w_tr) of the problem's ``evaluation:`` section, PTR
+runs from the initializer's guess with the paper's stop and ``ptr.max_iterations`` (50) as the
+limit; a run *succeeds* when the paper's rule holds within that limit. Per state the best pair is
+the successful one with the fewest iterations; the state succeeds when any pair does. Over the
+successful states: the success rate, mean, median and standard deviation (population, ddof 0) of
+those iterations — the paper's Table 3 — and the same for the default pair (``ptr.w_nu``,
+``ptr.w_tr``) alone.
+
+"Iterations" are ``PTRResult.iterations``: the number of subproblems solved, the last being the
+one whose solution met the rule. One iteration therefore means the first subproblem confirmed the
+guess: its solution moved by at most ε_tr with ν below ε_ν (:func:`confirmed_fraction`).
+
+Beyond the paper, :func:`optimal_runs` solves with ``stop = "optimal"`` at the default pair:
+iterations and solver wall time to the optimum, and the gap J_paper − J_opt between the
+paper-rule solution and the best optimum any initializer reached for that state (for the rocket
+J = −m(t_f), so the gap is the final mass the paper's rule leaves on the table).
+"""
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..ptr import BatchResult, PTRSettings, solve_batch
+
+Guesses = list[tuple[np.ndarray, np.ndarray]]
+
+
+@dataclass
+class SweepResult:
+    weights: list[tuple[float, float]]   # (w_nu, w_tr) per column
+    iterations: np.ndarray               # (n, W) iterations of each run
+    converged: np.ndarray                # (n, W) bool: the paper's rule held within the limit
+    cost: np.ndarray                     # (n, W) J of the final iterate
+    seconds: np.ndarray                  # (n, W) solver wall time (discretize + write + solve)
+
+    def column(self, w_nu: float, w_tr: float) -> int | None:
+        for j, (a, b) in enumerate(self.weights):
+            if np.isclose(a, w_nu) and np.isclose(b, w_tr):
+                return j
+        return None
+
+
+def weight_grid(problem) -> list[tuple[float, float]]:
+    """All (w_ν, w_tr) pairs of ``evaluation:`` (w_ν outer), the paper's 3 × 6 = 18."""
+    ev = problem.settings["evaluation"]
+    return [(float(a), float(b)) for a in ev["w_nu"] for b in ev["w_tr"]]
+
+
+def _solver_seconds(records: list[dict]) -> float:
+    return float(sum(r["t_discretize"] + r["t_write"] + r["t_solve"] for r in records))
+
+
+def run_sweep(problem, states: np.ndarray, guesses: Guesses, weights: list[tuple[float, float]], executor,
+              progress: Callable[[int], None] | None = None, settings: PTRSettings | None = None) -> SweepResult:
+    """PTR (paper stop) from the same guesses at every weight pair; one batch per pair."""
+    base = settings or PTRSettings.from_problem(problem.ptr, stop="paper")
+    n, W = len(states), len(weights)
+    its, ok = np.zeros((n, W), int), np.zeros((n, W), bool)
+    cost, secs = np.zeros((n, W)), np.zeros((n, W))
+    for j, (w_nu, w_tr) in enumerate(weights):
+        res = solve_batch(problem, states, guesses, replace(base, w_nu=w_nu, w_tr=w_tr, stop="paper"), executor,
+                          progress=progress)
+        its[:, j], ok[:, j], cost[:, j] = res.iterations, res.converged, res.cost
+        secs[:, j] = [_solver_seconds(r) for r in res.records]
+    return SweepResult(list(weights), its, ok, cost, secs)
+
+
+def best_of(sw: SweepResult) -> tuple[np.ndarray, np.ndarray]:
+    """Per state: fewest iterations over the successful pairs, and whether any pair succeeded."""
+    masked = np.where(sw.converged, sw.iterations, np.iinfo(int).max)
+    success = sw.converged.any(axis=1)
+    return np.where(success, masked.min(axis=1), -1), success
+
+
+def iteration_stats(iterations: np.ndarray, success: np.ndarray) -> dict[str, float]:
+    """Table 3's rows: success rate (and counts), mean / median / std of the successful iterations."""
+    its = np.asarray(iterations)[np.asarray(success, bool)].astype(float)
+    n = int(np.asarray(success).size)
+    stats = {"n": n, "n_success": int(its.size), "success_rate": its.size / n if n else float("nan")}
+    if its.size:
+        stats.update(mean=float(its.mean()), median=float(np.median(its)), std=float(its.std()))
+    else:
+        stats.update(mean=float("nan"), median=float("nan"), std=float("nan"))
+    return stats
+
+
+def confirmed_fraction(iterations: np.ndarray, success: np.ndarray) -> float:
+    """Fraction of all states whose guess the first subproblem already confirmed (1 iteration)."""
+    s = np.asarray(success, bool)
+    return float(np.mean(s & (np.asarray(iterations) == 1))) if s.size else float("nan")
+
+
+def table3(sweeps: dict[str, SweepResult], default: tuple[float, float],
+           default_runs: dict[str, SweepResult] | None = None) -> dict[str, dict]:
+    """Per initializer: best-of-grid and default-pair statistics and confirmed fractions.
+
+    ``default_runs`` holds one-column sweeps at the default pair for initializers whose grid does
+    not contain it (it is taken from the grid otherwise)."""
+    out: dict[str, dict] = {}
+    for name, sw in sweeps.items():
+        best, success = best_of(sw)
+        j = sw.column(*default)
+        d = sw if j is not None else (default_runs or {})[name]
+        j = j if j is not None else 0
+        d_its, d_ok = d.iterations[:, j], d.converged[:, j]
+        out[name] = {"best": iteration_stats(best, success), "default": iteration_stats(d_its, d_ok),
+                     "confirmed_best": confirmed_fraction(best, success),
+                     "confirmed_default": confirmed_fraction(d_its, d_ok),
+                     "best_iterations": best.tolist(), "default_iterations": d_its.tolist(),
+                     "default_converged": d_ok.tolist(), "default_cost": d.cost[:, j].tolist(),
+                     "default_seconds": d.seconds[:, j].tolist()}
+    return out
+
+
+def optimal_runs(problem, states: np.ndarray, guesses: dict[str, Guesses], executor,
+                 progress: Callable[[str, int], Callable[[int], None]] | None = None
+                 ) -> tuple[dict[str, dict], dict[str, BatchResult]]:
+    """PTR with the optimal stop at the default pair from every initializer's guesses: a JSON-able
+    summary and the batch results (trajectories) per initializer."""
+    settings = PTRSettings.from_problem(problem.ptr, stop="optimal")
+    out: dict[str, dict] = {}
+    results: dict[str, BatchResult] = {}
+    for name, g in guesses.items():
+        adv = progress(f"Table 3+: PTR to the optimum from {name}", len(states)) if progress else None
+        res = solve_batch(problem, states, g, settings, executor, progress=adv)
+        out[name] = {"converged": res.converged.tolist(), "iterations": res.iterations.tolist(),
+                     "paper_iterations": res.paper_iterations.tolist(), "cost": res.cost.tolist(),
+                     "seconds": [_solver_seconds(r) for r in res.records]}
+        results[name] = res
+    return out, results
+
+
+def optimality_gaps(table: dict[str, dict], optimal: dict[str, dict]) -> dict[str, dict[str, float]]:
+    """Per initializer: iterations / solver seconds to the optimum (mean, median over converged
+    runs) and the gap J_paper − min_init J_opt of its default-pair paper-rule solution (mean, max)."""
+    names = list(optimal)
+    J_opt = np.array([optimal[n]["cost"] for n in names], float)
+    ok_opt = np.array([optimal[n]["converged"] for n in names], bool)
+    best_opt = np.where(ok_opt, J_opt, np.inf).min(axis=0)
+    out: dict[str, dict[str, float]] = {}
+    for n in names:
+        ok = np.array(optimal[n]["converged"], bool)
+        its = np.array(optimal[n]["iterations"], float)[ok]
+        sec = np.array(optimal[n]["seconds"], float)[ok]
+        ok_p = np.array(table[n]["default_converged"], bool) & np.isfinite(best_opt)
+        gap = (np.array(table[n]["default_cost"], float) - best_opt)[ok_p]
+        out[n] = {"n_converged": int(ok.sum()), "n": int(ok.size),
+                  "iterations_mean": float(its.mean()) if its.size else float("nan"),
+                  "iterations_median": float(np.median(its)) if its.size else float("nan"),
+                  "seconds_mean": float(sec.mean()) if sec.size else float("nan"),
+                  "seconds_median": float(np.median(sec)) if sec.size else float("nan"),
+                  "gap_mean": float(gap.mean()) if gap.size else float("nan"),
+                  "gap_max": float(gap.max()) if gap.size else float("nan")}
+    return out
