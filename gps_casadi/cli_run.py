@@ -38,6 +38,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ex = make_executor(args.workers if args.workers is not None else problem.settings["execution"]["workers"],
                        args.scheduler or problem.settings["execution"]["scheduler"])
     t_start = time.perf_counter()
+    t_imitation = 0.0
     table = _run_table()
     try:
         with progress_bar(args.quiet) as bar:
@@ -57,9 +58,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                   markup=False)
 
             state = run.run(resume=args.resume, stop_after=args.stop_after, on_iteration=on_iteration)
+            if problem.gps["baseline"] == "imitation" and not (run_dir / "imitation.pt").is_file():
+                from .evaluation.imitation import train_imitation
+
+                t_imitation = time.perf_counter()
+                train_imitation(problem, run_dir, run.datasets(), ex, progress=progress,
+                                say=lambda s: bar.console.print(s, markup=False))
+                t_imitation = time.perf_counter() - t_imitation
     finally:
         ex.close()
-    t_gps = time.perf_counter() - t_start
+    t_gps = time.perf_counter() - t_start - t_imitation
     if not args.quiet:
         out.print(table)
     # Independent evaluation: closed-loop rollouts integrated by solve_ivp (DOP853)
@@ -92,6 +100,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         out.print(t)
         out.print(f"GPS: {state.iteration} iterations in {t_gps:.1f} s (" +
                   ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()) + f"); wrote {run_dir}", markup=False)
+    from .cli_evaluate import evaluate_with_progress
+
+    evaluate_with_progress(run_dir, None, None, (2, 3), args.workers, args.quiet)
+    if not args.quiet:
+        out.print(f"run: {time.perf_counter() - t_start:.1f} s in total", markup=False)
     return 0
 
 

@@ -1,0 +1,132 @@
+#!/usr/bin/env python
+"""Time to a solution for one initial state in a warm process: initial guess + PTR (paper stop).
+
+For every test state and initializer, in a process where the discretizer, the subproblem and the
+policies are already loaded (the deployment situation: one state arrives, a trajectory is
+wanted), the wall time of
+
+    (X, U) = initializer.guess(x0);  solve_ptr(problem, disc, sub, x0, X, U, paper stop)
+
+is measured ``--repeats`` times per state, the initializers interleaved so that a machine's load
+affects all alike. Initializers: the GPS policy with the compiled rollout
+(``gps_casadi.evaluation.fastpolicy``: one CasADi call for the unprojected closed loop, the
+projection's fix-up only where needed), the same policy through ``gps_casadi.policy.rollout``
+(torch, node by node) for comparison, and straight-line. Reported: median and 95th percentile
+of the total, median of the guess alone, mean PTR iterations. The result is written as a dated
+Markdown file with the environment and git commit.
+
+    python tools/bench_time_to_solution.py RUN_DIR [--states 20] [--repeats 5] [--out FILE]
+"""
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def _git() -> str:
+    try:
+        head = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, text=True).strip()
+        dirty = subprocess.check_output(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
+                                        text=True).strip()
+        return head + (" (with uncommitted changes)" if dirty else "")
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def _environment() -> dict[str, str]:
+    import casadi
+    import clarabel
+    import torch
+
+    cpu = platform.processor() or "?"
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
+            "casadi": casadi.__version__, "clarabel": getattr(clarabel, "__version__", "?"), "cpu": cpu,
+            "cores": str(os.cpu_count()), "load average (1, 5, 15 min)": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+            "git commit": _git()}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--states", type=int, default=20, help="first N test states of the run")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--out", type=Path, help="default docs/results/<date>-time-to-solution.md")
+    args = ap.parse_args()
+
+    import torch
+
+    torch.set_num_threads(1)
+    from gps_casadi.discretize import load_discretizer
+    from gps_casadi.evaluation.fastpolicy import FastPolicyInitializer
+    from gps_casadi.evaluation.run import load_run
+    from gps_casadi.initial import make_initializer
+    from gps_casadi.policy import PolicyInitializer, load_policy
+    from gps_casadi.ptr import PTRSettings, solve_ptr
+    from gps_casadi.socp import Subproblem
+
+    problem, sets, policies = load_run(args.run_dir)
+    X0 = sets["test"][: args.states]
+    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    sub = Subproblem(problem, disc.sym)
+    settings = PTRSettings.from_problem(problem.ptr, stop="paper")
+    gps_policy = load_policy(policies["gps"])[0]
+    inits = {"policy (compiled rollout)": FastPolicyInitializer(problem, gps_policy, "gps", disc),
+             "policy (torch rollout)": PolicyInitializer(problem, gps_policy, "gps"),
+             "straight-line": make_initializer(problem, "straight-line")}
+    total = {k: [] for k in inits}
+    guess = {k: [] for k in inits}
+    its = {k: [] for k in inits}
+    fails = {k: 0 for k in inits}
+    for name, init in inits.items():  # warm-up: first calls build caches
+        g = init.guess(X0[0])
+        solve_ptr(problem, disc, sub, X0[0], g[0], g[1], settings)
+    for x0 in X0:
+        for _ in range(args.repeats):
+            for name, init in inits.items():
+                t0 = time.perf_counter()
+                X, U = init.guess(x0)
+                t1 = time.perf_counter()
+                r = solve_ptr(problem, disc, sub, x0, X, U, settings)
+                t2 = time.perf_counter()
+                total[name].append(t2 - t0)
+                guess[name].append(t1 - t0)
+                its[name].append(r.iterations)
+                fails[name] += not r.converged
+    date = dt.date.today().isoformat()
+    out = args.out or REPO / "docs" / "results" / f"{date}-time-to-solution.md"
+    lines = [f"# Time to a solution, one state in a warm process ({date})", "",
+             f"Run `{args.run_dir}` (problem `{problem.file}`), the first {len(X0)} test states, "
+             f"{args.repeats} repeats each, initializers interleaved; PTR with the paper's stop at "
+             f"(w_nu, w_tr) = ({settings.w_nu:g}, {settings.w_tr:g}). Command: "
+             f"`python tools/bench_time_to_solution.py {args.run_dir} --states {args.states} --repeats {args.repeats}`.",
+             "", "| initializer | total median [ms] | total p95 [ms] | guess median [ms] | PTR iterations mean | "
+             "not converged |", "|---|---|---|---|---|---|"]
+    for name in inits:
+        t, g = np.array(total[name]) * 1e3, np.array(guess[name]) * 1e3
+        lines.append(f"| {name} | {np.median(t):.2f} | {np.percentile(t, 95):.2f} | {np.median(g):.3f} | "
+                     f"{np.mean(its[name]):.2f} | {fails[name]} of {len(t)} |")
+    lines += ["", "Environment:", ""] + [f"- {k}: {v}" for k, v in _environment().items()] + [""]
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text("\n".join(lines))
+    print("\n".join(lines))
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
