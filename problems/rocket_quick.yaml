@@ -1,5 +1,8 @@
-# Quick variant of rocket.yaml (same physics and horizon, small sets and short training):
-# the default of the README demo and of the tests. Finishes in a few minutes on 2 cores.
+# Quick variant of rocket.yaml (same physics and horizon, small validation/test sets, short
+# training): the README's main command and the tests' problem. GPS and the imitation baseline
+# train on the paper's 3^6 grid (set gps_train) with 5 GPS iterations; the whole `run`
+# (data sets, GPS, imitation, evaluation with the 18-pair sweeps) takes ~2.5 min on 2 cores.
+# The small sets train/validation/test are also what the tests and golden files use.
 # Units as in the model: U_M, U_L, U_T; angles in degrees where a key ends in _deg.
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
@@ -62,6 +65,16 @@ initial_states:
       rx: [2.0, 3.0]
       rz: [2.0, 3.0]
       roll_deg: [-15.0, 15.0]
+  gps_train:                   # the paper's 3^6 = 729 training grid (gps.train_set)
+    base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
+           roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
+    grid:
+      rx: [2.0, 2.5, 3.0]
+      rz: [2.0, 2.5, 3.0]
+      vx: [-0.1, 0.0, 0.1]
+      vy: [-0.1, 0.0, 0.1]
+      roll_deg: [-15.0, 0.0, 15.0]
+      pitch_deg: [-15.0, 0.0, 15.0]
   validation:
     base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
            roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
@@ -84,23 +97,31 @@ initial_states:
 
 gps:
   w_trp: 10.0                  # policy trust-region weight (Table 1)
-  samples: 5                   # S, LQR-perturbed samples per trajectory and iteration
+  train_set: gps_train         # the initial states GPS and the imitation baseline train on
+  samples: 20                  # S, LQR-perturbed samples per trajectory and iteration
   # sigma of the initial-state noise (per state; roll/pitch/yaw in degrees), shrunk every iteration
   sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05, roll_deg: 3.0, pitch_deg: 3.0, yaw_deg: 3.0}
-  sigma_decay: 0.7
-  lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = I, Q_f = 10 Q
+  sigma_decay: 0.8
+  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = 0.1 I, Q_f = 10 Q (as rocket.yaml)
   # The paper's network. project_inputs: the deployed policy projects the network's output onto the
   # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
   # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
   network: {hidden: [50, 50, 50], activation: relu, project_inputs: true}
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: 1500, samples_from: latest}
+  # Measured on this grid (RK4 validation rollouts, mean |dr_f| by iteration): 6000 steps per
+  # iteration 1.38, 0.079, 0.022, 0.016, 0.014, 0.011, 0.010, 0.0094 (8 iterations); 5 iterations of
+  # 5000 steps ended at 0.019, too close to the 0.02 aim. 6 x 6000 keeps the whole run near 2.5 min.
+  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: 6000, samples_from: latest}
   eps_J: 1.0e-4
-  max_iterations: 3
-  min_iterations: 2
+  max_iterations: 6
+  min_iterations: 6
   mode: paper                  # paper | optimal
   optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
   optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
   seed: 0
+  baseline: imitation          # imitation | none: the paper's baseline, trained beside GPS by `run`
+  # 100 LQR samples around each PTR solution (the noise of GPS's first 5 iterations), Adam steps,
+  # and the validation check every check_every steps that keeps the best checkpoint
+  imitation: {samples: 100, steps: 10000, check_every: 500}
 
 evaluation:
   w_nu: [1.0e3, 1.0e4, 1.0e5]

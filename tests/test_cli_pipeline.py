@@ -41,8 +41,21 @@ def test_solve_reads_a_csv_with_euler_columns(tmp_path):
     np.testing.assert_allclose(d["X"][:, 0], p.sets["test"].states[:2], atol=1e-12)
 
 
+def _small_quick(tmp_path) -> Path:
+    """rocket_quick.yaml with the small GPS settings it had before training on the 3^6 grid."""
+    text = QUICK.read_text().replace("model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}")
+    for a, b in (("train_set: gps_train", "train_set: train"), ("samples: 20 ", "samples: 5 "),
+                 ("steps: 6000,", "steps: 1500,"), ("max_iterations: 6\n", "max_iterations: 3\n"),
+                 ("min_iterations: 6", "min_iterations: 2"), ("steps: 10000, check_every", "steps: 1000, check_every")):
+        assert a in text, a
+        text = text.replace(a, b)
+    (tmp_path / "quick_small.yaml").write_text(text)
+    return tmp_path / "quick_small.yaml"
+
+
 def test_run_rollout_and_policy_init(tmp_path, capsys):
     run = tmp_path / "run"
+    QUICK = _small_quick(tmp_path)
     assert main(["--quiet", "run", str(QUICK), "--out", str(run), "--workers", "1"]) == 0
     for f in ("config.yaml", "policy.pt", "metrics.json", "log.jsonl", "datasets.npz"):
         assert (run / f).is_file(), f

@@ -236,3 +236,13 @@ def test_run_and_evaluate_write_the_report(tmp_path):
     for f in ("trajectories_3d.png", "iterations.png", "violations.png", "learning.png"):
         assert (ev / f).stat().st_size > 10_000, f
     assert "## Table 3" in (ev / "report.md").read_text()
+
+
+def test_an_unknown_gps_train_set_is_a_spec_error(tmp_path):
+    from gps_casadi.errors import SpecError
+
+    text = QUICK.read_text().replace("model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}")
+    (tmp_path / "p.yaml").write_text(text.replace("train_set: gps_train", "train_set: nowhere"))
+    with pytest.raises(SpecError) as info:
+        load_problem(tmp_path / "p.yaml")
+    assert "gps.train_set: no initial-state set 'nowhere'" in str(info.value)

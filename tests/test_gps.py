@@ -122,13 +122,21 @@ def test_fit_is_deterministic_under_a_seed():
     np.testing.assert_array_equal(outs[0], outs[1])
 
 
+def _small(p):
+    """The GPS settings rocket_quick.yaml had before it trained on the 3^6 grid: seconds, not minutes."""
+    p.settings["gps"].update(train_set="train", samples=5, sigma_decay=0.7, max_iterations=3, min_iterations=2)
+    p.settings["gps"]["lqr"]["R"] = 1.0
+    p.settings["gps"]["train"]["steps"] = 1500
+    return p
+
+
 def _policy_params(run_dir: Path) -> list[np.ndarray]:
     pol, _data = load_policy(run_dir / "policy.pt")
     return [v.numpy() for v in pol.state_dict().values()]
 
 
 def test_resume_after_interruption_gives_the_identical_policy(tmp_path):
-    p = load_problem(QUICK)
+    p = _small(load_problem(QUICK))
     ex = SerialExecutor()
     full = GPSRun(p, tmp_path / "full", ex, say=lambda s: None).run()
     # "killed" after one iteration, then resumed by a new process-like object
@@ -146,7 +154,7 @@ def test_resume_after_interruption_gives_the_identical_policy(tmp_path):
 
 def test_dask_and_local_executors_give_the_same_references(tmp_path):
     distributed = pytest.importorskip("distributed")
-    p = load_problem(QUICK)
+    p = _small(load_problem(QUICK))
     p.settings["gps"]["max_iterations"] = 1
     p.settings["gps"]["train"]["steps"] = 50
     local = GPSRun(p, tmp_path / "local", SerialExecutor(), say=lambda s: None).run()
@@ -160,7 +168,7 @@ def test_dask_and_local_executors_give_the_same_references(tmp_path):
 def test_optimal_mode_references_approach_the_optimum(tmp_path):
     """gps.mode = optimal: after two GPS iterations the references are dynamically feasible and
     carry more final mass than PTR reaches from straight-line with the paper's stop."""
-    p = load_problem(QUICK)
+    p = _small(load_problem(QUICK))
     p.settings["gps"].update(mode="optimal", max_iterations=2, min_iterations=2)
     p.settings["gps"]["train"]["steps"] = 200
     run = GPSRun(p, tmp_path / "opt", SerialExecutor(), say=lambda s: None)

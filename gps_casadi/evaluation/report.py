@@ -108,7 +108,7 @@ def figure_trajectories(path: Path, problem, kept: dict, optimum) -> bool:
         best = min(optimum, key=lambda n: np.nanmean(np.where(optimum[n].converged, optimum[n].cost, np.nan)))
         res = optimum[best]
         paths.append(("optimum", np.where(res.converged[:, None, None], res.X, np.nan)))
-    for j, (elev, azim) in enumerate(((25, -60), (5, 0))):
+    for j, (elev, azim) in enumerate(((25, -60), (0, -90))):  # perspective, then the side view (x–z plane)
         ax = fig.add_subplot(1, 2, j + 1, projection="3d")
         for name, X in paths:
             for i, x in enumerate(X):
@@ -120,6 +120,9 @@ def figure_trajectories(path: Path, problem, kept: dict, optimum) -> bool:
         ax.set_ylabel(g.names[1])
         ax.set_zlabel(g.names[2])
         ax.view_init(elev=elev, azim=azim)
+        if j == 1:
+            ax.set_yticks([])  # seen edge-on
+            ax.set_ylabel("")
         if j == 0:
             ax.legend(loc="upper left", fontsize=8)
     fig.suptitle(f"{g.name} from the test starts: GPS, imitation and the optimum (PTR, optimal stop)")
@@ -157,7 +160,7 @@ def figure_iterations(path: Path, result: dict) -> bool:
 
 
 def figure_violations(path: Path, problem, kept: dict) -> bool:
-    test = {pol: v for (s, pol), v in kept.items() if s == "test"}
+    test = {(k[1], k[2]): v for k, v in kept.items() if len(k) == 3 and k[0] == "test"}
     if not test or not problem.model.violations:
         return False
     plt = _plt()
@@ -166,21 +169,27 @@ def figure_violations(path: Path, problem, kept: dict) -> bool:
     nrow = -(-len(names) // ncol)
     fig, axes = plt.subplots(nrow, ncol, figsize=(3.2 * ncol, 2.5 * nrow), squeeze=False, sharex=True)
     t = problem.times
-    for pol, (X, U) in test.items():
+    peak: dict[str, float] = {}
+    for (pol, var), (X, U) in test.items():
         _, H = violation_history(problem, X, U)
         for j, name in enumerate(names):
             ax = axes[j // ncol][j % ncol]
             for i in range(len(X)):
-                ax.plot(t, H[i, :, j], color=POLICY_COLORS.get(pol), lw=0.8, alpha=0.7,
-                        label=pol if i == 0 else None)
-            ax.set_title(name, fontsize=9)
+                ax.plot(t, H[i, :, j], color=POLICY_COLORS.get(pol), lw=0.9, alpha=0.75,
+                        ls="-" if var == "deployed" else "--", label=f"{pol} ({var})" if i == 0 else None)
+            peak[name] = max(peak.get(name, 0.0), float(np.nanmax(H[:, :, j])))
+    for j, name in enumerate(names):
+        ax = axes[j // ncol][j % ncol]
+        ax.set_title(f"{name} (max {peak[name]:.2g})", fontsize=9)
+        ax.set_ylim(bottom=0.0, top=max(peak[name] * 1.1, 1e-3))
     for j in range(len(names), nrow * ncol):
         axes[j // ncol][j % ncol].axis("off")
     for ax in axes[-1]:
         ax.set_xlabel("t")
     axes[0][0].set_ylabel("c_k (normalized)")
     axes[0][0].legend(fontsize=7)
-    fig.suptitle("violation entries along the test rollouts (solve_ivp, deployed policies)")
+    fig.suptitle("violation entries c_k along the test rollouts (solve_ivp): deployed policies (solid, with the "
+                 "input projection) and the networks alone (dashed)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -218,7 +227,8 @@ def markdown(problem, result: dict, figures: list[str]) -> str:
     """report.md: both tables beside the paper's numbers, the beyond-the-paper columns, the figures."""
     lines = [f"# Evaluation of {result['run_dir']}", "",
              f"Problem `{result['problem']}` (model `{result['model']}`); states: " +
-             ", ".join(f"{k} {v}" for k, v in result["sets"].items()) + ".", ""]
+             ", ".join(f"{k} {v}" for k, v in result["sets"].items()) + ". The paper's columns are its "
+             "published means at full size (36 validation, 100 test states; Tables 2 and 3).", ""]
     cols = columns(problem)
     for set_name, pols in result.get("table2", {}).items():
         lines += [f"## Table 2, {set_name} (solve_ivp rollouts, ZOH inputs)", "",

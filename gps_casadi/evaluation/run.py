@@ -98,6 +98,7 @@ def table2_metrics(problem, sets: dict[str, np.ndarray], policies: dict[str, Pat
                 out.setdefault(set_name, {}).setdefault(pol, {})[var] = M.summarize(M.per_trajectory(problem, X, U))
                 if var == "deployed":
                     kept[(set_name, pol)] = (X, U)
+                kept[(set_name, pol, var)] = (X, U)
     return out, kept
 
 
