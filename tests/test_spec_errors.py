@@ -96,7 +96,8 @@ def test_bundled_problems_load(quick_problem, rocket_problem) -> None:
         np.testing.assert_array_equal(np.isnan(p.final_state_target()), [True] + [False] * 13)
     assert {k: v.states.shape[0] for k, v in rocket_problem.sets.items()} == {"train": 729, "validation": 36,
                                                                                "test": 100}
-    assert {k: v.states.shape[0] for k, v in quick_problem.sets.items()} == {"train": 8, "validation": 4, "test": 4}
+    assert {k: v.states.shape[0] for k, v in quick_problem.sets.items()} == {"train": 8, "gps_train": 729,
+                                                                              "validation": 4, "test": 4}
 
 
 def test_clean_copy_loads(tmp_path: Path) -> None:

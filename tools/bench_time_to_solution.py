@@ -51,7 +51,8 @@ def _environment() -> dict[str, str]:
 
     cpu = platform.processor() or "?"
     try:
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo") if line.startswith("model name"))
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
     return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
@@ -110,12 +111,13 @@ def main() -> int:
     date = dt.date.today().isoformat()
     out = args.out or REPO / "docs" / "results" / f"{date}-time-to-solution.md"
     lines = [f"# Time to a solution, one state in a warm process ({date})", "",
-             f"Run `{args.run_dir}` (problem `{problem.file}`), the first {len(X0)} test states, "
-             f"{args.repeats} repeats each, initializers interleaved; PTR with the paper's stop at "
-             f"(w_nu, w_tr) = ({settings.w_nu:g}, {settings.w_tr:g}). Command: "
-             f"`python tools/bench_time_to_solution.py {args.run_dir} --states {args.states} --repeats {args.repeats}`.",
-             "", "| initializer | total median [ms] | total p95 [ms] | guess median [ms] | PTR iterations mean | "
-             "not converged |", "|---|---|---|---|---|---|"]
+             (f"Run `{args.run_dir}` (problem `{problem.file}`), the first {len(X0)} test states, "
+              f"{args.repeats} repeats each, initializers interleaved; PTR with the paper's stop at "
+              f"(w_nu, w_tr) = ({settings.w_nu:g}, {settings.w_tr:g}). Command: "
+              f"`python tools/bench_time_to_solution.py {args.run_dir} --states {args.states} "
+              f"--repeats {args.repeats}`."),
+             "", ("| initializer | total median [ms] | total p95 [ms] | guess median [ms] | PTR iterations mean | "
+                  "not converged |"), "|---|---|---|---|---|---|"]
     for name in inits:
         t, g = np.array(total[name]) * 1e3, np.array(guess[name]) * 1e3
         lines.append(f"| {name} | {np.median(t):.2f} | {np.percentile(t, 95):.2f} | {np.median(g):.3f} | "

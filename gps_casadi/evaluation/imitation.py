@@ -165,7 +165,7 @@ def train_imitation(problem, run_dir: Path, data: dict[str, np.ndarray], executo
                                                     "objective": best[0], "kind": "imitation"})
     with open(run_dir / "imitation_log.jsonl", "w") as fh:
         fh.writelines(json.dumps(asdict(c)) + "\n" for c in log)
-    info = {"samples": int(xs.shape[0]), "train_trajectories": int(len(data["train"])),
+    info = {"samples": int(xs.shape[0]), "train_trajectories": len(data["train"]),
             "validation_converged": int(val.converged.sum()), "selected_step": best[1], "objective": best[0],
             "paper_rule_step": paper_pick, "steps": steps, "check_every": every,
             "seconds_data": t_data, "seconds_training": t_train}

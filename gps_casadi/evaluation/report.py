@@ -248,8 +248,8 @@ def markdown(problem, result: dict, figures: list[str]) -> str:
         lines.append("")
     t3 = result.get("table3")
     if t3:
-        lines += [f"## Table 3 (PTR on the test states; best of {len(t3['weights'])} (w_nu, w_tr) pairs and the "
-                  f"default pair {tuple(t3['default'])}; success = the paper's stop within 50 iterations)", "",
+        lines += [(f"## Table 3 (PTR on the test states; best of {len(t3['weights'])} (w_nu, w_tr) pairs and the "
+                   f"default pair {tuple(t3['default'])}; success = the paper's stop within 50 iterations)"), "",
                   "| initializer | selection | success | mean | median | std | confirmed at iteration 1 | paper |",
                   "|---|---|---|---|---|---|---|---|"]
         for r in table3_rows(problem, result):
@@ -257,8 +257,8 @@ def markdown(problem, result: dict, figures: list[str]) -> str:
                   f"{r['paper_std']:.2f}" if np.isfinite(r["paper_mean"]) else "–")
             lines.append(f"| {r['initializer']} | {r['selection']} | {r['n_success']}/{r['n']} | {_fmt(r['mean'], 2)} | "
                          f"{_fmt(r['median'], 1)} | {_fmt(r['std'], 2)} | {r['confirmed_fraction']:.0%} | {pp} |")
-        lines += ["", "Beyond the paper: PTR to the optimum (optimal stop, default pair) and the cost gap "
-                  "J_paper − J_opt of the paper-rule solution to the best optimum of any initializer:", "",
+        lines += ["", ("Beyond the paper: PTR to the optimum (optimal stop, default pair) and the cost gap "
+                       "J_paper − J_opt of the paper-rule solution to the best optimum of any initializer:"), "",
                   "| initializer | converged | iterations mean / median | solver time mean / median [ms] | gap mean / max |",
                   "|---|---|---|---|---|"]
         for name, o in t3["optimality"].items():

@@ -145,7 +145,7 @@ def evaluate_run(run_dir: Path, out_dir: Path | None = None, states_csv: Path | 
     ex = make_executor(workers if workers is not None else problem.settings["execution"]["workers"],
                        problem.settings["execution"]["scheduler"])
     result: dict = {"run_dir": str(run_dir), "problem": str(problem.file), "model": problem.model.name,
-                    "sets": {k: int(len(v)) for k, v in sets.items()}, "policies": sorted(policies),
+                    "sets": {k: len(v) for k, v in sets.items()}, "policies": sorted(policies),
                     "columns": [c.__dict__ for c in M.columns(problem)], "seconds": {}}
     kept: dict = {}
     optimum = None
