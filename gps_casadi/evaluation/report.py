@@ -141,14 +141,18 @@ def figure_iterations(path: Path, result: dict) -> bool:
     per = t3["per_initializer"]
     top = max([max([i for i in r["best_iterations"] + r["default_iterations"] if i > 0], default=1)
                for r in per.values()])
-    bins = np.arange(0.5, top + 1.5, 1.0)
+    edges = np.arange(1, top + 1)
+    width = 0.8 / max(len(per), 1)
     for ax, key, title in ((axes[0], "best_iterations", "best of the weight grid"),
                            (axes[1], "default_iterations", "default (w_nu, w_tr)")):
-        for name, r in per.items():
+        for j, (name, r) in enumerate(per.items()):
             its = np.array(r[key])
             ok = np.array(r["default_converged"]) if key == "default_iterations" else its > 0
-            ax.hist(its[ok], bins=bins, histtype="step", lw=1.6, color=POLICY_COLORS.get(name),
-                    label=f"{name} ({ok.sum()}/{ok.size} converged)")
+            counts = np.array([(its[ok] == e).sum() for e in edges])
+            # bars side by side, so initializers with the same counts stay visible
+            ax.bar(edges - 0.4 + width * (j + 0.5), counts, width=width, color=POLICY_COLORS.get(name),
+                   label=f"{name} ({ok.sum()}/{ok.size} converged)")
+        ax.set_xticks(edges if top <= 20 else edges[::5])
         ax.set_title(title)
         ax.set_xlabel("PTR iterations to the paper's stop")
         ax.legend(fontsize=8)
@@ -210,8 +214,9 @@ def figure_learning(path: Path, run_dir: Path) -> bool:
     axes[0].set_title("validation cost J (RK4 rollouts)")
     keys = [k for k in rows[-1]["val_metrics"] if k.startswith("final_") or k == "max_violation"]
     for k in keys:
-        axes[1].semilogy(it, [max(r["val_metrics"].get(k, np.nan), 1e-12) for r in rows], "o-", label=k)
-    axes[1].set_title("validation errors (means)")
+        axes[1].plot(it, [r["val_metrics"].get(k, np.nan) for r in rows], "o-", label=k)
+    axes[1].set_yscale("symlog", linthresh=1e-3)  # log above 1e-3, linear to an exact 0 (no violation)
+    axes[1].set_title("validation errors (means; symlog, linear below 1e-3)")
     axes[1].legend(fontsize=7)
     axes[2].semilogy(it, [r["train_loss"] for r in rows], "o-")
     axes[2].set_title("training loss (normalized MSE, last steps)")
