@@ -42,11 +42,13 @@ def test_solve_reads_a_csv_with_euler_columns(tmp_path):
 
 
 def _small_quick(tmp_path) -> Path:
-    """rocket_quick.yaml with the small GPS settings it had before training on the 3^6 grid."""
+    """rocket_quick.yaml with the small GPS settings it had before training on the 3^6 grid (and 3
+    instead of 18 weight pairs in the evaluation that ends `run`)."""
     text = QUICK.read_text().replace("model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}")
     for a, b in (("train_set: gps_train", "train_set: train"), ("samples: 20 ", "samples: 5 "),
                  ("steps: 6000,", "steps: 1500,"), ("max_iterations: 6\n", "max_iterations: 3\n"),
-                 ("min_iterations: 6", "min_iterations: 2"), ("steps: 10000, check_every", "steps: 1000, check_every")):
+                 ("min_iterations: 6", "min_iterations: 2"), ("steps: 10000, check_every", "steps: 1000, check_every"),
+                 ("w_tr: [1.0e-2, 1.0e-1, 1.0, 1.0e1, 1.0e2, 1.0e3]", "w_tr: [1.0]")):
         assert a in text, a
         text = text.replace(a, b)
     (tmp_path / "quick_small.yaml").write_text(text)
