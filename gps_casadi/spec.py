@@ -334,7 +334,7 @@ def load_problem(path: str | Path) -> Problem:
                                              f"[0, {problem.K - 1}] for K = {problem.K} ({path.name}), got {list(c.where)}"))
     _check_gps(settings, model, loc, issues)
     train_set = settings.get("gps", {}).get("train_set")
-    if isinstance(data.get("gps"), dict) and "train_set" in data["gps"] and train_set not in problem.sets:
+    if isinstance(data.get("gps"), dict) and "train_set" in data["gps"] and train_set not in (None, *problem.sets):
         issues.append(loc.issue(("gps", "train_set"), f"no initial-state set {train_set!r}; the problem defines: "
                                 f"{', '.join(problem.sets) or 'none'}"))
     if settings.get("ptr", {}).get("guess_input") is not None:
