@@ -246,3 +246,40 @@ def test_an_unknown_gps_train_set_is_a_spec_error(tmp_path):
     with pytest.raises(SpecError) as info:
         load_problem(tmp_path / "p.yaml")
     assert "gps.train_set: no initial-state set 'nowhere'" in str(info.value)
+
+
+def test_imitation_samples_at_zero_sigma_reproduce_the_solution(quick):
+    """Samples around a converged PTR solution, through the model linearized there with ν̂ its own
+    defect: with zero noise every sample is the solution itself."""
+    from gps_casadi.discretize import load_discretizer
+    from gps_casadi.evaluation.imitation import _samples_task
+    from gps_casadi.gps import lqr_weights
+    from gps_casadi.initial import make_initializer
+    from gps_casadi.ptr import PTRSettings, solve_ptr
+    from gps_casadi.socp import Subproblem
+
+    p = quick
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    x0 = p.sets["train"].states[0]
+    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *make_initializer(p, "straight-line").guess(x0),
+                  PTRSettings.from_problem(p.ptr))
+    out = _samples_task({"problem_file": str(p.file), "overrides": (), "index": 0, "X": r.X, "U": r.U,
+                         "lqr": lqr_weights(p), "sigma": np.zeros(p.model.nx), "sigma_euler": np.zeros(3),
+                         "count": 7, "block": 3, "decay": 0.8, "seed": 0})
+    assert out["X"].shape == (8, p.K, p.model.nx) and out["U"].shape == (8, p.K, p.model.nu)
+    np.testing.assert_allclose(out["X"], np.broadcast_to(r.X, out["X"].shape), atol=1e-9)
+    np.testing.assert_allclose(out["U"], np.broadcast_to(r.U, out["U"].shape), atol=1e-9)
+
+
+def test_selection_objective_on_hand_made_trajectories(quick):
+    from gps_casadi.evaluation.imitation import PENALTY, selection_objective
+
+    p = quick
+    X, U = _hover(p)
+    X[0, -1, p.model.state_index("rx")] = 0.3     # final error 0.3 in state units
+    U[1, 5, 2] = 1.2                               # thrust_min violation 0.2
+    X[:, -1, 0] = [1.9, 1.8]
+    got = selection_objective(p, X, U)
+    assert got["cost"] == pytest.approx(-1.85)
+    assert got["final_error"] == pytest.approx(0.15) and got["max_violation"] == pytest.approx(0.1)
+    assert got["objective"] == pytest.approx(-1.85 + PENALTY * (0.15 + 0.1))
