@@ -22,6 +22,8 @@ from gps_casadi.spec.problem import load_problem
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
+# GPS runs use the tiny problem (the quick problem as it was before it trained on the 3^6 grid)
+TINY = REPO / "tests" / "data" / "rocket_tiny.yaml"
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +133,7 @@ def _policy_params(run_dir: Path) -> list[np.ndarray]:
 
 
 def test_resume_after_interruption_gives_the_identical_policy(tmp_path):
-    p = load_problem(QUICK)
+    p = load_problem(TINY)
     ex = SerialExecutor()
     full = GPSRun(p, tmp_path / "full", ex, say=lambda s: None).run()
     # "killed" after one iteration, then resumed by a new process-like object
@@ -149,7 +151,7 @@ def test_resume_after_interruption_gives_the_identical_policy(tmp_path):
 
 def test_dask_and_local_executors_give_the_same_references(tmp_path):
     distributed = pytest.importorskip("distributed")
-    p = load_problem(QUICK)
+    p = load_problem(TINY)
     p = p.with_settings(gps=replace(p.gps, max_iterations=1, train=replace(p.gps.train, steps=50)))
     local = GPSRun(p, tmp_path / "local", SerialExecutor(), say=lambda s: None).run()
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
@@ -162,7 +164,7 @@ def test_dask_and_local_executors_give_the_same_references(tmp_path):
 def test_optimal_mode_references_approach_the_optimum(tmp_path):
     """gps.mode = optimal: after two GPS iterations the references are dynamically feasible and
     carry more final mass than PTR reaches from straight-line with the paper's stop."""
-    p = load_problem(QUICK)
+    p = load_problem(TINY)
     p = p.with_settings(gps=replace(p.gps, mode="optimal", max_iterations=2, min_iterations=2,
                                     train=replace(p.gps.train, steps=200)))
     run = GPSRun(p, tmp_path / "opt", SerialExecutor(), say=lambda s: None)

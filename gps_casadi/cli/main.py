@@ -17,11 +17,11 @@ import traceback
 import warnings
 
 from ..errors import GpsCasadiError
-from . import build, export, rollout, run, solve
+from . import build, evaluate, export, rollout, run, solve
 from .console import err, print_error, print_warning
 from .flags import Parser
 
-VERBS = (build, solve, run, rollout, export)
+VERBS = (build, solve, run, rollout, evaluate, export)
 
 
 def build_parser() -> argparse.ArgumentParser:

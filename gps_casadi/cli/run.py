@@ -9,13 +9,14 @@ from pathlib import Path
 from rich.table import Table
 
 from ..errors import InputError
-from ..formats.rundir import MANIFEST, RUN_SETS, check_resumable, write_run_spec
+from ..formats.rundir import MANIFEST, check_resumable, run_sets, write_run_spec
 from ..spec.problem import Problem, load_problem
 from ..util.files import check_output_dir
 from ..util.atomic import atomic_text
 from ..util.parallel import make_executor
 from ..spec.settings import ExecutionSettings
 from .console import out, progress_bar
+from .evaluate import evaluate_with_progress
 from .flags import count_flag, setting_flag
 from .output import write_with_fallback
 
@@ -34,9 +35,10 @@ def check_run_start(problem: Problem, run_dir: Path, resume: bool) -> None:
     """Everything that can refuse a run, checked before anything is written or solved: the sets
     the pipeline needs, a writable directory, and a directory that is new, or resumed with the
     problem it was made from."""
-    missing = [name for name in RUN_SETS if name not in problem.sets]
+    needed = run_sets(problem)
+    missing = [name for name in needed if name not in problem.sets]
     if missing:
-        raise InputError(f"{problem.file}: `run` needs the initial-state sets {', '.join(RUN_SETS)}; "
+        raise InputError(f"{problem.file}: `run` needs the initial-state sets {', '.join(needed)}; "
                          f"missing: {', '.join(missing)} (under initial_states)")
     check_output_dir(run_dir)
     has_checkpoints = run_dir.is_dir() and any(run_dir.glob("checkpoints/iter_*.pt"))
@@ -70,6 +72,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     t_start = time.perf_counter()
     final_keys = final_error_keys(problem)
     table = _run_table(final_keys)
+    t_imitation = 0.0
     try:
         with progress_bar(args.quiet) as bar:
             def progress(desc: str, total: int):
@@ -89,9 +92,16 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                   markup=False)
 
             state = run.run(resume=args.resume, stop_after=args.stop_after, on_iteration=on_iteration)
+            if problem.gps.baseline == "imitation" and not (run_dir / "imitation.pt").is_file():
+                from ..learning.imitation import train_imitation
+
+                t_imitation = time.perf_counter()
+                train_imitation(problem, run_dir, run.datasets(), ex, progress=progress,
+                                say=lambda s: bar.console.print(s, markup=False))
+                t_imitation = time.perf_counter() - t_imitation
     finally:
         ex.close()
-    t_gps = time.perf_counter() - t_start
+    t_gps = time.perf_counter() - t_start - t_imitation
     if not args.quiet:
         out.print(table)
     # Independent evaluation: closed-loop rollouts integrated by solve_ivp (DOP853)
@@ -125,6 +135,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         out.print(t)
         out.print(f"GPS: {state.iteration} iterations in {t_gps:.1f} s (" +
                   ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()) + f"); wrote {run_dir}", markup=False)
+    evaluate_with_progress(run_dir, None, None, (2, 3), args.workers, args.quiet, trust_code=True)  # our own run
+    if not args.quiet:
+        out.print(f"run: {time.perf_counter() - t_start:.1f} s in total", markup=False)
     return 0
 
 

@@ -33,7 +33,9 @@ from ..util.atomic import atomic_text
 from ..util.files import read_text
 
 MANIFEST = "manifest.json"
-RUN_SETS = ("train", "validation", "test")  # the initial-state sets `run` needs
+def run_sets(problem: Problem) -> tuple[str, str, str]:
+    """The initial-state sets `run` needs: GPS's training set (``gps.train_set``), validation, test."""
+    return (problem.gps.train_set, "validation", "test")
 FORMAT = "gps-casadi run directory v2"
 
 
@@ -78,7 +80,7 @@ def datasets_definition(problem: Problem) -> str:
     h.update(json.dumps({"horizon": as_plain(problem.settings.horizon), "ptr": as_plain(problem.ptr),
                          "parameters": {k: v.tolist() for k, v in sorted(problem.model.params.items())}},
                         sort_keys=True).encode())
-    for name in RUN_SETS:
+    for name in run_sets(problem):
         states = problem.sets[name].states if name in problem.sets else np.zeros((0, 0))
         h.update(name.encode() + repr(states.shape).encode() + np.ascontiguousarray(states, dtype=float).tobytes())
     return h.hexdigest()

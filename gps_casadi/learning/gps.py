@@ -184,7 +184,7 @@ class GPSRun:
         if stored is not None:
             return stored
         p = self.p
-        train = p.sets["train"].states
+        train = p.sets[p.gps.train_set].states
         init = interpolation(p, "straight-line")
         settings = p.ptr.with_overrides(stop="paper")
         adv = self.progress("straight-line PTR on the training grid", len(train)) if self.progress else None

@@ -199,6 +199,9 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
                                          f"[0, {problem.K - 1}] for K = {problem.K} ({Path(root.name).name}), "
                                          f"got {list(c.where)}"))
     _check_gps_names(data.get("gps"), model, loc, issues)
+    if settings.gps.train_set not in problem.sets and isinstance(data.get("gps"), dict) and "train_set" in data["gps"]:
+        issues.append(loc.issue(("gps", "train_set"), f"no initial-state set {settings.gps.train_set!r}; the problem "
+                                f"defines: {', '.join(problem.sets) or 'none'}"))
     if issues:
         raise SpecError(issues)
     problem.sources = sources.frozen()

@@ -129,6 +129,15 @@ def string_list(x: Any) -> tuple[str, ...]:
     return tuple(x)
 
 
+def str_name(x: Any) -> str:
+    """A name (of an initial-state set, checked against the problem later); null means the default."""
+    if x is None:
+        return "train"
+    if not isinstance(x, str) or not x:
+        raise Bad(f"must be a name, got {x!r}")
+    return x
+
+
 def optional_string(x: Any) -> str | None:
     if x is not None and not isinstance(x, str):
         raise Bad(f"must be a string or null, got {x!r}")
@@ -322,6 +331,16 @@ class TrainSettings:
 
 
 @dataclass(frozen=True)
+class ImitationSettings:
+    """The imitation-learning baseline (paper section 4): the same network fit to LQR samples
+    around full PTR solutions, the checkpoint with the lowest validation objective kept."""
+
+    samples: int = setting(100, integer(1), "LQR-perturbed samples per training trajectory")
+    steps: int = setting(20000, integer(1), "Adam steps of the supervised fit")
+    check_every: int = setting(500, integer(1), "validation rollouts every this many steps")
+
+
+@dataclass(frozen=True)
 class GPSSettings:
     """Guided policy search (the paper's Algorithm 1)."""
 
@@ -340,6 +359,9 @@ class GPSSettings:
     optimal_steps: int = setting(10, integer(0), "optimal mode: PTR steps after the penalized step ...")
     optimal_w_tr: float = setting(1e-3, positive, "... with this trust-region weight")
     seed: int = setting(0, integer(0), "seed of every random draw")
+    train_set: str = setting("train", str_name, "the initial-state set GPS (and imitation) train on")
+    baseline: str = setting("imitation", choice("imitation", "none"), "train the imitation baseline beside GPS")
+    imitation: ImitationSettings = section(ImitationSettings, "the imitation baseline")
 
     @property
     def sigma_map(self) -> dict[str, float]:
@@ -416,6 +438,7 @@ SECTION_TYPES: dict[tuple[str, str], type] = {
     ("GPSSettings", "lqr"): LQRSettings,
     ("GPSSettings", "network"): NetworkSettings,
     ("GPSSettings", "train"): TrainSettings,
+    ("GPSSettings", "imitation"): ImitationSettings,
 }
 
 

@@ -84,12 +84,12 @@ def _product(tokens: list[tuple[str, str]], pos: int, unit: str) -> tuple[float,
 def _term(tokens: list[tuple[str, str]], pos: int, unit: str) -> tuple[float, int]:
     """name ('^' int)? or '(' unit ')' ('^' int)?"""
     if pos >= len(tokens):
-        raise _fail(unit, f"ends where a unit name was expected")
+        raise _fail(unit, "ends where a unit name was expected")
     kind, text = tokens[pos]
     if (kind, text) == ("op", "("):
         base, pos = _product(tokens, pos + 1, unit)
         if pos >= len(tokens) or tokens[pos] != ("op", ")"):
-            raise _fail(unit, f"unbalanced parenthesis")
+            raise _fail(unit, "unbalanced parenthesis")
         pos += 1
     elif kind == "name":
         base = _name_factor(text, unit)
@@ -101,7 +101,7 @@ def _term(tokens: list[tuple[str, str]], pos: int, unit: str) -> tuple[float, in
         raise _fail(unit, f"unexpected {text!r}")
     if pos < len(tokens) and tokens[pos] == ("op", "^"):
         if pos + 1 >= len(tokens) or tokens[pos + 1][0] != "num":
-            raise _fail(unit, f"'^' must be followed by an integer power")
+            raise _fail(unit, "'^' must be followed by an integer power")
         power = int(tokens[pos + 1][1])
         if abs(power) > MAX_POWER:
             raise _fail(unit, f"power {power} out of range [-{MAX_POWER}, {MAX_POWER}]")

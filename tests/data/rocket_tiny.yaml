@@ -91,7 +91,7 @@ gps:
   sigma_decay: 0.7
   lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = I, Q_f = 10 Q
   # The paper's network. project_inputs: the deployed policy projects the network's output onto the
-  # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
+  # input-only constraints (thrust bounds, gimbal cone; gps_casadi/learning/projection.py). The network alone
   # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
   network: {hidden: [50, 50, 50], activation: relu, project_inputs: true}
   train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: 300, samples_from: latest}
@@ -102,10 +102,13 @@ gps:
   optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
   optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
   seed: 0
+  # the tests train the imitation baseline small (it comes after GPS: the golden weights are GPS's)
+  baseline: imitation
+  imitation: {samples: 10, steps: 200, check_every: 100}
 
-evaluation:
-  w_nu: [1.0e3, 1.0e4, 1.0e5]
-  w_tr: [1.0e-2, 1.0e-1, 1.0, 1.0e1, 1.0e2, 1.0e3]
+evaluation:                    # the closing evaluation of the tests: 2 weight pairs, not 18
+  w_nu: [1.0e4]
+  w_tr: [1.0, 0.1]
 
 execution:
   workers: 0                   # 0 = all cores
