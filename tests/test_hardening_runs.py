@@ -21,20 +21,21 @@ import pytest
 import torch
 
 REPO = Path(__file__).resolve().parents[1]
-QUICK_TEXT = (REPO / "problems" / "rocket_quick.yaml").read_text()
+QUICK_TEXT = (REPO / "tests" / "data" / "rocket_tiny.yaml").read_text()
 
 
 def tiny_problem_text() -> str:
-    """The quick problem made tiny; each replaced fragment must occur exactly once."""
+    """The tiny test problem made tinier; each replaced fragment must occur exactly once."""
     text = QUICK_TEXT
     for old, new in [
-        ("model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}"),
+        ("model: ../../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}"),
         ("      rz: [2.0, 3.0]\n      roll_deg: [-15.0, 15.0]\n  validation:", "      rz: [2.5]\n  validation:"),
         ("      rx: [2.25, 2.75]\n      rz: [2.5]\n      pitch_deg: [-10.0, 10.0]", "      rx: [2.5]\n      rz: [2.5]"),
         ("    count: 4\n", "    count: 1\n"),
         ("  samples: 5 ", "  samples: 2 "),
-        ("steps: 1500", "steps: 30"),
-        ("  min_iterations: 2", "  min_iterations: 3"),
+        ("steps: 300,", "steps: 30,"),
+        ("  baseline: imitation", "  baseline: none"),
+        ("  max_iterations: 2\n  min_iterations: 2", "  max_iterations: 3\n  min_iterations: 3"),
     ]:
         assert text.count(old) == 1, old
         text = text.replace(old, new)
