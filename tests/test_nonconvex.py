@@ -87,7 +87,8 @@ def test_buffers_make_a_contradictory_linearization_feasible(tmp_path, buffers):
 
 def test_buffer_layout_and_auto_setting(quick_problem, compiled_disc, point):
     """``auto`` is off on the rocket (thrust_min involves the input only: its layout is unchanged)
-    and on for the keep-out zones; one buffer per non-convex row, priced w_ν s_vc like ν."""
+    and on for the keep-out zones; one buffer per non-convex row, priced like ν: w_ν s_vc σ_J / S_s
+    with the default scaling (S_s = 5 m, the positions' scale; σ_J = 42), w_ν s_vc without."""
     rocket = Subproblem(quick_problem, compiled_disc[0].sym)
     assert not rocket.buffered and rocket.lay.var.buffer_columns.size == 0
     p, disc = point
@@ -95,7 +96,9 @@ def test_buffer_layout_and_auto_setting(quick_problem, compiled_disc, point):
     cols = sub.lay.var.buffer_columns
     n_rows = int((sub.lay.nc_rows >= 0).sum())
     assert sub.buffered and cols.size == n_rows == 2 * (p.K - 2)   # x_0 and x_{K-1} are fixed
-    assert np.all(sub._vc_q[cols] == sub.lay.vc_scale)
+    assert np.all(sub._vc_q[cols] == sub.lay.vc_scale * 42.0 / 5.0)
+    unscaled = Subproblem(p, disc.sym, p.ptr.with_overrides(scaling="none"))
+    assert np.all(unscaled._vc_q[cols] == unscaled.lay.vc_scale)
     names = {b.name for b in sub.lay.blocks}
     assert "virtual buffer >= 0" in names
     off = Subproblem(p, disc.sym, dataclasses.replace(p.ptr, buffers="off"))
@@ -266,19 +269,23 @@ def test_ratio_test_rule():
 
 
 @pytest.mark.parametrize("stop", ["paper", "optimal"])
-def test_adaptive_trust_region_converges_on_every_test_state(point, stop):
-    """From straight-line, w_tr = 1 (a cost of ~20 on this vehicle): the fixed weight creeps
-    (41–50 iterations, the centre case hits the limit), the adaptive one converges everywhere."""
+def test_default_settings_converge_on_every_test_state(point, stop):
+    """From straight-line with every PTR setting at its default (scaling auto, the adaptive trust
+    region from w_tr = 1; a cost of ~17 on this vehicle): unscaled with a fixed w_tr = 1 the paper
+    rule takes 35–50 iterations (the centre case hits the limit); here every state converges in
+    ≤ 25, the optimal stop's returned iterate meets the dynamics to ``defect_tol``."""
     p, disc = point
-    assert p.ptr.trust_region == "adaptive" and p.ptr.w_tr == 1.0
+    assert p.ptr.trust_region == "adaptive" and p.ptr.w_tr == 1.0 and p.ptr.scaling == "auto"
     ptr = p.ptr.with_overrides(stop=stop)
     sub = Subproblem(p, disc.sym, ptr)
     for x0 in [np.zeros(4), *p.sets["test"].states]:
         r = solve_ptr(p, disc, sub, x0, *interpolation(p, "straight-line").guess(x0), ptr)
         assert r.converged, (x0, r.status, r.iterations)
-        assert r.paper_iterations <= 15
+        assert r.paper_iterations <= 25
         assert _obstacle_margin(p, r.X) > -1e-6
         assert any(not rec.accepted or rec.w_tr != 1.0 for rec in r.records)   # it did adapt
+        defect = np.abs(r.X[1:] - disc.step_all(r.X, r.U)).max()
+        assert defect <= ptr.optimal.defect_tol
 
 
 # ---------------------------------------------------------------------------------------------

@@ -6,7 +6,7 @@ squared positive part is integrated as an augmented state along the interval, wi
 
     ẋ = f(t, x, u_k),   ẏ = Σ_i pos(g_i(x, u_k))²,   y(t_k) = 0,
 
-by the same RK4 substeps as the dynamics, so Q_k(x_k, u_k) = y(t_{k+1}) is y's growth over
+by RK4 with ``SAMPLING`` times the dynamics' substeps (below), so Q_k(x_k, u_k) = y(t_{k+1}) is y's growth over
 interval k (y itself is no decision variable: nothing depends on it, so its growth is a function
 of x_k and u_k alone, and bounding it is bounding y_{k+1} − y_k as in CT-SCvx). pos(·)² makes Q
 continuously differentiable, and Q = 0 exactly when g ≤ 0 all along the interval (up to RK4's
@@ -27,6 +27,11 @@ from ..spec.model import Constraint, Model
 from .rk4 import rk4_step
 
 ETA_FRACTION = 0.1  # η = b / 10: the root's smoothing, well below the bound
+# The integral samples g at the RK4 stages only: a path can cut a zone of radius R between two
+# samples s apart by up to s² / (8R) unseen (s = 0.046 m on the point mass at 4 substeps: up to
+# 3e-4, seen 2e-4 at the optimal stop). The integral therefore takes this many RK4 steps per
+# dynamics substep (s / 4: hidden cuts ≤ 2e-5 there); the dynamics keep their own substeps.
+SAMPLING = 4
 
 
 def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Constraint]:
@@ -45,7 +50,7 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
         ydot = ca.sum1(ca.fmax(g, 0) ** 2)
         f_aug = ca.Function("f_ct", [model.t, ca.vertcat(model.x, y), model.u],
                             [ca.vertcat(model.f, ydot)])
-        end = rk4_step(f_aug, model.t, ca.vertcat(model.x, 0), model.u, dt, substeps)
+        end = rk4_step(f_aug, model.t, ca.vertcat(model.x, 0), model.u, dt, SAMPLING * substeps)
         m = end[model.nx] / dt
         b = c.continuous
         eta = ETA_FRACTION * b

@@ -64,6 +64,7 @@ class IterationRecord:
     vb: float = 0.0        # Σ virtual buffers used, Σ pos(C_k x_k + D_k u_k + r_k) (0 without buffers)
     singular: tuple[str, ...] = ()  # singular non-convex rows re-linearized at a moved reference
     rho: float = float("nan")  # adaptive trust region: actual / predicted decrease of this step
+    max_defect_scaled: float = float("nan")  # max |S_x⁻¹ (x_{k+1} − F(x_k, u_k))| (ptr.scaling)
     accepted: bool = True      # adaptive trust region: False when the ratio test rejected the step
 
 
@@ -116,18 +117,30 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
     adaptive = settings.trust_region == "adaptive"
     step: _Step | None = None
     rows = sub.lay.nc_rows >= 0
+    sc = sub.scaling
+    w_price = settings.w_nu * sc.cost  # w_ν σ_J: the price of one scaled unit of ν or vb
+    stall = trust_region.Stall(opt.stall_window, opt.stall_tol) if adaptive else None
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
         d, singular = linearize(disc, X, U)
         if adaptive and step is not None:
-            phi_new = trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows)
+            phi_new = trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc)
             rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
             w_tr, accepted = trust_region.update(w_tr, rho, settings.adaptive)
             records[-1].rho, records[-1].accepted = rho, accepted
             if not accepted:
                 X, U, d, singular = step.X, step.U, step.d, step.singular
+            elif stall is not None and paper_it > 0:
+                # a candidate must meet the non-convex rows themselves, not only their linearization
+                # at its reference (a between-node row's is blind where the reference is outside)
+                held = sc.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) <= settings.eps_nu if d.s.size else True
+                stall.offer(it - 1, records[-1].cost, X, U, _feasible(records[-1], settings) and held)
+                if stall.stalled(it - 1) and stall.best is not None:
+                    _, Xb, Ub = stall.best
+                    return PTRResult(Xb, Ub, True, it - 1, paper_it, "converged", records, X_paper, U_paper)
         t1 = time.perf_counter()
-        sub.write(x0, d, Penalty.trust_region(w_tr, X, U), w_nu=settings.w_nu, fresh=(it == 1))
+        sub.write(x0, d, Penalty.trust_region(w_tr, X, U, None if sc.identity else sc), w_nu=settings.w_nu,
+                  fresh=(it == 1))
         t2 = time.perf_counter()
         sol = sub.solve()
         t3 = time.perf_counter()
@@ -149,20 +162,23 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
             if on_failure is not None:
                 on_failure(sub, it)
             return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it)
-        dtr = float(np.sum((sol.X - X) ** 2) + np.sum((sol.U - U) ** 2))
-        vc = float(np.abs(sol.vc).sum())
-        vb = float(sol.vb.sum()) if sol.vb is not None else 0.0
+        # the stop's measures in the units of ptr.scaling (exactly the unscaled sums with none)
+        dtr = sc.step(sol.X - X, sol.U - U)
+        vc = sc.virtual_control(sol.vc)
+        vb = sc.buffers(sol.vb)
         cost = problem.cost(sol.X, sol.U)
-        defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U)).max())
-        rec = IterationRecord(it, cost, settings.w_nu * vc, w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
+        D = sol.X[1:] - disc.step_all(sol.X, sol.U)
+        defect = float(np.abs(D).max())
+        defect_scaled = sc.defect(D)
+        rec = IterationRecord(it, cost, w_price * vc, sc.cost * w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
                               sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel,
-                              vb, tuple(map(str, singular)))
+                              vb, tuple(map(str, singular)), max_defect_scaled=defect_scaled)
         records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
         if adaptive:
-            step = _Step(X, U, d, singular, trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows),
-                         cost + settings.w_nu * (vc + vb))
+            step = _Step(X, U, d, singular, trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc),
+                         cost + w_price * (vc + vb))
         X, U = sol.X, sol.U
         feasible = vc <= settings.eps_nu and vb <= settings.eps_nu
         paper_ok = feasible and dtr <= settings.eps_tr
@@ -176,12 +192,13 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 return PTRResult(X, U, False, it, -1, "max_iterations", records)
             if paper_it > 0:
                 improving = last_cost is None or abs(cost - last_cost) > opt.rel_cost_tol * abs(cost)
-                streak = 0 if improving or not feasible else streak + 1
+                # the iterate returned must also meet the dynamics to defect_tol (scaled)
+                streak = 0 if improving or not _feasible(rec, settings) else streak + 1
                 if streak >= opt.patience:
                     return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
                 if adaptive:
                     pass  # the ratio test sets w_tr
-                elif defect > opt.defect_tol:
+                elif defect_scaled > opt.defect_tol:
                     # the step outran the linearization: tighten the trust region again
                     w_tr = _tightened(w_tr, settings)
                     streak = 0
@@ -189,6 +206,11 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                     w_tr = max(opt.w_tr_min, w_tr * opt.w_tr_factor)
         last_cost = cost
     return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper)
+
+
+def _feasible(rec: IterationRecord, settings: PTRSettings) -> bool:
+    """ν and the buffers below ε_ν and the scaled nonlinear defect below ``optimal.defect_tol``."""
+    return rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu and rec.max_defect_scaled <= settings.optimal.defect_tol
 
 
 def _tightened(w_tr: float, settings: PTRSettings) -> float:

@@ -27,22 +27,29 @@ from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
 from .layout import RowBlock, SubproblemLayout, buffers_enabled, build_layout
+from .scaling import Scaling, make_scaling
 from .solver import clarabel_settings
 
 
 @dataclass
 class Penalty:
-    """w_x Σ_k ‖x_k − x_target,k‖² + w_u Σ_k ‖u_k − u_target,k‖² (targets: (K, nx), (K, nu))."""
+    """Σ_k Σ_j w_x,j (x_k,j − x_target,k,j)² + Σ_k Σ_j w_u,j (u_k,j − u_target,k,j)² (targets:
+    (K, nx), (K, nu)); a weight is one number for every column or one per column."""
 
-    w_x: float
-    w_u: float
+    w_x: float | np.ndarray
+    w_u: float | np.ndarray
     x_target: np.ndarray
     u_target: np.ndarray
 
     @classmethod
-    def trust_region(cls, w_tr: float, X_ref: np.ndarray, U_ref: np.ndarray) -> Penalty:
-        """PTR: w_tr (‖x − x̄‖² + ‖u − ū‖²)."""
-        return cls(w_tr, w_tr, X_ref, U_ref)
+    def trust_region(cls, w_tr: float, X_ref: np.ndarray, U_ref: np.ndarray,
+                     scaling: Scaling | None = None) -> Penalty:
+        """PTR: w_tr (‖x − x̄‖² + ‖u − ū‖²), or with ``scaling`` its scaled form
+        σ_J w_tr (‖S_x⁻¹(x − x̄)‖² + ‖S_u⁻¹(u − ū)‖²) (gps_casadi.scp.scaling)."""
+        if scaling is None:
+            return cls(w_tr, w_tr, X_ref, U_ref)
+        w_x, w_u = scaling.trust_weights(w_tr)
+        return cls(w_x, w_u, X_ref, U_ref)
 
     @classmethod
     def policy(cls, w_trp: float, X_ref: np.ndarray, U_policy: np.ndarray) -> Penalty:
@@ -50,7 +57,18 @@ class Penalty:
         return cls(0.0, w_trp, X_ref, U_policy)
 
     def value(self, X: np.ndarray, U: np.ndarray) -> float:
-        return float(self.w_x * np.sum((X - self.x_target) ** 2) + self.w_u * np.sum((U - self.u_target) ** 2))
+        if np.ndim(self.w_x) == 0 and np.ndim(self.w_u) == 0:
+            return float(self.w_x * np.sum((X - self.x_target) ** 2) + self.w_u * np.sum((U - self.u_target) ** 2))
+        return float(np.sum(self.w_x * (X - self.x_target) ** 2) + np.sum(self.w_u * (U - self.u_target) ** 2))
+
+    @property
+    def key(self) -> tuple[bytes, bytes]:
+        """The weights as bytes: P changes iff this does."""
+        return np.asarray(self.w_x, dtype=float).tobytes(), np.asarray(self.w_u, dtype=float).tobytes()
+
+    @property
+    def per_column(self) -> bool:
+        return bool(np.ndim(self.w_x) or np.ndim(self.w_u))
 
 
 @dataclass
@@ -127,6 +145,7 @@ class Subproblem:
         self.sym = sym
         self.lay = layout or build_layout(problem, sym, ptr.nu_scale, buffers_enabled(ptr.buffers, sym))
         lay, var = self.lay, self.lay.var
+        self.scaling = make_scaling(problem, sym, ptr.scaling)
         self.settings = settings or clarabel_settings(**dict(ptr.clarabel))
         self.clarabel = ClarabelUpdates(lay.cones, self.settings)
         self.w_nu = float(ptr.w_nu)
@@ -151,15 +170,30 @@ class Subproblem:
         self._nc_rows = lay.nc_rows[self._nc_has]
         self._fixed_rows = lay.A_fixed.indices.astype(np.int64)
         self._fixed_cols = np.repeat(np.arange(lay.A_fixed.shape[1]), np.diff(lay.A_fixed.indptr))
-        self._vc_q = np.zeros(var.n_var)
-        self._vc_q[var.vc_pos.ravel()] = lay.vc_scale
-        self._vc_q[var.vc_neg.ravel()] = lay.vc_scale
-        self._vc_q[var.buffer_columns] = lay.vc_scale  # w_ν s_vc Σ vb, priced like the virtual control
+        self._vc_q = self._vc_prices()
         self.last_solution: object | None = None  # Clarabel's last answer (diagnosis of a failure)
         self._q_w_nu, self._q_vc = None, self.q  # q's constant part for the last w_ν
-        self._P_weights: tuple[float, float] | None = None  # (w_x, w_u) written into P.data
+        self._P_weights: tuple[bytes, bytes] | None = None  # Penalty.key of the weights in P.data
         self.last_disc: Discretization | None = None
         self._vc_gathers(sym)
+
+    def _vc_prices(self) -> np.ndarray:
+        """q's factor of w_ν: s_vc on vc± and on the buffers (priced like the virtual control),
+        times σ_J / S_x,j and σ_J / S_s,i with scaling (w_ν Σ‖S_x⁻¹ ν‖₁ + Σ vb / S_s)."""
+        lay, var, sc = self.lay, self.lay.var, self.scaling
+        vc_q = np.zeros(var.n_var)
+        if sc.identity:
+            vc_q[var.vc_pos.ravel()] = lay.vc_scale
+            vc_q[var.vc_neg.ravel()] = lay.vc_scale
+            vc_q[var.buffer_columns] = lay.vc_scale
+            return vc_q
+        price = lay.vc_scale * np.broadcast_to(sc.vc_price(), var.vc_pos.shape)
+        vc_q[var.vc_pos.ravel()] = price.ravel()
+        vc_q[var.vc_neg.ravel()] = price.ravel()
+        if var.vb_index is not None:
+            has = var.vb_index >= 0
+            vc_q[var.vb_index[has]] = lay.vc_scale * np.broadcast_to(sc.vb_price(), has.shape)[has]
+        return vc_q
 
     def _vc_gathers(self, sym: SymbolicDiscretizer) -> None:
         """Index arrays of :meth:`virtual_control`: flat gathers of x_k[col], u_k[col] and the
@@ -230,7 +264,7 @@ class Subproblem:
         # One finiteness test for everything Clarabel would see (a sum is non-finite iff an entry
         # is, or it overflowed); the per-input diagnosis runs only when it fails.
         if not np.isfinite(np.sum(src[:lay.off.n]) + np.sum(b) + np.sum(q) + const + np.sum(x0)
-                           + penalty.w_x + penalty.w_u):
+                           + np.sum(penalty.w_x) + np.sum(penalty.w_u)):
             self._raise_non_finite(x0, disc, penalty)
 
         # commit
@@ -241,14 +275,24 @@ class Subproblem:
             self._xf = xf
             self.x_fixed[:] = x_fixed
             self._x0_bytes = x0.tobytes()
-        P_changed = (penalty.w_x, penalty.w_u) != self._P_weights
+        P_changed = penalty.key != self._P_weights
         if P_changed:
-            self.P.data[lay.penalty.x_pos] = 2.0 * penalty.w_x
-            self.P.data[lay.penalty.u_pos] = 2.0 * penalty.w_u
-            self._P_weights = (penalty.w_x, penalty.w_u)
+            w_x, w_u = self._entry_weights(penalty)
+            self.P.data[lay.penalty.x_pos] = 2.0 * w_x
+            self.P.data[lay.penalty.u_pos] = 2.0 * w_u
+            self._P_weights = penalty.key
         self._penalty_const = const
         self.last_disc = disc
         self.clarabel.send(self.P, self.q, self.A, self.b, P_changed, fresh)
+
+    def _entry_weights(self, penalty: Penalty) -> tuple[float | np.ndarray, float | np.ndarray]:
+        """The weights per free x entry (row-major (k, j), P's x_pos order) and per u entry, or
+        the scalars themselves when the penalty has one weight for every column."""
+        if not penalty.per_column:
+            return penalty.w_x, penalty.w_u
+        var = self.lay.var
+        w_x = np.broadcast_to(penalty.w_x, (var.K, var.nx)).ravel()[self._x_free]
+        return w_x, np.broadcast_to(penalty.w_u, (var.K, var.nu)).ravel()
 
     def _write_sources(self, disc: Discretization) -> np.ndarray:
         """The per-iteration values in source order: −A_k, −B_k, C_k, D_k nonzeros (eqs. 9, 11)."""
@@ -292,18 +336,25 @@ class Subproblem:
             self._q_vc, self._q_w_nu = self.lay.q_cost + w_nu * self._vc_q, w_nu
         q = self._q_vc.copy()
         free = self._x_free
-        q[self._x_free_var] += -2.0 * penalty.w_x * penalty.x_target.ravel()[free]
-        q[self._u_var] += -2.0 * penalty.w_u * penalty.u_target.ravel()
+        w_x, w_u = self._entry_weights(penalty)
+        q[self._x_free_var] += -2.0 * w_x * penalty.x_target.ravel()[free]
+        q[self._u_var] += -2.0 * w_u * penalty.u_target.ravel()
         xt, ut = penalty.x_target.ravel(), penalty.u_target.ravel()
-        xt_free, dfix = xt[free], x_fixed - xt[self.lay.var.fixed_flat_index]
-        const = float(penalty.w_x * (xt_free @ xt_free + dfix @ dfix) + penalty.w_u * (ut @ ut))
+        fixed = self.lay.var.fixed_flat_index
+        xt_free, dfix = xt[free], x_fixed - xt[fixed]
+        if not penalty.per_column:
+            const = float(penalty.w_x * (xt_free @ xt_free + dfix @ dfix) + penalty.w_u * (ut @ ut))
+        else:
+            var = self.lay.var
+            w_fix = np.broadcast_to(penalty.w_x, (var.K, var.nx)).ravel()[fixed]
+            const = float(w_x @ xt_free**2 + w_fix @ dfix**2 + w_u @ ut**2)
         return q, const
 
     def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:
         """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""
         for name, arr in (("A_k", disc.A_nz), ("B_k", disc.B_nz), ("z_k", disc.z), ("C_k", disc.C_nz),
                           ("D_k", disc.D_nz), ("r_k", disc.r), ("x_0", x0), ("x target", penalty.x_target),
-                          ("u target", penalty.u_target), ("penalty weights", np.array([penalty.w_x, penalty.w_u]))):
+                          ("u target", penalty.u_target), ("penalty weights", np.concatenate([np.ravel(penalty.w_x), np.ravel(penalty.w_u)]))):
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(np.atleast_1d(arr)))[0].tolist()
                 if name in ("C_k", "D_k", "r_k"):

@@ -3,10 +3,11 @@
 PTR's subproblem minimizes the *linearized* penalized cost L plus the trust region w_tr ‖Δ‖².
 Its nonlinear counterpart, at a trajectory (X, U), is
 
-    φ(X, U) = J(X, U) + w_ν [ Σ_k ‖x_{k+1} − F(x_k, u_k)‖₁ + Σ_{k,i} pos(s_i(x_k, u_k)) ],
+    φ(X, U) = J(X, U) + w_ν σ_J [ Σ_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖₁ + Σ_{k,i} pos(s_i(x_k, u_k)) / S_s,i ],
 
 the defects of the nonlinear dynamics and the violations of the non-convex constraints at the
-rows the subproblem has. At the reference the two agree (ν = the reference's defect, vb = its
+rows the subproblem has, in the units of ``ptr.scaling`` (gps_casadi.scp.scaling; S = 1, σ_J = 1
+with ``none``). At the reference the two agree (ν = the reference's defect, vb = its
 violation), so a step from the reference (X̄, Ū) to the solution (X, U) predicts the decrease
 φ(X̄, Ū) − L(X, U) with L = J + w_ν (Σ‖ν‖₁ + Σ vb), and achieves φ(X̄, Ū) − φ(X, U). Their ratio ρ
 says how far the linearization can be trusted:
@@ -28,15 +29,20 @@ import numpy as np
 from ..dynamics.discretize import Discretization
 from ..spec.problem import Problem
 from ..spec.settings import AdaptiveTrustRegion
+from .scaling import Scaling
 
 
 def penalized_cost(problem: Problem, d: Discretization, X: np.ndarray, U: np.ndarray, w_nu: float,
-                   rows: np.ndarray) -> float:
+                   rows: np.ndarray, scaling: Scaling | None = None) -> float:
     """φ(X, U) from the discretization *at* (X, U): ``rows`` (K, ns) masks the non-convex rows
     the subproblem has."""
-    defect = float(np.abs(X[1:] - d.x_next).sum())
-    violation = float(np.maximum(d.s, 0.0)[rows].sum()) if d.s.size else 0.0
-    return problem.cost(X, U) + w_nu * (defect + violation)
+    if scaling is None or scaling.identity:
+        defect = float(np.abs(X[1:] - d.x_next).sum())
+        violation = float(np.maximum(d.s, 0.0)[rows].sum()) if d.s.size else 0.0
+        return problem.cost(X, U) + w_nu * (defect + violation)
+    defect = scaling.virtual_control(X[1:] - d.x_next)
+    violation = scaling.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) if d.s.size else 0.0
+    return problem.cost(X, U) + w_nu * scaling.cost * (defect + violation)
 
 
 def ratio(phi_ref: float, phi_new: float, model_new: float) -> float:
@@ -56,3 +62,36 @@ def update(w_tr: float, rho: float, s: AdaptiveTrustRegion) -> tuple[float, bool
     else:
         w = w_tr
     return float(min(s.w_tr_max, max(s.w_tr_min, w))), bool(rho >= s.reject_below)
+
+
+class Stall:
+    """The optimal stop's stall test under the ratio test: the best accepted feasible iterate.
+
+    Where a constraint's linearization says nothing until it is violated (a between-node row,
+    ``continuous: true``, has a zero gradient wherever the path stays out), the ratio test cycles:
+    a step the model likes cuts the zone between the nodes and is rejected, w_tr grows until the
+    step is small enough to pass, is relaxed again, and the cost creeps along the zone's edge in
+    accepted steps that alternate up and down (|ΔJ| ~ 1e-4 |J|), or inch along it in steps of Σ‖Δ‖² ~ 1e-6, never ``patience`` times within
+    ``rel_cost_tol``. The stall test stops once the best accepted iterate that is feasible
+    (Σ‖ν‖, Σ vb ≤ ε_ν, scaled defect ≤ ``defect_tol``) has improved by no more than
+    ``stall_tol`` · |J| over the last ``stall_window`` iterations, and returns that iterate.
+    """
+
+    def __init__(self, window: int, tol: float):
+        self.window, self.tol = window, tol
+        self.best: tuple[float, np.ndarray, np.ndarray] | None = None   # (J, X, U)
+        self.history: list[tuple[int, float]] = []   # (iteration, best J after it)
+
+    def offer(self, iteration: int, cost: float, X: np.ndarray, U: np.ndarray, feasible: bool) -> None:
+        """An iterate the ratio test accepted (``iteration`` is the one that produced it)."""
+        if feasible and (self.best is None or cost < self.best[0]):
+            self.best = (cost, X.copy(), U.copy())
+        if self.best is not None:
+            self.history.append((iteration, self.best[0]))
+
+    def stalled(self, iteration: int) -> bool:
+        """Whether the best J improved by ≤ tol |J| since ``window`` iterations ago."""
+        if self.best is None:
+            return False
+        before = [J for i, J in self.history if i <= iteration - self.window]
+        return bool(before) and before[-1] - self.best[0] <= self.tol * abs(self.best[0])

@@ -159,6 +159,7 @@ def load_problem(source: str | Path | Sources) -> Problem:
                                          f"[0, {problem.K - 1}] for K = {problem.K} ({Path(root.name).name}), "
                                          f"got {list(c.where)}"))
     _check_gps_names(data.get("gps"), model, loc, issues)
+    _check_scaling_names(ptr, model, loc, issues)
     if issues:
         raise SpecError(issues)
     problem.sources = sources.frozen()
@@ -337,6 +338,19 @@ def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssu
         else:
             sets[name] = StateSet(name, uniform_states(model, base, axes, int(spec["count"]), int(spec.get("seed", 0))))
     return sets
+
+
+def _check_scaling_names(ptr: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> None:
+    """``ptr.scaling``'s overrides name state (x) and input (u) columns or groups of the model."""
+    if ptr is None or isinstance(ptr.scaling, str):
+        return
+    for key, groups, cols in (("x", model.states, model.state_names), ("u", model.inputs, model.input_names)):
+        allowed = [g.name for g in groups] + [c for c in cols if c not in {g.name for g in groups}]
+        for name, _ in dict(ptr.scaling).get(key, ()):
+            if name not in allowed:
+                issues.append(loc.issue(("ptr", "scaling", key, name),
+                                        f"unknown {'state' if key == 'x' else 'input'} column or group {name!r}; "
+                                        f"allowed: {', '.join(allowed)}"))
 
 
 def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> None:

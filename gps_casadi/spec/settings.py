@@ -149,6 +149,33 @@ def expression_source(x: Any) -> str | list | int | float | None:
     return x
 
 
+def scaling_setting(x: Any) -> str | tuple:
+    """``none``, ``auto``, or ``{x: {column or group: scale}, u: {...}, cost: σ_J}`` (auto with
+    overrides, names checked against the model when the problem loads), kept as sorted pairs."""
+    if x in ("none", "auto"):
+        return str(x)
+    if not isinstance(x, dict):
+        raise Bad(f"must be none, auto or a mapping with x, u and/or cost, got {x!r}")
+    bad = [k for k in x if k not in ("x", "u", "cost")]
+    if bad:
+        raise Bad(f"unknown key(s) {', '.join(map(str, bad))}; allowed: x, u, cost")
+    out: list[tuple[str, Any]] = []
+    for k, v in x.items():
+        if k == "cost":
+            try:
+                out.append((k, positive(v)))
+            except Bad as exc:
+                raise Bad(f"cost {exc}") from None
+            continue
+        if not isinstance(v, dict):
+            raise Bad(f"{k} must be a mapping of column or group -> scale > 0, got {v!r}")
+        try:
+            out.append((k, tuple(sorted((str(n), positive(s)) for n, s in v.items()))))
+        except Bad as exc:
+            raise Bad(f"{k}: {exc}") from None
+    return tuple(sorted(out))
+
+
 CLARABEL_TYPES: dict[str, Checker] = {
     "max_iter": integer(1), "tol_gap_abs": positive, "tol_gap_rel": positive, "tol_feas": positive,
     "tol_ktratio": positive, "equilibrate_enable": boolean, "equilibrate_max_iter": integer(0),
@@ -215,6 +242,8 @@ class OptimalStop:
     defect_tol: float = setting(1e-4, positive, "an iterate with a larger nonlinear defect tightens w_tr again")
     retries: int = setting(3, integer(0), "retries of a subproblem Clarabel cannot finish in the continuation")
     max_iterations: int = setting(300, integer(1), "iteration limit of the optimal stop")
+    stall_window: int = setting(20, integer(1), "adaptive trust region: stop when the best feasible accepted J ...")
+    stall_tol: float = setting(1e-3, positive, "... improved by ≤ stall_tol |J| over stall_window iterations")
 
 
 @dataclass(frozen=True)
@@ -241,7 +270,7 @@ class PTRSettings:
     max_iterations: int = setting(50, integer(1), "iteration limit of the paper's rule")
     stop: str = setting("paper", choice("paper", "optimal"), "paper | optimal (continue to the optimum)")
     optimal: OptimalStop = section(OptimalStop, "the optimal stop (after the paper's rule holds)")
-    trust_region: str = setting("fixed", choice("fixed", "adaptive"),
+    trust_region: str = setting("adaptive", choice("fixed", "adaptive"),
                                 "fixed (w_tr, and the optimal stop's continuation) | adaptive (ratio test)")
     adaptive: AdaptiveTrustRegion = section(AdaptiveTrustRegion, "the adaptive trust region's ratio test")
     guess_input: str | list | int | float | None = setting(None, expression_source,
@@ -250,6 +279,9 @@ class PTRSettings:
     buffers: str = setting("auto", on_off_auto,
                            "virtual buffers on the linearized non-convex rows: true | false | auto (on when a "
                            "non-convex constraint involves the state; the rocket's thrust_min does not)")
+    scaling: str | tuple = setting("auto", scaling_setting,
+                                   "w_tr, w_ν and the stop tolerances in the vehicle's units: none | auto | "
+                                   "{x: {...}, u: {...}, cost: σ_J} (auto with overrides; gps_casadi.scp.scaling)")
     clarabel: tuple[tuple[str, Any], ...] = setting((), clarabel_overrides, "Clarabel settings by name")
 
     def with_overrides(self, **overrides: Any) -> PTRSettings:

@@ -6,10 +6,8 @@ boundary:
   final: {px: 5.0, py: 5.0, vx: 0.0, vy: 0.0}
 cost:
   running: s
-ptr:
-  w_nu: 1.0e4
-  w_tr: 1.0                  # the first iteration's weight: the ratio test adapts it
-  trust_region: adaptive     # fixed w_tr = 1 creeps to 50 iterations here (0.1 converges in 14)
+# ptr: every setting at its default (scaling: auto, trust_region: adaptive, w_tr = 1 the first
+# iteration's weight); unscaled with a fixed w_tr = 1 it creeps to 50 iterations here
 initial_states:
   test:
     base: {px: 0.0, py: 0.0, vx: 0.0, vy: 0.0}
