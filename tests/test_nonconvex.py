@@ -234,11 +234,28 @@ def test_continuous_constraint_keeps_the_path_out_between_nodes(tmp_path, point)
     pc = _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), _continuous_model())
     dc, _ = load_discretizer(pc.model, pc.t_f, pc.K, pc.substeps)
     names = [c.name for c in dc.sym.nonconvex]
-    assert names == ["obstacle1", "obstacle2", "obstacle1 (between nodes)", "obstacle2 (between nodes)"]
+    assert names == ["obstacle1", "obstacle2", "obstacle1 (between nodes)", "obstacle2 (between nodes)",
+                     "obstacle1 (closest between nodes)", "obstacle2 (closest between nodes)"]
     rc = solve_ptr(pc, dc, Subproblem(pc, dc.sym), x0, *interpolation(pc, "straight-line").guess(x0), pc.ptr)
     assert rc.converged, (rc.status, rc.iterations)
     assert _between_node_incursion(pc, rc.X, rc.U) < 1e-4
     assert rc.records[-1].max_defect < 1e-6
+
+
+@pytest.mark.parametrize("stop", ["paper", "optimal"])
+def test_continuous_constraints_converge_on_every_test_state(tmp_path, stop):
+    """With ``continuous: true`` every state converges from straight-line in either stop (the
+    optimal stop ran to 300 iterations before the closest-approach rows and the stall test) and
+    stays out of the zones between the nodes to 1e-4 by solve_ivp."""
+    pc = _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), _continuous_model())
+    dc, _ = load_discretizer(pc.model, pc.t_f, pc.K, pc.substeps)
+    ptr = pc.ptr.with_overrides(stop=stop)
+    sub = Subproblem(pc, dc.sym, ptr)
+    for x0 in [np.zeros(4), *pc.sets["test"].states]:
+        r = solve_ptr(pc, dc, sub, x0, *interpolation(pc, "straight-line").guess(x0), ptr)
+        assert r.converged, (x0, r.status, r.iterations)
+        assert _between_node_incursion(pc, r.X, r.U) < 1e-4
+        assert np.abs(r.X[1:] - dc.step_all(r.X, r.U)).max() <= ptr.optimal.defect_tol
 
 
 def test_continuous_key_is_checked(tmp_path):

@@ -107,7 +107,7 @@ def main() -> None:
                  f"scaling {scaling}, trust region {args.trust_region or p.ptr.trust_region}")
         table = Table(title=title)
         for c in ("state", "paper it", "optimal it", "paper J", "optimal J", "max defect", "max defect/S",
-                  "incursion", "ms / it"):
+                  "paper incursion", "optimal incursion", "paper ms / it", "optimal ms / it"):
             table.add_column(c, justify="right")
         for i, x0 in enumerate(states):
             row = [("base" if i == 0 else str(i - 1))]
@@ -124,8 +124,9 @@ def main() -> None:
                     f"{ro.iterations} ({ro.paper_iterations})" if ro.converged else f"✗ {ro.status} ({ro.iterations})",
                     f"{p.cost(rp.X, rp.U):.6g}", f"{p.cost(ro.X, ro.U):.6g}",
                     f"{np.abs(D).max():.1e}", f"{res['optimal'][2].scaling.defect(D):.1e}",
+                    f"{incursion(p, rp.X, rp.U):.1e}" if args.incursion else "-",
                     f"{incursion(p, ro.X, ro.U):.1e}" if args.incursion else "-",
-                    f"{1e3 * res['optimal'][1]:.1f}"]
+                    f"{1e3 * res['paper'][1]:.1f}", f"{1e3 * res['optimal'][1]:.1f}"]
             table.add_row(*row)
         con.print(table)
     if args.record:

@@ -18,6 +18,18 @@ a non-convex row at nodes 0..K−2, linearized, buffered and compiled with the o
 root keeps the row in the units of g, about linear in the incursion's depth, so its
 linearization makes Newton-like progress (Q itself grows like the depth squared, and a bound on
 it would be met ever more slowly); η keeps the root differentiable at m = 0.
+
+Where the path stays out, Q is zero in a whole neighbourhood: the row's gradient is zero and its
+linearization says nothing about the zone until a step has entered it. PTR then learns of a cut
+only from the ratio test, and its optimal stop crept along a zone's edge for 300 iterations. So
+each such constraint has a second row at the same nodes, the closest approach over the interval,
+
+    max_j g(x(t_k + j h)) − b ≤ 0,   j = 1 … n − 1,   h = Δt / n,   n = SAMPLING · substeps,
+
+at the RK4 states of the same finer step (x_j a function of x_k and u_k). Its gradient is that
+of the sample nearest the zone, non-zero where the path passes outside, so the linearization
+holds a step off the zone before it cuts in, as a node constraint does; the integral row still
+bounds what happens between these samples.
 """
 from __future__ import annotations
 
@@ -57,4 +69,19 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
         row = ca.sqrt(m + eta**2) - ca.sqrt(b**2 + eta**2)
         row = ca.substitute(row, model.t, 0)  # f does not depend on t (checked above)
         out.append(Constraint(f"{c.name} (between nodes)", "nonconvex", "all_but_last", row))
+    for c in cts:
+        out.append(Constraint(f"{c.name} (closest between nodes)", "nonconvex", "all_but_last",
+                              _closest_approach(model, c, dt, SAMPLING * substeps)))
     return out
+
+
+def _closest_approach(model: Model, c: Constraint, dt: float, n: int) -> ca.SX:
+    """max over the components of g and the interior RK4 states x_1 … x_{n−1} of one interval
+    (steps of Δt / n from x_k, u_k held) of g(x_j, u_k), minus the bound b."""
+    g = c.expr if c.kind == "nonconvex" else ca.mtimes(c.G_x, model.x) + ca.mtimes(c.G_u, model.u) + c.g_0
+    g_of = ca.Function("g", [model.x, model.u], [g])
+    x, samples = model.x, []
+    for _ in range(n - 1):
+        x = rk4_step(model.f_function(), model.t, x, model.u, dt / n, 1)
+        samples.append(g_of(x, model.u))
+    return ca.substitute(ca.mmax(ca.vertcat(*samples)) - c.continuous, model.t, 0)

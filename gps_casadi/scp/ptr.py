@@ -13,7 +13,11 @@ the buffers the new iterate actually uses, i.e. by how much it leaves the linear
 rows (evaluated from the iterate, like ν from the dynamics residual, rather than read from the
 buffer variables, which may exceed what is needed by the solver's tolerance). Together with
 Σ‖Δ‖² ≤ ε_tr this makes the converged iterate satisfy the non-convex constraints at the nodes
-to first order. Singular linearizations are moved first (:func:`~gps_casadi.scp.linearization.linearize`).
+to first order; and since a row can be blind at the reference (a between-node row is flat where
+the path is outside), the rows themselves must hold too, Σ_k Σ_i pos(s_i(x_k, u_k)) ≤ ε_ν, read
+from the next iteration's linearization, made early. With ``ptr.scaling`` every sum is in scaled
+units (gps_casadi.scp.scaling). Singular linearizations are moved first
+(:func:`~gps_casadi.scp.linearization.linearize`).
 
 With ``stop = "optimal"`` PTR goes on after the paper's rule holds, with a continuation on the
 trust-region weight (w_tr ← max(w_tr_min, factor · w_tr) every iteration, tightened again by
@@ -39,6 +43,7 @@ from ..spec.settings import PTRSettings
 from .solver import GOOD_STATUS
 from . import trust_region
 from .linearization import Singular, linearize
+from .scaling import Scaling
 from .subproblem import Penalty, Subproblem
 
 
@@ -120,9 +125,11 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
     sc = sub.scaling
     w_price = settings.w_nu * sc.cost  # w_ν σ_J: the price of one scaled unit of ν or vb
     stall = trust_region.Stall(opt.stall_window, opt.stall_tol) if adaptive else None
+    ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
-        d, singular = linearize(disc, X, U)
+        d, singular = ahead if ahead is not None else linearize(disc, X, U)
+        ahead = None
         if adaptive and step is not None:
             phi_new = trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc)
             rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
@@ -133,7 +140,7 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
             elif stall is not None and paper_it > 0:
                 # a candidate must meet the non-convex rows themselves, not only their linearization
                 # at its reference (a between-node row's is blind where the reference is outside)
-                held = sc.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) <= settings.eps_nu if d.s.size else True
+                held = _rows_held(d, rows, sc, settings.eps_nu)
                 stall.offer(it - 1, records[-1].cost, X, U, _feasible(records[-1], settings) and held)
                 if stall.stalled(it - 1) and stall.best is not None:
                     _, Xb, Ub = stall.best
@@ -182,6 +189,12 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
         X, U = sol.X, sol.U
         feasible = vc <= settings.eps_nu and vb <= settings.eps_nu
         paper_ok = feasible and dtr <= settings.eps_tr
+        if paper_ok and sub.buffered and paper_it < 0:
+            # Σ vb is measured on the linearization at the reference, blind to a between-node cut
+            # the step made; the iterate must meet the non-convex rows themselves. Their values
+            # come with the next iteration's linearization, made now and reused there.
+            ahead = linearize(disc, X, U)
+            paper_ok = _rows_held(ahead[0], rows, sc, settings.eps_nu)
         if paper_ok and paper_it < 0:
             paper_it, X_paper, U_paper = it, X.copy(), U.copy()
             if settings.stop == "paper":
@@ -194,6 +207,9 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 improving = last_cost is None or abs(cost - last_cost) > opt.rel_cost_tol * abs(cost)
                 # the iterate returned must also meet the dynamics to defect_tol (scaled)
                 streak = 0 if improving or not _feasible(rec, settings) else streak + 1
+                if streak >= opt.patience and sub.buffered:
+                    ahead = ahead or linearize(disc, X, U)   # as for the paper rule above
+                    streak = streak if _rows_held(ahead[0], rows, sc, settings.eps_nu) else 0
                 if streak >= opt.patience:
                     return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper)
                 if adaptive:
@@ -206,6 +222,14 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                     w_tr = max(opt.w_tr_min, w_tr * opt.w_tr_factor)
         last_cost = cost
     return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper)
+
+
+def _rows_held(d: Discretization, rows: np.ndarray, sc: Scaling, eps: float) -> bool:
+    """Σ pos(s(x_k, u_k)) / S_s over the layout's non-convex rows ≤ ε_ν, from the linearization
+    ``d`` made *at* the iterate (its ``s`` is the rows' own value there)."""
+    if not d.s.size:
+        return True
+    return sc.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) <= eps
 
 
 def _feasible(rec: IterationRecord, settings: PTRSettings) -> bool:
