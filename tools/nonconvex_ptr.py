@@ -9,10 +9,12 @@ in centimetres), ``--continuous`` sets ``continuous: true`` on every non-convex 
     python tools/nonconvex_ptr.py --scaling none auto
     python tools/nonconvex_ptr.py --length-scale 100 --scaling none auto
     python tools/nonconvex_ptr.py --continuous --incursion
+    python tools/nonconvex_ptr.py --continuous --stall-tol 1e-12
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import tempfile
 import time
 from pathlib import Path
@@ -91,6 +93,7 @@ def main() -> None:
     ap.add_argument("--scaling", nargs="+", default=["auto"])
     ap.add_argument("--trust-region", choices=("fixed", "adaptive"))
     ap.add_argument("--w-tr", type=float)
+    ap.add_argument("--stall-tol", type=float, help="optimal.stall_tol (1e-12: the stall test effectively off)")
     ap.add_argument("--length-scale", type=float, default=1.0)
     ap.add_argument("--continuous", action="store_true")
     ap.add_argument("--incursion", action="store_true", help="measure the between-node incursion (slow)")
@@ -114,6 +117,8 @@ def main() -> None:
             res = {}
             for stop in ("paper", "optimal"):
                 ptr = p.ptr.with_overrides(scaling=scaling, stop=stop, trust_region=args.trust_region, w_tr=args.w_tr)
+                if args.stall_tol is not None:
+                    ptr = dataclasses.replace(ptr, optimal=dataclasses.replace(ptr.optimal, stall_tol=args.stall_tol))
                 sub = Subproblem(p, disc.sym, ptr)
                 t0 = time.perf_counter()
                 r = solve_ptr(p, disc, sub, x0, *init.guess(x0), ptr)
