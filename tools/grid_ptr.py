@@ -32,11 +32,14 @@ def main() -> None:
     ap.add_argument("--set", default="train")
     ap.add_argument("--w-nu", type=float, default=1e4)
     ap.add_argument("--w-tr", type=float, nargs="+", default=[0.1, 1.0, 10.0])
+    ap.add_argument("--scaling", choices=("none", "auto"), help="ptr.scaling instead of the problem's")
+    ap.add_argument("--trust-region", choices=("fixed", "adaptive"), help="ptr.trust_region instead of the problem's")
     ap.add_argument("--optimal", type=int, default=0, help="also solve the first N states with the optimal stop")
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--json", type=Path)
     args = ap.parse_args()
     p = load_problem(args.problem)
+    p = p.with_settings(ptr=p.ptr.with_overrides(scaling=args.scaling, trust_region=args.trust_region))
     X0 = p.sets[args.set].states
     init = make_initializer(p, "straight-line")
     guesses = [init.guess(x) for x in X0]
@@ -72,10 +75,14 @@ def main() -> None:
             r = solve_batch(p, X0[:n], guesses[:n], s, ex)
             wall = time.perf_counter() - t0
             ok = r.converged & (r.paper_iterations > 0)
+            if not ok.any():  # nothing to average: say so instead of failing on empty arrays
+                con.print(f"optimal stop: 0/{n} converged (status {', '.join(sorted(set(r.status.tolist())))})")
+                report["optimal"] = {"n": n, "converged": 0}
+                return finish(con, args, report)
             m_opt = -r.cost[ok]
             m_paper = np.array([-p.cost(x, u) for x, u in zip(r.X_paper[ok], r.U_paper[ok])])
             gap = m_opt - m_paper
-            t2 = Table(title=f"gap of the paper's stop to the optimum (w_tr = {p.ptr['w_tr']:g} then continuation), "
+            t2 = Table(title=f"gap of the paper's stop to the optimum (w_tr = {p.ptr.w_tr:g} then continuation), "
                              f"first {n} states")
             for c in ("converged", "paper-rule mass", "optimal mass", "gap mean", "gap max",
                       "paper iter mean", "optimal iter mean", "wall [s]"):
@@ -89,7 +96,13 @@ def main() -> None:
                                  "gap_max": float(gap.max()), "optimal_iter_mean": float(r.iterations[ok].mean())}
     finally:
         ex.close()
-    write_record(con, f"ptr-grid-{args.set}")
+    finish(con, args, report)
+
+
+def finish(con, args: argparse.Namespace, report: dict) -> None:
+    """The dated record, and the JSON report when asked for."""
+    variant = "".join(f"-{v}" for v in (args.scaling, args.trust_region) if v)
+    write_record(con, f"ptr-grid-{args.set}{variant}")
     if args.json:
         args.json.write_text(json.dumps(report, indent=2))
 
