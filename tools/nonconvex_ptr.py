@@ -51,7 +51,8 @@ def variant(problem_file: Path, length_scale: float, continuous: bool, out: Path
     prob = yaml.safe_load(problem_file.read_text())
     model = yaml.safe_load((problem_file.parent / prob["model"]).read_text())
     if length_scale != 1.0:
-        model["parameters"] = {k: {**v, "value": _scaled(v["value"], length_scale)} for k, v in model["parameters"].items()}
+        model["parameters"] = {k: {**v, "value": _scaled(v["value"], length_scale)}
+                               for k, v in model["parameters"].items()}
         prob["boundary"]["final"] = _scaled(prob["boundary"]["final"], length_scale)
         for s in prob.get("initial_states", {}).values():
             for key in ("base", "uniform", "grid"):

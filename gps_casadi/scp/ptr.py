@@ -40,10 +40,10 @@ from ..dynamics.discretize import Discretization, Discretizer
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
-from .solver import GOOD_STATUS
 from . import trust_region
 from .linearization import Singular, linearize
 from .scaling import Scaling
+from .solver import GOOD_STATUS
 from .subproblem import Penalty, Subproblem
 
 
@@ -234,7 +234,8 @@ def _rows_held(d: Discretization, rows: np.ndarray, sc: Scaling, eps: float) -> 
 
 def _feasible(rec: IterationRecord, settings: PTRSettings) -> bool:
     """ν and the buffers below ε_ν and the scaled nonlinear defect below ``optimal.defect_tol``."""
-    return rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu and rec.max_defect_scaled <= settings.optimal.defect_tol
+    return (rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu
+            and rec.max_defect_scaled <= settings.optimal.defect_tol)
 
 
 def _tightened(w_tr: float, settings: PTRSettings) -> float:

@@ -93,8 +93,8 @@ class Scaling:
 
     def summary(self, model: Model) -> dict[str, Any]:
         """The scales by column name (for the console and the results)."""
-        return {"x": dict(zip(model.state_names, self.x.tolist())),
-                "u": dict(zip(model.input_names, self.u.tolist())), "cost": self.cost}
+        return {"x": dict(zip(model.state_names, self.x.tolist(), strict=True)),
+                "u": dict(zip(model.input_names, self.u.tolist(), strict=True)), "cost": self.cost}
 
 
 def make_scaling(problem: Problem, sym: SymbolicDiscretizer, setting: Any) -> Scaling:
@@ -174,20 +174,23 @@ def _input_magnitudes(model: Model, sx: np.ndarray, chain_u: np.ndarray, t_f: fl
     su = np.zeros(model.nu)
     slack: list[tuple[np.ndarray, np.ndarray]] = []  # (columns bounded, columns in the norm)
     for c in model.constraints:
-        if c.kind == "soc" and c.G_x is not None and not np.any(c.G_x):
-            b_u, a_u = c.G_u[0], c.G_u[1:]
+        if c.G_x is None or c.G_u is None or c.g_0 is None or np.any(c.G_x):
+            continue  # non-convex, or it involves the state: no bound on the inputs alone
+        G_u, g_0 = c.G_u, c.g_0
+        if c.kind == "soc":  # rows [b; a]: ‖a_u u + a_0‖ ≤ b_u u + b_0
+            b_u, a_u = G_u[0], G_u[1:]
             cols = np.flatnonzero(np.any(a_u != 0, axis=0))
-            if not np.any(b_u) and c.g_0[0] > 0 and cols.size:
+            if not np.any(b_u) and g_0[0] > 0 and cols.size:
                 # ‖a_u u + a_0‖ ≤ b_0: each column at most b_0 / |a| in size
-                su[cols] = np.maximum(su[cols], c.g_0[0] / np.abs(a_u[:, cols]).max(axis=0))
+                su[cols] = np.maximum(su[cols], g_0[0] / np.abs(a_u[:, cols]).max(axis=0))
             elif np.any(b_u):
                 slack.append((np.flatnonzero(b_u), cols))
-        elif c.kind == "linear" and c.G_x is not None and not np.any(c.G_x):
+        elif c.kind == "linear":
             for r in range(c.rows):
-                nz = np.flatnonzero(c.G_u[r])
-                if nz.size == 1 and c.g_0[r] != 0:
+                nz = np.flatnonzero(G_u[r])
+                if nz.size == 1 and g_0[r] != 0:
                     j = nz[0]   # G_u[r, j] u_j + g_0 ≤ 0: a bound |g_0 / G_u| on u_j
-                    su[j] = max(su[j], abs(c.g_0[r] / c.G_u[r, j]))
+                    su[j] = max(su[j], abs(g_0[r] / G_u[r, j]))
     for bounded, cols in slack:
         known = su[cols][su[cols] > 0]
         if known.size:

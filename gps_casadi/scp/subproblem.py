@@ -354,7 +354,8 @@ class Subproblem:
         """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""
         for name, arr in (("A_k", disc.A_nz), ("B_k", disc.B_nz), ("z_k", disc.z), ("C_k", disc.C_nz),
                           ("D_k", disc.D_nz), ("r_k", disc.r), ("x_0", x0), ("x target", penalty.x_target),
-                          ("u target", penalty.u_target), ("penalty weights", np.concatenate([np.ravel(penalty.w_x), np.ravel(penalty.w_u)]))):
+                          ("u target", penalty.u_target),
+                          ("penalty weights", np.concatenate([np.ravel(penalty.w_x), np.ravel(penalty.w_u)]))):
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(np.atleast_1d(arr)))[0].tolist()
                 if name in ("C_k", "D_k", "r_k"):

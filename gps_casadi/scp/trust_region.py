@@ -3,7 +3,8 @@
 PTR's subproblem minimizes the *linearized* penalized cost L plus the trust region w_tr ‖Δ‖².
 Its nonlinear counterpart, at a trajectory (X, U), is
 
-    φ(X, U) = J(X, U) + w_ν σ_J [ Σ_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖₁ + Σ_{k,i} pos(s_i(x_k, u_k)) / S_s,i ],
+    φ(X, U) = J(X, U) + w_ν σ_J [ Σ_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖₁
+                                 + Σ_{k,i} pos(s_i(x_k, u_k)) / S_s,i ],
 
 the defects of the nonlinear dynamics and the violations of the non-convex constraints at the
 rows the subproblem has, in the units of ``ptr.scaling`` (gps_casadi.scp.scaling; S = 1, σ_J = 1
@@ -71,10 +72,13 @@ class Stall:
     ``continuous: true``, has a zero gradient wherever the path stays out), the ratio test cycles:
     a step the model likes cuts the zone between the nodes and is rejected, w_tr grows until the
     step is small enough to pass, is relaxed again, and the cost creeps along the zone's edge in
-    accepted steps that alternate up and down (|ΔJ| ~ 1e-4 |J|), or inch along it in steps of Σ‖Δ‖² ~ 1e-6, never ``patience`` times within
-    ``rel_cost_tol``. The stall test stops once the best accepted iterate that is feasible
-    (Σ‖ν‖, Σ vb ≤ ε_ν, scaled defect ≤ ``defect_tol``) has improved by no more than
-    ``stall_tol`` · |J| over the last ``stall_window`` iterations, and returns that iterate.
+    accepted steps of Σ‖Δ‖² ~ 1e-6 whose J alternates up and down, never ``patience`` times
+    within ``rel_cost_tol``. The closest-approach rows (gps_casadi.dynamics.continuous) cure most
+    of it; what is left is a slow descent that this test cuts short. It stops once the best
+    accepted iterate that is feasible (Σ‖ν‖, Σ vb ≤ ε_ν, the non-convex rows themselves within
+    ε_ν, scaled defect ≤ ``defect_tol``) has improved by no more than ``stall_tol`` · |J| over
+    the last ``stall_window`` iterations, and returns that iterate (on the point mass up to 4 %
+    above what running on reaches: docs/results/2026-12-15/nonconvex.md).
     """
 
     def __init__(self, window: int, tol: float):
