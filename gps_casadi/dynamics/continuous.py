@@ -6,7 +6,7 @@ squared positive part is integrated as an augmented state along the interval, wi
 
     ẋ = f(t, x, u_k),   ẏ = Σ_i pos(g_i(x, u_k))²,   y(t_k) = 0,
 
-by the same RK4 substeps as the dynamics, so Q_k(x_k, u_k) = y(t_{k+1}) is y's growth over
+by RK4 with ``SAMPLING`` times the dynamics' substeps (below), so Q_k(x_k, u_k) = y(t_{k+1}) is y's growth over
 interval k (y itself is no decision variable: nothing depends on it, so its growth is a function
 of x_k and u_k alone, and bounding it is bounding y_{k+1} − y_k as in CT-SCvx). pos(·)² makes Q
 continuously differentiable, and Q = 0 exactly when g ≤ 0 all along the interval (up to RK4's
@@ -18,6 +18,18 @@ a non-convex row at nodes 0..K−2, linearized, buffered and compiled with the o
 root keeps the row in the units of g, about linear in the incursion's depth, so its
 linearization makes Newton-like progress (Q itself grows like the depth squared, and a bound on
 it would be met ever more slowly); η keeps the root differentiable at m = 0.
+
+Where the path stays out, Q is zero in a whole neighbourhood: the row's gradient is zero and its
+linearization says nothing about the zone until a step has entered it. PTR then learns of a cut
+only from the ratio test, and its optimal stop crept along a zone's edge for 300 iterations. So
+each such constraint has a second row at the same nodes, the closest approach over the interval,
+
+    max_j g(x(t_k + j h)) − b ≤ 0,   j = 1 … n − 1,   h = Δt / n,   n = SAMPLING · substeps,
+
+at the RK4 states of the same finer step (x_j a function of x_k and u_k). Its gradient is that
+of the sample nearest the zone, non-zero where the path passes outside, so the linearization
+holds a step off the zone before it cuts in, as a node constraint does; the integral row still
+bounds what happens between these samples.
 """
 from __future__ import annotations
 
@@ -27,6 +39,11 @@ from ..spec.model import Constraint, Model
 from .rk4 import rk4_step
 
 ETA_FRACTION = 0.1  # η = b / 10: the root's smoothing, well below the bound
+# The integral samples g at the RK4 stages only: a path can cut a zone of radius R between two
+# samples s apart by up to s² / (8R) unseen (s = 0.046 m on the point mass at 4 substeps: up to
+# 3e-4, seen 2e-4 at the optimal stop). The integral therefore takes this many RK4 steps per
+# dynamics substep (s / 4: hidden cuts ≤ 2e-5 there); the dynamics keep their own substeps.
+SAMPLING = 4
 
 
 def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Constraint]:
@@ -45,11 +62,26 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
         ydot = ca.sum1(ca.fmax(g, 0) ** 2)
         f_aug = ca.Function("f_ct", [model.t, ca.vertcat(model.x, y), model.u],
                             [ca.vertcat(model.f, ydot)])
-        end = rk4_step(f_aug, model.t, ca.vertcat(model.x, 0), model.u, dt, substeps)
+        end = rk4_step(f_aug, model.t, ca.vertcat(model.x, 0), model.u, dt, SAMPLING * substeps)
         m = end[model.nx] / dt
         b = c.continuous
         eta = ETA_FRACTION * b
         row = ca.sqrt(m + eta**2) - ca.sqrt(b**2 + eta**2)
         row = ca.substitute(row, model.t, 0)  # f does not depend on t (checked above)
         out.append(Constraint(f"{c.name} (between nodes)", "nonconvex", "all_but_last", row))
+    for c in cts:
+        out.append(Constraint(f"{c.name} (closest between nodes)", "nonconvex", "all_but_last",
+                              _closest_approach(model, c, dt, SAMPLING * substeps)))
     return out
+
+
+def _closest_approach(model: Model, c: Constraint, dt: float, n: int) -> ca.SX:
+    """max over the components of g and the interior RK4 states x_1 … x_{n−1} of one interval
+    (steps of Δt / n from x_k, u_k held) of g(x_j, u_k), minus the bound b."""
+    g = c.expr if c.kind == "nonconvex" else ca.mtimes(c.G_x, model.x) + ca.mtimes(c.G_u, model.u) + c.g_0
+    g_of = ca.Function("g", [model.x, model.u], [g])
+    x, samples = model.x, []
+    for _ in range(n - 1):
+        x = rk4_step(model.f_function(), model.t, x, model.u, dt / n, 1)
+        samples.append(g_of(x, model.u))
+    return ca.substitute(ca.mmax(ca.vertcat(*samples)) - c.continuous, model.t, 0)

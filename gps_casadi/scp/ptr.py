@@ -13,7 +13,11 @@ the buffers the new iterate actually uses, i.e. by how much it leaves the linear
 rows (evaluated from the iterate, like ν from the dynamics residual, rather than read from the
 buffer variables, which may exceed what is needed by the solver's tolerance). Together with
 Σ‖Δ‖² ≤ ε_tr this makes the converged iterate satisfy the non-convex constraints at the nodes
-to first order. Singular linearizations are moved first (:func:`~gps_casadi.scp.linearization.linearize`).
+to first order; and since a row can be blind at the reference (a between-node row is flat where
+the path is outside), the rows themselves must hold too, Σ_k Σ_i pos(s_i(x_k, u_k)) ≤ ε_ν, read
+from the next iteration's linearization, made early. With ``ptr.scaling`` every sum is in scaled
+units (gps_casadi.scp.scaling). Singular linearizations are moved first
+(:func:`~gps_casadi.scp.linearization.linearize`).
 
 With ``stop = "optimal"`` PTR goes on after the paper's rule holds, with a continuation on the
 trust-region weight (w_tr ← max(w_tr_min, factor · w_tr) every iteration, tightened again by
@@ -36,9 +40,10 @@ from ..dynamics.discretize import Discretization, Discretizer
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
-from .solver import GOOD_STATUS
 from . import trust_region
 from .linearization import Singular, linearize
+from .scaling import Scaling
+from .solver import GOOD_STATUS
 from .subproblem import Penalty, Subproblem
 
 
@@ -64,6 +69,7 @@ class IterationRecord:
     vb: float = 0.0        # Σ virtual buffers used, Σ pos(C_k x_k + D_k u_k + r_k) (0 without buffers)
     singular: tuple[str, ...] = ()  # singular non-convex rows re-linearized at a moved reference
     rho: float = float("nan")  # adaptive trust region: actual / predicted decrease of this step
+    max_defect_scaled: float = float("nan")  # max |S_x⁻¹ (x_{k+1} − F(x_k, u_k))| (ptr.scaling)
     accepted: bool = True      # adaptive trust region: False when the ratio test rejected the step
 
 
@@ -124,18 +130,33 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
     adaptive = settings.trust_region == "adaptive"
     step: _Step | None = None
     rows = sub.lay.nc_rows >= 0
+    sc = sub.scaling
+    w_price = settings.w_nu * sc.cost  # w_ν σ_J: the price of one scaled unit of ν or vb
+    stall = trust_region.Stall(opt.stall_window, opt.stall_tol) if adaptive else None
+    ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
     for it in range(1, limit + 1):
         t0 = time.perf_counter()
-        d, singular = linearize(disc, X, U, t_f)
+        d, singular = ahead if ahead is not None else linearize(disc, X, U, t_f)
+        ahead = None
         if adaptive and step is not None:
-            phi_new = trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows)
+            phi_new = trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc)
             rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
             w_tr, accepted = trust_region.update(w_tr, rho, settings.adaptive)
             records[-1].rho, records[-1].accepted = rho, accepted
             if not accepted:
                 X, U, t_f, d, singular = step.X, step.U, step.t_f, step.d, step.singular
+            elif stall is not None and paper_it > 0:
+                # a candidate must meet the non-convex rows themselves, not only their linearization
+                # at its reference (a between-node row's is blind where the reference is outside)
+                held = _rows_held(d, rows, sc, settings.eps_nu)
+                stall.offer(it - 1, records[-1].cost, X, U, _feasible(records[-1], settings) and held)
+                if stall.stalled(it - 1) and stall.best is not None:
+                    _, Xb, Ub = stall.best
+                    return PTRResult(Xb, Ub, True, it - 1, paper_it, "converged", records, X_paper, U_paper,
+                                     t_f=t_f, t_f_paper=t_paper)
         t1 = time.perf_counter()
-        sub.write(x0, d, Penalty.trust_region(w_tr, X, U, t_f), w_nu=settings.w_nu, fresh=(it == 1))
+        sub.write(x0, d, Penalty.trust_region(w_tr, X, U, t_f, scaling=None if sc.identity else sc), w_nu=settings.w_nu,
+                  fresh=(it == 1))
         t2 = time.perf_counter()
         sol = sub.solve()
         t3 = time.perf_counter()
@@ -158,25 +179,34 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 on_failure(sub, it)
             return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it,
                              t_f=t_f, t_f_paper=t_paper)
-        dtr = float(np.sum((sol.X - X) ** 2) + np.sum((sol.U - U) ** 2))
+        # the stop's measures in the units of ptr.scaling (exactly the unscaled sums with none)
+        dtr = sc.step(sol.X - X, sol.U - U)
         if free:
             dtr += (sol.t_f - t_f) ** 2
-        vc = float(np.abs(sol.vc).sum())
-        vb = float(sol.vb.sum()) if sol.vb is not None else 0.0
+        vc = sc.virtual_control(sol.vc)
+        vb = sc.buffers(sol.vb)
         cost = problem.cost(sol.X, sol.U, sol.t_f)
-        defect = float(np.abs(sol.X[1:] - disc.step_all(sol.X, sol.U, sol.t_f)).max())
-        rec = IterationRecord(it, cost, settings.w_nu * vc, w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
+        D = sol.X[1:] - disc.step_all(sol.X, sol.U, sol.t_f)
+        defect = float(np.abs(D).max())
+        defect_scaled = sc.defect(D)
+        rec = IterationRecord(it, cost, w_price * vc, sc.cost * w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
                               sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel,
-                              vb, tuple(map(str, singular)))
+                              vb, tuple(map(str, singular)), max_defect_scaled=defect_scaled)
         records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
         if adaptive:
-            step = _Step(X, U, d, singular, trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows),
-                         cost + settings.w_nu * (vc + vb), t_f)
+            step = _Step(X, U, d, singular, trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc),
+                         cost + w_price * (vc + vb), t_f)
         X, U, t_f = sol.X, sol.U, sol.t_f
         feasible = vc <= settings.eps_nu and vb <= settings.eps_nu
         paper_ok = feasible and dtr <= settings.eps_tr
+        if paper_ok and sub.buffered and paper_it < 0:
+            # Σ vb is measured on the linearization at the reference, blind to a between-node cut
+            # the step made; the iterate must meet the non-convex rows themselves. Their values
+            # come with the next iteration's linearization, made now and reused there.
+            ahead = linearize(disc, X, U, t_f)
+            paper_ok = _rows_held(ahead[0], rows, sc, settings.eps_nu)
         if paper_ok and paper_it < 0:
             paper_it, X_paper, U_paper, t_paper = it, X.copy(), U.copy(), t_f
             if settings.stop == "paper":
@@ -187,13 +217,17 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 return PTRResult(X, U, False, it, -1, "max_iterations", records, t_f=t_f)
             if paper_it > 0:
                 improving = last_cost is None or abs(cost - last_cost) > opt.rel_cost_tol * abs(cost)
-                streak = 0 if improving or not feasible else streak + 1
+                # the iterate returned must also meet the dynamics to defect_tol (scaled)
+                streak = 0 if improving or not _feasible(rec, settings) else streak + 1
+                if streak >= opt.patience and sub.buffered:
+                    ahead = ahead or linearize(disc, X, U, t_f)   # as for the paper rule above
+                    streak = streak if _rows_held(ahead[0], rows, sc, settings.eps_nu) else 0
                 if streak >= opt.patience:
                     return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper,
                                      t_f=t_f, t_f_paper=t_paper)
                 if adaptive:
                     pass  # the ratio test sets w_tr
-                elif defect > opt.defect_tol:
+                elif defect_scaled > opt.defect_tol:
                     # the step outran the linearization: tighten the trust region again
                     w_tr = _tightened(w_tr, settings)
                     streak = 0
@@ -202,6 +236,20 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
         last_cost = cost
     return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper,
                      t_f=t_f, t_f_paper=t_paper)
+
+
+def _rows_held(d: Discretization, rows: np.ndarray, sc: Scaling, eps: float) -> bool:
+    """Σ pos(s(x_k, u_k)) / S_s over the layout's non-convex rows ≤ ε_ν, from the linearization
+    ``d`` made *at* the iterate (its ``s`` is the rows' own value there)."""
+    if not d.s.size:
+        return True
+    return sc.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) <= eps
+
+
+def _feasible(rec: IterationRecord, settings: PTRSettings) -> bool:
+    """ν and the buffers below ε_ν and the scaled nonlinear defect below ``optimal.defect_tol``."""
+    return (rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu
+            and rec.max_defect_scaled <= settings.optimal.defect_tol)
 
 
 def _tightened(w_tr: float, settings: PTRSettings) -> float:
