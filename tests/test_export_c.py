@@ -353,3 +353,14 @@ def test_stateless_check_rejects_mutable_globals_and_heap_calls():
             check_stateless(bad, "t.c")
     check_stateless("static const casadi_int casadi_s0[3] = {1, 2, 3};\n"
                     "casadi_real casadi_sq(casadi_real x) { return x*x;}\n  int i;\n", "t.c")
+
+
+def test_a_free_final_time_run_is_refused_not_exported_wrong():
+    """The C rollout has no time head: a free-t_f problem gets one clear line (exit 2 via InputError)."""
+    from gps_casadi.errors import InputError
+    from gps_casadi.export.c_initializer import check_exportable
+
+    rover = load_problem(REPO / "problems" / "rover_mintime_quick.yaml")
+    with pytest.raises(InputError, match="export-c writes initializers for a fixed final time only"):
+        check_exportable(rover)
+    check_exportable(load_problem(REPO / "problems" / "lander_quick.yaml"))  # fixed t_f: fine

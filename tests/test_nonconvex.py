@@ -223,11 +223,14 @@ def _continuous_model() -> str:
 
 
 def test_continuous_constraint_keeps_the_path_out_between_nodes(tmp_path, point):
-    """Node constraints only: the converged path cuts the zones between nodes (~5e-2 here, K = 21);
-    with ``continuous: true`` the incursion measured by solve_ivp is below 1e-4."""
+    """Node constraints only: the optimal path cuts the zones between nodes (~5e-2 here, K = 21;
+    the optimal stop, since with the Δt-weighted running cost the paper's stop holds within 2
+    iterations, before the path hugs a zone); with ``continuous: true`` the incursion measured by
+    solve_ivp is below 1e-4."""
     p, disc = point
     x0 = np.zeros(4)
-    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
+    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *interpolation(p, "straight-line").guess(x0),
+                  p.ptr.with_overrides(stop="optimal"))
     assert r.converged
     assert _between_node_incursion(p, r.X, r.U) > 1e-2
 

@@ -55,12 +55,21 @@ def load_run(run_dir: str | Path, trust_code: bool = False) -> tuple[Problem, Po
     run = Path(run_dir)
     manifest = read_manifest(run)
     problem = load_run_problem(run, trust_code=trust_code)
+    check_exportable(problem)
     policy, _ = load_policy(run / "policy.pt")
     m = problem.model
     if policy.nx != m.nx or policy.nu != m.nu:
         raise InputError(f"{run}/policy.pt: the policy maps {policy.nx} states to {policy.nu} inputs, but the run's "
                          f"problem {problem.file} has nx = {m.nx}, nu = {m.nu}")
     return problem, policy, manifest
+
+
+def check_exportable(problem: Problem) -> None:
+    """What the C initializer does not cover yet is refused, never exported wrong: a free final
+    time needs the policy's time head and the time-dilated step in C."""
+    if problem.free_t_f is not None:
+        raise InputError(f"{problem.file}: horizon.t_f is free (time dilation); export-c writes initializers "
+                         "for a fixed final time only (the time head and the dilated RK4 step are not exported)")
 
 
 def _hash_lines(run: Path, problem: Problem, manifest: dict) -> dict[str, str]:
