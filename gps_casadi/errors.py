@@ -3,6 +3,7 @@
 Every error a user can cause carries where it came from (``file:line``), the key, and what was
 expected versus what was found, so the CLI can print one line without a traceback.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass

@@ -1,5 +1,6 @@
 """Shared fixtures: a per-session compile cache, the repository root, the bundled problems and
 one compiled discretizer of the quick problem (built once per session)."""
+
 from __future__ import annotations
 
 import importlib.util

@@ -6,6 +6,7 @@ Layers, lowest first (docs/design.md): the package root (errors, version) and ``
 ``cli``. A module may import its own layer and the ones below it, function-local imports
 included (they hide an edge, they do not remove it).
 """
+
 from __future__ import annotations
 
 import ast
@@ -16,8 +17,18 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 PKG = REPO / "gps_casadi"
-LAYERS = {"": 0, "util": 0, "spec": 1, "formats": 2, "dynamics": 3, "scp": 4, "learning": 5,
-          "evaluation": 6, "export": 6, "cli": 7}
+LAYERS = {
+    "": 0,
+    "util": 0,
+    "spec": 1,
+    "formats": 2,
+    "dynamics": 3,
+    "scp": 4,
+    "learning": 5,
+    "evaluation": 6,
+    "export": 6,
+    "cli": 7,
+}
 
 
 def _modules() -> dict[str, Path]:
@@ -88,7 +99,7 @@ def test_no_import_cycle():
         state[v] = 1
         for w in sorted(edges[v]):
             if state.get(w) == 1:
-                cycle.extend(stack[stack.index(w):] + [v, w] if w in stack else [v, w])
+                cycle.extend(stack[stack.index(w) :] + [v, w] if w in stack else [v, w])
                 return True
             if w not in state and visit(w, stack + [v]):
                 return True
@@ -105,8 +116,13 @@ def test_torch_only_in_the_learning_layer():
     users = []
     for path in PKG.rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text())):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else \
-                [node.module or ""] if isinstance(node, ast.ImportFrom) and not node.level else []
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom) and not node.level
+                else []
+            )
             if any(n == "torch" or n.startswith("torch.") for n in names):
                 users.append(path.relative_to(PKG).parts[0])
     assert set(users) == {"learning"}, users

@@ -1,5 +1,6 @@
 """Attitude conventions pinned against scipy.spatial.transform, numeric vs symbolic helpers, and
 the state-set CSV reader."""
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -9,10 +10,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation, Slerp
 
-from gps_casadi.spec import expr
-from gps_casadi.util import attitude
 from gps_casadi.errors import InputError
+from gps_casadi.spec import expr
 from gps_casadi.spec.states import read_states_csv, write_states_csv
+from gps_casadi.util import attitude
 
 RNG_SEED = 12345
 
@@ -99,34 +100,42 @@ def test_euler_to_quat_broadcasts(rng) -> None:
     ang = rng.uniform(-1, 1, size=(7, 3))
     Q = attitude.euler_to_quat(ang[:, 0], ang[:, 1], ang[:, 2])
     assert Q.shape == (7, 4)
-    for a, q in zip(ang, Q):
+    for a, q in zip(ang, Q, strict=False):
         np.testing.assert_allclose(q, attitude.euler_to_quat(*a), atol=0)
 
 
 def test_quat_to_euler_round_trip(rng) -> None:
-    ang = np.column_stack([rng.uniform(-np.pi * 0.99, np.pi * 0.99, 50),
-                           rng.uniform(-np.pi / 2 * 0.99, np.pi / 2 * 0.99, 50),
-                           rng.uniform(-np.pi * 0.99, np.pi * 0.99, 50)])
+    ang = np.column_stack(
+        [
+            rng.uniform(-np.pi * 0.99, np.pi * 0.99, 50),
+            rng.uniform(-np.pi / 2 * 0.99, np.pi / 2 * 0.99, 50),
+            rng.uniform(-np.pi * 0.99, np.pi * 0.99, 50),
+        ]
+    )
     q = attitude.euler_to_quat(ang[:, 0], ang[:, 1], ang[:, 2])
     np.testing.assert_allclose(attitude.quat_to_euler(q), ang, atol=1e-10)
     # -q is the same attitude; an unnormalized quaternion is normalized first
     np.testing.assert_allclose(attitude.quat_to_euler(-3.0 * q), ang, atol=1e-10)
     # and against scipy's intrinsic ZYX decomposition (yaw, pitch, roll)
-    for qi, a in zip(q[:10], ang[:10]):
+    for qi, a in zip(q[:10], ang[:10], strict=False):
         np.testing.assert_allclose(_from_quat(qi).as_euler("ZYX")[::-1], a, atol=1e-10)
 
 
 def test_quat_multiply_matches_scipy(rng) -> None:
     P, Q = _random_quats(10, rng), _random_quats(10, rng)
-    for p, q in zip(P, Q):
+    for p, q in zip(P, Q, strict=False):
         ref = _as_quat(_from_quat(p) * _from_quat(q))
         _same_up_to_sign(attitude.quat_multiply(p, q), ref)
         # Hamilton convention: dcm(p ⊗ q) = dcm(p) dcm(q)
-        np.testing.assert_allclose(attitude.dcm(attitude.quat_multiply(p, q)), attitude.dcm(p) @ attitude.dcm(q),
-                                   atol=1e-14)
+        np.testing.assert_allclose(
+            attitude.dcm(attitude.quat_multiply(p, q)), attitude.dcm(p) @ attitude.dcm(q), atol=1e-14
+        )
     # vectorized over a leading axis
-    np.testing.assert_allclose(attitude.quat_multiply(P, Q),
-                               np.array([attitude.quat_multiply(p, q) for p, q in zip(P, Q)]), atol=0)
+    np.testing.assert_allclose(
+        attitude.quat_multiply(P, Q),
+        np.array([attitude.quat_multiply(p, q) for p, q in zip(P, Q, strict=False)]),
+        atol=0,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -183,8 +192,9 @@ def test_model_attitude_dynamics_use_the_same_convention(quick_problem, rng) -> 
     x[qs] = _random_quats(1, rng)[0]
     x[ws] = rng.normal(scale=0.1, size=3)
     xdot = np.array(f(0.0, x, [0.0, 0.0, 3.0])).ravel()
-    np.testing.assert_allclose(xdot[qs], 0.5 * attitude.quat_multiply(x[qs], np.concatenate([[0.0], x[ws]])),
-                               atol=1e-15)
+    np.testing.assert_allclose(
+        xdot[qs], 0.5 * attitude.quat_multiply(x[qs], np.concatenate([[0.0], x[ws]])), atol=1e-15
+    )
     # thrust along body z rotates to dcm(q) e_z in the inertial frame
     vdot = xdot[m.group("v").slice]
     np.testing.assert_allclose(vdot, attitude.dcm(x[qs]) @ [0.0, 0.0, 3.0] / 2.0 + [0.0, 0.0, -1.0], atol=1e-15)
@@ -243,7 +253,7 @@ def test_csv_with_euler_columns(tmp_path: Path, quick_problem, rng) -> None:
     header = NON_Q[:4] + ["yaw_deg", "roll_deg"] + NON_Q[4:] + ["pitch_deg"]  # any order
     rows, want = [], []
     for _ in range(4):
-        vals = dict(zip(NON_Q, rng.uniform(-1, 1, len(NON_Q))))
+        vals = dict(zip(NON_Q, rng.uniform(-1, 1, len(NON_Q)), strict=False))
         ang = {"roll_deg": rng.uniform(-30, 30), "pitch_deg": rng.uniform(-30, 30), "yaw_deg": rng.uniform(-180, 180)}
         rows.append([repr(float({**vals, **ang}[h])) for h in header])
         x = np.array([vals.get(n, 0.0) for n in m.state_names])
@@ -252,8 +262,8 @@ def test_csv_with_euler_columns(tmp_path: Path, quick_problem, rng) -> None:
     X = read_states_csv(_write(tmp_path / "s.csv", header, rows), m)
     np.testing.assert_allclose(X, np.array(want), rtol=0, atol=1e-15)
     # the quaternion agrees with scipy's intrinsic ZYX as well
-    for r, x in zip(rows, X):
-        d = dict(zip(header, map(float, r)))
+    for r, x in zip(rows, X, strict=False):
+        d = dict(zip(header, map(float, r), strict=False))
         ref = _as_quat(Rotation.from_euler("ZYX", [d["yaw_deg"], d["pitch_deg"], d["roll_deg"]], degrees=True))
         _same_up_to_sign(x[m.quaternion_slice], ref)
 
@@ -326,14 +336,17 @@ def test_csv_not_a_number_cites_line(tmp_path: Path, quick_problem) -> None:
     assert str(info.value) == f"{path}:4: not a number: 'abc'"
 
 
-@pytest.mark.parametrize("text, line, fragment", [
-    ("", 1, "empty file"),
-    ("HEADER\n1,2\n", 2, "expected 14 values, got 2"),
-    ("HEADER\n2,0,0,0,0,0,0,1,0,0,0,0,0,nan\n", 2, "non-finite value"),
-    ("HEADER\n2,0,0,0,0,0,0,1,0,0,1,0,0,0\n", 2, "quaternion norm must be 1, got 1.41421"),
-    ("HEADER,roll_deg\n2,0,0,0,0,0,0,1,0,0,0,0,0,0,0\n", 1, "either the quaternion columns or roll/pitch/yaw"),
-    ("m,m,rx\n", 1, "duplicate column names"),
-])
+@pytest.mark.parametrize(
+    "text, line, fragment",
+    [
+        ("", 1, "empty file"),
+        ("HEADER\n1,2\n", 2, "expected 14 values, got 2"),
+        ("HEADER\n2,0,0,0,0,0,0,1,0,0,0,0,0,nan\n", 2, "non-finite value"),
+        ("HEADER\n2,0,0,0,0,0,0,1,0,0,1,0,0,0\n", 2, "quaternion norm must be 1, got 1.41421"),
+        ("HEADER,roll_deg\n2,0,0,0,0,0,0,1,0,0,0,0,0,0,0\n", 1, "either the quaternion columns or roll/pitch/yaw"),
+        ("m,m,rx\n", 1, "duplicate column names"),
+    ],
+)
 def test_csv_other_errors(tmp_path: Path, quick_problem, text: str, line: int, fragment: str) -> None:
     m = quick_problem.model
     path = tmp_path / "o.csv"

@@ -1,4 +1,5 @@
 """End to end through the CLI on the quick problem: solve, run, rollout, solve --init RUN_DIR."""
+
 from __future__ import annotations
 
 import json
@@ -11,9 +12,9 @@ import pytest
 import torch
 
 from gps_casadi.cli.main import main
+from gps_casadi.formats.trajectories import load_trajectories
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.spec.states import write_states_csv
-from gps_casadi.formats.trajectories import load_trajectories
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
@@ -136,13 +137,29 @@ def test_solve_on_dask_workers_in_another_directory(tmp_path, monkeypatch):
     elsewhere.mkdir()
     rel = "problems/rocket_quick.yaml"
     monkeypatch.chdir(elsewhere)  # the workers start here, where the relative path means nothing
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
-            distributed.Client(cl) as client:
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl,
+        distributed.Client(cl) as client,
+    ):
         cwds = set(client.run(os.getcwd).values())
         assert cwds == {str(elsewhere)}, cwds
         monkeypatch.chdir(REPO)
-        assert main(["--quiet", "solve", rel, "--limit", "4", "--scheduler", cl.scheduler_address,
-                     "--out", str(tmp_path / "dask.npz")]) == 0
+        assert (
+            main(
+                [
+                    "--quiet",
+                    "solve",
+                    rel,
+                    "--limit",
+                    "4",
+                    "--scheduler",
+                    cl.scheduler_address,
+                    "--out",
+                    str(tmp_path / "dask.npz"),
+                ]
+            )
+            == 0
+        )
     assert main(["--quiet", "solve", rel, "--limit", "4", "--workers", "2", "--out", str(tmp_path / "pool.npz")]) == 0
     dask, pool = load_trajectories(tmp_path / "dask.npz"), load_trajectories(tmp_path / "pool.npz")
     assert dask["converged"].all()

@@ -1,6 +1,7 @@
 """Convex cost terms (gps_casadi.spec.cost): each kind verified, refused with file:line when not
 convex, assembled into P / the cones (gps_casadi.scp.layout) and checked against an independent
 cvxpy formulation of the same subproblem (tests/test_socp.py's oracle)."""
+
 from __future__ import annotations
 
 import textwrap
@@ -8,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_socp import ORACLE_TOL, cvxpy_oracle
 
 from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.errors import SpecError
@@ -16,8 +18,6 @@ from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Penalty, Subproblem
 from gps_casadi.spec.problem import load_problem
-
-from test_socp import ORACLE_TOL, cvxpy_oracle
 
 MODEL = """
 name: cart2d
@@ -101,29 +101,32 @@ def test_running_quadrature_on_zoh_nodes(tmp_path):
     """J = Σ_{k=0}^{K-2} Δt ℓ(x_k, u_k): the last input carries no cost."""
     p = load_problem(write(tmp_path, "running: sum_sq(a)"))
     X, U = np.zeros((p.K, 4)), np.ones((p.K, 2))
-    assert p.cost(X, U) == pytest.approx(2.0 * p.t_f)   # (K−1) Δt · 2 = 2 t_f
+    assert p.cost(X, U) == pytest.approx(2.0 * p.t_f)  # (K−1) Δt · 2 = 2 t_f
     U[-1] = 100.0
     assert p.cost(X, U) == pytest.approx(2.0 * p.t_f)
 
 
-@pytest.mark.parametrize("cost, words", [
-    ("running: -sum_sq(a)", ["cost.running", "quadratic but not convex", "ax", "ay"]),
-    ("running: ax * ay", ["cost.running", "not convex", "eigenvalue"]),
-    ("running: norm_2(a)", ["cost.running", "Hessian depends on ax, ay", "kind: norm2"]),
-    ("running: [sum_sq(a), {kind: norm2, expr: 'a * vx'}]", ["cost.running[1]", "affine argument", "vx"]),
-    ("running: [{kind: affine, expr: 'vx * vx'}]", ["cost.running[0]", "declared affine", "vx"]),
-    ("running: [{kind: norm3, expr: a}]", ["cost.running[0].kind", "must be one of affine, quadratic"]),
-    ("terminal: sum_sq(a)", ["cost.terminal", "state (and t_f) only"]),
-    ("running: [{expr: sum_sq(a), weight: -1}]", ["cost.running[0].weight", "quadratic: its weight must be >= 0"]),
-    ("terminal: exp(px)", ["cost.terminal", "Hessian depends on px"]),
-])
+@pytest.mark.parametrize(
+    "cost, words",
+    [
+        ("running: -sum_sq(a)", ["cost.running", "quadratic but not convex", "ax", "ay"]),
+        ("running: ax * ay", ["cost.running", "not convex", "eigenvalue"]),
+        ("running: norm_2(a)", ["cost.running", "Hessian depends on ax, ay", "kind: norm2"]),
+        ("running: [sum_sq(a), {kind: norm2, expr: 'a * vx'}]", ["cost.running[1]", "affine argument", "vx"]),
+        ("running: [{kind: affine, expr: 'vx * vx'}]", ["cost.running[0]", "declared affine", "vx"]),
+        ("running: [{kind: norm3, expr: a}]", ["cost.running[0].kind", "must be one of affine, quadratic"]),
+        ("terminal: sum_sq(a)", ["cost.terminal", "state (and t_f) only"]),
+        ("running: [{expr: sum_sq(a), weight: -1}]", ["cost.running[0].weight", "quadratic: its weight must be >= 0"]),
+        ("terminal: exp(px)", ["cost.terminal", "Hessian depends on px"]),
+    ],
+)
 def test_nonconvex_terms_refused_with_file_line(tmp_path, cost, words):
     f = write(tmp_path, cost)
     with pytest.raises(SpecError) as exc:
         load_problem(f)
     text = str(exc.value)
     lines = f.read_text().splitlines()
-    line = next(i + 1 for i, l in enumerate(lines) if l.strip().startswith(cost.split(":")[0]))
+    line = next(i + 1 for i, text in enumerate(lines) if text.strip().startswith(cost.split(":")[0]))
     assert f"problem.yaml:{line}" in text, text
     for w in words:
         assert w in text, (w, text)

@@ -1,6 +1,7 @@
 """The RK4-ZOH discretizer: compiled == VM, exact Jacobians (vs finite differences), the affine
 term z, accuracy against a tight ODE solve, the content-hash cache (hits, keys, killed builds),
 the no-compiler fallback, the standalone C output and the ``build`` verb."""
+
 from __future__ import annotations
 
 import os
@@ -15,11 +16,11 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from gps_casadi.dynamics import codegen
-from gps_casadi.util.attitude import euler_to_quat
 from gps_casadi.cli.main import main as cli_main
+from gps_casadi.dynamics import codegen
 from gps_casadi.dynamics.discretize import build_symbolic, load_discretizer
 from gps_casadi.spec.model import load_model
+from gps_casadi.util.attitude import euler_to_quat
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL_PATH = REPO / "models" / "rocket6dof.yaml"
@@ -31,8 +32,14 @@ OUTPUT_NAMES = ("x_next", "A_nz", "B_nz", "z", "s", "C_nz", "D_nz", "r")
 # ---------------------------------------------------------------------------------------------
 
 
-def random_states(rng: np.random.Generator, n: int, *, w_max: float = 0.1, vz: tuple[float, float] | None = None,
-                  euler_deg: float = 15.0) -> np.ndarray:
+def random_states(
+    rng: np.random.Generator,
+    n: int,
+    *,
+    w_max: float = 0.1,
+    vz: tuple[float, float] | None = None,
+    euler_deg: float = 15.0,
+) -> np.ndarray:
     """(n, 14): m in [1.5, 2], r in [0, 3]^3, v in [-1, 1]^3, small-angle unit q, |w_i| <= w_max."""
     X = np.empty((n, 14))
     X[:, 0] = rng.uniform(1.5, 2.0, n)
@@ -46,8 +53,9 @@ def random_states(rng: np.random.Generator, n: int, *, w_max: float = 0.1, vz: t
     return X
 
 
-def random_thrusts(rng: np.random.Generator, n: int, mag: tuple[float, float] = (1.5, 6.0),
-                   gimbal_deg: float = 20.0) -> np.ndarray:
+def random_thrusts(
+    rng: np.random.Generator, n: int, mag: tuple[float, float] = (1.5, 6.0), gimbal_deg: float = 20.0
+) -> np.ndarray:
     """(n, 3) body-frame thrusts with |T| in ``mag`` within ``gimbal_deg`` of the body z axis."""
     T = rng.uniform(*mag, n)
     tilt = np.deg2rad(gimbal_deg) * np.sqrt(rng.uniform(0, 1, n))
@@ -185,8 +193,9 @@ def test_z_is_the_affine_remainder(compiled_disc, trajectories) -> None:
 
 def _zoh_solve(f, t0: float, dt: float, x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """x(t0 + dt) of xdot = f(t, x, u) with u held constant (DOP853, rtol = atol = 1e-12)."""
-    sol = solve_ivp(lambda t, y: np.asarray(f(t, y, u)).ravel(), (t0, t0 + dt), x,
-                    method="DOP853", rtol=1e-12, atol=1e-12)
+    sol = solve_ivp(
+        lambda t, y: np.asarray(f(t, y, u)).ravel(), (t0, t0 + dt), x, method="DOP853", rtol=1e-12, atol=1e-12
+    )
     assert sol.success
     return sol.y[:, -1]
 
@@ -218,8 +227,10 @@ def test_rk4_matches_solve_ivp(compiled_disc, quick_problem) -> None:
     xc, uc = _corner_state()
     X, U = np.vstack([X, xc]), np.vstack([U, uc])
     nodes = [0, 3, 10, 17, 21, 25, 28, p.K - 2, 0]
-    errs = [np.abs(disc.step(k, x, u) - _zoh_solve(f, k * disc.dt, disc.dt, x, u)).max()
-            for k, x, u in zip(nodes, X, U)]
+    errs = [
+        np.abs(disc.step(k, x, u) - _zoh_solve(f, k * disc.dt, disc.dt, x, u)).max()
+        for k, x, u in zip(nodes, X, U, strict=False)
+    ]
     assert max(errs) <= 1e-9, f"substeps = {p.substeps}: errors {errs}"
     assert min(errs) > 1e-14  # the comparison is not trivially exact
 
@@ -234,8 +245,9 @@ def test_rk4_error_is_fourth_order_truncation(compiled_disc, quick_problem) -> N
     xc, uc = _corner_state()
     ref = _zoh_solve(f, 0.0, dt, xc, uc)
     # the reference itself is converged far below the differences measured here
-    tight = solve_ivp(lambda t, y: np.asarray(f(t, y, uc)).ravel(), (0.0, dt), xc, method="DOP853",
-                      rtol=1e-13, atol=1e-13).y[:, -1]
+    tight = solve_ivp(
+        lambda t, y: np.asarray(f(t, y, uc)).ravel(), (0.0, dt), xc, method="DOP853", rtol=1e-13, atol=1e-13
+    ).y[:, -1]
     assert np.abs(tight - ref).max() < 1e-12
 
     def err(M: int) -> float:
@@ -278,8 +290,11 @@ def test_second_load_is_a_cache_hit(compiled_disc, quick_problem, trajectories, 
 def _key(model, t_f: float, K: int, substeps: int) -> str:
     cc = codegen.find_compiler()
     # load_discretizer keys on the plain (no CSE) functions, tagged, and compiles the CSE'd ones
-    return codegen.content_hash(build_symbolic(model, t_f, K, substeps, cse=False).functions,
-                                codegen.compiler_identity(cc) + "cse=1", codegen.DEFAULT_FLAGS)
+    return codegen.content_hash(
+        build_symbolic(model, t_f, K, substeps, cse=False).functions,
+        codegen.compiler_identity(cc) + "cse=1",
+        codegen.DEFAULT_FLAGS,
+    )
 
 
 def test_cache_key_follows_the_content(compiled_disc, quick_problem) -> None:
@@ -365,8 +380,9 @@ def test_hard_killed_build_is_not_a_cache_entry(tmp_path: Path, quick_problem_pa
         load_discretizer(p.model, p.t_f, p.K, p.substeps)
     """)
     env = {**os.environ, "GPS_CASADI_CACHE": str(root)}
-    proc = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True,
-                          timeout=120, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=120, check=False
+    )
     assert proc.returncode == -signal.SIGKILL, proc.stderr
     assert not list(root.glob("gpsdisc-*"))
     # (the temporary `.gpsdisc-*` folder of the killed build does remain: nothing removes stale
@@ -383,8 +399,9 @@ def test_hard_killed_build_is_not_a_cache_entry(tmp_path: Path, quick_problem_pa
 # ---------------------------------------------------------------------------------------------
 
 
-def test_no_compiler_falls_back_to_vm(monkeypatch: pytest.MonkeyPatch, tmp_path: Path, quick_problem,
-                                      compiled_disc, trajectories) -> None:
+def test_no_compiler_falls_back_to_vm(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, quick_problem, compiled_disc, trajectories
+) -> None:
     monkeypatch.setenv("GPS_CASADI_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(codegen, "find_compiler", lambda: None)
     p = quick_problem
@@ -412,11 +429,12 @@ def _run_demo(exe: Path, x: np.ndarray, u: np.ndarray, nx: int, nu: int):
     assert proc.returncode == 0, proc.stderr
     vals = np.array([float(t) for t in proc.stdout.split()])
     assert vals.size == nx + nx * nx + nx * nu
-    return vals[:nx], vals[nx:nx + nx * nx].reshape(nx, nx), vals[nx + nx * nx:].reshape(nx, nu)
+    return vals[:nx], vals[nx : nx + nx * nx].reshape(nx, nx), vals[nx + nx * nx :].reshape(nx, nu)
 
 
-def test_standalone_codegen_builds_and_matches(tmp_path: Path, quick_problem_path: Path, quick_problem,
-                                               compiled_disc, capsys: pytest.CaptureFixture) -> None:
+def test_standalone_codegen_builds_and_matches(
+    tmp_path: Path, quick_problem_path: Path, quick_problem, compiled_disc, capsys: pytest.CaptureFixture
+) -> None:
     cc = shutil.which("cc")
     if cc is None:
         pytest.skip("no cc on PATH")
@@ -433,11 +451,21 @@ def test_standalone_codegen_builds_and_matches(tmp_path: Path, quick_problem_pat
     # The plain cc command builds the -O2 demo; the Makefile (its rule, the link with -lm) is
     # exercised with CFLAGS=-O0 (a command-line override of its `CFLAGS ?= -O2`) to keep the suite
     # fast. Both run concurrently.
-    builds = [subprocess.Popen([cc, "-O2", "-o", "demo", "demo.c", "gps_discretizer.c", "-lm"], cwd=out,
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)]
+    builds = [
+        subprocess.Popen(
+            [cc, "-O2", "-o", "demo", "demo.c", "gps_discretizer.c", "-lm"],
+            cwd=out,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+    ]
     if shutil.which("make") is not None:
-        builds.append(subprocess.Popen(["make", "-C", str(made), "CFLAGS=-O0"], stdout=subprocess.PIPE,
-                                       stderr=subprocess.STDOUT, text=True))
+        builds.append(
+            subprocess.Popen(
+                ["make", "-C", str(made), "CFLAGS=-O0"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+            )
+        )
     try:
         logs = [b.communicate(timeout=300)[0] for b in builds]
     finally:
@@ -445,7 +473,7 @@ def test_standalone_codegen_builds_and_matches(tmp_path: Path, quick_problem_pat
             if b.poll() is None:
                 b.kill()
                 b.wait()
-    for b, log in zip(builds, logs):
+    for b, log in zip(builds, logs, strict=False):
         assert b.returncode == 0, f"{b.args}: {log}"
     assert (out / "demo").is_file()
     if len(builds) == 2:
@@ -463,8 +491,7 @@ def test_standalone_codegen_builds_and_matches(tmp_path: Path, quick_problem_pat
             np.testing.assert_allclose(A, d.A[0], rtol=1e-12, atol=1e-14)
             np.testing.assert_allclose(B, d.B[0], rtol=1e-12, atol=1e-14)
 
-    bad = subprocess.run([str(out / "demo")], input="1 2 3\n", capture_output=True, text=True, timeout=30,
-                         check=False)
+    bad = subprocess.run([str(out / "demo")], input="1 2 3\n", capture_output=True, text=True, timeout=30, check=False)
     assert bad.returncode == 2 and "expected 17 numbers" in bad.stderr
 
 
@@ -473,8 +500,7 @@ def test_standalone_codegen_builds_and_matches(tmp_path: Path, quick_problem_pat
 # ---------------------------------------------------------------------------------------------
 
 
-def test_cli_build_reports_cache_hit(quick_problem_path: Path, quick_problem,
-                                     capsys: pytest.CaptureFixture) -> None:
+def test_cli_build_reports_cache_hit(quick_problem_path: Path, quick_problem, capsys: pytest.CaptureFixture) -> None:
     if codegen.find_compiler() is None:
         pytest.skip("no C compiler")
     assert cli_main(["build", str(quick_problem_path)]) == 0

@@ -1,5 +1,6 @@
 """The evaluation room: Table 2 metrics on hand-made trajectories, the Table 3 sweep on a small
 problem, the fast policy rollout against policy.rollout, and `evaluate` end to end on a quick run."""
+
 from __future__ import annotations
 
 import csv
@@ -11,11 +12,11 @@ import numpy as np
 import pytest
 import torch
 
-from gps_casadi.util.attitude import euler_to_quat
 from gps_casadi.evaluation import metrics as M
 from gps_casadi.evaluation import sweep as S
 from gps_casadi.spec.model import Group
 from gps_casadi.spec.problem import load_problem
+from gps_casadi.util.attitude import euler_to_quat
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
@@ -72,7 +73,7 @@ def test_metrics_on_hand_made_trajectories(quick):
     np.testing.assert_allclose(H[0, 7, j("thrust_max")], 0.1, atol=1e-12)
     np.testing.assert_allclose(H[1, 10, j("mass")], 0.05, atol=1e-12)
     np.testing.assert_allclose(H[1, 12, j("gimbal")], 0.1, atol=1e-12)
-    assert np.isnan(H[:, -1, j("glide_slope")]).all()      # where: all_but_last
+    assert np.isnan(H[:, -1, j("glide_slope")]).all()  # where: all_but_last
     assert np.nansum(H) == pytest.approx(0.2 + 0.1 + 0.05 + 0.1, abs=1e-12)
     s = M.summarize(got)
     assert s["final_r"] == {"mean": 0.25, "median": 0.25, "p95": pytest.approx(0.475), "max": 0.5}
@@ -86,13 +87,22 @@ def test_distribution_statistics():
 
 def test_columns_come_from_the_models_groups():
     """A model without groups named r, v, q, w: columns and final errors follow its own names."""
-    states = (Group("mass", 0, ("mass",), "kg"), Group("pos", 1, ("x", "y"), "m"),
-              Group("att", 3, ("a0", "a1", "a2", "a3"), "-", quaternion=True), Group("rate", 7, ("p",), "rad/s"))
+    states = (
+        Group("mass", 0, ("mass",), "kg"),
+        Group("pos", 1, ("x", "y"), "m"),
+        Group("att", 3, ("a0", "a1", "a2", "a3"), "-", quaternion=True),
+        Group("rate", 7, ("p",), "rad/s"),
+    )
     xf = np.array([np.nan, 1.0, np.nan, 1.0, 0.0, 0.0, 0.0, 0.0])
     prob = SimpleNamespace(model=SimpleNamespace(states=states), final_state_target=lambda: xf.copy())
     cols = M.columns(prob)
-    assert [(c.key, c.unit) for c in cols] == [("cost", "-"), ("max_violation", "-"), ("final_pos", "m"),
-                                               ("final_att_euler_deg", "deg"), ("final_rate_deg", "deg/s")]
+    assert [(c.key, c.unit) for c in cols] == [
+        ("cost", "-"),
+        ("max_violation", "-"),
+        ("final_pos", "m"),
+        ("final_att_euler_deg", "deg"),
+        ("final_rate_deg", "deg/s"),
+    ]
     from gps_casadi.dynamics.metrics import final_errors
 
     X = np.zeros((1, 3, 8))
@@ -113,17 +123,20 @@ def test_best_of_and_statistics_on_a_known_grid():
     assert st == {"n": 3, "n_success": 2, "success_rate": 2 / 3, "mean": 1.5, "median": 1.5, "std": 0.5}
     assert S.confirmed_fraction(best, success) == pytest.approx(1 / 3)
     t = S.table3({"a": sw}, (1.0, 1.0))["a"]
-    assert t["default"]["mean"] == 2.0 and t["default"]["n_success"] == 2 and t["confirmed_default"] == pytest.approx(1 / 3)
+    assert (
+        t["default"]["mean"] == 2.0
+        and t["default"]["n_success"] == 2
+        and t["confirmed_default"] == pytest.approx(1 / 3)
+    )
 
 
 def test_sweep_on_a_small_problem_matches_single_ptr_runs(quick):
     """2 states x 2 x 2 weights through the serial executor; every cell equals a direct solve_ptr."""
     from gps_casadi.dynamics.discretize import load_discretizer
-    from gps_casadi.util.parallel import SerialExecutor
-    from gps_casadi.scp.batch import ProblemRef
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
     from gps_casadi.scp.subproblem import Subproblem
+    from gps_casadi.util.parallel import SerialExecutor
 
     p = quick
     X0 = p.sets["test"].states[:2]
@@ -152,8 +165,8 @@ def test_fast_rollout_matches_policy_rollout(quick, feasible):
     projection's Clarabel solves (tolerances 1e-10) turn rounding-level input differences into
     larger ones, which the dynamics grow along the trajectory (measured ≤ 8e-10)."""
     from gps_casadi.dynamics.discretize import load_discretizer
-    from gps_casadi.learning.fastpolicy import FastPolicyInitializer, NumpyPolicy
     from gps_casadi.learning.deploy import deployed_projection, rollout
+    from gps_casadi.learning.fastpolicy import FastPolicyInitializer, NumpyPolicy
     from gps_casadi.learning.network import Policy
 
     p = quick
@@ -172,7 +185,7 @@ def test_fast_rollout_matches_policy_rollout(quick, feasible):
         tol = 1e-12 if feasible else 1e-8
         np.testing.assert_allclose(Xf, Xr[i], rtol=0, atol=tol)
         np.testing.assert_allclose(Uf, Ur[i], rtol=0, atol=tol)
-    raw = NumpyPolicy(pol)(Xr[0])          # the network's outputs along the deployed rollout
+    raw = NumpyPolicy(pol)(Xr[0])  # the network's outputs along the deployed rollout
     assert (fast.rollout.feasibility(raw) > 1e-9).any() != feasible
     assert (fast.rollout.feasibility(Ur[0]) <= 1e-9).all()
     assert np.abs(NumpyPolicy(pol)(x) - pol(x)).max() <= 1e-12
@@ -180,13 +193,19 @@ def test_fast_rollout_matches_policy_rollout(quick, feasible):
 
 def _tiny_problem(tmp_path: Path) -> Path:
     """The quick problem cut to seconds: 8 training states, 1 GPS iteration, 2 weight pairs."""
-    text = QUICK.read_text().replace("model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}")
-    for a, b in (("train_set: gps_train", "train_set: train"), ("samples: 20 ", "samples: 3 "),
-                 ("steps: 6000,", "steps: 300,"), ("max_iterations: 6\n", "max_iterations: 1\n"),
-                 ("min_iterations: 6", "min_iterations: 1"),
-                 ("{samples: 100, steps: 10000, check_every: 500}", "{samples: 6, steps: 300, check_every: 100}"),
-                 ("w_nu: [1.0e3, 1.0e4, 1.0e5]", "w_nu: [1.0e4]"),
-                 ("w_tr: [1.0e-2, 1.0e-1, 1.0, 1.0e1, 1.0e2, 1.0e3]", "w_tr: [1.0, 1.0e1]")):
+    text = QUICK.read_text().replace(
+        "model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}"
+    )
+    for a, b in (
+        ("train_set: gps_train", "train_set: train"),
+        ("samples: 20 ", "samples: 3 "),
+        ("steps: 6000,", "steps: 300,"),
+        ("max_iterations: 6\n", "max_iterations: 1\n"),
+        ("min_iterations: 6", "min_iterations: 1"),
+        ("{samples: 100, steps: 10000, check_every: 500}", "{samples: 6, steps: 300, check_every: 100}"),
+        ("w_nu: [1.0e3, 1.0e4, 1.0e5]", "w_nu: [1.0e4]"),
+        ("w_tr: [1.0e-2, 1.0e-1, 1.0, 1.0e1, 1.0e2, 1.0e3]", "w_tr: [1.0, 1.0e1]"),
+    ):
         assert a in text, a
         text = text.replace(a, b)
     path = tmp_path / "tiny.yaml"
@@ -215,8 +234,18 @@ def test_run_and_evaluate_write_the_report(tmp_path):
         if out != ev:  # the verb itself, Table 2 only, into another directory
             assert main(["--quiet", "evaluate", str(run), "--tables", "2", "--workers", "1", "--out", str(out)]) == 0
         t2 = _rows(out / "table2.csv")
-        assert list(t2[0]) == ["set", "policy", "variant", "metric", "unit", "mean", "median", "p95", "max",
-                               "paper_mean"]
+        assert list(t2[0]) == [
+            "set",
+            "policy",
+            "variant",
+            "metric",
+            "unit",
+            "mean",
+            "median",
+            "p95",
+            "max",
+            "paper_mean",
+        ]
         # 2 sets x 2 policies x 2 variants (deployed, network) x the metrics
         assert len(t2) == 2 * 2 * 2 * len(keys)
         assert {r["metric"] for r in t2} == set(keys)
@@ -227,7 +256,8 @@ def test_run_and_evaluate_write_the_report(tmp_path):
         assert (out / "report.md").read_text().startswith("# Evaluation of")
     t3 = _rows(ev / "table3.csv")
     assert [(r["initializer"], r["selection"]) for r in t3] == [
-        (i, s) for i in ("gps", "imitation", "straight-line") for s in ("best", "default")]
+        (i, s) for i in ("gps", "imitation", "straight-line") for s in ("best", "default")
+    ]
     for r in t3:
         assert int(r["n"]) == 4 and 0 <= int(r["n_success"]) <= 4
         assert float(r["success_rate"]) == pytest.approx(int(r["n_success"]) / 4)
@@ -243,7 +273,9 @@ def test_run_and_evaluate_write_the_report(tmp_path):
 def test_an_unknown_gps_train_set_is_a_spec_error(tmp_path):
     from gps_casadi.errors import SpecError
 
-    text = QUICK.read_text().replace("model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}")
+    text = QUICK.read_text().replace(
+        "model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}"
+    )
     (tmp_path / "p.yaml").write_text(text.replace("train_set: gps_train", "train_set: nowhere"))
     with pytest.raises(SpecError) as info:
         load_problem(tmp_path / "p.yaml")
@@ -254,8 +286,8 @@ def test_imitation_samples_at_zero_sigma_reproduce_the_solution(quick):
     """Samples around a converged PTR solution, through the model linearized there with ν̂ its own
     defect: with zero noise every sample is the solution itself."""
     from gps_casadi.dynamics.discretize import load_discretizer
-    from gps_casadi.learning.imitation import _samples_task
     from gps_casadi.learning.gps import lqr_weights
+    from gps_casadi.learning.imitation import _samples_task
     from gps_casadi.scp.batch import ProblemRef
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
@@ -264,11 +296,22 @@ def test_imitation_samples_at_zero_sigma_reproduce_the_solution(quick):
     p = quick
     disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
     x0 = p.sets["train"].states[0]
-    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *interpolation(p, "straight-line").guess(x0),
-                  p.ptr)
-    out = _samples_task({"problem": ProblemRef.of(p), "index": 0, "X": r.X, "U": r.U,
-                         "lqr": lqr_weights(p), "sigma": np.zeros(p.model.nx), "sigma_euler": np.zeros(3),
-                         "count": 7, "block": 3, "decay": 0.8, "seed": 0})
+    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
+    out = _samples_task(
+        {
+            "problem": ProblemRef.of(p),
+            "index": 0,
+            "X": r.X,
+            "U": r.U,
+            "lqr": lqr_weights(p),
+            "sigma": np.zeros(p.model.nx),
+            "sigma_euler": np.zeros(3),
+            "count": 7,
+            "block": 3,
+            "decay": 0.8,
+            "seed": 0,
+        }
+    )
     assert out["X"].shape == (8, p.K, p.model.nx) and out["U"].shape == (8, p.K, p.model.nu)
     np.testing.assert_allclose(out["X"], np.broadcast_to(r.X, out["X"].shape), atol=1e-9)
     np.testing.assert_allclose(out["U"], np.broadcast_to(r.U, out["U"].shape), atol=1e-9)
@@ -279,8 +322,8 @@ def test_selection_objective_on_hand_made_trajectories(quick):
 
     p = quick
     X, U = _hover(p)
-    X[0, -1, p.model.state_index("rx")] = 0.3     # final error 0.3 in state units
-    U[1, 5, 2] = 1.2                               # thrust_min violation 0.2
+    X[0, -1, p.model.state_index("rx")] = 0.3  # final error 0.3 in state units
+    U[1, 5, 2] = 1.2  # thrust_min violation 0.2
     X[:, -1, 0] = [1.9, 1.8]
     got = selection_objective(p, X, U)
     assert got["cost"] == pytest.approx(-1.85)

@@ -5,6 +5,7 @@ network, the deployed InputProjection, compiled RK4 map). On the rocket the proj
 closed form of ``gps_casadi.learning.projection_forms``, exact and computed in the C's operations,
 so the C rollout equals it to 1e-9 in X and U (issue 13).
 """
+
 from __future__ import annotations
 
 import ctypes
@@ -20,14 +21,14 @@ import torch
 from gps_casadi.cli.main import main
 from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.export import export_c
+from gps_casadi.formats.rundir import load_run_problem, write_run_spec
+from gps_casadi.formats.trajectories import load_trajectories
 from gps_casadi.learning.deploy import PolicyInitializer, rollout
 from gps_casadi.learning.network import Policy, save_policy
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
-from gps_casadi.formats.rundir import load_run_problem, write_run_spec
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.spec.states import write_states_csv
-from gps_casadi.formats.trajectories import load_trajectories
 
 REPO = Path(__file__).resolve().parents[1]
 STRICT = ["cc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic"]
@@ -39,6 +40,7 @@ pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C co
 # ---------------------------------------------------------------------------------------------
 # fixtures: a short run of the quick problem, its export, compiled
 # ---------------------------------------------------------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def run_dir(tmp_path_factory) -> Path:
@@ -103,6 +105,7 @@ def _states(problem, n: int = 20) -> np.ndarray:
 # tests
 # ---------------------------------------------------------------------------------------------
 
+
 def test_export_writes_a_documented_strict_c99_package(exported, run_dir, problem):
     out, _exe, _lib = exported
     for f in ("rkt.h", "rkt.c", "rkt_casadi.c", "rkt_casadi.h", "example.c", "Makefile", "CMakeLists.txt"):
@@ -143,13 +146,16 @@ def test_c_rollout_equals_python_rk4_rollout(exported, run_dir, problem, tmp_pat
     # the CLI's rollout (deployed projection in closed form): 1e-9
     csv = tmp_path / "x0.csv"
     write_states_csv(csv, problem.model, X0)
-    assert main(["rollout", str(run_dir), "--states", str(csv), "--integrator", "rk4", "--out", str(tmp_path / "r.npz")]) == 0
+    assert (
+        main(["rollout", str(run_dir), "--states", str(csv), "--integrator", "rk4", "--out", str(tmp_path / "r.npz")])
+        == 0
+    )
     r = load_trajectories(tmp_path / "r.npz", problem)
     dX, dU = np.abs(Xc - r["X"]).max(), np.abs(Uc - r["U"]).max()
     print(f"C vs rollout --integrator rk4 on {len(X0)} states: max |dX| {dX:.1e}, max |dU| {dU:.1e}")
     assert dX < 1e-9 and dU < 1e-9
     Xp, _Up = rollout(init.policy, problem, init.disc, X0, init.projection)
-    np.testing.assert_array_equal(r["X"], Xp)          # the CLI's rk4 is PolicyInitializer's map
+    np.testing.assert_array_equal(r["X"], Xp)  # the CLI's rk4 is PolicyInitializer's map
     # node by node, along the CLI's own trajectories: the network agrees to 1e-12, and the C
     # projection is Python's to round-off (the same operations), feasible to 1e-12
     u = np.zeros(3)
@@ -186,8 +192,10 @@ def test_ptr_from_the_c_guess_converges_as_from_the_python_guess(exported, probl
         Xn[0] = x0
         c = solve_ptr(problem, disc, sub, x0, Xn, Ue[i], settings)
         floor = max(np.abs(c.X - b.X).max(), np.abs(c.U - b.U).max(), 1e-9)
-        print(f"state {i}: {a.iterations} iterations; C vs Python guess {np.abs(a.X - b.X).max():.1e} (X), "
-              f"{np.abs(a.U - b.U).max():.1e} (U); 1e-12 perturbation {floor:.1e}")
+        print(
+            f"state {i}: {a.iterations} iterations; C vs Python guess {np.abs(a.X - b.X).max():.1e} (X), "
+            f"{np.abs(a.U - b.U).max():.1e} (U); 1e-12 perturbation {floor:.1e}"
+        )
         assert np.abs(a.X - b.X).max() <= 10 * floor and np.abs(a.U - b.U).max() <= 10 * floor
 
 
@@ -221,8 +229,9 @@ def test_non_finite_x0_is_an_error_code(exported, problem):
         x = x0.copy()
         x[3] = bad
         assert lib.rkt_initial_guess(x.ctypes.data_as(DP), X.ctypes.data_as(DP), U.ctypes.data_as(DP)) == 1
-    codes, _, _ = _c_rollouts(exe, np.array([x0, np.where(np.arange(len(x0)) == 2, np.nan, x0)]), problem.K,
-                              problem.model.nx)
+    codes, _, _ = _c_rollouts(
+        exe, np.array([x0, np.where(np.arange(len(x0)) == 2, np.nan, x0)]), problem.K, problem.model.nx
+    )
     assert codes == [0, 1]
 
 
@@ -240,7 +249,7 @@ def test_policy_of_other_dimensions_is_refused(run_dir, tmp_path, capsys):
 # other vehicles: a Python-module model, general linear/SOC rows, no input constraint
 # ---------------------------------------------------------------------------------------------
 
-MODULE = '''
+MODULE = """
 import casadi as ca
 
 def dynamics(t, x, u, p):
@@ -249,17 +258,17 @@ def dynamics(t, x, u, p):
 def constraints(symbols):
     a = symbols["a"]
     return {CONSTRAINTS}
-'''
-ROCKETLIKE = '''{
+"""
+ROCKETLIKE = """{
         "accel_max": {"kind": "soc", "norm": a, "bound": symbols["a_max"]},
         "accel_min": {"kind": "nonconvex", "expr": symbols["a_min"] - ca.norm_2(a)},
-    }'''
-GENERAL = '''{
+    }"""
+GENERAL = """{
         "box_x": {"kind": "linear", "expr": a[0] - 1.2},
         "diag": {"kind": "linear", "expr": -a[0] - a[1] - 1.5},
         "offset_ball": {"kind": "soc", "norm": a - ca.DM([0.3, -0.2]), "bound": 1.6},
         "accel_min": {"kind": "nonconvex", "expr": symbols["a_min"] - ca.norm_2(a)},
-    }'''
+    }"""
 MODEL = """
 name: pointmass
 parameters:
@@ -351,8 +360,11 @@ def test_stateless_check_rejects_mutable_globals_and_heap_calls():
     for bad in ("static int counter = 0;", "int calls;", "static double w[3];", "  x = malloc(8);"):
         with pytest.raises(CompileError):
             check_stateless(bad, "t.c")
-    check_stateless("static const casadi_int casadi_s0[3] = {1, 2, 3};\n"
-                    "casadi_real casadi_sq(casadi_real x) { return x*x;}\n  int i;\n", "t.c")
+    check_stateless(
+        "static const casadi_int casadi_s0[3] = {1, 2, 3};\n"
+        "casadi_real casadi_sq(casadi_real x) { return x*x;}\n  int i;\n",
+        "t.c",
+    )
 
 
 def test_a_free_final_time_run_is_refused_not_exported_wrong():

@@ -1,12 +1,14 @@
 """Free final time by time dilation (t = t_f τ): a model written here (not from models/) with a
 quadratic cost and a minimum-time term, solved by PTR, checked by solve_ivp and against an
 independent cvxpy formulation of the same convex subproblem."""
+
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
 import pytest
+from test_socp import ORACLE_TOL, cvxpy_oracle
 
 from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.dynamics.verify import node_defects
@@ -16,8 +18,6 @@ from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Penalty, Subproblem
 from gps_casadi.spec.problem import load_problem
-
-from test_socp import ORACLE_TOL, cvxpy_oracle
 
 MODEL = """
 name: glider2d
@@ -122,11 +122,14 @@ def test_free_final_time_jacobian_is_the_derivative(free_problem):
     np.testing.assert_allclose(D.S, fd, atol=1e-8)
 
 
-@pytest.mark.parametrize("t_f, words", [
-    ("{min: 2.0, max: 1.0, guess: 1.5}", ["horizon.t_f", "min <= guess <= max"]),
-    ("{min: 1.0, guess: 1.5}", ["horizon.t_f", "exactly the keys min, max, guess"]),
-    ("fast", ["horizon.t_f", "a number > 0 (a fixed final time) or a mapping {min, max, guess}"]),
-])
+@pytest.mark.parametrize(
+    "t_f, words",
+    [
+        ("{min: 2.0, max: 1.0, guess: 1.5}", ["horizon.t_f", "min <= guess <= max"]),
+        ("{min: 1.0, guess: 1.5}", ["horizon.t_f", "exactly the keys min, max, guess"]),
+        ("fast", ["horizon.t_f", "a number > 0 (a fixed final time) or a mapping {min, max, guess}"]),
+    ],
+)
 def test_bad_free_final_time_refused(tmp_path, t_f, words):
     f = _write(tmp_path, PROBLEM.replace("{min: 1.0, max: 8.0, guess: 4.0}", t_f))
     with pytest.raises(SpecError) as exc:
@@ -172,11 +175,11 @@ def test_policy_rollouts_use_the_time_head(free_problem):
     torch.manual_seed(0)
     policy = Policy(4, 2, [8], "tanh")
     X0 = np.array([[3.0, -1.5, 0.0, 0.0], [2.0, 1.0, 0.0, 0.0], [30.0, 0.5, 0.2, 0.0]])
-    assert np.all(final_times(policy, p, X0) == p.t_f)   # no head yet: the guess
+    assert np.all(final_times(policy, p, X0) == p.t_f)  # no head yet: the guess
     # t_f = 1 + 0.5 px
     policy.time_head = TimeHead(np.zeros(4), np.ones(4), np.array([1.0, 0.5, 0.0, 0.0, 0.0]))
     T = final_times(policy, p, X0)
-    np.testing.assert_allclose(T, [2.5, 2.0, 8.0])       # 16 clipped to t_f max = 8
+    np.testing.assert_allclose(T, [2.5, 2.0, 8.0])  # 16 clipped to t_f max = 8
     X, U = rollout(policy, p, disc, X0)
     Xi, Ui = policy_rollout_ivp(p, policy, X0)
     for i in range(len(X0)):
@@ -190,5 +193,6 @@ def test_policy_rollouts_use_the_time_head(free_problem):
     np.testing.assert_allclose(head(Xf), 1.0 + 0.5 * Xf[:, 0] - 0.2 * Xf[:, 3], atol=1e-6)
     # the time head survives policy.pt
     from gps_casadi.learning.network import Policy as P
+
     again = P.from_file(policy.to_file())
     np.testing.assert_allclose(again.time_head(X0), policy.time_head(X0))

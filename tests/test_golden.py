@@ -7,6 +7,7 @@ run is compared: bitwise when the environment (library versions, compiler, CPU) 
 one, else to 1e-12 — a different BLAS, compiler or CPU may round differently in the last bits,
 but anything above that is a change of the algorithm. Regenerate only on purpose.
 """
+
 from __future__ import annotations
 
 import json
@@ -39,6 +40,7 @@ def test_golden_iterates(golden_run):
             if same_env:
                 assert np.array_equal(got[key], ref[f"{stop}_{key}"]), f"{stop} stop: {key} not bitwise equal"
             else:
-                np.testing.assert_allclose(got[key], ref[f"{stop}_{key}"], rtol=0, atol=1e-12,
-                                           err_msg=f"{stop} stop: {key}")
+                np.testing.assert_allclose(
+                    got[key], ref[f"{stop}_{key}"], rtol=0, atol=1e-12, err_msg=f"{stop} stop: {key}"
+                )
     assert res["paper"]["converged"].all() and res["optimal"]["converged"].all()

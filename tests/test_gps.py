@@ -1,8 +1,8 @@
 """GPS room: LQR, samples, policy fit, resume and executors, on small sizes."""
+
 from __future__ import annotations
 
 from dataclasses import replace
-
 from pathlib import Path
 
 import numpy as np
@@ -10,15 +10,14 @@ import pytest
 import torch
 
 from gps_casadi.dynamics.discretize import load_discretizer
-from gps_casadi.util.parallel import DaskExecutor, SerialExecutor
 from gps_casadi.learning.gps import GPSRun
-from gps_casadi.scp.initial import interpolation
 from gps_casadi.learning.lqr import linear_samples, lqr_gains, perturb_initial
 from gps_casadi.learning.network import Policy, fit, load_policy
+from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
-from gps_casadi.spec.settings import PTRSettings
 from gps_casadi.scp.subproblem import Subproblem
 from gps_casadi.spec.problem import load_problem
+from gps_casadi.util.parallel import DaskExecutor, SerialExecutor
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
@@ -75,8 +74,9 @@ def test_samples_at_zero_sigma_reproduce_the_reference(solved):
     sub.write(Xb[0], d, Penalty.policy(10.0, Xb, Ub + 0.01))
     sol = sub.solve()
     gains = lqr_gains(d.A, d.B, np.eye(p.model.nx), np.eye(p.model.nu), 10 * np.eye(p.model.nx))
-    X0 = perturb_initial(Xb[0], np.zeros(p.model.nx), np.zeros(3), p.model.quaternion_slice, 4,
-                         np.random.default_rng(1))
+    X0 = perturb_initial(
+        Xb[0], np.zeros(p.model.nx), np.zeros(3), p.model.quaternion_slice, 4, np.random.default_rng(1)
+    )
     Xs, Us = linear_samples(sol.X, sol.U, sol.vc, d.A, d.B, d.z, gains, X0)
     np.testing.assert_allclose(Xs, np.broadcast_to(sol.X, Xs.shape), atol=1e-7)
     np.testing.assert_allclose(Us, np.broadcast_to(sol.U, Us.shape), atol=1e-7)
@@ -142,7 +142,7 @@ def test_resume_after_interruption_gives_the_identical_policy(tmp_path):
     resumed = GPSRun(p, tmp_path / "cut", ex, say=lambda s: None).run(resume=True)
     assert resumed.iteration == full.iteration
     np.testing.assert_array_equal(resumed.X, full.X)
-    for a, b in zip(_policy_params(tmp_path / "full"), _policy_params(tmp_path / "cut")):
+    for a, b in zip(_policy_params(tmp_path / "full"), _policy_params(tmp_path / "cut"), strict=False):
         np.testing.assert_array_equal(a, b)
     # policy.pt loads with weights_only=True and carries the architecture
     data = torch.load(tmp_path / "full" / "policy.pt", weights_only=True)
@@ -154,8 +154,10 @@ def test_dask_and_local_executors_give_the_same_references(tmp_path):
     p = load_problem(TINY)
     p = p.with_settings(gps=replace(p.gps, max_iterations=1, train=replace(p.gps.train, steps=50)))
     local = GPSRun(p, tmp_path / "local", SerialExecutor(), say=lambda s: None).run()
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl, \
-            distributed.Client(cl) as client:
+    with (
+        distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cl,
+        distributed.Client(cl) as client,
+    ):
         dask_state = GPSRun(p, tmp_path / "dask", DaskExecutor(client=client), say=lambda s: None).run()
     np.testing.assert_array_equal(local.X, dask_state.X)
     np.testing.assert_array_equal(local.U, dask_state.U)
@@ -165,13 +167,14 @@ def test_optimal_mode_references_approach_the_optimum(tmp_path):
     """gps.mode = optimal: after two GPS iterations the references are dynamically feasible and
     carry more final mass than PTR reaches from straight-line with the paper's stop."""
     p = load_problem(TINY)
-    p = p.with_settings(gps=replace(p.gps, mode="optimal", max_iterations=2, min_iterations=2,
-                                    train=replace(p.gps.train, steps=200)))
+    p = p.with_settings(
+        gps=replace(p.gps, mode="optimal", max_iterations=2, min_iterations=2, train=replace(p.gps.train, steps=200))
+    )
     run = GPSRun(p, tmp_path / "opt", SerialExecutor(), say=lambda s: None)
     st = run.run()
     paper_mass = run.datasets()["train_ptr_X"][:, -1, 0]
     disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
-    for X, U in zip(st.X, st.U):
+    for X, U in zip(st.X, st.U, strict=False):
         np.testing.assert_allclose(disc.step_all(X, U), X[1:], atol=1e-4)
     gain = st.X[:, -1, 0] - paper_mass
     assert gain.mean() > 2e-3, gain

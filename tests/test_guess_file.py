@@ -1,16 +1,16 @@
 """``solve --init FILE``: a trajectory .npz (shared or per state) or a waypoint CSV, validated."""
+
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_costs import write
 
 from gps_casadi.cli.main import main
 from gps_casadi.errors import InputError
 from gps_casadi.formats.trajectories import load_trajectories
 from gps_casadi.scp.initial import GuessFile
 from gps_casadi.spec.problem import load_problem
-
-from test_costs import write
 
 
 @pytest.fixture()
@@ -51,13 +51,16 @@ def test_waypoint_csv_interpolated(cart, tmp_path):
     assert d["converged"].all()
 
 
-@pytest.mark.parametrize("content, words", [
-    ("t,px,pz\n0,1,2\n", ["w.csv:1", "unknown state column 'pz'"]),
-    ("time,px\n0,1\n", ["w.csv:1", "first column must be t"]),
-    ("t,px\n0,1\n2,1\n1,0\n", ["w.csv:4", "times must increase strictly"]),
-    ("t,px\n0,1\n1,x\n", ["w.csv:3", "not a number"]),
-    ("t,px\n0,1,2\n", ["w.csv:2", "expected 2 values"]),
-])
+@pytest.mark.parametrize(
+    "content, words",
+    [
+        ("t,px,pz\n0,1,2\n", ["w.csv:1", "unknown state column 'pz'"]),
+        ("time,px\n0,1\n", ["w.csv:1", "first column must be t"]),
+        ("t,px\n0,1\n2,1\n1,0\n", ["w.csv:4", "times must increase strictly"]),
+        ("t,px\n0,1\n1,x\n", ["w.csv:3", "not a number"]),
+        ("t,px\n0,1,2\n", ["w.csv:2", "expected 2 values"]),
+    ],
+)
 def test_bad_waypoints_refused(cart, tmp_path, content, words):
     f = tmp_path / "w.csv"
     f.write_text(content)
@@ -69,12 +72,38 @@ def test_bad_waypoints_refused(cart, tmp_path, content, words):
 
 def test_bad_npz_refused_with_exit_2(cart, tmp_path, capsys):
     np.savez(tmp_path / "bad.npz", X=np.zeros((3, 4)), U=np.zeros((3, 2)))
-    assert main(["solve", str(cart), "--workers", "1", "--out", str(tmp_path / "o.npz"),
-                 "--init", str(tmp_path / "bad.npz")]) == 2
+    assert (
+        main(
+            [
+                "solve",
+                str(cart),
+                "--workers",
+                "1",
+                "--out",
+                str(tmp_path / "o.npz"),
+                "--init",
+                str(tmp_path / "bad.npz"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr()
     assert "must have shapes (16, 4) and (16, 2) (one shared guess)" in err.out + err.err
     np.savez(tmp_path / "two.npz", X=np.zeros((2, 16, 4)), U=np.zeros((2, 16, 2)))
-    assert main(["solve", str(cart), "--workers", "1", "--out", str(tmp_path / "o.npz"),
-                 "--init", str(tmp_path / "two.npz")]) == 2
+    assert (
+        main(
+            [
+                "solve",
+                str(cart),
+                "--workers",
+                "1",
+                "--out",
+                str(tmp_path / "o.npz"),
+                "--init",
+                str(tmp_path / "two.npz"),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr()
     assert "holds 2 guesses" in err.out + err.err

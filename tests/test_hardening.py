@@ -3,12 +3,12 @@ error and its exit code), never a traceback, a crash, a wrong model or lost work
 
 Each test names the guarantee it checks (docs/reliability.md lists them with their figures).
 """
+
 from __future__ import annotations
 
 import json
 import math
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -23,7 +23,7 @@ import pytest
 from gps_casadi.cli.main import main
 from gps_casadi.dynamics import codegen
 from gps_casadi.errors import InputError, SpecError
-from gps_casadi.formats.rundir import load_run_problem, read_manifest, write_run_spec
+from gps_casadi.formats.rundir import load_run_problem, write_run_spec
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.spec.units import UnitError, radians_factor
 from gps_casadi.util.yamlio import load_yaml_text
@@ -59,7 +59,7 @@ def test_a_name_shared_by_a_state_and_an_input_names_both_declarations(tmp_path)
     r_line = next(i + 1 for i, ln in enumerate(lines) if ln.startswith("  r: "))
     t_line = next(i + 1 for i, ln in enumerate(lines) if ln.startswith("  T: "))
     msg = str(info.value)
-    assert f"name 'ry' is declared twice: states.r.names (" in msg
+    assert "name 'ry' is declared twice: states.r.names (" in msg
     assert f"m.yaml:{r_line})" in msg and f"m.yaml:{t_line})" in msg
 
 
@@ -69,11 +69,25 @@ def test_a_parameter_named_like_a_state_component_is_refused(tmp_path):
         load_problem(_specs(tmp_path, bad))
 
 
-@pytest.mark.parametrize("unit, factor", [
-    ("deg", math.pi / 180), ("degree", math.pi / 180), ("degrees", math.pi / 180), ("°", math.pi / 180),
-    ("rad", 1.0), ("-", 1.0), ("", 1.0), ("1", 1.0), ("U_L/U_T^2", 1.0), ("U_M*U_L^2", 1.0),
-    ("deg/U_T", math.pi / 180), ("1/deg", 180 / math.pi), ("(deg/U_T)^2", (math.pi / 180) ** 2), ("m/s^2", 1.0),
-])
+@pytest.mark.parametrize(
+    "unit, factor",
+    [
+        ("deg", math.pi / 180),
+        ("degree", math.pi / 180),
+        ("degrees", math.pi / 180),
+        ("°", math.pi / 180),
+        ("rad", 1.0),
+        ("-", 1.0),
+        ("", 1.0),
+        ("1", 1.0),
+        ("U_L/U_T^2", 1.0),
+        ("U_M*U_L^2", 1.0),
+        ("deg/U_T", math.pi / 180),
+        ("1/deg", 180 / math.pi),
+        ("(deg/U_T)^2", (math.pi / 180) ** 2),
+        ("m/s^2", 1.0),
+    ],
+)
 def test_known_units_convert_to_the_model_units(unit, factor):
     assert radians_factor(unit) == pytest.approx(factor, rel=1e-15)
 
@@ -94,12 +108,18 @@ def test_the_bundled_model_keeps_its_values(quick_problem):
 # -- 2. CLI values through the YAML checkers -----------------------------------------------------
 
 
-@pytest.mark.parametrize("flag, value, words", [
-    ("--w-nu", "0", "must be a number > 0"), ("--w-nu", "-1", "must be a number > 0"),
-    ("--w-tr", "nan", "must be finite"), ("--w-tr", "inf", "must be finite"),
-    ("--workers", "-1", "must be an integer >= 0"), ("--limit", "0", "must be an integer >= 1"),
-    ("--w-nu", "abc", "must be a number"),
-])
+@pytest.mark.parametrize(
+    "flag, value, words",
+    [
+        ("--w-nu", "0", "must be a number > 0"),
+        ("--w-nu", "-1", "must be a number > 0"),
+        ("--w-tr", "nan", "must be finite"),
+        ("--w-tr", "inf", "must be finite"),
+        ("--workers", "-1", "must be an integer >= 0"),
+        ("--limit", "0", "must be an integer >= 1"),
+        ("--w-nu", "abc", "must be a number"),
+    ],
+)
 def test_cli_values_are_refused_like_yaml_values(flag, value, words, tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(["solve", str(QUICK), "--out", str(tmp_path / "x.npz"), flag, value])
@@ -114,8 +134,12 @@ def test_cli_values_are_refused_like_yaml_values(flag, value, words, tmp_path, c
 def test_unreadable_inputs_end_in_one_line_with_exit_2(tmp_path, capsys):
     latin1 = tmp_path / "latin1.yaml"
     latin1.write_bytes(QUICK_TEXT.encode() + "# caf\xe9\n".encode("latin-1"))
-    for path, words in ((latin1, "not UTF-8 text"), (tmp_path, "cannot read file"),
-                        (tmp_path / "missing.yaml", "cannot read file"), ("a\0b.yaml", "cannot read file")):
+    for path, words in (
+        (latin1, "not UTF-8 text"),
+        (tmp_path, "cannot read file"),
+        (tmp_path / "missing.yaml", "cannot read file"),
+        ("a\0b.yaml", "cannot read file"),
+    ):
         assert main(["build", str(path)]) == 2
         assert words in _one_error_line(capsys.readouterr().err)
 
@@ -161,12 +185,15 @@ def test_a_yaml_alias_bomb_fails_fast():
     assert time.perf_counter() - t0 < 1.0
 
 
-@pytest.mark.parametrize("old, new, words", [
-    ("  K: 31 ", "  K: 5000 ", "horizon.K: must be an integer <= 2000"),
-    ("  substeps: 7 ", "  substeps: 1000 ", "horizon.substeps: must be an integer <= 100"),
-    ("hidden: [50, 50, 50]", "hidden: [50, 100000, 50]", "network.hidden: must be an integer <= 4096"),
-    ("    count: 4\n", "    count: 1000000000\n", "initial_states.test.count: must be an integer <= 100000"),
-])
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("  K: 31 ", "  K: 5000 ", "horizon.K: must be an integer <= 2000"),
+        ("  substeps: 7 ", "  substeps: 1000 ", "horizon.substeps: must be an integer <= 100"),
+        ("hidden: [50, 50, 50]", "hidden: [50, 100000, 50]", "network.hidden: must be an integer <= 4096"),
+        ("    count: 4\n", "    count: 1000000000\n", "initial_states.test.count: must be an integer <= 100000"),
+    ],
+)
 def test_sizes_are_bounded_with_messages(tmp_path, old, new, words):
     assert QUICK_TEXT.count(old) == 1
     with pytest.raises(SpecError, match=words.replace(".", r"\.")):
@@ -186,9 +213,11 @@ def test_a_damaged_cache_entry_is_rebuilt_with_a_warning(tmp_path, damage):
     if codegen.find_compiler() is None:
         pytest.skip("no C compiler")
     # built by another process: damaging a library this process has mapped would SIGBUS *it*
-    build = ("import casadi as ca; from gps_casadi.dynamics import codegen; x = ca.SX.sym('x', 2); "
-             "codegen.compile_functions({'hardening_f': ca.Function('hardening_f', [x], [ca.sin(x) * 2.0])}, "
-             f"stem='hard', cache={str(tmp_path)!r})")
+    build = (
+        "import casadi as ca; from gps_casadi.dynamics import codegen; x = ca.SX.sym('x', 2); "
+        "codegen.compile_functions({'hardening_f': ca.Function('hardening_f', [x], [ca.sin(x) * 2.0])}, "
+        f"stem='hard', cache={str(tmp_path)!r})"
+    )
     subprocess.run([sys.executable, "-c", build], check=True, env={**os.environ, "PYTHONPATH": str(REPO)})
     (lib,) = tmp_path.glob("hard-*/libhard_*.so")
     size = lib.stat().st_size
@@ -228,11 +257,14 @@ def test_build_without_a_compiler_exits_3(capsys, monkeypatch):
 # -- 4. run directories tied to their problem -----------------------------------------------------
 
 
-@pytest.mark.parametrize("old, new, words", [
-    ("  seed: 0\n", "  seed: 1\n", "seed 0 -> 1"),
-    ("  K: 31 ", "  K: 21 ", "K 31 -> 21"),
-    ("hidden: [50, 50, 50]", "hidden: [20, 20]", "network '[50, 50, 50] relu' -> '[20, 20] relu'"),
-])
+@pytest.mark.parametrize(
+    "old, new, words",
+    [
+        ("  seed: 0\n", "  seed: 1\n", "seed 0 -> 1"),
+        ("  K: 31 ", "  K: 21 ", "K 31 -> 21"),
+        ("hidden: [50, 50, 50]", "hidden: [20, 20]", "network '[50, 50, 50] relu' -> '[20, 20] relu'"),
+    ],
+)
 def test_resume_with_another_problem_is_refused_and_the_run_is_left_as_it_was(tmp_path, capsys, old, new, words):
     run = tmp_path / "run"
     original = _specs(tmp_path)
@@ -270,8 +302,9 @@ def test_data_sets_are_recomputed_when_their_definition_changed(tmp_path, quick_
     assert run._stored_datasets(path, datasets_definition(quick_problem)) is None
     assert "another definition of the data sets" in said[-1]
     np.savez(path, train=np.ones((2, 14)), definition=np.array(datasets_definition(quick_problem)))
-    np.testing.assert_array_equal(run._stored_datasets(path, datasets_definition(quick_problem))["train"],
-                                  np.ones((2, 14)))
+    np.testing.assert_array_equal(
+        run._stored_datasets(path, datasets_definition(quick_problem))["train"], np.ones((2, 14))
+    )
     moved = quick_problem.with_settings(ptr=quick_problem.ptr.with_overrides(w_tr=2.0))
     assert datasets_definition(moved) != datasets_definition(quick_problem)
 
@@ -279,13 +312,13 @@ def test_data_sets_are_recomputed_when_their_definition_changed(tmp_path, quick_
 # -- 6. a run directory is data -------------------------------------------------------------------
 
 
-MARKER_MODULE = '''
+MARKER_MODULE = """
 import pathlib
 pathlib.Path(__file__).with_name("EXECUTED").write_text("the module ran")
 
 def dynamics(t, x, u, p):
     return {"p": x["v"], "v": u["a"]}
-'''
+"""
 
 POINTMASS_MODEL = """
 name: pointmass
@@ -350,11 +383,13 @@ def test_policy_shapes_come_from_the_tensors(tmp_path):
 def test_unwritable_outputs_are_refused_before_the_work(tmp_path, capsys):
     a_file = tmp_path / "a-file"
     a_file.write_text("")
-    cases = [["solve", str(QUICK), "--out", str(a_file / "x.npz")],
-             ["solve", str(QUICK), "--out", str(tmp_path)],
-             ["codegen", str(QUICK), "--out", str(a_file)],
-             ["run", str(QUICK), "--out", str(a_file)],
-             ["rollout", str(tmp_path), "--states", "s.csv", "--out", str(a_file / "r.npz")]]
+    cases = [
+        ["solve", str(QUICK), "--out", str(a_file / "x.npz")],
+        ["solve", str(QUICK), "--out", str(tmp_path)],
+        ["codegen", str(QUICK), "--out", str(a_file)],
+        ["run", str(QUICK), "--out", str(a_file)],
+        ["rollout", str(tmp_path), "--states", "s.csv", "--out", str(a_file / "r.npz")],
+    ]
     for argv in cases:
         t0 = time.perf_counter()
         assert main(["--quiet", *argv]) == 2, argv
@@ -434,7 +469,11 @@ def test_workers_die_with_their_parent(tmp_path):
 def test_an_unreachable_scheduler_fails_fast_in_one_line(tmp_path, capsys):
     pytest.importorskip("distributed")
     t0 = time.perf_counter()
-    assert main(["solve", str(QUICK), "--limit", "2", "--scheduler", "tcp://127.0.0.1:9",
-                 "--out", str(tmp_path / "x.npz")]) == 2
+    assert (
+        main(
+            ["solve", str(QUICK), "--limit", "2", "--scheduler", "tcp://127.0.0.1:9", "--out", str(tmp_path / "x.npz")]
+        )
+        == 2
+    )
     assert "cannot reach a Dask scheduler" in _one_error_line(capsys.readouterr().err)
     assert time.perf_counter() - t0 < 15

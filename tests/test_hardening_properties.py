@@ -8,6 +8,7 @@ bytes (invalid UTF-8, a byte-order mark, truncation, a stray character, an alias
 hypothesis deadline bounds every case's time. The default suite runs a fast subset (100 cases per
 test); ``-m slow`` runs 1,000 per test.
 """
+
 from __future__ import annotations
 
 import copy
@@ -28,8 +29,9 @@ from gps_casadi.spec.states import read_states_csv, write_states_csv
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL_TEXT = (REPO / "models" / "rocket6dof.yaml").read_text()
-PROBLEM_TEXT = (REPO / "problems" / "rocket_quick.yaml").read_text().replace(
-    "model: ../models/rocket6dof.yaml", "model: m.yaml")
+PROBLEM_TEXT = (
+    (REPO / "problems" / "rocket_quick.yaml").read_text().replace("model: ../models/rocket6dof.yaml", "model: m.yaml")
+)
 MODEL_DATA = yaml.safe_load(MODEL_TEXT)
 PROBLEM_DATA = yaml.safe_load(PROBLEM_TEXT)
 
@@ -38,16 +40,52 @@ SLOW = settings(max_examples=1000, deadline=10_000, suppress_health_check=list(H
 MEMORY_BOUND_KB = 2_500_000  # peak resident size of the whole test process, after all cases
 
 BAD_EXPRESSIONS = [
-    "1/0", "10**400", "1e999", "exp(1e308) * 0", "acos(2)", "__import__('os').system('true')", "m +",
-    "norm_2(T, T)", "r[10]", "r[0:99]", "T @ T", "", "lambda: 0", "[1, 2", "x" * 500, "9" * 400,
-    "q[1:3] @ q", "open('/etc/passwd')", "m.__class__", "(" * 200 + "m" + ")" * 200, "m ** m ** m",
-    "[m, [m, m]]", "inv(diag(r))", "dcm(r)", "sqrt(-1)", "T_max[0]", "pi = 3", "2**2**2**2**2", "-1e308 * 10",
-    "m if m else m", "m < 1", "f'{m}'", "r[::-1]", "r[1:2:0]", "norm_2()", "cross(r, m)", "T_max / 0.0",
+    "1/0",
+    "10**400",
+    "1e999",
+    "exp(1e308) * 0",
+    "acos(2)",
+    "__import__('os').system('true')",
+    "m +",
+    "norm_2(T, T)",
+    "r[10]",
+    "r[0:99]",
+    "T @ T",
+    "",
+    "lambda: 0",
+    "[1, 2",
+    "x" * 500,
+    "9" * 400,
+    "q[1:3] @ q",
+    "open('/etc/passwd')",
+    "m.__class__",
+    "(" * 200 + "m" + ")" * 200,
+    "m ** m ** m",
+    "[m, [m, m]]",
+    "inv(diag(r))",
+    "dcm(r)",
+    "sqrt(-1)",
+    "T_max[0]",
+    "pi = 3",
+    "2**2**2**2**2",
+    "-1e308 * 10",
+    "m if m else m",
+    "m < 1",
+    "f'{m}'",
+    "r[::-1]",
+    "r[1:2:0]",
+    "norm_2()",
+    "cross(r, m)",
+    "T_max / 0.0",
 ]
 SCALARS = st.one_of(
-    st.none(), st.booleans(), st.integers(-10**30, 10**30),
-    st.floats(allow_nan=True, allow_infinity=True), st.sampled_from([1e308, -1e308, 5e-324, 2**63, 10**6]),
-    st.text(max_size=12), st.sampled_from(BAD_EXPRESSIONS),
+    st.none(),
+    st.booleans(),
+    st.integers(-(10**30), 10**30),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.sampled_from([1e308, -1e308, 5e-324, 2**63, 10**6]),
+    st.text(max_size=12),
+    st.sampled_from(BAD_EXPRESSIONS),
     st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=4),
     st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
     st.builds(lambda n: [1.0] * n, st.sampled_from([0, 2, 5, 50, 5000])),
@@ -108,8 +146,10 @@ def mutated_bytes(draw: st.DrawFn, text: str) -> bytes:
     if op == "truncate":
         return raw[:pos]
     if op == "stray":
-        return raw[:pos] + draw(st.sampled_from([b":", b"-", b"[", b"{", b"'", b'"', b"&a", b"*a", b"!!python/object "]))
-        + raw[pos:]
+        return raw[:pos] + draw(
+            st.sampled_from([b":", b"-", b"[", b"{", b"'", b'"', b"&a", b"*a", b"!!python/object "])
+        )
+        +raw[pos:]
     if op == "alias":
         bomb = b"".join(b"l%d: &l%d [" % (i + 1, i + 1) + b", ".join([b"*l%d" % i] * 9) + b"]\n" for i in range(8))
         return raw + b"\nl0: &l0 [x]\n" + bomb
@@ -178,28 +218,60 @@ def _valid_csv(problem, euler: bool) -> str:
         return path.read_text()
 
 
-CELLS = st.sampled_from(["nan", "inf", "-inf", "1e309", "1e308", "abc", "", " ", "0x10", "1,2", '"', "1e-400",
-                         "\u00a0", "١", "2.0.0", "--1", "∞"])
+CELLS = st.sampled_from(
+    [
+        "nan",
+        "inf",
+        "-inf",
+        "1e309",
+        "1e308",
+        "abc",
+        "",
+        " ",
+        "0x10",
+        "1,2",
+        '"',
+        "1e-400",
+        "\u00a0",
+        "١",
+        "2.0.0",
+        "--1",
+        "∞",
+    ]
+)
 
 
 @st.composite
 def mutated_csv(draw: st.DrawFn, text: str) -> bytes:
     """A valid CSV with a cell, row, column or byte-level mutation."""
     rows = [line.split(",") for line in text.splitlines()]
-    op = draw(st.sampled_from(["cell", "drop-column", "duplicate-column", "extra-column", "drop-row", "short-row",
-                               "rename-header", "bytes", "quaternion"]))
+    op = draw(
+        st.sampled_from(
+            [
+                "cell",
+                "drop-column",
+                "duplicate-column",
+                "extra-column",
+                "drop-row",
+                "short-row",
+                "rename-header",
+                "bytes",
+                "quaternion",
+            ]
+        )
+    )
     r = draw(st.integers(0, len(rows) - 1))
     c = draw(st.integers(0, len(rows[0]) - 1))
     if op == "cell":
         rows[r][c] = draw(CELLS)
     elif op == "drop-column":
-        rows = [row[:c] + row[c + 1:] for row in rows]
+        rows = [row[:c] + row[c + 1 :] for row in rows]
     elif op == "duplicate-column":
         rows = [row + [row[c]] for row in rows]
     elif op == "extra-column":
         rows = [row + [draw(st.sampled_from(["roll_deg", "foo", "0", ""]))] for row in rows]
     elif op == "drop-row":
-        rows = rows[:r] + rows[r + 1:]
+        rows = rows[:r] + rows[r + 1 :]
     elif op == "short-row":
         rows[r] = rows[r][:c]
     elif op == "rename-header":

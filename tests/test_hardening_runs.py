@@ -6,6 +6,7 @@ The run is a tiny copy of the quick problem (2 training states, 1 validation and
 subprocess with one worker. Kill moments are drawn (seeded) over the run's stages, each a marker
 file plus a random delay: 2 in the default suite, 10 more under ``-m slow``.
 """
+
 from __future__ import annotations
 
 import json
@@ -51,8 +52,13 @@ def _env() -> dict[str, str]:
 
 
 def _run(problem: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
-    return subprocess.run(_cli("run", str(problem), "--out", str(out), "--workers", "1", *extra),
-                          capture_output=True, text=True, env=_env(), timeout=300)
+    return subprocess.run(
+        _cli("run", str(problem), "--out", str(out), "--workers", "1", *extra),
+        capture_output=True,
+        text=True,
+        env=_env(),
+        timeout=300,
+    )
 
 
 def _without_timings(obj):
@@ -98,8 +104,14 @@ def reference(tmp_path_factory) -> tuple[Path, Path]:
 # solved, each checkpoint, the policy written (then the evaluation runs for seconds). A kill
 # point is one of them plus a uniform delay: anchored to progress rather than to the clock, so
 # the points spread over the run's stages whatever the machine's load.
-STAGES = ("manifest.json", "datasets.npz", "checkpoints/iter_001.pt", "checkpoints/iter_002.pt",
-          "checkpoints/iter_003.pt", "policy.pt")
+STAGES = (
+    "manifest.json",
+    "datasets.npz",
+    "checkpoints/iter_001.pt",
+    "checkpoints/iter_002.pt",
+    "checkpoints/iter_003.pt",
+    "policy.pt",
+)
 MAX_DELAY_S = 0.25
 
 
@@ -112,8 +124,12 @@ def kill_points(n: int, seed: int) -> list[tuple[str, float]]:
 def _kill_and_resume(problem: Path, out: Path, stage: str, delay: float) -> str:
     """Start a run, SIGKILL it ``delay`` s after ``stage`` appears, resume it; returns what the
     kill interrupted."""
-    proc = subprocess.Popen(_cli("run", str(problem), "--out", str(out), "--workers", "1"),
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=_env())
+    proc = subprocess.Popen(
+        _cli("run", str(problem), "--out", str(out), "--workers", "1"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env=_env(),
+    )
     try:
         while not (out / stage).exists() and proc.poll() is None:
             time.sleep(0.005)

@@ -6,6 +6,7 @@ The test vehicle is a 2-D double integrator with circular keep-out zones r − �
 (``tests/data/point2d.yaml``); its straight-line guess from the origin passes through the centre
 of ``obstacle1``, where the constraint's gradient is 0/0.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -71,7 +72,7 @@ def test_buffers_make_a_contradictory_linearization_feasible(tmp_path, buffers):
     assert sub.buffered == (buffers == "on")
     x0 = np.zeros(4)
     X, U = interpolation(p, "straight-line").guess(x0)
-    X[5, 0:2] = [2.5, 2.5]   # the midpoint of the centres: inside both zones
+    X[5, 0:2] = [2.5, 2.5]  # the midpoint of the centres: inside both zones
     d, singular = linearize(disc, X, U)
     assert singular == []
     sub.write(x0, d, Penalty.trust_region(1.0, X, U), fresh=True)
@@ -80,7 +81,7 @@ def test_buffers_make_a_contradictory_linearization_feasible(tmp_path, buffers):
         assert sol.status == "PrimalInfeasible"
         return
     assert sol.status == "Solved"
-    assert sol.vb is not None and sol.vb[5].sum() > 0.1      # the contradiction is paid for at node 5
+    assert sol.vb is not None and sol.vb[5].sum() > 0.1  # the contradiction is paid for at node 5
     lin = d.r + np.einsum("kij,kj->ki", d.C, sol.X) + np.einsum("kij,kj->ki", d.D, sol.U)
     np.testing.assert_allclose(sol.vb, np.maximum(lin, 0.0) * (sub.lay.nc_rows >= 0), atol=0)
 
@@ -95,7 +96,7 @@ def test_buffer_layout_and_auto_setting(quick_problem, compiled_disc, point):
     sub = Subproblem(p, disc.sym)
     cols = sub.lay.var.buffer_columns
     n_rows = int((sub.lay.nc_rows >= 0).sum())
-    assert sub.buffered and cols.size == n_rows == 2 * (p.K - 2)   # x_0 and x_{K-1} are fixed
+    assert sub.buffered and cols.size == n_rows == 2 * (p.K - 2)  # x_0 and x_{K-1} are fixed
     assert np.all(sub._vc_q[cols] == sub.lay.vc_scale * 42.0 / 5.0)
     unscaled = Subproblem(p, disc.sym, p.ptr.with_overrides(scaling="none"))
     assert np.all(unscaled._vc_q[cols] == unscaled.lay.vc_scale)
@@ -122,7 +123,7 @@ def test_singular_rows_are_named_and_moved(point):
     assert np.all(np.isfinite(d.C_nz)) and np.all(np.isfinite(d.r))
     c = d.C[10, 0, 0:2]
     dhat = np.array([1.0, -0.5]) / np.linalg.norm([1.0, -0.5])
-    np.testing.assert_allclose(-c, dhat, atol=1e-9)       # ∂(R − ‖p − c‖)/∂p = −d̂
+    np.testing.assert_allclose(-c, dhat, atol=1e-9)  # ∂(R − ‖p − c‖)/∂p = −d̂
     # the raw discretization is refused by write() with the constraint and node named
     sub = Subproblem(p, disc.sym)
     with pytest.raises(SubproblemError, match=r"'obstacle1' at node 10"):
@@ -185,8 +186,13 @@ def test_saved_infeasible_subproblem_names_its_rows(tmp_path, repo):
     named = {(r["name"], r["node"]) for r in diag["infeasible"]}
     assert {("obstacle1", 5), ("obstacle2", 5)} <= named
     assert all(r["weight"] > 1e-6 for r in diag["infeasible"])
-    out = subprocess.run([sys.executable, str(repo / "tools" / "replay_subproblem.py"), str(path), "--quiet"],
-                         capture_output=True, text=True, check=True, env={**os.environ, "PYTHONPATH": str(repo)})
+    out = subprocess.run(
+        [sys.executable, str(repo / "tools" / "replay_subproblem.py"), str(path), "--quiet"],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "PYTHONPATH": str(repo)},
+    )
     assert "PrimalInfeasible" in out.stdout and "obstacle1" in out.stdout and "obstacle2" in out.stdout
 
 
@@ -205,8 +211,15 @@ def _between_node_incursion(problem, X: np.ndarray, U: np.ndarray) -> float:
     dt = problem.t_f / (problem.K - 1)
     worst = -np.inf
     for k in range(problem.K - 1):
-        sol = solve_ivp(lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(), (0.0, dt), X[k], method="DOP853",
-                        rtol=1e-12, atol=1e-12, dense_output=True)
+        sol = solve_ivp(
+            lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(),
+            (0.0, dt),
+            X[k],
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-12,
+            dense_output=True,
+        )
         P = sol.sol(np.linspace(0.0, dt, 400))[0:2].T
         for i in (1, 2):
             worst = max(worst, float(np.max(prm[f"R{i}"] - np.linalg.norm(P - prm[f"c{i}"], axis=1))))
@@ -229,16 +242,28 @@ def test_continuous_constraint_keeps_the_path_out_between_nodes(tmp_path, point)
     solve_ivp is below 1e-4."""
     p, disc = point
     x0 = np.zeros(4)
-    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *interpolation(p, "straight-line").guess(x0),
-                  p.ptr.with_overrides(stop="optimal"))
+    r = solve_ptr(
+        p,
+        disc,
+        Subproblem(p, disc.sym),
+        x0,
+        *interpolation(p, "straight-line").guess(x0),
+        p.ptr.with_overrides(stop="optimal"),
+    )
     assert r.converged
     assert _between_node_incursion(p, r.X, r.U) > 1e-2
 
     pc = _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), _continuous_model())
     dc, _ = load_discretizer(pc.model, pc.t_f, pc.K, pc.substeps)
     names = [c.name for c in dc.sym.nonconvex]
-    assert names == ["obstacle1", "obstacle2", "obstacle1 (between nodes)", "obstacle2 (between nodes)",
-                     "obstacle1 (closest between nodes)", "obstacle2 (closest between nodes)"]
+    assert names == [
+        "obstacle1",
+        "obstacle2",
+        "obstacle1 (between nodes)",
+        "obstacle2 (between nodes)",
+        "obstacle1 (closest between nodes)",
+        "obstacle2 (closest between nodes)",
+    ]
     rc = solve_ptr(pc, dc, Subproblem(pc, dc.sym), x0, *interpolation(pc, "straight-line").guess(x0), pc.ptr)
     assert rc.converged, (rc.status, rc.iterations)
     assert _between_node_incursion(pc, rc.X, rc.U) < 1e-4
@@ -264,7 +289,11 @@ def test_continuous_constraints_converge_on_every_test_state(tmp_path, stop):
 def test_continuous_key_is_checked(tmp_path):
     from gps_casadi.errors import SpecError
 
-    text = (DATA / "point2d.yaml").read_text().replace('where: all}\n  obstacle2', 'where: all, continuous: "yes"}\n  obstacle2')
+    text = (
+        (DATA / "point2d.yaml")
+        .read_text()
+        .replace("where: all}\n  obstacle2", 'where: all, continuous: "yes"}\n  obstacle2')
+    )
     with pytest.raises(SpecError, match=r"obstacle1.continuous: must be true, false or a bound > 0"):
         _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), text)
 
@@ -279,13 +308,13 @@ def test_ratio_test_rule():
     from gps_casadi.spec.settings import AdaptiveTrustRegion
 
     s = AdaptiveTrustRegion()
-    assert trust_region.update(1.0, -0.5, s) == (2.0, False)     # worse: rejected, tighter
-    assert trust_region.update(1.0, 0.1, s) == (2.0, True)       # poor: accepted, tighter
+    assert trust_region.update(1.0, -0.5, s) == (2.0, False)  # worse: rejected, tighter
+    assert trust_region.update(1.0, 0.1, s) == (2.0, True)  # poor: accepted, tighter
     assert trust_region.update(1.0, 0.5, s) == (1.0, True)
-    assert trust_region.update(1.0, 0.9, s) == (0.5, True)       # good: looser
+    assert trust_region.update(1.0, 0.9, s) == (0.5, True)  # good: looser
     assert trust_region.update(s.w_tr_min, 1.0, s) == (s.w_tr_min, True)
     assert trust_region.ratio(10.0, 9.0, 8.0) == pytest.approx(0.5)
-    assert trust_region.ratio(10.0, 10.0, 10.0) == 1.0          # nothing predicted: round-off
+    assert trust_region.ratio(10.0, 10.0, 10.0) == 1.0  # nothing predicted: round-off
 
 
 @pytest.mark.parametrize("stop", ["paper", "optimal"])
@@ -303,7 +332,7 @@ def test_default_settings_converge_on_every_test_state(point, stop):
         assert r.converged, (x0, r.status, r.iterations)
         assert r.paper_iterations <= 25
         assert _obstacle_margin(p, r.X) > -1e-6
-        assert any(not rec.accepted or rec.w_tr != 1.0 for rec in r.records)   # it did adapt
+        assert any(not rec.accepted or rec.w_tr != 1.0 for rec in r.records)  # it did adapt
         defect = np.abs(r.X[1:] - disc.step_all(r.X, r.U)).max()
         assert defect <= ptr.optimal.defect_tol
 
@@ -321,7 +350,7 @@ def test_eps_J_stop_watches_violations_and_final_errors():
         return {"val_metrics": {"cost": 0.0, "max_violation": viol, "final_p": final_p, "final_v": 0.1}}
 
     assert not _settled([log(0.5)], 1e-4)
-    assert not _settled([log(0.5), log(0.3)], 1e-4)           # cost flat, final error moving
+    assert not _settled([log(0.5), log(0.3)], 1e-4)  # cost flat, final error moving
     assert not _settled([log(0.3, 0.2), log(0.3, 0.1)], 1e-4)  # violation moving
     assert _settled([log(0.3), log(0.3 + 1e-6)], 1e-4)
 
@@ -336,7 +365,9 @@ def test_final_error_names_are_the_models_own(point, quick_problem):
     X = np.zeros((2, p.K, p.model.nx))
     assert list(final_errors(p, X)) == final_error_keys(p)
     Xr = np.tile(np.array([2.0, 0, 0, 1, 0, 0, -1, 1, 0, 0, 0, 0, 0, 0]), (1, quick_problem.K, 1))
-    assert list(final_errors(quick_problem, Xr)) == final_error_keys(quick_problem) == ["r", "v", "q_euler_deg", "w_deg"]
+    assert (
+        list(final_errors(quick_problem, Xr)) == final_error_keys(quick_problem) == ["r", "v", "q_euler_deg", "w_deg"]
+    )
 
 
 def test_sigma_columns_offer_no_euler_angles_without_a_quaternion(tmp_path):

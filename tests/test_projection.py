@@ -1,6 +1,7 @@
 """The deployed policy's input projection (gps_casadi.learning.projection): onto the model's input-only
 constraints, the nearest point, feasible inputs untouched, rollouts free of input violations; the
 closed form (gps_casadi.learning.projection_forms) against Clarabel and the polished general path."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -45,13 +46,16 @@ def test_feasible_inputs_are_returned_unchanged(quick_problem, proj):
     np.testing.assert_array_equal(out, U)
 
 
-@pytest.mark.parametrize("v", [
-    [1.5, 0.0, 2.0],      # gimbal 36.9° > 20°
-    [0.0, 0.0, 8.0],      # above T_max
-    [0.1, 0.0, 0.5],      # below T_min
-    [-2.0, 2.5, 9.0],     # above T_max and outside the gimbal cone
-    [0.9, 0.9, 0.8],      # below T_min and outside the cone
-])
+@pytest.mark.parametrize(
+    "v",
+    [
+        [1.5, 0.0, 2.0],  # gimbal 36.9° > 20°
+        [0.0, 0.0, 8.0],  # above T_max
+        [0.1, 0.0, 0.5],  # below T_min
+        [-2.0, 2.5, 9.0],  # above T_max and outside the gimbal cone
+        [0.9, 0.9, 0.8],  # below T_min and outside the cone
+    ],
+)
 def test_projection_is_feasible(quick_problem, proj, v):
     T_min, T_max, delta = _params(quick_problem)
     u = proj(0, np.array([v]))[0]
@@ -109,6 +113,7 @@ def test_rollouts_with_projection_have_no_input_violations(quick_problem, compil
 # the closed form against Clarabel and the polished general path
 # ---------------------------------------------------------------------------------------------
 
+
 def _raw_outputs(proj, n: int = 400, seed: int = 5) -> np.ndarray:
     """Infeasible raw outputs v ~ N(0, 3²) + 2 e_z outside the gimbal cone's polar cone."""
     tau = proj.roles[1].tan
@@ -146,8 +151,10 @@ def test_closed_form_equals_a_tight_clarabel_solve(proj, general):
         u = proj.project_one(0, v)
         d_tight.append(np.abs(u - _tight_clarabel(general, 0, v)).max())
         d_polished.append(np.abs(u - general.project_one(0, v)).max())
-    print(f"{len(V)} raw outputs: |closed form - Clarabel 1e-12| max {max(d_tight):.1e}, median "
-          f"{np.median(d_tight):.1e}; |closed form - Clarabel + polish| max {max(d_polished):.1e}")
+    print(
+        f"{len(V)} raw outputs: |closed form - Clarabel 1e-12| max {max(d_tight):.1e}, median "
+        f"{np.median(d_tight):.1e}; |closed form - Clarabel + polish| max {max(d_polished):.1e}"
+    )
     assert len(V) > 250
     assert max(d_tight) < 1e-5 and np.median(d_tight) < 1e-10
     assert max(d_polished) < 1e-13

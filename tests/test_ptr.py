@@ -4,6 +4,7 @@ trajectory with scipy's DOP853, and failures that are recorded rather than raise
 
 Fixtures ``quick_problem`` and ``compiled_disc`` come from tests/conftest.py.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -12,11 +13,11 @@ import numpy as np
 import pytest
 
 from gps_casadi.scp.initial import interpolation
-from gps_casadi.spec.model import resolve_where
 from gps_casadi.scp.ptr import PTRResult, solve_ptr
 from gps_casadi.scp.solver import GOOD_STATUS
-from gps_casadi.spec.settings import PTRSettings
 from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.spec.model import resolve_where
+from gps_casadi.spec.settings import PTRSettings
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +45,7 @@ def _check_converged(r: PTRResult, settings: PTRSettings, x0: np.ndarray, proble
     assert r.status == "converged"
     assert r.failed_iteration == -1
     assert 1 <= r.iterations <= settings.max_iterations
-    assert len(r.records) == r.iterations                          # one record per iteration
+    assert len(r.records) == r.iterations  # one record per iteration
     assert [rec.iteration for rec in r.records] == list(range(1, r.iterations + 1))
     assert all(rec.status == "Solved" for rec in r.records)
     last = r.records[-1]
@@ -68,7 +69,7 @@ def test_paper_rule_converges_on_quick_training_states(quick_problem, ptr_paper_
     for x0, r in ptr_paper_results:
         _check_converged(r, settings, x0, p)
         m_f = r.X[-1, p.model.state_index("m")]
-        assert m_dry < m_f < x0[0]          # fuel was burnt, and not more than there is
+        assert m_dry < m_f < x0[0]  # fuel was burnt, and not more than there is
         assert r.records[-1].max_defect < 1e-4
 
 
@@ -78,12 +79,12 @@ def ptr_optimal_result(quick_problem, ptr_disc, ptr_paper_results):
     p = quick_problem
     x0 = ptr_paper_results[0][0]
     X, U = interpolation(p, "straight-line").guess(x0)
-    return solve_ptr(p, ptr_disc, Subproblem(p, ptr_disc.sym), x0, X, U,
-                     p.ptr.with_overrides(stop="optimal"))
+    return solve_ptr(p, ptr_disc, Subproblem(p, ptr_disc.sym), x0, X, U, p.ptr.with_overrides(stop="optimal"))
 
 
-def test_optimal_mode_reaches_at_least_the_paper_mass(quick_problem, ptr_paper_results, ptr_optimal_result,
-                                                      record_property):
+def test_optimal_mode_reaches_at_least_the_paper_mass(
+    quick_problem, ptr_paper_results, ptr_optimal_result, record_property
+):
     p = quick_problem
     x0, paper = ptr_paper_results[0]
     settings = p.ptr.with_overrides(stop="optimal")
@@ -140,11 +141,11 @@ def _constraint_values(problem, X, U):
         viol = []
         for k in resolve_where(c.where, problem.K):
             v = np.asarray(fn(X[k], U[k])).ravel()
-            if c.kind == "soc":                      # expr = vertcat(b, a): ||a|| <= b
+            if c.kind == "soc":  # expr = vertcat(b, a): ||a|| <= b
                 viol.append(np.linalg.norm(v[1:]) - v[0])
             else:
                 viol.append(v.max())
-            if c.kind != "nonconvex":                # the affine data say the same
+            if c.kind != "nonconvex":  # the affine data say the same
                 np.testing.assert_allclose(c.G_x @ X[k] + c.G_u @ U[k] + c.g_0, v, rtol=0, atol=1e-12)
         worst[c.name] = max(viol)
     return worst
@@ -188,7 +189,7 @@ def _check_guess(problem, x0, X, U):
     for j, v in problem.final_fixed.items():
         assert X[-1, j] == pytest.approx(v, abs=1e-12)
     im = problem.model.state_index("m")
-    assert np.all(X[:, im] == x0[im])             # the free final mass is held at m0
+    assert np.all(X[:, im] == x0[im])  # the free final mass is held at m0
     qs = problem.model.quaternion_slice
     np.testing.assert_allclose(np.linalg.norm(X[:, qs], axis=1), 1.0, atol=1e-12)
     # hover-like thrust m |g| along body z
@@ -253,14 +254,23 @@ def test_failing_solve_is_recorded(quick_problem, ptr_disc, monkeypatch):
 
     monkeypatch.setattr(Subproblem, "solve", solve)
     failures, iterations = [], []
-    r = solve_ptr(p, ptr_disc, sub, x0, X, U, p.ptr,
-                  on_iteration=iterations.append, on_failure=lambda s, it: failures.append((s, it)))
+    r = solve_ptr(
+        p,
+        ptr_disc,
+        sub,
+        x0,
+        X,
+        U,
+        p.ptr,
+        on_iteration=iterations.append,
+        on_failure=lambda s, it: failures.append((s, it)),
+    )
     assert calls["n"] == 2
     assert r.converged is False
     assert r.status == "PrimalInfeasible"
     assert r.failed_iteration == 2 and r.iterations == 2
     assert failures == [(sub, 2)]
-    assert len(r.records) == 1 and r.records[0].status == "Solved"   # the good iteration is kept
+    assert len(r.records) == 1 and r.records[0].status == "Solved"  # the good iteration is kept
     assert iterations == r.records
     # the returned reference is the last good iterate, not the failed solution
     assert np.all(np.isfinite(r.X)) and np.all(np.isfinite(r.U))
@@ -268,8 +278,9 @@ def test_failing_solve_is_recorded(quick_problem, ptr_disc, monkeypatch):
 
 
 @pytest.mark.parametrize("fail_calls, retried", [({8}, True), ({8, 9, 10, 11}, False)])
-def test_continuation_failure_is_retried_tighter(quick_problem, ptr_disc, ptr_optimal_result, monkeypatch,
-                                                 fail_calls, retried):
+def test_continuation_failure_is_retried_tighter(
+    quick_problem, ptr_disc, ptr_optimal_result, monkeypatch, fail_calls, retried
+):
     """In the optimal mode's continuation (the paper rule already held) a subproblem Clarabel cannot
     finish is retried from the same reference with a tighter trust region, up to ``retries`` times."""
     p = quick_problem
@@ -287,13 +298,16 @@ def test_continuation_failure_is_retried_tighter(quick_problem, ptr_disc, ptr_op
     monkeypatch.setattr(Subproblem, "solve", solve)
     settings = p.ptr.with_overrides(stop="optimal")
     failures: list = []
-    r = solve_ptr(p, ptr_disc, Subproblem(p, ptr_disc.sym), x0, X, U, settings,
-                  on_failure=lambda s, it: failures.append(it))
+    r = solve_ptr(
+        p, ptr_disc, Subproblem(p, ptr_disc.sym), x0, X, U, settings, on_failure=lambda s, it: failures.append(it)
+    )
     if retried:
         assert r.converged and r.status == "converged" and failures == []
-        assert r.iterations == len(r.records) + 1      # the failed solve counts as an iteration
+        assert r.iterations == len(r.records) + 1  # the failed solve counts as an iteration
         w_before, w_after = r.records[6].w_tr, r.records[7].w_tr
-        assert w_after == pytest.approx(min(settings.w_tr, w_before * settings.optimal.w_tr_factor / settings.optimal.w_tr_factor**2))
+        assert w_after == pytest.approx(
+            min(settings.w_tr, w_before * settings.optimal.w_tr_factor / settings.optimal.w_tr_factor**2)
+        )
         im = p.model.state_index("m")
         assert r.X[-1, im] == pytest.approx(ptr_optimal_result.X[-1, im], abs=1e-4)
     else:  # failing on: retried until w_tr is back at its start or the retries are used, then a failure

@@ -1,4 +1,5 @@
 """A second vehicle, declared through a Python module instead of YAML expressions, end to end."""
+
 from __future__ import annotations
 
 import textwrap
@@ -8,10 +9,9 @@ import numpy as np
 
 from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.scp.initial import interpolation
-from gps_casadi.spec.model import load_model
 from gps_casadi.scp.ptr import solve_ptr
-from gps_casadi.spec.settings import PTRSettings
 from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.spec.model import load_model
 from gps_casadi.spec.problem import load_problem
 
 MODULE = '''
@@ -105,26 +105,46 @@ from gps_casadi.cli.main import main  # noqa: E402
 from gps_casadi.errors import SpecError  # noqa: E402
 
 MISTAKES = {
-    "wrong_return_type": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
-                          'return [x["v"], u["a"]]',
-                          ["pointmass.py:4", "dynamics(t, x, u, p)", "must return a dict keyed by state group (p, v), got list"]),
-    "missing_group": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}', 'return {"p": x["v"]}',
-                      ["pointmass.py:4", "dynamics(t, x, u, p)", "no derivative of state group 'v' (it returned p)"]),
-    "wrong_shape": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
-                    'return {"p": x["v"], "v": ca.vertcat(u["a"], 0)}',
-                    ["pointmass.py:4", "dynamics(t, x, u, p)['v']", "must have shape 2x1 (state group 'v'), got 3x1"]),
-    "unknown_group": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
-                      'return {"p": x["v"], "v": u["a"], "w": 0}',
-                      ["dynamics(t, x, u, p)['w']", "is not a state group; state groups: p, v"]),
-    "exception_inside": ('return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
-                         'return {"p": x["v"], "v": u["a"] - p["dragg"] * x["v"]}',
-                         ["pointmass.py:6", "dynamics(t, x, u, p)", "raised KeyError: 'dragg'"]),
-    "constraint_bad_kind": ('"kind": "nonconvex"', '"kind": "concave"',
-                            ["pointmass.py:8", "constraints(symbols)['accel_min'].kind", "must be one of linear, soc, nonconvex"]),
-    "constraints_not_dict": ('    return {\n        "accel_max"', '    return None\n    return {\n        "accel_max"',
-                             ["constraints(symbols)", "must return a dict of constraint name"]),
-    "syntax_error": ("import casadi as ca", "import casadi as ca)",
-                     ["pointmass.py:2", "loading the module failed: SyntaxError"]),
+    "wrong_return_type": (
+        'return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+        'return [x["v"], u["a"]]',
+        ["pointmass.py:4", "dynamics(t, x, u, p)", "must return a dict keyed by state group (p, v), got list"],
+    ),
+    "missing_group": (
+        'return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+        'return {"p": x["v"]}',
+        ["pointmass.py:4", "dynamics(t, x, u, p)", "no derivative of state group 'v' (it returned p)"],
+    ),
+    "wrong_shape": (
+        'return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+        'return {"p": x["v"], "v": ca.vertcat(u["a"], 0)}',
+        ["pointmass.py:4", "dynamics(t, x, u, p)['v']", "must have shape 2x1 (state group 'v'), got 3x1"],
+    ),
+    "unknown_group": (
+        'return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+        'return {"p": x["v"], "v": u["a"], "w": 0}',
+        ["dynamics(t, x, u, p)['w']", "is not a state group; state groups: p, v"],
+    ),
+    "exception_inside": (
+        'return {"p": x["v"], "v": u["a"] - p["drag"] * x["v"]}',
+        'return {"p": x["v"], "v": u["a"] - p["dragg"] * x["v"]}',
+        ["pointmass.py:6", "dynamics(t, x, u, p)", "raised KeyError: 'dragg'"],
+    ),
+    "constraint_bad_kind": (
+        '"kind": "nonconvex"',
+        '"kind": "concave"',
+        ["pointmass.py:8", "constraints(symbols)['accel_min'].kind", "must be one of linear, soc, nonconvex"],
+    ),
+    "constraints_not_dict": (
+        '    return {\n        "accel_max"',
+        '    return None\n    return {\n        "accel_max"',
+        ["constraints(symbols)", "must return a dict of constraint name"],
+    ),
+    "syntax_error": (
+        "import casadi as ca",
+        "import casadi as ca)",
+        ["pointmass.py:2", "loading the module failed: SyntaxError"],
+    ),
 }
 
 

@@ -1,6 +1,7 @@
 """``ptr.scaling`` (issue 11 item 4, docs/decisions/0020-scaling-by-weights.md): the scales
 derived from the point-mass problem, overrides, and the same PTR iterations on the same problem
 in other units."""
+
 from __future__ import annotations
 
 import sys
@@ -52,8 +53,11 @@ def test_overrides_and_their_names(tmp_path, point):
     np.testing.assert_array_equal(sc.u, [2.0, 2.0, 7.0])
     assert sc.cost == 3.0
     (tmp_path / "point2d.yaml").write_text((DATA / "point2d.yaml").read_text())
-    text = (DATA / "point2d_problem.yaml").read_text().replace(
-        "ptr: {scaling: auto, trust_region: adaptive}", "ptr:\n  scaling: {x: {pz: 1.0}, cost: -1}")
+    text = (
+        (DATA / "point2d_problem.yaml")
+        .read_text()
+        .replace("ptr: {scaling: auto, trust_region: adaptive}", "ptr:\n  scaling: {x: {pz: 1.0}, cost: -1}")
+    )
     (tmp_path / "problem.yaml").write_text(text)
     with pytest.raises(SpecError, match=r"ptr.scaling: cost must be a number > 0, got -1"):
         load_problem(tmp_path / "problem.yaml")

@@ -2,6 +2,7 @@
 
 These take minutes to tens of minutes on 2 cores; the default suite skips them.
 """
+
 from __future__ import annotations
 
 import json
@@ -11,12 +12,11 @@ import numpy as np
 import pytest
 
 from gps_casadi.cli.main import main
-from gps_casadi.util.parallel import make_executor
-from gps_casadi.scp.initial import interpolation
-from gps_casadi.scp.batch import solve_batch
-from gps_casadi.spec.settings import PTRSettings
-from gps_casadi.spec.problem import load_problem
 from gps_casadi.formats.trajectories import load_trajectories
+from gps_casadi.scp.batch import solve_batch
+from gps_casadi.scp.initial import interpolation
+from gps_casadi.spec.problem import load_problem
+from gps_casadi.util.parallel import make_executor
 
 REPO = Path(__file__).resolve().parents[1]
 ROCKET = REPO / "problems" / "rocket.yaml"

@@ -4,6 +4,7 @@ cvxpy formulation of the same math, non-finite data, save/replay and dropped bou
 Fixtures ``quick_problem`` and ``compiled_disc`` come from tests/conftest.py (session scope, with
 a private GPS_CASADI_CACHE).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -16,9 +17,9 @@ import pytest
 
 from gps_casadi.errors import SubproblemError
 from gps_casadi.scp.initial import interpolation
-from gps_casadi.spec.model import resolve_where
 from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Penalty, Subproblem, load_saved
+from gps_casadi.spec.model import resolve_where
 
 # Tight but attainable tolerances for the oracle comparison (1e-11 makes Clarabel report
 # "AlmostSolved"/"optimal_inaccurate"); both solvers get the same ones.
@@ -109,7 +110,7 @@ def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
     T = cp.Variable() if free is not None else problem.t_f  # the free final time (time dilation)
     cx, cu = problem.cost_running
     dt = problem.dt  # running terms: rectangle rule on the ZOH nodes k = 0..K-2 (spec/cost.py)
-    obj = problem.cost_terminal @ X[K - 1] + dt * cp.sum(X[:K - 1] @ cx) + dt * cp.sum(U[:K - 1] @ cu)
+    obj = problem.cost_terminal @ X[K - 1] + dt * cp.sum(X[: K - 1] @ cx) + dt * cp.sum(U[: K - 1] @ cu)
     obj = obj + sum((cvxpy_cost_term(t, problem, X, U, T) for t in problem.cost_terms), 0.0)
     obj = obj + w_nu * cp.sum(cp.abs(V))
     obj = obj + pen.w_x * cp.sum_squares(X - pen.x_target) + pen.w_u * cp.sum_squares(U - pen.u_target)
@@ -129,7 +130,7 @@ def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
             if c.kind == "linear":
                 cons.append(c.G_x @ X[k] + c.G_u @ U[k] + c.g_0 <= 0)
             elif c.kind == "soc":
-                e = c.G_x @ X[k] + c.G_u @ U[k] + c.g_0       # [b; a]: ||a|| <= b
+                e = c.G_x @ X[k] + c.G_u @ U[k] + c.g_0  # [b; a]: ||a|| <= b
                 cons.append(cp.norm(e[1:], 2) <= e[0])
             else:
                 sl = slice(r0, r0 + c.rows)
@@ -154,7 +155,10 @@ def test_update_equals_rebuild(quick_problem, socp_disc, socp_x0, socp_guess):
     test_update_with_equilibration_within_tolerance).
     """
     p = quick_problem
-    settings = lambda: clarabel_settings(equilibrate_enable=False)
+
+    def settings():
+        return clarabel_settings(equilibrate_enable=False)
+
     sub = Subproblem(p, socp_disc.sym, settings=settings())
     X, U = socp_guess
     w_tr = float(p.ptr.w_tr)
@@ -197,7 +201,10 @@ def test_changed_penalty_weight_reaches_the_solver(quick_problem, socp_disc, soc
     """P is sent only when it changes: a new w_tr in place must solve like a freshly built solver."""
     X, U = socp_guess
     D = socp_disc.discretize(X, U)
-    settings = lambda: clarabel_settings(equilibrate_enable=False)  # comparable bit for bit
+
+    def settings():
+        return clarabel_settings(equilibrate_enable=False)  # comparable bit for bit
+
     sub = Subproblem(quick_problem, socp_disc.sym, settings=settings())
     sub.write(socp_x0, D, Penalty.trust_region(1.0, X, U))
     sub.solve()
@@ -267,8 +274,13 @@ def test_sparsity_pattern_never_changes(quick_problem, socp_disc, socp_x0, socp_
 
     # data with many exact zeros: A_k, B_k, C_k, D_k zeroed -> pattern and nnz unchanged
     D = socp_disc.discretize(X, U)
-    Dz = dataclasses.replace(D, A_nz=np.where(np.arange(D.A_nz.shape[1]) % 2 == 0, 0.0, D.A_nz),
-                             B_nz=np.zeros_like(D.B_nz), C_nz=np.zeros_like(D.C_nz), D_nz=np.zeros_like(D.D_nz))
+    Dz = dataclasses.replace(
+        D,
+        A_nz=np.where(np.arange(D.A_nz.shape[1]) % 2 == 0, 0.0, D.A_nz),
+        B_nz=np.zeros_like(D.B_nz),
+        C_nz=np.zeros_like(D.C_nz),
+        D_nz=np.zeros_like(D.D_nz),
+    )
     n_zero_before = np.count_nonzero(sub.A.data == 0)
     sub.write(socp_x0, Dz, Penalty.trust_region(1.0, X, U))
     check()
@@ -316,7 +328,7 @@ def test_oracle_straight_line_reference(quick_problem, socp_disc, socp_x0, socp_
 
 def test_oracle_after_two_ptr_iterations(quick_problem, socp_disc, socp_x0, socp_guess):
     refs = _ptr_references(quick_problem, socp_disc, socp_x0, *socp_guess, n=3)
-    X, U = refs[2][0], refs[2][1]   # the reference after 2 iterations
+    X, U = refs[2][0], refs[2][1]  # the reference after 2 iterations
     pen = Penalty.trust_region(float(quick_problem.ptr.w_tr), X, U)
     _compare_with_oracle(quick_problem, socp_disc, socp_x0, X, U, pen, "after 2 iterations")
 
@@ -388,7 +400,7 @@ def test_rejected_write_keeps_the_previous_subproblem(quick_problem, socp_disc, 
     bad[2, 5] = np.inf
     with pytest.raises(SubproblemError, match="z_k"):
         sub.write(socp_x0, dataclasses.replace(D, z=bad), Penalty.trust_region(5.0, X, U))
-    for old, new in zip(before, (sub.A.data, sub.b, sub.q, sub.P.data, sub.x_fixed)):
+    for old, new in zip(before, (sub.A.data, sub.b, sub.q, sub.P.data, sub.x_fixed), strict=False):
         np.testing.assert_array_equal(old, new)
     again = sub.solve()
     np.testing.assert_array_equal(again.X, good.X)
@@ -459,12 +471,15 @@ def test_save_and_replay(quick_problem, socp_disc, socp_x0, socp_guess, tmp_path
     np.testing.assert_allclose(z2[var.u_index], sol2.U, rtol=0, atol=1e-3)
 
 
-@pytest.mark.parametrize("name, change", [
-    ("mass_min", {0: 0.9}),                  # m0 below m_dry
-    ("omega_max", {11: 2.0}),                # wx above omega_max = 60 deg/U_T
-    ("tilt", {7: np.cos(np.deg2rad(50.0)), 8: np.sin(np.deg2rad(50.0)), 9: 0.0, 10: 0.0}),  # 100° roll
-    ("glide_slope", {3: -0.5}),              # below the ground at node 0
-])
+@pytest.mark.parametrize(
+    "name, change",
+    [
+        ("mass_min", {0: 0.9}),  # m0 below m_dry
+        ("omega_max", {11: 2.0}),  # wx above omega_max = 60 deg/U_T
+        ("tilt", {7: np.cos(np.deg2rad(50.0)), 8: np.sin(np.deg2rad(50.0)), 9: 0.0, 10: 0.0}),  # 100° roll
+        ("glide_slope", {3: -0.5}),  # below the ground at node 0
+    ],
+)
 def test_dropped_constraint_violated_by_x0(quick_problem, socp_disc, socp_x0, name, change):
     """Constraints at node 0 have no free variable (x0 is fixed) and are checked on write."""
     p = quick_problem
@@ -497,8 +512,9 @@ def test_replay_tool_solves_a_saved_subproblem(quick_problem, socp_disc, socp_x0
     ref = sub.solve()
     path = sub.save(tmp_path / "sp.json")
     tool = Path(__file__).resolve().parents[1] / "tools" / "replay_subproblem.py"
-    proc = subprocess.run([sys.executable, str(tool), str(path), "--quiet"], capture_output=True, text=True,
-                          timeout=120, check=False)
+    proc = subprocess.run(
+        [sys.executable, str(tool), str(path), "--quiet"], capture_output=True, text=True, timeout=120, check=False
+    )
     assert proc.returncode == 0, proc.stderr
     assert "status Solved" in proc.stdout
     obj = float(proc.stdout.split("objective ")[1].split(",")[0])

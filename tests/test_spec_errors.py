@@ -1,6 +1,7 @@
 """Bad specs are refused with a typed SpecError whose message cites ``file:line``, the key and
 what was expected versus what was found; several issues are reported in one pass; the CLI prints
 them as ``error: ...`` with exit code 2 and no traceback; expressions are never executed."""
+
 from __future__ import annotations
 
 import re
@@ -94,10 +95,17 @@ def test_bundled_problems_load(quick_problem, rocket_problem) -> None:
         assert p.model.name == "rocket6dof" and p.model.nx == 14 and p.model.nu == 3
         assert p.cost_terminal[0] == -1.0 and not p.cost_terminal[1:].any()
         np.testing.assert_array_equal(np.isnan(p.final_state_target()), [True] + [False] * 13)
-    assert {k: v.states.shape[0] for k, v in rocket_problem.sets.items()} == {"train": 729, "validation": 36,
-                                                                               "test": 100}
-    assert {k: v.states.shape[0] for k, v in quick_problem.sets.items()} == {"train": 8, "gps_train": 729,
-                                                                              "validation": 4, "test": 4}
+    assert {k: v.states.shape[0] for k, v in rocket_problem.sets.items()} == {
+        "train": 729,
+        "validation": 36,
+        "test": 100,
+    }
+    assert {k: v.states.shape[0] for k, v in quick_problem.sets.items()} == {
+        "train": 8,
+        "gps_train": 729,
+        "validation": 4,
+        "test": 4,
+    }
 
 
 def test_clean_copy_loads(tmp_path: Path) -> None:
@@ -117,105 +125,373 @@ MASS_MIN = "mass_min:    {kind: linear, expr: m_dry - m, where: all}"
 CASES = [
     # The problem-level "missing key" is reported at the top-level mapping, which starts on the
     # first key (`model:`).
-    ("missing_horizon", "problem", [(HORIZON_BLOCK, "")], [], "model: rocket6dof.yaml",
-     ["missing required key 'horizon'"]),
-    ("K_not_integer", "problem", [("K: 31 ", "K: 1.5")], [], "K: 1.5",
-     ["horizon.K: must be an integer >= 2, got 1.5"]),
-    ("K_too_small", "problem", [("K: 31 ", "K: 1  ")], [], "K: 1 ",
-     ["horizon.K: must be an integer >= 2, got 1"]),
-    ("unknown_ptr_key", "problem", [("  w_tr: 1.0 ", "  w_trr: 1.0")], [], "w_trr:",
-     ["ptr.w_trr", "unknown key 'w_trr'", "allowed keys: w_nu, w_tr, eps_nu, eps_tr, max_iterations"]),
-    ("unknown_top_key", "problem", [("\nhorizon:", "\nhorizn: {t_f: 5.0}\nhorizon:")], [], "horizn:",
-     ["horizn: unknown key 'horizn'", "allowed keys: model, parameters, horizon, boundary, cost"]),
-    ("negative_w_nu", "problem", [("w_nu: 1.0e4", "w_nu: -1.0e4")], [], "w_nu: -1.0e4",
-     ["ptr.w_nu", "must be a number > 0, got -10000.0"]),
+    (
+        "missing_horizon",
+        "problem",
+        [(HORIZON_BLOCK, "")],
+        [],
+        "model: rocket6dof.yaml",
+        ["missing required key 'horizon'"],
+    ),
+    ("K_not_integer", "problem", [("K: 31 ", "K: 1.5")], [], "K: 1.5", ["horizon.K: must be an integer >= 2, got 1.5"]),
+    ("K_too_small", "problem", [("K: 31 ", "K: 1  ")], [], "K: 1 ", ["horizon.K: must be an integer >= 2, got 1"]),
+    (
+        "unknown_ptr_key",
+        "problem",
+        [("  w_tr: 1.0 ", "  w_trr: 1.0")],
+        [],
+        "w_trr:",
+        ["ptr.w_trr", "unknown key 'w_trr'", "allowed keys: w_nu, w_tr, eps_nu, eps_tr, max_iterations"],
+    ),
+    (
+        "unknown_top_key",
+        "problem",
+        [("\nhorizon:", "\nhorizn: {t_f: 5.0}\nhorizon:")],
+        [],
+        "horizn:",
+        ["horizn: unknown key 'horizn'", "allowed keys: model, parameters, horizon, boundary, cost"],
+    ),
+    (
+        "negative_w_nu",
+        "problem",
+        [("w_nu: 1.0e4", "w_nu: -1.0e4")],
+        [],
+        "w_nu: -1.0e4",
+        ["ptr.w_nu", "must be a number > 0, got -10000.0"],
+    ),
     # t_f indented deeper than K: the parser notices at K's line
-    ("malformed_indentation", "problem", [("  t_f: 5.0", "    t_f: 5.0")], [], "K: 31",
-     ["malformed YAML", "expected <block end>, but found"]),
-    ("malformed_unclosed_flow", "problem", [("parameters: {}", "parameters: {T_max: 6.0")], [],
-     "horizon:", ["malformed YAML"]),
-    ("duplicate_key", "problem", [("  K: 31 ", "  K: 41\n  K: 31 ")], [], "K: 31",
-     ["horizon.K", "duplicate key (first defined on line {line:K: 41})"]),
-    ("string_for_number", "problem", [("t_f: 5.0", "t_f: five")], [], "t_f: five",
-     ["horizon.t_f", "must be a number > 0 (a fixed final time) or a mapping {min, max, guess} (a free one), got 'five'"]),
-    ("bool_for_integer", "problem", [("max_iterations: 50 ", "max_iterations: yes")], [],
-     "max_iterations: yes", ["ptr.max_iterations", "must be an integer >= 1, got True"]),
-    ("stop_not_in_choices", "problem", [("stop: paper", "stop: sometimes")], [], "stop: sometimes",
-     ["ptr.stop", "must be one of paper, optimal, got 'sometimes'"]),
-    ("dynamics_wrong_length", "model", [], [("  r: v\n", "  r: T[0]\n")], "r: T[0]",
-     ["dynamics.r", "must have length 3", "got shape 1x1"]),
-    ("dynamics_missing_group", "model", [], [("  r: v\n", "")], "dynamics:",
-     ["dynamics", "missing the derivative of state group 'r'"]),
-    ("unknown_function", "model", [], [("  r: v\n", "  r: foo(T)\n")], "r: foo(T)",
-     ["dynamics.r", "unknown function 'foo'", "allowed: abs, acos", "'foo(T)'"]),
-    ("unknown_name", "model", [], [("  r: v\n", "  r: vel\n")], "r: vel",
-     ["dynamics.r", "unknown name 'vel'", "known names: J_B, T"]),
-    ("attribute_access", "model", [], [("  r: v\n", "  r: T.__class__\n")], "r: T.__class__",
-     ["dynamics.r", "attribute access is not allowed", "'T.__class__'"]),
-    ("lambda", "model", [], [("  r: v\n", '  r: "lambda z: v"\n')], 'r: "lambda z: v"',
-     ["dynamics.r", "lambda is not allowed"]),
-    ("called_lambda", "model", [], [("  r: v\n", '  r: "(lambda: v)()"\n')], 'r: "(lambda: v)()"',
-     ["dynamics.r", "only calls of named functions are allowed, got lambda"]),
-    ("string_literal", "model", [], [("  r: v\n", "  r: \"'abc'\"\n")], "r: \"'abc'\"",
-     ["dynamics.r", "only numbers are allowed as literals, got 'abc'"]),
-    ("soc_norm_not_affine", "model", [],
-     [("omega_max:   {kind: soc, norm: w,", 'omega_max:   {kind: soc, norm: "r * r",')], "norm: \"r * r\"",
-     ["constraints.omega_max.norm", "declared soc but its norm is not affine", "depends nonlinearly on rx, ry, rz"]),
-    ("linear_not_affine", "model", [], [("expr: m_dry - m, where: all}", "expr: m*m - 1, where: all}")],
-     "mass_min:", ["constraints.mass_min.expr", "declared linear but is not affine", "nonlinearly on m",
-                   "declare it nonconvex"]),
-    ("missing_kind", "model", [], [(MASS_MIN, "mass_min:    {expr: m_dry - m, where: all}")], "mass_min:",
-     ["constraints.mass_min.kind", "must be one of linear, soc, nonconvex, got None"]),
-    ("kind_not_in_list", "model", [], [(MASS_MIN, "mass_min:    {kind: convex, expr: m_dry - m}")], "mass_min:",
-     ["constraints.mass_min.kind", "must be one of linear, soc, nonconvex, got 'convex'"]),
-    ("bad_where", "model", [], [(MASS_MIN, "mass_min:    {kind: linear, expr: m_dry - m, where: everywhere}")],
-     "mass_min:", ["constraints.mass_min.where", "must be one of all, all_but_last, all_but_first, first, last",
-                   "got 'everywhere'"]),
-    ("unknown_constraint_key", "model", [],
-     [(MASS_MIN, "mass_min:    {kind: linear, expr: m_dry - m, bound: 1}")], "mass_min:",
-     ["constraints.mass_min.bound", "unknown key 'bound'; allowed keys: kind, expr, where"]),
-    ("quaternion_wrong_size", "model", [],
-     [("w: {size: 3, names: [wx, wy, wz], unit: rad/U_T}",
-       "w: {size: 3, names: [wx, wy, wz], unit: rad/U_T, quaternion: true}")],
-     "rad/U_T, quaternion: true}", ["states.w.quaternion", "a quaternion group must have size 4, got 3"]),
-    ("group_names_wrong_length", "model", [],
-     [("r: {size: 3, names: [rx, ry, rz]", "r: {size: 3, names: [rx, ry]")], "names: [rx, ry]",
-     ["states.r.names", "must have length size = 3, got 2"]),
-    ("parameter_not_numeric", "model", [], [("m_dry:      {value: 1.0,", "m_dry:      {value: one,")],
-     "value: one", ["parameters.m_dry.value", "must be a number, a list of numbers or a table (a list of equally long lists of numbers), got 'one'"]),
-    ("cost_not_affine", "problem", [("terminal: -m ", "terminal: -m*m")], [], "terminal: -m*m",
-     ["cost.terminal", "quadratic but not convex", "along m"]),
-    ("cost_unknown_key", "problem", [("terminal: -m ", "terminl: -m ")], [], "terminl:",
-     ["cost.terminl", "unknown key 'terminl'; allowed keys: terminal, running"]),
-    ("final_unknown_state", "problem", [("    rx: 0.0 ", "    rxx: 0.0")], [], "rxx:",
-     ["boundary.final.rxx", "unknown state 'rxx'; states: m, rx, ry, rz"]),
-    ("final_group_wrong_length", "problem", [("    rx: 0.0 ", "    r: [0.0, 0.0]")], [], "r: [0.0, 0.0]",
-     ["boundary.final.r", "must be a list of length 3, got [0.0, 0.0]"]),
-    ("final_not_number", "problem", [("    ry: 0.0", "    ry: zero")], [], "ry: zero",
-     ["boundary.final.ry", "must be a number, got 'zero'"]),
-    ("override_unknown_parameter", "problem", [("parameters: {}", "parameters: {T_maxx: 6.0}")], [],
-     "parameters: {", ["parameters.T_maxx", "unknown parameter 'T_maxx'; the model defines: alpha_mdot"]),
-    ("override_wrong_shape", "problem", [("parameters: {}", "parameters: {g_I: [0.0, -1.0]}")], [],
-     "parameters: {", ["parameters.g_I", "override", "must have shape (3,), got shape (2,)"]),
-    ("override_not_numeric", "problem", [("parameters: {}", "parameters: {T_max: big}")], [],
-     "parameters: {", ["parameters.T_max", "override", "must have shape (), got not numeric"]),
-    ("model_not_found", "problem", [("model: rocket6dof.yaml", "model: missing_model.yaml")], [],
-     "model: missing_model.yaml", ["model: model file not found", "missing_model.yaml"]),
-    ("uniform_missing_count", "problem", [("    count: 4\n", "")], [], "  test:",
-     ["initial_states.test.count", "missing required key 'count'"]),
-    ("uniform_low_above_high", "problem", [("      vx: [-0.1, 0.1]", "      vx: [0.1, -0.1]")], [],
-     "vx: [0.1, -0.1]", ["initial_states.test.uniform.vx", "must be [low, high] with low <= high, got [0.1, -0.1]"]),
-    ("grid_unknown_column", "problem",
-     [("      rz: [2.0, 3.0]\n      roll_deg: [-15.0, 15.0]", "      rzz: [2.0, 3.0]\n      roll_deg: [-15.0, 15.0]")],
-     [], "rzz:", ["initial_states.train.grid.rzz", "unknown state column 'rzz'; allowed: m, pitch_deg"]),
-    ("set_two_kinds", "problem", [("    count: 4\n", "    count: 4\n    grid: {rx: [1.0]}\n")], [], "  test:",
-     ["initial_states.test", "needs exactly one of grid, uniform, csv; got ['grid', 'uniform']"]),
-    ("sigma_unknown_column", "problem", [("sigma: {rx: 0.1,", "sigma: {rr: 0.1,")], [], "sigma: {rr",
-     ["gps.sigma.rr", "unknown state column 'rr'"]),
-    ("skip_unknown_state", "problem", [("skip_states: [m]", "skip_states: [mass]")], [], "skip_states: [mass]",
-     ["gps.lqr.skip_states", "unknown state 'mass'"]),
-    ("project_inputs_not_bool", "problem", [("project_inputs: true}", "project_inputs: yes please}")],
-     [], "project_inputs: yes", ["gps.network.project_inputs", "must be true or false, got 'yes please'"]),
+    (
+        "malformed_indentation",
+        "problem",
+        [("  t_f: 5.0", "    t_f: 5.0")],
+        [],
+        "K: 31",
+        ["malformed YAML", "expected <block end>, but found"],
+    ),
+    (
+        "malformed_unclosed_flow",
+        "problem",
+        [("parameters: {}", "parameters: {T_max: 6.0")],
+        [],
+        "horizon:",
+        ["malformed YAML"],
+    ),
+    (
+        "duplicate_key",
+        "problem",
+        [("  K: 31 ", "  K: 41\n  K: 31 ")],
+        [],
+        "K: 31",
+        ["horizon.K", "duplicate key (first defined on line {line:K: 41})"],
+    ),
+    (
+        "string_for_number",
+        "problem",
+        [("t_f: 5.0", "t_f: five")],
+        [],
+        "t_f: five",
+        [
+            "horizon.t_f",
+            "must be a number > 0 (a fixed final time) or a mapping {min, max, guess} (a free one), got 'five'",
+        ],
+    ),
+    (
+        "bool_for_integer",
+        "problem",
+        [("max_iterations: 50 ", "max_iterations: yes")],
+        [],
+        "max_iterations: yes",
+        ["ptr.max_iterations", "must be an integer >= 1, got True"],
+    ),
+    (
+        "stop_not_in_choices",
+        "problem",
+        [("stop: paper", "stop: sometimes")],
+        [],
+        "stop: sometimes",
+        ["ptr.stop", "must be one of paper, optimal, got 'sometimes'"],
+    ),
+    (
+        "dynamics_wrong_length",
+        "model",
+        [],
+        [("  r: v\n", "  r: T[0]\n")],
+        "r: T[0]",
+        ["dynamics.r", "must have length 3", "got shape 1x1"],
+    ),
+    (
+        "dynamics_missing_group",
+        "model",
+        [],
+        [("  r: v\n", "")],
+        "dynamics:",
+        ["dynamics", "missing the derivative of state group 'r'"],
+    ),
+    (
+        "unknown_function",
+        "model",
+        [],
+        [("  r: v\n", "  r: foo(T)\n")],
+        "r: foo(T)",
+        ["dynamics.r", "unknown function 'foo'", "allowed: abs, acos", "'foo(T)'"],
+    ),
+    (
+        "unknown_name",
+        "model",
+        [],
+        [("  r: v\n", "  r: vel\n")],
+        "r: vel",
+        ["dynamics.r", "unknown name 'vel'", "known names: J_B, T"],
+    ),
+    (
+        "attribute_access",
+        "model",
+        [],
+        [("  r: v\n", "  r: T.__class__\n")],
+        "r: T.__class__",
+        ["dynamics.r", "attribute access is not allowed", "'T.__class__'"],
+    ),
+    (
+        "lambda",
+        "model",
+        [],
+        [("  r: v\n", '  r: "lambda z: v"\n')],
+        'r: "lambda z: v"',
+        ["dynamics.r", "lambda is not allowed"],
+    ),
+    (
+        "called_lambda",
+        "model",
+        [],
+        [("  r: v\n", '  r: "(lambda: v)()"\n')],
+        'r: "(lambda: v)()"',
+        ["dynamics.r", "only calls of named functions are allowed, got lambda"],
+    ),
+    (
+        "string_literal",
+        "model",
+        [],
+        [("  r: v\n", "  r: \"'abc'\"\n")],
+        "r: \"'abc'\"",
+        ["dynamics.r", "only numbers are allowed as literals, got 'abc'"],
+    ),
+    (
+        "soc_norm_not_affine",
+        "model",
+        [],
+        [("omega_max:   {kind: soc, norm: w,", 'omega_max:   {kind: soc, norm: "r * r",')],
+        'norm: "r * r"',
+        ["constraints.omega_max.norm", "declared soc but its norm is not affine", "depends nonlinearly on rx, ry, rz"],
+    ),
+    (
+        "linear_not_affine",
+        "model",
+        [],
+        [("expr: m_dry - m, where: all}", "expr: m*m - 1, where: all}")],
+        "mass_min:",
+        ["constraints.mass_min.expr", "declared linear but is not affine", "nonlinearly on m", "declare it nonconvex"],
+    ),
+    (
+        "missing_kind",
+        "model",
+        [],
+        [(MASS_MIN, "mass_min:    {expr: m_dry - m, where: all}")],
+        "mass_min:",
+        ["constraints.mass_min.kind", "must be one of linear, soc, nonconvex, got None"],
+    ),
+    (
+        "kind_not_in_list",
+        "model",
+        [],
+        [(MASS_MIN, "mass_min:    {kind: convex, expr: m_dry - m}")],
+        "mass_min:",
+        ["constraints.mass_min.kind", "must be one of linear, soc, nonconvex, got 'convex'"],
+    ),
+    (
+        "bad_where",
+        "model",
+        [],
+        [(MASS_MIN, "mass_min:    {kind: linear, expr: m_dry - m, where: everywhere}")],
+        "mass_min:",
+        [
+            "constraints.mass_min.where",
+            "must be one of all, all_but_last, all_but_first, first, last",
+            "got 'everywhere'",
+        ],
+    ),
+    (
+        "unknown_constraint_key",
+        "model",
+        [],
+        [(MASS_MIN, "mass_min:    {kind: linear, expr: m_dry - m, bound: 1}")],
+        "mass_min:",
+        ["constraints.mass_min.bound", "unknown key 'bound'; allowed keys: kind, expr, where"],
+    ),
+    (
+        "quaternion_wrong_size",
+        "model",
+        [],
+        [
+            (
+                "w: {size: 3, names: [wx, wy, wz], unit: rad/U_T}",
+                "w: {size: 3, names: [wx, wy, wz], unit: rad/U_T, quaternion: true}",
+            )
+        ],
+        "rad/U_T, quaternion: true}",
+        ["states.w.quaternion", "a quaternion group must have size 4, got 3"],
+    ),
+    (
+        "group_names_wrong_length",
+        "model",
+        [],
+        [("r: {size: 3, names: [rx, ry, rz]", "r: {size: 3, names: [rx, ry]")],
+        "names: [rx, ry]",
+        ["states.r.names", "must have length size = 3, got 2"],
+    ),
+    (
+        "parameter_not_numeric",
+        "model",
+        [],
+        [("m_dry:      {value: 1.0,", "m_dry:      {value: one,")],
+        "value: one",
+        [
+            "parameters.m_dry.value",
+            "must be a number, a list of numbers or a table (a list of equally long lists of numbers), got 'one'",
+        ],
+    ),
+    (
+        "cost_not_affine",
+        "problem",
+        [("terminal: -m ", "terminal: -m*m")],
+        [],
+        "terminal: -m*m",
+        ["cost.terminal", "quadratic but not convex", "along m"],
+    ),
+    (
+        "cost_unknown_key",
+        "problem",
+        [("terminal: -m ", "terminl: -m ")],
+        [],
+        "terminl:",
+        ["cost.terminl", "unknown key 'terminl'; allowed keys: terminal, running"],
+    ),
+    (
+        "final_unknown_state",
+        "problem",
+        [("    rx: 0.0 ", "    rxx: 0.0")],
+        [],
+        "rxx:",
+        ["boundary.final.rxx", "unknown state 'rxx'; states: m, rx, ry, rz"],
+    ),
+    (
+        "final_group_wrong_length",
+        "problem",
+        [("    rx: 0.0 ", "    r: [0.0, 0.0]")],
+        [],
+        "r: [0.0, 0.0]",
+        ["boundary.final.r", "must be a list of length 3, got [0.0, 0.0]"],
+    ),
+    (
+        "final_not_number",
+        "problem",
+        [("    ry: 0.0", "    ry: zero")],
+        [],
+        "ry: zero",
+        ["boundary.final.ry", "must be a number, got 'zero'"],
+    ),
+    (
+        "override_unknown_parameter",
+        "problem",
+        [("parameters: {}", "parameters: {T_maxx: 6.0}")],
+        [],
+        "parameters: {",
+        ["parameters.T_maxx", "unknown parameter 'T_maxx'; the model defines: alpha_mdot"],
+    ),
+    (
+        "override_wrong_shape",
+        "problem",
+        [("parameters: {}", "parameters: {g_I: [0.0, -1.0]}")],
+        [],
+        "parameters: {",
+        ["parameters.g_I", "override", "must have shape (3,), got shape (2,)"],
+    ),
+    (
+        "override_not_numeric",
+        "problem",
+        [("parameters: {}", "parameters: {T_max: big}")],
+        [],
+        "parameters: {",
+        ["parameters.T_max", "override", "must have shape (), got not numeric"],
+    ),
+    (
+        "model_not_found",
+        "problem",
+        [("model: rocket6dof.yaml", "model: missing_model.yaml")],
+        [],
+        "model: missing_model.yaml",
+        ["model: model file not found", "missing_model.yaml"],
+    ),
+    (
+        "uniform_missing_count",
+        "problem",
+        [("    count: 4\n", "")],
+        [],
+        "  test:",
+        ["initial_states.test.count", "missing required key 'count'"],
+    ),
+    (
+        "uniform_low_above_high",
+        "problem",
+        [("      vx: [-0.1, 0.1]", "      vx: [0.1, -0.1]")],
+        [],
+        "vx: [0.1, -0.1]",
+        ["initial_states.test.uniform.vx", "must be [low, high] with low <= high, got [0.1, -0.1]"],
+    ),
+    (
+        "grid_unknown_column",
+        "problem",
+        [
+            (
+                "      rz: [2.0, 3.0]\n      roll_deg: [-15.0, 15.0]",
+                "      rzz: [2.0, 3.0]\n      roll_deg: [-15.0, 15.0]",
+            )
+        ],
+        [],
+        "rzz:",
+        ["initial_states.train.grid.rzz", "unknown state column 'rzz'; allowed: m, pitch_deg"],
+    ),
+    (
+        "set_two_kinds",
+        "problem",
+        [("    count: 4\n", "    count: 4\n    grid: {rx: [1.0]}\n")],
+        [],
+        "  test:",
+        ["initial_states.test", "needs exactly one of grid, uniform, csv; got ['grid', 'uniform']"],
+    ),
+    (
+        "sigma_unknown_column",
+        "problem",
+        [("sigma: {rx: 0.1,", "sigma: {rr: 0.1,")],
+        [],
+        "sigma: {rr",
+        ["gps.sigma.rr", "unknown state column 'rr'"],
+    ),
+    (
+        "skip_unknown_state",
+        "problem",
+        [("skip_states: [m]", "skip_states: [mass]")],
+        [],
+        "skip_states: [mass]",
+        ["gps.lqr.skip_states", "unknown state 'mass'"],
+    ),
+    (
+        "project_inputs_not_bool",
+        "problem",
+        [("project_inputs: true}", "project_inputs: yes please}")],
+        [],
+        "project_inputs: yes",
+        ["gps.network.project_inputs", "must be true or false, got 'yes please'"],
+    ),
 ]
 
 
@@ -246,29 +522,34 @@ def test_at_least_eighteen_distinct_cases() -> None:
 # Expressions are parsed, never executed
 # ---------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("template", [
-    "__import__('os').system('touch {p}')",
-    "__import__('pathlib').Path('{p}').touch()",
-    "open('{p}', 'w')",
-    "exec(\\\"open('{p}', 'w')\\\")",
-    "[c for c in ().__class__.__bases__[0].__subclasses__()]",
-    "eval('1')",
-])
+
+@pytest.mark.parametrize(
+    "template",
+    [
+        "__import__('os').system('touch {p}')",
+        "__import__('pathlib').Path('{p}').touch()",
+        "open('{p}', 'w')",
+        "exec(\\\"open('{p}', 'w')\\\")",
+        "[c for c in ().__class__.__bases__[0].__subclasses__()]",
+        "eval('1')",
+    ],
+)
 def test_malicious_expression_is_refused_and_not_executed(tmp_path: Path, template: str) -> None:
     sentinel = tmp_path / "pwned"
     expr = template.format(p=sentinel)
     s = write_specs(tmp_path / "spec", model_edits=[("  r: v\n", f'  r: "{expr}"\n')])
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)
-    line = line_of(s.model_text, "  r: \"")
+    line = line_of(s.model_text, '  r: "')
     assert_issue(info.value, s.model.resolve(), line, "dynamics.r", "in expression")
     assert not sentinel.exists(), "an expression in a spec was executed"
 
 
 def test_import_message_names_the_construct(tmp_path: Path) -> None:
     sentinel = tmp_path / "pwned"
-    s = write_specs(tmp_path / "spec", model_edits=[
-        ("  r: v\n", f"  r: \"__import__('os').system('touch {sentinel}')\"\n")])
+    s = write_specs(
+        tmp_path / "spec", model_edits=[("  r: v\n", f"  r: \"__import__('os').system('touch {sentinel}')\"\n")]
+    )
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)
     assert "only calls of named functions are allowed, got attribute access" in str(info.value)
@@ -281,8 +562,11 @@ def test_import_message_names_the_construct(tmp_path: Path) -> None:
 
 
 def test_many_problem_issues_reported_at_once(tmp_path: Path) -> None:
-    s = write_specs(tmp_path, problem_edits=[("K: 31 ", "K: 1.5"), ("w_nu: 1.0e4", "w_nu: -1.0"),
-                                             ("  w_tr: 1.0 ", "  w_trr: 1.0")], append="bogus: 1\n")
+    s = write_specs(
+        tmp_path,
+        problem_edits=[("K: 31 ", "K: 1.5"), ("w_nu: 1.0e4", "w_nu: -1.0"), ("  w_tr: 1.0 ", "  w_trr: 1.0")],
+        append="bogus: 1\n",
+    )
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)
     exc = info.value
@@ -296,11 +580,15 @@ def test_many_problem_issues_reported_at_once(tmp_path: Path) -> None:
 
 
 def test_many_model_issues_reported_at_once(tmp_path: Path) -> None:
-    s = write_specs(tmp_path, model_edits=[
-        ("  r: v\n", "  r: T[0]\n"),
-        ("expr: m_dry - m, where: all}", "expr: m*m - 1, where: all}"),
-        ("omega_max:   {kind: soc, norm: w,", 'omega_max:   {kind: soc, norm: "r * r",'),
-        ("  w: inv(", "  w: foo(")])
+    s = write_specs(
+        tmp_path,
+        model_edits=[
+            ("  r: v\n", "  r: T[0]\n"),
+            ("expr: m_dry - m, where: all}", "expr: m*m - 1, where: all}"),
+            ("omega_max:   {kind: soc, norm: w,", 'omega_max:   {kind: soc, norm: "r * r",'),
+            ("  w: inv(", "  w: foo("),
+        ],
+    )
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)
     exc = info.value
@@ -313,8 +601,11 @@ def test_many_model_issues_reported_at_once(tmp_path: Path) -> None:
 
 
 def test_problem_and_model_issues_reported_together(tmp_path: Path) -> None:
-    s = write_specs(tmp_path, problem_edits=[("K: 31 ", "K: 1.5"), ("parameters: {}", "parameters: {T_maxx: 1.0}")],
-                    model_edits=[("  r: v\n", "  r: T[0]\n")])
+    s = write_specs(
+        tmp_path,
+        problem_edits=[("K: 31 ", "K: 1.5"), ("parameters: {}", "parameters: {T_maxx: 1.0}")],
+        model_edits=[("  r: v\n", "  r: T[0]\n")],
+    )
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)
     exc = info.value
@@ -325,8 +616,10 @@ def test_problem_and_model_issues_reported_together(tmp_path: Path) -> None:
 
 
 def test_boundary_cost_and_sets_issues_reported_at_once(tmp_path: Path) -> None:
-    s = write_specs(tmp_path, problem_edits=[("    rx: 0.0 ", "    rxx: 0.0"), ("terminal: -m ", "terminal: -m*m"),
-                                             ("    count: 4\n", "")])
+    s = write_specs(
+        tmp_path,
+        problem_edits=[("    rx: 0.0 ", "    rxx: 0.0"), ("terminal: -m ", "terminal: -m*m"), ("    count: 4\n", "")],
+    )
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)
     exc = info.value
@@ -338,8 +631,10 @@ def test_boundary_cost_and_sets_issues_reported_at_once(tmp_path: Path) -> None:
 
 
 def test_settings_and_boundary_issues_reported_at_once(tmp_path: Path) -> None:
-    s = write_specs(tmp_path, problem_edits=[("K: 31 ", "K: 1.5"), ("    rx: 0.0 ", "    rxx: 0.0"),
-                                             ("terminal: -m ", "terminal: -m*m")])
+    s = write_specs(
+        tmp_path,
+        problem_edits=[("K: 31 ", "K: 1.5"), ("    rx: 0.0 ", "    rxx: 0.0"), ("terminal: -m ", "terminal: -m*m")],
+    )
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)
     exc = info.value
@@ -351,15 +646,27 @@ def test_settings_and_boundary_issues_reported_at_once(tmp_path: Path) -> None:
 
 def test_where_index_out_of_range_cites_line(tmp_path: Path) -> None:
     """Node indices are checked against the problem's K; the issue cites the model's line."""
-    s = write_specs(tmp_path, model_edits=[
-        (MASS_MIN, "mass_min:    {kind: linear, expr: m_dry - m, where: [0, 100]}"),
-        ('mass:        {expr: "pos(m_dry - m) / m_dry", where: all}',
-         'mass:        {expr: "pos(m_dry - m) / m_dry", where: [-40]}')])
+    s = write_specs(
+        tmp_path,
+        model_edits=[
+            (MASS_MIN, "mass_min:    {kind: linear, expr: m_dry - m, where: [0, 100]}"),
+            (
+                'mass:        {expr: "pos(m_dry - m) / m_dry", where: all}',
+                'mass:        {expr: "pos(m_dry - m) / m_dry", where: [-40]}',
+            ),
+        ],
+    )
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)
     f, t = s.model.resolve(), s.model_text
-    assert_issue(info.value, f, line_of(t, "mass_min:"), "constraints.mass_min.where",
-                 "node indices must lie in [0, K-1] = [0, 30]", "got [0, 100]")
+    assert_issue(
+        info.value,
+        f,
+        line_of(t, "mass_min:"),
+        "constraints.mass_min.where",
+        "node indices must lie in [0, K-1] = [0, 30]",
+        "got [0, 100]",
+    )
     assert_issue(info.value, f, line_of(t, "where: [-40]"), "violations.mass.where", "[0, 30]", "got [-40]")
 
 
@@ -379,8 +686,7 @@ def test_load_model_unknown_override(tmp_path: Path) -> None:
     s = write_specs(tmp_path)
     with pytest.raises(SpecError) as info:
         load_model(s.model, {"T_maxx": 5.0})
-    assert_issue(info.value, s.model, line_of(s.model_text, "parameters:"), "parameters",
-                 "unknown parameter 'T_maxx'")
+    assert_issue(info.value, s.model, line_of(s.model_text, "parameters:"), "parameters", "unknown parameter 'T_maxx'")
 
 
 @pytest.mark.parametrize("value, got", [([1.0, 2.0], "got shape (2,)"), ("big", "got not numeric")])
@@ -422,8 +728,14 @@ def test_cli_subprocess_bad_spec(tmp_path: Path) -> None:
     s = write_specs(tmp_path, problem_edits=[("K: 31 ", "K: 1.5")])
     bad = s.folder / "bad.yaml"
     s.problem.rename(bad)
-    proc = subprocess.run([sys.executable, "-m", "gps_casadi.cli", "build", "bad.yaml"], cwd=s.folder,
-                          capture_output=True, text=True, timeout=120, check=False)
+    proc = subprocess.run(
+        [sys.executable, "-m", "gps_casadi.cli", "build", "bad.yaml"],
+        cwd=s.folder,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     assert proc.returncode == 2, proc.stderr
     assert "Traceback" not in proc.stderr
     assert "error:" in proc.stderr
@@ -436,12 +748,15 @@ def test_guess_input_is_validated_at_load(tmp_path):
     from gps_casadi.spec.problem import load_problem
 
     model = Path(__file__).resolve().parents[1] / "models" / "rocket6dof.yaml"
-    for expr, fragment in (("[0, 0]", "must have length nu = 3, got 2"),
-                           ("[0, 0, Tz]", "may depend on the state only"),
-                           ("[0, 0, foo(m)]", "unknown function 'foo'")):
+    for expr, fragment in (
+        ("[0, 0]", "must have length nu = 3, got 2"),
+        ("[0, 0, Tz]", "may depend on the state only"),
+        ("[0, 0, foo(m)]", "unknown function 'foo'"),
+    ):
         f = tmp_path / "p.yaml"
-        f.write_text(f"model: {model}\nhorizon: {{t_f: 5, K: 31}}\ncost: {{terminal: -m}}\n"
-                     f"ptr: {{guess_input: \"{expr}\"}}\n")
+        f.write_text(
+            f'model: {model}\nhorizon: {{t_f: 5, K: 31}}\ncost: {{terminal: -m}}\nptr: {{guess_input: "{expr}"}}\n'
+        )
         try:
             load_problem(f)
         except SpecError as exc:

@@ -1,4 +1,5 @@
 """Table parameters, constraints declared once ``for_each`` row, and default violation entries."""
+
 from __future__ import annotations
 
 import numpy as np
@@ -58,11 +59,17 @@ def test_for_each_violation_entries(tmp_path):
     assert [v.name for v in m.violations] == ["zone[0]", "zone[1]", "zone[2]"]
 
 
-@pytest.mark.parametrize("edit, words", [
-    (("for_each: zones", "for_each: v_max"), ["constraints.keep_out.for_each", "must name a table parameter", "tables: zones"]),
-    (("[2.0, -1.0, 0.4]]", "[2.0, -1.0]]"), ["parameters.zones.value", "a table (a list of equally long lists"]),
-    (("row[2] - norm_2", "row[3] - norm_2"), ["constraints.keep_out.expr", "index 3 out of range"]),
-])
+@pytest.mark.parametrize(
+    "edit, words",
+    [
+        (
+            ("for_each: zones", "for_each: v_max"),
+            ["constraints.keep_out.for_each", "must name a table parameter", "tables: zones"],
+        ),
+        (("[2.0, -1.0, 0.4]]", "[2.0, -1.0]]"), ["parameters.zones.value", "a table (a list of equally long lists"]),
+        (("row[2] - norm_2", "row[3] - norm_2"), ["constraints.keep_out.expr", "index 3 out of range"]),
+    ],
+)
 def test_table_mistakes(tmp_path, edit, words):
     with pytest.raises(SpecError) as exc:
         _model(tmp_path, MODEL.replace(*edit))

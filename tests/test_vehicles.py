@@ -1,6 +1,7 @@
 """The three example vehicles (models/ + problems/*_quick.yaml) through the CLI: `run` (a tiny
 GPS), then `solve` of the test set from straight-line and from the trained policy. Converged
 solutions pass the solve_ivp node check, and the policy start needs fewer PTR iterations."""
+
 from __future__ import annotations
 
 import json
@@ -31,8 +32,24 @@ def test_vehicle_quick_pipeline(tmp_path, name):
     iterations = {}
     for init in ("straight-line", str(run)):
         out = tmp_path / f"{Path(init).name}.npz"
-        assert main(["--quiet", "solve", str(problem_file), "--set", "test", "--workers", "1",
-                     "--init", init, "--out", str(out)]) == 0
+        assert (
+            main(
+                [
+                    "--quiet",
+                    "solve",
+                    str(problem_file),
+                    "--set",
+                    "test",
+                    "--workers",
+                    "1",
+                    "--init",
+                    init,
+                    "--out",
+                    str(out),
+                ]
+            )
+            == 0
+        )
         d = load_trajectories(out, p)
         assert d["converged"].all(), (init, d["status"])
         for i in range(len(d["X"])):

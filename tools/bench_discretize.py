@@ -19,6 +19,7 @@ Timings use ``time.perf_counter`` around each call, after warm-up calls; reporte
 
     python tools/bench_discretize.py [--problem problems/rocket.yaml] [--repeats 200] [--json OUT]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -105,8 +106,7 @@ def median_time(fn: Callable[[], object], repeats: int, warmup: int = 3) -> floa
     return statistics.median(times)
 
 
-def interleaved_median_times(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 20
-                             ) -> dict[str, float]:
+def interleaved_median_times(fns: dict[str, Callable[[], object]], repeats: int, warmup: int = 20) -> dict[str, float]:
     """Median wall times (s) of several callables timed in alternation, one call of each per round.
 
     Alternating makes slow drifts of the machine (frequency, neighbours) hit all of them alike,
@@ -139,20 +139,25 @@ def timed(fn: Callable[[], object]) -> tuple[object, float]:
 def variational_function(model: Model) -> ca.Function:
     """``(t, x, u) -> (f, f_x, f_u)`` as one CasADi Function (dense Jacobians)."""
     f = model.f
-    return ca.Function("fvar", [model.t, model.x, model.u],
-                       [f, ca.densify(ca.jacobian(f, model.x)), ca.densify(ca.jacobian(f, model.u))])
+    return ca.Function(
+        "fvar",
+        [model.t, model.x, model.u],
+        [f, ca.densify(ca.jacobian(f, model.x)), ca.densify(ca.jacobian(f, model.u))],
+    )
 
 
-def variational_discretize(fvar: ca.Function, nx: int, nu: int, dt: float, X: np.ndarray,
-                           U: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+def variational_discretize(
+    fvar: ca.Function, nx: int, nu: int, dt: float, X: np.ndarray, U: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
     """x_next, A, B of every interval by solve_ivp on the augmented state [x, Phi_A, Phi_B].
 
     Also returns the number of right-hand-side evaluations over the trajectory.
     """
+
     def rhs(t: float, y: np.ndarray, u: np.ndarray) -> np.ndarray:
         x = y[:nx]
-        PA = y[nx:nx + nx * nx].reshape(nx, nx)
-        PB = y[nx + nx * nx:].reshape(nx, nu)
+        PA = y[nx : nx + nx * nx].reshape(nx, nx)
+        PB = y[nx + nx * nx :].reshape(nx, nu)
         f, fx, fu = (r.full() for r in fvar(t, x, u))
         return np.concatenate([f.ravel(), (fx @ PA).ravel(), (fx @ PB + fu).ravel()])
 
@@ -165,8 +170,8 @@ def variational_discretize(fvar: ca.Function, nx: int, nu: int, dt: float, X: np
         y = sol.y[:, -1]
         nfev += sol.nfev
         xn[k] = y[:nx]
-        A[k] = y[nx:nx + nx * nx].reshape(nx, nx)
-        B[k] = y[nx + nx * nx:].reshape(nx, nu)
+        A[k] = y[nx : nx + nx * nx].reshape(nx, nx)
+        B[k] = y[nx + nx * nx :].reshape(nx, nu)
     return xn, A, B, nfev
 
 
@@ -177,11 +182,12 @@ def variational_discretize(fvar: ca.Function, nx: int, nu: int, dt: float, X: np
 
 def max_diffs(ref, other) -> dict[str, float]:
     """Max abs differences of (x_next, A, B) between two (x_next, A, B) triples."""
-    return {name: float(np.max(np.abs(a - b))) for name, a, b in zip(("x_next", "A", "B"), ref, other)}
+    return {name: float(np.max(np.abs(a - b))) for name, a, b in zip(("x_next", "A", "B"), ref, other, strict=False)}
 
 
-def bench_evaluation(problem: Problem, X: np.ndarray, U: np.ndarray, cache: Path, repeats: int,
-                     scipy_repeats: int) -> dict:
+def bench_evaluation(
+    problem: Problem, X: np.ndarray, U: np.ndarray, cache: Path, repeats: int, scipy_repeats: int
+) -> dict:
     """(a), (b), (c): median time per trajectory and agreement with (a)."""
     model, t_f, K, M = problem.model, problem.t_f, problem.K, problem.substeps
     comp, _ = load_discretizer(model, t_f, K, M, cache=cache)
@@ -194,14 +200,16 @@ def bench_evaluation(problem: Problem, X: np.ndarray, U: np.ndarray, cache: Path
 
     kernel = BufferedFunction(comp.functions["trajectory"])  # the C call alone, no Python wrapping
     kernel(X, U)
-    ab = interleaved_median_times({"compiled": lambda: comp.discretize(X, U), "vm": lambda: vm.discretize(X, U),
-                                   "kernel": kernel.trigger}, repeats)
+    ab = interleaved_median_times(
+        {"compiled": lambda: comp.discretize(X, U), "vm": lambda: vm.discretize(X, U), "kernel": kernel.trigger},
+        repeats,
+    )
     out = {
         "compiled_ms": 1e3 * ab["compiled"],
         "kernel_ms": 1e3 * ab["kernel"],
         "vm_ms": 1e3 * ab["vm"],
-        "scipy_ms": 1e3 * median_time(lambda: variational_discretize(fvar, model.nx, model.nu, comp.dt, X, U),
-                                      scipy_repeats, warmup=1),
+        "scipy_ms": 1e3
+        * median_time(lambda: variational_discretize(fvar, model.nx, model.nu, comp.dt, X, U), scipy_repeats, warmup=1),
     }
     ref = triple(comp.discretize(X, U))
     out["diff_vm"] = max_diffs(ref, triple(vm.discretize(X, U)))
@@ -218,8 +226,7 @@ def bench_build(problem: Problem, cache: Path, warm_repeats: int = 5) -> dict:
     (_, res), cold = timed(lambda: load_discretizer(model, t_f, K, M, cache=cache))
     assert not res.hit, f"cache {cache} was not empty"
     warm = median_time(lambda: load_discretizer(model, t_f, K, M, cache=cache), warm_repeats, warmup=1)
-    return {"cold_s": cold, "cold_compile_functions_s": res.seconds, "warm_s": warm,
-            "library": str(res.library)}
+    return {"cold_s": cold, "cold_compile_functions_s": res.seconds, "warm_s": warm, "library": str(res.library)}
 
 
 def cold_breakdown(problem: Problem, cache: Path) -> dict:
@@ -227,15 +234,22 @@ def cold_breakdown(problem: Problem, cache: Path) -> dict:
     model = problem.model
     sym, t_sym = timed(lambda: build_symbolic(model, problem.t_f, problem.K, problem.substeps))
     cc = codegen.find_compiler()
-    key, t_hash = timed(lambda: codegen.content_hash(sym.functions, codegen.compiler_identity(cc),
-                                                     codegen.DEFAULT_FLAGS))
+    key, t_hash = timed(
+        lambda: codegen.content_hash(sym.functions, codegen.compiler_identity(cc), codegen.DEFAULT_FLAGS)
+    )
     cname = f"bench_{key[:16]}"
     src, t_gen = timed(lambda: codegen._generate(sym.functions, cache, cname))
     lib = cache / f"lib{cname}.so"
     _, t_cc = timed(lambda: codegen._compile(cc, src, lib, codegen.DEFAULT_FLAGS))
     _, t_load = timed(lambda: codegen._load(lib, list(sym.functions)))
-    return {"symbolic_s": t_sym, "hash_s": t_hash, "generate_s": t_gen, "cc_s": t_cc, "load_s": t_load,
-            "c_source_kb": src.stat().st_size / 1024}
+    return {
+        "symbolic_s": t_sym,
+        "hash_s": t_hash,
+        "generate_s": t_gen,
+        "cc_s": t_cc,
+        "load_s": t_load,
+        "c_source_kb": src.stat().st_size / 1024,
+    }
 
 
 def warm_breakdown(problem: Problem, library: Path, repeats: int = 9) -> dict:
@@ -280,42 +294,67 @@ def ms(seconds: float) -> str:
 
 
 def render(problem: Problem, ev: dict, build: dict, cold: dict, warm: dict, args: argparse.Namespace) -> Table:
-    t = Table(title=f"Discretizer benchmark: {Path(problem.file).name}, K={problem.K}, "
-                    f"substeps={problem.substeps}, nx={problem.model.nx}, nu={problem.model.nu}")
+    t = Table(
+        title=f"Discretizer benchmark: {Path(problem.file).name}, K={problem.K}, "
+        f"substeps={problem.substeps}, nx={problem.model.nx}, nu={problem.model.nu}"
+    )
     t.add_column("measurement")
     t.add_column("value", justify="right")
     t.add_column("target")
     t.add_column("")
 
-    t.add_row("(a) compiled C: discretize(X, U) per trajectory", f"{ev['compiled_ms']:.3f} ms",
-              *verdict("compiled_ms", ev["compiled_ms"]))
+    t.add_row(
+        "(a) compiled C: discretize(X, U) per trajectory",
+        f"{ev['compiled_ms']:.3f} ms",
+        *verdict("compiled_ms", ev["compiled_ms"]),
+    )
     t.add_row("    of which the C call (Function buffer)", f"{ev['kernel_ms']:.3f} ms", "", "")
     t.add_row("(b) CasADi VM: discretize(X, U) per trajectory", f"{ev['vm_ms']:.3f} ms", "", "")
-    t.add_row(f"(c) variational eqs, solve_ivp RK45 rtol=atol={RTOL:g}", f"{ev['scipy_ms']:.1f} ms",
-              f"{ev['scipy_nfev']} RHS evaluations", "")
+    t.add_row(
+        f"(c) variational eqs, solve_ivp RK45 rtol=atol={RTOL:g}",
+        f"{ev['scipy_ms']:.1f} ms",
+        f"{ev['scipy_nfev']} RHS evaluations",
+        "",
+    )
     t.add_row("(b)/(a)", f"{ev['vm_over_compiled']:.1f}x", *verdict("vm_over_compiled", ev["vm_over_compiled"]))
     t.add_row("(c)/(a)", f"{ev['scipy_over_compiled']:.0f}x", "", "")
     t.add_section()
     for label, key, tol in (("(b) vs (a)", "diff_vm", AGREE["vm"]), ("(c) vs (a)", "diff_scipy", AGREE["scipy"])):
         d = ev[key]
-        t.add_row(f"{label} max|diff| x_next / A / B",
-                  " / ".join(f"{d[k]:.1e}" for k in ("x_next", "A", "B")), *agree_verdict(d, tol))
+        t.add_row(
+            f"{label} max|diff| x_next / A / B",
+            " / ".join(f"{d[k]:.1e}" for k in ("x_next", "A", "B")),
+            *agree_verdict(d, tol),
+        )
     t.add_section()
-    t.add_row("cold build: load_discretizer, fresh cache", f"{build['cold_s']:.2f} s", *verdict("cold_s", build["cold_s"]))
-    t.add_row("  symbolic / hash+cc id / C gen / cc / load",
-              " / ".join(ms(cold[k]) for k in ("symbolic_s", "hash_s", "generate_s", "cc_s", "load_s")),
-              f"{cold['c_source_kb']:.0f} kB of C", "")
-    t.add_row("warm load: load_discretizer, cache hit (median of 5)", ms(build["warm_s"]), *verdict("warm_s", build["warm_s"]))
+    t.add_row(
+        "cold build: load_discretizer, fresh cache", f"{build['cold_s']:.2f} s", *verdict("cold_s", build["cold_s"])
+    )
+    t.add_row(
+        "  symbolic / hash+cc id / C gen / cc / load",
+        " / ".join(ms(cold[k]) for k in ("symbolic_s", "hash_s", "generate_s", "cc_s", "load_s")),
+        f"{cold['c_source_kb']:.0f} kB of C",
+        "",
+    )
+    t.add_row(
+        "warm load: load_discretizer, cache hit (median of 5)", ms(build["warm_s"]), *verdict("warm_s", build["warm_s"])
+    )
     t.add_row("  build_symbolic", ms(warm["symbolic_s"]), "", "")
-    t.add_row("  content_hash (serialize + sha256)", ms(warm["hash_total_s"]),
-              f"{warm['serialized_kb']:.0f} kB serialized", "")
+    t.add_row(
+        "  content_hash (serialize + sha256)",
+        ms(warm["hash_total_s"]),
+        f"{warm['serialized_kb']:.0f} kB serialized",
+        "",
+    )
     t.add_row("    Function.serialize", ms(warm["serialize_s"]), "", "")
     t.add_row("    compiler_identity", ms(warm["compiler_id_s"]), "", "")
     t.add_row("  casadi.external (3 functions)", ms(warm["external_s"]), "", "")
     t.add_row("  Discretizer(...) buffers", ms(warm["discretizer_init_s"]), "", "")
-    t.caption = (f"median over {args.repeats} calls for (a) and (b) (timed alternately), {args.scipy_repeats} for (c); "
-                 "time.perf_counter, warm-up calls first;\n(c) evaluates f, f_x, f_u with one CasADi Function; "
-                 "the warm-load breakdown rows are medians of 9 calls of each stage alone")
+    t.caption = (
+        f"median over {args.repeats} calls for (a) and (b) (timed alternately), {args.scipy_repeats} for (c); "
+        "time.perf_counter, warm-up calls first;\n(c) evaluates f, f_x, f_u with one CasADi Function; "
+        "the warm-load breakdown rows are medians of 9 calls of each stage alone"
+    )
     return t
 
 
@@ -335,9 +374,18 @@ def main() -> None:
     console.print(render(problem, ev, build, cold, warm, args))
     write_record(console, "discretizer-benchmark")
     if args.json:
-        results = {"problem": str(args.problem), "K": problem.K, "substeps": problem.substeps,
-                   "rtol": RTOL, "atol": ATOL, "evaluation": ev, "build": build, "cold_breakdown": cold,
-                   "warm_breakdown": warm, "targets": {k: list(v) for k, v in TARGETS.items()}}
+        results = {
+            "problem": str(args.problem),
+            "K": problem.K,
+            "substeps": problem.substeps,
+            "rtol": RTOL,
+            "atol": ATOL,
+            "evaluation": ev,
+            "build": build,
+            "cold_breakdown": cold,
+            "warm_breakdown": warm,
+            "targets": {k: list(v) for k, v in TARGETS.items()},
+        }
         args.json.write_text(json.dumps(results, indent=2))
 
 

@@ -9,6 +9,7 @@ called through ctypes (the ~1 µs ctypes call overhead is included); the Python 
 same states. Prints both per call and their ratio, the generated code size, and writes
 docs/results/<date>/export-c.md with the environment and the git commit.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -26,12 +27,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from gps_casadi.export import export_c
-from gps_casadi.learning.deploy import PolicyInitializer
-from gps_casadi.formats.rundir import load_run_problem
 from tiny import tiny_run  # noqa: E402
 
-
+from gps_casadi.export import export_c  # noqa: E402  (after the path: runs from a checkout too)
+from gps_casadi.formats.rundir import load_run_problem  # noqa: E402
+from gps_casadi.learning.deploy import PolicyInitializer  # noqa: E402
 
 
 def _first_line(cmd: list[str]) -> str:
@@ -55,8 +55,11 @@ def bench(run: Path, n_states: int, repeat: int) -> dict:
     problem = load_run_problem(run)
     out = Path(tempfile.mkdtemp(prefix="bench_export_c_"))
     res = export_c(run, out, "bench")
-    subprocess.run(["cc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", "libbench.so", "bench.c", "bench_casadi.c", "-lm"],
-                   cwd=out, check=True)
+    subprocess.run(
+        ["cc", "-std=c99", "-O2", "-fPIC", "-shared", "-o", "libbench.so", "bench.c", "bench_casadi.c", "-lm"],
+        cwd=out,
+        check=True,
+    )
     lib = ctypes.CDLL(str(out / "libbench.so"))
     dp = ctypes.POINTER(ctypes.c_double)
     K, nx, nu = problem.K, problem.model.nx, problem.model.nu
@@ -86,14 +89,26 @@ def bench(run: Path, n_states: int, repeat: int) -> dict:
     files = [out / n for n in ("bench.c", "bench.h", "bench_casadi.c", "bench_casadi.h")]
     size = {f.name: (f.stat().st_size, len(f.read_text().splitlines())) for f in files}
     lib_size = (out / "libbench.so").stat().st_size
-    return {"c_us": c_best * 1e6, "py_us": py_best * 1e6, "size": size, "lib_bytes": lib_size,
-            "projection": res.projection.description, "K": K, "nx": nx, "nu": nu, "states": n_states,
-            "repeat": repeat, "run": str(run)}
+    return {
+        "c_us": c_best * 1e6,
+        "py_us": py_best * 1e6,
+        "size": size,
+        "lib_bytes": lib_size,
+        "projection": res.projection.description,
+        "K": K,
+        "nx": nx,
+        "nu": nu,
+        "states": n_states,
+        "repeat": repeat,
+        "run": str(run),
+    }
 
 
 def report(r: dict) -> str:
     commit = _first_line(["git", "-C", str(REPO), "rev-parse", "HEAD"])
-    dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain"], capture_output=True, text=True, check=False).stdout.strip()
+    dirty = subprocess.run(
+        ["git", "-C", str(REPO), "status", "--porcelain"], capture_output=True, text=True, check=False
+    ).stdout.strip()
     import casadi
     import clarabel
     import torch
@@ -103,15 +118,15 @@ def report(r: dict) -> str:
     total_l = sum(lines for _, lines in r["size"].values())
     return f"""# export-c benchmark, {datetime.date.today().isoformat()}
 
-`python tools/bench_export_c.py` — one `initial_guess` call (K = {r['K']}, nx = {r['nx']}, nu = {r['nu']}) over
-{r['states']} states, best of {r['repeat']} passes (C) and {max(1, r['repeat'] // 10)} (Python).
+`python tools/bench_export_c.py` — one `initial_guess` call (K = {r["K"]}, nx = {r["nx"]}, nu = {r["nu"]}) over
+{r["states"]} states, best of {r["repeat"]} passes (C) and {max(1, r["repeat"] // 10)} (Python).
 
 | | per call | ratio |
 |---|---:|---:|
-| C (`-O2`, through ctypes) | {r['c_us']:.1f} µs | 1 |
-| Python `PolicyInitializer.guess` | {r['py_us']:.1f} µs | {r['py_us'] / r['c_us']:.0f}x |
+| C (`-O2`, through ctypes) | {r["c_us"]:.1f} µs | 1 |
+| Python `PolicyInitializer.guess` | {r["py_us"]:.1f} µs | {r["py_us"] / r["c_us"]:.0f}x |
 
-Projection in the export: {r['projection']}.
+Projection in the export: {r["projection"]}.
 
 Generated code:
 
@@ -120,12 +135,12 @@ Generated code:
 {rows}
 | total | {total_b:,} | {total_l:,} |
 
-Shared library (`-O2`): {r['lib_bytes']:,} bytes.
+Shared library (`-O2`): {r["lib_bytes"]:,} bytes.
 
 Environment: CPU {_cpu()} ({platform.machine()}, 2 cores shared with other jobs); compiler
-{_first_line(['cc', '--version'])}; Python {platform.python_version()}, numpy {np.__version__},
+{_first_line(["cc", "--version"])}; Python {platform.python_version()}, numpy {np.__version__},
 torch {torch.__version__}, casadi {casadi.__version__}, clarabel {clarabel.__version__};
-git commit {commit}{' (with uncommitted changes)' if dirty else ''}.
+git commit {commit}{" (with uncommitted changes)" if dirty else ""}.
 """
 
 
@@ -134,12 +149,16 @@ def main() -> int:
     ap.add_argument("run_dir", nargs="?", type=Path)
     ap.add_argument("--states", type=int, default=20)
     ap.add_argument("--repeat", type=int, default=50)
-    ap.add_argument("--out", type=Path, default=REPO / "docs" / "results" / datetime.date.today().isoformat() / "export-c.md")
+    ap.add_argument(
+        "--out", type=Path, default=REPO / "docs" / "results" / datetime.date.today().isoformat() / "export-c.md"
+    )
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         run = args.run_dir or tiny_run(Path(tmp))
         r = bench(run, args.states, args.repeat)
-    print(f"initial_guess: C {r['c_us']:.1f} us/call, Python {r['py_us']:.1f} us/call, ratio {r['py_us'] / r['c_us']:.0f}x")
+    print(
+        f"initial_guess: C {r['c_us']:.1f} us/call, Python {r['py_us']:.1f} us/call, ratio {r['py_us'] / r['c_us']:.0f}x"
+    )
     for n, (b, lines) in r["size"].items():
         print(f"  {n}: {b} bytes, {lines} lines")
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -7,6 +7,7 @@ directory first. The projection is timed on 300 raw outputs v ~ N(0, 3²) + 2 e_
 the rocket's input constraints (feasible ones are returned by the residual test alone), one call
 per point, as the rollout makes them; the rollout on the run's test states.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -20,12 +21,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from tiny import tiny_run  # noqa: E402
+
 from gps_casadi.formats.rundir import load_run_problem  # noqa: E402
 from gps_casadi.learning.deploy import PolicyInitializer  # noqa: E402
 from gps_casadi.learning.projection import InputProjection  # noqa: E402
-from tiny import tiny_run  # noqa: E402
-
-
 
 
 def _best_of(fn, repeat: int) -> float:

@@ -38,6 +38,7 @@ subtract the setup time read from ``print_timers``.
                               [--rebuilt-iterations 5] [--tune | --tune-only] [--tune-filter RE]
                               [--tune-rounds 3] [--json OUT]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -80,7 +81,7 @@ TARGETS = {
 # the same math); at our production settings the zero-cone residual, weighted by w_ν, shows up in J at
 # up to ~5e-5 (reported beside it; see also --tune's "rel J vs tight")
 AGREE_REL = 3e-5
-TUNE_TOL = 1e-5       # max |Δ solution| vs default for a tuned setting to count
+TUNE_TOL = 1e-5  # max |Δ solution| vs default for a tuned setting to count
 # (b)'s one-time DPP compile: ~30 s with cvxpy's C++ backend, ~100+ s with the default SciPy one
 # (per-iteration times are the same); (c) uses cvxpy's default, as the authors' code does.
 CANON_BACKEND = cp.CPP_CANON_BACKEND
@@ -94,8 +95,12 @@ def parse_args() -> argparse.Namespace:
     ap.add_argument("--rebuilt-iterations", type=int, default=5, help="subproblems timed for (c), which is slow")
     ap.add_argument("--tune", action="store_true", help="also run the Clarabel settings / scaling experiment")
     ap.add_argument("--tune-only", action="store_true", help="skip (a)-(c) (and cvxpy's ~1 min compile)")
-    ap.add_argument("--tune-filter", default=None, metavar="REGEX",
-                    help="only the --tune settings whose name matches (the default settings always run)")
+    ap.add_argument(
+        "--tune-filter",
+        default=None,
+        metavar="REGEX",
+        help="only the --tune settings whose name matches (the default settings always run)",
+    )
     ap.add_argument("--tune-rounds", type=int, default=3, help="timed replays per setting in --tune")
     ap.add_argument("--json", type=Path, default=None, metavar="OUT", help="also write the results as JSON")
     return ap.parse_args()
@@ -110,7 +115,7 @@ def parse_args() -> argparse.Namespace:
 class Record:
     """One PTR iteration's subproblem: everything needed to rebuild it."""
 
-    state: int            # index in problem.sets['train']
+    state: int  # index in problem.sets['train']
     iteration: int
     x0: np.ndarray
     X_ref: np.ndarray
@@ -128,8 +133,16 @@ class _RecordingSubproblem:
         self.items: list[tuple] = []
 
     def write(self, x0, disc, penalty: Penalty, w_nu=None, **kwargs) -> None:
-        self.items.append((np.array(x0, dtype=float), disc, np.array(penalty.x_target, dtype=float),
-                           np.array(penalty.u_target, dtype=float), float(penalty.w_x), float(w_nu)))
+        self.items.append(
+            (
+                np.array(x0, dtype=float),
+                disc,
+                np.array(penalty.x_target, dtype=float),
+                np.array(penalty.u_target, dtype=float),
+                float(penalty.w_x),
+                float(w_nu),
+            )
+        )
         self.sub.write(x0, disc, penalty, w_nu=w_nu, **kwargs)
 
     def solve(self):
@@ -174,8 +187,11 @@ def true_objective(problem: Problem, r: Record, X: np.ndarray, U: np.ndarray) ->
     any residual of the dynamics rows at the price w_ν it would have paid as virtual control (a
     solver may otherwise look better than the optimum by up to w_ν × its feasibility residual).
     """
-    return float(problem.cost(X, U) + r.w_nu * np.abs(dynamics_nu(r, X, U)).sum()
-                 + r.w_tr * (np.sum((X - r.X_ref) ** 2) + np.sum((U - r.U_ref) ** 2)))
+    return float(
+        problem.cost(X, U)
+        + r.w_nu * np.abs(dynamics_nu(r, X, U)).sum()
+        + r.w_tr * (np.sum((X - r.X_ref) ** 2) + np.sum((U - r.U_ref) ** 2))
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -218,8 +234,14 @@ class Ours:
     solver, its construction inside the write time); later iterations update in place.
     """
 
-    def __init__(self, problem: Problem, disc: Discretizer, records: list[Record],
-                 settings: clarabel.DefaultSettings | None = None, nu_scale: float | None = None):
+    def __init__(
+        self,
+        problem: Problem,
+        disc: Discretizer,
+        records: list[Record],
+        settings: clarabel.DefaultSettings | None = None,
+        nu_scale: float | None = None,
+    ):
         self.problem, self.disc = problem, disc
         ptr = problem.ptr.with_overrides(nu_scale=nu_scale)  # a variant, never a change of the problem
         self.sub = Subproblem(problem, disc.sym, ptr, settings=settings)
@@ -246,11 +268,22 @@ class Ours:
         # Clarabel's own timers: solve_time repeats the setup of the solver's construction at every
         # later solve; at a fresh iteration that setup did happen (inside write's constructor call).
         own = sol.solve_time - (0.0 if fresh else self.setup_s)
-        return {"t_disc": t1 - t0, "t_write": t2 - t1, "t_solve": t3 - t2, "t_clarabel": sol.solve_time,
-                "t_clarabel_corr": sol.solve_time - self.setup_s, "t_clarabel_own": own,
-                "t_in_clarabel": sol.t_in_clarabel, "t_update": sub.clarabel.t_write,
-                "t_solve_call": sub.clarabel.t_solve, "fresh": fresh,
-                "ipm": sol.ipm_iterations, "status": sol.status, "sol": sol, "d": d}
+        return {
+            "t_disc": t1 - t0,
+            "t_write": t2 - t1,
+            "t_solve": t3 - t2,
+            "t_clarabel": sol.solve_time,
+            "t_clarabel_corr": sol.solve_time - self.setup_s,
+            "t_clarabel_own": own,
+            "t_in_clarabel": sol.t_in_clarabel,
+            "t_update": sub.clarabel.t_write,
+            "t_solve_call": sub.clarabel.t_solve,
+            "fresh": fresh,
+            "ipm": sol.ipm_iterations,
+            "status": sol.status,
+            "sol": sol,
+            "d": d,
+        }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -321,10 +354,15 @@ class CvxpyParametric:
         K, nx, nu = problem.K, model.nx, model.nu
         P = cp.Parameter
         self.par = {
-            "A": [P((nx, nx)) for _ in range(K - 1)], "B": [P((nx, nu)) for _ in range(K - 1)],
-            "z": [P(nx) for _ in range(K - 1)], "C": [P((ns, nx)) for _ in range(K)],
-            "D": [P((ns, nu)) for _ in range(K)], "r": [P(ns) for _ in range(K)],
-            "x0": P(nx), "X_ref": P((K, nx)), "U_ref": P((K, nu)),
+            "A": [P((nx, nx)) for _ in range(K - 1)],
+            "B": [P((nx, nu)) for _ in range(K - 1)],
+            "z": [P(nx) for _ in range(K - 1)],
+            "C": [P((ns, nx)) for _ in range(K)],
+            "D": [P((ns, nu)) for _ in range(K)],
+            "r": [P(ns) for _ in range(K)],
+            "x0": P(nx),
+            "X_ref": P((K, nx)),
+            "U_ref": P((K, nu)),
         }
         self.prob, self.vars = formulate(problem, ns, self.par, w_tr, w_nu)
         assert self.prob.is_dcp(dpp=True), "the parametric cvxpy problem is not DPP"
@@ -334,7 +372,7 @@ class CvxpyParametric:
     def set(self, r: Record) -> None:
         a = record_arrays(r)
         for key in ("A", "B", "z", "C", "D", "r"):
-            for p, v in zip(self.par[key], a[key]):
+            for p, v in zip(self.par[key], a[key], strict=False):
                 p.value = v
         for key in ("x0", "X_ref", "U_ref"):
             self.par[key].value = a[key]
@@ -347,8 +385,14 @@ class CvxpyParametric:
         self.compile_s = time.perf_counter() - t0
         data, _, _ = self.prob.get_problem_data(cp.CLARABEL)
         dims = data["dims"]
-        self.size = {"variables": int(data["c"].size), "rows": int(data["A"].shape[0]), "nnz_A": int(data["A"].nnz),
-                     "zero": int(dims.zero), "nonneg": int(dims.nonneg), "soc": len(dims.soc)}
+        self.size = {
+            "variables": int(data["c"].size),
+            "rows": int(data["A"].shape[0]),
+            "nnz_A": int(data["A"].nnz),
+            "zero": int(dims.zero),
+            "nonneg": int(dims.nonneg),
+            "soc": len(dims.soc),
+        }
 
     def run(self, r: Record) -> dict:
         t0 = time.perf_counter()
@@ -357,9 +401,17 @@ class CvxpyParametric:
         self.prob.solve(solver=cp.CLARABEL, canon_backend=CANON_BACKEND)
         t2 = time.perf_counter()
         st = self.prob.solver_stats
-        return {"t": t2 - t0, "t_set": t1 - t0, "t_solve": t2 - t1, "t_clarabel": st.solve_time or float("nan"),
-                "ipm": st.num_iters, "status": self.prob.status, "value": self.prob.value,
-                "X": self.vars["X"].value, "U": self.vars["U"].value}
+        return {
+            "t": t2 - t0,
+            "t_set": t1 - t0,
+            "t_solve": t2 - t1,
+            "t_clarabel": st.solve_time or float("nan"),
+            "ipm": st.num_iters,
+            "status": self.prob.status,
+            "value": self.prob.value,
+            "X": self.vars["X"].value,
+            "U": self.vars["U"].value,
+        }
 
 
 def run_rebuilt(problem: Problem, ns: int, r: Record) -> dict:
@@ -369,8 +421,16 @@ def run_rebuilt(problem: Problem, ns: int, r: Record) -> dict:
     t1 = time.perf_counter()
     prob.solve(solver=cp.CLARABEL)
     t2 = time.perf_counter()
-    return {"t": t2 - t0, "t_build": t1 - t0, "t_solve": t2 - t1, "status": prob.status, "value": prob.value,
-            "X": v["X"].value, "U": v["U"].value, "ipm": prob.solver_stats.num_iters}
+    return {
+        "t": t2 - t0,
+        "t_build": t1 - t0,
+        "t_solve": t2 - t1,
+        "status": prob.status,
+        "value": prob.value,
+        "X": v["X"].value,
+        "U": v["U"].value,
+        "ipm": prob.solver_stats.num_iters,
+    }
 
 
 def trajectory_scaling(X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -415,8 +475,10 @@ def formulate_authors(problem: Problem, ns: int, data: dict, w_tr: float, w_nu: 
         objective.append(term)
         if k < K - 1:
             objective_vc.append(w_nu * cp.norm(vc[k], 1))
-        objective_tr.append(w_tr * (cp.quad_form(x[k] - data["X_ref"][k], np.eye(nx))
-                                    + cp.quad_form(u[k] - data["U_ref"][k], np.eye(nu))))
+        objective_tr.append(
+            w_tr
+            * (cp.quad_form(x[k] - data["X_ref"][k], np.eye(nx)) + cp.quad_form(u[k] - data["U_ref"][k], np.eye(nu)))
+        )
     J = cp.sum(objective) + cp.sum(objective_vc) + cp.sum(objective_tr)
     X = cp.vstack([cp.reshape(xk, (1, nx), order="C") for xk in x])
     U = cp.vstack([cp.reshape(uk, (1, nu), order="C") for uk in u])
@@ -451,9 +513,17 @@ def run_authors(problem: Problem, ns: int, r: Record, discretize_scipy) -> dict:
     t2 = time.perf_counter()
     prob.solve(solver=cp.CLARABEL)
     t3 = time.perf_counter()
-    return {"t": t3 - t0, "t_disc": t1 - t0, "t_build": t2 - t1, "t_solve": t3 - t2, "status": prob.status,
-            "X": v["X"].value, "U": v["U"].value, "ipm": prob.solver_stats.num_iters,
-            "disc_diff": float(max(np.abs(A - r.disc.A).max(), np.abs(B - r.disc.B).max(), np.abs(z - r.disc.z).max()))}
+    return {
+        "t": t3 - t0,
+        "t_disc": t1 - t0,
+        "t_build": t2 - t1,
+        "t_solve": t3 - t2,
+        "status": prob.status,
+        "X": v["X"].value,
+        "U": v["U"].value,
+        "ipm": prob.solver_stats.num_iters,
+        "disc_diff": float(max(np.abs(A - r.disc.A).max(), np.abs(B - r.disc.B).max(), np.abs(z - r.disc.z).max())),
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -517,28 +587,50 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
         tight_sub.write(r.x0, r.disc, Penalty.trust_region(r.w_tr, r.X_ref, r.U_ref), w_nu=r.w_nu)
         st_ = tight_sub.solve()
         Jt = true_objective(problem, r, st_.X, st_.U)
-        row = {"state": r.state, "iteration": r.iteration, "status_a": a["status"], "ipm_a": a["ipm"],
-               "J_a": Ja, "J_a_clarabel": sol.objective, "rel_clarabel_vs_true": rel(sol.objective, Ja),
-               "status_b": b["status"], "ipm_b": b["ipm"], "rel_b": rel(true_objective(problem, r, b["X"], b["U"]), Ja),
-               "rel_b_value": rel(b["value"], Ja),
-               "dsol_b": float(max(np.max(np.abs(b["X"] - sol.X)), np.max(np.abs(b["U"] - sol.U)))),
-               "redisc_diff": d_same, "J_a_tight": Jt, "rel_a_tight": rel(Ja, Jt),
-               "rel_b_tight": rel(true_objective(problem, r, b["X"], b["U"]), Jt)}
+        row = {
+            "state": r.state,
+            "iteration": r.iteration,
+            "status_a": a["status"],
+            "ipm_a": a["ipm"],
+            "J_a": Ja,
+            "J_a_clarabel": sol.objective,
+            "rel_clarabel_vs_true": rel(sol.objective, Ja),
+            "status_b": b["status"],
+            "ipm_b": b["ipm"],
+            "rel_b": rel(true_objective(problem, r, b["X"], b["U"]), Ja),
+            "rel_b_value": rel(b["value"], Ja),
+            "dsol_b": float(max(np.max(np.abs(b["X"] - sol.X)), np.max(np.abs(b["U"] - sol.U)))),
+            "redisc_diff": d_same,
+            "J_a_tight": Jt,
+            "rel_a_tight": rel(Ja, Jt),
+            "rel_b_tight": rel(true_objective(problem, r, b["X"], b["U"]), Jt),
+        }
         if i in c_rows:
             c = c_rows[i]
-            row.update({"status_c": c["status"], "rel_c": rel(true_objective(problem, r, c["X"], c["U"]), Ja),
-                        "rel_c_tight": rel(true_objective(problem, r, c["X"], c["U"]), Jt),
-                        "dsol_c": float(max(np.max(np.abs(c["X"] - sol.X)), np.max(np.abs(c["U"] - sol.U))))})
+            row.update(
+                {
+                    "status_c": c["status"],
+                    "rel_c": rel(true_objective(problem, r, c["X"], c["U"]), Ja),
+                    "rel_c_tight": rel(true_objective(problem, r, c["X"], c["U"]), Jt),
+                    "dsol_c": float(max(np.max(np.abs(c["X"] - sol.X)), np.max(np.abs(c["U"] - sol.U)))),
+                }
+            )
             d_ = d_rows[i]
-            row.update({"status_d": d_["status"], "disc_diff_d": d_["disc_diff"],
-                        "dsol_d": float(max(np.max(np.abs(d_["X"] - sol.X)), np.max(np.abs(d_["U"] - sol.U))))})
+            row.update(
+                {
+                    "status_d": d_["status"],
+                    "disc_diff_d": d_["disc_diff"],
+                    "dsol_d": float(max(np.max(np.abs(d_["X"] - sol.X)), np.max(np.abs(d_["U"] - sol.U)))),
+                }
+            )
         per_sub.append(row)
 
     flat_a = [x for rows in a_rows for x in rows]
     flat_b = [x for rows in b_rows for x in rows]
     tot = [x["t_disc"] + x["t_write"] + x["t_solve"] for x in flat_a]
     res = {
-        "n_subproblems": len(records), "rounds": rounds,
+        "n_subproblems": len(records),
+        "rounds": rounds,
         "a": {
             "disc_ms": 1e3 * med(x["t_disc"] for x in flat_a),
             "write_ms": 1e3 * med(x["t_write"] for x in flat_a),
@@ -547,18 +639,18 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
             "update_inline_ms": 1e3 * med(x["t_update"] for x in flat_a if not x["fresh"]),
             "solve_call_ms": 1e3 * med(x["t_solve_call"] for x in flat_a),
             "in_clarabel_ms": 1e3 * med(x["t_in_clarabel"] for x in flat_a),
-            "ours_ms": 1e3 * med(t - x["t_in_clarabel"] for x, t in zip(flat_a, tot)),
+            "ours_ms": 1e3 * med(t - x["t_in_clarabel"] for x, t in zip(flat_a, tot, strict=False)),
             "solve_ms": 1e3 * med(x["t_solve"] for x in flat_a),
             "clarabel_ms": 1e3 * med(x["t_clarabel"] for x in flat_a),
             "clarabel_corr_ms": 1e3 * med(x["t_clarabel_corr"] for x in flat_a),
             "setup_ms": 1e3 * med(ours.setups),
             "total_ms": 1e3 * med(tot),
             "total_mean_ms": 1e3 * float(np.mean(tot)),
-            "frac_clarabel": med(x["t_clarabel"] / t for x, t in zip(flat_a, tot)),
-            "frac_clarabel_corr": med(x["t_clarabel_corr"] / t for x, t in zip(flat_a, tot)),
+            "frac_clarabel": med(x["t_clarabel"] / t for x, t in zip(flat_a, tot, strict=False)),
+            "frac_clarabel_corr": med(x["t_clarabel_corr"] / t for x, t in zip(flat_a, tot, strict=False)),
             # the two fractions reported against the target, each a median of per-iteration ratios
-            "frac_in_clarabel": med(x["t_in_clarabel"] / t for x, t in zip(flat_a, tot)),
-            "frac_clarabel_own": med(x["t_clarabel_own"] / t for x, t in zip(flat_a, tot)),
+            "frac_in_clarabel": med(x["t_in_clarabel"] / t for x, t in zip(flat_a, tot, strict=False)),
+            "frac_clarabel_own": med(x["t_clarabel_own"] / t for x, t in zip(flat_a, tot, strict=False)),
             "ipm_median": med(x["ipm"] for x in flat_a),
             "ipm_max": max(x["ipm"] for x in flat_a),
         },
@@ -598,14 +690,21 @@ def bench(problem: Problem, disc: Discretizer, records: list[Record], rounds: in
     res["max_rel_b"] = max(x["rel_b"] for x in per_sub)
     res["max_rel_c"] = max((x["rel_c"] for x in per_sub if "rel_c" in x), default=float("nan"))
     res["max_rel_a_tight"] = max(x["rel_a_tight"] for x in per_sub)
-    res["max_rel_bc_tight"] = max([x["rel_b_tight"] for x in per_sub] + [x["rel_c_tight"] for x in per_sub if "rel_c_tight" in x])
+    res["max_rel_bc_tight"] = max(
+        [x["rel_b_tight"] for x in per_sub] + [x["rel_c_tight"] for x in per_sub if "rel_c_tight" in x]
+    )
     return res
 
 
 def size_of(sub: Subproblem) -> dict:
     lay = sub.lay
-    return {"variables": lay.var.n_var, "rows": lay.n_rows, "nnz_A": int(lay.A.nnz),
-            "nnz_P": int(lay.penalty.P.nnz), **lay.cone_summary}
+    return {
+        "variables": lay.var.n_var,
+        "rows": lay.n_rows,
+        "nnz_A": int(lay.A.nnz),
+        "nnz_P": int(lay.penalty.P.nnz),
+        **lay.cone_summary,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -626,13 +725,24 @@ def tune_variants() -> list[dict]:
         v.append({"name": f"ν×{s:g}", "nu_scale": s, "ov": {}})
     v.append({"name": "IR off (reg 1e-8 = default)", "nu_scale": None, "ov": dict(IR0)})
     for reg in (1e-7, 1e-9):
-        v.append({"name": f"IR off, reg {reg:g}", "nu_scale": None, "ov": {**IR0, "static_regularization_constant": reg}})
+        v.append(
+            {"name": f"IR off, reg {reg:g}", "nu_scale": None, "ov": {**IR0, "static_regularization_constant": reg}}
+        )
     for n in (1, 2):
-        v.append({"name": f"IR max_iter {n} (default 10)", "nu_scale": None, "ov": {"iterative_refinement_max_iter": n}})
-    v.append({"name": "IR reltol/abstol 1e-10 (default 1e-13/1e-12)", "nu_scale": None,
-              "ov": {"iterative_refinement_reltol": 1e-10, "iterative_refinement_abstol": 1e-10}})
+        v.append(
+            {"name": f"IR max_iter {n} (default 10)", "nu_scale": None, "ov": {"iterative_refinement_max_iter": n}}
+        )
+    v.append(
+        {
+            "name": "IR reltol/abstol 1e-10 (default 1e-13/1e-12)",
+            "nu_scale": None,
+            "ov": {"iterative_refinement_reltol": 1e-10, "iterative_refinement_abstol": 1e-10},
+        }
+    )
     for n in (3, 20):
-        v.append({"name": f"equilibrate_max_iter {n} (default 10)", "nu_scale": None, "ov": {"equilibrate_max_iter": n}})
+        v.append(
+            {"name": f"equilibrate_max_iter {n} (default 10)", "nu_scale": None, "ov": {"equilibrate_max_iter": n}}
+        )
     v.append({"name": "equilibrate off", "nu_scale": None, "ov": {"equilibrate_enable": False}})
     for t in (1e-9, 1e-7, 1e-6):
         v.append({"name": f"tol {t:g} (default 1e-8)", "nu_scale": None, "ov": tol(t)})
@@ -640,20 +750,31 @@ def tune_variants() -> list[dict]:
     v.append({"name": "fresh solver every subproblem", "nu_scale": None, "ov": {}, "fresh": True})
     for s in (1e-2, 3e-2, 0.1):
         for reg in (1e-8, 1e-9):
-            v.append({"name": f"ν×{s:g} + IR off, reg {reg:g}", "nu_scale": s,
-                      "ov": {**IR0, "static_regularization_constant": reg}})
+            v.append(
+                {
+                    "name": f"ν×{s:g} + IR off, reg {reg:g}",
+                    "nu_scale": s,
+                    "ov": {**IR0, "static_regularization_constant": reg},
+                }
+            )
     v.append({"name": "ν×100 + IR off, reg 1e-9", "nu_scale": 100.0, "ov": dict(R9)})
     for s in (1e-2, 3e-2, 0.1):
         v.append({"name": f"ν×{s:g} + tol 1e-9", "nu_scale": s, "ov": tol(1e-9)})
     for s in (1e-2, 3e-2, 0.1):
-        v.append({"name": f"ν×{s:g} + IR off, reg 1e-9 + tol_feas 1e-10", "nu_scale": s,
-                  "ov": {**R9, "tol_feas": 1e-10}})
+        v.append(
+            {"name": f"ν×{s:g} + IR off, reg 1e-9 + tol_feas 1e-10", "nu_scale": s, "ov": {**R9, "tol_feas": 1e-10}}
+        )
     for s in (3e-2, 0.1):
         v.append({"name": f"ν×{s:g} + IR off, reg 1e-9 + tol 1e-9", "nu_scale": s, "ov": {**R9, **tol(1e-9)}})
     for s in (3e-2, 0.1):
         v.append({"name": f"ν×{s:g} + IR max_iter 1", "nu_scale": s, "ov": {"iterative_refinement_max_iter": 1}})
-        v.append({"name": f"ν×{s:g} + IR max_iter 1 + tol 1e-9", "nu_scale": s,
-                  "ov": {"iterative_refinement_max_iter": 1, **tol(1e-9)}})
+        v.append(
+            {
+                "name": f"ν×{s:g} + IR max_iter 1 + tol 1e-9",
+                "nu_scale": s,
+                "ov": {"iterative_refinement_max_iter": 1, **tol(1e-9)},
+            }
+        )
     return v
 
 
@@ -679,15 +800,24 @@ def _ptr_end_to_end(problem, disc, indices, settings, nu_scale) -> list[dict]:
 
 
 def _maxdiff(s, t) -> float:
-    return float(max(np.max(np.abs(x - y)) for x, y in zip(s, t)))
+    return float(max(np.max(np.abs(x - y)) for x, y in zip(s, t, strict=False)))
 
 
-def tune(problem: Problem, disc: Discretizer, records: list[Record], indices: list[int], rounds: int,
-         name_filter: str | None = None) -> dict:
+def tune(
+    problem: Problem,
+    disc: Discretizer,
+    records: list[Record],
+    indices: list[int],
+    rounds: int,
+    name_filter: str | None = None,
+) -> dict:
     """Every variant on the same subproblems, timed in alternation (one call of each variant per
     subproblem and round), compared with the default and with a tight-tolerance reference."""
-    variants = [dict(v) for v in tune_variants()
-                if v["name"] == "default" or not name_filter or re.search(name_filter, v["name"])]
+    variants = [
+        dict(v)
+        for v in tune_variants()
+        if v["name"] == "default" or not name_filter or re.search(name_filter, v["name"])
+    ]
     live = []
     for v in variants:
         try:
@@ -707,7 +837,7 @@ def tune(problem: Problem, disc: Discretizer, records: list[Record], indices: li
             if ref_runs[i] is None and (a["status"] == "Solved" or t == TIGHT_TOLS[-1]):
                 ref_runs[i] = {**a, "tol": t}
     ref_sols = [(a["sol"].X, a["sol"].U, a["sol"].vc) for a in ref_runs]
-    ref_objs = [true_objective(problem, r, a["sol"].X, a["sol"].U) for r, a in zip(records, ref_runs)]
+    ref_objs = [true_objective(problem, r, a["sol"].X, a["sol"].U) for r, a in zip(records, ref_runs, strict=False)]
     for rd in range(rounds):
         gc.collect()
         gc.disable()
@@ -738,24 +868,40 @@ def tune(problem: Problem, disc: Discretizer, records: list[Record], indices: li
         e2e = _ptr_end_to_end(problem, disc, indices, clarabel_settings(**v["ov"]), v["nu_scale"])
         if v is base:
             base_ptr = e2e
-        relJ = [(a - b) / max(abs(b), 1e-12) for a, b in zip(v["objs"], ref_objs)]
+        relJ = [(a - b) / max(abs(b), 1e-12) for a, b in zip(v["objs"], ref_objs, strict=False)]
         all_solved = all(s == "Solved" for s in v["status"])
-        o = {"name": v["name"], "nu_scale": v["nu_scale"], "overrides": v["ov"], "fresh": v.get("fresh", False),
-             "write_solve_ms": 1e3 * med(v["ws"]), "solve_ms": 1e3 * med(v["sv"]),
-             "clarabel_ms": 1e3 * med(v["clar"]), "ipm_median": med(v["ipm"]), "ipm_max": max(v["ipm"]),
-             "ipm_total": int(sum(v["ipm"])), "statuses": sorted(set(v["status"])), "all_solved": all_solved,
-             "status_counts": dict(Counter(v["status"])), "not_solved": sum(x != "Solved" for x in v["status"]),
-             "median_relJ_ref": float(np.median(np.abs(relJ))), "p99_relJ_ref": float(np.percentile(np.abs(relJ), 99)),
-             "max_diff_default": max(_maxdiff(s, t) for s, t in zip(v["sols"], base["sols"])),
-             "max_err_ref": max(_maxdiff(s, t) for s, t in zip(v["sols"], ref_sols)),
-             "max_relJ_ref": max(abs(x) for x in relJ), "min_relJ_ref": min(relJ), "max_dyn_residual": max(v["dyn"]),
-             "ptr_iterations": [x["iterations"] for x in e2e],
-             "ptr_converged": all(x["status"] == "converged" for x in e2e),
-             "ptr_same_iterations": all(x["iterations"] == y["iterations"] for x, y in zip(e2e, base_ptr)),
-             "ptr_differ": sum(x["iterations"] != y["iterations"] for x, y in zip(e2e, base_ptr)),
-             "ptr_dcost_default": max(abs(x["cost"] - y["cost"]) for x, y in zip(e2e, base_ptr)),
-             "ptr_dcost_ref": max(abs(x["cost"] - y["cost"]) for x, y in zip(e2e, ref_ptr)),
-             "ptr_dXU_ref": max(_maxdiff((x["X"], x["U"]), (y["X"], y["U"])) for x, y in zip(e2e, ref_ptr))}
+        o = {
+            "name": v["name"],
+            "nu_scale": v["nu_scale"],
+            "overrides": v["ov"],
+            "fresh": v.get("fresh", False),
+            "write_solve_ms": 1e3 * med(v["ws"]),
+            "solve_ms": 1e3 * med(v["sv"]),
+            "clarabel_ms": 1e3 * med(v["clar"]),
+            "ipm_median": med(v["ipm"]),
+            "ipm_max": max(v["ipm"]),
+            "ipm_total": int(sum(v["ipm"])),
+            "statuses": sorted(set(v["status"])),
+            "all_solved": all_solved,
+            "status_counts": dict(Counter(v["status"])),
+            "not_solved": sum(x != "Solved" for x in v["status"]),
+            "median_relJ_ref": float(np.median(np.abs(relJ))),
+            "p99_relJ_ref": float(np.percentile(np.abs(relJ), 99)),
+            "max_diff_default": max(_maxdiff(s, t) for s, t in zip(v["sols"], base["sols"], strict=False)),
+            "max_err_ref": max(_maxdiff(s, t) for s, t in zip(v["sols"], ref_sols, strict=False)),
+            "max_relJ_ref": max(abs(x) for x in relJ),
+            "min_relJ_ref": min(relJ),
+            "max_dyn_residual": max(v["dyn"]),
+            "ptr_iterations": [x["iterations"] for x in e2e],
+            "ptr_converged": all(x["status"] == "converged" for x in e2e),
+            "ptr_same_iterations": all(x["iterations"] == y["iterations"] for x, y in zip(e2e, base_ptr, strict=False)),
+            "ptr_differ": sum(x["iterations"] != y["iterations"] for x, y in zip(e2e, base_ptr, strict=False)),
+            "ptr_dcost_default": max(abs(x["cost"] - y["cost"]) for x, y in zip(e2e, base_ptr, strict=False)),
+            "ptr_dcost_ref": max(abs(x["cost"] - y["cost"]) for x, y in zip(e2e, ref_ptr, strict=False)),
+            "ptr_dXU_ref": max(
+                _maxdiff((x["X"], x["U"]), (y["X"], y["U"])) for x, y in zip(e2e, ref_ptr, strict=False)
+            ),
+        }
         o["valid_literal"] = all_solved and o["max_diff_default"] <= TUNE_TOL
         out.append(o)
     d0 = out[0]
@@ -763,14 +909,23 @@ def tune(problem: Problem, disc: Discretizer, records: list[Record], indices: li
         if "write_solve_ms" in o:
             o["speedup"] = d0["write_solve_ms"] / o["write_solve_ms"]
             # as accurate as the default, within a factor 2 (floor 1e-5), on the subproblems and end to end
-            o["valid"] = (o["not_solved"] <= d0["not_solved"] and o["ptr_converged"] and o["ptr_same_iterations"]
-                          and o["max_relJ_ref"] <= max(TUNE_TOL, 2 * d0["max_relJ_ref"])
-                          and o["ptr_dcost_ref"] <= max(TUNE_TOL, 2 * d0["ptr_dcost_ref"]))
-    return {"reference": {"tols": [a["tol"] for a in ref_runs], "statuses": [a["status"] for a in ref_runs],
-                          "ipm_median": med(a["ipm"] for a in ref_runs),
-                          "ptr_iterations": [x["iterations"] for x in ref_ptr],
-                          "ptr_cost": [x["cost"] for x in ref_ptr]},
-            "variants": out}
+            o["valid"] = (
+                o["not_solved"] <= d0["not_solved"]
+                and o["ptr_converged"]
+                and o["ptr_same_iterations"]
+                and o["max_relJ_ref"] <= max(TUNE_TOL, 2 * d0["max_relJ_ref"])
+                and o["ptr_dcost_ref"] <= max(TUNE_TOL, 2 * d0["ptr_dcost_ref"])
+            )
+    return {
+        "reference": {
+            "tols": [a["tol"] for a in ref_runs],
+            "statuses": [a["status"] for a in ref_runs],
+            "ipm_median": med(a["ipm"] for a in ref_runs),
+            "ptr_iterations": [x["iterations"] for x in ref_ptr],
+            "ptr_cost": [x["cost"] for x in ref_ptr],
+        },
+        "variants": out,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -787,34 +942,63 @@ def verdict(key: str, value: float) -> tuple[str, str]:
 
 def render_main(problem: Problem, res: dict, runs: list[dict]) -> Table:
     a, b, c, sz = res["a"], res["b"], res["c"], res["size"]
-    t = Table(title=f"PTR iteration benchmark: {Path(problem.file).name}, K={problem.K}, "
-                    f"{res['n_subproblems']} recorded subproblems from states "
-                    + ", ".join(f"{r['state']} ({r['iterations']} it, {r['status']})" for r in runs))
+    t = Table(
+        title=f"PTR iteration benchmark: {Path(problem.file).name}, K={problem.K}, "
+        f"{res['n_subproblems']} recorded subproblems from states "
+        + ", ".join(f"{r['state']} ({r['iterations']} it, {r['status']})" for r in runs)
+    )
     t.add_column("measurement")
     t.add_column("median", justify="right")
     t.add_column("target")
     t.add_column("")
-    ms = lambda x: f"{x:.2f} ms"
+
+    def ms(x):
+        return f"{x:.2f} ms"
+
     t.add_row("(a) ours: discretize", ms(a["disc_ms"]), "", "")
     t.add_row("(a) ours: write (incl. Clarabel update)", ms(a["write_ms"]), "", "")
-    t.add_row("      in place (iterations >= 2) / fresh solver (iteration 1)",
-              f"{a['write_inplace_ms']:.2f} / {a['write_fresh_ms']:.2f} ms", "", "")
-    t.add_row("      Clarabel update call (q, A, b; P when it changes) in place, timed inline",
-              ms(a["update_inline_ms"]), "", "")
+    t.add_row(
+        "      in place (iterations >= 2) / fresh solver (iteration 1)",
+        f"{a['write_inplace_ms']:.2f} / {a['write_fresh_ms']:.2f} ms",
+        "",
+        "",
+    )
+    t.add_row(
+        "      Clarabel update call (q, A, b; P when it changes) in place, timed inline",
+        ms(a["update_inline_ms"]),
+        "",
+        "",
+    )
     t.add_row("(a) ours: solve (Subproblem.solve wall)", ms(a["solve_ms"]), "", "")
     t.add_row("      Clarabel solve() call, timed inline", ms(a["solve_call_ms"]), "", "")
     t.add_row("      Clarabel solve_time as reported", ms(a["clarabel_ms"]), "", "")
-    t.add_row(f"      Clarabel solve_time − one-time setup (median {a['setup_ms']:.2f} ms)", ms(a["clarabel_corr_ms"]), "", "")
+    t.add_row(
+        f"      Clarabel solve_time − one-time setup (median {a['setup_ms']:.2f} ms)", ms(a["clarabel_corr_ms"]), "", ""
+    )
     t.add_row("(a) ours: total per iteration", ms(a["total_ms"]), *verdict("a_total_ms", a["total_ms"]))
     t.add_row("      (mean)", ms(a["total_mean_ms"]), "", "")
-    t.add_row("      inside Clarabel's calls (constructor or update, solve) / the rest (ours)",
-              f"{a['in_clarabel_ms']:.2f} / {a['ours_ms']:.2f} ms", "", "")
-    t.add_row("fraction of (a) inside Clarabel's calls: (build or update + solve()) / total",
-              f"{a['frac_in_clarabel']:.1%}", *verdict("clarabel_fraction", a["frac_in_clarabel"]))
-    t.add_row("      by Clarabel's own timers: solve_time (− setup when it was not built this iteration) / total",
-              f"{a['frac_clarabel_own']:.1%}", *verdict("clarabel_fraction", a["frac_clarabel_own"]))
-    t.add_row("      for reference: raw solve_time / total (repeats the setup), (solve_time − setup) / total",
-              f"{a['frac_clarabel']:.1%}, {a['frac_clarabel_corr']:.1%}", "", "")
+    t.add_row(
+        "      inside Clarabel's calls (constructor or update, solve) / the rest (ours)",
+        f"{a['in_clarabel_ms']:.2f} / {a['ours_ms']:.2f} ms",
+        "",
+        "",
+    )
+    t.add_row(
+        "fraction of (a) inside Clarabel's calls: (build or update + solve()) / total",
+        f"{a['frac_in_clarabel']:.1%}",
+        *verdict("clarabel_fraction", a["frac_in_clarabel"]),
+    )
+    t.add_row(
+        "      by Clarabel's own timers: solve_time (− setup when it was not built this iteration) / total",
+        f"{a['frac_clarabel_own']:.1%}",
+        *verdict("clarabel_fraction", a["frac_clarabel_own"]),
+    )
+    t.add_row(
+        "      for reference: raw solve_time / total (repeats the setup), (solve_time − setup) / total",
+        f"{a['frac_clarabel']:.1%}, {a['frac_clarabel_corr']:.1%}",
+        "",
+        "",
+    )
     t.add_row("Clarabel IPM iterations (a): median / max", f"{a['ipm_median']:g} / {a['ipm_max']}", "", "")
     t.add_section()
     t.add_row("(b) cvxpy Parameters (DPP), CLARABEL: set values + solve", ms(b["ms"]), "", "")
@@ -822,70 +1006,154 @@ def render_main(problem: Problem, res: dict, runs: list[dict]) -> Table:
     t.add_row("      prob.solve()", ms(b["solve_ms"]), "", "")
     t.add_row("      of which Clarabel solve_time (cvxpy's solver_stats)", ms(b["clarabel_ms"]), "", "")
     t.add_row("      Clarabel IPM iterations (b): median", f"{b['ipm_median']:g}", "", "")
-    t.add_row(f"      one-time: build Problem / first solve (DPP compile, {CANON_BACKEND} backend)", f"{b['build_s']:.2f} s / {b['compile_s']:.2f} s",
-              "", "")
+    t.add_row(
+        f"      one-time: build Problem / first solve (DPP compile, {CANON_BACKEND} backend)",
+        f"{b['build_s']:.2f} s / {b['compile_s']:.2f} s",
+        "",
+        "",
+    )
     t.add_row(f"(c) cvxpy rebuilt every iteration ({c['n']} subproblems)", ms(c["ms"]), "", "")
     t.add_row("      build Variables/constraints/Problem", ms(c["build_ms"]), "", "")
     t.add_row("      prob.solve() (canonicalization + Clarabel)", ms(c["solve_ms"]), "", "")
     d = res["d"]
-    t.add_row(f"(d) the authors' iteration ({d['n']} subproblems): solve_ivp discretization + their "
-              "formulation rebuilt + solve", ms(d["ms"]), "", "")
+    t.add_row(
+        f"(d) the authors' iteration ({d['n']} subproblems): solve_ivp discretization + their "
+        "formulation rebuilt + solve",
+        ms(d["ms"]),
+        "",
+        "",
+    )
     t.add_row("      discretize: variational equations by solve_ivp (RK45)", ms(d["disc_ms"]), "", "")
     t.add_row("      build: scaled variables, per-node constraints and objective terms", ms(d["build_ms"]), "", "")
     t.add_row("      prob.solve() (canonicalization + Clarabel)", ms(d["solve_ms"]), "", "")
     t.add_section()
     t.add_row("(b)/(a)", f"{res['b_over_a']:.2f}x", *verdict("b_over_a", res["b_over_a"]))
     t.add_row("      (b)/(a write + solve), the same work", f"{res['b_over_a_write_solve']:.2f}x", "", "")
-    t.add_row("(c)/(a): lean rebuild (vectorized objective, no scaling, no discretization)",
-              f"{res['c_over_a']:.0f}x", "(no target)", "")
-    t.add_row("(d)/(a): the authors' iteration, each side with its own discretizer",
-              f"{res['d_over_a']:.0f}x", *verdict("d_over_a", res["d_over_a"]))
-    t.add_row("      (d) vs (a): max |Δ(X, U)| / max |Δ discretization| (RK45 vs our RK4)",
-              f"{res['max_dsol_d']:.1e} / {res['max_disc_diff_d']:.1e}", "", "")
-    t.add_row("max relative objective difference (b) vs (a) / (c) vs (a), (a) at its production settings",
-              f"{res['max_rel_b']:.1e} / {res['max_rel_c']:.1e}", "", "")
-    t.add_row("      (b), (c) vs our formulation solved at tight tolerances (1e-10): same math?",
-              f"{res['max_rel_bc_tight']:.1e}", f"<= {AGREE_REL:g} (sanity)",
-              "[green]ok[/]" if res["max_rel_bc_tight"] <= AGREE_REL else "[red]DIFF[/]")
-    t.add_row("      (a) at production settings vs tight: the production tolerances' cost in J",
-              f"{res['max_rel_a_tight']:.1e}", "", "")
+    t.add_row(
+        "(c)/(a): lean rebuild (vectorized objective, no scaling, no discretization)",
+        f"{res['c_over_a']:.0f}x",
+        "(no target)",
+        "",
+    )
+    t.add_row(
+        "(d)/(a): the authors' iteration, each side with its own discretizer",
+        f"{res['d_over_a']:.0f}x",
+        *verdict("d_over_a", res["d_over_a"]),
+    )
+    t.add_row(
+        "      (d) vs (a): max |Δ(X, U)| / max |Δ discretization| (RK45 vs our RK4)",
+        f"{res['max_dsol_d']:.1e} / {res['max_disc_diff_d']:.1e}",
+        "",
+        "",
+    )
+    t.add_row(
+        "max relative objective difference (b) vs (a) / (c) vs (a), (a) at its production settings",
+        f"{res['max_rel_b']:.1e} / {res['max_rel_c']:.1e}",
+        "",
+        "",
+    )
+    t.add_row(
+        "      (b), (c) vs our formulation solved at tight tolerances (1e-10): same math?",
+        f"{res['max_rel_bc_tight']:.1e}",
+        f"<= {AGREE_REL:g} (sanity)",
+        "[green]ok[/]" if res["max_rel_bc_tight"] <= AGREE_REL else "[red]DIFF[/]",
+    )
+    t.add_row(
+        "      (a) at production settings vs tight: the production tolerances' cost in J",
+        f"{res['max_rel_a_tight']:.1e}",
+        "",
+        "",
+    )
     t.add_section()
-    t.add_row("size (a): variables / rows / nnz A / nnz P",
-              f"{sz['variables']} / {sz['rows']} / {sz['nnz_A']} / {sz['nnz_P']}", "", "")
-    t.add_row("      cones (a): zero / nonneg rows, SOCs (rows)",
-              f"{sz['zero']} / {sz['nonneg']}, {sz['soc']} ({sz['soc_rows']})", "", "")
+    t.add_row(
+        "size (a): variables / rows / nnz A / nnz P",
+        f"{sz['variables']} / {sz['rows']} / {sz['nnz_A']} / {sz['nnz_P']}",
+        "",
+        "",
+    )
+    t.add_row(
+        "      cones (a): zero / nonneg rows, SOCs (rows)",
+        f"{sz['zero']} / {sz['nonneg']}, {sz['soc']} ({sz['soc_rows']})",
+        "",
+        "",
+    )
     bs = b["size"]
-    t.add_row("size (b) after cvxpy canonicalization: variables / rows / nnz A",
-              f"{bs['variables']} / {bs['rows']} / {bs['nnz_A']}", "", "")
+    t.add_row(
+        "size (b) after cvxpy canonicalization: variables / rows / nnz A",
+        f"{bs['variables']} / {bs['rows']} / {bs['nnz_A']}",
+        "",
+        "",
+    )
     t.add_row("      cones (b): zero / nonneg rows, SOCs", f"{bs['zero']} / {bs['nonneg']}, {bs['soc']}", "", "")
-    t.caption = (f"medians over {res['n_subproblems']} subproblems × {res['rounds']} rounds, (a) and (b) timed "
-                 "alternately per subproblem, time.perf_counter, GC off inside rounds; (a) = discretize + write + "
-                 "solve, with a fresh Clarabel solver at iteration 1 of each trajectory as solve_ptr does; "
-                 "(b) excludes discretize (same discretizer in both)")
+    t.caption = (
+        f"medians over {res['n_subproblems']} subproblems × {res['rounds']} rounds, (a) and (b) timed "
+        "alternately per subproblem, time.perf_counter, GC off inside rounds; (a) = discretize + write + "
+        "solve, with a fresh Clarabel solver at iteration 1 of each trajectory as solve_ptr does; "
+        "(b) excludes discretize (same discretizer in both)"
+    )
     return t
 
 
 def render_agreement(res: dict) -> Table:
-    t = Table(title="Agreement per recorded subproblem: J = c_f'x + w_ν‖ν‖₁ + w_tr(‖Δx‖² + ‖Δu‖²), ν from the dynamics, evaluated on each formulation's (X, U)")
-    for col in ("state", "it", "(a) status", "IPM a/b", "J (a)", "rel (a) Clarabel obj", "rel (a) vs tight", "rel (b)",
-                "max|Δ(X,U)| (b)", "rel (c)", "max|Δ(X,U)| (c)", "(b)/(c) status"):
+    t = Table(
+        title="Agreement per recorded subproblem: J = c_f'x + w_ν‖ν‖₁ + w_tr(‖Δx‖² + ‖Δu‖²), ν from the dynamics, evaluated on each formulation's (X, U)"
+    )
+    for col in (
+        "state",
+        "it",
+        "(a) status",
+        "IPM a/b",
+        "J (a)",
+        "rel (a) Clarabel obj",
+        "rel (a) vs tight",
+        "rel (b)",
+        "max|Δ(X,U)| (b)",
+        "rel (c)",
+        "max|Δ(X,U)| (c)",
+        "(b)/(c) status",
+    ):
         t.add_column(col, justify="right")
     for x in res["per_subproblem"]:
-        t.add_row(str(x["state"]), str(x["iteration"]), x["status_a"], f"{x['ipm_a']}/{x['ipm_b']}", f"{x['J_a']:.6f}",
-                  f"{x['rel_clarabel_vs_true']:.1e}", f"{x['rel_a_tight']:.1e}", f"{x['rel_b']:.1e}", f"{x['dsol_b']:.1e}",
-                  f"{x['rel_c']:.1e}" if "rel_c" in x else "", f"{x['dsol_c']:.1e}" if "dsol_c" in x else "",
-                  x["status_b"] + ("/" + x["status_c"] if "status_c" in x else ""))
+        t.add_row(
+            str(x["state"]),
+            str(x["iteration"]),
+            x["status_a"],
+            f"{x['ipm_a']}/{x['ipm_b']}",
+            f"{x['J_a']:.6f}",
+            f"{x['rel_clarabel_vs_true']:.1e}",
+            f"{x['rel_a_tight']:.1e}",
+            f"{x['rel_b']:.1e}",
+            f"{x['dsol_b']:.1e}",
+            f"{x['rel_c']:.1e}" if "rel_c" in x else "",
+            f"{x['dsol_c']:.1e}" if "dsol_c" in x else "",
+            x["status_b"] + ("/" + x["status_c"] if "status_c" in x else ""),
+        )
     return t
 
 
 def render_tune(tn: dict, n: int, rounds: int) -> tuple[Table, dict | None]:
     variants = tn["variants"]
     ref = tn["reference"]
-    t = Table(title=f"--tune: Clarabel settings and ν scaling on the same {n} subproblems ({rounds} rounds, variants "
-                    f"timed in alternation) + full PTR runs from straight-line")
-    cols = ("setting", "write+solve ms", "solve ms", "speedup", "IPM med/max/Σ", "status", "|Δ| vs default",
-            "|Δ| vs tight", "rel J vs tight med / max", "dyn resid", "PTR its Σ (≠ default)", "PTR |Δcost| vs tight",
-            "≤1e-5 of default", "ok")
+    t = Table(
+        title=f"--tune: Clarabel settings and ν scaling on the same {n} subproblems ({rounds} rounds, variants "
+        f"timed in alternation) + full PTR runs from straight-line"
+    )
+    cols = (
+        "setting",
+        "write+solve ms",
+        "solve ms",
+        "speedup",
+        "IPM med/max/Σ",
+        "status",
+        "|Δ| vs default",
+        "|Δ| vs tight",
+        "rel J vs tight med / max",
+        "dyn resid",
+        "PTR its Σ (≠ default)",
+        "PTR |Δcost| vs tight",
+        "≤1e-5 of default",
+        "ok",
+    )
     for col in cols:
         t.add_column(col, justify="left" if col in ("setting", "status") else "right", overflow="fold")
     valid = [o for o in variants if o.get("valid")]
@@ -895,25 +1163,38 @@ def render_tune(tn: dict, n: int, rounds: int) -> tuple[Table, dict | None]:
             t.add_row(o["name"], "", "", "", "", f"error: {o['error'][:50]}", *[""] * (len(cols) - 6))
             continue
         name = ("[bold]" + o["name"] + "[/]") if o is best else o["name"]
-        t.add_row(name, f"{o['write_solve_ms']:.2f}", f"{o['solve_ms']:.2f}", f"{o['speedup']:.2f}x",
-                  f"{o['ipm_median']:g}/{o['ipm_max']}/{o['ipm_total']}",
-                  "Solved" if not o["not_solved"] else f"{o['not_solved']} not Solved ("
-                  + ", ".join(f"{k} {c}" for k, c in sorted(o["status_counts"].items()) if k != "Solved") + ")",
-                  f"{o['max_diff_default']:.1e}", f"{o['max_err_ref']:.1e}", f"{o['median_relJ_ref']:.0e} / {o['max_relJ_ref']:.1e}",
-                  f"{o['max_dyn_residual']:.0e}",
-                  f"{sum(o['ptr_iterations'])} ({o['ptr_differ']})" + ("" if o["ptr_converged"] else " not all converged"),
-                  f"{o['ptr_dcost_ref']:.1e}", "yes" if o["valid_literal"] else "no",
-                  "[green]yes[/]" if o["valid"] else "[red]no[/]")
+        t.add_row(
+            name,
+            f"{o['write_solve_ms']:.2f}",
+            f"{o['solve_ms']:.2f}",
+            f"{o['speedup']:.2f}x",
+            f"{o['ipm_median']:g}/{o['ipm_max']}/{o['ipm_total']}",
+            "Solved"
+            if not o["not_solved"]
+            else f"{o['not_solved']} not Solved ("
+            + ", ".join(f"{k} {c}" for k, c in sorted(o["status_counts"].items()) if k != "Solved")
+            + ")",
+            f"{o['max_diff_default']:.1e}",
+            f"{o['max_err_ref']:.1e}",
+            f"{o['median_relJ_ref']:.0e} / {o['max_relJ_ref']:.1e}",
+            f"{o['max_dyn_residual']:.0e}",
+            f"{sum(o['ptr_iterations'])} ({o['ptr_differ']})" + ("" if o["ptr_converged"] else " not all converged"),
+            f"{o['ptr_dcost_ref']:.1e}",
+            "yes" if o["valid_literal"] else "no",
+            "[green]yes[/]" if o["valid"] else "[red]no[/]",
+        )
     tols = sorted(set(ref["tols"]))
-    t.caption = (f"medians; ranked by write+solve (includes building 'fresh' solvers). |Δ| = max abs difference of "
-                 f"(X, U, ν) on any subproblem; rel J = |J − J_tight| / |J_tight| (median / max over the subproblems) with "
-                 f"ν taken from the dynamics; dyn resid = max |ν_dynamics − ν_solver| (the dynamics rows' residual). "
-                 f"tight = per subproblem the tightest of tol {', '.join(f'{x:g}' for x in TIGHT_TOLS)} that is Solved "
-                 f"(used: {', '.join(f'{x:g}' for x in tols)}); its PTR runs (tol 1e-10) took Σ {sum(ref['ptr_iterations'])} "
-                 f"iterations. PTR its = Σ over the states, in () the number of states whose count differs from the "
-                 f"default's. ok = no more subproblems short of Solved than the default, PTR converges in the default's "
-                 f"iterations, max rel J and PTR |Δcost| vs tight within max(1e-5, 2 × the default's). "
-                 f"'≤1e-5 of default' = the brief's literal criterion.")
+    t.caption = (
+        f"medians; ranked by write+solve (includes building 'fresh' solvers). |Δ| = max abs difference of "
+        f"(X, U, ν) on any subproblem; rel J = |J − J_tight| / |J_tight| (median / max over the subproblems) with "
+        f"ν taken from the dynamics; dyn resid = max |ν_dynamics − ν_solver| (the dynamics rows' residual). "
+        f"tight = per subproblem the tightest of tol {', '.join(f'{x:g}' for x in TIGHT_TOLS)} that is Solved "
+        f"(used: {', '.join(f'{x:g}' for x in tols)}); its PTR runs (tol 1e-10) took Σ {sum(ref['ptr_iterations'])} "
+        f"iterations. PTR its = Σ over the states, in () the number of states whose count differs from the "
+        f"default's. ok = no more subproblems short of Solved than the default, PTR converges in the default's "
+        f"iterations, max rel J and PTR |Δcost| vs tight within max(1e-5, 2 × the default's). "
+        f"'≤1e-5 of default' = the brief's literal criterion."
+    )
     return t, best
 
 
@@ -925,9 +1206,16 @@ def main() -> None:
     indices = state_indices(problem, args.states)
     t0 = time.perf_counter()
     records, runs = collect(problem, disc, indices)
-    console.print(f"recorded {len(records)} subproblems from {len(indices)} states in {time.perf_counter() - t0:.1f} s "
-                  f"(discretizer: {disc.kind})")
-    out = {"problem": str(args.problem), "states": indices, "runs": runs, "targets": {k: list(v) for k, v in TARGETS.items()}}
+    console.print(
+        f"recorded {len(records)} subproblems from {len(indices)} states in {time.perf_counter() - t0:.1f} s "
+        f"(discretizer: {disc.kind})"
+    )
+    out = {
+        "problem": str(args.problem),
+        "states": indices,
+        "runs": runs,
+        "targets": {k: list(v) for k, v in TARGETS.items()},
+    }
     res = None
     if not args.tune_only:
         res = bench(problem, disc, records, args.rounds, args.rebuilt_iterations)
@@ -939,18 +1227,24 @@ def main() -> None:
         table, best = render_tune(tn, len(records), args.tune_rounds)
         console.print(table)
         lit = [o for o in tn["variants"] if o.get("valid_literal") and o["name"] != "default"]
-        console.print("literal criterion (Solved everywhere, within 1e-5 of the default solution): "
-                      + (", ".join(o["name"] for o in lit) if lit else "no setting other than the default qualifies"))
+        console.print(
+            "literal criterion (Solved everywhere, within 1e-5 of the default solution): "
+            + (", ".join(o["name"] for o in lit) if lit else "no setting other than the default qualifies")
+        )
         if best is not None:
             d0 = tn["variants"][0]
-            msg = (f"fastest 'ok' setting: [bold]{best['name']}[/] (write+solve {best['write_solve_ms']:.2f} ms vs "
-                   f"{d0['write_solve_ms']:.2f} ms default, {best['speedup']:.2f}x; nu_scale={best['nu_scale']}, "
-                   f"overrides={best['overrides']})")
+            msg = (
+                f"fastest 'ok' setting: [bold]{best['name']}[/] (write+solve {best['write_solve_ms']:.2f} ms vs "
+                f"{d0['write_solve_ms']:.2f} ms default, {best['speedup']:.2f}x; nu_scale={best['nu_scale']}, "
+                f"overrides={best['overrides']})"
+            )
             if res is not None:
                 proj = res["a"]["disc_ms"] + best["write_solve_ms"]
-                msg += (f"; projected (a) per iteration ≈ {proj:.2f} ms (target <= 8 ms: "
-                        f"{'PASS' if proj <= 8 else 'MISS'}), (b)/(a) ≈ {res['b']['ms'] / proj:.2f}x, "
-                        f"(c)/(a) ≈ {res['c']['ms'] / proj:.0f}x")
+                msg += (
+                    f"; projected (a) per iteration ≈ {proj:.2f} ms (target <= 8 ms: "
+                    f"{'PASS' if proj <= 8 else 'MISS'}), (b)/(a) ≈ {res['b']['ms'] / proj:.2f}x, "
+                    f"(c)/(a) ≈ {res['c']['ms'] / proj:.0f}x"
+                )
             console.print(msg)
         out["tune"] = tn
         out["tune_best"] = best["name"] if best else None

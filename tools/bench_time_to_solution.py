@@ -17,6 +17,7 @@ Markdown file with the environment and git commit.
 
     python tools/bench_time_to_solution.py RUN_DIR [--states 20] [--repeats 5] [--out FILE]
 """
+
 from __future__ import annotations
 
 import argparse
@@ -37,8 +38,9 @@ sys.path.insert(0, str(REPO))
 def _git() -> str:
     try:
         head = subprocess.check_output(["git", "rev-parse", "--short", "HEAD"], cwd=REPO, text=True).strip()
-        dirty = subprocess.check_output(["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO,
-                                        text=True).strip()
+        dirty = subprocess.check_output(
+            ["git", "status", "--porcelain", "--untracked-files=no"], cwd=REPO, text=True
+        ).strip()
         return head + (" (with uncommitted changes)" if dirty else "")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
@@ -55,10 +57,17 @@ def _environment() -> dict[str, str]:
             cpu = next(line.split(":", 1)[1].strip() for line in fh if line.startswith("model name"))
     except (OSError, StopIteration):
         pass
-    return {"python": platform.python_version(), "numpy": np.__version__, "torch": torch.__version__,
-            "casadi": casadi.__version__, "clarabel": getattr(clarabel, "__version__", "?"), "cpu": cpu,
-            "cores": str(os.cpu_count()), "load average (1, 5, 15 min)": " ".join(f"{x:.2f}" for x in os.getloadavg()),
-            "git commit": _git()}
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "casadi": casadi.__version__,
+        "clarabel": getattr(clarabel, "__version__", "?"),
+        "cpu": cpu,
+        "cores": str(os.cpu_count()),
+        "load average (1, 5, 15 min)": " ".join(f"{x:.2f}" for x in os.getloadavg()),
+        "git commit": _git(),
+    }
 
 
 def main() -> int:
@@ -73,11 +82,11 @@ def main() -> int:
 
     torch.set_num_threads(1)
     from gps_casadi.dynamics.discretize import load_discretizer
-    from gps_casadi.learning.fastpolicy import FastPolicyInitializer
     from gps_casadi.evaluation.run import load_run
-    from gps_casadi.scp.initial import interpolation
     from gps_casadi.learning.deploy import PolicyInitializer
+    from gps_casadi.learning.fastpolicy import FastPolicyInitializer
     from gps_casadi.learning.network import load_policy
+    from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
     from gps_casadi.scp.subproblem import Subproblem
 
@@ -87,14 +96,16 @@ def main() -> int:
     sub = Subproblem(problem, disc.sym)
     settings = problem.ptr.with_overrides(stop="paper")
     gps_policy = load_policy(policies["gps"])[0]
-    inits = {"policy (compiled rollout)": FastPolicyInitializer(problem, gps_policy, "gps", disc),
-             "policy (torch rollout)": PolicyInitializer(problem, gps_policy, "gps"),
-             "straight-line": interpolation(problem, "straight-line")}
+    inits = {
+        "policy (compiled rollout)": FastPolicyInitializer(problem, gps_policy, "gps", disc),
+        "policy (torch rollout)": PolicyInitializer(problem, gps_policy, "gps"),
+        "straight-line": interpolation(problem, "straight-line"),
+    }
     total = {k: [] for k in inits}
     guess = {k: [] for k in inits}
     its = {k: [] for k in inits}
     fails = {k: 0 for k in inits}
-    for name, init in inits.items():  # warm-up: first calls build caches
+    for init in inits.values():  # warm-up: first calls build caches
         g = init.guess(X0[0])
         solve_ptr(problem, disc, sub, X0[0], g[0], g[1], settings)
     for x0 in X0:
@@ -111,18 +122,29 @@ def main() -> int:
                 fails[name] += not r.converged
     date = dt.date.today().isoformat()
     out = args.out or REPO / "docs" / "results" / date / "time-to-solution.md"
-    lines = [f"# Time to a solution, one state in a warm process ({date})", "",
-             (f"Run `{args.run_dir}` (problem `{problem.file}`), the first {len(X0)} test states, "
-              f"{args.repeats} repeats each, initializers interleaved; PTR with the paper's stop at "
-              f"(w_nu, w_tr) = ({settings.w_nu:g}, {settings.w_tr:g}). Command: "
-              f"`python tools/bench_time_to_solution.py {args.run_dir} --states {args.states} "
-              f"--repeats {args.repeats}`."),
-             "", ("| initializer | total median [ms] | total p95 [ms] | guess median [ms] | PTR iterations mean | "
-                  "not converged |"), "|---|---|---|---|---|---|"]
+    lines = [
+        f"# Time to a solution, one state in a warm process ({date})",
+        "",
+        (
+            f"Run `{args.run_dir}` (problem `{problem.file}`), the first {len(X0)} test states, "
+            f"{args.repeats} repeats each, initializers interleaved; PTR with the paper's stop at "
+            f"(w_nu, w_tr) = ({settings.w_nu:g}, {settings.w_tr:g}). Command: "
+            f"`python tools/bench_time_to_solution.py {args.run_dir} --states {args.states} "
+            f"--repeats {args.repeats}`."
+        ),
+        "",
+        (
+            "| initializer | total median [ms] | total p95 [ms] | guess median [ms] | PTR iterations mean | "
+            "not converged |"
+        ),
+        "|---|---|---|---|---|---|",
+    ]
     for name in inits:
         t, g = np.array(total[name]) * 1e3, np.array(guess[name]) * 1e3
-        lines.append(f"| {name} | {np.median(t):.2f} | {np.percentile(t, 95):.2f} | {np.median(g):.3f} | "
-                     f"{np.mean(its[name]):.2f} | {fails[name]} of {len(t)} |")
+        lines.append(
+            f"| {name} | {np.median(t):.2f} | {np.percentile(t, 95):.2f} | {np.median(g):.3f} | "
+            f"{np.mean(its[name]):.2f} | {fails[name]} of {len(t)} |"
+        )
     lines += ["", "Environment:", ""] + [f"- {k}: {v}" for k, v in _environment().items()] + [""]
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text("\n".join(lines))

@@ -16,6 +16,7 @@ steps, one worker) and records the policy's weights, compared by ``tests/test_cl
 Going through the CLI keeps the golden run independent of the package's internal layout: the
 same command produced the iterates before and after a restructuring.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -50,10 +51,17 @@ def environment() -> dict[str, str]:
                 break
     except OSError:
         pass
-    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
-            "casadi": casadi.__version__, "clarabel": clarabel.__version__,
-            "compiler": cc[0] if cc else "none", "cpu": cpu, "machine": platform.machine(),
-            "system": platform.system()}
+    return {
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+        "casadi": casadi.__version__,
+        "clarabel": clarabel.__version__,
+        "compiler": cc[0] if cc else "none",
+        "cpu": cpu,
+        "machine": platform.machine(),
+        "system": platform.system(),
+    }
 
 
 def gps_environment() -> dict[str, str]:
@@ -95,8 +103,21 @@ def solve_all(out_dir: Path) -> dict[str, dict[str, np.ndarray]]:
     res = {}
     for stop in STOPS:
         out = out_dir / f"{stop}.npz"
-        code = main(["--quiet", "solve", str(PROBLEM), "--states", str(states), "--stop", stop,
-                     "--workers", "1", "--out", str(out)])
+        code = main(
+            [
+                "--quiet",
+                "solve",
+                str(PROBLEM),
+                "--states",
+                str(states),
+                "--stop",
+                stop,
+                "--workers",
+                "1",
+                "--out",
+                str(out),
+            ]
+        )
         if code != 0:
             raise SystemExit(f"gps-casadi solve --stop {stop} exited {code}")
         with np.load(out) as f:
@@ -118,8 +139,10 @@ def main(argv: list[str] | None = None) -> int:
     np.savez_compressed(GOLDEN / "quick_iterates.npz", **arrays)
     (GOLDEN / "environment.json").write_text(json.dumps(environment(), indent=2) + "\n")
     for stop, r in res.items():
-        print(f"{stop}: converged {int(r['converged'].sum())}/{r['converged'].size}, "
-              f"iterations {r['iterations'].tolist()}")
+        print(
+            f"{stop}: converged {int(r['converged'].sum())}/{r['converged'].size}, "
+            f"iterations {r['iterations'].tolist()}"
+        )
     print(f"wrote {GOLDEN / 'quick_iterates.npz'} and environment.json")
     return 0
 

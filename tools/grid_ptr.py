@@ -7,6 +7,7 @@ table next to the paper's 707/729.
 
     python tools/grid_ptr.py --problem problems/rocket.yaml --w-tr 0.1 1 10 --optimal 36
 """
+
 from __future__ import annotations
 
 import argparse
@@ -46,7 +47,16 @@ def main() -> None:
     ex = make_executor(args.workers)
     con = recording_console(140)
     table = Table(title=f"PTR from straight-line on {args.set} ({len(X0)} states), w_nu = {args.w_nu:g}, paper stop")
-    for c in ("w_tr", "converged", "iter mean", "iter median", "iter std", "final mass mean", "ms / iteration", "wall [s]"):
+    for c in (
+        "w_tr",
+        "converged",
+        "iter mean",
+        "iter median",
+        "iter std",
+        "final mass mean",
+        "ms / iteration",
+        "wall [s]",
+    ):
         table.add_column(c, justify="right")
     report: dict = {"problem": str(args.problem), "n": len(X0), "runs": []}
     try:
@@ -60,13 +70,30 @@ def main() -> None:
             recs = [q for rs in r.records for q in rs]
             per_it = np.mean([q["t_discretize"] + q["t_write"] + q["t_solve"] for q in recs]) * 1e3
             mass = -r.cost[ok]
-            table.add_row(f"{w:g}", f"{ok.sum()}/{ok.size}", f"{its.mean():.2f}", f"{np.median(its):.0f}",
-                          f"{its.std():.2f}", f"{mass.mean():.5f}", f"{per_it:.1f}", f"{wall:.1f}")
-            report["runs"].append({"w_tr": w, "converged": int(ok.sum()), "iter_mean": float(its.mean()),
-                                   "iter_median": float(np.median(its)), "iter_std": float(its.std()),
-                                   "final_mass_mean": float(mass.mean()), "ms_per_iteration": float(per_it),
-                                   "wall_s": wall, "failed_states": np.flatnonzero(~ok).tolist(),
-                                   "failed_status": r.status[~ok].tolist()})
+            table.add_row(
+                f"{w:g}",
+                f"{ok.sum()}/{ok.size}",
+                f"{its.mean():.2f}",
+                f"{np.median(its):.0f}",
+                f"{its.std():.2f}",
+                f"{mass.mean():.5f}",
+                f"{per_it:.1f}",
+                f"{wall:.1f}",
+            )
+            report["runs"].append(
+                {
+                    "w_tr": w,
+                    "converged": int(ok.sum()),
+                    "iter_mean": float(its.mean()),
+                    "iter_median": float(np.median(its)),
+                    "iter_std": float(its.std()),
+                    "final_mass_mean": float(mass.mean()),
+                    "ms_per_iteration": float(per_it),
+                    "wall_s": wall,
+                    "failed_states": np.flatnonzero(~ok).tolist(),
+                    "failed_status": r.status[~ok].tolist(),
+                }
+            )
         con.print(table)
         if args.optimal:
             n = min(args.optimal, len(X0))
@@ -80,20 +107,43 @@ def main() -> None:
                 report["optimal"] = {"n": n, "converged": 0}
                 return finish(con, args, report)
             m_opt = -r.cost[ok]
-            m_paper = np.array([-p.cost(x, u) for x, u in zip(r.X_paper[ok], r.U_paper[ok])])
+            m_paper = np.array([-p.cost(x, u) for x, u in zip(r.X_paper[ok], r.U_paper[ok], strict=False)])
             gap = m_opt - m_paper
-            t2 = Table(title=f"gap of the paper's stop to the optimum (w_tr = {p.ptr.w_tr:g} then continuation), "
-                             f"first {n} states")
-            for c in ("converged", "paper-rule mass", "optimal mass", "gap mean", "gap max",
-                      "paper iter mean", "optimal iter mean", "wall [s]"):
+            t2 = Table(
+                title=f"gap of the paper's stop to the optimum (w_tr = {p.ptr.w_tr:g} then continuation), "
+                f"first {n} states"
+            )
+            for c in (
+                "converged",
+                "paper-rule mass",
+                "optimal mass",
+                "gap mean",
+                "gap max",
+                "paper iter mean",
+                "optimal iter mean",
+                "wall [s]",
+            ):
                 t2.add_column(c, justify="right")
-            t2.add_row(f"{ok.sum()}/{n}", f"{m_paper.mean():.5f}", f"{m_opt.mean():.5f}", f"{gap.mean():.5f}",
-                       f"{gap.max():.5f}", f"{r.paper_iterations[ok].mean():.1f}", f"{r.iterations[ok].mean():.1f}",
-                       f"{wall:.1f}")
+            t2.add_row(
+                f"{ok.sum()}/{n}",
+                f"{m_paper.mean():.5f}",
+                f"{m_opt.mean():.5f}",
+                f"{gap.mean():.5f}",
+                f"{gap.max():.5f}",
+                f"{r.paper_iterations[ok].mean():.1f}",
+                f"{r.iterations[ok].mean():.1f}",
+                f"{wall:.1f}",
+            )
             con.print(t2)
-            report["optimal"] = {"n": n, "converged": int(ok.sum()), "paper_mass_mean": float(m_paper.mean()),
-                                 "optimal_mass_mean": float(m_opt.mean()), "gap_mean": float(gap.mean()),
-                                 "gap_max": float(gap.max()), "optimal_iter_mean": float(r.iterations[ok].mean())}
+            report["optimal"] = {
+                "n": n,
+                "converged": int(ok.sum()),
+                "paper_mass_mean": float(m_paper.mean()),
+                "optimal_mass_mean": float(m_opt.mean()),
+                "gap_mean": float(gap.mean()),
+                "gap_max": float(gap.max()),
+                "optimal_iter_mean": float(r.iterations[ok].mean()),
+            }
     finally:
         ex.close()
     finish(con, args, report)

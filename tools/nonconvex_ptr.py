@@ -11,6 +11,7 @@ in centimetres), ``--continuous`` sets ``continuous: true`` on every non-convex 
     python tools/nonconvex_ptr.py --continuous --incursion
     python tools/nonconvex_ptr.py --continuous --stall-tol 1e-12
 """
+
 from __future__ import annotations
 
 import argparse
@@ -51,8 +52,9 @@ def variant(problem_file: Path, length_scale: float, continuous: bool, out: Path
     prob = yaml.safe_load(problem_file.read_text())
     model = yaml.safe_load((problem_file.parent / prob["model"]).read_text())
     if length_scale != 1.0:
-        model["parameters"] = {k: {**v, "value": _scaled(v["value"], length_scale)}
-                               for k, v in model["parameters"].items()}
+        model["parameters"] = {
+            k: {**v, "value": _scaled(v["value"], length_scale)} for k, v in model["parameters"].items()
+        }
         prob["boundary"]["final"] = _scaled(prob["boundary"]["final"], length_scale)
         for s in prob.get("initial_states", {}).values():
             for key in ("base", "uniform", "grid"):
@@ -80,8 +82,15 @@ def incursion(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
     dt = problem.t_f / (problem.K - 1)
     worst = -np.inf
     for k in range(problem.K - 1):
-        sol = solve_ivp(lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(), (0.0, dt), X[k], method="DOP853",
-                        rtol=1e-12, atol=1e-12, dense_output=True)
+        sol = solve_ivp(
+            lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(),
+            (0.0, dt),
+            X[k],
+            method="DOP853",
+            rtol=1e-12,
+            atol=1e-12,
+            dense_output=True,
+        )
         xs = sol.sol(np.linspace(0.0, dt, 400))
         worst = max(worst, float(np.max(np.array(g.map(400)(xs, np.tile(U[k][:, None], 400))))))
     return worst
@@ -107,11 +116,24 @@ def main() -> None:
     states = [np.array(p.sets[args.set].states[0]) * 0 + _base(p, args.set), *p.sets[args.set].states]
     init = interpolation(p, "straight-line")
     for scaling in args.scaling:
-        title = (f"{args.problem.name} ×{args.length_scale:g}{' continuous' if args.continuous else ''}, "
-                 f"scaling {scaling}, trust region {args.trust_region or p.ptr.trust_region}")
+        title = (
+            f"{args.problem.name} ×{args.length_scale:g}{' continuous' if args.continuous else ''}, "
+            f"scaling {scaling}, trust region {args.trust_region or p.ptr.trust_region}"
+        )
         table = Table(title=title)
-        for c in ("state", "paper it", "optimal it", "paper J", "optimal J", "max defect", "max defect/S",
-                  "paper incursion", "optimal incursion", "paper ms / it", "optimal ms / it"):
+        for c in (
+            "state",
+            "paper it",
+            "optimal it",
+            "paper J",
+            "optimal J",
+            "max defect",
+            "max defect/S",
+            "paper incursion",
+            "optimal incursion",
+            "paper ms / it",
+            "optimal ms / it",
+        ):
             table.add_column(c, justify="right")
         for i, x0 in enumerate(states):
             row = [("base" if i == 0 else str(i - 1))]
@@ -126,13 +148,18 @@ def main() -> None:
                 res[stop] = (r, (time.perf_counter() - t0) / max(1, len(r.records)), sub)
             rp, ro = res["paper"][0], res["optimal"][0]
             D = ro.X[1:] - disc.step_all(ro.X, ro.U)
-            row += [f"{rp.iterations}" if rp.converged else f"✗ {rp.status}",
-                    f"{ro.iterations} ({ro.paper_iterations})" if ro.converged else f"✗ {ro.status} ({ro.iterations})",
-                    f"{p.cost(rp.X, rp.U):.6g}", f"{p.cost(ro.X, ro.U):.6g}",
-                    f"{np.abs(D).max():.1e}", f"{res['optimal'][2].scaling.defect(D):.1e}",
-                    f"{incursion(p, rp.X, rp.U):.1e}" if args.incursion else "-",
-                    f"{incursion(p, ro.X, ro.U):.1e}" if args.incursion else "-",
-                    f"{1e3 * res['paper'][1]:.1f}", f"{1e3 * res['optimal'][1]:.1f}"]
+            row += [
+                f"{rp.iterations}" if rp.converged else f"✗ {rp.status}",
+                f"{ro.iterations} ({ro.paper_iterations})" if ro.converged else f"✗ {ro.status} ({ro.iterations})",
+                f"{p.cost(rp.X, rp.U):.6g}",
+                f"{p.cost(ro.X, ro.U):.6g}",
+                f"{np.abs(D).max():.1e}",
+                f"{res['optimal'][2].scaling.defect(D):.1e}",
+                f"{incursion(p, rp.X, rp.U):.1e}" if args.incursion else "-",
+                f"{incursion(p, ro.X, ro.U):.1e}" if args.incursion else "-",
+                f"{1e3 * res['paper'][1]:.1f}",
+                f"{1e3 * res['optimal'][1]:.1f}",
+            ]
             table.add_row(*row)
         con.print(table)
     if args.record:

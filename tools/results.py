@@ -8,6 +8,7 @@ A record holds the exact command line, the git commit (and whether the tree was 
 library versions, compiler, CPU and core count, and the tool's output as printed. Figures in
 the README link to these files.
 """
+
 from __future__ import annotations
 
 import datetime as _dt
@@ -43,14 +44,24 @@ def environment() -> dict[str, str]:
     cc = subprocess.run(["cc", "--version"], capture_output=True, text=True, check=False).stdout.splitlines()
     cpu = platform.processor() or "unknown"
     try:
-        cpu = next(line.split(":", 1)[1].strip() for line in Path("/proc/cpuinfo").read_text().splitlines()
-                   if line.startswith("model name"))
+        cpu = next(
+            line.split(":", 1)[1].strip()
+            for line in Path("/proc/cpuinfo").read_text().splitlines()
+            if line.startswith("model name")
+        )
     except (OSError, StopIteration):
         pass
-    env = {"python": platform.python_version(), "numpy": numpy.__version__, "scipy": scipy.__version__,
-           "casadi": casadi.__version__, "clarabel": clarabel.__version__,
-           "compiler": cc[0] if cc else "none", "cpu": cpu, "cores": str(os.cpu_count()),
-           "platform": platform.platform()}
+    env = {
+        "python": platform.python_version(),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "casadi": casadi.__version__,
+        "clarabel": clarabel.__version__,
+        "compiler": cc[0] if cc else "none",
+        "cpu": cpu,
+        "cores": str(os.cpu_count()),
+        "platform": platform.platform(),
+    }
     try:
         import torch
 
@@ -66,8 +77,13 @@ def write_record(console: Console, name: str, note: str = "") -> Path:
     commit = _git("rev-parse", "--short", "HEAD") or "unknown"
     dirty = " (with uncommitted changes)" if _git("status", "--porcelain", "--untracked-files=no") else ""
     env = environment()
-    lines = [f"# {name} ({today})", "", f"- command: `python {' '.join(sys.argv)}`", f"- commit: {commit}{dirty}",
-             *[f"- {k}: {v}" for k, v in env.items()]]
+    lines = [
+        f"# {name} ({today})",
+        "",
+        f"- command: `python {' '.join(sys.argv)}`",
+        f"- commit: {commit}{dirty}",
+        *[f"- {k}: {v}" for k, v in env.items()],
+    ]
     if note:
         lines += ["", note]
     lines += ["", "```", console.export_text(clear=False).rstrip(), "```", ""]

@@ -4,6 +4,7 @@
 300 Adam steps, about 10 s) into ``folder/run`` and returns the run directory. The tests use the
 same file, so a benchmark and a test see the same policy.
 """
+
 from __future__ import annotations
 
 from pathlib import Path

@@ -1,4 +1,5 @@
 """The console: one place for output streams, progress bars and the tables the verbs print."""
+
 from __future__ import annotations
 
 import sys
@@ -34,15 +35,32 @@ def print_warning(message, category, filename, lineno, file=None, line=None) -> 
 
 
 def progress_bar(quiet: bool) -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                    TimeRemainingColumn(), console=Console(stderr=True), disable=quiet, transient=False)
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        disable=quiet,
+        transient=False,
+    )
 
 
 def summary_table(title: str, res: BatchResult, seconds: float) -> Table:
     """Converged count, iterations mean/median/std (converged only), final mass, time per iteration."""
     t = Table(title=title)
-    for c in ("converged", "iter mean", "iter median", "iter std", "paper-rule iter mean", "cost mean",
-              "time / iteration", "in Clarabel", "wall"):
+    for c in (
+        "converged",
+        "iter mean",
+        "iter median",
+        "iter std",
+        "paper-rule iter mean",
+        "cost mean",
+        "time / iteration",
+        "in Clarabel",
+        "wall",
+    ):
         t.add_column(c, justify="right")
     ok = res.converged
     its = res.iterations[ok]
@@ -50,21 +68,37 @@ def summary_table(title: str, res: BatchResult, seconds: float) -> Table:
     n_it = sum(len(r) for r in res.records)
     total = sum(r["t_discretize"] + r["t_write"] + r["t_solve"] for rs in res.records for r in rs)
     per_it = total / max(n_it, 1)
-    in_clarabel = sum(r.get("t_in_clarabel", float("nan")) for rs in res.records for r in rs) / total if total else float("nan")
-    t.add_row(f"{ok.sum()}/{ok.size}", f"{its.mean():.2f}" if its.size else "-",
-              f"{np.median(its):.1f}" if its.size else "-", f"{its.std():.2f}" if its.size else "-",
-              f"{pit.mean():.2f}" if pit.size else "-",
-              f"{res.cost[ok].mean():.6f}" if ok.any() else "-",
-              f"{per_it * 1e3:.1f} ms", f"{in_clarabel:.0%}" if np.isfinite(in_clarabel) else "-",
-              f"{seconds:.1f} s")
+    in_clarabel = (
+        sum(r.get("t_in_clarabel", float("nan")) for rs in res.records for r in rs) / total if total else float("nan")
+    )
+    t.add_row(
+        f"{ok.sum()}/{ok.size}",
+        f"{its.mean():.2f}" if its.size else "-",
+        f"{np.median(its):.1f}" if its.size else "-",
+        f"{its.std():.2f}" if its.size else "-",
+        f"{pit.mean():.2f}" if pit.size else "-",
+        f"{res.cost[ok].mean():.6f}" if ok.any() else "-",
+        f"{per_it * 1e3:.1f} ms",
+        f"{in_clarabel:.0%}" if np.isfinite(in_clarabel) else "-",
+        f"{seconds:.1f} s",
+    )
     return t
 
 
-ITERATION_COLUMNS = (("iteration", "it", "{:d}"), ("cost", "cost", "{:.6f}"), ("J_vc", "J_vc", "{:.2e}"),
-                     ("J_tr", "J_tr", "{:.2e}"), ("vb", "Σ vb", "{:.1e}"), ("max_defect", "defect", "{:.1e}"), ("w_tr", "w_tr", "{:.3g}"),
-                     ("status", "status", "{}"), ("ipm_iterations", "IPM", "{:d}"),
-                     ("t_discretize", "disc [ms]", "{:.2f}"), ("t_write", "write [ms]", "{:.2f}"),
-                     ("t_solve", "solve [ms]", "{:.2f}"))
+ITERATION_COLUMNS = (
+    ("iteration", "it", "{:d}"),
+    ("cost", "cost", "{:.6f}"),
+    ("J_vc", "J_vc", "{:.2e}"),
+    ("J_tr", "J_tr", "{:.2e}"),
+    ("vb", "Σ vb", "{:.1e}"),
+    ("max_defect", "defect", "{:.1e}"),
+    ("w_tr", "w_tr", "{:.3g}"),
+    ("status", "status", "{}"),
+    ("ipm_iterations", "IPM", "{:d}"),
+    ("t_discretize", "disc [ms]", "{:.2f}"),
+    ("t_write", "write [ms]", "{:.2f}"),
+    ("t_solve", "solve [ms]", "{:.2f}"),
+)
 
 
 def iteration_table(title: str) -> Table:

@@ -1,4 +1,5 @@
 """``gps-casadi evaluate RUN_DIR``: the paper's Tables 2 and 3 for a run, beside the published numbers."""
+
 from __future__ import annotations
 
 import argparse
@@ -24,8 +25,9 @@ def table2_rich(problem, result: dict) -> list[Table]:
     tables = []
     on_paper = paper.applies_to(problem.model.name)
     for set_name, pols in result.get("table2", {}).items():
-        t = Table(title=f"Table 2, {set_name} ({result['sets'][set_name]} states): means, deployed "
-                        f"[median / p95 / max]")
+        t = Table(
+            title=f"Table 2, {set_name} ({result['sets'][set_name]} states): means, deployed [median / p95 / max]"
+        )
         t.add_column("metric")
         for p in pols:
             for v in pols[p]:
@@ -38,11 +40,15 @@ def table2_rich(problem, result: dict) -> list[Table]:
             for p in pols:
                 for v in pols[p]:
                     d = pols[p][v][c.key]
-                    cells.append(_f(d["mean"]) + (f" [{_f(d['median'])} / {_f(d['p95'])} / {_f(d['max'])}]"
-                                                  if v == "deployed" else ""))
+                    cells.append(
+                        _f(d["mean"])
+                        + (f" [{_f(d['median'])} / {_f(d['p95'])} / {_f(d['max'])}]" if v == "deployed" else "")
+                    )
             if on_paper:
-                cells += [_f(paper.TABLE2[set_name][k].get(c.key, float("nan")))
-                          if set_name in paper.TABLE2 else "–" for k in ("gps", "imitation")]
+                cells += [
+                    _f(paper.TABLE2[set_name][k].get(c.key, float("nan"))) if set_name in paper.TABLE2 else "–"
+                    for k in ("gps", "imitation")
+                ]
             t.add_row(f"{c.label} [{c.unit}]", *cells)
         tables.append(t)
     return tables
@@ -54,35 +60,76 @@ def table3_rich(problem, result: dict) -> list[Table]:
     t3 = result.get("table3")
     if not t3:
         return []
-    t = Table(title=f"Table 3: PTR iterations on {result['sets']['test']} test states "
-                    f"(best of {len(t3['weights'])} weight pairs / default {tuple(t3['default'])})")
-    for c in ("initializer", "selection", "success", "mean", "median", "std", "1st subproblem", "paper",
-              "to optimum: iter", "ms", "J gap"):
+    t = Table(
+        title=f"Table 3: PTR iterations on {result['sets']['test']} test states "
+        f"(best of {len(t3['weights'])} weight pairs / default {tuple(t3['default'])})"
+    )
+    for c in (
+        "initializer",
+        "selection",
+        "success",
+        "mean",
+        "median",
+        "std",
+        "1st subproblem",
+        "paper",
+        "to optimum: iter",
+        "ms",
+        "J gap",
+    ):
         t.add_column(c, justify="right")
     for r in table3_rows(problem, result):
-        paper_cell = (f"{r['paper_success_rate']:.0%} {r['paper_mean']:.2f} / {r['paper_median']:.0f} / "
-                      f"{r['paper_std']:.2f}" if np.isfinite(r["paper_mean"]) else "–")
+        paper_cell = (
+            f"{r['paper_success_rate']:.0%} {r['paper_mean']:.2f} / {r['paper_median']:.0f} / {r['paper_std']:.2f}"
+            if np.isfinite(r["paper_mean"])
+            else "–"
+        )
         best = r["selection"] == "best"
-        t.add_row(r["initializer"], r["selection"], f"{r['n_success']}/{r['n']} ({r['success_rate']:.0%})",
-                  _f(r["mean"], 2), _f(r["median"], 1), _f(r["std"], 2), f"{r['confirmed_fraction']:.0%}", paper_cell,
-                  _f(r["optimal_iterations_mean"], 1) if best else "", _f(r["optimal_seconds_mean"] * 1e3, 1) if best else "",
-                  f"{r['gap_mean']:.1e}" if best else "")
+        t.add_row(
+            r["initializer"],
+            r["selection"],
+            f"{r['n_success']}/{r['n']} ({r['success_rate']:.0%})",
+            _f(r["mean"], 2),
+            _f(r["median"], 1),
+            _f(r["std"], 2),
+            f"{r['confirmed_fraction']:.0%}",
+            paper_cell,
+            _f(r["optimal_iterations_mean"], 1) if best else "",
+            _f(r["optimal_seconds_mean"] * 1e3, 1) if best else "",
+            f"{r['gap_mean']:.1e}" if best else "",
+        )
     return [t]
 
 
-def evaluate_with_progress(run_dir: Path, out_dir: Path | None, states: Path | None, tables: tuple[int, ...],
-                           workers: int | None, quiet: bool, trust_code: bool = False) -> dict:
+def evaluate_with_progress(
+    run_dir: Path,
+    out_dir: Path | None,
+    states: Path | None,
+    tables: tuple[int, ...],
+    workers: int | None,
+    quiet: bool,
+    trust_code: bool = False,
+) -> dict:
     """evaluate_run under a progress bar (one task per long phase), then the rich tables."""
     # the evaluation rolls policies out (the learning layer, torch): imported by the verbs that need it
     from ..evaluation.run import evaluate_run, load_run
 
     with progress_bar(quiet) as bar:
+
         def progress(desc: str, total: int):
             task = bar.add_task(desc, total=total)
             return lambda n: bar.advance(task, n)
 
-        result = evaluate_run(run_dir, out_dir, states, tables, workers, progress,
-                              say=lambda s: bar.console.print(s, markup=False), trust_code=trust_code)
+        result = evaluate_run(
+            run_dir,
+            out_dir,
+            states,
+            tables,
+            workers,
+            progress,
+            say=lambda s: bar.console.print(s, markup=False),
+            trust_code=trust_code,
+        )
     if not quiet:
         problem, _, _ = load_run(run_dir, states, trust_code)
         for t in table2_rich(problem, result) + table3_rich(problem, result):
@@ -106,7 +153,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     e.add_argument("run_dir", type=Path)
     e.add_argument("--states", type=Path, help="CSV of test states (default: the run's test set)")
     e.add_argument("--tables", default="2,3", help="which tables, e.g. 2 or 2,3 (default 2,3)")
-    e.add_argument("--workers", type=setting_flag(ExecutionSettings, "workers"),
-                   help="processes (0 = all cores, 1 = in-process)")
+    e.add_argument(
+        "--workers", type=setting_flag(ExecutionSettings, "workers"), help="processes (0 = all cores, 1 = in-process)"
+    )
     e.add_argument("--out", type=Path, help="output directory (default RUN_DIR/evaluation)")
     e.set_defaults(fn=_cmd_evaluate)

@@ -5,6 +5,7 @@ which parses the text and then runs the field's checker from :mod:`gps_casadi.sp
 the flag refuses exactly what the problem file refuses (0, negatives, NaN, infinity, ...), with
 the same words. :class:`Parser` reports a usage error in one line naming the flag (exit 2).
 """
+
 from __future__ import annotations
 
 import argparse

@@ -9,6 +9,7 @@ Every verb lives in its own module with a ``register(subparsers)`` function; :da
 one list of them. Global options (``--quiet``, ``--json``, ``--debug``, ``--trust-code``) come
 before the verb.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -29,8 +30,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress output")
     p.add_argument("--json", action="store_true", help="machine-readable output where supported")
     p.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
-    p.add_argument("--trust-code", action="store_true", dest="trust_code",
-                   help="allow a run directory's model to run its Python module (it is code, not data)")
+    p.add_argument(
+        "--trust-code",
+        action="store_true",
+        dest="trust_code",
+        help="allow a run directory's model to run its Python module (it is code, not data)",
+    )
     sub = p.add_subparsers(dest="verb", required=True)
     for verb in VERBS:
         verb.register(sub)
@@ -58,8 +63,10 @@ def _unexpected(exc: BaseException, debug: bool) -> int:
     if debug:
         traceback.print_exception(exc, file=sys.stderr)
     first = (str(exc).strip().splitlines() or [""])[0][:300]
-    print_error(f"unexpected {type(exc).__name__}: {first}" +
-                ("" if debug else " (a bug in gps-casadi or a case it does not check; --debug shows the traceback)"))
+    print_error(
+        f"unexpected {type(exc).__name__}: {first}"
+        + ("" if debug else " (a bug in gps-casadi or a case it does not check; --debug shows the traceback)")
+    )
     return 1
 
 

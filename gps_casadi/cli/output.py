@@ -1,6 +1,7 @@
 """Results written at the end of a verb: probed before the work, saved to a fall-back path if
 the final write still fails (a disk filled up, a folder removed while solving), so the work is
 never lost and the summary is still printed."""
+
 from __future__ import annotations
 
 from collections.abc import Callable

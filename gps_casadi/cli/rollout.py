@@ -1,4 +1,5 @@
 """``gps-casadi rollout``: a trained policy's closed-loop rollouts through the nonlinear dynamics."""
+
 from __future__ import annotations
 
 import argparse
@@ -35,7 +36,8 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     out_path, _ = write_with_fallback(out_path, lambda path: save_trajectories(path, problem, X, U, **extra))
     m = rollout_metrics(problem, X, U, T)
     out.print_json(json.dumps(m)) if args.json else out.print(
-        ", ".join(f"{k} {v:.5f}" for k, v in m.items()) + f"; wrote {out_path}", markup=False)
+        ", ".join(f"{k} {v:.5f}" for k, v in m.items()) + f"; wrote {out_path}", markup=False
+    )
     return 0
 
 
@@ -44,7 +46,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     ro.add_argument("run_dir", type=Path)
     ro.add_argument("--states", type=Path, required=True)
     ro.add_argument("--out", type=Path, required=True)
-    ro.add_argument("--integrator", choices=("dop853", "rk4"), default="dop853",
-                    help="dop853: solve_ivp on the continuous dynamics (the evaluation); rk4: the compiled "
-                         "RK4 map that `solve --init RUN_DIR` starts from")
+    ro.add_argument(
+        "--integrator",
+        choices=("dop853", "rk4"),
+        default="dop853",
+        help="dop853: solve_ivp on the continuous dynamics (the evaluation); rk4: the compiled "
+        "RK4 map that `solve --init RUN_DIR` starts from",
+    )
     ro.set_defaults(fn=_cmd_rollout)

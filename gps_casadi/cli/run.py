@@ -1,4 +1,5 @@
 """``gps-casadi run``: the GPS pipeline (data sets, Algorithm 1, the independent evaluation)."""
+
 from __future__ import annotations
 
 import argparse
@@ -11,10 +12,10 @@ from rich.table import Table
 from ..errors import InputError
 from ..formats.rundir import MANIFEST, check_resumable, run_sets, write_run_spec
 from ..spec.problem import Problem, load_problem
-from ..util.files import check_output_dir
-from ..util.atomic import atomic_text
-from ..util.parallel import make_executor
 from ..spec.settings import ExecutionSettings
+from ..util.atomic import atomic_text
+from ..util.files import check_output_dir
+from ..util.parallel import make_executor
 from .console import out, progress_bar
 from .evaluate import evaluate_with_progress
 from .flags import count_flag, setting_flag
@@ -25,8 +26,17 @@ def _run_table(final_keys: list[str]) -> Table:
     """The GPS table: one final-error column per state group with fixed final values, named after
     the model's own groups (``val |Δr_f|`` on the rocket)."""
     t = Table(title="guided policy search")
-    for c in ("iter", "update [s]", "samples", "train loss", "train [s]", "val cost", "ΔJ", "val max c",
-              *(f"val |Δ{k}_f|" for k in final_keys)):
+    for c in (
+        "iter",
+        "update [s]",
+        "samples",
+        "train loss",
+        "train [s]",
+        "val cost",
+        "ΔJ",
+        "val max c",
+        *(f"val |Δ{k}_f|" for k in final_keys),
+    ):
         t.add_column(c, justify="right")
     return t
 
@@ -38,13 +48,16 @@ def check_run_start(problem: Problem, run_dir: Path, resume: bool) -> None:
     needed = run_sets(problem)
     missing = [name for name in needed if name not in problem.sets]
     if missing:
-        raise InputError(f"{problem.file}: `run` needs the initial-state sets {', '.join(needed)}; "
-                         f"missing: {', '.join(missing)} (under initial_states)")
+        raise InputError(
+            f"{problem.file}: `run` needs the initial-state sets {', '.join(needed)}; "
+            f"missing: {', '.join(missing)} (under initial_states)"
+        )
     check_output_dir(run_dir)
     has_checkpoints = run_dir.is_dir() and any(run_dir.glob("checkpoints/iter_*.pt"))
     if has_checkpoints and not resume:
-        raise InputError(f"{run_dir}: holds checkpoints of an earlier run; pass --resume to continue it "
-                         "or --out for a new directory")
+        raise InputError(
+            f"{run_dir}: holds checkpoints of an earlier run; pass --resume to continue it or --out for a new directory"
+        )
     if resume and (has_checkpoints or (run_dir / MANIFEST).is_file()):
         check_resumable(run_dir, problem)
 
@@ -61,8 +74,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     execution = problem.settings.execution
     # the executor (a scheduler connection) before the directory claims the problem: a refused
     # start leaves an existing run directory as it was
-    ex = make_executor(args.workers if args.workers is not None else execution.workers,
-                       args.scheduler or execution.scheduler)
+    ex = make_executor(
+        args.workers if args.workers is not None else execution.workers, args.scheduler or execution.scheduler
+    )
     try:
         run_dir.mkdir(parents=True, exist_ok=True)
         write_run_spec(run_dir, problem)
@@ -75,6 +89,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     t_imitation = 0.0
     try:
         with progress_bar(args.quiet) as bar:
+
             def progress(desc: str, total: int):
                 task = bar.add_task(desc, total=total)
                 return lambda n: bar.advance(task, n)
@@ -83,13 +98,22 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
             def on_iteration(log) -> None:
                 vm = log.val_metrics
-                table.add_row(str(log.iteration), f"{log.t_update:.1f}", str(log.n_samples), f"{log.train_loss:.2e}",
-                              f"{log.t_train:.1f}", f"{log.val_cost:.5f}", f"{log.dJ:+.2e}",
-                              f"{vm.get('max_violation', float('nan')):.4f}",
-                              *(f"{vm.get('final_' + k, float('nan')):.4f}" for k in final_keys))
-                bar.console.print(f"GPS iteration {log.iteration}: update {log.t_update:.1f} s, train {log.t_train:.1f} s "
-                                  f"(loss {log.train_loss:.2e}), validation cost {log.val_cost:.5f} (ΔJ {log.dJ:+.2e})",
-                                  markup=False)
+                table.add_row(
+                    str(log.iteration),
+                    f"{log.t_update:.1f}",
+                    str(log.n_samples),
+                    f"{log.train_loss:.2e}",
+                    f"{log.t_train:.1f}",
+                    f"{log.val_cost:.5f}",
+                    f"{log.dJ:+.2e}",
+                    f"{vm.get('max_violation', float('nan')):.4f}",
+                    *(f"{vm.get('final_' + k, float('nan')):.4f}" for k in final_keys),
+                )
+                bar.console.print(
+                    f"GPS iteration {log.iteration}: update {log.t_update:.1f} s, train {log.t_train:.1f} s "
+                    f"(loss {log.train_loss:.2e}), validation cost {log.val_cost:.5f} (ΔJ {log.dJ:+.2e})",
+                    markup=False,
+                )
 
             state = run.run(resume=args.resume, stop_after=args.stop_after, on_iteration=on_iteration)
             if problem.gps.baseline == "imitation" and problem.free_t_f is not None:
@@ -99,8 +123,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 from ..learning.imitation import train_imitation
 
                 t_imitation = time.perf_counter()
-                train_imitation(problem, run_dir, run.datasets(), ex, progress=progress,
-                                say=lambda s: bar.console.print(s, markup=False))
+                train_imitation(
+                    problem,
+                    run_dir,
+                    run.datasets(),
+                    ex,
+                    progress=progress,
+                    say=lambda s: bar.console.print(s, markup=False),
+                )
                 t_imitation = time.perf_counter() - t_imitation
     finally:
         ex.close()
@@ -110,9 +140,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     # Independent evaluation: closed-loop rollouts integrated by solve_ivp (DOP853)
     t0 = time.perf_counter()
     data = run.datasets()
-    metrics: dict = {"gps_iterations": state.iteration, "stopped_by_eps_J": state.stopped,
-                     "train_states": len(data["train"]), "train_grid": len(data["train_all"]),
-                     "iterations": state.logs, "seconds_gps": t_gps}
+    metrics: dict = {
+        "gps_iterations": state.iteration,
+        "stopped_by_eps_J": state.stopped,
+        "train_states": len(data["train"]),
+        "train_grid": len(data["train_all"]),
+        "iterations": state.logs,
+        "seconds_gps": t_gps,
+    }
     # the deployed policy (network + input projection), and the network alone for comparison
     variants = [("_ivp", run.projection)] + ([("_ivp_network", None)] if run.projection is not None else [])
     for suffix, proj in variants:
@@ -120,12 +155,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
             Xr, Ur = policy_rollout_ivp(problem, run.policy, data[name], proj)
             metrics[name + suffix] = rollout_metrics(problem, Xr, Ur, final_times(run.policy, problem, data[name]))
     metrics["seconds_evaluation"] = time.perf_counter() - t0
-    phases = {"trajectory_update+samples": sum(lg["t_update"] for lg in state.logs),
-              "training": sum(lg["t_train"] for lg in state.logs),
-              "validation": sum(lg["t_validate"] for lg in state.logs)}
+    phases = {
+        "trajectory_update+samples": sum(lg["t_update"] for lg in state.logs),
+        "training": sum(lg["t_train"] for lg in state.logs),
+        "validation": sum(lg["t_validate"] for lg in state.logs),
+    }
     metrics["seconds_phases"] = phases
-    write_with_fallback(run_dir / "metrics.json",
-                                          lambda path: atomic_text(path, json.dumps(metrics, indent=2)))
+    write_with_fallback(run_dir / "metrics.json", lambda path: atomic_text(path, json.dumps(metrics, indent=2)))
     t = Table(title=f"policy rollouts (solve_ivp DOP853), run {run_dir}")
     t.add_column("set")
     keys = list(metrics["validation_ivp"])
@@ -136,8 +172,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
         t.add_row(label, *[f"{metrics[key][k]:.4f}" for k in keys])
     if not args.quiet:
         out.print(t)
-        out.print(f"GPS: {state.iteration} iterations in {t_gps:.1f} s (" +
-                  ", ".join(f"{k} {v:.1f} s" for k, v in phases.items()) + f"); wrote {run_dir}", markup=False)
+        out.print(
+            f"GPS: {state.iteration} iterations in {t_gps:.1f} s ("
+            + ", ".join(f"{k} {v:.1f} s" for k, v in phases.items())
+            + f"); wrote {run_dir}",
+            markup=False,
+        )
     evaluate_with_progress(run_dir, None, None, (2, 3), args.workers, args.quiet, trust_code=True)  # our own run
     if not args.quiet:
         out.print(f"run: {time.perf_counter() - t_start:.1f} s in total", markup=False)

@@ -1,4 +1,5 @@
 """``gps-casadi solve``: PTR from an initial guess for many initial states."""
+
 from __future__ import annotations
 
 import argparse
@@ -23,26 +24,37 @@ from ..spec.states import read_states_csv
 from ..util.atomic import atomic_text
 from ..util.files import check_output_file
 from ..util.parallel import make_executor
+from .console import add_iteration_row, iteration_table, out, progress_bar, summary_table
 from .flags import count_flag, setting_flag
 from .output import write_with_fallback
-from .console import add_iteration_row, iteration_table, out, progress_bar, summary_table
+
 
 def _states(problem: Problem, csv: Path | None, which: str, limit: int | None) -> np.ndarray:
     if csv is not None:
         X0 = read_states_csv(csv, problem.model)
     else:
         if which not in problem.sets:
-            raise InputError(f"{problem.file}: no initial-state set {which!r}; the problem defines: "
-                             f"{', '.join(problem.sets) or 'none'} (or pass --states CSV)")
+            raise InputError(
+                f"{problem.file}: no initial-state set {which!r}; the problem defines: "
+                f"{', '.join(problem.sets) or 'none'} (or pass --states CSV)"
+            )
         X0 = problem.sets[which].states
     return X0[:limit] if limit else X0
 
 
-def _solve_one_live(problem: Problem, x0: np.ndarray, guess: tuple[np.ndarray, np.ndarray],
-                    settings: PTRSettings, out_path: Path, quiet: bool, t_f: float | None = None) -> BatchResult:
+def _solve_one_live(
+    problem: Problem,
+    x0: np.ndarray,
+    guess: tuple[np.ndarray, np.ndarray],
+    settings: PTRSettings,
+    out_path: Path,
+    quiet: bool,
+    t_f: float | None = None,
+) -> BatchResult:
     """A single state: solve in this process and show the iterations as a live table."""
-    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps,
-                                free_time=problem.free_t_f is not None)
+    disc, _ = load_discretizer(
+        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
+    )
     sub = Subproblem(problem, disc.sym, settings)
     check_reference(guess[0], guess[1], problem.K, problem.model.nx, problem.model.nu)
     table = iteration_table(f"PTR ({settings.stop} stop)")
@@ -54,16 +66,38 @@ def _solve_one_live(problem: Problem, x0: np.ndarray, guess: tuple[np.ndarray, n
 
     t0 = time.perf_counter()
     with Live(table, console=out, refresh_per_second=8, transient=False) if not quiet else nullcontext():
-        r = solve_ptr(problem, disc, sub, x0, guess[0], guess[1], settings,
-                      on_iteration=lambda rec: add_iteration_row(table, rec), on_failure=on_failure, t_f=t_f)
+        r = solve_ptr(
+            problem,
+            disc,
+            sub,
+            x0,
+            guess[0],
+            guess[1],
+            settings,
+            on_iteration=lambda rec: add_iteration_row(table, rec),
+            on_failure=on_failure,
+            t_f=t_f,
+        )
     if not quiet:
         out.print()
-    nan = lambda a: np.full_like(a, np.nan)
-    return BatchResult(r.X[None], r.U[None], np.array([r.converged]), np.array([r.iterations]),
-                       np.array([r.paper_iterations]), np.array([r.status]), np.array([problem.cost(r.X, r.U, r.t_f)]),
-                       (r.X_paper if r.X_paper is not None else nan(r.X))[None],
-                       (r.U_paper if r.U_paper is not None else nan(r.U))[None], [r.log()],
-                       time.perf_counter() - t0, None if r.t_f is None else np.array([r.t_f]))
+
+    def nan(a):
+        return np.full_like(a, np.nan)
+
+    return BatchResult(
+        r.X[None],
+        r.U[None],
+        np.array([r.converged]),
+        np.array([r.iterations]),
+        np.array([r.paper_iterations]),
+        np.array([r.status]),
+        np.array([problem.cost(r.X, r.U, r.t_f)]),
+        (r.X_paper if r.X_paper is not None else nan(r.X))[None],
+        (r.U_paper if r.U_paper is not None else nan(r.U))[None],
+        [r.log()],
+        time.perf_counter() - t0,
+        None if r.t_f is None else np.array([r.t_f]),
+    )
 
 
 def make_initializer(problem: Problem, name: str, X0: np.ndarray | None = None) -> Initializer:
@@ -101,43 +135,78 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     guesses = [init.guess(x0) for x0 in X0]
     t_f = initial_final_times(problem, init, X0)
     execution = problem.settings.execution
-    ex = make_executor(args.workers if args.workers is not None else execution.workers,
-                       args.scheduler or execution.scheduler)
+    ex = make_executor(
+        args.workers if args.workers is not None else execution.workers, args.scheduler or execution.scheduler
+    )
     if len(X0) == 1 and not args.scheduler:
         ex.close()
-        res = _solve_one_live(problem, X0[0], guesses[0], settings, out_path, args.quiet,
-                              None if t_f is None else float(t_f[0]))
+        res = _solve_one_live(
+            problem, X0[0], guesses[0], settings, out_path, args.quiet, None if t_f is None else float(t_f[0])
+        )
         return _finish_solve(args, problem, init, settings, X0, res, out_path)
     try:
         with progress_bar(args.quiet) as bar:
             task = bar.add_task(f"PTR ({settings.stop} stop, {init.name})", total=len(X0))
-            res = solve_batch(problem, X0, guesses, settings, ex,
-                              failure_dir=str(out_path.with_suffix("")) + "_failures",
-                              progress=lambda n: bar.advance(task, n), t_f=t_f)
+            res = solve_batch(
+                problem,
+                X0,
+                guesses,
+                settings,
+                ex,
+                failure_dir=str(out_path.with_suffix("")) + "_failures",
+                progress=lambda n: bar.advance(task, n),
+                t_f=t_f,
+            )
     finally:
         ex.close()
     return _finish_solve(args, problem, init, settings, X0, res, out_path)
 
 
-def _finish_solve(args: argparse.Namespace, problem: Problem, init: Initializer, settings: PTRSettings,
-                  X0: np.ndarray, res: BatchResult, out_path: Path) -> int:
-    out_path, _ = write_with_fallback(out_path, lambda path: save_trajectories(path, problem, res.X, res.U,
-                                                                                **res.arrays()))
+def _finish_solve(
+    args: argparse.Namespace,
+    problem: Problem,
+    init: Initializer,
+    settings: PTRSettings,
+    X0: np.ndarray,
+    res: BatchResult,
+    out_path: Path,
+) -> int:
+    out_path, _ = write_with_fallback(
+        out_path, lambda path: save_trajectories(path, problem, res.X, res.U, **res.arrays())
+    )
     lines = "".join(json.dumps({"trajectory": i, **r}) + "\n" for i, recs in enumerate(res.records) for r in recs)
     log, _ = write_with_fallback(out_path.with_suffix(".jsonl"), lambda path: atomic_text(path, lines))
     if args.json:
         ok = res.converged
-        out.print_json(json.dumps({"converged": int(ok.sum()), "n": int(ok.size),
-                                   "iterations_mean": float(res.iterations[ok].mean()) if ok.any() else None,
-                                   "cost_mean": float(res.cost[ok].mean()) if ok.any() else None,
-                                   "seconds": res.seconds, "out": str(out_path)}))
+        out.print_json(
+            json.dumps(
+                {
+                    "converged": int(ok.sum()),
+                    "n": int(ok.size),
+                    "iterations_mean": float(res.iterations[ok].mean()) if ok.any() else None,
+                    "cost_mean": float(res.cost[ok].mean()) if ok.any() else None,
+                    "seconds": res.seconds,
+                    "out": str(out_path),
+                }
+            )
+        )
     else:
-        out.print(summary_table(f"PTR from {init.name} on {len(X0)} states (w_nu={settings.w_nu:g}, "
-                                f"w_tr={settings.w_tr:g}, stop={settings.stop})", res, res.seconds))
+        out.print(
+            summary_table(
+                f"PTR from {init.name} on {len(X0)} states (w_nu={settings.w_nu:g}, "
+                f"w_tr={settings.w_tr:g}, stop={settings.stop})",
+                res,
+                res.seconds,
+            )
+        )
         failed = np.flatnonzero(~res.converged)
         if failed.size:
-            out.print(f"{failed.size} not converged: " + ", ".join(f"#{i} ({res.status[i]})" for i in failed[:10])
-                      + (" ..." if failed.size > 10 else ""), markup=False)
+            out.print(
+                f"{failed.size} not converged: "
+                + ", ".join(f"#{i} ({res.status[i]})" for i in failed[:10])
+                + (" ..." if failed.size > 10 else ""),
+                markup=False,
+            )
         out.print(f"wrote {out_path} and {log}", markup=False)
     return 0 if res.converged.any() else 1
 
@@ -148,13 +217,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--states", type=Path, help="CSV of initial states (default: a set of the problem)")
     s.add_argument("--set", default="train", help="which initial-state set of the problem (default: train)")
     s.add_argument("--limit", type=count_flag(1), help="only the first N states")
-    s.add_argument("--init", default="straight-line", help="straight-line | slerp | RUN_DIR (a trained policy) | "
-                   "FILE.npz (X, U [, t_f]) | FILE.csv (waypoints: t,<state>,...)")
+    s.add_argument(
+        "--init",
+        default="straight-line",
+        help="straight-line | slerp | RUN_DIR (a trained policy) | "
+        "FILE.npz (X, U [, t_f]) | FILE.csv (waypoints: t,<state>,...)",
+    )
     s.add_argument("--w-nu", type=setting_flag(PTRSettings, "w_nu"), dest="w_nu")
     s.add_argument("--w-tr", type=setting_flag(PTRSettings, "w_tr"), dest="w_tr")
     s.add_argument("--stop", choices=("paper", "optimal"))
-    s.add_argument("--workers", type=setting_flag(ExecutionSettings, "workers"),
-                   help="processes (0 = all cores, 1 = in-process)")
+    s.add_argument(
+        "--workers", type=setting_flag(ExecutionSettings, "workers"), help="processes (0 = all cores, 1 = in-process)"
+    )
     s.add_argument("--scheduler", help="Dask scheduler address")
     s.add_argument("--out", type=Path, required=True, help="output .npz")
     s.set_defaults(fn=_cmd_solve)

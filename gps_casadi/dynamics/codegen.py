@@ -13,6 +13,7 @@ library that does not match (truncated by a full disk, overwritten, any garbage)
 warning. A cache directory that cannot be written falls back to a temporary one, with a warning
 naming ``GPS_CASADI_CACHE``.
 """
+
 from __future__ import annotations
 
 import atexit
@@ -71,7 +72,7 @@ def compiler_identity(cc: str) -> str:
 @dataclass
 class BuildResult:
     functions: dict[str, ca.Function]
-    kind: str                # "compiled" or "vm"
+    kind: str  # "compiled" or "vm"
     cache_dir: Path | None
     library: Path | None
     hit: bool
@@ -102,8 +103,9 @@ def _compile(cc: str, source: Path, library: Path, flags: tuple[str, ...]) -> No
     cmd = [cc, *flags, str(source), "-o", str(library), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=600, check=False)
     if proc.returncode != 0:
-        raise CompileError(f"compiling {source.name} failed (exit {proc.returncode}):\n  {' '.join(cmd)}\n"
-                           f"{proc.stderr.strip()[:4000]}")
+        raise CompileError(
+            f"compiling {source.name} failed (exit {proc.returncode}):\n  {' '.join(cmd)}\n{proc.stderr.strip()[:4000]}"
+        )
 
 
 def _remove_stale_builds(root: Path, stem: str, age_s: float = 3600.0) -> None:
@@ -179,9 +181,12 @@ def writable_root(root: Path) -> Path:
             _FALLBACK_ROOT = Path(tempfile.mkdtemp(prefix="gps-casadi-cache-"))
             # nobody else can find it again: it goes with the process
             atexit.register(shutil.rmtree, _FALLBACK_ROOT, ignore_errors=True)
-            warnings.warn(f"gps-casadi: cache {root} is not writable ({exc.strerror or exc}); building in "
-                          f"{_FALLBACK_ROOT} for this process; set GPS_CASADI_CACHE to a writable folder",
-                          RuntimeWarning, stacklevel=3)
+            warnings.warn(
+                f"gps-casadi: cache {root} is not writable ({exc.strerror or exc}); building in "
+                f"{_FALLBACK_ROOT} for this process; set GPS_CASADI_CACHE to a writable folder",
+                RuntimeWarning,
+                stacklevel=3,
+            )
         return _FALLBACK_ROOT
 
 
@@ -198,10 +203,15 @@ def _load_checked(folder: Path, library: Path, names: list[str], key: str) -> di
     return None
 
 
-def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
-                      flags: tuple[str, ...] = DEFAULT_FLAGS, cache: Path | None = None,
-                      allow_vm: bool = True, key_tag: str = "",
-                      build: Callable[[], dict[str, ca.Function]] | None = None) -> BuildResult:
+def compile_functions(
+    functions: dict[str, ca.Function],
+    stem: str = "gpsdisc",
+    flags: tuple[str, ...] = DEFAULT_FLAGS,
+    cache: Path | None = None,
+    allow_vm: bool = True,
+    key_tag: str = "",
+    build: Callable[[], dict[str, ca.Function]] | None = None,
+) -> BuildResult:
     """Compile ``functions`` into one shared library (cached) and load them with casadi.external.
 
     With ``build``, the cache key is computed from ``functions`` (plus ``key_tag``) and the
@@ -213,10 +223,13 @@ def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
     if cc is None:
         if not allow_vm:
             raise CompileError("no C compiler found (set $CC or install cc/gcc/clang)")
-        warnings.warn("gps-casadi: no C compiler found (set $CC or install gcc); using CasADi's virtual "
-                      "machine, which is about 10x slower", RuntimeWarning, stacklevel=2)
-        return BuildResult(dict(build() if build else functions), "vm", None, None, False,
-                           time.perf_counter() - t0, "")
+        warnings.warn(
+            "gps-casadi: no C compiler found (set $CC or install gcc); using CasADi's virtual "
+            "machine, which is about 10x slower",
+            RuntimeWarning,
+            stacklevel=2,
+        )
+        return BuildResult(dict(build() if build else functions), "vm", None, None, False, time.perf_counter() - t0, "")
     key = content_hash(functions, compiler_identity(cc) + key_tag, flags)
     short = key[:16]
     root = Path(cache) if cache is not None else cache_root()
@@ -240,9 +253,16 @@ def compile_functions(functions: dict[str, ca.Function], stem: str = "gpsdisc",
         source = _generate(build() if build else functions, tmp, f"{stem}_{short}")
         _compile(cc, source, tmp / library.name, flags)
         size, digest = file_digest(tmp / library.name)
-        meta = {"key": key, "functions": names, "compiler": cc, "flags": list(flags),
-                "casadi": ca.__version__, "gps_casadi": __version__,
-                "library_size": size, "library_sha256": digest}
+        meta = {
+            "key": key,
+            "functions": names,
+            "compiler": cc,
+            "flags": list(flags),
+            "casadi": ca.__version__,
+            "gps_casadi": __version__,
+            "library_size": size,
+            "library_sha256": digest,
+        }
         (tmp / "meta.json").write_text(json.dumps(meta, indent=2))
         try:
             os.rename(tmp, folder)  # atomic: the folder appears complete or not at all

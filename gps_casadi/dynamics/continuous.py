@@ -31,6 +31,7 @@ of the sample nearest the zone, non-zero where the path passes outside, so the l
 holds a step off the zone before it cuts in, as a node constraint does; the integral row still
 bounds what happens between these samples.
 """
+
 from __future__ import annotations
 
 import casadi as ca
@@ -53,15 +54,16 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
     if not cts:
         return []
     if ca.depends_on(model.f, model.t):
-        raise ValueError("continuous: true needs time-invariant dynamics (the interval integral is "
-                         "a function of (x_k, u_k) only); the dynamics depend on t")
+        raise ValueError(
+            "continuous: true needs time-invariant dynamics (the interval integral is "
+            "a function of (x_k, u_k) only); the dynamics depend on t"
+        )
     out = []
     y = ca.SX.sym("y_ct")
     for c in cts:
         g = c.expr if c.kind == "nonconvex" else ca.mtimes(c.G_x, model.x) + ca.mtimes(c.G_u, model.u) + c.g_0
         ydot = ca.sum1(ca.fmax(g, 0) ** 2)
-        f_aug = ca.Function("f_ct", [model.t, ca.vertcat(model.x, y), model.u],
-                            [ca.vertcat(model.f, ydot)])
+        f_aug = ca.Function("f_ct", [model.t, ca.vertcat(model.x, y), model.u], [ca.vertcat(model.f, ydot)])
         end = rk4_step(f_aug, model.t, ca.vertcat(model.x, 0), model.u, dt, SAMPLING * substeps)
         m = end[model.nx] / dt
         b = c.continuous
@@ -70,8 +72,14 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
         row = ca.substitute(row, model.t, 0)  # f does not depend on t (checked above)
         out.append(Constraint(f"{c.name} (between nodes)", "nonconvex", "all_but_last", row))
     for c in cts:
-        out.append(Constraint(f"{c.name} (closest between nodes)", "nonconvex", "all_but_last",
-                              _closest_approach(model, c, dt, SAMPLING * substeps)))
+        out.append(
+            Constraint(
+                f"{c.name} (closest between nodes)",
+                "nonconvex",
+                "all_but_last",
+                _closest_approach(model, c, dt, SAMPLING * substeps),
+            )
+        )
     return out
 
 

@@ -24,6 +24,7 @@ so F(τ_k, x, u, σ) and, with S_k = ∂F/∂σ (a column, compiled with A_k and
 It is built as the ZOH map of the augmented state [x; σ] with dσ/dτ = 0: the augmented A's
 last column holds S_k above the 1 of σ⁺ = σ, and nothing else changes.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -78,7 +79,7 @@ class SymbolicDiscretizer:
     D_pattern: Pattern
     nonconvex_rows: int
     K: int
-    dt: float                      # Δt; Δτ = 1/(K − 1) with a free final time
+    dt: float  # Δt; Δτ = 1/(K − 1) with a free final time
     nonconvex: list[Constraint] = field(default_factory=list)  # the rows of s, in order
     S_pattern: Pattern | None = None  # rows of S_k = ∂F/∂σ (free final time only)
 
@@ -112,8 +113,9 @@ def _chained_patterns(J: ca.Sparsity, G: ca.Sparsity, substeps: int) -> tuple[ca
     for _ in range(substeps - 1):
         Ab = ((Jb @ Ab) > 0).astype(np.int64)
         Bb = (((Jb @ Bb) + Gb) > 0).astype(np.int64)
-    return ca.Sparsity.triplet(*Ab.shape, *map(list, np.nonzero(Ab))), \
-        ca.Sparsity.triplet(*Bb.shape, *map(list, np.nonzero(Bb)))
+    return ca.Sparsity.triplet(*Ab.shape, *map(list, np.nonzero(Ab))), ca.Sparsity.triplet(
+        *Bb.shape, *map(list, np.nonzero(Bb))
+    )
 
 
 def _interval(model: Model, dt: float, substeps: int, cse: bool = True) -> tuple[ca.Function, Pattern, Pattern]:
@@ -133,12 +135,22 @@ def _interval(model: Model, dt: float, substeps: int, cse: bool = True) -> tuple
     xs, J, G = _substep_jacobians(model, h)
     spA, spB = _chained_patterns(J.sparsity(), G.sparsity(), substeps)
     A_in, B_in = ca.SX.sym("A", spA), ca.SX.sym("B", spB)
-    first = ca.Function("substep0", [t, x, u], [xs, ca.project(J, spA).nz[:], ca.project(G, spB).nz[:]],
-                        ["t", "x", "u"], ["x_next", "A_nz", "B_nz"], {"cse": cse})
-    carry = ca.Function("substep", [t, x, u, A_in.nz[:], B_in.nz[:]],
-                        [xs, ca.project(ca.mtimes(J, A_in), spA).nz[:],
-                         ca.project(ca.mtimes(J, B_in) + G, spB).nz[:]],
-                        ["t", "x", "u", "A_nz", "B_nz"], ["x_next", "A_next_nz", "B_next_nz"], {"cse": cse})
+    first = ca.Function(
+        "substep0",
+        [t, x, u],
+        [xs, ca.project(J, spA).nz[:], ca.project(G, spB).nz[:]],
+        ["t", "x", "u"],
+        ["x_next", "A_nz", "B_nz"],
+        {"cse": cse},
+    )
+    carry = ca.Function(
+        "substep",
+        [t, x, u, A_in.nz[:], B_in.nz[:]],
+        [xs, ca.project(ca.mtimes(J, A_in), spA).nz[:], ca.project(ca.mtimes(J, B_in) + G, spB).nz[:]],
+        ["t", "x", "u", "A_nz", "B_nz"],
+        ["x_next", "A_next_nz", "B_next_nz"],
+        {"cse": cse},
+    )
     t0 = ca.MX.sym("t0")
     x0 = ca.MX.sym("x", model.nx)
     u0 = ca.MX.sym("u", model.nu)
@@ -146,8 +158,7 @@ def _interval(model: Model, dt: float, substeps: int, cse: bool = True) -> tuple
     for i in range(1, substeps):
         xk, A_nz, B_nz = carry(t0 + i * h, xk, u0, A_nz, B_nz)
     z = xk - ca.mtimes(ca.MX(spA, A_nz), x0) - ca.mtimes(ca.MX(spB, B_nz), u0)
-    fn = ca.Function("interval", [t0, x0, u0], [xk, A_nz, B_nz, z],
-                     ["t0", "x", "u"], ["x_next", "A_nz", "B_nz", "z"])
+    fn = ca.Function("interval", [t0, x0, u0], [xk, A_nz, B_nz, z], ["t0", "x", "u"], ["x_next", "A_nz", "B_nz", "z"])
     return fn, Pattern.of(spA), Pattern.of(spB)
 
 
@@ -164,8 +175,13 @@ def _split_dilated(Ap: Pattern, Bp: Pattern, nx: int) -> tuple[Pattern, Pattern,
     in_x = Ap.cols < nx
     nnzA = int(in_x.sum())
     S_rows = Ap.rows[~in_x]
-    if (np.any(Ap.rows[in_x] >= nx) or not np.all(in_x[:nnzA]) or S_rows[-1] != nx
-            or np.any(S_rows[:-1] >= nx) or np.any(Bp.rows >= nx)):
+    if (
+        np.any(Ap.rows[in_x] >= nx)
+        or not np.all(in_x[:nnzA])
+        or S_rows[-1] != nx
+        or np.any(S_rows[:-1] >= nx)
+        or np.any(Bp.rows >= nx)
+    ):
         raise AssertionError("internal: unexpected structure of the dilated Jacobians")
     A = Pattern((nx, nx), Ap.rows[:nnzA], Ap.cols[:nnzA])
     S = Pattern((nx, 1), S_rows[:-1], np.zeros(S_rows.size - 1, dtype=np.int64))
@@ -173,8 +189,9 @@ def _split_dilated(Ap: Pattern, Bp: Pattern, nx: int) -> tuple[Pattern, Pattern,
     return A, S, B, nnzA
 
 
-def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial",
-                   cse: bool = True, free_time: bool = False) -> SymbolicDiscretizer:
+def build_symbolic(
+    model: Model, t_f: float, K: int, substeps: int, parallel: str = "serial", cse: bool = True, free_time: bool = False
+) -> SymbolicDiscretizer:
     """All discretizer functions (the VM path; codegen compiles exactly these).
 
     - ``trajectory(X, U) -> (Xn, A_nz, B_nz, Z, S, C_nz, D_nz, R)``: the interval map over the
@@ -193,29 +210,38 @@ def build_symbolic(model: Model, t_f: float, K: int, substeps: int, parallel: st
     dt = t_f / (K - 1)
     x, u, t = model.x, model.u, model.t
     interval, Ap, Bp = _interval(model, dt, substeps, cse)
-    step1 = ca.Function("step1", [t, x, u], [rk4_step(model.f_function(), t, x, u, dt, substeps)],
-                        ["t0", "x", "u"], ["x_next"], {"cse": cse})
+    step1 = ca.Function(
+        "step1",
+        [t, x, u],
+        [rk4_step(model.f_function(), t, x, u, dt, substeps)],
+        ["t0", "x", "u"],
+        ["x_next"],
+        {"cse": cse},
+    )
     # the model's non-convex rows, then the between-node rows of its ``continuous`` constraints
     nc = [c for c in model.constraints if c.kind == "nonconvex"] + between_node_constraints(model, dt, substeps)
     s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX(0, 1)
     C, D = ca.jacobian(s, x), ca.jacobian(s, u)
     r = s - ca.mtimes(C, x) - ca.mtimes(D, u)
-    lin1 = ca.Function("lin1", [x, u], [s, nonzeros(C), nonzeros(D), r],
-                       ["x", "u"], ["s", "C_nz", "D_nz", "r"], {"cse": cse})
+    lin1 = ca.Function(
+        "lin1", [x, u], [s, nonzeros(C), nonzeros(D), r], ["x", "u"], ["s", "C_nz", "D_nz", "r"], {"cse": cse}
+    )
 
     X = ca.MX.sym("X", model.nx, K)
     U = ca.MX.sym("U", model.nu, K)
     T0 = ca.DM(np.arange(K - 1)[None, :] * dt)
     dmap = interval.map("interval_map", parallel, K - 1, [], [])
     lmap = lin1.map("lin_map", "serial", K, [], [])
-    outs = list(dmap(T0, X[:, :K - 1], U[:, :K - 1])) + list(lmap(X, U))
-    trajectory = ca.Function("trajectory", [X, U], outs, ["X", "U"],
-                             ["Xn", "A_nz", "B_nz", "Z", "S", "C_nz", "D_nz", "R"])
+    outs = list(dmap(T0, X[:, : K - 1], U[:, : K - 1])) + list(lmap(X, U))
+    trajectory = ca.Function(
+        "trajectory", [X, U], outs, ["X", "U"], ["Xn", "A_nz", "B_nz", "Z", "S", "C_nz", "D_nz", "R"]
+    )
     smap = step1.map("step_map", "serial", K - 1, [], [])
-    step = ca.Function("step", [X, U], [smap(T0, X[:, :K - 1], U[:, :K - 1])], ["X", "U"], ["Xn"])
+    step = ca.Function("step", [X, U], [smap(T0, X[:, : K - 1], U[:, : K - 1])], ["X", "U"], ["Xn"])
     funcs = {"trajectory": trajectory, "step": step, "step1": step1}
-    return SymbolicDiscretizer(funcs, Ap, Bp, Pattern.of(C.sparsity()), Pattern.of(D.sparsity()),
-                               int(s.shape[0]), K, dt, nc)
+    return SymbolicDiscretizer(
+        funcs, Ap, Bp, Pattern.of(C.sparsity()), Pattern.of(D.sparsity()), int(s.shape[0]), K, dt, nc
+    )
 
 
 def _build_free_time(model: Model, K: int, substeps: int, parallel: str, cse: bool) -> SymbolicDiscretizer:
@@ -227,12 +253,15 @@ def _build_free_time(model: Model, K: int, substeps: int, parallel: str, cse: bo
     Ap, Sp, Bp, nnzA = _split_dilated(Ap_aug, Bp_aug, nx)
     t0, x, u, sig = ca.MX.sym("t0"), ca.MX.sym("x", nx), ca.MX.sym("u", model.nu), ca.MX.sym("t_f")
     xn, A_nz, B_nz, z = interval(t0, ca.vertcat(x, sig), u)
-    free_interval = ca.Function("interval", [t0, x, u, sig],
-                                [xn[:nx], A_nz[:nnzA], B_nz, z[:nx], A_nz[nnzA:A_nz.shape[0] - 1]])
-    step1_aug = ca.Function("step1_aug", [dm.t, dm.x, dm.u], [rk4_step(dm.f_function(), dm.t, dm.x, dm.u, dtau, substeps)],
-                            {"cse": cse})
-    step1 = ca.Function("step1", [t0, x, u, sig], [step1_aug(t0, ca.vertcat(x, sig), u)[:nx]],
-                        ["t0", "x", "u", "t_f"], ["x_next"])
+    free_interval = ca.Function(
+        "interval", [t0, x, u, sig], [xn[:nx], A_nz[:nnzA], B_nz, z[:nx], A_nz[nnzA : A_nz.shape[0] - 1]]
+    )
+    step1_aug = ca.Function(
+        "step1_aug", [dm.t, dm.x, dm.u], [rk4_step(dm.f_function(), dm.t, dm.x, dm.u, dtau, substeps)], {"cse": cse}
+    )
+    step1 = ca.Function(
+        "step1", [t0, x, u, sig], [step1_aug(t0, ca.vertcat(x, sig), u)[:nx]], ["t0", "x", "u", "t_f"], ["x_next"]
+    )
     nc = [c for c in model.constraints if c.kind == "nonconvex"]
     s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX(0, 1)
     C, D = ca.jacobian(s, model.x), ca.jacobian(s, model.u)
@@ -241,15 +270,25 @@ def _build_free_time(model: Model, K: int, substeps: int, parallel: str, cse: bo
     X, U, T = ca.MX.sym("X", nx, K), ca.MX.sym("U", model.nu, K), ca.MX.sym("t_f")
     TAU = ca.DM(np.arange(K - 1)[None, :] * dtau)
     dmap = free_interval.map("interval_map", parallel, K - 1, [3], [])
-    Xn, A_o, B_o, Z, S_o = dmap(TAU, X[:, :K - 1], U[:, :K - 1], T)
+    Xn, A_o, B_o, Z, S_o = dmap(TAU, X[:, : K - 1], U[:, : K - 1], T)
     outs = [Xn, A_o, B_o, Z] + list(lin1.map("lin_map", "serial", K, [], [])(X, U)) + [S_o]
-    trajectory = ca.Function("trajectory", [X, U, T], outs, ["X", "U", "t_f"],
-                             ["Xn", "A_nz", "B_nz", "Z", "S", "C_nz", "D_nz", "R", "S_nz"])
+    trajectory = ca.Function(
+        "trajectory", [X, U, T], outs, ["X", "U", "t_f"], ["Xn", "A_nz", "B_nz", "Z", "S", "C_nz", "D_nz", "R", "S_nz"]
+    )
     smap = step1.map("step_map", "serial", K - 1, [3], [])
-    step = ca.Function("step", [X, U, T], [smap(TAU, X[:, :K - 1], U[:, :K - 1], T)], ["X", "U", "t_f"], ["Xn"])
-    return SymbolicDiscretizer({"trajectory": trajectory, "step": step, "step1": step1}, Ap, Bp,
-                               Pattern.of(C.sparsity()), Pattern.of(D.sparsity()), int(s.shape[0]), K, dtau,
-                               nc, S_pattern=Sp)
+    step = ca.Function("step", [X, U, T], [smap(TAU, X[:, : K - 1], U[:, : K - 1], T)], ["X", "U", "t_f"], ["Xn"])
+    return SymbolicDiscretizer(
+        {"trajectory": trajectory, "step": step, "step1": step1},
+        Ap,
+        Bp,
+        Pattern.of(C.sparsity()),
+        Pattern.of(D.sparsity()),
+        int(s.shape[0]),
+        K,
+        dtau,
+        nc,
+        S_pattern=Sp,
+    )
 
 
 @dataclass
@@ -257,19 +296,19 @@ class Discretization:
     """The linearized discrete model along one reference trajectory (K nodes)."""
 
     x_next: np.ndarray  # (K-1, nx)  F(x̄_k, ū_k)
-    A_nz: np.ndarray    # (K-1, nnzA)
-    B_nz: np.ndarray    # (K-1, nnzB)
-    z: np.ndarray       # (K-1, nx)
+    A_nz: np.ndarray  # (K-1, nnzA)
+    B_nz: np.ndarray  # (K-1, nnzB)
+    z: np.ndarray  # (K-1, nx)
     A_pattern: Pattern
     B_pattern: Pattern
-    s: np.ndarray       # (K, ns)   non-convex constraint values at the reference
-    C_nz: np.ndarray    # (K, nnzC)
-    D_nz: np.ndarray    # (K, nnzD)
-    r: np.ndarray       # (K, ns)
+    s: np.ndarray  # (K, ns)   non-convex constraint values at the reference
+    C_nz: np.ndarray  # (K, nnzC)
+    D_nz: np.ndarray  # (K, nnzD)
+    r: np.ndarray  # (K, ns)
     C_pattern: Pattern
     D_pattern: Pattern
-    S_nz: np.ndarray | None = None   # (K-1, nnzS) ∂F/∂t_f (free final time)
-    t_f: float | None = None         # the reference's final time (free final time)
+    S_nz: np.ndarray | None = None  # (K-1, nnzS) ∂F/∂t_f (free final time)
+    t_f: float | None = None  # the reference's final time (free final time)
     S_pattern: Pattern | None = None
 
     @property
@@ -321,7 +360,7 @@ class BufferedFunction:
             self.buf.set_res(i, memoryview(r))
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
-        for a, x in zip(self.args, inputs):
+        for a, x in zip(self.args, inputs, strict=False):
             np.copyto(a, np.reshape(x, a.shape))
         self.trigger()
         return [r.copy() for r in self.res]
@@ -360,9 +399,23 @@ class Discretizer:
         out = self._trajectory(X, U, *self._tf(t_f))
         Xn, A, B, Z, S, C, D, R = out[:8]
         s = self.sym
-        return Discretization(Xn, A, B, Z, s.A_pattern, s.B_pattern, S, C, D, R, s.C_pattern, s.D_pattern,
-                              S_nz=out[8] if self.free_time else None, t_f=float(t_f) if self.free_time else None,
-                              S_pattern=s.S_pattern)
+        return Discretization(
+            Xn,
+            A,
+            B,
+            Z,
+            s.A_pattern,
+            s.B_pattern,
+            S,
+            C,
+            D,
+            R,
+            s.C_pattern,
+            s.D_pattern,
+            S_nz=out[8] if self.free_time else None,
+            t_f=float(t_f) if self.free_time else None,
+            S_pattern=s.S_pattern,
+        )
 
     def step_all(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> np.ndarray:
         """F(x_k, u_k) for k = 0..K-2 (no Jacobians): (K-1, nx)."""
@@ -373,8 +426,16 @@ class Discretizer:
         return self._step1(np.array([k * self.dt]), x, u, *self._tf(t_f))[0].ravel()
 
 
-def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: bool = True,
-                     cache=None, allow_vm: bool = True, free_time: bool = False) -> tuple[Discretizer, BuildResult]:
+def load_discretizer(
+    model: Model,
+    t_f: float,
+    K: int,
+    substeps: int,
+    compiled: bool = True,
+    cache=None,
+    allow_vm: bool = True,
+    free_time: bool = False,
+) -> tuple[Discretizer, BuildResult]:
     """Build the symbolic discretizer and, with ``compiled``, compile and load it (cached);
     without a C compiler, CasADi's VM with a warning, or a CompileError unless ``allow_vm``.
 
@@ -387,8 +448,13 @@ def load_discretizer(model: Model, t_f: float, K: int, substeps: int, compiled: 
     # The key comes from the plain functions (cheap to build); the CSE'd ones, identical in
     # value, are built and compiled only on a cache miss.
     plain = build_symbolic(model, t_f, K, substeps, cse=False, free_time=free_time)
-    res = compile_functions(plain.functions, cache=cache, key_tag="cse=1", allow_vm=allow_vm,
-                            build=lambda: build_symbolic(model, t_f, K, substeps, free_time=free_time).functions)
+    res = compile_functions(
+        plain.functions,
+        cache=cache,
+        key_tag="cse=1",
+        allow_vm=allow_vm,
+        build=lambda: build_symbolic(model, t_f, K, substeps, free_time=free_time).functions,
+    )
     return Discretizer(plain, res.functions, res.kind), res
 
 

@@ -1,6 +1,7 @@
 """Trajectory metrics of the paper's Table 2: cost, normalized constraint violations c_k, and
 final-state errors per state group (quaternions as Euler angles and rad-unit groups in degrees).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -61,7 +62,9 @@ def final_error_keys(problem) -> list[str]:
 def rollout_metrics(problem, X: np.ndarray, U: np.ndarray, T: np.ndarray | None = None) -> dict[str, float]:
     """Means over trajectories of the cost, max violation and final-state errors (paper Table 2);
     ``T`` the final times of a free-final-time problem (then also their mean, ``t_f``)."""
-    costs = np.array([problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U))])
+    costs = np.array(
+        [problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U, strict=False))]
+    )
     m = {"cost": float(costs.mean()), "max_violation": float(max_violation(problem, X, U).mean())}
     if T is not None:
         m["t_f"] = float(np.mean(T))

@@ -1,4 +1,5 @@
 """The classical RK4 step with a zero-order-hold input: the integrator every map is built from."""
+
 from __future__ import annotations
 
 import casadi as ca

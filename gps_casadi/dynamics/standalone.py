@@ -5,6 +5,7 @@ builds with only a C compiler and libm (``gps-casadi codegen``). The function co
 :func:`gps_casadi.dynamics.discretize.standalone_function`, the same chained-substep kernel as the
 cached library.
 """
+
 from __future__ import annotations
 
 import os

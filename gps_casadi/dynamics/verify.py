@@ -3,6 +3,7 @@
 Policy rollouts and solver outputs are judged on the *nonlinear continuous* dynamics integrated by
 an adaptive integrator at tight tolerance (DOP853), not on the RK4 map used inside the solver.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -19,8 +20,9 @@ def ivp_rhs(problem, u: np.ndarray):
     return rhs
 
 
-def ivp_step(problem, k: int, x: np.ndarray, u: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10,
-             t_f: float | None = None) -> np.ndarray:
+def ivp_step(
+    problem, k: int, x: np.ndarray, u: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10, t_f: float | None = None
+) -> np.ndarray:
     """x(t_{k+1}) from x(t_k) = x under the input u held over [t_k, t_{k+1}), by DOP853, on the
     nodes t_k = k t_f / (K − 1) (``t_f``: a free final time's value; default the problem's)."""
     t = problem.node_times(t_f)
@@ -28,8 +30,9 @@ def ivp_step(problem, k: int, x: np.ndarray, u: np.ndarray, rtol: float = 1e-10,
     return sol.y[:, -1]
 
 
-def propagate_zoh(problem, x0: np.ndarray, U: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10,
-                  t_f: float | None = None) -> np.ndarray:
+def propagate_zoh(
+    problem, x0: np.ndarray, U: np.ndarray, rtol: float = 1e-10, atol: float = 1e-10, t_f: float | None = None
+) -> np.ndarray:
     """x(t_k) under ZOH inputs U[k] on [t_k, t_{k+1}), integrated with DOP853 from x0: (K, nx)."""
     X = np.zeros((problem.K, problem.model.nx))
     X[0] = x0
@@ -38,9 +41,11 @@ def propagate_zoh(problem, x0: np.ndarray, U: np.ndarray, rtol: float = 1e-10, a
     return X
 
 
-def node_defects(problem, X: np.ndarray, U: np.ndarray, rtol: float = 1e-12, atol: float = 1e-12,
-                 t_f: float | None = None) -> np.ndarray:
+def node_defects(
+    problem, X: np.ndarray, U: np.ndarray, rtol: float = 1e-12, atol: float = 1e-12, t_f: float | None = None
+) -> np.ndarray:
     """max |x_{k+1} − φ(t_{k+1}; t_k, x_k, u_k)| per interval, φ by DOP853 (multiple shooting check),
     in physical time t_k = k t_f / (K − 1) (``t_f``: a free final time's value)."""
-    return np.array([np.abs(ivp_step(problem, k, X[k], U[k], rtol, atol, t_f) - X[k + 1]).max()
-                     for k in range(problem.K - 1)])
+    return np.array(
+        [np.abs(ivp_step(problem, k, X[k], U[k], rtol, atol, t_f) - X[k + 1]).max() for k in range(problem.K - 1)]
+    )

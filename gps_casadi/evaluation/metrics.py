@@ -13,6 +13,7 @@ For a trajectory (x_k, u_k), k = 0..K−1, of a policy rolled out through ``solv
 Each metric is summarized over the trajectories of a set by its mean (the paper's number), its
 median, 95th percentile (linear interpolation between order statistics, numpy's default) and max.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,8 +56,10 @@ def columns(problem) -> list[Column]:
 
 def per_trajectory(problem, X: np.ndarray, U: np.ndarray) -> dict[str, np.ndarray]:
     """Every Table 2 metric for every trajectory: {key: (n,)}; X (n, K, nx), U (n, K, nu)."""
-    out = {"cost": np.array([problem.cost(x, u) for x, u in zip(X, U)]),
-           "max_violation": max_violation(problem, X, U)}
+    out = {
+        "cost": np.array([problem.cost(x, u) for x, u in zip(X, U, strict=False)]),
+        "max_violation": max_violation(problem, X, U),
+    }
     out.update({f"final_{k}": v for k, v in final_errors(problem, X).items()})
     return out
 
@@ -66,8 +69,12 @@ def distribution(values: np.ndarray) -> dict[str, float]:
     v = np.asarray(values, float)
     if v.size == 0:
         return {s: float("nan") for s in STATISTICS}
-    return {"mean": float(v.mean()), "median": float(np.median(v)), "p95": float(np.percentile(v, 95)),
-            "max": float(v.max())}
+    return {
+        "mean": float(v.mean()),
+        "median": float(np.median(v)),
+        "p95": float(np.percentile(v, 95)),
+        "max": float(v.max()),
+    }
 
 
 def summarize(metrics: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:

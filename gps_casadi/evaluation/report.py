@@ -8,6 +8,7 @@ Figures (matplotlib, Agg backend, so no display is needed):
 - ``violations.png``: every violation entry c_k over time along the test rollouts;
 - ``learning.png``: GPS learning curves by iteration from ``RUN_DIR/log.jsonl``.
 """
+
 from __future__ import annotations
 
 import csv
@@ -36,10 +37,17 @@ def table2_rows(problem, result: dict) -> list[dict]:
             for var, mets in variants.items():
                 for c in columns(problem):
                     d = mets[c.key]
-                    rows.append({"set": set_name, "policy": pol, "variant": var, "metric": c.key, "unit": c.unit,
-                                 **{s: d[s] for s in STATISTICS},
-                                 "paper_mean": _paper2(problem, set_name, pol, c.key) if var == "deployed"
-                                 else float("nan")})
+                    rows.append(
+                        {
+                            "set": set_name,
+                            "policy": pol,
+                            "variant": var,
+                            "metric": c.key,
+                            "unit": c.unit,
+                            **{s: d[s] for s in STATISTICS},
+                            "paper_mean": _paper2(problem, set_name, pol, c.key) if var == "deployed" else float("nan"),
+                        }
+                    )
     return rows
 
 
@@ -54,15 +62,26 @@ def table3_rows(problem, result: dict) -> list[dict]:
         opt = t3["optimality"][init]
         for sel in ("best", "default"):
             s = r[sel]
-            rows.append({"initializer": init, "selection": sel, "n": s["n"], "n_success": s["n_success"],
-                         "success_rate": s["success_rate"], "mean": s["mean"], "median": s["median"], "std": s["std"],
-                         "confirmed_fraction": r[f"confirmed_{sel}"],
-                         "optimal_iterations_mean": opt["iterations_mean"], "optimal_seconds_mean": opt["seconds_mean"],
-                         "gap_mean": opt["gap_mean"],
-                         "paper_success_rate": pp.get("success_rate", float("nan")) if sel == "best" else float("nan"),
-                         "paper_mean": pp.get("mean", float("nan")) if sel == "best" else float("nan"),
-                         "paper_median": pp.get("median", float("nan")) if sel == "best" else float("nan"),
-                         "paper_std": pp.get("std", float("nan")) if sel == "best" else float("nan")})
+            rows.append(
+                {
+                    "initializer": init,
+                    "selection": sel,
+                    "n": s["n"],
+                    "n_success": s["n_success"],
+                    "success_rate": s["success_rate"],
+                    "mean": s["mean"],
+                    "median": s["median"],
+                    "std": s["std"],
+                    "confirmed_fraction": r[f"confirmed_{sel}"],
+                    "optimal_iterations_mean": opt["iterations_mean"],
+                    "optimal_seconds_mean": opt["seconds_mean"],
+                    "gap_mean": opt["gap_mean"],
+                    "paper_success_rate": pp.get("success_rate", float("nan")) if sel == "best" else float("nan"),
+                    "paper_mean": pp.get("mean", float("nan")) if sel == "best" else float("nan"),
+                    "paper_median": pp.get("median", float("nan")) if sel == "best" else float("nan"),
+                    "paper_std": pp.get("std", float("nan")) if sel == "best" else float("nan"),
+                }
+            )
     return rows
 
 
@@ -112,8 +131,13 @@ def figure_trajectories(path: Path, problem, kept: dict, optimum) -> bool:
         ax = fig.add_subplot(1, 2, j + 1, projection="3d")
         for name, X in paths:
             for i, x in enumerate(X):
-                ax.plot(*x[:, g.slice].T, color=POLICY_COLORS[name], ls="--" if name == "optimum" else "-",
-                        lw=1.0, label=name if i == 0 else None)
+                ax.plot(
+                    *x[:, g.slice].T,
+                    color=POLICY_COLORS[name],
+                    ls="--" if name == "optimum" else "-",
+                    lw=1.0,
+                    label=name if i == 0 else None,
+                )
         xf = problem.final_state_target()[g.slice]
         ax.scatter(*xf, color="red", marker="x", s=40, label="target")
         ax.set_xlabel(g.names[0] + f" [{g.unit}]")
@@ -139,19 +163,27 @@ def figure_iterations(path: Path, result: dict) -> bool:
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
     per = t3["per_initializer"]
-    top = max([max([i for i in r["best_iterations"] + r["default_iterations"] if i > 0], default=1)
-               for r in per.values()])
+    top = max(
+        [max([i for i in r["best_iterations"] + r["default_iterations"] if i > 0], default=1) for r in per.values()]
+    )
     edges = np.arange(1, top + 1)
     width = 0.8 / max(len(per), 1)
-    for ax, key, title in ((axes[0], "best_iterations", "best of the weight grid"),
-                           (axes[1], "default_iterations", "default (w_nu, w_tr)")):
+    for ax, key, title in (
+        (axes[0], "best_iterations", "best of the weight grid"),
+        (axes[1], "default_iterations", "default (w_nu, w_tr)"),
+    ):
         for j, (name, r) in enumerate(per.items()):
             its = np.array(r[key])
             ok = np.array(r["default_converged"]) if key == "default_iterations" else its > 0
             counts = np.array([(its[ok] == e).sum() for e in edges])
             # bars side by side, so initializers with the same counts stay visible
-            ax.bar(edges - 0.4 + width * (j + 0.5), counts, width=width, color=POLICY_COLORS.get(name),
-                   label=f"{name} ({ok.sum()}/{ok.size} converged)")
+            ax.bar(
+                edges - 0.4 + width * (j + 0.5),
+                counts,
+                width=width,
+                color=POLICY_COLORS.get(name),
+                label=f"{name} ({ok.sum()}/{ok.size} converged)",
+            )
         ax.set_xticks(edges if top <= 20 else edges[::5])
         ax.set_title(title)
         ax.set_xlabel("PTR iterations to the paper's stop")
@@ -179,8 +211,15 @@ def figure_violations(path: Path, problem, kept: dict) -> bool:
         for j, name in enumerate(names):
             ax = axes[j // ncol][j % ncol]
             for i in range(len(X)):
-                ax.plot(t, H[i, :, j], color=POLICY_COLORS.get(pol), lw=0.9, alpha=0.75,
-                        ls="-" if var == "deployed" else "--", label=f"{pol} ({var})" if i == 0 else None)
+                ax.plot(
+                    t,
+                    H[i, :, j],
+                    color=POLICY_COLORS.get(pol),
+                    lw=0.9,
+                    alpha=0.75,
+                    ls="-" if var == "deployed" else "--",
+                    label=f"{pol} ({var})" if i == 0 else None,
+                )
             peak[name] = max(peak.get(name, 0.0), float(np.nanmax(H[:, :, j])))
     for j, name in enumerate(names):
         ax = axes[j // ncol][j % ncol]
@@ -192,8 +231,11 @@ def figure_violations(path: Path, problem, kept: dict) -> bool:
         ax.set_xlabel("t")
     axes[0][0].set_ylabel("c_k (normalized)")
     axes[0][0].legend(fontsize=7)
-    fig.suptitle("violation entries c_k along the test rollouts (solve_ivp): deployed policies (solid, with the "
-                 "input projection) and the networks alone (dashed)", fontsize=10)
+    fig.suptitle(
+        "violation entries c_k along the test rollouts (solve_ivp): deployed policies (solid, with the "
+        "input projection) and the networks alone (dashed)",
+        fontsize=10,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -230,46 +272,87 @@ def figure_learning(path: Path, run_dir: Path) -> bool:
 
 def markdown(problem, result: dict, figures: list[str]) -> str:
     """report.md: both tables beside the paper's numbers, the beyond-the-paper columns, the figures."""
-    lines = [f"# Evaluation of {result['run_dir']}", "",
-             f"Problem `{result['problem']}` (model `{result['model']}`); states: " +
-             ", ".join(f"{k} {v}" for k, v in result["sets"].items()) + ". The paper's columns are its "
-             "published means at full size (36 validation, 100 test states; Tables 2 and 3).", ""]
+    lines = [
+        f"# Evaluation of {result['run_dir']}",
+        "",
+        f"Problem `{result['problem']}` (model `{result['model']}`); states: "
+        + ", ".join(f"{k} {v}" for k, v in result["sets"].items())
+        + ". The paper's columns are its "
+        "published means at full size (36 validation, 100 test states; Tables 2 and 3).",
+        "",
+    ]
     cols = columns(problem)
     for set_name, pols in result.get("table2", {}).items():
-        lines += [f"## Table 2, {set_name} (solve_ivp rollouts, ZOH inputs)", "",
-                  "| metric | unit | " + " | ".join(f"{p} {v} mean" for p in pols for v in pols[p]) +
-                  " | paper GPS | paper imitation |",
-                  "|---|---|" + "---|" * (sum(len(v) for v in pols.values()) + 2)]
+        lines += [
+            f"## Table 2, {set_name} (solve_ivp rollouts, ZOH inputs)",
+            "",
+            "| metric | unit | "
+            + " | ".join(f"{p} {v} mean" for p in pols for v in pols[p])
+            + " | paper GPS | paper imitation |",
+            "|---|---|" + "---|" * (sum(len(v) for v in pols.values()) + 2),
+        ]
         for c in cols:
             vals = [_fmt(pols[p][v][c.key]["mean"]) for p in pols for v in pols[p]]
-            lines.append(f"| {c.label} | {c.unit} | " + " | ".join(vals) + " | " +
-                         f"{_fmt(_paper2(problem, set_name, 'gps', c.key))} | "
-                         f"{_fmt(_paper2(problem, set_name, 'imitation', c.key))} |")
-        lines += ["", "Distributions of the deployed policies (median / 95th percentile / max):", "",
-                  "| metric | " + " | ".join(pols) + " |", "|---|" + "---|" * len(pols)]
+            lines.append(
+                f"| {c.label} | {c.unit} | "
+                + " | ".join(vals)
+                + " | "
+                + f"{_fmt(_paper2(problem, set_name, 'gps', c.key))} | "
+                f"{_fmt(_paper2(problem, set_name, 'imitation', c.key))} |"
+            )
+        lines += [
+            "",
+            "Distributions of the deployed policies (median / 95th percentile / max):",
+            "",
+            "| metric | " + " | ".join(pols) + " |",
+            "|---|" + "---|" * len(pols),
+        ]
         for c in cols:
-            lines.append(f"| {c.label} | " + " | ".join(
-                " / ".join(_fmt(pols[p]["deployed"][c.key][s]) for s in ("median", "p95", "max")) for p in pols) + " |")
+            lines.append(
+                f"| {c.label} | "
+                + " | ".join(
+                    " / ".join(_fmt(pols[p]["deployed"][c.key][s]) for s in ("median", "p95", "max")) for p in pols
+                )
+                + " |"
+            )
         lines.append("")
     t3 = result.get("table3")
     if t3:
-        lines += [(f"## Table 3 (PTR on the test states; best of {len(t3['weights'])} (w_nu, w_tr) pairs and the "
-                   f"default pair {tuple(t3['default'])}; success = the paper's stop within 50 iterations)"), "",
-                  "| initializer | selection | success | mean | median | std | confirmed at iteration 1 | paper |",
-                  "|---|---|---|---|---|---|---|---|"]
+        lines += [
+            (
+                f"## Table 3 (PTR on the test states; best of {len(t3['weights'])} (w_nu, w_tr) pairs and the "
+                f"default pair {tuple(t3['default'])}; success = the paper's stop within 50 iterations)"
+            ),
+            "",
+            "| initializer | selection | success | mean | median | std | confirmed at iteration 1 | paper |",
+            "|---|---|---|---|---|---|---|---|",
+        ]
         for r in table3_rows(problem, result):
-            pp = (f"{r['paper_success_rate']:.0%}, {r['paper_mean']:.2f} / {r['paper_median']:.0f} / "
-                  f"{r['paper_std']:.2f}" if np.isfinite(r["paper_mean"]) else "–")
-            lines.append(f"| {r['initializer']} | {r['selection']} | {r['n_success']}/{r['n']} | {_fmt(r['mean'], 2)} | "
-                         f"{_fmt(r['median'], 1)} | {_fmt(r['std'], 2)} | {r['confirmed_fraction']:.0%} | {pp} |")
-        lines += ["", ("Beyond the paper: PTR to the optimum (optimal stop, default pair) and the cost gap "
-                       "J_paper − J_opt of the paper-rule solution to the best optimum of any initializer:"), "",
-                  "| initializer | converged | iterations mean / median | solver time mean / median [ms] | gap mean / max |",
-                  "|---|---|---|---|---|"]
+            pp = (
+                f"{r['paper_success_rate']:.0%}, {r['paper_mean']:.2f} / {r['paper_median']:.0f} / {r['paper_std']:.2f}"
+                if np.isfinite(r["paper_mean"])
+                else "–"
+            )
+            lines.append(
+                f"| {r['initializer']} | {r['selection']} | {r['n_success']}/{r['n']} | {_fmt(r['mean'], 2)} | "
+                f"{_fmt(r['median'], 1)} | {_fmt(r['std'], 2)} | {r['confirmed_fraction']:.0%} | {pp} |"
+            )
+        lines += [
+            "",
+            (
+                "Beyond the paper: PTR to the optimum (optimal stop, default pair) and the cost gap "
+                "J_paper − J_opt of the paper-rule solution to the best optimum of any initializer:"
+            ),
+            "",
+            "| initializer | converged | iterations mean / median | solver time mean / median [ms] | gap mean / max |",
+            "|---|---|---|---|---|",
+        ]
         for name, o in t3["optimality"].items():
-            lines.append(f"| {name} | {o['n_converged']}/{o['n']} | {_fmt(o['iterations_mean'], 1)} / "
-                         f"{_fmt(o['iterations_median'], 1)} | {_fmt(o['seconds_mean'] * 1e3, 1)} / "
-                         f"{_fmt(o['seconds_median'] * 1e3, 1)} | {o['gap_mean']:.2e} / {o['gap_max']:.2e} |")
+            lines.append(
+                f"| {name} | {o['n_converged']}/{o['n']} | {_fmt(o['iterations_mean'], 1)} / "
+                f"{_fmt(o['iterations_median'], 1)} | {_fmt(o['seconds_mean'] * 1e3, 1)} / "
+                f"{_fmt(o['seconds_median'] * 1e3, 1)} | {o['gap_mean']:.2e} / {o['gap_max']:.2e} |"
+            )
         lines.append("")
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
@@ -282,10 +365,12 @@ def write_all(out_dir: Path, problem, result: dict, kept: dict, optimum, run_dir
     _write_csv(out_dir / "table2.csv", table2_rows(problem, result))
     _write_csv(out_dir / "table3.csv", table3_rows(problem, result))
     figures = []
-    for name, make in (("trajectories_3d.png", lambda p: figure_trajectories(p, problem, kept, optimum)),
-                       ("iterations.png", lambda p: figure_iterations(p, result)),
-                       ("violations.png", lambda p: figure_violations(p, problem, kept)),
-                       ("learning.png", lambda p: figure_learning(p, run_dir))):
+    for name, make in (
+        ("trajectories_3d.png", lambda p: figure_trajectories(p, problem, kept, optimum)),
+        ("iterations.png", lambda p: figure_iterations(p, result)),
+        ("violations.png", lambda p: figure_violations(p, problem, kept)),
+        ("learning.png", lambda p: figure_learning(p, run_dir)),
+    ):
         if make(out_dir / name):
             figures.append(name)
     result["figures"] = figures

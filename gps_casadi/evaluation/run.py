@@ -6,6 +6,7 @@ Reads ``RUN_DIR/config.yaml`` (the problem), ``policy.pt`` (GPS) and, when prese
 ``metrics.json``, ``table2.csv``, ``table3.csv``, ``report.md`` and the figures (see
 :mod:`.report`).
 """
+
 from __future__ import annotations
 
 import json
@@ -48,19 +49,28 @@ def _ivp_task(item: dict) -> dict:
     return {"X": X[0], "U": U[0]}
 
 
-def ivp_rollouts(problem: Problem, policy_file: Path, X0: np.ndarray, project: bool, executor,
-                 progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def ivp_rollouts(
+    problem: Problem,
+    policy_file: Path,
+    X0: np.ndarray,
+    project: bool,
+    executor,
+    progress: Callable[[int], None] | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """solve_ivp rollouts of a stored policy from every row of X0, one task per state."""
     _, data = load_policy(policy_file, problem.model.nx, problem.model.nu)
     ref, digest = ProblemRef.of(problem), sha256_file(Path(policy_file))
-    items = [{"problem": ref, "policy_sha256": digest, "policy_data": data,
-              "project": project, "x0": np.asarray(x0, float)} for x0 in X0]
+    items = [
+        {"problem": ref, "policy_sha256": digest, "policy_data": data, "project": project, "x0": np.asarray(x0, float)}
+        for x0 in X0
+    ]
     res = executor.map(_ivp_task, items, progress)
     return np.stack([r["X"] for r in res]), np.stack([r["U"] for r in res])
 
 
-def load_run(run_dir: Path, states_csv: Path | None = None, trust_code: bool = False
-             ) -> tuple[Problem, dict[str, np.ndarray], dict[str, Path]]:
+def load_run(
+    run_dir: Path, states_csv: Path | None = None, trust_code: bool = False
+) -> tuple[Problem, dict[str, np.ndarray], dict[str, Path]]:
     """(problem, {set name: states}, {policy name: file}) of a run directory, the problem from
     the run's own copies (its Python model module runs only with ``trust_code``)."""
     run_dir = Path(run_dir)
@@ -75,15 +85,19 @@ def load_run(run_dir: Path, states_csv: Path | None = None, trust_code: bool = F
             sets[k] = problem.sets[k].states
     if states_csv is not None:
         sets["test"] = read_states_csv(states_csv, problem.model)
-    policies = {name: run_dir / f for name, f in (("gps", "policy.pt"), ("imitation", "imitation.pt"))
-                if (run_dir / f).is_file()}
+    policies = {
+        name: run_dir / f
+        for name, f in (("gps", "policy.pt"), ("imitation", "imitation.pt"))
+        if (run_dir / f).is_file()
+    }
     if "gps" not in policies:
         raise InputError(f"{run_dir}: no policy.pt (a run directory holds it after `gps-casadi run`)")
     return problem, sets, policies
 
 
-def table2_metrics(problem, sets: dict[str, np.ndarray], policies: dict[str, Path], executor, progress=None
-                   ) -> tuple[dict, dict]:
+def table2_metrics(
+    problem, sets: dict[str, np.ndarray], policies: dict[str, Path], executor, progress=None
+) -> tuple[dict, dict]:
     """{set: {policy: {variant: {metric: distribution}}}} and the test rollouts kept for the figures.
 
     Variants: ``deployed`` (network + input projection, when the problem projects) and
@@ -116,23 +130,37 @@ def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor,
     default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
     sweeps, defaults = {}, {}
     for name, g in guesses.items():
-        adv = progress(f"Table 3: PTR from {name}, {len(weights)} weight pairs", len(X0) * len(weights)) \
-            if progress else None
+        adv = (
+            progress(f"Table 3: PTR from {name}, {len(weights)} weight pairs", len(X0) * len(weights))
+            if progress
+            else None
+        )
         sweeps[name] = S.run_sweep(problem, X0, g, weights, executor, adv)
         if sweeps[name].column(*default) is None:
             defaults[name] = S.run_sweep(problem, X0, g, [default], executor)
     table = S.table3(sweeps, default, defaults)
     optimal, results = S.optimal_runs(problem, X0, guesses, executor, progress)
-    extra = {"weights": weights, "default": list(default), "optimal": optimal,
-             "optimality": S.optimality_gaps(table, optimal),
-             "sweep_iterations": {n: sw.iterations.tolist() for n, sw in sweeps.items()},
-             "sweep_converged": {n: sw.converged.tolist() for n, sw in sweeps.items()}}
+    extra = {
+        "weights": weights,
+        "default": list(default),
+        "optimal": optimal,
+        "optimality": S.optimality_gaps(table, optimal),
+        "sweep_iterations": {n: sw.iterations.tolist() for n, sw in sweeps.items()},
+        "sweep_converged": {n: sw.converged.tolist() for n, sw in sweeps.items()},
+    }
     return {"per_initializer": table, **extra}, results
 
 
-def evaluate_run(run_dir: Path, out_dir: Path | None = None, states_csv: Path | None = None,
-                 tables: tuple[int, ...] = (2, 3), workers: int | None = None, progress=None,
-                 say: Callable[[str], None] = print, trust_code: bool = False) -> dict:
+def evaluate_run(
+    run_dir: Path,
+    out_dir: Path | None = None,
+    states_csv: Path | None = None,
+    tables: tuple[int, ...] = (2, 3),
+    workers: int | None = None,
+    progress=None,
+    say: Callable[[str], None] = print,
+    trust_code: bool = False,
+) -> dict:
     """Compute the tables, write the files, return metrics.json's content."""
     run_dir = Path(run_dir)
     problem, sets, policies = load_run(run_dir, states_csv, trust_code)
@@ -140,9 +168,15 @@ def evaluate_run(run_dir: Path, out_dir: Path | None = None, states_csv: Path | 
     out_dir.mkdir(parents=True, exist_ok=True)
     execution = problem.settings.execution
     ex = make_executor(workers if workers is not None else execution.workers, execution.scheduler)
-    result: dict = {"run_dir": str(run_dir), "problem": str(problem.file), "model": problem.model.name,
-                    "sets": {k: len(v) for k, v in sets.items()}, "policies": sorted(policies),
-                    "columns": [c.__dict__ for c in M.columns(problem)], "seconds": {}}
+    result: dict = {
+        "run_dir": str(run_dir),
+        "problem": str(problem.file),
+        "model": problem.model.name,
+        "sets": {k: len(v) for k, v in sets.items()},
+        "policies": sorted(policies),
+        "columns": [c.__dict__ for c in M.columns(problem)],
+        "seconds": {},
+    }
     kept: dict = {}
     optimum = None
     try:

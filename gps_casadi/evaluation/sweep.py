@@ -17,6 +17,7 @@ iterations and solver wall time to the optimum, and the gap J_paper − J_opt be
 paper-rule solution and the best optimum any initializer reached for that state (for the rocket
 J = −m(t_f), so the gap is the final mass the paper's rule leaves on the table).
 """
+
 from __future__ import annotations
 
 from collections.abc import Callable
@@ -32,11 +33,11 @@ Guesses = list[tuple[np.ndarray, np.ndarray]]
 
 @dataclass
 class SweepResult:
-    weights: list[tuple[float, float]]   # (w_nu, w_tr) per column
-    iterations: np.ndarray               # (n, W) iterations of each run
-    converged: np.ndarray                # (n, W) bool: the paper's rule held within the limit
-    cost: np.ndarray                     # (n, W) J of the final iterate
-    seconds: np.ndarray                  # (n, W) solver wall time (discretize + write + solve)
+    weights: list[tuple[float, float]]  # (w_nu, w_tr) per column
+    iterations: np.ndarray  # (n, W) iterations of each run
+    converged: np.ndarray  # (n, W) bool: the paper's rule held within the limit
+    cost: np.ndarray  # (n, W) J of the final iterate
+    seconds: np.ndarray  # (n, W) solver wall time (discretize + write + solve)
 
     def column(self, w_nu: float, w_tr: float) -> int | None:
         for j, (a, b) in enumerate(self.weights):
@@ -55,16 +56,24 @@ def _solver_seconds(records: list[dict]) -> float:
     return float(sum(r["t_discretize"] + r["t_write"] + r["t_solve"] for r in records))
 
 
-def run_sweep(problem, states: np.ndarray, guesses: Guesses, weights: list[tuple[float, float]], executor,
-              progress: Callable[[int], None] | None = None, settings: PTRSettings | None = None) -> SweepResult:
+def run_sweep(
+    problem,
+    states: np.ndarray,
+    guesses: Guesses,
+    weights: list[tuple[float, float]],
+    executor,
+    progress: Callable[[int], None] | None = None,
+    settings: PTRSettings | None = None,
+) -> SweepResult:
     """PTR (paper stop) from the same guesses at every weight pair; one batch per pair."""
     base = settings or problem.ptr.with_overrides(stop="paper")
     n, W = len(states), len(weights)
     its, ok = np.zeros((n, W), int), np.zeros((n, W), bool)
     cost, secs = np.zeros((n, W)), np.zeros((n, W))
     for j, (w_nu, w_tr) in enumerate(weights):
-        res = solve_batch(problem, states, guesses, replace(base, w_nu=w_nu, w_tr=w_tr, stop="paper"), executor,
-                          progress=progress)
+        res = solve_batch(
+            problem, states, guesses, replace(base, w_nu=w_nu, w_tr=w_tr, stop="paper"), executor, progress=progress
+        )
         its[:, j], ok[:, j], cost[:, j] = res.iterations, res.converged, res.cost
         secs[:, j] = [_solver_seconds(r) for r in res.records]
     return SweepResult(list(weights), its, ok, cost, secs)
@@ -95,8 +104,9 @@ def confirmed_fraction(iterations: np.ndarray, success: np.ndarray) -> float:
     return float(np.mean(s & (np.asarray(iterations) == 1))) if s.size else float("nan")
 
 
-def table3(sweeps: dict[str, SweepResult], default: tuple[float, float],
-           default_runs: dict[str, SweepResult] | None = None) -> dict[str, dict]:
+def table3(
+    sweeps: dict[str, SweepResult], default: tuple[float, float], default_runs: dict[str, SweepResult] | None = None
+) -> dict[str, dict]:
     """Per initializer: best-of-grid and default-pair statistics and confirmed fractions.
 
     ``default_runs`` holds one-column sweeps at the default pair for initializers whose grid does
@@ -108,18 +118,27 @@ def table3(sweeps: dict[str, SweepResult], default: tuple[float, float],
         d = sw if j is not None else (default_runs or {})[name]
         j = j if j is not None else 0
         d_its, d_ok = d.iterations[:, j], d.converged[:, j]
-        out[name] = {"best": iteration_stats(best, success), "default": iteration_stats(d_its, d_ok),
-                     "confirmed_best": confirmed_fraction(best, success),
-                     "confirmed_default": confirmed_fraction(d_its, d_ok),
-                     "best_iterations": best.tolist(), "default_iterations": d_its.tolist(),
-                     "default_converged": d_ok.tolist(), "default_cost": d.cost[:, j].tolist(),
-                     "default_seconds": d.seconds[:, j].tolist()}
+        out[name] = {
+            "best": iteration_stats(best, success),
+            "default": iteration_stats(d_its, d_ok),
+            "confirmed_best": confirmed_fraction(best, success),
+            "confirmed_default": confirmed_fraction(d_its, d_ok),
+            "best_iterations": best.tolist(),
+            "default_iterations": d_its.tolist(),
+            "default_converged": d_ok.tolist(),
+            "default_cost": d.cost[:, j].tolist(),
+            "default_seconds": d.seconds[:, j].tolist(),
+        }
     return out
 
 
-def optimal_runs(problem, states: np.ndarray, guesses: dict[str, Guesses], executor,
-                 progress: Callable[[str, int], Callable[[int], None]] | None = None
-                 ) -> tuple[dict[str, dict], dict[str, BatchResult]]:
+def optimal_runs(
+    problem,
+    states: np.ndarray,
+    guesses: dict[str, Guesses],
+    executor,
+    progress: Callable[[str, int], Callable[[int], None]] | None = None,
+) -> tuple[dict[str, dict], dict[str, BatchResult]]:
     """PTR with the optimal stop at the default pair from every initializer's guesses: a JSON-able
     summary and the batch results (trajectories) per initializer."""
     settings = problem.ptr.with_overrides(stop="optimal")
@@ -128,9 +147,13 @@ def optimal_runs(problem, states: np.ndarray, guesses: dict[str, Guesses], execu
     for name, g in guesses.items():
         adv = progress(f"Table 3+: PTR to the optimum from {name}", len(states)) if progress else None
         res = solve_batch(problem, states, g, settings, executor, progress=adv)
-        out[name] = {"converged": res.converged.tolist(), "iterations": res.iterations.tolist(),
-                     "paper_iterations": res.paper_iterations.tolist(), "cost": res.cost.tolist(),
-                     "seconds": [_solver_seconds(r) for r in res.records]}
+        out[name] = {
+            "converged": res.converged.tolist(),
+            "iterations": res.iterations.tolist(),
+            "paper_iterations": res.paper_iterations.tolist(),
+            "cost": res.cost.tolist(),
+            "seconds": [_solver_seconds(r) for r in res.records],
+        }
         results[name] = res
     return out, results
 
@@ -149,11 +172,14 @@ def optimality_gaps(table: dict[str, dict], optimal: dict[str, dict]) -> dict[st
         sec = np.array(optimal[n]["seconds"], float)[ok]
         ok_p = np.array(table[n]["default_converged"], bool) & np.isfinite(best_opt)
         gap = (np.array(table[n]["default_cost"], float) - best_opt)[ok_p]
-        out[n] = {"n_converged": int(ok.sum()), "n": int(ok.size),
-                  "iterations_mean": float(its.mean()) if its.size else float("nan"),
-                  "iterations_median": float(np.median(its)) if its.size else float("nan"),
-                  "seconds_mean": float(sec.mean()) if sec.size else float("nan"),
-                  "seconds_median": float(np.median(sec)) if sec.size else float("nan"),
-                  "gap_mean": float(gap.mean()) if gap.size else float("nan"),
-                  "gap_max": float(gap.max()) if gap.size else float("nan")}
+        out[n] = {
+            "n_converged": int(ok.sum()),
+            "n": int(ok.size),
+            "iterations_mean": float(its.mean()) if its.size else float("nan"),
+            "iterations_median": float(np.median(its)) if its.size else float("nan"),
+            "seconds_mean": float(sec.mean()) if sec.size else float("nan"),
+            "seconds_median": float(np.median(sec)) if sec.size else float("nan"),
+            "gap_mean": float(gap.mean()) if gap.size else float("nan"),
+            "gap_max": float(gap.max()) if gap.size else float("nan"),
+        }
     return out

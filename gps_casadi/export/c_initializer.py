@@ -15,6 +15,7 @@ CasADi's generated functions take caller-provided work arrays and keep no state;
 checks that the generated file has no mutable file-scope variable and no heap call, and marks
 the parameters it leaves unused so that ``-Wall -Wextra -Werror -pedantic`` holds.
 """
+
 from __future__ import annotations
 
 import os
@@ -48,6 +49,7 @@ class ExportResult:
 # the run directory
 # ---------------------------------------------------------------------------------------------
 
+
 def load_run(run_dir: str | Path, trust_code: bool = False) -> tuple[Problem, Policy, dict]:
     """(problem, policy, manifest) of a run directory, the problem from the run's own copies (a
     Python model module in them runs only with ``trust_code``); refuses a policy of other
@@ -59,8 +61,10 @@ def load_run(run_dir: str | Path, trust_code: bool = False) -> tuple[Problem, Po
     policy, _ = load_policy(run / "policy.pt")
     m = problem.model
     if policy.nx != m.nx or policy.nu != m.nu:
-        raise InputError(f"{run}/policy.pt: the policy maps {policy.nx} states to {policy.nu} inputs, but the run's "
-                         f"problem {problem.file} has nx = {m.nx}, nu = {m.nu}")
+        raise InputError(
+            f"{run}/policy.pt: the policy maps {policy.nx} states to {policy.nu} inputs, but the run's "
+            f"problem {problem.file} has nx = {m.nx}, nu = {m.nu}"
+        )
     return problem, policy, manifest
 
 
@@ -68,8 +72,10 @@ def check_exportable(problem: Problem) -> None:
     """What the C initializer does not cover yet is refused, never exported wrong: a free final
     time needs the policy's time head and the time-dilated step in C."""
     if problem.free_t_f is not None:
-        raise InputError(f"{problem.file}: horizon.t_f is free (time dilation); export-c writes initializers "
-                         "for a fixed final time only (the time head and the dilated RK4 step are not exported)")
+        raise InputError(
+            f"{problem.file}: horizon.t_f is free (time dilation); export-c writes initializers "
+            "for a fixed final time only (the time head and the dilated RK4 step are not exported)"
+        )
 
 
 def _hash_lines(run: Path, problem: Problem, manifest: dict) -> dict[str, str]:
@@ -81,15 +87,24 @@ def _hash_lines(run: Path, problem: Problem, manifest: dict) -> dict[str, str]:
     model = next(e for e in entries if str(run / e["file"]) == problem.model.file)
     others = [e for e in entries if e is not root and e is not model]
     kind = {".py": "python module", ".csv": "state set"}
-    extra = "".join(f" *   {kind.get(Path(e['key']).suffix, 'file'):<14s} {e['name']}\n"
-                    f" *                  sha256 {e['sha256']}\n" for e in others)
-    return {"policy": sha256_file(run / "policy.pt"), "problem": root["sha256"], "problem_name": root["name"],
-            "model": model["sha256"], "model_name": model["name"], "extra": extra}
+    extra = "".join(
+        f" *   {kind.get(Path(e['key']).suffix, 'file'):<14s} {e['name']}\n *                  sha256 {e['sha256']}\n"
+        for e in others
+    )
+    return {
+        "policy": sha256_file(run / "policy.pt"),
+        "problem": root["sha256"],
+        "problem_name": root["name"],
+        "model": model["sha256"],
+        "model_name": model["name"],
+        "extra": extra,
+    }
 
 
 # ---------------------------------------------------------------------------------------------
 # C text helpers
 # ---------------------------------------------------------------------------------------------
+
 
 def c_double(x: float) -> str:
     """The exact double as a C literal (%.17g round-trips every finite double)."""
@@ -153,8 +168,13 @@ def check_stateless(source: str, name: str) -> None:
     for i, line in enumerate(source.splitlines(), 1):
         if re.search(r"\b(malloc|calloc|realloc|free)\s*\(", line):
             raise CompileError(f"{name}:{i}: heap call in CasADi's generated code: {line.strip()}")
-        if re.match(r"^(static\s+)?(?!const\b)(?!static\b)[A-Za-z_][\w\s\*]*\b\w+(\[[^\]]*\])*\s*(=[^=].*)?;\s*$", line) \
-                and "(" not in line and not line.startswith(("typedef", "extern", "#", "struct")):
+        if (
+            re.match(
+                r"^(static\s+)?(?!const\b)(?!static\b)[A-Za-z_][\w\s\*]*\b\w+(\[[^\]]*\])*\s*(=[^=].*)?;\s*$", line
+            )
+            and "(" not in line
+            and not line.startswith(("typedef", "extern", "#", "struct"))
+        ):
             raise CompileError(f"{name}:{i}: mutable file-scope variable in CasADi's generated code: {line.strip()}")
 
 
@@ -162,11 +182,19 @@ def _casadi_functions(problem, prefix: str, tables: ProjectionTables) -> list[ca
     """The step (as PolicyInitializer's), the interval with A, B (as codegen's), the non-convex rows."""
     m = problem.model
     dt = problem.t_f / (problem.K - 1)
-    step = ca.Function(f"{prefix}_step_cs", [m.t, m.x, m.u], [rk4_step(m.f_function(), m.t, m.x, m.u, dt, problem.substeps)],
-                       ["t0", "x", "u"], ["x_next"], {"cse": True})
+    step = ca.Function(
+        f"{prefix}_step_cs",
+        [m.t, m.x, m.u],
+        [rk4_step(m.f_function(), m.t, m.x, m.u, dt, problem.substeps)],
+        ["t0", "x", "u"],
+        ["x_next"],
+        {"cse": True},
+    )
     disc = standalone_function(m, problem.t_f, problem.K, problem.substeps)
     t, x, u = (ca.MX.sym(n, disc.size1_in(i)) for i, n in enumerate(("t0", "x", "u")))
-    disc = ca.Function(f"{prefix}_discretize_cs", [t, x, u], disc.call([t, x, u]), ["t0", "x", "u"], ["x_next", "A", "B"])
+    disc = ca.Function(
+        f"{prefix}_discretize_cs", [t, x, u], disc.call([t, x, u]), ["t0", "x", "u"], ["x_next", "A", "B"]
+    )
     fns = [step, disc]
     if tables.nonconvex is not None and tables.mode != 0:
         nc = tables.nonconvex
@@ -177,8 +205,7 @@ def _casadi_functions(problem, prefix: str, tables: ProjectionTables) -> list[ca
 
 def _write_casadi(fns: list[ca.Function], out: Path, prefix: str) -> tuple[Path, Path]:
     name = f"{prefix}_casadi"
-    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double",
-                                         "casadi_int": "long long int"})
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double", "casadi_int": "long long int"})
     for f in fns:
         gen.add(f)
     gen.generate(str(out) + os.sep)
@@ -193,7 +220,7 @@ def _work_defines(fns: list[ca.Function], prefix: str) -> str:
     tags = {"step_cs": "STEP", "discretize_cs": "DISC", "nonconvex_cs": "NC"}
     lines = []
     for f in fns:
-        tag = tags[f.name()[len(prefix) + 1:]]
+        tag = tags[f.name()[len(prefix) + 1 :]]
         for what, val in (("ARG", f.sz_arg()), ("RES", f.sz_res()), ("IW", f.sz_iw()), ("W", f.sz_w())):
             lines.append(f"#define {prefix}_{tag}_SZ_{what} {int(val)}")
     return "\n".join(lines)
@@ -212,7 +239,9 @@ def _network_parts(policy: Policy, prefix: str) -> tuple[str, str, int]:
         data.append(c_array("double", f"{prefix}_b{i}", b, b.shape))
         src, dst = bufs[i % 2], bufs[(i + 1) % 2]
         a = act if i < len(linears) - 1 else 0
-        calls.append(f"  {prefix}_layer({W.shape[0]}, {W.shape[1]}, &{prefix}_W{i}[0][0], {prefix}_b{i}, {src}, {dst}, {a});")
+        calls.append(
+            f"  {prefix}_layer({W.shape[0]}, {W.shape[1]}, &{prefix}_W{i}[0][0], {prefix}_b{i}, {src}, {dst}, {a});"
+        )
     if len(linears) % 2 == 1:  # the output is in b: the template reads a
         calls.append(f"  for (j = 0; j < {policy.nu}; ++j) a[j] = b[j];")
     return "".join(data), "\n".join(calls), width
@@ -223,28 +252,40 @@ def _projection_data(t: ProjectionTables, prefix: str, nu: int, K: int) -> str:
     n_con = len(t.names)
     if t.mode == 0:  # no table is read: emitting them would leave unused statics
         return "".join(f"#define {P}_{n} 0\n" for n in ("N_CON", "N_LIN", "N_SOC", "SOC_ROWS", "N_NC", "NC_ROWS"))
-    defs = [f"#define {P}_N_CON {n_con}", f"#define {P}_N_LIN {len(t.lin_g)}", f"#define {P}_N_SOC {len(t.soc_dim)}",
-            f"#define {P}_SOC_ROWS {len(t.soc_g)}", f"#define {P}_N_NC {len(t.nc_con)}",
-            f"#define {P}_NC_ROWS {sum(t.nc_count)}"]
-    parts = ["\n".join(defs) + "\n", f"/* input-only constraints, as in gps_casadi/learning/projection.py: {', '.join(t.names) or 'none'} */\n",
-             c_array("unsigned char", f"{P}_con_nodes", t.nodes, (n_con, K)),
-             c_array("double", f"{P}_lin_G", t.lin_G, (len(t.lin_g), nu)),
-             c_array("double", f"{P}_lin_g", t.lin_g, (len(t.lin_g),)),
-             c_array("int", f"{P}_lin_con", t.lin_con, (len(t.lin_con),)),
-             c_array("int", f"{P}_soc_dim", t.soc_dim, (len(t.soc_dim),)),
-             c_array("int", f"{P}_soc_off", t.soc_off, (len(t.soc_off),)),
-             c_array("int", f"{P}_soc_con", t.soc_con, (len(t.soc_con),)),
-             c_array("double", f"{P}_soc_G", t.soc_G, (len(t.soc_g), nu)),
-             c_array("double", f"{P}_soc_g", t.soc_g, (len(t.soc_g),)),
-             c_array("int", f"{P}_nc_con", t.nc_con, (len(t.nc_con),)),
-             c_array("int", f"{P}_nc_first", t.nc_first, (len(t.nc_first),)),
-             c_array("int", f"{P}_nc_count", t.nc_count, (len(t.nc_count),))]
+    defs = [
+        f"#define {P}_N_CON {n_con}",
+        f"#define {P}_N_LIN {len(t.lin_g)}",
+        f"#define {P}_N_SOC {len(t.soc_dim)}",
+        f"#define {P}_SOC_ROWS {len(t.soc_g)}",
+        f"#define {P}_N_NC {len(t.nc_con)}",
+        f"#define {P}_NC_ROWS {sum(t.nc_count)}",
+    ]
+    parts = [
+        "\n".join(defs) + "\n",
+        f"/* input-only constraints, as in gps_casadi/learning/projection.py: {', '.join(t.names) or 'none'} */\n",
+        c_array("unsigned char", f"{P}_con_nodes", t.nodes, (n_con, K)),
+        c_array("double", f"{P}_lin_G", t.lin_G, (len(t.lin_g), nu)),
+        c_array("double", f"{P}_lin_g", t.lin_g, (len(t.lin_g),)),
+        c_array("int", f"{P}_lin_con", t.lin_con, (len(t.lin_con),)),
+        c_array("int", f"{P}_soc_dim", t.soc_dim, (len(t.soc_dim),)),
+        c_array("int", f"{P}_soc_off", t.soc_off, (len(t.soc_off),)),
+        c_array("int", f"{P}_soc_con", t.soc_con, (len(t.soc_con),)),
+        c_array("double", f"{P}_soc_G", t.soc_G, (len(t.soc_g), nu)),
+        c_array("double", f"{P}_soc_g", t.soc_g, (len(t.soc_g),)),
+        c_array("int", f"{P}_nc_con", t.nc_con, (len(t.nc_con),)),
+        c_array("int", f"{P}_nc_first", t.nc_first, (len(t.nc_first),)),
+        c_array("int", f"{P}_nc_count", t.nc_count, (len(t.nc_count),)),
+    ]
     if t.mode == 1:
-        parts += ["/* closed form: role 1 ball (radius), 2 cone (unit axis, tan of the half-angle), 3 shell (R_min) */\n",
-                  c_array("int", f"{P}_cf_role", [r.role for r in t.roles], (n_con,)),
-                  c_array("double", f"{P}_cf_radius", [r.radius for r in t.roles], (n_con,)),
-                  c_array("double", f"{P}_cf_axis", [r.axis if r.axis is not None else np.zeros(nu) for r in t.roles], (n_con, nu)),
-                  c_array("double", f"{P}_cf_tan", [r.tan for r in t.roles], (n_con,))]
+        parts += [
+            "/* closed form: role 1 ball (radius), 2 cone (unit axis, tan of the half-angle), 3 shell (R_min) */\n",
+            c_array("int", f"{P}_cf_role", [r.role for r in t.roles], (n_con,)),
+            c_array("double", f"{P}_cf_radius", [r.radius for r in t.roles], (n_con,)),
+            c_array(
+                "double", f"{P}_cf_axis", [r.axis if r.axis is not None else np.zeros(nu) for r in t.roles], (n_con, nu)
+            ),
+            c_array("double", f"{P}_cf_tan", [r.tan for r in t.roles], (n_con,)),
+        ]
     return "".join(parts)
 
 
@@ -256,8 +297,13 @@ def _names_block(names: list[str], groups) -> str:
     return "\n".join(lines) + "\n"
 
 
-def export_c(run_dir: str | Path, out: str | Path, prefix: str = "gps_init", force_general: bool = False,
-             trust_code: bool = False) -> ExportResult:
+def export_c(
+    run_dir: str | Path,
+    out: str | Path,
+    prefix: str = "gps_init",
+    force_general: bool = False,
+    trust_code: bool = False,
+) -> ExportResult:
     """Write the standalone C of a run's initializer into ``out`` (see the module docstring)."""
     if not _IDENT.match(prefix):
         raise InputError(f"--name {prefix!r}: must be a C identifier ([A-Za-z_][A-Za-z0-9_]*)")
@@ -271,23 +317,53 @@ def export_c(run_dir: str | Path, out: str | Path, prefix: str = "gps_init", for
     csrc, chdr = _write_casadi(fns, out, prefix)
     net_data, layers, width = _network_parts(policy, prefix)
     proj_data = _projection_data(tables, prefix, m.nu, K)
-    stack_kb = (8 * (max(f.sz_w() for f in fns) + 4 * K * (m.nx + m.nu)) +
-                8 * (len(tables.lin_g) + len(tables.soc_g) + sum(tables.nc_count) + 1) ** 2 * 3) // 1024 + 1
-    body = _fill(_template("initializer.c"), prefix, STACK_KB=str(stack_kb), WORK_DEFINES=_work_defines(fns, prefix) + f"\n#define {prefix}_WIDTH {width}",
-                 DATA=net_data + proj_data, LAYERS=layers, PROJECTION=_fill(_template("projection.c"), prefix))
+    stack_kb = (
+        8 * (max(f.sz_w() for f in fns) + 4 * K * (m.nx + m.nu))
+        + 8 * (len(tables.lin_g) + len(tables.soc_g) + sum(tables.nc_count) + 1) ** 2 * 3
+    ) // 1024 + 1
+    body = _fill(
+        _template("initializer.c"),
+        prefix,
+        STACK_KB=str(stack_kb),
+        WORK_DEFINES=_work_defines(fns, prefix) + f"\n#define {prefix}_WIDTH {width}",
+        DATA=net_data + proj_data,
+        LAYERS=layers,
+        PROJECTION=_fill(_template("projection.c"), prefix),
+    )
     hashes = _hash_lines(run, problem, manifest)
     dt = problem.t_f / (K - 1)
-    header = _fill(_template("header.h"), prefix, VERSION=__version__, CASADI=ca.__version__, RUN=str(run.resolve()),
-                   H_POLICY=hashes["policy"], PROBLEM=hashes["problem_name"], H_PROBLEM=hashes["problem"],
-                   MODEL=hashes["model_name"], H_MODEL=hashes["model"], H_EXTRA=hashes["extra"], MODEL_NAME=m.name,
-                   T_F=f"{problem.t_f:g}", K=str(K), SUBSTEPS=str(problem.substeps), NX=str(m.nx), NU=str(m.nu),
-                   STATES=_names_block(m.state_names, m.states), INPUTS=_names_block(m.input_names, m.inputs),
-                   PROJ_DOC=tables.description, T_F_EXACT=c_double(problem.t_f), DT_EXACT=c_double(dt),
-                   PROJ_CODE=str(tables.mode))
-    files = {f"{prefix}.h": header, f"{prefix}.c": body,
-             "example.c": _fill(_template("example.c"), prefix),
-             "Makefile": _fill(_template("Makefile"), prefix),
-             "CMakeLists.txt": _fill(_template("CMakeLists.txt"), prefix)}
+    header = _fill(
+        _template("header.h"),
+        prefix,
+        VERSION=__version__,
+        CASADI=ca.__version__,
+        RUN=str(run.resolve()),
+        H_POLICY=hashes["policy"],
+        PROBLEM=hashes["problem_name"],
+        H_PROBLEM=hashes["problem"],
+        MODEL=hashes["model_name"],
+        H_MODEL=hashes["model"],
+        H_EXTRA=hashes["extra"],
+        MODEL_NAME=m.name,
+        T_F=f"{problem.t_f:g}",
+        K=str(K),
+        SUBSTEPS=str(problem.substeps),
+        NX=str(m.nx),
+        NU=str(m.nu),
+        STATES=_names_block(m.state_names, m.states),
+        INPUTS=_names_block(m.input_names, m.inputs),
+        PROJ_DOC=tables.description,
+        T_F_EXACT=c_double(problem.t_f),
+        DT_EXACT=c_double(dt),
+        PROJ_CODE=str(tables.mode),
+    )
+    files = {
+        f"{prefix}.h": header,
+        f"{prefix}.c": body,
+        "example.c": _fill(_template("example.c"), prefix),
+        "Makefile": _fill(_template("Makefile"), prefix),
+        "CMakeLists.txt": _fill(_template("CMakeLists.txt"), prefix),
+    }
     for name, text in files.items():
         (out / name).write_text(text)
     return ExportResult([out / n for n in files] + [csrc, chdr], tables, prefix)

@@ -14,6 +14,7 @@ C algorithms exist (``PROJECTION`` in the header):
 - 2, general: a dense interior-point QP solver in C over the linear and SOC rows, with the
   non-convex rows linearized as in ``project_one``, and the same KKT polish as Python's.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -29,18 +30,18 @@ from ..learning.projection_forms import ClosedFormRole
 class ProjectionTables:
     """Everything the C projection needs: the row tables and the algorithm."""
 
-    mode: int                      # 0 identity, 1 closed form, 2 interior-point QP
+    mode: int  # 0 identity, 1 closed form, 2 interior-point QP
     names: list[str]
-    nodes: np.ndarray              # (n_con, K) 0/1: constraint i applies at node k
-    lin_G: np.ndarray              # (n_lin, nu): rows G_u u + g_0 <= 0
+    nodes: np.ndarray  # (n_con, K) 0/1: constraint i applies at node k
+    lin_G: np.ndarray  # (n_lin, nu): rows G_u u + g_0 <= 0
     lin_g: np.ndarray
     lin_con: list[int]
-    soc_dim: list[int]             # per SOC constraint: rows of E = G_u u + g_0 ∈ SOC
+    soc_dim: list[int]  # per SOC constraint: rows of E = G_u u + g_0 ∈ SOC
     soc_off: list[int]
-    soc_G: np.ndarray              # (soc_rows, nu)
+    soc_G: np.ndarray  # (soc_rows, nu)
     soc_g: np.ndarray
     soc_con: list[int]
-    nc_con: list[int]              # per non-convex constraint: its rows in the stacked s(u)
+    nc_con: list[int]  # per non-convex constraint: its rows in the stacked s(u)
     nc_first: list[int]
     nc_count: list[int]
     nonconvex: ca.Function | None  # u -> (s, dense ∂s/∂u), stacked over the non-convex rows
@@ -52,11 +53,15 @@ class ProjectionTables:
             return "none (identity): " + ("no input-only constraint" if not self.names else "project_inputs is off")
         kinds = ", ".join(self.names)
         if self.mode == 1:
-            return (f"closed form over [{kinds}]: u = P_ball(P_cone(v)), scaled to R_min when inside the "
-                    "minimum-norm shell, as gps_casadi.learning.projection_forms.project_closed_form "
-                    "(docs/export-c.md)")
-        return (f"interior-point QP (Mehrotra, Nesterov-Todd scaling) and KKT polish over [{kinds}], non-convex "
-                "rows linearized as in gps_casadi.learning.projection.project_one (docs/export-c.md)")
+            return (
+                f"closed form over [{kinds}]: u = P_ball(P_cone(v)), scaled to R_min when inside the "
+                "minimum-norm shell, as gps_casadi.learning.projection_forms.project_closed_form "
+                "(docs/export-c.md)"
+            )
+        return (
+            f"interior-point QP (Mehrotra, Nesterov-Todd scaling) and KKT polish over [{kinds}], non-convex "
+            "rows linearized as in gps_casadi.learning.projection.project_one (docs/export-c.md)"
+        )
 
 
 def projection_tables(model, K: int, project_inputs: bool, force_general: bool = False) -> ProjectionTables:
@@ -70,7 +75,7 @@ def projection_tables(model, K: int, project_inputs: bool, force_general: bool =
     n_soc_rows = n_nc_rows = 0
     for i, r in enumerate(proj.rows):
         if r.kind == "linear":
-            for G_row, g in zip(np.atleast_2d(r.G_u), np.atleast_1d(r.g_0)):
+            for G_row, g in zip(np.atleast_2d(r.G_u), np.atleast_1d(r.g_0), strict=False):
                 lin_G.append(G_row)
                 lin_g.append(float(g))
                 lin_con.append(i)
@@ -92,15 +97,30 @@ def projection_tables(model, K: int, project_inputs: bool, force_general: bool =
             n_nc_rows += int(s.shape[0])
     nonconvex = None
     if nc_s:
-        nonconvex = ca.Function("nonconvex", [u], [ca.vertcat(*nc_s), ca.densify(ca.vertcat(*nc_J))],
-                                ["u"], ["s", "J"], {"cse": True})
+        nonconvex = ca.Function(
+            "nonconvex", [u], [ca.vertcat(*nc_s), ca.densify(ca.vertcat(*nc_J))], ["u"], ["s", "J"], {"cse": True}
+        )
     if not project_inputs or not proj.rows:
         mode = 0
     elif not force_general and proj.closed_form:
         mode = 1
     else:
         mode = 2
-    return ProjectionTables(mode, proj.names, proj.nodes, np.reshape(lin_G, (-1, nu)), np.asarray(lin_g, float),
-                            lin_con,
-                            soc_dim, soc_off, np.reshape(soc_G, (-1, nu)), np.asarray(soc_g, float), soc_con,
-                            nc_con, nc_first, nc_count, nonconvex, list(proj.roles))
+    return ProjectionTables(
+        mode,
+        proj.names,
+        proj.nodes,
+        np.reshape(lin_G, (-1, nu)),
+        np.asarray(lin_g, float),
+        lin_con,
+        soc_dim,
+        soc_off,
+        np.reshape(soc_G, (-1, nu)),
+        np.asarray(soc_g, float),
+        soc_con,
+        nc_con,
+        nc_first,
+        nc_count,
+        nonconvex,
+        list(proj.roles),
+    )

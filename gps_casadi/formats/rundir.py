@@ -12,6 +12,7 @@ changes nothing about the run. A copy whose hash no longer matches is refused.
 Layout (docs/formats.md): ``manifest.json``, ``spec/``, ``config.yaml`` (the resolved settings,
 for reading), ``datasets.npz``, ``checkpoints/``, ``policy.pt``, ``log.jsonl``, ``metrics.json``.
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -33,9 +34,13 @@ from ..util.atomic import atomic_text
 from ..util.files import read_text
 
 MANIFEST = "manifest.json"
+
+
 def run_sets(problem: Problem) -> tuple[str, str, str]:
     """The initial-state sets `run` needs: GPS's training set (``gps.train_set``), validation, test."""
     return (problem.gps.train_set, "validation", "test")
+
+
 FORMAT = "gps-casadi run directory v2"
 
 
@@ -46,8 +51,14 @@ def environment() -> dict[str, str]:
     import numpy
     import scipy
 
-    return {"python": platform.python_version(), "platform": platform.platform(), "numpy": numpy.__version__,
-            "scipy": scipy.__version__, "casadi": casadi.__version__, "clarabel": clarabel.__version__}
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "numpy": numpy.__version__,
+        "scipy": scipy.__version__,
+        "casadi": casadi.__version__,
+        "clarabel": clarabel.__version__,
+    }
 
 
 def sha256_file(path: Path) -> str:
@@ -77,21 +88,32 @@ def datasets_definition(problem: Problem) -> str:
     sets, so a stored datasets.npz is reused exactly when this matches."""
     h = hashlib.sha256()
     h.update(problem.model.source_text.encode() + b"\0" + problem.model.extra_hash.encode() + b"\0")
-    h.update(json.dumps({"horizon": as_plain(problem.settings.horizon), "ptr": as_plain(problem.ptr),
-                         "parameters": {k: v.tolist() for k, v in sorted(problem.model.params.items())}},
-                        sort_keys=True).encode())
+    h.update(
+        json.dumps(
+            {
+                "horizon": as_plain(problem.settings.horizon),
+                "ptr": as_plain(problem.ptr),
+                "parameters": {k: v.tolist() for k, v in sorted(problem.model.params.items())},
+            },
+            sort_keys=True,
+        ).encode()
+    )
     for name in run_sets(problem):
         states = problem.sets[name].states if name in problem.sets else np.zeros((0, 0))
         h.update(name.encode() + repr(states.shape).encode() + np.ascontiguousarray(states, dtype=float).tobytes())
     return h.hexdigest()
 
 
-
 def identity(problem: Problem) -> dict[str, Any]:
     """What a run is, in the words a user recognizes: shown when ``--resume`` does not match."""
     g = problem.gps
-    return {"problem": problem.file, "digest": problem.sources.digest()[:12], "seed": g.seed, "K": problem.K,
-            "network": f"{list(g.network.hidden)} {g.network.activation}"}
+    return {
+        "problem": problem.file,
+        "digest": problem.sources.digest()[:12],
+        "seed": g.seed,
+        "K": problem.K,
+        "network": f"{list(g.network.hidden)} {g.network.activation}",
+    }
 
 
 def write_run_spec(run_dir: Path, problem: Problem, extra: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -106,10 +128,18 @@ def write_run_spec(run_dir: Path, problem: Problem, extra: dict[str, Any] | None
         name = _copy_name(i, key)
         atomic_text(run_dir / name, f.text)
         entries.append({"key": key, "name": f.name, "file": name, "sha256": f.sha256})
-    manifest = {"format": FORMAT, "gps_casadi": __version__, "root": src.root, "sources": entries,
-                "digest": src.digest(), "settings_sha256": settings_sha256(problem),
-                "datasets_definition": datasets_definition(problem), "identity": identity(problem),
-                "environment": environment(), **(extra or {})}
+    manifest = {
+        "format": FORMAT,
+        "gps_casadi": __version__,
+        "root": src.root,
+        "sources": entries,
+        "digest": src.digest(),
+        "settings_sha256": settings_sha256(problem),
+        "datasets_definition": datasets_definition(problem),
+        "identity": identity(problem),
+        "environment": environment(),
+        **(extra or {}),
+    }
     atomic_text(run_dir / MANIFEST, json.dumps(manifest, indent=2) + "\n")
     config = {"problem": problem.file, "model": problem.model.file, "settings": as_plain(problem.settings)}
     atomic_text(run_dir / "config.yaml", yaml.safe_dump(config, sort_keys=False))
@@ -120,8 +150,11 @@ def read_manifest(run_dir: Path) -> dict[str, Any]:
     """The manifest of a run directory; a clear error for anything that is not one."""
     path = run_dir / MANIFEST
     if not path.is_file():
-        hint = (" (made by an older gps-casadi, before run directories held their own copies; run it again)"
-                if (run_dir / "config.yaml").is_file() else "; create one with `gps-casadi run`")
+        hint = (
+            " (made by an older gps-casadi, before run directories held their own copies; run it again)"
+            if (run_dir / "config.yaml").is_file()
+            else "; create one with `gps-casadi run`"
+        )
         raise InputError(f"{run_dir}: not a run directory (no {MANIFEST}){hint}")
     try:
         manifest = json.loads(read_text(path))
@@ -142,8 +175,10 @@ def run_sources(run_dir: Path, manifest: dict[str, Any] | None = None) -> Source
             path = run_dir / e["file"]
             f = SourceFile(str(path), read_text(path))
             if f.sha256 != e["sha256"]:
-                raise InputError(f"{path}: sha256 {f.sha256[:12]}… does not match the manifest's "
-                                 f"{e['sha256'][:12]}…: the run's copy of {e['name']} was changed")
+                raise InputError(
+                    f"{path}: sha256 {f.sha256[:12]}… does not match the manifest's "
+                    f"{e['sha256'][:12]}…: the run's copy of {e['name']} was changed"
+                )
             files[e["key"]] = f
         return Sources(manifest["root"], files, None)
     except (KeyError, TypeError) as exc:
@@ -173,14 +208,18 @@ def check_resumable(run_dir: Path, problem: Problem) -> None:
         return
     old, new = manifest.get("identity") or {}, identity(problem)
     differs = [f"{k} {old.get(k)!r} -> {v!r}" for k, v in new.items() if k != "problem" and old.get(k) != v]
-    changed = [e["name"] for e in manifest.get("sources", [])
-               if problem.sources.files.get(e.get("key")) is None
-               or problem.sources.files[e["key"]].sha256 != e.get("sha256")]
+    changed = [
+        e["name"]
+        for e in manifest.get("sources", [])
+        if problem.sources.files.get(e.get("key")) is None or problem.sources.files[e["key"]].sha256 != e.get("sha256")
+    ]
     if changed:
         differs.append("files " + ", ".join(changed))
-    raise InputError(f"{run_dir}: was made from {old.get('problem', 'other problem files')}, not {problem.file} "
-                     f"(differs: {'; '.join(differs) or 'the settings'}); "
-                     "--resume continues a run only with its own problem; use --out for a new run directory")
+    raise InputError(
+        f"{run_dir}: was made from {old.get('problem', 'other problem files')}, not {problem.file} "
+        f"(differs: {'; '.join(differs) or 'the settings'}); "
+        "--resume continues a run only with its own problem; use --out for a new run directory"
+    )
 
 
 def checksum_path(path: Path) -> Path:

@@ -4,6 +4,7 @@
 add ``converged`` (n,), ``iterations`` (n,), ``status`` (n,) and whatever else is passed. With a
 free final time ``t`` is per trajectory, (n, K), t_k = k t_f / (K − 1), and ``t_f`` (n,) is saved.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -20,10 +21,18 @@ def save_trajectories(path: str | Path, problem: Problem, X: np.ndarray, U: np.n
     time) makes ``t`` the (n, K) node times of every trajectory."""
     t = problem.times
     if extra.get("t_f") is not None:
-        t = np.stack([problem.node_times(tf) for tf in np.asarray(extra["t_f"], dtype=float)]) \
-            if len(extra["t_f"]) else np.zeros((0, problem.K))
-    data = {"X": X, "U": U, "t": t, "state_names": np.array(problem.model.state_names),
-            "input_names": np.array(problem.model.input_names)}
+        t = (
+            np.stack([problem.node_times(tf) for tf in np.asarray(extra["t_f"], dtype=float)])
+            if len(extra["t_f"])
+            else np.zeros((0, problem.K))
+        )
+    data = {
+        "X": X,
+        "U": U,
+        "t": t,
+        "state_names": np.array(problem.model.state_names),
+        "input_names": np.array(problem.model.input_names),
+    }
     data.update({k: np.asarray(v) for k, v in extra.items()})
     return atomic_npz(path, **data)
 
@@ -38,7 +47,9 @@ def load_trajectories(path: str | Path, problem: Problem | None = None) -> dict[
         raise InputError(f"{path}: not a readable .npz trajectory file ({exc})") from None
     for key in ("X", "U", "t", "state_names", "input_names"):
         if key not in data:
-            raise InputError(f"{path}: missing array {key!r}; a trajectory file holds X, U, t, state_names, input_names")
+            raise InputError(
+                f"{path}: missing array {key!r}; a trajectory file holds X, U, t, state_names, input_names"
+            )
     if problem is not None:
         names = list(problem.model.state_names)
         if list(data["state_names"]) != names:

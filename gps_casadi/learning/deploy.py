@@ -5,6 +5,7 @@
 - :func:`policy_rollout_ivp`: the same closed loop with u_k held over [t_k, t_{k+1}) and the
   continuous dynamics integrated by DOP853 (the independent evaluation).
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -42,8 +43,9 @@ def final_times(policy: Policy, problem: Problem, X0: np.ndarray) -> np.ndarray 
     return np.clip(policy.time_head(X0), free.min, free.max)
 
 
-def rollout(policy: Policy, problem: Problem, disc: Discretizer, X0: np.ndarray, projection: InputProjection | None = None
-            ) -> tuple[np.ndarray, np.ndarray]:
+def rollout(
+    policy: Policy, problem: Problem, disc: Discretizer, X0: np.ndarray, projection: InputProjection | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop rollouts through the nonlinear RK4 map: u_k = π(x_k), x_{k+1} = F(x_k, u_k).
 
     π is the network followed by ``projection`` when one is given (see gps_casadi.learning.projection).
@@ -70,8 +72,9 @@ class PolicyInitializer:
         self.problem = problem
         self.policy = policy
         self.name = name
-        self.disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps,
-                                free_time=problem.free_t_f is not None)
+        self.disc, _ = load_discretizer(
+            problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
+        )
         self.projection = deployed_projection(problem)
 
     @classmethod
@@ -91,8 +94,14 @@ class PolicyInitializer:
         return float(final_times(self.policy, self.problem, np.asarray(x0)[None, :])[0])
 
 
-def policy_rollout_ivp(problem: Problem, policy: Policy, X0: np.ndarray, projection: InputProjection | None = None,
-                       rtol: float = 1e-10, atol: float = 1e-10) -> tuple[np.ndarray, np.ndarray]:
+def policy_rollout_ivp(
+    problem: Problem,
+    policy: Policy,
+    X0: np.ndarray,
+    projection: InputProjection | None = None,
+    rtol: float = 1e-10,
+    atol: float = 1e-10,
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop rollout u_k = π(x(t_k)) held over [t_k, t_{k+1}), integrated with DOP853.
 
     π is the network, followed by ``projection`` (an InputProjection) when one is given; with a

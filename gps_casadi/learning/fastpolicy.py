@@ -24,6 +24,7 @@ with the projection. For a trained policy k* rarely exists.
 
 :class:`FastPolicyInitializer` is a drop-in for :class:`gps_casadi.learning.deploy.PolicyInitializer`.
 """
+
 from __future__ import annotations
 
 import casadi as ca
@@ -40,7 +41,7 @@ class NumpyPolicy:
 
     def __init__(self, policy: Policy):
         layers = policy.layers()
-        self.W = [W.T.copy() for W, _ in layers]   # (in, out): a @ W
+        self.W = [W.T.copy() for W, _ in layers]  # (in, out): a @ W
         self.b = [b for _, b in layers]
         norm = policy.normalization()
         self.x_mean = norm["x_mean"]
@@ -52,14 +53,15 @@ class NumpyPolicy:
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
         a = (np.asarray(X, float) - self.x_mean) * self.x_inv_std
-        for W, b in zip(self.W[:-1], self.b[:-1]):
+        for W, b in zip(self.W[:-1], self.b[:-1], strict=False):
             a = a @ W + b
             a = np.maximum(a, 0.0) if self.relu else np.tanh(a)
         return (a @ self.W[-1] + self.b[-1]) * self.u_std + self.u_mean
 
 
-def fast_rollout(policy: NumpyPolicy, problem, disc, X0: np.ndarray, projection: InputProjection | None = None
-                 ) -> tuple[np.ndarray, np.ndarray]:
+def fast_rollout(
+    policy: NumpyPolicy, problem, disc, X0: np.ndarray, projection: InputProjection | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop rollouts through the RK4 map, u_k = Proj(π(x_k)), x_{k+1} = F(x_k, u_k).
 
     The same trajectories as ``gps_casadi.policy.rollout`` up to rounding: one network call per
@@ -137,7 +139,7 @@ class CompiledRollout:
         """π(x) as an MX expression with the network's weights as constants."""
         n = self.network
         a = (x - ca.DM(n.x_mean)) * ca.DM(n.x_inv_std)
-        for W, b in zip(n.W[:-1], n.b[:-1]):
+        for W, b in zip(n.W[:-1], n.b[:-1], strict=False):
             a = ca.mtimes(ca.DM(W.T), a) + ca.DM(b)
             a = ca.fmax(a, 0.0) if n.relu else ca.tanh(a)
         return (ca.mtimes(ca.DM(n.W[-1].T), a) + ca.DM(n.b[-1])) * ca.DM(n.u_std) + ca.DM(n.u_mean)
@@ -167,8 +169,9 @@ class FastPolicyInitializer:
         self.problem = problem
         self.name = name
         self.network = NumpyPolicy(policy)
-        self.disc = disc if disc is not None else load_discretizer(problem.model, problem.t_f, problem.K,
-                                                                   problem.substeps)[0]
+        self.disc = (
+            disc if disc is not None else load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)[0]
+        )
         self.projection = deployed_projection(problem)
         self.rollout = CompiledRollout(policy, problem, self.disc, self.projection)
 

@@ -25,6 +25,7 @@ w_trp (t_f − π_t(x_0))², with π_t the policy's time head (network.TimeHead)
 update on the updated (x_0, t_f); samples are drawn with the updated t_f held; rollouts use
 t_f = π_t(x_0) clipped to [t_f_min, t_f_max].
 """
+
 from __future__ import annotations
 
 import json
@@ -40,14 +41,20 @@ import torch
 from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import rollout_metrics
 from ..errors import RunError
+from ..formats.rundir import (
+    MANIFEST,
+    checksum_path,
+    checksum_problem,
+    datasets_definition,
+    record_datasets,
+    write_checksum,
+)
 from ..scp.batch import ProblemRef, solve_batch, worker_context
 from ..scp.initial import interpolation
 from ..scp.linearization import linearize
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..spec.problem import EULER_COLUMNS, Problem
-from ..formats.rundir import (MANIFEST, checksum_path, checksum_problem, datasets_definition, record_datasets,
-                               write_checksum)
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, perturb_initial
@@ -101,8 +108,16 @@ def _update_task(item: dict) -> dict:
     sub.write(x0, d, pen, w_nu=item["w_nu"], fresh=True)
     sol = sub.solve()
     if sol.status not in GOOD_STATUS:
-        return {"index": item["index"], "ok": False, "status": sol.status, "X": X, "U": U, "t_f": t_f,
-                "Xs": np.zeros((0, p.K, p.model.nx)), "Us": np.zeros((0, p.K, p.model.nu))}
+        return {
+            "index": item["index"],
+            "ok": False,
+            "status": sol.status,
+            "X": X,
+            "U": U,
+            "t_f": t_f,
+            "Xs": np.zeros((0, p.K, p.model.nx)),
+            "Us": np.zeros((0, p.K, p.model.nu)),
+        }
     Xh, Uh, th, vch = sol.X, sol.U, sol.t_f, sol.vc
     for _ in range(item["optimal_steps"]):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
@@ -126,8 +141,17 @@ def _update_task(item: dict) -> dict:
     Xs, Us = linear_samples(Xh, Uh, vch, d.A, d.B, z, gains, X0s)
     Xs = np.concatenate([Xh[None], Xs])  # the updated trajectory itself is a sample too
     Us = np.concatenate([Uh[None], Us])
-    return {"index": item["index"], "ok": True, "status": sol.status, "X": Xh, "U": Uh, "t_f": th,
-            "Xs": Xs, "Us": Us, "vc": float(np.abs(vch).sum())}
+    return {
+        "index": item["index"],
+        "ok": True,
+        "status": sol.status,
+        "X": Xh,
+        "U": Uh,
+        "t_f": th,
+        "Xs": Xs,
+        "Us": Us,
+        "vc": float(np.abs(vch).sum()),
+    }
 
 
 def _settled(logs: list[dict], eps_J: float) -> bool:
@@ -145,20 +169,19 @@ def _settled(logs: list[dict], eps_J: float) -> bool:
 
 @dataclass
 class GPSState:
-    iteration: int                 # completed iterations
-    X: np.ndarray                  # references (N, K, nx)
+    iteration: int  # completed iterations
+    X: np.ndarray  # references (N, K, nx)
     U: np.ndarray
     logs: list[dict]
     val_costs: list[float]
     stopped: bool = False
-    T: np.ndarray | None = None    # (N,) the references' final times (free final time)
+    T: np.ndarray | None = None  # (N,) the references' final times (free final time)
 
 
 class GPSRun:
     """A GPS run in a run directory (docs/formats.md): datasets, checkpoints, policy, logs."""
 
-    def __init__(self, problem: Problem, run_dir: Path, executor,
-                 say: Callable[[str], None] = print, progress=None):
+    def __init__(self, problem: Problem, run_dir: Path, executor, say: Callable[[str], None] = print, progress=None):
         self.p = problem
         self.dir = Path(run_dir)
         self.ex = executor
@@ -171,8 +194,9 @@ class GPSRun:
         self.policy = Policy(model.nx, model.nu, list(g.network.hidden), g.network.activation)
         self.opt = make_optimizer(self.policy, g.train.lr)
         (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        self.disc, _ = load_discretizer(model, problem.t_f, problem.K, problem.substeps,
-                                          free_time=problem.free_t_f is not None)
+        self.disc, _ = load_discretizer(
+            model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
+        )
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
 
     # -- data sets ---------------------------------------------------------------------------
@@ -190,11 +214,20 @@ class GPSRun:
         adv = self.progress("straight-line PTR on the training grid", len(train)) if self.progress else None
         res = solve_batch(p, train, [init.guess(x) for x in train], settings, self.ex, progress=adv)
         keep = res.converged
-        self.say(f"training grid: straight-line PTR converged on {keep.sum()} of {keep.size} states "
-                 f"({(~keep).sum()} removed; the paper removed 22 of 729) in {res.seconds:.1f} s")
-        data = {"train_all": train, "train_converged": keep, "train": train[keep],
-                "train_ptr_X": res.X[keep], "train_ptr_U": res.U[keep], "train_ptr_iterations": res.iterations,
-                "validation": p.sets["validation"].states, "test": p.sets["test"].states}
+        self.say(
+            f"training grid: straight-line PTR converged on {keep.sum()} of {keep.size} states "
+            f"({(~keep).sum()} removed; the paper removed 22 of 729) in {res.seconds:.1f} s"
+        )
+        data = {
+            "train_all": train,
+            "train_converged": keep,
+            "train": train[keep],
+            "train_ptr_X": res.X[keep],
+            "train_ptr_U": res.U[keep],
+            "train_ptr_iterations": res.iterations,
+            "validation": p.sets["validation"].states,
+            "test": p.sets["test"].states,
+        }
         atomic_npz(path, **data, definition=np.array(definition))
         if (self.dir / MANIFEST).is_file():
             record_datasets(self.dir, path)
@@ -212,8 +245,10 @@ class GPSRun:
             self.say(f"warning: {path} is unreadable ({type(exc).__name__}); computing the data sets again")
             return None
         if str(data.pop("definition", "")) != definition:
-            self.say(f"{path}: made from another definition of the data sets (sets or PTR settings "
-                     "changed); computing them again")
+            self.say(
+                f"{path}: made from another definition of the data sets (sets or PTR settings "
+                "changed); computing them again"
+            )
             return None
         return data
 
@@ -225,9 +260,16 @@ class GPSRun:
         """The checkpoint (atomically), then its sha256 sidecar: a checkpoint with a matching
         sidecar is intact; one without (killed between the two writes) is complete, since the
         write was atomic, and is still checked by loading it."""
-        obj = {"iteration": st.iteration, "X": torch.as_tensor(st.X), "U": torch.as_tensor(st.U),
-               "logs": json.dumps(st.logs), "val_costs": list(st.val_costs), "stopped": st.stopped,
-               "policy": self.policy.state_dict(), "optimizer": self.opt.state_dict()}
+        obj = {
+            "iteration": st.iteration,
+            "X": torch.as_tensor(st.X),
+            "U": torch.as_tensor(st.U),
+            "logs": json.dumps(st.logs),
+            "val_costs": list(st.val_costs),
+            "stopped": st.stopped,
+            "policy": self.policy.state_dict(),
+            "optimizer": self.opt.state_dict(),
+        }
         if st.T is not None:
             obj["T"] = torch.as_tensor(st.T)
             obj["time_head"] = self.policy.time_head.to_file() if self.policy.time_head is not None else {}
@@ -246,7 +288,9 @@ class GPSRun:
             try:
                 st = self._load_checkpoint(path)
             except Exception as exc:  # noqa: BLE001 - a damaged pickle fails in many ways
-                self.say(f"warning: {path} cannot be loaded ({type(exc).__name__}); falling back to an earlier checkpoint")
+                self.say(
+                    f"warning: {path} cannot be loaded ({type(exc).__name__}); falling back to an earlier checkpoint"
+                )
                 continue
             self._rewrite_log(st)
             return st
@@ -258,9 +302,15 @@ class GPSRun:
         self.opt.load_state_dict(obj["optimizer"])
         if obj.get("time_head"):
             self.policy.time_head = TimeHead.from_file(obj["time_head"])
-        return GPSState(int(obj["iteration"]), obj["X"].numpy(), obj["U"].numpy(), json.loads(obj["logs"]),
-                        list(obj["val_costs"]), bool(obj["stopped"]),
-                        obj["T"].numpy() if "T" in obj else None)
+        return GPSState(
+            int(obj["iteration"]),
+            obj["X"].numpy(),
+            obj["U"].numpy(),
+            json.loads(obj["logs"]),
+            list(obj["val_costs"]),
+            bool(obj["stopped"]),
+            obj["T"].numpy() if "T" in obj else None,
+        )
 
     def _rewrite_log(self, st: GPSState) -> None:
         """log.jsonl as of the checkpoint resumed from: lines of later iterations (killed after
@@ -268,27 +318,39 @@ class GPSRun:
         atomic_text(self.dir / "log.jsonl", "".join(json.dumps(lg) + "\n" for lg in st.logs))
 
     # -- the loop ----------------------------------------------------------------------------
-    def run(self, resume: bool = False, stop_after: int | None = None,
-            on_iteration: Callable[[IterationLog], None] | None = None) -> GPSState:
+    def run(
+        self,
+        resume: bool = False,
+        stop_after: int | None = None,
+        on_iteration: Callable[[IterationLog], None] | None = None,
+    ) -> GPSState:
         p, g = self.p, self.g
         data = self.datasets()
         X0 = data["train"]
         if len(X0) == 0:
-            raise RunError(f"straight-line PTR converged on none of the {len(data['train_all'])} training states: "
-                           "there is nothing to train on (check the training set and the PTR settings)")
+            raise RunError(
+                f"straight-line PTR converged on none of the {len(data['train_all'])} training states: "
+                "there is nothing to train on (check the training set and the PTR settings)"
+            )
         st = self.load_latest() if resume else None
         if st is None:
             init = interpolation(p, "straight-line")
             guesses = [init.guess(x) for x in X0]
-            st = GPSState(0, np.stack([a for a, _ in guesses]), np.stack([b for _, b in guesses]), [], [],
-                          T=np.full(len(X0), p.t_f) if p.free_t_f is not None else None)
+            st = GPSState(
+                0,
+                np.stack([a for a, _ in guesses]),
+                np.stack([b for _, b in guesses]),
+                [],
+                [],
+                T=np.full(len(X0), p.t_f) if p.free_t_f is not None else None,
+            )
         sig, sig_e = sigma_vectors(p)
         lqr = lqr_weights(p)
         optimal = g.mode == "optimal"
         ref = ProblemRef.of(p)
         while not st.stopped and st.iteration < g.max_iterations:
             it = st.iteration  # 0-based index of the iteration being run
-            scale = g.sigma_decay ** it
+            scale = g.sigma_decay**it
             t0 = time.perf_counter()
             # J_trp's target is the network itself, π_θ(x̄_k) (paper eq. 15): the subproblem enforces
             # the input constraints, so the deployed policy's projection is not needed here
@@ -296,14 +358,30 @@ class GPSRun:
             # free final time: J_trp also pulls t_f toward the time head's π_t(x_0) (the reference's
             # own t_f at the first iteration, as ū stands in for π there)
             T_target = None if st.T is None else (st.T if it == 0 else final_times(self.policy, p, X0))
-            items = [{"problem": ref, "ptr": p.ptr, "index": i, "x0": X0[i],
-                      "t_f": None if st.T is None else float(st.T[i]),
-                      "t_target": None if T_target is None else float(T_target[i]),
-                      "X": st.X[i], "U": st.U[i], "U_target": U_target[i], "w_trp": g.w_trp,
-                      "w_nu": p.ptr.w_nu, "lqr": lqr, "sigma": sig * scale, "sigma_euler": sig_e * scale,
-                      "S": g.samples, "seed": g.seed, "iteration": it,
-                      "optimal_steps": g.optimal_steps if optimal else 0,
-                      "optimal_w_tr": g.optimal_w_tr} for i in range(len(X0))]
+            items = [
+                {
+                    "problem": ref,
+                    "ptr": p.ptr,
+                    "index": i,
+                    "x0": X0[i],
+                    "t_f": None if st.T is None else float(st.T[i]),
+                    "t_target": None if T_target is None else float(T_target[i]),
+                    "X": st.X[i],
+                    "U": st.U[i],
+                    "U_target": U_target[i],
+                    "w_trp": g.w_trp,
+                    "w_nu": p.ptr.w_nu,
+                    "lqr": lqr,
+                    "sigma": sig * scale,
+                    "sigma_euler": sig_e * scale,
+                    "S": g.samples,
+                    "seed": g.seed,
+                    "iteration": it,
+                    "optimal_steps": g.optimal_steps if optimal else 0,
+                    "optimal_w_tr": g.optimal_w_tr,
+                }
+                for i in range(len(X0))
+            ]
             adv = self.progress(f"GPS {it + 1}: trajectory update + samples", len(items)) if self.progress else None
             res = self.ex.map(_update_task, items, adv)
             t_update = time.perf_counter() - t0
@@ -323,8 +401,9 @@ class GPSRun:
             if it == 0:
                 self.policy.set_normalization(xs, us)
             tr = g.train
-            fr = fit(self.policy, self.opt, xs, us, tr.steps_at(it), tr.batch, tr.lr, tr.lr_final,
-                     seed=g.seed * 1000 + it)
+            fr = fit(
+                self.policy, self.opt, xs, us, tr.steps_at(it), tr.batch, tr.lr, tr.lr_final, seed=g.seed * 1000 + it
+            )
             t_train = time.perf_counter() - t1
             # -- validation: rollouts through the nonlinear dynamics
             t2 = time.perf_counter()
@@ -334,8 +413,9 @@ class GPSRun:
             J = vm["cost"]
             dJ = float("nan") if not st.val_costs else J - st.val_costs[-1]
             st.val_costs.append(J)
-            log = IterationLog(it + 1, len(X0), n_failed, xs.shape[0], fr.loss_last, J, dJ, scale,
-                               t_update, t_train, t_val, vm)
+            log = IterationLog(
+                it + 1, len(X0), n_failed, xs.shape[0], fr.loss_last, J, dJ, scale, t_update, t_train, t_val, vm
+            )
             st.logs.append(asdict(log))
             st.iteration = it + 1
             if st.iteration >= g.min_iterations and _settled(st.logs, g.eps_J):

@@ -22,6 +22,7 @@
    the regression loss (eq. 18) on the validation PTR solutions' (x, u) pairs, and which chunk
    that would have selected.
 """
+
 from __future__ import annotations
 
 import copy
@@ -54,7 +55,7 @@ def _samples_task(item: dict) -> dict:
     p, disc = ctx.problem, ctx.disc
     X, U, x0 = item["X"], item["U"], item["X"][0]
     d = disc.discretize(X, U)
-    nu_hat = X[1:] - d.x_next                 # the solution's own defect: zero noise reproduces it
+    nu_hat = X[1:] - d.x_next  # the solution's own defect: zero noise reproduces it
     Q, R, Qf = item["lqr"]
     gains = lqr_gains(d.A, d.B, Q, R, Qf)
     rng = np.random.default_rng([item["seed"], 1, item["index"]])
@@ -62,21 +63,38 @@ def _samples_task(item: dict) -> dict:
     total, S, decay = item["count"], max(item["block"], 1), item["decay"]
     for j in range(-(-total // S)):
         n = min(S, total - j * S)
-        X0s.append(perturb_initial(x0, item["sigma"] * decay**j, item["sigma_euler"] * decay**j,
-                                   p.model.quaternion_slice, n, rng))
+        X0s.append(
+            perturb_initial(
+                x0, item["sigma"] * decay**j, item["sigma_euler"] * decay**j, p.model.quaternion_slice, n, rng
+            )
+        )
     Xs, Us = linear_samples(X, U, nu_hat, d.A, d.B, d.z, gains, np.concatenate(X0s))
     return {"X": np.concatenate([X[None], Xs]), "U": np.concatenate([U[None], Us])}
 
 
-def imitation_samples(problem: Problem, X: np.ndarray, U: np.ndarray, executor,
-                      progress: Callable[[int], None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def imitation_samples(
+    problem: Problem, X: np.ndarray, U: np.ndarray, executor, progress: Callable[[int], None] | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """(x, u) pairs of the solutions and their samples: (n, nx), (n, nu)."""
     g = problem.gps
     sig, sig_e = sigma_vectors(problem)
     ref = ProblemRef.of(problem)
-    items = [{"problem": ref, "index": i, "X": X[i], "U": U[i],
-              "lqr": lqr_weights(problem), "sigma": sig, "sigma_euler": sig_e, "count": g.imitation.samples,
-              "block": g.samples, "decay": g.sigma_decay, "seed": g.seed} for i in range(len(X))]
+    items = [
+        {
+            "problem": ref,
+            "index": i,
+            "X": X[i],
+            "U": U[i],
+            "lqr": lqr_weights(problem),
+            "sigma": sig,
+            "sigma_euler": sig_e,
+            "count": g.imitation.samples,
+            "block": g.samples,
+            "decay": g.sigma_decay,
+            "seed": g.seed,
+        }
+        for i in range(len(X))
+    ]
     res = executor.map(_samples_task, items, progress)
     xs = np.concatenate([r["X"].reshape(-1, problem.model.nx) for r in res])
     us = np.concatenate([r["U"].reshape(-1, problem.model.nu) for r in res])
@@ -87,22 +105,26 @@ def imitation_samples(problem: Problem, X: np.ndarray, U: np.ndarray, executor,
 class Checkpoint:
     step: int
     train_loss: float
-    objective: float          # J_sel (module docstring)
+    objective: float  # J_sel (module docstring)
     cost: float
     max_violation: float
     final_error: float
-    val_regression: float     # eq. 18 on the validation PTR solutions (normalized, mean over pairs)
+    val_regression: float  # eq. 18 on the validation PTR solutions (normalized, mean over pairs)
 
 
 def selection_objective(problem, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
     """J_sel and its parts for rollouts X (n, K, nx), U (n, K, nu)."""
     xf = problem.final_state_target()
     fixed = ~np.isnan(xf)
-    cost = np.array([problem.cost(x, u) for x, u in zip(X, U)])
+    cost = np.array([problem.cost(x, u) for x, u in zip(X, U, strict=False)])
     viol = max_violation(problem, X, U)
     err = np.linalg.norm(X[:, -1, fixed] - xf[fixed], axis=1)
-    return {"objective": float(np.mean(cost + PENALTY * (viol + err))), "cost": float(cost.mean()),
-            "max_violation": float(viol.mean()), "final_error": float(err.mean())}
+    return {
+        "objective": float(np.mean(cost + PENALTY * (viol + err))),
+        "cost": float(cost.mean()),
+        "max_violation": float(viol.mean()),
+        "final_error": float(err.mean()),
+    }
 
 
 def regression_loss(policy: Policy, X: np.ndarray, U: np.ndarray) -> float:
@@ -113,8 +135,14 @@ def regression_loss(policy: Policy, X: np.ndarray, U: np.ndarray) -> float:
         return float(torch.mean((policy.normalized(x) - y) ** 2))
 
 
-def train_imitation(problem: Problem, run_dir: Path, data: dict[str, np.ndarray], executor,
-                    progress=None, say: Callable[[str], None] = print) -> dict:
+def train_imitation(
+    problem: Problem,
+    run_dir: Path,
+    data: dict[str, np.ndarray],
+    executor,
+    progress=None,
+    say: Callable[[str], None] = print,
+) -> dict:
     """Train the baseline; writes ``imitation.pt`` (policy.pt's format) and ``imitation_log.jsonl``.
 
     ``progress(description, total)`` returns an ``advance(n)`` callable (or is None)."""
@@ -146,13 +174,31 @@ def train_imitation(problem: Problem, run_dir: Path, data: dict[str, np.ndarray]
     while done < steps:
         n = min(every, steps - done)
         # one chunk of the global schedule lr·decay^step, step = done .. done+n-1
-        fr = fit(policy, opt, xs, us, n, g.train.batch, lr * decay**done, lr * decay**(done + n - 1),
-                 seed=g.seed * 1000 + 500 + done // every)
+        fr = fit(
+            policy,
+            opt,
+            xs,
+            us,
+            n,
+            g.train.batch,
+            lr * decay**done,
+            lr * decay ** (done + n - 1),
+            seed=g.seed * 1000 + 500 + done // every,
+        )
         done += n
         X, U = fast_rollout(NumpyPolicy(policy), problem, disc, Xv0, projection)
         sel = selection_objective(problem, X, U)
-        log.append(Checkpoint(done, fr.loss_last, sel["objective"], sel["cost"], sel["max_violation"],
-                              sel["final_error"], regression_loss(policy, val.X[val.converged], val.U[val.converged])))
+        log.append(
+            Checkpoint(
+                done,
+                fr.loss_last,
+                sel["objective"],
+                sel["cost"],
+                sel["max_violation"],
+                sel["final_error"],
+                regression_loss(policy, val.X[val.converged], val.U[val.converged]),
+            )
+        )
         if best is None or sel["objective"] < best[0]:
             best = (sel["objective"], done, copy.deepcopy(policy.state_dict()))
         if adv:
@@ -161,15 +207,28 @@ def train_imitation(problem: Problem, run_dir: Path, data: dict[str, np.ndarray]
     assert best is not None
     policy.load_state_dict(best[2])
     paper_pick = min(log, key=lambda c: c.val_regression).step
-    save_policy(policy, run_dir / "imitation.pt", {"problem": str(problem.file), "selected_step": best[1],
-                                                    "objective": best[0], "kind": "imitation"})
+    save_policy(
+        policy,
+        run_dir / "imitation.pt",
+        {"problem": str(problem.file), "selected_step": best[1], "objective": best[0], "kind": "imitation"},
+    )
     with open(run_dir / "imitation_log.jsonl", "w") as fh:
         fh.writelines(json.dumps(asdict(c)) + "\n" for c in log)
-    info = {"samples": int(xs.shape[0]), "train_trajectories": len(data["train"]),
-            "validation_converged": int(val.converged.sum()), "selected_step": best[1], "objective": best[0],
-            "paper_rule_step": paper_pick, "steps": steps, "check_every": every,
-            "seconds_data": t_data, "seconds_training": t_train}
-    say(f"imitation: {info['samples']} (x, u) pairs from {info['train_trajectories']} PTR solutions; kept the "
+    info = {
+        "samples": int(xs.shape[0]),
+        "train_trajectories": len(data["train"]),
+        "validation_converged": int(val.converged.sum()),
+        "selected_step": best[1],
+        "objective": best[0],
+        "paper_rule_step": paper_pick,
+        "steps": steps,
+        "check_every": every,
+        "seconds_data": t_data,
+        "seconds_training": t_train,
+    }
+    say(
+        f"imitation: {info['samples']} (x, u) pairs from {info['train_trajectories']} PTR solutions; kept the "
         f"checkpoint at step {best[1]} of {steps} (J_sel {best[0]:.5f}; the validation regression loss would "
-        f"pick step {paper_pick}) in {t_data + t_train:.1f} s")
+        f"pick step {paper_pick}) in {t_data + t_train:.1f} s"
+    )
     return info

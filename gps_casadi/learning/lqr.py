@@ -13,6 +13,7 @@ Samples around the updated trajectory (x̂, û, ν̂), propagated through the *l
 For a quaternion state the noise goes on roll, pitch and yaw and back to a quaternion.
 With ε = 0 the samples reproduce (x̂, û) exactly, since x̂ satisfies the same linear model.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -35,8 +36,14 @@ def lqr_gains(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, Q_f: n
     return gains
 
 
-def perturb_initial(x0: np.ndarray, sigma: np.ndarray, sigma_euler: np.ndarray, q_slice: slice | None,
-                    count: int, rng: np.random.Generator) -> np.ndarray:
+def perturb_initial(
+    x0: np.ndarray,
+    sigma: np.ndarray,
+    sigma_euler: np.ndarray,
+    q_slice: slice | None,
+    count: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
     """``count`` initial states x0 + ε, with the attitude noise on roll/pitch/yaw (radians)."""
     X = np.repeat(x0[None, :], count, axis=0)
     X += rng.standard_normal(X.shape) * sigma[None, :]
@@ -46,8 +53,16 @@ def perturb_initial(x0: np.ndarray, sigma: np.ndarray, sigma_euler: np.ndarray, 
     return X
 
 
-def linear_samples(X_hat: np.ndarray, U_hat: np.ndarray, nu_hat: np.ndarray, A: np.ndarray, B: np.ndarray,
-                   z: np.ndarray, gains: np.ndarray, X0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def linear_samples(
+    X_hat: np.ndarray,
+    U_hat: np.ndarray,
+    nu_hat: np.ndarray,
+    A: np.ndarray,
+    B: np.ndarray,
+    z: np.ndarray,
+    gains: np.ndarray,
+    X0: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
     """Propagate the samples from initial states X0 (S, nx): returns (S, K, nx), (S, K, nu)."""
     S, K = X0.shape[0], X_hat.shape[0]
     Xs = np.zeros((S, K, X_hat.shape[1]))

@@ -6,6 +6,7 @@ and output normalizations. The fit minimizes the mean squared error of normalize
 ``lr`` to ``lr_final``; it is deterministic under a seed. ``policy.pt`` holds plain tensors and
 dicts only, so it loads with ``torch.load(..., weights_only=True)``.
 """
+
 from __future__ import annotations
 
 import time
@@ -33,7 +34,7 @@ class TimeHead:
 
     mean: np.ndarray
     std: np.ndarray
-    coef: np.ndarray   # (nx + 1,): c_0, then c
+    coef: np.ndarray  # (nx + 1,): c_0, then c
 
     def __call__(self, x0: np.ndarray) -> np.ndarray:
         """t_f for every row of x0 ((n, nx) → (n,); (nx,) → ())."""
@@ -109,16 +110,25 @@ class Policy(nn.Module):
     def layers(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """(W, b) of every affine layer, in order (float64 copies): the MLP is
         h_{i+1} = act(W_i h_i + b_i), no activation after the last."""
-        return [(m.weight.detach().double().numpy().copy(), m.bias.detach().double().numpy().copy())
-                for m in self.net if isinstance(m, nn.Linear)]
+        return [
+            (m.weight.detach().double().numpy().copy(), m.bias.detach().double().numpy().copy())
+            for m in self.net
+            if isinstance(m, nn.Linear)
+        ]
 
     def normalization(self) -> dict[str, np.ndarray]:
         """x_mean, x_std, u_mean, u_std (float64 copies)."""
         return {n: getattr(self, n).detach().double().numpy().copy() for n in ("x_mean", "x_std", "u_mean", "u_std")}
 
     def to_file(self) -> dict:
-        data = {"format": "gps-casadi policy v1", "nx": self.nx, "nu": self.nu, "hidden": self.hidden,
-                "activation": self.activation, "state_dict": self.state_dict()}
+        data = {
+            "format": "gps-casadi policy v1",
+            "nx": self.nx,
+            "nu": self.nu,
+            "hidden": self.hidden,
+            "activation": self.activation,
+            "state_dict": self.state_dict(),
+        }
         if self.time_head is not None:
             data["time_head"] = self.time_head.to_file()
         return data
@@ -131,12 +141,16 @@ class Policy(nn.Module):
         arch = architecture(data, name)
         want = (nx if nx is not None else arch.nx, nu if nu is not None else arch.nu)
         if (arch.nx, arch.nu) != want:
-            raise InputError(f"{name}: policy maps {arch.nx} -> {arch.nu}, the model has nx = {want[0]}, nu = {want[1]}")
+            raise InputError(
+                f"{name}: policy maps {arch.nx} -> {arch.nu}, the model has nx = {want[0]}, nu = {want[1]}"
+            )
         pol = cls(arch.nx, arch.nu, list(arch.hidden), arch.activation)
         try:
             pol.load_state_dict(data["state_dict"])
         except (RuntimeError, KeyError, TypeError) as exc:
-            raise InputError(f"{name}: state_dict does not fit the network ({str(exc).splitlines()[0][:200]})") from None
+            raise InputError(
+                f"{name}: state_dict does not fit the network ({str(exc).splitlines()[0][:200]})"
+            ) from None
         if "time_head" in data:
             pol.time_head = TimeHead.from_file(data["time_head"])
         return pol
@@ -165,12 +179,14 @@ def architecture(data: object, name: str = "policy") -> Architecture:
         w, b = sd.get(f"net.{i}.weight"), sd.get(f"net.{i}.bias")
         if w is None:
             break
-        if not (isinstance(w, torch.Tensor) and isinstance(b, torch.Tensor) and w.ndim == 2 and b.shape == (w.shape[0],)):
+        if not (
+            isinstance(w, torch.Tensor) and isinstance(b, torch.Tensor) and w.ndim == 2 and b.shape == (w.shape[0],)
+        ):
             raise InputError(f"{name}: layer net.{i} is not a Linear layer (weight/bias shapes)")
         weights.append(w)
     if not weights or len(weights) > MAX_LAYERS:
         raise InputError(f"{name}: expected 1..{MAX_LAYERS} Linear layers, found {len(weights)}")
-    for a, b in zip(weights, weights[1:]):
+    for a, b in zip(weights, weights[1:], strict=False):
         if b.shape[1] != a.shape[0]:
             raise InputError(f"{name}: layer widths do not chain ({tuple(a.shape)} then {tuple(b.shape)})")
     nx, nu = int(weights[0].shape[1]), int(weights[-1].shape[0])
@@ -185,10 +201,16 @@ def architecture(data: object, name: str = "policy") -> Architecture:
     if activation not in ("relu", "tanh"):
         raise InputError(f"{name}: activation must be relu or tanh, got {activation!r}")
     meta_hidden = data.get("hidden", list(hidden))
-    claimed = (data.get("nx", nx), data.get("nu", nu), tuple(meta_hidden) if isinstance(meta_hidden, (list, tuple)) else meta_hidden)
+    claimed = (
+        data.get("nx", nx),
+        data.get("nu", nu),
+        tuple(meta_hidden) if isinstance(meta_hidden, (list, tuple)) else meta_hidden,
+    )
     if claimed != (nx, nu, hidden):
-        raise InputError(f"{name}: metadata claims nx={claimed[0]}, nu={claimed[1]}, hidden={claimed[2]}, "
-                         f"the tensors hold nx={nx}, nu={nu}, hidden={list(hidden)}")
+        raise InputError(
+            f"{name}: metadata claims nx={claimed[0]}, nu={claimed[1]}, hidden={claimed[2]}, "
+            f"the tensors hold nx={nx}, nu={nu}, hidden={list(hidden)}"
+        )
     return Architecture(nx, nu, hidden, str(activation))
 
 
@@ -208,8 +230,9 @@ def load_policy(path: str | Path, nx: int | None = None, nu: int | None = None) 
     try:
         data = torch.load(path, weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a damaged or foreign file
-        raise InputError(f"{path}: not a readable policy file ({type(exc).__name__}: "
-                         f"{(str(exc).splitlines() or [''])[0][:200]})") from None
+        raise InputError(
+            f"{path}: not a readable policy file ({type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]})"
+        ) from None
     return Policy.from_file(data, nx, nu, str(path)), data
 
 
@@ -229,8 +252,17 @@ class FitResult:
     seconds: float
 
 
-def fit(policy: Policy, optimizer: torch.optim.Optimizer, x: np.ndarray, u: np.ndarray, steps: int, batch: int,
-        lr: float, lr_final: float, seed: int) -> FitResult:
+def fit(
+    policy: Policy,
+    optimizer: torch.optim.Optimizer,
+    x: np.ndarray,
+    u: np.ndarray,
+    steps: int,
+    batch: int,
+    lr: float,
+    lr_final: float,
+    seed: int,
+) -> FitResult:
     """Adam on the normalized MSE; the learning rate decays geometrically lr → lr_final."""
     t0 = time.perf_counter()
     # A 50-wide MLP gains nothing from intra-op threads, and on a loaded machine OpenMP's spinning
@@ -253,5 +285,5 @@ def fit(policy: Policy, optimizer: torch.optim.Optimizer, x: np.ndarray, u: np.n
         if step < 50 or step >= steps - 200:
             losses.append(loss.item())
     first = float(np.mean(losses[: min(50, len(losses))]))
-    last = float(np.mean(losses[-min(200, len(losses)):]))
+    last = float(np.mean(losses[-min(200, len(losses)) :]))
     return FitResult(first, last, steps, time.perf_counter() - t0)

@@ -29,6 +29,7 @@ R_min along the cone's boundary ray nearest to v (:func:`.projection_forms.polar
 the rule of the C. The general path linearizes where Clarabel's point happens to be (near 0),
 so its answer there depends on the direction from which the iterates approach 0, in C as here.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass, field
@@ -55,8 +56,8 @@ from .projection_forms import (
 __all__ = ["FEASIBLE_TOL", "ConeQP", "InputProjection", "clarabel_projection", "polish"]
 
 # the polish (the same constants as templates/projection.c's polish)
-_ACTIVE_TOL = 1e-7      # slack, relative to 1 + |h|, below which a row is taken as active
-_APEX_TOL = 1e-6        # ‖s₁‖ below which an active cone is at its apex, where it is not smooth
+_ACTIVE_TOL = 1e-7  # slack, relative to 1 + |h|, below which a row is taken as active
+_APEX_TOL = 1e-6  # ‖s₁‖ below which an active cone is at its apex, where it is not smooth
 _POLISH_STEPS = 8
 _POLISH_MAX_MOVE = 1e-4  # a polish that moves u farther found another KKT point: rejected
 _POLISH_FEAS = 1e-12
@@ -112,11 +113,13 @@ class ConeQP:
 
 def clarabel_projection(qp: ConeQP, v: np.ndarray, settings: clarabel.DefaultSettings) -> np.ndarray | None:
     """Clarabel's solution of ``qp`` for v, or None when it reports no solution (an empty set)."""
-    cones = ([clarabel.NonnegativeConeT(qp.n_lin)] if qp.n_lin else []) + \
-        [clarabel.SecondOrderConeT(d) for d in qp.soc_dims]
+    cones = ([clarabel.NonnegativeConeT(qp.n_lin)] if qp.n_lin else []) + [
+        clarabel.SecondOrderConeT(d) for d in qp.soc_dims
+    ]
     nu = len(v)
-    sol = clarabel.DefaultSolver(sp.identity(nu, format="csc"), -np.asarray(v, float), sp.csc_matrix(qp.A),
-                                 qp.b, cones, settings).solve()
+    sol = clarabel.DefaultSolver(
+        sp.identity(nu, format="csc"), -np.asarray(v, float), sp.csc_matrix(qp.A), qp.b, cones, settings
+    ).solve()
     if str(sol.status) not in GOOD_STATUS:
         return None
     return np.asarray(sol.x, float)
@@ -127,7 +130,7 @@ def _active_set(qp: ConeQP, u: np.ndarray) -> list[int] | None:
     s = qp.b - qp.A @ u
     act = [i for i in range(qp.n_lin) if s[i] <= _ACTIVE_TOL * (1.0 + abs(qp.b[i]))]
     for j, (o, d) in enumerate(qp.soc_blocks()):
-        n1 = float(np.linalg.norm(s[o + 1:o + d]))
+        n1 = float(np.linalg.norm(s[o + 1 : o + d]))
         if s[o] - n1 > _ACTIVE_TOL * (1.0 + s[o]):
             continue
         if n1 <= _APEX_TOL * (1.0 + s[o]):
@@ -151,8 +154,8 @@ def _active_terms(qp: ConeQP, act: list[int], w: np.ndarray) -> tuple[np.ndarray
             hess.append(np.zeros((nu, nu)))
             continue
         o, d = blocks[-1 - a]
-        A0, A1 = qp.A[o], qp.A[o + 1:o + d]
-        s1 = qp.b[o + 1:o + d] - A1 @ w
+        A0, A1 = qp.A[o], qp.A[o + 1 : o + d]
+        s1 = qp.b[o + 1 : o + d] - A1 @ w
         n1 = float(np.linalg.norm(s1))
         if not n1 > 0.0:
             return None
@@ -167,9 +170,9 @@ def _active_terms(qp: ConeQP, act: list[int], w: np.ndarray) -> tuple[np.ndarray
 def _feasible(qp: ConeQP, w: np.ndarray) -> bool:
     """w satisfies every row of qp to _POLISH_FEAS (relative)."""
     s = qp.b - qp.A @ w
-    if np.any(-s[:qp.n_lin] > _POLISH_FEAS * (1.0 + np.abs(qp.b[:qp.n_lin]))):
+    if np.any(-s[: qp.n_lin] > _POLISH_FEAS * (1.0 + np.abs(qp.b[: qp.n_lin]))):
         return False
-    return all(np.linalg.norm(s[o + 1:o + d]) - s[o] <= _POLISH_FEAS * (1.0 + abs(s[o])) for o, d in qp.soc_blocks())
+    return all(np.linalg.norm(s[o + 1 : o + d]) - s[o] <= _POLISH_FEAS * (1.0 + abs(s[o])) for o, d in qp.soc_blocks())
 
 
 def polish(qp: ConeQP, v: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -234,8 +237,9 @@ class InputProjection:
             self.nodes[i, sorted(r.nodes)] = 1
         self.roles: list[ClosedFormRole] = [self._role(r) for r in self.rows]
         self.closed_form = closed_form and closed_form_applies(self.roles, self.nodes)
-        self._forms: list[NodeForm] = [node_form(self.roles, self.nodes[:, k]) for k in range(K)] \
-            if self.closed_form else []
+        self._forms: list[NodeForm] = (
+            [node_form(self.roles, self.nodes[:, k]) for k in range(K)] if self.closed_form else []
+        )
         # tighter than the subproblem's: the answer is an input applied as it is
         self.settings = clarabel_settings(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
         self.n_projected = 0
@@ -309,12 +313,12 @@ class InputProjection:
         for r in self.rows:
             if k not in r.nodes:
                 continue
-            if r.kind == "linear":          # s = −g_0 − G_u u ≥ 0
+            if r.kind == "linear":  # s = −g_0 − G_u u ≥ 0
                 A_lin.append(np.atleast_2d(r.G_u))
                 b_lin.append(np.atleast_1d(-r.g_0))
-            elif r.kind == "soc":           # s = g_0 + G_u u ∈ SOC
+            elif r.kind == "soc":  # s = g_0 + G_u u ∈ SOC
                 socs.append((-np.atleast_2d(r.G_u), np.atleast_1d(r.g_0)))
-            elif lin_at is not None:        # s(ū) + J (u − ū) ≤ 0  ⇒  s = J ū − s(ū) − J u ≥ 0
+            elif lin_at is not None:  # s(ū) + J (u − ū) ≤ 0  ⇒  s = J ū − s(ū) − J u ≥ 0
                 s_v, J = r.s_and_jacobian(lin_at)
                 J = J.reshape(-1, nu)
                 if np.all(np.isfinite(J)):  # undefined at ū (e.g. ‖T‖ at T = 0): convex rows only

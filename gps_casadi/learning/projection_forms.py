@@ -17,6 +17,7 @@ floating-point operations, in the same order, as the C (so the two agree bitwise
 doubles without fused multiply-add). The rocket's ``thrust_max``, ``gimbal`` and ``thrust_min``
 are of this kind.
 """
+
 from __future__ import annotations
 
 import math
@@ -133,6 +134,7 @@ def node_form(roles: Sequence[ClosedFormRole], active: Sequence[bool] | np.ndarr
 # Python floats are IEEE doubles and the C is compiled without fused multiply-add
 # (-std=c99 turns contraction off), so every sum below is accumulated left to right from 0.0
 # exactly as the C's ``dot``; numpy's BLAS would reorder it.
+
 
 def _dot(a: Vector, b: Vector) -> float:
     s = 0.0

@@ -6,6 +6,7 @@ discretizer from the cache, the subproblem layout) once per (problem contents, s
 settings), in :func:`worker_context`, so a Dask worker on another machine, started in another
 directory, computes the same bits as the local pool.
 """
+
 from __future__ import annotations
 
 import time
@@ -59,31 +60,38 @@ def worker_context(ref: ProblemRef, ptr: PTRSettings | None = None) -> WorkerCon
     ptr = ptr if ptr is not None else problem.ptr
     key = (ref.digest, ptr.nu_scale, ptr.clarabel)  # what the layout and Clarabel's settings depend on
     if key not in _CONTEXTS:
-        disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps,
-                                free_time=problem.free_t_f is not None)
+        disc, _ = load_discretizer(
+            problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
+        )
         _CONTEXTS[key] = WorkerContext(problem, disc, Subproblem(problem, disc.sym, ptr))
     return _CONTEXTS[key]
 
 
 @dataclass
 class BatchResult:
-    X: np.ndarray               # (n, K, nx)
-    U: np.ndarray               # (n, K, nu)
-    converged: np.ndarray       # (n,) bool
-    iterations: np.ndarray      # (n,) int
+    X: np.ndarray  # (n, K, nx)
+    U: np.ndarray  # (n, K, nu)
+    converged: np.ndarray  # (n,) bool
+    iterations: np.ndarray  # (n,) int
     paper_iterations: np.ndarray
-    status: np.ndarray          # (n,) str
-    cost: np.ndarray            # (n,)
-    X_paper: np.ndarray         # iterate at the paper's rule (NaN where it never held)
+    status: np.ndarray  # (n,) str
+    cost: np.ndarray  # (n,)
+    X_paper: np.ndarray  # iterate at the paper's rule (NaN where it never held)
     U_paper: np.ndarray
     records: list[list[dict]]
     seconds: float
-    t_f: np.ndarray | None = None   # (n,) the free final times (None: fixed)
+    t_f: np.ndarray | None = None  # (n,) the free final times (None: fixed)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        out = {"converged": self.converged, "iterations": self.iterations, "status": self.status,
-               "paper_iterations": self.paper_iterations, "cost": self.cost,
-               "X_paper": self.X_paper, "U_paper": self.U_paper}
+        out = {
+            "converged": self.converged,
+            "iterations": self.iterations,
+            "status": self.status,
+            "paper_iterations": self.paper_iterations,
+            "cost": self.cost,
+            "X_paper": self.X_paper,
+            "U_paper": self.U_paper,
+        }
         if self.t_f is not None:
             out["t_f"] = self.t_f
         return out
@@ -101,28 +109,73 @@ def _ptr_task(item: dict) -> dict:
 
     try:
         check_reference(item["X"], item["U"], ctx.problem.K, ctx.problem.model.nx, ctx.problem.model.nu)
-        r = solve_ptr(ctx.problem, ctx.disc, ctx.sub, item["x0"], item["X"], item["U"], item["settings"],
-                      on_failure=on_failure, t_f=item.get("t_f"))
+        r = solve_ptr(
+            ctx.problem,
+            ctx.disc,
+            ctx.sub,
+            item["x0"],
+            item["X"],
+            item["U"],
+            item["settings"],
+            on_failure=on_failure,
+            t_f=item.get("t_f"),
+        )
     except GpsCasadiError as exc:
-        return {"index": item["index"], "X": item["X"], "U": item["U"], "converged": False, "iterations": 0,
-                "paper_iterations": -1, "status": f"error: {exc}", "records": [], "X_paper": None, "U_paper": None,
-                "t_f": item.get("t_f")}
-    return {"index": item["index"], "X": r.X, "U": r.U, "converged": r.converged, "iterations": r.iterations,
-            "paper_iterations": r.paper_iterations, "status": r.status, "records": r.log(),
-            "X_paper": r.X_paper, "U_paper": r.U_paper, "t_f": r.t_f}
+        return {
+            "index": item["index"],
+            "X": item["X"],
+            "U": item["U"],
+            "converged": False,
+            "iterations": 0,
+            "paper_iterations": -1,
+            "status": f"error: {exc}",
+            "records": [],
+            "X_paper": None,
+            "U_paper": None,
+            "t_f": item.get("t_f"),
+        }
+    return {
+        "index": item["index"],
+        "X": r.X,
+        "U": r.U,
+        "converged": r.converged,
+        "iterations": r.iterations,
+        "paper_iterations": r.paper_iterations,
+        "status": r.status,
+        "records": r.log(),
+        "X_paper": r.X_paper,
+        "U_paper": r.U_paper,
+        "t_f": r.t_f,
+    }
 
 
-def solve_batch(problem: Problem, states: np.ndarray, guesses: list[tuple[np.ndarray, np.ndarray]],
-                settings: PTRSettings, executor: Any, failure_dir: str | None = None,
-                progress: Callable[[int], None] | None = None, t_f: np.ndarray | None = None) -> BatchResult:
+def solve_batch(
+    problem: Problem,
+    states: np.ndarray,
+    guesses: list[tuple[np.ndarray, np.ndarray]],
+    settings: PTRSettings,
+    executor: Any,
+    failure_dir: str | None = None,
+    progress: Callable[[int], None] | None = None,
+    t_f: np.ndarray | None = None,
+) -> BatchResult:
     """PTR from every initial state (rows of ``states``) with the given initial guesses (and,
     with a free final time, their final times ``t_f``; default the problem's guess)."""
     t0 = time.perf_counter()
     ref = ProblemRef.of(problem)
-    items = [{"problem": ref, "index": i, "x0": np.asarray(x0, float), "X": g[0], "U": g[1],
-              "settings": settings, "failure_dir": failure_dir,
-              "t_f": None if t_f is None else float(t_f[i])}
-             for i, (x0, g) in enumerate(zip(states, guesses))]
+    items = [
+        {
+            "problem": ref,
+            "index": i,
+            "x0": np.asarray(x0, float),
+            "X": g[0],
+            "U": g[1],
+            "settings": settings,
+            "failure_dir": failure_dir,
+            "t_f": None if t_f is None else float(t_f[i]),
+        }
+        for i, (x0, g) in enumerate(zip(states, guesses, strict=False))
+    ]
     res = executor.map(_ptr_task, items, progress)
     n, K, nx, nu = len(res), problem.K, problem.model.nx, problem.model.nu
     nan = np.full((K, nx), np.nan), np.full((K, nu), np.nan)
@@ -130,12 +183,21 @@ def solve_batch(problem: Problem, states: np.ndarray, guesses: list[tuple[np.nda
     U = np.stack([r["U"] for r in res]) if n else np.zeros((0, K, nu))
     Xp = np.stack([r["X_paper"] if r["X_paper"] is not None else nan[0] for r in res]) if n else X.copy()
     Up = np.stack([r["U_paper"] if r["U_paper"] is not None else nan[1] for r in res]) if n else U.copy()
-    T = np.array([r["t_f"] if r["t_f"] is not None else np.nan for r in res]) \
-        if problem.free_t_f is not None else None
-    cost = np.array([problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U))])
-    return BatchResult(X, U, np.array([r["converged"] for r in res], dtype=bool),
-                       np.array([r["iterations"] for r in res], dtype=int),
-                       np.array([r["paper_iterations"] for r in res], dtype=int),
-                       np.array([r["status"] for r in res]), cost, Xp, Up,
-                       [r["records"] for r in res], time.perf_counter() - t0, T)
-
+    T = np.array([r["t_f"] if r["t_f"] is not None else np.nan for r in res]) if problem.free_t_f is not None else None
+    cost = np.array(
+        [problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U, strict=False))]
+    )
+    return BatchResult(
+        X,
+        U,
+        np.array([r["converged"] for r in res], dtype=bool),
+        np.array([r["iterations"] for r in res], dtype=int),
+        np.array([r["paper_iterations"] for r in res], dtype=int),
+        np.array([r["status"] for r in res]),
+        cost,
+        Xp,
+        Up,
+        [r["records"] for r in res],
+        time.perf_counter() - t0,
+        T,
+    )

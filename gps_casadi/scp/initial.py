@@ -12,6 +12,7 @@ rocket a hover-like thrust m |g| along body z): at a zero thrust the linearizati
 constraint (∇‖T‖) does not exist, and a tiny thrust makes its linearized row nearly ``0 >= T_min``,
 infeasible whatever the virtual control does.
 """
+
 from __future__ import annotations
 
 from pathlib import Path
@@ -90,8 +91,10 @@ class GuessFile:
         self.name = f"file({self.path.name})"
         self._index: dict[bytes, int] | None = None
         if not self.path.is_file():
-            raise InputError(f"--init {path}: no such file (expected straight-line, slerp, a run directory, "
-                             "a trajectory .npz or a waypoint .csv)")
+            raise InputError(
+                f"--init {path}: no such file (expected straight-line, slerp, a run directory, "
+                "a trajectory .npz or a waypoint .csv)"
+            )
         suffix = self.path.suffix.lower()
         if suffix == ".npz":
             self.X, self.U, self.T = _read_guess_npz(problem, self.path)
@@ -100,15 +103,19 @@ class GuessFile:
             self.X = self.U = self.T = None
             self.waypoints = _read_waypoints(problem, self.path)
         else:
-            raise InputError(f"--init {path}: expected a .npz trajectory file or a .csv of waypoints, got {suffix or 'no suffix'}")
+            raise InputError(
+                f"--init {path}: expected a .npz trajectory file or a .csv of waypoints, got {suffix or 'no suffix'}"
+            )
 
     def bind(self, X0: np.ndarray) -> None:
         """The initial states about to be solved: a per-state file must hold one guess for each."""
         if self.X is not None and self.X.ndim == 3:
             if len(self.X) != len(X0):
-                raise InputError(f"{self.path}: holds {len(self.X)} guesses (X of shape {self.X.shape}); "
-                                 f"{len(X0)} initial states are solved (one guess each, in order, or one shared "
-                                 f"X of shape ({self.problem.K}, {self.problem.model.nx}))")
+                raise InputError(
+                    f"{self.path}: holds {len(self.X)} guesses (X of shape {self.X.shape}); "
+                    f"{len(X0)} initial states are solved (one guess each, in order, or one shared "
+                    f"X of shape ({self.problem.K}, {self.problem.model.nx}))"
+                )
             self._index = {np.asarray(x, dtype=float).tobytes(): i for i, x in enumerate(X0)}
 
     def _which(self, x0: np.ndarray) -> int | None:
@@ -163,17 +170,21 @@ def _read_guess_npz(problem: Problem, path: Path) -> tuple[np.ndarray, np.ndarra
         raise InputError(f"{path}: not a readable .npz file ({exc})") from None
     missing = [k for k in ("X", "U") if k not in data]
     if missing:
-        raise InputError(f"{path}: missing array(s) {', '.join(missing)}; a guess file holds X and U "
-                         f"(and optionally t_f)")
+        raise InputError(
+            f"{path}: missing array(s) {', '.join(missing)}; a guess file holds X and U (and optionally t_f)"
+        )
     X, U = np.asarray(data["X"], dtype=float), np.asarray(data["U"], dtype=float)
     if "state_names" in data and list(data["state_names"]) != problem.model.state_names:
-        raise InputError(f"{path}: state_names {list(data['state_names'])} do not match the model's "
-                         f"{problem.model.state_names}")
+        raise InputError(
+            f"{path}: state_names {list(data['state_names'])} do not match the model's {problem.model.state_names}"
+        )
     shared = X.shape == (K, nx) and U.shape == (K, nu)
     per_state = X.ndim == 3 and X.shape[1:] == (K, nx) and U.shape == (len(X), K, nu)
     if not (shared or per_state):
-        raise InputError(f"{path}: X and U must have shapes ({K}, {nx}) and ({K}, {nu}) (one shared guess) "
-                         f"or (n, {K}, {nx}) and (n, {K}, {nu}) (one per state); got {X.shape} and {U.shape}")
+        raise InputError(
+            f"{path}: X and U must have shapes ({K}, {nx}) and ({K}, {nu}) (one shared guess) "
+            f"or (n, {K}, {nx}) and (n, {K}, {nu}) (one per state); got {X.shape} and {U.shape}"
+        )
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise InputError(f"{path}: X or U contains non-finite values")
     T = None
@@ -191,8 +202,11 @@ def _read_guess_npz(problem: Problem, path: Path) -> tuple[np.ndarray, np.ndarra
 
 def _read_waypoints(problem: Problem, path: Path) -> tuple[np.ndarray, dict[int, np.ndarray]]:
     """(times, {state index: values}) of a waypoint CSV; errors cite ``file:line``."""
-    lines = [(i + 1, ln.strip()) for i, ln in enumerate(path.read_text().splitlines())
-             if ln.strip() and not ln.lstrip().startswith("#")]
+    lines = [
+        (i + 1, ln.strip())
+        for i, ln in enumerate(path.read_text().splitlines())
+        if ln.strip() and not ln.lstrip().startswith("#")
+    ]
     if not lines:
         raise InputError(f"{path}: empty waypoint file (expected a header t,<state>,... and rows)")
     hline, header = lines[0]
@@ -222,5 +236,7 @@ def _read_waypoints(problem: Problem, path: Path) -> tuple[np.ndarray, dict[int,
     t = data[:, 0]
     if np.any(np.diff(t) <= 0):
         bad = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
-        raise InputError(f"{path}:{lines[1 + bad][0]}: times must increase strictly, got {t[bad - 1]:g} then {t[bad]:g}")
+        raise InputError(
+            f"{path}:{lines[1 + bad][0]}: times must increase strictly, got {t[bad - 1]:g} then {t[bad]:g}"
+        )
     return t, {states.index(n): data[:, c + 1] for c, n in enumerate(names[1:])}

@@ -38,6 +38,7 @@ one gather, ``A.data = source[gather]`` (:class:`~gps_casadi.scp.subproblem.Subp
 constraint's rows are recorded by name and node (:attr:`SubproblemLayout.blocks`), so a failing
 subproblem can say which rows are which.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -64,17 +65,17 @@ class VariableLayout:
     nx: int
     nu: int
     n_var: int
-    x_index: np.ndarray        # (K, nx) variable index of x_k[j], or -1 where fixed
-    u_index: np.ndarray        # (K, nu)
-    vc_pos: np.ndarray         # (K-1, nx) index of vc⁺
-    vc_neg: np.ndarray         # (K-1, nx) index of vc⁻
-    fixed_mask: np.ndarray     # (K, nx) True where x_k[j] is a boundary value
-    final_values: np.ndarray   # (nx,) fixed final values (NaN where free)
+    x_index: np.ndarray  # (K, nx) variable index of x_k[j], or -1 where fixed
+    u_index: np.ndarray  # (K, nu)
+    vc_pos: np.ndarray  # (K-1, nx) index of vc⁺
+    vc_neg: np.ndarray  # (K-1, nx) index of vc⁻
+    fixed_mask: np.ndarray  # (K, nx) True where x_k[j] is a boundary value
+    final_values: np.ndarray  # (nx,) fixed final values (NaN where free)
     fixed_flat_index: np.ndarray  # flat (K*nx) positions of the fixed entries = columns of A_fixed
-    fixed_col: np.ndarray      # (K*nx,) column of A_fixed of a fixed entry, or -1
-    t_f_index: int = -1        # the free final time's variable (−1: t_f is fixed)
+    fixed_col: np.ndarray  # (K*nx,) column of A_fixed of a fixed entry, or -1
+    t_f_index: int = -1  # the free final time's variable (−1: t_f is fixed)
     vb_index: np.ndarray | None = None  # (K, ns) index of the virtual buffer of each non-convex
-                                        # row, -1 where absent; None without buffers
+    # row, -1 where absent; None without buffers
 
     @property
     def buffer_columns(self) -> np.ndarray:
@@ -113,8 +114,9 @@ def variable_layout(problem: Problem) -> VariableLayout:
     t_f_index = -1
     if problem.free_t_f is not None:  # one more variable: the final time (time dilation)
         t_f_index, n = n, n + 1
-    return VariableLayout(K, nx, nu, n, x_index, u_index, vc_pos, vc_neg, fixed, final_values, fixed_flat, fixed_col,
-                          t_f_index)
+    return VariableLayout(
+        K, nx, nu, n, x_index, u_index, vc_pos, vc_neg, fixed, final_values, fixed_flat, fixed_col, t_f_index
+    )
 
 
 @dataclass(frozen=True)
@@ -125,12 +127,12 @@ class SourceOffsets:
     B: int
     C: int
     D: int
-    n: int          # size of the per-iteration part
+    n: int  # size of the per-iteration part
     nnz_A: int
     nnz_B: int
     nnz_C: int
     nnz_D: int
-    S: int = 0      # the free final time's S_k = ∂F/∂t_f nonzeros, after D_k's
+    S: int = 0  # the free final time's S_k = ∂F/∂t_f nonzeros, after D_k's
     nnz_S: int = 0
 
     @classmethod
@@ -148,9 +150,9 @@ class SourceOffsets:
 class RowBlock:
     """The rows one constraint contributes at one node (for diagnosis of a failing subproblem)."""
 
-    name: str       # "dynamics", a constraint name, or "virtual control >= 0"
-    node: int       # k (for dynamics the interval k → k+1)
-    cone: str       # "zero" | "nonneg" | "soc"
+    name: str  # "dynamics", a constraint name, or "virtual control >= 0"
+    node: int  # k (for dynamics the interval k → k+1)
+    cone: str  # "zero" | "nonneg" | "soc"
     first_row: int
     n_rows: int
 
@@ -162,7 +164,7 @@ class _Assembler:
     var: VariableLayout
     rows: list[int] = field(default_factory=list)
     cols: list[int] = field(default_factory=list)
-    srcs: list[int] = field(default_factory=list)   # >= 0: per-iteration value; < 0: constant
+    srcs: list[int] = field(default_factory=list)  # >= 0: per-iteration value; < 0: constant
     b: list[float] = field(default_factory=list)
     consts: list[float] = field(default_factory=list)
     cones: list = field(default_factory=list)
@@ -213,8 +215,12 @@ def add_dynamics(asm: _Assembler, sym: SymbolicDiscretizer, off: SourceOffsets, 
         first = asm.n_rows
         for i in range(var.nx):
             ents = [(var.xcol(k + 1, i), asm.const(1.0))]
-            ents += [(var.xcol(k, int(Ap.cols[p])), off.A + k * off.nnz_A + int(p)) for p in np.flatnonzero(Ap.rows == i)]
-            ents += [(int(var.u_index[k, Bp.cols[p]]), off.B + k * off.nnz_B + int(p)) for p in np.flatnonzero(Bp.rows == i)]
+            ents += [
+                (var.xcol(k, int(Ap.cols[p])), off.A + k * off.nnz_A + int(p)) for p in np.flatnonzero(Ap.rows == i)
+            ]
+            ents += [
+                (int(var.u_index[k, Bp.cols[p]]), off.B + k * off.nnz_B + int(p)) for p in np.flatnonzero(Bp.rows == i)
+            ]
             ents.append((int(var.vc_pos[k, i]), asm.const(-vc_scale)))
             ents.append((int(var.vc_neg[k, i]), asm.const(vc_scale)))
             dyn_rows[k, i] = asm.add_row(ents, 0.0)
@@ -239,8 +245,9 @@ def add_linear(asm: _Assembler, constraints: list[Constraint]) -> None:
                 asm.block(c.name, k, "nonneg", first)
 
 
-def add_nonconvex(asm: _Assembler, constraints: list[Constraint], sym: SymbolicDiscretizer,
-                  off: SourceOffsets) -> np.ndarray:
+def add_nonconvex(
+    asm: _Assembler, constraints: list[Constraint], sym: SymbolicDiscretizer, off: SourceOffsets
+) -> np.ndarray:
     """Nonnegative: C_k x_k + D_k u_k + s = −r_k, the non-convex s(x, u) ≤ 0 linearized at the
     reference (paper eq. 11; C_k, D_k and r_k written per iteration). Returns the row of each
     (node, non-convex row), −1 where absent."""
@@ -253,8 +260,14 @@ def add_nonconvex(asm: _Assembler, constraints: list[Constraint], sym: SymbolicD
             first = asm.n_rows
             for r in range(c.rows):
                 ri = r0 + r
-                ents = [(var.xcol(k, int(Cp.cols[p])), off.C + k * off.nnz_C + int(p)) for p in np.flatnonzero(Cp.rows == ri)]
-                ents += [(int(var.u_index[k, Dp.cols[p]]), off.D + k * off.nnz_D + int(p)) for p in np.flatnonzero(Dp.rows == ri)]
+                ents = [
+                    (var.xcol(k, int(Cp.cols[p])), off.C + k * off.nnz_C + int(p))
+                    for p in np.flatnonzero(Cp.rows == ri)
+                ]
+                ents += [
+                    (int(var.u_index[k, Dp.cols[p]]), off.D + k * off.nnz_D + int(p))
+                    for p in np.flatnonzero(Dp.rows == ri)
+                ]
                 if not _has_free(ents):
                     asm.dropped.append((c.name, k))
                     continue
@@ -308,7 +321,7 @@ def add_buffers(asm: _Assembler, nc_rows: np.ndarray, vc_scale: float) -> np.nda
     has = nc_rows >= 0
     vb_index = np.full(nc_rows.shape, -1, dtype=np.int64)
     vb_index[has] = var.n_var + np.arange(int(has.sum()))
-    for row, col in zip(nc_rows[has], vb_index[has]):
+    for row, col in zip(nc_rows[has], vb_index[has], strict=False):
         # an entry appended to an existing row: the COO lists are sorted into CSC at the end
         asm.rows.append(int(row))
         asm.cols.append(int(col))
@@ -359,10 +372,10 @@ class PenaltyPattern:
     and the GPS policy penalty share one pattern); positions of those entries in P.data."""
 
     P: sp.csc_matrix
-    x_pos: np.ndarray   # positions in P.data of the free x entries, in row-major (k, j) order
+    x_pos: np.ndarray  # positions in P.data of the free x entries, in row-major (k, j) order
     u_pos: np.ndarray
     base: np.ndarray | None = None  # P.data of the quadratic cost (None: no quadratic cost)
-    t_pos: int = -1     # position in P.data of a free final time's diagonal entry
+    t_pos: int = -1  # position in P.data of a free final time's diagonal entry
 
 
 def penalty_pattern(var: VariableLayout, P_cost: sp.csc_matrix | None = None) -> PenaltyPattern:
@@ -385,8 +398,9 @@ def penalty_pattern(var: VariableLayout, P_cost: sp.csc_matrix | None = None) ->
     return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us])
 
 
-def _merged_pattern(var: VariableLayout, P_cost: sp.csc_matrix, diag: np.ndarray, xs: np.ndarray,
-                    us: np.ndarray) -> PenaltyPattern:
+def _merged_pattern(
+    var: VariableLayout, P_cost: sp.csc_matrix, diag: np.ndarray, xs: np.ndarray, us: np.ndarray
+) -> PenaltyPattern:
     C = P_cost.tocoo()
     rows = np.concatenate([diag, C.row])
     cols = np.concatenate([diag, C.col])
@@ -433,8 +447,8 @@ class NormEpigraph:
 
     term: CostTerm
     node: int
-    weight: float            # w · (Δt for a running term, 1 for a terminal one)
-    t_index: np.ndarray      # the epigraph variables in z
+    weight: float  # w · (Δt for a running term, 1 for a terminal one)
+    t_index: np.ndarray  # the epigraph variables in z
 
 
 def cost_nodes(problem: Problem, term: CostTerm) -> list[tuple[int, float]]:
@@ -534,11 +548,11 @@ class QuadraticCost:
     g's fixed part and the constants c make :meth:`constant` (so that the reported objective is
     the cost :meth:`Problem.cost` computes)."""
 
-    P: sp.csc_matrix          # (n_var, n_var) upper-triangular
-    q: np.ndarray             # (n_var,)
-    q_fixed: sp.csr_matrix    # (n_var, n_fixed)
-    H_fixed: sp.csr_matrix    # (n_fixed, n_fixed), full symmetric
-    g_fixed: np.ndarray       # (n_fixed,)
+    P: sp.csc_matrix  # (n_var, n_var) upper-triangular
+    q: np.ndarray  # (n_var,)
+    q_fixed: sp.csr_matrix  # (n_var, n_fixed)
+    H_fixed: sp.csr_matrix  # (n_fixed, n_fixed), full symmetric
+    g_fixed: np.ndarray  # (n_fixed,)
     c: float
 
     def constant(self, x_fixed: np.ndarray) -> float:
@@ -560,7 +574,7 @@ def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | Non
             cols = _v_columns(var, k)
             ww = w * term.weight
             c += ww * term.c
-            for a, b in zip(ia, ib):
+            for a, b in zip(ia, ib, strict=False):
                 ca_, cb_ = cols[a], cols[b]
                 if ca_ is None or cb_ is None:  # t_f: a constant with a fixed horizon (never in H)
                     continue
@@ -568,7 +582,7 @@ def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | Non
                 if ca_ >= 0 and cb_ >= 0:
                     if ca_ <= cb_:  # the upper triangle takes each unordered pair once
                         P.add(ca_, cb_, h)
-                elif ca_ >= 0:      # ∂/∂v_a of ½ vᵀHv picks H_ab v_b with v_b a boundary value
+                elif ca_ >= 0:  # ∂/∂v_a of ½ vᵀHv picks H_ab v_b with v_b a boundary value
                     F.add(ca_, -cb_ - 1, h)
                 elif cb_ < 0:
                     HF.add(-ca_ - 1, -cb_ - 1, h)
@@ -579,8 +593,14 @@ def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | Non
                     q[cols[a]] += ww * term.g[a]
                 else:
                     g_fixed[-cols[a] - 1] += ww * term.g[a]
-    return QuadraticCost(P.csc((var.n_var, var.n_var)), q, F.csc((var.n_var, n_fixed)).tocsr(),
-                         HF.csc((n_fixed, n_fixed)).tocsr(), g_fixed, c)
+    return QuadraticCost(
+        P.csc((var.n_var, var.n_var)),
+        q,
+        F.csc((var.n_var, n_fixed)).tocsr(),
+        HF.csc((n_fixed, n_fixed)).tocsr(),
+        g_fixed,
+        c,
+    )
 
 
 @dataclass
@@ -609,21 +629,21 @@ class SubproblemLayout:
     var: VariableLayout
     off: SourceOffsets
     vc_scale: float
-    A: sp.csc_matrix           # over the free variables (values gathered per iteration)
-    A_fixed: sp.csc_matrix     # over the fixed x entries (their columns move to b)
-    gather: np.ndarray         # A.data = source[gather]
-    gather_fixed: np.ndarray   # A_fixed.data = source[gather_fixed]
-    const_values: np.ndarray   # the constants, stored after the per-iteration values
+    A: sp.csc_matrix  # over the free variables (values gathered per iteration)
+    A_fixed: sp.csc_matrix  # over the fixed x entries (their columns move to b)
+    gather: np.ndarray  # A.data = source[gather]
+    gather_fixed: np.ndarray  # A_fixed.data = source[gather_fixed]
+    const_values: np.ndarray  # the constants, stored after the per-iteration values
     b_const: np.ndarray
-    dyn_rows: np.ndarray       # (K-1, nx) row of each dynamics constraint
-    nc_rows: np.ndarray        # (K, ns) row of each non-convex constraint, -1 where absent
+    dyn_rows: np.ndarray  # (K-1, nx) row of each dynamics constraint
+    nc_rows: np.ndarray  # (K, ns) row of each non-convex constraint, -1 where absent
     dropped: list[tuple[str, int]]  # constraints at nodes with no free variable (checked on write)
     cones: list
     cone_summary: dict[str, int]
     blocks: list[RowBlock]
     penalty: PenaltyPattern
-    q_cost: np.ndarray         # q of the original cost
-    quadratic: QuadraticCost | None = None   # the quadratic cost terms (None: none)
+    q_cost: np.ndarray  # q of the original cost
+    quadratic: QuadraticCost | None = None  # the quadratic cost terms (None: none)
     epigraph: tuple[NormEpigraph, ...] = ()  # the norm terms' epigraph variables
 
     @property
@@ -638,8 +658,9 @@ class SubproblemLayout:
         return None
 
 
-def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1.0,
-                 buffers: bool = False) -> SubproblemLayout:
+def build_layout(
+    problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1.0, buffers: bool = False
+) -> SubproblemLayout:
     """Variables, CSC patterns, cones and gather indices (once per problem); ``buffers`` adds the
     virtual buffers of :func:`add_buffers`."""
     model = problem.model
@@ -682,16 +703,35 @@ def build_layout(problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1
     free = cols >= 0
     shape = (asm.n_rows, var.n_var)
     A, gather = _csc_with_gather(rows[free], cols[free], src[free], shape)
-    A_fixed, gather_fixed = _csc_with_gather(rows[~free], -cols[~free] - 1, src[~free],
-                                             (asm.n_rows, var.fixed_flat_index.size))
-    return SubproblemLayout(var, off, vc_scale, A, A_fixed, gather, gather_fixed, np.array(asm.consts),
-                            np.array(asm.b), dyn_rows, nc_rows, asm.dropped, asm.cones, summary, asm.blocks,
-                            penalty_pattern(var, quad.P if quad is not None else None), q_cost,
-                            quadratic=quad, epigraph=tuple(epi))
+    A_fixed, gather_fixed = _csc_with_gather(
+        rows[~free], -cols[~free] - 1, src[~free], (asm.n_rows, var.fixed_flat_index.size)
+    )
+    return SubproblemLayout(
+        var,
+        off,
+        vc_scale,
+        A,
+        A_fixed,
+        gather,
+        gather_fixed,
+        np.array(asm.consts),
+        np.array(asm.b),
+        dyn_rows,
+        nc_rows,
+        asm.dropped,
+        asm.cones,
+        summary,
+        asm.blocks,
+        penalty_pattern(var, quad.P if quad is not None else None),
+        q_cost,
+        quadratic=quad,
+        epigraph=tuple(epi),
+    )
 
 
-def _csc_with_gather(rows: np.ndarray, cols: np.ndarray, src: np.ndarray, shape: tuple[int, int]
-                     ) -> tuple[sp.csc_matrix, np.ndarray]:
+def _csc_with_gather(
+    rows: np.ndarray, cols: np.ndarray, src: np.ndarray, shape: tuple[int, int]
+) -> tuple[sp.csc_matrix, np.ndarray]:
     """A CSC pattern from COO entries and the source index of every CSC nonzero."""
     order = np.lexsort((rows, cols))  # column-major, rows ascending: CSC order
     rows, cols, src = rows[order], cols[order], src[order]

@@ -24,6 +24,7 @@ is the half-plane d̂ᵀ(p − c) ≥ r: the zone is left on the side of d. Each
 reported by name and node (:class:`Singular`); a row still singular at the moved point raises a
 :class:`~gps_casadi.errors.SubproblemError` naming it.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -63,14 +64,14 @@ def singular_rows(d: Discretization, sym: SymbolicDiscretizer) -> list[tuple[int
         if P.nnz == 0:
             continue
         bad = ~np.isfinite(nz)
-        for k, p in zip(*np.nonzero(bad)):
+        for k, p in zip(*np.nonzero(bad), strict=False):
             finite[k, P.rows[p]] = False
         k_idx = np.repeat(np.arange(K), P.nnz)
         flat = k_idx * ns + np.tile(P.rows, K)
         grad2 += np.bincount(flat, weights=np.where(bad, 0.0, nz).ravel() ** 2, minlength=K * ns).reshape(K, ns)
-    out = [(int(k), int(i), "non-finite") for k, i in zip(*np.nonzero(~finite))]
+    out = [(int(k), int(i), "non-finite") for k, i in zip(*np.nonzero(~finite), strict=False)]
     zero = finite & (grad2 == 0.0) & (d.s >= 0.0)
-    out += [(int(k), int(i), "zero gradient") for k, i in zip(*np.nonzero(zero))]
+    out += [(int(k), int(i), "zero gradient") for k, i in zip(*np.nonzero(zero), strict=False)]
     return sorted(out)
 
 
@@ -80,8 +81,9 @@ def direction(n: int) -> np.ndarray:
     return (-1.0) ** j / (j + 1.0)
 
 
-def moved_reference(X: np.ndarray, U: np.ndarray, nodes: list[int], step: float = STEP
-                    ) -> tuple[np.ndarray, np.ndarray]:
+def moved_reference(
+    X: np.ndarray, U: np.ndarray, nodes: list[int], step: float = STEP
+) -> tuple[np.ndarray, np.ndarray]:
     """(X, U) with the given nodes moved by δ ⊙ d, δ = step · max(1, |value|) per entry."""
     Xm, Um = X.copy(), U.copy()
     dx, du = direction(X.shape[1]), direction(U.shape[1])
@@ -91,8 +93,7 @@ def moved_reference(X: np.ndarray, U: np.ndarray, nodes: list[int], step: float 
     return Xm, Um
 
 
-def _replace_rows(d: Discretization, dm: Discretization, sym: SymbolicDiscretizer,
-                  rows: list[tuple[int, int]]) -> None:
+def _replace_rows(d: Discretization, dm: Discretization, sym: SymbolicDiscretizer, rows: list[tuple[int, int]]) -> None:
     """Copy the (node, row) linearizations of ``dm`` into ``d`` (C_k, D_k nonzeros, r_k, s)."""
     for k, i in rows:
         for P, nz, nz_m in ((sym.C_pattern, d.C_nz, dm.C_nz), (sym.D_pattern, d.D_nz, dm.D_nz)):
@@ -102,8 +103,9 @@ def _replace_rows(d: Discretization, dm: Discretization, sym: SymbolicDiscretize
         d.s[k, i] = dm.s[k, i]
 
 
-def linearize(disc: Discretizer, X: np.ndarray, U: np.ndarray, t_f: float | None = None
-              ) -> tuple[Discretization, list[Singular]]:
+def linearize(
+    disc: Discretizer, X: np.ndarray, U: np.ndarray, t_f: float | None = None
+) -> tuple[Discretization, list[Singular]]:
     """The discretization at (X, U) (and t_f, with a free final time) with every singular
     non-convex row re-linearized at a moved reference (module docstring), and the rows that were
     singular."""
@@ -119,7 +121,9 @@ def linearize(disc: Discretizer, X: np.ndarray, U: np.ndarray, t_f: float | None
     still = [(k, i, reason) for k, i, reason in singular_rows(d, sym) if (k, i) in {(b[0], b[1]) for b in bad}]
     if still:
         names = ", ".join(str(Singular(*sym.nonconvex_row(i), k, reason)) for k, i, reason in still)
-        raise SubproblemError(f"the linearization of a non-convex constraint is singular at the reference and "
-                              f"at a point moved by {STEP:g} (relative) from it: {names}; the constraint is "
-                              "undefined near the reference (check the guess and the expression)")
+        raise SubproblemError(
+            f"the linearization of a non-convex constraint is singular at the reference and "
+            f"at a point moved by {STEP:g} (relative) from it: {names}; the constraint is "
+            "undefined near the reference (check the guess and the expression)"
+        )
     return d, singular

@@ -28,6 +28,7 @@ continuation is retried from the same reference with the tighter w_tr (``retries
 times at most). At the paper's rule the cost still creeps; this reaches the optimum the paper's
 rule stops short of.
 """
+
 from __future__ import annotations
 
 import time
@@ -52,25 +53,25 @@ class IterationRecord:
     """One PTR iteration (the console table and log.jsonl are generated from these fields)."""
 
     iteration: int
-    cost: float            # J of the new iterate (for the rocket −m(t_f))
-    J_vc: float            # w_ν Σ‖ν‖₁
-    J_tr: float            # w_tr Σ ‖Δx‖² + ‖Δu‖²
-    vc: float              # Σ‖ν‖₁
-    dtr: float             # Σ ‖Δx‖² + ‖Δu‖²
-    max_defect: float      # max |x_{k+1} − F(x_k, u_k)| of the new iterate (nonlinear dynamics)
+    cost: float  # J of the new iterate (for the rocket −m(t_f))
+    J_vc: float  # w_ν Σ‖ν‖₁
+    J_tr: float  # w_tr Σ ‖Δx‖² + ‖Δu‖²
+    vc: float  # Σ‖ν‖₁
+    dtr: float  # Σ ‖Δx‖² + ‖Δu‖²
+    max_defect: float  # max |x_{k+1} − F(x_k, u_k)| of the new iterate (nonlinear dynamics)
     w_tr: float
     status: str
     ipm_iterations: int
     t_discretize: float
     t_write: float
-    t_solve: float         # wall time of Subproblem.solve
-    t_clarabel: float      # Clarabel's own timer: includes its one-time setup when the solver was built
-    t_in_clarabel: float   # wall time inside Clarabel's calls (build or update, solve); the rest is ours
-    vb: float = 0.0        # Σ virtual buffers used, Σ pos(C_k x_k + D_k u_k + r_k) (0 without buffers)
+    t_solve: float  # wall time of Subproblem.solve
+    t_clarabel: float  # Clarabel's own timer: includes its one-time setup when the solver was built
+    t_in_clarabel: float  # wall time inside Clarabel's calls (build or update, solve); the rest is ours
+    vb: float = 0.0  # Σ virtual buffers used, Σ pos(C_k x_k + D_k u_k + r_k) (0 without buffers)
     singular: tuple[str, ...] = ()  # singular non-convex rows re-linearized at a moved reference
     rho: float = float("nan")  # adaptive trust region: actual / predicted decrease of this step
     max_defect_scaled: float = float("nan")  # max |S_x⁻¹ (x_{k+1} − F(x_k, u_k))| (ptr.scaling)
-    accepted: bool = True      # adaptive trust region: False when the ratio test rejected the step
+    accepted: bool = True  # adaptive trust region: False when the ratio test rejected the step
 
 
 @dataclass
@@ -78,14 +79,14 @@ class PTRResult:
     X: np.ndarray
     U: np.ndarray
     converged: bool
-    iterations: int              # iterations to the stop of the chosen mode
-    paper_iterations: int        # iterations at which the paper's rule first held (-1: never)
-    status: str                  # "converged", "max_iterations", or the failing Clarabel status
+    iterations: int  # iterations to the stop of the chosen mode
+    paper_iterations: int  # iterations at which the paper's rule first held (-1: never)
+    status: str  # "converged", "max_iterations", or the failing Clarabel status
     records: list[IterationRecord] = field(default_factory=list)
-    X_paper: np.ndarray | None = None   # the iterate where the paper's rule first held
+    X_paper: np.ndarray | None = None  # the iterate where the paper's rule first held
     U_paper: np.ndarray | None = None
     failed_iteration: int = -1
-    t_f: float | None = None            # the free final time of (X, U) (None: fixed)
+    t_f: float | None = None  # the free final time of (X, U) (None: fixed)
     t_f_paper: float | None = None
 
     def log(self) -> list[dict]:
@@ -106,9 +107,18 @@ class _Step:
     t_f: float | None = None  # the reference's free final time
 
 
-def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarray, X: np.ndarray, U: np.ndarray,
-              settings: PTRSettings, on_iteration: Callable[[IterationRecord], None] | None = None,
-              on_failure: Callable[[Subproblem, int], None] | None = None, t_f: float | None = None) -> PTRResult:
+def solve_ptr(
+    problem: Problem,
+    disc: Discretizer,
+    sub: Subproblem,
+    x0: np.ndarray,
+    X: np.ndarray,
+    U: np.ndarray,
+    settings: PTRSettings,
+    on_iteration: Callable[[IterationRecord], None] | None = None,
+    on_failure: Callable[[Subproblem, int], None] | None = None,
+    t_f: float | None = None,
+) -> PTRResult:
     """PTR from the reference (X, U) for the initial state x0.
 
     With ``trust_region: adaptive`` every step is ratio-tested when the next iteration has
@@ -152,11 +162,27 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 stall.offer(it - 1, records[-1].cost, X, U, _feasible(records[-1], settings) and held)
                 if stall.stalled(it - 1) and stall.best is not None:
                     _, Xb, Ub = stall.best
-                    return PTRResult(Xb, Ub, True, it - 1, paper_it, "converged", records, X_paper, U_paper,
-                                     t_f=t_f, t_f_paper=t_paper)
+                    return PTRResult(
+                        Xb,
+                        Ub,
+                        True,
+                        it - 1,
+                        paper_it,
+                        "converged",
+                        records,
+                        X_paper,
+                        U_paper,
+                        t_f=t_f,
+                        t_f_paper=t_paper,
+                    )
         t1 = time.perf_counter()
-        sub.write(x0, d, Penalty.trust_region(w_tr, X, U, t_f, scaling=None if sc.identity else sc), w_nu=settings.w_nu,
-                  fresh=(it == 1))
+        sub.write(
+            x0,
+            d,
+            Penalty.trust_region(w_tr, X, U, t_f, scaling=None if sc.identity else sc),
+            w_nu=settings.w_nu,
+            fresh=(it == 1),
+        )
         t2 = time.perf_counter()
         sol = sub.solve()
         t3 = time.perf_counter()
@@ -177,8 +203,20 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 continue
             if on_failure is not None:
                 on_failure(sub, it)
-            return PTRResult(X, U, False, it, paper_it, sol.status, records, X_paper, U_paper, failed_iteration=it,
-                             t_f=t_f, t_f_paper=t_paper)
+            return PTRResult(
+                X,
+                U,
+                False,
+                it,
+                paper_it,
+                sol.status,
+                records,
+                X_paper,
+                U_paper,
+                failed_iteration=it,
+                t_f=t_f,
+                t_f_paper=t_paper,
+            )
         # the stop's measures in the units of ptr.scaling (exactly the unscaled sums with none)
         dtr = sc.step(sol.X - X, sol.U - U)
         if free:
@@ -189,15 +227,39 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
         D = sol.X[1:] - disc.step_all(sol.X, sol.U, sol.t_f)
         defect = float(np.abs(D).max())
         defect_scaled = sc.defect(D)
-        rec = IterationRecord(it, cost, w_price * vc, sc.cost * w_tr * dtr, vc, dtr, defect, w_tr, sol.status,
-                              sol.ipm_iterations, t1 - t0, t2 - t1, t3 - t2, sol.solve_time, sol.t_in_clarabel,
-                              vb, tuple(map(str, singular)), max_defect_scaled=defect_scaled)
+        rec = IterationRecord(
+            it,
+            cost,
+            w_price * vc,
+            sc.cost * w_tr * dtr,
+            vc,
+            dtr,
+            defect,
+            w_tr,
+            sol.status,
+            sol.ipm_iterations,
+            t1 - t0,
+            t2 - t1,
+            t3 - t2,
+            sol.solve_time,
+            sol.t_in_clarabel,
+            vb,
+            tuple(map(str, singular)),
+            max_defect_scaled=defect_scaled,
+        )
         records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
         if adaptive:
-            step = _Step(X, U, d, singular, trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc),
-                         cost + w_price * (vc + vb), t_f)
+            step = _Step(
+                X,
+                U,
+                d,
+                singular,
+                trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc),
+                cost + w_price * (vc + vb),
+                t_f,
+            )
         X, U, t_f = sol.X, sol.U, sol.t_f
         feasible = vc <= settings.eps_nu and vb <= settings.eps_nu
         paper_ok = feasible and dtr <= settings.eps_tr
@@ -220,11 +282,12 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 # the iterate returned must also meet the dynamics to defect_tol (scaled)
                 streak = 0 if improving or not _feasible(rec, settings) else streak + 1
                 if streak >= opt.patience and sub.buffered:
-                    ahead = ahead or linearize(disc, X, U, t_f)   # as for the paper rule above
+                    ahead = ahead or linearize(disc, X, U, t_f)  # as for the paper rule above
                     streak = streak if _rows_held(ahead[0], rows, sc, settings.eps_nu) else 0
                 if streak >= opt.patience:
-                    return PTRResult(X, U, True, it, paper_it, "converged", records, X_paper, U_paper,
-                                     t_f=t_f, t_f_paper=t_paper)
+                    return PTRResult(
+                        X, U, True, it, paper_it, "converged", records, X_paper, U_paper, t_f=t_f, t_f_paper=t_paper
+                    )
                 if adaptive:
                     pass  # the ratio test sets w_tr
                 elif defect_scaled > opt.defect_tol:
@@ -234,8 +297,9 @@ def solve_ptr(problem: Problem, disc: Discretizer, sub: Subproblem, x0: np.ndarr
                 else:
                     w_tr = max(opt.w_tr_min, w_tr * opt.w_tr_factor)
         last_cost = cost
-    return PTRResult(X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper,
-                     t_f=t_f, t_f_paper=t_paper)
+    return PTRResult(
+        X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper, t_f=t_f, t_f_paper=t_paper
+    )
 
 
 def _rows_held(d: Discretization, rows: np.ndarray, sc: Scaling, eps: float) -> bool:
@@ -248,8 +312,9 @@ def _rows_held(d: Discretization, rows: np.ndarray, sc: Scaling, eps: float) -> 
 
 def _feasible(rec: IterationRecord, settings: PTRSettings) -> bool:
     """ν and the buffers below ε_ν and the scaled nonlinear defect below ``optimal.defect_tol``."""
-    return (rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu
-            and rec.max_defect_scaled <= settings.optimal.defect_tol)
+    return (
+        rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu and rec.max_defect_scaled <= settings.optimal.defect_tol
+    )
 
 
 def _tightened(w_tr: float, settings: PTRSettings) -> float:
@@ -260,7 +325,8 @@ def _tightened(w_tr: float, settings: PTRSettings) -> float:
 def check_reference(X: np.ndarray, U: np.ndarray, K: int, nx: int, nu: int) -> None:
     """Shapes and finiteness of an initial guess, before the solver sees it."""
     if X.shape != (K, nx) or U.shape != (K, nu):
-        raise SubproblemError(f"initial guess must have X of shape ({K}, {nx}) and U of shape ({K}, {nu}), "
-                              f"got {X.shape} and {U.shape}")
+        raise SubproblemError(
+            f"initial guess must have X of shape ({K}, {nx}) and U of shape ({K}, {nu}), got {X.shape} and {U.shape}"
+        )
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise SubproblemError("initial guess contains non-finite values")

@@ -30,6 +30,7 @@ every number bitwise what it was.
 Any of it can be overridden: ``scaling: {x: {px: 10, v: 2}, u: {a: 1}, cost: 20}`` (columns or
 groups; the rest stays automatic).
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -93,8 +94,11 @@ class Scaling:
 
     def summary(self, model: Model) -> dict[str, Any]:
         """The scales by column name (for the console and the results)."""
-        return {"x": dict(zip(model.state_names, self.x.tolist(), strict=True)),
-                "u": dict(zip(model.input_names, self.u.tolist(), strict=True)), "cost": self.cost}
+        return {
+            "x": dict(zip(model.state_names, self.x.tolist(), strict=True)),
+            "u": dict(zip(model.input_names, self.u.tolist(), strict=True)),
+            "cost": self.cost,
+        }
 
 
 def make_scaling(problem: Problem, sym: SymbolicDiscretizer, setting: Any) -> Scaling:
@@ -189,7 +193,7 @@ def _input_magnitudes(model: Model, sx: np.ndarray, chain_u: np.ndarray, t_f: fl
             for r in range(c.rows):
                 nz = np.flatnonzero(G_u[r])
                 if nz.size == 1 and g_0[r] != 0:
-                    j = nz[0]   # G_u[r, j] u_j + g_0 ≤ 0: a bound |g_0 / G_u| on u_j
+                    j = nz[0]  # G_u[r, j] u_j + g_0 ≤ 0: a bound |g_0 / G_u| on u_j
                     su[j] = max(su[j], abs(g_0[r] / G_u[r, j]))
     for bounded, cols in slack:
         known = su[cols][su[cols] > 0]
@@ -207,7 +211,7 @@ def _apply(s: np.ndarray, groups: tuple, overrides: dict[str, float], model: Mod
     for key, v in overrides.items():
         g = next((g for g in groups if g.name == key), None)
         if g is not None:
-            out[g.start:g.start + g.size] = v
+            out[g.start : g.start + g.size] = v
         elif key in names:
             out[names.index(key)] = v
     return out
@@ -219,4 +223,3 @@ def _row_scales(sym: SymbolicDiscretizer, sx: np.ndarray, su: np.ndarray) -> np.
     for pat, scale in ((sym.C_pattern, sx), (sym.D_pattern, su)):
         np.maximum.at(s, pat.rows, scale[pat.cols])
     return np.where(s > 0, s, 1.0)
-

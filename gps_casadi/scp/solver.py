@@ -1,5 +1,6 @@
 """Clarabel's settings: the one place where they are chosen (the subproblem and the input
 projection both take theirs from here)."""
+
 from __future__ import annotations
 
 from typing import Any

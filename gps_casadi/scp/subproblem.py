@@ -11,6 +11,7 @@ One builder serves both penalties (quadratic, so they go into P):
 - GPS policy region: w_trp ‖u_k − π_θ(x̄_k)‖²               (paper eq. 16)
 as ``Penalty(w_x, w_u, x_target, u_target)``.
 """
+
 from __future__ import annotations
 
 import json
@@ -45,8 +46,15 @@ class Penalty:
     t_target: float = 0.0
 
     @classmethod
-    def trust_region(cls, w_tr: float, X_ref: np.ndarray, U_ref: np.ndarray, t_f: float | None = None, *,
-                     scaling: Scaling | None = None) -> Penalty:
+    def trust_region(
+        cls,
+        w_tr: float,
+        X_ref: np.ndarray,
+        U_ref: np.ndarray,
+        t_f: float | None = None,
+        *,
+        scaling: Scaling | None = None,
+    ) -> Penalty:
         """PTR: w_tr (‖x − x̄‖² + ‖u − ū‖² + (t_f − t̄_f)²), the last with a free final time; with
         ``scaling`` the state and input terms take their scaled form
         σ_J w_tr (‖S_x⁻¹(x − x̄)‖² + ‖S_u⁻¹(u − ū)‖²) (gps_casadi.scp.scaling)."""
@@ -73,8 +81,11 @@ class Penalty:
     @property
     def key(self) -> tuple[bytes, bytes, float]:
         """The weights as bytes (and w_t): P changes iff this does."""
-        return (np.asarray(self.w_x, dtype=float).tobytes(), np.asarray(self.w_u, dtype=float).tobytes(),
-                float(self.w_t))
+        return (
+            np.asarray(self.w_x, dtype=float).tobytes(),
+            np.asarray(self.w_u, dtype=float).tobytes(),
+            float(self.w_t),
+        )
 
     @property
     def per_column(self) -> bool:
@@ -85,11 +96,11 @@ class Penalty:
 class Solution:
     X: np.ndarray
     U: np.ndarray
-    vc: np.ndarray            # (K-1, nx) virtual control
+    vc: np.ndarray  # (K-1, nx) virtual control
     status: str
     ipm_iterations: int
-    solve_time: float         # Clarabel's own time [s]
-    objective: float          # ½zᵀPz + qᵀz + constant of the penalty
+    solve_time: float  # Clarabel's own time [s]
+    objective: float  # ½zᵀPz + qᵀz + constant of the penalty
     t_in_clarabel: float = float("nan")  # wall time inside Clarabel's calls: build/update + solve [s]
     vb: np.ndarray | None = None  # (K, ns) virtual buffers used: pos(C_k x_k + D_k u_k + r_k)
     t_f: float | None = None  # the free final time (None: fixed)
@@ -111,11 +122,12 @@ class ClarabelUpdates:
         self.cones = cones
         self.settings = settings
         self.solver: clarabel.DefaultSolver | None = None
-        self._P_sent = False          # has update() sent P since the solver was built?
+        self._P_sent = False  # has update() sent P since the solver was built?
         self.t_write = self.t_solve = float("nan")  # wall time of the last calls into Clarabel
 
-    def send(self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray, P_changed: bool,
-             fresh: bool) -> None:
+    def send(
+        self, P: sp.csc_matrix, q: np.ndarray, A: sp.csc_matrix, b: np.ndarray, P_changed: bool, fresh: bool
+    ) -> None:
         """Build a solver (first time, or ``fresh``) or update the one there is."""
         t0 = time.perf_counter()
         if self.solver is None or fresh:
@@ -149,8 +161,14 @@ class ClarabelUpdates:
 class Subproblem:
     """The subproblem of one problem: its values per iteration, over a fixed layout."""
 
-    def __init__(self, problem: Problem, sym: SymbolicDiscretizer, ptr: PTRSettings | None = None,
-                 settings: clarabel.DefaultSettings | None = None, layout: SubproblemLayout | None = None):
+    def __init__(
+        self,
+        problem: Problem,
+        sym: SymbolicDiscretizer,
+        ptr: PTRSettings | None = None,
+        settings: clarabel.DefaultSettings | None = None,
+        layout: SubproblemLayout | None = None,
+    ):
         ptr = ptr if ptr is not None else problem.ptr
         self.problem = problem
         self.sym = sym
@@ -173,8 +191,8 @@ class Subproblem:
         self._xf = np.zeros((var.K, var.nx))
         fin = ~np.isnan(var.final_values)
         self._xf[var.K - 1, fin] = var.final_values[fin]
-        self._x_free = np.flatnonzero(var.x_index.ravel() >= 0)     # flat (k, j) of the free x
-        self._x_free_var = var.x_index.ravel()[self._x_free]        # their variable indices
+        self._x_free = np.flatnonzero(var.x_index.ravel() >= 0)  # flat (k, j) of the free x
+        self._x_free_var = var.x_index.ravel()[self._x_free]  # their variable indices
         self._nc_has = lay.nc_rows >= 0
         self._u_var = var.u_index.ravel()
         self._x0_bytes = b""  # x_0 of the last committed write (b"": none yet)
@@ -213,12 +231,15 @@ class Subproblem:
         var = self.lay.var
         Ap, Bp = sym.A_pattern, sym.B_pattern
         k = np.arange(var.K - 1)[:, None]
-        self._A_take = (k * var.nx + Ap.cols[None, :]).ravel()   # into X.ravel()
-        self._B_take = (k * var.nu + Bp.cols[None, :]).ravel()   # into U.ravel()
-        self._AB_rows = np.concatenate([(k * var.nx + Ap.rows[None, :]).ravel(), (k * var.nx + Bp.rows[None, :]).ravel()])
+        self._A_take = (k * var.nx + Ap.cols[None, :]).ravel()  # into X.ravel()
+        self._B_take = (k * var.nu + Bp.cols[None, :]).ravel()  # into U.ravel()
+        self._AB_rows = np.concatenate(
+            [(k * var.nx + Ap.rows[None, :]).ravel(), (k * var.nx + Bp.rows[None, :]).ravel()]
+        )
 
-    def virtual_control(self, X: np.ndarray, U: np.ndarray, disc: Discretization | None = None,
-                        t_f: float | None = None) -> np.ndarray:
+    def virtual_control(
+        self, X: np.ndarray, U: np.ndarray, disc: Discretization | None = None, t_f: float | None = None
+    ) -> np.ndarray:
         """vc_k = x_{k+1} − A_k x_k − B_k u_k (− S_k t_f) − z_k (K-1, nx), on the linearization
         ``disc`` (default: the last written one), from the nonzeros by one bincount."""
         d = disc if disc is not None else self.last_disc
@@ -251,8 +272,9 @@ class Subproblem:
         lin = d.r + np.bincount(rows, weights=w, minlength=K * ns).reshape(K, ns)
         return np.where(self._nc_has, np.maximum(lin, 0.0), 0.0)
 
-    def write(self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None,
-              fresh: bool = False) -> None:
+    def write(
+        self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None, fresh: bool = False
+    ) -> None:
         """Write one iteration's values (paper eqs. 9–16) into A.data, b, q and P.data.
 
         ``fresh`` builds a new Clarabel solver instead of updating in place. Clarabel's ``update``
@@ -279,8 +301,15 @@ class Subproblem:
         q, const = self._q(penalty, w_nu, x_fixed)
         # One finiteness test for everything Clarabel would see (a sum is non-finite iff an entry
         # is, or it overflowed); the per-input diagnosis runs only when it fails.
-        if not np.isfinite(np.sum(src[:lay.off.n]) + np.sum(b) + np.sum(q) + const + np.sum(x0)
-                           + np.sum(penalty.w_x) + np.sum(penalty.w_u)):
+        if not np.isfinite(
+            np.sum(src[: lay.off.n])
+            + np.sum(b)
+            + np.sum(q)
+            + const
+            + np.sum(x0)
+            + np.sum(penalty.w_x)
+            + np.sum(penalty.w_u)
+        ):
             self._raise_non_finite(x0, disc, penalty)
 
         # commit
@@ -322,12 +351,12 @@ class Subproblem:
         """The per-iteration values in source order: −A_k, −B_k, C_k, D_k nonzeros (eqs. 9, 11)."""
         off = self.lay.off
         src = self.source
-        np.negative(disc.A_nz.ravel(), out=src[off.A:off.B])
-        np.negative(disc.B_nz.ravel(), out=src[off.B:off.C])
-        src[off.C:off.D] = disc.C_nz.ravel()
-        src[off.D:off.S if off.nnz_S else off.n] = disc.D_nz.ravel()
+        np.negative(disc.A_nz.ravel(), out=src[off.A : off.B])
+        np.negative(disc.B_nz.ravel(), out=src[off.B : off.C])
+        src[off.C : off.D] = disc.C_nz.ravel()
+        src[off.D : off.S if off.nnz_S else off.n] = disc.D_nz.ravel()
         if off.nnz_S:
-            np.negative(disc.S_nz.ravel(), out=src[off.S:off.n])
+            np.negative(disc.S_nz.ravel(), out=src[off.S : off.n])
         return src
 
     def _fixed_values(self, x0: np.ndarray, new_x0: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -382,22 +411,32 @@ class Subproblem:
             const += quad.constant(x_fixed)
         if self.lay.var.t_f_index >= 0:  # w_t (t_f − t_target)²
             q[self.lay.var.t_f_index] += -2.0 * penalty.w_t * penalty.t_target
-            const += penalty.w_t * penalty.t_target ** 2
+            const += penalty.w_t * penalty.t_target**2
         return q, const
 
     def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:
         """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""
-        for name, arr in (("A_k", disc.A_nz), ("B_k", disc.B_nz), ("S_k", disc.S_nz if disc.S_nz is not None else 0.0),
-                          ("z_k", disc.z), ("C_k", disc.C_nz),
-                          ("D_k", disc.D_nz), ("r_k", disc.r), ("x_0", x0), ("x target", penalty.x_target),
-                          ("u target", penalty.u_target),
-                          ("penalty weights", np.concatenate([np.ravel(penalty.w_x), np.ravel(penalty.w_u)]))):
+        for name, arr in (
+            ("A_k", disc.A_nz),
+            ("B_k", disc.B_nz),
+            ("S_k", disc.S_nz if disc.S_nz is not None else 0.0),
+            ("z_k", disc.z),
+            ("C_k", disc.C_nz),
+            ("D_k", disc.D_nz),
+            ("r_k", disc.r),
+            ("x_0", x0),
+            ("x target", penalty.x_target),
+            ("u target", penalty.u_target),
+            ("penalty weights", np.concatenate([np.ravel(penalty.w_x), np.ravel(penalty.w_u)])),
+        ):
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(np.atleast_1d(arr)))[0].tolist()
                 if name in ("C_k", "D_k", "r_k"):
-                    hint = (f"the linearization of non-convex constraint {self._nonconvex_at(name, bad)} is "
-                            "undefined at the reference (gps_casadi.scp.linearization.linearize moves such "
-                            "points; this write was given the raw discretization)")
+                    hint = (
+                        f"the linearization of non-convex constraint {self._nonconvex_at(name, bad)} is "
+                        "undefined at the reference (gps_casadi.scp.linearization.linearize moves such "
+                        "points; this write was given the raw discretization)"
+                    )
                 else:
                     hint = "the reference left the region where the model is defined (mass <= 0? NaN guess?)"
                 raise SubproblemError(f"non-finite value in {name} at index {bad}: {hint}")
@@ -426,8 +465,10 @@ class Subproblem:
             bad = (val[0] < -1e-9 or np.linalg.norm(val[1:]) > val[0] + 1e-9) if c.kind == "soc" else np.any(val > 1e-9)
             if bad:
                 where = "initial" if k == 0 else "final"
-                raise SubproblemError(f"constraint {name!r} is violated by the fixed {where} state at node {k} "
-                                      f"(value {np.round(val, 6).tolist()}); no trajectory can satisfy it")
+                raise SubproblemError(
+                    f"constraint {name!r} is violated by the fixed {where} state at node {k} "
+                    f"(value {np.round(val, 6).tolist()}); no trajectory can satisfy it"
+                )
 
     def solve(self) -> Solution:
         sol, x = self.clarabel.solve()
@@ -446,16 +487,27 @@ class Subproblem:
         vc = self.virtual_control(X, U, t_f=t_f)
         self.last_solution = sol
         vb = self.linearized_violation(X, U) if self.buffered else None
-        return Solution(X, U, vc, str(sol.status), int(sol.iterations), float(sol.solve_time),
-                        float(sol.obj_val) + self._penalty_const, self.clarabel.t_in_clarabel, vb, t_f)
+        return Solution(
+            X,
+            U,
+            vc,
+            str(sol.status),
+            int(sol.iterations),
+            float(sol.solve_time),
+            float(sol.obj_val) + self._penalty_const,
+            self.clarabel.t_in_clarabel,
+            vb,
+            t_f,
+        )
 
     def diagnosis(self) -> dict:
         """:func:`diagnose` of the last solve (empty before any)."""
         sol = self.last_solution
         if sol is None:
             return {}
-        return diagnose(str(sol.status), np.asarray(sol.x), np.asarray(sol.z), np.asarray(sol.s),
-                        self.A, self.b, self.lay.blocks)
+        return diagnose(
+            str(sol.status), np.asarray(sol.x), np.asarray(sol.z), np.asarray(sol.s), self.A, self.b, self.lay.blocks
+        )
 
     def save(self, path: str | Path) -> Path:
         """Dump the current subproblem (P, q, A, b, cones, settings) as JSON for replay, with the
@@ -464,14 +516,29 @@ class Subproblem:
         cones = [{"type": type(c).__name__, "dim": int(c.dim)} for c in self.lay.cones]
         data = {
             "format": "gps-casadi subproblem v1 (Clarabel native form: min ½zᵀPz+qᵀz, Az+s=b, s∈K)",
-            "P": _csc_json(self.P), "q": self.q.tolist(), "A": _csc_json(self.A), "b": self.b.tolist(),
+            "P": _csc_json(self.P),
+            "q": self.q.tolist(),
+            "A": _csc_json(self.A),
+            "b": self.b.tolist(),
             "cones": cones,
-            "rows": [{"name": b.name, "node": b.node, "cone": b.cone, "first_row": b.first_row, "n_rows": b.n_rows}
-                     for b in self.lay.blocks],
-            "settings": {k: getattr(self.settings, k) for k in ("presolve_enable", "input_sparse_dropzeros",
-                                                                 "tol_gap_abs", "tol_gap_rel", "tol_feas",
-                                                                 "max_iter", "static_regularization_constant",
-                                                                 "iterative_refinement_enable", "equilibrate_enable")},
+            "rows": [
+                {"name": b.name, "node": b.node, "cone": b.cone, "first_row": b.first_row, "n_rows": b.n_rows}
+                for b in self.lay.blocks
+            ],
+            "settings": {
+                k: getattr(self.settings, k)
+                for k in (
+                    "presolve_enable",
+                    "input_sparse_dropzeros",
+                    "tol_gap_abs",
+                    "tol_gap_rel",
+                    "tol_feas",
+                    "max_iter",
+                    "static_regularization_constant",
+                    "iterative_refinement_enable",
+                    "equilibrate_enable",
+                )
+            },
             "diagnosis": self.diagnosis(),
         }
         path.write_text(json.dumps(data))
@@ -482,7 +549,7 @@ def _row_blocks(blocks: list[RowBlock], n_rows: int) -> np.ndarray:
     """The index of the block of every row (−1 for a row in no block)."""
     owner = np.full(n_rows, -1, dtype=np.int64)
     for i, b in enumerate(blocks):
-        owner[b.first_row:b.first_row + b.n_rows] = i
+        owner[b.first_row : b.first_row + b.n_rows] = i
     return owner
 
 
@@ -494,12 +561,23 @@ def _by_block(weights: np.ndarray, blocks: list[RowBlock], owner: np.ndarray, to
         if i >= 0 and weights[row] > best.get(i, (0.0, -1))[0]:
             best[i] = (float(weights[row]), int(row))
     ranked = sorted(best.items(), key=lambda kv: -kv[1][0])[:top]
-    return [{"name": blocks[i].name, "node": blocks[i].node, "cone": blocks[i].cone, "row": row,
-             "weight": w} for i, (w, row) in ranked]
+    return [
+        {"name": blocks[i].name, "node": blocks[i].node, "cone": blocks[i].cone, "row": row, "weight": w}
+        for i, (w, row) in ranked
+    ]
 
 
-def diagnose(status: str, x: np.ndarray, z: np.ndarray, s: np.ndarray, A: sp.csc_matrix, b: np.ndarray,
-             blocks: list[RowBlock], top: int = 12, rel_tol: float = 1e-6) -> dict:
+def diagnose(
+    status: str,
+    x: np.ndarray,
+    z: np.ndarray,
+    s: np.ndarray,
+    A: sp.csc_matrix,
+    b: np.ndarray,
+    blocks: list[RowBlock],
+    top: int = 12,
+    rel_tol: float = 1e-6,
+) -> dict:
     """Which constraint rows (by name and node) explain a solve's outcome.
 
     - ``infeasible`` (status PrimalInfeasible): Clarabel's z is then a Farkas certificate,
@@ -530,13 +608,17 @@ def diagnose(status: str, x: np.ndarray, z: np.ndarray, s: np.ndarray, A: sp.csc
 def format_diagnosis(diag: dict) -> str:
     """The diagnosis as text: one line per named row block."""
     lines = [f"status {diag.get('status', '?')}"]
-    for key, title in (("infeasible", "rows of the infeasibility certificate (|z| / max|z|)"),
-                       ("residual", "rows the last iterate violates most (|Ax + s − b|)"),
-                       ("active", "active rows with the largest multipliers (z / max z)")):
+    for key, title in (
+        ("infeasible", "rows of the infeasibility certificate (|z| / max|z|)"),
+        ("residual", "rows the last iterate violates most (|Ax + s − b|)"),
+        ("active", "active rows with the largest multipliers (z / max z)"),
+    ):
         if diag.get(key):
             lines.append(title + ":")
-            lines += [f"  {r['name']:<24} node {r['node']:>4}  {r['cone']:<7} row {r['row']:>6}  {r['weight']:.3g}"
-                      for r in diag[key]]
+            lines += [
+                f"  {r['name']:<24} node {r['node']:>4}  {r['cone']:<7} row {r['row']:>6}  {r['weight']:.3g}"
+                for r in diag[key]
+            ]
     return "\n".join(lines)
 
 
@@ -549,10 +631,15 @@ def load_saved(path: str | Path) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matr
     d = json.loads(Path(path).read_text())
 
     def csc(m: dict) -> sp.csc_matrix:
-        return sp.csc_matrix((np.array(m["data"]), np.array(m["indices"]), np.array(m["indptr"])), shape=tuple(m["shape"]))
+        return sp.csc_matrix(
+            (np.array(m["data"]), np.array(m["indices"]), np.array(m["indptr"])), shape=tuple(m["shape"])
+        )
 
-    make = {"ZeroConeT": clarabel.ZeroConeT, "NonnegativeConeT": clarabel.NonnegativeConeT,
-            "SecondOrderConeT": clarabel.SecondOrderConeT}
+    make = {
+        "ZeroConeT": clarabel.ZeroConeT,
+        "NonnegativeConeT": clarabel.NonnegativeConeT,
+        "SecondOrderConeT": clarabel.SecondOrderConeT,
+    }
     cones = [make[c["type"]](c["dim"]) for c in d["cones"]]
     return csc(d["P"]), np.array(d["q"]), csc(d["A"]), np.array(d["b"]), cones, d["settings"]
 

@@ -23,6 +23,7 @@ A predicted decrease within round-off of φ (≤ 1e-12 (1 + |φ|)) counts as ρ 
 stationary point both are noise. ``w_tr`` of the settings is the first iteration's weight only, so
 the weight finds the vehicle's own scale rather than the rocket's.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -33,8 +34,15 @@ from ..spec.settings import AdaptiveTrustRegion
 from .scaling import Scaling
 
 
-def penalized_cost(problem: Problem, d: Discretization, X: np.ndarray, U: np.ndarray, w_nu: float,
-                   rows: np.ndarray, scaling: Scaling | None = None) -> float:
+def penalized_cost(
+    problem: Problem,
+    d: Discretization,
+    X: np.ndarray,
+    U: np.ndarray,
+    w_nu: float,
+    rows: np.ndarray,
+    scaling: Scaling | None = None,
+) -> float:
     """φ(X, U) from the discretization *at* (X, U): ``rows`` (K, ns) masks the non-convex rows
     the subproblem has."""
     if scaling is None or scaling.identity:
@@ -83,8 +91,8 @@ class Stall:
 
     def __init__(self, window: int, tol: float):
         self.window, self.tol = window, tol
-        self.best: tuple[float, np.ndarray, np.ndarray] | None = None   # (J, X, U)
-        self.history: list[tuple[int, float]] = []   # (iteration, best J after it)
+        self.best: tuple[float, np.ndarray, np.ndarray] | None = None  # (J, X, U)
+        self.history: list[tuple[int, float]] = []  # (iteration, best J after it)
 
     def offer(self, iteration: int, cost: float, X: np.ndarray, U: np.ndarray, feasible: bool) -> None:
         """An iterate the ratio test accepted (``iteration`` is the one that produced it)."""

@@ -21,6 +21,7 @@ A string term is classified by its derivatives: affine when its Jacobian is cons
 quadratic when its Hessian is constant and positive semidefinite. Anything else is refused with
 the variable its Hessian (or the norm's Jacobian) depends on.
 """
+
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -47,15 +48,15 @@ class CostTerm:
     norms:              value = w ‖L v + l‖_p.
     """
 
-    label: str               # "cost.running[1]" (for messages)
-    stage: str               # "terminal" | "running"
-    kind: str                # one of COST_KINDS
+    label: str  # "cost.running[1]" (for messages)
+    stage: str  # "terminal" | "running"
+    kind: str  # one of COST_KINDS
     weight: float
-    H: np.ndarray | None = None   # (n, n) symmetric PSD (quadratic)
-    g: np.ndarray | None = None   # (n,)
+    H: np.ndarray | None = None  # (n, n) symmetric PSD (quadratic)
+    g: np.ndarray | None = None  # (n,)
     c: float = 0.0
-    L: np.ndarray | None = None   # (m, n) (norms)
-    l: np.ndarray | None = None   # (m,)
+    L: np.ndarray | None = None  # (m, n) (norms)
+    l: np.ndarray | None = None  # (m,)  # noqa: E741 - the l of ‖L v + l‖, as in the docs
 
     def value(self, v: np.ndarray) -> np.ndarray:
         """The term at the rows of ``v`` ((..., n) → (...)), weight included."""
@@ -75,8 +76,9 @@ def _const(expr: Any, v: Any, n: int) -> np.ndarray:
     return np.array(ca.Function("k", [v], [expr])(np.zeros(n)))
 
 
-def classify(expr: Any, kind: str | None, weight: float, v: Any, label: str, stage: str
-             ) -> tuple[CostTerm | None, str | None]:
+def classify(
+    expr: Any, kind: str | None, weight: float, v: Any, label: str, stage: str
+) -> tuple[CostTerm | None, str | None]:
     """A :class:`CostTerm` for ``expr`` over ``v``, or the reason it is refused (not convex)."""
     n = int(v.shape[0])
     syms = [v[i] for i in range(n)]
@@ -86,8 +88,7 @@ def classify(expr: Any, kind: str | None, weight: float, v: Any, label: str, sta
         jac = ca.jacobian(expr, v)
         bad = _depends(jac, syms)
         if bad:
-            return None, (f"a {kind} term needs an affine argument, but it depends nonlinearly on "
-                          f"{', '.join(bad)}")
+            return None, (f"a {kind} term needs an affine argument, but it depends nonlinearly on {', '.join(bad)}")
         L = _const(jac, v, n)
         lv = _const(expr, v, n).ravel()
         if kind == "quadratic":
@@ -95,8 +96,10 @@ def classify(expr: Any, kind: str | None, weight: float, v: Any, label: str, sta
             return CostTerm(label, stage, kind, weight, H=2.0 * L.T @ L, g=2.0 * L.T @ lv, c=float(lv @ lv)), None
         return CostTerm(label, stage, kind, weight, L=L, l=lv), None
     if expr.shape != (1, 1):
-        return None, (f"must be a scalar, got shape {expr.shape[0]}x{expr.shape[1]} (for a vector write "
-                      f"{{kind: quadratic | norm2 | norm1 | norm_inf, expr: ...}})")
+        return None, (
+            f"must be a scalar, got shape {expr.shape[0]}x{expr.shape[1]} (for a vector write "
+            f"{{kind: quadratic | norm2 | norm1 | norm_inf, expr: ...}})"
+        )
     grad = ca.gradient(expr, v)
     if not _depends(grad, syms):
         # affine (also when declared quadratic: an affine term is a quadratic with H = 0)
@@ -106,8 +109,10 @@ def classify(expr: Any, kind: str | None, weight: float, v: Any, label: str, sta
     hess = ca.jacobian(grad, v)
     bad = _depends(hess, syms)
     if bad:
-        return None, (f"is not convex quadratic: its Hessian depends on {', '.join(bad)} (norms go in "
-                      f"{{kind: norm2 | norm1 | norm_inf, expr: <affine vector>}})")
+        return None, (
+            f"is not convex quadratic: its Hessian depends on {', '.join(bad)} (norms go in "
+            f"{{kind: norm2 | norm1 | norm_inf, expr: <affine vector>}})"
+        )
     H = _const(hess, v, n)
     H = 0.5 * (H + H.T)
     lam, vec = np.linalg.eigh(H)
@@ -115,15 +120,17 @@ def classify(expr: Any, kind: str | None, weight: float, v: Any, label: str, sta
     if neg.any():
         # the variables spanned by the directions of negative curvature
         direction = [syms[i].name() for i in np.flatnonzero(np.abs(vec[:, neg]).max(axis=1) > 1e-8)]
-        return None, (f"is quadratic but not convex: its Hessian has the eigenvalue {lam[0]:.6g} along "
-                      f"{', '.join(direction)}")
+        return None, (
+            f"is quadratic but not convex: its Hessian has the eigenvalue {lam[0]:.6g} along {', '.join(direction)}"
+        )
     g = _const(grad, v, n).ravel()
     c = _const(expr, v, n).item()
     return CostTerm(label, stage, "quadratic", weight, H=H, g=g, c=c), None
 
 
-def parse_cost(data: Any, symbols: dict[str, Any], x: Any, u: Any, t_f: Any,
-               loc: Located, issues: list[SpecIssue]) -> list[CostTerm]:
+def parse_cost(
+    data: Any, symbols: dict[str, Any], x: Any, u: Any, t_f: Any, loc: Located, issues: list[SpecIssue]
+) -> list[CostTerm]:
     """Every term of the ``cost`` section, verified; issues (with ``file:line``) appended.
 
     ``terminal`` and ``running`` each take one term or a list of terms; a term is an expression
@@ -151,15 +158,26 @@ def parse_cost(data: Any, symbols: dict[str, Any], x: Any, u: Any, t_f: Any,
         for i, item in entries:
             path = ("cost", stage) if i is None else ("cost", stage, i)
             label = ".".join(str(p) for p in path[:2]) + (f"[{i}]" if i is not None else "")
-            term = _parse_term(item, syms, v, (int(x.shape[0]), int(u.shape[0])), free_t_f, stage, path, label,
-                               loc, issues)
+            term = _parse_term(
+                item, syms, v, (int(x.shape[0]), int(u.shape[0])), free_t_f, stage, path, label, loc, issues
+            )
             if term is not None:
                 terms.append(term)
     return terms
 
 
-def _parse_term(item: Any, syms: dict, v: Any, sizes: tuple[int, int], free_t_f: bool, stage: str,
-                path: tuple, label: str, loc: Located, issues: list[SpecIssue]) -> CostTerm | None:
+def _parse_term(
+    item: Any,
+    syms: dict,
+    v: Any,
+    sizes: tuple[int, int],
+    free_t_f: bool,
+    stage: str,
+    path: tuple,
+    label: str,
+    loc: Located,
+    issues: list[SpecIssue],
+) -> CostTerm | None:
     """One term (a string/number, or a mapping {kind, expr, weight}) over v, verified convex and
     allowed at its stage; ``sizes`` = (nx, nu)."""
     kind, weight, src = None, 1.0, item
@@ -175,9 +193,18 @@ def _parse_term(item: Any, syms: dict, v: Any, sizes: tuple[int, int], free_t_f:
             issues.append(loc.issue(path + ("kind",), f"must be one of {', '.join(COST_KINDS)}, got {kind!r}"))
             return None
         w = item.get("weight", 1.0)
-        if isinstance(w, bool) or not isinstance(w, (int, float)) or not np.isfinite(w) or (
-                kind not in (None, "affine") and w < 0):
-            issues.append(loc.issue(path + ("weight",), f"must be a finite number{'' if kind in (None, 'affine') else ' >= 0'}, got {w!r}"))
+        if (
+            isinstance(w, bool)
+            or not isinstance(w, (int, float))
+            or not np.isfinite(w)
+            or (kind not in (None, "affine") and w < 0)
+        ):
+            issues.append(
+                loc.issue(
+                    path + ("weight",),
+                    f"must be a finite number{'' if kind in (None, 'affine') else ' >= 0'}, got {w!r}",
+                )
+            )
             return None
         weight = float(w)
     try:
@@ -188,23 +215,41 @@ def _parse_term(item: Any, syms: dict, v: Any, sizes: tuple[int, int], free_t_f:
     e = ca.SX(e)
     term, reason = classify(e, kind, weight, v, label, stage)
     if term is None:
-        issues.append(loc.issue(path, f"cost term {label} {reason}; the convex subproblem takes affine, "
-                                "convex quadratic and norm-of-affine terms"))
+        issues.append(
+            loc.issue(
+                path,
+                f"cost term {label} {reason}; the convex subproblem takes affine, "
+                "convex quadratic and norm-of-affine terms",
+            )
+        )
         return None
     if term.kind != "affine" and term.weight < 0:  # a negative weight flips a convex term
-        issues.append(loc.issue(path + ("weight",), f"cost term {label} is {term.kind}: its weight must be >= 0 "
-                                f"(a negative one makes it concave), got {term.weight:g}"))
+        issues.append(
+            loc.issue(
+                path + ("weight",),
+                f"cost term {label} is {term.kind}: its weight must be >= 0 "
+                f"(a negative one makes it concave), got {term.weight:g}",
+            )
+        )
         return None
     touched = _touched(term, *sizes)
     if stage == "terminal" and touched["u"]:
-        issues.append(loc.issue(path, f"a terminal cost may depend on the state (and t_f) only; {label} depends on the input"))
+        issues.append(
+            loc.issue(path, f"a terminal cost may depend on the state (and t_f) only; {label} depends on the input")
+        )
         return None
     if stage == "running" and touched["t_f"] and free_t_f:
-        issues.append(loc.issue(path, f"a running cost may not depend on the free final time t_f ({label}); "
-                                "put t_f in the terminal cost"))
+        issues.append(
+            loc.issue(
+                path,
+                f"a running cost may not depend on the free final time t_f ({label}); put t_f in the terminal cost",
+            )
+        )
         return None
     if touched["t_f"] and term.kind != "affine" and free_t_f:
-        issues.append(loc.issue(path, f"the free final time t_f may enter the cost only affinely ({label} is {term.kind})"))
+        issues.append(
+            loc.issue(path, f"the free final time t_f may enter the cost only affinely ({label} is {term.kind})")
+        )
         return None
     return term
 
@@ -217,4 +262,4 @@ def _touched(term: CostTerm, nx: int, nu: int) -> dict[str, bool]:
             cols |= np.any(M != 0, axis=0)
     if term.g is not None:
         cols |= term.g != 0
-    return {"x": bool(cols[:nx].any()), "u": bool(cols[nx:nx + nu].any()), "t_f": bool(cols[-1])}
+    return {"x": bool(cols[:nx].any()), "u": bool(cols[nx : nx + nu].any()), "t_f": bool(cols[-1])}

@@ -6,6 +6,7 @@ unary minus, calls to the functions in :data:`FUNCTIONS`, list literals (stacked
 and integer indexing / slicing of vectors. Anything else (attributes, lambdas, comprehensions,
 keyword arguments, strings, comparisons, ...) is refused with a message naming the construct.
 """
+
 from __future__ import annotations
 
 import ast
@@ -93,14 +94,35 @@ def _sum_sq(v: Any) -> Any:
 
 FUNCTIONS: dict[str, tuple[Callable[..., Any], int | tuple[int, int]]] = {
     # name: (implementation, number of arguments or (min, max))
-    "sqrt": (ca.sqrt, 1), "exp": (ca.exp, 1), "log": (ca.log, 1), "abs": (ca.fabs, 1),
-    "sin": (ca.sin, 1), "cos": (ca.cos, 1), "tan": (ca.tan, 1),
-    "asin": (ca.asin, 1), "acos": (ca.acos, 1), "atan": (ca.atan, 1), "atan2": (ca.atan2, 2),
-    "tanh": (ca.tanh, 1), "fmin": (ca.fmin, 2), "fmax": (ca.fmax, 2), "pos": (_pos, 1),
-    "norm_2": (_norm_2, 1), "dot": (ca.dot, 2), "cross": (cross, 2), "skew": (skew, 1),
-    "omega": (omega_matrix, 1), "dcm": (dcm, 1), "diag": (_diag, 1), "inv": (ca.inv, 1),
-    "transpose": (ca.transpose, 1), "sum": (_sum, 1), "sum_sq": (_sum_sq, 1), "vertcat": (ca.vertcat, (1, 64)),
-    "deg2rad": (lambda x: x * (ca.pi / 180), 1), "rad2deg": (lambda x: x * (180 / ca.pi), 1),
+    "sqrt": (ca.sqrt, 1),
+    "exp": (ca.exp, 1),
+    "log": (ca.log, 1),
+    "abs": (ca.fabs, 1),
+    "sin": (ca.sin, 1),
+    "cos": (ca.cos, 1),
+    "tan": (ca.tan, 1),
+    "asin": (ca.asin, 1),
+    "acos": (ca.acos, 1),
+    "atan": (ca.atan, 1),
+    "atan2": (ca.atan2, 2),
+    "tanh": (ca.tanh, 1),
+    "fmin": (ca.fmin, 2),
+    "fmax": (ca.fmax, 2),
+    "pos": (_pos, 1),
+    "norm_2": (_norm_2, 1),
+    "dot": (ca.dot, 2),
+    "cross": (cross, 2),
+    "skew": (skew, 1),
+    "omega": (omega_matrix, 1),
+    "dcm": (dcm, 1),
+    "diag": (_diag, 1),
+    "inv": (ca.inv, 1),
+    "transpose": (ca.transpose, 1),
+    "sum": (_sum, 1),
+    "sum_sq": (_sum_sq, 1),
+    "vertcat": (ca.vertcat, (1, 64)),
+    "deg2rad": (lambda x: x * (ca.pi / 180), 1),
+    "rad2deg": (lambda x: x * (180 / ca.pi), 1),
 }
 
 _BINOPS: dict[type, Callable[[Any, Any], Any]] = {
@@ -117,10 +139,17 @@ _CONSTANTS = {"pi": ca.pi}
 
 def _describe(node: ast.AST) -> str:
     return {
-        ast.Attribute: "attribute access", ast.Lambda: "lambda", ast.Compare: "comparison",
-        ast.BoolOp: "boolean operator", ast.IfExp: "conditional expression",
-        ast.ListComp: "comprehension", ast.GeneratorExp: "comprehension", ast.Dict: "dict",
-        ast.Starred: "star-argument", ast.JoinedStr: "f-string", ast.NamedExpr: "walrus",
+        ast.Attribute: "attribute access",
+        ast.Lambda: "lambda",
+        ast.Compare: "comparison",
+        ast.BoolOp: "boolean operator",
+        ast.IfExp: "conditional expression",
+        ast.ListComp: "comprehension",
+        ast.GeneratorExp: "comprehension",
+        ast.Dict: "dict",
+        ast.Starred: "star-argument",
+        ast.JoinedStr: "f-string",
+        ast.NamedExpr: "walrus",
     }.get(type(node), type(node).__name__)
 
 
@@ -219,7 +248,7 @@ class _Builder:
             rng = range(n)[slice(lo, hi)]
             if len(rng) == 0:
                 raise self.fail(node, f"slice selects nothing from a vector of length {n}")
-            return base[rng.start:rng.stop]
+            return base[rng.start : rng.stop]
         i = self._index(sl)
         if not -n <= i < n:
             raise self.fail(node, f"index {i} out of range for a vector of length {n}")
@@ -257,6 +286,7 @@ def parse_expression(source: Any, symbols: Mapping[str, Any]) -> Any:
         out = _Builder(symbols, source).build(tree)
     except (ArithmeticError, RecursionError) as exc:
         # constants are folded in Python floats: 1/0, 10**400, exp(1000) fail there, not in CasADi
-        raise ExprError(f"cannot evaluate {source!r}: {_first_line(exc) or type(exc).__name__} "
-                        f"({type(exc).__name__})") from None
+        raise ExprError(
+            f"cannot evaluate {source!r}: {_first_line(exc) or type(exc).__name__} ({type(exc).__name__})"
+        ) from None
     return ca.SX(out) if isinstance(out, float) else out

@@ -8,6 +8,7 @@ The declared kind of every constraint is *verified*: an expression is affine in 
 when its Jacobian does not depend on x or u. A wrong declaration is refused with an error that
 names the constraint and the variable it depends on nonlinearly.
 """
+
 from __future__ import annotations
 
 import math
@@ -28,13 +29,24 @@ from .units import UnitError, radians_factor
 
 KINDS = ("linear", "soc", "nonconvex")
 WHERE_WORDS = ("all", "all_but_last", "all_but_first", "first", "last")
-MODEL_KEYS = ("name", "description", "parameters", "states", "inputs", "dynamics", "constraints",
-              "violations", "python")
+MODEL_KEYS = (
+    "name",
+    "description",
+    "parameters",
+    "states",
+    "inputs",
+    "dynamics",
+    "constraints",
+    "violations",
+    "python",
+)
 GROUP_KEYS = ("size", "names", "unit", "quaternion")
 PARAM_KEYS = ("value", "unit")
-CONSTRAINT_KEYS = {"linear": ("kind", "expr", "where", "for_each", "scale", "continuous"),
-                   "soc": ("kind", "norm", "bound", "where", "for_each", "scale"),
-                   "nonconvex": ("kind", "expr", "where", "for_each", "scale", "continuous")}
+CONSTRAINT_KEYS = {
+    "linear": ("kind", "expr", "where", "for_each", "scale", "continuous"),
+    "soc": ("kind", "norm", "bound", "where", "for_each", "scale"),
+    "nonconvex": ("kind", "expr", "where", "for_each", "scale", "continuous"),
+}
 # ``continuous: true``: the RMS of the positive part of g over every interval is bounded by this
 # (in the units of g; a number instead of true sets the bound), see gps_casadi.dynamics.continuous
 CONTINUOUS_BOUND = 1e-6
@@ -211,11 +223,17 @@ def _check_namespace(ck: _Checker, spec: Mapping[str, Any]) -> None:
     first: dict[str, tuple] = {}
     for name, path in _declarations(spec):
         if name in ("t", ROW):
-            ck.add(path, f"the name {name!r} is reserved ({'time in the dynamics' if name == 't' else 'the current table row of a for_each entry'})")
+            ck.add(
+                path,
+                f"the name {name!r} is reserved ({'time in the dynamics' if name == 't' else 'the current table row of a for_each entry'})",
+            )
         if name in first:
             a = first[name]
-            ck.add(path, f"name {name!r} is declared twice: {dotted(a)} ({ck.loc.file}:{ck.loc.line(a)}) "
-                         f"and {dotted(path)} ({ck.loc.file}:{ck.loc.line(path)})")
+            ck.add(
+                path,
+                f"name {name!r} is declared twice: {dotted(a)} ({ck.loc.file}:{ck.loc.line(a)}) "
+                f"and {dotted(path)} ({ck.loc.file}:{ck.loc.line(path)})",
+            )
         else:
             first[name] = path
 
@@ -230,8 +248,9 @@ class _Checker:
     def add(self, path: tuple, message: str) -> None:
         self.issues.append(self.loc.issue(path, message))
 
-    def mapping(self, data: Any, path: tuple, allowed: tuple[str, ...] | None = None,
-                required: tuple[str, ...] = ()) -> dict:
+    def mapping(
+        self, data: Any, path: tuple, allowed: tuple[str, ...] | None = None, required: tuple[str, ...] = ()
+    ) -> dict:
         if not isinstance(data, dict):
             self.add(path, f"expected a mapping, got {_typename(data)}")
             return {}
@@ -253,8 +272,7 @@ class _Checker:
 
 
 def _typename(x: Any) -> str:
-    return {dict: "a mapping", list: "a list", str: "a string", type(None): "nothing"}.get(
-        type(x), type(x).__name__)
+    return {dict: "a mapping", list: "a list", str: "a string", type(None): "nothing"}.get(type(x), type(x).__name__)
 
 
 def _parse_groups(ck: _Checker, data: Any, key: str, start_syms: list) -> list[Group]:
@@ -293,8 +311,9 @@ def _parse_groups(ck: _Checker, data: Any, key: str, start_syms: list) -> list[G
     return groups
 
 
-def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], override_loc: Located | None
-                  ) -> tuple[dict[str, np.ndarray], dict[str, str]]:
+def _parse_params(
+    ck: _Checker, data: Any, overrides: Mapping[str, Any], override_loc: Located | None
+) -> tuple[dict[str, np.ndarray], dict[str, str]]:
     params: dict[str, np.ndarray] = {}
     units: dict[str, str] = {}
     factors: dict[str, float] = {}  # unit -> model units (radians), applied to overrides too
@@ -311,8 +330,11 @@ def _parse_params(ck: _Checker, data: Any, overrides: Mapping[str, Any], overrid
             continue
         value = _numeric(spec["value"])
         if value is None:
-            ck.add(path + ("value",), f"must be a number, a list of numbers or a table (a list of equally "
-                   f"long lists of numbers), got {spec['value']!r}")
+            ck.add(
+                path + ("value",),
+                f"must be a number, a list of numbers or a table (a list of equally "
+                f"long lists of numbers), got {spec['value']!r}",
+            )
             continue
         unit = str(spec.get("unit", "-"))
         try:
@@ -375,8 +397,13 @@ def _affine_data(expr: Any, x: Any, u: Any) -> tuple[np.ndarray, np.ndarray, np.
     return np.array(Gx), np.array(Gu), np.array(g0).ravel()
 
 
-def symbol_table(params: Mapping[str, np.ndarray], states: tuple[Group, ...] | list[Group],
-                 inputs: tuple[Group, ...] | list[Group], x: Any, u: Any) -> dict[str, Any]:
+def symbol_table(
+    params: Mapping[str, np.ndarray],
+    states: tuple[Group, ...] | list[Group],
+    inputs: tuple[Group, ...] | list[Group],
+    x: Any,
+    u: Any,
+) -> dict[str, Any]:
     """Names an expression may use: parameters (as constants), groups (vectors), components."""
     symbols: dict[str, Any] = {k: ca.DM(v) if v.ndim else float(v) for k, v in params.items()}
     for groups, vec in ((states, x), (inputs, u)):
@@ -401,8 +428,9 @@ class CodeRefused(SpecError):
     """A model declares Python code and the caller did not allow running it."""
 
 
-def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any,
-                 allow_python: bool) -> tuple[Any, SourceFile | None]:
+def _python_part(
+    ck: _Checker, sources: Sources, model_key: str, rel: Any, allow_python: bool
+) -> tuple[Any, SourceFile | None]:
     """The vehicle's Python module (``python: file.py`` in the model YAML), run from its text.
 
     The module is executed from the source held in ``sources`` (not imported by path), so a
@@ -411,9 +439,14 @@ def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any,
     received run directory is data and runs nothing unless trusted explicitly.
     """
     if not allow_python:
-        raise CodeRefused(ck.loc.issue(("python",), f"the model runs Python code ({rel!r}) and loading it "
-                                       "was not allowed: loading a run directory runs no code from it; "
-                                       "pass --trust-code if you trust its author"))
+        raise CodeRefused(
+            ck.loc.issue(
+                ("python",),
+                f"the model runs Python code ({rel!r}) and loading it "
+                "was not allowed: loading a run directory runs no code from it; "
+                "pass --trust-code if you trust its author",
+            )
+        )
     if not isinstance(rel, str):
         ck.add(("python",), f"must be a path to a .py file, got {rel!r}")
         return None, None
@@ -432,7 +465,9 @@ def _python_part(ck: _Checker, sources: Sources, model_key: str, rel: Any,
         return None, src
     for fn in ("dynamics", "constraints"):
         if hasattr(module, fn) and not callable(getattr(module, fn)):
-            ck.issues.append(SpecIssue(src.name, None, fn, f"must be a function, got {type(getattr(module, fn)).__name__}"))
+            ck.issues.append(
+                SpecIssue(src.name, None, fn, f"must be a function, got {type(getattr(module, fn)).__name__}")
+            )
             delattr(module, fn)
     return module, src
 
@@ -459,46 +494,88 @@ def _module_issue(module: Any, fn: str, key: str, message: str, line: int | None
     f = getattr(module, fn, None)
     code = getattr(f, "__code__", None)
     sig = DYNAMICS_SIGNATURE if fn == "dynamics" else CONSTRAINTS_SIGNATURE
-    return SpecIssue(module.__file__, line if line is not None else (code.co_firstlineno if code else None),
-                     f"{sig}{key}", message)
+    return SpecIssue(
+        module.__file__, line if line is not None else (code.co_firstlineno if code else None), f"{sig}{key}", message
+    )
 
 
-def _module_dynamics(ck: _Checker, module: Any, src: SourceFile, t: Any, states: list[Group],
-                     inputs: list[Group], x: Any, u: Any, params: dict[str, Any]) -> dict[str, Any]:
+def _module_dynamics(
+    ck: _Checker,
+    module: Any,
+    src: SourceFile,
+    t: Any,
+    states: list[Group],
+    inputs: list[Group],
+    x: Any,
+    u: Any,
+    params: dict[str, Any],
+) -> dict[str, Any]:
     """``dynamics(t, x, u, p)`` of the module, checked: a dict with one (g.size × 1) derivative per
     state group (SX, numbers, lists or expression strings). Returns the valid entries as SX."""
     try:
         out = module.dynamics(t, {g.name: x[g.slice] for g in states}, {g.name: u[g.slice] for g in inputs}, params)
     except Exception as exc:  # noqa: BLE001 - reported with the module's file:line, exit 2
-        ck.issues.append(_module_issue(module, "dynamics", "", f"raised {type(exc).__name__}: {exc}",
-                                       _module_line(exc, src.name)))
+        ck.issues.append(
+            _module_issue(module, "dynamics", "", f"raised {type(exc).__name__}: {exc}", _module_line(exc, src.name))
+        )
         return {}
     names = [g.name for g in states]
     if not isinstance(out, Mapping):
-        ck.issues.append(_module_issue(module, "dynamics", "", f"must return a dict keyed by state group "
-                                       f"({', '.join(names)}), got {type(out).__name__}"))
+        ck.issues.append(
+            _module_issue(
+                module,
+                "dynamics",
+                "",
+                f"must return a dict keyed by state group ({', '.join(names)}), got {type(out).__name__}",
+            )
+        )
         return {}
     for k in out:
         if k not in names:
-            ck.issues.append(_module_issue(module, "dynamics", f"[{k!r}]", f"is not a state group; state groups: {', '.join(names)}"))
+            ck.issues.append(
+                _module_issue(module, "dynamics", f"[{k!r}]", f"is not a state group; state groups: {', '.join(names)}")
+            )
     result: dict[str, Any] = {}
     for g in states:
         key = f"[{g.name!r}]"
         if g.name not in out:
-            ck.issues.append(_module_issue(module, "dynamics", "", f"returned no derivative of state group {g.name!r} "
-                                           f"(it returned {', '.join(map(str, out)) or 'nothing'})"))
+            ck.issues.append(
+                _module_issue(
+                    module,
+                    "dynamics",
+                    "",
+                    f"returned no derivative of state group {g.name!r} "
+                    f"(it returned {', '.join(map(str, out)) or 'nothing'})",
+                )
+            )
             continue
         e = out[g.name]
         try:
-            e = parse_expression(e, {**symbol_table({}, states, inputs, x, u), **params, "t": t}) \
-                if isinstance(e, str) else ca.SX(e)
+            e = (
+                parse_expression(e, {**symbol_table({}, states, inputs, x, u), **params, "t": t})
+                if isinstance(e, str)
+                else ca.SX(e)
+            )
         except (ExprError, NotImplementedError, RuntimeError, TypeError, ValueError) as exc:
-            ck.issues.append(_module_issue(module, "dynamics", key, f"must be a CasADi expression, a number or a list "
-                                           f"of them, got {type(e).__name__} ({_first_message(exc)})"))
+            ck.issues.append(
+                _module_issue(
+                    module,
+                    "dynamics",
+                    key,
+                    f"must be a CasADi expression, a number or a list "
+                    f"of them, got {type(e).__name__} ({_first_message(exc)})",
+                )
+            )
             continue
         if e.shape != (g.size, 1):
-            ck.issues.append(_module_issue(module, "dynamics", key, f"must have shape {g.size}x1 (state group {g.name!r}), "
-                                           f"got {e.shape[0]}x{e.shape[1]}"))
+            ck.issues.append(
+                _module_issue(
+                    module,
+                    "dynamics",
+                    key,
+                    f"must have shape {g.size}x1 (state group {g.name!r}), got {e.shape[0]}x{e.shape[1]}",
+                )
+            )
             continue
         result[g.name] = e
     return result
@@ -509,12 +586,22 @@ def _module_constraints(ck: _Checker, module: Any, symbols: dict) -> dict[str, A
     try:
         out = module.constraints(symbols)
     except Exception as exc:  # noqa: BLE001
-        ck.issues.append(_module_issue(module, "constraints", "", f"raised {type(exc).__name__}: {exc}",
-                                       _module_line(exc, module.__file__)))
+        ck.issues.append(
+            _module_issue(
+                module, "constraints", "", f"raised {type(exc).__name__}: {exc}", _module_line(exc, module.__file__)
+            )
+        )
         return {}
     if not isinstance(out, Mapping) or not all(isinstance(k, str) for k in out):
-        ck.issues.append(_module_issue(module, "constraints", "", "must return a dict of constraint name -> "
-                                       f"{{kind, expr | norm + bound, where}}, got {type(out).__name__}"))
+        ck.issues.append(
+            _module_issue(
+                module,
+                "constraints",
+                "",
+                "must return a dict of constraint name -> "
+                f"{{kind, expr | norm + bound, where}}, got {type(out).__name__}",
+            )
+        )
         return {}
     return dict(out)
 
@@ -524,15 +611,24 @@ def _first_message(exc: BaseException) -> str:
     return text[-1] if text else type(exc).__name__
 
 
-def load_model(path: str | Path, overrides: Mapping[str, Any] | None = None,
-               override_loc: Located | None = None, allow_python: bool = True) -> Model:
+def load_model(
+    path: str | Path,
+    overrides: Mapping[str, Any] | None = None,
+    override_loc: Located | None = None,
+    allow_python: bool = True,
+) -> Model:
     """Read, validate and build a model spec. All issues are reported at once as a SpecError."""
     path = Path(path)
     return build_model(Sources.from_disk(path), path.name, overrides or {}, override_loc, allow_python)
 
 
-def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
-                override_loc: Located | None = None, allow_python: bool = True) -> Model:
+def build_model(
+    sources: Sources,
+    key: str,
+    overrides: Mapping[str, Any],
+    override_loc: Located | None = None,
+    allow_python: bool = True,
+) -> Model:
     """The model in file ``key`` of ``sources`` (parameter ``overrides`` from the problem);
     its ``python:`` module runs only with ``allow_python``."""
     source = sources.read(key)
@@ -542,8 +638,9 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
     if not isinstance(data, dict):
         raise SpecError(ck.issues)
     _check_namespace(ck, spec)
-    module, module_src = (_python_part(ck, sources, key, spec["python"], allow_python) if "python" in spec
-                          else (None, None))
+    module, module_src = (
+        _python_part(ck, sources, key, spec["python"], allow_python) if "python" in spec else (None, None)
+    )
     module_failed = "python" in spec and module is None and module_src is not None  # reported already
     if "dynamics" not in spec and not hasattr(module, "dynamics") and not module_failed:
         ck.add((), "missing required key 'dynamics' (or a python module defining dynamics())")
@@ -562,8 +659,11 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
     parts: list = []
     from_module = module_failed or (module is not None and hasattr(module, "dynamics"))
     if from_module:  # checked by _module_dynamics with the module's file:line (nothing if it failed to load)
-        dyn_src: dict[str, Any] = {} if module_failed else _module_dynamics(
-            ck, module, module_src, t, states, inputs, x, u, {k: symbols[k] for k in params})
+        dyn_src: dict[str, Any] = (
+            {}
+            if module_failed
+            else _module_dynamics(ck, module, module_src, t, states, inputs, x, u, {k: symbols[k] for k in params})
+        )
         dyn_loc_key: tuple = ("python",)
     else:
         dyn_src = ck.mapping(spec.get("dynamics"), ("dynamics",), tuple(g.name for g in states))
@@ -583,7 +683,10 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
             continue
         e = ca.SX(e)
         if e.shape != (g.size, 1):
-            ck.add(p, f"must have length {g.size} (the size of state group {g.name!r}), got shape {e.shape[0]}x{e.shape[1]}")
+            ck.add(
+                p,
+                f"must have length {g.size} (the size of state group {g.name!r}), got shape {e.shape[0]}x{e.shape[1]}",
+            )
             continue
         parts.append(e)
     f = ca.vertcat(*parts) if len(parts) == len(states) else None
@@ -595,13 +698,27 @@ def build_model(sources: Sources, key: str, overrides: Mapping[str, Any],
     if ck.issues:
         raise SpecError(ck.issues)
     name = spec["name"]
-    return Model(str(name), source.name, params, units, tuple(states), tuple(inputs), t, x, u, f,
-                 constraints, violations, source_text=source.text,
-                 extra_hash=module_src.text if module_src is not None else "")
+    return Model(
+        str(name),
+        source.name,
+        params,
+        units,
+        tuple(states),
+        tuple(inputs),
+        t,
+        x,
+        u,
+        f,
+        constraints,
+        violations,
+        source_text=source.text,
+        extra_hash=module_src.text if module_src is not None else "",
+    )
 
 
-def _expand_for_each(ck: _Checker, section: dict, symbols: dict, params: Mapping[str, np.ndarray],
-                     key: str) -> list[tuple[str, Any, dict, tuple]]:
+def _expand_for_each(
+    ck: _Checker, section: dict, symbols: dict, params: Mapping[str, np.ndarray], key: str
+) -> list[tuple[str, Any, dict, tuple]]:
     """(name, spec, symbols, path) of every entry; an entry with ``for_each: <table>`` becomes one
     entry per table row, ``name[i]``, whose expressions see that row as ``row`` (a column)."""
     out: list[tuple[str, Any, dict, tuple]] = []
@@ -614,8 +731,11 @@ def _expand_for_each(ck: _Checker, section: dict, symbols: dict, params: Mapping
         table = params.get(table_name) if isinstance(table_name, str) else None
         if table is None or table.ndim != 2:
             tables = [k for k, v in params.items() if v.ndim == 2]
-            ck.add(path + ("for_each",), f"must name a table parameter (a list of rows); tables: "
-                   f"{', '.join(tables) or 'none'}; got {table_name!r}")
+            ck.add(
+                path + ("for_each",),
+                f"must name a table parameter (a list of rows); tables: "
+                f"{', '.join(tables) or 'none'}; got {table_name!r}",
+            )
             continue
         if ROW in symbols:
             ck.add(path + ("for_each",), f"the name {ROW!r} (the current row) is taken by a parameter or state")
@@ -625,8 +745,16 @@ def _expand_for_each(ck: _Checker, section: dict, symbols: dict, params: Mapping
     return out
 
 
-def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, syms: list,
-                       module: Any, params: Mapping[str, np.ndarray] | None = None) -> list[Constraint]:
+def _parse_constraints(
+    ck: _Checker,
+    data: Any,
+    symbols: dict,
+    x: Any,
+    u: Any,
+    syms: list,
+    module: Any,
+    params: Mapping[str, np.ndarray] | None = None,
+) -> list[Constraint]:
     out: list[Constraint] = []
     section = dict(ck.mapping(data if data is not None else {}, ("constraints",)))
     from_module: set[str] = set()
@@ -645,12 +773,16 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
         if kind not in KINDS:
             ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
             continue
-        ck.mapping(c, path, CONSTRAINT_KEYS[kind],
-                   tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale", "continuous")))
+        ck.mapping(
+            c,
+            path,
+            CONSTRAINT_KEYS[kind],
+            tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale", "continuous")),
+        )
         where = _parse_where(ck, c.get("where"), path + ("where",))
         continuous = _parse_continuous(ck, c.get("continuous", False), path + ("continuous",))
 
-        def expr_of(key: str, c: dict = c, path: tuple = path) -> Any:
+        def expr_of(key: str, c: dict = c, path: tuple = path, symbols: dict = symbols) -> Any:
             if key not in c:
                 return None
             v = c[key]
@@ -666,8 +798,11 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
             if kind == "linear":
                 bad = _nonaffine_in(e, syms)
                 if bad:
-                    ck.add(path + ("expr",), f"constraint {name!r} is declared linear but is not affine "
-                           f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex")
+                    ck.add(
+                        path + ("expr",),
+                        f"constraint {name!r} is declared linear but is not affine "
+                        f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex",
+                    )
                     continue
                 Gx, Gu, g0 = _affine_data(e, x, u)
                 out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale"), continuous=continuous))
@@ -690,8 +825,11 @@ def _parse_constraints(ck: _Checker, data: Any, symbols: dict, x: Any, u: Any, s
             for key, e in (("norm", a), ("bound", b)):
                 bad = _nonaffine_in(e, syms)
                 if bad:
-                    ck.add(path + (key,), f"constraint {name!r} is declared soc but its {key} is not affine "
-                           f"in (x, u): it depends nonlinearly on {', '.join(bad)}")
+                    ck.add(
+                        path + (key,),
+                        f"constraint {name!r} is declared soc but its {key} is not affine "
+                        f"in (x, u): it depends nonlinearly on {', '.join(bad)}",
+                    )
                     ok = False
             if not ok:
                 continue
@@ -708,10 +846,13 @@ def _attribute_to_module(ck: _Checker, module: Any, marks: list[tuple[int, str]]
     if not from_module:
         return
     ends = [m[0] for m in marks[1:]] + [len(ck.issues)]
-    for (start, name), end in zip(marks, ends):
+    for (start, name), end in zip(marks, ends, strict=False):
         if name in from_module:
-            ck.issues[start:end] = [_module_issue(module, "constraints", f"['{name}']" + i.key[len(f"constraints.{name}"):],
-                                                  i.message) for i in ck.issues[start:end]]
+            ck.issues[start:end] = [
+                _module_issue(module, "constraints", f"['{name}']" + i.key[len(f"constraints.{name}") :], i.message)
+                for i in ck.issues[start:end]
+            ]
+
 
 def default_violations(constraints: list[Constraint], x: Any, u: Any) -> list[Violation]:
     """The violation entries a model gets when it declares none, one per constraint:
@@ -722,7 +863,10 @@ def default_violations(constraints: list[Constraint], x: Any, u: Any) -> list[Vi
     normalized as the hand-written ones are (``pos(T_min − norm_2(T)) / T_min``): s is the
     constraint's ``scale`` when given, else |the constant part| (g_r or b at x = u = 0), else 1."""
     out: list[Violation] = []
-    zero = lambda e: float(np.abs(np.array(ca.Function("k", [x, u], [e])(np.zeros(x.shape[0]), np.zeros(u.shape[0])))).max())
+
+    def zero(e):
+        return float(np.abs(np.array(ca.Function("k", [x, u], [e])(np.zeros(x.shape[0]), np.zeros(u.shape[0])))).max())
+
     for c in constraints:
         if c.scale is not None:
             scales = [ca.fabs(c.scale)] * (1 if c.kind == "soc" else c.rows)
@@ -750,17 +894,18 @@ def _parse_continuous(ck: _Checker, value: Any, path: tuple) -> float:
     return 0.0
 
 
-def _parse_violations(ck: _Checker, data: Any, symbols: dict, params: Mapping[str, np.ndarray] | None = None
-                      ) -> list[Violation]:
+def _parse_violations(
+    ck: _Checker, data: Any, symbols: dict, params: Mapping[str, np.ndarray] | None = None
+) -> list[Violation]:
     out: list[Violation] = []
     section = ck.mapping(data if data is not None else {}, ("violations",))
-    for name, v, symbols, path in _expand_for_each(ck, section, symbols, params or {}, "violations"):
+    for name, v, row_symbols, path in _expand_for_each(ck, section, symbols, params or {}, "violations"):
         if isinstance(v, str):
             v = {"expr": v}
         v = ck.mapping(v, path, VIOLATION_KEYS, ("expr",))
         if "expr" not in v:
             continue
-        e = ck.expression(v["expr"], symbols, path + ("expr",))
+        e = ck.expression(v["expr"], row_symbols, path + ("expr",))
         if e is None:
             continue
         if e.shape != (1, 1):

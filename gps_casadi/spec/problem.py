@@ -11,6 +11,7 @@ A problem remembers the contents of every file it was read from (:attr:`Problem.
 :func:`load_problem` accepts those contents as well as a path, which is how workers and run
 directories rebuild exactly the same problem.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -27,13 +28,33 @@ from ..util.yamlio import Located, load_yaml_text
 from .cost import CostTerm, parse_cost
 from .expr import ExprError, parse_expression
 from .model import Model, build_model
-from .settings import SETTINGS_SECTIONS, Bad, FreeFinalTime, Settings, integer, nonneg, number, optional_string, parse_section
+from .settings import (
+    SETTINGS_SECTIONS,
+    Bad,
+    FreeFinalTime,
+    Settings,
+    integer,
+    nonneg,
+    number,
+    optional_string,
+    parse_section,
+)
 from .sources import Sources
 from .states import EULER, grid_states, parse_states_csv, uniform_states
 
 EULER_COLUMNS = EULER
-TOP_KEYS = ("model", "parameters", "horizon", "boundary", "cost", "ptr", "initial_states", "gps",
-            "evaluation", "execution")
+TOP_KEYS = (
+    "model",
+    "parameters",
+    "horizon",
+    "boundary",
+    "cost",
+    "ptr",
+    "initial_states",
+    "gps",
+    "evaluation",
+    "execution",
+)
 REQUIRED_KEYS = ("model", "horizon", "cost")
 MAX_SET_STATES = 100_000  # states per set: beyond this a set is a typo, and (n, nx) would not fit memory
 
@@ -48,14 +69,14 @@ class StateSet:
 
 @dataclass
 class Problem:
-    file: str                              # the problem file's name in messages
+    file: str  # the problem file's name in messages
     model: Model
     settings: Settings
-    final_fixed: dict[int, float]          # state index -> fixed final value
-    cost_terminal: np.ndarray              # c_f: the affine terminal terms c_f' x_{K-1} (+ const)
+    final_fixed: dict[int, float]  # state index -> fixed final value
+    cost_terminal: np.ndarray  # c_f: the affine terminal terms c_f' x_{K-1} (+ const)
     cost_running: tuple[np.ndarray, np.ndarray]  # (c_x, c_u): Σ_{k<K-1} Δt (c_x' x_k + c_u' u_k)
-    input_guess: ca.Function               # u_guess(x) of ptr.guess_input (zero without one)
-    sources: Sources                       # the contents of every file read
+    input_guess: ca.Function  # u_guess(x) of ptr.guess_input (zero without one)
+    sources: Sources  # the contents of every file read
     sets: dict[str, StateSet] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
     cost_terms: tuple[CostTerm, ...] = ()  # the quadratic and norm terms (spec/cost.py)
@@ -152,8 +173,11 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     for key in REQUIRED_KEYS:
         if key not in data:
             issues.append(loc.issue((), f"missing required key {key!r}"))
-    sections = {name: parse_section(cls, data.get(name), (name,), loc, issues)
-                for name, cls in SETTINGS_SECTIONS.items() if name in data or name != "horizon"}
+    sections = {
+        name: parse_section(cls, data.get(name), (name,), loc, issues)
+        for name, cls in SETTINGS_SECTIONS.items()
+        if name in data or name != "horizon"
+    }
     try:
         model_ref = optional_string(data.get("model"))
     except Bad as exc:
@@ -188,20 +212,40 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
         _check_gps_names(data.get("gps"), model, loc, issues)
         raise SpecError(issues or [loc.issue(("horizon",), "missing required key 'horizon'")])
     settings = Settings(**sections)
-    problem = Problem(root.name, model, settings, final_fixed, cost_terminal, cost_running, input_guess,
-                      sources, raw=data, cost_terms=cost_terms)
+    problem = Problem(
+        root.name,
+        model,
+        settings,
+        final_fixed,
+        cost_terminal,
+        cost_running,
+        input_guess,
+        sources,
+        raw=data,
+        cost_terms=cost_terms,
+    )
     problem.sets = _state_sets(data.get("initial_states"), problem, loc, issues, sources)
     for section_name, items in (("constraints", model.constraints), ("violations", model.violations)):
         for c in items:
             if isinstance(c.where, tuple) and any(not -problem.K <= k < problem.K for k in c.where):
                 mloc = load_yaml_text(model.source_text, model.file)[1]
-                issues.append(mloc.issue((section_name, c.name, "where"), f"node indices must lie in [0, K-1] = "
-                                         f"[0, {problem.K - 1}] for K = {problem.K} ({Path(root.name).name}), "
-                                         f"got {list(c.where)}"))
+                issues.append(
+                    mloc.issue(
+                        (section_name, c.name, "where"),
+                        f"node indices must lie in [0, K-1] = "
+                        f"[0, {problem.K - 1}] for K = {problem.K} ({Path(root.name).name}), "
+                        f"got {list(c.where)}",
+                    )
+                )
     _check_gps_names(data.get("gps"), model, loc, issues)
     if settings.gps.train_set not in problem.sets and isinstance(data.get("gps"), dict) and "train_set" in data["gps"]:
-        issues.append(loc.issue(("gps", "train_set"), f"no initial-state set {settings.gps.train_set!r}; the problem "
-                                f"defines: {', '.join(problem.sets) or 'none'}"))
+        issues.append(
+            loc.issue(
+                ("gps", "train_set"),
+                f"no initial-state set {settings.gps.train_set!r}; the problem "
+                f"defines: {', '.join(problem.sets) or 'none'}",
+            )
+        )
     _check_scaling_names(ptr, model, loc, issues)
     if issues:
         raise SpecError(issues)
@@ -237,8 +281,12 @@ def _final_conditions(data: Any, model: Model, loc: Located, issues: list[SpecIs
         return {}
     for key in data:
         if key != "final":
-            issues.append(loc.issue(("boundary", key), f"unknown key {key!r}; allowed keys: final "
-                                    "(initial states come from initial_states)"))
+            issues.append(
+                loc.issue(
+                    ("boundary", key),
+                    f"unknown key {key!r}; allowed keys: final (initial states come from initial_states)",
+                )
+            )
     final = data.get("final") or {}
     if not isinstance(final, dict):
         issues.append(loc.issue(("boundary", "final"), f"expected a mapping of state names, got {final!r}"))
@@ -268,8 +316,9 @@ def _final_conditions(data: Any, model: Model, loc: Located, issues: list[SpecIs
     return out
 
 
-def _cost(data: Any, model: Model, t_f: Any, loc: Located, issues: list[SpecIssue]
-          ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], tuple[CostTerm, ...]]:
+def _cost(
+    data: Any, model: Model, t_f: Any, loc: Located, issues: list[SpecIssue]
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], tuple[CostTerm, ...]]:
     """The verified cost terms (:mod:`gps_casadi.spec.cost`): the affine ones folded into
     (c_f, (c_x, c_u)) as before, the quadratic and norm terms returned as they are. Constant
     terms are dropped."""
@@ -283,12 +332,13 @@ def _cost(data: Any, model: Model, t_f: Any, loc: Located, issues: list[SpecIssu
         elif term.stage == "terminal":
             cf = cf + term.weight * term.g[:nx]
         else:
-            cx, cu = cx + term.weight * term.g[:nx], cu + term.weight * term.g[nx:nx + nu]
+            cx, cu = cx + term.weight * term.g[:nx], cu + term.weight * term.g[nx : nx + nu]
     return cf, (cx, cu), tuple(others)
 
 
-def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssue], sources: Sources
-                ) -> dict[str, StateSet]:
+def _state_sets(
+    data: Any, problem: Problem, loc: Located, issues: list[SpecIssue], sources: Sources
+) -> dict[str, StateSet]:
     sets: dict[str, StateSet] = {}
     if data is None:
         return sets
@@ -317,7 +367,7 @@ def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssu
                 sets[name] = StateSet(name, parse_states_csv(csv_file.text, csv_file.name, model))
             except InputError as exc:  # carries the CSV's file:line already
                 issues.append(loc.issue(p + ("csv",), str(exc)))
-            except SpecError as exc:   # the file could not be read
+            except SpecError as exc:  # the file could not be read
                 issues.append(loc.issue(p + ("csv",), "; ".join(str(i) for i in exc.issues)))
             continue
         base = spec.get("base", {})
@@ -327,7 +377,11 @@ def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssu
             continue
         for col, v in base.items():
             if col not in allowed_cols:
-                issues.append(loc.issue(p + ("base", col), f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}"))
+                issues.append(
+                    loc.issue(
+                        p + ("base", col), f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}"
+                    )
+                )
             elif isinstance(v, bool) or not isinstance(v, (int, float)):
                 issues.append(loc.issue(p + ("base", col), f"must be a number, got {v!r}"))
         kind = kinds[0]
@@ -338,9 +392,14 @@ def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssu
         for col, vals in axes.items():
             pc = p + (kind, col)
             if col not in allowed_cols:
-                issues.append(loc.issue(pc, f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}"))
-            elif not isinstance(vals, list) or not vals or not all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+                issues.append(
+                    loc.issue(pc, f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}")
+                )
+            elif (
+                not isinstance(vals, list)
+                or not vals
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
+            ):
                 issues.append(loc.issue(pc, f"must be a non-empty list of numbers, got {vals!r}"))
             elif kind == "uniform" and (len(vals) != 2 or vals[0] > vals[1]):
                 issues.append(loc.issue(pc, f"must be [low, high] with low <= high, got {vals!r}"))
@@ -353,8 +412,12 @@ def _state_sets(data: Any, problem: Problem, loc: Located, issues: list[SpecIssu
                 except Bad as exc:
                     issues.append(loc.issue(p + (k,), str(exc) if k in spec else f"missing required key {k!r}"))
         if kind == "grid" and len(issues) == n_before and math.prod(len(v) for v in axes.values()) > MAX_SET_STATES:
-            issues.append(loc.issue(p + (kind,), f"the grid has {math.prod(len(v) for v in axes.values())} states; "
-                                    f"at most {MAX_SET_STATES}"))
+            issues.append(
+                loc.issue(
+                    p + (kind,),
+                    f"the grid has {math.prod(len(v) for v in axes.values())} states; at most {MAX_SET_STATES}",
+                )
+            )
         if len(issues) > n_before:
             continue
         if kind == "grid":
@@ -372,9 +435,13 @@ def _check_scaling_names(ptr: Any, model: Model, loc: Located, issues: list[Spec
         allowed = [g.name for g in groups] + [c for c in cols if c not in {g.name for g in groups}]
         for name, _ in dict(ptr.scaling).get(key, ()):
             if name not in allowed:
-                issues.append(loc.issue(("ptr", "scaling", key, name),
-                                        f"unknown {'state' if key == 'x' else 'input'} column or group {name!r}; "
-                                        f"allowed: {', '.join(allowed)}"))
+                issues.append(
+                    loc.issue(
+                        ("ptr", "scaling", key, name),
+                        f"unknown {'state' if key == 'x' else 'input'} column or group {name!r}; "
+                        f"allowed: {', '.join(allowed)}",
+                    )
+                )
 
 
 def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> None:
@@ -387,7 +454,9 @@ def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssu
     if isinstance(sigma, dict):
         for k, v in sigma.items():
             if k not in cols:
-                issues.append(loc.issue(("gps", "sigma", k), f"unknown state column {k!r}; allowed: {', '.join(sorted(cols))}"))
+                issues.append(
+                    loc.issue(("gps", "sigma", k), f"unknown state column {k!r}; allowed: {', '.join(sorted(cols))}")
+                )
             else:
                 try:
                     nonneg(v)
@@ -397,4 +466,6 @@ def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssu
     skip = lqr.get("skip_states", []) if isinstance(lqr, dict) else []
     for s in skip if isinstance(skip, list) else []:
         if s not in model.state_names:
-            issues.append(loc.issue(("gps", "lqr", "skip_states"), f"unknown state {s!r}; states: {', '.join(model.state_names)}"))
+            issues.append(
+                loc.issue(("gps", "lqr", "skip_states"), f"unknown state {s!r}; states: {', '.join(model.state_names)}")
+            )

@@ -9,6 +9,7 @@ its ``file:line`` and the allowed keys; nested dataclasses are nested mappings.
 Settings are replaced, never mutated: ``dataclasses.replace(settings.ptr, w_tr=0.1)`` or
 :meth:`PTRSettings.with_overrides`, which ignores ``None`` (a CLI flag that was not given).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -159,8 +160,9 @@ def final_time(x: Any) -> float | FreeFinalTime:
         try:
             return positive(x)
         except Bad:
-            raise Bad(f"must be a number > 0 (a fixed final time) or a mapping {{min, max, guess}} "
-                      f"(a free one), got {x!r}") from None
+            raise Bad(
+                f"must be a number > 0 (a fixed final time) or a mapping {{min, max, guess}} (a free one), got {x!r}"
+            ) from None
     keys = ("min", "max", "guess")
     unknown = [k for k in x if k not in keys]
     missing = [k for k in keys if k not in x]
@@ -214,12 +216,21 @@ def scaling_setting(x: Any) -> str | tuple:
 
 
 CLARABEL_TYPES: dict[str, Checker] = {
-    "max_iter": integer(1), "tol_gap_abs": positive, "tol_gap_rel": positive, "tol_feas": positive,
-    "tol_ktratio": positive, "equilibrate_enable": boolean, "equilibrate_max_iter": integer(0),
-    "static_regularization_enable": boolean, "static_regularization_constant": positive,
-    "iterative_refinement_enable": boolean, "iterative_refinement_reltol": positive,
-    "iterative_refinement_abstol": positive, "iterative_refinement_max_iter": integer(0),
-    "direct_solve_method": choice("qdldl", "faer"), "max_step_fraction": fraction,
+    "max_iter": integer(1),
+    "tol_gap_abs": positive,
+    "tol_gap_rel": positive,
+    "tol_feas": positive,
+    "tol_ktratio": positive,
+    "equilibrate_enable": boolean,
+    "equilibrate_max_iter": integer(0),
+    "static_regularization_enable": boolean,
+    "static_regularization_constant": positive,
+    "iterative_refinement_enable": boolean,
+    "iterative_refinement_reltol": positive,
+    "iterative_refinement_abstol": positive,
+    "iterative_refinement_max_iter": integer(0),
+    "direct_solve_method": choice("qdldl", "faer"),
+    "max_step_fraction": fraction,
 }
 
 
@@ -258,15 +269,16 @@ def section(cls: type, doc: str) -> Any:
 # The settings
 # ---------------------------------------------------------------------------------------------
 
-MAX_K = 2000          # nodes: beyond this the subproblem would not fit a reasonable memory budget
-MAX_SUBSTEPS = 100    # RK4 substeps per interval: the unrolled C grows with it
-MAX_WIDTH = 4096      # hidden units per layer
+MAX_K = 2000  # nodes: beyond this the subproblem would not fit a reasonable memory budget
+MAX_SUBSTEPS = 100  # RK4 substeps per interval: the unrolled C grows with it
+MAX_WIDTH = 4096  # hidden units per layer
 
 
 @dataclass(frozen=True)
 class Horizon:
-    t_f: float | FreeFinalTime = required(final_time, "[time unit] final time: a number (fixed) or "
-                                          "{min, max, guess} (free, by time dilation)")
+    t_f: float | FreeFinalTime = required(
+        final_time, "[time unit] final time: a number (fixed) or {min, max, guess} (free, by time dilation)"
+    )
     K: int = required(integer(2, MAX_K), "nodes t_k = k t_f / (K - 1)")
     substeps: int = setting(7, integer(1, MAX_SUBSTEPS), "RK4 substeps per interval")
 
@@ -311,18 +323,28 @@ class PTRSettings:
     # Defaults keep an existing problem file's behaviour: `auto` scaling with the `adaptive` trust
     # region is what new vehicles should use (docs/decisions/0020), but on the rocket it ends
     # lower in mass (8 corners: 1.85689 against 1.86479), so it is opted into, not imposed.
-    trust_region: str = setting("fixed", choice("fixed", "adaptive"),
-                                "fixed (w_tr, and the optimal stop's continuation) | adaptive (ratio test)")
+    trust_region: str = setting(
+        "fixed",
+        choice("fixed", "adaptive"),
+        "fixed (w_tr, and the optimal stop's continuation) | adaptive (ratio test)",
+    )
     adaptive: AdaptiveTrustRegion = section(AdaptiveTrustRegion, "the adaptive trust region's ratio test")
-    guess_input: str | list | int | float | None = setting(None, expression_source,
-                                             "input guess u(x) at every node of an interpolated state guess")
+    guess_input: str | list | int | float | None = setting(
+        None, expression_source, "input guess u(x) at every node of an interpolated state guess"
+    )
     nu_scale: float = setting(1.0, positive, "ν = nu_scale (ν⁺ − ν⁻): scaling of the virtual control")
-    buffers: str = setting("auto", on_off_auto,
-                           "virtual buffers on the linearized non-convex rows: true | false | auto (on when a "
-                           "non-convex constraint involves the state; the rocket's thrust_min does not)")
-    scaling: str | tuple = setting("none", scaling_setting,
-                                   "w_tr, w_ν and the stop tolerances in the vehicle's units: none | auto | "
-                                   "{x: {...}, u: {...}, cost: σ_J} (auto with overrides; gps_casadi.scp.scaling)")
+    buffers: str = setting(
+        "auto",
+        on_off_auto,
+        "virtual buffers on the linearized non-convex rows: true | false | auto (on when a "
+        "non-convex constraint involves the state; the rocket's thrust_min does not)",
+    )
+    scaling: str | tuple = setting(
+        "none",
+        scaling_setting,
+        "w_tr, w_ν and the stop tolerances in the vehicle's units: none | auto | "
+        "{x: {...}, u: {...}, cost: σ_J} (auto with overrides; gps_casadi.scp.scaling)",
+    )
     clarabel: tuple[tuple[str, Any], ...] = setting((), clarabel_overrides, "Clarabel settings by name")
 
     def with_overrides(self, **overrides: Any) -> PTRSettings:
@@ -381,8 +403,7 @@ class GPSSettings:
 
     w_trp: float = setting(10.0, positive, "policy trust-region weight w_trp (paper eq. 16)")
     samples: int = setting(20, integer(0), "S: LQR-perturbed samples per trajectory and iteration")
-    sigma: tuple[tuple[str, float], ...] = setting((), number_map,
-                                                   "σ of the initial-state noise per state column")
+    sigma: tuple[tuple[str, float], ...] = setting((), number_map, "σ of the initial-state noise per state column")
     sigma_decay: float = setting(0.7, fraction, "σ ← σ · decay every iteration")
     lqr: LQRSettings = section(LQRSettings, "the LTV-LQR of the samples")
     network: NetworkSettings = section(NetworkSettings, "the policy network")
@@ -427,8 +448,13 @@ class Settings:
     execution: ExecutionSettings = field(default_factory=ExecutionSettings)
 
 
-SETTINGS_SECTIONS: dict[str, type] = {"horizon": Horizon, "ptr": PTRSettings, "gps": GPSSettings,
-                                      "evaluation": EvaluationSettings, "execution": ExecutionSettings}
+SETTINGS_SECTIONS: dict[str, type] = {
+    "horizon": Horizon,
+    "ptr": PTRSettings,
+    "gps": GPSSettings,
+    "evaluation": EvaluationSettings,
+    "execution": ExecutionSettings,
+}
 
 
 def parse_section(cls: type, data: Any, path: tuple, loc: Located, issues: list[SpecIssue]) -> Any:

@@ -11,6 +11,7 @@ Keys are POSIX paths relative to the problem file's folder (``rocket.yaml``,
 ``../models/rocket6dof.yaml``); each file also carries the name used in messages (the path as the
 user gave it, or the copy in a run directory).
 """
+
 from __future__ import annotations
 
 import hashlib
@@ -39,9 +40,9 @@ class SourceFile:
 class Sources:
     """Files by key; ``base`` (a folder) lets missing keys be read from disk on first use."""
 
-    root: str                                   # the problem file's key
+    root: str  # the problem file's key
     files: dict[str, SourceFile] = field(default_factory=dict)
-    base: Path | None = None                    # None: contents only (a worker, a run directory)
+    base: Path | None = None  # None: contents only (a worker, a run directory)
 
     @classmethod
     def from_disk(cls, path: str | Path) -> Sources:

@@ -4,6 +4,7 @@ A CSV has a header row of model state names (any order, all states present); for
 quaternion group, the columns ``roll_deg, pitch_deg, yaw_deg`` may replace the four quaternion
 columns (converted with the convention of :mod:`gps_casadi.util.attitude`).
 """
+
 from __future__ import annotations
 
 import csv
@@ -38,19 +39,20 @@ def _rows_to_states(model: Model, rows: list[Mapping[str, float]]) -> np.ndarray
 def grid_states(model: Model, base: Mapping[str, float], axes: Mapping[str, list[float]]) -> np.ndarray:
     """The Cartesian product of ``axes`` on top of ``base`` (first axis varies slowest)."""
     keys = list(axes)
-    rows = [{**base, **dict(zip(keys, combo))} for combo in itertools.product(*(axes[k] for k in keys))]
+    rows = [{**base, **dict(zip(keys, combo, strict=False))} for combo in itertools.product(*(axes[k] for k in keys))]
     return _rows_to_states(model, rows)
 
 
-def uniform_states(model: Model, base: Mapping[str, float], box: Mapping[str, list[float]],
-                   count: int, seed: int) -> np.ndarray:
+def uniform_states(
+    model: Model, base: Mapping[str, float], box: Mapping[str, list[float]], count: int, seed: int
+) -> np.ndarray:
     """``count`` states drawn uniformly in ``box`` with ``numpy.random.default_rng(seed)``."""
     rng = np.random.default_rng(seed)
     keys = list(box)
     lo = np.array([box[k][0] for k in keys], dtype=float)
     hi = np.array([box[k][1] for k in keys], dtype=float)
     draws = rng.uniform(lo, hi, size=(count, len(keys)))
-    rows = [{**base, **dict(zip(keys, d))} for d in draws]
+    rows = [{**base, **dict(zip(keys, d, strict=False))} for d in draws]
     return _rows_to_states(model, rows)
 
 
@@ -72,8 +74,10 @@ def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
     allowed = set(names) | (set(EULER) if qs is not None else set())
     unknown = [h for h in header if h not in allowed]
     if unknown:
-        raise InputError(f"{path}:1: unknown column(s) {', '.join(unknown)}; expected the state names "
-                         f"{', '.join(names)}" + (" (roll_deg, pitch_deg, yaw_deg may replace the quaternion)" if qs else ""))
+        raise InputError(
+            f"{path}:1: unknown column(s) {', '.join(unknown)}; expected the state names "
+            f"{', '.join(names)}" + (" (roll_deg, pitch_deg, yaw_deg may replace the quaternion)" if qs else "")
+        )
     if len(set(header)) != len(header):
         raise InputError(f"{path}:1: duplicate column names in header {header}")
     has_euler = any(h in EULER for h in header)
@@ -97,7 +101,7 @@ def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
             raise InputError(f"{path}:{lineno}: not a number: {bad!r}") from None
         if not np.all(np.isfinite(vals)):
             raise InputError(f"{path}:{lineno}: non-finite value in {rec}")
-        rows.append(dict(zip(header, vals)))
+        rows.append(dict(zip(header, vals, strict=False)))
         linenos.append(lineno)
     if not rows:
         raise InputError(f"{path}: no states after the header")
@@ -128,7 +132,7 @@ def write_states_csv(path: str | Path, model: Model, X: np.ndarray, euler: bool 
             keep = [i for i in range(model.nx) if not (qs.start <= i < qs.stop)]
             w.writerow([names[i] for i in keep] + list(EULER))
             ang = np.rad2deg(quat_to_euler(X[:, qs]))
-            for x, a in zip(X, ang):
+            for x, a in zip(X, ang, strict=False):
                 w.writerow([repr(float(x[i])) for i in keep] + [repr(float(v)) for v in a])
         else:
             w.writerow(names)

@@ -15,14 +15,20 @@ with the vocabulary, so a typo (``dge``) can never silently leave a value in the
 Only angles carry a factor (π/180 per degree, raised to the degree's power); the base units
 are already the model's units.
 """
+
 from __future__ import annotations
 
 import math
 import re
 
 DIMENSIONLESS = ("-", "1", "")
-ANGLE_FACTORS: dict[str, float] = {"rad": 1.0, "deg": math.pi / 180.0, "degree": math.pi / 180.0,
-                                   "degrees": math.pi / 180.0, "°": math.pi / 180.0}
+ANGLE_FACTORS: dict[str, float] = {
+    "rad": 1.0,
+    "deg": math.pi / 180.0,
+    "degree": math.pi / 180.0,
+    "degrees": math.pi / 180.0,
+    "°": math.pi / 180.0,
+}
 BASE_UNIT = re.compile(r"U_[A-Z]+")
 SI_UNITS = ("m", "s", "kg", "N", "J", "W", "Pa")
 MAX_POWER = 12  # |power| beyond this is a typo, and would overflow the factor of a degree
@@ -105,7 +111,7 @@ def _term(tokens: list[tuple[str, str]], pos: int, unit: str) -> tuple[float, in
         power = int(tokens[pos + 1][1])
         if abs(power) > MAX_POWER:
             raise _fail(unit, f"power {power} out of range [-{MAX_POWER}, {MAX_POWER}]")
-        return base ** power, pos + 2
+        return base**power, pos + 2
     return base, pos
 
 

@@ -1,5 +1,6 @@
 """Atomic file writes: write to a temporary name in the same folder, then rename into place,
 so a killed process leaves either the old file or the new one, never half of one."""
+
 from __future__ import annotations
 
 import os
@@ -27,6 +28,7 @@ def atomic_write(path: str | Path, write: Callable[[str], None], suffix: str = "
 
 def atomic_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     """``numpy.savez`` written atomically (the temporary name keeps the .npz suffix)."""
+
     def write(tmp: str) -> None:
         np.savez(tmp, **arrays)  # type: ignore[arg-type]  # numpy's stub types **kwds as bool
 
@@ -35,6 +37,7 @@ def atomic_npz(path: str | Path, **arrays: np.ndarray) -> Path:
 
 def atomic_text(path: str | Path, text: str) -> Path:
     """A text file written atomically (UTF-8)."""
+
     def write(tmp: str) -> None:
         Path(tmp).write_text(text, encoding="utf-8")
 

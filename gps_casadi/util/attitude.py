@@ -6,6 +6,7 @@ Conventions (pinned by tests against :mod:`scipy.spatial.transform`):
 - Euler angles are roll φ (x), pitch θ (y), yaw ψ (z) with C_{I/B} = R_z(ψ) R_y(θ) R_x(φ)
   (intrinsic z-y'-x''; scipy: ``Rotation.from_euler("ZYX", [ψ, θ, φ])``).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -16,12 +17,15 @@ def euler_to_quat(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.nd
     cr, sr = np.cos(np.asarray(roll) / 2), np.sin(np.asarray(roll) / 2)
     cp, sp = np.cos(np.asarray(pitch) / 2), np.sin(np.asarray(pitch) / 2)
     cy, sy = np.cos(np.asarray(yaw) / 2), np.sin(np.asarray(yaw) / 2)
-    return np.stack([
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ], axis=-1)
+    return np.stack(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ],
+        axis=-1,
+    )
 
 
 def quat_to_euler(q: np.ndarray) -> np.ndarray:
@@ -38,11 +42,13 @@ def quat_to_euler(q: np.ndarray) -> np.ndarray:
 def dcm(q: np.ndarray) -> np.ndarray:
     """C_{I/B}(q) for a scalar-first quaternion (3×3)."""
     w, x, y, z = np.asarray(q, dtype=float)
-    return np.array([
-        [1 - 2 * (y**2 + z**2), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x**2 + z**2), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x**2 + y**2)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y**2 + z**2), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x**2 + z**2), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x**2 + y**2)],
+        ]
+    )
 
 
 def quat_multiply(p: np.ndarray, q: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ byte-order mark all end the same way: an :class:`~gps_casadi.errors.InputError` 
 Output paths are probed before the work (:func:`check_output_file`, :func:`check_output_dir`),
 and :func:`fallback_path` names where results go if the final write still fails.
 """
+
 from __future__ import annotations
 
 import os
@@ -35,7 +36,7 @@ def read_text(path: str | Path) -> str:
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise ReadError(path, f"not UTF-8 text (byte {exc.start}: {data[exc.start:exc.start + 1]!r})") from None
+        raise ReadError(path, f"not UTF-8 text (byte {exc.start}: {data[exc.start : exc.start + 1]!r})") from None
     return text.removeprefix("\ufeff")
 
 

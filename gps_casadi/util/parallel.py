@@ -7,6 +7,7 @@ caller's file system, so a worker on another machine, in another directory, comp
 bits as the local pool (per-process caches, such as the SCP layer's problem contexts, are keyed
 by content).
 """
+
 from __future__ import annotations
 
 import multiprocessing as mp
@@ -16,6 +17,7 @@ import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
+
 
 class SerialExecutor:
     """Runs everything in this process (workers = 1): simplest to debug and profile."""
@@ -43,8 +45,9 @@ class LocalExecutor:
         # thread each (BLAS, OpenMP), since the pool already occupies every core.
         for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
             os.environ.setdefault(var, "1")
-        self.pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"),
-                                        initializer=die_with_parent, initargs=(os.getpid(),))
+        self.pool = ProcessPoolExecutor(
+            self.workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent, initargs=(os.getpid(),)
+        )
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         futures = [self.pool.submit(_run_chunk, fn, list(chunk)) for chunk in _chunks(items, self.workers)]
@@ -66,6 +69,7 @@ def die_with_parent(parent_pid: int) -> None:
     (Polling rather than prctl(PR_SET_PDEATHSIG), which fires when the *thread* that spawned
     the worker ends, and a pool may spawn from a helper thread.)
     """
+
     def watch() -> None:
         while os.getppid() == parent_pid:
             time.sleep(PARENT_POLL_S)
@@ -110,8 +114,9 @@ def _connect(client_cls: Any, address: str | None) -> Any:
         return client_cls(address, timeout=SCHEDULER_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as exc:
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
-        raise InputError(f"--scheduler {address}: cannot reach a Dask scheduler within "
-                         f"{SCHEDULER_TIMEOUT_S:g} s ({reason})") from None
+        raise InputError(
+            f"--scheduler {address}: cannot reach a Dask scheduler within {SCHEDULER_TIMEOUT_S:g} s ({reason})"
+        ) from None
 
 
 def _collect(futures: Sequence, progress: Callable[[int], None] | None) -> list:
@@ -134,7 +139,7 @@ def _chunks(items: Sequence, workers: int) -> Iterable[Sequence]:
     n = len(items)
     size = max(1, min(16, n // (8 * max(1, workers)) or 1))
     for i in range(0, n, size):
-        yield items[i:i + size]
+        yield items[i : i + size]
 
 
 def make_executor(workers: int = 0, scheduler: str | None = None) -> SerialExecutor | LocalExecutor | DaskExecutor:

@@ -3,6 +3,7 @@
 ``load_yaml(path)`` returns the plain data and a ``Located`` view that maps a key path
 (``("horizon", "K")``) to its 1-based line, so validation errors can cite ``file:line``.
 """
+
 from __future__ import annotations
 
 import re
@@ -71,8 +72,14 @@ def _walk(node: yaml.Node, path: KeyPath, loc: Located, file: str, issues: list[
         for knode, vnode in node.value:
             key = knode.value
             if key in seen:
-                issues.append(SpecIssue(file, knode.start_mark.line + 1, dotted(path + (key,)),
-                                        f"duplicate key (first defined on line {seen[key]})"))
+                issues.append(
+                    SpecIssue(
+                        file,
+                        knode.start_mark.line + 1,
+                        dotted(path + (key,)),
+                        f"duplicate key (first defined on line {seen[key]})",
+                    )
+                )
             seen[key] = knode.start_mark.line + 1
             _walk(vnode, path + (key,), loc, file, issues)
             loc.lines[path + (key,)] = knode.start_mark.line + 1
@@ -93,9 +100,14 @@ def refuse_aliases(text: str, file: str) -> None:
         anchor = getattr(event, "anchor", None)
         if isinstance(event, yaml.AliasEvent) or anchor is not None:
             what = f"alias *{anchor}" if isinstance(event, yaml.AliasEvent) else f"anchor &{anchor}"
-            raise SpecError(SpecIssue(file, event.start_mark.line + 1, "",
-                                      f"YAML anchors and aliases are not allowed in a spec (found {what}); "
-                                      "write the values out"))
+            raise SpecError(
+                SpecIssue(
+                    file,
+                    event.start_mark.line + 1,
+                    "",
+                    f"YAML anchors and aliases are not allowed in a spec (found {what}); write the values out",
+                )
+            )
 
 
 def load_yaml_text(text: str, file: str) -> tuple[Any, Located]:
