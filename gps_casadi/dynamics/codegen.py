@@ -87,7 +87,8 @@ def content_hash(functions: dict[str, ca.Function], cc_id: str, flags: tuple[str
         h.update(functions[name].serialize().encode())
     h.update(cc_id.encode())
     h.update(" ".join(flags).encode())
-    h.update(f"casadi={ca.__version__} gps_casadi={__version__}".encode())
+    casadi_version = ca.__version__  # type: ignore[attr-defined]  # casadi's stubs omit __version__
+    h.update(f"casadi={casadi_version} gps_casadi={__version__}".encode())
     return h.hexdigest()
 
 
@@ -258,7 +259,7 @@ def compile_functions(
             "functions": names,
             "compiler": cc,
             "flags": list(flags),
-            "casadi": ca.__version__,
+            "casadi": ca.__version__,  # type: ignore[attr-defined]  # casadi's stubs omit __version__
             "gps_casadi": __version__,
             "library_size": size,
             "library_sha256": digest,

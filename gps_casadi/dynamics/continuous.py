@@ -61,7 +61,7 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
     out = []
     y = ca.SX.sym("y_ct")
     for c in cts:
-        g = c.expr if c.kind == "nonconvex" else ca.mtimes(c.G_x, model.x) + ca.mtimes(c.G_u, model.u) + c.g_0
+        g = _row_expr(model, c)
         ydot = ca.sum1(ca.fmax(g, 0) ** 2)
         f_aug = ca.Function("f_ct", [model.t, ca.vertcat(model.x, y), model.u], [ca.vertcat(model.f, ydot)])
         end = rk4_step(f_aug, model.t, ca.vertcat(model.x, 0), model.u, dt, SAMPLING * substeps)
@@ -83,10 +83,19 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
     return out
 
 
+def _row_expr(model: Model, c: Constraint) -> ca.SX:
+    """The constraint's g(x, u) (≤ 0 holds): its SX for a non-convex row, else G_x x + G_u u + g_0."""
+    if c.kind == "nonconvex":
+        return c.expr
+    if c.G_x is None or c.G_u is None or c.g_0 is None:
+        raise AssertionError(f"internal: {c.kind} constraint {c.name} has no affine data G_x, G_u, g_0")
+    return ca.mtimes(c.G_x, model.x) + ca.mtimes(c.G_u, model.u) + c.g_0
+
+
 def _closest_approach(model: Model, c: Constraint, dt: float, n: int) -> ca.SX:
     """max over the components of g and the interior RK4 states x_1 … x_{n−1} of one interval
     (steps of Δt / n from x_k, u_k held) of g(x_j, u_k), minus the bound b."""
-    g = c.expr if c.kind == "nonconvex" else ca.mtimes(c.G_x, model.x) + ca.mtimes(c.G_u, model.u) + c.g_0
+    g = _row_expr(model, c)
     g_of = ca.Function("g", [model.x, model.u], [g])
     x, samples = model.x, []
     for _ in range(n - 1):

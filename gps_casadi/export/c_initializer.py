@@ -336,7 +336,7 @@ def export_c(
         _template("header.h"),
         prefix,
         VERSION=__version__,
-        CASADI=ca.__version__,
+        CASADI=ca.__version__,  # type: ignore[attr-defined]  # casadi's stubs omit __version__
         RUN=str(run.resolve()),
         H_POLICY=hashes["policy"],
         PROBLEM=hashes["problem_name"],

@@ -69,7 +69,8 @@ def projection_tables(model, K: int, project_inputs: bool, force_general: bool =
     proj = InputProjection(model, K)
     nu = model.nu
     lin_G, lin_g, lin_con = [], [], []
-    soc_dim, soc_off, soc_G, soc_g, soc_con = [], [], [], [], []
+    soc_dim, soc_off, soc_g, soc_con = [], [], [], []
+    soc_G: list[np.ndarray] = []
     nc_con, nc_first, nc_count, nc_s, nc_J = [], [], [], [], []
     u = ca.SX.sym("u", nu)
     n_soc_rows = n_nc_rows = 0
@@ -88,7 +89,7 @@ def projection_tables(model, K: int, project_inputs: bool, force_general: bool =
             soc_con.append(i)
             n_soc_rows += len(g)
         else:
-            s, J = r.fn(u)
+            s, J = r.function()(u)
             nc_s.append(s)
             nc_J.append(ca.densify(J))
             nc_con.append(i)

@@ -56,7 +56,7 @@ def environment() -> dict[str, str]:
         "platform": platform.platform(),
         "numpy": numpy.__version__,
         "scipy": scipy.__version__,
-        "casadi": casadi.__version__,
+        "casadi": casadi.__version__,  # type: ignore[attr-defined]  # casadi's stubs omit __version__
         "clarabel": clarabel.__version__,
     }
 

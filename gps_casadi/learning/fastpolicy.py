@@ -90,27 +90,27 @@ class InputFeasibility:
     def __init__(self, projection: InputProjection):
         K, nu = projection.K, projection.nu
         self.K = K
-        self.rows = []
+        self.rows: list[tuple[str, np.ndarray, np.ndarray, np.ndarray, BufferedFunction | None]] = []
         for r in projection.rows:
             mask = np.zeros(K, dtype=bool)
             mask[list(r.nodes)] = True
             fn = None
             if r.kind == "nonconvex":
                 u = ca.MX.sym("u", nu)
-                s = ca.densify(r.fn(u)[0])
+                s = ca.densify(r.function()(u)[0])
                 fn = BufferedFunction(ca.Function(f"s_{r.name}", [u], [s]).map(K))
             self.rows.append((r.kind, mask, r.G_u, r.g_0, fn))
 
     def __call__(self, V: np.ndarray) -> np.ndarray:
         worst = np.full(self.K, -np.inf)
         for kind, mask, G, g0, fn in self.rows:
-            if kind == "linear":
+            if fn is not None:  # nonconvex (the only kind with a function)
+                val = fn(V)[0].reshape(self.K, -1).max(axis=1)
+            elif kind == "linear":
                 val = np.max(V @ G.T + g0, axis=1)
-            elif kind == "soc":
+            else:  # soc
                 E = V @ G.T + g0
                 val = np.linalg.norm(E[:, 1:], axis=1) - E[:, 0]
-            else:
-                val = fn(V)[0].reshape(self.K, -1).max(axis=1)
             worst = np.where(mask, np.maximum(worst, val), worst)
         return worst
 
@@ -146,9 +146,10 @@ class CompiledRollout:
 
     def __call__(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         X, U = self.fn(np.asarray(x0, float))
-        if self.projection is None:
+        projection, feasibility = self.projection, self.feasibility  # both set or both None
+        if projection is None or feasibility is None:
             return X, U
-        bad = np.flatnonzero(self.feasibility(U) > FEASIBLE_TOL)
+        bad = np.flatnonzero(feasibility(U) > FEASIBLE_TOL)
         if bad.size == 0:
             return X, U
         # nodes before the first infeasible one are the deployed rollout already; continue from there
@@ -156,7 +157,7 @@ class CompiledRollout:
         for k in range(int(bad[0]), K):
             if k > bad[0]:
                 U[k] = self.network(X[k])
-            U[k] = self.projection(k, U[k][None, :])[0]
+            U[k] = projection(k, U[k][None, :])[0]
             if k < K - 1:
                 X[k + 1] = self.disc.step(k, X[k], U[k])
         return X, U

@@ -65,6 +65,12 @@ def fit_time_head(X0: np.ndarray, T: np.ndarray, ridge: float = 1e-3) -> TimeHea
 class Policy(nn.Module):
     """u = σ_u · MLP((x − μ_x) / σ_x) + μ_u (and, with a free final time, a :class:`TimeHead`)."""
 
+    # buffers registered in __init__ (nn.Module.__getattr__ is typed Tensor | Module)
+    x_mean: torch.Tensor
+    x_std: torch.Tensor
+    u_mean: torch.Tensor
+    u_std: torch.Tensor
+
     def __init__(self, nx: int, nu: int, hidden: list[int], activation: str = "relu"):
         super().__init__()
         self.nx, self.nu, self.hidden, self.activation = nx, nu, list(hidden), activation

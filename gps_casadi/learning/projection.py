@@ -75,6 +75,12 @@ class _Rows:
     fn: ca.Function | None = None  # nonconvex: u -> (s(u), ∂s/∂u)
     _mapped: dict[int, ca.Function] = field(default_factory=dict, repr=False)
 
+    def function(self) -> ca.Function:
+        """u -> (s(u), ∂s/∂u) of a non-convex row."""
+        if self.fn is None:
+            raise TypeError(f"constraint {self.name!r} is {self.kind}, not nonconvex")
+        return self.fn
+
     def s_and_jacobian(self, U: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(s(u), ∂s/∂u) of a non-convex row at u (columns of U for several points)."""
         if self.fn is None:

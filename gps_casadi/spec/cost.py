@@ -58,13 +58,32 @@ class CostTerm:
     L: np.ndarray | None = None  # (m, n) (norms)
     l: np.ndarray | None = None  # (m,)  # noqa: E741 - the l of ‖L v + l‖, as in the docs
 
+    def norm_data(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(L, l)`` of a norm term ``‖L v + l‖_p``."""
+        if self.L is None or self.l is None:
+            raise AssertionError(f"internal: {self.label} ({self.kind}) has no norm data L, l")
+        return self.L, self.l
+
+    def gradient(self) -> np.ndarray:
+        """``g`` of an affine or quadratic term ``½ vᵀ H v + gᵀ v + c``."""
+        if self.g is None:
+            raise AssertionError(f"internal: {self.label} ({self.kind}) has no gradient g")
+        return self.g
+
+    def hessian(self) -> np.ndarray:
+        """``H`` of a quadratic term ``½ vᵀ H v + gᵀ v + c``."""
+        if self.H is None:
+            raise AssertionError(f"internal: {self.label} ({self.kind}) has no Hessian H")
+        return self.H
+
     def value(self, v: np.ndarray) -> np.ndarray:
         """The term at the rows of ``v`` ((..., n) → (...)), weight included."""
         if self.kind in NORM_ORDER:
-            r = v @ self.L.T + self.l
+            L, l = self.norm_data()  # noqa: E741 - the l of ‖L v + l‖
+            r = v @ L.T + l
             return self.weight * np.linalg.norm(r, ord=NORM_ORDER[self.kind], axis=-1)
         quad = 0.5 * np.einsum("...i,ij,...j->...", v, self.H, v) if self.H is not None else 0.0
-        return self.weight * (quad + v @ self.g + self.c)
+        return self.weight * (quad + v @ self.gradient() + self.c)
 
 
 def _depends(expr: Any, syms: list) -> list[str]:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import csv
 import itertools
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ from .model import Model
 EULER = ("roll_deg", "pitch_deg", "yaw_deg")
 
 
-def _rows_to_states(model: Model, rows: list[Mapping[str, float]]) -> np.ndarray:
+def _rows_to_states(model: Model, rows: Sequence[Mapping[str, float]]) -> np.ndarray:
     """Turn column dicts (state names and/or roll/pitch/yaw in degrees) into (n, nx) states."""
     names = model.state_names
     qs = model.quaternion_slice
@@ -108,9 +108,9 @@ def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
     X = _rows_to_states(model, rows)
     if qs is not None:
         nrm = np.linalg.norm(X[:, qs], axis=1)
-        bad = np.flatnonzero(np.abs(nrm - 1) > 1e-6)
-        if bad.size:
-            raise InputError(f"{path}:{linenos[bad[0]]}: quaternion norm must be 1, got {nrm[bad[0]]:.6g}")
+        off = np.flatnonzero(np.abs(nrm - 1) > 1e-6)
+        if off.size:
+            raise InputError(f"{path}:{linenos[off[0]]}: quaternion norm must be 1, got {nrm[off[0]]:.6g}")
     return X
 
 
