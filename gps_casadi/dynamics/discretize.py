@@ -41,7 +41,7 @@ from .rk4 import rk4_step
 
 def nonzeros(M: ca.SX) -> ca.SX:
     """The structural nonzeros of ``M`` stacked in CSC order (a column)."""
-    return ca.vertcat(*M.nonzeros()) if M.nnz() else ca.SX(0, 1)
+    return ca.vertcat(*M.nonzeros()) if M.nnz() else ca.SX(0, 1)  # type: ignore[call-overload]  # casadi's stub: vertcat has no SXElem overload
 
 
 @dataclass(frozen=True)
@@ -86,6 +86,12 @@ class SymbolicDiscretizer:
     @property
     def free_time(self) -> bool:
         return self.S_pattern is not None
+
+    def time_pattern(self) -> Pattern:
+        """The pattern of S_k = ∂F/∂σ (free final time only)."""
+        if self.S_pattern is None:
+            raise AssertionError("internal: S_pattern asked of a fixed-final-time discretizer")
+        return self.S_pattern
 
     def nonconvex_row(self, row: int) -> tuple[str, int]:
         """(constraint name, row within it) of row ``row`` of the stacked s(x, u)."""
@@ -311,10 +317,24 @@ class Discretization:
     t_f: float | None = None  # the reference's final time (free final time)
     S_pattern: Pattern | None = None
 
+    def S_nonzeros(self) -> np.ndarray:
+        """The nonzeros of S_k = ∂F/∂t_f, (K-1, nnzS) (free final time only)."""
+        if self.S_nz is None:
+            raise AssertionError("internal: S_nz asked of a fixed-final-time discretization")
+        return self.S_nz
+
+    def reference_t_f(self) -> float:
+        """The reference's final time (free final time only)."""
+        if self.t_f is None:
+            raise AssertionError("internal: t_f asked of a fixed-final-time discretization")
+        return self.t_f
+
     @property
     def S(self) -> np.ndarray:
         """S_k = ∂F/∂t_f as (K-1, nx) (free final time)."""
-        return self.S_pattern.dense(self.S_nz)[..., 0]
+        if self.S_pattern is None:
+            raise AssertionError("internal: S asked of a fixed-final-time discretization")
+        return self.S_pattern.dense(self.S_nonzeros())[..., 0]
 
     @property
     def A(self) -> np.ndarray:
@@ -354,10 +374,11 @@ class BufferedFunction:
             if fn.nnz_out(i) != fn.numel_out(i):
                 raise ValueError(f"{fn.name()}: output {i} must be dense for buffered evaluation")
         self.buf, self.trigger = fn.buffer()
+        # casadi's stub wants a size (optional at runtime); numpy's has no __buffer__ before Python 3.12
         for i, a in enumerate(self.args):
-            self.buf.set_arg(i, memoryview(a))
+            self.buf.set_arg(i, memoryview(a))  # type: ignore[call-arg, arg-type]
         for i, r in enumerate(self.res):
-            self.buf.set_res(i, memoryview(r))
+            self.buf.set_res(i, memoryview(r))  # type: ignore[call-arg, arg-type]
 
     def __call__(self, *inputs: np.ndarray) -> list[np.ndarray]:
         for a, x in zip(self.args, inputs, strict=False):
@@ -397,6 +418,7 @@ class Discretizer:
     def discretize(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> Discretization:
         """Linearize along the reference (X: (K, nx), U: (K, nu); its t_f with a free final time)."""
         out = self._trajectory(X, U, *self._tf(t_f))
+        t_ref = float(t_f) if self.free_time and t_f is not None else None  # _tf refused a missing t_f
         Xn, A, B, Z, S, C, D, R = out[:8]
         s = self.sym
         return Discretization(
@@ -413,7 +435,7 @@ class Discretizer:
             s.C_pattern,
             s.D_pattern,
             S_nz=out[8] if self.free_time else None,
-            t_f=float(t_f) if self.free_time else None,
+            t_f=t_ref,
             S_pattern=s.S_pattern,
         )
 

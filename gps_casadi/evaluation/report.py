@@ -53,7 +53,7 @@ def table2_rows(problem, result: dict) -> list[dict]:
 
 def table3_rows(problem, result: dict) -> list[dict]:
     """One row per (initializer, selection): counts, iterations, confirmed fraction, the paper's numbers."""
-    rows = []
+    rows: list[dict] = []
     t3 = result.get("table3")
     if not t3:
         return rows

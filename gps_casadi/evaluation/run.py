@@ -21,6 +21,7 @@ from ..formats.rundir import load_run_problem, sha256_file
 from ..learning.deploy import deployed_projection, policy_rollout_ivp
 from ..learning.fastpolicy import FastPolicyInitializer
 from ..learning.network import Policy, load_policy
+from ..learning.projection import InputProjection
 from ..scp.batch import ProblemRef, worker_context
 from ..scp.initial import interpolation
 from ..spec.problem import Problem
@@ -31,7 +32,8 @@ from . import metrics as M
 from . import report
 from . import sweep as S
 
-_POLICIES: dict[tuple, object] = {}
+_POLICIES: dict[str, Policy] = {}  # by the policy file's sha256
+_PROJECTIONS: dict[str, InputProjection | None] = {}  # by the problem's digest (None: nothing to project)
 
 
 def _ivp_task(item: dict) -> dict:
@@ -41,10 +43,10 @@ def _ivp_task(item: dict) -> dict:
     key = item["policy_sha256"]
     if key not in _POLICIES:
         _POLICIES[key] = Policy.from_file(item["policy_data"], ctx.problem.model.nx, ctx.problem.model.nu)
-    pkey = ("projection", item["problem"].digest)
-    if item["project"] and pkey not in _POLICIES:
-        _POLICIES[pkey] = deployed_projection(ctx.problem)
-    proj = _POLICIES[pkey] if item["project"] else None
+    pkey = item["problem"].digest
+    if item["project"] and pkey not in _PROJECTIONS:
+        _PROJECTIONS[pkey] = deployed_projection(ctx.problem)
+    proj = _PROJECTIONS[pkey] if item["project"] else None
     X, U = policy_rollout_ivp(ctx.problem, _POLICIES[key], item["x0"][None, :], proj)
     return {"X": X[0], "U": U[0]}
 

@@ -82,7 +82,7 @@ def run_sweep(
 def best_of(sw: SweepResult) -> tuple[np.ndarray, np.ndarray]:
     """Per state: fewest iterations over the successful pairs, and whether any pair succeeded."""
     masked = np.where(sw.converged, sw.iterations, np.iinfo(int).max)
-    success = sw.converged.any(axis=1)
+    success = np.asarray(sw.converged.any(axis=1))  # an array (numpy's stub also allows a scalar)
     return np.where(success, masked.min(axis=1), -1), success
 
 

@@ -91,7 +91,10 @@ class PolicyInitializer:
 
     def guess_t_f(self, x0: np.ndarray) -> float:
         """The final time PTR starts from (free final time): the policy's prediction."""
-        return float(final_times(self.policy, self.problem, np.asarray(x0)[None, :])[0])
+        T = final_times(self.policy, self.problem, np.asarray(x0)[None, :])
+        if T is None:
+            raise AssertionError("internal: guess_t_f asked of a problem with a fixed final time")
+        return float(T[0])
 
 
 def policy_rollout_ivp(

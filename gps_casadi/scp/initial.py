@@ -90,6 +90,11 @@ class GuessFile:
         self.path = Path(path)
         self.name = f"file({self.path.name})"
         self._index: dict[bytes, int] | None = None
+        # a .npz sets X, U (and maybe T), a .csv the waypoints
+        self.X: np.ndarray | None = None
+        self.U: np.ndarray | None = None
+        self.T: np.ndarray | None = None
+        self.waypoints: tuple[np.ndarray, dict[int, np.ndarray]] | None = None
         if not self.path.is_file():
             raise InputError(
                 f"--init {path}: no such file (expected straight-line, slerp, a run directory, "
@@ -98,9 +103,7 @@ class GuessFile:
         suffix = self.path.suffix.lower()
         if suffix == ".npz":
             self.X, self.U, self.T = _read_guess_npz(problem, self.path)
-            self.waypoints = None
         elif suffix == ".csv":
-            self.X = self.U = self.T = None
             self.waypoints = _read_waypoints(problem, self.path)
         else:
             raise InputError(
@@ -131,10 +134,13 @@ class GuessFile:
     def guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         x0 = np.asarray(x0, dtype=float)
         if self.waypoints is not None:
-            return self._from_waypoints(x0)
+            return self._from_waypoints(x0, self.waypoints)
+        Xg, Ug = self.X, self.U
+        if Xg is None or Ug is None:
+            raise AssertionError(f"internal: {self.path} has neither a trajectory nor waypoints")
         i = self._which(x0)
-        X = (self.X if i is None else self.X[i]).copy()
-        U = (self.U if i is None else self.U[i]).copy()
+        X = (Xg if i is None else Xg[i]).copy()
+        U = (Ug if i is None else Ug[i]).copy()
         X[0] = x0
         return X, U
 
@@ -145,11 +151,13 @@ class GuessFile:
         i = self._which(x0)
         return float(self.T if self.T.ndim == 0 else self.T[i if i is not None else 0])
 
-    def _from_waypoints(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _from_waypoints(
+        self, x0: np.ndarray, waypoints: tuple[np.ndarray, dict[int, np.ndarray]]
+    ) -> tuple[np.ndarray, np.ndarray]:
         p = self.problem
         X, _ = Interpolation(p).guess(x0)
         t_nodes = p.times
-        times, cols = self.waypoints
+        times, cols = waypoints
         for j, values in cols.items():
             X[:, j] = np.interp(t_nodes, times, values)
         X[0] = x0

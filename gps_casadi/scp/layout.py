@@ -197,11 +197,19 @@ def _has_free(entries: list[Entry]) -> bool:
     return any(c >= 0 for c, _ in entries)
 
 
+def affine_data(c: Constraint) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(G_x, G_u, g_0)`` of a linear or soc constraint (only non-convex ones have none)."""
+    if c.G_x is None or c.G_u is None or c.g_0 is None:
+        raise SubproblemError(f"internal: {c.kind} constraint {c.name!r} has no affine data G_x, G_u, g_0")
+    return c.G_x, c.G_u, c.g_0
+
+
 def _affine_entries(asm: _Assembler, c: Constraint, k: int, r: int, sign: float) -> list[Entry]:
     """sign · (G_x[r] x_k + G_u[r] u_k) as entries with constant sources (structural nonzeros only)."""
     var = asm.var
-    ents = [(var.xcol(k, j), asm.const(sign * c.G_x[r, j])) for j in range(var.nx) if c.G_x[r, j] != 0]
-    ents += [(int(var.u_index[k, j]), asm.const(sign * c.G_u[r, j])) for j in range(var.nu) if c.G_u[r, j] != 0]
+    G_x, G_u, _ = affine_data(c)
+    ents = [(var.xcol(k, j), asm.const(sign * G_x[r, j])) for j in range(var.nx) if G_x[r, j] != 0]
+    ents += [(int(var.u_index[k, j]), asm.const(sign * G_u[r, j])) for j in range(var.nu) if G_u[r, j] != 0]
     return ents
 
 
@@ -233,6 +241,7 @@ def add_linear(asm: _Assembler, constraints: list[Constraint]) -> None:
     """Nonnegative: G_x x_k + G_u u_k + s = −g_0 at each node where the constraint applies.
     A node whose every variable is fixed has no row; it is checked on the fixed values instead."""
     for c in constraints:
+        g_0 = affine_data(c)[2]
         for k in resolve_where(c.where, asm.var.K):
             first = asm.n_rows
             for r in range(c.rows):
@@ -240,7 +249,7 @@ def add_linear(asm: _Assembler, constraints: list[Constraint]) -> None:
                 if not _has_free(ents):
                     asm.dropped.append((c.name, k))
                     continue
-                asm.add_row(ents, -c.g_0[r])
+                asm.add_row(ents, -g_0[r])
             if asm.n_rows > first:
                 asm.block(c.name, k, "nonneg", first)
 
@@ -284,7 +293,7 @@ def add_time_dilation(asm: _Assembler, sym: SymbolicDiscretizer, off: SourceOffs
     var = asm.var
     if var.t_f_index < 0:
         return
-    Sp = sym.S_pattern
+    Sp = sym.time_pattern()
     for k in range(var.K - 1):
         for p, i in enumerate(Sp.rows):
             asm.rows.append(int(dyn_rows[k, i]))
@@ -351,6 +360,7 @@ def add_soc(asm: _Assembler, constraints: list[Constraint]) -> dict[str, int]:
     i.e. ‖a(x, u)‖ ≤ b(x, u). Returns the count of cones and of their rows."""
     counts = {"soc": 0, "soc_rows": 0}
     for c in constraints:
+        g_0 = affine_data(c)[2]
         for k in resolve_where(c.where, asm.var.K):
             block = [_affine_entries(asm, c, k, r, -1.0) for r in range(c.rows)]
             if not any(_has_free(e) for e in block):
@@ -358,7 +368,7 @@ def add_soc(asm: _Assembler, constraints: list[Constraint]) -> dict[str, int]:
                 continue
             first = asm.n_rows
             for r, ents in enumerate(block):
-                asm.add_row(ents, c.g_0[r])
+                asm.add_row(ents, g_0[r])
             asm.cones.append(clarabel.SecondOrderConeT(c.rows))
             asm.block(c.name, k, "soc", first)
             counts["soc"] += 1
@@ -471,7 +481,7 @@ def cost_variables(problem: Problem, var: VariableLayout) -> tuple[VariableLayou
     for term in problem.cost_terms:
         if term.kind not in ("norm2", "norm1", "norm_inf"):
             continue
-        m = term.L.shape[0] if term.kind == "norm1" else 1
+        m = term.norm_data()[0].shape[0] if term.kind == "norm1" else 1
         for k, w in cost_nodes(problem, term):
             epi.append(NormEpigraph(term, k, w * term.weight, np.arange(n, n + m)))
             n += m
@@ -481,8 +491,8 @@ def cost_variables(problem: Problem, var: VariableLayout) -> tuple[VariableLayou
 def _norm_entries(asm: _Assembler, e: NormEpigraph, r: int, coef: float) -> list[Entry]:
     """Row r of coef · L v_k as entries of A (structural nonzeros; t_f has no column yet)."""
     cols = _v_columns(asm.var, e.node)
-    L = e.term.L
-    return [(cols[a], asm.const(coef * L[r, a])) for a in range(len(cols)) if L[r, a] != 0 and cols[a] is not None]
+    L = e.term.norm_data()[0]
+    return [(col, asm.const(coef * L[r, a])) for a, col in enumerate(cols) if L[r, a] != 0 and col is not None]
 
 
 def add_cost_nonneg(asm: _Assembler, epi: list[NormEpigraph]) -> None:
@@ -492,11 +502,12 @@ def add_cost_nonneg(asm: _Assembler, epi: list[NormEpigraph]) -> None:
     for e in epi:
         if e.term.kind == "norm2":
             continue
+        L, l = e.term.norm_data()  # noqa: E741 - the l of ‖L v + l‖
         first = asm.n_rows
         for sigma in (1.0, -1.0):
-            for r in range(e.term.L.shape[0]):
+            for r in range(L.shape[0]):
                 t = int(e.t_index[r] if e.term.kind == "norm1" else e.t_index[0])
-                asm.add_row([(t, asm.const(-1.0)), *_norm_entries(asm, e, r, sigma)], -sigma * e.term.l[r])
+                asm.add_row([(t, asm.const(-1.0)), *_norm_entries(asm, e, r, sigma)], -sigma * l[r])
         asm.block(f"cost {e.term.label}", e.node, "nonneg", first)
 
 
@@ -507,11 +518,12 @@ def add_cost_soc(asm: _Assembler, epi: list[NormEpigraph]) -> int:
     for e in epi:
         if e.term.kind != "norm2":
             continue
+        L, l = e.term.norm_data()  # noqa: E741 - the l of ‖L v + l‖
         first = asm.n_rows
         asm.add_row([(int(e.t_index[0]), asm.const(-1.0))], 0.0)
-        for r in range(e.term.L.shape[0]):
-            asm.add_row(_norm_entries(asm, e, r, -1.0), e.term.l[r])
-        asm.cones.append(clarabel.SecondOrderConeT(1 + e.term.L.shape[0]))
+        for r in range(L.shape[0]):
+            asm.add_row(_norm_entries(asm, e, r, -1.0), l[r])
+        asm.cones.append(clarabel.SecondOrderConeT(1 + L.shape[0]))
         asm.block(f"cost {e.term.label}", e.node, "soc", first)
         n += 1
     return n
@@ -523,10 +535,11 @@ def affine_terms_q(problem: Problem, var: VariableLayout) -> np.ndarray:
     for term in problem.cost_terms:
         if term.kind != "affine":
             continue
+        g = term.gradient()
         for k, w in cost_nodes(problem, term):
             for a, c in enumerate(_v_columns(var, k)):
-                if c is not None and c >= 0 and term.g[a] != 0:
-                    q[c] += w * term.weight * term.g[a]
+                if c is not None and c >= 0 and g[a] != 0:
+                    q[c] += w * term.weight * g[a]
     return q
 
 
@@ -569,7 +582,8 @@ def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | Non
     P, F, HF = _Triplets(), _Triplets(), _Triplets()
     q, g_fixed, c = np.zeros(var.n_var), np.zeros(n_fixed), 0.0
     for term in terms:
-        ia, ib = np.nonzero(term.H)
+        H, g = term.hessian(), term.gradient()
+        ia, ib = np.nonzero(H)
         for k, w in cost_nodes(problem, term):
             cols = _v_columns(var, k)
             ww = w * term.weight
@@ -578,7 +592,7 @@ def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | Non
                 ca_, cb_ = cols[a], cols[b]
                 if ca_ is None or cb_ is None:  # t_f: a constant with a fixed horizon (never in H)
                     continue
-                h = ww * term.H[a, b]
+                h = ww * H[a, b]
                 if ca_ >= 0 and cb_ >= 0:
                     if ca_ <= cb_:  # the upper triangle takes each unordered pair once
                         P.add(ca_, cb_, h)
@@ -586,13 +600,14 @@ def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | Non
                     F.add(ca_, -cb_ - 1, h)
                 elif cb_ < 0:
                     HF.add(-ca_ - 1, -cb_ - 1, h)
-            for a in np.flatnonzero(term.g):
-                if cols[a] is None:
+            for a in np.flatnonzero(g):
+                col = cols[a]
+                if col is None:
                     continue
-                if cols[a] >= 0:
-                    q[cols[a]] += ww * term.g[a]
+                if col >= 0:
+                    q[col] += ww * g[a]
                 else:
-                    g_fixed[-cols[a] - 1] += ww * term.g[a]
+                    g_fixed[-col - 1] += ww * g[a]
     return QuadraticCost(
         P.csc((var.n_var, var.n_var)),
         q,

@@ -18,6 +18,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import clarabel
 import numpy as np
@@ -27,7 +28,7 @@ from ..dynamics.discretize import Discretization, SymbolicDiscretizer
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
-from .layout import RowBlock, SubproblemLayout, buffers_enabled, build_layout
+from .layout import RowBlock, SubproblemLayout, affine_data, buffers_enabled, build_layout
 from .scaling import Scaling, make_scaling
 from .solver import clarabel_settings
 
@@ -135,7 +136,7 @@ class ClarabelUpdates:
             self._P_sent = False
         else:
             mv = memoryview
-            update = {"q": mv(q), "A": mv(A.data), "b": mv(b)}
+            update = {"q": mv(q), "A": mv(A.data), "b": mv(b)}  # type: ignore[arg-type]  # numpy: no __buffer__ stub before 3.12
             if P_changed or not self._P_sent:
                 update["P"] = mv(P.data)
                 self._P_sent = True
@@ -200,8 +201,9 @@ class Subproblem:
         self._fixed_rows = lay.A_fixed.indices.astype(np.int64)
         self._fixed_cols = np.repeat(np.arange(lay.A_fixed.shape[1]), np.diff(lay.A_fixed.indptr))
         self._vc_q = self._vc_prices()
-        self.last_solution: object | None = None  # Clarabel's last answer (diagnosis of a failure)
-        self._q_w_nu, self._q_vc = None, self.q  # q's constant part for the last w_ν
+        self.last_solution: Any = None  # Clarabel's last answer, untyped (diagnosis of a failure)
+        self._q_w_nu: float | None = None  # q's constant part for the last w_ν
+        self._q_vc = self.q
         self._P_weights: tuple[bytes, bytes, float] | None = None  # Penalty.key of the weights in P.data
         self.last_disc: Discretization | None = None
         self._vc_gathers(sym)
@@ -247,9 +249,12 @@ class Subproblem:
             raise SubproblemError("virtual_control needs a discretization: write() one first")
         var = self.lay.var
         w = np.concatenate([d.A_nz.ravel() * X.ravel()[self._A_take], d.B_nz.ravel() * U.ravel()[self._B_take]])
-        AX = np.bincount(self._AB_rows, weights=w, minlength=(var.K - 1) * var.nx).reshape(var.K - 1, var.nx)
+        # float with weights (numpy's stub says an int array)
+        AX: np.ndarray = np.bincount(self._AB_rows, weights=w, minlength=(var.K - 1) * var.nx).reshape(
+            var.K - 1, var.nx
+        )
         if d.S_nz is not None:  # free final time: + S_k t_f
-            AX[:, self.sym.S_pattern.rows] += d.S_nz * (d.t_f if t_f is None else t_f)
+            AX[:, self.sym.time_pattern().rows] += d.S_nz * (d.reference_t_f() if t_f is None else t_f)
         return X[1:] - AX - d.z
 
     @property
@@ -356,7 +361,7 @@ class Subproblem:
         src[off.C : off.D] = disc.C_nz.ravel()
         src[off.D : off.S if off.nnz_S else off.n] = disc.D_nz.ravel()
         if off.nnz_S:
-            np.negative(disc.S_nz.ravel(), out=src[off.S : off.n])
+            np.negative(disc.S_nonzeros().ravel(), out=src[off.S : off.n])
         return src
 
     def _fixed_values(self, x0: np.ndarray, new_x0: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -461,7 +466,8 @@ class Subproblem:
             if c.kind == "nonconvex" or k not in (0, var.K - 1):
                 continue
             x = x0 if k == 0 else np.where(np.isnan(var.final_values), 0.0, var.final_values)
-            val = c.G_x @ x + c.G_u @ u0 + c.g_0
+            G_x, G_u, g_0 = affine_data(c)
+            val = G_x @ x + G_u @ u0 + g_0
             bad = (val[0] < -1e-9 or np.linalg.norm(val[1:]) > val[0] + 1e-9) if c.kind == "soc" else np.any(val > 1e-9)
             if bad:
                 where = "initial" if k == 0 else "final"
@@ -474,7 +480,7 @@ class Subproblem:
         sol, x = self.clarabel.solve()
         return self._unpack(sol, x)
 
-    def _unpack(self, sol: object, x: list[float]) -> Solution:
+    def _unpack(self, sol: Any, x: list[float]) -> Solution:  # Clarabel's solution object is untyped
         var = self.lay.var
         z = np.fromiter(x, dtype=float, count=var.n_var)
         X = self._xf.copy()  # the fixed entries: x_0 and the fixed final values
