@@ -45,7 +45,7 @@ from . import trust_region
 from .linearization import Singular, linearize
 from .scaling import Scaling
 from .solver import GOOD_STATUS
-from .subproblem import Penalty, Subproblem
+from .subproblem import Penalty, Solution, Subproblem
 
 
 @dataclass
@@ -128,178 +128,317 @@ def solve_ptr(
 
     With a free final time the reference also has a t_f (default: the problem's guess), which
     is linearized with (X, U), has its trust-region term w_tr (t_f − t̄_f)² and counts in Δtr."""
-    X, U = np.array(X, dtype=float), np.array(U, dtype=float)
-    free = problem.free_t_f is not None
-    t_f = (float(t_f) if t_f is not None else problem.t_f) if free else None
-    w_tr = settings.w_tr
-    records: list[IterationRecord] = []
-    paper_it, X_paper, U_paper, t_paper = -1, None, None, None
-    streak, last_cost, retries = 0, None, 0
-    opt = settings.optimal
-    limit = settings.limit
-    adaptive = settings.trust_region == "adaptive"
-    step: _Step | None = None
-    rows = sub.lay.nc_rows >= 0
-    sc = sub.scaling
-    w_price = settings.w_nu * sc.cost  # w_ν σ_J: the price of one scaled unit of ν or vb
-    stall = trust_region.Stall(opt.stall_window, opt.stall_tol) if adaptive else None
-    ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
-    for it in range(1, limit + 1):
+    ctx = _Context.of(problem, disc, sub, settings)
+    run = _Run.start(problem, X, U, settings, t_f)
+    for it in range(1, settings.limit + 1):
         t0 = time.perf_counter()
-        d, singular = ahead if ahead is not None else linearize(disc, X, U, t_f)
-        ahead = None
-        if adaptive and step is not None:
-            phi_new = trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc)
-            rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
-            w_tr, accepted = trust_region.update(w_tr, rho, settings.adaptive)
-            records[-1].rho, records[-1].accepted = rho, accepted
-            if not accepted:
-                X, U, t_f, d, singular = step.X, step.U, step.t_f, step.d, step.singular
-            elif stall is not None and paper_it > 0:
-                # a candidate must meet the non-convex rows themselves, not only their linearization
-                # at its reference (a between-node row's is blind where the reference is outside)
-                held = _rows_held(d, rows, sc, settings.eps_nu)
-                stall.offer(it - 1, records[-1].cost, X, U, _feasible(records[-1], settings) and held)
-                if stall.stalled(it - 1) and stall.best is not None:
-                    _, Xb, Ub = stall.best
-                    return PTRResult(
-                        Xb,
-                        Ub,
-                        True,
-                        it - 1,
-                        paper_it,
-                        "converged",
-                        records,
-                        X_paper,
-                        U_paper,
-                        t_f=t_f,
-                        t_f_paper=t_paper,
-                    )
+        d, singular = run.linearization(disc)
+        if ctx.adaptive and run.step is not None:
+            d, singular, stalled = _ratio_test(ctx, run, it, d, singular)
+            if stalled is not None:
+                return stalled
         t1 = time.perf_counter()
-        sub.write(
-            x0,
-            d,
-            Penalty.trust_region(w_tr, X, U, t_f, scaling=None if sc.identity else sc),
-            w_nu=settings.w_nu,
-            fresh=(it == 1),
-        )
+        _write(ctx, run, x0, d, it)
         t2 = time.perf_counter()
         sol = sub.solve()
         t3 = time.perf_counter()
-        if sol.status not in GOOD_STATUS or not (np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U))):
-            if adaptive and retries < opt.retries and w_tr < settings.adaptive.w_tr_max:
-                # the same reference again, with a tighter trust region (no ratio test: no step)
-                retries += 1
-                w_tr = min(settings.adaptive.w_tr_max, w_tr * settings.adaptive.grow**2)
-                step = None
-                continue
-            if paper_it > 0 and retries < opt.retries and w_tr < settings.w_tr:
-                # In the continuation the reference is already a converged PTR iterate; a subproblem
-                # that Clarabel cannot finish at a small w_tr (InsufficientProgress, seen on ~1 % of
-                # the test states) is retried from the same reference with a tighter trust region.
-                retries += 1
-                w_tr = _tightened(w_tr, settings)
-                streak = 0
+        if not _solved(sol):
+            if _retry(ctx, run):
                 continue
             if on_failure is not None:
                 on_failure(sub, it)
-            return PTRResult(
-                X,
-                U,
-                False,
-                it,
-                paper_it,
-                sol.status,
-                records,
-                X_paper,
-                U_paper,
-                failed_iteration=it,
-                t_f=t_f,
-                t_f_paper=t_paper,
-            )
-        # the stop's measures in the units of ptr.scaling (exactly the unscaled sums with none)
-        dtr = sc.step(sol.X - X, sol.U - U)
-        if free:
-            dtr += (sol.t_f - t_f) ** 2
-        vc = sc.virtual_control(sol.vc)
-        vb = sc.buffers(sol.vb)
-        cost = problem.cost(sol.X, sol.U, sol.t_f)
-        D = sol.X[1:] - disc.step_all(sol.X, sol.U, sol.t_f)
-        defect = float(np.abs(D).max())
-        defect_scaled = sc.defect(D)
-        rec = IterationRecord(
-            it,
-            cost,
-            w_price * vc,
-            sc.cost * w_tr * dtr,
-            vc,
-            dtr,
-            defect,
-            w_tr,
-            sol.status,
-            sol.ipm_iterations,
-            t1 - t0,
-            t2 - t1,
-            t3 - t2,
-            sol.solve_time,
-            sol.t_in_clarabel,
-            vb,
-            tuple(map(str, singular)),
-            max_defect_scaled=defect_scaled,
-        )
-        records.append(rec)
+            return run.failed(it, sol.status)
+        rec = _record(ctx, run, sol, it, singular, (t0, t1, t2, t3))
+        run.records.append(rec)
         if on_iteration is not None:
             on_iteration(rec)
-        if adaptive:
-            step = _Step(
-                X,
-                U,
-                d,
-                singular,
-                trust_region.penalized_cost(problem, d, X, U, settings.w_nu, rows, sc),
-                cost + w_price * (vc + vb),
-                t_f,
-            )
-        X, U, t_f = sol.X, sol.U, sol.t_f
-        feasible = vc <= settings.eps_nu and vb <= settings.eps_nu
-        paper_ok = feasible and dtr <= settings.eps_tr
-        if paper_ok and sub.buffered and paper_it < 0:
-            # Σ vb is measured on the linearization at the reference, blind to a between-node cut
-            # the step made; the iterate must meet the non-convex rows themselves. Their values
-            # come with the next iteration's linearization, made now and reused there.
-            ahead = linearize(disc, X, U, t_f)
-            paper_ok = _rows_held(ahead[0], rows, sc, settings.eps_nu)
-        if paper_ok and paper_it < 0:
-            paper_it, X_paper, U_paper, t_paper = it, X.copy(), U.copy(), t_f
-            if settings.stop == "paper":
-                return PTRResult(X, U, True, it, it, "converged", records, X_paper, U_paper, t_f=t_f, t_f_paper=t_paper)
-        if settings.stop == "optimal":
-            if paper_it < 0 and it >= settings.max_iterations:
-                # the paper's rule did not hold within its own limit: a failure in either mode
-                return PTRResult(X, U, False, it, -1, "max_iterations", records, t_f=t_f)
-            if paper_it > 0:
-                improving = last_cost is None or abs(cost - last_cost) > opt.rel_cost_tol * abs(cost)
-                # the iterate returned must also meet the dynamics to defect_tol (scaled)
-                streak = 0 if improving or not _feasible(rec, settings) else streak + 1
-                if streak >= opt.patience and sub.buffered:
-                    ahead = ahead or linearize(disc, X, U, t_f)  # as for the paper rule above
-                    streak = streak if _rows_held(ahead[0], rows, sc, settings.eps_nu) else 0
-                if streak >= opt.patience:
-                    return PTRResult(
-                        X, U, True, it, paper_it, "converged", records, X_paper, U_paper, t_f=t_f, t_f_paper=t_paper
-                    )
-                if adaptive:
-                    pass  # the ratio test sets w_tr
-                elif defect_scaled > opt.defect_tol:
-                    # the step outran the linearization: tighten the trust region again
-                    w_tr = _tightened(w_tr, settings)
-                    streak = 0
-                else:
-                    w_tr = max(opt.w_tr_min, w_tr * opt.w_tr_factor)
-        last_cost = cost
-    return PTRResult(
-        X, U, False, limit, paper_it, "max_iterations", records, X_paper, U_paper, t_f=t_f, t_f_paper=t_paper
+        if ctx.adaptive:
+            run.step = _pending_step(ctx, run, d, singular, rec)
+        run.X, run.U, run.t_f = sol.X, sol.U, sol.t_f
+        stop = _stop_test(ctx, run, it, rec)
+        if stop is not None:
+            return stop
+        run.last_cost = rec.cost
+    return run.unfinished(settings.limit)
+
+
+@dataclass(frozen=True)
+class _Context:
+    """What stays fixed during one PTR run: the problem, its discretizer and subproblem, the
+    settings and the quantities derived from them."""
+
+    problem: Problem
+    disc: Discretizer
+    sub: Subproblem
+    settings: PTRSettings
+    adaptive: bool
+    free: bool
+    rows: np.ndarray  # the layout's non-convex rows
+    sc: Scaling
+    w_price: float  # w_ν σ_J: the price of one scaled unit of ν or vb
+    stall: trust_region.Stall | None
+
+    @staticmethod
+    def of(problem: Problem, disc: Discretizer, sub: Subproblem, settings: PTRSettings) -> _Context:
+        """The context of a run of ``settings`` on ``sub``."""
+        adaptive = settings.trust_region == "adaptive"
+        opt = settings.optimal
+        return _Context(
+            problem,
+            disc,
+            sub,
+            settings,
+            adaptive,
+            problem.free_t_f is not None,
+            sub.lay.nc_rows >= 0,
+            sub.scaling,
+            settings.w_nu * sub.scaling.cost,
+            trust_region.Stall(opt.stall_window, opt.stall_tol) if adaptive else None,
+        )
+
+
+@dataclass
+class _Run:
+    """What changes during a PTR run: the reference, the trust-region weight, the records, the
+    iterate where the paper's rule first held and the optimal stop's bookkeeping."""
+
+    X: np.ndarray
+    U: np.ndarray
+    t_f: float | None
+    w_tr: float
+    records: list[IterationRecord] = field(default_factory=list)
+    paper_it: int = -1
+    X_paper: np.ndarray | None = None
+    U_paper: np.ndarray | None = None
+    t_paper: float | None = None
+    streak: int = 0
+    last_cost: float | None = None
+    retries: int = 0
+    step: _Step | None = None
+    ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
+
+    @staticmethod
+    def start(problem: Problem, X: np.ndarray, U: np.ndarray, settings: PTRSettings, t_f: float | None) -> _Run:
+        """The state before the first iteration, from the reference (X, U) and its t_f."""
+        X, U = np.array(X, dtype=float), np.array(U, dtype=float)
+        free = problem.free_t_f is not None
+        t_f = (float(t_f) if t_f is not None else problem.t_f) if free else None
+        return _Run(X, U, t_f, settings.w_tr)
+
+    def linearization(self, disc: Discretizer) -> tuple[Discretization, list[Singular]]:
+        """The linearization at the reference: the one made early, if any, else a new one."""
+        d, singular = self.ahead if self.ahead is not None else linearize(disc, self.X, self.U, self.t_f)
+        self.ahead = None
+        return d, singular
+
+    def held_ahead(self, ctx: _Context) -> bool:
+        """Whether the iterate meets the non-convex rows themselves, from the next iteration's
+        linearization (made now if not yet, and reused there)."""
+        self.ahead = self.ahead or linearize(ctx.disc, self.X, self.U, self.t_f)
+        return _rows_held(self.ahead[0], ctx.rows, ctx.sc, ctx.settings.eps_nu)
+
+    def result(
+        self, converged: bool, iterations: int, status: str, X: np.ndarray | None = None, U: np.ndarray | None = None
+    ) -> PTRResult:
+        """The result at the current iterate (or at X, U), with the paper's iterate."""
+        return PTRResult(
+            self.X if X is None else X,
+            self.U if U is None else U,
+            converged,
+            iterations,
+            self.paper_it,
+            status,
+            self.records,
+            self.X_paper,
+            self.U_paper,
+            t_f=self.t_f,
+            t_f_paper=self.t_paper,
+        )
+
+    def failed(self, it: int, status: str) -> PTRResult:
+        """The result when iteration ``it``'s subproblem failed with ``status`` (no more retries)."""
+        res = self.result(False, it, status)
+        res.failed_iteration = it
+        return res
+
+    def unfinished(self, limit: int) -> PTRResult:
+        """The result when the iteration limit is reached."""
+        return self.result(False, limit, "max_iterations")
+
+
+def _ratio_test(
+    ctx: _Context, run: _Run, it: int, d: Discretization, singular: list[Singular]
+) -> tuple[Discretization, list[Singular], PTRResult | None]:
+    """The adaptive trust region's ratio test of the last step, from the linearization ``d`` at
+    its result: updates w_tr, restores the step's reference and linearization when rejected, and
+    offers an accepted iterate to the stall test (a result when the run has stalled)."""
+    settings, step = ctx.settings, run.step
+    assert step is not None
+    phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, settings.w_nu, ctx.rows, ctx.sc)
+    rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
+    run.w_tr, accepted = trust_region.update(run.w_tr, rho, settings.adaptive)
+    run.records[-1].rho, run.records[-1].accepted = rho, accepted
+    if not accepted:
+        run.X, run.U, run.t_f, d, singular = step.X, step.U, step.t_f, step.d, step.singular
+    elif ctx.stall is not None and run.paper_it > 0:
+        # a candidate must meet the non-convex rows themselves, not only their linearization
+        # at its reference (a between-node row's is blind where the reference is outside)
+        held = _rows_held(d, ctx.rows, ctx.sc, settings.eps_nu)
+        last = run.records[-1]
+        ctx.stall.offer(it - 1, last.cost, run.X, run.U, _feasible(last, settings) and held)
+        if ctx.stall.stalled(it - 1) and ctx.stall.best is not None:
+            _, Xb, Ub = ctx.stall.best
+            return d, singular, run.result(True, it - 1, "converged", Xb, Ub)
+    return d, singular, None
+
+
+def _write(ctx: _Context, run: _Run, x0: np.ndarray, d: Discretization, it: int) -> None:
+    """Write the subproblem's values: the linearization and the trust region about the reference."""
+    sc = ctx.sc
+    ctx.sub.write(
+        x0,
+        d,
+        Penalty.trust_region(run.w_tr, run.X, run.U, run.t_f, scaling=None if sc.identity else sc),
+        w_nu=ctx.settings.w_nu,
+        fresh=(it == 1),
     )
+
+
+def _solved(sol: Solution) -> bool:
+    """Whether the subproblem's solution is usable: a good status and finite values."""
+    return sol.status in GOOD_STATUS and bool(np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U)))
+
+
+def _retry(ctx: _Context, run: _Run) -> bool:
+    """After a failed subproblem: tighten the trust region for a retry from the same reference
+    (True), or give up (False)."""
+    settings, opt = ctx.settings, ctx.settings.optimal
+    if ctx.adaptive and run.retries < opt.retries and run.w_tr < settings.adaptive.w_tr_max:
+        # the same reference again, with a tighter trust region (no ratio test: no step)
+        run.retries += 1
+        run.w_tr = min(settings.adaptive.w_tr_max, run.w_tr * settings.adaptive.grow**2)
+        run.step = None
+        return True
+    if run.paper_it > 0 and run.retries < opt.retries and run.w_tr < settings.w_tr:
+        # In the continuation the reference is already a converged PTR iterate; a subproblem
+        # that Clarabel cannot finish at a small w_tr (InsufficientProgress, seen on ~1 % of
+        # the test states) is retried from the same reference with a tighter trust region.
+        run.retries += 1
+        run.w_tr = _tightened(run.w_tr, settings)
+        run.streak = 0
+        return True
+    return False
+
+
+def _record(
+    ctx: _Context,
+    run: _Run,
+    sol: Solution,
+    it: int,
+    singular: list[Singular],
+    times: tuple[float, float, float, float],
+) -> IterationRecord:
+    """The measures of the new iterate ``sol`` against the reference, in the units of
+    ptr.scaling (exactly the unscaled sums with none), and the iteration's timings."""
+    sc = ctx.sc
+    t0, t1, t2, t3 = times
+    dtr = sc.step(sol.X - run.X, sol.U - run.U)
+    if ctx.free:
+        dtr += (sol.t_f - run.t_f) ** 2
+    vc = sc.virtual_control(sol.vc)
+    vb = sc.buffers(sol.vb)
+    cost = ctx.problem.cost(sol.X, sol.U, sol.t_f)
+    D = sol.X[1:] - ctx.disc.step_all(sol.X, sol.U, sol.t_f)
+    defect = float(np.abs(D).max())
+    defect_scaled = sc.defect(D)
+    return IterationRecord(
+        it,
+        cost,
+        ctx.w_price * vc,
+        sc.cost * run.w_tr * dtr,
+        vc,
+        dtr,
+        defect,
+        run.w_tr,
+        sol.status,
+        sol.ipm_iterations,
+        t1 - t0,
+        t2 - t1,
+        t3 - t2,
+        sol.solve_time,
+        sol.t_in_clarabel,
+        vb,
+        tuple(map(str, singular)),
+        max_defect_scaled=defect_scaled,
+    )
+
+
+def _pending_step(ctx: _Context, run: _Run, d: Discretization, singular: list[Singular], rec: IterationRecord) -> _Step:
+    """The step just taken from the reference, for the next iteration's ratio test."""
+    return _Step(
+        run.X,
+        run.U,
+        d,
+        singular,
+        trust_region.penalized_cost(ctx.problem, d, run.X, run.U, ctx.settings.w_nu, ctx.rows, ctx.sc),
+        rec.cost + ctx.w_price * (rec.vc + rec.vb),
+        run.t_f,
+    )
+
+
+def _stop_test(ctx: _Context, run: _Run, it: int, rec: IterationRecord) -> PTRResult | None:
+    """The stop test at the new iterate: the paper's rule (recording its first iterate), then
+    the optimal stop's continuation. A result when the run stops here."""
+    settings = ctx.settings
+    if _paper_rule(ctx, run, rec) and run.paper_it < 0:
+        run.paper_it, run.X_paper, run.U_paper, run.t_paper = it, run.X.copy(), run.U.copy(), run.t_f
+        if settings.stop == "paper":
+            return run.result(True, it, "converged")
+    if settings.stop == "optimal":
+        if run.paper_it < 0 and it >= settings.max_iterations:
+            # the paper's rule did not hold within its own limit: a failure in either mode
+            return PTRResult(run.X, run.U, False, it, -1, "max_iterations", run.records, t_f=run.t_f)
+        if run.paper_it > 0:
+            return _continuation(ctx, run, it, rec)
+    return None
+
+
+def _paper_rule(ctx: _Context, run: _Run, rec: IterationRecord) -> bool:
+    """The paper's stop (eq. 14) at the new iterate; with buffers, before the paper's iterate is
+    found, also the non-convex rows themselves."""
+    settings = ctx.settings
+    feasible = rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu
+    paper_ok = feasible and rec.dtr <= settings.eps_tr
+    if paper_ok and ctx.sub.buffered and run.paper_it < 0:
+        # Σ vb is measured on the linearization at the reference, blind to a between-node cut
+        # the step made; the iterate must meet the non-convex rows themselves. Their values
+        # come with the next iteration's linearization, made now and reused there.
+        run.ahead = linearize(ctx.disc, run.X, run.U, run.t_f)
+        paper_ok = _rows_held(run.ahead[0], ctx.rows, ctx.sc, settings.eps_nu)
+    return paper_ok
+
+
+def _continuation(ctx: _Context, run: _Run, it: int, rec: IterationRecord) -> PTRResult | None:
+    """The optimal stop after the paper's rule held: count the iterations without improvement
+    (a result after ``patience`` of them), else continue the trust-region weight."""
+    settings, opt = ctx.settings, ctx.settings.optimal
+    cost = rec.cost
+    improving = run.last_cost is None or abs(cost - run.last_cost) > opt.rel_cost_tol * abs(cost)
+    # the iterate returned must also meet the dynamics to defect_tol (scaled)
+    run.streak = 0 if improving or not _feasible(rec, settings) else run.streak + 1
+    if run.streak >= opt.patience and ctx.sub.buffered:
+        run.streak = run.streak if run.held_ahead(ctx) else 0  # as for the paper rule
+    if run.streak >= opt.patience:
+        return run.result(True, it, "converged")
+    if ctx.adaptive:
+        pass  # the ratio test sets w_tr
+    elif rec.max_defect_scaled > opt.defect_tol:
+        # the step outran the linearization: tighten the trust region again
+        run.w_tr = _tightened(run.w_tr, settings)
+        run.streak = 0
+    else:
+        run.w_tr = max(opt.w_tr_min, run.w_tr * opt.w_tr_factor)
+    return None
 
 
 def _rows_held(d: Discretization, rows: np.ndarray, sc: Scaling, eps: float) -> bool:
