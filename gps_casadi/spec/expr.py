@@ -164,45 +164,57 @@ class _Builder:
         return ExprError(f"{message}{where} in expression {self.source!r}")
 
     def build(self, node: ast.AST) -> Any:
-        if isinstance(node, ast.Expression):
-            return self.build(node.body)
-        if isinstance(node, ast.Constant):
-            if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
-                raise self.fail(node, f"only numbers are allowed as literals, got {node.value!r}")
-            return float(node.value)
-        if isinstance(node, ast.Name):
-            if node.id in self.symbols:
-                return self.symbols[node.id]
-            if node.id in _CONSTANTS:
-                return _CONSTANTS[node.id]
-            if node.id in FUNCTIONS:
-                raise self.fail(node, f"function {node.id!r} used without calling it")
-            known = sorted(set(self.symbols) | set(_CONSTANTS))
-            raise self.fail(node, f"unknown name {node.id!r}; known names: {', '.join(known)}")
-        if isinstance(node, ast.BinOp):
-            op = _BINOPS.get(type(node.op))
-            if op is None:
-                raise self.fail(node, f"operator {type(node.op).__name__} is not allowed")
-            left, right = self.build(node.left), self.build(node.right)
-            try:
-                return op(left, right)
-            except (RuntimeError, NotImplementedError, TypeError) as exc:
-                raise self.fail(node, f"operands do not fit: {_first_line(exc)}") from None
-        if isinstance(node, ast.UnaryOp):
-            if isinstance(node.op, ast.USub):
-                return -self.build(node.operand)
-            if isinstance(node.op, ast.UAdd):
-                return self.build(node.operand)
-            raise self.fail(node, f"unary operator {type(node.op).__name__} is not allowed")
-        if isinstance(node, ast.Call):
-            return self.call(node)
-        if isinstance(node, (ast.List, ast.Tuple)):
-            if not node.elts:
-                raise self.fail(node, "empty list")
-            return ca.vertcat(*[self.build(e) for e in node.elts])
-        if isinstance(node, ast.Subscript):
-            return self.subscript(node)
+        """The CasADi value of ``node``, by the builder of its node type (else not allowed)."""
+        for types, method in _BUILDERS:
+            if isinstance(node, types):
+                return method(self, node)
         raise self.fail(node, f"{_describe(node)} is not allowed")
+
+    def expression(self, node: ast.Expression) -> Any:
+        """A whole parsed expression: its body."""
+        return self.build(node.body)
+
+    def constant(self, node: ast.Constant) -> Any:
+        """A literal: only numbers (not booleans), as floats."""
+        if isinstance(node.value, bool) or not isinstance(node.value, (int, float)):
+            raise self.fail(node, f"only numbers are allowed as literals, got {node.value!r}")
+        return float(node.value)
+
+    def name(self, node: ast.Name) -> Any:
+        """A symbol, else a constant; a function's bare name or an unknown name is an error."""
+        if node.id in self.symbols:
+            return self.symbols[node.id]
+        if node.id in _CONSTANTS:
+            return _CONSTANTS[node.id]
+        if node.id in FUNCTIONS:
+            raise self.fail(node, f"function {node.id!r} used without calling it")
+        known = sorted(set(self.symbols) | set(_CONSTANTS))
+        raise self.fail(node, f"unknown name {node.id!r}; known names: {', '.join(known)}")
+
+    def binop(self, node: ast.BinOp) -> Any:
+        """An allowed binary operator applied to its built operands."""
+        op = _BINOPS.get(type(node.op))
+        if op is None:
+            raise self.fail(node, f"operator {type(node.op).__name__} is not allowed")
+        left, right = self.build(node.left), self.build(node.right)
+        try:
+            return op(left, right)
+        except (RuntimeError, NotImplementedError, TypeError) as exc:
+            raise self.fail(node, f"operands do not fit: {_first_line(exc)}") from None
+
+    def unaryop(self, node: ast.UnaryOp) -> Any:
+        """Unary minus or plus."""
+        if isinstance(node.op, ast.USub):
+            return -self.build(node.operand)
+        if isinstance(node.op, ast.UAdd):
+            return self.build(node.operand)
+        raise self.fail(node, f"unary operator {type(node.op).__name__} is not allowed")
+
+    def sequence(self, node: ast.List | ast.Tuple) -> Any:
+        """A non-empty list or tuple, as a column vector of its built elements."""
+        if not node.elts:
+            raise self.fail(node, "empty list")
+        return ca.vertcat(*[self.build(e) for e in node.elts])
 
     def call(self, node: ast.Call) -> Any:
         if not isinstance(node.func, ast.Name):
@@ -253,6 +265,19 @@ class _Builder:
         if not -n <= i < n:
             raise self.fail(node, f"index {i} out of range for a vector of length {n}")
         return base[i % n]
+
+
+# node type → builder, tried in order by isinstance (the order of the former if-chain)
+_BUILDERS: tuple[tuple[type | tuple[type, ...], Callable[[_Builder, Any], Any]], ...] = (
+    (ast.Expression, _Builder.expression),
+    (ast.Constant, _Builder.constant),
+    (ast.Name, _Builder.name),
+    (ast.BinOp, _Builder.binop),
+    (ast.UnaryOp, _Builder.unaryop),
+    (ast.Call, _Builder.call),
+    ((ast.List, ast.Tuple), _Builder.sequence),
+    (ast.Subscript, _Builder.subscript),
+)
 
 
 def _first_line(exc: BaseException) -> str:
