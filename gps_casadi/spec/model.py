@@ -755,89 +755,143 @@ def _parse_constraints(
     module: Any,
     params: Mapping[str, np.ndarray] | None = None,
 ) -> list[Constraint]:
+    """The model's constraints: its ``constraints:`` section with the module's, each entry
+    expanded over its ``for_each`` and checked; a module's issues are attributed to it."""
     out: list[Constraint] = []
+    section, from_module = _constraint_section(ck, data, module, symbols)
+    marks: list[tuple[int, str]] = []  # (first issue, entry name): to re-attribute a module's entries
+    for name, c, entry_symbols, path in _expand_for_each(ck, section, symbols, params or {}, "constraints"):
+        marks.append((len(ck.issues), name))
+        con = _parse_constraint(ck, name, c, entry_symbols, path, x, u, syms)
+        if con is not None:
+            out.append(con)
+    _attribute_to_module(ck, module, marks, from_module)
+    return out
+
+
+def _constraint_section(ck: _Checker, data: Any, module: Any, symbols: dict) -> tuple[dict, set[str]]:
+    """The ``constraints:`` mapping updated with the module's ``constraints`` (if any), and the
+    names that came from the module."""
     section = dict(ck.mapping(data if data is not None else {}, ("constraints",)))
     from_module: set[str] = set()
     if module is not None and hasattr(module, "constraints"):
         extra = _module_constraints(ck, module, symbols)
         from_module = set(extra)
         section.update(extra)
-    all_symbols = symbols
-    marks: list[tuple[int, str]] = []  # (first issue, entry name): to re-attribute a module's entries
-    for name, c, symbols, path in _expand_for_each(ck, section, all_symbols, params or {}, "constraints"):
-        marks.append((len(ck.issues), name))
-        if not isinstance(c, dict):
-            ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
-            continue
-        kind = c.get("kind")
-        if kind not in KINDS:
-            ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
-            continue
-        ck.mapping(
-            c,
-            path,
-            CONSTRAINT_KEYS[kind],
-            tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale", "continuous")),
-        )
-        where = _parse_where(ck, c.get("where"), path + ("where",))
-        continuous = _parse_continuous(ck, c.get("continuous", False), path + ("continuous",))
+    return section, from_module
 
-        def expr_of(key: str, c: dict = c, path: tuple = path, symbols: dict = symbols) -> Any:
-            if key not in c:
-                return None
-            v = c[key]
-            return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))
 
-        if kind in ("linear", "nonconvex"):
-            e = expr_of("expr")
-            if e is None:
-                continue
-            if e.shape[1] != 1:
-                ck.add(path + ("expr",), f"must be a scalar or a column vector, got shape {e.shape}")
-                continue
-            if kind == "linear":
-                bad = _nonaffine_in(e, syms)
-                if bad:
-                    ck.add(
-                        path + ("expr",),
-                        f"constraint {name!r} is declared linear but is not affine "
-                        f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex",
-                    )
-                    continue
-                Gx, Gu, g0 = _affine_data(e, x, u)
-                out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale"), continuous=continuous))
-            else:
-                if not _dependence(e, syms):
-                    ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
-                    continue
-                out.append(Constraint(name, kind, where, e, scale=expr_of("scale"), continuous=continuous))
-        else:
-            a, b = expr_of("norm"), expr_of("bound")
-            if a is None or b is None:
-                continue
-            if b.shape != (1, 1):
-                ck.add(path + ("bound",), f"must be a scalar, got shape {b.shape[0]}x{b.shape[1]}")
-                continue
-            if a.shape[1] != 1:
-                ck.add(path + ("norm",), f"must be a column vector, got shape {a.shape[0]}x{a.shape[1]}")
-                continue
-            ok = True
-            for key, e in (("norm", a), ("bound", b)):
-                bad = _nonaffine_in(e, syms)
-                if bad:
-                    ck.add(
-                        path + (key,),
-                        f"constraint {name!r} is declared soc but its {key} is not affine "
-                        f"in (x, u): it depends nonlinearly on {', '.join(bad)}",
-                    )
-                    ok = False
-            if not ok:
-                continue
-            e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
-            Gx, Gu, g0 = _affine_data(e, x, u)
-            out.append(Constraint(name, kind, where, e, Gx, Gu, g0, scale=expr_of("scale")))
-    _attribute_to_module(ck, module, marks, from_module)
-    return out
+def _constraint_expr(ck: _Checker, c: dict, path: tuple, symbols: dict, key: str) -> Any:
+    """The expression under ``key`` of a constraint entry (None when absent); a CasADi value
+    from a module is taken as it is."""
+    if key not in c:
+        return None
+    v = c[key]
+    return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))
+
+
+def _parse_constraint(
+    ck: _Checker, name: str, c: Any, symbols: dict, path: tuple, x: Any, u: Any, syms: list
+) -> Constraint | None:
+    """One expanded constraint entry: its kind, keys, ``where`` and ``continuous``, then the
+    expressions of its kind (None after an issue)."""
+    if not isinstance(c, dict):
+        ck.add(path, f"expected a mapping with 'kind', got {_typename(c)}")
+        return None
+    kind = c.get("kind")
+    if kind not in KINDS:
+        ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
+        return None
+    ck.mapping(
+        c,
+        path,
+        CONSTRAINT_KEYS[kind],
+        tuple(k for k in CONSTRAINT_KEYS[kind] if k not in ("where", "for_each", "scale", "continuous")),
+    )
+    where = _parse_where(ck, c.get("where"), path + ("where",))
+    continuous = _parse_continuous(ck, c.get("continuous", False), path + ("continuous",))
+    if kind in ("linear", "nonconvex"):
+        return _row_constraint(ck, name, kind, c, symbols, path, x, u, syms, where, continuous)
+    return _soc_constraint(ck, name, kind, c, symbols, path, x, u, syms, where)
+
+
+def _row_constraint(
+    ck: _Checker,
+    name: str,
+    kind: str,
+    c: dict,
+    symbols: dict,
+    path: tuple,
+    x: Any,
+    u: Any,
+    syms: list,
+    where: Any,
+    continuous: Any,
+) -> Constraint | None:
+    """A linear (affine in (x, u)) or nonconvex (depending on x or u) constraint expr ≤ 0."""
+    e = _constraint_expr(ck, c, path, symbols, "expr")
+    if e is None:
+        return None
+    if e.shape[1] != 1:
+        ck.add(path + ("expr",), f"must be a scalar or a column vector, got shape {e.shape}")
+        return None
+    if kind == "linear":
+        bad = _nonaffine_in(e, syms)
+        if bad:
+            ck.add(
+                path + ("expr",),
+                f"constraint {name!r} is declared linear but is not affine "
+                f"in (x, u): it depends nonlinearly on {', '.join(bad)}; declare it nonconvex",
+            )
+            return None
+        Gx, Gu, g0 = _affine_data(e, x, u)
+        scale = _constraint_expr(ck, c, path, symbols, "scale")
+        return Constraint(name, kind, where, e, Gx, Gu, g0, scale=scale, continuous=continuous)
+    if not _dependence(e, syms):
+        ck.add(path + ("expr",), f"constraint {name!r} does not depend on any state or input")
+        return None
+    return Constraint(
+        name, kind, where, e, scale=_constraint_expr(ck, c, path, symbols, "scale"), continuous=continuous
+    )
+
+
+def _soc_constraint(
+    ck: _Checker,
+    name: str,
+    kind: str,
+    c: dict,
+    symbols: dict,
+    path: tuple,
+    x: Any,
+    u: Any,
+    syms: list,
+    where: Any,
+) -> Constraint | None:
+    """A second-order cone ‖norm‖ ≤ bound, both affine in (x, u)."""
+    a, b = _constraint_expr(ck, c, path, symbols, "norm"), _constraint_expr(ck, c, path, symbols, "bound")
+    if a is None or b is None:
+        return None
+    if b.shape != (1, 1):
+        ck.add(path + ("bound",), f"must be a scalar, got shape {b.shape[0]}x{b.shape[1]}")
+        return None
+    if a.shape[1] != 1:
+        ck.add(path + ("norm",), f"must be a column vector, got shape {a.shape[0]}x{a.shape[1]}")
+        return None
+    ok = True
+    for key, e in (("norm", a), ("bound", b)):
+        bad = _nonaffine_in(e, syms)
+        if bad:
+            ck.add(
+                path + (key,),
+                f"constraint {name!r} is declared soc but its {key} is not affine "
+                f"in (x, u): it depends nonlinearly on {', '.join(bad)}",
+            )
+            ok = False
+    if not ok:
+        return None
+    e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
+    Gx, Gu, g0 = _affine_data(e, x, u)
+    return Constraint(name, kind, where, e, Gx, Gu, g0, scale=_constraint_expr(ck, c, path, symbols, "scale"))
 
 
 def _attribute_to_module(ck: _Checker, module: Any, marks: list[tuple[int, str]], from_module: set[str]) -> None:
