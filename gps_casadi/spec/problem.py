@@ -167,32 +167,14 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     issues: list[SpecIssue] = []
     if not isinstance(data, dict):
         raise SpecError(loc.issue((), f"a problem file must be a mapping, got {type(data).__name__}"))
-    for key in data:
-        if key not in TOP_KEYS:
-            issues.append(loc.issue((key,), f"unknown key {key!r}; allowed keys: {', '.join(TOP_KEYS)}"))
-    for key in REQUIRED_KEYS:
-        if key not in data:
-            issues.append(loc.issue((), f"missing required key {key!r}"))
+    _check_top_keys(data, loc, issues)
     sections = {
         name: parse_section(cls, data.get(name), (name,), loc, issues)
         for name, cls in SETTINGS_SECTIONS.items()
         if name in data or name != "horizon"
     }
-    try:
-        model_ref = optional_string(data.get("model"))
-    except Bad as exc:
-        issues.append(loc.issue(("model",), str(exc)))
-        model_ref = None
-    if not model_ref:
-        raise SpecError(issues or [loc.issue(("model",), "missing the model file")])
-    model_key = Sources.join(sources.root, model_ref)
-    if not sources.exists(model_key):
-        issues.append(loc.issue(("model",), f"model file not found: {sources.display_name(model_key)}"))
-        raise SpecError(issues)
-    overrides = data.get("parameters") or {}
-    if not isinstance(overrides, dict):
-        issues.append(loc.issue(("parameters",), f"expected a mapping, got {type(overrides).__name__}"))
-        overrides = {}
+    model_key = _model_key(data, sources, loc, issues)
+    overrides = _parameter_overrides(data, loc, issues)
     try:
         model = build_model(sources, model_key, overrides, loc, allow_python)
     except SpecError as exc:
@@ -225,6 +207,55 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
         cost_terms=cost_terms,
     )
     problem.sets = _state_sets(data.get("initial_states"), problem, loc, issues, sources)
+    _check_where_nodes(problem, root.name, issues)
+    _check_gps_names(data.get("gps"), model, loc, issues)
+    _check_train_set(data, problem, loc, issues)
+    _check_scaling_names(ptr, model, loc, issues)
+    if issues:
+        raise SpecError(issues)
+    problem.sources = sources.frozen()
+    return problem
+
+
+def _check_top_keys(data: dict, loc: Located, issues: list[SpecIssue]) -> None:
+    """Unknown top-level keys, then missing required ones."""
+    for key in data:
+        if key not in TOP_KEYS:
+            issues.append(loc.issue((key,), f"unknown key {key!r}; allowed keys: {', '.join(TOP_KEYS)}"))
+    for key in REQUIRED_KEYS:
+        if key not in data:
+            issues.append(loc.issue((), f"missing required key {key!r}"))
+
+
+def _model_key(data: dict, sources: Sources, loc: Located, issues: list[SpecIssue]) -> str:
+    """The key of the model file in ``sources``; without a model file, stop with the issues."""
+    try:
+        model_ref = optional_string(data.get("model"))
+    except Bad as exc:
+        issues.append(loc.issue(("model",), str(exc)))
+        model_ref = None
+    if not model_ref:
+        raise SpecError(issues or [loc.issue(("model",), "missing the model file")])
+    model_key = Sources.join(sources.root, model_ref)
+    if not sources.exists(model_key):
+        issues.append(loc.issue(("model",), f"model file not found: {sources.display_name(model_key)}"))
+        raise SpecError(issues)
+    return model_key
+
+
+def _parameter_overrides(data: dict, loc: Located, issues: list[SpecIssue]) -> dict:
+    """The problem's ``parameters:`` overrides of the model's (a mapping, else none)."""
+    overrides = data.get("parameters") or {}
+    if not isinstance(overrides, dict):
+        issues.append(loc.issue(("parameters",), f"expected a mapping, got {type(overrides).__name__}"))
+        overrides = {}
+    return overrides
+
+
+def _check_where_nodes(problem: Problem, root_name: str, issues: list[SpecIssue]) -> None:
+    """The node indices of the model's constraints' and violations' ``where`` lie in [0, K-1]
+    (reported at the model file)."""
+    model = problem.model
     for section_name, items in (("constraints", model.constraints), ("violations", model.violations)):
         for c in items:
             if isinstance(c.where, tuple) and any(not -problem.K <= k < problem.K for k in c.where):
@@ -233,24 +264,22 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
                     mloc.issue(
                         (section_name, c.name, "where"),
                         f"node indices must lie in [0, K-1] = "
-                        f"[0, {problem.K - 1}] for K = {problem.K} ({Path(root.name).name}), "
+                        f"[0, {problem.K - 1}] for K = {problem.K} ({Path(root_name).name}), "
                         f"got {list(c.where)}",
                     )
                 )
-    _check_gps_names(data.get("gps"), model, loc, issues)
-    if settings.gps.train_set not in problem.sets and isinstance(data.get("gps"), dict) and "train_set" in data["gps"]:
+
+
+def _check_train_set(data: dict, problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
+    """An explicit ``gps.train_set`` names one of the problem's initial-state sets."""
+    train_set = problem.settings.gps.train_set
+    if train_set not in problem.sets and isinstance(data.get("gps"), dict) and "train_set" in data["gps"]:
         issues.append(
             loc.issue(
                 ("gps", "train_set"),
-                f"no initial-state set {settings.gps.train_set!r}; the problem "
-                f"defines: {', '.join(problem.sets) or 'none'}",
+                f"no initial-state set {train_set!r}; the problem defines: {', '.join(problem.sets) or 'none'}",
             )
         )
-    _check_scaling_names(ptr, model, loc, issues)
-    if issues:
-        raise SpecError(issues)
-    problem.sources = sources.frozen()
-    return problem
 
 
 def _input_guess(src: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> ca.Function:
