@@ -368,6 +368,8 @@ def _cost(
 def _state_sets(
     data: Any, problem: Problem, loc: Located, issues: list[SpecIssue], sources: Sources
 ) -> dict[str, StateSet]:
+    """The named initial-state sets of ``initial_states:``, each checked (a set with issues is
+    left out)."""
     sets: dict[str, StateSet] = {}
     if data is None:
         return sets
@@ -377,83 +379,139 @@ def _state_sets(
     model = problem.model
     allowed_cols = set(model.state_names) | (set(EULER_COLUMNS) if model.quaternion_slice else set())
     for name, spec in data.items():
-        p = ("initial_states", name)
-        if not isinstance(spec, dict):
-            issues.append(loc.issue(p, f"expected a mapping with base and grid/uniform/csv, got {spec!r}"))
-            continue
-        allowed = ("base", "grid", "uniform", "count", "seed", "csv")
-        bad_keys = [k for k in spec if k not in allowed]
-        for k in bad_keys:
-            issues.append(loc.issue(p + (k,), f"unknown key {k!r}; allowed keys: {', '.join(allowed)}"))
-        kinds = [k for k in ("grid", "uniform", "csv") if k in spec]
-        if len(kinds) != 1:
-            issues.append(loc.issue(p, f"needs exactly one of grid, uniform, csv; got {kinds or 'none'}"))
-            continue
-        if "csv" in spec:
-            try:
-                key = Sources.join(sources.root, str(spec["csv"]))
-                csv_file = sources.read(key)
-                sets[name] = StateSet(name, parse_states_csv(csv_file.text, csv_file.name, model))
-            except InputError as exc:  # carries the CSV's file:line already
-                issues.append(loc.issue(p + ("csv",), str(exc)))
-            except SpecError as exc:  # the file could not be read
-                issues.append(loc.issue(p + ("csv",), "; ".join(str(i) for i in exc.issues)))
-            continue
-        base = spec.get("base", {})
-        n_before = len(issues)
-        if not isinstance(base, dict):
-            issues.append(loc.issue(p + ("base",), f"expected a mapping of state values, got {base!r}"))
-            continue
-        for col, v in base.items():
-            if col not in allowed_cols:
-                issues.append(
-                    loc.issue(
-                        p + ("base", col), f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}"
-                    )
-                )
-            elif isinstance(v, bool) or not isinstance(v, (int, float)):
-                issues.append(loc.issue(p + ("base", col), f"must be a number, got {v!r}"))
-        kind = kinds[0]
-        axes = spec[kind]
-        if not isinstance(axes, dict) or not axes:
-            issues.append(loc.issue(p + (kind,), f"expected a mapping of state column -> values, got {axes!r}"))
-            continue
-        for col, vals in axes.items():
-            pc = p + (kind, col)
-            if col not in allowed_cols:
-                issues.append(
-                    loc.issue(pc, f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}")
-                )
-            elif (
-                not isinstance(vals, list)
-                or not vals
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
-            ):
-                issues.append(loc.issue(pc, f"must be a non-empty list of numbers, got {vals!r}"))
-            elif kind == "uniform" and (len(vals) != 2 or vals[0] > vals[1]):
-                issues.append(loc.issue(pc, f"must be [low, high] with low <= high, got {vals!r}"))
-        if kind == "uniform":
-            for k, lo in (("count", 1), ("seed", 0)):
-                try:
-                    if k not in spec and k == "count":
-                        raise Bad("missing")
-                    integer(lo, MAX_SET_STATES if k == "count" else None)(spec.get(k, 0))
-                except Bad as exc:
-                    issues.append(loc.issue(p + (k,), str(exc) if k in spec else f"missing required key {k!r}"))
-        if kind == "grid" and len(issues) == n_before and math.prod(len(v) for v in axes.values()) > MAX_SET_STATES:
+        state_set = _state_set(name, spec, model, allowed_cols, loc, issues, sources)
+        if state_set is not None:
+            sets[name] = state_set
+    return sets
+
+
+def _state_set(
+    name: str,
+    spec: Any,
+    model: Model,
+    allowed_cols: set[str],
+    loc: Located,
+    issues: list[SpecIssue],
+    sources: Sources,
+) -> StateSet | None:
+    """One initial-state set: its keys and kind, then a CSV file or a grid or uniform sample."""
+    p = ("initial_states", name)
+    if not isinstance(spec, dict):
+        issues.append(loc.issue(p, f"expected a mapping with base and grid/uniform/csv, got {spec!r}"))
+        return None
+    kind = _state_set_kind(spec, p, loc, issues)
+    if kind is None:
+        return None
+    if kind == "csv":
+        return _csv_state_set(name, spec, model, p, loc, issues, sources)
+    return _sampled_state_set(name, spec, kind, model, allowed_cols, p, loc, issues)
+
+
+def _state_set_kind(spec: dict, p: tuple, loc: Located, issues: list[SpecIssue]) -> str | None:
+    """Unknown keys of a set, then its kind: exactly one of grid, uniform, csv (None otherwise)."""
+    allowed = ("base", "grid", "uniform", "count", "seed", "csv")
+    bad_keys = [k for k in spec if k not in allowed]
+    for k in bad_keys:
+        issues.append(loc.issue(p + (k,), f"unknown key {k!r}; allowed keys: {', '.join(allowed)}"))
+    kinds = [k for k in ("grid", "uniform", "csv") if k in spec]
+    if len(kinds) != 1:
+        issues.append(loc.issue(p, f"needs exactly one of grid, uniform, csv; got {kinds or 'none'}"))
+        return None
+    return kinds[0]
+
+
+def _csv_state_set(
+    name: str, spec: dict, model: Model, p: tuple, loc: Located, issues: list[SpecIssue], sources: Sources
+) -> StateSet | None:
+    """A set read from a CSV file next to the problem (None after an issue)."""
+    try:
+        key = Sources.join(sources.root, str(spec["csv"]))
+        csv_file = sources.read(key)
+        return StateSet(name, parse_states_csv(csv_file.text, csv_file.name, model))
+    except InputError as exc:  # carries the CSV's file:line already
+        issues.append(loc.issue(p + ("csv",), str(exc)))
+    except SpecError as exc:  # the file could not be read
+        issues.append(loc.issue(p + ("csv",), "; ".join(str(i) for i in exc.issues)))
+    return None
+
+
+def _sampled_state_set(
+    name: str,
+    spec: dict,
+    kind: str,
+    model: Model,
+    allowed_cols: set[str],
+    p: tuple,
+    loc: Located,
+    issues: list[SpecIssue],
+) -> StateSet | None:
+    """A grid or uniform set about its base state (None after an issue)."""
+    base = spec.get("base", {})
+    n_before = len(issues)
+    if not isinstance(base, dict):
+        issues.append(loc.issue(p + ("base",), f"expected a mapping of state values, got {base!r}"))
+        return None
+    _check_base(base, allowed_cols, p, loc, issues)
+    axes = spec[kind]
+    if not isinstance(axes, dict) or not axes:
+        issues.append(loc.issue(p + (kind,), f"expected a mapping of state column -> values, got {axes!r}"))
+        return None
+    _check_axes(axes, kind, allowed_cols, p, loc, issues)
+    if kind == "uniform":
+        _check_count_seed(spec, p, loc, issues)
+    if kind == "grid" and len(issues) == n_before and math.prod(len(v) for v in axes.values()) > MAX_SET_STATES:
+        issues.append(
+            loc.issue(
+                p + (kind,),
+                f"the grid has {math.prod(len(v) for v in axes.values())} states; at most {MAX_SET_STATES}",
+            )
+        )
+    if len(issues) > n_before:
+        return None
+    if kind == "grid":
+        return StateSet(name, grid_states(model, base, axes))
+    return StateSet(name, uniform_states(model, base, axes, int(spec["count"]), int(spec.get("seed", 0))))
+
+
+def _check_base(base: dict, allowed_cols: set[str], p: tuple, loc: Located, issues: list[SpecIssue]) -> None:
+    """The base state's columns are known and its values numbers."""
+    for col, v in base.items():
+        if col not in allowed_cols:
             issues.append(
                 loc.issue(
-                    p + (kind,),
-                    f"the grid has {math.prod(len(v) for v in axes.values())} states; at most {MAX_SET_STATES}",
+                    p + ("base", col), f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}"
                 )
             )
-        if len(issues) > n_before:
-            continue
-        if kind == "grid":
-            sets[name] = StateSet(name, grid_states(model, base, axes))
-        else:
-            sets[name] = StateSet(name, uniform_states(model, base, axes, int(spec["count"]), int(spec.get("seed", 0))))
-    return sets
+        elif isinstance(v, bool) or not isinstance(v, (int, float)):
+            issues.append(loc.issue(p + ("base", col), f"must be a number, got {v!r}"))
+
+
+def _check_axes(axes: dict, kind: str, allowed_cols: set[str], p: tuple, loc: Located, issues: list[SpecIssue]) -> None:
+    """Each axis of a grid or uniform set: a known column with a non-empty list of numbers
+    ([low, high] for uniform)."""
+    for col, vals in axes.items():
+        pc = p + (kind, col)
+        if col not in allowed_cols:
+            issues.append(loc.issue(pc, f"unknown state column {col!r}; allowed: {', '.join(sorted(allowed_cols))}"))
+        elif (
+            not isinstance(vals, list)
+            or not vals
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
+        ):
+            issues.append(loc.issue(pc, f"must be a non-empty list of numbers, got {vals!r}"))
+        elif kind == "uniform" and (len(vals) != 2 or vals[0] > vals[1]):
+            issues.append(loc.issue(pc, f"must be [low, high] with low <= high, got {vals!r}"))
+
+
+def _check_count_seed(spec: dict, p: tuple, loc: Located, issues: list[SpecIssue]) -> None:
+    """A uniform set's ``count`` (required, 1 to MAX_SET_STATES) and ``seed`` (optional, ≥ 0)."""
+    for k, lo in (("count", 1), ("seed", 0)):
+        try:
+            if k not in spec and k == "count":
+                raise Bad("missing")
+            integer(lo, MAX_SET_STATES if k == "count" else None)(spec.get(k, 0))
+        except Bad as exc:
+            issues.append(loc.issue(p + (k,), str(exc) if k in spec else f"missing required key {k!r}"))
 
 
 def _check_scaling_names(ptr: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> None:
