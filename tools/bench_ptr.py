@@ -818,6 +818,39 @@ def tune(
         for v in tune_variants()
         if v["name"] == "default" or not name_filter or re.search(name_filter, v["name"])
     ]
+    live = _build_variants(problem, disc, records, variants)
+    ref_runs = _tight_reference_runs(problem, disc, records)
+    ref_sols = [(a["sol"].X, a["sol"].U, a["sol"].vc) for a in ref_runs]
+    ref_objs = [true_objective(problem, r, a["sol"].X, a["sol"].U) for r, a in zip(records, ref_runs, strict=False)]
+    _time_variants(problem, records, live, rounds)
+
+    ref_ptr = _ptr_end_to_end(problem, disc, indices, clarabel_settings(**tight(1e-10)), None)
+    base = live[0]
+    out = []
+    for v in variants:
+        if "error" in v:
+            out.append({"name": v["name"], "error": v["error"]})
+            continue
+        e2e = _ptr_end_to_end(problem, disc, indices, clarabel_settings(**v["ov"]), v["nu_scale"])
+        if v is base:
+            base_ptr = e2e
+        out.append(_variant_summary(v, base, e2e, base_ptr, ref_sols, ref_objs, ref_ptr))
+    _mark_valid(out)
+    return {
+        "reference": {
+            "tols": [a["tol"] for a in ref_runs],
+            "statuses": [a["status"] for a in ref_runs],
+            "ipm_median": med(a["ipm"] for a in ref_runs),
+            "ptr_iterations": [x["iterations"] for x in ref_ptr],
+            "ptr_cost": [x["cost"] for x in ref_ptr],
+        },
+        "variants": out,
+    }
+
+
+def _build_variants(problem: Problem, disc: Discretizer, records: list[Record], variants: list[dict]) -> list[dict]:
+    """Build each variant's solver with empty measurement lists; the variants that could be
+    built (a failure is recorded in the variant's ``error``)."""
     live = []
     for v in variants:
         try:
@@ -826,7 +859,12 @@ def tune(
             live.append(v)
         except Exception as exc:  # noqa: BLE001 - e.g. an unavailable linear solver: report, go on
             v["error"] = f"{type(exc).__name__}: {exc}"
-    # reference: per subproblem the tightest tolerance at which Clarabel reports Solved
+    return live
+
+
+def _tight_reference_runs(problem: Problem, disc: Discretizer, records: list[Record]) -> list[dict]:
+    """The reference: per subproblem the tightest tolerance at which Clarabel reports Solved
+    (the last of TIGHT_TOLS whatever its status)."""
     ref_runs: list[dict | None] = [None] * len(records)
     for t in TIGHT_TOLS:
         if all(x is not None for x in ref_runs):
@@ -836,8 +874,12 @@ def tune(
             a = o.run(r)
             if ref_runs[i] is None and (a["status"] == "Solved" or t == TIGHT_TOLS[-1]):
                 ref_runs[i] = {**a, "tol": t}
-    ref_sols = [(a["sol"].X, a["sol"].U, a["sol"].vc) for a in ref_runs]
-    ref_objs = [true_objective(problem, r, a["sol"].X, a["sol"].U) for r, a in zip(records, ref_runs, strict=False)]
+    return ref_runs  # type: ignore[return-value]
+
+
+def _time_variants(problem: Problem, records: list[Record], live: list[dict], rounds: int) -> None:
+    """Time the live variants in alternation, with the garbage collector off; the first round
+    also records statuses, solutions, objectives and dynamics residuals."""
     for rd in range(rounds):
         gc.collect()
         gc.disable()
@@ -858,52 +900,56 @@ def tune(
         finally:
             gc.enable()
 
-    ref_ptr = _ptr_end_to_end(problem, disc, indices, clarabel_settings(**tight(1e-10)), None)
-    base = live[0]
-    out = []
-    for v in variants:
-        if "error" in v:
-            out.append({"name": v["name"], "error": v["error"]})
-            continue
-        e2e = _ptr_end_to_end(problem, disc, indices, clarabel_settings(**v["ov"]), v["nu_scale"])
-        if v is base:
-            base_ptr = e2e
-        relJ = [(a - b) / max(abs(b), 1e-12) for a, b in zip(v["objs"], ref_objs, strict=False)]
-        all_solved = all(s == "Solved" for s in v["status"])
-        o = {
-            "name": v["name"],
-            "nu_scale": v["nu_scale"],
-            "overrides": v["ov"],
-            "fresh": v.get("fresh", False),
-            "write_solve_ms": 1e3 * med(v["ws"]),
-            "solve_ms": 1e3 * med(v["sv"]),
-            "clarabel_ms": 1e3 * med(v["clar"]),
-            "ipm_median": med(v["ipm"]),
-            "ipm_max": max(v["ipm"]),
-            "ipm_total": int(sum(v["ipm"])),
-            "statuses": sorted(set(v["status"])),
-            "all_solved": all_solved,
-            "status_counts": dict(Counter(v["status"])),
-            "not_solved": sum(x != "Solved" for x in v["status"]),
-            "median_relJ_ref": float(np.median(np.abs(relJ))),
-            "p99_relJ_ref": float(np.percentile(np.abs(relJ), 99)),
-            "max_diff_default": max(_maxdiff(s, t) for s, t in zip(v["sols"], base["sols"], strict=False)),
-            "max_err_ref": max(_maxdiff(s, t) for s, t in zip(v["sols"], ref_sols, strict=False)),
-            "max_relJ_ref": max(abs(x) for x in relJ),
-            "min_relJ_ref": min(relJ),
-            "max_dyn_residual": max(v["dyn"]),
-            "ptr_iterations": [x["iterations"] for x in e2e],
-            "ptr_converged": all(x["status"] == "converged" for x in e2e),
-            "ptr_same_iterations": all(x["iterations"] == y["iterations"] for x, y in zip(e2e, base_ptr, strict=False)),
-            "ptr_differ": sum(x["iterations"] != y["iterations"] for x, y in zip(e2e, base_ptr, strict=False)),
-            "ptr_dcost_default": max(abs(x["cost"] - y["cost"]) for x, y in zip(e2e, base_ptr, strict=False)),
-            "ptr_dcost_ref": max(abs(x["cost"] - y["cost"]) for x, y in zip(e2e, ref_ptr, strict=False)),
-            "ptr_dXU_ref": max(
-                _maxdiff((x["X"], x["U"]), (y["X"], y["U"])) for x, y in zip(e2e, ref_ptr, strict=False)
-            ),
-        }
-        o["valid_literal"] = all_solved and o["max_diff_default"] <= TUNE_TOL
-        out.append(o)
+
+def _variant_summary(
+    v: dict,
+    base: dict,
+    e2e: list[dict],
+    base_ptr: list[dict],
+    ref_sols: list[tuple],
+    ref_objs: list[float],
+    ref_ptr: list[dict],
+) -> dict:
+    """One variant's timings and accuracy against the default (``base``) and the reference, on
+    the subproblems and end to end (``e2e``)."""
+    relJ = [(a - b) / max(abs(b), 1e-12) for a, b in zip(v["objs"], ref_objs, strict=False)]
+    all_solved = all(s == "Solved" for s in v["status"])
+    o = {
+        "name": v["name"],
+        "nu_scale": v["nu_scale"],
+        "overrides": v["ov"],
+        "fresh": v.get("fresh", False),
+        "write_solve_ms": 1e3 * med(v["ws"]),
+        "solve_ms": 1e3 * med(v["sv"]),
+        "clarabel_ms": 1e3 * med(v["clar"]),
+        "ipm_median": med(v["ipm"]),
+        "ipm_max": max(v["ipm"]),
+        "ipm_total": int(sum(v["ipm"])),
+        "statuses": sorted(set(v["status"])),
+        "all_solved": all_solved,
+        "status_counts": dict(Counter(v["status"])),
+        "not_solved": sum(x != "Solved" for x in v["status"]),
+        "median_relJ_ref": float(np.median(np.abs(relJ))),
+        "p99_relJ_ref": float(np.percentile(np.abs(relJ), 99)),
+        "max_diff_default": max(_maxdiff(s, t) for s, t in zip(v["sols"], base["sols"], strict=False)),
+        "max_err_ref": max(_maxdiff(s, t) for s, t in zip(v["sols"], ref_sols, strict=False)),
+        "max_relJ_ref": max(abs(x) for x in relJ),
+        "min_relJ_ref": min(relJ),
+        "max_dyn_residual": max(v["dyn"]),
+        "ptr_iterations": [x["iterations"] for x in e2e],
+        "ptr_converged": all(x["status"] == "converged" for x in e2e),
+        "ptr_same_iterations": all(x["iterations"] == y["iterations"] for x, y in zip(e2e, base_ptr, strict=False)),
+        "ptr_differ": sum(x["iterations"] != y["iterations"] for x, y in zip(e2e, base_ptr, strict=False)),
+        "ptr_dcost_default": max(abs(x["cost"] - y["cost"]) for x, y in zip(e2e, base_ptr, strict=False)),
+        "ptr_dcost_ref": max(abs(x["cost"] - y["cost"]) for x, y in zip(e2e, ref_ptr, strict=False)),
+        "ptr_dXU_ref": max(_maxdiff((x["X"], x["U"]), (y["X"], y["U"])) for x, y in zip(e2e, ref_ptr, strict=False)),
+    }
+    o["valid_literal"] = all_solved and o["max_diff_default"] <= TUNE_TOL
+    return o
+
+
+def _mark_valid(out: list[dict]) -> None:
+    """Each built variant's speedup over the first (the default) and whether it is as accurate."""
     d0 = out[0]
     for o in out:
         if "write_solve_ms" in o:
@@ -916,16 +962,6 @@ def tune(
                 and o["max_relJ_ref"] <= max(TUNE_TOL, 2 * d0["max_relJ_ref"])
                 and o["ptr_dcost_ref"] <= max(TUNE_TOL, 2 * d0["ptr_dcost_ref"])
             )
-    return {
-        "reference": {
-            "tols": [a["tol"] for a in ref_runs],
-            "statuses": [a["status"] for a in ref_runs],
-            "ipm_median": med(a["ipm"] for a in ref_runs),
-            "ptr_iterations": [x["iterations"] for x in ref_ptr],
-            "ptr_cost": [x["cost"] for x in ref_ptr],
-        },
-        "variants": out,
-    }
 
 
 # ---------------------------------------------------------------------------------------------
