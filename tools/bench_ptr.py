@@ -132,6 +132,11 @@ class _RecordingSubproblem:
         self.sub = sub
         self.items: list[tuple] = []
 
+    def __getattr__(self, name: str):
+        # everything solve_ptr reads and this class does not record (the layout, the scaling,
+        # whether buffers are on, ...) is the real subproblem's
+        return getattr(self.sub, name)
+
     def write(self, x0, disc, penalty: Penalty, w_nu=None, **kwargs) -> None:
         self.items.append(
             (

@@ -343,7 +343,7 @@ def _record(
     sc = ctx.sc
     t0, t1, t2, t3 = times
     dtr = sc.step(sol.X - run.X, sol.U - run.U)
-    if ctx.free:
+    if ctx.free and sol.t_f is not None and run.t_f is not None:  # both set exactly when t_f is free
         dtr += (sol.t_f - run.t_f) ** 2
     vc = sc.virtual_control(sol.vc)
     vb = sc.buffers(sol.vb)

@@ -256,7 +256,8 @@ class _Builder:
         if isinstance(sl, ast.Slice):
             if sl.step is not None:
                 raise self.fail(node, "slice steps are not allowed")
-            lo, hi = self._index(sl.lower), self._index(sl.upper)
+            lo = self._index(sl.lower) if sl.lower is not None else None
+            hi = self._index(sl.upper) if sl.upper is not None else None
             rng = range(n)[slice(lo, hi)]
             if len(rng) == 0:
                 raise self.fail(node, f"slice selects nothing from a vector of length {n}")

@@ -661,7 +661,7 @@ def build_model(
     if from_module:  # checked by _module_dynamics with the module's file:line (nothing if it failed to load)
         dyn_src: dict[str, Any] = (
             {}
-            if module_failed
+            if module_failed or module_src is None  # (module_src is set whenever a module loaded)
             else _module_dynamics(ck, module, module_src, t, states, inputs, x, u, {k: symbols[k] for k in params})
         )
         dyn_loc_key: tuple = ("python",)
@@ -681,7 +681,7 @@ def build_model(
         e = e if isinstance(e, (ca.SX, ca.MX)) else ck.expression(e, dyn_symbols, p)
         if e is None:
             continue
-        e = ca.SX(e)
+        e = ca.SX(e)  # type: ignore[arg-type]  # casadi's stub lacks SX(SX); expressions here are SX
         if e.shape != (g.size, 1):
             ck.add(
                 p,
@@ -787,7 +787,8 @@ def _constraint_expr(ck: _Checker, c: dict, path: tuple, symbols: dict, key: str
     if key not in c:
         return None
     v = c[key]
-    return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))
+    # casadi's stub lacks SX(SX | MX); a module's MX is refused by SX() with casadi's own message
+    return ca.SX(v) if isinstance(v, (ca.SX, ca.MX)) else ck.expression(v, symbols, path + (key,))  # type: ignore[arg-type]
 
 
 def _parse_constraint(

@@ -356,12 +356,14 @@ def _cost(
     nx, nu = model.nx, model.nu
     others: list[CostTerm] = []
     for term in parse_cost(data, model.symbols(), model.x, model.u, t_f, loc, issues):
-        if term.kind != "affine" or term.g[-1] != 0:  # t_f in a terminal term: handled with the t_f variable
+        if term.kind != "affine" or term.gradient()[-1] != 0:  # t_f in a term: handled with the t_f variable
             others.append(term)
-        elif term.stage == "terminal":
-            cf = cf + term.weight * term.g[:nx]
+            continue
+        g = term.gradient()
+        if term.stage == "terminal":
+            cf = cf + term.weight * g[:nx]
         else:
-            cx, cu = cx + term.weight * term.g[:nx], cu + term.weight * term.g[nx : nx + nu]
+            cx, cu = cx + term.weight * g[:nx], cu + term.weight * g[nx : nx + nu]
     return cf, (cx, cu), tuple(others)
 
 
