@@ -112,7 +112,7 @@ gps:
   # 0.0070 (8 iterations of 10k..40k) -> 0.0062 (12 of 20k) -> 0.0059 (16 of 15k); with R = 0.1
   # below, 0.0051 at 16 and 0.0049 at 18 iterations (8.9 min), on a plateau from iteration 13.
   # samples_from: latest (this iteration's samples) measured |dr_f| ~0.005 against ~0.019 when
-  # all iterations' samples are kept (docs/decisions/0011-train-on-latest-samples.md): early samples
+  # all iterations' samples are kept (decision record 0011 in docs/decisions/): early samples
   # sit around poor trajectories.
   train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000], samples_from: latest}
   eps_J: 1.0e-4

@@ -1,4 +1,4 @@
-"""``ptr.scaling`` (issue 11 item 4, docs/decisions/0020-scaling-by-weights.md): the scales
+"""``ptr.scaling`` (issue 11 item 4, decision record 0020 in docs/decisions/): the scales
 derived from the point-mass problem, overrides, and the same PTR iterations on the same problem
 in other units."""
 

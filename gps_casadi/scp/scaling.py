@@ -1,5 +1,5 @@
 """Scaling of the subproblem's measures (``ptr.scaling``): w_tr, w_ν and the stop tolerances in
-units of the vehicle's own typical magnitudes (docs/decisions/0020-scaling-by-weights.md).
+units of the vehicle's own typical magnitudes (decision record 0020 in docs/decisions/).
 
 PTR is written for variables of order one. With the affine change x = S_x x̂ + c_x, u = S_u û + c_u
 (S diagonal) and the cost J = σ_J Ĵ, the scaled subproblem's penalties are
