@@ -477,3 +477,15 @@ def test_an_unreachable_scheduler_fails_fast_in_one_line(tmp_path, capsys):
     )
     assert "cannot reach a Dask scheduler" in _one_error_line(capsys.readouterr().err)
     assert time.perf_counter() - t0 < 15
+
+
+def test_a_csv_with_only_some_euler_columns_is_refused(tmp_path, quick_problem):
+    """roll_deg without pitch_deg and yaw_deg is a missing column, not a silent 0."""
+    from gps_casadi.spec.states import read_states_csv
+
+    p = quick_problem
+    cols = [n for n in p.model.state_names if not n.startswith("q")] + ["roll_deg"]
+    csv = tmp_path / "partial.csv"
+    csv.write_text(",".join(cols) + "\n" + ",".join(["2.0"] + ["0.0"] * (len(cols) - 1)) + "\n")
+    with pytest.raises(InputError, match=r"partial.csv:1: missing column\(s\) pitch_deg, yaw_deg"):
+        read_states_csv(csv, p.model)

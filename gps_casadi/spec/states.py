@@ -85,6 +85,8 @@ def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
         raise InputError(f"{path}:1: give either the quaternion columns or roll/pitch/yaw, not both")
     need = set(names) - (qnames if has_euler else set())
     missing = [n for n in names if n in need and n not in header]
+    # the attitude comes whole, like every other column: roll, pitch and yaw all, or none
+    missing += [e for e in EULER if has_euler and e not in header]
     if missing:
         raise InputError(f"{path}:1: missing column(s) {', '.join(missing)}")
     rows = []
