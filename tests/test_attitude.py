@@ -319,9 +319,11 @@ def test_csv_missing_column(tmp_path: Path, quick_problem) -> None:
 
 def test_csv_missing_column_with_euler(tmp_path: Path, quick_problem) -> None:
     m = quick_problem.model
-    header = NON_Q[1:] + ["roll_deg"]  # no m; the quaternion columns are replaced by roll only
+    # no m, and the quaternion replaced by roll only: pitch and yaw are missing too (issue 14:
+    # they used to default to 0 while every other column is required)
+    header = NON_Q[1:] + ["roll_deg"]
     path = _write(tmp_path / "e.csv", header, [["0"] * len(header)])
-    with pytest.raises(InputError, match=r"e\.csv:1: missing column\(s\) m$"):
+    with pytest.raises(InputError, match=r"e\.csv:1: missing column\(s\) m, pitch_deg, yaw_deg$"):
         read_states_csv(path, m)
 
 
