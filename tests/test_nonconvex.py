@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from gps_casadi.dynamics.discretize import load_discretizer
+from gps_casadi.dynamics.verify import between_nodes
 from gps_casadi.errors import SubproblemError
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.linearization import linearize, singular_rows
@@ -204,23 +205,10 @@ def test_saved_infeasible_subproblem_names_its_rows(tmp_path, repo):
 def _between_node_incursion(problem, X: np.ndarray, U: np.ndarray) -> float:
     """max over the horizon of R_i − ‖p(t) − c_i‖ by an independent fine integration: DOP853 at
     1e-12 from every node with its input held, read off its dense output at 400 points."""
-    from scipy.integrate import solve_ivp
-
-    f = problem.model.f_function()
     prm = problem.model.params
-    dt = problem.t_f / (problem.K - 1)
     worst = -np.inf
-    for k in range(problem.K - 1):
-        sol = solve_ivp(
-            lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(),
-            (0.0, dt),
-            X[k],
-            method="DOP853",
-            rtol=1e-12,
-            atol=1e-12,
-            dense_output=True,
-        )
-        P = sol.sol(np.linspace(0.0, dt, 400))[0:2].T
+    for xs in between_nodes(problem, X, U, 400):
+        P = xs[0:2].T
         for i in (1, 2):
             worst = max(worst, float(np.max(prm[f"R{i}"] - np.linalg.norm(P - prm[f"c{i}"], axis=1))))
     return worst

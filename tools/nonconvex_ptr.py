@@ -74,24 +74,13 @@ def incursion(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
     """max over the horizon of every non-convex constraint g(x(t), u_k), by DOP853 at 1e-12 from
     every node with its input held, read off its dense output at 400 points per interval."""
     import casadi as ca
-    from scipy.integrate import solve_ivp
 
-    f = problem.model.f_function()
+    from gps_casadi.dynamics.verify import between_nodes
+
     nc = [c for c in problem.model.constraints if c.kind == "nonconvex" and "(between" not in c.name]
     g = ca.Function("g", [problem.model.x, problem.model.u], [ca.vertcat(*[c.expr for c in nc])])
-    dt = problem.t_f / (problem.K - 1)
     worst = -np.inf
-    for k in range(problem.K - 1):
-        sol = solve_ivp(
-            lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(),
-            (0.0, dt),
-            X[k],
-            method="DOP853",
-            rtol=1e-12,
-            atol=1e-12,
-            dense_output=True,
-        )
-        xs = sol.sol(np.linspace(0.0, dt, 400))
+    for k, xs in enumerate(between_nodes(problem, X, U, 400)):
         worst = max(worst, float(np.max(np.array(g.map(400)(xs, np.tile(U[k][:, None], 400))))))
     return worst
 

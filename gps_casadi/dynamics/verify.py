@@ -49,3 +49,26 @@ def node_defects(
     return np.array(
         [np.abs(ivp_step(problem, k, X[k], U[k], rtol, atol, t_f) - X[k + 1]).max() for k in range(problem.K - 1)]
     )
+
+
+def between_nodes(
+    problem, X: np.ndarray, U: np.ndarray, points: int = 400, rtol: float = 1e-12, atol: float = 1e-12
+) -> list[np.ndarray]:
+    """The continuous trajectory inside every interval: for each k, x(t) at ``points`` times from
+    t_k to t_{k+1} (nx, points), integrated by DOP853 from the node x_k with u_k held, read off
+    the dense output (an independent check of what happens between the nodes)."""
+    f = problem.model.f_function()
+    dt = problem.t_f / (problem.K - 1)
+    out = []
+    for k in range(problem.K - 1):
+        sol = solve_ivp(
+            lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(),
+            (0.0, dt),
+            X[k],
+            method="DOP853",
+            rtol=rtol,
+            atol=atol,
+            dense_output=True,
+        )
+        out.append(sol.sol(np.linspace(0.0, dt, points)))
+    return out
