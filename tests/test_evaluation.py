@@ -116,7 +116,9 @@ def test_columns_come_from_the_models_groups():
 def test_best_of_and_statistics_on_a_known_grid():
     its = np.array([[3, 2, 50], [1, 4, 2], [50, 50, 50]])
     ok = np.array([[True, True, False], [True, True, True], [False, False, False]])
-    sw = S.SweepResult([(1.0, 1.0), (1.0, 10.0), (10.0, 1.0)], its, ok, np.zeros((3, 3)), np.zeros((3, 3)))
+    sw = S.SweepResult(
+        [(1.0, 1.0), (1.0, 10.0), (10.0, 1.0)], its, ok, np.zeros((3, 3)), np.zeros((3, 3)), np.full((3, 3), 50)
+    )
     best, success = S.best_of(sw)
     assert best.tolist() == [2, 1, -1] and success.tolist() == [True, True, False]
     st = S.iteration_stats(best, success)
@@ -156,6 +158,40 @@ def test_sweep_on_a_small_problem_matches_single_ptr_runs(quick):
     best = sw.iterations.min(axis=1)
     assert t["best"]["mean"] == pytest.approx(best.mean()) and t["best_iterations"] == best.tolist()
     assert t["default_iterations"] == sw.iterations[:, 2].tolist()
+
+
+def test_bounded_sweep_gives_the_full_sweeps_table3(quick):
+    """The bounded sweep (default pair first, later pairs cut at the state's best − 1) keeps the
+    full sweep's best-of-grid iterations and its default column exactly, on states and pairs whose
+    iteration counts differ (straight-line on 3 test states, w_tr from 0.1 to 100)."""
+    from gps_casadi.scp.initial import interpolation
+    from gps_casadi.util.parallel import SerialExecutor
+
+    p = quick
+    X0 = p.sets["test"].states[:3]
+    init = interpolation(p, "straight-line")
+    guesses = [init.guess(x) for x in X0]
+    weights = [(1e3, 0.1), (1e4, 1.0), (1e4, 100.0), (1e5, 10.0)]
+    full = S.run_sweep(p, X0, guesses, weights, SerialExecutor())
+    seen: list[int] = []
+    bounded = S.run_sweep(p, X0, guesses, weights, SerialExecutor(), progress=seen.append, first=1, bounded=True)
+    assert len(set(full.iterations.ravel().tolist())) > 1  # the pairs really differ
+    assert S.best_of(bounded)[0].tolist() == S.best_of(full)[0].tolist()
+    assert bounded.iterations[:, 1].tolist() == full.iterations[:, 1].tolist()
+    assert bounded.converged[:, 1].tolist() == full.converged[:, 1].tolist()
+    assert (bounded.limit[:, 1] == p.ptr.max_iterations).all()
+    assert sum(seen) == len(X0) * len(weights)  # the progress bar counts states left out
+    # a converged bounded run is the full run; an unconverged one was cut at a limit below the best
+    for i in range(3):
+        for j in range(4):
+            if bounded.converged[i, j]:
+                assert bounded.iterations[i, j] == full.iterations[i, j]
+            else:
+                assert bounded.limit[i, j] < S.best_of(full)[0][i] or not full.converged[i, j]
+    assert bounded.iterations.sum() < full.iterations.sum()
+    t_full = S.table3({"s": full}, (1e4, 1.0))["s"]
+    t_bounded = S.table3({"s": bounded}, (1e4, 1.0))["s"]
+    assert t_full["best"] == t_bounded["best"] and t_full["default"] == t_bounded["default"]
 
 
 @pytest.mark.parametrize("feasible", [True, False])

@@ -120,14 +120,20 @@ def table2_metrics(
     return out, kept
 
 
-def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor, progress=None) -> tuple[dict, dict]:
-    """The sweep, the default pair, the optimal stop and the gaps; plus the optimal-stop results."""
+def initial_guesses(problem: Problem, X0: np.ndarray, policies: dict[str, Path]) -> dict[str, S.Guesses]:
+    """Table 3's initializers: every policy's deployed rollout (compiled RK4) and straight-line."""
     guesses: dict[str, S.Guesses] = {}
     for name, f in policies.items():
         policy = load_policy(f, problem.model.nx, problem.model.nu)[0]
         guesses[name] = FastPolicyInitializer(problem, policy, name).guesses(X0)
     line = interpolation(problem, "straight-line")
     guesses["straight-line"] = [line.guess(x) for x in X0]
+    return guesses
+
+
+def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor, progress=None) -> tuple[dict, dict]:
+    """The sweep, the default pair, the optimal stop and the gaps; plus the optimal-stop results."""
+    guesses = initial_guesses(problem, X0, policies)
     weights = S.weight_grid(problem)
     default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
     sweeps, defaults = {}, {}
@@ -137,7 +143,16 @@ def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor,
             if progress
             else None
         )
-        sweeps[name] = S.run_sweep(problem, X0, g, weights, executor, adv)
+        sweeps[name] = S.run_sweep(
+            problem,
+            X0,
+            g,
+            weights,
+            executor,
+            adv,
+            first=S.column_of(weights, default),
+            bounded=problem.settings.evaluation.sweep == "bounded",
+        )
         if sweeps[name].column(*default) is None:
             defaults[name] = S.run_sweep(problem, X0, g, [default], executor)
     table = S.table3(sweeps, default, defaults)
@@ -149,6 +164,8 @@ def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor,
         "optimality": S.optimality_gaps(table, optimal),
         "sweep_iterations": {n: sw.iterations.tolist() for n, sw in sweeps.items()},
         "sweep_converged": {n: sw.converged.tolist() for n, sw in sweeps.items()},
+        "sweep": problem.settings.evaluation.sweep,
+        "sweep_limit": {n: sw.limit.tolist() for n, sw in sweeps.items()},
     }
     return {"per_initializer": table, **extra}, results
 

@@ -38,12 +38,18 @@ class SweepResult:
     converged: np.ndarray  # (n, W) bool: the paper's rule held within the limit
     cost: np.ndarray  # (n, W) J of the final iterate
     seconds: np.ndarray  # (n, W) solver wall time (discretize + write + solve)
+    limit: np.ndarray  # (n, W) each run's iteration limit (0: not run, a bounded sweep's best was 1)
 
     def column(self, w_nu: float, w_tr: float) -> int | None:
-        for j, (a, b) in enumerate(self.weights):
-            if np.isclose(a, w_nu) and np.isclose(b, w_tr):
-                return j
-        return None
+        return column_of(self.weights, (w_nu, w_tr))
+
+
+def column_of(weights: list[tuple[float, float]], pair: tuple[float, float]) -> int | None:
+    """The index of ``pair`` (w_ν, w_tr) in ``weights`` (to rounding), or None."""
+    for j, (a, b) in enumerate(weights):
+        if np.isclose(a, pair[0]) and np.isclose(b, pair[1]):
+            return j
+    return None
 
 
 def weight_grid(problem) -> list[tuple[float, float]]:
@@ -64,19 +70,41 @@ def run_sweep(
     executor,
     progress: Callable[[int], None] | None = None,
     settings: PTRSettings | None = None,
+    first: int | None = None,
+    bounded: bool = False,
 ) -> SweepResult:
-    """PTR (paper stop) from the same guesses at every weight pair; one batch per pair."""
+    """PTR (paper stop) from the same guesses at every weight pair; one batch per pair.
+
+    ``bounded``: column ``first`` (the default pair) runs to the full limit, and every later pair
+    runs each state only while it can still beat that state's best so far, with the limit
+    min(max_iterations, best − 1); a state whose best is 1 is not run again. PTR does the same
+    iterations whatever its limit (the limit only cuts a run short), so a converged run is the
+    full sweep's run and an unconverged one could not have been the best: :func:`best_of`, the
+    first column and hence Table 3 equal the full sweep's exactly, while the other columns record
+    censored runs (``limit`` holds each run's limit, 0 for a run left out)."""
     base = settings or problem.ptr.with_overrides(stop="paper")
     n, W = len(states), len(weights)
     its, ok = np.zeros((n, W), int), np.zeros((n, W), bool)
-    cost, secs = np.zeros((n, W)), np.zeros((n, W))
-    for j, (w_nu, w_tr) in enumerate(weights):
-        res = solve_batch(
-            problem, states, guesses, replace(base, w_nu=w_nu, w_tr=w_tr, stop="paper"), executor, progress=progress
-        )
-        its[:, j], ok[:, j], cost[:, j] = res.iterations, res.converged, res.cost
-        secs[:, j] = [_solver_seconds(r) for r in res.records]
-    return SweepResult(list(weights), its, ok, cost, secs)
+    cost, secs = np.full((n, W), np.nan), np.zeros((n, W))
+    limit = np.full((n, W), base.max_iterations, int)
+    order = list(range(W)) if first is None else [first] + [j for j in range(W) if j != first]
+    best = np.full(n, base.max_iterations + 1)
+    for j in order:
+        w_nu, w_tr = weights[j]
+        pair = replace(base, w_nu=w_nu, w_tr=w_tr, stop="paper")
+        lim = np.minimum(best - 1, base.max_iterations) if bounded else limit[:, j]
+        run = np.flatnonzero(lim >= 1)
+        limit[:, j] = np.where(lim >= 1, lim, 0)
+        if progress is not None and len(run) < n:
+            progress(n - len(run))  # states left out count as done
+        if len(run):
+            res = solve_batch(
+                problem, states[run], [guesses[i] for i in run], pair, executor, progress=progress, limits=lim[run]
+            )
+            its[run, j], ok[run, j], cost[run, j] = res.iterations, res.converged, res.cost
+            secs[run, j] = [_solver_seconds(r) for r in res.records]
+        best = np.where(ok[:, j], np.minimum(best, its[:, j]), best)
+    return SweepResult(list(weights), its, ok, cost, secs, limit)
 
 
 def best_of(sw: SweepResult) -> tuple[np.ndarray, np.ndarray]:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -158,11 +158,17 @@ def solve_batch(
     failure_dir: str | None = None,
     progress: Callable[[int], None] | None = None,
     t_f: np.ndarray | None = None,
+    limits: np.ndarray | None = None,
 ) -> BatchResult:
     """PTR from every initial state (rows of ``states``) with the given initial guesses (and,
-    with a free final time, their final times ``t_f``; default the problem's guess)."""
+    with a free final time, their final times ``t_f``; default the problem's guess).
+
+    ``limits`` (one integer ≥ 1 per state) replaces ``settings.max_iterations`` state by state;
+    a run is otherwise identical, so a limit only cuts it short."""
     t0 = time.perf_counter()
     ref = ProblemRef.of(problem)
+    if limits is not None and (len(limits) != len(states) or np.min(limits, initial=1) < 1):
+        raise AssertionError(f"internal: limits must be one integer >= 1 per state, got {limits}")
     items = [
         {
             "problem": ref,
@@ -170,7 +176,7 @@ def solve_batch(
             "x0": np.asarray(x0, float),
             "X": g[0],
             "U": g[1],
-            "settings": settings,
+            "settings": settings if limits is None else replace(settings, max_iterations=int(limits[i])),
             "failure_dir": failure_dir,
             "t_f": None if t_f is None else float(t_f[i]),
         }

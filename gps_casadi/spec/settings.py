@@ -428,6 +428,11 @@ class GPSSettings:
 class EvaluationSettings:
     w_nu: tuple[float, ...] = setting((1e3, 1e4, 1e5), positive_list, "Table 3 sweep: w_ν values")
     w_tr: tuple[float, ...] = setting((1e-2, 1e-1, 1.0, 1e1, 1e2, 1e3), positive_list, "Table 3 sweep: w_tr values")
+    sweep: str = setting(
+        "bounded",
+        choice("bounded", "full"),
+        "bounded: a pair runs only while it can still beat the state's best (the same Table 3); full: every run to the end",
+    )
 
 
 @dataclass(frozen=True)
