@@ -179,6 +179,34 @@ def test_update_equals_rebuild(quick_problem, socp_disc, socp_x0, socp_guess):
         X, U = sol.X, sol.U
 
 
+def test_without_equilibration_the_solver_is_kept_across_trajectories(quick_problem, socp_disc):
+    """With equilibrate_enable = False a new trajectory's first write updates the solver instead of
+    building one (ClarabelUpdates), and its PTR iterates are bitwise those of a new Subproblem:
+    what the solver solved before leaves no trace."""
+    from gps_casadi.scp.ptr import solve_ptr
+
+    p = quick_problem
+    settings = p.ptr.with_overrides(stop="paper")
+    line = interpolation(p, "straight-line")
+    a, b = p.sets["validation"].states[:2]
+    shared = Subproblem(p, socp_disc.sym, settings=clarabel_settings(equilibrate_enable=False))
+    solve_ptr(p, socp_disc, shared, a, *line.guess(a), settings)
+    solver = shared.clarabel.solver
+    second = solve_ptr(p, socp_disc, shared, b, *line.guess(b), settings)
+    assert shared.clarabel.solver is solver  # updated, not rebuilt
+    alone_sub = Subproblem(p, socp_disc.sym, settings=clarabel_settings(equilibrate_enable=False))
+    alone = solve_ptr(p, socp_disc, alone_sub, b, *line.guess(b), settings)
+    assert second.iterations == alone.iterations and second.converged
+    np.testing.assert_array_equal(second.X, alone.X)
+    np.testing.assert_array_equal(second.U, alone.U)
+    # with equilibration (Clarabel's default) every trajectory starts on a new solver
+    eq = Subproblem(p, socp_disc.sym, settings=clarabel_settings())
+    solve_ptr(p, socp_disc, eq, a, *line.guess(a), settings)
+    solver = eq.clarabel.solver
+    solve_ptr(p, socp_disc, eq, b, *line.guess(b), settings)
+    assert eq.clarabel.solver is not solver
+
+
 def test_update_through_memoryviews_equals_numpy_update(quick_problem, socp_disc, socp_x0, socp_guess):
     """Subproblem.write hands Clarabel memoryviews (faster in this binding) and leaves an
     unchanged P out; the solver must see exactly what a full numpy update gives it: bitwise-identical
@@ -224,14 +252,15 @@ def test_update_with_equilibration_within_tolerance(quick_problem, socp_disc, so
     """With the default settings (equilibration on) the data are still identical, and the
     solutions agree to solver tolerance only (~sqrt(gap tolerance) in X, U for w_tr = 1)."""
     p = quick_problem
-    sub = Subproblem(p, socp_disc.sym)
+    equilibrated = {**dict(p.ptr.clarabel), "equilibrate_enable": True}  # the rocket files turn it off
+    sub = Subproblem(p, socp_disc.sym, settings=clarabel_settings(**equilibrated))
     X, U = socp_guess
     for it in range(3):
         D = socp_disc.discretize(X, U)
         pen = Penalty.trust_region(float(p.ptr.w_tr), X, U)
         sub.write(socp_x0, D, pen)
         sol = sub.solve()
-        fresh = Subproblem(p, socp_disc.sym)
+        fresh = Subproblem(p, socp_disc.sym, settings=clarabel_settings(**equilibrated))
         fresh.write(socp_x0, D, pen)
         ref = fresh.solve()
         _assert_same_data(sub, fresh)

@@ -88,29 +88,48 @@ def main() -> int:
     from gps_casadi.learning.network import load_policy
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
+    from gps_casadi.scp.solver import clarabel_settings
     from gps_casadi.scp.subproblem import Subproblem
 
     problem, sets, policies = load_run(args.run_dir)
     X0 = sets["test"][: args.states]
     disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
-    sub = Subproblem(problem, disc.sym)
+    # the problem's own Clarabel settings, and the other choice of equilibration beside them (off,
+    # Clarabel keeps its solver from one trajectory to the next: scp/subproblem.py ClarabelUpdates)
+    own = dict(problem.ptr.clarabel)
+    equilibrates = bool(own.get("equilibrate_enable", True))
+    tag = {True: "equilibrated", False: "not equilibrated, solver kept"}
+    subs = {
+        tag[equilibrates]: Subproblem(problem, disc.sym),
+        tag[not equilibrates]: Subproblem(
+            problem, disc.sym, settings=clarabel_settings(**{**own, "equilibrate_enable": not equilibrates})
+        ),
+    }
     settings = problem.ptr.with_overrides(stop="paper")
     gps_policy = load_policy(policies["gps"])[0]
-    inits = {
-        "policy (compiled rollout)": FastPolicyInitializer(problem, gps_policy, "gps", disc),
-        "policy (torch rollout)": PolicyInitializer(problem, gps_policy, "gps"),
-        "straight-line": interpolation(problem, "straight-line"),
+    fast = FastPolicyInitializer(problem, gps_policy, "gps", disc)
+    line = interpolation(problem, "straight-line")
+    variants = {
+        f"policy (compiled rollout), {tag[equilibrates]}": (fast, subs[tag[equilibrates]]),
+        f"policy (compiled rollout), {tag[not equilibrates]}": (fast, subs[tag[not equilibrates]]),
+        f"policy (torch rollout), {tag[equilibrates]}": (
+            PolicyInitializer(problem, gps_policy, "gps"),
+            subs[tag[equilibrates]],
+        ),
+        f"straight-line, {tag[equilibrates]}": (line, subs[tag[equilibrates]]),
+        f"straight-line, {tag[not equilibrates]}": (line, subs[tag[not equilibrates]]),
     }
+    inits = {k: v[0] for k, v in variants.items()}
     total = {k: [] for k in inits}
     guess = {k: [] for k in inits}
     its = {k: [] for k in inits}
     fails = {k: 0 for k in inits}
-    for init in inits.values():  # warm-up: first calls build caches
+    for init, sub in variants.values():  # warm-up: first calls build caches
         g = init.guess(X0[0])
         solve_ptr(problem, disc, sub, X0[0], g[0], g[1], settings)
     for x0 in X0:
         for _ in range(args.repeats):
-            for name, init in inits.items():
+            for name, (init, sub) in variants.items():
                 t0 = time.perf_counter()
                 X, U = init.guess(x0)
                 t1 = time.perf_counter()

@@ -117,6 +117,12 @@ class ClarabelUpdates:
     always sent: the constructor's multi-pass equilibration and update's one-shot scaling round
     differently, ~6e-9 in the solution, and sending it keeps every iterate bitwise what it was;
     repeating an identical P changes nothing.)
+
+    A ``fresh`` request (the first write of a trajectory) builds a new solver only while
+    Clarabel equilibrates: the equilibration scaling is the one state a solver carries from one
+    problem to the next. With ``equilibrate_enable = False`` an update solves bitwise what a new
+    solver would (tests/test_socp.py), so the solver is kept: a new trajectory then costs an
+    update (~0.3 ms) instead of a construction (~2.3 ms: KKT assembly and ordering).
     """
 
     def __init__(self, cones: list, settings: clarabel.DefaultSettings):
@@ -131,7 +137,7 @@ class ClarabelUpdates:
     ) -> None:
         """Build a solver (first time, or ``fresh``) or update the one there is."""
         t0 = time.perf_counter()
-        if self.solver is None or fresh:
+        if self.solver is None or (fresh and self.settings.equilibrate_enable):
             self.solver = clarabel.DefaultSolver(P, q, A, b, self.cones, self.settings)
             self._P_sent = False
         else:

@@ -54,7 +54,10 @@ ptr:
   # and Clarabel from ~22 to ~14 interior-point iterations; iterative refinement off with a small
   # static regularization halves each iteration. Same PTR iterations, final masses within 1.2e-5.
   nu_scale: 0.01
-  clarabel: {iterative_refinement_enable: false, static_regularization_constant: 1.0e-10}
+  # no equilibration: the same iterations to the paper rule and the optimum on the 729-state grid,
+  # fewer interior-point iterations, and the solver is kept between trajectories (decision record
+  # 0023 in docs/decisions/)
+  clarabel: {iterative_refinement_enable: false, static_regularization_constant: 1.0e-10, equilibrate_enable: false}
   guess_input: "[0, 0, m * norm_2(g_I)]"   # input guess at each node: hover-like thrust (0 thrust is infeasible)
 
 initial_states:
