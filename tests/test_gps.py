@@ -178,3 +178,16 @@ def test_optimal_mode_references_approach_the_optimum(tmp_path):
         np.testing.assert_allclose(disc.step_all(X, U), X[1:], atol=1e-4)
     gain = st.X[:, -1, 0] - paper_mass
     assert gain.mean() > 2e-3, gain
+
+
+def test_rocket_optimal_is_rocket_with_the_optimal_mode():
+    """problems/rocket_optimal.yaml (the optimal-mode GPS at full size) is problems/rocket.yaml
+    with gps.mode: optimal and nothing else: the two experiments stay comparable."""
+    import yaml
+
+    paper = yaml.safe_load((REPO / "problems" / "rocket.yaml").read_text())
+    optimal = yaml.safe_load((REPO / "problems" / "rocket_optimal.yaml").read_text())
+    assert paper["gps"].pop("mode") == "paper" and optimal["gps"].pop("mode") == "optimal"
+    assert optimal == paper
+    p = load_problem(REPO / "problems" / "rocket_optimal.yaml")
+    assert p.gps.mode == "optimal" and len(p.sets["train"].states) == 729
