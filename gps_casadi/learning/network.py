@@ -277,14 +277,18 @@ def fit(
     gen = torch.Generator().manual_seed(seed)
     X = torch.as_tensor(x, dtype=torch.float64)
     Y = (torch.as_tensor(u, dtype=torch.float64) - policy.u_mean) / policy.u_std
-    n = X.shape[0]
+    n, nx = X.shape
+    # one gather of [x, u] rows per step instead of two (random rows are cache misses); the
+    # column slices feed the same values to the same kernels: the fit is bitwise unchanged
+    XY = torch.cat([X, Y], dim=1)
     decay = (lr_final / lr) ** (1.0 / max(steps - 1, 1))
     losses = []
     for step in range(steps):
         for g in optimizer.param_groups:
             g["lr"] = lr * decay**step
         idx = torch.randint(0, n, (min(batch, n),), generator=gen)
-        loss = torch.mean((policy.normalized(X[idx]) - Y[idx]) ** 2)
+        rows = XY[idx]
+        loss = torch.mean((policy.normalized(rows[:, :nx]) - rows[:, nx:]) ** 2)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
