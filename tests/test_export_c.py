@@ -23,8 +23,8 @@ from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.export import export_c
 from gps_casadi.formats.rundir import load_run_problem, write_run_spec
 from gps_casadi.formats.trajectories import load_trajectories
-from gps_casadi.learning.deploy import PolicyInitializer, rollout
-from gps_casadi.learning.network import Policy, save_policy
+from gps_casadi.learning.deploy import PolicyInitializer, final_times, rollout
+from gps_casadi.learning.network import Policy, TimeHead, save_policy
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
 from gps_casadi.spec.problem import load_problem
@@ -75,22 +75,28 @@ def problem(run_dir):
     return load_run_problem(run_dir)
 
 
-def _c_rollouts(exe: Path, X0: np.ndarray, K: int, nx: int, nu: int = 3) -> tuple[list[int], np.ndarray, np.ndarray]:
-    """Run the example program on the rows of X0: (status codes, X, U) (NaN where it failed)."""
+def _c_rollouts(
+    exe: Path, X0: np.ndarray, K: int, nx: int, nu: int = 3
+) -> tuple[list[int], np.ndarray, np.ndarray, np.ndarray]:
+    """Run the example program on the rows of X0: (status codes, X, U, t_f) (NaN where it failed)."""
     text = "\n".join(" ".join(repr(float(v)) for v in x) for x in X0) + "\n"
     lines = subprocess.run([str(exe)], input=text, capture_output=True, text=True, check=True).stdout.splitlines()
-    codes, Xs, Us, i = [], [], [], 0
+    codes, Xs, Us, T, i = [], [], [], [], 0
     for _ in X0:
         codes.append(int(lines[i].split()[1]))
         i += 1
         if codes[-1] == 0:
-            rows = np.array([[float(t) for t in lines[i + k].split()] for k in range(K)])
-            i += K
+            word, t_f = lines[i].split()
+            assert word == "t_f"
+            T.append(float(t_f))
+            rows = np.array([[float(t) for t in lines[i + 1 + k].split()] for k in range(K)])
+            i += 1 + K
         else:
+            T.append(np.nan)
             rows = np.full((K, nx + nu), np.nan)
         Xs.append(rows[:, :nx])
         Us.append(rows[:, nx:])
-    return codes, np.array(Xs), np.array(Us)
+    return codes, np.array(Xs), np.array(Us), np.array(T)
 
 
 def _states(problem, n: int = 20) -> np.ndarray:
@@ -120,6 +126,7 @@ def test_export_writes_a_documented_strict_c99_package(exported, run_dir, proble
         assert hashlib.sha256(path.read_bytes()).hexdigest() in header
     assert "#define rkt_NX 14" in header and "#define rkt_NU 3" in header and f"#define rkt_K {problem.K}" in header
     assert "qw" in header and "[U_M*U_L/U_T^2]" in header and "#define rkt_PROJECTION 1" in header
+    assert "#define rkt_FREE_TF 0" in header and "int rkt_initial_guess_tf(" in header
     code = (out / "rkt.c").read_text() + (out / "rkt_casadi.c").read_text()
     assert "malloc" not in code and "free(" not in code
     # the weights are the exact doubles
@@ -139,8 +146,9 @@ def test_export_writes_a_documented_strict_c99_package(exported, run_dir, proble
 def test_c_rollout_equals_python_rk4_rollout(exported, run_dir, problem, tmp_path):
     _out, exe, lib = exported
     X0 = _states(problem)
-    codes, Xc, Uc = _c_rollouts(exe, X0, problem.K, problem.model.nx)
+    codes, Xc, Uc, Tc = _c_rollouts(exe, X0, problem.K, problem.model.nx)
     assert codes == [0] * len(X0)
+    assert np.all(Tc == problem.t_f)  # a fixed final time: the example prints rkt_T_F
     init = PolicyInitializer.from_run(problem, run_dir)
     assert init.projection.closed_form
     # the CLI's rollout (deployed projection in closed form): 1e-9
@@ -176,7 +184,7 @@ def test_c_rollout_equals_python_rk4_rollout(exported, run_dir, problem, tmp_pat
 def test_ptr_from_the_c_guess_converges_as_from_the_python_guess(exported, problem, run_dir):
     _out, exe, _lib = exported
     X0 = problem.sets["test"].states[:2]
-    _codes, Xc, Uc = _c_rollouts(exe, X0, problem.K, problem.model.nx)
+    _codes, Xc, Uc, _ = _c_rollouts(exe, X0, problem.K, problem.model.nx)
     init = PolicyInitializer.from_run(problem, run_dir)
     Xe, Ue = rollout(init.policy, problem, init.disc, X0, init.projection)  # the CLI's rk4 rollout
     disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
@@ -229,7 +237,7 @@ def test_non_finite_x0_is_an_error_code(exported, problem):
         x = x0.copy()
         x[3] = bad
         assert lib.rkt_initial_guess(x.ctypes.data_as(DP), X.ctypes.data_as(DP), U.ctypes.data_as(DP)) == 1
-    codes, _, _ = _c_rollouts(
+    codes, _, _, _ = _c_rollouts(
         exe, np.array([x0, np.where(np.arange(len(x0)) == 2, np.nan, x0)]), problem.K, problem.model.nx
     )
     assert codes == [0, 1]
@@ -328,7 +336,7 @@ def test_python_module_models_export_and_match(tmp_path, constraints, mode):
     init = PolicyInitializer.from_run(p, run)
     rng = np.random.default_rng(1)
     X0 = rng.normal(0, 1.5, (20, 4))
-    codes, Xc, Uc = _c_rollouts(exe, X0, p.K, 4, 2)
+    codes, Xc, Uc, _ = _c_rollouts(exe, X0, p.K, 4, 2)
     assert codes == [0] * 20
     Xp, Up = rollout(init.policy, p, init.disc, X0, init.projection)
     # mode 1: the same closed form in the same operations; mode 2: both interior-point answers
@@ -367,12 +375,168 @@ def test_stateless_check_rejects_mutable_globals_and_heap_calls():
     )
 
 
-def test_a_free_final_time_run_is_refused_not_exported_wrong():
-    """The C rollout has no time head: a free-t_f problem gets one clear line (exit 2 via InputError)."""
-    from gps_casadi.errors import InputError
-    from gps_casadi.export.c_initializer import check_exportable
+# ---------------------------------------------------------------------------------------------
+# a free final time: the rover (time dilation, the policy's time head)
+# ---------------------------------------------------------------------------------------------
 
-    rover = load_problem(REPO / "problems" / "rover_mintime_quick.yaml")
-    with pytest.raises(InputError, match="export-c writes initializers for a fixed final time only"):
-        check_exportable(rover)
-    check_exportable(load_problem(REPO / "problems" / "lander_quick.yaml"))  # fixed t_f: fine
+
+@pytest.fixture(scope="module")
+def rover_run(tmp_path_factory) -> Path:
+    """tests/data/rover_tiny.yaml (the quick rover, t_f ∈ [2, 30] free; 2 GPS iterations): ~10 s."""
+    d = tmp_path_factory.mktemp("rover_run")
+    tiny = REPO / "tests" / "data" / "rover_tiny.yaml"
+    assert main(["--quiet", "run", str(tiny), "--out", str(d / "run"), "--workers", "1"]) == 0
+    return d / "run"
+
+
+@pytest.fixture(scope="module")
+def rover_exported(rover_run, tmp_path_factory):
+    out = tmp_path_factory.mktemp("rover_c") / "c"
+    assert main(["export-c", str(rover_run), "--out", str(out), "--name", "rov"]) == 0
+    exe, lib = _build(out, "rov")
+    lib.rov_final_time.restype = ctypes.c_double
+    lib.rov_final_time.argtypes = [DP]
+    return out, exe, lib
+
+
+def _rover_states(problem, n: int = 20) -> np.ndarray:
+    rng = np.random.default_rng(3)
+    base = np.concatenate([s.states for s in problem.sets.values()])
+    X0 = base[rng.integers(0, len(base), n)].copy()
+    X0[:, 1:] += rng.normal(0.0, 0.3, (n, 3))  # py, theta, v
+    return X0
+
+
+def test_free_final_time_export_documents_the_time_head(rover_exported, rover_run):
+    out, _exe, _lib = rover_exported
+    header = (out / "rov.h").read_text()
+    assert "#define rov_FREE_TF 1" in header and "#define rov_T_F_MIN 2.0" in header
+    assert "#define rov_T_F_MAX 30.0" in header and "#define rov_DTAU 0.050000000000000003" in header
+    assert "double rov_final_time(" in header and "int rov_initial_guess_tf(" in header
+    assert "int rov_x_next(double tau0, double t_f," in header and "double S[rov_NX]" in header
+    assert "rov_DT " not in header and "rov_T_F " not in header  # no fixed-horizon constants
+    # the time head's data are the exact doubles
+    head = Policy.from_file(torch.load(rover_run / "policy.pt", weights_only=True)).time_head
+    code = (out / "rov.c").read_text()
+    for v in np.concatenate([head.mean, head.std, head.coef]):
+        assert format(float(v), ".17g") in code or float(v) == int(v)
+    r = subprocess.run(["make", "-s", "example"], cwd=out, capture_output=True, text=True, check=False)
+    assert r.returncode == 0 and not r.stderr, r.stderr
+
+
+def test_free_final_time_c_rollout_equals_python_rk4_rollout(rover_exported, rover_run, tmp_path):
+    _out, exe, lib = rover_exported
+    problem = load_run_problem(rover_run)
+    X0 = _rover_states(problem)
+    codes, Xc, Uc, Tc = _c_rollouts(exe, X0, problem.K, problem.model.nx, problem.model.nu)
+    assert codes == [0] * len(X0)
+    csv = tmp_path / "x0.csv"
+    write_states_csv(csv, problem.model, X0)
+    out = tmp_path / "r.npz"
+    assert main(["rollout", str(rover_run), "--states", str(csv), "--integrator", "rk4", "--out", str(out)]) == 0
+    r = load_trajectories(out, problem)
+    dX, dU, dT = np.abs(Xc - r["X"]).max(), np.abs(Uc - r["U"]).max(), np.abs(Tc - r["t_f"]).max()
+    print(
+        f"rover, C vs rollout --integrator rk4 on {len(X0)} states: max |dX| {dX:.1e}, |dU| {dU:.1e}, |dt_f| {dT:.1e}"
+    )
+    assert dX < 1e-9 and dU < 1e-9 and dT < 1e-9
+    # the time head alone, also where the clip binds (py far out: the trained head is nearly flat)
+    init = PolicyInitializer.from_run(problem, rover_run)
+    free = problem.free_t_f
+    far = X0[:4].copy()
+    far[:, 1] = [-1e5, -1e3, 1e3, 1e5]
+    probe = np.vstack([X0, far])
+    want = final_times(init.policy, problem, probe)
+    got = np.array([lib.rov_final_time(np.ascontiguousarray(x).ctypes.data_as(DP)) for x in probe])
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert {free.min, free.max} <= set(got.tolist())  # both bounds were reached
+
+
+def test_free_final_time_discretizer_entry_points_match_python(rover_exported, rover_run):
+    """rov_x_next and rov_discretize (x_next, A, B and S = ∂F/∂t_f) against the compiled free-t_f
+    discretizer that PTR linearizes with, along a C rollout."""
+    _out, _exe, lib = rover_exported
+    problem = load_run_problem(rover_run)
+    nx, nu, K = problem.model.nx, problem.model.nu, problem.K
+    init = PolicyInitializer.from_run(problem, rover_run)
+    x0 = _rover_states(problem, 1)[0]
+    X, U, t_f = np.zeros((K, nx)), np.zeros((K, nu)), ctypes.c_double(0.0)
+    assert (
+        lib.rov_initial_guess_tf(x0.ctypes.data_as(DP), X.ctypes.data_as(DP), U.ctypes.data_as(DP), ctypes.byref(t_f))
+        == 0
+    )
+    d = init.disc.discretize(X, U, t_f.value)
+    xn, A, B, S = np.zeros(nx), np.zeros((nx, nx)), np.zeros((nx, nu)), np.zeros(nx)
+    for k in range(K - 1):
+        x, u = np.ascontiguousarray(X[k]), np.ascontiguousarray(U[k])
+        tau = ctypes.c_double(k / (K - 1))
+        assert lib.rov_x_next(tau, t_f, x.ctypes.data_as(DP), u.ctypes.data_as(DP), xn.ctypes.data_as(DP)) == 0
+        np.testing.assert_array_equal(xn, X[k + 1])  # the rollout's own step
+        np.testing.assert_allclose(xn, init.disc.step(k, x, u, t_f.value), rtol=0, atol=1e-14)
+        ptrs = [a.ctypes.data_as(DP) for a in (x, u, xn, A, B, S)]
+        assert lib.rov_discretize(tau, t_f, *ptrs) == 0
+        for c, py in ((xn, d.x_next[k]), (A, d.A[k]), (B, d.B[k]), (S, d.S[k])):
+            np.testing.assert_allclose(c, py, rtol=0, atol=1e-13)
+    assert np.abs(d.S).max() > 0.01  # S is not trivially zero
+
+
+def test_ptr_from_the_c_free_time_guess_converges_as_from_the_python_guess(rover_exported, rover_run):
+    _out, exe, _lib = rover_exported
+    problem = load_run_problem(rover_run)
+    X0 = problem.sets["test"].states[:2]
+    _codes, Xc, Uc, Tc = _c_rollouts(exe, X0, problem.K, problem.model.nx, problem.model.nu)
+    init = PolicyInitializer.from_run(problem, rover_run)
+    Xe, Ue = rollout(init.policy, problem, init.disc, X0, init.projection)  # the CLI's rk4 rollout
+    sub = Subproblem(problem, init.disc.sym)
+    settings = problem.ptr
+    rng = np.random.default_rng(2)
+    for i, x0 in enumerate(X0):
+        te = init.guess_t_f(x0)
+        a = solve_ptr(problem, init.disc, sub, x0, Xc[i], Uc[i], settings, t_f=Tc[i])
+        b = solve_ptr(problem, init.disc, sub, x0, Xe[i], Ue[i], settings, t_f=te)
+        assert a.converged and b.converged and a.iterations == b.iterations
+        Xn = Xe[i] + 1e-12 * rng.standard_normal(Xe[i].shape)
+        Xn[0] = x0
+        c = solve_ptr(problem, init.disc, sub, x0, Xn, Ue[i], settings, t_f=te + 1e-12)
+        floor = max(np.abs(c.X - b.X).max(), np.abs(c.U - b.U).max(), abs(c.t_f - b.t_f), 1e-9)
+        dX, dU, dT = np.abs(a.X - b.X).max(), np.abs(a.U - b.U).max(), abs(a.t_f - b.t_f)
+        print(
+            f"rover state {i}: {a.iterations} iterations, t_f {a.t_f:.6f}; C vs Python guess {dX:.1e} (X), "
+            f"{dU:.1e} (U), {dT:.1e} (t_f); 1e-12 perturbation {floor:.1e}"
+        )
+        assert max(dX, dU, dT) <= 10 * floor
+
+
+def test_free_final_time_non_finite_x0_is_an_error_code(rover_exported, rover_run):
+    _out, _exe, lib = rover_exported
+    problem = load_run_problem(rover_run)
+    K, nx, nu = problem.K, problem.model.nx, problem.model.nu
+    X, U, t_f = np.zeros((K, nx)), np.zeros((K, nu)), ctypes.c_double(-1.0)
+    x = problem.sets["test"].states[0].copy()
+    x[2] = np.nan
+    assert (
+        lib.rov_initial_guess_tf(x.ctypes.data_as(DP), X.ctypes.data_as(DP), U.ctypes.data_as(DP), ctypes.byref(t_f))
+        == 1
+    )
+    assert t_f.value == -1.0  # untouched on a non-finite x0
+    assert lib.rov_initial_guess(x.ctypes.data_as(DP), X.ctypes.data_as(DP), U.ctypes.data_as(DP)) == 1
+    assert np.isnan(lib.rov_final_time(x.ctypes.data_as(DP)))
+
+
+@pytest.mark.parametrize(
+    "head, words",
+    [
+        (None, "has no time head"),
+        (TimeHead(np.zeros(3), np.ones(3), np.zeros(4)), "the problem's nx = 4 needs (4,), (4,), (5,)"),
+    ],
+)
+def test_free_final_time_without_a_fitting_time_head_is_refused(rover_run, tmp_path, capsys, head, words):
+    bad = tmp_path / "bad"
+    shutil.copytree(rover_run, bad, ignore=shutil.ignore_patterns("checkpoints", "evaluation"))
+    policy = Policy.from_file(torch.load(rover_run / "policy.pt", weights_only=True))
+    policy.time_head = head
+    save_policy(policy, bad / "policy.pt")
+    assert main(["export-c", str(bad), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and words in err, err
+    assert not (tmp_path / "c").exists()

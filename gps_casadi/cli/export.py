@@ -16,9 +16,9 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
     p = res.prefix
     out.print(f"wrote {len(res.files)} files to {args.out}: " + ", ".join(f.name for f in res.files), markup=False)
     out.print(f"  projection: {res.projection.description}", markup=False)
+    api = f"int {p}_initial_guess_tf(x0, X, U, &t_f)" if res.free_t_f else f"int {p}_initial_guess(x0, X, U)"
     out.print(
-        f"  build: make -C {args.out}   run: {args.out}/example < states.txt   "
-        f"(API: int {p}_initial_guess(x0, X, U) in {p}.h)",
+        f"  build: make -C {args.out}   run: {args.out}/example < states.txt   (API: {api} in {p}.h)",
         markup=False,
     )
     return 0

@@ -175,6 +175,14 @@ def dilated_model(model: Model) -> Model:
     return dataclasses.replace(model, t=tau, x=ca.vertcat(model.x, sigma), f=ca.vertcat(sigma * f, 0), _cache={})
 
 
+def dilated_step(dm: Model, dtau: float, substeps: int, cse: bool = True) -> ca.Function:
+    """``step1_aug(tau0, [x; σ], u) -> [x; σ]⁺``: the RK4-ZOH step of the dilated model ``dm``
+    (:func:`dilated_model`) over Δτ, what the free-final-time ``step1`` and export-c's C evaluate."""
+    return ca.Function(
+        "step1_aug", [dm.t, dm.x, dm.u], [rk4_step(dm.f_function(), dm.t, dm.x, dm.u, dtau, substeps)], {"cse": cse}
+    )
+
+
 def _split_dilated(Ap: Pattern, Bp: Pattern, nx: int) -> tuple[Pattern, Pattern, Pattern, int]:
     """The augmented patterns split into A (x columns), S (σ column) and B; checks the structure
     the slicing of the nonzeros relies on (CSC order: x columns first, σ⁺ = σ last)."""
@@ -262,9 +270,7 @@ def _build_free_time(model: Model, K: int, substeps: int, parallel: str, cse: bo
     free_interval = ca.Function(
         "interval", [t0, x, u, sig], [xn[:nx], A_nz[:nnzA], B_nz, z[:nx], A_nz[nnzA : A_nz.shape[0] - 1]]
     )
-    step1_aug = ca.Function(
-        "step1_aug", [dm.t, dm.x, dm.u], [rk4_step(dm.f_function(), dm.t, dm.x, dm.u, dtau, substeps)], {"cse": cse}
-    )
+    step1_aug = dilated_step(dm, dtau, substeps, cse)
     step1 = ca.Function(
         "step1", [t0, x, u, sig], [step1_aug(t0, ca.vertcat(x, sig), u)[:nx]], ["t0", "x", "u", "t_f"], ["x_next"]
     )
@@ -493,3 +499,26 @@ def standalone_function(model: Model, t_f: float, K: int, substeps: int) -> ca.F
     A = ca.densify(ca.MX(ca.Sparsity.triplet(model.nx, model.nx, Ap.rows.tolist(), Ap.cols.tolist()), A_nz))
     B = ca.densify(ca.MX(ca.Sparsity.triplet(model.nx, model.nu, Bp.rows.tolist(), Bp.cols.tolist()), B_nz))
     return ca.Function("gps_discretize", [t, x, u], [xn, A, B], ["t0", "x", "u"], ["x_next", "A", "B"])
+
+
+def standalone_free_time_function(model: Model, K: int, substeps: int) -> ca.Function:
+    """``(tau0, x, u, t_f) -> (x_next, A, B, S)`` of the dilated map with dense A, B and S = ∂F/∂t_f
+    (a column), for standalone C: the interval kernel of :func:`_build_free_time` (the augmented
+    state [x; σ], Δτ = 1/(K − 1)), with the augmented A split into A and S as there."""
+    nx = model.nx
+    interval, Ap_aug, Bp_aug = _interval(dilated_model(model), 1.0 / (K - 1), substeps)
+    t = ca.MX.sym("tau0")
+    x = ca.MX.sym("x", nx)
+    u = ca.MX.sym("u", model.nu)
+    sig = ca.MX.sym("t_f")
+    xn, A_nz, B_nz, _ = interval(t, ca.vertcat(x, sig), u)
+    n = nx + 1
+    A_aug = ca.densify(ca.MX(ca.Sparsity.triplet(n, n, Ap_aug.rows.tolist(), Ap_aug.cols.tolist()), A_nz))
+    B_aug = ca.densify(ca.MX(ca.Sparsity.triplet(n, model.nu, Bp_aug.rows.tolist(), Bp_aug.cols.tolist()), B_nz))
+    return ca.Function(
+        "gps_discretize_free",
+        [t, x, u, sig],
+        [xn[:nx], A_aug[:nx, :nx], B_aug[:nx, :], A_aug[:nx, nx]],
+        ["tau0", "x", "u", "t_f"],
+        ["x_next", "A", "B", "S"],
+    )

@@ -9,6 +9,10 @@ The export writes, into one directory,
 - ``PREFIX_casadi.h``/``PREFIX_casadi.c``: CasADi's C for the RK4-ZOH step (the ``step1`` of
   gps_casadi/dynamics/discretize.py that ``PolicyInitializer`` rolls out through), the interval with its
   Jacobians (``standalone_function``, what ``codegen`` writes) and the non-convex input rows;
+- with a free final time (time dilation), the policy's time head t_f = clip(π_t(x_0), min, max)
+  as ``static const`` data, and the dilated step and interval instead: they take τ_k = k/(K − 1)
+  and t_f (``dilated_step`` and ``standalone_free_time_function``), the interval also returns
+  S = ∂F/∂t_f;
 - ``example.c``, ``Makefile``, ``CMakeLists.txt``.
 
 CasADi's generated functions take caller-provided work arrays and keep no state; the export
@@ -28,7 +32,13 @@ import casadi as ca
 import numpy as np
 
 from .. import __version__
-from ..dynamics.discretize import rk4_step, standalone_function
+from ..dynamics.discretize import (
+    dilated_model,
+    dilated_step,
+    rk4_step,
+    standalone_free_time_function,
+    standalone_function,
+)
 from ..errors import CompileError, InputError
 from ..formats.rundir import load_run_problem, read_manifest, sha256_file
 from ..learning.network import Policy, load_policy
@@ -43,6 +53,7 @@ class ExportResult:
     files: list[Path]
     projection: ProjectionTables
     prefix: str
+    free_t_f: bool = False  # the export predicts t_f per x0 (PREFIX_FREE_TF 1)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -57,7 +68,6 @@ def load_run(run_dir: str | Path, trust_code: bool = False) -> tuple[Problem, Po
     run = Path(run_dir)
     manifest = read_manifest(run)
     problem = load_run_problem(run, trust_code=trust_code)
-    check_exportable(problem)
     policy, _ = load_policy(run / "policy.pt")
     m = problem.model
     if policy.nx != m.nx or policy.nu != m.nu:
@@ -65,17 +75,33 @@ def load_run(run_dir: str | Path, trust_code: bool = False) -> tuple[Problem, Po
             f"{run}/policy.pt: the policy maps {policy.nx} states to {policy.nu} inputs, but the run's "
             f"problem {problem.file} has nx = {m.nx}, nu = {m.nu}"
         )
+    check_exportable(problem, policy, run / "policy.pt")
     return problem, policy, manifest
 
 
-def check_exportable(problem: Problem) -> None:
-    """What the C initializer does not cover yet is refused, never exported wrong: a free final
-    time needs the policy's time head and the time-dilated step in C."""
-    if problem.free_t_f is not None:
+def check_exportable(problem: Problem, policy: Policy, name: str | Path = "policy.pt") -> None:
+    """What the C initializer would get wrong is refused: with a free final time the policy must
+    carry a time head of the problem's nx states with finite data. (Python's rollout falls back
+    to the problem's t_f guess without a head, i.e. before GPS fitted one; an initializer that
+    ignores x0 for t_f is not what a flight computer should be given, so the export says so.)"""
+    if problem.free_t_f is None:
+        return  # a time head, if any, is unused with a fixed final time (final_times), as in Python
+    head = policy.time_head
+    if head is None:
         raise InputError(
-            f"{problem.file}: horizon.t_f is free (time dilation); export-c writes initializers "
-            "for a fixed final time only (the time head and the dilated RK4 step are not exported)"
+            f"{name}: horizon.t_f of {problem.file} is free but the policy has no time head (GPS fits "
+            "one from its trajectory updates); export-c needs it to predict t_f from x0"
         )
+    nx = problem.model.nx
+    shapes = (np.shape(head.mean), np.shape(head.std), np.shape(head.coef))
+    if shapes != ((nx,), (nx,), (nx + 1,)):
+        raise InputError(
+            f"{name}: the time head has mean, std, coef of shapes {shapes[0]}, {shapes[1]}, {shapes[2]}; "
+            f"the problem's nx = {nx} needs ({nx},), ({nx},), ({nx + 1},)"
+        )
+    data = np.concatenate([head.mean, head.std, head.coef])
+    if not np.all(np.isfinite(data)) or np.any(np.asarray(head.std) == 0):
+        raise InputError(f"{name}: the time head holds a non-finite value or a zero std")
 
 
 def _hash_lines(run: Path, problem: Problem, manifest: dict) -> dict[str, str]:
@@ -179,22 +205,38 @@ def check_stateless(source: str, name: str) -> None:
 
 
 def _casadi_functions(problem, prefix: str, tables: ProjectionTables) -> list[ca.Function]:
-    """The step (as PolicyInitializer's), the interval with A, B (as codegen's), the non-convex rows."""
+    """The step (as PolicyInitializer's), the interval with A, B (as codegen's), the non-convex rows.
+
+    With a free final time the step is the dilated ``step1`` of ``_build_free_time`` (the same
+    ``dilated_step`` kernel, sliced to x) and the interval adds S = ∂F/∂t_f; both take (τ0, x, u, t_f).
+    """
     m = problem.model
-    dt = problem.t_f / (problem.K - 1)
-    step = ca.Function(
-        f"{prefix}_step_cs",
-        [m.t, m.x, m.u],
-        [rk4_step(m.f_function(), m.t, m.x, m.u, dt, problem.substeps)],
-        ["t0", "x", "u"],
-        ["x_next"],
-        {"cse": True},
-    )
-    disc = standalone_function(m, problem.t_f, problem.K, problem.substeps)
-    t, x, u = (ca.MX.sym(n, disc.size1_in(i)) for i, n in enumerate(("t0", "x", "u")))
-    disc = ca.Function(
-        f"{prefix}_discretize_cs", [t, x, u], disc.call([t, x, u]), ["t0", "x", "u"], ["x_next", "A", "B"]
-    )
+    if problem.free_t_f is not None:
+        aug = dilated_step(dilated_model(m), 1.0 / (problem.K - 1), problem.substeps)
+        t0, x, u, sig = ca.MX.sym("tau0"), ca.MX.sym("x", m.nx), ca.MX.sym("u", m.nu), ca.MX.sym("t_f")
+        step = ca.Function(
+            f"{prefix}_step_cs",
+            [t0, x, u, sig],
+            [aug(t0, ca.vertcat(x, sig), u)[: m.nx]],
+            ["tau0", "x", "u", "t_f"],
+            ["x_next"],
+        )
+        disc = standalone_free_time_function(m, problem.K, problem.substeps)
+        ins, outs = ["tau0", "x", "u", "t_f"], ["x_next", "A", "B", "S"]
+    else:
+        dt = problem.t_f / (problem.K - 1)
+        step = ca.Function(
+            f"{prefix}_step_cs",
+            [m.t, m.x, m.u],
+            [rk4_step(m.f_function(), m.t, m.x, m.u, dt, problem.substeps)],
+            ["t0", "x", "u"],
+            ["x_next"],
+            {"cse": True},
+        )
+        disc = standalone_function(m, problem.t_f, problem.K, problem.substeps)
+        ins, outs = ["t0", "x", "u"], ["x_next", "A", "B"]
+    syms = [ca.MX.sym(n, disc.size1_in(i)) for i, n in enumerate(ins)]
+    disc = ca.Function(f"{prefix}_discretize_cs", syms, disc.call(syms), ins, outs)
     fns = [step, disc]
     if tables.nonconvex is not None and tables.mode != 0:
         nc = tables.nonconvex
@@ -272,10 +314,13 @@ def _projection_data(t: ProjectionTables, prefix: str, nu: int, K: int) -> str:
         c_array("int", f"{P}_soc_con", t.soc_con, (len(t.soc_con),)),
         c_array("double", f"{P}_soc_G", t.soc_G, (len(t.soc_g), nu)),
         c_array("double", f"{P}_soc_g", t.soc_g, (len(t.soc_g),)),
-        c_array("int", f"{P}_nc_con", t.nc_con, (len(t.nc_con),)),
-        c_array("int", f"{P}_nc_first", t.nc_first, (len(t.nc_first),)),
-        c_array("int", f"{P}_nc_count", t.nc_count, (len(t.nc_count),)),
     ]
+    if t.nc_con:  # read only under #if N_NC > 0: without rows they would be unused statics
+        parts += [
+            c_array("int", f"{P}_nc_con", t.nc_con, (len(t.nc_con),)),
+            c_array("int", f"{P}_nc_first", t.nc_first, (len(t.nc_first),)),
+            c_array("int", f"{P}_nc_count", t.nc_count, (len(t.nc_count),)),
+        ]
     if t.mode == 1:
         parts += [
             "/* closed form: role 1 ball (radius), 2 cone (unit axis, tan of the half-angle), 3 shell (R_min) */\n",
@@ -287,6 +332,72 @@ def _projection_data(t: ProjectionTables, prefix: str, nu: int, K: int) -> str:
             c_array("double", f"{P}_cf_tan", [r.tan for r in t.roles], (n_con,)),
         ]
     return "".join(parts)
+
+
+def _horizon_parts(problem: Problem, policy: Policy, prefix: str) -> tuple[str, dict[str, str], dict[str, str]]:
+    """(time-head data, fields of the .c, fields of the .h) of a fixed or a free final time."""
+    P, K, M = prefix, problem.K, problem.substeps
+    free = problem.free_t_f
+    if free is None:
+        dt = problem.t_f / (K - 1)
+        body = {
+            "HORIZON_SOURCES": "the RK4-ZOH step and interval of gps_casadi/dynamics/discretize.py "
+            "(rk4_step as step1, standalone_function as codegen)",
+            "HORIZON_IMPL": _fill(_template("horizon_fixed.c"), P),
+            "STEP_CALL": f"{P}_x_next(k * {P}_DT, X[k], U[k], X[k + 1])",
+        }
+        head = {
+            "HORIZON_DOC": f"horizon t_f = {problem.t_f:g} (fixed), K = {K} nodes, dt = t_f / (K - 1), "
+            f"{M} RK4 substeps per\n * interval with the input held constant (zero-order hold).",
+            "MAP_DOC": "x_{k+1} = F(t_k, x_k, u_k), the RK4 map.",
+            "HORIZON_DEFINES": _fill(
+                _template("horizon_fixed.h"), P, T_F_EXACT=c_double(problem.t_f), DT_EXACT=c_double(dt)
+            ),
+            "GUESS_STEP": "X[k+1] = F(k dt, X[k], U[k])",
+            "GUESS_TF": f"always {P}_T_F (the final time is fixed)",
+            "FINAL_TIME_DOC": f"{P}_T_F (fixed).",
+            "STEP_API": _fill(_template("horizon_fixed_api.h"), P),
+        }
+        return "", body, head
+    th = policy.time_head
+    if th is None:  # check_exportable refused it
+        raise AssertionError("internal: a free final time without a time head reached the export")
+    nx = problem.model.nx
+    data = (
+        "/* the time head (TimeHead of gps_casadi/learning/network.py): t_f = c_0 + sum_i c_{i+1} z_i, "
+        "z = (x0 - mean) / std */\n"
+        + c_array("double", f"{P}_th_mean", th.mean, (nx,))
+        + c_array("double", f"{P}_th_std", th.std, (nx,))
+        + c_array("double", f"{P}_th_coef", th.coef, (nx + 1,))
+    )
+    body = {
+        "HORIZON_SOURCES": "the policy's time head, and the time-dilated RK4-ZOH step and interval of "
+        "gps_casadi/dynamics/discretize.py (dilated_step as the free-t_f step1, standalone_free_time_function)",
+        "HORIZON_IMPL": _fill(_template("horizon_free.c"), P),
+        "STEP_CALL": f"{P}_x_next(k * {P}_DTAU, t_f, X[k], U[k], X[k + 1])",
+    }
+    head = {
+        "HORIZON_DOC": f"free final time t_f in [{free.min:g}, {free.max:g}] by time dilation "
+        f"(t = t_f tau, tau in [0, 1]),\n * K = {K} nodes tau_k = k / (K - 1), t_k = tau_k t_f, {M} RK4 substeps "
+        "per interval with the input\n * held constant (zero-order hold). The final time comes from the "
+        "policy's time head,\n * an affine function of x0: t_f = clip(c_0 + sum_i c_{i+1} (x0_i - mean_i) / "
+        "std_i, T_F_MIN, T_F_MAX).",
+        "MAP_DOC": "x_{k+1} = F(tau_k, x_k, u_k, t_f), the dilated\n * RK4 map, with t_f = final_time(x0) "
+        "for the whole rollout.",
+        "HORIZON_DEFINES": _fill(
+            _template("horizon_free.h"),
+            P,
+            T_F_MIN=c_double(free.min),
+            T_F_MAX=c_double(free.max),
+            T_F_GUESS=c_double(free.guess),
+            DTAU_EXACT=c_double(1.0 / (K - 1)),
+        ),
+        "GUESS_STEP": f"X[k+1] = F(k DTAU, X[k], U[k], t_f)\n * with t_f = {P}_final_time(x0)",
+        "GUESS_TF": f"{P}_final_time(x0), the t_f that PTR starts from together with X and U",
+        "FINAL_TIME_DOC": "the time head, clipped to\n * [T_F_MIN, T_F_MAX] (NaN for a non-finite x0).",
+        "STEP_API": _fill(_template("horizon_free_api.h"), P),
+    }
+    return data, body, head
 
 
 def _names_block(names: list[str], groups) -> str:
@@ -317,6 +428,7 @@ def export_c(
     csrc, chdr = _write_casadi(fns, out, prefix)
     net_data, layers, width = _network_parts(policy, prefix)
     proj_data = _projection_data(tables, prefix, m.nu, K)
+    th_data, h_body, h_head = _horizon_parts(problem, policy, prefix)
     stack_kb = (
         8 * (max(f.sz_w() for f in fns) + 4 * K * (m.nx + m.nu))
         + 8 * (len(tables.lin_g) + len(tables.soc_g) + sum(tables.nc_count) + 1) ** 2 * 3
@@ -326,12 +438,12 @@ def export_c(
         prefix,
         STACK_KB=str(stack_kb),
         WORK_DEFINES=_work_defines(fns, prefix) + f"\n#define {prefix}_WIDTH {width}",
-        DATA=net_data + proj_data,
+        DATA=net_data + proj_data + th_data,
         LAYERS=layers,
         PROJECTION=_fill(_template("projection.c"), prefix),
+        **h_body,
     )
     hashes = _hash_lines(run, problem, manifest)
-    dt = problem.t_f / (K - 1)
     header = _fill(
         _template("header.h"),
         prefix,
@@ -345,17 +457,14 @@ def export_c(
         H_MODEL=hashes["model"],
         H_EXTRA=hashes["extra"],
         MODEL_NAME=m.name,
-        T_F=f"{problem.t_f:g}",
         K=str(K),
-        SUBSTEPS=str(problem.substeps),
         NX=str(m.nx),
         NU=str(m.nu),
         STATES=_names_block(m.state_names, m.states),
         INPUTS=_names_block(m.input_names, m.inputs),
         PROJ_DOC=tables.description,
-        T_F_EXACT=c_double(problem.t_f),
-        DT_EXACT=c_double(dt),
         PROJ_CODE=str(tables.mode),
+        **h_head,
     )
     files = {
         f"{prefix}.h": header,
@@ -366,4 +475,4 @@ def export_c(
     }
     for name, text in files.items():
         (out / name).write_text(text)
-    return ExportResult([out / n for n in files] + [csrc, chdr], tables, prefix)
+    return ExportResult([out / n for n in files] + [csrc, chdr], tables, prefix, problem.free_t_f is not None)

@@ -8,14 +8,13 @@
  *   model          @MODEL@
  *                  sha256 @H_MODEL@
 @H_EXTRA@ *
- * Model @MODEL_NAME@: horizon t_f = @T_F@, K = @K@ nodes, dt = t_f / (K - 1), @SUBSTEPS@ RK4 substeps per
- * interval with the input held constant (zero-order hold).
+ * Model @MODEL_NAME@: @HORIZON_DOC@
  *
  * States x (NX = @NX@):
 @STATES@ *
  * Inputs u (NU = @NU@):
 @INPUTS@ *
- * The deployed policy is u_k = Proj_k(net(x_k)); x_{k+1} = F(t_k, x_k, u_k), the RK4 map.
+ * The deployed policy is u_k = Proj_k(net(x_k)); @MAP_DOC@
  * Projection: @PROJ_DOC@
  *
  * No heap allocation, no mutable global state: all functions are re-entrant.
@@ -31,9 +30,7 @@ extern "C" {
 #define @P@_NX @NX@
 #define @P@_NU @NU@
 #define @P@_K @K@
-#define @P@_T_F @T_F_EXACT@
-#define @P@_DT @DT_EXACT@
-#define @P@_PROJECTION @PROJ_CODE@ /* 0 none, 1 closed form, 2 interior-point QP */
+@HORIZON_DEFINES@#define @P@_PROJECTION @PROJ_CODE@ /* 0 none, 1 closed form, 2 interior-point QP */
 /* |x_i| or |u_i| above this is reported as a diverged rollout */
 #define @P@_DIVERGED_BOUND 1e100
 
@@ -43,10 +40,20 @@ extern "C" {
 #define @P@_ERR_DIVERGED 2        /* the rollout produced a non-finite or huge state or input */
 #define @P@_ERR_EVALUATION 3      /* a CasADi-generated function reported an error */
 
-/* The initial guess of PTR: X[0] = x0, U[k] = Proj_k(net(X[k])), X[k+1] = F(k dt, X[k], U[k]).
+/* The initial guess of PTR: X[0] = x0, U[k] = Proj_k(net(X[k])), @GUESS_STEP@.
  * U[K-1] = Proj(net(X[K-1])) belongs to the trajectory (it is not applied). Returns @P@_OK or
  * an error code above; on an error X and U hold the nodes computed so far. */
 int @P@_initial_guess(const double x0[@P@_NX], double X[@P@_K][@P@_NX], double U[@P@_K][@P@_NU]);
+
+/* The same, and the final time of the trajectory in *t_f (if t_f is not NULL):
+ * @GUESS_TF@.
+ * *t_f is written before the rollout starts (also when it fails), except on
+ * @P@_ERR_NONFINITE_INPUT. */
+int @P@_initial_guess_tf(const double x0[@P@_NX], double X[@P@_K][@P@_NX], double U[@P@_K][@P@_NU],
+                         double *t_f);
+
+/* The final time the export predicts for x0: @FINAL_TIME_DOC@ */
+double @P@_final_time(const double x0[@P@_NX]);
 
 /* The network alone (with its normalization): v = σ_u · MLP((x − μ_x) / σ_x) + μ_u. */
 void @P@_network(const double x[@P@_NX], double v[@P@_NU]);
@@ -54,13 +61,7 @@ void @P@_network(const double x[@P@_NX], double v[@P@_NU]);
 /* The deployed input projection at node k (0 <= k < K) of a raw network output v. */
 void @P@_project_input(int k, const double v[@P@_NU], double u[@P@_NU]);
 
-/* One interval of the RK4-ZOH map from time t0: x_next = F(t0, x, u). 0 or @P@_ERR_EVALUATION. */
-int @P@_x_next(double t0, const double x[@P@_NX], const double u[@P@_NU], double x_next[@P@_NX]);
-
-/* The same map with its Jacobians A = dF/dx, B = dF/du (row-major), as `gps-casadi codegen`. */
-int @P@_discretize(double t0, const double x[@P@_NX], const double u[@P@_NU], double x_next[@P@_NX],
-                   double A[@P@_NX][@P@_NX], double B[@P@_NX][@P@_NU]);
-
+@STEP_API@
 #ifdef __cplusplus
 }
 #endif

@@ -12,34 +12,8 @@
 /* ---- the run's data: network weights, normalization, constraint tables (exact, %.17g) ---- */
 @DATA@
 
-/* ---- the discretizer: CasADi code from gps_casadi/discretize.py (step1 and standalone_function) ---- */
-int @P@_x_next(double t0, const double x[@P@_NX], const double u[@P@_NU], double x_next[@P@_NX]) {
-  const double *arg[@P@_STEP_SZ_ARG];
-  double *res[@P@_STEP_SZ_RES];
-  long long int iw[@P@_STEP_SZ_IW + 1];
-  double w[@P@_STEP_SZ_W + 1];
-  arg[0] = &t0; arg[1] = x; arg[2] = u;
-  res[0] = x_next;
-  return @P@_step_cs(arg, res, iw, w, 0) == 0 ? 0 : @P@_ERR_EVALUATION;
-}
-
-int @P@_discretize(double t0, const double x[@P@_NX], const double u[@P@_NU], double x_next[@P@_NX],
-                   double A[@P@_NX][@P@_NX], double B[@P@_NX][@P@_NU]) {
-  const double *arg[@P@_DISC_SZ_ARG];
-  double *res[@P@_DISC_SZ_RES];
-  long long int iw[@P@_DISC_SZ_IW + 1];
-  double w[@P@_DISC_SZ_W + 1], Ac[@P@_NX * @P@_NX], Bc[@P@_NX * @P@_NU];
-  int i, j;
-  arg[0] = &t0; arg[1] = x; arg[2] = u;
-  res[0] = x_next; res[1] = Ac; res[2] = Bc;
-  if (@P@_discretize_cs(arg, res, iw, w, 0) != 0) return @P@_ERR_EVALUATION;
-  /* CasADi's dense matrices are column-major; the interface is row-major */
-  for (i = 0; i < @P@_NX; ++i) {
-    for (j = 0; j < @P@_NX; ++j) A[i][j] = Ac[i + j * @P@_NX];
-    for (j = 0; j < @P@_NU; ++j) B[i][j] = Bc[i + j * @P@_NX];
-  }
-  return 0;
-}
+/* ---- the horizon: @HORIZON_SOURCES@ ---- */
+@HORIZON_IMPL@
 
 #if @P@_N_NC > 0 && @P@_PROJECTION != 0
 /* s(u) and ∂s/∂u (column-major, NC_ROWS × NU) of the input-only non-convex constraints. */
@@ -100,9 +74,15 @@ static int @P@_all_finite(int n, const double *x, double bound) {
   return 1;
 }
 
-int @P@_initial_guess(const double x0[@P@_NX], double X[@P@_K][@P@_NX], double U[@P@_K][@P@_NU]) {
+/* ---- the rollout ---- */
+int @P@_initial_guess_tf(const double x0[@P@_NX], double X[@P@_K][@P@_NX], double U[@P@_K][@P@_NU],
+                         double *t_f_out) {
   int k, j;
+  double t_f;
   if (!@P@_all_finite(@P@_NX, x0, HUGE_VAL)) return @P@_ERR_NONFINITE_INPUT;
+  t_f = @P@_final_time(x0);
+  if (t_f_out != 0) *t_f_out = t_f;
+  if (!@P@_all_finite(1, &t_f, @P@_DIVERGED_BOUND)) return @P@_ERR_DIVERGED;
   for (j = 0; j < @P@_NX; ++j) X[0][j] = x0[j];
   for (k = 0; k < @P@_K; ++k) {
     double v[@P@_NU];
@@ -110,9 +90,13 @@ int @P@_initial_guess(const double x0[@P@_NX], double X[@P@_K][@P@_NX], double U
     @P@_project(k, v, U[k]);
     if (!@P@_all_finite(@P@_NU, U[k], @P@_DIVERGED_BOUND)) return @P@_ERR_DIVERGED;
     if (k < @P@_K - 1) {
-      if (@P@_x_next(k * @P@_DT, X[k], U[k], X[k + 1]) != 0) return @P@_ERR_EVALUATION;
+      if (@STEP_CALL@ != 0) return @P@_ERR_EVALUATION;
       if (!@P@_all_finite(@P@_NX, X[k + 1], @P@_DIVERGED_BOUND)) return @P@_ERR_DIVERGED;
     }
   }
   return @P@_OK;
+}
+
+int @P@_initial_guess(const double x0[@P@_NX], double X[@P@_K][@P@_NX], double U[@P@_K][@P@_NU]) {
+  return @P@_initial_guess_tf(x0, X, U, 0);
 }

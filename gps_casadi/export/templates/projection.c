@@ -522,6 +522,8 @@ static int @P@_qp_solve(const @P@_qp *q, const double v[@P@_NU], double u_out[@P
 static void @P@_qp_build(int k, const double *lin_at, @P@_qp *q) {
   int i, j, r;
   q->m = 0; q->nl = 0; q->nsoc = 0;
+  /* all of dim set: without SOC rows GCC cannot see that the polish never reads it */
+  for (i = 0; i <= @P@_N_SOC; ++i) q->dim[i] = 0;
   for (i = 0; i < @P@_N_LIN; ++i) {
     if (!@P@_con_nodes[@P@_lin_con[i]][k]) continue;
     for (j = 0; j < @P@_NU; ++j) q->G[q->m][j] = @P@_lin_G[i][j];

@@ -1,0 +1,52 @@
+# A tiny free-final-time GPS problem for the tests (tests/test_export_c.py): the rover of
+# problems/rover_mintime_quick.yaml (2 GPS iterations) as it was on 2026-12-15, with the closing
+# evaluation cut to one weight pair (as rocket_tiny.yaml): a run takes ~10 s.
+model: ../../models/rover.yaml
+
+horizon:
+  t_f: {min: 2.0, max: 30.0, guess: 10.0}
+  K: 21
+  substeps: 2
+
+boundary:
+  final: {px: 8.0, py: 0.0, theta: 0.0, v: 0.0}
+
+cost:
+  terminal: t_f
+  running: 0.05 * sum_sq(u)
+
+ptr:
+  w_tr: 0.05
+  eps_tr: 1.0e-3
+  max_iterations: 60
+  stop: paper
+  guess_input: "[0.2, 0.0]"
+
+initial_states:
+  train:
+    base: {px: 0.0, py: 0.0, theta: 0.0, v: 0.0}
+    grid: {py: [-2.0, 2.0], theta: [-0.5, 0.5]}
+  validation:
+    base: {px: 0.0, py: 0.0, theta: 0.0, v: 0.0}
+    grid: {py: [-1.0, 1.0]}
+  test:
+    base: {px: 0.0, py: 0.0, theta: 0.0, v: 0.0}
+    uniform: {py: [-2.0, 2.0], theta: [-0.5, 0.5], v: [0.0, 0.5]}
+    count: 4
+    seed: 5
+
+gps:
+  w_trp: 1.0
+  samples: 4
+  sigma: {px: 0.05, py: 0.05, theta: 0.02, v: 0.02}
+  lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0}
+  network: {hidden: [32, 32], activation: relu, project_inputs: true}
+  train: {batch: 256, lr: 1.0e-3, lr_final: 1.0e-4, steps: 400}
+  max_iterations: 2
+  min_iterations: 2
+
+evaluation:
+  w_nu: [1.0e4]
+  w_tr: [0.05]
+
+execution: {workers: 1}
