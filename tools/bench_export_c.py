@@ -1,13 +1,15 @@
 """Benchmark of ``export-c``: one ``initial_guess`` call in C against the Python rollout.
 
-    python tools/bench_export_c.py [RUN_DIR] [--states N] [--repeat R] [--out FILE]
+    python tools/bench_export_c.py [RUN_DIR | --problem FILE] [--states N] [--repeat R] [--out FILE]
 
-Without RUN_DIR the tiny problem tests/data/rocket_tiny.yaml (2 GPS iterations) is trained into a
-temporary directory first. The export is compiled with ``cc -std=c99 -O2 -fPIC -shared`` and
-called through ctypes (the ~1 µs ctypes call overhead is included); the Python side is
-``PolicyInitializer.guess`` (torch network, deployed projection, compiled CasADi RK4 step) on the
-same states. Prints both per call and their ratio, the generated code size, and writes
-docs/results/<date>/export-c.md with the environment and the git commit.
+Without RUN_DIR, ``--problem`` (default tests/data/rocket_tiny.yaml, 2 GPS iterations; e.g.
+tests/data/rover_tiny.yaml for a free final time) is trained into a temporary directory first.
+The export is compiled with ``cc -std=c99 -O2 -fPIC -shared`` and called through ctypes (the
+~1 µs ctypes call overhead is included); the Python side is ``PolicyInitializer.guess`` (torch
+network, deployed projection, compiled CasADi RK4 step; with a free final time the time head
+and the dilated step, as the C call) on the same states. Prints both per call and their ratio,
+the generated code size, and writes docs/results/<date>/export-c.md (export-c-<model>.md for a
+model other than the rocket) with the command, the environment and the git commit.
 """
 
 from __future__ import annotations
@@ -27,9 +29,11 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from tiny import tiny_run  # noqa: E402
+from results import RESULTS, environment  # noqa: E402
+from tiny import TINY  # noqa: E402
 
-from gps_casadi.export import export_c  # noqa: E402  (after the path: runs from a checkout too)
+from gps_casadi.cli.main import main as cli  # noqa: E402  (after the path: runs from a checkout too)
+from gps_casadi.export import export_c  # noqa: E402
 from gps_casadi.formats.rundir import load_run_problem  # noqa: E402
 from gps_casadi.learning.deploy import PolicyInitializer  # noqa: E402
 
@@ -86,6 +90,13 @@ def bench(run: Path, n_states: int, repeat: int) -> dict:
         for x0 in X0:
             init.guess(x0)
         py_best = min(py_best, (time.perf_counter() - t0) / len(X0))
+    if problem.free_t_f is not None:  # the C call predicts t_f too: check it is Python's
+        t_c = ctypes.c_double(0.0)
+        x = np.ascontiguousarray(X0[0])
+        if lib.bench_initial_guess_tf(x.ctypes.data_as(dp), Xp, Up, ctypes.byref(t_c)) != 0:
+            raise RuntimeError("initial_guess_tf failed")
+        if abs(t_c.value - init.guess_t_f(X0[0])) > 1e-9 or np.abs(X - init.guess(X0[0])[0]).max() > 1e-9:
+            raise RuntimeError("the C guess differs from Python's")
     files = [out / n for n in ("bench.c", "bench.h", "bench_casadi.c", "bench_casadi.h")]
     size = {f.name: (f.stat().st_size, len(f.read_text().splitlines())) for f in files}
     lib_size = (out / "libbench.so").stat().st_size
@@ -95,6 +106,14 @@ def bench(run: Path, n_states: int, repeat: int) -> dict:
         "size": size,
         "lib_bytes": lib_size,
         "projection": res.projection.description,
+        "model": problem.model.name,
+        "horizon": (
+            f"fixed t_f = {problem.t_f:g}"
+            if problem.free_t_f is None
+            else f"free t_f ∈ [{problem.free_t_f.min:g}, {problem.free_t_f.max:g}] (time head and dilated step in "
+            "the call)"
+        ),
+        "problem": str(problem.file),
         "K": K,
         "nx": nx,
         "nu": nu,
@@ -107,19 +126,21 @@ def bench(run: Path, n_states: int, repeat: int) -> dict:
 def report(r: dict) -> str:
     commit = _first_line(["git", "-C", str(REPO), "rev-parse", "HEAD"])
     dirty = subprocess.run(
-        ["git", "-C", str(REPO), "status", "--porcelain"], capture_output=True, text=True, check=False
+        ["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no"],
+        capture_output=True,
+        text=True,
+        check=False,
     ).stdout.strip()
-    import casadi
-    import clarabel
-    import torch
-
+    env = environment()
+    command = " ".join(["python", *sys.argv])
     rows = "\n".join(f"| {n} | {b:,} | {lines:,} |" for n, (b, lines) in r["size"].items())
     total_b = sum(b for b, _ in r["size"].values())
     total_l = sum(lines for _, lines in r["size"].values())
-    return f"""# export-c benchmark, {datetime.date.today().isoformat()}
+    return f"""# export-c benchmark, {r["model"]}, {datetime.date.today().isoformat()}
 
-`python tools/bench_export_c.py` — one `initial_guess` call (K = {r["K"]}, nx = {r["nx"]}, nu = {r["nu"]}) over
-{r["states"]} states, best of {r["repeat"]} passes (C) and {max(1, r["repeat"] // 10)} (Python).
+`{command}` — one `initial_guess` call of the {r["model"]} (K = {r["K"]}, nx = {r["nx"]}, nu = {r["nu"]},
+{r["horizon"]}; run of `{r["problem"]}`) over {r["states"]} states, best of {r["repeat"]} passes (C) and
+{max(1, r["repeat"] // 10)} (Python).
 
 | | per call | ratio |
 |---|---:|---:|
@@ -138,8 +159,8 @@ Generated code:
 Shared library (`-O2`): {r["lib_bytes"]:,} bytes.
 
 Environment: CPU {_cpu()} ({platform.machine()}, 2 cores shared with other jobs); compiler
-{_first_line(["cc", "--version"])}; Python {platform.python_version()}, numpy {np.__version__},
-torch {torch.__version__}, casadi {casadi.__version__}, clarabel {clarabel.__version__};
+{env["compiler"]}; Python {env["python"]}, numpy {env["numpy"]},
+torch {env.get("torch", "none")}, casadi {env["casadi"]}, clarabel {env["clarabel"]};
 git commit {commit}{" (with uncommitted changes)" if dirty else ""}.
 """
 
@@ -147,15 +168,21 @@ git commit {commit}{" (with uncommitted changes)" if dirty else ""}.
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", nargs="?", type=Path)
+    ap.add_argument("--problem", type=Path, default=TINY, help="trained first when no RUN_DIR is given")
     ap.add_argument("--states", type=int, default=20)
     ap.add_argument("--repeat", type=int, default=50)
-    ap.add_argument(
-        "--out", type=Path, default=REPO / "docs" / "results" / datetime.date.today().isoformat() / "export-c.md"
-    )
+    ap.add_argument("--out", type=Path, help="default docs/results/<date>/export-c[-<model>].md")
     args = ap.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        run = args.run_dir or tiny_run(Path(tmp))
+        run = args.run_dir
+        if run is None:
+            run = Path(tmp) / "run"
+            if cli(["--quiet", "run", str(args.problem), "--out", str(run), "--workers", "1"]) != 0:
+                raise SystemExit(f"gps-casadi run {args.problem} failed")
         r = bench(run, args.states, args.repeat)
+    if args.out is None:
+        name = "export-c" if r["model"] == "rocket6dof" else f"export-c-{r['model']}"
+        args.out = RESULTS / datetime.date.today().isoformat() / f"{name}.md"
     print(
         f"initial_guess: C {r['c_us']:.1f} us/call, Python {r['py_us']:.1f} us/call, ratio {r['py_us'] / r['c_us']:.0f}x"
     )
