@@ -55,6 +55,13 @@ def _cpu() -> str:
     return platform.processor() or "unknown"
 
 
+def _rel(path: Path) -> str:
+    try:
+        return str(path.resolve().relative_to(REPO))
+    except ValueError:
+        return str(path)
+
+
 def bench(run: Path, n_states: int, repeat: int) -> dict:
     problem = load_run_problem(run)
     out = Path(tempfile.mkdtemp(prefix="bench_export_c_"))
@@ -113,7 +120,6 @@ def bench(run: Path, n_states: int, repeat: int) -> dict:
             else f"free t_f ∈ [{problem.free_t_f.min:g}, {problem.free_t_f.max:g}] (time head and dilated step in "
             "the call)"
         ),
-        "problem": str(problem.file),
         "K": K,
         "nx": nx,
         "nu": nu,
@@ -139,8 +145,8 @@ def report(r: dict) -> str:
     return f"""# export-c benchmark, {r["model"]}, {datetime.date.today().isoformat()}
 
 `{command}` — one `initial_guess` call of the {r["model"]} (K = {r["K"]}, nx = {r["nx"]}, nu = {r["nu"]},
-{r["horizon"]}; run of `{r["problem"]}`) over {r["states"]} states, best of {r["repeat"]} passes (C) and
-{max(1, r["repeat"] // 10)} (Python).
+{r["horizon"]}; {r["source"]}) over {r["states"]} states, best of {r["repeat"]} passes (C)
+and {max(1, r["repeat"] // 10)} (Python).
 
 | | per call | ratio |
 |---|---:|---:|
@@ -180,6 +186,7 @@ def main() -> int:
             if cli(["--quiet", "run", str(args.problem), "--out", str(run), "--workers", "1"]) != 0:
                 raise SystemExit(f"gps-casadi run {args.problem} failed")
         r = bench(run, args.states, args.repeat)
+        r["source"] = f"run directory `{args.run_dir}`" if args.run_dir else f"a fresh `run` of `{_rel(args.problem)}`"
     if args.out is None:
         name = "export-c" if r["model"] == "rocket6dof" else f"export-c-{r['model']}"
         args.out = RESULTS / datetime.date.today().isoformat() / f"{name}.md"
