@@ -142,3 +142,28 @@ def test_build_and_straight_line_solve_never_import_torch(tmp_path, cache_dir):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_every_data_file_of_the_package_is_package_data():
+    """A non-Python file under gps_casadi/ (the export-c templates) is read at run time: a
+    non-editable install carries it only if pyproject.toml declares it as package data."""
+    import fnmatch
+    import tomllib
+
+    cfg = tomllib.loads((REPO / "pyproject.toml").read_text())
+    declared = cfg["tool"]["setuptools"].get("package-data", {})
+    data = [
+        p
+        for p in (REPO / "gps_casadi").rglob("*")
+        if p.is_file() and p.suffix not in (".py", ".pyc") and "__pycache__" not in p.parts
+    ]
+    assert data, "expected the export templates"
+    for p in data:
+        rel = p.relative_to(REPO)
+        covered = any(
+            fnmatch.fnmatch(str(rel.relative_to(Path(*pkg.split(".")))), pattern)
+            for pkg, patterns in declared.items()
+            if rel.is_relative_to(Path(*pkg.split(".")))
+            for pattern in patterns
+        )
+        assert covered, f"{rel} is not declared in [tool.setuptools.package-data] of pyproject.toml"
