@@ -78,3 +78,17 @@ def vm_disc(quick_problem):
 
     p = quick_problem
     return load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_run(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path) -> Path:
+    """One `run` of tests/data/rocket_tiny.yaml (2 GPS iterations of 300 steps, its evaluation
+    included) shared by the session's read-only users: tests must not write into it."""
+    from gps_casadi.cli.main import main
+
+    run = tmp_path_factory.mktemp("tiny_run") / "run"
+    assert (
+        main(["--quiet", "run", str(REPO / "tests" / "data" / "rocket_tiny.yaml"), "--out", str(run), "--workers", "1"])
+        == 0
+    )
+    return run

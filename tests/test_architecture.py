@@ -148,7 +148,11 @@ def test_every_data_file_of_the_package_is_package_data():
     """A non-Python file under gps_casadi/ (the export-c templates) is read at run time: a
     non-editable install carries it only if pyproject.toml declares it as package data."""
     import fnmatch
-    import tomllib
+
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10: the same parser, vendored by pip
+        from pip._vendor import tomli as tomllib  # type: ignore[no-redef]
 
     cfg = tomllib.loads((REPO / "pyproject.toml").read_text())
     declared = cfg["tool"]["setuptools"].get("package-data", {})

@@ -9,10 +9,14 @@ wanted), the wall time of
 
 is measured ``--repeats`` times per state, the initializers interleaved so that a machine's load
 affects all alike. Initializers: the GPS policy with the compiled rollout
-(``gps_casadi.evaluation.fastpolicy``: one CasADi call for the unprojected closed loop, the
-projection's fix-up only where needed), the same policy through ``gps_casadi.policy.rollout``
-(torch, node by node) for comparison, and straight-line. Reported: median and 95th percentile
-of the total, median of the guess alone, mean PTR iterations. The result is written as a dated
+(``gps_casadi.learning.fastpolicy``: one CasADi call for the unprojected closed loop, the
+projection's fix-up only where needed), the same policy exported to C (``gps-casadi export-c``)
+and called through ctypes (``gps_casadi.export.loaded``), the policy through
+``gps_casadi.learning.deploy.rollout`` (torch, node by node) for comparison, and straight-line;
+each with the problem's Clarabel settings and with the other choice of equilibration (off: the
+solver is kept from one trajectory to the next, decision record 0023 in docs/decisions/).
+Reported: median and 95th percentile of the total, median of the guess alone, mean PTR
+iterations. The result is written as a dated
 Markdown file with the environment and git commit.
 
     python tools/bench_time_to_solution.py RUN_DIR [--states 20] [--repeats 5] [--out FILE]
@@ -26,6 +30,7 @@ import os
 import platform
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -83,6 +88,7 @@ def main() -> int:
     torch.set_num_threads(1)
     from gps_casadi.dynamics.discretize import load_discretizer
     from gps_casadi.evaluation.run import load_run
+    from gps_casadi.export.loaded import CInitializer
     from gps_casadi.learning.deploy import PolicyInitializer
     from gps_casadi.learning.fastpolicy import FastPolicyInitializer
     from gps_casadi.learning.network import load_policy
@@ -108,10 +114,13 @@ def main() -> int:
     settings = problem.ptr.with_overrides(stop="paper")
     gps_policy = load_policy(policies["gps"])[0]
     fast = FastPolicyInitializer(problem, gps_policy, "gps", disc)
+    c_init = CInitializer.from_run(problem, args.run_dir, Path(tempfile.mkdtemp(prefix="tts_c_")), "tts")
     line = interpolation(problem, "straight-line")
     variants = {
         f"policy (compiled rollout), {tag[equilibrates]}": (fast, subs[tag[equilibrates]]),
         f"policy (compiled rollout), {tag[not equilibrates]}": (fast, subs[tag[not equilibrates]]),
+        f"policy (exported C through ctypes), {tag[equilibrates]}": (c_init, subs[tag[equilibrates]]),
+        f"policy (exported C through ctypes), {tag[not equilibrates]}": (c_init, subs[tag[not equilibrates]]),
         f"policy (torch rollout), {tag[equilibrates]}": (
             PolicyInitializer(problem, gps_policy, "gps"),
             subs[tag[equilibrates]],
