@@ -13,7 +13,7 @@ boundary:
 
 cost:
   terminal: t_f                          # minimum time
-  running: 0.05 * sum_sq(u)              # (Δt of the guess: spec/cost.py)
+  running: 0.05 * sum_sq(u)              # ∫ dt with Δt = t_f / (K − 1): spec/cost.py
 
 ptr:
   w_tr: 0.05                             # t_f enters the cost linearly: a loose trust region

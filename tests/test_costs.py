@@ -130,3 +130,44 @@ def test_nonconvex_terms_refused_with_file_line(tmp_path, cost, words):
     assert f"problem.yaml:{line}" in text, text
     for w in words:
         assert w in text, (w, text)
+
+
+def test_fixed_final_time_cost_data_bitwise(tmp_path):
+    """With a fixed final time the per-iteration weighting of a free one stays out: P, q and the
+    objective's constant of a problem with quadratic, norm and affine running terms (and a
+    terminal quadratic) are bit for bit what they were before it (sha256 and float.hex taken
+    from main at 21106f9), and an unchanged P is never sent to Clarabel again."""
+    import hashlib
+
+    cost = (
+        "running: [sum_sq(a), {kind: norm2, expr: a, weight: 0.5}, "
+        "{kind: norm1, expr: 'a - [0.1, 0.0]', weight: 0.2}, 0.1 * vx]\nterminal: 2 * sum_sq(v)"
+    )
+    p = load_problem(write(tmp_path, cost, "{px: 0.0, py: 0.0}"))
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False)
+    x0 = p.sets["train"].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+    U = U + 0.3
+    sub = Subproblem(p, disc.sym)
+    assert sub.lay.running is None  # (the free final time's per-iteration weighting)
+    sub.write(x0, disc.discretize(X, U), Penalty.trust_region(0.7, X, U), w_nu=100.0, fresh=True)
+    P, q = sub.P, sub.q
+    digest = hashlib.sha256(P.data.tobytes() + P.indices.tobytes() + P.indptr.tobytes() + q.tobytes()).hexdigest()
+    assert digest == "fc726e11c1bc37d63f44fbbafdbfc24704c6f0c10d28a4c9e4c30c482f8393a4"
+    assert sub._penalty_const.hex() == "0x1.1ce0d32beb10ap+4"
+    assert p.cost(X, U).hex() == "0x1.79f518529e526p+0"
+    # P is sent with the first update, then only when the penalty's weights change
+    sent: list[bool] = []
+
+    class Spy:
+        def __init__(self, solver):
+            self.solver = solver
+
+        def update(self, **kw):
+            sent.append("P" in kw)
+            return self.solver.update(**kw)
+
+    sub.clarabel.solver = Spy(sub.clarabel.solver)
+    for X_ref in (X, X + 0.01, X + 0.02):
+        sub.write(x0, disc.discretize(X_ref, U), Penalty.trust_region(0.7, X_ref, U), w_nu=100.0)
+    assert sent == [True, False, False]

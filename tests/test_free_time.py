@@ -108,8 +108,13 @@ def test_free_final_time_subproblem_matches_cvxpy(free_problem):
     prob, Xo, Uo, _ = cvxpy_oracle(p, x0, D, pen, float(p.ptr.w_nu), **ORACLE_TOL)
     assert prob.status == "optimal"
     assert abs(sol.objective - prob.value) <= 1e-6 * max(1.0, abs(prob.value)), (sol.objective, prob.value)
-    J = p.cost(sol.X, sol.U, sol.t_f) + p.ptr.w_nu * np.abs(sol.vc).sum() + pen.value(sol.X, sol.U, sol.t_f)
+    # the objective is the running cost linearized about the reference (exact there), not the
+    # true cost at the solution's own t_f
+    J_lin = p.linearized_cost(sol.X, sol.U, sol.t_f, X, U, t_ref)
+    J = J_lin + p.ptr.w_nu * np.abs(sol.vc).sum() + pen.value(sol.X, sol.U, sol.t_f)
     assert sol.objective == pytest.approx(J, rel=1e-6, abs=1e-6)
+    assert p.linearized_cost(X, U, t_ref, X, U, t_ref) == pytest.approx(p.cost(X, U, t_ref), rel=1e-13)
+    assert abs(J_lin - p.cost(sol.X, sol.U, sol.t_f)) > 1e-3  # (t_f moved: the two differ)
 
 
 def test_free_final_time_jacobian_is_the_derivative(free_problem):
@@ -196,3 +201,182 @@ def test_policy_rollouts_use_the_time_head(free_problem):
 
     again = P.from_file(policy.to_file())
     np.testing.assert_allclose(again.time_head(X0), policy.time_head(X0))
+
+
+# ---------------------------------------------------------------------------------------------
+# the running cost weighted by the iterate's Δt = t_f / (K − 1), not the guess's (spec/cost.py)
+# ---------------------------------------------------------------------------------------------
+
+DINT_MODEL = """
+name: dint
+states:
+  p: {unit: m}
+  v: {unit: m/s}
+inputs:
+  a: {unit: m/s^2}
+dynamics:
+  p: v
+  v: a
+"""
+
+DINT_PROBLEM = """
+model: dint.yaml
+horizon: {t_f: {min: 0.5, max: 10.0, guess: 4.0}, K: 21, substeps: 2}
+boundary:
+  final: {p: 1.0, v: 0.0}
+cost:
+  terminal: LAMBDA * t_f        # min ∫ a² dt + λ t_f
+  running: a * a
+ptr:
+  w_tr: 0.1
+  stop: optimal
+initial_states:
+  train:
+    base: {v: 0.0}
+    grid: {p: [0.0]}
+"""
+
+
+def _dint_energy(T: float, K: int, d: float) -> tuple[float, np.ndarray]:
+    """min Δt Σ_k u_k² over ZOH inputs u_0..u_{K-2} taking the double integrator from rest at 0
+    to rest at d in time T, Δt = T / (K − 1): the least-norm solution of M u = (d, 0) with the
+    exact ZOH map (RK4 is exact here: the state is quadratic in t on every interval)."""
+    N = K - 1
+    dt = T / N
+    Phi, G = np.array([[1.0, dt], [0.0, 1.0]]), np.array([0.5 * dt * dt, dt])
+    M = np.stack([np.linalg.matrix_power(Phi, N - 1 - k) @ G for k in range(N)], axis=1)
+    u = np.linalg.lstsq(M, np.array([d, 0.0]), rcond=None)[0]
+    return float(dt * u @ u), u
+
+
+@pytest.mark.parametrize("lam", [1.0, 4.0])
+def test_min_energy_plus_min_time_matches_the_discretized_optimum(tmp_path, lam):
+    """min ∫a² dt + λ t_f, rest to rest over d = 1, free t_f: PTR's converged solution against
+    the same discretized problem (ZOH, same K) solved independently (least-norm inputs at every
+    t_f, minimized over t_f by scipy), and against the continuous optimum t_f* = (36 d²/λ)^¼,
+    J* = 12 d²/t_f*³ + λ t_f*, within the discretization error. With the guess's Δt (as before)
+    the optimum would sit at (48 t_guess/λ)^⅕ = 2.86 (λ = 1): far from both."""
+    from scipy.optimize import minimize_scalar
+
+    (tmp_path / "dint.yaml").write_text(DINT_MODEL)
+    (tmp_path / "problem.yaml").write_text(DINT_PROBLEM.replace("LAMBDA", str(lam)))
+    p = load_problem(tmp_path / "problem.yaml")
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    x0 = p.sets["train"].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, X, U, p.ptr)
+    assert r.converged, r.status
+    J = p.cost(r.X, r.U, r.t_f)
+    assert r.records[-1].cost == J  # the logged cost is the true one at the iterate's t_f
+
+    def total(T: float) -> float:
+        return _dint_energy(T, p.K, 1.0)[0] + lam * T
+
+    best = minimize_scalar(total, bounds=(0.5, 10.0), method="bounded", options={"xatol": 1e-12})
+    assert abs(J - best.fun) <= 1e-6 * abs(best.fun), (J, best.fun)
+    assert abs(r.t_f - best.x) <= 1e-4, (r.t_f, best.x)
+    np.testing.assert_allclose(r.U[:-1, 0], _dint_energy(best.x, p.K, 1.0)[1], atol=1e-4)
+    # the continuous problem's optimum, within the discretization error (O(1/K²))
+    T_star = (36.0 / lam) ** 0.25
+    assert abs(r.t_f - T_star) <= 2e-3 * T_star and abs(J - (12.0 / T_star**3 + lam * T_star)) <= 2e-3 * J
+    # the solution passes solve_ivp on its own horizon
+    assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5
+
+
+RUNNING_KINDS = {
+    "quadratic": "running: 0.05 * sum_sq(a)",
+    "quadratic_vector": "running: [{kind: quadratic, expr: 'a - [0.1, 0.0]', weight: 0.1}]",
+    "norm2": "running: [{kind: norm2, expr: a, weight: 0.2}]",
+    "norm1": "running: [{kind: norm1, expr: a, weight: 0.2}, 0.05 * sum_sq(a)]",
+    "norm_inf": "running: [{kind: norm_inf, expr: a, weight: 0.2}]",
+    "affine_and_constant": "running: 0.5 + 0.01 * vx + 0.02 * ax",  # 0.5 t_f: a minimum-time term
+}
+
+
+@pytest.mark.parametrize("name", list(RUNNING_KINDS))
+def test_free_time_running_cost_linearized_about_the_reference(tmp_path, name):
+    """Every kind of running term, free t_f, at a reference t̄_f ≠ the guess: the subproblem
+    against cvxpy's formulation of Δt̄ R(z) + R(z̄)(Δt − Δt̄), and its objective against
+    Problem.linearized_cost; at the reference the linearization is the true cost."""
+    problem = PROBLEM.replace(
+        "  running: 0.05 * sum_sq(a)     # ... plus a little control effort (quadratic: into P)\n", ""
+    )
+    problem = problem.replace(
+        "  terminal: t_f                 # minimum time ...\n", "  terminal: t_f\n  " + RUNNING_KINDS[name] + "\n"
+    )
+    p = load_problem(_write(tmp_path, problem))
+    assert p.has_running_cost
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False, free_time=True)
+    x0 = p.sets["train"].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+    U = U + 0.3  # off 0: the 1- and ∞-norms are not differentiable there
+    t_ref = 3.0
+    D = disc.discretize(X, U, t_ref)
+    pen = Penalty.trust_region(0.5, X, U, t_ref)
+    sub = Subproblem(p, disc.sym, settings=clarabel_settings(**ORACLE_TOL))
+    sub.write(x0, D, pen, w_nu=float(p.ptr.w_nu))
+    sol = sub.solve()
+    assert sol.status == "Solved"
+    prob, _, _, _ = cvxpy_oracle(p, x0, D, pen, float(p.ptr.w_nu), **ORACLE_TOL)
+    assert prob.status == "optimal"
+    assert abs(sol.objective - prob.value) <= 1e-6 * max(1.0, abs(prob.value)), (sol.objective, prob.value)
+    J_lin = p.linearized_cost(sol.X, sol.U, sol.t_f, X, U, t_ref)
+    J = J_lin + p.ptr.w_nu * np.abs(sol.vc).sum() + pen.value(sol.X, sol.U, sol.t_f)
+    assert sol.objective == pytest.approx(J, rel=1e-6, abs=1e-6)
+    assert p.linearized_cost(X, U, t_ref, X, U, t_ref) == pytest.approx(p.cost(X, U, t_ref), rel=1e-12)
+    # the true cost at t_f: Δt = t_f / (K − 1) (the guess's only without a t_f)
+    R = p.running_sum(X, U)
+    assert p.cost(X, U, t_ref) == pytest.approx(t_ref + t_ref / (p.K - 1) * R, rel=1e-12)
+    assert p.cost(X, U) == pytest.approx(p.t_f + p.dt * R, rel=1e-12)
+
+
+def test_constant_running_cost_is_minimum_time(tmp_path):
+    """``running: 1`` is ∫ 1 dt = t_f with a free final time (Σ_k Δt · 1), not a dropped constant."""
+    problem = PROBLEM.replace("terminal: t_f ", "terminal: 0 * t_f").replace("0.05 * sum_sq(a)", "1 + 0.05 * sum_sq(a)")
+    p = load_problem(_write(tmp_path, problem))
+    X, U = np.zeros((p.K, 4)), np.zeros((p.K, 2))
+    assert p.cost(X, U, 3.0) == pytest.approx(3.0, rel=1e-14) and p.cost(X, U, 5.0) == pytest.approx(5.0, rel=1e-14)
+
+
+def test_free_time_P_follows_the_reference_dt(free_problem):
+    """With a running quadratic P scales with Δt̄: it is sent when t̄_f changes, not otherwise, and
+    the solver updated in place solves as a freshly built one."""
+    p, disc = free_problem
+    x0 = p.sets["train"].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+    sent: list[bool] = []
+
+    def settings():
+        return clarabel_settings(equilibrate_enable=False)  # comparable bit for bit
+
+    sub = Subproblem(p, disc.sym, settings=settings())
+    pen = Penalty.trust_region(0.5, X, U, 3.0)
+    sub.write(x0, disc.discretize(X, U, 3.0), pen, fresh=True)
+
+    class Spy:  # records whether each in-place update carries P
+        def __init__(self, solver):
+            self.solver = solver
+
+        def update(self, **kw):
+            sent.append("P" in kw)
+            return self.solver.update(**kw)
+
+        def solve(self):
+            return self.solver.solve()
+
+    sub.clarabel.solver = Spy(sub.clarabel.solver)
+    sub.write(x0, disc.discretize(X, U, 3.0), pen)  # (the first update always sends P)
+    P_at_3 = sub.P.data.copy()
+    sub.write(x0, disc.discretize(X, U, 3.0), pen)  # same weights, same Δt̄: P not sent
+    pen5 = Penalty.trust_region(0.5, X, U, 5.0)
+    sub.write(x0, disc.discretize(X, U, 5.0), pen5)  # same weights, another Δt̄: sent
+    assert sent == [True, False, True]
+    assert not np.array_equal(sub.P.data, P_at_3)
+    in_place = sub.solve()
+    fresh = Subproblem(p, disc.sym, settings=settings())
+    fresh.write(x0, disc.discretize(X, U, 5.0), pen5)
+    np.testing.assert_array_equal(sub.P.data, fresh.P.data)
+    np.testing.assert_array_equal(sub.q, fresh.q)
+    ref = fresh.solve()
+    np.testing.assert_allclose(in_place.X, ref.X, rtol=0, atol=1e-8)
+    assert in_place.t_f == pytest.approx(ref.t_f, abs=1e-8)

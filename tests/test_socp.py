@@ -74,11 +74,13 @@ def _assert_same_data(a: Subproblem, b: Subproblem) -> None:
     np.testing.assert_array_equal(a.b, b.b, err_msg="b")
 
 
-def cvxpy_cost_term(term, problem, X, U, T):
-    """A cost term in cvxpy, from the term's data (not from our P, q or cones); T the final time."""
+def cvxpy_cost_term(term, problem, X, U, T, dt=None):
+    """A cost term in cvxpy, from the term's data (not from our P, q or cones); T the final time,
+    ``dt`` the running terms' weight (default the problem's Δt)."""
     cp = pytest.importorskip("cvxpy")
     K = problem.K
-    nodes = [(K - 1, 1.0)] if term.stage == "terminal" else [(k, problem.dt) for k in range(K - 1)]
+    dt = problem.dt if dt is None else dt
+    nodes = [(K - 1, 1.0)] if term.stage == "terminal" else [(k, dt) for k in range(K - 1)]
     out = 0.0
     for k, w in nodes:
         v = cp.hstack([X[k], U[k], cp.reshape(T, (1,), order="C")])
@@ -92,6 +94,15 @@ def cvxpy_cost_term(term, problem, X, U, T):
     return out
 
 
+def cvxpy_running(problem, X, U, T):
+    """R = Σ_{k<K-1} Σ_running ℓ(x_k, u_k) (no Δt) in cvxpy, constants included; X, U variables
+    or numbers (then ``.value`` is the number)."""
+    K = problem.K
+    cx, cu = problem.cost_running
+    R = sum(X[k] @ cx + U[k] @ cu for k in range(K - 1)) + (K - 1) * problem.running_constant
+    return R + sum((cvxpy_cost_term(t, problem, X, U, T, 1.0) for t in problem.cost_terms if t.stage == "running"), 0.0)
+
+
 def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
     """The subproblem written directly from the model and the Discretization (not from our A, b).
 
@@ -99,6 +110,9 @@ def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
     subject to X_0 = x0, X_{K-1}[fixed] = final values,
                X_{k+1} = A_k X_k + B_k U_k + z_k + ν_k,
                linear / soc constraints at their nodes, C_k X_k + D_k U_k + r_k <= 0.
+
+    With a free final time T the running part of J is linearized about the reference (X̄, Ū, t̄_f)
+    of D: Δt̄ R(X, U) + R(X̄, Ū) (T − t̄_f) / (K − 1), Δt̄ = t̄_f / (K − 1) (spec/cost.py).
     """
     cp = pytest.importorskip("cvxpy")
     m = problem.model
@@ -110,8 +124,17 @@ def cvxpy_oracle(problem, x0, D, pen: Penalty, w_nu: float, **solver_opts):
     T = cp.Variable() if free is not None else problem.t_f  # the free final time (time dilation)
     cx, cu = problem.cost_running
     dt = problem.dt  # running terms: rectangle rule on the ZOH nodes k = 0..K-2 (spec/cost.py)
-    obj = problem.cost_terminal @ X[K - 1] + dt * cp.sum(X[: K - 1] @ cx) + dt * cp.sum(U[: K - 1] @ cu)
-    obj = obj + sum((cvxpy_cost_term(t, problem, X, U, T) for t in problem.cost_terms), 0.0)
+    if free is None:
+        obj = problem.cost_terminal @ X[K - 1] + dt * cp.sum(X[: K - 1] @ cx) + dt * cp.sum(U[: K - 1] @ cu)
+        obj = obj + sum((cvxpy_cost_term(t, problem, X, U, T) for t in problem.cost_terms), 0.0)
+    else:
+        X_ref, U_ref, t_ref = D.X_ref, D.U_ref, D.t_f
+        dt_ref = t_ref / (K - 1)
+        terminal = [t for t in problem.cost_terms if t.stage == "terminal"]
+        obj = problem.cost_terminal @ X[K - 1] + sum((cvxpy_cost_term(t, problem, X, U, T) for t in terminal), 0.0)
+        R_ref = cvxpy_running(problem, X_ref, U_ref, t_ref)
+        R_ref = float(R_ref.value) if hasattr(R_ref, "value") else float(R_ref)
+        obj = obj + dt_ref * cvxpy_running(problem, X, U, T) + R_ref * (T / (K - 1) - dt_ref)
     obj = obj + w_nu * cp.sum(cp.abs(V))
     obj = obj + pen.w_x * cp.sum_squares(X - pen.x_target) + pen.w_u * cp.sum_squares(U - pen.u_target)
     cons = [X[0] == x0]

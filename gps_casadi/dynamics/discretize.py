@@ -316,12 +316,22 @@ class Discretization:
     S_nz: np.ndarray | None = None  # (K-1, nnzS) ∂F/∂t_f (free final time)
     t_f: float | None = None  # the reference's final time (free final time)
     S_pattern: Pattern | None = None
+    # the reference (X̄, Ū) itself (free final time: the running cost is linearized about it,
+    # gps_casadi.spec.cost); None with a fixed final time
+    X_ref: np.ndarray | None = None
+    U_ref: np.ndarray | None = None
 
     def S_nonzeros(self) -> np.ndarray:
         """The nonzeros of S_k = ∂F/∂t_f, (K-1, nnzS) (free final time only)."""
         if self.S_nz is None:
             raise AssertionError("internal: S_nz asked of a fixed-final-time discretization")
         return self.S_nz
+
+    def reference(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(X̄, Ū, t̄_f) of the reference (free final time only)."""
+        if self.X_ref is None or self.U_ref is None:
+            raise AssertionError("internal: the reference asked of a fixed-final-time discretization")
+        return self.X_ref, self.U_ref, self.reference_t_f()
 
     def reference_t_f(self) -> float:
         """The reference's final time (free final time only)."""
@@ -437,6 +447,8 @@ class Discretizer:
             S_nz=out[8] if self.free_time else None,
             t_f=t_ref,
             S_pattern=s.S_pattern,
+            X_ref=np.array(X, dtype=float) if self.free_time else None,
+            U_ref=np.array(U, dtype=float) if self.free_time else None,
         )
 
     def step_all(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> np.ndarray:

@@ -425,16 +425,25 @@ def _merged_pattern(
     return PenaltyPattern(P, pos[var.x_index[var.x_index >= 0]], pos[us], base=P.data.copy(), t_pos=t_pos)
 
 
-def cost_vector(problem: Problem, var: VariableLayout) -> np.ndarray:
+CostWeights = tuple[float, float]  # (weight of the terminal terms, Δt of the running terms)
+
+
+def stage_weights(problem: Problem, weights: CostWeights | None) -> CostWeights:
+    """``weights``, or the problem's own (1, Δt) (with a free final time the guess's Δt)."""
+    return (1.0, problem.dt) if weights is None else weights
+
+
+def cost_vector(problem: Problem, var: VariableLayout, weights: CostWeights | None = None) -> np.ndarray:
     """q of the affine cost J = c_f' x_{K-1} + Σ_{k=0}^{K-2} Δt (c_x' x_k + c_u' u_k) over the
-    variables (the running terms on the nodes where the ZOH input acts; spec/cost.py)."""
+    variables (the running terms on the nodes where the ZOH input acts; spec/cost.py);
+    ``weights`` (w_T, Δt) replace the terminal weight 1 and the problem's Δt."""
     q = np.zeros(var.n_var)
     cx, cu = problem.cost_running
-    dt = problem.dt
+    w_T, dt = stage_weights(problem, weights)
     for k in range(var.K):
         w = dt if k < var.K - 1 else 0.0
         for j in range(var.nx):
-            cj = w * cx[j] + (problem.cost_terminal[j] if k == var.K - 1 else 0.0)
+            cj = w * cx[j] + (w_T * problem.cost_terminal[j] if k == var.K - 1 else 0.0)
             if cj != 0 and var.x_index[k, j] >= 0:
                 q[var.x_index[k, j]] += cj
         if k < var.K - 1:
@@ -461,11 +470,13 @@ class NormEpigraph:
     t_index: np.ndarray  # the epigraph variables in z
 
 
-def cost_nodes(problem: Problem, term: CostTerm) -> list[tuple[int, float]]:
-    """(node, quadrature weight) of a term: (K−1, 1) terminal; (k, Δt), k = 0..K−2, running."""
+def cost_nodes(problem: Problem, term: CostTerm, weights: CostWeights | None = None) -> list[tuple[int, float]]:
+    """(node, quadrature weight) of a term: (K−1, 1) terminal; (k, Δt), k = 0..K−2, running
+    (``weights`` (w_T, Δt) in place of 1 and the problem's Δt)."""
+    w_T, dt = stage_weights(problem, weights)
     if term.stage == "terminal":
-        return [(problem.K - 1, 1.0)]
-    return [(k, problem.dt) for k in range(problem.K - 1)]
+        return [(problem.K - 1, w_T)]
+    return [(k, dt) for k in range(problem.K - 1)]
 
 
 def _v_columns(var: VariableLayout, k: int) -> list[int | None]:
@@ -529,25 +540,29 @@ def add_cost_soc(asm: _Assembler, epi: list[NormEpigraph]) -> int:
     return n
 
 
-def affine_terms_q(problem: Problem, var: VariableLayout) -> np.ndarray:
+def affine_terms_q(problem: Problem, var: VariableLayout, weights: CostWeights | None = None) -> np.ndarray:
     """q of the affine terms not folded into (c_f, c_x, c_u): those in the free final time."""
     q = np.zeros(var.n_var)
     for term in problem.cost_terms:
         if term.kind != "affine":
             continue
         g = term.gradient()
-        for k, w in cost_nodes(problem, term):
+        for k, w in cost_nodes(problem, term, weights):
             for a, c in enumerate(_v_columns(var, k)):
                 if c is not None and c >= 0 and g[a] != 0:
                     q[c] += w * term.weight * g[a]
     return q
 
 
-def epigraph_q(var: VariableLayout, epi: list[NormEpigraph]) -> np.ndarray:
-    """q of the norm terms: the (weighted) epigraph variables."""
+def epigraph_q(var: VariableLayout, epi: list[NormEpigraph], weights: CostWeights | None = None) -> np.ndarray:
+    """q of the norm terms: the (weighted) epigraph variables (their own weights, or w · w_T and
+    w · Δt from ``weights``)."""
     q = np.zeros(var.n_var)
     for e in epi:
-        q[e.t_index] += e.weight
+        if weights is None:
+            q[e.t_index] += e.weight
+        else:
+            q[e.t_index] += (weights[0] if e.term.stage == "terminal" else weights[1]) * e.term.weight
     return q
 
 
@@ -573,8 +588,9 @@ class QuadraticCost:
         return float(0.5 * x_fixed @ (self.H_fixed @ x_fixed) + self.g_fixed @ x_fixed + self.c)
 
 
-def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | None:
-    """The quadratic terms' P, q and q_fixed (None when there is none: the layout stays as it was)."""
+def quadratic_cost(problem: Problem, var: VariableLayout, weights: CostWeights | None = None) -> QuadraticCost | None:
+    """The quadratic terms' P, q and q_fixed (None when there is none: the layout stays as it was).
+    With ``weights`` (w_T, Δt) a stage of weight 0 keeps its entries in P's pattern as zeros."""
     terms = [t for t in problem.cost_terms if t.kind == "quadratic"]
     if not terms:
         return None
@@ -584,7 +600,7 @@ def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | Non
     for term in terms:
         H, g = term.hessian(), term.gradient()
         ia, ib = np.nonzero(H)
-        for k, w in cost_nodes(problem, term):
+        for k, w in cost_nodes(problem, term, weights):
             cols = _v_columns(var, k)
             ww = w * term.weight
             c += ww * term.c
@@ -616,6 +632,70 @@ def quadratic_cost(problem: Problem, var: VariableLayout) -> QuadraticCost | Non
         g_fixed,
         c,
     )
+
+
+@dataclass(frozen=True)
+class RunningCost:
+    """Free final time: the running terms at Δt = 1, scaled by the reference's Δt̄ every iteration.
+
+    The subproblem's cost is J_T(z) + Δt̄ R(z) + R(z̄) (Δt − Δt̄) (spec/cost.py), with R the running
+    sum Σ_k Σ ℓ(x_k, u_k) and J_T the terminal terms (the layout's own q_cost, P base and
+    quadratic hold J_T alone). R(z) over z is ``q``ᵀz + ½ zᵀ P_R z + (``q_fixed`` x_fixed)ᵀ z +
+    ``g_fixed``ᵀ x_fixed + the quadratic's constant, P_R's values ``P_data`` in the penalty's
+    merged pattern (None without a running quadratic)."""
+
+    q: np.ndarray  # (n_var,)
+    g_fixed: np.ndarray  # (n_fixed,) affine running coefficients on the fixed x entries (x_0)
+    P_data: np.ndarray | None = None  # (nnz P,) in PenaltyPattern.P's pattern
+    quadratic: QuadraticCost | None = None  # the running quadratic terms at Δt = 1
+
+    def constant(self, x_fixed: np.ndarray, problem: Problem) -> float:
+        """R's part that is not a variable: boundary values, the quadratic's and the affine constants."""
+        c = float(self.g_fixed @ x_fixed) + (problem.K - 1) * problem.running_constant
+        return c + (self.quadratic.constant(x_fixed) if self.quadratic is not None else 0.0)
+
+
+TERMINAL_ONLY: CostWeights = (1.0, 0.0)
+RUNNING_ONLY: CostWeights = (0.0, 1.0)
+
+
+def split_running(problem: Problem) -> bool:
+    """Whether the running cost is weighted per iteration (a free final time and a running cost)."""
+    return problem.free_t_f is not None and problem.has_running_cost
+
+
+def running_cost(
+    problem: Problem, var: VariableLayout, epi: list[NormEpigraph], pattern: PenaltyPattern
+) -> RunningCost:
+    """The running terms at Δt = 1 (:class:`RunningCost`), in the layout's variables and P pattern."""
+    quad = quadratic_cost(problem, var, RUNNING_ONLY)
+    q = cost_vector(problem, var, RUNNING_ONLY) + epigraph_q(var, epi, RUNNING_ONLY)
+    q = q + affine_terms_q(problem, var, RUNNING_ONLY)
+    g_fixed = np.zeros(var.fixed_flat_index.size)
+    cx = problem.cost_running[0]
+    for k in range(var.K - 1):
+        for j in np.flatnonzero(cx):
+            if var.x_index[k, j] < 0:
+                g_fixed[var.fixed_col[k * var.nx + j]] += cx[j]
+    P_data = None
+    if quad is not None:
+        q = q + quad.q
+        P_data = _in_pattern(pattern.P, quad.P)
+    return RunningCost(q, g_fixed, P_data, quad)
+
+
+def _in_pattern(pattern: sp.csc_matrix, M: sp.csc_matrix) -> np.ndarray:
+    """M's values at their positions in ``pattern``'s data (M's nonzeros a subset of the pattern's)."""
+    n = pattern.shape[0]
+    pc = np.repeat(np.arange(pattern.shape[1]), np.diff(pattern.indptr))
+    keys = pc * n + pattern.indices  # increasing: CSC order with sorted indices
+    C = M.tocoo()
+    at = np.searchsorted(keys, C.col * n + C.row)
+    if np.any(at >= keys.size) or np.any(keys[np.minimum(at, keys.size - 1)] != C.col * n + C.row):
+        raise SubproblemError("internal: a running quadratic entry outside P's pattern")
+    out = np.zeros(pattern.nnz)
+    np.add.at(out, at, C.data)
+    return out
 
 
 @dataclass
@@ -660,6 +740,9 @@ class SubproblemLayout:
     q_cost: np.ndarray  # q of the original cost
     quadratic: QuadraticCost | None = None  # the quadratic cost terms (None: none)
     epigraph: tuple[NormEpigraph, ...] = ()  # the norm terms' epigraph variables
+    # free final time with a running cost: the running terms at Δt = 1, weighted per iteration
+    # (q_cost, quadratic and the P base then hold the terminal terms alone)
+    running: RunningCost | None = None
 
     @property
     def n_rows(self) -> int:
@@ -700,14 +783,19 @@ def build_layout(
     summary = {"zero": n_zero, "nonneg": n_nonneg, **soc}
     if epi:
         summary["cost_soc"] = n_cost_soc
-    quad = quadratic_cost(problem, var)
-    q_cost = cost_vector(problem, var)
+    # a free final time weights the running terms per iteration (RunningCost): here the
+    # terminal ones alone, the running ones' entries of P kept as zeros in its pattern
+    weights = TERMINAL_ONLY if split_running(problem) else None
+    quad = quadratic_cost(problem, var, weights)
+    q_cost = cost_vector(problem, var, weights)
     if epi:
-        q_cost = q_cost + epigraph_q(var, epi)
+        q_cost = q_cost + epigraph_q(var, epi, weights)
     if any(t.kind == "affine" for t in problem.cost_terms):
-        q_cost = q_cost + affine_terms_q(problem, var)
+        q_cost = q_cost + affine_terms_q(problem, var, weights)
     if quad is not None:
         q_cost = q_cost + quad.q
+    pattern = penalty_pattern(var, quad.P if quad is not None else None)
+    running = running_cost(problem, var, epi, pattern) if weights is not None else None
 
     # resolve sources: the constants live after the per-iteration values
     src = np.array(asm.srcs, dtype=np.int64)
@@ -737,10 +825,11 @@ def build_layout(
         asm.cones,
         summary,
         asm.blocks,
-        penalty_pattern(var, quad.P if quad is not None else None),
+        pattern,
         q_cost,
         quadratic=quad,
         epigraph=tuple(epi),
+        running=running,
     )
 
 

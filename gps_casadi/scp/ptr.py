@@ -53,7 +53,7 @@ class IterationRecord:
     """One PTR iteration (the console table and log.jsonl are generated from these fields)."""
 
     iteration: int
-    cost: float  # J of the new iterate (for the rocket −m(t_f))
+    cost: float  # J of the new iterate (for the rocket −m(t_f)); the true cost at its own t_f
     J_vc: float  # w_ν Σ‖ν‖₁
     J_tr: float  # w_tr Σ ‖Δx‖² + ‖Δu‖²
     vc: float  # Σ‖ν‖₁
@@ -153,7 +153,7 @@ def solve_ptr(
         if on_iteration is not None:
             on_iteration(rec)
         if ctx.adaptive:
-            run.step = _pending_step(ctx, run, d, singular, rec)
+            run.step = _pending_step(ctx, run, d, singular, rec, sol)
         run.X, run.U, run.t_f = sol.X, sol.U, sol.t_f
         stop = _stop_test(ctx, run, it, rec)
         if stop is not None:
@@ -373,15 +373,22 @@ def _record(
     )
 
 
-def _pending_step(ctx: _Context, run: _Run, d: Discretization, singular: list[Singular], rec: IterationRecord) -> _Step:
-    """The step just taken from the reference, for the next iteration's ratio test."""
+def _pending_step(
+    ctx: _Context, run: _Run, d: Discretization, singular: list[Singular], rec: IterationRecord, sol: Solution
+) -> _Step:
+    """The step just taken from the reference, for the next iteration's ratio test. The model's
+    cost is the subproblem's: with a free final time and a running cost, the running part
+    linearized about the reference (the record's cost is the true one at the new t_f)."""
+    J_model = rec.cost
+    if ctx.free and ctx.sub.lay.running is not None:
+        J_model = ctx.problem.linearized_cost(sol.X, sol.U, sol.t_f, run.X, run.U, run.t_f)
     return _Step(
         run.X,
         run.U,
         d,
         singular,
         trust_region.penalized_cost(ctx.problem, d, run.X, run.U, ctx.settings.w_nu, ctx.rows, ctx.sc),
-        rec.cost + ctx.w_price * (rec.vc + rec.vb),
+        J_model + ctx.w_price * (rec.vc + rec.vb),
         run.t_f,
     )
 

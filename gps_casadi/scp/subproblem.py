@@ -204,7 +204,8 @@ class Subproblem:
         self.last_solution: Any = None  # Clarabel's last answer, untyped (diagnosis of a failure)
         self._q_w_nu: float | None = None  # q's constant part for the last w_ν
         self._q_vc = self.q
-        self._P_weights: tuple[bytes, bytes, float] | None = None  # Penalty.key of the weights in P.data
+        # Penalty.key of the weights in P.data, and the Δt̄ a running quadratic is scaled by there
+        self._P_weights: tuple[tuple[bytes, bytes, float], float | None] | None = None
         self.last_disc: Discretization | None = None
         self._vc_gathers(sym)
 
@@ -304,6 +305,13 @@ class Subproblem:
         xf, x_fixed = self._fixed_values(x0, new_x0)
         b = self._b(disc, src, x_fixed)
         q, const = self._q(penalty, w_nu, x_fixed)
+        P_run: np.ndarray | None = None  # the running quadratic's P data at Δt = 1 (free final time)
+        P_scale: float | None = None  # ... and the Δt̄ it is scaled by
+        if lay.running is not None:
+            dt_ref, c_run = self._running(disc, q, x_fixed)
+            const += c_run
+            if lay.running.P_data is not None:
+                P_run, P_scale = lay.running.P_data, dt_ref
         # One finiteness test for everything Clarabel would see (a sum is non-finite iff an entry
         # is, or it overflowed); the per-input diagnosis runs only when it fails.
         if not np.isfinite(
@@ -325,10 +333,16 @@ class Subproblem:
             self._xf = xf
             self.x_fixed[:] = x_fixed
             self._x0_bytes = x0.tobytes()
-        P_changed = penalty.key != self._P_weights
+        # P changes with the penalty's weights and, with a running quadratic and a free final
+        # time, with Δt̄ (a fixed final time's P is never sent again after the first write)
+        key = (penalty.key, P_scale)
+        P_changed = key != self._P_weights
         if P_changed:
             w_x, w_u = self._entry_weights(penalty)
             base = lay.penalty.base  # the quadratic cost's P shares the pattern (layout.py)
+            if P_run is not None and P_scale is not None and base is not None:
+                base = base + P_scale * P_run  # every entry: the running quadratic is off the diagonal too
+                self.P.data[:] = base
             if base is None:
                 self.P.data[lay.penalty.x_pos] = 2.0 * w_x
                 self.P.data[lay.penalty.u_pos] = 2.0 * w_u
@@ -338,7 +352,7 @@ class Subproblem:
             if lay.penalty.t_pos >= 0:
                 t_base = base[lay.penalty.t_pos] if base is not None else 0.0
                 self.P.data[lay.penalty.t_pos] = t_base + 2.0 * penalty.w_t
-            self._P_weights = penalty.key
+            self._P_weights = key
         self._penalty_const = const
         self.last_disc = disc
         self.clarabel.send(self.P, self.q, self.A, self.b, P_changed, fresh)
@@ -418,6 +432,25 @@ class Subproblem:
             q[self.lay.var.t_f_index] += -2.0 * penalty.w_t * penalty.t_target
             const += penalty.w_t * penalty.t_target**2
         return q, const
+
+    def _running(self, disc: Discretization, q: np.ndarray, x_fixed: np.ndarray) -> tuple[float, float]:
+        """Free final time: the running cost linearized about the reference (spec/cost.py),
+
+            Δt · R(z) ≈ Δt̄ R(z) + R(z̄) (Δt − Δt̄),   Δt = t_f / (K − 1),  Δt̄ = t̄_f / (K − 1),
+
+        added to ``q`` in place (Δt̄ times the running q, and R(z̄) / (K − 1) on t_f); returns
+        (Δt̄, the objective's constant: Δt̄ times R's boundary-value part, minus R(z̄) Δt̄). The
+        running quadratic's P is scaled by Δt̄ in write()."""
+        run, var, problem = self.lay.running, self.lay.var, self.problem
+        assert run is not None
+        X_ref, U_ref, t_ref = disc.reference()
+        dt_ref = t_ref / (var.K - 1)
+        R_ref = problem.running_sum(X_ref, U_ref)
+        q += dt_ref * run.q
+        if run.quadratic is not None:
+            q += dt_ref * (run.quadratic.q_fixed @ x_fixed)
+        q[var.t_f_index] += R_ref / (var.K - 1)
+        return dt_ref, dt_ref * run.constant(x_fixed, problem) - R_ref * dt_ref
 
     def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:
         """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""

@@ -10,7 +10,9 @@ the defects of the nonlinear dynamics and the violations of the non-convex const
 rows the subproblem has, in the units of ``ptr.scaling`` (gps_casadi.scp.scaling; S = 1, σ_J = 1
 with ``none``). At the reference the two agree (ν = the reference's defect, vb = its
 violation), so a step from the reference (X̄, Ū) to the solution (X, U) predicts the decrease
-φ(X̄, Ū) − L(X, U) with L = J + w_ν (Σ‖ν‖₁ + Σ vb), and achieves φ(X̄, Ū) − φ(X, U). Their ratio ρ
+φ(X̄, Ū) − L(X, U) with L = J + w_ν (Σ‖ν‖₁ + Σ vb), and achieves φ(X̄, Ū) − φ(X, U). (With a free
+final time J in L is the cost the subproblem minimizes, the running part linearized about the
+reference: Problem.linearized_cost; in φ it is the true cost at the iterate's own t_f.) Their ratio ρ
 says how far the linearization can be trusted:
 
 - ρ < reject_below (0): the step made things worse; it is rejected (the reference stays) and
@@ -43,15 +45,15 @@ def penalized_cost(
     rows: np.ndarray,
     scaling: Scaling | None = None,
 ) -> float:
-    """φ(X, U) from the discretization *at* (X, U): ``rows`` (K, ns) masks the non-convex rows
-    the subproblem has."""
+    """φ(X, U) from the discretization *at* (X, U) (and its t_f, with a free final time: the true
+    cost there): ``rows`` (K, ns) masks the non-convex rows the subproblem has."""
     if scaling is None or scaling.identity:
         defect = float(np.abs(X[1:] - d.x_next).sum())
         violation = float(np.maximum(d.s, 0.0)[rows].sum()) if d.s.size else 0.0
-        return problem.cost(X, U) + w_nu * (defect + violation)
+        return problem.cost(X, U, d.t_f) + w_nu * (defect + violation)
     defect = scaling.virtual_control(X[1:] - d.x_next)
     violation = scaling.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) if d.s.size else 0.0
-    return problem.cost(X, U) + w_nu * scaling.cost * (defect + violation)
+    return problem.cost(X, U, d.t_f) + w_nu * scaling.cost * (defect + violation)
 
 
 def ratio(phi_ref: float, phi_new: float, model_new: float) -> float:

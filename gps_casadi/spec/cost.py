@@ -6,8 +6,30 @@ The cost of a trajectory is
 
 Running terms are integrated by the rectangle rule on the nodes where the zero-order-hold input
 acts: u_k holds on [t_k, t_{k+1}), k = 0..K-2, so u_{K-1} (which drives nothing) carries no cost.
-Δt = t_f / (K − 1); with a free final time the weight is the *guess* Δt (t_f.guess / (K − 1)) so
-that the term stays convex (Δt · ℓ with Δt a variable would be bilinear).
+Δt = t_f / (K − 1).
+
+**Free final time.** Δt is then a variable, and the running part Δt · R(z), with
+R(z) = Σ_k Σ_j ℓ_j(x_k, u_k) over z = (X, U), is a product of a variable and a convex function:
+not convex. Each PTR subproblem linearizes the product about its reference (z̄, t̄_f),
+Δt̄ = t̄_f / (K − 1):
+
+    Δt · R(z)  ≈  Δt̄ · R(z) + R(z̄) · (Δt − Δt̄)
+
+- convex in (z, t_f): R convex scaled by Δt̄ > 0 (t_f ≥ t_f.min > 0), plus a term affine in t_f;
+- exact at the reference, with the same gradient there (∂/∂z: Δt̄ ∇R(z̄); ∂/∂t_f: R(z̄) / (K − 1)),
+  so a fixed point of PTR (z = z̄, t_f = t̄_f, ν = 0, the trust region inactive) satisfies the
+  KKT conditions of the true discretized problem min J_T + Δt R(z);
+- re-weighted every iteration (gps_casadi.scp.subproblem, layout.RunningCost): the quadratic
+  terms' entries of Clarabel's P scale by Δt̄ (so P is sent again when t̄_f changes, and only
+  then), the norms' epigraph prices and the affine terms' q by Δt̄, and q on t_f gets
+  R(z̄) / (K − 1). A running constant c counts as Σ_k Δt c = c t_f (``running: 1`` is minimum
+  time). With a fixed final time none of this exists: Δt is a constant, the data are as before.
+
+The true cost at an iterate, J = J_T(x_{K-1}, t_f) + (t_f / (K − 1)) R(z), is what
+``Problem.cost(X, U, t_f)`` returns and PTR logs; ``Problem.linearized_cost`` is what the
+subproblem minimizes (they agree at the reference). The alternative of freezing Δt at the guess
+(the earlier design) solved a different problem: its optimum trades effort against time at the
+wrong rate (decision record 0021 in docs/decisions/).
 
 Each term has a ``kind`` and a scalar ``weight`` w ≥ 0 (any sign for affine):
 

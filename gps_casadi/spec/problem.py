@@ -80,6 +80,9 @@ class Problem:
     sets: dict[str, StateSet] = field(default_factory=dict)
     raw: dict[str, Any] = field(default_factory=dict)
     cost_terms: tuple[CostTerm, ...] = ()  # the quadratic and norm terms (spec/cost.py)
+    # Σ w c of the affine running terms' constants: with a free final time Σ_k Δt c = c t_f is
+    # a cost (``running: 1`` is minimum time); with a fixed one a constant, dropped
+    running_constant: float = 0.0
 
     @property
     def K(self) -> int:
@@ -93,7 +96,7 @@ class Problem:
 
     @property
     def t_f(self) -> float:
-        """The fixed final time, or the guess of a free one (the running cost's Δt uses it)."""
+        """The fixed final time, or the guess of a free one (where PTR starts)."""
         t_f = self.settings.horizon.t_f
         return t_f.guess if isinstance(t_f, FreeFinalTime) else t_f
 
@@ -134,28 +137,90 @@ class Problem:
 
     @property
     def dt(self) -> float:
-        """Δt = t_f / (K − 1), the running cost's quadrature weight."""
+        """Δt = t_f / (K − 1), the running cost's quadrature weight (the guess's with a free t_f)."""
         return self.t_f / (self.K - 1)
+
+    def running_dt(self, t_f: float | None = None) -> float:
+        """The running cost's Δt at the final time ``t_f``: t_f / (K − 1) with a free final time
+        (the guess's when ``t_f`` is None), :attr:`dt` with a fixed one (``t_f`` ignored)."""
+        if self.free_t_f is None or t_f is None:
+            return self.dt
+        return float(t_f) / (self.K - 1)
 
     def cost(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> float:
         """J = c_f' x_{K-1} + Σ_{k=0}^{K-2} Δt (c_x' x_k + c_u' u_k) + the other terms (terminal
         at (x_{K-1}, t_f); running on k = 0..K-2 with Δt) for one trajectory; constant terms of
-        the affine part dropped (they do not move the optimum). ``t_f``: a free final time's value."""
+        the affine part dropped (they do not move the optimum). ``t_f``: a free final time's
+        value, which sets Δt = t_f / (K − 1): the true cost at that time (then the running
+        constants count, Σ_k Δt c = c t_f)."""
         cx, cu = self.cost_running
-        dt = self.dt
+        dt = self.running_dt(t_f)
         J = float(self.cost_terminal @ X[-1] + dt * (X[:-1] @ cx).sum() + dt * (U[:-1] @ cu).sum())
         for term in self.cost_terms:
             J += float(np.sum(self.term_values(term, X, U, t_f)))
+        if self.free_t_f is not None and self.running_constant != 0.0:
+            J += dt * (self.K - 1) * self.running_constant
         return J
 
     def term_values(self, term: CostTerm, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> np.ndarray:
-        """A term's contributions: [φ(x_{K-1}, t_f)] or Δt ℓ(x_k, u_k), k = 0..K-2."""
+        """A term's contributions: [φ(x_{K-1}, t_f)] or Δt ℓ(x_k, u_k), k = 0..K-2 (Δt at ``t_f``)."""
+        dt = self.running_dt(t_f)
         t_f = self.t_f if t_f is None else float(t_f)
         if term.stage == "terminal":
             v = np.concatenate([X[-1], U[-1], [t_f]])[None, :]
             return term.value(v)
         v = np.hstack([X[:-1], U[:-1], np.full((self.K - 1, 1), t_f)])
-        return self.dt * term.value(v)
+        return dt * term.value(v)
+
+    @property
+    def has_running_cost(self) -> bool:
+        """Whether any running term is not identically zero (affine, constant, quadratic or norm)."""
+        cx, cu = self.cost_running
+        return bool(
+            np.any(cx != 0)
+            or np.any(cu != 0)
+            or self.running_constant != 0.0
+            or any(t.stage == "running" for t in self.cost_terms)
+        )
+
+    def running_sum(self, X: np.ndarray, U: np.ndarray) -> float:
+        """R(X, U) = Σ_{k=0}^{K-2} Σ_running ℓ(x_k, u_k), the running cost without its Δt, the
+        constants included (the running terms of a free-final-time problem never depend on t_f)."""
+        cx, cu = self.cost_running
+        R = float((X[:-1] @ cx).sum() + (U[:-1] @ cu).sum()) + (self.K - 1) * self.running_constant
+        v = np.hstack([X[:-1], U[:-1], np.full((self.K - 1, 1), self.t_f)])
+        for term in self.cost_terms:
+            if term.stage == "running":
+                R += float(np.sum(term.value(v)))
+        return R
+
+    def linearized_cost(
+        self, X: np.ndarray, U: np.ndarray, t_f: float | None, X_ref: np.ndarray, U_ref: np.ndarray, t_ref: float | None
+    ) -> float:
+        """The cost the convex subproblem minimizes about the reference (X̄, Ū, t̄_f) (spec/cost.py):
+        with a free final time Δt · R(z) is replaced by its linearization in (Δt, z),
+
+            Δt̄ R(z) + R(z̄) (Δt − Δt̄),    Δt̄ = t̄_f / (K − 1),
+
+        exact at the reference; with a fixed one it is :meth:`cost` itself."""
+        if self.free_t_f is None or t_f is None or t_ref is None or not self.has_running_cost:
+            return self.cost(X, U, t_f)
+        dt, dt_ref = self.running_dt(t_f), self.running_dt(t_ref)
+        return (
+            self.terminal_cost(X, t_f)
+            + dt_ref * self.running_sum(X, U)
+            + self.running_sum(X_ref, U_ref) * (dt - dt_ref)
+        )
+
+    def terminal_cost(self, X: np.ndarray, t_f: float | None = None) -> float:
+        """Σ_terminal φ(x_{K-1}, t_f) (affine constants dropped, as in :meth:`cost`)."""
+        t = self.t_f if t_f is None else float(t_f)
+        v = np.concatenate([X[-1], np.zeros(self.model.nu), [t]])[None, :]
+        J = float(self.cost_terminal @ X[-1])
+        for term in self.cost_terms:
+            if term.stage == "terminal":
+                J += float(np.sum(term.value(v)))
+        return J
 
 
 def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Problem:
@@ -186,7 +251,7 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     t_f = horizon.t_f if horizon else 1.0
     if isinstance(t_f, FreeFinalTime):  # the final time is a decision variable: a symbol in the cost
         t_f = ca.SX.sym("t_f")
-    cost_terminal, cost_running, cost_terms = _cost(data.get("cost"), model, t_f, loc, issues)
+    cost_terminal, cost_running, cost_terms, running_constant = _cost(data.get("cost"), model, t_f, loc, issues)
     ptr = sections.get("ptr")
     input_guess = _input_guess(ptr.guess_input if ptr is not None else None, model, loc, issues)
     horizon = sections.get("horizon")
@@ -205,6 +270,7 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
         sources,
         raw=data,
         cost_terms=cost_terms,
+        running_constant=running_constant,
     )
     problem.sets = _state_sets(data.get("initial_states"), problem, loc, issues, sources)
     _check_where_nodes(problem, root.name, issues)
@@ -347,10 +413,12 @@ def _final_conditions(data: Any, model: Model, loc: Located, issues: list[SpecIs
 
 def _cost(
     data: Any, model: Model, t_f: Any, loc: Located, issues: list[SpecIssue]
-) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], tuple[CostTerm, ...]]:
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray], tuple[CostTerm, ...], float]:
     """The verified cost terms (:mod:`gps_casadi.spec.cost`): the affine ones folded into
-    (c_f, (c_x, c_u)) as before, the quadratic and norm terms returned as they are. Constant
-    terms are dropped."""
+    (c_f, (c_x, c_u)) as before, the quadratic and norm terms returned as they are, and the
+    running affine terms' constants Σ w c (a cost c t_f with a free final time). Terminal
+    constants are dropped."""
+    running_constant = 0.0
     cf = np.zeros(model.nx)
     cx, cu = np.zeros(model.nx), np.zeros(model.nu)
     nx, nu = model.nx, model.nu
@@ -364,7 +432,8 @@ def _cost(
             cf = cf + term.weight * g[:nx]
         else:
             cx, cu = cx + term.weight * g[:nx], cu + term.weight * g[nx : nx + nu]
-    return cf, (cx, cu), tuple(others)
+            running_constant += term.weight * term.c
+    return cf, (cx, cu), tuple(others), running_constant
 
 
 def _state_sets(
