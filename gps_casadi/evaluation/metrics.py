@@ -2,7 +2,8 @@
 
 For a trajectory (x_k, u_k), k = 0..K−1, of a policy rolled out through ``solve_ivp`` (ZOH inputs):
 
-- ``cost``: J(X, U) of the problem (for the rocket −m(t_f));
+- ``cost``: J(X, U) of the problem (for the rocket −m(t_f)); with a free final time at the
+  rollout's own t_f (the policy's time head), which is then a column too (``t_f``);
 - ``max_violation``: max_k ‖c_k‖_∞ over the model's normalized violation entries, each only at
   the nodes of its ``where``;
 - ``final_<g>``: ‖x_g(t_f) − x_g,f‖₂ for every state group g with fixed final components (only
@@ -41,6 +42,8 @@ def columns(problem) -> list[Column]:
     Mirrors :func:`gps_casadi.evaluate.final_errors`: a group appears when at least one of its
     components has a fixed final value."""
     cols = [Column("cost", "J (cost)", "-"), Column("max_violation", "max_k ‖c_k‖∞", "-")]
+    if getattr(problem, "free_t_f", None) is not None:  # the policy's predicted final time (its time head)
+        cols.append(Column("t_f", "t_f (final time)", "time"))
     xf = problem.final_state_target()
     for g in problem.model.states:
         if np.all(np.isnan(xf[g.slice])):
@@ -54,12 +57,17 @@ def columns(problem) -> list[Column]:
     return cols
 
 
-def per_trajectory(problem, X: np.ndarray, U: np.ndarray) -> dict[str, np.ndarray]:
-    """Every Table 2 metric for every trajectory: {key: (n,)}; X (n, K, nx), U (n, K, nu)."""
+def per_trajectory(problem, X: np.ndarray, U: np.ndarray, T: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Every Table 2 metric for every trajectory: {key: (n,)}; X (n, K, nx), U (n, K, nu); with a
+    free final time T (n,) their final times (the cost at each one's own, and ``t_f``)."""
     out = {
-        "cost": np.array([problem.cost(x, u) for x, u in zip(X, U, strict=False)]),
+        "cost": np.array(
+            [problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U, strict=False))]
+        ),
         "max_violation": max_violation(problem, X, U),
     }
+    if T is not None:
+        out["t_f"] = np.asarray(T, dtype=float)
     out.update({f"final_{k}": v for k, v in final_errors(problem, X).items()})
     return out
 

@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..formats.rundir import load_run_problem, sha256_file
-from ..learning.deploy import deployed_projection, policy_rollout_ivp
+from ..learning.deploy import PolicyInitializer, deployed_projection, final_times, policy_rollout_ivp
 from ..learning.fastpolicy import FastPolicyInitializer
 from ..learning.network import Policy, load_policy
 from ..learning.projection import InputProjection
@@ -48,7 +48,8 @@ def _ivp_task(item: dict) -> dict:
         _PROJECTIONS[pkey] = deployed_projection(ctx.problem)
     proj = _PROJECTIONS[pkey] if item["project"] else None
     X, U = policy_rollout_ivp(ctx.problem, _POLICIES[key], item["x0"][None, :], proj)
-    return {"X": X[0], "U": U[0]}
+    T = final_times(_POLICIES[key], ctx.problem, item["x0"][None, :])
+    return {"X": X[0], "U": U[0], "t_f": None if T is None else float(T[0])}
 
 
 def ivp_rollouts(
@@ -58,8 +59,9 @@ def ivp_rollouts(
     project: bool,
     executor,
     progress: Callable[[int], None] | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """solve_ivp rollouts of a stored policy from every row of X0, one task per state."""
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """solve_ivp rollouts of a stored policy from every row of X0, one task per state, and
+    their final times (the policy's time head; None with a fixed final time)."""
     _, data = load_policy(policy_file, problem.model.nx, problem.model.nu)
     ref, digest = ProblemRef.of(problem), sha256_file(Path(policy_file))
     items = [
@@ -67,7 +69,8 @@ def ivp_rollouts(
         for x0 in X0
     ]
     res = executor.map(_ivp_task, items, progress)
-    return np.stack([r["X"] for r in res]), np.stack([r["U"] for r in res])
+    T = np.array([r["t_f"] for r in res], dtype=float) if problem.free_t_f is not None else None
+    return np.stack([r["X"] for r in res]), np.stack([r["U"] for r in res]), T
 
 
 def load_run(
@@ -112,8 +115,8 @@ def table2_metrics(
         for pol, f in policies.items():
             for var, proj in variants:
                 adv = progress(f"Table 2: {pol} ({var}) rollouts, {set_name}", len(X0)) if progress else None
-                X, U = ivp_rollouts(problem, f, X0, proj, executor, adv)
-                out.setdefault(set_name, {}).setdefault(pol, {})[var] = M.summarize(M.per_trajectory(problem, X, U))
+                X, U, T = ivp_rollouts(problem, f, X0, proj, executor, adv)
+                out.setdefault(set_name, {}).setdefault(pol, {})[var] = M.summarize(M.per_trajectory(problem, X, U, T))
                 if var == "deployed":
                     kept[(set_name, pol)] = (X, U)
                 kept[(set_name, pol, var)] = (X, U)
@@ -121,13 +124,22 @@ def table2_metrics(
 
 
 def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor, progress=None) -> tuple[dict, dict]:
-    """The sweep, the default pair, the optimal stop and the gaps; plus the optimal-stop results."""
+    """The sweep, the default pair, the optimal stop and the gaps; plus the optimal-stop results.
+
+    With a free final time a policy's PTR starts from its rollout on its own predicted t_f (as
+    ``solve --init RUN_DIR`` does); straight-line from the problem's guess."""
     guesses: dict[str, S.Guesses] = {}
+    T: dict[str, np.ndarray | None] = {}
     for name, f in policies.items():
         policy = load_policy(f, problem.model.nx, problem.model.nu)[0]
-        guesses[name] = FastPolicyInitializer(problem, policy, name).guesses(X0)
+        if problem.free_t_f is None:
+            guesses[name], T[name] = FastPolicyInitializer(problem, policy, name).guesses(X0), None
+        else:  # (the compiled rollout has a fixed horizon)
+            init = PolicyInitializer(problem, policy, name)
+            guesses[name] = [init.guess(x) for x in X0]
+            T[name] = np.array([init.guess_t_f(x) for x in X0])
     line = interpolation(problem, "straight-line")
-    guesses["straight-line"] = [line.guess(x) for x in X0]
+    guesses["straight-line"], T["straight-line"] = [line.guess(x) for x in X0], None
     weights = S.weight_grid(problem)
     default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
     sweeps, defaults = {}, {}
@@ -137,11 +149,11 @@ def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor,
             if progress
             else None
         )
-        sweeps[name] = S.run_sweep(problem, X0, g, weights, executor, adv)
+        sweeps[name] = S.run_sweep(problem, X0, g, weights, executor, adv, t_f=T[name])
         if sweeps[name].column(*default) is None:
-            defaults[name] = S.run_sweep(problem, X0, g, [default], executor)
+            defaults[name] = S.run_sweep(problem, X0, g, [default], executor, t_f=T[name])
     table = S.table3(sweeps, default, defaults)
-    optimal, results = S.optimal_runs(problem, X0, guesses, executor, progress)
+    optimal, results = S.optimal_runs(problem, X0, guesses, executor, progress, t_f=T)
     extra = {
         "weights": weights,
         "default": list(default),

@@ -64,15 +64,23 @@ def run_sweep(
     executor,
     progress: Callable[[int], None] | None = None,
     settings: PTRSettings | None = None,
+    t_f: np.ndarray | None = None,
 ) -> SweepResult:
-    """PTR (paper stop) from the same guesses at every weight pair; one batch per pair."""
+    """PTR (paper stop) from the same guesses at every weight pair; one batch per pair (with a
+    free final time from the guesses' ``t_f``, default the problem's guess)."""
     base = settings or problem.ptr.with_overrides(stop="paper")
     n, W = len(states), len(weights)
     its, ok = np.zeros((n, W), int), np.zeros((n, W), bool)
     cost, secs = np.zeros((n, W)), np.zeros((n, W))
     for j, (w_nu, w_tr) in enumerate(weights):
         res = solve_batch(
-            problem, states, guesses, replace(base, w_nu=w_nu, w_tr=w_tr, stop="paper"), executor, progress=progress
+            problem,
+            states,
+            guesses,
+            replace(base, w_nu=w_nu, w_tr=w_tr, stop="paper"),
+            executor,
+            progress=progress,
+            t_f=t_f,
         )
         its[:, j], ok[:, j], cost[:, j] = res.iterations, res.converged, res.cost
         secs[:, j] = [_solver_seconds(r) for r in res.records]
@@ -138,15 +146,17 @@ def optimal_runs(
     guesses: dict[str, Guesses],
     executor,
     progress: Callable[[str, int], Callable[[int], None]] | None = None,
+    t_f: dict[str, np.ndarray | None] | None = None,
 ) -> tuple[dict[str, dict], dict[str, BatchResult]]:
-    """PTR with the optimal stop at the default pair from every initializer's guesses: a JSON-able
-    summary and the batch results (trajectories) per initializer."""
+    """PTR with the optimal stop at the default pair from every initializer's guesses (and their
+    final times ``t_f`` by initializer, with a free one): a JSON-able summary and the batch
+    results (trajectories) per initializer."""
     settings = problem.ptr.with_overrides(stop="optimal")
     out: dict[str, dict] = {}
     results: dict[str, BatchResult] = {}
     for name, g in guesses.items():
         adv = progress(f"Table 3+: PTR to the optimum from {name}", len(states)) if progress else None
-        res = solve_batch(problem, states, g, settings, executor, progress=adv)
+        res = solve_batch(problem, states, g, settings, executor, progress=adv, t_f=(t_f or {}).get(name))
         out[name] = {
             "converged": res.converged.tolist(),
             "iterations": res.iterations.tolist(),
