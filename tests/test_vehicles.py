@@ -29,6 +29,7 @@ def test_vehicle_quick_pipeline(tmp_path, name):
     assert metrics["gps_iterations"] == 2 and np.isfinite(metrics["test_ivp"]["cost"])
     if p.free_t_f is not None:  # the policy predicts the time: rollouts on its own horizon
         assert p.free_t_f.min <= metrics["test_ivp"]["t_f"] <= p.free_t_f.max
+        _check_free_time_imitation(p, run)
     iterations = {}
     for init in ("straight-line", str(run)):
         out = tmp_path / f"{Path(init).name}.npz"
@@ -57,3 +58,28 @@ def test_vehicle_quick_pipeline(tmp_path, name):
             assert node_defects(p, d["X"][i], d["U"][i], t_f=t_f).max() <= 1e-5
         iterations[init] = d["iterations"].mean()
     assert iterations[str(run)] < iterations["straight-line"], iterations
+
+
+def _check_free_time_imitation(p, run: Path) -> None:
+    """The imitation baseline with a free final time: trained by `run` with a time head fitted to
+    the training solutions' t_f, its solve_ivp rollouts on horizons within [min, max], and its rows
+    in `evaluate`'s Table 2 and Table 3."""
+    from gps_casadi.learning.network import load_policy
+
+    imitation, _ = load_policy(run / "imitation.pt", p.model.nx, p.model.nu)
+    assert imitation.time_head is not None
+    with np.load(run / "datasets.npz") as f:
+        T_train = f["train_ptr_T"]
+        assert T_train.shape == (len(f["train"]),) and np.all((p.free_t_f.min <= T_train) & (T_train <= p.free_t_f.max))
+        # the head reproduces the solutions' times on the training states (ridge: not exactly)
+        np.testing.assert_allclose(imitation.time_head(f["train"]), T_train, rtol=0.05)
+    ev = json.loads((run / "evaluation" / "metrics.json").read_text())
+    assert "imitation" in ev["policies"]
+    for name in ("validation", "test"):
+        t_f = ev["table2"][name]["imitation"]["deployed"]["t_f"]
+        assert p.free_t_f.min <= t_f["mean"] <= t_f["max"] <= p.free_t_f.max, t_f
+        gps = ev["table2"][name]["gps"]["deployed"]["t_f"]
+        assert p.free_t_f.min <= gps["mean"] <= gps["max"] <= p.free_t_f.max, gps
+    row = ev["table3"]["per_initializer"]["imitation"]
+    assert row["best"]["n"] == len(ev["table3"]["per_initializer"]["straight-line"]["best_iterations"])
+    assert row["default"]["n_success"] > 0

@@ -116,10 +116,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 )
 
             state = run.run(resume=args.resume, stop_after=args.stop_after, on_iteration=on_iteration)
-            if problem.gps.baseline == "imitation" and problem.free_t_f is not None:
-                # the baseline's samples and fit have no time head yet: say so rather than guess
-                bar.console.print("imitation baseline skipped: not implemented for a free final time", markup=False)
-            elif problem.gps.baseline == "imitation" and not (run_dir / "imitation.pt").is_file():
+            if problem.gps.baseline == "imitation" and not (run_dir / "imitation.pt").is_file():
                 from ..learning.imitation import train_imitation
 
                 t_imitation = time.perf_counter()

@@ -60,12 +60,18 @@ class NumpyPolicy:
 
 
 def fast_rollout(
-    policy: NumpyPolicy, problem, disc, X0: np.ndarray, projection: InputProjection | None = None
+    policy: NumpyPolicy,
+    problem,
+    disc,
+    X0: np.ndarray,
+    projection: InputProjection | None = None,
+    T: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Closed-loop rollouts through the RK4 map, u_k = Proj(π(x_k)), x_{k+1} = F(x_k, u_k).
 
     The same trajectories as ``gps_casadi.policy.rollout`` up to rounding: one network call per
-    node for all states at once, and one RK4 interval per state and node."""
+    node for all states at once, and one RK4 interval per state and node. ``T``: each rollout's
+    final time with a free one (``disc`` then the free-final-time discretizer)."""
     X0 = np.atleast_2d(np.asarray(X0, float))
     n, K = len(X0), problem.K
     X = np.empty((n, K, problem.model.nx))
@@ -76,7 +82,7 @@ def fast_rollout(
         U[:, k] = u if projection is None else projection(k, u)
         if k < K - 1:
             for i in range(n):
-                X[i, k + 1] = disc.step(k, X[i, k], U[i, k])
+                X[i, k + 1] = disc.step(k, X[i, k], U[i, k], None if T is None else T[i])
     return X, U
 
 

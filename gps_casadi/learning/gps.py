@@ -228,6 +228,8 @@ class GPSRun:
             "validation": p.sets["validation"].states,
             "test": p.sets["test"].states,
         }
+        if res.t_f is not None:  # free final time: each training solution's own (the imitation baseline's)
+            data["train_ptr_T"] = res.t_f[keep]
         atomic_npz(path, **data, definition=np.array(definition))
         if (self.dir / MANIFEST).is_file():
             record_datasets(self.dir, path)
@@ -249,6 +251,9 @@ class GPSRun:
                 f"{path}: made from another definition of the data sets (sets or PTR settings "
                 "changed); computing them again"
             )
+            return None
+        if self.p.free_t_f is not None and "train_ptr_T" not in data:
+            self.say(f"{path}: holds no final times of the training solutions (older format); computing them again")
             return None
         return data
 

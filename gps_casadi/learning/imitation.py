@@ -21,6 +21,12 @@
    The chunk with the lowest J_sel is kept. Beside it the log records the paper's own wording,
    the regression loss (eq. 18) on the validation PTR solutions' (x, u) pairs, and which chunk
    that would have selected.
+
+Free final time (as GPS does, gps_casadi.learning.gps): every training solution carries its t_f
+(``train_ptr_T`` of ``datasets.npz``); its samples go through the model linearized at that t_f
+and held there (z'_k = z_k + S_k t_f); the policy's time head (network.TimeHead) is the ridge fit
+of those t_f on the training states, fixed before the network is fitted, so every chunk's
+rollouts (and J_sel) run on the horizon t_f = clip(π_t(x_0), min, max) the deployed policy uses.
 """
 
 from __future__ import annotations
@@ -37,14 +43,15 @@ import torch
 
 from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import max_violation
+from ..errors import RunError
 from ..scp.batch import ProblemRef, solve_batch, worker_context
 from ..scp.initial import interpolation
 from ..spec.problem import Problem
-from .deploy import deployed_projection
+from .deploy import deployed_projection, final_times
 from .fastpolicy import NumpyPolicy, fast_rollout
 from .gps import lqr_weights, sigma_vectors
 from .lqr import linear_samples, lqr_gains, perturb_initial
-from .network import Policy, fit, make_optimizer, save_policy
+from .network import Policy, fit, fit_time_head, make_optimizer, save_policy
 
 PENALTY = 100.0
 
@@ -53,9 +60,11 @@ def _samples_task(item: dict) -> dict:
     """LQR-perturbed samples around one PTR solution (worker side; module level so that it pickles)."""
     ctx = worker_context(item["problem"])
     p, disc = ctx.problem, ctx.disc
-    X, U, x0 = item["X"], item["U"], item["X"][0]
-    d = disc.discretize(X, U)
+    X, U, x0, t_f = item["X"], item["U"], item["X"][0], item.get("t_f")
+    d = disc.discretize(X, U, t_f)
     nu_hat = X[1:] - d.x_next  # the solution's own defect: zero noise reproduces it
+    # x_{k+1} = A_k x_k + B_k u_k + z'_k with the solution's own t_f held: z'_k = z_k + S_k t_f
+    z = d.z if t_f is None else d.z + d.S * t_f
     Q, R, Qf = item["lqr"]
     gains = lqr_gains(d.A, d.B, Q, R, Qf)
     rng = np.random.default_rng([item["seed"], 1, item["index"]])
@@ -68,14 +77,20 @@ def _samples_task(item: dict) -> dict:
                 x0, item["sigma"] * decay**j, item["sigma_euler"] * decay**j, p.model.quaternion_slice, n, rng
             )
         )
-    Xs, Us = linear_samples(X, U, nu_hat, d.A, d.B, d.z, gains, np.concatenate(X0s))
+    Xs, Us = linear_samples(X, U, nu_hat, d.A, d.B, z, gains, np.concatenate(X0s))
     return {"X": np.concatenate([X[None], Xs]), "U": np.concatenate([U[None], Us])}
 
 
 def imitation_samples(
-    problem: Problem, X: np.ndarray, U: np.ndarray, executor, progress: Callable[[int], None] | None = None
+    problem: Problem,
+    X: np.ndarray,
+    U: np.ndarray,
+    executor,
+    progress: Callable[[int], None] | None = None,
+    T: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(x, u) pairs of the solutions and their samples: (n, nx), (n, nu)."""
+    """(x, u) pairs of the solutions and their samples: (n, nx), (n, nu); ``T`` the solutions'
+    final times with a free one (each solution's samples at its own)."""
     g = problem.gps
     sig, sig_e = sigma_vectors(problem)
     ref = ProblemRef.of(problem)
@@ -92,6 +107,7 @@ def imitation_samples(
             "block": g.samples,
             "decay": g.sigma_decay,
             "seed": g.seed,
+            "t_f": None if T is None else float(T[i]),
         }
         for i in range(len(X))
     ]
@@ -112,11 +128,13 @@ class Checkpoint:
     val_regression: float  # eq. 18 on the validation PTR solutions (normalized, mean over pairs)
 
 
-def selection_objective(problem, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
-    """J_sel and its parts for rollouts X (n, K, nx), U (n, K, nu)."""
+def selection_objective(problem, X: np.ndarray, U: np.ndarray, T: np.ndarray | None = None) -> dict[str, float]:
+    """J_sel and its parts for rollouts X (n, K, nx), U (n, K, nu) (final times T with a free one)."""
     xf = problem.final_state_target()
     fixed = ~np.isnan(xf)
-    cost = np.array([problem.cost(x, u) for x, u in zip(X, U, strict=False)])
+    cost = np.array(
+        [problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U, strict=False))]
+    )
     viol = max_violation(problem, X, U)
     err = np.linalg.norm(X[:, -1, fixed] - xf[fixed], axis=1)
     return {
@@ -150,20 +168,30 @@ def train_imitation(
     run_dir = Path(run_dir)
     g, cfg = problem.gps, problem.gps.imitation
     settings = problem.ptr.with_overrides(stop="paper")
+    free = problem.free_t_f is not None
+    T_train = data.get("train_ptr_T") if free else None
+    if free and T_train is None:
+        raise RunError(
+            "the data sets hold no final times of the training solutions (train_ptr_T): "
+            "datasets.npz predates the free-final-time imitation baseline; remove it to compute it again"
+        )
     Xv0 = data["validation"]
     init = interpolation(problem, "straight-line")
     adv = progress("imitation: PTR on the validation states", len(Xv0)) if progress else None
     val = solve_batch(problem, Xv0, [init.guess(x) for x in Xv0], settings, executor, progress=adv)
     adv = progress("imitation: LQR samples", len(data["train"])) if progress else None
-    xs, us = imitation_samples(problem, data["train_ptr_X"], data["train_ptr_U"], executor, adv)
+    xs, us = imitation_samples(problem, data["train_ptr_X"], data["train_ptr_U"], executor, adv, T_train)
     t_data = time.perf_counter() - t0
 
     torch.manual_seed(g.seed)
     policy = Policy(problem.model.nx, problem.model.nu, list(g.network.hidden), g.network.activation)
     policy.set_normalization(xs, us)
+    if T_train is not None:  # the time head: the solutions' final times against the training states
+        policy.time_head = fit_time_head(data["train"], T_train)
     opt = make_optimizer(policy, g.train.lr)
-    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps, free_time=free)
     projection = deployed_projection(problem)
+    T_val = final_times(policy, problem, Xv0)  # the rollouts' horizons (the head is fixed)
     lr, lr_final, steps, every = g.train.lr, g.train.lr_final, cfg.steps, cfg.check_every
     decay = (lr_final / lr) ** (1.0 / max(steps - 1, 1))
     log: list[Checkpoint] = []
@@ -186,8 +214,8 @@ def train_imitation(
             seed=g.seed * 1000 + 500 + done // every,
         )
         done += n
-        X, U = fast_rollout(NumpyPolicy(policy), problem, disc, Xv0, projection)
-        sel = selection_objective(problem, X, U)
+        X, U = fast_rollout(NumpyPolicy(policy), problem, disc, Xv0, projection, T_val)
+        sel = selection_objective(problem, X, U, T_val)
         log.append(
             Checkpoint(
                 done,
@@ -226,6 +254,8 @@ def train_imitation(
         "seconds_data": t_data,
         "seconds_training": t_train,
     }
+    if T_val is not None:  # the validation rollouts' horizons (the time head's)
+        info["validation_t_f"] = [float(t) for t in T_val]
     say(
         f"imitation: {info['samples']} (x, u) pairs from {info['train_trajectories']} PTR solutions; kept the "
         f"checkpoint at step {best[1]} of {steps} (J_sel {best[0]:.5f}; the validation regression loss would "
