@@ -36,7 +36,7 @@ def main() -> int:
     console = recording_console()
     problem, sets, policies = load_run(args.run_dir, trust_code=True)
     X0 = sets["test"][: args.states]
-    guesses = initial_guesses(problem, X0, policies)
+    guesses, T = initial_guesses(problem, X0, policies)
     weights = S.weight_grid(problem)
     default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
     first = S.column_of(weights, default)
@@ -57,7 +57,9 @@ def main() -> int:
             t, res = {}, {}
             for mode in ("full", "bounded"):
                 t0 = time.perf_counter()
-                res[mode] = S.run_sweep(problem, X0, g, weights, ex, first=first, bounded=mode == "bounded")
+                res[mode] = S.run_sweep(
+                    problem, X0, g, weights, ex, first=first, bounded=mode == "bounded", t_f=T[name]
+                )
                 t[mode] = time.perf_counter() - t0
                 total[mode] += t[mode]
             a, b = (S.table3({name: res[m]}, default)[name] for m in ("full", "bounded"))

@@ -72,8 +72,10 @@ def run_sweep(
     settings: PTRSettings | None = None,
     first: int | None = None,
     bounded: bool = False,
+    t_f: np.ndarray | None = None,
 ) -> SweepResult:
-    """PTR (paper stop) from the same guesses at every weight pair; one batch per pair.
+    """PTR (paper stop) from the same guesses at every weight pair; one batch per pair (with a
+    free final time from the guesses' ``t_f``, default the problem's guess).
 
     ``bounded``: column ``first`` (the default pair) runs to the full limit, and every later pair
     runs each state only while it can still beat that state's best so far, with the limit
@@ -99,7 +101,14 @@ def run_sweep(
             progress(n - len(run))  # states left out count as done
         if len(run):
             res = solve_batch(
-                problem, states[run], [guesses[i] for i in run], pair, executor, progress=progress, limits=lim[run]
+                problem,
+                states[run],
+                [guesses[i] for i in run],
+                pair,
+                executor,
+                progress=progress,
+                t_f=None if t_f is None else np.asarray(t_f)[run],
+                limits=lim[run],
             )
             its[run, j], ok[run, j], cost[run, j] = res.iterations, res.converged, res.cost
             secs[run, j] = [_solver_seconds(r) for r in res.records]
@@ -166,15 +175,17 @@ def optimal_runs(
     guesses: dict[str, Guesses],
     executor,
     progress: Callable[[str, int], Callable[[int], None]] | None = None,
+    t_f: dict[str, np.ndarray | None] | None = None,
 ) -> tuple[dict[str, dict], dict[str, BatchResult]]:
-    """PTR with the optimal stop at the default pair from every initializer's guesses: a JSON-able
-    summary and the batch results (trajectories) per initializer."""
+    """PTR with the optimal stop at the default pair from every initializer's guesses (and their
+    final times ``t_f`` by initializer, with a free one): a JSON-able summary and the batch
+    results (trajectories) per initializer."""
     settings = problem.ptr.with_overrides(stop="optimal")
     out: dict[str, dict] = {}
     results: dict[str, BatchResult] = {}
     for name, g in guesses.items():
         adv = progress(f"Table 3+: PTR to the optimum from {name}", len(states)) if progress else None
-        res = solve_batch(problem, states, g, settings, executor, progress=adv)
+        res = solve_batch(problem, states, g, settings, executor, progress=adv, t_f=(t_f or {}).get(name))
         out[name] = {
             "converged": res.converged.tolist(),
             "iterations": res.iterations.tolist(),
