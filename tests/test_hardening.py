@@ -309,6 +309,27 @@ def test_data_sets_are_recomputed_when_their_definition_changed(tmp_path, quick_
     assert datasets_definition(moved) != datasets_definition(quick_problem)
 
 
+def test_data_sets_definition_covers_the_cost_and_the_final_conditions(tmp_path):
+    """The stored training solutions are PTR's answers for one cost and one set of final
+    conditions: changing either (in the problem file) must not reuse them; a comment must."""
+    from gps_casadi.formats.rundir import datasets_definition
+    from gps_casadi.spec.problem import load_problem
+
+    text = (REPO / "tests" / "data" / "rocket_tiny.yaml").read_text()
+    model = (REPO / "models" / "rocket6dof.yaml").resolve()
+
+    def definition(t: str, name: str) -> str:
+        f = tmp_path / name
+        f.write_text(t.replace("../../models/rocket6dof.yaml", str(model)))
+        return datasets_definition(load_problem(f))
+
+    base = definition(text, "base.yaml")
+    assert "terminal: -m" in text and "vz: -0.1" in text
+    assert definition("# a comment\n" + text, "comment.yaml") == base
+    assert definition(text.replace("terminal: -m", "terminal: -2 * m"), "cost.yaml") != base
+    assert definition(text.replace("vz: -0.1", "vz: -0.2"), "final.yaml") != base
+
+
 # -- 6. a run directory is data -------------------------------------------------------------------
 
 

@@ -83,9 +83,10 @@ def settings_sha256(problem: Problem) -> str:
 
 
 def datasets_definition(problem: Problem) -> str:
-    """sha256 of what ``datasets.npz`` is computed from: the model, the horizon, the PTR settings
-    and the states of the training, validation and test sets. Equal definitions give equal data
-    sets, so a stored datasets.npz is reused exactly when this matches."""
+    """sha256 of what ``datasets.npz`` is computed from: the model, the horizon, the final
+    conditions, the cost, the PTR settings and the states of the training, validation and test
+    sets. Equal definitions give equal data sets, so a stored datasets.npz is reused exactly when
+    this matches (a changed cost or final condition changes the PTR solutions stored in it)."""
     h = hashlib.sha256()
     h.update(problem.model.source_text.encode() + b"\0" + problem.model.extra_hash.encode() + b"\0")
     h.update(
@@ -94,8 +95,11 @@ def datasets_definition(problem: Problem) -> str:
                 "horizon": as_plain(problem.settings.horizon),
                 "ptr": as_plain(problem.ptr),
                 "parameters": {k: v.tolist() for k, v in sorted(problem.model.params.items())},
+                "boundary": problem.raw.get("boundary"),
+                "cost": problem.raw.get("cost"),
             },
             sort_keys=True,
+            default=str,
         ).encode()
     )
     for name in run_sets(problem):
