@@ -78,7 +78,7 @@ def main() -> None:
         init.guess(x0)  # warm-up (torch, the compiled map)
         t_roll = _best_of(lambda: init.guess(x0), a.repeat)
     path = "closed form" if proj.closed_form else "general"
-    console.print(f"model {model}, input-only rows [{', '.join(proj.names)}]; deployed path: {path}")
+    console.print(f"model {model}, input-only rows ({', '.join(proj.names)}); deployed path: {path}")
     console.print(f"projection: {t_proj * 1e6:.1f} us per call ({len(V)} infeasible raw outputs, {path})")
     console.print(f"general:    {t_gen * 1e6:.1f} us per call (Clarabel and polish, the same points)")
     console.print(f"ratio:      {t_gen / t_proj:.1f}x; max |deployed - general| {diff:.1e}")
