@@ -1,9 +1,9 @@
 """``gps-casadi export-c``: the exported C builds strictly and reproduces the Python initializer.
 
 The reference is the CLI's ``rollout RUN_DIR --integrator rk4`` (PolicyInitializer: torch
-network, the deployed InputProjection, compiled RK4 map). On the rocket the projection is the
-closed form of ``gps_casadi.learning.projection_forms``, exact and computed in the C's operations,
-so the C rollout equals it to 1e-9 in X and U (issue 13).
+network, the deployed InputProjection, compiled RK4 map). On the rocket (ball, cone, shell) and
+the rover (boxes) the projection is the closed form of ``gps_casadi.learning.projection_forms``,
+exact and computed in the C's operations, so the C rollout equals it to 1e-9 in X and U (issue 13).
 """
 
 from __future__ import annotations
@@ -415,6 +415,9 @@ def test_free_final_time_export_documents_the_time_head(rover_exported, rover_ru
     assert "double rov_final_time(" in header and "int rov_initial_guess_tf(" in header
     assert "int rov_x_next(double tau0, double t_f," in header and "double S[rov_NX]" in header
     assert "rov_DT " not in header and "rov_T_F " not in header  # no fixed-horizon constants
+    # the acceleration and turn-rate bounds are boxes: the closed form, a clip
+    assert "#define rov_PROJECTION 1" in header
+    assert "closed form over [acc_bound, turn_bound]: u clipped to the node's box" in header
     # the time head's data are the exact doubles
     head = Policy.from_file(torch.load(rover_run / "policy.pt", weights_only=True)).time_head
     code = (out / "rov.c").read_text()
@@ -450,6 +453,30 @@ def test_free_final_time_c_rollout_equals_python_rk4_rollout(rover_exported, rov
     got = np.array([lib.rov_final_time(np.ascontiguousarray(x).ctypes.data_as(DP)) for x in probe])
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     assert {free.min, free.max} <= set(got.tolist())  # both bounds were reached
+
+
+def test_rover_box_projection_is_bitwise_python_and_equals_the_general_c_path(rover_exported, rover_run, tmp_path):
+    """The clip in C is project_closed_form's, bit for bit, at every node, in and out of the box;
+    the general C path (interior-point QP and polish, --general-projection) finds the same points."""
+    _out, _exe, lib = rover_exported
+    problem = load_run_problem(rover_run)
+    proj = PolicyInitializer.from_run(problem, rover_run).projection
+    assert proj.closed_form
+    res = export_c(rover_run, tmp_path / "gen", "gen", force_general=True)
+    assert res.projection.mode == 2
+    _gexe, general = _build(tmp_path / "gen", "gen")
+    V = np.random.default_rng(4).normal(0.0, 1.5, (600, 2))
+    u, ug, worst, n_out = np.zeros(2), np.zeros(2), 0.0, 0
+    for i, v in enumerate(V):
+        v = np.ascontiguousarray(v)
+        k = i % problem.K
+        lib.rov_project_input(k, v.ctypes.data_as(DP), u.ctypes.data_as(DP))
+        np.testing.assert_array_equal(u.view(np.uint64), proj(k, v[None])[0].view(np.uint64))
+        general.gen_project_input(k, v.ctypes.data_as(DP), ug.ctypes.data_as(DP))
+        worst = max(worst, float(np.abs(u - ug).max()))
+        n_out += bool(proj.residual(k, v[None])[0] > 1e-9)
+    print(f"rover: {n_out} of {len(V)} raw outputs outside the box; |clip - general C path| max {worst:.1e}")
+    assert n_out > 300 and len(V) - n_out > 100 and worst < 1e-12
 
 
 def test_free_final_time_discretizer_entry_points_match_python(rover_exported, rover_run):

@@ -140,13 +140,21 @@ def c_double(x: float) -> str:
     return s if any(c in s for c in ".eEn") else s + ".0"
 
 
-def c_array(ctype: str, name: str, values, shape: tuple[int, ...]) -> str:
-    """``static const ctype name[d0][d1] = {...};`` (a size-0 dimension becomes 1, zero-filled)."""
+def _c_bound(x: float) -> str:
+    """A bound as a C literal: ±HUGE_VAL (math.h's infinity) for ±∞, else the exact double."""
+    if np.isinf(x):
+        return "HUGE_VAL" if x > 0 else "-HUGE_VAL"
+    return c_double(x)
+
+
+def c_array(ctype: str, name: str, values, shape: tuple[int, ...], infinite: bool = False) -> str:
+    """``static const ctype name[d0][d1] = {...};`` (a size-0 dimension becomes 1, zero-filled;
+    ``infinite``: ±∞ written as ±HUGE_VAL, elsewhere a non-finite constant is an error)."""
     arr = np.asarray(values, dtype=float if ctype == "double" else np.int64).reshape(shape)
     dims = tuple(max(d, 1) for d in shape)
     full = np.zeros(dims, dtype=arr.dtype)
     full[tuple(slice(0, d) for d in shape)] = arr
-    fmt = c_double if ctype == "double" else (lambda v: str(int(v)))
+    fmt = (_c_bound if infinite else c_double) if ctype == "double" else (lambda v: str(int(v)))
 
     def rec(a: np.ndarray) -> str:
         if a.ndim == 1:
@@ -301,6 +309,8 @@ def _projection_data(t: ProjectionTables, prefix: str, nu: int, K: int) -> str:
         f"#define {P}_SOC_ROWS {len(t.soc_g)}",
         f"#define {P}_N_NC {len(t.nc_con)}",
         f"#define {P}_NC_ROWS {sum(t.nc_count)}",
+        f"#define {P}_CF_NS {len(t.cf_support) if t.mode == 1 else 0}",
+        f"#define {P}_CF_BOX {int(t.mode == 1 and t.has_boxes)}",
     ]
     parts = [
         "\n".join(defs) + "\n",
@@ -322,16 +332,37 @@ def _projection_data(t: ProjectionTables, prefix: str, nu: int, K: int) -> str:
             c_array("int", f"{P}_nc_count", t.nc_count, (len(t.nc_count),)),
         ]
     if t.mode == 1:
+        parts += _closed_form_data(t, P, nu, K)
+    return "".join(parts)
+
+
+def _closed_form_data(t: ProjectionTables, P: str, nu: int, K: int) -> list[str]:
+    """The closed form's tables: per row its role and data on the support S (only with rows on
+    S: unused, they would be unused statics), and the box of every node (only with box rows)."""
+    n_con, S = len(t.names), list(t.cf_support)
+    parts = []
+    if S:
         parts += [
-            "/* closed form: role 1 ball (radius), 2 cone (unit axis, tan of the half-angle), 3 shell (R_min) */\n",
+            "/* closed form on the components cf_support: role 1 ball (radius), 2 cone (unit axis in those\n"
+            " * coordinates, tan of the half-angle), 3 shell (R_min), 4 box (see cf_lo, cf_hi) */\n",
+            c_array("int", f"{P}_cf_support", S, (len(S),)),
             c_array("int", f"{P}_cf_role", [r.role for r in t.roles], (n_con,)),
             c_array("double", f"{P}_cf_radius", [r.radius for r in t.roles], (n_con,)),
             c_array(
-                "double", f"{P}_cf_axis", [r.axis if r.axis is not None else np.zeros(nu) for r in t.roles], (n_con, nu)
+                "double",
+                f"{P}_cf_axis",
+                [r.axis[S] if r.axis is not None else np.zeros(len(S)) for r in t.roles],
+                (n_con, len(S)),
             ),
             c_array("double", f"{P}_cf_tan", [r.tan for r in t.roles], (n_con,)),
         ]
-    return "".join(parts)
+    if t.has_boxes:
+        parts += [
+            "/* closed form: the box of node k, lo <= u <= hi, of the box rows active there */\n",
+            c_array("double", f"{P}_cf_lo", [f.lo for f in t.forms], (K, nu), infinite=True),
+            c_array("double", f"{P}_cf_hi", [f.hi for f in t.forms], (K, nu), infinite=True),
+        ]
+    return parts
 
 
 def _horizon_parts(problem: Problem, policy: Policy, prefix: str) -> tuple[str, dict[str, str], dict[str, str]]:

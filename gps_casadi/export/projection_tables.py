@@ -7,10 +7,12 @@ the structure (balls, a cone with its vertex at 0, minimum-norm shells) is recog
 C algorithms exist (``PROJECTION`` in the header):
 
 - 0, identity: ``gps.network.project_inputs`` is off, or the model has no input-only constraint;
-- 1, closed form: ``InputProjection.closed_form`` (every row a ball ``‖u‖ ≤ R``, a circular cone
-  with its vertex at 0, at most one, or a shell ``R_min − ‖u‖ ≤ 0`` inside every ball): the
-  projection is P_B(P_K(v)), rescaled to R_min when it lies inside the shell, in the same
-  floating-point operations as ``projection_forms.project_closed_form``;
+- 1, closed form: ``InputProjection.closed_form`` (every row a ball ``‖u_S‖ ≤ R``, a circular
+  cone with its vertex at 0, at most one, a shell ``R_min − ‖u_S‖ ≤ 0`` inside every ball, all
+  on the same components S, or a box row bounding one input outside S): the boxed inputs are
+  clipped to the node's box and on S the projection is P_B(P_K(v_S)), rescaled to R_min when it
+  lies inside the shell, in the same floating-point operations as
+  ``projection_forms.project_closed_form``;
 - 2, general: a dense interior-point QP solver in C over the linear and SOC rows, with the
   non-convex rows linearized as in ``project_one``, and the same KKT polish as Python's.
 """
@@ -23,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from ..learning.projection import InputProjection
-from ..learning.projection_forms import ClosedFormRole
+from ..learning.projection_forms import ROLE_BOX, ClosedFormRole, NodeForm
 
 
 @dataclass
@@ -46,6 +48,16 @@ class ProjectionTables:
     nc_count: list[int]
     nonconvex: ca.Function | None  # u -> (s, dense ∂s/∂u), stacked over the non-convex rows
     roles: list[ClosedFormRole] = field(default_factory=list)
+    forms: list[NodeForm] = field(default_factory=list)  # closed form: per node (its box, its support)
+
+    @property
+    def has_boxes(self) -> bool:
+        return any(r.role == ROLE_BOX for r in self.roles)
+
+    @property
+    def cf_support(self) -> tuple[int, ...]:
+        """The components of the ball, cone and shell rows (() without them)."""
+        return self.forms[0].support if self.forms else ()
 
     @property
     def description(self) -> str:
@@ -53,9 +65,14 @@ class ProjectionTables:
             return "none (identity): " + ("no input-only constraint" if not self.names else "project_inputs is off")
         kinds = ", ".join(self.names)
         if self.mode == 1:
+            how = {
+                (False, True): "u = P_ball(P_cone(v)), scaled to R_min when inside the minimum-norm shell",
+                (True, False): "u clipped to the node's box lo <= u <= hi (per-input bounds)",
+                (True, True): "the boxed inputs clipped to the node's box, and on the inputs "
+                f"{list(self.cf_support)} u = P_ball(P_cone(v)), scaled to R_min when inside the minimum-norm shell",
+            }[(self.has_boxes, bool(self.cf_support))]
             return (
-                f"closed form over [{kinds}]: u = P_ball(P_cone(v)), scaled to R_min when inside the "
-                "minimum-norm shell, as gps_casadi.learning.projection_forms.project_closed_form "
+                f"closed form over [{kinds}]: {how}, as gps_casadi.learning.projection_forms.project_closed_form "
                 "(docs/export-c.md)"
             )
         return (
@@ -124,4 +141,5 @@ def projection_tables(model, K: int, project_inputs: bool, force_general: bool =
         nc_count,
         nonconvex,
         list(proj.roles),
+        list(proj.forms),
     )

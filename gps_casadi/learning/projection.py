@@ -15,7 +15,9 @@ true constraint. Inputs already feasible (worst violation ≤ FEASIBLE_TOL) are 
 bit for bit. The others are projected by one of two paths, the same two as the C export:
 
 - **closed form** (:mod:`.projection_forms`), when every row is a ball, a cone with its vertex at
-  0 or a minimum-norm shell (the rocket): exact, in the C's floating-point operations;
+  0 or a minimum-norm shell (the rocket), or a bound on one input component (a box: the
+  rover), the boxes on other components than the rest: exact, in the C's floating-point
+  operations;
 - **general**: the sequence of ``project_one`` — a small SOCP in Clarabel over the convex rows,
   and, only if that point violates a non-convex row, again with the non-convex rows linearized
   there — each answer polished by Newton on the KKT system of its active rows (:func:`polish`).
@@ -43,9 +45,9 @@ from ..scp.solver import GOOD_STATUS, clarabel_settings
 from ..spec.model import Model, resolve_where
 from .projection_forms import (
     FEASIBLE_TOL,
-    ROLE_NONE,
     ClosedFormRole,
     NodeForm,
+    box_role,
     closed_form_applies,
     node_form,
     project_closed_form,
@@ -243,9 +245,9 @@ class InputProjection:
             self.nodes[i, sorted(r.nodes)] = 1
         self.roles: list[ClosedFormRole] = [self._role(r) for r in self.rows]
         self.closed_form = closed_form and closed_form_applies(self.roles, self.nodes)
-        self._forms: list[NodeForm] = (
+        self.forms: list[NodeForm] = (
             [node_form(self.roles, self.nodes[:, k]) for k in range(K)] if self.closed_form else []
-        )
+        )  # the closed form of every node (empty where it does not apply)
         # tighter than the subproblem's: the answer is an input applied as it is
         self.settings = clarabel_settings(tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
         self.n_projected = 0
@@ -255,7 +257,7 @@ class InputProjection:
             return soc_role(np.atleast_2d(r.G_u), np.atleast_1d(r.g_0))
         if r.kind == "nonconvex" and r.fn is not None:
             return shell_role(r.fn, self.nu)
-        return ClosedFormRole(ROLE_NONE)  # a linear row: the closed form does not apply
+        return box_role(np.atleast_2d(r.G_u), np.atleast_1d(r.g_0))  # a linear row: a box or nothing
 
     @property
     def names(self) -> list[str]:
@@ -297,7 +299,7 @@ class InputProjection:
         """
         self.n_projected += 1
         if self.closed_form:
-            return project_closed_form(self._forms[k], v)
+            return project_closed_form(self.forms[k], v)
         u = self._solve(k, v, None)
         for _ in range(max_linearizations):
             if not any(r.kind == "nonconvex" and k in r.nodes for r in self.rows):

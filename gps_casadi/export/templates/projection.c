@@ -68,41 +68,47 @@ static int @P@_has_nonconvex(int k) {
 }
 #endif
 
+#if @P@_PROJECTION == 2 || @P@_CF_NS > 0
 static double @P@_dot(int n, const double *a, const double *b) {
   double s = 0.0;
   int i;
   for (i = 0; i < n; ++i) s += a[i] * b[i];
   return s;
 }
+#endif
 
 #if @P@_PROJECTION == 1
-/* ---- Closed form (the export detected balls ‖u‖ ≤ R, one circular cone with its vertex at 0, and
- * shells R_min − ‖u‖ ≤ 0, see docs/export-c.md). With P_K the projection onto the cone and P_B
- * onto the ball:
- *   convex step   p = P_B(P_K(v))        (exact for a ball centred on the cone's vertex);
- *   shell step    u = R_min p / ‖p‖      if R_min − ‖p‖ > FEASIBLE_TOL and p ≠ 0.
+/* ---- Closed form (the export detected box rows lo_j ≤ u_j ≤ hi_j, and on the components S,
+ * disjoint from the boxed ones, balls ‖u_S‖ ≤ R, one circular cone with its vertex at 0 and
+ * shells R_min − ‖u_S‖ ≤ 0, see docs/export-c.md). The set is then a product and the
+ * projection separates: the clip on the boxed components, on S (CF_NS of them, cf_support)
+ * with P_K the projection onto the cone and P_B onto the ball:
+ *   convex step   p = P_B(P_K(v_S))      (exact for a ball centred on the cone's vertex);
+ *   shell step    u_S = R_min p / ‖p‖    if R_min − ‖p‖ > FEASIBLE_TOL and p ≠ 0.
  * The shell step is the exact projection onto cone ∩ ball ∩ {pᵀu ≥ R_min ‖p‖}, the set Python
  * projects onto after linearizing s at p: v − u = (v − P_K v) + (1 − R_min/‖p‖) p lies in the
  * normal cone of that intersection at u (the first term is normal to the cone along the ray of
  * p, the second points out of the half-space), so the linearized QP has this u as its solution
  * and Python stops there, its residual being 0. At p = 0 ∇s is undefined and Python keeps p. */
+#if @P@_CF_NS > 0
 
 /* Projection onto {u : ‖u − (aᵀu) a‖ ≤ τ aᵀu}, the circular cone of unit axis a, tan(half-angle) τ. */
-static void @P@_cone_project(const double a[@P@_NU], double tau, double p[@P@_NU]) {
-  double t = @P@_dot(@P@_NU, a, p), w[@P@_NU], r, c;
+static void @P@_cone_project(const double a[@P@_CF_NS], double tau, double p[@P@_CF_NS]) {
+  double t = @P@_dot(@P@_CF_NS, a, p), w[@P@_CF_NS], r, c;
   int j;
-  for (j = 0; j < @P@_NU; ++j) w[j] = p[j] - t * a[j];
-  r = sqrt(@P@_dot(@P@_NU, w, w));
+  for (j = 0; j < @P@_CF_NS; ++j) w[j] = p[j] - t * a[j];
+  r = sqrt(@P@_dot(@P@_CF_NS, w, w));
   if (r <= tau * t) return;                    /* inside */
   if (tau * r <= -t) {                         /* in the polar cone: the vertex */
-    for (j = 0; j < @P@_NU; ++j) p[j] = 0.0;
+    for (j = 0; j < @P@_CF_NS; ++j) p[j] = 0.0;
     return;
   }
   c = (t + tau * r) / (1.0 + tau * tau);       /* onto the boundary ray through w */
-  for (j = 0; j < @P@_NU; ++j) p[j] = c * (a[j] + tau * w[j] / r);
+  for (j = 0; j < @P@_CF_NS; ++j) p[j] = c * (a[j] + tau * w[j] / r);
 }
 
-static void @P@_project_convex_and_shell(int k, const double v[@P@_NU], double u[@P@_NU]) {
+/* cone ∩ ball ∩ shell on the components S: v and u in the coordinates of S (cf_support). */
+static void @P@_project_norm_forms(int k, const double v[@P@_CF_NS], double u[@P@_CF_NS]) {
   double R = HUGE_VAL, R_min = -HUGE_VAL, n;
   int i, j, cone = -1;
   for (i = 0; i < @P@_N_CON; ++i) {
@@ -111,27 +117,52 @@ static void @P@_project_convex_and_shell(int k, const double v[@P@_NU], double u
     if (@P@_cf_role[i] == 2) cone = i;
     if (@P@_cf_role[i] == 3 && @P@_cf_radius[i] > R_min) R_min = @P@_cf_radius[i];
   }
-  for (j = 0; j < @P@_NU; ++j) u[j] = v[j];
+  for (j = 0; j < @P@_CF_NS; ++j) u[j] = v[j];
   if (cone >= 0) @P@_cone_project(@P@_cf_axis[cone], @P@_cf_tan[cone], u);
-  n = sqrt(@P@_dot(@P@_NU, u, u));
+  n = sqrt(@P@_dot(@P@_CF_NS, u, u));
   if (n == 0.0 && R_min > 0.0 && cone >= 0) {
     /* v in the polar cone: P_K(v) = 0, where ∇‖u‖ is undefined. The exact (non-convex)
      * projection onto cone ∩ shell is R_min along the boundary ray nearest to v, the ray of
      * v's azimuth; with no azimuth (v on the axis) the axis itself. Python's answer here is
      * set by the direction from which Clarabel's iterates approach 0 and is not reproduced. */
     const double *a = @P@_cf_axis[cone];
-    double tau = @P@_cf_tan[cone], t = @P@_dot(@P@_NU, a, v), w[@P@_NU], r;
-    for (j = 0; j < @P@_NU; ++j) w[j] = v[j] - t * a[j];
-    r = sqrt(@P@_dot(@P@_NU, w, w));
-    for (j = 0; j < @P@_NU; ++j) u[j] = R_min * (r > 0.0 ? (a[j] + tau * w[j] / r) / sqrt(1.0 + tau * tau) : a[j]);
+    double tau = @P@_cf_tan[cone], t = @P@_dot(@P@_CF_NS, a, v), w[@P@_CF_NS], r;
+    for (j = 0; j < @P@_CF_NS; ++j) w[j] = v[j] - t * a[j];
+    r = sqrt(@P@_dot(@P@_CF_NS, w, w));
+    for (j = 0; j < @P@_CF_NS; ++j) u[j] = R_min * (r > 0.0 ? (a[j] + tau * w[j] / r) / sqrt(1.0 + tau * tau) : a[j]);
     return;
   }
   if (n > R) {
-    for (j = 0; j < @P@_NU; ++j) u[j] *= R / n;
-    n = sqrt(@P@_dot(@P@_NU, u, u));
+    for (j = 0; j < @P@_CF_NS; ++j) u[j] *= R / n;
+    n = sqrt(@P@_dot(@P@_CF_NS, u, u));
   }
   if (R_min - n > @P@_FEASIBLE_TOL && n > 0.0)
-    for (j = 0; j < @P@_NU; ++j) u[j] *= R_min / n;
+    for (j = 0; j < @P@_CF_NS; ++j) u[j] *= R_min / n;
+}
+#endif /* CF_NS > 0 */
+
+/* Python's project_closed_form: the clip to the node's box (cf_lo, cf_hi; ±HUGE_VAL where a
+ * component is not bounded, a NaN stays NaN), then S gathered from the clipped u, projected
+ * and put back. */
+static void @P@_project_closed_form(int k, const double v[@P@_NU], double u[@P@_NU]) {
+  int j;
+  for (j = 0; j < @P@_NU; ++j) u[j] = v[j];
+#if @P@_CF_BOX
+  for (j = 0; j < @P@_NU; ++j) {
+    if (u[j] < @P@_cf_lo[k][j]) u[j] = @P@_cf_lo[k][j];
+    else if (u[j] > @P@_cf_hi[k][j]) u[j] = @P@_cf_hi[k][j];
+  }
+#else
+  (void)k;
+#endif
+#if @P@_CF_NS > 0
+  {
+    double vs[@P@_CF_NS], us[@P@_CF_NS];
+    for (j = 0; j < @P@_CF_NS; ++j) vs[j] = u[@P@_cf_support[j]];
+    @P@_project_norm_forms(k, vs, us);
+    for (j = 0; j < @P@_CF_NS; ++j) u[@P@_cf_support[j]] = us[j];
+  }
+#endif
 }
 
 static void @P@_project(int k, const double v[@P@_NU], double u[@P@_NU]) {
@@ -140,7 +171,7 @@ static void @P@_project(int k, const double v[@P@_NU], double u[@P@_NU]) {
     for (j = 0; j < @P@_NU; ++j) u[j] = v[j];
     return;
   }
-  @P@_project_convex_and_shell(k, v, u);
+  @P@_project_closed_form(k, v, u);
 }
 #endif /* closed form */
 
