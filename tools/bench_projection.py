@@ -9,7 +9,7 @@ direction) that violate the input constraints at node 0 (feasible ones are retur
 residual test alone), one call per point, as the rollout makes them: the deployed path (the
 closed form where ``InputProjection.closed_form``, else the general one) and the general path
 (Clarabel and the KKT polish, ``closed_form=False``) on the same points, with the largest
-difference between the two. The rollout is ``PolicyInitializer.guess`` on the run's first test
+difference between the two outside the polar cone of a cone (where they differ by design). The rollout is ``PolicyInitializer.guess`` on the run's first test
 state. Writes docs/results/<date>/<NAME>.md (default ``projection-benchmark`` for the rocket,
 ``projection-benchmark-<model>`` otherwise) with the command, the commit and the environment.
 """
@@ -55,6 +55,17 @@ def raw_outputs(proj: InputProjection, rocket: bool, n: int = 300, seed: int = 5
     return V[proj.residual(0, V) > FEASIBLE_TOL]
 
 
+def _in_polar_cone(proj: InputProjection, V: np.ndarray) -> np.ndarray:
+    """Rows of V whose part on the cone's inputs lies in its polar cone, τ‖w‖ ≤ −t (none without a
+    closed-form cone): there the closed form and the general path differ by design (docs/export-c.md)."""
+    form = proj.forms[0] if proj.closed_form else None
+    if form is None or form.axis is None:
+        return np.zeros(len(V), dtype=bool)
+    VS = V[:, list(form.support)]
+    t = VS @ np.asarray(form.axis)
+    return form.tan * np.linalg.norm(VS - np.outer(t, form.axis), axis=1) <= -t
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run_dir", nargs="?")
@@ -72,7 +83,8 @@ def main() -> None:
         V = raw_outputs(proj, model == ROCKET)
         t_proj = _best_of(lambda: [proj(0, v[None]) for v in V], a.repeat) / len(V)
         t_gen = _best_of(lambda: [general(0, v[None]) for v in V], a.repeat) / len(V)
-        diff = max(float(np.abs(proj(0, v[None]) - general(0, v[None])).max()) for v in V)
+        regular = V[~_in_polar_cone(proj, V)]
+        diff = max(float(np.abs(proj(0, v[None]) - general(0, v[None])).max()) for v in regular)
         init = PolicyInitializer.from_run(problem, run)
         x0 = problem.sets["test"].states[0]
         init.guess(x0)  # warm-up (torch, the compiled map)
@@ -81,7 +93,10 @@ def main() -> None:
     console.print(f"model {model}, input-only rows ({', '.join(proj.names)}); deployed path: {path}")
     console.print(f"projection: {t_proj * 1e6:.1f} us per call ({len(V)} infeasible raw outputs, {path})")
     console.print(f"general:    {t_gen * 1e6:.1f} us per call (Clarabel and polish, the same points)")
-    console.print(f"ratio:      {t_gen / t_proj:.1f}x; max |deployed - general| {diff:.1e}")
+    console.print(
+        f"ratio:      {t_gen / t_proj:.1f}x; max |deployed - general| {diff:.1e} ({len(regular)} points outside the "
+        "polar cone of a cone, where the two paths differ by design)"
+    )
     console.print(f"rollout:    {t_roll * 1e3:.2f} ms per one-state rollout (K = {problem.K})")
     source = f"run directory `{a.run_dir}`" if a.run_dir else f"a fresh `run` of `{a.problem}`"
     name = a.record or ("projection-benchmark" if model == ROCKET else f"projection-benchmark-{model}")
