@@ -43,12 +43,9 @@ pytestmark = pytest.mark.skipif(shutil.which("cc") is None, reason="needs a C co
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> Path:
-    """The tiny problem (tests/data/rocket_tiny.yaml: 2 GPS iterations of 300 steps): ~10 s."""
-    d = tmp_path_factory.mktemp("export_run")
-    tiny = REPO / "tests" / "data" / "rocket_tiny.yaml"
-    assert main(["--quiet", "run", str(tiny), "--out", str(d / "run"), "--workers", "1"]) == 0
-    return d / "run"
+def run_dir(tiny_run) -> Path:
+    """The session's run of tests/data/rocket_tiny.yaml (conftest.py; read only here)."""
+    return tiny_run
 
 
 def _build(out: Path, prefix: str) -> tuple[Path, ctypes.CDLL]:
