@@ -62,10 +62,26 @@ def check_run_start(problem: Problem, run_dir: Path, resume: bool) -> None:
         check_resumable(run_dir, problem)
 
 
+def _ivp_check(problem, run_dir: Path, data: dict, project: bool, ex, progress) -> dict:
+    """The independent check of the policy: closed-loop rollouts integrated by solve_ivp
+    (DOP853, ZOH inputs) from the validation and test states, one task per state on the
+    executor, for the deployed policy (network + input projection) and the network alone."""
+    from ..dynamics.metrics import rollout_metrics
+    from ..evaluation.run import ivp_rollouts
+
+    out: dict = {}
+    variants = [("_ivp", project)] + ([("_ivp_network", False)] if project else [])
+    for suffix, proj in variants:
+        for name in ("validation", "test"):
+            adv = progress(f"solve_ivp check: policy{suffix.replace('_ivp', '')}, {name}", len(data[name]))
+            X, U, T = ivp_rollouts(problem, run_dir / "policy.pt", data[name], proj, ex, adv)
+            out[name + suffix] = rollout_metrics(problem, X, U, T)
+    return out
+
+
 def _cmd_run(args: argparse.Namespace) -> int:
     # torch lives in the learning layer: imported only by the verbs that learn
-    from ..dynamics.metrics import final_error_keys, rollout_metrics
-    from ..learning.deploy import final_times, policy_rollout_ivp
+    from ..dynamics.metrics import final_error_keys
     from ..learning.gps import GPSRun
 
     problem = load_problem(args.problem)
@@ -129,13 +145,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
                     say=lambda s: bar.console.print(s, markup=False),
                 )
                 t_imitation = time.perf_counter() - t_imitation
+            t0 = time.perf_counter()
+            ivp = _ivp_check(problem, run_dir, run.datasets(), run.projection is not None, ex, progress)
+            t_ivp = time.perf_counter() - t0
     finally:
         ex.close()
     t_gps = time.perf_counter() - t_start - t_imitation
     if not args.quiet:
         out.print(table)
-    # Independent evaluation: closed-loop rollouts integrated by solve_ivp (DOP853)
-    t0 = time.perf_counter()
     data = run.datasets()
     metrics: dict = {
         "gps_iterations": state.iteration,
@@ -145,13 +162,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "iterations": state.logs,
         "seconds_gps": t_gps,
     }
-    # the deployed policy (network + input projection), and the network alone for comparison
-    variants = [("_ivp", run.projection)] + ([("_ivp_network", None)] if run.projection is not None else [])
-    for suffix, proj in variants:
-        for name in ("validation", "test"):
-            Xr, Ur = policy_rollout_ivp(problem, run.policy, data[name], proj)
-            metrics[name + suffix] = rollout_metrics(problem, Xr, Ur, final_times(run.policy, problem, data[name]))
-    metrics["seconds_evaluation"] = time.perf_counter() - t0
+    metrics.update(ivp)
+    metrics["seconds_evaluation"] = t_ivp
     phases = {
         "trajectory_update+samples": sum(lg["t_update"] for lg in state.logs),
         "training": sum(lg["t_train"] for lg in state.logs),
