@@ -90,7 +90,7 @@ def test_buffers_make_a_contradictory_linearization_feasible(tmp_path, buffers):
 def test_buffer_layout_and_auto_setting(quick_problem, compiled_disc, point):
     """``auto`` is off on the rocket (thrust_min involves the input only: its layout is unchanged)
     and on for the keep-out zones; one buffer per non-convex row, priced like ν: w_ν s_vc σ_J / S_s
-    with the default scaling (S_s = 5 m, the positions' scale; σ_J = 42), w_ν s_vc without."""
+    with the default scaling (S_s = 5 m, the positions' scale; σ_J = 10), w_ν s_vc without."""
     rocket = Subproblem(quick_problem, compiled_disc[0].sym)
     assert not rocket.buffered and rocket.lay.var.buffer_columns.size == 0
     p, disc = point
@@ -98,7 +98,7 @@ def test_buffer_layout_and_auto_setting(quick_problem, compiled_disc, point):
     cols = sub.lay.var.buffer_columns
     n_rows = int((sub.lay.nc_rows >= 0).sum())
     assert sub.buffered and cols.size == n_rows == 2 * (p.K - 2)  # x_0 and x_{K-1} are fixed
-    assert np.all(sub._vc_q[cols] == sub.lay.vc_scale * 42.0 / 5.0)
+    assert np.all(sub._vc_q[cols] == sub.lay.vc_scale * 10.0 / 5.0)
     unscaled = Subproblem(p, disc.sym, p.ptr.with_overrides(scaling="none"))
     assert np.all(unscaled._vc_q[cols] == unscaled.lay.vc_scale)
     names = {b.name for b in sub.lay.blocks}
@@ -308,9 +308,9 @@ def test_ratio_test_rule():
 @pytest.mark.parametrize("stop", ["paper", "optimal"])
 def test_default_settings_converge_on_every_test_state(point, stop):
     """From straight-line with every PTR setting at its default (scaling auto, the adaptive trust
-    region from w_tr = 1; a cost of ~17 on this vehicle): unscaled with a fixed w_tr = 1 the paper
-    rule takes 35–50 iterations (the centre case hits the limit); here every state converges in
-    ≤ 25, the optimal stop's returned iterate meets the dynamics to ``defect_tol``."""
+    region from w_tr = 1; a cost of ~4 on this vehicle): unscaled with a fixed w_tr = 1 the paper
+    rule loses 3 of 5 states to the 50-iteration limit; here every state converges in ≤ 25, the
+    optimal stop's returned iterate meets the dynamics to ``defect_tol``."""
     p, disc = point
     assert p.ptr.trust_region == "adaptive" and p.ptr.w_tr == 1.0 and p.ptr.scaling == "auto"
     ptr = p.ptr.with_overrides(stop=stop)
@@ -323,6 +323,57 @@ def test_default_settings_converge_on_every_test_state(point, stop):
         assert any(not rec.accepted or rec.w_tr != 1.0 for rec in r.records)  # it did adapt
         defect = np.abs(r.X[1:] - disc.step_all(r.X, r.U)).max()
         assert defect <= ptr.optimal.defect_tol
+
+
+def test_merit_price_comes_from_the_multipliers(point):
+    """μ of the ratio test: w_ν while the virtual control or a buffer is active (the multipliers
+    sit at their bound w_ν), far below it once the iterate is feasible, never below 1."""
+    from gps_casadi.scp import trust_region
+
+    p, disc = point
+    sub = Subproblem(p, disc.sym, p.ptr)
+    prices: list[float] = []
+    records: list = []
+
+    def on_iteration(rec):
+        records.append(rec)
+        prices.append(trust_region.merit_price(sub, sub.scaling, p.ptr.w_nu))
+
+    x0 = np.zeros(4)  # the straight line through obstacle1's centre
+    r = solve_ptr(p, disc, sub, x0, *interpolation(p, "straight-line").guess(x0), p.ptr, on_iteration=on_iteration)
+    assert r.converged
+    assert all(1.0 <= m <= p.ptr.w_nu for m in prices)
+    assert prices[0] == p.ptr.w_nu and records[0].vb + records[0].vc > p.ptr.eps_nu
+    assert prices[-1] < 1e-2 * p.ptr.w_nu
+    old = p.ptr.with_overrides(adaptive=dataclasses.replace(p.ptr.adaptive, merit="w_nu"))
+    r_old = solve_ptr(p, disc, Subproblem(p, disc.sym, old), x0, *interpolation(p, "straight-line").guess(x0), old)
+    assert r_old.converged  # the old merit is still selectable
+
+
+def test_paper_rule_counts_a_small_step_at_a_large_weight_as_the_first_weight_would():
+    """Under the adaptive trust region, Σ‖Δ‖² at w_tr > w_tr,0 counts as Σ‖Δ‖² (w_tr / w_tr,0)²;
+    at or below w_tr,0 (and with the fixed region) it is the paper's Σ‖Δ‖²."""
+    from types import SimpleNamespace
+
+    from gps_casadi.scp.ptr import _step_measure
+    from gps_casadi.spec.settings import PTRSettings
+
+    ptr = PTRSettings(trust_region="adaptive", w_tr=2.0)
+    ctx = SimpleNamespace(adaptive=True, settings=ptr)
+    assert _step_measure(ctx, SimpleNamespace(dtr=1e-4, w_tr=20.0)) == pytest.approx(1e-2)
+    assert _step_measure(ctx, SimpleNamespace(dtr=1e-4, w_tr=1.0)) == 1e-4
+    fixed = SimpleNamespace(adaptive=False, settings=PTRSettings(trust_region="fixed", w_tr=2.0))
+    assert _step_measure(fixed, SimpleNamespace(dtr=1e-4, w_tr=20.0)) == 1e-4
+
+
+def test_stall_keeps_the_best_iterates_final_time():
+    from gps_casadi.scp.trust_region import Stall
+
+    st = Stall(window=2, tol=1e-3)
+    X, U = np.zeros((3, 2)), np.zeros((3, 1))
+    st.offer(1, 5.0, X, U, True, t_f=7.0)
+    st.offer(2, 6.0, X + 1, U, True, t_f=9.0)  # worse: not kept
+    assert st.best is not None and st.best[0] == 5.0 and st.best[3] == 7.0
 
 
 # ---------------------------------------------------------------------------------------------

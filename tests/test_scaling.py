@@ -32,18 +32,35 @@ def point():
 def test_auto_scales_of_the_point_mass(point):
     """Positions from the final condition (5 m, group-wise), velocities from the chain ṗ = v
     (5 m / 5 s), accelerations from ‖a‖ ≤ a_max, the slack s ≥ ‖a‖ inherits a's scale, the
-    keep-out rows are lengths; σ_J = K · S_s = 21 · 2 for the running cost s."""
+    keep-out rows are lengths; σ_J = t_f · S_s = 5 s · 2 for the running cost ∫ s dt (Σ Δt s_k)."""
     p, disc = point
     assert p.ptr.scaling == "auto"
     sc = make_scaling(p, disc.sym, "auto")
     np.testing.assert_array_equal(sc.x, [5.0, 5.0, 1.0, 1.0])
     np.testing.assert_array_equal(sc.u, [2.0, 2.0, 2.0])
     np.testing.assert_array_equal(sc.rows, [5.0, 5.0])
-    assert sc.cost == 42.0 and not sc.identity
+    assert sc.cost == 10.0 and not sc.identity
     w_x, w_u = sc.trust_weights(1.0)
-    np.testing.assert_allclose(w_x, 42.0 / np.array([25.0, 25.0, 1.0, 1.0]))
+    np.testing.assert_allclose(w_x, 10.0 / np.array([25.0, 25.0, 1.0, 1.0]))
     none = make_scaling(p, disc.sym, "none")
     assert none.identity and none.trust_weights(0.3) == (0.3, 0.3)
+
+
+def test_auto_scales_from_state_bounds_free_time_and_cost_terms():
+    """The rover: v from its bound v ≤ v_max = 2 (the sets say at most 0.5), S_t = the guess of
+    the free final time (10 s), σ_J = S_t from the terminal t_f (an affine cost term); its
+    quadratic 0.05 ∫‖u‖² is not counted. The quadrotor's only cost is quadratic: σ_J = 1."""
+    p = load_problem(REPO / "problems" / "rover_mintime_quick.yaml")
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    sc = make_scaling(p, disc.sym, "auto")
+    np.testing.assert_array_equal(sc.x, [8.0, 8.0, 0.5, 2.0])
+    assert sc.t == 10.0 and sc.cost == 10.0
+    assert sc.time_weight(1.0) == pytest.approx(10.0 / 100.0) and sc.time_step(2.0) == pytest.approx(0.04)
+    none = make_scaling(p, disc.sym, "none")
+    assert none.time_weight(0.3) == 0.3 and none.time_step(2.0) == 4.0
+    q = load_problem(REPO / "problems" / "quadrotor_quick.yaml")
+    dq, _ = load_discretizer(q.model, q.t_f, q.K, q.substeps)
+    assert make_scaling(q, dq.sym, "auto").cost == 1.0
 
 
 def test_overrides_and_their_names(tmp_path, point):
@@ -80,8 +97,8 @@ def test_scaled_penalty_has_the_unscaled_pattern(point):
     np.testing.assert_array_equal(sub.P.indices, pattern)
     diag = sub.P.diagonal()
     var = sub.lay.var
-    assert diag[var.x_index[1, 0]] == 2 * 42.0 / 25.0 and diag[var.x_index[1, 2]] == 2 * 42.0
-    assert diag[var.u_index[3, 1]] == 2 * 42.0 / 4.0
+    assert diag[var.x_index[1, 0]] == 2 * 10.0 / 25.0 and diag[var.x_index[1, 2]] == 2 * 10.0
+    assert diag[var.u_index[3, 1]] == 2 * 10.0 / 4.0
 
 
 def test_same_iterations_in_centimetres(tmp_path, point):

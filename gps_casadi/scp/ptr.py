@@ -17,7 +17,9 @@ to first order; and since a row can be blind at the reference (a between-node ro
 the path is outside), the rows themselves must hold too, Σ_k Σ_i pos(s_i(x_k, u_k)) ≤ ε_ν, read
 from the next iteration's linearization, made early. With ``ptr.scaling`` every sum is in scaled
 units (gps_casadi.scp.scaling). Singular linearizations are moved first
-(:func:`~gps_casadi.scp.linearization.linearize`).
+(:func:`~gps_casadi.scp.linearization.linearize`). Under the adaptive trust region a step
+taken at a weight above the first iteration's counts in Σ‖Δ‖² as the step that first weight
+would take (:func:`_step_measure`): a large w_tr makes any step small.
 
 With ``stop = "optimal"`` PTR goes on after the paper's rule holds, with a continuation on the
 trust-region weight (w_tr ← max(w_tr_min, factor · w_tr) every iteration, tightened again by
@@ -105,6 +107,7 @@ class _Step:
     phi_ref: float
     model_new: float
     t_f: float | None = None  # the reference's free final time
+    mu: float = 0.0  # the merit's price of a scaled unit of defect or violation (w_ν, or from λ)
 
 
 def solve_ptr(
@@ -238,9 +241,16 @@ class _Run:
         return _rows_held(self.ahead[0], ctx.rows, ctx.sc, ctx.settings.eps_nu)
 
     def result(
-        self, converged: bool, iterations: int, status: str, X: np.ndarray | None = None, U: np.ndarray | None = None
+        self,
+        converged: bool,
+        iterations: int,
+        status: str,
+        X: np.ndarray | None = None,
+        U: np.ndarray | None = None,
+        t_f: float | None = None,
     ) -> PTRResult:
-        """The result at the current iterate (or at X, U), with the paper's iterate."""
+        """The result at the current iterate (or at X, U and their free final time t_f), with
+        the paper's iterate."""
         return PTRResult(
             self.X if X is None else X,
             self.U if U is None else U,
@@ -251,7 +261,7 @@ class _Run:
             self.records,
             self.X_paper,
             self.U_paper,
-            t_f=self.t_f,
+            t_f=self.t_f if t_f is None else t_f,
             t_f_paper=self.t_paper,
         )
 
@@ -274,7 +284,7 @@ def _ratio_test(
     offers an accepted iterate to the stall test (a result when the run has stalled)."""
     settings, step = ctx.settings, run.step
     assert step is not None
-    phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, settings.w_nu, ctx.rows, ctx.sc)
+    phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, step.mu, ctx.rows, ctx.sc, run.t_f)
     rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
     run.w_tr, accepted = trust_region.update(run.w_tr, rho, settings.adaptive)
     run.records[-1].rho, run.records[-1].accepted = rho, accepted
@@ -285,23 +295,20 @@ def _ratio_test(
         # at its reference (a between-node row's is blind where the reference is outside)
         held = _rows_held(d, ctx.rows, ctx.sc, settings.eps_nu)
         last = run.records[-1]
-        ctx.stall.offer(it - 1, last.cost, run.X, run.U, _feasible(last, settings) and held)
+        ctx.stall.offer(it - 1, last.cost, run.X, run.U, _feasible(last, settings) and held, run.t_f)
         if ctx.stall.stalled(it - 1) and ctx.stall.best is not None:
-            _, Xb, Ub = ctx.stall.best
-            return d, singular, run.result(True, it - 1, "converged", Xb, Ub)
+            _, Xb, Ub, tb = ctx.stall.best
+            return d, singular, run.result(True, it - 1, "converged", Xb, Ub, tb)
     return d, singular, None
 
 
 def _write(ctx: _Context, run: _Run, x0: np.ndarray, d: Discretization, it: int) -> None:
     """Write the subproblem's values: the linearization and the trust region about the reference."""
     sc = ctx.sc
-    ctx.sub.write(
-        x0,
-        d,
-        Penalty.trust_region(run.w_tr, run.X, run.U, run.t_f, scaling=None if sc.identity else sc),
-        w_nu=ctx.settings.w_nu,
-        fresh=(it == 1),
-    )
+    penalty = Penalty.trust_region(run.w_tr, run.X, run.U, run.t_f, scaling=None if sc.identity else sc)
+    if run.t_f is not None:
+        penalty.w_t = sc.time_weight(run.w_tr)  # σ_J w_tr / S_t² (w_tr itself without scaling)
+    ctx.sub.write(x0, d, penalty, w_nu=ctx.settings.w_nu, fresh=(it == 1))
 
 
 def _solved(sol: Solution) -> bool:
@@ -344,7 +351,7 @@ def _record(
     t0, t1, t2, t3 = times
     dtr = sc.step(sol.X - run.X, sol.U - run.U)
     if ctx.free and sol.t_f is not None and run.t_f is not None:  # both set exactly when t_f is free
-        dtr += (sol.t_f - run.t_f) ** 2
+        dtr += sc.time_step(sol.t_f - run.t_f)
     vc = sc.virtual_control(sol.vc)
     vb = sc.buffers(sol.vb)
     cost = ctx.problem.cost(sol.X, sol.U, sol.t_f)
@@ -374,15 +381,22 @@ def _record(
 
 
 def _pending_step(ctx: _Context, run: _Run, d: Discretization, singular: list[Singular], rec: IterationRecord) -> _Step:
-    """The step just taken from the reference, for the next iteration's ratio test."""
+    """The step just taken from the reference, for the next iteration's ratio test, with the
+    merit's price μ of this step (gps_casadi.scp.trust_region.merit_price)."""
+    settings = ctx.settings
+    if settings.adaptive.merit == "multipliers":
+        mu = trust_region.merit_price(ctx.sub, ctx.sc, settings.w_nu)
+    else:
+        mu = settings.w_nu
     return _Step(
         run.X,
         run.U,
         d,
         singular,
-        trust_region.penalized_cost(ctx.problem, d, run.X, run.U, ctx.settings.w_nu, ctx.rows, ctx.sc),
-        rec.cost + ctx.w_price * (rec.vc + rec.vb),
+        trust_region.penalized_cost(ctx.problem, d, run.X, run.U, mu, ctx.rows, ctx.sc, run.t_f),
+        rec.cost + mu * ctx.sc.cost * (rec.vc + rec.vb),
         run.t_f,
+        mu,
     )
 
 
@@ -408,7 +422,7 @@ def _paper_rule(ctx: _Context, run: _Run, rec: IterationRecord) -> bool:
     found, also the non-convex rows themselves."""
     settings = ctx.settings
     feasible = rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu
-    paper_ok = feasible and rec.dtr <= settings.eps_tr
+    paper_ok = feasible and _step_measure(ctx, rec) <= settings.eps_tr
     if paper_ok and ctx.sub.buffered and run.paper_it < 0:
         # Σ vb is measured on the linearization at the reference, blind to a between-node cut
         # the step made; the iterate must meet the non-convex rows themselves. Their values
@@ -416,6 +430,17 @@ def _paper_rule(ctx: _Context, run: _Run, rec: IterationRecord) -> bool:
         run.ahead = linearize(ctx.disc, run.X, run.U, run.t_f)
         paper_ok = _rows_held(run.ahead[0], ctx.rows, ctx.sc, settings.eps_nu)
     return paper_ok
+
+
+def _step_measure(ctx: _Context, rec: IterationRecord) -> float:
+    """Σ‖Δ‖² of the paper's rule. Under the adaptive trust region a step taken at a weight above
+    the first iteration's w_tr is small because the weight is large, not because the iterate is
+    stationary: to first order the step scales as 1 / w_tr, so it counts as the step the first
+    weight would have taken, Σ‖Δ‖² (w_tr / w_tr,0)². Below w_tr,0 (and with the fixed trust
+    region) it is the paper's Σ‖Δ‖²."""
+    if not ctx.adaptive or rec.w_tr <= ctx.settings.w_tr:
+        return rec.dtr
+    return rec.dtr * (rec.w_tr / ctx.settings.w_tr) ** 2
 
 
 def _continuation(ctx: _Context, run: _Run, it: int, rec: IterationRecord) -> PTRResult | None:

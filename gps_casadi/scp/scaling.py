@@ -9,23 +9,26 @@ PTR is written for variables of order one. With the affine change x = S_x x̂ + 
 next to Ĵ; the offsets c cancel in every difference (Δx, ν, vb), so only S and σ_J remain.
 Multiplied through by σ_J the subproblem keeps its variables and rows and gets per-component
 weights: a diagonal trust region W_x = σ_J w_tr S_x⁻², W_u = σ_J w_tr S_u⁻² (P's diagonal, the
-same sparsity pattern) and a virtual-control price σ_J w_ν / S_x,j per component (in q). The stop
+same sparsity pattern; a free final time's term σ_J w_tr S_t⁻²) and a virtual-control price σ_J w_ν / S_x,j per component (in q). The stop
 rule measures ν, vb and Δ in the same scaled units, and the optimal stop's defect test reads
 max |S_x⁻¹ (x_{k+1} − F(x_k, u_k))|. ``scaling: none`` is the identity (S = 1, σ_J = 1) and keeps
 every number bitwise what it was.
 
 ``scaling: auto`` derives S from the problem (:func:`auto_scaling`):
 
-- a state column: the largest |value| in the initial-state sets and the fixed final conditions,
-  at least the magnitude a kinematic chain needs (ẋ_i = a x_j + …, a constant: x_j must move x_i
+- a state column: the largest |value| in the initial-state sets, the fixed final conditions and
+  the bounds of convex constraints on the states alone (‖v‖ ≤ v_max, v − v_max ≤ 0), at least
+  the magnitude a kinematic chain needs (ẋ_i = a x_j + …, a constant: x_j must move x_i
   across its range in t_f, S_j ≥ S_i / (|a| t_f)); the largest over its group (norms of a group
   stay round), 1 for a quaternion;
 - an input column: the bound of an input-only constraint (‖u_g‖ ≤ b, |u_j| ≤ b), else the scale
   of the norm it bounds (a slack s ≥ ‖a‖), else a kinematic chain into the states
   (S_u,j ≥ S_i / (|a| t_f)), else 1;
 - a non-convex row: the largest scale of the variables it involves (a keep-out row is a length);
-- σ_J = Σ |c_f| S_x + Σ_k (|c_x| S_x + |c_u| S_u), the cost of a trajectory of typical
-  magnitudes (1 for a zero cost).
+- a free final time: S_t = its guess;
+- σ_J = Σ |c_f| S_x + t_f (|c_x| S_x + |c_u| S_u) plus the affine and norm cost terms at the
+  same magnitudes, the cost of a trajectory of typical magnitudes (1 for a zero cost; quadratic
+  terms are not counted: :func:`_cost_magnitude`).
 
 Any of it can be overridden: ``scaling: {x: {px: 10, v: 2}, u: {a: 1}, cost: 20}`` (columns or
 groups; the rest stays automatic).
@@ -40,6 +43,7 @@ import casadi as ca
 import numpy as np
 
 from ..dynamics.discretize import SymbolicDiscretizer
+from ..spec.cost import NORM_ORDER
 from ..spec.model import Model
 from ..spec.problem import Problem
 
@@ -53,6 +57,7 @@ class Scaling:
     rows: np.ndarray
     cost: float
     identity: bool = False
+    t: float = 1.0  # S_t of a free final time (its guess)
 
     @classmethod
     def none(cls, nx: int, nu: int, ns: int) -> Scaling:
@@ -63,6 +68,14 @@ class Scaling:
         if self.identity:
             return w_tr, w_tr
         return self.cost * w_tr / self.x**2, self.cost * w_tr / self.u**2
+
+    def time_weight(self, w_tr: float) -> float:
+        """The free final time's trust-region weight σ_J w_tr / S_t² (w_tr without scaling)."""
+        return w_tr if self.identity else self.cost * w_tr / self.t**2
+
+    def time_step(self, dt: float) -> float:
+        """(Δt_f / S_t)², the free final time's part of the stop's Σ‖Δ‖²."""
+        return dt**2 if self.identity else (dt / self.t) ** 2
 
     def vc_price(self) -> np.ndarray:
         """σ_J / S_x,j: the factor of w_ν on |ν_k,j|."""
@@ -122,15 +135,42 @@ def auto_scaling(problem: Problem, sym: SymbolicDiscretizer, overrides: dict[str
     su = _input_magnitudes(model, sx, chain_u, problem.t_f)
     su = _apply(su, model.inputs, dict(overrides.get("u", ())), model)
     rows = _row_scales(sym, sx, su)
-    cx, cu = problem.cost_running
-    sigma = float(np.abs(problem.cost_terminal) @ sx + problem.K * (np.abs(cx) @ sx + np.abs(cu) @ su))
+    st = problem.free_t_f.guess if problem.free_t_f is not None else 1.0
+    sigma = _cost_magnitude(problem, sx, su, st)
     cost = float(overrides.get("cost", sigma if sigma > 0 else 1.0))
-    return Scaling(sx, su, rows, cost)
+    return Scaling(sx, su, rows, cost, t=st)
+
+
+def _cost_magnitude(problem: Problem, sx: np.ndarray, su: np.ndarray, st: float) -> float:
+    """σ_J: the cost's terms of degree one at typical magnitudes, Σ |c| S over the affine part,
+    the affine terms (|w| |g|ᵀ S over v = [x; u; t_f], t_f's column at S_t when t_f is free)
+    and the norm terms (|w| ‖ |L| S ‖_p), a running term times (K − 1) Δt = t_f.
+
+    Quadratic terms are left out: their value at magnitudes taken from bounds is far above the
+    cost near a solution (∫ ‖a + g‖² dt of the quadrotor, a_max = 15: 2.7e3 against J ≈ 6.7), and
+    a σ_J that large makes the trust region so tight that the paper's rule holds after two tiny
+    steps (docs/results/2026-12-15/defaults.md). A cost of quadratic terms only gets σ_J = 1;
+    ``scaling: {cost: σ_J}`` sets it."""
+    cx, cu = problem.cost_running
+    # the running part is Σ_{k<K-1} Δt (c_x x_k + c_u u_k): (K − 1) Δt = t_f times the integrand
+    sigma = float(np.abs(problem.cost_terminal) @ sx + problem.t_f * (np.abs(cx) @ sx + np.abs(cu) @ su))
+    sv = np.concatenate([sx, su, [st if problem.free_t_f is not None else 0.0]])
+    for term in problem.cost_terms:
+        if term.kind == "affine":
+            m = abs(term.weight) * float(np.abs(term.gradient()) @ sv)
+        elif term.kind in NORM_ORDER:
+            L, _ = term.norm_data()
+            m = abs(term.weight) * float(np.linalg.norm(np.abs(L) @ sv, ord=NORM_ORDER[term.kind]))
+        else:
+            continue  # quadratic: see above
+        sigma += m * (problem.t_f if term.stage == "running" else 1.0)
+    return sigma
 
 
 def _state_magnitudes(problem: Problem) -> np.ndarray:
-    """max |x_j| over every initial-state set and the fixed final values (0 where none is known)."""
-    m = np.zeros(problem.model.nx)
+    """max |x_j| over every initial-state set, the fixed final values and the bounds of the
+    convex constraints on the states alone (|v| ≤ v_max; 0 where none is known)."""
+    m = _bounds(problem.model, "x")[0]
     for s in problem.sets.values():
         if s.states.size:
             m = np.maximum(m, np.abs(s.states).max(axis=0))
@@ -173,28 +213,41 @@ def _group_max(groups: tuple, s: np.ndarray) -> np.ndarray:
     return np.where(out > 0, out, 1.0)
 
 
-def _input_magnitudes(model: Model, sx: np.ndarray, chain_u: np.ndarray, t_f: float) -> np.ndarray:
-    """S_u: input-only bounds, then the norm a slack input bounds, then chains into the states."""
-    su = np.zeros(model.nu)
-    slack: list[tuple[np.ndarray, np.ndarray]] = []  # (columns bounded, columns in the norm)
+def _bounds(model: Model, on: str) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+    """The magnitudes that the convex constraints on the states alone (``on="x"``) or on the
+    inputs alone (``"u"``) put on their columns: ‖a z + a_0‖ ≤ b_0 bounds each column by
+    b_0 / |a|, a row a z_j + g_0 ≤ 0 bounds z_j by |g_0 / a|; and the norms a variable bounds,
+    ‖a z + a_0‖ ≤ b z + b_0, as (columns bounded, columns in the norm)."""
+    n = model.nx if on == "x" else model.nu
+    m = np.zeros(n)
+    slack: list[tuple[np.ndarray, np.ndarray]] = []
     for c in model.constraints:
-        if c.G_x is None or c.G_u is None or c.g_0 is None or np.any(c.G_x):
-            continue  # non-convex, or it involves the state: no bound on the inputs alone
-        G_u, g_0 = c.G_u, c.g_0
-        if c.kind == "soc":  # rows [b; a]: ‖a_u u + a_0‖ ≤ b_u u + b_0
-            b_u, a_u = G_u[0], G_u[1:]
-            cols = np.flatnonzero(np.any(a_u != 0, axis=0))
-            if not np.any(b_u) and g_0[0] > 0 and cols.size:
-                # ‖a_u u + a_0‖ ≤ b_0: each column at most b_0 / |a| in size
-                su[cols] = np.maximum(su[cols], g_0[0] / np.abs(a_u[:, cols]).max(axis=0))
-            elif np.any(b_u):
-                slack.append((np.flatnonzero(b_u), cols))
+        if c.G_x is None or c.G_u is None or c.g_0 is None:
+            continue  # non-convex
+        G, other = (c.G_x, c.G_u) if on == "x" else (c.G_u, c.G_x)
+        if np.any(other):
+            continue  # it involves both: no bound on one kind alone
+        g_0 = c.g_0
+        if c.kind == "soc":  # rows [b; a]: ‖a z + a_0‖ ≤ b z + b_0
+            b, a = G[0], G[1:]
+            cols = np.flatnonzero(np.any(a != 0, axis=0))
+            if not np.any(b) and g_0[0] > 0 and cols.size:
+                # ‖a z + a_0‖ ≤ b_0: each column at most b_0 / |a| in size
+                m[cols] = np.maximum(m[cols], g_0[0] / np.abs(a[:, cols]).max(axis=0))
+            elif np.any(b):
+                slack.append((np.flatnonzero(b), cols))
         elif c.kind == "linear":
             for r in range(c.rows):
-                nz = np.flatnonzero(G_u[r])
+                nz = np.flatnonzero(G[r])
                 if nz.size == 1 and g_0[r] != 0:
-                    j = nz[0]  # G_u[r, j] u_j + g_0 ≤ 0: a bound |g_0 / G_u| on u_j
-                    su[j] = max(su[j], abs(g_0[r] / G_u[r, j]))
+                    j = nz[0]  # G[r, j] z_j + g_0 ≤ 0: a bound |g_0 / G| on z_j
+                    m[j] = max(m[j], abs(g_0[r] / G[r, j]))
+    return m, slack
+
+
+def _input_magnitudes(model: Model, sx: np.ndarray, chain_u: np.ndarray, t_f: float) -> np.ndarray:
+    """S_u: input-only bounds, then the norm a slack input bounds, then chains into the states."""
+    su, slack = _bounds(model, "u")
     for bounded, cols in slack:
         known = su[cols][su[cols] > 0]
         if known.size:

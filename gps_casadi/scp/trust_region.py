@@ -3,15 +3,16 @@
 PTR's subproblem minimizes the *linearized* penalized cost L plus the trust region w_tr ‖Δ‖².
 Its nonlinear counterpart, at a trajectory (X, U), is
 
-    φ(X, U) = J(X, U) + w_ν σ_J [ Σ_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖₁
-                                 + Σ_{k,i} pos(s_i(x_k, u_k)) / S_s,i ],
+    φ(X, U) = J(X, U) + μ σ_J [ Σ_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖₁
+                               + Σ_{k,i} pos(s_i(x_k, u_k)) / S_s,i ],
 
 the defects of the nonlinear dynamics and the violations of the non-convex constraints at the
 rows the subproblem has, in the units of ``ptr.scaling`` (gps_casadi.scp.scaling; S = 1, σ_J = 1
-with ``none``). At the reference the two agree (ν = the reference's defect, vb = its
-violation), so a step from the reference (X̄, Ū) to the solution (X, U) predicts the decrease
-φ(X̄, Ū) − L(X, U) with L = J + w_ν (Σ‖ν‖₁ + Σ vb), and achieves φ(X̄, Ū) − φ(X, U). Their ratio ρ
-says how far the linearization can be trusted:
+with ``none``), J with the free final time of (X, U) where there is one. At the reference the
+two agree (ν = the reference's defect, vb = its violation), so a step from the reference
+(X̄, Ū) to the solution (X, U) predicts the decrease φ(X̄, Ū) − L(X, U) with
+L = J + μ σ_J (Σ‖ν‖₁ + Σ vb), and achieves φ(X̄, Ū) − φ(X, U). Their ratio ρ says how far the
+linearization can be trusted:
 
 - ρ < reject_below (0): the step made things worse; it is rejected (the reference stays) and
   w_tr ← grow · w_tr;
@@ -22,9 +23,16 @@ says how far the linearization can be trusted:
 A predicted decrease within round-off of φ (≤ 1e-12 (1 + |φ|)) counts as ρ = 1: near a
 stationary point both are noise. ``w_tr`` of the settings is the first iteration's weight only, so
 the weight finds the vehicle's own scale rather than the rocket's.
+
+The merit's price μ (``adaptive.merit``): ``multipliers`` (the default) takes it from the step's
+own subproblem, twice its largest multiplier of a dynamics or non-convex row in scaled units, at
+least 1 and at most w_ν (:func:`merit_price`); ``w_nu`` prices defects at w_ν itself, as the
+subproblem does.
 """
 
 from __future__ import annotations
+
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +40,9 @@ from ..dynamics.discretize import Discretization
 from ..spec.problem import Problem
 from ..spec.settings import AdaptiveTrustRegion
 from .scaling import Scaling
+
+if TYPE_CHECKING:
+    from .subproblem import Subproblem
 
 
 def penalized_cost(
@@ -42,16 +53,44 @@ def penalized_cost(
     w_nu: float,
     rows: np.ndarray,
     scaling: Scaling | None = None,
+    t_f: float | None = None,
 ) -> float:
-    """φ(X, U) from the discretization *at* (X, U): ``rows`` (K, ns) masks the non-convex rows
-    the subproblem has."""
+    """φ(X, U) from the discretization *at* (X, U) (and the free final time ``t_f`` it was made
+    at, which J includes): ``rows`` (K, ns) masks the non-convex rows the subproblem has."""
     if scaling is None or scaling.identity:
         defect = float(np.abs(X[1:] - d.x_next).sum())
         violation = float(np.maximum(d.s, 0.0)[rows].sum()) if d.s.size else 0.0
-        return problem.cost(X, U) + w_nu * (defect + violation)
+        return problem.cost(X, U, t_f) + w_nu * (defect + violation)
     defect = scaling.virtual_control(X[1:] - d.x_next)
     violation = scaling.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) if d.s.size else 0.0
-    return problem.cost(X, U) + w_nu * scaling.cost * (defect + violation)
+    return problem.cost(X, U, t_f) + w_nu * scaling.cost * (defect + violation)
+
+
+MERIT_FACTOR = 2.0  # μ = factor · max |λ̂|: the usual margin above the multipliers
+MERIT_FLOOR = 1.0  # ... but at least one typical cost per scaled unit of defect
+
+
+def merit_price(sub: Subproblem, scaling: Scaling, w_nu: float) -> float:
+    """μ of ``merit: multipliers``: min(w_ν, max(2 max |λ̂|, 1)), λ̂ the multipliers of the last
+    solved subproblem's dynamics and non-convex rows in scaled units (λ S_x,j / σ_J and
+    λ S_s,i / σ_J, where w_ν is their bound wherever ν or a buffer is active).
+
+    The ℓ1 merit φ is exact for any price above the multipliers, and the step the subproblem
+    found (with w_ν) is then a descent step of the merit with μ as well. With μ = w_ν (1e4) the
+    merit prices the second-order defect of a step, which any nonlinear dynamics leave, some
+    thousand times above what moving the cost is worth near a solution (max |λ̂| ≈ 3 on the
+    rover): steps that improve J are rejected or taken at ρ ≈ 0.35 and w_tr stays large while
+    J creeps (the Maratos effect of an exact penalty with a large weight)."""
+    sol = sub.last_solution
+    if sol is None:
+        return w_nu
+    z = np.abs(np.asarray(sol.z))
+    lay = sub.lay
+    lam = float((z[lay.dyn_rows] * (scaling.x / scaling.cost)).max()) if lay.dyn_rows.size else 0.0
+    has = lay.nc_rows >= 0
+    if has.any():
+        lam = max(lam, float((z[np.where(has, lay.nc_rows, 0)] * (scaling.rows / scaling.cost))[has].max()))
+    return float(min(w_nu, max(MERIT_FACTOR * lam, MERIT_FLOOR)))
 
 
 def ratio(phi_ref: float, phi_new: float, model_new: float) -> float:
@@ -91,13 +130,16 @@ class Stall:
 
     def __init__(self, window: int, tol: float):
         self.window, self.tol = window, tol
-        self.best: tuple[float, np.ndarray, np.ndarray] | None = None  # (J, X, U)
+        self.best: tuple[float, np.ndarray, np.ndarray, float | None] | None = None  # (J, X, U, t_f)
         self.history: list[tuple[int, float]] = []  # (iteration, best J after it)
 
-    def offer(self, iteration: int, cost: float, X: np.ndarray, U: np.ndarray, feasible: bool) -> None:
-        """An iterate the ratio test accepted (``iteration`` is the one that produced it)."""
+    def offer(
+        self, iteration: int, cost: float, X: np.ndarray, U: np.ndarray, feasible: bool, t_f: float | None = None
+    ) -> None:
+        """An iterate the ratio test accepted (``iteration`` is the one that produced it; ``t_f``
+        its free final time, which belongs to it like X and U)."""
         if feasible and (self.best is None or cost < self.best[0]):
-            self.best = (cost, X.copy(), U.copy())
+            self.best = (cost, X.copy(), U.copy(), t_f)
         if self.best is not None:
             self.history.append((iteration, self.best[0]))
 

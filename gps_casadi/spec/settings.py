@@ -307,6 +307,11 @@ class AdaptiveTrustRegion:
     grow: float = setting(2.0, positive, "factor of a change of w_tr (> 1)")
     w_tr_min: float = setting(1e-3, positive, "floor of w_tr")
     w_tr_max: float = setting(1e6, positive, "ceiling of w_tr")
+    merit: str = setting(
+        "multipliers",
+        choice("multipliers", "w_nu"),
+        "the ratio test's price of defects: multipliers (2 max |λ|, at most w_ν) | w_nu",
+    )
 
 
 @dataclass(frozen=True)
