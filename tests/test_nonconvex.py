@@ -296,11 +296,15 @@ def test_ratio_test_rule():
     from gps_casadi.spec.settings import AdaptiveTrustRegion
 
     s = AdaptiveTrustRegion()
-    assert trust_region.update(1.0, -0.5, s) == (2.0, False)  # worse: rejected, tighter
-    assert trust_region.update(1.0, 0.1, s) == (2.0, True)  # poor: accepted, tighter
-    assert trust_region.update(1.0, 0.5, s) == (1.0, True)
-    assert trust_region.update(1.0, 0.9, s) == (0.5, True)  # good: looser
-    assert trust_region.update(s.w_tr_min, 1.0, s) == (s.w_tr_min, True)
+    assert trust_region.update(1.0, -0.5, s) == (2.0, False, 1)  # worse: rejected, tighter
+    assert trust_region.update(1.0, 0.1, s) == (2.0, True, 1)  # poor: accepted, tighter
+    assert trust_region.update(1.0, 0.5, s) == (1.0, True, 0)
+    assert trust_region.update(1.0, 0.9, s) == (0.5, True, -1)  # good: looser
+    assert trust_region.update(s.w_tr_min, 1.0, s) == (s.w_tr_min, True, -1)
+    # changes in a row grow: the third tightening in a row is by grow³, a reversal starts over
+    assert trust_region.update(1.0, -0.5, s, streak=2) == (8.0, False, 3)
+    assert trust_region.update(1.0, 0.9, s, streak=-2) == (0.125, True, -3)
+    assert trust_region.update(1.0, 0.9, s, streak=2) == (0.5, True, -1)
     assert trust_region.ratio(10.0, 9.0, 8.0) == pytest.approx(0.5)
     assert trust_region.ratio(10.0, 10.0, 10.0) == 1.0  # nothing predicted: round-off
 

@@ -217,6 +217,7 @@ class _Run:
     streak: int = 0
     last_cost: float | None = None
     retries: int = 0
+    streak_tr: int = 0  # the adaptive trust region's changes in a row (> 0 tighter, < 0 looser)
     step: _Step | None = None
     ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
 
@@ -286,7 +287,7 @@ def _ratio_test(
     assert step is not None
     phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, step.mu, ctx.rows, ctx.sc, run.t_f)
     rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
-    run.w_tr, accepted = trust_region.update(run.w_tr, rho, settings.adaptive)
+    run.w_tr, accepted, run.streak_tr = trust_region.update(run.w_tr, rho, settings.adaptive, run.streak_tr)
     run.records[-1].rho, run.records[-1].accepted = rho, accepted
     if not accepted:
         run.X, run.U, run.t_f, d, singular = step.X, step.U, step.t_f, step.d, step.singular

@@ -18,7 +18,8 @@ linearization can be trusted:
   w_tr ← grow · w_tr;
 - ρ < tighten_below (0.25): accepted, w_tr ← grow · w_tr;
 - ρ > relax_above (0.75): accepted, w_tr ← w_tr / grow;
-- otherwise accepted with the same w_tr; always within [w_tr_min, w_tr_max].
+- otherwise accepted with the same w_tr; always within [w_tr_min, w_tr_max];
+- the n-th change in the same direction in a row is by grow^n rather than grow.
 
 A predicted decrease within round-off of φ (≤ 1e-12 (1 + |φ|)) counts as ρ = 1: near a
 stationary point both are noise. ``w_tr`` of the settings is the first iteration's weight only, so
@@ -101,15 +102,21 @@ def ratio(phi_ref: float, phi_new: float, model_new: float) -> float:
     return (phi_ref - phi_new) / predicted
 
 
-def update(w_tr: float, rho: float, s: AdaptiveTrustRegion) -> tuple[float, bool]:
-    """(the next w_tr, whether the step is accepted) for ratio ρ (module docstring)."""
+def update(w_tr: float, rho: float, s: AdaptiveTrustRegion, streak: int = 0) -> tuple[float, bool, int]:
+    """(the next w_tr, whether the step is accepted, the new streak) for ratio ρ (module
+    docstring). ``streak`` counts the changes of w_tr in a row in one direction (> 0 tighter,
+    < 0 looser); the n-th in a row is by grow^n, so a weight that is far off, as after a
+    restoration step from an infeasible guess that no moderate w_tr changes, is reached in
+    O(√log) rather than O(log) iterations."""
     if rho < s.tighten_below:
-        w = w_tr * s.grow
+        n = streak + 1 if streak > 0 else 1
+        w = w_tr * s.grow**n
     elif rho > s.relax_above:
-        w = w_tr / s.grow
+        n = streak - 1 if streak < 0 else -1
+        w = w_tr / s.grow**-n
     else:
-        w = w_tr
-    return float(min(s.w_tr_max, max(s.w_tr_min, w))), bool(rho >= s.reject_below)
+        n, w = 0, w_tr
+    return float(min(s.w_tr_max, max(s.w_tr_min, w))), bool(rho >= s.reject_below), n
 
 
 class Stall:
