@@ -10,9 +10,7 @@ boundary:
 cost:
   terminal: -m                  # minimum fuel
 
-ptr:
-  w_tr: 1.0
-  eps_tr: 1.0e-3
+ptr:                            # w_tr, w_nu, eps_*: the defaults (scaling auto, adaptive trust region)
   max_iterations: 50
   stop: paper
   # hover-like thrust: at T = 0 the linearized ||T|| >= T_min (and the mass rate) is undefined

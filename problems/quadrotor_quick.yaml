@@ -15,9 +15,7 @@ boundary:
 cost:
   running: sum_sq(a + g_I)      # control effort above hover: ∫ ||a + g||^2 dt (into Clarabel's P)
 
-ptr:
-  w_tr: 0.1
-  eps_tr: 1.0e-3
+ptr:                            # w_tr, w_nu, eps_*: the defaults (scaling auto, adaptive trust region)
   max_iterations: 50
   stop: paper
   guess_input: "[0, 0, 9.81]"   # hover: ||a|| >= a_min linearizes well there

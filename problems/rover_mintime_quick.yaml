@@ -15,9 +15,7 @@ cost:
   terminal: t_f                          # minimum time
   running: 0.05 * sum_sq(u)              # (Δt of the guess: spec/cost.py)
 
-ptr:
-  w_tr: 0.05                             # t_f enters the cost linearly: a loose trust region
-  eps_tr: 1.0e-3
+ptr:                                     # w_tr, w_nu, eps_*: the defaults (scaling auto, adaptive)
   max_iterations: 60
   stop: paper
   guess_input: "[0.2, 0.0]"

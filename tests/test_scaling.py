@@ -73,7 +73,7 @@ def test_overrides_and_their_names(tmp_path, point):
     text = (
         (DATA / "point2d_problem.yaml")
         .read_text()
-        .replace("ptr: {scaling: auto, trust_region: adaptive}", "ptr:\n  scaling: {x: {pz: 1.0}, cost: -1}")
+        .replace("initial_states:", "ptr:\n  scaling: {x: {pz: 1.0}, cost: -1}\ninitial_states:")
     )
     (tmp_path / "problem.yaml").write_text(text)
     with pytest.raises(SpecError, match=r"ptr.scaling: cost must be a number > 0, got -1"):

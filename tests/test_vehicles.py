@@ -57,3 +57,51 @@ def test_vehicle_quick_pipeline(tmp_path, name):
             assert node_defects(p, d["X"][i], d["U"][i], t_f=t_f).max() <= 1e-5
         iterations[init] = d["iterations"].mean()
     assert iterations[str(run)] < iterations["straight-line"], iterations
+
+
+DEFAULT_PROBLEMS = [REPO / "problems" / f"{n}.yaml" for n in VEHICLES] + [
+    REPO / "tests" / "data" / "point2d_problem.yaml"
+]
+
+
+def test_schema_defaults_are_auto_scaling_and_the_adaptive_trust_region():
+    """What a new problem gets (decision record 0021 in docs/decisions/); the rocket's files pin
+    the paper's algorithm, unscaled with the fixed w_tr, for its golden iterates and figures."""
+    from gps_casadi.spec.settings import PTRSettings
+
+    s = PTRSettings()
+    assert (s.scaling, s.trust_region, s.adaptive.merit) == ("auto", "adaptive", "multipliers")
+    assert (s.w_tr, s.w_nu, s.eps_nu, s.eps_tr) == (1.0, 1e4, 1e-6, 1e-3)
+    for f in ("problems/rocket.yaml", "problems/rocket_quick.yaml", "tests/data/rocket_tiny.yaml"):
+        p = load_problem(REPO / f)
+        assert (p.ptr.scaling, p.ptr.trust_region) == ("none", "fixed"), f
+
+
+@pytest.mark.parametrize("problem_file", DEFAULT_PROBLEMS, ids=lambda f: f.stem)
+def test_default_weights_converge_from_straight_line_in_both_stops(problem_file):
+    """Issue 11: every test and validation state, PTR from straight-line with the schema's
+    weights (the vehicles' files set none), paper and optimal stop; the returned iterates meet the
+    nonlinear dynamics (solve_ivp node defects) and the optimal stop costs no more than the
+    paper's. tools/nonconvex_ptr.py measures the same (docs/results/2026-12-15/defaults.md)."""
+    from gps_casadi.dynamics.discretize import load_discretizer
+    from gps_casadi.scp.initial import interpolation
+    from gps_casadi.scp.ptr import solve_ptr
+    from gps_casadi.scp.subproblem import Subproblem
+    from gps_casadi.spec.settings import PTRSettings
+
+    p = load_problem(problem_file)
+    d = PTRSettings()
+    assert (p.ptr.w_tr, p.ptr.w_nu, p.ptr.eps_nu, p.ptr.eps_tr) == (d.w_tr, d.w_nu, d.eps_nu, d.eps_tr)
+    assert (p.ptr.scaling, p.ptr.trust_region) == ("auto", "adaptive")
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=p.free_t_f is not None)
+    init = interpolation(p, "straight-line")
+    states = [x for s in ("test", "validation") if s in p.sets for x in p.sets[s].states]
+    for stop in ("paper", "optimal"):
+        ptr = p.ptr.with_overrides(stop=stop)
+        sub = Subproblem(p, disc.sym, ptr)
+        for x0 in states:
+            r = solve_ptr(p, disc, sub, x0, *init.guess(x0), ptr)
+            assert r.converged, (stop, x0, r.status, r.iterations)
+            assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5, (stop, x0)
+            if stop == "optimal" and r.X_paper is not None:
+                assert p.cost(r.X, r.U, r.t_f) <= p.cost(r.X_paper, r.U_paper, r.t_f_paper) + 1e-6

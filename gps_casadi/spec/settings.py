@@ -325,11 +325,12 @@ class PTRSettings:
     max_iterations: int = setting(50, integer(1), "iteration limit of the paper's rule")
     stop: str = setting("paper", choice("paper", "optimal"), "paper | optimal (continue to the optimum)")
     optimal: OptimalStop = section(OptimalStop, "the optimal stop (after the paper's rule holds)")
-    # Defaults keep an existing problem file's behaviour: `auto` scaling with the `adaptive` trust
-    # region is what new vehicles should use (docs/decisions/0020), but on the rocket it ends
-    # lower in mass (8 corners: 1.85689 against 1.86479), so it is opted into, not imposed.
+    # `auto` scaling with the `adaptive` trust region converges from straight-line on every test
+    # and validation state of every vehicle in models/ but the rocket, in both stops, with these
+    # default weights; the fixed w_tr does not (decision record 0021 in docs/decisions/). The
+    # rocket's files pin `none` and `fixed`: the paper's algorithm, its golden iterates.
     trust_region: str = setting(
-        "fixed",
+        "adaptive",
         choice("fixed", "adaptive"),
         "fixed (w_tr, and the optimal stop's continuation) | adaptive (ratio test)",
     )
@@ -345,7 +346,7 @@ class PTRSettings:
         "non-convex constraint involves the state; the rocket's thrust_min does not)",
     )
     scaling: str | tuple = setting(
-        "none",
+        "auto",
         scaling_setting,
         "w_tr, w_ν and the stop tolerances in the vehicle's units: none | auto | "
         "{x: {...}, u: {...}, cost: σ_J} (auto with overrides; gps_casadi.scp.scaling)",

@@ -6,10 +6,9 @@ boundary:
   final: {px: 5.0, py: 5.0, vx: 0.0, vy: 0.0}
 cost:
   running: s
-# ptr: the settings recommended for a new vehicle (scaling: auto, trust_region: adaptive; w_tr = 1
-# the first iteration's weight); unscaled with a fixed w_tr = 1 (the defaults) it creeps to 50
-# iterations here
-ptr: {scaling: auto, trust_region: adaptive}
+# ptr: every setting at its default (scaling: auto, trust_region: adaptive, w_tr = 1 the first
+# iteration's weight); unscaled with a fixed w_tr = 1 it loses 3 of the 5 states to the
+# 50-iteration limit here
 initial_states:
   test:
     base: {px: 0.0, py: 0.0, vx: 0.0, vy: 0.0}
