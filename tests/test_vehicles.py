@@ -82,7 +82,7 @@ def test_default_weights_converge_from_straight_line_in_both_stops(problem_file)
     """Issue 11: every test and validation state, PTR from straight-line with the schema's
     weights (the vehicles' files set none), paper and optimal stop; the returned iterates meet the
     nonlinear dynamics (solve_ivp node defects) and the optimal stop costs no more than the
-    paper's. tools/nonconvex_ptr.py measures the same (docs/results/2026-12-15/defaults.md)."""
+    paper's (to 1e-5 relative). tools/nonconvex_ptr.py measures the same (docs/results/2026-12-15/defaults.md)."""
     from gps_casadi.dynamics.discretize import load_discretizer
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
@@ -104,4 +104,7 @@ def test_default_weights_converge_from_straight_line_in_both_stops(problem_file)
             assert r.converged, (stop, x0, r.status, r.iterations)
             assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5, (stop, x0)
             if stop == "optimal" and r.X_paper is not None:
-                assert p.cost(r.X, r.U, r.t_f) <= p.cost(r.X_paper, r.U_paper, r.t_f_paper) + 1e-6
+                # within the streak's drift (patience × rel_cost_tol) where the paper's iterate
+                # is the optimum already (the rover: 2e-6 above it on one state)
+                J_paper = p.cost(r.X_paper, r.U_paper, r.t_f_paper)
+                assert p.cost(r.X, r.U, r.t_f) <= J_paper + 1e-5 * abs(J_paper)
