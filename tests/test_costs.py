@@ -148,7 +148,9 @@ def test_fixed_final_time_cost_data_bitwise(tmp_path):
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
     U = U + 0.3
-    sub = Subproblem(p, disc.sym)
+    # the schema's scaling (auto since decision record 0022 in docs/decisions/) scales the trust
+    # region; the digest was taken unscaled, the default then
+    sub = Subproblem(p, disc.sym, p.ptr.with_overrides(scaling="none", trust_region="fixed"))
     assert sub.lay.running is None  # (the free final time's per-iteration weighting)
     sub.write(x0, disc.discretize(X, U), Penalty.trust_region(0.7, X, U), w_nu=100.0, fresh=True)
     P, q = sub.P, sub.q

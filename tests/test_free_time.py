@@ -285,6 +285,38 @@ def test_min_energy_plus_min_time_matches_the_discretized_optimum(tmp_path, lam)
     assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5
 
 
+@pytest.mark.parametrize("lam", [1.0, 4.0])
+def test_min_energy_plus_min_time_with_the_default_ptr_settings(tmp_path, lam):
+    """The same problem with nothing set in ``ptr:`` (scaling auto, the adaptive trust region):
+    the optimal stop reaches the discretized optimum and the paper's stop ends near it. Two
+    defects this pins: the input scale taken from the guess's horizon (a = 0.0625 against
+    |a| ≈ 2 at the optimum, which made the trust region 1000x too tight: the paper's stop ended
+    at J = 16.2 for λ = 4, optimum 9.24), and the stall test returning an early feasible iterate
+    while the iterates still descended (J = 16.1)."""
+    from scipy.optimize import minimize_scalar
+
+    (tmp_path / "dint.yaml").write_text(DINT_MODEL)
+    text = DINT_PROBLEM.replace("LAMBDA", str(lam)).replace("  w_tr: 0.1\n", "").replace("  stop: optimal\n", "")
+    assert "w_tr" not in text and "stop:" not in text
+    (tmp_path / "problem.yaml").write_text(text)
+    p = load_problem(tmp_path / "problem.yaml")
+    assert (p.ptr.scaling, p.ptr.trust_region, p.ptr.w_tr) == ("auto", "adaptive", 1.0)
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    x0 = p.sets["train"].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+
+    def total(T: float) -> float:
+        return _dint_energy(T, p.K, 1.0)[0] + lam * T
+
+    best = minimize_scalar(total, bounds=(0.5, 10.0), method="bounded", options={"xatol": 1e-12}).fun
+    for stop, tol in (("optimal", 1e-6), ("paper", 1e-4)):
+        s = p.ptr.with_overrides(stop=stop)
+        r = solve_ptr(p, disc, Subproblem(p, disc.sym, s), x0, X, U, s)
+        assert r.converged and r.iterations <= 30, (stop, r.status, r.iterations)
+        J = p.cost(r.X, r.U, r.t_f)
+        assert abs(J - best) <= tol * best, (stop, J, best)
+
+
 RUNNING_KINDS = {
     "quadratic": "running: 0.05 * sum_sq(a)",
     "quadratic_vector": "running: [{kind: quadratic, expr: 'a - [0.1, 0.0]', weight: 0.1}]",

@@ -380,6 +380,23 @@ def test_stall_keeps_the_best_iterates_final_time():
     assert st.best is not None and st.best[0] == 5.0 and st.best[3] == 7.0
 
 
+def test_stall_waits_while_the_accepted_iterates_still_descend():
+    """A best feasible iterate that stays put is no stall while the accepted iterates (feasible
+    or not: large steps leave defects) still go down; once both are flat it is."""
+    from gps_casadi.scp.trust_region import Stall
+
+    st = Stall(window=3, tol=1e-3)
+    X, U = np.zeros((3, 2)), np.zeros((3, 1))
+    st.offer(1, 16.0, X, U, True)
+    for it, J in enumerate([15.0, 14.0, 13.0, 12.0, 11.0], start=2):
+        st.offer(it, J, X, U, False)  # descending but infeasible
+        assert not st.stalled(it), it
+    assert st.best is not None and st.best[0] == 16.0
+    for it in range(7, 11):
+        st.offer(it, 11.0, X, U, False)  # the descent has stopped too
+    assert st.stalled(10)
+
+
 # ---------------------------------------------------------------------------------------------
 # 5. GPS and its tables on any model
 # ---------------------------------------------------------------------------------------------

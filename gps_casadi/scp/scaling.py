@@ -19,7 +19,8 @@ every number bitwise what it was.
 - a state column: the largest |value| in the initial-state sets, the fixed final conditions and
   the bounds of convex constraints on the states alone (‖v‖ ≤ v_max, v − v_max ≤ 0), at least
   the magnitude a kinematic chain needs (ẋ_i = a x_j + …, a constant: x_j must move x_i
-  across its range in t_f, S_j ≥ S_i / (|a| t_f)); the largest over its group (norms of a group
+  across its range in t_f, S_j ≥ S_i / (|a| t_f), with a free final time on the shortest horizon
+  it allows, t_f.min: the rates are largest there); the largest over its group (norms of a group
   stay round), 1 for a quaternion;
 - an input column: the bound of an input-only constraint (‖u_g‖ ≤ b, |u_j| ≤ b), else the scale
   of the norm it bounds (a slack s ≥ ‖a‖), else a kinematic chain into the states
@@ -128,11 +129,15 @@ def auto_scaling(problem: Problem, sym: SymbolicDiscretizer, overrides: dict[str
     model = problem.model
     chain_x, chain_u = _kinematic_chains(model)
     sx = _state_magnitudes(problem)
+    # the rates a chain needs are largest on the shortest horizon the problem allows (a free
+    # final time may shrink to its min: the double integrator's min ∫a² dt + λ t_f ends at a
+    # third of its guess, with accelerations 30x the guess horizon's average rate)
+    t_chain = problem.free_t_f.min if problem.free_t_f is not None else problem.t_f
     # a chain may feed a chain (θ̇ = ω, ω̇ = ...): two passes settle chains of length ≤ 3
     for _ in range(2):
-        sx = _group_max(model.states, np.maximum(sx, _chain_floor(chain_x, sx, problem.t_f)))
+        sx = _group_max(model.states, np.maximum(sx, _chain_floor(chain_x, sx, t_chain)))
     sx = _apply(sx, model.states, dict(overrides.get("x", ())), model)
-    su = _input_magnitudes(model, sx, chain_u, problem.t_f)
+    su = _input_magnitudes(model, sx, chain_u, t_chain)
     su = _apply(su, model.inputs, dict(overrides.get("u", ())), model)
     rows = _row_scales(sym, sx, su)
     st = problem.free_t_f.guess if problem.free_t_f is not None else 1.0

@@ -135,13 +135,19 @@ class Stall:
     accepted iterate that is feasible (Σ‖ν‖, Σ vb ≤ ε_ν, the non-convex rows themselves within
     ε_ν, scaled defect ≤ ``defect_tol``) has improved by no more than ``stall_tol`` · |J| over
     the last ``stall_window`` iterations, and returns that iterate (on the point mass up to 4 %
-    above what running on reaches: docs/results/2026-12-15/nonconvex.md).
+    above what running on reaches: docs/results/2026-12-15/nonconvex.md). It does not stop
+    while the accepted iterates themselves still descend (their lowest J improved by more than
+    ``stall_tol`` · |J| over the window, feasible or not): large steps (a free final time moving)
+    leave defects above ``defect_tol`` at every iterate until they shrink, and the best feasible
+    iterate would otherwise be an early one, far from where the descent is going (the double
+    integrator's min ∫a² dt + 4 t_f: returned at J = 16.1 while the iterates went on to 9.24).
     """
 
     def __init__(self, window: int, tol: float):
         self.window, self.tol = window, tol
         self.best: tuple[float, np.ndarray, np.ndarray, float | None] | None = None  # (J, X, U, t_f)
         self.history: list[tuple[int, float]] = []  # (iteration, best J after it)
+        self.lowest: list[tuple[int, float]] = []  # (iteration, lowest accepted J after it, feasible or not)
 
     def offer(
         self, iteration: int, cost: float, X: np.ndarray, U: np.ndarray, feasible: bool, t_f: float | None = None
@@ -152,10 +158,16 @@ class Stall:
             self.best = (cost, X.copy(), U.copy(), t_f)
         if self.best is not None:
             self.history.append((iteration, self.best[0]))
+        self.lowest.append((iteration, min(cost, self.lowest[-1][1]) if self.lowest else cost))
 
     def stalled(self, iteration: int) -> bool:
-        """Whether the best J improved by ≤ tol |J| since ``window`` iterations ago."""
+        """Whether the best feasible J, and the lowest accepted J, each improved by ≤ tol |J|
+        since ``window`` iterations ago."""
         if self.best is None:
             return False
         before = [J for i, J in self.history if i <= iteration - self.window]
-        return bool(before) and before[-1] - self.best[0] <= self.tol * abs(self.best[0])
+        if not before or before[-1] - self.best[0] > self.tol * abs(self.best[0]):
+            return False
+        low_before = [J for i, J in self.lowest if i <= iteration - self.window]
+        low_now = self.lowest[-1][1]
+        return bool(low_before) and low_before[-1] - low_now <= self.tol * abs(low_now)
