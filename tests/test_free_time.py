@@ -209,34 +209,9 @@ def test_policy_rollouts_use_the_time_head(free_problem):
 # the running cost weighted by the iterate's Δt = t_f / (K − 1), not the guess's (spec/cost.py)
 # ---------------------------------------------------------------------------------------------
 
-DINT_MODEL = """
-name: dint
-states:
-  p: {unit: m}
-  v: {unit: m/s}
-inputs:
-  a: {unit: m/s^2}
-dynamics:
-  p: v
-  v: a
-"""
-
-DINT_PROBLEM = """
-model: dint.yaml
-horizon: {t_f: {min: 0.5, max: 10.0, guess: 4.0}, K: 21, substeps: 2}
-boundary:
-  final: {p: 1.0, v: 0.0}
-cost:
-  terminal: LAMBDA * t_f        # min ∫ a² dt + λ t_f
-  running: a * a
-ptr:
-  w_tr: 0.1
-  stop: optimal
-initial_states:
-  train:
-    base: {v: 0.0}
-    grid: {p: [0.0]}
-"""
+DATA = Path(__file__).resolve().parent / "data"
+DINT_MODEL = (DATA / "dint.yaml").read_text()
+DINT_PROBLEM = (DATA / "dint_problem.yaml").read_text().replace("terminal: 1.0 * t_f", "terminal: LAMBDA * t_f")
 
 
 def _dint_energy(T: float, K: int, d: float) -> tuple[float, np.ndarray]:

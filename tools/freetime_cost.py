@@ -32,34 +32,9 @@ from gps_casadi.scp.ptr import solve_ptr  # noqa: E402
 from gps_casadi.scp.subproblem import Subproblem  # noqa: E402
 from gps_casadi.spec.problem import load_problem  # noqa: E402
 
-MODEL = """
-name: dint
-states:
-  p: {unit: m}
-  v: {unit: m/s}
-inputs:
-  a: {unit: m/s^2}
-dynamics:
-  p: v
-  v: a
-"""
-
-PROBLEM = """
-model: dint.yaml
-horizon: {t_f: {min: 0.5, max: 10.0, guess: 4.0}, K: 21, substeps: 2}
-boundary:
-  final: {p: 1.0, v: 0.0}
-cost:
-  terminal: LAMBDA * t_f
-  running: a * a
-ptr:
-  w_tr: 0.1
-  stop: optimal
-initial_states:
-  train:
-    base: {v: 0.0}
-    grid: {p: [0.0]}
-"""
+DATA = REPO / "tests" / "data"
+MODEL = (DATA / "dint.yaml").read_text()
+PROBLEM = (DATA / "dint_problem.yaml").read_text().replace("terminal: 1.0 * t_f", "terminal: LAMBDA * t_f")
 
 
 def energy(T: float, K: int) -> float:
