@@ -58,6 +58,31 @@ def test_vehicle_quick_pipeline(tmp_path, name):
             assert node_defects(p, d["X"][i], d["U"][i], t_f=t_f).max() <= 1e-5
         iterations[init] = d["iterations"].mean()
     assert iterations[str(run)] < iterations["straight-line"], iterations
+    _check_export(p, run, tmp_path)
+
+
+def _check_export(p, run: Path, tmp_path: Path) -> None:
+    """Issue 13 on every example vehicle: `export-c` of the run compiles warning-free with the
+    strict flags, and its rollout from the test states equals `rollout --integrator rk4`."""
+    from test_export_c import _build, _c_rollouts
+
+    from gps_casadi.spec.states import write_states_csv
+
+    out = tmp_path / "c"
+    assert main(["--quiet", "export-c", str(run), "--out", str(out), "--name", "veh"]) == 0
+    exe, _lib = _build(out, "veh")
+    X0 = p.sets["test"].states
+    codes, Xc, Uc, Tc = _c_rollouts(exe, X0, p.K, p.model.nx, p.model.nu)
+    assert codes == [0] * len(X0)
+    csv = tmp_path / "test_states.csv"
+    write_states_csv(csv, p.model, X0)
+    npz = tmp_path / "rk4.npz"
+    assert main(["--quiet", "rollout", str(run), "--states", str(csv), "--integrator", "rk4", "--out", str(npz)]) == 0
+    d = load_trajectories(npz, p)
+    np.testing.assert_allclose(Xc, d["X"], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(Uc, d["U"], rtol=0, atol=1e-9)
+    if p.free_t_f is not None:
+        np.testing.assert_allclose(Tc, d["t_f"], rtol=0, atol=1e-9)
 
 
 def _check_free_time_imitation(p, run: Path) -> None:
