@@ -49,7 +49,7 @@ ptr:
   guess_input: "[0.1, 0.1]"
   w_tr: 0.03                    # a linear cost in t_f creeps with w_tr = 1 (49 iterations; 12 here)
   scaling: none                 # the fixed, hand-tuned w_tr above, unscaled (what the cvxpy
-  trust_region: fixed           # oracle writes); with the defaults: 64 paper / 78 optimal iterations
+  trust_region: fixed           # oracle writes); with the defaults: 29 paper / 34 optimal iterations
   stop: optimal
 initial_states:
   train:
