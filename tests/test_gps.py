@@ -191,3 +191,42 @@ def test_rocket_optimal_is_rocket_with_the_optimal_mode():
     assert optimal == paper
     p = load_problem(REPO / "problems" / "rocket_optimal.yaml")
     assert p.gps.mode == "optimal" and len(p.sets["train"].states) == 729
+
+
+def test_on_policy_labels_are_the_references_lqr_feedback():
+    """u = û_k + K_k (x^π_k − x̂_k) at every node (the last holds the last gain); at the reference
+    itself the label is û."""
+    from gps_casadi.learning.lqr import on_policy_labels
+
+    rng = np.random.default_rng(0)
+    K, nx, nu = 5, 3, 2
+    Xh, Uh = rng.standard_normal((K, nx)), rng.standard_normal((K, nu))
+    gains = rng.standard_normal((K - 1, nu, nx))
+    Xp = Xh[None] + rng.standard_normal((2, K, nx))
+    U = on_policy_labels(Xh, Uh, gains, Xp)
+    for s in range(2):
+        for k in range(K):
+            np.testing.assert_allclose(U[s, k], Uh[k] + gains[min(k, K - 2)] @ (Xp[s, k] - Xh[k]), atol=1e-14)
+    np.testing.assert_allclose(on_policy_labels(Xh, Uh, gains, Xh[None]), Uh[None], atol=0)
+
+
+def test_on_policy_samples_are_the_deployed_policys_rollouts(tmp_path):
+    """gps.on_policy = n adds, from the second iteration on, n rollouts per trajectory of the
+    deployed policy (from x_init and the first n − 1 perturbed starts of its LQR samples)."""
+    from gps_casadi.learning.gps import sigma_vectors
+
+    p = load_problem(TINY)
+    p = p.with_settings(gps=replace(p.gps, on_policy=3, max_iterations=2, min_iterations=2))
+    run = GPSRun(p, tmp_path / "dagger", SerialExecutor(), say=lambda s: None)
+    run.run(stop_after=1)
+    X0 = run.datasets()["train"]
+    n0 = len(np.load(tmp_path / "dagger" / "checkpoints" / "samples_000.npz")["X"])
+    assert n0 == len(X0) * (1 + p.gps.samples)  # the paper's samples only at the first iteration
+    sig, sig_e = sigma_vectors(p)
+    expected = run._on_policy_states(X0, 1, sig * p.gps.sigma_decay, sig_e * p.gps.sigma_decay)
+    run.run(resume=True)
+    with np.load(tmp_path / "dagger" / "checkpoints" / "samples_001.npz") as f:
+        Xs = f["X"].reshape(len(X0), 1 + p.gps.samples + 3, p.K, p.model.nx)
+    np.testing.assert_array_equal(Xs[:, -3:], expected)
+    np.testing.assert_array_equal(Xs[:, -3, 0], X0)  # the first one starts at x_init
+    np.testing.assert_array_equal(Xs[:, -2:, 0], Xs[:, 1:3, 0])  # the others where the LQR samples do

@@ -57,7 +57,7 @@ from ..scp.subproblem import Penalty
 from ..spec.problem import EULER_COLUMNS, Problem
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from .deploy import deployed_projection, final_times, rollout
-from .lqr import linear_samples, lqr_gains, perturb_initial
+from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
 from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy
 
 
@@ -141,6 +141,10 @@ def _update_task(item: dict) -> dict:
     Xs, Us = linear_samples(Xh, Uh, vch, d.A, d.B, z, gains, X0s)
     Xs = np.concatenate([Xh[None], Xs])  # the updated trajectory itself is a sample too
     Us = np.concatenate([Uh[None], Us])
+    if item.get("X_policy") is not None:  # gps.on_policy: the policy's own states, LQR-labelled
+        Xp = item["X_policy"]
+        Xs = np.concatenate([Xs, Xp])
+        Us = np.concatenate([Us, on_policy_labels(Xh, Uh, gains, Xp)])
     return {
         "index": item["index"],
         "ok": True,
@@ -363,6 +367,7 @@ class GPSRun:
             # free final time: J_trp also pulls t_f toward the time head's π_t(x_0) (the reference's
             # own t_f at the first iteration, as ū stands in for π there)
             T_target = None if st.T is None else (st.T if it == 0 else final_times(self.policy, p, X0))
+            X_policy = self._on_policy_states(X0, it, sig * scale, sig_e * scale) if g.on_policy and it else None
             items = [
                 {
                     "problem": ref,
@@ -384,6 +389,7 @@ class GPSRun:
                     "iteration": it,
                     "optimal_steps": g.optimal_steps if optimal else 0,
                     "optimal_w_tr": g.optimal_w_tr,
+                    "X_policy": None if X_policy is None else X_policy[i],
                 }
                 for i in range(len(X0))
             ]
@@ -434,6 +440,20 @@ class GPSRun:
                 break
         save_policy(self.policy, self.dir / "policy.pt", {"problem": str(p.file), "iterations": st.iteration})
         return st
+
+    def _on_policy_states(self, X0: np.ndarray, it: int, sigma: np.ndarray, sigma_euler: np.ndarray) -> np.ndarray:
+        """(N, n, K, nx) for ``gps.on_policy`` = n: the deployed policy's rollouts (the RK4 map
+        validation uses) from each training state and from the first n − 1 of the perturbed
+        initial states its LQR samples start from (the same draws: the same generator)."""
+        p, n = self.p, self.g.on_policy
+        starts = []
+        for i, x0 in enumerate(X0):
+            rng = np.random.default_rng([self.g.seed, it, i])
+            X0s = perturb_initial(x0, sigma, sigma_euler, p.model.quaternion_slice, self.g.samples, rng)
+            starts.append(np.concatenate([x0[None], X0s[: n - 1]]))
+        S0 = np.concatenate(starts)
+        Xr, _ = rollout(self.policy, p, self.disc, S0, self.projection)
+        return Xr.reshape(len(X0), len(S0) // len(X0), p.K, p.model.nx)
 
     def _training_data(self, it: int) -> tuple[np.ndarray, np.ndarray]:
         """(x, u) pairs of the samples: this iteration's (``latest``) or all so far (``all``)."""

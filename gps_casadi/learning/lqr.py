@@ -74,3 +74,14 @@ def linear_samples(
     # the last node has no interval after it; hold the last gain
     Us[:, K - 1] = U_hat[K - 1] + (Xs[:, K - 1] - X_hat[K - 1]) @ gains[K - 2].T
     return Xs, Us
+
+
+def on_policy_labels(X_hat: np.ndarray, U_hat: np.ndarray, gains: np.ndarray, X_pi: np.ndarray) -> np.ndarray:
+    """Labels for states the policy itself visits (DAgger-style): u_k = û_k + K_k (x_k^π − x̂_k),
+    the reference's LQR feedback at each node of the rollouts X_pi (n, K, nx); the last node
+    holds the last gain, as in :func:`linear_samples`. Returns (n, K, nu)."""
+    n, K = X_pi.shape[0], X_hat.shape[0]
+    U = np.zeros((n, K, U_hat.shape[1]))
+    for k in range(K):
+        U[:, k] = U_hat[k] + (X_pi[:, k] - X_hat[k]) @ gains[min(k, K - 2)].T
+    return U

@@ -423,6 +423,12 @@ class GPSSettings:
     seed: int = setting(0, integer(0), "seed of every random draw")
     train_set: str = setting("train", str_name, "the initial-state set GPS (and imitation) train on")
     baseline: str = setting("imitation", choice("imitation", "none"), "train the imitation baseline beside GPS")
+    on_policy: int = setting(
+        0,
+        integer(0),
+        "on-policy samples per trajectory (DAgger-style): the deployed policy's rollouts from x_init and "
+        "from the first n − 1 perturbed initial states, labelled by the reference's LQR feedback; 0: the paper's",
+    )
     imitation: ImitationSettings = section(ImitationSettings, "the imitation baseline")
 
     @property
