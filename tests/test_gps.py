@@ -230,3 +230,14 @@ def test_on_policy_samples_are_the_deployed_policys_rollouts(tmp_path):
     np.testing.assert_array_equal(Xs[:, -3:], expected)
     np.testing.assert_array_equal(Xs[:, -3, 0], X0)  # the first one starts at x_init
     np.testing.assert_array_equal(Xs[:, -2:, 0], Xs[:, 1:3, 0])  # the others where the LQR samples do
+
+
+def test_rocket_precise_is_rocket_with_on_policy_samples():
+    """problems/rocket_precise.yaml (issue 15's precise mode) is problems/rocket.yaml with
+    gps.on_policy: 5 and nothing else."""
+    import yaml
+
+    paper = yaml.safe_load((REPO / "problems" / "rocket.yaml").read_text())
+    precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
+    assert "on_policy" not in paper["gps"] and precise["gps"].pop("on_policy") == 5
+    assert precise == paper
