@@ -14,15 +14,10 @@ int @P@_discretize(double t0, const double x[@P@_NX], const double u[@P@_NU], do
   double *res[@P@_DISC_SZ_RES];
   long long int iw[@P@_DISC_SZ_IW + 1];
   double w[@P@_DISC_SZ_W + 1], Ac[@P@_NX * @P@_NX], Bc[@P@_NX * @P@_NU];
-  int i, j;
   arg[0] = &t0; arg[1] = x; arg[2] = u;
   res[0] = x_next; res[1] = Ac; res[2] = Bc;
   if (@P@_discretize_cs(arg, res, iw, w, 0) != 0) return @P@_ERR_EVALUATION;
-  /* CasADi's dense matrices are column-major; the interface is row-major */
-  for (i = 0; i < @P@_NX; ++i) {
-    for (j = 0; j < @P@_NX; ++j) A[i][j] = Ac[i + j * @P@_NX];
-    for (j = 0; j < @P@_NU; ++j) B[i][j] = Bc[i + j * @P@_NX];
-  }
+  @P@_row_major(Ac, Bc, A, B);
   return 0;
 }
 

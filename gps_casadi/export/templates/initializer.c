@@ -12,6 +12,15 @@
 /* ---- the run's data: network weights, normalization, constraint tables (exact, %.17g) ---- */
 @DATA@
 
+/* CasADi's dense matrices are column-major; the interface is row-major: A (NX x NX), B (NX x NU) */
+static void @P@_row_major(const double *Ac, const double *Bc, double A[@P@_NX][@P@_NX], double B[@P@_NX][@P@_NU]) {
+  int i, j;
+  for (i = 0; i < @P@_NX; ++i) {
+    for (j = 0; j < @P@_NX; ++j) A[i][j] = Ac[i + j * @P@_NX];
+    for (j = 0; j < @P@_NU; ++j) B[i][j] = Bc[i + j * @P@_NX];
+  }
+}
+
 /* ---- the horizon: @HORIZON_SOURCES@ ---- */
 @HORIZON_IMPL@
 
