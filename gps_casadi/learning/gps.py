@@ -98,6 +98,16 @@ def lqr_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return Q, np.eye(problem.model.nu) * cfg.R, Q * cfg.Q_f_factor
 
 
+def sample_starts(
+    problem: Problem, x0: np.ndarray, sigma: np.ndarray, sigma_euler: np.ndarray, count: int, seed: int, it: int, i: int
+) -> np.ndarray:
+    """The perturbed initial states of trajectory ``i``'s samples at GPS iteration ``it``, from
+    a generator seeded by (seed, it, i): the LQR samples and the on-policy rollouts start from
+    the same draws, whichever process makes them."""
+    rng = np.random.default_rng([seed, it, i])
+    return perturb_initial(x0, sigma, sigma_euler, problem.model.quaternion_slice, count, rng)
+
+
 def _update_task(item: dict) -> dict:
     """One trajectory: a policy-penalized SCP step, then LQR gains and S perturbed samples."""
     ctx = worker_context(item["problem"], item["ptr"])
@@ -136,8 +146,9 @@ def _update_task(item: dict) -> dict:
     z = d.z if th is None else d.z + d.S * th
     Q, R, Qf = item["lqr"]
     gains = lqr_gains(d.A, d.B, Q, R, Qf)
-    rng = np.random.default_rng([item["seed"], item["iteration"], item["index"]])
-    X0s = perturb_initial(x0, item["sigma"], item["sigma_euler"], p.model.quaternion_slice, item["S"], rng)
+    X0s = sample_starts(
+        p, x0, item["sigma"], item["sigma_euler"], item["S"], item["seed"], item["iteration"], item["index"]
+    )
     Xs, Us = linear_samples(Xh, Uh, vch, d.A, d.B, z, gains, X0s)
     Xs = np.concatenate([Xh[None], Xs])  # the updated trajectory itself is a sample too
     Us = np.concatenate([Uh[None], Us])
@@ -444,12 +455,11 @@ class GPSRun:
     def _on_policy_states(self, X0: np.ndarray, it: int, sigma: np.ndarray, sigma_euler: np.ndarray) -> np.ndarray:
         """(N, n, K, nx) for ``gps.on_policy`` = n: the deployed policy's rollouts (the RK4 map
         validation uses) from each training state and from the first n − 1 of the perturbed
-        initial states its LQR samples start from (the same draws: the same generator)."""
+        initial states its LQR samples start from (the same draws: :func:`sample_starts`)."""
         p, n = self.p, self.g.on_policy
         starts = []
         for i, x0 in enumerate(X0):
-            rng = np.random.default_rng([self.g.seed, it, i])
-            X0s = perturb_initial(x0, sigma, sigma_euler, p.model.quaternion_slice, self.g.samples, rng)
+            X0s = sample_starts(p, x0, sigma, sigma_euler, self.g.samples, self.g.seed, it, i)
             starts.append(np.concatenate([x0[None], X0s[: n - 1]]))
         S0 = np.concatenate(starts)
         Xr, _ = rollout(self.policy, p, self.disc, S0, self.projection)
