@@ -1,7 +1,14 @@
-# The paper's experiment at full size with on-policy samples (decision record 0025 in docs/decisions/):
-# problems/rocket.yaml with gps.on_policy: 5 and nothing else changed (tests/test_gps.py checks it).
-# Besides the paper's LQR samples, each trajectory gets the deployed policy's own rollouts, labelled
-# by the reference's LQR feedback (DAgger-style): the policy is trained on the states it visits.
+# The paper's experiment at full size, the precise mode of issue 15 (decision records 0025 and 0026 in
+# docs/decisions/): problems/rocket.yaml with four changes and nothing else (tests/test_gps.py checks it).
+# - gps.on_policy: 5. Besides the paper's LQR samples, each trajectory gets the deployed policy's own
+#   rollouts, labelled by the reference's LQR feedback (DAgger-style): the policy is trained on the
+#   states it visits.
+# - 729 training states drawn uniformly in the grid's box besides the paper's 3^6 grid: the test states
+#   lie between the grid's points (test attitude errors were 3x the training states' without them).
+# - gps.mode: optimal with 3 PTR steps per trajectory update: the references, and the policy, fly the
+#   optimum's fuel instead of the paper rule's plateau (8.5e-3 short of it).
+# - gps.network.hidden: [128, 128, 128]: the optimum's switching thrust is harder to fit than the
+#   plateau's; with 3 x 50 the optimal-mode policy lands twice as far off.
 # Units as in the model: U_M, U_L, U_T; angles in degrees where a key ends in _deg.
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
@@ -74,6 +81,15 @@ initial_states:
       vy: [-0.1, 0.0, 0.1]
       roll_deg: [-15.0, 0.0, 15.0]
       pitch_deg: [-15.0, 0.0, 15.0]
+    uniform:                   # and as many states uniform in the grid's box (seed other than the test set's)
+      rx: [2.0, 3.0]
+      rz: [2.0, 3.0]
+      vx: [-0.1, 0.1]
+      vy: [-0.1, 0.1]
+      roll_deg: [-15.0, 15.0]
+      pitch_deg: [-15.0, 15.0]
+    count: 729
+    seed: 1
   validation:                  # 2 x 2 x 3 x 3 = 36 states
     base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
            roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
@@ -109,7 +125,7 @@ gps:
   # The paper's network. project_inputs: the deployed policy projects the network's output onto the
   # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
   # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
-  network: {hidden: [50, 50, 50], activation: relu, project_inputs: true}
+  network: {hidden: [128, 128, 128], activation: relu, project_inputs: true}
   # Adam steps per GPS iteration (warm-started; a list gives one entry per iteration, the last
   # repeating). What lowers the boundary errors is GPS iterations (references and policy adapting
   # to each other), not longer fits: refitting one iteration's samples with 120k steps, lr down to
@@ -127,9 +143,9 @@ gps:
   # |dJ| < 1e-4 from iteration 5 on, |dr_f| falling until iteration 18), so the run takes its
   # whole budget of 18 iterations; eps_J is checked from then on.
   min_iterations: 18
-  mode: paper                  # paper | optimal
+  mode: optimal                # paper | optimal
   on_policy: 5                 # rollouts of the policy per trajectory, LQR-labelled (x_init + 4 perturbed starts)
-  optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
+  optimal_steps: 3             # optimal mode: PTR steps per trajectory after the penalized step ...
   optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
   seed: 0
 

@@ -304,6 +304,32 @@ def test_run_and_evaluate_write_the_report(tmp_path):
     for f in ("trajectories_3d.png", "iterations.png", "violations.png", "learning.png"):
         assert (ev / f).stat().st_size > 10_000, f
     assert "## Table 3" in (ev / "report.md").read_text()
+    # the deployed rollouts' cost against the best optimum, from the same metrics.json
+    ro = m["table3"]["rollout_optimality"]
+    assert set(ro) == {"gps", "imitation"}
+    t2 = _rows(ev / "table2.csv")
+    best = np.min([m["table3"]["optimal"][n]["cost"] for n in m["table3"]["optimal"]], axis=0)
+    for pol, g in ro.items():
+        J = next(
+            float(r["mean"])
+            for r in t2
+            if (r["set"], r["policy"], r["variant"], r["metric"]) == ("test", pol, "deployed", "cost")
+        )
+        assert g["n"] == 4 and g["gap_mean"] == pytest.approx(J - best.mean(), rel=1e-9, abs=1e-12)
+        assert g["gap_median"] <= g["gap_max"] and 0.0 <= g["within_tol"] <= 1.0
+    assert "within 0.001" in (ev / "report.md").read_text()
+
+
+def test_rollout_gaps_on_hand_made_costs():
+    optimal = {
+        "straight-line": {"cost": [-2.0, -1.0, -3.0], "converged": [True, True, False]},
+        "gps": {"cost": [-2.0005, -1.0, -2.9], "converged": [True, False, True]},
+    }
+    g = S.rollout_gaps({"gps": np.array([-2.0, -0.9985, -2.9])}, optimal)["gps"]
+    # best optimum per state: -2.0005, -1.0 (gps did not converge there), -2.9 (straight-line did not)
+    assert g["n"] == 3
+    np.testing.assert_allclose([g["gap_mean"], g["gap_median"], g["gap_max"]], [(5e-4 + 1.5e-3) / 3, 5e-4, 1.5e-3])
+    assert g["within_tol"] == pytest.approx(2 / 3) and g["tol"] == 1e-3
 
 
 def test_an_unknown_gps_train_set_is_a_spec_error(tmp_path):

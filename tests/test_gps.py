@@ -232,12 +232,25 @@ def test_on_policy_samples_are_the_deployed_policys_rollouts(tmp_path):
     np.testing.assert_array_equal(Xs[:, -2:, 0], Xs[:, 1:3, 0])  # the others where the LQR samples do
 
 
-def test_rocket_precise_is_rocket_with_on_policy_samples():
+def test_rocket_precise_is_rocket_with_its_four_changes():
     """problems/rocket_precise.yaml (issue 15's precise mode) is problems/rocket.yaml with
-    gps.on_policy: 5 and nothing else."""
+    gps.on_policy: 5, 729 uniform training draws in the grid's box, a 3 x 128 network and
+    optimal-mode references of 3 PTR steps, and nothing else."""
     import yaml
 
     paper = yaml.safe_load((REPO / "problems" / "rocket.yaml").read_text())
     precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
     assert "on_policy" not in paper["gps"] and precise["gps"].pop("on_policy") == 5
+    assert paper["gps"]["mode"] == "paper" and precise["gps"].pop("mode") == "optimal"
+    assert precise["gps"].pop("optimal_steps") == 3 and paper["gps"].pop("optimal_steps") == 10
+    assert paper["gps"]["network"]["hidden"] == [50, 50, 50]
+    assert precise["gps"]["network"].pop("hidden") == [128, 128, 128]
+    paper["gps"]["network"].pop("hidden")
+    paper["gps"].pop("mode")
+    train = precise["initial_states"]["train"]
+    box = {k: [min(v), max(v)] for k, v in train["grid"].items()}
+    assert train.pop("uniform") == box and train.pop("count") == 729
+    assert train.pop("seed") != paper["initial_states"]["test"]["seed"]  # not the test states
     assert precise == paper
+    p = load_problem(REPO / "problems" / "rocket_precise.yaml")
+    assert p.sets["train"].states.shape == (2 * 729, p.model.nx)

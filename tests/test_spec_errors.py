@@ -463,10 +463,13 @@ CASES = [
     (
         "set_two_kinds",
         "problem",
-        [("    count: 4\n", "    count: 4\n    grid: {rx: [1.0]}\n")],
+        [("    count: 4\n", "    count: 4\n    csv: states.csv\n")],
         [],
         "  test:",
-        ["initial_states.test", "needs exactly one of grid, uniform, csv; got ['grid', 'uniform']"],
+        [
+            "initial_states.test",
+            "needs one of grid, uniform, csv (or grid and uniform together); got ['uniform', 'csv']",
+        ],
     ),
     (
         "sigma_unknown_column",

@@ -98,7 +98,26 @@ def table3_rich(problem, result: dict) -> list[Table]:
             _f(r["optimal_seconds_mean"] * 1e3, 1) if best else "",
             f"{r['gap_mean']:.1e}" if best else "",
         )
-    return [t]
+    tables = [t]
+    ro = t3.get("rollout_optimality")
+    if ro:
+        tol = next(iter(ro.values()))["tol"]
+        g = Table(
+            title=f"Deployed rollouts against the optimum: J_rollout − J_opt on the {result['sets']['test']} test states"
+        )
+        for c in ("policy", "states", "gap mean", "median", "max", f"within {tol:g}"):
+            g.add_column(c, justify="right")
+        for name, v in ro.items():
+            g.add_row(
+                name,
+                str(v["n"]),
+                f"{v['gap_mean']:.2e}",
+                f"{v['gap_median']:.2e}",
+                f"{v['gap_max']:.2e}",
+                f"{v['within_tol']:.0%}",
+            )
+        tables.append(g)
+    return tables
 
 
 def evaluate_with_progress(

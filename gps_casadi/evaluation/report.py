@@ -354,6 +354,24 @@ def markdown(problem, result: dict, figures: list[str]) -> str:
                 f"{_fmt(o['seconds_median'] * 1e3, 1)} | {o['gap_mean']:.2e} / {o['gap_max']:.2e} |"
             )
         lines.append("")
+        ro = t3.get("rollout_optimality")
+        if ro:
+            tol = next(iter(ro.values()))["tol"]
+            lines += [
+                (
+                    "The deployed policies' own cost (Table 2's solve_ivp rollouts) against the same best "
+                    f"optimum, J_rollout − J_opt, and the states within {tol:g} of it:"
+                ),
+                "",
+                f"| policy | states | gap mean / median / max | within {tol:g} |",
+                "|---|---|---|---|",
+            ]
+            for name, g in ro.items():
+                lines.append(
+                    f"| {name} | {g['n']} | {g['gap_mean']:.2e} / {g['gap_median']:.2e} / {g['gap_max']:.2e} | "
+                    f"{g['within_tol']:.0%} |"
+                )
+            lines.append("")
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
     return "\n".join(lines)

@@ -102,8 +102,9 @@ def load_run(
 
 def table2_metrics(
     problem, sets: dict[str, np.ndarray], policies: dict[str, Path], executor, progress=None
-) -> tuple[dict, dict]:
-    """{set: {policy: {variant: {metric: distribution}}}} and the test rollouts kept for the figures.
+) -> tuple[dict, dict, dict]:
+    """{set: {policy: {variant: {metric: distribution}}}}, the test rollouts kept for the figures,
+    and {(set, policy): per-state cost} of the deployed rollouts (for their gap to the optimum).
 
     Variants: ``deployed`` (network + input projection, when the problem projects) and
     ``network`` (the raw network)."""
@@ -111,16 +112,19 @@ def table2_metrics(
     variants = [("deployed", True), ("network", False)] if project else [("deployed", False)]
     out: dict = {}
     kept: dict = {}
+    costs: dict = {}
     for set_name, X0 in sets.items():
         for pol, f in policies.items():
             for var, proj in variants:
                 adv = progress(f"Table 2: {pol} ({var}) rollouts, {set_name}", len(X0)) if progress else None
                 X, U, T = ivp_rollouts(problem, f, X0, proj, executor, adv)
-                out.setdefault(set_name, {}).setdefault(pol, {})[var] = M.summarize(M.per_trajectory(problem, X, U, T))
+                per = M.per_trajectory(problem, X, U, T)
+                out.setdefault(set_name, {}).setdefault(pol, {})[var] = M.summarize(per)
                 if var == "deployed":
                     kept[(set_name, pol)] = (X, U)
+                    costs[(set_name, pol)] = per["cost"]
                 kept[(set_name, pol, var)] = (X, U)
-    return out, kept
+    return out, kept, costs
 
 
 def initial_guesses(
@@ -213,16 +217,20 @@ def evaluate_run(
         "seconds": {},
     }
     kept: dict = {}
+    costs: dict = {}
     optimum = None
     try:
         if 2 in tables:
             t0 = time.perf_counter()
-            result["table2"], kept = table2_metrics(problem, sets, policies, ex, progress)
+            result["table2"], kept, costs = table2_metrics(problem, sets, policies, ex, progress)
             result["seconds"]["table2"] = time.perf_counter() - t0
         if 3 in tables and "test" in sets:
             t0 = time.perf_counter()
             result["table3"], optimum = table3_metrics(problem, sets["test"], policies, ex, progress)
             result["seconds"]["table3"] = time.perf_counter() - t0
+            test_costs = {pol: c for (set_name, pol), c in costs.items() if set_name == "test"}
+            if test_costs:  # the deployed rollouts' cost against the optimum PTR reaches
+                result["table3"]["rollout_optimality"] = S.rollout_gaps(test_costs, result["table3"]["optimal"])
     finally:
         ex.close()
     t0 = time.perf_counter()

@@ -222,3 +222,30 @@ def optimality_gaps(table: dict[str, dict], optimal: dict[str, dict]) -> dict[st
             "gap_max": float(gap.max()) if gap.size else float("nan"),
         }
     return out
+
+
+ROLLOUT_GAP_TOL = 1e-3  # issue 15's yardstick: a deployed rollout's cost within 1e-3 of the optimum
+
+
+def rollout_gaps(costs: dict[str, np.ndarray], optimal: dict[str, dict], tol: float = ROLLOUT_GAP_TOL) -> dict:
+    """Per policy: the gap J(rollout) − min_init J_opt between its deployed rollout's cost and the
+    best optimum any initializer's PTR reached from the same state (mean, median, max over the
+    states with an optimum), and the fraction of states within ``tol``. For the rocket J = −m_f,
+    so the gap is the final mass the rollout leaves short of the optimum's."""
+    names = list(optimal)
+    J_opt = np.array([optimal[n]["cost"] for n in names], float)
+    ok_opt = np.array([optimal[n]["converged"] for n in names], bool)
+    best = np.where(ok_opt, J_opt, np.inf).min(axis=0)
+    out: dict = {}
+    for pol, J in costs.items():
+        have = np.isfinite(best)
+        gap = (np.asarray(J, float) - best)[have]
+        out[pol] = {
+            "n": int(gap.size),
+            "gap_mean": float(gap.mean()) if gap.size else float("nan"),
+            "gap_median": float(np.median(gap)) if gap.size else float("nan"),
+            "gap_max": float(gap.max()) if gap.size else float("nan"),
+            "tol": tol,
+            "within_tol": float(np.mean(gap <= tol)) if gap.size else float("nan"),
+        }
+    return out

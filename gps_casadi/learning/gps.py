@@ -226,11 +226,11 @@ class GPSRun:
         train = p.sets[p.gps.train_set].states
         init = interpolation(p, "straight-line")
         settings = p.ptr.with_overrides(stop="paper")
-        adv = self.progress("straight-line PTR on the training grid", len(train)) if self.progress else None
+        adv = self.progress("straight-line PTR on the training set", len(train)) if self.progress else None
         res = solve_batch(p, train, [init.guess(x) for x in train], settings, self.ex, progress=adv)
         keep = res.converged
         self.say(
-            f"training grid: straight-line PTR converged on {keep.sum()} of {keep.size} states "
+            f"training set: straight-line PTR converged on {keep.sum()} of {keep.size} states "
             f"({(~keep).sum()} removed; the paper removed 22 of 729) in {res.seconds:.1f} s"
         )
         data = {

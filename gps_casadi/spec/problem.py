@@ -485,8 +485,12 @@ def _state_set_kind(spec: dict, p: tuple, loc: Located, issues: list[SpecIssue])
     for k in bad_keys:
         issues.append(loc.issue(p + (k,), f"unknown key {k!r}; allowed keys: {', '.join(allowed)}"))
     kinds = [k for k in ("grid", "uniform", "csv") if k in spec]
+    if kinds == ["grid", "uniform"]:  # the grid's states, then `count` uniform draws
+        return "grid+uniform"
     if len(kinds) != 1:
-        issues.append(loc.issue(p, f"needs exactly one of grid, uniform, csv; got {kinds or 'none'}"))
+        issues.append(
+            loc.issue(p, f"needs one of grid, uniform, csv (or grid and uniform together); got {kinds or 'none'}")
+        )
         return None
     return kinds[0]
 
@@ -523,25 +527,27 @@ def _sampled_state_set(
         issues.append(loc.issue(p + ("base",), f"expected a mapping of state values, got {base!r}"))
         return None
     _check_base(base, allowed_cols, p, loc, issues)
-    axes = spec[kind]
-    if not isinstance(axes, dict) or not axes:
-        issues.append(loc.issue(p + (kind,), f"expected a mapping of state column -> values, got {axes!r}"))
-        return None
-    _check_axes(axes, kind, allowed_cols, p, loc, issues)
-    if kind == "uniform":
+    parts = kind.split("+")
+    for part in parts:
+        axes = spec[part]
+        if not isinstance(axes, dict) or not axes:
+            issues.append(loc.issue(p + (part,), f"expected a mapping of state column -> values, got {axes!r}"))
+            return None
+        _check_axes(axes, part, allowed_cols, p, loc, issues)
+    if "uniform" in parts:
         _check_count_seed(spec, p, loc, issues)
-    if kind == "grid" and len(issues) == n_before and math.prod(len(v) for v in axes.values()) > MAX_SET_STATES:
-        issues.append(
-            loc.issue(
-                p + (kind,),
-                f"the grid has {math.prod(len(v) for v in axes.values())} states; at most {MAX_SET_STATES}",
-            )
-        )
     if len(issues) > n_before:
         return None
-    if kind == "grid":
-        return StateSet(name, grid_states(model, base, axes))
-    return StateSet(name, uniform_states(model, base, axes, int(spec["count"]), int(spec.get("seed", 0))))
+    size = (math.prod(len(v) for v in spec["grid"].values()) if "grid" in parts else 0) + int(spec.get("count", 0))
+    if size > MAX_SET_STATES:
+        issues.append(loc.issue(p + (parts[0],), f"the set has {size} states; at most {MAX_SET_STATES}"))
+        return None
+    blocks = []
+    if "grid" in parts:
+        blocks.append(grid_states(model, base, spec["grid"]))
+    if "uniform" in parts:
+        blocks.append(uniform_states(model, base, spec["uniform"], int(spec["count"]), int(spec.get("seed", 0))))
+    return StateSet(name, np.concatenate(blocks))
 
 
 def _check_base(base: dict, allowed_cols: set[str], p: tuple, loc: Located, issues: list[SpecIssue]) -> None:
