@@ -197,15 +197,19 @@ def optimal_runs(
     return out, results
 
 
+def best_optimum(optimal: dict[str, dict]) -> np.ndarray:
+    """Per state, the lowest cost any initializer's optimal-stop PTR converged to (inf where none did)."""
+    J_opt = np.array([optimal[n]["cost"] for n in optimal], float)
+    ok_opt = np.array([optimal[n]["converged"] for n in optimal], bool)
+    return np.where(ok_opt, J_opt, np.inf).min(axis=0)
+
+
 def optimality_gaps(table: dict[str, dict], optimal: dict[str, dict]) -> dict[str, dict[str, float]]:
     """Per initializer: iterations / solver seconds to the optimum (mean, median over converged
     runs) and the gap J_paper − min_init J_opt of its default-pair paper-rule solution (mean, max)."""
-    names = list(optimal)
-    J_opt = np.array([optimal[n]["cost"] for n in names], float)
-    ok_opt = np.array([optimal[n]["converged"] for n in names], bool)
-    best_opt = np.where(ok_opt, J_opt, np.inf).min(axis=0)
+    best_opt = best_optimum(optimal)
     out: dict[str, dict[str, float]] = {}
-    for n in names:
+    for n in optimal:
         ok = np.array(optimal[n]["converged"], bool)
         its = np.array(optimal[n]["iterations"], float)[ok]
         sec = np.array(optimal[n]["seconds"], float)[ok]
@@ -232,13 +236,10 @@ def rollout_gaps(costs: dict[str, np.ndarray], optimal: dict[str, dict], tol: fl
     best optimum any initializer's PTR reached from the same state (mean, median, max over the
     states with an optimum), and the fraction of states within ``tol``. For the rocket J = −m_f,
     so the gap is the final mass the rollout leaves short of the optimum's."""
-    names = list(optimal)
-    J_opt = np.array([optimal[n]["cost"] for n in names], float)
-    ok_opt = np.array([optimal[n]["converged"] for n in names], bool)
-    best = np.where(ok_opt, J_opt, np.inf).min(axis=0)
+    best = best_optimum(optimal)
+    have = np.isfinite(best)
     out: dict = {}
     for pol, J in costs.items():
-        have = np.isfinite(best)
         gap = (np.asarray(J, float) - best)[have]
         out[pol] = {
             "n": int(gap.size),
