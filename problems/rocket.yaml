@@ -34,6 +34,8 @@ ptr:
   w_tr: 1.0                    # trust-region weight
   trust_region: fixed          # the paper's fixed w_tr (and the optimal stop's continuation)
   scaling: none                # the paper's units: the golden iterates are made without scaling
+  quaternion_final: all        # the paper's x(t_f) = x_f on all four of q (golden iterates, records);
+                               # `vector` (the default) leaves q_w to the unit norm (decision record 0027)
   eps_nu: 1.0e-6               # stop: sum ||nu_k||_1 <= eps_nu
   eps_tr: 1.0e-3               # stop: sum ||dx_k||^2 + ||du_k||^2 <= eps_tr
   max_iterations: 50           # the paper's limit

@@ -1,5 +1,5 @@
-# The paper's experiment at full size, the precise mode of issue 15 (decision records 0025 and 0026 in
-# docs/decisions/): problems/rocket.yaml with four changes and nothing else (tests/test_gps.py checks it).
+# The paper's experiment at full size, the precise mode of issue 15 (decision records 0025 to 0027 in
+# docs/decisions/): problems/rocket.yaml with five changes and nothing else (tests/test_gps.py checks it).
 # - gps.on_policy: 5. Besides the paper's LQR samples, each trajectory gets the deployed policy's own
 #   rollouts, labelled by the reference's LQR feedback (DAgger-style): the policy is trained on the
 #   states it visits.
@@ -9,6 +9,9 @@
 #   optimum's fuel instead of the paper rule's plateau (8.5e-3 short of it).
 # - gps.network.hidden: [128, 128, 128]: the optimum's switching thrust is harder to fit than the
 #   plateau's; with 3 x 50 the optimal-mode policy lands twice as far off.
+# - ptr.quaternion_final: vector: the final attitude is fixed by q's vector part, q_w by the unit norm;
+#   with the paper's four fixed components a rollout more than 0.16 deg off the final attitude cannot
+#   be confirmed by the first subproblem (nu = ||q_v||^2/2 > eps_nu).
 # Units as in the model: U_M, U_L, U_T; angles in degrees where a key ends in _deg.
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
@@ -44,6 +47,8 @@ ptr:
   w_tr: 1.0                    # trust-region weight
   trust_region: fixed          # the paper's fixed w_tr (and the optimal stop's continuation)
   scaling: none                # the paper's units: the golden iterates are made without scaling
+  quaternion_final: vector     # q(t_f): its vector part fixed, q_w left to the unit norm (rocket.yaml pins the
+                               # paper's `all`, whose nu of ||q_v||^2/2 fails the first step's rule; record 0027)
   eps_nu: 1.0e-6               # stop: sum ||nu_k||_1 <= eps_nu
   eps_tr: 1.0e-3               # stop: sum ||dx_k||^2 + ||du_k||^2 <= eps_tr
   max_iterations: 50           # the paper's limit

@@ -180,6 +180,73 @@ def test_optimal_mode_references_approach_the_optimum(tmp_path):
     assert gain.mean() > 2e-3, gain
 
 
+def test_projected_labels_are_the_raw_labels_projected(tmp_path):
+    """gps.project_labels: the first iteration's samples are the raw run's, states bitwise, each
+    label replaced by its projection onto the input-only constraints (some of them move), so
+    every label is an input the deployed policy can apply."""
+    from gps_casadi.learning.projection import FEASIBLE_TOL, InputProjection
+
+    p = load_problem(TINY)
+    base = replace(p.gps, max_iterations=1, min_iterations=1, train=replace(p.gps.train, steps=50))
+    samples = {}
+    for flag in (False, True):
+        q = p.with_settings(gps=replace(base, project_labels=flag))
+        GPSRun(q, tmp_path / str(flag), SerialExecutor(), say=lambda s: None).run(stop_after=1)
+        with np.load(tmp_path / str(flag) / "checkpoints" / "samples_000.npz") as f:
+            samples[flag] = (f["X"], f["U"])
+    (X_raw, U_raw), (X_pr, U_pr) = samples[False], samples[True]
+    np.testing.assert_array_equal(X_pr, X_raw)
+    proj = InputProjection(p.model, p.K)
+    moved = 0
+    for k in range(p.K):
+        np.testing.assert_array_equal(U_pr[:, k], proj(k, U_raw[:, k]))
+        assert np.all(proj.residual(k, U_pr[:, k]) <= FEASIBLE_TOL)
+        moved += int(np.sum(np.any(U_pr[:, k] != U_raw[:, k], axis=1)))
+    assert moved > 0
+
+
+def test_lqr_weights_by_group_and_component():
+    """gps.lqr.Q_states puts its weights in place of Q (a group's on all its components), and
+    skip_states zeroes last; Q_f = Q_f_factor Q."""
+    from gps_casadi.learning.gps import lqr_weights
+
+    p = load_problem(TINY)
+    lqr = replace(p.gps.lqr, Q=1.0, Q_states=(("q", 10.0), ("rx", 3.0)), skip_states=("m",), Q_f_factor=5.0)
+    Q, R, Qf = lqr_weights(p.with_settings(gps=replace(p.gps, lqr=lqr)))
+    want = np.ones(p.model.nx)
+    want[[p.model.state_index(n) for n in ("qw", "qx", "qy", "qz")]] = 10.0
+    want[p.model.state_index("rx")] = 3.0
+    want[p.model.state_index("m")] = 0.0
+    np.testing.assert_array_equal(np.diag(Q), want)
+    np.testing.assert_array_equal(Q, np.diag(want))
+    np.testing.assert_array_equal(Qf, 5.0 * Q)
+    assert R.shape == (p.model.nu, p.model.nu)
+
+
+def test_optimal_steps_schedule_is_per_iteration(tmp_path):
+    """gps.optimal_steps as a list gives each GPS iteration its own count (the last repeating):
+    [2, 2] is bitwise the constant 2, and [2, 0] shares its first iteration bitwise but not its
+    second, whose references are the penalized step's alone."""
+    from gps_casadi.spec.settings import schedule_at
+
+    assert [schedule_at((5, 3), i) for i in range(4)] == [5, 3, 3, 3] and schedule_at(4, 7) == 4
+    p = load_problem(TINY)
+    base = replace(p.gps, mode="optimal", max_iterations=2, min_iterations=2, train=replace(p.gps.train, steps=100))
+    runs = {}
+    for name, steps in {"const": 2, "same": [2, 2], "drop": [2, 0]}.items():
+        q = p.with_settings(gps=replace(base, optimal_steps=steps if isinstance(steps, int) else tuple(steps)))
+        assert [q.gps.optimal_steps_at(i) for i in range(3)] == ([2, 2, 2] if name != "drop" else [2, 0, 0])
+        runs[name] = (GPSRun(q, tmp_path / name, SerialExecutor(), say=lambda s: None).run(), tmp_path / name)
+
+    def samples(name: str, it: int) -> np.ndarray:
+        with np.load(runs[name][1] / "checkpoints" / f"samples_{it:03d}.npz") as f:
+            return f["X"]
+
+    np.testing.assert_array_equal(runs["same"][0].X, runs["const"][0].X)
+    np.testing.assert_array_equal(samples("drop", 0), samples("const", 0))
+    assert np.abs(runs["drop"][0].X - runs["const"][0].X).max() > 1e-6
+
+
 def test_rocket_optimal_is_rocket_with_the_optimal_mode():
     """problems/rocket_optimal.yaml (the optimal-mode GPS at full size) is problems/rocket.yaml
     with gps.mode: optimal and nothing else: the two experiments stay comparable."""
@@ -232,14 +299,16 @@ def test_on_policy_samples_are_the_deployed_policys_rollouts(tmp_path):
     np.testing.assert_array_equal(Xs[:, -2:, 0], Xs[:, 1:3, 0])  # the others where the LQR samples do
 
 
-def test_rocket_precise_is_rocket_with_its_four_changes():
+def test_rocket_precise_is_rocket_with_its_five_changes():
     """problems/rocket_precise.yaml (issue 15's precise mode) is problems/rocket.yaml with
-    gps.on_policy: 5, 729 uniform training draws in the grid's box, a 3 x 128 network and
-    optimal-mode references of 3 PTR steps, and nothing else."""
+    gps.on_policy: 5, 729 uniform training draws in the grid's box, a 3 x 128 network,
+    optimal-mode references of 3 PTR steps and the final quaternion's vector part fixed (the
+    scalar part left to the norm), and nothing else."""
     import yaml
 
     paper = yaml.safe_load((REPO / "problems" / "rocket.yaml").read_text())
     precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
+    assert paper["ptr"].pop("quaternion_final") == "all" and precise["ptr"].pop("quaternion_final") == "vector"
     assert "on_policy" not in paper["gps"] and precise["gps"].pop("on_policy") == 5
     assert paper["gps"]["mode"] == "paper" and precise["gps"].pop("mode") == "optimal"
     assert precise["gps"].pop("optimal_steps") == 3 and paper["gps"].pop("optimal_steps") == 10

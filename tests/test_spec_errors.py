@@ -488,6 +488,22 @@ CASES = [
         ["gps.lqr.skip_states", "unknown state 'mass'"],
     ),
     (
+        "lqr_weight_unknown_state",
+        "problem",
+        [("skip_states: [m]", "skip_states: [m], Q_states: {quat: 10}")],
+        [],
+        "Q_states: {quat",
+        ["gps.lqr.Q_states.quat", "unknown state or state group 'quat'"],
+    ),
+    (
+        "optimal_steps_negative_in_schedule",
+        "problem",
+        [("  optimal_steps: 10 ", "  optimal_steps: [10, -1]")],
+        [],
+        "optimal_steps: [10, -1]",
+        ["gps.optimal_steps", "must be an integer >= 0, got -1"],
+    ),
+    (
         "project_inputs_not_bool",
         "problem",
         [("project_inputs: true}", "project_inputs: yes please}")],

@@ -15,10 +15,11 @@ an interruption. After every iteration a checkpoint is written atomically; ``res
 from the last one and ends where an uninterrupted run would.
 
 Modes: ``paper`` (as above) and ``optimal``: after the policy-penalized step every trajectory
-takes ``optimal_steps`` plain PTR steps with the trust-region weight ``optimal_w_tr``, and its
-samples are drawn around that final iterate, so the references, and the policy trained around
-them, approach the optimum rather than the plateau where the paper's PTR rule stops
-(docs/decisions).
+takes ``optimal_steps`` plain PTR steps (a list: per iteration) with the trust-region weight
+``optimal_w_tr``, and its samples are drawn around that final iterate, so the references, and the
+policy trained around them, approach the optimum rather than the plateau where the paper's PTR
+rule stops (docs/decisions). ``project_labels`` fits the samples' labels projected onto the
+input-only constraints, the inputs the deployed policy can apply.
 
 Free final time: every reference carries its t_f; the trajectory update's J_trp adds
 w_trp (t_f − π_t(x_0))², with π_t the policy's time head (network.TimeHead), refitted after each
@@ -59,6 +60,7 @@ from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
 from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy
+from .projection import InputProjection
 
 
 @dataclass
@@ -90,8 +92,17 @@ def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
 
 
 def lqr_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Q, R, Q_f) of the samples' LTV-LQR: Q = diag(q) with q = Q, the weights of ``Q_states``
+    (by component or group) in their places and 0 on ``skip_states``; R = R I; Q_f = Q_f_factor Q."""
     cfg = problem.gps.lqr
-    q = np.full(problem.model.nx, cfg.Q)
+    model = problem.model
+    q = np.full(model.nx, cfg.Q)
+    groups = {g.name: g for g in model.states}
+    for name, w in cfg.Q_states:
+        if name in groups:
+            q[groups[name].start : groups[name].start + len(groups[name].names)] = w
+        else:
+            q[model.state_index(name)] = w
     for s in cfg.skip_states:
         q[problem.model.state_index(s)] = 0.0
     Q = np.diag(q)
@@ -106,6 +117,24 @@ def sample_starts(
     the same draws, whichever process makes them."""
     rng = np.random.default_rng([seed, it, i])
     return perturb_initial(x0, sigma, sigma_euler, problem.model.quaternion_slice, count, rng)
+
+
+_PROJECTIONS: dict[str, InputProjection] = {}
+
+
+def projected_labels(problem: Problem, digest: str, Us: np.ndarray) -> np.ndarray:
+    """``gps.project_labels``: every label u_k (samples × K × nu) replaced by its projection onto
+    the node's input-only constraints, the input the deployed policy can apply. An LQR label
+    û + K (x − x̂) around a reference that rides a bound (the optimum's thrust at T_max or T_min)
+    leaves the set about half the time: the network then learns a target the deployed policy's
+    projection cuts back, a bias the closed loop integrates (decision record 0027)."""
+    proj = _PROJECTIONS.get(digest)
+    if proj is None:
+        proj = _PROJECTIONS[digest] = InputProjection(problem.model, problem.K)
+    out = Us.copy()
+    for k in range(Us.shape[1]):
+        out[:, k] = proj(k, Us[:, k])
+    return out
 
 
 def _update_task(item: dict) -> dict:
@@ -156,6 +185,8 @@ def _update_task(item: dict) -> dict:
         Xp = item["X_policy"]
         Xs = np.concatenate([Xs, Xp])
         Us = np.concatenate([Us, on_policy_labels(Xh, Uh, gains, Xp)])
+    if item.get("project_labels"):
+        Us = projected_labels(p, item["problem"].digest, Us)
     return {
         "index": item["index"],
         "ok": True,
@@ -398,9 +429,10 @@ class GPSRun:
                     "S": g.samples,
                     "seed": g.seed,
                     "iteration": it,
-                    "optimal_steps": g.optimal_steps if optimal else 0,
+                    "optimal_steps": g.optimal_steps_at(it) if optimal else 0,
                     "optimal_w_tr": g.optimal_w_tr,
                     "X_policy": None if X_policy is None else X_policy[i],
+                    "project_labels": g.project_labels,
                 }
                 for i in range(len(X0))
             ]

@@ -58,7 +58,7 @@ def worker_context(ref: ProblemRef, ptr: PTRSettings | None = None) -> WorkerCon
     if problem is None:
         problem = _PROBLEMS[ref.digest] = load_problem(ref.sources)
     ptr = ptr if ptr is not None else problem.ptr
-    key = (ref.digest, ptr.nu_scale, ptr.clarabel)  # what the layout and Clarabel's settings depend on
+    key = (ref.digest, ptr.nu_scale, ptr.quaternion_final, ptr.clarabel)  # what the layout and Clarabel depend on
     if key not in _CONTEXTS:
         disc, _ = load_discretizer(
             problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None

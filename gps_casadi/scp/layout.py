@@ -6,9 +6,9 @@ The convex subproblem (paper eqs. 8–13, 15–16) in Clarabel's native form
     subject to  A z + s = b,   s ∈ K = {0}^{n_eq} × R_+^{n_ineq} × SOC × ... × SOC
 
 Variables z = [x (free entries), u (all nodes), vc⁺, vc⁻]. Fixed boundary values (x_0 and the
-fixed components of x_{K-1}) are substituted: they are not variables, and their columns move to b
-as b = b_base − A_fixed x_fixed. The virtual control is vc = s_vc (vc⁺ − vc⁻) with vc± ≥ 0, so
-that w_ν ‖vc‖₁ = w_ν s_vc Σ (vc⁺ + vc⁻) at the optimum.
+fixed components of x_{K-1}, :func:`imposed_final`) are substituted: they are not variables, and
+their columns move to b as b = b_base − A_fixed x_fixed. The virtual control is
+vc = s_vc (vc⁺ − vc⁻) with vc± ≥ 0, so that w_ν ‖vc‖₁ = w_ν s_vc Σ (vc⁺ + vc⁻) at the optimum.
 
 :func:`build_layout` assembles the rows as a sequence of named steps, in Clarabel's cone order:
 
@@ -89,13 +89,37 @@ class VariableLayout:
         return int(self.x_index[k, j]) if self.x_index[k, j] >= 0 else -int(self.fixed_col[k * self.nx + j]) - 1
 
 
-def variable_layout(problem: Problem) -> VariableLayout:
+def imposed_final(problem: Problem, quaternion_final: str = "vector") -> dict[int, float]:
+    """The final components the subproblem fixes: ``problem.final_fixed``, except (with
+    ``ptr.quaternion_final: vector``) one component of a unit quaternion fixed whole, the one of
+    largest magnitude in the target (the scalar part of the identity), which the unit norm then
+    fixes.
+
+    On the unit sphere three components fix the fourth, but not to first order: the dynamics
+    linearized at a guess whose final attitude is off preserve the norm, q̄ · Δq = 0, while fixing
+    all four asks, for the identity target, q̄ · Δq = q̄_w (1 − q̄_w) − ‖q̄_v‖² ≈ −‖q̄_v‖²/2. The
+    virtual control pays that ‖q̄_v‖²/2 (measured on policy rollouts: ν of the first step over
+    ‖q̄_v‖²/2, median 1.0002), which exceeds ε_ν = 1e-6 from a 0.16° error on: such a rollout was
+    never confirmed by the first subproblem, however small its step. The component left free is
+    a variable like any other state, set by the dynamics, which keep the norm (decision record
+    0027 in docs/decisions/)."""
+    final = dict(problem.final_fixed)
+    if quaternion_final == "all":
+        return final
+    for grp in problem.model.states:
+        idx = range(grp.start, grp.start + 4)
+        if grp.quaternion and all(i in final for i in idx):
+            del final[max(idx, key=lambda i: (abs(final[i]), -i))]  # ties: the first (scalar) part
+    return final
+
+
+def variable_layout(problem: Problem, quaternion_final: str = "vector") -> VariableLayout:
     """Free x entries in (k, j) order, then every u, then vc⁺ and vc⁻ of every interval."""
     K, nx, nu = problem.K, problem.model.nx, problem.model.nu
     fixed = np.zeros((K, nx), dtype=bool)
     fixed[0, :] = True
     final_values = np.full(nx, np.nan)
-    for j, v in problem.final_fixed.items():
+    for j, v in imposed_final(problem, quaternion_final).items():
         fixed[K - 1, j] = True
         final_values[j] = v
     x_index = np.full((K, nx), -1, dtype=np.int64)
@@ -757,12 +781,16 @@ class SubproblemLayout:
 
 
 def build_layout(
-    problem: Problem, sym: SymbolicDiscretizer, vc_scale: float = 1.0, buffers: bool = False
+    problem: Problem,
+    sym: SymbolicDiscretizer,
+    vc_scale: float = 1.0,
+    buffers: bool = False,
+    quaternion_final: str = "vector",
 ) -> SubproblemLayout:
     """Variables, CSC patterns, cones and gather indices (once per problem); ``buffers`` adds the
-    virtual buffers of :func:`add_buffers`."""
+    virtual buffers of :func:`add_buffers`; ``quaternion_final`` as in :func:`imposed_final`."""
     model = problem.model
-    var, epi = cost_variables(problem, variable_layout(problem))
+    var, epi = cost_variables(problem, variable_layout(problem, quaternion_final))
     off = SourceOffsets.of(sym, var.K)
     asm = _Assembler(var)
     dyn_rows = add_dynamics(asm, sym, off, vc_scale)

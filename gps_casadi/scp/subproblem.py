@@ -179,7 +179,9 @@ class Subproblem:
         ptr = ptr if ptr is not None else problem.ptr
         self.problem = problem
         self.sym = sym
-        self.lay = layout or build_layout(problem, sym, ptr.nu_scale, buffers_enabled(ptr.buffers, sym))
+        self.lay = layout or build_layout(
+            problem, sym, ptr.nu_scale, buffers_enabled(ptr.buffers, sym), ptr.quaternion_final
+        )
         lay, var = self.lay, self.lay.var
         self.scaling = make_scaling(problem, sym, ptr.scaling)
         self.settings = settings or clarabel_settings(**dict(ptr.clarabel))

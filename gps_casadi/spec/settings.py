@@ -108,11 +108,11 @@ def positive_list(x: Any) -> tuple[float, ...]:
     return tuple(positive(v) for v in x)
 
 
-def int_list(hi: int | None = None) -> Checker:
+def int_list(hi: int | None = None, lo: int = 1) -> Checker:
     def check(x: Any) -> tuple[int, ...]:
         if not isinstance(x, list) or not x:
-            raise Bad(f"must be a non-empty list of integers >= 1, got {x!r}")
-        return tuple(integer(1, hi)(v) for v in x)
+            raise Bad(f"must be a non-empty list of integers >= {lo}, got {x!r}")
+        return tuple(integer(lo, hi)(v) for v in x)
 
     return check
 
@@ -122,6 +122,20 @@ def steps_schedule(x: Any) -> int | tuple[int, ...]:
     if isinstance(x, list):
         return int_list()(x)
     return integer(1)(x)
+
+
+def count_schedule(x: Any) -> int | tuple[int, ...]:
+    """As :func:`steps_schedule`, but 0 is allowed (none at that iteration)."""
+    if isinstance(x, list):
+        return int_list(lo=0)(x)
+    return integer(0)(x)
+
+
+def schedule_at(schedule: int | tuple[int, ...], iteration: int) -> int:
+    """The entry of GPS iteration ``iteration`` (0-based) of a schedule; its last entry repeats."""
+    if isinstance(schedule, int):
+        return schedule
+    return schedule[min(iteration, len(schedule) - 1)]
 
 
 def string_list(x: Any) -> tuple[str, ...]:
@@ -345,6 +359,17 @@ class PTRSettings:
         "virtual buffers on the linearized non-convex rows: true | false | auto (on when a "
         "non-convex constraint involves the state; the rocket's thrust_min does not)",
     )
+    # A unit quaternion fixed at t_f: `vector` fixes three components and leaves the fourth (the
+    # largest in the target: the scalar part of the identity) to the unit norm; `all` fixes the
+    # four (the paper's formulation), whose fourth row the linearization cannot meet from a guess
+    # off the final attitude, so ν pays ≈ ‖q̄_v‖²/2 and a policy's rollout more than 0.16° off is
+    # never confirmed by the first subproblem (decision record 0027 in docs/decisions/). The
+    # rocket's paper-mode files pin `all`: their golden iterates and records.
+    quaternion_final: str = setting(
+        "vector",
+        choice("vector", "all"),
+        "a unit quaternion fixed at t_f: vector (three components; the norm fixes the fourth) | all",
+    )
     scaling: str | tuple = setting(
         "auto",
         scaling_setting,
@@ -369,6 +394,9 @@ class LQRSettings:
     R: float = setting(1.0, positive, "R = R·I (input weight)")
     Q_f_factor: float = setting(10.0, positive, "Q_f = Q_f_factor · Q")
     skip_states: tuple[str, ...] = setting((), string_list, "states with zero weight (e.g. the mass)")
+    Q_states: tuple[tuple[str, float], ...] = setting(
+        (), number_map, "state components or groups with their own weight instead of Q, e.g. {q: 10, w: 10}"
+    )
 
 
 @dataclass(frozen=True)
@@ -388,9 +416,7 @@ class TrainSettings:
 
     def steps_at(self, iteration: int) -> int:
         """Adam steps of GPS iteration ``iteration`` (0-based; a schedule's last entry repeats)."""
-        if isinstance(self.steps, int):
-            return self.steps
-        return self.steps[min(iteration, len(self.steps) - 1)]
+        return schedule_at(self.steps, iteration)
 
 
 @dataclass(frozen=True)
@@ -418,7 +444,9 @@ class GPSSettings:
     max_iterations: int = setting(8, integer(1), "GPS iteration limit")
     min_iterations: int = setting(1, integer(1), "no ε_J stop before this many iterations")
     mode: str = setting("paper", choice("paper", "optimal"), "paper | optimal references")
-    optimal_steps: int = setting(10, integer(0), "optimal mode: PTR steps after the penalized step ...")
+    optimal_steps: int | tuple[int, ...] = setting(
+        10, count_schedule, "optimal mode: PTR steps after the penalized step (or a list per iteration) ..."
+    )
     optimal_w_tr: float = setting(1e-3, positive, "... with this trust-region weight")
     seed: int = setting(0, integer(0), "seed of every random draw")
     train_set: str = setting("train", str_name, "the initial-state set GPS (and imitation) train on")
@@ -429,11 +457,21 @@ class GPSSettings:
         "on-policy samples per trajectory (DAgger-style): the deployed policy's rollouts from x_init and "
         "from the first n − 1 perturbed initial states, labelled by the reference's LQR feedback; 0: the paper's",
     )
+    project_labels: bool = setting(
+        False,
+        boolean,
+        "fit the samples' labels projected onto the input-only constraints (the inputs the deployed "
+        "policy can apply); false: the paper's raw LQR labels",
+    )
     imitation: ImitationSettings = section(ImitationSettings, "the imitation baseline")
 
     @property
     def sigma_map(self) -> dict[str, float]:
         return dict(self.sigma)
+
+    def optimal_steps_at(self, iteration: int) -> int:
+        """Optimal mode's PTR steps at GPS iteration ``iteration`` (0-based; a list's last entry repeats)."""
+        return schedule_at(self.optimal_steps, iteration)
 
 
 @dataclass(frozen=True)
