@@ -191,7 +191,7 @@ def final_time(x: Any) -> float | FreeFinalTime:
 def number_map(x: Any) -> tuple[tuple[str, float], ...]:
     """A mapping of names to numbers >= 0 (validated against the model later), kept sorted."""
     if not isinstance(x, dict):
-        raise Bad(f"expected a mapping of state column -> std, got {x!r}")
+        raise Bad(f"expected a mapping of state name -> number, got {x!r}")
     return tuple(sorted((str(k), v) for k, v in x.items()))
 
 
