@@ -190,3 +190,34 @@ def test_first_step_floor_tool_on_a_run(tiny_run, tmp_path, capsys):
     assert all(v == 0.0 for v in out["vector"]["quaternion_row_nu"]) and max(out["all"]["quaternion_row_nu"]) > 0
     with pytest.raises(SystemExit, match="no initial-state set 'nope'"):
         tool.main([str(tiny_run), "--set", "nope"])
+
+
+def test_floor_with_a_free_final_time_bounds_the_first_step(repo):
+    """With a free final time (the rover's minimum-time problem, auto scaling) the final time is a
+    variable of the floor (its column S_k, scaled by S_t): the floor stays below the step the
+    subproblem takes without virtual control, and is positive off the final conditions."""
+    from gps_casadi.dynamics.discretize import load_discretizer
+    from gps_casadi.spec.problem import load_problem
+
+    p = load_problem(repo / "problems" / "rover_mintime_quick.yaml")
+    assert p.free_t_f is not None
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    sub = Subproblem(p, disc.sym)
+    x0 = p.sets["train"].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+    r = solve_ptr(p, disc, sub, x0, X, U, p.ptr, t_f=p.t_f)
+    assert r.converged and r.t_f is not None
+    rng = np.random.default_rng(0)
+    one = p.ptr.with_overrides(max_iterations=1)
+    for scale in (1e-3, 3e-3):
+        Ug = r.U + scale * rng.standard_normal(r.U.shape)
+        Xg = np.zeros_like(r.X)
+        Xg[0] = x0
+        for k in range(p.K - 1):
+            Xg[k + 1] = disc.step(k, Xg[k], Ug[k], r.t_f)
+        f = step_floor(p, disc.discretize(Xg, Ug, r.t_f), Xg, sub.scaling, r.t_f)
+        rec = solve_ptr(p, disc, sub, x0, Xg, Ug, one, t_f=r.t_f).records[0]
+        assert rec.vc < 1e-9
+        assert 0.0 < f.total <= rec.dtr * (1 + 1e-6), (f.total, rec.dtr)
+    with pytest.raises(AssertionError, match="free final time"):
+        step_floor(p, disc.discretize(Xg, Ug, r.t_f), Xg, sub.scaling)
