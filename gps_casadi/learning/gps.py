@@ -99,10 +99,7 @@ def lqr_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     q = np.full(model.nx, cfg.Q)
     groups = {g.name: g for g in model.states}
     for name, w in cfg.Q_states:
-        if name in groups:
-            q[groups[name].start : groups[name].start + len(groups[name].names)] = w
-        else:
-            q[model.state_index(name)] = w
+        q[groups[name].slice if name in groups else model.state_index(name)] = w
     for s in cfg.skip_states:
         q[problem.model.state_index(s)] = 0.0
     Q = np.diag(q)

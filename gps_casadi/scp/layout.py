@@ -106,11 +106,19 @@ def imposed_final(problem: Problem, quaternion_final: str = "vector") -> dict[in
     final = dict(problem.final_fixed)
     if quaternion_final == "all":
         return final
-    for grp in problem.model.states:
-        idx = range(grp.start, grp.start + 4)
-        if grp.quaternion and all(i in final for i in idx):
-            del final[max(idx, key=lambda i: (abs(final[i]), -i))]  # ties: the first (scalar) part
+    for idx in fixed_quaternions(problem):
+        del final[max(idx, key=lambda i: (abs(final[i]), -i))]  # ties: the first (scalar) part
     return final
+
+
+def fixed_quaternions(problem: Problem) -> list[list[int]]:
+    """The state indices of every unit quaternion whose four components ``boundary.final`` fixes."""
+    final = problem.final_fixed
+    return [
+        list(range(g.slice.start, g.slice.stop))
+        for g in problem.model.states
+        if g.quaternion and all(i in final for i in range(g.slice.start, g.slice.stop))
+    ]
 
 
 def variable_layout(problem: Problem, quaternion_final: str = "vector") -> VariableLayout:

@@ -39,7 +39,7 @@ import numpy as np
 
 from ..dynamics.discretize import Discretization
 from ..spec.problem import Problem
-from .layout import imposed_final
+from .layout import fixed_quaternions, imposed_final
 from .scaling import Scaling
 
 # relative tolerance of the pseudo-inverse, and of "the final condition is met to first order"
@@ -126,7 +126,7 @@ def step_floor(
     by_group = {}
     zero = np.zeros_like(g)
     for grp in problem.model.states:
-        own = np.array([grp.start <= i < grp.start + len(grp.names) for i in fixed])
+        own = np.isin(fixed, np.arange(grp.slice.start, grp.slice.stop))
         if own.any():
             by_group[grp.name] = _constrained_least_squares(F, zero, C, np.where(own, error, 0.0))
     return StepFloor(total, by_group)
@@ -139,11 +139,8 @@ def quaternion_row_nu(problem: Problem, X: np.ndarray) -> float:
     order for the identity target); 0 under ``vector``."""
     if problem.ptr.quaternion_final != "all":
         return 0.0
-    final = problem.final_fixed
     nu = 0.0
-    for grp in problem.model.states:
-        idx = list(range(grp.start, grp.start + 4))
-        if grp.quaternion and all(i in final for i in idx):
-            q = X[-1, idx] / np.linalg.norm(X[-1, idx])
-            nu += abs(1.0 - float(q @ np.array([final[i] for i in idx])))
+    for idx in fixed_quaternions(problem):
+        q = X[-1, idx] / np.linalg.norm(X[-1, idx])
+        nu += abs(1.0 - float(q @ np.array([problem.final_fixed[i] for i in idx])))
     return nu
