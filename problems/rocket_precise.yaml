@@ -1,5 +1,5 @@
-# The paper's experiment at full size, the precise mode of issue 15 (decision records 0025 to 0027 in
-# docs/decisions/): problems/rocket.yaml with five changes and nothing else (tests/test_gps.py checks it).
+# The paper's experiment at full size, the precise mode of issue 15 (decision records 0025 to 0028 in
+# docs/decisions/): problems/rocket.yaml with six changes and nothing else (tests/test_gps.py checks it).
 # - gps.on_policy: 5. Besides the paper's LQR samples, each trajectory gets the deployed policy's own
 #   rollouts, labelled by the reference's LQR feedback (DAgger-style): the policy is trained on the
 #   states it visits.
@@ -12,6 +12,9 @@
 # - ptr.quaternion_final: vector: the final attitude is fixed by q's vector part, q_w by the unit norm;
 #   with the paper's four fixed components a rollout more than 0.16 deg off the final attitude cannot
 #   be confirmed by the first subproblem (nu = ||q_v||^2/2 > eps_nu).
+# - gps.train.polish_steps: 30000 (lr down to 1e-5): one more fit after the last iteration. Each
+#   iteration's fit is one noisy draw of the network (validation |dr_f| moved by +-25 % between the
+#   last iterations); the polish lands 20-35 % closer on three runs of the mode.
 # Units as in the model: U_M, U_L, U_T; angles in degrees where a key ends in _deg.
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
@@ -141,7 +144,10 @@ gps:
   # samples_from: latest (this iteration's samples) measured |dr_f| ~0.005 against ~0.019 when
   # all iterations' samples are kept (decision record 0011 in docs/decisions/): early samples
   # sit around poor trajectories.
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000], samples_from: latest}
+  # polish: after the last iteration one more fit of 30k steps on its samples, lr 1e-3 -> 1e-5 (the
+  # sixth change; decision record 0028): the last iteration's fit is one noisy draw of the network
+  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000], samples_from: latest,
+          polish_steps: 30000, polish_lr_final: 1.0e-5}
   eps_J: 1.0e-4
   max_iterations: 18
   # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall (measured:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -299,11 +300,11 @@ def test_on_policy_samples_are_the_deployed_policys_rollouts(tmp_path):
     np.testing.assert_array_equal(Xs[:, -2:, 0], Xs[:, 1:3, 0])  # the others where the LQR samples do
 
 
-def test_rocket_precise_is_rocket_with_its_five_changes():
+def test_rocket_precise_is_rocket_with_its_six_changes():
     """problems/rocket_precise.yaml (issue 15's precise mode) is problems/rocket.yaml with
     gps.on_policy: 5, 729 uniform training draws in the grid's box, a 3 x 128 network,
-    optimal-mode references of 3 PTR steps and the final quaternion's vector part fixed (the
-    scalar part left to the norm), and nothing else."""
+    optimal-mode references of 3 PTR steps, the final quaternion's vector part fixed (the
+    scalar part left to the norm) and a polish fit after the last iteration, and nothing else."""
     import yaml
 
     paper = yaml.safe_load((REPO / "problems" / "rocket.yaml").read_text())
@@ -314,6 +315,9 @@ def test_rocket_precise_is_rocket_with_its_five_changes():
     assert precise["gps"].pop("optimal_steps") == 3 and paper["gps"].pop("optimal_steps") == 10
     assert paper["gps"]["network"]["hidden"] == [50, 50, 50]
     assert precise["gps"]["network"].pop("hidden") == [128, 128, 128]
+    assert precise["gps"]["train"].pop("polish_steps") == 30000
+    assert precise["gps"]["train"].pop("polish_lr_final") == 1e-5
+    assert "polish_steps" not in paper["gps"]["train"]
     paper["gps"]["network"].pop("hidden")
     paper["gps"].pop("mode")
     train = precise["initial_states"]["train"]
@@ -323,3 +327,27 @@ def test_rocket_precise_is_rocket_with_its_five_changes():
     assert precise == paper
     p = load_problem(REPO / "problems" / "rocket_precise.yaml")
     assert p.sets["train"].states.shape == (2 * 729, p.model.nx)
+
+
+def test_polish_fits_the_last_samples_again_and_resumes_bitwise(tmp_path):
+    """gps.train.polish_steps: after the last iteration one more fit on its samples (lr down to
+    polish_lr_final), recorded in polish.json; the policy is then no longer the last
+    checkpoint's, and a run resumed after the last iteration polishes to the same bits."""
+    p = load_problem(TINY)
+    q = p.with_settings(gps=replace(p.gps, train=replace(p.gps.train, polish_steps=200, polish_lr_final=1e-5)))
+    full = GPSRun(q, tmp_path / "full", SerialExecutor(), say=lambda s: None)
+    full.run()
+    info = json.loads((tmp_path / "full" / "polish.json").read_text())
+    assert info["steps"] == 200 and info["lr_final"] == 1e-5 and info["iteration"] == q.gps.max_iterations
+    assert {"final_r", "max_violation"} <= set(info["validation_after"]) and full.polish_log == info
+    last = torch.load(tmp_path / "full" / "checkpoints" / f"iter_{q.gps.max_iterations:03d}.pt", weights_only=True)
+    polished = torch.load(tmp_path / "full" / "policy.pt", weights_only=True)["state_dict"]
+    assert any(not torch.equal(last["policy"][k], polished[k]) for k in polished)
+    GPSRun(q, tmp_path / "cut", SerialExecutor(), say=lambda s: None).run(stop_after=q.gps.max_iterations - 1)
+    assert not (tmp_path / "cut" / "polish.json").exists()  # stopped before the end: no polish yet
+    GPSRun(q, tmp_path / "cut", SerialExecutor(), say=lambda s: None).run(resume=True)
+    for a, b in zip(_policy_params(tmp_path / "full"), _policy_params(tmp_path / "cut"), strict=True):
+        np.testing.assert_array_equal(a, b)
+    # without polish_steps the run ends with the last iteration's network, as before
+    GPSRun(p, tmp_path / "plain", SerialExecutor(), say=lambda s: None).run()
+    assert not (tmp_path / "plain" / "polish.json").exists()

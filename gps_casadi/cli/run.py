@@ -53,7 +53,9 @@ def check_run_start(problem: Problem, run_dir: Path, resume: bool) -> None:
             f"missing: {', '.join(missing)} (under initial_states)"
         )
     check_output_dir(run_dir)
-    has_checkpoints = run_dir.is_dir() and any(run_dir.glob("checkpoints/iter_*.pt"))
+    has_checkpoints = run_dir.is_dir() and (
+        any(run_dir.glob("checkpoints/iter_*.pt")) or any(run_dir.glob("members/*/checkpoints/iter_*.pt"))
+    )
     if has_checkpoints and not resume:
         raise InputError(
             f"{run_dir}: holds checkpoints of an earlier run; pass --resume to continue it or --out for a new directory"
@@ -112,10 +114,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
             run = GPSRun(problem, run_dir, ex, say=lambda s: bar.console.print(s, markup=False), progress=progress)
 
-            def on_iteration(log) -> None:
+            def on_iteration(log, member: str = "") -> None:
                 vm = log.val_metrics
                 table.add_row(
-                    str(log.iteration),
+                    f"{member}{log.iteration}",
                     f"{log.t_update:.1f}",
                     str(log.n_samples),
                     f"{log.train_loss:.2e}",
@@ -126,12 +128,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
                     *(f"{vm.get('final_' + k, float('nan')):.4f}" for k in final_keys),
                 )
                 bar.console.print(
-                    f"GPS iteration {log.iteration}: update {log.t_update:.1f} s, train {log.t_train:.1f} s "
+                    f"GPS iteration {member}{log.iteration}: update {log.t_update:.1f} s, train {log.t_train:.1f} s "
                     f"(loss {log.train_loss:.2e}), validation cost {log.val_cost:.5f} (ΔJ {log.dJ:+.2e})",
                     markup=False,
                 )
 
-            state = run.run(resume=args.resume, stop_after=args.stop_after, on_iteration=on_iteration)
+            members = None
+            if problem.gps.ensemble > 1:
+                from ..learning.ensemble import run_ensemble
+
+                run.datasets()  # once, shared by the members
+                members = run_ensemble(
+                    problem,
+                    run_dir,
+                    ex,
+                    say=lambda s: bar.console.print(s, markup=False),
+                    progress=progress,
+                    stop_after=args.stop_after,
+                    on_iteration=lambda j, log: on_iteration(log, f"{j + 1}."),
+                )
+                state = members[-1]
+            else:
+                state = run.run(resume=args.resume, stop_after=args.stop_after, on_iteration=on_iteration)
             if problem.gps.baseline == "imitation" and not (run_dir / "imitation.pt").is_file():
                 from ..learning.imitation import train_imitation
 
@@ -162,12 +180,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
         "iterations": state.logs,
         "seconds_gps": t_gps,
     }
+    if run.polish_log is not None:
+        metrics["polish"] = run.polish_log
+    if members is not None:  # gps.ensemble: every member's iterations; the totals below add them up
+        metrics["members"] = [
+            {"seed": problem.gps.seed + j, "gps_iterations": st.iteration, "iterations": st.logs}
+            for j, st in enumerate(members)
+        ]
+        metrics["gps_iterations"] = sum(st.iteration for st in members)
     metrics.update(ivp)
     metrics["seconds_evaluation"] = t_ivp
+    all_logs = [lg for st in (members or [state]) for lg in st.logs]
     phases = {
-        "trajectory_update+samples": sum(lg["t_update"] for lg in state.logs),
-        "training": sum(lg["t_train"] for lg in state.logs),
-        "validation": sum(lg["t_validate"] for lg in state.logs),
+        "trajectory_update+samples": sum(lg["t_update"] for lg in all_logs),
+        "training": sum(lg["t_train"] for lg in all_logs),
+        "validation": sum(lg["t_validate"] for lg in all_logs),
     }
     metrics["seconds_phases"] = phases
     write_with_fallback(run_dir / "metrics.json", lambda path: atomic_text(path, json.dumps(metrics, indent=2)))

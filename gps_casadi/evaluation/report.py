@@ -242,25 +242,40 @@ def figure_violations(path: Path, problem, kept: dict) -> bool:
     return True
 
 
+def _learning_logs(run_dir: Path) -> list[tuple[str, list[dict]]]:
+    """(label, rows) of the run's log.jsonl, or of every ensemble member's (members/m<j>/log.jsonl)."""
+    logs = [("", Path(run_dir) / "log.jsonl")]
+    if not logs[0][1].is_file():
+        members = sorted(Path(run_dir).glob("members/m*/log.jsonl"), key=lambda p: int(p.parent.name[1:]))
+        logs = [(f"member {i + 1} ", p) for i, p in enumerate(members)]
+    out = []
+    for label, log in logs:
+        if log.is_file():
+            rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+            if rows:
+                out.append((label, rows))
+    return out
+
+
 def figure_learning(path: Path, run_dir: Path) -> bool:
-    log = Path(run_dir) / "log.jsonl"
-    if not log.is_file():
-        return False
-    rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
-    if not rows:
+    logs = _learning_logs(run_dir)
+    if not logs:
         return False
     plt = _plt()
-    it = [r["iteration"] for r in rows]
     fig, axes = plt.subplots(1, 3, figsize=(13, 3.6))
-    axes[0].plot(it, [r["val_cost"] for r in rows], "o-")
+    for label, rows in logs:
+        it = [r["iteration"] for r in rows]
+        axes[0].plot(it, [r["val_cost"] for r in rows], "o-", label=label.strip() or None)
+        keys = [k for k in rows[-1]["val_metrics"] if k.startswith("final_") or k == "max_violation"]
+        for k in keys:
+            axes[1].plot(it, [r["val_metrics"].get(k, np.nan) for r in rows], "o-", label=label + k)
+        axes[2].semilogy(it, [r["train_loss"] for r in rows], "o-")
     axes[0].set_title("validation cost J (RK4 rollouts)")
-    keys = [k for k in rows[-1]["val_metrics"] if k.startswith("final_") or k == "max_violation"]
-    for k in keys:
-        axes[1].plot(it, [r["val_metrics"].get(k, np.nan) for r in rows], "o-", label=k)
+    if len(logs) > 1:
+        axes[0].legend(fontsize=7)
     axes[1].set_yscale("symlog", linthresh=1e-3)  # log above 1e-3, linear to an exact 0 (no violation)
     axes[1].set_title("validation errors (means; symlog, linear below 1e-3)")
     axes[1].legend(fontsize=7)
-    axes[2].semilogy(it, [r["train_loss"] for r in rows], "o-")
     axes[2].set_title("training loss (normalized MSE, last steps)")
     for ax in axes:
         ax.set_xlabel("GPS iteration")

@@ -224,9 +224,18 @@ class GPSState:
 class GPSRun:
     """A GPS run in a run directory (docs/formats.md): datasets, checkpoints, policy, logs."""
 
-    def __init__(self, problem: Problem, run_dir: Path, executor, say: Callable[[str], None] = print, progress=None):
+    def __init__(
+        self,
+        problem: Problem,
+        run_dir: Path,
+        executor,
+        say: Callable[[str], None] = print,
+        progress=None,
+        data_dir: Path | None = None,
+    ):
         self.p = problem
         self.dir = Path(run_dir)
+        self.data_dir = Path(data_dir) if data_dir is not None else self.dir  # where datasets.npz lives
         self.ex = executor
         self.say = say
         self.progress = progress  # factory: progress(description, total) -> advance(n)
@@ -241,11 +250,12 @@ class GPSRun:
             model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
         )
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
+        self.polish_log: dict | None = None  # gps.train.polish_steps: the polish fit's record
 
     # -- data sets ---------------------------------------------------------------------------
     def datasets(self) -> dict[str, np.ndarray]:
         """Training states on which straight-line PTR converges (the paper: 707 of 729)."""
-        path = self.dir / "datasets.npz"
+        path = self.data_dir / "datasets.npz"
         definition = datasets_definition(self.p)
         stored = self._stored_datasets(path, definition)
         if stored is not None:
@@ -274,8 +284,8 @@ class GPSRun:
         if res.t_f is not None:  # free final time: each training solution's own (the imitation baseline's)
             data["train_ptr_T"] = res.t_f[keep]
         atomic_npz(path, **data, definition=np.array(definition))
-        if (self.dir / MANIFEST).is_file():
-            record_datasets(self.dir, path)
+        if (self.data_dir / MANIFEST).is_file():
+            record_datasets(self.data_dir, path)
         return data
 
     def _stored_datasets(self, path: Path, definition: str) -> dict[str, np.ndarray] | None:
@@ -478,8 +488,64 @@ class GPSRun:
                 on_iteration(log)
             if stop_after is not None and st.iteration >= stop_after:
                 break
-        save_policy(self.policy, self.dir / "policy.pt", {"problem": str(p.file), "iterations": st.iteration})
+        extra: dict = {"problem": str(p.file), "iterations": st.iteration}
+        if g.train.polish_steps and st.iteration and (st.stopped or st.iteration >= g.max_iterations):
+            self.polish_log = self.polish(st.iteration - 1)
+            extra["polish_steps"] = g.train.polish_steps
+        save_policy(self.policy, self.dir / "policy.pt", extra)
         return st
+
+    def polish(self, it: int) -> dict:
+        """One more fit after the last GPS iteration (0-based ``it``) on its training data, with the
+        learning rate decaying from ``lr`` to ``polish_lr_final`` over ``polish_steps``; writes
+        ``polish.json`` (the fit's loss and the validation rollouts before and after).
+
+        Why: every iteration's fit restarts at ``lr`` and stops at ``lr_final`` after a fixed
+        number of steps, so the last iteration's network is one noisy draw: its validation
+        ‖Δr_f‖ moved by ±25 % from iteration to iteration over the last eight of the precise
+        mode (decision record 0028 in docs/decisions/). The polish starts from the last
+        iteration's network and optimizer (the checkpoint, so a resumed run repeats it bitwise)."""
+        p, tr = self.p, self.g.train
+        val = self.datasets()["validation"]
+
+        def validation() -> dict:
+            Xv, Uv = rollout(self.policy, p, self.disc, val, self.projection)
+            return rollout_metrics(p, Xv, Uv, final_times(self.policy, p, val))
+
+        before = validation()
+        t0 = time.perf_counter()
+        xs, us = self._training_data(it)
+        fr = fit(
+            self.policy,
+            self.opt,
+            xs,
+            us,
+            tr.polish_steps,
+            tr.batch,
+            tr.lr,
+            tr.polish_lr_final,
+            seed=self.g.seed * 1000 + 999,
+        )
+        t_fit = time.perf_counter() - t0
+        info = {
+            "iteration": it + 1,
+            "steps": tr.polish_steps,
+            "lr": tr.lr,
+            "lr_final": tr.polish_lr_final,
+            "train_loss": fr.loss_last,
+            "seconds": t_fit,
+            "validation_before": before,
+            "validation_after": validation(),
+        }
+        atomic_text(self.dir / "polish.json", json.dumps(info, indent=2))
+        after = info["validation_after"]
+        changes = ", ".join(f"{k} {before[k]:.4g} -> {after[k]:.4g}" for k in before if k.startswith("final_"))
+        self.say(
+            f"polish: {tr.polish_steps} Adam steps on iteration {it + 1}'s samples in {t_fit:.1f} s "
+            f"(loss {fr.loss_last:.2e}); validation {changes or 'cost'}"
+            + ("" if changes else f" {before['cost']:.5g} -> {after['cost']:.5g}")
+        )
+        return info
 
     def _on_policy_states(self, X0: np.ndarray, it: int, sigma: np.ndarray, sigma_euler: np.ndarray) -> np.ndarray:
         """(N, n, K, nx) for ``gps.on_policy`` = n: the deployed policy's rollouts (the RK4 map

@@ -413,6 +413,12 @@ class TrainSettings:
     lr_final: float = setting(1e-4, positive, "final learning rate (geometric decay)")
     steps: int | tuple[int, ...] = setting(40000, steps_schedule, "Adam steps per GPS iteration (or a list)")
     samples_from: str = setting("latest", choice("latest", "all"), "train on this iteration's samples or all")
+    polish_steps: int = setting(
+        0,
+        integer(0),
+        "after the last GPS iteration, Adam steps of one more fit on its samples, lr → polish_lr_final; 0: none",
+    )
+    polish_lr_final: float = setting(1e-5, positive, "final learning rate of the polish fit")
 
     def steps_at(self, iteration: int) -> int:
         """Adam steps of GPS iteration ``iteration`` (0-based; a schedule's last entry repeats)."""
@@ -462,6 +468,12 @@ class GPSSettings:
         boolean,
         "fit the samples' labels projected onto the input-only constraints (the inputs the deployed "
         "policy can apply); false: the paper's raw LQR labels",
+    )
+    ensemble: int = setting(
+        1,
+        integer(1),
+        "independent GPS runs with seeds seed, seed + 1, …; the deployed policy is the mean of their "
+        "networks, merged into one (members in RUN/members/m<j>/); 1: one run, the paper's",
     )
     imitation: ImitationSettings = section(ImitationSettings, "the imitation baseline")
 

@@ -1,0 +1,148 @@
+"""Ensembles (gps.ensemble): the members' mean as one network, and the ensemble run."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from gps_casadi.errors import InputError, SpecError
+from gps_casadi.learning.ensemble import member_dir, merge_policies, merge_time_heads
+from gps_casadi.learning.fastpolicy import NumpyPolicy
+from gps_casadi.learning.network import Policy, TimeHead, load_policy, save_policy
+from gps_casadi.spec.problem import load_problem
+
+REPO = Path(__file__).resolve().parents[1]
+TINY = REPO / "tests" / "data" / "rocket_tiny.yaml"
+
+
+def _member(seed: int, hidden: list[int], nx: int = 14, nu: int = 3) -> Policy:
+    """A policy with random weights and its own (non-trivial) normalization."""
+    torch.manual_seed(seed)
+    pol = Policy(nx, nu, hidden)
+    rng = np.random.default_rng(seed)
+    x = rng.standard_normal((500, nx)) * rng.uniform(0.1, 3.0, nx) + rng.standard_normal(nx)
+    u = rng.standard_normal((500, nu)) * rng.uniform(0.1, 3.0, nu) + rng.standard_normal(nu)
+    pol.set_normalization(x, u)
+    return pol
+
+
+def test_merged_policy_is_the_members_mean():
+    """Members of different widths and normalizations: the merged network's output (torch and
+    numpy) is their mean to rounding, and it survives policy.pt."""
+    members = [_member(1, [20, 30]), _member(2, [16, 16]), _member(3, [8, 40])]
+    merged = merge_policies(members)
+    assert merged.hidden == [44, 86]
+    X = np.random.default_rng(0).standard_normal((300, 14)) * 2.0
+    mean = np.mean([m(X) for m in members], axis=0)
+    scale = np.max(np.abs(mean))
+    assert np.max(np.abs(merged(X) - mean)) <= 1e-12 * scale
+    assert np.max(np.abs(NumpyPolicy(merged)(X) - mean)) <= 1e-12 * scale
+
+
+def test_merged_policy_file_round_trip(tmp_path):
+    merged = merge_policies([_member(4, [10, 10]), _member(5, [10, 10])])
+    save_policy(merged, tmp_path / "policy.pt", {"ensemble": 2})
+    loaded, data = load_policy(tmp_path / "policy.pt", 14, 3)
+    X = np.random.default_rng(1).standard_normal((50, 14))
+    np.testing.assert_array_equal(loaded(X), merged(X))
+    assert data["ensemble"] == 2 and loaded.hidden == [20, 20]
+
+
+def test_merged_time_head_is_the_heads_mean():
+    rng = np.random.default_rng(3)
+    heads = [TimeHead(rng.standard_normal(5), rng.uniform(0.5, 2, 5), rng.standard_normal(6)) for _ in range(3)]
+    X0 = rng.standard_normal((40, 5))
+    np.testing.assert_allclose(merge_time_heads(heads)(X0), np.mean([h(X0) for h in heads], axis=0), rtol=0, atol=1e-12)
+
+
+def test_members_of_other_shapes_are_refused():
+    with pytest.raises(InputError, match="member 1"):
+        merge_policies([_member(1, [10, 10]), _member(2, [10, 10, 10])])
+    with pytest.raises(InputError, match="member 1"):
+        merge_policies([_member(1, [10]), _member(2, [10], nu=2)])
+
+
+def test_ensemble_run_trains_its_members_and_deploys_their_mean(tmp_path):
+    """`gps-casadi run` with gps.ensemble: 2 on the tiny problem: two members with seeds 0 and 1
+    under RUN/members/, one data set, the run's policy.pt the mean of the members' networks;
+    a second start without --resume is refused (the members hold checkpoints)."""
+    p = load_problem(TINY)
+    spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n  ensemble: 2\n", 1)
+    assert "ensemble: 2" in spec
+    (tmp_path / "tiny_ensemble.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
+    out = tmp_path / "run"
+    cmd = [
+        sys.executable,
+        "-m",
+        "gps_casadi.cli",
+        "--quiet",
+        "run",
+        str(tmp_path / "tiny_ensemble.yaml"),
+        "--out",
+        str(out),
+    ]
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    members = [load_policy(member_dir(out, j) / "policy.pt")[0] for j in range(2)]
+    assert not np.array_equal(members[0].layers()[0][0], members[1].layers()[0][0])  # other seeds
+    merged, data = load_policy(out / "policy.pt")
+    assert data["ensemble"] == 2 and data["seeds"] == [0, 1]
+    X = load_problem(tmp_path / "tiny_ensemble.yaml").sets["test"].states
+    mean = np.mean([m(X) for m in members], axis=0)
+    assert np.max(np.abs(merged(X) - mean)) <= 1e-12 * np.max(np.abs(mean))
+    assert not (out / "members" / "m0" / "datasets.npz").exists() and (out / "datasets.npz").is_file()
+    assert (out / "evaluation" / "report.md").is_file()
+    assert (out / "evaluation" / "learning.png").is_file()  # the members' learning curves
+    _export_matches_python(out, tmp_path / "c")
+    again = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    assert again.returncode != 0 and "--resume" in again.stderr
+    assert p.gps.ensemble == 1  # the tiny problem itself is one run
+
+
+def test_ensemble_setting_is_validated(tmp_path):
+    spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n  ensemble: 0\n", 1)
+    (tmp_path / "bad.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
+    with pytest.raises(SpecError, match=r"gps.ensemble: must be an integer >= 1, got 0"):
+        load_problem(tmp_path / "bad.yaml")
+
+
+def _export_matches_python(run: Path, out: Path) -> None:
+    """`gps-casadi export-c` of an ensemble run: the C initial guesses (built with the export's
+    Makefile) equal the Python rollout of the merged policy to 1e-9."""
+    from gps_casadi.formats.rundir import load_run_problem
+    from gps_casadi.learning.deploy import PolicyInitializer
+
+    cmd = [sys.executable, "-m", "gps_casadi.cli", "--quiet", "export-c", str(run), "--out", str(out)]
+    r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    subprocess.run(["make", "-s"], cwd=out, check=True, capture_output=True)
+    problem = load_run_problem(run)
+    X0 = problem.sets["test"].states[:5]
+    text = "\n".join(" ".join(repr(float(v)) for v in x) for x in X0) + "\n"
+    lines = subprocess.run(["./example"], cwd=out, input=text, capture_output=True, text=True, check=True)
+    rows = lines.stdout.splitlines()
+    init = PolicyInitializer.from_run(problem, run)
+    K, nx, i = problem.K, problem.model.nx, 0
+    for x0 in X0:
+        assert int(rows[i].split()[1]) == 0
+        C = np.array([[float(t) for t in rows[i + 2 + k].split()] for k in range(K)])
+        i += 2 + K
+        X, U = init.guess(x0)
+        assert np.max(np.abs(C[:, :nx] - X)) < 1e-9 and np.max(np.abs(C[:, nx:] - U)) < 1e-9
+
+
+def test_rocket_precise_ensemble_is_the_precise_mode_with_three_members():
+    """problems/rocket_precise_ensemble.yaml is problems/rocket_precise.yaml with gps.ensemble: 3
+    and nothing else."""
+    import yaml
+
+    precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
+    ensemble = yaml.safe_load((REPO / "problems" / "rocket_precise_ensemble.yaml").read_text())
+    assert "ensemble" not in precise["gps"] and ensemble["gps"].pop("ensemble") == 3
+    assert ensemble == precise
+    assert load_problem(REPO / "problems" / "rocket_precise_ensemble.yaml").gps.ensemble == 3
