@@ -276,6 +276,17 @@ def _work_defines(fns: list[ca.Function], prefix: str) -> str:
     return "\n".join(lines)
 
 
+def nonzero_columns(W: np.ndarray) -> np.ndarray:
+    """(n_out, 2) int: per row of W the first and one past the last nonzero column ([0, 0] for a
+    zero row). The C layer sums only over that range: the same sum, since the terms left out are
+    exact zeros (W_ij · a_j with a finite), and an ensemble's block-diagonal layers cost their
+    members' multiply-adds instead of n² times them."""
+    nz = W != 0
+    first = np.where(nz.any(axis=1), nz.argmax(axis=1), 0)
+    last = np.where(nz.any(axis=1), W.shape[1] - nz[:, ::-1].argmax(axis=1), 0)
+    return np.stack([first, last], axis=1).astype(int)
+
+
 def _network_parts(policy: Policy, prefix: str) -> tuple[str, str, int]:
     """(data, layer calls, width) of u = σ_u · MLP((x − μ_x) / σ_x) + μ_u."""
     sd = policy.normalization()
@@ -289,9 +300,22 @@ def _network_parts(policy: Policy, prefix: str) -> tuple[str, str, int]:
         data.append(c_array("double", f"{prefix}_b{i}", b, b.shape))
         src, dst = bufs[i % 2], bufs[(i + 1) % 2]
         a = act if i < len(linears) - 1 else 0
+        cols = nonzero_columns(W)
+        if np.all(cols == [0, W.shape[1]]):  # dense: the plain loop (measured 12 % faster than ranges)
+            calls.append(
+                f"  {prefix}_layer({W.shape[0]}, {W.shape[1]}, &{prefix}_W{i}[0][0], {prefix}_b{i}, {src}, {dst}, {a});"
+            )
+            continue
+        data.append(c_array("int", f"{prefix}_c{i}", cols, (W.shape[0], 2)))
         calls.append(
-            f"  {prefix}_layer({W.shape[0]}, {W.shape[1]}, &{prefix}_W{i}[0][0], {prefix}_b{i}, {src}, {dst}, {a});"
+            f"  {prefix}_layer_ranges({W.shape[0]}, {W.shape[1]}, &{prefix}_W{i}[0][0], {prefix}_b{i}, "
+            f"&{prefix}_c{i}[0][0], {src}, {dst}, {a});"
         )
+    # each layer function only where a layer calls it (-Wunused-function under -Werror)
+    ranges = ["_layer_ranges(" in c for c in calls]
+    data.append(
+        f"#define {prefix}_LAYER_DENSE {int(not all(ranges))}\n#define {prefix}_LAYER_RANGES {int(any(ranges))}\n"
+    )
     if len(linears) % 2 == 1:  # the output is in b: the template reads a
         calls.append(f"  for (j = 0; j < {policy.nu}; ++j) a[j] = b[j];")
     return "".join(data), "\n".join(calls), width

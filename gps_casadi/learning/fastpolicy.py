@@ -146,9 +146,10 @@ class CompiledRollout:
         n = self.network
         a = (x - ca.DM(n.x_mean)) * ca.DM(n.x_inv_std)
         for W, b in zip(n.W[:-1], n.b[:-1], strict=False):
-            a = ca.mtimes(ca.DM(W.T), a) + ca.DM(b)
+            # exact zeros dropped (an ensemble's block-diagonal layers): the same sums, fewer terms
+            a = ca.mtimes(ca.sparsify(ca.DM(W.T)), a) + ca.DM(b)
             a = ca.fmax(a, 0.0) if n.relu else ca.tanh(a)
-        return (ca.mtimes(ca.DM(n.W[-1].T), a) + ca.DM(n.b[-1])) * ca.DM(n.u_std) + ca.DM(n.u_mean)
+        return (ca.mtimes(ca.sparsify(ca.DM(n.W[-1].T)), a) + ca.DM(n.b[-1])) * ca.DM(n.u_std) + ca.DM(n.u_mean)
 
     def __call__(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         X, U = self.fn(np.asarray(x0, float))

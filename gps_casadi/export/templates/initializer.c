@@ -42,6 +42,7 @@ static void @P@_nonconvex_eval(const double u[@P@_NU], double s[@P@_NC_ROWS], do
 #endif
 
 /* ---- the network: u = σ_u · MLP((x − μ_x) / σ_x) + μ_u, dense layers y = W a + b ---- */
+#if @P@_LAYER_DENSE
 static void @P@_layer(int n_out, int n_in, const double *W, const double *b, const double *a, double *y,
                       int activation) {
   int i, j;
@@ -53,6 +54,24 @@ static void @P@_layer(int n_out, int n_in, const double *W, const double *b, con
     y[i] = t;
   }
 }
+#endif
+
+/* a layer with zero blocks (an ensemble's block-diagonal layers, gps_casadi/learning/ensemble.py): row i
+   sums over columns cols[2i] .. cols[2i + 1] − 1 only, its first and one past its last nonzero one; the
+   terms left out are exact zeros. Dense layers keep the loop above. */
+#if @P@_LAYER_RANGES
+static void @P@_layer_ranges(int n_out, int n_in, const double *W, const double *b, const int *cols,
+                             const double *a, double *y, int activation) {
+  int i, j;
+  for (i = 0; i < n_out; ++i) {
+    double t = b[i];
+    for (j = cols[2 * i]; j < cols[2 * i + 1]; ++j) t += W[i * n_in + j] * a[j];
+    if (activation == 1) t = t > 0.0 ? t : 0.0;   /* relu */
+    else if (activation == 2) t = tanh(t);
+    y[i] = t;
+  }
+}
+#endif
 
 void @P@_network(const double x[@P@_NX], double v[@P@_NU]) {
   double a[@P@_WIDTH], b[@P@_WIDTH];
