@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -67,59 +68,59 @@ def test_members_of_other_shapes_are_refused():
         merge_policies([_member(1, [10]), _member(2, [10], nu=2)])
 
 
-def test_ensemble_run_trains_its_members_and_deploys_their_mean(tmp_path):
-    """`gps-casadi run` with gps.ensemble: 2 on the tiny problem: two members with seeds 0 and 1
-    under RUN/members/, one data set, the run's policy.pt the mean of the members' networks;
-    a second start without --resume is refused (the members hold checkpoints)."""
-    p = load_problem(TINY)
+@pytest.fixture(scope="module")
+def ensemble_run(tmp_path_factory) -> tuple[Path, list[str]]:
+    """`gps-casadi run` with gps.ensemble: 2 on the tiny problem: (run directory, the command)."""
+    tmp = tmp_path_factory.mktemp("ensemble")
     spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n  ensemble: 2\n", 1)
     assert "ensemble: 2" in spec
-    (tmp_path / "tiny_ensemble.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
-    out = tmp_path / "run"
-    cmd = [
-        sys.executable,
-        "-m",
-        "gps_casadi.cli",
-        "--quiet",
-        "run",
-        str(tmp_path / "tiny_ensemble.yaml"),
-        "--out",
-        str(out),
-    ]
+    (tmp / "tiny_ensemble.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
+    out = tmp / "run"
+    cmd = [sys.executable, "-m", "gps_casadi.cli", "--quiet", "run", str(tmp / "tiny_ensemble.yaml"), "--out", str(out)]
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr[-2000:]
+    return out, cmd
+
+
+def test_ensemble_run_trains_its_members_and_deploys_their_mean(ensemble_run):
+    """Two members with seeds 0 and 1 under RUN/members/, one data set, the run's policy.pt the
+    mean of the members' networks, the evaluation with the members' learning curves."""
+    out, _cmd = ensemble_run
     members = [load_policy(member_dir(out, j) / "policy.pt")[0] for j in range(2)]
     assert not np.array_equal(members[0].layers()[0][0], members[1].layers()[0][0])  # other seeds
     merged, data = load_policy(out / "policy.pt")
     assert data["ensemble"] == 2 and data["seeds"] == [0, 1]
-    X = load_problem(tmp_path / "tiny_ensemble.yaml").sets["test"].states
+    X = load_problem(out / "spec" / "00_tiny_ensemble.yaml").sets["test"].states
     mean = np.mean([m(X) for m in members], axis=0)
     assert np.max(np.abs(merged(X) - mean)) <= 1e-12 * np.max(np.abs(mean))
     assert not (out / "members" / "m0" / "datasets.npz").exists() and (out / "datasets.npz").is_file()
     assert (out / "evaluation" / "report.md").is_file()
     assert (out / "evaluation" / "learning.png").is_file()  # the members' learning curves
-    _export_matches_python(out, tmp_path / "c")
+    assert load_problem(TINY).gps.ensemble == 1  # the tiny problem itself is one run
+
+
+def test_ensemble_restart_without_resume_is_refused(ensemble_run):
+    """The members hold checkpoints: a second start without --resume is refused, nothing lost."""
+    out, cmd = ensemble_run
+    before = (out / "policy.pt").read_bytes()
     again = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
     assert again.returncode != 0 and "--resume" in again.stderr
-    assert p.gps.ensemble == 1  # the tiny problem itself is one run
+    assert (out / "policy.pt").read_bytes() == before
 
 
-def test_ensemble_setting_is_validated(tmp_path):
-    spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n  ensemble: 0\n", 1)
-    (tmp_path / "bad.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
-    with pytest.raises(SpecError, match=r"gps.ensemble: must be an integer >= 1, got 0"):
-        load_problem(tmp_path / "bad.yaml")
-
-
-def _export_matches_python(run: Path, out: Path) -> None:
+@pytest.mark.skipif(shutil.which("cc") is None or shutil.which("make") is None, reason="needs cc and make")
+def test_ensemble_export_matches_python(ensemble_run, tmp_path):
     """`gps-casadi export-c` of an ensemble run: the C initial guesses (built with the export's
-    Makefile) equal the Python rollout of the merged policy to 1e-9."""
+    Makefile, whose flags are the strict ones) equal the Python rollout of the merged policy to 1e-9."""
     from gps_casadi.formats.rundir import load_run_problem
     from gps_casadi.learning.deploy import PolicyInitializer
 
+    run, _cmd = ensemble_run
+    out = tmp_path / "c"
     cmd = [sys.executable, "-m", "gps_casadi.cli", "--quiet", "export-c", str(run), "--out", str(out)]
     r = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
     assert r.returncode == 0, r.stderr[-2000:]
+    assert "_layer_ranges(" in (out / "gps_init.c").read_text()  # the block-diagonal layers skip their zeros
     subprocess.run(["make", "-s"], cwd=out, check=True, capture_output=True)
     problem = load_run_problem(run)
     X0 = problem.sets["test"].states[:5]
@@ -134,6 +135,13 @@ def _export_matches_python(run: Path, out: Path) -> None:
         i += 2 + K
         X, U = init.guess(x0)
         assert np.max(np.abs(C[:, :nx] - X)) < 1e-9 and np.max(np.abs(C[:, nx:] - U)) < 1e-9
+
+
+def test_ensemble_setting_is_validated(tmp_path):
+    spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n  ensemble: 0\n", 1)
+    (tmp_path / "bad.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
+    with pytest.raises(SpecError, match=r"gps.ensemble: must be an integer >= 1, got 0"):
+        load_problem(tmp_path / "bad.yaml")
 
 
 def test_rocket_precise_ensemble_is_the_precise_mode_with_three_members():
