@@ -45,6 +45,16 @@ def test_merged_policy_is_the_members_mean():
     assert np.max(np.abs(NumpyPolicy(merged)(X) - mean)) <= 1e-12 * scale
 
 
+def test_merged_affine_policies_are_their_mean():
+    """Members without hidden layers (affine maps): the merge is one affine map, their mean."""
+    members = [_member(6, []), _member(7, [])]
+    merged = merge_policies(members)
+    assert merged.hidden == []
+    X = np.random.default_rng(2).standard_normal((40, 14))
+    mean = np.mean([m(X) for m in members], axis=0)
+    assert np.max(np.abs(merged(X) - mean)) <= 1e-12 * np.max(np.abs(mean))
+
+
 def test_merged_policy_file_round_trip(tmp_path):
     merged = merge_policies([_member(4, [10, 10]), _member(5, [10, 10])])
     save_policy(merged, tmp_path / "policy.pt", {"ensemble": 2})

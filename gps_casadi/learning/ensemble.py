@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.linalg import block_diag
 
 from ..errors import InputError
 from ..spec.problem import Problem
@@ -50,31 +51,24 @@ def merge_policies(members: Sequence[Policy]) -> Policy:
     n = len(members)
     layers = [m.layers() for m in members]
     norms = [m.normalization() for m in members]
+    depth = len(layers[0])
     merged_W: list[np.ndarray] = []
     merged_b: list[np.ndarray] = []
-    depth = len(layers[0])
     for li in range(depth):
-        Ws, bs = [lay[li][0] for lay in layers], [lay[li][1] for lay in layers]
-        if li == 0:  # the input normalization folded in: (x − μ)/σ
-            Ws0 = [W / nm["x_std"] for W, nm in zip(Ws, norms, strict=True)]
-            bs = [b - W @ (nm["x_mean"] / nm["x_std"]) for W, b, nm in zip(Ws, bs, norms, strict=True)]
-            Ws = Ws0
-        if li == depth - 1:  # the output normalization and the mean folded in
-            W = np.hstack([nm["u_std"][:, None] * W / n for W, nm in zip(Ws, norms, strict=True)])
-            b = sum((nm["u_std"] * b + nm["u_mean"] for b, nm in zip(bs, norms, strict=True)), np.zeros(first.nu)) / n
-            if li == 0:  # no hidden layer: the members' affine maps averaged
-                W = sum((nm["u_std"][:, None] * w / n for w, nm in zip(Ws, norms, strict=True)), np.zeros_like(Ws[0]))
-        elif li == 0:
+        parts = [lay[li] for lay in layers]
+        if li == 0:
+            parts = [_fold_input(W, b, nm) for (W, b), nm in zip(parts, norms, strict=True)]
+        if li == depth - 1:
+            parts = [_fold_output(W, b, nm, n) for (W, b), nm in zip(parts, norms, strict=True)]
+        Ws, bs = [W for W, _ in parts], [b for _, b in parts]
+        if depth == 1:  # no hidden layer: the members' affine maps, summed (the 1/n is folded in)
+            W, b = sum(Ws[1:], Ws[0]), sum(bs[1:], bs[0])
+        elif li == 0:  # every member reads the same input: its units stacked
             W, b = np.vstack(Ws), np.concatenate(bs)
-        else:
-            rows = sum(w.shape[0] for w in Ws)
-            cols = sum(w.shape[1] for w in Ws)
-            W = np.zeros((rows, cols))
-            r = c = 0
-            for w in Ws:
-                W[r : r + w.shape[0], c : c + w.shape[1]] = w
-                r, c = r + w.shape[0], c + w.shape[1]
-            b = np.concatenate(bs)
+        elif li == depth - 1:  # every member's output, summed
+            W, b = np.hstack(Ws), sum(bs[1:], bs[0])
+        else:  # each member's units read only its own
+            W, b = block_diag(*Ws), np.concatenate(bs)
         merged_W.append(W)
         merged_b.append(b)
     hidden = [int(W.shape[0]) for W in merged_W[:-1]]
@@ -90,6 +84,16 @@ def merge_policies(members: Sequence[Policy]) -> Policy:
             raise InputError("ensemble: some members have a time head (free final time) and others not")
         out.time_head = merge_time_heads([h for h in heads if h is not None])
     return out
+
+
+def _fold_input(W: np.ndarray, b: np.ndarray, norm: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    """W (x − μ_x)/σ_x + b = W' x + b' with W' = W diag(1/σ_x), b' = b − W (μ_x/σ_x)."""
+    return W / norm["x_std"], b - W @ (norm["x_mean"] / norm["x_std"])
+
+
+def _fold_output(W: np.ndarray, b: np.ndarray, norm: dict[str, np.ndarray], n: int) -> tuple[np.ndarray, np.ndarray]:
+    """(1/n)(σ_u ∘ (W h + b) + μ_u) = W' h + b' with W' = diag(σ_u) W / n, b' = (σ_u ∘ b + μ_u)/n."""
+    return norm["u_std"][:, None] * W / n, (norm["u_std"] * b + norm["u_mean"]) / n
 
 
 def merge_time_heads(heads: Sequence[TimeHead]) -> TimeHead:
