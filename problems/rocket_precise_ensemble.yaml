@@ -1,11 +1,12 @@
-# The precise mode as an ensemble (issue 15; decision record 0028 in docs/decisions/):
-# problems/rocket_precise.yaml with one change, gps.ensemble: 3 (tests/test_ensemble.py checks it).
-# Three GPS runs of the precise mode that differ only in gps.seed (0, 1, 2) train one after the
-# other under RUN/members/; the deployed policy is the mean of their three networks, written as one
-# 3 x 384 network (block-diagonal hidden layers) that PTR, evaluate and export-c take like any
+# The precise mode as an ensemble (issue 15; decision records 0028 and 0029 in docs/decisions/):
+# problems/rocket_precise.yaml with one change, gps.ensemble: 4 (tests/test_ensemble.py checks it).
+# Four GPS runs of the precise mode that differ only in gps.seed (0, 1, 2, 3) train one after the
+# other under RUN/members/; the deployed policy is the mean of their four networks, written as one
+# 3 x 512 network (block-diagonal hidden layers) that PTR, evaluate and export-c take like any
 # policy. Each member's landing error between its training points is partly its own draw; the mean
-# lands closer and its rollouts are confirmed by PTR's first subproblem on more states. Three times
-# the training time of rocket_precise.yaml.
+# lands closer and its rollouts are confirmed by PTR's first subproblem on more states (measured:
+# 36 % for member 1 alone, 44 % for the mean of three members, 54 % for four). Four times the
+# training time of rocket_precise.yaml: 96 min on the 2-core machine.
 # The precise mode's six changes from problems/rocket.yaml are described there.
 # Units as in the model: U_M, U_L, U_T; angles in degrees where a key ends in _deg.
 model: ../models/rocket6dof.yaml
@@ -151,7 +152,7 @@ gps:
   optimal_steps: 3             # optimal mode: PTR steps per trajectory after the penalized step ...
   optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
   seed: 0                      # member j trains with seed + j
-  ensemble: 3                  # three members, their mean deployed (the one change)
+  ensemble: 4                  # four members, their mean deployed (the one change)
 
 evaluation:
   w_nu: [1.0e3, 1.0e4, 1.0e5]

@@ -154,13 +154,13 @@ def test_ensemble_setting_is_validated(tmp_path):
         load_problem(tmp_path / "bad.yaml")
 
 
-def test_rocket_precise_ensemble_is_the_precise_mode_with_three_members():
-    """problems/rocket_precise_ensemble.yaml is problems/rocket_precise.yaml with gps.ensemble: 3
+def test_rocket_precise_ensemble_is_the_precise_mode_with_four_members():
+    """problems/rocket_precise_ensemble.yaml is problems/rocket_precise.yaml with gps.ensemble: 4
     and nothing else."""
     import yaml
 
     precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
     ensemble = yaml.safe_load((REPO / "problems" / "rocket_precise_ensemble.yaml").read_text())
-    assert "ensemble" not in precise["gps"] and ensemble["gps"].pop("ensemble") == 3
+    assert "ensemble" not in precise["gps"] and ensemble["gps"].pop("ensemble") == 4
     assert ensemble == precise
-    assert load_problem(REPO / "problems" / "rocket_precise_ensemble.yaml").gps.ensemble == 3
+    assert load_problem(REPO / "problems" / "rocket_precise_ensemble.yaml").gps.ensemble == 4
