@@ -329,6 +329,19 @@ def test_rocket_precise_is_rocket_with_its_six_changes():
     assert p.sets["train"].states.shape == (2 * 729, p.model.nx)
 
 
+def test_rocket_precise_deep_is_the_precise_mode_with_ten_optimal_steps():
+    """problems/rocket_precise_deep.yaml (decision record 0030) is problems/rocket_precise.yaml
+    with references of 10 PTR steps per update instead of 3, and nothing else."""
+    import yaml
+
+    precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
+    deep = yaml.safe_load((REPO / "problems" / "rocket_precise_deep.yaml").read_text())
+    assert precise["gps"].pop("optimal_steps") == 3 and deep["gps"].pop("optimal_steps") == 10
+    assert deep == precise
+    p = load_problem(REPO / "problems" / "rocket_precise_deep.yaml")
+    assert p.gps.mode == "optimal" and p.gps.optimal_steps_at(17) == 10
+
+
 def test_polish_fits_the_last_samples_again_and_resumes_bitwise(tmp_path):
     """gps.train.polish_steps: after the last iteration one more fit on its samples (lr down to
     polish_lr_final), recorded in polish.json; the policy is then no longer the last
