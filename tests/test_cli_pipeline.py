@@ -40,8 +40,9 @@ def tiny_run(tmp_path_factory):
 
 def test_tiny_gps_policy_is_golden(tiny_run, golden_tool):
     """The trained weights equal tests/golden/tiny_gps_policy.npz (made by `python tools/golden.py`):
-    bitwise in the recorded environment, else to 1e-6 (600 Adam steps amplify last-bit
-    differences of another BLAS or CPU)."""
+    bitwise in the recorded environment, else to 5e-5. 600 Adam steps amplify last-bit
+    differences of another BLAS or CPU: with the same library versions an AMD EPYC differs from
+    the recorded Intel Xeon by up to 4.6e-6 (a relative 5e-4) in these weights, of order 0.1."""
     _, run = tiny_run
     state = torch.load(run / "policy.pt", weights_only=True)["state_dict"]
     recorded = json.loads((REPO / "tests" / "golden" / "gps_environment.json").read_text())
@@ -53,7 +54,7 @@ def test_tiny_gps_policy_is_golden(tiny_run, golden_tool):
             if same_env:
                 assert np.array_equal(got, ref[k]), k
             else:
-                np.testing.assert_allclose(got, ref[k], rtol=0, atol=1e-6, err_msg=k)
+                np.testing.assert_allclose(got, ref[k], rtol=0, atol=5e-5, err_msg=k)
 
 
 def test_run_rollout_and_policy_init(tiny_run, tmp_path):
