@@ -135,9 +135,9 @@ def test_nonconvex_terms_refused_with_file_line(tmp_path, cost, words):
 def test_fixed_final_time_cost_data_bitwise(tmp_path):
     """With a fixed final time the per-iteration weighting of a free one stays out: P and q of a
     problem with quadratic, norm and affine running terms (and a terminal quadratic) are bit for
-    bit what they were before it (sha256 and float.hex taken from main at 21106f9), the
-    objective's constant and the cost to one ulp (their dot products round by the CPU's kernel),
-    and an unchanged P is never sent to Clarabel again."""
+    bit what they were before it (sha256 and float.hex taken from main at 21106f9), and so is the
+    cost; the objective's constant to one ulp (its dot products round by the CPU's kernel); and
+    an unchanged P is never sent to Clarabel again."""
     import hashlib
 
     cost = (
@@ -160,7 +160,7 @@ def test_fixed_final_time_cost_data_bitwise(tmp_path):
     # the constant is a sum of dot products, whose reduction order is the CPU's BLAS kernel's: an
     # AMD EPYC (AVX2) gives one ulp below the recorded Intel Xeon's; P and q above are elementwise
     assert abs(sub._penalty_const - float.fromhex("0x1.1ce0d32beb10ap+4")) <= np.spacing(sub._penalty_const)
-    assert abs(p.cost(X, U) - float.fromhex("0x1.79f518529e526p+0")) <= np.spacing(p.cost(X, U))
+    assert p.cost(X, U).hex() == "0x1.79f518529e526p+0"
     # P is sent with the first update, then only when the penalty's weights change
     sent: list[bool] = []
 

@@ -147,6 +147,7 @@ def _adam(normalized, opt, rows, n_in: int, steps: int, train) -> None:
     torch.set_num_threads(1)
     gen = torch.Generator().manual_seed(999)
     decay = (train.polish_lr_final / train.lr) ** (1.0 / max(steps - 1, 1))
+    tail: list[float] = []  # the last 200 batches' losses, the figure `fit` reports as its loss
     for step in range(steps):
         for group in opt.param_groups:
             group["lr"] = train.lr * decay**step
@@ -155,7 +156,9 @@ def _adam(normalized, opt, rows, n_in: int, steps: int, train) -> None:
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
-    print(f"refit: {steps} Adam steps, loss of the last batch {loss.item():.3e}")
+        if step >= steps - 200:
+            tail.append(loss.item())
+    print(f"refit: {steps} Adam steps, training loss {np.mean(tail):.3e} (mean of the last 200 batches)")
 
 
 def ptr_figures(problem, ctx, X0: np.ndarray, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
