@@ -158,7 +158,7 @@ def test_fixed_final_time_cost_data_bitwise(tmp_path):
     digest = hashlib.sha256(P.data.tobytes() + P.indices.tobytes() + P.indptr.tobytes() + q.tobytes()).hexdigest()
     assert digest == "fc726e11c1bc37d63f44fbbafdbfc24704c6f0c10d28a4c9e4c30c482f8393a4"
     # the constant is a sum of dot products, whose reduction order is the CPU's BLAS kernel's: an
-    # AMD EPYC (AVX2) gives one ulp below the recorded Intel Xeon's; P and q above are elementwise
+    # AMD EPYC gives one ulp below the recorded Intel Xeon's; P and q above are elementwise
     assert abs(sub._penalty_const - float.fromhex("0x1.1ce0d32beb10ap+4")) <= np.spacing(sub._penalty_const)
     assert p.cost(X, U).hex() == "0x1.79f518529e526p+0"
     # P is sent with the first update, then only when the penalty's weights change
