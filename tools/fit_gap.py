@@ -14,11 +14,13 @@ default pair
 and the same from the rollouts of the run's ``--set`` (default ``test``), and prints the RMS input
 error of the deployed policy along the references,
 sqrt(mean_k ‖Proj_k(π_θ(x̄_k)) − ū_k‖²), and the distribution of the deployed policy's final
-position error on the run's ``--set`` (mean, median, 95th percentile, the worst ten and the rest).
+error in the first state group with fixed final values (the rocket's position) on ``--set``
+(mean, median, 95th percentile, the worst ten and the rest).
 
 ``--refit plain|time|wide|project-labels`` first fits the network again on the last iteration's
 samples from the last checkpoint (``--steps`` Adam steps, the run's lr down to its
-``polish_lr_final``, batch and seed 999 — the polish's schedule) and reports the refitted policy:
+``polish_lr_final``, its batch and the polish's batch seed 1000 · gps.seed + 999: the polish's
+schedule) and reports the refitted policy:
 ``plain`` continues the checkpoint's network and optimizer; ``time`` adds the node time t_k as an
 input (a zero-initialized column: the same function at the start); ``wide`` doubles every hidden
 layer (the new units' outputs start at zero: again the same function); ``project-labels`` fits
@@ -104,7 +106,7 @@ def refit(problem, run_dir: Path, variant: str, steps: int) -> Controller:
         opt = make_optimizer(pol, g.train.lr)
         if variant != "wide":  # the checkpoint's optimizer fits the checkpoint's network only
             opt.load_state_dict(obj["optimizer"])
-    _adam(normalized, opt, torch.cat([inputs, Y], dim=1), inputs.shape[1], steps, g.train)
+    _adam(normalized, opt, torch.cat([inputs, Y], dim=1), inputs.shape[1], steps, g.train, 1000 * g.seed + 999)
 
     def pi(k: int, X: np.ndarray) -> np.ndarray:
         with torch.no_grad():
@@ -140,12 +142,12 @@ def widened(base):
     return new
 
 
-def _adam(normalized, opt, rows, n_in: int, steps: int, train) -> None:
+def _adam(normalized, opt, rows, n_in: int, steps: int, train, seed: int) -> None:
     """The polish's schedule: Adam on the normalized MSE, lr → polish_lr_final geometrically."""
     import torch
 
     torch.set_num_threads(1)
-    gen = torch.Generator().manual_seed(999)
+    gen = torch.Generator().manual_seed(seed)
     decay = (train.polish_lr_final / train.lr) ** (1.0 / max(steps - 1, 1))
     tail: list[float] = []  # the last 200 batches' losses, the figure `fit` reports as its loss
     for step in range(steps):
