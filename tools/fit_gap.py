@@ -132,13 +132,11 @@ def widened(base):
             getattr(new, name).copy_(getattr(base, name))
         old = [m for m in base.net if isinstance(m, torch.nn.Linear)]
         lin = [m for m in new.net if isinstance(m, torch.nn.Linear)]
-        for j, (o, n) in enumerate(zip(old, lin, strict=True)):
+        for o, n in zip(old, lin, strict=True):
             n.weight[:, o.in_features :] = 0.0  # the previous layer's new units feed nothing
             n.weight[: o.out_features, : o.in_features] = o.weight
             n.bias.zero_()
             n.bias[: o.out_features] = o.bias
-            if j == len(old) - 1:
-                n.weight[:, o.in_features :] = 0.0
     return new
 
 
@@ -165,18 +163,19 @@ def _adam(normalized, opt, rows, n_in: int, steps: int, train, seed: int) -> Non
 
 def ptr_figures(problem, ctx, X0: np.ndarray, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
     """Mean iterations to the optimal stop and to the paper's rule from the guesses (X, U), and the
-    guesses' mean cost above the optimum PTR reaches from them."""
+    guesses' mean cost above the optimum PTR reaches from them. One run per guess: the optimal
+    stop goes on from where the paper's rule first holds, so its ``paper_iterations`` are the
+    paper-stop run's."""
     from gps_casadi.scp.ptr import solve_ptr
 
-    optimal, paper = problem.ptr.with_overrides(stop="optimal"), problem.ptr.with_overrides(stop="paper")
+    optimal = problem.ptr.with_overrides(stop="optimal")
     to_opt: list[float] = []
     to_paper: list[float] = []
     gap: list[float] = []
     for i in range(len(X0)):
         r = solve_ptr(problem, ctx.disc, ctx.sub, X0[i], X[i], U[i], optimal)
-        rp = solve_ptr(problem, ctx.disc, ctx.sub, X0[i], X[i], U[i], paper)
         to_opt.append(r.iterations if r.converged else np.nan)
-        to_paper.append(rp.paper_iterations if rp.converged else np.nan)
+        to_paper.append(r.paper_iterations if r.paper_iterations > 0 else np.nan)
         gap.append(problem.cost(X[i], U[i], None) - problem.cost(r.X, r.U, None))
     return {
         "optimal": float(np.nanmean(to_opt)),
