@@ -164,3 +164,15 @@ def test_rocket_precise_ensemble_is_the_precise_mode_with_four_members():
     assert "ensemble" not in precise["gps"] and ensemble["gps"].pop("ensemble") == 4
     assert ensemble == precise
     assert load_problem(REPO / "problems" / "rocket_precise_ensemble.yaml").gps.ensemble == 4
+
+
+def test_rocket_precise_deep_ensemble_is_the_deep_mode_with_three_members():
+    """problems/rocket_precise_deep_ensemble.yaml is problems/rocket_precise_deep.yaml with
+    gps.ensemble: 3 and nothing else."""
+    import yaml
+
+    deep = yaml.safe_load((REPO / "problems" / "rocket_precise_deep.yaml").read_text())
+    ensemble = yaml.safe_load((REPO / "problems" / "rocket_precise_deep_ensemble.yaml").read_text())
+    assert "ensemble" not in deep["gps"] and ensemble["gps"].pop("ensemble") == 3
+    assert ensemble == deep
+    assert load_problem(REPO / "problems" / "rocket_precise_deep_ensemble.yaml").gps.ensemble == 3
