@@ -5,8 +5,10 @@
 # 3 x 384 network. Measured on the 100 test states: PTR from this policy reaches the optimal stop in
 # 11.65 iterations (straight-line 120.7: 10.4x; one member 12.2-12.6), 1.65 to the paper rule (35 %
 # confirmed by the first subproblem); the policy lands at |dr_f| 0.0055 (one member 0.0061-0.0072).
-# Three times the training of rocket_precise_deep.yaml: about 3 h on the 2-core machine.
-# The rest of the file is rocket_precise.yaml's, comments included; what each setting does is said there.
+# Three times the training of rocket_precise_deep.yaml: about 3 h on the 2-core machine (estimated from the
+# members, which were trained as separate runs: docs/results/2026-12-22/full-size-precise-deep-ensemble.md).
+# The rest of the file is rocket_precise_deep.yaml's (rocket_precise.yaml's with gps.optimal_steps: 10), comments
+# included; what each setting does is said there.
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
 
