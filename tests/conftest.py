@@ -25,9 +25,10 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         os.environ["GPS_CASADI_CACHE"] = old
 
 
-def load_golden_tool():
-    """tools/golden.py as a module (the golden files' generator and its environment record)."""
-    spec = importlib.util.spec_from_file_location("golden_tool", REPO / "tools" / "golden.py")
+def load_tool(name: str):
+    """tools/<name>.py as a module (the tools are scripts, not a package)."""
+    spec = importlib.util.spec_from_file_location(f"tool_{name}", REPO / "tools" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -35,7 +36,14 @@ def load_golden_tool():
 
 @pytest.fixture(scope="session")
 def golden_tool():
-    return load_golden_tool()
+    """tools/golden.py: the golden files' generator and its environment record."""
+    return load_tool("golden")
+
+
+@pytest.fixture(scope="session")
+def tool_module():
+    """``tool_module(name)``: tools/<name>.py as a module."""
+    return load_tool
 
 
 @pytest.fixture(scope="session")

@@ -178,22 +178,12 @@ def test_rocket_precise_deep_ensemble_is_the_deep_mode_with_three_members():
     assert load_problem(REPO / "problems" / "rocket_precise_deep_ensemble.yaml").gps.ensemble == 3
 
 
-def _policy_mean_tool():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("policy_mean", REPO / "tools" / "policy_mean.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_policy_mean_tool_of_a_policy_and_its_mean_with_itself(tiny_run, capsys):
+def test_policy_mean_tool_of_a_policy_and_its_mean_with_itself(tiny_run, tool_module, capsys):
     """tools/policy_mean.py: the mean of a policy with itself is the same function, so every
     printed figure (final errors, PTR from the rollouts) is the policy's own; --history prints the
     optimal stop's iterates of N states, the last one at 0 above itself; a missing set or policy
     file is a one-line error."""
-    tool = _policy_mean_tool()
+    tool = tool_module("policy_mean")
     pol = str(tiny_run / "policy.pt")
     assert tool.main([str(tiny_run), pol, "--history", "2"]) == 0
     one = capsys.readouterr().out.splitlines()

@@ -3,7 +3,6 @@ the grid's points), and tools/outside_box.py's states beyond the test box."""
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -69,16 +68,8 @@ def test_grid_and_uniform_need_a_count(tmp_path):
     assert "initial_states.train.count: missing required key 'count'" in str(info.value)
 
 
-def _outside_box():
-    spec = importlib.util.spec_from_file_location("outside_box", REPO / "tools" / "outside_box.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_outside_box_states_are_beyond_the_test_box_and_within_the_margin(tmp_path, capsys):
-    tool = _outside_box()
+def test_outside_box_states_are_beyond_the_test_box_and_within_the_margin(tmp_path, tool_module, capsys):
+    tool = tool_module("outside_box")
     out = tmp_path / "outside.csv"
     tool.main([str(ROCKET), "--widen", "0.1", "--count", "60", "--seed", "3", "--out", str(out)])
     assert "60 states outside the test box" in capsys.readouterr().out
@@ -98,6 +89,6 @@ def test_outside_box_states_are_beyond_the_test_box_and_within_the_margin(tmp_pa
     np.testing.assert_allclose(X[:, p.model.state_index("m")], 2.0)
 
 
-def test_outside_box_refuses_a_set_without_a_box(tmp_path):
+def test_outside_box_refuses_a_set_without_a_box(tmp_path, tool_module):
     with pytest.raises(SystemExit, match=r"initial_states\.train has no uniform box"):
-        _outside_box().main([str(ROCKET), "--set", "train", "--out", str(tmp_path / "x.csv")])
+        tool_module("outside_box").main([str(ROCKET), "--set", "train", "--out", str(tmp_path / "x.csv")])

@@ -149,26 +149,14 @@ def test_quaternion_scalar_part_is_left_to_the_unit_norm(setup):
     np.testing.assert_allclose(norms, 1.0, atol=1e-6)
 
 
-def _tool():
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "tools" / "first_step_floor.py"
-    spec = importlib.util.spec_from_file_location("first_step_floor", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
-def test_first_step_floor_tool_on_a_run(tiny_run, tmp_path, capsys):
+def test_first_step_floor_tool_on_a_run(tiny_run, tmp_path, tool_module, capsys):
     """tools/first_step_floor.py on a trained run: one floor per test state, at most the measured
     first step wherever that step paid no virtual control (both formulations; the tiny policy is
     far off, so some steps pay ν instead), no state above the floor confirmed at iteration 1, and
     the PTR it runs converges; a missing set is a one-line error naming the run."""
     import json
 
-    tool = _tool()
+    tool = tool_module("first_step_floor")
     out = {}
     for qf in ("vector", "all"):
         path = tmp_path / f"{qf}.json"
