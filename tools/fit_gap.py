@@ -161,22 +161,23 @@ def _adam(normalized, opt, rows, n_in: int, steps: int, train, seed: int) -> Non
     print(f"refit: {steps} Adam steps, training loss {np.mean(tail):.3e} (mean of the last 200 batches)")
 
 
-def ptr_figures(problem, ctx, X0: np.ndarray, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
-    """Mean iterations to the optimal stop and to the paper's rule from the guesses (X, U), and the
-    guesses' mean cost above the optimum PTR reaches from them. One run per guess: the optimal
-    stop goes on from where the paper's rule first holds, so its ``paper_iterations`` are the
-    paper-stop run's."""
+def ptr_runs(problem, ctx, X0: np.ndarray, X: np.ndarray, U: np.ndarray) -> list:
+    """PTR to the optimal stop (the problem's default pair) from each guess (X, U). One run per
+    guess: the optimal stop goes on from where the paper's rule first holds, so its
+    ``paper_iterations`` are the paper-stop run's."""
     from gps_casadi.scp.ptr import solve_ptr
 
     optimal = problem.ptr.with_overrides(stop="optimal")
-    to_opt: list[float] = []
-    to_paper: list[float] = []
-    gap: list[float] = []
-    for i in range(len(X0)):
-        r = solve_ptr(problem, ctx.disc, ctx.sub, X0[i], X[i], U[i], optimal)
-        to_opt.append(r.iterations if r.converged else np.nan)
-        to_paper.append(r.paper_iterations if r.paper_iterations > 0 else np.nan)
-        gap.append(problem.cost(X[i], U[i], None) - problem.cost(r.X, r.U, None))
+    return [solve_ptr(problem, ctx.disc, ctx.sub, X0[i], X[i], U[i], optimal) for i in range(len(X0))]
+
+
+def summarize(problem, X: np.ndarray, U: np.ndarray, runs: list) -> dict[str, float]:
+    """Mean iterations to the optimal stop and to the paper's rule of ``runs`` (PTR from the
+    guesses (X, U)), the share confirmed at iteration 1, and the guesses' mean cost above the
+    optimum PTR reaches from them."""
+    to_opt = [r.iterations if r.converged else np.nan for r in runs]
+    to_paper = [r.paper_iterations if r.paper_iterations > 0 else np.nan for r in runs]
+    gap = [problem.cost(X[i], U[i], None) - problem.cost(r.X, r.U, None) for i, r in enumerate(runs)]
     return {
         "optimal": float(np.nanmean(to_opt)),
         "paper": float(np.nanmean(to_paper)),
@@ -184,6 +185,11 @@ def ptr_figures(problem, ctx, X0: np.ndarray, X: np.ndarray, U: np.ndarray) -> d
         "converged": int(np.sum(np.isfinite(to_opt))),
         "gap": float(np.mean(gap)),
     }
+
+
+def ptr_figures(problem, ctx, X0: np.ndarray, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
+    """:func:`summarize` of :func:`ptr_runs` from the guesses (X, U)."""
+    return summarize(problem, X, U, ptr_runs(problem, ctx, X0, X, U))
 
 
 def main(argv: list[str] | None = None) -> int:

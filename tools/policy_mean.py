@@ -23,20 +23,15 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from fit_gap import ptr_figures  # noqa: E402  (the sibling tool's PTR figures)
+from fit_gap import ptr_runs, summarize  # noqa: E402  (the sibling tool's PTR runs and figures)
 
 
-def history(problem, ctx, X0: np.ndarray, X: np.ndarray, U: np.ndarray, count: int) -> None:
-    """Per state: the optimal stop's iterations and each iterate's J_i − J_last / w_tr."""
-    from gps_casadi.scp.ptr import solve_ptr
-
-    optimal = problem.ptr.with_overrides(stop="optimal")
-    for i in range(min(count, len(X0))):
-        r = solve_ptr(problem, ctx.disc, ctx.sub, X0[i], X[i], U[i], optimal)
+def history(runs: list, count: int) -> None:
+    """Per state of the first ``count`` PTR runs: the optimal stop's iterations and each
+    iterate's J_i − J_last / w_tr."""
+    for i, r in enumerate(runs[:count]):
         last = r.records[-1].cost
         steps = " ".join(f"{rec.cost - last:+.1e}/{rec.w_tr:.0e}" for rec in r.records)
         print(f"  state {i}: {r.iterations} iterations ({r.paper_iterations} to the paper rule): {steps}")
@@ -77,14 +72,15 @@ def main(argv: list[str] | None = None) -> int:
     label = "the mean of " + ", ".join(map(str, args.policies)) if len(members) > 1 else str(args.policies[0])
     print(f"{label} on {args.set} ({len(X0)} states), RK4 rollouts of the deployed policy")
     print(f"  final errors (means): {errors}")
-    f = ptr_figures(problem, ctx, X0, X, U)
+    runs = ptr_runs(problem, ctx, X0, X, U)
+    f = summarize(problem, X, U, runs)
     print(
         f"  PTR: optimal stop {f['optimal']:.2f} iterations ({f['converged']}/{len(X0)} converged), paper rule "
         f"{f['paper']:.2f} ({100 * f['confirmed']:.0f} % confirmed by the first subproblem); "
         f"cost above the optimum {f['gap']:.2e}"
     )
     if args.history:
-        history(problem, ctx, X0, X, U, args.history)
+        history(runs, args.history)
     return 0
 
 
