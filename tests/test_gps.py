@@ -224,6 +224,26 @@ def test_lqr_weights_by_group_and_component():
     assert R.shape == (p.model.nu, p.model.nu)
 
 
+def test_lqr_terminal_weights_by_group():
+    """gps.lqr.Q_f_states puts its weights in place of Q's in Q_f, before Q_f_factor, and leaves Q
+    alone; skip_states zeroes them too; without it Q_f is Q_f_factor Q to the bit."""
+    from gps_casadi.learning.gps import lqr_weights
+
+    p = load_problem(TINY)
+    base = replace(p.gps.lqr, Q=2.0, Q_states=(("rx", 3.0),), skip_states=("m",), Q_f_factor=100.0)
+    Q0, _, Qf0 = lqr_weights(p.with_settings(gps=replace(p.gps, lqr=base)))
+    np.testing.assert_array_equal(Qf0, Q0 * 100.0)
+    lqr = replace(base, Q_f_states=(("q", 30.0), ("w", 10.0), ("m", 5.0)))
+    Q, _, Qf = lqr_weights(p.with_settings(gps=replace(p.gps, lqr=lqr)))
+    np.testing.assert_array_equal(Q, Q0)
+    want = np.diag(Q0).copy()
+    want[[p.model.state_index(n) for n in ("qw", "qx", "qy", "qz")]] = 30.0
+    want[[p.model.state_index(n) for n in ("wx", "wy", "wz")]] = 10.0
+    np.testing.assert_array_equal(np.diag(Qf), 100.0 * want)
+    assert Qf[p.model.state_index("m"), p.model.state_index("m")] == 0.0
+    assert Qf[p.model.state_index("rx"), p.model.state_index("rx")] == 300.0
+
+
 def test_optimal_steps_schedule_is_per_iteration(tmp_path):
     """gps.optimal_steps as a list gives each GPS iteration its own count (the last repeating):
     [2, 2] is bitwise the constant 2, and [2, 0] shares its first iteration bitwise but not its

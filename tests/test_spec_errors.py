@@ -496,6 +496,22 @@ CASES = [
         ["gps.lqr.Q_states.quat", "unknown state or state group 'quat'"],
     ),
     (
+        "lqr_terminal_weight_unknown_state",
+        "problem",
+        [("skip_states: [m]", "skip_states: [m], Q_f_states: {q: 30, omega: 10}")],
+        [],
+        "Q_f_states: {q: 30, omega",
+        ["gps.lqr.Q_f_states.omega", "unknown state or state group 'omega'"],
+    ),
+    (
+        "lqr_terminal_weight_negative",
+        "problem",
+        [("skip_states: [m]", "skip_states: [m], Q_f_states: {q: -30}")],
+        [],
+        "Q_f_states: {q: -30}",
+        ["gps.lqr.Q_f_states.q", "-30"],
+    ),
+    (
         "optimal_steps_negative_in_schedule",
         "problem",
         [("  optimal_steps: 10 ", "  optimal_steps: [10, -1]")],

@@ -93,17 +93,25 @@ def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
 
 def lqr_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(Q, R, Q_f) of the samples' LTV-LQR: Q = diag(q) with q = Q, the weights of ``Q_states``
-    (by component or group) in their places and 0 on ``skip_states``; R = R I; Q_f = Q_f_factor Q."""
+    (by component or group) in their places and 0 on ``skip_states``; R = R I;
+    Q_f = Q_f_factor diag(q_f), q_f = q with the weights of ``Q_f_states`` in their places (0 on
+    ``skip_states`` too)."""
     cfg = problem.gps.lqr
+    q = _state_weights(problem, np.full(problem.model.nx, cfg.Q), cfg.Q_states)
+    q_f = _state_weights(problem, q.copy(), cfg.Q_f_states)
+    return np.diag(q), np.eye(problem.model.nu) * cfg.R, np.diag(q_f) * cfg.Q_f_factor
+
+
+def _state_weights(problem: Problem, q: np.ndarray, weights: tuple[tuple[str, float], ...]) -> np.ndarray:
+    """``q`` with ``weights`` (state component or group → weight) in their places, then 0 on the
+    LQR's ``skip_states``."""
     model = problem.model
-    q = np.full(model.nx, cfg.Q)
     groups = {g.name: g for g in model.states}
-    for name, w in cfg.Q_states:
+    for name, w in weights:
         q[groups[name].slice if name in groups else model.state_index(name)] = w
-    for s in cfg.skip_states:
-        q[problem.model.state_index(s)] = 0.0
-    Q = np.diag(q)
-    return Q, np.eye(problem.model.nu) * cfg.R, Q * cfg.Q_f_factor
+    for s in problem.gps.lqr.skip_states:
+        q[model.state_index(s)] = 0.0
+    return q
 
 
 def sample_starts(

@@ -609,7 +609,8 @@ def _check_scaling_names(ptr: Any, model: Model, loc: Located, issues: list[Spec
 
 
 def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssue]) -> None:
-    """The GPS settings that name states: σ columns (and their values), LQR Q_states and skip_states."""
+    """The GPS settings that name states: σ columns (and their values), LQR Q_states, Q_f_states and
+    skip_states."""
     if not isinstance(gps, dict):
         return
     # roll/pitch/yaw columns only exist on a model with a quaternion group
@@ -627,21 +628,22 @@ def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssu
                 except Bad as exc:
                     issues.append(loc.issue(("gps", "sigma", k), str(exc)))
     lqr = gps.get("lqr", {})
-    weights = lqr.get("Q_states", {}) if isinstance(lqr, dict) else {}
     names = set(model.state_names) | {g.name for g in model.states}
-    for k, v in weights.items() if isinstance(weights, dict) else ():
-        if k not in names:
-            issues.append(
-                loc.issue(
-                    ("gps", "lqr", "Q_states", k),
-                    f"unknown state or state group {k!r}; allowed: {', '.join(sorted(names))}",
+    for key in ("Q_states", "Q_f_states"):
+        weights = lqr.get(key, {}) if isinstance(lqr, dict) else {}
+        for k, v in weights.items() if isinstance(weights, dict) else ():
+            if k not in names:
+                issues.append(
+                    loc.issue(
+                        ("gps", "lqr", key, k),
+                        f"unknown state or state group {k!r}; allowed: {', '.join(sorted(names))}",
+                    )
                 )
-            )
-        else:
-            try:
-                nonneg(v)
-            except Bad as exc:
-                issues.append(loc.issue(("gps", "lqr", "Q_states", k), str(exc)))
+            else:
+                try:
+                    nonneg(v)
+                except Bad as exc:
+                    issues.append(loc.issue(("gps", "lqr", key, k), str(exc)))
     skip = lqr.get("skip_states", []) if isinstance(lqr, dict) else []
     for s in skip if isinstance(skip, list) else []:
         if s not in model.state_names:

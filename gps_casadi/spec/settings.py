@@ -397,6 +397,12 @@ class LQRSettings:
     Q_states: tuple[tuple[str, float], ...] = setting(
         (), number_map, "state components or groups with their own weight instead of Q, e.g. {q: 10, w: 10}"
     )
+    Q_f_states: tuple[tuple[str, float], ...] = setting(
+        (),
+        number_map,
+        "state components or groups with their own terminal weight: Q_f = Q_f_factor · diag(q_f), q_f the "
+        "weights of Q with these in their places, e.g. {q: 30, w: 10}",
+    )
 
 
 @dataclass(frozen=True)
