@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import os
+import sys
 from pathlib import Path
 
 import pytest
@@ -30,6 +31,9 @@ def load_tool(name: str):
     spec = importlib.util.spec_from_file_location(f"tool_{name}", REPO / "tools" / f"{name}.py")
     assert spec is not None and spec.loader is not None
     mod = importlib.util.module_from_spec(spec)
+    # registered first, as an import would: a dataclass in a tool resolves its annotations
+    # through sys.modules[its module]
+    sys.modules[spec.name] = mod
     spec.loader.exec_module(mod)
     return mod
 
