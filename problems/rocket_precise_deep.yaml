@@ -1,12 +1,10 @@
-# The precise mode with references taken deeper toward the optimum (decision record 0030 in docs/decisions/):
-# problems/rocket_precise.yaml with gps.optimal_steps: 10 instead of 3 and nothing else (tests/test_gps.py
-# checks it). Use it when PTR's iterations to the optimum matter more than the landing: measured on the 100
-# test states, PTR from this policy reaches the optimal stop in 12.6 iterations (straight-line 120.7, 9.6x;
-# 42.4 from the four-member precise ensemble), every final mass within 1e-3 of the optimum; the policy
-# lands at |dr_f| 0.0064 (the precise mode 0.0043) and PTR takes 1.83 iterations to the paper rule (1.64).
-# Its references are at the optimum (PTR from them stops after 6 iterations, the stop's floor); the rest
-# is the fit of their bang-bang thrust. 1 h 7 min on the 2-core machine, shared with other work (the
-# precise mode: 33 min); 10 PTR steps per trajectory update instead of 3.
+# The precise mode with references taken deeper toward the optimum and a stronger teacher (decision records
+# 0030 and 0032 in docs/decisions/): problems/rocket_precise.yaml with gps.optimal_steps: 10 instead of 3 and
+# the samples' LQR of record 0032 (gps.lqr), nothing else (tests/test_gps.py checks it). Measured on the 100
+# test states: the policy lands at |dr_f| 0.0030, |dv_f| 0.0028, attitude 0.04 deg, rate 0.18 deg/U_T,
+# max c 0.0000, every final mass within 1e-3 of the optimum; PTR from it takes 1.56 iterations to the paper
+# rule (44 % confirmed by the first subproblem) and 12.3 to the optimal stop (straight-line 120.7, 9.8x).
+# 58 min on the 2-core machine, evaluation included (docs/results/2026-12-22/full-size-precise-deep-teacher.md).
 # The rest of the file is rocket_precise.yaml's, comments included; what each setting does is said there.
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
@@ -121,7 +119,11 @@ gps:
   # feedback stronger; measured at full size (16 iterations), validation |dr_f| 0.0059 with R = I,
   # 0.0051 with R = 0.1 (test 0.0131 -> 0.0093), at |dv_f| 0.0053 -> 0.0063. R = 0.03 and 0.01 were
   # worse at iteration 14 (0.0071, 0.0057), Q_f = 100 Q too (0.0074 at 16).
-  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 10.0, skip_states: [m]}
+  # This mode: Q_f = 100 diag(q_f), attitude (q) and rate (w) weighted 30 and 10 in q_f. With Q_f = 10 Q
+  # the samples' law flown from the policy's own states landed no closer than the policy (0.0047-0.0057
+  # against 0.0052-0.0056; tools/teacher_gap.py), with these weights at 0.0018-0.0022; the run's test
+  # |dr_f| 0.0064 -> 0.0030 (decision record 0032).
+  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 100.0, Q_f_states: {q: 30.0, w: 10.0}, skip_states: [m]}
   # The paper's network. project_inputs: the deployed policy projects the network's output onto the
   # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
   # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.

@@ -1,5 +1,6 @@
-# The deep mode as an ensemble (issue 15; decision record 0031 in docs/decisions/):
-# problems/rocket_precise_deep.yaml with one change, gps.ensemble: 3 (tests/test_ensemble.py checks it).
+# The deep mode of decision record 0031 as an ensemble (issue 15; docs/decisions/): problems/rocket_precise_deep.yaml
+# with gps.ensemble: 3 and record 0031's samples' LQR (gps.lqr: Q_f = 10 Q; the deep mode took record 0032's
+# stronger terminal weights after this file was measured), nothing else (tests/test_ensemble.py checks it).
 # Three GPS runs of the deep mode (references of 10 optimal steps) that differ only in gps.seed (0, 1, 2)
 # train one after the other under RUN/members/; the deployed policy is the mean of their networks, one
 # 3 x 384 network. Measured on the 100 test states: PTR from this policy reaches the optimal stop in
@@ -7,8 +8,7 @@
 # confirmed by the first subproblem); the policy lands at |dr_f| 0.0055 (one member 0.0061-0.0072).
 # Three times the training of rocket_precise_deep.yaml: about 3 h on the 2-core machine (estimated from the
 # members, which were trained as separate runs: docs/results/2026-12-22/full-size-precise-deep-ensemble.md).
-# The rest of the file is rocket_precise_deep.yaml's (rocket_precise.yaml's with gps.optimal_steps: 10), comments
-# included; what each setting does is said there.
+# The rest of the file is rocket_precise_deep.yaml's, comments included; what each setting does is said there.
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
 
@@ -122,6 +122,7 @@ gps:
   # feedback stronger; measured at full size (16 iterations), validation |dr_f| 0.0059 with R = I,
   # 0.0051 with R = 0.1 (test 0.0131 -> 0.0093), at |dv_f| 0.0053 -> 0.0063. R = 0.03 and 0.01 were
   # worse at iteration 14 (0.0071, 0.0057), Q_f = 100 Q too (0.0074 at 16).
+  # Record 0031's weights (rocket_precise_deep.yaml now takes record 0032's: Q_f = 100 diag(q_f), q 30, w 10).
   lqr: {Q: 1.0, R: 0.1, Q_f_factor: 10.0, skip_states: [m]}
   # The paper's network. project_inputs: the deployed policy projects the network's output onto the
   # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone

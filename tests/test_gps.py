@@ -349,17 +349,35 @@ def test_rocket_precise_is_rocket_with_its_six_changes():
     assert p.sets["train"].states.shape == (2 * 729, p.model.nx)
 
 
-def test_rocket_precise_deep_is_the_precise_mode_with_ten_optimal_steps():
-    """problems/rocket_precise_deep.yaml (decision record 0030) is problems/rocket_precise.yaml
-    with references of 10 PTR steps per update instead of 3, and nothing else."""
+def test_rocket_precise_deep_is_the_precise_mode_with_ten_optimal_steps_and_the_stronger_teacher():
+    """problems/rocket_precise_deep.yaml (decision records 0030 and 0032) is
+    problems/rocket_precise.yaml with references of 10 PTR steps per update instead of 3 and the
+    samples' LQR terminal weights of record 0032, and nothing else."""
     import yaml
 
     precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
     deep = yaml.safe_load((REPO / "problems" / "rocket_precise_deep.yaml").read_text())
     assert precise["gps"].pop("optimal_steps") == 3 and deep["gps"].pop("optimal_steps") == 10
+    assert precise["gps"].pop("lqr") == {"Q": 1.0, "R": 0.1, "Q_f_factor": 10.0, "skip_states": ["m"]}
+    assert deep["gps"].pop("lqr") == {
+        "Q": 1.0,
+        "R": 0.1,
+        "Q_f_factor": 100.0,
+        "Q_f_states": {"q": 30.0, "w": 10.0},
+        "skip_states": ["m"],
+    }
     assert deep == precise
+    from gps_casadi.learning.gps import lqr_weights
+
     p = load_problem(REPO / "problems" / "rocket_precise_deep.yaml")
     assert p.gps.mode == "optimal" and p.gps.optimal_steps_at(17) == 10
+    Q, _, Q_f = lqr_weights(p)
+    names = p.model.state_names
+    expected = [
+        0.0 if n == "m" else 3000.0 if n.startswith("q") else 1000.0 if n.startswith("w") else 100.0 for n in names
+    ]
+    np.testing.assert_array_equal(np.diag(Q_f), expected)
+    np.testing.assert_array_equal(np.diag(Q), [0.0 if n == "m" else 1.0 for n in names])
 
 
 def test_polish_fits_the_last_samples_again_and_resumes_bitwise(tmp_path):
