@@ -1,13 +1,14 @@
-# The deep mode of decision record 0031 as an ensemble (issue 15; docs/decisions/): problems/rocket_precise_deep.yaml
-# with gps.ensemble: 3 and record 0031's samples' LQR (gps.lqr: Q_f = 10 Q; the deep mode took record 0032's
-# stronger terminal weights after this file was measured), nothing else (tests/test_ensemble.py checks it).
-# Three GPS runs of the deep mode (references of 10 optimal steps) that differ only in gps.seed (0, 1, 2)
-# train one after the other under RUN/members/; the deployed policy is the mean of their networks, one
-# 3 x 384 network. Measured on the 100 test states: PTR from this policy reaches the optimal stop in
-# 11.65 iterations (straight-line 120.7: 10.4x; one member 12.2-12.6), 1.65 to the paper rule (35 %
-# confirmed by the first subproblem); the policy lands at |dr_f| 0.0055 (one member 0.0061-0.0072).
-# Three times the training of rocket_precise_deep.yaml: about 3 h on the 2-core machine (estimated from the
-# members, which were trained as separate runs: docs/results/2026-12-22/full-size-precise-deep-ensemble.md).
+# The deep mode as an ensemble (issue 15; decision records 0031 and 0032 in docs/decisions/):
+# problems/rocket_precise_deep.yaml with one change, gps.ensemble: 2 (tests/test_ensemble.py checks it).
+# Two GPS runs of the deep mode (references of 10 optimal steps, the samples' LQR of record 0032) that differ
+# only in gps.seed (0, 1) train one after the other under RUN/members/; the deployed policy is the mean of
+# their networks, one 3 x 256 network. Measured on the 100 test states: the policy lands at |dr_f| 0.0027,
+# |dv_f| 0.0027, attitude 0.04 deg, rate 0.16 deg/U_T (one member 0.0030), every final mass within 1e-3 of the
+# optimum; PTR from it takes 1.43 iterations to the paper rule (57 % confirmed by the first subproblem) and
+# 12.04 to the optimal stop (straight-line 120.66: 10.0x; one member 12.35). Record 0031's three members of
+# the earlier teacher: 0.0055, 1.65, 11.65.
+# Twice the training of rocket_precise_deep.yaml: about 2 h on the 2-core machine (estimated from the
+# members, which were trained as separate runs: docs/results/2026-12-22/full-size-precise-deep-teacher-ensemble.md).
 # The rest of the file is rocket_precise_deep.yaml's, comments included; what each setting does is said there.
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
@@ -122,8 +123,11 @@ gps:
   # feedback stronger; measured at full size (16 iterations), validation |dr_f| 0.0059 with R = I,
   # 0.0051 with R = 0.1 (test 0.0131 -> 0.0093), at |dv_f| 0.0053 -> 0.0063. R = 0.03 and 0.01 were
   # worse at iteration 14 (0.0071, 0.0057), Q_f = 100 Q too (0.0074 at 16).
-  # Record 0031's weights (rocket_precise_deep.yaml now takes record 0032's: Q_f = 100 diag(q_f), q 30, w 10).
-  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 10.0, skip_states: [m]}
+  # This mode: Q_f = 100 diag(q_f), attitude (q) and rate (w) weighted 30 and 10 in q_f. With Q_f = 10 Q
+  # the samples' law flown from the policy's own states landed no closer than the policy (0.0047-0.0057
+  # against 0.0052-0.0056; tools/teacher_gap.py), with these weights at 0.0018-0.0022; the run's test
+  # |dr_f| 0.0064 -> 0.0030 (decision record 0032).
+  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 100.0, Q_f_states: {q: 30.0, w: 10.0}, skip_states: [m]}
   # The paper's network. project_inputs: the deployed policy projects the network's output onto the
   # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
   # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
@@ -153,7 +157,7 @@ gps:
   optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
   optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
   seed: 0                      # member j trains with seed + j
-  ensemble: 3                  # three members, their mean deployed (the one change)
+  ensemble: 2                  # two members, their mean deployed (the one change)
 
 evaluation:
   w_nu: [1.0e3, 1.0e4, 1.0e5]

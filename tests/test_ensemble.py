@@ -166,19 +166,16 @@ def test_rocket_precise_ensemble_is_the_precise_mode_with_four_members():
     assert load_problem(REPO / "problems" / "rocket_precise_ensemble.yaml").gps.ensemble == 4
 
 
-def test_rocket_precise_deep_ensemble_is_the_deep_mode_with_three_members():
+def test_rocket_precise_deep_ensemble_is_the_deep_mode_with_two_members():
     """problems/rocket_precise_deep_ensemble.yaml is problems/rocket_precise_deep.yaml with
-    gps.ensemble: 3 and the samples' LQR it was measured with (decision record 0031: the precise
-    mode's Q_f = 10 Q; the deep mode took record 0032's), and nothing else."""
+    gps.ensemble: 2 and nothing else (decision record 0032: the stronger teacher, two members)."""
     import yaml
 
     deep = yaml.safe_load((REPO / "problems" / "rocket_precise_deep.yaml").read_text())
     ensemble = yaml.safe_load((REPO / "problems" / "rocket_precise_deep_ensemble.yaml").read_text())
-    precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
-    assert "ensemble" not in deep["gps"] and ensemble["gps"].pop("ensemble") == 3
-    assert ensemble["gps"].pop("lqr") == precise["gps"]["lqr"] != deep["gps"].pop("lqr")
+    assert "ensemble" not in deep["gps"] and ensemble["gps"].pop("ensemble") == 2
     assert ensemble == deep
-    assert load_problem(REPO / "problems" / "rocket_precise_deep_ensemble.yaml").gps.ensemble == 3
+    assert load_problem(REPO / "problems" / "rocket_precise_deep_ensemble.yaml").gps.ensemble == 2
 
 
 def test_policy_mean_tool_of_a_policy_and_its_mean_with_itself(tiny_run, tool_module, capsys):
