@@ -109,6 +109,25 @@ def test_ensemble_run_trains_its_members_and_deploys_their_mean(ensemble_run):
     assert load_problem(TINY).gps.ensemble == 1  # the tiny problem itself is one run
 
 
+def test_ensemble_member_is_the_standalone_run_of_its_seed(ensemble_run, tmp_path):
+    """Member j of an ensemble is, to the bit, a standalone run of the same problem with gps.seed
+    + j: so an ensemble's run directory may be assembled from standalone runs of those seeds
+    (docs/results/2026-12-22/full-size-precise-deep-teacher-ensemble.md did)."""
+    from dataclasses import replace
+
+    from gps_casadi.learning.gps import GPSRun
+    from gps_casadi.util.parallel import SerialExecutor
+
+    out, _cmd = ensemble_run
+    p = load_problem(TINY)
+    GPSRun(p.with_settings(gps=replace(p.gps, seed=1)), tmp_path / "seed1", SerialExecutor(), say=lambda s: None).run()
+    alone = load_policy(tmp_path / "seed1" / "policy.pt")[0].layers()
+    member = load_policy(member_dir(out, 1) / "policy.pt")[0].layers()
+    assert len(alone) == len(member)
+    for (Wa, ba), (Wm, bm) in zip(alone, member, strict=True):
+        assert np.array_equal(Wa, Wm) and np.array_equal(ba, bm)
+
+
 def test_ensemble_restart_without_resume_is_refused(ensemble_run):
     """The members hold checkpoints: a second start without --resume is refused, nothing lost."""
     out, cmd = ensemble_run
