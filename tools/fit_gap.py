@@ -187,6 +187,14 @@ def summarize(problem, X: np.ndarray, U: np.ndarray, runs: list) -> dict[str, fl
     }
 
 
+def mean_final_errors(problem, X: np.ndarray) -> str:
+    """``"r 0.0030, v 0.0028, ..."``: the mean final error of every state group with fixed final
+    values over the trajectories X (the line the sibling tools print)."""
+    from gps_casadi.dynamics.metrics import final_errors
+
+    return ", ".join(f"{name} {e.mean():.4f}" for name, e in final_errors(problem, X).items())
+
+
 def ptr_figures(problem, ctx, X0: np.ndarray, X: np.ndarray, U: np.ndarray) -> dict[str, float]:
     """:func:`summarize` of :func:`ptr_runs` from the guesses (X, U)."""
     return summarize(problem, X, U, ptr_runs(problem, ctx, X0, X, U))

@@ -25,7 +25,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from fit_gap import ptr_runs, summarize  # noqa: E402  (the sibling tool's PTR runs and figures)
+from fit_gap import mean_final_errors, ptr_runs, summarize  # noqa: E402  (the sibling tool's figures)
 
 
 def history(runs: list, count: int) -> None:
@@ -45,7 +45,6 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--history", type=int, default=0, help="print the optimal stop's iterates for N states")
     args = ap.parse_args(argv)
 
-    from gps_casadi.dynamics.metrics import final_errors
     from gps_casadi.errors import GpsCasadiError
     from gps_casadi.evaluation.run import load_run
     from gps_casadi.learning.deploy import deployed_projection, rollout
@@ -68,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     projection = deployed_projection(problem)
     X0 = sets[args.set]
     X, U = rollout(policy, problem, ctx.disc, X0, projection)
-    errors = ", ".join(f"{name} {e.mean():.4f}" for name, e in final_errors(problem, X).items())
+    errors = mean_final_errors(problem, X)
     label = "the mean of " + ", ".join(map(str, args.policies)) if len(members) > 1 else str(args.policies[0])
     print(f"{label} on {args.set} ({len(X0)} states), RK4 rollouts of the deployed policy")
     print(f"  final errors (means): {errors}")

@@ -30,6 +30,10 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from fit_gap import mean_final_errors  # noqa: E402  (the sibling tool's final-error line)
+
 
 def weights_map(text: str) -> tuple[tuple[str, float], ...]:
     """``"q=30,w=10"`` → ``(("q", 30.0), ("w", 10.0))``."""
@@ -99,7 +103,6 @@ def main(argv: list[str] | None = None) -> int:
 
     import torch
 
-    from gps_casadi.dynamics.metrics import final_errors
     from gps_casadi.errors import GpsCasadiError
     from gps_casadi.evaluation.run import load_run
     from gps_casadi.learning.gps import lqr_weights
@@ -125,16 +128,13 @@ def main(argv: list[str] | None = None) -> int:
     obj = torch.load(ckpts[-1], weights_only=True)
     case = load_case(problem, policy, Q, R, Qf, obj["X"].numpy()[: args.count], obj["U"].numpy()[: args.count])
 
-    def line(X: np.ndarray) -> str:
-        return ", ".join(f"{name} {e.mean():.4f}" for name, e in final_errors(problem, X).items())
-
     qf = ", ".join(f"{w:g}" for w in np.diag(Qf))
     print(f"{args.run_dir}: {len(case.Xr)} training states, references of {ckpts[-1].name}; Q_f diagonal [{qf}]")
-    print(f"  the references themselves: {line(case.Xr)} (largest RK4 defect {case.defect:.1e})")
-    print(f"  the policy alone: {line(case.Xp)}")
+    print(f"  the references themselves: {mean_final_errors(problem, case.Xr)} (largest RK4 defect {case.defect:.1e})")
+    print(f"  the policy alone: {mean_final_errors(problem, case.Xp)}")
     for k0 in nodes:
         X = teacher_rollouts(problem, case, k0)
-        print(f"  the policy to node {k0:2d}, the samples' law after: {line(X)}")
+        print(f"  the policy to node {k0:2d}, the samples' law after: {mean_final_errors(problem, X)}")
     return 0
 
 
