@@ -195,24 +195,3 @@ def test_rocket_precise_deep_ensemble_is_the_deep_mode_with_two_members():
     assert "ensemble" not in deep["gps"] and ensemble["gps"].pop("ensemble") == 2
     assert ensemble == deep
     assert load_problem(REPO / "problems" / "rocket_precise_deep_ensemble.yaml").gps.ensemble == 2
-
-
-def test_policy_mean_tool_of_a_policy_and_its_mean_with_itself(tiny_run, tool_module, capsys):
-    """tools/policy_mean.py: the mean of a policy with itself is the same function, so every
-    printed figure (final errors, PTR from the rollouts) is the policy's own; --history prints the
-    optimal stop's iterates of N states, the last one at 0 above itself; a missing set or policy
-    file is a one-line error."""
-    tool = tool_module("policy_mean")
-    pol = str(tiny_run / "policy.pt")
-    assert tool.main([str(tiny_run), pol, "--history", "2"]) == 0
-    one = capsys.readouterr().out.splitlines()
-    assert tool.main([str(tiny_run), pol, pol]) == 0
-    two = capsys.readouterr().out.splitlines()
-    assert one[0].startswith(pol) and two[0].startswith("the mean of")
-    assert one[1:3] == two[1:3] and "final errors (means): r " in one[1] and "PTR: optimal stop" in one[2]
-    hist = [line for line in one if line.startswith("  state ")]
-    assert len(hist) == 2 and all(line.endswith("+0.0e+00/" + line.rsplit("/", 1)[1]) for line in hist)
-    with pytest.raises(SystemExit, match="no set 'nope'"):
-        tool.main([str(tiny_run), pol, "--set", "nope"])
-    assert tool.main([str(tiny_run), str(tiny_run / "missing.pt")]) == 2
-    assert "missing.pt" in capsys.readouterr().err

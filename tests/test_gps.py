@@ -404,49 +404,59 @@ def test_polish_fits_the_last_samples_again_and_resumes_bitwise(tmp_path):
     assert not (tmp_path / "plain" / "polish.json").exists()
 
 
-def test_teacher_gap_tool_hands_over_from_the_policy_to_the_samples_law(tiny_run, tool_module, capsys):
-    """tools/teacher_gap.py: handing over at the last node leaves the policy's rollouts, so its
-    figures are the policy's to every printed digit; the Q_f weights printed are those of the
-    overrides. On references made exact (their inputs rolled through the RK4 map), the law flown
-    from their own initial states reproduces them to rounding (x = x̂, u = û all the way), and from
-    a perturbed state at node 10 its feedback lands closer to the reference than its inputs alone.
-    A node outside 0..K-1 is a one-line error."""
+def test_teachers_law_hands_over_from_the_policy_to_the_samples_law(tiny_run):
+    """gps_casadi.learning.teacher (tools/teacher_gap.py): handing over at the last node leaves
+    the policy's rollouts; the Q_f weights are those of the overrides. On references made exact
+    (their inputs rolled through the RK4 map), the law flown from their own initial states
+    reproduces them to rounding (x = x̂, u = û all the way), and from a perturbed state at node
+    10 its feedback lands closer to the reference than its inputs alone. A node outside 0..K-1
+    and a malformed weight are one-line errors."""
+    from gps_casadi.errors import InputError
     from gps_casadi.evaluation.run import load_run
     from gps_casadi.learning.gps import lqr_weights
     from gps_casadi.learning.network import load_policy
-
-    tool = tool_module("teacher_gap")
-    assert (
-        tool.main([str(tiny_run), "--count", "4", "--from", "0,30", "--Q-f-factor", "100", "--Q-f-states", "q=30"]) == 0
+    from gps_casadi.learning.teacher import (
+        check_handover,
+        last_references,
+        mean_final_errors,
+        parse_weights,
+        teacher_case,
+        teacher_rollouts,
+        teacher_weights,
     )
-    out = capsys.readouterr().out.splitlines()
-    assert "Q_f diagonal [0, 100, 100, 100, 100, 100, 100, 3000, 3000, 3000, 3000, 100, 100, 100]" in out[0]
-    assert out[1].startswith("  the references themselves: r ") and "largest RK4 defect" in out[1]
-    policy = out[2].split(": ", 1)[1]
-    assert out[4].split(": ", 1)[1] == policy  # handed over at node 30 = K - 1
 
     problem, _, policies = load_run(tiny_run)
     net = load_policy(policies["gps"], problem.model.nx, problem.model.nu)[0]
-    obj = torch.load(sorted((tiny_run / "checkpoints").glob("iter_*.pt"))[-1], weights_only=True)
-    Xr, Ur = obj["X"].numpy()[:3], obj["U"].numpy()[:3]
-    case = tool.load_case(problem, net, *lqr_weights(problem), Xr, Ur)
+    name, Xr, Ur = last_references(tiny_run)
+    assert name == sorted(p.name for p in (tiny_run / "checkpoints").glob("iter_*.pt"))[-1]
+    Q, R, Qf = teacher_weights(problem, 100.0, Q_f_states=parse_weights("q=30"))
+    assert np.diag(Qf).tolist() == [0, 100, 100, 100, 100, 100, 100, 3000, 3000, 3000, 3000, 100, 100, 100]
+    case = teacher_case(problem, net, Q, R, Qf, Xr[:4], Ur[:4])
+    handed_at_end = teacher_rollouts(problem, case, problem.K - 1)
+    np.testing.assert_array_equal(handed_at_end, case.Xp)
+    assert mean_final_errors(problem, handed_at_end).startswith("r ")
+
+    Xr, Ur = Xr[:3], Ur[:3]
+    case = teacher_case(problem, net, *lqr_weights(problem), Xr, Ur)
     assert case.defect > 1e-6  # the tiny run's references are not exact: build exact ones
     Xe = Xr.copy()
     for i in range(len(Xe)):
         for k in range(problem.K - 1):
             Xe[i, k + 1] = case.disc.step(k, Xe[i, k], Ur[i, k], None)
-    exact = tool.load_case(problem, net, *lqr_weights(problem), Xe, Ur)
+    exact = teacher_case(problem, net, *lqr_weights(problem), Xe, Ur)
     assert exact.defect < 1e-12
     exact = replace(exact, projection=None)
-    np.testing.assert_allclose(tool.teacher_rollouts(problem, replace(exact, Xp=Xe), 0), Xe, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(teacher_rollouts(problem, replace(exact, Xp=Xe), 0), Xe, rtol=0, atol=1e-12)
     kicked = Xe.copy()
     kicked[:, 10, 1:4] += 1e-3  # position, the others from the reference
-    closed = tool.teacher_rollouts(problem, replace(exact, Xp=kicked), 10)
+    closed = teacher_rollouts(problem, replace(exact, Xp=kicked), 10)
     zero = [np.zeros_like(g) for g in exact.gains]
-    opened = tool.teacher_rollouts(problem, replace(exact, Xp=kicked, gains=zero), 10)
+    opened = teacher_rollouts(problem, replace(exact, Xp=kicked, gains=zero), 10)
     miss_closed = np.linalg.norm(closed[:, -1, 1:4] - Xe[:, -1, 1:4], axis=1)
     miss_open = np.linalg.norm(opened[:, -1, 1:4] - Xe[:, -1, 1:4], axis=1)
     assert np.all(miss_closed < 0.5 * miss_open), (miss_closed, miss_open)
-    with pytest.raises(SystemExit, match="nodes must lie in 0..30"):
-        tool.main([str(tiny_run), "--from", "31"])
-    assert tool.weights_map("q=30, w=10") == (("q", 30.0), ("w", 10.0))
+    with pytest.raises(InputError, match="nodes must lie in 0..30"):
+        check_handover(problem, [31])
+    assert parse_weights("q=30, w=10") == (("q", 30.0), ("w", 10.0))
+    with pytest.raises(InputError, match="expected name=weight, got 'q'"):
+        parse_weights("q")

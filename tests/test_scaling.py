@@ -4,11 +4,11 @@ in other units."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.errors import SpecError
@@ -101,14 +101,42 @@ def test_scaled_penalty_has_the_unscaled_pattern(point):
     assert diag[var.u_index[3, 1]] == 2 * 10.0 / 4.0
 
 
-def test_same_iterations_in_centimetres(tmp_path, point):
-    """Every length ×100 (tools/nonconvex_ptr.py --length-scale 100): with the default scaling PTR
-    takes the same iterations to the same costs ×100; unscaled it does not."""
-    sys.path.insert(0, str(REPO / "tools"))
-    from nonconvex_ptr import variant
+def _scaled(v: object, L: float) -> object:
+    """Every number in a nested YAML value times L (a set's ``count`` and ``seed`` kept)."""
+    if isinstance(v, bool):
+        return v
+    if isinstance(v, (int, float)):
+        return v * L
+    if isinstance(v, list):
+        return [_scaled(x, L) for x in v]
+    if isinstance(v, dict):
+        return {k: (_scaled(x, L) if k not in ("count", "seed") else x) for k, x in v.items()}
+    return v
 
+
+def _in_other_units(problem_file: Path, L: float, out: Path) -> Path:
+    """The problem and its model written to ``out`` with every parameter, final condition and
+    initial-state value times L: the same problem in other units for a model whose quantities
+    are all lengths per power of time (the point mass: L = 100 is centimetres)."""
+    prob = yaml.safe_load(problem_file.read_text())
+    model = yaml.safe_load((problem_file.parent / prob["model"]).read_text())
+    model["parameters"] = {k: {**v, "value": _scaled(v["value"], L)} for k, v in model["parameters"].items()}
+    prob["boundary"]["final"] = _scaled(prob["boundary"]["final"], L)
+    for s in prob.get("initial_states", {}).values():
+        for key in ("base", "uniform", "grid"):
+            if key in s:
+                s[key] = _scaled(s[key], L)
+    (out / "model.yaml").write_text(yaml.safe_dump(model, sort_keys=False))
+    prob["model"] = "model.yaml"
+    (out / "problem.yaml").write_text(yaml.safe_dump(prob, sort_keys=False))
+    return out / "problem.yaml"
+
+
+def test_same_iterations_in_centimetres(tmp_path, point):
+    """Every length ×100: with the default scaling PTR takes the same iterations to the same
+    costs ×100; unscaled it does not (decision record 0020)."""
     p, disc = point
-    pc = load_problem(variant(DATA / "point2d_problem.yaml", 100.0, False, tmp_path))
+    pc = load_problem(_in_other_units(DATA / "point2d_problem.yaml", 100.0, tmp_path))
     dc, _ = load_discretizer(pc.model, pc.t_f, pc.K, pc.substeps)
     its = {}
     for q, d, L in ((p, disc, 1.0), (pc, dc, 100.0)):

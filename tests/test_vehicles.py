@@ -133,7 +133,7 @@ def test_default_weights_converge_from_straight_line_in_both_stops(problem_file)
     """Issue 11: every test and validation state, PTR from straight-line with the schema's
     weights (the vehicles' files set none), paper and optimal stop; the returned iterates meet the
     nonlinear dynamics (solve_ivp node defects) and the optimal stop costs no more than the
-    paper's (to 1e-5 relative). tools/nonconvex_ptr.py measures the same (docs/results/2026-12-15/defaults.md)."""
+    paper's (to 1e-5 relative). Decision record 0022 measured the same (docs/results/2026-12-15/defaults.md)."""
     from gps_casadi.dynamics.discretize import load_discretizer
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr

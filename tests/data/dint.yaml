@@ -1,4 +1,4 @@
-# The double integrator p' = v, v' = a (tests/test_free_time.py, tools/freetime_cost.py).
+# The double integrator p' = v, v' = a (tests/test_free_time.py; decision record 0021).
 name: dint
 states:
   p: {unit: m}

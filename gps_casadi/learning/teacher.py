@@ -1,0 +1,129 @@
+"""Does the policy land where its teacher would?  The samples' law flown from the policy's states.
+
+The labels GPS trains on (the perturbed samples and the on-policy rollouts, ``gps.on_policy``)
+follow one law per training trajectory: the reference plus its LTV-LQR feedback,
+
+    u_k = û_k + K_k (x_k − x̂_k),   K_k from (A_k, B_k) at the reference and ``gps.lqr``'s Q, R, Q_f,
+
+the reference (x̂, û) being a run's last checkpoint's. The deployed policy (network and input
+projection) is rolled out from the references' initial states, handed over to that law at node
+k0, the law's inputs projected as the deployed policy's are. If the law lands no closer from the
+policy's states than the policy does, the landing is limited by the teacher, not by the fit
+(decision record 0032). k0 = 0 flies the law from the references' own initial states (where
+they are exact, x = x̂ and u = û all the way; :attr:`TeacherCase.defect` says how exact they
+are); k0 = K − 1 is the policy itself. ``python tools/teacher_gap.py RUN`` prints the figures.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ..dynamics.metrics import final_errors
+from ..errors import InputError
+from ..scp.batch import ProblemRef, worker_context
+from ..spec.problem import Problem
+from .deploy import deployed_projection, rollout
+from .gps import lqr_weights
+from .lqr import lqr_gains
+from .network import Policy
+
+Weights = tuple[tuple[str, float], ...]
+
+
+@dataclass(frozen=True)
+class TeacherCase:
+    """The references (Xr, Ur), the deployed policy's rollouts (Xp) from their initial states,
+    the samples' gains K_k per reference, and what flies them: the RK4 map and the projection."""
+
+    disc: Any
+    projection: Callable[[int, np.ndarray], np.ndarray] | None
+    Xr: np.ndarray
+    Ur: np.ndarray
+    Xp: np.ndarray
+    gains: list[np.ndarray]
+    defect: float  # max_k ||x̂_{k+1} − F(x̂_k, û_k)||_inf over the references
+
+
+def parse_weights(text: str) -> Weights:
+    """``"q=30,w=10"`` → ``(("q", 30.0), ("w", 10.0))`` (weights by state component or group)."""
+    out = []
+    for item in filter(None, (s.strip() for s in text.split(","))):
+        name, sep, value = item.partition("=")
+        try:
+            if not sep:
+                raise ValueError
+            out.append((name.strip(), float(value)))
+        except ValueError:
+            raise InputError(f"weights {text!r}: expected name=weight, got {item!r}") from None
+    return tuple(out)
+
+
+def last_references(run_dir: Path) -> tuple[str, np.ndarray, np.ndarray]:
+    """(file name, X, U) of the references of a standalone run's last checkpoint."""
+    ckpts = sorted((Path(run_dir) / "checkpoints").glob("iter_*.pt"))
+    if not ckpts:
+        raise InputError(f"{run_dir}: no checkpoints/iter_*.pt (an ensemble's are under members/m<j>/)")
+    obj = torch.load(ckpts[-1], weights_only=True)
+    return ckpts[-1].name, obj["X"].numpy(), obj["U"].numpy()
+
+
+def teacher_weights(
+    problem: Problem,
+    Q_f_factor: float | None = None,
+    Q_f_states: Weights | None = None,
+    Q_states: Weights | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Q, R, Q_f) of the samples' LTV-LQR (gps_casadi.learning.gps.lqr_weights), with the given
+    ``gps.lqr`` keys replaced: other weights tried without a run."""
+    overrides = {"Q_f_factor": Q_f_factor, "Q_f_states": Q_f_states, "Q_states": Q_states}
+    lqr = replace(problem.gps.lqr, **{k: v for k, v in overrides.items() if v is not None})
+    return lqr_weights(problem.with_settings(gps=replace(problem.gps, lqr=lqr)))
+
+
+def check_handover(problem: Problem, nodes: Sequence[int]) -> None:
+    """The law is flown with a fixed final time, from hand-over nodes in 0..K−1."""
+    if problem.free_t_f is not None:
+        raise InputError(f"{problem.file}: a free final time is not supported by the teacher's law (fixed t_f only)")
+    if any(not 0 <= k < problem.K for k in nodes):
+        raise InputError(f"hand-over nodes {list(nodes)}: nodes must lie in 0..{problem.K - 1} (K = {problem.K})")
+
+
+def teacher_case(
+    problem: Problem, policy: Policy, Q: np.ndarray, R: np.ndarray, Qf: np.ndarray, Xr: np.ndarray, Ur: np.ndarray
+) -> TeacherCase:
+    """Roll the deployed policy from the references' initial states and compute each reference's
+    LTV-LQR gains with weights (Q, R, Q_f) at its own Jacobians."""
+    disc = worker_context(ProblemRef.of(problem), problem.ptr).disc
+    projection = deployed_projection(problem)
+    Xp, _ = rollout(policy, problem, disc, Xr[:, 0], projection)
+    gains, defect = [], 0.0
+    for i in range(len(Xr)):
+        d = disc.discretize(Xr[i], Ur[i])
+        gains.append(lqr_gains(d.A, d.B, Q, R, Qf))
+        for k in range(problem.K - 1):
+            defect = max(defect, float(np.abs(Xr[i, k + 1] - disc.step(k, Xr[i, k], Ur[i, k], None)).max()))
+    return TeacherCase(disc, projection, Xr, Ur, Xp, gains, defect)
+
+
+def teacher_rollouts(problem: Problem, case: TeacherCase, k0: int) -> np.ndarray:
+    """States of the policy's rollouts to node k0, then of u_k = û_k + K_k (x_k − x̂_k) through
+    the projection and the RK4 map to the last node."""
+    X = case.Xp.copy()
+    for i in range(len(X)):
+        for k in range(k0, problem.K - 1):
+            u = (case.Ur[i, k] + case.gains[i][k] @ (X[i, k] - case.Xr[i, k]))[None]
+            u = u if case.projection is None else case.projection(k, u)
+            X[i, k + 1] = case.disc.step(k, X[i, k], u[0], None)
+    return X
+
+
+def mean_final_errors(problem: Problem, X: np.ndarray) -> str:
+    """``"r 0.0030, v 0.0028, ..."``: the mean final error of every state group with fixed final
+    values over the trajectories X."""
+    return ", ".join(f"{name} {e.mean():.4f}" for name, e in final_errors(problem, X).items())
