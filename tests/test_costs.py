@@ -1,6 +1,6 @@
 """Convex cost terms (gps_casadi.spec.cost): each kind verified, refused with file:line when not
 convex, assembled into P / the cones (gps_casadi.scp.layout) and checked against an independent
-cvxpy formulation of the same subproblem (tests/test_socp.py's oracle)."""
+cvxpy formulation of the same subproblem (tests/test_subproblem.py's oracle)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_socp import ORACLE_TOL, cvxpy_oracle
+from test_subproblem import ORACLE_TOL, cvxpy_oracle
 
 from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.errors import SpecError

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from test_socp import ORACLE_TOL, cvxpy_oracle
+from test_subproblem import ORACLE_TOL, cvxpy_oracle
 
 from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.dynamics.verify import node_defects

@@ -112,7 +112,7 @@ class ClarabelUpdates:
 
     Memoryviews, not the arrays, go to ``update``: this Clarabel binding reads a numpy array
     element by element as numpy scalars (0.47 ms for the four vectors here), a memoryview as
-    plain floats (0.19 ms); the values written are identical (tests/test_socp.py). P changes only
+    plain floats (0.19 ms); the values written are identical (tests/test_subproblem.py). P changes only
     with the penalty weights, so after its first update it is sent only then. (The first is
     always sent: the constructor's multi-pass equilibration and update's one-shot scaling round
     differently, ~6e-9 in the solution, and sending it keeps every iterate bitwise what it was;
@@ -121,7 +121,7 @@ class ClarabelUpdates:
     A ``fresh`` request (the first write of a trajectory) builds a new solver only while
     Clarabel equilibrates: the equilibration scaling is the one state a solver carries from one
     problem to the next. With ``equilibrate_enable = False`` an update solves bitwise what a new
-    solver would (tests/test_socp.py), so the solver is kept: a new trajectory then costs an
+    solver would (tests/test_subproblem.py), so the solver is kept: a new trajectory then costs an
     update (~0.3 ms) instead of a construction (~2.3 ms: KKT assembly and ordering).
     """
 
