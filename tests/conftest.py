@@ -3,9 +3,7 @@ one compiled discretizer of the quick problem (built once per session)."""
 
 from __future__ import annotations
 
-import importlib.util
 import os
-import sys
 from pathlib import Path
 
 import pytest
@@ -24,30 +22,6 @@ def cache_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         os.environ.pop("GPS_CASADI_CACHE", None)
     else:
         os.environ["GPS_CASADI_CACHE"] = old
-
-
-def load_tool(name: str):
-    """tools/<name>.py as a module (the tools are scripts, not a package)."""
-    spec = importlib.util.spec_from_file_location(f"tool_{name}", REPO / "tools" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    # registered first, as an import would: a dataclass in a tool resolves its annotations
-    # through sys.modules[its module]
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
-
-
-@pytest.fixture(scope="session")
-def golden_tool():
-    """tools/golden.py: the golden files' generator and its environment record."""
-    return load_tool("golden")
-
-
-@pytest.fixture(scope="session")
-def tool_module():
-    """``tool_module(name)``: tools/<name>.py as a module."""
-    return load_tool
 
 
 @pytest.fixture(scope="session")

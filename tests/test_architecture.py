@@ -171,3 +171,59 @@ def test_every_data_file_of_the_package_is_package_data():
             for pattern in patterns
         )
         assert covered, f"{rel} is not declared in [tool.setuptools.package-data] of pyproject.toml"
+
+
+# the calls that run a file as a module: importlib's loaders and runpy
+_LOAD_BY_PATH = {"spec_from_file_location", "SourceFileLoader", "run_path", "load_source"}
+
+
+def _docstring_nodes(tree: ast.AST) -> set[int]:
+    """ids of the docstring constants of a module, its classes and functions."""
+    out = set()
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and node.body:
+            first = node.body[0]
+            if isinstance(first, ast.Expr) and isinstance(first.value, ast.Constant):
+                out.add(id(first.value))
+    return out
+
+
+def _path_edits_and_script_loads(path: Path, scripts: set[str]) -> list[str]:
+    """Where ``path`` touches ``sys.path``, loads a file as a module, names a tool script
+    outside a docstring (a subprocess running it by path), or imports a tool script other than
+    tools/common.py."""
+    tree = ast.parse(path.read_text(), str(path))
+    docs = _docstring_nodes(tree)
+    found = []
+    for node in ast.walk(tree):
+        line = f"{path.relative_to(REPO)}:{getattr(node, 'lineno', '?')}"
+        if isinstance(node, ast.Attribute) and node.attr == "path" and isinstance(node.value, ast.Name):
+            if node.value.id == "sys":
+                found.append(f"{line}: sys.path")
+        elif isinstance(node, ast.ImportFrom) and node.module == "sys" and any(a.name == "path" for a in node.names):
+            found.append(f"{line}: from sys import path")
+        elif isinstance(node, ast.Call):
+            func = node.func
+            name = func.attr if isinstance(func, ast.Attribute) else func.id if isinstance(func, ast.Name) else ""
+            if name in _LOAD_BY_PATH:
+                found.append(f"{line}: {name}(...) loads a file by path")
+        elif isinstance(node, ast.Constant) and isinstance(node.value, str) and id(node) not in docs:
+            if Path(node.value).name in scripts and Path(node.value).stem != "common":
+                found.append(f"{line}: names the script {node.value!r}")
+        if isinstance(node, (ast.Import, ast.ImportFrom)):
+            mods = [a.name for a in node.names] if isinstance(node, ast.Import) else [node.module or ""]
+            for mod in mods:
+                if f"{mod.split('.')[0]}.py" in scripts and mod != "common":
+                    found.append(f"{line}: imports the tool script {mod}")
+    return found
+
+
+def test_no_sys_path_edits_and_no_script_loaded_by_path():
+    """Tests and tools import the package as installed: no file in tests/ or tools/ touches
+    ``sys.path``; no test loads or runs a script of tools/ by its path (tests test the package
+    functions the scripts call), and a script imports no other script, only tools/common.py."""
+    scripts = {p.name for p in (REPO / "tools").glob("*.py")}
+    assert "common.py" in scripts
+    files = sorted((REPO / "tests").rglob("*.py")) + sorted((REPO / "tools").rglob("*.py"))
+    found = [hit for path in files for hit in _path_edits_and_script_loads(path, scripts)]
+    assert not found, "\n".join(found)

@@ -15,6 +15,7 @@ from gps_casadi.cli.main import main
 from gps_casadi.formats.trajectories import load_trajectories
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.spec.states import write_states_csv
+from gps_casadi.util.environment import library_environment
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
@@ -38,7 +39,7 @@ def tiny_run(tmp_path_factory):
     return problem, run
 
 
-def test_tiny_gps_policy_is_golden(tiny_run, golden_tool):
+def test_tiny_gps_policy_is_golden(tiny_run):
     """The trained weights equal tests/golden/tiny_gps_policy.npz (made by `python tools/golden.py`):
     bitwise in the recorded environment, else to 5e-5. 600 Adam steps amplify last-bit
     differences of another BLAS or CPU: with the same library versions an AMD EPYC differs from
@@ -46,7 +47,7 @@ def test_tiny_gps_policy_is_golden(tiny_run, golden_tool):
     _, run = tiny_run
     state = torch.load(run / "policy.pt", weights_only=True)["state_dict"]
     recorded = json.loads((REPO / "tests" / "golden" / "gps_environment.json").read_text())
-    same_env = golden_tool.gps_environment() == recorded
+    same_env = library_environment(torch=True) == recorded
     with np.load(REPO / "tests" / "golden" / "tiny_gps_policy.npz") as ref:
         assert set(ref.files) == set(state)
         for k in ref.files:

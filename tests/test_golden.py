@@ -16,23 +16,28 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from gps_casadi.cli.golden import STOPS, solve_golden
+from gps_casadi.util.environment import library_environment
+
 REPO = Path(__file__).resolve().parents[1]
 GOLDEN = REPO / "tests" / "golden"
 
 
 @pytest.fixture(scope="module")
-def golden_run(tmp_path_factory, golden_tool):
-    tool = golden_tool
-    return tool, tool.solve_all(tmp_path_factory.mktemp("golden"))
+def golden_run(tmp_path_factory):
+    """gps_casadi.cli.golden's run of the golden states (what tools/golden.py recorded)."""
+    return solve_golden(
+        REPO / "problems" / "rocket_quick.yaml", GOLDEN / "states.csv", tmp_path_factory.mktemp("golden")
+    )
 
 
 def test_golden_iterates(golden_run):
-    tool, res = golden_run
+    res = golden_run
     with np.load(GOLDEN / "quick_iterates.npz") as f:
         ref = {k: f[k] for k in f.files}
     recorded = json.loads((GOLDEN / "environment.json").read_text())
-    same_env = tool.environment() == recorded
-    for stop in tool.STOPS:
+    same_env = library_environment() == recorded
+    for stop in STOPS:
         got = res[stop]
         for key in ("iterations", "paper_iterations", "status", "converged"):
             np.testing.assert_array_equal(got[key], ref[f"{stop}_{key}"], err_msg=f"{stop} stop: {key}")

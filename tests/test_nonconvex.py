@@ -21,6 +21,7 @@ from gps_casadi.errors import SubproblemError
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.linearization import linearize, singular_rows
 from gps_casadi.scp.ptr import solve_ptr
+from gps_casadi.scp.replay import replay_saved
 from gps_casadi.scp.subproblem import Penalty, Subproblem
 from gps_casadi.spec.problem import load_problem
 
@@ -165,13 +166,11 @@ def test_obstacle_through_the_centre_converges(point, stop):
 # ---------------------------------------------------------------------------------------------
 
 
-def test_saved_infeasible_subproblem_names_its_rows(tmp_path, repo):
+def test_saved_infeasible_subproblem_names_its_rows(tmp_path):
     """Without buffers the overlapping zones' subproblem is infeasible; its saved file names the
-    two obstacle rows at node 5 as the certificate, and the replay tool prints them."""
+    two obstacle rows at node 5 as the certificate, and its replay (gps_casadi.scp.replay, what
+    tools/replay_subproblem.py prints) names them again."""
     import json
-    import os
-    import subprocess
-    import sys
 
     p = _problem_in(tmp_path, OVERLAP.replace("BUFFERS", "off"))
     disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
@@ -187,14 +186,8 @@ def test_saved_infeasible_subproblem_names_its_rows(tmp_path, repo):
     named = {(r["name"], r["node"]) for r in diag["infeasible"]}
     assert {("obstacle1", 5), ("obstacle2", 5)} <= named
     assert all(r["weight"] > 1e-6 for r in diag["infeasible"])
-    out = subprocess.run(
-        [sys.executable, str(repo / "tools" / "replay_subproblem.py"), str(path), "--quiet"],
-        capture_output=True,
-        text=True,
-        check=True,
-        env={**os.environ, "PYTHONPATH": str(repo)},
-    )
-    assert "PrimalInfeasible" in out.stdout and "obstacle1" in out.stdout and "obstacle2" in out.stdout
+    replay = replay_saved(path)
+    assert replay.status == "PrimalInfeasible" and "obstacle1" in replay.diagnosis and "obstacle2" in replay.diagnosis
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,5 +1,5 @@
 """Initial-state sets: a grid with uniform draws added (a training set that covers the box between
-the grid's points), and tools/outside_box.py's states beyond the test box."""
+the grid's points), and the states beyond the test box (gps_casadi.spec.outside)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gps_casadi.errors import SpecError
+from gps_casadi.errors import InputError, SpecError
+from gps_casadi.spec.outside import outside_states, uniform_box, write_outside_csv
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.spec.states import grid_states, read_states_csv, uniform_states
 
@@ -68,17 +69,17 @@ def test_grid_and_uniform_need_a_count(tmp_path):
     assert "initial_states.train.count: missing required key 'count'" in str(info.value)
 
 
-def test_outside_box_states_are_beyond_the_test_box_and_within_the_margin(tmp_path, tool_module, capsys):
-    tool = tool_module("outside_box")
+def test_outside_box_states_are_beyond_the_test_box_and_within_the_margin(tmp_path):
+    """gps_casadi.spec.outside (tools/outside_box.py): every state lies outside the test box on
+    some axis and at most 10 % of the width beyond it, and the CSV carries those states."""
     out = tmp_path / "outside.csv"
-    tool.main([str(ROCKET), "--widen", "0.1", "--count", "60", "--seed", "3", "--out", str(out)])
-    assert "60 states outside the test box" in capsys.readouterr().out
+    assert write_outside_csv(ROCKET, out, widen=0.1, count=60, seed=3) == 60
     p = load_problem(ROCKET)
     X = read_states_csv(out, p.model)
     assert X.shape == (60, p.model.nx)
-    _, box = tool.box_of(ROCKET, "test")
+    _, box = uniform_box(ROCKET, "test")
     assert set(box) == {"rx", "rz", "vx", "vy", "roll_deg", "pitch_deg"}
-    keys, raw = tool.outside_states(box, 0.1, 60, 3)
+    keys, raw = outside_states(box, 0.1, 60, 3)
     lo = np.array([box[k][0] for k in keys])
     hi = np.array([box[k][1] for k in keys])
     pad = 0.1 * (hi - lo)
@@ -89,6 +90,8 @@ def test_outside_box_states_are_beyond_the_test_box_and_within_the_margin(tmp_pa
     np.testing.assert_allclose(X[:, p.model.state_index("m")], 2.0)
 
 
-def test_outside_box_refuses_a_set_without_a_box(tmp_path, tool_module):
-    with pytest.raises(SystemExit, match=r"initial_states\.train has no uniform box"):
-        tool_module("outside_box").main([str(ROCKET), "--set", "train", "--out", str(tmp_path / "x.csv")])
+def test_outside_box_refuses_a_set_without_a_box_and_a_margin_of_zero(tmp_path):
+    with pytest.raises(InputError, match=r"rocket\.yaml: initial_states\.train has no uniform box"):
+        write_outside_csv(ROCKET, tmp_path / "x.csv", set_name="train")
+    with pytest.raises(InputError, match=r"--widen must be > 0, got 0"):
+        write_outside_csv(ROCKET, tmp_path / "x.csv", widen=0.0)

@@ -149,21 +149,22 @@ def test_quaternion_scalar_part_is_left_to_the_unit_norm(setup):
     np.testing.assert_allclose(norms, 1.0, atol=1e-6)
 
 
-def test_first_step_floor_tool_on_a_run(tiny_run, tmp_path, tool_module, capsys):
-    """tools/first_step_floor.py on a trained run: one floor per test state, at most the measured
-    first step wherever that step paid no virtual control (both formulations; the tiny policy is
-    far off, so some steps pay ν instead), no state above the floor confirmed at iteration 1, and
-    the PTR it runs converges; a missing set is a one-line error naming the run."""
-    import json
+def test_first_step_report_on_a_run(tiny_run):
+    """gps_casadi.evaluation.first_step (tools/first_step_floor.py) on a trained run: one floor
+    per test state, at most the measured first step wherever that step paid no virtual control
+    (both formulations; the tiny policy is far off, so some steps pay ν instead), no state above
+    the floor confirmed at iteration 1, and the PTR it runs converges; a missing set is a
+    one-line error naming the run."""
+    from gps_casadi.errors import InputError
+    from gps_casadi.evaluation.first_step import first_step_report, report_lines, run_policy_states
 
-    tool = tool_module("first_step_floor")
     out = {}
     for qf in ("vector", "all"):
-        path = tmp_path / f"{qf}.json"
-        assert tool.main([str(tiny_run), "--ptr", "--quaternion-final", qf, "--json", str(path)]) == 0
-        out[qf] = json.loads(path.read_text())
-        text = capsys.readouterr().out
-        assert f"quaternion_final {qf}" in text and "PTR to the paper's rule" in text
+        problem, policy, X0 = run_policy_states(tiny_run, quaternion_final=qf)
+        report = first_step_report(problem, policy, X0, ptr=True)
+        assert report.quaternion_final == qf
+        assert any(line.startswith("  PTR to the paper's rule: ") for line in report_lines(report))
+        out[qf] = report.as_json()
     n = len(out["vector"]["floor"])
     assert n > 0 and all(len(out[q]["first_step"]) == n for q in out)
     eps = out["vector"]["eps_tr"]
@@ -176,8 +177,8 @@ def test_first_step_floor_tool_on_a_run(tiny_run, tmp_path, tool_module, capsys)
         assert np.all(it[fl > eps] >= 2)  # the floor is a bound: no state above it is confirmed at 1
     assert out["vector"]["floor"] == out["all"]["floor"]  # the floor does not depend on the formulation
     assert all(v == 0.0 for v in out["vector"]["quaternion_row_nu"]) and max(out["all"]["quaternion_row_nu"]) > 0
-    with pytest.raises(SystemExit, match="no initial-state set 'nope'"):
-        tool.main([str(tiny_run), "--set", "nope"])
+    with pytest.raises(InputError, match=f"{tiny_run}: no initial-state set 'nope'"):
+        run_policy_states(tiny_run, "nope")
 
 
 def test_floor_with_a_free_final_time_bounds_the_first_step(repo):

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from pathlib import Path
 
 import clarabel
 import numpy as np
@@ -553,24 +552,30 @@ def test_dropped_constraint_violated_by_x0(quick_problem, socp_disc, socp_x0, na
         sub.write(x0, D, Penalty.trust_region(1.0, X, U))
 
 
-def test_replay_tool_solves_a_saved_subproblem(quick_problem, socp_disc, socp_x0, tmp_path):
-    """tools/replay_subproblem.py rebuilds and solves what Subproblem.save wrote."""
-    import subprocess
-    import sys
+def test_replay_solves_a_saved_subproblem(quick_problem, socp_disc, socp_x0, tmp_path):
+    """gps_casadi.scp.replay (tools/replay_subproblem.py) rebuilds and solves what Subproblem.save
+    wrote, to the saved solve's objective (the file leaves out the penalty's constant); a
+    setting override reaches the solver, and a malformed one is a one-line error."""
+    from gps_casadi.errors import InputError
+    from gps_casadi.scp.replay import replay_saved, setting_overrides
 
     sub = Subproblem(quick_problem, socp_disc.sym)
     X, U = interpolation(quick_problem, "straight-line").guess(socp_x0)
     sub.write(socp_x0, socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
     ref = sub.solve()
     path = sub.save(tmp_path / "sp.json")
-    tool = Path(__file__).resolve().parents[1] / "tools" / "replay_subproblem.py"
-    proc = subprocess.run(
-        [sys.executable, str(tool), str(path), "--quiet"], capture_output=True, text=True, timeout=120, check=False
-    )
-    assert proc.returncode == 0, proc.stderr
-    assert "status Solved" in proc.stdout
-    obj = float(proc.stdout.split("objective ")[1].split(",")[0])
-    assert abs(obj + sub._penalty_const - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))
+    replay = replay_saved(path)
+    assert replay.status == "Solved" and replay.summary().startswith("status Solved, ")
+    assert abs(replay.objective + sub._penalty_const - ref.objective) <= 1e-6 * max(1.0, abs(ref.objective))
+    assert replay_saved(path, ["max_iter=1"]).status == "MaxIterations"
+    assert setting_overrides({"max_iter": 200, "presolve_enable": True}, ["max_iter=5", "verbose=true"]) == {
+        "max_iter": 5,
+        "verbose": True,
+    }
+    with pytest.raises(InputError, match="expected NAME=VALUE"):
+        replay_saved(path, ["tol_feas"])
+    with pytest.raises(InputError, match="expected a number, true or false, got 'tight'"):
+        replay_saved(path, ["tol_feas=tight"])
 
 
 def test_wrong_x0_dimension_is_named(quick_problem, socp_disc, socp_x0, socp_guess):

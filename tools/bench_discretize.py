@@ -30,15 +30,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import casadi as ca
 import numpy as np
-from results import recording_console, write_record
+from common import ATOL, RTOL, recording_console, variational_discretize, variational_function, write_record
 from rich.table import Table
-from scipy.integrate import solve_ivp
 
 from gps_casadi.dynamics import codegen
 from gps_casadi.dynamics.discretize import BufferedFunction, Discretizer, build_symbolic, load_discretizer
-from gps_casadi.spec.model import Model
 from gps_casadi.spec.problem import Problem, load_problem
 
 REPO = Path(__file__).resolve().parents[1]
@@ -53,7 +50,6 @@ TARGETS = {
 # Sanity bounds for the agreement checks (not targets of the brief; RK4 with 5 substeps is
 # ~1e-10 from a tight RK45 solution, the VM evaluates the same expression graph as the C code).
 AGREE = {"vm": 1e-12, "scipy": 1e-7}
-RTOL = ATOL = 1e-10
 
 
 # ---------------------------------------------------------------------------------------------
@@ -136,43 +132,7 @@ def timed(fn: Callable[[], object]) -> tuple[object, float]:
 # ---------------------------------------------------------------------------------------------
 
 
-def variational_function(model: Model) -> ca.Function:
-    """``(t, x, u) -> (f, f_x, f_u)`` as one CasADi Function (dense Jacobians)."""
-    f = model.f
-    return ca.Function(
-        "fvar",
-        [model.t, model.x, model.u],
-        [f, ca.densify(ca.jacobian(f, model.x)), ca.densify(ca.jacobian(f, model.u))],
-    )
-
-
-def variational_discretize(
-    fvar: ca.Function, nx: int, nu: int, dt: float, X: np.ndarray, U: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """x_next, A, B of every interval by solve_ivp on the augmented state [x, Phi_A, Phi_B].
-
-    Also returns the number of right-hand-side evaluations over the trajectory.
-    """
-
-    def rhs(t: float, y: np.ndarray, u: np.ndarray) -> np.ndarray:
-        x = y[:nx]
-        PA = y[nx : nx + nx * nx].reshape(nx, nx)
-        PB = y[nx + nx * nx :].reshape(nx, nu)
-        f, fx, fu = (r.full() for r in fvar(t, x, u))
-        return np.concatenate([f.ravel(), (fx @ PA).ravel(), (fx @ PB + fu).ravel()])
-
-    K = X.shape[0]
-    xn, A, B = np.zeros((K - 1, nx)), np.zeros((K - 1, nx, nx)), np.zeros((K - 1, nx, nu))
-    nfev = 0
-    for k in range(K - 1):
-        y0 = np.concatenate([X[k], np.eye(nx).ravel(), np.zeros(nx * nu)])
-        sol = solve_ivp(rhs, (k * dt, (k + 1) * dt), y0, method="RK45", rtol=RTOL, atol=ATOL, args=(U[k],))
-        y = sol.y[:, -1]
-        nfev += sol.nfev
-        xn[k] = y[:nx]
-        A[k] = y[nx : nx + nx * nx].reshape(nx, nx)
-        B[k] = y[nx + nx * nx :].reshape(nx, nu)
-    return xn, A, B, nfev
+# variational_function and variational_discretize: tools/common.py (bench_ptr.py uses them too)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -25,17 +25,12 @@ import time
 from pathlib import Path
 
 import numpy as np
+from common import REPO, RESULTS, TINY, environment
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from results import RESULTS, environment  # noqa: E402
-from tiny import TINY  # noqa: E402
-
-from gps_casadi.cli.main import main as cli  # noqa: E402  (after the path: runs from a checkout too)
-from gps_casadi.export import export_c  # noqa: E402
-from gps_casadi.formats.rundir import load_run_problem  # noqa: E402
-from gps_casadi.learning.deploy import PolicyInitializer  # noqa: E402
+from gps_casadi.cli.main import main as cli
+from gps_casadi.export import export_c
+from gps_casadi.formats.rundir import load_run_problem
+from gps_casadi.learning.deploy import PolicyInitializer
 
 
 def _first_line(cmd: list[str]) -> str:

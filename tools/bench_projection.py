@@ -17,22 +17,16 @@ state. Writes docs/results/<date>/<NAME>.md (default ``projection-benchmark`` fo
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+from common import TINY, recording_console, tiny_run, write_record
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-
-from results import recording_console, write_record  # noqa: E402
-from tiny import TINY, tiny_run  # noqa: E402
-
-from gps_casadi.formats.rundir import load_run_problem  # noqa: E402
-from gps_casadi.learning.deploy import PolicyInitializer  # noqa: E402
-from gps_casadi.learning.projection import FEASIBLE_TOL, InputProjection  # noqa: E402
+from gps_casadi.formats.rundir import load_run_problem
+from gps_casadi.learning.deploy import PolicyInitializer
+from gps_casadi.learning.projection import FEASIBLE_TOL, InputProjection
 
 ROCKET = "rocket6dof"
 

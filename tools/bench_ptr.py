@@ -57,7 +57,7 @@ from pathlib import Path
 import clarabel
 import cvxpy as cp
 import numpy as np
-from results import recording_console, write_record
+from common import recording_console, variational_discretize, variational_function, write_record
 from rich.table import Table
 
 from gps_casadi.dynamics.discretize import Discretization, Discretizer, load_discretizer
@@ -492,15 +492,10 @@ def formulate_authors(problem: Problem, ns: int, data: dict, w_tr: float, w_nu: 
 
 def _variational_discretizer(problem: Problem):
     """The solve_ivp discretizer of tools/bench_discretize.py (variational equations, RK45)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("bench_discretize", Path(__file__).with_name("bench_discretize.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    fvar = mod.variational_function(problem.model)
+    fvar = variational_function(problem.model)
     dt = problem.t_f / (problem.K - 1)
     nx, nu = problem.model.nx, problem.model.nu
-    return lambda X, U: mod.variational_discretize(fvar, nx, nu, dt, X, U)[:3]
+    return lambda X, U: variational_discretize(fvar, nx, nu, dt, X, U)[:3]
 
 
 def run_authors(problem: Problem, ns: int, r: Record, discretize_scipy) -> dict:

@@ -19,7 +19,7 @@ import sys
 import time
 from pathlib import Path
 
-from results import recording_console, write_record
+from common import recording_console, write_record
 from rich.table import Table
 
 from gps_casadi.evaluation import sweep as S

@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from results import recording_console, write_record
+from common import recording_console, write_record
 from rich.table import Table
 
 from gps_casadi.cli.solve import make_initializer

@@ -27,7 +27,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from results import recording_console, write_record
+from common import recording_console, write_record
 from rich.table import Table
 
 CHILD = r"""

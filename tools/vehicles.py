@@ -19,13 +19,12 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from gps_casadi.cli.main import main
+from gps_casadi.dynamics.verify import node_defects
+from gps_casadi.formats.trajectories import load_trajectories
+from gps_casadi.spec.problem import load_problem
 
-from gps_casadi.cli.main import main  # noqa: E402
-from gps_casadi.dynamics.verify import node_defects  # noqa: E402
-from gps_casadi.formats.trajectories import load_trajectories  # noqa: E402
-from gps_casadi.spec.problem import load_problem  # noqa: E402
+REPO = Path(__file__).resolve().parents[1]
 
 VEHICLES = {
     "lander_quick": "3-DoF lander, minimum fuel (terminal −m), fixed t_f",
