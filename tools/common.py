@@ -48,6 +48,12 @@ def _git(*args: str) -> str:
     return r.stdout.strip()
 
 
+def commit() -> str:
+    """The short git commit, marked when the tree has uncommitted changes."""
+    head = _git("rev-parse", "--short", "HEAD") or "unknown"
+    return head + (" (with uncommitted changes)" if _git("status", "--porcelain", "--untracked-files=no") else "")
+
+
 def environment() -> dict[str, str]:
     """Versions and machine facts that decide timings and numbers: the libraries, compiler and
     CPU (gps_casadi.util.environment), the core count and platform, torch when installed."""
@@ -62,14 +68,12 @@ def environment() -> dict[str, str]:
 def write_record(console: Console, name: str, note: str = "") -> Path:
     """Write ``docs/results/<YYYY-MM-DD>/<name>.md`` from what ``console`` printed."""
     today = _dt.date.today().isoformat()
-    commit = _git("rev-parse", "--short", "HEAD") or "unknown"
-    dirty = " (with uncommitted changes)" if _git("status", "--porcelain", "--untracked-files=no") else ""
     env = environment()
     lines = [
         f"# {name} ({today})",
         "",
         f"- command: `python {' '.join(sys.argv)}`",
-        f"- commit: {commit}{dirty}",
+        f"- commit: {commit()}",
         *[f"- {k}: {v}" for k, v in env.items()],
     ]
     if note:
