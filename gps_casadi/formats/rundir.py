@@ -123,6 +123,10 @@ def identity(problem: Problem) -> dict[str, Any]:
 def write_run_spec(run_dir: Path, problem: Problem, extra: dict[str, Any] | None = None) -> dict[str, Any]:
     """Copy the problem's files into ``run_dir/spec/`` and write the manifest and config.yaml.
 
+    The files are every one the problem was read from, the bases of an ``extends:`` chain
+    included; the manifest's ``chain`` lists the chain's keys from the problem file to its last
+    base (one key without ``extends:``), each of them among ``sources``.
+
     Callers check first (:func:`check_resumable`): this is the step that makes the directory
     claim the problem, so nothing may be refused after it."""
     src = problem.sources
@@ -136,6 +140,7 @@ def write_run_spec(run_dir: Path, problem: Problem, extra: dict[str, Any] | None
         "format": FORMAT,
         "gps_casadi": __version__,
         "root": src.root,
+        "chain": list(problem.chain),
         "sources": entries,
         "digest": src.digest(),
         "settings_sha256": settings_sha256(problem),

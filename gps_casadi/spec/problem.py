@@ -15,6 +15,7 @@ directories rebuild exactly the same problem.
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,7 @@ import casadi as ca
 import numpy as np
 
 from ..errors import InputError, SpecError, SpecIssue
-from ..util.yamlio import Located, load_yaml_text
+from ..util.yamlio import Located, load_yaml_text, merge_overlay
 from .cost import CostTerm, parse_cost
 from .expr import ExprError, parse_expression
 from .model import Model, build_model
@@ -54,6 +55,7 @@ TOP_KEYS = (
     "gps",
     "evaluation",
     "execution",
+    "extends",  # merged away before validation (load_problem_document); listed for the messages
 )
 REQUIRED_KEYS = ("model", "horizon", "cost")
 MAX_SET_STATES = 100_000  # states per set: beyond this a set is a typo, and (n, nx) would not fit memory
@@ -83,6 +85,7 @@ class Problem:
     # Σ w c of the affine running terms' constants: with a free final time Σ_k Δt c = c t_f is
     # a cost (``running: 1`` is minimum time); with a fixed one a constant, dropped
     running_constant: float = 0.0
+    chain: tuple[str, ...] = ()  # the keys of the problem file and the files it extends, root first
 
     @property
     def K(self) -> int:
@@ -225,13 +228,12 @@ class Problem:
 
 def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Problem:
     """Read and validate a problem (a path, or the contents of its files) and its model; all
-    issues at once. A model's ``python:`` module runs only with ``allow_python``."""
+    issues at once. A model's ``python:`` module runs only with ``allow_python``. A problem file
+    with ``extends:`` is merged onto the file it names first (:func:`load_problem_document`)."""
     sources = source if isinstance(source, Sources) else Sources.from_disk(source)
-    root = sources.read(sources.root)
-    data, loc = load_yaml_text(root.text, root.name)
+    data, loc, chain = load_problem_document(sources, sources.root)
+    root_name = loc.file
     issues: list[SpecIssue] = []
-    if not isinstance(data, dict):
-        raise SpecError(loc.issue((), f"a problem file must be a mapping, got {type(data).__name__}"))
     _check_top_keys(data, loc, issues)
     sections = {
         name: parse_section(cls, data.get(name), (name,), loc, issues)
@@ -251,7 +253,9 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     t_f = horizon.t_f if horizon else 1.0
     if isinstance(t_f, FreeFinalTime):  # the final time is a decision variable: a symbol in the cost
         t_f = ca.SX.sym("t_f")
-    cost_terminal, cost_running, cost_terms, running_constant = _cost(data.get("cost"), model, t_f, loc, issues)
+    # a missing cost is already reported (as missing, or as the typo it is): nothing more to say
+    cost_data = data["cost"] if "cost" in data else {"terminal": 0}
+    cost_terminal, cost_running, cost_terms, running_constant = _cost(cost_data, model, t_f, loc, issues)
     ptr = sections.get("ptr")
     input_guess = _input_guess(ptr.guess_input if ptr is not None else None, model, loc, issues)
     horizon = sections.get("horizon")
@@ -260,7 +264,7 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
         raise SpecError(issues or [loc.issue(("horizon",), "missing required key 'horizon'")])
     settings = Settings(**sections)
     problem = Problem(
-        root.name,
+        root_name,
         model,
         settings,
         final_fixed,
@@ -271,9 +275,10 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
         raw=data,
         cost_terms=cost_terms,
         running_constant=running_constant,
+        chain=chain,
     )
     problem.sets = _state_sets(data.get("initial_states"), problem, loc, issues, sources)
-    _check_where_nodes(problem, root.name, issues)
+    _check_where_nodes(problem, root_name, issues)
     _check_gps_names(data.get("gps"), model, loc, issues)
     _check_train_set(data, problem, loc, issues)
     _check_scaling_names(ptr, model, loc, issues)
@@ -283,13 +288,54 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     return problem
 
 
+def load_problem_document(
+    sources: Sources, key: str | None = None, below: tuple[str, ...] = ()
+) -> tuple[dict, Located, tuple[str, ...]]:
+    """The problem file ``key`` as one mapping: its ``extends:`` chain merged, base first.
+
+    ``extends: PATH`` (relative to the file that says it) names a problem file this one is
+    merged onto (:func:`~gps_casadi.util.yamlio.merge_overlay`: mappings merge recursively, a
+    null removes a key, any other value replaces); the base may extend another. Every file of
+    the chain is read through ``sources``, so it is part of the problem's contents, digest and
+    run-directory copy. Returns the merged data, its locations (each key at the file and line
+    that set it) and the chain's keys, ``key`` first. A cycle, a missing file or a value that
+    is not a path is refused in one line. ``key``: the file (default the problem file);
+    ``below``: the keys that extend it (for cycles). Tools that read a problem's keys without
+    building it (``tools/outside_box.py``) read them here, so an overlay reads as its merge.
+    """
+    key = sources.root if key is None else key
+    f = sources.read(key)
+    data, loc = load_yaml_text(f.text, f.name, key)
+    if not isinstance(data, dict):
+        raise SpecError(loc.issue((), f"a problem file must be a mapping, got {type(data).__name__}"))
+    if "extends" not in data:
+        return data, loc, (key,)
+    ref = data.pop("extends")
+    if not isinstance(ref, str) or not ref.strip():
+        raise SpecError(loc.issue(("extends",), f"must be the path of a problem file, got {ref!r}"))
+    base_key = Sources.join(key, ref)
+    if base_key in below + (key,):
+        cycle = " -> ".join(sources.display_name(k) for k in below + (key, base_key))
+        raise SpecError(loc.issue(("extends",), f"the files extend each other in a cycle: {cycle}"))
+    if not sources.exists(base_key):
+        raise SpecError(loc.issue(("extends",), f"problem file not found: {sources.display_name(base_key)}"))
+    base, base_loc, chain = load_problem_document(sources, base_key, below + (key,))
+    merged, merged_loc = merge_overlay(base, base_loc, data, loc)
+    return merged, merged_loc, (key,) + chain
+
+
 def _check_top_keys(data: dict, loc: Located, issues: list[SpecIssue]) -> None:
-    """Unknown top-level keys, then missing required ones."""
+    """Unknown top-level keys (with the closest allowed key), then missing required ones; a
+    required key that an unknown one is a typo of is reported once, as the typo."""
+    suggested: set[str] = set()
     for key in data:
         if key not in TOP_KEYS:
-            issues.append(loc.issue((key,), f"unknown key {key!r}; allowed keys: {', '.join(TOP_KEYS)}"))
+            close = difflib.get_close_matches(str(key), TOP_KEYS, n=1, cutoff=0.6)
+            hint = f" (did you mean {close[0]!r}?)" if close else ""
+            suggested.update(close)
+            issues.append(loc.issue((key,), f"unknown key {key!r}{hint}; allowed keys: {', '.join(TOP_KEYS)}"))
     for key in REQUIRED_KEYS:
-        if key not in data:
+        if key not in data and key not in suggested:
             issues.append(loc.issue((), f"missing required key {key!r}"))
 
 
@@ -302,11 +348,26 @@ def _model_key(data: dict, sources: Sources, loc: Located, issues: list[SpecIssu
         model_ref = None
     if not model_ref:
         raise SpecError(issues or [loc.issue(("model",), "missing the model file")])
-    model_key = Sources.join(sources.root, model_ref)
+    model_key = Sources.join(loc.origin(("model",))[1], model_ref)  # relative to the file that set it
     if not sources.exists(model_key):
         issues.append(loc.issue(("model",), f"model file not found: {sources.display_name(model_key)}"))
         raise SpecError(issues)
+    _refuse_model_extends(sources, model_key)
     return model_key
+
+
+def _refuse_model_extends(sources: Sources, model_key: str) -> None:
+    """A model file cannot extend another: one line, before the model's own checks list every
+    key it then misses."""
+    f = sources.read(model_key)
+    try:
+        data, mloc = load_yaml_text(f.text, f.name, model_key)
+    except SpecError:
+        return  # malformed: build_model reports it
+    if isinstance(data, dict) and "extends" in data:
+        raise SpecError(
+            mloc.issue(("extends",), "a model file cannot extend another (extends: is for problem files); write it out")
+        )
 
 
 def _parameter_overrides(data: dict, loc: Located, issues: list[SpecIssue]) -> dict:
@@ -500,7 +561,7 @@ def _csv_state_set(
 ) -> StateSet | None:
     """A set read from a CSV file next to the problem (None after an issue)."""
     try:
-        key = Sources.join(sources.root, str(spec["csv"]))
+        key = Sources.join(loc.origin(p + ("csv",))[1], str(spec["csv"]))  # relative to the file that set it
         csv_file = sources.read(key)
         return StateSet(name, parse_states_csv(csv_file.text, csv_file.name, model))
     except InputError as exc:  # carries the CSV's file:line already

@@ -7,9 +7,11 @@ holds every file the problem needed, so it can be pickled to a worker on another
 copied into a run directory (:meth:`Sources.frozen`), and loading it again gives the same problem
 bit for bit, whatever the working directory and whatever happened to the user's files since.
 
-Keys are POSIX paths relative to the problem file's folder (``rocket.yaml``,
-``../models/rocket6dof.yaml``); each file also carries the name used in messages (the path as the
-user gave it, or the copy in a run directory).
+Keys are POSIX paths relative to the problem file's folder (``rocket_quick.yaml``, the
+``rocket.yaml`` it extends, ``../models/rocket6dof.yaml``): a reference inside a file is joined
+to that file's key (:meth:`Sources.join`), so every file of an ``extends:`` chain is here too;
+each file also carries the name used in messages (the path as the user gave it, or the copy in
+a run directory).
 """
 
 from __future__ import annotations

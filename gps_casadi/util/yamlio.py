@@ -2,6 +2,8 @@
 
 ``load_yaml(path)`` returns the plain data and a ``Located`` view that maps a key path
 (``("horizon", "K")``) to its 1-based line, so validation errors can cite ``file:line``.
+:func:`merge_overlay` merges an overlay document onto its base (a problem file's ``extends:``)
+and keeps, for every key, the file and line that set it.
 """
 
 from __future__ import annotations
@@ -39,22 +41,36 @@ _Loader.add_implicit_resolver(
 
 @dataclass
 class Located:
-    """Line numbers of a loaded YAML document, by key path."""
+    """Line numbers of a loaded YAML document, by key path, and (for a merged document) the
+    file each key path was set in.
+
+    ``file`` names the document in messages; ``origins`` maps a key path set by another file
+    (the base of an overlay) to that file's (name, key), ``key`` being whatever the caller uses
+    to find the file again (a :class:`~gps_casadi.spec.sources.Sources` key). A path without an
+    entry belongs to ``file`` (``key``)."""
 
     file: str
     lines: dict[KeyPath, int] = field(default_factory=dict)
+    key: str = ""
+    origins: dict[KeyPath, tuple[str, str]] = field(default_factory=dict)
+
+    def _anchor(self, path: KeyPath) -> KeyPath:
+        """``path`` or its nearest ancestor that has a line (``()`` when none has)."""
+        path = tuple(path)
+        while path and path not in self.lines:
+            path = path[:-1]
+        return path
 
     def line(self, path: KeyPath) -> int | None:
         """Line of ``path``, or of its nearest ancestor that has one."""
-        path = tuple(path)
-        while path:
-            if path in self.lines:
-                return self.lines[path]
-            path = path[:-1]
-        return self.lines.get((), None)
+        return self.lines.get(self._anchor(path))
+
+    def origin(self, path: KeyPath) -> tuple[str, str]:
+        """(name, key) of the file that set ``path`` (or its nearest located ancestor)."""
+        return self.origins.get(self._anchor(path), (self.file, self.key))
 
     def issue(self, path: KeyPath, message: str) -> SpecIssue:
-        return SpecIssue(self.file, self.line(path), dotted(path), message)
+        return SpecIssue(self.origin(path)[0], self.line(path), dotted(path), message)
 
 
 def dotted(path: KeyPath) -> str:
@@ -110,9 +126,10 @@ def refuse_aliases(text: str, file: str) -> None:
             )
 
 
-def load_yaml_text(text: str, file: str) -> tuple[Any, Located]:
-    """Parse ``text`` (named ``file`` in errors) into data and line locations."""
-    loc = Located(file)
+def load_yaml_text(text: str, file: str, key: str = "") -> tuple[Any, Located]:
+    """Parse ``text`` (named ``file`` in errors, found again by ``key``) into data and line
+    locations."""
+    loc = Located(file, key=key)
     issues: list[SpecIssue] = []
     try:
         refuse_aliases(text, file)
@@ -135,3 +152,58 @@ def load_yaml_text(text: str, file: str) -> tuple[Any, Located]:
 def load_yaml(path: str | Path) -> tuple[Any, Located]:
     """Read and parse a YAML file; an unreadable one is an ``InputError`` naming it."""
     return load_yaml_text(read_text(path), str(path))
+
+
+def _under(path: KeyPath, prefix: KeyPath) -> bool:
+    return path[: len(prefix)] == prefix
+
+
+def _take(dst: Located, src: Located, prefix: KeyPath) -> None:
+    """Drop ``dst``'s locations at and under ``prefix``, then copy ``src``'s there."""
+    for table in (dst.lines, dst.origins):
+        for p in [p for p in table if _under(p, prefix)]:
+            del table[p]
+    for p, line in src.lines.items():
+        if _under(p, prefix):
+            dst.lines[p] = line
+            dst.origins[p] = src.origin(p)
+
+
+def _merge(base: dict, over: dict, path: KeyPath, loc: Located, over_loc: Located) -> dict:
+    """RFC 7396 (JSON merge patch) of ``over`` onto ``base`` at ``path``, locations alongside."""
+    out = dict(base)  # the base's key order; new keys after it
+    for key, value in over.items():
+        p = path + (key,)
+        if value is None:  # null removes the key
+            out.pop(key, None)
+            _take(loc, Located(""), p)
+        elif isinstance(value, dict):  # a mapping merges into the base's (or into {})
+            into = out.get(key)
+            if not isinstance(into, dict):
+                into = {}
+                _take(loc, Located(""), p)
+            out[key] = _merge(into, value, p, loc, over_loc)
+            loc.lines[p] = over_loc.lines[p]
+            loc.origins[p] = over_loc.origin(p)
+        else:  # a scalar or a list replaces
+            out[key] = value
+            _take(loc, over_loc, p)
+    return out
+
+
+def merge_overlay(base: dict, base_loc: Located, over: dict, over_loc: Located) -> tuple[dict, Located]:
+    """``over`` merged onto ``base``, with every key located in the file that set it.
+
+    The rule is RFC 7396's JSON merge patch: a mapping merges key by key, recursively (into an
+    empty one where the base has no mapping); a null removes the key; any other value (a
+    number, a string, a list) replaces the base's. The result's locations name ``over_loc``'s
+    file for what the overlay set and ``base_loc``'s (or its own origins) for the rest, so a
+    validation error after the merge cites the line that set the value."""
+    loc = Located(over_loc.file, {}, over_loc.key)
+    for p, line in base_loc.lines.items():
+        loc.lines[p] = line
+        loc.origins[p] = base_loc.origin(p)
+    data = _merge(base, over, (), loc, over_loc)
+    loc.lines[()] = over_loc.lines.get((), 1)
+    loc.origins.pop((), None)
+    return data, loc
