@@ -1,5 +1,7 @@
 # The paper's experiment at full size (Kim, Elango, Malyuta, Acikmese; Table 1, section 4).
 # Units as in the model: U_M, U_L, U_T; angles in degrees where a key ends in _deg.
+# The base of the other rocket files: each of rocket_*.yaml is `extends: rocket.yaml` (or another of
+# them) and the few keys it changes (docs/model-language.md#overlays-extends).
 model: ../models/rocket6dof.yaml
 parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
 

@@ -1,96 +1,17 @@
 # The paper's experiment at full size, the precise mode of issue 15 (decision records 0025 to 0028 in
-# docs/decisions/): problems/rocket.yaml with six changes and nothing else (tests/test_gps.py checks it).
-# - gps.on_policy: 5. Besides the paper's LQR samples, each trajectory gets the deployed policy's own
-#   rollouts, labelled by the reference's LQR feedback (DAgger-style): the policy is trained on the
-#   states it visits.
-# - 729 training states drawn uniformly in the grid's box besides the paper's 3^6 grid: the test states
-#   lie between the grid's points (test attitude errors were 3x the training states' without them).
-# - gps.mode: optimal with 3 PTR steps per trajectory update: the references, and the policy, fly the
-#   optimum's fuel instead of the paper rule's plateau (8.5e-3 short of it).
-# - gps.network.hidden: [128, 128, 128]: the optimum's switching thrust is harder to fit than the
-#   plateau's; with 3 x 50 the optimal-mode policy lands twice as far off.
-# - ptr.quaternion_final: vector: the final attitude is fixed by q's vector part, q_w by the unit norm;
-#   with the paper's four fixed components a rollout more than 0.16 deg off the final attitude cannot
-#   be confirmed by the first subproblem (nu = ||q_v||^2/2 > eps_nu).
-# - gps.train.polish_steps: 30000 (lr down to 1e-5): one more fit after the last iteration. Each
-#   iteration's fit is one noisy draw of the network (validation |dr_f| moved by +-25 % between the
-#   last iterations); the polish lands 20-35 % closer on three runs of the mode.
-# Units as in the model: U_M, U_L, U_T; angles in degrees where a key ends in _deg.
-model: ../models/rocket6dof.yaml
-parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
-
-horizon:
-  t_f: 5.0                     # [U_T] fixed final time
-  K: 31                        # nodes t_k = k t_f / (K - 1)
-  substeps: 7                  # RK4 substeps per interval: 7 keeps one interval within 1e-9 of
-                               # solve_ivp at flight-like states with 10 deg gimbal (5 reaches 2.7e-9)
-
-boundary:
-  # Initial states come from the sets below (m(0) = m_wet is part of every set's base).
-  final:                       # x(t_f) components fixed; omitted components (m) are free
-    rx: 0.0                    # [U_L]
-    ry: 0.0
-    rz: 0.0
-    vx: 0.0                    # [U_L/U_T]
-    vy: 0.0
-    vz: -0.1
-    qw: 1.0                    # [-]
-    qx: 0.0
-    qy: 0.0
-    qz: 0.0
-    wx: 0.0                    # [rad/U_T]
-    wy: 0.0
-    wz: 0.0
-
-cost:
-  terminal: -m                 # minimum fuel: maximize final mass (affine in x)
+# docs/decisions/): problems/rocket.yaml with six changes and nothing else.
+extends: rocket.yaml
 
 ptr:
-  w_nu: 1.0e4                  # virtual-control weight (Table 1)
-  w_tr: 1.0                    # trust-region weight
-  trust_region: fixed          # the paper's fixed w_tr (and the optimal stop's continuation)
-  scaling: none                # the paper's units: the golden iterates are made without scaling
-  quaternion_final: vector     # q(t_f): its vector part fixed, q_w left to the unit norm (rocket.yaml pins the
-                               # paper's `all`, whose nu of ||q_v||^2/2 fails the first step's rule; record 0027)
-  eps_nu: 1.0e-6               # stop: sum ||nu_k||_1 <= eps_nu
-  eps_tr: 1.0e-3               # stop: sum ||dx_k||^2 + ||du_k||^2 <= eps_tr
-  max_iterations: 50           # the paper's limit
-  stop: paper                  # paper | optimal
-  optimal:                     # used when stop = optimal (after the paper rule holds)
-    rel_cost_tol: 1.0e-6       # stop once |J_i - J_{i-1}| <= rel_cost_tol |J_i| ...
-    patience: 5                # ... for this many consecutive iterations
-    w_tr_factor: 0.25          # continuation: w_tr <- max(w_tr_min, w_tr * factor) per iteration; on the
-                               # 100 test states 0.25 reached the same final masses as 0.5 (mean equal to
-                               # 1e-6) in 3 fewer iterations from straight-line, 4 fewer from the policy
-    w_tr_min: 1.0e-3           # 1e-4 oscillates (defects ~1e-2); 1e-2 creeps 5x slower
-    defect_tol: 1.0e-4         # an iterate with a larger nonlinear defect tightens w_tr again
-    retries: 3                 # a subproblem Clarabel cannot finish in the continuation is retried tighter
-    max_iterations: 300
-  # Scaling and solver settings, measured on the 100 test states (tools/bench_ptr.py --tune and
-  # the grid run): nu = nu_scale (nu+ - nu-) brings the 1-norm's cost coefficient from 1e4 to 1e2
-  # and Clarabel from ~22 to ~14 interior-point iterations; iterative refinement off with a small
-  # static regularization halves each iteration. Same PTR iterations, final masses within 1.2e-5.
-  nu_scale: 0.01
-  # no equilibration: the same iterations to the paper rule and the optimum on the 729-state grid,
-  # fewer interior-point iterations, and the solver is kept between trajectories (decision record
-  # 0023 in docs/decisions/)
-  clarabel: {iterative_refinement_enable: false, static_regularization_constant: 1.0e-10, equilibrate_enable: false}
-  guess_input: "[0, 0, m * norm_2(g_I)]"   # input guess at each node: hover-like thrust (0 thrust is infeasible)
+  # q(t_f): its vector part fixed, q_w left to the unit norm (rocket.yaml pins the paper's `all`): with
+  # the four components fixed a rollout more than 0.16 deg off the final attitude cannot be confirmed by
+  # the first subproblem (nu = ||q_v||^2/2 > eps_nu; record 0027)
+  quaternion_final: vector
 
 initial_states:
-  # Training: the paper's 3^6 grid; unlisted states take the base values.
-  train:
-    base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
-           roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
-    grid:
-      rx: [2.0, 2.5, 3.0]
-      rz: [2.0, 2.5, 3.0]
-      vx: [-0.1, 0.0, 0.1]
-      vy: [-0.1, 0.0, 0.1]
-      roll_deg: [-15.0, 0.0, 15.0]
-      pitch_deg: [-15.0, 0.0, 15.0]
-    uniform:                   # and as many states uniform in the grid's box (seed other than the test set's)
-      rx: [2.0, 3.0]
+  train:                       # the paper's 3^6 grid, then as many states uniform in its box (seed other
+    uniform:                   # than the test set's): the test states lie between the grid's points (test
+      rx: [2.0, 3.0]           # attitude errors were 3x the training states' without them)
       rz: [2.0, 3.0]
       vx: [-0.1, 0.1]
       vy: [-0.1, 0.1]
@@ -98,72 +19,17 @@ initial_states:
       pitch_deg: [-15.0, 15.0]
     count: 729
     seed: 1
-  validation:                  # 2 x 2 x 3 x 3 = 36 states
-    base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
-           roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
-    grid:
-      rx: [2.25, 2.75]
-      rz: [2.25, 2.75]
-      roll_deg: [-15.0, 0.0, 15.0]
-      pitch_deg: [-15.0, 0.0, 15.0]
-  test:                        # uniform inside the training box
-    base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
-           roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
-    uniform:
-      rx: [2.0, 3.0]
-      rz: [2.0, 3.0]
-      vx: [-0.1, 0.1]
-      vy: [-0.1, 0.1]
-      roll_deg: [-15.0, 15.0]
-      pitch_deg: [-15.0, 15.0]
-    count: 100
-    seed: 2023
 
 gps:
-  w_trp: 10.0                  # policy trust-region weight (Table 1)
-  samples: 20                  # S, LQR-perturbed samples per trajectory and iteration
-  # sigma of the initial-state noise (per state; roll/pitch/yaw in degrees), shrunk every iteration
-  sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05, roll_deg: 3.0, pitch_deg: 3.0, yaw_deg: 3.0}
-  sigma_decay: 0.8             # slower than 0.7: after 18 iterations sigma is still 2.3% of its start
-  # LQR of the samples: Q = I except mass, R = 0.1 I, Q_f = 10 Q. The cheaper input makes the samples'
-  # feedback stronger; measured at full size (16 iterations), validation |dr_f| 0.0059 with R = I,
-  # 0.0051 with R = 0.1 (test 0.0131 -> 0.0093), at |dv_f| 0.0053 -> 0.0063. R = 0.03 and 0.01 were
-  # worse at iteration 14 (0.0071, 0.0057), Q_f = 100 Q too (0.0074 at 16).
-  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 10.0, skip_states: [m]}
-  # The paper's network. project_inputs: the deployed policy projects the network's output onto the
-  # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
-  # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
-  network: {hidden: [128, 128, 128], activation: relu, project_inputs: true}
-  # Adam steps per GPS iteration (warm-started; a list gives one entry per iteration, the last
-  # repeating). What lowers the boundary errors is GPS iterations (references and policy adapting
-  # to each other), not longer fits: refitting one iteration's samples with 120k steps, lr down to
-  # 1e-5, node weights, other sigmas, S = 40, stronger LQR, time as an input, or on-policy LQR
-  # labels all left validation |dr_f| at 0.0064-0.0076, while more iterations of fewer steps went
-  # 0.0070 (8 iterations of 10k..40k) -> 0.0062 (12 of 20k) -> 0.0059 (16 of 15k); with R = 0.1
-  # below, 0.0051 at 16 and 0.0049 at 18 iterations (8.9 min), on a plateau from iteration 13.
-  # samples_from: latest (this iteration's samples) measured |dr_f| ~0.005 against ~0.019 when
-  # all iterations' samples are kept (decision record 0011 in docs/decisions/): early samples
-  # sit around poor trajectories.
-  # polish: after the last iteration one more fit of 30k steps on its samples, lr 1e-3 -> 1e-5 (the
-  # sixth change; decision record 0028): the last iteration's fit is one noisy draw of the network
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000], samples_from: latest,
-          polish_steps: 30000, polish_lr_final: 1.0e-5}
-  eps_J: 1.0e-4
-  max_iterations: 18
-  # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall (measured:
-  # |dJ| < 1e-4 from iteration 5 on, |dr_f| falling until iteration 18), so the run takes its
-  # whole budget of 18 iterations; eps_J is checked from then on.
-  min_iterations: 18
-  mode: optimal                # paper | optimal
-  on_policy: 5                 # rollouts of the policy per trajectory, LQR-labelled (x_init + 4 perturbed starts)
-  optimal_steps: 3             # optimal mode: PTR steps per trajectory after the penalized step ...
-  optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
-  seed: 0
-
-evaluation:
-  w_nu: [1.0e3, 1.0e4, 1.0e5]
-  w_tr: [1.0e-2, 1.0e-1, 1.0, 1.0e1, 1.0e2, 1.0e3]
-
-execution:
-  workers: 0                   # 0 = all cores
-  scheduler: null              # a Dask scheduler address, e.g. tcp://127.0.0.1:8786
+  # the optimum's switching thrust is harder to fit than the plateau's; with 3 x 50 the optimal-mode
+  # policy lands twice as far off
+  network: {hidden: [128, 128, 128]}
+  # polish: after the last iteration one more fit of 30k steps on its samples, lr 1e-3 -> 1e-5
+  # (record 0028): each iteration's fit is one noisy draw of the network (validation |dr_f| moved by
+  # +-25 % between the last iterations); the polish lands 20-35 % closer on three runs of the mode
+  train: {polish_steps: 30000, polish_lr_final: 1.0e-5}
+  # references (and the policy) fly the optimum's fuel instead of the paper rule's plateau (8.5e-3 short)
+  mode: optimal
+  optimal_steps: 3             # PTR steps per trajectory after the penalized step
+  on_policy: 5                 # the deployed policy's own rollouts per trajectory, labelled by the
+                               # reference's LQR feedback (DAgger-style; x_init + 4 perturbed starts)

@@ -1,77 +1,17 @@
 # Quick variant of rocket.yaml (same physics and horizon, small validation/test sets, short
 # training): the README's main command and the tests' problem. GPS and the imitation baseline
-# train on the paper's 3^6 grid (set gps_train) with 5 GPS iterations; the whole `run`
+# train on the paper's 3^6 grid (set gps_train) with 6 GPS iterations; the whole `run`
 # (data sets, GPS, imitation, evaluation with the 18-pair sweeps) takes ~2.5 min on 2 cores.
 # The small sets train/validation/test are also what the tests and golden files use.
-# Units as in the model: U_M, U_L, U_T; angles in degrees where a key ends in _deg.
-model: ../models/rocket6dof.yaml
-parameters: {}                 # overrides of model parameters, e.g. {T_max: 6.0}
-
-horizon:
-  t_f: 5.0                     # [U_T] fixed final time
-  K: 31                        # nodes t_k = k t_f / (K - 1)
-  substeps: 7                  # RK4 substeps per interval: 7 keeps one interval within 1e-9 of
-                               # solve_ivp at flight-like states with 10 deg gimbal (5 reaches 2.7e-9)
-
-boundary:
-  # Initial states come from the sets below (m(0) = m_wet is part of every set's base).
-  final:                       # x(t_f) components fixed; omitted components (m) are free
-    rx: 0.0                    # [U_L]
-    ry: 0.0
-    rz: 0.0
-    vx: 0.0                    # [U_L/U_T]
-    vy: 0.0
-    vz: -0.1
-    qw: 1.0                    # [-]
-    qx: 0.0
-    qy: 0.0
-    qz: 0.0
-    wx: 0.0                    # [rad/U_T]
-    wy: 0.0
-    wz: 0.0
-
-cost:
-  terminal: -m                 # minimum fuel: maximize final mass (affine in x)
-
-ptr:
-  w_nu: 1.0e4                  # virtual-control weight (Table 1)
-  w_tr: 1.0                    # trust-region weight
-  trust_region: fixed          # the paper's fixed w_tr (and the optimal stop's continuation)
-  scaling: none                # the paper's units: the golden iterates are made without scaling
-  quaternion_final: all        # the paper's x(t_f) = x_f on all four of q (golden iterates, records);
-                               # `vector` (the default) leaves q_w to the unit norm (decision record 0027)
-  eps_nu: 1.0e-6               # stop: sum ||nu_k||_1 <= eps_nu
-  eps_tr: 1.0e-3               # stop: sum ||dx_k||^2 + ||du_k||^2 <= eps_tr
-  max_iterations: 50           # the paper's limit
-  stop: paper                  # paper | optimal
-  optimal:                     # used when stop = optimal (after the paper rule holds)
-    rel_cost_tol: 1.0e-6       # stop once |J_i - J_{i-1}| <= rel_cost_tol |J_i| ...
-    patience: 5                # ... for this many consecutive iterations
-    w_tr_factor: 0.25          # continuation: w_tr <- max(w_tr_min, w_tr * factor) per iteration; on the
-                               # 100 test states 0.25 reached the same final masses as 0.5 (mean equal to
-                               # 1e-6) in 3 fewer iterations from straight-line, 4 fewer from the policy
-    w_tr_min: 1.0e-3           # 1e-4 oscillates (defects ~1e-2); 1e-2 creeps 5x slower
-    defect_tol: 1.0e-4         # an iterate with a larger nonlinear defect tightens w_tr again
-    max_iterations: 300
-  # Scaling and solver settings, measured on the 100 test states (tools/bench_ptr.py --tune and
-  # the grid run): nu = nu_scale (nu+ - nu-) brings the 1-norm's cost coefficient from 1e4 to 1e2
-  # and Clarabel from ~22 to ~14 interior-point iterations; iterative refinement off with a small
-  # static regularization halves each iteration. Same PTR iterations, final masses within 1.2e-5.
-  nu_scale: 0.01
-  # no equilibration: the same iterations to the paper rule and the optimum on the 729-state grid,
-  # fewer interior-point iterations, and the solver is kept between trajectories (decision record
-  # 0023 in docs/decisions/)
-  clarabel: {iterative_refinement_enable: false, static_regularization_constant: 1.0e-10, equilibrate_enable: false}
-  guess_input: "[0, 0, m * norm_2(g_I)]"   # input guess at each node: hover-like thrust (0 thrust is infeasible)
+extends: rocket.yaml
 
 initial_states:
-  train:                       # 2^3 = 8 corners of the paper's grid
-    base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
-           roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
-    grid:
-      rx: [2.0, 3.0]
-      rz: [2.0, 3.0]
-      roll_deg: [-15.0, 15.0]
+  train:                       # 2^3 = 8 corners of the paper's grid (null: the axis is not varied)
+    grid: {rx: [2.0, 3.0], rz: [2.0, 3.0], vx: null, vy: null, roll_deg: [-15.0, 15.0], pitch_deg: null}
+  validation:                  # 2 x 1 x 2 = 4 states
+    grid: {rz: [2.5], roll_deg: null, pitch_deg: [-10.0, 10.0]}
+  test:
+    count: 4
   gps_train:                   # the paper's 3^6 = 729 training grid (gps.train_set)
     base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
            roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
@@ -82,58 +22,15 @@ initial_states:
       vy: [-0.1, 0.0, 0.1]
       roll_deg: [-15.0, 0.0, 15.0]
       pitch_deg: [-15.0, 0.0, 15.0]
-  validation:
-    base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
-           roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
-    grid:
-      rx: [2.25, 2.75]
-      rz: [2.5]
-      pitch_deg: [-10.0, 10.0]
-  test:
-    base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
-           roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}
-    uniform:
-      rx: [2.0, 3.0]
-      rz: [2.0, 3.0]
-      vx: [-0.1, 0.1]
-      vy: [-0.1, 0.1]
-      roll_deg: [-15.0, 15.0]
-      pitch_deg: [-15.0, 15.0]
-    count: 4
-    seed: 2023
 
 gps:
-  w_trp: 10.0                  # policy trust-region weight (Table 1)
   train_set: gps_train         # the initial states GPS and the imitation baseline train on
-  samples: 20                  # S, LQR-perturbed samples per trajectory and iteration
-  # sigma of the initial-state noise (per state; roll/pitch/yaw in degrees), shrunk every iteration
-  sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05, roll_deg: 3.0, pitch_deg: 3.0, yaw_deg: 3.0}
-  sigma_decay: 0.8
-  lqr: {Q: 1.0, R: 0.1, Q_f_factor: 10.0, skip_states: [m]}   # Q = I except mass, R = 0.1 I, Q_f = 10 Q (as rocket.yaml)
-  # The paper's network. project_inputs: the deployed policy projects the network's output onto the
-  # input-only constraints (thrust bounds, gimbal cone; gps_casadi/projection.py). The network alone
-  # leaves the gimbal cone between training points, which was ~97% of the validation max c_k.
-  network: {hidden: [50, 50, 50], activation: relu, project_inputs: true}
   # Measured on this grid (RK4 validation rollouts, mean |dr_f| by iteration): 6000 steps per
   # iteration 1.38, 0.079, 0.022, 0.016, 0.014, 0.011, 0.010, 0.0094 (8 iterations); 5 iterations of
   # 5000 steps ended at 0.019, too close to the 0.02 aim. 6 x 6000 keeps the whole run near 2.5 min.
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: 6000, samples_from: latest}
-  eps_J: 1.0e-4
+  train: {steps: 6000}
   max_iterations: 6
   min_iterations: 6
-  mode: paper                  # paper | optimal
-  optimal_steps: 10            # optimal mode: PTR steps per trajectory after the penalized step ...
-  optimal_w_tr: 1.0e-3         # ... with this trust-region weight (the optimal stop's floor)
-  seed: 0
-  baseline: imitation          # imitation | none: the paper's baseline, trained beside GPS by `run`
-  # 100 LQR samples around each PTR solution (the noise of GPS's first 5 iterations), Adam steps,
-  # and the validation check every check_every steps that keeps the best checkpoint
-  imitation: {samples: 100, steps: 10000, check_every: 500}
-
-evaluation:
-  w_nu: [1.0e3, 1.0e4, 1.0e5]
-  w_tr: [1.0e-2, 1.0e-1, 1.0, 1.0e1, 1.0e2, 1.0e3]
-
-execution:
-  workers: 0                   # 0 = all cores
-  scheduler: null              # a Dask scheduler address, e.g. tcp://127.0.0.1:8786
+  # the imitation baseline: 100 LQR samples around each PTR solution, 10000 Adam steps (the
+  # default 20000 at full size), the validation check every 500 steps keeping the best checkpoint
+  imitation: {steps: 10000}

@@ -384,7 +384,7 @@ def test_problem_csv_set(tmp_path: Path, repo: Path) -> None:
     from gps_casadi.errors import SpecError
     from gps_casadi.spec.problem import load_problem
 
-    text = (repo / "problems" / "rocket_quick.yaml").read_text()
+    text = (repo / "problems" / "rocket.yaml").read_text()  # one file (rocket_quick.yaml extends it)
     text = text.replace("model: ../models/rocket6dof.yaml", f"model: {repo / 'models' / 'rocket6dof.yaml'}")
     text = text.replace("initial_states:\n", "initial_states:\n  from_csv: {csv: states.csv}\n", 1)
     (tmp_path / "p.yaml").write_text(text)

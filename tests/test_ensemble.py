@@ -173,30 +173,6 @@ def test_ensemble_setting_is_validated(tmp_path):
         load_problem(tmp_path / "bad.yaml")
 
 
-def test_rocket_precise_ensemble_is_the_precise_mode_with_four_members():
-    """problems/rocket_precise_ensemble.yaml is problems/rocket_precise.yaml with gps.ensemble: 4
-    and nothing else."""
-    import yaml
-
-    precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
-    ensemble = yaml.safe_load((REPO / "problems" / "rocket_precise_ensemble.yaml").read_text())
-    assert "ensemble" not in precise["gps"] and ensemble["gps"].pop("ensemble") == 4
-    assert ensemble == precise
-    assert load_problem(REPO / "problems" / "rocket_precise_ensemble.yaml").gps.ensemble == 4
-
-
-def test_rocket_precise_deep_ensemble_is_the_deep_mode_with_two_members():
-    """problems/rocket_precise_deep_ensemble.yaml is problems/rocket_precise_deep.yaml with
-    gps.ensemble: 2 and nothing else (decision record 0032: the stronger teacher, two members)."""
-    import yaml
-
-    deep = yaml.safe_load((REPO / "problems" / "rocket_precise_deep.yaml").read_text())
-    ensemble = yaml.safe_load((REPO / "problems" / "rocket_precise_deep_ensemble.yaml").read_text())
-    assert "ensemble" not in deep["gps"] and ensemble["gps"].pop("ensemble") == 2
-    assert ensemble == deep
-    assert load_problem(REPO / "problems" / "rocket_precise_deep_ensemble.yaml").gps.ensemble == 2
-
-
 def test_policy_mean_tool_of_a_policy_and_its_mean_with_itself(tiny_run, tool_module, capsys):
     """tools/policy_mean.py: the mean of a policy with itself is the same function, so every
     printed figure (final errors, PTR from the rollouts) is the policy's own; --history prints the

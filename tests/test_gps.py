@@ -268,19 +268,6 @@ def test_optimal_steps_schedule_is_per_iteration(tmp_path):
     assert np.abs(runs["drop"][0].X - runs["const"][0].X).max() > 1e-6
 
 
-def test_rocket_optimal_is_rocket_with_the_optimal_mode():
-    """problems/rocket_optimal.yaml (the optimal-mode GPS at full size) is problems/rocket.yaml
-    with gps.mode: optimal and nothing else: the two experiments stay comparable."""
-    import yaml
-
-    paper = yaml.safe_load((REPO / "problems" / "rocket.yaml").read_text())
-    optimal = yaml.safe_load((REPO / "problems" / "rocket_optimal.yaml").read_text())
-    assert paper["gps"].pop("mode") == "paper" and optimal["gps"].pop("mode") == "optimal"
-    assert optimal == paper
-    p = load_problem(REPO / "problems" / "rocket_optimal.yaml")
-    assert p.gps.mode == "optimal" and len(p.sets["train"].states) == 729
-
-
 def test_on_policy_labels_are_the_references_lqr_feedback():
     """u = û_k + K_k (x^π_k − x̂_k) at every node (the last holds the last gain); at the reference
     itself the label is û."""
@@ -320,53 +307,9 @@ def test_on_policy_samples_are_the_deployed_policys_rollouts(tmp_path):
     np.testing.assert_array_equal(Xs[:, -2:, 0], Xs[:, 1:3, 0])  # the others where the LQR samples do
 
 
-def test_rocket_precise_is_rocket_with_its_six_changes():
-    """problems/rocket_precise.yaml (issue 15's precise mode) is problems/rocket.yaml with
-    gps.on_policy: 5, 729 uniform training draws in the grid's box, a 3 x 128 network,
-    optimal-mode references of 3 PTR steps, the final quaternion's vector part fixed (the
-    scalar part left to the norm) and a polish fit after the last iteration, and nothing else."""
-    import yaml
-
-    paper = yaml.safe_load((REPO / "problems" / "rocket.yaml").read_text())
-    precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
-    assert paper["ptr"].pop("quaternion_final") == "all" and precise["ptr"].pop("quaternion_final") == "vector"
-    assert "on_policy" not in paper["gps"] and precise["gps"].pop("on_policy") == 5
-    assert paper["gps"]["mode"] == "paper" and precise["gps"].pop("mode") == "optimal"
-    assert precise["gps"].pop("optimal_steps") == 3 and paper["gps"].pop("optimal_steps") == 10
-    assert paper["gps"]["network"]["hidden"] == [50, 50, 50]
-    assert precise["gps"]["network"].pop("hidden") == [128, 128, 128]
-    assert precise["gps"]["train"].pop("polish_steps") == 30000
-    assert precise["gps"]["train"].pop("polish_lr_final") == 1e-5
-    assert "polish_steps" not in paper["gps"]["train"]
-    paper["gps"]["network"].pop("hidden")
-    paper["gps"].pop("mode")
-    train = precise["initial_states"]["train"]
-    box = {k: [min(v), max(v)] for k, v in train["grid"].items()}
-    assert train.pop("uniform") == box and train.pop("count") == 729
-    assert train.pop("seed") != paper["initial_states"]["test"]["seed"]  # not the test states
-    assert precise == paper
-    p = load_problem(REPO / "problems" / "rocket_precise.yaml")
-    assert p.sets["train"].states.shape == (2 * 729, p.model.nx)
-
-
-def test_rocket_precise_deep_is_the_precise_mode_with_ten_optimal_steps_and_the_stronger_teacher():
-    """problems/rocket_precise_deep.yaml (decision records 0030 and 0032) is
-    problems/rocket_precise.yaml with references of 10 PTR steps per update instead of 3 and the
-    samples' LQR terminal weights of record 0032, and nothing else."""
-    import yaml
-
-    precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
-    deep = yaml.safe_load((REPO / "problems" / "rocket_precise_deep.yaml").read_text())
-    assert precise["gps"].pop("optimal_steps") == 3 and deep["gps"].pop("optimal_steps") == 10
-    assert precise["gps"].pop("lqr") == {"Q": 1.0, "R": 0.1, "Q_f_factor": 10.0, "skip_states": ["m"]}
-    assert deep["gps"].pop("lqr") == {
-        "Q": 1.0,
-        "R": 0.1,
-        "Q_f_factor": 100.0,
-        "Q_f_states": {"q": 30.0, "w": 10.0},
-        "skip_states": ["m"],
-    }
-    assert deep == precise
+def test_lqr_terminal_weights_by_state_group_of_the_deep_mode():
+    """problems/rocket_precise_deep.yaml's samples' LQR (decision record 0032): Q_f = 100
+    diag(q_f) with the attitude q weighted 30 and the rate w 10 in q_f, the mass skipped."""
     from gps_casadi.learning.gps import lqr_weights
 
     p = load_problem(REPO / "problems" / "rocket_precise_deep.yaml")

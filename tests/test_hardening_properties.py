@@ -30,7 +30,7 @@ from gps_casadi.spec.states import read_states_csv, write_states_csv
 REPO = Path(__file__).resolve().parents[1]
 MODEL_TEXT = (REPO / "models" / "rocket6dof.yaml").read_text()
 PROBLEM_TEXT = (
-    (REPO / "problems" / "rocket_quick.yaml").read_text().replace("model: ../models/rocket6dof.yaml", "model: m.yaml")
+    (REPO / "problems" / "rocket.yaml").read_text().replace("model: ../models/rocket6dof.yaml", "model: m.yaml")
 )
 MODEL_DATA = yaml.safe_load(MODEL_TEXT)
 PROBLEM_DATA = yaml.safe_load(PROBLEM_TEXT)

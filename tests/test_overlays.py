@@ -209,3 +209,22 @@ def test_a_few_line_overlay_over_the_full_size_rocket_loads(tmp_path: Path):
     assert p.sets["test"].states.shape == (10, 14) and p.gps.network.hidden == (32, 32)
     assert p.settings.ptr == rocket.settings.ptr and p.settings.horizon == rocket.settings.horizon
     assert p.gps.lqr == rocket.gps.lqr and p.gps.max_iterations == 2
+
+
+@pytest.mark.parametrize(
+    "name, base_name",
+    [
+        ("rocket_quick", "rocket"),
+        ("rocket_optimal", "rocket"),
+        ("rocket_precise", "rocket"),
+        ("rocket_precise_deep", "rocket_precise"),
+        ("rocket_precise_ensemble", "rocket_precise"),
+        ("rocket_precise_deep_ensemble", "rocket_precise_deep"),
+    ],
+)
+def test_the_rocket_files_are_overlays_of_a_few_lines(name: str, base_name: str):
+    """One base (problems/rocket.yaml) and overlays: each extends the file it varies."""
+    text = (REPO / "problems" / f"{name}.yaml").read_text()
+    keys = [line for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    assert keys[0] == f"extends: {base_name}.yaml"
+    assert len(keys) <= 25, f"{name}.yaml sets {len(keys)} lines"

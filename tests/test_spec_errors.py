@@ -20,7 +20,7 @@ from gps_casadi.spec.problem import load_problem
 
 REPO = Path(__file__).resolve().parents[1]
 MODEL_TEXT = (REPO / "models" / "rocket6dof.yaml").read_text()
-PROBLEM_TEXT = (REPO / "problems" / "rocket_quick.yaml").read_text()
+PROBLEM_TEXT = (REPO / "problems" / "rocket.yaml").read_text()  # one file, no extends: edited in place
 MODEL_LINE = "model: ../models/rocket6dof.yaml"
 
 
@@ -434,7 +434,7 @@ CASES = [
     (
         "uniform_missing_count",
         "problem",
-        [("    count: 4\n", "")],
+        [("    count: 100\n", "")],
         [],
         "  test:",
         ["initial_states.test.count", "missing required key 'count'"],
@@ -452,8 +452,8 @@ CASES = [
         "problem",
         [
             (
-                "      rz: [2.0, 3.0]\n      roll_deg: [-15.0, 15.0]",
-                "      rzz: [2.0, 3.0]\n      roll_deg: [-15.0, 15.0]",
+                "      rz: [2.0, 2.5, 3.0]\n      vx: [-0.1, 0.0, 0.1]",
+                "      rzz: [2.0, 2.5, 3.0]\n      vx: [-0.1, 0.0, 0.1]",
             )
         ],
         [],
@@ -463,7 +463,7 @@ CASES = [
     (
         "set_two_kinds",
         "problem",
-        [("    count: 4\n", "    count: 4\n    csv: states.csv\n")],
+        [("    count: 100\n", "    count: 4\n    csv: states.csv\n")],
         [],
         "  test:",
         [
@@ -653,7 +653,7 @@ def test_problem_and_model_issues_reported_together(tmp_path: Path) -> None:
 def test_boundary_cost_and_sets_issues_reported_at_once(tmp_path: Path) -> None:
     s = write_specs(
         tmp_path,
-        problem_edits=[("    rx: 0.0 ", "    rxx: 0.0"), ("terminal: -m ", "terminal: -m*m"), ("    count: 4\n", "")],
+        problem_edits=[("    rx: 0.0 ", "    rxx: 0.0"), ("terminal: -m ", "terminal: -m*m"), ("    count: 100\n", "")],
     )
     with pytest.raises(SpecError) as info:
         load_problem(s.problem)

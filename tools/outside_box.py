@@ -18,12 +18,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
-import yaml
+
+from gps_casadi.spec.problem import load_problem_document
+from gps_casadi.spec.sources import Sources
 
 
 def box_of(problem_file: Path, set_name: str) -> tuple[dict[str, float], dict[str, tuple[float, float]]]:
     """The base state and the ``uniform`` box of the problem file's set ``set_name``."""
-    data = yaml.safe_load(problem_file.read_text())
+    data = load_problem_document(Sources.from_disk(problem_file))[0]  # an overlay's keys merged onto its base
     sets = (data or {}).get("initial_states") or {}
     spec = sets.get(set_name)
     if not isinstance(spec, dict) or not isinstance(spec.get("uniform"), dict):
