@@ -19,7 +19,7 @@ from ..scp.initial import INTERPOLATIONS, GuessFile, Initializer, interpolation
 from ..scp.ptr import check_reference, solve_ptr
 from ..scp.subproblem import Subproblem
 from ..spec.problem import Problem, load_problem
-from ..spec.settings import ExecutionSettings, PTRSettings
+from ..spec.settings import ExecutionSettings, PTRSettings, choices_of
 from ..spec.states import read_states_csv
 from ..util.atomic import atomic_text
 from ..util.files import check_output_file
@@ -225,7 +225,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     s.add_argument("--w-nu", type=setting_flag(PTRSettings, "w_nu"), dest="w_nu")
     s.add_argument("--w-tr", type=setting_flag(PTRSettings, "w_tr"), dest="w_tr")
-    s.add_argument("--stop", choices=("paper", "optimal"))
+    s.add_argument("--stop", choices=choices_of(PTRSettings, "stop"))  # the Literal type's values
     s.add_argument(
         "--workers", type=setting_flag(ExecutionSettings, "workers"), help="processes (0 = all cores, 1 = in-process)"
     )

@@ -6,6 +6,13 @@ turns a YAML value into the field's value or says, in one line, what was expecte
 :func:`parse_section` walks a dataclass and a YAML mapping together, reporting every issue with
 its ``file:line`` and the allowed keys; nested dataclasses are nested mappings.
 
+A mode switch is typed ``Literal[...]`` and declared with :func:`switch`: its checker takes the
+allowed values from the annotation (``typing.get_args``), so the type and the check cannot
+disagree. Every field also carries its tier (``day-to-day``: what a problem file sets for its
+vehicle and experiment; ``expert``: solver and algorithm internals whose defaults are measured)
+and its meaning; the settings reference in docs/model-language.md is generated from them
+(:mod:`gps_casadi.spec.reference`).
+
 Settings are replaced, never mutated: ``dataclasses.replace(settings.ptr, w_tr=0.1)`` or
 :meth:`PTRSettings.with_overrides`, which ignores ``None`` (a CLI flag that was not given).
 """
@@ -13,10 +20,11 @@ Settings are replaced, never mutated: ``dataclasses.replace(settings.ptr, w_tr=0
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal, get_args, get_type_hints
 
 from ..errors import SpecIssue
 from ..util.yamlio import Located
@@ -27,6 +35,23 @@ class Bad(Exception):
 
 
 Checker = Callable[[Any], Any]
+
+# What each checker accepts, in the words of the settings reference (docs/model-language.md).
+KINDS: dict[Checker, str] = {}
+
+
+def kind(text: str) -> Callable[[Checker], Checker]:
+    """Register what a checker accepts (``number > 0``), for the generated reference."""
+
+    def register(check: Checker) -> Checker:
+        KINDS[check] = text
+        return check
+
+    return register
+
+
+def kind_of(check: Checker) -> str:
+    return KINDS.get(check, "")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -42,10 +67,12 @@ def _num(x: Any) -> float:
     return float(x)
 
 
+@kind("number")
 def number(x: Any) -> float:
     return _num(x)
 
 
+@kind("number > 0")
 def positive(x: Any) -> float:
     v = _num(x)
     if v <= 0:
@@ -53,6 +80,7 @@ def positive(x: Any) -> float:
     return v
 
 
+@kind("number ≥ 0")
 def nonneg(x: Any) -> float:
     v = _num(x)
     if v < 0:
@@ -60,6 +88,7 @@ def nonneg(x: Any) -> float:
     return v
 
 
+@kind("number in (0, 1]")
 def fraction(x: Any) -> float:
     v = _num(x)
     if not 0 < v <= 1:
@@ -68,6 +97,7 @@ def fraction(x: Any) -> float:
 
 
 def integer(lo: int, hi: int | None = None) -> Checker:
+    @kind(f"integer ≥ {lo}" if hi is None else f"integer in [{lo}, {hi}]")
     def check(x: Any) -> int:
         if isinstance(x, bool) or not isinstance(x, int) or x < lo:
             raise Bad(f"must be an integer >= {lo}, got {x!r}")
@@ -78,30 +108,37 @@ def integer(lo: int, hi: int | None = None) -> Checker:
     return check
 
 
+@kind("boolean")
 def boolean(x: Any) -> bool:
     if not isinstance(x, bool):
         raise Bad(f"must be true or false, got {x!r}")
     return x
 
 
-def choice(*options: str) -> Checker:
+def literal_choice(literal: Any, booleans: tuple[str, str] | None = None) -> Checker:
+    """The checker of a ``Literal[...]`` type: one of its values (``typing.get_args``). With
+    ``booleans`` = (on, off), YAML's true / false (which it also reads for on / off) stand for
+    those two values."""
+    options = tuple(get_args(literal))
+    if not options or not all(isinstance(o, str) for o in options):
+        raise TypeError(f"expected a Literal of strings, got {literal!r}")
+    named = [o for o in options if booleans is None or o not in booleans]
+    expected = f"true, false or {' or '.join(named)}" if booleans else f"one of {', '.join(options)}"
+
+    shown = (["`true`", "`false`"] if booleans else []) + [f"`{o}`" for o in named]
+
+    @kind(" | ".join(shown))
     def check(x: Any) -> str:
-        if x not in options:
-            raise Bad(f"must be one of {', '.join(options)}, got {x!r}")
-        return str(x)
+        if booleans is not None and isinstance(x, bool):
+            return booleans[0] if x else booleans[1]
+        if not isinstance(x, str) or x not in options:
+            raise Bad(f"must be {expected}, got {x!r}")
+        return x
 
     return check
 
 
-def on_off_auto(x: Any) -> str:
-    """``auto``, or a switch: true/false (YAML also reads on/off as booleans), kept as on | off | auto."""
-    if isinstance(x, bool):
-        return "on" if x else "off"
-    if x not in ("auto", "on", "off"):
-        raise Bad(f"must be true, false or auto, got {x!r}")
-    return str(x)
-
-
+@kind("non-empty list of numbers > 0")
 def positive_list(x: Any) -> tuple[float, ...]:
     if not isinstance(x, list) or not x:
         raise Bad(f"must be a non-empty list of numbers > 0, got {x!r}")
@@ -109,6 +146,7 @@ def positive_list(x: Any) -> tuple[float, ...]:
 
 
 def int_list(hi: int | None = None, lo: int = 1) -> Checker:
+    @kind(f"non-empty list of integers ≥ {lo}" if hi is None else f"non-empty list of integers in [{lo}, {hi}]")
     def check(x: Any) -> tuple[int, ...]:
         if not isinstance(x, list) or not x:
             raise Bad(f"must be a non-empty list of integers >= {lo}, got {x!r}")
@@ -117,6 +155,7 @@ def int_list(hi: int | None = None, lo: int = 1) -> Checker:
     return check
 
 
+@kind("integer ≥ 1, or a list of them")
 def steps_schedule(x: Any) -> int | tuple[int, ...]:
     """An integer, or a list of integers per GPS iteration (the last one repeats)."""
     if isinstance(x, list):
@@ -124,6 +163,7 @@ def steps_schedule(x: Any) -> int | tuple[int, ...]:
     return integer(1)(x)
 
 
+@kind("integer ≥ 0, or a list of them")
 def count_schedule(x: Any) -> int | tuple[int, ...]:
     """As :func:`steps_schedule`, but 0 is allowed (none at that iteration)."""
     if isinstance(x, list):
@@ -138,12 +178,14 @@ def schedule_at(schedule: int | tuple[int, ...], iteration: int) -> int:
     return schedule[min(iteration, len(schedule) - 1)]
 
 
+@kind("list of state names")
 def string_list(x: Any) -> tuple[str, ...]:
     if not isinstance(x, list) or not all(isinstance(v, str) for v in x):
         raise Bad(f"must be a list of names, got {x!r}")
     return tuple(x)
 
 
+@kind("name of an initial-state set")
 def str_name(x: Any) -> str:
     """A name (of an initial-state set, checked against the problem later); null means the default."""
     if x is None:
@@ -153,6 +195,7 @@ def str_name(x: Any) -> str:
     return x
 
 
+@kind("string or null")
 def optional_string(x: Any) -> str | None:
     if x is not None and not isinstance(x, str):
         raise Bad(f"must be a string or null, got {x!r}")
@@ -168,6 +211,7 @@ class FreeFinalTime:
     guess: float
 
 
+@kind("number > 0, or {min, max, guess}")
 def final_time(x: Any) -> float | FreeFinalTime:
     """A number (a fixed t_f > 0) or a mapping {min, max, guess} with 0 < min <= guess <= max."""
     if not isinstance(x, dict):
@@ -188,6 +232,7 @@ def final_time(x: Any) -> float | FreeFinalTime:
     return FreeFinalTime(lo, hi, g)
 
 
+@kind("mapping name → number ≥ 0")
 def number_map(x: Any) -> tuple[tuple[str, float], ...]:
     """A mapping of names to numbers >= 0 (validated against the model later), kept sorted."""
     if not isinstance(x, dict):
@@ -195,6 +240,7 @@ def number_map(x: Any) -> tuple[tuple[str, float], ...]:
     return tuple(sorted((str(k), v) for k, v in x.items()))
 
 
+@kind("expression in the state (length nu)")
 def expression_source(x: Any) -> str | list | int | float | None:
     """An expression in the expression language (parsed against the model later)."""
     if x is not None and not isinstance(x, (str, list, int, float)):
@@ -202,13 +248,17 @@ def expression_source(x: Any) -> str | list | int | float | None:
     return x
 
 
-def scaling_setting(x: Any) -> str | tuple:
+ScalingMode = Literal["none", "auto"]
+
+
+@kind("`none` | `auto` | mapping {x, u, cost}")
+def scaling_setting(x: Any) -> ScalingMode | tuple:
     """``none``, ``auto``, or ``{x: {column or group: scale}, u: {...}, cost: σ_J}`` (auto with
     overrides, names checked against the model when the problem loads), kept as sorted pairs."""
-    if x in ("none", "auto"):
-        return str(x)
+    if isinstance(x, str) and x in get_args(ScalingMode):
+        return x  # type: ignore[return-value]  # one of ScalingMode's values, checked
     if not isinstance(x, dict):
-        raise Bad(f"must be none, auto or a mapping with x, u and/or cost, got {x!r}")
+        raise Bad(f"must be {', '.join(get_args(ScalingMode))} or a mapping with x, u and/or cost, got {x!r}")
     bad = [k for k in x if k not in ("x", "u", "cost")]
     if bad:
         raise Bad(f"unknown key(s) {', '.join(map(str, bad))}; allowed: x, u, cost")
@@ -229,6 +279,8 @@ def scaling_setting(x: Any) -> str | tuple:
     return tuple(sorted(out))
 
 
+DirectSolveMethod = Literal["qdldl", "faer"]
+
 CLARABEL_TYPES: dict[str, Checker] = {
     "max_iter": integer(1),
     "tol_gap_abs": positive,
@@ -243,11 +295,12 @@ CLARABEL_TYPES: dict[str, Checker] = {
     "iterative_refinement_reltol": positive,
     "iterative_refinement_abstol": positive,
     "iterative_refinement_max_iter": integer(0),
-    "direct_solve_method": choice("qdldl", "faer"),
+    "direct_solve_method": literal_choice(DirectSolveMethod),
     "max_step_fraction": fraction,
 }
 
 
+@kind("mapping of Clarabel settings")
 def clarabel_overrides(x: Any) -> tuple[tuple[str, Any], ...]:
     """Clarabel settings by name, each of its type (presolve and zero-dropping stay off: see
     :func:`gps_casadi.scp.solver.clarabel_settings`)."""
@@ -265,18 +318,55 @@ def clarabel_overrides(x: Any) -> tuple[tuple[str, Any], ...]:
     return tuple(sorted(out))
 
 
-def setting(default: Any, check: Checker, doc: str) -> Any:
-    """A settings field: its one default, its checker, and what it means (units in brackets)."""
-    return field(default=default, metadata={"check": check, "doc": doc})
+Tier = Literal["day-to-day", "expert"]
+TIERS: tuple[str, ...] = get_args(Tier)
 
 
-def required(check: Checker, doc: str) -> Any:
-    return field(metadata={"check": check, "doc": doc})
+def setting(default: Any, check: Checker, doc: str, *, tier: Tier) -> Any:
+    """A settings field: its one default, its checker, its tier and what it means (units in
+    brackets)."""
+    return field(default=default, metadata={"check": check, "doc": doc, "tier": tier})
 
 
-def section(cls: type, doc: str) -> Any:
+def switch(default: str, doc: str, *, tier: Tier, booleans: tuple[str, str] | None = None) -> Any:
+    """A mode switch: a field typed ``Literal[...]`` whose checker :func:`schema` derives from
+    the annotation (``booleans``: see :func:`literal_choice`)."""
+    return field(default=default, metadata={"literal": True, "booleans": booleans, "doc": doc, "tier": tier})
+
+
+def required(check: Checker, doc: str, *, tier: Tier) -> Any:
+    return field(metadata={"check": check, "doc": doc, "tier": tier})
+
+
+def section(cls: type, doc: str, *, tier: Tier) -> Any:
     """A nested section (a mapping in the file) defaulting to its own defaults."""
-    return field(default_factory=cls, metadata={"doc": doc})
+    return field(default_factory=cls, metadata={"doc": doc, "tier": tier})
+
+
+# The checker of every field and the nested sections, by (class, field), filled by @schema.
+CHECKS: dict[tuple[type, str], Checker] = {}
+SECTION_TYPES: dict[tuple[type, str], type] = {}
+
+
+def schema(cls: type) -> type:
+    """Register a settings dataclass: each field's checker (a :func:`switch`'s derived from its
+    ``Literal`` annotation, whose values must include the default), each nested section (a field
+    annotated with a dataclass), and the check that every field has a tier and a meaning."""
+    hints = get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        where = f"{cls.__name__}.{f.name}"
+        if f.metadata.get("tier") not in TIERS or not f.metadata.get("doc"):
+            raise TypeError(f"{where}: every setting needs a tier ({' or '.join(TIERS)}) and a meaning")
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            SECTION_TYPES[(cls, f.name)] = hint  # type: ignore[assignment]  # a dataclass type
+        elif f.metadata.get("literal"):
+            CHECKS[(cls, f.name)] = literal_choice(hint, f.metadata["booleans"])
+            if f.default not in get_args(hint):
+                raise TypeError(f"{where}: default {f.default!r} is not one of {get_args(hint)}")
+        else:
+            CHECKS[(cls, f.name)] = f.metadata["check"]
+    return cls
 
 
 # ---------------------------------------------------------------------------------------------
@@ -287,77 +377,167 @@ MAX_K = 2000  # nodes: beyond this the subproblem would not fit a reasonable mem
 MAX_SUBSTEPS = 100  # RK4 substeps per interval: the unrolled C grows with it
 MAX_WIDTH = 4096  # hidden units per layer
 
+Stop = Literal["paper", "optimal"]
+TrustRegion = Literal["fixed", "adaptive"]
+Merit = Literal["multipliers", "w_nu"]
+Switch = Literal["auto", "on", "off"]
+QuaternionFinal = Literal["vector", "all"]
+Activation = Literal["relu", "tanh"]
+SamplesFrom = Literal["latest", "all"]
+GPSMode = Literal["paper", "optimal"]
+Baseline = Literal["imitation", "none"]
+Sweep = Literal["bounded", "full"]
 
+
+@schema
 @dataclass(frozen=True)
 class Horizon:
     t_f: float | FreeFinalTime = required(
-        final_time, "[time unit] final time: a number (fixed) or {min, max, guess} (free, by time dilation)"
+        final_time,
+        "[time unit] final time: a number (fixed) or {min, max, guess} (free, by time dilation t = t_f τ; "
+        "[below](#free-final-time))",
+        tier="day-to-day",
     )
-    K: int = required(integer(2, MAX_K), "nodes t_k = k t_f / (K - 1)")
-    substeps: int = setting(7, integer(1, MAX_SUBSTEPS), "RK4 substeps per interval")
+    K: int = required(integer(2, MAX_K), "nodes t_k = k t_f / (K − 1)", tier="day-to-day")
+    substeps: int = setting(7, integer(1, MAX_SUBSTEPS), "RK4 substeps per interval", tier="day-to-day")
 
 
+@schema
 @dataclass(frozen=True)
 class OptimalStop:
-    rel_cost_tol: float = setting(1e-6, positive, "stop once |J_i − J_{i−1}| ≤ rel_cost_tol |J_i| ...")
-    patience: int = setting(5, integer(1), "... for this many consecutive iterations")
-    w_tr_factor: float = setting(0.25, fraction, "continuation: w_tr ← max(w_tr_min, factor · w_tr) per iteration")
-    w_tr_min: float = setting(1e-3, positive, "floor of the continuation")
-    defect_tol: float = setting(1e-4, positive, "an iterate with a larger nonlinear defect tightens w_tr again")
-    retries: int = setting(3, integer(0), "retries of a subproblem Clarabel cannot finish in the continuation")
-    max_iterations: int = setting(300, integer(1), "iteration limit of the optimal stop")
-    stall_window: int = setting(20, integer(1), "adaptive trust region: stop when the best feasible accepted J ...")
-    stall_tol: float = setting(1e-3, positive, "... improved by ≤ stall_tol |J| over stall_window iterations")
+    """``stop: optimal``: after the paper rule holds, continue to the optimum."""
+
+    rel_cost_tol: float = setting(
+        1e-6, positive, "converged once |J_i − J_{i−1}| ≤ rel_cost_tol |J_i| …", tier="expert"
+    )
+    patience: int = setting(5, integer(1), "… for this many consecutive iterations (with Σ‖ν‖₁ ≤ ε_ν)", tier="expert")
+    w_tr_factor: float = setting(
+        0.25,
+        fraction,
+        "continuation (fixed trust region): w_tr ← max(w_tr_min, factor · w_tr) every iteration",
+        tier="expert",
+    )
+    w_tr_min: float = setting(1e-3, positive, "floor of the continuation", tier="expert")
+    defect_tol: float = setting(
+        1e-4,
+        positive,
+        "an iterate whose nonlinear defect max |x_{k+1} − F(x_k, u_k)| (scaled: ‖S_x⁻¹ (…)‖) exceeds this "
+        "tightens w_tr again (w_tr / factor², at most the starting w_tr); every iterate of the streak must be within it",
+        tier="expert",
+    )
+    retries: int = setting(
+        3,
+        integer(0),
+        "a subproblem Clarabel cannot finish during the continuation is retried from the same reference with a "
+        "tighter w_tr, at most this often",
+        tier="expert",
+    )
+    max_iterations: int = setting(300, integer(1), "total iteration limit of the optimal stop", tier="day-to-day")
+    stall_window: int = setting(
+        20,
+        integer(1),
+        "adaptive trust region only: converged when the best accepted iterate that meets ν, the non-convex rows "
+        "(not just their linearization) and `defect_tol` improved J by ≤ stall_tol |J| over this many "
+        "iterations; that iterate is returned (a between-node row is blind while satisfied, and the ratio test "
+        "then cycles)",
+        tier="expert",
+    )
+    stall_tol: float = setting(1e-3, positive, "the relative improvement of `stall_window`", tier="expert")
 
 
+@schema
 @dataclass(frozen=True)
 class AdaptiveTrustRegion:
     """``trust_region: adaptive``: w_tr from the ratio ρ of actual to predicted decrease of the
     penalized cost (gps_casadi.scp.trust_region)."""
 
-    reject_below: float = setting(0.0, number, "ρ below this: the step is rejected, w_tr ← grow · w_tr")
-    tighten_below: float = setting(0.25, number, "ρ below this: accepted, w_tr ← grow · w_tr")
-    relax_above: float = setting(0.75, number, "ρ above this: accepted, w_tr ← w_tr / grow")
-    grow: float = setting(2.0, positive, "factor of a change of w_tr (> 1)")
-    w_tr_min: float = setting(1e-3, positive, "floor of w_tr")
-    w_tr_max: float = setting(1e6, positive, "ceiling of w_tr")
-    merit: str = setting(
+    reject_below: float = setting(
+        0.0,
+        number,
+        "ρ below this: the step is rejected (solved again from its reference), w_tr ← grow · w_tr",
+        tier="expert",
+    )
+    tighten_below: float = setting(0.25, number, "ρ below this: accepted, w_tr ← grow · w_tr", tier="expert")
+    relax_above: float = setting(0.75, number, "ρ above this: accepted, w_tr ← w_tr / grow", tier="expert")
+    grow: float = setting(
+        2.0,
+        positive,
+        "factor of a change of w_tr (> 1); the n-th change in the same direction in a row is by grow^n",
+        tier="expert",
+    )
+    w_tr_min: float = setting(1e-3, positive, "floor of w_tr", tier="expert")
+    w_tr_max: float = setting(1e6, positive, "ceiling of w_tr", tier="expert")
+    merit: Merit = switch(
         "multipliers",
-        choice("multipliers", "w_nu"),
-        "the ratio test's price of defects: multipliers (2 max |λ|, at most w_ν) | w_nu",
+        "the price μ of defects and violations in the ratio test's merit φ: `multipliers` (2 × the step "
+        "subproblem's largest multiplier of a dynamics or non-convex row, in scaled units, within [1, w_ν]) or "
+        "`w_nu` (μ = w_ν)",
+        tier="expert",
     )
 
 
+@schema
 @dataclass(frozen=True)
 class PTRSettings:
     """PTR (paper section 2.B): weights, the stop rule (eq. 14) and the subproblem's scaling."""
 
-    w_nu: float = setting(1e4, positive, "virtual-control weight w_ν")
-    w_tr: float = setting(1.0, positive, "trust-region weight w_tr")
-    eps_nu: float = setting(1e-6, positive, "stop: Σ‖ν_k‖₁ ≤ ε_ν")
-    eps_tr: float = setting(1e-3, positive, "stop: Σ‖Δx_k‖² + ‖Δu_k‖² ≤ ε_tr")
-    max_iterations: int = setting(50, integer(1), "iteration limit of the paper's rule")
-    stop: str = setting("paper", choice("paper", "optimal"), "paper | optimal (continue to the optimum)")
-    optimal: OptimalStop = section(OptimalStop, "the optimal stop (after the paper's rule holds)")
+    w_nu: float = setting(
+        1e4, positive, "virtual-control weight w_ν (penalty w_ν Σ‖ν_k‖₁); `solve --w-nu` overrides", tier="day-to-day"
+    )
+    w_tr: float = setting(
+        1.0,
+        positive,
+        "trust-region weight w_tr (penalty w_tr Σ ‖x_k − x̄_k‖² + ‖u_k − ū_k‖², scaled as `scaling` says); with "
+        "the adaptive trust region the first iteration's weight; `solve --w-tr` overrides",
+        tier="day-to-day",
+    )
+    eps_nu: float = setting(1e-6, positive, "paper stop: Σ‖ν_k‖₁ ≤ ε_ν …", tier="day-to-day")
+    eps_tr: float = setting(1e-3, positive, "… and Σ ‖Δx_k‖² + ‖Δu_k‖² ≤ ε_tr", tier="day-to-day")
+    max_iterations: int = setting(
+        50,
+        integer(1),
+        "iteration limit of the paper stop; with the optimal stop, the paper rule must still hold within it",
+        tier="day-to-day",
+    )
+    stop: Stop = switch(
+        "paper",
+        "`paper`: the paper's rule (eq. 14); `optimal`: continue after it holds, to the optimum (`optimal.*`); "
+        "`solve --stop` overrides",
+        tier="day-to-day",
+    )
+    optimal: OptimalStop = section(OptimalStop, "the optimal stop's settings", tier="expert")
     # `auto` scaling with the `adaptive` trust region converges from straight-line on every test
     # and validation state of every vehicle in models/ but the rocket, in both stops, with these
     # default weights; the fixed w_tr does not (decision record 0022 in docs/decisions/). The
     # rocket's files pin `none` and `fixed`: the paper's algorithm, its golden iterates.
-    trust_region: str = setting(
+    trust_region: TrustRegion = switch(
         "adaptive",
-        choice("fixed", "adaptive"),
-        "fixed (w_tr, and the optimal stop's continuation) | adaptive (ratio test)",
+        "`adaptive`: w_tr from the ratio ρ of actual to predicted decrease of the penalized cost (`w_tr` is the "
+        "first iteration's weight; a rejected step is solved again from its reference), also in the optimal stop; "
+        "a step taken at w_tr above the first weight counts in the paper rule as Σ‖Δ‖² (w_tr / w_tr,0)², the "
+        "step that weight would take; `fixed`: the paper's constant w_tr and the optimal stop's continuation "
+        "(the rocket problems pin it)",
+        tier="expert",
     )
-    adaptive: AdaptiveTrustRegion = section(AdaptiveTrustRegion, "the adaptive trust region's ratio test")
+    adaptive: AdaptiveTrustRegion = section(
+        AdaptiveTrustRegion, "the adaptive trust region's ratio test", tier="expert"
+    )
     guess_input: str | list | int | float | None = setting(
-        None, expression_source, "input guess u(x) at every node of an interpolated state guess"
+        None,
+        expression_source,
+        "input guess u(x) at every node of the straight-line/slerp state guess (null: zero input)",
+        tier="day-to-day",
     )
-    nu_scale: float = setting(1.0, positive, "ν = nu_scale (ν⁺ − ν⁻): scaling of the virtual control")
-    buffers: str = setting(
+    nu_scale: float = setting(
+        1.0, positive, "ν = nu_scale (ν⁺ − ν⁻) inside the SOCP (the rocket problems use 0.01)", tier="expert"
+    )
+    buffers: Switch = switch(
         "auto",
-        on_off_auto,
-        "virtual buffers on the linearized non-convex rows: true | false | auto (on when a "
-        "non-convex constraint involves the state; the rocket's thrust_min does not)",
+        "virtual buffers vb ≥ 0 on the linearized non-convex rows, priced like ν, so no linearization makes a "
+        "subproblem infeasible; the paper stop also needs Σ vb ≤ ε_ν; `auto`: on when a non-convex constraint "
+        "involves the state (the rocket's thrust_min does not)",
+        tier="expert",
+        booleans=("on", "off"),
     )
     # A unit quaternion fixed at t_f: `vector` fixes three components and leaves the fourth (the
     # largest in the target: the scalar part of the identity) to the unit norm; `all` fixes the
@@ -365,18 +545,35 @@ class PTRSettings:
     # off the final attitude, so ν pays ≈ ‖q̄_v‖²/2 and a policy's rollout more than 0.16° off is
     # never confirmed by the first subproblem (decision record 0027 in docs/decisions/). The
     # rocket's paper-mode files pin `all`: their golden iterates and records.
-    quaternion_final: str = setting(
+    quaternion_final: QuaternionFinal = switch(
         "vector",
-        choice("vector", "all"),
-        "a unit quaternion fixed at t_f: vector (three components; the norm fixes the fourth) | all",
+        "a unit quaternion fixed by `boundary.final`: `vector` fixes three of its components and leaves the "
+        "fourth, the largest in the target (the scalar part of the identity), to the unit norm (the dynamics "
+        "keep it); `all` fixes the four, the paper's formulation, whose fourth row the linearization cannot meet "
+        "from a guess off the final attitude: ν then pays 1 − q̄ · q_f ≈ ‖q̄_v‖²/2, and a guess more than 0.16° "
+        "off is never confirmed by the first subproblem (decision record 0027). The rocket's paper-mode files "
+        "pin `all`",
+        tier="expert",
     )
-    scaling: str | tuple = setting(
+    scaling: ScalingMode | tuple = setting(
         "auto",
         scaling_setting,
-        "w_tr, w_ν and the stop tolerances in the vehicle's units: none | auto | "
-        "{x: {...}, u: {...}, cost: σ_J} (auto with overrides; gps_casadi.scp.scaling)",
+        "w_tr, w_ν and the tolerances in the vehicle's units: the trust region σ_J w_tr ‖S⁻¹Δ‖², the price "
+        "σ_J w_ν ‖S_x⁻¹ν‖₁, and the stop's Σ‖ν‖, Σ vb, Σ‖Δ‖², defect in the same units; S_x from the "
+        "initial-state sets, final conditions, the bounds of convex constraints on the states alone and "
+        "kinematic chains, S_u from input bounds and chains, S_t = a free final time's guess, σ_J the cost's "
+        "affine and norm terms at those magnitudes (gps_casadi/scp/scaling.py; decision records 0020 and 0022). "
+        "A mapping `{x: {px: 10, v: 2}, u: {a: 1}, cost: 20}` overrides columns or groups on top of `auto`; "
+        "`none` is the paper's units (the rocket problems pin it)",
+        tier="expert",
     )
-    clarabel: tuple[tuple[str, Any], ...] = setting((), clarabel_overrides, "Clarabel settings by name")
+    clarabel: tuple[tuple[str, Any], ...] = setting(
+        (),
+        clarabel_overrides,
+        "Clarabel settings by name: " + ", ".join(f"`{k}`" for k in CLARABEL_TYPES) + ". Presolve and "
+        "zero-dropping are always off, one thread",
+        tier="expert",
+    )
 
     def with_overrides(self, **overrides: Any) -> PTRSettings:
         """A copy with the given fields replaced; ``None`` values (flags not given) are ignored."""
@@ -388,100 +585,178 @@ class PTRSettings:
         return self.max_iterations if self.stop == "paper" else self.optimal.max_iterations
 
 
+@schema
 @dataclass(frozen=True)
 class LQRSettings:
-    Q: float = setting(1.0, positive, "Q = Q·I (state weight of the LTV-LQR)")
-    R: float = setting(1.0, positive, "R = R·I (input weight)")
-    Q_f_factor: float = setting(10.0, positive, "Q_f = Q_f_factor · Q")
-    skip_states: tuple[str, ...] = setting((), string_list, "states with zero weight (e.g. the mass)")
+    Q: float = setting(1.0, positive, "Q = Q · I (state weight of the samples' LTV-LQR)", tier="expert")
+    R: float = setting(1.0, positive, "R = R · I (input weight)", tier="expert")
+    Q_f_factor: float = setting(10.0, positive, "Q_f = Q_f_factor · Q (terminal weight)", tier="expert")
+    skip_states: tuple[str, ...] = setting(
+        (), string_list, "state components with zero weight in Q and Q_f (the rocket: `[m]`)", tier="expert"
+    )
     Q_states: tuple[tuple[str, float], ...] = setting(
-        (), number_map, "state components or groups with their own weight instead of Q, e.g. {q: 10, w: 10}"
+        (),
+        number_map,
+        "state components or groups with their own weight in Q instead of `Q` (a group's on all its "
+        "components), e.g. `{q: 10, w: 10}`; `skip_states` still zeroes",
+        tier="expert",
     )
     Q_f_states: tuple[tuple[str, float], ...] = setting(
         (),
         number_map,
-        "state components or groups with their own terminal weight: Q_f = Q_f_factor · diag(q_f), q_f the "
-        "weights of Q with these in their places, e.g. {q: 30, w: 10}",
+        "state components or groups with their own terminal weight: Q_f = `Q_f_factor` · diag(q_f), q_f the "
+        "weights of Q with these in their places, e.g. `{q: 30, w: 10}`; `skip_states` still zeroes",
+        tier="expert",
     )
 
 
+@schema
 @dataclass(frozen=True)
 class NetworkSettings:
-    hidden: tuple[int, ...] = setting((50, 50, 50), int_list(MAX_WIDTH), "hidden layer widths")
-    activation: str = setting("relu", choice("relu", "tanh"), "activation")
-    project_inputs: bool = setting(True, boolean, "deployed policy projects onto the input-only constraints")
+    hidden: tuple[int, ...] = setting(
+        (50, 50, 50), int_list(MAX_WIDTH), "hidden layer widths of the MLP", tier="day-to-day"
+    )
+    activation: Activation = switch("relu", "activation of the hidden layers", tier="day-to-day")
+    project_inputs: bool = setting(
+        True,
+        boolean,
+        "the deployed policy projects the network's output onto the input-only constraints "
+        "(gps_casadi/learning/projection.py)",
+        tier="expert",
+    )
 
 
+@schema
 @dataclass(frozen=True)
 class TrainSettings:
-    batch: int = setting(512, integer(1), "Adam batch size")
-    lr: float = setting(1e-3, positive, "initial learning rate")
-    lr_final: float = setting(1e-4, positive, "final learning rate (geometric decay)")
-    steps: int | tuple[int, ...] = setting(40000, steps_schedule, "Adam steps per GPS iteration (or a list)")
-    samples_from: str = setting("latest", choice("latest", "all"), "train on this iteration's samples or all")
+    batch: int = setting(512, integer(1), "Adam batch size", tier="expert")
+    lr: float = setting(1e-3, positive, "initial learning rate", tier="expert")
+    lr_final: float = setting(1e-4, positive, "learning rate at the last step (geometric decay)", tier="expert")
+    steps: int | tuple[int, ...] = setting(
+        40000,
+        steps_schedule,
+        "Adam steps per GPS iteration (warm-started); a list gives one entry per iteration, the last repeating",
+        tier="day-to-day",
+    )
+    samples_from: SamplesFrom = switch(
+        "latest", "fit this iteration's samples (`latest`) or all iterations' so far (`all`)", tier="expert"
+    )
     polish_steps: int = setting(
         0,
         integer(0),
-        "after the last GPS iteration, Adam steps of one more fit on its samples, lr → polish_lr_final; 0: none",
+        "after the last GPS iteration, one more fit of this many Adam steps on its training data, from its "
+        "network and optimizer, the learning rate decaying from `lr` to `polish_lr_final`; written to "
+        "`RUN/polish.json` (loss, validation before and after). Every iteration's fit ends after a fixed number "
+        "of steps, so the last network is one noisy draw; 0: none (the paper)",
+        tier="expert",
     )
-    polish_lr_final: float = setting(1e-5, positive, "final learning rate of the polish fit")
+    polish_lr_final: float = setting(1e-5, positive, "the polish fit's last learning rate", tier="expert")
 
     def steps_at(self, iteration: int) -> int:
         """Adam steps of GPS iteration ``iteration`` (0-based; a schedule's last entry repeats)."""
         return schedule_at(self.steps, iteration)
 
 
+@schema
 @dataclass(frozen=True)
 class ImitationSettings:
     """The imitation-learning baseline (paper section 4): the same network fit to LQR samples
     around full PTR solutions, the checkpoint with the lowest validation objective kept."""
 
-    samples: int = setting(100, integer(1), "LQR-perturbed samples per training trajectory")
-    steps: int = setting(20000, integer(1), "Adam steps of the supervised fit")
-    check_every: int = setting(500, integer(1), "validation rollouts every this many steps")
+    samples: int = setting(100, integer(1), "LQR-perturbed samples per training trajectory", tier="expert")
+    steps: int = setting(20000, integer(1), "Adam steps of the supervised fit", tier="day-to-day")
+    check_every: int = setting(
+        500,
+        integer(1),
+        "validation rollouts every this many steps; the checkpoint with the lowest validation objective is kept",
+        tier="expert",
+    )
 
 
+@schema
 @dataclass(frozen=True)
 class GPSSettings:
     """Guided policy search (the paper's Algorithm 1)."""
 
-    w_trp: float = setting(10.0, positive, "policy trust-region weight w_trp (paper eq. 16)")
-    samples: int = setting(20, integer(0), "S: LQR-perturbed samples per trajectory and iteration")
-    sigma: tuple[tuple[str, float], ...] = setting((), number_map, "σ of the initial-state noise per state column")
-    sigma_decay: float = setting(0.7, fraction, "σ ← σ · decay every iteration")
-    lqr: LQRSettings = section(LQRSettings, "the LTV-LQR of the samples")
-    network: NetworkSettings = section(NetworkSettings, "the policy network")
-    train: TrainSettings = section(TrainSettings, "the supervised fit (paper eq. 18)")
-    eps_J: float = setting(1e-4, positive, "stop when |ΔJ_val| < ε_J")
-    max_iterations: int = setting(8, integer(1), "GPS iteration limit")
-    min_iterations: int = setting(1, integer(1), "no ε_J stop before this many iterations")
-    mode: str = setting("paper", choice("paper", "optimal"), "paper | optimal references")
-    optimal_steps: int | tuple[int, ...] = setting(
-        10, count_schedule, "optimal mode: PTR steps after the penalized step (or a list per iteration) ..."
+    w_trp: float = setting(
+        10.0,
+        positive,
+        "policy trust-region weight: J_trp = w_trp Σ‖u_k − π_θ(x̄_k)‖² (ū at the first iteration; paper eq. 16)",
+        tier="day-to-day",
     )
-    optimal_w_tr: float = setting(1e-3, positive, "... with this trust-region weight")
-    seed: int = setting(0, integer(0), "seed of every random draw")
-    train_set: str = setting("train", str_name, "the initial-state set GPS (and imitation) train on")
-    baseline: str = setting("imitation", choice("imitation", "none"), "train the imitation baseline beside GPS")
+    samples: int = setting(
+        20, integer(0), "S, LQR-perturbed samples per trajectory and iteration (paper eq. 17)", tier="day-to-day"
+    )
+    sigma: tuple[tuple[str, float], ...] = setting(
+        (),
+        number_map,
+        "std of the initial-state noise per state component, in its unit; `roll_deg`, `pitch_deg`, `yaw_deg` in "
+        "degrees (applied to the Euler angles of the quaternion); none: no noise",
+        tier="day-to-day",
+    )
+    sigma_decay: float = setting(
+        0.7, fraction, "σ at iteration i (1-based) is σ · sigma_decay^(i−1)", tier="day-to-day"
+    )
+    lqr: LQRSettings = section(LQRSettings, "the LTV-LQR of the samples", tier="expert")
+    network: NetworkSettings = section(NetworkSettings, "the policy network", tier="day-to-day")
+    train: TrainSettings = section(TrainSettings, "the supervised fit (paper eq. 18)", tier="day-to-day")
+    eps_J: float = setting(1e-4, positive, "stop when |ΔJ_val| < ε_J …", tier="day-to-day")
+    max_iterations: int = setting(8, integer(1), "GPS iteration budget", tier="day-to-day")
+    min_iterations: int = setting(1, integer(1), "… checked only from this iteration on", tier="day-to-day")
+    mode: GPSMode = switch(
+        "paper",
+        "`paper`: the paper's references; `optimal`: after each policy-penalized step, `optimal_steps` PTR steps "
+        "at `optimal_w_tr`, the samples drawn around that iterate (references approach the optimum)",
+        tier="day-to-day",
+    )
+    optimal_steps: int | tuple[int, ...] = setting(
+        10,
+        count_schedule,
+        "PTR steps per trajectory in optimal mode; a list gives one entry per GPS iteration, the last repeating "
+        "(as `train.steps`)",
+        tier="day-to-day",
+    )
+    optimal_w_tr: float = setting(1e-3, positive, "their trust-region weight", tier="expert")
+    seed: int = setting(
+        0, integer(0), "seed of torch and of every draw (seeded by seed, iteration, trajectory)", tier="day-to-day"
+    )
+    train_set: str = setting(
+        "train",
+        str_name,
+        "the initial-state set GPS and the imitation baseline train on (null: `train`); `run` also needs "
+        "`validation` and `test`",
+        tier="day-to-day",
+    )
+    baseline: Baseline = switch(
+        "imitation",
+        "`imitation`: `run` trains the paper's imitation baseline beside GPS (`imitation.*`); `none`: GPS only",
+        tier="day-to-day",
+    )
     on_policy: int = setting(
         0,
         integer(0),
-        "on-policy samples per trajectory (DAgger-style): the deployed policy's rollouts from x_init and "
-        "from the first n − 1 perturbed initial states, labelled by the reference's LQR feedback; 0: the paper's",
+        "DAgger-style samples: from the second iteration on, n rollouts per trajectory of the deployed policy "
+        "through the RK4 map (from x_init and the first n − 1 perturbed starts of its LQR samples), labelled "
+        "u_k = û_k + K_k (x_k^π − x̂_k) by the reference's LQR; 0: the paper's samples only",
+        tier="expert",
     )
     project_labels: bool = setting(
         False,
         boolean,
-        "fit the samples' labels projected onto the input-only constraints (the inputs the deployed "
-        "policy can apply); false: the paper's raw LQR labels",
+        "fit the samples' labels (LQR and on-policy) projected onto the input-only constraints, the inputs the "
+        "deployed policy can apply; false: the paper's raw labels",
+        tier="expert",
     )
     ensemble: int = setting(
         1,
         integer(1),
-        "independent GPS runs with seeds seed, seed + 1, …; the deployed policy is the mean of their "
-        "networks, merged into one (members in RUN/members/m<j>/); 1: one run, the paper's",
+        "n > 1: n GPS runs that differ only in `seed` (seed, seed + 1, …), one after the other in "
+        "`RUN/members/m<j>/`, sharing `RUN/datasets.npz`; `RUN/policy.pt` is the mean of their networks merged "
+        "into one wider MLP (gps_casadi/learning/ensemble.py), which PTR, `evaluate`, `rollout` and `export-c` "
+        "take like any policy. n times the training time; the imitation baseline stays one network",
+        tier="day-to-day",
     )
-    imitation: ImitationSettings = section(ImitationSettings, "the imitation baseline")
+    imitation: ImitationSettings = section(ImitationSettings, "the imitation baseline", tier="expert")
 
     @property
     def sigma_map(self) -> dict[str, float]:
@@ -492,21 +767,37 @@ class GPSSettings:
         return schedule_at(self.optimal_steps, iteration)
 
 
+@schema
 @dataclass(frozen=True)
 class EvaluationSettings:
-    w_nu: tuple[float, ...] = setting((1e3, 1e4, 1e5), positive_list, "Table 3 sweep: w_ν values")
-    w_tr: tuple[float, ...] = setting((1e-2, 1e-1, 1.0, 1e1, 1e2, 1e3), positive_list, "Table 3 sweep: w_tr values")
-    sweep: str = setting(
+    w_nu: tuple[float, ...] = setting(
+        (1e3, 1e4, 1e5), positive_list, "w_ν values of the paper's (w_ν, w_tr) sweep (Table 3)", tier="day-to-day"
+    )
+    w_tr: tuple[float, ...] = setting(
+        (1e-2, 1e-1, 1.0, 1e1, 1e2, 1e3), positive_list, "w_tr values of the sweep", tier="day-to-day"
+    )
+    sweep: Sweep = switch(
         "bounded",
-        choice("bounded", "full"),
-        "bounded: a pair runs only while it can still beat the state's best (the same Table 3); full: every run to the end",
+        "`bounded`: the default pair runs first to the full limit, then each other pair runs a state only while "
+        "it can still beat that state's best (limit best − 1); Table 3 is the full sweep's exactly (PTR's "
+        "iterations do not depend on its limit), 5–8× faster; the per-pair matrices in `metrics.json` are then "
+        "censored (`sweep_limit`). `full`: every run to the paper's stop or 50 iterations",
+        tier="expert",
     )
 
 
+@schema
 @dataclass(frozen=True)
 class ExecutionSettings:
-    workers: int = setting(0, integer(0), "processes (0 = all cores, 1 = in this process)")
-    scheduler: str | None = setting(None, optional_string, "a Dask scheduler address, tcp://host:port")
+    workers: int = setting(
+        0, integer(0), "worker processes; 0 = all cores, 1 = in this process; `--workers` overrides", tier="day-to-day"
+    )
+    scheduler: str | None = setting(
+        None,
+        optional_string,
+        "a Dask scheduler address (`tcp://host:port`); `--scheduler` overrides",
+        tier="day-to-day",
+    )
 
 
 @dataclass(frozen=True)
@@ -530,11 +821,16 @@ SETTINGS_SECTIONS: dict[str, type] = {
 }
 
 
+def _close_hint(key: Any, allowed: list[str]) -> str:
+    close = difflib.get_close_matches(str(key), allowed, n=1, cutoff=0.6)
+    return f" (did you mean {close[0]!r}?)" if close else ""
+
+
 def parse_section(cls: type, data: Any, path: tuple, loc: Located, issues: list[SpecIssue]) -> Any:
     """An instance of the settings dataclass ``cls`` from ``data`` (a YAML mapping or None).
 
-    Unknown keys, missing required keys and bad values are appended to ``issues``; the result
-    is None when any issue was found inside this section.
+    Unknown keys (with the closest allowed one), missing required keys and bad values are
+    appended to ``issues``; the result is None when any issue was found inside this section.
     """
     if data is None:
         data = {}
@@ -545,10 +841,11 @@ def parse_section(cls: type, data: Any, path: tuple, loc: Located, issues: list[
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in data:
         if key not in fields:
-            issues.append(loc.issue(path + (key,), f"unknown key {key!r}; allowed keys: {', '.join(fields)}"))
+            hint = _close_hint(key, list(fields))
+            issues.append(loc.issue(path + (key,), f"unknown key {key!r}{hint}; allowed keys: {', '.join(fields)}"))
     values: dict[str, Any] = {}
     for name, f in fields.items():
-        sub = SECTION_TYPES.get((cls.__name__, name))
+        sub = SECTION_TYPES.get((cls, name))
         if sub is not None:
             values[name] = parse_section(sub, data.get(name), path + (name,), loc, issues)
             continue
@@ -557,7 +854,7 @@ def parse_section(cls: type, data: Any, path: tuple, loc: Located, issues: list[
                 issues.append(loc.issue(path, f"missing required key {name!r}"))
             continue
         try:
-            values[name] = f.metadata["check"](data[name])
+            values[name] = CHECKS[(cls, name)](data[name])
         except Bad as exc:
             issues.append(loc.issue(path + (name,), str(exc)))
     if len(issues) > n_before:
@@ -565,37 +862,41 @@ def parse_section(cls: type, data: Any, path: tuple, loc: Located, issues: list[
     return cls(**values)
 
 
-# Nested sections by (owner class, field): explicit, since annotations are strings here.
-SECTION_TYPES: dict[tuple[str, str], type] = {
-    ("PTRSettings", "optimal"): OptimalStop,
-    ("PTRSettings", "adaptive"): AdaptiveTrustRegion,
-    ("GPSSettings", "lqr"): LQRSettings,
-    ("GPSSettings", "network"): NetworkSettings,
-    ("GPSSettings", "train"): TrainSettings,
-    ("GPSSettings", "imitation"): ImitationSettings,
-}
-
-
 def checker_of(cls: type, name: str) -> Checker:
     """The checker of field ``name`` of settings class ``cls``: what the CLI runs a flag's value
     through, so a flag accepts exactly what the problem file accepts."""
-    for f in dataclasses.fields(cls):
-        if f.name == name and "check" in f.metadata:
-            return f.metadata["check"]
-    raise KeyError(f"{cls.__name__} has no checked field {name!r}")
+    try:
+        return CHECKS[(cls, name)]
+    except KeyError:
+        raise KeyError(f"{cls.__name__} has no checked field {name!r}") from None
 
 
-def field_docs(cls: type, prefix: str = "") -> list[tuple[str, Any, str]]:
-    """(dotted key, default, meaning) of every field, nested sections expanded (for the docs)."""
-    out: list[tuple[str, Any, str]] = []
+def choices_of(cls: type, name: str) -> tuple[str, ...]:
+    """The values of a mode switch (its ``Literal`` annotation), e.g. for a CLI flag's choices."""
+    return tuple(get_args(get_type_hints(cls)[name]))
+
+
+@dataclass(frozen=True)
+class SettingDoc:
+    """One row of the settings reference."""
+
+    key: str  # dotted within its section, e.g. optimal.rel_cost_tol
+    kind: str  # what the checker accepts, e.g. `paper` | `optimal`, number > 0
+    default: Any  # dataclasses.MISSING for a required key
+    tier: str
+    doc: str
+
+
+def setting_docs(cls: type, prefix: str = "") -> list[SettingDoc]:
+    """Every field of ``cls``, nested sections expanded (their keys dotted), in declaration order."""
+    out: list[SettingDoc] = []
     for f in dataclasses.fields(cls):
-        sub = SECTION_TYPES.get((cls.__name__, f.name))
+        sub = SECTION_TYPES.get((cls, f.name))
         key = prefix + f.name
         if sub is not None:
-            out += field_docs(sub, key + ".")
-        else:
-            default = "required" if f.default is dataclasses.MISSING else f.default
-            out.append((key, default, f.metadata.get("doc", "")))
+            out += setting_docs(sub, key + ".")
+            continue
+        out.append(SettingDoc(key, kind_of(CHECKS[(cls, f.name)]), f.default, f.metadata["tier"], f.metadata["doc"]))
     return out
 
 
