@@ -171,27 +171,3 @@ def test_ensemble_setting_is_validated(tmp_path):
     (tmp_path / "bad.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
     with pytest.raises(SpecError, match=r"gps.ensemble: must be an integer >= 1, got 0"):
         load_problem(tmp_path / "bad.yaml")
-
-
-def test_rocket_precise_ensemble_is_the_precise_mode_with_four_members():
-    """problems/rocket_precise_ensemble.yaml is problems/rocket_precise.yaml with gps.ensemble: 4
-    and nothing else."""
-    import yaml
-
-    precise = yaml.safe_load((REPO / "problems" / "rocket_precise.yaml").read_text())
-    ensemble = yaml.safe_load((REPO / "problems" / "rocket_precise_ensemble.yaml").read_text())
-    assert "ensemble" not in precise["gps"] and ensemble["gps"].pop("ensemble") == 4
-    assert ensemble == precise
-    assert load_problem(REPO / "problems" / "rocket_precise_ensemble.yaml").gps.ensemble == 4
-
-
-def test_rocket_precise_deep_ensemble_is_the_deep_mode_with_two_members():
-    """problems/rocket_precise_deep_ensemble.yaml is problems/rocket_precise_deep.yaml with
-    gps.ensemble: 2 and nothing else (decision record 0032: the stronger teacher, two members)."""
-    import yaml
-
-    deep = yaml.safe_load((REPO / "problems" / "rocket_precise_deep.yaml").read_text())
-    ensemble = yaml.safe_load((REPO / "problems" / "rocket_precise_deep_ensemble.yaml").read_text())
-    assert "ensemble" not in deep["gps"] and ensemble["gps"].pop("ensemble") == 2
-    assert ensemble == deep
-    assert load_problem(REPO / "problems" / "rocket_precise_deep_ensemble.yaml").gps.ensemble == 2

@@ -14,17 +14,18 @@ import csv
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from ..errors import InputError
+from .problem import load_problem_document
+from .sources import Sources
 
 Box = dict[str, tuple[float, float]]
 
 
 def uniform_box(problem_file: Path, set_name: str) -> tuple[dict[str, float], Box]:
     """The base state and the ``uniform`` box of the set ``set_name`` of the problem file (as
-    written in it, before the sets are drawn)."""
-    data = yaml.safe_load(Path(problem_file).read_text())
+    written in it, before the sets are drawn; an overlay's keys merged onto its base)."""
+    data = load_problem_document(Sources.from_disk(Path(problem_file)))[0]
     sets = (data or {}).get("initial_states") or {}
     spec = sets.get(set_name)
     if not isinstance(spec, dict) or not isinstance(spec.get("uniform"), dict):
