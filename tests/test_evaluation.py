@@ -315,8 +315,13 @@ def test_run_and_evaluate_write_the_report(tmp_path):
             for r in t2
             if (r["set"], r["policy"], r["variant"], r["metric"]) == ("test", pol, "deployed", "cost")
         )
-        assert g["n"] == 4 and g["gap_mean"] == pytest.approx(J - best.mean(), rel=1e-9, abs=1e-12)
-        assert g["gap_median"] <= g["gap_max"] and 0.0 <= g["within_tol"] <= 1.0
+        # the gap is over the rollouts that meet the final conditions (the hits) only
+        assert g["n"] == 4 and g["n_hit"] + g["n_miss"] == 4 and g["n_within"] <= g["n_hit"]
+        if g["n_hit"] == 4:
+            assert g["gap_mean"] == pytest.approx(J - best.mean(), rel=1e-9, abs=1e-12)
+            assert g["gap_median"] <= g["gap_max"]
+        assert np.isnan(g["gap_mean"]) == (g["n_hit"] == 0)
+        assert g["within_tol"] == pytest.approx(g["n_within"] / 4)
     assert "within 0.001" in (ev / "report.md").read_text()
 
 
@@ -325,9 +330,10 @@ def test_rollout_gaps_on_hand_made_costs():
         "straight-line": {"cost": [-2.0, -1.0, -3.0], "converged": [True, True, False]},
         "gps": {"cost": [-2.0005, -1.0, -2.9], "converged": [True, False, True]},
     }
-    g = S.rollout_gaps({"gps": np.array([-2.0, -0.9985, -2.9])}, optimal)["gps"]
+    hits = {"gps": np.ones(3, bool)}  # every rollout meets the final conditions
+    g = S.rollout_gaps({"gps": np.array([-2.0, -0.9985, -2.9])}, hits, optimal, 1e-3, 1e-2)["gps"]
     # best optimum per state: -2.0005, -1.0 (gps did not converge there), -2.9 (straight-line did not)
-    assert g["n"] == 3
+    assert g["n"] == 3 and (g["n_hit"], g["n_miss"]) == (3, 0)
     np.testing.assert_allclose([g["gap_mean"], g["gap_median"], g["gap_max"]], [(5e-4 + 1.5e-3) / 3, 5e-4, 1.5e-3])
     assert g["within_tol"] == pytest.approx(2 / 3) and g["tol"] == 1e-3
 

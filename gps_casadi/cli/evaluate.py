@@ -62,7 +62,8 @@ def table3_rich(problem, result: dict) -> list[Table]:
         return []
     t = Table(
         title=f"Table 3: PTR iterations on {result['sets']['test']} test states "
-        f"(best of {len(t3['weights'])} weight pairs / default {tuple(t3['default'])})"
+        f"(best of {len(t3['weights'])} weight pairs / default {tuple(t3['default'])}; success: the paper's stop "
+        f"within {t3.get('max_iterations', problem.ptr.max_iterations)} iterations)"
     )
     for c in (
         "initializer",
@@ -101,20 +102,24 @@ def table3_rich(problem, result: dict) -> list[Table]:
     tables = [t]
     ro = t3.get("rollout_optimality")
     if ro:
-        tol = next(iter(ro.values()))["tol"]
+        first = next(iter(ro.values()))
+        tol, final_tol = first["tol"], first["final_tol"]
         g = Table(
-            title=f"Deployed rollouts against the optimum: J_rollout − J_opt on the {result['sets']['test']} test states"
+            title=f"Deployed rollouts against the optimum on the {result['sets']['test']} test states: a hit meets "
+            f"the final conditions within {final_tol:g} S_x, the gap J_rollout − J_opt is over the hits"
         )
-        for c in ("policy", "states", "gap mean", "median", "max", f"within {tol:g}"):
+        for c in ("policy", "states", "hits", "misses", "gap mean", "median", "max", f"within {tol:g}"):
             g.add_column(c, justify="right")
         for name, v in ro.items():
             g.add_row(
                 name,
                 str(v["n"]),
+                str(v["n_hit"]),
+                str(v["n_miss"]),
                 f"{v['gap_mean']:.2e}",
                 f"{v['gap_median']:.2e}",
                 f"{v['gap_max']:.2e}",
-                f"{v['within_tol']:.0%}",
+                f"{v['n_within']}/{v['n']} ({v['within_tol']:.0%})",
             )
         tables.append(g)
     return tables

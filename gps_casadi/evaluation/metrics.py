@@ -13,6 +13,13 @@ For a trajectory (x_k, u_k), k = 0..K−1, of a policy rolled out through ``solv
 
 Each metric is summarized over the trajectories of a set by its mean (the paper's number), its
 median, 95th percentile (linear interpolation between order statistics, numpy's default) and max.
+
+A rollout *meets the final conditions* (:func:`meets_final`) when every fixed final component j
+ends within ``evaluation.final_tol`` · S_x,j of its value, S_x the state magnitudes of
+``ptr.scaling: auto`` (gps_casadi.scp.scaling: the largest |x_j| over the initial-state sets, the
+final conditions and the state bounds, by group, 1 for a quaternion). Only such rollouts have a
+gap to the optimum worth the name: one that misses the target may end cheaper than the optimum
+(a cart-pole left hanging spends nothing), so the others are counted as misses.
 """
 
 from __future__ import annotations
@@ -21,7 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import final_errors, max_violation
+from ..scp.scaling import make_scaling
 from ..spec.model import resolve_where
 
 STATISTICS = ("mean", "median", "p95", "max")
@@ -102,3 +111,40 @@ def violation_history(problem, X: np.ndarray, U: np.ndarray) -> tuple[list[str],
             nodes = resolve_where(v.where, K)
             H[i, nodes, j] = C[nodes, j]
     return [v.name for v in model.violations], H
+
+
+def state_scales(problem) -> np.ndarray:
+    """S_x (nx,) of ``ptr.scaling: auto`` with the file's overrides; ``auto`` also when the file
+    pins ``none`` (the yardstick of :func:`meets_final` is the vehicle's magnitudes, whatever units
+    PTR's weights are in)."""
+    setting = "auto" if problem.ptr.scaling == "none" else problem.ptr.scaling
+    disc, _ = load_discretizer(
+        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
+    )
+    return make_scaling(problem, disc.sym, setting).x
+
+
+def final_tolerances(problem, scales: np.ndarray, tol: float) -> np.ndarray:
+    """tol · S_x,j on the components with a fixed final value, NaN on the free ones (nx,)."""
+    xf = problem.final_state_target()
+    return np.where(np.isnan(xf), np.nan, tol * np.asarray(scales, float))
+
+
+def meets_final(problem, X: np.ndarray, tolerances: np.ndarray) -> np.ndarray:
+    """(n,) bool: |x_j(t_f) − x_f,j| ≤ tolerances_j on every fixed final component j of each
+    trajectory X (n, K, nx) (its last node: with a free final time, the rollout's own t_f)."""
+    xf = problem.final_state_target()
+    fixed = ~np.isnan(xf)
+    err = np.abs(np.asarray(X, float)[:, -1, fixed] - xf[fixed][None, :])
+    return np.all(err <= np.asarray(tolerances, float)[fixed][None, :], axis=1)
+
+
+def group_tolerances(problem, tolerances: np.ndarray) -> dict[str, float]:
+    """The largest tolerance of each state group with fixed final components, for the report
+    (in the group's unit: S_x is one number per group, so it is each component's)."""
+    out = {}
+    for g in problem.model.states:
+        t = np.asarray(tolerances, float)[g.slice]
+        if np.any(np.isfinite(t)):
+            out[g.name] = float(np.nanmax(t))
+    return out

@@ -49,6 +49,8 @@ TABLE2: dict[str, dict[str, dict[str, float]]] = {
     },
 }
 
+TABLE3_LIMIT = 50  # the paper's Table 3 counts a success within this many PTR iterations
+
 # Table 3: PTR on the 100 test states, best of the 18 (w_nu, w_tr) pairs, success = converged within 50
 TABLE3: dict[str, dict[str, float]] = {
     "gps": {"success_rate": 1.00, "n_success": 100, "n": 100, "mean": 2.20, "median": 2.0, "std": 0.40},

@@ -333,10 +333,11 @@ def markdown(problem, result: dict, figures: list[str]) -> str:
         lines.append("")
     t3 = result.get("table3")
     if t3:
+        limit = t3.get("max_iterations", problem.ptr.max_iterations)
         lines += [
             (
                 f"## Table 3 (PTR on the test states; best of {len(t3['weights'])} (w_nu, w_tr) pairs and the "
-                f"default pair {tuple(t3['default'])}; success = the paper's stop within 50 iterations)"
+                f"default pair {tuple(t3['default'])}; success = the paper's stop within {limit} iterations)"
             ),
             "",
             "| initializer | selection | success | mean | median | std | confirmed at iteration 1 | paper |",
@@ -352,11 +353,14 @@ def markdown(problem, result: dict, figures: list[str]) -> str:
                 f"| {r['initializer']} | {r['selection']} | {r['n_success']}/{r['n']} | {_fmt(r['mean'], 2)} | "
                 f"{_fmt(r['median'], 1)} | {_fmt(r['std'], 2)} | {r['confirmed_fraction']:.0%} | {pp} |"
             )
+        if paper.applies_to(problem.model.name) and limit != paper.TABLE3_LIMIT:
+            lines += ["", f"(The paper's column counts a success within {paper.TABLE3_LIMIT} iterations.)"]
+        opt_limit = t3.get("optimal_max_iterations", problem.ptr.optimal.max_iterations)
         lines += [
             "",
             (
-                "Beyond the paper: PTR to the optimum (optimal stop, default pair) and the cost gap "
-                "J_paper − J_opt of the paper-rule solution to the best optimum of any initializer:"
+                f"Beyond the paper: PTR to the optimum (optimal stop, default pair, at most {opt_limit} iterations) "
+                "and the cost gap J_paper − J_opt of the paper-rule solution to the best optimum of any initializer:"
             ),
             "",
             "| initializer | converged | iterations mean / median | solver time mean / median [ms] | gap mean / max |",
@@ -371,25 +375,43 @@ def markdown(problem, result: dict, figures: list[str]) -> str:
         lines.append("")
         ro = t3.get("rollout_optimality")
         if ro:
-            tol = next(iter(ro.values()))["tol"]
-            lines += [
-                (
-                    "The deployed policies' own cost (Table 2's solve_ivp rollouts) against the same best "
-                    f"optimum, J_rollout − J_opt, and the states within {tol:g} of it:"
-                ),
-                "",
-                f"| policy | states | gap mean / median / max | within {tol:g} |",
-                "|---|---|---|---|",
-            ]
-            for name, g in ro.items():
-                lines.append(
-                    f"| {name} | {g['n']} | {g['gap_mean']:.2e} / {g['gap_median']:.2e} / {g['gap_max']:.2e} | "
-                    f"{g['within_tol']:.0%} |"
-                )
-            lines.append("")
+            lines += rollout_lines(ro, t3.get("final_tolerances", {}))
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
     return "\n".join(lines)
+
+
+def rollout_lines(ro: dict, tolerances: dict[str, float]) -> list[str]:
+    """The deployed rollouts against the optimum: hits and misses of the final conditions first,
+    then the gap over the hits and the share of all states within ``gap_tol`` of the optimum."""
+    first = next(iter(ro.values()))
+    tol, final_tol = first["tol"], first["final_tol"]
+    per_group = ", ".join(f"{g} {t:.3g}" for g, t in tolerances.items())
+    lines = [
+        (
+            "The deployed policies' own rollouts (Table 2's solve_ivp rollouts) against the same best optimum. "
+            f"A rollout meets the final conditions when every fixed final component ends within {final_tol:g} of "
+            "its state's magnitude S_x"
+            + (f" (so within {per_group}, in the groups' units)" if per_group else "")
+            + "; the others are misses, and a miss has no gap (it may end cheaper than the optimum by not "
+            f"getting there). Within {tol:g}: the rollout meets the final conditions and J_rollout − J_opt ≤ "
+            f"{tol:g}, as a share of all states."
+        ),
+        "",
+        f"| policy | states | meet the final conditions | misses | gap of those meeting them, mean / median / max "
+        f"| within {tol:g} of the optimum |",
+        "|---|---|---|---|---|---|",
+    ]
+    for name, g in ro.items():
+        gaps = (
+            f"{g['gap_mean']:.2e} / {g['gap_median']:.2e} / {g['gap_max']:.2e}" if g["n_hit"] else "– (none meets them)"
+        )
+        lines.append(
+            f"| {name} | {g['n']} | {g['n_hit']}/{g['n']} | {g['n_miss']} | {gaps} | "
+            f"{g['n_within']}/{g['n']} ({g['within_tol']:.0%}) |"
+        )
+    lines.append("")
+    return lines
 
 
 def write_all(out_dir: Path, problem, result: dict, kept: dict, optimum, run_dir: Path) -> list[str]:

@@ -104,7 +104,8 @@ def table2_metrics(
     problem, sets: dict[str, np.ndarray], policies: dict[str, Path], executor, progress=None
 ) -> tuple[dict, dict, dict]:
     """{set: {policy: {variant: {metric: distribution}}}}, the test rollouts kept for the figures,
-    and {(set, policy): per-state cost} of the deployed rollouts (for their gap to the optimum).
+    and {(set, policy): (per-state cost, whether it meets the final conditions)} of the deployed
+    rollouts (for their gap to the optimum: :func:`.sweep.rollout_gaps`).
 
     Variants: ``deployed`` (network + input projection, when the problem projects) and
     ``network`` (the raw network)."""
@@ -113,6 +114,7 @@ def table2_metrics(
     out: dict = {}
     kept: dict = {}
     costs: dict = {}
+    tolerances = M.final_tolerances(problem, M.state_scales(problem), problem.settings.evaluation.final_tol)
     for set_name, X0 in sets.items():
         for pol, f in policies.items():
             for var, proj in variants:
@@ -122,7 +124,7 @@ def table2_metrics(
                 out.setdefault(set_name, {}).setdefault(pol, {})[var] = M.summarize(per)
                 if var == "deployed":
                     kept[(set_name, pol)] = (X, U)
-                    costs[(set_name, pol)] = per["cost"]
+                    costs[(set_name, pol)] = (per["cost"], M.meets_final(problem, X, tolerances))
                 kept[(set_name, pol, var)] = (X, U)
     return out, kept, costs
 
@@ -186,6 +188,8 @@ def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor,
         "sweep_converged": {n: sw.converged.tolist() for n, sw in sweeps.items()},
         "sweep": problem.settings.evaluation.sweep,
         "sweep_limit": {n: sw.limit.tolist() for n, sw in sweeps.items()},
+        "max_iterations": problem.ptr.max_iterations,  # the paper rule's limit: a success is within it
+        "optimal_max_iterations": problem.ptr.optimal.max_iterations,
     }
     return {"per_initializer": table, **extra}, results
 
@@ -228,9 +232,18 @@ def evaluate_run(
             t0 = time.perf_counter()
             result["table3"], optimum = table3_metrics(problem, sets["test"], policies, ex, progress)
             result["seconds"]["table3"] = time.perf_counter() - t0
-            test_costs = {pol: c for (set_name, pol), c in costs.items() if set_name == "test"}
-            if test_costs:  # the deployed rollouts' cost against the optimum PTR reaches
-                result["table3"]["rollout_optimality"] = S.rollout_gaps(test_costs, result["table3"]["optimal"])
+            test = {pol: c for (set_name, pol), c in costs.items() if set_name == "test"}
+            if test:  # the deployed rollouts' cost against the optimum PTR reaches, hits only
+                ev = problem.settings.evaluation
+                result["table3"]["rollout_optimality"] = S.rollout_gaps(
+                    {pol: c for pol, (c, _) in test.items()},
+                    {pol: h for pol, (_, h) in test.items()},
+                    result["table3"]["optimal"],
+                    ev.gap_tol,
+                    ev.final_tol,
+                )
+                tolerances = M.final_tolerances(problem, M.state_scales(problem), ev.final_tol)
+                result["table3"]["final_tolerances"] = M.group_tolerances(problem, tolerances)
     finally:
         ex.close()
     t0 = time.perf_counter()

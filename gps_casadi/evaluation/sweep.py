@@ -1,8 +1,9 @@
 """Table 3 of the paper: PTR iterations from each initializer over a grid of (w_ν, w_tr).
 
 For every initial state and every pair (w_ν, w_tr) of the problem's ``evaluation:`` section, PTR
-runs from the initializer's guess with the paper's stop and ``ptr.max_iterations`` (50) as the
-limit; a run *succeeds* when the paper's rule holds within that limit. Per state the best pair is
+runs from the initializer's guess with the paper's stop and ``ptr.max_iterations`` (the paper's 50,
+the schema's default; a problem may set another) as the limit; a run *succeeds* when the paper's
+rule holds within that limit (the report states the limit used). Per state the best pair is
 the successful one with the fewest iterations; the state succeeds when any pair does. Over the
 successful states: the success rate, mean, median and standard deviation (population, ddof 0) of
 those iterations — the paper's Table 3 — and the same for the default pair (``ptr.w_nu``,
@@ -228,25 +229,43 @@ def optimality_gaps(table: dict[str, dict], optimal: dict[str, dict]) -> dict[st
     return out
 
 
-ROLLOUT_GAP_TOL = 1e-3  # issue 15's yardstick: a deployed rollout's cost within 1e-3 of the optimum
+def rollout_gaps(
+    costs: dict[str, np.ndarray],
+    hits: dict[str, np.ndarray],
+    optimal: dict[str, dict],
+    tol: float,
+    final_tol: float,
+) -> dict:
+    """Per policy: its deployed rollouts against the best optimum any initializer's PTR reached
+    from the same state, over the states that have one (``n``).
 
-
-def rollout_gaps(costs: dict[str, np.ndarray], optimal: dict[str, dict], tol: float = ROLLOUT_GAP_TOL) -> dict:
-    """Per policy: the gap J(rollout) − min_init J_opt between its deployed rollout's cost and the
-    best optimum any initializer's PTR reached from the same state (mean, median, max over the
-    states with an optimum), and the fraction of states within ``tol``. For the rocket J = −m_f,
-    so the gap is the final mass the rollout leaves short of the optimum's."""
+    A rollout that misses the final conditions (``hits`` False: :func:`.metrics.meets_final`)
+    is a *miss* and has no gap: it may end cheaper than the optimum by not getting there (a
+    cart-pole that never swings up spends less), which is no success. Over the hits, the gap
+    J(rollout) − min_init J_opt (mean, median, max); ``within_tol`` is the share of all ``n``
+    states whose rollout hits and ends within ``tol`` of the optimum (a miss counts against
+    it), ``n_within`` their count, ``n_hit`` and ``n_miss`` the two counts, ``final_tol`` the
+    tolerance of a hit. For the rocket J = −m_f, so the gap is the final mass the rollout leaves
+    short of the optimum's."""
     best = best_optimum(optimal)
     have = np.isfinite(best)
     out: dict = {}
     for pol, J in costs.items():
+        hit = np.asarray(hits[pol], bool)[have]
         gap = (np.asarray(J, float) - best)[have]
+        g = gap[hit]
+        n = int(gap.size)
+        n_within = int(np.sum(g <= tol))
         out[pol] = {
-            "n": int(gap.size),
-            "gap_mean": float(gap.mean()) if gap.size else float("nan"),
-            "gap_median": float(np.median(gap)) if gap.size else float("nan"),
-            "gap_max": float(gap.max()) if gap.size else float("nan"),
+            "n": n,
+            "n_hit": int(hit.sum()),
+            "n_miss": int(n - hit.sum()),
+            "final_tol": final_tol,
+            "gap_mean": float(g.mean()) if g.size else float("nan"),
+            "gap_median": float(np.median(g)) if g.size else float("nan"),
+            "gap_max": float(g.max()) if g.size else float("nan"),
             "tol": tol,
-            "within_tol": float(np.mean(gap <= tol)) if gap.size else float("nan"),
+            "n_within": n_within,
+            "within_tol": n_within / n if n else float("nan"),
         }
     return out

@@ -494,12 +494,37 @@ class GPSSettings:
 
 @dataclass(frozen=True)
 class EvaluationSettings:
-    w_nu: tuple[float, ...] = setting((1e3, 1e4, 1e5), positive_list, "Table 3 sweep: w_ν values")
-    w_tr: tuple[float, ...] = setting((1e-2, 1e-1, 1.0, 1e1, 1e2, 1e3), positive_list, "Table 3 sweep: w_tr values")
+    w_nu: tuple[float, ...] = setting(
+        (1e3, 1e4, 1e5),
+        positive_list,
+        "Table 3 sweep: w_ν values. The evaluation (`evaluate`, and the end of `run`) rolls every policy out from "
+        "the validation and test states (Table 2), then runs PTR from every initializer (the policies and "
+        "straight-line) on every test state at each of the len(w_nu) × len(w_tr) pairs (the paper's 18), and once "
+        "more with the optimal stop at ptr's (w_ν, w_tr); one pair, ptr's own, makes Table 3 one PTR run per state "
+        "and initializer",
+    )
+    w_tr: tuple[float, ...] = setting(
+        (1e-2, 1e-1, 1.0, 1e1, 1e2, 1e3), positive_list, "Table 3 sweep: w_tr values (see w_nu)"
+    )
     sweep: str = setting(
         "bounded",
         choice("bounded", "full"),
         "bounded: a pair runs only while it can still beat the state's best (the same Table 3); full: every run to the end",
+    )
+    final_tol: float = setting(
+        1e-2,
+        positive,
+        "a deployed rollout meets the final conditions when every fixed final component ends within final_tol · S_x "
+        "of its value, S_x the state's magnitude of ptr.scaling: auto (the largest |x| over the initial-state sets, "
+        "the final conditions and the state bounds, per group; 1 for a quaternion); only such rollouts get a gap to "
+        "the optimum, the others are counted and reported as misses",
+    )
+    gap_tol: float = setting(
+        1e-3,
+        positive,
+        "[cost unit] a rollout that meets the final conditions is within the optimum when J_rollout − J_opt ≤ gap_tol "
+        "(J_opt: the best optimal-stop PTR of any initializer from the same state); the report gives the share of "
+        "all test states, misses counting against it",
     )
 
 

@@ -1,0 +1,110 @@
+"""The evaluation's claims about deployed rollouts and PTR successes, on constructed data: a
+rollout that misses the final conditions is a miss, whatever its cost; the gap to the optimum is
+measured over the rollouts that meet them; the report states the iteration limit actually used."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gps_casadi.evaluation import metrics as M
+from gps_casadi.evaluation import report
+from gps_casadi.evaluation import sweep as S
+from gps_casadi.spec.problem import load_problem
+
+REPO = Path(__file__).resolve().parents[1]
+POINT = REPO / "tests" / "data" / "point2d_problem.yaml"  # final (px, py, vx, vy) = (5, 5, 0, 0)
+
+
+@pytest.fixture(scope="module")
+def point():
+    return load_problem(POINT)
+
+
+def _landed(p, n: int) -> np.ndarray:
+    """n trajectories (n, K, nx) that end exactly on the final conditions."""
+    X = np.zeros((n, p.K, p.model.nx))
+    X[:, -1] = np.nan_to_num(p.final_state_target())
+    return X
+
+
+def test_state_scales_are_the_auto_magnitudes(point):
+    """The yardstick of a hit: positions to 5 m (the final condition), so a 1 % tolerance is 5 cm."""
+    S_x = M.state_scales(point)
+    tol = M.final_tolerances(point, S_x, 1e-2)
+    m = point.model
+    assert S_x[m.state_index("px")] == pytest.approx(5.0)
+    assert tol[m.state_index("px")] == pytest.approx(0.05) and tol[m.state_index("py")] == pytest.approx(0.05)
+    assert M.group_tolerances(point, tol)["p"] == pytest.approx(0.05)
+
+
+def test_a_rollout_meets_the_final_conditions_only_within_the_tolerance(point):
+    m = point.model
+    tol = M.final_tolerances(point, M.state_scales(point), 1e-2)
+    X = _landed(point, 4)
+    px, vy = m.state_index("px"), m.state_index("vy")
+    X[1, -1, px] += 0.9 * tol[px]  # inside the tolerance
+    X[2, -1, px] -= 1.1 * tol[px]  # just outside, on one component
+    X[3, -1, vy] += 1.1 * tol[vy]
+    assert M.meets_final(point, X, tol).tolist() == [True, True, False, False]
+
+
+def test_a_miss_cheaper_than_the_optimum_is_no_success():
+    """The cart-pole case: rollouts that never reach the target end cheaper than the optimum
+    (negative gaps); they count as misses, not as within the tolerance, and leave the gap alone."""
+    optimal = {"straight-line": {"cost": [1.0, 1.0, 1.0, 1.0], "converged": [True, True, True, True]}}
+    costs = {"gps": np.array([1.0005, 0.2, 0.1, 1.5])}  # 2 and 3 spend less than the optimum ...
+    hits = {"gps": np.array([True, False, False, True])}  # ... because they miss the target
+    g = S.rollout_gaps(costs, hits, optimal, 1e-3, 1e-2)["gps"]
+    assert (g["n"], g["n_hit"], g["n_miss"], g["n_within"]) == (4, 2, 2, 1)
+    assert g["within_tol"] == pytest.approx(0.25)  # counting the misses' negative gaps gave 75 %
+    np.testing.assert_allclose([g["gap_mean"], g["gap_max"]], [(5e-4 + 0.5) / 2, 0.5])
+    assert g["gap_median"] >= 0.0 and g["final_tol"] == 1e-2
+
+
+def test_every_rollout_missing_leaves_no_gap():
+    optimal = {"straight-line": {"cost": [1.0, 1.0], "converged": [True, True]}}
+    g = S.rollout_gaps({"gps": np.array([0.0, 0.0])}, {"gps": np.zeros(2, bool)}, optimal, 1e-3, 1e-2)["gps"]
+    assert (g["n_hit"], g["n_miss"], g["within_tol"]) == (0, 2, 0.0) and np.isnan(g["gap_mean"])
+
+
+def _table3_result(limit: int) -> dict:
+    """A result dict as evaluate_run makes it, from constructed sweeps: 2 states, 1 pair."""
+    its = np.array([[3], [60]])
+    ok = np.array([[True], [True]])
+    cost = np.array([[1.0], [1.0]])
+    sw = S.SweepResult([(1e4, 1.0)], its, ok, cost, np.zeros((2, 1)), np.full((2, 1), limit))
+    sweeps = {"gps": sw, "straight-line": sw}
+    table = S.table3(sweeps, (1e4, 1.0))
+    optimal = {
+        n: {"converged": [True, True], "iterations": [5, 70], "cost": [1.0, 1.0], "seconds": [0.1, 0.2]} for n in sweeps
+    }
+    ro = S.rollout_gaps({"gps": np.array([0.5, 1.0])}, {"gps": np.array([False, True])}, optimal, 1e-3, 1e-2)
+    return {
+        "run_dir": "run",
+        "problem": "p.yaml",
+        "model": "point2d",
+        "sets": {"test": 2},
+        "table3": {
+            "per_initializer": table,
+            "weights": [(1e4, 1.0)],
+            "default": [1e4, 1.0],
+            "optimality": S.optimality_gaps(table, optimal),
+            "rollout_optimality": ro,
+            "final_tolerances": {"p": 0.05, "v": 0.01},
+            "max_iterations": limit,
+            "optimal_max_iterations": 300,
+        },
+    }
+
+
+def test_the_report_states_the_limit_used_and_the_misses(point):
+    text = report.markdown(point, _table3_result(200), [])
+    assert "success = the paper's stop within 200 iterations" in text and "within 50 iterations" not in text
+    assert "at most 300 iterations" in text
+    row = next(line for line in text.splitlines() if line.startswith("| gps | 2 |"))
+    # 1 of 2 meets the final conditions, 1 miss, and the miss's negative gap is not a success
+    assert row == "| gps | 2 | 1/2 | 1 | 0.00e+00 / 0.00e+00 / 0.00e+00 | 1/2 (50%) |"
+    assert "within 0.01 of its state's magnitude S_x (so within p 0.05, v 0.01" in text
