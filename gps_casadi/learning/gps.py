@@ -53,6 +53,7 @@ from ..formats.rundir import (
 from ..scp.batch import ProblemRef, solve_batch, worker_context
 from ..scp.initial import interpolation
 from ..scp.linearization import linearize
+from ..scp.scaling import Scaling, make_scaling
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..spec.problem import EULER_COLUMNS, Problem
@@ -91,15 +92,80 @@ def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
     return s, e
 
 
-def lqr_weights(problem: Problem) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(Q, R, Q_f) of the samples' LTV-LQR: Q = diag(q) with q = Q, the weights of ``Q_states``
+def lqr_weights(problem: Problem, scaling: Scaling | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(Q, R, Q_f) of the samples' LTV-LQR, as given (``gps.lqr.weights: given``, or any
+    problem with ``ptr.scaling: none``): Q = diag(q) with q = Q, the weights of ``Q_states``
     (by component or group) in their places and 0 on ``skip_states``; R = R I;
     Q_f = Q_f_factor diag(q_f), q_f = q with the weights of ``Q_f_states`` in their places (0 on
-    ``skip_states`` too)."""
+    ``skip_states`` too). ``weights: auto`` under a scaled PTR: :func:`derived_lqr_weights`
+    (``scaling``: the problem's, computed when not given)."""
     cfg = problem.gps.lqr
+    if cfg.weights == "auto" and problem.ptr.scaling != "none":
+        return derived_lqr_weights(problem, scaling if scaling is not None else problem_scaling(problem))
     q = _state_weights(problem, np.full(problem.model.nx, cfg.Q), cfg.Q_states)
     q_f = _state_weights(problem, q.copy(), cfg.Q_f_states)
     return np.diag(q), np.eye(problem.model.nu) * cfg.R, np.diag(q_f) * cfg.Q_f_factor
+
+
+def derived_lqr_weights(problem: Problem, scaling: Scaling) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The teacher's weights from the problem (``gps.lqr.weights: auto``, decision record 0034):
+
+        Q = diag(f_j m_j / S_x,j²),   R = R diag(S_u⁻²),   Q_f = Q_f_factor diag(f_j m_f,j / S_x,j²)
+
+    with S_x, S_u the magnitudes of ``ptr.scaling`` (gps_casadi.scp.scaling), f_j = 1 where the
+    final conditions fix x_j(t_f) and 0 where it is free, m the multipliers Q with ``Q_states`` in
+    their places and m_f those with ``Q_f_states`` in theirs (0 on ``skip_states``). A deviation of
+    one magnitude then costs alike in every component, whatever its unit, and a state the problem
+    leaves free at t_f (a lander's mass) is not held to its reference: the gains still see it
+    through the dynamics, as the Riccati recursion carries the fixed components' weights back."""
+    cfg = problem.gps.lqr
+    fixed = ~np.isnan(problem.final_state_target())
+    per_magnitude = np.where(fixed, 1.0 / scaling.x**2, 0.0)
+    m = _state_weights(problem, np.full(problem.model.nx, cfg.Q), cfg.Q_states)
+    m_f = _state_weights(problem, m.copy(), cfg.Q_f_states)
+    R = np.diag(cfg.R / scaling.u**2)
+    return np.diag(m * per_magnitude), R, np.diag(m_f * per_magnitude) * cfg.Q_f_factor
+
+
+def problem_scaling(problem: Problem) -> Scaling:
+    """The problem's ``ptr.scaling`` resolved (the identity for ``none``), as its subproblem has it."""
+    disc, _ = load_discretizer(
+        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
+    )
+    return make_scaling(problem, disc.sym, problem.ptr.scaling)
+
+
+def policy_penalty(
+    w_trp: float, X_ref: np.ndarray, U_policy: np.ndarray, t_policy: float | None, scaling: Scaling | None
+) -> Penalty:
+    """J_trp of the trajectory update (paper eq. 16): w_trp (‖u_k − π_θ(x̄_k)‖² + (t_f − π_t(x_0))²);
+    with ``scaling`` (``gps.scaling: auto`` under a scaled PTR) in the units of PTR's trust
+    region, σ_J w_trp (‖S_u⁻¹(u_k − π_θ(x̄_k))‖² + ((t_f − π_t(x_0)) / S_t)²), so that w_trp weighs
+    the policy against the problem's cost alike on every vehicle. Raw, a quadrotor's w_trp = 1
+    per (m/s²)² and per s² let the references' free t_f drift from 1.7 to 2.9 s in four
+    iterations (issue 27)."""
+    pen = Penalty.policy(w_trp, X_ref, U_policy, t_policy)
+    if scaling is None:
+        return pen
+    _, pen.w_u = scaling.trust_weights(w_trp)
+    if t_policy is not None:
+        pen.w_t = scaling.time_weight(w_trp)
+    return pen
+
+
+def optimal_step_penalty(w_tr: float, X: np.ndarray, U: np.ndarray, t_f: float | None, scaling: Scaling | None):
+    """The optimal mode's plain PTR steps: w_tr (‖x − x̄‖² + ‖u − ū‖² + (t_f − t̄_f)²), scaled as
+    PTR's own trust region is (``scp/ptr.py``) with ``scaling``."""
+    pen = Penalty.trust_region(w_tr, X, U, t_f, scaling=scaling)
+    if scaling is not None and t_f is not None:
+        pen.w_t = scaling.time_weight(w_tr)
+    return pen
+
+
+def _gps_scaling(problem: Problem, scaling: Scaling) -> Scaling | None:
+    """The scaling of GPS's penalties: the subproblem's under ``gps.scaling: auto`` (None when it is
+    the identity, so an unscaled problem runs the unscaled expressions bitwise), else None."""
+    return None if problem.gps.scaling == "none" or scaling.identity else scaling
 
 
 def _state_weights(problem: Problem, q: np.ndarray, weights: tuple[tuple[str, float], ...]) -> np.ndarray:
@@ -148,7 +214,8 @@ def _update_task(item: dict) -> dict:
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
     X, U, x0, t_f = item["X"], item["U"], item["x0"], item.get("t_f")
     d, _ = linearize(disc, X, U, t_f)
-    pen = Penalty.policy(item["w_trp"], X, item["U_target"], item.get("t_target"))
+    sc = _gps_scaling(p, sub.scaling)
+    pen = policy_penalty(item["w_trp"], X, item["U_target"], item.get("t_target"), sc)
     sub.write(x0, d, pen, w_nu=item["w_nu"], fresh=True)
     sol = sub.solve()
     if sol.status not in GOOD_STATUS:
@@ -166,7 +233,7 @@ def _update_task(item: dict) -> dict:
     for _ in range(item["optimal_steps"]):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
         d2, _ = linearize(disc, Xh, Uh, th)
-        sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh, th), w_nu=item["w_nu"])
+        sub.write(x0, d2, optimal_step_penalty(item["optimal_w_tr"], Xh, Uh, th, sc), w_nu=item["w_nu"])
         s2 = sub.solve()
         if s2.status not in GOOD_STATUS:
             break

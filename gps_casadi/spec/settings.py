@@ -403,6 +403,15 @@ class LQRSettings:
         "state components or groups with their own terminal weight: Q_f = Q_f_factor · diag(q_f), q_f the "
         "weights of Q with these in their places, e.g. {q: 30, w: 10}",
     )
+    weights: str = setting(
+        "auto",
+        choice("auto", "given"),
+        "auto: under a scaled PTR (ptr.scaling other than none) the weights are derived from the problem, "
+        "Q = diag(f_j Q / S_x,j²), R = R diag(S_u⁻²), Q_f = Q_f_factor diag(f_j q_f,j / S_x,j²), S the magnitudes of "
+        "ptr.scaling, f_j = 1 where the final conditions fix x_j(t_f) and 0 where it is free (Q, R, Q_f_factor, "
+        "Q_states and Q_f_states are then multipliers of one magnitude); with ptr.scaling: none, and given: the "
+        "numbers as written, in the states' and inputs' own units (decision record 0034)",
+    )
 
 
 @dataclass(frozen=True)
@@ -436,16 +445,42 @@ class ImitationSettings:
     """The imitation-learning baseline (paper section 4): the same network fit to LQR samples
     around full PTR solutions, the checkpoint with the lowest validation objective kept."""
 
-    samples: int = setting(100, integer(1), "LQR-perturbed samples per training trajectory")
-    steps: int = setting(20000, integer(1), "Adam steps of the supervised fit")
-    check_every: int = setting(500, integer(1), "validation rollouts every this many steps")
+    samples: int = setting(
+        100,
+        integer(1),
+        "LQR-perturbed samples around each training state's straight-line PTR solution (the paper's 100 = "
+        "gps.samples 20 × 5 noise levels: block j of gps.samples draws has σ · sigma_decay^j); the fit's data is "
+        "(samples + 1) × K pairs per training state",
+    )
+    steps: int = setting(
+        20000,
+        integer(1),
+        "Adam steps of the supervised fit (gps.train's batch, lr → lr_final over all of them); the baseline's main "
+        "cost in `run`: a tiny run sets a few hundred",
+    )
+    check_every: int = setting(
+        500,
+        integer(1),
+        "every this many steps the deployed baseline is rolled out (RK4) from the validation states and scored "
+        "by J + 100 (max violation + final error); the best-scoring checkpoint is kept, so steps / check_every "
+        "rollout rounds",
+    )
 
 
 @dataclass(frozen=True)
 class GPSSettings:
     """Guided policy search (the paper's Algorithm 1)."""
 
-    w_trp: float = setting(10.0, positive, "policy trust-region weight w_trp (paper eq. 16)")
+    w_trp: float = setting(
+        10.0, positive, "policy trust-region weight w_trp (paper eq. 16), in PTR's scaled units under gps.scaling: auto"
+    )
+    scaling: str = setting(
+        "auto",
+        choice("auto", "none"),
+        "auto: under a scaled PTR (ptr.scaling other than none) w_trp and optimal_w_tr weigh as PTR's w_tr does, "
+        "σ_J w_trp (‖S_u⁻¹(u_k − π_θ(x̄_k))‖² + ((t_f − π_t(x_0)) / S_t)²); with ptr.scaling: none, and none: "
+        "raw, w_trp (‖u_k − π_θ(x̄_k)‖² + (t_f − π_t(x_0))²) (decision record 0034)",
+    )
     samples: int = setting(20, integer(0), "S: LQR-perturbed samples per trajectory and iteration")
     sigma: tuple[tuple[str, float], ...] = setting((), number_map, "σ of the initial-state noise per state column")
     sigma_decay: float = setting(0.7, fraction, "σ ← σ · decay every iteration")
@@ -461,8 +496,20 @@ class GPSSettings:
     )
     optimal_w_tr: float = setting(1e-3, positive, "... with this trust-region weight")
     seed: int = setting(0, integer(0), "seed of every random draw")
-    train_set: str = setting("train", str_name, "the initial-state set GPS (and imitation) train on")
-    baseline: str = setting("imitation", choice("imitation", "none"), "train the imitation baseline beside GPS")
+    train_set: str = setting(
+        "train",
+        str_name,
+        "the initial-state set (a name under initial_states) GPS and the imitation baseline train on; `run` "
+        "first solves straight-line PTR from each of its states and keeps those that converge (datasets.npz), so "
+        "its size sets the cost of every GPS iteration: one penalized SCP step and gps.samples samples per state",
+    )
+    baseline: str = setting(
+        "imitation",
+        choice("imitation", "none"),
+        "imitation: `run` also trains the paper's imitation baseline (gps.imitation; imitation.pt), which "
+        "`evaluate` compares in Tables 2 and 3; none: GPS alone, and the evaluation compares the policy with "
+        "straight-line only",
+    )
     on_policy: int = setting(
         0,
         integer(0),
