@@ -33,14 +33,16 @@ initial_states:
     count: 4
     seed: 5
 
-gps:
-  w_trp: 1.0
+gps:                                     # w_trp and gps.lqr: the defaults, in the vehicle's magnitudes (record 0034)
   samples: 4
   sigma: {px: 0.05, py: 0.05, theta: 0.02, v: 0.02}
-  lqr: {Q: 1.0, R: 1.0, Q_f_factor: 10.0}
+  # a tiny run (docs/adding-a-model.md, "Keep `run` small"): a small network, 400 Adam steps per
+  # iteration, 2 iterations; the imitation baseline's fit 2000 steps (the default 20000) on 20
+  # samples per training state (100), scored every 200 (500); `gps.baseline: none` drops it
   network: {hidden: [32, 32], activation: relu, project_inputs: true}
   train: {batch: 256, lr: 1.0e-3, lr_final: 1.0e-4, steps: 400}
   max_iterations: 2
   min_iterations: 2
+  imitation: {samples: 20, steps: 2000, check_every: 200}
 
 execution: {workers: 1}
