@@ -1,0 +1,177 @@
+"""GPS policy against the imitation baseline and straight-line on the quick vehicles (decision
+record 0034 in docs/decisions/; docs/results/2026-12-23/gps-weights.md).
+
+For each problem file: an overlay (the file's own settings, GPS run for ``--iterations``
+iterations, Table 3 at the default weight pair only) is run with ``gps-casadi run`` in one
+process; then from the run directory: the references' t_f per GPS iteration (checkpoints), the
+validation cost per iteration (log.jsonl), and from the evaluation: PTR from each initializer on
+the test states (paper rule at the default pair: converged share, mean iterations; optimal stop:
+mean iterations), and the deployed rollouts' hits and gaps when the evaluation reports them.
+
+    python tools/gps_weights.py --out /tmp/m problems/rover_mintime_quick.yaml ... [--set gps.w_trp=100]
+    python tools/gps_weights.py --first-step problems/rover_mintime_quick.yaml
+
+``--first-step``: the first GPS iteration's penalized SCP step from straight-line (its t_f target
+the guess) on the first training state, at w_trp 1, 10, 100, 1000, raw and scaled: the t_f it
+takes and the time term's weight.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from gps_casadi.cli.main import main
+
+
+def _put(data: dict, key: str, value) -> None:
+    *path, last = key.split(".")
+    for k in path:
+        data = data.setdefault(k, {})
+    if value is None:
+        data.pop(last, None)
+    else:
+        data[last] = value
+
+
+def overlay(problem: Path, out: Path, iterations: int, test_count: int, sets: list[str], unsets: list[str]) -> Path:
+    """The problem with GPS at ``iterations`` iterations, ``test_count`` uniform test states, a
+    one-pair Table 3 and the ``--set KEY=VALUE`` / ``--unset KEY`` overrides, beside its model."""
+    data = yaml.safe_load(problem.read_text())
+    data["initial_states"]["test"]["count"] = test_count
+    for kv in sets:
+        key, value = kv.split("=", 1)
+        _put(data, key, yaml.safe_load(value))
+    for key in unsets:
+        _put(data, key, None)
+    data["model"] = str((problem.parent / data["model"]).resolve())
+    data["gps"]["max_iterations"] = iterations
+    data["gps"]["min_iterations"] = iterations
+    ptr = data.get("ptr", {})
+    data["evaluation"] = {"w_nu": [float(ptr.get("w_nu", 1e4))], "w_tr": [float(ptr.get("w_tr", 1.0))]}
+    path = out / problem.name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def reference_times(run: Path) -> list[list[float]]:
+    """min / mean / max of the references' t_f after each GPS iteration (free final time)."""
+    rows = []
+    for ck in sorted((run / "checkpoints").glob("iter_*.pt")):
+        obj = torch.load(ck, weights_only=True)
+        if "T" in obj:
+            T = obj["T"].numpy()
+            rows.append([float(T.min()), float(T.mean()), float(T.max())])
+    return rows
+
+
+def summarize(run: Path) -> dict:
+    ev = json.loads((run / "evaluation" / "metrics.json").read_text())
+    t3 = ev["table3"]
+    out: dict = {"ptr": {}, "val_cost": [], "t_f": reference_times(run)}
+    with np.load(run / "datasets.npz") as f:
+        if "train_ptr_T" in f.files:  # the straight-line PTR solutions' t_f (paper rule) on the training states
+            T = f["train_ptr_T"]
+            out["t_f_ptr"] = [float(T.min()), float(T.mean()), float(T.max())]
+    for line in (run / "log.jsonl").read_text().splitlines():
+        out["val_cost"].append(json.loads(line)["val_cost"])
+    for name, r in t3["per_initializer"].items():
+        d = r["default"]
+        o = t3["optimality"][name]
+        out["ptr"][name] = {
+            "converged": f"{d['n_success']}/{d['n']}",
+            "paper_iterations": d["mean"],
+            "optimal_converged": f"{o['n_converged']}/{o['n']}",
+            "optimal_iterations": o["iterations_mean"],
+        }
+    out["rollouts"] = t3.get("rollout_optimality", {})
+    out["test_t_f"] = {p: ev["table2"]["test"][p]["deployed"].get("t_f", {}).get("mean") for p in ev["table2"]["test"]}
+    return out
+
+
+def first_step(problem_file: Path) -> None:
+    """The first penalized step's t_f from straight-line against w_trp, raw and scaled."""
+    from gps_casadi.learning.gps import _gps_scaling, policy_penalty
+    from gps_casadi.scp.batch import ProblemRef, worker_context
+    from gps_casadi.scp.initial import interpolation
+    from gps_casadi.scp.linearization import linearize
+    from gps_casadi.spec.problem import load_problem
+
+    p = load_problem(problem_file)
+    if p.free_t_f is None:
+        print(f"{problem_file}: a fixed final time, no t_f to follow")
+        return
+    ctx = worker_context(ProblemRef.of(p), p.ptr)
+    x0 = p.sets[p.gps.train_set].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+    print(f"{problem_file}: first training state, straight-line, t_f guess {p.t_f:g}")
+    for w in (1.0, 10.0, 100.0, 1000.0):
+        for scaled in (False, True):
+            sc = _gps_scaling(p, ctx.sub.scaling) if scaled else None
+            d, _ = linearize(ctx.disc, X, U, p.t_f)
+            pen = policy_penalty(w, X, U, p.t_f, sc)
+            ctx.sub.write(x0, d, pen, w_nu=p.ptr.w_nu, fresh=True)
+            s = ctx.sub.solve()
+            print(
+                f"  w_trp {w:6g} {'scaled' if scaled else 'raw   '}: w_t {pen.w_t:8.3g}, t_f {s.t_f:.3f}, "
+                f"max |u - u_target| {float(np.abs(s.U - U).max()):.3f} ({s.status})"
+            )
+
+
+def cli() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("problems", nargs="+", type=Path)
+    ap.add_argument("--out", type=Path)
+    ap.add_argument("--first-step", action="store_true", help="only the first penalized step (see above)")
+    ap.add_argument("--iterations", type=int, default=4)
+    ap.add_argument("--test-count", type=int, default=20)
+    ap.add_argument("--set", action="append", default=[], dest="sets", metavar="KEY=VALUE")
+    ap.add_argument("--unset", action="append", default=[], dest="unsets", metavar="KEY")
+    args = ap.parse_args()
+    if args.first_step:
+        for problem in args.problems:
+            first_step(problem)
+        return
+    if args.out is None:
+        ap.error("--out is required (the run directories and summary.json)")
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = {}
+    for problem in args.problems:
+        path = overlay(problem, args.out, args.iterations, args.test_count, args.sets, args.unsets)
+        run = args.out / f"run_{problem.stem}"
+        t0 = time.perf_counter()
+        if main(["--quiet", "run", str(path), "--out", str(run), "--workers", "1"]) != 0:
+            raise SystemExit(f"{path}: gps-casadi run failed")
+        results[problem.stem] = {"seconds": time.perf_counter() - t0, **summarize(run)}
+        print(json.dumps({problem.stem: results[problem.stem]}, default=float), flush=True)
+    (args.out / "summary.json").write_text(json.dumps(results, indent=2, default=float))
+    for name, r in results.items():
+        print(f"\n{name} ({r['seconds']:.0f} s): val cost {' '.join(f'{v:.4g}' for v in r['val_cost'])}")
+        if r.get("t_f_ptr"):
+            print(
+                "  straight-line PTR solutions' t_f on the training states: "
+                + "/".join(f"{v:.2f}" for v in r["t_f_ptr"])
+            )
+        if r["t_f"]:
+            print(
+                "  references' t_f (min/mean/max) per iteration: "
+                + "; ".join("/".join(f"{v:.2f}" for v in t) for t in r["t_f"])
+            )
+        for init, s in r["ptr"].items():
+            print(
+                f"  {init:14s} paper {s['converged']} {s['paper_iterations']:.2f} it; optimal {s['optimal_converged']} "
+                f"{s['optimal_iterations']:.1f} it"
+            )
+        for pol, g in r["rollouts"].items():
+            print(f"  rollouts {pol}: " + ", ".join(f"{k} {v}" for k, v in g.items()))
+        print(f"  test rollouts' t_f: {r['test_t_f']}")
+
+
+if __name__ == "__main__":
+    cli()
