@@ -94,13 +94,14 @@ def imitation_samples(
     g = problem.gps
     sig, sig_e = sigma_vectors(problem)
     ref = ProblemRef.of(problem)
+    lqr = lqr_weights(problem)  # once: derived weights resolve the problem's scaling
     items = [
         {
             "problem": ref,
             "index": i,
             "X": X[i],
             "U": U[i],
-            "lqr": lqr_weights(problem),
+            "lqr": lqr,
             "sigma": sig,
             "sigma_euler": sig_e,
             "count": g.imitation.samples,
