@@ -387,6 +387,8 @@ SamplesFrom = Literal["latest", "all"]
 GPSMode = Literal["paper", "optimal"]
 Baseline = Literal["imitation", "none"]
 Sweep = Literal["bounded", "full"]
+GPSScaling = Literal["auto", "none"]
+LQRWeights = Literal["auto", "given"]
 
 
 @schema
@@ -608,6 +610,15 @@ class LQRSettings:
         "weights of Q with these in their places, e.g. `{q: 30, w: 10}`; `skip_states` still zeroes",
         tier="expert",
     )
+    weights: LQRWeights = switch(
+        "auto",
+        "auto: under a scaled PTR (ptr.scaling other than none) the weights are derived from the problem, "
+        "Q = diag(f_j Q / S_x,j²), R = R diag(S_u⁻²), Q_f = Q_f_factor diag(f_j q_f,j / S_x,j²), S the magnitudes of "
+        "ptr.scaling, f_j = 1 where the final conditions fix x_j(t_f) and 0 where it is free (Q, R, Q_f_factor, "
+        "Q_states and Q_f_states are then multipliers of one magnitude); with ptr.scaling: none, and given: the "
+        "numbers as written, in the states' and inputs' own units (decision record 0034)",
+        tier="expert",
+    )
 
 
 @schema
@@ -663,12 +674,27 @@ class ImitationSettings:
     """The imitation-learning baseline (paper section 4): the same network fit to LQR samples
     around full PTR solutions, the checkpoint with the lowest validation objective kept."""
 
-    samples: int = setting(100, integer(1), "LQR-perturbed samples per training trajectory", tier="expert")
-    steps: int = setting(20000, integer(1), "Adam steps of the supervised fit", tier="day-to-day")
+    samples: int = setting(
+        100,
+        integer(1),
+        "LQR-perturbed samples around each training state's straight-line PTR solution (the paper's 100 = "
+        "gps.samples 20 × 5 noise levels: block j of gps.samples draws has σ · sigma_decay^j); the fit's data is "
+        "(samples + 1) × K pairs per training state",
+        tier="expert",
+    )
+    steps: int = setting(
+        20000,
+        integer(1),
+        "Adam steps of the supervised fit (gps.train's batch, lr → lr_final over all of them); the baseline's main "
+        "cost in `run`: a tiny run sets a few hundred",
+        tier="day-to-day",
+    )
     check_every: int = setting(
         500,
         integer(1),
-        "validation rollouts every this many steps; the checkpoint with the lowest validation objective is kept",
+        "every this many steps the deployed baseline is rolled out (RK4) from the validation states and scored "
+        "by J + 100 (max violation + final error); the best-scoring checkpoint is kept, so steps / check_every "
+        "rollout rounds",
         tier="expert",
     )
 
@@ -681,8 +707,16 @@ class GPSSettings:
     w_trp: float = setting(
         10.0,
         positive,
-        "policy trust-region weight: J_trp = w_trp Σ‖u_k − π_θ(x̄_k)‖² (ū at the first iteration; paper eq. 16)",
+        "policy trust-region weight: J_trp = w_trp Σ‖u_k − π_θ(x̄_k)‖² (ū at the first iteration; paper eq. 16), "
+        "in PTR's scaled units under gps.scaling: auto",
         tier="day-to-day",
+    )
+    scaling: GPSScaling = switch(
+        "auto",
+        "auto: under a scaled PTR (ptr.scaling other than none) w_trp and optimal_w_tr weigh as PTR's w_tr does, "
+        "σ_J w_trp (‖S_u⁻¹(u_k − π_θ(x̄_k))‖² + ((t_f − π_t(x_0)) / S_t)²); with ptr.scaling: none, and none: "
+        "raw, w_trp (‖u_k − π_θ(x̄_k)‖² + (t_f − π_t(x_0))²) (decision record 0034)",
+        tier="expert",
     )
     samples: int = setting(
         20, integer(0), "S, LQR-perturbed samples per trajectory and iteration (paper eq. 17)", tier="day-to-day"
@@ -723,13 +757,17 @@ class GPSSettings:
     train_set: str = setting(
         "train",
         str_name,
-        "the initial-state set GPS and the imitation baseline train on (null: `train`); `run` also needs "
-        "`validation` and `test`",
+        "the initial-state set (a name under initial_states) GPS and the imitation baseline train on (null: "
+        "`train`); `run` first solves straight-line PTR from each of its states and keeps those that converge "
+        "(datasets.npz), so its size sets the cost of every GPS iteration: one penalized SCP step and gps.samples "
+        "samples per state; `run` also needs `validation` and `test`",
         tier="day-to-day",
     )
     baseline: Baseline = switch(
         "imitation",
-        "`imitation`: `run` trains the paper's imitation baseline beside GPS (`imitation.*`); `none`: GPS only",
+        "`imitation`: `run` also trains the paper's imitation baseline (`gps.imitation`; imitation.pt), which "
+        "`evaluate` compares in Tables 2 and 3; `none`: GPS alone, and the evaluation compares the policy with "
+        "straight-line only",
         tier="day-to-day",
     )
     on_policy: int = setting(
@@ -771,7 +809,14 @@ class GPSSettings:
 @dataclass(frozen=True)
 class EvaluationSettings:
     w_nu: tuple[float, ...] = setting(
-        (1e3, 1e4, 1e5), positive_list, "w_ν values of the paper's (w_ν, w_tr) sweep (Table 3)", tier="day-to-day"
+        (1e3, 1e4, 1e5),
+        positive_list,
+        "Table 3 sweep: w_ν values. The evaluation (`evaluate`, and the end of `run`) rolls every policy out from "
+        "the validation and test states (Table 2), then runs PTR from every initializer (the policies and "
+        "straight-line) on every test state at each of the len(w_nu) × len(w_tr) pairs (the paper's 18), and once "
+        "more with the optimal stop at ptr's (w_ν, w_tr); one pair, ptr's own, makes Table 3 one PTR run per state "
+        "and initializer",
+        tier="day-to-day",
     )
     w_tr: tuple[float, ...] = setting(
         (1e-2, 1e-1, 1.0, 1e1, 1e2, 1e3), positive_list, "w_tr values of the sweep", tier="day-to-day"
@@ -783,6 +828,23 @@ class EvaluationSettings:
         "iterations do not depend on its limit), 5–8× faster; the per-pair matrices in `metrics.json` are then "
         "censored (`sweep_limit`). `full`: every run to the paper's stop or 50 iterations",
         tier="expert",
+    )
+    final_tol: float = setting(
+        1e-2,
+        positive,
+        "a deployed rollout meets the final conditions when every fixed final component ends within final_tol · S_x "
+        "of its value, S_x the state's magnitude of ptr.scaling: auto (the largest |x| over the initial-state sets, "
+        "the final conditions and the state bounds, per group; 1 for a quaternion); only such rollouts get a gap to "
+        "the optimum, the others are counted and reported as misses",
+        tier="day-to-day",
+    )
+    gap_tol: float = setting(
+        1e-3,
+        positive,
+        "[cost unit] a rollout that meets the final conditions is within the optimum when J_rollout − J_opt ≤ gap_tol "
+        "(J_opt: the best optimal-stop PTR of any initializer from the same state); the report gives the share of "
+        "all test states, misses counting against it",
+        tier="day-to-day",
     )
 
 
