@@ -228,22 +228,20 @@ def test_fast_rollout_matches_policy_rollout(quick, feasible):
 
 
 def _tiny_problem(tmp_path: Path) -> Path:
-    """The quick problem cut to seconds: 8 training states, 1 GPS iteration, 2 weight pairs."""
-    text = QUICK.read_text().replace(
-        "model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}"
-    )
-    for a, b in (
-        ("train_set: gps_train", "train_set: train"),
-        ("samples: 20 ", "samples: 3 "),
-        ("steps: 6000,", "steps: 300,"),
-        ("max_iterations: 6\n", "max_iterations: 1\n"),
-        ("min_iterations: 6", "min_iterations: 1"),
-        ("{samples: 100, steps: 10000, check_every: 500}", "{samples: 6, steps: 300, check_every: 100}"),
-        ("w_nu: [1.0e3, 1.0e4, 1.0e5]", "w_nu: [1.0e4]"),
-        ("w_tr: [1.0e-2, 1.0e-1, 1.0, 1.0e1, 1.0e2, 1.0e3]", "w_tr: [1.0, 1.0e1]"),
-    ):
-        assert a in text, a
-        text = text.replace(a, b)
+    """The quick problem cut to seconds: 8 training states, 1 GPS iteration, 2 weight pairs (an
+    overlay of problems/rocket_quick.yaml)."""
+    text = f"""extends: {QUICK}
+gps:
+  train_set: train
+  samples: 3
+  train: {{steps: 300}}
+  max_iterations: 1
+  min_iterations: 1
+  imitation: {{samples: 6, steps: 300, check_every: 100}}
+evaluation:
+  w_nu: [1.0e4]
+  w_tr: [1.0, 1.0e1]
+"""
     path = tmp_path / "tiny.yaml"
     path.write_text(text)
     return path
@@ -341,10 +339,7 @@ def test_rollout_gaps_on_hand_made_costs():
 def test_an_unknown_gps_train_set_is_a_spec_error(tmp_path):
     from gps_casadi.errors import SpecError
 
-    text = QUICK.read_text().replace(
-        "model: ../models/rocket6dof.yaml", f"model: {REPO / 'models' / 'rocket6dof.yaml'}"
-    )
-    (tmp_path / "p.yaml").write_text(text.replace("train_set: gps_train", "train_set: nowhere"))
+    (tmp_path / "p.yaml").write_text(f"extends: {QUICK}\ngps:\n  train_set: nowhere\n")
     with pytest.raises(SpecError) as info:
         load_problem(tmp_path / "p.yaml")
     assert "gps.train_set: no initial-state set 'nowhere'" in str(info.value)
