@@ -29,7 +29,7 @@ from gps_casadi.spec.units import UnitError, radians_factor
 from gps_casadi.util.yamlio import load_yaml_text
 
 REPO = Path(__file__).resolve().parents[1]
-QUICK = REPO / "problems" / "rocket_quick.yaml"
+QUICK = REPO / "problems" / "rocket.yaml"  # one file: the tests below edit its text
 MODEL_TEXT = (REPO / "models" / "rocket6dof.yaml").read_text()
 QUICK_TEXT = QUICK.read_text()
 
@@ -191,7 +191,7 @@ def test_a_yaml_alias_bomb_fails_fast():
         ("  K: 31 ", "  K: 5000 ", "horizon.K: must be an integer <= 2000"),
         ("  substeps: 7 ", "  substeps: 1000 ", "horizon.substeps: must be an integer <= 100"),
         ("hidden: [50, 50, 50]", "hidden: [50, 100000, 50]", "network.hidden: must be an integer <= 4096"),
-        ("    count: 4\n", "    count: 1000000000\n", "initial_states.test.count: must be an integer <= 100000"),
+        ("    count: 100\n", "    count: 1000000000\n", "initial_states.test.count: must be an integer <= 100000"),
     ],
 )
 def test_sizes_are_bounded_with_messages(tmp_path, old, new, words):
