@@ -23,7 +23,7 @@ from ..spec.problem import Problem, load_problem
 from ..spec.settings import PTRSettings
 from ..spec.sources import Sources
 from .ptr import check_reference, solve_ptr
-from .subproblem import Subproblem
+from .subproblem import Subproblem, SubproblemSettings
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ class WorkerContext:
 
 
 _PROBLEMS: dict[str, Problem] = {}
-_CONTEXTS: dict[tuple, WorkerContext] = {}
+_CONTEXTS: dict[tuple[str, SubproblemSettings], WorkerContext] = {}
 
 
 def worker_context(ref: ProblemRef, ptr: PTRSettings | None = None) -> WorkerContext:
@@ -57,13 +57,13 @@ def worker_context(ref: ProblemRef, ptr: PTRSettings | None = None) -> WorkerCon
     problem = _PROBLEMS.get(ref.digest)
     if problem is None:
         problem = _PROBLEMS[ref.digest] = load_problem(ref.sources)
-    ptr = ptr if ptr is not None else problem.ptr
-    key = (ref.digest, ptr.nu_scale, ptr.quaternion_final, ptr.clarabel)  # what the layout and Clarabel depend on
+    # every setting the subproblem reads, and only those (a Subproblem sees no other field)
+    key = (ref.digest, SubproblemSettings.of(ptr if ptr is not None else problem.ptr))
     if key not in _CONTEXTS:
         disc, _ = load_discretizer(
             problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
         )
-        _CONTEXTS[key] = WorkerContext(problem, disc, Subproblem(problem, disc.sym, ptr))
+        _CONTEXTS[key] = WorkerContext(problem, disc, Subproblem(problem, disc.sym, key[1]))
     return _CONTEXTS[key]
 
 

@@ -14,6 +14,7 @@ as ``Penalty(w_x, w_u, x_target, u_target)``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from dataclasses import dataclass
@@ -31,6 +32,27 @@ from ..spec.settings import PTRSettings
 from .layout import RowBlock, SubproblemLayout, affine_data, buffers_enabled, build_layout
 from .scaling import Scaling, make_scaling
 from .solver import clarabel_settings
+
+
+@dataclass(frozen=True, kw_only=True)
+class SubproblemSettings:
+    """The PTR settings a :class:`Subproblem` reads, and nothing more: it sees a ``PTRSettings``
+    only through this record, so these fields are its cache key (gps_casadi.scp.workspace) and a
+    new read is a new field here, never a key written beside it."""
+
+    nu_scale: float  # ν = nu_scale (ν⁺ − ν⁻): the dynamics rows' vc columns and q's vc prices
+    buffers: str  # virtual buffers on the linearized non-convex rows (new variables and rows)
+    quaternion_final: str  # which final quaternion components are fixed (the variables)
+    scaling: str | tuple  # S_x, S_u, S_s, σ_J: q's vc prices and the trust region's weights
+    clarabel: tuple[tuple[str, Any], ...]  # the solver's settings
+    w_nu: float  # the ν weight of a write that gives none
+
+    @classmethod
+    def of(cls, ptr: PTRSettings | SubproblemSettings) -> SubproblemSettings:
+        """The fields of ``ptr`` this record declares (``ptr`` itself when it is one)."""
+        if isinstance(ptr, SubproblemSettings):
+            return ptr
+        return cls(**{f.name: getattr(ptr, f.name) for f in dataclasses.fields(cls)})
 
 
 @dataclass
@@ -172,11 +194,13 @@ class Subproblem:
         self,
         problem: Problem,
         sym: SymbolicDiscretizer,
-        ptr: PTRSettings | None = None,
+        ptr: PTRSettings | SubproblemSettings | None = None,
         settings: clarabel.DefaultSettings | None = None,
         layout: SubproblemLayout | None = None,
     ):
-        ptr = ptr if ptr is not None else problem.ptr
+        # ``ptr`` (default: the problem's own) is read through SubproblemSettings only
+        ptr = SubproblemSettings.of(ptr if ptr is not None else problem.ptr)
+        self.key = ptr
         self.problem = problem
         self.sym = sym
         self.lay = layout or build_layout(
@@ -289,7 +313,8 @@ class Subproblem:
     def write(
         self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None, fresh: bool = False
     ) -> None:
-        """Write one iteration's values (paper eqs. 9–16) into A.data, b, q and P.data.
+        """Write one iteration's values (paper eqs. 9–16) into A.data, b, q and P.data, with the
+        virtual-control weight ``w_nu`` (default: the settings' w_ν).
 
         ``fresh`` builds a new Clarabel solver instead of updating in place. Clarabel's ``update``
         keeps the equilibration scaling computed at the first solve, so the first write of every
@@ -333,8 +358,7 @@ class Subproblem:
         ):
             self._raise_non_finite(x0, disc, penalty)
 
-        # commit
-        self.w_nu = w_nu
+        # commit (w_nu is not kept: a write without one uses the settings' w_ν, whatever came before)
         np.take(src, lay.gather, out=self.A.data)
         self.b, self.q = b, q
         if new_x0:
