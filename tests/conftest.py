@@ -77,19 +77,19 @@ def rocket_problem(repo: Path):
 @pytest.fixture(scope="session")
 def compiled_disc(quick_problem, cache_dir):
     """(Discretizer, BuildResult) of the quick problem, compiled into the session cache."""
-    from gps_casadi.dynamics.discretize import load_discretizer
+    from gps_casadi.scp.workspace import problem_discretizer
 
     p = quick_problem
-    return load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    return problem_discretizer(p)
 
 
 @pytest.fixture(scope="session")
 def vm_disc(quick_problem):
     """(Discretizer, BuildResult) of the quick problem on CasADi's virtual machine."""
-    from gps_casadi.dynamics.discretize import load_discretizer
+    from gps_casadi.scp.workspace import problem_discretizer
 
     p = quick_problem
-    return load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False)
+    return problem_discretizer(p, compiled=False)
 
 
 @pytest.fixture(scope="session")

@@ -171,3 +171,27 @@ def test_every_data_file_of_the_package_is_package_data():
             for pattern in patterns
         )
         assert covered, f"{rel} is not declared in [tool.setuptools.package-data] of pyproject.toml"
+
+
+def test_one_constructor_for_the_compiled_problem():
+    """Inside the package only gps_casadi/scp/workspace.py builds a discretizer
+    (``load_discretizer``) or a subproblem (``Subproblem(...)``): every other module takes the
+    process's one (problem, discretizer, subproblem) from it, so nothing rebuilds the triple
+    with its own idea of the cache key. A name imported under another name counts as a call."""
+    owner = PKG / "scp" / "workspace.py"
+    names = {"load_discretizer", "Subproblem"}
+    bad = []
+    for path in sorted(PKG.rglob("*.py")):
+        if path == owner:
+            continue
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom):
+                hidden = [a.name for a in node.names if a.name in names and a.asname not in (None, a.name)]
+                bad += [f"{path.relative_to(REPO)}:{node.lineno}: imports {n} under another name" for n in hidden]
+            if not isinstance(node, ast.Call):
+                continue
+            func = node.func
+            called = func.id if isinstance(func, ast.Name) else func.attr if isinstance(func, ast.Attribute) else None
+            if called in names:
+                bad.append(f"{path.relative_to(REPO)}:{node.lineno}: calls {called}")
+    assert not bad, "build the compiled problem with gps_casadi.scp.workspace:\n" + "\n".join(bad)

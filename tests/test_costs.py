@@ -11,12 +11,12 @@ import numpy as np
 import pytest
 from test_socp import ORACLE_TOL, cvxpy_oracle
 
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.errors import SpecError
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Penalty, Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import load_problem
 
 MODEL = """
@@ -76,7 +76,7 @@ COSTS = {
 def test_cost_kind_solves_and_matches_cvxpy(tmp_path, name):
     cost, final = COSTS[name]
     p = load_problem(write(tmp_path, cost, final))
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False)
+    disc, _ = problem_discretizer(p, compiled=False)
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
     U = U + 0.3  # off the straight line: the 1- and ∞-norms are not differentiable at 0
@@ -145,7 +145,7 @@ def test_fixed_final_time_cost_data_bitwise(tmp_path):
         "{kind: norm1, expr: 'a - [0.1, 0.0]', weight: 0.2}, 0.1 * vx]\nterminal: 2 * sum_sq(v)"
     )
     p = load_problem(write(tmp_path, cost, "{px: 0.0, py: 0.0}"))
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False)
+    disc, _ = problem_discretizer(p, compiled=False)
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
     U = U + 0.3

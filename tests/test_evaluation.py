@@ -134,10 +134,10 @@ def test_best_of_and_statistics_on_a_known_grid():
 
 def test_sweep_on_a_small_problem_matches_single_ptr_runs(quick):
     """2 states x 2 x 2 weights through the serial executor; every cell equals a direct solve_ptr."""
-    from gps_casadi.dynamics.discretize import load_discretizer
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
     from gps_casadi.scp.subproblem import Subproblem
+    from gps_casadi.scp.workspace import problem_discretizer
     from gps_casadi.util.parallel import SerialExecutor
 
     p = quick
@@ -147,7 +147,7 @@ def test_sweep_on_a_small_problem_matches_single_ptr_runs(quick):
     weights = [(1e3, 1.0), (1e3, 10.0), (1e4, 1.0), (1e4, 10.0)]
     sw = S.run_sweep(p, X0, guesses, weights, SerialExecutor())
     assert sw.iterations.shape == (2, 4) and sw.converged.all()
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     sub = Subproblem(p, disc.sym)
     for i in range(2):
         for j, (w_nu, w_tr) in enumerate(weights):
@@ -200,10 +200,10 @@ def test_fast_rollout_matches_policy_rollout(quick, feasible):
     in the input set (near hover), and where it leaves it (a random network) to ≤ 1e-8: there the
     projection's Clarabel solves (tolerances 1e-10) turn rounding-level input differences into
     larger ones, which the dynamics grow along the trajectory (measured ≤ 8e-10)."""
-    from gps_casadi.dynamics.discretize import load_discretizer
     from gps_casadi.learning.deploy import deployed_projection, rollout
     from gps_casadi.learning.fastpolicy import FastPolicyInitializer, NumpyPolicy
     from gps_casadi.learning.network import Policy
+    from gps_casadi.scp.workspace import problem_discretizer
 
     p = quick
     torch.manual_seed(1)
@@ -212,7 +212,7 @@ def test_fast_rollout_matches_policy_rollout(quick, feasible):
     rng = np.random.default_rng(0)
     u = np.array([0.0, 0.0, 3.0]) + rng.standard_normal((len(x), 3)) * (1e-3 if feasible else 0.5)
     pol.set_normalization(x, u)
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     fast = FastPolicyInitializer(p, pol, "t", disc)
     X0 = p.sets["test"].states
     Xr, Ur = rollout(pol, p, disc, X0, deployed_projection(p))
@@ -347,16 +347,16 @@ def test_an_unknown_gps_train_set_is_a_spec_error(tmp_path):
 def test_imitation_samples_at_zero_sigma_reproduce_the_solution(quick):
     """Samples around a converged PTR solution, through the model linearized there with ν̂ its own
     defect: with zero noise every sample is the solution itself."""
-    from gps_casadi.dynamics.discretize import load_discretizer
     from gps_casadi.learning.gps import lqr_weights
     from gps_casadi.learning.imitation import _samples_task
     from gps_casadi.scp.batch import ProblemRef
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
     from gps_casadi.scp.subproblem import Subproblem
+    from gps_casadi.scp.workspace import problem_discretizer
 
     p = quick
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     x0 = p.sets["train"].states[0]
     r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
     out = _samples_task(

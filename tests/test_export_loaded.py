@@ -8,7 +8,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.errors import CompileError, InputError
 from gps_casadi.export.loaded import CInitializer, build_shared_library
 from gps_casadi.formats.rundir import load_run_problem
@@ -16,6 +15,7 @@ from gps_casadi.learning.fastpolicy import FastPolicyInitializer
 from gps_casadi.learning.network import load_policy
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -29,7 +29,7 @@ def loaded(tiny_run, tmp_path_factory):
 def test_c_guess_is_the_compiled_rk4_rollout_and_ptr_starts_from_it(loaded):
     problem, run, c_init = loaded
     policy = load_policy(run / "policy.pt", problem.model.nx, problem.model.nu)[0]
-    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    disc, _ = problem_discretizer(problem)
     fast = FastPolicyInitializer(problem, policy, "gps", disc)
     sub = Subproblem(problem, disc.sym)
     settings = problem.ptr.with_overrides(stop="paper")

@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 from test_socp import ORACLE_TOL, cvxpy_oracle
 
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.dynamics.verify import node_defects
 from gps_casadi.errors import SpecError
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Penalty, Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import load_problem
 
 MODEL = """
@@ -68,7 +68,7 @@ def _write(tmp_path: Path, problem: str = PROBLEM) -> Path:
 @pytest.fixture(scope="module")
 def free_problem(tmp_path_factory):
     p = load_problem(_write(tmp_path_factory.mktemp("free")))
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    disc, _ = problem_discretizer(p)
     return p, disc
 
 
@@ -238,7 +238,7 @@ def test_min_energy_plus_min_time_matches_the_discretized_optimum(tmp_path, lam)
     (tmp_path / "dint.yaml").write_text(DINT_MODEL)
     (tmp_path / "problem.yaml").write_text(DINT_PROBLEM.replace("LAMBDA", str(lam)))
     p = load_problem(tmp_path / "problem.yaml")
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    disc, _ = problem_discretizer(p)
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
     r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, X, U, p.ptr)
@@ -276,7 +276,7 @@ def test_min_energy_plus_min_time_with_the_default_ptr_settings(tmp_path, lam):
     (tmp_path / "problem.yaml").write_text(text)
     p = load_problem(tmp_path / "problem.yaml")
     assert (p.ptr.scaling, p.ptr.trust_region, p.ptr.w_tr) == ("auto", "adaptive", 1.0)
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    disc, _ = problem_discretizer(p)
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
 
@@ -315,7 +315,7 @@ def test_free_time_running_cost_linearized_about_the_reference(tmp_path, name):
     )
     p = load_problem(_write(tmp_path, problem))
     assert p.has_running_cost
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False, free_time=True)
+    disc, _ = problem_discretizer(p, compiled=False)
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
     U = U + 0.3  # off 0: the 1- and ∞-norms are not differentiable there

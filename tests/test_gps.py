@@ -10,13 +10,13 @@ import numpy as np
 import pytest
 import torch
 
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.learning.gps import GPSRun
 from gps_casadi.learning.lqr import linear_samples, lqr_gains, perturb_initial
 from gps_casadi.learning.network import Policy, fit, load_policy
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.util.parallel import DaskExecutor, SerialExecutor
 
@@ -30,7 +30,7 @@ TINY = REPO / "tests" / "data" / "rocket_tiny.yaml"
 def solved():
     """A converged PTR trajectory of the quick problem and its linearization."""
     p = load_problem(QUICK)
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     sub = Subproblem(p, disc.sym)
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
@@ -174,7 +174,7 @@ def test_optimal_mode_references_approach_the_optimum(tmp_path):
     run = GPSRun(p, tmp_path / "opt", SerialExecutor(), say=lambda s: None)
     st = run.run()
     paper_mass = run.datasets()["train_ptr_X"][:, -1, 0]
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     for X, U in zip(st.X, st.U, strict=False):
         np.testing.assert_allclose(disc.step_all(X, U), X[1:], atol=1e-4)
     gain = st.X[:, -1, 0] - paper_mass

@@ -15,13 +15,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.dynamics.verify import between_nodes
 from gps_casadi.errors import SubproblemError
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.linearization import linearize, singular_rows
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Penalty, Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import load_problem
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -37,7 +37,7 @@ def _problem_in(tmp_path: Path, problem_text: str, model_text: str | None = None
 @pytest.fixture(scope="module")
 def point():
     p = load_problem(DATA / "point2d_problem.yaml")
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     return p, disc
 
 
@@ -68,7 +68,7 @@ def test_buffers_make_a_contradictory_linearization_feasible(tmp_path, buffers):
     subproblem is infeasible whatever the virtual control does; with them it is solved and the
     buffers carry exactly the violation of the linearized rows."""
     p = _problem_in(tmp_path, OVERLAP.replace("BUFFERS", buffers))
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     sub = Subproblem(p, disc.sym)
     assert sub.buffered == (buffers == "on")
     x0 = np.zeros(4)
@@ -135,7 +135,7 @@ def test_zero_gradient_of_a_violated_row_is_moved(tmp_path):
     """The squared form R² − ‖p − c‖² has a zero gradient at the centre with s = R² > 0."""
     model = (DATA / "point2d.yaml").read_text().replace('"R1 - norm_2(p - c1)"', '"R1**2 - dot(p - c1, p - c1)"')
     p = _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), model)
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     X, U = interpolation(p, "straight-line").guess(np.zeros(4))
     assert singular_rows(disc.discretize(X, U), disc.sym) == [(10, 0, "zero gradient")]
     d, singular = linearize(disc, X, U)
@@ -174,7 +174,7 @@ def test_saved_infeasible_subproblem_names_its_rows(tmp_path, repo):
     import sys
 
     p = _problem_in(tmp_path, OVERLAP.replace("BUFFERS", "off"))
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     sub = Subproblem(p, disc.sym)
     x0 = np.zeros(4)
     X, U = interpolation(p, "straight-line").guess(x0)
@@ -242,7 +242,7 @@ def test_continuous_constraint_keeps_the_path_out_between_nodes(tmp_path, point)
     assert _between_node_incursion(p, r.X, r.U) > 1e-2
 
     pc = _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), _continuous_model())
-    dc, _ = load_discretizer(pc.model, pc.t_f, pc.K, pc.substeps)
+    dc, _ = problem_discretizer(pc)
     names = [c.name for c in dc.sym.nonconvex]
     assert names == [
         "obstacle1",
@@ -264,7 +264,7 @@ def test_continuous_constraints_converge_on_every_test_state(tmp_path, stop):
     optimal stop ran to 300 iterations before the closest-approach rows and the stall test) and
     stays out of the zones between the nodes to 1e-4 by solve_ivp."""
     pc = _problem_in(tmp_path, (DATA / "point2d_problem.yaml").read_text(), _continuous_model())
-    dc, _ = load_discretizer(pc.model, pc.t_f, pc.K, pc.substeps)
+    dc, _ = problem_discretizer(pc)
     ptr = pc.ptr.with_overrides(stop=stop)
     sub = Subproblem(pc, dc.sym, ptr)
     for x0 in [np.zeros(4), *pc.sets["test"].states]:

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.model import load_model
 from gps_casadi.spec.problem import load_problem
 
@@ -80,7 +80,7 @@ def test_python_module_model_builds_typed_constraints(tmp_path):
 
 def test_python_module_model_solves_with_ptr(tmp_path):
     p = load_problem(_write(tmp_path))
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     sub = Subproblem(p, disc.sym)
     x0 = p.sets["train"].states[1]
     X, U = interpolation(p, "straight-line").guess(x0)

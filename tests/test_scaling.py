@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.errors import SpecError
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.scaling import make_scaling
 from gps_casadi.scp.subproblem import Penalty, Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import load_problem
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -25,7 +25,7 @@ REPO = Path(__file__).resolve().parents[1]
 @pytest.fixture(scope="module")
 def point():
     p = load_problem(DATA / "point2d_problem.yaml")
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     return p, disc
 
 
@@ -51,7 +51,7 @@ def test_auto_scales_from_state_bounds_free_time_and_cost_terms():
     the free final time (10 s), σ_J = S_t from the terminal t_f (an affine cost term); its
     quadratic 0.05 ∫‖u‖² is not counted. The quadrotor's only cost is quadratic: σ_J = 1."""
     p = load_problem(REPO / "problems" / "rover_mintime_quick.yaml")
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    disc, _ = problem_discretizer(p)
     sc = make_scaling(p, disc.sym, "auto")
     np.testing.assert_array_equal(sc.x, [8.0, 8.0, 0.5, 2.0])
     assert sc.t == 10.0 and sc.cost == 10.0
@@ -59,7 +59,7 @@ def test_auto_scales_from_state_bounds_free_time_and_cost_terms():
     none = make_scaling(p, disc.sym, "none")
     assert none.time_weight(0.3) == 0.3 and none.time_step(2.0) == 4.0
     q = load_problem(REPO / "problems" / "quadrotor_quick.yaml")
-    dq, _ = load_discretizer(q.model, q.t_f, q.K, q.substeps)
+    dq, _ = problem_discretizer(q)
     assert make_scaling(q, dq.sym, "auto").cost == 1.0
 
 
@@ -109,7 +109,7 @@ def test_same_iterations_in_centimetres(tmp_path, point):
 
     p, disc = point
     pc = load_problem(variant(DATA / "point2d_problem.yaml", 100.0, False, tmp_path))
-    dc, _ = load_discretizer(pc.model, pc.t_f, pc.K, pc.substeps)
+    dc, _ = problem_discretizer(pc)
     its = {}
     for q, d, L in ((p, disc, 1.0), (pc, dc, 100.0)):
         for scaling in ("auto", "none"):

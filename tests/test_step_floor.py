@@ -184,12 +184,12 @@ def test_floor_with_a_free_final_time_bounds_the_first_step(repo):
     """With a free final time (the rover's minimum-time problem, auto scaling) the final time is a
     variable of the floor (its column S_k, scaled by S_t): the floor stays below the step the
     subproblem takes without virtual control, and is positive off the final conditions."""
-    from gps_casadi.dynamics.discretize import load_discretizer
+    from gps_casadi.scp.workspace import problem_discretizer
     from gps_casadi.spec.problem import load_problem
 
     p = load_problem(repo / "problems" / "rover_mintime_quick.yaml")
     assert p.free_t_f is not None
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    disc, _ = problem_discretizer(p)
     sub = Subproblem(p, disc.sym)
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)

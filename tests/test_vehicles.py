@@ -134,17 +134,17 @@ def test_default_weights_converge_from_straight_line_in_both_stops(problem_file)
     weights (the vehicles' files set none), paper and optimal stop; the returned iterates meet the
     nonlinear dynamics (solve_ivp node defects) and the optimal stop costs no more than the
     paper's (to 1e-5 relative). tools/nonconvex_ptr.py measures the same (docs/results/2026-12-15/defaults.md)."""
-    from gps_casadi.dynamics.discretize import load_discretizer
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
     from gps_casadi.scp.subproblem import Subproblem
+    from gps_casadi.scp.workspace import problem_discretizer
     from gps_casadi.spec.settings import PTRSettings
 
     p = load_problem(problem_file)
     d = PTRSettings()
     assert (p.ptr.w_tr, p.ptr.w_nu, p.ptr.eps_nu, p.ptr.eps_tr) == (d.w_tr, d.w_nu, d.eps_nu, d.eps_tr)
     assert (p.ptr.scaling, p.ptr.trust_region) == ("auto", "adaptive")
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=p.free_t_f is not None)
+    disc, _ = problem_discretizer(p)
     init = interpolation(p, "straight-line")
     states = [x for s in ("test", "validation") if s in p.sets for x in p.sets[s].states]
     for stop in ("paper", "optimal"):

@@ -1,5 +1,5 @@
-"""The per-process compiled problem: batches whose subproblem settings differ get their own
-subproblem."""
+"""The per-process compiled problem (gps_casadi.scp.workspace): one per file contents and
+subproblem settings, keyed by what the subproblem reads."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from gps_casadi.scp.batch import solve_batch
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem, SubproblemSettings
+from gps_casadi.scp.workspace import ProblemRef, compile_problem, problem_discretizer, workspace_of
 from gps_casadi.spec.settings import PTRSettings
 from gps_casadi.util.parallel import SerialExecutor
 
@@ -82,3 +83,19 @@ def test_subproblem_reads_only_its_declared_settings(quick_problem, compiled_dis
         changed = dataclasses.replace(base, **{name: value})
         assert SubproblemSettings.of(changed) != SubproblemSettings.of(base), name
         assert _fingerprint(Subproblem(p, sym, changed)) != reference, name
+
+
+def test_compile_problem_is_built_once_per_contents_and_subproblem_settings(quick_problem):
+    """One (problem, discretizer, subproblem) per (file contents, SubproblemSettings) in a
+    process: a setting the subproblem does not read shares it, one it reads does not, and a
+    worker rebuilding the problem from its contents gets the same objects."""
+    p = quick_problem
+    ws = compile_problem(p)
+    assert ws.problem is p and ws.key == (p.sources.digest(), SubproblemSettings.of(p.ptr))
+    assert problem_discretizer(p)[0] is ws.disc and ws.sub.sym is ws.disc.sym
+    moved = p.with_settings(ptr=p.ptr.with_overrides(w_tr=2.0, stop="optimal"))
+    shared = compile_problem(moved)
+    assert shared.problem is moved and shared.sub is ws.sub and shared.disc is ws.disc
+    own = compile_problem(p, p.ptr.with_overrides(scaling="auto"))
+    assert own.sub is not ws.sub and own.disc is ws.disc and not own.sub.scaling.identity
+    assert workspace_of(ProblemRef.of(p), p.ptr).sub is ws.sub

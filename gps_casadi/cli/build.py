@@ -7,9 +7,10 @@ import json
 import time
 from pathlib import Path
 
-from ..dynamics.discretize import load_discretizer, standalone_function
+from ..dynamics.discretize import standalone_function
 from ..dynamics.standalone import write_standalone
 from ..errors import InputError
+from ..scp.workspace import problem_discretizer
 from ..spec.problem import load_problem
 from ..util.files import check_output_dir
 from .console import out
@@ -20,9 +21,7 @@ def _cmd_build(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     # `build` exists to produce the compiled library: without a compiler it fails (exit 3)
     # rather than report success on the VM; the other verbs fall back to the VM with a warning
-    _, res = load_discretizer(
-        problem.model, problem.t_f, problem.K, problem.substeps, allow_vm=False, free_time=problem.free_t_f is not None
-    )
+    _, res = problem_discretizer(problem, allow_vm=False)
     info = {
         "problem": str(args.problem),
         "model": problem.model.name,

@@ -11,13 +11,12 @@ from pathlib import Path
 import numpy as np
 from rich.live import Live
 
-from ..dynamics.discretize import load_discretizer
 from ..errors import InputError
 from ..formats.trajectories import save_trajectories
 from ..scp.batch import BatchResult, solve_batch
 from ..scp.initial import INTERPOLATIONS, GuessFile, Initializer, interpolation
 from ..scp.ptr import check_reference, solve_ptr
-from ..scp.subproblem import Subproblem
+from ..scp.workspace import compile_problem
 from ..spec.problem import Problem, load_problem
 from ..spec.settings import ExecutionSettings, PTRSettings
 from ..spec.states import read_states_csv
@@ -52,10 +51,8 @@ def _solve_one_live(
     t_f: float | None = None,
 ) -> BatchResult:
     """A single state: solve in this process and show the iterations as a live table."""
-    disc, _ = load_discretizer(
-        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
-    )
-    sub = Subproblem(problem, disc.sym, settings)
+    ws = compile_problem(problem, settings)
+    disc, sub = ws.disc, ws.sub
     check_reference(guess[0], guess[1], problem.K, problem.model.nx, problem.model.nu)
     table = iteration_table(f"PTR ({settings.stop} stop)")
     failures = out_path.with_suffix("").as_posix() + "_failures"

@@ -22,8 +22,8 @@ from ..learning.deploy import PolicyInitializer, deployed_projection, final_time
 from ..learning.fastpolicy import FastPolicyInitializer
 from ..learning.network import Policy, load_policy
 from ..learning.projection import InputProjection
-from ..scp.batch import ProblemRef, worker_context
 from ..scp.initial import interpolation
+from ..scp.workspace import ProblemRef, workspace_of
 from ..spec.problem import Problem
 from ..spec.states import read_states_csv
 from ..util.atomic import atomic_text
@@ -39,7 +39,7 @@ _PROJECTIONS: dict[str, InputProjection | None] = {}  # by the problem's digest 
 def _ivp_task(item: dict) -> dict:
     """One closed-loop solve_ivp rollout (worker side). The policy travels as its file's contents
     (the tensors), keyed by their sha256, and is built once per process, like the problem."""
-    ctx = worker_context(item["problem"])
+    ctx = workspace_of(item["problem"])
     key = item["policy_sha256"]
     if key not in _POLICIES:
         _POLICIES[key] = Policy.from_file(item["policy_data"], ctx.problem.model.nx, ctx.problem.model.nu)

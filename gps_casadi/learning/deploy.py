@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..dynamics.discretize import Discretizer, load_discretizer
+from ..dynamics.discretize import Discretizer
 from ..dynamics.verify import ivp_step
 from ..errors import InputError
+from ..scp.workspace import problem_discretizer
 from ..spec.problem import Problem
 from .network import Policy, load_policy
 from .projection import InputProjection
@@ -72,9 +73,7 @@ class PolicyInitializer:
         self.problem = problem
         self.policy = policy
         self.name = name
-        self.disc, _ = load_discretizer(
-            problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
-        )
+        self.disc, _ = problem_discretizer(problem)
         self.projection = deployed_projection(problem)
 
     @classmethod

@@ -30,7 +30,8 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from ..dynamics.discretize import BufferedFunction, load_discretizer
+from ..dynamics.discretize import BufferedFunction
+from ..scp.workspace import problem_discretizer
 from .deploy import deployed_projection
 from .network import Policy
 from .projection import FEASIBLE_TOL, InputProjection
@@ -177,9 +178,7 @@ class FastPolicyInitializer:
         self.problem = problem
         self.name = name
         self.network = NumpyPolicy(policy)
-        self.disc = (
-            disc if disc is not None else load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)[0]
-        )
+        self.disc = disc if disc is not None else problem_discretizer(problem)[0]
         self.projection = deployed_projection(problem)
         self.rollout = CompiledRollout(policy, problem, self.disc, self.projection)
 

@@ -39,7 +39,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import rollout_metrics
 from ..errors import RunError
 from ..formats.rundir import (
@@ -50,11 +49,12 @@ from ..formats.rundir import (
     record_datasets,
     write_checksum,
 )
-from ..scp.batch import ProblemRef, solve_batch, worker_context
+from ..scp.batch import solve_batch
 from ..scp.initial import interpolation
 from ..scp.linearization import linearize
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
+from ..scp.workspace import ProblemRef, problem_discretizer, workspace_of
 from ..spec.problem import EULER_COLUMNS, Problem
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from .deploy import deployed_projection, final_times, rollout
@@ -144,7 +144,7 @@ def projected_labels(problem: Problem, digest: str, Us: np.ndarray) -> np.ndarra
 
 def _update_task(item: dict) -> dict:
     """One trajectory: a policy-penalized SCP step, then LQR gains and S perturbed samples."""
-    ctx = worker_context(item["problem"], item["ptr"])
+    ctx = workspace_of(item["problem"], item["ptr"])
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
     X, U, x0, t_f = item["X"], item["U"], item["x0"], item.get("t_f")
     d, _ = linearize(disc, X, U, t_f)
@@ -254,9 +254,7 @@ class GPSRun:
         self.policy = Policy(model.nx, model.nu, list(g.network.hidden), g.network.activation)
         self.opt = make_optimizer(self.policy, g.train.lr)
         (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
-        self.disc, _ = load_discretizer(
-            model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
-        )
+        self.disc, _ = problem_discretizer(problem)
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
         self.polish_log: dict | None = None  # gps.train.polish_steps: the polish fit's record
 

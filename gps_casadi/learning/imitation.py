@@ -41,11 +41,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import max_violation
 from ..errors import RunError
-from ..scp.batch import ProblemRef, solve_batch, worker_context
+from ..scp.batch import solve_batch
 from ..scp.initial import interpolation
+from ..scp.workspace import ProblemRef, problem_discretizer, workspace_of
 from ..spec.problem import Problem
 from .deploy import deployed_projection, final_times
 from .fastpolicy import NumpyPolicy, fast_rollout
@@ -58,7 +58,7 @@ PENALTY = 100.0
 
 def _samples_task(item: dict) -> dict:
     """LQR-perturbed samples around one PTR solution (worker side; module level so that it pickles)."""
-    ctx = worker_context(item["problem"])
+    ctx = workspace_of(item["problem"])
     p, disc = ctx.problem, ctx.disc
     X, U, x0, t_f = item["X"], item["U"], item["X"][0], item.get("t_f")
     d = disc.discretize(X, U, t_f)
@@ -189,7 +189,7 @@ def train_imitation(
     if T_train is not None:  # the time head: the solutions' final times against the training states
         policy.time_head = fit_time_head(data["train"], T_train)
     opt = make_optimizer(policy, g.train.lr)
-    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps, free_time=free)
+    disc, _ = problem_discretizer(problem)
     projection = deployed_projection(problem)
     T_val = final_times(policy, problem, Xv0)  # the rollouts' horizons (the head is fixed)
     lr, lr_final, steps, every = g.train.lr, g.train.lr_final, cfg.steps, cfg.check_every

@@ -1,10 +1,10 @@
-"""Many initial states through the parallel map: PTR batches and the per-process problem context.
+"""Many initial states through the parallel map: PTR batches.
 
 A work item carries the *contents* of the problem's files (:class:`ProblemRef`), its settings
-objects and its arrays — never a path. Each process builds its context (the problem, the compiled
-discretizer from the cache, the subproblem layout) once per (problem contents, subproblem
-settings), in :func:`worker_context`, so a Dask worker on another machine, started in another
-directory, computes the same bits as the local pool.
+objects and its arrays — never a path. Each process takes its compiled problem (the problem, the
+discretizer from the cache, the subproblem) from :func:`gps_casadi.scp.workspace.workspace_of`,
+built once per (problem contents, subproblem settings), so a Dask worker on another machine,
+started in another directory, computes the same bits as the local pool.
 """
 
 from __future__ import annotations
@@ -17,54 +17,15 @@ from typing import Any
 
 import numpy as np
 
-from ..dynamics.discretize import Discretizer, load_discretizer
 from ..errors import GpsCasadiError
-from ..spec.problem import Problem, load_problem
+from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
-from ..spec.sources import Sources
 from .ptr import check_reference, solve_ptr
-from .subproblem import Subproblem, SubproblemSettings
+from .subproblem import Subproblem
+from .workspace import ProblemRef, workspace_of
 
-
-@dataclass(frozen=True)
-class ProblemRef:
-    """What a worker needs to rebuild a problem: the contents of its files and their digest."""
-
-    digest: str
-    sources: Sources
-
-    @classmethod
-    def of(cls, problem: Problem) -> ProblemRef:
-        ref = cls(problem.sources.digest(), problem.sources)
-        _PROBLEMS.setdefault(ref.digest, problem)  # this process has it already: no second load
-        return ref
-
-
-@dataclass
-class WorkerContext:
-    problem: Problem
-    disc: Discretizer
-    sub: Subproblem
-
-
-_PROBLEMS: dict[str, Problem] = {}
-_CONTEXTS: dict[tuple[str, SubproblemSettings], WorkerContext] = {}
-
-
-def worker_context(ref: ProblemRef, ptr: PTRSettings | None = None) -> WorkerContext:
-    """This process's context for the problem ``ref`` with the subproblem settings of ``ptr``
-    (default: the problem's own), built once."""
-    problem = _PROBLEMS.get(ref.digest)
-    if problem is None:
-        problem = _PROBLEMS[ref.digest] = load_problem(ref.sources)
-    # every setting the subproblem reads, and only those (a Subproblem sees no other field)
-    key = (ref.digest, SubproblemSettings.of(ptr if ptr is not None else problem.ptr))
-    if key not in _CONTEXTS:
-        disc, _ = load_discretizer(
-            problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
-        )
-        _CONTEXTS[key] = WorkerContext(problem, disc, Subproblem(problem, disc.sym, key[1]))
-    return _CONTEXTS[key]
+# tools/ read a worker's context under this name (gps_casadi.scp.workspace is its home)
+worker_context = workspace_of
 
 
 @dataclass
@@ -99,7 +60,7 @@ class BatchResult:
 
 def _ptr_task(item: dict) -> dict:
     """Worker side of :func:`solve_batch` (module level so that it pickles)."""
-    ctx = worker_context(item["problem"], item["settings"])
+    ctx = workspace_of(item["problem"], item["settings"])
     failure_dir = item.get("failure_dir")
 
     def on_failure(sub: Subproblem, it: int) -> None:
