@@ -56,6 +56,7 @@ from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..scp.workspace import ProblemRef, problem_discretizer, workspace_of
 from ..spec.problem import EULER_COLUMNS, Problem
+from ..spec.settings import PTRSettings
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
@@ -142,18 +143,47 @@ def projected_labels(problem: Problem, digest: str, Us: np.ndarray) -> np.ndarra
     return out
 
 
-def _update_task(item: dict) -> dict:
+@dataclass(frozen=True, kw_only=True)
+class GPSItem:
+    """One trajectory of a GPS iteration, as it travels to a worker (module level, so that it
+    pickles): the reference, the policy's targets, and what the penalized step (eq. 15), the
+    optimal mode's PTR steps and the samples (eq. 17) read."""
+
+    problem: ProblemRef  # the problem's file contents
+    ptr: PTRSettings  # the subproblem's settings
+    index: int  # the trajectory's row
+    x0: np.ndarray  # (nx,) its initial state
+    t_f: float | None  # the reference's free final time (None: fixed)
+    t_target: float | None  # π_t(x_0), the time head's target for t_f (None: fixed)
+    X: np.ndarray  # (K, nx) the reference
+    U: np.ndarray  # (K, nu)
+    U_target: np.ndarray  # (K, nu) π_θ(x̄_k), the policy penalty's target
+    w_trp: float  # the policy penalty's weight
+    w_nu: float  # the virtual-control weight
+    lqr: tuple[np.ndarray, np.ndarray, np.ndarray]  # (Q, R, Q_f) of the LTV-LQR
+    sigma: np.ndarray  # (nx,) σ of the perturbed initial states at this iteration
+    sigma_euler: np.ndarray  # σ of the attitude perturbation (Euler angles)
+    S: int  # perturbed samples per trajectory
+    seed: int  # with (iteration, index): the samples' generator
+    iteration: int  # 0-based GPS iteration
+    optimal_steps: int  # optimal mode: plain PTR steps after the penalized one (0: paper mode)
+    optimal_w_tr: float  # ... with this trust-region weight
+    X_policy: np.ndarray | None  # gps.on_policy: the policy's own rollouts (None: off)
+    project_labels: bool  # gps.project_labels
+
+
+def _update_task(item: GPSItem) -> dict:
     """One trajectory: a policy-penalized SCP step, then LQR gains and S perturbed samples."""
-    ctx = workspace_of(item["problem"], item["ptr"])
+    ctx = workspace_of(item.problem, item.ptr)
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
-    X, U, x0, t_f = item["X"], item["U"], item["x0"], item.get("t_f")
+    X, U, x0, t_f = item.X, item.U, item.x0, item.t_f
     d, _ = linearize(disc, X, U, t_f)
-    pen = Penalty.policy(item["w_trp"], X, item["U_target"], item.get("t_target"))
-    sub.write(x0, d, pen, w_nu=item["w_nu"], fresh=True)
+    pen = Penalty.policy(item.w_trp, X, item.U_target, item.t_target)
+    sub.write(x0, d, pen, w_nu=item.w_nu, fresh=True)
     sol = sub.solve()
     if sol.status not in GOOD_STATUS:
         return {
-            "index": item["index"],
+            "index": item.index,
             "ok": False,
             "status": sol.status,
             "X": X,
@@ -163,37 +193,35 @@ def _update_task(item: dict) -> dict:
             "Us": np.zeros((0, p.K, p.model.nu)),
         }
     Xh, Uh, th, vch = sol.X, sol.U, sol.t_f, sol.vc
-    for _ in range(item["optimal_steps"]):
+    for _ in range(item.optimal_steps):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
         d2, _ = linearize(disc, Xh, Uh, th)
-        sub.write(x0, d2, Penalty.trust_region(item["optimal_w_tr"], Xh, Uh, th), w_nu=item["w_nu"])
+        sub.write(x0, d2, Penalty.trust_region(item.optimal_w_tr, Xh, Uh, th), w_nu=item.w_nu)
         s2 = sub.solve()
         if s2.status not in GOOD_STATUS:
             break
         Xh, Uh, th = s2.X, s2.U, s2.t_f
-    if item["optimal_steps"] or th is not None:
+    if item.optimal_steps or th is not None:
         # samples around the final iterate, on the model linearized there (ν = its own defect);
         # with a free final time at the updated t_f, held fixed for the samples
         d = disc.discretize(Xh, Uh, th)
         vch = Xh[1:] - d.x_next
     # x_{k+1} = A_k x_k + B_k u_k + z'_k with t_f held: z'_k = z_k + S_k t_f
     z = d.z if th is None else d.z + d.S * th
-    Q, R, Qf = item["lqr"]
+    Q, R, Qf = item.lqr
     gains = lqr_gains(d.A, d.B, Q, R, Qf)
-    X0s = sample_starts(
-        p, x0, item["sigma"], item["sigma_euler"], item["S"], item["seed"], item["iteration"], item["index"]
-    )
+    X0s = sample_starts(p, x0, item.sigma, item.sigma_euler, item.S, item.seed, item.iteration, item.index)
     Xs, Us = linear_samples(Xh, Uh, vch, d.A, d.B, z, gains, X0s)
     Xs = np.concatenate([Xh[None], Xs])  # the updated trajectory itself is a sample too
     Us = np.concatenate([Uh[None], Us])
-    if item.get("X_policy") is not None:  # gps.on_policy: the policy's own states, LQR-labelled
-        Xp = item["X_policy"]
+    if item.X_policy is not None:  # gps.on_policy: the policy's own states, LQR-labelled
+        Xp = item.X_policy
         Xs = np.concatenate([Xs, Xp])
         Us = np.concatenate([Us, on_policy_labels(Xh, Uh, gains, Xp)])
-    if item.get("project_labels"):
-        Us = projected_labels(p, item["problem"].digest, Us)
+    if item.project_labels:
+        Us = projected_labels(p, item.problem.digest, Us)
     return {
-        "index": item["index"],
+        "index": item.index,
         "ok": True,
         "status": sol.status,
         "X": Xh,
@@ -424,29 +452,29 @@ class GPSRun:
             T_target = None if st.T is None else (st.T if it == 0 else final_times(self.policy, p, X0))
             X_policy = self._on_policy_states(X0, it, sig * scale, sig_e * scale) if g.on_policy and it else None
             items = [
-                {
-                    "problem": ref,
-                    "ptr": p.ptr,
-                    "index": i,
-                    "x0": X0[i],
-                    "t_f": None if st.T is None else float(st.T[i]),
-                    "t_target": None if T_target is None else float(T_target[i]),
-                    "X": st.X[i],
-                    "U": st.U[i],
-                    "U_target": U_target[i],
-                    "w_trp": g.w_trp,
-                    "w_nu": p.ptr.w_nu,
-                    "lqr": lqr,
-                    "sigma": sig * scale,
-                    "sigma_euler": sig_e * scale,
-                    "S": g.samples,
-                    "seed": g.seed,
-                    "iteration": it,
-                    "optimal_steps": g.optimal_steps_at(it) if optimal else 0,
-                    "optimal_w_tr": g.optimal_w_tr,
-                    "X_policy": None if X_policy is None else X_policy[i],
-                    "project_labels": g.project_labels,
-                }
+                GPSItem(
+                    problem=ref,
+                    ptr=p.ptr,
+                    index=i,
+                    x0=X0[i],
+                    t_f=None if st.T is None else float(st.T[i]),
+                    t_target=None if T_target is None else float(T_target[i]),
+                    X=st.X[i],
+                    U=st.U[i],
+                    U_target=U_target[i],
+                    w_trp=g.w_trp,
+                    w_nu=p.ptr.w_nu,
+                    lqr=lqr,
+                    sigma=sig * scale,
+                    sigma_euler=sig_e * scale,
+                    S=g.samples,
+                    seed=g.seed,
+                    iteration=it,
+                    optimal_steps=g.optimal_steps_at(it) if optimal else 0,
+                    optimal_w_tr=g.optimal_w_tr,
+                    X_policy=None if X_policy is None else X_policy[i],
+                    project_labels=g.project_labels,
+                )
                 for i in range(len(X0))
             ]
             adv = self.progress(f"GPS {it + 1}: trajectory update + samples", len(items)) if self.progress else None

@@ -28,6 +28,20 @@ from .workspace import ProblemRef, workspace_of
 worker_context = workspace_of
 
 
+@dataclass(frozen=True, kw_only=True)
+class PTRItem:
+    """One state of a batch, as it travels to a worker (module level, so that it pickles)."""
+
+    problem: ProblemRef  # the problem's file contents
+    index: int  # the state's row in the batch
+    x0: np.ndarray  # (nx,) the initial state
+    X: np.ndarray  # (K, nx) the initial guess
+    U: np.ndarray  # (K, nu)
+    settings: PTRSettings  # with this state's iteration limit
+    failure_dir: str | None = None  # where a failing subproblem is saved (None: nowhere)
+    t_f: float | None = None  # the guess of a free final time (None: fixed, or the problem's guess)
+
+
 @dataclass
 class BatchResult:
     X: np.ndarray  # (n, K, nx)
@@ -58,34 +72,34 @@ class BatchResult:
         return out
 
 
-def _ptr_task(item: dict) -> dict:
+def _ptr_task(item: PTRItem) -> dict:
     """Worker side of :func:`solve_batch` (module level so that it pickles)."""
-    ctx = workspace_of(item["problem"], item["settings"])
-    failure_dir = item.get("failure_dir")
+    ctx = workspace_of(item.problem, item.settings)
+    failure_dir = item.failure_dir
 
     def on_failure(sub: Subproblem, it: int) -> None:
         if failure_dir:
             Path(failure_dir).mkdir(parents=True, exist_ok=True)
-            sub.save(Path(failure_dir) / f"subproblem_{item['index']:05d}_it{it:03d}.json")
+            sub.save(Path(failure_dir) / f"subproblem_{item.index:05d}_it{it:03d}.json")
 
     try:
-        check_reference(item["X"], item["U"], ctx.problem.K, ctx.problem.model.nx, ctx.problem.model.nu)
+        check_reference(item.X, item.U, ctx.problem.K, ctx.problem.model.nx, ctx.problem.model.nu)
         r = solve_ptr(
             ctx.problem,
             ctx.disc,
             ctx.sub,
-            item["x0"],
-            item["X"],
-            item["U"],
-            item["settings"],
+            item.x0,
+            item.X,
+            item.U,
+            item.settings,
             on_failure=on_failure,
-            t_f=item.get("t_f"),
+            t_f=item.t_f,
         )
     except GpsCasadiError as exc:
         return {
-            "index": item["index"],
-            "X": item["X"],
-            "U": item["U"],
+            "index": item.index,
+            "X": item.X,
+            "U": item.U,
             "converged": False,
             "iterations": 0,
             "paper_iterations": -1,
@@ -93,10 +107,10 @@ def _ptr_task(item: dict) -> dict:
             "records": [],
             "X_paper": None,
             "U_paper": None,
-            "t_f": item.get("t_f"),
+            "t_f": item.t_f,
         }
     return {
-        "index": item["index"],
+        "index": item.index,
         "X": r.X,
         "U": r.U,
         "converged": r.converged,
@@ -131,16 +145,16 @@ def solve_batch(
     if limits is not None and (len(limits) != len(states) or np.min(limits, initial=1) < 1):
         raise AssertionError(f"internal: limits must be one integer >= 1 per state, got {limits}")
     items = [
-        {
-            "problem": ref,
-            "index": i,
-            "x0": np.asarray(x0, float),
-            "X": g[0],
-            "U": g[1],
-            "settings": settings if limits is None else replace(settings, max_iterations=int(limits[i])),
-            "failure_dir": failure_dir,
-            "t_f": None if t_f is None else float(t_f[i]),
-        }
+        PTRItem(
+            problem=ref,
+            index=i,
+            x0=np.asarray(x0, float),
+            X=g[0],
+            U=g[1],
+            settings=settings if limits is None else replace(settings, max_iterations=int(limits[i])),
+            failure_dir=failure_dir,
+            t_f=None if t_f is None else float(t_f[i]),
+        )
         for i, (x0, g) in enumerate(zip(states, guesses, strict=False))
     ]
     res = executor.map(_ptr_task, items, progress)
