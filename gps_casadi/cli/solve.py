@@ -82,18 +82,18 @@ def _solve_one_live(
         return np.full_like(a, np.nan)
 
     return BatchResult(
-        r.X[None],
-        r.U[None],
-        np.array([r.converged]),
-        np.array([r.iterations]),
-        np.array([r.paper_iterations]),
-        np.array([r.status]),
-        np.array([problem.cost(r.X, r.U, r.t_f)]),
-        (r.X_paper if r.X_paper is not None else nan(r.X))[None],
-        (r.U_paper if r.U_paper is not None else nan(r.U))[None],
-        [r.log()],
-        time.perf_counter() - t0,
-        None if r.t_f is None else np.array([r.t_f]),
+        X=r.X[None],
+        U=r.U[None],
+        converged=np.array([r.converged]),
+        iterations=np.array([r.iterations]),
+        paper_iterations=np.array([r.paper_iterations]),
+        status=np.array([r.status]),
+        cost=np.array([problem.cost(r.X, r.U, r.t_f)]),
+        X_paper=(r.X_paper if r.X_paper is not None else nan(r.X))[None],
+        U_paper=(r.U_paper if r.U_paper is not None else nan(r.U))[None],
+        records=[r.log()],
+        seconds=time.perf_counter() - t0,
+        t_f=None if r.t_f is None else np.array([r.t_f]),
     )
 
 

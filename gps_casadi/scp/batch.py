@@ -42,7 +42,7 @@ class PTRItem:
     t_f: float | None = None  # the guess of a free final time (None: fixed, or the problem's guess)
 
 
-@dataclass
+@dataclass(kw_only=True)
 class BatchResult:
     X: np.ndarray  # (n, K, nx)
     U: np.ndarray  # (n, K, nu)
@@ -169,16 +169,16 @@ def solve_batch(
         [problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U, strict=False))]
     )
     return BatchResult(
-        X,
-        U,
-        np.array([r["converged"] for r in res], dtype=bool),
-        np.array([r["iterations"] for r in res], dtype=int),
-        np.array([r["paper_iterations"] for r in res], dtype=int),
-        np.array([r["status"] for r in res]),
-        cost,
-        Xp,
-        Up,
-        [r["records"] for r in res],
-        time.perf_counter() - t0,
-        T,
+        X=X,
+        U=U,
+        converged=np.array([r["converged"] for r in res], dtype=bool),
+        iterations=np.array([r["iterations"] for r in res], dtype=int),
+        paper_iterations=np.array([r["paper_iterations"] for r in res], dtype=int),
+        status=np.array([r["status"] for r in res]),
+        cost=cost,
+        X_paper=Xp,
+        U_paper=Up,
+        records=[r["records"] for r in res],
+        seconds=time.perf_counter() - t0,
+        t_f=T,
     )

@@ -749,7 +749,7 @@ class _Triplets:
         return M
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SubproblemLayout:
     """Everything about the SOCP that does not change between iterations or trajectories."""
 
@@ -846,23 +846,23 @@ def build_layout(
         rows[~free], -cols[~free] - 1, src[~free], (asm.n_rows, var.fixed_flat_index.size)
     )
     return SubproblemLayout(
-        var,
-        off,
-        vc_scale,
-        A,
-        A_fixed,
-        gather,
-        gather_fixed,
-        np.array(asm.consts),
-        np.array(asm.b),
-        dyn_rows,
-        nc_rows,
-        asm.dropped,
-        asm.cones,
-        summary,
-        asm.blocks,
-        pattern,
-        q_cost,
+        var=var,
+        off=off,
+        vc_scale=vc_scale,
+        A=A,
+        A_fixed=A_fixed,
+        gather=gather,
+        gather_fixed=gather_fixed,
+        const_values=np.array(asm.consts),
+        b_const=np.array(asm.b),
+        dyn_rows=dyn_rows,
+        nc_rows=nc_rows,
+        dropped=asm.dropped,
+        cones=asm.cones,
+        cone_summary=summary,
+        blocks=asm.blocks,
+        penalty=pattern,
+        q_cost=q_cost,
         quadratic=quad,
         epigraph=tuple(epi),
         running=running,

@@ -50,7 +50,7 @@ from .solver import GOOD_STATUS
 from .subproblem import Penalty, Solution, Subproblem
 
 
-@dataclass
+@dataclass(kw_only=True)
 class IterationRecord:
     """One PTR iteration (the console table and log.jsonl are generated from these fields)."""
 
@@ -360,23 +360,23 @@ def _record(
     defect = float(np.abs(D).max())
     defect_scaled = sc.defect(D)
     return IterationRecord(
-        it,
-        cost,
-        ctx.w_price * vc,
-        sc.cost * run.w_tr * dtr,
-        vc,
-        dtr,
-        defect,
-        run.w_tr,
-        sol.status,
-        sol.ipm_iterations,
-        t1 - t0,
-        t2 - t1,
-        t3 - t2,
-        sol.solve_time,
-        sol.t_in_clarabel,
-        vb,
-        tuple(map(str, singular)),
+        iteration=it,
+        cost=cost,
+        J_vc=ctx.w_price * vc,
+        J_tr=sc.cost * run.w_tr * dtr,
+        vc=vc,
+        dtr=dtr,
+        max_defect=defect,
+        w_tr=run.w_tr,
+        status=sol.status,
+        ipm_iterations=sol.ipm_iterations,
+        t_discretize=t1 - t0,
+        t_write=t2 - t1,
+        t_solve=t3 - t2,
+        t_clarabel=sol.solve_time,
+        t_in_clarabel=sol.t_in_clarabel,
+        vb=vb,
+        singular=tuple(map(str, singular)),
         max_defect_scaled=defect_scaled,
     )
 
