@@ -250,6 +250,33 @@ def test_policy_of_other_dimensions_is_refused(run_dir, tmp_path, capsys):
     assert not (tmp_path / "c").exists()
 
 
+def test_exports_of_one_run_from_two_directories_are_byte_identical(run_dir, tmp_path, monkeypatch):
+    """The run copied to two places of other names and depths, each exported from its own
+    working directory into its own output folder: every file written is the same bytes, and none
+    names a directory of this machine."""
+    runs = [tmp_path / "a" / "run", tmp_path / "b" / "deeper" / "copy_of_run"]
+    outputs = []
+    for i, run in enumerate(runs):
+        shutil.copytree(run_dir, run, ignore=shutil.ignore_patterns("checkpoints"))
+        monkeypatch.chdir(run.parent)
+        out = tmp_path / f"out{i}" / "c"
+        assert main(["export-c", str(run), "--out", str(out), "--name", "rkt"]) == 0
+        outputs.append({f.name: f.read_bytes() for f in sorted(out.iterdir())})
+    assert set(outputs[0]) == {
+        "rkt.h",
+        "rkt.c",
+        "rkt_casadi.c",
+        "rkt_casadi.h",
+        "example.c",
+        "Makefile",
+        "CMakeLists.txt",
+    }
+    assert outputs[0] == outputs[1], [n for n in outputs[0] if outputs[0][n] != outputs[1].get(n)]
+    places = [str(p).encode() for p in (tmp_path, REPO, run_dir, Path.home()) if len(p.parts) > 2]
+    for name, data in outputs[0].items():
+        assert not [p for p in places if p in data], f"{name} names a directory of this machine"
+
+
 # ---------------------------------------------------------------------------------------------
 # other vehicles: a Python-module model, general linear/SOC rows, no input constraint
 # ---------------------------------------------------------------------------------------------

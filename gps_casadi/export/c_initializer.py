@@ -18,11 +18,16 @@ The export writes, into one directory,
 CasADi's generated functions take caller-provided work arrays and keep no state; the export
 checks that the generated file has no mutable file-scope variable and no heap call, and marks
 the parameters it leaves unused so that ``-Wall -Wextra -Werror -pedantic`` holds.
+
+The run is named by the sha256 of its policy and problem files, never by a path: two exports of
+one run, from two directories or machines, are byte-identical.
 """
 
 from __future__ import annotations
 
+import ntpath
 import os
+import posixpath
 import re
 from dataclasses import dataclass
 from importlib import resources
@@ -104,9 +109,19 @@ def check_exportable(problem: Problem, policy: Policy, name: str | Path = "polic
         raise InputError(f"{name}: the time head holds a non-finite value or a zero std")
 
 
+def _portable(name: str) -> str:
+    """A file's name as the header shows it: the manifest's (relative to where the run was
+    started), or its base name where that is absolute. Nothing in an export names a place on
+    this machine, so two exports of one run, from anywhere, are byte-identical."""
+    if posixpath.isabs(name) or ntpath.isabs(name):
+        return ntpath.basename(name) if "\\" in name else posixpath.basename(name)
+    return name
+
+
 def _hash_lines(run: Path, problem: Problem, manifest: dict) -> dict[str, str]:
     """sha256 of policy.pt, of the problem and model files as copied into the run (and of any
-    other file the problem read, such as a Python model module), from the manifest."""
+    other file the problem read, such as a Python model module), from the manifest; the files by
+    name (:func:`_portable`), never by the run directory's path."""
     entries = manifest["sources"]
     root = next(e for e in entries if e["key"] == manifest["root"])
     # the problem was loaded from the run's copies: its model's file name is the copy's path
@@ -114,15 +129,16 @@ def _hash_lines(run: Path, problem: Problem, manifest: dict) -> dict[str, str]:
     others = [e for e in entries if e is not root and e is not model]
     kind = {".py": "python module", ".csv": "state set"}
     extra = "".join(
-        f" *   {kind.get(Path(e['key']).suffix, 'file'):<14s} {e['name']}\n *                  sha256 {e['sha256']}\n"
+        f" *   {kind.get(Path(e['key']).suffix, 'file'):<14s} {_portable(e['name'])}\n"
+        f" *                  sha256 {e['sha256']}\n"
         for e in others
     )
     return {
         "policy": sha256_file(run / "policy.pt"),
         "problem": root["sha256"],
-        "problem_name": root["name"],
+        "problem_name": _portable(root["name"]),
         "model": model["sha256"],
-        "model_name": model["name"],
+        "model_name": _portable(model["name"]),
         "extra": extra,
     }
 
@@ -504,7 +520,6 @@ def export_c(
         prefix,
         VERSION=__version__,
         CASADI=ca.__version__,  # type: ignore[attr-defined]  # casadi's stubs omit __version__
-        RUN=str(run.resolve()),
         H_POLICY=hashes["policy"],
         PROBLEM=hashes["problem_name"],
         H_PROBLEM=hashes["problem"],
