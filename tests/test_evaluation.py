@@ -136,8 +136,7 @@ def test_sweep_on_a_small_problem_matches_single_ptr_runs(quick):
     """2 states x 2 x 2 weights through the serial executor; every cell equals a direct solve_ptr."""
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
-    from gps_casadi.scp.subproblem import Subproblem
-    from gps_casadi.scp.workspace import problem_discretizer
+    from gps_casadi.scp.workspace import compile_problem
     from gps_casadi.util.parallel import SerialExecutor
 
     p = quick
@@ -147,12 +146,11 @@ def test_sweep_on_a_small_problem_matches_single_ptr_runs(quick):
     weights = [(1e3, 1.0), (1e3, 10.0), (1e4, 1.0), (1e4, 10.0)]
     sw = S.run_sweep(p, X0, guesses, weights, SerialExecutor())
     assert sw.iterations.shape == (2, 4) and sw.converged.all()
-    disc, _ = problem_discretizer(p)
-    sub = Subproblem(p, disc.sym)
+    ws = compile_problem(p)
     for i in range(2):
         for j, (w_nu, w_tr) in enumerate(weights):
             s = p.ptr.with_overrides(w_nu=w_nu, w_tr=w_tr, stop="paper")
-            r = solve_ptr(p, disc, sub, X0[i], *guesses[i], s)
+            r = solve_ptr(p, ws.disc, ws.sub, X0[i], *guesses[i], s)
             assert r.iterations == sw.iterations[i, j]
     t = S.table3({"straight-line": sw}, (1e4, 1.0))["straight-line"]
     best = sw.iterations.min(axis=1)
@@ -352,13 +350,12 @@ def test_imitation_samples_at_zero_sigma_reproduce_the_solution(quick):
     from gps_casadi.scp.batch import ProblemRef
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
-    from gps_casadi.scp.subproblem import Subproblem
-    from gps_casadi.scp.workspace import problem_discretizer
+    from gps_casadi.scp.workspace import compile_problem
 
     p = quick
-    disc, _ = problem_discretizer(p)
+    ws = compile_problem(p)
     x0 = p.sets["train"].states[0]
-    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
+    r = solve_ptr(p, ws.disc, ws.sub, x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
     out = _samples_task(
         {
             "problem": ProblemRef.of(p),

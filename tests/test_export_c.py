@@ -26,7 +26,7 @@ from gps_casadi.learning.deploy import PolicyInitializer, final_times, rollout
 from gps_casadi.learning.network import Policy, TimeHead, save_policy
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
-from gps_casadi.scp.workspace import problem_discretizer
+from gps_casadi.scp.workspace import compile_problem
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.spec.states import write_states_csv
 
@@ -184,8 +184,8 @@ def test_ptr_from_the_c_guess_converges_as_from_the_python_guess(exported, probl
     _codes, Xc, Uc, _ = _c_rollouts(exe, X0, problem.K, problem.model.nx)
     init = PolicyInitializer.from_run(problem, run_dir)
     Xe, Ue = rollout(init.policy, problem, init.disc, X0, init.projection)  # the CLI's rk4 rollout
-    disc, _ = problem_discretizer(problem)
-    sub = Subproblem(problem, disc.sym)
+    ws = compile_problem(problem)
+    disc, sub = ws.disc, ws.sub
     settings = problem.ptr
     rng = np.random.default_rng(2)
     for i, x0 in enumerate(X0):

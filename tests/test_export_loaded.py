@@ -14,8 +14,7 @@ from gps_casadi.formats.rundir import load_run_problem
 from gps_casadi.learning.fastpolicy import FastPolicyInitializer
 from gps_casadi.learning.network import load_policy
 from gps_casadi.scp.ptr import solve_ptr
-from gps_casadi.scp.subproblem import Subproblem
-from gps_casadi.scp.workspace import problem_discretizer
+from gps_casadi.scp.workspace import compile_problem
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -29,9 +28,9 @@ def loaded(tiny_run, tmp_path_factory):
 def test_c_guess_is_the_compiled_rk4_rollout_and_ptr_starts_from_it(loaded):
     problem, run, c_init = loaded
     policy = load_policy(run / "policy.pt", problem.model.nx, problem.model.nu)[0]
-    disc, _ = problem_discretizer(problem)
+    ws = compile_problem(problem)
+    disc, sub = ws.disc, ws.sub
     fast = FastPolicyInitializer(problem, policy, "gps", disc)
-    sub = Subproblem(problem, disc.sym)
     settings = problem.ptr.with_overrides(stop="paper")
     for x0 in problem.sets["test"].states[:3]:
         Xc, Uc = c_init.guess(x0)

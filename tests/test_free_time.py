@@ -16,7 +16,7 @@ from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Penalty, Subproblem
-from gps_casadi.scp.workspace import problem_discretizer
+from gps_casadi.scp.workspace import compile_problem, problem_discretizer
 from gps_casadi.spec.problem import load_problem
 
 MODEL = """
@@ -76,7 +76,7 @@ def test_free_final_time_solves_and_passes_solve_ivp(free_problem):
     p, disc = free_problem
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
-    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, X, U, p.ptr)
+    r = solve_ptr(p, disc, compile_problem(p).sub, x0, X, U, p.ptr)
     assert r.converged, r.status
     assert 1.0 < r.t_f < 8.0 and abs(r.t_f - p.t_f) > 0.1  # the time moved off the guess
     np.testing.assert_allclose(r.X[-1], 0.0, atol=1e-7)
@@ -241,7 +241,7 @@ def test_min_energy_plus_min_time_matches_the_discretized_optimum(tmp_path, lam)
     disc, _ = problem_discretizer(p)
     x0 = p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
-    r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, X, U, p.ptr)
+    r = solve_ptr(p, disc, compile_problem(p).sub, x0, X, U, p.ptr)
     assert r.converged, r.status
     J = p.cost(r.X, r.U, r.t_f)
     assert r.records[-1].cost == J  # the logged cost is the true one at the iterate's t_f
@@ -286,7 +286,7 @@ def test_min_energy_plus_min_time_with_the_default_ptr_settings(tmp_path, lam):
     best = minimize_scalar(total, bounds=(0.5, 10.0), method="bounded", options={"xatol": 1e-12}).fun
     for stop, tol in (("optimal", 1e-6), ("paper", 1e-4)):
         s = p.ptr.with_overrides(stop=stop)
-        r = solve_ptr(p, disc, Subproblem(p, disc.sym, s), x0, X, U, s)
+        r = solve_ptr(p, disc, compile_problem(p, s).sub, x0, X, U, s)
         assert r.converged and r.iterations <= 30, (stop, r.status, r.iterations)
         J = p.cost(r.X, r.U, r.t_f)
         assert abs(J - best) <= tol * best, (stop, J, best)

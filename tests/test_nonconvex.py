@@ -21,7 +21,7 @@ from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.linearization import linearize, singular_rows
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Penalty, Subproblem
-from gps_casadi.scp.workspace import problem_discretizer
+from gps_casadi.scp.workspace import compile_problem, problem_discretizer
 from gps_casadi.spec.problem import load_problem
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -252,7 +252,7 @@ def test_continuous_constraint_keeps_the_path_out_between_nodes(tmp_path, point)
         "obstacle1 (closest between nodes)",
         "obstacle2 (closest between nodes)",
     ]
-    rc = solve_ptr(pc, dc, Subproblem(pc, dc.sym), x0, *interpolation(pc, "straight-line").guess(x0), pc.ptr)
+    rc = solve_ptr(pc, dc, compile_problem(pc).sub, x0, *interpolation(pc, "straight-line").guess(x0), pc.ptr)
     assert rc.converged, (rc.status, rc.iterations)
     assert _between_node_incursion(pc, rc.X, rc.U) < 1e-4
     assert rc.records[-1].max_defect < 1e-6
@@ -350,7 +350,7 @@ def test_merit_price_comes_from_the_multipliers(point):
     assert prices[0] == p.ptr.w_nu and records[0].vb + records[0].vc > p.ptr.eps_nu
     assert prices[-1] < 1e-2 * p.ptr.w_nu
     old = p.ptr.with_overrides(adaptive=dataclasses.replace(p.ptr.adaptive, merit="w_nu"))
-    r_old = solve_ptr(p, disc, Subproblem(p, disc.sym, old), x0, *interpolation(p, "straight-line").guess(x0), old)
+    r_old = solve_ptr(p, disc, compile_problem(p, old).sub, x0, *interpolation(p, "straight-line").guess(x0), old)
     assert r_old.converged  # the old merit is still selectable
 
 

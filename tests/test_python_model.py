@@ -9,8 +9,7 @@ import numpy as np
 
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
-from gps_casadi.scp.subproblem import Subproblem
-from gps_casadi.scp.workspace import problem_discretizer
+from gps_casadi.scp.workspace import compile_problem
 from gps_casadi.spec.model import load_model
 from gps_casadi.spec.problem import load_problem
 
@@ -80,8 +79,8 @@ def test_python_module_model_builds_typed_constraints(tmp_path):
 
 def test_python_module_model_solves_with_ptr(tmp_path):
     p = load_problem(_write(tmp_path))
-    disc, _ = problem_discretizer(p)
-    sub = Subproblem(p, disc.sym)
+    ws = compile_problem(p)
+    disc, sub = ws.disc, ws.sub
     x0 = p.sets["train"].states[1]
     X, U = interpolation(p, "straight-line").guess(x0)
     r = solve_ptr(p, disc, sub, x0, X, U, p.ptr)

@@ -136,8 +136,7 @@ def test_default_weights_converge_from_straight_line_in_both_stops(problem_file)
     paper's (to 1e-5 relative). tools/nonconvex_ptr.py measures the same (docs/results/2026-12-15/defaults.md)."""
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
-    from gps_casadi.scp.subproblem import Subproblem
-    from gps_casadi.scp.workspace import problem_discretizer
+    from gps_casadi.scp.workspace import compile_problem, problem_discretizer
     from gps_casadi.spec.settings import PTRSettings
 
     p = load_problem(problem_file)
@@ -149,7 +148,7 @@ def test_default_weights_converge_from_straight_line_in_both_stops(problem_file)
     states = [x for s in ("test", "validation") if s in p.sets for x in p.sets[s].states]
     for stop in ("paper", "optimal"):
         ptr = p.ptr.with_overrides(stop=stop)
-        sub = Subproblem(p, disc.sym, ptr)
+        sub = compile_problem(p, ptr).sub
         for x0 in states:
             r = solve_ptr(p, disc, sub, x0, *init.guess(x0), ptr)
             assert r.converged, (stop, x0, r.status, r.iterations)
