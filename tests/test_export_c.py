@@ -19,7 +19,6 @@ import pytest
 import torch
 
 from gps_casadi.cli.main import main
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.export import export_c
 from gps_casadi.formats.rundir import load_run_problem, write_run_spec
 from gps_casadi.formats.trajectories import load_trajectories
@@ -27,6 +26,7 @@ from gps_casadi.learning.deploy import PolicyInitializer, final_times, rollout
 from gps_casadi.learning.network import Policy, TimeHead, save_policy
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.scp.workspace import compile_problem
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.spec.states import write_states_csv
 
@@ -184,8 +184,8 @@ def test_ptr_from_the_c_guess_converges_as_from_the_python_guess(exported, probl
     _codes, Xc, Uc, _ = _c_rollouts(exe, X0, problem.K, problem.model.nx)
     init = PolicyInitializer.from_run(problem, run_dir)
     Xe, Ue = rollout(init.policy, problem, init.disc, X0, init.projection)  # the CLI's rk4 rollout
-    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
-    sub = Subproblem(problem, disc.sym)
+    ws = compile_problem(problem)
+    disc, sub = ws.disc, ws.sub
     settings = problem.ptr
     rng = np.random.default_rng(2)
     for i, x0 in enumerate(X0):
@@ -248,6 +248,33 @@ def test_policy_of_other_dimensions_is_refused(run_dir, tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "13 states" in err and "nx = 14" in err
     assert not (tmp_path / "c").exists()
+
+
+def test_exports_of_one_run_from_two_directories_are_byte_identical(run_dir, tmp_path, monkeypatch):
+    """The run copied to two places of other names and depths, each exported from its own
+    working directory into its own output folder: every file written is the same bytes, and none
+    names a directory of this machine."""
+    runs = [tmp_path / "a" / "run", tmp_path / "b" / "deeper" / "copy_of_run"]
+    outputs = []
+    for i, run in enumerate(runs):
+        shutil.copytree(run_dir, run, ignore=shutil.ignore_patterns("checkpoints"))
+        monkeypatch.chdir(run.parent)
+        out = tmp_path / f"out{i}" / "c"
+        assert main(["export-c", str(run), "--out", str(out), "--name", "rkt"]) == 0
+        outputs.append({f.name: f.read_bytes() for f in sorted(out.iterdir())})
+    assert set(outputs[0]) == {
+        "rkt.h",
+        "rkt.c",
+        "rkt_casadi.c",
+        "rkt_casadi.h",
+        "example.c",
+        "Makefile",
+        "CMakeLists.txt",
+    }
+    assert outputs[0] == outputs[1], [n for n in outputs[0] if outputs[0][n] != outputs[1].get(n)]
+    places = [str(p).encode() for p in (tmp_path, REPO, run_dir, Path.home()) if len(p.parts) > 2]
+    for name, data in outputs[0].items():
+        assert not [p for p in places if p in data], f"{name} names a directory of this machine"
 
 
 # ---------------------------------------------------------------------------------------------

@@ -60,11 +60,12 @@ import numpy as np
 from common import recording_console, variational_discretize, variational_function, write_record
 from rich.table import Table
 
-from gps_casadi.dynamics.discretize import Discretization, Discretizer, load_discretizer
+from gps_casadi.dynamics.discretize import Discretization, Discretizer
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Penalty, Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.model import resolve_where
 from gps_casadi.spec.problem import Problem, load_problem
 
@@ -1238,7 +1239,7 @@ def main() -> None:
     args = parse_args()
     problem = load_problem(args.problem)
     console = recording_console(200)
-    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    disc, _ = problem_discretizer(problem)
     indices = state_indices(problem, args.states)
     t0 = time.perf_counter()
     records, runs = collect(problem, disc, indices)

@@ -55,7 +55,6 @@ def main() -> int:
     import torch
 
     torch.set_num_threads(1)
-    from gps_casadi.dynamics.discretize import load_discretizer
     from gps_casadi.evaluation.run import load_run
     from gps_casadi.export.loaded import CInitializer
     from gps_casadi.learning.deploy import PolicyInitializer
@@ -65,10 +64,11 @@ def main() -> int:
     from gps_casadi.scp.ptr import solve_ptr
     from gps_casadi.scp.solver import clarabel_settings
     from gps_casadi.scp.subproblem import Subproblem
+    from gps_casadi.scp.workspace import problem_discretizer
 
     problem, sets, policies = load_run(args.run_dir)
     X0 = sets["test"][: args.states]
-    disc, _ = load_discretizer(problem.model, problem.t_f, problem.K, problem.substeps)
+    disc, _ = problem_discretizer(problem)
     # the problem's own Clarabel settings, and the other choice of equilibration beside them (off,
     # Clarabel keeps its solver from one trajectory to the next: scp/subproblem.py ClarabelUpdates)
     own = dict(problem.ptr.clarabel)

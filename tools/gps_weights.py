@@ -98,16 +98,16 @@ def summarize(run: Path) -> dict:
 def first_step(problem_file: Path) -> None:
     """The first penalized step's t_f from straight-line against w_trp, raw and scaled."""
     from gps_casadi.learning.gps import _gps_scaling, policy_penalty
-    from gps_casadi.scp.batch import ProblemRef, worker_context
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.linearization import linearize
+    from gps_casadi.scp.workspace import compile_problem
     from gps_casadi.spec.problem import load_problem
 
     p = load_problem(problem_file)
     if p.free_t_f is None:
         print(f"{problem_file}: a fixed final time, no t_f to follow")
         return
-    ctx = worker_context(ProblemRef.of(p), p.ptr)
+    ctx = compile_problem(p, p.ptr)
     x0 = p.sets[p.gps.train_set].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
     print(f"{problem_file}: first training state, straight-line, t_f guess {p.t_f:g}")

@@ -25,9 +25,9 @@ import numpy as np
 from ..errors import InputError
 from ..learning.deploy import deployed_projection, final_times, rollout
 from ..learning.network import Policy, load_policy
-from ..scp.batch import ProblemRef, worker_context
 from ..scp.ptr import solve_ptr
 from ..scp.step_floor import quaternion_row_nu, step_floor
+from ..scp.workspace import compile_problem
 from ..spec.problem import Problem
 from .run import load_run
 
@@ -89,7 +89,7 @@ def run_policy_states(
 def first_step_report(problem: Problem, policy: Policy, X0: np.ndarray, ptr: bool = False) -> FirstStepReport:
     """The floors of the deployed policy's rollouts from ``X0`` and, with ``ptr``, PTR to the
     paper's rule from each (the problem's own pair)."""
-    ctx = worker_context(ProblemRef.of(problem), problem.ptr)
+    ctx = compile_problem(problem, problem.ptr)
     X, U = rollout(policy, problem, ctx.disc, X0, deployed_projection(problem))
     T = final_times(policy, problem, X0)
     paper = problem.ptr.with_overrides(stop="paper")

@@ -28,9 +28,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import final_errors, max_violation
 from ..scp.scaling import make_scaling
+from ..scp.workspace import problem_discretizer
 from ..spec.model import resolve_where
 
 STATISTICS = ("mean", "median", "p95", "max")
@@ -118,9 +118,7 @@ def state_scales(problem) -> np.ndarray:
     pins ``none`` (the yardstick of :func:`meets_final` is the vehicle's magnitudes, whatever units
     PTR's weights are in)."""
     setting = "auto" if problem.ptr.scaling == "none" else problem.ptr.scaling
-    disc, _ = load_discretizer(
-        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
-    )
+    disc, _ = problem_discretizer(problem)
     return make_scaling(problem, disc.sym, setting).x
 
 

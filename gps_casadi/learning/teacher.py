@@ -26,7 +26,7 @@ import torch
 
 from ..dynamics.metrics import final_errors
 from ..errors import InputError
-from ..scp.batch import ProblemRef, worker_context
+from ..scp.workspace import compile_problem
 from ..spec.problem import Problem
 from .deploy import deployed_projection, rollout
 from .gps import lqr_weights
@@ -99,7 +99,7 @@ def teacher_case(
 ) -> TeacherCase:
     """Roll the deployed policy from the references' initial states and compute each reference's
     LTV-LQR gains with weights (Q, R, Q_f) at its own Jacobians."""
-    disc = worker_context(ProblemRef.of(problem), problem.ptr).disc
+    disc = compile_problem(problem, problem.ptr).disc
     projection = deployed_projection(problem)
     Xp, _ = rollout(policy, problem, disc, Xr[:, 0], projection)
     gains, defect = [], 0.0

@@ -1,10 +1,10 @@
-"""Many initial states through the parallel map: PTR batches and the per-process problem context.
+"""Many initial states through the parallel map: PTR batches.
 
 A work item carries the *contents* of the problem's files (:class:`ProblemRef`), its settings
-objects and its arrays — never a path. Each process builds its context (the problem, the compiled
-discretizer from the cache, the subproblem layout) once per (problem contents, subproblem
-settings), in :func:`worker_context`, so a Dask worker on another machine, started in another
-directory, computes the same bits as the local pool.
+objects and its arrays — never a path. Each process takes its compiled problem (the problem, the
+discretizer from the cache, the subproblem) from :func:`gps_casadi.scp.workspace.workspace_of`,
+built once per (problem contents, subproblem settings), so a Dask worker on another machine,
+started in another directory, computes the same bits as the local pool.
 """
 
 from __future__ import annotations
@@ -17,57 +17,29 @@ from typing import Any
 
 import numpy as np
 
-from ..dynamics.discretize import Discretizer, load_discretizer
 from ..errors import GpsCasadiError
-from ..spec.problem import Problem, load_problem
+from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
-from ..spec.sources import Sources
 from .ptr import check_reference, solve_ptr
 from .subproblem import Subproblem
+from .workspace import ProblemRef, workspace_of
 
 
-@dataclass(frozen=True)
-class ProblemRef:
-    """What a worker needs to rebuild a problem: the contents of its files and their digest."""
+@dataclass(frozen=True, kw_only=True)
+class PTRItem:
+    """One state of a batch, as it travels to a worker (module level, so that it pickles)."""
 
-    digest: str
-    sources: Sources
-
-    @classmethod
-    def of(cls, problem: Problem) -> ProblemRef:
-        ref = cls(problem.sources.digest(), problem.sources)
-        _PROBLEMS.setdefault(ref.digest, problem)  # this process has it already: no second load
-        return ref
-
-
-@dataclass
-class WorkerContext:
-    problem: Problem
-    disc: Discretizer
-    sub: Subproblem
+    problem: ProblemRef  # the problem's file contents
+    index: int  # the state's row in the batch
+    x0: np.ndarray  # (nx,) the initial state
+    X: np.ndarray  # (K, nx) the initial guess
+    U: np.ndarray  # (K, nu)
+    settings: PTRSettings  # with this state's iteration limit
+    failure_dir: str | None = None  # where a failing subproblem is saved (None: nowhere)
+    t_f: float | None = None  # the guess of a free final time (None: fixed, or the problem's guess)
 
 
-_PROBLEMS: dict[str, Problem] = {}
-_CONTEXTS: dict[tuple, WorkerContext] = {}
-
-
-def worker_context(ref: ProblemRef, ptr: PTRSettings | None = None) -> WorkerContext:
-    """This process's context for the problem ``ref`` with the subproblem settings of ``ptr``
-    (default: the problem's own), built once."""
-    problem = _PROBLEMS.get(ref.digest)
-    if problem is None:
-        problem = _PROBLEMS[ref.digest] = load_problem(ref.sources)
-    ptr = ptr if ptr is not None else problem.ptr
-    key = (ref.digest, ptr.nu_scale, ptr.quaternion_final, ptr.clarabel)  # what the layout and Clarabel depend on
-    if key not in _CONTEXTS:
-        disc, _ = load_discretizer(
-            problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
-        )
-        _CONTEXTS[key] = WorkerContext(problem, disc, Subproblem(problem, disc.sym, ptr))
-    return _CONTEXTS[key]
-
-
-@dataclass
+@dataclass(kw_only=True)
 class BatchResult:
     X: np.ndarray  # (n, K, nx)
     U: np.ndarray  # (n, K, nu)
@@ -97,34 +69,34 @@ class BatchResult:
         return out
 
 
-def _ptr_task(item: dict) -> dict:
+def _ptr_task(item: PTRItem) -> dict:
     """Worker side of :func:`solve_batch` (module level so that it pickles)."""
-    ctx = worker_context(item["problem"], item["settings"])
-    failure_dir = item.get("failure_dir")
+    ctx = workspace_of(item.problem, item.settings)
+    failure_dir = item.failure_dir
 
     def on_failure(sub: Subproblem, it: int) -> None:
         if failure_dir:
             Path(failure_dir).mkdir(parents=True, exist_ok=True)
-            sub.save(Path(failure_dir) / f"subproblem_{item['index']:05d}_it{it:03d}.json")
+            sub.save(Path(failure_dir) / f"subproblem_{item.index:05d}_it{it:03d}.json")
 
     try:
-        check_reference(item["X"], item["U"], ctx.problem.K, ctx.problem.model.nx, ctx.problem.model.nu)
+        check_reference(item.X, item.U, ctx.problem.K, ctx.problem.model.nx, ctx.problem.model.nu)
         r = solve_ptr(
             ctx.problem,
             ctx.disc,
             ctx.sub,
-            item["x0"],
-            item["X"],
-            item["U"],
-            item["settings"],
+            item.x0,
+            item.X,
+            item.U,
+            item.settings,
             on_failure=on_failure,
-            t_f=item.get("t_f"),
+            t_f=item.t_f,
         )
     except GpsCasadiError as exc:
         return {
-            "index": item["index"],
-            "X": item["X"],
-            "U": item["U"],
+            "index": item.index,
+            "X": item.X,
+            "U": item.U,
             "converged": False,
             "iterations": 0,
             "paper_iterations": -1,
@@ -132,10 +104,10 @@ def _ptr_task(item: dict) -> dict:
             "records": [],
             "X_paper": None,
             "U_paper": None,
-            "t_f": item.get("t_f"),
+            "t_f": item.t_f,
         }
     return {
-        "index": item["index"],
+        "index": item.index,
         "X": r.X,
         "U": r.U,
         "converged": r.converged,
@@ -170,16 +142,16 @@ def solve_batch(
     if limits is not None and (len(limits) != len(states) or np.min(limits, initial=1) < 1):
         raise AssertionError(f"internal: limits must be one integer >= 1 per state, got {limits}")
     items = [
-        {
-            "problem": ref,
-            "index": i,
-            "x0": np.asarray(x0, float),
-            "X": g[0],
-            "U": g[1],
-            "settings": settings if limits is None else replace(settings, max_iterations=int(limits[i])),
-            "failure_dir": failure_dir,
-            "t_f": None if t_f is None else float(t_f[i]),
-        }
+        PTRItem(
+            problem=ref,
+            index=i,
+            x0=np.asarray(x0, float),
+            X=g[0],
+            U=g[1],
+            settings=settings if limits is None else replace(settings, max_iterations=int(limits[i])),
+            failure_dir=failure_dir,
+            t_f=None if t_f is None else float(t_f[i]),
+        )
         for i, (x0, g) in enumerate(zip(states, guesses, strict=False))
     ]
     res = executor.map(_ptr_task, items, progress)
@@ -194,16 +166,16 @@ def solve_batch(
         [problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U, strict=False))]
     )
     return BatchResult(
-        X,
-        U,
-        np.array([r["converged"] for r in res], dtype=bool),
-        np.array([r["iterations"] for r in res], dtype=int),
-        np.array([r["paper_iterations"] for r in res], dtype=int),
-        np.array([r["status"] for r in res]),
-        cost,
-        Xp,
-        Up,
-        [r["records"] for r in res],
-        time.perf_counter() - t0,
-        T,
+        X=X,
+        U=U,
+        converged=np.array([r["converged"] for r in res], dtype=bool),
+        iterations=np.array([r["iterations"] for r in res], dtype=int),
+        paper_iterations=np.array([r["paper_iterations"] for r in res], dtype=int),
+        status=np.array([r["status"] for r in res]),
+        cost=cost,
+        X_paper=Xp,
+        U_paper=Up,
+        records=[r["records"] for r in res],
+        seconds=time.perf_counter() - t0,
+        t_f=T,
     )
