@@ -7,7 +7,7 @@ import json
 from pathlib import Path
 
 from ..dynamics.metrics import rollout_metrics
-from ..formats.rundir import load_run_problem
+from ..formats.rundir import RunDir, load_run_problem
 from ..formats.trajectories import save_trajectories
 from ..spec.states import read_states_csv
 from ..util.files import check_output_file
@@ -24,7 +24,7 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
     out_path = check_output_file(args.out)
     # the run's own copies, never the user's (maybe edited) files; its code only if trusted
     problem = load_run_problem(run, trust_code=args.trust_code)
-    policy, _ = load_policy(run / "policy.pt", problem.model.nx, problem.model.nu)
+    policy, _ = load_policy(RunDir(run).policy, problem.model.nx, problem.model.nu)
     X0 = read_states_csv(args.states, problem.model)
     T = final_times(policy, problem, X0)
     if args.integrator == "rk4":  # the compiled RK4 map that `solve --init RUN_DIR` starts from

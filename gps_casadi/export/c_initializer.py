@@ -40,7 +40,7 @@ from ..dynamics.discretize import (
     standalone_function,
 )
 from ..errors import CompileError, InputError
-from ..formats.rundir import load_run_problem, read_manifest, sha256_file
+from ..formats.rundir import RunDir, load_run_problem, read_manifest, sha256_file
 from ..learning.network import Policy, load_policy
 from ..spec.problem import Problem
 from .projection_tables import ProjectionTables, projection_tables
@@ -68,14 +68,14 @@ def load_run(run_dir: str | Path, trust_code: bool = False) -> tuple[Problem, Po
     run = Path(run_dir)
     manifest = read_manifest(run)
     problem = load_run_problem(run, trust_code=trust_code)
-    policy, _ = load_policy(run / "policy.pt")
+    policy, _ = load_policy(RunDir(run).policy)
     m = problem.model
     if policy.nx != m.nx or policy.nu != m.nu:
         raise InputError(
-            f"{run}/policy.pt: the policy maps {policy.nx} states to {policy.nu} inputs, but the run's "
+            f"{RunDir(run).policy}: the policy maps {policy.nx} states to {policy.nu} inputs, but the run's "
             f"problem {problem.file} has nx = {m.nx}, nu = {m.nu}"
         )
-    check_exportable(problem, policy, run / "policy.pt")
+    check_exportable(problem, policy, RunDir(run).policy)
     return problem, policy, manifest
 
 
@@ -118,7 +118,7 @@ def _hash_lines(run: Path, problem: Problem, manifest: dict) -> dict[str, str]:
         for e in others
     )
     return {
-        "policy": sha256_file(run / "policy.pt"),
+        "policy": sha256_file(RunDir(run).policy),
         "problem": root["sha256"],
         "problem_name": root["name"],
         "model": model["sha256"],

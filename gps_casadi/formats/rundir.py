@@ -10,15 +10,25 @@ from those copies (:func:`load_run_problem`), so editing or deleting the user's 
 changes nothing about the run. A copy whose hash no longer matches is refused.
 
 Layout (docs/formats.md): ``manifest.json``, ``spec/``, ``config.yaml`` (the resolved settings,
-for reading), ``datasets.npz``, ``checkpoints/``, ``policy.pt``, ``log.jsonl``, ``metrics.json``.
+for reading), ``datasets.npz``, ``checkpoints/``, ``policy.pt``, ``log.jsonl``, ``metrics.json``;
+:class:`RunDir` names each of them once. A directory is claimed by the process that writes it
+(:func:`lock_run_dir`), holds no symbolic links (:func:`refuse_links`), and its data sets are
+read against the sha256 the manifest records (:func:`read_datasets`).
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import hashlib
 import json
+import os
 import platform
 import posixpath
+import zipfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +44,199 @@ from ..util.atomic import atomic_text
 from ..util.files import read_text
 
 MANIFEST = "manifest.json"
+LOCK = "run.lock"
+METRICS = "metrics.json"
+
+
+@dataclass(frozen=True)
+class RunDir:
+    """Every path of a run directory, named once (docs/formats.md). An ensemble member's
+    directory (``members/m<j>/``) is a RunDir too: its checkpoints, log, policy and polish."""
+
+    root: Path
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))
+
+    @property
+    def manifest(self) -> Path:
+        return self.root / MANIFEST
+
+    @property
+    def lock(self) -> Path:
+        """The lock file of the process writing the run (its pid inside, for the message)."""
+        return self.root / LOCK
+
+    @property
+    def spec(self) -> Path:
+        """The copies of the problem's files (names recorded in the manifest)."""
+        return self.root / "spec"
+
+    @property
+    def config(self) -> Path:
+        return self.root / "config.yaml"
+
+    @property
+    def datasets(self) -> Path:
+        return self.root / "datasets.npz"
+
+    @property
+    def checkpoints(self) -> Path:
+        return self.root / "checkpoints"
+
+    def checkpoint(self, iteration: int) -> Path:
+        """The checkpoint after GPS iteration ``iteration`` (1-based)."""
+        return self.checkpoints / f"iter_{iteration:03d}.pt"
+
+    def checkpoint_files(self) -> list[Path]:
+        """The checkpoints present, oldest first."""
+        return sorted(self.checkpoints.glob("iter_*.pt"))
+
+    def samples(self, index: int) -> Path:
+        """The samples of GPS iteration ``index`` (0-based)."""
+        return self.checkpoints / f"samples_{index:03d}.npz"
+
+    @property
+    def policy(self) -> Path:
+        return self.root / "policy.pt"
+
+    @property
+    def polish(self) -> Path:
+        return self.root / "polish.json"
+
+    @property
+    def imitation(self) -> Path:
+        return self.root / "imitation.pt"
+
+    @property
+    def imitation_log(self) -> Path:
+        return self.root / "imitation_log.jsonl"
+
+    @property
+    def log(self) -> Path:
+        return self.root / "log.jsonl"
+
+    @property
+    def metrics(self) -> Path:
+        return self.root / METRICS
+
+    @property
+    def evaluation(self) -> Path:
+        """The default output folder of ``evaluate``."""
+        return self.root / "evaluation"
+
+    @property
+    def members(self) -> Path:
+        return self.root / "members"
+
+    def member(self, j: int) -> RunDir:
+        """Ensemble member j's directory."""
+        return RunDir(self.members / f"m{j}")
+
+    def member_dirs(self) -> list[RunDir]:
+        return [RunDir(p) for p in sorted(self.members.glob("m*")) if p.is_dir()]
+
+    def has_checkpoints(self) -> bool:
+        """Checkpoints of the run itself or of an ensemble member."""
+        return bool(self.checkpoint_files()) or any(m.checkpoint_files() for m in self.member_dirs())
+
+    def is_run_directory(self) -> bool:
+        """A folder gps-casadi made: its manifest, or the lock file a claim writes first (a run
+        killed before the manifest was written)."""
+        return self.manifest.is_file() or self.lock.is_file()
+
+    def inputs(self) -> tuple[Path, ...]:
+        """What the verbs that read a run read from it (``evaluate`` may write none of them)."""
+        return (
+            self.manifest,
+            self.spec,
+            self.config,
+            self.datasets,
+            self.checkpoints,
+            self.policy,
+            self.imitation,
+            self.log,
+            self.metrics,
+            self.members,
+        )
+
+    def append_log(self, line: str) -> None:
+        """Append one line to ``log.jsonl``, never through a symbolic link (``O_NOFOLLOW``)."""
+        append_text(self.log, line)
+
+
+def append_text(path: Path, text: str) -> None:
+    """Append ``text`` to ``path`` (created if absent); a symbolic link there is refused."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise InputError(f"{path}: is a symbolic link; a run writes only inside its run directory") from None
+        raise
+    with os.fdopen(fd, "a", encoding="utf-8") as fh:
+        fh.write(text)
+
+
+def refuse_links(folder: Path, why: str, root_too: bool = True) -> None:
+    """Refuse a symbolic link anywhere under ``folder`` (with ``root_too``, the folder itself):
+    writing through one would change a file outside what the command owns. ``why`` ends the
+    message."""
+    folder = Path(folder)
+    if root_too and folder.is_symlink():
+        raise InputError(f"{folder}: is a symbolic link ({os.readlink(folder)}); {why}")
+    if not folder.is_dir():
+        return
+    for top, dirs, files in os.walk(folder):
+        for name in sorted(dirs + files):
+            path = Path(top) / name
+            if path.is_symlink():
+                raise InputError(f"{path}: is a symbolic link ({os.readlink(path)}); {why}")
+
+
+def check_run_target(run: RunDir, flag: str = "--out") -> None:
+    """``run --out`` takes a new or empty folder or a run directory: anything else (a user's
+    folder of other files) is refused rather than having its config.yaml and metrics.json replaced."""
+    root = run.root
+    if root.is_dir() and not run.is_run_directory() and any(root.iterdir()):
+        raise InputError(
+            f"{flag} {root}: exists, holds other files and is not a run directory (no {MANIFEST}); "
+            "choose a new or empty folder"
+        )
+
+
+def _lock_holder(path: Path) -> str:
+    try:
+        with open(path, encoding="utf-8", errors="replace") as fh:
+            return fh.read(64).strip() or "?"
+    except OSError:
+        return "?"
+
+
+@contextmanager
+def lock_run_dir(run: RunDir) -> Iterator[None]:
+    """Hold the run directory for this process: an exclusive ``flock`` on ``run.lock``, whose
+    text is the holder's pid. A second writer is refused naming that pid; a lock left by a dead
+    process does not block (the kernel releases a dead process's locks). Creates the folder."""
+    run.root.mkdir(parents=True, exist_ok=True)
+    try:
+        fd = os.open(run.lock, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise InputError(f"{run.lock}: is a symbolic link; a run writes only inside its run directory") from None
+        raise InputError(f"{run.lock}: cannot create the lock file: {exc.strerror or exc}") from None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise InputError(
+                f"{run.root}: in use by process {_lock_holder(run.lock)} (lock {run.lock}); "
+                "wait for it to finish or choose another --out"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        yield
+    finally:
+        os.close(fd)  # releases the lock
 
 
 def run_sets(problem: Problem) -> tuple[str, str, str]:
@@ -152,11 +355,11 @@ def write_run_spec(run_dir: Path, problem: Problem, extra: dict[str, Any] | None
 
 def read_manifest(run_dir: Path) -> dict[str, Any]:
     """The manifest of a run directory; a clear error for anything that is not one."""
-    path = run_dir / MANIFEST
+    path = RunDir(run_dir).manifest
     if not path.is_file():
         hint = (
             " (made by an older gps-casadi, before run directories held their own copies; run it again)"
-            if (run_dir / "config.yaml").is_file()
+            if RunDir(run_dir).config.is_file()
             else "; create one with `gps-casadi run`"
         )
         raise InputError(f"{run_dir}: not a run directory (no {MANIFEST}){hint}")
@@ -193,7 +396,37 @@ def record_datasets(run_dir: Path, path: Path) -> None:
     """Add the sha256 of the data sets file to the manifest (after it was written)."""
     manifest = read_manifest(run_dir)
     manifest["datasets_sha256"] = sha256_file(path)
-    atomic_text(run_dir / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+    atomic_text(RunDir(run_dir).manifest, json.dumps(manifest, indent=2) + "\n")
+
+
+def datasets_problem(run: RunDir, manifest: dict[str, Any]) -> str | None:
+    """Why ``datasets.npz`` is not the file the manifest recorded (its sha256 differs), or None
+    (it matches, or no sha256 was recorded yet: a run killed between the two writes)."""
+    recorded = manifest.get("datasets_sha256")
+    if not isinstance(recorded, str) or not run.datasets.is_file():
+        return None
+    actual = sha256_file(run.datasets)
+    if actual == recorded:
+        return None
+    return f"sha256 {actual[:12]}… differs from the manifest's {recorded[:12]}…: the run's data sets were changed"
+
+
+def read_datasets(run: RunDir, manifest: dict[str, Any], names: tuple[str, ...]) -> dict[str, np.ndarray]:
+    """The arrays ``names`` of the run's ``datasets.npz`` (those present; nothing when the file
+    is absent), checked against the manifest's sha256; a damaged file is one line naming it."""
+    path = run.datasets
+    if not path.exists():
+        return {}
+    if not path.is_file():
+        raise InputError(f"{path}: not a regular file")
+    why = datasets_problem(run, manifest)
+    if why is not None:
+        raise InputError(f"{path}: {why}")
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            return {k: np.asarray(f[k]) for k in names if k in f.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
+        raise InputError(f"{path}: damaged data sets file ({type(exc).__name__}: {exc})") from None
 
 
 def load_run_problem(run_dir: str | Path, trust_code: bool = False) -> Problem:

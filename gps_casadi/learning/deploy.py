@@ -15,6 +15,7 @@ import numpy as np
 from ..dynamics.discretize import Discretizer, load_discretizer
 from ..dynamics.verify import ivp_step
 from ..errors import InputError
+from ..formats.rundir import RunDir
 from ..spec.problem import Problem
 from .network import Policy, load_policy
 from .projection import InputProjection
@@ -82,7 +83,7 @@ class PolicyInitializer:
         run = Path(run_dir)
         if not run.is_dir():
             raise InputError(f"--init {run_dir}: not straight-line, slerp, or a run directory")
-        policy, _ = load_policy(run / "policy.pt", problem.model.nx, problem.model.nu)
+        policy, _ = load_policy(RunDir(run).policy, problem.model.nx, problem.model.nu)
         return cls(problem, policy, f"policy({run.name})")
 
     def guess(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -32,6 +32,7 @@ import torch
 from scipy.linalg import block_diag
 
 from ..errors import InputError
+from ..formats.rundir import RunDir
 from ..spec.problem import Problem
 from .gps import GPSRun, GPSState, IterationLog
 from .network import Policy, TimeHead, save_policy
@@ -105,12 +106,9 @@ def merge_time_heads(heads: Sequence[TimeHead]) -> TimeHead:
     return TimeHead(np.zeros(nx), np.ones(nx), np.concatenate([[c0], slope]))
 
 
-MEMBERS = "members"
-
-
 def member_dir(run_dir: Path, j: int) -> Path:
     """The run directory of ensemble member j (its checkpoints, log.jsonl, policy.pt, polish.json)."""
-    return Path(run_dir) / MEMBERS / f"m{j}"
+    return RunDir(run_dir).member(j).root
 
 
 def member_problem(problem: Problem, j: int) -> Problem:
@@ -150,7 +148,7 @@ def run_ensemble(
     merged = merge_policies(policies)
     save_policy(
         merged,
-        Path(run_dir) / "policy.pt",
+        RunDir(run_dir).policy,
         {
             "problem": str(problem.file),
             "ensemble": n,

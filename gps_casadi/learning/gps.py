@@ -43,7 +43,7 @@ from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import rollout_metrics
 from ..errors import RunError
 from ..formats.rundir import (
-    MANIFEST,
+    RunDir,
     checksum_path,
     checksum_problem,
     datasets_definition,
@@ -243,7 +243,8 @@ class GPSRun:
     ):
         self.p = problem
         self.dir = Path(run_dir)
-        self.data_dir = Path(data_dir) if data_dir is not None else self.dir  # where datasets.npz lives
+        self.run_dir = RunDir(self.dir)
+        self.data_dir = RunDir(data_dir if data_dir is not None else self.dir)  # where datasets.npz lives
         self.ex = executor
         self.say = say
         self.progress = progress  # factory: progress(description, total) -> advance(n)
@@ -253,7 +254,7 @@ class GPSRun:
         torch.manual_seed(g.seed)
         self.policy = Policy(model.nx, model.nu, list(g.network.hidden), g.network.activation)
         self.opt = make_optimizer(self.policy, g.train.lr)
-        (self.dir / "checkpoints").mkdir(parents=True, exist_ok=True)
+        self.run_dir.checkpoints.mkdir(parents=True, exist_ok=True)
         self.disc, _ = load_discretizer(
             model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
         )
@@ -263,7 +264,7 @@ class GPSRun:
     # -- data sets ---------------------------------------------------------------------------
     def datasets(self) -> dict[str, np.ndarray]:
         """Training states on which straight-line PTR converges (the paper: 707 of 729)."""
-        path = self.data_dir / "datasets.npz"
+        path = self.data_dir.datasets
         definition = datasets_definition(self.p)
         stored = self._stored_datasets(path, definition)
         if stored is not None:
@@ -292,8 +293,8 @@ class GPSRun:
         if res.t_f is not None:  # free final time: each training solution's own (the imitation baseline's)
             data["train_ptr_T"] = res.t_f[keep]
         atomic_npz(path, **data, definition=np.array(definition))
-        if (self.data_dir / MANIFEST).is_file():
-            record_datasets(self.data_dir, path)
+        if self.data_dir.manifest.is_file():
+            record_datasets(self.data_dir.root, path)
         return data
 
     def _stored_datasets(self, path: Path, definition: str) -> dict[str, np.ndarray] | None:
@@ -320,7 +321,7 @@ class GPSRun:
 
     # -- checkpoints -------------------------------------------------------------------------
     def _ckpt_path(self, it: int) -> Path:
-        return self.dir / "checkpoints" / f"iter_{it:03d}.pt"
+        return self.run_dir.checkpoint(it)
 
     def save_checkpoint(self, st: GPSState) -> None:
         """The checkpoint (atomically), then its sha256 sidecar: a checkpoint with a matching
@@ -346,7 +347,7 @@ class GPSRun:
     def load_latest(self) -> GPSState | None:
         """The newest intact checkpoint; damaged newer ones are skipped with a warning (their
         iterations are computed again, with the same result since every draw is seeded)."""
-        for path in sorted((self.dir / "checkpoints").glob("iter_*.pt"), reverse=True):
+        for path in reversed(self.run_dir.checkpoint_files()):
             why = checksum_problem(path)
             if why is not None and checksum_path(path).is_file():
                 self.say(f"warning: {path} is damaged ({why}); falling back to an earlier checkpoint")
@@ -381,7 +382,7 @@ class GPSRun:
     def _rewrite_log(self, st: GPSState) -> None:
         """log.jsonl as of the checkpoint resumed from: lines of later iterations (killed after
         the log line, or a damaged checkpoint) would otherwise appear twice."""
-        atomic_text(self.dir / "log.jsonl", "".join(json.dumps(lg) + "\n" for lg in st.logs))
+        atomic_text(self.run_dir.log, "".join(json.dumps(lg) + "\n" for lg in st.logs))
 
     # -- the loop ----------------------------------------------------------------------------
     def run(
@@ -463,7 +464,7 @@ class GPSRun:
             Xs = np.concatenate([r["Xs"] for r in res])
             Us = np.concatenate([r["Us"] for r in res])
             n_failed = sum(not r["ok"] for r in res)
-            atomic_npz(self.dir / "checkpoints" / f"samples_{it:03d}.npz", X=Xs, U=Us)
+            atomic_npz(self.run_dir.samples(it), X=Xs, U=Us)
             # -- policy update
             t1 = time.perf_counter()
             xs, us = self._training_data(it)
@@ -490,8 +491,7 @@ class GPSRun:
             if st.iteration >= g.min_iterations and _settled(st.logs, g.eps_J):
                 st.stopped = True
             self.save_checkpoint(st)
-            with open(self.dir / "log.jsonl", "a") as fh:
-                fh.write(json.dumps(asdict(log)) + "\n")
+            self.run_dir.append_log(json.dumps(asdict(log)) + "\n")
             if on_iteration:
                 on_iteration(log)
             if stop_after is not None and st.iteration >= stop_after:
@@ -500,7 +500,7 @@ class GPSRun:
         if g.train.polish_steps and st.iteration and (st.stopped or st.iteration >= g.max_iterations):
             self.polish_log = self.polish(st.iteration - 1)
             extra["polish_steps"] = g.train.polish_steps
-        save_policy(self.policy, self.dir / "policy.pt", extra)
+        save_policy(self.policy, self.run_dir.policy, extra)
         return st
 
     def polish(self, it: int) -> dict:
@@ -545,7 +545,7 @@ class GPSRun:
             "validation_before": before,
             "validation_after": validation(),
         }
-        atomic_text(self.dir / "polish.json", json.dumps(info, indent=2))
+        atomic_text(self.run_dir.polish, json.dumps(info, indent=2))
         after = info["validation_after"]
         changes = ", ".join(f"{k} {before[k]:.4g} -> {after[k]:.4g}" for k in before if k.startswith("final_"))
         self.say(
@@ -573,7 +573,7 @@ class GPSRun:
         its = [it] if self.g.train.samples_from == "latest" else list(range(it + 1))
         xs, us = [], []
         for j in its:
-            with np.load(self.dir / "checkpoints" / f"samples_{j:03d}.npz") as f:
+            with np.load(self.run_dir.samples(j)) as f:
                 xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
                 us.append(f["U"].reshape(-1, f["U"].shape[-1]))
         return np.concatenate(xs), np.concatenate(us)

@@ -44,9 +44,11 @@ import torch
 from ..dynamics.discretize import load_discretizer
 from ..dynamics.metrics import max_violation
 from ..errors import RunError
+from ..formats.rundir import RunDir
 from ..scp.batch import ProblemRef, solve_batch, worker_context
 from ..scp.initial import interpolation
 from ..spec.problem import Problem
+from ..util.atomic import atomic_text
 from .deploy import deployed_projection, final_times
 from .fastpolicy import NumpyPolicy, fast_rollout
 from .gps import lqr_weights, sigma_vectors
@@ -237,11 +239,10 @@ def train_imitation(
     paper_pick = min(log, key=lambda c: c.val_regression).step
     save_policy(
         policy,
-        run_dir / "imitation.pt",
+        RunDir(run_dir).imitation,
         {"problem": str(problem.file), "selected_step": best[1], "objective": best[0], "kind": "imitation"},
     )
-    with open(run_dir / "imitation_log.jsonl", "w") as fh:
-        fh.writelines(json.dumps(asdict(c)) + "\n" for c in log)
+    atomic_text(RunDir(run_dir).imitation_log, "".join(json.dumps(asdict(c)) + "\n" for c in log))
     info = {
         "samples": int(xs.shape[0]),
         "train_trajectories": len(data["train"]),
