@@ -27,7 +27,8 @@ LAYERS = {
     "learning": 5,
     "evaluation": 6,
     "export": 6,
-    "cli": 7,
+    "pipeline": 7,
+    "cli": 8,
 }
 
 

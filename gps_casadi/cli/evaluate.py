@@ -6,11 +6,13 @@ import argparse
 from pathlib import Path
 
 import numpy as np
+from rich.progress import Progress, TaskID
 from rich.table import Table
 
 from ..errors import InputError
+from ..pipeline import events as ev
 from ..spec.settings import ExecutionSettings
-from .console import out, progress_bar
+from .console import out, progress_bar, warn_line
 from .flags import setting_flag
 
 
@@ -120,50 +122,72 @@ def table3_rich(problem, result: dict) -> list[Table]:
     return tables
 
 
-def evaluate_with_progress(
-    run_dir: Path,
-    out_dir: Path | None,
-    states: Path | None,
-    tables: tuple[int, ...],
-    workers: int | None,
-    quiet: bool,
-    trust_code: bool = False,
-) -> dict:
-    """evaluate_run under a progress bar (one task per long phase), then the rich tables."""
-    # the evaluation rolls policies out (the learning layer, torch): imported by the verbs that need it
-    from ..evaluation.run import evaluate_run, load_run
+class EvaluationConsole:
+    """Renders the pipeline's events: progress bars and messages on stderr while a stage works,
+    Tables 2 and 3 on stdout once the evaluation is written (none with ``--quiet``)."""
 
-    with progress_bar(quiet) as bar:
+    def __init__(self, quiet: bool):
+        self.quiet = quiet
+        self.bar: Progress | None = None
+        self.tasks: dict[int, TaskID] = {}
 
-        def progress(desc: str, total: int):
-            task = bar.add_task(desc, total=total)
-            return lambda n: bar.advance(task, n)
+    def open_bar(self) -> Progress:
+        if self.bar is None:
+            self.bar = progress_bar(self.quiet)
+            self.bar.start()
+        return self.bar
 
-        result = evaluate_run(
-            run_dir,
-            out_dir,
-            states,
-            tables,
-            workers,
-            progress,
-            say=lambda s: bar.console.print(s, markup=False),
-            trust_code=trust_code,
-        )
-    if not quiet:
-        problem, _, _ = load_run(run_dir, states, trust_code)
-        for t in table2_rich(problem, result) + table3_rich(problem, result):
-            out.print(t)
-    return result
+    def close_bar(self) -> None:
+        if self.bar is not None:
+            self.bar.stop()
+            self.bar = None
+
+    def __call__(self, event: ev.Event) -> None:
+        if isinstance(event, ev.StageStarted) and event.stage == "evaluation":
+            self.open_bar()
+        elif isinstance(event, ev.ProgressStarted):
+            self.tasks[event.task] = self.open_bar().add_task(event.description, total=event.total)
+        elif isinstance(event, ev.ProgressAdvanced):
+            self.open_bar().advance(self.tasks[event.task], event.n)
+        elif isinstance(event, ev.Message):
+            self.open_bar().console.print(event.text, markup=False)
+        elif isinstance(event, ev.WarningLine):
+            warn_line(event.text)
+        elif isinstance(event, ev.EvaluationWritten):
+            self.close_bar()
+            if not self.quiet:
+                for t in table2_rich(event.problem, dict(event.result)) + table3_rich(
+                    event.problem, dict(event.result)
+                ):
+                    out.print(t)
+
+    def __enter__(self) -> EvaluationConsole:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close_bar()  # a refused or failed stage ends its bar too
 
 
 def _cmd_evaluate(args: argparse.Namespace) -> int:
+    # the evaluation rolls policies out (the learning layer, torch): imported by the verbs that need it
+    from ..pipeline import evaluate_experiment
+
     try:
         tables = tuple(int(x) for x in str(args.tables).split(",") if x.strip())
     except ValueError:
         raise InputError(f"--tables {args.tables!r}: expected a comma-separated list of 2 and 3") from None
     if not tables or set(tables) - {2, 3}:
         raise InputError(f"--tables {args.tables!r}: expected a comma-separated list of 2 and 3")
-    evaluate_with_progress(args.run_dir, args.out, args.states, tables, args.workers, args.quiet, args.trust_code)
+    with EvaluationConsole(args.quiet) as console:
+        evaluate_experiment(
+            args.run_dir,
+            args.out,
+            states=args.states,
+            tables=tables,
+            workers=args.workers,
+            trust_code=args.trust_code,
+            on_event=console,
+        )
     return 0
 
 

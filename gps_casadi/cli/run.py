@@ -1,25 +1,22 @@
-"""``gps-casadi run``: the GPS pipeline (data sets, Algorithm 1, the independent evaluation)."""
+"""``gps-casadi run``: the GPS pipeline (data sets, Algorithm 1, the independent evaluation).
+
+The stages are :func:`gps_casadi.pipeline.run_experiment`'s; this verb renders their events:
+the GPS table and the solve_ivp table on stdout, progress bars and messages on stderr.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
-import time
 from pathlib import Path
 
 from rich.table import Table
 
-from ..errors import InputError
-from ..formats.rundir import MANIFEST, check_resumable, run_sets, write_run_spec
-from ..spec.problem import Problem, load_problem
+from ..dynamics.metrics import final_error_keys
+from ..pipeline import events as ev
 from ..spec.settings import ExecutionSettings
-from ..util.atomic import atomic_text
-from ..util.files import check_output_dir
-from ..util.parallel import make_executor
-from .console import out, progress_bar
-from .evaluate import evaluate_with_progress
+from .console import out
+from .evaluate import EvaluationConsole
 from .flags import count_flag, setting_flag
-from .output import write_with_fallback
 
 
 def _run_table(final_keys: list[str]) -> Table:
@@ -41,163 +38,8 @@ def _run_table(final_keys: list[str]) -> Table:
     return t
 
 
-def check_run_start(problem: Problem, run_dir: Path, resume: bool) -> None:
-    """Everything that can refuse a run, checked before anything is written or solved: the sets
-    the pipeline needs, a writable directory, and a directory that is new, or resumed with the
-    problem it was made from."""
-    needed = run_sets(problem)
-    missing = [name for name in needed if name not in problem.sets]
-    if missing:
-        raise InputError(
-            f"{problem.file}: `run` needs the initial-state sets {', '.join(needed)}; "
-            f"missing: {', '.join(missing)} (under initial_states)"
-        )
-    check_output_dir(run_dir)
-    has_checkpoints = run_dir.is_dir() and (
-        any(run_dir.glob("checkpoints/iter_*.pt")) or any(run_dir.glob("members/*/checkpoints/iter_*.pt"))
-    )
-    if has_checkpoints and not resume:
-        raise InputError(
-            f"{run_dir}: holds checkpoints of an earlier run; pass --resume to continue it or --out for a new directory"
-        )
-    if resume and (has_checkpoints or (run_dir / MANIFEST).is_file()):
-        check_resumable(run_dir, problem)
-
-
-def _ivp_check(problem, run_dir: Path, data: dict, project: bool, ex, progress) -> dict:
-    """The independent check of the policy: closed-loop rollouts integrated by solve_ivp
-    (DOP853, ZOH inputs) from the validation and test states, one task per state on the
-    executor, for the deployed policy (network + input projection) and the network alone."""
-    from ..dynamics.metrics import rollout_metrics
-    from ..evaluation.run import ivp_rollouts
-
-    out: dict = {}
-    variants = [("_ivp", project)] + ([("_ivp_network", False)] if project else [])
-    for suffix, proj in variants:
-        for name in ("validation", "test"):
-            adv = progress(f"solve_ivp check: policy{suffix.replace('_ivp', '')}, {name}", len(data[name]))
-            X, U, T = ivp_rollouts(problem, run_dir / "policy.pt", data[name], proj, ex, adv)
-            out[name + suffix] = rollout_metrics(problem, X, U, T)
-    return out
-
-
-def _cmd_run(args: argparse.Namespace) -> int:
-    # torch lives in the learning layer: imported only by the verbs that learn
-    from ..dynamics.metrics import final_error_keys
-    from ..learning.gps import GPSRun
-
-    problem = load_problem(args.problem)
-    run_dir = Path(args.out) if args.out else Path("runs") / Path(args.problem).stem
-    check_run_start(problem, run_dir, args.resume)
-    execution = problem.settings.execution
-    # the executor (a scheduler connection) before the directory claims the problem: a refused
-    # start leaves an existing run directory as it was
-    ex = make_executor(
-        args.workers if args.workers is not None else execution.workers, args.scheduler or execution.scheduler
-    )
-    try:
-        run_dir.mkdir(parents=True, exist_ok=True)
-        write_run_spec(run_dir, problem)
-    except BaseException:
-        ex.close()
-        raise
-    t_start = time.perf_counter()
-    final_keys = final_error_keys(problem)
-    table = _run_table(final_keys)
-    t_imitation = 0.0
-    try:
-        with progress_bar(args.quiet) as bar:
-
-            def progress(desc: str, total: int):
-                task = bar.add_task(desc, total=total)
-                return lambda n: bar.advance(task, n)
-
-            run = GPSRun(problem, run_dir, ex, say=lambda s: bar.console.print(s, markup=False), progress=progress)
-
-            def on_iteration(log, member: str = "") -> None:
-                vm = log.val_metrics
-                table.add_row(
-                    f"{member}{log.iteration}",
-                    f"{log.t_update:.1f}",
-                    str(log.n_samples),
-                    f"{log.train_loss:.2e}",
-                    f"{log.t_train:.1f}",
-                    f"{log.val_cost:.5f}",
-                    f"{log.dJ:+.2e}",
-                    f"{vm.get('max_violation', float('nan')):.4f}",
-                    *(f"{vm.get('final_' + k, float('nan')):.4f}" for k in final_keys),
-                )
-                bar.console.print(
-                    f"GPS iteration {member}{log.iteration}: update {log.t_update:.1f} s, train {log.t_train:.1f} s "
-                    f"(loss {log.train_loss:.2e}), validation cost {log.val_cost:.5f} (ΔJ {log.dJ:+.2e})",
-                    markup=False,
-                )
-
-            members = None
-            if problem.gps.ensemble > 1:
-                from ..learning.ensemble import run_ensemble
-
-                run.datasets()  # once, shared by the members
-                members = run_ensemble(
-                    problem,
-                    run_dir,
-                    ex,
-                    say=lambda s: bar.console.print(s, markup=False),
-                    progress=progress,
-                    stop_after=args.stop_after,
-                    on_iteration=lambda j, log: on_iteration(log, f"{j + 1}."),
-                )
-                state = members[-1]
-            else:
-                state = run.run(resume=args.resume, stop_after=args.stop_after, on_iteration=on_iteration)
-            if problem.gps.baseline == "imitation" and not (run_dir / "imitation.pt").is_file():
-                from ..learning.imitation import train_imitation
-
-                t_imitation = time.perf_counter()
-                train_imitation(
-                    problem,
-                    run_dir,
-                    run.datasets(),
-                    ex,
-                    progress=progress,
-                    say=lambda s: bar.console.print(s, markup=False),
-                )
-                t_imitation = time.perf_counter() - t_imitation
-            t0 = time.perf_counter()
-            ivp = _ivp_check(problem, run_dir, run.datasets(), run.projection is not None, ex, progress)
-            t_ivp = time.perf_counter() - t0
-    finally:
-        ex.close()
-    t_gps = time.perf_counter() - t_start - t_imitation
-    if not args.quiet:
-        out.print(table)
-    data = run.datasets()
-    metrics: dict = {
-        "gps_iterations": state.iteration,
-        "stopped_by_eps_J": state.stopped,
-        "train_states": len(data["train"]),
-        "train_grid": len(data["train_all"]),
-        "iterations": state.logs,
-        "seconds_gps": t_gps,
-    }
-    if run.polish_log is not None:
-        metrics["polish"] = run.polish_log
-    if members is not None:  # gps.ensemble: every member's iterations; the totals below add them up
-        metrics["members"] = [
-            {"seed": problem.gps.seed + j, "gps_iterations": st.iteration, "iterations": st.logs}
-            for j, st in enumerate(members)
-        ]
-        metrics["gps_iterations"] = sum(st.iteration for st in members)
-    metrics.update(ivp)
-    metrics["seconds_evaluation"] = t_ivp
-    all_logs = [lg for st in (members or [state]) for lg in st.logs]
-    phases = {
-        "trajectory_update+samples": sum(lg["t_update"] for lg in all_logs),
-        "training": sum(lg["t_train"] for lg in all_logs),
-        "validation": sum(lg["t_validate"] for lg in all_logs),
-    }
-    metrics["seconds_phases"] = phases
-    write_with_fallback(run_dir / "metrics.json", lambda path: atomic_text(path, json.dumps(metrics, indent=2)))
+def _ivp_table(run_dir: Path, metrics: dict) -> Table:
+    """The solve_ivp check's metrics per set, the network alone beside the deployed policy."""
     t = Table(title=f"policy rollouts (solve_ivp DOP853), run {run_dir}")
     t.add_column("set")
     keys = list(metrics["validation_ivp"])
@@ -206,17 +48,84 @@ def _cmd_run(args: argparse.Namespace) -> int:
     for key in [k for k in metrics if k.endswith(("_ivp", "_ivp_network"))]:
         label = key.replace("_ivp_network", " (network alone, no input projection)").replace("_ivp", "")
         t.add_row(label, *[f"{metrics[key][k]:.4f}" for k in keys])
-    if not args.quiet:
-        out.print(t)
-        out.print(
-            f"GPS: {state.iteration} iterations in {t_gps:.1f} s ("
-            + ", ".join(f"{k} {v:.1f} s" for k, v in phases.items())
-            + f"); wrote {run_dir}",
+    return t
+
+
+class RunConsole(EvaluationConsole):
+    """The evaluation's rendering, plus the GPS table (a row per iteration, printed with the
+    solve_ivp table once metrics.json is written), a line per iteration and the totals."""
+
+    def __init__(self, quiet: bool):
+        super().__init__(quiet)
+        self.table: Table | None = None
+        self.final_keys: list[str] = []
+
+    def __call__(self, event: ev.Event) -> None:
+        if isinstance(event, ev.RunStarted):
+            self.final_keys = final_error_keys(event.problem)
+            self.table = _run_table(self.final_keys)
+            self.open_bar()
+        elif isinstance(event, ev.GPSIterationDone):
+            self._iteration(event)
+        elif isinstance(event, ev.PolicyChecked):
+            self.close_bar()
+            self._checked(event)
+        elif isinstance(event, ev.RunFinished):
+            if not self.quiet:
+                out.print(f"run: {event.seconds:.1f} s in total", markup=False)
+        else:
+            super().__call__(event)
+
+    def _iteration(self, e: ev.GPSIterationDone) -> None:
+        member = "" if e.member is None else f"{e.member + 1}."
+        vm = e.val_metrics
+        assert self.table is not None
+        self.table.add_row(
+            f"{member}{e.iteration}",
+            f"{e.t_update:.1f}",
+            str(e.n_samples),
+            f"{e.train_loss:.2e}",
+            f"{e.t_train:.1f}",
+            f"{e.val_cost:.5f}",
+            f"{e.dJ:+.2e}",
+            f"{vm.get('max_violation', float('nan')):.4f}",
+            *(f"{vm.get('final_' + k, float('nan')):.4f}" for k in self.final_keys),
+        )
+        self.open_bar().console.print(
+            f"GPS iteration {member}{e.iteration}: update {e.t_update:.1f} s, train {e.t_train:.1f} s "
+            f"(loss {e.train_loss:.2e}), validation cost {e.val_cost:.5f} (ΔJ {e.dJ:+.2e})",
             markup=False,
         )
-    evaluate_with_progress(run_dir, None, None, (2, 3), args.workers, args.quiet, trust_code=True)  # our own run
-    if not args.quiet:
-        out.print(f"run: {time.perf_counter() - t_start:.1f} s in total", markup=False)
+
+    def _checked(self, e: ev.PolicyChecked) -> None:
+        if self.quiet:
+            return
+        metrics = dict(e.metrics)
+        if self.table is not None:
+            out.print(self.table)
+        out.print(_ivp_table(e.run_dir, metrics))
+        out.print(
+            f"GPS: {e.iterations} iterations in {e.seconds_gps:.1f} s ("
+            + ", ".join(f"{k} {v:.1f} s" for k, v in metrics["seconds_phases"].items())
+            + f"); wrote {e.run_dir}",
+            markup=False,
+        )
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    # torch lives in the learning layer: the pipeline's stages are imported only by the verbs that learn
+    from ..pipeline import run_experiment
+
+    with RunConsole(args.quiet) as console:
+        run_experiment(
+            args.problem,
+            args.out,
+            resume=args.resume,
+            workers=args.workers,
+            scheduler=args.scheduler,
+            stop_after=args.stop_after,
+            on_event=console,
+        )
     return 0
 
 

@@ -1,10 +1,11 @@
 """``gps-casadi evaluate``: Tables 2 and 3 (and what lies beyond them) for a run directory.
 
-Reads ``RUN_DIR/config.yaml`` (the problem), ``policy.pt`` (GPS) and, when present,
-``imitation.pt``; the validation and test states are those of the run's data sets
-(``datasets.npz``), or the problem's, and ``--states CSV`` replaces the test states. Writes
-``metrics.json``, ``table2.csv``, ``table3.csv``, ``report.md`` and the figures (see
-:mod:`.report`).
+Reads the problem from the run's own copies (``spec/``, checked against the manifest),
+``policy.pt`` (GPS) and, when present, ``imitation.pt``; the validation and test states are
+those of the run's data sets (``datasets.npz``, checked against the sha256 the manifest records),
+or the problem's, and ``--states CSV`` replaces the test states. Writes ``metrics.json``,
+``table2.csv``, ``table3.csv``, ``report.md`` and the figures (see :mod:`.report`) into the
+output folder, which is checked before any work (:func:`check_evaluation_out`).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..formats.rundir import load_run_problem, sha256_file
+from ..formats.rundir import METRICS, RunDir, load_run_problem, read_datasets, read_manifest, refuse_links, sha256_file
 from ..learning.deploy import PolicyInitializer, deployed_projection, final_times, policy_rollout_ivp
 from ..learning.fastpolicy import FastPolicyInitializer
 from ..learning.network import Policy, load_policy
@@ -27,6 +28,7 @@ from ..scp.initial import interpolation
 from ..spec.problem import Problem
 from ..spec.states import read_states_csv
 from ..util.atomic import atomic_text
+from ..util.files import check_output_dir
 from ..util.parallel import make_executor
 from . import metrics as M
 from . import report
@@ -78,25 +80,17 @@ def load_run(
 ) -> tuple[Problem, dict[str, np.ndarray], dict[str, Path]]:
     """(problem, {set name: states}, {policy name: file}) of a run directory, the problem from
     the run's own copies (its Python model module runs only with ``trust_code``)."""
-    run_dir = Path(run_dir)
-    problem = load_run_problem(run_dir, trust_code=trust_code)
-    sets: dict[str, np.ndarray] = {}
-    ds = run_dir / "datasets.npz"
-    if ds.is_file():
-        with np.load(ds) as f:
-            sets = {k: f[k] for k in ("validation", "test") if k in f.files}
+    run = RunDir(run_dir)
+    problem = load_run_problem(run.root, trust_code=trust_code)
+    sets = read_datasets(run, read_manifest(run.root), ("validation", "test"))
     for k in ("validation", "test"):
         if k not in sets and k in problem.sets:
             sets[k] = problem.sets[k].states
     if states_csv is not None:
         sets["test"] = read_states_csv(states_csv, problem.model)
-    policies = {
-        name: run_dir / f
-        for name, f in (("gps", "policy.pt"), ("imitation", "imitation.pt"))
-        if (run_dir / f).is_file()
-    }
+    policies = {name: f for name, f in (("gps", run.policy), ("imitation", run.imitation)) if f.is_file()}
     if "gps" not in policies:
-        raise InputError(f"{run_dir}: no policy.pt (a run directory holds it after `gps-casadi run`)")
+        raise InputError(f"{run.root}: no policy.pt (a run directory holds it after `gps-casadi run`)")
     return problem, sets, policies
 
 
@@ -190,6 +184,31 @@ def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor,
     return {"per_initializer": table, **extra}, results
 
 
+def _within(path: Path, folder: Path) -> bool:
+    return path == folder or folder in path.parents
+
+
+def check_evaluation_out(run: RunDir, out_dir: Path | None, states_csv: Path | None = None) -> Path:
+    """The output folder of ``evaluate`` (``RUN_DIR/evaluation`` by default), refused before any
+    work when it could not be written (a file, an unwritable folder), when it is the run
+    directory or equal to or inside one of the command's inputs (the run's files, the states
+    CSV), or when it holds a symbolic link (writing through it would change a file elsewhere)."""
+    flag = "--out"
+    out = Path(out_dir) if out_dir is not None else run.evaluation
+    check_output_dir(out, flag)
+    resolved = out.resolve()
+    if resolved == run.root.resolve():
+        raise InputError(f"{flag} {out}: is the run directory; evaluate would replace the run's metrics.json")
+    inputs = [*run.inputs(), *([Path(states_csv)] if states_csv is not None else [])]
+    for path in inputs:
+        if _within(resolved, path.resolve()):
+            raise InputError(
+                f"{flag} {out}: is {'inside ' if resolved != path.resolve() else ''}{path}, an input of evaluate"
+            )
+    refuse_links(out, "evaluate writes only into its output folder, never through a link")
+    return out
+
+
 def evaluate_run(
     run_dir: Path,
     out_dir: Path | None = None,
@@ -202,8 +221,8 @@ def evaluate_run(
 ) -> dict:
     """Compute the tables, write the files, return metrics.json's content."""
     run_dir = Path(run_dir)
+    out_dir = check_evaluation_out(RunDir(run_dir), out_dir, states_csv)
     problem, sets, policies = load_run(run_dir, states_csv, trust_code)
-    out_dir = Path(out_dir) if out_dir else run_dir / "evaluation"
     out_dir.mkdir(parents=True, exist_ok=True)
     execution = problem.settings.execution
     ex = make_executor(workers if workers is not None else execution.workers, execution.scheduler)
@@ -236,7 +255,7 @@ def evaluate_run(
     t0 = time.perf_counter()
     report.write_all(out_dir, problem, result, kept, optimum, run_dir)
     result["seconds"]["report"] = time.perf_counter() - t0
-    atomic_text(out_dir / "metrics.json", json.dumps(result, indent=2, default=_json_default))
+    atomic_text(out_dir / METRICS, json.dumps(result, indent=2, default=_json_default))
     say(f"evaluation: wrote {out_dir} ({', '.join(f'{k} {v:.1f} s' for k, v in result['seconds'].items())})")
     return result
 

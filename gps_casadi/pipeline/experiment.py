@@ -1,0 +1,384 @@
+"""A run as named stages over one run directory: what ``gps-casadi run`` does, as a library call.
+
+    claim        check everything that can refuse the run, lock the directory, copy the problem
+    datasets     straight-line PTR on the training set (skipped: datasets.npz valid)
+    gps          Algorithm 1, or the ``gps.ensemble`` members (resumed from their checkpoints)
+    imitation    the imitation baseline (``gps.baseline: imitation``; skipped: imitation.pt exists)
+    ivp_check    closed-loop solve_ivp rollouts of policy.pt from the validation and test states
+    metrics      metrics.json
+    evaluation   Tables 2 and 3 into evaluation/
+
+A stage whose outputs exist and are valid does nothing (``StageFinished(skipped=True)``): the
+data sets when their definition and the manifest's sha256 match, GPS when its last checkpoint
+is final (``--resume``), the baseline when ``imitation.pt`` exists. The solve_ivp check, the
+metrics and the evaluation record no fingerprint of the policy they were computed from, so they
+are computed again on every call. Progress goes to ``on_event`` as :mod:`.events`.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..dynamics.metrics import rollout_metrics
+from ..errors import InputError
+from ..evaluation.run import evaluate_run, ivp_rollouts, load_run
+from ..formats.rundir import (
+    RunDir,
+    check_resumable,
+    check_run_target,
+    datasets_problem,
+    lock_run_dir,
+    read_manifest,
+    record_datasets,
+    refuse_links,
+    run_sets,
+    sha256_file,
+    write_run_spec,
+)
+from ..learning.ensemble import run_ensemble
+from ..learning.gps import GPSRun, GPSState, IterationLog
+from ..learning.imitation import train_imitation
+from ..spec.problem import Problem, load_problem
+from ..util.atomic import atomic_text
+from ..util.files import check_output_dir, fallback_path
+from ..util.parallel import make_executor
+from .events import (
+    EvaluationWritten,
+    GPSIterationDone,
+    OnEvent,
+    PolicyChecked,
+    Reporter,
+    RunFinished,
+    RunStarted,
+    StageFinished,
+    StageStarted,
+)
+
+STAGES = ("datasets", "gps", "imitation", "ivp_check", "metrics", "evaluation")
+_NO_LINKS = "a run directory holds no links (a run writes only inside it)"
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What :func:`run_experiment` made: the directory, metrics.json's and the evaluation's content."""
+
+    run_dir: RunDir
+    problem: Problem
+    metrics: dict[str, Any]
+    evaluation: dict[str, Any] | None
+    seconds: float
+
+
+def default_run_dir(problem_file: str | Path) -> Path:
+    """``runs/<problem name>``, where ``run`` writes without ``--out``."""
+    return Path("runs") / Path(problem_file).stem
+
+
+def check_run_start(problem: Problem, run: RunDir, resume: bool) -> None:
+    """Everything that can refuse a run, checked before anything is written or solved: the sets
+    the pipeline needs, a writable directory that is new, empty or a run directory (no link
+    inside), and one that is new, or resumed with the problem it was made from."""
+    needed = run_sets(problem)
+    missing = [name for name in needed if name not in problem.sets]
+    if missing:
+        raise InputError(
+            f"{problem.file}: `run` needs the initial-state sets {', '.join(needed)}; "
+            f"missing: {', '.join(missing)} (under initial_states)"
+        )
+    check_output_dir(run.root)
+    check_run_target(run)
+    if run.root.is_dir():
+        refuse_links(run.root, _NO_LINKS, root_too=False)
+    has_checkpoints = run.root.is_dir() and run.has_checkpoints()
+    if has_checkpoints and not resume:
+        raise InputError(
+            f"{run.root}: holds checkpoints of an earlier run; pass --resume to continue it or --out for a new directory"
+        )
+    if resume and (has_checkpoints or run.manifest.is_file()):
+        check_resumable(run.root, problem)
+
+
+def _iteration_event(log: IterationLog, member: int | None) -> GPSIterationDone:
+    return GPSIterationDone(
+        iteration=log.iteration,
+        member=member,
+        n_samples=log.n_samples,
+        train_loss=log.train_loss,
+        val_cost=log.val_cost,
+        dJ=log.dJ,
+        t_update=log.t_update,
+        t_train=log.t_train,
+        val_metrics=dict(log.val_metrics),
+    )
+
+
+class Experiment:
+    """One run's stages, in order, over a claimed run directory and one executor."""
+
+    def __init__(self, problem: Problem, run: RunDir, executor, report: Reporter, resume: bool, stop_after: int | None):
+        self.problem = problem
+        self.run = run
+        self.ex = executor
+        self.report = report
+        self.resume = resume
+        self.stop_after = stop_after
+        self.gps = GPSRun(problem, run.root, executor, say=report.say, progress=report.progress)
+        self.state: GPSState | None = None
+        self.members: list[GPSState] | None = None
+        self.seconds_imitation = 0.0
+        self.data: dict[str, np.ndarray] = {}
+
+    def stage(self, name: str, work) -> Any:
+        """Run ``work()`` -> (result, skipped) between StageStarted and StageFinished events."""
+        self.report.emit(StageStarted(name))
+        t0 = time.perf_counter()
+        result, skipped = work()
+        self.report.emit(StageFinished(name, time.perf_counter() - t0, skipped))
+        return result
+
+    # -- the stages ------------------------------------------------------------------------------
+    def datasets(self) -> tuple[dict[str, np.ndarray], bool]:
+        """datasets.npz: kept when its definition and the manifest's sha256 match, else solved."""
+        path = self.run.datasets
+        why = datasets_problem(self.run, read_manifest(self.run.root))
+        if why is not None:
+            self.report.warn(f"{path}: {why}; computing the data sets again")
+            path.unlink()
+        before = sha256_file(path) if path.is_file() else None
+        self.data = self.gps.datasets()
+        after = sha256_file(path)
+        if read_manifest(self.run.root).get("datasets_sha256") != after:
+            record_datasets(self.run.root, path)  # reused after a fresh claim: the manifest names it again
+        return self.data, before == after
+
+    def train(self) -> tuple[GPSState, bool]:
+        """Algorithm 1 (or the ensemble's members, each from its own checkpoints); skipped when
+        resumed from a final checkpoint (no iteration left to run)."""
+        g = self.problem.gps
+        ran_before = self.report.count(GPSIterationDone)
+        if g.ensemble > 1:
+            self.members = run_ensemble(
+                self.problem,
+                self.run.root,
+                self.ex,
+                say=self.report.say,
+                progress=self.report.progress,
+                stop_after=self.stop_after,
+                on_iteration=lambda j, log: self.report.emit(_iteration_event(log, j)),
+            )
+            state = self.members[-1]
+        else:
+            state = self.gps.run(
+                resume=self.resume,
+                stop_after=self.stop_after,
+                on_iteration=lambda log: self.report.emit(_iteration_event(log, None)),
+            )
+        self.state = state
+        return state, self.report.count(GPSIterationDone) == ran_before
+
+    def imitation(self) -> tuple[None, bool]:
+        """The imitation baseline (``gps.baseline: imitation``), unless imitation.pt exists."""
+        if self.problem.gps.baseline != "imitation" or self.run.imitation.is_file():
+            return None, True
+        t0 = time.perf_counter()
+        train_imitation(
+            self.problem, self.run.root, self.data, self.ex, progress=self.report.progress, say=self.report.say
+        )
+        self.seconds_imitation = time.perf_counter() - t0
+        return None, False
+
+    def ivp_check(self) -> tuple[dict[str, dict[str, float]], bool]:
+        """The independent check of the policy: closed-loop rollouts integrated by solve_ivp
+        (DOP853, ZOH inputs) from the validation and test states, one task per state on the
+        executor, for the deployed policy (network + input projection) and the network alone."""
+        data = self.data
+        project = self.gps.projection is not None
+        out: dict[str, dict[str, float]] = {}
+        variants = [("_ivp", project)] + ([("_ivp_network", False)] if project else [])
+        for suffix, proj in variants:
+            for name in ("validation", "test"):
+                adv = self.report.progress(
+                    f"solve_ivp check: policy{suffix.replace('_ivp', '')}, {name}", len(data[name])
+                )
+                X, U, T = ivp_rollouts(self.problem, self.run.policy, data[name], proj, self.ex, adv)
+                out[name + suffix] = rollout_metrics(self.problem, X, U, T)
+        return out, False
+
+    def metrics(self, ivp: dict, seconds_gps: float, seconds_ivp: float) -> dict[str, Any]:
+        """metrics.json: the GPS iterations (every member's), the data sets' sizes, the check's
+        metrics and the wall time of the phases."""
+        assert self.state is not None
+        state, members, data = self.state, self.members, self.data
+        metrics: dict[str, Any] = {
+            "gps_iterations": state.iteration,
+            "stopped_by_eps_J": state.stopped,
+            "train_states": len(data["train"]),
+            "train_grid": len(data["train_all"]),
+            "iterations": state.logs,
+            "seconds_gps": seconds_gps,
+        }
+        if self.gps.polish_log is not None:
+            metrics["polish"] = self.gps.polish_log
+        if members is not None:  # gps.ensemble: every member's iterations; the totals below add them up
+            metrics["members"] = [
+                {"seed": self.problem.gps.seed + j, "gps_iterations": st.iteration, "iterations": st.logs}
+                for j, st in enumerate(members)
+            ]
+            metrics["gps_iterations"] = sum(st.iteration for st in members)
+        metrics.update(ivp)
+        metrics["seconds_evaluation"] = seconds_ivp
+        all_logs = [lg for st in (members or [state]) for lg in st.logs]
+        metrics["seconds_phases"] = {
+            "trajectory_update+samples": sum(lg["t_update"] for lg in all_logs),
+            "training": sum(lg["t_train"] for lg in all_logs),
+            "validation": sum(lg["t_validate"] for lg in all_logs),
+        }
+        return metrics
+
+    def write_metrics(self, metrics: dict[str, Any]) -> Path:
+        """metrics.json; if that write fails (a full disk), a fresh file in the temporary folder."""
+        text = json.dumps(metrics, indent=2)
+        try:
+            atomic_text(self.run.metrics, text)
+            return self.run.metrics
+        except OSError as exc:
+            alt = fallback_path(self.run.metrics)
+            atomic_text(alt, text)
+            self.report.warn(
+                f"cannot write {self.run.metrics} ({exc.strerror or exc}); the results were written to {alt} instead"
+            )
+            return alt
+
+
+def _claim(problem: Problem, run: RunDir) -> None:
+    """Copy the problem into the directory and write its manifest, keeping the sha256 of a
+    datasets.npz already there (checked by the datasets stage, not forgotten by the claim)."""
+    extra: dict[str, Any] = {}
+    if run.manifest.is_file() and run.datasets.is_file():
+        try:
+            recorded = read_manifest(run.root).get("datasets_sha256")
+        except InputError:
+            recorded = None
+        if isinstance(recorded, str):
+            extra["datasets_sha256"] = recorded
+    write_run_spec(run.root, problem, extra or None)
+
+
+def run_experiment(
+    problem: str | Path | Problem,
+    out: str | Path | None = None,
+    *,
+    resume: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    evaluate: bool = True,
+    stop_after: int | None = None,
+    on_event: OnEvent | None = None,
+) -> RunResult:
+    """Train and evaluate: the data sets, GPS (or the ensemble), the baseline, the solve_ivp
+    check, metrics.json and the evaluation, into ``out`` (default ``runs/<problem name>``).
+
+    ``problem``: a problem file or a loaded Problem. ``resume`` continues from the last
+    checkpoint (the directory must have been made from the same problem). ``workers`` and
+    ``scheduler`` replace ``execution.workers`` and ``execution.scheduler``. Every refusal (an
+    :class:`~gps_casadi.errors.InputError`) comes before anything is written."""
+    if not isinstance(problem, Problem):
+        problem = load_problem(problem)
+    run = RunDir(Path(out) if out is not None else default_run_dir(problem.file))
+    report = Reporter(on_event)
+    check_run_start(problem, run, resume)
+    execution = problem.settings.execution
+    # the executor (a scheduler connection) before the directory claims the problem: a refused
+    # start leaves an existing run directory as it was
+    ex = make_executor(workers if workers is not None else execution.workers, scheduler or execution.scheduler)
+    try:
+        with lock_run_dir(run):
+            check_run_start(problem, run, resume)  # again, under the lock: nobody wrote in between
+            return _run_stages(problem, run, ex, report, resume, stop_after, workers, evaluate)
+    finally:
+        ex.close()
+
+
+def _run_stages(
+    problem: Problem,
+    run: RunDir,
+    ex,
+    report: Reporter,
+    resume: bool,
+    stop_after: int | None,
+    workers: int | None,
+    evaluate: bool,
+) -> RunResult:
+    """The stages of a claimed run directory, in order."""
+    _claim(problem, run)
+    report.emit(RunStarted(run.root, problem, resume))
+    t_start = time.perf_counter()
+    exp = Experiment(problem, run, ex, report, resume, stop_after)
+    exp.stage("datasets", exp.datasets)
+    state = exp.stage("gps", exp.train)
+    exp.stage("imitation", exp.imitation)
+    t0 = time.perf_counter()
+    ivp = exp.stage("ivp_check", exp.ivp_check)
+    seconds_ivp = time.perf_counter() - t0
+    seconds_gps = time.perf_counter() - t_start - exp.seconds_imitation
+
+    def write() -> tuple[tuple[dict, Path], bool]:
+        metrics = exp.metrics(ivp, seconds_gps, seconds_ivp)
+        return (metrics, exp.write_metrics(metrics)), False
+
+    metrics, written = exp.stage("metrics", write)
+    report.emit(PolicyChecked(run.root, written, metrics, state.iteration, seconds_gps))
+    evaluation = None
+    if evaluate:
+        evaluation = _evaluate(run.root, None, None, (2, 3), workers, True, report)
+    seconds = time.perf_counter() - t_start
+    report.emit(RunFinished(run.root, seconds))
+    return RunResult(run, problem, metrics, evaluation, seconds)
+
+
+def _evaluate(
+    run_dir: Path,
+    out: Path | None,
+    states: Path | None,
+    tables: tuple[int, ...],
+    workers: int | None,
+    trust_code: bool,
+    report: Reporter,
+) -> dict[str, Any]:
+    report.emit(StageStarted("evaluation"))
+    t0 = time.perf_counter()
+    result = evaluate_run(run_dir, out, states, tables, workers, report.progress, say=report.say, trust_code=trust_code)
+    problem, _, _ = load_run(run_dir, states, trust_code)
+    report.emit(EvaluationWritten(Path(out) if out is not None else RunDir(run_dir).evaluation, problem, result))
+    report.emit(StageFinished("evaluation", time.perf_counter() - t0))
+    return result
+
+
+def evaluate_experiment(
+    run_dir: str | Path,
+    out: str | Path | None = None,
+    *,
+    states: str | Path | None = None,
+    tables: tuple[int, ...] = (2, 3),
+    workers: int | None = None,
+    trust_code: bool = False,
+    on_event: OnEvent | None = None,
+) -> dict[str, Any]:
+    """Tables 2 and 3 of a run directory into ``out`` (default ``RUN_DIR/evaluation``); returns
+    the evaluation's metrics.json content. ``states``: a CSV replacing the test states;
+    ``trust_code`` lets a Python model module in the run's copies run."""
+    return _evaluate(
+        Path(run_dir),
+        Path(out) if out is not None else None,
+        Path(states) if states is not None else None,
+        tables,
+        workers,
+        trust_code,
+        Reporter(on_event),
+    )
