@@ -36,9 +36,9 @@ def test_the_library_example_runs_as_documented(tmp_path, monkeypatch):
     lines = printed.getvalue().splitlines()
     stages = [ln.split(":")[0] for ln in lines if re.match(r"^[a-z_]+: [0-9.]+ s", ln)]
     first = ["datasets", "gps", "imitation", "ivp_check", "metrics", "evaluation"]
-    assert stages == first + first[:-1]
+    assert stages == first + first
     skipped = [ln.split(":")[0] for ln in lines if ln.endswith("(skipped: its outputs are valid)")]
-    assert skipped == ["datasets", "gps", "imitation"]  # all on the second call
+    assert skipped == first  # every stage of the second call
     assert sum(bool(re.match(r"GPS iteration \d", ln)) for ln in lines) == 2  # the tiny problem's 2, none on resume
     assert "GPS iterations: 2" in lines
     assert "Table 3 policies: ['gps', 'imitation', 'straight-line']" in lines
@@ -47,7 +47,7 @@ def test_the_library_example_runs_as_documented(tmp_path, monkeypatch):
     for path in (run.manifest, run.datasets, run.policy, run.imitation, run.metrics, run.log, run.lock):
         assert path.is_file(), path
     assert (run.evaluation / "report.md").is_file() and (tmp_path / "runs" / "quick-table2" / "table2.csv").is_file()
-    assert scope["again"].evaluation is None and scope["result"].run_dir.root.resolve() == run.root
+    assert scope["result"].run_dir.root.resolve() == run.root
 
 
 def test_stage_events_come_in_order_and_the_gps_rows_carry_the_log(tmp_path):
@@ -75,6 +75,29 @@ def test_stage_events_come_in_order_and_the_gps_rows_carry_the_log(tmp_path):
     assert done.keys() <= totals.keys() and all(done[t] <= totals[t] for t in done)
     checked = next(e for e in seen if isinstance(e, ev.PolicyChecked))
     assert checked.metrics_file == RunDir(tmp_path / "run").metrics and checked.iterations == 2
+
+
+def _skipped(seen: list) -> dict[str, bool]:
+    return {e.stage: e.skipped for e in seen if isinstance(e, ev.StageFinished)}
+
+
+def test_a_recorded_stage_runs_again_when_its_output_changed(tmp_path):
+    """The check and the metrics are skipped on a resume while the manifest's record of them
+    holds; an edited metrics.json (or another policy) makes them run again, to the same numbers."""
+    from gps_casadi.pipeline import run_experiment
+
+    out = tmp_path / "run"
+    first = run_experiment(TINY, out, workers=1, evaluate=False)
+    seen: list = []
+    run_experiment(TINY, out, resume=True, workers=1, evaluate=False, on_event=seen.append)
+    assert _skipped(seen) == dict.fromkeys(("datasets", "gps", "imitation", "ivp_check", "metrics"), True)
+    run = RunDir(out)
+    run.metrics.write_text(run.metrics.read_text().replace('"train_states": 8', '"train_states": 9'))
+    seen.clear()
+    again = run_experiment(TINY, out, resume=True, workers=1, evaluate=False, on_event=seen.append)
+    assert _skipped(seen)["ivp_check"] is False and _skipped(seen)["metrics"] is False
+    assert again.metrics["train_states"] == 8
+    assert again.metrics["test_ivp"] == first.metrics["test_ivp"]
 
 
 def test_a_changed_datasets_file_is_computed_again_on_resume(tmp_path):

@@ -26,7 +26,7 @@ import os
 import platform
 import posixpath
 import zipfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -396,6 +396,34 @@ def record_datasets(run_dir: Path, path: Path) -> None:
     """Add the sha256 of the data sets file to the manifest (after it was written)."""
     manifest = read_manifest(run_dir)
     manifest["datasets_sha256"] = sha256_file(path)
+    atomic_text(RunDir(run_dir).manifest, json.dumps(manifest, indent=2) + "\n")
+
+
+def stage_inputs(
+    run: RunDir, manifest: dict[str, Any], policy_hash: Callable[[Path], str] = sha256_file
+) -> dict[str, str | None]:
+    """What the solve_ivp check, the metrics and the evaluation are computed from: the problem
+    (digest and resolved settings, from the manifest), the sha256 of the data sets and
+    ``policy_hash`` of the policies (None for a file that is absent)."""
+    return {
+        "digest": manifest.get("digest"),
+        "settings_sha256": manifest.get("settings_sha256"),
+        "datasets": sha256_file(run.datasets) if run.datasets.is_file() else None,
+        "policy": policy_hash(run.policy) if run.policy.is_file() else None,
+        "imitation": policy_hash(run.imitation) if run.imitation.is_file() else None,
+    }
+
+
+def folder_sha256(paths: list[Path]) -> dict[str, str | None]:
+    """{name: sha256} of the given files (None for one that is absent)."""
+    return {p.name: sha256_file(p) if p.is_file() else None for p in paths}
+
+
+def record_stage(run_dir: Path, stage: str, record: dict[str, Any]) -> None:
+    """Add a finished stage's record (its inputs' and outputs' sha256) to the manifest's ``stages``."""
+    manifest = read_manifest(run_dir)
+    stages = manifest.get("stages")
+    manifest["stages"] = {**(stages if isinstance(stages, dict) else {}), stage: record}
     atomic_text(RunDir(run_dir).manifest, json.dumps(manifest, indent=2) + "\n")
 
 

@@ -9,9 +9,11 @@ dicts only, so it loads with ``torch.load(..., weights_only=True)``.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -240,6 +242,34 @@ def load_policy(path: str | Path, nx: int | None = None, nu: int | None = None) 
             f"{path}: not a readable policy file ({type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]})"
         ) from None
     return Policy.from_file(data, nx, nu, str(path)), data
+
+
+def policy_fingerprint(path: str | Path) -> str:
+    """sha256 of a policy file's content (every tensor's dtype, shape and bytes, and the metadata),
+    not of its bytes: torch.save names its archive after the (temporary) file it writes, so two
+    saves of one policy differ as files. Raises like torch.load for a damaged file."""
+    h = hashlib.sha256()
+    _feed(h, torch.load(Path(path), weights_only=True))
+    return h.hexdigest()
+
+
+def _feed(h: Any, obj: object) -> None:
+    if isinstance(obj, torch.Tensor):
+        h.update(f"T{obj.dtype}{tuple(obj.shape)}".encode())
+        h.update(obj.detach().cpu().contiguous().numpy().tobytes())
+    elif isinstance(obj, dict):
+        h.update(b"{")
+        for k in sorted(obj, key=str):
+            h.update(repr(k).encode())
+            _feed(h, obj[k])
+        h.update(b"}")
+    elif isinstance(obj, list | tuple):
+        h.update(b"[")
+        for v in obj:
+            _feed(h, v)
+        h.update(b"]")
+    else:
+        h.update(repr(obj).encode())
 
 
 def make_optimizer(policy: Policy, lr: float) -> torch.optim.Optimizer:

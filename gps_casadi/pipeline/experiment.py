@@ -5,14 +5,16 @@
     gps          Algorithm 1, or the ``gps.ensemble`` members (resumed from their checkpoints)
     imitation    the imitation baseline (``gps.baseline: imitation``; skipped: imitation.pt exists)
     ivp_check    closed-loop solve_ivp rollouts of policy.pt from the validation and test states
-    metrics      metrics.json
-    evaluation   Tables 2 and 3 into evaluation/
+    metrics      metrics.json                  (both skipped: recorded for these inputs)
+    evaluation   Tables 2 and 3 into evaluation/ (skipped: recorded for these inputs)
 
 A stage whose outputs exist and are valid does nothing (``StageFinished(skipped=True)``): the
 data sets when their definition and the manifest's sha256 match, GPS when its last checkpoint
-is final (``--resume``), the baseline when ``imitation.pt`` exists. The solve_ivp check, the
-metrics and the evaluation record no fingerprint of the policy they were computed from, so they
-are computed again on every call. Progress goes to ``on_event`` as :mod:`.events`.
+is final (``--resume``), the baseline when ``imitation.pt`` exists. The solve_ivp check with
+the metrics, and the evaluation, leave no fingerprint in their own files: the manifest's
+``stages`` records what each was computed from (the problem's digest and settings, the sha256
+of datasets.npz, the content of the policies) and the sha256 of what it wrote, and they are
+skipped when both still hold. Progress goes to ``on_event`` as :mod:`.events`.
 """
 
 from __future__ import annotations
@@ -29,24 +31,29 @@ from ..dynamics.metrics import rollout_metrics
 from ..errors import InputError
 from ..evaluation.run import evaluate_run, ivp_rollouts, load_run
 from ..formats.rundir import (
+    METRICS,
     RunDir,
     check_resumable,
     check_run_target,
     datasets_problem,
+    folder_sha256,
     lock_run_dir,
     read_manifest,
     record_datasets,
+    record_stage,
     refuse_links,
     run_sets,
     sha256_file,
+    stage_inputs,
     write_run_spec,
 )
 from ..learning.ensemble import run_ensemble
 from ..learning.gps import GPSRun, GPSState, IterationLog
 from ..learning.imitation import train_imitation
+from ..learning.network import policy_fingerprint
 from ..spec.problem import Problem, load_problem
 from ..util.atomic import atomic_text
-from ..util.files import check_output_dir, fallback_path
+from ..util.files import check_output_dir, fallback_path, read_text
 from ..util.parallel import make_executor
 from .events import (
     EvaluationWritten,
@@ -102,6 +109,14 @@ def check_run_start(problem: Problem, run: RunDir, resume: bool) -> None:
         )
     if resume and (has_checkpoints or run.manifest.is_file()):
         check_resumable(run.root, problem)
+
+
+def _policy_hash(path: Path) -> str:
+    """A policy's content fingerprint (GPS saves policy.pt again on every resume, with other bytes)."""
+    try:
+        return policy_fingerprint(path)
+    except Exception as exc:  # noqa: BLE001 - torch.load fails in many ways on a damaged file
+        return f"unreadable ({type(exc).__name__})"
 
 
 def _iteration_event(log: IterationLog, member: int | None) -> GPSIterationDone:
@@ -241,6 +256,44 @@ class Experiment:
         }
         return metrics
 
+    # -- records of the stages that leave no fingerprint in their own files -----------------------
+    def _record(self, outputs: list[Path]) -> dict[str, Any]:
+        inputs = stage_inputs(self.run, read_manifest(self.run.root), _policy_hash)
+        return {"inputs": inputs, "outputs": folder_sha256(outputs)}
+
+    def record(self, stage: str, outputs: list[Path]) -> None:
+        """Note in the manifest what ``stage`` was computed from and what it wrote."""
+        record_stage(self.run.root, stage, self._record(outputs))
+
+    def recorded(self, stage: str, outputs: list[Path]) -> dict[str, Any] | None:
+        """The stage's JSON outputs ({name: content}) when the manifest's record of it names the
+        inputs there are now and the outputs are the files it wrote; None: compute it again."""
+        stages = read_manifest(self.run.root).get("stages")
+        record = stages.get(stage) if isinstance(stages, dict) else None
+        if not outputs or not all(p.is_file() for p in outputs) or record != self._record(outputs):
+            return None
+        try:
+            return {p.name: json.loads(read_text(p)) for p in outputs if p.suffix == ".json"}
+        except (InputError, json.JSONDecodeError):
+            return None
+
+    def evaluation(self, workers: int | None) -> dict[str, Any]:
+        """Tables 2 and 3 into evaluation/, unless the manifest records them for these inputs."""
+        folder = self.run.evaluation
+        files = (
+            sorted(p for p in folder.iterdir() if p.is_file()) if folder.is_dir() and not folder.is_symlink() else []
+        )
+        stored = self.recorded("evaluation", files) if any(p.name == METRICS for p in files) else None
+        if stored is None:
+            result = _evaluate(self.run.root, None, None, (2, 3), workers, True, self.report)
+            self.record("evaluation", sorted(p for p in folder.iterdir() if p.is_file()))
+            return result
+        self.report.emit(StageStarted("evaluation"))
+        result = stored[METRICS]
+        self.report.emit(EvaluationWritten(folder, self.problem, result))
+        self.report.emit(StageFinished("evaluation", 0.0, True))
+        return result
+
     def write_metrics(self, metrics: dict[str, Any]) -> Path:
         """metrics.json; if that write fails (a full disk), a fresh file in the temporary folder."""
         text = json.dumps(metrics, indent=2)
@@ -258,15 +311,18 @@ class Experiment:
 
 def _claim(problem: Problem, run: RunDir) -> None:
     """Copy the problem into the directory and write its manifest, keeping the sha256 of a
-    datasets.npz already there (checked by the datasets stage, not forgotten by the claim)."""
+    datasets.npz already there and the records of finished stages (each checked by its stage,
+    not forgotten by the claim)."""
     extra: dict[str, Any] = {}
-    if run.manifest.is_file() and run.datasets.is_file():
+    if run.manifest.is_file():
         try:
-            recorded = read_manifest(run.root).get("datasets_sha256")
+            old = read_manifest(run.root)
         except InputError:
-            recorded = None
-        if isinstance(recorded, str):
-            extra["datasets_sha256"] = recorded
+            old = {}
+        if isinstance(old.get("datasets_sha256"), str) and run.datasets.is_file():
+            extra["datasets_sha256"] = old["datasets_sha256"]
+        if isinstance(old.get("stages"), dict):  # checked against the new claim's inputs when used
+            extra["stages"] = old["stages"]
     write_run_spec(run.root, problem, extra or None)
 
 
@@ -323,20 +379,32 @@ def _run_stages(
     exp.stage("datasets", exp.datasets)
     state = exp.stage("gps", exp.train)
     exp.stage("imitation", exp.imitation)
-    t0 = time.perf_counter()
-    ivp = exp.stage("ivp_check", exp.ivp_check)
-    seconds_ivp = time.perf_counter() - t0
-    seconds_gps = time.perf_counter() - t_start - exp.seconds_imitation
+    stored = exp.recorded("metrics", [run.metrics])
+    if stored is not None:  # the check and the metrics of this very policy and data
+        for name in ("ivp_check", "metrics"):
+            exp.stage(name, lambda: (None, True))
+        metrics, written, seconds_gps = (
+            stored[run.metrics.name],
+            run.metrics,
+            float(stored[run.metrics.name]["seconds_gps"]),
+        )
+    else:
+        t0 = time.perf_counter()
+        ivp = exp.stage("ivp_check", exp.ivp_check)
+        seconds_ivp = time.perf_counter() - t0
+        seconds_gps = time.perf_counter() - t_start - exp.seconds_imitation
 
-    def write() -> tuple[tuple[dict, Path], bool]:
-        metrics = exp.metrics(ivp, seconds_gps, seconds_ivp)
-        return (metrics, exp.write_metrics(metrics)), False
+        def write() -> tuple[tuple[dict, Path], bool]:
+            metrics = exp.metrics(ivp, seconds_gps, seconds_ivp)
+            return (metrics, exp.write_metrics(metrics)), False
 
-    metrics, written = exp.stage("metrics", write)
+        metrics, written = exp.stage("metrics", write)
+        if written == run.metrics:
+            exp.record("metrics", [run.metrics])
     report.emit(PolicyChecked(run.root, written, metrics, state.iteration, seconds_gps))
     evaluation = None
     if evaluate:
-        evaluation = _evaluate(run.root, None, None, (2, 3), workers, True, report)
+        evaluation = exp.evaluation(workers)
     seconds = time.perf_counter() - t_start
     report.emit(RunFinished(run.root, seconds))
     return RunResult(run, problem, metrics, evaluation, seconds)
