@@ -172,3 +172,19 @@ def test_every_data_file_of_the_package_is_package_data():
             for pattern in patterns
         )
         assert covered, f"{rel} is not declared in [tool.setuptools.package-data] of pyproject.toml"
+
+
+def test_the_run_and_evaluate_verbs_only_render_the_pipeline():
+    """`run` and `evaluate` reach their stages through gps_casadi.pipeline only: cli/run.py and
+    cli/evaluate.py import nothing that trains, solves or evaluates (learning, scp,
+    evaluation.run, the executors), so a run's flow descends cli → pipeline → the layers below."""
+    doing = ("gps_casadi.learning", "gps_casadi.scp", "gps_casadi.evaluation.run", "gps_casadi.util.parallel")
+    bad = []
+    for verb in ("run", "evaluate"):
+        path = PKG / "cli" / f"{verb}.py"
+        for target, line in _imports(f"gps_casadi.cli.{verb}", path):
+            if target.startswith(doing):
+                bad.append(f"{path.relative_to(REPO)}:{line}: imports {target}")
+    assert not bad, "\n".join(bad)
+    uses = {t for t, _ in _imports("gps_casadi.cli.run", PKG / "cli" / "run.py")}
+    assert "gps_casadi.pipeline.run_experiment" in uses
