@@ -27,7 +27,8 @@ LAYERS = {
     "learning": 5,
     "evaluation": 6,
     "export": 6,
-    "cli": 7,
+    "pipeline": 7,
+    "cli": 8,
 }
 
 
@@ -251,3 +252,19 @@ def test_one_constructor_for_the_compiled_problem():
             if called in names:
                 bad.append(f"{path.relative_to(REPO)}:{node.lineno}: calls {called}")
     assert not bad, "build the compiled problem with gps_casadi.scp.workspace:\n" + "\n".join(bad)
+
+
+def test_the_run_and_evaluate_verbs_only_render_the_pipeline():
+    """`run` and `evaluate` reach their stages through gps_casadi.pipeline only: cli/run.py and
+    cli/evaluate.py import nothing that trains, solves or evaluates (learning, scp,
+    evaluation.run, the executors), so a run's flow descends cli → pipeline → the layers below."""
+    doing = ("gps_casadi.learning", "gps_casadi.scp", "gps_casadi.evaluation.run", "gps_casadi.util.parallel")
+    bad = []
+    for verb in ("run", "evaluate"):
+        path = PKG / "cli" / f"{verb}.py"
+        for target, line in _imports(f"gps_casadi.cli.{verb}", path):
+            if target.startswith(doing):
+                bad.append(f"{path.relative_to(REPO)}:{line}: imports {target}")
+    assert not bad, "\n".join(bad)
+    uses = {t for t, _ in _imports("gps_casadi.cli.run", PKG / "cli" / "run.py")}
+    assert "gps_casadi.pipeline.run_experiment" in uses
