@@ -30,6 +30,13 @@ at the RK4 states of the same finer step (x_j a function of x_k and u_k). Its gr
 of the sample nearest the zone, non-zero where the path passes outside, so the linearization
 holds a step off the zone before it cuts in, as a node constraint does; the integral row still
 bounds what happens between these samples.
+
+**Free final time.** In dilated time t = σ τ (dynamics/discretize.py) both rows are built on the
+dilated model, state [x; σ] with dx/dτ = σ f and dσ/dτ = 0, over Δτ = 1/(K − 1): the augmented
+integral is dy/dτ = Σ pos(g)², and m_k = y(τ_{k+1}) / Δτ is the same time average as above (the
+σ of dt = σ dτ cancels between Q_k and Δt). The interval's states now depend on σ as well, so
+the rows are functions of (x_k, u_k, σ) and are linearized in t_f too, as the dynamics rows are
+through S_k.
 """
 
 from __future__ import annotations
@@ -47,9 +54,12 @@ ETA_FRACTION = 0.1  # η = b / 10: the root's smoothing, well below the bound
 SAMPLING = 4
 
 
-def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Constraint]:
+def between_node_constraints(model: Model, dt: float, substeps: int, dilated: Model | None = None) -> list[Constraint]:
     """One non-convex row per constraint with ``continuous`` > 0: the RMS bound above, at the nodes
-    where an interval starts (0..K−2). Named ``<name> (between nodes)``."""
+    where an interval starts (0..K−2). Named ``<name> (between nodes)``.
+
+    ``dilated``: the free final time's dilated model (``dt`` is then Δτ), whose state [x; σ]
+    starts with ``model.x``: the rows are then expressions in x, u and σ (module docstring)."""
     cts = [c for c in model.constraints if c.continuous > 0]
     if not cts:
         return []
@@ -58,18 +68,19 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
             "continuous: true needs time-invariant dynamics (the interval integral is "
             "a function of (x_k, u_k) only); the dynamics depend on t"
         )
+    flow = dilated if dilated is not None else model  # the model whose interval is integrated
     out = []
     y = ca.SX.sym("y_ct")
     for c in cts:
         g = _row_expr(model, c)
         ydot = ca.sum1(ca.fmax(g, 0) ** 2)
-        f_aug = ca.Function("f_ct", [model.t, ca.vertcat(model.x, y), model.u], [ca.vertcat(model.f, ydot)])
-        end = rk4_step(f_aug, model.t, ca.vertcat(model.x, 0), model.u, dt, SAMPLING * substeps)
-        m = end[model.nx] / dt
+        f_aug = ca.Function("f_ct", [flow.t, ca.vertcat(flow.x, y), flow.u], [ca.vertcat(flow.f, ydot)])
+        end = rk4_step(f_aug, flow.t, ca.vertcat(flow.x, 0), flow.u, dt, SAMPLING * substeps)
+        m = end[flow.nx] / dt
         b = c.continuous
         eta = ETA_FRACTION * b
         row = ca.sqrt(m + eta**2) - ca.sqrt(b**2 + eta**2)
-        row = ca.substitute(row, model.t, 0)  # f does not depend on t (checked above)
+        row = ca.substitute(row, flow.t, 0)  # f does not depend on t (checked above)
         out.append(Constraint(f"{c.name} (between nodes)", "nonconvex", "all_but_last", row))
     for c in cts:
         out.append(
@@ -77,7 +88,7 @@ def between_node_constraints(model: Model, dt: float, substeps: int) -> list[Con
                 f"{c.name} (closest between nodes)",
                 "nonconvex",
                 "all_but_last",
-                _closest_approach(model, c, dt, SAMPLING * substeps),
+                _closest_approach(model, flow, c, dt, SAMPLING * substeps),
             )
         )
     return out
@@ -92,13 +103,14 @@ def _row_expr(model: Model, c: Constraint) -> ca.SX:
     return ca.mtimes(c.G_x, model.x) + ca.mtimes(c.G_u, model.u) + c.g_0
 
 
-def _closest_approach(model: Model, c: Constraint, dt: float, n: int) -> ca.SX:
+def _closest_approach(model: Model, flow: Model, c: Constraint, dt: float, n: int) -> ca.SX:
     """max over the components of g and the interior RK4 states x_1 … x_{n−1} of one interval
-    (steps of Δt / n from x_k, u_k held) of g(x_j, u_k), minus the bound b."""
+    (steps of Δt / n from x_k, u_k held, integrating ``flow``: the model or its dilation, whose
+    state starts with x) of g(x_j, u_k), minus the bound b."""
     g = _row_expr(model, c)
     g_of = ca.Function("g", [model.x, model.u], [g])
-    x, samples = model.x, []
+    x, samples = flow.x, []
     for _ in range(n - 1):
-        x = rk4_step(model.f_function(), model.t, x, model.u, dt / n, 1)
-        samples.append(g_of(x, model.u))
-    return ca.substitute(ca.mmax(ca.vertcat(*samples)) - c.continuous, model.t, 0)
+        x = rk4_step(flow.f_function(), flow.t, x, flow.u, dt / n, 1)
+        samples.append(g_of(x if flow is model else x[: model.nx], flow.u))
+    return ca.substitute(ca.mmax(ca.vertcat(*samples)) - c.continuous, flow.t, 0)

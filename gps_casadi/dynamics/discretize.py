@@ -23,6 +23,14 @@ so F(τ_k, x, u, σ) and, with S_k = ∂F/∂σ (a column, compiled with A_k and
 
 It is built as the ZOH map of the augmented state [x; σ] with dσ/dτ = 0: the augmented A's
 last column holds S_k above the 1 of σ⁺ = σ, and nothing else changes.
+
+The between-node rows of ``continuous`` constraints (dynamics/continuous.py) integrate the
+interval too, so with a free final time they depend on σ: they are linearized in it as well,
+
+    C_k x_k + D_k u_k + E_k σ + r_k ≤ 0,   E_k = ∂s/∂σ,   r_k = s − C_k x̄_k − D_k ū_k − E_k σ̄,
+
+E_k compiled in the same map (``E_nz``, only when some row depends on σ: a model without such
+rows keeps its functions, and its cache entry, as they were).
 """
 
 from __future__ import annotations
@@ -82,6 +90,7 @@ class SymbolicDiscretizer:
     dt: float  # Δt; Δτ = 1/(K − 1) with a free final time
     nonconvex: list[Constraint] = field(default_factory=list)  # the rows of s, in order
     S_pattern: Pattern | None = None  # rows of S_k = ∂F/∂σ (free final time only)
+    E_pattern: Pattern | None = None  # rows of E_k = ∂s/∂σ (free final time, rows that depend on σ)
 
     @property
     def free_time(self) -> bool:
@@ -274,19 +283,30 @@ def _build_free_time(model: Model, K: int, substeps: int, parallel: str, cse: bo
     step1 = ca.Function(
         "step1", [t0, x, u, sig], [step1_aug(t0, ca.vertcat(x, sig), u)[:nx]], ["t0", "x", "u", "t_f"], ["x_next"]
     )
-    nc = [c for c in model.constraints if c.kind == "nonconvex"]
+    # the model's non-convex rows, then the between-node rows, on the dilated interval
+    nc = [c for c in model.constraints if c.kind == "nonconvex"] + between_node_constraints(model, dtau, substeps, dm)
     s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX(0, 1)
     C, D = ca.jacobian(s, model.x), ca.jacobian(s, model.u)
-    r = s - ca.mtimes(C, model.x) - ca.mtimes(D, model.u)
-    lin1 = ca.Function("lin1", [model.x, model.u], [s, nonzeros(C), nonzeros(D), r], {"cse": cse})
+    sigma = dm.x[nx]  # the dilated model's σ symbol, the one the between-node rows contain
+    E = ca.jacobian(s, sigma)
     X, U, T = ca.MX.sym("X", nx, K), ca.MX.sym("U", model.nu, K), ca.MX.sym("t_f")
     TAU = ca.DM(np.arange(K - 1)[None, :] * dtau)
     dmap = free_interval.map("interval_map", parallel, K - 1, [3], [])
     Xn, A_o, B_o, Z, S_o = dmap(TAU, X[:, : K - 1], U[:, : K - 1], T)
-    outs = [Xn, A_o, B_o, Z] + list(lin1.map("lin_map", "serial", K, [], [])(X, U)) + [S_o]
-    trajectory = ca.Function(
-        "trajectory", [X, U, T], outs, ["X", "U", "t_f"], ["Xn", "A_nz", "B_nz", "Z", "S", "C_nz", "D_nz", "R", "S_nz"]
-    )
+    names = ["Xn", "A_nz", "B_nz", "Z", "S", "C_nz", "D_nz", "R", "S_nz"]
+    if E.nnz():  # rows in σ: r_k = s − C x̄ − D ū − E σ̄, and E_k as a last output
+        r = s - ca.mtimes(C, model.x) - ca.mtimes(D, model.u) - ca.mtimes(E, sigma)
+        lin1 = ca.Function(
+            "lin1", [model.x, model.u, sigma], [s, nonzeros(C), nonzeros(D), r, nonzeros(E)], {"cse": cse}
+        )
+        lin = list(lin1.map("lin_map", "serial", K, [2], [])(X, U, T))
+        outs = [Xn, A_o, B_o, Z] + lin[:4] + [S_o, lin[4]]
+        names.append("E_nz")
+    else:
+        r = s - ca.mtimes(C, model.x) - ca.mtimes(D, model.u)
+        lin1 = ca.Function("lin1", [model.x, model.u], [s, nonzeros(C), nonzeros(D), r], {"cse": cse})
+        outs = [Xn, A_o, B_o, Z] + list(lin1.map("lin_map", "serial", K, [], [])(X, U)) + [S_o]
+    trajectory = ca.Function("trajectory", [X, U, T], outs, ["X", "U", "t_f"], names)
     smap = step1.map("step_map", "serial", K - 1, [3], [])
     step = ca.Function("step", [X, U, T], [smap(TAU, X[:, : K - 1], U[:, : K - 1], T)], ["X", "U", "t_f"], ["Xn"])
     return SymbolicDiscretizer(
@@ -300,6 +320,7 @@ def _build_free_time(model: Model, K: int, substeps: int, parallel: str, cse: bo
         dtau,
         nc,
         S_pattern=Sp,
+        E_pattern=Pattern.of(E.sparsity()) if E.nnz() else None,
     )
 
 
@@ -322,6 +343,8 @@ class Discretization:
     S_nz: np.ndarray | None = None  # (K-1, nnzS) ∂F/∂t_f (free final time)
     t_f: float | None = None  # the reference's final time (free final time)
     S_pattern: Pattern | None = None
+    E_nz: np.ndarray | None = None  # (K, nnzE) ∂s/∂t_f of the non-convex rows (free final time)
+    E_pattern: Pattern | None = None
     # the reference (X̄, Ū) itself (free final time: the running cost is linearized about it,
     # gps_casadi.spec.cost); None with a fixed final time
     X_ref: np.ndarray | None = None
@@ -455,6 +478,8 @@ class Discretizer:
             S_pattern=s.S_pattern,
             X_ref=np.array(X, dtype=float) if self.free_time else None,
             U_ref=np.array(U, dtype=float) if self.free_time else None,
+            E_nz=out[9] if s.E_pattern is not None else None,
+            E_pattern=s.E_pattern,
         )
 
     def step_all(self, X: np.ndarray, U: np.ndarray, t_f: float | None = None) -> np.ndarray:

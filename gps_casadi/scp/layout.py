@@ -166,6 +166,8 @@ class SourceOffsets:
     nnz_D: int
     S: int = 0  # the free final time's S_k = ∂F/∂t_f nonzeros, after D_k's
     nnz_S: int = 0
+    E: int = 0  # the free final time's E_k = ∂s/∂t_f nonzeros (between-node rows), after S_k's
+    nnz_E: int = 0
 
     @classmethod
     def of(cls, sym: SymbolicDiscretizer, K: int) -> SourceOffsets:
@@ -175,7 +177,9 @@ class SourceOffsets:
         off_D = off_C + K * c
         off_S = off_D + K * d
         e = sym.S_pattern.nnz if sym.S_pattern is not None else 0
-        return cls(0, off_B, off_C, off_D, off_S + (K - 1) * e, a, b, c, d, off_S, e)
+        off_E = off_S + (K - 1) * e
+        n_E = sym.E_pattern.nnz if sym.E_pattern is not None else 0
+        return cls(0, off_B, off_C, off_D, off_E + K * n_E, a, b, c, d, off_S, e, off_E, n_E)
 
 
 @dataclass(frozen=True)
@@ -290,10 +294,12 @@ def add_nonconvex(
     asm: _Assembler, constraints: list[Constraint], sym: SymbolicDiscretizer, off: SourceOffsets
 ) -> np.ndarray:
     """Nonnegative: C_k x_k + D_k u_k + s = −r_k, the non-convex s(x, u) ≤ 0 linearized at the
-    reference (paper eq. 11; C_k, D_k and r_k written per iteration). Returns the row of each
-    (node, non-convex row), −1 where absent."""
+    reference (paper eq. 11; C_k, D_k and r_k written per iteration). With a free final time the
+    between-node rows of ``continuous`` constraints also carry E_k t_f (E_k = ∂s/∂t_f, written
+    per iteration like C_k). Returns the row of each (node, non-convex row), −1 where absent."""
     var = asm.var
     Cp, Dp = sym.C_pattern, sym.D_pattern
+    Ep = sym.E_pattern if var.t_f_index >= 0 else None
     nc_rows = np.full((var.K, sym.nonconvex_rows), -1, dtype=np.int64)
     r0 = 0
     for c in constraints:
@@ -309,6 +315,8 @@ def add_nonconvex(
                     (int(var.u_index[k, Dp.cols[p]]), off.D + k * off.nnz_D + int(p))
                     for p in np.flatnonzero(Dp.rows == ri)
                 ]
+                if Ep is not None:
+                    ents += [(var.t_f_index, off.E + k * off.nnz_E + int(p)) for p in np.flatnonzero(Ep.rows == ri)]
                 if not _has_free(ents):
                     asm.dropped.append((c.name, k))
                     continue

@@ -31,7 +31,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..dynamics.discretize import Discretization, Discretizer, SymbolicDiscretizer
+from ..dynamics.discretize import Discretization, Discretizer, Pattern, SymbolicDiscretizer
 from ..errors import SubproblemError
 
 STEP = 1e-3  # relative size of the move: large enough that a zero gradient becomes a usable one
@@ -54,13 +54,13 @@ def singular_rows(d: Discretization, sym: SymbolicDiscretizer) -> list[tuple[int
     """(node k, stacked row i, reason) of every singular linearized non-convex row of ``d``."""
     if sym.nonconvex_rows == 0:
         return []
-    if np.isfinite(d.C_nz.sum() + d.D_nz.sum() + d.r.sum() + d.s.sum()) and not np.any(d.s >= 0.0):
+    E_sum = d.E_nz.sum() if d.E_nz is not None else 0.0
+    if np.isfinite(d.C_nz.sum() + d.D_nz.sum() + E_sum + d.r.sum() + d.s.sum()) and not np.any(d.s >= 0.0):
         return []  # the common case, in ~10 µs: everything finite and no row violated at the reference
-    Cp, Dp = sym.C_pattern, sym.D_pattern
     K, ns = d.r.shape
     finite = np.isfinite(d.r) & np.isfinite(d.s)
     grad2 = np.zeros((K, ns))
-    for P, nz in ((Cp, d.C_nz), (Dp, d.D_nz)):
+    for P, nz in _gradient_blocks(d, sym):
         if P.nnz == 0:
             continue
         bad = ~np.isfinite(nz)
@@ -73,6 +73,15 @@ def singular_rows(d: Discretization, sym: SymbolicDiscretizer) -> list[tuple[int
     zero = finite & (grad2 == 0.0) & (d.s >= 0.0)
     out += [(int(k), int(i), "zero gradient") for k, i in zip(*np.nonzero(zero), strict=False)]
     return sorted(out)
+
+
+def _gradient_blocks(d: Discretization, sym: SymbolicDiscretizer) -> list[tuple[Pattern, np.ndarray]]:
+    """(pattern, nonzeros) of the rows' gradient: C_k, D_k and, with a free final time and
+    between-node rows, E_k = ∂s/∂t_f (a column: its pattern's cols are all 0)."""
+    blocks = [(sym.C_pattern, d.C_nz), (sym.D_pattern, d.D_nz)]
+    if d.E_nz is not None and d.E_pattern is not None:
+        blocks.append((d.E_pattern, d.E_nz))
+    return blocks
 
 
 def direction(n: int) -> np.ndarray:
@@ -94,9 +103,10 @@ def moved_reference(
 
 
 def _replace_rows(d: Discretization, dm: Discretization, sym: SymbolicDiscretizer, rows: list[tuple[int, int]]) -> None:
-    """Copy the (node, row) linearizations of ``dm`` into ``d`` (C_k, D_k nonzeros, r_k, s)."""
+    """Copy the (node, row) linearizations of ``dm`` into ``d`` (C_k, D_k, E_k nonzeros, r_k, s)."""
+    pairs = list(zip(_gradient_blocks(d, sym), _gradient_blocks(dm, sym), strict=True))
     for k, i in rows:
-        for P, nz, nz_m in ((sym.C_pattern, d.C_nz, dm.C_nz), (sym.D_pattern, d.D_nz, dm.D_nz)):
+        for (P, nz), (_, nz_m) in pairs:
             p = np.flatnonzero(P.rows == i)
             nz[k, p] = nz_m[k, p]
         d.r[k, i] = dm.r[k, i]

@@ -271,10 +271,12 @@ class Subproblem:
         """Whether the non-convex rows carry virtual buffers (``ptr.buffers`` resolved)."""
         return self.lay.var.vb_index is not None
 
-    def linearized_violation(self, X: np.ndarray, U: np.ndarray, disc: Discretization | None = None) -> np.ndarray:
-        """pos(C_k x_k + D_k u_k + r_k) (K, ns): by how much (X, U) leaves the linearized non-convex
-        rows of ``disc`` (default: the last written). With buffers these are the buffers actually
-        used, 0 on rows the layout left out (no free variable)."""
+    def linearized_violation(
+        self, X: np.ndarray, U: np.ndarray, disc: Discretization | None = None, t_f: float | None = None
+    ) -> np.ndarray:
+        """pos(C_k x_k + D_k u_k (+ E_k t_f) + r_k) (K, ns): by how much (X, U) (and a free t_f)
+        leaves the linearized non-convex rows of ``disc`` (default: the last written). With buffers
+        these are the buffers actually used, 0 on rows the layout left out (no free variable)."""
         d = disc if disc is not None else self.last_disc
         if d is None:
             raise SubproblemError("linearized_violation needs a discretization: write() one first")
@@ -283,7 +285,9 @@ class Subproblem:
         k = np.arange(K)[:, None] * ns
         rows = np.concatenate([(k + Cp.rows[None, :]).ravel(), (k + Dp.rows[None, :]).ravel()])
         w = np.concatenate([(d.C_nz * X[:, Cp.cols]).ravel(), (d.D_nz * U[:, Dp.cols]).ravel()])
-        lin = d.r + np.bincount(rows, weights=w, minlength=K * ns).reshape(K, ns)
+        lin: np.ndarray = d.r + np.bincount(rows, weights=w, minlength=K * ns).reshape(K, ns)
+        if d.E_nz is not None and d.E_pattern is not None:  # free final time: + E_k t_f
+            lin[:, d.E_pattern.rows] += d.E_nz * (d.reference_t_f() if t_f is None else t_f)
         return np.where(self._nc_has, np.maximum(lin, 0.0), 0.0)
 
     def write(
@@ -381,9 +385,12 @@ class Subproblem:
         np.negative(disc.A_nz.ravel(), out=src[off.A : off.B])
         np.negative(disc.B_nz.ravel(), out=src[off.B : off.C])
         src[off.C : off.D] = disc.C_nz.ravel()
-        src[off.D : off.S if off.nnz_S else off.n] = disc.D_nz.ravel()
+        s_end = off.E if off.nnz_E else off.n
+        src[off.D : off.S if off.nnz_S else s_end] = disc.D_nz.ravel()
         if off.nnz_S:
-            np.negative(disc.S_nonzeros().ravel(), out=src[off.S : off.n])
+            np.negative(disc.S_nonzeros().ravel(), out=src[off.S : s_end])
+        if off.nnz_E and disc.E_nz is not None:  # the between-node rows' E_k = ∂s/∂t_f (free t_f)
+            src[off.E : off.n] = disc.E_nz.ravel()
         return src
 
     def _fixed_values(self, x0: np.ndarray, new_x0: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -533,7 +540,7 @@ class Subproblem:
         t_f = float(z[var.t_f_index]) if var.t_f_index >= 0 else None
         vc = self.virtual_control(X, U, t_f=t_f)
         self.last_solution = sol
-        vb = self.linearized_violation(X, U) if self.buffered else None
+        vb = self.linearized_violation(X, U, t_f=t_f) if self.buffered else None
         return Solution(
             X,
             U,
