@@ -2,9 +2,9 @@
 # (a quadratic running cost, integrated over the horizon with Δt). Quick: for CI and the README.
 #
 # The keep-out constraints are non-convex: at a reference through an obstacle's centre the
-# linearization of ||r_xy - c|| is 0/0 (left to issue 11). The initial states below are chosen so
-# that the straight line to the goal (y = 0 at the end) passes near, but never exactly through,
-# a centre: obstacle 2 (centre y = -0.3) is crossed 0.3 m or more off its centre.
+# linearization of ||r_xy - c|| is 0/0; PTR re-linearizes such a row at a slightly moved point and
+# `solve` names it (gps_casadi.scp.linearization), so a guess may pass through a centre
+# (tests/test_solve_report.py puts a node of the straight line on obstacle 2's).
 model: ../models/quadrotor.yaml
 
 horizon: {t_f: 4.0, K: 21, substeps: 2}

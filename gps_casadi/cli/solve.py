@@ -24,6 +24,7 @@ from ..spec.states import read_states_csv
 from ..util.atomic import atomic_text
 from ..util.files import check_output_file
 from ..util.parallel import make_executor
+from . import why
 from .console import add_iteration_row, iteration_table, out, progress_bar, summary_table
 from .flags import count_flag, setting_flag
 from .output import write_with_fallback
@@ -130,7 +131,9 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     out_path = check_output_file(args.out)  # before the work, not after the whole batch
     X0 = _states(problem, args.states, args.set, args.limit)
-    settings = problem.ptr.with_overrides(w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop)
+    settings = problem.ptr.with_overrides(
+        w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop, max_iterations=args.max_iterations
+    )
     init = make_initializer(problem, args.init, X0)
     guesses = [init.guess(x0) for x0 in X0]
     t_f = initial_final_times(problem, init, X0)
@@ -176,6 +179,8 @@ def _finish_solve(
     )
     lines = "".join(json.dumps({"trajectory": i, **r}) + "\n" for i, recs in enumerate(res.records) for r in recs)
     log, _ = write_with_fallback(out_path.with_suffix(".jsonl"), lambda path: atomic_text(path, lines))
+    held = _unconverged(problem, settings, res, str(out_path.with_suffix("")) + "_failures")
+    singular = why.singular_summary(res.records)
     if args.json:
         ok = res.converged
         out.print_json(
@@ -187,6 +192,8 @@ def _finish_solve(
                     "cost_mean": float(res.cost[ok].mean()) if ok.any() else None,
                     "seconds": res.seconds,
                     "out": str(out_path),
+                    "unconverged": [h.as_dict() for h in held],
+                    "singular": singular,
                 }
             )
         )
@@ -207,8 +214,41 @@ def _finish_solve(
                 + (" ..." if failed.size > 10 else ""),
                 markup=False,
             )
+        for h in held[:MAX_EXPLAINED]:
+            for line in h.lines(settings):
+                out.print(line, markup=False)
+        if singular is not None:
+            out.print(singular, markup=False)
         out.print(f"wrote {out_path} and {log}", markup=False)
     return 0 if res.converged.any() else 1
+
+
+MAX_EXPLAINED = 10  # unconverged states explained on the console (all of them in --json)
+
+
+def _unconverged(problem: Problem, settings: PTRSettings, res: BatchResult, failures: str) -> list[why.Unconverged]:
+    """What held each unconverged state (gps_casadi.cli.why), from its records and last iterate."""
+    failed = np.flatnonzero(~res.converged)
+    if not failed.size:
+        return []
+    disc, _ = load_discretizer(
+        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
+    )
+    return [
+        why.unconverged(
+            problem,
+            disc,
+            settings,
+            int(i),
+            str(res.status[i]),
+            res.records[i],
+            res.X[i],
+            res.U[i],
+            None if res.t_f is None else float(res.t_f[i]),
+            failures,
+        )
+        for i in failed
+    ]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -226,6 +266,13 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--w-nu", type=setting_flag(PTRSettings, "w_nu"), dest="w_nu")
     s.add_argument("--w-tr", type=setting_flag(PTRSettings, "w_tr"), dest="w_tr")
     s.add_argument("--stop", choices=("paper", "optimal"))
+    s.add_argument(
+        "--max-iterations",
+        type=setting_flag(PTRSettings, "max_iterations"),
+        dest="max_iterations",
+        metavar="N",
+        help="ptr.max_iterations: the paper rule's iteration limit (also the optimal stop's for the rule to hold)",
+    )
     s.add_argument(
         "--workers", type=setting_flag(ExecutionSettings, "workers"), help="processes (0 = all cores, 1 = in-process)"
     )

@@ -1,0 +1,234 @@
+"""Why a state did not converge, and what to try: the console's account of an unconverged PTR run.
+
+For every state that ``solve`` did not converge, from its iteration records and its last iterate:
+
+- ν = Σ‖vc_k‖₁ of the last iterate against ε_ν (and the buffers used, Σ vb, with ``ptr.buffers``);
+- the paper rule's step measure against ε_tr: Σ‖Δ‖² of the last step, under the adaptive trust
+  region counted at the first iteration's weight, Σ‖Δ‖² (w_tr / w_tr,0)² when w_tr > w_tr,0
+  (gps_casadi.scp.ptr ``_step_measure``, which the tests hold this to);
+- the constraint rows violated (g > tol) and active (|g| ≤ tol) at the last iterate, by name and
+  node: g(x_k, u_k) of the model's rows (‖a‖ − b for a second-order cone), and the between-node
+  rows of ``continuous`` constraints from the discretizer;
+- w_tr at the end;
+- one suggestion, from the first of these that holds: the subproblem failed; ν above ε_ν; the
+  iterates alternating between two points; a row violated; still moving.
+
+Singular linearizations (gps_casadi.scp.linearization) are counted over every run and named.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from ..dynamics.discretize import Discretizer
+from ..spec.model import resolve_where
+from ..spec.problem import Problem
+from ..spec.settings import PTRSettings
+
+ROW_TOL = 1e-6  # |g| ≤ this: an active row; g > this: a violated one (the units of g)
+CYCLE_RTOL = 1e-9  # J_i = J_{i−2} to this (relative): the iterates alternate between two points
+
+
+@dataclass(frozen=True)
+class RowState:
+    """A constraint at the last iterate: its largest value over its nodes and where."""
+
+    name: str
+    value: float  # max_k g (≤ 0 holds)
+    node: int
+
+    def __str__(self) -> str:
+        return f"{self.name} ({self.value:+.2e} at node {self.node})"
+
+
+@dataclass(frozen=True)
+class Unconverged:
+    """What held one state: the measures of its last iteration and a suggestion."""
+
+    index: int
+    status: str
+    iterations: int
+    nu: float
+    vb: float
+    step: float
+    w_tr: float
+    violated: tuple[RowState, ...]
+    active: tuple[RowState, ...]
+    suggestion: str
+
+    def lines(self, settings: PTRSettings) -> list[str]:
+        """The console lines: measures, rows, then the suggestion."""
+        head = (
+            f"#{self.index} ({self.status} after {self.iterations} iterations): "
+            f"ν = {self.nu:.2e} (ε_ν {settings.eps_nu:g}), step {self.step:.2e} (ε_tr {settings.eps_tr:g}), "
+            f"w_tr = {self.w_tr:.3g}"
+        )
+        if self.vb > 0.0:
+            head += f", buffers {self.vb:.2e}"
+        out = [head]
+        if self.violated:
+            out.append("  violated: " + ", ".join(map(str, self.violated)))
+        if self.active:
+            out.append("  active: " + ", ".join(r.name for r in self.active))
+        out.append(f"  try: {self.suggestion}")
+        return out
+
+    def as_dict(self) -> dict:
+        return {
+            "trajectory": self.index,
+            "status": self.status,
+            "nu": self.nu,
+            "step": self.step,
+            "w_tr": self.w_tr,
+            "violated": [r.name for r in self.violated],
+            "active": [r.name for r in self.active],
+            "suggestion": self.suggestion,
+        }
+
+
+def step_measure(settings: PTRSettings, dtr: float, w_tr: float) -> float:
+    """The paper rule's Σ‖Δ‖² of a step taken at ``w_tr`` (module docstring)."""
+    if settings.trust_region != "adaptive" or w_tr <= settings.w_tr:
+        return dtr
+    return dtr * (w_tr / settings.w_tr) ** 2
+
+
+def constraint_rows(
+    problem: Problem, disc: Discretizer, X: np.ndarray, U: np.ndarray, t_f: float | None
+) -> list[RowState]:
+    """Every constraint's largest value over its nodes at (X, U): the model's rows, g(x_k, u_k)
+    (‖a‖ − b for a cone), and the between-node rows from the discretizer (with t_f if free)."""
+    model, K = problem.model, problem.K
+    out: list[RowState] = []
+    for c in model.constraints:
+        nodes = resolve_where(c.where, K)
+        if not nodes:
+            continue
+        G = np.asarray(ca.Function("g", [model.x, model.u], [c.expr]).map(K)(X.T, U.T)).T  # (K, rows)
+        g = np.linalg.norm(G[:, 1:], axis=1) - G[:, 0] if c.kind == "soc" else G.max(axis=1)
+        k = nodes[int(np.argmax(g[nodes]))]
+        out.append(RowState(c.name, float(g[k]), int(k)))
+    own = {c.name for c in model.constraints}
+    extra = [c for c in disc.sym.nonconvex if c.name not in own]
+    if extra:
+        s = disc.discretize(X, U, t_f).s
+        r0 = 0
+        for c in disc.sym.nonconvex:
+            if c not in extra:
+                r0 += c.rows
+                continue
+            nodes = resolve_where(c.where, K)
+            g = s[:, r0 : r0 + c.rows].max(axis=1)
+            k = nodes[int(np.argmax(g[nodes]))]
+            out.append(RowState(c.name, float(g[k]), int(k)))
+            r0 += c.rows
+    return out
+
+
+def _alternating(records: list[dict]) -> bool:
+    """Whether the last four iterates alternate between two costs J_a ≠ J_b."""
+    if len(records) < 4:
+        return False
+    J = [float(r["cost"]) for r in records[-4:]]
+
+    def same(a: float, b: float) -> bool:
+        return abs(a - b) <= CYCLE_RTOL * max(abs(a), abs(b), 1.0)
+
+    return same(J[3], J[1]) and same(J[2], J[0]) and not same(J[3], J[2])
+
+
+def suggestion(
+    settings: PTRSettings,
+    status: str,
+    records: list[dict],
+    nu: float,
+    step: float,
+    violated: tuple[RowState, ...],
+    failures: str,
+) -> str:
+    """One thing to try (module docstring: the first cause that holds)."""
+    if status != "max_iterations":
+        return (
+            f"the subproblem failed ({status}): replay it from {failures}/ with tools/replay_subproblem.py; "
+            f"a larger trust-region weight (--w-tr {10 * settings.w_tr:g}) keeps the step inside the linearization"
+        )
+    if nu > settings.eps_nu:
+        return (
+            f"the dynamics are not met (ν {nu:.1e} > ε_ν): a larger --w-nu (now {settings.w_nu:g}) or a guess "
+            "closer to a feasible trajectory (--init FILE.csv with waypoints)"
+        )
+    if _alternating(records):
+        rows = f" ({violated[0].name} violated at one of them)" if violated else ""
+        return (
+            f"the iterates alternate between two points{rows}, the trust region at its thresholds: "
+            "ptr: {trust_region: fixed} in the problem file, or a looser ptr.eps_tr (the step "
+            f"{step:.1e} against {settings.eps_tr:g})"
+        )
+    if violated:
+        return (
+            f"{violated[0].name} is violated at node {violated[0].node}: a guess that keeps it "
+            "(--init FILE.csv with waypoints around it), or check it can hold with the boundary conditions"
+        )
+    return (
+        f"feasible and still moving (step {step:.1e} > ε_tr {settings.eps_tr:g}): "
+        f"--max-iterations {2 * settings.max_iterations}"
+    )
+
+
+def unconverged(
+    problem: Problem,
+    disc: Discretizer,
+    settings: PTRSettings,
+    index: int,
+    status: str,
+    records: list[dict],
+    X: np.ndarray,
+    U: np.ndarray,
+    t_f: float | None,
+    failures: str,
+) -> Unconverged:
+    """What held state ``index`` (its records and last iterate)."""
+    last = records[-1] if records else {}
+    nu = float(last.get("vc", float("nan")))
+    vb = float(last.get("vb", 0.0))
+    w_tr = float(last.get("w_tr", settings.w_tr))
+    step = step_measure(settings, float(last.get("dtr", float("nan"))), w_tr)
+    rows = constraint_rows(problem, disc, X, U, t_f) if np.all(np.isfinite(X)) else []
+    violated = tuple(sorted((r for r in rows if r.value > ROW_TOL), key=lambda r: -r.value))
+    active = tuple(r for r in rows if abs(r.value) <= ROW_TOL)
+    return Unconverged(
+        index,
+        status,
+        len(records),
+        nu,
+        vb,
+        step,
+        w_tr,
+        violated,
+        active,
+        suggestion(settings, status, records, nu, step, violated, failures),
+    )
+
+
+def singular_summary(records: list[list[dict]]) -> str | None:
+    """One line: how many singular rows were re-linearized at a moved point, on how many states,
+    and which constraints (None when there were none)."""
+    names: Counter[str] = Counter()
+    states, first = 0, ""
+    for recs in records:
+        seen = [s for r in recs for s in r.get("singular", ())]
+        states += bool(seen)
+        first = first or (seen[0] if seen else "")
+        names.update(s.rsplit(" at node", 1)[0].rsplit("[", 1)[0] for s in seen)  # "name[row] at node k (...)"
+    n = sum(names.values())
+    if not n:
+        return None
+    which = ", ".join(f"{name} ×{k}" for name, k in names.most_common())
+    return (
+        f"singular linearizations: {n} row{'s' if n != 1 else ''} re-linearized at a moved point on "
+        f"{states} state{'s' if states != 1 else ''} ({which}; first: {first}); each is in the .jsonl"
+    )
