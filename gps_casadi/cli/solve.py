@@ -261,7 +261,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--init",
         default="straight-line",
         help="straight-line | slerp | RUN_DIR (a trained policy) | "
-        "FILE.npz (X, U [, t_f]) | FILE.csv (waypoints: t,<state>,...)",
+        "FILE.npz (X, U [, t_f]) | FILE.csv (waypoints: t,<state>,..., t in seconds; with a free "
+        "t_f the guess spans the later of t_f.guess and the last waypoint, at most t_f.max)",
     )
     s.add_argument("--w-nu", type=setting_flag(PTRSettings, "w_nu"), dest="w_nu")
     s.add_argument("--w-tr", type=setting_flag(PTRSettings, "w_tr"), dest="w_tr")

@@ -81,6 +81,9 @@ class GuessFile:
       waypoints, t ascending. Every listed state is interpolated linearly at the node times
       t_k = k t_f / (K − 1) (held constant beyond the first and last waypoint); the other
       states come from the straight line; the inputs from ``ptr.guess_input`` at each node.
+      ``t`` is in seconds. With a free final time the guess's t_f is ``horizon.t_f.guess``, or
+      the last waypoint's t when that is later (the waypoints then span the guess); a waypoint
+      beyond ``t_f.max`` is refused.
 
     x_0 of every guess is replaced by the initial state solved (it is fixed in the subproblem).
     """
@@ -105,6 +108,7 @@ class GuessFile:
             self.X, self.U, self.T = _read_guess_npz(problem, self.path)
         elif suffix == ".csv":
             self.waypoints = _read_waypoints(problem, self.path)
+            _check_waypoint_horizon(problem, self.path, self.waypoints[0])
         else:
             raise InputError(
                 f"--init {path}: expected a .npz trajectory file or a .csv of waypoints, got {suffix or 'no suffix'}"
@@ -145,7 +149,10 @@ class GuessFile:
         return X, U
 
     def guess_t_f(self, x0: np.ndarray) -> float:
-        """The file's final time (free final time), else the problem's guess."""
+        """The file's final time (free final time), else the problem's guess (with waypoints the
+        later of the guess and the last waypoint's t, the class docstring)."""
+        if self.waypoints is not None:
+            return waypoint_final_time(self.problem, self.waypoints[0])
         if self.T is None:
             return self.problem.t_f
         i = self._which(x0)
@@ -156,8 +163,8 @@ class GuessFile:
     ) -> tuple[np.ndarray, np.ndarray]:
         p = self.problem
         X, _ = Interpolation(p).guess(x0)
-        t_nodes = p.times
         times, cols = waypoints
+        t_nodes = p.node_times(waypoint_final_time(p, times))
         for j, values in cols.items():
             X[:, j] = np.interp(t_nodes, times, values)
         X[0] = x0
@@ -166,6 +173,29 @@ class GuessFile:
             X[:, qs] /= np.linalg.norm(X[:, qs], axis=1, keepdims=True)
         U = np.asarray(p.input_guess.map(p.K)(X.T)).T
         return X, U
+
+
+def waypoint_final_time(problem: Problem, times: np.ndarray) -> float:
+    """The final time of a waypoint guess: the fixed t_f; with a free one the later of its guess
+    and the last waypoint's t (seconds)."""
+    if problem.free_t_f is None:
+        return problem.t_f
+    return max(problem.t_f, float(times[-1]))
+
+
+def _check_waypoint_horizon(problem: Problem, path: Path, times: np.ndarray) -> None:
+    """With a free final time, no waypoint lies beyond ``t_f.max`` (t in seconds)."""
+    free = problem.free_t_f
+    if free is None or times[-1] <= free.max:
+        return
+    first = int(np.flatnonzero(times > free.max)[0])
+    rows = [
+        i + 1 for i, ln in enumerate(path.read_text().splitlines()) if ln.strip() and not ln.lstrip().startswith("#")
+    ]
+    raise InputError(
+        f"{path}:{rows[1 + first]}: waypoint at t = {times[first]:g} s lies beyond t_f.max = {free.max:g} s "
+        f"(horizon.t_f of {Path(problem.file).name}); t is in seconds"
+    )
 
 
 def _read_guess_npz(problem: Problem, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:

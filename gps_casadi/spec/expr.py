@@ -10,6 +10,7 @@ keyword arguments, strings, comparisons, ...) is refused with a message naming t
 from __future__ import annotations
 
 import ast
+import re
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -199,8 +200,8 @@ class _Builder:
         left, right = self.build(node.left), self.build(node.right)
         try:
             return op(left, right)
-        except (RuntimeError, NotImplementedError, TypeError) as exc:
-            raise self.fail(node, f"operands do not fit: {_first_line(exc)}") from None
+        except (RuntimeError, NotImplementedError, TypeError):
+            raise self.fail(node, _misfit(node.op, left, right)) from None
 
     def unaryop(self, node: ast.UnaryOp) -> Any:
         """Unary minus or plus."""
@@ -235,7 +236,8 @@ class _Builder:
         except ExprError as exc:
             raise self.fail(node, str(exc)) from None
         except (RuntimeError, NotImplementedError, TypeError) as exc:
-            raise self.fail(node, f"{name}(): {_first_line(exc)}") from None
+            shapes = ", ".join(_shape_text(a) for a in args)
+            raise self.fail(node, f"{name}() cannot take arguments of shape {shapes}: {_first_line(exc)}") from None
 
     def _index(self, node: ast.AST) -> int | None:
         if node is None:
@@ -281,9 +283,32 @@ _BUILDERS: tuple[tuple[type | tuple[type, ...], Callable[[_Builder, Any], Any]],
 )
 
 
+_OP_TEXT = {ast.Add: "+", ast.Sub: "-", ast.Mult: "*", ast.Div: "/", ast.Pow: "**", ast.MatMult: "@"}
+# CasADi prefixes its messages with the C++ source location (".../casadi/core/x.hpp:1416: ")
+_CASADI_LOCATION = re.compile(r"^.*?\.[hc]pp:\d+:\s*")
+
+
+def _shape_text(v: Any) -> str:
+    """``2x1`` of a CasADi matrix, ``scalar`` of a number."""
+    shape = getattr(v, "shape", None)
+    return f"{shape[0]}x{shape[1]}" if shape is not None else "scalar"
+
+
+def _misfit(op: ast.operator, left: Any, right: Any) -> str:
+    """The operands' shapes and what the operator needs of them (no CasADi internals)."""
+    sym = _OP_TEXT.get(type(op), type(op).__name__)
+    need = (
+        "the left's columns to equal the right's rows"
+        if isinstance(op, ast.MatMult)
+        else "equal shapes, or one of them a scalar"
+    )
+    return f"operands do not fit: {_shape_text(left)} {sym} {_shape_text(right)} (expected {need})"
+
+
 def _first_line(exc: BaseException) -> str:
+    """CasADi's message without its C++ source location."""
     text = str(exc).strip().splitlines()
-    return text[-1] if text else type(exc).__name__
+    return _CASADI_LOCATION.sub("", text[-1]) if text else type(exc).__name__
 
 
 def parse_expression(source: Any, symbols: Mapping[str, Any]) -> Any:

@@ -11,7 +11,9 @@ names the constraint and the variable it depends on nonlinearly.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 import types
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -352,6 +354,13 @@ def _parse_params(
             else:
                 ck.add(("parameters",), msg)
             continue
+        value, unit_issue = _override_value(name, value, units[name])
+        if unit_issue is not None:
+            if override_loc is not None:
+                ck.issues.append(override_loc.issue(("parameters", name), unit_issue))
+            else:
+                ck.add(("parameters", name), unit_issue)
+            continue
         v = _numeric(value)
         if v is None or v.shape != params[name].shape:
             got = "not numeric" if v is None else f"shape {v.shape}"
@@ -363,6 +372,28 @@ def _parse_params(
             continue
         params[name] = v * factors[name]
     return params, units
+
+
+def _override_value(name: str, value: Any, model_unit: str) -> tuple[Any, str | None]:
+    """A problem's override of parameter ``name``: the bare value, in the model's unit (which the
+    model's conversion, degrees to radians, then applies to), or ``{value, unit}`` with that same
+    unit, read as the bare value. Another unit is refused (an override converts nothing): the
+    issue says so, instead of "not numeric" for the mapping."""
+    if not isinstance(value, dict):
+        return value, None
+    extra = sorted(set(value) - {"value", "unit"})
+    if "value" not in value or extra:
+        return value, (
+            f"an override is the bare value in the model's unit ({model_unit}) or {{value, unit}}; "
+            f"got the keys {', '.join(map(str, value)) or 'none'}"
+        )
+    unit = str(value.get("unit", model_unit)).strip()
+    if unit != model_unit.strip():
+        return value, (
+            f"the model gives {name!r} in {model_unit!r}, this override in {unit!r}: an override is "
+            f"not converted, write the value in {model_unit}"
+        )
+    return value["value"], None
 
 
 def _numeric(value: Any) -> np.ndarray | None:
@@ -760,12 +791,67 @@ def _parse_constraints(
     out: list[Constraint] = []
     section, from_module = _constraint_section(ck, data, module, symbols)
     marks: list[tuple[int, str]] = []  # (first issue, entry name): to re-attribute a module's entries
+    spans = _RowSpans(section)
     for name, c, entry_symbols, path in _expand_for_each(ck, section, symbols, params or {}, "constraints"):
         marks.append((len(ck.issues), name))
+        spans.enter(path, len(ck.issues))
         con = _parse_constraint(ck, name, c, entry_symbols, path, x, u, syms)
         if con is not None:
             out.append(con)
+    spans.close(len(ck.issues))
     _attribute_to_module(ck, module, marks, from_module)
+    spans.collapse(ck)
+    return out
+
+
+class _RowSpans:
+    """The issues of each ``for_each`` entry's rows, to report each distinct one once.
+
+    The rows of an entry share its key; an issue that every row (or several) raises alike, up to
+    the row's own name ``name[i]``, is one issue, said once with the rows it concerns, instead of
+    one line per table row. An issue of one row alone keeps its row's name."""
+
+    def __init__(self, section: Mapping[str, Any]):
+        self.section = section
+        self.spans: list[tuple[tuple, int, int]] = []  # (entry path, first issue, end)
+        self._open: tuple[tuple, int] | None = None
+
+    def enter(self, path: tuple, n_issues: int) -> None:
+        """An expanded entry at ``path`` starts (issues from ``n_issues`` on are its)."""
+        if self._open is not None and self._open[0] == path:
+            return
+        self.close(n_issues)
+        self._open = (path, n_issues)
+
+    def close(self, n_issues: int) -> None:
+        if self._open is not None:
+            self.spans.append((self._open[0], self._open[1], n_issues))
+            self._open = None
+
+    def collapse(self, ck: _Checker) -> None:
+        """Replace each for_each entry's issues by one per distinct message (last span first, so
+        the earlier spans' indices stay valid)."""
+        for path, start, end in reversed(self.spans):
+            entry = self.section.get(path[1])
+            table = entry.get("for_each") if isinstance(entry, dict) else None
+            if table is None or end - start < 2:
+                continue
+            ck.issues[start:end] = _one_per_message(ck.issues[start:end], str(path[1]), str(table))
+
+
+def _one_per_message(issues: list[SpecIssue], base: str, table: str) -> list[SpecIssue]:
+    """``issues`` of the rows ``base[i]`` of a for_each entry over ``table``, one per distinct
+    (file, line, key, message with ``base[i]`` read as ``base``), saying how many rows raised it."""
+    pattern = re.compile(re.escape(base) + r"\[\d+\]")
+    groups: dict[tuple, list[SpecIssue]] = {}
+    for issue in issues:
+        groups.setdefault((issue.file, issue.line, issue.key, pattern.sub(base, issue.message)), []).append(issue)
+    out: list[SpecIssue] = []
+    for (_, _, _, message), same in groups.items():
+        if len(same) == 1:
+            out.append(same[0])
+        else:
+            out.append(dataclasses.replace(same[0], message=f"{message} (in {len(same)} rows of {table})"))
     return out
 
 
@@ -802,6 +888,14 @@ def _parse_constraint(
     kind = c.get("kind")
     if kind not in KINDS:
         ck.add(path + ("kind",), f"must be one of {', '.join(KINDS)}, got {kind!r}")
+        return None
+    if kind == "soc" and "expr" in c and not ("norm" in c and "bound" in c):
+        ck.add(
+            path + ("kind",),
+            f"constraint {name!r} is declared soc, which takes norm and bound (||norm|| <= bound, both "
+            "affine in (x, u)), but has an expr: an expression g(x, u) <= 0 is kind nonconvex "
+            "(or linear if affine)",
+        )
         return None
     ck.mapping(
         c,
@@ -885,7 +979,8 @@ def _soc_constraint(
             ck.add(
                 path + (key,),
                 f"constraint {name!r} is declared soc but its {key} is not affine "
-                f"in (x, u): it depends nonlinearly on {', '.join(bad)}",
+                f"in (x, u): it depends nonlinearly on {', '.join(bad)}; not a convex cone: declare it "
+                f"nonconvex, expr: {_soc_as_nonconvex(c)!r}",
             )
             ok = False
     if not ok:
@@ -893,6 +988,15 @@ def _soc_constraint(
     e = ca.vertcat(b, a)  # Clarabel's SOC order: [t; v] with t >= ||v||
     Gx, Gu, g0 = _affine_data(e, x, u)
     return Constraint(name, kind, where, e, Gx, Gu, g0, scale=_constraint_expr(ck, c, path, symbols, "scale"))
+
+
+def _soc_as_nonconvex(c: dict) -> str:
+    """The expression ``norm_2(<norm>) - (<bound>)`` of a soc entry written as g ≤ 0."""
+
+    def text(v: Any) -> str:
+        return v if isinstance(v, str) else repr(v)
+
+    return f"norm_2({text(c.get('norm'))}) - ({text(c.get('bound'))})"
 
 
 def _attribute_to_module(ck: _Checker, module: Any, marks: list[tuple[int, str]], from_module: set[str]) -> None:
@@ -954,7 +1058,9 @@ def _parse_violations(
 ) -> list[Violation]:
     out: list[Violation] = []
     section = ck.mapping(data if data is not None else {}, ("violations",))
+    spans = _RowSpans(section)
     for name, v, row_symbols, path in _expand_for_each(ck, section, symbols, params or {}, "violations"):
+        spans.enter(path, len(ck.issues))
         if isinstance(v, str):
             v = {"expr": v}
         v = ck.mapping(v, path, VIOLATION_KEYS, ("expr",))
@@ -967,4 +1073,6 @@ def _parse_violations(
             ck.add(path + ("expr",), f"a violation must be a scalar, got shape {e.shape[0]}x{e.shape[1]}")
             continue
         out.append(Violation(name, _parse_where(ck, v.get("where"), path + ("where",)), e))
+    spans.close(len(ck.issues))
+    spans.collapse(ck)
     return out
