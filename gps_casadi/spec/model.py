@@ -723,6 +723,7 @@ def build_model(
     f = ca.vertcat(*parts) if len(parts) == len(states) else None
 
     constraints = _parse_constraints(ck, spec.get("constraints"), symbols, x, u, xs + us, module, params)
+    _check_continuous(ck, constraints, f, t)
     violations = _parse_violations(ck, spec.get("violations"), symbols, params)
     if "violations" not in spec and not ck.issues:  # none declared: one per constraint
         violations = default_violations(constraints, x, u)
@@ -1041,6 +1042,38 @@ def default_violations(constraints: list[Constraint], x: Any, u: Any) -> list[Vi
                 e = ca.fmax(e, t)
         out.append(Violation(c.name, c.where, e))
     return out
+
+
+CONTINUOUS_WHERE = ("all", "all_but_last")  # the between-node rows cover every interval
+
+
+def _check_continuous(ck: _Checker, constraints: list[Constraint], f: Any, t: Any) -> None:
+    """``continuous`` is refused where its rows could not mean what it says (once per entry):
+
+    - with ``where`` other than all / all_but_last: the between-node rows hold the constraint on
+      every interval (gps_casadi.dynamics.continuous), which a constraint at some nodes only
+      (a terminal condition, node lists) does not ask for;
+    - with dynamics that depend on t: the interval's integral is built as a function of
+      (x_k, u_k) (and t_f) alone."""
+    seen: set[str] = set()
+    for c in constraints:
+        base = c.name.split("[", 1)[0]
+        if c.continuous <= 0 or base in seen:
+            continue
+        seen.add(base)
+        path = ("constraints", base, "continuous")
+        if c.where not in CONTINUOUS_WHERE:
+            where = list(c.where) if isinstance(c.where, tuple) else c.where
+            ck.add(
+                path,
+                f"holds the constraint between every pair of nodes, which needs where: all (or "
+                f"all_but_last), got where: {where}",
+            )
+        elif f is not None and ca.depends_on(f, t):
+            ck.add(
+                path,
+                "needs time-invariant dynamics (the between-node rows are functions of x_k, u_k); the dynamics depend on t",
+            )
 
 
 def _parse_continuous(ck: _Checker, value: Any, path: tuple) -> float:

@@ -1,0 +1,196 @@
+"""No option is silently dropped: options × horizon kinds × initializers.
+
+Every option below is written in the model or problem file of the minimum-time point mass
+(``tests/data/point2d_mintime*.yaml``, with its horizon fixed at 4.45 s or free in [1, 10] s)
+and solved by PTR from each initializer: straight-line, slerp, a waypoint CSV, a trajectory
+``.npz`` and a policy (an untrained network: what PolicyInitializer rolls out does not need to
+be good). For every combination the option either changes what PTR does (the run's iterates,
+its cost, its stop, or the subproblem's rows), compared with the same file without it, or the
+file is refused at load time with one line naming the file, the key and why.
+
+One option acts on one kind of initializer only, by its definition: ``ptr.guess_input`` is the
+input guess of the interpolating initializers (straight-line, slerp, waypoints); a trajectory
+file and a policy bring their own inputs, which the test checks are the ones used.
+
+The GPS path builds its subproblem from the same discretizer and layout (learning/gps.py), so
+the rows an option adds are checked there too (``test_gps_subproblem_has_the_between_node_rows``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from gps_casadi.dynamics.discretize import load_discretizer
+from gps_casadi.errors import SpecError
+from gps_casadi.scp.initial import GuessFile, interpolation
+from gps_casadi.scp.ptr import PTRResult, solve_ptr
+from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.spec.problem import Problem, load_problem
+
+DATA = Path(__file__).resolve().parent / "data"
+MODEL = (DATA / "point2d_mintime.yaml").read_text()
+PROBLEM = (DATA / "point2d_mintime_problem.yaml").read_text()
+FLAG = ", continuous: true"
+BASE_MODEL = MODEL.replace(FLAG, "")  # the baseline holds the circle at the nodes only
+FREE = "t_f: {min: 1.0, max: 10.0, guess: 5.0}"
+FIXED = "t_f: 4.45"
+PTR_LINE = 'ptr:\n  guess_input: "[0.1, 0.1]"\n'
+
+
+@dataclass(frozen=True)
+class Option:
+    """An option as an edit of the baseline's files; ``refused`` holds the words of its refusal."""
+
+    name: str
+    model: str = BASE_MODEL
+    ptr: str = ""  # lines added under ptr:
+    guess_input: str | None = None  # replaces the baseline's "[0.1, 0.1]"
+    refused: str | None = None
+    inputs_only: bool = False  # acts on the interpolating initializers' inputs only
+
+
+OPTIONS = [
+    Option("continuous", model=MODEL),
+    Option("ptr.buffers", ptr="  buffers: false\n"),
+    Option("ptr.scaling", ptr="  scaling: none\n"),
+    Option("ptr.trust_region", ptr="  trust_region: fixed\n"),
+    Option("ptr.stop", ptr="  stop: optimal\n"),
+    Option("ptr.w_tr", ptr="  w_tr: 30.0\n"),
+    Option("ptr.eps_tr", ptr="  eps_tr: 0.3\n"),
+    Option("ptr.max_iterations", ptr="  max_iterations: 2\n"),
+    Option("ptr.guess_input", guess_input="[0.8, -0.6]", inputs_only=True),
+    Option(
+        "continuous at some nodes",
+        model=MODEL.replace("where: all, continuous", "where: last, continuous"),
+        refused="constraints.keep_out.continuous: holds the constraint between every pair of nodes, which "
+        "needs where: all (or all_but_last), got where: last",
+    ),
+    Option(
+        "continuous with time-varying dynamics",
+        model=MODEL.replace("  v: a\n", "  v: a + [0.01 * sin(t), 0.0]\n"),
+        refused="constraints.keep_out.continuous: needs time-invariant dynamics",
+    ),
+]
+HORIZONS = ["fixed", "free"]
+INITIALIZERS = ["straight-line", "slerp", "waypoints", "file", "policy"]
+X0 = np.zeros(4)
+
+
+def _texts(option: Option, horizon: str) -> tuple[str, str]:
+    problem = PROBLEM.replace(FREE, FIXED) if horizon == "fixed" else PROBLEM
+    assert FREE in PROBLEM and PTR_LINE in problem
+    ptr = PTR_LINE if option.guess_input is None else PTR_LINE.replace("[0.1, 0.1]", option.guess_input)
+    return option.model, problem.replace(PTR_LINE, ptr + option.ptr)
+
+
+@pytest.fixture(scope="module")
+def load(tmp_path_factory):
+    """``load(model_text, problem_text)``: the problem and its discretizer, once per pair, from
+    files in a folder of this module's."""
+    root = tmp_path_factory.mktemp("option_matrix")
+
+    @cache
+    def _load(model: str, problem: str) -> tuple[Problem, object]:
+        folder = root / f"p{len(list(root.iterdir()))}"
+        folder.mkdir()
+        (folder / "point2d_mintime.yaml").write_text(model)
+        (folder / "problem.yaml").write_text(problem)
+        p = load_problem(folder / "problem.yaml")
+        disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=p.free_t_f is not None)
+        return p, disc
+
+    _load.root = root  # type: ignore[attr-defined]
+    return _load
+
+
+def _initializer(p: Problem, kind: str, folder: Path):
+    """The initializer ``kind`` for problem ``p`` (files written to ``folder``)."""
+    if kind in ("straight-line", "slerp"):
+        return interpolation(p, kind)
+    if kind == "waypoints":
+        f = folder / "detour.csv"
+        f.write_text("t,px,py\n0,0,0\n2.2,0.5,4.0\n4.45,5,5\n")
+        return GuessFile(p, f)
+    if kind == "file":
+        X, U = interpolation(p, "straight-line").guess(X0)
+        bump = 1.5 * np.sin(np.linspace(0, np.pi, p.K))  # a detour to the circle's far side
+        X[:, 0] -= bump
+        X[:, 1] += bump
+        f = folder / "guess.npz"
+        extra = {"t_f": 4.6} if p.free_t_f is not None else {}
+        np.savez(f, X=X, U=np.full_like(U, 0.2), **extra)
+        return GuessFile(p, f)
+    import torch
+
+    from gps_casadi.learning.deploy import PolicyInitializer
+    from gps_casadi.learning.network import Policy
+
+    torch.manual_seed(3)
+    return PolicyInitializer(p, Policy(p.model.nx, p.model.nu, [8], "tanh"), "policy(untrained)")
+
+
+def _run(p: Problem, disc, init) -> tuple[PTRResult, Subproblem, tuple[np.ndarray, np.ndarray]]:
+    guess = init.guess(X0)
+    t_f = init.guess_t_f(X0) if p.free_t_f is not None and hasattr(init, "guess_t_f") else None
+    sub = Subproblem(p, disc.sym, p.ptr)
+    return solve_ptr(p, disc, sub, X0, *guess, p.ptr, t_f=t_f), sub, guess
+
+
+def _signature(r: PTRResult, sub: Subproblem) -> tuple:
+    """What a run did: its stop, iterates and costs, and its subproblem's rows."""
+    return (
+        r.converged,
+        r.iterations,
+        r.status,
+        tuple(float(rec.cost) for rec in r.records),
+        tuple(float(rec.dtr) for rec in r.records),
+        None if r.t_f is None else float(r.t_f),
+        sub.buffered,
+        tuple(sorted({b.name for b in sub.lay.blocks})),
+    )
+
+
+@pytest.mark.parametrize("initializer", INITIALIZERS)
+@pytest.mark.parametrize("horizon", HORIZONS)
+@pytest.mark.parametrize("option", OPTIONS, ids=[o.name for o in OPTIONS])
+def test_option_is_honoured_or_refused(load, option, horizon, initializer, tmp_path):
+    model, problem = _texts(option, horizon)
+    if option.refused is not None:
+        with pytest.raises(SpecError) as exc:
+            load(model, problem)
+        (line,) = str(exc.value).splitlines()
+        assert line.startswith(str(load.root)) and "point2d_mintime.yaml:" in line
+        assert option.refused in line
+        return
+    p, disc = load(model, problem)
+    p0, disc0 = load(*_texts(Option("baseline"), horizon))
+    r, sub, guess = _run(p, disc, _initializer(p, initializer, tmp_path))
+    r0, sub0, guess0 = _run(p0, disc0, _initializer(p0, initializer, tmp_path))
+    if option.inputs_only and initializer in ("file", "policy"):
+        # the initializer brings its inputs: they, not ptr.guess_input, start PTR (the same run)
+        np.testing.assert_array_equal(guess[1], guess0[1])
+        assert _signature(r, sub) == _signature(r0, sub0)
+        return
+    assert _signature(r, sub) != _signature(r0, sub0)
+
+
+@pytest.mark.parametrize("horizon", HORIZONS)
+def test_gps_subproblem_has_the_between_node_rows(load, horizon):
+    """GPS's policy-penalized step is written on the layout of the problem's own discretizer:
+    with ``continuous`` its rows include the between-node ones, fixed or free t_f."""
+    from gps_casadi.scp.subproblem import Penalty
+
+    p, disc = load(*_texts(OPTIONS[0], horizon))
+    sub = Subproblem(p, disc.sym, p.ptr)
+    names = {b.name for b in sub.lay.blocks}
+    assert {"keep_out (between nodes)", "keep_out (closest between nodes)"} <= names
+    X, U = interpolation(p, "straight-line").guess(X0)
+    t_f = p.t_f if p.free_t_f is not None else None
+    sub.write(X0, disc.discretize(X, U, t_f), Penalty.policy(1.0, X, U, t_f))
+    sol = sub.solve()
+    assert np.all(np.isfinite(sol.X))
