@@ -8,6 +8,8 @@ be good). For every combination the option either changes what PTR does (the run
 its cost, its stop, or the subproblem's rows), compared with the same file without it, or the
 file is refused at load time with one line naming the file, the key and why.
 
+An option that belongs to another one is compared with that one set in both files
+(``ptr.optimal`` with ``stop: optimal``; ``eps_nu`` where ν is not driven to 0 by w_ν).
 One option acts on one kind of initializer only, by its definition: ``ptr.guess_input`` is the
 input guess of the interpolating initializers (straight-line, slerp, waypoints); a trajectory
 file and a policy bring their own inputs, which the test checks are the ones used.
@@ -52,6 +54,8 @@ class Option:
     guess_input: str | None = None  # replaces the baseline's "[0.1, 0.1]"
     refused: str | None = None
     inputs_only: bool = False  # acts on the interpolating initializers' inputs only
+    base_ptr: str = ""  # lines under ptr: of the baseline too (an option of the optimal stop)
+    horizon: str | None = None  # replaces the horizon's K and substeps
 
 
 OPTIONS = [
@@ -64,6 +68,16 @@ OPTIONS = [
     Option("ptr.eps_tr", ptr="  eps_tr: 0.3\n"),
     Option("ptr.max_iterations", ptr="  max_iterations: 2\n"),
     Option("ptr.guess_input", guess_input="[0.8, -0.6]", inputs_only=True),
+    Option("ptr.w_nu", ptr="  w_nu: 10.0\n"),
+    # with w_ν = 0.1 the virtual control stays near 2 (ε_ν = 1e-6 never holds): ε_ν decides the stop
+    Option("ptr.eps_nu", ptr="  eps_nu: 10.0\n", base_ptr="  w_nu: 0.1\n"),
+    Option("ptr.nu_scale", ptr="  nu_scale: 0.01\n"),
+    Option("ptr.adaptive", ptr="  adaptive: {relax_above: 0.5, grow: 3.0}\n"),
+    Option("ptr.scaling (explicit)", ptr="  scaling: {x: {px: 10.0, py: 10.0}, cost: 2.0}\n"),
+    Option("ptr.clarabel", ptr="  clarabel: {tol_gap_abs: 1.0e-4, tol_gap_rel: 1.0e-4}\n"),
+    Option("ptr.optimal", ptr="  optimal: {patience: 1, rel_cost_tol: 1.0e-3}\n", base_ptr="  stop: optimal\n"),
+    Option("horizon.substeps", horizon="K: 12, substeps: 5"),
+    Option("horizon.K", horizon="K: 16, substeps: 2"),
     Option(
         "continuous at some nodes",
         model=MODEL.replace("where: all, continuous", "where: last, continuous"),
@@ -83,9 +97,11 @@ X0 = np.zeros(4)
 
 def _texts(option: Option, horizon: str) -> tuple[str, str]:
     problem = PROBLEM.replace(FREE, FIXED) if horizon == "fixed" else PROBLEM
-    assert FREE in PROBLEM and PTR_LINE in problem
+    assert FREE in PROBLEM and PTR_LINE in problem and "K: 12, substeps: 2" in problem
+    if option.horizon is not None:
+        problem = problem.replace("K: 12, substeps: 2", option.horizon)
     ptr = PTR_LINE if option.guess_input is None else PTR_LINE.replace("[0.1, 0.1]", option.guess_input)
-    return option.model, problem.replace(PTR_LINE, ptr + option.ptr)
+    return option.model, problem.replace(PTR_LINE, ptr + option.base_ptr + option.ptr)
 
 
 @pytest.fixture(scope="module")
@@ -168,7 +184,7 @@ def test_option_is_honoured_or_refused(load, option, horizon, initializer, tmp_p
         assert option.refused in line
         return
     p, disc = load(model, problem)
-    p0, disc0 = load(*_texts(Option("baseline"), horizon))
+    p0, disc0 = load(*_texts(Option("baseline", base_ptr=option.base_ptr), horizon))
     r, sub, guess = _run(p, disc, _initializer(p, initializer, tmp_path))
     r0, sub0, guess0 = _run(p0, disc0, _initializer(p0, initializer, tmp_path))
     if option.inputs_only and initializer in ("file", "policy"):
