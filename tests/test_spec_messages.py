@@ -93,7 +93,7 @@ def test_for_each_issue_is_reported_once_not_per_row(tmp_path):
     model = QUAD.replace("    kind: nonconvex\n    for_each: obstacles", "    kind: linear\n    for_each: obstacles")
     (issue,) = _issues(tmp_path, model)
     assert "constraints.keep_out.expr: constraint 'keep_out' is declared linear but is not affine" in issue
-    assert issue.endswith("(in 2 rows of obstacles)")
+    assert issue.endswith("(every row of obstacles)")
 
 
 def test_for_each_issue_of_one_row_keeps_its_row(tmp_path):
@@ -113,7 +113,7 @@ def test_for_each_issue_of_one_row_keeps_its_row(tmp_path):
     assert len(issues) == 2, issues
     assert "constraints.bowl.expr: constraint 'bowl[1]' does not depend on any state or input" in issues[0]
     assert "rows of gains" not in issues[0]
-    assert issues[1].endswith("(in 2 rows of gains)") and "constraints.shape" in issues[1]
+    assert issues[1].endswith("(every row of gains)") and "constraints.shape" in issues[1]
 
 
 # --- a parameter override written {value, unit} ---------------------------------------------
@@ -163,3 +163,15 @@ def test_dimension_mismatch_names_the_key_and_shapes_without_casadi_internals(tm
     (issue,) = _issues(tmp_path, model)
     assert "constraints.keep_out.expr: " + words in issue
     assert "casadi" not in issue.lower() and ".hpp" not in issue and "\n" not in issue
+
+
+def test_for_each_issue_of_some_rows_says_how_many(tmp_path):
+    model = QUAD.replace(
+        "  obstacles:\n", "  gains: {value: [[1.0], [0.0], [0.0]], unit: '-'}\n  obstacles:\n", 1
+    ).replace(
+        "constraints:\n", 'constraints:\n  bowl: {kind: nonconvex, for_each: gains, expr: "row[0] * rx**2 - 100"}\n', 1
+    )
+    (issue,) = _issues(tmp_path, model)
+    assert issue.endswith(
+        "constraints.bowl.expr: constraint 'bowl' does not depend on any state or input (2 of the 3 rows of gains)"
+    )

@@ -814,35 +814,37 @@ class _RowSpans:
 
     def __init__(self, section: Mapping[str, Any]):
         self.section = section
-        self.spans: list[tuple[tuple, int, int]] = []  # (entry path, first issue, end)
+        self.spans: list[tuple[tuple, int, int, int]] = []  # (entry path, first issue, end, rows)
         self._open: tuple[tuple, int] | None = None
+        self._rows = 0
 
     def enter(self, path: tuple, n_issues: int) -> None:
         """An expanded entry at ``path`` starts (issues from ``n_issues`` on are its)."""
         if self._open is not None and self._open[0] == path:
+            self._rows += 1
             return
         self.close(n_issues)
-        self._open = (path, n_issues)
+        self._open, self._rows = (path, n_issues), 1
 
     def close(self, n_issues: int) -> None:
         if self._open is not None:
-            self.spans.append((self._open[0], self._open[1], n_issues))
+            self.spans.append((self._open[0], self._open[1], n_issues, self._rows))
             self._open = None
 
     def collapse(self, ck: _Checker) -> None:
         """Replace each for_each entry's issues by one per distinct message (last span first, so
         the earlier spans' indices stay valid)."""
-        for path, start, end in reversed(self.spans):
+        for path, start, end, rows in reversed(self.spans):
             entry = self.section.get(path[1])
             table = entry.get("for_each") if isinstance(entry, dict) else None
             if table is None or end - start < 2:
                 continue
-            ck.issues[start:end] = _one_per_message(ck.issues[start:end], str(path[1]), str(table))
+            ck.issues[start:end] = _one_per_message(ck.issues[start:end], str(path[1]), str(table), rows)
 
 
-def _one_per_message(issues: list[SpecIssue], base: str, table: str) -> list[SpecIssue]:
-    """``issues`` of the rows ``base[i]`` of a for_each entry over ``table``, one per distinct
-    (file, line, key, message with ``base[i]`` read as ``base``), saying how many rows raised it."""
+def _one_per_message(issues: list[SpecIssue], base: str, table: str, rows: int) -> list[SpecIssue]:
+    """``issues`` of the ``rows`` rows ``base[i]`` of a for_each entry over ``table``, one per
+    distinct (file, line, key, message with ``base[i]`` read as ``base``), saying which rows."""
     pattern = re.compile(re.escape(base) + r"\[\d+\]")
     groups: dict[tuple, list[SpecIssue]] = {}
     for issue in issues:
@@ -851,8 +853,9 @@ def _one_per_message(issues: list[SpecIssue], base: str, table: str) -> list[Spe
     for (_, _, _, message), same in groups.items():
         if len(same) == 1:
             out.append(same[0])
-        else:
-            out.append(dataclasses.replace(same[0], message=f"{message} (in {len(same)} rows of {table})"))
+            continue
+        which = f"every row of {table}" if len(same) == rows else f"{len(same)} of the {rows} rows of {table}"
+        out.append(dataclasses.replace(same[0], message=f"{message} ({which})"))
     return out
 
 
