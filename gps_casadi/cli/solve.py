@@ -179,7 +179,7 @@ def _finish_solve(
     )
     lines = "".join(json.dumps({"trajectory": i, **r}) + "\n" for i, recs in enumerate(res.records) for r in recs)
     log, _ = write_with_fallback(out_path.with_suffix(".jsonl"), lambda path: atomic_text(path, lines))
-    held = _unconverged(problem, settings, res, str(out_path.with_suffix("")) + "_failures")
+    held = why.explain(problem, settings, res, str(out_path.with_suffix("")) + "_failures")
     singular = why.singular_summary(res.records)
     if args.json:
         ok = res.converged
@@ -214,41 +214,13 @@ def _finish_solve(
                 + (" ..." if failed.size > 10 else ""),
                 markup=False,
             )
-        for h in held[:MAX_EXPLAINED]:
+        for h in held[: why.MAX_EXPLAINED]:
             for line in h.lines(settings):
                 out.print(line, markup=False)
         if singular is not None:
             out.print(singular, markup=False)
         out.print(f"wrote {out_path} and {log}", markup=False)
     return 0 if res.converged.any() else 1
-
-
-MAX_EXPLAINED = 10  # unconverged states explained on the console (all of them in --json)
-
-
-def _unconverged(problem: Problem, settings: PTRSettings, res: BatchResult, failures: str) -> list[why.Unconverged]:
-    """What held each unconverged state (gps_casadi.cli.why), from its records and last iterate."""
-    failed = np.flatnonzero(~res.converged)
-    if not failed.size:
-        return []
-    disc, _ = load_discretizer(
-        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
-    )
-    return [
-        why.unconverged(
-            problem,
-            disc,
-            settings,
-            int(i),
-            str(res.status[i]),
-            res.records[i],
-            res.X[i],
-            res.U[i],
-            None if res.t_f is None else float(res.t_f[i]),
-            failures,
-        )
-        for i in failed
-    ]
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -24,11 +24,13 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from ..dynamics.discretize import Discretizer
+from ..dynamics.discretize import Discretizer, load_discretizer
+from ..scp.batch import BatchResult
 from ..spec.model import resolve_where
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
 
+MAX_EXPLAINED = 10  # unconverged states explained on the console (all of them in --json)
 ROW_TOL = 1e-6  # |g| ≤ this: an active row; g > this: a violated one (the units of g)
 CYCLE_RTOL = 1e-9  # J_i = J_{i−2} to this (relative): the iterates alternate between two points
 
@@ -232,3 +234,28 @@ def singular_summary(records: list[list[dict]]) -> str | None:
         f"singular linearizations: {n} row{'s' if n != 1 else ''} re-linearized at a moved point on "
         f"{states} state{'s' if states != 1 else ''} ({which}; first: {first}); each is in the .jsonl"
     )
+
+
+def explain(problem: Problem, settings: PTRSettings, res: BatchResult, failures: str) -> list[Unconverged]:
+    """What held each unconverged state of a batch (:func:`unconverged`), in order."""
+    failed = np.flatnonzero(~res.converged)
+    if not failed.size:
+        return []
+    disc, _ = load_discretizer(
+        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
+    )
+    return [
+        unconverged(
+            problem,
+            disc,
+            settings,
+            int(i),
+            str(res.status[i]),
+            res.records[i],
+            res.X[i],
+            res.U[i],
+            None if res.t_f is None else float(res.t_f[i]),
+            failures,
+        )
+        for i in failed
+    ]
