@@ -120,3 +120,34 @@ def test_reference_through_an_obstacle_centre_converges(stop):
     assert r.records[0].singular == ("keep_out[1][0] at node 13 (non-finite)",)
     assert r.converged, (r.status, r.iterations)
     assert np.min(np.linalg.norm(r.X[:, 0:2] - [cx, cy], axis=1)) >= R - 1e-6
+
+
+def test_between_node_rms_inverts_the_rms_row():
+    """The RMS row sqrt(m + η²) − sqrt(b² + η²), η = b/10, read back as sqrt(m) (why.py reports a
+    between-node row as active only when the path reaches into the zone)."""
+    from gps_casadi.dynamics.continuous import ETA_FRACTION, between_node_rms
+
+    b = 1e-6
+    eta = ETA_FRACTION * b
+    for m in (0.0, 1e-14, 1e-12, 4e-12, 1e-6):
+        row = np.sqrt(m + eta**2) - np.sqrt(b**2 + eta**2)
+        # at m = 0 round-off stays below the threshold why.py calls touching
+        assert between_node_rms(row, b) == pytest.approx(np.sqrt(m), rel=1e-6, abs=why.RMS_TOUCH * b)
+
+
+def test_unconverged_report_names_the_between_node_rows(tmp_path):
+    """The minimum-time point mass's first test state cycles (tests/test_continuous_free_time.py):
+    its account names the alternation and the between-node RMS row violated at the end."""
+    folder = tmp_path / "m"
+    folder.mkdir()
+    for name in ("point2d_mintime.yaml", "point2d_mintime_problem.yaml"):
+        (folder / name).write_text((DATA / name).read_text())
+    p = load_problem(folder / "point2d_mintime_problem.yaml")
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    x0 = p.sets["test"].states[0]
+    r = solve_ptr(p, disc, Subproblem(p, disc.sym, p.ptr), x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
+    assert not r.converged
+    held = why.unconverged(p, disc, p.ptr, 0, r.status, r.log(), r.X, r.U, r.t_f, "f")
+    assert [v.name for v in held.violated] == ["keep_out (between nodes)"]
+    assert "accel_max" in [a.name for a in held.active]
+    assert held.suggestion.startswith("the iterates alternate between two points (keep_out (between nodes)")

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..dynamics.continuous import BETWEEN, between_node_rms
 from ..dynamics.discretize import Discretizer, load_discretizer
 from ..scp.batch import BatchResult
 from ..spec.model import resolve_where
@@ -32,6 +33,7 @@ from ..spec.settings import PTRSettings
 
 MAX_EXPLAINED = 10  # unconverged states explained on the console (all of them in --json)
 ROW_TOL = 1e-6  # |g| ≤ this: an active row; g > this: a violated one (the units of g)
+RMS_TOUCH = 1e-3  # a between-node RMS above this fraction of its bound: the path touches the zone
 CYCLE_RTOL = 1e-9  # J_i = J_{i−2} to this (relative): the iterates alternate between two points
 
 
@@ -42,6 +44,7 @@ class RowState:
     name: str
     value: float  # max_k g (≤ 0 holds)
     node: int
+    active: bool = False  # at its bound: |g| ≤ ROW_TOL (a between-node RMS row: any incursion)
 
     def __str__(self) -> str:
         return f"{self.name} ({self.value:+.2e} at node {self.node})"
@@ -113,8 +116,9 @@ def constraint_rows(
         G = np.asarray(ca.Function("g", [model.x, model.u], [c.expr]).map(K)(X.T, U.T)).T  # (K, rows)
         g = np.linalg.norm(G[:, 1:], axis=1) - G[:, 0] if c.kind == "soc" else G.max(axis=1)
         k = nodes[int(np.argmax(g[nodes]))]
-        out.append(RowState(c.name, float(g[k]), int(k)))
+        out.append(RowState(c.name, float(g[k]), int(k), abs(float(g[k])) <= ROW_TOL))
     own = {c.name for c in model.constraints}
+    bounds = {c.name + BETWEEN: c.continuous for c in model.constraints if c.continuous > 0}
     extra = [c for c in disc.sym.nonconvex if c.name not in own]
     if extra:
         s = disc.discretize(X, U, t_f).s
@@ -126,7 +130,12 @@ def constraint_rows(
             nodes = resolve_where(c.where, K)
             g = s[:, r0 : r0 + c.rows].max(axis=1)
             k = nodes[int(np.argmax(g[nodes]))]
-            out.append(RowState(c.name, float(g[k]), int(k)))
+            if c.name in bounds:  # the RMS row: its value at no incursion is −b + O(η), not 0
+                rms = between_node_rms(float(g[k]), bounds[c.name])
+                touching = rms > RMS_TOUCH * bounds[c.name]
+                out.append(RowState(c.name, float(g[k]), int(k), touching and float(g[k]) <= ROW_TOL))
+            else:
+                out.append(RowState(c.name, float(g[k]), int(k), abs(float(g[k])) <= ROW_TOL))
             r0 += c.rows
     return out
 
@@ -201,7 +210,7 @@ def unconverged(
     step = step_measure(settings, float(last.get("dtr", float("nan"))), w_tr)
     rows = constraint_rows(problem, disc, X, U, t_f) if np.all(np.isfinite(X)) else []
     violated = tuple(sorted((r for r in rows if r.value > ROW_TOL), key=lambda r: -r.value))
-    active = tuple(r for r in rows if abs(r.value) <= ROW_TOL)
+    active = tuple(r for r in rows if r.active)
     return Unconverged(
         index,
         status,

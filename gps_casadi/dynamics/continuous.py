@@ -81,17 +81,29 @@ def between_node_constraints(model: Model, dt: float, substeps: int, dilated: Mo
         eta = ETA_FRACTION * b
         row = ca.sqrt(m + eta**2) - ca.sqrt(b**2 + eta**2)
         row = ca.substitute(row, flow.t, 0)  # f does not depend on t (checked above)
-        out.append(Constraint(f"{c.name} (between nodes)", "nonconvex", "all_but_last", row))
+        out.append(Constraint(f"{c.name}{BETWEEN}", "nonconvex", "all_but_last", row))
     for c in cts:
         out.append(
             Constraint(
-                f"{c.name} (closest between nodes)",
+                f"{c.name}{CLOSEST}",
                 "nonconvex",
                 "all_but_last",
                 _closest_approach(model, flow, c, dt, SAMPLING * substeps),
             )
         )
     return out
+
+
+BETWEEN = " (between nodes)"  # the name suffix of the RMS row
+CLOSEST = " (closest between nodes)"  # ... and of the closest-approach row
+
+
+def between_node_rms(row: float, bound: float) -> float:
+    """sqrt(m_k), the RMS of pos(g) over an interval, from the RMS row's value
+    sqrt(m + η²) − sqrt(b² + η²) (the inverse of the row; 0 where the path stays out)."""
+    eta = ETA_FRACTION * bound
+    m = (row + (bound**2 + eta**2) ** 0.5) ** 2 - eta**2
+    return max(m, 0.0) ** 0.5
 
 
 def _row_expr(model: Model, c: Constraint) -> ca.SX:
