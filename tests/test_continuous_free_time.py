@@ -26,13 +26,14 @@ DATA = Path(__file__).resolve().parent / "data"
 FLAG = ", continuous: true"
 
 
-def _load(tmp_path: Path, continuous: bool):
-    """The minimum-time problem, with or without ``continuous: true`` on the keep-out row."""
+def _load(tmp_path: Path, continuous: bool, bound: str = "true"):
+    """The minimum-time problem, with or without ``continuous: <bound>`` on the keep-out row."""
     text = (DATA / "point2d_mintime.yaml").read_text()
     assert FLAG in text
-    folder = tmp_path / ("continuous" if continuous else "nodes")
+    folder = tmp_path / (f"continuous-{bound}" if continuous else "nodes")
     folder.mkdir()
-    (folder / "point2d_mintime.yaml").write_text(text if continuous else text.replace(FLAG, ""))
+    text = text.replace(FLAG, f", continuous: {bound}") if continuous else text.replace(FLAG, "")
+    (folder / "point2d_mintime.yaml").write_text(text)
     (folder / "problem.yaml").write_text((DATA / "point2d_mintime_problem.yaml").read_text())
     p = load_problem(folder / "problem.yaml")
     disc, build = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
@@ -106,9 +107,9 @@ def test_continuous_rows_hold_the_circle_between_nodes_with_free_final_time(tmp_
     The test set's states are held to the same bound at their last iterate. One of them (the
     first) does not converge within 50 iterations in either stop: the adaptive trust region
     alternates between two iterates (ρ 0.81, then 0.03, w_tr 0.001 ↔ 0.002) whose step,
-    Σ‖Δ‖² = 1.5e-3, stays above ε_tr; the RMS row (b = 1e-6) is met at one and not at the other.
-    That is the stall of the adaptive trust region next to its thresholds (issue 26, item 2),
-    not a cut: both iterates keep the circle."""
+    Σ‖Δ‖² = 1.5e-3, stays above ε_tr; the RMS row (b = 1e-6, the default of ``true``) is
+    violated at both, by 4e-6 and 1.5e-4. Both iterates keep the circle; with a looser bound
+    every state converges (the next test), which is what ``solve`` suggests for it."""
     p0, disc0, _ = _load(tmp_path, False)
     settings0 = p0.ptr.with_overrides(stop=stop)
     x0 = np.zeros(4)
@@ -130,3 +131,18 @@ def test_continuous_rows_hold_the_circle_between_nodes_with_free_final_time(tmp_
         r = solve_ptr(p, disc, sub, x, *interpolation(p, "straight-line").guess(x), settings)
         assert r.t_f is not None
         assert _worst_incursion(p, r.X, r.U, r.t_f) <= 1e-3, (x, r.status)
+
+
+@pytest.mark.parametrize("stop", ["paper", "optimal"])
+def test_a_looser_between_node_bound_converges_every_test_state(tmp_path, stop):
+    """``continuous: 1.0e-4`` (the RMS incursion allowed, in metres; 5e-5 of R): every test state
+    and the origin converge from straight-line with the defaults, and hold the circle between
+    the nodes to 1e-3 of R."""
+    p, disc, _ = _load(tmp_path, True, bound="1.0e-4")
+    settings = p.ptr.with_overrides(stop=stop)
+    sub = Subproblem(p, disc.sym, settings)
+    for x in [np.zeros(4), *p.sets["test"].states]:
+        r = solve_ptr(p, disc, sub, x, *interpolation(p, "straight-line").guess(x), settings)
+        assert r.converged, (x, r.status, r.iterations)
+        assert r.t_f is not None
+        assert _worst_incursion(p, r.X, r.U, r.t_f) <= 1e-3, x

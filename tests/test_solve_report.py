@@ -137,7 +137,8 @@ def test_between_node_rms_inverts_the_rms_row():
 
 def test_unconverged_report_names_the_between_node_rows(tmp_path):
     """The minimum-time point mass's first test state cycles (tests/test_continuous_free_time.py):
-    its account names the alternation and the between-node RMS row violated at the end."""
+    its account names the between-node RMS row violated at the end and suggests the looser bound
+    that tests/test_continuous_free_time.py shows converging every test state."""
     folder = tmp_path / "m"
     folder.mkdir()
     for name in ("point2d_mintime.yaml", "point2d_mintime_problem.yaml"):
@@ -150,4 +151,7 @@ def test_unconverged_report_names_the_between_node_rows(tmp_path):
     held = why.unconverged(p, disc, p.ptr, 0, r.status, r.log(), r.X, r.U, r.t_f, "f")
     assert [v.name for v in held.violated] == ["keep_out (between nodes)"]
     assert "accel_max" in [a.name for a in held.active]
-    assert held.suggestion.startswith("the iterates alternate between two points (keep_out (between nodes)")
+    assert held.suggestion.startswith("keep_out (between nodes) is violated at node 5 (RMS incursion ")
+    assert "a looser bound, continuous: 0.0001 on keep_out in the model" in held.suggestion
+    s = why.suggestion(p.ptr, r.status, r.log(), held.nu, held.step, (), "f")
+    assert s.startswith("the iterates alternate between two points")  # without the row: the cycle

@@ -10,8 +10,10 @@ For every state that ``solve`` did not converge, from its iteration records and 
   node: g(x_k, u_k) of the model's rows (‖a‖ − b for a second-order cone), and the between-node
   rows of ``continuous`` constraints from the discretizer;
 - w_tr at the end;
-- one suggestion, from the first of these that holds: the subproblem failed; ν above ε_ν; the
-  iterates alternating between two points; a row violated; still moving.
+- one suggestion, from the first of these that holds: the subproblem failed; ν above ε_ν; a
+  between-node RMS row violated (a looser ``continuous`` bound: with the default b = 1e-6 the
+  row's linearization is steep near m = 0 and PTR can cycle on it); the iterates alternating
+  between two points; a row violated; still moving.
 
 Singular linearizations (gps_casadi.scp.linearization) are counted over every run and named.
 """
@@ -33,6 +35,7 @@ from ..spec.settings import PTRSettings
 
 MAX_EXPLAINED = 10  # unconverged states explained on the console (all of them in --json)
 ROW_TOL = 1e-6  # |g| ≤ this: an active row; g > this: a violated one (the units of g)
+LOOSER = 100.0  # the between-node bound suggested for a row that holds PTR, × the current one
 RMS_TOUCH = 1e-3  # a between-node RMS above this fraction of its bound: the path touches the zone
 CYCLE_RTOL = 1e-9  # J_i = J_{i−2} to this (relative): the iterates alternate between two points
 
@@ -45,6 +48,7 @@ class RowState:
     value: float  # max_k g (≤ 0 holds)
     node: int
     active: bool = False  # at its bound: |g| ≤ ROW_TOL (a between-node RMS row: any incursion)
+    bound: float = 0.0  # a between-node RMS row's bound b (``continuous``); 0 for the others
 
     def __str__(self) -> str:
         return f"{self.name} ({self.value:+.2e} at node {self.node})"
@@ -133,7 +137,8 @@ def constraint_rows(
             if c.name in bounds:  # the RMS row: its value at no incursion is −b + O(η), not 0
                 rms = between_node_rms(float(g[k]), bounds[c.name])
                 touching = rms > RMS_TOUCH * bounds[c.name]
-                out.append(RowState(c.name, float(g[k]), int(k), touching and float(g[k]) <= ROW_TOL))
+                active = touching and float(g[k]) <= ROW_TOL
+                out.append(RowState(c.name, float(g[k]), int(k), active, bounds[c.name]))
             else:
                 out.append(RowState(c.name, float(g[k]), int(k), abs(float(g[k])) <= ROW_TOL))
             r0 += c.rows
@@ -172,12 +177,25 @@ def suggestion(
             f"the dynamics are not met (ν {nu:.1e} > ε_ν): a larger --w-nu (now {settings.w_nu:g}) or a guess "
             "closer to a feasible trajectory (--init FILE.csv with waypoints)"
         )
+    between = [r for r in violated if r.bound > 0.0]
+    if between:
+        r = between[0]
+        base = r.name[: -len(BETWEEN)]
+        return (
+            f"{r.name} is violated at node {r.node} (RMS incursion {between_node_rms(r.value, r.bound):.1e} "
+            f"against the bound {r.bound:g}): a looser bound, continuous: {LOOSER * r.bound:g} on {base} "
+            "in the model (the RMS incursion allowed between nodes, in the constraint's units)"
+        )
     if _alternating(records):
         rows = f" ({violated[0].name} violated at one of them)" if violated else ""
+        looser = (
+            f", or a looser ptr.eps_tr (the step {step:.1e} against {settings.eps_tr:g})"
+            if step > settings.eps_tr
+            else " (the step is within ε_tr: the rows' own values hold the stop)"
+        )
         return (
             f"the iterates alternate between two points{rows}, the trust region at its thresholds: "
-            "ptr: {trust_region: fixed} in the problem file, or a looser ptr.eps_tr (the step "
-            f"{step:.1e} against {settings.eps_tr:g})"
+            "ptr: {trust_region: fixed} in the problem file" + looser
         )
     if violated:
         return (
