@@ -6,7 +6,10 @@ and solved by PTR from each initializer: straight-line, slerp, a waypoint CSV, a
 ``.npz`` and a policy (an untrained network: what PolicyInitializer rolls out does not need to
 be good). For every combination the option either changes what PTR does (the run's iterates,
 its cost, its stop, or the subproblem's rows), compared with the same file without it, or the
-file is refused at load time with one line naming the file, the key and why.
+file is refused at load time with one line naming the file, the key and why (a setting no
+path would read: ``ptr.adaptive`` with a fixed trust region, ``ptr.quaternion_final`` without a
+quaternion fixed at t_f, ``ptr.buffers: true`` without a non-convex row; ``continuous`` where
+its rows cannot mean what it says).
 
 An option that belongs to another one is compared with that one set in both files
 (``ptr.optimal`` with ``stop: optimal``; ``eps_nu`` where ν is not driven to 0 by w_ν).
@@ -53,6 +56,7 @@ class Option:
     ptr: str = ""  # lines added under ptr:
     guess_input: str | None = None  # replaces the baseline's "[0.1, 0.1]"
     refused: str | None = None
+    refused_in: str = "point2d_mintime.yaml"  # the file the refusal names
     inputs_only: bool = False  # acts on the interpolating initializers' inputs only
     base_ptr: str = ""  # lines under ptr: of the baseline too (an option of the optimal stop)
     horizon: str | None = None  # replaces the horizon's K and substeps
@@ -83,6 +87,26 @@ OPTIONS = [
         model=MODEL.replace("where: all, continuous", "where: last, continuous"),
         refused="constraints.keep_out.continuous: holds the constraint between every pair of nodes, which "
         "needs where: all (or all_but_last), got where: last",
+    ),
+    Option(
+        "ptr.adaptive with a fixed trust region",
+        ptr="  trust_region: fixed\n  adaptive: {grow: 3.0}\n",
+        refused="ptr.adaptive: a setting of the adaptive trust region, but ptr.trust_region is fixed: it "
+        "would be unused",
+        refused_in="problem.yaml",
+    ),
+    Option(
+        "ptr.quaternion_final without a quaternion",
+        ptr="  quaternion_final: all\n",
+        refused="ptr.quaternion_final: no unit quaternion is fixed at t_f (boundary.final): it would be unused",
+        refused_in="problem.yaml",
+    ),
+    Option(
+        "ptr.buffers without a non-convex row",
+        model="\n".join(line for line in BASE_MODEL.splitlines() if "keep_out" not in line) + "\n",
+        ptr="  buffers: true\n",
+        refused="ptr.buffers: the model has no non-convex constraint, so no row to buffer: it would be unused",
+        refused_in="problem.yaml",
     ),
     Option(
         "continuous with time-varying dynamics",
@@ -180,7 +204,7 @@ def test_option_is_honoured_or_refused(load, option, horizon, initializer, tmp_p
         with pytest.raises(SpecError) as exc:
             load(model, problem)
         (line,) = str(exc.value).splitlines()
-        assert line.startswith(str(load.root)) and "point2d_mintime.yaml:" in line
+        assert line.startswith(str(load.root)) and f"{option.refused_in}:" in line
         assert option.refused in line
         return
     p, disc = load(model, problem)

@@ -277,10 +277,37 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     _check_gps_names(data.get("gps"), model, loc, issues)
     _check_train_set(data, problem, loc, issues)
     _check_scaling_names(ptr, model, loc, issues)
+    _check_unused_ptr_keys(data, problem, loc, issues)
     if issues:
         raise SpecError(issues)
     problem.sources = sources.frozen()
     return problem
+
+
+def _check_unused_ptr_keys(data: dict, problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
+    """A ``ptr`` key the file sets that no code path would read is refused, not dropped: the
+    adaptive trust region's settings (``adaptive``, ``optimal.stall_*``) with ``trust_region:
+    fixed`` (no flag switches it), ``quaternion_final`` with no unit quaternion fixed at t_f,
+    ``buffers: true`` with no non-convex row to buffer."""
+    given: dict = data["ptr"] if isinstance(data.get("ptr"), dict) else {}
+    optimal: dict = given["optimal"] if isinstance(given.get("optimal"), dict) else {}
+    ptr, model = problem.ptr, problem.model
+    unused: list[tuple[tuple, str]] = []
+    if ptr.trust_region == "fixed":
+        adaptive: list[tuple] = [("ptr", "adaptive")] if "adaptive" in given else []
+        adaptive += [("ptr", "optimal", k) for k in ("stall_window", "stall_tol") if k in optimal]
+        unused += [(path, "a setting of the adaptive trust region, but ptr.trust_region is fixed") for path in adaptive]
+    fixed_q = [
+        g
+        for g in model.states
+        if g.quaternion and all(i in problem.final_fixed for i in range(g.slice.start, g.slice.stop))
+    ]
+    if "quaternion_final" in given and not fixed_q:
+        unused.append((("ptr", "quaternion_final"), "no unit quaternion is fixed at t_f (boundary.final)"))
+    if "buffers" in given and ptr.buffers == "on":
+        if not any(c.kind == "nonconvex" or c.continuous > 0 for c in model.constraints):
+            unused.append((("ptr", "buffers"), "the model has no non-convex constraint, so no row to buffer"))
+    issues += [loc.issue(path, f"{why}: it would be unused") for path, why in unused]
 
 
 def _check_top_keys(data: dict, loc: Located, issues: list[SpecIssue]) -> None:
