@@ -23,6 +23,7 @@ from ..spec.states import read_states_csv
 from ..util.atomic import atomic_text
 from ..util.files import check_output_file
 from ..util.parallel import make_executor
+from . import why
 from .console import add_iteration_row, iteration_table, out, progress_bar, summary_table
 from .flags import count_flag, setting_flag
 from .output import write_with_fallback
@@ -127,7 +128,9 @@ def _cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     out_path = check_output_file(args.out)  # before the work, not after the whole batch
     X0 = _states(problem, args.states, args.set, args.limit)
-    settings = problem.ptr.with_overrides(w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop)
+    settings = problem.ptr.with_overrides(
+        w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop, max_iterations=args.max_iterations
+    )
     init = make_initializer(problem, args.init, X0)
     guesses = [init.guess(x0) for x0 in X0]
     t_f = initial_final_times(problem, init, X0)
@@ -173,6 +176,8 @@ def _finish_solve(
     )
     lines = "".join(json.dumps({"trajectory": i, **r}) + "\n" for i, recs in enumerate(res.records) for r in recs)
     log, _ = write_with_fallback(out_path.with_suffix(".jsonl"), lambda path: atomic_text(path, lines))
+    held = why.explain(problem, settings, res, str(out_path.with_suffix("")) + "_failures")
+    singular = why.singular_summary(res.records)
     if args.json:
         ok = res.converged
         out.print_json(
@@ -184,6 +189,8 @@ def _finish_solve(
                     "cost_mean": float(res.cost[ok].mean()) if ok.any() else None,
                     "seconds": res.seconds,
                     "out": str(out_path),
+                    "unconverged": [h.as_dict() for h in held],
+                    "singular": singular,
                 }
             )
         )
@@ -204,6 +211,11 @@ def _finish_solve(
                 + (" ..." if failed.size > 10 else ""),
                 markup=False,
             )
+        for h in held[: why.MAX_EXPLAINED]:
+            for line in h.lines(settings):
+                out.print(line, markup=False)
+        if singular is not None:
+            out.print(singular, markup=False)
         out.print(f"wrote {out_path} and {log}", markup=False)
     return 0 if res.converged.any() else 1
 
@@ -218,11 +230,19 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--init",
         default="straight-line",
         help="straight-line | slerp | RUN_DIR (a trained policy) | "
-        "FILE.npz (X, U [, t_f]) | FILE.csv (waypoints: t,<state>,...)",
+        "FILE.npz (X, U [, t_f]) | FILE.csv (waypoints: t,<state>,..., t in seconds; with a free "
+        "t_f the guess spans the later of t_f.guess and the last waypoint, at most t_f.max)",
     )
     s.add_argument("--w-nu", type=setting_flag(PTRSettings, "w_nu"), dest="w_nu")
     s.add_argument("--w-tr", type=setting_flag(PTRSettings, "w_tr"), dest="w_tr")
     s.add_argument("--stop", choices=choices_of(PTRSettings, "stop"))  # the Literal type's values
+    s.add_argument(
+        "--max-iterations",
+        type=setting_flag(PTRSettings, "max_iterations"),
+        dest="max_iterations",
+        metavar="N",
+        help="ptr.max_iterations: the paper rule's iteration limit (also the optimal stop's for the rule to hold)",
+    )
     s.add_argument(
         "--workers", type=setting_flag(ExecutionSettings, "workers"), help="processes (0 = all cores, 1 = in-process)"
     )
