@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..formats.rundir import RunDir
 from . import paper
 from .metrics import STATISTICS, columns, violation_history
 
@@ -244,10 +245,11 @@ def figure_violations(path: Path, problem, kept: dict) -> bool:
 
 def _learning_logs(run_dir: Path) -> list[tuple[str, list[dict]]]:
     """(label, rows) of the run's log.jsonl, or of every ensemble member's (members/m<j>/log.jsonl)."""
-    logs = [("", Path(run_dir) / "log.jsonl")]
-    if not logs[0][1].is_file():
-        members = sorted(Path(run_dir).glob("members/m*/log.jsonl"), key=lambda p: int(p.parent.name[1:]))
-        logs = [(f"member {i + 1} ", p) for i, p in enumerate(members)]
+    rd = RunDir(run_dir)
+    logs = [("", rd.log)]
+    if not rd.log.is_file():
+        members = sorted(rd.member_dirs(), key=lambda m: int(m.root.name[1:]))
+        logs = [(f"member {i + 1} ", m.log) for i, m in enumerate(members) if m.log.is_file()]
     out = []
     for label, log in logs:
         if log.is_file():
