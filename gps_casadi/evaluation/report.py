@@ -248,7 +248,7 @@ def _learning_logs(run_dir: Path) -> list[tuple[str, list[dict]]]:
     rd = RunDir(run_dir)
     logs = [("", rd.log)]
     if not rd.log.is_file():
-        members = sorted(rd.member_dirs(), key=lambda m: int(m.root.name[1:]))
+        members = sorted((m for m in rd.member_dirs() if m.root.name[1:].isdigit()), key=lambda m: int(m.root.name[1:]))
         logs = [(f"member {i + 1} ", m.log) for i, m in enumerate(members) if m.log.is_file()]
     out = []
     for label, log in logs:
