@@ -355,7 +355,8 @@ def test_merit_price_comes_from_the_multipliers(point):
 
 
 def test_paper_rule_counts_a_small_step_at_a_large_weight_as_the_first_weight_would():
-    """Under the adaptive trust region, Σ‖Δ‖² at w_tr > w_tr,0 counts as Σ‖Δ‖² (w_tr / w_tr,0)²;
+    """Under the adaptive trust region, Σ‖Δ‖² at w_tr > w_tr,0 counts as Σ‖Δ‖² (w_tr / w_tr,0)²
+    (``step_measure: first_weight``) or Σ‖Δ‖² · w_tr / w_tr,0 up to 16 w_tr,0 (``weighted``);
     at or below w_tr,0 (and with the fixed region) it is the paper's Σ‖Δ‖²."""
     from types import SimpleNamespace
 
@@ -363,8 +364,14 @@ def test_paper_rule_counts_a_small_step_at_a_large_weight_as_the_first_weight_wo
     from gps_casadi.spec.settings import PTRSettings
 
     ptr = PTRSettings(trust_region="adaptive", w_tr=2.0)
-    ctx = SimpleNamespace(adaptive=True, settings=ptr)
+    old = dataclasses.replace(ptr, adaptive=dataclasses.replace(ptr.adaptive, step_measure="first_weight"))
+    ctx = SimpleNamespace(adaptive=True, settings=old)
     assert _step_measure(ctx, SimpleNamespace(dtr=1e-4, w_tr=20.0)) == pytest.approx(1e-2)
+    assert _step_measure(ctx, SimpleNamespace(dtr=1e-4, w_tr=1.0)) == 1e-4
+    # the default (record 0033): linear in w_tr / w_tr,0 up to 16, squared / 16 above
+    ctx = SimpleNamespace(adaptive=True, settings=ptr)
+    assert _step_measure(ctx, SimpleNamespace(dtr=1e-4, w_tr=20.0)) == pytest.approx(1e-3)
+    assert _step_measure(ctx, SimpleNamespace(dtr=1e-4, w_tr=64.0)) == pytest.approx(1e-4 * 32**2 / 16)
     assert _step_measure(ctx, SimpleNamespace(dtr=1e-4, w_tr=1.0)) == 1e-4
     fixed = SimpleNamespace(adaptive=False, settings=PTRSettings(trust_region="fixed", w_tr=2.0))
     assert _step_measure(fixed, SimpleNamespace(dtr=1e-4, w_tr=20.0)) == 1e-4

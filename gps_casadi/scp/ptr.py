@@ -108,6 +108,7 @@ class _Step:
     model_new: float
     t_f: float | None = None  # the reference's free final time
     mu: float = 0.0  # the merit's price of a scaled unit of defect or violation (w_ν, or from λ)
+    y: np.ndarray | None = None  # merit lagrangian: the dynamics rows' multipliers pricing the defects
 
 
 def solve_ptr(
@@ -218,6 +219,7 @@ class _Run:
     last_cost: float | None = None
     retries: int = 0
     streak_tr: int = 0  # the adaptive trust region's changes in a row (> 0 tighter, < 0 looser)
+    kept_tr: int = 0  # accepted steps in a row at an unchanged adaptive w_tr (trust_region.probe)
     step: _Step | None = None
     ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
 
@@ -285,9 +287,15 @@ def _ratio_test(
     offers an accepted iterate to the stall test (a result when the run has stalled)."""
     settings, step = ctx.settings, run.step
     assert step is not None
-    phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, step.mu, ctx.rows, ctx.sc, run.t_f)
+    phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, step.mu, ctx.rows, ctx.sc, run.t_f, step.y)
     rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
     run.w_tr, accepted, run.streak_tr = trust_region.update(run.w_tr, rho, settings.adaptive, run.streak_tr)
+    if accepted and run.streak_tr == 0 and run.paper_it < 0:
+        # kept before the paper rule holds: relaxed after probe_after such steps in a row (in the
+        # optimal stop's last stretch a relaxed weight only disturbs the stall test: lander 1.22x)
+        run.w_tr, run.kept_tr = trust_region.probe(run.w_tr, run.kept_tr, settings.adaptive)
+    else:
+        run.kept_tr = 0
     run.records[-1].rho, run.records[-1].accepted = rho, accepted
     if not accepted:
         run.X, run.U, run.t_f, d, singular = step.X, step.U, step.t_f, step.d, step.singular
@@ -389,23 +397,25 @@ def _pending_step(
     the subproblem's: with a free final time and a running cost, the running part linearized
     about the reference (the record's cost is the true one at the new t_f)."""
     settings = ctx.settings
-    if settings.adaptive.merit == "multipliers":
+    if settings.adaptive.merit in ("multipliers", "lagrangian"):
         mu = trust_region.merit_price(ctx.sub, ctx.sc, settings.w_nu)
     else:
         mu = settings.w_nu
     J_model = rec.cost
     if ctx.free and ctx.sub.lay.running is not None:
         J_model = ctx.problem.linearized_cost(sol.X, sol.U, sol.t_f, run.X, run.U, run.t_f)
-    return _Step(
-        run.X,
-        run.U,
-        d,
-        singular,
-        trust_region.penalized_cost(ctx.problem, d, run.X, run.U, mu, ctx.rows, ctx.sc, run.t_f),
-        J_model + mu * ctx.sc.cost * (rec.vc + rec.vb),
-        run.t_f,
-        mu,
-    )
+    y = None
+    if settings.adaptive.merit == "lagrangian" and rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu:
+        # a feasible step: its defects priced by the step's own multipliers, signed (the merit's
+        # second-order term is then the Lagrangian's curvature, not μ times the defect's size)
+        y = trust_region.dynamics_multipliers(ctx.sub)
+    if y is not None:
+        phi_ref = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, mu, ctx.rows, ctx.sc, run.t_f, y)
+        model_new = J_model + float((y * sol.vc).sum()) + mu * ctx.sc.cost * rec.vb
+    else:
+        phi_ref = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, mu, ctx.rows, ctx.sc, run.t_f)
+        model_new = J_model + mu * ctx.sc.cost * (rec.vc + rec.vb)
+    return _Step(run.X, run.U, d, singular, phi_ref, model_new, run.t_f, mu, y)
 
 
 def _stop_test(ctx: _Context, run: _Run, it: int, rec: IterationRecord) -> PTRResult | None:
@@ -442,13 +452,14 @@ def _paper_rule(ctx: _Context, run: _Run, rec: IterationRecord) -> bool:
 
 def _step_measure(ctx: _Context, rec: IterationRecord) -> float:
     """Σ‖Δ‖² of the paper's rule. Under the adaptive trust region a step taken at a weight above
-    the first iteration's w_tr is small because the weight is large, not because the iterate is
-    stationary: to first order the step scales as 1 / w_tr, so it counts as the step the first
-    weight would have taken, Σ‖Δ‖² (w_tr / w_tr,0)². Below w_tr,0 (and with the fixed trust
+    the first iteration's w_tr is small partly because the weight is large, not because the
+    iterate is stationary: it counts as Σ‖Δ‖² · w_tr / w_tr,0 (``adaptive.step_measure:
+    weighted``) or Σ‖Δ‖² (w_tr / w_tr,0)² (``first_weight``, record 0022), see
+    :func:`gps_casadi.scp.trust_region.step_measure`. Below w_tr,0 (and with the fixed trust
     region) it is the paper's Σ‖Δ‖²."""
-    if not ctx.adaptive or rec.w_tr <= ctx.settings.w_tr:
+    if not ctx.adaptive:
         return rec.dtr
-    return rec.dtr * (rec.w_tr / ctx.settings.w_tr) ** 2
+    return trust_region.step_measure(rec.dtr, rec.w_tr, ctx.settings.w_tr, ctx.settings.adaptive.step_measure)
 
 
 def _continuation(ctx: _Context, run: _Run, it: int, rec: IterationRecord) -> PTRResult | None:

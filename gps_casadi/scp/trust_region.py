@@ -20,16 +20,26 @@ Their ratio ρ says how far the linearization can be trusted:
 - ρ < tighten_below (0.25): accepted, w_tr ← grow · w_tr;
 - ρ > relax_above (0.75): accepted, w_tr ← w_tr / grow;
 - otherwise accepted with the same w_tr; always within [w_tr_min, w_tr_max];
-- the n-th change in the same direction in a row is by grow^n rather than grow.
+- the n-th change in the same direction in a row is by grow^n rather than grow;
+- ``probe_after`` accepted steps in a row at the same w_tr relax it by grow (:func:`probe`).
 
 A predicted decrease within round-off of φ (≤ 1e-12 (1 + |φ|)) counts as ρ = 1: near a
 stationary point both are noise. ``w_tr`` of the settings is the first iteration's weight only, so
 the weight finds the vehicle's own scale rather than the rocket's.
 
-The merit's price μ (``adaptive.merit``): ``multipliers`` (the default) takes it from the step's
-own subproblem, twice its largest multiplier of a dynamics or non-convex row in scaled units, at
+The merit's price μ (``adaptive.merit``): ``multipliers`` takes it from the step's own
+subproblem, twice its largest multiplier of a dynamics or non-convex row in scaled units, at
 least 1 and at most w_ν (:func:`merit_price`); ``w_nu`` prices defects at w_ν itself, as the
-subproblem does.
+subproblem does. ``lagrangian`` (the default, record 0033) prices the dynamics defects d of a
+step whose subproblem needed no virtual control or buffer by that subproblem's own multipliers
+y, signed (:func:`dynamics_multipliers`): φ = J + yᵀd + μ σ_J Σ pos(s) / S_s, L = J + yᵀν + μ σ_J
+Σ vb; other steps as ``multipliers``. The ℓ1 merit's μ ‖d‖₁ charges a step's second-order defect
+c(Δ) at μ whatever its sign, so ρ = 1 − a / w_tr with a fixed by μ, not by the step's length:
+w_tr stays where that meets a threshold however close the iterate is, and the steps creep (the
+pendulum and cart-pole swing-ups: J down 0.5 % per iteration at ρ ≈ 0.5). yᵀc(Δ) is the
+Lagrangian's curvature along the step, which the convex model lacks: ρ near 1 where the
+linearization is right, near 2 where the model's cost curvature overstates the Lagrangian's
+(the steps are too short, and w_tr relaxes to its floor).
 """
 
 from __future__ import annotations
@@ -56,18 +66,26 @@ def penalized_cost(
     rows: np.ndarray,
     scaling: Scaling | None = None,
     t_f: float | None = None,
+    y: np.ndarray | None = None,
 ) -> float:
     """φ(X, U) from the discretization *at* (X, U) (and the free final time ``t_f`` it was made
     at, default the discretization's own, which J includes: the true cost there): ``rows`` (K, ns)
-    masks the non-convex rows the subproblem has."""
+    masks the non-convex rows the subproblem has. With ``y`` (K−1, nx), the dynamics rows'
+    multipliers (:func:`dynamics_multipliers`), the defects are priced by them, signed, rather
+    than by ``w_nu`` in the ℓ1 norm (``merit: lagrangian``)."""
     t_f = d.t_f if t_f is None else t_f
-    if scaling is None or scaling.identity:
-        defect = float(np.abs(X[1:] - d.x_next).sum())
+    identity = scaling is None or scaling.identity
+    if identity:
         violation = float(np.maximum(d.s, 0.0)[rows].sum()) if d.s.size else 0.0
-        return problem.cost(X, U, t_f) + w_nu * (defect + violation)
-    defect = scaling.virtual_control(X[1:] - d.x_next)
-    violation = scaling.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) if d.s.size else 0.0
-    return problem.cost(X, U, t_f) + w_nu * scaling.cost * (defect + violation)
+    else:
+        assert scaling is not None
+        violation = scaling.buffers(np.where(rows, np.maximum(d.s, 0.0), 0.0)) if d.s.size else 0.0
+    price = w_nu if identity or scaling is None else w_nu * scaling.cost
+    D = X[1:] - d.x_next
+    if y is not None:
+        return problem.cost(X, U, t_f) + float((y * D).sum()) + price * violation
+    defect = float(np.abs(D).sum()) if identity or scaling is None else scaling.virtual_control(D)
+    return problem.cost(X, U, t_f) + price * (defect + violation)
 
 
 MERIT_FACTOR = 2.0  # μ = factor · max |λ̂|: the usual margin above the multipliers
@@ -97,6 +115,19 @@ def merit_price(sub: Subproblem, scaling: Scaling, w_nu: float) -> float:
     return float(min(w_nu, max(MERIT_FACTOR * lam, MERIT_FLOOR)))
 
 
+def dynamics_multipliers(sub: Subproblem) -> np.ndarray | None:
+    """y (K−1, nx): the last solved subproblem's multipliers of its dynamics rows, the price in
+    cost units of a unit of defect x_{k+1} − F(x_k, u_k) (Clarabel's Lagrangian f + yᵀ(Az − b)
+    with the row x_{k+1} − A_k x_k − B_k u_k − ν_k = z_k, so yᵀd is the Lagrangian's term with the
+    nonlinear defect d for the linearized residual; on the pendulum swing-up ρ ≈ 1.93 at the
+    w_tr floor, i.e. a Lagrangian curvature ≈ 0.07 of the model's along the step, as the SCP
+    steps' linear contraction there says); None before a solve."""
+    sol = sub.last_solution
+    if sol is None:
+        return None
+    return np.asarray(sol.z)[sub.lay.dyn_rows]
+
+
 def ratio(phi_ref: float, phi_new: float, model_new: float) -> float:
     """ρ = (φ(ref) − φ(new)) / (φ(ref) − L(new)), 1 when the predicted decrease is round-off."""
     predicted = phi_ref - model_new
@@ -120,6 +151,51 @@ def update(w_tr: float, rho: float, s: AdaptiveTrustRegion, streak: int = 0) -> 
     else:
         n, w = 0, w_tr
     return float(min(s.w_tr_max, max(s.w_tr_min, w))), bool(rho >= s.reject_below), n
+
+
+def step_measure(dtr: float, w_tr: float, w_tr0: float, rule: str) -> float:
+    """Σ‖Δ‖² of the paper rule for a step taken at ``w_tr`` when the first iteration's weight was
+    ``w_tr0`` (``adaptive.step_measure``). At w_tr ≤ w_tr,0 both rules are the paper's Σ‖Δ‖².
+    Above it a step is small partly because the weight is large:
+
+    - ``first_weight`` (record 0022): Σ‖Δ‖² (w_tr / w_tr,0)², the step w_tr,0 would take if the
+      step scaled as 1 / w_tr. The multiplier-priced merit holds w_tr where ρ = 1 − a / w_tr
+      meets a threshold (a: the second-order defect of a step relative to its predicted
+      decrease, independent of the step's length), so w_tr stays at, e.g., 8 w_tr,0 however small
+      the steps get, and the rule asks for Σ‖Δ‖² ≤ ε_tr / 64: the cart-pole crept to the limit
+      with Σν ≈ 1e-11 (record 0033);
+    - ``weighted`` (the default): Σ‖Δ‖² · w_tr / w_tr,0 up to w_tr = 16 w_tr,0, the trust-region
+      term w_tr Σ‖Δ‖² (the model's decrease the weight buys, to first order) in units of the
+      first weight, so a weight that the merit holds a few doublings up no longer makes the
+      rule unreachable; above 16 w_tr,0, where a weight comes from a restoration (the first
+      rejected steps of a far guess double it, then by grow^n), Σ‖Δ‖² (w_tr / w_tr,0)² / 16,
+      continuous at 16: there a step is tiny because of the weight, and the linear count let
+      the planar quadrotor's paper rule hold at w_tr = 512 right after its restoration, at
+      three times the optimal cost (record 0033)."""
+    if w_tr <= w_tr0:
+        return dtr
+    r = w_tr / w_tr0
+    if rule == "first_weight":
+        return dtr * r**2
+    return dtr * (r if r <= WEIGHTED_UP_TO else r**2 / WEIGHTED_UP_TO)
+
+
+WEIGHTED_UP_TO = 16.0  # step_measure weighted: linear in w_tr / w_tr,0 up to this ratio, squared above
+
+
+def probe(w_tr: float, kept: int, s: AdaptiveTrustRegion) -> tuple[float, int]:
+    """(w_tr, the new count of accepted steps in a row at an unchanged weight) after an
+    accepted step that left w_tr unchanged, ``kept`` such steps before it: at
+    ``probe_after`` of them w_tr is relaxed by ``grow`` (within w_tr_min) and the count starts
+    over. ρ between the thresholds is a weight the ratio test keeps forever (the cart-pole sat
+    at w_tr = 8, ρ 0.3–0.5, the planar quadrotor at 0.25, ρ 0.66–0.74, both creeping); a
+    relaxed weight that is too loose is tightened again by the next ratio test. PTR probes only
+    before the paper rule holds: in the optimal stop's last stretch it only delays the stall
+    test (the lander's optimal stop 1.22× the iterations). Record 0033. ``probe_after`` 0: never."""
+    kept += 1
+    if s.probe_after <= 0 or kept < s.probe_after:
+        return w_tr, kept
+    return float(max(s.w_tr_min, w_tr / s.grow)), 0
 
 
 class Stall:

@@ -303,7 +303,10 @@ class OptimalStop:
     patience: int = setting(5, integer(1), "... for this many consecutive iterations")
     w_tr_factor: float = setting(0.25, fraction, "continuation: w_tr ← max(w_tr_min, factor · w_tr) per iteration")
     w_tr_min: float = setting(1e-3, positive, "floor of the continuation")
-    defect_tol: float = setting(1e-4, positive, "an iterate with a larger nonlinear defect tightens w_tr again")
+    # 1e-5 since record 0033 (was 1e-4): the returned iterate's scaled defect; under the adaptive
+    # trust region's Lagrangian merit defects are not priced beyond their multipliers, and 1e-4
+    # returned the lander at a solve_ivp defect of 1.9e-4 (the rocket files pin 1e-4)
+    defect_tol: float = setting(1e-5, positive, "an iterate with a larger nonlinear defect tightens w_tr again")
     retries: int = setting(3, integer(0), "retries of a subproblem Clarabel cannot finish in the continuation")
     max_iterations: int = setting(300, integer(1), "iteration limit of the optimal stop")
     stall_window: int = setting(20, integer(1), "adaptive trust region: stop when the best feasible accepted J ...")
@@ -321,11 +324,27 @@ class AdaptiveTrustRegion:
     grow: float = setting(2.0, positive, "factor of a change of w_tr (> 1)")
     w_tr_min: float = setting(1e-3, positive, "floor of w_tr")
     w_tr_max: float = setting(1e6, positive, "ceiling of w_tr")
+    # Record 0033: `lagrangian` (was `multipliers`): a feasible step's defects priced by its own
+    # dynamics multipliers, signed, so that ρ measures the Lagrangian's curvature; μ |defect| held
+    # w_tr where ρ = 1 − a / w_tr and the swing-ups crept (0.5 % of J per iteration)
     merit: str = setting(
-        "multipliers",
-        choice("multipliers", "w_nu"),
-        "the ratio test's price of defects: multipliers (2 max |λ|, at most w_ν) | w_nu",
+        "lagrangian",
+        choice("lagrangian", "multipliers", "w_nu"),
+        "the ratio test's price of defects: lagrangian (a feasible step's multipliers y, signed: yᵀd; "
+        "else as multipliers) | multipliers (2 max |λ|, at most w_ν, on ‖d‖₁) | w_nu",
     )
+    # Record 0033: the paper rule's step at w_tr > w_tr,0 counts as Σ‖Δ‖² · w_tr / w_tr,0 up to
+    # 16 w_tr,0 (squared / 16 above), no longer · (w_tr / w_tr,0)², which a weight held up by the
+    # merit made unreachable; `first_weight` is record 0022's rule (trust_region.step_measure).
+    step_measure: str = setting(
+        "weighted",
+        choice("weighted", "first_weight"),
+        "the paper rule's Σ‖Δ‖² at w_tr > w_tr,0: weighted (× w_tr / w_tr,0 to 16) | first_weight (× (w_tr / w_tr,0)²)",
+    )
+    # Record 0033: after this many accepted steps in a row at an unchanged w_tr (ρ between
+    # tighten_below and relax_above), before the paper rule holds, w_tr is relaxed by grow, so
+    # that it cannot settle next to a threshold; 0: never (record 0022).
+    probe_after: int = setting(3, integer(0), "accepted steps in a row at one w_tr before it is relaxed; 0: never")
 
 
 @dataclass(frozen=True)
