@@ -1,0 +1,138 @@
+"""The vehicle suite (problems/*_quick.yaml written from their physics, docs/decisions/0033):
+PTR from straight-line with the schema's defaults, checked independently of its RK4 map by
+solve_ivp at the nodes, every constraint at the nodes and the ``continuous`` ones between them.
+
+The default run takes the first two test states of each vehicle; the full table (every test
+state, tools/bench_suite.py's) is marked slow."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from scipy.integrate import solve_ivp
+
+from gps_casadi.dynamics.verify import node_defects
+from gps_casadi.scp import trust_region
+from gps_casadi.scp.batch import ProblemRef, worker_context
+from gps_casadi.scp.initial import Interpolation
+from gps_casadi.scp.ptr import solve_ptr
+from gps_casadi.spec.model import resolve_where
+from gps_casadi.spec.problem import Problem, load_problem
+from gps_casadi.spec.settings import AdaptiveTrustRegion
+
+REPO = Path(__file__).resolve().parents[1]
+NEW = [
+    "cartpole_quick",
+    "pendulum_quick",
+    "planar_quadrotor_quick",
+    "dubins_quick",
+    "bicycle_quick",
+    "spacecraft_quick",
+    "gates_quadrotor_quick",
+    "double_integrator_quick",
+]
+# Not yet converged on every test state with the defaults (record 0033: the linearized model
+# lacks the dynamics' curvature and the ratio test holds w_tr where ρ = 1 − a / w_tr; they creep)
+CREEPING = {"cartpole_quick", "pendulum_quick", "planar_quadrotor_quick"}
+LIMIT = 100
+
+
+def _settings(problem: Problem):
+    """The problem's own PTR settings with the optimal stop and both limits at 100 (the paper
+    rule's iterate is the one where it first held in the same run)."""
+    ptr = problem.ptr
+    return dataclasses.replace(
+        ptr, stop="optimal", max_iterations=LIMIT, optimal=dataclasses.replace(ptr.optimal, max_iterations=LIMIT)
+    )
+
+
+def _node_violation(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
+    """max normalized model violation at the nodes where each applies."""
+    C = np.asarray(problem.model.violation_function().map(problem.K)(X.T, U.T)).T
+    return max(
+        (float(C[resolve_where(v.where, problem.K), j].max()) for j, v in enumerate(problem.model.violations)),
+        default=0.0,
+    )
+
+
+def _between_violation(problem: Problem, X: np.ndarray, U: np.ndarray, t_f: float | None, points: int = 20) -> float:
+    """max normalized violation of the ``continuous`` constraints along the solve_ivp solution of
+    every interval (input held), at ``points`` interior times; 0 without such constraints."""
+    names = {c.name for c in problem.model.constraints if c.continuous > 0}
+    rows = [j for j, v in enumerate(problem.model.violations) if v.name in names]
+    if not rows:
+        return 0.0
+    f, c = problem.model.f_function(), problem.model.violation_function()
+    t = problem.node_times(t_f)
+    worst = 0.0
+    for k in range(problem.K - 1):
+        sol = solve_ivp(
+            lambda s, x, u=U[k]: np.asarray(f(s, x, u)).ravel(),
+            (t[k], t[k + 1]),
+            X[k],
+            method="DOP853",
+            rtol=1e-10,
+            atol=1e-10,
+            dense_output=True,
+        )
+        Xs = sol.sol(np.linspace(t[k], t[k + 1], points + 2)[1:-1])
+        worst = max(worst, float(np.asarray(c.map(points)(Xs, np.repeat(U[k][:, None], points, axis=1)))[rows].max()))
+    return worst
+
+
+def _check_vehicle(name: str, n_states: int | None) -> None:
+    p = load_problem(REPO / "problems" / f"{name}.yaml")
+    settings = _settings(p)
+    ctx = worker_context(ProblemRef.of(p), settings)
+    X0 = p.sets["test"].states if n_states is None else p.sets["test"].states[:n_states]
+    for i, x0 in enumerate(X0):
+        r = solve_ptr(p, ctx.disc, ctx.sub, x0, *Interpolation(p).guess(x0), settings)
+        assert r.converged and 0 < r.paper_iterations <= r.iterations <= LIMIT, (name, i, r.status, r.iterations)
+        assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5, (name, i)
+        assert _node_violation(p, r.X, r.U) <= 1e-6, (name, i)
+        assert _between_violation(p, r.X, r.U, r.t_f) <= 1e-3, (name, i)
+
+
+@pytest.mark.parametrize("name", NEW)
+def test_suite_problem_sets_only_physics_cost_horizon_and_input_guess(name):
+    """A suite problem is what a new user writes: no PTR weight, tolerance, limit or mode."""
+    data = yaml.safe_load((REPO / "problems" / f"{name}.yaml").read_text())
+    assert set(data) <= {"model", "parameters", "horizon", "boundary", "cost", "ptr", "initial_states"}
+    assert set(data.get("ptr") or {}) <= {"guess_input"}
+    assert 5 <= len(load_problem(REPO / "problems" / f"{name}.yaml").sets["test"].states) <= 20
+
+
+@pytest.mark.parametrize("name", sorted(set(NEW) - CREEPING))
+def test_suite_vehicle_converges_with_the_defaults(name):
+    """Two test states per vehicle, both stops within 100 iterations, the independent checks."""
+    _check_vehicle(name, 2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason="creeps past 100 iterations (record 0033)"))
+        if n in CREEPING
+        else n
+        for n in NEW
+    ],
+)
+def test_suite_vehicle_converges_on_every_test_state(name):
+    _check_vehicle(name, None)
+
+
+def test_probe_relaxes_a_kept_weight_after_probe_after_steps():
+    """ρ between the thresholds keeps w_tr; the probe_after-th such accepted step in a row
+    relaxes it by grow (within w_tr_min), and the count starts over; 0 never probes."""
+    s = AdaptiveTrustRegion(probe_after=3)
+    assert trust_region.probe(4.0, 0, s) == (4.0, 1)
+    assert trust_region.probe(4.0, 1, s) == (4.0, 2)
+    assert trust_region.probe(4.0, 2, s) == (2.0, 0)
+    assert trust_region.probe(s.w_tr_min, 2, s) == (s.w_tr_min, 0)
+    off = AdaptiveTrustRegion(probe_after=0)
+    assert trust_region.probe(4.0, 99, off) == (4.0, 100)
