@@ -121,7 +121,7 @@ def test_schema_defaults_are_auto_scaling_and_the_adaptive_trust_region():
     from gps_casadi.spec.settings import PTRSettings
 
     s = PTRSettings()
-    assert (s.scaling, s.trust_region, s.adaptive.merit) == ("auto", "adaptive", "multipliers")
+    assert (s.scaling, s.trust_region, s.adaptive.merit) == ("auto", "adaptive", "lagrangian")  # record 0033
     assert (s.w_tr, s.w_nu, s.eps_nu, s.eps_tr) == (1.0, 1e4, 1e-6, 1e-3)
     for f in ("problems/rocket.yaml", "problems/rocket_quick.yaml", "tests/data/rocket_tiny.yaml"):
         p = load_problem(REPO / f)

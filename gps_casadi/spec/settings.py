@@ -303,10 +303,10 @@ class OptimalStop:
     patience: int = setting(5, integer(1), "... for this many consecutive iterations")
     w_tr_factor: float = setting(0.25, fraction, "continuation: w_tr ← max(w_tr_min, factor · w_tr) per iteration")
     w_tr_min: float = setting(1e-3, positive, "floor of the continuation")
-    # 1e-5 since record 0033 (was 1e-4): the returned iterate's scaled defect; under the adaptive
+    # 3e-6 since record 0033 (was 1e-4): the returned iterate's scaled defect; under the adaptive
     # trust region's Lagrangian merit defects are not priced beyond their multipliers, and 1e-4
-    # returned the lander at a solve_ivp defect of 1.9e-4 (the rocket files pin 1e-4)
-    defect_tol: float = setting(1e-5, positive, "an iterate with a larger nonlinear defect tightens w_tr again")
+    # (1e-5) returned the lander at a solve_ivp defect of 1.9e-4 (2.0e-5); the rocket files pin 1e-4
+    defect_tol: float = setting(3e-6, positive, "an iterate with a larger nonlinear defect tightens w_tr again")
     retries: int = setting(3, integer(0), "retries of a subproblem Clarabel cannot finish in the continuation")
     max_iterations: int = setting(300, integer(1), "iteration limit of the optimal stop")
     stall_window: int = setting(20, integer(1), "adaptive trust region: stop when the best feasible accepted J ...")
