@@ -6,7 +6,7 @@ model: ../models/planar_quadrotor.yaml
 horizon:
   t_f: {min: 1.0, max: 10.0, guess: 4.0}
   K: 31
-  substeps: 2
+  substeps: 6                   # RK4 substeps: with 2 the optimum's fast pitch left solve_ivp defects of 1.5e-4
 
 boundary:
   final: {x: 6.0, z: 1.0, theta: 0.0, vx: 0.0, vz: 0.0, omega: 0.0}

@@ -35,9 +35,11 @@ NEW = [
     "gates_quadrotor_quick",
     "double_integrator_quick",
 ]
-# Not yet converged on every test state with the defaults (record 0033: the linearized model
-# lacks the dynamics' curvature and the ratio test holds w_tr where ρ = 1 − a / w_tr; they creep)
-CREEPING = {"cartpole_quick", "pendulum_quick", "planar_quadrotor_quick"}
+# Not yet converged on every test state with the defaults (record 0033: 3 of 8 and 2 of 8
+# states still restore feasibility for 25-35 iterations after w_tr escalated, or creep)
+CREEPING = {"cartpole_quick", "pendulum_quick"}
+# `continuous: true` rows with a free final time, which the discretizer does not add yet
+FREE_TIME_CONTINUOUS = {"planar_quadrotor_quick"}
 LIMIT = 100
 
 
@@ -84,7 +86,7 @@ def _between_violation(problem: Problem, X: np.ndarray, U: np.ndarray, t_f: floa
     return worst
 
 
-def _check_vehicle(name: str, n_states: int | None) -> None:
+def _check_vehicle(name: str, n_states: int | None, between: bool = True) -> None:
     p = load_problem(REPO / "problems" / f"{name}.yaml")
     settings = _settings(p)
     ctx = worker_context(ProblemRef.of(p), settings)
@@ -94,7 +96,8 @@ def _check_vehicle(name: str, n_states: int | None) -> None:
         assert r.converged and 0 < r.paper_iterations <= r.iterations <= LIMIT, (name, i, r.status, r.iterations)
         assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5, (name, i)
         assert _node_violation(p, r.X, r.U) <= 1e-6, (name, i)
-        assert _between_violation(p, r.X, r.U, r.t_f) <= 1e-3, (name, i)
+        if between:
+            assert _between_violation(p, r.X, r.U, r.t_f) <= 1e-3, (name, i)
 
 
 @pytest.mark.parametrize("name", NEW)
@@ -108,7 +111,17 @@ def test_suite_problem_sets_only_physics_cost_horizon_and_input_guess(name):
 
 @pytest.mark.parametrize("name", sorted(set(NEW) - CREEPING))
 def test_suite_vehicle_converges_with_the_defaults(name):
-    """Two test states per vehicle, both stops within 100 iterations, the independent checks."""
+    """Two test states per vehicle, both stops within 100 iterations, the independent checks
+    (between the nodes where the discretizer imposes ``continuous`` rows: fixed t_f)."""
+    _check_vehicle(name, 2, between=name not in FREE_TIME_CONTINUOUS)
+
+
+@pytest.mark.xfail(strict=True, reason="continuous: true is not yet imposed with a free t_f (issue 26 item 3)")
+@pytest.mark.parametrize("name", sorted(FREE_TIME_CONTINUOUS))
+def test_continuous_rows_hold_between_the_nodes_with_a_free_final_time(name):
+    """The planar quadrotor's keep-out circles, tilt and floor are declared ``continuous``; with
+    its free t_f the rows are dropped today, and its optimum cuts a circle between the nodes
+    (8.6e-2 normalized, docs/results/2026-12-23/suite.md)."""
     _check_vehicle(name, 2)
 
 
@@ -123,7 +136,7 @@ def test_suite_vehicle_converges_with_the_defaults(name):
     ],
 )
 def test_suite_vehicle_converges_on_every_test_state(name):
-    _check_vehicle(name, None)
+    _check_vehicle(name, None, between=name not in FREE_TIME_CONTINUOUS)
 
 
 def test_probe_relaxes_a_kept_weight_after_probe_after_steps():
@@ -136,3 +149,13 @@ def test_probe_relaxes_a_kept_weight_after_probe_after_steps():
     assert trust_region.probe(s.w_tr_min, 2, s) == (s.w_tr_min, 0)
     off = AdaptiveTrustRegion(probe_after=0)
     assert trust_region.probe(4.0, 99, off) == (4.0, 100)
+
+
+def test_floor_is_lowered_only_for_a_run_that_creeps():
+    """w_tr_min holds for creep_after iterations and after the paper rule; then creep_floor."""
+    s = AdaptiveTrustRegion(creep_after=20, creep_floor=1e-5)
+    assert trust_region.floor_rule(s, 20, False).w_tr_min == s.w_tr_min
+    assert trust_region.floor_rule(s, 21, False).w_tr_min == 1e-5
+    assert trust_region.floor_rule(s, 21, True).w_tr_min == s.w_tr_min
+    assert trust_region.update(1e-3, 0.9, trust_region.floor_rule(s, 21, False))[0] == 5e-4
+    assert trust_region.update(1e-3, 0.9, s)[0] == s.w_tr_min

@@ -87,6 +87,7 @@ BEFORE_ADAPTIVE: dict[str, object] = {
     "merit": "multipliers",
     "step_measure": "first_weight",
     "probe_after": 0,
+    "creep_floor": 1e-3,  # = w_tr_min: the floor is never lowered
 }
 
 

@@ -289,7 +289,8 @@ def _ratio_test(
     assert step is not None
     phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, step.mu, ctx.rows, ctx.sc, run.t_f, step.y)
     rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
-    run.w_tr, accepted, run.streak_tr = trust_region.update(run.w_tr, rho, settings.adaptive, run.streak_tr)
+    rule = trust_region.floor_rule(settings.adaptive, it, run.paper_it > 0)
+    run.w_tr, accepted, run.streak_tr = trust_region.update(run.w_tr, rho, rule, run.streak_tr)
     if accepted and run.streak_tr == 0 and run.paper_it < 0:
         # kept before the paper rule holds: relaxed after probe_after such steps in a row (in the
         # optimal stop's last stretch a relaxed weight only disturbs the stall test: lander 1.22x)

@@ -21,7 +21,9 @@ Their ratio ρ says how far the linearization can be trusted:
 - ρ > relax_above (0.75): accepted, w_tr ← w_tr / grow;
 - otherwise accepted with the same w_tr; always within [w_tr_min, w_tr_max];
 - the n-th change in the same direction in a row is by grow^n rather than grow;
-- ``probe_after`` accepted steps in a row at the same w_tr relax it by grow (:func:`probe`).
+- ``probe_after`` accepted steps in a row at the same w_tr relax it by grow (:func:`probe`);
+- a run without the paper rule after ``creep_after`` iterations has the floor ``creep_floor``
+  (:func:`floor_rule`).
 
 A predicted decrease within round-off of φ (≤ 1e-12 (1 + |φ|)) counts as ρ = 1: near a
 stationary point both are noise. ``w_tr`` of the settings is the first iteration's weight only, so
@@ -44,6 +46,7 @@ linearization is right, near 2 where the model's cost curvature overstates the L
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -196,6 +199,19 @@ def probe(w_tr: float, kept: int, s: AdaptiveTrustRegion) -> tuple[float, int]:
     if s.probe_after <= 0 or kept < s.probe_after:
         return w_tr, kept
     return float(max(s.w_tr_min, w_tr / s.grow)), 0
+
+
+def floor_rule(s: AdaptiveTrustRegion, iteration: int, paper_held: bool) -> AdaptiveTrustRegion:
+    """The ratio test's rule at ``iteration`` (the one testing the last step): ``s``, with its
+    floor w_tr_min lowered to ``creep_floor`` once ``iteration`` exceeds ``creep_after`` without
+    the paper rule. Where the linearization is right (ρ ≈ 1 step after step) only the weight limits the
+    step, and at w_tr_min = 1e-3 the planar quadrotor's minimum-time descent took ~1 % of Σ‖Δ‖²
+    per iteration (0/6 states within 100); at 1e-5 from the start the point-mass quadrotor's
+    paper rule came 2 iterations later on one state, hence only for a run that creeps
+    (record 0033). After the paper rule the optimal stop keeps w_tr_min (its stall test)."""
+    if paper_held or iteration <= s.creep_after or s.creep_floor >= s.w_tr_min:
+        return s
+    return dataclasses.replace(s, w_tr_min=s.creep_floor)
 
 
 class Stall:

@@ -344,6 +344,13 @@ class AdaptiveTrustRegion:
     # Record 0033: after this many accepted steps in a row at an unchanged w_tr (ρ between
     # tighten_below and relax_above), before the paper rule holds, w_tr is relaxed by grow, so
     # that it cannot settle next to a threshold; 0: never (record 0022).
+    # Record 0033: a run that has not met the paper rule after creep_after iterations has its
+    # floor lowered to creep_floor: the planar quadrotor's steps sat at w_tr_min with ρ ≈ 1.00
+    # (the model right, the weight the only limit) and Σ‖Δ‖² fell ~1 % per iteration
+    creep_floor: float = setting(
+        1e-5, positive, "w_tr's floor once creep_after iterations passed without the paper rule"
+    )
+    creep_after: int = setting(20, integer(0), "iterations without the paper rule after which the floor is creep_floor")
     probe_after: int = setting(3, integer(0), "accepted steps in a row at one w_tr before it is relaxed; 0: never")
 
 
