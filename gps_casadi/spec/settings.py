@@ -379,7 +379,8 @@ MAX_WIDTH = 4096  # hidden units per layer
 
 Stop = Literal["paper", "optimal"]
 TrustRegion = Literal["fixed", "adaptive"]
-Merit = Literal["multipliers", "w_nu"]
+Merit = Literal["lagrangian", "multipliers", "w_nu"]
+StepMeasure = Literal["weighted", "first_weight"]
 Switch = Literal["auto", "on", "off"]
 QuaternionFinal = Literal["vector", "all"]
 Activation = Literal["relu", "tanh"]
@@ -420,8 +421,11 @@ class OptimalStop:
         tier="expert",
     )
     w_tr_min: float = setting(1e-3, positive, "floor of the continuation", tier="expert")
+    # 3e-6 since record 0033 (was 1e-4): the returned iterate's scaled defect; under the adaptive
+    # trust region's Lagrangian merit defects are not priced beyond their multipliers, and 1e-4
+    # (1e-5) returned the lander at a solve_ivp defect of 1.9e-4 (2.0e-5); the rocket files pin 1e-4
     defect_tol: float = setting(
-        1e-4,
+        3e-6,
         positive,
         "an iterate whose nonlinear defect max |x_{k+1} − F(x_k, u_k)| (scaled: ‖S_x⁻¹ (…)‖) exceeds this "
         "tightens w_tr again (w_tr / factor², at most the starting w_tr); every iterate of the streak must be within it",
@@ -469,11 +473,43 @@ class AdaptiveTrustRegion:
     )
     w_tr_min: float = setting(1e-3, positive, "floor of w_tr", tier="expert")
     w_tr_max: float = setting(1e6, positive, "ceiling of w_tr", tier="expert")
+    # Record 0033: `lagrangian` (was `multipliers`): a feasible step's defects priced by its own
+    # dynamics multipliers, signed, so that ρ measures the Lagrangian's curvature; μ |defect| held
+    # w_tr where ρ = 1 − a / w_tr and the swing-ups crept (0.5 % of J per iteration)
     merit: Merit = switch(
-        "multipliers",
-        "the price μ of defects and violations in the ratio test's merit φ: `multipliers` (2 × the step "
-        "subproblem's largest multiplier of a dynamics or non-convex row, in scaled units, within [1, w_ν]) or "
-        "`w_nu` (μ = w_ν)",
+        "lagrangian",
+        "the price of defects and violations in the ratio test's merit φ: `lagrangian` (a feasible step's own "
+        "multipliers y of the dynamics rows, signed: yᵀd; otherwise as `multipliers`), `multipliers` (μ = 2 × the "
+        "step subproblem's largest multiplier of a dynamics or non-convex row, in scaled units, within [1, w_ν], "
+        "on ‖d‖₁) or `w_nu` (μ = w_ν)",
+        tier="expert",
+    )
+    # Record 0033: the paper rule's step at w_tr > w_tr,0 counts as Σ‖Δ‖² · w_tr / w_tr,0 up to
+    # 16 w_tr,0 (squared / 16 above), no longer · (w_tr / w_tr,0)², which a weight held up by the
+    # merit made unreachable; `first_weight` is record 0022's rule (trust_region.step_measure).
+    step_measure: StepMeasure = switch(
+        "weighted",
+        "the paper rule's Σ‖Δ‖² at w_tr > w_tr,0: `weighted` (× w_tr / w_tr,0 up to 16, × (w_tr / w_tr,0)² / 16 "
+        "above) or `first_weight` (× (w_tr / w_tr,0)², record 0022)",
+        tier="expert",
+    )
+    # Record 0033: after this many accepted steps in a row at an unchanged w_tr (ρ between
+    # tighten_below and relax_above), before the paper rule holds, w_tr is relaxed by grow, so
+    # that it cannot settle next to a threshold; 0: never (record 0022).
+    # Record 0033: a run that has not met the paper rule after creep_after iterations has its
+    # floor lowered to creep_floor: the planar quadrotor's steps sat at w_tr_min with ρ ≈ 1.00
+    # (the model right, the weight the only limit) and Σ‖Δ‖² fell ~1 % per iteration
+    creep_floor: float = setting(
+        1e-5, positive, "w_tr's floor once `creep_after` iterations passed without the paper rule", tier="expert"
+    )
+    creep_after: int = setting(
+        20, integer(0), "iterations without the paper rule after which the floor is `creep_floor`", tier="expert"
+    )
+    probe_after: int = setting(
+        3,
+        integer(0),
+        "accepted steps in a row at one w_tr (ρ between the thresholds), before the paper rule holds, after which "
+        "w_tr is relaxed by `grow`; 0: never",
         tier="expert",
     )
 
@@ -516,8 +552,8 @@ class PTRSettings:
         "adaptive",
         "`adaptive`: w_tr from the ratio ρ of actual to predicted decrease of the penalized cost (`w_tr` is the "
         "first iteration's weight; a rejected step is solved again from its reference), also in the optimal stop; "
-        "a step taken at w_tr above the first weight counts in the paper rule as Σ‖Δ‖² (w_tr / w_tr,0)², the "
-        "step that weight would take; `fixed`: the paper's constant w_tr and the optimal stop's continuation "
+        "a step taken at w_tr above the first weight counts in the paper rule as `adaptive.step_measure` says "
+        "(decision record 0033); `fixed`: the paper's constant w_tr and the optimal stop's continuation "
         "(the rocket problems pin it)",
         tier="expert",
     )
