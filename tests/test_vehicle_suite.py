@@ -17,9 +17,9 @@ from scipy.integrate import solve_ivp
 
 from gps_casadi.dynamics.verify import node_defects
 from gps_casadi.scp import trust_region
-from gps_casadi.scp.batch import ProblemRef, worker_context
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import solve_ptr
+from gps_casadi.scp.workspace import compile_problem
 from gps_casadi.spec.model import resolve_where
 from gps_casadi.spec.problem import Problem, load_problem
 from gps_casadi.spec.settings import AdaptiveTrustRegion
@@ -89,7 +89,7 @@ def _between_violation(problem: Problem, X: np.ndarray, U: np.ndarray, t_f: floa
 def _check_vehicle(name: str, n_states: int | None, between: bool = True) -> None:
     p = load_problem(REPO / "problems" / f"{name}.yaml")
     settings = _settings(p)
-    ctx = worker_context(ProblemRef.of(p), settings)
+    ctx = compile_problem(p, settings)
     X0 = p.sets["test"].states if n_states is None else p.sets["test"].states[:n_states]
     for i, x0 in enumerate(X0):
         r = solve_ptr(p, ctx.disc, ctx.sub, x0, *Interpolation(p).guess(x0), settings)
@@ -116,12 +116,12 @@ def test_suite_vehicle_converges_with_the_defaults(name):
     _check_vehicle(name, 2, between=name not in FREE_TIME_CONTINUOUS)
 
 
-@pytest.mark.xfail(strict=True, reason="continuous: true is not yet imposed with a free t_f (issue 26 item 3)")
 @pytest.mark.parametrize("name", sorted(FREE_TIME_CONTINUOUS))
 def test_continuous_rows_hold_between_the_nodes_with_a_free_final_time(name):
     """The planar quadrotor's keep-out circles, tilt and floor are declared ``continuous``; with
-    its free t_f the rows are dropped today, and its optimum cuts a circle between the nodes
-    (8.6e-2 normalized, docs/results/2026-12-23/suite.md)."""
+    its free t_f the between-node rows are on the dilated interval, so the converged trajectory
+    holds them between the nodes too (before they were dropped: 8.6e-2 normalized,
+    docs/results/2026-12-23/suite.md)."""
     _check_vehicle(name, 2)
 
 

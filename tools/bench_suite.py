@@ -41,9 +41,9 @@ from scipy.integrate import solve_ivp
 
 from gps_casadi.dynamics.verify import node_defects
 from gps_casadi.errors import GpsCasadiError
-from gps_casadi.scp.batch import ProblemRef, worker_context
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import PTRResult, solve_ptr
+from gps_casadi.scp.workspace import compile_problem
 from gps_casadi.spec.model import resolve_where
 from gps_casadi.spec.problem import Problem, load_problem
 from gps_casadi.spec.settings import PTRSettings
@@ -196,7 +196,7 @@ def log_tail(res: PTRResult, n: int = 10) -> dict:
 
 def run_state(problem: Problem, ctx_settings: PTRSettings, x0: np.ndarray, points: int, rows: list[int]) -> StateRun:
     """PTR from straight-line for ``x0`` with ``ctx_settings`` and the checks of its iterates."""
-    ctx = worker_context(ProblemRef.of(problem), ctx_settings)
+    ctx = compile_problem(problem, ctx_settings)
     X, U = Interpolation(problem).guess(x0)
     t0 = time.perf_counter()
     nan = float("nan")
@@ -444,7 +444,7 @@ def main(argv: list[str] | None = None) -> int:
             f"# Vehicle suite, {datetime.date.today().isoformat()}",
             "",
             "Command: `python "
-            + " ".join(["tools/bench_suite.py", *(argv if argv is not None else sys.argv[1:])])
+            + " ".join([f"tools/{Path(__file__).name}", *(argv if argv is not None else sys.argv[1:])])
             + "`",
             "",
             *[f"- {k}: {v}" for k, v in env.items()],

@@ -27,8 +27,9 @@ import casadi as ca
 import numpy as np
 
 from ..dynamics.continuous import BETWEEN, between_node_rms
-from ..dynamics.discretize import Discretizer, load_discretizer
+from ..dynamics.discretize import Discretizer
 from ..scp.batch import BatchResult
+from ..scp.workspace import problem_discretizer
 from ..spec.model import resolve_where
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
@@ -268,9 +269,7 @@ def explain(problem: Problem, settings: PTRSettings, res: BatchResult, failures:
     failed = np.flatnonzero(~res.converged)
     if not failed.size:
         return []
-    disc, _ = load_discretizer(
-        problem.model, problem.t_f, problem.K, problem.substeps, free_time=problem.free_t_f is not None
-    )
+    disc, _ = problem_discretizer(problem)
     return [
         unconverged(
             problem,
