@@ -13,14 +13,17 @@ before the verb.
 from __future__ import annotations
 
 import argparse
+import errno
+import os
 import sys
 import traceback
 import warnings
 
 from ..errors import GpsCasadiError
+from ..util.files import LIMITS
 from . import build, evaluate, export, rollout, run, solve
 from .console import err, print_error, print_warning
-from .flags import Parser
+from .flags import Parser, count_flag
 
 VERBS = (build, solve, run, rollout, evaluate, export)
 
@@ -36,6 +39,14 @@ def build_parser() -> argparse.ArgumentParser:
         dest="trust_code",
         help="allow a run directory's model to run its Python module (it is code, not data)",
     )
+    for name, lim in LIMITS.items():
+        p.add_argument(
+            lim.flag,
+            type=count_flag(1),
+            dest=f"limit_{name}",
+            metavar="N",
+            help=f"at most N {lim.what} (default {lim.default:,}; also {lim.env})",
+        )
     sub = p.add_subparsers(dest="verb", required=True)
     for verb in VERBS:
         verb.register(sub)
@@ -46,6 +57,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     warnings.showwarning = print_warning
+    saved = {lim.env: os.environ.get(lim.env) for lim in LIMITS.values()}
+    try:
+        for name, lim in LIMITS.items():  # through the environment, so pool workers see it too
+            if getattr(args, f"limit_{name}", None) is not None:
+                os.environ[lim.env] = str(getattr(args, f"limit_{name}"))
+        return _run_verb(args)
+    finally:  # main() called twice in one process (the tests) must not inherit the first flags
+        for env, value in saved.items():
+            if value is None:
+                os.environ.pop(env, None)
+            else:
+                os.environ[env] = value
+
+
+def _run_verb(args: argparse.Namespace) -> int:
+    """The verb's exit code; every error one line (see the module docstring)."""
     try:
         return int(args.fn(args) or 0)
     except GpsCasadiError as exc:
@@ -54,8 +81,21 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         err.print("[yellow]interrupted[/]")
         return 130
+    except OSError as exc:  # a disk that filled up, a folder removed under a running verb
+        print_error(_os_error_line(exc))
+        return 1
     except Exception as exc:  # noqa: BLE001 - the last resort: one line, never a traceback by default
         return _unexpected(exc, args.debug)
+
+
+def _os_error_line(exc: OSError) -> str:
+    """One line for an OS error nothing caught earlier: the file, the reason, and for a full
+    disk the words "no space" whatever library raised it."""
+    where = exc.filename if exc.filename is not None else "a file"
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        return f"{where}: no space left on device ({reason}); free some space and run again"
+    return f"{where}: {reason}"
 
 
 def _unexpected(exc: BaseException, debug: bool) -> int:

@@ -10,7 +10,7 @@ from ..dynamics.metrics import rollout_metrics
 from ..formats.rundir import load_run_problem
 from ..formats.trajectories import save_trajectories
 from ..spec.states import read_states_csv
-from ..util.files import check_output_file
+from ..util.files import check_not_inputs, check_output_file
 from .console import out
 from .output import write_with_fallback
 
@@ -22,6 +22,7 @@ def _cmd_rollout(args: argparse.Namespace) -> int:
 
     run = Path(args.run_dir)
     out_path = check_output_file(args.out)
+    check_not_inputs([out_path], [run, args.states])  # never over the run or the states it reads
     # the run's own copies, never the user's (maybe edited) files; its code only if trusted
     problem = load_run_problem(run, trust_code=args.trust_code)
     policy, _ = load_policy(run / "policy.pt", problem.model.nx, problem.model.nu)

@@ -22,7 +22,7 @@ from ..spec.problem import Problem, load_problem
 from ..spec.settings import ExecutionSettings, PTRSettings
 from ..spec.states import read_states_csv
 from ..util.atomic import atomic_text
-from ..util.files import check_output_file
+from ..util.files import check_not_inputs, check_output_file
 from ..util.parallel import make_executor
 from .console import add_iteration_row, iteration_table, out, progress_bar, summary_table
 from .flags import count_flag, setting_flag
@@ -126,9 +126,28 @@ def initial_final_times(problem: Problem, init: Initializer, X0: np.ndarray) -> 
     return np.array([guess_t_f(x0) if guess_t_f is not None else problem.t_f for x0 in X0], dtype=float)
 
 
+def solve_outputs(out_path: Path) -> list[Path]:
+    """What ``solve --out OUT.npz`` writes: OUT.npz, OUT.jsonl and OUT_failures/."""
+    return [out_path, out_path.with_suffix(".jsonl"), Path(str(out_path.with_suffix("")) + "_failures")]
+
+
+def solve_inputs(args: argparse.Namespace, problem: Problem) -> list[Path]:
+    """What ``solve`` reads: the problem's files, the states CSV and an --init file or run."""
+    src = problem.sources
+    files = [Path(args.problem)] + ([src.base / k for k in src.files] if src.base is not None else [])
+    if args.states is not None:
+        files.append(Path(args.states))
+    if args.init not in INTERPOLATIONS:
+        files.append(Path(args.init))
+    return files
+
+
 def _cmd_solve(args: argparse.Namespace) -> int:
     problem = load_problem(args.problem)
     out_path = check_output_file(args.out)  # before the work, not after the whole batch
+    check_not_inputs(solve_outputs(out_path), solve_inputs(args, problem))
+    if out_path.suffix.lower() == ".jsonl":
+        raise InputError(f"--out {out_path}: the iteration log goes to OUT.jsonl; name the trajectories OUT.npz")
     X0 = _states(problem, args.states, args.set, args.limit)
     settings = problem.ptr.with_overrides(w_nu=args.w_nu, w_tr=args.w_tr, stop=args.stop)
     init = make_initializer(problem, args.init, X0)

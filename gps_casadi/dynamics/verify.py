@@ -2,12 +2,35 @@
 
 Policy rollouts and solver outputs are judged on the *nonlinear continuous* dynamics integrated by
 an adaptive integrator at tight tolerance (DOP853), not on the RK4 map used inside the solver.
+
+Every integration is bounded: :func:`ivp_step` takes at most :data:`MAX_STEPS` steps and
+:data:`MAX_SECONDS` of wall time per interval and stops at the first non-finite state, raising
+:class:`IntegrationError` instead of shrinking its step without end (a state of 1e200, a NaN
+input). Within the bounds it computes exactly what ``solve_ivp(..., method="DOP853")`` does: the
+same solver object stepped the same way.
 """
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
-from scipy.integrate import solve_ivp
+from scipy.integrate import DOP853, solve_ivp
+
+from ..errors import GpsCasadiError
+
+# DOP853 at rtol = atol = 1e-10 takes 2 steps over one interval of the quick rocket problem (its
+# 4 test states, three thrusts; 130 us per evaluation of f with solve_ivp's overhead): a budget
+# 1000 times that is at most 2000 x 12 evaluations, about 3 s, and the clock stops it at 5 s.
+MAX_STEPS = 2_000
+MAX_SECONDS = 5.0
+
+
+class IntegrationError(GpsCasadiError):
+    """An integration that left the finite numbers or its step and time budget (exit 1: the
+    dynamics or a policy flew the state away, not a malformed file)."""
+
+    exit_code = 1
 
 
 def ivp_rhs(problem, u: np.ndarray):
@@ -26,8 +49,70 @@ def ivp_step(
     """x(t_{k+1}) from x(t_k) = x under the input u held over [t_k, t_{k+1}), by DOP853, on the
     nodes t_k = k t_f / (K − 1) (``t_f``: a free final time's value; default the problem's)."""
     t = problem.node_times(t_f)
-    sol = solve_ivp(ivp_rhs(problem, u), (t[k], t[k + 1]), x, method="DOP853", rtol=rtol, atol=atol)
-    return sol.y[:, -1]
+    return bounded_dop853(ivp_rhs(problem, u), float(t[k]), float(t[k + 1]), x, rtol, atol, f"interval {k}")
+
+
+def bounded_dop853(
+    rhs,
+    t0: float,
+    t1: float,
+    x: np.ndarray,
+    rtol: float,
+    atol: float,
+    where: str,
+    max_steps: int = MAX_STEPS,
+    max_seconds: float = MAX_SECONDS,
+) -> np.ndarray:
+    """x(t1) from x(t0) = x by DOP853 (what ``solve_ivp`` returns as ``y[:, -1]``), in at most
+    ``max_steps`` steps and ``max_seconds``; a non-finite start, state or failed step is an
+    :class:`IntegrationError` naming ``where``."""
+    x = np.asarray(x, dtype=float)
+    if not np.all(np.isfinite(x)):
+        raise IntegrationError(f"solve_ivp over {where}: the state is not finite ({_worst(x)})")
+    if t1 == t0:
+        return x.copy()
+    deadline = time.monotonic() + max_seconds
+    calls = 0
+
+    def guarded(t: float, y: np.ndarray) -> np.ndarray:
+        # inside one step DOP853 may retry without end on a NaN error estimate (its step size
+        # becomes NaN): every evaluation is checked, against the clock too
+        nonlocal calls
+        calls += 1
+        dy = rhs(t, y)
+        if not np.all(np.isfinite(dy)):
+            raise IntegrationError(
+                f"solve_ivp over {where} stopped at t = {t:.6g}: the derivative is not finite "
+                f"({_worst(np.asarray(dy, dtype=float))}; the state: {_worst(y)})"
+            )
+        if calls > 12 * max_steps or time.monotonic() > deadline:
+            raise IntegrationError(
+                f"solve_ivp over {where} reached only t = {t:.6g} of {t1:.6g} within {max_steps} steps and "
+                f"{max_seconds:g} s: the state ran away ({_worst(y)})"
+            )
+        return dy
+
+    solver = DOP853(guarded, t0, x, t1, rtol=rtol, atol=atol)
+    steps = 0
+    while solver.status == "running":
+        message = solver.step()
+        steps += 1
+        if solver.status == "failed" or not np.all(np.isfinite(solver.y)):
+            reason = message or f"the state left the finite numbers ({_worst(solver.y)})"
+            raise IntegrationError(f"solve_ivp over {where} stopped at t = {solver.t:.6g}: {reason}")
+        if solver.status == "running" and steps >= max_steps:
+            raise IntegrationError(
+                f"solve_ivp over {where} reached only t = {solver.t:.6g} of {t1:.6g} in {steps} steps "
+                f"(limits {max_steps} steps, {max_seconds:g} s): the state ran away ({_worst(solver.y)})"
+            )
+    return solver.y.copy()
+
+
+def _worst(x: np.ndarray) -> str:
+    """The component of largest magnitude (or the first non-finite one), for a message."""
+    bad = np.flatnonzero(~np.isfinite(x))
+    i = int(bad[0]) if bad.size else int(np.argmax(np.abs(x)))
+    return f"component {i} = {x[i]:.3g}"
 
 
 def propagate_zoh(

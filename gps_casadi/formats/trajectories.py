@@ -14,6 +14,25 @@ import numpy as np
 from ..errors import InputError
 from ..spec.problem import Problem
 from ..util.atomic import atomic_npz
+from ..util.files import read_npz
+
+# Every array a trajectory file may hold (docs/formats.md): what `solve` and `rollout` write; a
+# guess file (`solve --init FILE.npz`) may be one of them, or X and U (and t_f) alone.
+TRAJECTORY_ARRAYS = (
+    "X",
+    "U",
+    "t",
+    "state_names",
+    "input_names",
+    "converged",
+    "iterations",
+    "status",
+    "paper_iterations",
+    "cost",
+    "X_paper",
+    "U_paper",
+    "t_f",
+)
 
 
 def save_trajectories(path: str | Path, problem: Problem, X: np.ndarray, U: np.ndarray, **extra: np.ndarray) -> Path:
@@ -40,11 +59,7 @@ def save_trajectories(path: str | Path, problem: Problem, X: np.ndarray, U: np.n
 def load_trajectories(path: str | Path, problem: Problem | None = None) -> dict[str, np.ndarray]:
     """Read a trajectory file; with ``problem``, check names and shapes against it."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: not a readable .npz trajectory file ({exc})") from None
+    data = read_npz(path, TRAJECTORY_ARRAYS, ".npz trajectory file")  # members checked before loading
     for key in ("X", "U", "t", "state_names", "input_names"):
         if key not in data:
             raise InputError(

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..dynamics.discretize import Discretizer, load_discretizer
-from ..dynamics.verify import ivp_step
+from ..dynamics.verify import IntegrationError, ivp_step
 from ..errors import InputError
 from ..spec.problem import Problem
 from .network import Policy, load_policy
@@ -108,16 +108,36 @@ def policy_rollout_ivp(
     """Closed-loop rollout u_k = π(x(t_k)) held over [t_k, t_{k+1}), integrated with DOP853.
 
     π is the network, followed by ``projection`` (an InputProjection) when one is given; with a
-    free final time on the nodes t_k = k t_f / (K − 1) of t_f = :func:`final_times`."""
+    free final time on the nodes t_k = k t_f / (K − 1) of t_f = :func:`final_times`. Every
+    interval is bounded in steps and time (:func:`~gps_casadi.dynamics.verify.ivp_step`): a
+    policy that flies a state away, or returns a non-finite input, ends the rollout with an
+    :class:`~gps_casadi.dynamics.verify.IntegrationError` naming the state and the node."""
     n, K = len(X0), problem.K
     T = final_times(policy, problem, X0)
     X = np.zeros((n, K, problem.model.nx))
     U = np.zeros((n, K, problem.model.nu))
     X[:, 0] = X0
+    envelope = problem.model.state_envelope()
     for k in range(K):
         U[:, k] = control(policy, projection, k, X[:, k])
         if k == K - 1:
             break
         for i in range(n):
-            X[i, k + 1] = ivp_step(problem, k, X[i, k], U[i, k], rtol, atol, None if T is None else T[i])
+            try:
+                X[i, k + 1] = ivp_step(problem, k, X[i, k], U[i, k], rtol, atol, None if T is None else T[i])
+                _check_inside(problem, envelope, X[i, k + 1], f"node {k + 1}")
+            except IntegrationError as exc:
+                raise IntegrationError(f"the rollout from initial state {i}: {exc}") from None
     return X, U
+
+
+def _check_inside(problem: Problem, envelope: np.ndarray, x: np.ndarray, where: str) -> None:
+    """A rollout state inside the model's envelope (Model.state_envelope); a policy that flies
+    the vehicle out of it ends the rollout there, before the next interval spends its budget."""
+    out = np.flatnonzero(~((envelope[:, 0] <= x) & (x <= envelope[:, 1])))
+    if out.size:
+        j = int(out[0])
+        lo, hi = envelope[j]
+        raise IntegrationError(
+            f"at {where} {problem.model.state_names[j]} = {x[j]:.3g} left the model's envelope [{lo:g}, {hi:g}]"
+        )

@@ -59,7 +59,7 @@ from ..spec.problem import EULER_COLUMNS, Problem
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
-from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy
+from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy, torch_save
 from .projection import InputProjection
 
 
@@ -340,7 +340,7 @@ class GPSRun:
             obj["T"] = torch.as_tensor(st.T)
             obj["time_head"] = self.policy.time_head.to_file() if self.policy.time_head is not None else {}
         path = self._ckpt_path(st.iteration)
-        atomic_write(path, lambda tmp: torch.save(obj, tmp), suffix=".pt")
+        atomic_write(path, lambda tmp: torch_save(obj, tmp), suffix=".pt")
         write_checksum(path)
 
     def load_latest(self) -> GPSState | None:

@@ -20,6 +20,7 @@ from torch import nn
 from ..errors import InputError
 from ..spec.settings import MAX_WIDTH
 from ..util.atomic import atomic_write
+from ..util.files import check_regular_file
 
 
 @dataclass(frozen=True)
@@ -157,6 +158,10 @@ class Policy(nn.Module):
             raise InputError(
                 f"{name}: state_dict does not fit the network ({str(exc).splitlines()[0][:200]})"
             ) from None
+        # one NaN weight made `rollout` run 15 minutes: a policy holds finite numbers only
+        bad = [k for k, t in pol.state_dict().items() if not bool(torch.isfinite(t).all())]
+        if bad:
+            raise InputError(f"{name}: non-finite values in {', '.join(bad[:3])}; a policy holds finite weights")
         if "time_head" in data:
             pol.time_head = TimeHead.from_file(data["time_head"])
         return pol
@@ -225,7 +230,18 @@ def save_policy(policy: Policy, path: str | Path, extra: dict | None = None) -> 
     data = policy.to_file()
     if extra:
         data.update(extra)
-    atomic_write(path, lambda tmp: torch.save(data, tmp), suffix=".pt")
+    atomic_write(path, lambda tmp: torch_save(data, tmp), suffix=".pt")
+
+
+def torch_save(obj: object, path: str) -> None:
+    """``torch.save(obj, path)``; when it fails, once more through a Python file object, whose
+    OSError says why ("No space left on device") where torch's own writer says only
+    ``unexpected pos 704 vs 598``."""
+    try:
+        torch.save(obj, path)
+    except RuntimeError:
+        with open(path, "wb") as fh:
+            torch.save(obj, fh)
 
 
 def load_policy(path: str | Path, nx: int | None = None, nu: int | None = None) -> tuple[Policy, dict]:
@@ -233,6 +249,7 @@ def load_policy(path: str | Path, nx: int | None = None, nu: int | None = None) 
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no policy file (a run directory holds policy.pt after `gps-casadi run`)")
+    check_regular_file(path, "binary")  # a FIFO or device would block or never end; a size limit
     try:
         data = torch.load(path, weights_only=True)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a damaged or foreign file

@@ -21,8 +21,10 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import InputError
+from ..formats.trajectories import TRAJECTORY_ARRAYS
 from ..spec.problem import Problem
 from ..util.attitude import slerp
+from ..util.files import read_npz, read_text
 
 
 class Initializer(Protocol):
@@ -171,11 +173,7 @@ class GuessFile:
 def _read_guess_npz(problem: Problem, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """X, U (shared or per state) and an optional t_f, with shapes and finiteness checked."""
     K, nx, nu = problem.K, problem.model.nx, problem.model.nu
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: not a readable .npz file ({exc})") from None
+    data = read_npz(path, TRAJECTORY_ARRAYS, ".npz guess file")  # members checked before loading
     missing = [k for k in ("X", "U") if k not in data]
     if missing:
         raise InputError(
@@ -212,7 +210,7 @@ def _read_waypoints(problem: Problem, path: Path) -> tuple[np.ndarray, dict[int,
     """(times, {state index: values}) of a waypoint CSV; errors cite ``file:line``."""
     lines = [
         (i + 1, ln.strip())
-        for i, ln in enumerate(path.read_text().splitlines())
+        for i, ln in enumerate(read_text(path, "text").splitlines())  # the shared reader: bounded, UTF-8, BOM
         if ln.strip() and not ln.lstrip().startswith("#")
     ]
     if not lines:

@@ -461,8 +461,13 @@ class Subproblem:
         return dt_ref, dt_ref * run.constant(x_fixed, problem) - R_ref * dt_ref
 
     def _raise_non_finite(self, x0: np.ndarray, disc: Discretization, penalty: Penalty) -> None:
-        """Name the first input with a non-finite entry (the slow path of write's one-sum test)."""
+        """Name the first input with a non-finite entry (the slow path of write's one-sum test):
+        the reference first (a NaN guess), then what the dynamics and constraints made of it."""
         for name, arr in (
+            ("x_0", x0),
+            ("x target", penalty.x_target),
+            ("u target", penalty.u_target),
+            ("penalty weights", np.concatenate([np.ravel(penalty.w_x), np.ravel(penalty.w_u)])),
             ("A_k", disc.A_nz),
             ("B_k", disc.B_nz),
             ("S_k", disc.S_nz if disc.S_nz is not None else 0.0),
@@ -470,10 +475,6 @@ class Subproblem:
             ("C_k", disc.C_nz),
             ("D_k", disc.D_nz),
             ("r_k", disc.r),
-            ("x_0", x0),
-            ("x target", penalty.x_target),
-            ("u target", penalty.u_target),
-            ("penalty weights", np.concatenate([np.ravel(penalty.w_x), np.ravel(penalty.w_u)])),
         ):
             if not np.all(np.isfinite(arr)):
                 bad = np.argwhere(~np.isfinite(np.atleast_1d(arr)))[0].tolist()
@@ -483,10 +484,28 @@ class Subproblem:
                         "undefined at the reference (gps_casadi.scp.linearization.linearize moves such "
                         "points; this write was given the raw discretization)"
                     )
+                elif name in ("x_0", "x target", "u target", "penalty weights"):
+                    hint = "the initial state, the reference (the initial guess) or a weight is not finite"
                 else:
-                    hint = "the reference left the region where the model is defined (mass <= 0? NaN guess?)"
+                    hint = self._undefined_dynamics_hint(penalty.x_target, bad[0])
                 raise SubproblemError(f"non-finite value in {name} at index {bad}: {hint}")
         raise SubproblemError("the subproblem data overflow to inf (|values| near 1e308); check the scaling")
+
+    def _undefined_dynamics_hint(self, X_ref: np.ndarray, k: int) -> str:
+        """Why the dynamics are not finite at the (finite) reference of node ``k``: for a model
+        with a mass state ``m`` (the rocket divides by it) a mass <= 0 there is named, otherwise
+        the reference's largest component."""
+        names = self.problem.model.state_names
+        x = np.asarray(X_ref, dtype=float)
+        if x.ndim != 2 or not 0 <= k < len(x):
+            return "the reference left the region where the model's dynamics are defined"
+        if "m" in names and x[k, names.index("m")] <= 0:
+            return f"the reference's mass m = {x[k, names.index('m')]:.3g} <= 0 at node {k}"
+        j = int(np.argmax(np.abs(x[k])))
+        return (
+            f"the reference left the region where the model's dynamics are defined at node {k} "
+            f"(its largest component {names[j]} = {x[k, j]:.3g})"
+        )
 
     def _nonconvex_at(self, name: str, index: list[int]) -> str:
         """'obstacle' at node 10: the constraint and node of an entry of C_k / D_k nonzeros or r_k."""

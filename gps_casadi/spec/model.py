@@ -39,6 +39,7 @@ MODEL_KEYS = (
     "constraints",
     "violations",
     "python",
+    "envelope",
 )
 GROUP_KEYS = ("size", "names", "unit", "quaternion")
 PARAM_KEYS = ("value", "unit")
@@ -125,6 +126,7 @@ class Model:
     violations: list[Violation]
     source_text: str = ""
     extra_hash: str = ""
+    envelope: np.ndarray | None = None  # (nx, 2) [lo, hi] per state (``envelope:``), None: the default
     _cache: dict[str, Any] = field(default_factory=dict, repr=False)
 
     @property
@@ -158,6 +160,13 @@ class Model:
             if g.quaternion:
                 return g.slice
         return None
+
+    def state_envelope(self) -> np.ndarray:
+        """(nx, 2): the physical range [lo, hi] of every state component, outside which no input
+        state is accepted (the ``envelope:`` key; :data:`DEFAULT_ENVELOPE` for the others)."""
+        if self.envelope is not None:
+            return self.envelope
+        return np.tile([-DEFAULT_ENVELOPE, DEFAULT_ENVELOPE], (self.nx, 1))
 
     def symbols(self) -> dict[str, Any]:
         """The expression symbol table of this model (for problem-level expressions)."""
@@ -693,6 +702,7 @@ def build_model(
 
     constraints = _parse_constraints(ck, spec.get("constraints"), symbols, x, u, xs + us, module, params)
     violations = _parse_violations(ck, spec.get("violations"), symbols, params)
+    envelope = _parse_envelope(ck, spec.get("envelope"), states)
     if "violations" not in spec and not ck.issues:  # none declared: one per constraint
         violations = default_violations(constraints, x, u)
     if ck.issues:
@@ -713,6 +723,7 @@ def build_model(
         violations,
         source_text=source.text,
         extra_hash=module_src.text if module_src is not None else "",
+        envelope=envelope,
     )
 
 
@@ -968,3 +979,34 @@ def _parse_violations(
             continue
         out.append(Violation(name, _parse_where(ck, v.get("where"), path + ("where",)), e))
     return out
+
+
+# The range of a state component without an ``envelope:`` entry, in the model's units: no
+# vehicle of the bundled models comes within 10^4 of it, and beyond it an adaptive integrator's
+# steps shrink without end (vx = 1e200 made `rollout` run forever).
+DEFAULT_ENVELOPE = 1e6
+
+
+def _parse_envelope(ck: _Checker, data: Any, states: list[Group]) -> np.ndarray | None:
+    """``envelope: {<state or state group>: [lo, hi]}``, in the states' units: the physical range
+    of an input state (a state CSV, a guess file) beyond which it is refused naming the row and
+    column. A group's range applies to each of its components; unnamed ones keep
+    ±:data:`DEFAULT_ENVELOPE`."""
+    if data is None:
+        return None
+    nx = sum(g.size for g in states)
+    env = np.tile([-DEFAULT_ENVELOPE, DEFAULT_ENVELOPE], (nx, 1))
+    where: dict[str, list[int]] = {g.name: list(range(g.start, g.start + g.size)) for g in states}
+    where.update({n: [g.start + i] for g in states for i, n in enumerate(g.names)})
+    for key, rng in ck.mapping(data, ("envelope",), tuple(where)).items():
+        ok = (
+            isinstance(rng, list)
+            and len(rng) == 2
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) for v in rng)
+            and rng[0] < rng[1]
+        )
+        if not ok:
+            ck.add(("envelope", key), f"must be [lo, hi], two finite numbers with lo < hi, got {rng!r}")
+        elif key in where:
+            env[where[key]] = [float(rng[0]), float(rng[1])]
+    return env

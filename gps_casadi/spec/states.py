@@ -8,6 +8,7 @@ columns (converted with the convention of :mod:`gps_casadi.util.attitude`).
 from __future__ import annotations
 
 import csv
+import io
 import itertools
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -16,7 +17,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..util.attitude import euler_to_quat, quat_to_euler
-from ..util.files import read_text
+from ..util.files import limit, over_limit, read_text
 from .model import Model
 
 EULER = ("roll_deg", "pitch_deg", "yaw_deg")
@@ -57,13 +58,21 @@ def uniform_states(
 
 
 def read_states_csv(path: str | Path, model: Model) -> np.ndarray:
-    """Read a state-set CSV; errors name the file, line and column."""
-    return parse_states_csv(read_text(path), str(path), model)
+    """Read a state-set CSV given on the command line (a regular file within the text limit, at
+    most ``limit("states")`` rows); errors name the file, line and column."""
+    return parse_states_csv(read_text(path, "text"), str(path), model, max_rows=limit("states"))
 
 
-def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
-    """States from the text of a state-set CSV named ``path`` in errors."""
-    reader = csv.reader(text.splitlines())
+# A problem's own sets are bounded by the schema (initial_states.<set>.count <= 100,000).
+SET_ROWS = 100_000
+
+
+def parse_states_csv(text: str, path: str, model: Model, max_rows: int | None = None) -> np.ndarray:
+    """States from the text of a state-set CSV named ``path`` in errors: finite numbers inside
+    the model's envelope (:meth:`Model.state_envelope`), at most ``max_rows`` of them (default
+    :data:`SET_ROWS`, a problem's own set)."""
+    cap = SET_ROWS if max_rows is None else max_rows
+    reader = csv.reader(io.StringIO(text, newline=""))
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
@@ -89,11 +98,15 @@ def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
     missing += [e for e in EULER if has_euler and e not in header]
     if missing:
         raise InputError(f"{path}:1: missing column(s) {', '.join(missing)}")
-    rows = []
+    rows: list[dict[str, float]] = []
     linenos = []
-    for lineno, rec in enumerate(reader, start=2):
+    for rec in reader:
+        lineno = reader.line_num
         if not rec or all(not c.strip() for c in rec):
             continue
+        if len(rows) == cap:
+            words = over_limit("states", len(rows) + 1) if max_rows is not None else f"more than {cap:,} states"
+            raise InputError(f"{path}:{lineno}: {words}")
         if len(rec) != len(header):
             raise InputError(f"{path}:{lineno}: expected {len(header)} values, got {len(rec)}")
         try:
@@ -103,6 +116,7 @@ def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
             raise InputError(f"{path}:{lineno}: not a number: {bad!r}") from None
         if not np.all(np.isfinite(vals)):
             raise InputError(f"{path}:{lineno}: non-finite value in {rec}")
+        _check_envelope(model, header, vals, path, lineno)
         rows.append(dict(zip(header, vals, strict=False)))
         linenos.append(lineno)
     if not rows:
@@ -114,6 +128,21 @@ def parse_states_csv(text: str, path: str, model: Model) -> np.ndarray:
         if off.size:
             raise InputError(f"{path}:{linenos[off[0]]}: quaternion norm must be 1, got {nrm[off[0]]:.6g}")
     return X
+
+
+def _check_envelope(model: Model, header: Sequence[str], vals: Sequence[float], path: str, lineno: int) -> None:
+    """Every state value inside the model's physical range (angles in degrees within ±1e6 too):
+    a finite but absurd state (vx = 1e200) is refused naming the file, line and column, before
+    an integrator spends forever on it."""
+    env = model.state_envelope()
+    index = {n: i for i, n in enumerate(model.state_names)}
+    for col, (name, v) in enumerate(zip(header, vals, strict=True), start=1):
+        lo, hi = env[index[name]] if name in index else (-1e6, 1e6)
+        if not lo <= v <= hi:
+            raise InputError(
+                f"{path}:{lineno}: column {col} ({name}): {v:g} is outside the model's envelope [{lo:g}, {hi:g}]"
+                " (the `envelope:` key of the model file)"
+            )
 
 
 def _is_float(s: str) -> bool:

@@ -51,7 +51,18 @@ class LocalExecutor:
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         futures = [self.pool.submit(_run_chunk, fn, list(chunk)) for chunk in _chunks(items, self.workers)]
-        return _collect(futures, progress)
+        try:
+            return _collect(futures, progress)
+        except KeyboardInterrupt:
+            self.abort()
+            raise
+
+    def abort(self) -> None:
+        """Stop now (SIGINT): the workers are terminated, not waited for (``close`` would wait for
+        every running chunk, minutes of PTR)."""
+        for proc in list(getattr(self.pool, "_processes", {}).values()):  # the pool keeps no public list
+            proc.terminate()
+        self.pool.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
         self.pool.shutdown(wait=True, cancel_futures=True)
@@ -78,7 +89,9 @@ def die_with_parent(parent_pid: int) -> None:
     threading.Thread(target=watch, name="gps-casadi-parent-watch", daemon=True).start()
 
 
-SCHEDULER_TIMEOUT_S = 5.0
+SCHEDULER_TIMEOUT_S = 5.0  # Dask's own limit on opening the connection (a closed port)
+# The whole handshake: a port that accepts and never answers made Dask's Client wait forever
+HANDSHAKE_TIMEOUT_S = 10.0
 
 
 class DaskExecutor:
@@ -92,8 +105,10 @@ class DaskExecutor:
 
             raise InputError("the Dask executor needs the optional extra: pip install 'gps-casadi[dask]'") from exc
         self._own_client = client is None  # a client we opened is ours to close
-        self.client = client or _connect(Client, address)
-        self.workers = max(1, sum(self.client.nthreads().values()))
+        if client is None:
+            self.client, self.workers = _connect(Client, address)
+        else:
+            self.client, self.workers = client, max(1, sum(client.nthreads().values()))
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         chunks = [list(c) for c in _chunks(items, self.workers)]
@@ -105,18 +120,43 @@ class DaskExecutor:
             self.client.close()
 
 
-def _connect(client_cls: Any, address: str | None) -> Any:
-    """A Client of the scheduler at ``address``, or one line saying it cannot be reached within
-    :data:`SCHEDULER_TIMEOUT_S` (Dask's default waits 30 s, then raises with a traceback)."""
+def _connect(client_cls: Any, address: str | None) -> tuple[Any, int]:
+    """A Client of the scheduler at ``address`` and its worker threads, or one line saying it
+    cannot be reached: a closed port within :data:`SCHEDULER_TIMEOUT_S` (Dask's default waits
+    30 s, then raises with a traceback), a port that accepts but never completes Dask's
+    handshake within :data:`HANDSHAKE_TIMEOUT_S`.
+
+    The handshake runs in a daemon thread, waited for with a timeout: Dask's ``timeout`` covers
+    opening the connection only, and a thread that never returns must not keep the process
+    alive once the command has given up."""
     from ..errors import InputError
 
-    try:
-        return client_cls(address, timeout=SCHEDULER_TIMEOUT_S)
-    except (OSError, TimeoutError, ValueError) as exc:
+    box: dict[str, Any] = {}
+
+    def handshake() -> None:
+        try:
+            client = client_cls(address, timeout=SCHEDULER_TIMEOUT_S)
+            box["result"] = (client, max(1, sum(client.nthreads().values())))
+        except BaseException as exc:  # noqa: BLE001 - handed to the waiting thread below
+            box["error"] = exc
+
+    thread = threading.Thread(target=handshake, name="gps-casadi-dask-connect", daemon=True)
+    thread.start()
+    thread.join(HANDSHAKE_TIMEOUT_S)
+    if thread.is_alive():
+        raise InputError(
+            f"--scheduler {address}: accepted the connection but did not answer as a Dask scheduler within "
+            f"{HANDSHAKE_TIMEOUT_S:g} s"
+        )
+    exc = box.get("error")
+    if isinstance(exc, (OSError, TimeoutError, ValueError)):
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
         raise InputError(
             f"--scheduler {address}: cannot reach a Dask scheduler within {SCHEDULER_TIMEOUT_S:g} s ({reason})"
         ) from None
+    if exc is not None:
+        raise exc
+    return box["result"]
 
 
 def _collect(futures: Sequence, progress: Callable[[int], None] | None) -> list:
