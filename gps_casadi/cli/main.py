@@ -15,9 +15,12 @@ from __future__ import annotations
 import argparse
 import errno
 import os
+import signal
 import sys
+import threading
 import traceback
 import warnings
+from types import FrameType
 
 from ..errors import GpsCasadiError
 from ..util.files import LIMITS
@@ -62,13 +65,55 @@ def main(argv: list[str] | None = None) -> int:
         for name, lim in LIMITS.items():  # through the environment, so pool workers see it too
             if getattr(args, f"limit_{name}", None) is not None:
                 os.environ[lim.env] = str(getattr(args, f"limit_{name}"))
-        return _run_verb(args)
+        with InterruptGuard():
+            return _run_verb(args)
     finally:  # main() called twice in one process (the tests) must not inherit the first flags
         for env, value in saved.items():
             if value is None:
                 os.environ.pop(env, None)
             else:
                 os.environ[env] = value
+
+
+INTERRUPT_GRACE_S = 0.5  # after SIGINT, the orderly way out (exit 130) has this long
+
+
+class InterruptGuard:
+    """SIGINT ends the command within :data:`INTERRUPT_GRACE_S` wherever it is.
+
+    The handler raises KeyboardInterrupt as Python's does; but inside a CasADi call the
+    exception raised by a signal handler is swallowed by the wrapper (a rollout ignored SIGINT
+    for 10 minutes), so it also starts a timer that, if the process is still running when it
+    fires, prints the same line and leaves with exit 130 at once (no cleanup: like SIGKILL, which
+    every write already survives: temporary names, atomic renames)."""
+
+    def __init__(self) -> None:
+        self.timer: threading.Timer | None = None
+        self.previous: object = None
+
+    def __enter__(self) -> InterruptGuard:
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self.timer is not None:
+            self.timer.cancel()
+        if self.previous is not None:
+            signal.signal(signal.SIGINT, self.previous)  # type: ignore[arg-type]  # what signal() returned
+
+    def _handle(self, signum: int, frame: FrameType | None) -> None:
+        if self.timer is None:
+            self.timer = threading.Timer(INTERRUPT_GRACE_S, _leave_interrupted)
+            self.timer.daemon = True
+            self.timer.start()
+        raise KeyboardInterrupt
+
+
+def _leave_interrupted() -> None:
+    sys.stderr.write("interrupted\n")
+    sys.stderr.flush()
+    os._exit(130)
 
 
 def _run_verb(args: argparse.Namespace) -> int:

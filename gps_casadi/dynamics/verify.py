@@ -102,8 +102,8 @@ def bounded_dop853(
             raise IntegrationError(f"solve_ivp over {where} stopped at t = {solver.t:.6g}: {reason}")
         if solver.status == "running" and steps >= max_steps:
             raise IntegrationError(
-                f"solve_ivp over {where} reached only t = {solver.t:.6g} of {t1:.6g} in {steps} steps "
-                f"(limits {max_steps} steps, {max_seconds:g} s): the state ran away ({_worst(solver.y)})"
+                f"solve_ivp over {where} reached only t = {solver.t:.6g} of {t1:.6g} within {max_steps} steps and "
+                f"{max_seconds:g} s: the state ran away ({_worst(solver.y)})"
             )
     return solver.y.copy()
 
