@@ -133,8 +133,7 @@ def solve_outputs(out_path: Path) -> list[Path]:
 
 def solve_inputs(args: argparse.Namespace, problem: Problem) -> list[Path]:
     """What ``solve`` reads: the problem's files, the states CSV and an --init file or run."""
-    src = problem.sources
-    files = [Path(args.problem)] + ([src.base / k for k in src.files] if src.base is not None else [])
+    files = [Path(args.problem)] + [Path(f.name) for f in problem.sources.files.values()]  # as read from disk
     if args.states is not None:
         files.append(Path(args.states))
     if args.init not in INTERPOLATIONS:
