@@ -510,3 +510,148 @@ def test_a_csv_with_only_some_euler_columns_is_refused(tmp_path, quick_problem):
     csv.write_text(",".join(cols) + "\n" + ",".join(["2.0"] + ["0.0"] * (len(cols) - 1)) + "\n")
     with pytest.raises(InputError, match=r"partial.csv:1: missing column\(s\) pitch_deg, yaw_deg"):
         read_states_csv(csv, p.model)
+
+
+# -- the weak groups of the second round: named checks instead of a fallback ------------------------
+
+
+def test_waypoint_csvs_go_through_the_shared_reader(tmp_path, capsys):
+    """Non-UTF-8 bytes end in one line (before: a traceback-free but unnamed UnicodeDecodeError),
+    and a byte-order mark is not part of the header (before: ``'\\ufefft'`` was not ``t``)."""
+    from gps_casadi.scp.initial import GuessFile
+
+    problem = load_problem(QUICK)
+    rows = "t,rx,rz\n0.0,2.0,2.5\n5.0,0.0,0.0\n"
+    latin1 = tmp_path / "w.csv"
+    latin1.write_bytes(rows.encode() + "# caf\xe9\n".encode("latin-1"))
+    argv = ["--quiet", "solve", str(QUICK), "--limit", "1", "--init", str(latin1), "--out", str(tmp_path / "o.npz")]
+    assert main(argv) == 2
+    assert "w.csv: not UTF-8 text (byte 37: b'\\xe9')" in _one_error_line(capsys.readouterr().err)
+    plain, bom = tmp_path / "p.csv", tmp_path / "b.csv"
+    plain.write_text(rows)
+    bom.write_bytes(b"\xef\xbb\xbf" + rows.encode())
+    x0 = problem.sets["test"].states[0]
+    for a, b in zip(GuessFile(problem, plain).guess(x0), GuessFile(problem, bom).guess(x0), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+def test_a_full_disk_under_torch_save_says_no_space(tmp_path, monkeypatch, capsys):
+    """torch.save to a path reports a failed write as ``unexpected pos 704 vs 598``; the retry
+    through a file object surfaces the OSError, and the CLI's line says "no space"."""
+    import errno
+
+    from gps_casadi.cli import build
+    from gps_casadi.learning.network import Policy, torch_save
+
+    data = Policy(14, 3, [8]).to_file()
+    with pytest.raises(OSError) as info:
+        torch_save(data, "/dev/full")  # every write to /dev/full fails with ENOSPC
+    assert info.value.errno == errno.ENOSPC
+
+    def save_to_full_disk(args):
+        torch_save(data, "/dev/full")
+
+    monkeypatch.setattr(build, "_cmd_build", save_to_full_disk)
+    assert main(["build", str(QUICK)]) == 1
+    line = _one_error_line(capsys.readouterr().err)
+    assert "no space left on device" in line and "unexpected" not in line
+
+
+HINT_MODEL = """
+name: divider
+states:
+  p: {size: 2, names: [px, py], unit: m}
+  v: {size: 2, names: [vx, vy], unit: m/s}
+inputs:
+  a: {size: 2, names: [ax, ay], unit: m/s^2}
+dynamics:
+  p: v
+  v: a / px
+"""
+
+
+@pytest.mark.parametrize("vehicle", ["rocket", "divider"])
+def test_the_mass_hint_is_given_only_where_a_mass_is(tmp_path, vehicle):
+    """The "mass <= 0? NaN guess?" hint was printed for every model: now the rocket's message
+    names its mass at the node, another model's the node and its largest component, and a NaN
+    guess is named as the reference, before the dynamics."""
+    from gps_casadi.dynamics.discretize import load_discretizer
+    from gps_casadi.errors import SubproblemError
+    from gps_casadi.scp.initial import interpolation
+    from gps_casadi.scp.subproblem import Penalty, Subproblem
+
+    if vehicle == "rocket":
+        p = load_problem(QUICK)
+    else:
+        (tmp_path / "d.yaml").write_text(HINT_MODEL)
+        (tmp_path / "p.yaml").write_text(
+            "model: d.yaml\nhorizon: {t_f: 2.0, K: 6, substeps: 1}\ncost: {running: 'ax * ax'}\n"
+            "boundary: {final: {px: 0.0, py: 0.0}}\n"
+            "initial_states:\n  train:\n    base: {vx: 0.0, vy: 0.0}\n    grid: {px: [1.0], py: [1.0]}\n"
+        )
+        p = load_problem(tmp_path / "p.yaml")
+    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, compiled=False)
+    x0 = p.sets[next(iter(p.sets))].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+    X[3, 0] = 0.0  # the rocket's mass, the divider's px
+    sub = Subproblem(p, disc.sym, p.ptr)
+    with np.errstate(all="ignore"), pytest.raises(SubproblemError) as info:
+        sub.write(x0, disc.discretize(X, U), Penalty.trust_region(1.0, X, U), w_nu=1.0, fresh=True)
+    msg = str(info.value)
+    if vehicle == "rocket":
+        assert "the reference's mass m = 0 <= 0 at node 3" in msg
+    else:
+        assert "mass" not in msg and "dynamics are defined at node 3" in msg
+    X[2, 1] = np.nan
+    with (
+        np.errstate(all="ignore"),
+        pytest.raises(SubproblemError, match="non-finite value in x target .* initial guess"),
+    ):
+        sub.write(x0, disc.discretize(X, U), Penalty.trust_region(1.0, X, U), w_nu=1.0, fresh=True)
+
+
+@pytest.mark.parametrize(
+    "change, words",
+    [
+        (lambda d: d["state_dict"].update(x_std=d["state_dict"]["x_std"] * 0), "x_std must be > 0"),
+        (lambda d: d.update(time_head="x"), "time_head must hold mean, std and coef arrays"),
+        (lambda d: d["state_dict"]["net.0.bias"].fill_(float("inf")), "non-finite values in net.0.bias"),
+    ],
+)
+def test_a_damaged_policy_is_refused_by_a_named_check(tmp_path, change, words):
+    """Before: x_std = 0 rolled out NaN, a time_head that is not a dict was "unexpected TypeError"."""
+    import torch
+
+    from gps_casadi.learning.network import Policy, load_policy, save_policy
+
+    path = tmp_path / "policy.pt"
+    save_policy(Policy(14, 3, [8]), path)
+    data = torch.load(path, weights_only=True)
+    change(data)
+    torch.save(data, path)
+    with pytest.raises(InputError, match=words):
+        load_policy(path, 14, 3)
+
+
+def test_a_guess_file_of_strings_is_refused_by_a_named_check(tmp_path, capsys):
+    """Before: X as strings was "unexpected ValueError: could not convert string to float"."""
+    for name, arrays in (
+        ("s.npz", {"X": np.array(["a"] * 31), "U": np.zeros((31, 3))}),
+        ("c.npz", {"X": np.zeros((31, 14), complex), "U": np.zeros((31, 3))}),
+        ("t.npz", {"X": np.zeros((31, 14)), "U": np.zeros((31, 3)), "t_f": np.array(["x"])}),
+    ):
+        np.savez(tmp_path / name, **arrays)
+        argv = [
+            "--quiet",
+            "solve",
+            str(QUICK),
+            "--limit",
+            "1",
+            "--init",
+            str(tmp_path / name),
+            "--out",
+            str(tmp_path / "o.npz"),
+        ]
+        assert main(argv) == 2, name
+        line = _one_error_line(capsys.readouterr().err)
+        assert "must hold real numbers, got dtype" in line and "unexpected" not in line, line

@@ -33,6 +33,7 @@ TRAJECTORY_ARRAYS = (
     "U_paper",
     "t_f",
 )
+NUMERIC_ARRAYS = ("X", "U", "t", "converged", "iterations", "paper_iterations", "cost", "X_paper", "U_paper", "t_f")
 
 
 def save_trajectories(path: str | Path, problem: Problem, X: np.ndarray, U: np.ndarray, **extra: np.ndarray) -> Path:
@@ -59,7 +60,7 @@ def save_trajectories(path: str | Path, problem: Problem, X: np.ndarray, U: np.n
 def load_trajectories(path: str | Path, problem: Problem | None = None) -> dict[str, np.ndarray]:
     """Read a trajectory file; with ``problem``, check names and shapes against it."""
     path = Path(path)
-    data = read_npz(path, TRAJECTORY_ARRAYS, ".npz trajectory file")  # members checked before loading
+    data = read_npz(path, TRAJECTORY_ARRAYS, ".npz trajectory file", NUMERIC_ARRAYS)  # members checked before loading
     for key in ("X", "U", "t", "state_names", "input_names"):
         if key not in data:
             raise InputError(

@@ -162,8 +162,14 @@ class Policy(nn.Module):
         bad = [k for k, t in pol.state_dict().items() if not bool(torch.isfinite(t).all())]
         if bad:
             raise InputError(f"{name}: non-finite values in {', '.join(bad[:3])}; a policy holds finite weights")
+        flat = [k for k in ("x_std", "u_std") if not bool((getattr(pol, k) > 0).all())]
+        if flat:
+            raise InputError(f"{name}: {', '.join(flat)} must be > 0 (the normalization divides by it)")
         if "time_head" in data:
-            pol.time_head = TimeHead.from_file(data["time_head"])
+            try:
+                pol.time_head = TimeHead.from_file(data["time_head"])
+            except (KeyError, TypeError, ValueError, IndexError) as exc:
+                raise InputError(f"{name}: time_head must hold mean, std and coef arrays ({exc})") from None
         return pol
 
 

@@ -21,7 +21,7 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import InputError
-from ..formats.trajectories import TRAJECTORY_ARRAYS
+from ..formats.trajectories import NUMERIC_ARRAYS, TRAJECTORY_ARRAYS
 from ..spec.problem import Problem
 from ..util.attitude import slerp
 from ..util.files import read_npz, read_text
@@ -173,7 +173,7 @@ class GuessFile:
 def _read_guess_npz(problem: Problem, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """X, U (shared or per state) and an optional t_f, with shapes and finiteness checked."""
     K, nx, nu = problem.K, problem.model.nx, problem.model.nu
-    data = read_npz(path, TRAJECTORY_ARRAYS, ".npz guess file")  # members checked before loading
+    data = read_npz(path, TRAJECTORY_ARRAYS, ".npz guess file", NUMERIC_ARRAYS)  # members checked before loading
     missing = [k for k in ("X", "U") if k not in data]
     if missing:
         raise InputError(

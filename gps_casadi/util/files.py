@@ -159,13 +159,16 @@ def read_text(path: str | Path, kind: str | None = None) -> str:
     return text.removeprefix("\ufeff")
 
 
-def read_npz(path: str | Path, known: Collection[str], what: str = ".npz file") -> dict[str, np.ndarray]:
+def read_npz(
+    path: str | Path, known: Collection[str], what: str = ".npz file", numeric: Collection[str] = ()
+) -> dict[str, np.ndarray]:
     """The arrays of an ``.npz`` whose members are all in ``known``, checked before loading.
 
     From the zip directory: every member is ``<name>.npy`` with a known name and an uncompressed
     size within the binary limit; from each member's ``.npy`` header: no object dtype (no
-    pickles) and a shape whose bytes fit the member (so a header claiming 10^12 elements
-    allocates nothing). Only then is any array read."""
+    pickles), a real number dtype (bool, integer, float) for the names in ``numeric``, and a
+    shape whose bytes fit the member (so a header claiming 10^12 elements allocates nothing).
+    Only then is any array read."""
     cap = limit("binary")
     with open_regular(path, "binary") as fh:
         try:
@@ -186,10 +189,13 @@ def read_npz(path: str | Path, known: Collection[str], what: str = ".npz file") 
             total = sum(i.file_size for i in infos)
             if total > cap:
                 raise InputError(f"{path}: its members hold {over_limit('binary', total)}")
-            return {name: _read_member(path, zf, info, name) for name, info in zip(names, infos, strict=True)}
+            return {
+                name: _read_member(path, zf, info, name, name in numeric)
+                for name, info in zip(names, infos, strict=True)
+            }
 
 
-def _read_member(path: str | Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo, name: str) -> np.ndarray:
+def _read_member(path: str | Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo, name: str, numeric: bool) -> np.ndarray:
     """One ``.npy`` member, its header checked against the member's size before the data is read."""
     fmt = np.lib.format
     try:
@@ -201,6 +207,8 @@ def _read_member(path: str | Path, zf: zipfile.ZipFile, info: zipfile.ZipInfo, n
             shape, fortran, dtype = header(member)
             if dtype.hasobject:
                 raise InputError(f"{path}: array {name!r} holds Python objects (pickles are not read)")
+            if numeric and dtype.kind not in "biuf":
+                raise InputError(f"{path}: array {name!r} must hold real numbers, got dtype {dtype}")
             need = int(np.prod(shape, dtype=object)) * dtype.itemsize
             if need > info.file_size:
                 raise InputError(
