@@ -14,6 +14,7 @@ from __future__ import annotations
 import copy
 import resource
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -310,6 +311,116 @@ def test_mutated_state_csvs_end_in_states_or_a_typed_error(quick, data):
 @given(data=st.data())
 def test_mutated_state_csvs_end_in_states_or_a_typed_error_1000(quick, data):
     _check_csv_case(quick, data)
+
+
+# -- numeric inputs: no hang -------------------------------------------------------------------------
+#
+# States, parameters, policy weights and guess-file contents drawn with hostile numbers (NaN, ±inf,
+# 1e308, 1e200, 5e-324, 0, ...). Every case must end, within the integrator's bound, in a result
+# (finite states) or a typed error: the CSV reader's envelope, the policy loader's finite check, the
+# guess file's checks, or the bounded DOP853's IntegrationError. One interval of the closed loop is
+# integrated per case (what a rollout repeats K - 1 times, each under the same bound).
+
+HOSTILE = st.one_of(
+    st.sampled_from([float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 1e200, 1e7, 5e-324, 0.0, -0.0]),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.floats(-10.0, 10.0),
+)
+NUMERIC_FAST = settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+NUMERIC_SLOW = settings(max_examples=600, deadline=None, suppress_health_check=list(HealthCheck), derandomize=True)
+
+
+@pytest.fixture(scope="module")
+def deployed(quick):
+    """A small untrained policy (8 hidden, a thrust-sized output mean) of the quick problem."""
+    import torch
+
+    from gps_casadi.learning.network import Policy
+
+    torch.manual_seed(0)
+    pol = Policy(quick.model.nx, quick.model.nu, [8])
+    pol.u_mean.copy_(torch.tensor([0.0, 0.0, 3.0]))
+    return pol
+
+
+def _one_interval(problem, policy, x0: np.ndarray) -> np.ndarray:
+    """x_1 of the deployed closed loop from x0 (the projection off: the raw network's input)."""
+    from gps_casadi.dynamics.verify import ivp_step
+    from gps_casadi.learning.deploy import control
+
+    u = control(policy, None, 0, x0[None, :])[0]
+    return ivp_step(problem, 0, x0, u)
+
+
+def _numeric_case(quick, deployed, kind: str, data: st.DataObject) -> str:
+    """One case of ``kind``: "ok" or the typed error's class name; the time is bounded."""
+    from gps_casadi.dynamics.verify import MAX_SECONDS
+    from gps_casadi.learning.network import load_policy, save_policy
+    from gps_casadi.scp.initial import GuessFile
+
+    x0 = quick.sets["test"].states[data.draw(st.integers(0, 3))].copy()
+    t0 = time.perf_counter()
+    with tempfile.TemporaryDirectory() as folder, np.errstate(all="ignore"):
+        try:
+            problem, policy = quick, deployed
+            if kind == "state":
+                for j in data.draw(st.lists(st.integers(0, quick.model.nx - 1), min_size=1, max_size=3)):
+                    x0[j] = data.draw(HOSTILE)
+                path = Path(folder, "s.csv")
+                write_states_csv(path, quick.model, x0[None, :])
+                x0 = read_states_csv(path, quick.model)[0]
+            elif kind == "parameter":
+                name = data.draw(st.sampled_from(["T_max", "alpha_mdot", "m_dry", "J_B", "g_I", "r_T"]))
+                value = data.draw(HOSTILE)
+                Path(folder, "m.yaml").write_text(MODEL_TEXT)
+                Path(folder, "p.yaml").write_text(
+                    PROBLEM_TEXT.replace(
+                        "parameters: {}",
+                        "parameters: {" + f"{name}: {value!r}".replace("nan", ".nan").replace("inf", ".inf") + "}",
+                    )
+                )
+                problem = load_problem(Path(folder, "p.yaml"))
+            elif kind == "weight":
+                sd = deployed.state_dict()
+                key = data.draw(st.sampled_from(sorted(sd)))
+                tensor = sd[key].clone().reshape(-1)
+                tensor[data.draw(st.integers(0, tensor.numel() - 1))] = data.draw(HOSTILE)
+                sd[key] = tensor.reshape(deployed.state_dict()[key].shape)
+                policy = deployed.__class__(quick.model.nx, quick.model.nu, [8])
+                policy.load_state_dict(sd)
+                save_policy(policy, Path(folder, "policy.pt"))
+                policy, _ = load_policy(Path(folder, "policy.pt"), quick.model.nx, quick.model.nu)
+            else:  # an npz guess file's contents
+                X, U = np.tile(x0, (quick.K, 1)), np.tile([0.0, 0.0, 3.0], (quick.K, 1))
+                arr = data.draw(st.sampled_from(["X", "U"]))
+                target = X if arr == "X" else U
+                target.flat[data.draw(st.integers(0, target.size - 1))] = data.draw(HOSTILE)
+                np.savez(Path(folder, "g.npz"), X=X, U=U)
+                Xg, Ug = GuessFile(quick, Path(folder, "g.npz")).guess(x0)
+                assert np.all(np.isfinite(Xg)) and np.all(np.isfinite(Ug))
+                return "ok"
+            x1 = _one_interval(problem, policy, x0)
+            assert np.all(np.isfinite(x1))
+            outcome = "ok"
+        except GpsCasadiError as exc:
+            assert str(exc).strip(), "a typed error must say something"
+            outcome = type(exc).__name__
+    took = time.perf_counter() - t0
+    assert took < MAX_SECONDS + 3.0, f"{kind}: {took:.1f} s"
+    return outcome
+
+
+@NUMERIC_FAST
+@given(kind=st.sampled_from(["state", "parameter", "weight", "npz"]), data=st.data())
+def test_hostile_numbers_end_in_a_bounded_time(quick, deployed, kind, data):
+    event(f"{kind}: {_numeric_case(quick, deployed, kind, data)}")
+
+
+@pytest.mark.slow
+@NUMERIC_SLOW
+@given(kind=st.sampled_from(["state", "parameter", "weight", "npz"]), data=st.data())
+def test_hostile_numbers_end_in_a_bounded_time_600(quick, deployed, kind, data):
+    event(f"{kind}: {_numeric_case(quick, deployed, kind, data)}")
 
 
 def test_the_cases_stayed_within_the_memory_bound():

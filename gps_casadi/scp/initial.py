@@ -193,6 +193,15 @@ def _read_guess_npz(problem: Problem, path: Path) -> tuple[np.ndarray, np.ndarra
         )
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise InputError(f"{path}: X or U contains non-finite values")
+    env = problem.model.state_envelope()
+    outside = np.argwhere((X < env[:, 0]) | (X > env[:, 1]))
+    if outside.size:  # a finite but absurd guess (1e308) is refused like a state CSV's row
+        *where, j = outside[0].tolist()
+        lo, hi = env[j]
+        raise InputError(
+            f"{path}: X{where + [j]} ({problem.model.state_names[j]}) = {X[tuple(outside[0])]:g} is outside the "
+            f"model's envelope [{lo:g}, {hi:g}]"
+        )
     T = None
     if "t_f" in data:
         T = np.asarray(data["t_f"], dtype=float)
