@@ -309,7 +309,7 @@ def test_sigint_ends_a_rollout_within_a_second(fake_run, tmp_path):
         ["rollout", str(run), "--states", str(csv), "--out", str(tmp_path / "r.npz")],
         lambda proc: time.monotonic() - started > 8,  # past loading: inside the rollout loop
     )
-    assert code == 130 and took < 1.5, (code, took)
+    assert code == 130 and took < 1.0, (code, took)  # 0.07-0.6 s measured (the guard leaves at 0.5 s)
     assert not (tmp_path / "r.npz").exists()
 
 

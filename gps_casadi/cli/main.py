@@ -65,8 +65,8 @@ def main(argv: list[str] | None = None) -> int:
         for name, lim in LIMITS.items():  # through the environment, so pool workers see it too
             if getattr(args, f"limit_{name}", None) is not None:
                 os.environ[lim.env] = str(getattr(args, f"limit_{name}"))
-        with InterruptGuard():
-            return _run_verb(args)
+        with InterruptGuard() as guard:
+            return _run_verb(args, guard)
     finally:  # main() called twice in one process (the tests) must not inherit the first flags
         for env, value in saved.items():
             if value is None:
@@ -91,14 +91,24 @@ class InterruptGuard:
         self.timer: threading.Timer | None = None
         self.previous: object = None
 
+    @property
+    def interrupted(self) -> bool:
+        """SIGINT arrived (whatever exception a library then made of the KeyboardInterrupt)."""
+        return self.timer is not None
+
     def __enter__(self) -> InterruptGuard:
         if threading.current_thread() is threading.main_thread():
             self.previous = signal.signal(signal.SIGINT, self._handle)
         return self
 
     def __exit__(self, *exc: object) -> None:
-        if self.timer is not None:
-            self.timer.cancel()
+        if self.timer is not None and threading.current_thread() is threading.main_thread():
+            # interrupted, and the orderly way out has run (its "interrupted" line printed, every
+            # finally block done): the interpreter's own teardown (torch, CasADi) took ~1 s more
+            # on a loaded machine, so the process leaves now
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os._exit(130)
         if self.previous is not None:
             signal.signal(signal.SIGINT, self.previous)  # type: ignore[arg-type]  # what signal() returned
 
@@ -116,21 +126,31 @@ def _leave_interrupted() -> None:
     os._exit(130)
 
 
-def _run_verb(args: argparse.Namespace) -> int:
+def _run_verb(args: argparse.Namespace, guard: InterruptGuard | None = None) -> int:
     """The verb's exit code; every error one line (see the module docstring)."""
     try:
         return int(args.fn(args) or 0)
-    except GpsCasadiError as exc:
-        print_error(str(exc))
-        return exc.exit_code
     except KeyboardInterrupt:
         err.print("[yellow]interrupted[/]")
         return 130
-    except OSError as exc:  # a disk that filled up, a folder removed under a running verb
+    except Exception as exc:  # noqa: BLE001 - every exception ends in one line (_report)
+        if guard is not None and guard.interrupted:  # CasADi turns a KeyboardInterrupt into a SystemError
+            err.print("[yellow]interrupted[/]")
+            return 130
+        return _report(exc, args.debug)
+
+
+def _report(exc: Exception, debug: bool) -> int:
+    """An exception as one line and its exit code: a typed error's own message and code, an OS
+    error (a disk that filled up, a folder removed under a running verb) by its file and reason,
+    anything else by the last resort."""
+    if isinstance(exc, GpsCasadiError):
+        print_error(str(exc))
+        return exc.exit_code
+    if isinstance(exc, OSError):
         print_error(_os_error_line(exc))
         return 1
-    except Exception as exc:  # noqa: BLE001 - the last resort: one line, never a traceback by default
-        return _unexpected(exc, args.debug)
+    return _unexpected(exc, debug)
 
 
 def _os_error_line(exc: OSError) -> str:
