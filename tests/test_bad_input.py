@@ -655,3 +655,18 @@ def test_a_guess_file_of_strings_is_refused_by_a_named_check(tmp_path, capsys):
         assert main(argv) == 2, name
         line = _one_error_line(capsys.readouterr().err)
         assert "must hold real numbers, got dtype" in line and "unexpected" not in line, line
+
+
+def test_waypoints_and_guesses_lie_inside_the_model_envelope(tmp_path):
+    from gps_casadi.scp.initial import GuessFile
+
+    problem = load_problem(QUICK)
+    w = tmp_path / "w.csv"
+    w.write_text("t,rx,rz\n0.0,2.0,2.5\n5.0,1e300,0.0\n")
+    with pytest.raises(InputError, match=r"w\.csv:3: column 2 \(rx\): 1e\+300 is outside the model's envelope"):
+        GuessFile(problem, w)
+    X, U = np.tile(problem.sets["test"].states[0], (problem.K, 1)), np.zeros((problem.K, 3))
+    X[4, 5] = -1e7
+    np.savez(tmp_path / "g.npz", X=X, U=U)
+    with pytest.raises(InputError, match=r"g\.npz: X\[4, 5\] \(vy\) = -1e\+07 is outside the model's envelope"):
+        GuessFile(problem, tmp_path / "g.npz")

@@ -248,6 +248,15 @@ def _read_waypoints(problem: Problem, path: Path) -> tuple[np.ndarray, dict[int,
     data = np.array(rows)
     if not np.all(np.isfinite(data)):
         raise InputError(f"{path}: non-finite waypoint values")
+    env = problem.model.state_envelope()
+    for c, n in enumerate(names[1:], start=1):  # a waypoint is a state: inside the model's envelope
+        lo, hi = env[states.index(n)]
+        off = np.flatnonzero((data[:, c] < lo) | (data[:, c] > hi))
+        if off.size:
+            raise InputError(
+                f"{path}:{lines[1 + off[0]][0]}: column {c + 1} ({n}): {data[off[0], c]:g} is outside the "
+                f"model's envelope [{lo:g}, {hi:g}]"
+            )
     t = data[:, 0]
     if np.any(np.diff(t) <= 0):
         bad = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
