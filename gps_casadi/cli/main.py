@@ -6,8 +6,10 @@ Exit codes: 0 success; 1 failure of a run (for example no trajectory converged);
 anticipated is a bug, reported in one line with exit 1 (``--debug`` shows its traceback).
 
 Every verb lives in its own module with a ``register(subparsers)`` function; :data:`VERBS` is the
-one list of them. Global options (``--quiet``, ``--json``, ``--debug``, ``--trust-code``) come
-before the verb.
+one list of them. Global options (``--quiet``, ``--json``, ``--debug``, ``--trust-code``, and the
+input limits ``--max-spec-bytes``, ``--max-text-bytes``, ``--max-binary-bytes``, ``--max-states``
+of :data:`gps_casadi.util.files.LIMITS`) come before the verb. SIGINT ends any verb with exit 130
+within half a second (:class:`InterruptGuard`).
 """
 
 from __future__ import annotations
