@@ -670,3 +670,22 @@ def test_waypoints_and_guesses_lie_inside_the_model_envelope(tmp_path):
     np.savez(tmp_path / "g.npz", X=X, U=U)
     with pytest.raises(InputError, match=r"g\.npz: X\[4, 5\] \(vy\) = -1e\+07 is outside the model's envelope"):
         GuessFile(problem, tmp_path / "g.npz")
+
+
+@pytest.mark.parametrize(
+    "value, words",
+    [
+        ("1.0e+200", "initial_states.test: state 0 has vx = 1e+200, outside the model's envelope [-1e+06, 1e+06]"),
+        (".nan", "initial_states.test.uniform.vx: must be a non-empty list of finite numbers"),
+    ],
+)
+def test_a_problem_set_outside_the_model_envelope_is_refused(tmp_path, value, words):
+    """A grid or uniform set is a set of states too: inside the envelope; a NaN bound (before:
+    "unexpected OverflowError" from numpy's uniform draw) is refused with the key."""
+    at = QUICK_TEXT.index("  test:\n")
+    old = "      vx: [-0.1, 0.1]\n"
+    cut = QUICK_TEXT.index(old, at)
+    text = QUICK_TEXT[:cut] + f"      vx: [{value}, {value}]\n" + QUICK_TEXT[cut + len(old) :]
+    with pytest.raises(SpecError) as info:
+        load_problem(_specs(tmp_path, problem_text=text))
+    assert words in str(info.value)

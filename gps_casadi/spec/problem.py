@@ -547,7 +547,20 @@ def _sampled_state_set(
         blocks.append(grid_states(model, base, spec["grid"]))
     if "uniform" in parts:
         blocks.append(uniform_states(model, base, spec["uniform"], int(spec["count"]), int(spec.get("seed", 0))))
-    return StateSet(name, np.concatenate(blocks))
+    states = np.concatenate(blocks)
+    env = model.state_envelope()  # like a state CSV's rows: inside the model's physical range, NaN refused
+    outside = np.argwhere(~((states >= env[:, 0]) & (states <= env[:, 1])))
+    if outside.size:
+        i, j = outside[0].tolist()
+        issues.append(
+            loc.issue(
+                p,
+                f"state {i} has {model.state_names[j]} = {states[i, j]:g}, outside the model's envelope "
+                f"[{env[j, 0]:g}, {env[j, 1]:g}]",
+            )
+        )
+        return None
+    return StateSet(name, states)
 
 
 def _check_base(base: dict, allowed_cols: set[str], p: tuple, loc: Located, issues: list[SpecIssue]) -> None:
@@ -573,9 +586,9 @@ def _check_axes(axes: dict, kind: str, allowed_cols: set[str], p: tuple, loc: Lo
         elif (
             not isinstance(vals, list)
             or not vals
-            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals)
-        ):
-            issues.append(loc.issue(pc, f"must be a non-empty list of numbers, got {vals!r}"))
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in vals)
+        ):  # (a NaN bound made numpy's uniform draw raise OverflowError)
+            issues.append(loc.issue(pc, f"must be a non-empty list of finite numbers, got {vals!r}"))
         elif kind == "uniform" and (len(vals) != 2 or vals[0] > vals[1]):
             issues.append(loc.issue(pc, f"must be [low, high] with low <= high, got {vals!r}"))
 
