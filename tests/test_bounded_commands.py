@@ -197,15 +197,19 @@ def test_a_spec_copy_that_is_a_fifo_or_dev_zero_is_refused_at_once(fake_run, tmp
     """Before: a FIFO in spec/ blocked `rollout` forever, a manifest entry at /dev/zero read until
     memory ran out."""
     csv = _states_csv(tmp_path / "s.csv", fake_run[1], fake_run[1].sets["test"].states[:1])
-    fifo_run = _copy_run(fake_run[0], tmp_path / "fifo")
-    copy = fifo_run / "spec" / "01_rocket6dof.yaml"
-    copy.unlink()
-    os.mkfifo(tmp_path / "a-fifo")
-    copy.symlink_to(tmp_path / "a-fifo")
-    line = refused(
-        ["rollout", str(fifo_run), "--states", str(csv), "--out", str(tmp_path / "r.npz")], tmp_path, capsys, 10
-    )
-    assert "01_rocket6dof.yaml: cannot read file: is a FIFO, not a regular file" in line
+    for variant in ("fifo", "link-to-fifo"):
+        fifo_run = _copy_run(fake_run[0], tmp_path / variant)
+        copy = fifo_run / "spec" / "01_rocket6dof.yaml"
+        copy.unlink()
+        if variant == "fifo":
+            os.mkfifo(copy)
+        else:
+            os.mkfifo(tmp_path / "a-fifo")
+            copy.symlink_to(tmp_path / "a-fifo")
+        argv = ["rollout", str(fifo_run), "--states", str(csv), "--out", str(tmp_path / "r.npz")]
+        line = refused(argv, tmp_path, capsys, 10)
+        # (a run directory may refuse links of its own accord: either way, at once and named)
+        assert "01_rocket6dof.yaml" in line and ("is a FIFO, not a regular file" in line or "link" in line), line
     zero_run = _copy_run(fake_run[0], tmp_path / "zero")
     manifest = json.loads((zero_run / "manifest.json").read_text())
     manifest["sources"][1]["file"] = "/dev/zero"
@@ -318,7 +322,7 @@ def test_sigint_ends_a_pool_solve_and_its_workers(tmp_path):
     workers instead of waiting for their chunks."""
     took, code, kids = _interrupt(
         ["solve", str(QUICK), "--workers", "2", "--out", str(tmp_path / "x.npz")],
-        lambda proc: len(_children(proc.pid)) >= 2 and time.monotonic() > 0,
+        lambda proc: len(_children(proc.pid)) >= 2,  # the pool has started: the parent waits on it
     )
     assert code == 130 and took < 3.0, (code, took)
     deadline = time.monotonic() + 5
