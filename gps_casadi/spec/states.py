@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import InputError
 from ..util.attitude import euler_to_quat, quat_to_euler
 from ..util.files import limit, over_limit, read_text
-from .model import Model
+from .model import DEFAULT_ENVELOPE, Model
 
 EULER = ("roll_deg", "pitch_deg", "yaw_deg")
 
@@ -100,6 +100,7 @@ def parse_states_csv(text: str, path: str, model: Model, max_rows: int | None = 
         raise InputError(f"{path}:1: missing column(s) {', '.join(missing)}")
     rows: list[dict[str, float]] = []
     linenos = []
+    ranges = column_ranges(model, header)
     for rec in reader:
         lineno = reader.line_num
         if not rec or all(not c.strip() for c in rec):
@@ -116,7 +117,7 @@ def parse_states_csv(text: str, path: str, model: Model, max_rows: int | None = 
             raise InputError(f"{path}:{lineno}: not a number: {bad!r}") from None
         if not np.all(np.isfinite(vals)):
             raise InputError(f"{path}:{lineno}: non-finite value in {rec}")
-        _check_envelope(model, header, vals, path, lineno)
+        _check_envelope(ranges, header, vals, path, lineno)
         rows.append(dict(zip(header, vals, strict=False)))
         linenos.append(lineno)
     if not rows:
@@ -130,14 +131,24 @@ def parse_states_csv(text: str, path: str, model: Model, max_rows: int | None = 
     return X
 
 
-def _check_envelope(model: Model, header: Sequence[str], vals: Sequence[float], path: str, lineno: int) -> None:
-    """Every state value inside the model's physical range (angles in degrees within ±1e6 too):
-    a finite but absurd state (vx = 1e200) is refused naming the file, line and column, before
-    an integrator spends forever on it."""
+def column_ranges(model: Model, header: Sequence[str]) -> list[tuple[float, float]]:
+    """The envelope [lo, hi] of every column of a state CSV (Euler angles: ±DEFAULT_ENVELOPE
+    degrees, the quaternion they become is checked by its norm)."""
     env = model.state_envelope()
     index = {n: i for i, n in enumerate(model.state_names)}
-    for col, (name, v) in enumerate(zip(header, vals, strict=True), start=1):
-        lo, hi = env[index[name]] if name in index else (-1e6, 1e6)
+    return [
+        (float(env[index[h], 0]), float(env[index[h], 1])) if h in index else (-DEFAULT_ENVELOPE, DEFAULT_ENVELOPE)
+        for h in header
+    ]
+
+
+def _check_envelope(
+    ranges: Sequence[tuple[float, float]], header: Sequence[str], vals: Sequence[float], path: str, lineno: int
+) -> None:
+    """Every value inside its column's range (:func:`column_ranges`): a finite but absurd state
+    (vx = 1e200) is refused naming the file, line and column, before an integrator spends
+    forever on it."""
+    for col, (name, v, (lo, hi)) in enumerate(zip(header, vals, ranges, strict=True), start=1):
         if not lo <= v <= hi:
             raise InputError(
                 f"{path}:{lineno}: column {col} ({name}): {v:g} is outside the model's envelope [{lo:g}, {hi:g}]"
