@@ -16,10 +16,10 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import load_problem
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -36,7 +36,7 @@ def _load(tmp_path: Path, continuous: bool, bound: str = "true"):
     (folder / "point2d_mintime.yaml").write_text(text)
     (folder / "problem.yaml").write_text((DATA / "point2d_mintime_problem.yaml").read_text())
     p = load_problem(folder / "problem.yaml")
-    disc, build = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    disc, build = problem_discretizer(p)
     return p, disc, build
 
 

@@ -98,10 +98,10 @@ def test_derived_gains_are_the_gains_of_the_scaled_problem(rover):
     """The oracle of "weights from the state scales": in the variables x̂ = S_x⁻¹ x, û = S_u⁻¹ u
     the derived weights are Q f, R I and Q_f_factor Q f, so the LQR there has gains K̂ with
     K = S_u K̂ S_x⁻¹ — the teacher does not depend on the units the model is written in."""
-    from gps_casadi.dynamics.discretize import load_discretizer
+    from gps_casadi.scp.workspace import problem_discretizer
 
     sc = problem_scaling(rover)
-    disc, _ = load_discretizer(rover.model, rover.t_f, rover.K, rover.substeps, free_time=True)
+    disc, _ = problem_discretizer(rover)
     X, U = _reference(rover)
     d = disc.discretize(X, U, rover.free_t_f.guess)
     Q, R, Q_f = derived_lqr_weights(rover, sc)

@@ -12,12 +12,12 @@ import pytest
 
 from gps_casadi.cli import why
 from gps_casadi.cli.main import main
-from gps_casadi.dynamics.discretize import load_discretizer
 from gps_casadi.errors import SpecError
 from gps_casadi.scp import ptr as ptr_module
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import load_problem
 
 DATA = Path(__file__).resolve().parent / "data"
@@ -73,7 +73,7 @@ def test_step_measure_is_the_paper_rules():
     """why.step_measure reproduces the stop test's own measure (gps_casadi.scp.ptr) on a run's
     records, at weights below, at and above the first iteration's, adaptive and fixed."""
     p = load_problem(DATA / "point2d_problem.yaml")
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     for settings in (p.ptr, p.ptr.with_overrides(trust_region="fixed")):
         sub = Subproblem(p, disc.sym, settings)
         x0 = np.zeros(4)
@@ -110,7 +110,7 @@ def test_reference_through_an_obstacle_centre_converges(stop):
     converges outside the obstacle (what docs/adding-a-model.md and problems/quadrotor_quick.yaml
     now say)."""
     p = load_problem(REPO / "problems" / "quadrotor_quick.yaml")
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps)
+    disc, _ = problem_discretizer(p)
     cx, cy, R = p.model.params["obstacles"][1]
     x0 = np.array([0.0, -0.9, 1.0, 0.0, 0.0, 0.0])
     X, U = interpolation(p, "straight-line").guess(x0)
@@ -144,7 +144,7 @@ def test_unconverged_report_names_the_between_node_rows(tmp_path):
     for name in ("point2d_mintime.yaml", "point2d_mintime_problem.yaml"):
         (folder / name).write_text((DATA / name).read_text())
     p = load_problem(folder / "point2d_mintime_problem.yaml")
-    disc, _ = load_discretizer(p.model, p.t_f, p.K, p.substeps, free_time=True)
+    disc, _ = problem_discretizer(p)
     x0 = p.sets["test"].states[0]
     r = solve_ptr(p, disc, Subproblem(p, disc.sym, p.ptr), x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
     assert not r.converged

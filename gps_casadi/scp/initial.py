@@ -21,8 +21,10 @@ from typing import Protocol
 import numpy as np
 
 from ..errors import InputError
+from ..formats.trajectories import NUMERIC_ARRAYS, TRAJECTORY_ARRAYS
 from ..spec.problem import Problem
 from ..util.attitude import slerp
+from ..util.files import read_npz, read_text
 
 
 class Initializer(Protocol):
@@ -201,11 +203,7 @@ def _check_waypoint_horizon(problem: Problem, path: Path, times: np.ndarray) -> 
 def _read_guess_npz(problem: Problem, path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """X, U (shared or per state) and an optional t_f, with shapes and finiteness checked."""
     K, nx, nu = problem.K, problem.model.nx, problem.model.nu
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            data = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: not a readable .npz file ({exc})") from None
+    data = read_npz(path, TRAJECTORY_ARRAYS, ".npz guess file", NUMERIC_ARRAYS)  # members checked before loading
     missing = [k for k in ("X", "U") if k not in data]
     if missing:
         raise InputError(
@@ -225,6 +223,15 @@ def _read_guess_npz(problem: Problem, path: Path) -> tuple[np.ndarray, np.ndarra
         )
     if not (np.all(np.isfinite(X)) and np.all(np.isfinite(U))):
         raise InputError(f"{path}: X or U contains non-finite values")
+    env = problem.model.state_envelope()
+    outside = np.argwhere((X < env[:, 0]) | (X > env[:, 1]))
+    if outside.size:  # a finite but absurd guess (1e308) is refused like a state CSV's row
+        *where, j = outside[0].tolist()
+        lo, hi = env[j]
+        raise InputError(
+            f"{path}: X{where + [j]} ({problem.model.state_names[j]}) = {X[tuple(outside[0])]:g} is outside the "
+            f"model's envelope [{lo:g}, {hi:g}]"
+        )
     T = None
     if "t_f" in data:
         T = np.asarray(data["t_f"], dtype=float)
@@ -242,7 +249,7 @@ def _read_waypoints(problem: Problem, path: Path) -> tuple[np.ndarray, dict[int,
     """(times, {state index: values}) of a waypoint CSV; errors cite ``file:line``."""
     lines = [
         (i + 1, ln.strip())
-        for i, ln in enumerate(path.read_text().splitlines())
+        for i, ln in enumerate(read_text(path, "text").splitlines())  # the shared reader: bounded, UTF-8, BOM
         if ln.strip() and not ln.lstrip().startswith("#")
     ]
     if not lines:
@@ -271,6 +278,15 @@ def _read_waypoints(problem: Problem, path: Path) -> tuple[np.ndarray, dict[int,
     data = np.array(rows)
     if not np.all(np.isfinite(data)):
         raise InputError(f"{path}: non-finite waypoint values")
+    env = problem.model.state_envelope()
+    for c, n in enumerate(names[1:], start=1):  # a waypoint is a state: inside the model's envelope
+        lo, hi = env[states.index(n)]
+        off = np.flatnonzero((data[:, c] < lo) | (data[:, c] > hi))
+        if off.size:
+            raise InputError(
+                f"{path}:{lines[1 + off[0]][0]}: column {c + 1} ({n}): {data[off[0], c]:g} is outside the "
+                f"model's envelope [{lo:g}, {hi:g}]"
+            )
     t = data[:, 0]
     if np.any(np.diff(t) <= 0):
         bad = int(np.flatnonzero(np.diff(t) <= 0)[0]) + 1
