@@ -682,7 +682,7 @@ def test_waypoints_and_guesses_lie_inside_the_model_envelope(tmp_path):
 def test_a_problem_set_outside_the_model_envelope_is_refused(tmp_path, value, words):
     """A grid or uniform set is a set of states too: inside the envelope; a NaN bound (before:
     "unexpected OverflowError" from numpy's uniform draw) is refused with the key."""
-    at = QUICK_TEXT.index("  test:\n")
+    at = QUICK_TEXT.index("  test:")
     old = "      vx: [-0.1, 0.1]\n"
     cut = QUICK_TEXT.index(old, at)
     text = QUICK_TEXT[:cut] + f"      vx: [{value}, {value}]\n" + QUICK_TEXT[cut + len(old) :]
