@@ -29,6 +29,7 @@ from gps_casadi.errors import InputError
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "problems" / "rocket_quick.yaml"
+ROCKET = REPO / "problems" / "rocket.yaml"  # one file (no extends:): the tests that copy a problem's text
 
 
 def tree_state(root: Path) -> dict[str, str]:
@@ -128,7 +129,7 @@ def test_an_envelope_declared_by_the_model_bounds_its_states(tmp_path, quick_pro
 
     model = (REPO / "models" / "rocket6dof.yaml").read_text()
     (tmp_path / "m.yaml").write_text(model + "\nenvelope:\n  m: [0.0, 10.0]\n  v: [-50, 50]\n")
-    (tmp_path / "p.yaml").write_text(QUICK.read_text().replace("../models/rocket6dof.yaml", "m.yaml"))
+    (tmp_path / "p.yaml").write_text(ROCKET.read_text().replace("../models/rocket6dof.yaml", "m.yaml"))
     p = load_problem(tmp_path / "p.yaml")
     env = p.model.state_envelope()
     assert env[0].tolist() == [0.0, 10.0] and env[4:7].tolist() == [[-50, 50]] * 3 and env[1, 1] == 1e6
@@ -418,7 +419,7 @@ def test_a_large_model_file_is_refused_before_it_is_parsed(tmp_path, capsys):
     """Before: a 5 MB model file made a cache-hit `build` take 146 s and 1.5 GB."""
     model = (REPO / "models" / "rocket6dof.yaml").read_text()
     (tmp_path / "m.yaml").write_text(model + ("# padding " + "x" * 90 + "\n") * 3000)
-    (tmp_path / "p.yaml").write_text(QUICK.read_text().replace("../models/rocket6dof.yaml", "m.yaml"))
+    (tmp_path / "p.yaml").write_text(ROCKET.read_text().replace("../models/rocket6dof.yaml", "m.yaml"))
     line = refused(["build", str(tmp_path / "p.yaml")], tmp_path, capsys, 5)
     assert "m.yaml: 30" in line and "bytes in a model, problem or module file exceed the limit of 262,144" in line
     # the flag raises it (and is forgotten after the command)

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
-from test_bounded_commands import QUICK, REPO, _states_csv, fake_run, refused  # noqa: F401
+from test_bounded_commands import QUICK, REPO, ROCKET, _states_csv, fake_run, refused  # noqa: F401
 
 from gps_casadi.cli.main import main
 
@@ -21,7 +21,7 @@ def own_problem(tmp_path) -> Path:
     """The quick problem and its model copied into ``tmp_path`` (so the user's tree is the test's)."""
     shutil.copy(REPO / "models" / "rocket6dof.yaml", tmp_path / "m.yaml")
     problem = tmp_path / "x.yaml"
-    problem.write_text(QUICK.read_text().replace("../models/rocket6dof.yaml", "m.yaml"))
+    problem.write_text(ROCKET.read_text().replace("../models/rocket6dof.yaml", "m.yaml"))
     return problem
 
 
