@@ -85,8 +85,9 @@ def test_step_measure_is_the_paper_rules():
             for w in (0.1, 1.0, 4.0, 100.0):
                 moved = dataclasses.replace(rec, w_tr=w * settings.w_tr)
                 assert why.step_measure(settings, moved.dtr, moved.w_tr) == ptr_module._step_measure(ctx, moved)
+        # the default `weighted` rule: × w_tr / w_tr,0 up to 16 w_tr,0 (record 0033); fixed: Σ‖Δ‖²
         assert why.step_measure(settings, 1.0, 4.0 * settings.w_tr) == (
-            16.0 if settings.trust_region == "adaptive" else 1.0
+            4.0 if settings.trust_region == "adaptive" else 1.0
         )
 
 
@@ -136,7 +137,7 @@ def test_between_node_rms_inverts_the_rms_row():
 
 
 def test_unconverged_report_names_the_between_node_rows(tmp_path):
-    """The minimum-time point mass's first test state cycles (tests/test_continuous_free_time.py):
+    """The minimum-time point mass's first test state cycles under record 0022's trust region:
     its account names the between-node RMS row violated at the end and suggests the looser bound
     that tests/test_continuous_free_time.py shows converging every test state."""
     folder = tmp_path / "m"
@@ -146,12 +147,20 @@ def test_unconverged_report_names_the_between_node_rows(tmp_path):
     p = load_problem(folder / "point2d_mintime_problem.yaml")
     disc, _ = problem_discretizer(p)
     x0 = p.sets["test"].states[0]
-    r = solve_ptr(p, disc, Subproblem(p, disc.sym, p.ptr), x0, *interpolation(p, "straight-line").guess(x0), p.ptr)
+    # record 0022's adaptive trust region (before record 0033's defaults, which converge this
+    # state in 11 iterations): it cycles next to the circle, the case the account must explain
+    ptr = p.ptr.with_overrides(
+        adaptive=dataclasses.replace(
+            p.ptr.adaptive, merit="multipliers", step_measure="first_weight", probe_after=0, creep_floor=1e-3
+        ),
+        optimal=dataclasses.replace(p.ptr.optimal, defect_tol=1e-4),
+    )
+    r = solve_ptr(p, disc, Subproblem(p, disc.sym, ptr), x0, *interpolation(p, "straight-line").guess(x0), ptr)
     assert not r.converged
-    held = why.unconverged(p, disc, p.ptr, 0, r.status, r.log(), r.X, r.U, r.t_f, "f")
+    held = why.unconverged(p, disc, ptr, 0, r.status, r.log(), r.X, r.U, r.t_f, "f")
     assert [v.name for v in held.violated] == ["keep_out (between nodes)"]
     assert "accel_max" in [a.name for a in held.active]
     assert held.suggestion.startswith("keep_out (between nodes) is violated at node 5 (RMS incursion ")
     assert "a looser bound, continuous: 0.0001 on keep_out in the model" in held.suggestion
-    s = why.suggestion(p.ptr, r.status, r.log(), held.nu, held.step, (), "f")
+    s = why.suggestion(ptr, r.status, r.log(), held.nu, held.step, (), "f")
     assert s.startswith("the iterates alternate between two points")  # without the row: the cycle

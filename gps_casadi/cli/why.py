@@ -4,8 +4,8 @@ For every state that ``solve`` did not converge, from its iteration records and 
 
 - ν = Σ‖vc_k‖₁ of the last iterate against ε_ν (and the buffers used, Σ vb, with ``ptr.buffers``);
 - the paper rule's step measure against ε_tr: Σ‖Δ‖² of the last step, under the adaptive trust
-  region counted at the first iteration's weight, Σ‖Δ‖² (w_tr / w_tr,0)² when w_tr > w_tr,0
-  (gps_casadi.scp.ptr ``_step_measure``, which the tests hold this to);
+  region as ``adaptive.step_measure`` counts a step taken above the first iteration's weight
+  (gps_casadi.scp.trust_region ``step_measure``, the one PTR stops by);
 - the constraint rows violated (g > tol) and active (|g| ≤ tol) at the last iterate, by name and
   node: g(x_k, u_k) of the model's rows (‖a‖ − b for a second-order cone), and the between-node
   rows of ``continuous`` constraints from the discretizer;
@@ -28,6 +28,7 @@ import numpy as np
 
 from ..dynamics.continuous import BETWEEN, between_node_rms
 from ..dynamics.discretize import Discretizer
+from ..scp import trust_region
 from ..scp.batch import BatchResult
 from ..scp.workspace import problem_discretizer
 from ..spec.model import resolve_where
@@ -101,10 +102,11 @@ class Unconverged:
 
 
 def step_measure(settings: PTRSettings, dtr: float, w_tr: float) -> float:
-    """The paper rule's Σ‖Δ‖² of a step taken at ``w_tr`` (module docstring)."""
-    if settings.trust_region != "adaptive" or w_tr <= settings.w_tr:
+    """The paper rule's Σ‖Δ‖² of a step taken at ``w_tr``: PTR's own measure
+    (:func:`gps_casadi.scp.trust_region.step_measure`), so the account and the stop agree."""
+    if settings.trust_region != "adaptive":
         return dtr
-    return dtr * (w_tr / settings.w_tr) ** 2
+    return trust_region.step_measure(dtr, w_tr, settings.w_tr, settings.adaptive.step_measure)
 
 
 def constraint_rows(
