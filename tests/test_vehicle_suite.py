@@ -13,9 +13,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
-from scipy.integrate import solve_ivp
 
-from gps_casadi.dynamics.verify import node_defects
+from gps_casadi.dynamics.verify import between_nodes, node_defects
 from gps_casadi.scp import trust_region
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import solve_ptr
@@ -68,21 +67,10 @@ def _between_violation(problem: Problem, X: np.ndarray, U: np.ndarray, t_f: floa
     rows = [j for j, v in enumerate(problem.model.violations) if v.name in names]
     if not rows:
         return 0.0
-    f, c = problem.model.f_function(), problem.model.violation_function()
-    t = problem.node_times(t_f)
+    c = problem.model.violation_function().map(points)
     worst = 0.0
-    for k in range(problem.K - 1):
-        sol = solve_ivp(
-            lambda s, x, u=U[k]: np.asarray(f(s, x, u)).ravel(),
-            (t[k], t[k + 1]),
-            X[k],
-            method="DOP853",
-            rtol=1e-10,
-            atol=1e-10,
-            dense_output=True,
-        )
-        Xs = sol.sol(np.linspace(t[k], t[k + 1], points + 2)[1:-1])
-        worst = max(worst, float(np.asarray(c.map(points)(Xs, np.repeat(U[k][:, None], points, axis=1)))[rows].max()))
+    for k, Xs in enumerate(between_nodes(problem, X, U, points, 1e-10, 1e-10, t_f, interior=True)):
+        worst = max(worst, float(np.asarray(c(Xs, np.repeat(U[k][:, None], points, axis=1)))[rows].max()))
     return worst
 
 

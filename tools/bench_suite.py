@@ -37,9 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from gps_casadi.dynamics.verify import node_defects
+from gps_casadi.dynamics.verify import between_nodes, node_defects
 from gps_casadi.errors import GpsCasadiError
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import PTRResult, solve_ptr
@@ -158,23 +157,10 @@ def between_violation(
     solve_ivp solution from each node x_k with u_k held, at ``points`` interior times."""
     if not rows:
         return float("nan")
-    f = problem.model.f_function()
-    c = problem.model.violation_function()
-    t = problem.node_times(t_f)
+    c = problem.model.violation_function().map(points)
     worst = 0.0
-    for k in range(problem.K - 1):
-        sol = solve_ivp(
-            lambda s, x, u=U[k]: np.asarray(f(s, x, u)).ravel(),
-            (t[k], t[k + 1]),
-            X[k],
-            method="DOP853",
-            rtol=1e-10,
-            atol=1e-10,
-            dense_output=True,
-        )
-        taus = np.linspace(t[k], t[k + 1], points + 2)[1:-1]
-        Xs = sol.sol(taus)
-        C = np.asarray(c.map(points)(Xs, np.repeat(U[k][:, None], points, axis=1)))
+    for k, Xs in enumerate(between_nodes(problem, X, U, points, 1e-10, 1e-10, t_f, interior=True)):
+        C = np.asarray(c(Xs, np.repeat(U[k][:, None], points, axis=1)))
         worst = max(worst, float(C[rows].max()))
     return worst
 

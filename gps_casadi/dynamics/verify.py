@@ -7,15 +7,17 @@ Every integration is bounded: :func:`ivp_step` takes at most :data:`MAX_STEPS` s
 :data:`MAX_SECONDS` of wall time per interval and stops at the first non-finite state, raising
 :class:`IntegrationError` instead of shrinking its step without end (a state of 1e200, a NaN
 input). Within the bounds it computes exactly what ``solve_ivp(..., method="DOP853")`` does: the
-same solver object stepped the same way.
+same solver object stepped the same way. :func:`between_nodes` reads the trajectory between the
+nodes off the dense output of the same bounded stepping (:func:`bounded_dop853_dense`).
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 
 import numpy as np
-from scipy.integrate import DOP853, solve_ivp
+from scipy.integrate import DOP853, OdeSolution
 
 from ..errors import GpsCasadiError
 
@@ -24,6 +26,10 @@ from ..errors import GpsCasadiError
 # 1000 times that is at most 2000 x 12 evaluations, about 3 s, and the clock stops it at 5 s.
 MAX_STEPS = 2_000
 MAX_SECONDS = 5.0
+# evaluations of f per step: DOP853's 12 stages (its FSAL stage is the next step's first), and 3
+# more for a step's dense output; rejected steps repeat the 12 within the same budget
+STEP_EVALUATIONS = 12
+DENSE_EVALUATIONS = 15
 
 
 class IntegrationError(GpsCasadiError):
@@ -67,10 +73,65 @@ def bounded_dop853(
     ``max_steps`` steps and ``max_seconds``; a non-finite start, state or failed step is an
     :class:`IntegrationError` naming ``where``."""
     x = np.asarray(x, dtype=float)
+    if t1 == t0:
+        _check_start(x, where)
+        return x.copy()
+    return _bounded_steps(rhs, t0, t1, x, rtol, atol, where, max_steps, max_seconds).y.copy()
+
+
+def bounded_dop853_dense(
+    rhs,
+    t0: float,
+    t1: float,
+    x: np.ndarray,
+    rtol: float,
+    atol: float,
+    where: str,
+    max_steps: int = MAX_STEPS,
+    max_seconds: float = MAX_SECONDS,
+) -> Callable[[np.ndarray], np.ndarray]:
+    """x(t) on [t0, t1] from x(t0) = x: the dense output ``solve_ivp(..., dense_output=True).sol``
+    returns (the same steps, the same interpolant per step, so the same bits), within the bounds
+    of :func:`bounded_dop853`. The returned function maps times (m,) to states (nx, m)."""
+    x = np.asarray(x, dtype=float)
+    if t1 == t0:
+        _check_start(x, where)
+        return lambda t: np.repeat(x[:, None], np.size(t), axis=1)
+    ts, interpolants = [t0], []
+
+    def keep(solver: DOP853) -> None:
+        # as solve_ivp: a step that did not move t replaces nothing (its interpolant dropped)
+        if len(ts) > 1 and ts[-1] == solver.t:
+            return
+        interpolants.append(solver.dense_output())
+        ts.append(solver.t)
+
+    _bounded_steps(rhs, t0, t1, x, rtol, atol, where, max_steps, max_seconds, keep, DENSE_EVALUATIONS)
+    return OdeSolution(np.array(ts), interpolants)
+
+
+def _check_start(x: np.ndarray, where: str) -> None:
     if not np.all(np.isfinite(x)):
         raise IntegrationError(f"solve_ivp over {where}: the state is not finite ({_worst(x)})")
-    if t1 == t0:
-        return x.copy()
+
+
+def _bounded_steps(
+    rhs,
+    t0: float,
+    t1: float,
+    x: np.ndarray,
+    rtol: float,
+    atol: float,
+    where: str,
+    max_steps: int,
+    max_seconds: float,
+    after_step: Callable[[DOP853], None] | None = None,
+    evaluations: int = STEP_EVALUATIONS,
+) -> DOP853:
+    """The DOP853 solver of ``solve_ivp`` stepped from t0 to t1 (``after_step`` called after each
+    accepted step), at most ``max_steps`` steps, ``evaluations`` × ``max_steps`` evaluations of
+    ``rhs`` and ``max_seconds``, every derivative checked finite."""
+    _check_start(x, where)
     deadline = time.monotonic() + max_seconds
     calls = 0
 
@@ -85,7 +146,7 @@ def bounded_dop853(
                 f"solve_ivp over {where} stopped at t = {t:.6g}: the derivative is not finite "
                 f"({_worst(np.asarray(dy, dtype=float))}; the state: {_worst(y)})"
             )
-        if calls > 12 * max_steps or time.monotonic() > deadline:
+        if calls > evaluations * max_steps or time.monotonic() > deadline:
             raise IntegrationError(
                 f"solve_ivp over {where} reached only t = {t:.6g} of {t1:.6g} within {max_steps} steps and "
                 f"{max_seconds:g} s: the state ran away ({_worst(y)})"
@@ -100,12 +161,14 @@ def bounded_dop853(
         if solver.status == "failed" or not np.all(np.isfinite(solver.y)):
             reason = message or f"the state left the finite numbers ({_worst(solver.y)})"
             raise IntegrationError(f"solve_ivp over {where} stopped at t = {solver.t:.6g}: {reason}")
+        if after_step is not None:
+            after_step(solver)
         if solver.status == "running" and steps >= max_steps:
             raise IntegrationError(
                 f"solve_ivp over {where} reached only t = {solver.t:.6g} of {t1:.6g} within {max_steps} steps and "
                 f"{max_seconds:g} s: the state ran away ({_worst(solver.y)})"
             )
-    return solver.y.copy()
+    return solver
 
 
 def _worst(x: np.ndarray) -> str:
@@ -137,23 +200,26 @@ def node_defects(
 
 
 def between_nodes(
-    problem, X: np.ndarray, U: np.ndarray, points: int = 400, rtol: float = 1e-12, atol: float = 1e-12
+    problem,
+    X: np.ndarray,
+    U: np.ndarray,
+    points: int = 400,
+    rtol: float = 1e-12,
+    atol: float = 1e-12,
+    t_f: float | None = None,
+    interior: bool = False,
 ) -> list[np.ndarray]:
-    """The continuous trajectory inside every interval: for each k, x(t) at ``points`` times from
-    t_k to t_{k+1} (nx, points), integrated by DOP853 from the node x_k with u_k held, read off
-    the dense output (an independent check of what happens between the nodes)."""
-    f = problem.model.f_function()
-    dt = problem.t_f / (problem.K - 1)
+    """The continuous trajectory inside every interval: for each k, x(t) at ``points`` times of
+    [t_k, t_{k+1}] (nx, points), t_k = k t_f / (K − 1), integrated by DOP853 from the node x_k with
+    u_k held and read off the dense output (an independent check of what happens between the
+    nodes). ``interior``: the ``points`` times strictly between the nodes, else from t_k to
+    t_{k+1} inclusive. Bounded like every integration (:func:`bounded_dop853_dense`)."""
+    t = problem.node_times(t_f)
     out = []
     for k in range(problem.K - 1):
-        sol = solve_ivp(
-            lambda t, x, u=U[k]: np.array(f(t, x, u)).ravel(),
-            (0.0, dt),
-            X[k],
-            method="DOP853",
-            rtol=rtol,
-            atol=atol,
-            dense_output=True,
+        sol = bounded_dop853_dense(
+            ivp_rhs(problem, U[k]), float(t[k]), float(t[k + 1]), X[k], rtol, atol, f"interval {k}"
         )
-        out.append(sol.sol(np.linspace(0.0, dt, points)))
+        times = np.linspace(t[k], t[k + 1], points + 2)[1:-1] if interior else np.linspace(t[k], t[k + 1], points)
+        out.append(sol(times))
     return out
