@@ -184,10 +184,13 @@ def test_a_nan_weight_is_refused_when_the_policy_loads(fake_run, tmp_path, capsy
     """Before: one NaN weight made `rollout` run 15 minutes."""
     import torch
 
+    from gps_casadi.formats.rundir import record_policy, sha256_file
+
     run = _copy_run(fake_run[0], tmp_path / "run")
     data = torch.load(run / "policy.pt", weights_only=True)
     data["state_dict"]["net.2.weight"][3, 1] = float("nan")
     torch.save(data, run / "policy.pt")
+    record_policy(run / "policy.pt", sha256_file(run / "policy.pt"))  # as if the run wrote it so
     csv = _states_csv(tmp_path / "s.csv", fake_run[1], fake_run[1].sets["test"].states[:1])
     line = refused(["rollout", str(run), "--states", str(csv), "--out", str(tmp_path / "r.npz")], tmp_path, capsys, 30)
     assert "policy.pt: non-finite values in net.2.weight; a policy holds finite weights" in line

@@ -216,7 +216,7 @@ def test_evaluate_names_a_damaged_datasets_file(received, tmp_path, capsys):
     before = tree(tmp_path)
     assert run_cli("evaluate", str(received.root), "--tables", "2", "--workers", "1") == 2
     line = error_line(capsys)
-    assert f"{received.datasets}: damaged data sets file (BadZipFile" in line
+    assert f"{received.datasets}: not a readable data sets file (BadZipFile" in line
     assert tree(tmp_path) == before
 
 

@@ -32,7 +32,8 @@ from pathlib import Path
 import casadi as ca
 
 from .. import __version__
-from ..errors import CompileError
+from ..errors import CompileError, InputError
+from ..util.files import open_regular, read_text
 
 DEFAULT_FLAGS = ("-O2", "-fPIC", "-shared")
 
@@ -128,7 +129,7 @@ def file_digest(path: Path) -> tuple[int, str]:
     """(size, sha256) of a file."""
     h = hashlib.sha256()
     size = 0
-    with open(path, "rb") as fh:
+    with open_regular(path, "binary") as fh:  # a FIFO or device in the cache refused, not read forever
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
             size += len(block)
@@ -139,9 +140,9 @@ def entry_problem(folder: Path, library: Path, key: str) -> str | None:
     """Why the cache entry ``folder`` must not be loaded, or None when it is intact: its
     meta.json names this key and the library has the recorded size and sha256."""
     try:
-        meta = json.loads((folder / "meta.json").read_text(encoding="utf-8"))
+        meta = json.loads(read_text(folder / "meta.json", "text"))  # bounded: a regular file within the limit
         size, digest = file_digest(library)
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+    except (OSError, InputError, json.JSONDecodeError) as exc:
         return f"unreadable entry ({type(exc).__name__}: {exc})"
     if not isinstance(meta, dict) or meta.get("key") != key:
         return "meta.json does not describe this entry"

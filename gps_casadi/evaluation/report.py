@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import InputError
 from ..formats.rundir import RunDir
+from ..util.files import read_text
 from . import paper
 from .metrics import STATISTICS, columns, violation_history
 
@@ -253,10 +255,28 @@ def _learning_logs(run_dir: Path) -> list[tuple[str, list[dict]]]:
     out = []
     for label, log in logs:
         if log.is_file():
-            rows = [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+            rows = _jsonl_rows(log)
             if rows:
                 out.append((label, rows))
     return out
+
+
+def _jsonl_rows(path: Path) -> list[dict]:
+    """The objects of a ``.jsonl`` file, read by the bounded reader (a FIFO, a device or a file
+    beyond the text limit refused at once); a line that is not a JSON object is one error naming
+    the file and line."""
+    rows = []
+    for i, line in enumerate(read_text(path, "text").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as exc:
+            raise InputError(f"{path}:{i}: not a JSON line ({exc.msg})") from None
+        if not isinstance(row, dict):
+            raise InputError(f"{path}:{i}: expected a JSON object, got {type(row).__name__}")
+        rows.append(row)
+    return rows
 
 
 def figure_learning(path: Path, run_dir: Path) -> bool:

@@ -91,6 +91,8 @@ def load_run(
     policies = {name: f for name, f in (("gps", run.policy), ("imitation", run.imitation)) if f.is_file()}
     if "gps" not in policies:
         raise InputError(f"{run.root}: no policy.pt (a run directory holds it after `gps-casadi run`)")
+    for f in policies.values():  # the recorded sha256, shapes and values, before any output is made
+        load_policy(f, problem.model.nx, problem.model.nu)
     return problem, sets, policies
 
 

@@ -4,10 +4,11 @@
 module, state-set CSVs) into ``RUN_DIR/spec/`` and records in ``RUN_DIR/manifest.json`` their
 keys, names and sha256, the package version, the environment, the sha256 of the resolved
 settings, the definition of the data sets and (once computed) of ``datasets.npz``, and the
-run's identity (problem, seed, K, network) that ``--resume`` must match. Everything that later reads
-the run — ``rollout``, ``solve --init RUN_DIR``, ``evaluate``, ``export-c`` — loads the problem
-from those copies (:func:`load_run_problem`), so editing or deleting the user's files afterwards
-changes nothing about the run. A copy whose hash no longer matches is refused.
+run's identity (problem, seed, K, network) that ``--resume`` must match, and the sha256 of every
+policy the run writes (:func:`record_policy`). ``rollout``, ``evaluate`` and ``export-c`` load the
+problem from those copies (:func:`load_run_problem`), so editing or deleting the user's files
+afterwards changes nothing about the run; ``solve --init RUN_DIR`` reads only the run's policy. A
+copy or a policy whose hash no longer matches is refused (:func:`check_policy_bytes`).
 
 Layout (docs/formats.md): ``manifest.json``, ``spec/``, ``config.yaml`` (the resolved settings,
 for reading), ``datasets.npz``, ``checkpoints/``, ``policy.pt``, ``log.jsonl``, ``metrics.json``;
@@ -25,7 +26,7 @@ import json
 import os
 import platform
 import posixpath
-import zipfile
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -41,11 +42,28 @@ from ..spec.problem import Problem, load_problem
 from ..spec.settings import as_plain
 from ..spec.sources import SourceFile, Sources
 from ..util.atomic import atomic_text
-from ..util.files import read_text
+from ..util.files import open_regular, read_npz, read_text
 
 MANIFEST = "manifest.json"
 LOCK = "run.lock"
 METRICS = "metrics.json"
+POLICIES = "policies"  # the manifest's {file relative to the run directory: sha256} of the policies
+
+# the arrays of datasets.npz (docs/formats.md); `definition` is the sha256 it was computed from
+DATASET_ARRAYS = frozenset(
+    {
+        "train_all",
+        "train_converged",
+        "train",
+        "train_ptr_X",
+        "train_ptr_U",
+        "train_ptr_T",
+        "train_ptr_iterations",
+        "validation",
+        "test",
+        "definition",
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -205,10 +223,11 @@ def check_run_target(run: RunDir, flag: str = "--out") -> None:
 
 
 def _lock_holder(path: Path) -> str:
+    """The pid written in a lock file (its first 64 bytes; "?" for anything unreadable)."""
     try:
-        with open(path, encoding="utf-8", errors="replace") as fh:
-            return fh.read(64).strip() or "?"
-    except OSError:
+        with open_regular(path, "text") as fh:
+            return fh.read(64).decode("utf-8", errors="replace").strip() or "?"
+    except (OSError, InputError):
         return "?"
 
 
@@ -265,8 +284,9 @@ def environment() -> dict[str, str]:
 
 
 def sha256_file(path: Path) -> str:
+    """sha256 of a regular file within the binary limit (a FIFO or device refused at once)."""
     h = hashlib.sha256()
-    with open(path, "rb") as fh:
+    with open_regular(path, "binary") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
@@ -424,6 +444,65 @@ def folder_sha256(paths: list[Path]) -> dict[str, str | None]:
     return {p.name: sha256_file(p) if p.is_file() else None for p in paths}
 
 
+def owning_run(path: Path) -> tuple[RunDir, str] | None:
+    """The run directory a policy file lies in and its key in the manifest's ``policies``:
+    ``RUN/<file>`` or an ensemble member's ``RUN/members/m<j>/<file>``; None outside a run
+    directory (a folder without a manifest)."""
+    path = Path(path)
+    folder = path.parent
+    if (folder / MANIFEST).is_file():
+        return RunDir(folder), path.name
+    if folder.parent.name == "members" and (folder.parent.parent / MANIFEST).is_file():
+        return RunDir(folder.parent.parent), f"members/{folder.name}/{path.name}"
+    return None
+
+
+def _recorded_policies(run: RunDir, manifest: dict[str, Any]) -> dict[str, str]:
+    recorded = manifest.get(POLICIES, {})
+    if not isinstance(recorded, dict) or not all(isinstance(v, str) for v in recorded.values()):
+        raise InputError(f"{run.manifest}: damaged manifest ({POLICIES} must map file names to sha256)")
+    return recorded
+
+
+def record_policy(path: Path, sha256: str) -> None:
+    """Note ``sha256`` (of the bytes about to be renamed to ``path``) in the manifest of the run
+    directory ``path`` lies in; nothing outside a run directory. Called before the rename: a
+    process killed between the two leaves a record without its file, which the resumed run (GPS
+    saves its policy again, the baseline is trained again without imitation.pt) writes anew."""
+    owner = owning_run(path)
+    if owner is None:
+        return
+    run, key = owner
+    manifest = read_manifest(run.root)
+    manifest[POLICIES] = {**_recorded_policies(run, manifest), key: sha256}
+    atomic_text(run.manifest, json.dumps(manifest, indent=2) + "\n")
+
+
+def check_policy_bytes(path: Path, data: bytes) -> None:
+    """Refuse a policy file whose bytes are not those its run directory's manifest records
+    (one line: the file, the recorded and the actual sha256). A run directory made before
+    policies were recorded has no entry: one warning per file, and the file is checked for its
+    shapes and finite values only. Outside a run directory nothing records a policy."""
+    owner = owning_run(path)
+    if owner is None:
+        return
+    run, key = owner
+    recorded = _recorded_policies(run, read_manifest(run.root)).get(key)
+    got = hashlib.sha256(data).hexdigest()
+    if recorded is None:
+        warnings.warn(
+            f"{path}: {run.manifest} records no sha256 for {key} (a run made before gps-casadi recorded "
+            "its policies); only its shapes and values are checked",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    elif recorded != got:
+        raise InputError(
+            f"{path}: expected sha256 {recorded[:16]}… (recorded in {run.manifest}), got {got[:16]}…: "
+            "not the policy the run wrote"
+        )
+
+
 def record_stage(run_dir: Path, stage: str, record: dict[str, Any]) -> None:
     """Add a finished stage's record (its inputs' and outputs' sha256) to the manifest's ``stages``."""
     manifest = read_manifest(run_dir)
@@ -455,11 +534,8 @@ def read_datasets(run: RunDir, manifest: dict[str, Any], names: tuple[str, ...])
     why = datasets_problem(run, manifest)
     if why is not None:
         raise InputError(f"{path}: {why}")
-    try:
-        with np.load(path, allow_pickle=False) as f:
-            return {k: np.asarray(f[k]) for k in names if k in f.files}
-    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
-        raise InputError(f"{path}: damaged data sets file ({type(exc).__name__}: {exc})") from None
+    data = read_npz(path, DATASET_ARRAYS, "data sets file", DATASET_ARRAYS - {"definition"})
+    return {k: data[k] for k in names if k in data}
 
 
 def load_run_problem(run_dir: str | Path, trust_code: bool = False) -> Problem:
@@ -505,8 +581,8 @@ def write_checksum(path: Path) -> None:
 def checksum_problem(path: Path) -> str | None:
     """Why ``path`` is not intact (no or another recorded sha256), or None when it matches."""
     try:
-        recorded = checksum_path(path).read_text(encoding="utf-8").split()[0]
+        recorded = read_text(checksum_path(path), "spec").split()[0]
         actual = sha256_file(path)
-    except (OSError, UnicodeDecodeError, IndexError) as exc:
+    except (OSError, InputError, IndexError) as exc:
         return f"no readable checksum ({type(exc).__name__})"
     return None if recorded == actual else f"sha256 {actual[:12]}… differs from the recorded {recorded[:12]}…"

@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import json
 import time
-import zipfile
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -40,8 +39,9 @@ import numpy as np
 import torch
 
 from ..dynamics.metrics import rollout_metrics
-from ..errors import RunError
+from ..errors import InputError, RunError
 from ..formats.rundir import (
+    DATASET_ARRAYS,
     RunDir,
     checksum_path,
     checksum_problem,
@@ -59,9 +59,10 @@ from ..scp.workspace import ProblemRef, problem_discretizer, workspace_of
 from ..spec.problem import EULER_COLUMNS, Problem
 from ..spec.settings import PTRSettings
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
+from ..util.files import read_npz
 from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
-from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy, torch_save
+from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy, torch_load, torch_save
 from .projection import InputProjection
 
 
@@ -393,11 +394,10 @@ class GPSRun:
         absent, from another definition (a changed training grid, other PTR settings) or unreadable."""
         if not path.is_file():
             return None
-        try:
-            with np.load(path) as f:
-                data = {k: f[k] for k in f.files}
-        except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as exc:
-            self.say(f"warning: {path} is unreadable ({type(exc).__name__}); computing the data sets again")
+        try:  # bounded, members checked before loading; a damaged file is computed again
+            data = read_npz(path, DATASET_ARRAYS, "data sets file", DATASET_ARRAYS - {"definition"})
+        except InputError as exc:
+            self.say(f"warning: {exc}; computing the data sets again")
             return None
         if str(data.pop("definition", "")) != definition:
             self.say(
@@ -455,7 +455,7 @@ class GPSRun:
         return None
 
     def _load_checkpoint(self, path: Path) -> GPSState:
-        obj = torch.load(path, weights_only=True)
+        obj = torch_load(path)  # bounded: a regular file within the binary limit
         self.policy.load_state_dict(obj["policy"])
         self.opt.load_state_dict(obj["optimizer"])
         if obj.get("time_head"):
@@ -664,7 +664,7 @@ class GPSRun:
         its = [it] if self.g.train.samples_from == "latest" else list(range(it + 1))
         xs, us = [], []
         for j in its:
-            with np.load(self.run_dir.samples(j)) as f:
-                xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
-                us.append(f["U"].reshape(-1, f["U"].shape[-1]))
+            f = read_npz(self.run_dir.samples(j), ("X", "U"), "samples file", ("X", "U"))  # bounded
+            xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
+            us.append(f["U"].reshape(-1, f["U"].shape[-1]))
         return np.concatenate(xs), np.concatenate(us)

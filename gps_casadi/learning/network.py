@@ -10,6 +10,7 @@ dicts only, so it loads with ``torch.load(..., weights_only=True)``.
 from __future__ import annotations
 
 import hashlib
+import io
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,9 +21,10 @@ import torch
 from torch import nn
 
 from ..errors import InputError
+from ..formats.rundir import check_policy_bytes, record_policy, sha256_file
 from ..spec.settings import MAX_WIDTH
 from ..util.atomic import atomic_write
-from ..util.files import check_regular_file
+from ..util.files import read_bytes
 
 
 @dataclass(frozen=True)
@@ -234,11 +236,19 @@ def architecture(data: object, name: str = "policy") -> Architecture:
 
 
 def save_policy(policy: Policy, path: str | Path, extra: dict | None = None) -> None:
-    """``policy.pt``: plain tensors and dicts only (loads with ``weights_only=True``), atomically."""
+    """``policy.pt``: plain tensors and dicts only (loads with ``weights_only=True``), atomically.
+    In a run directory the sha256 of the bytes written is recorded in its manifest before the
+    file is renamed into place (torch.save's bytes differ between two saves of one policy, so
+    only the bytes as written can be checked later: :func:`load_policy`)."""
     data = policy.to_file()
     if extra:
         data.update(extra)
-    atomic_write(path, lambda tmp: torch_save(data, tmp), suffix=".pt")
+
+    def write(tmp: str) -> None:
+        torch_save(data, tmp)
+        record_policy(Path(path), sha256_file(Path(tmp)))
+
+    atomic_write(path, write, suffix=".pt")
 
 
 def torch_save(obj: object, path: str) -> None:
@@ -252,14 +262,26 @@ def torch_save(obj: object, path: str) -> None:
             torch.save(obj, fh)
 
 
+def torch_load(path: str | Path, data: bytes | None = None) -> Any:
+    """``torch.load(path, weights_only=True)`` of a regular file within the binary limit, read
+    once (``data``: its bytes, already read); a FIFO, a device or an oversized file is refused
+    in one line before torch opens anything."""
+    if data is None:
+        data = read_bytes(path, "binary")
+    return torch.load(io.BytesIO(data), weights_only=True)
+
+
 def load_policy(path: str | Path, nx: int | None = None, nu: int | None = None) -> tuple[Policy, dict]:
-    """A policy.pt (plain tensors only, ``weights_only``), checked against ``nx``/``nu`` when given."""
+    """A policy.pt (plain tensors only, ``weights_only``), checked against ``nx``/``nu`` when given
+    and, in a run directory, against the sha256 its manifest records (the bytes read are the
+    bytes hashed and loaded)."""
     path = Path(path)
     if not path.is_file():
         raise InputError(f"{path}: no policy file (a run directory holds policy.pt after `gps-casadi run`)")
-    check_regular_file(path, "binary")  # a FIFO or device would block or never end; a size limit
+    raw = read_bytes(path, "binary")  # a FIFO or device would block or never end; a size limit
+    check_policy_bytes(path, raw)
     try:
-        data = torch.load(path, weights_only=True)
+        data = torch_load(path, raw)
     except Exception as exc:  # noqa: BLE001 - torch raises many types for a damaged or foreign file
         raise InputError(
             f"{path}: not a readable policy file ({type(exc).__name__}: {(str(exc).splitlines() or [''])[0][:200]})"
@@ -270,9 +292,10 @@ def load_policy(path: str | Path, nx: int | None = None, nu: int | None = None) 
 def policy_fingerprint(path: str | Path) -> str:
     """sha256 of a policy file's content (every tensor's dtype, shape and bytes, and the metadata),
     not of its bytes: torch.save names its archive after the (temporary) file it writes, so two
-    saves of one policy differ as files. Raises like torch.load for a damaged file."""
+    saves of one policy differ as files. Raises like torch.load for a damaged file, and
+    :class:`InputError` for one that is not a regular file within the limit."""
     h = hashlib.sha256()
-    _feed(h, torch.load(Path(path), weights_only=True))
+    _feed(h, torch_load(path))
     return h.hexdigest()
 
 

@@ -22,7 +22,6 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
 from ..dynamics.metrics import final_errors
 from ..errors import InputError
@@ -31,7 +30,7 @@ from ..spec.problem import Problem
 from .deploy import deployed_projection, rollout
 from .gps import lqr_weights
 from .lqr import lqr_gains
-from .network import Policy
+from .network import Policy, torch_load
 
 Weights = tuple[tuple[str, float], ...]
 
@@ -69,7 +68,7 @@ def last_references(run_dir: Path) -> tuple[str, np.ndarray, np.ndarray]:
     ckpts = sorted((Path(run_dir) / "checkpoints").glob("iter_*.pt"))
     if not ckpts:
         raise InputError(f"{run_dir}: no checkpoints/iter_*.pt (an ensemble's are under members/m<j>/)")
-    obj = torch.load(ckpts[-1], weights_only=True)
+    obj = torch_load(ckpts[-1])  # bounded: a regular file within the binary limit
     return ckpts[-1].name, obj["X"].numpy(), obj["U"].numpy()
 
 

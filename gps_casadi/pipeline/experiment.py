@@ -32,6 +32,7 @@ from ..errors import InputError
 from ..evaluation.run import evaluate_run, ivp_rollouts, load_run
 from ..formats.rundir import (
     METRICS,
+    POLICIES,
     RunDir,
     check_resumable,
     check_run_target,
@@ -311,8 +312,8 @@ class Experiment:
 
 def _claim(problem: Problem, run: RunDir) -> None:
     """Copy the problem into the directory and write its manifest, keeping the sha256 of a
-    datasets.npz already there and the records of finished stages (each checked by its stage,
-    not forgotten by the claim)."""
+    datasets.npz already there, of the policies, and the records of finished stages (each
+    checked by its stage or reader, not forgotten by the claim)."""
     extra: dict[str, Any] = {}
     if run.manifest.is_file():
         try:
@@ -323,6 +324,8 @@ def _claim(problem: Problem, run: RunDir) -> None:
             extra["datasets_sha256"] = old["datasets_sha256"]
         if isinstance(old.get("stages"), dict):  # checked against the new claim's inputs when used
             extra["stages"] = old["stages"]
+        if isinstance(old.get(POLICIES), dict):  # the policies' sha256, checked where they are read
+            extra[POLICIES] = old[POLICIES]
     write_run_spec(run.root, problem, extra or None)
 
 

@@ -192,7 +192,9 @@ def _check_waypoint_horizon(problem: Problem, path: Path, times: np.ndarray) -> 
         return
     first = int(np.flatnonzero(times > free.max)[0])
     rows = [
-        i + 1 for i, ln in enumerate(path.read_text().splitlines()) if ln.strip() and not ln.lstrip().startswith("#")
+        i + 1
+        for i, ln in enumerate(read_text(path, "text").splitlines())
+        if ln.strip() and not ln.lstrip().startswith("#")
     ]
     raise InputError(
         f"{path}:{rows[1 + first]}: waypoint at t = {times[first]:g} s lies beyond t_f.max = {free.max:g} s "

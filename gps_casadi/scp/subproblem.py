@@ -29,6 +29,7 @@ from ..dynamics.discretize import Discretization, SymbolicDiscretizer
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
+from ..util.files import read_text
 from .layout import RowBlock, SubproblemLayout, affine_data, buffers_enabled, build_layout
 from .scaling import Scaling, make_scaling
 from .solver import clarabel_settings
@@ -725,7 +726,7 @@ def _csc_json(M: sp.csc_matrix) -> dict:
 
 def load_saved(path: str | Path) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matrix, np.ndarray, list, dict]:
     """Read a subproblem written by :meth:`Subproblem.save` (for ``tools/replay_subproblem.py``)."""
-    d = json.loads(Path(path).read_text())
+    d = json.loads(read_text(path, "text"))  # bounded: a regular file within the text limit
 
     def csc(m: dict) -> sp.csc_matrix:
         return sp.csc_matrix(
@@ -743,5 +744,5 @@ def load_saved(path: str | Path) -> tuple[sp.csc_matrix, np.ndarray, sp.csc_matr
 
 def load_saved_rows(path: str | Path) -> tuple[list[RowBlock], dict]:
     """The named row blocks and the saved diagnosis of a file written by :meth:`Subproblem.save`."""
-    d = json.loads(Path(path).read_text())
+    d = json.loads(read_text(path, "text"))  # bounded: a regular file within the text limit
     return [RowBlock(**r) for r in d.get("rows", [])], d.get("diagnosis", {})

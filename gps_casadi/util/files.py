@@ -4,8 +4,8 @@
 All text the package reads from a user's tree goes through :func:`read_text`, so a missing file,
 a directory, a FIFO or device (``/dev/zero``), a file larger than its limit, a permission
 problem, bytes that are not UTF-8, a NUL byte in the path or a byte-order mark all end the same
-way: an :class:`~gps_casadi.errors.InputError` (exit 2). Binary inputs (``.npz``, ``.pt``) are
-checked by :func:`check_regular_file` before a library opens them, and ``.npz`` members by
+way: an :class:`~gps_casadi.errors.InputError` (exit 2). Binary inputs (``.pt``) are read by
+:func:`read_bytes` and handed to the library from memory; ``.npz`` members are checked by
 :func:`read_npz` from the zip directory and each array's header before one byte of data is
 loaded. The limits (:data:`LIMITS`) are raised by an environment variable or the matching global
 flag (``gps-casadi --max-text-bytes N ...``).
@@ -120,13 +120,6 @@ def open_regular(path: str | Path, kind: str = "binary") -> BinaryIO:
     except BaseException:
         os.close(fd)
         raise
-
-
-def check_regular_file(path: str | Path, kind: str = "binary") -> Path:
-    """Refuse what :func:`open_regular` refuses, for a library that opens ``path`` itself
-    (``torch.load``)."""
-    open_regular(path, kind).close()
-    return Path(path)
 
 
 def read_bytes(path: str | Path, kind: str = "binary") -> bytes:
