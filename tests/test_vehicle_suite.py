@@ -35,9 +35,10 @@ NEW = [
     "gates_quadrotor_quick",
     "double_integrator_quick",
 ]
-# Not yet converged on every test state with the defaults (record 0033: 3 of 8 and 2 of 8
-# states still restore feasibility for 25-35 iterations after w_tr escalated, or creep)
-CREEPING = {"cartpole_quick", "pendulum_quick"}
+# Not converged on every test state with the defaults: the pendulum's test state 5 ends at a
+# point where its linearization is infeasible (the torque at its bounds on 39 of 40 intervals,
+# Σν = 0.03 in one jump of θ, whatever w_tr or w_ν: record 0035); its first two states converge
+UNFINISHED = {"pendulum_quick"}
 # `continuous: true` rows with a free final time, which the discretizer does not add yet
 FREE_TIME_CONTINUOUS = {"planar_quadrotor_quick"}
 LIMIT = 100
@@ -109,7 +110,7 @@ def test_suite_problem_sets_only_physics_cost_horizon_and_input_guess(name):
     assert 5 <= len(load_problem(REPO / "problems" / f"{name}.yaml").sets["test"].states) <= 20
 
 
-@pytest.mark.parametrize("name", sorted(set(NEW) - CREEPING))
+@pytest.mark.parametrize("name", NEW)
 def test_suite_vehicle_converges_with_the_defaults(name):
     """Two test states per vehicle, both stops within 100 iterations, the independent checks
     (between the nodes where the discretizer imposes ``continuous`` rows: fixed t_f)."""
@@ -129,8 +130,8 @@ def test_continuous_rows_hold_between_the_nodes_with_a_free_final_time(name):
 @pytest.mark.parametrize(
     "name",
     [
-        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason="creeps past 100 iterations (record 0033)"))
-        if n in CREEPING
+        pytest.param(n, marks=pytest.mark.xfail(strict=True, reason="one locally infeasible state (record 0035)"))
+        if n in UNFINISHED
         else n
         for n in NEW
     ],
@@ -159,3 +160,41 @@ def test_floor_is_lowered_only_for_a_run_that_creeps():
     assert trust_region.floor_rule(s, 21, True).w_tr_min == s.w_tr_min
     assert trust_region.update(1e-3, 0.9, trust_region.floor_rule(s, 21, False))[0] == 5e-4
     assert trust_region.update(1e-3, 0.9, s)[0] == s.w_tr_min
+
+
+def test_a_rejected_step_raises_the_weight_until_it_binds():
+    """After a rejected step with predicted decrease P and trust-region term T the weight is at
+    least grow · w_tr · P / T (the same step would cost more than staying), and grow^n's value
+    where that is larger; nothing without a positive P or T."""
+    s = AdaptiveTrustRegion(grow=2.0)
+    assert trust_region.binding_weight(1e-5, 1.0, 1e-4, s) == pytest.approx(2e-5 * 1e4)
+    assert trust_region.binding_weight(1.0, 1.0, 1.0, s) == 2.0
+    assert trust_region.binding_weight(1.0, 1e9, 1e-9, s) == s.w_tr_max
+    assert trust_region.binding_weight(1.0, -1.0, 1.0, s) == 1.0
+    assert trust_region.binding_weight(1.0, 1.0, 0.0, s) == 1.0
+
+
+def test_extrapolation_follows_the_ratio_only_at_the_weight_floor():
+    """α = min(extrapolate, 1 / (2 − ρ)) for ρ > relax_above at w_tr_min, else 1."""
+    s = AdaptiveTrustRegion(extrapolate=4.0)
+    assert trust_region.extrapolation(1.5, s.w_tr_min, s) == pytest.approx(2.0)
+    assert trust_region.extrapolation(1.95, s.w_tr_min, s) == 4.0
+    assert trust_region.extrapolation(2.5, s.w_tr_min, s) == 4.0
+    assert trust_region.extrapolation(0.7, s.w_tr_min, s) == 1.0
+    assert trust_region.extrapolation(1.5, 2 * s.w_tr_min, s) == 1.0
+    assert trust_region.extrapolation(1.5, s.w_tr_min, AdaptiveTrustRegion(extrapolate=1.0)) == 1.0
+
+
+def test_the_first_rejected_step_is_kept_on_trial():
+    """From the straight line the cart-pole's first step raises the merit (ρ < 0): the watchdog
+    keeps it (the record says accepted) because the next iterate's merit, at that step's price,
+    is below the guess's; without the watchdog it is rejected."""
+    p = load_problem(REPO / "problems" / "cartpole_quick.yaml")
+    x0 = p.sets["test"].states[0]
+    for watchdog, accepted in ((1, True), (0, False)):
+        ptr = dataclasses.replace(
+            p.ptr, max_iterations=3, adaptive=dataclasses.replace(p.ptr.adaptive, watchdog=watchdog)
+        )
+        ctx = compile_problem(p, ptr)
+        r = solve_ptr(p, ctx.disc, ctx.sub, x0, *Interpolation(p).guess(x0), ptr)
+        assert r.records[0].rho < 0 and r.records[0].accepted is accepted

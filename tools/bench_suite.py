@@ -10,7 +10,7 @@ iteration limit of both stops at ``--limit`` and ``stop: optimal``: the paper ru
 the one where it first held in the same run (a paper-stop run is that run cut there).
 
 ``--settings`` picks the PTR defaults: ``after`` (the schema's, this tree's), ``before`` (the
-defaults of record 0022 that the schema had until record 0033, recovered through the fields that
+defaults of record 0033 that the schema had until record 0035, recovered through the fields that
 select them: :func:`before_settings`), or ``both`` side by side with their iteration ratios.
 
 Each converged trajectory is checked independently of PTR's RK4 map: the solve_ivp (DOP853,
@@ -69,11 +69,11 @@ SHIPPED = ("rocket_quick", "lander_quick", "quadrotor_quick", "rover_mintime_qui
 
 
 def before_settings(ptr: PTRSettings) -> PTRSettings:
-    """The PTR defaults before decision record 0033 (those of record 0022) on top of ``ptr``: the
-    fields record 0033 added, at the values that select the earlier code path. Pinned settings
+    """The PTR defaults before decision record 0035 (those of record 0033) on top of ``ptr``: the
+    fields record 0035 added or changed, at the values that select the earlier code path. Pinned settings
     (the rocket's fixed trust region) do not read them."""
     if ptr.trust_region != "adaptive":
-        return ptr  # the pinned paper settings (the rocket): nothing of record 0033 applies
+        return ptr  # the pinned paper settings (the rocket): nothing of record 0035 applies
     return dataclasses.replace(
         ptr,
         adaptive=dataclasses.replace(ptr.adaptive, **BEFORE_ADAPTIVE),
@@ -81,13 +81,13 @@ def before_settings(ptr: PTRSettings) -> PTRSettings:
     )
 
 
-# record 0022's ratio test, in the fields that record 0033 added or changed
-BEFORE_OPTIMAL: dict[str, object] = {"defect_tol": 1e-4}
+# record 0033's ratio test, in the fields that record 0035 added or changed (record 0022's
+# defaults, which record 0033 replaced: docs/decisions/0033-suite-defaults-lagrangian-merit.md)
+BEFORE_OPTIMAL: dict[str, object] = {}
 BEFORE_ADAPTIVE: dict[str, object] = {
-    "merit": "multipliers",
-    "step_measure": "first_weight",
-    "probe_after": 0,
-    "creep_floor": 1e-3,  # = w_tr_min: the floor is never lowered
+    "reject_weight": "streak",  # grow^n only
+    "watchdog": 0,  # every rejected step rejected
+    "extrapolate": 1.0,  # never moved along the step
 }
 
 

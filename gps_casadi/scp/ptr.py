@@ -41,8 +41,9 @@ import numpy as np
 
 from ..dynamics.discretize import Discretization, Discretizer
 from ..errors import SubproblemError
+from ..spec.model import resolve_where
 from ..spec.problem import Problem
-from ..spec.settings import PTRSettings
+from ..spec.settings import AdaptiveTrustRegion, PTRSettings
 from . import trust_region
 from .linearization import Singular, linearize
 from .scaling import Scaling
@@ -109,6 +110,7 @@ class _Step:
     t_f: float | None = None  # the reference's free final time
     mu: float = 0.0  # the merit's price of a scaled unit of defect or violation (w_ν, or from λ)
     y: np.ndarray | None = None  # merit lagrangian: the dynamics rows' multipliers pricing the defects
+    trust_term: float = 0.0  # σ_J w_tr Σ‖Δ‖² of the step in its subproblem (reject_weight binding)
 
 
 def solve_ptr(
@@ -201,6 +203,16 @@ class _Context:
         )
 
 
+@dataclass(frozen=True)
+class _Watch:
+    """A watchdog trial: the rejected step taken anyway, its weight, and the last iteration
+    whose ratio test may still show the merit below its reference's."""
+
+    step: _Step
+    w_tr: float
+    deadline: int
+
+
 @dataclass
 class _Run:
     """What changes during a PTR run: the reference, the trust-region weight, the records, the
@@ -221,6 +233,8 @@ class _Run:
     streak_tr: int = 0  # the adaptive trust region's changes in a row (> 0 tighter, < 0 looser)
     kept_tr: int = 0  # accepted steps in a row at an unchanged adaptive w_tr (trust_region.probe)
     step: _Step | None = None
+    watch: _Watch | None = None  # the watchdog's trial in progress (record 0035)
+    watched: bool = False  # whether the run's one watchdog trial was made
     ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
 
     @staticmethod
@@ -283,33 +297,151 @@ def _ratio_test(
     ctx: _Context, run: _Run, it: int, d: Discretization, singular: list[Singular]
 ) -> tuple[Discretization, list[Singular], PTRResult | None]:
     """The adaptive trust region's ratio test of the last step, from the linearization ``d`` at
-    its result: updates w_tr, restores the step's reference and linearization when rejected, and
-    offers an accepted iterate to the stall test (a result when the run has stalled)."""
+    its result: updates w_tr, restores the step's reference and linearization when rejected
+    (after a failed watchdog trial, the trial's reference), moves an accepted iterate along its
+    step where the model's curvature held it short (:func:`_extrapolated`), and offers an
+    accepted iterate to the stall test (a result when the run has stalled)."""
     settings, step = ctx.settings, run.step
     assert step is not None
+    s = settings.adaptive
     phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, step.mu, ctx.rows, ctx.sc, run.t_f, step.y)
     rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
-    rule = trust_region.floor_rule(settings.adaptive, it, run.paper_it > 0)
+    rule = trust_region.floor_rule(s, it, run.paper_it > 0)
+    w_step = run.w_tr
     run.w_tr, accepted, run.streak_tr = trust_region.update(run.w_tr, rho, rule, run.streak_tr)
+    if not accepted and run.paper_it < 0 and s.reject_weight == "binding":
+        # the rejected step must not be the subproblem's answer again (trust_region.binding_weight)
+        run.w_tr = max(run.w_tr, _binding(step, w_step, rule))
+    if run.watch is not None:
+        restored = _watch_verdict(ctx, run, it, step, d, accepted, rule)
+        if restored is not None:
+            run.records[-1].rho, run.records[-1].accepted, run.kept_tr = rho, False, 0
+            return restored[0], restored[1], None
+    elif not accepted and run.paper_it < 0 and s.watchdog > 0 and not run.watched:
+        # the run's first rejected step is taken on trial (record 0035): from the straight line
+        # its reference's merit is the interpolation's defect rather than a trajectory's; not
+        # one that put a free t_f on its bound (_t_f_at_bound)
+        run.watched = True
+        if not _t_f_at_bound(ctx.problem, run.t_f):
+            run.watch = _Watch(step, w_step, it + s.watchdog)
+            accepted, run.w_tr, run.streak_tr = True, w_step, 0
     if accepted and run.streak_tr == 0 and run.paper_it < 0:
         # kept before the paper rule holds: relaxed after probe_after such steps in a row (in the
         # optimal stop's last stretch a relaxed weight only disturbs the stall test: lander 1.22x)
-        run.w_tr, run.kept_tr = trust_region.probe(run.w_tr, run.kept_tr, settings.adaptive)
+        run.w_tr, run.kept_tr = trust_region.probe(run.w_tr, run.kept_tr, s)
     else:
         run.kept_tr = 0
     run.records[-1].rho, run.records[-1].accepted = rho, accepted
     if not accepted:
         run.X, run.U, run.t_f, d, singular = step.X, step.U, step.t_f, step.d, step.singular
-    elif ctx.stall is not None and run.paper_it > 0:
+        return d, singular, None
+    if ctx.stall is not None and run.paper_it > 0:
         # a candidate must meet the non-convex rows themselves, not only their linearization
-        # at its reference (a between-node row's is blind where the reference is outside)
+        # at its reference (a between-node row's is blind where the reference is outside); the
+        # record describes the step's own result, offered before any extrapolation moves it
         held = _rows_held(d, ctx.rows, ctx.sc, settings.eps_nu)
         last = run.records[-1]
         ctx.stall.offer(it - 1, last.cost, run.X, run.U, _feasible(last, settings) and held, run.t_f)
         if ctx.stall.stalled(it - 1) and ctx.stall.best is not None:
             _, Xb, Ub, tb = ctx.stall.best
             return d, singular, run.result(True, it - 1, "converged", Xb, Ub, tb)
+    alpha = trust_region.extrapolation(rho, w_step, rule)
+    if alpha > 1.0 and run.watch is None:
+        moved = _extrapolated(ctx, run, step, alpha, phi_new)
+        if moved is not None:
+            d, singular = moved
     return d, singular, None
+
+
+def _t_f_at_bound(problem: Problem, t_f: float | None) -> bool:
+    """Whether a free final time is on its bound (within 1e-6 of the range). The subproblem is
+    linear in t_f, so a far guess's first step puts a minimum-time problem's t_f on a bound
+    wherever the linearized dynamics allow (the rover: 10 → 2.0 s, its minimum); a rejection of
+    that vertex of the model is information about t_f, the variable that picks the local optimum
+    (taken on trial, 2 of the rover's 4 training states went on to the longer turn, t_f 9.37 s
+    instead of 6.15 s: record 0035)."""
+    free = problem.free_t_f
+    if free is None or t_f is None:
+        return False
+    tol = 1e-6 * (free.max - free.min)
+    return bool(t_f <= free.min + tol or t_f >= free.max - tol)
+
+
+def _binding(step: _Step, w_step: float, rule: AdaptiveTrustRegion) -> float:
+    """The weight that excludes the rejected ``step`` taken at ``w_step`` (trust_region.binding_weight)."""
+    return trust_region.binding_weight(w_step, step.phi_ref - step.model_new, step.trust_term, rule)
+
+
+def _watch_verdict(
+    ctx: _Context,
+    run: _Run,
+    it: int,
+    step: _Step,
+    d: Discretization,
+    accepted: bool,
+    rule: AdaptiveTrustRegion,
+) -> tuple[Discretization, list[Singular]] | None:
+    """The watchdog's test after the ratio test of ``step`` (record 0035): the current iterate
+    (the step's result if ``accepted``, else its reference) priced as the trial step was,
+    φ_trial; below the trial's reference φ the trial succeeded (None); at the deadline without
+    that the run returns to the trial's reference with the weight that a rejection would have
+    set (the reference's linearization returned)."""
+    watch = run.watch
+    assert watch is not None
+    X, U, t_f, dc = (run.X, run.U, run.t_f, d) if accepted else (step.X, step.U, step.t_f, step.d)
+    trial = watch.step
+    phi = trust_region.penalized_cost(ctx.problem, dc, X, U, trial.mu, ctx.rows, ctx.sc, t_f, trial.y)
+    if phi < trial.phi_ref:
+        run.watch = None
+        return None
+    if it < watch.deadline:
+        return None
+    run.watch = None
+    run.X, run.U, run.t_f = trial.X, trial.U, trial.t_f
+    s = ctx.settings.adaptive
+    w = max(watch.w_tr * s.grow, _binding(trial, watch.w_tr, rule) if s.reject_weight == "binding" else 0.0)
+    run.w_tr, run.streak_tr = float(min(s.w_tr_max, w)), 1
+    return trial.d, trial.singular
+
+
+def _extrapolated(
+    ctx: _Context, run: _Run, step: _Step, alpha: float, phi_new: float
+) -> tuple[Discretization, list[Singular]] | None:
+    """The accepted iterate moved to x̄ + α Δ along its step from the reference x̄ (t_f within its
+    bounds), with the linearization there, if the merit there is below ``phi_new`` (the step's
+    own) and no model constraint is violated more than at the step's result; α halved towards
+    1 twice when not (:func:`gps_casadi.scp.trust_region.extrapolation`). The affine rows (the
+    boundary conditions, the linearized dynamics where the reference meets them) hold on the
+    whole line; a convex bound can be left beyond α = 1, hence the check. None: not moved."""
+    problem = ctx.problem
+    base = max(_model_violation(problem, run.X, run.U), 0.0)
+    for _ in range(EXTRAPOLATION_TRIES):
+        X = step.X + alpha * (run.X - step.X)
+        U = step.U + alpha * (run.U - step.U)
+        t_f = run.t_f
+        free = problem.free_t_f
+        if free is not None and run.t_f is not None and step.t_f is not None:
+            t_f = float(np.clip(step.t_f + alpha * (run.t_f - step.t_f), free.min, free.max))
+        if _model_violation(problem, X, U) <= base + 1e-9:
+            d, singular = linearize(ctx.disc, X, U, t_f)
+            phi = trust_region.penalized_cost(problem, d, X, U, step.mu, ctx.rows, ctx.sc, t_f, step.y)
+            if phi < phi_new:
+                run.X, run.U, run.t_f = X, U, t_f
+                return d, singular
+        alpha = 0.5 * (1.0 + alpha)
+    return None
+
+
+EXTRAPOLATION_TRIES = 3  # α, then halfway to 1 twice: α = 4 → 2.5 → 1.75
+
+
+def _model_violation(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
+    """max over the model's normalized violations at the nodes where each applies (0: none)."""
+    model = problem.model
+    if not model.violations:
+        return 0.0
+    C = np.asarray(model.violation_function().map(problem.K)(X.T, U.T)).T
+    return max(float(C[resolve_where(v.where, problem.K), j].max()) for j, v in enumerate(model.violations))
 
 
 def _write(ctx: _Context, run: _Run, x0: np.ndarray, d: Discretization, it: int) -> None:
@@ -416,7 +548,7 @@ def _pending_step(
     else:
         phi_ref = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, mu, ctx.rows, ctx.sc, run.t_f)
         model_new = J_model + mu * ctx.sc.cost * (rec.vc + rec.vb)
-    return _Step(run.X, run.U, d, singular, phi_ref, model_new, run.t_f, mu, y)
+    return _Step(run.X, run.U, d, singular, phi_ref, model_new, run.t_f, mu, y, rec.J_tr)
 
 
 def _stop_test(ctx: _Context, run: _Run, it: int, rec: IterationRecord) -> PTRResult | None:

@@ -131,6 +131,41 @@ def dynamics_multipliers(sub: Subproblem) -> np.ndarray | None:
     return np.asarray(sol.z)[sub.lay.dyn_rows]
 
 
+def binding_weight(w_tr: float, predicted: float, trust_term: float, s: AdaptiveTrustRegion) -> float:
+    """The weight after a rejected step under ``reject_weight: binding`` (record 0035): at least
+    grow · w_tr · P / T, P = φ(ref) − L(new) the step's predicted decrease and T = σ_J w_tr Σ‖Δ‖²
+    its trust-region term in the subproblem, within w_tr_max.
+
+    The subproblem's objective at the rejected step is about L(new) + T ≤ φ(ref) (Δ = 0 is
+    feasible with ν), so P ≳ T; at a weight w' with (w' / w_tr) T > P the same step costs more
+    than staying, and the subproblem cannot return it. Where w_tr is far below the scale at
+    which it limits the step (the cost's own curvature sets the step, as at the creep floor
+    1e-5), grow^n from there took 5 rejected iterations of the same step before the weight
+    mattered (the cart-pole, record 0033); this reaches it in one. Where the weight binds,
+    P ≈ T and this is ≈ grow · w_tr, the rule of :func:`update`."""
+    if trust_term <= 0.0 or not np.isfinite(predicted) or predicted <= 0.0:
+        return w_tr
+    return float(min(s.w_tr_max, max(w_tr, s.grow * w_tr * predicted / trust_term)))
+
+
+def extrapolation(rho: float, w_tr: float, s: AdaptiveTrustRegion) -> float:
+    """α of the extrapolated iterate x̄ + α Δ after an accepted step with ratio ρ taken at weight
+    ``w_tr`` (record 0035): min(``extrapolate``, 1 / (2 − ρ)) where ρ > relax_above and w_tr is
+    at the floor of the rule ``s``, else 1 (no move).
+
+    At the floor the weight no longer limits the step: Δ minimizes the model along its own
+    direction, m(α) = φ̄ − a (α − α²/2), and a merit quadratic along it with curvature b,
+    φ(α) = φ̄ − a α + b α²/2, gives ρ = (φ̄ − φ(1)) / (φ̄ − m(1)) = 2 − b / a, so the merit's
+    minimum along the step is at α = a / b = 1 / (2 − ρ). ρ ≈ 1.95 step after step (the pendulum
+    swing-up at w_tr = 1e-5, Σ‖Δ‖² falling 10 % per iteration: the convex model has the cost's
+    curvature and not the dynamics' part of the Lagrangian's) says the steps are 20 times too
+    short. The cap keeps the move where the quadratic picture holds: the defect of x̄ + α Δ grows
+    as α², 16 times the step's at α = 4; the iterate's merit is checked there (ptr._extrapolated)."""
+    if s.extrapolate <= 1.0 or rho <= s.relax_above or w_tr > s.w_tr_min * (1.0 + 1e-9):
+        return 1.0
+    return float(min(s.extrapolate, 1.0 / max(2.0 - rho, 1.0 / s.extrapolate)))
+
+
 def ratio(phi_ref: float, phi_new: float, model_new: float) -> float:
     """ρ = (φ(ref) − φ(new)) / (φ(ref) − L(new)), 1 when the predicted decrease is round-off."""
     predicted = phi_ref - model_new

@@ -88,6 +88,14 @@ def nonneg(x: Any) -> float:
     return v
 
 
+@kind("number ≥ 1")
+def at_least_one(x: Any) -> float:
+    v = _num(x)
+    if v < 1:
+        raise Bad(f"must be a number >= 1, got {x!r}")
+    return v
+
+
 @kind("number in (0, 1]")
 def fraction(x: Any) -> float:
     v = _num(x)
@@ -380,6 +388,7 @@ MAX_WIDTH = 4096  # hidden units per layer
 Stop = Literal["paper", "optimal"]
 TrustRegion = Literal["fixed", "adaptive"]
 Merit = Literal["lagrangian", "multipliers", "w_nu"]
+RejectWeight = Literal["binding", "streak"]
 StepMeasure = Literal["weighted", "first_weight"]
 Switch = Literal["auto", "on", "off"]
 QuaternionFinal = Literal["vector", "all"]
@@ -504,6 +513,36 @@ class AdaptiveTrustRegion:
     )
     creep_after: int = setting(
         20, integer(0), "iterations without the paper rule after which the floor is `creep_floor`", tier="expert"
+    )
+    # Record 0035: before the paper rule, a rejected step's weight is raised at least to where
+    # the trust-region term of that very step is grow × its predicted decrease, so the subproblem
+    # cannot return it again; `streak` (record 0033): grow^n only, 5 rejections to leave 1e-5
+    reject_weight: RejectWeight = switch(
+        "binding",
+        "w_tr after a rejected step, before the paper rule: `binding` (at least grow · w_tr · P / T, P the step's "
+        "predicted decrease and T its trust-region term, so the rejected step is excluded) or `streak` (grow^n only)",
+        tier="expert",
+    )
+    # Record 0035: the first rejected step of a run is taken on trial (a watchdog): kept if the
+    # merit falls below its reference's within this many iterations, else the run returns there;
+    # the straight line's merit is the interpolation's defect, not a trajectory's
+    watchdog: int = setting(
+        1,
+        integer(0),
+        "iterations a run's first rejected step is kept on trial: kept if the merit (at the rejected step's price) "
+        "falls below its reference's within them, else the run returns to the reference with the larger w_tr; 0: never",
+        tier="expert",
+    )
+    # Record 0035: where w_tr is at its floor and ρ > relax_above, the step is limited by the
+    # model's own curvature, which ρ says is 1 / (2 − ρ) times too large along it: the iterate is
+    # moved to x̄ + α Δ, α = min(extrapolate, 1 / (2 − ρ)), if the merit there is lower
+    extrapolate: float = setting(
+        4.0,
+        at_least_one,
+        "largest α of the extrapolated iterate x̄ + α Δ after an accepted step with ρ > relax_above at the floor "
+        "of w_tr (α = min(this, 1 / (2 − ρ)), taken where its merit is below the step's and no model constraint "
+        "is violated more); 1: never",
+        tier="expert",
     )
     probe_after: int = setting(
         3,
