@@ -437,3 +437,24 @@ def test_a_changed_copy_in_a_run_is_refused_by_its_recorded_hash(fake_run, tmp_p
     csv = _states_csv(tmp_path / "s.csv", fake_run[1], fake_run[1].sets["test"].states[:1])
     line = refused(["rollout", str(run), "--states", str(csv), "--out", str(tmp_path / "r.npz")], tmp_path, capsys, 15)
     assert "does not match the manifest's" in line and "was changed" in line
+
+
+def test_a_subproblem_solve_is_bounded_in_wall_time(quick_problem):
+    """Every Clarabel solve has a wall-clock limit (``time_limit``, 60 s by default,
+    ``ptr.clarabel.time_limit`` to change it): a solve that reaches it ends with status MaxTime,
+    which PTR reports as a failed subproblem in one status line instead of hanging. Here the
+    limit is set far below one interior-point iteration so that the first solve reaches it."""
+    from gps_casadi.scp.initial import interpolation
+    from gps_casadi.scp.ptr import solve_ptr
+    from gps_casadi.scp.solver import SOLVE_SECONDS, clarabel_settings
+    from gps_casadi.scp.workspace import compile_problem
+
+    assert clarabel_settings().time_limit == SOLVE_SECONDS == 60.0
+    p = quick_problem
+    ptr = p.ptr.with_overrides(clarabel=(("time_limit", 1e-9),))
+    ws = compile_problem(p, ptr)
+    x0 = p.sets["test"].states[0]
+    t0 = time.perf_counter()
+    r = solve_ptr(p, ws.disc, ws.sub, x0, *interpolation(p, "straight-line").guess(x0), ptr)
+    assert time.perf_counter() - t0 < 10.0
+    assert not r.converged and "MaxTime" in r.status, r.status

@@ -305,6 +305,7 @@ CLARABEL_TYPES: dict[str, Checker] = {
     "iterative_refinement_max_iter": integer(0),
     "direct_solve_method": literal_choice(DirectSolveMethod),
     "max_step_fraction": fraction,
+    "time_limit": positive,
 }
 
 
@@ -648,7 +649,8 @@ class PTRSettings:
         (),
         clarabel_overrides,
         "Clarabel settings by name: " + ", ".join(f"`{k}`" for k in CLARABEL_TYPES) + ". Presolve and "
-        "zero-dropping are always off, one thread",
+        "zero-dropping are always off, one thread; `time_limit` [s] defaults to 60 (a solve that reaches it "
+        "ends as a failed subproblem, status MaxTime)",
         tier="expert",
     )
 
