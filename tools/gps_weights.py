@@ -19,6 +19,7 @@ takes and the time term's weight.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 from pathlib import Path
@@ -40,10 +41,54 @@ def _put(data: dict, key: str, value) -> None:
         data[last] = value
 
 
-def overlay(problem: Path, out: Path, iterations: int, test_count: int, sets: list[str], unsets: list[str]) -> Path:
+# A suite file (problems/<vehicle>_quick.yaml of tools/bench_suite.py) holds PTR's test set only:
+# GPS there runs at the quick files' size (rover_mintime_quick.yaml's gps section), its training
+# and validation states drawn from the test set's box (other seeds) and σ 5 % of the box's
+# half-widths.
+QUICK_GPS = {
+    "samples": 4,
+    "network": {"hidden": [32, 32], "activation": "relu", "project_inputs": True},
+    "train": {"batch": 256, "lr": 1.0e-3, "lr_final": 1.0e-4, "steps": 1000},
+    "imitation": {"samples": 20, "steps": 2000, "check_every": 200},
+}
+SUITE_TRAIN, SUITE_VALIDATION = 6, 2
+
+
+def complete_suite_file(data: dict) -> None:
+    """Training and validation sets and a quick gps section for a file that has only ``test``."""
+    sets = data["initial_states"]
+    test = sets["test"]
+    box = test.get("uniform")
+    if "train" not in sets:
+        if box is None:
+            raise SystemExit("a file without a training set needs a `uniform` test set to draw one from")
+        sets["train"] = {
+            "base": copy.deepcopy(test["base"]),
+            "uniform": copy.deepcopy(box),
+            "count": SUITE_TRAIN,
+            "seed": 1000,
+        }
+        sets["validation"] = {
+            "base": copy.deepcopy(test["base"]),
+            "uniform": copy.deepcopy(box),
+            "count": SUITE_VALIDATION,
+            "seed": 1001,
+        }
+    if "gps" not in data:
+        gps = dict(QUICK_GPS)
+        if box is not None:
+            gps["sigma"] = {k: 0.05 * (hi - lo) / 2 for k, (lo, hi) in box.items()}
+        data["gps"] = gps
+    data.setdefault("execution", {"workers": 1})
+
+
+def overlay(
+    problem: Path, out: Path, iterations: int, test_count: int, sets: list[str], unsets: list[str], tag: str = ""
+) -> Path:
     """The problem with GPS at ``iterations`` iterations, ``test_count`` uniform test states, a
     one-pair Table 3 and the ``--set KEY=VALUE`` / ``--unset KEY`` overrides, beside its model."""
     data = yaml.safe_load(problem.read_text())
+    complete_suite_file(data)
     data["initial_states"]["test"]["count"] = test_count
     for kv in sets:
         key, value = kv.split("=", 1)
@@ -55,7 +100,7 @@ def overlay(problem: Path, out: Path, iterations: int, test_count: int, sets: li
     data["gps"]["min_iterations"] = iterations
     ptr = data.get("ptr", {})
     data["evaluation"] = {"w_nu": [float(ptr.get("w_nu", 1e4))], "w_tr": [float(ptr.get("w_tr", 1.0))]}
-    path = out / problem.name
+    path = out / f"{problem.stem}{tag}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 
@@ -124,6 +169,41 @@ def first_step(problem_file: Path) -> None:
             )
 
 
+def parse_variant(text: str) -> tuple[str, list[str]]:
+    """``NAME:KEY=VALUE;KEY=VALUE`` (or ``NAME:`` for the file as it is) -> (name, overrides)."""
+    name, _, rest = text.partition(":")
+    return name, [kv for kv in rest.split(";") if kv]
+
+
+def side_by_side(results: dict) -> str:
+    """A markdown table: per problem and variant, PTR from each initializer (converged, mean
+    iterations to the paper rule / to the optimum), the rollouts meeting the final conditions,
+    the references' mean t_f per GPS iteration."""
+    lines = [
+        "| problem | variant | GPS | imitation | straight-line | meet final: GPS / imitation | refs' t_f per it. |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for name, per in results.items():
+        for var, r in per.items():
+            cells = []
+            for init in ("gps", "imitation", "straight-line"):
+                c = r["ptr"].get(init)
+                cells.append(
+                    "—"
+                    if c is None
+                    else f"{c['converged']}, {c['paper_iterations']:.2f} / {c['optimal_iterations']:.1f}"
+                )
+            hits = " / ".join(
+                f"{r['rollouts'][pol]['n_hit']}/{r['rollouts'][pol]['n']}" if pol in r["rollouts"] else "—"
+                for pol in ("gps", "imitation")
+            )
+            t_f = " ".join(f"{t[1]:.2f}" for t in r["t_f"]) or "fixed"
+            if r.get("t_f_ptr"):
+                t_f += f" (PTR {r['t_f_ptr'][1]:.2f})"
+            lines.append(f"| {name} | {var} | {' | '.join(cells)} | {hits} | {t_f} |")
+    return "\n".join(lines)
+
+
 def cli() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("problems", nargs="+", type=Path)
@@ -133,6 +213,14 @@ def cli() -> None:
     ap.add_argument("--test-count", type=int, default=20)
     ap.add_argument("--set", action="append", default=[], dest="sets", metavar="KEY=VALUE")
     ap.add_argument("--unset", action="append", default=[], dest="unsets", metavar="KEY")
+    ap.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        dest="variants",
+        metavar="NAME:KEY=VALUE;...",
+        help="run every problem once per variant, its overrides on top of --set (NAME: alone: as --set has it)",
+    )
     args = ap.parse_args()
     if args.first_step:
         for problem in args.problems:
@@ -141,36 +229,31 @@ def cli() -> None:
     if args.out is None:
         ap.error("--out is required (the run directories and summary.json)")
     args.out.mkdir(parents=True, exist_ok=True)
-    results = {}
+    variants = [parse_variant(v) for v in args.variants] or [("as-is", [])]
+    results: dict[str, dict] = {}
     for problem in args.problems:
-        path = overlay(problem, args.out, args.iterations, args.test_count, args.sets, args.unsets)
-        run = args.out / f"run_{problem.stem}"
-        t0 = time.perf_counter()
-        if main(["--quiet", "run", str(path), "--out", str(run), "--workers", "1"]) != 0:
-            raise SystemExit(f"{path}: gps-casadi run failed")
-        results[problem.stem] = {"seconds": time.perf_counter() - t0, **summarize(run)}
-        print(json.dumps({problem.stem: results[problem.stem]}, default=float), flush=True)
-    (args.out / "summary.json").write_text(json.dumps(results, indent=2, default=float))
-    for name, r in results.items():
-        print(f"\n{name} ({r['seconds']:.0f} s): val cost {' '.join(f'{v:.4g}' for v in r['val_cost'])}")
-        if r.get("t_f_ptr"):
-            print(
-                "  straight-line PTR solutions' t_f on the training states: "
-                + "/".join(f"{v:.2f}" for v in r["t_f_ptr"])
-            )
-        if r["t_f"]:
-            print(
-                "  references' t_f (min/mean/max) per iteration: "
-                + "; ".join("/".join(f"{v:.2f}" for v in t) for t in r["t_f"])
-            )
-        for init, s in r["ptr"].items():
-            print(
-                f"  {init:14s} paper {s['converged']} {s['paper_iterations']:.2f} it; optimal {s['optimal_converged']} "
-                f"{s['optimal_iterations']:.1f} it"
-            )
-        for pol, g in r["rollouts"].items():
-            print(f"  rollouts {pol}: " + ", ".join(f"{k} {v}" for k, v in g.items()))
-        print(f"  test rollouts' t_f: {r['test_t_f']}")
+        for var, extra in variants:
+            tag = "" if len(variants) == 1 else f"_{var}"
+            path = overlay(problem, args.out, args.iterations, args.test_count, args.sets + extra, args.unsets, tag)
+            run = args.out / f"run_{problem.stem}{tag}"
+            t0 = time.perf_counter()
+            if main(["--quiet", "run", str(path), "--out", str(run), "--workers", "1"]) != 0:
+                raise SystemExit(f"{path}: gps-casadi run failed")
+            r = {"seconds": time.perf_counter() - t0, **summarize(run)}
+            results.setdefault(problem.stem, {})[var] = r
+            print(json.dumps({problem.stem: {var: r}}, default=float), flush=True)
+            (args.out / "summary.json").write_text(json.dumps(results, indent=2, default=float))
+    for name, per in results.items():
+        for var, r in per.items():
+            print(f"\n{name} [{var}] ({r['seconds']:.0f} s): val cost {' '.join(f'{v:.4g}' for v in r['val_cost'])}")
+            for init, c in r["ptr"].items():
+                print(
+                    f"  {init:14s} paper {c['converged']} {c['paper_iterations']:.2f} it; "
+                    f"optimal {c['optimal_converged']} {c['optimal_iterations']:.1f} it"
+                )
+    table = side_by_side(results)
+    (args.out / "table.md").write_text(table + "\n")
+    print("\n" + table)
 
 
 if __name__ == "__main__":

@@ -167,6 +167,65 @@ def _gps_scaling(problem: Problem, scaling: Scaling) -> Scaling | None:
     return None if problem.gps.scaling == "none" or scaling.identity else scaling
 
 
+AUTO_ON_POLICY = 4  # gps.on_policy: auto under a scaled PTR (decision record 0036)
+
+
+def start_mode(problem: Problem) -> str:
+    """``gps.start`` resolved: ``auto`` is ``solutions`` under a scaled PTR and the paper's
+    ``straight-line`` with ``ptr.scaling: none`` (the rocket files and their golden runs)."""
+    start = problem.gps.start
+    if start == "auto":
+        return "straight-line" if problem.ptr.scaling == "none" else "solutions"
+    return start
+
+
+def gps_mode(problem: Problem) -> str:
+    """``gps.mode`` resolved: ``auto`` is ``optimal`` under a scaled PTR, ``paper`` with
+    ``ptr.scaling: none``. Why: in paper mode the references after the first iteration are one
+    penalized SCP step toward the policy, a step that leaves the optimum the imitation baseline
+    trains on; the optimal mode's plain PTR steps bring them back (and hold a free t_f at the
+    optimum's, where the paper mode let it drift by seconds: records 0034, 0036)."""
+    mode = problem.gps.mode
+    if mode == "auto":
+        return "paper" if problem.ptr.scaling == "none" else "optimal"
+    return mode
+
+
+def on_policy_count(problem: Problem) -> int:
+    """``gps.on_policy`` resolved: ``auto`` is :data:`AUTO_ON_POLICY` rollouts of the deployed
+    policy per trajectory under a scaled PTR, 0 (the paper's samples only) with ``ptr.scaling:
+    none``. Why: the LQR samples lie around the references; the deployed policy drifts off them,
+    and its own states, labelled by the references' LQR, are the states PTR's initial guesses
+    are made of (DAgger)."""
+    n = problem.gps.on_policy
+    if n == "auto":
+        return 0 if problem.ptr.scaling == "none" else AUTO_ON_POLICY
+    return int(n)
+
+
+def initial_references(
+    problem: Problem, data: dict[str, np.ndarray]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """(X, U, T) of the first GPS iteration's references, one per training state of ``data``
+    (datasets.npz); T the free final times (None for a fixed t_f).
+
+    ``straight-line`` (the paper): the straight-line guess with t_f at its guess. ``solutions``
+    (decision record 0036): the straight-line PTR solutions ``run`` already solved to build the
+    training set. Why: the paper's first penalized step from straight-line is one SCP step from
+    an infeasible guess, so GPS's first samples lie far from the optimum the imitation baseline
+    trains on from the start (a free t_f fell to its bound on that step, record 0034); from the
+    solutions, J_trp's first target ū is the optimum itself, the step stays there, and the time
+    head is fitted to the optimal t_f."""
+    X0 = data["train"]
+    if start_mode(problem) == "solutions":
+        T = np.array(data["train_ptr_T"], dtype=float) if problem.free_t_f is not None else None
+        return np.array(data["train_ptr_X"]), np.array(data["train_ptr_U"]), T
+    init = interpolation(problem, "straight-line")
+    guesses = [init.guess(x) for x in X0]
+    T = np.full(len(X0), problem.t_f) if problem.free_t_f is not None else None
+    return np.stack([a for a, _ in guesses]), np.stack([b for _, b in guesses]), T
+
+
 def _state_weights(problem: Problem, q: np.ndarray, weights: tuple[tuple[str, float], ...]) -> np.ndarray:
     """``q`` with ``weights`` (state component or group → weight) in their places, then 0 on the
     LQR's ``skip_states``."""
@@ -492,19 +551,12 @@ class GPSRun:
             )
         st = self.load_latest() if resume else None
         if st is None:
-            init = interpolation(p, "straight-line")
-            guesses = [init.guess(x) for x in X0]
-            st = GPSState(
-                0,
-                np.stack([a for a, _ in guesses]),
-                np.stack([b for _, b in guesses]),
-                [],
-                [],
-                T=np.full(len(X0), p.t_f) if p.free_t_f is not None else None,
-            )
+            X_ref, U_ref, T_ref = initial_references(p, data)
+            st = GPSState(0, X_ref, U_ref, [], [], T=T_ref)
         sig, sig_e = sigma_vectors(p)
         lqr = lqr_weights(p)
-        optimal = g.mode == "optimal"
+        optimal = gps_mode(p) == "optimal"
+        n_on_policy = on_policy_count(p)
         ref = ProblemRef.of(p)
         while not st.stopped and st.iteration < g.max_iterations:
             it = st.iteration  # 0-based index of the iteration being run
@@ -516,7 +568,9 @@ class GPSRun:
             # free final time: J_trp also pulls t_f toward the time head's π_t(x_0) (the reference's
             # own t_f at the first iteration, as ū stands in for π there)
             T_target = None if st.T is None else (st.T if it == 0 else final_times(self.policy, p, X0))
-            X_policy = self._on_policy_states(X0, it, sig * scale, sig_e * scale) if g.on_policy and it else None
+            X_policy = (
+                self._on_policy_states(X0, it, sig * scale, sig_e * scale, n_on_policy) if n_on_policy and it else None
+            )
             items = [
                 GPSItem(
                     problem=ref,
@@ -646,11 +700,14 @@ class GPSRun:
         )
         return info
 
-    def _on_policy_states(self, X0: np.ndarray, it: int, sigma: np.ndarray, sigma_euler: np.ndarray) -> np.ndarray:
-        """(N, n, K, nx) for ``gps.on_policy`` = n: the deployed policy's rollouts (the RK4 map
+    def _on_policy_states(
+        self, X0: np.ndarray, it: int, sigma: np.ndarray, sigma_euler: np.ndarray, n: int | None = None
+    ) -> np.ndarray:
+        """(N, n, K, nx) for ``gps.on_policy`` resolved to n: the deployed policy's rollouts (the RK4 map
         validation uses) from each training state and from the first n − 1 of the perturbed
         initial states its LQR samples start from (the same draws: :func:`sample_starts`)."""
-        p, n = self.p, self.g.on_policy
+        p = self.p
+        n = on_policy_count(p) if n is None else n
         starts = []
         for i, x0 in enumerate(X0):
             X0s = sample_starts(p, x0, sigma, sigma_euler, self.g.samples, self.g.seed, it, i)

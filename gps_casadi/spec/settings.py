@@ -171,6 +171,14 @@ def count_schedule(x: Any) -> int | tuple[int, ...]:
     return integer(0)(x)
 
 
+@kind("integer ≥ 0, or `auto`")
+def count_or_auto(x: Any) -> int | str:
+    """A count, or ``auto`` (resolved from the problem where it is used)."""
+    if x == "auto":
+        return "auto"
+    return integer(0)(x)
+
+
 def schedule_at(schedule: int | tuple[int, ...], iteration: int) -> int:
     """The entry of GPS iteration ``iteration`` (0-based) of a schedule; its last entry repeats."""
     if isinstance(schedule, int):
@@ -385,11 +393,12 @@ Switch = Literal["auto", "on", "off"]
 QuaternionFinal = Literal["vector", "all"]
 Activation = Literal["relu", "tanh"]
 SamplesFrom = Literal["latest", "all"]
-GPSMode = Literal["paper", "optimal"]
+GPSMode = Literal["auto", "paper", "optimal"]
 Baseline = Literal["imitation", "none"]
 Sweep = Literal["bounded", "full"]
 GPSScaling = Literal["auto", "none"]
 LQRWeights = Literal["auto", "given"]
+GPSStart = Literal["auto", "straight-line", "solutions"]
 
 
 @schema
@@ -754,6 +763,15 @@ class GPSSettings:
         "raw, w_trp (‖u_k − π_θ(x̄_k)‖² + (t_f − π_t(x_0))²) (decision record 0034)",
         tier="expert",
     )
+    start: GPSStart = switch(
+        "auto",
+        "the first iteration's references: `straight-line` (the paper's Algorithm 1: the straight-line guess, its "
+        "first penalized SCP step one step from it) or `solutions`, the straight-line PTR solutions of the training "
+        "states that `run` solves first anyway (datasets.npz; the imitation baseline's trajectories), so that GPS's "
+        "first samples are drawn around the optimum and a free t_f starts at the optimum's; auto: `solutions` under "
+        "a scaled PTR (ptr.scaling other than none), `straight-line` with ptr.scaling: none (decision record 0036)",
+        tier="day-to-day",
+    )
     samples: int = setting(
         20, integer(0), "S, LQR-perturbed samples per trajectory and iteration (paper eq. 17)", tier="day-to-day"
     )
@@ -774,9 +792,11 @@ class GPSSettings:
     max_iterations: int = setting(8, integer(1), "GPS iteration budget", tier="day-to-day")
     min_iterations: int = setting(1, integer(1), "… checked only from this iteration on", tier="day-to-day")
     mode: GPSMode = switch(
-        "paper",
+        "auto",
         "`paper`: the paper's references; `optimal`: after each policy-penalized step, `optimal_steps` PTR steps "
-        "at `optimal_w_tr`, the samples drawn around that iterate (references approach the optimum)",
+        "at `optimal_w_tr`, the samples drawn around that iterate (references approach the optimum); auto: "
+        "`optimal` under a scaled PTR (ptr.scaling other than none), `paper` with ptr.scaling: none (decision "
+        "record 0036)",
         tier="day-to-day",
     )
     optimal_steps: int | tuple[int, ...] = setting(
@@ -806,12 +826,13 @@ class GPSSettings:
         "straight-line only",
         tier="day-to-day",
     )
-    on_policy: int = setting(
-        0,
-        integer(0),
+    on_policy: int | str = setting(
+        "auto",
+        count_or_auto,
         "DAgger-style samples: from the second iteration on, n rollouts per trajectory of the deployed policy "
         "through the RK4 map (from x_init and the first n − 1 perturbed starts of its LQR samples), labelled "
-        "u_k = û_k + K_k (x_k^π − x̂_k) by the reference's LQR; 0: the paper's samples only",
+        "u_k = û_k + K_k (x_k^π − x̂_k) by the reference's LQR; 0: the paper's samples only; auto: 4 under a "
+        "scaled PTR (ptr.scaling other than none), 0 with ptr.scaling: none (decision record 0036)",
         tier="expert",
     )
     project_labels: bool = setting(
