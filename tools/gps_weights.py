@@ -1,5 +1,5 @@
 """GPS policy against the imitation baseline and straight-line on the quick vehicles (decision
-record 0034 in docs/decisions/; docs/results/2026-12-23/gps-weights.md).
+records 0034 and 0036 in docs/decisions/; docs/results/2026-12-23/gps-weights.md, gps-recipe.md).
 
 For each problem file: an overlay (the file's own settings, GPS run for ``--iterations``
 iterations, Table 3 at the default weight pair only) is run with ``gps-casadi run`` in one
@@ -9,7 +9,14 @@ the test states (paper rule at the default pair: converged share, mean iteration
 mean iterations), and the deployed rollouts' hits and gaps when the evaluation reports them.
 
     python tools/gps_weights.py --out /tmp/m problems/rover_mintime_quick.yaml ... [--set gps.w_trp=100]
+    python tools/gps_weights.py --out /tmp/m --iterations 2 --variant "paper:gps.start=straight-line;gps.mode=paper" \
+        --variant new: problems/rover_mintime_quick.yaml problems/dubins_quick.yaml
     python tools/gps_weights.py --first-step problems/rover_mintime_quick.yaml
+
+``--variant NAME:KEY=VALUE;...``: every problem once per variant (its overrides after ``--set``),
+the runs in ``run_<problem>_<NAME>``, and a side-by-side markdown table (``table.md``). A suite
+file (tools/bench_suite.py) holds only a test set: its overlay draws 6 training and 2 validation
+states from the test set's box and takes the quick files' gps section (:data:`QUICK_GPS`).
 
 ``--first-step``: the first GPS iteration's penalized SCP step from straight-line (its t_f target
 the guess) on the first training state, at w_trp 1, 10, 100, 1000, raw and scaled: the t_f it
@@ -75,7 +82,7 @@ def complete_suite_file(data: dict) -> None:
             "seed": 1001,
         }
     if "gps" not in data:
-        gps = dict(QUICK_GPS)
+        gps = copy.deepcopy(QUICK_GPS)  # the overrides then change this file's copy only
         if box is not None:
             gps["sigma"] = {k: 0.05 * (hi - lo) / 2 for k, (lo, hi) in box.items()}
         data["gps"] = gps

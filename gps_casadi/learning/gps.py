@@ -21,6 +21,12 @@ policy trained around them, approach the optimum rather than the plateau where t
 rule stops (docs/decisions). ``project_labels`` fits the samples' labels projected onto the
 input-only constraints, the inputs the deployed policy can apply.
 
+The default recipe (decision record 0036): under a scaled PTR, ``gps.start``, ``gps.mode`` and
+``gps.on_policy`` left at ``auto`` start the references at the training states' straight-line
+PTR solutions (not the straight-line guess), run the optimal mode and add 4 rollouts of the
+deployed policy per trajectory; with ``ptr.scaling: none`` (the rocket files) ``auto`` is the
+paper's Algorithm 1 above.
+
 Free final time: every reference carries its t_f; the trajectory update's J_trp adds
 w_trp (t_f − π_t(x_0))², with π_t the policy's time head (network.TimeHead), refitted after each
 update on the updated (x_0, t_f); samples are drawn with the updated t_f held; rollouts use
