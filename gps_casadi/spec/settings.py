@@ -800,10 +800,10 @@ class GPSSettings:
         tier="day-to-day",
     )
     optimal_steps: int | tuple[int, ...] = setting(
-        10,
+        5,
         count_schedule,
         "PTR steps per trajectory in optimal mode; a list gives one entry per GPS iteration, the last repeating "
-        "(as `train.steps`)",
+        "(as `train.steps`); 5 (decision record 0036; every rocket file pins its own)",
         tier="day-to-day",
     )
     optimal_w_tr: float = setting(1e-3, positive, "their trust-region weight", tier="expert")
