@@ -467,11 +467,15 @@ def test_free_final_time_c_rollout_equals_python_rk4_rollout(rover_exported, rov
         f"rover, C vs rollout --integrator rk4 on {len(X0)} states: max |dX| {dX:.1e}, |dU| {dU:.1e}, |dt_f| {dT:.1e}"
     )
     assert dX < 1e-9 and dU < 1e-9 and dT < 1e-9
-    # the time head alone, also where the clip binds (py far out: the trained head is nearly flat)
+    # the time head alone, also where the clip binds: the state column the head leans on most,
+    # pushed far out on both sides (the trained head is nearly flat, so "far" is many σ)
     init = PolicyInitializer.from_run(problem, rover_run)
     free = problem.free_t_f
+    head = init.policy.time_head
+    j = int(np.argmax(np.abs(head.coef[1:])))
+    assert head.coef[1 + j] != 0.0
     far = X0[:4].copy()
-    far[:, 1] = [-1e5, -1e3, 1e3, 1e5]
+    far[:, j] = head.mean[j] + head.std[j] * np.array([-1e9, -1e5, 1e5, 1e9])
     probe = np.vstack([X0, far])
     want = final_times(init.policy, problem, probe)
     got = np.array([lib.rov_final_time(np.ascontiguousarray(x).ctypes.data_as(DP)) for x in probe])
