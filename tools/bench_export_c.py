@@ -40,16 +40,6 @@ def _first_line(cmd: list[str]) -> str:
         return "unknown"
 
 
-def _cpu() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown"
-
-
 def _rel(path: Path) -> str:
     try:
         return str(path.resolve().relative_to(REPO))
@@ -159,7 +149,7 @@ Generated code:
 
 Shared library (`-O2`): {r["lib_bytes"]:,} bytes.
 
-Environment: CPU {_cpu()} ({platform.machine()}, 2 cores shared with other jobs); compiler
+Environment: CPU {env["cpu"]} ({platform.machine()}, 2 cores shared with other jobs); compiler
 {env["compiler"]}; Python {env["python"]}, numpy {env["numpy"]},
 torch {env.get("torch", "none")}, casadi {env["casadi"]}, clarabel {env["clarabel"]};
 git commit {commit}{" (with uncommitted changes)" if dirty else ""}.
