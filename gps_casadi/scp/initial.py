@@ -16,7 +16,7 @@ infeasible whatever the virtual control does.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from ..formats.trajectories import NUMERIC_ARRAYS, TRAJECTORY_ARRAYS
 from ..spec.problem import Problem
 from ..util.attitude import slerp
 from ..util.files import read_npz, read_text
+
+if TYPE_CHECKING:
+    from ..dynamics.discretize import Discretizer
 
 
 class Initializer(Protocol):
@@ -60,6 +63,19 @@ class Interpolation:
                 X[:, qs] /= np.linalg.norm(X[:, qs], axis=1, keepdims=True)
         U = np.asarray(self.u_guess(X.T)).T
         return X, U
+
+
+def input_rollout(disc: Discretizer, x0: np.ndarray, U: np.ndarray, t_f: float | None = None) -> np.ndarray:
+    """X (K, nx) with x_0 = ``x0`` and x_{k+1} = F(x_k, u_k): PTR's own RK4-ZOH map (its
+    substeps, the free final time ``t_f``) rolled out with the inputs U (K, nu), a trajectory
+    without defects whose states carry the inputs' consequences to the end (the final condition
+    then holds only where the inputs lead there). PTR's restart after an infeasible stall
+    starts from it (ptr.restart, decision record 0040). Non-finite where the dynamics blow up."""
+    X = np.empty((U.shape[0], x0.shape[0]))
+    X[0] = x0
+    for k in range(U.shape[0] - 1):
+        X[k + 1] = disc.step(k, X[k], U[k], t_f)
+    return X
 
 
 INTERPOLATIONS = ("straight-line", "slerp")

@@ -29,10 +29,17 @@ with the virtual control below ε_ν. A subproblem that Clarabel cannot finish d
 continuation is retried from the same reference with the tighter w_tr (``retries``
 times at most). At the paper's rule the cost still creeps; this reaches the optimum the paper's
 rule stops short of.
+
+With ``ptr.restart`` (``auto``: under the adaptive trust region) a run that stalls before the
+paper's rule where its linearization cannot meet the dynamics (Σ‖ν‖₁ constant above ε_ν at steps
+within ε_tr, :func:`gps_casadi.scp.trust_region.infeasible_stall`) starts again from the rollout
+of its iterate's inputs (:func:`_restarted`), at most ``max_restarts`` times; the iterations go
+on counting, and the first record of a restart says why in its ``restart`` field (record 0040).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -45,6 +52,7 @@ from ..spec.model import resolve_where
 from ..spec.problem import Problem
 from ..spec.settings import AdaptiveTrustRegion, PTRSettings
 from . import trust_region
+from .initial import input_rollout
 from .linearization import Singular, linearize
 from .scaling import Scaling
 from .solver import GOOD_STATUS
@@ -75,6 +83,7 @@ class IterationRecord:
     rho: float = float("nan")  # adaptive trust region: actual / predicted decrease of this step
     max_defect_scaled: float = float("nan")  # max |S_x⁻¹ (x_{k+1} − F(x_k, u_k))| (ptr.scaling)
     accepted: bool = True  # adaptive trust region: False when the ratio test rejected the step
+    restart: str = ""  # ptr.restart: this iteration starts a restart, and why (record 0040)
 
 
 @dataclass
@@ -156,6 +165,7 @@ def solve_ptr(
             return run.failed(it, sol.status)
         rec = _record(ctx, run, sol, it, singular, (t0, t1, t2, t3))
         run.records.append(rec)
+        run.restart_note = ""
         if on_iteration is not None:
             on_iteration(rec)
         if ctx.adaptive:
@@ -165,6 +175,10 @@ def solve_ptr(
         if stop is not None:
             return stop
         run.last_cost = rec.cost
+        if run.restarts < settings.restarts and run.paper_it < 0 and it < settings.max_iterations:
+            restarted = _restarted(ctx, run, x0, it)
+            if restarted is not None:
+                ctx, run = ctx.restarted(), restarted
     return run.unfinished(settings.limit)
 
 
@@ -202,6 +216,13 @@ class _Context:
             trust_region.Stall(opt.stall_window, opt.stall_tol) if adaptive else None,
         )
 
+    def restarted(self) -> _Context:
+        """The context of a restarted run: the optimal stop's stall test starts over."""
+        opt = self.settings.optimal
+        return dataclasses.replace(
+            self, stall=trust_region.Stall(opt.stall_window, opt.stall_tol) if self.adaptive else None
+        )
+
 
 @dataclass(frozen=True)
 class _Watch:
@@ -236,6 +257,9 @@ class _Run:
     watch: _Watch | None = None  # the watchdog's trial in progress (record 0035)
     watched: bool = False  # whether the run's one watchdog trial was made
     ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
+    first: int = 1  # the first iteration of this run: 1, or that of its last restart (ptr.restart)
+    restarts: int = 0  # the restarts made after infeasible stalls
+    restart_note: str = ""  # why the next iteration starts a restart (its record says so)
 
     @staticmethod
     def start(problem: Problem, X: np.ndarray, U: np.ndarray, settings: PTRSettings, t_f: float | None) -> _Run:
@@ -306,7 +330,7 @@ def _ratio_test(
     s = settings.adaptive
     phi_new = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, step.mu, ctx.rows, ctx.sc, run.t_f, step.y)
     rho = trust_region.ratio(step.phi_ref, phi_new, step.model_new)
-    rule = trust_region.floor_rule(s, it, run.paper_it > 0)
+    rule = trust_region.floor_rule(s, it - run.first + 1, run.paper_it > 0)  # a restart starts over
     w_step = run.w_tr
     run.w_tr, accepted, run.streak_tr = trust_region.update(run.w_tr, rho, rule, run.streak_tr)
     if not accepted and run.paper_it < 0 and s.reject_weight == "binding":
@@ -450,7 +474,7 @@ def _write(ctx: _Context, run: _Run, x0: np.ndarray, d: Discretization, it: int)
     penalty = Penalty.trust_region(run.w_tr, run.X, run.U, run.t_f, scaling=None if sc.identity else sc)
     if run.t_f is not None:
         penalty.w_t = sc.time_weight(run.w_tr)  # σ_J w_tr / S_t² (w_tr itself without scaling)
-    ctx.sub.write(x0, d, penalty, w_nu=ctx.settings.w_nu, fresh=(it == 1))
+    ctx.sub.write(x0, d, penalty, w_nu=ctx.settings.w_nu, fresh=(it == run.first))
 
 
 def _solved(sol: Solution) -> bool:
@@ -519,6 +543,7 @@ def _record(
         vb=vb,
         singular=tuple(map(str, singular)),
         max_defect_scaled=defect_scaled,
+        restart=run.restart_note,
     )
 
 
@@ -549,6 +574,55 @@ def _pending_step(
         phi_ref = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, mu, ctx.rows, ctx.sc, run.t_f)
         model_new = J_model + mu * ctx.sc.cost * (rec.vc + rec.vb)
     return _Step(run.X, run.U, d, singular, phi_ref, model_new, run.t_f, mu, y, rec.J_tr)
+
+
+def _restarted(ctx: _Context, run: _Run, x0: np.ndarray, it: int) -> _Run | None:
+    """After iteration ``it``: where the run has stalled infeasibly (:func:`_infeasible_stall`),
+    a new run from the rollout of the iterate's inputs (:func:`gps_casadi.scp.initial.input_rollout`)
+    with its t_f, as from a new guess (the first w_tr, no ratio test of the last step, the
+    watchdog's trial and the creep floor's count anew; the stall test and Clarabel's solver fresh),
+    keeping the records, the restarts made and the iteration count (the limit counts them).
+
+    Why the rollout (record 0040): the stalled iterate meets its linearization's least ℓ1
+    residual with the inputs at their bounds, the residual one jump in the states (the pendulum's
+    state 5: θ by −0.093 rad at node 7 → 8). Its rollout has no defect at all: the same inputs
+    carry their consequence to the end, where the final condition, not a defect, is missed, and
+    the linearization about those states leads elsewhere. Any guess on the straight line
+    (its inputs flipped, reversed, seeded at random within the bounds) went back to the same
+    stall; every rollout tried converged. None: no stall, or a rollout that is not finite (then
+    no more restarts are tried)."""
+    note = _infeasible_stall(ctx, run, it)
+    if note is None:
+        return None
+    X = input_rollout(ctx.disc, x0, run.U, run.t_f)
+    if not np.all(np.isfinite(X)):
+        run.restarts = ctx.settings.restarts
+        return None
+    new = _Run.start(ctx.problem, X, run.U, ctx.settings, run.t_f)
+    new.records, new.first, new.restarts = run.records, it + 1, run.restarts + 1
+    new.restart_note = f"{note}; restart {new.restarts} of {ctx.settings.restarts} from the rollout of its inputs"
+    return new
+
+
+def _infeasible_stall(ctx: _Context, run: _Run, it: int) -> str | None:
+    """Why the run has stalled where its linearization cannot meet the dynamics
+    (:func:`gps_casadi.scp.trust_region.infeasible_stall` over this run's last iterations, all
+    accepted, with the paper rule's step measure and the iterate's own scaled defect), or None."""
+    settings, w = ctx.settings, trust_region.STALL_WINDOW
+    recs = run.records[run.first - 1 :]
+    if len(recs) < w or not all(r.accepted for r in recs[-w:]):
+        return None
+    nu = [r.vc + r.vb for r in recs[-w:]]
+    steps = [_step_measure(ctx, r) for r in recs[-w:]]
+    if not trust_region.infeasible_stall(nu, steps, settings.eps_nu, settings.eps_tr):
+        return None
+    own = ctx.sc.virtual_control(run.X[1:] - ctx.disc.step_all(run.X, run.U, run.t_f)) + recs[-1].vb
+    if not trust_region.infeasible_stall(nu, steps, settings.eps_nu, settings.eps_tr, own):
+        return None
+    return (
+        f"infeasible stall at iteration {it}: Σν {nu[-1]:.2e} > ε_ν {settings.eps_nu:g} for {w} iterations "
+        f"within {trust_region.STALL_RTOL:.0%}, steps ≤ ε_tr {settings.eps_tr:g} (last {steps[-1]:.1e}), the iterate's own defect {own:.2e}"
+    )
 
 
 def _stop_test(ctx: _Context, run: _Run, it: int, rec: IterationRecord) -> PTRResult | None:

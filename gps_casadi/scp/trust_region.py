@@ -47,6 +47,7 @@ linearization is right, near 2 where the model's cost curvature overstates the L
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -219,6 +220,44 @@ def step_measure(dtr: float, w_tr: float, w_tr0: float, rule: str) -> float:
 
 
 WEIGHTED_UP_TO = 16.0  # step_measure weighted: linear in w_tr / w_tr,0 up to this ratio, squared above
+
+
+STALL_WINDOW = 3  # infeasible_stall: iterations in a row
+STALL_RTOL = 1e-2  # ... with ν within this fraction of its largest over them
+
+
+def infeasible_stall(
+    nu: Sequence[float],
+    steps: Sequence[float],
+    eps_nu: float,
+    eps_tr: float,
+    own_defect: float | None = None,
+    window: int = STALL_WINDOW,
+    rtol: float = STALL_RTOL,
+) -> bool:
+    """Whether a run has stalled where its linearization cannot meet the dynamics (record 0040):
+    over its last ``window`` iterations j (``nu``: Σ‖ν_j‖₁ + Σ vb_j, ``steps``: the paper rule's
+    step measure, :func:`step_measure`, both in the units of ptr.scaling)
+
+        ν_j > ε_ν,   s_j ≤ ε_tr,   max_j ν_j − min_j ν_j ≤ rtol · max_j ν_j,
+
+    and, given ``own_defect``, the last iterate's own residual (its scaled defect
+    Σ‖S_x⁻¹(x_{k+1} − F(x_k, u_k))‖₁ plus the buffers it uses) is at least (1 − rtol) ν: the step is within the paper rule's ε_tr and removes nothing of a
+    residual the linearization sees exactly, so the iterate is (to first order) a minimizer of the
+    linearization's ℓ1 residual, a stationary point of the infeasibility. No trust-region weight
+    moves it (the step is already the subproblem's answer at any smaller w_tr; at the creep floor
+    the pendulum swing-up's state 5 took Σ‖Δ‖² ≈ 1e-22 for 90 iterations at Σν = 0.0295) and no
+    w_ν either (w_ν = 1e6: the same point, record 0035). A restoration that is making progress,
+    ν falling 10–15 % per iteration at a large w_tr (the cart-pole's from the straight line), has
+    a falling ν and, at a weight above the first one, a step measure above ε_tr."""
+    if len(nu) < window or len(steps) < window:
+        return False
+    v, s = np.asarray(nu[-window:], dtype=float), np.asarray(steps[-window:], dtype=float)
+    if not (np.all(v > eps_nu) and np.all(s <= eps_tr)):
+        return False
+    if float(v.max() - v.min()) > rtol * float(v.max()):
+        return False
+    return own_defect is None or own_defect >= (1.0 - rtol) * float(v[-1])
 
 
 def probe(w_tr: float, kept: int, s: AdaptiveTrustRegion) -> tuple[float, int]:

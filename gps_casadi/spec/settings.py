@@ -615,6 +615,23 @@ class PTRSettings:
         "input guess u(x) at every node of the straight-line/slerp state guess (null: zero input)",
         tier="day-to-day",
     )
+    # Record 0040: an infeasible stall (Σν > ε_ν constant to 1 % for 3 iterations with the step
+    # within ε_tr and ν the iterate's own defect: the linearization's least residual) restarts
+    # from the rollout of the iterate's inputs; the pendulum's test state 5 stalled at Σν = 0.03
+    # from any guess on the straight line. Off with the fixed trust region: the paper's algorithm
+    restart: Switch = switch(
+        "auto",
+        "after an infeasible stall before the paper rule (Σ‖ν‖₁ + Σ vb > ε_ν, unchanged to 1 % over 3 iterations "
+        "whose steps are within ε_tr, and equal to the iterate's own defect: the linearization's least residual) "
+        "PTR restarts from the rollout x_{k+1} = F(x_k, u_k) of the iterate's inputs from x_0, w_tr back at `w_tr` "
+        "(gps_casadi/scp/trust_region.py `infeasible_stall`, decision record 0040); the iterations before count "
+        "in the limit; `auto`: on with the adaptive trust region, off with the fixed one (the rocket problems)",
+        tier="expert",
+        booleans=("on", "off"),
+    )
+    max_restarts: int = setting(
+        2, integer(0), "the most restarts of `restart` in one run (each counted in `max_iterations`)", tier="expert"
+    )
     nu_scale: float = setting(
         1.0, positive, "ν = nu_scale (ν⁺ − ν⁻) inside the SOCP (the rocket problems use 0.01)", tier="expert"
     )
@@ -671,6 +688,13 @@ class PTRSettings:
     def limit(self) -> int:
         """The iteration limit of the chosen stop."""
         return self.max_iterations if self.stop == "paper" else self.optimal.max_iterations
+
+    @property
+    def restarts(self) -> int:
+        """How many restarts after an infeasible stall a run may make: ``max_restarts`` where
+        ``restart`` is on (``auto``: with the adaptive trust region), else 0."""
+        on = self.restart == "on" or (self.restart == "auto" and self.trust_region == "adaptive")
+        return self.max_restarts if on else 0
 
 
 @schema
