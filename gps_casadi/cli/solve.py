@@ -196,6 +196,7 @@ def _finish_solve(
     log, _ = write_with_fallback(out_path.with_suffix(".jsonl"), lambda path: atomic_text(path, lines))
     held = why.explain(problem, settings, res, str(out_path.with_suffix("")) + "_failures")
     singular = why.singular_summary(res.records)
+    restarted = why.restart_summary(res)
     if args.json:
         ok = res.converged
         out.print_json(
@@ -209,6 +210,7 @@ def _finish_solve(
                     "out": str(out_path),
                     "unconverged": [h.as_dict() for h in held],
                     "singular": singular,
+                    "restarts": restarted,
                 }
             )
         )
@@ -234,6 +236,8 @@ def _finish_solve(
                 out.print(line, markup=False)
         if singular is not None:
             out.print(singular, markup=False)
+        if restarted is not None:
+            out.print(restarted, markup=False)
         out.print(f"wrote {out_path} and {log}", markup=False)
     return 0 if res.converged.any() else 1
 

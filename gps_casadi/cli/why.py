@@ -10,12 +10,16 @@ For every state that ``solve`` did not converge, from its iteration records and 
   node: g(x_k, u_k) of the model's rows (‖a‖ − b for a second-order cone), and the between-node
   rows of ``continuous`` constraints from the discretizer;
 - w_tr at the end;
-- one suggestion, from the first of these that holds: the subproblem failed; ν above ε_ν; a
+- the restarts made after an infeasible stall (``ptr.restart``: the records' ``restart``);
+- one suggestion, from the first of these that holds: the subproblem failed; an infeasible stall
+  (gps_casadi.scp.trust_region ``infeasible_stall``: ν constant above ε_ν at steps within ε_tr,
+  the linearization's least residual) with the restarts spent or off; ν above ε_ν; a
   between-node RMS row violated (a looser ``continuous`` bound: with the default b = 1e-6 the
   row's linearization is steep near m = 0 and PTR can cycle on it); the iterates alternating
   between two points; a row violated; still moving.
 
-Singular linearizations (gps_casadi.scp.linearization) are counted over every run and named.
+Singular linearizations (gps_casadi.scp.linearization) are counted over every run and named,
+and so are the restarts, converged or not (:func:`restart_summary`).
 """
 
 from __future__ import annotations
@@ -70,6 +74,7 @@ class Unconverged:
     violated: tuple[RowState, ...]
     active: tuple[RowState, ...]
     suggestion: str
+    restarts: tuple[str, ...] = ()  # ptr.restart: "iteration i: why" of each restart made
 
     def lines(self, settings: PTRSettings) -> list[str]:
         """The console lines: measures, rows, then the suggestion."""
@@ -85,6 +90,7 @@ class Unconverged:
             out.append("  violated: " + ", ".join(map(str, self.violated)))
         if self.active:
             out.append("  active: " + ", ".join(r.name for r in self.active))
+        out.extend(f"  restarted at {r}" for r in self.restarts)
         out.append(f"  try: {self.suggestion}")
         return out
 
@@ -97,6 +103,7 @@ class Unconverged:
             "w_tr": self.w_tr,
             "violated": [r.name for r in self.violated],
             "active": [r.name for r in self.active],
+            "restarts": list(self.restarts),
             "suggestion": self.suggestion,
         }
 
@@ -148,6 +155,23 @@ def constraint_rows(
     return out
 
 
+def restarts_of(records: list[dict]) -> tuple[str, ...]:
+    """ "iteration i: why" of every restart a run made (its records' ``restart``, ptr.restart)."""
+    return tuple(f"iteration {r['iteration']}: {r['restart']}" for r in records if r.get("restart"))
+
+
+def stalled_infeasible(settings: PTRSettings, records: list[dict]) -> bool:
+    """Whether the run ended in an infeasible stall: PTR's own test
+    (:func:`gps_casadi.scp.trust_region.infeasible_stall`) on its last iterations' Σν + Σ vb and
+    step measures (without the iterate's own defect, which the log does not hold)."""
+    tail = records[-trust_region.STALL_WINDOW :]
+    nu = [float(r.get("vc", float("nan"))) + float(r.get("vb", 0.0)) for r in tail]
+    steps = [
+        step_measure(settings, float(r.get("dtr", float("nan"))), float(r.get("w_tr", settings.w_tr))) for r in tail
+    ]
+    return trust_region.infeasible_stall(nu, steps, settings.eps_nu, settings.eps_tr)
+
+
 def _alternating(records: list[dict]) -> bool:
     """Whether the last four iterates alternate between two costs J_a ≠ J_b."""
     if len(records) < 4:
@@ -174,6 +198,19 @@ def suggestion(
         return (
             f"the subproblem failed ({status}): replay it from {failures}/ with tools/replay_subproblem.py; "
             f"a larger trust-region weight (--w-tr {10 * settings.w_tr:g}) keeps the step inside the linearization"
+        )
+    if stalled_infeasible(settings, records):
+        made = len(restarts_of(records))
+        more = (
+            "the restarts are off (ptr: {restart: on} restarts from the rollout of its inputs)"
+            if settings.restarts == 0
+            else f"{made} of ptr.max_restarts {settings.max_restarts} restarts made (ptr: {{max_restarts: "
+            f"{settings.max_restarts + 1}}})"
+        )
+        return (
+            f"an infeasible stall: ν {nu:.1e} > ε_ν, constant at steps within ε_tr, is the least residual of the "
+            f"linearization there (the inputs' pattern must change, not the step); {more}, or a guess that "
+            "takes another path (--init FILE.csv with waypoints)"
         )
     if nu > settings.eps_nu:
         return (
@@ -243,6 +280,7 @@ def unconverged(
         violated,
         active,
         suggestion(settings, status, records, nu, step, violated, failures),
+        restarts_of(records),
     )
 
 
@@ -263,6 +301,25 @@ def singular_summary(records: list[list[dict]]) -> str | None:
     return (
         f"singular linearizations: {n} row{'s' if n != 1 else ''} re-linearized at a moved point on "
         f"{states} state{'s' if states != 1 else ''} ({which}; first: {first}); each is in the .jsonl"
+    )
+
+
+def restart_summary(res: BatchResult) -> str | None:
+    """One line: which states restarted after an infeasible stall (ptr.restart), when, and
+    whether they converged (None when none did)."""
+    made = [(i, restarts_of(recs)) for i, recs in enumerate(res.records)]
+    made = [(i, r) for i, r in made if r]
+    if not made:
+        return None
+    each = ", ".join(
+        f"#{i} at iteration{'s' if len(r) > 1 else ''} {', '.join(s.split(':', 1)[0].split()[-1] for s in r)}"
+        f" ({'converged' if res.converged[i] else 'not converged'})"
+        for i, r in made
+    )
+    first = made[0][1][0].split(": ", 1)[1]
+    return (
+        f"restarts after an infeasible stall: {len(made)} state{'s' if len(made) != 1 else ''} ({each}; first: "
+        f"{first}); each is in the .jsonl"
     )
 
 
