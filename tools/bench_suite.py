@@ -10,8 +10,9 @@ iteration limit of both stops at ``--limit`` and ``stop: optimal``: the paper ru
 the one where it first held in the same run (a paper-stop run is that run cut there).
 
 ``--settings`` picks the PTR defaults: ``after`` (the schema's, this tree's), ``before`` (the
-defaults of record 0033 that the schema had until record 0035, recovered through the fields that
-select them: :func:`before_settings`), or ``both`` side by side with their iteration ratios.
+defaults of record 0035 that the schema had until record 0040, recovered through the fields that
+select them: :func:`before_settings`), or ``both`` side by side with their iteration ratios. The
+table counts the states whose run restarted after an infeasible stall (``ptr.restart``).
 
 Each converged trajectory is checked independently of PTR's RK4 map: the solve_ivp (DOP853,
 1e-12) defect at every node, every model violation (normalized, paper Table 2) at the nodes
@@ -68,26 +69,24 @@ SHIPPED = ("rocket_quick", "lander_quick", "quadrotor_quick", "rover_mintime_qui
 
 
 def before_settings(ptr: PTRSettings) -> PTRSettings:
-    """The PTR defaults before decision record 0035 (those of record 0033) on top of ``ptr``: the
-    fields record 0035 added or changed, at the values that select the earlier code path. Pinned settings
+    """The PTR defaults before decision record 0040 (those of record 0035) on top of ``ptr``: the
+    fields record 0040 added or changed, at the values that select the earlier code path. Pinned settings
     (the rocket's fixed trust region) do not read them."""
     if ptr.trust_region != "adaptive":
-        return ptr  # the pinned paper settings (the rocket): nothing of record 0035 applies
+        return ptr  # the pinned paper settings (the rocket): `restart: auto` is off there already
     return dataclasses.replace(
         ptr,
         adaptive=dataclasses.replace(ptr.adaptive, **BEFORE_ADAPTIVE),
         optimal=dataclasses.replace(ptr.optimal, **BEFORE_OPTIMAL),
+        **BEFORE_PTR,
     )
 
 
-# record 0033's ratio test, in the fields that record 0035 added or changed (record 0022's
-# defaults, which record 0033 replaced: docs/decisions/0033-suite-defaults-lagrangian-merit.md)
+# record 0035's PTR, in the fields that record 0040 added or changed (record 0033's defaults,
+# which record 0035 replaced: reject_weight streak, watchdog 0, extrapolate 1, in its record)
+BEFORE_PTR: dict[str, object] = {"restart": "off"}  # no restart after an infeasible stall
 BEFORE_OPTIMAL: dict[str, object] = {}
-BEFORE_ADAPTIVE: dict[str, object] = {
-    "reject_weight": "streak",  # grow^n only
-    "watchdog": 0,  # every rejected step rejected
-    "extrapolate": 1.0,  # never moved along the step
-}
+BEFORE_ADAPTIVE: dict[str, object] = {}
 
 
 @dataclass
@@ -108,6 +107,7 @@ class StateRun:
     between_violation: float  # max over continuous constraints between the nodes (nan: none)
     seconds: float
     tail: dict = field(default_factory=dict)  # the iteration log's summary (w_tr, ρ, Σ‖Δ‖², ν)
+    restarts: list[str] = field(default_factory=list)  # ptr.restart: why each restart was made
 
 
 def settings_for(problem: Problem, which: str, limit: int, adaptive: dict | None = None) -> PTRSettings:
@@ -216,6 +216,7 @@ def run_state(problem: Problem, ctx_settings: PTRSettings, x0: np.ndarray, point
         out.node_violation_paper = node_violation(problem, res.X_paper, res.U_paper)
     if not res.converged or res.paper_iterations < 0:
         out.tail = log_tail(res)
+    out.restarts = [f"iteration {r.iteration}: {r.restart}" for r in res.records if r.restart]
     return out
 
 
@@ -239,6 +240,11 @@ class VehicleRow:
     between_violation: float
     seconds: float
     states: list[StateRun]
+
+    @property
+    def restarted(self) -> int:
+        """The states whose run restarted after an infeasible stall (ptr.restart)."""
+        return sum(bool(s.restarts) for s in self.states)
 
 
 def _nanmax(values: list[float]) -> float:
@@ -291,19 +297,20 @@ def _it(mean: float, worst: int) -> str:
 
 HEADER = (
     "| vehicle | defaults | paper conv. | paper iter. mean / max | optimal conv. | optimal iter. mean / max "
-    "| solve_ivp defect (optimal; paper) | node violation (optimal; paper) | between nodes (continuous) | time [s] |"
+    "| solve_ivp defect (optimal; paper) | node violation (optimal; paper) | between nodes (continuous) "
+    "| restarted | time [s] |"
 )
 
 
 def table(rows: list[VehicleRow]) -> list[str]:
     """The suite table in Markdown."""
-    lines = [HEADER, "|" + "---|" * 10]
+    lines = [HEADER, "|" + "---|" * 11]
     for r in rows:
         lines.append(
             f"| {r.name} | {r.settings} | {r.paper_converged}/{r.n} | {_it(r.paper_mean, r.paper_max)} | "
             f"{r.optimal_converged}/{r.n} | {_it(r.optimal_mean, r.optimal_max)} | "
             f"{_e(r.defect_optimal)}; {_e(r.defect_paper)} | {_e(r.node_violation)}; {_e(r.node_violation_paper)} | "
-            f"{_e(r.between_violation)} | {r.seconds:.1f} |"
+            f"{_e(r.between_violation)} | {r.restarted}/{r.n} | {r.seconds:.1f} |"
         )
     return lines
 
@@ -345,6 +352,17 @@ def failures(rows: list[VehicleRow]) -> list[str]:
                 f"{_fmt(t.get('w_tr'))}, ρ {_fmt(t.get('rho'))}, Σ‖Δ‖² {_fmt(t.get('dtr'))}, Σν {_fmt(t.get('vc'))}"
             )
     return lines
+
+
+def restart_lines(rows: list[VehicleRow]) -> list[str]:
+    """One line per state whose run restarted: when and why (its records' ``restart``)."""
+    return [
+        f"- {r.name} ({r.settings}) state {i}: {'; '.join(s.restarts)}; "
+        + (f"converged at {s.iterations} (paper rule at {s.paper_iterations})" if s.converged else s.status)
+        for r in rows
+        for i, s in enumerate(r.states)
+        if s.restarts
+    ]
 
 
 def _fmt(values: list[float] | None) -> str:
@@ -420,6 +438,9 @@ def main(argv: list[str] | None = None) -> int:
     lines = table(rows)
     if args.settings == "both":
         lines += ["", *ratios(rows)]
+    restarted = restart_lines(rows)
+    if restarted:
+        lines += ["", "Restarted states (ptr.restart):", "", *restarted]
     fails = failures(rows)
     if fails:
         lines += ["", "Unconverged states (the last iterations of their logs):", "", *fails]
