@@ -34,10 +34,9 @@ NEW = [
     "gates_quadrotor_quick",
     "double_integrator_quick",
 ]
-# Not converged on every test state with the defaults: the pendulum's test state 5 ends at a
-# point where its linearization is infeasible (the torque at its bounds on 39 of 40 intervals,
-# Σν = 0.03 in one jump of θ, whatever w_tr or w_ν: record 0035); its first two states converge
-UNFINISHED = {"pendulum_quick"}
+# Not converged on every test state with the defaults (none since record 0040: the pendulum's
+# test state 5, an infeasible stall at Σν = 0.03, converges after a restart from its rollout)
+UNFINISHED: set[str] = set()
 # `continuous: true` rows with a free final time, which the discretizer does not add yet
 FREE_TIME_CONTINUOUS = {"planar_quadrotor_quick"}
 LIMIT = 100
