@@ -14,17 +14,21 @@ import pytest
 from gps_casadi.errors import SpecError
 from gps_casadi.learning.gps import (
     AUTO_ON_POLICY,
+    GPSItem,
     _gps_scaling,
+    _update_task,
     gps_mode,
     initial_references,
+    lqr_weights,
     on_policy_count,
+    optimal_guard,
     policy_penalty,
     start_mode,
 )
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.linearization import linearize
 from gps_casadi.scp.ptr import solve_ptr
-from gps_casadi.scp.workspace import compile_problem
+from gps_casadi.scp.workspace import ProblemRef, compile_problem
 from gps_casadi.spec.problem import load_problem
 
 REPO = Path(__file__).resolve().parents[1]
@@ -100,3 +104,46 @@ def test_first_policy_step_from_the_solution_keeps_its_final_time(rover):
     sol = solve_ptr(rover, ctx.disc, ctx.sub, x0, X, U, rover.ptr.with_overrides(stop="paper"), t_f=rover.t_f)
     assert sol.converged and sol.t_f > lower + 1.0
     assert first_step(sol.X, sol.U, sol.t_f) == pytest.approx(sol.t_f, abs=0.05)
+
+
+ROCKET_QUICK = REPO / "problems" / "rocket_quick.yaml"
+# the rocket under the schema's PTR (scaled, adaptive): every pinned paper setting removed
+SCALED_ROCKET = """extends: {base}
+ptr: {{w_tr: null, trust_region: null, scaling: null, quaternion_final: null, eps_nu: null, eps_tr: null,
+       optimal: null, nu_scale: null, clarabel: null}}
+gps: {{w_trp: null, lqr: null, mode: null, optimal_steps: null, optimal_w_tr: null}}
+"""
+
+
+def _reference_defect(problem, ctx, X: np.ndarray, U: np.ndarray) -> float:
+    d, _ = linearize(ctx.disc, X, U, None)
+    return ctx.sub.scaling.defect(X[1:] - d.x_next)
+
+
+def test_guarded_optimal_steps_keep_the_reference_on_the_dynamics(tmp_path):
+    """At the scaled optimal_w_tr the rocket's plain steps outrun the linearization (scaled defect
+    ~1e-3 after five steps from its PTR solution); the guard (record 0041) tightens the trust region
+    after such a step and returns the last iterate within ptr.optimal.defect_tol, which still
+    moves the reference toward the optimum (more final mass than the paper rule's solution)."""
+    path = tmp_path / "rocket_scaled.yaml"
+    path.write_text(SCALED_ROCKET.format(base=ROCKET_QUICK))
+    p = load_problem(path)
+    assert optimal_guard(p) == (p.ptr.optimal.defect_tol, p.ptr.optimal.w_tr_factor, p.ptr.w_tr)
+    assert optimal_guard(load_problem(TINY)) is None  # ptr.scaling: none: the records' unguarded steps
+    ctx = compile_problem(p, p.ptr)
+    x0 = p.sets["train"].states[0]
+    X, U = interpolation(p, "straight-line").guess(x0)
+    sol = solve_ptr(p, ctx.disc, ctx.sub, x0, X, U, p.ptr.with_overrides(stop="paper"))
+    assert sol.converged
+    item = GPSItem(
+        problem=ProblemRef.of(p), ptr=p.ptr, index=0, x0=x0, t_f=None, t_target=None, X=sol.X, U=sol.U,
+        U_target=sol.U, w_trp=p.gps.w_trp, w_nu=p.ptr.w_nu, lqr=lqr_weights(p), sigma=np.zeros(p.model.nx),
+        sigma_euler=np.zeros(3), S=0, seed=0, iteration=0, optimal_steps=5, optimal_w_tr=p.gps.optimal_w_tr,
+        X_policy=None, project_labels=False, optimal_guard=optimal_guard(p),
+    )  # fmt: skip
+    guarded = _update_task(item)
+    plain = _update_task(replace(item, optimal_guard=None))
+    tol = p.ptr.optimal.defect_tol
+    assert _reference_defect(p, ctx, plain["X"], plain["U"]) > 10 * tol  # the defect the guard exists for
+    assert _reference_defect(p, ctx, guarded["X"], guarded["U"]) <= tol
+    assert guarded["X"][-1, 0] > sol.X[-1, 0]  # more fuel left than at the paper rule's stop

@@ -210,6 +210,16 @@ def on_policy_count(problem: Problem) -> int:
     return int(n)
 
 
+def optimal_guard(problem: Problem) -> tuple[float, float, float] | None:
+    """``gps.optimal_guard`` resolved: (defect_tol, w_tr_factor, w_tr) of ``ptr`` when on (``auto``:
+    under a scaled PTR; off with ``ptr.scaling: none``, the rocket files' records), else None."""
+    guard = problem.gps.optimal_guard
+    if guard == "off" or (guard == "auto" and problem.ptr.scaling == "none"):
+        return None
+    opt = problem.ptr.optimal
+    return (opt.defect_tol, opt.w_tr_factor, problem.ptr.w_tr)
+
+
 def initial_references(
     problem: Problem, data: dict[str, np.ndarray]
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -300,6 +310,47 @@ class GPSItem:
     optimal_w_tr: float  # ... with this trust-region weight
     X_policy: np.ndarray | None  # gps.on_policy: the policy's own rollouts (None: off)
     project_labels: bool  # gps.project_labels
+    # gps.optimal_guard resolved on: (defect_tol, w_tr_factor, w_tr cap) of ptr.optimal (None: off)
+    optimal_guard: tuple[float, float, float] | None = None
+
+
+def guarded_optimal_steps(
+    item: GPSItem, disc, sub, sc: Scaling | None, X: np.ndarray, U: np.ndarray, t_f: float | None
+) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """The optimal mode's plain PTR steps with PTR's own feasibility guard (``gps.optimal_guard``).
+
+    Step j solves the convexified problem at the iterate z_j with the trust region w_j
+    (w_0 = ``optimal_w_tr``). With δ_{j+1} = max_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖∞ the new
+    iterate's nonlinear defect (scaled as PTR's stop measures it):
+
+        δ_{j+1} > defect_tol:  w_{j+1} = min(w_cap, w_j / factor²)    (the step outran the model)
+        otherwise:             w_{j+1} = max(optimal_w_tr, factor · w_j)
+
+    (ptr.optimal's defect_tol and w_tr_factor, w_cap = ptr.w_tr), the rule of PTR's optimal
+    continuation (``scp/ptr.py``). The reference returned is the last iterate within
+    defect_tol, or the last one when none is. Why: at the scaled ``optimal_w_tr`` floor one step
+    of the rocket's landing moves so far that its defect stays ~3e-3 (scaled) every iteration;
+    unguarded references were infeasible and flew ~4e-3 more fuel than the dynamics allow, and
+    the policy learnt from them missed the pad by 5 cm (decision record 0041)."""
+    assert item.optimal_guard is not None
+    tol, factor, w_cap = item.optimal_guard
+    w = item.optimal_w_tr
+    d, _ = linearize(disc, X, U, t_f)
+    scaling = sub.scaling
+    best = (X, U, t_f) if scaling.defect(X[1:] - d.x_next) <= tol else None
+    for _ in range(item.optimal_steps):
+        sub.write(item.x0, d, optimal_step_penalty(w, X, U, t_f, sc), w_nu=item.w_nu)
+        s = sub.solve()
+        if s.status not in GOOD_STATUS:
+            break
+        X, U, t_f = s.X, s.U, s.t_f
+        d, _ = linearize(disc, X, U, t_f)
+        if scaling.defect(X[1:] - d.x_next) > tol:
+            w = min(w_cap, w / factor**2)
+        else:
+            best = (X, U, t_f)
+            w = max(item.optimal_w_tr, w * factor)
+    return best if best is not None else (X, U, t_f)
 
 
 def _update_task(item: GPSItem) -> dict:
@@ -324,7 +375,9 @@ def _update_task(item: GPSItem) -> dict:
             "Us": np.zeros((0, p.K, p.model.nu)),
         }
     Xh, Uh, th, vch = sol.X, sol.U, sol.t_f, sol.vc
-    for _ in range(item.optimal_steps):
+    if item.optimal_guard is not None:
+        Xh, Uh, th = guarded_optimal_steps(item, disc, sub, sc, Xh, Uh, th)
+    for _ in range(0 if item.optimal_guard is not None else item.optimal_steps):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
         d2, _ = linearize(disc, Xh, Uh, th)
         sub.write(x0, d2, optimal_step_penalty(item.optimal_w_tr, Xh, Uh, th, sc), w_nu=item.w_nu)
@@ -563,6 +616,7 @@ class GPSRun:
         lqr = lqr_weights(p)
         optimal = gps_mode(p) == "optimal"
         n_on_policy = on_policy_count(p)
+        guard = optimal_guard(p) if optimal else None
         ref = ProblemRef.of(p)
         while not st.stopped and st.iteration < g.max_iterations:
             it = st.iteration  # 0-based index of the iteration being run
@@ -600,6 +654,7 @@ class GPSRun:
                     optimal_w_tr=g.optimal_w_tr,
                     X_policy=None if X_policy is None else X_policy[i],
                     project_labels=g.project_labels,
+                    optimal_guard=guard,
                 )
                 for i in range(len(X0))
             ]

@@ -409,6 +409,7 @@ Sweep = Literal["bounded", "full"]
 GPSScaling = Literal["auto", "none"]
 LQRWeights = Literal["auto", "given"]
 GPSStart = Literal["auto", "straight-line", "solutions"]
+GPSGuard = Literal["auto", "on", "off"]
 
 
 @schema
@@ -872,6 +873,14 @@ class GPSSettings:
         tier="day-to-day",
     )
     optimal_w_tr: float = setting(1e-3, positive, "their trust-region weight", tier="expert")
+    optimal_guard: GPSGuard = switch(
+        "auto",
+        "optimal mode: PTR's feasibility guard on those steps: an iterate whose scaled nonlinear defect exceeds "
+        "ptr.optimal.defect_tol tightens the next step's trust region by 1/w_tr_factor² (at most ptr.w_tr), one "
+        "within it relaxes it by w_tr_factor (down to optimal_w_tr), and the reference is the last iterate within "
+        "defect_tol; auto: on under a scaled PTR, off with ptr.scaling: none (decision record 0041)",
+        tier="expert",
+    )
     seed: int = setting(
         0, integer(0), "seed of torch and of every draw (seeded by seed, iteration, trajectory)", tier="day-to-day"
     )
