@@ -68,7 +68,7 @@ from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from ..util.files import read_npz
 from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
-from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy, torch_load, torch_save
+from .network import Policy, TimeHead, Trainer, fit_time_head, problem_fit_plan, save_policy, torch_load, torch_save
 from .projection import InputProjection
 
 
@@ -412,7 +412,8 @@ class GPSRun:
         model = problem.model
         torch.manual_seed(g.seed)
         self.policy = Policy(model.nx, model.nu, list(g.network.hidden), g.network.activation)
-        self.opt = make_optimizer(self.policy, g.train.lr)
+        # the fit's network, precision, device and threads, and Adam's state (decision record 0037)
+        self.trainer = Trainer(self.policy, g.train.lr, problem_fit_plan(problem, executor))
         self.run_dir.checkpoints.mkdir(parents=True, exist_ok=True)
         self.disc, _ = problem_discretizer(problem)
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
@@ -491,7 +492,7 @@ class GPSRun:
             "val_costs": list(st.val_costs),
             "stopped": st.stopped,
             "policy": self.policy.state_dict(),
-            "optimizer": self.opt.state_dict(),
+            "optimizer": self.trainer.state_dict(),
         }
         if st.T is not None:
             obj["T"] = torch.as_tensor(st.T)
@@ -522,7 +523,7 @@ class GPSRun:
     def _load_checkpoint(self, path: Path) -> GPSState:
         obj = torch_load(path)  # bounded: a regular file within the binary limit
         self.policy.load_state_dict(obj["policy"])
-        self.opt.load_state_dict(obj["optimizer"])
+        self.trainer.load_state_dict(obj["optimizer"])
         if obj.get("time_head"):
             self.policy.time_head = TimeHead.from_file(obj["time_head"])
         return GPSState(
@@ -622,9 +623,7 @@ class GPSRun:
             if it == 0:
                 self.policy.set_normalization(xs, us)
             tr = g.train
-            fr = fit(
-                self.policy, self.opt, xs, us, tr.steps_at(it), tr.batch, tr.lr, tr.lr_final, seed=g.seed * 1000 + it
-            )
+            fr = self.trainer.fit(xs, us, tr.steps_at(it), tr.batch, tr.lr, tr.lr_final, seed=g.seed * 1000 + it)
             t_train = time.perf_counter() - t1
             # -- validation: rollouts through the nonlinear dynamics
             t2 = time.perf_counter()
@@ -674,9 +673,7 @@ class GPSRun:
         before = validation()
         t0 = time.perf_counter()
         xs, us = self._training_data(it)
-        fr = fit(
-            self.policy,
-            self.opt,
+        fr = self.trainer.fit(
             xs,
             us,
             tr.polish_steps,

@@ -53,7 +53,7 @@ from .deploy import deployed_projection, final_times
 from .fastpolicy import NumpyPolicy, fast_rollout
 from .gps import lqr_weights, sigma_vectors
 from .lqr import linear_samples, lqr_gains, perturb_initial
-from .network import Policy, fit, fit_time_head, make_optimizer, save_policy
+from .network import Policy, Trainer, fit_time_head, problem_fit_plan, save_policy
 
 PENALTY = 100.0
 
@@ -191,7 +191,7 @@ def train_imitation(
     policy.set_normalization(xs, us)
     if T_train is not None:  # the time head: the solutions' final times against the training states
         policy.time_head = fit_time_head(data["train"], T_train)
-    opt = make_optimizer(policy, g.train.lr)
+    trainer = Trainer(policy, g.train.lr, problem_fit_plan(problem, executor))  # decision record 0037
     disc, _ = problem_discretizer(problem)
     projection = deployed_projection(problem)
     T_val = final_times(policy, problem, Xv0)  # the rollouts' horizons (the head is fixed)
@@ -205,9 +205,7 @@ def train_imitation(
     while done < steps:
         n = min(every, steps - done)
         # one chunk of the global schedule lr·decay^step, step = done .. done+n-1
-        fr = fit(
-            policy,
-            opt,
+        fr = trainer.fit(
             xs,
             us,
             n,

@@ -9,9 +9,12 @@ dicts only, so it loads with ``torch.load(..., weights_only=True)``.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import io
+import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +25,7 @@ from torch import nn
 
 from ..errors import InputError
 from ..formats.rundir import check_policy_bytes, record_policy, sha256_file
+from ..spec.problem import Problem
 from ..spec.settings import MAX_WIDTH
 from ..util.atomic import atomic_write
 from ..util.files import read_bytes
@@ -318,7 +322,7 @@ def _feed(h: Any, obj: object) -> None:
         h.update(repr(obj).encode())
 
 
-def make_optimizer(policy: Policy, lr: float) -> torch.optim.Optimizer:
+def make_optimizer(policy: Policy | nn.Module, lr: float) -> torch.optim.Optimizer:
     """Adam; the fused kernel where this torch has it (measured 1.5 vs 1.9 ms per step here)."""
     try:
         return torch.optim.Adam(policy.parameters(), lr=lr, fused=True)
@@ -345,26 +349,49 @@ def fit(
     lr_final: float,
     seed: int,
 ) -> FitResult:
-    """Adam on the normalized MSE; the learning rate decays geometrically lr → lr_final."""
-    t0 = time.perf_counter()
+    """Adam on the normalized MSE; the learning rate decays geometrically lr → lr_final.
+
+    In float64 on the CPU, on the policy's own network (the paper's fit, and the golden one);
+    :class:`Trainer` chooses the precision, device and threads."""
     # A 50-wide MLP gains nothing from intra-op threads, and on a loaded machine OpenMP's spinning
-    # threads make every step 10-50x slower; one thread is also bitwise reproducible.
+    # threads make every step 10-50x slower (docs/decisions/0037: 4-20x measured with the 2 cores
+    # shared); one thread is also bitwise reproducible.
     torch.set_num_threads(1)
-    gen = torch.Generator().manual_seed(seed)
     X = torch.as_tensor(x, dtype=torch.float64)
     Y = (torch.as_tensor(u, dtype=torch.float64) - policy.u_mean) / policy.u_std
-    n, nx = X.shape
     # one gather of [x, u] rows per step instead of two (random rows are cache misses); the
     # column slices feed the same values to the same kernels: the fit is bitwise unchanged
-    XY = torch.cat([X, Y], dim=1)
+    return _adam_steps(
+        policy.normalized, optimizer, torch.cat([X, Y], dim=1), X.shape[1], steps, batch, lr, lr_final, seed
+    )
+
+
+def _adam_steps(
+    net: Callable[[torch.Tensor], torch.Tensor],
+    optimizer: torch.optim.Optimizer,
+    XY: torch.Tensor,
+    nx: int,
+    steps: int,
+    batch: int,
+    lr: float,
+    lr_final: float,
+    seed: int,
+) -> FitResult:
+    """``steps`` Adam steps on mean((net(x) − y)²) over batches of rows of ``XY = [x, y]`` drawn
+    uniformly with replacement by a CPU generator seeded ``seed`` (the same rows on any device and
+    in any precision), the learning rate lr · decay^step, decay = (lr_final / lr)^(1 / (steps − 1))."""
+    t0 = time.perf_counter()
+    gen = torch.Generator().manual_seed(seed)
+    n = XY.shape[0]
+    on_cpu = XY.device.type == "cpu"
     decay = (lr_final / lr) ** (1.0 / max(steps - 1, 1))
     losses = []
     for step in range(steps):
         for g in optimizer.param_groups:
             g["lr"] = lr * decay**step
         idx = torch.randint(0, n, (min(batch, n),), generator=gen)
-        rows = XY[idx]
-        loss = torch.mean((policy.normalized(rows[:, :nx]) - rows[:, nx:]) ** 2)
+        rows = XY[idx if on_cpu else idx.to(XY.device, non_blocking=True)]
+        loss = torch.mean((net(rows[:, :nx]) - rows[:, nx:]) ** 2)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -373,3 +400,141 @@ def fit(
     first = float(np.mean(losses[: min(50, len(losses))]))
     last = float(np.mean(losses[-min(200, len(losses)) :]))
     return FitResult(first, last, steps, time.perf_counter() - t0)
+
+
+PRECISIONS: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
+
+
+@dataclass(frozen=True)
+class FitPlan:
+    """Where and how the fit runs: the training network's precision (``float64``, ``float32``),
+    the torch device (``cpu``, ``cuda``) and the intra-op threads on the CPU. The deployed policy
+    is float64 on the CPU whatever the plan (:class:`Trainer`)."""
+
+    precision: str = "float64"
+    device: str = "cpu"
+    threads: int = 1
+
+    @property
+    def native(self) -> bool:
+        """The paper's fit: float64 on the CPU, Adam on the policy's own parameters."""
+        return self.precision == "float64" and self.device == "cpu"
+
+
+def idle_cores(executor: object | None) -> int:
+    """The local cores the trajectory updates' workers leave idle while the fit runs (they wait
+    for it): the pool's worker count bounded by ``os.cpu_count()``, all local cores when the
+    workers are a Dask cluster's (the updates ran elsewhere), 1 in this process alone."""
+    cores = os.cpu_count() or 1
+    if executor is None:
+        return 1
+    if type(executor).__name__ == "DaskExecutor":
+        return cores
+    return max(1, min(int(getattr(executor, "workers", 1)), cores))
+
+
+def fit_plan(
+    precision: str, device: str, threads: int, paper: bool, executor: object | None = None, where: str = "problem"
+) -> FitPlan:
+    """The settings ``gps.train.precision``, ``execution.device`` and ``execution.fit_threads``
+    resolved (decision record 0037). ``paper`` (``ptr.scaling: none``): ``auto`` is float64 on
+    the CPU, the paper's fit, bitwise as before; under a scaled PTR ``auto`` is float32 (1.5-3.6×
+    fewer seconds per step at 3×50 to 3×256, one thread, the same final loss to ~1 %) and
+    ``cuda`` where torch finds a CUDA device. ``fit_threads`` 0: :func:`idle_cores`.
+    ``device: cuda`` on a machine without CUDA is refused naming the key (``where``: the
+    problem file)."""
+    cuda = torch.cuda.is_available()
+    if device == "cuda" and not cuda:
+        raise InputError(
+            f"{where}: execution.device: expected auto or cpu on this machine, got cuda "
+            "(torch.cuda.is_available() is False)"
+        )
+    if device == "auto":
+        device = "cuda" if cuda and not paper else "cpu"
+    if precision == "auto":
+        precision = "float64" if paper else "float32"
+    return FitPlan(precision, device, threads if threads > 0 else idle_cores(executor))
+
+
+def problem_fit_plan(problem: Problem, executor: object | None = None) -> FitPlan:
+    """:func:`fit_plan` of a problem's settings (``paper``: ``ptr.scaling: none``)."""
+    ex = problem.settings.execution
+    return fit_plan(
+        problem.gps.train.precision, ex.device, ex.fit_threads, problem.ptr.scaling == "none", executor, problem.file
+    )
+
+
+class Trainer:
+    """The fit's state from one GPS iteration to the next: the deployed policy (float64, CPU),
+    the network Adam trains and Adam's moments (warm-started across iterations and kept in the
+    checkpoints, so a resumed run is bitwise an uninterrupted one).
+
+    :attr:`FitPlan.native` trains the policy's own network, the paper's fit bit for bit. Else
+    a copy of the network in the plan's precision on its device is trained, the inputs normalized
+    in float64 once before the cast, and after every fit the policy's weights are set to the
+    copy's, widened to float64 exactly: the policy deployed (policy.pt, float64, format
+    unchanged) computes the network trained, and the copy is recovered from a checkpoint's
+    policy without loss (:meth:`load_state_dict`)."""
+
+    def __init__(self, policy: Policy, lr: float, plan: FitPlan = FitPlan()):
+        self.policy, self.plan = policy, plan
+        if plan.native:
+            self.net: nn.Module = policy.net
+        else:
+            self.net = copy.deepcopy(policy.net).to(dtype=PRECISIONS[plan.precision], device=plan.device)
+            self._publish()
+        self.optimizer = make_optimizer(self.net, lr)
+
+    def fit(
+        self, x: np.ndarray, u: np.ndarray, steps: int, batch: int, lr: float, lr_final: float, seed: int
+    ) -> FitResult:
+        """:func:`fit` under the plan: the same rows, steps and learning rates."""
+        if self.plan.native and self.plan.threads == 1:
+            return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed)
+        torch.set_num_threads(self.plan.threads)
+        try:
+            pol = self.policy
+            if self.plan.native:
+                X = torch.as_tensor(x, dtype=torch.float64)
+                Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
+                return _adam_steps(
+                    pol.normalized, self.optimizer, torch.cat([X, Y], 1), X.shape[1], steps, batch, lr, lr_final, seed
+                )
+            X = (torch.as_tensor(x, dtype=torch.float64) - pol.x_mean) / pol.x_std
+            Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
+            XY = torch.cat([X, Y], 1).to(dtype=PRECISIONS[self.plan.precision], device=self.plan.device)
+            res = _adam_steps(self.net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed)
+            self._publish()
+            return res
+        finally:
+            torch.set_num_threads(1)  # rollouts and the rest of the process: one thread, as before
+
+    def _publish(self) -> None:
+        """The policy's weights := the trained copy's, widened to float64 (exact)."""
+        with torch.no_grad():
+            for dst, src in zip(self.policy.net.parameters(), self.net.parameters(), strict=True):
+                dst.copy_(src.detach().to(device="cpu", dtype=torch.float64))
+
+    def state_dict(self) -> dict:
+        """Adam's state (its tensors on the CPU, so a checkpoint loads on any machine)."""
+        return _to_cpu(self.optimizer.state_dict())
+
+    def load_state_dict(self, state: dict) -> None:
+        """Adam's state from :meth:`state_dict`, after the policy's weights were loaded: the copy
+        is set from them first (float64 → the plan's precision is exact for weights that were
+        widened from it)."""
+        if not self.plan.native:
+            with torch.no_grad():
+                for dst, src in zip(self.net.parameters(), self.policy.net.parameters(), strict=True):
+                    dst.copy_(src.detach().to(device=dst.device, dtype=dst.dtype))
+        self.optimizer.load_state_dict(state)
+
+
+def _to_cpu(obj: Any) -> Any:
+    if isinstance(obj, torch.Tensor):
+        return obj.detach().cpu()
+    if isinstance(obj, dict):
+        return {k: _to_cpu(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_to_cpu(v) for v in obj]
+    return obj

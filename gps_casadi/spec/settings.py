@@ -409,6 +409,8 @@ Sweep = Literal["bounded", "full"]
 GPSScaling = Literal["auto", "none"]
 LQRWeights = Literal["auto", "given"]
 GPSStart = Literal["auto", "straight-line", "solutions"]
+FitPrecision = Literal["auto", "float64", "float32"]
+Device = Literal["auto", "cpu", "cuda"]
 
 
 @schema
@@ -748,6 +750,15 @@ class TrainSettings:
         tier="expert",
     )
     polish_lr_final: float = setting(1e-5, positive, "the polish fit's last learning rate", tier="expert")
+    precision: FitPrecision = switch(
+        "auto",
+        "the floating-point type the fit trains in (GPS, the polish and the imitation baseline); the deployed "
+        "policy (policy.pt) is float64 either way, the trained weights widened exactly; Adam's state is kept "
+        "across iterations and in the checkpoints. auto: float32 under a scaled PTR (ptr.scaling other than "
+        "none; 1.5-3× fewer seconds per step, the same loss), float64 with ptr.scaling: none, the paper's fit "
+        "bit for bit (decision record 0037)",
+        tier="expert",
+    )
 
     def steps_at(self, iteration: int) -> int:
         """Adam steps of GPS iteration ``iteration`` (0-based; a schedule's last entry repeats)."""
@@ -957,6 +968,22 @@ class ExecutionSettings:
         optional_string,
         "a Dask scheduler address (`tcp://host:port`); `--scheduler` overrides",
         tier="day-to-day",
+    )
+    device: Device = switch(
+        "auto",
+        "the torch device of the policy fits: `cpu`, or `cuda` (refused at the start of `run` where torch finds "
+        "no CUDA device); auto: cuda where torch.cuda.is_available() under a scaled PTR (ptr.scaling other than "
+        "none), else cpu, and always cpu with ptr.scaling: none (the paper's fit, bit for bit; decision record "
+        "0037). The deployed policy runs on the CPU",
+        tier="expert",
+    )
+    fit_threads: int = setting(
+        1,
+        integer(0),
+        "torch intra-op threads of the policy fits on the CPU (the trajectory updates' workers wait meanwhile); "
+        "0: the cores they leave idle (the local worker count up to os.cpu_count(), all local cores with a Dask "
+        "scheduler). 1 (decision record 0037): on 2 shared cores a second thread made a step 3-20× slower",
+        tier="expert",
     )
 
 
