@@ -29,6 +29,7 @@ from ..spec.problem import Problem
 from ..spec.settings import MAX_WIDTH
 from ..util.atomic import atomic_write
 from ..util.files import read_bytes
+from ..util.parallel import DaskExecutor
 
 
 @dataclass(frozen=True)
@@ -428,7 +429,7 @@ def idle_cores(executor: object | None) -> int:
     cores = os.cpu_count() or 1
     if executor is None:
         return 1
-    if type(executor).__name__ == "DaskExecutor":
+    if isinstance(executor, DaskExecutor):
         return cores
     return max(1, min(int(getattr(executor, "workers", 1)), cores))
 
@@ -516,7 +517,7 @@ class Trainer:
                 dst.copy_(src.detach().to(device="cpu", dtype=torch.float64))
 
     def state_dict(self) -> dict:
-        """Adam's state (its tensors on the CPU, so a checkpoint loads on any machine)."""
+        """A copy of Adam's state, its tensors on the CPU (a checkpoint loads on any machine)."""
         return _to_cpu(self.optimizer.state_dict())
 
     def load_state_dict(self, state: dict) -> None:
@@ -532,7 +533,7 @@ class Trainer:
 
 def _to_cpu(obj: Any) -> Any:
     if isinstance(obj, torch.Tensor):
-        return obj.detach().cpu()
+        return obj.detach().to("cpu", copy=True)  # a copy: Adam updates its own state in place
     if isinstance(obj, dict):
         return {k: _to_cpu(v) for k, v in obj.items()}
     if isinstance(obj, list):
