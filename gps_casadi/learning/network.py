@@ -355,7 +355,7 @@ def fit(
     In float64 on the CPU, on the policy's own network (the paper's fit, and the golden one);
     :class:`Trainer` chooses the precision, device and threads."""
     # A 50-wide MLP gains nothing from intra-op threads, and on a loaded machine OpenMP's spinning
-    # threads make every step 10-50x slower (docs/decisions/0037: 4-20x measured with the 2 cores
+    # threads make every step 10-50x slower (docs/decisions/0037: 2-84x measured with the 2 cores
     # shared); one thread is also bitwise reproducible.
     torch.set_num_threads(1)
     X = torch.as_tensor(x, dtype=torch.float64)
@@ -439,7 +439,7 @@ def fit_plan(
 ) -> FitPlan:
     """The settings ``gps.train.precision``, ``execution.device`` and ``execution.fit_threads``
     resolved (decision record 0037). ``paper`` (``ptr.scaling: none``): ``auto`` is float64 on
-    the CPU, the paper's fit, bitwise as before; under a scaled PTR ``auto`` is float32 (1.5-3.6×
+    the CPU, the paper's fit, bitwise as before; under a scaled PTR ``auto`` is float32 (1.5-2.4×
     fewer seconds per step at 3×50 to 3×256, one thread, the same final loss to ~1 %) and
     ``cuda`` where torch finds a CUDA device. ``fit_threads`` 0: :func:`idle_cores`.
     ``device: cuda`` on a machine without CUDA is refused naming the key (``where``: the

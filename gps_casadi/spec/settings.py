@@ -755,7 +755,7 @@ class TrainSettings:
         "the floating-point type the fit trains in (GPS, the polish and the imitation baseline); the deployed "
         "policy (policy.pt) is float64 either way, the trained weights widened exactly; Adam's state is kept "
         "across iterations and in the checkpoints. auto: float32 under a scaled PTR (ptr.scaling other than "
-        "none; 1.5-3× fewer seconds per step, the same loss), float64 with ptr.scaling: none, the paper's fit "
+        "none; 1.5-2.4× fewer seconds per step, the same loss), float64 with ptr.scaling: none, the paper's fit "
         "bit for bit (decision record 0037)",
         tier="expert",
     )
@@ -982,7 +982,7 @@ class ExecutionSettings:
         integer(0),
         "torch intra-op threads of the policy fits on the CPU (the trajectory updates' workers wait meanwhile); "
         "0: the cores they leave idle (the local worker count up to os.cpu_count(), all local cores with a Dask "
-        "scheduler). 1 (decision record 0037): on 2 shared cores a second thread made a step 3-20× slower",
+        "scheduler). 1 (decision record 0037): on 2 shared cores a second thread made a step 2-84× slower",
         tier="expert",
     )
 
