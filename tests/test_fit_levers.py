@@ -24,6 +24,7 @@ from gps_casadi.learning.network import (
     problem_fit_plan,
     save_policy,
 )
+from gps_casadi.pipeline.experiment import run_experiment
 from gps_casadi.spec.problem import Problem, load_problem
 from gps_casadi.util.parallel import DaskExecutor, SerialExecutor
 
@@ -78,7 +79,8 @@ def test_auto_picks_cuda_under_a_scaled_ptr_only(monkeypatch):
 
 def test_cuda_without_a_device_is_refused_naming_the_key(monkeypatch, tmp_path):
     """execution.device: cuda on a machine where torch finds none: a one-line InputError naming
-    the file and the key, at the start of GPS (and of the imitation baseline's fit)."""
+    the file and the key, before `run` writes anything, and at the start of GPS (and of the
+    imitation baseline's fit)."""
     monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
     p = _with(load_problem(TINY), device="cuda")
     with pytest.raises(InputError) as exc:
@@ -88,6 +90,10 @@ def test_cuda_without_a_device_is_refused_naming_the_key(monkeypatch, tmp_path):
     assert msg.startswith(p.file)
     with pytest.raises(InputError, match="execution.device"):
         fit_plan("float32", "cuda", 1, paper=False)
+    # `run` refuses it before it writes anything
+    with pytest.raises(InputError, match="execution.device"):
+        run_experiment(p, tmp_path / "cli_run", workers=1)
+    assert not (tmp_path / "cli_run").exists()
 
 
 def test_fit_threads_zero_is_the_cores_the_workers_leave_idle():

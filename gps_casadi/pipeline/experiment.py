@@ -51,7 +51,7 @@ from ..formats.rundir import (
 from ..learning.ensemble import run_ensemble
 from ..learning.gps import GPSRun, GPSState, IterationLog
 from ..learning.imitation import train_imitation
-from ..learning.network import policy_fingerprint
+from ..learning.network import policy_fingerprint, problem_fit_plan
 from ..spec.problem import Problem, load_problem
 from ..util.atomic import atomic_text
 from ..util.files import check_output_dir, fallback_path, read_text
@@ -91,7 +91,8 @@ def default_run_dir(problem_file: str | Path) -> Path:
 def check_run_start(problem: Problem, run: RunDir, resume: bool) -> None:
     """Everything that can refuse a run, checked before anything is written or solved: the sets
     the pipeline needs, a writable directory that is new, empty or a run directory (no link
-    inside), and one that is new, or resumed with the problem it was made from."""
+    inside), and one that is new, or resumed with the problem it was made from; a fit device
+    this machine has."""
     needed = run_sets(problem)
     missing = [name for name in needed if name not in problem.sets]
     if missing:
@@ -110,6 +111,7 @@ def check_run_start(problem: Problem, run: RunDir, resume: bool) -> None:
         )
     if resume and (has_checkpoints or run.manifest.is_file()):
         check_resumable(run.root, problem)
+    problem_fit_plan(problem)  # refuses execution.device: cuda where torch finds no CUDA device
 
 
 def _policy_hash(path: Path) -> str:
