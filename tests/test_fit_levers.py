@@ -211,3 +211,21 @@ def test_cuda_fit_deploys_a_cpu_float64_policy():
     assert res.loss_last < 0.1 * res.loss_first
     assert all(p.device.type == "cpu" and p.dtype == torch.float64 for p in pol.parameters())
     assert all(v.device.type == "cpu" for s in t.state_dict()["state"].values() for v in s.values())
+
+
+def test_float32_imitation_baseline_deploys_float64(tmp_path):
+    """The imitation baseline fits through the same Trainer: in float32 its imitation.pt holds
+    float64 weights that are float32 values, and two fits give the same bits."""
+    from gps_casadi.learning.imitation import train_imitation
+
+    p = _with(load_problem(TINY), "float32")
+    ex = SerialExecutor()
+    data = GPSRun(p, tmp_path / "gps", ex, say=lambda s: None).datasets()
+    weights = []
+    for name in ("a", "b"):
+        train_imitation(p, tmp_path / name, data, ex, say=lambda s: None)
+        sd = torch.load(tmp_path / name / "imitation.pt", weights_only=True)["state_dict"]
+        assert all(t.dtype == torch.float64 for t in sd.values())
+        assert all(torch.equal(t.float().double(), t) for k, t in sd.items() if k.startswith("net."))
+        weights.append(sd)
+    assert all(torch.equal(weights[0][k], weights[1][k]) for k in weights[0])

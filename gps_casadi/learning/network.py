@@ -5,6 +5,10 @@ and output normalizations. The fit minimizes the mean squared error of normalize
 Σ ‖u − π_θ(x)‖² over the samples, with Adam and a learning rate decaying geometrically from
 ``lr`` to ``lr_final``; it is deterministic under a seed. ``policy.pt`` holds plain tensors and
 dicts only, so it loads with ``torch.load(..., weights_only=True)``.
+
+Where and how the fit runs is a :class:`FitPlan` (``gps.train.precision``, ``execution.device``,
+``execution.fit_threads``; decision record 0037): a :class:`Trainer` fits the policy's own float64
+network (the paper's fit) or a float32 / CUDA copy whose weights the float64 policy takes.
 """
 
 from __future__ import annotations
