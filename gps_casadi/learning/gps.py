@@ -18,7 +18,9 @@ Modes: ``paper`` (as above) and ``optimal``: after the policy-penalized step eve
 takes ``optimal_steps`` plain PTR steps (a list: per iteration) with the trust-region weight
 ``optimal_w_tr``, and its samples are drawn around that final iterate, so the references, and the
 policy trained around them, approach the optimum rather than the plateau where the paper's PTR
-rule stops (docs/decisions). ``project_labels`` fits the samples' labels projected onto the
+rule stops (docs/decisions). ``optimal_steps: auto`` ends a trajectory's steps once the last one
+moved it by less than PTR's own stop measures (:func:`reference_settled`, decision record 0038):
+once the references sit at the optimum, most steps would move nothing. ``project_labels`` fits the samples' labels projected onto the
 input-only constraints, the inputs the deployed policy can apply.
 
 The default recipe (decision record 0036): under a scaled PTR, ``gps.start``, ``gps.mode`` and
@@ -44,6 +46,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..dynamics.discretize import Discretization
 from ..dynamics.metrics import rollout_metrics
 from ..errors import InputError, RunError
 from ..formats.rundir import (
@@ -86,6 +89,7 @@ class IterationLog:
     t_train: float
     t_validate: float
     val_metrics: dict = field(default_factory=dict)
+    optimal_steps: float | None = None  # optimal mode: the mean plain PTR steps a trajectory took (None: paper)
 
 
 def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -296,10 +300,60 @@ class GPSItem:
     S: int  # perturbed samples per trajectory
     seed: int  # with (iteration, index): the samples' generator
     iteration: int  # 0-based GPS iteration
-    optimal_steps: int  # optimal mode: plain PTR steps after the penalized one (0: paper mode)
+    optimal_steps: int  # optimal mode: plain PTR steps after the penalized one (0: paper mode) ...
     optimal_w_tr: float  # ... with this trust-region weight
+    optimal_until_settled: bool = False  # gps.optimal_steps: auto: at most that many, until settled
     X_policy: np.ndarray | None  # gps.on_policy: the policy's own rollouts (None: off)
     project_labels: bool  # gps.project_labels
+
+
+@dataclass(frozen=True)
+class StepMoved:
+    """What one plain PTR step of the optimal mode changed, in the units of PTR's own stop
+    (``ptr.scaling``; the unscaled sums with ``none``)."""
+
+    dtr: float  # Σ_k ‖S_x⁻¹ Δx_k‖² + ‖S_u⁻¹ Δu_k‖² (+ (Δt_f / S_t)²), the paper rule's Σ‖Δ‖²
+    cost: float  # J at the new iterate
+    cost_before: float  # J at the step's reference
+
+
+def step_moved(
+    problem: Problem,
+    X: np.ndarray,
+    U: np.ndarray,
+    t_f: float | None,
+    X_new: np.ndarray,
+    U_new: np.ndarray,
+    t_new: float | None,
+    scaling: Scaling,
+) -> StepMoved:
+    """The step from (X̄, Ū, t̄_f) to (X̂, Û, t̂_f) measured as PTR measures its iterations
+    (``scp/ptr.py``): Σ‖Δ‖² through :meth:`Scaling.step` and :meth:`Scaling.time_step`, and the
+    problem's cost J at both ends."""
+    dtr = scaling.step(X_new - X, U_new - U)
+    if t_f is not None and t_new is not None:
+        dtr += scaling.time_step(t_new - t_f)
+    return StepMoved(dtr, problem.cost(X_new, U_new, t_new), problem.cost(X, U, t_f))
+
+
+def reference_settled(moved: StepMoved, d: Discretization, X: np.ndarray, scaling: Scaling, ptr: PTRSettings) -> bool:
+    """``gps.optimal_steps: auto``: the reference X̂ has stopped moving when the plain PTR step
+    that produced it met all of
+
+        Σ_k ‖S_x⁻¹ Δx_k‖² + ‖S_u⁻¹ Δu_k‖² (+ (Δt_f / S_t)²) ≤ ε_tr      (ptr.eps_tr, the paper rule's step)
+        |J(X̂) − J(X̄)| ≤ rel_cost_tol · |J(X̂)|                           (ptr.optimal.rel_cost_tol)
+        max_k ‖S_x⁻¹ (x̂_{k+1} − F(x̂_k, û_k))‖∞ ≤ defect_tol              (ptr.optimal.defect_tol)
+
+    the measures of PTR's own stop rules in its scaled units, so a step that would not count as
+    movement to PTR does not count here; the defect is read from ``d``, the discretization at X̂
+    the next step linearizes anyway (``d.x_next`` = F(x̂_k, û_k)). A plain step from a point
+    where the convexified problem's solution is its own reference returns Δ = 0: further steps
+    repeat it."""
+    if moved.dtr > ptr.eps_tr:
+        return False
+    if abs(moved.cost - moved.cost_before) > ptr.optimal.rel_cost_tol * abs(moved.cost):
+        return False
+    return scaling.defect(X[1:] - d.x_next) <= ptr.optimal.defect_tol
 
 
 def _update_task(item: GPSItem) -> dict:
@@ -324,14 +378,19 @@ def _update_task(item: GPSItem) -> dict:
             "Us": np.zeros((0, p.K, p.model.nu)),
         }
     Xh, Uh, th, vch = sol.X, sol.U, sol.t_f, sol.vc
+    taken, moved = 0, None
     for _ in range(item.optimal_steps):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
         d2, _ = linearize(disc, Xh, Uh, th)
+        if item.optimal_until_settled and moved is not None and reference_settled(moved, d2, Xh, sub.scaling, item.ptr):
+            break  # the last step moved nothing: the reference sits at the optimum
         sub.write(x0, d2, optimal_step_penalty(item.optimal_w_tr, Xh, Uh, th, sc), w_nu=item.w_nu)
         s2 = sub.solve()
         if s2.status not in GOOD_STATUS:
             break
+        moved = step_moved(p, Xh, Uh, th, s2.X, s2.U, s2.t_f, sub.scaling)
         Xh, Uh, th = s2.X, s2.U, s2.t_f
+        taken += 1
     if item.optimal_steps or th is not None:
         # samples around the final iterate, on the model linearized there (ν = its own defect);
         # with a free final time at the updated t_f, held fixed for the samples
@@ -361,6 +420,7 @@ def _update_task(item: GPSItem) -> dict:
         "Xs": Xs,
         "Us": Us,
         "vc": float(np.abs(vch).sum()),
+        "optimal_steps": taken,
     }
 
 
@@ -598,6 +658,7 @@ class GPSRun:
                     iteration=it,
                     optimal_steps=g.optimal_steps_at(it) if optimal else 0,
                     optimal_w_tr=g.optimal_w_tr,
+                    optimal_until_settled=optimal and g.optimal_until_settled,
                     X_policy=None if X_policy is None else X_policy[i],
                     project_labels=g.project_labels,
                 )
@@ -637,6 +698,8 @@ class GPSRun:
             log = IterationLog(
                 it + 1, len(X0), n_failed, xs.shape[0], fr.loss_last, J, dJ, scale, t_update, t_train, t_val, vm
             )
+            if optimal:
+                log.optimal_steps = float(np.mean([r.get("optimal_steps", 0) for r in res]))
             st.logs.append(asdict(log))
             st.iteration = it + 1
             if st.iteration >= g.min_iterations and _settled(st.logs, g.eps_J):

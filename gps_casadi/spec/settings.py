@@ -179,6 +179,14 @@ def count_schedule(x: Any) -> int | tuple[int, ...]:
     return integer(0)(x)
 
 
+@kind("integer ≥ 0, a list of them, or `auto`")
+def count_schedule_or_auto(x: Any) -> int | tuple[int, ...] | str:
+    """A :func:`count_schedule`, or ``auto`` (gps.optimal_steps: steps until the reference settles)."""
+    if x == "auto":
+        return "auto"
+    return count_schedule(x)
+
+
 @kind("integer ≥ 0, or `auto`")
 def count_or_auto(x: Any) -> int | str:
     """A count, or ``auto`` (resolved from the problem where it is used)."""
@@ -785,6 +793,11 @@ class ImitationSettings:
     )
 
 
+# gps.optimal_steps: auto: the most PTR steps a trajectory takes, the rocket's deep mode's count
+# (problems/rocket_precise_deep.yaml); most stop far earlier (decision record 0038)
+AUTO_OPTIMAL_STEPS = 10
+
+
 @schema
 @dataclass(frozen=True)
 class GPSSettings:
@@ -840,11 +853,14 @@ class GPSSettings:
         "record 0036)",
         tier="day-to-day",
     )
-    optimal_steps: int | tuple[int, ...] = setting(
+    optimal_steps: int | tuple[int, ...] | Literal["auto"] = setting(
         5,
-        count_schedule,
+        count_schedule_or_auto,
         "PTR steps per trajectory in optimal mode; a list gives one entry per GPS iteration, the last repeating "
-        "(as `train.steps`); 5 (decision record 0036; every rocket file pins its own)",
+        "(as `train.steps`); 5 (decision record 0036; every rocket file pins its own). `auto`: steps until the "
+        "reference has stopped moving, at most 10: a trajectory stops after a step with Σ‖Δx_k‖² + ‖Δu_k‖² ≤ "
+        "ptr.eps_tr (scaled as PTR's stop), |ΔJ| ≤ ptr.optimal.rel_cost_tol |J| and a nonlinear defect within "
+        "ptr.optimal.defect_tol (decision record 0038)",
         tier="day-to-day",
     )
     optimal_w_tr: float = setting(1e-3, positive, "their trust-region weight", tier="expert")
@@ -899,8 +915,17 @@ class GPSSettings:
         return dict(self.sigma)
 
     def optimal_steps_at(self, iteration: int) -> int:
-        """Optimal mode's PTR steps at GPS iteration ``iteration`` (0-based; a list's last entry repeats)."""
+        """Optimal mode's PTR steps at GPS iteration ``iteration`` (0-based; a list's last entry
+        repeats); under ``auto`` the most a trajectory takes (:data:`AUTO_OPTIMAL_STEPS`)."""
+        if self.optimal_steps == "auto":
+            return AUTO_OPTIMAL_STEPS
+        assert not isinstance(self.optimal_steps, str)
         return schedule_at(self.optimal_steps, iteration)
+
+    @property
+    def optimal_until_settled(self) -> bool:
+        """``optimal_steps: auto``: a trajectory's steps end once its reference has stopped moving."""
+        return self.optimal_steps == "auto"
 
 
 @schema
