@@ -23,6 +23,7 @@ A suite file (tools/bench_suite.py: only a test set) is completed as tools/gps_w
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 
@@ -32,9 +33,20 @@ from common import recording_console, write_record
 from gps_weights import complete_suite_file
 
 from gps_casadi.evaluation.run import initial_guesses
-from gps_casadi.learning.gps import GPSRun
+from gps_casadi.learning.gps import (
+    GPSItem,
+    GPSRun,
+    _update_task,
+    lqr_weights,
+    problem_scaling,
+    sigma_vectors,
+)
 from gps_casadi.learning.network import load_policy
 from gps_casadi.scp.batch import solve_batch
+from gps_casadi.scp.initial import interpolation
+from gps_casadi.scp.ptr import solve_ptr
+from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.scp.workspace import ProblemRef, problem_discretizer
 from gps_casadi.spec.problem import Problem, load_problem
 from gps_casadi.util.parallel import make_executor
 
@@ -115,6 +127,96 @@ def ptr_quality(problem: Problem, policy: Path, workers: int) -> dict:
     }
 
 
+def step_trace(problem: Problem, states: int, cap: int) -> list[dict]:
+    """GPS's first iteration on the first ``states`` training states, from their straight-line
+    PTR solutions (``gps.start: solutions``) with the policy's target at ū: the iterate after n
+    plain steps is the update with the fixed count n (every update is seeded and starts a fresh
+    solver), so step j's move is iterate j − 1 → j. Per step: Σ‖S⁻¹Δ‖² (PTR's scaled step), the
+    same against iterate j − 2 (a 2-cycle shows as a small value here and a large one there),
+    |ΔJ| / |J| and the scaled nonlinear defect of iterate j."""
+    p = problem
+    disc, _ = problem_discretizer(p)
+    sc = problem_scaling(p)
+    sig, sig_e = sigma_vectors(p)
+    out = []
+    for i, x0 in enumerate(p.sets[p.gps.train_set].states[:states]):
+        X, U = interpolation(p, "straight-line").guess(x0)
+        r = solve_ptr(p, disc, Subproblem(p, disc.sym), x0, X, U, p.ptr.with_overrides(stop="paper"))
+        item = GPSItem(
+            problem=ProblemRef.of(p),
+            ptr=p.ptr,
+            index=i,
+            x0=x0,
+            t_f=r.t_f,
+            t_target=r.t_f,
+            X=r.X,
+            U=r.U,
+            U_target=r.U,
+            w_trp=p.gps.w_trp,
+            w_nu=p.ptr.w_nu,
+            lqr=lqr_weights(p),
+            sigma=sig,
+            sigma_euler=sig_e,
+            S=1,
+            seed=p.gps.seed,
+            iteration=0,
+            optimal_steps=0,
+            optimal_w_tr=p.gps.optimal_w_tr,
+            X_policy=None,
+            project_labels=False,
+        )
+        its = [_update_task(dataclasses.replace(item, optimal_steps=n)) for n in range(cap + 1)]
+
+        def dist(a: int, b: int, its: list[dict] = its) -> float:
+            d = sc.step(its[a]["X"] - its[b]["X"], its[a]["U"] - its[b]["U"])
+            if its[a]["t_f"] is not None:
+                d += sc.time_step(its[a]["t_f"] - its[b]["t_f"])
+            return d
+
+        J = [p.cost(r_["X"], r_["U"], r_["t_f"]) for r_ in its]
+        for j in range(1, cap + 1):
+            Xj, Uj, tj = its[j]["X"], its[j]["U"], its[j]["t_f"]
+            out.append(
+                {
+                    "state": i,
+                    "step": j,
+                    "dtr": dist(j, j - 1),
+                    "dtr_2": dist(j, j - 2) if j >= 2 else float("nan"),
+                    "rel_dJ": abs(J[j] - J[j - 1]) / abs(J[j]) if J[j] else abs(J[j] - J[j - 1]),
+                    "defect": sc.defect(Xj[1:] - disc.step_all(Xj, Uj, tj)),
+                }
+            )
+    return out
+
+
+def trace_table(console, name: str, problem: Problem, trace: list[dict]) -> None:
+    """Medians over the traced states per step, with the tolerances ``auto`` compares them with."""
+    ptr = problem.ptr
+    say(
+        console,
+        f"\n{name}: the first iteration's plain steps (median over {len({t['state'] for t in trace})} training "
+        f"states); auto stops after a step with Σ‖Δ‖² ≤ {ptr.eps_tr:g}, |ΔJ|/|J| ≤ {ptr.optimal.rel_cost_tol:g}, "
+        f"defect ≤ {ptr.optimal.defect_tol:g}",
+    )
+    say(console, "| step | Σ‖Δ‖² from j−1 | Σ‖Δ‖² from j−2 | \\|ΔJ\\|/\\|J\\| | defect | states settled |")
+    say(console, "|---|---|---|---|---|---|")
+    for j in sorted({t["step"] for t in trace}):
+        rows = [t for t in trace if t["step"] == j]
+
+        def med(key: str, rows: list[dict] = rows) -> float:
+            return float(np.median([t[key] for t in rows]))
+
+        settled = sum(
+            t["dtr"] <= ptr.eps_tr and t["rel_dJ"] <= ptr.optimal.rel_cost_tol and t["defect"] <= ptr.optimal.defect_tol
+            for t in rows
+        )
+        say(
+            console,
+            f"| {j} | {med('dtr'):.2e} | {med('dtr_2'):.2e} | {med('rel_dJ'):.2e} | {med('defect'):.1e} | "
+            f"{settled}/{len(rows)} |",
+        )
+
+
 def weights(policy: Path) -> list[np.ndarray]:
     return [v.detach().numpy() for v in load_policy(policy)[0].state_dict().values()]
 
@@ -182,8 +284,14 @@ def cli() -> None:
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--test", type=int, default=0, help="test states (0: the file's)")
-    ap.add_argument("--variant", action="append", required=True, help="NAME:KEY=VALUE;... (YAML values)")
+    ap.add_argument(
+        "--variant", action="append", default=[], help="NAME:KEY=VALUE;... (YAML values); none: --trace only"
+    )
     ap.add_argument("--name", default="", help="write docs/results/<today>/<name>.md")
+    ap.add_argument(
+        "--trace", type=int, default=0, help="also trace the first iteration's plain steps on this many training states"
+    )
+    ap.add_argument("--trace-steps", type=int, default=10, help="... this many steps (fixed counts 0..n)")
     args = ap.parse_args()
     variants = [parse_variant(v) for v in args.variant]
     console = recording_console()
@@ -191,10 +299,14 @@ def cli() -> None:
     quality: dict = {}
     logs_of: dict = {}
     final_keys: dict = {}
+    traces: dict = {}
     for problem in args.problems:
         folder = args.out / problem.stem
         folder.mkdir(parents=True, exist_ok=True)
         base = base_file(problem, folder, args.iterations, args.test)
+        if args.trace:  # with the base file's own gps.optimal_w_tr and PTR tolerances
+            bp = load_problem(base)
+            traces[problem.stem] = (bp, step_trace(bp, args.trace, args.trace_steps))
         for name, overrides in variants:
             p = load_problem(variant_file(base, name, overrides))
             policies = []
@@ -209,12 +321,13 @@ def cli() -> None:
             quality[(problem.stem, name)] = ptr_quality(p, policies[-1], args.workers[-1])
             logs_of[(problem.stem, name)] = rows[-1][3]
             final_keys[problem.stem] = sorted(k for k in rows[-1][3][-1]["val_metrics"] if k.startswith("final_"))
-    say(
-        console,
-    )
-    phase_table(console, rows)
-    ratio_table(console, rows, variants[0][0])
-    quality_table(console, quality, logs_of, final_keys)
+    if rows:
+        say(console)
+        phase_table(console, rows)
+        ratio_table(console, rows, variants[0][0])
+        quality_table(console, quality, logs_of, final_keys)
+    for name, (p, trace) in traces.items():
+        trace_table(console, name, p, trace)
     if args.name:
         write_record(console, args.name)
 

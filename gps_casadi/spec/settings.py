@@ -184,6 +184,8 @@ def count_schedule_or_auto(x: Any) -> int | tuple[int, ...] | str:
     """A :func:`count_schedule`, or ``auto`` (gps.optimal_steps: steps until the reference settles)."""
     if x == "auto":
         return "auto"
+    if isinstance(x, str):
+        raise Bad(f"must be an integer >= 0, a list of them, or auto, got {x!r}")
     return count_schedule(x)
 
 
