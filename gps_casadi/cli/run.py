@@ -91,8 +91,9 @@ class RunConsole(EvaluationConsole):
             f"{vm.get('max_violation', float('nan')):.4f}",
             *(f"{vm.get('final_' + k, float('nan')):.4f}" for k in self.final_keys),
         )
+        steps = "" if e.optimal_steps is None else f" ({e.optimal_steps:.1f} optimal steps per trajectory)"
         self.open_bar().console.print(
-            f"GPS iteration {member}{e.iteration}: update {e.t_update:.1f} s, train {e.t_train:.1f} s "
+            f"GPS iteration {member}{e.iteration}: update {e.t_update:.1f} s{steps}, train {e.t_train:.1f} s "
             f"(loss {e.train_loss:.2e}), validation cost {e.val_cost:.5f} (ΔJ {e.dJ:+.2e})",
             markup=False,
         )

@@ -53,6 +53,7 @@ class GPSIterationDone:
     t_update: float
     t_train: float
     val_metrics: Mapping[str, float] = field(default_factory=dict)
+    optimal_steps: float | None = None  # optimal mode: the mean plain PTR steps per trajectory
 
 
 @dataclass(frozen=True)

@@ -131,6 +131,7 @@ def _iteration_event(log: IterationLog, member: int | None) -> GPSIterationDone:
         t_update=log.t_update,
         t_train=log.t_train,
         val_metrics=dict(log.val_metrics),
+        optimal_steps=log.optimal_steps,
     )
 
 
