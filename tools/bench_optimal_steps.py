@@ -25,6 +25,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import resource
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -97,14 +99,34 @@ def variant_file(base: Path, name: str, overrides: dict) -> Path:
     return path
 
 
-def train(problem: Problem, run: Path, workers: int) -> list[dict]:
-    """GPS alone into ``run`` with ``workers`` processes; its iteration logs."""
+@dataclasses.dataclass
+class Run:
+    """One GPS run: its problem and variant, workers, repeat, iteration logs and CPU seconds."""
+
+    problem: str
+    variant: str
+    workers: int
+    repeat: int
+    logs: list[dict]
+    cpu: float  # this process's and its (reaped) workers' user + system time
+
+
+def train(problem: Problem, run: Path, workers: int) -> tuple[list[dict], float]:
+    """GPS alone into ``run`` with ``workers`` processes; its iteration logs and CPU seconds
+    (the pool is shut down before the children's times are read, so they are counted)."""
+    shutil.rmtree(run, ignore_errors=True)
+    before = _cpu()
     ex = make_executor(workers)
     try:
         st = GPSRun(problem, run, ex, say=lambda _: None).run()
     finally:
         ex.close()
-    return st.logs
+    return st.logs, _cpu() - before
+
+
+def _cpu() -> float:
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
 
 
 def ptr_quality(problem: Problem, policy: Path, workers: int) -> dict:
@@ -225,37 +247,87 @@ def same_bits(a: Path, b: Path) -> bool:
     return all(np.array_equal(x, y) for x, y in zip(weights(a), weights(b), strict=True))
 
 
-def phase_table(console, rows: list[tuple[str, str, int, list[dict]]]) -> None:
-    """One row per (problem, variant, workers): seconds per iteration by phase, the mean steps."""
+def _phases(runs: list[Run]) -> dict[str, float]:
+    """Seconds per iteration by phase and the run's CPU seconds, each the median over repeats."""
+
+    def per_it(key: str) -> float:
+        return float(np.median([np.mean([lg[key] for lg in r.logs]) for r in runs]))
+
+    steps = [lg.get("optimal_steps") for lg in runs[0].logs]
+    return {
+        "updates": per_it("t_update"),
+        "fit": per_it("t_train"),
+        "validation": per_it("t_validate"),
+        "cpu": float(np.median([r.cpu for r in runs])),
+        "solves": 1.0 + float(np.mean([0.0 if x is None else x for x in steps])),
+    }
+
+
+def _grouped(runs: list[Run]) -> dict[tuple[str, str, int], list[Run]]:
+    out: dict[tuple[str, str, int], list[Run]] = {}
+    for r in runs:
+        out.setdefault((r.problem, r.variant, r.workers), []).append(r)
+    return out
+
+
+def phase_table(console, runs: list[Run]) -> None:
+    """One row per (problem, variant, workers): seconds per iteration by phase (medians over the
+    repeats), the run's CPU seconds, and the mean optimal steps per trajectory by iteration."""
     say(
         console,
-        "| problem | variant | workers | updates [s/it] | fit [s/it] | validation [s/it] | GPS [s] | "
+        "| problem | variant | workers | repeats | updates [s/it] | fit [s/it] | validation [s/it] | CPU [s] | "
         "optimal steps per trajectory, by iteration |",
     )
-    say(console, "|---|---|---|---|---|---|---|---|")
-    for prob, var, w, logs in rows:
-        up = np.mean([lg["t_update"] for lg in logs])
-        fit = np.mean([lg["t_train"] for lg in logs])
-        val = np.mean([lg["t_validate"] for lg in logs])
-        total = sum(lg["t_update"] + lg["t_train"] + lg["t_validate"] for lg in logs)
-        steps = ", ".join("–" if lg.get("optimal_steps") is None else f"{lg['optimal_steps']:.2f}" for lg in logs)
-        say(console, f"| {prob} | {var} | {w} | {up:.2f} | {fit:.2f} | {val:.3f} | {total:.1f} | {steps} |")
+    say(console, "|---|---|---|---|---|---|---|---|---|")
+    for (prob, var, w), group in _grouped(runs).items():
+        ph = _phases(group)
+        steps = ", ".join(
+            "–" if lg.get("optimal_steps") is None else f"{lg['optimal_steps']:.2f}" for lg in group[0].logs
+        )
+        say(
+            console,
+            f"| {prob} | {var} | {w} | {len(group)} | {ph['updates']:.3f} | {ph['fit']:.3f} | "
+            f"{ph['validation']:.4f} | {ph['cpu']:.1f} | {steps} |",
+        )
 
 
-def ratio_table(console, rows: list[tuple[str, str, int, list[dict]]], reference: str) -> None:
-    """The updates' and the iteration's time of each variant over ``reference``'s, per workers."""
-    by = {(p, v, w): logs for p, v, w, logs in rows}
-    say(console, f"\n| problem | variant | workers | updates / {reference}'s | iteration / {reference}'s |")
-    say(console, "|---|---|---|---|---|")
-    for (prob, var, w), logs in by.items():
-        ref = by.get((prob, reference, w))
+def ratio_table(console, runs: list[Run], reference: str) -> None:
+    """Each variant over ``reference`` at the same workers: the updates' and the iteration's wall
+    time (medians), the run's CPU time, and the subproblem solves per trajectory and iteration
+    (1 penalized + the mean optimal steps), the work the exit saves whatever the load."""
+    groups = _grouped(runs)
+    say(
+        console,
+        f"\n| problem | variant | workers | updates / {reference}'s | iteration / {reference}'s | "
+        f"CPU / {reference}'s | solves / {reference}'s |",
+    )
+    say(console, "|---|---|---|---|---|---|---|")
+    for (prob, var, w), group in groups.items():
+        ref = groups.get((prob, reference, w))
         if ref is None or var == reference:
             continue
-        up = sum(lg["t_update"] for lg in logs) / sum(lg["t_update"] for lg in ref)
-        it = sum(lg["t_update"] + lg["t_train"] + lg["t_validate"] for lg in logs) / sum(
-            lg["t_update"] + lg["t_train"] + lg["t_validate"] for lg in ref
+        a, b = _phases(group), _phases(ref)
+        iteration = (a["updates"] + a["fit"] + a["validation"]) / (b["updates"] + b["fit"] + b["validation"])
+        say(
+            console,
+            f"| {prob} | {var} | {w} | {a['updates'] / b['updates']:.3f} | {iteration:.3f} | "
+            f"{a['cpu'] / b['cpu']:.3f} | {a['solves'] / b['solves']:.3f} |",
         )
-        say(console, f"| {prob} | {var} | {w} | {up:.3f} | {it:.3f} |")
+
+
+def worker_table(console, runs: list[Run]) -> None:
+    """Per variant: each phase's wall time at the first worker count over the others'."""
+    groups = _grouped(runs)
+    counts = sorted({r.workers for r in runs})
+    if len(counts) < 2:
+        return
+    say(console, f"\n| problem | variant | workers | updates: {counts[0]} / n | fit: {counts[0]} / n |")
+    say(console, "|---|---|---|---|---|")
+    for (prob, var, w), group in groups.items():
+        if w == counts[0]:
+            continue
+        a, b = _phases(groups[(prob, var, counts[0])]), _phases(group)
+        say(console, f"| {prob} | {var} | {w} | {a['updates'] / b['updates']:.3f} | {a['fit'] / b['fit']:.3f} |")
 
 
 def quality_table(console, quality: dict, logs: dict, final_keys: dict) -> None:
@@ -283,6 +355,7 @@ def cli() -> None:
     ap.add_argument("--out", type=Path, required=True, help="folder of the overlays and the runs")
     ap.add_argument("--iterations", type=int, default=4)
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--repeats", type=int, default=1, help="runs of every (variant, workers), alternating")
     ap.add_argument("--test", type=int, default=0, help="test states (0: the file's)")
     ap.add_argument(
         "--variant", action="append", default=[], help="NAME:KEY=VALUE;... (YAML values); none: --trace only"
@@ -295,7 +368,7 @@ def cli() -> None:
     args = ap.parse_args()
     variants = [parse_variant(v) for v in args.variant]
     console = recording_console()
-    rows: list[tuple[str, str, int, list[dict]]] = []
+    runs: list[Run] = []
     quality: dict = {}
     logs_of: dict = {}
     final_keys: dict = {}
@@ -307,24 +380,35 @@ def cli() -> None:
         if args.trace:  # with the base file's own gps.optimal_w_tr and PTR tolerances
             bp = load_problem(base)
             traces[problem.stem] = (bp, step_trace(bp, args.trace, args.trace_steps))
-        for name, overrides in variants:
-            p = load_problem(variant_file(base, name, overrides))
-            policies = []
+        problems = {name: load_problem(variant_file(base, name, overrides)) for name, overrides in variants}
+        policies: dict[str, list[Path]] = {name: [] for name in problems}
+        for rep in range(args.repeats):  # the variants alternate, so that they share the load
             for w in args.workers:
-                run = folder / f"run_{name}_w{w}"
-                logs = train(p, run, w)
-                rows.append((problem.stem, name, w, logs))
-                policies.append(run / "policy.pt")
-                say(console, f"{problem.stem} {name} workers {w}: " + json.dumps([lg["t_update"] for lg in logs]))
-            if not all(same_bits(policies[0], q) for q in policies[1:]):
-                say(console, f"{problem.stem} {name}: the policies differ between worker counts")
-            quality[(problem.stem, name)] = ptr_quality(p, policies[-1], args.workers[-1])
-            logs_of[(problem.stem, name)] = rows[-1][3]
-            final_keys[problem.stem] = sorted(k for k in rows[-1][3][-1]["val_metrics"] if k.startswith("final_"))
-    if rows:
+                for name, p in problems.items():
+                    run = folder / f"run_{name}_w{w}"
+                    logs, cpu = train(p, run, w)
+                    runs.append(Run(problem.stem, name, w, rep, logs, cpu))
+                    kept = folder / f"policy_{name}_w{w}_r{rep}.pt"
+                    shutil.copy(run / "policy.pt", kept)
+                    policies[name].append(kept)
+                    say(
+                        console,
+                        f"{problem.stem} {name} workers {w} repeat {rep}: updates "
+                        + json.dumps([round(lg["t_update"], 3) for lg in logs]),
+                    )
+        for name, p in problems.items():
+            if not all(same_bits(policies[name][0], q) for q in policies[name][1:]):
+                say(console, f"{problem.stem} {name}: the policies differ between runs")
+            quality[(problem.stem, name)] = ptr_quality(p, policies[name][-1], args.workers[-1])
+            logs_of[(problem.stem, name)] = next(r.logs for r in reversed(runs) if r.variant == name)
+            final_keys[problem.stem] = sorted(
+                k for k in logs_of[(problem.stem, name)][-1]["val_metrics"] if k.startswith("final_")
+            )
+    if runs:
         say(console)
-        phase_table(console, rows)
-        ratio_table(console, rows, variants[0][0])
+        phase_table(console, runs)
+        ratio_table(console, runs, variants[0][0])
+        worker_table(console, runs)
         quality_table(console, quality, logs_of, final_keys)
     for name, (p, trace) in traces.items():
         trace_table(console, name, p, trace)
