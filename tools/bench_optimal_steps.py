@@ -9,15 +9,22 @@ fit and validation seconds come from its log, with the mean optimal steps a traj
 the validation metrics. Then from each variant's policy (the last worker count's; the runs of
 one variant must train the same bits at every worker count, which is checked), PTR on the test
 states from the deployed rollout: the paper rule at ptr's weights (converged share, mean
-iterations) and the optimal stop (mean iterations, mean cost). Variants of one problem run one
-after the other in the same process, so their ratios share the machine's load.
+iterations) and the optimal stop (mean iterations, mean cost). The variants of one problem
+alternate in the same process, ``--repeats`` times, and the phases are medians over the repeats,
+so their ratios share the machine's load; beside the wall ratios, the runs' CPU seconds (this
+process and its reaped workers, whose start-up counts too) and the subproblem solves per
+trajectory and iteration (1 + the mean optimal steps), the work the exit saves whatever the load.
+
+``--trace N``: the first iteration's plain steps on N training states from their straight-line
+PTR solutions, step by step (:func:`step_trace`), against the measure ``auto`` stops at.
 
 A suite file (tools/bench_suite.py: only a test set) is completed as tools/gps_weights.py does
 (training and validation sets from the test box, the quick gps section).
 
-    python tools/bench_optimal_steps.py --out /tmp/steps --iterations 4 --workers 1 2 \\
+    python tools/bench_optimal_steps.py --out /tmp/steps --iterations 4 --workers 1 2 --repeats 2 \\
         --variant fixed:gps.optimal_steps=10 --variant auto:gps.optimal_steps=auto \\
         problems/rover_mintime_quick.yaml problems/quadrotor_quick.yaml
+    python tools/bench_optimal_steps.py --out /tmp/trace --trace 3 problems/rocket_precise_deep.yaml
 """
 
 from __future__ import annotations
