@@ -18,8 +18,8 @@ trajectory and iteration (1 + the mean optimal steps), the work the exit saves w
 ``--trace N``: the first iteration's plain steps on N training states from their straight-line
 PTR solutions, step by step (:func:`step_trace`), against the measure ``auto`` stops at.
 
-A suite file (tools/bench_suite.py: only a test set) is completed as tools/gps_weights.py does
-(training and validation sets from the test box, the quick gps section).
+The problem needs its training and validation sets (a suite file with only a test set does not
+train: tools/gps_weights.py completes one).
 
     python tools/bench_optimal_steps.py --out /tmp/steps --iterations 4 --workers 1 2 --repeats 2 \\
         --variant fixed:gps.optimal_steps=10 --variant auto:gps.optimal_steps=auto \\
@@ -39,7 +39,6 @@ from pathlib import Path
 import numpy as np
 import yaml
 from common import recording_console, write_record
-from gps_weights import complete_suite_file
 
 from gps_casadi.evaluation.run import initial_guesses
 from gps_casadi.learning.gps import (
@@ -80,21 +79,14 @@ def parse_variant(text: str) -> tuple[str, dict]:
 
 
 def base_file(problem: Path, out: Path, iterations: int, test_count: int) -> Path:
-    """The problem at ``iterations`` GPS iterations and ``test_count`` test states: an overlay
-    (``extends:``) of the file, or for a suite file a completed copy beside nothing (its model
-    path made absolute)."""
-    data = yaml.safe_load(problem.read_text())
-    gps = {"max_iterations": iterations, "min_iterations": iterations, "baseline": "none"}
-    if "extends" in data or "train" in data.get("initial_states", {}):
-        doc: dict = {"extends": str(problem.resolve()), "gps": gps}
-        if test_count:
-            doc["initial_states"] = {"test": {"count": test_count}}
-    else:
-        complete_suite_file(data)
-        data["model"] = str((problem.parent / data["model"]).resolve())
-        data["initial_states"]["test"]["count"] = test_count or data["initial_states"]["test"]["count"]
-        data["gps"].update(gps)
-        doc = data
+    """The problem at ``iterations`` GPS iterations, GPS alone (no imitation baseline) and
+    ``test_count`` test states (0: the file's): an overlay (``extends:``) of the file."""
+    doc: dict = {
+        "extends": str(problem.resolve()),
+        "gps": {"max_iterations": iterations, "min_iterations": iterations, "baseline": "none"},
+    }
+    if test_count:
+        doc["initial_states"] = {"test": {"count": test_count}}
     path = out / f"{problem.stem}.yaml"
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
