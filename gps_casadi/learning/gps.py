@@ -19,9 +19,9 @@ takes ``optimal_steps`` plain PTR steps (a list: per iteration) with the trust-r
 ``optimal_w_tr``, and its samples are drawn around that final iterate, so the references, and the
 policy trained around them, approach the optimum rather than the plateau where the paper's PTR
 rule stops (docs/decisions). ``optimal_steps: auto`` ends a trajectory's steps once the last one
-moved it by less than PTR's own stop measures (:func:`reference_settled`, decision record 0038):
-once the references sit at the optimum, most steps would move nothing. ``project_labels`` fits the samples' labels projected onto the
-input-only constraints, the inputs the deployed policy can apply.
+moved it by less than PTR's own stop measures (:func:`reference_settled`, decision record 0038).
+``project_labels`` fits the samples' labels projected onto the input-only constraints, the inputs
+the deployed policy can apply.
 
 The default recipe (decision record 0036): under a scaled PTR, ``gps.start``, ``gps.mode`` and
 ``gps.on_policy`` left at ``auto`` start the references at the training states' straight-line
@@ -388,7 +388,8 @@ def _update_task(item: GPSItem) -> dict:
         s2 = sub.solve()
         if s2.status not in GOOD_STATUS:
             break
-        moved = step_moved(p, Xh, Uh, th, s2.X, s2.U, s2.t_f, sub.scaling)
+        if item.optimal_until_settled:  # (a fixed count does no more work than before)
+            moved = step_moved(p, Xh, Uh, th, s2.X, s2.U, s2.t_f, sub.scaling)
         Xh, Uh, th = s2.X, s2.U, s2.t_f
         taken += 1
     if item.optimal_steps or th is not None:
