@@ -18,8 +18,10 @@ Modes: ``paper`` (as above) and ``optimal``: after the policy-penalized step eve
 takes ``optimal_steps`` plain PTR steps (a list: per iteration) with the trust-region weight
 ``optimal_w_tr``, and its samples are drawn around that final iterate, so the references, and the
 policy trained around them, approach the optimum rather than the plateau where the paper's PTR
-rule stops (docs/decisions). ``project_labels`` fits the samples' labels projected onto the
-input-only constraints, the inputs the deployed policy can apply.
+rule stops (docs/decisions). ``optimal_steps: auto`` ends a trajectory's steps once the last one
+moved it by less than PTR's own stop measures (:func:`reference_settled`, decision record 0038).
+``project_labels`` fits the samples' labels projected onto the input-only constraints, the inputs
+the deployed policy can apply.
 
 The default recipe (decision record 0036): under a scaled PTR, ``gps.start``, ``gps.mode`` and
 ``gps.on_policy`` left at ``auto`` start the references at the training states' straight-line
@@ -44,6 +46,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..dynamics.discretize import Discretization
 from ..dynamics.metrics import rollout_metrics
 from ..errors import InputError, RunError
 from ..formats.rundir import (
@@ -86,6 +89,7 @@ class IterationLog:
     t_train: float
     t_validate: float
     val_metrics: dict = field(default_factory=dict)
+    optimal_steps: float | None = None  # optimal mode: the mean plain PTR steps a trajectory took (None: paper)
 
 
 def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -306,8 +310,9 @@ class GPSItem:
     S: int  # perturbed samples per trajectory
     seed: int  # with (iteration, index): the samples' generator
     iteration: int  # 0-based GPS iteration
-    optimal_steps: int  # optimal mode: plain PTR steps after the penalized one (0: paper mode)
+    optimal_steps: int  # optimal mode: plain PTR steps after the penalized one (0: paper mode) ...
     optimal_w_tr: float  # ... with this trust-region weight
+    optimal_until_settled: bool = False  # gps.optimal_steps: auto: at most that many, until settled
     X_policy: np.ndarray | None  # gps.on_policy: the policy's own rollouts (None: off)
     project_labels: bool  # gps.project_labels
     # gps.optimal_guard resolved on: (defect_tol, w_tr_factor, w_tr cap) of ptr.optimal (None: off)
@@ -315,8 +320,8 @@ class GPSItem:
 
 
 def guarded_optimal_steps(
-    item: GPSItem, disc, sub, sc: Scaling | None, X: np.ndarray, U: np.ndarray, t_f: float | None
-) -> tuple[np.ndarray, np.ndarray, float | None]:
+    item: GPSItem, problem: Problem, disc, sub, sc: Scaling | None, X: np.ndarray, U: np.ndarray, t_f: float | None
+) -> tuple[np.ndarray, np.ndarray, float | None, int]:
     """The optimal mode's plain PTR steps with PTR's own feasibility guard (``gps.optimal_guard``).
 
     Step j solves the convexified problem at the iterate z_j with the trust region w_j
@@ -328,7 +333,9 @@ def guarded_optimal_steps(
 
     (ptr.optimal's defect_tol and w_tr_factor, w_cap = ptr.w_tr), the rule of PTR's optimal
     continuation (``scp/ptr.py``). The reference returned is the last iterate within
-    defect_tol, or the last one when none is. Why: at the scaled ``optimal_w_tr`` floor one step
+    defect_tol, or the last one when none is; with ``optimal_steps: auto`` the steps end after
+    the first one whose iterate :func:`reference_settled` (record 0038). Returned with the
+    number of steps taken. Why: at the scaled ``optimal_w_tr`` floor one step
     of the rocket's landing moves so far that its defect stays ~3e-3 (scaled) every iteration;
     unguarded references were infeasible and flew ~4e-3 more fuel than the dynamics allow, and
     the policy learnt from them missed the pad by 5 cm (decision record 0041)."""
@@ -338,19 +345,74 @@ def guarded_optimal_steps(
     d, _ = linearize(disc, X, U, t_f)
     scaling = sub.scaling
     best = (X, U, t_f) if scaling.defect(X[1:] - d.x_next) <= tol else None
+    taken = 0
     for _ in range(item.optimal_steps):
         sub.write(item.x0, d, optimal_step_penalty(w, X, U, t_f, sc), w_nu=item.w_nu)
         s = sub.solve()
         if s.status not in GOOD_STATUS:
             break
+        moved = step_moved(problem, X, U, t_f, s.X, s.U, s.t_f, scaling) if item.optimal_until_settled else None
         X, U, t_f = s.X, s.U, s.t_f
+        taken += 1
         d, _ = linearize(disc, X, U, t_f)
         if scaling.defect(X[1:] - d.x_next) > tol:
             w = min(w_cap, w / factor**2)
-        else:
-            best = (X, U, t_f)
-            w = max(item.optimal_w_tr, w * factor)
-    return best if best is not None else (X, U, t_f)
+            continue
+        best = (X, U, t_f)
+        w = max(item.optimal_w_tr, w * factor)
+        if moved is not None and reference_settled(moved, d, X, scaling, item.ptr):
+            break  # the step moved nothing: the reference sits at the optimum
+    X, U, t_f = best if best is not None else (X, U, t_f)
+    return X, U, t_f, taken
+
+
+@dataclass(frozen=True)
+class StepMoved:
+    """What one plain PTR step of the optimal mode changed, in the units of PTR's own stop
+    (``ptr.scaling``; the unscaled sums with ``none``)."""
+
+    dtr: float  # Σ_k ‖S_x⁻¹ Δx_k‖² + ‖S_u⁻¹ Δu_k‖² (+ (Δt_f / S_t)²), the paper rule's Σ‖Δ‖²
+    cost: float  # J at the new iterate
+    cost_before: float  # J at the step's reference
+
+
+def step_moved(
+    problem: Problem,
+    X: np.ndarray,
+    U: np.ndarray,
+    t_f: float | None,
+    X_new: np.ndarray,
+    U_new: np.ndarray,
+    t_new: float | None,
+    scaling: Scaling,
+) -> StepMoved:
+    """The step from (X̄, Ū, t̄_f) to (X̂, Û, t̂_f) measured as PTR measures its iterations
+    (``scp/ptr.py``): Σ‖Δ‖² through :meth:`Scaling.step` and :meth:`Scaling.time_step`, and the
+    problem's cost J at both ends."""
+    dtr = scaling.step(X_new - X, U_new - U)
+    if t_f is not None and t_new is not None:
+        dtr += scaling.time_step(t_new - t_f)
+    return StepMoved(dtr, problem.cost(X_new, U_new, t_new), problem.cost(X, U, t_f))
+
+
+def reference_settled(moved: StepMoved, d: Discretization, X: np.ndarray, scaling: Scaling, ptr: PTRSettings) -> bool:
+    """``gps.optimal_steps: auto``: the reference X̂ has stopped moving when the plain PTR step
+    that produced it met all of
+
+        Σ_k ‖S_x⁻¹ Δx_k‖² + ‖S_u⁻¹ Δu_k‖² (+ (Δt_f / S_t)²) ≤ ε_tr      (ptr.eps_tr, the paper rule's step)
+        |J(X̂) − J(X̄)| ≤ rel_cost_tol · |J(X̂)|                           (ptr.optimal.rel_cost_tol)
+        max_k ‖S_x⁻¹ (x̂_{k+1} − F(x̂_k, û_k))‖∞ ≤ defect_tol              (ptr.optimal.defect_tol)
+
+    the measures of PTR's own stop rules in its scaled units, so a step that would not count as
+    movement to PTR does not count here; the defect is read from ``d``, the discretization at X̂
+    the next step linearizes anyway (``d.x_next`` = F(x̂_k, û_k)). A plain step from a point
+    where the convexified problem's solution is its own reference returns Δ = 0: further steps
+    repeat it."""
+    if moved.dtr > ptr.eps_tr:
+        return False
+    if abs(moved.cost - moved.cost_before) > ptr.optimal.rel_cost_tol * abs(moved.cost):
+        return False
+    return scaling.defect(X[1:] - d.x_next) <= ptr.optimal.defect_tol
 
 
 def _update_task(item: GPSItem) -> dict:
@@ -375,16 +437,22 @@ def _update_task(item: GPSItem) -> dict:
             "Us": np.zeros((0, p.K, p.model.nu)),
         }
     Xh, Uh, th, vch = sol.X, sol.U, sol.t_f, sol.vc
+    taken, moved = 0, None
     if item.optimal_guard is not None:
-        Xh, Uh, th = guarded_optimal_steps(item, disc, sub, sc, Xh, Uh, th)
+        Xh, Uh, th, taken = guarded_optimal_steps(item, p, disc, sub, sc, Xh, Uh, th)
     for _ in range(0 if item.optimal_guard is not None else item.optimal_steps):
         # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
         d2, _ = linearize(disc, Xh, Uh, th)
+        if item.optimal_until_settled and moved is not None and reference_settled(moved, d2, Xh, sub.scaling, item.ptr):
+            break  # the last step moved nothing: the reference sits at the optimum
         sub.write(x0, d2, optimal_step_penalty(item.optimal_w_tr, Xh, Uh, th, sc), w_nu=item.w_nu)
         s2 = sub.solve()
         if s2.status not in GOOD_STATUS:
             break
+        if item.optimal_until_settled:  # (a fixed count does no more work than before)
+            moved = step_moved(p, Xh, Uh, th, s2.X, s2.U, s2.t_f, sub.scaling)
         Xh, Uh, th = s2.X, s2.U, s2.t_f
+        taken += 1
     if item.optimal_steps or th is not None:
         # samples around the final iterate, on the model linearized there (ν = its own defect);
         # with a free final time at the updated t_f, held fixed for the samples
@@ -414,6 +482,7 @@ def _update_task(item: GPSItem) -> dict:
         "Xs": Xs,
         "Us": Us,
         "vc": float(np.abs(vch).sum()),
+        "optimal_steps": taken,
     }
 
 
@@ -653,6 +722,7 @@ class GPSRun:
                     iteration=it,
                     optimal_steps=g.optimal_steps_at(it) if optimal else 0,
                     optimal_w_tr=g.optimal_w_tr,
+                    optimal_until_settled=optimal and g.optimal_until_settled,
                     X_policy=None if X_policy is None else X_policy[i],
                     project_labels=g.project_labels,
                     optimal_guard=guard,
@@ -691,6 +761,8 @@ class GPSRun:
             log = IterationLog(
                 it + 1, len(X0), n_failed, xs.shape[0], fr.loss_last, J, dJ, scale, t_update, t_train, t_val, vm
             )
+            if optimal:
+                log.optimal_steps = float(np.mean([r.get("optimal_steps", 0) for r in res]))
             st.logs.append(asdict(log))
             st.iteration = it + 1
             if st.iteration >= g.min_iterations and _settled(st.logs, g.eps_J):
