@@ -14,18 +14,26 @@ import pytest
 from gps_casadi.errors import SpecError
 from gps_casadi.learning.gps import (
     AUTO_ON_POLICY,
+    GPSRun,
     _gps_scaling,
+    best_iteration,
     gps_mode,
     initial_references,
+    keep_mode,
     on_policy_count,
+    on_policy_reach,
     policy_penalty,
+    problem_scaling,
     start_mode,
+    within_reach,
 )
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.linearization import linearize
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.workspace import compile_problem
 from gps_casadi.spec.problem import load_problem
+from gps_casadi.util.atomic import atomic_npz
+from gps_casadi.util.parallel import make_executor
 
 REPO = Path(__file__).resolve().parents[1]
 ROVER = REPO / "problems" / "rover_mintime_quick.yaml"  # free t_f, ptr.scaling auto
@@ -100,3 +108,54 @@ def test_first_policy_step_from_the_solution_keeps_its_final_time(rover):
     sol = solve_ptr(rover, ctx.disc, ctx.sub, x0, X, U, rover.ptr.with_overrides(stop="paper"), t_f=rover.t_f)
     assert sol.converged and sol.t_f > lower + 1.0
     assert first_step(sol.X, sol.U, sol.t_f) == pytest.approx(sol.t_f, abs=0.05)
+
+
+def test_keep_and_on_policy_reach_follow_the_ptr_scaling(rover):
+    """auto: the best iteration's policy and the on-policy nodes within the teacher's reach under a
+    scaled PTR (decision record 0039); the paper's last policy and every node with ptr.scaling: none."""
+    assert (keep_mode(rover), on_policy_reach(rover)) == ("best", "inputs")
+    tiny = load_problem(TINY)
+    assert (tiny.gps.keep, tiny.gps.on_policy_reach) == ("auto", "auto")
+    assert (keep_mode(tiny), on_policy_reach(tiny)) == ("last", "all")
+    pinned = rover.with_settings(gps=replace(rover.gps, keep="last", on_policy_reach="all"))
+    assert (keep_mode(pinned), on_policy_reach(pinned)) == ("last", "all")
+
+
+def test_within_reach_cuts_each_rollout_at_its_first_node_out_of_reach():
+    """A node is kept while the LQR correction |u − û| stays within S_u in every input, and a
+    rollout is dropped from its first node beyond, even where it comes back within reach."""
+    S_u = np.array([1.0, 10.0])
+    U_hat = np.zeros((1, 4, 2))
+    labels = np.zeros((1, 2, 4, 2))
+    labels[0, 0, :, 1] = [0.0, 9.9, 10.5, 0.0]  # out at node 2 (second input), back at node 3
+    labels[0, 1, :, 0] = [-1.0, 1.0, 0.5, -0.2]  # within S_u everywhere
+    keep = within_reach(U_hat, labels, S_u)
+    assert keep.tolist() == [[[True, True, False, False], [True, True, True, True]]]
+
+
+def test_best_iteration_is_the_lowest_validation_selection():
+    logs = [{"iteration": 1, "selection": 5.0}, {"iteration": 2, "selection": 3.0}, {"iteration": 3, "selection": 4.0}]
+    assert best_iteration(logs) == 2
+    assert best_iteration([{"iteration": 1}, {"iteration": 2}]) == 2  # logs from before the rule: the last
+
+
+def test_training_data_leaves_out_the_on_policy_nodes_out_of_reach(rover, tmp_path):
+    """The samples file of a GPS iteration after the first holds, per trajectory, its reference,
+    gps.samples LQR samples, then its on-policy rollouts: only those are cut (at S_u), the LQR
+    samples are fitted whatever their labels, and the first iteration's file is fitted whole."""
+    run = GPSRun(rover, tmp_path / "run", make_executor(1), say=lambda _m: None)
+    K, nx, nu = rover.K, rover.model.nx, rover.model.nu
+    S, n_op = rover.gps.samples, on_policy_count(rover)
+    S_u = problem_scaling(rover).u
+    b = 1 + S + n_op
+    U = np.zeros((2 * b, K, nu))
+    U[1, 3] = 5 * S_u  # an LQR sample's label: kept
+    U[1 + S, 10] = 2 * S_u  # the first trajectory's first rollout: out of reach from node 10
+    X = np.arange(2 * b * K * nx, dtype=float).reshape(2 * b, K, nx)
+    atomic_npz(run.run_dir.samples(1), X=X, U=U)
+    xs, us = run._training_data(1)
+    assert xs.shape == (2 * b * K - (K - 10), nx) and us.shape == (xs.shape[0], nu)
+    dropped = X[1 + S, 10:]
+    assert not any((xs == row).all(axis=1).any() for row in dropped)
+    atomic_npz(run.run_dir.samples(0), X=X, U=U)
+    assert run._training_data(0)[0].shape == (2 * b * K, nx)  # iteration 1 has no rollouts

@@ -70,6 +70,7 @@ from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
 from .network import Policy, TimeHead, fit, fit_time_head, make_optimizer, save_policy, torch_load, torch_save
 from .projection import InputProjection
+from .selection import selection_objective
 
 
 @dataclass
@@ -86,6 +87,7 @@ class IterationLog:
     t_train: float
     t_validate: float
     val_metrics: dict = field(default_factory=dict)
+    selection: float = float("nan")  # J_sel of the validation rollouts (learning/selection.py)
 
 
 def sigma_vectors(problem: Problem) -> tuple[np.ndarray, np.ndarray]:
@@ -208,6 +210,38 @@ def on_policy_count(problem: Problem) -> int:
     if n == "auto":
         return 0 if problem.ptr.scaling == "none" else AUTO_ON_POLICY
     return int(n)
+
+
+def keep_mode(problem: Problem) -> str:
+    """``gps.keep`` resolved: ``auto`` is ``best`` under a scaled PTR, the paper's ``last`` with
+    ``ptr.scaling: none``. Why: an iteration's fit can undo the previous one (a cart-pole's
+    validation J_sel rose tenfold at the second of two quick iterations, record 0039), and the
+    imitation baseline it is compared with keeps its best checkpoint by the same rule."""
+    keep = problem.gps.keep
+    if keep == "auto":
+        return "last" if problem.ptr.scaling == "none" else "best"
+    return keep
+
+
+def on_policy_reach(problem: Problem) -> str:
+    """``gps.on_policy_reach`` resolved: ``auto`` is ``inputs`` under a scaled PTR, ``all`` with
+    ``ptr.scaling: none``. Why: an on-policy label û_k + K_k (x_k^π − x̂_k) is the LQR's linear
+    extrapolation; once the rollout has left the reference by more than the teacher can correct
+    with the vehicle's inputs, the label is no teacher (record 0039)."""
+    reach = problem.gps.on_policy_reach
+    if reach == "auto":
+        return "all" if problem.ptr.scaling == "none" else "inputs"
+    return reach
+
+
+def within_reach(U_hat: np.ndarray, U_label: np.ndarray, S_u: np.ndarray) -> np.ndarray:
+    """(N, n, K) mask of the on-policy nodes kept under ``on_policy_reach: inputs``, for the
+    references' inputs U_hat (N, K, nu) and their rollouts' labels U_label (N, n, K, nu): node k
+    of a rollout while every node up to k has max_i |u_label − û|_i / S_u,i ≤ 1, the LQR
+    correction within one input magnitude; from the first node beyond, the rest of that rollout
+    is dropped (its states are the consequence of the divergence)."""
+    inside = np.all(np.abs(U_label - U_hat[:, None]) <= S_u, axis=-1)
+    return np.cumprod(inside, axis=-1).astype(bool)
 
 
 def initial_references(
@@ -377,6 +411,15 @@ def _settled(logs: list[dict], eps_J: float) -> bool:
     return all(k in prev and abs(last[k] - prev[k]) < eps_J for k in keys)
 
 
+def best_iteration(logs: list[dict]) -> int:
+    """The 1-based iteration of ``logs`` with the lowest validation J_sel (``gps.keep: best``);
+    the last one when no log holds a finite J_sel (a checkpoint written before the rule)."""
+    sel = np.array([float(lg.get("selection", np.nan)) for lg in logs])
+    if not np.isfinite(sel).any():
+        return int(logs[-1]["iteration"])
+    return int(logs[int(np.nanargmin(sel))]["iteration"])
+
+
 @dataclass
 class GPSState:
     iteration: int  # completed iterations
@@ -417,6 +460,7 @@ class GPSRun:
         self.disc, _ = problem_discretizer(problem)
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
         self.polish_log: dict | None = None  # gps.train.polish_steps: the polish fit's record
+        self._S_u: np.ndarray | None = None  # the input magnitudes (on_policy_reach), when first needed
 
     # -- data sets ---------------------------------------------------------------------------
     def datasets(self) -> dict[str, np.ndarray]:
@@ -629,13 +673,15 @@ class GPSRun:
             # -- validation: rollouts through the nonlinear dynamics
             t2 = time.perf_counter()
             Xv, Uv = rollout(self.policy, p, self.disc, data["validation"], self.projection)
-            vm = rollout_metrics(p, Xv, Uv, final_times(self.policy, p, data["validation"]))
+            Tv = final_times(self.policy, p, data["validation"])
+            vm = rollout_metrics(p, Xv, Uv, Tv)
+            sel = selection_objective(p, Xv, Uv, Tv)["objective"]
             t_val = time.perf_counter() - t2
             J = vm["cost"]
             dJ = float("nan") if not st.val_costs else J - st.val_costs[-1]
             st.val_costs.append(J)
             log = IterationLog(
-                it + 1, len(X0), n_failed, xs.shape[0], fr.loss_last, J, dJ, scale, t_update, t_train, t_val, vm
+                it + 1, len(X0), n_failed, xs.shape[0], fr.loss_last, J, dJ, scale, t_update, t_train, t_val, vm, sel
             )
             st.logs.append(asdict(log))
             st.iteration = it + 1
@@ -648,8 +694,15 @@ class GPSRun:
             if stop_after is not None and st.iteration >= stop_after:
                 break
         extra: dict = {"problem": str(p.file), "iterations": st.iteration}
+        final = st.iteration  # the iteration whose network is written (1-based)
+        if keep_mode(p) == "best" and st.iteration > 1:
+            final = best_iteration(st.logs)
+            if final != st.iteration:  # its network, time head and optimizer, from its checkpoint
+                self._load_checkpoint(self._ckpt_path(final))
+            extra["selected_iteration"] = final
+            self.say(f"GPS: kept iteration {final} of {st.iteration} (the lowest validation J_sel)")
         if g.train.polish_steps and st.iteration and (st.stopped or st.iteration >= g.max_iterations):
-            self.polish_log = self.polish(st.iteration - 1)
+            self.polish_log = self.polish(final - 1)
             extra["polish_steps"] = g.train.polish_steps
         save_policy(self.policy, self.run_dir.policy, extra)
         return st
@@ -723,11 +776,33 @@ class GPSRun:
         return Xr.reshape(len(X0), len(S0) // len(X0), p.K, p.model.nx)
 
     def _training_data(self, it: int) -> tuple[np.ndarray, np.ndarray]:
-        """(x, u) pairs of the samples: this iteration's (``latest``) or all so far (``all``)."""
+        """(x, u) pairs of the samples: this iteration's (``latest``) or all so far (``all``),
+        the on-policy nodes beyond the teacher's reach left out (:meth:`_fitted_nodes`)."""
         its = [it] if self.g.train.samples_from == "latest" else list(range(it + 1))
         xs, us = [], []
         for j in its:
             f = read_npz(self.run_dir.samples(j), ("X", "U"), "samples file", ("X", "U"))  # bounded
-            xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
-            us.append(f["U"].reshape(-1, f["U"].shape[-1]))
+            keep = self._fitted_nodes(j, f["U"])
+            if keep is None:  # every node: the paper's flattening, bitwise
+                xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
+                us.append(f["U"].reshape(-1, f["U"].shape[-1]))
+            else:
+                xs.append(f["X"][keep])
+                us.append(f["U"][keep])
         return np.concatenate(xs), np.concatenate(us)
+
+    def _fitted_nodes(self, it: int, U: np.ndarray) -> np.ndarray | None:
+        """(M, K) mask of iteration ``it``'s sample nodes to fit (None: all). Each trajectory's
+        block is its reference, its ``gps.samples`` LQR samples, then its on-policy rollouts
+        (:func:`_update_task`); under ``on_policy_reach: inputs`` the rollouts' nodes are kept by
+        :func:`within_reach` against the block's reference inputs."""
+        n_op = on_policy_count(self.p) if it else 0
+        if not n_op or on_policy_reach(self.p) == "all":
+            return None
+        if self._S_u is None:
+            self._S_u = problem_scaling(self.p).u
+        b, K = 1 + self.g.samples + n_op, U.shape[1]
+        blocks = U.reshape(-1, b, K, U.shape[-1])
+        keep = np.ones(blocks.shape[:3], bool)
+        keep[:, 1 + self.g.samples :] = within_reach(blocks[:, 0], blocks[:, 1 + self.g.samples :], self._S_u)
+        return keep.reshape(-1, K)

@@ -41,7 +41,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..dynamics.metrics import max_violation
 from ..errors import RunError
 from ..formats.rundir import RunDir
 from ..scp.batch import solve_batch
@@ -54,8 +53,8 @@ from .fastpolicy import NumpyPolicy, fast_rollout
 from .gps import lqr_weights, sigma_vectors
 from .lqr import linear_samples, lqr_gains, perturb_initial
 from .network import Policy, fit, fit_time_head, make_optimizer, save_policy
-
-PENALTY = 100.0
+from .selection import PENALTY as PENALTY  # re-exported: the baseline's rule
+from .selection import selection_objective
 
 
 def _samples_task(item: dict) -> dict:
@@ -129,23 +128,6 @@ class Checkpoint:
     max_violation: float
     final_error: float
     val_regression: float  # eq. 18 on the validation PTR solutions (normalized, mean over pairs)
-
-
-def selection_objective(problem, X: np.ndarray, U: np.ndarray, T: np.ndarray | None = None) -> dict[str, float]:
-    """J_sel and its parts for rollouts X (n, K, nx), U (n, K, nu) (final times T with a free one)."""
-    xf = problem.final_state_target()
-    fixed = ~np.isnan(xf)
-    cost = np.array(
-        [problem.cost(x, u, None if T is None else T[i]) for i, (x, u) in enumerate(zip(X, U, strict=False))]
-    )
-    viol = max_violation(problem, X, U)
-    err = np.linalg.norm(X[:, -1, fixed] - xf[fixed], axis=1)
-    return {
-        "objective": float(np.mean(cost + PENALTY * (viol + err))),
-        "cost": float(cost.mean()),
-        "max_violation": float(viol.mean()),
-        "final_error": float(err.mean()),
-    }
 
 
 def regression_loss(policy: Policy, X: np.ndarray, U: np.ndarray) -> float:

@@ -409,6 +409,8 @@ Sweep = Literal["bounded", "full"]
 GPSScaling = Literal["auto", "none"]
 LQRWeights = Literal["auto", "given"]
 GPSStart = Literal["auto", "straight-line", "solutions"]
+GPSKeep = Literal["auto", "last", "best"]
+OnPolicyReach = Literal["auto", "all", "inputs"]
 
 
 @schema
@@ -875,6 +877,22 @@ class GPSSettings:
         "u_k = û_k + K_k (x_k^π − x̂_k) by the reference's LQR; 0: the paper's samples only; auto: 4 under a "
         "scaled PTR (ptr.scaling other than none), 0 with ptr.scaling: none (decision record 0036)",
         tier="expert",
+    )
+    on_policy_reach: OnPolicyReach = switch(
+        "auto",
+        "which on-policy nodes are fitted: `all`, or `inputs`: each rollout up to the first node whose LQR "
+        "correction K_k (x_k^π − x̂_k) exceeds one input magnitude S_u (ptr.scaling) in some component, where the "
+        "linear teacher asks for inputs the vehicle does not have (a swing-up's diverged rollouts gave labels of "
+        "20–40 S_u, decision record 0039); auto: `inputs` under a scaled PTR, `all` with ptr.scaling: none",
+        tier="expert",
+    )
+    keep: GPSKeep = switch(
+        "auto",
+        "the policy `run` writes: the `last` iteration's (the paper's) or the `best`: the iteration whose "
+        "validation rollouts score the lowest J_sel = mean [J + 100 (max‖c‖∞ + ‖(x_f − x_f*)_fixed‖₂)], the "
+        "imitation baseline's selection rule (its checkpoint from the iteration's checkpoint file; a polish then "
+        "starts from it); auto: `best` under a scaled PTR, `last` with ptr.scaling: none (decision record 0039)",
+        tier="day-to-day",
     )
     project_labels: bool = setting(
         False,
