@@ -97,14 +97,14 @@ def overlay(
     data = yaml.safe_load(problem.read_text())
     complete_suite_file(data)
     data["initial_states"]["test"]["count"] = test_count
+    data["gps"]["max_iterations"] = iterations  # before the overrides: a variant may set its own
+    data["gps"]["min_iterations"] = iterations
     for kv in sets:
         key, value = kv.split("=", 1)
         _put(data, key, yaml.safe_load(value))
     for key in unsets:
         _put(data, key, None)
     data["model"] = str((problem.parent / data["model"]).resolve())
-    data["gps"]["max_iterations"] = iterations
-    data["gps"]["min_iterations"] = iterations
     ptr = data.get("ptr", {})
     data["evaluation"] = {"w_nu": [float(ptr.get("w_nu", 1e4))], "w_tr": [float(ptr.get("w_tr", 1.0))]}
     path = out / f"{problem.stem}{tag}.yaml"
@@ -131,8 +131,12 @@ def summarize(run: Path) -> dict:
         if "train_ptr_T" in f.files:  # the straight-line PTR solutions' t_f (paper rule) on the training states
             T = f["train_ptr_T"]
             out["t_f_ptr"] = [float(T.min()), float(T.mean()), float(T.max())]
+    out["selection"] = []
     for line in (run / "log.jsonl").read_text().splitlines():
-        out["val_cost"].append(json.loads(line)["val_cost"])
+        lg = json.loads(line)
+        out["val_cost"].append(lg["val_cost"])
+        out["selection"].append(lg.get("selection", float("nan")))
+    out["kept"] = torch.load(run / "policy.pt", weights_only=True).get("selected_iteration")
     for name, r in t3["per_initializer"].items():
         d = r["default"]
         o = t3["optimality"][name]
@@ -143,6 +147,9 @@ def summarize(run: Path) -> dict:
             "optimal_iterations": o["iterations_mean"],
         }
     out["rollouts"] = t3.get("rollout_optimality", {})
+    out["test_violation"] = {
+        p: ev["table2"]["test"][p]["deployed"]["max_violation"]["mean"] for p in ev["table2"]["test"]
+    }
     out["test_t_f"] = {p: ev["table2"]["test"][p]["deployed"].get("t_f", {}).get("mean") for p in ev["table2"]["test"]}
     return out
 
