@@ -37,12 +37,13 @@ gps:                                     # w_trp and gps.lqr: the defaults, in t
   samples: 4
   sigma: {px: 0.05, py: 0.05, theta: 0.02, v: 0.02}
   # a tiny run (docs/adding-a-model.md, "Keep `run` small"): a small network, 1000 Adam steps per
-  # iteration, 2 iterations; the imitation baseline's fit 2000 steps (the default 20000) on 20
-  # samples per training state (100), scored every 200 (500); `gps.baseline: none` drops it
+  # iteration, the default 8 iterations (record 0039: 2 left the swing-ups' policies undertrained);
+  # the imitation baseline's fit 2000 steps (the default 20000) on 20 samples per training state
+  # (100), scored every 200 (500); `gps.baseline: none` drops it
   network: {hidden: [32, 32], activation: relu, project_inputs: true}
   train: {batch: 256, lr: 1.0e-3, lr_final: 1.0e-4, steps: 1000}
-  max_iterations: 2
-  min_iterations: 2
+  max_iterations: 8
+  min_iterations: 8
   imitation: {samples: 20, steps: 2000, check_every: 200}
 
 execution: {workers: 1}

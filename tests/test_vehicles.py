@@ -26,7 +26,7 @@ def test_vehicle_quick_pipeline(tmp_path, name):
     run = tmp_path / "run"
     assert main(["--quiet", "run", str(problem_file), "--out", str(run), "--workers", "1"]) == 0
     metrics = json.loads((run / "metrics.json").read_text())
-    assert metrics["gps_iterations"] == 2 and np.isfinite(metrics["test_ivp"]["cost"])
+    assert metrics["gps_iterations"] == p.gps.max_iterations and np.isfinite(metrics["test_ivp"]["cost"])
     if p.free_t_f is not None:  # the policy predicts the time: rollouts on its own horizon
         assert p.free_t_f.min <= metrics["test_ivp"]["t_f"] <= p.free_t_f.max
         _check_free_time_imitation(p, run)

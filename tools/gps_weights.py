@@ -223,7 +223,7 @@ def cli() -> None:
     ap.add_argument("problems", nargs="+", type=Path)
     ap.add_argument("--out", type=Path)
     ap.add_argument("--first-step", action="store_true", help="only the first penalized step (see above)")
-    ap.add_argument("--iterations", type=int, default=4)
+    ap.add_argument("--iterations", type=int, default=8)  # the quick files' (record 0039)
     ap.add_argument("--test-count", type=int, default=20)
     ap.add_argument("--set", action="append", default=[], dest="sets", metavar="KEY=VALUE")
     ap.add_argument("--unset", action="append", default=[], dest="unsets", metavar="KEY")

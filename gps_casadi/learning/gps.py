@@ -24,8 +24,10 @@ input-only constraints, the inputs the deployed policy can apply.
 The default recipe (decision record 0036): under a scaled PTR, ``gps.start``, ``gps.mode`` and
 ``gps.on_policy`` left at ``auto`` start the references at the training states' straight-line
 PTR solutions (not the straight-line guess), run the optimal mode and add 4 rollouts of the
-deployed policy per trajectory; with ``ptr.scaling: none`` (the rocket files) ``auto`` is the
-paper's Algorithm 1 above.
+deployed policy per trajectory; ``gps.on_policy_reach`` and ``gps.keep`` at ``auto`` fit those
+rollouts only while the LQR teacher's correction stays within one input magnitude, and write the
+policy of the iteration with the lowest validation J_sel (record 0039). With ``ptr.scaling:
+none`` (the rocket files) every ``auto`` is the paper's Algorithm 1 above.
 
 Free final time: every reference carries its t_f; the trajectory update's J_trp adds
 w_trp (t_f − π_t(x_0))², with π_t the policy's time head (network.TimeHead), refitted after each
