@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from gps_casadi.errors import SpecError
 from gps_casadi.learning.gps import (
@@ -27,6 +28,7 @@ from gps_casadi.learning.gps import (
     start_mode,
     within_reach,
 )
+from gps_casadi.learning.network import load_policy, torch_load
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.linearization import linearize
 from gps_casadi.scp.ptr import solve_ptr
@@ -159,3 +161,26 @@ def test_training_data_leaves_out_the_on_policy_nodes_out_of_reach(rover, tmp_pa
     assert not any((xs == row).all(axis=1).any() for row in dropped)
     atomic_npz(run.run_dir.samples(0), X=X, U=U)
     assert run._training_data(0)[0].shape == (2 * b * K, nx)  # iteration 1 has no rollouts
+
+
+def test_run_writes_the_policy_of_its_best_iteration(tmp_path):
+    """``gps.keep: best``: policy.pt is the network of the iteration with the lowest validation
+    J_sel and says which; an earlier iteration's network, time head and optimizer come from its
+    checkpoint."""
+    over = tmp_path / "rover.yaml"
+    over.write_text(
+        f"extends: {ROVER}\ngps: {{max_iterations: 3, min_iterations: 3, train: {{steps: 30}}, baseline: none}}\n"
+    )
+    p = load_problem(over)
+    run = GPSRun(p, tmp_path / "run", make_executor(1), say=lambda _m: None)
+    st = run.run()
+    sel = [lg["selection"] for lg in st.logs]
+    assert np.isfinite(sel).all()
+    written, extra = load_policy(run.run_dir.policy)
+    assert extra["selected_iteration"] == best_iteration(st.logs) and sel[extra["selected_iteration"] - 1] == min(sel)
+    st.logs[0]["selection"] = min(sel) - 1.0  # make the first iteration the best
+    assert run.keep_best(st) == 1
+    first = torch_load(run.run_dir.checkpoint(1))
+    for name, value in run.policy.state_dict().items():
+        assert torch.equal(value, first["policy"][name]), name
+    assert run.policy.time_head is not None and run.policy.time_head.to_file() == first["time_head"]

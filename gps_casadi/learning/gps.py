@@ -697,17 +697,22 @@ class GPSRun:
                 break
         extra: dict = {"problem": str(p.file), "iterations": st.iteration}
         final = st.iteration  # the iteration whose network is written (1-based)
-        if keep_mode(p) == "best" and st.iteration > 1:
-            final = best_iteration(st.logs)
-            if final != st.iteration:  # its network, time head and optimizer, from its checkpoint
-                self._load_checkpoint(self._ckpt_path(final))
-            extra["selected_iteration"] = final
-            self.say(f"GPS: kept iteration {final} of {st.iteration} (the lowest validation J_sel)")
+        if keep_mode(p) == "best" and st.iteration:
+            final = extra["selected_iteration"] = self.keep_best(st)
         if g.train.polish_steps and st.iteration and (st.stopped or st.iteration >= g.max_iterations):
             self.polish_log = self.polish(final - 1)
             extra["polish_steps"] = g.train.polish_steps
         save_policy(self.policy, self.run_dir.policy, extra)
         return st
+
+    def keep_best(self, st: GPSState) -> int:
+        """``gps.keep: best``: the network, time head and optimizer of :func:`best_iteration`
+        loaded from its checkpoint (nothing to load when it is the last); returns it (1-based)."""
+        final = best_iteration(st.logs)
+        if final != st.iteration:
+            self._load_checkpoint(self._ckpt_path(final))
+        self.say(f"GPS: kept iteration {final} of {st.iteration} (the lowest validation J_sel)")
+        return final
 
     def polish(self, it: int) -> dict:
         """One more fit after the last GPS iteration (0-based ``it``) on its training data, with the
