@@ -883,7 +883,7 @@ class GPSSettings:
         "which on-policy nodes are fitted: `all`, or `inputs`: each rollout up to the first node whose LQR "
         "correction K_k (x_k^π − x̂_k) exceeds one input magnitude S_u (ptr.scaling) in some component, where the "
         "linear teacher asks for inputs the vehicle does not have (a swing-up's diverged rollouts gave labels of "
-        "20–40 S_u, decision record 0039); auto: `inputs` under a scaled PTR, `all` with ptr.scaling: none",
+        "13–45 S_u, decision record 0039); auto: `inputs` under a scaled PTR, `all` with ptr.scaling: none",
         tier="expert",
     )
     keep: GPSKeep = switch(
