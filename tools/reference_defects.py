@@ -50,7 +50,9 @@ def report(console, run_dir: Path, every: int) -> None:
         obj = torch_load(path)
         T = obj["T"].numpy()[sel] if "T" in obj else None
         rows.append((path.name, obj["X"].numpy()[sel], obj["U"].numpy()[sel], T))
-    console.print(f"{run_dir}: references' scaled defects (defect_tol {p.ptr.optimal.defect_tol:g}; {Path(p.file).name})")
+    console.print(
+        f"{run_dir}: references' scaled defects (defect_tol {p.ptr.optimal.defect_tol:g}; {Path(p.file).name})"
+    )
     for name, X, U, T in rows:
         d = defects(ctx, X, U, T)
         J = np.mean([p.cost(X[i], U[i], None if T is None else float(T[i])) for i in range(len(X))])
