@@ -73,7 +73,17 @@ from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from ..util.files import read_npz
 from .deploy import deployed_projection, final_times, rollout
 from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
-from .network import Policy, TimeHead, Trainer, fit_time_head, problem_fit_plan, save_policy, torch_load, torch_save
+from .network import (
+    FitResult,
+    Policy,
+    TimeHead,
+    Trainer,
+    fit_time_head,
+    problem_fit_plan,
+    save_policy,
+    torch_load,
+    torch_save,
+)
 from .projection import InputProjection
 from .selection import selection_objective
 
@@ -544,6 +554,22 @@ def best_iteration(logs: list[dict]) -> int:
     return int(logs[int(np.nanargmin(sel))]["iteration"])
 
 
+@dataclass(frozen=True)
+class GPSLoop:
+    """What every iteration of a run reads and none changes: the data sets, the training
+    states, σ of the samples' starts, the LQR weights and the mode's resolved settings."""
+
+    data: dict[str, np.ndarray]
+    X0: np.ndarray  # (N, nx) the training states
+    sig: np.ndarray  # σ of the perturbed initial states (before gps.sigma_decay)
+    sig_e: np.ndarray  # σ of the attitude perturbation (Euler angles)
+    lqr: tuple[np.ndarray, np.ndarray, np.ndarray]
+    optimal: bool  # gps.mode resolved to optimal
+    n_on_policy: int  # gps.on_policy resolved
+    guard: tuple[float, float, float] | None  # gps.optimal_guard resolved
+    ref: ProblemRef  # the problem as it travels to the workers
+
+
 @dataclass
 class GPSState:
     iteration: int  # completed iterations
@@ -710,13 +736,40 @@ class GPSRun:
         atomic_text(self.run_dir.log, "".join(json.dumps(lg) + "\n" for lg in st.logs))
 
     # -- the loop ----------------------------------------------------------------------------
+    # One GPS iteration in phases, so that an ensemble can run its members' iterations in
+    # lockstep (gps_casadi/learning/ensemble.py): start, then while active: update_items → the
+    # executor's map of _update_task → absorb → fit → conclude; finish at the end.
     def run(
         self,
         resume: bool = False,
         stop_after: int | None = None,
         on_iteration: Callable[[IterationLog], None] | None = None,
     ) -> GPSState:
-        p, g = self.p, self.g
+        st = self.start(resume)
+        while self.active(st):
+            t0 = time.perf_counter()
+            items = self.update_items(st)
+            adv = (
+                self.progress(f"GPS {st.iteration + 1}: trajectory update + samples", len(items))
+                if self.progress
+                else None
+            )
+            res = self.ex.map(_update_task, items, adv)
+            t_update = time.perf_counter() - t0
+            self.absorb(st, res)
+            # -- policy update
+            t1 = time.perf_counter()
+            rows, fr = self.fit(st.iteration)
+            t_train = time.perf_counter() - t1
+            self.conclude(st, res, rows, fr, t_update, t_train, on_iteration)
+            if stop_after is not None and st.iteration >= stop_after:
+                break
+        return self.finish(st)
+
+    def start(self, resume: bool) -> GPSState:
+        """The state to run from (the newest checkpoint when ``resume``, else the initial
+        references), and the loop's constants (:class:`GPSLoop`) in ``self.loop``."""
+        p = self.p
         data = self.datasets()
         X0 = data["train"]
         if len(X0) == 0:
@@ -729,98 +782,137 @@ class GPSRun:
             X_ref, U_ref, T_ref = initial_references(p, data)
             st = GPSState(0, X_ref, U_ref, [], [], T=T_ref)
         sig, sig_e = sigma_vectors(p)
-        lqr = lqr_weights(p)
         optimal = gps_mode(p) == "optimal"
-        n_on_policy = on_policy_count(p)
-        guard = optimal_guard(p) if optimal else None
-        ref = ProblemRef.of(p)
-        while not st.stopped and st.iteration < g.max_iterations:
-            it = st.iteration  # 0-based index of the iteration being run
-            scale = g.sigma_decay**it
-            t0 = time.perf_counter()
-            # J_trp's target is the network itself, π_θ(x̄_k) (paper eq. 15): the subproblem enforces
-            # the input constraints, so the deployed policy's projection is not needed here
-            U_target = st.U if it == 0 else np.stack([self.policy(x) for x in st.X])
-            # free final time: J_trp also pulls t_f toward the time head's π_t(x_0) (the reference's
-            # own t_f at the first iteration, as ū stands in for π there)
-            T_target = None if st.T is None else (st.T if it == 0 else final_times(self.policy, p, X0))
-            X_policy = (
-                self._on_policy_states(X0, it, sig * scale, sig_e * scale, n_on_policy) if n_on_policy and it else None
+        self.loop = GPSLoop(
+            data=data,
+            X0=X0,
+            sig=sig,
+            sig_e=sig_e,
+            lqr=lqr_weights(p),
+            optimal=optimal,
+            n_on_policy=on_policy_count(p),
+            guard=optimal_guard(p) if optimal else None,
+            ref=ProblemRef.of(p),
+        )
+        return st
+
+    def active(self, st: GPSState) -> bool:
+        """Another iteration is due: not stopped by ε_J and below gps.max_iterations."""
+        return not st.stopped and st.iteration < self.g.max_iterations
+
+    def update_items(self, st: GPSState) -> list[GPSItem]:
+        """The iteration's trajectories, as they travel to the workers (:func:`_update_task`)."""
+        p, g, lp = self.p, self.g, self.loop
+        X0, sig, sig_e = lp.X0, lp.sig, lp.sig_e
+        it = st.iteration  # 0-based index of the iteration being run
+        scale = g.sigma_decay**it
+        # J_trp's target is the network itself, π_θ(x̄_k) (paper eq. 15): the subproblem enforces
+        # the input constraints, so the deployed policy's projection is not needed here
+        U_target = st.U if it == 0 else np.stack([self.policy(x) for x in st.X])
+        # free final time: J_trp also pulls t_f toward the time head's π_t(x_0) (the reference's
+        # own t_f at the first iteration, as ū stands in for π there)
+        T_target = None if st.T is None else (st.T if it == 0 else final_times(self.policy, p, X0))
+        X_policy = (
+            self._on_policy_states(X0, it, sig * scale, sig_e * scale, lp.n_on_policy)
+            if lp.n_on_policy and it
+            else None
+        )
+        return [
+            GPSItem(
+                problem=lp.ref,
+                ptr=p.ptr,
+                index=i,
+                x0=X0[i],
+                t_f=None if st.T is None else float(st.T[i]),
+                t_target=None if T_target is None else float(T_target[i]),
+                X=st.X[i],
+                U=st.U[i],
+                U_target=U_target[i],
+                w_trp=g.w_trp,
+                w_nu=p.ptr.w_nu,
+                lqr=lp.lqr,
+                sigma=sig * scale,
+                sigma_euler=sig_e * scale,
+                S=g.samples,
+                seed=g.seed,
+                iteration=it,
+                optimal_steps=g.optimal_steps_at(it) if lp.optimal else 0,
+                optimal_w_tr=g.optimal_w_tr,
+                optimal_until_settled=lp.optimal and g.optimal_until_settled,
+                X_policy=None if X_policy is None else X_policy[i],
+                project_labels=g.project_labels,
+                optimal_guard=lp.guard,
             )
-            items = [
-                GPSItem(
-                    problem=ref,
-                    ptr=p.ptr,
-                    index=i,
-                    x0=X0[i],
-                    t_f=None if st.T is None else float(st.T[i]),
-                    t_target=None if T_target is None else float(T_target[i]),
-                    X=st.X[i],
-                    U=st.U[i],
-                    U_target=U_target[i],
-                    w_trp=g.w_trp,
-                    w_nu=p.ptr.w_nu,
-                    lqr=lqr,
-                    sigma=sig * scale,
-                    sigma_euler=sig_e * scale,
-                    S=g.samples,
-                    seed=g.seed,
-                    iteration=it,
-                    optimal_steps=g.optimal_steps_at(it) if optimal else 0,
-                    optimal_w_tr=g.optimal_w_tr,
-                    optimal_until_settled=optimal and g.optimal_until_settled,
-                    X_policy=None if X_policy is None else X_policy[i],
-                    project_labels=g.project_labels,
-                    optimal_guard=guard,
-                )
-                for i in range(len(X0))
-            ]
-            adv = self.progress(f"GPS {it + 1}: trajectory update + samples", len(items)) if self.progress else None
-            res = self.ex.map(_update_task, items, adv)
-            t_update = time.perf_counter() - t0
-            st.X = np.stack([r["X"] for r in res])
-            st.U = np.stack([r["U"] for r in res])
-            if st.T is not None:
-                st.T = np.array([r["t_f"] for r in res], dtype=float)
-                # the time head: the updated final times against the initial states
-                self.policy.time_head = fit_time_head(X0, st.T)
-            Xs = np.concatenate([r["Xs"] for r in res])
-            Us = np.concatenate([r["Us"] for r in res])
-            n_failed = sum(not r["ok"] for r in res)
-            atomic_npz(self.run_dir.samples(it), X=Xs, U=Us)
-            # -- policy update
-            t1 = time.perf_counter()
-            xs, us = self._training_data(it)
-            if it == 0:
-                self.policy.set_normalization(xs, us)
-            tr = g.train
-            fr = self.trainer.fit(xs, us, tr.steps_at(it), tr.batch, tr.lr, tr.lr_final, seed=g.seed * 1000 + it)
-            t_train = time.perf_counter() - t1
-            # -- validation: rollouts through the nonlinear dynamics
-            t2 = time.perf_counter()
-            Xv, Uv = rollout(self.policy, p, self.disc, data["validation"], self.projection)
-            Tv = final_times(self.policy, p, data["validation"])
-            vm = rollout_metrics(p, Xv, Uv, Tv)
-            sel = selection_objective(p, Xv, Uv, Tv)["objective"]
-            t_val = time.perf_counter() - t2
-            J = vm["cost"]
-            dJ = float("nan") if not st.val_costs else J - st.val_costs[-1]
-            st.val_costs.append(J)
-            log = IterationLog(
-                it + 1, len(X0), n_failed, xs.shape[0], fr.loss_last, J, dJ, scale, t_update, t_train, t_val, vm, sel
-            )
-            if optimal:
-                log.optimal_steps = float(np.mean([r.get("optimal_steps", 0) for r in res]))
-            st.logs.append(asdict(log))
-            st.iteration = it + 1
-            if st.iteration >= g.min_iterations and _settled(st.logs, g.eps_J):
-                st.stopped = True
-            self.save_checkpoint(st)
-            self.run_dir.append_log(json.dumps(asdict(log)) + "\n")
-            if on_iteration:
-                on_iteration(log)
-            if stop_after is not None and st.iteration >= stop_after:
-                break
+            for i in range(len(X0))
+        ]
+
+    def absorb(self, st: GPSState, res: list[dict]) -> None:
+        """The updated references (and the time head) into ``st``; the samples into the
+        iteration's samples file, which :meth:`fit` reads."""
+        it = st.iteration
+        st.X = np.stack([r["X"] for r in res])
+        st.U = np.stack([r["U"] for r in res])
+        if st.T is not None:
+            st.T = np.array([r["t_f"] for r in res], dtype=float)
+            # the time head: the updated final times against the initial states
+            self.policy.time_head = fit_time_head(self.loop.X0, st.T)
+        Xs = np.concatenate([r["Xs"] for r in res])
+        Us = np.concatenate([r["Us"] for r in res])
+        atomic_npz(self.run_dir.samples(it), X=Xs, U=Us)
+
+    def fit(self, it: int) -> tuple[int, FitResult]:
+        """The policy update of iteration ``it`` (0-based) on its samples: (rows, the fit)."""
+        g = self.g
+        xs, us = self._training_data(it)
+        if it == 0:
+            self.policy.set_normalization(xs, us)
+        tr = g.train
+        fr = self.trainer.fit(xs, us, tr.steps_at(it), tr.batch, tr.lr, tr.lr_final, seed=g.seed * 1000 + it)
+        return xs.shape[0], fr
+
+    def conclude(
+        self,
+        st: GPSState,
+        res: list[dict],
+        rows: int,
+        fr: FitResult,
+        t_update: float,
+        t_train: float,
+        on_iteration: Callable[[IterationLog], None] | None = None,
+    ) -> IterationLog:
+        """Validation rollouts through the nonlinear dynamics, the log, the ε_J stop and the checkpoint."""
+        p, g, lp = self.p, self.g, self.loop
+        it = st.iteration
+        scale = g.sigma_decay**it
+        n_failed = sum(not r["ok"] for r in res)
+        t2 = time.perf_counter()
+        Xv, Uv = rollout(self.policy, p, self.disc, lp.data["validation"], self.projection)
+        Tv = final_times(self.policy, p, lp.data["validation"])
+        vm = rollout_metrics(p, Xv, Uv, Tv)
+        sel = selection_objective(p, Xv, Uv, Tv)["objective"]
+        t_val = time.perf_counter() - t2
+        J = vm["cost"]
+        dJ = float("nan") if not st.val_costs else J - st.val_costs[-1]
+        st.val_costs.append(J)
+        log = IterationLog(
+            it + 1, len(lp.X0), n_failed, rows, fr.loss_last, J, dJ, scale, t_update, t_train, t_val, vm, sel
+        )
+        if lp.optimal:
+            log.optimal_steps = float(np.mean([r.get("optimal_steps", 0) for r in res]))
+        st.logs.append(asdict(log))
+        st.iteration = it + 1
+        if st.iteration >= g.min_iterations and _settled(st.logs, g.eps_J):
+            st.stopped = True
+        self.save_checkpoint(st)
+        self.run_dir.append_log(json.dumps(asdict(log)) + "\n")
+        if on_iteration:
+            on_iteration(log)
+        return log
+
+    def finish(self, st: GPSState) -> GPSState:
+        """After the loop: the kept iteration (gps.keep), the polish fit (gps.train.polish_steps)
+        and policy.pt."""
+        p, g = self.p, self.g
         extra: dict = {"problem": str(p.file), "iterations": st.iteration}
         final = st.iteration  # the iteration whose network is written (1-based)
         if keep_mode(p) == "best" and st.iteration:
@@ -908,32 +1000,60 @@ class GPSRun:
 
     def _training_data(self, it: int) -> tuple[np.ndarray, np.ndarray]:
         """(x, u) pairs of the samples: this iteration's (``latest``) or all so far (``all``),
-        the on-policy nodes beyond the teacher's reach left out (:meth:`_fitted_nodes`)."""
-        its = [it] if self.g.train.samples_from == "latest" else list(range(it + 1))
-        xs, us = [], []
-        for j in its:
-            f = read_npz(self.run_dir.samples(j), ("X", "U"), "samples file", ("X", "U"))  # bounded
-            keep = self._fitted_nodes(j, f["U"])
-            if keep is None:  # every node: the paper's flattening, bitwise
-                xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
-                us.append(f["U"].reshape(-1, f["U"].shape[-1]))
-            else:
-                xs.append(f["X"][keep])
-                us.append(f["U"][keep])
-        return np.concatenate(xs), np.concatenate(us)
+        the on-policy nodes beyond the teacher's reach left out (:func:`fitted_nodes`)."""
+        return read_samples(self.samples_files(it))
 
-    def _fitted_nodes(self, it: int, U: np.ndarray) -> np.ndarray | None:
-        """(M, K) mask of iteration ``it``'s sample nodes to fit (None: all). Each trajectory's
-        block is its reference, its ``gps.samples`` LQR samples, then its on-policy rollouts
-        (:func:`_update_task`); under ``on_policy_reach: inputs`` the rollouts' nodes are kept by
-        :func:`within_reach` against the block's reference inputs."""
+    def samples_files(self, it: int) -> list[SamplesFile]:
+        """The samples files the fit of iteration ``it`` reads (gps.train.samples_from)."""
+        its = [it] if self.g.train.samples_from == "latest" else list(range(it + 1))
+        return [self._samples_file(j) for j in its]
+
+    def _samples_file(self, it: int) -> SamplesFile:
+        """Iteration ``it``'s samples file and its reach rule: under ``on_policy_reach: inputs``
+        the on-policy rollouts' nodes are filtered by the input magnitudes S_u."""
+        path = self.run_dir.samples(it)
         n_op = on_policy_count(self.p) if it else 0
         if not n_op or on_policy_reach(self.p) == "all":
-            return None
+            return SamplesFile(path, self.g.samples, 0, None)
         if self._S_u is None:
             self._S_u = problem_scaling(self.p).u
-        b, K = 1 + self.g.samples + n_op, U.shape[1]
-        blocks = U.reshape(-1, b, K, U.shape[-1])
-        keep = np.ones(blocks.shape[:3], bool)
-        keep[:, 1 + self.g.samples :] = within_reach(blocks[:, 0], blocks[:, 1 + self.g.samples :], self._S_u)
-        return keep.reshape(-1, K)
+        return SamplesFile(path, self.g.samples, n_op, self._S_u)
+
+
+@dataclass(frozen=True)
+class SamplesFile:
+    """One iteration's samples file as a fit reads it (in this process or a worker's)."""
+
+    path: Path
+    samples: int  # gps.samples: the LQR samples of each trajectory's block
+    on_policy: int  # the block's on-policy rollouts the reach rule filters (0: every node is fitted)
+    S_u: np.ndarray | None  # the input magnitudes of the reach rule (None: off)
+
+
+def read_samples(files: list[SamplesFile]) -> tuple[np.ndarray, np.ndarray]:
+    """The (x, u) rows the fit takes from samples files, in order (bounded reads)."""
+    xs, us = [], []
+    for sf in files:
+        f = read_npz(sf.path, ("X", "U"), "samples file", ("X", "U"))  # bounded
+        keep = fitted_nodes(f["U"], sf)
+        if keep is None:  # every node: the paper's flattening, bitwise
+            xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
+            us.append(f["U"].reshape(-1, f["U"].shape[-1]))
+        else:
+            xs.append(f["X"][keep])
+            us.append(f["U"][keep])
+    return np.concatenate(xs), np.concatenate(us)
+
+
+def fitted_nodes(U: np.ndarray, sf: SamplesFile) -> np.ndarray | None:
+    """(M, K) mask of a samples file's nodes to fit (None: all). Each trajectory's block is its
+    reference, its ``gps.samples`` LQR samples, then its on-policy rollouts (:func:`_update_task`);
+    under ``on_policy_reach: inputs`` the rollouts' nodes are kept by :func:`within_reach` against
+    the block's reference inputs."""
+    if not sf.on_policy or sf.S_u is None:
+        return None
+    b, K = 1 + sf.samples + sf.on_policy, U.shape[1]
+    blocks = U.reshape(-1, b, K, U.shape[-1])
+    keep = np.ones(blocks.shape[:3], bool)
+    keep[:, 1 + sf.samples :] = within_reach(blocks[:, 0], blocks[:, 1 + sf.samples :], sf.S_u)
+    return keep.reshape(-1, K)
