@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import shutil
 import subprocess
 import sys
@@ -170,4 +171,136 @@ def test_ensemble_setting_is_validated(tmp_path):
     spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n  ensemble: 0\n", 1)
     (tmp_path / "bad.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
     with pytest.raises(SpecError, match=r"gps.ensemble: must be an integer >= 1, got 0"):
+        load_problem(tmp_path / "bad.yaml")
+
+
+TIMINGS = ("t_update", "t_train", "t_validate")  # wall times: the only fields the schedules may change
+
+
+def _ensemble_problem(schedule: str):
+    from dataclasses import replace
+
+    p = load_problem(TINY)
+    return p.with_settings(gps=replace(p.gps, ensemble=2, ensemble_schedule=schedule))
+
+
+def _assert_same_member_files(a: Path, b: Path, iterations: int) -> None:
+    """Member by member: every checkpoint's references, policy, Adam state and log (without the
+    wall times) bitwise equal, and the members' policy.pt weights and the merged policy equal."""
+    for j in range(2):
+        for it in range(1, iterations + 1):
+            ca = torch.load(member_dir(a, j) / "checkpoints" / f"iter_{it:03d}.pt", weights_only=True)
+            cb = torch.load(member_dir(b, j) / "checkpoints" / f"iter_{it:03d}.pt", weights_only=True)
+            for key in ("X", "U"):
+                assert torch.equal(ca[key], cb[key]), (j, it, key)
+            assert ca["policy"].keys() == cb["policy"].keys()
+            for key in ca["policy"]:
+                assert torch.equal(ca["policy"][key], cb["policy"][key]), (j, it, key)
+            sa, sb = ca["optimizer"]["state"], cb["optimizer"]["state"]
+            assert sa.keys() == sb.keys() and sa
+            for key in sa:
+                for name in sa[key]:
+                    assert torch.equal(sa[key][name], sb[key][name]), (j, it, key, name)
+            la, lb = json.loads(ca["logs"]), json.loads(cb["logs"])
+            for x, y in zip(la, lb, strict=True):
+                assert {k: v for k, v in x.items() if k not in TIMINGS} == {
+                    k: v for k, v in y.items() if k not in TIMINGS
+                }
+    for rel in [Path("policy.pt")] + [member_dir(Path(""), j) / "policy.pt" for j in range(2)]:
+        pa, pb = load_policy(a / rel)[0], load_policy(b / rel)[0]
+        for (Wa, ba), (Wb, bb) in zip(pa.layers(), pb.layers(), strict=True):
+            assert np.array_equal(Wa, Wb) and np.array_equal(ba, bb), rel
+
+
+@pytest.fixture(scope="module")
+def schedules(tmp_path_factory) -> tuple[Path, Path]:
+    """The tiny problem's 2-member ensemble trained sequentially and in lockstep on 2 workers."""
+    from gps_casadi.learning.ensemble import run_ensemble
+    from gps_casadi.util.parallel import LocalExecutor
+
+    tmp = tmp_path_factory.mktemp("schedules")
+    ex = LocalExecutor(2)
+    try:
+        for schedule in ("sequential", "lockstep"):
+            run_ensemble(_ensemble_problem(schedule), tmp / schedule, ex, say=lambda s: None)
+    finally:
+        ex.close()
+    return tmp / "sequential", tmp / "lockstep"
+
+
+def test_lockstep_members_are_the_sequential_members(schedules):
+    """Lockstep (one map of both members' trajectories, the two fits in two worker processes)
+    trains each member bitwise as the sequential schedule does: checkpoints, policies, merge."""
+    sequential, lockstep = schedules
+    _assert_same_member_files(sequential, lockstep, 2)
+
+
+def test_lockstep_resumes_every_member_from_its_checkpoint(schedules, tmp_path):
+    """A lockstep run stopped after iteration 1, with member 2's checkpoint of it lost (the
+    members then stand at iterations 1 and 0), resumes each member from its own checkpoint and
+    ends bitwise where the uninterrupted run did."""
+    from gps_casadi.learning.ensemble import run_ensemble
+    from gps_casadi.util.parallel import LocalExecutor
+
+    sequential, _ = schedules
+    problem, out = _ensemble_problem("lockstep"), tmp_path / "run"
+    ex = LocalExecutor(2)
+    try:
+        states = run_ensemble(problem, out, ex, say=lambda s: None, stop_after=1)
+        assert [s.iteration for s in states] == [1, 1]
+        for f in (member_dir(out, 1) / "checkpoints").glob("iter_001.pt*"):
+            f.unlink()
+        said: list[str] = []
+        states = run_ensemble(problem, out, ex, say=said.append)
+    finally:
+        ex.close()
+    assert [s.iteration for s in states] == [2, 2]
+    assert any("lockstep" in s for s in said)
+    _assert_same_member_files(sequential, out, 2)
+
+
+def test_ensemble_schedule_resolves_by_executor():
+    """auto: lockstep with more than one local worker, sequential in this process or under Dask;
+    lockstep under Dask, or with a fit on more than one thread, is refused in one line."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from gps_casadi.learning.ensemble import ensemble_schedule
+    from gps_casadi.util.parallel import DaskExecutor, SerialExecutor
+
+    dask = DaskExecutor.__new__(DaskExecutor)  # no cluster needed: the schedule reads the type only
+    dask.workers = 4
+    auto = _ensemble_problem("auto")
+    assert ensemble_schedule(auto, SimpleNamespace(workers=2)) == "lockstep"
+    assert ensemble_schedule(auto, SerialExecutor()) == "sequential"
+    assert ensemble_schedule(auto, dask) == "sequential"
+    assert ensemble_schedule(_ensemble_problem("sequential"), SimpleNamespace(workers=2)) == "sequential"
+    lockstep = _ensemble_problem("lockstep")
+    assert ensemble_schedule(lockstep, SerialExecutor()) == "lockstep"
+    with pytest.raises(InputError, match="gps.ensemble_schedule: expected auto or sequential under a Dask"):
+        ensemble_schedule(lockstep, dask)
+    threaded = lockstep.with_settings(execution=replace(lockstep.settings.execution, fit_threads=0))
+    with pytest.raises(InputError, match="2 thread"):
+        ensemble_schedule(threaded, SimpleNamespace(workers=2))
+    assert ensemble_schedule(auto.with_settings(execution=threaded.settings.execution), SimpleNamespace(workers=2)) == (
+        "sequential"
+    )
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ("  ensemble_schedule: lockstep\n", r"gps.ensemble_schedule: gps.ensemble is 1 .* unused"),
+        (
+            "  ensemble: 2\n  ensemble_schedule: lockstep\n",
+            r"gps.ensemble_schedule: lockstep .* expected execution.fit_threads 1 and device cpu or auto, got 2",
+        ),
+    ],
+)
+def test_unusable_ensemble_schedule_is_refused_at_load(tmp_path, extra, message):
+    spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n" + extra, 1)
+    if "ensemble: 2" in extra:
+        spec = spec.replace("  workers: 0 ", "  fit_threads: 2\n  workers: 0 ", 1)
+    (tmp_path / "bad.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
+    with pytest.raises(SpecError, match=message):
         load_problem(tmp_path / "bad.yaml")

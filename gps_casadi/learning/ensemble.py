@@ -24,8 +24,12 @@ final time the time heads, affine in x_0, merge the same way into one affine hea
 from __future__ import annotations
 
 import dataclasses
+import io
+import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -34,8 +38,9 @@ from scipy.linalg import block_diag
 from ..errors import InputError
 from ..formats.rundir import RunDir
 from ..spec.problem import Problem
-from .gps import GPSRun, GPSState, IterationLog
-from .network import Policy, TimeHead, save_policy
+from ..util.parallel import DaskExecutor
+from .gps import GPSRun, GPSState, IterationLog, _update_task, read_samples
+from .network import FitPlan, Policy, TimeHead, Trainer, problem_fit_plan, save_policy
 
 
 def merge_policies(members: Sequence[Policy]) -> Policy:
@@ -117,6 +122,36 @@ def member_problem(problem: Problem, j: int) -> Problem:
     return problem.with_settings(gps=dataclasses.replace(g, seed=g.seed + j, ensemble=1))
 
 
+def ensemble_schedule(problem: Problem, executor: object) -> str:
+    """``gps.ensemble_schedule`` resolved for ``executor``: ``sequential`` or ``lockstep``.
+
+    ``auto`` is lockstep with more than one local worker process (the members' fits then run
+    side by side) and sequential in this process alone or under Dask. Lockstep under a Dask
+    scheduler is refused: each member's fit reads its samples files from the run directory on
+    this machine. A fit plan other than one thread on the CPU is refused in lockstep too (the
+    fits share the cores; ``execution.fit_threads: 0`` resolves here, after the executor)."""
+    g = problem.gps
+    dask = isinstance(executor, DaskExecutor)
+    plan = problem_fit_plan(problem, executor)
+    if g.ensemble_schedule == "lockstep":
+        if dask:
+            raise InputError(
+                f"{problem.file}: gps.ensemble_schedule: expected auto or sequential under a Dask scheduler, got "
+                "lockstep (each member's fit reads its samples files in the run directory on this machine)"
+            )
+        if plan.threads != 1 or plan.device != "cpu":
+            raise InputError(
+                f"{problem.file}: gps.ensemble_schedule: lockstep runs each member's fit on one CPU thread of a "
+                f"worker process; the fit plan is {plan.threads} thread(s) on {plan.device} "
+                "(execution.fit_threads, execution.device): set them to 1 and cpu, or the schedule to sequential"
+            )
+        return "lockstep"
+    if g.ensemble_schedule == "sequential":
+        return "sequential"
+    local_workers = 0 if dask else int(getattr(executor, "workers", 1))
+    return "lockstep" if local_workers > 1 and plan.threads == 1 and plan.device == "cpu" else "sequential"
+
+
 def run_ensemble(
     problem: Problem,
     run_dir: Path,
@@ -126,25 +161,23 @@ def run_ensemble(
     stop_after: int | None = None,
     on_iteration: Callable[[int, IterationLog], None] | None = None,
 ) -> list[GPSState]:
-    """Train the ``gps.ensemble`` members one after the other (each resumes from its own
-    checkpoints: an interrupted ensemble continues where it stopped), then write the mean of
-    their networks as ``run_dir/policy.pt``. The members share the run's data sets
-    (``run_dir/datasets.npz``, computed once). Returns the members' final states."""
+    """Train the ``gps.ensemble`` members, one after the other or in lockstep
+    (:func:`ensemble_schedule`; each member resumes from its own checkpoints: an interrupted
+    ensemble continues where it stopped), then write the mean of their networks as
+    ``run_dir/policy.pt``. The members share the run's data sets (``run_dir/datasets.npz``,
+    computed once). Either schedule trains each member bitwise as alone. Returns the members'
+    final states."""
     n = problem.gps.ensemble
-    states, policies = [], []
-    for j in range(n):
-        mp = member_problem(problem, j)
-        say(f"ensemble member {j + 1} of {n} (gps.seed {mp.gps.seed}): {member_dir(run_dir, j)}")
-        run = GPSRun(
-            mp,
-            member_dir(run_dir, j),
-            executor,
-            say=_prefixed(say, f"member {j + 1}: "),
-            progress=progress,
-            data_dir=run_dir,
-        )
-        states.append(run.run(resume=True, stop_after=stop_after, on_iteration=_tagged(on_iteration, j)))
-        policies.append(run.policy)
+    schedule = ensemble_schedule(problem, executor)
+    if schedule == "lockstep":
+        say(f"ensemble of {n} in lockstep: one map of every member's trajectories per iteration, the fits in parallel")
+        states, policies = _lockstep(problem, run_dir, executor, say, progress, stop_after, on_iteration)
+    else:
+        states, policies = [], []
+        for j in range(n):
+            run = _member_run(problem, run_dir, executor, j, say, progress)
+            states.append(run.run(resume=True, stop_after=stop_after, on_iteration=_tagged(on_iteration, j)))
+            policies.append(run.policy)
     merged = merge_policies(policies)
     save_policy(
         merged,
@@ -157,6 +190,148 @@ def run_ensemble(
         },
     )
     return states
+
+
+def _member_run(problem: Problem, run_dir: Path, executor, j: int, say: Callable[[str], None], progress) -> GPSRun:
+    """Member j's GPSRun (its seed's network initialization: GPSRun seeds torch first)."""
+    mp = member_problem(problem, j)
+    say(f"ensemble member {j + 1} of {problem.gps.ensemble} (gps.seed {mp.gps.seed}): {member_dir(run_dir, j)}")
+    return GPSRun(
+        mp,
+        member_dir(run_dir, j),
+        executor,
+        say=_prefixed(say, f"member {j + 1}: "),
+        progress=progress,
+        data_dir=run_dir,
+    )
+
+
+def _lockstep(
+    problem: Problem,
+    run_dir: Path,
+    executor,
+    say: Callable[[str], None],
+    progress,
+    stop_after: int | None,
+    on_iteration: Callable[[int, IterationLog], None] | None,
+) -> tuple[list[GPSState], list[Policy]]:
+    """The members' GPS iterations side by side: per round, every active member's trajectory
+    updates in ONE executor map, then their fits as one map (one member per worker process,
+    :func:`_fit_member`), then each member's validation and checkpoint in this process.
+
+    Each member runs exactly :meth:`GPSRun.run`'s phases in its order, on its own state, so its
+    iterates, samples, fits and checkpoints are bitwise those of the member trained alone; the
+    members may stand at different iterations (resumed from checkpoints of different ages) or
+    stop at different ones (ε_J). In the logs, t_update and t_train are the shared phases' wall
+    times."""
+    n = problem.gps.ensemble
+    runs = [_member_run(problem, run_dir, executor, j, say, progress) for j in range(n)]
+    states = [run.start(resume=True) for run in runs]
+    ran = [False] * n  # GPSRun.run's stop_after: a call runs at least one iteration when one is due
+
+    def due(j: int) -> bool:
+        st = states[j]
+        return runs[j].active(st) and not (stop_after is not None and ran[j] and st.iteration >= stop_after)
+
+    while active := [j for j in range(n) if due(j)]:
+        t0 = time.perf_counter()
+        items = [runs[j].update_items(states[j]) for j in active]
+        label = ", ".join(f"member {j + 1} GPS {states[j].iteration + 1}" for j in active)
+        total = sum(len(it) for it in items)
+        adv = progress(f"{label}: trajectory update + samples", total) if progress else None
+        flat = executor.map(_update_task, [item for its in items for item in its], adv)
+        t_update = time.perf_counter() - t0
+        results, at = [], 0
+        for j, its in zip(active, items, strict=True):
+            results.append(flat[at : at + len(its)])
+            at += len(its)
+            runs[j].absorb(states[j], results[-1])
+        t1 = time.perf_counter()
+        fits = executor.map(_fit_member, [member_fit(runs[j], states[j].iteration) for j in active])
+        t_train = time.perf_counter() - t1
+        for j, res, out in zip(active, results, fits, strict=True):
+            run = runs[j]
+            run.policy.load_state_dict(_unpack(out["policy"]))
+            run.trainer.load_state_dict(_unpack(out["optimizer"]))
+            run.conclude(states[j], res, out["rows"], out["fit"], t_update, t_train, _tagged(on_iteration, j))
+            ran[j] = True
+    return [run.finish(st) for run, st in zip(runs, states, strict=True)], [run.policy for run in runs]
+
+
+@dataclass(frozen=True)
+class MemberFit:
+    """A member's policy update as it travels to a worker process: the network's shape, its
+    weights and normalization, Adam's state, the fit plan, the samples files to read and
+    :meth:`GPSRun.fit`'s arguments (the states as torch.save bytes: exact)."""
+
+    nx: int
+    nu: int
+    hidden: tuple[int, ...]
+    activation: str
+    policy: bytes  # Policy.state_dict(): the layers and the normalization buffers
+    optimizer: bytes  # Trainer.state_dict(): Adam's moments and step
+    plan: FitPlan
+    lr_init: float  # gps.train.lr, the Trainer's optimizer as constructed
+    samples: tuple[str, ...]  # the samples files of the iteration (gps.train.samples_from)
+    normalize: bool  # the first iteration: the normalization from these samples
+    steps: int
+    batch: int
+    lr: float
+    lr_final: float
+    seed: int
+
+
+def member_fit(run: GPSRun, it: int) -> MemberFit:
+    """The fit :meth:`GPSRun.fit` would run at iteration ``it`` (0-based), as a task."""
+    g, pol = run.g, run.policy
+    tr = g.train
+    return MemberFit(
+        nx=pol.nx,
+        nu=pol.nu,
+        hidden=tuple(pol.hidden),
+        activation=pol.activation,
+        policy=_pack(pol.state_dict()),
+        optimizer=_pack(run.trainer.state_dict()),
+        plan=run.trainer.plan,
+        lr_init=tr.lr,
+        samples=tuple(str(p) for p in run.samples_files(it)),
+        normalize=it == 0,
+        steps=tr.steps_at(it),
+        batch=tr.batch,
+        lr=tr.lr,
+        lr_final=tr.lr_final,
+        seed=g.seed * 1000 + it,
+    )
+
+
+def _fit_member(task: MemberFit) -> dict:
+    """In a worker: the member's policy and Adam rebuilt from their states (as a resumed run
+    does), its samples read (bounded), :meth:`GPSRun.fit`'s steps; the new states back."""
+    policy = Policy(task.nx, task.nu, list(task.hidden), task.activation)
+    policy.load_state_dict(_unpack(task.policy))
+    trainer = Trainer(policy, task.lr_init, task.plan)
+    trainer.load_state_dict(_unpack(task.optimizer))
+    xs, us = read_samples([Path(s) for s in task.samples])
+    if task.normalize:
+        policy.set_normalization(xs, us)
+    fr = trainer.fit(xs, us, task.steps, task.batch, task.lr, task.lr_final, seed=task.seed)
+    return {
+        "policy": _pack(policy.state_dict()),
+        "optimizer": _pack(trainer.state_dict()),
+        "fit": fr,
+        "rows": int(xs.shape[0]),
+    }
+
+
+def _pack(obj: object) -> bytes:
+    """torch.save bytes (tensors exactly, whatever the pickler between the processes)."""
+    buf = io.BytesIO()
+    torch.save(obj, buf)
+    return buf.getvalue()
+
+
+def _unpack(data: bytes) -> Any:
+    return torch.load(io.BytesIO(data), weights_only=True)
 
 
 def _tagged(on_iteration: Callable[[int, IterationLog], None] | None, j: int) -> Callable[[IterationLog], None] | None:

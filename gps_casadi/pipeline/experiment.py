@@ -48,7 +48,7 @@ from ..formats.rundir import (
     stage_inputs,
     write_run_spec,
 )
-from ..learning.ensemble import run_ensemble
+from ..learning.ensemble import ensemble_schedule, run_ensemble
 from ..learning.gps import GPSRun, GPSState, IterationLog
 from ..learning.imitation import train_imitation
 from ..learning.network import policy_fingerprint, problem_fit_plan
@@ -360,6 +360,8 @@ def run_experiment(
     # start leaves an existing run directory as it was
     ex = make_executor(workers if workers is not None else execution.workers, scheduler or execution.scheduler)
     try:
+        if problem.gps.ensemble > 1:
+            ensemble_schedule(problem, ex)  # lockstep under Dask is refused before anything is written
         with lock_run_dir(run):
             check_run_start(problem, run, resume)  # again, under the lock: nobody wrote in between
             return _run_stages(problem, run, ex, report, resume, stop_after, workers, evaluate)

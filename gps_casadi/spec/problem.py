@@ -283,6 +283,7 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     _check_train_set(data, problem, loc, issues)
     _check_scaling_names(ptr, model, loc, issues)
     _check_unused_ptr_keys(data, problem, loc, issues)
+    _check_ensemble_schedule(data, problem, loc, issues)
     if issues:
         raise SpecError(issues)
     problem.sources = sources.frozen()
@@ -349,6 +350,27 @@ def _check_unused_ptr_keys(data: dict, problem: Problem, loc: Located, issues: l
         if not any(c.kind == "nonconvex" or c.continuous > 0 for c in model.constraints):
             unused.append((("ptr", "buffers"), "the model has no non-convex constraint, so no row to buffer"))
     issues += [loc.issue(path, f"{why}: it would be unused") for path, why in unused]
+
+
+def _check_ensemble_schedule(data: dict, problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
+    """``gps.ensemble_schedule`` given for one network would be unused; ``lockstep`` runs each
+    fit on one CPU thread of a worker, so it is refused with ``execution.fit_threads`` > 1 or
+    ``execution.device: cuda`` (``fit_threads: 0`` resolves at the start of the run)."""
+    given = data["gps"] if isinstance(data.get("gps"), dict) else {}
+    if "ensemble_schedule" not in given:
+        return
+    g, ex = problem.settings.gps, problem.settings.execution
+    path = ("gps", "ensemble_schedule")
+    if g.ensemble == 1:
+        issues.append(loc.issue(path, "gps.ensemble is 1 (one network): it would be unused"))
+    elif g.ensemble_schedule == "lockstep" and (ex.fit_threads > 1 or ex.device == "cuda"):
+        issues.append(
+            loc.issue(
+                path,
+                "lockstep runs each member's fit on one CPU thread of a worker process: expected "
+                f"execution.fit_threads 1 and device cpu or auto, got {ex.fit_threads} and {ex.device}",
+            )
+        )
 
 
 def _check_top_keys(data: dict, loc: Located, issues: list[SpecIssue]) -> None:
