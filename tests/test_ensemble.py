@@ -81,9 +81,10 @@ def test_members_of_other_shapes_are_refused():
 
 @pytest.fixture(scope="module")
 def ensemble_run(tmp_path_factory) -> tuple[Path, list[str]]:
-    """`gps-casadi run` with gps.ensemble: 2 on the tiny problem: (run directory, the command)."""
+    """`gps-casadi run` with gps.ensemble: 2 in lockstep on the tiny problem (the workers: every
+    core, so two here): (run directory, the command)."""
     tmp = tmp_path_factory.mktemp("ensemble")
-    spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n  ensemble: 2\n", 1)
+    spec = TINY.read_text().replace("  seed: 0\n", "  seed: 0\n  ensemble: 2\n  ensemble_schedule: lockstep\n", 1)
     assert "ensemble: 2" in spec
     (tmp / "tiny_ensemble.yaml").write_text(spec.replace("../../models/", str(REPO / "models") + "/"))
     out = tmp / "run"
@@ -259,9 +260,10 @@ def test_lockstep_resumes_every_member_from_its_checkpoint(schedules, tmp_path):
     _assert_same_member_files(sequential, out, 2)
 
 
-def test_ensemble_schedule_resolves_by_executor():
-    """auto: lockstep with more than one local worker, sequential in this process or under Dask;
-    lockstep under Dask, or with a fit on more than one thread, is refused in one line."""
+def test_lockstep_is_refused_where_it_cannot_run():
+    """Lockstep under Dask (the fits read the run directory), or with a fit on more than one
+    thread (fit_threads: 0 resolves to the 2 local workers' cores), is refused in one line;
+    sequential runs anywhere."""
     from dataclasses import replace
     from types import SimpleNamespace
 
@@ -270,21 +272,15 @@ def test_ensemble_schedule_resolves_by_executor():
 
     dask = DaskExecutor.__new__(DaskExecutor)  # no cluster needed: the schedule reads the type only
     dask.workers = 4
-    auto = _ensemble_problem("auto")
-    assert ensemble_schedule(auto, SimpleNamespace(workers=2)) == "lockstep"
-    assert ensemble_schedule(auto, SerialExecutor()) == "sequential"
-    assert ensemble_schedule(auto, dask) == "sequential"
-    assert ensemble_schedule(_ensemble_problem("sequential"), SimpleNamespace(workers=2)) == "sequential"
-    lockstep = _ensemble_problem("lockstep")
+    lockstep, sequential = _ensemble_problem("lockstep"), _ensemble_problem("sequential")
+    assert ensemble_schedule(lockstep, SimpleNamespace(workers=2)) == "lockstep"
     assert ensemble_schedule(lockstep, SerialExecutor()) == "lockstep"
-    with pytest.raises(InputError, match="gps.ensemble_schedule: expected auto or sequential under a Dask"):
+    assert ensemble_schedule(sequential, dask) == "sequential"
+    with pytest.raises(InputError, match="gps.ensemble_schedule: expected sequential under a Dask scheduler"):
         ensemble_schedule(lockstep, dask)
     threaded = lockstep.with_settings(execution=replace(lockstep.settings.execution, fit_threads=0))
-    with pytest.raises(InputError, match="2 thread"):
+    with pytest.raises(InputError, match="fit plan is 2 thread"):
         ensemble_schedule(threaded, SimpleNamespace(workers=2))
-    assert ensemble_schedule(auto.with_settings(execution=threaded.settings.execution), SimpleNamespace(workers=2)) == (
-        "sequential"
-    )
 
 
 @pytest.mark.parametrize(

@@ -123,33 +123,27 @@ def member_problem(problem: Problem, j: int) -> Problem:
 
 
 def ensemble_schedule(problem: Problem, executor: object) -> str:
-    """``gps.ensemble_schedule`` resolved for ``executor``: ``sequential`` or ``lockstep``.
+    """``gps.ensemble_schedule`` checked against ``executor``: ``sequential`` or ``lockstep``.
 
-    ``auto`` is lockstep with more than one local worker process (the members' fits then run
-    side by side) and sequential in this process alone or under Dask. Lockstep under a Dask
-    scheduler is refused: each member's fit reads its samples files from the run directory on
-    this machine. A fit plan other than one thread on the CPU is refused in lockstep too (the
-    fits share the cores; ``execution.fit_threads: 0`` resolves here, after the executor)."""
-    g = problem.gps
-    dask = isinstance(executor, DaskExecutor)
-    plan = problem_fit_plan(problem, executor)
-    if g.ensemble_schedule == "lockstep":
-        if dask:
-            raise InputError(
-                f"{problem.file}: gps.ensemble_schedule: expected auto or sequential under a Dask scheduler, got "
-                "lockstep (each member's fit reads its samples files in the run directory on this machine)"
-            )
-        if plan.threads != 1 or plan.device != "cpu":
-            raise InputError(
-                f"{problem.file}: gps.ensemble_schedule: lockstep runs each member's fit on one CPU thread of a "
-                f"worker process; the fit plan is {plan.threads} thread(s) on {plan.device} "
-                "(execution.fit_threads, execution.device): set them to 1 and cpu, or the schedule to sequential"
-            )
-        return "lockstep"
-    if g.ensemble_schedule == "sequential":
+    Lockstep under a Dask scheduler is refused: each member's fit reads its samples files from
+    the run directory on this machine. So is a fit plan other than one thread on the CPU (the
+    fits share the cores; ``execution.fit_threads: 0`` and ``execution.device: auto`` resolve
+    here, after the executor)."""
+    if problem.gps.ensemble_schedule == "sequential":
         return "sequential"
-    local_workers = 0 if dask else int(getattr(executor, "workers", 1))
-    return "lockstep" if local_workers > 1 and plan.threads == 1 and plan.device == "cpu" else "sequential"
+    if isinstance(executor, DaskExecutor):
+        raise InputError(
+            f"{problem.file}: gps.ensemble_schedule: expected sequential under a Dask scheduler, got lockstep "
+            "(each member's fit reads its samples files in the run directory on this machine)"
+        )
+    plan = problem_fit_plan(problem, executor)
+    if plan.threads != 1 or plan.device != "cpu":
+        raise InputError(
+            f"{problem.file}: gps.ensemble_schedule: lockstep runs each member's fit on one CPU thread of a "
+            f"worker process; the fit plan is {plan.threads} thread(s) on {plan.device} "
+            "(execution.fit_threads, execution.device): set them to 1 and cpu, or the schedule to sequential"
+        )
+    return "lockstep"
 
 
 def run_ensemble(
@@ -236,7 +230,7 @@ def _lockstep(
     while active := [j for j in range(n) if due(j)]:
         t0 = time.perf_counter()
         items = [runs[j].update_items(states[j]) for j in active]
-        label = ", ".join(f"member {j + 1} GPS {states[j].iteration + 1}" for j in active)
+        label = _round_label(active, [states[j].iteration for j in active])
         total = sum(len(it) for it in items)
         adv = progress(f"{label}: trajectory update + samples", total) if progress else None
         flat = executor.map(_update_task, [item for its in items for item in its], adv)
@@ -256,6 +250,13 @@ def _lockstep(
             run.conclude(states[j], res, out["rows"], out["fit"], t_update, t_train, _tagged(on_iteration, j))
             ran[j] = True
     return [run.finish(st) for run, st in zip(runs, states, strict=True)], [run.policy for run in runs]
+
+
+def _round_label(active: list[int], iterations: list[int]) -> str:
+    """``GPS 3, members 1-2`` (every active member at one iteration), else each member's own."""
+    if len(set(iterations)) == 1:
+        return f"GPS {iterations[0] + 1}, members {', '.join(str(j + 1) for j in active)}"
+    return ", ".join(f"member {j + 1} GPS {it + 1}" for j, it in zip(active, iterations, strict=True))
 
 
 @dataclass(frozen=True)
@@ -307,7 +308,8 @@ def member_fit(run: GPSRun, it: int) -> MemberFit:
 def _fit_member(task: MemberFit) -> dict:
     """In a worker: the member's policy and Adam rebuilt from their states (as a resumed run
     does), its samples read (bounded), :meth:`GPSRun.fit`'s steps; the new states back."""
-    policy = Policy(task.nx, task.nu, list(task.hidden), task.activation)
+    with torch.random.fork_rng(devices=[]):  # its initial draws are overwritten: torch's stream untouched
+        policy = Policy(task.nx, task.nu, list(task.hidden), task.activation)
     policy.load_state_dict(_unpack(task.policy))
     trainer = Trainer(policy, task.lr_init, task.plan)
     trainer.load_state_dict(_unpack(task.optimizer))

@@ -420,7 +420,7 @@ GPSScaling = Literal["auto", "none"]
 LQRWeights = Literal["auto", "given"]
 GPSStart = Literal["auto", "straight-line", "solutions"]
 GPSGuard = Literal["auto", "on", "off"]
-EnsembleSchedule = Literal["auto", "sequential", "lockstep"]
+EnsembleSchedule = Literal["sequential", "lockstep"]
 FitPrecision = Literal["auto", "float64", "float32"]
 Device = Literal["auto", "cpu", "cuda"]
 GPSKeep = Literal["auto", "last", "best"]
@@ -974,13 +974,14 @@ class GPSSettings:
         tier="day-to-day",
     )
     ensemble_schedule: EnsembleSchedule = switch(
-        "auto",
+        "sequential",
         "how the gps.ensemble members train: `sequential`, one member's run after the other; `lockstep`, every "
         "GPS iteration runs all members' trajectory updates in one map over the workers, then their fits side by "
         "side, one per worker process on one thread each (refused under a Dask scheduler, whose workers cannot "
-        "read the run directory, and with execution.fit_threads other than 1 or device cuda); each member is "
-        "bitwise the same either way, and resumes from its own checkpoints; auto: lockstep with more than one "
-        "local worker, else sequential (decision record 0042)",
+        "read the run directory, and with a fit on more than one thread or on cuda). Each member is bitwise the "
+        "same either way and resumes from its own checkpoints. On the shared 2 cores a lockstep run took 8-12 % "
+        "longer than a sequential one: the two fits side by side ran no faster than one after the other "
+        "(decision record 0042)",
         tier="expert",
     )
     imitation: ImitationSettings = section(ImitationSettings, "the imitation baseline", tier="expert")
