@@ -1,7 +1,7 @@
 """An ensemble's two schedules side by side: the same members trained sequentially and in lockstep.
 
     python tools/bench_ensemble.py [--problem problems/rocket_quick.yaml] [--workers 2] [--members 2]
-                                   [--iterations 2] [--steps 2000] [--record NAME]
+                                   [--iterations 2] [--steps 2000] [--rounds 1] [--record NAME]
 
 The problem (default the quick rocket) is overlaid with ``gps.ensemble: --members``,
 ``--iterations`` GPS iterations (min = max, so no ε_J stop) of ``--steps`` Adam steps, on a
@@ -13,9 +13,10 @@ sequential`` and then ``lockstep`` on the same ``--workers`` local processes.
 The table gives the wall time of each run and of its phases, from the members' logs: the
 trajectory updates + samples and the fits (sequential: the members' sum; lockstep: the shared
 phases, one per GPS iteration), the validation rollouts (the members' sum in both) and the rest
-(the policy targets, checkpoints, merge). The ratios sequential / lockstep come from the same
+(the policy targets, checkpoints, merge). ``--rounds`` repeats both, in alternating order. The ratios sequential / lockstep come from the same
 run of the tool, the 1-minute load average is printed before and after each schedule: the
-machine is shared. Last, the two schedules' member policies and merged policy are compared
+machine is shared; a last line measures how much a second process gains on it (two CPU-bound
+loops side by side against one alone). Last, the two schedules' member policies and merged policy are compared
 bit for bit.
 
 Writes docs/results/<date>/<NAME>.md (default ``ensemble-lockstep``) with the command, the
@@ -85,6 +86,47 @@ def phases(states: list[GPSState], shared: bool) -> dict[str, float]:
     return out
 
 
+def timed_run(problem: Problem, tmp: Path, ex: LocalExecutor, schedule: str, name: str) -> dict[str, float]:
+    """``run_ensemble`` under ``schedule`` into ``tmp/name`` (the data sets copied in first):
+    the wall time, the phases and the 1-minute load average before and after."""
+    out = tmp / name
+    out.mkdir()
+    shutil.copy(RunDir(tmp / "data").datasets, RunDir(out).datasets)
+    p = problem.with_settings(gps=dataclasses.replace(problem.gps, ensemble_schedule=schedule))
+    load_before = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    states = run_ensemble(p, out, ex, say=lambda s: None)
+    wall = time.perf_counter() - t0
+    ph = phases(states, shared=schedule == "lockstep")
+    return {
+        "wall": wall,
+        **ph,
+        "rest": wall - sum(ph.values()),
+        "load_before": load_before,
+        "load_after": os.getloadavg()[0],
+    }
+
+
+def _spin(_: int) -> float:
+    """Seconds of a fixed CPU-bound loop in pure Python (no library threads)."""
+    t0 = time.perf_counter()
+    total = 0
+    for i in range(15_000_000):
+        total += i
+    return time.perf_counter() - t0
+
+
+def headroom(ex: LocalExecutor) -> tuple[float, float]:
+    """(one loop alone, two loops side by side) in seconds on the pool: how much the second
+    core gives while the machine is shared (2x the work in the same time: a free core)."""
+    t0 = time.perf_counter()
+    ex.map(_spin, [0])
+    one = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    ex.map(_spin, [0, 1])
+    return one, time.perf_counter() - t0
+
+
 def same_policies(a: Path, b: Path, members: int) -> bool:
     """The members' policy.pt and the merged policy.pt of two runs hold the same weights."""
     files = [Path("policy.pt")] + [member_dir(Path(""), j) / "policy.pt" for j in range(members)]
@@ -104,6 +146,7 @@ def main() -> None:
     ap.add_argument("--members", type=int, default=2)
     ap.add_argument("--iterations", type=int, default=2)
     ap.add_argument("--steps", type=int, default=2000)
+    ap.add_argument("--rounds", type=int, default=1, help="repeat both schedules, in alternating order")
     ap.add_argument("--record", default="ensemble-lockstep")
     args = ap.parse_args()
     console = recording_console()
@@ -121,36 +164,38 @@ def main() -> None:
             f"data sets: {len(data['train'])} of {len(data['train_all'])} training states converged "
             f"({time.perf_counter() - t0:.1f} s, not timed below)"
         )
-        rows: dict[str, dict[str, float]] = {}
-        for schedule in ("sequential", "lockstep"):
-            out = tmp / schedule
-            out.mkdir()
-            shutil.copy(RunDir(tmp / "data").datasets, RunDir(out).datasets)
-            p = problem.with_settings(gps=dataclasses.replace(problem.gps, ensemble_schedule=schedule))
-            load_before = os.getloadavg()[0]
-            t0 = time.perf_counter()
-            states = run_ensemble(p, out, ex, say=lambda s: None)
-            wall = time.perf_counter() - t0
-            ph = phases(states, shared=schedule == "lockstep")
-            rows[schedule] = {"wall": wall, **ph, "rest": wall - sum(ph.values())}
-            rows[schedule]["load_before"] = load_before
-            rows[schedule]["load_after"] = os.getloadavg()[0]
+        rows: list[tuple[int, str, dict[str, float]]] = []
+        for rnd in range(args.rounds):
+            order = ("sequential", "lockstep") if rnd % 2 == 0 else ("lockstep", "sequential")
+            for schedule in order:
+                rows.append((rnd + 1, schedule, timed_run(problem, tmp, ex, schedule, f"{schedule}{rnd}")))
         table = Table(title=f"{args.members}-member ensemble, {args.iterations} GPS iterations: seconds")
+        table.add_column("round")
         table.add_column("schedule")
         keys = ["wall", "updates", "fits", "validation", "rest"]
         for k in keys:
             table.add_column(k, justify="right")
         table.add_column("load avg (1 min) before / after", justify="right")
-        for schedule, r in rows.items():
-            table.add_row(schedule, *[f"{r[k]:.1f}" for k in keys], f"{r['load_before']:.2f} / {r['load_after']:.2f}")
-        seq, lock = rows["sequential"], rows["lockstep"]
-        table.add_row(
-            "sequential / lockstep",
-            *[f"{seq[k] / lock[k]:.2f}x" if lock[k] > 0 else "-" for k in keys],
-            "",
-        )
+        for rnd, schedule, r in rows:
+            table.add_row(
+                str(rnd), schedule, *[f"{r[k]:.1f}" for k in keys], f"{r['load_before']:.2f} / {r['load_after']:.2f}"
+            )
+        for rnd in range(1, args.rounds + 1):
+            seq = next(r for n, s, r in rows if n == rnd and s == "sequential")
+            lock = next(r for n, s, r in rows if n == rnd and s == "lockstep")
+            table.add_row(
+                str(rnd),
+                "sequential / lockstep",
+                *[f"{seq[k] / lock[k]:.2f}x" if lock[k] > 0 else "-" for k in keys],
+                "",
+            )
         console.print(table)
-        same = same_policies(tmp / "sequential", tmp / "lockstep", args.members)
+        one, two = headroom(ex)
+        console.print(
+            f"headroom: a CPU-bound Python loop alone {one:.2f} s, two side by side {two:.2f} s on the pool "
+            f"(throughput {2 * one / two:.2f}x of one; 2x = a free second core)"
+        )
+        same = all(same_policies(tmp / "sequential0", tmp / f"{s}{n - 1}", args.members) for n, s, _ in rows)
         console.print(f"members' policy.pt and the merged policy.pt bitwise equal across the schedules: {same}")
     finally:
         ex.close()
