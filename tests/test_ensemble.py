@@ -202,6 +202,7 @@ def _assert_same_member_files(a: Path, b: Path, iterations: int) -> None:
             for key in sa:
                 for name in sa[key]:
                     assert torch.equal(sa[key][name], sb[key][name]), (j, it, key, name)
+            assert ca.get("time_head") == cb.get("time_head"), (j, it)
             la, lb = json.loads(ca["logs"]), json.loads(cb["logs"])
             for x, y in zip(la, lb, strict=True):
                 assert {k: v for k, v in x.items() if k not in TIMINGS} == {
@@ -234,6 +235,31 @@ def test_lockstep_members_are_the_sequential_members(schedules):
     trains each member bitwise as the sequential schedule does: checkpoints, policies, merge."""
     sequential, lockstep = schedules
     _assert_same_member_files(sequential, lockstep, 2)
+
+
+def test_lockstep_members_under_the_default_recipe_are_the_sequential_members(tmp_path):
+    """The scaled recipe (the quick rover: free final time, float32 fits, on-policy rollouts cut
+    at the teacher's reach, the best iteration kept) trains the same members in lockstep."""
+    from dataclasses import replace
+
+    from gps_casadi.learning.ensemble import run_ensemble
+    from gps_casadi.util.parallel import LocalExecutor
+
+    over = tmp_path / "rover.yaml"
+    rover = REPO / "problems" / "rover_mintime_quick.yaml"
+    over.write_text(
+        f"extends: {rover}\ngps: {{max_iterations: 2, min_iterations: 2, train: {{steps: 30}}, baseline: none, "
+        "ensemble: 2}\n"
+    )
+    p = load_problem(over)
+    ex = LocalExecutor(2)
+    try:
+        for schedule in ("sequential", "lockstep"):
+            q = p.with_settings(gps=replace(p.gps, ensemble_schedule=schedule))
+            run_ensemble(q, tmp_path / schedule, ex, say=lambda s: None)
+    finally:
+        ex.close()
+    _assert_same_member_files(tmp_path / "sequential", tmp_path / "lockstep", 2)
 
 
 def test_lockstep_resumes_every_member_from_its_checkpoint(schedules, tmp_path):

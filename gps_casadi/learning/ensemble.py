@@ -39,7 +39,7 @@ from ..errors import InputError
 from ..formats.rundir import RunDir
 from ..spec.problem import Problem
 from ..util.parallel import DaskExecutor
-from .gps import GPSRun, GPSState, IterationLog, _update_task, read_samples
+from .gps import GPSRun, GPSState, IterationLog, SamplesFile, _update_task, read_samples
 from .network import FitPlan, Policy, TimeHead, Trainer, problem_fit_plan, save_policy
 
 
@@ -273,7 +273,7 @@ class MemberFit:
     optimizer: bytes  # Trainer.state_dict(): Adam's moments and step
     plan: FitPlan
     lr_init: float  # gps.train.lr, the Trainer's optimizer as constructed
-    samples: tuple[str, ...]  # the samples files of the iteration (gps.train.samples_from)
+    samples: tuple[SamplesFile, ...]  # the samples files of the iteration (gps.train.samples_from)
     normalize: bool  # the first iteration: the normalization from these samples
     steps: int
     batch: int
@@ -295,7 +295,7 @@ def member_fit(run: GPSRun, it: int) -> MemberFit:
         optimizer=_pack(run.trainer.state_dict()),
         plan=run.trainer.plan,
         lr_init=tr.lr,
-        samples=tuple(str(p) for p in run.samples_files(it)),
+        samples=tuple(run.samples_files(it)),
         normalize=it == 0,
         steps=tr.steps_at(it),
         batch=tr.batch,
@@ -313,7 +313,7 @@ def _fit_member(task: MemberFit) -> dict:
     policy.load_state_dict(_unpack(task.policy))
     trainer = Trainer(policy, task.lr_init, task.plan)
     trainer.load_state_dict(_unpack(task.optimizer))
-    xs, us = read_samples([Path(s) for s in task.samples])
+    xs, us = read_samples(list(task.samples))
     if task.normalize:
         policy.set_normalization(xs, us)
     fr = trainer.fit(xs, us, task.steps, task.batch, task.lr, task.lr_final, seed=task.seed)
