@@ -979,7 +979,7 @@ class GPSSettings:
         "GPS iteration runs all members' trajectory updates in one map over the workers, then their fits side by "
         "side, one per worker process on one thread each (refused under a Dask scheduler, whose workers cannot "
         "read the run directory, and with a fit on more than one thread or on cuda). Each member is bitwise the "
-        "same either way and resumes from its own checkpoints. On the shared 2 cores a lockstep run took 4-12 % "
+        "same either way and resumes from its own checkpoints. On the shared 2 cores a lockstep run took 1-12 % "
         "longer than a sequential one: the two fits side by side ran no faster than one after the other, the "
         "other jobs left no core free (decision record 0042)",
         tier="expert",
