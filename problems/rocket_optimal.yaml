@@ -1,7 +1,7 @@
 # The paper's experiment at full size with the optimal-mode GPS (decision record 0018 in docs/decisions/):
-# problems/rocket.yaml with gps.mode: optimal and nothing else changed.
+# problems/rocket_paper.yaml with gps.mode: optimal and nothing else changed.
 # The policy learns the optimum's trajectories instead of the paper rule's stopping point.
-extends: rocket.yaml
+extends: rocket_paper.yaml
 
 gps:
   mode: optimal

@@ -1,9 +1,9 @@
 # The paper's experiment at full size, the precise mode of issue 15 (decision records 0025 to 0028 in
-# docs/decisions/): problems/rocket.yaml with six changes and nothing else.
-extends: rocket.yaml
+# docs/decisions/): problems/rocket_paper.yaml with six changes and nothing else.
+extends: rocket_paper.yaml
 
 ptr:
-  # q(t_f): its vector part fixed, q_w left to the unit norm (rocket.yaml pins the paper's `all`): with
+  # q(t_f): its vector part fixed, q_w left to the unit norm (rocket_paper.yaml pins the paper's `all`): with
   # the four components fixed a rollout more than 0.16 deg off the final attitude cannot be confirmed by
   # the first subproblem (nu = ||q_v||^2/2 > eps_nu; record 0027)
   quaternion_final: vector

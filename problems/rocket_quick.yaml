@@ -1,9 +1,9 @@
-# Quick variant of rocket.yaml (same physics and horizon, small validation/test sets, short
-# training): the README's main command and the tests' problem. GPS and the imitation baseline
+# Quick variant of the paper's experiment, rocket_paper.yaml (same physics, horizon and settings,
+# small validation/test sets, short training): the README's main command and the tests' problem. GPS and the imitation baseline
 # train on the paper's 3^6 grid (set gps_train) with 6 GPS iterations; the whole `run`
 # (data sets, GPS, imitation, evaluation with the 18-pair sweeps) takes ~2.5 min on 2 cores.
 # The small sets train/validation/test are also what the tests and golden files use.
-extends: rocket.yaml
+extends: rocket_paper.yaml
 
 initial_states:
   train:                       # 2^3 = 8 corners of the paper's grid (null: the axis is not varied)

@@ -190,7 +190,7 @@ def test_a_yaml_alias_bomb_fails_fast():
     [
         ("  K: 31 ", "  K: 5000 ", "horizon.K: must be an integer <= 2000"),
         ("  substeps: 7 ", "  substeps: 1000 ", "horizon.substeps: must be an integer <= 100"),
-        ("hidden: [50, 50, 50]", "hidden: [50, 100000, 50]", "network.hidden: must be an integer <= 4096"),
+        ("hidden: [128, 128, 128]", "hidden: [128, 100000, 128]", "network.hidden: must be an integer <= 4096"),
         ("    count: 100\n", "    count: 1000000000\n", "initial_states.test.count: must be an integer <= 100000"),
     ],
 )
@@ -262,7 +262,7 @@ def test_build_without_a_compiler_exits_3(capsys, monkeypatch):
     [
         ("  seed: 0\n", "  seed: 1\n", "seed 0 -> 1"),
         ("  K: 31 ", "  K: 21 ", "K 31 -> 21"),
-        ("hidden: [50, 50, 50]", "hidden: [20, 20]", "network '[50, 50, 50] relu' -> '[20, 20] relu'"),
+        ("hidden: [128, 128, 128]", "hidden: [20, 20]", "network '[128, 128, 128] relu' -> '[20, 20] relu'"),
     ],
 )
 def test_resume_with_another_problem_is_refused_and_the_run_is_left_as_it_was(tmp_path, capsys, old, new, words):

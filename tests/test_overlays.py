@@ -212,19 +212,43 @@ def test_a_few_line_overlay_over_the_full_size_rocket_loads(tmp_path: Path):
 
 
 @pytest.mark.parametrize(
-    "name, base_name",
+    "name, base_name, lines",
     [
-        ("rocket_quick", "rocket"),
-        ("rocket_optimal", "rocket"),
-        ("rocket_precise", "rocket"),
-        ("rocket_precise_deep", "rocket_precise"),
-        ("rocket_precise_ensemble", "rocket_precise"),
-        ("rocket_precise_deep_ensemble", "rocket_precise_deep"),
+        ("rocket_paper", "rocket", 40),  # the paper's every PTR and GPS setting
+        ("rocket_quick", "rocket_paper", 25),
+        ("rocket_optimal", "rocket_paper", 25),
+        ("rocket_precise", "rocket_paper", 25),
+        ("rocket_precise_deep", "rocket_precise", 25),
+        ("rocket_precise_ensemble", "rocket_precise", 25),
+        ("rocket_precise_deep_ensemble", "rocket_precise_deep", 25),
     ],
 )
-def test_the_rocket_files_are_overlays_of_a_few_lines(name: str, base_name: str):
-    """One base (problems/rocket.yaml) and overlays: each extends the file it varies."""
+def test_the_rocket_files_are_overlays_of_a_few_lines(name: str, base_name: str, lines: int):
+    """One base (problems/rocket.yaml, the default recipe) and overlays: each extends the file it varies
+    (rocket_paper.yaml the paper's settings, the others that)."""
     text = (REPO / "problems" / f"{name}.yaml").read_text()
     keys = [line for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
     assert keys[0] == f"extends: {base_name}.yaml"
-    assert len(keys) <= 25, f"{name}.yaml sets {len(keys)} lines"
+    assert len(keys) <= lines, f"{name}.yaml sets {len(keys)} lines"
+
+
+def test_rocket_paper_holds_the_papers_table_1_and_algorithm_1():
+    """problems/rocket_paper.yaml: Table 1's weights and tolerances, the paper's network and
+    Algorithm 1 (every GPS auto resolves to the paper's with ptr.scaling: none)."""
+    from gps_casadi.learning.gps import gps_mode, keep_mode, on_policy_count, optimal_guard, start_mode
+
+    p = load_problem(REPO / "problems" / "rocket_paper.yaml")
+    ptr, g = p.ptr, p.gps
+    assert (ptr.w_nu, ptr.w_tr, ptr.eps_nu, ptr.eps_tr, ptr.max_iterations) == (1e4, 1.0, 1e-6, 1e-3, 50)
+    assert (ptr.trust_region, ptr.scaling, ptr.quaternion_final) == ("fixed", "none", "all")
+    assert (g.w_trp, g.samples, g.network.hidden, g.train.polish_steps) == (10.0, 20, (50, 50, 50), 0)
+    assert (start_mode(p), gps_mode(p), on_policy_count(p), keep_mode(p), optimal_guard(p)) == (
+        "straight-line",
+        "paper",
+        0,
+        "last",
+        None,
+    )
+    default = load_problem(REPO / "problems" / "rocket.yaml")
+    assert (default.ptr.scaling, default.ptr.trust_region) == ("auto", "adaptive")
+    assert (start_mode(default), gps_mode(default), keep_mode(default)) == ("solutions", "optimal", "best")

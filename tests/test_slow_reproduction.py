@@ -19,7 +19,7 @@ from gps_casadi.spec.problem import load_problem
 from gps_casadi.util.parallel import make_executor
 
 REPO = Path(__file__).resolve().parents[1]
-ROCKET = REPO / "problems" / "rocket.yaml"
+ROCKET = REPO / "problems" / "rocket_paper.yaml"  # the paper's settings: Tables 2 and 3
 
 pytestmark = pytest.mark.slow
 

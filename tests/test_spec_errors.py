@@ -138,7 +138,7 @@ CASES = [
     (
         "unknown_ptr_key",
         "problem",
-        [("  w_tr: 1.0 ", "  w_trr: 1.0")],
+        [("  guess_input:", "  w_trr: 1.0\n  guess_input:")],
         [],
         "w_trr:",
         ["ptr.w_trr", "unknown key 'w_trr'", "allowed keys: w_nu, w_tr, eps_nu, eps_tr, max_iterations"],
@@ -154,7 +154,7 @@ CASES = [
     (
         "negative_w_nu",
         "problem",
-        [("w_nu: 1.0e4", "w_nu: -1.0e4")],
+        [("  guess_input:", "  w_nu: -1.0e4\n  guess_input:")],
         [],
         "w_nu: -1.0e4",
         ["ptr.w_nu", "must be a number > 0, got -10000.0"],
@@ -198,7 +198,7 @@ CASES = [
     (
         "bool_for_integer",
         "problem",
-        [("max_iterations: 50 ", "max_iterations: yes")],
+        [("  guess_input:", "  max_iterations: yes\n  guess_input:")],
         [],
         "max_iterations: yes",
         ["ptr.max_iterations", "must be an integer >= 1, got True"],
@@ -206,7 +206,7 @@ CASES = [
     (
         "stop_not_in_choices",
         "problem",
-        [("stop: paper", "stop: sometimes")],
+        [("  guess_input:", "  stop: sometimes\n  guess_input:")],
         [],
         "stop: sometimes",
         ["ptr.stop", "must be one of paper, optimal, got 'sometimes'"],
@@ -482,7 +482,7 @@ CASES = [
     (
         "skip_unknown_state",
         "problem",
-        [("skip_states: [m]", "skip_states: [mass]")],
+        [("lqr: {Q_f_factor: 100.0}", "lqr: {Q_f_factor: 100.0, skip_states: [mass]}")],
         [],
         "skip_states: [mass]",
         ["gps.lqr.skip_states", "unknown state 'mass'"],
@@ -490,7 +490,7 @@ CASES = [
     (
         "lqr_weight_unknown_state",
         "problem",
-        [("skip_states: [m]", "skip_states: [m], Q_states: {quat: 10}")],
+        [("lqr: {Q_f_factor: 100.0}", "lqr: {Q_f_factor: 100.0, Q_states: {quat: 10}}")],
         [],
         "Q_states: {quat",
         ["gps.lqr.Q_states.quat", "unknown state or state group 'quat'"],
@@ -498,7 +498,7 @@ CASES = [
     (
         "lqr_terminal_weight_unknown_state",
         "problem",
-        [("skip_states: [m]", "skip_states: [m], Q_f_states: {q: 30, omega: 10}")],
+        [("lqr: {Q_f_factor: 100.0}", "lqr: {Q_f_factor: 100.0, Q_f_states: {q: 30, omega: 10}}")],
         [],
         "Q_f_states: {q: 30, omega",
         ["gps.lqr.Q_f_states.omega", "unknown state or state group 'omega'"],
@@ -506,7 +506,7 @@ CASES = [
     (
         "lqr_terminal_weight_negative",
         "problem",
-        [("skip_states: [m]", "skip_states: [m], Q_f_states: {q: -30}")],
+        [("lqr: {Q_f_factor: 100.0}", "lqr: {Q_f_factor: 100.0, Q_f_states: {q: -30}}")],
         [],
         "Q_f_states: {q: -30}",
         ["gps.lqr.Q_f_states.q", "-30"],
@@ -514,7 +514,7 @@ CASES = [
     (
         "optimal_steps_negative_in_schedule",
         "problem",
-        [("  optimal_steps: 10 ", "  optimal_steps: [10, -1]")],
+        [("  max_iterations: 10\n", "  max_iterations: 10\n  optimal_steps: [10, -1]\n")],
         [],
         "optimal_steps: [10, -1]",
         ["gps.optimal_steps", "must be an integer >= 0, got -1"],
@@ -522,7 +522,7 @@ CASES = [
     (
         "project_inputs_not_bool",
         "problem",
-        [("project_inputs: true}", "project_inputs: yes please}")],
+        [("hidden: [128, 128, 128]}", "hidden: [128, 128, 128], project_inputs: yes please}")],
         [],
         "project_inputs: yes",
         ["gps.network.project_inputs", "must be true or false, got 'yes please'"],
@@ -599,7 +599,7 @@ def test_import_message_names_the_construct(tmp_path: Path) -> None:
 def test_many_problem_issues_reported_at_once(tmp_path: Path) -> None:
     s = write_specs(
         tmp_path,
-        problem_edits=[("K: 31 ", "K: 1.5"), ("w_nu: 1.0e4", "w_nu: -1.0"), ("  w_tr: 1.0 ", "  w_trr: 1.0")],
+        problem_edits=[("K: 31 ", "K: 1.5"), ("  guess_input:", "  w_nu: -1.0\n  w_trr: 1.0\n  guess_input:")],
         append="bogus: 1\n",
     )
     with pytest.raises(SpecError) as info:

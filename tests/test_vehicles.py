@@ -118,14 +118,17 @@ DEFAULT_PROBLEMS = [REPO / "problems" / f"{n}.yaml" for n in VEHICLES] + [
 
 
 def test_schema_defaults_are_auto_scaling_and_the_adaptive_trust_region():
-    """What a new problem gets (decision record 0022 in docs/decisions/); the rocket's files pin
-    the paper's algorithm, unscaled with the fixed w_tr, for its golden iterates and figures."""
+    """What a new problem gets (decision record 0022 in docs/decisions/), problems/rocket.yaml
+    included; the paper's rocket files pin the paper's algorithm, unscaled with the fixed w_tr,
+    for its golden iterates and figures."""
     from gps_casadi.spec.settings import PTRSettings
 
     s = PTRSettings()
     assert (s.scaling, s.trust_region, s.adaptive.merit) == ("auto", "adaptive", "lagrangian")  # record 0033
     assert (s.w_tr, s.w_nu, s.eps_nu, s.eps_tr) == (1.0, 1e4, 1e-6, 1e-3)
-    for f in ("problems/rocket.yaml", "problems/rocket_quick.yaml", "tests/data/rocket_tiny.yaml"):
+    rocket = load_problem(REPO / "problems" / "rocket.yaml")
+    assert (rocket.ptr.scaling, rocket.ptr.trust_region) == ("auto", "adaptive")
+    for f in ("problems/rocket_paper.yaml", "problems/rocket_quick.yaml", "tests/data/rocket_tiny.yaml"):
         p = load_problem(REPO / f)
         assert (p.ptr.scaling, p.ptr.trust_region) == ("none", "fixed"), f
 

@@ -34,7 +34,7 @@ Note on Clarabel's ``solve_time``: it is the solver's *total* timer, which inclu
 reset it, so every later solve reports that one-time setup again. The "corrected" figures
 subtract the setup time read from ``print_timers``.
 
-    python tools/bench_ptr.py [--problem problems/rocket.yaml] [--states 3] [--rounds 3]
+    python tools/bench_ptr.py [--problem problems/rocket_paper.yaml] [--states 3] [--rounds 3]
                               [--rebuilt-iterations 5] [--tune | --tune-only] [--tune-filter RE]
                               [--tune-rounds 3] [--json OUT]
 """
@@ -90,7 +90,7 @@ CANON_BACKEND = cp.CPP_CANON_BACKEND
 
 def parse_args() -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--problem", type=Path, default=REPO / "problems" / "rocket.yaml")
+    ap.add_argument("--problem", type=Path, default=REPO / "problems" / "rocket_paper.yaml")
     ap.add_argument("--states", type=int, default=3, help="training states spread over the grid (3: 0, 364, 728)")
     ap.add_argument("--rounds", type=int, default=3, help="timed replays of all subproblems for (a) and (b)")
     ap.add_argument("--rebuilt-iterations", type=int, default=5, help="subproblems timed for (c), which is slow")

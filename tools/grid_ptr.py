@@ -5,7 +5,7 @@ final mass, time per iteration; optionally also the gap of the paper's stop to t
 (``--optimal N``: the first N states solved with the optimal stop as well). Used for the README's
 table next to the paper's 707/729.
 
-    python tools/grid_ptr.py --problem problems/rocket.yaml --w-tr 0.1 1 10 --optimal 36
+    python tools/grid_ptr.py --problem problems/rocket_paper.yaml --w-tr 0.1 1 10 --optimal 36
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--problem", type=Path, default=REPO / "problems" / "rocket.yaml")
+    ap.add_argument("--problem", type=Path, default=REPO / "problems" / "rocket_paper.yaml")
     ap.add_argument("--set", default="train")
     ap.add_argument("--w-nu", type=float, default=1e4)
     ap.add_argument("--w-tr", type=float, nargs="+", default=[0.1, 1.0, 10.0])
