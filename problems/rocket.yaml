@@ -88,7 +88,7 @@ gps:
   train: {steps: 10000, polish_steps: 30000}
   max_iterations: 10
   min_iterations: 10
-  seed: 0                      # torch's and every draw's seed
+  seed: 0
 
 evaluation:
   w_nu: [1.0e3, 1.0e4, 1.0e5]
