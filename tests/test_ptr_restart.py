@@ -65,12 +65,14 @@ def test_restart_auto_is_on_with_the_adaptive_trust_region_only(trust, restart, 
 
 
 def test_rocket_files_resolve_restart_off():
-    """The rocket's pinned paper settings (the fixed trust region) read no restart: their golden
-    iterates are the paper algorithm's."""
-    paths = sorted((REPO / "problems").glob("rocket*.yaml"))
+    """The rocket's pinned paper settings (the fixed trust region: rocket_paper.yaml and the files
+    that extend it) read no restart: their golden iterates are the paper algorithm's.
+    problems/rocket.yaml runs the schema's PTR, the restart on (record 0043)."""
+    paths = sorted((REPO / "problems").glob("rocket_*.yaml"))
     assert paths
     for path in paths:
         assert load_problem(path).ptr.restarts == 0, path.name
+    assert load_problem(REPO / "problems" / "rocket.yaml").ptr.restarts == 2
 
 
 def test_input_rollout_has_no_defect():
