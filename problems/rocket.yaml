@@ -50,6 +50,11 @@ initial_states:
       vy: [-0.1, 0.0, 0.1]
       roll_deg: [-15.0, 0.0, 15.0]
       pitch_deg: [-15.0, 0.0, 15.0]
+    # then 729 states uniform in the grid's box: the test states lie between the grid's points
+    # (test |dr_f| 0.0133 on the grid alone, 0.0050 with these; record 0043)
+    uniform: {rx: [2.0, 3.0], rz: [2.0, 3.0], vx: [-0.1, 0.1], vy: [-0.1, 0.1], roll_deg: [-15.0, 15.0], pitch_deg: [-15.0, 15.0]}
+    count: 729
+    seed: 1
   validation:                  # 2 x 2 x 3 x 3 = 36 states
     base: {m: 2.0, rx: 0.0, ry: 0.0, rz: 0.0, vx: 0.0, vy: 0.0, vz: -1.0,
            roll_deg: 0.0, pitch_deg: 0.0, yaw_deg: 0.0, wx: 0.0, wy: 0.0, wz: 0.0}

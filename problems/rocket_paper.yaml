@@ -7,6 +7,9 @@
 # keeps the input guess; polish_steps: 0 undoes its polish).
 extends: rocket.yaml
 
+initial_states:
+  train: {uniform: null, count: null, seed: null}   # the paper's 3^6 grid alone
+
 ptr:
   w_nu: 1.0e4                  # virtual-control weight (Table 1)
   w_tr: 1.0                    # trust-region weight

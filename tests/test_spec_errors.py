@@ -96,7 +96,7 @@ def test_bundled_problems_load(quick_problem, rocket_problem) -> None:
         assert p.cost_terminal[0] == -1.0 and not p.cost_terminal[1:].any()
         np.testing.assert_array_equal(np.isnan(p.final_state_target()), [True] + [False] * 13)
     assert {k: v.states.shape[0] for k, v in rocket_problem.sets.items()} == {
-        "train": 729,
+        "train": 729 + 729,  # the grid and as many uniform draws (record 0043)
         "validation": 36,
         "test": 100,
     }

@@ -27,8 +27,17 @@ BOX = {"rx": [2.0, 3.0], "rz": [2.0, 3.0], "roll_deg": [-15.0, 15.0]}
 UNIFORM = "    uniform: {rx: [2.0, 3.0], rz: [2.0, 3.0], roll_deg: [-15.0, 15.0]}\n    count: 40\n    seed: 5\n"
 
 
+# rocket.yaml's own uniform draws after its grid (record 0043), removed so the tests add theirs
+ROCKET_UNIFORM = """    uniform: {rx: [2.0, 3.0], rz: [2.0, 3.0], vx: [-0.1, 0.1], vy: [-0.1, 0.1], roll_deg: [-15.0, 15.0], pitch_deg: [-15.0, 15.0]}
+    count: 729
+    seed: 1
+"""
+
+
 def _problem_with_train(tmp_path: Path, extra: str) -> Path:
     text = ROCKET.read_text()
+    assert text.count(ROCKET_UNIFORM) == 1
+    text = text.replace(ROCKET_UNIFORM, "")
     assert GRID in text
     out = tmp_path / "problems" / "p.yaml"
     out.parent.mkdir()
@@ -91,7 +100,8 @@ def test_outside_box_states_are_beyond_the_test_box_and_within_the_margin(tmp_pa
 
 
 def test_outside_box_refuses_a_set_without_a_box_and_a_margin_of_zero(tmp_path):
-    with pytest.raises(InputError, match=r"rocket\.yaml: initial_states\.train has no uniform box"):
-        write_outside_csv(ROCKET, tmp_path / "x.csv", set_name="train")
+    paper = REPO / "problems" / "rocket_paper.yaml"  # the paper's grid alone
+    with pytest.raises(InputError, match=r"rocket_paper\.yaml: initial_states\.train has no uniform box"):
+        write_outside_csv(paper, tmp_path / "x.csv", set_name="train")
     with pytest.raises(InputError, match=r"--widen must be > 0, got 0"):
         write_outside_csv(ROCKET, tmp_path / "x.csv", widen=0.0)
