@@ -383,8 +383,9 @@ def guarded_optimal_steps(
     the first one whose iterate :func:`reference_settled` (record 0038). Returned with the
     number of steps taken. Why: at the scaled ``optimal_w_tr`` floor one step
     of the rocket's landing moves so far that its defect stays ~3e-3 (scaled) every iteration;
-    unguarded references were infeasible and flew ~4e-3 more fuel than the dynamics allow, and
-    the policy learnt from them missed the pad by 5 cm (decision record 0041)."""
+    unguarded references were infeasible and kept ~8e-3 more final mass than the guarded ones,
+    which meet the dynamics (J −1.8715 against −1.8633), and the quick policy learnt from them
+    landed 0.058 U_L off the pad against 0.0254 guarded (decision record 0041)."""
     assert item.optimal_guard is not None
     tol, factor, w_cap = item.optimal_guard
     w = item.optimal_w_tr
