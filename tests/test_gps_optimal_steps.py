@@ -6,12 +6,12 @@ a scaled PTR and the rocket's ``ptr.scaling: none`` (the golden iterates' path).
 Each case's result (X, U, t_f, the samples Xs and Us, the defect ``vc``) is hashed with
 :func:`result_digest` and compared with the digest of the code before the guarded and the
 unguarded loops were merged into one function (commit a1453e3, where they were
-``guarded_optimal_steps`` and the loop inline in ``_update_task``); the number of steps taken is
-compared as it is. The digests were generated at that commit by running every case of
-:func:`cases` through ``_update_task`` and printing ``result_digest`` and ``optimal_steps``, in
-one process, with the cases in this order and reversed (the same digests: each update starts a
-fresh solver). They change only with the iterates, e.g. with a change of PTR's subproblem, not
-with the structure of the loop."""
+``guarded_optimal_steps`` and the loop inline in ``_update_task``, now ``optimal_mode_steps``);
+the number of steps taken is compared as it is. The digests were generated at that commit by
+running every case of :func:`cases` through ``_update_task`` and printing ``result_digest`` and
+``optimal_steps``, in one process, with the cases in this order and reversed (the same digests:
+each update starts a fresh solver). They change only with the iterates, e.g. with a change of
+PTR's subproblem, not with the structure of the loop."""
 
 from __future__ import annotations
 

@@ -365,35 +365,42 @@ class GPSItem:
     optimal_guard: tuple[float, float, float] | None = None
 
 
-def guarded_optimal_steps(
+def optimal_mode_steps(
     item: GPSItem, problem: Problem, disc, sub, sc: Scaling | None, X: np.ndarray, U: np.ndarray, t_f: float | None
 ) -> tuple[np.ndarray, np.ndarray, float | None, int]:
-    """The optimal mode's plain PTR steps with PTR's own feasibility guard (``gps.optimal_guard``).
+    """The optimal mode's plain PTR steps after the policy-penalized one, with PTR's own
+    feasibility guard when ``gps.optimal_guard`` resolved on (``item.optimal_guard``).
 
-    Step j solves the convexified problem at the iterate z_j with the trust region w_j
-    (w_0 = ``optimal_w_tr``). With δ_{j+1} = max_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖∞ the new
-    iterate's nonlinear defect (scaled as PTR's stop measures it):
+    Step j solves the convexified problem at the iterate z_j (z_0 = (X, U, t_f), the penalized
+    step's solution) with the trust-region penalty :func:`optimal_step_penalty` of weight w_j,
+    w_0 = ``optimal_w_tr``, and returns z_{j+1}. Without the guard (``off``; ``auto`` with
+    ``ptr.scaling: none``: the rocket files, the golden iterates) every w_j = ``optimal_w_tr``
+    and the reference returned is the last iterate. With it, δ_{j+1} = max_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖∞, the new
+    iterate's nonlinear defect (scaled as PTR's stop measures it), sets the next weight:
 
         δ_{j+1} > defect_tol:  w_{j+1} = min(w_cap, w_j / factor²)    (the step outran the model)
         otherwise:             w_{j+1} = max(optimal_w_tr, factor · w_j)
 
     (ptr.optimal's defect_tol and w_tr_factor, w_cap = ptr.w_tr), the rule of PTR's optimal
-    continuation (``scp/ptr.py``). The reference returned is the last iterate within
-    defect_tol, or the last one when none is; with ``optimal_steps: auto`` the steps end after
-    the first one whose iterate :func:`reference_settled` (record 0038). Returned with the
-    number of steps taken. Why: at the scaled ``optimal_w_tr`` floor one step
-    of the rocket's landing moves so far that its defect stays ~3e-3 (scaled) every iteration;
-    unguarded references were infeasible and kept ~8e-3 more final mass than the guarded ones,
-    which meet the dynamics (J −1.8715 against −1.8633), and the quick policy learnt from them
-    landed 0.058 U_L off the pad against 0.0254 guarded (decision record 0041)."""
-    assert item.optimal_guard is not None
-    tol, factor, w_cap = item.optimal_guard
+    continuation (``scp/ptr.py``), and the reference returned is the last iterate within
+    defect_tol, or the last one when none is. In both, ``optimal_steps: auto``
+    (``optimal_until_settled``) ends the steps after the first one whose iterate
+    :func:`reference_settled` (record 0038), and a failed solve ends them at the last iterate
+    solved. Returned with the number of steps solved. Why the guard: at the scaled
+    ``optimal_w_tr`` floor one step of the rocket's landing moves so far that its defect stays
+    ~3e-3 (scaled) every iteration; unguarded references were infeasible and kept ~8e-3 more final
+    mass than the guarded ones, which meet the dynamics (J −1.8715 against −1.8633), and the quick
+    policy learnt from them landed 0.058 U_L off the pad against 0.0254 guarded (decision record
+    0041)."""
+    if item.optimal_steps == 0:
+        return X, U, t_f, 0
+    guard = item.optimal_guard
+    scaling = sub.scaling
     w = item.optimal_w_tr
     d, _ = linearize(disc, X, U, t_f)
-    scaling = sub.scaling
-    best = (X, U, t_f) if scaling.defect(X[1:] - d.x_next) <= tol else None
+    best = (X, U, t_f) if guard is None or scaling.defect(X[1:] - d.x_next) <= guard[0] else None
     taken = 0
-    for _ in range(item.optimal_steps):
+    while taken < item.optimal_steps:
         sub.write(item.x0, d, optimal_step_penalty(w, X, U, t_f, sc), w_nu=item.w_nu)
         s = sub.solve()
         if s.status not in GOOD_STATUS:
@@ -401,12 +408,17 @@ def guarded_optimal_steps(
         moved = step_moved(problem, X, U, t_f, s.X, s.U, s.t_f, scaling) if item.optimal_until_settled else None
         X, U, t_f = s.X, s.U, s.t_f
         taken += 1
+        if guard is None and taken == item.optimal_steps:
+            best = (X, U, t_f)
+            break  # unguarded, nothing reads the last iterate's linearization
         d, _ = linearize(disc, X, U, t_f)
-        if scaling.defect(X[1:] - d.x_next) > tol:
-            w = min(w_cap, w / factor**2)
-            continue
+        if guard is not None:
+            tol, factor, w_cap = guard
+            if scaling.defect(X[1:] - d.x_next) > tol:
+                w = min(w_cap, w / factor**2)
+                continue
+            w = max(item.optimal_w_tr, w * factor)
         best = (X, U, t_f)
-        w = max(item.optimal_w_tr, w * factor)
         if moved is not None and reference_settled(moved, d, X, scaling, item.ptr):
             break  # the step moved nothing: the reference sits at the optimum
     X, U, t_f = best if best is not None else (X, U, t_f)
@@ -463,7 +475,8 @@ def reference_settled(moved: StepMoved, d: Discretization, X: np.ndarray, scalin
 
 
 def _update_task(item: GPSItem) -> dict:
-    """One trajectory: a policy-penalized SCP step, then LQR gains and S perturbed samples."""
+    """One trajectory: a policy-penalized SCP step (in the optimal mode followed by
+    :func:`optimal_mode_steps`), then LQR gains and S perturbed samples."""
     ctx = workspace_of(item.problem, item.ptr)
     p, disc, sub = ctx.problem, ctx.disc, ctx.sub
     X, U, x0, t_f = item.X, item.U, item.x0, item.t_f
@@ -483,23 +496,9 @@ def _update_task(item: GPSItem) -> dict:
             "Xs": np.zeros((0, p.K, p.model.nx)),
             "Us": np.zeros((0, p.K, p.model.nu)),
         }
-    Xh, Uh, th, vch = sol.X, sol.U, sol.t_f, sol.vc
-    taken, moved = 0, None
-    if item.optimal_guard is not None:
-        Xh, Uh, th, taken = guarded_optimal_steps(item, p, disc, sub, sc, Xh, Uh, th)
-    for _ in range(0 if item.optimal_guard is not None else item.optimal_steps):
-        # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
-        d2, _ = linearize(disc, Xh, Uh, th)
-        if item.optimal_until_settled and moved is not None and reference_settled(moved, d2, Xh, sub.scaling, item.ptr):
-            break  # the last step moved nothing: the reference sits at the optimum
-        sub.write(x0, d2, optimal_step_penalty(item.optimal_w_tr, Xh, Uh, th, sc), w_nu=item.w_nu)
-        s2 = sub.solve()
-        if s2.status not in GOOD_STATUS:
-            break
-        if item.optimal_until_settled:  # (a fixed count does no more work than before)
-            moved = step_moved(p, Xh, Uh, th, s2.X, s2.U, s2.t_f, sub.scaling)
-        Xh, Uh, th = s2.X, s2.U, s2.t_f
-        taken += 1
+    vch = sol.vc
+    # optimal mode: plain PTR steps with a small trust region pull the reference to the optimum
+    Xh, Uh, th, taken = optimal_mode_steps(item, p, disc, sub, sc, sol.X, sol.U, sol.t_f)
     if item.optimal_steps or th is not None:
         # samples around the final iterate, on the model linearized there (ν = its own defect);
         # with a free final time at the updated t_f, held fixed for the samples
