@@ -12,7 +12,11 @@ quaternion fixed at t_f, ``ptr.buffers: true`` without a non-convex row; ``conti
 its rows cannot mean what it says).
 
 An option that belongs to another one is compared with that one set in both files
-(``ptr.optimal`` with ``stop: optimal``; ``eps_nu`` where ν is not driven to 0 by w_ν).
+(``ptr.optimal`` with ``stop: optimal``; ``eps_nu`` where ν is not driven to 0 by w_ν), and an
+option that acts only in a case the baseline does not reach, in that case in both files:
+``ptr.restart`` and ``ptr.max_restarts`` (record 0040) on a target out of reach
+(:data:`UNREACHABLE`), where PTR ends every run, from every initializer, in the infeasible stall
+the restart is for (``test_restart_fires_when_on_and_auto_follows_the_trust_region``).
 One option acts on one kind of initializer only, by its definition: ``ptr.guess_input`` is the
 input guess of the interpolating initializers (straight-line, slerp, waypoints); a trajectory
 file and a policy bring their own inputs, which the test checks are the ones used.
@@ -45,6 +49,10 @@ BASE_MODEL = MODEL.replace(FLAG, "")  # the baseline holds the circle at the nod
 FREE = "t_f: {min: 1.0, max: 10.0, guess: 5.0}"
 FIXED = "t_f: 4.45"
 PTR_LINE = 'ptr:\n  guess_input: "[0.1, 0.1]"\n'
+# rest to rest over |(5, 5)| = 7.07 m at |a| ≤ 0.2 m/s² takes at least 2 √(7.07 / 0.2) = 11.9 s,
+# beyond t_f (4.45 s, or at most 10 s): the least residual ν > 0 of the linearization is where
+# PTR stalls, the infeasible stall of ptr.restart (two restarts per run within its 50 iterations)
+UNREACHABLE = "parameters: {a_max: 0.2}\n"
 
 
 @dataclass(frozen=True)
@@ -60,6 +68,7 @@ class Option:
     inputs_only: bool = False  # acts on the interpolating initializers' inputs only
     base_ptr: str = ""  # lines under ptr: of the baseline too (an option of the optimal stop)
     horizon: str | None = None  # replaces the horizon's K and substeps
+    base_problem: str = ""  # top-level lines of the baseline's problem file too (the case it acts in)
 
 
 OPTIONS = [
@@ -80,6 +89,15 @@ OPTIONS = [
     Option("ptr.scaling (explicit)", ptr="  scaling: {x: {px: 10.0, py: 10.0}, cost: 2.0}\n"),
     Option("ptr.clarabel", ptr="  clarabel: {tol_gap_abs: 1.0e-4, tol_gap_rel: 1.0e-4}\n"),
     Option("ptr.optimal", ptr="  optimal: {patience: 1, rel_cost_tol: 1.0e-3}\n", base_ptr="  stop: optimal\n"),
+    # against the baseline's auto: on with the adaptive trust region, off with the fixed one
+    Option("ptr.restart", ptr="  restart: off\n", base_problem=UNREACHABLE),
+    Option(
+        "ptr.restart (fixed trust region)",
+        ptr="  restart: on\n",
+        base_ptr="  trust_region: fixed\n",
+        base_problem=UNREACHABLE,
+    ),
+    Option("ptr.max_restarts", ptr="  max_restarts: 1\n", base_problem=UNREACHABLE),
     Option("horizon.substeps", horizon="K: 12, substeps: 5"),
     Option("horizon.K", horizon="K: 16, substeps: 2"),
     Option(
@@ -99,6 +117,12 @@ OPTIONS = [
         "ptr.quaternion_final without a quaternion",
         ptr="  quaternion_final: all\n",
         refused="ptr.quaternion_final: no unit quaternion is fixed at t_f (boundary.final): it would be unused",
+        refused_in="problem.yaml",
+    ),
+    Option(
+        "ptr.restart neither on, off nor auto",
+        ptr="  restart: sometimes\n",
+        refused="ptr.restart: must be true, false or auto, got 'sometimes'",
         refused_in="problem.yaml",
     ),
     Option(
@@ -125,7 +149,7 @@ def _texts(option: Option, horizon: str) -> tuple[str, str]:
     if option.horizon is not None:
         problem = problem.replace("K: 12, substeps: 2", option.horizon)
     ptr = PTR_LINE if option.guess_input is None else PTR_LINE.replace("[0.1, 0.1]", option.guess_input)
-    return option.model, problem.replace(PTR_LINE, ptr + option.base_ptr + option.ptr)
+    return option.model, problem.replace(PTR_LINE, ptr + option.base_ptr + option.ptr) + option.base_problem
 
 
 @pytest.fixture(scope="module")
@@ -192,6 +216,7 @@ def _signature(r: PTRResult, sub: Subproblem) -> tuple:
         None if r.t_f is None else float(r.t_f),
         sub.buffered,
         tuple(sorted({b.name for b in sub.lay.blocks})),
+        tuple(rec.restart for rec in r.records),
     )
 
 
@@ -208,7 +233,7 @@ def test_option_is_honoured_or_refused(load, option, horizon, initializer, tmp_p
         assert option.refused in line
         return
     p, disc = load(model, problem)
-    p0, disc0 = load(*_texts(Option("baseline", base_ptr=option.base_ptr), horizon))
+    p0, disc0 = load(*_texts(Option("baseline", base_ptr=option.base_ptr, base_problem=option.base_problem), horizon))
     r, sub, guess = _run(p, disc, _initializer(p, initializer, tmp_path))
     r0, sub0, guess0 = _run(p0, disc0, _initializer(p0, initializer, tmp_path))
     if option.inputs_only and initializer in ("file", "policy"):
@@ -217,6 +242,31 @@ def test_option_is_honoured_or_refused(load, option, horizon, initializer, tmp_p
         assert _signature(r, sub) == _signature(r0, sub0)
         return
     assert _signature(r, sub) != _signature(r0, sub0)
+
+
+@pytest.mark.parametrize("initializer", INITIALIZERS)
+@pytest.mark.parametrize("horizon", HORIZONS)
+def test_restart_fires_when_on_and_auto_follows_the_trust_region(load, horizon, initializer, tmp_path):
+    """Where PTR stalls infeasibly (:data:`UNREACHABLE`): ``restart: on`` restarts, up to
+    ``max_restarts`` (2) times, and its records say why; ``off`` never does; ``auto`` is, bit for
+    bit, the run of ``on`` with the adaptive trust region and that of ``off`` with the fixed one
+    (record 0040; the rocket files pin ``fixed``)."""
+
+    def run(ptr: str) -> tuple:
+        p, disc = load(*_texts(Option("restart", ptr=ptr, base_problem=UNREACHABLE), horizon))
+        assert p.ptr.max_restarts == 2
+        r, sub, _ = _run(p, disc, _initializer(p, initializer, tmp_path))
+        assert not r.converged
+        return _signature(r, sub), [rec.restart for rec in r.records if rec.restart]
+
+    for trust, resolved in (("adaptive", "on"), ("fixed", "off")):
+        runs = {s: run(f"  trust_region: {trust}\n  restart: {s}\n") for s in ("auto", "on", "off")}
+        notes = runs["on"][1]
+        assert len(notes) == 2 and all(n.startswith("infeasible stall at iteration") for n in notes), notes
+        assert "restart 2 of 2 from the rollout of its inputs" in notes[1]
+        assert runs["off"][1] == []
+        assert runs["on"][0] != runs["off"][0]
+        assert runs["auto"] == runs[resolved], trust
 
 
 @pytest.mark.parametrize("horizon", HORIZONS)
