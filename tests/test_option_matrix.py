@@ -126,6 +126,19 @@ OPTIONS = [
         refused_in="problem.yaml",
     ),
     Option(
+        "ptr.max_restarts with the restart off",
+        ptr="  restart: off\n  max_restarts: 1\n",
+        refused="ptr.max_restarts: ptr.restart is off, so PTR never restarts: it would be unused",
+        refused_in="problem.yaml",
+    ),
+    Option(
+        "ptr.max_restarts with the fixed trust region's auto restart",
+        ptr="  trust_region: fixed\n  max_restarts: 1\n",
+        refused="ptr.max_restarts: ptr.restart is auto, off with the fixed trust region, so PTR never restarts: "
+        "it would be unused",
+        refused_in="problem.yaml",
+    ),
+    Option(
         "ptr.buffers without a non-convex row",
         model="\n".join(line for line in BASE_MODEL.splitlines() if "keep_out" not in line) + "\n",
         ptr="  buffers: true\n",

@@ -646,7 +646,10 @@ class PTRSettings:
         booleans=("on", "off"),
     )
     max_restarts: int = setting(
-        2, integer(0), "the most restarts of `restart` in one run (each counted in `max_iterations`)", tier="expert"
+        2,
+        integer(0),
+        "the most restarts of `restart` in one run (each counted in `max_iterations`); refused where `restart` resolves off",
+        tier="expert",
     )
     nu_scale: float = setting(
         1.0, positive, "ν = nu_scale (ν⁺ − ν⁻) inside the SOCP (the rocket problems use 0.01)", tier="expert"
