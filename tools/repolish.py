@@ -1,0 +1,170 @@
+"""Polish a GPS run's kept network again, with other fit settings, into a new directory; score it.
+
+The run directory is only read: its problem, data sets, the checkpoint ``iter_<i>.pt`` of the
+kept iteration and that iteration's samples are copied into ``--out`` (a new folder), the fit's
+settings there replaced by the options given, and the polish of ``gps-casadi run``
+(``GPSRun.polish``, gps.train.polish_steps Adam steps on the iteration's samples from its
+network and optimizer, the learning rate from lr to polish_lr_final) run. With ``--hidden`` the
+network is a new one of that width fitted from scratch instead (``--scratch-steps`` steps, the
+normalization from the samples), to compare widths at an equal number of steps.
+``--project-labels`` projects the samples' labels onto the input-only constraints first
+(gps.project_labels). Scored as ``evaluate`` scores (gps_casadi.evaluation): solve_ivp rollouts of
+the deployed and the raw network from the validation and test states, the deployed test
+rollouts' gap to the optimum the original run's evaluation found (its metrics.json), and PTR
+(paper stop, the default pair) from the deployed policy on the test states.
+
+    python tools/repolish.py /tmp/rk/full3 --iteration 6 --out /tmp/rp/p60 --polish-steps 60000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import torch
+from common import recording_console, write_record
+
+from gps_casadi.errors import GpsCasadiError
+from gps_casadi.evaluation import sweep as S
+from gps_casadi.evaluation.run import initial_guesses, load_run, table2_metrics
+from gps_casadi.formats.rundir import load_run_problem
+from gps_casadi.learning.gps import GPSRun, projected_labels
+from gps_casadi.learning.network import Policy, Trainer, problem_fit_plan, save_policy
+from gps_casadi.util.files import read_npz
+from gps_casadi.util.parallel import make_executor
+
+
+def copy_run(run_dir: Path, out: Path, iteration: int) -> None:
+    """What the polish reads: the problem's copies, data sets, manifest, the kept checkpoint and
+    the samples of that iteration (0-based index iteration − 1)."""
+    (out / "checkpoints").mkdir(parents=True)
+    for name in ("manifest.json", "config.yaml", "datasets.npz"):
+        shutil.copy2(run_dir / name, out / name)
+    shutil.copytree(run_dir / "spec", out / "spec")
+    names = [f"iter_{iteration:03d}.pt", f"iter_{iteration:03d}.pt.sha256", f"samples_{iteration - 1:03d}.npz"]
+    for name in names:
+        shutil.copy2(run_dir / "checkpoints" / name, out / "checkpoints" / name)
+
+
+def project_samples(run: GPSRun, path: Path) -> float:
+    """gps.project_labels on a samples file in place; returns the share of labels it moved."""
+    f = read_npz(path, ("X", "U"), "samples file", ("X", "U"))
+    U = projected_labels(run.p, run.loop.ref.digest, f["U"])
+    moved = float(np.mean(np.abs(U - f["U"]).max(axis=-1) > 1e-12))
+    np.savez(path, X=f["X"], U=U)
+    return moved
+
+
+def scratch_fit(run: GPSRun, hidden: list[int], it: int, steps: int) -> dict:
+    """A new network of width ``hidden`` fitted from scratch on iteration ``it``'s samples (0-based)."""
+    p, g = run.p, run.g
+    torch.manual_seed(g.seed)
+    run.policy = Policy(p.model.nx, p.model.nu, hidden, g.network.activation)
+    run.trainer = Trainer(run.policy, g.train.lr, problem_fit_plan(p, run.ex))
+    xs, us = run._training_data(it)
+    run.policy.set_normalization(xs, us)
+    t0 = time.perf_counter()
+    fr = run.trainer.fit(xs, us, steps, g.train.batch, g.train.lr, g.train.polish_lr_final, seed=g.seed * 1000 + 999)
+    return {"hidden": hidden, "steps": steps, "train_loss": fr.loss_last, "seconds": time.perf_counter() - t0}
+
+
+def optimal_costs(run_dir: Path) -> dict:
+    """The optimal-stop PTR results of the run's own evaluation (its test states)."""
+    m = json.loads((run_dir / "evaluation" / "metrics.json").read_text())
+    return m["table3"]["optimal"]
+
+
+def score(out: Path, optimal: dict, ex) -> dict:
+    """Table 2's figures of the deployed and raw network, the deployed test rollouts' gap, PTR."""
+    problem, sets, policies = load_run(out)
+    t2, _, costs = table2_metrics(problem, sets, {"gps": policies["gps"]}, ex)
+    ev = problem.settings.evaluation
+    c, hit = costs[("test", "gps")]
+    gaps = S.rollout_gaps({"gps": c}, {"gps": hit}, optimal, ev.gap_tol, ev.final_tol)["gps"]
+    guesses, _ = initial_guesses(problem, sets["test"], {"gps": policies["gps"]})
+    default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
+    sw = S.run_sweep(problem, sets["test"], guesses["gps"], [default], ex)
+    ptr = S.iteration_stats(sw.iterations[:, 0], sw.converged[:, 0])
+    ptr["confirmed"] = S.confirmed_fraction(sw.iterations[:, 0], sw.converged[:, 0])
+    return {"table2": t2, "rollout_gap": gaps, "ptr": ptr}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run_dir", type=Path)
+    ap.add_argument("--iteration", type=int, required=True, help="the kept iteration (1-based)")
+    ap.add_argument("--out", type=Path, required=True, help="a new folder")
+    ap.add_argument("--polish-steps", type=int)
+    ap.add_argument("--lr-final", type=float, help="gps.train.polish_lr_final")
+    ap.add_argument("--batch", type=int)
+    ap.add_argument("--project-labels", action="store_true")
+    ap.add_argument("--hidden", help="a new network of these widths, e.g. 192,192,192, fitted from scratch")
+    ap.add_argument("--scratch-steps", type=int, default=40000)
+    ap.add_argument("--workers", type=int, default=0)
+    ap.add_argument("--record", help="write docs/results/<today>/<RECORD>.md")
+    args = ap.parse_args(argv)
+    console = recording_console()
+    try:
+        if args.out.exists():
+            raise GpsCasadiError(f"--out {args.out}: exists; give a new folder")
+        copy_run(args.run_dir, args.out, args.iteration)
+        problem = load_run_problem(args.out)
+        tr = problem.gps.train
+        tr = replace(
+            tr,
+            polish_steps=args.polish_steps or tr.polish_steps,
+            polish_lr_final=args.lr_final or tr.polish_lr_final,
+            batch=args.batch or tr.batch,
+        )
+        problem = problem.with_settings(gps=replace(problem.gps, train=tr))
+        optimal = optimal_costs(args.run_dir)
+    except (GpsCasadiError, OSError) as exc:
+        print(exc, file=sys.stderr)
+        return 2
+    ex = make_executor(args.workers)
+    try:
+        run = GPSRun(problem, args.out, ex, say=console.print)
+        st = run.start(resume=True)
+        it = args.iteration - 1
+        if args.project_labels:
+            moved = project_samples(run, run.run_dir.samples(it))
+            console.print(f"projected labels: {moved:.1%} of the nodes' labels moved onto the input constraints")
+        if args.hidden:
+            info = scratch_fit(run, [int(h) for h in args.hidden.split(",")], it, args.scratch_steps)
+            console.print(f"from scratch: {info}")
+        else:
+            info = run.polish(it)
+        save_policy(run.policy, run.run_dir.policy, {"iterations": st.iteration})
+        res = score(args.out, optimal, ex)
+    finally:
+        ex.close()
+    res["fit"] = {k: v for k, v in info.items() if not k.startswith("validation")}
+    (args.out / "repolish.json").write_text(json.dumps(res, indent=2, default=str))
+    d = res["table2"]
+    for set_name in ("validation", "test"):
+        for var in ("deployed", "network"):
+            m = d[set_name]["gps"][var]
+            console.print(
+                f"{set_name} {var}: |dr_f| {m['final_r']['mean']:.4f}, |dv_f| {m['final_v']['mean']:.4f}, "
+                f"attitude {m['final_q_euler_deg']['mean']:.3f} deg, max|c| {m['max_violation']['mean']:.4f}, "
+                f"J {m['cost']['mean']:.5f}"
+            )
+    g, ptr = res["rollout_gap"], res["ptr"]
+    console.print(
+        f"test deployed: {g['n_hit']} hits, gap mean {g['gap_mean']:.2e} / max {g['gap_max']:.2e}, "
+        f"{g['within_tol']:.0%} within {g['tol']:g}; PTR from the policy {ptr['mean']:.2f} iterations "
+        f"({ptr['n_success']}/{ptr['n']}), {ptr['confirmed']:.0%} at the first subproblem; fit {res['fit']}"
+    )
+    if args.record:
+        write_record(console, args.record)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
