@@ -297,6 +297,13 @@ def test_run_and_evaluate_write_the_report(tmp_path):
     assert sl["n_success"] == "4" and 1 <= float(sl["mean"]) <= 50 and np.isfinite(float(sl["gap_mean"]))
     m = json.loads((ev / "metrics.json").read_text())
     assert len(m["table3"]["weights"]) == 2 and m["table3"]["default"] == [1e4, 1.0]
+    # the first iterate at the optimum: never after the optimal stop, which follows it by its
+    # patience; for every state some initializer's run reached the best optimum (its own last iterate)
+    opt = m["table3"]["optimal"]
+    for o in opt.values():
+        assert all(r == -1 or 1 <= r <= it for r, it in zip(o["reached"], o["iterations"], strict=True))
+    assert all(max(rs) >= 1 for rs in zip(*(o["reached"] for o in opt.values()), strict=True))
+    assert "at the optimum (first feasible iterate within 0.001)" in (ev / "report.md").read_text()
     for f in ("trajectories_3d.png", "iterations.png", "violations.png", "learning.png"):
         assert (ev / f).stat().st_size > 10_000, f
     assert "## Table 3" in (ev / "report.md").read_text()

@@ -108,3 +108,47 @@ def test_the_report_states_the_limit_used_and_the_misses(point):
     # 1 of 2 meets the final conditions, 1 miss, and the miss's negative gap is not a success
     assert row == "| gps | 2 | 1/2 | 1 | 0.00e+00 / 0.00e+00 / 0.00e+00 | 1/2 (50%) |"
     assert "within 0.01 of its state's magnitude S_x (so within p 0.05, v 0.01" in text
+
+
+def _record(it: int, cost: float, vc: float = 0.0, defect: float = 1e-7, accepted: bool = True) -> dict:
+    return {"iteration": it, "cost": cost, "vc": vc, "vb": 0.0, "max_defect_scaled": defect, "accepted": accepted}
+
+
+def test_reached_iteration_is_the_first_feasible_iterate_within_the_gap():
+    """Iteration 1 is infeasible (ν), 2 outran the dynamics, 3 was rejected by the ratio test,
+    4 is 2e-3 short: the first iterate at the optimum (within 1e-3, feasible) is 5, though the
+    optimal stop's patience goes on to 10."""
+    recs = [
+        _record(1, 0.0, vc=1e-3),
+        _record(2, 1.0, defect=1e-3),
+        _record(3, 1.0, accepted=False),
+        _record(4, 1.002),
+        *[_record(i, 1.0005) for i in range(5, 11)],
+    ]
+    assert S.reached_iteration(recs, 1.0, 1e-3, 1e-6, 3e-6) == 5
+    assert S.reached_iteration(recs, 1.0, 1e-4, 1e-6, 3e-6) == -1  # never within 1e-4
+    assert S.reached_iteration(recs, float("inf"), 1e-3, 1e-6, 3e-6) == -1  # no optimum to reach
+
+
+def test_the_report_shows_the_iterations_to_the_optimum_beside_the_stop(point):
+    result = _table3_result(50)
+    optimal = {
+        n: {
+            "converged": [True, True],
+            "iterations": [8, 12],
+            "cost": [1.0, 1.0],
+            "seconds": [0.1, 0.2],
+            "reached": [2, -1],
+            "reached_gap_tol": 1e-3,
+        }
+        for n in ("gps", "straight-line")
+    }
+    opt = S.optimality_gaps(result["table3"]["per_initializer"], optimal)["gps"]
+    assert (opt["n_reached"], opt["reached_mean"], opt["iterations_mean"]) == (1, 2.0, 10.0)
+    result["table3"]["optimality"] = S.optimality_gaps(result["table3"]["per_initializer"], optimal)
+    text = report.markdown(point, result, [])
+    assert "at the optimum (first feasible iterate within 0.001), mean / median |" in text
+    row = next(line for line in text.splitlines() if line.startswith("| gps | 2/2 |"))
+    assert row.startswith("| gps | 2/2 | 10.0 / 10.0 | 2.0 / 2.0 (1/2) |")
+    # a metrics.json of before: no such column
+    assert "at the optimum" not in report.markdown(point, _table3_result(50), [])

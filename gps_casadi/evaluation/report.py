@@ -385,22 +385,40 @@ def markdown(problem, result: dict, figures: list[str]) -> str:
                 "and the cost gap J_paper − J_opt of the paper-rule solution to the best optimum of any initializer:"
             ),
             "",
-            "| initializer | converged | iterations mean / median | solver time mean / median [ms] | gap mean / max |",
-            "|---|---|---|---|---|",
         ]
-        for name, o in t3["optimality"].items():
-            lines.append(
-                f"| {name} | {o['n_converged']}/{o['n']} | {_fmt(o['iterations_mean'], 1)} / "
-                f"{_fmt(o['iterations_median'], 1)} | {_fmt(o['seconds_mean'] * 1e3, 1)} / "
-                f"{_fmt(o['seconds_median'] * 1e3, 1)} | {o['gap_mean']:.2e} / {o['gap_max']:.2e} |"
-            )
-        lines.append("")
+        lines += optimality_lines(t3["optimality"])
         ro = t3.get("rollout_optimality")
         if ro:
             lines += rollout_lines(ro, t3.get("final_tolerances", {}))
     if figures:
         lines += ["## Figures", ""] + [f"![{f}]({f})" for f in figures] + [""]
     return "\n".join(lines)
+
+
+def optimality_lines(optimality: dict[str, dict]) -> list[str]:
+    """The optimal stop's table: per initializer its iterations to the stop and, when the
+    evaluation measured it (:func:`.sweep.reached_iteration`), to the first iterate at the
+    optimum, which the stop's patience iterations follow."""
+    first = next(iter(optimality.values()), {})
+    reached = "reached_mean" in first
+    head = "| initializer | converged | iterations mean / median |"
+    if reached:
+        head += f" at the optimum (first feasible iterate within {first['reached_gap_tol']:g}), mean / median |"
+    head += " solver time mean / median [ms] | gap mean / max |"
+    lines = [head, "|---|---|---|" + ("---|" if reached else "") + "---|---|"]
+    for name, o in optimality.items():
+        at = (
+            f" {_fmt(o['reached_mean'], 1)} / {_fmt(o['reached_median'], 1)} ({o['n_reached']}/{o['n']}) |"
+            if reached
+            else ""
+        )
+        lines.append(
+            f"| {name} | {o['n_converged']}/{o['n']} | {_fmt(o['iterations_mean'], 1)} / "
+            f"{_fmt(o['iterations_median'], 1)} |{at} {_fmt(o['seconds_mean'] * 1e3, 1)} / "
+            f"{_fmt(o['seconds_median'] * 1e3, 1)} | {o['gap_mean']:.2e} / {o['gap_max']:.2e} |"
+        )
+    lines.append("")
+    return lines
 
 
 def rollout_lines(ro: dict, tolerances: dict[str, float]) -> list[str]:

@@ -195,7 +195,37 @@ def optimal_runs(
             "seconds": [_solver_seconds(r) for r in res.records],
         }
         results[name] = res
+    # the first iterate at the optimum, against the best optimum of any initializer (known now)
+    best, tol = best_optimum(out), problem.settings.evaluation.gap_tol
+    for name, res in results.items():
+        out[name]["reached"] = [
+            reached_iteration(r, float(b), tol, settings.eps_nu, settings.optimal.defect_tol)
+            for r, b in zip(res.records, best, strict=True)
+        ]
+        out[name]["reached_gap_tol"] = tol
     return out, results
+
+
+def reached_iteration(records: list[dict], J_opt: float, gap_tol: float, eps_nu: float, defect_tol: float) -> int:
+    """The first PTR iteration (1-based, as ``PTRResult.iterations`` counts) whose iterate is at
+    the optimum J_opt: its step accepted (the adaptive trust region's ratio test; a rejected
+    step's iterate is not the run's), Σ‖ν‖₁ ≤ ε_ν and Σ buffers ≤ ε_ν, the scaled nonlinear defect
+    max_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖∞ ≤ ``defect_tol`` (the optimal stop's own tests) and
+
+        J_i − J_opt ≤ gap_tol                (``evaluation.gap_tol``)
+
+    −1 when no iterate is (or J_opt is not finite). Why beside the optimal stop's count: that
+    stop ends only after ``ptr.optimal.patience`` iterations without improvement, so it counts
+    at least 1 + patience iterations even from the optimum itself; this counts when the run got
+    there (decision record 0044)."""
+    if not np.isfinite(J_opt):
+        return -1
+    for i, r in enumerate(records, start=1):
+        feasible = r["vc"] <= eps_nu and r.get("vb", 0.0) <= eps_nu
+        defect = r.get("max_defect_scaled", float("nan"))
+        if r.get("accepted", True) and feasible and defect <= defect_tol and r["cost"] - J_opt <= gap_tol:
+            return int(r.get("iteration", i))
+    return -1
 
 
 def best_optimum(optimal: dict[str, dict]) -> np.ndarray:
@@ -207,7 +237,9 @@ def best_optimum(optimal: dict[str, dict]) -> np.ndarray:
 
 def optimality_gaps(table: dict[str, dict], optimal: dict[str, dict]) -> dict[str, dict[str, float]]:
     """Per initializer: iterations / solver seconds to the optimum (mean, median over converged
-    runs) and the gap J_paper − min_init J_opt of its default-pair paper-rule solution (mean, max)."""
+    runs) and the gap J_paper − min_init J_opt of its default-pair paper-rule solution (mean, max);
+    with :func:`optimal_runs`' ``reached``, the iterations to the first iterate at the optimum
+    (:func:`reached_iteration`; mean, median over the runs that reached it)."""
     best_opt = best_optimum(optimal)
     out: dict[str, dict[str, float]] = {}
     for n in optimal:
@@ -216,6 +248,8 @@ def optimality_gaps(table: dict[str, dict], optimal: dict[str, dict]) -> dict[st
         sec = np.array(optimal[n]["seconds"], float)[ok]
         ok_p = np.array(table[n]["default_converged"], bool) & np.isfinite(best_opt)
         gap = (np.array(table[n]["default_cost"], float) - best_opt)[ok_p]
+        reached = np.array(optimal[n].get("reached", []), int)
+        at = reached[reached > 0].astype(float)
         out[n] = {
             "n_converged": int(ok.sum()),
             "n": int(ok.size),
@@ -226,6 +260,13 @@ def optimality_gaps(table: dict[str, dict], optimal: dict[str, dict]) -> dict[st
             "gap_mean": float(gap.mean()) if gap.size else float("nan"),
             "gap_max": float(gap.max()) if gap.size else float("nan"),
         }
+        if "reached" in optimal[n]:  # (absent in metrics.json written before record 0044)
+            out[n] |= {
+                "n_reached": int(at.size),
+                "reached_mean": float(at.mean()) if at.size else float("nan"),
+                "reached_median": float(np.median(at)) if at.size else float("nan"),
+                "reached_gap_tol": float(optimal[n]["reached_gap_tol"]),
+            }
     return out
 
 
