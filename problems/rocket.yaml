@@ -89,10 +89,14 @@ gps:
   # the optimum rides the glide slope and the thrust bounds: a wider network than the paper's
   # 3 x 50 (record 0026)
   network: {hidden: [128, 128, 128]}
-  # 10 GPS iterations of 10000 Adam steps, then a polish of 30000 (record 0028)
-  train: {steps: 10000, polish_steps: 30000}
-  max_iterations: 10
-  min_iterations: 10
+  # 8 GPS iterations of 10000 Adam steps, then a polish of 60000 (records 0028, 0044)
+  train: {steps: 10000, polish_steps: 60000}
+  max_iterations: 8
+  min_iterations: 8
+  # each iteration's policy-penalized step moves the references off the optimum and 5 guarded
+  # steps do not bring them back (7.6e-4 short at iteration 6, 1.3e-3 at 10); 10 from iteration
+  # 5 on (record 0044)
+  optimal_steps: [5, 5, 5, 5, 10]
   seed: 0
 
 evaluation:
