@@ -5,9 +5,10 @@ iteration's trajectory update (``_update_task``: one policy-penalized PTR step, 
 optimal steps) is run on the first ``--count`` training states, once per variant of
 ``gps.optimal_steps`` and ``gps.w_trp``; printed per variant: the updated references' gap
 J(X̂) − J_opt to PTR's optimal stop started at the checkpoint's own references (mean / max,
-share within ``evaluation.gap_tol``), the steps taken and the seconds per trajectory (one
-process). The run directory is only read: its problem, data sets and the checkpoint are copied
-into ``--work`` first.
+share within ``evaluation.gap_tol``), the steps taken and the seconds per trajectory (wall
+time × workers; with ``--workers 1`` also this process's CPU seconds, which the machine's
+other load inflates far less). The run directory is only read: its problem, data sets and the
+checkpoint are copied into ``--work`` first.
 
     python tools/reference_update.py /tmp/rk/full3 --iteration 6 --work /tmp/rp/upd \
         --variants 5:10,10:10,20:10,5:3
@@ -89,19 +90,25 @@ def main(argv: list[str] | None = None) -> int:
             f"{(J_ref - J_opt).mean():.2e} mean / {(J_ref - J_opt).max():.2e} max, "
             f"{np.mean(J_ref - J_opt <= tol):.0%} within {tol:g} (optimal stop converged {opt.converged.sum()}/{n})"
         )
-        console.print(f"| optimal_steps | w_trp | gap mean / max | within {tol:g} | steps taken | s per trajectory |")
-        console.print("|---|---|---|---|---|---|")
+        console.print(
+            f"| optimal_steps | w_trp | gap mean / max | within {tol:g} | steps taken | s per trajectory | "
+            "CPU s per trajectory (one process) |"
+        )
+        console.print("|---|---|---|---|---|---|---|")
         for steps, w in variants:
             its = [replace(it, optimal_steps=steps, w_trp=w) for it in items]
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = ex.map(_update_task, its)
             sec = (time.perf_counter() - t0) / n * max(1, args.workers)
+            # CPU seconds of this process: the trajectories' own with one worker (serial), not
+            # the machine's other load; with more workers they run elsewhere ("–")
+            cpu = f"{(time.process_time() - c0) / n:.3f}" if args.workers == 1 else "–"
             J = np.array([problem.cost(r["X"], r["U"], None) for r in res])
             gap = J - J_opt
             taken = np.mean([r.get("optimal_steps", 0) for r in res])
             console.print(
                 f"| {steps} | {w:g} | {gap.mean():.2e} / {gap.max():.2e} | {np.mean(gap <= tol):.0%} | "
-                f"{taken:.1f} | {sec:.2f} |"
+                f"{taken:.1f} | {sec:.2f} | {cpu} |"
             )
     finally:
         ex.close()
