@@ -514,7 +514,7 @@ CASES = [
     (
         "optimal_steps_negative_in_schedule",
         "problem",
-        [("  max_iterations: 10\n", "  max_iterations: 10\n  optimal_steps: [10, -1]\n")],
+        [("  optimal_steps: [5, 5, 5, 5, 10]\n", "  optimal_steps: [10, -1]\n")],
         [],
         "optimal_steps: [10, -1]",
         ["gps.optimal_steps", "must be an integer >= 0, got -1"],
