@@ -5,7 +5,8 @@ and the deployed one (network + input projection), as ``evaluate`` makes them
 (gps_casadi.evaluation.run.ivp_rollouts). Printed: for the raw network each violation entry's
 share of nodes violated and its mean / max value (the model's normalized c_k), by node third;
 for both the mean final errors per fixed final component, signed (a bias shows as a mean far
-from zero) and in absolute value.
+from zero) and in absolute value, and the rollouts that miss the final conditions
+(``evaluation.final_tol``, gps_casadi.evaluation.metrics.meets_final) by component.
 
     python tools/projection_gap.py /tmp/rk/full3 --count 30
 """
@@ -77,6 +78,11 @@ def main(argv: list[str] | None = None) -> int:
             + " | ".join(f"{m:+.4f} / {a:.4f}" for m, a in zip(e.mean(0), np.abs(e).mean(0), strict=True))
             + " |"
         )
+    tol = M.final_tolerances(problem, M.state_scales(problem), problem.settings.evaluation.final_tol)[fixed]
+    for v, (X, _U, _) in roll.items():  # the evaluation's misses (metrics.meets_final), by component
+        over = np.abs(X[:, -1, fixed] - xf[fixed]) > tol
+        per = {c: int(n) for c, n in zip(cols, over.sum(axis=0), strict=True) if n}
+        console.print(f"{v}: {int(over.any(axis=1).sum())} of {len(X0)} miss the final conditions; by component {per}")
     T = {v: np.linalg.norm(U[:, :, :3], axis=-1) for v, (_, U, _) in roll.items()}
     console.print(
         f"mean thrust magnitude: network {T['network'].mean():.4f}, deployed {T['deployed'].mean():.4f}; "
