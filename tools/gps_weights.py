@@ -18,6 +18,12 @@ the runs in ``run_<problem>_<NAME>``, and a side-by-side markdown table (``table
 file (tools/bench_suite.py) holds only a test set: its overlay draws 6 training and 2 validation
 states from the test set's box and takes the quick files' gps section (:data:`QUICK_GPS`).
 
+``--seed S`` (repeatable): every problem and variant once per seed of the learning's draws (the
+training and validation states, gps.seed; the test states stay). ``--limit N`` (repeatable): Table
+3 again at ptr.max_iterations N, the evaluation only (``per_state.txt``: iterations per test state).
+
+    python tools/gps_weights.py --out /tmp/m --test-count 10 --seed 0 --seed 1 --limit 100 problems/cartpole_quick.yaml
+
 ``--first-step``: the first GPS iteration's penalized SCP step from straight-line (its t_f target
 the guess) on the first training state, at w_trp 1, 10, 100, 1000, raw and scaled: the t_f it
 takes and the time term's weight.
@@ -29,6 +35,7 @@ import argparse
 import copy
 import json
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -89,11 +96,33 @@ def complete_suite_file(data: dict) -> None:
     data.setdefault("execution", {"workers": 1})
 
 
+def reseed(data: dict, seed: int) -> None:
+    """Seed ``seed`` s of the learning's draws: the uniform draws of the training and validation
+    sets move from their seed q to q + 2s (a suite file's 1000 and 1001, :func:`complete_suite_file`),
+    ``gps.seed`` (torch, the samples, the imitation baseline) becomes s. The test set keeps its seed,
+    so every seed is scored on the same states; s = 0 changes nothing."""
+    if seed == 0:
+        return
+    for name in ("train", "validation"):
+        spec = data["initial_states"].get(name, {})
+        if "uniform" in spec:
+            spec["seed"] = int(spec.get("seed", 0)) + 2 * seed
+    data.setdefault("gps", {})["seed"] = seed
+
+
 def overlay(
-    problem: Path, out: Path, iterations: int, test_count: int, sets: list[str], unsets: list[str], tag: str = ""
+    problem: Path,
+    out: Path,
+    iterations: int,
+    test_count: int,
+    sets: list[str],
+    unsets: list[str],
+    tag: str = "",
+    seed: int = 0,
 ) -> Path:
     """The problem with GPS at ``iterations`` iterations, ``test_count`` uniform test states, a
-    one-pair Table 3 and the ``--set KEY=VALUE`` / ``--unset KEY`` overrides, beside its model."""
+    one-pair Table 3 and the ``--set KEY=VALUE`` / ``--unset KEY`` overrides, beside its model;
+    the learning's draws at ``seed`` (:func:`reseed`)."""
     data = yaml.safe_load(problem.read_text())
     complete_suite_file(data)
     data["initial_states"]["test"]["count"] = test_count
@@ -104,6 +133,7 @@ def overlay(
         _put(data, key, yaml.safe_load(value))
     for key in unsets:
         _put(data, key, None)
+    reseed(data, seed)
     data["model"] = str((problem.parent / data["model"]).resolve())
     ptr = data.get("ptr", {})
     data["evaluation"] = {"w_nu": [float(ptr.get("w_nu", 1e4))], "w_tr": [float(ptr.get("w_tr", 1.0))]}
@@ -123,10 +153,48 @@ def reference_times(run: Path) -> list[list[float]]:
     return rows
 
 
+def ptr_figures(t3: dict) -> dict[str, dict]:
+    """Per initializer, from an evaluation's Table 3 at its default pair: converged at the paper
+    rule within the limit, mean iterations to it (over the converged), the optimal stop's
+    converged share and mean iterations, the iterations per test state (``None``: not converged)."""
+    out = {}
+    for name, r in t3["per_initializer"].items():
+        d = r["default"]
+        o = t3["optimality"][name]
+        out[name] = {
+            "converged": f"{d['n_success']}/{d['n']}",
+            "paper_iterations": d["mean"],
+            "optimal_converged": f"{o['n_converged']}/{o['n']}",
+            "optimal_iterations": o["iterations_mean"],
+            "per_state": [
+                int(it) if ok else None for it, ok in zip(r["default_iterations"], r["default_converged"], strict=True)
+            ],
+        }
+    return out
+
+
+def table3_at_limit(run: Path, limit: int) -> dict[str, dict]:
+    """Table 3 (ptr's pair and the optimal stop) of a finished run again with ``ptr.max_iterations``
+    = ``limit``, the evaluation's limit only: the policies, the data sets and the test states are the
+    run's, so the figures differ from the run's own only where a PTR run needs more iterations than
+    the run's limit (PTR's iterates do not depend on the limit). :func:`ptr_figures` of it."""
+    from gps_casadi.evaluation.run import load_run, table3_metrics
+    from gps_casadi.util.parallel import make_executor
+
+    problem, sets, policies = load_run(run)
+    problem = problem.with_settings(ptr=replace(problem.ptr, max_iterations=limit))
+    ex = make_executor(1, None)
+    try:
+        t3, _ = table3_metrics(problem, sets["test"], policies, ex)
+    finally:
+        ex.close()
+    return ptr_figures(t3)
+
+
 def summarize(run: Path) -> dict:
     ev = json.loads((run / "evaluation" / "metrics.json").read_text())
     t3 = ev["table3"]
-    out: dict = {"ptr": {}, "val_cost": [], "t_f": reference_times(run)}
+    out: dict = {"val_cost": [], "t_f": reference_times(run)}
     with np.load(run / "datasets.npz") as f:
         if "train_ptr_T" in f.files:  # the straight-line PTR solutions' t_f (paper rule) on the training states
             T = f["train_ptr_T"]
@@ -137,15 +205,8 @@ def summarize(run: Path) -> dict:
         out["val_cost"].append(lg["val_cost"])
         out["selection"].append(lg.get("selection", float("nan")))
     out["kept"] = torch.load(run / "policy.pt", weights_only=True).get("selected_iteration")
-    for name, r in t3["per_initializer"].items():
-        d = r["default"]
-        o = t3["optimality"][name]
-        out["ptr"][name] = {
-            "converged": f"{d['n_success']}/{d['n']}",
-            "paper_iterations": d["mean"],
-            "optimal_converged": f"{o['n_converged']}/{o['n']}",
-            "optimal_iterations": o["iterations_mean"],
-        }
+    out["limit"] = t3.get("max_iterations")
+    out["ptr"] = ptr_figures(t3)
     out["rollouts"] = t3.get("rollout_optimality", {})
     out["test_violation"] = {
         p: ev["table2"]["test"][p]["deployed"]["max_violation"]["mean"] for p in ev["table2"]["test"]
@@ -190,23 +251,15 @@ def parse_variant(text: str) -> tuple[str, list[str]]:
 
 
 def side_by_side(results: dict) -> str:
-    """A markdown table: per problem and variant, PTR from each initializer (converged, mean
-    iterations to the paper rule / to the optimum), the rollouts meeting the final conditions,
-    the references' mean t_f per GPS iteration."""
+    """A markdown table: per problem, variant (and seed) and evaluation limit, PTR from each
+    initializer (converged, mean iterations to the paper rule / to the optimum), the rollouts
+    meeting the final conditions, the references' mean t_f per GPS iteration."""
     lines = [
-        "| problem | variant | GPS | imitation | straight-line | meet final: GPS / imitation | refs' t_f per it. |",
-        "|---|---|---|---|---|---|---|",
+        "| problem | variant | limit | GPS | imitation | straight-line | meet final: GPS / imitation | refs' t_f per it. |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for name, per in results.items():
         for var, r in per.items():
-            cells = []
-            for init in ("gps", "imitation", "straight-line"):
-                c = r["ptr"].get(init)
-                cells.append(
-                    "—"
-                    if c is None
-                    else f"{c['converged']}, {c['paper_iterations']:.2f} / {c['optimal_iterations']:.1f}"
-                )
             hits = " / ".join(
                 f"{r['rollouts'][pol]['n_hit']}/{r['rollouts'][pol]['n']}" if pol in r["rollouts"] else "—"
                 for pol in ("gps", "imitation")
@@ -214,7 +267,31 @@ def side_by_side(results: dict) -> str:
             t_f = " ".join(f"{t[1]:.2f}" for t in r["t_f"]) or "fixed"
             if r.get("t_f_ptr"):
                 t_f += f" (PTR {r['t_f_ptr'][1]:.2f})"
-            lines.append(f"| {name} | {var} | {' | '.join(cells)} | {hits} | {t_f} |")
+            by_limit = [(r.get("limit"), r["ptr"]), *sorted((int(k), v) for k, v in r.get("ptr_at", {}).items())]
+            for limit, ptr in by_limit:
+                cells = []
+                for init in ("gps", "imitation", "straight-line"):
+                    c = ptr.get(init)
+                    cells.append(
+                        "—"
+                        if c is None
+                        else f"{c['converged']}, {c['paper_iterations']:.2f} / {c['optimal_iterations']:.1f}"
+                    )
+                lines.append(f"| {name} | {var} | {limit} | {' | '.join(cells)} | {hits} | {t_f} |")
+    return "\n".join(lines)
+
+
+def per_state(results: dict) -> str:
+    """Per problem, variant and limit: PTR's iterations to the paper rule on each test state from
+    each initializer (``-``: not converged within the limit)."""
+    lines = []
+    for name, per in results.items():
+        for var, r in per.items():
+            by_limit = [(r.get("limit"), r["ptr"]), *sorted((int(k), v) for k, v in r.get("ptr_at", {}).items())]
+            for limit, ptr in by_limit:
+                for init, c in ptr.items():
+                    its = " ".join(f"{i:3d}" if i is not None else "  -" for i in c.get("per_state", []))
+                    lines.append(f"{name:24s} {var:12s} {limit!s:>4s} {init:14s} {its}")
     return "\n".join(lines)
 
 
@@ -225,6 +302,24 @@ def cli() -> None:
     ap.add_argument("--first-step", action="store_true", help="only the first penalized step (see above)")
     ap.add_argument("--iterations", type=int, default=8)  # the quick files' (record 0039)
     ap.add_argument("--test-count", type=int, default=20)
+    ap.add_argument(
+        "--seed",
+        action="append",
+        type=int,
+        dest="seeds",
+        metavar="S",
+        help="seed of the training and validation draws and of gps.seed (reseed); repeat for several: every "
+        "problem and variant once per seed (default 0 only)",
+    )
+    ap.add_argument(
+        "--limit",
+        action="append",
+        type=int,
+        default=[],
+        dest="limits",
+        metavar="N",
+        help="also Table 3 with ptr.max_iterations N (the evaluation only: training keeps the file's limit)",
+    )
     ap.add_argument("--set", action="append", default=[], dest="sets", metavar="KEY=VALUE")
     ap.add_argument("--unset", action="append", default=[], dest="unsets", metavar="KEY")
     ap.add_argument(
@@ -244,19 +339,25 @@ def cli() -> None:
         ap.error("--out is required (the run directories and summary.json)")
     args.out.mkdir(parents=True, exist_ok=True)
     variants = [parse_variant(v) for v in args.variants] or [("as-is", [])]
+    seeds = args.seeds or [0]
     results: dict[str, dict] = {}
     for problem in args.problems:
-        for var, extra in variants:
-            tag = "" if len(variants) == 1 else f"_{var}"
-            path = overlay(problem, args.out, args.iterations, args.test_count, args.sets + extra, args.unsets, tag)
-            run = args.out / f"run_{problem.stem}{tag}"
-            t0 = time.perf_counter()
-            if main(["--quiet", "run", str(path), "--out", str(run), "--workers", "1"]) != 0:
-                raise SystemExit(f"{path}: gps-casadi run failed")
-            r = {"seconds": time.perf_counter() - t0, **summarize(run)}
-            results.setdefault(problem.stem, {})[var] = r
-            print(json.dumps({problem.stem: {var: r}}, default=float), flush=True)
-            (args.out / "summary.json").write_text(json.dumps(results, indent=2, default=float))
+        for seed in seeds:
+            for var, extra in variants:
+                label = var if len(seeds) == 1 else f"{var} s{seed}"
+                tag = ("" if len(variants) == 1 else f"_{var}") + ("" if len(seeds) == 1 else f"_s{seed}")
+                path = overlay(
+                    problem, args.out, args.iterations, args.test_count, args.sets + extra, args.unsets, tag, seed
+                )
+                run = args.out / f"run_{problem.stem}{tag}"
+                t0 = time.perf_counter()
+                if main(["--quiet", "run", str(path), "--out", str(run), "--workers", "1"]) != 0:
+                    raise SystemExit(f"{path}: gps-casadi run failed")
+                r = {"seconds": time.perf_counter() - t0, **summarize(run)}
+                r["ptr_at"] = {n: table3_at_limit(run, n) for n in args.limits if n != r["limit"]}
+                results.setdefault(problem.stem, {})[label] = r
+                print(json.dumps({problem.stem: {label: r}}, default=float), flush=True)
+                (args.out / "summary.json").write_text(json.dumps(results, indent=2, default=float))
     for name, per in results.items():
         for var, r in per.items():
             print(f"\n{name} [{var}] ({r['seconds']:.0f} s): val cost {' '.join(f'{v:.4g}' for v in r['val_cost'])}")
@@ -265,6 +366,7 @@ def cli() -> None:
                     f"  {init:14s} paper {c['converged']} {c['paper_iterations']:.2f} it; "
                     f"optimal {c['optimal_converged']} {c['optimal_iterations']:.1f} it"
                 )
+    (args.out / "per_state.txt").write_text(per_state(results) + "\n")
     table = side_by_side(results)
     (args.out / "table.md").write_text(table + "\n")
     print("\n" + table)
