@@ -32,11 +32,11 @@ initial_states:
 gps:                            # w_trp and gps.lqr: the defaults, in the vehicle's magnitudes (record 0034)
   samples: 4
   sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05}
-  # a tiny run (docs/adding-a-model.md, "Keep `run` small"): a small network, 1000 Adam steps per
-  # iteration, the default 8 iterations (record 0039: 2 left the swing-ups' policies undertrained);
-  # the imitation baseline's fit 2000 steps (the default 20000) on 20 samples per training state
-  # (100), scored every 200 (500); `gps.baseline: none` drops it
-  network: {hidden: [32, 32], activation: relu, project_inputs: true}
+  # a tiny run (docs/adding-a-model.md, "Keep `run` small"): a [64, 64] network (record 0045), 1000
+  # Adam steps per iteration, the default 8 iterations (record 0039: 2 left the swing-ups' policies
+  # undertrained); the imitation baseline's fit 2000 steps (the default 20000) on 20 samples per
+  # training state (100), scored every 200 (500); `gps.baseline: none` drops it
+  network: {hidden: [64, 64], activation: relu, project_inputs: true}
   train: {batch: 256, lr: 1.0e-3, lr_final: 1.0e-4, steps: 1000}
   max_iterations: 8
   min_iterations: 8

@@ -15,7 +15,7 @@ mean iterations), and the deployed rollouts' hits and gaps when the evaluation r
 
 ``--variant NAME:KEY=VALUE;...``: every problem once per variant (its overrides after ``--set``),
 the runs in ``run_<problem>_<NAME>``, and a side-by-side markdown table (``table.md``). A suite
-file (tools/bench_suite.py) holds only a test set: its overlay draws 6 training and 2 validation
+file (tools/bench_suite.py) holds only a test set: its overlay draws 48 training and 8 validation
 states from the test set's box and takes the quick files' gps section (:data:`QUICK_GPS`).
 
 ``--seed S`` (repeatable): every problem and variant once per seed of the learning's draws (the
@@ -58,14 +58,16 @@ def _put(data: dict, key: str, value) -> None:
 # A suite file (problems/<vehicle>_quick.yaml of tools/bench_suite.py) holds PTR's test set only:
 # GPS there runs at the quick files' size (rover_mintime_quick.yaml's gps section), its training
 # and validation states drawn from the test set's box (other seeds) and σ 5 % of the box's
-# half-widths.
+# half-widths. Record 0045: 48 training and 8 validation states and a [64, 64] network (were 6, 2
+# and [32, 32]): on 6 states a swing-up's or the planar quadrotor's policy is fitted on 30
+# trajectories of a 4-D box, and the best iteration was chosen on 2 validation rollouts.
 QUICK_GPS = {
     "samples": 4,
-    "network": {"hidden": [32, 32], "activation": "relu", "project_inputs": True},
+    "network": {"hidden": [64, 64], "activation": "relu", "project_inputs": True},
     "train": {"batch": 256, "lr": 1.0e-3, "lr_final": 1.0e-4, "steps": 1000},
     "imitation": {"samples": 20, "steps": 2000, "check_every": 200},
 }
-SUITE_TRAIN, SUITE_VALIDATION = 6, 2
+SUITE_TRAIN, SUITE_VALIDATION = 48, 8
 
 
 def complete_suite_file(data: dict) -> None:
