@@ -1,0 +1,117 @@
+"""A subproblem the in-place updated Clarabel solver fails is solved again by a new solver
+(gps_casadi.scp.ptr._fresh_solve, record 0047)."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from gps_casadi.dynamics.verify import node_defects
+from gps_casadi.scp.initial import Interpolation
+from gps_casadi.scp.ptr import solve_ptr
+from gps_casadi.scp.subproblem import Subproblem
+from gps_casadi.scp.workspace import compile_problem
+from gps_casadi.spec.model import resolve_where
+from gps_casadi.spec.problem import Problem, load_problem
+
+REPO = Path(__file__).resolve().parents[1]
+LIMIT = 100
+
+
+def _optimal(problem: Problem):
+    """The problem's PTR settings with the optimal stop and both limits at LIMIT."""
+    ptr = problem.ptr
+    return dataclasses.replace(
+        ptr, stop="optimal", max_iterations=LIMIT, optimal=dataclasses.replace(ptr.optimal, max_iterations=LIMIT)
+    )
+
+
+def _node_violation(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
+    """max normalized model violation at the nodes where each applies."""
+    C = np.asarray(problem.model.violation_function().map(problem.K)(X.T, U.T)).T
+    return max(
+        (float(C[resolve_where(v.where, problem.K), j].max()) for j, v in enumerate(problem.model.violations)),
+        default=0.0,
+    )
+
+
+BOX = {"x": [-0.3, 0.3], "z": [0.8, 1.2], "vx": [-0.3, 0.3], "vz": [-0.2, 0.2]}
+
+
+def _suite_bar_problem(directory: Path) -> Problem:
+    """problems/planar_quadrotor_quick.yaml with the sets of the suite bar's overlay at seed 1
+    (tools/gps_weights.py: 10 test states, 48 training and 8 validation states in the test box at
+    seeds 1002, 1003): ``ptr.scaling: auto`` reads its state scales from every set, so the
+    subproblems are those of that run only with its sets."""
+    data = yaml.safe_load((REPO / "problems" / "planar_quadrotor_quick.yaml").read_text())
+    data["model"] = str(REPO / "models" / "planar_quadrotor.yaml")
+    base = data["initial_states"]["test"]["base"]
+    data["initial_states"] = {
+        name: {"base": dict(base), "uniform": {k: list(v) for k, v in BOX.items()}, "count": count, "seed": seed}
+        for name, count, seed in (("test", 10, 3), ("train", 48, 1002), ("validation", 8, 1003))
+    }
+    path = directory / "planar_quadrotor_suite_bar.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))  # the draws follow the key order
+    return load_problem(path)
+
+
+def test_planar_quadrotor_from_a_policy_guess_converges_past_numerical_errors(tmp_path):
+    """The seed-1 GPS policy's rollout from the planar quadrotor's test state 3 (record 0045): the
+    updated solver fails with NumericalError at w_tr 1e-3 (its equilibration is from w_tr 1); a
+    new solver solves the same subproblem, and PTR converges to a trajectory that meets the
+    dynamics (solve_ivp) and the constraints. Before, the failures spent the 3 retries and the
+    run ended in NumericalError after 20 iterations without the paper rule."""
+    p = _suite_bar_problem(tmp_path)
+    guess = json.loads((REPO / "tests" / "data" / "planar_quadrotor_policy_guess.json").read_text())
+    x0, X, U = np.array(guess["x0"]), np.array(guess["X"]), np.array(guess["U"])
+    assert np.array_equal(x0, p.sets["test"].states[3])
+    settings = _optimal(p)
+    ctx = compile_problem(p, settings)
+    r = solve_ptr(p, ctx.disc, ctx.sub, x0, X, U, settings, t_f=guess["t_f"])
+    assert r.converged and 0 < r.paper_iterations <= r.iterations <= LIMIT, (r.status, r.iterations)
+    refreshed = [(rec.iteration, rec.refreshed) for rec in r.records if rec.refreshed]
+    assert refreshed and all(status == "NumericalError" for _, status in refreshed), refreshed
+    assert len(r.records) == r.iterations  # every failure was solved in its own iteration
+    assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5
+    assert _node_violation(p, r.X, r.U) <= 1e-6
+
+
+def test_failed_update_is_solved_again_by_a_new_solver(monkeypatch):
+    """A failure of the updated solver (here InsufficientProgress forced on the 5th solve, from
+    straight-line on the pendulum) is solved at once by a new solver on the same subproblem
+    (a fresh write, the same reference and w_tr), and the iteration is recorded with the failed
+    status in ``refreshed``; the iterations before it are those of the undisturbed run."""
+    p = load_problem(REPO / "problems" / "pendulum_quick.yaml")
+    settings = _optimal(p)
+    ctx = compile_problem(p, settings)
+    x0 = p.sets["test"].states[1]
+    X, U = Interpolation(p).guess(x0)
+    plain = solve_ptr(p, ctx.disc, ctx.sub, x0, X, U, settings)
+
+    solve, write = Subproblem.solve, Subproblem.write
+    calls: list[str] = []
+
+    def failing_solve(self):
+        sol = solve(self)
+        calls.append("solve")
+        return dataclasses.replace(sol, status="InsufficientProgress") if calls.count("solve") == 5 else sol
+
+    def logged_write(self, *args, fresh=False, **kwargs):
+        calls.append("fresh" if fresh else "update")
+        return write(self, *args, fresh=fresh, **kwargs)
+
+    monkeypatch.setattr(Subproblem, "solve", failing_solve)
+    monkeypatch.setattr(Subproblem, "write", logged_write)
+    r = solve_ptr(p, ctx.disc, ctx.sub, x0, X, U, settings)
+    fifth = [i for i, c in enumerate(calls) if c == "solve"][4]
+    assert calls[fifth + 1 : fifth + 3] == ["fresh", "solve"]  # the same iteration, a new solver
+    rec = r.records[4]
+    assert rec.iteration == 5 and rec.refreshed == "InsufficientProgress" and rec.status != "InsufficientProgress"
+    assert [x.refreshed for x in r.records].count("InsufficientProgress") == 1
+    assert rec.w_tr == plain.records[4].w_tr  # the same trust region, not a tighter retry
+    assert [x.cost for x in r.records[:4]] == [x.cost for x in plain.records[:4]]
+    assert r.converged and len(r.records) == r.iterations
