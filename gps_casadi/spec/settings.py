@@ -469,8 +469,9 @@ class OptimalStop:
     retries: int = setting(
         3,
         integer(0),
-        "a subproblem Clarabel cannot finish during the continuation is retried from the same reference with a "
-        "tighter w_tr, at most this often",
+        "a subproblem Clarabel cannot finish (also after a new solver, decision record 0047) is retried from the "
+        "same reference with a tighter w_tr, at most this often per run (a restart starts the count again): "
+        "in the continuation, and with the adaptive trust region also before the paper rule",
         tier="expert",
     )
     max_iterations: int = setting(300, integer(1), "total iteration limit of the optimal stop", tier="day-to-day")
