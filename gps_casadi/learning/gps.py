@@ -85,6 +85,7 @@ from .network import (
     torch_save,
 )
 from .projection import InputProjection
+from .projection_torch import polish_loss
 from .selection import selection_objective
 
 
@@ -610,6 +611,7 @@ class GPSRun:
         self.run_dir.checkpoints.mkdir(parents=True, exist_ok=True)
         self.disc, _ = problem_discretizer(problem)
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy
+        self.polish_loss = polish_loss(problem)  # gps.train.polish_loss: refused here, before any work
         self.polish_log: dict | None = None  # gps.train.polish_steps: the polish fit's record
         self._S_u: np.ndarray | None = None  # the input magnitudes (on_policy_reach), when first needed
 
@@ -960,6 +962,7 @@ class GPSRun:
             tr.lr,
             tr.polish_lr_final,
             seed=self.g.seed * 1000 + 999,
+            loss=self.polish_loss,
         )
         t_fit = time.perf_counter() - t0
         info = {
@@ -967,6 +970,7 @@ class GPSRun:
             "steps": tr.polish_steps,
             "lr": tr.lr,
             "lr_final": tr.polish_lr_final,
+            "loss": tr.polish_loss,
             "train_loss": fr.loss_last,
             "seconds": t_fit,
             "validation_before": before,

@@ -35,6 +35,8 @@ from ..util.atomic import atomic_write
 from ..util.files import read_bytes
 from ..util.parallel import DaskExecutor
 
+Projector = Callable[[torch.Tensor], torch.Tensor]  # a batch of inputs (model units) -> its projection
+
 
 @dataclass(frozen=True)
 class TimeHead:
@@ -353,11 +355,13 @@ def fit(
     lr: float,
     lr_final: float,
     seed: int,
+    loss: ProjectedLoss | None = None,
 ) -> FitResult:
     """Adam on the normalized MSE; the learning rate decays geometrically lr → lr_final.
 
     In float64 on the CPU, on the policy's own network (the paper's fit, and the golden one);
-    :class:`Trainer` chooses the precision, device and threads."""
+    :class:`Trainer` chooses the precision, device and threads. ``loss``: the MSE of the
+    deployed policy's output instead of (or beside) the network's (:class:`ProjectedLoss`)."""
     # A 50-wide MLP gains nothing from intra-op threads, and on a loaded machine OpenMP's spinning
     # threads make every step 10-50x slower (docs/decisions/0037: 2-84x measured with the 2 cores
     # shared); one thread is also bitwise reproducible.
@@ -366,9 +370,50 @@ def fit(
     Y = (torch.as_tensor(u, dtype=torch.float64) - policy.u_mean) / policy.u_std
     # one gather of [x, u] rows per step instead of two (random rows are cache misses); the
     # column slices feed the same values to the same kernels: the fit is bitwise unchanged
-    return _adam_steps(
-        policy.normalized, optimizer, torch.cat([X, Y], dim=1), X.shape[1], steps, batch, lr, lr_final, seed
-    )
+    if loss is None:
+        return _adam_steps(
+            policy.normalized, optimizer, torch.cat([X, Y], dim=1), X.shape[1], steps, batch, lr, lr_final, seed
+        )
+    XY = torch.cat([X, *loss.targets(Y)], dim=1)
+    return _adam_steps(loss.net(policy.normalized, policy), optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed)
+
+
+@dataclass(frozen=True)
+class ProjectedLoss:
+    """The fit's loss through the deployed projection (``gps.train.polish_loss``, decision record
+    0046), in the fit's scaled units y = (u − μ_u)/σ_u:
+
+        projected:  mean ‖(Proj(π_θ(x)) − u)/σ_u‖²
+        both:       ½ mean ‖(Proj(π_θ(x)) − u)/σ_u‖² + ½ mean ‖(π_θ(x) − u)/σ_u‖²
+
+    Proj acts on inputs in the model's units, where the constraints are. ``both`` keeps the raw
+    network near the labels where the projection's Jacobian is rank-deficient (outside 𝒰 the
+    projected loss does not see the normal direction). Both are the mean over the columns of
+    :meth:`net`'s output against :meth:`targets` (the batch's rows drawn as for the raw loss)."""
+
+    projection: Projector
+    with_raw: bool = False
+
+    def net(
+        self, net: Callable[[torch.Tensor], torch.Tensor], policy: Policy, like: torch.Tensor | None = None
+    ) -> Callable[[torch.Tensor], torch.Tensor]:
+        """z ↦ (Proj(σ_u net(z) + μ_u) − μ_u)/σ_u, followed by net(z) itself with ``with_raw``;
+        σ_u, μ_u in the dtype and device of ``like`` (the trained copy's), else the policy's."""
+        mean, std = policy.u_mean, policy.u_std
+        if like is not None:
+            mean, std = mean.to(dtype=like.dtype, device=like.device), std.to(dtype=like.dtype, device=like.device)
+        projection, with_raw = self.projection, self.with_raw
+
+        def deployed(z: torch.Tensor) -> torch.Tensor:
+            n = net(z)
+            d = (projection(n * std + mean) - mean) / std
+            return torch.cat([d, n], dim=1) if with_raw else d
+
+        return deployed
+
+    def targets(self, Y: torch.Tensor) -> list[torch.Tensor]:
+        """The columns :meth:`net`'s output is compared with: y, or y twice with ``with_raw``."""
+        return [Y, Y] if self.with_raw else [Y]
 
 
 def _adam_steps(
@@ -491,24 +536,35 @@ class Trainer:
         self.optimizer = make_optimizer(self.net, lr)
 
     def fit(
-        self, x: np.ndarray, u: np.ndarray, steps: int, batch: int, lr: float, lr_final: float, seed: int
+        self,
+        x: np.ndarray,
+        u: np.ndarray,
+        steps: int,
+        batch: int,
+        lr: float,
+        lr_final: float,
+        seed: int,
+        loss: ProjectedLoss | None = None,
     ) -> FitResult:
-        """:func:`fit` under the plan: the same rows, steps and learning rates."""
+        """:func:`fit` under the plan: the same rows, steps and learning rates (``loss``: through
+        the deployed projection, :class:`ProjectedLoss`)."""
         if self.plan.native and self.plan.threads == 1:
-            return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed)
+            return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed, loss)
         torch.set_num_threads(self.plan.threads)
         try:
             pol = self.policy
             if self.plan.native:
                 X = torch.as_tensor(x, dtype=torch.float64)
                 Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
-                return _adam_steps(
-                    pol.normalized, self.optimizer, torch.cat([X, Y], 1), X.shape[1], steps, batch, lr, lr_final, seed
-                )
+                net = pol.normalized if loss is None else loss.net(pol.normalized, pol)
+                XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y))], 1)
+                return _adam_steps(net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed)
             X = (torch.as_tensor(x, dtype=torch.float64) - pol.x_mean) / pol.x_std
             Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
-            XY = torch.cat([X, Y], 1).to(dtype=PRECISIONS[self.plan.precision], device=self.plan.device)
-            res = _adam_steps(self.net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed)
+            XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y))], 1)
+            XY = XY.to(dtype=PRECISIONS[self.plan.precision], device=self.plan.device)
+            copy_net = self.net if loss is None else loss.net(self.net, pol, like=XY)
+            res = _adam_steps(copy_net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed)
             self._publish()
             return res
         finally:

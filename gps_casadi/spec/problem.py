@@ -284,6 +284,7 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     _check_scaling_names(ptr, model, loc, issues)
     _check_unused_ptr_keys(data, problem, loc, issues)
     _check_ensemble_schedule(data, problem, loc, issues)
+    _check_polish_loss(data, problem, loc, issues)
     if issues:
         raise SpecError(issues)
     problem.sources = sources.frozen()
@@ -375,6 +376,33 @@ def _check_ensemble_schedule(data: dict, problem: Problem, loc: Located, issues:
                 f"execution.fit_threads 1 and device cpu or auto, got {ex.fit_threads} and {ex.device}",
             )
         )
+
+
+def _check_polish_loss(data: dict, problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
+    """``gps.train.polish_loss`` other than ``raw`` fits through the deployed projection: refused where
+    there is none (``gps.network.project_inputs`` off, no constraint on the inputs alone) or no
+    polish to apply it to. Whether the projection has the closed form the torch loss needs is
+    decided by the learning layer at the start of the run (gps_casadi/learning/projection_torch.py)."""
+    g = problem.settings.gps
+    if g.train.polish_loss == "raw":
+        return
+    model = problem.model
+    input_only = [
+        c
+        for c in model.constraints
+        if (not ca.depends_on(c.expr, model.x) if c.kind == "nonconvex" else not np.any(c.G_x))
+    ]
+    why = (
+        "gps.network.project_inputs is off (the deployed policy is the raw network)"
+        if not g.network.project_inputs
+        else "the model has no constraint on the inputs alone, nothing to project onto"
+        if not input_only
+        else "gps.train.polish_steps is 0 (no polish)"
+        if not g.train.polish_steps
+        else None
+    )
+    if why:
+        issues.append(loc.issue(("gps", "train", "polish_loss"), f"expected raw, got {g.train.polish_loss}: {why}"))
 
 
 def _check_top_keys(data: dict, loc: Located, issues: list[SpecIssue]) -> None:

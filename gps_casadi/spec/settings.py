@@ -425,6 +425,7 @@ FitPrecision = Literal["auto", "float64", "float32"]
 Device = Literal["auto", "cpu", "cuda"]
 GPSKeep = Literal["auto", "last", "best"]
 OnPolicyReach = Literal["auto", "all", "inputs"]
+PolishLoss = Literal["raw", "projected", "both"]
 
 
 @schema
@@ -791,6 +792,16 @@ class TrainSettings:
         tier="expert",
     )
     polish_lr_final: float = setting(1e-5, positive, "the polish fit's last learning rate", tier="expert")
+    polish_loss: PolishLoss = switch(
+        "raw",
+        "the polish fit's loss: `raw`, the network against the labels, mean ‖(π_θ(x) − u)/σ_u‖² (the fits of "
+        "every GPS iteration); `projected`, the deployed policy against them, mean ‖(Proj(π_θ(x)) − u)/σ_u‖², "
+        "Proj the projection onto the input-only constraints in torch (gps_casadi/learning/projection_torch.py); "
+        "`both`, the mean of the two. "
+        "Refused with gps.network.project_inputs off, no input-only constraint, polish_steps 0, or a projection "
+        "without the closed form, the same at every node (decision record 0046)",
+        tier="expert",
+    )
     precision: FitPrecision = switch(
         "auto",
         "the floating-point type the fit trains in (GPS, the polish and the imitation baseline); the deployed "
