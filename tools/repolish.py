@@ -7,11 +7,14 @@ settings there replaced by the options given, and the polish of ``gps-casadi run
 network and optimizer, the learning rate from lr to polish_lr_final) run. With ``--hidden`` the
 network is a new one of that width fitted from scratch instead (``--scratch-steps`` steps, the
 normalization from the samples), to compare widths at an equal number of steps.
-``--project-labels`` projects the samples' labels onto the input-only constraints first
+``--polish-loss projected`` fits the deployed policy, the network through the input projection,
+to the labels (``both``: that and the raw network; gps.train.polish_loss, decision record 0046). ``--project-labels`` projects the samples' labels onto the input-only constraints first
 (gps.project_labels). Scored as ``evaluate`` scores (gps_casadi.evaluation): solve_ivp rollouts of
 the deployed and the raw network from the validation and test states, the deployed test
-rollouts' gap to the optimum the original run's evaluation found (its metrics.json), and PTR
-(paper stop, the default pair) from the deployed policy on the test states.
+rollouts' gap to the optimum the original run's evaluation found (its metrics.json; with
+``--optimal-stop`` the new policy's own optimal-stop PTR replaces the old policy's there, as a
+run's evaluation would), and PTR (paper stop, the default pair) from the deployed policy on the
+test states.
 
     python tools/repolish.py /tmp/rk/full3 --iteration 6 --out /tmp/rp/p60 --polish-steps 60000
 """
@@ -80,19 +83,48 @@ def optimal_costs(run_dir: Path) -> dict:
     return m["table3"]["optimal"]
 
 
-def score(out: Path, optimal: dict, ex) -> dict:
-    """Table 2's figures of the deployed and raw network, the deployed test rollouts' gap, PTR."""
+def optimal_stop(problem, X0: np.ndarray, guesses: list, optimal: dict, ex) -> tuple[dict, dict]:
+    """The evaluation's optimal-stop PTR from the new policy's guesses (Table 3+): ``optimal``
+    with its gps entry replaced, as the run's own evaluation would have it, and the policy's
+    figures: the stop's iterations and the first iterate at the optimum, against the lowest
+    optimum of any initializer (straight-line's and imitation's from the original run)."""
+    new, results = S.optimal_runs(problem, X0, {"gps": guesses}, ex)
+    merged = {**optimal, "gps": new["gps"]}
+    best, st = S.best_optimum(merged), problem.ptr.with_overrides(stop="optimal")
+    reached = [
+        S.reached_iteration(r, float(b), problem.settings.evaluation.gap_tol, st.eps_nu, st.optimal.defect_tol)
+        for r, b in zip(results["gps"].records, best, strict=True)
+    ]
+    merged["gps"]["reached"] = reached
+    ok = np.array(new["gps"]["converged"], bool)
+    r = np.array(reached)
+    summary = {
+        "converged": int(ok.sum()),
+        "iterations_mean": float(np.mean(np.array(new["gps"]["iterations"])[ok])),
+        "reached_mean": float(r[r > 0].mean()) if np.any(r > 0) else float("nan"),
+        "n_reached": int(np.sum(r > 0)),
+    }
+    return merged, summary
+
+
+def score(out: Path, optimal: dict, ex, with_optimal_stop: bool = False) -> dict:
+    """Table 2's figures of the deployed and raw network, the deployed test rollouts' gap, PTR;
+    with ``with_optimal_stop`` the optimal-stop PTR from the policy first (:func:`optimal_stop`),
+    whose optimum the gap is then measured against."""
     problem, sets, policies = load_run(out)
     t2, _, costs = table2_metrics(problem, sets, {"gps": policies["gps"]}, ex)
     ev = problem.settings.evaluation
     c, hit = costs[("test", "gps")]
-    gaps = S.rollout_gaps({"gps": c}, {"gps": hit}, optimal, ev.gap_tol, ev.final_tol)["gps"]
     guesses, _ = initial_guesses(problem, sets["test"], {"gps": policies["gps"]})
+    opt_summary = None
+    if with_optimal_stop:
+        optimal, opt_summary = optimal_stop(problem, sets["test"], guesses["gps"], optimal, ex)
+    gaps = S.rollout_gaps({"gps": c}, {"gps": hit}, optimal, ev.gap_tol, ev.final_tol)["gps"]
     default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
     sw = S.run_sweep(problem, sets["test"], guesses["gps"], [default], ex)
     ptr = S.iteration_stats(sw.iterations[:, 0], sw.converged[:, 0])
     ptr["confirmed"] = S.confirmed_fraction(sw.iterations[:, 0], sw.converged[:, 0])
-    return {"table2": t2, "rollout_gap": gaps, "ptr": ptr}
+    return {"table2": t2, "rollout_gap": gaps, "ptr": ptr, "optimal_stop": opt_summary}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -104,8 +136,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lr-final", type=float, help="gps.train.polish_lr_final")
     ap.add_argument("--batch", type=int)
     ap.add_argument("--project-labels", action="store_true")
+    ap.add_argument("--polish-loss", choices=("raw", "projected", "both"), help="gps.train.polish_loss")
     ap.add_argument("--hidden", help="a new network of these widths, e.g. 192,192,192, fitted from scratch")
     ap.add_argument("--scratch-steps", type=int, default=40000)
+    ap.add_argument(
+        "--optimal-stop",
+        action="store_true",
+        help="also PTR to the optimum from the new policy (its optimum joins the gap's reference)",
+    )
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--record", help="write docs/results/<today>/<RECORD>.md")
     args = ap.parse_args(argv)
@@ -121,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             polish_steps=args.polish_steps or tr.polish_steps,
             polish_lr_final=args.lr_final or tr.polish_lr_final,
             batch=args.batch or tr.batch,
+            polish_loss=args.polish_loss or tr.polish_loss,
         )
         problem = problem.with_settings(gps=replace(problem.gps, train=tr))
         optimal = optimal_costs(args.run_dir)
@@ -141,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         else:
             info = run.polish(it)
         save_policy(run.policy, run.run_dir.policy, {"iterations": st.iteration})
-        res = score(args.out, optimal, ex)
+        res = score(args.out, optimal, ex, args.optimal_stop)
     finally:
         ex.close()
     res["fit"] = {k: v for k, v in info.items() if not k.startswith("validation")}
@@ -161,6 +200,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{g['within_tol']:.0%} within {g['tol']:g}; PTR from the policy {ptr['mean']:.2f} iterations "
         f"({ptr['n_success']}/{ptr['n']}), {ptr['confirmed']:.0%} at the first subproblem; fit {res['fit']}"
     )
+    if res["optimal_stop"]:
+        console.print(f"optimal stop from the policy: {res['optimal_stop']}")
     if args.record:
         write_record(console, args.record)
     return 0
