@@ -54,13 +54,17 @@ def test_rocket_torch_projection_equals_the_numpy_one(rocket):
     np.testing.assert_array_equal(out[inside], V[inside])  # feasible outputs pass through unchanged
 
 
-def test_rocket_torch_projection_has_a_finite_gradient(rocket):
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_rocket_torch_projection_has_a_finite_gradient(rocket, dtype):
     """Everywhere, the vertex, the polar cone and the cone's axis included (the norms under a
-    square root are floored where their piece is not selected)."""
+    square root are floored where their piece is not selected), in float64 and in the float32
+    of a fit under a scaled PTR (`gps.train.precision: auto`)."""
     p, _proj, tp = rocket
-    V = torch.as_tensor(_rocket_outputs(p, 2000, 1), dtype=torch.float64).requires_grad_(True)
+    V = torch.as_tensor(_rocket_outputs(p, 2000, 1), dtype=dtype).requires_grad_(True)
     (tp(V) ** 2).sum().backward()
     assert V.grad is not None and bool(torch.isfinite(V.grad).all())
+    if dtype is torch.float32:
+        return
     # the Jacobian of the projection onto the ball at a point beyond it: (R/‖v‖)(I − v̂v̂ᵀ)
     R = float(p.model.params["T_max"])
     v = torch.tensor([[0.3, -0.2, 2.0 * R]], dtype=torch.float64)

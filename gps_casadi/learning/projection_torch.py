@@ -29,7 +29,12 @@ from .network import ProjectedLoss
 from .projection import InputProjection
 from .projection_forms import FEASIBLE_TOL, ROLE_SHELL, NodeForm
 
-_TINY = 1e-300  # under a square root: keeps the gradient of ‖w‖ finite at w = 0 (never selected there)
+
+def _safe_sqrt(x: torch.Tensor) -> torch.Tensor:
+    """√max(x, tiny) with tiny the dtype's smallest normal number: the gradient of ‖w‖ stays
+    finite at w = 0, where the result is never selected (a float64 constant such as 1e-300
+    would round to 0 in a float32 fit, and 0 · ∞ would put NaN in the network's gradient)."""
+    return torch.sqrt(torch.clamp(x, min=torch.finfo(x.dtype).tiny))
 
 
 class TorchProjection:
@@ -125,7 +130,7 @@ class TorchProjection:
             tau = f.tan
             t = P @ axis
             W = P - t[:, None] * axis
-            r = torch.sqrt(torch.clamp((W * W).sum(dim=1), min=_TINY))
+            r = _safe_sqrt((W * W).sum(dim=1))
             r_exact = torch.sqrt((W * W).sum(dim=1))
             c = (t + tau * r) / (1.0 + tau * tau)
             ray = c[:, None] * (axis + tau * W / r[:, None])
@@ -137,14 +142,14 @@ class TorchProjection:
                 polar_point = torch.where((r_exact > 0.0)[:, None], edge, (f.R_min * axis).expand_as(P))
         n2 = (U * U).sum(dim=1)
         n_exact = torch.sqrt(n2)
-        n = torch.sqrt(torch.clamp(n2, min=_TINY))
+        n = _safe_sqrt(n2)
         at_zero = (n_exact == 0.0)[:, None]  # after the cone: the polar cone's 0 (or v = 0 itself)
         if math.isfinite(f.R):
             over = (n_exact > f.R)[:, None]
             U = torch.where(over, U * (f.R / n)[:, None], U)
             n2 = (U * U).sum(dim=1)
             n_exact = torch.sqrt(n2)
-            n = torch.sqrt(torch.clamp(n2, min=_TINY))
+            n = _safe_sqrt(n2)
         if f.R_min > -math.inf:
             under = ((f.R_min - n_exact > FEASIBLE_TOL) & (n_exact > 0.0))[:, None]
             U = torch.where(under, U * (f.R_min / n)[:, None], U)
