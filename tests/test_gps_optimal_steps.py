@@ -188,3 +188,36 @@ def test_the_cases_exercise_what_they_name(results):
     assert 1 <= results["quad auto"]["optimal_steps"] < AUTO_OPTIMAL_STEPS
     assert results["rover 3"]["t_f"] != results["rover paper"]["t_f"]
     assert results["quad paper"]["optimal_steps"] == 0
+
+
+def test_a_failed_plain_step_is_solved_again_by_a_new_solver(monkeypatch, tmp_path):
+    """A plain step the updated solver fails (InsufficientProgress forced on the 3rd solve: the
+    penalized step, step 1, then step 2) is written to a new solver and solved again (record
+    0047), so the update takes all its steps and ends where the undisturbed one does; without
+    the new solver the failure would have ended the steps at 1."""
+    from gps_casadi.scp.subproblem import Subproblem
+
+    name, item = next((n, i) for n, i in cases(tmp_path) if n == "quad 3")
+    plain = _update_task(item)
+    assert (plain["optimal_steps"], result_digest(plain)) == EXPECTED[name]
+    solve, write = Subproblem.solve, Subproblem.write
+    calls: list[str] = []
+
+    def failing_solve(self):
+        sol = solve(self)
+        calls.append("solve")
+        return replace(sol, status="InsufficientProgress") if calls.count("solve") == 3 else sol
+
+    def logged_write(self, *args, fresh=False, **kwargs):
+        calls.append("fresh" if fresh else "update")
+        return write(self, *args, fresh=fresh, **kwargs)
+
+    monkeypatch.setattr(Subproblem, "solve", failing_solve)
+    monkeypatch.setattr(Subproblem, "write", logged_write)
+    result = _update_task(item)
+    third = [i for i, c in enumerate(calls) if c == "solve"][2]
+    assert calls[third + 1 : third + 3] == ["fresh", "solve"]
+    assert result["optimal_steps"] == plain["optimal_steps"] == 3
+    # a new solver equilibrates for the step's own data: the same iterate to solver accuracy
+    np.testing.assert_allclose(result["X"], plain["X"], rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(result["U"], plain["U"], rtol=1e-6, atol=1e-8)

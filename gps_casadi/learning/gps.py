@@ -375,7 +375,7 @@ def optimal_mode_steps(
     Step j solves the convexified problem at the iterate z_j (z_0 = (X, U, t_f), the penalized
     step's solution) with the trust-region penalty :func:`optimal_step_penalty` of weight w_j,
     w_0 = ``optimal_w_tr``, and returns z_{j+1}. Without the guard (``off``; ``auto`` with
-    ``ptr.scaling: none``: the rocket files, the golden iterates) every w_j = ``optimal_w_tr``
+    ``ptr.scaling: none``: problems/rocket_paper.yaml and its overlays, the golden iterates) every w_j = ``optimal_w_tr``
     and the reference returned is the last iterate. With it, δ_{j+1} = max_k ‖S_x⁻¹ (x_{k+1} − F(x_k, u_k))‖∞, the new
     iterate's nonlinear defect (scaled as PTR's stop measures it), sets the next weight:
 
@@ -387,7 +387,7 @@ def optimal_mode_steps(
     defect_tol, or the last one when none is. In both, ``optimal_steps: auto``
     (``optimal_until_settled``) ends the steps after the first one whose iterate
     :func:`reference_settled` (record 0038), and a failed solve ends them at the last iterate
-    solved. Returned with the number of steps solved. Why the guard: at the scaled
+    solved (after a new Clarabel solver failed it too, where Clarabel equilibrates: record 0047). Returned with the number of steps solved. Why the guard: at the scaled
     ``optimal_w_tr`` floor one step of the rocket's landing moves so far that its defect stays
     ~3e-3 (scaled) every iteration; unguarded references were infeasible and kept ~8e-3 more final
     mass than the guarded ones, which meet the dynamics (J −1.8715 against −1.8633), and the quick
@@ -402,8 +402,14 @@ def optimal_mode_steps(
     best = (X, U, t_f) if guard is None or scaling.defect(X[1:] - d.x_next) <= guard[0] else None
     taken = 0
     while taken < item.optimal_steps:
-        sub.write(item.x0, d, optimal_step_penalty(w, X, U, t_f, sc), w_nu=item.w_nu)
+        penalty = optimal_step_penalty(w, X, U, t_f, sc)
+        sub.write(item.x0, d, penalty, w_nu=item.w_nu)
         s = sub.solve()
+        if s.status not in GOOD_STATUS and sub.settings.equilibrate_enable:
+            # the solver was built (and equilibrated) for the policy-penalized step, whose P the
+            # plain steps replace: a failed update is solved again by a new solver (record 0047)
+            sub.write(item.x0, d, penalty, w_nu=item.w_nu, fresh=True)
+            s = sub.solve()
         if s.status not in GOOD_STATUS:
             break
         moved = step_moved(problem, X, U, t_f, s.X, s.U, s.t_f, scaling) if item.optimal_until_settled else None
