@@ -139,6 +139,12 @@ OPTIONS = [
         refused_in="problem.yaml",
     ),
     Option(
+        "ptr.restart on with no restart allowed",
+        ptr="  restart: on\n  max_restarts: 0\n",
+        refused="ptr.restart: ptr.max_restarts is 0, so PTR never restarts: it would be unused",
+        refused_in="problem.yaml",
+    ),
+    Option(
         "ptr.buffers without a non-convex row",
         model="\n".join(line for line in BASE_MODEL.splitlines() if "keep_out" not in line) + "\n",
         ptr="  buffers: true\n",

@@ -645,7 +645,8 @@ def _infeasible_stall(ctx: _Context, run: _Run, it: int) -> str | None:
     (:func:`gps_casadi.scp.trust_region.infeasible_stall` over this run's last iterations, all
     accepted, with the paper rule's step measure and the iterate's own scaled defect), or None."""
     settings, w = ctx.settings, trust_region.STALL_WINDOW
-    recs = run.records[run.first - 1 :]
+    # by iteration number, not list position: a retried subproblem's iteration has no record
+    recs = [r for r in run.records if r.iteration >= run.first]
     if len(recs) < w or not all(r.accepted for r in recs[-w:]):
         return None
     nu = [r.vc + r.vb for r in recs[-w:]]

@@ -331,7 +331,7 @@ def _check_unused_ptr_keys(data: dict, problem: Problem, loc: Located, issues: l
     """A ``ptr`` key the file sets that no code path would read is refused, not dropped: the
     adaptive trust region's settings (``adaptive``, ``optimal.stall_*``) with ``trust_region:
     fixed`` (no flag switches it), ``quaternion_final`` with no unit quaternion fixed at t_f,
-    ``max_restarts`` where ``restart`` resolves off, ``buffers: true`` with no non-convex row to
+    ``max_restarts`` where ``restart`` resolves off (and ``restart: on`` with none), ``buffers: true`` with no non-convex row to
     buffer."""
     given: dict = data["ptr"] if isinstance(data.get("ptr"), dict) else {}
     optimal: dict = given["optimal"] if isinstance(given.get("optimal"), dict) else {}
@@ -351,6 +351,8 @@ def _check_unused_ptr_keys(data: dict, problem: Problem, loc: Located, issues: l
     if "max_restarts" in given and ptr.restarts == 0 and ptr.max_restarts > 0:
         off = "off" if ptr.restart == "off" else "auto, off with the fixed trust region"
         unused.append((("ptr", "max_restarts"), f"ptr.restart is {off}, so PTR never restarts"))
+    if "restart" in given and ptr.restart == "on" and ptr.max_restarts == 0:
+        unused.append((("ptr", "restart"), "ptr.max_restarts is 0, so PTR never restarts"))
     if "buffers" in given and ptr.buffers == "on":
         if not any(c.kind == "nonconvex" or c.continuous > 0 for c in model.constraints):
             unused.append((("ptr", "buffers"), "the model has no non-convex constraint, so no row to buffer"))
