@@ -101,15 +101,16 @@ def complete_suite_file(data: dict) -> None:
 def reseed(data: dict, seed: int) -> None:
     """Seed ``seed`` s of the learning's draws: the uniform draws of the training and validation
     sets move from their seed q to q + 2s (a suite file's 1000 and 1001, :func:`complete_suite_file`),
-    ``gps.seed`` (torch, the samples, the imitation baseline) becomes s. The test set keeps its seed,
-    so every seed is scored on the same states; s = 0 changes nothing."""
+    ``gps.seed`` (torch, the samples, the imitation baseline) from g to g + s (the schema's 0: s).
+    The test set keeps its seed, so every seed is scored on the same states; s = 0 changes nothing."""
     if seed == 0:
         return
     for name in ("train", "validation"):
         spec = data["initial_states"].get(name, {})
         if "uniform" in spec:
             spec["seed"] = int(spec.get("seed", 0)) + 2 * seed
-    data.setdefault("gps", {})["seed"] = seed
+    gps = data.setdefault("gps", {})
+    gps["seed"] = int(gps.get("seed", 0)) + seed
 
 
 def overlay(

@@ -43,16 +43,18 @@ def main(argv: list[str] | None = None) -> int:
         print(exc, file=sys.stderr)
         return exc.exit_code
     X0 = sets["test"][: args.count]
-    guesses, _ = initial_guesses(problem, X0, {"gps": policies["gps"]})
+    guesses, T = initial_guesses(problem, X0, {"gps": policies["gps"]})
     settings = problem.ptr.with_overrides(stop="optimal")
     ex = make_executor(args.workers)
     runs: list[tuple[str, BatchResult]] = []
     try:
         for name in ("straight-line", "gps"):
-            runs.append((name, solve_batch(problem, X0, guesses[name], settings, ex)))
+            # a free final time starts from the policy's predicted t_f (None: the problem's guess)
+            runs.append((name, solve_batch(problem, X0, guesses[name], settings, ex, t_f=T.get(name))))
         prev = runs[-1][1]
         for j in range(args.restarts):
-            res = solve_batch(problem, X0, list(zip(prev.X, prev.U, strict=True)), settings, ex)
+            # from the previous optimum itself: its trajectory and, free, its final time
+            res = solve_batch(problem, X0, list(zip(prev.X, prev.U, strict=True)), settings, ex, t_f=prev.t_f)
             runs.append((f"the optimum of the previous run ({j + 1})", res))
             prev = res
     finally:

@@ -151,12 +151,17 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.out.exists():
             raise GpsCasadiError(f"--out {args.out}: exists; give a new folder")
+        if args.hidden and args.polish_loss not in (None, "raw"):
+            # the fit from scratch (scratch_fit) fits the raw network only
+            raise GpsCasadiError(f"--hidden fits the raw loss; --polish-loss {args.polish_loss} would be unused")
+        if args.polish_steps is not None and args.polish_steps < 1:
+            raise GpsCasadiError(f"--polish-steps: must be >= 1, got {args.polish_steps}")
         copy_run(args.run_dir, args.out, args.iteration)
         problem = load_run_problem(args.out)
         tr = problem.gps.train
         tr = replace(
             tr,
-            polish_steps=args.polish_steps or tr.polish_steps,
+            polish_steps=tr.polish_steps if args.polish_steps is None else args.polish_steps,
             polish_lr_final=args.lr_final or tr.polish_lr_final,
             batch=args.batch or tr.batch,
             polish_loss=args.polish_loss or tr.polish_loss,
