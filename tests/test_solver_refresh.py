@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from gps_casadi.dynamics.metrics import max_violation
 from gps_casadi.dynamics.verify import node_defects
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.subproblem import Subproblem
 from gps_casadi.scp.workspace import compile_problem
-from gps_casadi.spec.model import resolve_where
 from gps_casadi.spec.problem import Problem, load_problem
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,15 +27,6 @@ def _optimal(problem: Problem):
     ptr = problem.ptr
     return dataclasses.replace(
         ptr, stop="optimal", max_iterations=LIMIT, optimal=dataclasses.replace(ptr.optimal, max_iterations=LIMIT)
-    )
-
-
-def _node_violation(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
-    """max normalized model violation at the nodes where each applies."""
-    C = np.asarray(problem.model.violation_function().map(problem.K)(X.T, U.T)).T
-    return max(
-        (float(C[resolve_where(v.where, problem.K), j].max()) for j, v in enumerate(problem.model.violations)),
-        default=0.0,
     )
 
 
@@ -77,7 +68,7 @@ def test_planar_quadrotor_from_a_policy_guess_converges_past_numerical_errors(tm
     assert refreshed and all(status == "NumericalError" for _, status in refreshed), refreshed
     assert len(r.records) == r.iterations  # every failure was solved in its own iteration
     assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5
-    assert _node_violation(p, r.X, r.U) <= 1e-6
+    assert max_violation(p, r.X[None], r.U[None])[0] <= 1e-6
 
 
 def test_failed_update_is_solved_again_by_a_new_solver(monkeypatch):

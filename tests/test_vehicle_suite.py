@@ -14,12 +14,12 @@ import numpy as np
 import pytest
 import yaml
 
+from gps_casadi.dynamics.metrics import max_violation
 from gps_casadi.dynamics.verify import between_nodes, node_defects
 from gps_casadi.scp import trust_region
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import solve_ptr
 from gps_casadi.scp.workspace import compile_problem
-from gps_casadi.spec.model import resolve_where
 from gps_casadi.spec.problem import Problem, load_problem
 from gps_casadi.spec.settings import AdaptiveTrustRegion
 
@@ -51,15 +51,6 @@ def _settings(problem: Problem):
     )
 
 
-def _node_violation(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
-    """max normalized model violation at the nodes where each applies."""
-    C = np.asarray(problem.model.violation_function().map(problem.K)(X.T, U.T)).T
-    return max(
-        (float(C[resolve_where(v.where, problem.K), j].max()) for j, v in enumerate(problem.model.violations)),
-        default=0.0,
-    )
-
-
 def _between_violation(problem: Problem, X: np.ndarray, U: np.ndarray, t_f: float | None, points: int = 20) -> float:
     """max normalized violation of the ``continuous`` constraints along the solve_ivp solution of
     every interval (input held), at ``points`` interior times; 0 without such constraints."""
@@ -83,7 +74,7 @@ def _check_vehicle(name: str, n_states: int | None, between: bool = True) -> Non
         r = solve_ptr(p, ctx.disc, ctx.sub, x0, *Interpolation(p).guess(x0), settings)
         assert r.converged and 0 < r.paper_iterations <= r.iterations <= LIMIT, (name, i, r.status, r.iterations)
         assert node_defects(p, r.X, r.U, t_f=r.t_f).max() <= 1e-5, (name, i)
-        assert _node_violation(p, r.X, r.U) <= 1e-6, (name, i)
+        assert max_violation(p, r.X[None], r.U[None])[0] <= 1e-6, (name, i)
         if between:
             assert _between_violation(p, r.X, r.U, r.t_f) <= 1e-3, (name, i)
 
