@@ -78,3 +78,40 @@ def tiny_run(tmp_path_factory: pytest.TempPathFactory, cache_dir: Path) -> Path:
         == 0
     )
     return run
+
+
+class _Status:
+    """Clarabel's solution with another status (what ``Subproblem`` reads of it otherwise as is)."""
+
+    def __init__(self, sol: object, status: str):
+        self._sol, self.status = sol, status
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._sol, name)
+
+
+@pytest.fixture
+def clarabel_failure(monkeypatch: pytest.MonkeyPatch):
+    """``fail(n)``: Clarabel's ``n``-th solve from then on reported as InsufficientProgress;
+    returns the list that logs the calls into Clarabel in order: "fresh" (a write that asks for
+    a new solver), "update", "solve"."""
+    from gps_casadi.scp.subproblem import ClarabelUpdates
+
+    def fail(n: int) -> list[str]:
+        solve, send = ClarabelUpdates.solve, ClarabelUpdates.send
+        calls: list[str] = []
+
+        def failing_solve(self):
+            sol, x = solve(self)
+            calls.append("solve")
+            return (_Status(sol, "InsufficientProgress") if calls.count("solve") == n else sol), x
+
+        def logged_send(self, P, q, A, b, P_changed, fresh):
+            calls.append("fresh" if fresh else "update")
+            return send(self, P, q, A, b, P_changed, fresh)
+
+        monkeypatch.setattr(ClarabelUpdates, "solve", failing_solve)
+        monkeypatch.setattr(ClarabelUpdates, "send", logged_send)
+        return calls
+
+    return fail

@@ -190,30 +190,15 @@ def test_the_cases_exercise_what_they_name(results):
     assert results["quad paper"]["optimal_steps"] == 0
 
 
-def test_a_failed_plain_step_is_solved_again_by_a_new_solver(monkeypatch, tmp_path):
+def test_a_failed_plain_step_is_solved_again_by_a_new_solver(clarabel_failure, tmp_path):
     """A plain step the updated solver fails (InsufficientProgress forced on the 3rd solve: the
     penalized step, step 1, then step 2) is written to a new solver and solved again (record
     0047), so the update takes all its steps and ends where the undisturbed one does; without
     the new solver the failure would have ended the steps at 1."""
-    from gps_casadi.scp.subproblem import Subproblem
-
     name, item = next((n, i) for n, i in cases(tmp_path) if n == "quad 3")
     plain = _update_task(item)
     assert (plain["optimal_steps"], result_digest(plain)) == EXPECTED[name]
-    solve, write = Subproblem.solve, Subproblem.write
-    calls: list[str] = []
-
-    def failing_solve(self):
-        sol = solve(self)
-        calls.append("solve")
-        return replace(sol, status="InsufficientProgress") if calls.count("solve") == 3 else sol
-
-    def logged_write(self, *args, fresh=False, **kwargs):
-        calls.append("fresh" if fresh else "update")
-        return write(self, *args, fresh=fresh, **kwargs)
-
-    monkeypatch.setattr(Subproblem, "solve", failing_solve)
-    monkeypatch.setattr(Subproblem, "write", logged_write)
+    calls = clarabel_failure(3)
     result = _update_task(item)
     third = [i for i, c in enumerate(calls) if c == "solve"][2]
     assert calls[third + 1 : third + 3] == ["fresh", "solve"]

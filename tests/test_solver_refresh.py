@@ -1,5 +1,5 @@
 """A subproblem the in-place updated Clarabel solver fails is solved again by a new solver
-(gps_casadi.scp.ptr._fresh_solve, record 0047)."""
+(gps_casadi.scp.subproblem.Subproblem.solve, record 0047)."""
 
 from __future__ import annotations
 
@@ -14,7 +14,6 @@ from gps_casadi.dynamics.metrics import max_violation
 from gps_casadi.dynamics.verify import node_defects
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import solve_ptr
-from gps_casadi.scp.subproblem import Subproblem
 from gps_casadi.scp.workspace import compile_problem
 from gps_casadi.spec.problem import Problem, load_problem
 
@@ -71,7 +70,7 @@ def test_planar_quadrotor_from_a_policy_guess_converges_past_numerical_errors(tm
     assert max_violation(p, r.X[None], r.U[None])[0] <= 1e-6
 
 
-def test_failed_update_is_solved_again_by_a_new_solver(monkeypatch):
+def test_failed_update_is_solved_again_by_a_new_solver(clarabel_failure):
     """A failure of the updated solver (here InsufficientProgress forced on the 5th solve, from
     straight-line on the pendulum) is solved at once by a new solver on the same subproblem
     (a fresh write, the same reference and w_tr), and the iteration is recorded with the failed
@@ -83,20 +82,7 @@ def test_failed_update_is_solved_again_by_a_new_solver(monkeypatch):
     X, U = Interpolation(p).guess(x0)
     plain = solve_ptr(p, ctx.disc, ctx.sub, x0, X, U, settings)
 
-    solve, write = Subproblem.solve, Subproblem.write
-    calls: list[str] = []
-
-    def failing_solve(self):
-        sol = solve(self)
-        calls.append("solve")
-        return dataclasses.replace(sol, status="InsufficientProgress") if calls.count("solve") == 5 else sol
-
-    def logged_write(self, *args, fresh=False, **kwargs):
-        calls.append("fresh" if fresh else "update")
-        return write(self, *args, fresh=fresh, **kwargs)
-
-    monkeypatch.setattr(Subproblem, "solve", failing_solve)
-    monkeypatch.setattr(Subproblem, "write", logged_write)
+    calls = clarabel_failure(5)
     r = solve_ptr(p, ctx.disc, ctx.sub, x0, X, U, settings)
     fifth = [i for i, c in enumerate(calls) if c == "solve"][4]
     assert calls[fifth + 1 : fifth + 3] == ["fresh", "solve"]  # the same iteration, a new solver

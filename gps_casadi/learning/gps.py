@@ -402,14 +402,8 @@ def optimal_mode_steps(
     best = (X, U, t_f) if guard is None or scaling.defect(X[1:] - d.x_next) <= guard[0] else None
     taken = 0
     while taken < item.optimal_steps:
-        penalty = optimal_step_penalty(w, X, U, t_f, sc)
-        sub.write(item.x0, d, penalty, w_nu=item.w_nu)
-        s = sub.solve()
-        if s.status not in GOOD_STATUS and sub.settings.equilibrate_enable:
-            # the solver was built (and equilibrated) for the policy-penalized step, whose P the
-            # plain steps replace: a failed update is solved again by a new solver (record 0047)
-            sub.write(item.x0, d, penalty, w_nu=item.w_nu, fresh=True)
-            s = sub.solve()
+        sub.write(item.x0, d, optimal_step_penalty(w, X, U, t_f, sc), w_nu=item.w_nu)
+        s = sub.solve()  # a failed update is solved again by a new solver there (record 0047)
         if s.status not in GOOD_STATUS:
             break
         moved = step_moved(problem, X, U, t_f, s.X, s.U, s.t_f, scaling) if item.optimal_until_settled else None

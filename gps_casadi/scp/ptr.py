@@ -31,7 +31,7 @@ times at most). At the paper's rule the cost still creeps; this reaches the opti
 rule stops short of.
 
 A subproblem that the solver updated in place fails is first solved again, in the same
-iteration, by a new Clarabel solver (:func:`_fresh_solve`, once per iteration, recorded in the
+iteration, by a new Clarabel solver (``Subproblem.solve``, once per iteration, recorded in the
 iteration's ``refreshed``): ``update`` keeps the equilibration of the data the solver was built
 with, which the adaptive trust region's w_tr leaves behind by up to 1e5 (record 0047). Only a
 failure of the new solver too goes on to the retries above.
@@ -61,8 +61,7 @@ from . import trust_region
 from .initial import input_rollout
 from .linearization import Singular, linearize
 from .scaling import Scaling
-from .solver import GOOD_STATUS
-from .subproblem import Penalty, Solution, Subproblem
+from .subproblem import Penalty, Solution, Subproblem, usable
 
 
 @dataclass(kw_only=True)
@@ -165,18 +164,15 @@ def solve_ptr(
         _write(ctx, run, x0, d, it)
         t2 = time.perf_counter()
         sol = sub.solve()
-        refreshed = ""
-        if not _solved(sol) and _refreshable(ctx, run, it):
-            refreshed, sol = sol.status, _fresh_solve(ctx, run, x0, d, it)
         t3 = time.perf_counter()
-        if not _solved(sol):
+        if not usable(sol):
             if _retry(ctx, run):
                 continue
             if on_failure is not None:
                 on_failure(sub, it)
             return run.failed(it, sol.status)
         rec = _record(ctx, run, sol, it, singular, (t0, t1, t2, t3))
-        rec.refreshed = refreshed
+        rec.refreshed = sol.refreshed
         run.records.append(rec)
         run.restart_note = ""
         if on_iteration is not None:
@@ -481,41 +477,13 @@ def _model_violation(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
     return max(float(C[resolve_where(v.where, problem.K), j].max()) for j, v in enumerate(model.violations))
 
 
-def _write(ctx: _Context, run: _Run, x0: np.ndarray, d: Discretization, it: int, fresh: bool = False) -> None:
-    """Write the subproblem's values: the linearization and the trust region about the reference
-    (to a new Clarabel solver at the run's first iteration, or when ``fresh``)."""
+def _write(ctx: _Context, run: _Run, x0: np.ndarray, d: Discretization, it: int) -> None:
+    """Write the subproblem's values: the linearization and the trust region about the reference."""
     sc = ctx.sc
     penalty = Penalty.trust_region(run.w_tr, run.X, run.U, run.t_f, scaling=None if sc.identity else sc)
     if run.t_f is not None:
         penalty.w_t = sc.time_weight(run.w_tr)  # σ_J w_tr / S_t² (w_tr itself without scaling)
-    ctx.sub.write(x0, d, penalty, w_nu=ctx.settings.w_nu, fresh=fresh or it == run.first)
-
-
-def _refreshable(ctx: _Context, run: _Run, it: int) -> bool:
-    """Whether a failed subproblem may be solved again by a new Clarabel solver: its solver was
-    updated in place (not built for this iteration) and Clarabel equilibrates.
-
-    Why (record 0047): ``update`` keeps the equilibration scaling computed for the data the
-    solver was built with (the run's first subproblem, at the first w_tr); the adaptive trust
-    region then lowers w_tr by up to 1e5 (1 → creep_floor 1e-5), the trust-region block of P
-    by as much. The planar quadrotor's test state 3 (seed-1 policy) failed with NumericalError
-    at w_tr 1e-3, 1e-3, 6.25e-5 and 2.5e-4, the last ending the run; that subproblem, saved and
-    replayed by a new solver, is solved in 21 IPM iterations, and with this path every failed
-    subproblem of the run was. Without equilibration an update solves bitwise what a new solver
-    would: nothing to gain."""
-    return it != run.first and bool(ctx.sub.settings.equilibrate_enable)
-
-
-def _fresh_solve(ctx: _Context, run: _Run, x0: np.ndarray, d: Discretization, it: int) -> Solution:
-    """The same subproblem (reference, linearization, w_tr) solved by a new Clarabel solver,
-    equilibrated for this subproblem's own data; later iterations update that solver."""
-    _write(ctx, run, x0, d, it, fresh=True)
-    return ctx.sub.solve()
-
-
-def _solved(sol: Solution) -> bool:
-    """Whether the subproblem's solution is usable: a good status and finite values."""
-    return sol.status in GOOD_STATUS and bool(np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U)))
+    ctx.sub.write(x0, d, penalty, w_nu=ctx.settings.w_nu, fresh=(it == run.first))
 
 
 def _retry(ctx: _Context, run: _Run) -> bool:

@@ -32,7 +32,7 @@ from ..spec.settings import PTRSettings
 from ..util.files import read_text
 from .layout import RowBlock, SubproblemLayout, affine_data, buffers_enabled, build_layout
 from .scaling import Scaling, make_scaling
-from .solver import clarabel_settings
+from .solver import GOOD_STATUS, clarabel_settings
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -128,6 +128,14 @@ class Solution:
     t_in_clarabel: float = float("nan")  # wall time inside Clarabel's calls: build/update + solve [s]
     vb: np.ndarray | None = None  # (K, ns) virtual buffers used: pos(C_k x_k + D_k u_k + r_k)
     t_f: float | None = None  # the free final time (None: fixed)
+    # the status with which the in-place updated solver failed before a new solver (its own
+    # equilibration) solved this subproblem again (Subproblem.solve, record 0047); "" otherwise
+    refreshed: str = ""
+
+
+def usable(sol: Solution) -> bool:
+    """A good status and finite values: a solution an SCP step can take."""
+    return sol.status in GOOD_STATUS and bool(np.all(np.isfinite(sol.X)) and np.all(np.isfinite(sol.U)))
 
 
 class ClarabelUpdates:
@@ -153,6 +161,7 @@ class ClarabelUpdates:
         self.settings = settings
         self.solver: clarabel.DefaultSolver | None = None
         self._P_sent = False  # has update() sent P since the solver was built?
+        self.updated = False  # has the solver been updated in place since it was built?
         self.t_write = self.t_solve = float("nan")  # wall time of the last calls into Clarabel
 
     def send(
@@ -162,8 +171,9 @@ class ClarabelUpdates:
         t0 = time.perf_counter()
         if self.solver is None or (fresh and self.settings.equilibrate_enable):
             self.solver = clarabel.DefaultSolver(P, q, A, b, self.cones, self.settings)
-            self._P_sent = False
+            self._P_sent = self.updated = False
         else:
+            self.updated = True
             mv = memoryview
             update = {"q": mv(q), "A": mv(A.data), "b": mv(b)}  # type: ignore[arg-type]  # numpy: no __buffer__ stub before 3.12
             if P_changed or not self._P_sent:
@@ -186,6 +196,14 @@ class ClarabelUpdates:
     @property
     def t_in_clarabel(self) -> float:
         return self.t_write + self.t_solve
+
+    @property
+    def rebuild_may_help(self) -> bool:
+        """Whether a new solver could solve the data differently from this one: it was updated
+        in place since it was built and Clarabel equilibrates. ``update`` keeps the equilibration
+        scaling computed for the data the solver was built with; without equilibration an update
+        solves bitwise what a new solver would (tests/test_subproblem.py)."""
+        return self.updated and bool(self.settings.equilibrate_enable)
 
 
 class Subproblem:
@@ -569,8 +587,27 @@ class Subproblem:
                 )
 
     def solve(self) -> Solution:
+        """Clarabel's solution of the subproblem last written.
+
+        A solution that is not :func:`usable` from a solver updated in place, where Clarabel
+        equilibrates, is solved again at once by a new solver built from the same data, and
+        carries the first status in ``refreshed`` (decision record 0047). Why: ``update`` keeps
+        the equilibration scaling of the data the solver was built with (a trajectory's first
+        subproblem, at the first w_tr), and the adaptive trust region lowers w_tr, the trust
+        block of P with it, by up to 1e5; the planar quadrotor's subproblem that the updated
+        solver failed with NumericalError, replayed by a new solver, is solved in 21 IPM
+        iterations. A failure of the new solver too is the caller's (PTR's retries)."""
         sol, x = self.clarabel.solve()
-        return self._unpack(sol, x)
+        out = self._unpack(sol, x)
+        if usable(out) or not self.clarabel.rebuild_may_help:
+            return out
+        t_first = self.clarabel.t_in_clarabel
+        self.clarabel.send(self.P, self.q, self.A, self.b, P_changed=True, fresh=True)
+        sol, x = self.clarabel.solve()
+        again = self._unpack(sol, x)
+        again.refreshed = out.status
+        again.t_in_clarabel += t_first  # both solvers' time in Clarabel
+        return again
 
     def _unpack(self, sol: Any, x: list[float]) -> Solution:  # Clarabel's solution object is untyped
         var = self.lay.var
