@@ -305,7 +305,7 @@ def singular_summary(records: list[list[dict]]) -> str | None:
 
 
 def restart_summary(res: BatchResult) -> str | None:
-    """One line: which states restarted after an infeasible stall (ptr.restart), when, and
+    """One line: which states restarted (ptr.restart: after an infeasible stall or a failed subproblem), when, and
     whether they converged (None when none did)."""
     made = [(i, restarts_of(recs)) for i, recs in enumerate(res.records)]
     made = [(i, r) for i, r in made if r]
@@ -318,7 +318,7 @@ def restart_summary(res: BatchResult) -> str | None:
     )
     first = made[0][1][0].split(": ", 1)[1]
     return (
-        f"restarts after an infeasible stall: {len(made)} state{'s' if len(made) != 1 else ''} ({each}; first: "
+        f"restarts (ptr.restart): {len(made)} state{'s' if len(made) != 1 else ''} ({each}; first: "
         f"{first}); each is in the .jsonl"
     )
 

@@ -41,6 +41,9 @@ paper's rule where its linearization cannot meet the dynamics (Σ‖ν‖₁ con
 within ε_tr, :func:`gps_casadi.scp.trust_region.infeasible_stall`) starts again from the rollout
 of its iterate's inputs (:func:`_restarted`), at most ``max_restarts`` times; the iterations go
 on counting, and the first record of a restart says why in its ``restart`` field (record 0040).
+So does a run before the paper's rule whose subproblem fails with the retries spent
+(:func:`_restarted_after_failure`, record 0049), from the rollout of the last accepted iterate's
+inputs, instead of ending in the solver's status.
 """
 
 from __future__ import annotations
@@ -168,6 +171,10 @@ def solve_ptr(
         if not usable(sol):
             if _retry(ctx, run):
                 continue
+            restarted = _restarted_after_failure(ctx, run, x0, it, sol.status)
+            if restarted is not None:
+                ctx, run = ctx.restarted(), restarted
+                continue
             if on_failure is not None:
                 on_failure(sub, it)
             return run.failed(it, sol.status)
@@ -184,7 +191,7 @@ def solve_ptr(
         if stop is not None:
             return stop
         run.last_cost = rec.cost
-        if run.restarts < settings.restarts and run.paper_it < 0 and it < settings.max_iterations:
+        if _may_restart(ctx, run, it):
             restarted = _restarted(ctx, run, x0, it)
             if restarted is not None:
                 ctx, run = ctx.restarted(), restarted
@@ -267,7 +274,7 @@ class _Run:
     watched: bool = False  # whether the run's one watchdog trial was made
     ahead: tuple[Discretization, list[Singular]] | None = None  # the linearization at (X, U), made early
     first: int = 1  # the first iteration of this run: 1, or that of its last restart (ptr.restart)
-    restarts: int = 0  # the restarts made after infeasible stalls
+    restarts: int = 0  # the restarts made (after infeasible stalls and failed subproblems)
     restart_note: str = ""  # why the next iteration starts a restart (its record says so)
 
     @staticmethod
@@ -598,6 +605,39 @@ def _restarted(ctx: _Context, run: _Run, x0: np.ndarray, it: int) -> _Run | None
     note = _infeasible_stall(ctx, run, it)
     if note is None:
         return None
+    return _from_rollout(ctx, run, x0, it, note)
+
+
+def _may_restart(ctx: _Context, run: _Run, it: int) -> bool:
+    """Whether the run may restart after iteration ``it``: a restart left (``ptr.restart``,
+    ``max_restarts``), the paper rule not yet held, and an iteration left within its limit."""
+    return run.restarts < ctx.settings.restarts and run.paper_it < 0 and it < ctx.settings.max_iterations
+
+
+def _restarted_after_failure(ctx: _Context, run: _Run, x0: np.ndarray, it: int, status: str) -> _Run | None:
+    """After iteration ``it``'s subproblem failed with ``status`` on the updated and on a new
+    solver and the retries are spent: where the run may restart (:func:`_may_restart`), a new
+    run from the rollout of the reference's inputs, as after an infeasible stall (record 0049).
+
+    Why: the failures come where w_tr has fallen far below the first weight and the iterate is
+    feasible (the planar quadrotor from a GPS policy: at the creep floor w_tr 1e-5, Σν 1e-13,
+    NumericalError on four iterations, the replayed subproblem failing on a new solver too; Clarabel
+    solves it without equilibration). The reference the retries started from is the last accepted
+    iterate; its rollout from x_0 has no defect, and a new run from it at the first w_tr writes
+    a subproblem whose trust block is back at the scale the solver handles, with a new solver
+    (the first write of a run is fresh). None: no restart (the run fails as before)."""
+    if not _may_restart(ctx, run, it):
+        return None
+    retries = ctx.settings.optimal.retries
+    note = f"subproblem {status} at iteration {it} (w_tr {run.w_tr:.3g}), no retry left of {retries}"
+    return _from_rollout(ctx, run, x0, it, note)
+
+
+def _from_rollout(ctx: _Context, run: _Run, x0: np.ndarray, it: int, note: str) -> _Run | None:
+    """A new run after iteration ``it`` from the rollout of ``run``'s reference inputs
+    (:func:`gps_casadi.scp.initial.input_rollout`) with its t_f, starting with a record whose
+    ``restart`` is ``note`` and the restart's count; None where the rollout is not finite (then
+    no more restarts are tried)."""
     X = input_rollout(ctx.disc, x0, run.U, run.t_f)
     if not np.all(np.isfinite(X)):
         run.restarts = ctx.settings.restarts

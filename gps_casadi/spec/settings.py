@@ -636,14 +636,18 @@ class PTRSettings:
     # Record 0040: an infeasible stall (Σν > ε_ν constant to 1 % for 3 iterations with the step
     # within ε_tr and ν the iterate's own defect: the linearization's least residual) restarts
     # from the rollout of the iterate's inputs; the pendulum's test state 5 stalled at Σν = 0.03
-    # from any guess on the straight line. Off with the fixed trust region: the paper's algorithm
+    # from any guess on the straight line. Off with the fixed trust region: the paper's algorithm.
+    # Record 0049: so does a subproblem that fails with the retries spent (the planar quadrotor
+    # from a GPS policy, NumericalError at the creep floor from a feasible iterate)
     restart: Switch = switch(
         "auto",
         "after an infeasible stall before the paper rule (Σ‖ν‖₁ + Σ vb > ε_ν, unchanged to 1 % over 3 iterations "
         "whose steps are within ε_tr, and equal to the iterate's own defect: the linearization's least residual) "
         "PTR restarts from the rollout x_{k+1} = F(x_k, u_k) of the iterate's inputs from x_0, w_tr back at `w_tr` "
-        "(gps_casadi/scp/trust_region.py `infeasible_stall`, decision record 0040); the iterations before count "
-        "in the limit; `auto`: on with the adaptive trust region, off with the fixed one (the rocket problems)",
+        "(gps_casadi/scp/trust_region.py `infeasible_stall`, decision record 0040), and so after a subproblem "
+        "the solver fails before the paper rule with `optimal.retries` spent, from the last accepted iterate's "
+        "inputs (record 0049); the iterations before count in the limit; `auto`: on with the adaptive trust "
+        "region, off with the fixed one (the rocket problems)",
         tier="expert",
         booleans=("on", "off"),
     )
@@ -712,7 +716,7 @@ class PTRSettings:
 
     @property
     def restarts(self) -> int:
-        """How many restarts after an infeasible stall a run may make: ``max_restarts`` where
+        """How many restarts (after an infeasible stall or a failed subproblem) a run may make: ``max_restarts`` where
         ``restart`` is on (``auto``: with the adaptive trust region), else 0."""
         on = self.restart == "on" or (self.restart == "auto" and self.trust_region == "adaptive")
         return self.max_restarts if on else 0
