@@ -261,6 +261,16 @@ def on_policy_reach(problem: Problem) -> str:
     return reach
 
 
+def polish_steps(problem: Problem, iteration: int) -> int:
+    """``gps.train.polish_steps`` resolved for the polish after GPS iteration ``iteration``
+    (0-based): ``auto`` is 3 × that iteration's ``train.steps`` under a scaled PTR and none with
+    ``ptr.scaling: none`` (the paper's Algorithm 1; the golden policy). Why: each iteration's fit
+    stops after a fixed number of steps at ``lr_final``, so the kept network is one draw of the
+    fit's noise (record 0028); a longer fit down to ``polish_lr_final`` took PTR from the quick
+    suite's policies to the paper rule in fewer iterations on most vehicles (record 0048)."""
+    return problem.gps.train.polish_steps_at(iteration, problem.ptr.scaling != "none")
+
+
 def within_reach(U_hat: np.ndarray, U_label: np.ndarray, S_u: np.ndarray) -> np.ndarray:
     """(N, n, K) mask of the on-policy nodes kept under ``on_policy_reach: inputs``, for the
     references' inputs U_hat (N, K, nu) and their rollouts' labels U_label (N, n, K, nu): node k
@@ -919,9 +929,10 @@ class GPSRun:
         final = st.iteration  # the iteration whose network is written (1-based)
         if keep_mode(p) == "best" and st.iteration:
             final = extra["selected_iteration"] = self.keep_best(st)
-        if g.train.polish_steps and st.iteration and (st.stopped or st.iteration >= g.max_iterations):
+        steps = polish_steps(p, final - 1) if st.iteration else 0
+        if steps and (st.stopped or st.iteration >= g.max_iterations):
             self.polish_log = self.polish(final - 1)
-            extra["polish_steps"] = g.train.polish_steps
+            extra["polish_steps"] = steps
         save_policy(self.policy, self.run_dir.policy, extra)
         return st
 
@@ -945,6 +956,7 @@ class GPSRun:
         mode (decision record 0028 in docs/decisions/). The polish starts from the last
         iteration's network and optimizer (the checkpoint, so a resumed run repeats it bitwise)."""
         p, tr = self.p, self.g.train
+        steps = polish_steps(p, it)
         val = self.datasets()["validation"]
 
         def validation() -> dict:
@@ -957,7 +969,7 @@ class GPSRun:
         fr = self.trainer.fit(
             xs,
             us,
-            tr.polish_steps,
+            steps,
             tr.batch,
             tr.lr,
             tr.polish_lr_final,
@@ -967,7 +979,7 @@ class GPSRun:
         t_fit = time.perf_counter() - t0
         info = {
             "iteration": it + 1,
-            "steps": tr.polish_steps,
+            "steps": steps,
             "lr": tr.lr,
             "lr_final": tr.polish_lr_final,
             "loss": tr.polish_loss,
@@ -980,7 +992,7 @@ class GPSRun:
         after = info["validation_after"]
         changes = ", ".join(f"{k} {before[k]:.4g} -> {after[k]:.4g}" for k in before if k.startswith("final_"))
         self.say(
-            f"polish: {tr.polish_steps} Adam steps on iteration {it + 1}'s samples in {t_fit:.1f} s "
+            f"polish: {steps} Adam steps on iteration {it + 1}'s samples in {t_fit:.1f} s "
             f"(loss {fr.loss_last:.2e}); validation {changes or 'cost'}"
             + ("" if changes else f" {before['cost']:.5g} -> {after['cost']:.5g}")
         )

@@ -401,6 +401,8 @@ def _check_polish_loss(data: dict, problem: Problem, loc: Located, issues: list[
         if not input_only
         else "gps.train.polish_steps is 0 (no polish)"
         if not g.train.polish_steps
+        else "gps.train.polish_steps is auto, none with ptr.scaling: none (no polish)"
+        if not g.train.polish_steps_at(g.max_iterations - 1, problem.settings.ptr.scaling != "none")
         else None
     )
     if why:

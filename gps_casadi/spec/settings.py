@@ -768,6 +768,12 @@ class NetworkSettings:
     )
 
 
+# gps.train.polish_steps: auto, the polish's steps per step of the iteration it polishes: 3 × (a
+# polish of 3000 steps after 1000-step iterations) took PTR from the suite's GPS policies to the paper
+# rule in fewer iterations on most vehicles and hurt none (decision record 0048)
+AUTO_POLISH_FACTOR = 3
+
+
 @schema
 @dataclass(frozen=True)
 class TrainSettings:
@@ -783,13 +789,15 @@ class TrainSettings:
     samples_from: SamplesFrom = switch(
         "latest", "fit this iteration's samples (`latest`) or all iterations' so far (`all`)", tier="expert"
     )
-    polish_steps: int = setting(
-        0,
-        integer(0),
+    polish_steps: int | Literal["auto"] = setting(
+        "auto",
+        count_or_auto,
         "after the last GPS iteration, one more fit of this many Adam steps on its training data, from its "
         "network and optimizer, the learning rate decaying from `lr` to `polish_lr_final`; written to "
         "`RUN/polish.json` (loss, validation before and after). Every iteration's fit ends after a fixed number "
-        "of steps, so the last network is one noisy draw; 0: none (the paper)",
+        "of steps, so the last network is one noisy draw; 0: none (the paper). auto: 3 × the `steps` of the "
+        "iteration it polishes under a scaled PTR (ptr.scaling other than none), 0 with ptr.scaling: none "
+        "(decision record 0048)",
         tier="expert",
     )
     polish_lr_final: float = setting(1e-5, positive, "the polish fit's last learning rate", tier="expert")
@@ -816,6 +824,15 @@ class TrainSettings:
     def steps_at(self, iteration: int) -> int:
         """Adam steps of GPS iteration ``iteration`` (0-based; a schedule's last entry repeats)."""
         return schedule_at(self.steps, iteration)
+
+    def polish_steps_at(self, iteration: int, scaled: bool) -> int:
+        """The polish fit's Adam steps after GPS iteration ``iteration`` (0-based, the one it
+        polishes), ``scaled``: ptr.scaling is not ``none``. ``auto``: :data:`AUTO_POLISH_FACTOR` ×
+        that iteration's ``steps`` under a scaled PTR, none (0, the paper's Algorithm 1) unscaled."""
+        if self.polish_steps == "auto":
+            return AUTO_POLISH_FACTOR * self.steps_at(iteration) if scaled else 0
+        assert not isinstance(self.polish_steps, str)
+        return self.polish_steps
 
 
 @schema
