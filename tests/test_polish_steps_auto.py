@@ -1,4 +1,4 @@
-"""gps.train.polish_steps: auto (decision record 0048): 3 × the polished iteration's Adam steps
+"""gps.train.polish_steps: auto (decision record 0048): 2 × the polished iteration's Adam steps
 under a scaled PTR, no polish with ptr.scaling: none (the paper's Algorithm 1, the golden
 policy's problem); an integer is taken as written; a projected polish is refused where auto
 resolves to no polish."""
@@ -22,14 +22,14 @@ def _with_train(problem, **train):
     return problem.with_settings(gps=replace(problem.gps, train=replace(problem.gps.train, **train)))
 
 
-def test_auto_polishes_three_times_the_iterations_steps_under_a_scaled_ptr():
+def test_auto_polishes_twice_the_iterations_steps_under_a_scaled_ptr():
     p = load_problem(REPO / "problems" / "quadrotor_quick.yaml")  # ptr.scaling auto, 1000 steps per iteration
     assert p.ptr.scaling != "none" and p.gps.train.polish_steps == "auto"
-    assert AUTO_POLISH_FACTOR == 3
-    assert [polish_steps(p, i) for i in range(p.gps.max_iterations)] == [3000] * p.gps.max_iterations
+    assert AUTO_POLISH_FACTOR == 2
+    assert [polish_steps(p, i) for i in range(p.gps.max_iterations)] == [2000] * p.gps.max_iterations
     # a schedule: the steps of the iteration the polish starts from (gps.keep: best may pick an early one)
     q = _with_train(p, steps=(1000, 2000))
-    assert (polish_steps(q, 0), polish_steps(q, 1), polish_steps(q, 5)) == (3000, 6000, 6000)
+    assert (polish_steps(q, 0), polish_steps(q, 1), polish_steps(q, 5)) == (2000, 4000, 4000)
 
 
 def test_auto_is_no_polish_in_the_papers_mode():
@@ -40,7 +40,7 @@ def test_auto_is_no_polish_in_the_papers_mode():
     assert polish_steps(paper, paper.gps.max_iterations - 1) == 0
     # the same problem scaled polishes: the rule follows ptr.scaling, not the vehicle
     scaled = tiny.with_settings(ptr=replace(tiny.ptr, scaling="auto"))
-    assert polish_steps(scaled, 1) == 3 * tiny.gps.train.steps_at(1)
+    assert polish_steps(scaled, 1) == 2 * tiny.gps.train.steps_at(1)
 
 
 def test_an_integer_polish_is_taken_as_written():

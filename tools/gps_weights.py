@@ -61,7 +61,7 @@ def _put(data: dict, key: str, value) -> None:
 # half-widths. Record 0045: 48 training and 8 validation states and a [64, 64] network (were 6, 2
 # and [32, 32]): on 6 states a swing-up's or the planar quadrotor's policy is fitted on 30
 # trajectories of a 4-D box, and the best iteration was chosen on 2 validation rollouts. No polish
-# key: the schema's `gps.train.polish_steps: auto` polishes 3 × 1000 steps after the kept iteration
+# key: the schema's `gps.train.polish_steps: auto` polishes 2 × 1000 steps after the kept iteration
 # (record 0048; `--variant "nopolish:gps.train.polish_steps=0"` is the recipe before it).
 QUICK_GPS = {
     "samples": 4,

@@ -263,11 +263,11 @@ def on_policy_reach(problem: Problem) -> str:
 
 def polish_steps(problem: Problem, iteration: int) -> int:
     """``gps.train.polish_steps`` resolved for the polish after GPS iteration ``iteration``
-    (0-based): ``auto`` is 3 × that iteration's ``train.steps`` under a scaled PTR and none with
+    (0-based): ``auto`` is 2 × that iteration's ``train.steps`` under a scaled PTR and none with
     ``ptr.scaling: none`` (the paper's Algorithm 1; the golden policy). Why: each iteration's fit
     stops after a fixed number of steps at ``lr_final``, so the kept network is one draw of the
-    fit's noise (record 0028); a longer fit down to ``polish_lr_final`` took PTR from the quick
-    suite's policies to the paper rule in fewer iterations on most vehicles (record 0048)."""
+    fit's noise (record 0028); a longer fit down to ``polish_lr_final`` lifted the quick suite's
+    bar from 14 to 17 of 22 (vehicle, seed) pairs, losing none (record 0048)."""
     return problem.gps.train.polish_steps_at(iteration, problem.ptr.scaling != "none")
 
 

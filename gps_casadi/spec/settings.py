@@ -768,10 +768,11 @@ class NetworkSettings:
     )
 
 
-# gps.train.polish_steps: auto, the polish's steps per step of the iteration it polishes: 3 × (a
-# polish of 3000 steps after 1000-step iterations) took PTR from the suite's GPS policies to the paper
-# rule in fewer iterations on most vehicles and hurt none (decision record 0048)
-AUTO_POLISH_FACTOR = 3
+# gps.train.polish_steps: auto, the polish's steps per step of the iteration it polishes: 2 × (2000
+# steps after 1000-step iterations) lifted the quick suite's bar from 14 to 17 of 22 pairs and lost
+# none; 3 × and 4 × cut PTR's mean iterations further but lost the quadrotor's seed 1, trained on a
+# 4-state grid (decision record 0048)
+AUTO_POLISH_FACTOR = 2
 
 
 @schema
@@ -795,7 +796,7 @@ class TrainSettings:
         "after the last GPS iteration, one more fit of this many Adam steps on its training data, from its "
         "network and optimizer, the learning rate decaying from `lr` to `polish_lr_final`; written to "
         "`RUN/polish.json` (loss, validation before and after). Every iteration's fit ends after a fixed number "
-        "of steps, so the last network is one noisy draw; 0: none (the paper). auto: 3 × the `steps` of the "
+        "of steps, so the last network is one noisy draw; 0: none (the paper). auto: 2 × the `steps` of the "
         "iteration it polishes under a scaled PTR (ptr.scaling other than none), 0 with ptr.scaling: none "
         "(decision record 0048)",
         tier="expert",
