@@ -82,15 +82,18 @@ gps:
   # the problem's scales; the paper's Algorithm 1 is problems/rocket_paper.yaml.
   # sigma of the initial-state noise (per state; roll/pitch/yaw in degrees), shrunk every iteration
   sigma: {rx: 0.1, ry: 0.1, rz: 0.1, vx: 0.05, vy: 0.05, vz: 0.05, roll_deg: 3.0, pitch_deg: 3.0, yaw_deg: 3.0}
-  # the samples' LQR teacher lands the policy's states on the pad: with Q_f = 10 Q (the schema's)
-  # from node 5 at |dr_f| 0.0192, with 100 Q at 0.0076 (tools/teacher_gap.py); quick validation
-  # |dr_f| 0.0254 -> 0.0160 (record 0041)
-  lqr: {Q_f_factor: 100.0}
+  # the samples' LQR teacher lands the policy's states on the pad: from node 10 of iteration 6's
+  # rollouts at |dr_f| 0.0098 with Q_f = 100 Q, 0.0031 with 1000 Q (tools/teacher_gap.py); test
+  # |dr_f| 0.0056 -> 0.0033, attitude 0.16 -> 0.08 deg, PTR 1.42 -> 1.26 (records 0043, 0050)
+  lqr: {Q_f_factor: 1000.0}
   # the optimum rides the glide slope and the thrust bounds: a wider network than the paper's
   # 3 x 50 (record 0026)
   network: {hidden: [128, 128, 128]}
-  # 8 GPS iterations of 10000 Adam steps, then a polish of 60000 (records 0028, 0044)
-  train: {steps: 10000, polish_steps: 60000}
+  # 8 GPS iterations of 10000 Adam steps, then a polish of 60000 (records 0028, 0044) through the
+  # deployed input projection: the last interval's inputs sit on the gimbal bound, where a raw fit's
+  # errors are cut on one side only (wy and vx biases; 76 -> 89 rollouts meet the final
+  # conditions, PTR 1.26 -> 1.22; records 0046, 0050)
+  train: {steps: 10000, polish_steps: 60000, polish_loss: projected}
   max_iterations: 8
   min_iterations: 8
   # each iteration's policy-penalized step moves the references off the optimum and 5 guarded

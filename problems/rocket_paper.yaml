@@ -4,7 +4,7 @@
 # straight-line guess, 3 x 50 network, w_trp = 10, S = 20). It reproduces Tables 2 and 3 as
 # docs/REPRODUCTION.md states; rocket.yaml itself trains with the schema's default recipe.
 # Every setting below was the whole of rocket.yaml's ptr and gps sections until 2026-12-24 (rocket.yaml
-# keeps the input guess; polish_steps: 0 undoes its polish).
+# keeps the input guess; polish_steps: 0 and polish_loss: raw undo its polish).
 extends: rocket.yaml
 
 initial_states:
@@ -67,7 +67,8 @@ gps:
   # samples_from: latest (this iteration's samples) measured |dr_f| ~0.005 against ~0.019 when
   # all iterations' samples are kept (decision record 0011 in docs/decisions/): early samples
   # sit around poor trajectories.
-  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000], samples_from: latest, polish_steps: 0}
+  train: {batch: 512, lr: 1.0e-3, lr_final: 1.0e-4, steps: [10000, 15000], samples_from: latest, polish_steps: 0,
+         polish_loss: raw}
   eps_J: 1.0e-4
   max_iterations: 18
   # The paper's stop (|dJ_val| < eps_J) fires while the boundary errors still fall (measured:

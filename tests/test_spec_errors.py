@@ -482,7 +482,7 @@ CASES = [
     (
         "skip_unknown_state",
         "problem",
-        [("lqr: {Q_f_factor: 100.0}", "lqr: {Q_f_factor: 100.0, skip_states: [mass]}")],
+        [("lqr: {Q_f_factor: 1000.0}", "lqr: {Q_f_factor: 1000.0, skip_states: [mass]}")],
         [],
         "skip_states: [mass]",
         ["gps.lqr.skip_states", "unknown state 'mass'"],
@@ -490,7 +490,7 @@ CASES = [
     (
         "lqr_weight_unknown_state",
         "problem",
-        [("lqr: {Q_f_factor: 100.0}", "lqr: {Q_f_factor: 100.0, Q_states: {quat: 10}}")],
+        [("lqr: {Q_f_factor: 1000.0}", "lqr: {Q_f_factor: 1000.0, Q_states: {quat: 10}}")],
         [],
         "Q_states: {quat",
         ["gps.lqr.Q_states.quat", "unknown state or state group 'quat'"],
@@ -498,7 +498,7 @@ CASES = [
     (
         "lqr_terminal_weight_unknown_state",
         "problem",
-        [("lqr: {Q_f_factor: 100.0}", "lqr: {Q_f_factor: 100.0, Q_f_states: {q: 30, omega: 10}}")],
+        [("lqr: {Q_f_factor: 1000.0}", "lqr: {Q_f_factor: 1000.0, Q_f_states: {q: 30, omega: 10}}")],
         [],
         "Q_f_states: {q: 30, omega",
         ["gps.lqr.Q_f_states.omega", "unknown state or state group 'omega'"],
@@ -506,7 +506,7 @@ CASES = [
     (
         "lqr_terminal_weight_negative",
         "problem",
-        [("lqr: {Q_f_factor: 100.0}", "lqr: {Q_f_factor: 100.0, Q_f_states: {q: -30}}")],
+        [("lqr: {Q_f_factor: 1000.0}", "lqr: {Q_f_factor: 1000.0, Q_f_states: {q: -30}}")],
         [],
         "Q_f_states: {q: -30}",
         ["gps.lqr.Q_f_states.q", "-30"],
