@@ -403,3 +403,35 @@ def test_teachers_law_hands_over_from_the_policy_to_the_samples_law(tiny_run):
     assert parse_weights("q=30, w=10") == (("q", 30.0), ("w", 10.0))
     with pytest.raises(InputError, match="expected name=weight, got 'q'"):
         parse_weights("q")
+
+
+def test_teachers_law_from_an_iterations_checkpoint(tiny_run):
+    """checkpoint_teacher (tools/teacher_gap.py --iteration N): the policy and the references of iteration N's
+    checkpoint. The last iteration's references are last_references' to the bit; the network is
+    the one that iteration's fit left (its rollouts are the case's own, handed over at K−1); an
+    iteration without a checkpoint is a one-line error naming those there are."""
+    import torch
+
+    from gps_casadi.errors import InputError
+    from gps_casadi.formats.rundir import load_run_problem
+    from gps_casadi.learning.deploy import deployed_projection, rollout
+    from gps_casadi.learning.gps import lqr_weights
+    from gps_casadi.learning.network import torch_load
+    from gps_casadi.learning.teacher import checkpoint_teacher, last_references, teacher_case, teacher_rollouts
+
+    problem = load_run_problem(tiny_run)
+    ckpts = sorted((tiny_run / "checkpoints").glob("iter_*.pt"))
+    last = int(ckpts[-1].stem.split("_")[1])
+    name, policy, Xr, Ur = checkpoint_teacher(problem, tiny_run, last)
+    name_l, Xl, Ul = last_references(tiny_run)
+    assert name == name_l
+    np.testing.assert_array_equal(Xr, Xl)
+    np.testing.assert_array_equal(Ur, Ul)
+    saved = torch_load(ckpts[-1])["policy"]
+    for key, value in policy.state_dict().items():
+        assert torch.equal(value, saved[key]), key
+    case = teacher_case(problem, policy, *lqr_weights(problem), Xr[:3], Ur[:3])
+    X, _ = rollout(policy, problem, case.disc, Xr[:3, 0], deployed_projection(problem))
+    np.testing.assert_array_equal(teacher_rollouts(problem, case, problem.K - 1), X)
+    with pytest.raises(InputError, match=rf"--iteration 99: no checkpoint of that iteration \(the run has 1, {last}\)"):
+        checkpoint_teacher(problem, tiny_run, 99)

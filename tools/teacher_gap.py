@@ -9,6 +9,10 @@ with fixed final values (gps_casadi.learning.teacher, decision record 0032). ``-
 
     python tools/teacher_gap.py runs/precise_deep
     python tools/teacher_gap.py runs/precise_deep --Q-f-factor 100 --Q-f-states q=30,w=10
+    python tools/teacher_gap.py runs/rocket --iteration 6 --count 60 --Q-f-factor 1000
+
+``--iteration N`` takes the policy and the references of GPS iteration N's checkpoint (before
+any polish; also while the run goes on) instead of the run's policy.pt and last references.
 """
 
 from __future__ import annotations
@@ -21,9 +25,11 @@ import numpy as np
 
 from gps_casadi.errors import GpsCasadiError
 from gps_casadi.evaluation.run import load_run
+from gps_casadi.formats.rundir import load_run_problem
 from gps_casadi.learning.network import load_policy
 from gps_casadi.learning.teacher import (
     check_handover,
+    checkpoint_teacher,
     last_references,
     mean_final_errors,
     parse_weights,
@@ -38,16 +44,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("run_dir", type=Path, help="a standalone run (its last checkpoint's references)")
     ap.add_argument("--count", type=int, default=100, help="first N training states (default 100)")
     ap.add_argument("--from", dest="nodes", default="5,10,15,20", help="nodes k0 of the hand-over (default 5,10,15,20)")
+    ap.add_argument("--iteration", type=int, help="GPS iteration N's checkpoint: its policy and references")
     ap.add_argument("--Q-f-factor", type=float, help="replace gps.lqr.Q_f_factor")
     ap.add_argument("--Q-f-states", help="replace gps.lqr.Q_f_states, e.g. q=30,w=10")
     ap.add_argument("--Q-states", help="replace gps.lqr.Q_states")
     args = ap.parse_args(argv)
     try:
-        problem, _, policies = load_run(args.run_dir)
         nodes = [int(s) for s in args.nodes.split(",")]
-        check_handover(problem, nodes)
-        name, Xr, Ur = last_references(args.run_dir)
-        policy = load_policy(policies["gps"], problem.model.nx, problem.model.nu)[0]
+        if args.iteration is None:
+            problem, _, policies = load_run(args.run_dir)
+            check_handover(problem, nodes)
+            name, Xr, Ur = last_references(args.run_dir)
+            policy = load_policy(policies["gps"], problem.model.nx, problem.model.nu)[0]
+        else:
+            problem = load_run_problem(args.run_dir)
+            check_handover(problem, nodes)
+            name, policy, Xr, Ur = checkpoint_teacher(problem, args.run_dir, args.iteration)
         weights = {
             k: parse_weights(v) if v else None
             for k, v in (("Q_f_states", args.Q_f_states), ("Q_states", args.Q_states))

@@ -65,11 +65,39 @@ def parse_weights(text: str) -> Weights:
 
 def last_references(run_dir: Path) -> tuple[str, np.ndarray, np.ndarray]:
     """(file name, X, U) of the references of a standalone run's last checkpoint."""
+    path = _checkpoint(run_dir, None)
+    obj = torch_load(path)  # bounded: a regular file within the binary limit
+    return path.name, obj["X"].numpy(), obj["U"].numpy()
+
+
+def checkpoint_teacher(problem: Problem, run_dir: Path, iteration: int) -> tuple[str, Policy, np.ndarray, np.ndarray]:
+    """(file name, policy, X, U) of GPS iteration ``iteration``'s checkpoint: the network as that
+    iteration's fit left it (before any polish) and the references its samples were drawn around,
+    so that the teacher can be measured during a run, or at an iteration other than the last."""
+    path = _checkpoint(run_dir, iteration)
+    obj = torch_load(path)  # bounded: a regular file within the binary limit
+    g, m = problem.gps, problem.model
+    policy = Policy(m.nx, m.nu, list(g.network.hidden), g.network.activation)
+    try:
+        policy.load_state_dict(obj["policy"])
+    except (KeyError, RuntimeError) as exc:
+        first = (str(exc).splitlines() or [""])[0][:200]
+        raise InputError(f"{path}: policy: expected the network gps.network describes, got {first}") from None
+    return path.name, policy, obj["X"].numpy(), obj["U"].numpy()
+
+
+def _checkpoint(run_dir: Path, iteration: int | None) -> Path:
+    """checkpoints/iter_<iteration>.pt of a standalone run (None: the last one)."""
     ckpts = sorted((Path(run_dir) / "checkpoints").glob("iter_*.pt"))
     if not ckpts:
         raise InputError(f"{run_dir}: no checkpoints/iter_*.pt (an ensemble's are under members/m<j>/)")
-    obj = torch_load(ckpts[-1])  # bounded: a regular file within the binary limit
-    return ckpts[-1].name, obj["X"].numpy(), obj["U"].numpy()
+    if iteration is None:
+        return ckpts[-1]
+    path = Path(run_dir) / "checkpoints" / f"iter_{iteration:03d}.pt"
+    if not path.is_file():
+        have = ", ".join(str(int(c.stem.split("_")[1])) for c in ckpts)
+        raise InputError(f"{run_dir}: --iteration {iteration}: no checkpoint of that iteration (the run has {have})")
+    return path
 
 
 def teacher_weights(
