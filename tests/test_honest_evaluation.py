@@ -51,6 +51,34 @@ def test_a_rollout_meets_the_final_conditions_only_within_the_tolerance(point):
     assert M.meets_final(point, X, tol).tolist() == [True, True, False, False]
 
 
+def test_the_misses_are_counted_by_component(point):
+    """final_misses names the fixed final components and marks each one a rollout misses;
+    meets_final is no miss in its row; rollout_gaps counts the misses by component over the
+    states with an optimum, and the report prints them beside the misses."""
+    m = point.model
+    tol = M.final_tolerances(point, M.state_scales(point), 1e-2)
+    X = _landed(point, 4)
+    px, vy = m.state_index("px"), m.state_index("vy")
+    X[1, -1, px] += 1.1 * tol[px]
+    X[2, -1, px] -= 1.1 * tol[px]
+    X[2, -1, vy] += 1.1 * tol[vy]
+    X[3, -1, vy] -= 1.1 * tol[vy]
+    names, missed = M.final_misses(point, X, tol)
+    fixed = ~np.isnan(point.final_state_target())
+    assert names == [n for n, f in zip(m.state_names, fixed, strict=True) if f]
+    assert missed[:, names.index("px")].tolist() == [False, True, True, False]
+    assert missed[:, names.index("vy")].tolist() == [False, False, True, True]
+    assert M.meets_final(point, X, tol).tolist() == (~missed.any(axis=1)).tolist() == [True, False, False, False]
+    optimal = {"straight-line": {"cost": [1.0, 1.0, float("nan"), 1.0], "converged": [True, True, False, True]}}
+    hits = {"gps": ~missed.any(axis=1)}
+    g = S.rollout_gaps({"gps": np.ones(4)}, hits, optimal, 1e-3, 1e-2, {"gps": (names, missed)})["gps"]
+    assert g["misses_by_component"] == {"px": 1, "vy": 1}  # state 2 (both) has no optimum
+    result = _table3_result(50)
+    result["table3"]["rollout_optimality"]["gps"]["misses_by_component"] = {"px": 1, "vy": 1}
+    row = next(line for line in report.markdown(point, result, []).splitlines() if line.startswith("| gps | 2 |"))
+    assert "| 1 (px 1, vy 1) |" in row
+
+
 def test_a_miss_cheaper_than_the_optimum_is_no_success():
     """The cart-pole case: rollouts that never reach the target end cheaper than the optimum
     (negative gaps); they count as misses, not as within the tolerance, and leave the gap alone."""

@@ -78,10 +78,10 @@ def main(argv: list[str] | None = None) -> int:
             + " | ".join(f"{m:+.4f} / {a:.4f}" for m, a in zip(e.mean(0), np.abs(e).mean(0), strict=True))
             + " |"
         )
-    tol = M.final_tolerances(problem, M.state_scales(problem), problem.settings.evaluation.final_tol)[fixed]
-    for v, (X, _U, _) in roll.items():  # the evaluation's misses (metrics.meets_final), by component
-        over = np.abs(X[:, -1, fixed] - xf[fixed]) > tol
-        per = {c: int(n) for c, n in zip(cols, over.sum(axis=0), strict=True) if n}
+    tol = M.final_tolerances(problem, M.state_scales(problem), problem.settings.evaluation.final_tol)
+    for v, (X, _U, _) in roll.items():  # the evaluation's misses (metrics.final_misses), by component
+        names, over = M.final_misses(problem, X, tol)
+        per = {c: int(n) for c, n in zip(names, over.sum(axis=0), strict=True) if n}
         console.print(f"{v}: {int(over.any(axis=1).sum())} of {len(X0)} miss the final conditions; by component {per}")
     T = {v: np.linalg.norm(U[:, :, :3], axis=-1) for v, (_, U, _) in roll.items()}
     console.print(

@@ -114,12 +114,12 @@ def score(out: Path, optimal: dict, ex, with_optimal_stop: bool = False) -> dict
     problem, sets, policies = load_run(out)
     t2, _, costs = table2_metrics(problem, sets, {"gps": policies["gps"]}, ex)
     ev = problem.settings.evaluation
-    c, hit = costs[("test", "gps")]
+    c, hit, missed = costs[("test", "gps")]
     guesses, _ = initial_guesses(problem, sets["test"], {"gps": policies["gps"]})
     opt_summary = None
     if with_optimal_stop:
         optimal, opt_summary = optimal_stop(problem, sets["test"], guesses["gps"], optimal, ex)
-    gaps = S.rollout_gaps({"gps": c}, {"gps": hit}, optimal, ev.gap_tol, ev.final_tol)["gps"]
+    gaps = S.rollout_gaps({"gps": c}, {"gps": hit}, optimal, ev.gap_tol, ev.final_tol, {"gps": missed})["gps"]
     default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
     sw = S.run_sweep(problem, sets["test"], guesses["gps"], [default], ex)
     ptr = S.iteration_stats(sw.iterations[:, 0], sw.converged[:, 0])
@@ -201,7 +201,7 @@ def main(argv: list[str] | None = None) -> int:
             )
     g, ptr = res["rollout_gap"], res["ptr"]
     console.print(
-        f"test deployed: {g['n_hit']} hits, gap mean {g['gap_mean']:.2e} / max {g['gap_max']:.2e}, "
+        f"test deployed: {g['n_hit']} hits (misses by component {g.get('misses_by_component', {})}), gap mean {g['gap_mean']:.2e} / max {g['gap_max']:.2e}, "
         f"{g['within_tol']:.0%} within {g['tol']:g}; PTR from the policy {ptr['mean']:.2f} iterations "
         f"({ptr['n_success']}/{ptr['n']}), {ptr['confirmed']:.0%} at the first subproblem; fit {res['fit']}"
     )

@@ -131,10 +131,18 @@ def final_tolerances(problem, scales: np.ndarray, tol: float) -> np.ndarray:
 def meets_final(problem, X: np.ndarray, tolerances: np.ndarray) -> np.ndarray:
     """(n,) bool: |x_j(t_f) − x_f,j| ≤ tolerances_j on every fixed final component j of each
     trajectory X (n, K, nx) (its last node: with a free final time, the rollout's own t_f)."""
+    return np.logical_not(final_misses(problem, X, tolerances)[1].any(axis=1))
+
+
+def final_misses(problem, X: np.ndarray, tolerances: np.ndarray) -> tuple[list[str], np.ndarray]:
+    """The fixed final components' names and (n, n_fixed) bool: where |x_j(t_f) − x_f,j| >
+    tolerances_j, per trajectory X (n, K, nx) and component j. A rollout misses the final
+    conditions where any of its row is True (:func:`meets_final`); the columns say which."""
     xf = problem.final_state_target()
     fixed = ~np.isnan(xf)
     err = np.abs(np.asarray(X, float)[:, -1, fixed] - xf[fixed][None, :])
-    return np.all(err <= np.asarray(tolerances, float)[fixed][None, :], axis=1)
+    names = [n for n, f in zip(problem.model.state_names, fixed, strict=True) if f]
+    return names, ~(err <= np.asarray(tolerances, float)[fixed][None, :])
 
 
 def group_tolerances(problem, tolerances: np.ndarray) -> dict[str, float]:

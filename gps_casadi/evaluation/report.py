@@ -433,7 +433,8 @@ def rollout_lines(ro: dict, tolerances: dict[str, float]) -> list[str]:
             f"A rollout meets the final conditions when every fixed final component ends within {final_tol:g} of "
             "its state's magnitude S_x"
             + (f" (so within {per_group}, in the groups' units)" if per_group else "")
-            + "; the others are misses, and a miss has no gap (it may end cheaper than the optimum by not "
+            + "; the others are misses (in brackets: how many miss each component), and a miss has no gap "
+            "(it may end cheaper than the optimum by not "
             f"getting there). Within {tol:g}: the rollout meets the final conditions and J_rollout − J_opt ≤ "
             f"{tol:g}, as a share of all states."
         ),
@@ -446,8 +447,10 @@ def rollout_lines(ro: dict, tolerances: dict[str, float]) -> list[str]:
         gaps = (
             f"{g['gap_mean']:.2e} / {g['gap_median']:.2e} / {g['gap_max']:.2e}" if g["n_hit"] else "– (none meets them)"
         )
+        by = g.get("misses_by_component") or {}
+        which = f" ({', '.join(f'{c} {k}' for c, k in by.items())})" if by else ""
         lines.append(
-            f"| {name} | {g['n']} | {g['n_hit']}/{g['n']} | {g['n_miss']} | {gaps} | "
+            f"| {name} | {g['n']} | {g['n_hit']}/{g['n']} | {g['n_miss']}{which} | {gaps} | "
             f"{g['n_within']}/{g['n']} ({g['within_tol']:.0%}) |"
         )
     lines.append("")

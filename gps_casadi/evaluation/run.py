@@ -100,8 +100,9 @@ def table2_metrics(
     problem, sets: dict[str, np.ndarray], policies: dict[str, Path], executor, progress=None
 ) -> tuple[dict, dict, dict]:
     """{set: {policy: {variant: {metric: distribution}}}}, the test rollouts kept for the figures,
-    and {(set, policy): (per-state cost, whether it meets the final conditions)} of the deployed
-    rollouts (for their gap to the optimum: :func:`.sweep.rollout_gaps`).
+    and {(set, policy): (per-state cost, whether it meets the final conditions, which fixed final
+    components it misses)} of the deployed rollouts (for their gap to the optimum:
+    :func:`.sweep.rollout_gaps`).
 
     Variants: ``deployed`` (network + input projection, when the problem projects) and
     ``network`` (the raw network)."""
@@ -120,7 +121,8 @@ def table2_metrics(
                 out.setdefault(set_name, {}).setdefault(pol, {})[var] = M.summarize(per)
                 if var == "deployed":
                     kept[(set_name, pol)] = (X, U)
-                    costs[(set_name, pol)] = (per["cost"], M.meets_final(problem, X, tolerances))
+                    names, missed = M.final_misses(problem, X, tolerances)
+                    costs[(set_name, pol)] = (per["cost"], ~missed.any(axis=1), (names, missed))
                 kept[(set_name, pol, var)] = (X, U)
     return out, kept, costs
 
@@ -257,11 +259,12 @@ def evaluate_run(
             if test:  # the deployed rollouts' cost against the optimum PTR reaches, hits only
                 ev = problem.settings.evaluation
                 result["table3"]["rollout_optimality"] = S.rollout_gaps(
-                    {pol: c for pol, (c, _) in test.items()},
-                    {pol: h for pol, (_, h) in test.items()},
+                    {pol: c for pol, (c, _, _) in test.items()},
+                    {pol: h for pol, (_, h, _) in test.items()},
                     result["table3"]["optimal"],
                     ev.gap_tol,
                     ev.final_tol,
+                    {pol: m for pol, (_, _, m) in test.items()},
                 )
                 tolerances = M.final_tolerances(problem, M.state_scales(problem), ev.final_tol)
                 result["table3"]["final_tolerances"] = M.group_tolerances(problem, tolerances)

@@ -276,6 +276,7 @@ def rollout_gaps(
     optimal: dict[str, dict],
     tol: float,
     final_tol: float,
+    missed: dict[str, tuple[list[str], np.ndarray]] | None = None,
 ) -> dict:
     """Per policy: its deployed rollouts against the best optimum any initializer's PTR reached
     from the same state, over the states that have one (``n``).
@@ -287,7 +288,10 @@ def rollout_gaps(
     states whose rollout hits and ends within ``tol`` of the optimum (a miss counts against
     it), ``n_within`` their count, ``n_hit`` and ``n_miss`` the two counts, ``final_tol`` the
     tolerance of a hit. For the rocket J = −m_f, so the gap is the final mass the rollout leaves
-    short of the optimum's."""
+    short of the optimum's. With ``missed`` (per policy the fixed final components' names and the
+    (n_states, n_fixed) misses of :func:`.metrics.final_misses`), ``misses_by_component`` counts,
+    over the same ``n`` states, the rollouts that miss each component (those that miss any), so
+    that a report says which final condition a policy misses."""
     best = best_optimum(optimal)
     have = np.isfinite(best)
     out: dict = {}
@@ -309,4 +313,8 @@ def rollout_gaps(
             "n_within": n_within,
             "within_tol": n_within / n if n else float("nan"),
         }
+        if missed is not None and pol in missed:
+            names, m = missed[pol]
+            counts = np.asarray(m, bool)[have].sum(axis=0)
+            out[pol]["misses_by_component"] = {nm: int(c) for nm, c in zip(names, counts, strict=True) if c}
     return out
