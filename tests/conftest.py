@@ -92,19 +92,20 @@ class _Status:
 
 @pytest.fixture
 def clarabel_failure(monkeypatch: pytest.MonkeyPatch):
-    """``fail(n)``: Clarabel's ``n``-th solve from then on reported as InsufficientProgress;
-    returns the list that logs the calls into Clarabel in order: "fresh" (a write that asks for
-    a new solver), "update", "solve"."""
+    """``fail(n, count=1)``: Clarabel's solves n .. n + count − 1 from then on reported as
+    InsufficientProgress; returns the list that logs the calls into Clarabel in order: "fresh"
+    (a write that asks for a new solver), "update", "solve"."""
     from gps_casadi.scp.subproblem import ClarabelUpdates
 
-    def fail(n: int) -> list[str]:
+    def fail(n: int, count: int = 1) -> list[str]:
         solve, send = ClarabelUpdates.solve, ClarabelUpdates.send
         calls: list[str] = []
 
         def failing_solve(self):
             sol, x = solve(self)
             calls.append("solve")
-            return (_Status(sol, "InsufficientProgress") if calls.count("solve") == n else sol), x
+            failed = n <= calls.count("solve") < n + count
+            return (_Status(sol, "InsufficientProgress") if failed else sol), x
 
         def logged_send(self, P, q, A, b, P_changed, fresh):
             calls.append("fresh" if fresh else "update")
@@ -115,3 +116,30 @@ def clarabel_failure(monkeypatch: pytest.MonkeyPatch):
         return calls
 
     return fail
+
+
+# the suite bar's box of the planar quadrotor's test states (tools/gps_weights.py's overlay)
+PLANAR_QUADROTOR_BOX = {"x": [-0.3, 0.3], "z": [0.8, 1.2], "vx": [-0.3, 0.3], "vz": [-0.2, 0.2]}
+
+
+@pytest.fixture
+def planar_quadrotor_suite_bar(tmp_path: Path):
+    """problems/planar_quadrotor_quick.yaml with the sets of the suite bar's overlay at seed 1
+    (tools/gps_weights.py: 10 test states, 48 training and 8 validation states in the test box at
+    seeds 1002, 1003): ``ptr.scaling: auto`` reads its state scales from every set, so the
+    subproblems are those of that run only with its sets."""
+    import yaml
+
+    from gps_casadi.spec.problem import load_problem
+
+    data = yaml.safe_load((REPO / "problems" / "planar_quadrotor_quick.yaml").read_text())
+    data["model"] = str(REPO / "models" / "planar_quadrotor.yaml")
+    base = data["initial_states"]["test"]["base"]
+    box = PLANAR_QUADROTOR_BOX
+    data["initial_states"] = {
+        name: {"base": dict(base), "uniform": {k: list(v) for k, v in box.items()}, "count": count, "seed": seed}
+        for name, count, seed in (("test", 10, 3), ("train", 48, 1002), ("validation", 8, 1003))
+    }
+    path = tmp_path / "planar_quadrotor_suite_bar.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))  # the draws follow the key order
+    return load_problem(path)

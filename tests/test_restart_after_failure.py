@@ -8,39 +8,18 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-import pytest
-import yaml
 
 from gps_casadi.dynamics.metrics import max_violation
 from gps_casadi.dynamics.verify import node_defects
 from gps_casadi.scp.initial import Interpolation
 from gps_casadi.scp.ptr import PTRResult, solve_ptr
-from gps_casadi.scp.subproblem import ClarabelUpdates
 from gps_casadi.scp.workspace import compile_problem
 from gps_casadi.spec.problem import Problem, load_problem
 from gps_casadi.spec.settings import PTRSettings
 
 REPO = Path(__file__).resolve().parents[1]
 LIMIT = 50  # the evaluation's ptr.max_iterations, at which the suite bar counts convergence
-BOX = {"x": [-0.3, 0.3], "z": [0.8, 1.2], "vx": [-0.3, 0.3], "vz": [-0.2, 0.2]}
 POLICY_STATE = 7  # the suite bar's seed-1 test state (docs/results/2026-12-24/gps-suite-bar-2.md)
-
-
-def _suite_bar_problem(directory: Path) -> Problem:
-    """problems/planar_quadrotor_quick.yaml with the sets of tools/gps_weights.py's overlay at
-    seed 1 (10 test states, 48 training and 8 validation states in the test box, seeds 1002 and
-    1003): ``ptr.scaling: auto`` reads its state scales from every set, so the subproblems are
-    that run's only with its sets."""
-    data = yaml.safe_load((REPO / "problems" / "planar_quadrotor_quick.yaml").read_text())
-    data["model"] = str(REPO / "models" / "planar_quadrotor.yaml")
-    base = data["initial_states"]["test"]["base"]
-    data["initial_states"] = {
-        name: {"base": dict(base), "uniform": {k: list(v) for k, v in BOX.items()}, "count": count, "seed": seed}
-        for name, count, seed in (("test", 10, 3), ("train", 48, 1002), ("validation", 8, 1003))
-    }
-    path = directory / "planar_quadrotor_suite_bar.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))  # the draws follow the key order
-    return load_problem(path)
 
 
 def _settings(problem: Problem, stop: str, limit: int, **ptr: object) -> PTRSettings:
@@ -62,14 +41,14 @@ def _policy_run(problem: Problem, **ptr: object) -> PTRResult:
     return solve_ptr(problem, ctx.disc, ctx.sub, x0, guess["X"], guess["U"], settings, t_f=float(guess["t_f"]))
 
 
-def test_planar_quadrotor_policy_state_restarts_after_failures_at_the_creep_floor(tmp_path):
+def test_planar_quadrotor_policy_state_restarts_after_failures_at_the_creep_floor(planar_quadrotor_suite_bar):
     """The policy's run reaches the creep floor (w_tr 1e-5) feasible and near the optimum; there
     its subproblems fail on the updated and on a new solver until the retries are spent. It
     restarts from the rollout of its inputs at the first w_tr and meets the paper rule within 50
     iterations at the cost of straight-line's converged run (both a local optimum of the same
     descent: within 1e-5 relative), meeting the dynamics (solve_ivp) and the constraints. Before,
     the run ended there in NumericalError without the paper rule."""
-    p = _suite_bar_problem(tmp_path)
+    p = planar_quadrotor_suite_bar
     r = _policy_run(p)
     assert r.converged and r.status == "converged" and r.iterations <= LIMIT, (r.status, r.iterations)
     restarts = [rec for rec in r.records if rec.restart]
@@ -91,53 +70,15 @@ def test_planar_quadrotor_policy_state_restarts_after_failures_at_the_creep_floo
     assert max_violation(p, r.X[None], r.U[None])[0] <= 1e-6
 
 
-def test_planar_quadrotor_policy_state_still_fails_with_restarts_off(tmp_path):
+def test_planar_quadrotor_policy_state_still_fails_with_restarts_off(planar_quadrotor_suite_bar):
     """``ptr.restart: off`` keeps the run of before: NumericalError, no restart, no paper rule."""
-    r = _policy_run(_suite_bar_problem(tmp_path), restart="off")
+    r = _policy_run(planar_quadrotor_suite_bar, restart="off")
     assert not r.converged and r.status == "NumericalError" and r.paper_iterations < 0
     assert not any(rec.restart for rec in r.records)
 
 
 FAIL_FROM = 5  # the first Clarabel solve reported failed (the solver updated in place by then)
 FAILED_SOLVES = 8  # one iteration's solve and its new solver's, for the iteration and each of its 3 retries
-
-
-class _Failed:
-    """Clarabel's solution reported with status InsufficientProgress (the rest read as is)."""
-
-    status = "InsufficientProgress"
-
-    def __init__(self, sol: object):
-        self._sol = sol
-
-    def __getattr__(self, name: str) -> object:
-        return getattr(self._sol, name)
-
-
-@pytest.fixture
-def failing_window(monkeypatch: pytest.MonkeyPatch):
-    """``fail()``: from then on Clarabel's solves FAIL_FROM .. FAIL_FROM + FAILED_SOLVES − 1 are
-    reported failed; returns the list that logs the calls into Clarabel ("fresh", "update", "solve")."""
-
-    def fail() -> list[str]:
-        solve, send = ClarabelUpdates.solve, ClarabelUpdates.send
-        calls: list[str] = []
-
-        def failing_solve(self):
-            sol, x = solve(self)
-            calls.append("solve")
-            n = calls.count("solve")
-            return (_Failed(sol) if FAIL_FROM <= n < FAIL_FROM + FAILED_SOLVES else sol), x
-
-        def logged_send(self, P, q, A, b, P_changed, fresh):
-            calls.append("fresh" if fresh else "update")
-            return send(self, P, q, A, b, P_changed, fresh)
-
-        monkeypatch.setattr(ClarabelUpdates, "solve", failing_solve)
-        monkeypatch.setattr(ClarabelUpdates, "send", logged_send)
-        return calls
-
-    return fail
 
 
 def _pendulum_run(**ptr: object) -> tuple[Problem, PTRResult]:
@@ -149,13 +90,13 @@ def _pendulum_run(**ptr: object) -> tuple[Problem, PTRResult]:
     return p, solve_ptr(p, ctx.disc, ctx.sub, x0, *Interpolation(p).guess(x0), settings)
 
 
-def test_failure_with_retries_spent_restarts_from_the_rollout(failing_window):
+def test_failure_with_retries_spent_restarts_from_the_rollout(clarabel_failure):
     """Iteration 5's subproblem fails on the updated solver, on a new one and on its three retries
     (iterations 6-8, each with a new solver too): the run restarts after them, from the rollout of the accepted
     reference's inputs, at the first w_tr with a new solver, the records and iteration count kept,
     and converges; the iterations before are those of the undisturbed run."""
     _, plain = _pendulum_run()
-    calls = failing_window()
+    calls = clarabel_failure(FAIL_FROM, FAILED_SOLVES)
     p, r = _pendulum_run()
     assert r.converged and r.paper_iterations > 0
     # iteration 5 and its retries, iterations 6-8 (each retry takes an iteration), have no record
@@ -168,8 +109,8 @@ def test_failure_with_retries_spent_restarts_from_the_rollout(failing_window):
     assert [x.cost for x in r.records[:4]] == [x.cost for x in plain.records[:4]]
 
 
-def test_failure_with_retries_spent_ends_the_run_with_restarts_off(failing_window):
+def test_failure_with_retries_spent_ends_the_run_with_restarts_off(clarabel_failure):
     """With ``ptr.restart: off`` the same failure ends the run in its status, as before."""
-    failing_window()
+    clarabel_failure(FAIL_FROM, FAILED_SOLVES)
     _, r = _pendulum_run(restart="off")
     assert not r.converged and r.status == "InsufficientProgress" and r.failed_iteration == 8

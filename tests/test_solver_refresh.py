@@ -8,7 +8,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from gps_casadi.dynamics.metrics import max_violation
 from gps_casadi.dynamics.verify import node_defects
@@ -29,33 +28,13 @@ def _optimal(problem: Problem):
     )
 
 
-BOX = {"x": [-0.3, 0.3], "z": [0.8, 1.2], "vx": [-0.3, 0.3], "vz": [-0.2, 0.2]}
-
-
-def _suite_bar_problem(directory: Path) -> Problem:
-    """problems/planar_quadrotor_quick.yaml with the sets of the suite bar's overlay at seed 1
-    (tools/gps_weights.py: 10 test states, 48 training and 8 validation states in the test box at
-    seeds 1002, 1003): ``ptr.scaling: auto`` reads its state scales from every set, so the
-    subproblems are those of that run only with its sets."""
-    data = yaml.safe_load((REPO / "problems" / "planar_quadrotor_quick.yaml").read_text())
-    data["model"] = str(REPO / "models" / "planar_quadrotor.yaml")
-    base = data["initial_states"]["test"]["base"]
-    data["initial_states"] = {
-        name: {"base": dict(base), "uniform": {k: list(v) for k, v in BOX.items()}, "count": count, "seed": seed}
-        for name, count, seed in (("test", 10, 3), ("train", 48, 1002), ("validation", 8, 1003))
-    }
-    path = directory / "planar_quadrotor_suite_bar.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False))  # the draws follow the key order
-    return load_problem(path)
-
-
-def test_planar_quadrotor_from_a_policy_guess_converges_past_numerical_errors(tmp_path):
+def test_planar_quadrotor_from_a_policy_guess_converges_past_numerical_errors(planar_quadrotor_suite_bar):
     """The seed-1 GPS policy's rollout from the planar quadrotor's test state 3 (record 0045): the
     updated solver fails with NumericalError at w_tr 1e-3 (its equilibration is from w_tr 1); a
     new solver solves the same subproblem, and PTR converges to a trajectory that meets the
     dynamics (solve_ivp) and the constraints. Before, the failures spent the 3 retries and the
     run ended in NumericalError after 20 iterations without the paper rule."""
-    p = _suite_bar_problem(tmp_path)
+    p = planar_quadrotor_suite_bar
     guess = json.loads((REPO / "tests" / "data" / "planar_quadrotor_policy_guess.json").read_text())
     x0, X, U = np.array(guess["x0"]), np.array(guess["X"]), np.array(guess["U"])
     assert np.array_equal(x0, p.sets["test"].states[3])
