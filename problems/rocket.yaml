@@ -89,11 +89,11 @@ gps:
   # the optimum rides the glide slope and the thrust bounds: a wider network than the paper's
   # 3 x 50 (record 0026)
   network: {hidden: [128, 128, 128]}
-  # 8 GPS iterations of 10000 Adam steps, then a polish of 60000 (records 0028, 0044) through the
-  # deployed input projection: the last interval's inputs sit on the gimbal bound, where a raw fit's
-  # errors are cut on one side only (wy and vx biases; 76 -> 89 rollouts meet the final
-  # conditions, PTR 1.26 -> 1.22; records 0046, 0050)
-  train: {steps: 10000, polish_steps: 60000, polish_loss: projected}
+  # 8 GPS iterations of 10000 Adam steps, then a polish of 100000 (records 0028, 0044, 0050) through
+  # the deployed input projection: the last interval's inputs sit on the gimbal bound, where a raw
+  # fit's errors are cut on one side only (wy and vx biases; 76 -> 89 rollouts meet the final
+  # conditions at 60000 steps, 93 at 100000; PTR 1.26 -> 1.22 -> 1.16; records 0046, 0050)
+  train: {steps: 10000, polish_steps: 100000, polish_loss: projected}
   max_iterations: 8
   min_iterations: 8
   # each iteration's policy-penalized step moves the references off the optimum and 5 guarded

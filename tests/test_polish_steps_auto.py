@@ -45,7 +45,7 @@ def test_auto_is_no_polish_in_the_papers_mode():
 
 def test_an_integer_polish_is_taken_as_written():
     rocket = load_problem(REPO / "problems" / "rocket.yaml")  # sets its own polish
-    assert polish_steps(rocket, rocket.gps.max_iterations - 1) == rocket.gps.train.polish_steps == 60000
+    assert polish_steps(rocket, rocket.gps.max_iterations - 1) == rocket.gps.train.polish_steps == 100000
     p = _with_train(load_problem(REPO / "problems" / "quadrotor_quick.yaml"), polish_steps=0)
     assert polish_steps(p, 0) == 0
 
