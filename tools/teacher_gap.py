@@ -53,13 +53,12 @@ def main(argv: list[str] | None = None) -> int:
         nodes = [int(s) for s in args.nodes.split(",")]
         if args.iteration is None:
             problem, _, policies = load_run(args.run_dir)
-            check_handover(problem, nodes)
             name, Xr, Ur = last_references(args.run_dir)
             policy = load_policy(policies["gps"], problem.model.nx, problem.model.nu)[0]
         else:
             problem = load_run_problem(args.run_dir)
-            check_handover(problem, nodes)
             name, policy, Xr, Ur = checkpoint_teacher(problem, args.run_dir, args.iteration)
+        check_handover(problem, nodes)
         weights = {
             k: parse_weights(v) if v else None
             for k, v in (("Q_f_states", args.Q_f_states), ("Q_states", args.Q_states))
