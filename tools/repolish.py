@@ -43,14 +43,17 @@ from gps_casadi.util.files import read_npz
 from gps_casadi.util.parallel import make_executor
 
 
-def copy_run(run_dir: Path, out: Path, iteration: int) -> None:
+def copy_run(run_dir: Path, out: Path, iteration: int, every_samples: bool = False) -> None:
     """What the polish reads: the problem's copies, data sets, manifest, the kept checkpoint and
-    the samples of that iteration (0-based index iteration − 1)."""
+    the samples of that iteration (0-based index iteration − 1; ``every_samples``: of every
+    iteration up to it, gps.train.samples_from: all)."""
     (out / "checkpoints").mkdir(parents=True)
     for name in ("manifest.json", "config.yaml", "datasets.npz"):
         shutil.copy2(run_dir / name, out / name)
     shutil.copytree(run_dir / "spec", out / "spec")
-    names = [f"iter_{iteration:03d}.pt", f"iter_{iteration:03d}.pt.sha256", f"samples_{iteration - 1:03d}.npz"]
+    first = 0 if every_samples else iteration - 1
+    samples = [f"samples_{i:03d}.npz" for i in range(first, iteration)]
+    names = [f"iter_{iteration:03d}.pt", f"iter_{iteration:03d}.pt.sha256", *samples]
     for name in names:
         shutil.copy2(run_dir / "checkpoints" / name, out / "checkpoints" / name)
 
@@ -135,6 +138,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--polish-steps", type=int)
     ap.add_argument("--lr-final", type=float, help="gps.train.polish_lr_final")
     ap.add_argument("--batch", type=int)
+    ap.add_argument("--seed", type=int, help="gps.seed: the polish's batches are drawn with seed 1000 gps.seed + 999")
+    ap.add_argument("--samples-from", choices=("latest", "all"), help="gps.train.samples_from")
     ap.add_argument("--project-labels", action="store_true")
     ap.add_argument("--polish-loss", choices=("raw", "projected", "both"), help="gps.train.polish_loss")
     ap.add_argument("--hidden", help="a new network of these widths, e.g. 192,192,192, fitted from scratch")
@@ -156,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
             raise GpsCasadiError(f"--hidden fits the raw loss; --polish-loss {args.polish_loss} would be unused")
         if args.polish_steps is not None and args.polish_steps < 1:
             raise GpsCasadiError(f"--polish-steps: must be >= 1, got {args.polish_steps}")
-        copy_run(args.run_dir, args.out, args.iteration)
+        copy_run(args.run_dir, args.out, args.iteration, args.samples_from == "all")
         problem = load_run_problem(args.out)
         tr = problem.gps.train
         tr = replace(
@@ -165,8 +170,10 @@ def main(argv: list[str] | None = None) -> int:
             polish_lr_final=args.lr_final or tr.polish_lr_final,
             batch=args.batch or tr.batch,
             polish_loss=args.polish_loss or tr.polish_loss,
+            samples_from=args.samples_from or tr.samples_from,
         )
-        problem = problem.with_settings(gps=replace(problem.gps, train=tr))
+        seed = problem.gps.seed if args.seed is None else args.seed
+        problem = problem.with_settings(gps=replace(problem.gps, train=tr, seed=seed))
         optimal = optimal_costs(args.run_dir)
     except (GpsCasadiError, OSError) as exc:
         print(exc, file=sys.stderr)
