@@ -756,7 +756,11 @@ class GPSRun:
         resume: bool = False,
         stop_after: int | None = None,
         on_iteration: Callable[[IterationLog], None] | None = None,
+        before_polish: Callable[[], None] | None = None,
     ) -> GPSState:
+        """Algorithm 1 from :meth:`start`'s state until :meth:`active` ends it (or ``stop_after``
+        iterations), then :meth:`finish`; ``before_polish`` is called just before the polish fit
+        when there is one (the caller's chance to use the cores it leaves idle)."""
         st = self.start(resume)
         while self.active(st):
             t0 = time.perf_counter()
@@ -776,7 +780,7 @@ class GPSRun:
             self.conclude(st, res, rows, fr, t_update, t_train, on_iteration)
             if stop_after is not None and st.iteration >= stop_after:
                 break
-        return self.finish(st)
+        return self.finish(st, before_polish)
 
     def start(self, resume: bool) -> GPSState:
         """The state to run from (the newest checkpoint when ``resume``, else the initial
@@ -921,9 +925,9 @@ class GPSRun:
             on_iteration(log)
         return log
 
-    def finish(self, st: GPSState) -> GPSState:
-        """After the loop: the kept iteration (gps.keep), the polish fit (gps.train.polish_steps)
-        and policy.pt."""
+    def finish(self, st: GPSState, before_polish: Callable[[], None] | None = None) -> GPSState:
+        """After the loop: the kept iteration (gps.keep), the polish fit (gps.train.polish_steps;
+        ``before_polish()`` first) and policy.pt."""
         p, g = self.p, self.g
         extra: dict = {"problem": str(p.file), "iterations": st.iteration}
         final = st.iteration  # the iteration whose network is written (1-based)
@@ -931,6 +935,8 @@ class GPSRun:
             final = extra["selected_iteration"] = self.keep_best(st)
         steps = polish_steps(p, final - 1) if st.iteration else 0
         if steps and (st.stopped or st.iteration >= g.max_iterations):
+            if before_polish is not None:
+                before_polish()
             self.polish_log = self.polish(final - 1)
             extra["polish_steps"] = steps
         save_policy(self.policy, self.run_dir.policy, extra)

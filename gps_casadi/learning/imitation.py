@@ -35,6 +35,7 @@ import copy
 import json
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -48,11 +49,12 @@ from ..scp.initial import interpolation
 from ..scp.workspace import ProblemRef, problem_discretizer, workspace_of
 from ..spec.problem import Problem
 from ..util.atomic import atomic_text
+from ..util.parallel import SerialExecutor
 from .deploy import deployed_projection, final_times
 from .fastpolicy import NumpyPolicy, fast_rollout
 from .gps import lqr_weights, sigma_vectors
 from .lqr import linear_samples, lqr_gains, perturb_initial
-from .network import Policy, Trainer, fit_time_head, problem_fit_plan, save_policy
+from .network import FitPlan, Policy, Trainer, fit_time_head, problem_fit_plan, save_policy
 from .selection import PENALTY as PENALTY  # re-exported: the baseline's rule
 from .selection import selection_objective
 
@@ -138,6 +140,17 @@ def regression_loss(policy: Policy, X: np.ndarray, U: np.ndarray) -> float:
         return float(torch.mean((policy.normalized(x) - y) ** 2))
 
 
+@dataclass(frozen=True)
+class ImitationFit:
+    """The baseline as computed, before anything is written: the kept network (policy.pt's
+    content, :meth:`Policy.to_file`), its metadata, the checkpoints' log and the summary."""
+
+    policy: dict
+    meta: dict
+    log: list[Checkpoint]
+    info: dict
+
+
 def train_imitation(
     problem: Problem,
     run_dir: Path,
@@ -149,8 +162,56 @@ def train_imitation(
     """Train the baseline; writes ``imitation.pt`` (policy.pt's format) and ``imitation_log.jsonl``.
 
     ``progress(description, total)`` returns an ``advance(n)`` callable (or is None)."""
-    t0 = time.perf_counter()
+    return write_imitation(problem, run_dir, fit_imitation(problem, data, executor, progress), say)
+
+
+def imitation_data(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The data sets the baseline reads (what :func:`imitation_task` carries to a worker)."""
+    keys = ("train", "validation", "train_ptr_X", "train_ptr_U", "train_ptr_T")
+    return {k: data[k] for k in keys if k in data}
+
+
+def imitation_task(item: dict) -> ImitationFit:
+    """:func:`fit_imitation` in a worker process (module level: it pickles): the problem from its
+    contents (``ProblemRef``), every map in that process, the fit on ``item["plan"]``, the plan the
+    caller would have used itself, so the result is the caller's own bit for bit."""
+    problem = workspace_of(item["problem"]).problem
+    return fit_imitation(problem, item["data"], SerialExecutor(), None, item["plan"])
+
+
+def background_imitation(problem: Problem, data: dict[str, np.ndarray], executor) -> Future | None:
+    """The baseline's fit on a spare worker of ``executor`` (:meth:`LocalExecutor.background`)
+    while this process runs a single-threaded phase (GPS's polish), or None: no spare worker,
+    or a fit that would want more than one CPU thread (the two would share the cores)."""
+    plan = problem_fit_plan(problem, executor)
+    if plan.device != "cpu" or plan.threads != 1:
+        return None
+    item = {"problem": ProblemRef.of(problem), "data": imitation_data(data), "plan": plan}
+    return executor.background(imitation_task, item)
+
+
+def write_imitation(problem: Problem, run_dir: Path, fit: ImitationFit, say: Callable[[str], None] = print) -> dict:
+    """``imitation.pt`` and ``imitation_log.jsonl`` of a computed baseline; returns its summary."""
     run_dir = Path(run_dir)
+    policy = Policy.from_file(fit.policy, problem.model.nx, problem.model.nu, "imitation")
+    save_policy(policy, RunDir(run_dir).imitation, {"problem": str(problem.file), **fit.meta})
+    atomic_text(RunDir(run_dir).imitation_log, "".join(json.dumps(asdict(c)) + "\n" for c in fit.log))
+    info = fit.info
+    say(
+        f"imitation: {info['samples']} (x, u) pairs from {info['train_trajectories']} PTR solutions; kept the "
+        f"checkpoint at step {info['selected_step']} of {info['steps']} (J_sel {info['objective']:.5f}; the "
+        f"validation regression loss would pick step {info['paper_rule_step']}) in "
+        f"{info['seconds_data'] + info['seconds_training']:.1f} s"
+    )
+    return info
+
+
+def fit_imitation(
+    problem: Problem, data: dict[str, np.ndarray], executor, progress=None, plan: FitPlan | None = None
+) -> ImitationFit:
+    """The baseline (steps 1-4 of the module docstring) on ``executor``'s maps, the fit on
+    ``plan`` (None: the problem's, :func:`problem_fit_plan`)."""
+    t0 = time.perf_counter()
     g, cfg = problem.gps, problem.gps.imitation
     settings = problem.ptr.with_overrides(stop="paper")
     free = problem.free_t_f is not None
@@ -173,7 +234,8 @@ def train_imitation(
     policy.set_normalization(xs, us)
     if T_train is not None:  # the time head: the solutions' final times against the training states
         policy.time_head = fit_time_head(data["train"], T_train)
-    trainer = Trainer(policy, g.train.lr, problem_fit_plan(problem, executor))  # decision record 0037
+    plan = problem_fit_plan(problem, executor) if plan is None else plan
+    trainer = Trainer(policy, g.train.lr, plan)  # decision record 0037
     disc, _ = problem_discretizer(problem)
     projection = deployed_projection(problem)
     T_val = final_times(policy, problem, Xv0)  # the rollouts' horizons (the head is fixed)
@@ -218,12 +280,6 @@ def train_imitation(
     assert best is not None
     policy.load_state_dict(best[2])
     paper_pick = min(log, key=lambda c: c.val_regression).step
-    save_policy(
-        policy,
-        RunDir(run_dir).imitation,
-        {"problem": str(problem.file), "selected_step": best[1], "objective": best[0], "kind": "imitation"},
-    )
-    atomic_text(RunDir(run_dir).imitation_log, "".join(json.dumps(asdict(c)) + "\n" for c in log))
     info = {
         "samples": int(xs.shape[0]),
         "train_trajectories": len(data["train"]),
@@ -238,9 +294,5 @@ def train_imitation(
     }
     if T_val is not None:  # the validation rollouts' horizons (the time head's)
         info["validation_t_f"] = [float(t) for t in T_val]
-    say(
-        f"imitation: {info['samples']} (x, u) pairs from {info['train_trajectories']} PTR solutions; kept the "
-        f"checkpoint at step {best[1]} of {steps} (J_sel {best[0]:.5f}; the validation regression loss would "
-        f"pick step {paper_pick}) in {t_data + t_train:.1f} s"
-    )
-    return info
+    meta = {"selected_step": best[1], "objective": best[0], "kind": "imitation"}
+    return ImitationFit(policy.to_file(), meta, log, info)

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import time
+from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -50,7 +51,7 @@ from ..formats.rundir import (
 )
 from ..learning.ensemble import ensemble_schedule, run_ensemble
 from ..learning.gps import GPSRun, GPSState, IterationLog
-from ..learning.imitation import train_imitation
+from ..learning.imitation import background_imitation, train_imitation, write_imitation
 from ..learning.network import policy_fingerprint, problem_fit_plan
 from ..spec.problem import Problem, load_problem
 from ..util.atomic import atomic_text
@@ -151,6 +152,7 @@ class Experiment:
         self.state: GPSState | None = None
         self.members: list[GPSState] | None = None
         self.seconds_imitation = 0.0
+        self.pending_imitation: Future | None = None  # the baseline's fit on a spare worker
         self.data: dict[str, np.ndarray] = {}
 
     def stage(self, name: str, work) -> Any:
@@ -197,18 +199,45 @@ class Experiment:
                 resume=self.resume,
                 stop_after=self.stop_after,
                 on_iteration=lambda log: self.report.emit(_iteration_event(log, None)),
+                before_polish=self._imitation_alongside,
             )
         self.state = state
         return state, self.report.count(GPSIterationDone) == ran_before
 
+    def _imitation_due(self) -> bool:
+        return self.problem.gps.baseline == "imitation" and not self.run.imitation.is_file()
+
+    def _imitation_alongside(self) -> None:
+        """Before GPS's polish, a fit on one CPU thread: the imitation baseline starts on a spare
+        worker (:func:`background_imitation`), so it costs no wall time of its own (78 s of the
+        rocket's 19 min, its polish 203 s). Its result is the sequential baseline's bit for bit;
+        nothing is written until :meth:`imitation` collects it."""
+        if self._imitation_due() and self.pending_imitation is None:
+            self.pending_imitation = background_imitation(self.problem, self.data, self.ex)
+            if self.pending_imitation is not None:
+                self.report.say("imitation: fitting on a spare worker alongside the polish")
+
+    def abandon_imitation(self) -> None:
+        """A stage failed (or was interrupted) while the baseline fits on a worker: the workers
+        are stopped rather than waited for (the executor's close would wait out the fit); the
+        baseline wrote nothing, a resumed run fits it again."""
+        pending, self.pending_imitation = self.pending_imitation, None
+        if pending is not None and not pending.done():
+            self.ex.abort()
+
     def imitation(self) -> tuple[None, bool]:
-        """The imitation baseline (``gps.baseline: imitation``), unless imitation.pt exists."""
-        if self.problem.gps.baseline != "imitation" or self.run.imitation.is_file():
+        """The imitation baseline (``gps.baseline: imitation``), unless imitation.pt exists:
+        collected from the worker that fitted it alongside the polish, else fitted here."""
+        if not self._imitation_due():
             return None, True
         t0 = time.perf_counter()
-        train_imitation(
-            self.problem, self.run.root, self.data, self.ex, progress=self.report.progress, say=self.report.say
-        )
+        pending, self.pending_imitation = self.pending_imitation, None
+        if pending is not None:
+            write_imitation(self.problem, self.run.root, pending.result(), say=self.report.say)
+        else:
+            train_imitation(
+                self.problem, self.run.root, self.data, self.ex, progress=self.report.progress, say=self.report.say
+            )
         self.seconds_imitation = time.perf_counter() - t0
         return None, False
 
@@ -384,9 +413,13 @@ def _run_stages(
     report.emit(RunStarted(run.root, problem, resume))
     t_start = time.perf_counter()
     exp = Experiment(problem, run, ex, report, resume, stop_after)
-    exp.stage("datasets", exp.datasets)
-    state = exp.stage("gps", exp.train)
-    exp.stage("imitation", exp.imitation)
+    try:
+        exp.stage("datasets", exp.datasets)
+        state = exp.stage("gps", exp.train)
+        exp.stage("imitation", exp.imitation)
+    except BaseException:
+        exp.abandon_imitation()
+        raise
     stored = exp.recorded("metrics", [run.metrics])
     if stored is not None:  # the check and the metrics of this very policy and data
         for name in ("ivp_check", "metrics"):

@@ -1,7 +1,9 @@
 """One parallel map for independent problems: in this process, a local process pool, or Dask.
 
 ``make_executor(workers, scheduler)`` returns an object with ``map(fn, items, progress)`` that
-preserves order; ``fn`` must be a module-level function and every item picklable. Nothing else
+preserves order, and ``background(fn, item)``: one task on a spare local worker while the caller
+goes on (a Future), or None where there is none (then the caller runs it itself); ``fn`` must be
+a module-level function and every item picklable. Nothing else
 in the code knows which executor runs the work. Items carry *contents*, never paths into the
 caller's file system, so a worker on another machine, in another directory, computes the same
 bits as the local pool (per-process caches, such as the SCP layer's problem contexts, are keyed
@@ -15,7 +17,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from typing import Any
 
 
@@ -31,6 +33,10 @@ class SerialExecutor:
             if progress:
                 progress(1)
         return out
+
+    def background(self, fn: Callable, item: Any) -> Future | None:
+        """No core to spare in this process: the caller runs ``fn(item)`` itself, in order."""
+        return None
 
     def close(self) -> None:
         pass
@@ -56,6 +62,12 @@ class LocalExecutor:
         except KeyboardInterrupt:
             self.abort()
             raise
+
+    def background(self, fn: Callable, item: Any) -> Future | None:
+        """``fn(item)`` on one of the pool's workers while the caller goes on (its ``result()``
+        waits for it and raises what ``fn`` raised); None with one worker. For work that would
+        leave a core idle otherwise: the caller's own single-threaded phase on another core."""
+        return self.pool.submit(fn, item) if self.workers > 1 else None
 
     def abort(self) -> None:
         """Stop now (SIGINT): the workers are terminated, not waited for (``close`` would wait for
@@ -114,6 +126,10 @@ class DaskExecutor:
         chunks = [list(c) for c in _chunks(items, self.workers)]
         futures = self.client.map(_run_chunk, [fn] * len(chunks), chunks, pure=False)
         return _collect(futures, progress)
+
+    def background(self, fn: Callable, item: Any) -> Future | None:
+        """None: a cluster's work goes through :meth:`map`; the caller runs ``fn(item)`` itself."""
+        return None
 
     def close(self) -> None:
         if self._own_client:
