@@ -7,6 +7,8 @@ settings there replaced by the options given, and the polish of ``gps-casadi run
 network and optimizer, the learning rate from lr to polish_lr_final) run. With ``--hidden`` the
 network is a new one of that width fitted from scratch instead (``--scratch-steps`` steps, the
 normalization from the samples), to compare widths at an equal number of steps.
+``--merge DIR ...`` fits nothing: it scores the mean of those directories' policies (the merge of
+gps.ensemble, e.g. the polishes of one run at other ``--seed`` values).
 ``--polish-loss projected`` fits the deployed policy, the network through the input projection,
 to the labels (``both``: that and the raw network; gps.train.polish_loss, decision record 0046). ``--project-labels`` projects the samples' labels onto the input-only constraints first
 (gps.project_labels). Scored as ``evaluate`` scores (gps_casadi.evaluation): solve_ivp rollouts of
@@ -37,8 +39,9 @@ from gps_casadi.errors import GpsCasadiError
 from gps_casadi.evaluation import sweep as S
 from gps_casadi.evaluation.run import initial_guesses, load_run, table2_metrics
 from gps_casadi.formats.rundir import load_run_problem
+from gps_casadi.learning.ensemble import merge_policies
 from gps_casadi.learning.gps import GPSRun, projected_labels
-from gps_casadi.learning.network import Policy, Trainer, problem_fit_plan, save_policy
+from gps_casadi.learning.network import Policy, Trainer, load_policy, problem_fit_plan, save_policy
 from gps_casadi.util.files import read_npz
 from gps_casadi.util.parallel import make_executor
 
@@ -149,6 +152,12 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also PTR to the optimum from the new policy (its optimum joins the gap's reference)",
     )
+    ap.add_argument(
+        "--merge",
+        type=Path,
+        nargs="+",
+        help="no fit: score the mean of these directories' policy.pt (gps.ensemble's merge), e.g. two polishes",
+    )
     ap.add_argument("--workers", type=int, default=0)
     ap.add_argument("--record", help="write docs/results/<today>/<RECORD>.md")
     args = ap.parse_args(argv)
@@ -159,6 +168,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.hidden and args.polish_loss not in (None, "raw"):
             # the fit from scratch (scratch_fit) fits the raw network only
             raise GpsCasadiError(f"--hidden fits the raw loss; --polish-loss {args.polish_loss} would be unused")
+        fit_options = (args.hidden, args.polish_steps, args.polish_loss, args.seed, args.samples_from, args.lr_final)
+        if args.merge and any(v is not None for v in fit_options):
+            raise GpsCasadiError("--merge fits nothing; the fit's options would be unused")
         if args.polish_steps is not None and args.polish_steps < 1:
             raise GpsCasadiError(f"--polish-steps: must be >= 1, got {args.polish_steps}")
         copy_run(args.run_dir, args.out, args.iteration, args.samples_from == "all")
@@ -186,7 +198,11 @@ def main(argv: list[str] | None = None) -> int:
         if args.project_labels:
             moved = project_samples(run, run.run_dir.samples(it))
             console.print(f"projected labels: {moved:.1%} of the nodes' labels moved onto the input constraints")
-        if args.hidden:
+        if args.merge:
+            run.policy = merge_policies([load_policy(d / "policy.pt")[0] for d in args.merge])
+            info = {"merged": [str(d) for d in args.merge]}
+            console.print(f"the mean of {len(args.merge)} policies: {', '.join(info['merged'])}")
+        elif args.hidden:
             info = scratch_fit(run, [int(h) for h in args.hidden.split(",")], it, args.scratch_steps)
             console.print(f"from scratch: {info}")
         else:
