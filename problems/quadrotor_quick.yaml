@@ -21,12 +21,20 @@ ptr:                            # w_tr, w_nu, eps_*: the defaults (scaling auto,
   guess_input: "[0, 0, 9.81]"   # hover: ||a|| >= a_min linearizes well there
 
 initial_states:
+  # training and validation states drawn in the test box (vx included), as tools/gps_weights.py
+  # draws them for a suite file (48 and 8, seeds 1000 and 1001; record 0045); from the 4-state grid
+  # at vx = 0 PTR needed 3.90 / 3.40 iterations from the policy (seeds 0 / 1), from these 2.50 /
+  # 2.40 (record 0051)
   train:
     base: {rx: 0.0, ry: 0.0, rz: 1.0, vx: 0.0, vy: 0.0, vz: 0.0}
-    grid: {ry: [-0.4, 0.4], rz: [0.8, 1.4]}
+    uniform: {ry: [-0.4, 0.4], rz: [0.8, 1.4], vx: [0.0, 0.5]}
+    count: 48
+    seed: 1000
   validation:
     base: {rx: 0.0, ry: 0.0, rz: 1.0, vx: 0.0, vy: 0.0, vz: 0.0}
-    grid: {ry: [-0.2, 0.2]}
+    uniform: {ry: [-0.4, 0.4], rz: [0.8, 1.4], vx: [0.0, 0.5]}
+    count: 8
+    seed: 1001
   test:
     base: {rx: 0.0, ry: 0.0, rz: 1.0, vx: 0.0, vy: 0.0, vz: 0.0}
     uniform: {ry: [-0.4, 0.4], rz: [0.8, 1.4], vx: [0.0, 0.5]}

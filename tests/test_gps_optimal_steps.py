@@ -33,6 +33,9 @@ from gps_casadi.spec.settings import AUTO_OPTIMAL_STEPS
 
 REPO = Path(__file__).resolve().parents[1]
 QUAD = REPO / "problems" / "quadrotor_quick.yaml"  # fixed t_f, scaled PTR: plain steps settle (0038)
+# the quadrotor's first training state when the digests were made (its file's grid then; since
+# record 0051 the file draws its training states), so that the digests pin the loop, not the set
+QUAD_X0 = np.array([0.0, -0.4, 0.8, 0.0, 0.0, 0.0])
 ROVER = REPO / "problems" / "rover_mintime_quick.yaml"  # free t_f, scaled PTR
 TINY = REPO / "tests" / "data" / "rocket_tiny.yaml"  # ptr.scaling: none, the golden policy's problem
 # the rocket under the schema's PTR: its plain steps outrun the linearization, the guard acts (0041)
@@ -84,11 +87,11 @@ def result_digest(result: dict) -> str:
 
 @cache
 def _reference(name: str, path: Path) -> tuple[Problem, np.ndarray, np.ndarray, np.ndarray, float | None]:
-    """The first training state's straight-line PTR solution at the paper rule (the references of
-    ``gps.start: solutions``): (problem, x0, X, U, t_f)."""
+    """The first training state's (the quadrotor's: :data:`QUAD_X0`) straight-line PTR solution at
+    the paper rule (the references of ``gps.start: solutions``): (problem, x0, X, U, t_f)."""
     p = load_problem(path)
     ctx = compile_problem(p, p.ptr)
-    x0 = p.sets["train"].states[0]
+    x0 = QUAD_X0 if path == QUAD else p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)
     t_f = p.t_f if p.free_t_f is not None else None
     sol = solve_ptr(p, ctx.disc, ctx.sub, x0, X, U, p.ptr.with_overrides(stop="paper"), t_f=t_f)
