@@ -67,7 +67,7 @@ from ..scp.scaling import Scaling, make_scaling
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..scp.workspace import ProblemRef, problem_discretizer, workspace_of
-from ..spec.problem import EULER_COLUMNS, Problem
+from ..spec.problem import EULER_COLUMNS, Problem, reference_problem
 from ..spec.settings import PTRSettings
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from ..util.files import read_npz
@@ -808,7 +808,8 @@ class GPSRun:
             optimal=optimal,
             n_on_policy=on_policy_count(p),
             guard=optimal_guard(p) if optimal else None,
-            ref=ProblemRef.of(p),
+            # gps.reference_parameters: the updates solve a variant of the problem (record 0052)
+            ref=ProblemRef.of(reference_problem(p)),
         )
         return st
 

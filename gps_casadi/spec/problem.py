@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import json
 import math
+import posixpath
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,7 +42,7 @@ from .settings import (
     optional_string,
     parse_section,
 )
-from .sources import Sources
+from .sources import SourceFile, Sources
 from .states import EULER, grid_states, parse_states_csv, uniform_states
 
 EULER_COLUMNS = EULER
@@ -289,6 +291,27 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
         raise SpecError(issues)
     problem.sources = sources.frozen()
     return problem
+
+
+def reference_problem(problem: Problem) -> Problem:
+    """The problem GPS's references are solved with: ``gps.reference_parameters`` written over
+    its ``parameters:`` by an overlay of its own file (``extends:`` it, the setting removed), so a
+    worker rebuilds it from its contents as it rebuilds any problem; ``problem`` itself without
+    the setting. A model bound moved this way leaves the data sets, the deployed projection and
+    the evaluation at the problem's own bound (decision record 0052)."""
+    overrides = dict(problem.gps.reference_parameters)
+    if not overrides:
+        return problem
+    src = problem.sources
+    folder, name = posixpath.split(src.root)
+    key = posixpath.join(folder, f"{name}.reference_parameters.yaml")
+    text = json.dumps(
+        {"extends": name, "parameters": overrides, "gps": {"reference_parameters": None}}, sort_keys=True
+    )  # JSON is YAML: exact floats, no quoting questions
+    label = f"{src.display_name(src.root)} with its gps.reference_parameters"
+    files = {**src.files, key: SourceFile(label, text)}
+    derived = Sources(key, files, src.base)
+    return load_problem(derived)  # as a worker loads it (workspace_of): the model was accepted already
 
 
 def load_problem_document(
@@ -786,6 +809,15 @@ def _check_gps_names(gps: Any, model: Model, loc: Located, issues: list[SpecIssu
                     nonneg(v)
                 except Bad as exc:
                     issues.append(loc.issue(("gps", "sigma", k), str(exc)))
+    refs = gps.get("reference_parameters", {})
+    for k in refs if isinstance(refs, dict) else ():
+        if k not in model.params:
+            issues.append(
+                loc.issue(
+                    ("gps", "reference_parameters", k),
+                    f"unknown parameter {k!r}; the model defines: {', '.join(model.params)}",
+                )
+            )
     lqr = gps.get("lqr", {})
     names = set(model.state_names) | {g.name for g in model.states}
     for key in ("Q_states", "Q_f_states"):

@@ -917,6 +917,16 @@ class GPSSettings:
     sigma_decay: float = setting(
         0.7, fraction, "σ at iteration i (1-based) is σ · sigma_decay^(i−1)", tier="day-to-day"
     )
+    reference_parameters: tuple[tuple[str, float], ...] = setting(
+        (),
+        number_map,
+        "model parameters GPS's references are solved with, e.g. {delta_max: 19.0} in the parameter's declared "
+        "unit: the updates' subproblems, their samples and labels; the data sets, the deployed policy's "
+        "projection, the validation, the imitation baseline and the evaluation keep the problem's. An optimum "
+        "that rides an input bound leaves a policy held to the bound no authority for its corrections; "
+        "references inside it keep some (decision record 0052); none: the problem's",
+        tier="expert",
+    )
     lqr: LQRSettings = section(LQRSettings, "the LTV-LQR of the samples", tier="expert")
     network: NetworkSettings = section(NetworkSettings, "the policy network", tier="day-to-day")
     train: TrainSettings = section(TrainSettings, "the supervised fit (paper eq. 18)", tier="day-to-day")
