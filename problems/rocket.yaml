@@ -86,6 +86,12 @@ gps:
   # rollouts at |dr_f| 0.0098 with Q_f = 100 Q, 0.0031 with 1000 Q (tools/teacher_gap.py); test
   # |dr_f| 0.0056 -> 0.0033, attitude 0.16 -> 0.08 deg, PTR 1.42 -> 1.26 (records 0043, 0050)
   lqr: {Q_f_factor: 1000.0}
+  # the optimum's last inputs ride the 20 deg gimbal bound, where a policy held to the bound has no
+  # authority left for its corrections: the references are solved at 19.5 deg, the deployed
+  # projection and the evaluation keep 20 (test: 93 -> 97 rollouts meet the final conditions,
+  # |dv_f| 0.0033 -> 0.0024, PTR 1.16 -> 1.10; 19 deg: all 100 meet, the fuel gap 5.7e-4; record 0052)
+  reference_parameters:
+    delta_max: 19.5            # [deg], the model's own 20
   # the optimum rides the glide slope and the thrust bounds: a wider network than the paper's
   # 3 x 50 (record 0026)
   network: {hidden: [128, 128, 128]}

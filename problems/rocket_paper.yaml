@@ -43,6 +43,7 @@ ptr:
 
 
 gps:
+  reference_parameters: null   # the references at the model's own bounds (rocket.yaml moves one)
   w_trp: 10.0                  # policy trust-region weight (Table 1)
   samples: 20                  # S, LQR-perturbed samples per trajectory and iteration
   # sigma of the initial-state noise (per state; roll/pitch/yaw in degrees), shrunk every iteration
