@@ -67,3 +67,12 @@ def test_the_references_keep_the_margin_and_the_deployed_policy_the_bound(tmp_pa
     project = InputProjection(p.model, p.K)
     thrust = 3.0 * np.array([[np.sin(np.radians(a)), 0.0, np.cos(np.radians(a))] for a in (19.5, 21.0)])
     assert gimbal_deg(project(5, thrust)) == pytest.approx([19.5, 20.0], abs=1e-9)
+
+
+def test_a_value_its_parameter_cannot_take_is_refused_before_the_run_writes(tmp_path):
+    from gps_casadi.pipeline import run_experiment
+
+    problem = overlay(tmp_path, "{g_I: 1.0}")  # g_I is a 3-vector
+    with pytest.raises(SpecError, match=r"g_I.*shape \(3,\)"):
+        run_experiment(problem, tmp_path / "run", workers=1, evaluate=False)
+    assert not (tmp_path / "run").exists()

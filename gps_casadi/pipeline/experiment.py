@@ -53,7 +53,7 @@ from ..learning.ensemble import ensemble_schedule, run_ensemble
 from ..learning.gps import GPSRun, GPSState, IterationLog
 from ..learning.imitation import background_imitation, train_imitation, write_imitation
 from ..learning.network import policy_fingerprint, problem_fit_plan
-from ..spec.problem import Problem, load_problem
+from ..spec.problem import Problem, load_problem, reference_problem
 from ..util.atomic import atomic_text
 from ..util.files import check_output_dir, fallback_path, read_text
 from ..util.parallel import make_executor
@@ -113,6 +113,7 @@ def check_run_start(problem: Problem, run: RunDir, resume: bool) -> None:
     if resume and (has_checkpoints or run.manifest.is_file()):
         check_resumable(run.root, problem)
     problem_fit_plan(problem)  # refuses execution.device: cuda where torch finds no CUDA device
+    reference_problem(problem)  # refuses a gps.reference_parameters value its parameter cannot take
 
 
 def _policy_hash(path: Path) -> str:
