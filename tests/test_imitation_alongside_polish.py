@@ -1,10 +1,12 @@
 """The imitation baseline fitted on a spare worker while GPS's polish runs on one thread
-(``Experiment._imitation_alongside``, ``LocalExecutor.background``): the same baseline bit for
+(``Experiment._alongside_polish``, ``LocalExecutor.background``): the same baseline bit for
 bit as fitted after the polish, nothing written by a run that fails meanwhile."""
 
 from __future__ import annotations
 
+import json
 import operator
+import time
 from pathlib import Path
 
 import pytest
@@ -74,3 +76,74 @@ def test_a_run_that_fails_during_the_polish_writes_no_baseline(tmp_path, monkeyp
         run_experiment(tiny_with_polish(tmp_path), tmp_path / "run", workers=2, evaluate=False, on_event=seen.append)
     assert "imitation: fitting on a spare worker alongside the polish" in said(seen)
     assert not RunDir(tmp_path / "run").imitation.is_file()
+
+
+def test_background_tasks_run_one_at_a_time_in_order():
+    """Two background tasks on a two-worker pool take one core: the second starts after the first."""
+    ex = LocalExecutor(2)
+    try:
+        ex.map(abs, [1, -2])  # the workers are up: what follows times the tasks, not the spawn
+        t0 = time.perf_counter()
+        first, second = ex.background(time.sleep, 0.4), ex.background(time.sleep, 0.4)
+        assert first is not None and second is not None
+        second.result()
+        assert first.done() and time.perf_counter() - t0 >= 0.8
+    finally:
+        ex.close()
+
+
+def without_seconds(value):
+    """A metrics.json value without its wall-time entries (the one thing a schedule may change)."""
+    if isinstance(value, dict):
+        return {k: without_seconds(v) for k, v in value.items() if "seconds" not in k}
+    if isinstance(value, list):
+        return [without_seconds(v) for v in value]
+    return value
+
+
+def test_straight_line_rows_computed_alongside_the_polish_are_the_evaluations(tmp_path, monkeypatch):
+    """Table 3's straight-line PTR, run on the spare worker after the baseline's fit, gives the
+    evaluation the numbers it computes itself when nothing runs alongside."""
+    from gps_casadi.evaluation import sweep
+    from gps_casadi.pipeline import experiment, run_experiment
+
+    computed: list[str] = []  # the initializers whose rows the evaluation itself computes
+    own_rows = sweep.initializer_rows
+
+    def recorded_rows(problem, states, name, *args, **kwargs):
+        computed.append(name)
+        return own_rows(problem, states, name, *args, **kwargs)
+
+    monkeypatch.setattr(sweep, "initializer_rows", recorded_rows)  # this process only, not the workers
+    problem = tiny_with_polish(tmp_path)
+    seen: list = []
+    run_experiment(problem, tmp_path / "alongside", workers=2, on_event=seen.append)
+    assert "evaluation: PTR from straight-line on a spare worker alongside the polish" in said(seen)
+    assert computed == ["gps", "imitation"]  # straight-line's came from the worker
+    computed.clear()
+
+    monkeypatch.setattr(experiment, "background_straight_line", lambda *args: None)
+    after: list = []
+    run_experiment(problem, tmp_path / "after", workers=2, on_event=after.append)
+    assert not any("straight-line on a spare worker" in text for text in said(after))
+    assert computed == ["gps", "imitation", "straight-line"]
+
+    a, b = (json.loads((RunDir(tmp_path / n).evaluation / "metrics.json").read_text()) for n in ("alongside", "after"))
+    assert without_seconds(a["table3"]) == without_seconds(b["table3"])
+    assert a["table3"]["optimal"]["straight-line"]["iterations"]  # the rows are there, not empty
+    assert without_seconds(a["table2"]) == without_seconds(b["table2"])
+
+
+def test_straight_line_rows_are_used_only_for_their_problem_and_states():
+    """Rows computed for other test states (or another problem's sources) are not the evaluation's."""
+    from gps_casadi.evaluation.run import StraightLineRows
+    from gps_casadi.scp.workspace import ProblemRef
+    from gps_casadi.spec.problem import load_problem
+
+    problem = load_problem(TINY)
+    X0 = problem.sets["test"].states
+    rows = StraightLineRows(ProblemRef.of(problem).digest, X0, rows=None)  # type: ignore[arg-type]
+    assert rows.fits(problem, X0.copy())
+    assert not rows.fits(problem, X0[:-1])
+    assert not rows.fits(problem, X0 + 1e-12)
+    assert not StraightLineRows("another digest", X0, rows=None).fits(problem, X0)  # type: ignore[arg-type]

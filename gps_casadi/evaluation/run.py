@@ -13,6 +13,8 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +31,7 @@ from ..spec.problem import Problem
 from ..spec.states import read_states_csv
 from ..util.atomic import atomic_text
 from ..util.files import check_output_dir
-from ..util.parallel import make_executor
+from ..util.parallel import SerialExecutor, make_executor
 from . import metrics as M
 from . import report
 from . import sweep as S
@@ -127,6 +129,12 @@ def table2_metrics(
     return out, kept, costs
 
 
+def straight_line_guesses(problem: Problem, X0: np.ndarray) -> S.Guesses:
+    """Table 3's straight-line initializer (:func:`gps_casadi.scp.initial.interpolation`)."""
+    line = interpolation(problem, "straight-line")
+    return [line.guess(x) for x in X0]
+
+
 def initial_guesses(
     problem: Problem, X0: np.ndarray, policies: dict[str, Path]
 ) -> tuple[dict[str, S.Guesses], dict[str, np.ndarray | None]]:
@@ -142,54 +150,76 @@ def initial_guesses(
             init = PolicyInitializer(problem, policy, name)
             guesses[name] = [init.guess(x) for x in X0]
             T[name] = np.array([init.guess_t_f(x) for x in X0])
-    line = interpolation(problem, "straight-line")
-    guesses["straight-line"], T["straight-line"] = [line.guess(x) for x in X0], None
+    guesses["straight-line"], T["straight-line"] = straight_line_guesses(problem, X0), None
     return guesses, T
 
 
-def table3_metrics(problem, X0: np.ndarray, policies: dict[str, Path], executor, progress=None) -> tuple[dict, dict]:
+def table3_metrics(
+    problem,
+    X0: np.ndarray,
+    policies: dict[str, Path],
+    executor,
+    progress=None,
+    done: dict[str, S.InitializerRows] | None = None,
+) -> tuple[dict, dict]:
     """The sweep, the default pair, the optimal stop and the gaps; plus the optimal-stop results.
 
     With a free final time a policy's PTR starts from its rollout on its own predicted t_f (as
-    ``solve --init RUN_DIR`` does); straight-line from the problem's guess."""
+    ``solve --init RUN_DIR`` does); straight-line from the problem's guess. ``done``: rows of
+    initializers computed already (on these states, for this problem), not run again."""
     guesses, T = initial_guesses(problem, X0, policies)
-    weights = S.weight_grid(problem)
+    rows = {
+        name: (done or {}).get(name) or S.initializer_rows(problem, X0, name, g, executor, progress, T[name])
+        for name, g in guesses.items()
+    }
     default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
-    sweeps, defaults = {}, {}
-    for name, g in guesses.items():
-        adv = (
-            progress(f"Table 3: PTR from {name}, {len(weights)} weight pairs", len(X0) * len(weights))
-            if progress
-            else None
-        )
-        sweeps[name] = S.run_sweep(
-            problem,
-            X0,
-            g,
-            weights,
-            executor,
-            adv,
-            first=S.column_of(weights, default),
-            bounded=problem.settings.evaluation.sweep == "bounded",
-            t_f=T[name],
-        )
-        if sweeps[name].column(*default) is None:
-            defaults[name] = S.run_sweep(problem, X0, g, [default], executor, t_f=T[name])
-    table = S.table3(sweeps, default, defaults)
-    optimal, results = S.optimal_runs(problem, X0, guesses, executor, progress, t_f=T)
+    own = {name: r.default for name, r in rows.items() if r.default is not None}
+    table = S.table3({name: r.sweep for name, r in rows.items()}, default, own)
+    results = {name: r.optimal for name, r in rows.items()}
+    optimal = S.optimal_summary(problem, results)
+    weights = S.weight_grid(problem)
     extra = {
         "weights": weights,
         "default": list(default),
         "optimal": optimal,
         "optimality": S.optimality_gaps(table, optimal),
-        "sweep_iterations": {n: sw.iterations.tolist() for n, sw in sweeps.items()},
-        "sweep_converged": {n: sw.converged.tolist() for n, sw in sweeps.items()},
+        "sweep_iterations": {n: r.sweep.iterations.tolist() for n, r in rows.items()},
+        "sweep_converged": {n: r.sweep.converged.tolist() for n, r in rows.items()},
         "sweep": problem.settings.evaluation.sweep,
-        "sweep_limit": {n: sw.limit.tolist() for n, sw in sweeps.items()},
+        "sweep_limit": {n: r.sweep.limit.tolist() for n, r in rows.items()},
         "max_iterations": problem.ptr.max_iterations,  # the paper rule's limit: a success is within it
         "optimal_max_iterations": problem.ptr.optimal.max_iterations,
     }
     return {"per_initializer": table, **extra}, results
+
+
+@dataclass(frozen=True)
+class StraightLineRows:
+    """Table 3's straight-line rows computed before the evaluation (on a spare worker during
+    GPS's polish, :func:`background_straight_line`), with what they were computed for."""
+
+    digest: str  # the problem's sources (ProblemRef.digest)
+    states: np.ndarray  # the test states
+    rows: S.InitializerRows
+
+    def fits(self, problem: Problem, X0: np.ndarray) -> bool:
+        """Computed for this problem's sources and exactly these states."""
+        return self.digest == ProblemRef.of(problem).digest and np.array_equal(self.states, X0)
+
+
+def straight_line_task(item: dict) -> StraightLineRows:
+    """(worker side) PTR from straight-line on the item's states, in this process."""
+    problem = workspace_of(item["problem"]).problem
+    X0 = item["states"]
+    rows = S.initializer_rows(problem, X0, "straight-line", straight_line_guesses(problem, X0), SerialExecutor())
+    return StraightLineRows(item["problem"].digest, X0, rows)
+
+
+def background_straight_line(problem: Problem, X0: np.ndarray, executor) -> Future | None:
+    """Straight-line's Table 3 rows on a spare worker of ``executor`` (None: none to spare).
+    They need no policy, so they can run while the policy is still being fitted; ``problem``
+    is the one the evaluation will load (the run directory's copies), whose digest it checks."""
+    return executor.background(straight_line_task, {"problem": ProblemRef.of(problem), "states": np.asarray(X0)})
 
 
 def _within(path: Path, folder: Path) -> bool:
@@ -226,8 +256,11 @@ def evaluate_run(
     progress=None,
     say: Callable[[str], None] = print,
     trust_code: bool = False,
+    straight_line: StraightLineRows | None = None,
 ) -> dict:
-    """Compute the tables, write the files, return metrics.json's content."""
+    """Compute the tables, write the files, return metrics.json's content. ``straight_line``:
+    Table 3's straight-line rows computed already, used when they were computed for this
+    problem and these test states (else computed here)."""
     run_dir = Path(run_dir)
     out_dir = check_evaluation_out(RunDir(run_dir), out_dir, states_csv)
     problem, sets, policies = load_run(run_dir, states_csv, trust_code)
@@ -253,7 +286,9 @@ def evaluate_run(
             result["seconds"]["table2"] = time.perf_counter() - t0
         if 3 in tables and "test" in sets:
             t0 = time.perf_counter()
-            result["table3"], optimum = table3_metrics(problem, sets["test"], policies, ex, progress)
+            X0 = sets["test"]
+            done = {"straight-line": straight_line.rows} if straight_line and straight_line.fits(problem, X0) else None
+            result["table3"], optimum = table3_metrics(problem, X0, policies, ex, progress, done)
             result["seconds"]["table3"] = time.perf_counter() - t0
             test = {pol: c for (set_name, pol), c in costs.items() if set_name == "test"}
             if test:  # the deployed rollouts' cost against the optimum PTR reaches, hits only

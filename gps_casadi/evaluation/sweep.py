@@ -170,6 +170,44 @@ def table3(
     return out
 
 
+def optimal_batch(
+    problem,
+    states: np.ndarray,
+    guesses: Guesses,
+    executor,
+    progress: Callable[[int], None] | None = None,
+    t_f: np.ndarray | None = None,
+) -> BatchResult:
+    """PTR with the optimal stop at the default pair from one initializer's guesses."""
+    settings = problem.ptr.with_overrides(stop="optimal")
+    return solve_batch(problem, states, guesses, settings, executor, progress=progress, t_f=t_f)
+
+
+def optimal_summary(problem, results: dict[str, BatchResult]) -> dict[str, dict]:
+    """The optimal-stop runs of every initializer as JSON: per state converged, iterations (to
+    the optimal stop and to the paper rule), cost, solver seconds and ``reached``, the first
+    iterate at the best optimum any initializer found for that state."""
+    settings = problem.ptr.with_overrides(stop="optimal")
+    out: dict[str, dict] = {}
+    for name, res in results.items():
+        out[name] = {
+            "converged": res.converged.tolist(),
+            "iterations": res.iterations.tolist(),
+            "paper_iterations": res.paper_iterations.tolist(),
+            "cost": res.cost.tolist(),
+            "seconds": [_solver_seconds(r) for r in res.records],
+        }
+    # the first iterate at the optimum, against the best optimum of any initializer (known now)
+    best, tol = best_optimum(out), problem.settings.evaluation.gap_tol
+    for name, res in results.items():
+        out[name]["reached"] = [
+            reached_iteration(r, float(b), tol, settings.eps_nu, settings.optimal.defect_tol)
+            for r, b in zip(res.records, best, strict=True)
+        ]
+        out[name]["reached_gap_tol"] = tol
+    return out
+
+
 def optimal_runs(
     problem,
     states: np.ndarray,
@@ -181,29 +219,61 @@ def optimal_runs(
     """PTR with the optimal stop at the default pair from every initializer's guesses (and their
     final times ``t_f`` by initializer, with a free one): a JSON-able summary and the batch
     results (trajectories) per initializer."""
-    settings = problem.ptr.with_overrides(stop="optimal")
-    out: dict[str, dict] = {}
     results: dict[str, BatchResult] = {}
     for name, g in guesses.items():
         adv = progress(f"Table 3+: PTR to the optimum from {name}", len(states)) if progress else None
-        res = solve_batch(problem, states, g, settings, executor, progress=adv, t_f=(t_f or {}).get(name))
-        out[name] = {
-            "converged": res.converged.tolist(),
-            "iterations": res.iterations.tolist(),
-            "paper_iterations": res.paper_iterations.tolist(),
-            "cost": res.cost.tolist(),
-            "seconds": [_solver_seconds(r) for r in res.records],
-        }
-        results[name] = res
-    # the first iterate at the optimum, against the best optimum of any initializer (known now)
-    best, tol = best_optimum(out), problem.settings.evaluation.gap_tol
-    for name, res in results.items():
-        out[name]["reached"] = [
-            reached_iteration(r, float(b), tol, settings.eps_nu, settings.optimal.defect_tol)
-            for r, b in zip(res.records, best, strict=True)
-        ]
-        out[name]["reached_gap_tol"] = tol
-    return out, results
+        results[name] = optimal_batch(problem, states, g, executor, adv, (t_f or {}).get(name))
+    return optimal_summary(problem, results), results
+
+
+@dataclass
+class InitializerRows:
+    """Table 3's PTR runs from one initializer on one set of states: the (w_ν, w_tr) sweep, the
+    default pair's own run when the grid lacks it, and the runs to the optimum (stop: optimal).
+    Each state's runs depend on its own guess only, so one initializer's rows may be computed
+    apart from the others' (on another worker) and be the same numbers."""
+
+    sweep: SweepResult
+    default: SweepResult | None
+    optimal: BatchResult
+
+
+def initializer_rows(
+    problem,
+    states: np.ndarray,
+    name: str,
+    guesses: Guesses,
+    executor,
+    progress: Callable[[str, int], Callable[[int], None]] | None = None,
+    t_f: np.ndarray | None = None,
+) -> InitializerRows:
+    """PTR from ``name``'s guesses (and predicted final times ``t_f``) at every pair of the
+    problem's weight grid, the default pair, and to the optimum."""
+    weights = weight_grid(problem)
+    default = (float(problem.ptr.w_nu), float(problem.ptr.w_tr))
+    adv = (
+        progress(f"Table 3: PTR from {name}, {len(weights)} weight pairs", len(states) * len(weights))
+        if progress
+        else None
+    )
+    sweep = run_sweep(
+        problem,
+        states,
+        guesses,
+        weights,
+        executor,
+        adv,
+        first=column_of(weights, default),
+        bounded=problem.settings.evaluation.sweep == "bounded",
+        t_f=t_f,
+    )
+    own = (
+        None
+        if sweep.column(*default) is not None
+        else run_sweep(problem, states, guesses, [default], executor, t_f=t_f)
+    )
+    adv = progress(f"Table 3+: PTR to the optimum from {name}", len(states)) if progress else None
+    return InitializerRows(sweep, own, optimal_batch(problem, states, guesses, executor, adv, t_f))
 
 
 def reached_iteration(records: list[dict], J_opt: float, gap_tol: float, eps_nu: float, defect_tol: float) -> int:

@@ -30,7 +30,7 @@ import numpy as np
 
 from ..dynamics.metrics import rollout_metrics
 from ..errors import InputError
-from ..evaluation.run import evaluate_run, ivp_rollouts, load_run
+from ..evaluation.run import StraightLineRows, background_straight_line, evaluate_run, ivp_rollouts, load_run
 from ..formats.rundir import (
     METRICS,
     POLICIES,
@@ -39,6 +39,7 @@ from ..formats.rundir import (
     check_run_target,
     datasets_problem,
     folder_sha256,
+    load_run_problem,
     lock_run_dir,
     read_manifest,
     record_datasets,
@@ -142,7 +143,16 @@ def _iteration_event(log: IterationLog, member: int | None) -> GPSIterationDone:
 class Experiment:
     """One run's stages, in order, over a claimed run directory and one executor."""
 
-    def __init__(self, problem: Problem, run: RunDir, executor, report: Reporter, resume: bool, stop_after: int | None):
+    def __init__(
+        self,
+        problem: Problem,
+        run: RunDir,
+        executor,
+        report: Reporter,
+        resume: bool,
+        stop_after: int | None,
+        evaluate: bool = False,
+    ):
         self.problem = problem
         self.run = run
         self.ex = executor
@@ -154,6 +164,8 @@ class Experiment:
         self.members: list[GPSState] | None = None
         self.seconds_imitation = 0.0
         self.pending_imitation: Future | None = None  # the baseline's fit on a spare worker
+        self.evaluate = evaluate
+        self.pending_straight_line: Future | None = None  # Table 3's straight-line rows, likewise
         self.data: dict[str, np.ndarray] = {}
 
     def stage(self, name: str, work) -> Any:
@@ -200,7 +212,7 @@ class Experiment:
                 resume=self.resume,
                 stop_after=self.stop_after,
                 on_iteration=lambda log: self.report.emit(_iteration_event(log, None)),
-                before_polish=self._imitation_alongside,
+                before_polish=self._alongside_polish,
             )
         self.state = state
         return state, self.report.count(GPSIterationDone) == ran_before
@@ -208,23 +220,45 @@ class Experiment:
     def _imitation_due(self) -> bool:
         return self.problem.gps.baseline == "imitation" and not self.run.imitation.is_file()
 
-    def _imitation_alongside(self) -> None:
-        """Before GPS's polish, a fit on one CPU thread: the imitation baseline starts on a spare
-        worker (:func:`background_imitation`), so it costs no wall time of its own (78 s of the
-        rocket's 19 min, its polish 203 s). Its result is the sequential baseline's bit for bit;
-        nothing is written until :meth:`imitation` collects it."""
+    def _alongside_polish(self) -> None:
+        """Before GPS's polish, a fit on one CPU thread, a spare worker takes the work that needs
+        no GPS policy, one task after the other: the imitation baseline
+        (:func:`background_imitation`; the rocket's 78 s against its polish's 203 s), then the
+        evaluation's PTR from straight-line (:func:`background_straight_line`, about half of
+        Table 3's PTR). Both are the sequential results bit for bit; nothing is written until
+        their stages collect them."""
         if self._imitation_due() and self.pending_imitation is None:
             self.pending_imitation = background_imitation(self.problem, self.data, self.ex)
             if self.pending_imitation is not None:
                 self.report.say("imitation: fitting on a spare worker alongside the polish")
+        if self.evaluate and self.pending_straight_line is None and len(self.data.get("test", ())):
+            # the problem as the evaluation loads it (the run's copies): its digest is checked there
+            problem = load_run_problem(self.run.root, trust_code=True)
+            self.pending_straight_line = background_straight_line(problem, self.data["test"], self.ex)
+            if self.pending_straight_line is not None:
+                self.report.say("evaluation: PTR from straight-line on a spare worker alongside the polish")
 
-    def abandon_imitation(self) -> None:
-        """A stage failed (or was interrupted) while the baseline fits on a worker: the workers
-        are stopped rather than waited for (the executor's close would wait out the fit); the
-        baseline wrote nothing, a resumed run fits it again."""
-        pending, self.pending_imitation = self.pending_imitation, None
-        if pending is not None and not pending.done():
+    def abandon_background(self) -> None:
+        """A stage failed (or was interrupted) while a spare worker runs the baseline or the
+        straight-line rows: the workers are stopped rather than waited for (the executor's close
+        would wait out the task); neither wrote anything, a resumed run computes them again."""
+        pending = [f for f in (self.pending_imitation, self.pending_straight_line) if f is not None]
+        self.pending_imitation = self.pending_straight_line = None
+        if any(not f.done() for f in pending):
             self.ex.abort()
+
+    def straight_line_rows(self) -> StraightLineRows | None:
+        """The straight-line rows computed alongside the polish (waited for), or None: none were
+        started, or their task failed (the evaluation then runs them itself and meets the same
+        error, if any, in its own stage)."""
+        pending, self.pending_straight_line = self.pending_straight_line, None
+        if pending is None:
+            return None
+        try:
+            return pending.result()
+        except Exception as exc:  # noqa: BLE001 - recomputed by the evaluation, which reports it
+            self.report.warn(f"evaluation: the straight-line rows computed alongside the polish failed ({exc})")
+            return None
 
     def imitation(self) -> tuple[None, bool]:
         """The imitation baseline (``gps.baseline: imitation``), unless imitation.pt exists:
@@ -319,7 +353,8 @@ class Experiment:
         )
         stored = self.recorded("evaluation", files) if any(p.name == METRICS for p in files) else None
         if stored is None:
-            result = _evaluate(self.run.root, None, None, (2, 3), workers, True, self.report)
+            rows = self.straight_line_rows()
+            result = _evaluate(self.run.root, None, None, (2, 3), workers, True, self.report, rows)
             self.record("evaluation", sorted(p for p in folder.iterdir() if p.is_file()))
             return result
         self.report.emit(StageStarted("evaluation"))
@@ -413,13 +448,13 @@ def _run_stages(
     _claim(problem, run)
     report.emit(RunStarted(run.root, problem, resume))
     t_start = time.perf_counter()
-    exp = Experiment(problem, run, ex, report, resume, stop_after)
+    exp = Experiment(problem, run, ex, report, resume, stop_after, evaluate)
     try:
         exp.stage("datasets", exp.datasets)
         state = exp.stage("gps", exp.train)
         exp.stage("imitation", exp.imitation)
     except BaseException:
-        exp.abandon_imitation()
+        exp.abandon_background()
         raise
     stored = exp.recorded("metrics", [run.metrics])
     if stored is not None:  # the check and the metrics of this very policy and data
@@ -460,10 +495,21 @@ def _evaluate(
     workers: int | None,
     trust_code: bool,
     report: Reporter,
+    straight_line: StraightLineRows | None = None,
 ) -> dict[str, Any]:
     report.emit(StageStarted("evaluation"))
     t0 = time.perf_counter()
-    result = evaluate_run(run_dir, out, states, tables, workers, report.progress, say=report.say, trust_code=trust_code)
+    result = evaluate_run(
+        run_dir,
+        out,
+        states,
+        tables,
+        workers,
+        report.progress,
+        say=report.say,
+        trust_code=trust_code,
+        straight_line=straight_line,
+    )
     problem, _, _ = load_run(run_dir, states, trust_code)
     report.emit(EvaluationWritten(Path(out) if out is not None else RunDir(run_dir).evaluation, problem, result))
     report.emit(StageFinished("evaluation", time.perf_counter() - t0))

@@ -2,8 +2,9 @@
 
 ``make_executor(workers, scheduler)`` returns an object with ``map(fn, items, progress)`` that
 preserves order, and ``background(fn, item)``: one task on a spare local worker while the caller
-goes on (a Future), or None where there is none (then the caller runs it itself); ``fn`` must be
-a module-level function and every item picklable. Nothing else
+goes on (a Future), or None where there is none (then the caller runs it itself); background
+tasks run one at a time, in the order given, so they occupy one core; ``fn`` must be a
+module-level function and every item picklable. Nothing else
 in the code knows which executor runs the work. Items carry *contents*, never paths into the
 caller's file system, so a worker on another machine, in another directory, computes the same
 bits as the local pool (per-process caches, such as the SCP layer's problem contexts, are keyed
@@ -17,7 +18,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor, ThreadPoolExecutor
 from typing import Any
 
 
@@ -54,6 +55,9 @@ class LocalExecutor:
         self.pool = ProcessPoolExecutor(
             self.workers, mp_context=mp.get_context("spawn"), initializer=die_with_parent, initargs=(os.getpid(),)
         )
+        # the background lane: one thread hands its tasks to the pool one at a time, so two
+        # background tasks never take two cores from the caller's own phase
+        self._lane = ThreadPoolExecutor(1, thread_name_prefix="gps-casadi-background")
 
     def map(self, fn: Callable, items: Sequence, progress: Callable[[int], None] | None = None) -> list:
         futures = [self.pool.submit(_run_chunk, fn, list(chunk)) for chunk in _chunks(items, self.workers)]
@@ -66,17 +70,23 @@ class LocalExecutor:
     def background(self, fn: Callable, item: Any) -> Future | None:
         """``fn(item)`` on one of the pool's workers while the caller goes on (its ``result()``
         waits for it and raises what ``fn`` raised); None with one worker. For work that would
-        leave a core idle otherwise: the caller's own single-threaded phase on another core."""
-        return self.pool.submit(fn, item) if self.workers > 1 else None
+        leave a core idle otherwise: the caller's own single-threaded phase on another core.
+        Background tasks run one after another in the order given (one core, not one each)."""
+        return self._lane.submit(self._on_a_worker, fn, item) if self.workers > 1 else None
+
+    def _on_a_worker(self, fn: Callable, item: Any) -> Any:
+        return self.pool.submit(fn, item).result()
 
     def abort(self) -> None:
         """Stop now (SIGINT): the workers are terminated, not waited for (``close`` would wait for
         every running chunk, minutes of PTR)."""
+        self._lane.shutdown(wait=False, cancel_futures=True)
         for proc in list(getattr(self.pool, "_processes", {}).values()):  # the pool keeps no public list
             proc.terminate()
         self.pool.shutdown(wait=False, cancel_futures=True)
 
     def close(self) -> None:
+        self._lane.shutdown(wait=False, cancel_futures=True)  # queued tasks dropped; a running one ends with the pool
         self.pool.shutdown(wait=True, cancel_futures=True)
 
 
