@@ -133,6 +133,9 @@ def score(out: Path, optimal: dict, ex, with_optimal_stop: bool = False) -> dict
     return {"table2": t2, "rollout_gap": gaps, "ptr": ptr, "optimal_stop": opt_summary}
 
 
+SCRATCH_STEPS = 40000  # the fit from scratch of --hidden when --scratch-steps is not given
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir", type=Path)
@@ -146,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--project-labels", action="store_true")
     ap.add_argument("--polish-loss", choices=("raw", "projected", "both"), help="gps.train.polish_loss")
     ap.add_argument("--hidden", help="a new network of these widths, e.g. 192,192,192, fitted from scratch")
-    ap.add_argument("--scratch-steps", type=int, default=40000)
+    ap.add_argument("--scratch-steps", type=int, help=f"with --hidden: its fit's steps (default {SCRATCH_STEPS})")
     ap.add_argument(
         "--optimal-stop",
         action="store_true",
@@ -168,9 +171,24 @@ def main(argv: list[str] | None = None) -> int:
         if args.hidden and args.polish_loss not in (None, "raw"):
             # the fit from scratch (scratch_fit) fits the raw network only
             raise GpsCasadiError(f"--hidden fits the raw loss; --polish-loss {args.polish_loss} would be unused")
-        fit_options = (args.hidden, args.polish_steps, args.polish_loss, args.seed, args.samples_from, args.lr_final)
-        if args.merge and any(v is not None for v in fit_options):
-            raise GpsCasadiError("--merge fits nothing; the fit's options would be unused")
+        if args.scratch_steps is not None and not args.hidden:
+            raise GpsCasadiError(
+                "--scratch-steps sets the fit from scratch of --hidden; without it, it would be unused"
+            )
+        fit_options = {
+            "--hidden": args.hidden,
+            "--scratch-steps": args.scratch_steps,
+            "--polish-steps": args.polish_steps,
+            "--polish-loss": args.polish_loss,
+            "--seed": args.seed,
+            "--samples-from": args.samples_from,
+            "--lr-final": args.lr_final,
+            "--batch": args.batch,
+            "--project-labels": args.project_labels or None,
+        }
+        unused = [flag for flag, value in fit_options.items() if value is not None]
+        if args.merge and unused:
+            raise GpsCasadiError(f"--merge fits nothing; {', '.join(unused)} would be unused")
         if args.polish_steps is not None and args.polish_steps < 1:
             raise GpsCasadiError(f"--polish-steps: must be >= 1, got {args.polish_steps}")
         copy_run(args.run_dir, args.out, args.iteration, args.samples_from == "all")
@@ -203,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
             info = {"merged": [str(d) for d in args.merge]}
             console.print(f"the mean of {len(args.merge)} policies: {', '.join(info['merged'])}")
         elif args.hidden:
-            info = scratch_fit(run, [int(h) for h in args.hidden.split(",")], it, args.scratch_steps)
+            info = scratch_fit(run, [int(h) for h in args.hidden.split(",")], it, args.scratch_steps or SCRATCH_STEPS)
             console.print(f"from scratch: {info}")
         else:
             info = run.polish(it)
