@@ -38,6 +38,9 @@ def test_the_reference_problem_is_the_problem_with_the_parameters_moved(tmp_path
         if name != "delta_max":
             np.testing.assert_array_equal(p.model.params[name], q.model.params[name])
     assert q.gps.reference_parameters == () and q.settings.ptr == p.settings.ptr
+    assert reference_problem(load_problem(overlay(tmp_path, "{delta_max: 19.0}"))) is q  # built once per contents
+    other = reference_problem(load_problem(overlay(tmp_path, "{delta_max: 18.0}")))
+    assert np.degrees(other.model.params["delta_max"]) == pytest.approx(18.0)
     assert q.sources.digest() != p.sources.digest()
     # what a worker rebuilds from the contents alone (no disk behind them)
     rebuilt = load_problem(q.sources.frozen())

@@ -302,6 +302,17 @@ def reference_problem(problem: Problem) -> Problem:
     overrides = dict(problem.gps.reference_parameters)
     if not overrides:
         return problem
+    key = (problem.sources.digest(), json.dumps(overrides, sort_keys=True))
+    if key not in _REFERENCE_PROBLEMS:  # a run asks three times (its start checks, GPS's start)
+        _REFERENCE_PROBLEMS[key] = _load_reference_problem(problem, overrides)
+    return _REFERENCE_PROBLEMS[key]
+
+
+_REFERENCE_PROBLEMS: dict[tuple[str, str], Problem] = {}  # by (sources digest, overrides)
+
+
+def _load_reference_problem(problem: Problem, overrides: dict) -> Problem:
+    """The overlay of :func:`reference_problem`, built and loaded."""
     src = problem.sources
     folder, name = posixpath.split(src.root)
     key = posixpath.join(folder, f"{name}.reference_parameters.yaml")
