@@ -53,5 +53,10 @@ gps:                            # w_trp and gps.lqr: the defaults, in the vehicl
   max_iterations: 8
   min_iterations: 8
   imitation: {samples: 20, steps: 2000, check_every: 200}
+  # no on-policy samples (the default's 4 rollouts per trajectory; not a key of the snippet): PTR
+  # from the policy 2.40 / 2.30 / 2.30 / 2.40 iterations at seeds 0-3 (with them 2.50 / 2.40 /
+  # 2.80 / 2.20; imitation 2.50 / 2.60 / 2.70 / 2.30), rollouts meeting the final conditions
+  # 3 / 7 / 5 / 4 (2 / 3 / 2 / 4; imitation 3 / 3 / 3 / 2) (record 0053)
+  on_policy: 0
 
 execution: {workers: 1}

@@ -39,6 +39,9 @@ NEW = [
 UNFINISHED: set[str] = set()
 # `continuous: true` rows with a free final time, which the discretizer does not add yet
 FREE_TIME_CONTINUOUS = {"planar_quadrotor_quick"}
+# gps keys a suite file sets for its own vehicle, each a lever measured in its record; the rest of
+# the quick recipe is tools/gps_weights.py's overlay
+OWN_GPS = {"double_integrator_quick": {"on_policy"}}  # record 0053
 LIMIT = 100
 
 
@@ -81,10 +84,12 @@ def _check_vehicle(name: str, n_states: int | None, between: bool = True) -> Non
 
 @pytest.mark.parametrize("name", NEW)
 def test_suite_problem_sets_only_physics_cost_horizon_and_input_guess(name):
-    """A suite problem is what a new user writes: no PTR weight, tolerance, limit or mode."""
+    """A suite problem is what a new user writes: no PTR weight, tolerance, limit or mode; of
+    GPS only the keys its vehicle's record measured (OWN_GPS)."""
     data = yaml.safe_load((REPO / "problems" / f"{name}.yaml").read_text())
-    assert set(data) <= {"model", "parameters", "horizon", "boundary", "cost", "ptr", "initial_states"}
+    assert set(data) <= {"model", "parameters", "horizon", "boundary", "cost", "ptr", "initial_states", "gps"}
     assert set(data.get("ptr") or {}) <= {"guess_input"}
+    assert set(data.get("gps") or {}) <= OWN_GPS.get(name, set())
     assert 5 <= len(load_problem(REPO / "problems" / f"{name}.yaml").sets["test"].states) <= 20
 
 

@@ -72,12 +72,23 @@ QUICK_GPS = {
 SUITE_TRAIN, SUITE_VALIDATION = 48, 8
 
 
+def merged(base: dict, own: dict) -> dict:
+    """``base`` with ``own``'s keys on top, mappings merged key by key (``own`` wins)."""
+    out = copy.deepcopy(base)
+    for key, value in own.items():
+        out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
 def complete_suite_file(data: dict) -> None:
-    """Training and validation sets and a quick gps section for a file that has only ``test``."""
+    """Training and validation sets and a quick gps section for a file that has only ``test``.
+    A suite file's own gps keys (a lever measured for its vehicle, e.g. the double integrator's
+    ``on_policy: 0``, record 0053) stay on top of :data:`QUICK_GPS`."""
     sets = data["initial_states"]
     test = sets["test"]
     box = test.get("uniform")
-    if "train" not in sets:
+    suite = "train" not in sets
+    if suite:
         if box is None:
             raise SystemExit("a file without a training set needs a `uniform` test set to draw one from")
         sets["train"] = {
@@ -92,11 +103,11 @@ def complete_suite_file(data: dict) -> None:
             "count": SUITE_VALIDATION,
             "seed": 1001,
         }
-    if "gps" not in data:
+    if suite or "gps" not in data:
         gps = copy.deepcopy(QUICK_GPS)  # the overrides then change this file's copy only
         if box is not None:
             gps["sigma"] = {k: 0.05 * (hi - lo) / 2 for k, (lo, hi) in box.items()}
-        data["gps"] = gps
+        data["gps"] = merged(gps, data.get("gps") or {})
     data.setdefault("execution", {"workers": 1})
 
 
