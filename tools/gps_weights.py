@@ -16,7 +16,8 @@ mean iterations), and the deployed rollouts' hits and gaps when the evaluation r
 ``--variant NAME:KEY=VALUE;...``: every problem once per variant (its overrides after ``--set``),
 the runs in ``run_<problem>_<NAME>``, and a side-by-side markdown table (``table.md``). A suite
 file (tools/bench_suite.py) holds only a test set: its overlay draws 48 training and 8 validation
-states from the test set's box and takes the quick files' gps section (:data:`QUICK_GPS`).
+states from the test set's box and takes the quick files' gps section (:data:`QUICK_GPS`) under
+the file's own gps keys, if it has any (record 0053).
 
 ``--seed S`` (repeatable): every problem and variant once per seed of the learning's draws (the
 training and validation states, gps.seed; the test states stay). ``--limit N`` (repeatable): Table
