@@ -75,6 +75,24 @@ def test_on_policy_refuses_other_words(tmp_path):
         load_problem(path)
 
 
+def test_on_policy_beyond_the_samples_starts_is_refused_at_load(tmp_path):
+    """n rollouts start from the training state and n − 1 of its samples' starts: with 4 samples
+    at most 5 (6 broke the run at its second iteration, a reshape of the rollouts)."""
+    path = tmp_path / "rover_on_policy.yaml"
+    for n, ok in ((5, True), (6, False)):
+        path.write_text(f"extends: {ROVER}\ngps:\n  samples: 4\n  on_policy: {n}\n")
+        if ok:
+            assert on_policy_count(load_problem(path)) == 5
+        else:
+            with pytest.raises(SpecError, match=r"gps\.on_policy: expected at most gps\.samples \+ 1 = 5 .*got 6"):
+                load_problem(path)
+
+
+def test_auto_on_policy_takes_at_most_the_samples_starts(rover):
+    few = rover.with_settings(gps=replace(rover.gps, samples=2))
+    assert on_policy_count(few) == 3 < AUTO_ON_POLICY
+
+
 def test_initial_references_are_the_solutions_or_the_guess(rover):
     """``solutions`` hands over datasets.npz's PTR solutions and their t_f; ``straight-line`` the
     guess at t_f's guess."""

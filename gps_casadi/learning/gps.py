@@ -219,13 +219,13 @@ def gps_mode(problem: Problem) -> str:
 
 def on_policy_count(problem: Problem) -> int:
     """``gps.on_policy`` resolved: ``auto`` is :data:`AUTO_ON_POLICY` rollouts of the deployed
-    policy per trajectory under a scaled PTR, 0 (the paper's samples only) with ``ptr.scaling:
+    policy per trajectory under a scaled PTR (at most gps.samples + 1, the starts there are), 0 (the paper's samples only) with ``ptr.scaling:
     none``. Why: the LQR samples lie around the references; the deployed policy drifts off them,
     and its own states, labelled by the references' LQR, are the states PTR's initial guesses
     are made of (DAgger)."""
     n = problem.gps.on_policy
-    if n == "auto":
-        return 0 if problem.ptr.scaling == "none" else AUTO_ON_POLICY
+    if n == "auto":  # (at most the samples' starts and the training state: _on_policy_states)
+        return 0 if problem.ptr.scaling == "none" else min(AUTO_ON_POLICY, problem.gps.samples + 1)
     return int(n)
 
 

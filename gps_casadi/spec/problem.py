@@ -287,6 +287,7 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     _check_unused_ptr_keys(data, problem, loc, issues)
     _check_ensemble_schedule(data, problem, loc, issues)
     _check_polish_loss(data, problem, loc, issues)
+    _check_on_policy(problem, loc, issues)
     if issues:
         raise SpecError(issues)
     problem.sources = sources.frozen()
@@ -441,6 +442,21 @@ def _check_polish_loss(data: dict, problem: Problem, loc: Located, issues: list[
     )
     if why:
         issues.append(loc.issue(("gps", "train", "polish_loss"), f"expected raw, got {g.train.polish_loss}: {why}"))
+
+
+def _check_on_policy(problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
+    """``gps.on_policy: n`` rolls the policy out from each training state and the first n − 1
+    perturbed starts of its ``gps.samples`` LQR samples: at most samples + 1 rollouts exist (a
+    larger n was accepted and broke the run at its second iteration)."""
+    g = problem.settings.gps
+    if isinstance(g.on_policy, int) and g.on_policy > g.samples + 1:
+        issues.append(
+            loc.issue(
+                ("gps", "on_policy"),
+                f"expected at most gps.samples + 1 = {g.samples + 1} (the training state and its samples' "
+                f"perturbed starts), got {g.on_policy}",
+            )
+        )
 
 
 def _check_top_keys(data: dict, loc: Located, issues: list[SpecIssue]) -> None:

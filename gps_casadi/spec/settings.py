@@ -984,8 +984,9 @@ class GPSSettings:
         count_or_auto,
         "DAgger-style samples: from the second iteration on, n rollouts per trajectory of the deployed policy "
         "through the RK4 map (from x_init and the first n − 1 perturbed starts of its LQR samples), labelled "
-        "u_k = û_k + K_k (x_k^π − x̂_k) by the reference's LQR; 0: the paper's samples only; auto: 4 under a "
-        "scaled PTR (ptr.scaling other than none), 0 with ptr.scaling: none (decision record 0036)",
+        "u_k = û_k + K_k (x_k^π − x̂_k) by the reference's LQR; at most gps.samples + 1; 0: the paper's samples "
+        "only; auto: 4 (at most gps.samples + 1) under a scaled PTR (ptr.scaling other than none), 0 with "
+        "ptr.scaling: none (decision record 0036)",
         tier="expert",
     )
     on_policy_reach: OnPolicyReach = switch(
