@@ -147,3 +147,29 @@ def test_straight_line_rows_are_used_only_for_their_problem_and_states():
     assert not rows.fits(problem, X0[:-1])
     assert not rows.fits(problem, X0 + 1e-12)
     assert not StraightLineRows("another digest", X0, rows=None).fits(problem, X0)  # type: ignore[arg-type]
+
+
+def test_a_run_that_fails_after_the_baseline_stops_the_straight_line_task(tmp_path, monkeypatch):
+    """A stage failing while the spare worker still runs the straight-line rows (here a task that
+    would take a minute) stops the workers instead of waiting the task out."""
+    from gps_casadi.pipeline import experiment, run_experiment
+
+    def slow_rows(problem, X0, executor):
+        return executor.background(time.sleep, 60.0)
+
+    def failing_check(self):
+        raise RunError("the solve_ivp check failed")
+
+    aborted: list[bool] = []
+    own_abort = LocalExecutor.abort
+
+    def recorded_abort(self):
+        aborted.append(True)
+        own_abort(self)
+
+    monkeypatch.setattr(experiment, "background_straight_line", slow_rows)
+    monkeypatch.setattr(experiment.Experiment, "ivp_check", failing_check)
+    monkeypatch.setattr(LocalExecutor, "abort", recorded_abort)
+    with pytest.raises(RunError, match="the solve_ivp check failed"):
+        run_experiment(tiny_with_polish(tmp_path), tmp_path / "run", workers=2)
+    assert aborted

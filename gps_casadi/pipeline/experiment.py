@@ -450,12 +450,18 @@ def _run_stages(
     t_start = time.perf_counter()
     exp = Experiment(problem, run, ex, report, resume, stop_after, evaluate)
     try:
-        exp.stage("datasets", exp.datasets)
-        state = exp.stage("gps", exp.train)
-        exp.stage("imitation", exp.imitation)
-    except BaseException:
+        return _stages(exp, t_start, workers, evaluate)
+    except BaseException:  # up to the evaluation a spare worker may still run a task
         exp.abandon_background()
         raise
+
+
+def _stages(exp: Experiment, t_start: float, workers: int | None, evaluate: bool) -> RunResult:
+    """Data sets, GPS, the baseline, the solve_ivp check, metrics.json and the evaluation."""
+    problem, run, report = exp.problem, exp.run, exp.report
+    exp.stage("datasets", exp.datasets)
+    state = exp.stage("gps", exp.train)
+    exp.stage("imitation", exp.imitation)
     stored = exp.recorded("metrics", [run.metrics])
     if stored is not None:  # the check and the metrics of this very policy and data
         for name in ("ivp_check", "metrics"):
