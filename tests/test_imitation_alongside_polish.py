@@ -173,3 +173,32 @@ def test_a_run_that_fails_after_the_baseline_stops_the_straight_line_task(tmp_pa
     with pytest.raises(RunError, match="the solve_ivp check failed"):
         run_experiment(tiny_with_polish(tmp_path), tmp_path / "run", workers=2)
     assert aborted
+
+
+def test_a_run_reads_its_copies_problem_and_policies_once_for_the_polish_and_the_evaluation(tmp_path, monkeypatch):
+    """The problem the straight-line rows alongside the polish were computed for is the one the
+    evaluation reads its data sets and policies with: the run's copies are loaded once, the run
+    directory read and its policies checked once (they were loaded twice, for the evaluation's
+    event). Without a spare worker the evaluation loads them itself, once."""
+    from gps_casadi.evaluation import run as evaluation_run
+    from gps_casadi.pipeline import experiment, run_experiment
+
+    problems: list = []  # the Problem objects loaded from the run's copies
+    runs: list[Path] = []
+    for module in (experiment, evaluation_run):
+        own = module.load_run_problem
+
+        def counted(d, *a, _own=own, **k):
+            problems.append(_own(d, *a, **k))
+            return problems[-1]
+
+        monkeypatch.setattr(module, "load_run_problem", counted)
+    own_load_run = experiment.load_run
+    monkeypatch.setattr(experiment, "load_run", lambda d, *a, **k: runs.append(d) or own_load_run(d, *a, **k))
+    for name, workers in (("alongside", 2), ("serial", 1)):
+        problems.clear(), runs.clear()
+        seen: list = []
+        run_experiment(tiny_with_polish(tmp_path), tmp_path / name, workers=workers, on_event=seen.append)
+        assert (len(problems), len(runs)) == (1, 1), name
+        written = [e for e in seen if isinstance(e, ev.EvaluationWritten)]
+        assert len(written) == 1 and written[0].problem is problems[0]

@@ -78,12 +78,14 @@ def ivp_rollouts(
 
 
 def load_run(
-    run_dir: Path, states_csv: Path | None = None, trust_code: bool = False
+    run_dir: Path, states_csv: Path | None = None, trust_code: bool = False, problem: Problem | None = None
 ) -> tuple[Problem, dict[str, np.ndarray], dict[str, Path]]:
     """(problem, {set name: states}, {policy name: file}) of a run directory, the problem from
-    the run's own copies (its Python model module runs only with ``trust_code``)."""
+    the run's own copies (its Python model module runs only with ``trust_code``; ``problem``:
+    those copies as :func:`load_run_problem` loaded them already, not read again)."""
     run = RunDir(run_dir)
-    problem = load_run_problem(run.root, trust_code=trust_code)
+    if problem is None:
+        problem = load_run_problem(run.root, trust_code=trust_code)
     sets = read_datasets(run, read_manifest(run.root), ("validation", "test"))
     for k in ("validation", "test"):
         if k not in sets and k in problem.sets:
@@ -257,13 +259,15 @@ def evaluate_run(
     say: Callable[[str], None] = print,
     trust_code: bool = False,
     straight_line: StraightLineRows | None = None,
+    loaded: tuple[Problem, dict[str, np.ndarray], dict[str, Path]] | None = None,
 ) -> dict:
     """Compute the tables, write the files, return metrics.json's content. ``straight_line``:
     Table 3's straight-line rows computed already, used when they were computed for this
-    problem and these test states (else computed here)."""
+    problem and these test states (else computed here). ``loaded``: what :func:`load_run`
+    returned for these arguments (the caller's, so that the run is read and checked once)."""
     run_dir = Path(run_dir)
     out_dir = check_evaluation_out(RunDir(run_dir), out_dir, states_csv)
-    problem, sets, policies = load_run(run_dir, states_csv, trust_code)
+    problem, sets, policies = loaded if loaded is not None else load_run(run_dir, states_csv, trust_code)
     out_dir.mkdir(parents=True, exist_ok=True)
     execution = problem.settings.execution
     ex = make_executor(workers if workers is not None else execution.workers, execution.scheduler)

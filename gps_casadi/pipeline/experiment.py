@@ -166,6 +166,7 @@ class Experiment:
         self.pending_imitation: Future | None = None  # the baseline's fit on a spare worker
         self.evaluate = evaluate
         self.pending_straight_line: Future | None = None  # Table 3's straight-line rows, likewise
+        self._run_problem: Problem | None = None  # the run copies' problem, loaded once (polish, evaluation)
         self.data: dict[str, np.ndarray] = {}
 
     def stage(self, name: str, work) -> Any:
@@ -233,8 +234,8 @@ class Experiment:
                 self.report.say("imitation: fitting on a spare worker alongside the polish")
         if self.evaluate and self.pending_straight_line is None and len(self.data.get("test", ())):
             # the problem as the evaluation loads it (the run's copies): its digest is checked there
-            problem = load_run_problem(self.run.root, trust_code=True)
-            self.pending_straight_line = background_straight_line(problem, self.data["test"], self.ex)
+            self._run_problem = load_run_problem(self.run.root, trust_code=True)
+            self.pending_straight_line = background_straight_line(self._run_problem, self.data["test"], self.ex)
             if self.pending_straight_line is not None:
                 self.report.say("evaluation: PTR from straight-line on a spare worker alongside the polish")
 
@@ -354,7 +355,7 @@ class Experiment:
         stored = self.recorded("evaluation", files) if any(p.name == METRICS for p in files) else None
         if stored is None:
             rows = self.straight_line_rows()
-            result = _evaluate(self.run.root, None, None, (2, 3), workers, True, self.report, rows)
+            result = _evaluate(self.run.root, None, None, (2, 3), workers, True, self.report, rows, self._run_problem)
             self.record("evaluation", sorted(p for p in folder.iterdir() if p.is_file()))
             return result
         self.report.emit(StageStarted("evaluation"))
@@ -502,9 +503,13 @@ def _evaluate(
     trust_code: bool,
     report: Reporter,
     straight_line: StraightLineRows | None = None,
+    run_problem: Problem | None = None,
 ) -> dict[str, Any]:
+    """The evaluation stage: the run read once (``run_problem``: its copies' problem, loaded
+    already), the tables written, the EvaluationWritten event with that problem."""
     report.emit(StageStarted("evaluation"))
     t0 = time.perf_counter()
+    loaded = load_run(run_dir, states, trust_code, run_problem)  # once: the event names its problem
     result = evaluate_run(
         run_dir,
         out,
@@ -515,9 +520,9 @@ def _evaluate(
         say=report.say,
         trust_code=trust_code,
         straight_line=straight_line,
+        loaded=loaded,
     )
-    problem, _, _ = load_run(run_dir, states, trust_code)
-    report.emit(EvaluationWritten(Path(out) if out is not None else RunDir(run_dir).evaluation, problem, result))
+    report.emit(EvaluationWritten(Path(out) if out is not None else RunDir(run_dir).evaluation, loaded[0], result))
     report.emit(StageFinished("evaluation", time.perf_counter() - t0))
     return result
 
