@@ -13,7 +13,7 @@ from gps_casadi.errors import SpecError
 from gps_casadi.formats.rundir import check_resumable, load_run_problem, read_manifest, write_run_spec
 from gps_casadi.spec.problem import load_problem
 from gps_casadi.spec.sources import Sources
-from gps_casadi.util.yamlio import load_yaml_text, merge_overlay
+from gps_casadi.util.yamlio import load_yaml_text, merge_overlay, merge_patch
 
 REPO = Path(__file__).resolve().parents[1]
 TINY = REPO / "tests" / "data" / "rocket_tiny.yaml"
@@ -58,6 +58,18 @@ def test_merge_is_json_merge_patch_with_the_setting_file_located():
     assert loc.origin(("b",)) == ("base.yaml", "base.yaml") and loc.line(("b",)) == 2
     assert loc.origin(("c", "m")) == ("o.yaml", "o.yaml") and loc.line(("c", "m")) == 5
     assert ("a", "z", "p") not in loc.lines  # removed with its key
+
+
+def test_the_plain_merge_of_a_tools_documents_is_the_overlays_rule():
+    """merge_patch (tools/gps_weights.py's suite files) merges as an overlay does, and changes
+    neither document: the result shares no mapping or list with them."""
+    base_text = "a: {x: 1, y: [1, 2], z: {p: 1}}\nb: 2\nc: 3\n"
+    over_text = "a:\n  y: [3]\n  z: null\n  w: 4\nc: {k: null, m: 1}\nd: 5\n"
+    base, over = load_yaml_text(base_text, "b", "b")[0], load_yaml_text(over_text, "o", "o")[0]
+    data = merge_patch(base, over)
+    assert data == merge_overlay(*load_yaml_text(base_text, "b", "b"), *load_yaml_text(over_text, "o", "o"))[0]
+    data["a"]["y"].append(9), data["c"].update(n=2)
+    assert over["a"]["y"] == [3] and over["c"] == {"k": None, "m": 1} and base["a"]["z"] == {"p": 1}
 
 
 def test_an_overlay_changes_only_what_it_sets(base: Path):

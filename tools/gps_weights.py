@@ -44,6 +44,7 @@ import torch
 import yaml
 
 from gps_casadi.cli.main import main
+from gps_casadi.util.yamlio import merge_patch
 
 
 def _put(data: dict, key: str, value) -> None:
@@ -73,14 +74,6 @@ QUICK_GPS = {
 SUITE_TRAIN, SUITE_VALIDATION = 48, 8
 
 
-def merged(base: dict, own: dict) -> dict:
-    """``base`` with ``own``'s keys on top, mappings merged key by key (``own`` wins)."""
-    out = copy.deepcopy(base)
-    for key, value in own.items():
-        out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
-    return out
-
-
 def complete_suite_file(data: dict) -> None:
     """Training and validation sets and a quick gps section for a file that has only ``test``.
     A suite file's own gps keys (a lever measured for its vehicle, e.g. the double integrator's
@@ -108,7 +101,7 @@ def complete_suite_file(data: dict) -> None:
         gps = copy.deepcopy(QUICK_GPS)  # the overrides then change this file's copy only
         if box is not None:
             gps["sigma"] = {k: 0.05 * (hi - lo) / 2 for k, (lo, hi) in box.items()}
-        data["gps"] = merged(gps, data.get("gps") or {})
+        data["gps"] = merge_patch(gps, data.get("gps") or {})
     data.setdefault("execution", {"workers": 1})
 
 

@@ -8,6 +8,7 @@ and keeps, for every key, the file and line that set it.
 
 from __future__ import annotations
 
+import copy
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -169,26 +170,38 @@ def _take(dst: Located, src: Located, prefix: KeyPath) -> None:
             dst.origins[p] = src.origin(p)
 
 
-def _merge(base: dict, over: dict, path: KeyPath, loc: Located, over_loc: Located) -> dict:
-    """RFC 7396 (JSON merge patch) of ``over`` onto ``base`` at ``path``, locations alongside."""
+def _merge(base: dict, over: dict, path: KeyPath, loc: Located | None, over_loc: Located | None) -> dict:
+    """RFC 7396 (JSON merge patch) of ``over`` onto ``base`` at ``path``, locations alongside
+    (none when ``loc`` is None: :func:`merge_patch`)."""
     out = dict(base)  # the base's key order; new keys after it
     for key, value in over.items():
         p = path + (key,)
         if value is None:  # null removes the key
             out.pop(key, None)
-            _take(loc, Located(""), p)
+            if loc is not None:
+                _take(loc, Located(""), p)
         elif isinstance(value, dict):  # a mapping merges into the base's (or into {})
             into = out.get(key)
             if not isinstance(into, dict):
                 into = {}
-                _take(loc, Located(""), p)
+                if loc is not None:
+                    _take(loc, Located(""), p)
             out[key] = _merge(into, value, p, loc, over_loc)
-            loc.lines[p] = over_loc.lines[p]
-            loc.origins[p] = over_loc.origin(p)
+            if loc is not None and over_loc is not None:
+                loc.lines[p] = over_loc.lines[p]
+                loc.origins[p] = over_loc.origin(p)
         else:  # a scalar or a list replaces
             out[key] = value
-            _take(loc, over_loc, p)
+            if loc is not None and over_loc is not None:
+                _take(loc, over_loc, p)
     return out
+
+
+def merge_patch(base: dict, over: dict) -> dict:
+    """``over`` merged onto ``base`` by the overlays' rule (:func:`merge_overlay`, RFC 7396),
+    for documents without locations (a tool's generated file). Neither argument is changed:
+    what the result shares with them is copied."""
+    return copy.deepcopy(_merge(base, over, (), None, None))
 
 
 def merge_overlay(base: dict, base_loc: Located, over: dict, over_loc: Located) -> tuple[dict, Located]:
