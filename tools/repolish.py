@@ -9,7 +9,8 @@ network is a new one of that width fitted from scratch instead (``--scratch-step
 normalization from the samples), to compare widths at an equal number of steps.
 ``--merge DIR ...`` fits nothing: it scores the mean of those directories' policies (the merge of
 gps.ensemble, e.g. the polishes of one run at other ``--seed`` values).
-``--polish-loss projected`` fits the deployed policy, the network through the input projection,
+``--polish-weights sensitivity`` weights the rows by node (gps.train.polish_weights, decision
+record 0056). ``--polish-loss projected`` fits the deployed policy, the network through the input projection,
 to the labels (``both``: that and the raw network; gps.train.polish_loss, decision record 0046). ``--project-labels`` projects the samples' labels onto the input-only constraints first
 (gps.project_labels). Scored as ``evaluate`` scores (gps_casadi.evaluation): solve_ivp rollouts of
 the deployed and the raw network from the validation and test states, the deployed test
@@ -148,6 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--samples-from", choices=("latest", "all"), help="gps.train.samples_from")
     ap.add_argument("--project-labels", action="store_true")
     ap.add_argument("--polish-loss", choices=("raw", "projected", "both"), help="gps.train.polish_loss")
+    ap.add_argument("--polish-weights", choices=("uniform", "sensitivity", "applied"), help="gps.train.polish_weights")
     ap.add_argument("--hidden", help="a new network of these widths, e.g. 192,192,192, fitted from scratch")
     ap.add_argument("--scratch-steps", type=int, help=f"with --hidden: its fit's steps (default {SCRATCH_STEPS})")
     ap.add_argument(
@@ -168,6 +170,10 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.out.exists():
             raise GpsCasadiError(f"--out {args.out}: exists; give a new folder")
+        if args.hidden and args.polish_weights not in (None, "uniform"):
+            raise GpsCasadiError(
+                f"--hidden fits every node alike; --polish-weights {args.polish_weights} would be unused"
+            )
         if args.hidden and args.polish_loss not in (None, "raw"):
             # the fit from scratch (scratch_fit) fits the raw network only
             raise GpsCasadiError(f"--hidden fits the raw loss; --polish-loss {args.polish_loss} would be unused")
@@ -180,6 +186,7 @@ def main(argv: list[str] | None = None) -> int:
             "--scratch-steps": args.scratch_steps,
             "--polish-steps": args.polish_steps,
             "--polish-loss": args.polish_loss,
+            "--polish-weights": args.polish_weights,
             "--seed": args.seed,
             "--samples-from": args.samples_from,
             "--lr-final": args.lr_final,
@@ -200,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
             polish_lr_final=args.lr_final or tr.polish_lr_final,
             batch=args.batch or tr.batch,
             polish_loss=args.polish_loss or tr.polish_loss,
+            polish_weights=args.polish_weights or tr.polish_weights,
             samples_from=args.samples_from or tr.samples_from,
         )
         seed = problem.gps.seed if args.seed is None else args.seed

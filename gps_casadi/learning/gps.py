@@ -87,6 +87,7 @@ from .network import (
 from .projection import InputProjection
 from .projection_torch import polish_loss
 from .selection import selection_objective
+from .sensitivity import node_weights
 
 
 @dataclass
@@ -972,7 +973,10 @@ class GPSRun:
 
         before = validation()
         t0 = time.perf_counter()
-        xs, us = self._training_data(it)
+        xs, us, nodes = read_sample_rows(self.samples_files(it))
+        if tr.polish_weights == "applied":  # the last node's input is never applied (ZOH): not fitted
+            xs, us, nodes = xs[nodes < p.K - 1], us[nodes < p.K - 1], nodes[nodes < p.K - 1]
+        w_nodes = self.polish_node_weights(it) if tr.polish_weights == "sensitivity" else None
         fr = self.trainer.fit(
             xs,
             us,
@@ -982,6 +986,7 @@ class GPSRun:
             tr.polish_lr_final,
             seed=self.g.seed * 1000 + 999,
             loss=self.polish_loss,
+            weights=None if w_nodes is None else w_nodes[nodes],
         )
         t_fit = time.perf_counter() - t0
         info = {
@@ -990,6 +995,9 @@ class GPSRun:
             "lr": tr.lr,
             "lr_final": tr.polish_lr_final,
             "loss": tr.polish_loss,
+            "weights": tr.polish_weights,
+            "rows": int(xs.shape[0]),
+            **({} if w_nodes is None else {"node_weights": [round(float(w), 6) for w in w_nodes]}),
             "train_loss": fr.loss_last,
             "seconds": t_fit,
             "validation_before": before,
@@ -1004,6 +1012,15 @@ class GPSRun:
             + ("" if changes else f" {before['cost']:.5g} -> {after['cost']:.5g}")
         )
         return info
+
+    def polish_node_weights(self, it: int) -> np.ndarray:
+        """w (K,) of ``gps.train.polish_weights: sensitivity`` along the references iteration
+        ``it`` (0-based) drew its samples around, those of its checkpoint
+        (gps_casadi.learning.sensitivity)."""
+        obj = torch_load(self._ckpt_path(it + 1))  # bounded: a checkpoint this run wrote
+        T = obj["T"].numpy() if "T" in obj else None
+        scaling = problem_scaling(self.p)
+        return node_weights(self.p, self.disc, obj["X"].numpy(), obj["U"].numpy(), self.loop.lqr, scaling, T)
 
     def _on_policy_states(
         self, X0: np.ndarray, it: int, sigma: np.ndarray, sigma_euler: np.ndarray, n: int | None = None
@@ -1055,17 +1072,26 @@ class SamplesFile:
 
 def read_samples(files: list[SamplesFile]) -> tuple[np.ndarray, np.ndarray]:
     """The (x, u) rows the fit takes from samples files, in order (bounded reads)."""
-    xs, us = [], []
+    xs, us, _ = read_sample_rows(files)
+    return xs, us
+
+
+def read_sample_rows(files: list[SamplesFile]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`read_samples` and each row's node index k (0..K−1)."""
+    xs, us, ks = [], [], []
     for sf in files:
         f = read_npz(sf.path, ("X", "U"), "samples file", ("X", "U"))  # bounded
         keep = fitted_nodes(f["U"], sf)
+        M, K = f["U"].shape[:2]
         if keep is None:  # every node: the paper's flattening, bitwise
             xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
             us.append(f["U"].reshape(-1, f["U"].shape[-1]))
+            ks.append(np.tile(np.arange(K), M))
         else:
             xs.append(f["X"][keep])
             us.append(f["U"][keep])
-    return np.concatenate(xs), np.concatenate(us)
+            ks.append(np.nonzero(keep)[1])
+    return np.concatenate(xs), np.concatenate(us), np.concatenate(ks)
 
 
 def fitted_nodes(U: np.ndarray, sf: SamplesFile) -> np.ndarray | None:

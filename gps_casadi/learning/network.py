@@ -356,12 +356,15 @@ def fit(
     lr_final: float,
     seed: int,
     loss: ProjectedLoss | None = None,
+    weights: np.ndarray | None = None,
 ) -> FitResult:
     """Adam on the normalized MSE; the learning rate decays geometrically lr → lr_final.
 
     In float64 on the CPU, on the policy's own network (the paper's fit, and the golden one);
     :class:`Trainer` chooses the precision, device and threads. ``loss``: the MSE of the
-    deployed policy's output instead of (or beside) the network's (:class:`ProjectedLoss`)."""
+    deployed policy's output instead of (or beside) the network's (:class:`ProjectedLoss`).
+    ``weights`` (one per row, mean 1): the weighted MSE mean_i w_i ‖ŷ_i − y_i‖² / n_y
+    (gps.train.polish_weights); None is the plain mean, bit for bit."""
     # A 50-wide MLP gains nothing from intra-op threads, and on a loaded machine OpenMP's spinning
     # threads make every step 10-50x slower (docs/decisions/0037: 2-84x measured with the 2 cores
     # shared); one thread is also bitwise reproducible.
@@ -370,12 +373,22 @@ def fit(
     Y = (torch.as_tensor(u, dtype=torch.float64) - policy.u_mean) / policy.u_std
     # one gather of [x, u] rows per step instead of two (random rows are cache misses); the
     # column slices feed the same values to the same kernels: the fit is bitwise unchanged
-    if loss is None:
-        return _adam_steps(
-            policy.normalized, optimizer, torch.cat([X, Y], dim=1), X.shape[1], steps, batch, lr, lr_final, seed
-        )
-    XY = torch.cat([X, *loss.targets(Y)], dim=1)
-    return _adam_steps(loss.net(policy.normalized, policy), optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed)
+    W = _weight_column(weights, X)
+    net = policy.normalized if loss is None else loss.net(policy.normalized, policy)
+    XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y)), *W], dim=1)
+    return _adam_steps(net, optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed, weighted=bool(W))
+
+
+def _weight_column(weights: np.ndarray | None, like: torch.Tensor) -> list[torch.Tensor]:
+    """[the (n, 1) column of row weights] in ``like``'s dtype, or [] without weights; refused
+    unless one finite, non-negative weight per row."""
+    if weights is None:
+        return []
+    w = np.asarray(weights, dtype=float)
+    if w.shape != (like.shape[0],) or not np.all(np.isfinite(w)) or np.any(w < 0):
+        low = f", min {np.min(w):g}" if w.size else ""
+        raise ValueError(f"fit weights: expected {like.shape[0]} finite weights >= 0, got shape {w.shape}{low}")
+    return [torch.as_tensor(w, dtype=like.dtype)[:, None]]
 
 
 @dataclass(frozen=True)
@@ -426,10 +439,12 @@ def _adam_steps(
     lr: float,
     lr_final: float,
     seed: int,
+    weighted: bool = False,
 ) -> FitResult:
     """``steps`` Adam steps on mean((net(x) − y)²) over batches of rows of ``XY = [x, y]`` drawn
     uniformly with replacement by a CPU generator seeded ``seed`` (the same rows on any device and
-    in any precision), the learning rate lr · decay^step, decay = (lr_final / lr)^(1 / (steps − 1))."""
+    in any precision), the learning rate lr · decay^step, decay = (lr_final / lr)^(1 / (steps − 1)).
+    ``weighted``: the last column of XY is each row's weight w, the loss mean(w (net(x) − y)²)."""
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(seed)
     n = XY.shape[0]
@@ -441,7 +456,10 @@ def _adam_steps(
             g["lr"] = lr * decay**step
         idx = torch.randint(0, n, (min(batch, n),), generator=gen)
         rows = XY[idx if on_cpu else idx.to(XY.device, non_blocking=True)]
-        loss = torch.mean((net(rows[:, :nx]) - rows[:, nx:]) ** 2)
+        if weighted:
+            loss = torch.mean(rows[:, -1:] * (net(rows[:, :nx]) - rows[:, nx:-1]) ** 2)
+        else:
+            loss = torch.mean((net(rows[:, :nx]) - rows[:, nx:]) ** 2)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
@@ -545,26 +563,33 @@ class Trainer:
         lr_final: float,
         seed: int,
         loss: ProjectedLoss | None = None,
+        weights: np.ndarray | None = None,
     ) -> FitResult:
         """:func:`fit` under the plan: the same rows, steps and learning rates (``loss``: through
-        the deployed projection, :class:`ProjectedLoss`)."""
+        the deployed projection, :class:`ProjectedLoss`; ``weights``: one per row)."""
         if self.plan.native and self.plan.threads == 1:
-            return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed, loss)
+            return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed, loss, weights)
         torch.set_num_threads(self.plan.threads)
         try:
             pol = self.policy
             if self.plan.native:
                 X = torch.as_tensor(x, dtype=torch.float64)
                 Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
+                W = _weight_column(weights, X)
                 net = pol.normalized if loss is None else loss.net(pol.normalized, pol)
-                XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y))], 1)
-                return _adam_steps(net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed)
+                XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y)), *W], 1)
+                return _adam_steps(
+                    net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed, weighted=bool(W)
+                )
             X = (torch.as_tensor(x, dtype=torch.float64) - pol.x_mean) / pol.x_std
             Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
-            XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y))], 1)
+            W = _weight_column(weights, X)
+            XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y)), *W], 1)
             XY = XY.to(dtype=PRECISIONS[self.plan.precision], device=self.plan.device)
             copy_net = self.net if loss is None else loss.net(self.net, pol, like=XY)
-            res = _adam_steps(copy_net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed)
+            res = _adam_steps(
+                copy_net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed, weighted=bool(W)
+            )
             self._publish()
             return res
         finally:

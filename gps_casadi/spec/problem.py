@@ -287,6 +287,7 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     _check_unused_ptr_keys(data, problem, loc, issues)
     _check_ensemble_schedule(data, problem, loc, issues)
     _check_polish_loss(data, problem, loc, issues)
+    _check_polish_weights(problem, loc, issues)
     _check_on_policy(problem, loc, issues)
     if issues:
         raise SpecError(issues)
@@ -442,6 +443,21 @@ def _check_polish_loss(data: dict, problem: Problem, loc: Located, issues: list[
     )
     if why:
         issues.append(loc.issue(("gps", "train", "polish_loss"), f"expected raw, got {g.train.polish_loss}: {why}"))
+
+
+def _check_polish_weights(problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
+    """``gps.train.polish_weights: sensitivity`` weights the polish's rows: refused when there is
+    no polish to weight (polish_steps 0, or auto under ptr.scaling: none)."""
+    g = problem.settings.gps
+    if g.train.polish_weights == "uniform":
+        return
+    if not g.train.polish_steps_at(g.max_iterations - 1, problem.settings.ptr.scaling != "none"):
+        why = "polish_steps is 0" if not g.train.polish_steps else "polish_steps is auto, none with ptr.scaling: none"
+        issues.append(
+            loc.issue(
+                ("gps", "train", "polish_weights"), f"expected uniform, got {g.train.polish_weights}: {why} (no polish)"
+            )
+        )
 
 
 def _check_on_policy(problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:

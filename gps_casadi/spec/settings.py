@@ -426,6 +426,7 @@ Device = Literal["auto", "cpu", "cuda"]
 GPSKeep = Literal["auto", "last", "best"]
 OnPolicyReach = Literal["auto", "all", "inputs"]
 PolishLoss = Literal["raw", "projected", "both"]
+PolishWeights = Literal["uniform", "sensitivity", "applied"]
 
 
 @schema
@@ -814,6 +815,16 @@ class TrainSettings:
         "`both`, the mean of the two. "
         "Refused with gps.network.project_inputs off, no input-only constraint, polish_steps 0, or a projection "
         "without the closed form, the same at every node (decision record 0046)",
+        tier="expert",
+    )
+    polish_weights: PolishWeights = switch(
+        "uniform",
+        "the polish fit's weight of each node's rows: `uniform`, every node alike (the fits of every GPS "
+        "iteration); `sensitivity`, w_k = ½ + ½ K σ_k, σ_k node k's share of the closed-loop sensitivity of the "
+        "fixed final components (in the state magnitudes) to an input error, under the samples' LQR law along "
+        "the references (gps_casadi/learning/sensitivity.py); `applied`, every node but the last, whose input "
+        "the zero-order hold never applies. Refused with polish_steps 0; measured on the rocket within the "
+        "polish's seed-to-seed spread (decision record 0056)",
         tier="expert",
     )
     precision: FitPrecision = switch(
