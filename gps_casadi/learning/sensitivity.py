@@ -15,8 +15,8 @@ is never applied (the zero-order hold ends at t_f): σ_{K−1} = 0.
 
 A fit weights node k's rows by w_k = ½ + ½ K σ_k (mean 1 over the nodes): half the plain fit,
 every node alike, and half where the final state is decided. With the rocket's Q_f = 1000 Q the
-last applied node holds about half of σ (its velocity and rate components are almost all its
-own), the errors of earlier nodes being corrected by the feedback after them.
+last applied node holds 41 % of σ (w = 6.9; its velocity and rate components are almost all
+its own), the errors of earlier nodes being corrected by the feedback after them.
 """
 
 from __future__ import annotations
