@@ -53,6 +53,22 @@ def test_node_weights_along_solved_references_have_mean_one_and_half_on_the_last
     assert int(np.argmax(w)) == p.K - 2
 
 
+def test_node_weights_of_a_free_final_time_linearize_at_each_references_own_t_f():
+    """A free t_f (the minimum-time rover): each reference is linearized at its own final time;
+    the weights keep mean 1 and ½ on the last node, and depend on the final times given."""
+    from gps_casadi.scp.initial import interpolation
+
+    p = load_problem(REPO / "problems" / "rover_mintime_quick.yaml")
+    assert p.free_t_f is not None
+    disc, _ = problem_discretizer(p)
+    init = interpolation(p, "straight-line")
+    X, U = map(np.stack, zip(*(init.guess(x) for x in p.sets["test"].states[:3]), strict=True))
+    w = node_weights(p, disc, X, U, lqr_weights(p), problem_scaling(p), np.full(3, 10.0))
+    assert w.shape == (p.K,) and abs(w.mean() - 1.0) < 1e-12 and w[-1] == 0.5
+    other = node_weights(p, disc, X, U, lqr_weights(p), problem_scaling(p), np.full(3, 4.0))
+    assert not np.allclose(w, other)
+
+
 def test_unit_weights_fit_bit_for_bit_the_plain_fit_and_zero_weights_drop_rows():
     """w = 1 is the plain MSE bit for bit (1.0 · e² = e²); w = 0 leaves a row out: two labels for
     one state, the first weighted 1 and the second 0, fit the first."""

@@ -962,7 +962,9 @@ class GPSRun:
         number of steps, so the last iteration's network is one noisy draw: its validation
         ‖Δr_f‖ moved by ±25 % from iteration to iteration over the last eight of the precise
         mode (decision record 0028 in docs/decisions/). The polish starts from the last
-        iteration's network and optimizer (the checkpoint, so a resumed run repeats it bitwise)."""
+        iteration's network and optimizer (the checkpoint, so a resumed run repeats it bitwise).
+        ``gps.train.polish_weights`` weights its rows by node, or leaves out the last node
+        (decision record 0056)."""
         p, tr = self.p, self.g.train
         steps = polish_steps(p, it)
         val = self.datasets()["validation"]

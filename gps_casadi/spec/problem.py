@@ -446,8 +446,8 @@ def _check_polish_loss(data: dict, problem: Problem, loc: Located, issues: list[
 
 
 def _check_polish_weights(problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
-    """``gps.train.polish_weights: sensitivity`` weights the polish's rows: refused when there is
-    no polish to weight (polish_steps 0, or auto under ptr.scaling: none)."""
+    """``gps.train.polish_weights`` other than ``uniform`` weights the polish's rows: refused when
+    there is no polish to weight (polish_steps 0, or auto under ptr.scaling: none)."""
     g = problem.settings.gps
     if g.train.polish_weights == "uniform":
         return
