@@ -9,9 +9,9 @@ network is a new one of that width fitted from scratch instead (``--scratch-step
 normalization from the samples), to compare widths at an equal number of steps.
 ``--merge DIR ...`` fits nothing: it scores the mean of those directories' policies (the merge of
 gps.ensemble, e.g. the polishes of one run at other ``--seed`` values).
-``--polish-weights sensitivity`` weights the rows by node (gps.train.polish_weights, decision
-record 0056). ``--polish-loss projected`` fits the deployed policy, the network through the input projection,
-to the labels (``both``: that and the raw network; gps.train.polish_loss, decision record 0046). ``--project-labels`` projects the samples' labels onto the input-only constraints first
+``--polish-weights sensitivity`` weights the rows by node, ``applied`` leaves out the last node
+(gps.train.polish_weights, decision record 0056). ``--polish-loss projected`` fits the deployed
+policy, the network through the input projection, to the labels (``both``: that and the raw network; gps.train.polish_loss, decision record 0046). ``--project-labels`` projects the samples' labels onto the input-only constraints first
 (gps.project_labels). Scored as ``evaluate`` scores (gps_casadi.evaluation): solve_ivp rollouts of
 the deployed and the raw network from the validation and test states, the deployed test
 rollouts' gap to the optimum the original run's evaluation found (its metrics.json; with

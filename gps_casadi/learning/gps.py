@@ -977,7 +977,8 @@ class GPSRun:
         t0 = time.perf_counter()
         xs, us, nodes = read_sample_rows(self.samples_files(it))
         if tr.polish_weights == "applied":  # the last node's input is never applied (ZOH): not fitted
-            xs, us, nodes = xs[nodes < p.K - 1], us[nodes < p.K - 1], nodes[nodes < p.K - 1]
+            applied = nodes < p.K - 1
+            xs, us, nodes = xs[applied], us[applied], nodes[applied]
         w_nodes = self.polish_node_weights(it) if tr.polish_weights == "sensitivity" else None
         fr = self.trainer.fit(
             xs,
