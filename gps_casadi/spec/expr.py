@@ -212,10 +212,29 @@ class _Builder:
         raise self.fail(node, f"unary operator {type(node.op).__name__} is not allowed")
 
     def sequence(self, node: ast.List | ast.Tuple) -> Any:
-        """A non-empty list or tuple, as a column vector of its built elements."""
+        """A non-empty list or tuple, as a column vector of its built elements; a list of list
+        literals, ``[[a, b], [c, d]]``, as the matrix with those rows (the rows of a table
+        parameter read the same way). Stacking the rows into one vector instead would turn a
+        mass matrix written that way into a 4-vector that ``inv`` or ``@`` then refuses far
+        from its cause; a ragged or mixed nesting is refused here."""
         if not node.elts:
             raise self.fail(node, "empty list")
-        return ca.vertcat(*[self.build(e) for e in node.elts])
+        rows = [isinstance(e, (ast.List, ast.Tuple)) for e in node.elts]
+        if not any(rows):
+            return ca.vertcat(*[self.build(e) for e in node.elts])
+        if not all(rows):
+            raise self.fail(node, "a list mixes list literals (matrix rows) with other elements")
+        built = [[self.build(e) for e in row.elts] for row in node.elts]  # type: ignore[attr-defined]
+        width = len(built[0])
+        for i, row in enumerate(built):
+            if len(row) != width:
+                raise self.fail(
+                    node, f"matrix rows of unequal length: row 0 has {width} elements, row {i} has {len(row)}"
+                )
+            for j, entry in enumerate(row):
+                if getattr(entry, "shape", (1, 1)) != (1, 1):  # a number literal has no shape
+                    raise self.fail(node, f"matrix entry ({i}, {j}) is {_shape_text(entry)}, expected a scalar")
+        return ca.vertcat(*[ca.horzcat(*row) for row in built])
 
     def call(self, node: ast.Call) -> Any:
         if not isinstance(node.func, ast.Name):
