@@ -34,6 +34,7 @@ NEW = [
     "gates_quadrotor_quick",
     "double_integrator_quick",
     "vessel_quick",
+    "truck_trailer_quick",
 ]
 # Not converged on every test state with the defaults (none since record 0040: the pendulum's
 # test state 5, an infeasible stall at Σν = 0.03, converges after a restart from its rollout)

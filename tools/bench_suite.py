@@ -65,6 +65,7 @@ SUITE: dict[str, str] = {
     "gates_quadrotor_quick": "3-D quadrotor with quadratic drag through 2 gates, min time",
     "double_integrator_quick": "double integrator, min fuel ∫‖a‖₁ + 0.2 t_f, free t_f",
     "vessel_quick": "underactuated surface vessel docking (unactuated sway), quay wall (continuous)",
+    "truck_trailer_quick": "truck and trailer reversing onto a bay (unstable), no jackknife (continuous)",
 }
 SHIPPED = ("rocket_quick", "lander_quick", "quadrotor_quick", "rover_mintime_quick")
 
