@@ -8,15 +8,12 @@ import pytest
 
 from gps_casadi.spec.expr import ExprError, parse_expression
 
-
-def _value(expr: object, **values: float) -> np.ndarray:
-    names = sorted(values)
-    syms = [ca.SX.sym(n) for n in names]
-    f = ca.Function("f", syms, [ca.substitute(expr, ca.vertcat(*SYMS.values()), ca.vertcat(*syms))])
-    return np.asarray(f(*[values[n] for n in names]))
-
-
 SYMS = {"a": ca.SX.sym("a"), "b": ca.SX.sym("b")}
+
+
+def _value(expr: object, a: float, b: float) -> np.ndarray:
+    """``expr`` evaluated at the symbols' values."""
+    return np.asarray(ca.Function("f", [SYMS["a"], SYMS["b"]], [expr])(a, b))
 
 
 def test_nested_list_is_a_matrix_of_rows() -> None:
