@@ -59,6 +59,7 @@ OTHER_VALUES = {
     "scaling": "auto",
     "clarabel": (("max_iter", 7),),
     "w_nu": 123.0,
+    "curvature": "lagrangian",
 }
 
 

@@ -66,7 +66,7 @@ from ..scp.linearization import linearize
 from ..scp.scaling import Scaling, make_scaling
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
-from ..scp.workspace import ProblemRef, problem_discretizer, workspace_of
+from ..scp.workspace import ProblemRef, lagrangian_hessian, problem_discretizer, workspace_of
 from ..spec.problem import EULER_COLUMNS, Problem, reference_problem
 from ..spec.settings import PTRSettings
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
@@ -412,8 +412,12 @@ def optimal_mode_steps(
     d, _ = linearize(disc, X, U, t_f)
     best = (X, U, t_f) if guard is None or scaling.defect(X[1:] - d.x_next) <= guard[0] else None
     taken = 0
+    hessian = lagrangian_hessian(problem) if item.ptr.curvature == "lagrangian" else None
     while taken < item.optimal_steps:
-        sub.write(item.x0, d, optimal_step_penalty(w, X, U, t_f, sc), w_nu=item.w_nu)
+        # ptr.curvature: lagrangian: the Lagrangian's term at the last solve's multipliers (the
+        # penalized step's at the first), as PTR's own iterations have it (scp/curvature.py)
+        curv = None if hessian is None else sub.lagrangian_curvature(hessian, X, U, item.ptr.eps_nu)
+        sub.write(item.x0, d, optimal_step_penalty(w, X, U, t_f, sc), w_nu=item.w_nu, curvature=curv)
         s = sub.solve()  # a failed update is solved again by a new solver there (record 0047)
         if s.status not in GOOD_STATUS:
             break

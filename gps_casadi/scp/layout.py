@@ -783,6 +783,7 @@ class SubproblemLayout:
     # free final time with a running cost: the running terms at Δt = 1, weighted per iteration
     # (q_cost, quadratic and the P base then hold the terminal terms alone)
     running: RunningCost | None = None
+    curvature: CurvaturePattern | None = None  # ptr.curvature: lagrangian (None: none)
 
     @property
     def n_rows(self) -> int:
@@ -802,9 +803,11 @@ def build_layout(
     vc_scale: float = 1.0,
     buffers: bool = False,
     quaternion_final: str = "vector",
+    curvature: bool = False,
 ) -> SubproblemLayout:
     """Variables, CSC patterns, cones and gather indices (once per problem); ``buffers`` adds the
-    virtual buffers of :func:`add_buffers`; ``quaternion_final`` as in :func:`imposed_final`."""
+    virtual buffers of :func:`add_buffers`; ``quaternion_final`` as in :func:`imposed_final`;
+    ``curvature`` makes room in P for the nodes' Lagrangian blocks (:class:`CurvaturePattern`)."""
     model = problem.model
     var, epi = cost_variables(problem, variable_layout(problem, quaternion_final))
     off = SourceOffsets.of(sym, var.K)
@@ -838,7 +841,14 @@ def build_layout(
         q_cost = q_cost + affine_terms_q(problem, var, weights)
     if quad is not None:
         q_cost = q_cost + quad.q
-    pattern = penalty_pattern(var, quad.P if quad is not None else None)
+    P_cost = quad.P if quad is not None else None
+    curv = None
+    if curvature:
+        index, local, zeros = curvature_entries(var)
+        P_cost = zeros if P_cost is None else _union(P_cost, zeros)
+    pattern = penalty_pattern(var, P_cost)
+    if curvature:
+        curv = curvature_pattern(var, pattern.P, index, local)
     running = running_cost(problem, var, epi, pattern) if weights is not None else None
 
     # resolve sources: the constants live after the per-iteration values
@@ -874,7 +884,63 @@ def build_layout(
         quadratic=quad,
         epigraph=tuple(epi),
         running=running,
+        curvature=curv,
     )
+
+
+@dataclass(frozen=True)
+class CurvaturePattern:
+    """Where the Lagrangian's blocks H_k (``ptr.curvature: lagrangian``) live in P: node k's free
+    variables (x_k's free entries, then u_k) and, for each upper-triangle pair (a, b), a ≤ b in
+    the block's own order, the position in P.data of (min(i_a, i_b), max(i_a, i_b))."""
+
+    index: tuple[np.ndarray, ...]  # per node: the variable indices of the block
+    local: tuple[np.ndarray, ...]  # per node: the block's own (nx + nu) index of each of them
+    pairs: tuple[tuple[np.ndarray, np.ndarray], ...]  # per node: (a, b) of the upper triangle
+    pos: tuple[np.ndarray, ...]  # per node: their positions in P.data
+
+
+def curvature_entries(var: VariableLayout) -> tuple[list[np.ndarray], list[np.ndarray], sp.csc_matrix]:
+    """Node k's free variables and their (nx + nu) block indices, and the blocks' upper
+    triangles as an all-zero pattern (merged into P's by :func:`penalty_pattern`)."""
+    index, local, rows, cols = [], [], [], []
+    for k in range(var.K):
+        blk = np.concatenate([var.x_index[k], var.u_index[k]])
+        free = np.flatnonzero(blk >= 0)
+        idx = blk[free]
+        index.append(idx)
+        local.append(free)
+        a, b = np.triu_indices(idx.size)
+        rows.append(np.minimum(idx[a], idx[b]))
+        cols.append(np.maximum(idx[a], idx[b]))
+    r, c = np.concatenate(rows), np.concatenate(cols)
+    zeros = sp.csc_matrix((np.zeros(r.size), (r, c)), shape=(var.n_var, var.n_var))
+    return index, local, zeros
+
+
+def _union(M: sp.csc_matrix, Z: sp.csc_matrix) -> sp.csc_matrix:
+    """M with Z's pattern added as explicit zeros (a sparse sum would drop them)."""
+    a, b = M.tocoo(), Z.tocoo()
+    rows, cols = np.concatenate([a.row, b.row]), np.concatenate([a.col, b.col])
+    return sp.csc_matrix((np.concatenate([a.data, np.zeros(b.nnz)]), (rows, cols)), shape=M.shape)
+
+
+def curvature_pattern(
+    var: VariableLayout, P: sp.csc_matrix, index: list[np.ndarray], local: list[np.ndarray]
+) -> CurvaturePattern:
+    """:class:`CurvaturePattern` in the merged pattern ``P`` (sorted indices)."""
+    n = P.shape[0]
+    keys = np.repeat(np.arange(P.shape[1]), np.diff(P.indptr)) * n + P.indices
+    pairs, pos = [], []
+    for idx in index:
+        a, b = np.triu_indices(idx.size)
+        lo, hi = np.minimum(idx[a], idx[b]), np.maximum(idx[a], idx[b])
+        at = np.searchsorted(keys, hi * n + lo)
+        if np.any(keys[np.minimum(at, keys.size - 1)] != hi * n + lo):
+            raise SubproblemError("internal: a curvature entry outside P's pattern")
+        pairs.append((a, b))
+        pos.append(at)
+    return CurvaturePattern(tuple(index), tuple(local), tuple(pairs), tuple(pos))
 
 
 def _csc_with_gather(

@@ -56,6 +56,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from ..dynamics.discretize import Discretization, Discretizer
+from ..dynamics.hessian import LagrangianHessian
 from ..errors import SubproblemError
 from ..spec.model import resolve_where
 from ..spec.problem import Problem
@@ -65,6 +66,7 @@ from .initial import input_rollout
 from .linearization import Singular, linearize
 from .scaling import Scaling
 from .subproblem import Penalty, Solution, Subproblem, usable
+from .workspace import lagrangian_hessian
 
 
 @dataclass(kw_only=True)
@@ -213,12 +215,18 @@ class _Context:
     sc: Scaling
     w_price: float  # w_ν σ_J: the price of one scaled unit of ν or vb
     stall: trust_region.Stall | None
+    hessian: LagrangianHessian | None = None  # ptr.curvature: lagrangian (scp/curvature.py)
 
     @staticmethod
     def of(problem: Problem, disc: Discretizer, sub: Subproblem, settings: PTRSettings) -> _Context:
         """The context of a run of ``settings`` on ``sub``."""
         adaptive = settings.trust_region == "adaptive"
         opt = settings.optimal
+        hessian = None
+        if settings.curvature == "lagrangian":
+            if sub.lay.curvature is None:
+                raise SubproblemError("ptr.curvature: lagrangian needs a subproblem built with it (compile_problem)")
+            hessian = lagrangian_hessian(problem)
         return _Context(
             problem,
             disc,
@@ -230,6 +238,7 @@ class _Context:
             sub.scaling,
             settings.w_nu * sub.scaling.cost,
             trust_region.Stall(opt.stall_window, opt.stall_tol) if adaptive else None,
+            hessian,
         )
 
     def restarted(self) -> _Context:
@@ -485,12 +494,18 @@ def _model_violation(problem: Problem, X: np.ndarray, U: np.ndarray) -> float:
 
 
 def _write(ctx: _Context, run: _Run, x0: np.ndarray, d: Discretization, it: int) -> None:
-    """Write the subproblem's values: the linearization and the trust region about the reference."""
+    """Write the subproblem's values: the linearization and the trust region about the reference
+    and, with ``ptr.curvature: lagrangian``, the Lagrangian's term at the multipliers of this
+    run's last solve (none at its first iteration: the solver's last answer is another's)."""
     sc = ctx.sc
     penalty = Penalty.trust_region(run.w_tr, run.X, run.U, run.t_f, scaling=None if sc.identity else sc)
     if run.t_f is not None:
         penalty.w_t = sc.time_weight(run.w_tr)  # σ_J w_tr / S_t² (w_tr itself without scaling)
-    ctx.sub.write(x0, d, penalty, w_nu=ctx.settings.w_nu, fresh=(it == run.first))
+    fresh = it == run.first
+    curvature = None
+    if ctx.hessian is not None and not fresh:
+        curvature = ctx.sub.lagrangian_curvature(ctx.hessian, run.X, run.U, ctx.settings.eps_nu)
+    ctx.sub.write(x0, d, penalty, w_nu=ctx.settings.w_nu, fresh=fresh, curvature=curvature)
 
 
 def _retry(ctx: _Context, run: _Run) -> bool:
@@ -573,6 +588,8 @@ def _pending_step(
     J_model = rec.cost
     if ctx.free and ctx.sub.lay.running is not None:
         J_model = ctx.problem.linearized_cost(sol.X, sol.U, sol.t_f, run.X, run.U, run.t_f)
+    # the model's second-order term (ptr.curvature: lagrangian): φ's prediction to second order
+    J_model += ctx.sub.curvature_value(sol.X, sol.U)
     y = None
     if settings.adaptive.merit == "lagrangian" and rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu:
         # a feasible step: its defects priced by the step's own multipliers, signed (the merit's

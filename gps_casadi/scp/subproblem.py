@@ -26,10 +26,12 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..dynamics.discretize import Discretization, SymbolicDiscretizer
+from ..dynamics.hessian import LagrangianHessian
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
 from ..util.files import read_text
+from .curvature import Curvature, projected_blocks
 from .layout import RowBlock, SubproblemLayout, affine_data, buffers_enabled, build_layout
 from .scaling import Scaling, make_scaling
 from .solver import GOOD_STATUS, clarabel_settings
@@ -47,6 +49,7 @@ class SubproblemSettings:
     scaling: str | tuple  # S_x, S_u, S_s, σ_J: q's vc prices and the trust region's weights
     clarabel: tuple[tuple[str, Any], ...]  # the solver's settings
     w_nu: float  # the ν weight of a write that gives none
+    curvature: str  # "lagrangian": P has room for the nodes' Lagrangian blocks (scp/curvature.py)
 
     @classmethod
     def of(cls, ptr: PTRSettings | SubproblemSettings) -> SubproblemSettings:
@@ -223,7 +226,12 @@ class Subproblem:
         self.problem = problem
         self.sym = sym
         self.lay = layout or build_layout(
-            problem, sym, ptr.nu_scale, buffers_enabled(ptr.buffers, sym), ptr.quaternion_final
+            problem,
+            sym,
+            ptr.nu_scale,
+            buffers_enabled(ptr.buffers, sym),
+            ptr.quaternion_final,
+            curvature=ptr.curvature == "lagrangian",
         )
         lay, var = self.lay, self.lay.var
         self.scaling = make_scaling(problem, sym, ptr.scaling)
@@ -258,6 +266,7 @@ class Subproblem:
         # Penalty.key of the weights in P.data, and the Δt̄ a running quadratic is scaled by there
         self._P_weights: tuple[tuple[bytes, bytes, float], float | None] | None = None
         self.last_disc: Discretization | None = None
+        self.curvature: Curvature | None = None  # the Lagrangian term of the last write (None: none)
         self._vc_gathers(sym)
 
     def _vc_prices(self) -> np.ndarray:
@@ -334,10 +343,18 @@ class Subproblem:
         return np.where(self._nc_has, np.maximum(lin, 0.0), 0.0)
 
     def write(
-        self, x0: np.ndarray, disc: Discretization, penalty: Penalty, w_nu: float | None = None, fresh: bool = False
+        self,
+        x0: np.ndarray,
+        disc: Discretization,
+        penalty: Penalty,
+        w_nu: float | None = None,
+        fresh: bool = False,
+        curvature: Curvature | None = None,
     ) -> None:
         """Write one iteration's values (paper eqs. 9–16) into A.data, b, q and P.data, with the
-        virtual-control weight ``w_nu`` (default: the settings' w_ν).
+        virtual-control weight ``w_nu`` (default: the settings' w_ν) and, with ``ptr.curvature:
+        lagrangian``, the Lagrangian's term ½ Σ_k Δ_kᵀ H_k⁺ Δ_k about its reference
+        (gps_casadi.scp.curvature; None: none this time).
 
         ``fresh`` builds a new Clarabel solver instead of updating in place. Clarabel's ``update``
         keeps the equilibration scaling computed at the first solve, so the first write of every
@@ -368,6 +385,10 @@ class Subproblem:
             const += c_run
             if lay.running.P_data is not None:
                 P_run, P_scale = lay.running.P_data, dt_ref
+        if curvature is not None:
+            if lay.curvature is None:
+                raise SubproblemError("a curvature term was written to a subproblem without ptr.curvature: lagrangian")
+            const += self._curvature_q(curvature, q)
         # One finiteness test for everything Clarabel would see (a sum is non-finite iff an entry
         # is, or it overflowed); the per-input diagnosis runs only when it fails.
         if not np.isfinite(
@@ -378,6 +399,7 @@ class Subproblem:
             + np.sum(x0)
             + np.sum(penalty.w_x)
             + np.sum(penalty.w_u)
+            + (sum(float(np.sum(H)) for H in curvature.blocks) if curvature is not None else 0.0)
         ):
             self._raise_non_finite(x0, disc, penalty)
 
@@ -391,26 +413,86 @@ class Subproblem:
         # P changes with the penalty's weights and, with a running quadratic and a free final
         # time, with Δt̄ (a fixed final time's P is never sent again after the first write)
         key = (penalty.key, P_scale)
-        P_changed = key != self._P_weights
+        # the curvature's blocks change every write: P is then written in full each time
+        P_changed = key != self._P_weights or lay.curvature is not None
         if P_changed:
-            w_x, w_u = self._entry_weights(penalty)
-            base = lay.penalty.base  # the quadratic cost's P shares the pattern (layout.py)
-            if P_run is not None and P_scale is not None and base is not None:
-                base = base + P_scale * P_run  # every entry: the running quadratic is off the diagonal too
-                self.P.data[:] = base
-            if base is None:
-                self.P.data[lay.penalty.x_pos] = 2.0 * w_x
-                self.P.data[lay.penalty.u_pos] = 2.0 * w_u
-            else:
-                self.P.data[lay.penalty.x_pos] = base[lay.penalty.x_pos] + 2.0 * w_x
-                self.P.data[lay.penalty.u_pos] = base[lay.penalty.u_pos] + 2.0 * w_u
-            if lay.penalty.t_pos >= 0:
-                t_base = base[lay.penalty.t_pos] if base is not None else 0.0
-                self.P.data[lay.penalty.t_pos] = t_base + 2.0 * penalty.w_t
+            self._write_P(penalty, P_run, P_scale, curvature)
             self._P_weights = key
         self._penalty_const = const
         self.last_disc = disc
+        self.curvature = curvature
         self.clarabel.send(self.P, self.q, self.A, self.b, P_changed, fresh)
+
+    def _write_P(
+        self, penalty: Penalty, P_run: np.ndarray | None, P_scale: float | None, curvature: Curvature | None
+    ) -> None:
+        """P.data: the quadratic cost (and a free final time's running quadratic at Δt̄), the
+        penalty's diagonal and, with one, the curvature's blocks."""
+        lay = self.lay
+        w_x, w_u = self._entry_weights(penalty)
+        base = lay.penalty.base  # the quadratic cost's P shares the pattern (layout.py)
+        if P_run is not None and P_scale is not None and base is not None:
+            base = base + P_scale * P_run  # every entry: the running quadratic is off the diagonal too
+            self.P.data[:] = base
+        elif lay.curvature is not None and base is not None:
+            self.P.data[:] = base  # the last write's curvature off the diagonal, cleared
+        if base is None:
+            self.P.data[lay.penalty.x_pos] = 2.0 * w_x
+            self.P.data[lay.penalty.u_pos] = 2.0 * w_u
+        else:
+            self.P.data[lay.penalty.x_pos] = base[lay.penalty.x_pos] + 2.0 * w_x
+            self.P.data[lay.penalty.u_pos] = base[lay.penalty.u_pos] + 2.0 * w_u
+        if lay.penalty.t_pos >= 0:
+            t_base = base[lay.penalty.t_pos] if base is not None else 0.0
+            self.P.data[lay.penalty.t_pos] = t_base + 2.0 * penalty.w_t
+        if curvature is not None:
+            self._curvature_P(curvature)
+
+    def _curvature_q(self, curvature: Curvature, q: np.ndarray) -> float:
+        """½ΔᵀH⁺Δ = ½zᵀH⁺z − (H⁺z̄)ᵀz + ½z̄ᵀH⁺z̄ over each node's free entries: q −= H⁺z̄ in place;
+        returns the constant."""
+        pat = self.lay.curvature
+        assert pat is not None
+        const = 0.0
+        for k, (Hk, idx, loc) in enumerate(zip(curvature.blocks, pat.index, pat.local, strict=True)):
+            zk = np.concatenate([curvature.X[k], curvature.U[k]])[loc]
+            g = Hk @ zk
+            q[idx] -= g
+            const += 0.5 * float(zk @ g)
+        return const
+
+    def _curvature_P(self, curvature: Curvature) -> None:
+        """P.data += H⁺'s upper triangles (P is ½zᵀPz's: an entry is H⁺'s own)."""
+        pat = self.lay.curvature
+        assert pat is not None
+        for Hk, (a, b), pos in zip(curvature.blocks, pat.pairs, pat.pos, strict=True):
+            self.P.data[pos] += Hk[a, b]
+
+    def lagrangian_curvature(
+        self, hessian: LagrangianHessian, X: np.ndarray, U: np.ndarray, eps_nu: float
+    ) -> Curvature | None:
+        """The :class:`Curvature` at the reference (X, U) from the multipliers of the last solve,
+        or None when there is none to use: no solve yet, a failed one, or one that needed
+        Σ‖S_x⁻¹ν‖₁ > ε_ν (gps_casadi/scp/curvature.py). The caller says whether that solve was
+        this trajectory's."""
+        sol, lay = self.last_solution, self.lay
+        if sol is None or lay.curvature is None or str(sol.status) not in GOOD_STATUS:
+            return None
+        z, x = np.asarray(sol.z), np.asarray(sol.x)
+        var = lay.var
+        vc = lay.vc_scale * (x[var.vc_pos] - x[var.vc_neg])
+        if not np.all(np.isfinite(z)) or self.scaling.virtual_control(vc) > eps_nu:
+            return None
+        has = lay.nc_rows >= 0
+        mu = np.where(has, z[np.maximum(lay.nc_rows, 0)], 0.0) if has.size else None
+        H = hessian.blocks(X, U, z[lay.dyn_rows], mu)
+        return Curvature(projected_blocks(H, self.scaling, lay.curvature.local), np.array(X), np.array(U))
+
+    def curvature_value(self, X: np.ndarray, U: np.ndarray) -> float:
+        """The last write's Lagrangian term ½ Σ_k Δ_kᵀ H_k⁺ Δ_k at (X, U) (0 without one)."""
+        if self.curvature is None or self.lay.curvature is None:
+            return 0.0
+        return self.curvature.value(X, U, self.lay.curvature.local)
 
     def _entry_weights(self, penalty: Penalty) -> tuple[float | np.ndarray, float | np.ndarray]:
         """The weights per free x entry (row-major (k, j), P's x_pos order) and per u entry, or

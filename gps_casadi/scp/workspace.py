@@ -21,6 +21,7 @@ from pathlib import Path
 
 from ..dynamics.codegen import BuildResult, cache_root
 from ..dynamics.discretize import Discretizer, load_discretizer
+from ..dynamics.hessian import LagrangianHessian, load_lagrangian_hessian
 from ..spec.problem import Problem, load_problem
 from ..spec.settings import PTRSettings
 from ..spec.sources import Sources
@@ -58,6 +59,7 @@ class Workspace:
 # (digest, compiled, cache folder, VM allowed) -> the discretizer and how it was built
 _DISCRETIZERS: dict[tuple[str, bool, str, bool], tuple[Discretizer, BuildResult]] = {}
 _PROBLEMS: dict[str, Problem] = {}
+_HESSIANS: dict[tuple[str, str], LagrangianHessian] = {}
 _WORKSPACES: dict[tuple[str, SubproblemSettings], Workspace] = {}
 
 
@@ -88,6 +90,15 @@ def problem_discretizer(
     the cache (``cache``: another folder than the default), or on CasADi's VM without
     ``compiled``; ``allow_vm=False`` refuses the VM fallback (``build``)."""
     return _discretizer(problem, problem.sources.digest(), compiled, cache, allow_vm)
+
+
+def lagrangian_hessian(problem: Problem) -> LagrangianHessian:
+    """The problem's compiled Lagrangian blocks (``ptr.curvature: lagrangian``), built once per
+    process per file contents, into the same cache as its discretizer."""
+    key = (problem.sources.digest(), str(cache_root()))
+    if key not in _HESSIANS:
+        _HESSIANS[key] = load_lagrangian_hessian(problem.model, problem.t_f, problem.K, problem.substeps)
+    return _HESSIANS[key]
 
 
 def _workspace(problem: Problem, digest: str, ptr: PTRSettings | SubproblemSettings | None) -> Workspace:

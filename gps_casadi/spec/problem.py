@@ -389,6 +389,13 @@ def _check_unused_ptr_keys(data: dict, problem: Problem, loc: Located, issues: l
         unused.append((("ptr", "max_restarts"), f"ptr.restart is {off}, so PTR never restarts"))
     if "restart" in given and ptr.restart == "on" and ptr.max_restarts == 0:
         unused.append((("ptr", "restart"), "ptr.max_restarts is 0, so PTR never restarts"))
+    if ptr.curvature == "lagrangian" and problem.free_t_f is not None:
+        issues.append(
+            loc.issue(
+                ("ptr", "curvature"),
+                "lagrangian is built for a fixed final time: expected none with horizon.t_f free, got lagrangian",
+            )
+        )
     if "buffers" in given and ptr.buffers == "on":
         if not any(c.kind == "nonconvex" or c.continuous > 0 for c in model.constraints):
             unused.append((("ptr", "buffers"), "the model has no non-convex constraint, so no row to buffer"))

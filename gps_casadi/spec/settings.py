@@ -406,6 +406,7 @@ MAX_WIDTH = 4096  # hidden units per layer
 
 Stop = Literal["paper", "optimal"]
 TrustRegion = Literal["fixed", "adaptive"]
+Curvature = Literal["none", "lagrangian"]
 Merit = Literal["lagrangian", "multipliers", "w_nu"]
 RejectWeight = Literal["binding", "streak"]
 StepMeasure = Literal["weighted", "first_weight"]
@@ -660,6 +661,17 @@ class PTRSettings:
     )
     nu_scale: float = setting(
         1.0, positive, "ν = nu_scale (ν⁺ − ν⁻) inside the SOCP (the rocket problems use 0.01)", tier="expert"
+    )
+    # Record 0059: near the optimum of a linear cost the first-order subproblem's steps are held
+    # by the trust region alone and creep; the Lagrangian's curvature makes them SQP steps
+    curvature: Curvature = switch(
+        "none",
+        "`lagrangian`: the subproblem adds ½ Σ_k Δ_kᵀ H_k⁺ Δ_k, the Lagrangian's second derivatives in (x_k, u_k) "
+        "of the dynamics and non-convex rows at the last subproblem's multipliers (when it needed no virtual "
+        "control), projected onto the PSD cone in scaled units: sequential quadratic programming steps, the "
+        "same converged iterates (gps_casadi/scp/curvature.py, decision record 0059); a fixed final time only; "
+        "`none`: the paper's first-order subproblem",
+        tier="expert",
     )
     buffers: Switch = switch(
         "auto",
