@@ -32,20 +32,36 @@ from .continuous import between_node_constraints
 from .rk4 import rk4_step
 
 
-def _hessian_functions(model: Model, t_f: float, K: int, substeps: int, cse: bool = True) -> dict[str, ca.Function]:
-    """``dyn_hess(T, X, U, Y)`` → −∇²(y_kᵀF_k) per interval and ``nc_hess(X, U, M)`` → ∇²(μ_kᵀs) per
-    node, each as (nz, nz·n) with nz = nx + nu (the blocks side by side)."""
+def _hessians(model: Model, t_f: float, K: int, substeps: int) -> tuple[ca.SX, ca.SX, ca.SX, ca.SX]:
+    """The symbolic −∇²(yᵀF) and ∇²(μᵀs) of one interval and node, and the symbols y, μ."""
     dt = t_f / (K - 1)
     x, u, t = model.x, model.u, model.t
     z = ca.vertcat(x, u)
     y = ca.SX.sym("y", model.nx)
     F = rk4_step(model.f_function(), t, x, u, dt, substeps)
     H_dyn, _ = ca.hessian(ca.dot(y, F), z)
-    dyn1 = ca.Function("dyn_hess1", [t, x, u, y], [-H_dyn], {"cse": cse})
     nc = [c for c in model.constraints if c.kind == "nonconvex"] + between_node_constraints(model, dt, substeps)
     s = ca.vertcat(*[c.expr for c in nc]) if nc else ca.SX.zeros(1, 1)
     mu = ca.SX.sym("mu", s.shape[0])
     H_nc, _ = ca.hessian(ca.dot(mu, s), z)
+    return -H_dyn, H_nc, y, mu
+
+
+def hessian_support(model: Model, t_f: float, K: int, substeps: int) -> np.ndarray:
+    """The entries of (x, u) (indices into the nx + nu of a node) in some structural nonzero of
+    H_k: the rest enter the dynamics and the rows affinely (the rocket's r and v: 11 of its 17), so
+    their rows and columns of every block are zero and P needs no room for them."""
+    H_dyn, H_nc, _, _ = _hessians(model, t_f, K, substeps)
+    rows = np.concatenate([np.asarray(H.sparsity().get_triplet()[0], dtype=np.int64) for H in (H_dyn, H_nc)])
+    return np.unique(rows)
+
+
+def _hessian_functions(model: Model, t_f: float, K: int, substeps: int, cse: bool = True) -> dict[str, ca.Function]:
+    """``dyn_hess(T, X, U, Y)`` → −∇²(y_kᵀF_k) per interval and ``nc_hess(X, U, M)`` → ∇²(μ_kᵀs) per
+    node, each as (nz, nz·n) with nz = nx + nu (the blocks side by side)."""
+    x, u, t = model.x, model.u, model.t
+    H_dyn, H_nc, y, mu = _hessians(model, t_f, K, substeps)
+    dyn1 = ca.Function("dyn_hess1", [t, x, u, y], [H_dyn], {"cse": cse})
     nc1 = ca.Function("nc_hess1", [x, u, mu], [H_nc], {"cse": cse})
     return {
         "dyn_hess": dyn1.map("dyn_hess", "serial", K - 1, [], []),

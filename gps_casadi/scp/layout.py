@@ -803,11 +803,12 @@ def build_layout(
     vc_scale: float = 1.0,
     buffers: bool = False,
     quaternion_final: str = "vector",
-    curvature: bool = False,
+    curvature: np.ndarray | None = None,
 ) -> SubproblemLayout:
     """Variables, CSC patterns, cones and gather indices (once per problem); ``buffers`` adds the
     virtual buffers of :func:`add_buffers`; ``quaternion_final`` as in :func:`imposed_final`;
-    ``curvature`` makes room in P for the nodes' Lagrangian blocks (:class:`CurvaturePattern`)."""
+    ``curvature`` (the blocks' support, None: none) makes room in P for the nodes' Lagrangian
+    blocks (:class:`CurvaturePattern`)."""
     model = problem.model
     var, epi = cost_variables(problem, variable_layout(problem, quaternion_final))
     off = SourceOffsets.of(sym, var.K)
@@ -843,11 +844,11 @@ def build_layout(
         q_cost = q_cost + quad.q
     P_cost = quad.P if quad is not None else None
     curv = None
-    if curvature:
-        index, local, zeros = curvature_entries(var)
+    if curvature is not None:
+        index, local, zeros = curvature_entries(var, curvature)
         P_cost = zeros if P_cost is None else _union(P_cost, zeros)
     pattern = penalty_pattern(var, P_cost)
-    if curvature:
+    if curvature is not None:
         curv = curvature_pattern(var, pattern.P, index, local)
     running = running_cost(problem, var, epi, pattern) if weights is not None else None
 
@@ -900,13 +901,16 @@ class CurvaturePattern:
     pos: tuple[np.ndarray, ...]  # per node: their positions in P.data
 
 
-def curvature_entries(var: VariableLayout) -> tuple[list[np.ndarray], list[np.ndarray], sp.csc_matrix]:
-    """Node k's free variables and their (nx + nu) block indices, and the blocks' upper
-    triangles as an all-zero pattern (merged into P's by :func:`penalty_pattern`)."""
+def curvature_entries(
+    var: VariableLayout, support: np.ndarray
+) -> tuple[list[np.ndarray], list[np.ndarray], sp.csc_matrix]:
+    """Node k's free variables among ``support`` (the (nx + nu) entries the blocks can be nonzero
+    in: gps_casadi.dynamics.hessian.hessian_support) and their block indices, and the blocks'
+    upper triangles as an all-zero pattern (merged into P's by :func:`penalty_pattern`)."""
     index, local, rows, cols = [], [], [], []
     for k in range(var.K):
         blk = np.concatenate([var.x_index[k], var.u_index[k]])
-        free = np.flatnonzero(blk >= 0)
+        free = support[blk[support] >= 0]
         idx = blk[free]
         index.append(idx)
         local.append(free)

@@ -26,7 +26,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..dynamics.discretize import Discretization, SymbolicDiscretizer
-from ..dynamics.hessian import LagrangianHessian
+from ..dynamics.hessian import LagrangianHessian, hessian_support
 from ..errors import SubproblemError
 from ..spec.problem import Problem
 from ..spec.settings import PTRSettings
@@ -231,7 +231,9 @@ class Subproblem:
             ptr.nu_scale,
             buffers_enabled(ptr.buffers, sym),
             ptr.quaternion_final,
-            curvature=ptr.curvature == "lagrangian",
+            curvature=hessian_support(problem.model, problem.t_f, problem.K, problem.substeps)
+            if ptr.curvature == "lagrangian"
+            else None,
         )
         lay, var = self.lay, self.lay.var
         self.scaling = make_scaling(problem, sym, ptr.scaling)
