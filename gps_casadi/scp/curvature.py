@@ -4,7 +4,8 @@ PTR's convex subproblem is first order in the dynamics and the non-convex rows: 
 curvature is the cost's and the trust region's. Near the optimum of a problem whose optimum is
 set by the dynamics' curvature (a linear cost like the rocket's −m(t_f), a bang-bang input) the
 steps are then limited by the trust region alone, and the iterates creep toward the optimum
-(record 0059: the rocket's optimal stop ends 1.8e-4 short of the optimum from straight-line).
+(record 0059: the rocket's optimal stop from straight-line ends up to 1e-4 of |J| short of the
+optimum).
 Sequential quadratic programming adds the Lagrangian's curvature about the reference,
 
     ½ Σ_k Δ_kᵀ H_k⁺ Δ_k,   Δ_k = (x_k, u_k) − (x̄_k, ū_k),
