@@ -9,6 +9,10 @@
    returned, and how many are at the optimum (|gap| ≤ 1e-6, defect ≤ ``ptr.optimal.defect_tol``).
 2. **PTR from straight-line** with the optimal stop (the problem's settings otherwise) on the same
    states: converged, iterations to the paper rule and to the stop, the cost at the stop.
+3. **From the paper rule's solution** (the GPS references' start, ``gps.start: solutions``): 5, 10
+   and 20 plain steps as in 1 (no penalized step) with ``none``, with ``lagrangian``, and 10 with
+   ``none`` followed by 10 with ``lagrangian`` (the term over the last stretch only); the median
+   relative gap to J*.
 
     python tools/curvature_steps.py --problem problems/rocket.yaml --states 8
 """
@@ -76,6 +80,49 @@ def steps_after_penalized(p: Problem, curv: str, x0, Xs, Us, U_target, J_star) -
     return out
 
 
+FAR_STEPS = (5, 10, 20)
+
+
+def plain_steps(p: Problem, curv: str, x0, X, U, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``m`` plain steps from (X, U) as an update takes them, the first with the multipliers of
+    a trust-region solve at (X, U) (there is no penalized step before them here)."""
+    s = p.ptr.with_overrides(curvature=curv)
+    ws = compile_problem(p, s)
+    d, _ = linearize(ws.disc, X, U, None)
+    ws.sub.write(x0, d, Penalty.trust_region(p.gps.optimal_w_tr, X, U, scaling=ws.sub.scaling), fresh=True)
+    ws.sub.solve()
+    item = types.SimpleNamespace(
+        optimal_steps=m,
+        optimal_guard=optimal_guard(p),
+        optimal_w_tr=p.gps.optimal_w_tr,
+        optimal_until_settled=False,
+        x0=x0,
+        w_nu=p.ptr.w_nu,
+        ptr=s,
+    )
+    sc = _gps_scaling(p, ws.sub.scaling)
+    Xh, Uh, _, _ = optimal_mode_steps(item, p, ws.disc, ws.sub, sc, X, U, None)  # type: ignore[arg-type]
+    return Xh, Uh
+
+
+def from_paper_rule(p: Problem, x0: np.ndarray, J_star: float) -> dict[str, list[float]]:
+    """Table 3's rows for one state: the relative gaps after FAR_STEPS plain steps per variant."""
+    ws = compile_problem(p, p.ptr)
+    X, U = interpolation(p, "straight-line").guess(x0)
+    r = solve_ptr(ws.problem, ws.disc, ws.sub, x0, X, U, p.ptr)
+
+    def gap(XU: tuple[np.ndarray, np.ndarray]) -> float:
+        return (p.cost(*XU) - J_star) / abs(J_star)
+
+    start = gap((r.X, r.U))
+    half = plain_steps(p, "none", x0, r.X, r.U, 10)
+    return {
+        "none": [start] + [gap(plain_steps(p, "none", x0, r.X, r.U, m)) for m in FAR_STEPS],
+        "lagrangian": [start] + [gap(plain_steps(p, "lagrangian", x0, r.X, r.U, m)) for m in FAR_STEPS],
+        "none 10, then lagrangian": [start, float("nan"), gap(half), gap(plain_steps(p, "lagrangian", x0, *half, 10))],
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--problem", type=Path, default=REPO / "problems" / "rocket.yaml")
@@ -89,6 +136,7 @@ def main() -> None:
     tol = p.ptr.optimal.defect_tol
     gaps: dict[str, list] = {c: [] for c in VARIANTS}
     ptr_rows: dict[str, list] = {c: [] for c in VARIANTS}
+    far: dict[str, list] = {}
     for i, x0 in enumerate(X0):
         Xs, Us = optimum(p, x0)
         J_star = p.cost(Xs, Us)
@@ -103,6 +151,8 @@ def main() -> None:
             r = solve_ptr(ws.problem, ws.disc, ws.sub, x0, X, U, s)
             gap = (p.cost(r.X, r.U) - J_star) / abs(J_star)
             ptr_rows[c].append((r.converged, r.paper_iterations, r.iterations, gap, time.perf_counter() - t0))
+        for k, v in from_paper_rule(p, x0, J_star).items():
+            far.setdefault(k, []).append(v)
     t = Table(
         title=f"{args.problem.name}: the optimal mode's steps after a policy-penalized step ({len(X0)} test states)"
     )
@@ -129,6 +179,13 @@ def main() -> None:
             f"{a[:, 4].mean():.2f}",
         )
     con.print(t2)
+    t3 = Table(title=f"{args.problem.name}: plain steps from the paper rule's solution, median relative gap to J*")
+    for col in ("ptr.curvature", "start", *[f"{m} steps" for m in FAR_STEPS]):
+        t3.add_column(col, justify="right")
+    for k, v in far.items():
+        med = [np.median([row[j] for row in v]) for j in range(1 + len(FAR_STEPS))]
+        t3.add_row(k, *["–" if np.isnan(g) else f"{g:.2e}" for g in med])
+    con.print(t3)
     if not args.no_record:
         write_record(con, f"curvature-steps-{args.problem.stem}")
 
