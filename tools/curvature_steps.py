@@ -56,6 +56,23 @@ def optimum(p: Problem, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return r.X, r.U
 
 
+def update_steps(p: Problem, ws, s, x0, X, U, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """``m`` of the optimal mode's plain steps from (X, U) on ``ws``'s subproblem, as an update
+    takes them (the problem's ``gps.optimal_w_tr`` and guard, PTR settings ``s``)."""
+    item = types.SimpleNamespace(
+        optimal_steps=m,
+        optimal_guard=optimal_guard(p),
+        optimal_w_tr=p.gps.optimal_w_tr,
+        optimal_until_settled=False,
+        x0=x0,
+        w_nu=p.ptr.w_nu,
+        ptr=s,
+    )
+    sc = _gps_scaling(p, ws.sub.scaling)
+    Xh, Uh, _, _ = optimal_mode_steps(item, p, ws.disc, ws.sub, sc, X, U, None)  # type: ignore[arg-type]
+    return Xh, Uh
+
+
 def steps_after_penalized(p: Problem, curv: str, x0, Xs, Us, U_target, J_star) -> list[tuple[float, float]]:
     s = p.ptr.with_overrides(curvature=curv)
     ws = compile_problem(p, s)
@@ -64,17 +81,7 @@ def steps_after_penalized(p: Problem, curv: str, x0, Xs, Us, U_target, J_star) -
     for m in STEPS:
         ws.sub.write(x0, d, Penalty.policy(p.gps.w_trp, Xs, U_target, None), fresh=True)
         sol = ws.sub.solve()
-        item = types.SimpleNamespace(
-            optimal_steps=m,
-            optimal_guard=optimal_guard(p),
-            optimal_w_tr=p.gps.optimal_w_tr,
-            optimal_until_settled=False,
-            x0=x0,
-            w_nu=p.ptr.w_nu,
-            ptr=s,
-        )
-        sc = _gps_scaling(p, ws.sub.scaling)
-        Xh, Uh, _, _ = optimal_mode_steps(item, p, ws.disc, ws.sub, sc, sol.X, sol.U, None)  # type: ignore[arg-type]
+        Xh, Uh = update_steps(p, ws, s, x0, sol.X, sol.U, m)
         D = Xh[1:] - ws.disc.step_all(Xh, Uh, None)
         out.append(((p.cost(Xh, Uh) - J_star) / abs(J_star), ws.sub.scaling.defect(D)))
     return out
@@ -91,18 +98,7 @@ def plain_steps(p: Problem, curv: str, x0, X, U, m: int) -> tuple[np.ndarray, np
     d, _ = linearize(ws.disc, X, U, None)
     ws.sub.write(x0, d, Penalty.trust_region(p.gps.optimal_w_tr, X, U, scaling=ws.sub.scaling), fresh=True)
     ws.sub.solve()
-    item = types.SimpleNamespace(
-        optimal_steps=m,
-        optimal_guard=optimal_guard(p),
-        optimal_w_tr=p.gps.optimal_w_tr,
-        optimal_until_settled=False,
-        x0=x0,
-        w_nu=p.ptr.w_nu,
-        ptr=s,
-    )
-    sc = _gps_scaling(p, ws.sub.scaling)
-    Xh, Uh, _, _ = optimal_mode_steps(item, p, ws.disc, ws.sub, sc, X, U, None)  # type: ignore[arg-type]
-    return Xh, Uh
+    return update_steps(p, ws, s, x0, X, U, m)
 
 
 def from_paper_rule(p: Problem, x0: np.ndarray, J_star: float) -> dict[str, list[float]]:
