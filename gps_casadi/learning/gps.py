@@ -42,7 +42,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -60,6 +60,7 @@ from ..formats.rundir import (
     record_datasets,
     write_checksum,
 )
+from ..scp import trust_region
 from ..scp.batch import solve_batch
 from ..scp.initial import interpolation
 from ..scp.linearization import linearize
@@ -68,7 +69,7 @@ from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..scp.workspace import ProblemRef, lagrangian_hessian, problem_discretizer, workspace_of
 from ..spec.problem import EULER_COLUMNS, Problem, reference_problem
-from ..spec.settings import PTRSettings
+from ..spec.settings import AdaptiveTrustRegion, PTRSettings
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from ..util.files import read_npz
 from .deploy import deployed_projection, final_times, rollout
@@ -230,14 +231,51 @@ def on_policy_count(problem: Problem) -> int:
     return int(n)
 
 
-def optimal_guard(problem: Problem) -> tuple[float, float, float] | None:
-    """``gps.optimal_guard`` resolved: (defect_tol, w_tr_factor, w_tr) of ``ptr`` when on (``auto``:
-    under a scaled PTR; off with ``ptr.scaling: none``, the rocket files' records), else None."""
+def optimal_curvature(problem: Problem) -> str:
+    """``gps.optimal_curvature`` resolved: ``auto`` is ``ptr.curvature``."""
+    c = problem.gps.optimal_curvature
+    return problem.ptr.curvature if c == "auto" else c
+
+
+def updates_ptr(problem: Problem) -> PTRSettings:
+    """The PTR settings of the updates' subproblem: ``ptr`` with :func:`optimal_curvature`, so that
+    its layout has room for the Lagrangian's blocks when the optimal mode's steps carry them (the
+    training set's and the evaluation's PTR keep ``ptr`` as it is); ``ptr`` itself when equal."""
+    c = optimal_curvature(problem)
+    return problem.ptr if c == problem.ptr.curvature else problem.ptr.with_overrides(curvature=c)
+
+
+def guard_mode(problem: Problem) -> str:
+    """``gps.optimal_guard`` resolved to ``on`` (the defect guard), ``merit`` or ``off``: ``auto`` is
+    ``merit`` when the steps carry the Lagrangian's curvature (:func:`optimal_curvature`), else
+    ``on`` under a scaled PTR and ``off`` with ``ptr.scaling: none`` (the rocket files' records).
+    Why merit with the term: the steps are then SQP steps whose defect falls as they near the
+    optimum; the defect guard's 1/factor² after every step above defect_tol cycled the rocket's
+    weight 2e-2 → 3e-1 → 6e-2 and left them 1.5e-3 short after 20 steps, where the ratio test,
+    accepting them all at optimal_w_tr, reached 6.7e-5 (decision record 0060)."""
     guard = problem.gps.optimal_guard
-    if guard == "off" or (guard == "auto" and problem.ptr.scaling == "none"):
+    if guard != "auto":
+        return guard
+    if optimal_curvature(problem) == "lagrangian":
+        return "merit"
+    return "off" if problem.ptr.scaling == "none" else "on"
+
+
+def optimal_guard(problem: Problem) -> tuple[float, float, float] | None:
+    """The defect guard's (defect_tol, w_tr_factor, w_tr) of ``ptr`` when :func:`guard_mode` is
+    ``on``, else None."""
+    if guard_mode(problem) != "on":
         return None
     opt = problem.ptr.optimal
     return (opt.defect_tol, opt.w_tr_factor, problem.ptr.w_tr)
+
+
+def optimal_merit(problem: Problem) -> AdaptiveTrustRegion | None:
+    """The merit guard's ratio-test rule when :func:`guard_mode` is ``merit``: ``ptr.adaptive``
+    with its floor at ``gps.optimal_w_tr`` (the steps' own weight), else None."""
+    if guard_mode(problem) != "merit":
+        return None
+    return replace(problem.ptr.adaptive, w_tr_min=problem.gps.optimal_w_tr)
 
 
 def keep_mode(problem: Problem) -> str:
@@ -375,6 +413,8 @@ class GPSItem:
     project_labels: bool  # gps.project_labels
     # gps.optimal_guard resolved on: (defect_tol, w_tr_factor, w_tr cap) of ptr.optimal (None: off)
     optimal_guard: tuple[float, float, float] | None = None
+    # gps.optimal_guard resolved merit: the ratio test's rule, its floor optimal_w_tr (None: off)
+    optimal_merit: AdaptiveTrustRegion | None = None
 
 
 def optimal_mode_steps(
@@ -406,6 +446,8 @@ def optimal_mode_steps(
     0041)."""
     if item.optimal_steps == 0:
         return X, U, t_f, 0
+    if item.optimal_merit is not None:
+        return merit_guarded_steps(item, problem, disc, sub, sc, X, U, t_f)
     guard = item.optimal_guard
     scaling = sub.scaling
     w = item.optimal_w_tr
@@ -438,6 +480,70 @@ def optimal_mode_steps(
         if moved is not None and reference_settled(moved, d, X, scaling, item.ptr):
             break  # the step moved nothing: the reference sits at the optimum
     X, U, t_f = best if best is not None else (X, U, t_f)
+    return X, U, t_f, taken
+
+
+def merit_guarded_steps(
+    item: GPSItem, problem: Problem, disc, sub, sc: Scaling | None, X: np.ndarray, U: np.ndarray, t_f: float | None
+) -> tuple[np.ndarray, np.ndarray, float | None, int]:
+    """The optimal mode's plain steps under ``gps.optimal_guard: merit``: PTR's ratio test
+    (gps_casadi.scp.trust_region) on each step from z_j, with the rule ``item.optimal_merit``
+    (ptr.adaptive, its floor w_0 = ``optimal_w_tr``):
+
+        ρ_j = (φ(z_j) − φ(ẑ)) / (φ(z_j) − L(ẑ)),   (w_{j+1}, accepted) = update(w_j, ρ_j),
+
+    φ the merit of ptr.adaptive.merit and L the subproblem's model at its solution ẑ, with the
+    Lagrangian's term when the steps carry it (the model's second order, as in PTR's own ratio
+    test). An accepted step moves z_{j+1} = ẑ; a rejected one keeps z_{j+1} = z_j at the raised
+    weight. The reference returned is the last accepted iterate (z_0, the penalized step's
+    solution, when none is). Why: with the curvature term the steps are SQP steps, accepted at
+    ρ ≈ 1.3 at the floor weight while their defect falls with the gap (the rocket from the paper
+    rule's solutions: 6.7e-5 from the optimum after 20 steps at a defect of 5e-6, against the
+    defect guard's 1.5e-3, whose 1/factor² after every step above defect_tol cycled the weight;
+    decision record 0060); the ratio test still undoes a step that outruns the model. Returned
+    with the number of subproblems solved."""
+    rule = item.optimal_merit
+    assert rule is not None
+    scaling = sub.scaling
+    hessian = lagrangian_hessian(problem) if item.ptr.curvature == "lagrangian" else None
+    w, streak, taken = item.optimal_w_tr, 0, 0
+    d, _ = linearize(disc, X, U, t_f)
+    while taken < item.optimal_steps:
+        curv = None if hessian is None else sub.lagrangian_curvature(hessian, X, U, item.ptr.eps_nu)
+        sub.write(item.x0, d, optimal_step_penalty(w, X, U, t_f, sc), w_nu=item.w_nu, curvature=curv)
+        s = sub.solve()
+        if s.status not in GOOD_STATUS:
+            break
+        taken += 1
+        J_model = problem.cost(s.X, s.U, s.t_f)
+        if t_f is not None and sub.lay.running is not None:
+            J_model = problem.linearized_cost(s.X, s.U, s.t_f, X, U, t_f)
+        J_model += sub.curvature_value(s.X, s.U)
+        m = trust_region.step_model(
+            problem,
+            sub,
+            rule,
+            item.w_nu,
+            item.ptr.eps_nu,
+            d,
+            X,
+            U,
+            t_f,
+            J_model,
+            s.vc,
+            scaling.virtual_control(s.vc),
+            scaling.buffers(s.vb),
+        )
+        d_new, _ = linearize(disc, s.X, s.U, s.t_f)
+        phi_new = trust_region.penalized_cost(problem, d_new, s.X, s.U, m.mu, sub.lay.nc_rows >= 0, scaling, s.t_f, m.y)
+        rho = trust_region.ratio(m.phi_ref, phi_new, m.model_new)
+        moved = step_moved(problem, X, U, t_f, s.X, s.U, s.t_f, scaling) if item.optimal_until_settled else None
+        w, accepted, streak = trust_region.update(w, rho, rule, streak)
+        if not accepted:
+            continue
+        X, U, t_f, d = s.X, s.U, s.t_f, d_new
+        if moved is not None and reference_settled(moved, d, X, scaling, item.ptr):
+            break  # the step moved nothing: the reference sits at the optimum
     return X, U, t_f, taken
 
 
@@ -582,7 +688,9 @@ class GPSLoop:
     lqr: tuple[np.ndarray, np.ndarray, np.ndarray]
     optimal: bool  # gps.mode resolved to optimal
     n_on_policy: int  # gps.on_policy resolved
-    guard: tuple[float, float, float] | None  # gps.optimal_guard resolved
+    guard: tuple[float, float, float] | None  # gps.optimal_guard resolved on: the defect guard
+    merit: AdaptiveTrustRegion | None  # gps.optimal_guard resolved merit: the ratio test's rule
+    ptr: PTRSettings  # the updates' subproblem: ptr with gps.optimal_curvature resolved
     ref: ProblemRef  # the problem as it travels to the workers
 
 
@@ -813,6 +921,9 @@ class GPSRun:
             optimal=optimal,
             n_on_policy=on_policy_count(p),
             guard=optimal_guard(p) if optimal else None,
+            merit=optimal_merit(p) if optimal else None,
+            # gps.optimal_curvature: the updates' subproblem makes room for the Lagrangian's blocks
+            ptr=updates_ptr(p) if optimal else p.ptr,
             # gps.reference_parameters: the updates solve a variant of the problem (record 0052)
             ref=ProblemRef.of(reference_problem(p)),
         )
@@ -842,7 +953,7 @@ class GPSRun:
         return [
             GPSItem(
                 problem=lp.ref,
-                ptr=p.ptr,
+                ptr=lp.ptr,
                 index=i,
                 x0=X0[i],
                 t_f=None if st.T is None else float(st.T[i]),
@@ -864,6 +975,7 @@ class GPSRun:
                 X_policy=None if X_policy is None else X_policy[i],
                 project_labels=g.project_labels,
                 optimal_guard=lp.guard,
+                optimal_merit=lp.merit,
             )
             for i in range(len(X0))
         ]

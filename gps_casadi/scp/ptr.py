@@ -581,27 +581,27 @@ def _pending_step(
     the subproblem's: with a free final time and a running cost, the running part linearized
     about the reference (the record's cost is the true one at the new t_f)."""
     settings = ctx.settings
-    if settings.adaptive.merit in ("multipliers", "lagrangian"):
-        mu = trust_region.merit_price(ctx.sub, ctx.sc, settings.w_nu)
-    else:
-        mu = settings.w_nu
     J_model = rec.cost
     if ctx.free and ctx.sub.lay.running is not None:
         J_model = ctx.problem.linearized_cost(sol.X, sol.U, sol.t_f, run.X, run.U, run.t_f)
     # the model's second-order term (ptr.curvature: lagrangian): φ's prediction to second order
     J_model += ctx.sub.curvature_value(sol.X, sol.U)
-    y = None
-    if settings.adaptive.merit == "lagrangian" and rec.vc <= settings.eps_nu and rec.vb <= settings.eps_nu:
-        # a feasible step: its defects priced by the step's own multipliers, signed (the merit's
-        # second-order term is then the Lagrangian's curvature, not μ times the defect's size)
-        y = trust_region.dynamics_multipliers(ctx.sub)
-    if y is not None:
-        phi_ref = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, mu, ctx.rows, ctx.sc, run.t_f, y)
-        model_new = J_model + float((y * sol.vc).sum()) + mu * ctx.sc.cost * rec.vb
-    else:
-        phi_ref = trust_region.penalized_cost(ctx.problem, d, run.X, run.U, mu, ctx.rows, ctx.sc, run.t_f)
-        model_new = J_model + mu * ctx.sc.cost * (rec.vc + rec.vb)
-    return _Step(run.X, run.U, d, singular, phi_ref, model_new, run.t_f, mu, y, rec.J_tr)
+    m = trust_region.step_model(
+        ctx.problem,
+        ctx.sub,
+        settings.adaptive,
+        settings.w_nu,
+        settings.eps_nu,
+        d,
+        run.X,
+        run.U,
+        run.t_f,
+        J_model,
+        sol.vc,
+        rec.vc,
+        rec.vb,
+    )
+    return _Step(run.X, run.U, d, singular, m.phi_ref, m.model_new, run.t_f, m.mu, m.y, rec.J_tr)
 
 
 def _restarted(ctx: _Context, run: _Run, x0: np.ndarray, it: int) -> _Run | None:

@@ -92,6 +92,54 @@ def penalized_cost(
     return problem.cost(X, U, t_f) + price * (defect + violation)
 
 
+@dataclasses.dataclass(frozen=True)
+class StepModel:
+    """What the ratio test of one step reads before the step's own linearization is known: φ at
+    the reference, the model's L at the step's solution, the merit's price μ and, under
+    ``merit: lagrangian`` for a feasible step, the multipliers y that price the defects."""
+
+    phi_ref: float
+    model_new: float
+    mu: float
+    y: np.ndarray | None
+
+
+def step_model(
+    problem: Problem,
+    sub: Subproblem,
+    s: AdaptiveTrustRegion,
+    w_nu: float,
+    eps_nu: float,
+    d: Discretization,
+    X: np.ndarray,
+    U: np.ndarray,
+    t_f: float | None,
+    J_model: float,
+    nu: np.ndarray,
+    vc: float,
+    vb: float,
+) -> StepModel:
+    """The :class:`StepModel` of the step that ``sub`` just solved from the reference (X, U, t_f)
+    linearized as ``d``: ``J_model`` the cost the subproblem minimized at its solution (with the
+    curvature term's value when it has one), ``nu`` its virtual control ν (K−1, nx), ``vc`` and
+    ``vb`` its scaled Σ‖ν‖ and buffers (module docstring: L = J + μ σ_J (Σ‖ν‖₁ + Σ vb), or J + yᵀν + μ σ_J Σ vb)."""
+    sc = sub.scaling
+    rows = sub.lay.nc_rows >= 0
+    mu = merit_price(sub, sc, w_nu) if s.merit in ("multipliers", "lagrangian") else w_nu
+    y = None
+    if s.merit == "lagrangian" and vc <= eps_nu and vb <= eps_nu:
+        # a feasible step: its defects priced by the step's own multipliers, signed (the merit's
+        # second-order term is then the Lagrangian's curvature, not μ times the defect's size)
+        y = dynamics_multipliers(sub)
+    if y is not None:
+        phi_ref = penalized_cost(problem, d, X, U, mu, rows, sc, t_f, y)
+        model_new = J_model + float((y * nu).sum()) + mu * sc.cost * vb
+    else:
+        phi_ref = penalized_cost(problem, d, X, U, mu, rows, sc, t_f)
+        model_new = J_model + mu * sc.cost * (vc + vb)
+    return StepModel(phi_ref, model_new, mu, y)
+
+
 MERIT_FACTOR = 2.0  # μ = factor · max |λ̂|: the usual margin above the multipliers
 MERIT_FLOOR = 1.0  # ... but at least one typical cost per scaled unit of defect
 

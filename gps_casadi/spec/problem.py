@@ -289,6 +289,7 @@ def load_problem(source: str | Path | Sources, allow_python: bool = True) -> Pro
     _check_polish_loss(data, problem, loc, issues)
     _check_polish_weights(problem, loc, issues)
     _check_on_policy(problem, loc, issues)
+    _check_optimal_curvature(data, problem, loc, issues)
     if issues:
         raise SpecError(issues)
     problem.sources = sources.frozen()
@@ -480,6 +481,33 @@ def _check_on_policy(problem: Problem, loc: Located, issues: list[SpecIssue]) ->
                 f"perturbed starts), got {g.on_policy}",
             )
         )
+
+
+def _check_optimal_curvature(data: dict, problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
+    """``gps.optimal_curvature: lagrangian`` (the Lagrangian's term in the optimal mode's steps) has
+    the limits of ``ptr.curvature: lagrangian`` (a fixed final time), and it and ``optimal_guard:
+    merit`` are read by the optimal mode's steps only: given under the paper mode they are refused."""
+    g, ptr = problem.settings.gps, problem.settings.ptr
+    raw = data.get("gps")
+    given: dict = raw if isinstance(raw, dict) else {}
+    curvature = ptr.curvature if g.optimal_curvature == "auto" else g.optimal_curvature
+    if "optimal_curvature" in given and curvature == "lagrangian" and problem.free_t_f is not None:
+        issues.append(
+            loc.issue(
+                ("gps", "optimal_curvature"),
+                "lagrangian is built for a fixed final time: expected none or auto with horizon.t_f free, got lagrangian",
+            )
+        )
+    mode = g.mode if g.mode != "auto" else ("paper" if ptr.scaling == "none" else "optimal")
+    if mode == "paper":
+        for key in ("optimal_curvature", "optimal_guard"):
+            if key in given and str(given[key]) in ("lagrangian", "merit"):
+                issues.append(
+                    loc.issue(
+                        ("gps", key),
+                        f"{given[key]} is read by the optimal mode's steps, and gps.mode resolves to paper: it would be unused",
+                    )
+                )
 
 
 def _check_top_keys(data: dict, loc: Located, issues: list[SpecIssue]) -> None:

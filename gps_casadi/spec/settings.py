@@ -420,7 +420,8 @@ Sweep = Literal["bounded", "full"]
 GPSScaling = Literal["auto", "none"]
 LQRWeights = Literal["auto", "given"]
 GPSStart = Literal["auto", "straight-line", "solutions"]
-GPSGuard = Literal["auto", "on", "off"]
+GPSGuard = Literal["auto", "on", "merit", "off"]
+OptimalCurvature = Literal["auto", "none", "lagrangian"]
 EnsembleSchedule = Literal["sequential", "lockstep"]
 FitPrecision = Literal["auto", "float64", "float32"]
 Device = Literal["auto", "cpu", "cuda"]
@@ -980,7 +981,19 @@ class GPSSettings:
         "optimal mode: PTR's feasibility guard on those steps: an iterate whose scaled nonlinear defect exceeds "
         "ptr.optimal.defect_tol tightens the next step's trust region by 1/w_tr_factor² (at most ptr.w_tr), one "
         "within it relaxes it by w_tr_factor (down to optimal_w_tr), and the reference is the last iterate within "
-        "defect_tol; auto: on under a scaled PTR, off with ptr.scaling: none (decision record 0041)",
+        "defect_tol (decision record 0041); `merit`: PTR's ratio test instead (ptr.adaptive, its floor "
+        "optimal_w_tr): a step whose merit φ falls less than ptr.adaptive.reject_below of the model's prediction "
+        "is undone and the weight raised, and the reference is the last accepted iterate (decision record 0060); "
+        "auto: `merit` when the steps carry the Lagrangian's curvature (optimal_curvature), else on under a "
+        "scaled PTR and off with ptr.scaling: none",
+        tier="expert",
+    )
+    optimal_curvature: OptimalCurvature = switch(
+        "auto",
+        "optimal mode: `lagrangian` writes ptr.curvature's second-order term into those steps only (PTR's own "
+        "solves, the training set's and the evaluation's, keep ptr.curvature): SQP steps, whose defect falls as "
+        "they near the optimum at optimal_w_tr where the first-order ones' is held by the guard (decision record "
+        "0060); a fixed final time only; auto: ptr.curvature",
         tier="expert",
     )
     seed: int = setting(
