@@ -101,6 +101,10 @@ def test_guard_and_curvature_resolution(tmp_path):
     assert (guard_mode(load_problem(f)), optimal_curvature(load_problem(f))) == ("merit", "none")
     tiny = load_problem(REPO / "tests" / "data" / "rocket_tiny.yaml")  # ptr.scaling: none
     assert guard_mode(tiny) == "off"
+    # a bare off / on, which YAML reads as false / true, is the switch's off / on
+    for word, mode in (("off", "off"), ("on", "on"), ("false", "off"), ("true", "on")):
+        f.write_text(f"extends: {BICYCLE}\ngps: {{optimal_guard: {word}}}\n")
+        assert guard_mode(load_problem(f)) == mode, word
 
 
 def test_refused_where_unread(tmp_path):

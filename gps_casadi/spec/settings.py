@@ -388,7 +388,12 @@ def schema(cls: type) -> type:
         if dataclasses.is_dataclass(hint):
             SECTION_TYPES[(cls, f.name)] = hint  # type: ignore[assignment]  # a dataclass type
         elif f.metadata.get("literal"):
-            CHECKS[(cls, f.name)] = literal_choice(hint, f.metadata["booleans"])
+            # a switch with on and off takes YAML's true / false for them: PyYAML reads a bare
+            # `off` as false, and "must be one of auto, on, off, got False" was all a user saw
+            booleans = f.metadata["booleans"]
+            if booleans is None and {"on", "off"} <= set(get_args(hint)):
+                booleans = ("on", "off")
+            CHECKS[(cls, f.name)] = literal_choice(hint, booleans)
             if f.default not in get_args(hint):
                 raise TypeError(f"{where}: default {f.default!r} is not one of {get_args(hint)}")
         else:
