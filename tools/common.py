@@ -65,6 +65,15 @@ def environment() -> dict[str, str]:
     return env
 
 
+def fresh_record_path(folder: Path, name: str) -> Path:
+    """``folder/<name>.md``, or ``<name>-2.md``, ``-3``, … when taken: a second run of a tool on the
+    same day must not write over the record that a decision already cites."""
+    path, n = folder / f"{name}.md", 2
+    while path.exists():
+        path, n = folder / f"{name}-{n}.md", n + 1
+    return path
+
+
 def write_record(console: Console, name: str, note: str = "") -> Path:
     """Write ``docs/results/<YYYY-MM-DD>/<name>.md`` from what ``console`` printed."""
     today = _dt.date.today().isoformat()
@@ -79,7 +88,7 @@ def write_record(console: Console, name: str, note: str = "") -> Path:
     if note:
         lines += ["", note]
     lines += ["", "```", console.export_text(clear=False).rstrip(), "```", ""]
-    path = RESULTS / today / f"{name}.md"
+    path = fresh_record_path(RESULTS / today, name)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
     console.print(f"wrote {path.relative_to(REPO)}")
