@@ -97,7 +97,7 @@ def test_guard_and_curvature_resolution(tmp_path):
     f.write_text(f"extends: {BICYCLE}\nptr: {{curvature: lagrangian}}\ngps: {{optimal_curvature: none}}\n")
     r = load_problem(f)
     assert (guard_mode(r), updates_ptr(r).curvature) == ("on", "none")
-    f.write_text(f'extends: {BICYCLE}\ngps: {{optimal_guard: merit}}\n')
+    f.write_text(f"extends: {BICYCLE}\ngps: {{optimal_guard: merit}}\n")
     assert (guard_mode(load_problem(f)), optimal_curvature(load_problem(f))) == ("merit", "none")
     tiny = load_problem(REPO / "tests" / "data" / "rocket_tiny.yaml")  # ptr.scaling: none
     assert guard_mode(tiny) == "off"
