@@ -68,7 +68,7 @@ from ..scp.scaling import Scaling, make_scaling
 from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..scp.workspace import ProblemRef, lagrangian_hessian, problem_discretizer, workspace_of
-from ..spec.problem import EULER_COLUMNS, Problem, reference_problem
+from ..spec.problem import EULER_COLUMNS, Problem, gps_mode, optimal_curvature, reference_problem
 from ..spec.settings import AdaptiveTrustRegion, PTRSettings
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from ..util.files import read_npz
@@ -207,18 +207,6 @@ def start_mode(problem: Problem) -> str:
     return start
 
 
-def gps_mode(problem: Problem) -> str:
-    """``gps.mode`` resolved: ``auto`` is ``optimal`` under a scaled PTR, ``paper`` with
-    ``ptr.scaling: none``. Why: in paper mode the references after the first iteration are one
-    penalized SCP step toward the policy, a step that leaves the optimum the imitation baseline
-    trains on; the optimal mode's plain PTR steps bring them back (and hold a free t_f at the
-    optimum's, where the paper mode let it drift by seconds: records 0034, 0036)."""
-    mode = problem.gps.mode
-    if mode == "auto":
-        return "paper" if problem.ptr.scaling == "none" else "optimal"
-    return mode
-
-
 def on_policy_count(problem: Problem) -> int:
     """``gps.on_policy`` resolved: ``auto`` is :data:`AUTO_ON_POLICY` rollouts of the deployed
     policy per trajectory under a scaled PTR (at most gps.samples + 1, the starts there are), 0 (the paper's samples only) with ``ptr.scaling:
@@ -229,12 +217,6 @@ def on_policy_count(problem: Problem) -> int:
     if n == "auto":  # (at most the samples' starts and the training state: _on_policy_states)
         return 0 if problem.ptr.scaling == "none" else min(AUTO_ON_POLICY, problem.gps.samples + 1)
     return int(n)
-
-
-def optimal_curvature(problem: Problem) -> str:
-    """``gps.optimal_curvature`` resolved: ``auto`` is ``ptr.curvature``."""
-    c = problem.gps.optimal_curvature
-    return problem.ptr.curvature if c == "auto" else c
 
 
 def updates_ptr(problem: Problem) -> PTRSettings:

@@ -483,23 +483,38 @@ def _check_on_policy(problem: Problem, loc: Located, issues: list[SpecIssue]) ->
         )
 
 
+def gps_mode(problem: Problem) -> str:
+    """``gps.mode`` resolved: ``auto`` is ``optimal`` under a scaled PTR, ``paper`` with
+    ``ptr.scaling: none``. Why: in paper mode the references after the first iteration are one
+    penalized SCP step toward the policy, a step that leaves the optimum the imitation baseline
+    trains on; the optimal mode's plain PTR steps bring them back (and hold a free t_f at the
+    optimum's, where the paper mode let it drift by seconds: records 0034, 0036)."""
+    mode = problem.gps.mode
+    if mode == "auto":
+        return "paper" if problem.ptr.scaling == "none" else "optimal"
+    return mode
+
+
+def optimal_curvature(problem: Problem) -> str:
+    """``gps.optimal_curvature`` resolved: ``auto`` is ``ptr.curvature``."""
+    c = problem.gps.optimal_curvature
+    return problem.ptr.curvature if c == "auto" else c
+
+
 def _check_optimal_curvature(data: dict, problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
     """``gps.optimal_curvature: lagrangian`` (the Lagrangian's term in the optimal mode's steps) has
     the limits of ``ptr.curvature: lagrangian`` (a fixed final time), and it and ``optimal_guard:
     merit`` are read by the optimal mode's steps only: given under the paper mode they are refused."""
-    g, ptr = problem.settings.gps, problem.settings.ptr
     raw = data.get("gps")
     given: dict = raw if isinstance(raw, dict) else {}
-    curvature = ptr.curvature if g.optimal_curvature == "auto" else g.optimal_curvature
-    if "optimal_curvature" in given and curvature == "lagrangian" and problem.free_t_f is not None:
+    if "optimal_curvature" in given and optimal_curvature(problem) == "lagrangian" and problem.free_t_f is not None:
         issues.append(
             loc.issue(
                 ("gps", "optimal_curvature"),
                 "lagrangian is built for a fixed final time: expected none or auto with horizon.t_f free, got lagrangian",
             )
         )
-    mode = g.mode if g.mode != "auto" else ("paper" if ptr.scaling == "none" else "optimal")
-    if mode == "paper":
+    if gps_mode(problem) == "paper":
         for key in ("optimal_curvature", "optimal_guard"):
             if key in given and str(given[key]) in ("lagrangian", "merit"):
                 issues.append(
