@@ -10,6 +10,7 @@ with fixed final values (gps_casadi.learning.teacher, decision record 0032). ``-
     python tools/teacher_gap.py runs/precise_deep
     python tools/teacher_gap.py runs/precise_deep --Q-f-factor 100 --Q-f-states q=30,w=10
     python tools/teacher_gap.py runs/rocket --iteration 6 --count 60 --Q-f-factor 1000
+    python tools/teacher_gap.py runs/rocket --from 5,10,15,20,25,28,29 --record rocket-teacher-handover
 
 ``--iteration N`` takes the policy and the references of GPS iteration N's checkpoint (before
 any polish; also while the run goes on) instead of the run's policy.pt and last references.
@@ -22,6 +23,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from common import recording_console, write_record
 
 from gps_casadi.errors import GpsCasadiError
 from gps_casadi.evaluation.run import load_run
@@ -42,13 +44,23 @@ from gps_casadi.learning.teacher import (
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir", type=Path, help="a standalone run (its last checkpoint's references)")
-    ap.add_argument("--count", type=int, default=100, help="first N training states (default 100)")
+    ap.add_argument("--count", type=int, default=100, help="N training states (default 100)")
+    ap.add_argument(
+        "--offset", type=int, default=0, help="start at training state OFFSET (rocket.yaml: 729, its uniform states)"
+    )
     ap.add_argument("--from", dest="nodes", default="5,10,15,20", help="nodes k0 of the hand-over (default 5,10,15,20)")
     ap.add_argument("--iteration", type=int, help="GPS iteration N's checkpoint: its policy and references")
     ap.add_argument("--Q-f-factor", type=float, help="replace gps.lqr.Q_f_factor")
     ap.add_argument("--Q-f-states", help="replace gps.lqr.Q_f_states, e.g. q=30,w=10")
     ap.add_argument("--Q-states", help="replace gps.lqr.Q_states")
+    ap.add_argument("--R-factor", type=float, default=1.0, help="multiply the law's input weight R (cheaper inputs)")
+    ap.add_argument("--record", help="also write docs/results/<date>/RECORD.md (command, commit, environment)")
     args = ap.parse_args(argv)
+    console = recording_console()
+
+    def say(text: str) -> None:
+        console.print(text, markup=False, highlight=False)
+
     try:
         nodes = [int(s) for s in args.nodes.split(",")]
         if args.iteration is None:
@@ -64,17 +76,28 @@ def main(argv: list[str] | None = None) -> int:
             for k, v in (("Q_f_states", args.Q_f_states), ("Q_states", args.Q_states))
         }
         Q, R, Qf = teacher_weights(problem, args.Q_f_factor, **weights)
+        R = R * args.R_factor
     except GpsCasadiError as exc:
         print(exc, file=sys.stderr)
         return exc.exit_code
-    case = teacher_case(problem, policy, Q, R, Qf, Xr[: args.count], Ur[: args.count])
-    qf = ", ".join(f"{w:g}" for w in np.diag(Qf))
-    print(f"{args.run_dir}: {len(case.Xr)} training states, references of {name}; Q_f diagonal [{qf}]")
-    print(f"  the references themselves: {mean_final_errors(problem, case.Xr)} (largest RK4 defect {case.defect:.1e})")
-    print(f"  the policy alone: {mean_final_errors(problem, case.Xp)}")
+    case = teacher_case(
+        problem,
+        policy,
+        Q,
+        R,
+        Qf,
+        Xr[args.offset : args.offset + args.count],
+        Ur[args.offset : args.offset + args.count],
+    )
+    qf = ", ".join(f"{w:g}" for w in np.diag(Qf)) + ("" if args.R_factor == 1 else f"; R x {args.R_factor:g}")
+    say(f"{args.run_dir}: {len(case.Xr)} training states from {args.offset}, references of {name}; Q_f diagonal [{qf}]")
+    say(f"  the references themselves: {mean_final_errors(problem, case.Xr)} (largest RK4 defect {case.defect:.1e})")
+    say(f"  the policy alone: {mean_final_errors(problem, case.Xp)}")
     for k0 in nodes:
         X = teacher_rollouts(problem, case, k0)
-        print(f"  the policy to node {k0:2d}, the samples' law after: {mean_final_errors(problem, X)}")
+        say(f"  the policy to node {k0:2d}, the samples' law after: {mean_final_errors(problem, X)}")
+    if args.record:
+        write_record(console, args.record)
     return 0
 
 
