@@ -497,10 +497,7 @@ def merit_guarded_steps(
         if s.status not in GOOD_STATUS:
             break
         taken += 1
-        J_model = problem.cost(s.X, s.U, s.t_f)
-        if t_f is not None and sub.lay.running is not None:
-            J_model = problem.linearized_cost(s.X, s.U, s.t_f, X, U, t_f)
-        J_model += sub.curvature_value(s.X, s.U)
+        J_model = trust_region.model_cost(problem, sub, s.X, s.U, s.t_f, X, U, t_f, problem.cost(s.X, s.U, s.t_f))
         m = trust_region.step_model(
             problem,
             sub,

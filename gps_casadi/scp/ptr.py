@@ -581,11 +581,7 @@ def _pending_step(
     the subproblem's: with a free final time and a running cost, the running part linearized
     about the reference (the record's cost is the true one at the new t_f)."""
     settings = ctx.settings
-    J_model = rec.cost
-    if ctx.free and ctx.sub.lay.running is not None:
-        J_model = ctx.problem.linearized_cost(sol.X, sol.U, sol.t_f, run.X, run.U, run.t_f)
-    # the model's second-order term (ptr.curvature: lagrangian): φ's prediction to second order
-    J_model += ctx.sub.curvature_value(sol.X, sol.U)
+    J_model = trust_region.model_cost(ctx.problem, ctx.sub, sol.X, sol.U, sol.t_f, run.X, run.U, run.t_f, rec.cost)
     m = trust_region.step_model(
         ctx.problem,
         ctx.sub,

@@ -104,6 +104,28 @@ class StepModel:
     y: np.ndarray | None
 
 
+def model_cost(
+    problem: Problem,
+    sub: Subproblem,
+    X_new: np.ndarray,
+    U_new: np.ndarray,
+    t_f_new: float | None,
+    X: np.ndarray,
+    U: np.ndarray,
+    t_f: float | None,
+    cost: float,
+) -> float:
+    """The cost the subproblem minimized at its solution (X_new, U_new, t_f_new), the ``J_model``
+    of :func:`step_model`: ``cost`` (the true J at the solution), but with a free final time
+    (``t_f`` set) and a running cost the running part linearized about the reference (X, U, t_f)
+    as the subproblem has it; plus the curvature term's value ½ Σ Δᵀ H⁺ Δ when the subproblem has
+    one (``ptr.curvature: lagrangian``), φ's prediction to second order."""
+    J = cost
+    if t_f is not None and sub.lay.running is not None:
+        J = problem.linearized_cost(X_new, U_new, t_f_new, X, U, t_f)
+    return J + sub.curvature_value(X_new, U_new)
+
+
 def step_model(
     problem: Problem,
     sub: Subproblem,
