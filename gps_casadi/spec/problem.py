@@ -314,6 +314,30 @@ def reference_problem(problem: Problem) -> Problem:
 _REFERENCE_PROBLEMS: dict[tuple[str, str], Problem] = {}  # by (sources digest, overrides)
 
 
+def tail_problem(problem: Problem, k: int) -> Problem:
+    """The problem of the remaining horizon from node ``k``: nodes k..K−1 of ``problem`` as a
+    problem of their own, K' = K − k nodes over t_f' = t_f (K − 1 − k)/(K − 1), so every interval
+    keeps its Δt and its RK4 substeps, and the final conditions, costs and constraints are the
+    problem's (``where:`` resolved against K': ``all_but_last`` is still the last node, ``first``
+    the tail's first). Built as :func:`reference_problem` builds its problem, by an overlay of the
+    problem's own file in its sources. By Bellman's principle the tail of an optimum is the tail
+    problem's optimum from that optimum's state at node k. Fixed final time only."""
+    if problem.free_t_f is not None:
+        raise InputError(f"{problem.file}: the remaining horizon of a free final time is not defined (fixed t_f only)")
+    if not 0 <= k <= problem.K - 2:
+        raise InputError(f"tail from node {k}: expected a node in 0..{problem.K - 2} (K = {problem.K})")
+    if k == 0:
+        return problem
+    K_tail = problem.K - k
+    horizon = {"t_f": problem.t_f * (K_tail - 1) / (problem.K - 1), "K": K_tail}
+    src = problem.sources
+    folder, name = posixpath.split(src.root)
+    key = posixpath.join(folder, f"{name}.tail_{k}.yaml")
+    text = json.dumps({"extends": name, "horizon": horizon}, sort_keys=True)  # JSON is YAML: exact floats
+    files = {**src.files, key: SourceFile(f"{src.display_name(src.root)} from node {k}", text)}
+    return load_problem(Sources(key, files, src.base))  # as reference_problem: the model was accepted already
+
+
 def _load_reference_problem(problem: Problem, overrides: dict) -> Problem:
     """The overlay of :func:`reference_problem`, built and loaded."""
     src = problem.sources
