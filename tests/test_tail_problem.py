@@ -50,6 +50,16 @@ def test_tail_of_an_optimum_is_the_tails_optimum(quick_problem):
     assert t.cost(r.X, r.U) == pytest.approx(p.cost(opt.X, opt.U), abs=1e-6)  # the terminal cost -m_f
 
 
+def test_tail_refuses_constraints_placed_from_the_start(quick_problem):
+    import dataclasses
+
+    c = quick_problem.model.constraints[0]
+    moved = dataclasses.replace(c, where="first")
+    model = dataclasses.replace(quick_problem.model, constraints=[moved, *quick_problem.model.constraints[1:]])
+    with pytest.raises(InputError, match=rf"constraint {c.name!r} applies at where: 'first'"):
+        tail_problem(dataclasses.replace(quick_problem, model=model), 2)
+
+
 def test_tail_refuses_a_free_final_time_and_a_node_outside(repo, quick_problem):
     with pytest.raises(InputError, match="free final time"):
         tail_problem(load_problem(repo / "tests" / "data" / "dint_problem.yaml"), 3)

@@ -318,8 +318,9 @@ def tail_problem(problem: Problem, k: int) -> Problem:
     """The problem of the remaining horizon from node ``k``: nodes k..K−1 of ``problem`` as a
     problem of their own, K' = K − k nodes over t_f' = t_f (K − 1 − k)/(K − 1), so every interval
     keeps its Δt and its RK4 substeps, and the final conditions, costs and constraints are the
-    problem's (``where:`` resolved against K': ``all_but_last`` is still the last node, ``first``
-    the tail's first). Built as :func:`reference_problem` builds its problem, by an overlay of the
+    problem's (``where:`` resolved against K': ``all_but_last`` still leaves out the last node; a
+    constraint placed by counting from the start, ``first``, ``all_but_first`` or a node index
+    ≥ 0, is refused, its nodes would move). Built as :func:`reference_problem` builds its problem, by an overlay of the
     problem's own file in its sources. By Bellman's principle the tail of an optimum is the tail
     problem's optimum from that optimum's state at node k. Fixed final time only."""
     if problem.free_t_f is not None:
@@ -329,6 +330,15 @@ def tail_problem(problem: Problem, k: int) -> Problem:
     if k == 0:
         return problem
     K_tail = problem.K - k
+    for c in problem.model.constraints:  # a node counted from the start would move with the tail's start
+        w = c.where
+        if not (
+            w in ("all", "all_but_last", "last") or (isinstance(w, tuple) and all(-K_tail <= int(i) < 0 for i in w))
+        ):
+            raise InputError(
+                f"{problem.file}: constraint {c.name!r} applies at where: {w!r}; the remaining horizon from node {k} "
+                "keeps only all, all_but_last, last or nodes counted from the end (-1, -2, ...)"
+            )
     horizon = {"t_f": problem.t_f * (K_tail - 1) / (problem.K - 1), "K": K_tail}
     src = problem.sources
     folder, name = posixpath.split(src.root)
