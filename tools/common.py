@@ -95,6 +95,12 @@ def write_record(console: Console, name: str, note: str = "") -> Path:
     return path
 
 
+def record_if_asked(console: Console, name: str | None) -> None:
+    """:func:`write_record` when the tool was given ``--record NAME`` (``name`` None: nothing)."""
+    if name:
+        write_record(console, name)
+
+
 def tiny_run(folder: Path, workers: int = 1, problem: Path = TINY) -> Path:
     """Train ``problem`` (default ``tests/data/rocket_tiny.yaml``: the quick rocket problem with 2
     GPS iterations of 300 Adam steps, about 10 s) into ``folder/run`` and return the run directory;

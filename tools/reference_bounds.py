@@ -24,7 +24,7 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from common import recording_console, write_record
+from common import record_if_asked, recording_console
 from rich.table import Table
 
 from gps_casadi.formats.rundir import load_run_problem
@@ -74,8 +74,7 @@ def main() -> None:
             f"{active.any(axis=0).mean():.2f}",
         )
     console.print(table)
-    if args.record:
-        write_record(console, args.record)
+    record_if_asked(console, args.record)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from common import recording_console, write_record
+from common import record_if_asked, recording_console
 from rich.table import Table
 
 from gps_casadi.dynamics.metrics import final_errors
@@ -115,8 +115,7 @@ def main() -> None:
             f"{np.mean(d_opt):.3f}",
         )
     console.print(table)
-    if args.record:
-        write_record(console, args.record)
+    record_if_asked(console, args.record)
 
 
 if __name__ == "__main__":

@@ -23,7 +23,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from common import recording_console, write_record
+from common import record_if_asked, recording_console
 
 from gps_casadi.errors import GpsCasadiError
 from gps_casadi.evaluation.run import load_run
@@ -96,8 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     for k0 in nodes:
         X = teacher_rollouts(problem, case, k0)
         say(f"  the policy to node {k0:2d}, the samples' law after: {mean_final_errors(problem, X)}")
-    if args.record:
-        write_record(console, args.record)
+    record_if_asked(console, args.record)
     return 0
 
 
