@@ -320,9 +320,10 @@ def tail_problem(problem: Problem, k: int) -> Problem:
     keeps its Δt and its RK4 substeps, and the final conditions, costs and constraints are the
     problem's (``where:`` resolved against K': ``all_but_last`` still leaves out the last node; a
     constraint placed by counting from the start, ``first``, ``all_but_first`` or a node index
-    ≥ 0, is refused, its nodes would move). Built as :func:`reference_problem` builds its problem, by an overlay of the
-    problem's own file in its sources. By Bellman's principle the tail of an optimum is the tail
-    problem's optimum from that optimum's state at node k. Fixed final time only."""
+    ≥ 0, is refused, its nodes would move). Built as :func:`reference_problem` builds its
+    problem, by an overlay of the problem's own file in its sources. By Bellman's principle the
+    tail of an optimum is the tail problem's optimum from that optimum's state at node k (decision
+    record 0062). Fixed final time only."""
     if problem.free_t_f is not None:
         raise InputError(f"{problem.file}: the remaining horizon of a free final time is not defined (fixed t_f only)")
     if not 0 <= k <= problem.K - 2:
