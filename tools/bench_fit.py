@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import recording_console, tiny_run, write_record
+from common import last_samples, recording_console, tiny_run, write_record
 from rich.table import Table
 
 from gps_casadi.dynamics.metrics import rollout_metrics
@@ -59,15 +59,6 @@ VARIANTS = [
 
 def label(plan: FitPlan) -> str:
     return f"{plan.precision}/{plan.threads}t"
-
-
-def last_samples(run: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(x, u) rows of the run's last samples file."""
-    files = sorted((run / "checkpoints").glob("samples_*.npz"))
-    if not files:
-        raise SystemExit(f"{run}: no checkpoints/samples_*.npz (a GPS run directory)")
-    f = read_npz(files[-1], ("X", "U"), "samples file", ("X", "U"))
-    return f["X"].reshape(-1, f["X"].shape[-1]), f["U"].reshape(-1, f["U"].shape[-1])
 
 
 def fresh_policy(nx: int, nu: int, width: int, x: np.ndarray, u: np.ndarray, seed: int = 0) -> Policy:
@@ -164,7 +155,7 @@ def main() -> None:
     console = recording_console()
     with tempfile.TemporaryDirectory() as tmp:
         run = args.run if args.run is not None else tiny_run(Path(tmp))
-        x, u = last_samples(run)
+        x, u, _ = last_samples(run)
         nx, nu = x.shape[1], u.shape[1]
         console.print(
             f"data: {run}, {len(x)} (x, u) rows of its last samples; nx {nx}, nu {nu}; torch {torch.__version__}"

@@ -30,6 +30,7 @@ from scipy.integrate import solve_ivp
 
 from gps_casadi.spec.model import Model
 from gps_casadi.util.environment import library_environment
+from gps_casadi.util.files import read_npz
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "docs" / "results"
@@ -99,6 +100,16 @@ def record_if_asked(console: Console, name: str | None) -> None:
     """:func:`write_record` when the tool was given ``--record NAME`` (``name`` None: nothing)."""
     if name:
         write_record(console, name)
+
+
+def last_samples(run: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(x, u, k) rows of a GPS run's last samples file, every node (k the node index)."""
+    files = sorted((run / "checkpoints").glob("samples_*.npz"))
+    if not files:
+        raise SystemExit(f"{run}: no checkpoints/samples_*.npz (a GPS run directory)")
+    f = read_npz(files[-1], ("X", "U"), "samples file", ("X", "U"))
+    M, K = f["X"].shape[:2]
+    return f["X"].reshape(-1, f["X"].shape[-1]), f["U"].reshape(-1, f["U"].shape[-1]), np.tile(np.arange(K), M)
 
 
 def tiny_run(folder: Path, workers: int = 1, problem: Path = TINY) -> Path:

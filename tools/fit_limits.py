@@ -35,18 +35,17 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from common import recording_console, write_record
+from common import last_samples, recording_console, write_record
 from rich.table import Table
 
 from gps_casadi.dynamics.metrics import rollout_metrics
 from gps_casadi.formats.rundir import RunDir, load_run_problem
 from gps_casadi.learning.deploy import deployed_projection, final_times, rollout
-from gps_casadi.learning.network import Policy, _adam_steps, load_policy, make_optimizer
+from gps_casadi.learning.network import FitPlan, Policy, Trainer, load_policy
 from gps_casadi.learning.projection import InputProjection
-from gps_casadi.learning.projection_torch import TorchProjection
+from gps_casadi.learning.projection_torch import polish_loss
 from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import Problem
-from gps_casadi.util.files import read_npz
 
 VARIANT = re.compile(r"^(\d+)x(\d+)(\+t)?(?:@(\d+))?$")
 
@@ -67,16 +66,6 @@ def parse_variant(text: str) -> Variant:
         raise SystemExit(f"--variants: expected LAYERSxWIDTH[+t][@STEPS] (e.g. 3x128+t@66000), got {text!r}")
     layers, width, t, steps = m.groups()
     return Variant(text, [int(width)] * int(layers), t is not None, int(steps) if steps else None)
-
-
-def last_samples(run: Path, K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(x, u, k) rows of the run's last samples file, every node (k the node index)."""
-    files = sorted((run / "checkpoints").glob("samples_*.npz"))
-    if not files:
-        raise SystemExit(f"{run}: no checkpoints/samples_*.npz (a GPS run directory)")
-    f = read_npz(files[-1], ("X", "U"), "samples file", ("X", "U"))
-    M = f["X"].shape[0]
-    return f["X"].reshape(-1, f["X"].shape[-1]), f["U"].reshape(-1, f["U"].shape[-1]), np.tile(np.arange(K), M)
 
 
 def state_subsets(problem: Problem, count: int, seed: int = 0) -> dict[str, np.ndarray]:
@@ -118,37 +107,15 @@ def features(x: np.ndarray, k: np.ndarray | int, K: int, time_input: bool) -> np
 def fit_variant(
     problem: Problem, v: Variant, x: np.ndarray, u: np.ndarray, k: np.ndarray, steps: int
 ) -> tuple[Policy, float, float]:
-    """A network fitted from scratch as the run's polish fits (batch, lr → polish_lr_final, seed,
-    the polish's loss), float32 on one thread; (policy, seconds, final loss)."""
+    """A network fitted from scratch as the run's polish fits (:class:`Trainer`: batch, lr →
+    polish_lr_final, seed, the polish's loss), float32 on one thread; (policy, seconds, final loss)."""
     tr = problem.gps.train
     torch.manual_seed(problem.gps.seed)
-    torch.set_num_threads(1)
     z = features(x, k, problem.K, v.time_input)
     pol = Policy(z.shape[1], u.shape[1], v.hidden)
     pol.set_normalization(z, u)
-    net = pol.net.float()
-    Z = ((torch.as_tensor(z) - pol.x_mean) / pol.x_std).float()
-    Y = ((torch.as_tensor(u) - pol.u_mean) / pol.u_std).float()
-    mean, std = pol.u_mean.float(), pol.u_std.float()
-    f = net
-    if tr.polish_loss != "raw":
-        proj = TorchProjection(InputProjection(problem.model, problem.K))
-
-        def f(zb: torch.Tensor) -> torch.Tensor:
-            return (proj(net(zb) * std + mean) - mean) / std
-
-    res = _adam_steps(
-        f,
-        make_optimizer(net, tr.lr),
-        torch.cat([Z, Y], 1),
-        Z.shape[1],
-        steps,
-        tr.batch,
-        tr.lr,
-        tr.polish_lr_final,
-        problem.gps.seed,
-    )
-    pol.net.double()
+    trainer = Trainer(pol, tr.lr, FitPlan("float32", "cpu", 1))
+    res = trainer.fit(z, u, steps, tr.batch, tr.lr, tr.polish_lr_final, problem.gps.seed, loss=polish_loss(problem))
     return pol, res.seconds, res.loss_last
 
 
@@ -193,7 +160,7 @@ def main() -> None:
 
     landing_table(console, problem, policy, state_subsets(problem, args.states))
 
-    x, u, k = last_samples(args.run, K)
+    x, u, k = last_samples(args.run)
     console.print(f"samples: {len(x)} (x, u) rows of {args.run}'s last samples file, K {K}")
     u_std = policy.u_std.numpy()
     err = per_node_error(problem, policy(x), u, k, u_std)

@@ -34,11 +34,13 @@ from rich.table import Table
 
 from gps_casadi.dynamics.metrics import final_errors
 from gps_casadi.evaluation.run import load_run
+from gps_casadi.learning.deploy import control
 from gps_casadi.learning.network import load_policy
 from gps_casadi.learning.teacher import (
     check_handover,
     last_references,
     teacher_case,
+    teacher_input,
     teacher_rollouts,
     teacher_weights,
 )
@@ -98,8 +100,8 @@ def main() -> None:
             for j in range(tail.K - 1):  # the tail's inputs through the problem's own RK4 map
                 X[k + j + 1] = case.disc.step(k + j, X[k + j], r.U[j], None)
             XF.append(X)
-            law = case.projection(k, (Ur[i, k] + case.gains[i][k] @ (x0 - Xr[i, k]))[None])[0]
-            pi = case.projection(k, policy(x0[None]))[0]
+            law = teacher_input(case, i, k, x0)
+            pi = control(policy, case.projection, k, x0[None])[0]
             d_law.append(np.sqrt(np.mean(((r.U[0] - law) / u_std) ** 2)))
             d_pol.append(np.sqrt(np.mean(((pi - law) / u_std) ** 2)))
             d_opt.append(np.sqrt(np.mean(((r.U[0] - pi) / u_std) ** 2)))

@@ -138,15 +138,19 @@ def teacher_case(
     return TeacherCase(disc, projection, Xr, Ur, Xp, gains, defect)
 
 
+def teacher_input(case: TeacherCase, i: int, k: int, x: np.ndarray) -> np.ndarray:
+    """The samples' law of reference i at node k: u = û_k + K_k (x − x̂_k), through the projection."""
+    u = (case.Ur[i, k] + case.gains[i][k] @ (x - case.Xr[i, k]))[None]
+    return (u if case.projection is None else case.projection(k, u))[0]
+
+
 def teacher_rollouts(problem: Problem, case: TeacherCase, k0: int) -> np.ndarray:
-    """States of the policy's rollouts to node k0, then of u_k = û_k + K_k (x_k − x̂_k) through
-    the projection and the RK4 map to the last node."""
+    """States of the policy's rollouts to node k0, then of u_k = :func:`teacher_input` through
+    the RK4 map to the last node."""
     X = case.Xp.copy()
     for i in range(len(X)):
         for k in range(k0, problem.K - 1):
-            u = (case.Ur[i, k] + case.gains[i][k] @ (X[i, k] - case.Xr[i, k]))[None]
-            u = u if case.projection is None else case.projection(k, u)
-            X[i, k + 1] = case.disc.step(k, X[i, k], u[0], None)
+            X[i, k + 1] = case.disc.step(k, X[i, k], teacher_input(case, i, k, X[i, k]), None)
     return X
 
 

@@ -341,26 +341,28 @@ def tail_problem(problem: Problem, k: int) -> Problem:
                 "keeps only all, all_but_last, last or nodes counted from the end (-1, -2, ...)"
             )
     horizon = {"t_f": problem.t_f * (K_tail - 1) / (problem.K - 1), "K": K_tail}
-    src = problem.sources
-    folder, name = posixpath.split(src.root)
-    key = posixpath.join(folder, f"{name}.tail_{k}.yaml")
-    text = json.dumps({"extends": name, "horizon": horizon}, sort_keys=True)  # JSON is YAML: exact floats
-    files = {**src.files, key: SourceFile(f"{src.display_name(src.root)} from node {k}", text)}
-    return load_problem(Sources(key, files, src.base))  # as reference_problem: the model was accepted already
+    return _overlay_problem(problem, f"tail_{k}", {"horizon": horizon}, f"from node {k}")
 
 
 def _load_reference_problem(problem: Problem, overrides: dict) -> Problem:
     """The overlay of :func:`reference_problem`, built and loaded."""
+    keys = {"parameters": overrides, "gps": {"reference_parameters": None}}
+    return _overlay_problem(problem, "reference_parameters", keys, "with its gps.reference_parameters")
+
+
+def _overlay_problem(problem: Problem, suffix: str, keys: dict, label: str) -> Problem:
+    """``problem`` with ``keys`` written over its file: an overlay ``<root>.<suffix>.yaml`` that
+    ``extends:`` the problem's own file, added to its sources and loaded from them, so a worker
+    rebuilds it from its contents as it rebuilds any problem. ``label`` follows the file's name
+    in messages."""
     src = problem.sources
     folder, name = posixpath.split(src.root)
-    key = posixpath.join(folder, f"{name}.reference_parameters.yaml")
-    text = json.dumps(
-        {"extends": name, "parameters": overrides, "gps": {"reference_parameters": None}}, sort_keys=True
-    )  # JSON is YAML: exact floats, no quoting questions
-    label = f"{src.display_name(src.root)} with its gps.reference_parameters"
-    files = {**src.files, key: SourceFile(label, text)}
-    derived = Sources(key, files, src.base)
-    return load_problem(derived)  # as a worker loads it (workspace_of): the model was accepted already
+    key = posixpath.join(folder, f"{name}.{suffix}.yaml")
+    text = json.dumps({"extends": name, **keys}, sort_keys=True)  # JSON is YAML: exact floats, no quoting questions
+    files = {**src.files, key: SourceFile(f"{src.display_name(src.root)} {label}", text)}
+    return load_problem(
+        Sources(key, files, src.base)
+    )  # as a worker loads it (workspace_of): the model was accepted already
 
 
 def load_problem_document(
