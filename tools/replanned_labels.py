@@ -111,10 +111,15 @@ def track(tail: Problem, ws, x0: np.ndarray, Xr: np.ndarray, Ur: np.ndarray, w: 
     return False, TRACK_STEPS, X, U
 
 
+_TAILS: dict[tuple[str, int], Problem] = {}  # a worker's tail problems: built once, not per item
+
+
 def replan(item: Replan) -> tuple[bool, int, np.ndarray, np.ndarray]:
     """A worker's re-plan: (converged, iterations, X, U) of the tail from ``item.x0``."""
-    base = workspace_of(item.ref).problem
-    tail = tail_problem(base, item.k)
+    key = (item.ref.digest, item.k)
+    if key not in _TAILS:
+        _TAILS[key] = tail_problem(workspace_of(item.ref).problem, item.k)
+    tail = _TAILS[key]
     ws = compile_problem(tail, tail.ptr)
     try:
         if item.teacher == "optimum":
