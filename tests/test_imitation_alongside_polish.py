@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import operator
+import os
 import time
 from pathlib import Path
 
@@ -67,7 +68,7 @@ def test_a_run_that_fails_during_the_polish_writes_no_baseline(tmp_path, monkeyp
     from gps_casadi.learning.gps import GPSRun
     from gps_casadi.pipeline import run_experiment
 
-    def failing_polish(self, it):
+    def failing_polish(self, it, threads=None):
         raise RunError("the polish failed")
 
     monkeypatch.setattr(GPSRun, "polish", failing_polish)
@@ -202,3 +203,24 @@ def test_a_run_reads_its_copies_problem_and_policies_once_for_the_polish_and_the
         assert (len(problems), len(runs)) == (1, 1), name
         written = [e for e in seen if isinstance(e, ev.EvaluationWritten)]
         assert len(written) == 1 and written[0].problem is problems[0]
+
+
+def test_the_polish_leaves_the_spare_workers_core_to_the_task_it_runs(tmp_path):
+    """With ``execution.fit_threads: 0`` the fits take the cores the 2 workers leave idle; the
+    polish takes one fewer while the evaluation's PTR from straight-line runs on a spare worker
+    beside it (the imitation baseline stays in this process with a threaded plan), so the two
+    never share a core (a second thread on a shared core made a step 2-84× slower, record 0037),
+    and all of them when nothing runs beside it."""
+    from gps_casadi.pipeline import run_experiment
+
+    problem = tmp_path / "tiny_threads.yaml"
+    problem.write_text(f"extends: {tiny_with_polish(tmp_path)}\nexecution:\n  fit_threads: 0\n")
+    seen: list = []
+    run_experiment(problem, tmp_path / "alongside", workers=2, evaluate=True, on_event=seen.append)
+    assert "evaluation: PTR from straight-line on a spare worker alongside the polish" in said(seen)
+    run_experiment(problem, tmp_path / "alone", workers=2, evaluate=False)
+    threads = {
+        name: json.loads(RunDir(tmp_path / name).polish.read_text())["threads"] for name in ("alongside", "alone")
+    }
+    cores = min(2, os.cpu_count() or 1)
+    assert threads == {"alongside": max(1, cores - 1), "alone": cores}

@@ -848,11 +848,12 @@ class GPSRun:
         resume: bool = False,
         stop_after: int | None = None,
         on_iteration: Callable[[IterationLog], None] | None = None,
-        before_polish: Callable[[], None] | None = None,
+        before_polish: Callable[[], bool] | None = None,
     ) -> GPSState:
         """Algorithm 1 from :meth:`start`'s state until :meth:`active` ends it (or ``stop_after``
         iterations), then :meth:`finish`; ``before_polish`` is called just before the polish fit
-        when there is one (the caller's chance to use the cores it leaves idle)."""
+        when there is one (the caller's chance to use the cores it leaves idle; it returns whether
+        it left a task on a spare worker)."""
         st = self.start(resume)
         while self.active(st):
             t0 = time.perf_counter()
@@ -1022,9 +1023,10 @@ class GPSRun:
             on_iteration(log)
         return log
 
-    def finish(self, st: GPSState, before_polish: Callable[[], None] | None = None) -> GPSState:
+    def finish(self, st: GPSState, before_polish: Callable[[], bool] | None = None) -> GPSState:
         """After the loop: the kept iteration (gps.keep), the polish fit (gps.train.polish_steps;
-        ``before_polish()`` first) and policy.pt."""
+        ``before_polish()`` first: while the task it leaves on a spare worker runs, the polish
+        takes one thread fewer than the iterations' fits, so that the two never share a core)."""
         p, g = self.p, self.g
         extra: dict = {"problem": str(p.file), "iterations": st.iteration}
         final = st.iteration  # the iteration whose network is written (1-based)
@@ -1032,9 +1034,8 @@ class GPSRun:
             final = extra["selected_iteration"] = self.keep_best(st)
         steps = polish_steps(p, final - 1) if st.iteration else 0
         if steps and (st.stopped or st.iteration >= g.max_iterations):
-            if before_polish is not None:
-                before_polish()
-            self.polish_log = self.polish(final - 1)
+            busy = before_polish() if before_polish is not None else False
+            self.polish_log = self.polish(final - 1, threads=self.trainer.plan.threads - busy)
             extra["polish_steps"] = steps
         save_policy(self.policy, self.run_dir.policy, extra)
         return st
@@ -1048,7 +1049,7 @@ class GPSRun:
         self.say(f"GPS: kept iteration {final} of {st.iteration} (the lowest validation J_sel)")
         return final
 
-    def polish(self, it: int) -> dict:
+    def polish(self, it: int, threads: int | None = None) -> dict:
         """One more fit after the last GPS iteration (0-based ``it``) on its training data, with the
         learning rate decaying from ``lr`` to ``polish_lr_final`` over ``polish_steps``; writes
         ``polish.json`` (the fit's loss and the validation rollouts before and after).
@@ -1085,6 +1086,7 @@ class GPSRun:
             seed=self.g.seed * 1000 + 999,
             loss=self.polish_loss,
             weights=None if w_nodes is None else w_nodes[nodes],
+            threads=threads,
         )
         t_fit = time.perf_counter() - t0
         info = {
@@ -1095,6 +1097,7 @@ class GPSRun:
             "loss": tr.polish_loss,
             "weights": tr.polish_weights,
             "rows": int(xs.shape[0]),
+            "threads": self.trainer.plan.threads if threads is None else max(1, threads),
             **({} if w_nodes is None else {"node_weights": [round(float(w), 6) for w in w_nodes]}),
             "train_loss": fr.loss_last,
             "seconds": t_fit,

@@ -564,12 +564,16 @@ class Trainer:
         seed: int,
         loss: ProjectedLoss | None = None,
         weights: np.ndarray | None = None,
+        threads: int | None = None,
     ) -> FitResult:
         """:func:`fit` under the plan: the same rows, steps and learning rates (``loss``: through
-        the deployed projection, :class:`ProjectedLoss`; ``weights``: one per row)."""
-        if self.plan.native and self.plan.threads == 1:
+        the deployed projection, :class:`ProjectedLoss`; ``weights``: one per row; ``threads``:
+        this fit's intra-op threads instead of the plan's, e.g. fewer while a background task
+        holds a core)."""
+        threads = self.plan.threads if threads is None else max(1, threads)
+        if self.plan.native and threads == 1:
             return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed, loss, weights)
-        torch.set_num_threads(self.plan.threads)
+        torch.set_num_threads(threads)
         try:
             pol = self.policy
             if self.plan.native:
