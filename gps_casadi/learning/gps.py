@@ -1035,7 +1035,7 @@ class GPSRun:
         steps = polish_steps(p, final - 1) if st.iteration else 0
         if steps and (st.stopped or st.iteration >= g.max_iterations):
             busy = before_polish() if before_polish is not None else False
-            self.polish_log = self.polish(final - 1, threads=self.trainer.plan.threads - busy)
+            self.polish_log = self.polish(final - 1, threads=self.trainer.plan.threads - (1 if busy else 0))
             extra["polish_steps"] = steps
         save_policy(self.policy, self.run_dir.policy, extra)
         return st
@@ -1060,9 +1060,11 @@ class GPSRun:
         mode (decision record 0028 in docs/decisions/). The polish starts from the last
         iteration's network and optimizer (the checkpoint, so a resumed run repeats it bitwise).
         ``gps.train.polish_weights`` weights its rows by node, or leaves out the last node
-        (decision record 0056)."""
+        (decision record 0056). ``threads``: its torch threads (default the fit plan's; at least
+        1), written to polish.json."""
         p, tr = self.p, self.g.train
         steps = polish_steps(p, it)
+        threads = self.trainer.plan.threads if threads is None else max(1, threads)
         val = self.datasets()["validation"]
 
         def validation() -> dict:
@@ -1097,7 +1099,7 @@ class GPSRun:
             "loss": tr.polish_loss,
             "weights": tr.polish_weights,
             "rows": int(xs.shape[0]),
-            "threads": self.trainer.plan.threads if threads is None else max(1, threads),
+            "threads": threads,
             **({} if w_nodes is None else {"node_weights": [round(float(w), 6) for w in w_nodes]}),
             "train_loss": fr.loss_last,
             "seconds": t_fit,
