@@ -132,10 +132,12 @@ def replan(item: Replan) -> tuple[bool, int, np.ndarray, np.ndarray]:
 
 def kept_iteration(extra: dict) -> int:
     """The GPS iteration whose network policy.pt holds (and the polish fitted), 1-based."""
-    return int(extra.get("selected_iteration", extra["iterations"]))
+    if "selected_iteration" not in extra and "iterations" not in extra:
+        raise SystemExit("policy.pt: no GPS iteration recorded (a policy written by `gps-casadi run`)")
+    return int(extra.get("selected_iteration", extra.get("iterations")))
 
 
-def test_landing(problem: Problem, policy: Policy, disc, projection, states: np.ndarray) -> dict[str, float]:
+def landing_on(problem: Problem, policy: Policy, disc, projection, states: np.ndarray) -> dict[str, float]:
     X, U = rollout(policy, problem, disc, states, projection)
     out = rollout_metrics(problem, X, U, None)
     out["median_r"] = float(np.median(final_errors(problem, X)["r"]))
@@ -228,7 +230,7 @@ def main() -> int:
             *(f"{m[k]:.5f}" for k in ("final_v", "final_q_euler_deg", "final_w_deg")),
         )
 
-    add("deployed", "–", "–", "–", test_landing(p, deployed, disc, projection, sets["test"]))
+    add("deployed", "–", "–", "–", landing_on(p, deployed, disc, projection, sets["test"]))
     variants = [("control", 0, None)] + [(f"{t} × {r}", r, t) for t in teachers for r in repeats]
     for name, rep, teacher in variants:
         policy = load_policy(policies["gps"], p.model.nx, p.model.nu)[0]
@@ -244,7 +246,7 @@ def main() -> int:
             len(x),
             f"{fr.seconds:.0f}",
             f"{fr.loss_last:.3e}",
-            test_landing(p, policy, disc, projection, sets["test"]),
+            landing_on(p, policy, disc, projection, sets["test"]),
         )
     console.print(fits)
     record_if_asked(console, args.record)
