@@ -49,8 +49,9 @@ from rich.table import Table
 from gps_casadi.dynamics.metrics import final_errors, rollout_metrics
 from gps_casadi.errors import GpsCasadiError, SubproblemError
 from gps_casadi.evaluation.run import load_run
+from gps_casadi.formats.rundir import RunDir, read_datasets, read_manifest
 from gps_casadi.learning.deploy import deployed_projection, rollout
-from gps_casadi.learning.gps import SamplesFile, on_policy_count, on_policy_reach, problem_scaling, read_sample_rows
+from gps_casadi.learning.gps import read_sample_rows, samples_file
 from gps_casadi.learning.network import FitPlan, Policy, Trainer, load_policy
 from gps_casadi.learning.projection_torch import polish_loss
 from gps_casadi.learning.teacher import checkpoint_teacher
@@ -166,18 +167,16 @@ def main() -> int:
         deployed, extra = load_policy(policies["gps"], problem.model.nx, problem.model.nu)
         kept = kept_iteration(extra)
         _, _, Xr, Ur = checkpoint_teacher(problem, args.run, kept)
+        X0 = read_datasets(RunDir(args.run), read_manifest(args.run), ("train",))["train"]
     except GpsCasadiError as exc:
         print(exc, file=sys.stderr)
         return exc.exit_code
     p, g = problem, problem.gps
     disc, _ = problem_discretizer(p)
     projection = deployed_projection(p)
-    X0 = np.load(args.run / "datasets.npz")["train"]
     Xp, _ = rollout(deployed, p, disc, X0, projection)
     ref = ProblemRef.of(reference_problem(p))
-    n_op = on_policy_count(p)
-    S_u = None if on_policy_reach(p) == "all" else problem_scaling(p).u
-    samples = SamplesFile(args.run / "checkpoints" / f"samples_{kept - 1:03d}.npz", g.samples, n_op, S_u)
+    samples = samples_file(p, RunDir(args.run).samples(kept - 1), kept - 1)  # the rows the polish fitted
     xs, us, _ = read_sample_rows([samples])
     console.print(
         f"{args.run}: the deployed policy from {len(X0)} training states; re-planned at nodes {nodes} "

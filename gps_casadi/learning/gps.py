@@ -1064,7 +1064,7 @@ class GPSRun:
         1), written to polish.json."""
         p, tr = self.p, self.g.train
         steps = polish_steps(p, it)
-        threads = self.trainer.plan.threads if threads is None else max(1, threads)
+        threads = self.trainer.threads(threads)
         val = self.datasets()["validation"]
 
         def validation() -> dict:
@@ -1152,15 +1152,10 @@ class GPSRun:
         return [self._samples_file(j) for j in its]
 
     def _samples_file(self, it: int) -> SamplesFile:
-        """Iteration ``it``'s samples file and its reach rule: under ``on_policy_reach: inputs``
-        the on-policy rollouts' nodes are filtered by the input magnitudes S_u."""
-        path = self.run_dir.samples(it)
-        n_op = on_policy_count(self.p) if it else 0
-        if not n_op or on_policy_reach(self.p) == "all":
-            return SamplesFile(path, self.g.samples, 0, None)
-        if self._S_u is None:
+        """Iteration ``it``'s samples file as its fit reads it (:func:`samples_file`), S_u computed once."""
+        if self._S_u is None and samples_reach_filtered(self.p, it):
             self._S_u = problem_scaling(self.p).u
-        return SamplesFile(path, self.g.samples, n_op, self._S_u)
+        return samples_file(self.p, self.run_dir.samples(it), it, self._S_u)
 
 
 @dataclass(frozen=True)
@@ -1171,6 +1166,22 @@ class SamplesFile:
     samples: int  # gps.samples: the LQR samples of each trajectory's block
     on_policy: int  # the block's on-policy rollouts the reach rule filters (0: every node is fitted)
     S_u: np.ndarray | None  # the input magnitudes of the reach rule (None: off)
+
+
+def samples_reach_filtered(problem: Problem, it: int) -> bool:
+    """Iteration ``it``'s (0-based) samples hold on-policy rollouts whose nodes the reach rule
+    filters: the first iteration has none, and ``on_policy_reach: all`` fits every node."""
+    return bool(it and on_policy_count(problem)) and on_policy_reach(problem) != "all"
+
+
+def samples_file(problem: Problem, path: Path, it: int, S_u: np.ndarray | None = None) -> SamplesFile:
+    """Iteration ``it``'s (0-based) samples file at ``path`` and its reach rule: under
+    ``on_policy_reach: inputs`` the on-policy rollouts' nodes are filtered by the input
+    magnitudes S_u (``S_u``: given, or computed from the problem's scaling)."""
+    if not samples_reach_filtered(problem, it):
+        return SamplesFile(path, problem.gps.samples, 0, None)
+    S_u = problem_scaling(problem).u if S_u is None else S_u
+    return SamplesFile(path, problem.gps.samples, on_policy_count(problem), S_u)
 
 
 def read_samples(files: list[SamplesFile]) -> tuple[np.ndarray, np.ndarray]:

@@ -570,7 +570,7 @@ class Trainer:
         the deployed projection, :class:`ProjectedLoss`; ``weights``: one per row; ``threads``:
         this fit's intra-op threads instead of the plan's, e.g. fewer while a background task
         holds a core)."""
-        threads = self.plan.threads if threads is None else max(1, threads)
+        threads = self.threads(threads)
         if self.plan.native and threads == 1:
             return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed, loss, weights)
         torch.set_num_threads(threads)
@@ -598,6 +598,10 @@ class Trainer:
             return res
         finally:
             torch.set_num_threads(1)  # rollouts and the rest of the process: one thread, as before
+
+    def threads(self, requested: int | None = None) -> int:
+        """The intra-op threads of a fit asked for ``requested`` (None: the plan's; at least 1)."""
+        return self.plan.threads if requested is None else max(1, requested)
 
     def _publish(self) -> None:
         """The policy's weights := the trained copy's, widened to float64 (exact)."""
