@@ -110,6 +110,32 @@ def test_fit_threads_zero_is_the_cores_the_workers_leave_idle():
     assert fit_plan("float64", "cpu", 3, paper=True).threads == 3
 
 
+def test_fit_threads_auto_gives_gps_its_idle_cores_and_shared_fits_one(monkeypatch, tmp_path):
+    """``execution.fit_threads: auto`` (the default, decision record 0065): GPS's own fits under a
+    scaled PTR take the cores the workers leave idle (as 0); the paper's native float64 fit, the
+    imitation baseline and an ensemble's lockstep members (``alone`` False) take one thread."""
+    from gps_casadi.spec.settings import ExecutionSettings
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    assert ExecutionSettings().fit_threads == "auto"
+    pool = type("Pool", (), {"workers": 2})()
+    assert fit_plan("auto", "auto", "auto", paper=False, executor=pool) == FitPlan("float32", "cpu", 2)
+    assert fit_plan("auto", "auto", "auto", paper=False, executor=pool, alone=False).threads == 1
+    assert fit_plan("auto", "auto", "auto", paper=True, executor=pool) == FitPlan("float64", "cpu", 1)
+    assert fit_plan("float64", "cpu", "auto", paper=False, executor=pool).threads == 1  # the native path
+    assert fit_plan("float32", "cpu", "auto", paper=False, executor=SerialExecutor()).threads == 1
+    assert fit_plan("float32", "cpu", 0, paper=False, executor=pool, alone=False).threads == 2  # 0: every fit
+    scaled = load_problem(SCALED)
+    assert scaled.settings.execution.fit_threads == "auto"
+    assert GPSRun(scaled, tmp_path / "alone", pool).trainer.plan.threads == 2
+    assert GPSRun(scaled, tmp_path / "lockstep", pool, fit_alone=False).trainer.plan.threads == 1
+    from gps_casadi.learning.ensemble import _member_run
+
+    member = _member_run(scaled, tmp_path / "ensemble", pool, 0, lambda _: None, None, alone=False)
+    assert member.trainer.plan.threads == 1  # what _lockstep builds its members with
+
+
 def test_native_trainer_is_the_papers_fit_bit_for_bit():
     """FitPlan() trains the policy's own parameters exactly as :func:`fit` does."""
     x, u = _linear_data(1000)

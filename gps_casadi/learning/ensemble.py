@@ -136,7 +136,7 @@ def ensemble_schedule(problem: Problem, executor: object) -> str:
             f"{problem.file}: gps.ensemble_schedule: expected sequential under a Dask scheduler, got lockstep "
             "(each member's fit reads its samples files in the run directory on this machine)"
         )
-    plan = problem_fit_plan(problem, executor)
+    plan = problem_fit_plan(problem, executor, alone=False)
     if plan.threads != 1 or plan.device != "cpu":
         raise InputError(
             f"{problem.file}: gps.ensemble_schedule: lockstep runs each member's fit on one CPU thread of a "
@@ -186,8 +186,11 @@ def run_ensemble(
     return states
 
 
-def _member_run(problem: Problem, run_dir: Path, executor, j: int, say: Callable[[str], None], progress) -> GPSRun:
-    """Member j's GPSRun (its seed's network initialization: GPSRun seeds torch first)."""
+def _member_run(
+    problem: Problem, run_dir: Path, executor, j: int, say: Callable[[str], None], progress, alone: bool = True
+) -> GPSRun:
+    """Member j's GPSRun (its seed's network initialization: GPSRun seeds torch first); ``alone``
+    False: its fits share the cores with the other members' (lockstep)."""
     mp = member_problem(problem, j)
     say(f"ensemble member {j + 1} of {problem.gps.ensemble} (gps.seed {mp.gps.seed}): {member_dir(run_dir, j)}")
     return GPSRun(
@@ -197,6 +200,7 @@ def _member_run(problem: Problem, run_dir: Path, executor, j: int, say: Callable
         say=_prefixed(say, f"member {j + 1}: "),
         progress=progress,
         data_dir=run_dir,
+        fit_alone=alone,
     )
 
 
@@ -219,7 +223,7 @@ def _lockstep(
     stop at different ones (ε_J). In the logs, t_update and t_train are the shared phases' wall
     times."""
     n = problem.gps.ensemble
-    runs = [_member_run(problem, run_dir, executor, j, say, progress) for j in range(n)]
+    runs = [_member_run(problem, run_dir, executor, j, say, progress, alone=False) for j in range(n)]
     states = [run.start(resume=True) for run in runs]
     ran = [False] * n  # GPSRun.run's stop_after: a call runs at least one iteration when one is due
 

@@ -695,6 +695,7 @@ class GPSRun:
         say: Callable[[str], None] = print,
         progress=None,
         data_dir: Path | None = None,
+        fit_alone: bool = True,
     ):
         self.p = problem
         self.dir = Path(run_dir)
@@ -708,8 +709,9 @@ class GPSRun:
         model = problem.model
         torch.manual_seed(g.seed)
         self.policy = Policy(model.nx, model.nu, list(g.network.hidden), g.network.activation)
-        # the fit's network, precision, device and threads, and Adam's state (decision record 0037)
-        self.trainer = Trainer(self.policy, g.train.lr, problem_fit_plan(problem, executor))
+        # the fit's network, precision, device and threads, and Adam's state (decision record 0037);
+        # ``fit_alone`` False: an ensemble's lockstep member, whose fits share the cores (record 0065)
+        self.trainer = Trainer(self.policy, g.train.lr, problem_fit_plan(problem, executor, alone=fit_alone))
         self.run_dir.checkpoints.mkdir(parents=True, exist_ok=True)
         self.disc, _ = problem_discretizer(problem)
         self.projection = deployed_projection(problem)  # validation rolls out the deployed policy

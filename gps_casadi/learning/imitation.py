@@ -183,7 +183,7 @@ def background_imitation(problem: Problem, data: dict[str, np.ndarray], executor
     """The baseline's fit on a spare worker of ``executor`` (:meth:`LocalExecutor.background`)
     while this process runs a single-threaded phase (GPS's polish), or None: no spare worker,
     or a fit that would want more than one CPU thread (the two would share the cores)."""
-    plan = problem_fit_plan(problem, executor)
+    plan = problem_fit_plan(problem, executor, alone=False)
     if plan.device != "cpu" or plan.threads != 1:
         return None
     item = {"problem": ProblemRef.of(problem), "data": imitation_data(data), "plan": plan}
@@ -234,7 +234,7 @@ def fit_imitation(
     policy.set_normalization(xs, us)
     if T_train is not None:  # the time head: the solutions' final times against the training states
         policy.time_head = fit_time_head(data["train"], T_train)
-    plan = problem_fit_plan(problem, executor) if plan is None else plan
+    plan = problem_fit_plan(problem, executor, alone=False) if plan is None else plan
     trainer = Trainer(policy, g.train.lr, plan)  # decision record 0037
     disc, _ = problem_discretizer(problem)
     projection = deployed_projection(problem)

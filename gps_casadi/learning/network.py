@@ -502,13 +502,22 @@ def idle_cores(executor: object | None) -> int:
 
 
 def fit_plan(
-    precision: str, device: str, threads: int, paper: bool, executor: object | None = None, where: str = "problem"
+    precision: str,
+    device: str,
+    threads: int | str,
+    paper: bool,
+    executor: object | None = None,
+    where: str = "problem",
+    alone: bool = True,
 ) -> FitPlan:
     """The settings ``gps.train.precision``, ``execution.device`` and ``execution.fit_threads``
     resolved (decision record 0037). ``paper`` (``ptr.scaling: none``): ``auto`` is float64 on
     the CPU, the paper's fit, bitwise as before; under a scaled PTR ``auto`` is float32 (1.5-2.4×
     fewer seconds per step at 3×50 to 3×256, one thread, the same final loss to ~1 %) and
-    ``cuda`` where torch finds a CUDA device. ``fit_threads`` 0: :func:`idle_cores`.
+    ``cuda`` where torch finds a CUDA device. ``fit_threads`` 0: :func:`idle_cores`; ``auto``: the
+    idle cores for a fit that runs ``alone`` (GPS's own, while the workers wait) off the native
+    float64 path, else one thread (the native path's bits; a baseline or a lockstep member, whose
+    fit shares the cores).
     ``device: cuda`` on a machine without CUDA is refused naming the key (``where``: the
     problem file)."""
     cuda = torch.cuda.is_available()
@@ -521,14 +530,25 @@ def fit_plan(
         device = "cuda" if cuda and not paper else "cpu"
     if precision == "auto":
         precision = "float64" if paper else "float32"
+    if threads == "auto":
+        native = precision == "float64" and device == "cpu"
+        threads = idle_cores(executor) if alone and not native else 1
+    assert isinstance(threads, int)
     return FitPlan(precision, device, threads if threads > 0 else idle_cores(executor))
 
 
-def problem_fit_plan(problem: Problem, executor: object | None = None) -> FitPlan:
-    """:func:`fit_plan` of a problem's settings (``paper``: ``ptr.scaling: none``)."""
+def problem_fit_plan(problem: Problem, executor: object | None = None, alone: bool = True) -> FitPlan:
+    """:func:`fit_plan` of a problem's settings (``paper``: ``ptr.scaling: none``; ``alone``: the
+    fit has the cores the workers leave idle to itself)."""
     ex = problem.settings.execution
     return fit_plan(
-        problem.gps.train.precision, ex.device, ex.fit_threads, problem.ptr.scaling == "none", executor, problem.file
+        problem.gps.train.precision,
+        ex.device,
+        ex.fit_threads,
+        problem.ptr.scaling == "none",
+        executor,
+        problem.file,
+        alone,
     )
 
 

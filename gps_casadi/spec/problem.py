@@ -443,7 +443,8 @@ def _check_unused_ptr_keys(data: dict, problem: Problem, loc: Located, issues: l
 def _check_ensemble_schedule(data: dict, problem: Problem, loc: Located, issues: list[SpecIssue]) -> None:
     """``gps.ensemble_schedule`` given for one network would be unused; ``lockstep`` runs each
     fit on one CPU thread of a worker, so it is refused with ``execution.fit_threads`` > 1 or
-    ``execution.device: cuda`` (``fit_threads: 0`` resolves at the start of the run)."""
+    ``execution.device: cuda`` (``fit_threads: 0`` resolves at the start of the run; ``auto`` is one
+    thread there)."""
     given = data["gps"] if isinstance(data.get("gps"), dict) else {}
     if "ensemble_schedule" not in given:
         return
@@ -451,7 +452,9 @@ def _check_ensemble_schedule(data: dict, problem: Problem, loc: Located, issues:
     path = ("gps", "ensemble_schedule")
     if g.ensemble == 1:
         issues.append(loc.issue(path, "gps.ensemble is 1 (one network): it would be unused"))
-    elif g.ensemble_schedule == "lockstep" and (ex.fit_threads > 1 or ex.device == "cuda"):
+    elif g.ensemble_schedule == "lockstep" and (
+        (isinstance(ex.fit_threads, int) and ex.fit_threads > 1) or ex.device == "cuda"
+    ):
         issues.append(
             loc.issue(
                 path,

@@ -1157,12 +1157,16 @@ class ExecutionSettings:
         "0037). The deployed policy runs on the CPU",
         tier="expert",
     )
-    fit_threads: int = setting(
-        1,
-        integer(0),
-        "torch intra-op threads of the policy fits on the CPU (the trajectory updates' workers wait meanwhile); "
-        "0: the cores they leave idle (the local worker count up to os.cpu_count(), all local cores with a Dask "
-        "scheduler). 1 (decision record 0037): on 2 shared cores a second thread made a step 2-84× slower",
+    fit_threads: int | Literal["auto"] = setting(
+        "auto",
+        count_or_auto,
+        "torch intra-op threads of the policy fits on the CPU. `auto`: GPS's own fits and polish take the cores "
+        "the trajectory updates' workers leave idle while they wait (as 0; the polish one fewer while a task runs "
+        "on a spare worker), one thread for the paper's float64 fit (`ptr.scaling: none`, its path bit for bit), "
+        "the imitation baseline (fitted on a spare worker beside the polish) and an ensemble's lockstep members "
+        "(their fits share the cores); decision record 0065. 0: the idle cores for every fit (the local worker "
+        "count up to os.cpu_count(), all local cores with a Dask scheduler); N: N threads (record 0037: on 2 "
+        "cores shared with other work a second thread made a step 2-84× slower)",
         tier="expert",
     )
 
