@@ -127,9 +127,7 @@ def planar_quadrotor_suite_bar(tmp_path: Path):
     """problems/planar_quadrotor_quick.yaml with the sets of the suite bar's overlay at seed 1
     (tools/gps_weights.py: 10 test states, 48 training and 8 validation states in the test box at
     seeds 1002, 1003): ``ptr.scaling: auto`` reads its state scales from every set, so the
-    subproblems are those of that run only with its sets. Its subproblem's Clarabel refines its
-    KKT solves, as that run's did (the default before decision record 0065): the failures the
-    tests on it recover from are that run's."""
+    subproblems are those of that run only with its sets."""
     import yaml
 
     from gps_casadi.spec.problem import load_problem
@@ -142,7 +140,6 @@ def planar_quadrotor_suite_bar(tmp_path: Path):
         name: {"base": dict(base), "uniform": {k: list(v) for k, v in box.items()}, "count": count, "seed": seed}
         for name, count, seed in (("test", 10, 3), ("train", 48, 1002), ("validation", 8, 1003))
     }
-    data.setdefault("ptr", {})["clarabel"] = {"iterative_refinement_enable": True}
     path = tmp_path / "planar_quadrotor_suite_bar.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))  # the draws follow the key order
     return load_problem(path)

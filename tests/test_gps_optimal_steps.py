@@ -85,20 +85,11 @@ def result_digest(result: dict) -> str:
     return h.hexdigest()
 
 
-def as_recorded(p: Problem) -> Problem:
-    """``p`` with the subproblem's Clarabel as the digests were made: with Clarabel's iterative
-    refinement, the default before decision record 0065 (rocket_tiny.yaml sets it off itself), so
-    that they keep pinning the loop, not the solver's settings."""
-    clarabel = dict(p.ptr.clarabel)
-    clarabel.setdefault("iterative_refinement_enable", True)
-    return p.with_settings(ptr=p.ptr.with_overrides(clarabel=tuple(sorted(clarabel.items()))))
-
-
 @cache
 def _reference(name: str, path: Path) -> tuple[Problem, np.ndarray, np.ndarray, np.ndarray, float | None]:
     """The first training state's (the quadrotor's: :data:`QUAD_X0`) straight-line PTR solution at
     the paper rule (the references of ``gps.start: solutions``): (problem, x0, X, U, t_f)."""
-    p = as_recorded(load_problem(path))
+    p = load_problem(path)
     ctx = compile_problem(p, p.ptr)
     x0 = QUAD_X0 if path == QUAD else p.sets["train"].states[0]
     X, U = interpolation(p, "straight-line").guess(x0)

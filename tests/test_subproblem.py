@@ -584,24 +584,3 @@ def test_wrong_x0_dimension_is_named(quick_problem, socp_disc, socp_x0, socp_gue
     with pytest.raises(SubproblemError, match=r"x_0 must have shape \(14,\).*got \(13,\)"):
         sub.write(socp_x0[:-1], socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
     assert sub.clarabel.solver is None
-
-
-def test_subproblem_refinement_off_unless_the_file_sets_it(quick_problem, socp_disc):
-    """The subproblem's Clarabel runs without iterative refinement (decision record 0065) unless
-    ``ptr.clarabel`` names the key; a file that sets other Clarabel keys keeps the default, and
-    the input projection's settings are Clarabel's own (refinement on)."""
-    from gps_casadi.scp.solver import SUBPROBLEM_DEFAULTS, subproblem_settings
-
-    assert SUBPROBLEM_DEFAULTS == {"iterative_refinement_enable": False}
-    p = quick_problem
-    assert clarabel.DefaultSettings().iterative_refinement_enable  # Clarabel's own default is on
-
-    def sub(clarabel_keys: tuple) -> Subproblem:
-        return Subproblem(p, socp_disc.sym, p.ptr.with_overrides(clarabel=clarabel_keys))
-
-    assert not sub(()).settings.iterative_refinement_enable
-    tighter = sub((("tol_feas", 1e-9),)).settings
-    assert not tighter.iterative_refinement_enable and tighter.tol_feas == 1e-9
-    assert sub((("iterative_refinement_enable", True),)).settings.iterative_refinement_enable
-    assert subproblem_settings({"iterative_refinement_enable": True}).iterative_refinement_enable
-    assert clarabel_settings().iterative_refinement_enable  # the projection's base: Clarabel's default

@@ -10,8 +10,8 @@ iteration limit of both stops at ``--limit`` and ``stop: optimal``: the paper ru
 the one where it first held in the same run (a paper-stop run is that run cut there).
 
 ``--settings`` picks the PTR defaults: ``after`` (the schema's, this tree's), ``before`` (the
-defaults the schema had until record 0065: Clarabel's iterative refinement on in the subproblem,
-:func:`before_settings`), or ``both`` side by side with their iteration and time ratios. The
+defaults of record 0035 that the schema had until record 0040, recovered through the fields that
+select them: :func:`before_settings`), or ``both`` side by side with their iteration ratios. The
 table counts the states whose run restarted after an infeasible stall (``ptr.restart``).
 
 Each converged trajectory is checked independently of PTR's RK4 map: the solve_ivp (DOP853,
@@ -71,14 +71,24 @@ SHIPPED = ("rocket_quick", "lander_quick", "quadrotor_quick", "rover_mintime_qui
 
 
 def before_settings(ptr: PTRSettings) -> PTRSettings:
-    """The PTR defaults before decision record 0065 on top of ``ptr``: the subproblem's Clarabel
-    with its own iterative refinement (on) unless the file names the key. Pinned settings (the
-    rocket's paper settings, refinement off since record 0005) are left as they are."""
+    """The PTR defaults before decision record 0040 (those of record 0035) on top of ``ptr``: the
+    fields record 0040 added or changed, at the values that select the earlier code path. Pinned settings
+    (the rocket's fixed trust region) do not read them."""
     if ptr.trust_region != "adaptive":
-        return ptr
-    clarabel = dict(ptr.clarabel)
-    clarabel.setdefault("iterative_refinement_enable", True)
-    return dataclasses.replace(ptr, clarabel=tuple(sorted(clarabel.items())))
+        return ptr  # the pinned paper settings (the rocket): `restart: auto` is off there already
+    return dataclasses.replace(
+        ptr,
+        adaptive=dataclasses.replace(ptr.adaptive, **BEFORE_ADAPTIVE),
+        optimal=dataclasses.replace(ptr.optimal, **BEFORE_OPTIMAL),
+        **BEFORE_PTR,
+    )
+
+
+# record 0035's PTR, in the fields that record 0040 added or changed (record 0033's defaults,
+# which record 0035 replaced: reject_weight streak, watchdog 0, extrapolate 1, in its record)
+BEFORE_PTR: dict[str, object] = {"restart": "off"}  # no restart after an infeasible stall
+BEFORE_OPTIMAL: dict[str, object] = {}
+BEFORE_ADAPTIVE: dict[str, object] = {}
 
 
 @dataclass
@@ -312,8 +322,8 @@ def ratios(rows: list[VehicleRow]) -> list[str]:
     by = {(r.name, r.settings): r for r in rows}
     lines = [
         "| vehicle | paper iter. after / before (mean of per-state ratios; max) | "
-        "optimal iter. after / before (mean; max) | PTR seconds after / before |",
-        "|---|---|---|---|",
+        "optimal iter. after / before (mean; max) |",
+        "|---|---|---|",
     ]
     for name in dict.fromkeys(r.name for r in rows):
         b, a = by.get((name, "before")), by.get((name, "after"))
@@ -327,9 +337,7 @@ def ratios(rows: list[VehicleRow]) -> list[str]:
                 if pick(sa) > 0 and pick(sb) > 0 and sa.converged and sb.converged
             ]
             cells.append(f"{np.mean(rs):.2f}; {max(rs):.2f}" if rs else "–")
-        # PTR's own seconds (StateRun.seconds), not the row's, which include the solve_ivp checks
-        seconds = sum(s.seconds for s in a.states) / sum(s.seconds for s in b.states)
-        lines.append(f"| {name} | {cells[0]} | {cells[1]} | {seconds:.2f} |")
+        lines.append(f"| {name} | {cells[0]} | {cells[1]} |")
     return lines
 
 

@@ -62,7 +62,7 @@ def main() -> int:
     from gps_casadi.learning.network import load_policy
     from gps_casadi.scp.initial import interpolation
     from gps_casadi.scp.ptr import solve_ptr
-    from gps_casadi.scp.solver import subproblem_settings
+    from gps_casadi.scp.solver import clarabel_settings
     from gps_casadi.scp.subproblem import Subproblem
     from gps_casadi.scp.workspace import problem_discretizer
 
@@ -77,7 +77,7 @@ def main() -> int:
     subs = {
         tag[equilibrates]: Subproblem(problem, disc.sym),
         tag[not equilibrates]: Subproblem(
-            problem, disc.sym, settings=subproblem_settings({**own, "equilibrate_enable": not equilibrates})
+            problem, disc.sym, settings=clarabel_settings(**{**own, "equilibrate_enable": not equilibrates})
         ),
     }
     settings = problem.ptr.with_overrides(stop="paper")

@@ -33,21 +33,5 @@ def clarabel_settings(verbose: bool = False, **overrides: Any) -> clarabel.Defau
     return s
 
 
-SUBPROBLEM_DEFAULTS: dict[str, Any] = {"iterative_refinement_enable": False}
-"""The PTR subproblem's Clarabel settings where ``ptr.clarabel`` names none (decision record
-0065). Clarabel's iterative refinement re-solves every KKT system until its residual is 1e-13
-relative; on the rocket's scaled subproblems that was about half of each solve, while the
-solution moved no more than any change of the solver moves it (the subproblems are flat along
-some directions) and PTR took the same iterations to the paper rule. The rocket's paper
-settings turned it off in record 0005; the input projection keeps it (tighter tolerances, tiny
-problems)."""
-
-
-def subproblem_settings(overrides: dict[str, Any]) -> clarabel.DefaultSettings:
-    """The subproblem's solver: :func:`clarabel_settings` with :data:`SUBPROBLEM_DEFAULTS` under
-    the problem's ``ptr.clarabel`` ``overrides`` (a key set there wins)."""
-    return clarabel_settings(**{**SUBPROBLEM_DEFAULTS, **overrides})
-
-
 GOOD_STATUS = ("Solved", "AlmostSolved")
 """Clarabel statuses whose answer PTR accepts."""

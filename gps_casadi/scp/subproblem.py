@@ -34,7 +34,7 @@ from ..util.files import read_text
 from .curvature import Curvature, projected_blocks
 from .layout import RowBlock, SubproblemLayout, affine_data, buffers_enabled, build_layout
 from .scaling import Scaling, make_scaling
-from .solver import GOOD_STATUS, subproblem_settings
+from .solver import GOOD_STATUS, clarabel_settings
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -237,7 +237,7 @@ class Subproblem:
         )
         lay, var = self.lay, self.lay.var
         self.scaling = make_scaling(problem, sym, ptr.scaling)
-        self.settings = settings or subproblem_settings(dict(ptr.clarabel))
+        self.settings = settings or clarabel_settings(**dict(ptr.clarabel))
         self.clarabel = ClarabelUpdates(lay.cones, self.settings)
         self.w_nu = float(ptr.w_nu)
         self.A = lay.A.copy()

@@ -719,8 +719,7 @@ class PTRSettings:
         (),
         clarabel_overrides,
         "Clarabel settings by name: " + ", ".join(f"`{k}`" for k in CLARABEL_TYPES) + ". Presolve and "
-        "zero-dropping are always off, one thread; iterative refinement is off unless set here (decision record "
-        "0065: half of each solve on the rocket); `time_limit` [s] defaults to 60 (a solve that reaches it "
+        "zero-dropping are always off, one thread; `time_limit` [s] defaults to 60 (a solve that reaches it "
         "ends as a failed subproblem, status MaxTime)",
         tier="expert",
     )
