@@ -37,6 +37,13 @@ ptr:
   # (the paper's fixed w_tr: 4.25 and 117.75), final masses up to 1.1e-4 higher (record 0041).
   # The paper's settings: problems/rocket_paper.yaml.
   guess_input: "[0, 0, m * norm_2(g_I)]"   # input guess at each node: hover-like thrust (0 thrust is infeasible)
+  # Clarabel without iterative refinement: PTR 1.6x faster on the test states, the same
+  # iterations to the paper rule, the GPS run 23 min against 29-33 (decision record 0065). Not
+  # the schema's default: where the unapplied last input is free between its bounds (the
+  # quadrotor's thrust) its value then lands anywhere, and so does that node's label; the rocket's
+  # sits at [0, 0, 2.0] in every training solution either way (std 0.001 with refinement, 0.006
+  # without).
+  clarabel: {iterative_refinement_enable: false}
 
 initial_states:
   # Training: the paper's 3^6 grid; unlisted states take the base values.

@@ -584,3 +584,20 @@ def test_wrong_x0_dimension_is_named(quick_problem, socp_disc, socp_x0, socp_gue
     with pytest.raises(SubproblemError, match=r"x_0 must have shape \(14,\).*got \(13,\)"):
         sub.write(socp_x0[:-1], socp_disc.discretize(X, U), Penalty.trust_region(1.0, X, U))
     assert sub.clarabel.solver is None
+
+
+def test_rocket_yaml_solves_without_refinement_and_the_schema_with_it():
+    """problems/rocket.yaml's subproblem runs Clarabel without iterative refinement (decision
+    record 0065: its last input is held by its constraints); the schema's default keeps
+    Clarabel's own refinement, which fixes a free last input where the problem does not."""
+    from pathlib import Path
+
+    from gps_casadi.scp.workspace import compile_problem
+    from gps_casadi.spec.problem import load_problem
+    from gps_casadi.spec.settings import PTRSettings
+
+    assert PTRSettings().clarabel == ()
+    assert clarabel_settings().iterative_refinement_enable
+    rocket = load_problem(Path(__file__).resolve().parents[1] / "problems" / "rocket.yaml")
+    assert dict(rocket.ptr.clarabel) == {"iterative_refinement_enable": False}
+    assert not compile_problem(rocket).sub.settings.iterative_refinement_enable

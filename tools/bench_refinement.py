@@ -17,8 +17,8 @@ on all of them alike):
    the objective against a tight solve (tolerances 1e-10, refinement on) of the same data,
    relative to max(1, |J|).
 
-The variants default to the subproblem's default (``off``, decision record 0065) and Clarabel's own
-refinement (``on``); ``--variant`` replaces them (values read as YAML, so ``true``, ``1e-10``).
+The variants default to refinement off and on (decision record 0065), each on top of the file's
+own ``ptr.clarabel``; ``--variant`` replaces them (values read as YAML, so ``true``, ``1e-10``).
 """
 
 from __future__ import annotations
@@ -37,14 +37,14 @@ from rich.table import Table
 
 from gps_casadi.scp.initial import interpolation
 from gps_casadi.scp.ptr import solve_ptr
-from gps_casadi.scp.solver import clarabel_settings, subproblem_settings
+from gps_casadi.scp.solver import clarabel_settings
 from gps_casadi.scp.subproblem import Subproblem
 from gps_casadi.scp.workspace import problem_discretizer
 from gps_casadi.spec.problem import Problem, load_problem
 from gps_casadi.spec.settings import clarabel_overrides
 
 REPO = Path(__file__).resolve().parents[1]
-DEFAULT_VARIANTS = ("off (default):", "on:iterative_refinement_enable=true")
+DEFAULT_VARIANTS = ("off:iterative_refinement_enable=false", "on:iterative_refinement_enable=true")
 TIGHT = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500}
 
 
@@ -167,7 +167,7 @@ def main(argv: list[str] | None = None) -> int:
 
     disc, _ = problem_discretizer(base)
     cones = Subproblem(base, disc.sym, base.ptr).lay.cones
-    settings = [subproblem_settings(dict(p.ptr.clarabel)) for p in problems]
+    settings = [clarabel_settings(**dict(p.ptr.clarabel)) for p in problems]
     tight = [solve_once(c, cones, clarabel_settings(**TIGHT))[3] for c in captured]
     stats: list[dict] = [{"t": [], "ipm": [], "status": {}, "err": []} for _ in variants]
     for _ in range(args.rounds):
