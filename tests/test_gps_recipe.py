@@ -249,3 +249,31 @@ def test_run_writes_the_policy_of_its_best_iteration(tmp_path):
     for name, value in run.policy.state_dict().items():
         assert torch.equal(value, first["policy"][name]), name
     assert run.policy.time_head is not None and run.policy.time_head.to_file() == first["time_head"]
+
+
+def test_last_node_skip_leaves_the_last_nodes_rows_out_of_every_fit(rover, tmp_path):
+    """``gps.train.last_node: skip`` (decision record 0065): GPS's training data (with and without
+    the reach rule) and the imitation baseline's samples hold no row of the last node, whose input
+    the zero-order hold never applies; ``fit`` (the default) keeps every node, as before."""
+    from gps_casadi.learning.imitation import imitation_samples
+
+    assert rover.gps.train.last_node == "fit"
+    skip = rover.with_settings(gps=replace(rover.gps, train=replace(rover.gps.train, last_node="skip")))
+    K, nx, nu = rover.K, rover.model.nx, rover.model.nu
+    b = 1 + rover.gps.samples + on_policy_count(rover)
+    X = np.arange(2 * b * K * nx, dtype=float).reshape(2 * b, K, nx)
+    U = np.zeros((2 * b, K, nu))
+    for p, rows in ((rover, 2 * b * K), (skip, 2 * b * (K - 1))):
+        run = GPSRun(p, tmp_path / p.gps.train.last_node, make_executor(1), say=lambda _m: None)
+        for it in (0, 1):  # iteration 1: the reach rule's mask as well
+            atomic_npz(run.run_dir.samples(it), X=X, U=U)
+            xs, _ = run._training_data(it)
+            assert xs.shape == (rows, nx), (p.gps.train.last_node, it)
+            last = X[:, K - 1]
+            assert any((xs == row).all(axis=1).any() for row in last) == (p is rover)
+    sol = rover.sets["train"].states[:2]
+    Xs = np.stack([np.linspace(x0, x0, K) for x0 in sol])
+    Us = np.zeros((2, K, nu))
+    x_fit, _ = imitation_samples(rover, Xs, Us, make_executor(1), T=np.full(2, rover.t_f))
+    x_skip, _ = imitation_samples(skip, Xs, Us, make_executor(1), T=np.full(2, rover.t_f))
+    assert x_skip.shape[0] * K == x_fit.shape[0] * (K - 1)

@@ -1168,6 +1168,7 @@ class SamplesFile:
     samples: int  # gps.samples: the LQR samples of each trajectory's block
     on_policy: int  # the block's on-policy rollouts the reach rule filters (0: every node is fitted)
     S_u: np.ndarray | None  # the input magnitudes of the reach rule (None: off)
+    last_node: bool = True  # gps.train.last_node: fit the last node's rows (False: skip)
 
 
 def samples_reach_filtered(problem: Problem, it: int) -> bool:
@@ -1180,10 +1181,11 @@ def samples_file(problem: Problem, path: Path, it: int, S_u: np.ndarray | None =
     """Iteration ``it``'s (0-based) samples file at ``path`` and its reach rule: under
     ``on_policy_reach: inputs`` the on-policy rollouts' nodes are filtered by the input
     magnitudes S_u (``S_u``: given, or computed from the problem's scaling)."""
+    last = problem.gps.train.last_node == "fit"
     if not samples_reach_filtered(problem, it):
-        return SamplesFile(path, problem.gps.samples, 0, None)
+        return SamplesFile(path, problem.gps.samples, 0, None, last)
     S_u = problem_scaling(problem).u if S_u is None else S_u
-    return SamplesFile(path, problem.gps.samples, on_policy_count(problem), S_u)
+    return SamplesFile(path, problem.gps.samples, on_policy_count(problem), S_u, last)
 
 
 def read_samples(files: list[SamplesFile]) -> tuple[np.ndarray, np.ndarray]:
@@ -1214,11 +1216,18 @@ def fitted_nodes(U: np.ndarray, sf: SamplesFile) -> np.ndarray | None:
     """(M, K) mask of a samples file's nodes to fit (None: all). Each trajectory's block is its
     reference, its ``gps.samples`` LQR samples, then its on-policy rollouts (:func:`_update_task`);
     under ``on_policy_reach: inputs`` the rollouts' nodes are kept by :func:`within_reach` against
-    the block's reference inputs."""
-    if not sf.on_policy or sf.S_u is None:
+    the block's reference inputs; under ``gps.train.last_node: skip`` no row's last node is."""
+    reach = bool(sf.on_policy) and sf.S_u is not None
+    if not reach and sf.last_node:
         return None
-    b, K = 1 + sf.samples + sf.on_policy, U.shape[1]
-    blocks = U.reshape(-1, b, K, U.shape[-1])
-    keep = np.ones(blocks.shape[:3], bool)
-    keep[:, 1 + sf.samples :] = within_reach(blocks[:, 0], blocks[:, 1 + sf.samples :], sf.S_u)
-    return keep.reshape(-1, K)
+    K = U.shape[1]
+    keep = np.ones(U.shape[:2], bool)
+    if reach:
+        assert sf.S_u is not None
+        b = 1 + sf.samples + sf.on_policy
+        blocks = U.reshape(-1, b, K, U.shape[-1])
+        kb = keep.reshape(-1, b, K)
+        kb[:, 1 + sf.samples :] = within_reach(blocks[:, 0], blocks[:, 1 + sf.samples :], sf.S_u)
+    if not sf.last_node:
+        keep[:, K - 1] = False
+    return keep

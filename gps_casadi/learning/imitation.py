@@ -92,8 +92,9 @@ def imitation_samples(
     progress: Callable[[int], None] | None = None,
     T: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(x, u) pairs of the solutions and their samples: (n, nx), (n, nu); ``T`` the solutions'
-    final times with a free one (each solution's samples at its own)."""
+    """(x, u) pairs of the solutions and their samples: (n, nx), (n, nu), without the last node's
+    under ``gps.train.last_node: skip``; ``T`` the solutions' final times with a free one (each
+    solution's samples at its own)."""
     g = problem.gps
     sig, sig_e = sigma_vectors(problem)
     ref = ProblemRef.of(problem)
@@ -116,8 +117,9 @@ def imitation_samples(
         for i in range(len(X))
     ]
     res = executor.map(_samples_task, items, progress)
-    xs = np.concatenate([r["X"].reshape(-1, problem.model.nx) for r in res])
-    us = np.concatenate([r["U"].reshape(-1, problem.model.nu) for r in res])
+    nodes = slice(None) if g.train.last_node == "fit" else slice(0, -1)  # gps.train.last_node: skip
+    xs = np.concatenate([r["X"][:, nodes].reshape(-1, problem.model.nx) for r in res])
+    us = np.concatenate([r["U"][:, nodes].reshape(-1, problem.model.nu) for r in res])
     return xs, us
 
 

@@ -434,6 +434,7 @@ GPSKeep = Literal["auto", "last", "best"]
 OnPolicyReach = Literal["auto", "all", "inputs"]
 PolishLoss = Literal["raw", "projected", "both"]
 PolishWeights = Literal["uniform", "sensitivity", "applied"]
+LastNode = Literal["fit", "skip"]
 
 
 @schema
@@ -843,6 +844,14 @@ class TrainSettings:
         "the references (gps_casadi/learning/sensitivity.py); `applied`, every node but the last, whose input "
         "the zero-order hold never applies. Refused with polish_steps 0; measured on the rocket within the "
         "polish's seed-to-seed spread (decision record 0056)",
+        tier="expert",
+    )
+    last_node: LastNode = switch(
+        "fit",
+        "the rows of the last node, whose input the zero-order hold never applies and no cost weighs: `fit` "
+        "(every node, the paper's flattening) or `skip` (every fit leaves them out: GPS's, the polish and the "
+        "imitation baseline). Where that input is free between its bounds its value in a solution is whatever "
+        "the solver leaves, and so is the label (decision record 0065)",
         tier="expert",
     )
     precision: FitPrecision = switch(
