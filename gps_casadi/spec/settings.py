@@ -851,7 +851,8 @@ class TrainSettings:
         "the rows of the last node, whose input the zero-order hold never applies and no cost weighs: `fit` "
         "(every node, the paper's flattening) or `skip` (every fit leaves them out: GPS's, the polish and the "
         "imitation baseline). Where that input is free between its bounds its value in a solution is whatever "
-        "the solver leaves, and so is the label (decision record 0065)",
+        "the solver leaves, and so is the label; on the quick suite without refinement `skip` mended the "
+        "quadrotor's landing but not the suite (decision record 0065)",
         tier="expert",
     )
     precision: FitPrecision = switch(
