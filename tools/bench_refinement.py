@@ -149,12 +149,12 @@ def main(argv: list[str] | None = None) -> int:
             out.append(r.run(x0))
     t = Table("variant", "ptr.clarabel", "converged", "paper rule, mean", "optimal stop, mean",
               "cost mean", "max |Δcost| vs first", "PTR wall [s]", "wall / first")  # fmt: skip
-    for v, r in zip(variants, runs, strict=True):
+    for v, p, r in zip(variants, problems, runs, strict=True):
         d = max(abs(a["cost"] - b["cost"]) for a, b in zip(r, runs[0], strict=True))
         wall = sum(x["seconds"] for x in r)
         t.add_row(
             v.name,
-            str(dict(problems[variants.index(v)].ptr.clarabel)),
+            str(dict(p.ptr.clarabel)),
             f"{sum(x['converged'] for x in r)}/{len(r)}",
             f"{np.mean([x['paper'] for x in r]):.2f}",
             f"{np.mean([x['optimal'] for x in r]):.2f}",
@@ -165,9 +165,8 @@ def main(argv: list[str] | None = None) -> int:
         )
     console.print(t)
 
-    disc, _ = problem_discretizer(base)
-    cones = Subproblem(base, disc.sym, base.ptr).lay.cones
-    settings = [clarabel_settings(**dict(p.ptr.clarabel)) for p in problems]
+    cones = runners[0].sub.lay.cones  # one layout: the variants differ in Clarabel's settings only
+    settings = [r.sub.settings for r in runners]
     tight = [solve_once(c, cones, clarabel_settings(**TIGHT))[3] for c in captured]
     stats: list[dict] = [{"t": [], "ipm": [], "status": {}, "err": []} for _ in variants]
     for _ in range(args.rounds):

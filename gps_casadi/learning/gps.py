@@ -1075,10 +1075,10 @@ class GPSRun:
 
         before = validation()
         t0 = time.perf_counter()
-        xs, us, nodes = read_sample_rows(self.samples_files(it))
+        files = self.samples_files(it)
         if tr.polish_weights == "applied":  # the last node's input is never applied (ZOH): not fitted
-            applied = nodes < p.K - 1
-            xs, us, nodes = xs[applied], us[applied], nodes[applied]
+            files = [replace(f, last_node=False) for f in files]
+        xs, us, nodes = read_sample_rows(files)
         w_nodes = self.polish_node_weights(it) if tr.polish_weights == "sensitivity" else None
         fr = self.trainer.fit(
             xs,
