@@ -102,13 +102,15 @@ gps:
   # the optimum rides the glide slope and the thrust bounds: a wider network than the paper's
   # 3 x 50 (record 0026)
   network: {hidden: [128, 128, 128]}
-  # 8 GPS iterations of 10000 Adam steps, then a polish of 100000 (records 0028, 0044, 0050) through
+  # 7 GPS iterations of 10000 Adam steps, then a polish of 100000 (records 0028, 0044, 0050) through
   # the deployed input projection: the last interval's inputs sit on the gimbal bound, where a raw
   # fit's errors are cut on one side only (wy and vx biases; 76 -> 89 rollouts meet the final
-  # conditions at 60000 steps, 93 at 100000; PTR 1.26 -> 1.22 -> 1.16; records 0046, 0050)
+  # conditions at 60000 steps, 93 at 100000; PTR 1.26 -> 1.22 -> 1.16; records 0046, 0050).
+  # In six eight-iteration runs of this file and its variants (records 0061-0065) gps.keep took
+  # iteration 5 or 7, never the 8th: without it, 2 min less (record 0066)
   train: {steps: 10000, polish_steps: 100000, polish_loss: projected}
-  max_iterations: 8
-  min_iterations: 8
+  max_iterations: 7
+  min_iterations: 7
   # each iteration's policy-penalized step moves the references off the optimum and 5 guarded
   # steps do not bring them back (7.6e-4 short at iteration 6, 1.3e-3 at 10); 10 from iteration
   # 5 on (record 0044)

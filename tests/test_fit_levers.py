@@ -210,6 +210,71 @@ def test_threads_are_the_fits_only_and_give_the_same_fit():
     np.testing.assert_allclose(pols[0](x[:50]), pols[1](x[:50]), rtol=1e-6, atol=1e-8)
 
 
+def test_a_fit_widens_its_threads_when_asked_and_fits_the_same():
+    """``threads_at`` (the polish once the spare worker's task has ended, record 0066): asked every
+    THREAD_POLL_STEPS steps, its answer sets the threads from that step on, the changes are in the
+    result, the process returns to one thread after the fit, and the network is the one a fit on
+    constant threads trains (to rounding, as two threads against one)."""
+    from gps_casadi.learning import network
+
+    x, u = _linear_data(2000)
+    steps = 3 * network.THREAD_POLL_STEPS
+    asked: list[int] = []
+
+    def threads_at() -> int:
+        asked.append(torch.get_num_threads())
+        return 1 if len(asked) < 3 else 2  # the task "ends" before the third poll
+
+    pols, results = [], []
+    for schedule in (None, threads_at):
+        pol = _policy(x, u, [16, 16])
+        fr = Trainer(pol, 1e-3, FitPlan("float32", "cpu", 2)).fit(
+            x, u, steps, 64, 1e-3, 1e-4, seed=3, threads=1, threads_at=schedule
+        )
+        assert torch.get_num_threads() == 1
+        pols.append(pol)
+        results.append(fr)
+    assert asked == [1, 1, 1]  # polled at steps 0, 500, 1000: one thread until the third answer
+    assert results[0].thread_changes == ()
+    assert results[1].thread_changes == ((2 * network.THREAD_POLL_STEPS, 2),)
+    np.testing.assert_allclose(pols[0](x[:50]), pols[1](x[:50]), rtol=1e-5, atol=1e-7)
+
+
+def test_the_polish_starts_beside_the_spare_task_and_widens_after_it(tmp_path, monkeypatch):
+    """GPSRun.polish with a ``spare_busy`` probe: one thread fewer than the plan's while it says
+    busy, the plan's from the first poll after; polish.json records the start and the change."""
+    import json
+
+    from gps_casadi.learning import network
+    from gps_casadi.learning.gps import GPSRun
+
+    monkeypatch.setattr(network, "THREAD_POLL_STEPS", 5)
+    seen: dict = {}
+
+    def fake_fit(self, x, u, steps, *args, threads=None, threads_at=None, **kw):
+        seen["start"] = threads
+        seen["answers"] = [threads_at() for _ in range(3)]
+        return network.FitResult(1.0, 0.5, steps, 0.0, ((10, seen["answers"][-1]),))
+
+    monkeypatch.setattr(Trainer, "fit", fake_fit)
+    scaled = load_problem(SCALED)
+    pool = type("Pool", (), {"workers": 2})()
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    run = GPSRun(scaled, tmp_path / "run", pool)
+    assert run.trainer.plan.threads == 2
+    flags = iter([True, True, False, False])  # busy at the start and the first poll, then done
+    monkeypatch.setattr(GPSRun, "samples_files", lambda self, it: [])
+    monkeypatch.setattr("gps_casadi.learning.gps.read_sample_rows", lambda files: (np.zeros((4, 1)),) * 3)
+    monkeypatch.setattr(GPSRun, "datasets", lambda self: {"validation": np.zeros((0, 1))})
+    monkeypatch.setattr("gps_casadi.learning.gps.rollout", lambda *a, **k: (None, None))
+    monkeypatch.setattr("gps_casadi.learning.gps.final_times", lambda *a, **k: None)
+    monkeypatch.setattr("gps_casadi.learning.gps.rollout_metrics", lambda *a, **k: {"cost": 0.0})
+    info = run.polish(0, spare_busy=lambda: next(flags))
+    assert seen == {"start": 1, "answers": [1, 2, 2]}
+    assert info["threads"] == 1 and info["thread_changes"] == [[10, 2]]
+    assert json.loads(run.run_dir.polish.read_text())["thread_changes"] == [[10, 2]]
+
+
 def test_float32_gps_run_resumes_bitwise(tmp_path):
     """gps.train.precision: float32: a run stopped after one iteration and resumed ends on the
     uninterrupted run's policy bit for bit (Adam's float32 state is in the checkpoint), and

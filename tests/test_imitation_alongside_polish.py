@@ -68,7 +68,7 @@ def test_a_run_that_fails_during_the_polish_writes_no_baseline(tmp_path, monkeyp
     from gps_casadi.learning.gps import GPSRun
     from gps_casadi.pipeline import run_experiment
 
-    def failing_polish(self, it, threads=None):
+    def failing_polish(self, it, threads=None, spare_busy=None):
         raise RunError("the polish failed")
 
     monkeypatch.setattr(GPSRun, "polish", failing_polish)

@@ -850,12 +850,12 @@ class GPSRun:
         resume: bool = False,
         stop_after: int | None = None,
         on_iteration: Callable[[IterationLog], None] | None = None,
-        before_polish: Callable[[], bool] | None = None,
+        before_polish: Callable[[], Callable[[], bool] | None] | None = None,
     ) -> GPSState:
         """Algorithm 1 from :meth:`start`'s state until :meth:`active` ends it (or ``stop_after``
         iterations), then :meth:`finish`; ``before_polish`` is called just before the polish fit
-        when there is one (the caller's chance to use the cores it leaves idle; it returns whether
-        it left a task on a spare worker)."""
+        when there is one (the caller's chance to use the cores it leaves idle; it returns a probe
+        of whether the tasks it left on a spare worker still run, or None when it left none)."""
         st = self.start(resume)
         while self.active(st):
             t0 = time.perf_counter()
@@ -1025,10 +1025,12 @@ class GPSRun:
             on_iteration(log)
         return log
 
-    def finish(self, st: GPSState, before_polish: Callable[[], bool] | None = None) -> GPSState:
+    def finish(self, st: GPSState, before_polish: Callable[[], Callable[[], bool] | None] | None = None) -> GPSState:
         """After the loop: the kept iteration (gps.keep), the polish fit (gps.train.polish_steps;
-        ``before_polish()`` first: while the task it leaves on a spare worker runs, the polish
-        takes one thread fewer than the iterations' fits, so that the two never share a core)."""
+        ``before_polish()`` first: while the tasks it leaves on a spare worker run, the polish
+        takes one thread fewer than the iterations' fits, so that the two never share a core, and
+        the plan's threads once they have ended: the rocket's 7-minute polish otherwise left a
+        core idle for its last 5, record 0066)."""
         p, g = self.p, self.g
         extra: dict = {"problem": str(p.file), "iterations": st.iteration}
         final = st.iteration  # the iteration whose network is written (1-based)
@@ -1036,8 +1038,8 @@ class GPSRun:
             final = extra["selected_iteration"] = self.keep_best(st)
         steps = polish_steps(p, final - 1) if st.iteration else 0
         if steps and (st.stopped or st.iteration >= g.max_iterations):
-            busy = before_polish() if before_polish is not None else False
-            self.polish_log = self.polish(final - 1, threads=self.trainer.plan.threads - (1 if busy else 0))
+            busy = before_polish() if before_polish is not None else None
+            self.polish_log = self.polish(final - 1, spare_busy=busy)
             extra["polish_steps"] = steps
         save_policy(self.policy, self.run_dir.policy, extra)
         return st
@@ -1051,7 +1053,7 @@ class GPSRun:
         self.say(f"GPS: kept iteration {final} of {st.iteration} (the lowest validation J_sel)")
         return final
 
-    def polish(self, it: int, threads: int | None = None) -> dict:
+    def polish(self, it: int, threads: int | None = None, spare_busy: Callable[[], bool] | None = None) -> dict:
         """One more fit after the last GPS iteration (0-based ``it``) on its training data, with the
         learning rate decaying from ``lr`` to ``polish_lr_final`` over ``polish_steps``; writes
         ``polish.json`` (the fit's loss and the validation rollouts before and after).
@@ -1063,10 +1065,19 @@ class GPSRun:
         iteration's network and optimizer (the checkpoint, so a resumed run repeats it bitwise).
         ``gps.train.polish_weights`` weights its rows by node, or leaves out the last node
         (decision record 0056). ``threads``: its torch threads (default the fit plan's; at least
-        1), written to polish.json."""
+        1), written to polish.json. ``spare_busy()``: whether a task on a spare worker still runs;
+        the polish then starts on one thread fewer and takes ``threads`` once it returns False
+        (the steps at which the count changed are in polish.json's ``thread_changes``)."""
         p, tr = self.p, self.g.train
         steps = polish_steps(p, it)
-        threads = self.trainer.threads(threads)
+        full = self.trainer.threads(threads)
+        threads_at = None
+        if spare_busy is not None and full > 1:
+
+            def threads_at() -> int:
+                return full - 1 if spare_busy() else full
+
+        threads = threads_at() if threads_at is not None else full
         val = self.datasets()["validation"]
 
         def validation() -> dict:
@@ -1091,6 +1102,7 @@ class GPSRun:
             loss=self.polish_loss,
             weights=None if w_nodes is None else w_nodes[nodes],
             threads=threads,
+            threads_at=threads_at,
         )
         t_fit = time.perf_counter() - t0
         info = {
@@ -1102,6 +1114,7 @@ class GPSRun:
             "weights": tr.polish_weights,
             "rows": int(xs.shape[0]),
             "threads": threads,
+            "thread_changes": [list(c) for c in fr.thread_changes],
             **({} if w_nodes is None else {"node_weights": [round(float(w), 6) for w in w_nodes]}),
             "train_loss": fr.loss_last,
             "seconds": t_fit,

@@ -343,6 +343,8 @@ class FitResult:
     loss_last: float
     steps: int
     seconds: float
+    # (step, intra-op threads from that step on) wherever a fit's ``threads_at`` changed them
+    thread_changes: tuple[tuple[int, int], ...] = ()
 
 
 def fit(
@@ -440,18 +442,28 @@ def _adam_steps(
     lr_final: float,
     seed: int,
     weighted: bool = False,
+    threads_at: Callable[[], int] | None = None,
 ) -> FitResult:
     """``steps`` Adam steps on mean((net(x) − y)²) over batches of rows of ``XY = [x, y]`` drawn
     uniformly with replacement by a CPU generator seeded ``seed`` (the same rows on any device and
     in any precision), the learning rate lr · decay^step, decay = (lr_final / lr)^(1 / (steps − 1)).
-    ``weighted``: the last column of XY is each row's weight w, the loss mean(w (net(x) − y)²)."""
+    ``weighted``: the last column of XY is each row's weight w, the loss mean(w (net(x) − y)²).
+    ``threads_at()``, asked every :data:`THREAD_POLL_STEPS` steps: the intra-op threads from
+    then on (the polish widens to the spare worker's core once its task ends); the changes are
+    in the result."""
     t0 = time.perf_counter()
     gen = torch.Generator().manual_seed(seed)
     n = XY.shape[0]
     on_cpu = XY.device.type == "cpu"
     decay = (lr_final / lr) ** (1.0 / max(steps - 1, 1))
     losses = []
+    changes: list[tuple[int, int]] = []
     for step in range(steps):
+        if threads_at is not None and step % THREAD_POLL_STEPS == 0:
+            wanted = max(1, threads_at())
+            if wanted != torch.get_num_threads():
+                torch.set_num_threads(wanted)
+                changes.append((step, wanted))
         for g in optimizer.param_groups:
             g["lr"] = lr * decay**step
         idx = torch.randint(0, n, (min(batch, n),), generator=gen)
@@ -467,7 +479,12 @@ def _adam_steps(
             losses.append(loss.item())
     first = float(np.mean(losses[: min(50, len(losses))]))
     last = float(np.mean(losses[-min(200, len(losses)) :]))
-    return FitResult(first, last, steps, time.perf_counter() - t0)
+    return FitResult(first, last, steps, time.perf_counter() - t0, tuple(changes))
+
+
+# How often a fit with ``threads_at`` asks for its threads: ~2 s of the rocket's polish steps,
+# against the spare worker's 2 min task (a poll is one Future.done()).
+THREAD_POLL_STEPS = 500
 
 
 PRECISIONS: dict[str, torch.dtype] = {"float64": torch.float64, "float32": torch.float32}
@@ -585,13 +602,16 @@ class Trainer:
         loss: ProjectedLoss | None = None,
         weights: np.ndarray | None = None,
         threads: int | None = None,
+        threads_at: Callable[[], int] | None = None,
     ) -> FitResult:
         """:func:`fit` under the plan: the same rows, steps and learning rates (``loss``: through
         the deployed projection, :class:`ProjectedLoss`; ``weights``: one per row; ``threads``:
         this fit's intra-op threads instead of the plan's, e.g. fewer while a background task
-        holds a core)."""
+        holds a core; ``threads_at()``: the threads from then on, asked as the fit goes, e.g. the
+        plan's once that task has ended). The thread count leaves the bits as they are (the
+        rows' order, the kernels' reductions at these sizes: tests/test_fit_levers.py)."""
         threads = self.threads(threads)
-        if self.plan.native and threads == 1:
+        if self.plan.native and threads == 1 and threads_at is None:
             return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed, loss, weights)
         torch.set_num_threads(threads)
         try:
@@ -603,7 +623,17 @@ class Trainer:
                 net = pol.normalized if loss is None else loss.net(pol.normalized, pol)
                 XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y)), *W], 1)
                 return _adam_steps(
-                    net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed, weighted=bool(W)
+                    net,
+                    self.optimizer,
+                    XY,
+                    X.shape[1],
+                    steps,
+                    batch,
+                    lr,
+                    lr_final,
+                    seed,
+                    weighted=bool(W),
+                    threads_at=threads_at,
                 )
             X = (torch.as_tensor(x, dtype=torch.float64) - pol.x_mean) / pol.x_std
             Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
@@ -612,7 +642,17 @@ class Trainer:
             XY = XY.to(dtype=PRECISIONS[self.plan.precision], device=self.plan.device)
             copy_net = self.net if loss is None else loss.net(self.net, pol, like=XY)
             res = _adam_steps(
-                copy_net, self.optimizer, XY, X.shape[1], steps, batch, lr, lr_final, seed, weighted=bool(W)
+                copy_net,
+                self.optimizer,
+                XY,
+                X.shape[1],
+                steps,
+                batch,
+                lr,
+                lr_final,
+                seed,
+                weighted=bool(W),
+                threads_at=threads_at,
             )
             self._publish()
             return res

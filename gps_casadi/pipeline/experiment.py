@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections.abc import Callable
 from concurrent.futures import Future
 from dataclasses import dataclass
 from pathlib import Path
@@ -221,14 +222,14 @@ class Experiment:
     def _imitation_due(self) -> bool:
         return self.problem.gps.baseline == "imitation" and not self.run.imitation.is_file()
 
-    def _alongside_polish(self) -> bool:
+    def _alongside_polish(self) -> Callable[[], bool] | None:
         """Before GPS's polish, a fit on one CPU thread, a spare worker takes the work that needs
         no GPS policy, one task after the other: the imitation baseline
         (:func:`background_imitation`; the rocket's 78 s against its polish's 203 s), then the
         evaluation's PTR from straight-line (:func:`background_straight_line`, about half of
         Table 3's PTR). Both are the sequential results bit for bit; nothing is written until
-        their stages collect them. Returns whether a task runs on the spare worker (the polish
-        then leaves its core)."""
+        their stages collect them. Returns a probe of whether a task still runs on the spare
+        worker (the polish leaves its core until then), or None when none was started."""
         if self._imitation_due() and self.pending_imitation is None:
             self.pending_imitation = background_imitation(self.problem, self.data, self.ex)
             if self.pending_imitation is not None:
@@ -239,7 +240,14 @@ class Experiment:
             self.pending_straight_line = background_straight_line(self._run_problem, self.data["test"], self.ex)
             if self.pending_straight_line is not None:
                 self.report.say("evaluation: PTR from straight-line on a spare worker alongside the polish")
-        return self.pending_imitation is not None or self.pending_straight_line is not None
+        pending = [f for f in (self.pending_imitation, self.pending_straight_line) if f is not None]
+        if not pending:
+            return None
+
+        def busy() -> bool:
+            return not all(f.done() for f in pending)
+
+        return busy
 
     def abandon_background(self) -> None:
         """A stage failed (or was interrupted) while a spare worker runs the baseline or the
