@@ -25,7 +25,7 @@ from rich.table import Table
 
 from gps_casadi.learning.network import torch_load
 
-TIMES = ("t_update", "t_train", "t_validate", "seconds", "threads")  # what a schedule may change
+TIMES = ("t_update", "t_train", "t_validate", "seconds", "threads", "thread_changes")  # what a schedule may change
 
 
 def read_logs(run: Path) -> list[dict]:
@@ -33,6 +33,13 @@ def read_logs(run: Path) -> list[dict]:
     if not path.is_file():
         raise SystemExit(f"{path}: no iteration log (a GPS run directory, or an ensemble's members/m<j>)")
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def polish_threads(info: dict) -> str:
+    """'1 thread(s)', with the steps from which the polish widened (polish.json's thread_changes)."""
+    text = f"{info.get('threads', 'unrecorded')} thread(s)"
+    changes = ", ".join(f"{n} from step {step}" for step, n in info.get("thread_changes", ()))
+    return f"{text} ({changes})" if changes else text
 
 
 def without_times(d: dict) -> dict:
@@ -85,8 +92,8 @@ def main() -> int:
     if pa.is_file() and pb.is_file():
         ja, jb = json.loads(pa.read_text()), json.loads(pb.read_text())
         console.print(
-            f"polish: A {ja['seconds']:.1f} s on {ja.get('threads', 'unrecorded')} thread(s), B {jb['seconds']:.1f} s on "
-            f"{jb.get('threads', 'unrecorded')}; all else equal: {'yes' if same(without_times(ja), without_times(jb)) else 'no'}"
+            f"polish: A {ja['seconds']:.1f} s on {polish_threads(ja)}, B {jb['seconds']:.1f} s on "
+            f"{polish_threads(jb)}; all else equal: {'yes' if same(without_times(ja), without_times(jb)) else 'no'}"
         )
     equal, diff = network_difference(args.a / "policy.pt", args.b / "policy.pt")
     console.print(f"policy.pt networks: {'equal to the last bit' if equal else f'differ (max |Δ| {diff:.3g})'}")
