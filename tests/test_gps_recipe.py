@@ -277,3 +277,42 @@ def test_last_node_skip_leaves_the_last_nodes_rows_out_of_every_fit(rover, tmp_p
     x_fit, _ = imitation_samples(rover, Xs, Us, make_executor(1), T=np.full(2, rover.t_f))
     x_skip, _ = imitation_samples(skip, Xs, Us, make_executor(1), T=np.full(2, rover.t_f))
     assert x_skip.shape[0] * K == x_fit.shape[0] * (K - 1)
+
+
+def test_last_node_hold_fits_every_node_with_the_last_applied_input(rover, tmp_path):
+    """``gps.train.last_node: hold`` (decision record 0066): every row is fitted, the last node's
+    labelled with the node before's input (u_{K-1} := u_{K-2}), the other rows' labels and every
+    state as under ``fit``; GPS's data (with and without the reach rule), the polish's rows and
+    the imitation baseline's samples alike; the samples file itself is left as written."""
+    from gps_casadi.learning.gps import read_sample_rows
+    from gps_casadi.learning.imitation import imitation_samples
+
+    hold = rover.with_settings(gps=replace(rover.gps, train=replace(rover.gps.train, last_node="hold")))
+    K, nx, nu = rover.K, rover.model.nx, rover.model.nu
+    b = 1 + rover.gps.samples + on_policy_count(rover)
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(2 * b, K, nx))
+    U = rng.normal(size=(2 * b, K, nu))
+    for it in (0, 1):
+        data = {}
+        for p in (rover, hold):
+            run = GPSRun(p, tmp_path / f"{p.gps.train.last_node}{it}", make_executor(1), say=lambda _m: None)
+            atomic_npz(run.run_dir.samples(it), X=X, U=U)
+            data[p.gps.train.last_node] = read_sample_rows(run.samples_files(it))
+            assert np.array_equal(np.load(run.run_dir.samples(it))["U"], U)  # not rewritten
+        (xf, uf, kf), (xh, uh, kh) = data["fit"], data["hold"]
+        assert np.array_equal(xf, xh) and np.array_equal(kf, kh)
+        last = kh == K - 1
+        assert last.any() and np.array_equal(uh[~last], uf[~last])
+        assert not np.array_equal(uh[last], uf[last])
+        # each last-node row (its state X[m, K-1]) carries the same trajectory's u at node K-2
+        held = {tuple(X[m, K - 1]): U[m, K - 2] for m in range(2 * b)}
+        assert all(np.array_equal(held[tuple(x)], u) for x, u in zip(xh[last], uh[last], strict=True))
+    sol = rover.sets["train"].states[:2]
+    Xs = np.stack([np.linspace(x0, x0, K) for x0 in sol])
+    Us = np.repeat(np.linspace(0.0, 1.0, K)[None, :, None], 2, axis=0) * np.ones((1, 1, nu))
+    x_fit, u_fit = imitation_samples(rover, Xs, Us, make_executor(1), T=np.full(2, rover.t_f))
+    x_hold, u_hold = imitation_samples(hold, Xs, Us, make_executor(1), T=np.full(2, rover.t_f))
+    assert np.array_equal(x_fit, x_hold)
+    uf3, uh3 = u_fit.reshape(-1, K, nu), u_hold.reshape(-1, K, nu)
+    assert np.array_equal(uh3[:, :-1], uf3[:, :-1]) and np.array_equal(uh3[:, -1], uf3[:, -2])

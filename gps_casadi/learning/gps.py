@@ -73,7 +73,7 @@ from ..spec.settings import AdaptiveTrustRegion, PTRSettings
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from ..util.files import read_npz
 from .deploy import deployed_projection, final_times, rollout
-from .lqr import linear_samples, lqr_gains, on_policy_labels, perturb_initial
+from .lqr import held_last_input, linear_samples, lqr_gains, on_policy_labels, perturb_initial
 from .network import (
     FitResult,
     Policy,
@@ -1088,7 +1088,7 @@ class GPSRun:
         t0 = time.perf_counter()
         files = self.samples_files(it)
         if tr.polish_weights == "applied":  # the last node's input is never applied (ZOH): not fitted
-            files = [replace(f, last_node=False) for f in files]
+            files = [replace(f, last_node="skip") for f in files]
         xs, us, nodes = read_sample_rows(files)
         w_nodes = self.polish_node_weights(it) if tr.polish_weights == "sensitivity" else None
         fr = self.trainer.fit(
@@ -1181,7 +1181,7 @@ class SamplesFile:
     samples: int  # gps.samples: the LQR samples of each trajectory's block
     on_policy: int  # the block's on-policy rollouts the reach rule filters (0: every node is fitted)
     S_u: np.ndarray | None  # the input magnitudes of the reach rule (None: off)
-    last_node: bool = True  # gps.train.last_node: fit the last node's rows (False: skip)
+    last_node: str = "fit"  # gps.train.last_node: fit, skip or hold the last node's rows
 
 
 def samples_reach_filtered(problem: Problem, it: int) -> bool:
@@ -1194,7 +1194,7 @@ def samples_file(problem: Problem, path: Path, it: int, S_u: np.ndarray | None =
     """Iteration ``it``'s (0-based) samples file at ``path`` and its reach rule: under
     ``on_policy_reach: inputs`` the on-policy rollouts' nodes are filtered by the input
     magnitudes S_u (``S_u``: given, or computed from the problem's scaling)."""
-    last = problem.gps.train.last_node == "fit"
+    last = problem.gps.train.last_node
     if not samples_reach_filtered(problem, it):
         return SamplesFile(path, problem.gps.samples, 0, None, last)
     S_u = problem_scaling(problem).u if S_u is None else S_u
@@ -1212,15 +1212,16 @@ def read_sample_rows(files: list[SamplesFile]) -> tuple[np.ndarray, np.ndarray, 
     xs, us, ks = [], [], []
     for sf in files:
         f = read_npz(sf.path, ("X", "U"), "samples file", ("X", "U"))  # bounded
-        keep = fitted_nodes(f["U"], sf)
-        M, K = f["U"].shape[:2]
+        U = held_last_input(f["U"]) if sf.last_node == "hold" else f["U"]
+        keep = fitted_nodes(U, sf)
+        M, K = U.shape[:2]
         if keep is None:  # every node: the paper's flattening, bitwise
             xs.append(f["X"].reshape(-1, f["X"].shape[-1]))
-            us.append(f["U"].reshape(-1, f["U"].shape[-1]))
+            us.append(U.reshape(-1, U.shape[-1]))
             ks.append(np.tile(np.arange(K), M))
         else:
             xs.append(f["X"][keep])
-            us.append(f["U"][keep])
+            us.append(U[keep])
             ks.append(np.nonzero(keep)[1])
     return np.concatenate(xs), np.concatenate(us), np.concatenate(ks)
 
@@ -1231,7 +1232,7 @@ def fitted_nodes(U: np.ndarray, sf: SamplesFile) -> np.ndarray | None:
     under ``on_policy_reach: inputs`` the rollouts' nodes are kept by :func:`within_reach` against
     the block's reference inputs; under ``gps.train.last_node: skip`` no row's last node is."""
     reach = bool(sf.on_policy) and sf.S_u is not None
-    if not reach and sf.last_node:
+    if not reach and sf.last_node != "skip":
         return None
     K = U.shape[1]
     keep = np.ones(U.shape[:2], bool)
@@ -1241,6 +1242,6 @@ def fitted_nodes(U: np.ndarray, sf: SamplesFile) -> np.ndarray | None:
         blocks = U.reshape(-1, b, K, U.shape[-1])
         kb = keep.reshape(-1, b, K)
         kb[:, 1 + sf.samples :] = within_reach(blocks[:, 0], blocks[:, 1 + sf.samples :], sf.S_u)
-    if not sf.last_node:
+    if sf.last_node == "skip":
         keep[:, K - 1] = False
     return keep

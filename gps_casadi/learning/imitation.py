@@ -53,7 +53,7 @@ from ..util.parallel import SerialExecutor
 from .deploy import deployed_projection, final_times
 from .fastpolicy import NumpyPolicy, fast_rollout
 from .gps import lqr_weights, sigma_vectors
-from .lqr import linear_samples, lqr_gains, perturb_initial
+from .lqr import held_last_input, linear_samples, lqr_gains, perturb_initial
 from .network import FitPlan, Policy, Trainer, fit_time_head, problem_fit_plan, save_policy
 from .selection import PENALTY as PENALTY  # re-exported: the baseline's rule
 from .selection import selection_objective
@@ -93,7 +93,7 @@ def imitation_samples(
     T: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """(x, u) pairs of the solutions and their samples: (n, nx), (n, nu), without the last node's
-    under ``gps.train.last_node: skip``; ``T`` the solutions' final times with a free one (each
+    under ``gps.train.last_node: skip`` (``hold``: labelled u_{K−2}); ``T`` the solutions' final times with a free one (each
     solution's samples at its own)."""
     g = problem.gps
     sig, sig_e = sigma_vectors(problem)
@@ -117,9 +117,12 @@ def imitation_samples(
         for i in range(len(X))
     ]
     res = executor.map(_samples_task, items, progress)
-    nodes = slice(None) if g.train.last_node == "fit" else slice(0, -1)  # gps.train.last_node: skip
+    nodes = slice(0, -1) if g.train.last_node == "skip" else slice(None)
+    held = g.train.last_node == "hold"  # u_{K-1} := u_{K-2} (lqr.held_last_input)
     xs = np.concatenate([r["X"][:, nodes].reshape(-1, problem.model.nx) for r in res])
-    us = np.concatenate([r["U"][:, nodes].reshape(-1, problem.model.nu) for r in res])
+    us = np.concatenate(
+        [(held_last_input(r["U"]) if held else r["U"])[:, nodes].reshape(-1, problem.model.nu) for r in res]
+    )
     return xs, us
 
 

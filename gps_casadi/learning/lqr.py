@@ -85,3 +85,15 @@ def on_policy_labels(X_hat: np.ndarray, U_hat: np.ndarray, gains: np.ndarray, X_
     for k in range(K):
         U[:, k] = U_hat[k] + (X_pi[:, k] - X_hat[k]) @ gains[min(k, K - 2)].T
     return U
+
+
+def held_last_input(U: np.ndarray) -> np.ndarray:
+    """``gps.train.last_node: hold``: a copy of the (M, K, nu) labels with u_{K−1} := u_{K−2} in
+    every row. Why: the zero-order hold never applies u_{K−1} and no cost weighs it, so a solution's
+    value is whatever the solver leaves between the bounds (the quadrotor's thrust 2.8 or 9.8
+    against hover's 9.81 without iterative refinement, record 0065), and a state-feedback policy
+    fitted to it is pulled there at the states beside node K−2's, whose input is applied; the last
+    applied input is the label the problem itself defines (decision record 0066)."""
+    held = np.array(U, copy=True)
+    held[:, -1] = held[:, -2]
+    return held

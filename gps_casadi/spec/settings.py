@@ -434,7 +434,7 @@ GPSKeep = Literal["auto", "last", "best"]
 OnPolicyReach = Literal["auto", "all", "inputs"]
 PolishLoss = Literal["raw", "projected", "both"]
 PolishWeights = Literal["uniform", "sensitivity", "applied"]
-LastNode = Literal["fit", "skip"]
+LastNode = Literal["fit", "skip", "hold"]
 
 
 @schema
@@ -849,10 +849,11 @@ class TrainSettings:
     last_node: LastNode = switch(
         "fit",
         "the rows of the last node, whose input the zero-order hold never applies and no cost weighs: `fit` "
-        "(every node, the paper's flattening) or `skip` (every fit leaves them out: GPS's, the polish and the "
-        "imitation baseline). Where that input is free between its bounds its value in a solution is whatever "
-        "the solver leaves, and so is the label; on the quick suite without refinement `skip` mended the "
-        "quadrotor's landing but not the suite (decision record 0065)",
+        "(every node, the paper's flattening), `skip` (every fit leaves them out: GPS's, the polish and the "
+        "imitation baseline) or `hold` (fitted with the label of the node before, u_{K-1} := u_{K-2} in every "
+        "row). Where that input is free between its bounds its value in a solution is whatever the solver "
+        "leaves, and so is the label; on the quick suite without refinement `skip` mended the quadrotor's "
+        "landing but not the suite (decision records 0065, 0066)",
         tier="expert",
     )
     precision: FitPrecision = switch(
