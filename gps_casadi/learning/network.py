@@ -616,33 +616,19 @@ class Trainer:
         torch.set_num_threads(threads)
         try:
             pol = self.policy
-            if self.plan.native:
+            if self.plan.native:  # the policy's own float64 network, its inputs normalized inside it
                 X = torch.as_tensor(x, dtype=torch.float64)
-                Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
-                W = _weight_column(weights, X)
                 net = pol.normalized if loss is None else loss.net(pol.normalized, pol)
-                XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y)), *W], 1)
-                return _adam_steps(
-                    net,
-                    self.optimizer,
-                    XY,
-                    X.shape[1],
-                    steps,
-                    batch,
-                    lr,
-                    lr_final,
-                    seed,
-                    weighted=bool(W),
-                    threads_at=threads_at,
-                )
-            X = (torch.as_tensor(x, dtype=torch.float64) - pol.x_mean) / pol.x_std
+            else:  # the plan's copy: inputs normalized in float64 once, before the cast
+                X = (torch.as_tensor(x, dtype=torch.float64) - pol.x_mean) / pol.x_std
             Y = (torch.as_tensor(u, dtype=torch.float64) - pol.u_mean) / pol.u_std
             W = _weight_column(weights, X)
             XY = torch.cat([X, *([Y] if loss is None else loss.targets(Y)), *W], 1)
-            XY = XY.to(dtype=PRECISIONS[self.plan.precision], device=self.plan.device)
-            copy_net = self.net if loss is None else loss.net(self.net, pol, like=XY)
+            if not self.plan.native:
+                XY = XY.to(dtype=PRECISIONS[self.plan.precision], device=self.plan.device)
+                net = self.net if loss is None else loss.net(self.net, pol, like=XY)
             res = _adam_steps(
-                copy_net,
+                net,
                 self.optimizer,
                 XY,
                 X.shape[1],
@@ -654,7 +640,8 @@ class Trainer:
                 weighted=bool(W),
                 threads_at=threads_at,
             )
-            self._publish()
+            if not self.plan.native:
+                self._publish()
             return res
         finally:
             torch.set_num_threads(1)  # rollouts and the rest of the process: one thread, as before
