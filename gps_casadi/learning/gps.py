@@ -69,7 +69,7 @@ from ..scp.solver import GOOD_STATUS
 from ..scp.subproblem import Penalty
 from ..scp.workspace import ProblemRef, lagrangian_hessian, problem_discretizer, workspace_of
 from ..spec.problem import EULER_COLUMNS, Problem, gps_mode, optimal_curvature, reference_problem
-from ..spec.settings import AdaptiveTrustRegion, PTRSettings
+from ..spec.settings import AdaptiveTrustRegion, LastNode, PTRSettings
 from ..util.atomic import atomic_npz, atomic_text, atomic_write
 from ..util.files import read_npz
 from .deploy import deployed_projection, final_times, rollout
@@ -1181,7 +1181,7 @@ class SamplesFile:
     samples: int  # gps.samples: the LQR samples of each trajectory's block
     on_policy: int  # the block's on-policy rollouts the reach rule filters (0: every node is fitted)
     S_u: np.ndarray | None  # the input magnitudes of the reach rule (None: off)
-    last_node: str = "fit"  # gps.train.last_node: fit, skip or hold the last node's rows
+    last_node: LastNode = "fit"  # gps.train.last_node: fit, skip or hold the last node's rows
 
 
 def samples_reach_filtered(problem: Problem, it: int) -> bool:

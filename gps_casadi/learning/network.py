@@ -483,7 +483,7 @@ def _adam_steps(
 
 
 # How often a fit with ``threads_at`` asks for its threads: ~2 s of the rocket's polish steps,
-# against the spare worker's 2 min task (a poll is one Future.done()).
+# against the spare worker's 4 min of tasks (record 0066; a poll is one Future.done()).
 THREAD_POLL_STEPS = 500
 
 
@@ -611,8 +611,6 @@ class Trainer:
         plan's once that task has ended). The thread count leaves the bits as they are (the
         rows' order, the kernels' reductions at these sizes: tests/test_fit_levers.py)."""
         threads = self.threads(threads)
-        if self.plan.native and threads == 1 and threads_at is None:
-            return fit(self.policy, self.optimizer, x, u, steps, batch, lr, lr_final, seed, loss, weights)
         torch.set_num_threads(threads)
         try:
             pol = self.policy
